@@ -1,0 +1,215 @@
+"""From a :class:`~smcgen.design.Design` to CasADi functions, C code and a manifest.
+
+Emitted per law ``L`` (``fixed``, ``adaptive`` (also ``barrier``), ``reference``)::
+
+    <name>_controller_L(y[n], xc[nc], p[np], dt) -> (u[m], xc_next[nc], log[3m+4])
+    <name>_step_L(x[n], xc[nc], p[np], w[3m], nz[n], dt) -> (x_next[n], xc_next[nc], log[3m+4])
+
+``log = [u, s, sigma, vhat, mode, guard, switched]``; ``w`` holds the disturbance
+at t_k, t_k + dt/2 and t_k + dt; ``nz`` is the measurement noise n_k.  The step
+is CONTRACT.md section 3 exactly: controller at y = x + n, one RK4 step of the
+plant with u held.  Also ``<name>_rhs(x, u, w, p)`` (the plant) and
+``<name>_w_<scenario>(t)`` (each scenario's disturbance).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import sympy as sp
+
+from ._hashing import GENERATOR_VERSION, atomic_write, file_sha256
+from .cache import COMPILE_FLAGS, compiler_command
+from .design import Design
+from .errors import CodegenError
+from .runtime import MANIFEST, manifest_digest
+from .to_casadi import to_casadi
+
+__all__ = ["build_functions", "write_artifacts", "controller_state_names", "LOG_FIELDS"]
+
+
+def controller_state_names(m: int, law: str) -> list[str]:
+    if law == "reference":
+        return ["k"]
+    return [f"I{i + 1}" for i in range(m)] + ["v_a", "mode"]
+
+
+def LOG_FIELDS(m: int) -> list[str]:  # noqa: N802 - a constant of m
+    r = range(1, m + 1)
+    return ([f"u{i}" for i in r] + [f"s{i}" for i in r] + [f"sigma{i}" for i in r]
+            + ["vhat", "mode", "guard", "switched"])
+
+
+def _param_memo(design: Design, p: ca.SX) -> dict[sp.Basic, Any]:
+    memo: dict[sp.Basic, Any] = {}
+    k = 0
+    for par in design.params:
+        for s in par.symbols:
+            memo[s] = p[k]
+            k += 1
+    return memo
+
+
+def n_params(design: Design) -> int:
+    return sum(len(par.symbols) for par in design.params)
+
+
+def _convert(exprs: sp.Matrix | list, memo: dict) -> ca.SX:
+    return ca.vertcat(*[to_casadi(e, memo) for e in exprs])
+
+
+def build_functions(design: Design) -> dict[str, ca.Function]:
+    """Every CasADi function of the artifact set, keyed by its name."""
+    spec, rf = design.spec, design.rf
+    name, n, m = spec.name, design.n, design.m
+    npar = n_params(design)
+    out: dict[str, ca.Function] = {}
+
+    # the plant (34)-style ODE exactly as written in the spec
+    xs, us, ws, ps = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("w", m), ca.SX.sym("p", npar)
+    memo = _param_memo(design, ps)
+    memo.update(zip(spec.plant.x, ca.vertsplit(xs)))
+    memo.update(zip(spec.plant.u, ca.vertsplit(us)))
+    memo.update(zip(spec.plant.w, ca.vertsplit(ws)))
+    rhs = ca.Function(f"{name}_rhs", [xs, us, ws, ps], [_convert(list(spec.plant.dynamics), memo)],
+                      ["x", "u", "w", "p"], ["xdot"])
+    out[rhs.name()] = rhs
+
+    for law, exprs in design.laws.items():
+        nc = len(controller_state_names(m, law))
+        y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
+        memo = _param_memo(design, p)
+        memo.update(zip(spec.plant.x, ca.vertsplit(y)))
+        memo[design.dt] = dt
+        if law == "reference":
+            memo[design.k] = xc[0]
+            mode = ca.SX(0)
+        else:
+            memo.update(zip(list(design.I), ca.vertsplit(xc[:m])))
+            memo[design.va] = xc[m]
+            memo[design.mode] = xc[m + 1]
+            mode = xc[m + 1]
+        u = _convert(exprs["u"], memo)
+        log = ca.vertcat(u, _convert(exprs["s"], memo), _convert(exprs["sigma"], memo),
+                         to_casadi(exprs["vhat"], memo), mode, to_casadi(exprs["guard"], memo),
+                         to_casadi(exprs["switched"], memo))
+        xc_next = _convert(exprs["state_next"], memo)
+        ctrl = ca.Function(f"{name}_controller_{law}", [y, xc, p, dt], [u, xc_next, log],
+                           ["y", "xc", "p", "dt"], ["u", "xc_next", "log"])
+        out[ctrl.name()] = ctrl
+
+        x, w3, nz = ca.SX.sym("x", n), ca.SX.sym("w", 3 * m), ca.SX.sym("nz", n)
+        uk, xck, logk = ctrl(x + nz, xc, p, dt)
+        w0, wh, w1 = w3[:m], w3[m:2 * m], w3[2 * m:]
+        k1 = rhs(x, uk, w0, p)
+        k2 = rhs(x + dt / 2 * k1, uk, wh, p)
+        k3 = rhs(x + dt / 2 * k2, uk, wh, p)
+        k4 = rhs(x + dt * k3, uk, w1, p)
+        x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        step = ca.Function(f"{name}_step_{law}", [x, xc, p, w3, nz, dt], [x_next, xck, logk],
+                           ["x", "xc", "p", "w", "nz", "dt"], ["x_next", "xc_next", "log"])
+        out[step.name()] = step
+
+    tsym = ca.SX.sym("t")
+    vals = spec.plant.parameter_values
+    for sname, scen in spec.scenarios.items():
+        memo = {design.t: tsym}
+        wexpr = _convert([e.xreplace(vals) for e in scen.disturbance], memo)
+        fw = ca.Function(f"{name}_w_{sname}", [tsym], [wexpr], ["t"], ["w"])
+        out[fw.name()] = fw
+    return out
+
+
+def _parameter_table(design: Design) -> list[dict[str, Any]]:
+    table, offset = [], 0
+    for par in design.params:
+        vals = [design.values.get(s) for s in par.symbols]
+        table.append({
+            "name": par.name, "shape": list(par.shape), "symmetric": par.symmetric,
+            "offset": offset, "size": len(par.symbols),
+            "value": [None if v is None else float(v) for v in vals],
+        })
+        offset += len(par.symbols)
+    return table
+
+
+def manifest_for(design: Design, files: dict[str, str], functions: dict[str, ca.Function],
+                 checks: list[dict[str, Any]], forced: bool) -> dict[str, Any]:
+    spec, c = design.spec, design.spec.controller
+    laws = {law: {"step": f"{spec.name}_step_{law}", "controller": f"{spec.name}_controller_{law}",
+                  "controller_state": controller_state_names(design.m, law)}
+            for law in design.laws}
+    laws["barrier"] = dict(laws["adaptive"])
+    scenarios = {
+        k: {"t_final": s.t_final, "dt": s.dt, "x0": list(s.x0), "disturbance": list(s.disturbance_text),
+            "function": f"{spec.name}_w_{k}",
+            "noise": None if s.noise is None else {"power": list(s.noise.power), "sample_time": s.noise.sample_time,
+                                                   "seed": s.noise.seed}}
+        for k, s in spec.scenarios.items()
+    }
+    ref = c.reference
+    return {
+        "format": 1,
+        "generator": GENERATOR_VERSION,
+        "name": spec.name,
+        "spec_hash": spec.hash,
+        "versions": {"casadi": ca.__version__, "sympy": sp.__version__},
+        "compiler": {"command": compiler_command(), "flags": list(COMPILE_FLAGS)},
+        "forced": forced,
+        "checks": checks,
+        "states": list(spec.plant.states),
+        "inputs": list(spec.plant.inputs),
+        "disturbances": list(spec.plant.disturbances),
+        "n": design.n,
+        "m": design.m,
+        "law": c.law,
+        "exponent": list(c.exponent),
+        "initial": {"va0": float(c.va0), "k0": None if ref is None else float(ref.k0)},
+        "laws": laws,
+        "log_fields": LOG_FIELDS(design.m),
+        "parameters": _parameter_table(design),
+        "lyapunov": {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(),
+                     "residual": design.lyap.residual, "source": design.lyap.source},
+        "scenarios": scenarios,
+        "files": files,
+        "functions": {k: f.serialize() for k, f in sorted(functions.items())},
+    }
+
+
+def write_artifacts(design: Design, out_dir: str | Path, *, checks: list[dict[str, Any]] | None = None,
+                    forced: bool = False) -> Path:
+    """Emit C source, header and ``manifest.json`` into ``out_dir`` (atomically, file by file).
+
+    The manifest is written last, so an interrupted run leaves artifacts that
+    :func:`smcgen.runtime.load_artifacts` sees as stale, never as valid.
+    """
+    out_dir = Path(out_dir)
+    funcs = build_functions(design)
+    name = design.spec.name
+    with tempfile.TemporaryDirectory(prefix="smcgen-cg-") as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
+        for f in funcs.values():
+            cg.add(f)
+        cg.generate(tmp + "/")
+        produced = {p.name: p.read_bytes() for p in Path(tmp).iterdir()}
+    if f"{name}.c" not in produced:
+        raise CodegenError(f"CasADi's code generator did not write {name}.c")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CodegenError(f"cannot create the artifact folder {out_dir}: {exc}") from None
+    mpath = out_dir / MANIFEST
+    if mpath.exists():
+        mpath.unlink()  # invalidate first: never a new C file beside an old manifest
+    files = {}
+    for fname in sorted(produced):
+        atomic_write(out_dir / fname, produced[fname])
+        files[fname] = file_sha256(out_dir / fname)
+    manifest = manifest_for(design, files, funcs, checks or [], forced)
+    manifest["manifest_sha256"] = manifest_digest(manifest)
+    atomic_write(mpath, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return out_dir

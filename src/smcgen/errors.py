@@ -1,0 +1,38 @@
+"""Domain exceptions of smcgen.
+
+Each subclasses a built-in so that callers may catch either.  Messages say
+what was expected, what was found and, where it helps, how to fix it.
+The CLI maps them to exit codes (CONTRACT.md section 4).
+"""
+
+from __future__ import annotations
+
+
+class SmcgenError(Exception):
+    """Base class of every error smcgen raises on purpose."""
+
+    exit_code = 2
+
+
+class SpecError(SmcgenError, ValueError):
+    """The spec file is invalid (CONTRACT.md section 1); exit status 2."""
+
+    exit_code = 2
+
+
+class VerificationError(SmcgenError, AssertionError):
+    """A design assumption or a derivation check failed; exit status 1."""
+
+    exit_code = 1
+
+
+class CodegenError(SmcgenError, RuntimeError):
+    """Code generation, compilation or loading of artifacts failed."""
+
+    exit_code = 2
+
+
+class SimulationError(SmcgenError, RuntimeError):
+    """A simulation failed numerically (NaN, Inf or a state bound); exit 3."""
+
+    exit_code = 3

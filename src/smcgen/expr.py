@@ -1,0 +1,275 @@
+"""Safe translation of spec expressions into SymPy.
+
+Spec files hold expressions as strings, e.g. ``"a*x - b*y - z + u + w"`` or
+``"ifelse(5 < t < 10, 7.5*sin(1.5*pi*t), 0.2*sin(1.5*pi*t))"``.  They are
+parsed with ``ast.parse(text, mode="eval")`` and translated by a whitelist
+visitor; the text is never handed to ``eval``, ``sympify`` or ``parse_expr``.
+Anything not whitelisted is refused with a :class:`~smcgen.errors.SpecError`
+that names the spec key, the column, the offending source and the reason.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import operator
+import re
+import unicodedata
+import warnings
+from collections.abc import Callable, Mapping
+from typing import NoReturn
+
+import sympy
+
+from smcgen.errors import SpecError
+
+__all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_LENGTH", "parse_expr"]
+
+MAX_LENGTH = 2000  # characters
+MAX_DEPTH = 60  # AST nesting depth
+_MAX_POWER_BITS = 10_000  # largest exact power of two constants, in bits
+_MAX_CONSTANT_BITS = 3322  # largest constant in a result (about 1000 digits)
+
+_UNARY: dict[str, Callable[[sympy.Expr], sympy.Expr]] = {
+    "sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp, "log": sympy.log,
+    "sqrt": sympy.sqrt, "tanh": sympy.tanh, "abs": sympy.Abs, "sign": sympy.sign}
+_VARIADIC = {"min": sympy.Min, "max": sympy.Max}
+FUNCTIONS: frozenset[str] = frozenset({*_UNARY, *_VARIADIC, "ifelse"})
+
+_BINARY: dict[type, Callable[[sympy.Expr, sympy.Expr], sympy.Expr]] = {
+    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+    ast.Div: operator.truediv, ast.Pow: operator.pow}
+_COMPARE = {ast.Lt: sympy.Lt, ast.LtE: sympy.Le, ast.Gt: sympy.Gt,
+            ast.GtE: sympy.Ge, ast.Eq: sympy.Eq, ast.NotEq: sympy.Ne}
+_BITWISE = {ast.BitXor: "^", ast.BitAnd: "&", ast.BitOr: "|", ast.LShift: "<<", ast.RShift: ">>", ast.Invert: "~"}
+_BAD_OPS = {op: f"bitwise operator {sym} is not allowed" for op, sym in _BITWISE.items()}
+_BAD_OPS[ast.BitXor] += "; use ** for powers"
+_BAD_OPS |= {ast.FloorDiv: "floor division // is not allowed",
+             ast.Mod: "the modulo operator % is not allowed",
+             ast.MatMult: "matrix multiplication @ is not allowed"}
+_REFUSED = {kind: reason for kinds, reason in [
+    ((ast.Attribute,), "attribute access is not allowed"),
+    ((ast.Subscript, ast.Slice), "subscripts are not allowed"),
+    ((ast.Lambda,), "lambdas are not allowed"),
+    ((ast.ListComp, ast.SetComp, ast.DictComp, ast.GeneratorExp), "comprehensions are not allowed"),
+    ((ast.List, ast.Tuple, ast.Dict, ast.Set), "containers (list, tuple, dict, set) are not allowed"),
+    ((ast.NamedExpr,), "assignment expressions (:=) are not allowed"),
+    ((ast.IfExp,), "'a if cond else b' is not allowed; use ifelse(cond, a, b)"),
+    ((ast.JoinedStr, ast.FormattedValue), "strings are not allowed"),
+    ((ast.Starred,), "*args are not allowed"),
+] for kind in kinds}
+_COND_HERE = "a condition (comparison, and, or, not) is only allowed as the first argument of ifelse(cond, a, b)"
+_NOT_FINITE = (sympy.S.NaN, sympy.S.ComplexInfinity, sympy.S.Infinity, sympy.S.NegativeInfinity, sympy.S.ImaginaryUnit)
+_UNDERSCORE = 'names starting with "_" are not allowed'
+
+
+def _quote(segment: str, limit: int = 40) -> str:
+    """Return `segment` on one line, shortened to `limit` characters, in quotes."""
+    flat = " ".join(segment.split())
+    return '"' + (flat if len(flat) <= limit else flat[: limit - 3] + "...") + '"'
+
+
+def _fail(where: str, line: int, column: int, segment: str, reason: str) -> NoReturn:
+    """Raise the SpecError of one refusal, without exception chaining."""
+    place = f"column {column}" if line <= 1 else f"line {line}, column {column}"
+    raise SpecError(f"{where}: {place}: {_quote(segment)}: {reason}") from None
+
+
+class _Translator:
+    """Whitelist visitor from a parsed expression to SymPy."""
+
+    def __init__(self, text: str, names: Mapping[str, sympy.Symbol], where: str) -> None:
+        self.text, self.names, self.where = text, names, where
+        self.lines = re.split(r"\r\n|\r|\n", text)
+
+    def fail(self, node: ast.AST, reason: str) -> NoReturn:
+        """Refuse `node` for `reason`; the column counts characters, not bytes."""
+        line = getattr(node, "lineno", 1)
+        raw = self.lines[line - 1].encode("utf-8")[: getattr(node, "col_offset", 0)]
+        segment = ast.get_source_segment(self.text, node) or ""
+        _fail(self.where, line, len(raw.decode("utf-8", "replace")) + 1, segment, reason)
+
+    def build(self, node: ast.AST, func: Callable[..., sympy.Expr], *args: object) -> sympy.Expr:
+        """Apply a SymPy constructor; refuse results that are not finite reals."""
+        try:
+            value = func(*args)
+        except (TypeError, ValueError, ArithmeticError) as exc:
+            self.fail(node, f"cannot be evaluated ({exc})")
+        if value.has(*_NOT_FINITE):
+            self.fail(node, "the value is not a finite real number (division by zero? log(0)? sqrt(-1)?)")
+        return value
+
+    def expr(self, node: ast.AST, depth: int) -> sympy.Expr:
+        """Translate an arithmetic expression node at nesting `depth`."""
+        self.check_depth(node, depth)
+        if isinstance(node, ast.Constant):
+            return self.number(node)
+        if isinstance(node, ast.Name):
+            return self.name(node)
+        if isinstance(node, ast.UnaryOp):
+            if isinstance(node.op, ast.Not):
+                self.fail(node, _COND_HERE)
+            if isinstance(node.op, ast.Invert):
+                self.fail(node, _BAD_OPS[ast.Invert])
+            operand = self.expr(node.operand, depth + 1)
+            return -operand if isinstance(node.op, ast.USub) else operand
+        if isinstance(node, ast.BinOp):
+            if type(node.op) not in _BINARY:
+                self.fail(node, _BAD_OPS.get(type(node.op), "operator is not allowed"))
+            left, right = self.expr(node.left, depth + 1), self.expr(node.right, depth + 1)
+            if isinstance(node.op, ast.Pow):
+                self.check_power(node, left, right)
+            return self.build(node, _BINARY[type(node.op)], left, right)
+        if isinstance(node, ast.Call):
+            return self.call(node, depth)
+        if isinstance(node, (ast.Compare, ast.BoolOp)):
+            self.fail(node, _COND_HERE)
+        self.fail(node, _REFUSED.get(type(node), f"{type(node).__name__} is not allowed"))
+
+    def cond(self, node: ast.AST, depth: int) -> sympy.Basic:
+        """Translate a condition node (comparisons, and, or, not) at nesting `depth`."""
+        self.check_depth(node, depth)
+        if isinstance(node, ast.Compare):
+            sides = [self.expr(side, depth + 1) for side in [node.left, *node.comparators]]
+            pairs = []
+            for i, op in enumerate(node.ops):
+                if type(op) not in _COMPARE:
+                    self.fail(node, "only the comparisons < <= > >= == != are allowed")
+                pairs.append(self.build(node, _COMPARE[type(op)], sides[i], sides[i + 1]))
+            return pairs[0] if len(pairs) == 1 else sympy.And(*pairs)
+        if isinstance(node, ast.BoolOp):
+            parts = [self.cond(value, depth + 1) for value in node.values]
+            return (sympy.And if isinstance(node.op, ast.And) else sympy.Or)(*parts)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+            return sympy.Not(self.cond(node.operand, depth + 1))
+        self.expr(node, depth)  # refuses with a specific reason if it can
+        self.fail(node, "a condition (comparison, and, or, not) is required here")
+
+    def number(self, node: ast.Constant) -> sympy.Expr:
+        """Translate a numeric literal exactly; floats become decimal rationals."""
+        value = node.value
+        if isinstance(value, (str, bytes)):
+            self.fail(node, "strings are not allowed")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            kind = "complex numbers are" if isinstance(value, complex) else f"{value!r} is"
+            self.fail(node, f"{kind} not allowed; only real numbers are")
+        if isinstance(value, int):
+            return sympy.Integer(value)
+        if not math.isfinite(value):
+            self.fail(node, "the number is not finite")
+        return sympy.Rational(repr(value))
+
+    def name(self, node: ast.Name) -> sympy.Expr:
+        """Translate an identifier: ``pi`` or one of the known names."""
+        ident = node.id
+        if ident.startswith("_"):
+            self.fail(node, _UNDERSCORE)
+        if ident == "pi":
+            return sympy.pi
+        if ident in self.names:
+            return self.names[ident]
+        if ident in FUNCTIONS:
+            self.fail(node, f"{ident} is a function; call it as {ident}(...)")
+        known = ", ".join(sorted({*self.names, "pi"}))
+        self.fail(node, f"unknown name {ident!r}; known names: {known}")
+
+    def call(self, node: ast.Call, depth: int) -> sympy.Expr:
+        """Translate a call of one of the allowed functions."""
+        func = node.func
+        allowed = ", ".join(sorted(FUNCTIONS))
+        if not isinstance(func, ast.Name):
+            self.fail(func, _REFUSED.get(type(func), f"only the functions {allowed} may be called"))
+        ident = func.id
+        if ident.startswith("_"):
+            self.fail(func, _UNDERSCORE)
+        if ident not in FUNCTIONS:
+            self.fail(func, f"unknown function {ident!r}; allowed functions: {allowed}")
+        for keyword in node.keywords:
+            self.fail(keyword, "keyword arguments are not allowed" if keyword.arg else "**kwargs are not allowed")
+        for arg in node.args:
+            if isinstance(arg, ast.Starred):
+                self.fail(arg, "*args are not allowed")
+        count = len(node.args)
+        if ident == "ifelse":
+            if count != 3:
+                self.fail(node, f"ifelse(cond, a, b) takes exactly 3 arguments ({count} given)")
+            condition = self.cond(node.args[0], depth + 1)
+            then, other = (self.expr(arg, depth + 1) for arg in node.args[1:])
+            return self.build(node, sympy.Piecewise, (then, condition), (other, True))
+        if ident in _VARIADIC and count < 2:
+            self.fail(node, f"{ident}() takes at least 2 arguments ({count} given)")
+        if ident in _UNARY and count != 1:
+            self.fail(node, f"{ident}() takes exactly 1 argument ({count} given)")
+        args = [self.expr(arg, depth + 1) for arg in node.args]
+        return self.build(node, _UNARY.get(ident) or _VARIADIC[ident], *args)
+
+    def check_depth(self, node: ast.AST, depth: int) -> None:
+        """Refuse `node` before recursing into it if it is nested too deeply."""
+        if depth > MAX_DEPTH:
+            self.fail(node, f"expression is nested too deeply (more than {MAX_DEPTH} levels)")
+
+    def check_power(self, node: ast.AST, base: sympy.Expr, exponent: sympy.Expr) -> None:
+        """Refuse a power of two constants too large to compute exactly."""
+        if base.is_Rational and exponent.is_Rational and max(abs(base.p), base.q) > 1:
+            bits = max(abs(base.p).bit_length(), base.q.bit_length()) * abs(exponent.p)
+            if bits > _MAX_POWER_BITS:
+                self.fail(node, "the constant power is too large to compute exactly")
+
+
+def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> sympy.Expr:
+    """Translate `text` into a SymPy expression through a whitelist.
+
+    Parameters
+    ----------
+    text : str
+        The expression as written in the spec, Python syntax.
+    names : Mapping[str, sympy.Symbol]
+        Every allowed identifier and its symbol; must not contain ``pi`` or a
+        name of :data:`FUNCTIONS`.
+    where : str
+        The spec key for messages, e.g. ``"plant.dynamics[2]"``.
+
+    Returns
+    -------
+    sympy.Expr
+        The translated expression; float literals become exact rationals.
+
+    Raises
+    ------
+    SpecError
+        If `text` is empty, too long, too deeply nested, not valid syntax or
+        uses anything not whitelisted.
+    ValueError
+        If `names` contains ``pi`` or a function name (a bug of the caller).
+    """
+    reserved = sorted(key for key in names if unicodedata.normalize("NFKC", key) in FUNCTIONS | {"pi"})
+    if reserved:
+        raise ValueError(f"names must not contain the reserved names {reserved}")
+    if not isinstance(text, str):
+        raise SpecError(f"{where}: expected an expression string, got "
+                        f"{type(text).__name__} {text!r:.40}; write it in quotes")
+    if not text.strip():
+        _fail(where, 1, 1, text, "the expression is empty")
+    if len(text) > MAX_LENGTH:
+        _fail(where, 1, 1, text, f"the expression is longer than {MAX_LENGTH} characters ({len(text)})")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            tree = ast.parse(text, mode="eval")
+    except SyntaxError as exc:
+        source = (exc.text or text).rstrip("\r\n")
+        start = (exc.offset or 0) - 1
+        if not 0 <= start < len(source):  # the error is at the end of the text
+            start = max(len(source) - 1, 0)
+        end = exc.end_offset - 1 if exc.end_offset and exc.end_offset - 1 > start else start + 20
+        _fail(where, exc.lineno or 1, start + 1, source[start:end], f"syntax error ({exc.msg})")
+    except ValueError as exc:  # null bytes, on some Python versions
+        _fail(where, 1, 1, text, f"invalid text ({exc})")
+    except (RecursionError, MemoryError):
+        _fail(where, 1, 1, text, "the expression is nested too deeply")
+    normalized = {unicodedata.normalize("NFKC", key): value for key, value in names.items()}
+    translator = _Translator(text, normalized, where)
+    result = translator.expr(tree.body, 1)
+    if any(max(abs(r.p), r.q).bit_length() > _MAX_CONSTANT_BITS for r in result.atoms(sympy.Rational)):
+        translator.fail(tree.body, "a constant is too large (more than about 1000 digits)")
+    return result

@@ -1,0 +1,117 @@
+"""The regular form (1)-(2) of a plant written as plain ODEs (CONTRACT.md section 2).
+
+``x1 = states[:n-m]``, ``x2 = states[n-m:]``::
+
+    A11 = d(x1')/dx1, A12 = d(x1')/dx2            constant        (1)
+    B   = d(x2')/du (constant, nonsingular), d(x2')/dw = I
+    r(x) = x2' - B u - w
+    A21 = dr/dx1 at x = 0, A22 = dr/dx2 at x = 0,
+    f(x) = r(x) - A21 x1 - A22 x2                  exactly         (2)
+
+The blocks may contain the plant's parameter symbols; they may not contain
+states, inputs or disturbances.  Numeric checks (B nonsingular) use the
+spec's parameter values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from .errors import SpecError
+
+__all__ = ["RegularForm", "regular_form"]
+
+
+@dataclass(frozen=True)
+class RegularForm:
+    """Blocks of (1)-(2); every matrix is a SymPy Matrix in the plant parameters."""
+
+    x1: sp.Matrix
+    x2: sp.Matrix
+    u: sp.Matrix
+    w: sp.Matrix
+    A11: sp.Matrix
+    A12: sp.Matrix
+    A21: sp.Matrix
+    A22: sp.Matrix
+    B: sp.Matrix
+    f: sp.Matrix
+
+    def dynamics(self) -> sp.Matrix:
+        """Re-assembled right-hand side of (1)-(2) (for the exactness check)."""
+        top = self.A11 * self.x1 + self.A12 * self.x2
+        bot = self.A21 * self.x1 + self.A22 * self.x2 + self.f + self.B * self.u + self.w
+        return top.col_join(bot)
+
+
+def _constant(M: sp.Matrix, forbidden: set[sp.Symbol]) -> bool:
+    return not (M.free_symbols & forbidden)
+
+
+def regular_form(plant) -> RegularForm:  # noqa: ANN001 - Plant, avoided circular import
+    """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
+    n, m = plant.n, plant.m
+    r = n - m
+    x = sp.Matrix(plant.x)
+    u = sp.Matrix(plant.u)
+    w = sp.Matrix(plant.w)
+    x1, x2 = x[:r, :], x[r:, :]
+    rhs = sp.Matrix(plant.dynamics)
+    top, bot = rhs[:r, :], rhs[r:, :]
+    states, uw = set(plant.x), set(plant.u) | set(plant.w)
+    allv = states | uw
+    for i in range(r):
+        bad = sorted(str(s) for s in top[i].free_symbols & uw)
+        if bad:
+            raise SpecError(
+                f"plant.dynamics[{i}]: an x1 equation may not contain inputs or disturbances "
+                f"(form (1)); found {bad}"
+            )
+    A11 = top.jacobian(x1)
+    A12 = top.jacobian(x2)
+    if not (_constant(A11, states) and _constant(A12, states)) or (top - A11 * x1 - A12 * x2).applyfunc(sp.expand) != sp.zeros(r, 1):
+        bad = [i for i in range(r) if not _constant(sp.Matrix([top[i]]).jacobian(x), states)
+               or sp.expand(top[i] - (A11[i, :] * x1)[0] - (A12[i, :] * x2)[0]) != 0]
+        i = bad[0] if bad else 0
+        raise SpecError(
+            f"plant.dynamics[{i}]: expected an x1 equation linear in the states with constant "
+            f"coefficients (form (1)), found {plant.dynamics_text[i]!r}"
+        )
+    B = bot.jacobian(u)
+    if not _constant(B, allv):
+        i = next(k for k in range(m) if not _constant(B[k, :], allv))
+        raise SpecError(
+            f"plant.dynamics[{r + i}]: expected the inputs to enter with a constant gain B "
+            f"(form (2)), found d/du = {list(B[i, :])}"
+        )
+    vals = plant.parameter_values
+    Bnum = B.subs(vals)
+    if Bnum.det() == 0:
+        raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {Bnum.tolist()} (singular)")
+    Bw = bot.jacobian(w)
+    if Bw != sp.eye(m):
+        i = next(k for k in range(m) if Bw[k, :] != sp.eye(m)[k, :])
+        raise SpecError(
+            f"plant.dynamics[{r + i}]: expected disturbance {plant.disturbances[i]!r} to enter "
+            f"its own x2 equation with unit gain (d(x2')/dw = I), found d/dw = {list(Bw[i, :])}"
+        )
+    res = (bot - B * u - w).applyfunc(sp.expand)
+    if res.free_symbols & uw:
+        i = next(k for k in range(m) if res[k].free_symbols & uw)
+        raise SpecError(
+            f"plant.dynamics[{r + i}]: expected inputs and disturbances to enter additively "
+            f"(B u + w in (2)), found {plant.dynamics_text[r + i]!r}"
+        )
+    zero = {s: 0 for s in plant.x}
+    A21 = res.jacobian(x1).subs(zero)
+    A22 = res.jacobian(x2).subs(zero)
+    for name, M in (("A21", A21), ("A22", A22)):
+        if M.free_symbols & allv or M.has(sp.nan, sp.zoo, sp.oo, sp.DiracDelta, sp.Subs, sp.Derivative):
+            raise SpecError(
+                f"plant.dynamics: the linear part {name} = d r/dx at x = 0 is not defined "
+                f"(found {M.tolist()}); the x2 equations must be differentiable at the origin"
+            )
+    f = (res - A21 * x1 - A22 * x2).applyfunc(sp.expand)
+    return RegularForm(x1, x2, u, w, A11, A12, A21, A22, B, f)

@@ -1,0 +1,266 @@
+"""The thin simulator: CONTRACT.md section 3, calling the generated step function.
+
+Imports CasADi and NumPy only.  The disturbance is evaluated for the whole
+horizon at once (at t_k and t_k + dt/2, t_k = k dt from k), the noise is
+pre-sampled, and the "loop" engine calls the compiled step through
+``Function.buffer()`` with preallocated arrays.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._hashing import atomic_write, finite_or_none
+from .errors import SimulationError, SpecError
+from .runtime import Artifacts
+
+__all__ = ["SimulationResult", "simulate", "band_limited_noise", "write_results", "ENGINES"]
+
+ENGINES = ("loop", "fused")
+CHECK_EVERY = 512  # samples between checks for NaN/Inf and the state bound
+
+
+@dataclass
+class SimulationResult:
+    """Arrays of one run; rows are samples k = 0..N-1 (``x_final`` is x_N)."""
+
+    law: str
+    engine: str
+    scenario: str
+    dt: float
+    t: np.ndarray
+    x: np.ndarray
+    x_final: np.ndarray
+    u: np.ndarray
+    s: np.ndarray
+    sigma: np.ndarray
+    vhat: np.ndarray
+    mode: np.ndarray
+    guard: np.ndarray
+    switched: np.ndarray
+    status: str = "ok"
+    failed_at: int | None = None
+    wall_s_per_run: float = 0.0
+    backend: str = "compiled"
+    epsilon: float = math.nan
+    states: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def summary(self) -> dict[str, Any]:
+        """The metrics of CONTRACT.md section 4 (``summary.json``)."""
+        dt, t = self.dt, self.t
+        ns = np.linalg.norm(self.sigma, axis=1)
+        reach = np.flatnonzero(ns <= self.epsilon)
+        sw = np.flatnonzero(self.switched > 0.5)
+        g = self.guard > 0.5
+        after = ns[sw[0]:] if sw.size else np.empty(0)
+        du = np.abs(np.diff(self.u, axis=0)).sum() if len(self.u) > 1 else 0.0
+        return {
+            "law": self.law,
+            "engine": self.engine,
+            "backend": self.backend,
+            "scenario": self.scenario,
+            "steps": int(len(t)),
+            "dt": dt,
+            "status": self.status,
+            "failed_at": self.failed_at,
+            "wall_s_per_run": self.wall_s_per_run,
+            "reach_time": float(t[reach[0]]) if reach.size else None,
+            "switch_time": float(t[sw[0]]) if sw.size else None,
+            "final_state": [finite_or_none(v) for v in self.x_final],
+            "max_abs_sigma_after_switch": float(after.max()) if after.size else None,
+            "guard_events": int(g.sum()),
+            "guard_episodes": int(np.count_nonzero(g[1:] & ~g[:-1]) + (1 if g.size and g[0] else 0)),
+            "iae": float(dt * np.abs(self.x).sum()),
+            "ise": float(dt * (self.x**2).sum()),
+            "control_energy": float(dt * (self.u**2).sum()),
+            "control_total_variation": float(du),
+            "peak_abs_u": float(np.abs(self.u).max()) if self.u.size else None,
+        }
+
+
+def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float, seed: int) -> np.ndarray:
+    """Simulink's band-limited white noise, sampled at the controller rate (CONTRACT.md section 3).
+
+    ``r = sample_time / dt`` samples per draw, ``draws ~ N(0, power / sample_time)``,
+    ``n_k = draws[k // r]``.
+    """
+    r = round(sample_time / dt)
+    rng = np.random.default_rng(seed)
+    draws = rng.standard_normal((math.ceil(N / r), n)) * np.sqrt(np.asarray(power, float) / sample_time)
+    return draws[np.arange(N) // r]
+
+
+def _disturbance_grid(art: Artifacts, scen: dict[str, Any], N: int, dt: float) -> np.ndarray:
+    """w at t_k, t_k + dt/2, t_k + dt for every k: shape (N, 3m)."""
+    m = art.m
+    tt = np.empty(2 * N + 1)
+    tt[0::2] = np.arange(N + 1) * dt
+    tt[1::2] = (np.arange(N) + 0.5) * dt
+    fw = art.function(scen["function"])
+    W = np.asarray(fw.map(tt.size)(tt.reshape(1, -1)), float).reshape(m, -1)
+    out = np.empty((N, 3 * m))
+    out[:, :m] = W[:, 0:2 * N:2].T
+    out[:, m:2 * m] = W[:, 1:2 * N:2].T
+    out[:, 2 * m:] = W[:, 2:2 * N + 1:2].T
+    return out
+
+
+def _initial_controller_state(art: Artifacts, law: str, overrides: dict[str, Any]) -> np.ndarray:
+    m = art.m
+    init = art.manifest["initial"]
+    if law == "reference":
+        return np.array([float(overrides.get("k0", init["k0"]))])
+    xc = np.zeros(m + 2)
+    xc[m] = float(overrides.get("va0", init["va0"]))
+    xc[m + 1] = 1.0 if law == "barrier" else 0.0
+    return xc
+
+
+def _loop(step, x0, xc0, p, W3, NZ, dt, bound):  # noqa: ANN001, ANN202
+    """The "loop" engine: one buffered call of the compiled step per sample."""
+    N, n = NZ.shape
+    nlog = step.size1_out(2)
+    X = np.empty((N + 1, n))
+    LOG = np.empty((N, nlog))
+    X[0] = x0
+    xin, xc, xo, xco = np.array(x0, float), np.array(xc0, float), np.empty(n), np.empty(len(xc0))
+    w3, nz, logo, pv, dtv = np.empty(W3.shape[1]), np.empty(n), np.empty(nlog), np.array(p, float), np.array([dt])
+    buf, trigger = step.buffer()
+    for i, a in enumerate((xin, xc, pv, w3, nz, dtv)):
+        buf.set_arg(i, memoryview(a))
+    for i, r in enumerate((xo, xco, logo)):
+        buf.set_res(i, memoryview(r))
+    failed = None
+    for start in range(0, N, CHECK_EVERY):
+        stop = min(start + CHECK_EVERY, N)
+        for k in range(start, stop):
+            w3[:] = W3[k]
+            nz[:] = NZ[k]
+            trigger()
+            LOG[k] = logo
+            X[k + 1] = xo
+            xin[:] = xo
+            xc[:] = xco
+        bad = ~np.isfinite(LOG[start:stop]).all(axis=1) | ~(np.abs(X[start + 1:stop + 1]) <= bound).all(axis=1)
+        if bad.any():
+            failed = start + int(np.argmax(bad))
+            break
+    return X, LOG, failed
+
+
+def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None, *,
+             overrides: dict[str, Any] | None = None, engine: str = "loop", x0: Any = None,
+             state_bound: float = 1e8, repeat: int = 1) -> SimulationResult:
+    """Simulate one scenario with the generated step function.
+
+    Parameters
+    ----------
+    art : Artifacts
+        From :func:`smcgen.runtime.load_artifacts`.
+    scenario, law : str, optional
+        Default: the spec's ``nominal`` scenario (else the first) and its law.
+    overrides : dict, optional
+        Parameter values by name (``mu``, ``F``, ``P``, ..., ``va0``, ``k0``).
+    engine : {"loop", "fused"}
+    state_bound : float
+        A state beyond this (or NaN/Inf anywhere) stops the run with status "failed".
+    repeat : int
+        Run this many times (for timing); the last run is returned.
+    """
+    overrides = dict(overrides or {})
+    law = law or art.manifest["law"]
+    art.law_entry(law)
+    if engine not in ENGINES:
+        raise SpecError(f"--engine: expected one of {list(ENGINES)}, found {engine!r}")
+    if engine == "fused":
+        raise SpecError("--engine fused: not implemented yet (tracked by the speed issue); use --engine loop")
+    scen = art.scenario(scenario)
+    dt = float(scen["dt"])
+    N = round(scen["t_final"] / dt)
+    x0 = np.asarray(scen["x0"] if x0 is None else x0, float)
+    if x0.shape != (art.n,):
+        raise SpecError(f"x0: expected {art.n} numbers, found shape {list(x0.shape)}")
+    init = {k: overrides.pop(k) for k in ("va0", "k0") if k in overrides}
+    p = art.parameter_vector(overrides, x0=x0)
+    xc0 = _initial_controller_state(art, law, init)
+    W3 = _disturbance_grid(art, scen, N, dt)
+    nz = scen.get("noise")
+    NZ = (band_limited_noise(N, art.n, dt, nz["power"], nz["sample_time"], nz["seed"]) if nz
+          else np.zeros((N, art.n)))
+    step = art.step(law)
+    eps_entry = next(e for e in art.manifest["parameters"] if e["name"] == "epsilon")
+    epsilon = float(p[eps_entry["offset"]])
+    t0 = time.perf_counter()
+    for _ in range(max(1, repeat)):
+        X, LOG, failed = _loop(step, x0, xc0, p, W3, NZ, dt, state_bound)
+    wall = (time.perf_counter() - t0) / max(1, repeat)
+    m = art.m
+    status = "ok"
+    rows = N
+    if failed is not None:
+        rows = failed + 1
+        status = _failure_message(art, X, LOG, failed, dt, state_bound)
+    return SimulationResult(
+        law=law, engine=engine, scenario=scen["name"], dt=dt, t=np.arange(rows) * dt, x=X[:rows],
+        x_final=X[rows], u=LOG[:rows, :m], s=LOG[:rows, m:2 * m], sigma=LOG[:rows, 2 * m:3 * m],
+        vhat=LOG[:rows, 3 * m], mode=LOG[:rows, 3 * m + 1], guard=LOG[:rows, 3 * m + 2],
+        switched=LOG[:rows, 3 * m + 3], status=status, failed_at=failed, wall_s_per_run=wall,
+        backend=art.backend, epsilon=epsilon, states=list(art.manifest["states"]),
+    )
+
+
+def _failure_message(art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, dt: float, bound: float) -> str:
+    names = art.manifest["log_fields"]
+    for j, v in enumerate(LOG[k]):
+        if not math.isfinite(v):
+            return f"failed: {names[j]} is {v} at sample {k} (t = {k * dt:g})"
+    for j, v in enumerate(X[k + 1]):
+        if not abs(v) <= bound:
+            what = "not finite" if not math.isfinite(v) else f"beyond the state bound {bound:g}"
+            return f"failed: state {art.manifest['states'][j]} is {what} at sample {k + 1} (t = {(k + 1) * dt:g})"
+    return f"failed at sample {k}"
+
+
+def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
+    """Header and rows of ``trajectory.csv`` (CONTRACT.md section 4)."""
+    m = res.u.shape[1]
+    header = (["t", *res.states] + [f"u{i}" for i in range(1, m + 1)] + [f"s{i}" for i in range(1, m + 1)]
+              + [f"sigma{i}" for i in range(1, m + 1)] + ["vhat", "mode"])
+    data = np.column_stack([res.t, res.x, res.u, res.s, res.sigma, res.vhat, res.mode])
+    return header, data
+
+
+def _json_safe(obj: Any) -> Any:
+    """NaN and Inf become null (JSON has neither)."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_results(res: SimulationResult, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``trajectory.csv`` and ``summary.json`` into ``out`` (each atomically)."""
+    out = Path(out)
+    header, data = trajectory_table(res)
+    buf = io.StringIO()
+    np.savetxt(buf, data, fmt="%.17g", delimiter=",", header=",".join(header), comments="")
+    atomic_write(out / "trajectory.csv", buf.getvalue())
+    summary = res.summary()
+    summary.update(extra or {})
+    atomic_write(out / "summary.json", json.dumps(_json_safe(summary), indent=1, allow_nan=False) + "\n")
+    return out

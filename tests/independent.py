@@ -1,0 +1,400 @@
+"""An independent, hand-derived NumPy implementation of the sampled-data
+sliding-mode controller of the paper (equations (1)-(36)), for tests only.
+
+It deliberately does not use smcgen, SymPy or CasADi: the regular-form blocks
+of every plant are written by hand (tests/plants.py), and the control laws are
+coded straight from the paper and from CONTRACT.md section 3, one sample at a
+time, so that it and the main toolchain check each other.
+
+Plant (1)-(2), x1 = the first n-m states, x2 = the last m:
+    x1' = A11 x1 + A12 x2
+    x2' = A21 x1 + A22 x2 + f(x) + B u + w
+
+Discrete-time semantics: CONTRACT.md section 3, followed literally (the step
+numbers "step 1..5" in the comments are that section's).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+__all__ = [
+    "Plant",
+    "lyapunov_P",
+    "design_P",
+    "noise_sequence",
+    "simulate",
+    "summarize",
+]
+
+
+@dataclass
+class Plant:
+    """A plant in the regular form (1)-(2), written by hand.
+
+    ``rhs(x, u, w)`` is the ODE exactly as written in the spec (not assembled
+    from the blocks); the blocks and ``f`` are what a person derives from it
+    by the rule of CONTRACT.md section 2.
+    """
+
+    name: str
+    states: list[str]
+    A11: np.ndarray
+    A12: np.ndarray
+    A21: np.ndarray
+    A22: np.ndarray
+    B: np.ndarray
+    f: Callable[[np.ndarray], np.ndarray]
+    rhs: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+    def __post_init__(self) -> None:
+        for name in ("A11", "A12", "A21", "A22", "B"):
+            setattr(self, name, np.atleast_2d(np.asarray(getattr(self, name), dtype=float)))
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.A11.shape[0] + self.m
+
+    def blocks_rhs(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(1)-(2) assembled from the blocks (to check them against rhs)."""
+        x = np.asarray(x, dtype=float)
+        x1, x2 = x[: self.n - self.m], x[self.n - self.m :]
+        d1 = self.A11 @ x1 + self.A12 @ x2
+        d2 = self.A21 @ x1 + self.A22 @ x2 + self.f(x) + self.B @ u + w
+        return np.concatenate([d1, d2])
+
+
+# ---------------------------------------------------------------------------
+# Design: the Lyapunov equation (3)
+# ---------------------------------------------------------------------------
+
+
+def lyapunov_P(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Solve Acl^T P + P Acl = -Q  (3) by vectorisation.
+
+    With column-major vec: vec(Acl^T P) = (I kron Acl^T) vec(P) and
+    vec(P Acl) = (Acl^T kron I) vec(P).
+    """
+    Acl = np.asarray(Acl, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    k = Acl.shape[0]
+    eye = np.eye(k)
+    L = np.kron(eye, Acl.T) + np.kron(Acl.T, eye)
+    vecP = np.linalg.solve(L, -Q.reshape(-1, order="F"))
+    P = vecP.reshape(k, k, order="F")
+    return 0.5 * (P + P.T)
+
+
+def design_P(plant: Plant, ctrl: dict) -> np.ndarray:
+    """P from (3): solved from Q, or given as P (then (3) is checked)."""
+    F = np.atleast_2d(np.asarray(ctrl["F"], dtype=float))
+    Acl = plant.A11 - plant.A12 @ F
+    if "P" in ctrl and ctrl["P"] is not None:
+        P = np.atleast_2d(np.asarray(ctrl["P"], dtype=float))
+        Qimplied = -(Acl.T @ P + P @ Acl)
+        if not np.allclose(Qimplied, Qimplied.T, atol=1e-9):
+            raise ValueError("given P gives a non-symmetric Q in (3)")
+        if np.min(np.linalg.eigvalsh(0.5 * (Qimplied + Qimplied.T))) <= 0:
+            raise ValueError("given P gives a Q in (3) that is not positive definite")
+        return P
+    return lyapunov_P(Acl, np.atleast_2d(np.asarray(ctrl["Q"], dtype=float)))
+
+
+# ---------------------------------------------------------------------------
+# Measurement noise (CONTRACT.md section 3, last paragraph)
+# ---------------------------------------------------------------------------
+
+
+def noise_sequence(scen: dict, N: int, n: int) -> np.ndarray:
+    """n_k for k = 0..N-1: Simulink-style band-limited white noise."""
+    spec = scen.get("noise")
+    if not spec:
+        return np.zeros((N, n))
+    dt = float(scen["dt"])
+    r = int(round(float(spec["sample_time"]) / dt))  # samples per draw
+    rng = np.random.default_rng(spec["seed"])
+    power = np.asarray(spec["power"], dtype=float)  # a number or n numbers
+    draws = rng.standard_normal((math.ceil(N / r), n)) * np.sqrt(power / float(spec["sample_time"]))
+    k = np.arange(N)
+    return draws[k // r]
+
+
+# ---------------------------------------------------------------------------
+# The simulation
+# ---------------------------------------------------------------------------
+
+
+def _switch_fn(ctrl: dict) -> Callable[[np.ndarray], np.ndarray]:
+    """sgn (the paper), or the optional sat / tanh boundary layer of section 1."""
+    kind = ctrl.get("switching", "sign")
+    if kind == "sign":
+        return np.sign
+    delta = float(ctrl["boundary_layer"])
+    if kind == "sat":
+        return lambda z: np.clip(z / delta, -1.0, 1.0)
+    if kind == "tanh":
+        return lambda z: np.tanh(z / delta)
+    raise ValueError(f"unknown switching {kind!r}")
+
+
+def _sig(z: np.ndarray, r: float) -> np.ndarray:
+    """sig(z)^r = sign(z) |z|^r elementwise."""
+    return np.sign(z) * np.abs(z) ** r
+
+
+def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> dict:
+    """Simulate the sampled-data closed loop of CONTRACT.md section 3.
+
+    ctrl: the spec's [controller] keys (F, Q or P, gamma, omega, exponent, mu,
+    v, epsilon, Gamma, va0, switch_fraction, guard, v_max, x1_ref, switching,
+    boundary_layer, and the "reference" sub-dict).
+    scen: t_final, dt, x0, disturbance (callable t -> array of m), noise
+    (None or {power, sample_time, seed}).
+    law: "adaptive" | "fixed" | "barrier" | "reference" (default ctrl["law"]).
+
+    Returns arrays over the samples k = 0..N-1: t, x (true x_k), y (measured),
+    noise, u, s, sigma, vhat, mode, guard (engaged at k), switched (the switch
+    rule of step 5 fired at k), va, I, margin (distance of sample k from the
+    nearest discrete decision: a sign flip or a threshold), gap (eps - |sigma_k|
+    where the barrier (24) is in use, else inf: near 0 the barrier gain
+    amplifies any difference), plus x_final = x_N,
+    N, dt, law, status.
+    """
+    law = law or ctrl.get("law", "adaptive")
+    if law not in ("adaptive", "fixed", "barrier", "reference"):
+        raise ValueError(f"unknown law {law!r}")
+    n, m = plant.n, plant.m
+    n1 = n - m
+    A11, A12, A21, A22, B = plant.A11, plant.A12, plant.A21, plant.A22, plant.B
+
+    dt = float(scen["dt"])
+    N = int(round(float(scen["t_final"]) / dt))
+    x0 = np.asarray(scen["x0"], dtype=float)
+    dist = scen["disturbance"]
+    noise = noise_sequence(scen, N, n)
+    sw = _switch_fn(ctrl)
+
+    # ----- constant design quantities -----
+    F = np.atleast_2d(np.asarray(ctrl["F"], dtype=float))
+    P = design_P(plant, ctrl)
+    A12TP = A12.T @ P  # m x (n-m)
+    gamma = np.asarray(ctrl["gamma"], dtype=float).reshape(m)
+    x1_ref = ctrl.get("x1_ref")
+    x1_ref = x0[:n1] if x1_ref is None else np.asarray(x1_ref, dtype=float)
+    ref2 = float(x1_ref @ x1_ref)  # |x1_ref|^2
+    omega = float(ctrl["omega"])
+    a_exp, b_exp = ctrl["exponent"]
+    ab = a_exp / b_exp
+    mu = float(ctrl["mu"])
+    eps = float(ctrl["epsilon"])
+    Gamma = float(ctrl.get("Gamma", 0.0))
+    sf = float(ctrl.get("switch_fraction", 0.0))
+    guard_kind = ctrl.get("guard", "readapt")
+    v_max = ctrl.get("v_max")
+
+    if law == "reference":
+        ref = ctrl["reference"]
+        G = np.atleast_2d(np.asarray(ref["G"], dtype=float))  # m x (n-m)
+        beta = float(ref["beta"])
+        p_exp, q_exp = ref["exponent"]
+        pq = p_exp / q_exp
+        eta = float(ref["eta"])
+        rate = float(ref["rate"])
+        GA12B = G @ A12 @ B
+        GA11 = G @ A11
+        GA12 = G @ A12
+
+    # ----- storage -----
+    t = np.arange(N) * dt
+    X = np.full((N + 1, n), np.nan)
+    X[0] = x0
+    U = np.full((N, m), np.nan)
+    S = np.full((N, m), np.nan)
+    SIG = np.full((N, m), np.nan)
+    VHAT = np.full(N, np.nan)
+    MODE = np.zeros(N, dtype=int)
+    GUARD = np.zeros(N, dtype=bool)
+    SWITCHED = np.zeros(N, dtype=bool)
+    VA = np.full(N, np.nan)
+    II = np.full((N, m), np.nan)
+    MARGIN = np.full(N, np.inf)
+    GAP = np.full(N, np.inf)
+    status = "ok"
+
+    # ----- controller state -----
+    I = np.zeros(m)  # integral of s^(a/b) in (12), I_0 = 0
+    va = float(ctrl.get("va0", 0.0))  # v_a(0)
+    mode = 1 if law == "barrier" else 0  # mode_0
+    kref = float(ctrl["reference"]["k0"]) if law == "reference" else 0.0
+
+    for k in range(N):
+        tk = k * dt  # t_k = k dt, computed from k
+        xk = X[k]
+        yk = xk + noise[k]  # measurement y_k = x_k + n_k
+        y1, y2 = yk[:n1], yk[n1:]
+        margin = np.inf
+
+        if law == "reference":
+            # ---- the method of [1], reconstructed ----
+            x1dot = A11 @ y1 + A12 @ y2  # (1) with y
+            zeta = G @ y1
+            zdot = G @ x1dot
+            sigma = zeta + (1.0 / beta) * _sig(zdot, pq)
+            u = np.linalg.solve(
+                GA12B,
+                -beta * (q_exp / p_exp) * _sig(zdot, 2.0 - pq)
+                - (kref + eta) * sw(sigma)
+                - GA11 @ x1dot
+                - GA12 @ (A21 @ y1 + A22 @ y2 + plant.f(yk)),
+            )
+            S[k], SIG[k], VHAT[k], MODE[k] = zeta, sigma, kref, 0
+            VA[k] = kref
+            II[k] = 0.0
+            if ctrl.get("switching", "sign") == "sign":
+                margin = min(margin, float(np.min(np.abs(sigma))))
+            margin = min(margin, float(np.min(np.abs(zdot))))
+            # k_{k+1} = k_k + dt rate |sigma_r,k|
+            kref = kref + dt * rate * float(np.linalg.norm(sigma))
+        else:
+            # ---- step 1: sliding variables from y_k ----
+            phi = -gamma * math.exp(-float(y1 @ y1) / ref2)  # (5)-(6)
+            x1dot = A11 @ y1 + A12 @ y2  # (1) with y
+            dphi = phi * (-2.0 * float(y1 @ x1dot) / ref2)  # d(phi)/dt along (1)
+            C1 = F - np.diag(phi) @ A12TP  # C1 in (4)
+            s = C1 @ y1 + y2  # (4)
+            sigma = s + omega * I  # (12)
+            spow = np.sign(s) * np.abs(s) ** ab  # s^(a/b), odd a, b
+            nsig = float(np.linalg.norm(sigma))
+
+            # ---- step 2: the gain vhat_k ----
+            guard = False
+            if law == "fixed":
+                vhat = float(ctrl["v"])  # (13)
+            elif mode == 0:
+                vhat = va  # (22), t <= t_bar: (23)
+                if sf > 0.0:
+                    margin = min(margin, abs(nsig - sf * eps))
+            else:
+                margin = min(margin, abs(nsig - eps))
+                if nsig < eps:
+                    vhat = nsig / (eps - nsig)  # (24)
+                    GAP[k] = eps - nsig
+                else:
+                    guard = True  # |sigma| >= epsilon in the barrier phase
+                    if guard_kind == "readapt":
+                        vhat = va
+                    elif guard_kind == "saturate":
+                        vhat = float(v_max)
+                    else:
+                        raise ValueError(f"unknown guard {guard_kind!r}")
+
+            # ---- step 3: the control (13) / (21) / (29) ----
+            u = -np.linalg.solve(
+                B,
+                (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ y1
+                + (C1 @ A12 + A22) @ y2
+                + plant.f(yk)
+                + omega * spow
+                + (vhat + mu) * sw(sigma),
+            )
+            if ctrl.get("switching", "sign") == "sign":
+                margin = min(margin, float(np.min(np.abs(sigma))))
+
+            S[k], SIG[k], VHAT[k], MODE[k], GUARD[k] = s, sigma, vhat, mode, guard
+            VA[k] = va
+            II[k] = I
+
+            # ---- step 5: controller state update ----
+            I = I + dt * spow
+            if law in ("adaptive", "barrier"):
+                if mode == 0:
+                    va = va + dt * Gamma * nsig  # (23)
+                    if sf > 0.0 and nsig <= sf * eps:
+                        mode = 1
+                        SWITCHED[k] = True
+                else:
+                    if guard and guard_kind == "readapt":
+                        mode = 0
+
+        U[k] = u
+        MARGIN[k] = margin
+
+        # ---- step 4: one classic RK4 step, u_k held ----
+        w1 = np.asarray(dist(tk), dtype=float)
+        w2 = np.asarray(dist(tk + dt / 2), dtype=float)
+        w4 = np.asarray(dist(tk + dt), dtype=float)
+        k1 = plant.rhs(xk, u, w1)
+        k2 = plant.rhs(xk + dt / 2 * k1, u, w2)
+        k3 = plant.rhs(xk + dt / 2 * k2, u, w2)
+        k4 = plant.rhs(xk + dt * k3, u, w4)
+        X[k + 1] = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if not np.all(np.isfinite(X[k + 1])) or not np.all(np.isfinite(u)):
+            status = f"failed: non-finite state at sample {k + 1}"
+            break
+
+    return {
+        "t": t,
+        "x": X[:N],
+        "x_final": X[N],
+        "y": X[:N] + noise,
+        "noise": noise,
+        "u": U,
+        "s": S,
+        "sigma": SIG,
+        "vhat": VHAT,
+        "mode": MODE,
+        "guard": GUARD,
+        "switched": SWITCHED,
+        "va": VA,
+        "I": II,
+        "margin": MARGIN,
+        "gap": GAP,
+        "P": P,
+        "N": N,
+        "dt": dt,
+        "law": law,
+        "status": status,
+    }
+
+
+def summarize(res: dict, ctrl: dict) -> dict:
+    """The summary.json quantities of CONTRACT.md section 4, from a run."""
+    t, dt = res["t"], res["dt"]
+    nsig = np.linalg.norm(res["sigma"], axis=1)
+    eps = float(ctrl["epsilon"])
+    reach = np.flatnonzero(nsig <= eps)
+    reach_time = float(t[reach[0]]) if reach.size else None
+    sw = np.flatnonzero(res["switched"])
+    switch_time = float(t[sw[0]]) if sw.size else None
+    if switch_time is not None:
+        max_after = float(np.max(nsig[t >= switch_time]))
+    else:
+        max_after = None
+    g = res["guard"]
+    guard_events = [int(k) for k in np.flatnonzero(g)]
+    episodes = int(np.count_nonzero(g & ~np.concatenate([[False], g[:-1]])))
+    x, u = res["x"], res["u"]
+    return {
+        "law": res["law"],
+        "steps": res["N"],
+        "dt": dt,
+        "status": res["status"],
+        "reach_time": reach_time,
+        "switch_time": switch_time,
+        "final_state": [float(v) for v in res["x_final"]],
+        "max_abs_sigma_after_switch": max_after,
+        "guard_events": guard_events,
+        "guard_episodes": episodes,
+        "iae": float(dt * np.sum(np.abs(x))),
+        "ise": float(dt * np.sum(x * x)),
+        "control_energy": float(dt * np.sum(u * u)),
+        "control_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))),
+    }

@@ -1,0 +1,290 @@
+"""The main toolchain (`smcgen simulate`) against the independent NumPy
+implementation (tests/independent.py), sample by sample.
+
+Each (spec, scenario, law) is simulated once by each side (module-scoped
+fixture; the toolchain runs in parallel subprocesses, one artifacts folder
+per spec). Compared:
+  * the first 200 samples of trajectory.csv to 1e-9 relative;
+  * the whole run loosely (1e-6 relative), up to the first sample at which a
+    discrete decision of the controller (a sign of sigma, a threshold of the
+    gain logic) is within 1e-9 of flipping, or the barrier (24) is within 1e-5
+    of its pole: past such a sample rounding differences are legitimately
+    amplified;
+  * summary.json: steps, dt, law, status, reach_time, switch_time,
+    final_state, guard_events (and, in a separate test, the other metrics).
+
+The paper spec is copied with t_final = 5 (scenario abrupt: 6, so that the
+abrupt change at t = 5 is in the run); the specs of tests/specs are used as
+they are (a few seconds each).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import importlib.util
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def _toolchain_present() -> bool:
+    spec = importlib.util.find_spec("smcgen")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    return any((Path(p) / "__main__.py").exists() for p in spec.submodule_search_locations)
+
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("smcgen") is None or not _toolchain_present(),
+    reason="the main toolchain (package smcgen with `python -m smcgen`) is not installed yet",
+)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from independent import simulate, summarize  # noqa: E402
+from plants import CASES  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+PAPER_T_FINAL = {"nominal": 5.0, "noise": 5.0, "abrupt": 6.0}
+PAPER_LAWS = ["adaptive", "fixed", "barrier", "reference"]
+
+RUNS: list[tuple[str, str, str]] = [
+    ("plasma_torch", sc, law) for sc in PAPER_T_FINAL for law in PAPER_LAWS
+]
+for _name in ("coupled4", "pendulum", "dcmotor"):
+    for _sc in CASES[_name].scenarios:
+        for _law in CASES[_name].laws:
+            RUNS.append((_name, _sc, _law))
+
+STRICT_SAMPLES = 200
+MARGIN_MIN = 1e-9  # a decision closer than this to flipping ends the loose comparison
+GAP_MIN = 1e-5  # eps - |sigma| below this (barrier (24) near its pole) ends it too
+
+
+def _t_final(name: str, scenario: str) -> float:
+    if name == "plasma_torch":
+        return PAPER_T_FINAL[scenario]
+    return float(CASES[name].scenarios[scenario]["t_final"])
+
+
+def _shortened_spec_text(text: str, t_finals: dict[str, float]) -> str:
+    """Set t_final of each [scenario.NAME] table (by editing the TOML text)."""
+    out, current = [], None
+    for line in text.splitlines(keepends=True):
+        m = re.match(r"\s*\[scenario\.([A-Za-z0-9_\-]+)\]", line)
+        if m:
+            current = m.group(1)
+        elif re.match(r"\s*\[", line):
+            current = None
+        if current in t_finals and re.match(r"\s*t_final\s*=", line):
+            line = re.sub(r"(t_final\s*=\s*)[0-9.eE+\-]+", rf"\g<1>{t_finals[current]!r}", line)
+        out.append(line)
+    return "".join(out)
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    spec = importlib.util.find_spec("smcgen")
+    if spec is not None and spec.submodule_search_locations:
+        parent = str(Path(list(spec.submodule_search_locations)[0]).parent)
+        env["PYTHONPATH"] = parent + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Path) -> dict:
+    cmd = [
+        sys.executable, "-m", "smcgen", "simulate", str(spec),
+        "--scenario", scenario, "--law", law, "-o", str(out), "--artifacts", str(artifacts),
+    ]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=ROOT, timeout=600)
+    res = {"cmd": cmd, "rc": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr,
+           "wall": time.perf_counter() - t0}
+    traj, summ = out / "trajectory.csv", out / "summary.json"
+    if traj.exists():
+        with open(traj, newline="") as fh:
+            res["header"] = next(csv.reader(fh))
+        res["data"] = np.loadtxt(traj, delimiter=",", skiprows=1, ndmin=2)
+    if summ.exists():
+        res["summary"] = json.loads(summ.read_text())
+    return res
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    base = tmp_path_factory.mktemp("against_independent")
+    # one spec copy and one artifacts folder per spec
+    specs, arts = {}, {}
+    for name in dict.fromkeys(r[0] for r in RUNS):
+        case = CASES[name]
+        text = case.spec.read_text()
+        if name == "plasma_torch":
+            text = _shortened_spec_text(text, PAPER_T_FINAL)
+        specs[name] = base / f"{name}.toml"
+        specs[name].write_text(text)
+        arts[name] = base / f"artifacts_{name}"
+
+    def job(i, key):
+        name, sc, law = key
+        return _toolchain_run(specs[name], sc, law, base / f"out_{i}", arts[name])
+
+    theirs: dict = {}
+    first = {}
+    for i, key in enumerate(RUNS):
+        first.setdefault(key[0], (i, key))
+    with cf.ThreadPoolExecutor(max_workers=max(2, min(8, os.cpu_count() or 2))) as pool:
+        # first run of each spec alone (it may generate the artifacts), then the rest
+        futs = {pool.submit(job, i, key): key for i, key in first.values()}
+        mine = {}
+        for key in RUNS:  # the independent side meanwhile, in this thread
+            name, sc, law = key
+            case = CASES[name]
+            scen = dict(case.scenarios[sc], t_final=_t_final(name, sc))
+            mine[key] = simulate(case.plant, case.ctrl, scen, law)
+        for f in cf.as_completed(futs):
+            theirs[futs[f]] = f.result()
+        rest = {pool.submit(job, i, key): key for i, key in enumerate(RUNS) if key not in theirs}
+        for f in cf.as_completed(rest):
+            theirs[rest[f]] = f.result()
+    return {key: (theirs[key], mine[key]) for key in RUNS}
+
+
+def _get(results, key):
+    theirs, mine = results[key]
+    if theirs["rc"] != 0 or "data" not in theirs:
+        pytest.fail(
+            f"`{' '.join(theirs['cmd'])}` exited {theirs['rc']}\nstdout:\n{theirs['stdout'][-3000:]}\n"
+            f"stderr:\n{theirs['stderr'][-3000:]}"
+        )
+    return theirs, mine
+
+
+def _columns(name: str) -> list[str]:
+    p = CASES[name].plant
+    m = p.m
+    return (["t", *p.states] + [f"u{i + 1}" for i in range(m)] + [f"s{i + 1}" for i in range(m)]
+            + [f"sigma{i + 1}" for i in range(m)] + ["vhat", "mode"])
+
+
+def _mine_matrix(mine: dict) -> np.ndarray:
+    return np.column_stack([mine["t"], mine["x"], mine["u"], mine["s"], mine["sigma"], mine["vhat"], mine["mode"]])
+
+
+def _clean_samples(mine: dict) -> int:
+    """Samples 0..K-1 at which no decision was near flipping (see module doc)."""
+    bad = np.flatnonzero((mine["margin"] < MARGIN_MIN) | (mine["gap"] < GAP_MIN))
+    return int(bad[0]) if bad.size else mine["N"]
+
+
+def _compare(theirs_data, mine_mat, cols, upto, rtol, atol_factor, what):
+    scale = np.max(np.abs(mine_mat), axis=0)
+    for j, col in enumerate(cols):
+        a, b = theirs_data[:upto, j], mine_mat[:upto, j]
+        try:
+            np.testing.assert_allclose(a, b, rtol=rtol, atol=atol_factor * scale[j])
+        except AssertionError as exc:
+            bad = np.flatnonzero(~np.isclose(a, b, rtol=rtol, atol=atol_factor * scale[j]))
+            raise AssertionError(
+                f"{what}: column {col!r} differs first at sample {bad[0]} "
+                f"(smcgen {a[bad[0]]!r}, independent {b[bad[0]]!r})\n{exc}"
+            ) from None
+
+
+def _ids(key):
+    return "-".join(key)
+
+
+@pytest.mark.parametrize("key", RUNS, ids=[_ids(k) for k in RUNS])
+def test_trajectory_layout(results, key):
+    theirs, mine = _get(results, key)
+    assert theirs["header"] == _columns(key[0])
+    assert theirs["data"].shape == (mine["N"], len(_columns(key[0])))
+    np.testing.assert_allclose(theirs["data"][:, 0], mine["t"], rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize("key", RUNS, ids=[_ids(k) for k in RUNS])
+def test_first_samples_agree_tightly(results, key):
+    theirs, mine = _get(results, key)
+    upto = min(STRICT_SAMPLES, mine["N"])
+    _compare(theirs["data"], _mine_matrix(mine), _columns(key[0]), upto, 1e-9, 1e-12,
+             f"first {upto} samples")
+
+
+@pytest.mark.parametrize("key", RUNS, ids=[_ids(k) for k in RUNS])
+def test_whole_run_agrees_loosely(results, key):
+    theirs, mine = _get(results, key)
+    upto = _clean_samples(mine)
+    assert upto >= min(STRICT_SAMPLES, mine["N"]), "a decision is near flipping in the first samples"
+    _compare(theirs["data"], _mine_matrix(mine), _columns(key[0]), upto, 1e-6, 1e-8,
+             f"samples 0..{upto - 1} of {mine['N']}")
+
+
+def _event_indices(ev, dt):
+    """guard_events as sample indices: a list of k, a list of t_k, or a count."""
+    if isinstance(ev, int):
+        return ev
+    ev = list(ev)
+    if all(isinstance(e, int) for e in ev):
+        return ev
+    return [int(round(float(e) / dt)) for e in ev]
+
+
+def _same_time(a, b, dt):
+    if a is None or b is None:
+        return a is None and b is None
+    return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(b))) and abs(a - b) < dt / 2
+
+
+@pytest.mark.parametrize("key", RUNS, ids=[_ids(k) for k in RUNS])
+def test_summary_agrees(results, key):
+    theirs, mine = _get(results, key)
+    summ = theirs.get("summary")
+    assert summ is not None, "summary.json missing"
+    name, sc, law = key
+    ctrl = CASES[name].ctrl
+    ref = summarize(mine, ctrl)
+    dt = mine["dt"]
+    assert summ["law"] == law
+    assert summ["status"] == "ok"
+    assert summ["steps"] == mine["N"]
+    assert summ["dt"] == pytest.approx(dt, rel=1e-15)
+    K = _clean_samples(mine)
+    # reach and switch happen early; compare them when they fall in the clean part
+    for field in ("reach_time", "switch_time"):
+        if ref[field] is None or ref[field] / dt < K:
+            assert _same_time(summ[field], ref[field], dt), (field, summ[field], ref[field])
+    ev = _event_indices(summ["guard_events"], dt)
+    if isinstance(ev, int):
+        if K == mine["N"]:
+            assert ev == len(ref["guard_events"])
+    else:
+        assert [e for e in ev if e < K] == [e for e in ref["guard_events"] if e < K]
+    if K == mine["N"]:
+        scale = np.max(np.abs(mine["x"]), axis=0)
+        np.testing.assert_allclose(summ["final_state"], ref["final_state"], rtol=1e-6, atol=1e-8 * scale)
+
+
+@pytest.mark.parametrize("key", RUNS, ids=[_ids(k) for k in RUNS])
+def test_summary_metrics_agree(results, key):
+    """The integral metrics of CONTRACT.md section 4 (sums over the rows k = 0..N-1)."""
+    theirs, mine = _get(results, key)
+    summ = theirs.get("summary") or {}
+    if _clean_samples(mine) < mine["N"]:
+        pytest.skip("a decision is near flipping in this run: whole-run metrics are not comparable")
+    ref = summarize(mine, CASES[key[0]].ctrl)
+    for field in ("iae", "ise", "control_energy", "control_total_variation"):
+        assert summ.get(field) == pytest.approx(ref[field], rel=1e-6), field
+    assert summ.get("guard_episodes") == ref["guard_episodes"]
+    if ref["max_abs_sigma_after_switch"] is None:
+        assert summ.get("max_abs_sigma_after_switch") is None
+    else:
+        assert summ.get("max_abs_sigma_after_switch") == pytest.approx(ref["max_abs_sigma_after_switch"], rel=1e-6)

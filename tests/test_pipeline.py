@@ -1,0 +1,98 @@
+"""Spec -> regular form -> P -> design: the paper plant and its numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from smcgen.errors import SpecError
+from smcgen.lyapunov import solve_P, solve_P_exact
+from smcgen.regular_form import regular_form
+from smcgen.spec import parse_spec
+
+
+def test_paper_regular_form_matches_35_36(paper_spec):
+    rf = regular_form(paper_spec.plant)
+    a, b, c = sp.symbols("a b c", real=True)
+    x, y, z = sp.symbols("x y z", real=True)
+    assert rf.A11 == sp.Matrix([[0, 1], [0, 0]])
+    assert rf.A12 == sp.Matrix([[0], [1]])
+    assert rf.A21 == sp.Matrix([[a, -b]])
+    assert rf.A22 == sp.Matrix([[-1]])
+    assert rf.B == sp.Matrix([[1]])
+    # f is a scalar (m = 1), not the 2-vector printed under (36)
+    assert sp.simplify(rf.f[0] - (-c * x * y - x**3)) == 0
+
+
+def test_regular_form_reassembles_dynamics(paper_spec):
+    rf = regular_form(paper_spec.plant)
+    diff = (rf.dynamics() - sp.Matrix(paper_spec.plant.dynamics)).applyfunc(sp.expand)
+    assert diff == sp.zeros(3, 1)
+
+
+def test_lyap_convention_is_3_as_printed():
+    """control.lyap(A, Q) solves A X + X A^T + Q = 0: check we solve A^T P + P A = -Q."""
+    rng = np.random.default_rng(0)
+    A11 = rng.normal(size=(3, 3))
+    A12 = rng.normal(size=(3, 1))
+    F = np.array([[3.0, 2.0, 4.0]])
+    # pick F so that A11 - A12 F is Hurwitz: shift with a large diagonal
+    A11 = A11 - 6 * np.eye(3)
+    Q = np.diag([1.0, 2.0, 3.0])
+    sol = solve_P(A11, A12, F, Q)
+    Acl = A11 - A12 @ F
+    assert np.linalg.norm(Acl.T @ sol.P + sol.P @ Acl + Q) < 1e-12 * np.linalg.norm(Q) * 10
+    # the other convention would not solve (3) for a non-normal Acl
+    wrong = np.linalg.norm(Acl @ sol.P + sol.P @ Acl.T + Q)
+    assert wrong > 1e-3
+
+
+def test_paper_P_from_Q_identity(paper_design):
+    P = paper_design.lyap.P
+    assert paper_design.lyap.residual < 1e-12
+    exact = solve_P_exact(sp.Matrix([[0, 1], [-5, -5]]), sp.eye(2))
+    assert exact == sp.Matrix([[sp.Rational(11, 10), sp.Rational(1, 10)], [sp.Rational(1, 10), sp.Rational(3, 25)]])
+    np.testing.assert_allclose(P, np.array(exact, float), rtol=1e-13, atol=1e-15)
+    # the paper's printed P does not solve (3) for F = [5 5], Q = I
+    Pp = np.array([[0.6, -0.5], [-0.5, 0.6]])
+    Acl = np.array([[0.0, 1.0], [-5.0, -5.0]])
+    assert np.linalg.norm(Acl.T @ Pp + Pp @ Acl + np.eye(2)) > 1
+
+
+def _spec_with(**plant):
+    base = {
+        "name": "t",
+        "plant": {"states": ["x", "y"], "inputs": ["u"], "disturbances": ["w"], "dynamics": ["y", "-x + u + w"]},
+        "controller": {"law": "adaptive", "F": [[2]], "Q": [[1]], "gamma": [0.1], "omega": 0.1,
+                       "exponent": [5, 3], "mu": 5, "epsilon": 0.3, "Gamma": 0.3, "va0": 0.1},
+        "scenario": {"nominal": {"t_final": 1.0, "dt": 0.01, "x0": [1.0, 0.0], "disturbance": ["0"]}},
+    }
+    base["plant"].update(plant)
+    return base
+
+
+@pytest.mark.parametrize(
+    ("dynamics", "message"),
+    [
+        (["y + u", "-x + u + w"], "may not contain inputs"),
+        (["x*y", "-x + u + w"], "linear in the states"),
+        (["y + 1", "-x + u + w"], "linear in the states"),
+        (["y", "-x + x*u + w"], "constant gain B"),
+        (["y", "-x + 0*u + w"], "nonsingular input matrix"),
+        (["y", "-x + u + 2*w"], "unit gain"),
+        (["y", "-x + u + w**2"], "unit gain"),
+        (["y", "-x + u*u + w"], "constant gain B"),
+    ],
+)
+def test_not_regular_form_is_refused(dynamics, message):
+    with pytest.raises(SpecError, match=message):
+        parse_spec(_spec_with(dynamics=dynamics))
+
+
+def test_regular_form_keeps_parameters_symbolic():
+    spec = parse_spec(_spec_with(parameters={"k": 2.5, "g": 0.5}, dynamics=["y", "-k*x - g*y + g*u + w"]))
+    rf = regular_form(spec.plant)
+    k, g = sp.symbols("k g", real=True)
+    assert rf.A21 == sp.Matrix([[-k]]) and rf.A22 == sp.Matrix([[-g]]) and rf.B == sp.Matrix([[g]])
+    assert spec.plant.parameters["k"] == sp.Rational(5, 2)
