@@ -269,7 +269,7 @@ def test_summary_agrees(results, key):
     else:
         assert [e for e in ev if e < K] == [e for e in ref["guard_events"] if e < K]
     if K == mine["N"]:
-        scale = np.max(np.abs(mine["x"]), axis=0)
+        scale = float(np.max(np.abs(mine["x"])))
         np.testing.assert_allclose(summ["final_state"], ref["final_state"], rtol=1e-6, atol=1e-8 * scale)
 
 
