@@ -401,7 +401,7 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
             raise SpecError(f"{wn}: expected a table {{power, sample_time, seed}}, found {_kind(nz)}")
         _check_keys(nz, wn, {"power", "sample_time", "seed"}, {"power", "sample_time", "seed"})
         pw = nz["power"]
-        power = (tuple(float(_nonneg(p, f"{wn}.power[{i}]")) for i, p in enumerate(_vector(pw, f"{wn}.power", plant.n)))
+        power = (tuple(float(p) for p in _nonneg_vector(pw, f"{wn}.power", plant.n))
                  if isinstance(pw, list) else (float(_nonneg(pw, f"{wn}.power")),) * plant.n)
         st = float(_positive(nz["sample_time"], f"{wn}.sample_time"))
         if not _is_multiple(st, dt):
