@@ -51,7 +51,10 @@ def _exact(v):  # noqa: ANN001, ANN202
 
 
 def _sym(name: str) -> sp.Symbol:
-    return sp.Symbol(name, real=True)
+    """A design symbol.  A Dummy never equals a spec symbol of the same name, so a plant
+    parameter called ``k`` or ``mu`` cannot be confused with the gains; it prints as
+    ``name`` in LaTeX."""
+    return sp.Dummy(name, real=True)
 
 
 def _mat(name: str, rows: int, cols: int) -> sp.Matrix:
@@ -59,7 +62,8 @@ def _mat(name: str, rows: int, cols: int) -> sp.Matrix:
 
 
 def _symmat(name: str, r: int) -> sp.Matrix:
-    return sp.Matrix(r, r, lambda i, j: _sym(f"{name}_{min(i, j)}_{max(i, j)}"))
+    upper = {(i, j): _sym(f"{name}_{i}_{j}") for i in range(r) for j in range(i, r)}
+    return sp.Matrix(r, r, lambda i, j: upper[(min(i, j), max(i, j))])
 
 
 def _vec(name: str, k: int) -> sp.Matrix:
@@ -207,7 +211,7 @@ def derive(spec: Spec) -> Design:
     kind, delta = sym["switching"], sym["boundary_layer"]
     I = _vec("I", m)
     va, mode, vhat, k = _sym("v_a"), _sym("mode"), _sym("vhat"), _sym("k")
-    dt, t = _sym("dt"), _sym("t")
+    dt, t = _sym("dt"), sp.Symbol("t", real=True)  # t: the spec's time symbol (reserved there)
     a, b = c.exponent
     e = sp.Rational(a, b)
 
