@@ -96,3 +96,20 @@ def test_regular_form_keeps_parameters_symbolic():
     k, g = sp.symbols("k g", real=True)
     assert rf.A21 == sp.Matrix([[-k]]) and rf.A22 == sp.Matrix([[-g]]) and rf.B == sp.Matrix([[g]])
     assert spec.plant.parameters["k"] == sp.Rational(5, 2)
+
+
+def test_plant_names_never_collide_with_design_symbols():
+    """A plant parameter called k or mu and a state called v stay distinct from the gains."""
+    from smcgen.design import derive
+
+    raw = _spec_with(parameters={"k": 2.0, "mu": 3.0}, states=["v", "y"], dynamics=["y", "-k*v - mu*y + u + w"])
+    raw["controller"]["reference"] = {"G": [[1]]}
+    raw["scenario"]["nominal"]["x0"] = [1.0, 0.0]
+    d = derive(parse_spec(raw))
+    k_plant, mu_plant, v_state = (sp.Symbol(s, real=True) for s in ("k", "mu", "v"))
+    u_ref = d.laws["reference"]["u"][0]
+    assert d.k in u_ref.free_symbols and k_plant in u_ref.free_symbols and d.k != k_plant
+    u_fixed = d.laws["fixed"]["u"][0]
+    assert {d.sym["mu"], mu_plant, d.sym["v"], v_state} <= u_fixed.free_symbols
+    names = [p.name for p in d.params]
+    assert names[:2] == ["k", "plant.mu"] and names.count("mu") == 1

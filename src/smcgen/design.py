@@ -170,7 +170,10 @@ def derive(spec: Spec) -> Design:
         "saturate": _sym("guard_saturate"), "x1_ref": _vec("x1_ref", r),
         "switching": _sym("switching"), "boundary_layer": _sym("boundary_layer"),
     }
-    params = [Parameter(name, (), (s,)) for name, s in zip(plant.parameters, plant.theta)]
+    gains = set(sym) | {"G", "beta", "eta", "rate", "va0", "k0"}
+    # a plant parameter named like a gain is addressed as "plant.<name>" in overrides
+    params = [Parameter(f"plant.{name}" if name in gains else name, (), (s,))
+              for name, s in zip(plant.parameters, plant.theta)]
     values: dict[sp.Symbol, sp.Expr] = dict(theta_vals)
 
     def add(name: str, value, shape: tuple[int, ...], symmetric: bool = False) -> None:
