@@ -1,0 +1,524 @@
+"""``smcgen paper -o OUT``: the paper's section 4, the comparison with [1] and the ablations.
+
+One command reproduces Figures 2-10 (proposed law against the reference
+method of [1]), the metrics table of every law in every scenario, the ablation
+of the paper's contributions (i)-(iv), the cost and gain of the switching
+functions sign / sat / tanh, the verification report and the paper audit (or
+a pointer to it), and an index ``OUT/README.md``.  ``OUT/results.md`` says,
+with the numbers of this run, where the paper's claims hold and where not
+(``docs/results.md`` is a copy of it).
+
+Every number goes through :func:`smcgen.simulate.simulate` on the generated
+artifacts.  The repository is never modified: the committed artifacts
+``generated/<name>`` are used read-only when they are current, otherwise the
+spec is generated into the cache folder (``$SMCGEN_CACHE``), and everything is
+written into a staging folder beside ``OUT`` and moved into ``OUT`` at the end,
+so that a failed run leaves ``OUT`` as it was.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import inspect
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from tqdm import tqdm
+
+from . import __version__
+from ._hashing import atomic_write, spec_hash
+from ._toml import read_toml
+from .claims import Context, results_markdown
+from .errors import SimulationError, SmcgenError, SpecError
+from .metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table, run_metrics
+from .runtime import Artifacts, load_artifacts, stale_reason
+from .simulate import SimulationResult, simulate
+
+__all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "TRUE_BOUND", "run_paper"]
+
+PAPER_SPEC = Path("derivation") / "plasma_torch.toml"
+#: |w| <= bound as section 4 states it: 0.2 in 4.2, 7.5 during the abrupt change of 4.3 (b)
+TRUE_BOUND = {"nominal": 0.2, "noise": 0.2, "abrupt": 7.5, "noise_abrupt": 7.5}
+#: the interval of the abrupt change, 5 < t < 10 s (4.3)
+ABRUPT_WINDOW = (5.0, 10.0)
+SCENARIOS = ("nominal", "noise", "abrupt", "noise_abrupt")
+LOW_GAIN = 5.0  # mu = eta for the low-gain ablation: below the abrupt disturbance's amplitude 7.5
+DELTAS = (0.05, 0.1, 0.2)  # boundary layers of sat / tanh: below, between and above the sampled-loop limits
+
+
+class OutputError(SmcgenError, OSError):
+    """OUT cannot be written; exit status 2."""
+
+    exit_code = 2
+
+
+# -- the run plan ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Run:
+    """One call of :func:`simulate`: scenario, law and parameter overrides."""
+
+    scenario: str
+    law: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def key(self) -> str:
+        ov = ",".join(f"{k}={v}" for k, v in self.overrides)
+        return f"{self.scenario}/{self.law}" + (f"[{ov}]" if ov else "")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.overrides}
+
+
+def _run(scenario: str, law: str, **overrides: Any) -> Run:
+    items = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()))
+    return Run(scenario, law, items)
+
+
+@dataclass(frozen=True)
+class Row:
+    """A table row: which run, under which labels."""
+
+    table: str
+    label: str
+    run: Run
+    gains: str = ""
+
+
+def _metrics_rows() -> list[Row]:
+    laws = (("proposed (21)-(24)", "adaptive", {}), ("barrier (29) from t = 0", "barrier", {}),
+            ("fixed gain (13), true bound", "fixed", None), ("reference [1]", "reference", {}))
+    rows = []
+    for scen in SCENARIOS:
+        for label, law, ov in laws:
+            over = {"v": TRUE_BOUND[scen]} if ov is None else ov
+            rows.append(Row("metrics", label, _run(scen, law, **over)))
+    return rows
+
+
+def _ablation_rows(m: int) -> list[Row]:
+    blocks = (("paper: μ = η = 150", {}), (f"low: μ = η = {LOW_GAIN:g}", {"mu": LOW_GAIN, "eta": LOW_GAIN}))
+    rows = []
+    for gains, g in blocks:
+        for scen in ("nominal", "abrupt", "noise"):
+            variants = [
+                ("proposed", "adaptive", {}),
+                ("(i)/(iii) φ ≡ 0 (γ = 0)", "adaptive", {"gamma": [0.0] * m}),
+                ("(ii) σ = s (ω = 0)", "adaptive", {"omega": 0.0}),
+                ("(iv) adaptive gain only (switch_fraction = 0)", "adaptive", {"switch_fraction": 0.0}),
+                ("fixed gain (13), true bound", "fixed", {"v": TRUE_BOUND[scen]}),
+            ]
+            if TRUE_BOUND[scen] != TRUE_BOUND["nominal"]:
+                variants.append((f"fixed gain (13), bound of 4.2 ({TRUE_BOUND['nominal']:g})", "fixed",
+                                 {"v": TRUE_BOUND["nominal"]}))
+            variants.append(("reference [1]", "reference", {}))
+            rows += [Row("ablation", label, _run(scen, law, **g, **ov), gains) for label, law, ov in variants]
+    return rows
+
+
+def _switching_rows() -> list[Row]:
+    kinds = [("sign (the paper)", {})]
+    for code, name in ((1, "sat"), (2, "tanh")):
+        kinds += [(f"{name}, δ = {d:g}", {"switching": code, "boundary_layer": d}) for d in DELTAS]
+    rows = []
+    for scen in ("nominal", "abrupt"):
+        rows += [Row("switching", f"proposed, {k}", _run(scen, "adaptive", **ov)) for k, ov in kinds]
+        rows += [Row("switching", f"reference [1], {k}", _run(scen, "reference", **ov))
+                 for k, ov in (kinds[0], kinds[-1 - len(DELTAS)])]  # sign and sat with the largest delta
+    return rows
+
+
+#: runs whose arrays the figures need: (scenario, law) of the proposed and the reference law
+FIGURE_RUNS = {s: (_run(s, "adaptive"), _run(s, "reference")) for s in ("nominal", "noise", "abrupt")}
+
+
+# -- artifacts --------------------------------------------------------------------------------------
+
+def _locate_spec() -> Path:
+    """The paper spec: beside the package (editable install / source tree), else in the current folder."""
+    here = Path(__file__).resolve().parents[2] / PAPER_SPEC
+    for cand in (here, Path.cwd() / PAPER_SPEC):
+        if cand.is_file():
+            return cand
+    raise SpecError(f"cannot find the paper spec {PAPER_SPEC} (looked in {here.parents[1]} and {Path.cwd()}); "
+                    "run `smcgen paper` from a checkout of the repository")
+
+
+def _artifacts(spec_path: Path) -> tuple[Artifacts, str]:
+    """Current artifacts for the paper spec, without touching the repository."""
+    raw = read_toml(spec_path)
+    h = spec_hash(raw)
+    committed = spec_path.parent.parent / "generated" / str(raw.get("name"))
+    reason = stale_reason(committed, h)
+    shown = Path("generated") / str(raw.get("name"))
+    if reason is None:
+        return load_artifacts(committed, spec_hash=h), f"committed artifacts `{shown}` (current, used read-only)"
+    from .cache import cache_dir  # noqa: PLC0415
+    from .pipeline import generate  # noqa: PLC0415
+
+    folder = cache_dir() / "paper-artifacts" / h[:24]
+    if stale_reason(folder, h) is not None:
+        print(f"smcgen: the committed artifacts are not current ({reason}); generating into {folder}",
+              file=sys.stderr)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}-"))
+        try:
+            generate(spec_path, tmp, quiet=True)
+            if folder.exists():
+                shutil.rmtree(folder)
+            os.replace(tmp, folder)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    return (load_artifacts(folder, spec_hash=h),
+            f"generated into the cache `{folder}` (the committed ones were not current: {reason})")
+
+
+def _check_bounds(art: Artifacts) -> dict[str, float]:
+    """max |w| over the simulation grid of each scenario: must match the bound section 4 states."""
+    out = {}
+    for scen in SCENARIOS:
+        sc = art.scenario(scen)
+        n = round(sc["t_final"] / sc["dt"])
+        tt = np.arange(2 * n + 1) * (sc["dt"] / 2)
+        w = np.asarray(art.function(sc["function"]).map(tt.size)(tt.reshape(1, -1)), float)
+        wmax = float(np.abs(w).max())
+        if not 0.99 * TRUE_BOUND[scen] <= wmax <= TRUE_BOUND[scen] * (1 + 1e-12):
+            raise SpecError(f"scenario {scen}: max |w| on the grid is {wmax:.6g}, but section 4 states the bound "
+                            f"{TRUE_BOUND[scen]:g}; the spec's disturbance is not the paper's")
+        out[scen] = wmax
+    return out
+
+
+# -- running --------------------------------------------------------------------------------------
+
+@dataclass
+class Store:
+    """Runs by key: metrics for every run, arrays for the figures' runs."""
+
+    art: Artifacts
+    metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
+    results: dict[str, SimulationResult] = field(default_factory=dict)
+    sim_wall: float = 0.0
+
+    def run_all(self, runs: Iterable[Run], keep: set[str], bar: tqdm) -> None:
+        for run in runs:
+            if run.key in self.metrics:
+                continue
+            bar.set_postfix_str(run.key[:48], refresh=False)
+            t0 = time.perf_counter()
+            res = simulate(self.art, run.scenario, run.law, overrides=run.as_dict())
+            self.sim_wall += time.perf_counter() - t0
+            self.metrics[run.key] = run_metrics(res, window=ABRUPT_WINDOW)
+            if run.key in keep:
+                self.results[run.key] = res
+            bar.update(1)
+
+    def m(self, run: Run) -> dict[str, Any]:
+        return self.metrics[run.key]
+
+    def lookup(self, scenario: str, law: str, **overrides: Any) -> dict[str, Any]:
+        """The metrics of a run of the plan (KeyError if it was not run)."""
+        return self.metrics[_run(scenario, law, **overrides).key]
+
+
+def _unique(runs: Iterable[Run]) -> list[Run]:
+    seen: dict[str, Run] = {}
+    for r in runs:
+        seen.setdefault(r.key, r)
+    return list(seen.values())
+
+
+# -- tables -------------------------------------------------------------------------------------------
+
+def _rows(store: Store, rows: list[Row]) -> list[dict[str, Any]]:
+    out = []
+    for r in rows:
+        d = dict(store.m(r.run))
+        d.update(table=r.table, gains=r.gains, variant=r.label, run_scenario=r.run.scenario,
+                 run_law=r.run.law, overrides=json.dumps(r.run.as_dict(), sort_keys=True))
+        out.append(d)
+    return out
+
+
+CSV_KEYS = ("table", "gains", "variant", "run_scenario", "run_law", "overrides", "status", "reach_time", "switch_time",
+            "settling_band", "settling_time", "iae", "ise", "control_energy", "peak_abs_u", "control_total_variation",
+            "u_sign_changes", "u_sign_change_fraction", "max_abs_sigma_after_switch", "max_abs_sigma_after_reach",
+            "residual_x1", "residual_x2", "residual_s", "residual_sigma", "x1_peak_in_window", "vhat_peak_in_window",
+            "max_vhat", "final_vhat", "guard_events", "guard_episodes", "final_norm", "wall_s_per_run")
+LABEL = Column("variant", "law / variant", "s")
+SCEN = Column("run_scenario", "scenario", "s")
+GAINS = Column("gains", "gains", "s")
+WINDOW_COLS = (Column("x1_peak_in_window", "peak abs x1, 5–10 s"), Column("vhat_peak_in_window", "peak v̂, 5–10 s"))
+
+
+def _write_tables(stage: Path, store: Store, plan: dict[str, list[Row]]) -> None:
+    met = _rows(store, plan["metrics"])
+    md = ["# Metrics: every law in every scenario\n",
+          "Section 4's plant (34)-(36) with the gains of 4.2; the fixed law (13) gets the true bound "
+          f"of each run ({TRUE_BOUND['nominal']:g} in 4.2 and 4.3 (a), {TRUE_BOUND['abrupt']:g} in 4.3 (b)). "
+          "Law `barrier` is (29) from t = 0 with guard `readapt`: where |σ(0)| ≥ ε its guard engages at the first "
+          "sample and it continues as the adaptive law (one guard episode).\n",
+          markdown_table(met, (SCEN, LABEL, *METRIC_COLUMNS)), f"\nDefinitions: {DEFINITIONS}\n"]
+    atomic_write(stage / "metrics.md", "\n".join(md))
+    atomic_write(stage / "metrics.csv", csv_table(met, CSV_KEYS))
+
+    abl = _rows(store, plan["ablation"])
+    sw = _rows(store, plan["switching"])
+    cols = (GAINS, SCEN, LABEL, *METRIC_COLUMNS[:9], METRIC_COLUMNS[10], *METRIC_COLUMNS[11:13], *WINDOW_COLS,
+            METRIC_COLUMNS[14])
+    md = ["# Ablation: what each contribution buys\n",
+          "The proposed law against itself without φ (contributions (i)/(iii): γ = 0 makes (4) the linear "
+          "surface F x1 + x2), without the terminal integral term of (12) (contribution (ii): ω = 0, σ = s), "
+          "without the barrier phase (contribution (iv): switch_fraction = 0, adaptive gain (23) only), with the "
+          "fixed gain (13) and the known bound, and against the reference method [1]. "
+          f"Two gain levels: the paper's μ = η = 150, and μ = η = {LOW_GAIN:g} (below the amplitude 7.5 of the "
+          "abrupt disturbance), where the switching gain no longer swamps the disturbance and the adaptation "
+          "has to do the work.\n",
+          markdown_table(abl, cols),
+          "\n# Switching function: what sat and tanh cost in accuracy and gain in chattering\n",
+          "The paper's gains; `switching` 0 sign, 1 sat(σ/δ), 2 tanh(σ/δ) with boundary layer δ "
+          "(runtime parameters of the same generated code). In the sampled loop the boundary layer is "
+          "linear with slope (v̂ + μ)/δ, so σ_k+1 ≈ (1 − (v̂ + μ) dt/δ) σ_k: it chatters (period-2 orbit) "
+          "for δ < (v̂ + μ) dt/2 and settles without overshoot for δ > (v̂ + μ) dt.\n",
+          markdown_table(sw, (SCEN, LABEL, *METRIC_COLUMNS[:13])), f"\nDefinitions: {DEFINITIONS}\n"]
+    atomic_write(stage / "ablation.md", "\n".join(md))
+    atomic_write(stage / "ablation.csv", csv_table(abl + sw, CSV_KEYS))
+
+
+# -- verification and audit ----------------------------------------------------------------------------
+
+def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
+    """Write ``verification.md``; return the numbers passed and failed, and A12 of the design.
+
+    A check that raises instead of returning is a bug of the check: it is
+    reported in the file and counted as failed, and the rest of the paper is
+    still produced.
+    """
+    from .design import derive  # noqa: PLC0415 - the derivation needs SymPy
+    from .spec import load_spec  # noqa: PLC0415
+    from .verify import run_checks  # noqa: PLC0415
+
+    design = derive(load_spec(spec_path))
+    A12 = np.array(design.rf.A12.subs(design.spec.plant.parameter_values), float)
+    head = f"# Verification of the paper spec `{spec_path.name}`\n\n"
+    try:
+        checks = run_checks(design)
+    except Exception as exc:  # recorded in the report and on stderr, never hidden
+        msg = f"{type(exc).__name__}: {exc}"
+        print(f"smcgen: warning: run_checks raised {msg}; the verification report says so", file=sys.stderr)
+        atomic_write(stage / "verification.md", head + f"`run_checks(derive(spec))` raised instead of returning "
+                     f"its checks: `{msg}`. This is a bug in `smcgen.verify`; run `smcgen verify {PAPER_SPEC}`.\n")
+        return 0, 1, A12
+    rows = [{"name": c.name, "equation": c.equation, "result": "PASS" if c.passed else "FAIL",
+             "assumption": c.assumption, "detail": c.detail} for c in checks]
+    cols = (Column("name", "check", "s"), Column("equation", "equation", "s"), Column("result", "result", "s"),
+            Column("assumption", "design assumption"), Column("detail", "detail", "s"))
+    n_pass = sum(c.passed for c in checks)
+    text = (head + f"`run_checks(derive(spec))` ({len(checks)} checks, {n_pass} passed, {len(checks) - n_pass} "
+            f"failed); the same as `smcgen verify {PAPER_SPEC}`.\n\n" + markdown_table(rows, cols))
+    atomic_write(stage / "verification.md", text)
+    return n_pass, len(checks) - n_pass, A12
+
+
+def _audit(stage: Path, spec_path: Path) -> str:
+    """The paper audit of the verification issue, or a pointer to it while that is not done."""
+    if importlib.util.find_spec("smcgen.audit") is None:
+        return ("The paper audit (the paper's printed equations and numbers checked against the derivation) is "
+                "produced by the verification issue's command; `smcgen.audit` is not available in this install, "
+                "so it is not included here.")
+    from . import audit  # type: ignore[attr-defined]  # noqa: PLC0415
+
+    path = stage / "audit.md"
+    takes_spec = "spec_path" in inspect.signature(audit.write_audit).parameters
+    try:
+        written = audit.write_audit(path, spec_path=spec_path) if takes_spec else audit.write_audit(path)
+    except Exception as exc:  # recorded in the index and on stderr, never hidden
+        msg = f"{type(exc).__name__}: {exc}"
+        print(f"smcgen: warning: smcgen.audit.write_audit raised {msg}; the index says so", file=sys.stderr)
+        return f"**The paper audit failed**: `smcgen.audit.write_audit` raised `{msg}` (a bug in `smcgen.audit`)."
+    name = Path(written).name if isinstance(written, (str, os.PathLike)) else path.name
+    return f"[{name}]({name}): the paper audit (`smcgen.audit.write_audit`)."
+
+
+def _context(art: Artifacts, A12: np.ndarray, source: str) -> Context:
+    vals = {e["name"]: np.asarray(e["value"], float) for e in art.manifest["parameters"]}
+    r = art.n - art.m
+    P = np.zeros((r, r))
+    P[np.triu_indices(r)] = vals["P"]
+    P = P + np.triu(P, 1).T
+    nom, noise = art.scenario("nominal"), art.scenario("noise")["noise"]
+    a, b = art.manifest["exponent"]
+    return Context(
+        epsilon=float(vals["epsilon"][0]), omega=float(vals["omega"][0]), mu=float(vals["mu"][0]),
+        dt=float(nom["dt"]), t_final=float(nom["t_final"]), steps=round(nom["t_final"] / nom["dt"]),
+        exponent=(int(a), int(b)), F=vals["F"].reshape(art.m, r), gamma=vals["gamma"], P=P, A12=A12,
+        noise_std=math.sqrt(float(np.max(noise["power"])) / noise["sample_time"]),
+        noise_power=float(np.max(noise["power"])), true_bound=dict(TRUE_BOUND),
+        low_gain=LOW_GAIN, deltas=DELTAS, window=ABRUPT_WINDOW, source=source, backend=art.backend)
+
+
+# -- index ------------------------------------------------------------------------------------------------
+
+CAPTIONS = {
+    "fig02_states": "Figure 2. State trajectories x, y, z (4.2)",
+    "fig03_surface_s": "Figure 3. Nonlinear sliding surface s (4); reference: its analogue ζ = G x1",
+    "fig04_surface_sigma": "Figure 4. Nonsingular terminal sliding surface σ (12); reference: σ_r",
+    "fig05_gains": "Figure 5. Barrier function / adaptive law: v̂ (22)-(24) and the gain k of [1]",
+    "fig06_control": "Figure 6. Control inputs (4.2)",
+    "fig07_states_43": "Figure 7. States (a) with noise (b) with the abrupt change",
+    "fig08_surface_s_43": "Figure 8. Nonlinear sliding surface (a) with noise (b) with the abrupt change; s and σ "
+                          "are what the controller computes from the measurement",
+    "fig09_surface_sigma_43": "Figure 9. Nonsingular terminal sliding surface (a) with noise (b) with the abrupt "
+                              "change",
+    "fig10_control_43": "Figure 10. Control inputs (a) with noise (b) with the abrupt change",
+}
+
+
+def _index(meta: dict[str, Any], audit_line: str, checks: tuple[int, int]) -> str:
+    figs = "\n".join(f"- [{CAPTIONS[s]}]({s}.png) ([PDF]({s}.pdf))" for s in CAPTIONS)
+    warn = (f"\n**{checks[1]} verification check(s) failed: see [verification.md](verification.md).**\n"
+            if checks[1] else "")
+    return f"""# smcgen paper: section 4 of the paper, reproduced
+{warn}
+Produced by `smcgen paper` (smcgen {meta['smcgen']}, CasADi {meta['casadi']}, Python {meta['python']}) in
+{meta['wall_s']:.1f} s wall time ({meta['runs']} closed-loop runs, {meta['sim_wall_s']:.1f} s of simulation).
+Spec `{meta['spec']}`; {meta['artifacts']}; backend {meta['backend']}.
+
+## Results
+
+- [results.md](results.md): where the paper's claims hold and where not, with the numbers of this run, and what
+  each contribution (i)-(iv) changes
+
+## Figures (proposed law vs the reference method of [1])
+
+{figs}
+
+## Tables
+
+- [metrics.md](metrics.md) ([CSV](metrics.csv)): every law in every scenario
+- [ablation.md](ablation.md) ([CSV](ablation.csv)): contributions (i)-(iv) removed one at a time, fixed gain,
+  reference, at two gain levels; switching function sign / sat / tanh
+
+## Verification and audit
+
+- [verification.md](verification.md): the checks of the derivation ({checks[0]} passed, {checks[1]} failed)
+- {audit_line}
+
+[runs.json](runs.json) lists every run (scenario, law, overrides) with its metrics.
+
+![Figure 2](fig02_states.png)
+"""
+
+
+# -- the command ----------------------------------------------------------------------------------------
+
+def _staging(out: Path) -> Path:
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"-o {out}: exists and is not a folder")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    except OSError as exc:
+        raise OutputError(f"-o {out}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _publish(stage: Path, out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for f in sorted(stage.iterdir()):
+            os.replace(f, out / f.name)
+    except OSError as exc:
+        raise OutputError(f"-o {out}: cannot write there ({exc.strerror or exc})") from None
+
+
+def run_paper(out: Path, *, progress: bool = True) -> None:
+    """Reproduce section 4 into ``out`` (see the module docs).
+
+    Raises
+    ------
+    SimulationError
+        After writing everything, if a run failed numerically (the tables mark it).
+    OutputError
+        If ``out`` cannot be written (nothing is written).
+    """
+    from .figures import FIGURES, write_figure  # noqa: PLC0415 - matplotlib only for this command
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    spec_path = _locate_spec()
+    stage = _staging(out)
+    try:
+        art, source = _artifacts(spec_path)
+        _check_bounds(art)
+        plan = {"metrics": _metrics_rows(), "ablation": _ablation_rows(art.m), "switching": _switching_rows()}
+        runs = _unique([r.run for rows in plan.values() for r in rows]
+                       + [r for pair in FIGURE_RUNS.values() for r in pair])
+        keep = {r.key for pair in FIGURE_RUNS.values() for r in pair}
+        store = Store(art)
+        with tqdm(total=len(runs) + len(FIGURES) + 3, desc="smcgen paper", unit="step", disable=not progress,
+                  file=sys.stderr) as bar:
+            store.run_all(runs, keep, bar)
+            bar.set_postfix_str("verification", refresh=False)
+            *checks, A12 = _verification(stage, spec_path)
+            bar.update(1)
+            bar.set_postfix_str("audit", refresh=False)
+            audit_line = _audit(stage, spec_path)
+            bar.update(1)
+            bar.set_postfix_str("tables", refresh=False)
+            _write_tables(stage, store, plan)
+            atomic_write(stage / "results.md", results_markdown(store.lookup, _context(art, A12, source)))
+            bar.update(1)
+            pairs = {s: tuple(store.results[r.key] for r in FIGURE_RUNS[s]) for s in FIGURE_RUNS}
+            for stem, (_fn, kind) in FIGURES.items():
+                bar.set_postfix_str(stem, refresh=False)
+                if kind == "42":
+                    write_figure(stem, stage, *pairs["nominal"])
+                else:
+                    write_figure(stem, stage, pairs["noise"], pairs["abrupt"])
+                bar.update(1)
+        failed = {k: m["status"] for k, m in store.metrics.items() if m["status"] != "ok"}
+        meta = {"smcgen": __version__, "casadi": ca.__version__, "python": platform.python_version(),
+                "spec": str(spec_path), "artifacts": source, "backend": art.backend, "runs": len(runs),
+                "sim_wall_s": store.sim_wall, "wall_s": time.perf_counter() - t_start, "failed": failed}
+        runs_json = {"meta": meta, "runs": [{"key": r.key, "scenario": r.scenario, "law": r.law,
+                                             "overrides": r.as_dict(), "metrics": store.metrics[r.key]} for r in runs]}
+        atomic_write(stage / "runs.json", json.dumps(_json_safe(runs_json), indent=1, allow_nan=False) + "\n")
+        atomic_write(stage / "README.md", _index(meta, audit_line, checks))
+        _publish(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    if checks[1]:
+        print(f"smcgen: warning: {checks[1]} verification check(s) failed; see {out / 'verification.md'}",
+              file=sys.stderr)
+    print(f"smcgen paper: wrote {out / 'README.md'} ({meta['wall_s']:.1f} s)", file=sys.stderr)
+    if failed:
+        what = "; ".join(f"{k}: {v}" for k, v in failed.items())
+        raise SimulationError(f"{len(failed)} run(s) failed numerically ({what}); everything computed is written "
+                              f"to {out}, marked failed")
+
+
+def _json_safe(o: Any) -> Any:
+    """NumPy scalars to Python, NaN and Inf to null."""
+    if isinstance(o, dict):
+        return {k: _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, (np.floating, np.integer)):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

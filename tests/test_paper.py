@@ -1,0 +1,308 @@
+"""Section 4 of the paper: the claims that should hold, the reference method of [1], `smcgen paper`.
+
+Claims are checked on the closed loop (through `simulate` and the metrics of
+`smcgen.metrics`), not on pictures; the reference law's derivation is checked
+symbolically; the command is run once end to end.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from conftest import PAPER_SPEC, ROOT, needs_cc
+from smcgen.cache import cache_dir
+from smcgen.design import derive, switching_function
+from smcgen.figures import FIGURES, minmax_decimate
+from smcgen.metrics import SETTLING_FRACTION, run_metrics, settling_time, sign_changes
+from smcgen.paper import ABRUPT_WINDOW, TRUE_BOUND, _artifacts
+from smcgen.simulate import band_limited_noise, simulate
+from smcgen.spec import load_spec
+
+SPECS = Path(__file__).resolve().parent / "specs"
+
+
+# -- the reference method of [1]: sigma_r' has the form of the issue --------------------------------
+
+def _sigma_r_dot_residual(design) -> list[sp.Expr]:
+    """sigma_r' along the spec's ODEs under the reference u, minus p/(q beta)|zeta'|^(p/q-1)(-(k+eta) sw + G A12 w).
+
+    Evaluated on every orthant of zeta' (where sgn zeta' is constant) through the change of
+    variables x2 = (G A12)^-1 (Z - G A11 x1), Z = zeta' with a fixed sign: then sgn and |.|
+    evaluate, and the residual must simplify to 0 identically in x1, Z, beta, eta, k, w and
+    the switching function's value.
+    """
+    spec, rf, law = design.spec, design.rf, design.laws["reference"]
+    plant = spec.plant
+    m = plant.m
+    p, q = spec.controller.reference.exponent
+    e = sp.Rational(p, q)
+    G = design.sym["G"]
+    beta, eta, k = design.sym["beta"], design.sym["eta"], design.k
+    kind, delta = design.sym["switching"], design.sym["boundary_layer"]
+    sigma, u = law["sigma"], law["u"]
+    S = sp.Matrix(m, 1, lambda i, _j: sp.Symbol(f"S_{i}", real=True))  # the switching function's value
+    sw = sigma.applyfunc(lambda z: switching_function(z, kind, delta))
+    u = u.xreplace({sw[i]: S[i] for i in range(m)})
+    assert not u.has(sp.Piecewise), "the reference u uses the switching function of sigma_r"
+    x, w = sp.Matrix(plant.x), sp.Matrix(plant.w)
+    # along the spec's ODEs, not the regular form
+    xdot = sp.Matrix(plant.dynamics).xreplace(dict(zip(plant.u, u, strict=True)))
+    sdot = sigma.jacobian(x) * xdot
+    zd = law["zeta_dot"]
+    GA12w = G * rf.A12 * w
+    claim = sp.Matrix([e / beta * sp.Abs(zd[i]) ** (e - 1) * (-(k + eta) * S[i] + GA12w[i]) for i in range(m)])
+    # exact numbers for the plant parameters and G; every gain stays a symbol
+    nums = {s: v for s, v in design.values.items() if s in set(G) or s in plant.parameter_values}
+    residual = (sdot - claim).xreplace(nums)
+    GA12, GA11 = (G * rf.A12).xreplace(nums), (G * rf.A11).xreplace(nums)
+    out = []
+    for signs in itertools.product((1, -1), repeat=m):
+        Z = sp.Matrix([sg * sp.Symbol(f"Z_{i}", positive=True) for i, sg in enumerate(signs)])
+        x2 = GA12.inv() * (Z - GA11 * rf.x1)
+        sub = {rf.x2[i]: x2[i] for i in range(m)}
+        assert sp.expand(zd.xreplace(nums).xreplace(sub) - Z) == sp.zeros(m, 1)
+        for r in residual.xreplace(sub):
+            out.append(sp.simplify(sp.expand(r)))
+    return out
+
+
+@pytest.mark.parametrize("spec_path", [PAPER_SPEC, SPECS / "coupled4.toml"], ids=["plasma_torch", "coupled4"])
+def test_reference_sigma_r_dot_has_the_stated_form(spec_path):
+    residuals = _sigma_r_dot_residual(derive(load_spec(spec_path)))
+    assert residuals and all(r == 0 for r in residuals), residuals
+
+
+def test_reference_sigma_r_dot_check_can_fail(paper_design):
+    """The same check on a law with a wrong equivalent term does not vanish."""
+    law = dict(paper_design.laws["reference"])
+    beta = paper_design.sym["beta"]
+    law["u"] = law["u"] + sp.Matrix([beta / 7])  # the extra input appears in sigma_r'
+
+    class Broken:
+        def __getattr__(self, name):
+            return getattr(paper_design, name)
+
+    broken = Broken()
+    broken.laws = {"reference": law}
+    assert any(r != 0 for r in _sigma_r_dot_residual(broken))
+
+
+# -- the closed loop of section 4 --------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def runs(paper_artifacts):
+    out = {}
+    for scen in ("nominal", "abrupt"):
+        for law in ("adaptive", "reference"):
+            out[scen, law] = simulate(paper_artifacts, scen, law)
+        out[scen, "fixed"] = simulate(paper_artifacts, scen, "fixed", overrides={"v": TRUE_BOUND[scen]})
+    return out
+
+
+@needs_cc
+@pytest.mark.parametrize("scen", ["nominal", "abrupt"])
+@pytest.mark.parametrize("law", ["adaptive", "reference", "fixed"])
+def test_x1_converges_and_z_stays_in_the_sampling_band(runs, scen, law):
+    res = runs[scen, law]
+    met = run_metrics(res)
+    assert res.ok
+    band = SETTLING_FRACTION * np.linalg.norm(res.x[0, :2])
+    assert met["residual_x1"] < band  # x, y in the 2 % band over the last 5 s
+    assert met["settling_time"] is not None and met["settling_time"] < 10.0
+    # z: a bounded sampling oscillation of the order of the switching step (mu + vhat) dt, not growth.
+    # (13)/(21) give sigma' = -(vhat + mu) sgn sigma + w: a period-2 orbit, |z| about half a step;
+    # [1]'s loop (sigma_r' scaled by |zeta'|^(2/3)) settles into longer orbits, up to about two steps.
+    step = (150.0 + float(np.max(res.vhat)) + TRUE_BOUND[scen]) * res.dt
+    assert met["residual_x2"] < (1.5 if law != "reference" else 3.0) * step
+
+
+@needs_cc
+@pytest.mark.parametrize("scen", ["nominal", "abrupt"])
+def test_guard_never_engages_and_sigma_stays_below_epsilon_after_switch(runs, scen):
+    res = runs[scen, "adaptive"]
+    s = res.summary()
+    assert s["switch_time"] is not None and s["switch_time"] < 0.1
+    assert s["guard_events"] == 0 and s["guard_episodes"] == 0
+    after = np.abs(res.sigma[res.t >= s["switch_time"], 0])
+    assert after.max() == pytest.approx(s["max_abs_sigma_after_switch"])
+    assert after.max() < res.epsilon
+    assert np.all(res.mode[res.t > s["switch_time"]] == 1.0)  # it never leaves the barrier phase
+
+
+@needs_cc
+def test_reference_method_converges_and_its_gain_only_grows(runs):
+    res = runs["nominal", "reference"]
+    met = run_metrics(res)
+    assert met["reach_time"] is not None and met["reach_time"] < 0.1
+    assert met["residual_sigma"] < res.epsilon
+    assert np.all(np.diff(res.vhat) >= 0) and res.vhat[-1] > res.vhat[0]  # k' = rate |sigma_r|
+    # it records zeta = x + y (G = [1 1]) as its s
+    np.testing.assert_allclose(res.s[:, 0], res.x[:, 0] + res.x[:, 1], rtol=0, atol=1e-12)
+
+
+@needs_cc
+def test_noise_of_43a_has_the_stated_variance_and_enters_the_measurement(paper_artifacts):
+    art = paper_artifacts
+    scen = art.scenario("noise")
+    nz_spec = scen["noise"]
+    N = round(scen["t_final"] / scen["dt"])
+    nz = band_limited_noise(N, art.n, scen["dt"], nz_spec["power"], nz_spec["sample_time"], nz_spec["seed"])
+    r = round(nz_spec["sample_time"] / scen["dt"])
+    draws = nz[::r]
+    assert r == 10 and np.all(nz.reshape(-1, r, art.n) == draws[:, None, :])  # held for one sample_time
+    var = 1e-4 / 0.01  # power / sample_time of 4.3, on every state
+    # 2000 draws per state: the sample variance is within 4 standard errors (sqrt(2/2000))
+    assert np.all(np.abs(draws.var(axis=0) / var - 1) < 4 * np.sqrt(2 / len(draws)))
+    assert np.all(np.abs(draws.mean(axis=0)) < 4 * np.sqrt(var / len(draws)))
+    # the simulator's controller saw exactly x_k + n_k: s of law "fixed" is a function of y_k only
+    res = simulate(art, "noise", "fixed", overrides={"v": TRUE_BOUND["noise"]})
+    ctrl = art.controller("fixed")
+    p = art.parameter_vector({"v": TRUE_BOUND["noise"]}, x0=np.asarray(scen["x0"], float))
+    xc = np.zeros((3, N))
+    _u, _xc, log = ctrl.map(N)((res.x + nz).T, xc, np.tile(p[:, None], (1, N)), scen["dt"])
+    np.testing.assert_allclose(np.asarray(log)[1], res.s[:, 0], rtol=1e-12, atol=1e-12)
+    _u, _xc, log0 = ctrl.map(N)(res.x.T, xc, np.tile(p[:, None], (1, N)), scen["dt"])
+    assert np.abs(np.asarray(log0)[1] - res.s[:, 0]).max() > 0.1  # and the noise is not negligible in s
+
+
+@needs_cc
+def test_abrupt_change_is_where_the_paper_puts_it(paper_artifacts):
+    """w = 7.5 sin(1.5 pi t) for 5 < t < 10 s, else 0.2 sin(1.5 pi t) (4.3 (b))."""
+    art = paper_artifacts
+    fw = art.function(art.scenario("abrupt")["function"])
+    t = np.linspace(0.0, 20.0, 40001)
+    w = np.asarray(fw.map(t.size)(t.reshape(1, -1)), float).ravel()
+    inside = (t > ABRUPT_WINDOW[0]) & (t < ABRUPT_WINDOW[1])
+    np.testing.assert_allclose(w[inside], 7.5 * np.sin(1.5 * np.pi * t[inside]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(w[~inside], 0.2 * np.sin(1.5 * np.pi * t[~inside]), rtol=0, atol=1e-12)
+    eps = 1e-9
+    w5 = np.asarray(fw(np.array([5.0 - eps, 5.0 + eps])), float).ravel()
+    assert w5[0] == pytest.approx(-0.2, abs=1e-6) and w5[1] == pytest.approx(-7.5, abs=1e-6)  # jump at t = 5
+    d = 0.1  # at t = 10 sin(15 pi) = 0: the amplitude changes back, seen a little either side
+    w10 = np.asarray(fw(np.array([10.0 - d, 10.0 + d])), float).ravel()
+    assert abs(w10[0]) == pytest.approx(7.5 * abs(np.sin(1.5 * np.pi * d)), rel=1e-9)
+    assert abs(w10[1]) == pytest.approx(0.2 * abs(np.sin(1.5 * np.pi * d)), rel=1e-9)
+    wn = np.asarray(art.function(art.scenario("nominal")["function"]).map(t.size)(t.reshape(1, -1)), float).ravel()
+    np.testing.assert_allclose(wn, 0.2 * np.sin(1.5 * np.pi * t), rtol=0, atol=1e-12)
+
+
+@needs_cc
+def test_sat_with_a_wide_layer_removes_the_sampling_chattering(paper_artifacts, runs):
+    """sign: u alternates sample by sample; sat with delta > (mu + vhat) dt settles."""
+    sign = run_metrics(runs["nominal", "adaptive"])
+    assert sign["u_sign_change_fraction"] > 0.9
+    sat = run_metrics(simulate(paper_artifacts, "nominal", "adaptive", overrides={"switching": 1,
+                                                                                  "boundary_layer": 0.2}))
+    assert sat["u_sign_change_fraction"] < 0.01
+    assert sat["control_total_variation"] < 1e-3 * sign["control_total_variation"]
+    assert sat["residual_x1"] < sign["residual_x1"]
+
+
+# -- metrics and figures helpers ---------------------------------------------------------------------
+
+def test_settling_time_and_sign_changes_on_known_signals():
+    t = np.arange(0, 10, 0.001)
+    x = np.exp(-t)
+    ts = settling_time(t, x, 0.02)
+    assert ts == pytest.approx(np.log(50), abs=0.0011)
+    assert settling_time(t, np.full_like(t, 0.01), 0.02) == 0.0
+    assert settling_time(t, np.ones_like(t), 0.02) is None
+    assert settling_time(t, np.where(t > 9.5, np.nan, 0.0), 0.02) is None
+    u = np.array([1.0, -1.0, -1.0, 2.0, 0.0, 0.0, 3.0])
+    assert sign_changes(u) == 4  # 1->-1, -1->2, 2->0, 0->3
+    assert sign_changes(np.column_stack([u, u])) == 8
+
+
+def test_minmax_decimation_keeps_every_extreme():
+    rng = np.random.default_rng(0)
+    t = np.arange(20000) * 0.001
+    y = np.where(np.arange(20000) % 2, 150.0, -150.0) + rng.normal(0, 1, 20000)
+    tt, yy = minmax_decimate(t, y, bins=1000)
+    assert len(tt) == 2000 and np.all(np.diff(tt) >= 0)
+    assert yy.max() == y.max() and yy.min() == y.min()
+    per = 20
+    np.testing.assert_array_equal(np.sort(yy.reshape(-1, 2), axis=1)[:, 1], y.reshape(-1, per).max(axis=1))
+    short = np.arange(10.0)
+    assert minmax_decimate(short, short)[0] is short
+
+
+# -- the command --------------------------------------------------------------------------------------
+
+def _tree_digest(*folders: Path) -> str:
+    h = hashlib.sha256()
+    for folder in folders:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file() and "__pycache__" not in p.parts:
+                h.update(str(p.relative_to(ROOT)).encode())
+                h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@needs_cc
+def test_paper_command_end_to_end(tmp_path):
+    """`smcgen paper -o OUT` writes figures 2-10, tables, verification and an index; the repo is unchanged."""
+    before = _tree_digest(ROOT / "derivation", ROOT / "generated")
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "smcgen", "paper", "-o", str(out)], capture_output=True, text=True,
+                         cwd=tmp_path, check=False)
+    assert res.returncode == 0, res.stderr
+    assert "smcgen paper" in res.stderr  # progress and the final line
+    for stem in FIGURES:
+        assert (out / f"{stem}.png").stat().st_size > 10_000
+        assert (out / f"{stem}.pdf").stat().st_size > 5_000
+    assert sorted(p.name[:5] for p in out.glob("fig*.png")) == [f"fig{i:02d}" for i in range(2, 11)]
+    index = (out / "README.md").read_text()
+    for name in ("metrics.md", "metrics.csv", "ablation.md", "ablation.csv", "verification.md", "results.md",
+                 "runs.json", *(f"{s}.png" for s in FIGURES)):
+        assert (out / name).is_file(), name
+        assert f"]({name})" in index, name
+    assert "audit" in index
+    with open(out / "metrics.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 16  # 4 laws x 4 scenarios
+    assert {r["status"] for r in rows} == {"ok"}
+    assert {(r["run_scenario"], r["run_law"]) for r in rows} == {
+        (s, law) for s in TRUE_BOUND for law in ("adaptive", "barrier", "fixed", "reference")}
+    abl = (out / "ablation.csv").read_text()
+    assert "switch_fraction" in abl and "boundary_layer" in abl and "gamma" in abl
+    runs = json.loads((out / "runs.json").read_text())
+    assert runs["meta"]["wall_s"] > 0 and runs["meta"]["runs"] == len(runs["runs"])  # timing is reported, not tested
+    by_key = {r["key"]: r for r in runs["runs"]}
+    assert by_key["nominal/adaptive[switch_fraction=0.0]"]["metrics"]["switch_time"] is None
+    assert by_key["abrupt/fixed[v=7.5]"]["overrides"] == {"v": 7.5}
+    results = (out / "results.md").read_text()
+    assert "**holds**" in results and "**does not hold**" in results and "(i)" in results and "(iv)" in results
+    assert not list(tmp_path.glob(".out.tmp-*"))  # the staging folder is gone
+    assert _tree_digest(ROOT / "derivation", ROOT / "generated") == before
+
+
+@needs_cc
+def test_stale_committed_artifacts_are_generated_into_the_cache_not_the_checkout(tmp_path):
+    spec = tmp_path / "checkout" / "derivation" / "plasma_torch.toml"
+    spec.parent.mkdir(parents=True)
+    spec.write_text(PAPER_SPEC.read_text())
+    art, source = _artifacts(spec)
+    assert "not current" in source and "no artifacts" in source
+    assert art.folder.parent == cache_dir() / "paper-artifacts"
+    assert sorted(p.name for p in (tmp_path / "checkout").iterdir()) == ["derivation"]  # nothing beside the spec
+    assert simulate(art, "nominal", "adaptive").ok
+
+
+@needs_cc
+def test_paper_refuses_an_out_that_is_a_file(tmp_path):
+    target = tmp_path / "file"
+    target.write_text("keep")
+    res = subprocess.run([sys.executable, "-m", "smcgen", "paper", "-o", str(target)], capture_output=True,
+                         text=True, cwd=tmp_path, check=False)
+    assert res.returncode == 2 and "not a folder" in res.stderr and "Traceback" not in res.stderr
+    assert target.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
