@@ -17,15 +17,15 @@ numbers "step 1..5" in the comments are that section's).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 __all__ = [
     "Plant",
-    "lyapunov_P",
     "design_P",
+    "lyapunov_P",
     "noise_sequence",
     "simulate",
     "summarize",
@@ -320,9 +320,8 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                     if sf > 0.0 and nsig <= sf * eps:
                         mode = 1
                         SWITCHED[k] = True
-                else:
-                    if guard and guard_kind == "readapt":
-                        mode = 0
+                elif guard and guard_kind == "readapt":
+                    mode = 0
 
         U[k] = u
         MARGIN[k] = margin

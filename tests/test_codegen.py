@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -117,12 +116,27 @@ def test_generated_folder_does_not_drift(tmp_path):
 
     committed = ROOT / "generated" / "plasma_torch"
     generate(PAPER_SPEC, tmp_path, quiet=True)
+    hint = "differs from what derivation/plasma_torch.toml gives: run `smcgen generate derivation/plasma_torch.toml`"
     for f in sorted(committed.iterdir()):
-        assert (tmp_path / f.name).read_bytes() == f.read_bytes(), (
-            f"generated/plasma_torch/{f.name} differs from what derivation/plasma_torch.toml gives: "
-            "run `smcgen generate derivation/plasma_torch.toml` and commit"
-        )
+        if f.name == "manifest.json":
+            continue
+        assert (tmp_path / f.name).read_bytes() == f.read_bytes(), f"generated/plasma_torch/{f.name} {hint}"
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in committed.iterdir())
+    old = json.loads((committed / "manifest.json").read_text())
+    new = json.loads((tmp_path / "manifest.json").read_text())
+    # P comes from a floating-point solver: allow rounding-level differences between machines there
+    for man in (old, new):
+        man.pop("manifest_sha256")
+    old_p, new_p = old.pop("parameters"), new.pop("parameters")
+    old_l, new_l = old.pop("lyapunov"), new.pop("lyapunov")
+    assert old == new, f"generated/plasma_torch/manifest.json {hint}"
+    assert [{k: v for k, v in e.items() if k != "value"} for e in old_p] == [
+        {k: v for k, v in e.items() if k != "value"} for e in new_p]
+    for a, b in zip(old_p, new_p):
+        np.testing.assert_allclose(np.array(a["value"], float), np.array(b["value"], float), rtol=1e-13, atol=1e-15)
+    for key in ("P", "Q"):
+        np.testing.assert_allclose(old_l[key], new_l[key], rtol=1e-13, atol=1e-15)
+    assert old_l["source"] == new_l["source"]
 
 
 def test_manifest_records_versions_and_hash():
@@ -140,7 +154,7 @@ def test_runtime_path_imports_no_sympy(tmp_path):
     code = (
         "import sys\n"
         "from smcgen.pipeline import ensure_artifacts\n"
-        "from smcgen.simulate import simulate\n"
+        "from smcgen.simulator import simulate\n"
         f"art = ensure_artifacts({str(PAPER_SPEC)!r}, {str(ROOT / 'generated' / 'plasma_torch')!r})\n"
         "res = simulate(art, 'nominal')\n"
         "assert res.ok\n"

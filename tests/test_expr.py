@@ -263,7 +263,7 @@ def test_huge_inputs_are_refused_by_length(text: str) -> None:
 @pytest.mark.parametrize("text", [
     "-" * (MAX_LENGTH - 1) + "1",
     "sin(" * 300 + "x" + ")" * 300,
-    "x" + "+x" * 200,
+    "x*(" * 150 + "x" + ")" * 150,  # genuine nesting; a flat x + x + ... is one level (test_spec_validation.py)
     "ifelse(" + "not " * 400 + "x < 1, 1, 0)",
     "(" * 300 + "1" + ")" * 300,
 ])

@@ -12,7 +12,7 @@ import math
 import operator
 import sys
 import tomllib
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +20,11 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from independent import design_P, lyapunov_P, noise_sequence, simulate, summarize  # noqa: E402
-from plants import CASES, PAPER  # noqa: E402
+from independent import design_P, lyapunov_P, noise_sequence, simulate, summarize
+from plants import CASES, PAPER
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(name: str, scenario: str, law: str, t_final: float | None = None, dt: float | None = None):
     case = CASES[name]
     scen = dict(case.scenarios[scenario])

@@ -25,7 +25,7 @@ from smcgen.design import derive, switching_function
 from smcgen.figures import FIGURES, minmax_decimate
 from smcgen.metrics import SETTLING_FRACTION, run_metrics, settling_time, sign_changes
 from smcgen.paper import ABRUPT_WINDOW, TRUE_BOUND, _artifacts
-from smcgen.simulate import band_limited_noise, simulate
+from smcgen.simulator import band_limited_noise, simulate
 from smcgen.spec import load_spec
 
 SPECS = Path(__file__).resolve().parent / "specs"

@@ -15,7 +15,7 @@ from smcgen.spec import parse_spec
 def test_paper_regular_form_matches_35_36(paper_spec):
     rf = regular_form(paper_spec.plant)
     a, b, c = sp.symbols("a b c", real=True)
-    x, y, z = sp.symbols("x y z", real=True)
+    x, y = sp.symbols("x y", real=True)
     assert rf.A11 == sp.Matrix([[0, 1], [0, 0]])
     assert rf.A12 == sp.Matrix([[0], [1]])
     assert rf.A21 == sp.Matrix([[a, -b]])

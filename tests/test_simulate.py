@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from conftest import PAPER_SPEC, needs_cc
-from smcgen.simulate import band_limited_noise, simulate
+from smcgen.simulator import band_limited_noise, simulate
 
 pytestmark = needs_cc
 

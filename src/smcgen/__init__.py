@@ -33,16 +33,36 @@ _LAZY = {
     "ensure_artifacts": "smcgen.pipeline",
     "load_artifacts": "smcgen.runtime",
     "Artifacts": "smcgen.runtime",
-    "simulate": "smcgen.simulate",
-    "write_results": "smcgen.simulate",
-    "SimulationResult": "smcgen.simulate",
+    "simulate": "smcgen.simulator",
+    "write_results": "smcgen.simulator",
+    "SimulationResult": "smcgen.simulator",
     "SpecError": "smcgen.errors",
     "VerificationError": "smcgen.errors",
     "CodegenError": "smcgen.errors",
     "SimulationError": "smcgen.errors",
 }
 
-__all__ = sorted(_LAZY) + ["__version__"]
+__all__ = [
+    "Artifacts",
+    "CodegenError",
+    "Design",
+    "SimulationError",
+    "SimulationResult",
+    "Spec",
+    "SpecError",
+    "VerificationError",
+    "__version__",
+    "derive",
+    "ensure_artifacts",
+    "generate",
+    "load_artifacts",
+    "load_spec",
+    "parse_spec",
+    "regular_form",
+    "run_checks",
+    "simulate",
+    "write_results",
+]
 
 
 def __getattr__(name: str) -> Any:

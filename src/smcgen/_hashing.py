@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 #: Bumped whenever the generated code for the same spec would change.
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 
 
 def _umask() -> int:

@@ -2,18 +2,39 @@
 
 from __future__ import annotations
 
+import datetime
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from .errors import SpecError
 
+MAX_SPEC_BYTES = 1_000_000
+MAX_NESTING = 32  # a spec needs 4 (scenario.NAME.noise.power[...]); deeper is refused
+
+
+def _depth(obj: Any) -> int:
+    """Nesting depth of lists and tables, without recursion."""
+    deepest, stack = 0, [(obj, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if d > MAX_NESTING:
+            break
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        stack.extend((c, d + 1) for c in children if isinstance(c, (dict, list)))
+    return deepest
+
 
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file; a missing file or bad TOML is a :class:`SpecError`."""
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_SPEC_BYTES + 1)  # bounded: /dev/zero or a huge file is refused, not read
+        if len(data) > MAX_SPEC_BYTES:
+            raise SpecError(f"{path}: expected a spec file of at most {MAX_SPEC_BYTES:,} bytes, found more")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise SpecError(f"{path}: no such spec file") from None
     except IsADirectoryError:
@@ -24,4 +45,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)") from None
+    if _depth(raw) > MAX_NESTING:  # same answer whether or not tomllib's recursion gave out first
+        raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)")
+    _refuse_datetimes(raw, "")
     return raw
+
+
+def _refuse_datetimes(obj: Any, where: str) -> None:
+    """A spec holds no TOML dates or times (they would not even hash): name the first one."""
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
+    for k, v in items:
+        key = f"{where}[{k}]" if isinstance(obj, list) else f"{where}.{k}" if where else str(k)
+        if isinstance(v, (datetime.date, datetime.time)):
+            raise SpecError(f"{key}: expected a number, string, list or table, found the TOML date/time {v}")
+        _refuse_datetimes(v, key)

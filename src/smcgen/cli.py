@@ -1,4 +1,4 @@
-"""Command line: ``smcgen generate | verify | simulate | paper`` (CONTRACT.md section 4).
+"""Command line: ``smcgen generate | verify | simulate | paper | sweep | export`` (CONTRACT.md section 4).
 
 Exit status: 0 done; 1 a verification check failed; 2 invalid spec or usage;
 3 the simulation failed numerically (what was computed is still written).
@@ -40,14 +40,46 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name>)")
     s.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/<scenario>)")
     s.add_argument("--repeat", type=int, default=1, metavar="N", help="run N times (timing); write the last")
+    s.add_argument("--state-bound", type=float, default=1e8, metavar="B",
+                   help="stop, marked failed (exit 3), when a state leaves [-B, B] (default 1e8)")
 
     pa = sub.add_parser("paper", help="reproduce the paper's section 4")
     pa.add_argument("-o", dest="out", metavar="OUT", default="results/paper")
+    _add_sweep_export(sub)
     return p
 
 
+def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
+    sw = sub.add_parser("sweep", help="many simulations (batch or Monte Carlo), summary metrics per run")
+    sw.add_argument("spec", metavar="SPEC")
+    sw.add_argument("--scenario", metavar="NAME")
+    sw.add_argument("--law", choices=LAWS)
+    sw.add_argument("--engine", choices=("loop", "fused"), default="fused")
+    sw.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
+    sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/sweep_<scenario>)")
+    sw.add_argument("--runs", metavar="FILE", help="JSON list of runs (keys: x0, overrides, disturbance_amplitude, "
+                    "disturbance_frequency, noise_seed, scenario, law)")
+    sw.add_argument("--samples", type=int, metavar="N", help="Monte Carlo: N runs drawn uniformly (below)")
+    sw.add_argument("--seed", type=int, default=0, metavar="S", help="Monte Carlo seed (default 0)")
+    sw.add_argument("--x0-spread", type=float, default=0.0, metavar="D", help="x0 = scenario x0 + U(-D, D)")
+    sw.add_argument("--amplitude", metavar="LO:HI", help="disturbance amplitude factor, uniform")
+    sw.add_argument("--frequency", metavar="LO:HI", help="disturbance frequency factor, uniform")
+    sw.add_argument("--vary", action="append", default=[], metavar="NAME=LO:HI",
+                    help="a scalar parameter, uniform (repeatable)")
+    sw.add_argument("--noise-seeds", action="store_true", help="run i gets noise seed S + i")
+    sw.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores; 1: this process)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    ex = sub.add_parser("export", help="the controller alone as standalone C (header, source, example main)")
+    ex.add_argument("spec", metavar="SPEC")
+    ex.add_argument("-o", dest="out", metavar="DIR", help="output folder (default results/<name>/export_<law>)")
+    ex.add_argument("--law", choices=LAWS)
+    ex.add_argument("--scenario", metavar="NAME", help="whose dt (and x0, for a default x1_ref) to use")
+    ex.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
+
+
 def _cmd_generate(a: argparse.Namespace) -> int:
-    from .pipeline import generate  # noqa: PLC0415
+    from .pipeline import generate
 
     folder = generate(a.spec, a.out, force=a.force)
     print(f"artifacts: {folder}")
@@ -55,32 +87,33 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 
 def _cmd_verify(a: argparse.Namespace) -> int:
-    from .design import derive  # noqa: PLC0415
-    from .spec import load_spec  # noqa: PLC0415
-    from .verify import run_checks  # noqa: PLC0415
+    from .design import derive
+    from .spec import load_spec
+    from .verify import format_table, run_checks
 
     design = derive(load_spec(a.spec))
     checks = run_checks(design)
     ok = all(c.passed for c in checks)
-    if a.json:
+    if a.json:  # exactly the object of CONTRACT.md section 4 (extra keys inside each check)
         print(json.dumps({"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(),
-                          "passed": ok, "checks": [c.as_dict() for c in checks]}, indent=1))
+                          "checks": [c.as_dict() for c in checks]}, indent=1))
     else:
-        width = max(len(c.name) for c in checks)
-        for c in checks:
-            print(f"{'PASS' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.equation:<14} {c.detail}")
-        print(f"{sum(c.passed for c in checks)} passed, {sum(not c.passed for c in checks)} failed")
+        print(format_table(checks))
     return 0 if ok else 1
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
-    from .pipeline import ensure_artifacts  # noqa: PLC0415
-    from .simulate import simulate, write_results  # noqa: PLC0415
+    from .pipeline import ensure_artifacts
+    from .simulator import simulate, write_results
 
     if a.repeat < 1:
         raise _usage("--repeat: expected a positive integer")
+    if not a.state_bound > 0 or a.state_bound == float("inf"):
+        raise _usage(f"--state-bound: expected a positive finite number, found {a.state_bound}")
+    if a.out and Path(a.out).exists() and not Path(a.out).is_dir():
+        raise _usage(f"-o: expected a folder for the results, found the file {a.out}")
     art = ensure_artifacts(a.spec, a.artifacts)
-    res = simulate(art, a.scenario, a.law, engine=a.engine, repeat=a.repeat)
+    res = simulate(art, a.scenario, a.law, engine=a.engine, repeat=a.repeat, state_bound=a.state_bound)
     out = Path(a.out) if a.out else Path("results") / art.name / res.scenario
     write_results(res, out, extra={"spec": str(a.spec), "artifacts": str(art.folder)})
     s = res.summary()
@@ -91,11 +124,26 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     fs = ", ".join(f"{n} = {v:.3g}" if v is not None else f"{n} = nan" for n, v in zip(res.states, s["final_state"]))
     print(f"  final state {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
     print(f"results: {out}")
+    if not res.ok:
+        print(f"smcgen: error: the simulation {res.status}; what was computed up to there is in {out}, "
+              "marked failed", file=sys.stderr)
     return 0 if res.ok else 3
 
 
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    from .sweep import run_cli
+
+    return run_cli(a)
+
+
+def _cmd_export(a: argparse.Namespace) -> int:
+    from .export import run_cli
+
+    return run_cli(a)
+
+
 def _cmd_paper(a: argparse.Namespace) -> int:
-    from .paper import run_paper  # noqa: PLC0415
+    from .paper import run_paper
 
     run_paper(Path(a.out))
     return 0
@@ -113,14 +161,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"generate": _cmd_generate, "verify": _cmd_verify, "simulate": _cmd_simulate,
-                "paper": _cmd_paper}[args.command](args)
+                "paper": _cmd_paper, "sweep": _cmd_sweep, "export": _cmd_export}[args.command](args)
     except SmcgenError as exc:
         print(f"smcgen: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("smcgen: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - reported as a bug, not a traceback
+    except Exception as exc:
         print(f"smcgen: internal error ({type(exc).__name__}: {exc}). This is a bug in smcgen; "
               "please file it with the spec and the command.", file=sys.stderr)
         return BUG_EXIT

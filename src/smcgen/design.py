@@ -22,7 +22,7 @@ from .lyapunov import LyapunovSolution, implied_Q, solve_P
 from .regular_form import RegularForm, regular_form
 from .spec import Spec
 
-__all__ = ["Parameter", "Design", "derive", "SWITCHING_CODES"]
+__all__ = ["SWITCHING_CODES", "Design", "Parameter", "derive"]
 
 #: numeric code of the switching function (a runtime parameter of the generated code)
 SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}
@@ -43,7 +43,7 @@ class Parameter:
     symmetric: bool = False
 
 
-def _exact(v):  # noqa: ANN001, ANN202
+def _exact(v):
     """Spec numbers stay exact; floats (P from control.lyap) become 17-digit Floats."""
     if v is None or isinstance(v, sp.Basic):
         return v
@@ -240,7 +240,8 @@ def derive(spec: Spec) -> Design:
     sf, vmax, sat, Gam = sym["switch_fraction"], sym["v_max"], sym["saturate"], sym["Gamma"]
     in_barrier = mode >= HALF
     guard = sp.Piecewise((1, sp.And(in_barrier, nsig >= eps)), (0, True))
-    vhat_ad = sp.Piecewise((va, mode < HALF), (v_psb, nsig < eps), (sp.Piecewise((vmax, sat >= HALF), (va, True)), True))
+    v_guard = sp.Piecewise((vmax, sat >= HALF), (va, True))  # the guard's gain: saturate | readapt
+    vhat_ad = sp.Piecewise((va, mode < HALF), (v_psb, nsig < eps), (v_guard, True))
     fires = sp.And(mode < HALF, sf > 0, nsig <= sf * eps)
     switched = sp.Piecewise((1, fires), (0, True))
     mode_next = sp.Piecewise(

@@ -26,7 +26,7 @@ from smcgen.errors import SpecError
 __all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_LENGTH", "parse_expr"]
 
 MAX_LENGTH = 2000  # characters
-MAX_DEPTH = 60  # AST nesting depth
+MAX_DEPTH = 60  # nesting depth; a flat chain a + b - c + ... or a * b / c ... is one level
 _MAX_POWER_BITS = 10_000  # largest exact power of two constants, in bits
 _MAX_CONSTANT_BITS = 3322  # largest constant in a result (about 1000 digits)
 
@@ -39,6 +39,7 @@ FUNCTIONS: frozenset[str] = frozenset({*_UNARY, *_VARIADIC, "ifelse"})
 _BINARY: dict[type, Callable[[sympy.Expr, sympy.Expr], sympy.Expr]] = {
     ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
     ast.Div: operator.truediv, ast.Pow: operator.pow}
+_CHAINS = {op: group for group in ({ast.Add, ast.Sub}, {ast.Mult, ast.Div}) for op in group}
 _COMPARE = {ast.Lt: sympy.Lt, ast.LtE: sympy.Le, ast.Gt: sympy.Gt,
             ast.GtE: sympy.Ge, ast.Eq: sympy.Eq, ast.NotEq: sympy.Ne}
 _BITWISE = {ast.BitXor: "^", ast.BitAnd: "&", ast.BitOr: "|", ast.LShift: "<<", ast.RShift: ">>", ast.Invert: "~"}
@@ -116,15 +117,36 @@ class _Translator:
         if isinstance(node, ast.BinOp):
             if type(node.op) not in _BINARY:
                 self.fail(node, _BAD_OPS.get(type(node.op), "operator is not allowed"))
-            left, right = self.expr(node.left, depth + 1), self.expr(node.right, depth + 1)
             if isinstance(node.op, ast.Pow):
+                left, right = self.expr(node.left, depth + 1), self.expr(node.right, depth + 1)
                 self.check_power(node, left, right)
-            return self.build(node, _BINARY[type(node.op)], left, right)
+                return self.build(node, _BINARY[ast.Pow], left, right)
+            return self.chain(node, depth)
         if isinstance(node, ast.Call):
             return self.call(node, depth)
         if isinstance(node, (ast.Compare, ast.BoolOp)):
             self.fail(node, _COND_HERE)
         self.fail(node, _REFUSED.get(type(node), f"{type(node).__name__} is not allowed"))
+
+    def chain(self, node: ast.BinOp, depth: int) -> sympy.Expr:
+        """Translate a left-nested run of ``+ -`` (or of ``* /``) iteratively, as one level.
+
+        ``a + b - c + d`` parses as ``((a + b) - c) + d``: one BinOp per term.  A
+        plant with many terms is a flat sum, not deep nesting, so the run counts
+        as one level of `depth` and is walked without recursion; its operands
+        (and anything parenthesised on the right) are nested one level deeper.
+        """
+        group = _CHAINS[type(node.op)]
+        links: list[ast.BinOp] = []
+        first: ast.AST = node
+        while isinstance(first, ast.BinOp) and type(first.op) in group:
+            links.append(first)
+            first = first.left
+        value = self.expr(first, depth + 1)
+        for link in reversed(links):  # evaluation order: left to right
+            right = self.expr(link.right, depth + 1)
+            value = self.build(link, _BINARY[type(link.op)], value, right)
+        return value
 
     def cond(self, node: ast.AST, depth: int) -> sympy.Basic:
         """Translate a condition node (comparisons, and, or, not) at nesting `depth`."""

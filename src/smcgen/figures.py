@@ -4,7 +4,7 @@ matplotlib with the Agg backend; each figure is written as PNG and PDF, one file
 per figure, the figure number in the name (``fig02_states.png`` ...
 ``fig10_control_43.png``).  The dense, chattering traces are rasterized in the
 PDF so that the files stay small.  Every function takes
-:class:`smcgen.simulate.SimulationResult` objects and writes files; nothing is
+:class:`smcgen.simulator.SimulationResult` objects and writes files; nothing is
 computed here that is not in the results.
 """
 

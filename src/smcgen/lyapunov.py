@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-__all__ = ["LyapunovSolution", "closed_loop_matrix", "solve_P", "implied_Q", "residual_3"]
+__all__ = ["LyapunovSolution", "closed_loop_matrix", "implied_Q", "residual_3", "solve_P"]
 
 
 @dataclass(frozen=True)
@@ -38,13 +38,33 @@ def residual_3(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray) -> float:
     return float(np.linalg.norm(R) / max(np.linalg.norm(Q), 1e-300))
 
 
+def lyapunov_singular(Acl: np.ndarray, rtol: float = 1e-10) -> bool:
+    """True if (3) has no unique solution: two eigenvalues of Acl sum to (nearly) zero."""
+    lam = np.linalg.eigvals(Acl)
+    scale = max(1.0, float(np.abs(lam).max()))
+    return bool(np.abs(lam[:, None] + lam[None, :]).min() <= rtol * scale)
+
+
 def solve_P(A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray) -> LyapunovSolution:
-    """Solve (3) for P with ``control.lyap`` (symmetrised; see module docstring)."""
+    """Solve (3) for P with ``control.lyap`` (symmetrised; see module docstring).
+
+    Where (3) is singular (eigenvalues of A11 - A12 F with lambda_i + lambda_j = 0), P is
+    NaN and the residual infinite: the checks then fail with that reason instead of
+    using a meaningless P.  A non-symmetric Q (a failed design assumption, reported by
+    the checks) is solved by SciPy, since ``control.lyap`` refuses it.
+    """
     import control  # python-control; imported here so the runtime never needs it
+    import scipy.linalg
 
     Acl = closed_loop_matrix(A11, A12, F)
     Q = np.asarray(Q, float)
-    P = np.asarray(control.lyap(Acl.T, Q), float)
+    if lyapunov_singular(Acl):
+        P = np.full_like(Q, np.nan)
+        return LyapunovSolution(P, Q, Acl, float("inf"), "singular")
+    if np.allclose(Q, Q.T, rtol=0, atol=0):
+        P = np.asarray(control.lyap(Acl.T, Q), float)
+    else:
+        P = np.asarray(scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q), float)
     P = 0.5 * (P + P.T)
     return LyapunovSolution(P, Q, Acl, residual_3(Acl, P, Q), "control.lyap")
 

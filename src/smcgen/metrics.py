@@ -1,6 +1,6 @@
 """Metrics of one closed-loop run, and the tables of ``smcgen paper`` (Markdown and CSV).
 
-:meth:`smcgen.simulate.SimulationResult.summary` gives the metrics of CONTRACT.md
+:meth:`smcgen.simulator.SimulationResult.summary` gives the metrics of CONTRACT.md
 section 4; this module adds what a comparison of control laws needs beyond
 them (definitions below, also written into every table's notes):
 

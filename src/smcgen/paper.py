@@ -8,7 +8,7 @@ a pointer to it), and an index ``OUT/README.md``.  ``OUT/results.md`` says,
 with the numbers of this run, where the paper's claims hold and where not
 (``docs/results.md`` is a copy of it).
 
-Every number goes through :func:`smcgen.simulate.simulate` on the generated
+Every number goes through :func:`smcgen.simulator.simulate` on the generated
 artifacts.  The repository is never modified: the committed artifacts
 ``generated/<name>`` are used read-only when they are current, otherwise the
 spec is generated into the cache folder (``$SMCGEN_CACHE``), and everything is
@@ -44,7 +44,7 @@ from .claims import Context, results_markdown
 from .errors import SimulationError, SmcgenError, SpecError
 from .metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table, run_metrics
 from .runtime import Artifacts, load_artifacts, stale_reason
-from .simulate import SimulationResult, simulate
+from .simulator import SimulationResult, simulate
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "TRUE_BOUND", "run_paper"]
 
@@ -166,8 +166,8 @@ def _artifacts(spec_path: Path) -> tuple[Artifacts, str]:
     shown = Path("generated") / str(raw.get("name"))
     if reason is None:
         return load_artifacts(committed, spec_hash=h), f"committed artifacts `{shown}` (current, used read-only)"
-    from .cache import cache_dir  # noqa: PLC0415
-    from .pipeline import generate  # noqa: PLC0415
+    from .cache import cache_dir
+    from .pipeline import generate
 
     folder = cache_dir() / "paper-artifacts" / h[:24]
     if stale_reason(folder, h) is not None:
@@ -308,9 +308,9 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
     reported in the file and counted as failed, and the rest of the paper is
     still produced.
     """
-    from .design import derive  # noqa: PLC0415 - the derivation needs SymPy
-    from .spec import load_spec  # noqa: PLC0415
-    from .verify import run_checks  # noqa: PLC0415
+    from .design import derive
+    from .spec import load_spec
+    from .verify import run_checks
 
     design = derive(load_spec(spec_path))
     A12 = np.array(design.rf.A12.subs(design.spec.plant.parameter_values), float)
@@ -340,7 +340,7 @@ def _audit(stage: Path, spec_path: Path) -> str:
         return ("The paper audit (the paper's printed equations and numbers checked against the derivation) is "
                 "produced by the verification issue's command; `smcgen.audit` is not available in this install, "
                 "so it is not included here.")
-    from . import audit  # type: ignore[attr-defined]  # noqa: PLC0415
+    from . import audit  # type: ignore[attr-defined]
 
     path = stage / "audit.md"
     takes_spec = "spec_path" in inspect.signature(audit.write_audit).parameters
@@ -455,7 +455,7 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
     OutputError
         If ``out`` cannot be written (nothing is written).
     """
-    from .figures import FIGURES, write_figure  # noqa: PLC0415 - matplotlib only for this command
+    from .figures import FIGURES, write_figure
 
     t_start = time.perf_counter()
     out = Path(out)

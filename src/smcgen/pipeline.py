@@ -16,7 +16,7 @@ from ._toml import read_toml
 from .errors import VerificationError
 from .runtime import Artifacts, load_artifacts, stale_reason
 
-__all__ = ["default_artifact_dir", "generate", "ensure_artifacts"]
+__all__ = ["default_artifact_dir", "ensure_artifacts", "generate"]
 
 
 def default_artifact_dir(name: str) -> Path:
@@ -35,10 +35,10 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     VerificationError
         If a design assumption fails and ``force`` is false (nothing is written).
     """
-    from .codegen import write_artifacts  # noqa: PLC0415 - the derivation needs SymPy
-    from .design import derive  # noqa: PLC0415
-    from .spec import Spec, load_spec  # noqa: PLC0415
-    from .verify import run_checks  # noqa: PLC0415
+    from .codegen import write_artifacts
+    from .design import derive
+    from .spec import Spec, load_spec
+    from .verify import run_checks
 
     if not isinstance(spec, Spec):
         spec = load_spec(spec)
@@ -53,6 +53,10 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         )
     folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
     write_artifacts(design, folder, checks=[c.as_dict() for c in checks], forced=bool(failed))
+    if failed:
+        names = ", ".join(c.name for c in failed)
+        print(f"smcgen: warning: {spec.name} emitted although it fails {names} (--force); "
+              "the manifest records it as forced", file=sys.stderr)
     if not quiet:
         print(f"smcgen: generated {spec.name} into {folder}", file=sys.stderr)
     return folder
@@ -66,14 +70,14 @@ def ensure_artifacts(spec_path: str | Path, folder: str | Path | None = None, *,
     name = raw.get("name")
     if folder is None:
         if not isinstance(name, str):
-            from .spec import parse_spec  # noqa: PLC0415 - reports the bad name
+            from .spec import parse_spec
 
             parse_spec(raw, source=str(spec_path))
         folder = default_artifact_dir(str(name))
     folder = Path(folder)
     reason = stale_reason(folder, h)
     if reason is not None:
-        from .spec import parse_spec  # noqa: PLC0415
+        from .spec import parse_spec
 
         spec = parse_spec(raw, source=str(spec_path))
         if not quiet:

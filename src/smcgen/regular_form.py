@@ -50,7 +50,7 @@ def _constant(M: sp.Matrix, forbidden: set[sp.Symbol]) -> bool:
     return not (M.free_symbols & forbidden)
 
 
-def regular_form(plant) -> RegularForm:  # noqa: ANN001 - Plant, avoided circular import
+def regular_form(plant) -> RegularForm:  # Plant (untyped: a circular import)
     """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
     n, m = plant.n, plant.m
     r = n - m
@@ -67,11 +67,12 @@ def regular_form(plant) -> RegularForm:  # noqa: ANN001 - Plant, avoided circula
         if bad:
             raise SpecError(
                 f"plant.dynamics[{i}]: an x1 equation may not contain inputs or disturbances "
-                f"(form (1)); found {bad}"
+                f"(form (1)); found {bad[0]!r} in {plant.dynamics_text[i]!r}"
             )
     A11 = top.jacobian(x1)
     A12 = top.jacobian(x2)
-    if not (_constant(A11, states) and _constant(A12, states)) or (top - A11 * x1 - A12 * x2).applyfunc(sp.expand) != sp.zeros(r, 1):
+    linear = (top - A11 * x1 - A12 * x2).applyfunc(sp.expand) == sp.zeros(r, 1)
+    if not (_constant(A11, states) and _constant(A12, states) and linear):
         bad = [i for i in range(r) if not _constant(sp.Matrix([top[i]]).jacobian(x), states)
                or sp.expand(top[i] - (A11[i, :] * x1)[0] - (A12[i, :] * x2)[0]) != 0]
         i = bad[0] if bad else 0

@@ -22,7 +22,7 @@ import numpy as np
 from ._hashing import GENERATOR_VERSION, canonical_json, file_sha256
 from .errors import CodegenError, SpecError
 
-__all__ = ["Artifacts", "load_artifacts", "manifest_digest", "stale_reason", "MANIFEST"]
+__all__ = ["MANIFEST", "Artifacts", "load_artifacts", "manifest_digest", "stale_reason"]
 
 MANIFEST = "manifest.json"
 
@@ -180,21 +180,24 @@ def load_artifacts(folder: str | Path, *, spec_hash: str | None = None, allow_vm
     CodegenError
         If they are missing, stale for ``spec_hash``, altered, or cannot be loaded.
     """
-    from .cache import compiled_library  # noqa: PLC0415
+    from .cache import compiled_library, folder_lock
 
     folder = Path(folder)
-    reason = stale_reason(folder, spec_hash)
-    if reason is not None:
-        raise CodegenError(f"cannot use the artifacts: {reason}; run `smcgen generate SPEC`")
-    man = read_manifest(folder)
-    assert man is not None
-    c_files = [f for f in man["files"] if f.endswith(".c")]
-    try:
-        lib, build = compiled_library(folder / c_files[0], man["files"][c_files[0]])
-        return Artifacts(folder, man, "compiled", lib, build)
-    except CodegenError as exc:
-        if not allow_vm or "no C compiler" not in str(exc):
-            raise
-        print(f"smcgen: warning: {exc}; falling back to CasADi's VM (slower), recorded as backend 'vm'",
-              file=sys.stderr)
-        return Artifacts(folder, man, "vm", None, None)
+    if not folder.is_dir():
+        raise CodegenError(f"cannot use the artifacts: no artifacts in {folder}; run `smcgen generate SPEC`")
+    with folder_lock(folder, shared=True):  # a generator writing this folder finishes first
+        reason = stale_reason(folder, spec_hash)
+        if reason is not None:
+            raise CodegenError(f"cannot use the artifacts: {reason}; run `smcgen generate SPEC`")
+        man = read_manifest(folder)
+        assert man is not None
+        c_files = [f for f in man["files"] if f.endswith(".c")]
+        try:
+            lib, build = compiled_library(folder / c_files[0], man["files"][c_files[0]])
+            return Artifacts(folder, man, "compiled", lib, build)
+        except CodegenError as exc:
+            if not allow_vm or "no C compiler" not in str(exc):
+                raise
+            print(f"smcgen: warning: {exc}; falling back to CasADi's VM (slower), recorded as backend 'vm'",
+                  file=sys.stderr)
+            return Artifacts(folder, man, "vm", None, None)

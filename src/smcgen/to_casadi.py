@@ -16,7 +16,7 @@ import sympy as sp
 
 from .errors import CodegenError
 
-__all__ = ["to_casadi", "HANDLERS"]
+__all__ = ["HANDLERS", "to_casadi"]
 
 Memo = MutableMapping[sp.Basic, Any]
 
@@ -25,21 +25,21 @@ def _args(e: sp.Basic, memo: Memo) -> list[Any]:
     return [to_casadi(a, memo) for a in e.args]
 
 
-def _add(e, memo):  # noqa: ANN001, ANN202
+def _add(e, memo):
     out = None
     for a in _args(e, memo):
         out = a if out is None else out + a
     return out
 
 
-def _mul(e, memo):  # noqa: ANN001, ANN202
+def _mul(e, memo):
     out = None
     for a in _args(e, memo):
         out = a if out is None else out * a
     return out
 
 
-def _pow(e, memo):  # noqa: ANN001, ANN202
+def _pow(e, memo):
     base, ex = e.args
     b = to_casadi(base, memo)
     if ex == sp.Rational(1, 2):
@@ -58,7 +58,7 @@ def _pow(e, memo):  # noqa: ANN001, ANN202
     return ca.power(b, to_casadi(ex, memo))
 
 
-def _piecewise(e, memo):  # noqa: ANN001, ANN202
+def _piecewise(e, memo):
     out = None
     for expr, cond in reversed(e.args):
         val = to_casadi(expr, memo)
@@ -72,7 +72,7 @@ def _piecewise(e, memo):  # noqa: ANN001, ANN202
 
 
 def _fold(op: Callable[[Any, Any], Any]) -> Callable[[sp.Basic, Memo], Any]:
-    def handler(e, memo):  # noqa: ANN001, ANN202
+    def handler(e, memo):
         args = _args(e, memo)
         out = args[0]
         for a in args[1:]:
@@ -90,7 +90,7 @@ def _binary(fn: Callable[[Any, Any], Any]) -> Callable[[sp.Basic, Memo], Any]:
     return lambda e, memo: fn(to_casadi(e.args[0], memo), to_casadi(e.args[1], memo))
 
 
-def _number(e, memo):  # noqa: ANN001, ANN202
+def _number(e, memo):
     return ca.DM(float(e))
 
 

@@ -19,10 +19,11 @@ from typing import Any
 import numpy as np
 
 from ._hashing import atomic_write, finite_or_none
-from .errors import SimulationError, SpecError
+from .errors import SpecError
+from .fused import first_bad
 from .runtime import Artifacts
 
-__all__ = ["SimulationResult", "simulate", "band_limited_noise", "write_results", "ENGINES"]
+__all__ = ["ENGINES", "SimulationResult", "band_limited_noise", "simulate", "write_results"]
 
 ENGINES = ("loop", "fused")
 CHECK_EVERY = 512  # samples between checks for NaN/Inf and the state bound
@@ -59,6 +60,10 @@ class SimulationResult:
 
     def summary(self) -> dict[str, Any]:
         """The metrics of CONTRACT.md section 4 (``summary.json``)."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a failed run may hold huge or Inf values
+            return self._summary()
+
+    def _summary(self) -> dict[str, Any]:
         dt, t = self.dt, self.t
         ns = np.linalg.norm(self.sigma, axis=1)
         reach = np.flatnonzero(ns <= self.epsilon)
@@ -71,7 +76,7 @@ class SimulationResult:
             "engine": self.engine,
             "backend": self.backend,
             "scenario": self.scenario,
-            "steps": int(len(t)),
+            "steps": len(t),
             "dt": dt,
             "status": self.status,
             "failed_at": self.failed_at,
@@ -102,19 +107,19 @@ def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float
     return draws[np.arange(N) // r]
 
 
-def _disturbance_grid(art: Artifacts, scen: dict[str, Any], N: int, dt: float) -> np.ndarray:
-    """w at t_k, t_k + dt/2, t_k + dt for every k: shape (N, 3m)."""
-    m = art.m
-    tt = np.empty(2 * N + 1)
-    tt[0::2] = np.arange(N + 1) * dt
-    tt[1::2] = (np.arange(N) + 0.5) * dt
-    fw = art.function(scen["function"])
-    W = np.asarray(fw.map(tt.size)(tt.reshape(1, -1)), float).reshape(m, -1)
-    out = np.empty((N, 3 * m))
-    out[:, :m] = W[:, 0:2 * N:2].T
-    out[:, m:2 * m] = W[:, 1:2 * N:2].T
-    out[:, 2 * m:] = W[:, 2:2 * N + 1:2].T
-    return out
+def _disturbance_grid(art: Artifacts, scen: dict[str, Any], N: int, dt: float,
+                      amplitude: Any = 1.0, frequency: Any = 1.0) -> np.ndarray:
+    """w_run at t_k, t_k + dt/2, t_k + dt for every k: shape (N, 3m), read-only.
+
+    ``w_run(t) = amplitude * w(frequency * t)`` per disturbance channel, with ``w``
+    the scenario's generated function (evaluated in compiled code, see
+    :mod:`smcgen.fused`); 1 and 1 give the scenario as written.
+    """
+    from .fused import disturbance_grid, scaling
+
+    amp = scaling(amplitude, art.m, "disturbance amplitude")
+    freq = scaling(frequency, art.m, "disturbance frequency")
+    return disturbance_grid(art).grid(scen["function"], N, dt, amp, freq)
 
 
 def _initial_controller_state(art: Artifacts, law: str, overrides: dict[str, Any]) -> np.ndarray:
@@ -128,41 +133,77 @@ def _initial_controller_state(art: Artifacts, law: str, overrides: dict[str, Any
     return xc
 
 
-def _loop(step, x0, xc0, p, W3, NZ, dt, bound):  # noqa: ANN001, ANN202
-    """The "loop" engine: one buffered call of the compiled step per sample."""
+def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
+    """The "loop" engine: one ``Function.buffer()`` call of the compiled step per sample.
+
+    Two buffers of the step take turns (ping-pong): buffer A reads x_k, xc_k
+    from its own memory and writes x_(k+1), xc_(k+1) into B's, and B does the
+    converse for k + 1, so no state is copied.  Each buffer's memory is one
+    row ``[x, xc, log, w, nz]``: per sample Python copies the inputs of the
+    sample into it (one memoryview slice) and the record ``[x_k, xc_k, log_k]``
+    out of it (another), then triggers the compiled step.  Nothing is
+    allocated per sample but the two slice objects.  (Measured alternatives,
+    docs/benchmarks.md: binding rows with ``set_arg`` costs about 1 us per
+    binding; NumPy row copies about 0.2 us each.)
+    """
     N, n = NZ.shape
-    nlog = step.size1_out(2)
-    X = np.empty((N + 1, n))
-    LOG = np.empty((N, nlog))
-    X[0] = x0
-    xin, xc, xo, xco = np.array(x0, float), np.array(xc0, float), np.empty(n), np.empty(len(xc0))
-    w3, nz, logo, pv, dtv = np.empty(W3.shape[1]), np.empty(n), np.empty(nlog), np.array(p, float), np.array([dt])
-    buf, trigger = step.buffer()
-    for i, a in enumerate((xin, xc, pv, w3, nz, dtv)):
-        buf.set_arg(i, memoryview(a))
-    for i, r in enumerate((xo, xco, logo)):
-        buf.set_res(i, memoryview(r))
+    nc, m3, nlog = len(xc0), W3.shape[1], step.size1_out(2)
+    rec = n + nc + nlog  # the record of sample k: x_k, xc_k, log_k
+    width = rec + m3 + n  # and the inputs of sample k: w_k, nz_k
+    R = np.empty((N + 1, rec))
+    R[N, n + nc:] = np.nan  # there is no log row N
+    IN = np.empty((N, m3 + n))
+    IN[:, :m3] = W3
+    IN[:, m3:] = NZ
+    z = (np.empty(width), np.empty(width))
+    z[0][:n], z[0][n:n + nc] = x0, xc0
+    pv, dtv = np.array(p, float), np.array([dt])
+    triggers, inputs, records = [], [], []
+    for me, other in ((z[0], z[1]), (z[1], z[0])):
+        buf, trigger = step.buffer()
+        mm, mo = memoryview(me), memoryview(other)
+        for i, a in enumerate((mm[:n], mm[n:n + nc], memoryview(pv), mm[rec:rec + m3], mm[rec + m3:],
+                               memoryview(dtv))):
+            buf.set_arg(i, a)
+        for i, r in enumerate((mo[:n], mo[n:n + nc], mm[n + nc:rec])):
+            buf.set_res(i, r)
+        triggers.append((buf, trigger))  # the buffer must outlive its trigger
+        inputs.append(mm[rec:])
+        records.append(mm[:rec])
+    (_, ta), (_, tb) = triggers
+    ia, ib = inputs
+    ra, rb = records
+    mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
+    s = m3 + n
+    X, LOG = R[:, :n], R[:N, n + nc:]
     failed = None
-    for start in range(0, N, CHECK_EVERY):
+    for start in range(0, N, CHECK_EVERY):  # CHECK_EVERY is even: sample `start` is A's
         stop = min(start + CHECK_EVERY, N)
-        for k in range(start, stop):
-            w3[:] = W3[k]
-            nz[:] = NZ[k]
-            trigger()
-            LOG[k] = logo
-            X[k + 1] = xo
-            xin[:] = xo
-            xc[:] = xco
-        bad = ~np.isfinite(LOG[start:stop]).all(axis=1) | ~(np.abs(X[start + 1:stop + 1]) <= bound).all(axis=1)
-        if bad.any():
-            failed = start + int(np.argmax(bad))
+        i, r = start * s, start * rec
+        for _ in range((stop - start) // 2):
+            ia[:] = mIN[i:i + s]
+            ta()
+            mR[r:r + rec] = ra
+            ib[:] = mIN[i + s:i + 2 * s]
+            tb()
+            mR[r + rec:r + 2 * rec] = rb
+            i += 2 * s
+            r += 2 * rec
+        if (stop - start) % 2:
+            ia[:] = mIN[i:i + s]
+            ta()
+            mR[r:r + rec] = ra
+        R[stop, :n + nc] = z[stop % 2][:n + nc]  # x_stop, for the check (sample stop records it again)
+        failed = first_bad(X, LOG, start, stop, bound)
+        if failed is not None:
             break
     return X, LOG, failed
 
 
 def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None, *,
              overrides: dict[str, Any] | None = None, engine: str = "loop", x0: Any = None,
-             state_bound: float = 1e8, repeat: int = 1) -> SimulationResult:
+             state_bound: float = 1e8, repeat: int = 1, disturbance_amplitude: Any = 1.0,
+             disturbance_frequency: Any = 1.0, noise_seed: int | None = None) -> SimulationResult:
     """Simulate one scenario with the generated step function.
 
     Parameters
@@ -174,18 +215,26 @@ def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None
     overrides : dict, optional
         Parameter values by name (``mu``, ``F``, ``P``, ..., ``va0``, ``k0``).
     engine : {"loop", "fused"}
+        "loop" calls the compiled step once per sample from Python; "fused" runs
+        the horizon in compiled chunks (:mod:`smcgen.fused`).  Same numbers.
+    x0 : array, optional
+        Initial plant state (default: the scenario's).
     state_bound : float
         A state beyond this (or NaN/Inf anywhere) stops the run with status "failed".
     repeat : int
         Run this many times (for timing); the last run is returned.
+    disturbance_amplitude, disturbance_frequency : float or m floats
+        The run's disturbance is ``amplitude * w(frequency * t)`` per channel,
+        with ``w`` the scenario's (1 and 1: as written).
+    noise_seed : int, optional
+        Seed of the scenario's measurement noise instead of the spec's (the
+        scenario must have a noise table).
     """
     overrides = dict(overrides or {})
     law = law or art.manifest["law"]
     art.law_entry(law)
     if engine not in ENGINES:
         raise SpecError(f"--engine: expected one of {list(ENGINES)}, found {engine!r}")
-    if engine == "fused":
-        raise SpecError("--engine fused: not implemented yet (tracked by the speed issue); use --engine loop")
     scen = art.scenario(scenario)
     dt = float(scen["dt"])
     N = round(scen["t_final"] / dt)
@@ -195,16 +244,21 @@ def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None
     init = {k: overrides.pop(k) for k in ("va0", "k0") if k in overrides}
     p = art.parameter_vector(overrides, x0=x0)
     xc0 = _initial_controller_state(art, law, init)
-    W3 = _disturbance_grid(art, scen, N, dt)
-    nz = scen.get("noise")
-    NZ = (band_limited_noise(N, art.n, dt, nz["power"], nz["sample_time"], nz["seed"]) if nz
-          else np.zeros((N, art.n)))
+    W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency)
+    NZ = _noise(art, scen, N, dt, noise_seed)
     step = art.step(law)
     eps_entry = next(e for e in art.manifest["parameters"] if e["name"] == "epsilon")
     epsilon = float(p[eps_entry["offset"]])
+    if engine == "fused":
+        from .fused import fused_horizon
+
+        run = fused_horizon(art, law).run
+    else:
+        def run(*a):
+            return _loop(step, *a)
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):
-        X, LOG, failed = _loop(step, x0, xc0, p, W3, NZ, dt, state_bound)
+        X, LOG, failed = run(x0, xc0, p, W3, NZ, dt, state_bound)
     wall = (time.perf_counter() - t0) / max(1, repeat)
     m = art.m
     status = "ok"
@@ -219,6 +273,33 @@ def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None
         switched=LOG[:rows, 3 * m + 3], status=status, failed_at=failed, wall_s_per_run=wall,
         backend=art.backend, epsilon=epsilon, states=list(art.manifest["states"]),
     )
+
+
+_ZEROS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _zeros(N: int, n: int) -> np.ndarray:
+    """A read-only zero noise table, kept for reuse (a fresh one costs its page faults every run)."""
+    z = _ZEROS.get((N, n))
+    if z is None:
+        if len(_ZEROS) >= 4:
+            _ZEROS.clear()
+        z = _ZEROS[(N, n)] = np.zeros((N, n))
+        z.flags.writeable = False
+    return z
+
+
+def _noise(art: Artifacts, scen: dict[str, Any], N: int, dt: float, seed: int | None) -> np.ndarray:
+    nz = scen.get("noise")
+    if seed is not None:
+        if not nz:
+            raise SpecError(f"noise seed: scenario {scen['name']!r} has no noise table to seed")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise SpecError(f"noise seed: expected a non-negative integer, found {seed!r}")
+        nz = dict(nz, seed=int(seed))
+    if not nz:
+        return _zeros(N, art.n)
+    return band_limited_noise(N, art.n, dt, nz["power"], nz["sample_time"], nz["seed"])
 
 
 def _failure_message(art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, dt: float, bound: float) -> str:

@@ -1,0 +1,925 @@
+"""Speed benchmark: every way of simulating the paper scenario, side by side in one process.
+
+    python benchmarks/run.py                # everything, writes docs/benchmarks.md and benchmarks/results.json
+    python benchmarks/run.py --quick        # fewer repetitions, a 1000-run sweep, no n = 15 plants
+
+The paper scenario: plasma torch (34), law "adaptive", scenario "nominal" (20 s,
+dt = 1 ms, N = 20000 samples, every sample logged).  Each entry is timed R
+times and reported as the median (and the spread min..max); ratios are of
+medians.  The hand-written C (benchmarks/paper_floor.c) is the floor; every
+implementation that computes the same sampled-data closed loop is checked
+against the generated code's trajectory before it is timed.
+
+A benchmark, not a test: nothing here asserts a speed (STYLE.md).  The machine
+is shared (2 cores); the numbers move by some 10-20 % between runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+SPEC = ROOT / "derivation" / "plasma_torch.toml"
+
+import casadi as ca  # noqa: E402
+
+import smcgen.codegen  # noqa: E402 - imported before any timing ("inside the process, after imports")
+import smcgen.design  # noqa: E402
+import smcgen.verify  # noqa: E402, F401
+from smcgen import fused  # noqa: E402
+from smcgen.cache import COMPILE_FLAGS, compiler_command  # noqa: E402
+from smcgen.pipeline import ensure_artifacts, generate  # noqa: E402
+from smcgen.runtime import Artifacts, load_artifacts  # noqa: E402
+from smcgen.simulator import _disturbance_grid, _initial_controller_state, simulate  # noqa: E402
+
+LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")
+
+
+_DEFERRED: list[tuple[dict[str, Any], Any, Any, list[float]]] | None = None
+
+
+def run_interleaved() -> None:
+    """Time every deferred entry round-robin: each round runs each entry once, so a load that comes and goes
+    (the machine is shared) falls on all of them alike and their ratios stay meaningful."""
+    global _DEFERRED
+    items, _DEFERRED = _DEFERRED or [], None
+    for r in range(max((d["reps"] for d, *_ in items), default=0)):
+        for d, fn, setup, ts in items:
+            if r < d["reps"]:
+                if setup is not None:
+                    setup()
+                t0 = time.perf_counter()
+                fn()
+                ts.append(time.perf_counter() - t0)
+    for d, _, _, ts in items:
+        d.update(median=statistics.median(ts), min=min(ts), max=max(ts), interleaved=True)
+
+
+def timeit(fn, reps: int, setup=None) -> dict[str, Any]:
+    """Median, min and max wall time of ``fn()`` over ``reps`` calls (``setup()`` untimed before each).
+
+    While ``_DEFERRED`` is a list the entry is only registered; ``run_interleaved()`` fills its dict in.
+    """
+    if _DEFERRED is not None:
+        d: dict[str, Any] = {"reps": reps}
+        _DEFERRED.append((d, fn, setup, []))
+        return d
+    ts = []
+    out = None
+    for _ in range(reps):
+        if setup is not None:
+            setup()
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return {"median": statistics.median(ts), "min": min(ts), "max": max(ts), "reps": reps, "last": out}
+
+
+def paper_params(art: Artifacts) -> dict[str, float]:
+    """The numbers of the paper scenario, from the artifacts' parameter table."""
+    p = art.parameter_vector({}, x0=np.array(art.scenario("nominal")["x0"]))
+    off = {e["name"]: e["offset"] for e in art.manifest["parameters"]}
+    x1_ref = p[off["x1_ref"]:off["x1_ref"] + 2]
+    return {
+        "a": p[off["a"]], "b": p[off["b"]], "c": p[off["c"]], "F1": p[off["F"]], "F2": p[off["F"] + 1],
+        "P11": p[off["P"]], "P12": p[off["P"] + 1], "P22": p[off["P"] + 2], "gamma": p[off["gamma"]],
+        "omega": p[off["omega"]], "mu": p[off["mu"]], "epsilon": p[off["epsilon"]], "Gamma": p[off["Gamma"]],
+        "switch_fraction": p[off["switch_fraction"]], "x1_ref_sq": float(x1_ref @ x1_ref),
+        "exponent": 5 / 3, "va0": art.manifest["initial"]["va0"], "w_amp": 0.2, "w_freq": 1.5 * math.pi,
+    }
+
+
+def reference(art: Artifacts) -> tuple[np.ndarray, np.ndarray]:
+    res = simulate(art, "nominal", "adaptive", engine="loop")
+    log = np.column_stack([res.u, res.s, res.sigma, res.vhat, res.mode, res.guard, res.switched])
+    return np.vstack([res.x, res.x_final]), log
+
+
+def agreement(X: np.ndarray, LOG: np.ndarray, Xr: np.ndarray, Lr: np.ndarray) -> dict[str, Any]:
+    rows = min(len(X), len(Xr))
+    dx = float(np.abs(X[:rows] - Xr[:rows]).max())
+    du = float(np.abs(LOG[:rows - 1, 0] - Lr[:rows - 1, 0]).max())
+    same_modes = bool(np.array_equal(LOG[:rows - 1, 4:], Lr[:rows - 1, 4:]))
+    return {"max_abs_dx": dx, "max_abs_du": du, "same_mode_guard_switch": same_modes,
+            "bitwise": bool(np.array_equal(X[:rows], Xr[:rows]) and np.array_equal(LOG[:rows - 1], Lr[:rows - 1]))}
+
+
+# ---------------------------------------------------------------- the floor
+
+class FloorParams(ctypes.Structure):
+    _fields_ = [(k, ctypes.c_double) for k in (
+        "a", "b", "c", "F1", "F2", "P12", "P22", "gamma", "omega", "mu", "epsilon", "Gamma", "switch_fraction",
+        "x1_ref_sq", "exponent", "va0", "w_amp", "w_freq")]
+
+
+def bench_floor(art: Artifacts, ref, reps: int, tmp: Path, defines: tuple[str, ...] = ()) -> dict[str, Any]:
+    lib_path = tmp / f"paper_floor{''.join(defines)}.so"
+    cmd = [shutil.which(compiler_command()) or "cc", *COMPILE_FLAGS, *defines, str(HERE / "paper_floor.c"), "-o",
+           str(lib_path), "-lm"]
+    subprocess.run(cmd, check=True)
+    lib = ctypes.CDLL(str(lib_path))
+    fn = lib.paper_floor_run
+    fn.restype = ctypes.c_int
+    prm = paper_params(art)
+    cp = FloorParams(**{k: prm[k] for k, _ in FloorParams._fields_})
+    N, dt = 20000, 1e-3
+    x0 = np.array(art.scenario("nominal")["x0"])
+
+    def run() -> tuple[np.ndarray, np.ndarray, int]:
+        X, LOG = np.empty((N + 1, 3)), np.empty((N, 7))  # allocated per run, as every engine must
+        k = fn(ctypes.byref(cp), x0.ctypes.data_as(ctypes.c_void_p), ctypes.c_int(N), ctypes.c_double(dt),
+               X.ctypes.data_as(ctypes.c_void_p), LOG.ctypes.data_as(ctypes.c_void_p))
+        return X, LOG, k
+
+    X, LOG, k = run()
+    assert k == N, k
+    t = timeit(run, reps)
+    X0, L0 = np.empty((N + 1, 3)), np.empty((N, 7))
+    args = (ctypes.byref(cp), x0.ctypes.data_as(ctypes.c_void_p), ctypes.c_int(N), ctypes.c_double(dt),
+            X0.ctypes.data_as(ctypes.c_void_p), L0.ctypes.data_as(ctypes.c_void_p))
+    t_reuse = timeit(lambda: fn(*args), reps)
+    return {"time": t, "time_reused_arrays": t_reuse, "agreement": agreement(X, LOG, *ref),
+            "command": " ".join([*cmd[:1], *COMPILE_FLAGS, *defines, "benchmarks/paper_floor.c", "-lm"])}
+
+
+# ---------------------------------------------------------------- engines
+
+def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
+    grid = fused.disturbance_grid(art)
+    res = simulate(art, "nominal", "adaptive", engine=engine)
+    X = np.vstack([res.x, res.x_final])
+    L = np.column_stack([res.u, res.s, res.sigma, res.vhat, res.mode, res.guard, res.switched])
+    total = timeit(lambda: simulate(art, "nominal", "adaptive", engine=engine), reps, setup=grid._memo.clear)
+    cached = timeit(lambda: simulate(art, "nominal", "adaptive", engine=engine), reps)
+    fh = fused.fused_horizon(art, "adaptive")
+    scen = art.scenario("nominal")
+    x0 = np.array(scen["x0"])
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, "adaptive", {})
+    W3 = _disturbance_grid(art, scen, 20000, 1e-3)
+    NZ = np.zeros((20000, 3))
+    step = art.step("adaptive")
+    from smcgen.simulator import _loop
+
+    core_fn = ((lambda: fh.run(x0, xc0, p, W3, NZ, 1e-3, 1e8)) if engine == "fused"
+               else (lambda: _loop(step, x0, xc0, p, W3, NZ, 1e-3, 1e8)))
+    core = timeit(core_fn, reps)
+    return {"time": total, "time_grid_cached": cached, "engine_only": core, "agreement": agreement(X, L, *ref)}
+
+
+def bench_grid(art: Artifacts, reps: int) -> dict[str, Any]:
+    grid = fused.disturbance_grid(art)
+    scen = art.scenario("nominal")
+    fast = timeit(lambda: grid.grid(scen["function"], 20000, 1e-3), reps, setup=grid._memo.clear)
+    fw = art.function(scen["function"])
+    tt = np.arange(40001) * 0.5e-3
+
+    def via_map() -> np.ndarray:
+        return np.asarray(fw.map(tt.size)(tt.reshape(1, -1)))
+
+    return {"compiled_grid": fast, "function_map_from_python": timeit(via_map, reps)}
+
+
+def old_loop(step, x0, xc0, p, W3, NZ, dt):
+    """The loop engine before this work: NumPy row copies in and out (six per sample)."""
+    N, n = NZ.shape
+    nlog = step.size1_out(2)
+    X, LOG = np.empty((N + 1, n)), np.empty((N, nlog))
+    X[0] = x0
+    xin, xc, xo, xco = np.array(x0, float), np.array(xc0, float), np.empty(n), np.empty(len(xc0))
+    w3, nz, logo, pv, dtv = np.empty(W3.shape[1]), np.empty(n), np.empty(nlog), np.array(p, float), np.array([dt])
+    buf, trigger = step.buffer()
+    for i, a in enumerate((xin, xc, pv, w3, nz, dtv)):
+        buf.set_arg(i, memoryview(a))
+    for i, r in enumerate((xo, xco, logo)):
+        buf.set_res(i, memoryview(r))
+    for k in range(N):
+        w3[:] = W3[k]
+        nz[:] = NZ[k]
+        trigger()
+        LOG[k] = logo
+        X[k + 1] = xo
+        xin[:] = xo
+        xc[:] = xco
+    return X, LOG
+
+
+def rebind_loop(step, x0, xc0, p, W3, NZ, dt):
+    """Bind every argument and result to its row with set_arg/set_res each sample (no copies)."""
+    N, n = NZ.shape
+    nlog, nc = step.size1_out(2), len(xc0)
+    X, LOG, XC = np.empty((N + 1, n)), np.empty((N, nlog)), np.empty((N + 1, nc))
+    X[0], XC[0] = x0, xc0
+    pv, dtv = np.array(p, float), np.array([dt])
+    W3 = np.ascontiguousarray(W3)
+    buf, trigger = step.buffer()
+    buf.set_arg(2, memoryview(pv))
+    buf.set_arg(5, memoryview(dtv))
+    mX, mXC, mL, mW, mN = (memoryview(a.reshape(-1)) for a in (X, XC, LOG, W3, NZ))
+    m3 = W3.shape[1]
+    for k in range(N):
+        buf.set_arg(0, mX[k * n:(k + 1) * n])
+        buf.set_arg(1, mXC[k * nc:(k + 1) * nc])
+        buf.set_arg(3, mW[k * m3:(k + 1) * m3])
+        buf.set_arg(4, mN[k * n:(k + 1) * n])
+        buf.set_res(0, mX[(k + 1) * n:(k + 2) * n])
+        buf.set_res(1, mXC[(k + 1) * nc:(k + 2) * nc])
+        buf.set_res(2, mL[k * nlog:(k + 1) * nlog])
+        trigger()
+    return X, LOG
+
+
+def views_loop(step, x0, xc0, p, W3, NZ, dt):
+    """The ping-pong loop with precomputed row views (built before the loop, counted in the time)."""
+    N, n = NZ.shape
+    nc, m3, nlog = len(xc0), W3.shape[1], step.size1_out(2)
+    rec, width = n + nc + nlog, n + nc + nlog + m3 + n
+    R, IN = np.empty((N + 1, rec)), np.concatenate([W3, NZ], axis=1)
+    z = (np.empty(width), np.empty(width))
+    z[0][:n], z[0][n:n + nc] = x0, xc0
+    pv, dtv = np.array(p, float), np.array([dt])
+    keep, trig, ins, recs = [], [], [], []
+    for me, other in ((z[0], z[1]), (z[1], z[0])):
+        buf, t = step.buffer()
+        mm, mo = memoryview(me), memoryview(other)
+        for i, a in enumerate((mm[:n], mm[n:n + nc], memoryview(pv), mm[rec:rec + m3], mm[rec + m3:],
+                               memoryview(dtv))):
+            buf.set_arg(i, a)
+        for i, r in enumerate((mo[:n], mo[n:n + nc], mm[n + nc:rec])):
+            buf.set_res(i, r)
+        keep.append(buf)
+        trig.append(t)
+        ins.append(mm[rec:])
+        recs.append(mm[:rec])
+    mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
+    s = m3 + n
+    in_rows = [mIN[k * s:(k + 1) * s] for k in range(N)]
+    out_rows = [mR[k * rec:(k + 1) * rec] for k in range(N)]
+    ta, tb = trig
+    ia, ib = ins
+    ra, rb = recs
+    for k in range(0, N, 2):
+        ia[:] = in_rows[k]
+        ta()
+        out_rows[k][:] = ra
+        ib[:] = in_rows[k + 1]
+        tb()
+        out_rows[k + 1][:] = rb
+    return R[:, :n], R[:N, n + nc:]
+
+
+def bench_loop_variants(art: Artifacts, reps: int, ref) -> dict[str, Any]:
+    scen = art.scenario("nominal")
+    N, dt = 20000, 1e-3
+    x0 = np.array(scen["x0"])
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, "adaptive", {})
+    W3 = np.array(_disturbance_grid(art, scen, N, dt))
+    NZ = np.zeros((N, 3))
+    step = art.step("adaptive")
+    out = {}
+    for name, fn in (("numpy row copies (before)", old_loop), ("set_arg per row", rebind_loop),
+                     ("precomputed row views", views_loop)):
+        X, L = fn(step, x0, xc0, p, W3, NZ, dt)
+        out[name] = {"time": timeit(lambda fn=fn: fn(step, x0, xc0, p, W3, NZ, dt), reps),
+                     "bitwise": bool(np.array_equal(X[:N], ref[0][:N]) and np.array_equal(L, ref[1]))}
+    return out
+
+
+def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
+    """Chunk sets, and one function per N (generated and compiled for N = 20000)."""
+    out: dict[str, Any] = {}
+    scen = art.scenario("nominal")
+    N, dt = 20000, 1e-3
+    x0 = np.array(scen["x0"])
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, "adaptive", {})
+    W3 = np.array(_disturbance_grid(art, scen, N, dt))
+    NZ = np.zeros((N, 3))
+    for chunks in ((1000, 100, 10), (10000, 1000, 100, 10), (100, 10)):
+        t0 = time.perf_counter()
+        fh = fused.FusedHorizon(art, "adaptive", chunks)
+        load = time.perf_counter() - t0
+        X, L, _ = fh.run(x0, xc0, p, W3, NZ, dt, 1e8)
+        out[f"chunks {','.join(map(str, chunks))}"] = {
+            "time": timeit(lambda fh=fh: fh.run(x0, xc0, p, W3, NZ, dt, 1e8), reps), "first_load_s": load,
+            "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1]))}
+    # one function for exactly this N
+    step = ca.Function.deserialize(art.manifest["functions"]["plasma_torch_step_adaptive"])
+    t0 = time.perf_counter()
+    (f,) = fused.build_chunk_functions(step, (N,))
+    tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-"))
+    cg = ca.CodeGenerator("fused_N.c", fused.CODEGEN_OPTIONS)
+    cg.add(f)
+    cg.generate(str(tmp) + "/")
+    subprocess.run([shutil.which(compiler_command()) or "cc", *COMPILE_FLAGS, str(tmp / "fused_N.c"), "-o",
+                    str(tmp / "fused_N.so"), "-lm"], check=True)
+    fe = ca.external(f.name(), str(tmp / "fused_N.so"))
+    build = time.perf_counter() - t0
+    buf, trigger = fe.buffer()
+    X = np.empty((N + 1, 3))
+    X[0] = x0
+    XC, L = np.empty((N, 3)), np.empty((N, 7))
+    xcv, pv, dtv = np.array(xc0), np.array(p), np.array([dt])
+    for i, a in enumerate((X[0], xcv, pv, W3, NZ, dtv)):
+        buf.set_arg(i, memoryview(np.ascontiguousarray(a).reshape(-1)))
+    for i, a in enumerate((X[1:], XC, L)):
+        buf.set_res(i, memoryview(a.reshape(-1)))
+    trigger()
+    out["one function per N (N = 20000)"] = {
+        # the lambda keeps the buffer and the bound arrays alive until the deferred timing has run
+        "time": timeit(lambda keep=(buf, fe, X, XC, L, W3, NZ, xcv, pv, dtv): trigger(), reps), "first_load_s": build,
+        "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1]))}
+    shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def bench_vm(art: Artifacts, reps: int, ref) -> dict[str, Any]:
+    vm = Artifacts(art.folder, art.manifest, "vm", None, None)
+    out = {}
+    for engine in ("loop", "fused"):
+        res = simulate(vm, "nominal", "adaptive", engine=engine)
+        X = np.vstack([res.x, res.x_final])
+        L = np.column_stack([res.u, res.s, res.sigma, res.vhat, res.mode, res.guard, res.switched])
+        out[engine] = {"time": timeit(lambda e=engine: simulate(vm, "nominal", "adaptive", engine=e), reps),
+                       "agreement": agreement(X, L, *ref)}
+    return out
+
+
+def bench_naive(art: Artifacts, reps: int, ref) -> dict[str, Any]:
+    """The step called the ordinary way, f(*args) -> DM, once per sample."""
+    scen = art.scenario("nominal")
+    N, dt = 20000, 1e-3
+    x0 = np.array(scen["x0"])
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, "adaptive", {})
+    W3 = np.array(_disturbance_grid(art, scen, N, dt))
+    step = art.step("adaptive")
+
+    def run() -> tuple[np.ndarray, np.ndarray]:
+        X, LOG = np.empty((N + 1, 3)), np.empty((N, 7))
+        X[0] = x0
+        x, xc, nz = x0, xc0, np.zeros(3)
+        for k in range(N):
+            x, xc, log = step(x, xc, p, W3[k], nz, dt)
+            X[k + 1] = np.asarray(x).ravel()
+            LOG[k] = np.asarray(log).ravel()
+        return X, LOG
+
+    X, L = run()
+    return {"time": timeit(run, reps), "agreement": agreement(X, L, *ref)}
+
+
+def bench_numpy(art: Artifacts, reps: int, ref) -> dict[str, Any]:
+    import numpy_loop
+
+    prm = paper_params(art)
+    x0 = np.array(art.scenario("nominal")["x0"])
+    X, L = numpy_loop.run(20000, 1e-3, x0, prm)
+    return {"time": timeit(lambda: numpy_loop.run(20000, 1e-3, x0, prm), reps), "agreement": agreement(X, L, *ref)}
+
+
+def bench_opensmc(art: Artifacts, reps: int) -> dict[str, Any]:
+    """OpenSMC 2.0's Simulator (RK4, u held over dt) on the plasma torch with its closest law.
+
+    OpenSMC's controllers are written for second-order plants (e = xref[0] - x[0],
+    edot); its closest law is AdaptiveSMC (eta' = gamma |s|, u = u_eq + eta sgn(s)
+    + lam s).  Here it is an OpenSMC Controller subclass with that adaptation on the
+    paper's surface s = F x1 + z (phi = 0, no integral term, no barrier) and the
+    equivalent control of (34); the plant is an OpenSMC Plant subclass.
+    """
+    try:
+        import opensmc
+        from opensmc.core import Controller, Plant
+        from opensmc.simulator import Simulator
+    except ImportError as exc:
+        return {"error": f"opensmc is not installed ({exc}); pip install opensmc"}
+    prm = paper_params(art)
+    a, b, c = prm["a"], prm["b"], prm["c"]
+    F1, F2 = prm["F1"], prm["F2"]
+
+    class Torch(Plant):
+        def __init__(self) -> None:
+            super().__init__(3, 1, 3, "plasma torch (34)")
+
+        def dynamics(self, t, x, u, d=None):
+            w = 0.0 if d is None else d[0]
+            return np.array([x[1], x[2], a * x[0] - b * x[1] - x[2] - c * x[0] * x[1] - x[0] ** 3
+                             + float(np.atleast_1d(u)[0]) + w])
+
+    class Closest(Controller):
+        def __init__(self) -> None:
+            super().__init__()
+            self.gamma, self.eta0, self.mu, self.dt = prm["Gamma"], prm["va0"], prm["mu"], 1e-3
+            self._eta = self.eta0
+
+        def compute(self, t, x, xref, plant=None, **kwargs):
+            s = F1 * x[0] + F2 * x[1] + x[2]
+            self._eta += self.dt * self.gamma * abs(s)
+            u_eq = -((a) * x[0] + (F1 - b) * x[1] + (F2 - 1.0) * x[2] - c * x[0] * x[1] - x[0] ** 3)
+            u = u_eq - (self._eta + self.mu) * np.sign(s)
+            return u, {"s": s, "eta": self._eta}
+
+        def reset(self) -> None:
+            self._eta = self.eta0
+
+    x0 = np.array(art.scenario("nominal")["x0"])
+    sim = Simulator(dt=1e-3, T=20.0, method="rk4")
+
+    def run() -> dict[str, Any]:
+        return sim.run(Closest(), Torch(), dist_fn=lambda t: np.array([0.2 * math.sin(1.5 * math.pi * t), 0, 0]),
+                       x0=x0)
+
+    res = run()
+    return {"time": timeit(run, reps), "version": opensmc.__version__, "samples": len(res["t"]),
+            "final_state": res["x"][-1].tolist(), "max_abs_x1_after_5s": float(np.abs(res["x"][5000:, :2]).max())}
+
+
+def bench_step_loop(art: Artifacts, reps: int, ref, tmp: Path) -> dict[str, Any]:
+    """The artifacts' generated step called from a plain C loop (same compiler flags as the cache)."""
+    lib_path = tmp / "step_loop.so"
+    c_file = Path(art.folder) / f"{art.name}.c"
+    subprocess.run([shutil.which(compiler_command()) or "cc", *COMPILE_FLAGS, str(HERE / "step_loop.c"), str(c_file),
+                    "-o", str(lib_path), "-lm"], check=True)
+    fn = ctypes.CDLL(str(lib_path)).step_loop_run
+    fn.restype = ctypes.c_int
+    scen = art.scenario("nominal")
+    N, dt = 20000, 1e-3
+    x0 = np.array(scen["x0"])
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, "adaptive", {})
+    W3 = np.ascontiguousarray(_disturbance_grid(art, scen, N, dt))
+    NZ = np.zeros((N, 3))
+    ptr = ctypes.c_void_p
+
+    def run() -> tuple[np.ndarray, np.ndarray]:
+        X, LOG = np.empty((N + 1, 3)), np.empty((N, 7))
+        fn(p.ctypes.data_as(ptr), x0.ctypes.data_as(ptr), xc0.ctypes.data_as(ptr), W3.ctypes.data_as(ptr),
+           NZ.ctypes.data_as(ptr), ctypes.c_int(N), ctypes.c_double(dt), X.ctypes.data_as(ptr),
+           LOG.ctypes.data_as(ptr))
+        return X, LOG
+
+    X, L = run()
+    return {"time": timeit(run, reps), "agreement": agreement(X, L, *ref)}
+
+
+def bench_ivp(art: Artifacts, limit: float, method: str = "RK45") -> dict[str, Any]:
+    """scipy solve_ivp with the adaptive law (21)-(24) in the right-hand side (continuous time, no sampling)."""
+    from scipy.integrate import solve_ivp
+
+    prm = paper_params(art)
+    a, b, c = prm["a"], prm["b"], prm["c"]
+    F1, F2, P12, P22 = prm["F1"], prm["F2"], prm["P12"], prm["P22"]
+    gamma, omega, mu, eps, Gam = prm["gamma"], prm["omega"], prm["mu"], prm["epsilon"], prm["Gamma"]
+    sf, ref2 = prm["switch_fraction"], prm["x1_ref_sq"]
+    state = {"mode": 0, "evals": 0, "t": 0.0}
+    t_start = time.perf_counter()
+
+    class OutOfTime(Exception):
+        pass
+
+    def rhs(t: float, z: np.ndarray) -> np.ndarray:
+        state["evals"] += 1
+        if state["evals"] % 1000 == 0 and time.perf_counter() - t_start > limit:
+            raise OutOfTime
+        state["t"] = max(state["t"], t)
+        x, y, zz, I, va = z
+        phi = -gamma * math.exp(-(x * x + y * y) / ref2)
+        C11, C12 = F1 - phi * P12, F2 - phi * P22
+        s = C11 * x + C12 * y + zz
+        dphi = phi * (-2.0 * (x * y + y * zz) / ref2)
+        sigma = s + omega * I
+        spow = math.copysign(abs(s) ** (5 / 3), s)
+        nsig = abs(sigma)
+        if state["mode"] == 0 and nsig <= sf * eps:
+            state["mode"] = 1
+        vhat = va if state["mode"] == 0 or nsig >= eps else nsig / (eps - nsig)
+        f = -c * x * y - x**3
+        u = -((a - dphi * P12) * x + (C11 - b - dphi * P22) * y + (C12 - 1.0) * zz + f + omega * spow
+              + (vhat + mu) * math.copysign(1.0, sigma) * (sigma != 0))
+        w = 0.2 * math.sin(1.5 * math.pi * t)
+        return np.array([y, zz, a * x - b * y - zz - c * x * y - x**3 + u + w, spow,
+                         Gam * nsig if state["mode"] == 0 else 0.0])
+
+    z0 = np.array([0.4, 0.2, 0.2, 0.0, prm["va0"]])
+    try:
+        sol = solve_ivp(rhs, (0.0, 20.0), z0, method=method, rtol=1e-6, atol=1e-9,
+                        t_eval=np.arange(20000) * 1e-3)
+        wall = time.perf_counter() - t_start
+        return {"method": method, "finished": True, "success": bool(sol.success), "wall_s": wall,
+                "rhs_evals": state["evals"], "status": sol.message,
+                "t_reached": float(sol.t[-1]) if sol.t.size else 0.0,
+                "final_state": sol.y[:3, -1].tolist() if sol.t.size else None, "limit_s": limit}
+    except OutOfTime:
+        return {"method": method, "finished": False, "success": False, "wall_s": time.perf_counter() - t_start,
+                "limit_s": limit, "t_reached": state["t"], "rhs_evals": state["evals"]}
+
+
+# ---------------------------------------------------------------- regeneration
+
+def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
+    old = os.environ.get("SMCGEN_CACHE")
+    colds, stages = [], []
+    try:
+        for _ in range(reps_cold):
+            tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-regen-"))
+            os.environ["SMCGEN_CACHE"] = str(tmp / "cache")
+            t0 = time.perf_counter()
+            generate(SPEC, tmp / "art", quiet=True)
+            t1 = time.perf_counter()
+            load_artifacts(tmp / "art")
+            t2 = time.perf_counter()
+            colds.append(t2 - t0)
+            stages.append({"derive_verify_generate": t1 - t0, "compile_load": t2 - t1})
+            shutil.rmtree(tmp, ignore_errors=True)
+        tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-regen-"))
+        os.environ["SMCGEN_CACHE"] = str(tmp / "cache")
+        ensure_artifacts(SPEC, tmp / "art", quiet=True)
+        cached = timeit(lambda: ensure_artifacts(SPEC, tmp / "art", quiet=True), reps_cached)
+        shutil.rmtree(tmp, ignore_errors=True)
+    finally:
+        if old is None:
+            os.environ.pop("SMCGEN_CACHE", None)
+        else:
+            os.environ["SMCGEN_CACHE"] = old
+    return {"cold": {"median": statistics.median(colds), "min": min(colds), "max": max(colds), "reps": reps_cold,
+                     "stages": stages},
+            "cached": {k: v for k, v in cached.items() if k != "last"}}
+
+
+def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
+    from chain_plants import chain_spec
+
+    from smcgen.codegen import write_artifacts
+    from smcgen.design import derive
+    from smcgen.spec import load_spec
+    from smcgen.verify import run_checks
+
+    rows = []
+    old = os.environ.get("SMCGEN_CACHE")
+    try:
+        for n, m in sizes:
+            tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-grow-"))
+            os.environ["SMCGEN_CACHE"] = str(tmp / "cache")
+            spec_path = tmp / "spec.toml"
+            spec_path.write_text(chain_spec(n, m))
+            row: dict[str, Any] = {"n": n, "m": m}
+            t = [time.perf_counter()]
+            spec = load_spec(spec_path)
+            t.append(time.perf_counter())
+            design = derive(spec)
+            t.append(time.perf_counter())
+            checks = run_checks(design)
+            t.append(time.perf_counter())
+            failed = [ch.name for ch in checks if not ch.passed and ch.assumption]
+            write_artifacts(design, tmp / "art", checks=[ch.as_dict() for ch in checks], forced=bool(failed))
+            t.append(time.perf_counter())
+            art = load_artifacts(tmp / "art")
+            t.append(time.perf_counter())
+            row.update({"parse": t[1] - t[0], "derive": t[2] - t[1], "verify": t[3] - t[2],
+                        "generate": t[4] - t[3], "compile_load": t[5] - t[4], "total": t[5] - t[0],
+                        "failed_checks": failed, "c_bytes": (tmp / "art" / f"{spec.name}.c").stat().st_size})
+            res = simulate(art, engine="fused")  # compiles the fused library once
+            t0 = time.perf_counter()
+            res = simulate(art, engine="fused", repeat=5)
+            row["fused_ns_per_step"] = res.wall_s_per_run / 1000 * 1e9
+            row["simulate_status"] = res.status
+            row["fused_first_use_s"] = t0 - t[5]
+            rows.append(row)
+            print(f"  n = {n:2d}, m = {m}: total {row['total']:.2f} s (derive {row['derive']:.2f}, verify "
+                  f"{row['verify']:.2f}, generate {row['generate']:.2f}, compile {row['compile_load']:.2f})",
+                  file=sys.stderr)
+            shutil.rmtree(tmp, ignore_errors=True)
+    finally:
+        if old is None:
+            os.environ.pop("SMCGEN_CACHE", None)
+        else:
+            os.environ["SMCGEN_CACHE"] = old
+    return rows
+
+
+def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
+    from smcgen.sweep import monte_carlo_runs, sweep
+
+    todo = monte_carlo_runs(art, runs, seed=1, x0_spread=0.1, amplitude=(0.5, 2.0), frequency=(0.5, 2.0),
+                            vary={"mu": (100.0, 200.0)})
+    t0 = time.perf_counter()
+    out = sweep(art, todo, progress=False)
+    wall = time.perf_counter() - t0
+    return {"runs": runs, "wall_s": wall, "workers": os.cpu_count(), "ok": sum(r["status"] == "ok" for r in out),
+            "varied": "x0 +- 0.1, amplitude 0.5..2, frequency 0.5..2, mu 100..200"}
+
+
+# ---------------------------------------------------------------- report
+
+def ms(t: dict[str, Any] | float) -> str:
+    if isinstance(t, dict):
+        return f"{t['median'] * 1e3:.2f} ({t['min'] * 1e3:.2f}..{t['max'] * 1e3:.2f})"
+    return f"{t * 1e3:.2f}"
+
+
+def write_report(R: dict[str, Any], path: Path) -> None:
+    floor = R["floor"]["time"]["median"]
+
+    def row(name: str, t: float | None, note: str, spread: str = "") -> str:
+        if t is None:
+            return f"| {name} | – | – | {note} |"
+        return f"| {name} | {t * 1e3:.2f}{spread} | {t / floor:.1f}× | {note} |"
+
+    def sp(t: dict[str, Any]) -> str:
+        return f" ({t['min'] * 1e3:.2f}..{t['max'] * 1e3:.2f})"
+
+    def agree(a: dict[str, Any]) -> str:
+        if a["bitwise"]:
+            return "bit-identical to the loop engine"
+        return (f"max abs diff from the generated trajectory: x {a['max_abs_dx']:.1e}, u {a['max_abs_du']:.1e}"
+                + ("" if a["same_mode_guard_switch"] else "; mode/guard/switch differ"))
+
+    L = [
+        "# Benchmarks",
+        "",
+        "Written by `python benchmarks/run.py` (do not edit by hand); raw numbers in `benchmarks/results.json`.",
+        f"Machine: {R['machine']}. {R['when']}.",
+        "",
+        "The paper scenario: plasma torch (34), law `adaptive`, scenario `nominal`: 20 s, dt = 1 ms, "
+        "N = 20000 samples, every sample logged (x, u, s, sigma, vhat, mode, guard, switched).",
+        "Times are medians of R runs in one process (min..max in brackets); the ratio is to the hand-written C. "
+        "The rows from the hand C down to the loop variants are timed round-robin (one run of each per round), so a "
+        "load on the shared machine falls on all of them alike.",
+        "",
+        "## One simulation",
+        "",
+        "| implementation | ms per run | vs hand C | notes |",
+        "| --- | --- | --- | --- |",
+    ]
+    fl = R["floor"]
+    L.append(row("hand-written C (`benchmarks/paper_floor.c`, -O3)", floor,
+                 f"the floor; output arrays allocated per run; {agree(fl['agreement'])}; "
+                 f"{fl['time_reused_arrays']['median'] * 1e3:.2f} ms with reused arrays", sp(fl["time"])))
+    fb = R["floor_all_branches"]
+    L.append(row("hand-written C, also computing sat and tanh each sample", fb["time"]["median"],
+                 "`-DFLOOR_ALL_BRANCHES`: the branches the generated step evaluates for the runtime switching kind",
+                 sp(fb["time"])))
+    for eng in ("fused", "loop"):
+        e = R["engines"][eng]
+        L.append(row(f"smcgen `simulate(engine=\"{eng}\")`", e["time"]["median"],
+                     f"whole call, disturbance grid computed; {e['time_grid_cached']['median'] * 1e3:.2f} ms with "
+                     f"the grid cached (a sweep over gains); engine alone {e['engine_only']['median'] * 1e3:.2f} ms; "
+                     f"{agree(e['agreement'])}", sp(e["time"])))
+    sl = R["step_loop"]
+    L.append(row("generated step in a plain C loop (`benchmarks/step_loop.c`)", sl["time"]["median"],
+                 f"the artifacts' C, same flags, precomputed w grid: what the generated arithmetic costs; "
+                 f"{agree(sl['agreement'])}", sp(sl["time"])))
+    for name, v in R["fused_alternatives"].items():
+        L.append(row(f"fused engine core, {name}", v["time"]["median"],
+                     f"{'bit-identical' if v['bitwise'] else 'DIFFERS'}; loading it took {v['first_load_s']:.2f} s "
+                     "(generate + compile, or 0 when found in the compile cache)", sp(v["time"])))
+    for name, v in R["loop_variants"].items():
+        L.append(row(f"loop engine core, {name}", v["time"]["median"],
+                     "bit-identical" if v["bitwise"] else "DIFFERS", sp(v["time"])))
+    for eng, v in R["vm"].items():
+        L.append(row(f"CasADi VM (no compiler), `engine=\"{eng}\"`", v["time"]["median"],
+                     f"the fallback without a C compiler; {agree(v['agreement'])}", sp(v["time"])))
+    nv = R["naive"]
+    L.append(row("naive Python loop, `step(x, xc, p, w, nz, dt)` per sample", nv["time"]["median"],
+                 agree(nv["agreement"]), sp(nv["time"])))
+    npl = R["numpy"]
+    L.append(row("plain NumPy loop (`benchmarks/numpy_loop.py`)", npl["time"]["median"],
+                 agree(npl["agreement"]), sp(npl["time"])))
+    osmc = R["opensmc"]
+    if "error" in osmc:
+        L.append(row("OpenSMC 2.0", None, osmc["error"]))
+    else:
+        L.append(row(f"OpenSMC {osmc['version']} `Simulator` (rk4, dt = 1 ms)", osmc["time"]["median"],
+                     f"its closest law (AdaptiveSMC's adaptation on s = F x1 + z, no NTSM integral, no barrier), "
+                     f"same plant; {osmc['samples']} samples; a different controller, so no trajectory check "
+                     f"(max |x1| after 5 s: {osmc['max_abs_x1_after_5s']:.1e})", sp(osmc["time"])))
+    for ivp in R["ivp"]:
+        name = f"scipy `solve_ivp` ({ivp['method']}, rtol 1e-6, atol 1e-9), law in the RHS"
+        if ivp["finished"] and ivp["success"]:
+            L.append(row(name, ivp["wall_s"], f"continuous time (no sampling), {ivp['rhs_evals']} RHS evaluations"))
+        elif ivp["finished"]:
+            L.append(f"| {name} | failed after {ivp['wall_s'] * 1e3:.0f} | – | gave up at t = {ivp['t_reached']:.3g} "
+                     f"s of 20 s after {ivp['rhs_evals']} RHS evaluations: \"{ivp['status']}\" (the sign switching "
+                     "and the switch of (22) make the right-hand side discontinuous) |")
+        else:
+            L.append(f"| {name} | > {ivp['limit_s'] * 1e3:.0f} (stopped) | > {ivp['limit_s'] / floor:.0f}× | did not "
+                     f"finish within the {ivp['limit_s']:.0f} s limit: reached t = {ivp['t_reached']:.3g} s of 20 s "
+                     f"after {ivp['rhs_evals']} RHS evaluations (the sign switching makes the step size collapse) |")
+    g = R["grid"]
+    L += [
+        "",
+        f"Disturbance grid (w at t_k, t_k + dt/2, t_k + dt, 40001 times): compiled grid function "
+        f"{ms(g['compiled_grid'])} ms; the generated `w` through `Function.map` from Python "
+        f"{ms(g['function_map_from_python'])} ms.",
+        "",
+        "## Targets",
+        "",
+        "| target | measured | met |",
+        "| --- | --- | --- |",
+    ]
+    for t in R["targets"]:
+        L.append(f"| {t['target']} | {t['measured']} | {'yes' if t['met'] else 'no'} |")
+    rg = R["regenerate"]
+    L += [
+        "",
+        "## Regeneration (derive + verify + generate + compile), paper plant",
+        "",
+        f"- cold (empty compile cache, new folder, in-process after imports): {ms(rg['cold'])} ms over "
+        f"{rg['cold']['reps']} runs; stages of the last: derive + verify + generate "
+        f"{rg['cold']['stages'][-1]['derive_verify_generate'] * 1e3:.0f} ms, compile + load "
+        f"{rg['cold']['stages'][-1]['compile_load'] * 1e3:.0f} ms",
+        f"- nothing changed (`ensure_artifacts`: stale check + load): {ms(rg['cached'])} ms over "
+        f"{rg['cached']['reps']} runs",
+        "",
+        "## How regeneration grows (`benchmarks/chain_plants.py`: m damped chains with nonlinear tops)",
+        "",
+        "| n | m | parse | derive | verify | generate | compile + load | total | C bytes | fused ns/sample |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in R["growth"]:
+        L.append(f"| {r['n']} | {r['m']} | {r['parse']:.2f} | {r['derive']:.2f} | {r['verify']:.2f} | "
+                 f"{r['generate']:.2f} | {r['compile_load']:.2f} | {r['total']:.2f} | {r['c_bytes']} | "
+                 f"{r['fused_ns_per_step']:.0f} |")
+    L.append("")
+    L.append("Seconds, one cold run each (empty compile cache). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
+             "not a plant of form (1)-(2). " + ("Checks that failed (emitted with force): " + "; ".join(
+                 f"n={r['n']} m={r['m']}: {', '.join(r['failed_checks'])}" for r in R["growth"] if r["failed_checks"])
+                 if any(r["failed_checks"] for r in R["growth"]) else "Every design check passed."))
+    sw = R["sweep"]
+    L += [
+        "",
+        "## Sweep",
+        "",
+        f"{sw['runs']} simulations of the paper scenario (fused engine, default executor: {sw['workers']} "
+        f"processes), {sw['varied']}: {sw['wall_s']:.1f} s ({sw['runs'] / sw['wall_s']:.0f} runs/s), "
+        f"{sw['ok']} ok.",
+        "",
+    ]
+    L += notes(R)
+    path.write_text("\n".join(L) + "\n")
+
+
+def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
+    floor = R["floor"]["time"]["median"]
+    fz, lp = R["engines"]["fused"]["time"]["median"], R["engines"]["loop"]["time"]["median"]
+    npy = R["numpy"]["time"]["median"]
+    osmc = R["opensmc"].get("time", {}).get("median")
+    out = [
+        {"target": "fused within 2× of hand C (aim 1.2×)", "measured": f"{fz / floor:.2f}×", "met": fz <= 2 * floor},
+        {"target": "loop within 10× of hand C (aim 5×)", "measured": f"{lp / floor:.1f}×", "met": lp <= 10 * floor},
+        {"target": "fused ≥ 100× faster than the plain NumPy loop", "measured": f"{npy / fz:.0f}×",
+         "met": npy / fz >= 100},
+        {"target": "loop ≥ 20× faster than the plain NumPy loop", "measured": f"{npy / lp:.0f}×",
+         "met": npy / lp >= 20},
+    ]
+    if osmc is not None:
+        out += [{"target": "fused ≥ 100× faster than OpenSMC", "measured": f"{osmc / fz:.0f}×",
+                 "met": osmc / fz >= 100},
+                {"target": "loop ≥ 20× faster than OpenSMC", "measured": f"{osmc / lp:.0f}×", "met": osmc / lp >= 20}]
+    rg = R["regenerate"]
+    out += [
+        {"target": "regenerate the paper plant cold ≤ 3 s", "measured": f"{rg['cold']['median']:.2f} s",
+         "met": rg["cold"]["median"] <= 3},
+        {"target": "regenerate when nothing changed ≤ 0.3 s", "measured": f"{rg['cached']['median'] * 1e3:.1f} ms",
+         "met": rg["cached"]["median"] <= 0.3},
+        {"target": f"{R['sweep']['runs']} sweep simulations (fused) ≤ {60 * R['sweep']['runs'] / 10000:.0f} s "
+                   "on 2 cores", "measured": f"{R['sweep']['wall_s']:.1f} s",
+         "met": R["sweep"]["wall_s"] <= 60 * R["sweep"]["runs"] / 10000},
+    ]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions, a 1000-run sweep, n <= 10")
+    ap.add_argument("--ivp-limit", type=float, default=30.0, help="seconds for solve_ivp (default 30)")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"))
+    ap.add_argument("--report-only", action="store_true", help="rewrite the table from benchmarks/results.json")
+    a = ap.parse_args()
+    if a.report_only:
+        write_report(json.loads((HERE / "results.json").read_text()), Path(a.out))
+        return
+    q = a.quick
+    reps, reps_slow = (5, 1) if q else (31, 3)
+    tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-"))
+    os.environ.setdefault("SMCGEN_CACHE", str(tmp / "cache"))
+    R: dict[str, Any] = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+                                    f"Python {platform.python_version()}, casadi {ca.__version__}, numpy "
+                                    f"{np.__version__}",
+                         "when": time.strftime("%Y-%m-%d %H:%M")}
+    print("regeneration ...", file=sys.stderr)
+    R["regenerate"] = bench_regenerate(3 if not q else 1, 21)
+    art = ensure_artifacts(SPEC, tmp / "art", quiet=True)
+    fused.fused_horizon(art, "adaptive")  # compile the helpers before timing
+    fused.disturbance_grid(art)
+    ref = reference(art)
+    print("floor, engines ...", file=sys.stderr)
+    global _DEFERRED  # noqa: PLW0603
+    _DEFERRED = []  # the rows compared with each other are timed round-robin
+    R["floor"] = bench_floor(art, ref, reps, tmp)
+    R["floor_all_branches"] = bench_floor(art, ref, reps, tmp, ("-DFLOOR_ALL_BRANCHES",))
+    R["engines"] = {e: bench_engine(art, e, reps, ref) for e in ("fused", "loop")}
+    R["grid"] = bench_grid(art, reps)
+    R["step_loop"] = bench_step_loop(art, reps, ref, tmp)
+    R["fused_alternatives"] = bench_fused_alternatives(art, reps, ref)
+    R["loop_variants"] = bench_loop_variants(art, max(3, reps // 4), ref)
+    run_interleaved()
+    print("VM, naive, NumPy, OpenSMC ...", file=sys.stderr)
+    R["vm"] = bench_vm(art, reps_slow, ref)
+    R["naive"] = bench_naive(art, reps_slow, ref)
+    R["numpy"] = bench_numpy(art, reps_slow, ref)
+    R["opensmc"] = bench_opensmc(art, reps_slow)
+    print("solve_ivp ...", file=sys.stderr)
+    R["ivp"] = [bench_ivp(art, a.ivp_limit, m) for m in ("RK45", "LSODA")]
+    print("sweep ...", file=sys.stderr)
+    R["sweep"] = bench_sweep(art, 1000 if q else 10000)
+    print("growth ...", file=sys.stderr)
+    sizes = [(n, m) for n in (3, 6, 10) + (() if q else (15,)) for m in (1, 2, 3) if m < n]
+    R["growth"] = bench_growth(sizes)
+    R["targets"] = targets(R)
+    for part in ("floor", "floor_all_branches", "engines", "vm", "naive", "numpy", "opensmc", "fused_alternatives",
+                 "loop_variants", "grid", "step_loop"):
+        _drop_last(R[part])
+    (HERE / "results.json").write_text(json.dumps(R, indent=1, default=str) + "\n")
+    write_report(R, Path(a.out))
+    print(Path(a.out).read_text())
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _drop_last(d: Any) -> None:
+    if isinstance(d, dict):
+        d.pop("last", None)
+        for v in d.values():
+            _drop_last(v)
+
+
+def notes(R: dict[str, Any]) -> list[str]:
+    """The prose under the tables, with the numbers of this run."""
+    floor = R["floor"]["time"]["median"]
+    fz, lp = R["engines"]["fused"], R["engines"]["loop"]
+    grid = R["grid"]["compiled_grid"]["median"]
+    core = fz["engine_only"]["median"]
+    step_c = R["step_loop"]["time"]["median"]
+    rest = fz["time"]["median"] - core - grid
+    per_sample = (lp["engine_only"]["median"] - step_c) / 20000
+    missed = [t for t in R["targets"] if not t["met"]]
+    out = [
+        "## Notes",
+        "",
+        "- **What is timed.** For the smcgen engines, the whole `simulate()` call: parameter vector, disturbance "
+        "grid, noise, the horizon and the result arrays. The hand C is called through ctypes with freshly "
+        "allocated output arrays; it evaluates w(t) = 0.2 sin(1.5 pi t) inline (twice per sample: w(t_k + dt) "
+        "is kept for the next sample).",
+        f"- **Fused vs the floor.** {fz['time']['median'] * 1e3:.2f} ms against {floor * 1e3:.2f} ms splits into: "
+        f"the disturbance grid as a separate pass ({grid * 1e3:.2f} ms, mostly its 40001 sines, which the hand C "
+        f"also evaluates, inline); the engine core ({core * 1e3:.2f} ms), of which the generated step's arithmetic "
+        f"alone is {step_c * 1e3:.2f} ms (a plain C loop over it) and the rest `mapaccum`'s tower (each level copies "
+        "its outputs, p is `repmat`ed), the fresh result arrays and about 0.1 ms of Python (binding buffers, the "
+        f"NaN/Inf check); and {rest * 1e3:.2f} ms of the rest of `simulate()`. The generated step does more "
+        "arithmetic than the hand C (every number is a runtime parameter, and SX evaluates every branch): "
+        "computing sat and tanh next to sgn costs the hand C only "
+        f"{(R['floor_all_branches']['time']['median'] - floor) * 1e3:+.2f} ms, so it is the bulk of the formulas, "
+        "not the branches.",
+        f"- **Loop engine.** Two `Function.buffer()`s of the compiled step take turns (ping-pong), so the state "
+        "never moves; per sample Python makes two memoryview slice copies (inputs in, record out) and one trigger: "
+        f"{per_sample * 1e9:.0f} ns per sample on top of the step's arithmetic. The alternatives measured are in the "
+        "table: binding each argument to its row with `set_arg` (seven bindings per sample); NumPy row copies "
+        "(six per sample, the implementation before this change); precomputed row views (no slice objects per "
+        "sample, but building them costs about as much as they save in one run).",
+        "- **Any N with one library.** The fused library holds chunks of 1000, 100 and 10 samples (and the step "
+        "for 1); the horizon runs as its decimal digits. One function per N (row 'one function per N') would save "
+        "the per-chunk Python calls (a few us each) but is slower, like the 10000-chunk: its repmat of p and its "
+        "work vectors span the whole horizon and leave the L2 cache; and it costs a generate + compile for every "
+        "new horizon. Chunks of 100 pay more calls and more tower levels per sample.",
+        f"- **Bit-identity.** The fused, loop, rebinding and view variants give the same bits (same generated C, "
+        f"same flags, `static_aux` only changes inlining). The hand C and the NumPy loop agree with the generated "
+        f"code to rounding (x to {R['floor']['agreement']['max_abs_dx']:.0e}).",
+    ]
+    if missed:
+        out.append("- **Missed targets.** " + "; ".join(f"{t['target']}: {t['measured']}" for t in missed)
+                   + ". The fused engine's distance to the floor is the sum above; the ratios to OpenSMC and NumPy "
+                   "follow from it.")
+    out.append("")
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,513 @@
+"""The paper audit: ``docs/paper_audit.md``, generated, never typed.
+
+For each place where the paper is ambiguous, inconsistent or wrong: what the
+paper says, what the tool computes, the decision taken and a command that
+reproduces the evidence.  Every number in the file is computed here, from the
+paper spec ``derivation/plasma_torch.toml``, the checks of :mod:`smcgen.verify`
+and the open-loop analysis of :mod:`smcgen.chaos`.
+
+Usage::
+
+    python -m smcgen.audit                 # (re)write docs/paper_audit.md
+    python -m smcgen.audit --item P        # print one item
+    python -m smcgen.audit --check         # exit 1 if docs/paper_audit.md is not current
+
+:func:`write_audit` is what ``smcgen paper`` calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+__all__ = ["DEFAULT_OUT", "DEFAULT_SPEC", "Audit", "AuditItem", "build_audit", "main", "render", "write_audit"]
+
+# the repository this module lives in (editable install); else the current folder
+_REPO = Path(__file__).resolve().parents[2]
+ROOT = _REPO if (_REPO / "derivation" / "plasma_torch.toml").is_file() else Path.cwd()
+DEFAULT_SPEC = ROOT / "derivation" / "plasma_torch.toml"
+DEFAULT_OUT = ROOT / "docs" / "paper_audit.md"
+PAPER_P = [[0.6, -0.5], [-0.5, 0.6]]  # section 4.2, as printed
+VERIFY = "smcgen verify derivation/plasma_torch.toml"
+
+
+@dataclass(frozen=True)
+class AuditItem:
+    """One audited place of the paper."""
+
+    key: str
+    title: str
+    paper: str
+    tool: str
+    decision: str
+    evidence: tuple[str, ...]
+    table: str = ""  # optional Markdown table after the item
+
+    def markdown(self, number: int) -> str:
+        ev = "; ".join(f"`{e}`" for e in self.evidence)
+        text = (f"### {number}. {self.title} (`{self.key}`)\n\n"
+                f"- **Paper:** {self.paper}\n- **Tool:** {self.tool}\n- **Decision:** {self.decision}\n"
+                f"- **Evidence:** {ev}\n")
+        return text + ("\n" + self.table + "\n" if self.table else "")
+
+
+def _fmt(v: float, digits: int = 4) -> str:
+    return f"{v:.{digits}g}"
+
+
+def _mat(M) -> str:
+    M = sp.Matrix(M)
+    rows = ["[" + ", ".join(str(v) if isinstance(v, sp.Rational) else _fmt(float(v)) for v in M.row(i)) + "]"
+            for i in range(M.rows)]
+    return "[" + ", ".join(rows) + "]"
+
+
+class Audit:
+    """Everything the items need, computed once (the open-loop runs lazily)."""
+
+    def __init__(self, spec_path: str | Path = DEFAULT_SPEC) -> None:
+        from .design import derive
+        from .spec import load_spec
+        from .verify import run_checks
+
+        self.spec_path = Path(spec_path)
+        self.spec = load_spec(self.spec_path)
+        self.design = derive(self.spec)
+        self.checks = {c.name: c for c in run_checks(self.design)}
+
+    def check(self, name: str) -> str:
+        c = self.checks[name]
+        return f"{c.name} [{c.status.upper()}]: {c.detail}"
+
+    @cached_property
+    def printed_P(self):
+        from .design import derive
+        from .spec import parse_spec
+        from .verify import run_checks
+
+        raw = copy.deepcopy(self.spec.raw)
+        raw["controller"].pop("Q")
+        raw["controller"]["P"] = PAPER_P
+        d = derive(parse_spec(raw, source="paper P"))
+        return d, {c.name: c for c in run_checks(d)}
+
+    @cached_property
+    def open_loop(self) -> dict[str, object]:
+        from .chaos import open_loop
+
+        return {
+            "unforced": open_loop(self.spec, forced=False),
+            "forced": open_loop(self.spec, forced=True),
+            "unforced_c0": open_loop(self.spec, forced=False, parameters={"c": 0}),
+            "forced_c0": open_loop(self.spec, forced=True, parameters={"c": 0}),
+        }
+
+    def acl_exact(self) -> sp.Matrix:
+        from .verify import acl_exact
+
+        return acl_exact(self.design)
+
+
+# --------------------------------------------------------------------------- items
+
+
+def _item_P(a: Audit) -> AuditItem:
+    from .lyapunov import solve_P_exact
+    from .verify import exact_P
+
+    Acl = a.acl_exact()
+    P, _, _ = exact_P(a.design)
+    Pp = sp.Matrix(PAPER_P).applyfunc(lambda v: sp.Rational(repr(v)))
+    Q3 = -(Acl.T * Pp + Pp * Acl)
+    QT = -(Acl * Pp + Pp * Acl.T)
+    PT = solve_P_exact(Acl.T, sp.eye(2))  # Acl X + X Acl^T = -I: MATLAB's lyap(Acl, I)
+    diffs = [abs(x - y) for x, y in zip(PT, Pp, strict=True)]
+    k = int(np.argmax([float(v) for v in diffs]))
+    dPT, worst = float(diffs[k]), f"{float(PT[k]):g} printed as {float(Pp[k]):g}"
+    rel = float(np.linalg.norm(a.design.lyap.P - np.array(P, float)) / np.linalg.norm(np.array(P, float)))
+    minors = [Q3[:k, :k].det() for k in (1, 2)]
+    _, ch = a.printed_P
+    failed = [c for c in ch.values() if not c.passed]
+    eq = sorted({c.equation for c in failed})
+    F = a.spec.controller.F.tolist()
+    return AuditItem(
+        "P", "The printed P of section 4.2",
+        f"with F = {F} and (3), P = {PAPER_P}.",
+        f"(3) as printed, (A11 - A12F)^T P + P(A11 - A12F) = -Q with Q = I, has the exact solution P = {_mat(P)} "
+        f"(SymPy, rational); control.lyap's P differs from it by {rel:.2g} (relative). The printed "
+        f"P gives Q = -(Acl^T P + P Acl) = {_mat(Q3)} (leading minors {', '.join(str(m) for m in minors)}: not "
+        f"positive definite), so it solves (3) for no Q > 0. It is the solution of the transposed equation "
+        f"Acl X + X Acl^T = -I, i.e. MATLAB's lyap(A11 - A12F, eye(2)), exactly X = {_mat(PT)}, rounded: it "
+        f"differs from the printed P by at most {_fmt(dPT)} ({worst}); with the printed P that "
+        f"equation gives Q = {_mat(QT)}. With the printed P, verify fails {len(failed)} checks "
+        f"({', '.join(c.name for c in failed)}; equations {', '.join(eq)}).",
+        "solve P from (3) as printed (Q = I); the printed P is kept as a test spec that verify must reject.",
+        ("smcgen verify tests/specs/paper_printed_P.toml", "python -m smcgen.audit --item P"),
+    )
+
+
+def _item_f(a: Audit) -> AuditItem:
+    rf = a.design.rf
+    return AuditItem(
+        "f_shape", "The shape of f(x) in (36)",
+        "f(x) = [-cxy; -x^3] is printed as a 2-vector, while x2 = z is scalar (m = 1) and f enters the z equation.",
+        f"from the ODEs (34) the regular form gives f(x) = {sp.sstr(rf.f[0])} (m = {a.design.m} entry), "
+        f"A21 = {sp.sstr(rf.A21.tolist())}, A22 = {sp.sstr(rf.A22.tolist())}, B = {sp.sstr(rf.B.tolist())}; "
+        f"{a.check('regular_form_1_2')}",
+        "f is the sum of the two printed entries; the spec gives the ODEs (34) and the blocks are derived from them.",
+        (VERIFY, "python -m smcgen.audit --item f_shape"),
+    )
+
+
+def _item_phi(a: Audit) -> AuditItem:
+    d = a.design
+    g = float(a.spec.controller.gamma[0])
+    x10 = np.array(a.spec.scenario().x0[: d.n - d.m])
+    ours = -g * math.exp(-1.0)
+    elementwise = -g * math.exp(-float(len(x10)))
+    half = x10 / 2
+    ours_h = -g * math.exp(-float(half @ half) / float(x10 @ x10))
+    elem_h = -g * math.exp(-float(np.sum((half / x10) ** 2)))
+    return AuditItem(
+        "phi_vector", "The reading of (6) for a vector x1, and what phi does",
+        "phi_i = -gamma_i exp(-(x1/x1_0)^2) with x1 in R^(n-m) and x1_0 'the initial state of x1'; the text says "
+        "phi goes 'from zero to the negative value -gamma_i as x1 goes from the initial value to the origin'.",
+        f"(x1/x1_0)^2 is not defined for vectors. The tool reads it as |x1|^2/|x1_0|^2: phi(x1_0) = -gamma/e = "
+        f"{_fmt(ours)}, phi(x1_0/2) = {_fmt(ours_h)}. The elementwise reading sum_j (x1_j/x1_0j)^2 would give "
+        f"phi(x1_0) = -gamma e^-{len(x10)} = {_fmt(elementwise)}, phi(x1_0/2) = {_fmt(elem_h)}, and divides by "
+        f"zero when a component of x1(0) is 0. Neither reading is 'zero' at x1(0). {a.check('phi_5_6')}",
+        "the norm ratio |x1|^2/|x1_ref|^2, with x1_ref = x1(0) by default (controller.x1_ref in the spec); "
+        "|x1_ref| = 0 is a spec error.",
+        (VERIFY, "python -m smcgen.audit --item phi_vector"),
+    )
+
+
+def _item_c(a: Audit) -> AuditItem:
+    pl = a.spec.plant
+    ol = a.open_loop
+    A = np.array(sp.Matrix(pl.dynamics).jacobian(sp.Matrix(pl.x)).xreplace(pl.parameter_values)
+                 .xreplace({s: 0 for s in pl.x}).xreplace({s: 0 for s in pl.u + pl.w}), float)
+    eig = np.sort_complex(np.linalg.eigvals(A))
+    a_, b_ = a.spec.controller.exponent
+    pa, pb, pc = (float(pl.parameters[k]) for k in ("a", "b", "c"))
+    return AuditItem(
+        "c_and_ab", "The plant parameter c and the meaning of a, b in section 4.2",
+        "(34) has parameters a, b, c; section 4.2 lists 'a = 5, b = 3' among the control parameters (gamma, omega, "
+        "epsilon, mu), and (12) uses the same letters for the exponent a/b; c is never given.",
+        f"the spec uses a = {pa:g}, b = {pb:g} in the plant and the exponent {a_}/{b_} in (12) (both readings of "
+        f"4.2 at once) and chooses c = {pc:g}. The open-loop linearisation at the origin has eigenvalues "
+        f"{', '.join(f'{complex(e):.4g}' for e in eig)}. From the paper's x0, with c = {pc:g}: "
+        f"{ol['unforced'].verdict()}; with c = 0: {ol['unforced_c0'].verdict()} (item 'chaos').",
+        f"keep a = {pa:g}, b = {pb:g} for both the plant and the exponent and c = {pc:g} "
+        "(derivation/plasma_torch.toml says why); the controller cancels f exactly, so c changes the closed loop "
+        f"only through noise and sampling. The open-loop behaviour with c = {pc:g} is a finding: the plant from "
+        "x0 is a chaotic transient that escapes, not a bounded chaotic attractor.",
+        ("python -m smcgen.audit --item c_and_ab", "python -m smcgen.audit --item chaos"),
+    )
+
+
+def _item_fraktur(a: Audit) -> AuditItem:
+    c = a.spec.controller
+    return AuditItem(
+        "fraktur", "The Fraktur I in section 4.2",
+        "the parameter list ends with 'and \u2111 = 0.3'; no symbol \u2111 appears in sections 2-3.",
+        f"the only gain of (21)-(24) not otherwise given is the adaptation rate Gamma of (23); the spec sets "
+        f"Gamma = {float(c.Gamma):g} (and va0 = {float(c.va0):g} from 4.1).",
+        "read \u2111 as Gamma of (23).",
+        ("grep -n Gamma derivation/plasma_torch.toml",),
+    )
+
+
+def _item_kappa(a: Audit) -> AuditItem:
+    return AuditItem(
+        "kappa", "kappa in V3 of Theorem 3",
+        "V3 = 0.5(sigma^T sigma + kappa^-1 (v_a - v)^2) with 'kappa and v positive constants'; (27) needs "
+        "kappa^-1 Gamma < 1; kappa is never given.",
+        f"kappa is a proof device only (no law uses it); the check samples kappa in (Gamma, 10 Gamma]. "
+        f"{a.check('lyapunov_v3_25_28')}",
+        "no kappa in the spec; the V3 inequalities are checked for sampled kappa > Gamma.",
+        (VERIFY,),
+    )
+
+
+def _item_eq28(a: Audit) -> AuditItem:
+    return AuditItem(
+        "eq28", "The min{} of (28) contains |sigma|, and the step to |v_a - v|",
+        "Omega = min{sqrt(2)(v - |w|), sqrt(2 kappa)(1 - Gamma/kappa)|sigma|} and V3' <= -Omega V3^0.5, from "
+        "-(1 - Gamma/kappa)(v_a - v)|sigma| <= -... |v_a - v|.",
+        "Omega -> 0 as sigma -> 0, so (28) is not a finite-time bound; the step replacing (v_a - v) by |v_a - v| "
+        f"holds only for v_a >= v. {a.check('lyapunov_v3_25_28')}",
+        "report it (the checks mark the step as a finding); the implementation does not depend on it.",
+        (VERIFY,),
+    )
+
+
+def _tbar_numbers(a: Audit) -> tuple[float, float, float, float]:
+    from .verify import disturbance_bound
+
+    c = a.spec.controller
+    sc = a.spec.scenario()
+    eps, mu = float(c.epsilon), float(c.mu)
+    h = (float(c.va0) + mu + disturbance_bound(a.design, sc.name)) * sc.dt
+    return eps, h, (eps - h) / h if h < eps else float("nan"), float(c.switch_fraction)
+
+
+def _item_tbar(a: Audit) -> AuditItem:
+    eps, h, lo, sf = _tbar_numbers(a)
+    return AuditItem(
+        "tbar", "The switching time t-bar of (22)",
+        "vhat = v_a for 0 < t <= t-bar and v_psb for t > t-bar, with t-bar 'the time that the states are moved "
+        "to the neighborhood epsilon of sigma'; what happens if |sigma| leaves that neighbourhood is not said.",
+        f"read literally (switch at the first sample with |sigma| <= epsilon = {_fmt(eps)}), the sample lands "
+        f"anywhere in (epsilon - h, epsilon] with h = (v_a(0) + mu + |w|) dt = {_fmt(h)} (scenario "
+        f"{a.spec.scenario().name}), where v_psb = |sigma|/(epsilon - |sigma|) is anywhere from {_fmt(lo)} to "
+        f"infinity; with switch_fraction = {sf} the switch happens at |sigma| <= {_fmt(sf * eps)} where "
+        f"v_psb <= {_fmt(sf / (1 - sf)) if sf < 1 else 'infinity'}. {a.check('switch_rule_22')}; "
+        f"{a.check('quasi_sliding_band')}",
+        f"a state-based switch with a latched mode: switch when |sigma_k| <= switch_fraction epsilon "
+        f"(switch_fraction = {sf} in the paper spec; 1 is the literal reading and is allowed), and a guard "
+        f"('{a.spec.controller.guard}') when |sigma| >= epsilon in the barrier phase (CONTRACT section 3).",
+        (VERIFY, "python -m smcgen.audit --item tbar"),
+    )
+
+
+def _item_eq20(a: Audit) -> AuditItem:
+    c = a.spec.controller
+    return AuditItem(
+        "eq20", "The reaching time (17)-(20) with 1 < a/b < 2",
+        f"from sigma = 0, t_s = t0 + s(t0)^(1-a/b)/(omega(1-a/b)) (20), with a/b = {c.exponent[0]}/"
+        f"{c.exponent[1]}; section 4 says s 'is converged to zero in the finite time'.",
+        a.check("reaching_time_17_20"),
+        "report it; the tool simulates (12) as written (a/b from the spec) and does not claim finite-time "
+        "convergence of s. A spec can choose any odd a, b with 1 < a/b < 2.",
+        (VERIFY,),
+    )
+
+
+def _item_noise(a: Audit) -> AuditItem:
+    sc = a.spec.scenarios["noise"]
+    nz = sc.noise
+    std = [math.sqrt(p / nz.sample_time) for p in nz.power]
+    d = a.design
+    from .verify import numeric_values
+
+    vals = numeric_values(d)
+    C1 = np.array(d.C1.xreplace(vals).xreplace({s: 0 for s in d.spec.plant.x}), float).ravel()
+    s_std = math.sqrt(float(np.sum((C1 * std[0]) ** 2)) + std[-1] ** 2)
+    eps = float(a.spec.controller.epsilon)
+    inside = math.erf(eps / (s_std * math.sqrt(2)))
+    return AuditItem(
+        "noise", "The measurement noise of section 4.3",
+        "'measurement noise is considered as a bound-limited noise (power 0.0001, sample time 0.01)'; which "
+        "states are measured is not said.",
+        f"Simulink's band-limited white noise holds a Gaussian for each sample_time with variance power/"
+        f"sample_time: std = {', '.join(_fmt(s) for s in std)} on each state (x(0) = {list(sc.x0)}). At x = 0 "
+        f"the noise alone gives s = C1 n1 + n2 with C1 = {np.array2string(C1, precision=4)}: std(s) = "
+        f"{_fmt(s_std)}, so |sigma| < epsilon = {_fmt(eps)} holds for only {_fmt(100 * inside, 3)} % of the "
+        "noise draws: the barrier phase cannot hold |sigma| < epsilon under this noise, and the guard engages.",
+        "band-limited white noise on every measured state, y = x + n (CONTRACT section 3); the guard policy "
+        "decides what happens when |sigma| >= epsilon.",
+        ("python -m smcgen.audit --item noise", "smcgen simulate derivation/plasma_torch.toml --scenario noise"),
+    )
+
+
+def _item_eq9(a: Audit) -> AuditItem:
+    return AuditItem(
+        "eq9", "The typo in (9)",
+        "V1' = x1^T({A11^T + (phi P A12 - F^T) A12^T} + P{A11 + A12(phi A12^T P - F)}) x1.",
+        a.check("paper_9_as_printed") + "; " + a.check("lyapunov_derivative_10"),
+        "the first brace needs its right factor P (x1'^T P x1); (10) follows from the corrected (9) and (3).",
+        (VERIFY,),
+    )
+
+
+def _item_eq11(a: Audit) -> AuditItem:
+    return AuditItem(
+        "eq11", "The strict inequality in (11)",
+        "V1' <= -x1^T Q x1 < -rho V1 < 0 with rho = lambda_min(Q)/lambda_max(P).",
+        a.check("decay_11"),
+        "read the middle '<' as '<='; exponential convergence of (8) still follows.",
+        (VERIFY,),
+    )
+
+
+def _item_eq31(a: Audit) -> AuditItem:
+    return AuditItem(
+        "eq31", "'Substituting the control signal (31)' before (32)",
+        "(32) is obtained by 'substituting the control signal (31)' into (31); (31) is V4', the control signal "
+        "is (29).",
+        a.check("sigma_dot_29"),
+        "read (29); the cancellation that (32) needs is the identity checked for (29).",
+        (VERIFY,),
+    )
+
+
+def _item_vpsb0(a: Audit) -> AuditItem:
+    return AuditItem(
+        "vpsb0", "v_psb(0) = 0 in (30)-(31), and the derivative of v_psb in (32)",
+        "'substituting sigma-dot and v_psb(0) = 0 into (30)'; v_psb' = epsilon (epsilon - |sigma|)^-2 sgn(sigma) "
+        "sigma-dot.",
+        a.check("lyapunov_v4_30_33"),
+        "report it; the implementation uses (24) only in the barrier phase (|sigma| <= switch_fraction epsilon "
+        "at its start) and guards |sigma| >= epsilon. For m > 1 the derivative of (24) is "
+        "epsilon (epsilon - |sigma|)^-2 sigma^T sigma-dot / |sigma| (see notebook 02 and the m = 2 plant).",
+        (VERIFY, "smcgen verify derivation/duffing2.toml"),
+    )
+
+
+def _item_fixed_v(a: Audit) -> AuditItem:
+    from .verify import disturbance_bound
+
+    v = float(a.spec.controller.v)
+    bounds = {k: disturbance_bound(a.design, k) for k in a.spec.scenarios}
+    worse = [k for k, w in bounds.items() if w > v]
+    return AuditItem(
+        "bound_v", "The known bound v of (13) and the abrupt disturbance of 4.3",
+        "Theorem 2 assumes |w(t)| <= v; 4.2 has w = 0.2 sin(1.5 pi t); 4.3 sets w = 7.5 sin(1.5 pi t) on (5, 10).",
+        f"max |w| per scenario: {', '.join(f'{k} {_fmt(w)}' for k, w in bounds.items())}; with v = {_fmt(v)} "
+        f"the assumption of (16) fails in {', '.join(worse) or 'no scenario'}.",
+        "v is the spec's known bound for law 'fixed' only; the adaptive law (21) does not use it.",
+        ("python -m smcgen.audit --item bound_v",),
+    )
+
+
+def _item_dt(a: Audit) -> AuditItem:
+    dts = sorted({sc.dt for sc in a.spec.scenarios.values()})
+    return AuditItem(
+        "dt", "The sample time is not given",
+        "no solver, step size or sample time is stated for section 4.",
+        a.check("quasi_sliding_band"),
+        f"dt = {', '.join(f'{v:g}' for v in dts)} in the paper spec, with zero-order hold and one RK4 step per "
+        "sample (CONTRACT section 3); verify reports the band per scenario and fails where the barrier phase "
+        "cannot hold at the scenario's dt.",
+        (VERIFY,),
+    )
+
+
+def _item_chaos(a: Audit) -> AuditItem:
+    ol = a.open_loop
+    cases = [("unforced", "w = 0"), ("forced", "w = " + ", ".join(a.spec.scenario().disturbance_text)),
+             ("unforced_c0", "w = 0"), ("forced_c0", "w = " + ", ".join(a.spec.scenario().disturbance_text))]
+    rows = ["| case | horizon | exponents | largest at 1/4, 1/2, 3/4, 1 of the horizon | sum of exponents | "
+            "mean tr J | escape time (norm of x >= escape radius) |", "|---|---|---|---|---|---|---|"]
+    for key, wl in cases:
+        r = ol[key]
+        conv = ", ".join(f"{lam:.3g}" for _, lam in r.convergence())
+        esc = ", ".join(f"{k}: {'bounded' if t is None else f'{t:.4g}'}" for k, t in r.escape_times.items())
+        rows.append(f"| c = {r.parameters['c']:g}, {wl} | [0, {r.horizon:.4g}] | "
+                    f"{', '.join(f'{v:.3g}' for v in r.exponents)} | {conv} | {r.exponent_sum:.9f} | "
+                    f"{r.divergence_mean:.9f} | {esc} |")
+    r0, r1 = ol["unforced"], ol["forced"]
+    verdicts = "; ".join(f"c = {ol[k].parameters['c']:g}, {wl}: {ol[k].verdict()}; {ol[k].escape_summary()}"
+                         for k, wl in cases)
+    c = a.spec.plant.parameters["c"]
+    gaps = max(ol[k].trace_gap for k, _ in cases)
+    return AuditItem(
+        "chaos", "Is the plant chaotic from the paper's initial state?",
+        "'the plasma torch jerk chaotic system' (34), x1(0) = [0.4, 0.2], x2(0) = 0.2, w = 0.2 sin(1.5 pi t).",
+        f"Benettin with the symbolic Jacobian of (34) (u = 0), RK4 at dt = {r0.dt:g} of state and tangent in one "
+        f"CasADi mapaccum, Gram-Schmidt every {r0.renorm:g}; exponents averaged while |x| <= {r0.box_radius:g}; "
+        f"escape at |x| >= {r0.escape_radius:g}, checked by RK4 at dt/2 and scipy DOP853 at two tolerances. "
+        f"The sum of the exponents matches the time-averaged divergence tr J to {gaps:.1e} in every case "
+        f"(table). {verdicts}.",
+        f"report it: with the spec's c = {float(c):g} the open-loop orbit from x0 is a chaotic transient "
+        f"(largest finite-time exponent {r0.largest:.3g} unforced, {r1.largest:.3g} forced; sum of exponents "
+        f"= mean tr J = {r0.divergence_mean:.6g}) that escapes to infinity, sooner with the forcing. The "
+        "controller is designed for the model, not for its attractor, so the closed-loop results stand; c is "
+        "recorded as the open question it is.",
+        ("python -m smcgen.audit --item chaos",),
+        table="\n".join(rows),
+    )
+
+
+ITEMS: dict[str, Callable[[Audit], AuditItem]] = {
+    "P": _item_P, "f_shape": _item_f, "phi_vector": _item_phi, "c_and_ab": _item_c, "fraktur": _item_fraktur,
+    "tbar": _item_tbar, "eq20": _item_eq20, "noise": _item_noise, "eq9": _item_eq9, "eq11": _item_eq11,
+    "eq28": _item_eq28, "kappa": _item_kappa, "eq31": _item_eq31, "vpsb0": _item_vpsb0, "bound_v": _item_fixed_v,
+    "dt": _item_dt, "chaos": _item_chaos,
+}
+
+
+def build_audit(spec_path: str | Path = DEFAULT_SPEC, keys: Sequence[str] | None = None) -> list[AuditItem]:
+    """Compute the audit items (all, or ``keys``)."""
+    keys = list(ITEMS) if keys is None else list(keys)
+    unknown = [k for k in keys if k not in ITEMS]
+    if unknown:
+        raise KeyError(f"audit: unknown item {unknown[0]!r}; expected one of {list(ITEMS)}")
+    a = Audit(spec_path)
+    return [ITEMS[k](a) for k in keys]
+
+
+def render(items: Sequence[AuditItem]) -> str:
+    """The Markdown of ``docs/paper_audit.md``."""
+    head = ("# Audit of the paper\n\n"
+            "Generated by `python -m smcgen.audit` from `derivation/plasma_torch.toml`; do not edit by hand "
+            "(`tests/test_audit.py` checks that this file is current). Each item: what the paper says, what "
+            "smcgen computes (every number below is computed by the generator), the decision taken, and a "
+            "command that reproduces the evidence. What each verification check proves is in "
+            "`docs/verification.md`.\n\n")
+    index = "".join(f"{i}. [{it.title}](#{i}-{_anchor(it)})\n" for i, it in enumerate(items, 1))
+    body = "\n".join(it.markdown(i) for i, it in enumerate(items, 1))
+    return head + index + "\n" + body
+
+
+def _anchor(it: AuditItem) -> str:
+    text = f"{it.title} ({it.key})".lower()
+    return "".join(ch if ch.isalnum() or ch in "- _" else "" for ch in text).replace(" ", "-")
+
+
+def write_audit(path: str | Path = DEFAULT_OUT, spec_path: str | Path = DEFAULT_SPEC) -> Path:
+    """Compute the audit and write it to ``path`` (atomically)."""
+    path = Path(path)
+    _write(path, render(build_audit(spec_path)))
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m smcgen.audit", description="Generate docs/paper_audit.md.")
+    p.add_argument("-o", dest="out", default=str(DEFAULT_OUT), help="output file (default docs/paper_audit.md)")
+    p.add_argument("--spec", default=str(DEFAULT_SPEC), help="the paper spec")
+    p.add_argument("--item", metavar="KEY", help=f"print one item: {', '.join(ITEMS)}")
+    p.add_argument("--check", action="store_true", help="exit 1 if the output file is not current")
+    args = p.parse_args(argv)
+    from .errors import SmcgenError
+
+    try:
+        if args.item:
+            print(build_audit(args.spec, [args.item])[0].markdown(1))
+            return 0
+        text = render(build_audit(args.spec))
+        out = Path(args.out)
+        if args.check:
+            current = out.read_text() if out.exists() else None
+            if current != text:
+                print(f"{out} is not current: run python -m smcgen.audit", file=sys.stderr)
+                return 1
+            print(f"{out} is current")
+            return 0
+        _write(out, text)
+        print(f"audit: {out}")
+        return 0
+    except (SmcgenError, KeyError) as exc:
+        print(f"smcgen.audit: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _write(path: Path, text: str) -> None:
+    from ._hashing import atomic_write
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, text.encode())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""``smcgen export``: the controller alone as standalone C, for hardware.
+
+Written into the output folder (``P = <name>_<law>``)::
+
+    P_casadi.c, P_casadi.h   CasADi's code for <name>_controller_<law>, untouched (no CasADi runtime)
+    P.c, P.h                 a small API: a struct with the parameters, the controller state and
+                             fixed work arrays; P_init() and P_step(c, y, u)
+    example_main.c           reads measurements y (n numbers a line) on stdin, prints u and the log
+    export.json              what was exported, from which spec, the parameter layout, the build line
+
+``P_step`` calls the generated function with the work arrays in the struct:
+no heap memory is used anywhere (the generated code has no malloc, the test
+checks it).  The numbers of the spec are the defaults ``P_init`` loads; every
+one is a runtime parameter (``c->p[P_P_<name>]``), as in the simulator.  Where
+the spec leaves ``x1_ref`` out, the x1 part of the scenario's ``x0`` is used (the
+simulator's default), and ``export.json`` says so.
+
+Compile with ``cc -std=c99 -O2 P.c P_casadi.c example_main.c -lm``.  With
+``-Wall -Wextra -Werror -pedantic`` one suppression is needed, for CasADi's
+output only: ``-Wno-unused-parameter`` (the generated functions take work
+vectors ``iw``, ``w`` and a memory index ``mem`` that an SX function does not
+use).  The wrapper itself compiles without it.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ._hashing import atomic_write, file_sha256
+from .errors import CodegenError
+from .runtime import Artifacts
+
+__all__ = ["STRICT_FLAGS", "SUPPRESSIONS", "export_controller"]
+
+#: warnings CasADi's generated C needs switched off under -Wall -Wextra -Werror -pedantic, and why
+SUPPRESSIONS = {
+    "-Wno-unused-parameter": "CasADi's generated functions take the work vectors iw, w and the memory index mem; "
+                             "an SX function without work vectors does not read them",
+}
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+
+
+def _c_number(v: float) -> str:
+    return repr(float(v)) if np.isfinite(v) else "0.0"
+
+
+def _api_header(P: str, fn: str, n: int, m: int, nc: int, npar: int, nlog: int, table: list[dict[str, Any]],
+                state_names: list[str], log_fields: list[str], meta: dict[str, Any]) -> str:
+    U = P.upper()
+    lines = [
+        f"/* {P}.h: the {meta['law']} controller of spec {meta['name']!r}, exported by smcgen {meta['smcgen']}.",
+        " *",
+        f" * Sampled-data controller, sample time dt (default {meta['dt']!r} s, scenario {meta['scenario']!r}):",
+        f" * call {P}_step once per sample with the measured state y; it returns u and advances the",
+        " * controller state (CONTRACT.md section 3, steps 1-3 and 5).",
+        f" * Controller state xc: {', '.join(state_names)}.",
+        f" * log after each step: {', '.join(log_fields)}.",
+        " * No heap memory: the struct holds everything, work arrays included.",
+        " */",
+        f"#ifndef {U}_H",
+        f"#define {U}_H",
+        "",
+        f'#include "{P}_casadi.h"',
+        "",
+        f"#define {U}_N {n}        /* measured states y */",
+        f"#define {U}_M {m}        /* inputs u */",
+        f"#define {U}_NC {nc}       /* controller state */",
+        f"#define {U}_NP {npar}      /* parameters */",
+        f"#define {U}_NLOG {nlog}     /* log entries */",
+        "",
+        "/* offsets of the parameters in p (row-major; a symmetric matrix: its upper triangle) */",
+    ]
+    for e in table:
+        lines.append(f"#define {U}_P_{e['name']} {e['offset']}  /* {e['name']}, shape {e['shape']}, "
+                     f"{e['size']} value(s) */")
+    lines += [
+        "",
+        "typedef struct {",
+        f"    casadi_real p[{U}_NP];        /* parameters, loaded by {P}_init */",
+        "    casadi_real dt;                 /* sample time */",
+        f"    casadi_real xc[{U}_NC];       /* controller state */",
+        f"    casadi_real log[{U}_NLOG];    /* of the last step */",
+        "    /* private */",
+        f"    casadi_real xc_next[{U}_NC];",
+        f"    const casadi_real *arg[{fn}_SZ_ARG];",
+        f"    casadi_real *res[{fn}_SZ_RES];",
+        f"    casadi_int iw[{fn}_SZ_IW + 1];",
+        f"    casadi_real w[{fn}_SZ_W + 1];",
+        f"}} {P}_t;",
+        "",
+        "/* the spec's parameters, dt and the initial controller state */",
+        f"void {P}_init({P}_t *c);",
+        "/* the controller state back to its value at t = 0 (parameters kept) */",
+        f"void {P}_reset({P}_t *c);",
+        f"/* one sample: y[{U}_N] in, u[{U}_M] out; 0 on success */",
+        f"int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u);",
+        "",
+        f"#endif /* {U}_H */",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _api_source(P: str, fn: str, p: np.ndarray, xc0: np.ndarray, dt: float) -> str:
+    U = P.upper()
+    pvals = ",\n    ".join(", ".join(_c_number(v) for v in p[i:i + 4]) for i in range(0, len(p), 4))
+    xvals = ", ".join(_c_number(v) for v in xc0)
+    return f"""/* {P}.c: see {P}.h. */
+#include "{P}.h"
+
+static const casadi_real {P}_p0[{U}_NP] = {{
+    {pvals}
+}};
+static const casadi_real {P}_xc0[{U}_NC] = {{{xvals}}};
+
+void {P}_reset({P}_t *c) {{
+    int i;
+    for (i = 0; i < {U}_NC; ++i) c->xc[i] = {P}_xc0[i];
+    for (i = 0; i < {U}_NLOG; ++i) c->log[i] = 0;
+}}
+
+void {P}_init({P}_t *c) {{
+    int i;
+    for (i = 0; i < {U}_NP; ++i) c->p[i] = {P}_p0[i];
+    c->dt = {_c_number(dt)};
+    {P}_reset(c);
+}}
+
+int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u) {{
+    int i;
+    c->arg[0] = y;
+    c->arg[1] = c->xc;
+    c->arg[2] = c->p;
+    c->arg[3] = &c->dt;
+    c->res[0] = u;
+    c->res[1] = c->xc_next;
+    c->res[2] = c->log;
+    if ({fn}(c->arg, c->res, c->iw, c->w, 0)) return 1;
+    for (i = 0; i < {U}_NC; ++i) c->xc[i] = c->xc_next[i];
+    return 0;
+}}
+"""
+
+
+def _example(P: str) -> str:
+    U = P.upper()
+    return f"""/* example_main.c: run the exported controller on measurements read from stdin.
+ *
+ * Input: one sample a line, {U}_N numbers (the measured state y).
+ * Output: one line a sample: u ({U}_M numbers), then the log ({U}_NLOG numbers), %.17g.
+ * Build: cc -std=c99 -O2 {P}.c {P}_casadi.c example_main.c -lm -o controller
+ */
+#include <stdio.h>
+#include "{P}.h"
+
+int main(void) {{
+    {P}_t ctrl;
+    casadi_real y[{U}_N], u[{U}_M];
+    int i;
+    {P}_init(&ctrl);
+    for (;;) {{
+        for (i = 0; i < {U}_N; ++i) {{
+            if (scanf("%lf", &y[i]) != 1) return i == 0 ? 0 : 1;
+        }}
+        if ({P}_step(&ctrl, y, u)) return 2;
+        for (i = 0; i < {U}_M; ++i) printf("%s%.17g", i ? " " : "", u[i]);
+        for (i = 0; i < {U}_NLOG; ++i) printf(" %.17g", ctrl.log[i]);
+        printf("\\n");
+    }}
+}}
+"""
+
+
+def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = None,
+                      scenario: str | None = None) -> Path:
+    """Write the standalone C controller of ``law`` into ``out_dir``; see the module docstring.
+
+    Raises
+    ------
+    SpecError
+        Unknown law or scenario.
+    CodegenError
+        The output folder cannot be written.
+    """
+    from . import __version__
+    from .simulator import _initial_controller_state
+
+    law = law or art.manifest["law"]
+    entry = art.law_entry(law)
+    scen = art.scenario(scenario)
+    fn = entry["controller"]
+    P = f"{art.name}_{law}"
+    ctrl = ca.Function.deserialize(art.manifest["functions"][fn])
+    x0 = np.asarray(scen["x0"], float)
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, law, {})
+    table = art.manifest["parameters"]
+    x1_ref = next(e for e in table if e["name"] == "x1_ref")
+    n, m = art.n, art.m
+    meta = {"name": art.name, "law": law, "scenario": scen["name"], "dt": float(scen["dt"]), "smcgen": __version__}
+    with tempfile.TemporaryDirectory(prefix="smcgen-export-") as tmp:
+        cg = ca.CodeGenerator(f"{P}_casadi.c", {"with_header": True, "static_aux": True})
+        cg.add(ctrl)
+        cg.generate(tmp + "/")
+        produced = {q.name: q.read_bytes() for q in Path(tmp).iterdir()}
+    produced[f"{P}.h"] = _api_header(P, fn, n, m, len(xc0), len(p), ctrl.size1_out(2), table,
+                                     entry["controller_state"], art.manifest["log_fields"], meta).encode()
+    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"])).encode()
+    produced["example_main.c"] = _example(P).encode()
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for fname in sorted(produced):
+            atomic_write(out_dir / fname, produced[fname])
+        record = {
+            **meta, "spec_hash": art.manifest["spec_hash"], "function": fn, "n": n, "m": m,
+            "controller_state": entry["controller_state"], "log_fields": art.manifest["log_fields"],
+            "parameters": [{"name": e["name"], "offset": e["offset"], "size": e["size"], "shape": e["shape"],
+                            "value": p[e["offset"]:e["offset"] + e["size"]].tolist()} for e in table],
+            "x1_ref_from_x0": any(v is None for v in x1_ref["value"]),
+            "initial_controller_state": xc0.tolist(),
+            "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",
+            "suppressions": SUPPRESSIONS,
+            "files": {f: file_sha256(out_dir / f) for f in sorted(produced)},
+        }
+        atomic_write(out_dir / "export.json", json.dumps(record, indent=1) + "\n")
+    except OSError as exc:
+        raise CodegenError(f"cannot write the export into {out_dir}: {exc}") from None
+    return out_dir
+
+
+def run_cli(a: Any) -> int:
+    """``smcgen export SPEC -o DIR``."""
+    from .sweep import artifacts_for
+
+    art = artifacts_for(a.spec, a.artifacts)
+    law = a.law or art.manifest["law"]
+    out = Path(a.out) if a.out else Path("results") / art.name / f"export_{law}"
+    export_controller(art, out, law, a.scenario)
+    P = f"{art.name}_{law}"
+    print(f"exported the {law} controller of {art.name} into {out}")
+    print(f"  build: cd {out} && cc -std=c99 -O2 {P}.c {P}_casadi.c example_main.c -lm -o controller")
+    return 0

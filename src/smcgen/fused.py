@@ -1,0 +1,375 @@
+"""Compiled horizons: the "fused" engine and the disturbance grid.
+
+**The fused engine.**  The step ``<name>_step_<law>`` is rolled with CasADi's
+``mapaccum`` inside an MX wrapper (wrapping the SX step in SX would unroll
+every sample and take minutes to compile)::
+
+    <name>_fused_<law>_K(x0[n], xc0[nc], p[np], w[3m x K], nz[n x K], dt)
+        -> (X[n x K], XC[nc x K], LOG[nlog x K])
+
+with ``X = [x_1 .. x_K]`` and ``LOG = [log_0 .. log_(K-1)]``.  CasADi matrices
+are column-major, so ``w`` is exactly NumPy's C-ordered ``(K, 3m)`` block of
+the disturbance grid and ``X`` the block ``(K, n)`` of the state trajectory:
+the engine binds rows of its preallocated arrays, nothing is copied.
+
+*Any horizon N with one library.*  The library holds chunks of K = 1000, 100
+and 10 samples, and the step itself serves K = 1; N runs as its decimal digits
+(N = 20000: twenty calls of the 1000-chunk; N = 12345: 12 + 3 + 4 + 5 calls).
+A call costs about 10 microseconds of Python (binding buffers) against about
+0.1 ms of computation per 1000 samples.  Measured on the paper scenario
+(docs/benchmarks.md): a 10000-chunk is slower than the 1000-chunk (its
+``repmat`` of p and its work vectors leave the L2 cache), and generating one
+function per N saves the call overhead only, at the price of a code generation
+and a C compile (about 1 s) for every new N.
+
+**The disturbance grid.**  The scenario's ``w(t)`` is a generated function of
+t; the simulator needs it at t_k, t_k + dt/2 and t_k + dt for every k.  The
+grid function evaluates ``w_run(t) = amp * w(freq * t)`` (elementwise per
+disturbance channel; amp = freq = 1 is the scenario as written) at 4096 times
+per call in compiled code (CasADi's ``map``); calling the generated ``w``
+through ``Function.map`` from Python costs about 70 ns per time point instead.
+
+Both are generated from the serialized functions of the manifest, so this
+module needs CasADi and NumPy only.  The C sources live in the compile cache
+(``$SMCGEN_CACHE/fused/<key>/``) keyed by the functions' content, the chunk
+sizes, the code generator options and :data:`FUSED_VERSION`, and are compiled
+by :mod:`smcgen.cache` like the artifacts (keyed by the C hash, compiler and
+flags).  Helpers are emitted ``static`` (CasADi's ``static_aux``), which lets the
+compiler inline them in a ``-fPIC`` library.  Where the artifacts run on
+CasADi's VM (no compiler), the same MX functions run on the VM.
+
+The step inside a chunk is the same CasADi-generated C code as the artifacts'
+step, compiled with the same flags, so the fused engine's results equal the
+"loop" engine's bit for bit (tests/test_fused.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ._hashing import atomic_write, file_sha256
+from .cache import cache_dir, compiled_library
+from .errors import SpecError
+from .runtime import Artifacts
+
+__all__ = [
+    "CHUNKS",
+    "GRID_POINTS",
+    "DisturbanceGrid",
+    "FusedHorizon",
+    "build_chunk_functions",
+    "build_grid_function",
+    "chunk_plan",
+    "disturbance_grid",
+    "fused_horizon",
+    "scaling",
+]
+
+#: bumped whenever the generated C of this module would change
+FUSED_VERSION = "1"
+#: chunk sizes in samples, largest first; the step itself serves K = 1
+CHUNKS = (1000, 100, 10)
+#: mapaccum's "base": the tower unrolls at most this many calls per level
+BASE = 10
+#: samples between checks for NaN/Inf and the state bound (the run stops at the first failed check)
+CHECK_SPAN = 10000
+#: time points per call of the disturbance grid function
+GRID_POINTS = 4096
+#: CasADi code generator options: static helpers (casadi_sq, ...) can be inlined in a -fPIC library
+CODEGEN_OPTIONS = {"with_header": False, "static_aux": True}
+
+
+def chunk_plan(N: int, chunks: Sequence[int]) -> list[int]:
+    """Chunk sizes (largest first, then 1s) whose sum is ``N``."""
+    plan: list[int] = []
+    rest = int(N)
+    for K in (*sorted(set(chunks) - {1}, reverse=True), 1):
+        q, rest = divmod(rest, K)
+        plan.extend([K] * q)
+    return plan
+
+
+def _chunk_name(step_name: str, K: int) -> str:
+    return step_name.replace("_step_", "_fused_", 1) + f"_{K}"
+
+
+def build_chunk_functions(step: ca.Function, chunks: Sequence[int]) -> list[ca.Function]:
+    """The MX functions that run ``K`` steps of ``step`` in one call, one per chunk size."""
+    out = []
+    names_in = ["x0", "xc0", "p", "w", "nz", "dt"]
+    for K in chunks:
+        acc = step.mapaccum(f"{step.name()}_acc{K}", K, 2, {"base": BASE})
+        x0, xc0, p = (ca.MX.sym(names_in[i], step.sparsity_in(i)) for i in range(3))
+        w = ca.MX.sym("w", step.size1_in(3), K)
+        nz = ca.MX.sym("nz", step.size1_in(4), K)
+        dt = ca.MX.sym("dt")
+        X, XC, LOG = acc(x0, xc0, ca.repmat(p, 1, K), w, nz, ca.repmat(dt, 1, K))
+        out.append(ca.Function(_chunk_name(step.name(), K), [x0, xc0, p, w, nz, dt], [X, XC, LOG],
+                               names_in, ["X", "XC", "LOG"]))
+    return out
+
+
+def build_grid_function(fw: ca.Function, M: int = GRID_POINTS) -> ca.Function:
+    """``<fw>_grid(t[1 x M], amp[m], freq[m]) -> w[m x M]`` with ``w_i = amp_i * fw(freq_i * t)_i``."""
+    m = fw.size1_out(0)
+    t, amp, freq = ca.MX.sym("t"), ca.MX.sym("amp", m), ca.MX.sym("freq", m)
+    w = ca.vertcat(*[fw(freq[i] * t)[i] for i in range(m)])
+    h = ca.Function(f"{fw.name()}_scaled", [t, amp, freq], [amp * w], ["t", "amp", "freq"], ["w"])
+    T, A, Fq = ca.MX.sym("t", 1, M), ca.MX.sym("amp", m), ca.MX.sym("freq", m)
+    W = h.map(M)(T, ca.repmat(A, 1, M), ca.repmat(Fq, 1, M))
+    return ca.Function(f"{fw.name()}_grid", [T, A, Fq], [W], ["t", "amp", "freq"], ["w"])
+
+
+def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]]) -> Path:
+    """The compiled library of the functions ``build()`` gives, keyed by ``parts`` (cached)."""
+    key = hashlib.sha256("\0".join([FUSED_VERSION, ca.__version__, json.dumps(CODEGEN_OPTIONS, sort_keys=True),
+                                    *parts]).encode()).hexdigest()[:32]
+    folder = cache_dir() / "fused" / key
+    c_file = folder / f"{stem}.c"
+    meta = folder / "source.json"
+    digest = None
+    try:
+        recorded = json.loads(meta.read_text())["sha256"]
+        if c_file.is_file() and file_sha256(c_file) == recorded:
+            digest = recorded
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    if digest is None:
+        cg = ca.CodeGenerator(c_file.name, CODEGEN_OPTIONS)
+        for f in build():
+            cg.add(f)
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(c_file, cg.dump())
+        digest = file_sha256(c_file)
+        atomic_write(meta, json.dumps({"sha256": digest, "parts": [p[:80] for p in parts]}))
+    lib, _ = compiled_library(c_file, digest)
+    return lib
+
+
+class _PerThread:
+    """One ``Function.buffer()`` per function and thread (a buffer owns work memory)."""
+
+    def __init__(self, functions: dict[Any, ca.Function]) -> None:
+        self.functions = functions
+        self._local = threading.local()
+
+    def buffers(self) -> dict[Any, Any]:
+        bufs = getattr(self._local, "buffers", None)
+        if bufs is None:
+            bufs = self._local.buffers = {k: f.buffer() for k, f in self.functions.items()}
+        return bufs
+
+
+class FusedHorizon:
+    """The chunk functions of one law of an artifact set, ready to run any horizon."""
+
+    def __init__(self, art: Artifacts, law: str, chunks: Sequence[int] = CHUNKS) -> None:
+        self.chunks = tuple(sorted(set(chunks) - {1}, reverse=True))
+        self.step = art.step(law)
+        self.backend = art.backend
+        step_name = art.law_entry(law)["step"]
+        serialized = art.manifest["functions"][step_name]
+        if art.backend == "compiled":
+            lib = _library(["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, serialized],
+                           step_name.replace("_step_", "_fused_", 1),
+                           lambda: build_chunk_functions(ca.Function.deserialize(serialized), self.chunks))
+            functions = {K: ca.external(_chunk_name(step_name, K), str(lib)) for K in self.chunks}
+        else:  # CasADi's VM: the same MX functions, evaluated without compiling
+            functions = dict(zip(self.chunks, build_chunk_functions(self.step, self.chunks), strict=True))
+        functions[1] = self.step
+        self.functions = functions
+        self._bufs = _PerThread(functions)
+
+    def run(self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray,
+            dt: float, bound: float) -> tuple[np.ndarray, np.ndarray, int | None]:
+        """Run N = len(NZ) samples; the same ``(X, LOG, failed)`` as the loop engine.
+
+        ``X`` is ``(N + 1, n)`` with ``X[0] = x0``, ``LOG`` is ``(N, nlog)``.
+        The NaN/Inf and state-bound check runs every :data:`CHECK_SPAN`
+        samples (the run stops there); ``failed`` is the first bad sample, as
+        in the loop.
+        """
+        N, n = NZ.shape
+        nlog = self.step.size1_out(2)
+        nc = len(xc0)
+        W3 = np.ascontiguousarray(W3, float)
+        NZ = np.ascontiguousarray(NZ, float)
+        X = np.empty((N + 1, n))
+        LOG = np.empty((N, nlog))
+        X[0] = x0
+        XC = np.empty((max(self.chunks, default=1), nc))  # the controller states of the current chunk
+        pv, dtv = np.array(p, float), np.array([dt])
+        xcin = np.array(xc0, float)  # the controller state going into the next chunk
+        if self.backend != "compiled":
+            return self._run_vm(X, LOG, xcin, pv, W3, NZ, dt, bound)
+        bufs = self._bufs.buffers()
+        mX, mL, mW, mN = (memoryview(a.reshape(-1)) for a in (X, LOG, W3, NZ))
+        mXC, m3 = memoryview(XC.reshape(-1)), W3.shape[1]
+        bound_now: set[int] = set()
+        start = checked = 0
+        for K in chunk_plan(N, self.chunks):
+            buf, trigger = bufs[K]
+            if K not in bound_now:  # arguments that stay put during this run
+                buf.set_arg(1, memoryview(xcin))
+                buf.set_arg(2, memoryview(pv))
+                buf.set_arg(5, memoryview(dtv))
+                buf.set_res(1, mXC[:K * nc])
+                bound_now.add(K)
+            stop = start + K
+            buf.set_arg(0, mX[start * n:(start + 1) * n])
+            buf.set_arg(3, mW[start * m3:stop * m3])
+            buf.set_arg(4, mN[start * n:stop * n])
+            buf.set_res(0, mX[(start + 1) * n:(stop + 1) * n])
+            buf.set_res(2, mL[start * nlog:stop * nlog])
+            trigger()
+            if stop - checked >= CHECK_SPAN or stop == N:
+                failed = first_bad(X, LOG, checked, stop, bound)
+                if failed is not None:
+                    return X, LOG, failed
+                checked = stop
+            xcin[:] = XC[K - 1]
+            start = stop
+        return X, LOG, None
+
+    def _run_vm(self, X, LOG, xc, pv, W3, NZ, dt, bound):
+        start = 0
+        for K in chunk_plan(len(NZ), self.chunks):
+            Xk, XCk, Lk = self.functions[K](X[start], xc, pv, W3[start:start + K].T, NZ[start:start + K].T, dt)
+            X[start + 1:start + K + 1] = np.asarray(Xk).T
+            LOG[start:start + K] = np.asarray(Lk).T
+            xc = np.asarray(XCk)[:, -1].copy()
+            failed = first_bad(X, LOG, start, start + K, bound)
+            if failed is not None:
+                return X, LOG, failed
+            start += K
+        return X, LOG, None
+
+
+def first_bad(X: np.ndarray, LOG: np.ndarray, start: int, stop: int, bound: float) -> int | None:
+    """The first sample k in [start, stop) with a non-finite log entry or |x_(k+1)| beyond ``bound``.
+
+    A sum and a max decide quickly that there is none (a NaN or Inf makes
+    either non-finite); only then is the sample located.
+    """
+    L, Xn = LOG[start:stop], X[start + 1:stop + 1]
+    if stop <= start or (np.isfinite(L.sum()) and Xn.max() <= bound and Xn.min() >= -bound):
+        return None
+    bad = ~np.isfinite(L).all(axis=1) | ~(np.abs(Xn) <= bound).all(axis=1)
+    return start + int(np.argmax(bad)) if bad.any() else None
+
+
+def scaling(value: Any, m: int, what: str) -> tuple[float, ...]:
+    """A disturbance amplitude or frequency factor: one finite number, or m of them."""
+    arr = np.asarray(value, float).reshape(-1) if np.size(value) else np.empty(0)
+    if arr.size == 1:
+        arr = np.repeat(arr, m)
+    if arr.size != m or not np.all(np.isfinite(arr)):
+        raise SpecError(f"{what}: expected one finite number or {m} of them (one per disturbance), "
+                        f"found {np.asarray(value).tolist()!r}")
+    return tuple(float(v) for v in arr)
+
+
+class DisturbanceGrid:
+    """The scenarios' disturbance functions of an artifact set, evaluated on time grids."""
+
+    def __init__(self, art: Artifacts) -> None:
+        self.m = art.m
+        self.backend = art.backend
+        names = sorted(s["function"] for s in art.manifest["scenarios"].values())
+        serialized = [art.manifest["functions"][k] for k in names]
+        if art.backend == "compiled":
+            lib = _library(["grid", str(GRID_POINTS), *names, *serialized], f"{art.name}_grid",
+                           lambda: [build_grid_function(ca.Function.deserialize(s)) for s in serialized])
+            functions = {k: ca.external(f"{k}_grid", str(lib)) for k in names}
+        else:
+            functions = {k: build_grid_function(art.function(k)) for k in names}
+        self.functions = functions
+        self._bufs = _PerThread(functions)
+        self._memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def values(self, function: str, t: np.ndarray, amp: tuple[float, ...], freq: tuple[float, ...]) -> np.ndarray:
+        """``amp * w(freq * t)`` at the times ``t``: shape ``(len(t), m)``."""
+        M, m = GRID_POINTS, self.m
+        L = -(-len(t) // M) * M
+        tt = np.zeros(L)
+        tt[:len(t)] = t
+        out = np.empty((L, m))
+        a, f = np.array(amp, float), np.array(freq, float)
+        if self.backend != "compiled":
+            fn = self.functions[function]
+            for j in range(0, L, M):
+                out[j:j + M] = np.asarray(fn(tt[j:j + M].reshape(1, -1), a, f)).T
+            return out[:len(t)]
+        buf, trigger = self._bufs.buffers()[function]
+        buf.set_arg(1, memoryview(a))
+        buf.set_arg(2, memoryview(f))
+        mt, mo = memoryview(tt), memoryview(out.reshape(-1))
+        for j in range(0, L, M):
+            buf.set_arg(0, mt[j:j + M])
+            buf.set_res(0, mo[j * m:(j + M) * m])
+            trigger()
+        return out[:len(t)]
+
+    def grid(self, function: str, N: int, dt: float, amp: tuple[float, ...] = (),
+             freq: tuple[float, ...] = ()) -> np.ndarray:
+        """w at t_k, t_k + dt/2 and t_k + dt for k = 0..N-1, t_k = k dt: shape ``(N, 3m)``, read-only.
+
+        The last few grids are kept (a sweep over gains reuses them).
+        """
+        m = self.m
+        amp, freq = amp or (1.0,) * m, freq or (1.0,) * m
+        key = (function, int(N), float(dt), amp, freq)
+        with self._lock:
+            if key in self._memo:
+                self._memo.move_to_end(key)
+                return self._memo[key]
+        tt = np.empty(2 * N + 1)
+        tt[0::2] = np.arange(N + 1) * dt
+        tt[1::2] = (np.arange(N) + 0.5) * dt
+        W = self.values(function, tt, amp, freq)
+        out = np.empty((N, 3 * m))
+        out[:, :m] = W[0:2 * N:2]
+        out[:, m:2 * m] = W[1:2 * N:2]
+        out[:, 2 * m:] = W[2:2 * N + 1:2]
+        out.flags.writeable = False
+        with self._lock:
+            self._memo[key] = out
+            while len(self._memo) > 4:
+                self._memo.popitem(last=False)
+        return out
+
+
+_CACHE: dict[tuple, Any] = {}
+_LOCK = threading.Lock()
+
+
+def _key(art: Artifacts, *extra: str) -> tuple:
+    return (str(art.folder), art.manifest["manifest_sha256"], art.backend, *extra)
+
+
+def fused_horizon(art: Artifacts, law: str) -> FusedHorizon:
+    """The :class:`FusedHorizon` of ``law``, built (or loaded from the cache) once per process."""
+    key = _key(art, "fused", law)
+    with _LOCK:
+        if key not in _CACHE:
+            _CACHE[key] = FusedHorizon(art, law)
+        return _CACHE[key]
+
+
+def disturbance_grid(art: Artifacts) -> DisturbanceGrid:
+    """The :class:`DisturbanceGrid` of the artifacts, built (or loaded from the cache) once per process."""
+    key = _key(art, "grid")
+    with _LOCK:
+        if key not in _CACHE:
+            _CACHE[key] = DisturbanceGrid(art)
+        return _CACHE[key]

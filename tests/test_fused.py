@@ -1,0 +1,180 @@
+"""The fused engine equals the loop engine bit for bit; the disturbance grid and its scaling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import PAPER_SPEC, needs_cc
+from smcgen.errors import SpecError
+from smcgen.fused import CHUNKS, FusedHorizon, chunk_plan, disturbance_grid, fused_horizon
+from smcgen.runtime import Artifacts
+from smcgen.simulator import band_limited_noise, simulate
+
+pytestmark = needs_cc
+
+FIELDS = ("t", "x", "x_final", "u", "s", "sigma", "vhat", "mode", "guard", "switched")
+
+
+def _same(a, b):
+    for f in FIELDS:
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    assert (a.status, a.failed_at) == (b.status, b.failed_at)
+    sa, sb = a.summary(), b.summary()
+    for k in ("engine", "wall_s_per_run"):
+        sa.pop(k), sb.pop(k)
+    assert sa == sb
+
+
+@pytest.fixture(scope="module")
+def odd_artifacts(tmp_path_factory):
+    """The paper spec with N = 1023 samples: odd, and not a multiple of any chunk or check span."""
+    from smcgen.pipeline import generate
+    from smcgen.runtime import load_artifacts
+
+    tmp = tmp_path_factory.mktemp("odd")
+    spec = tmp / "odd.toml"
+    spec.write_text(PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 1.023"))
+    generate(spec, tmp / "art", quiet=True)
+    return load_artifacts(tmp / "art")
+
+
+@pytest.mark.parametrize("law", ["adaptive", "fixed", "reference", "barrier"])
+@pytest.mark.parametrize("scenario", ["nominal", "noise_abrupt"])
+def test_fused_is_bitwise_the_loop(paper_artifacts, law, scenario):
+    loop = simulate(paper_artifacts, scenario, law, engine="loop")
+    fused = simulate(paper_artifacts, scenario, law, engine="fused")
+    assert fused.engine == "fused" and loop.ok
+    _same(loop, fused)
+
+
+def test_odd_horizon_and_overrides(odd_artifacts):
+    kw = {"overrides": {"mu": 90.0, "va0": 0.5, "F": [[4.0, 6.0]]}, "x0": [0.3, -0.1, 0.4]}
+    loop = simulate(odd_artifacts, "noise", "adaptive", engine="loop", **kw)
+    fused = simulate(odd_artifacts, "noise", "adaptive", engine="fused", **kw)
+    assert len(loop.t) == 1023
+    _same(loop, fused)
+
+
+def test_small_chunks_cover_any_horizon(odd_artifacts):
+    """Chunks (7, 3) force every remainder path; the result is the loop's."""
+    fh = FusedHorizon(odd_artifacts, "adaptive", chunks=(7, 3))
+    ref = simulate(odd_artifacts, "nominal", "adaptive", engine="loop")
+    from smcgen.simulator import _disturbance_grid, _initial_controller_state
+
+    scen = odd_artifacts.scenario("nominal")
+    x0 = np.array(scen["x0"])
+    W3 = _disturbance_grid(odd_artifacts, scen, 1023, 1e-3)
+    X, LOG, failed = fh.run(x0, _initial_controller_state(odd_artifacts, "adaptive", {}),
+                            odd_artifacts.parameter_vector({}, x0=x0), W3, np.zeros((1023, 3)), 1e-3, 1e8)
+    assert failed is None
+    assert np.array_equal(X[:-1], ref.x) and np.array_equal(X[-1], ref.x_final)
+    assert np.array_equal(LOG[:, 0], ref.u[:, 0]) and np.array_equal(LOG[:, 2], ref.sigma[:, 0])
+
+
+@pytest.mark.parametrize("N", [0, 1, 9, 10, 11, 999, 1000, 1001, 12345, 20000])
+def test_chunk_plan_sums_to_N_largest_first(N):
+    plan = chunk_plan(N, CHUNKS)
+    assert sum(plan) == N
+    assert plan == sorted(plan, reverse=True)
+    assert all(k in (*CHUNKS, 1) for k in plan)
+    assert plan.count(1) < 10 and all(plan.count(k) < 10 for k in CHUNKS[1:])
+
+
+@pytest.mark.parametrize("engine", ["loop", "fused"])
+def test_failure_semantics_are_the_same(odd_artifacts, engine):
+    """A run that blows up stops with the same status, failed_at and rows in both engines."""
+    # F = -50: the sliding surface is unstable, x grows like exp(51 t) until it leaves the bound
+    for kw, what in (({}, "state bound"), ({"state_bound": float("inf")}, "not finite")):
+        loop = simulate(odd_artifacts, "nominal", "fixed", engine="loop", overrides={"F": [[-50, -50]]}, **kw)
+        other = simulate(odd_artifacts, "nominal", "fixed", engine=engine, overrides={"F": [[-50, -50]]}, **kw)
+        assert loop.status.startswith("failed") and what in loop.status, loop.status
+        assert 100 < loop.failed_at < 1000 and len(loop.t) == loop.failed_at + 1
+        _same(loop, other)
+    nan = simulate(odd_artifacts, "nominal", "fixed", engine=engine, x0=[np.nan, 0.0, 0.0])
+    assert nan.failed_at == 0 and "nan" in nan.status
+    # the state bound: the first sample whose next state leaves [-B, B]
+    b = simulate(odd_artifacts, "nominal", "adaptive", engine=engine, state_bound=0.39)
+    ref = simulate(odd_artifacts, "nominal", "adaptive", engine="loop")
+    k = int(np.argmax(np.abs(np.vstack([ref.x[1:], ref.x_final])).max(axis=1) > 0.39))
+    assert b.failed_at == k and "state bound" in b.status
+
+
+def test_vm_fallback_runs_the_same_mx_functions(paper_artifacts):
+    vm = Artifacts(paper_artifacts.folder, paper_artifacts.manifest, "vm", None, None)
+    a = simulate(vm, "abrupt", "adaptive", engine="fused")
+    b = simulate(paper_artifacts, "abrupt", "adaptive", engine="fused")
+    assert a.backend == "vm"
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.u, b.u, rtol=1e-12, atol=1e-9)
+    assert np.array_equal(a.mode, b.mode)
+
+
+def test_fused_library_is_cached_by_content(paper_artifacts):
+    from smcgen.cache import cache_dir
+
+    fused_horizon(paper_artifacts, "adaptive")
+    sources = sorted((cache_dir() / "fused").glob("*/plasma_torch_fused_adaptive.c"))
+    assert sources
+    before = {p: p.stat().st_mtime_ns for p in sources}
+    FusedHorizon(paper_artifacts, "adaptive")  # a new object: loads from the cache, writes nothing
+    assert {p: p.stat().st_mtime_ns for p in sources} == before
+    texts = [p.read_text() for p in sources]
+    assert any(all(f"plasma_torch_fused_adaptive_{k}(" in t for k in CHUNKS) for t in texts)
+    assert not any("malloc" in t for t in texts)
+
+
+def test_disturbance_grid_is_amp_times_w_of_freq_t(paper_artifacts):
+    g = disturbance_grid(paper_artifacts)
+    fw = paper_artifacts.function("plasma_torch_w_abrupt")
+    N, dt, amp, freq = 12000, 1e-3, 1.7, 0.6
+    W3 = g.grid("plasma_torch_w_abrupt", N, dt, (amp,), (freq,))
+    for k in (0, 1, 5000, 8333, 11999):
+        for j, t in enumerate((k * dt, (k + 0.5) * dt, (k + 1) * dt)):
+            assert W3[k, j] == amp * float(fw(freq * t))
+    assert not W3.flags.writeable
+    plain = g.grid("plasma_torch_w_abrupt", N, dt)
+    assert plain[7000, 0] == float(fw(7.0))  # 5 < t < 10: the abrupt part
+
+
+def test_scaled_disturbance_in_simulate(paper_artifacts):
+    a = simulate(paper_artifacts, "nominal", "fixed", engine="fused", disturbance_amplitude=0.0)
+    b = simulate(paper_artifacts, "nominal", "fixed", engine="fused", disturbance_amplitude=[0.0],
+                 disturbance_frequency=3.0)
+    assert np.array_equal(a.x, b.x)  # no disturbance: the frequency does not matter
+    c = simulate(paper_artifacts, "nominal", "fixed", engine="fused")
+    assert not np.array_equal(a.x, c.x)
+    with pytest.raises(SpecError, match="disturbance amplitude"):
+        simulate(paper_artifacts, "nominal", disturbance_amplitude=[1.0, 2.0])
+    with pytest.raises(SpecError, match="disturbance frequency"):
+        simulate(paper_artifacts, "nominal", disturbance_frequency=float("nan"))
+
+
+def test_noise_seed_override(paper_artifacts):
+    a = simulate(paper_artifacts, "noise", "adaptive", engine="fused", noise_seed=7)
+    b = simulate(paper_artifacts, "noise", "adaptive", engine="loop", noise_seed=7)
+    _same(a, b)
+    c = simulate(paper_artifacts, "noise", "adaptive", engine="fused")
+    assert not np.array_equal(a.x, c.x)
+    # the seed reaches the generator: y_0 = x_0 + n_0 gives the first s
+    nz = band_limited_noise(20000, 3, 1e-3, 1e-4, 0.01, seed=7)
+    quiet = simulate(paper_artifacts, "nominal", "adaptive", engine="fused", x0=np.array([0.4, 0.2, 0.2]) + nz[0])
+    assert a.s[0, 0] == pytest.approx(quiet.s[0, 0], rel=1e-12)
+    with pytest.raises(SpecError, match="no noise table"):
+        simulate(paper_artifacts, "nominal", noise_seed=3)
+    with pytest.raises(SpecError, match="non-negative integer"):
+        simulate(paper_artifacts, "noise", noise_seed=-1)
+
+
+def test_cli_engine_fused(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--engine", "fused",
+                          "--artifacts", str(tmp_path / "art"), "-o", str(out)], capture_output=True, text=True,
+                         check=False)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["engine"] == "fused" and summary["status"] == "ok" and summary["steps"] == 20000

@@ -1,0 +1,320 @@
+"""Every invalid spec is refused before anything is written (CONTRACT.md section 1).
+
+The cases live in :mod:`smcgen._badinputs` (which also writes docs/bad_inputs.md).
+Each runs in process through ``generate``, ``verify`` and ``simulate`` (default output
+folders, an empty working folder); a fifth of them, and the risky ones, also as
+``python -m smcgen`` subprocesses (one command each, rotating, in parallel). Asserted:
+exit 2, exactly one line ``smcgen: error: ...`` naming the key, no traceback, the same
+message from every command, nothing left in the folder. Designs that fail an
+assumption exit 1 and write nothing unless ``--force``. The document must be current.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+import sympy as sp
+
+from conftest import ROOT, needs_cc
+from smcgen import _badinputs as bi
+from smcgen.errors import SpecError
+from smcgen.expr import MAX_DEPTH, MAX_LENGTH, parse_expr
+from smcgen.simulator import simulate
+from smcgen.spec import parse_spec
+
+SPEC_IDS = [c.id for c in bi.SPEC_CASES]
+DESIGN_BROKEN = {  # a design-assumption failure that crashes instead of exiting 1: not in my files
+}
+
+
+@pytest.fixture(scope="session")
+def spec_results(tmp_path_factory):
+    return bi.spec_outcomes(tmp_path_factory.mktemp("bad_specs"))
+
+
+@pytest.fixture(scope="session")
+def design_results(tmp_path_factory):
+    return bi.design_outcomes(tmp_path_factory.mktemp("bad_designs"))
+
+
+@pytest.fixture(scope="session")
+def fault_results(tmp_path_factory):
+    return bi.fault_outcomes(tmp_path_factory.mktemp("faults"))
+
+
+def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
+    spec = bi.prepare(case, folder)
+    before = {p for p in folder.rglob("*")}
+    env = dict(os.environ, PYTHONWARNINGS="default")
+    res = subprocess.run([sys.executable, "-m", "smcgen", *command, spec], capture_output=True, text=True,
+                         cwd=folder, env=env, check=False, timeout=300)
+    written = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p not in before and p.is_file())
+    lines = [ln for ln in bi._portable(res.stderr).splitlines() if ln.strip()]
+    return bi.Outcome(res.returncode, lines, res.stdout, written)
+
+
+#: the cases also run as real ``python -m smcgen`` processes (0.6 s each): every fifth case,
+#: the commands rotating, and those where a fresh interpreter could differ from main() in
+#: process (warnings on stderr, the parser's recursion limits, file reading, the payload)
+SUBPROCESS = set(SPEC_IDS[::5]) | {
+    "not-utf8", "toml-deep-arrays", "toml-date", "huge-file", "dynamics-payload", "dynamics-deep",
+    "dynamics-too-long", "too-many-steps", "param-huge-int", "A21-undefined", "disturbance-payload"}
+SUBPROCESS_DESIGN = {"not-hurwitz", "uncontrollable"}
+
+
+@pytest.fixture(scope="session")
+def subprocess_results(tmp_path_factory):
+    """The cases of SUBPROCESS as real ``python -m smcgen`` processes, several at a time."""
+    root = tmp_path_factory.mktemp("bad_subprocess")
+    jobs = {}
+    for i, case in enumerate(c for c in bi.SPEC_CASES if c.id in SUBPROCESS):
+        command = bi.COMMANDS[i % 3]
+        jobs[case.id] = (case, [command], root / f"{case.id}-{command}")
+    for case in bi.DESIGN_CASES:
+        if case.id in SUBPROCESS_DESIGN:
+            jobs[case.id] = (case, ["generate"], root / f"design-{case.id}")
+    for _, _, folder in jobs.values():
+        folder.mkdir()
+    with cf.ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2) + 1) as pool:
+        futures = {cid: pool.submit(_subprocess, *job) for cid, job in jobs.items()}
+        return {cid: (jobs[cid][1][0], fut.result()) for cid, fut in futures.items()}
+
+
+def _assert_refused(out: bi.Outcome, case: bi.Case, what: str) -> None:
+    assert out.exit == 2, f"{what}: exit {out.exit}, stderr {out.stderr}"
+    assert len(out.stderr) == 1, f"{what}: expected one line, got {out.stderr}"
+    assert out.stderr[0].startswith("smcgen: error: "), f"{what}: {out.stderr}"
+    assert case.key in out.stderr[0], f"{what}: {case.key!r} not in {out.stderr[0]!r}"
+    assert "Traceback" not in out.stderr[0] and "internal error" not in out.stderr[0]
+    assert out.written == [], f"{what}: wrote {out.written}"
+
+
+@pytest.mark.parametrize("case", bi.SPEC_CASES, ids=SPEC_IDS)
+def test_invalid_spec_is_refused(case: bi.Case, spec_results, subprocess_results) -> None:
+    outs = spec_results[case.id]
+    for command, out in outs.items():
+        _assert_refused(out, case, command)
+    assert len({tuple(o.stderr) for o in outs.values()}) == 1, "the commands disagree"
+    if case.id in subprocess_results:
+        command, sub = subprocess_results[case.id]
+        _assert_refused(sub, case, f"python -m smcgen {command}")
+        assert sub.stderr == outs[command].stderr  # the document shows what the real CLI prints
+
+
+def test_payload_ran_nothing(spec_results) -> None:
+    """``__import__('os').system('touch pwned')`` as an equation: refused, and no file appears."""
+    for out in spec_results["dynamics-payload"].values():
+        assert "pwned" not in " ".join(out.written)
+        assert "attribute access is not allowed" in out.message
+
+
+@pytest.mark.parametrize("case", bi.DESIGN_CASES, ids=[c.id for c in bi.DESIGN_CASES])
+def test_design_assumption_is_a_check_not_a_spec_error(case: bi.Case, design_results, subprocess_results,
+                                                       request) -> None:
+    if case.id in DESIGN_BROKEN:
+        request.applymarker(pytest.mark.xfail(reason=DESIGN_BROKEN[case.id], strict=True))
+    gen, ver, force = (design_results[case.id][k] for k in ("generate", "verify", "generate --force"))
+    assert gen.exit == 1, gen.stderr
+    assert gen.written == [] and "nothing written" in gen.message and case.key in gen.message
+    assert ver.exit == 1 and any(ln.startswith("FAIL") and case.key in ln for ln in ver.stdout.splitlines())
+    assert force.exit == 0, force.stderr
+    assert [w for w in force.written if w.endswith("manifest.json")], force.written
+    if case.id in subprocess_results:
+        _, sub = subprocess_results[case.id]
+        assert sub.exit == 1 and sub.written == [] and sub.stderr == gen.stderr
+
+
+def test_forced_manifest_says_so(tmp_path) -> None:
+    case = next(c for c in bi.DESIGN_CASES if c.id == "not-hurwitz")
+    out = bi.run_cli(["generate", "--force", bi.prepare(case, tmp_path)], tmp_path)
+    assert out.exit == 0
+    man = json.loads((tmp_path / "generated" / "small" / "manifest.json").read_text())
+    assert man["forced"] is True
+    assert any(not c["passed"] and c["name"] == "closed_loop_hurwitz" for c in man["checks"])
+    # and a passing design is not marked forced
+    ok = bi.run_cli(["generate", "-o", "ok", bi.prepare(bi.Case("ok", "", "", base="SMALL"), tmp_path)], tmp_path)
+    assert ok.exit == 0 and json.loads((tmp_path / "ok" / "manifest.json").read_text())["forced"] is False
+
+
+FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, backend)
+    "so-truncated": (0, "does not match the hash recorded in build.json; rebuilding", "ok", "compiled"),
+    "so-flipped": (0, "does not match the hash recorded in build.json; rebuilding", "ok", "compiled"),
+    "build-record-edited": (0, "does not match the hash recorded in build.json; rebuilding", "ok", "compiled"),
+    "c-flipped": (0, "plasma_torch.c is missing or does not match its recorded hash", "ok", "compiled"),
+    "manifest-edited": (0, "manifest.json is unreadable or was altered", "ok", "compiled"),
+    "manifest-deleted": (0, "regenerating plasma_torch (no artifacts", "ok", "compiled"),
+    "no-compiler": (0, "falling back to CasADi's VM", "ok", "vm"),
+    "broken-compiler": (2, "compiling plasma_torch.c with 'false' failed", None, None),
+    "blow-up": (3, "the simulation failed: state z is beyond the state bound", "failed: state z", "compiled"),
+    "state-bound": (3, "beyond the state bound 0.41 at sample", "failed: state z", "compiled"),
+    "nan-disturbance": (3, "is not finite", "failed: state x is not finite", "compiled"),
+}
+
+
+@needs_cc
+@pytest.mark.parametrize("fault", bi.FAULTS, ids=[f.id for f in bi.FAULTS])
+def test_fault_is_detected(fault, fault_results) -> None:
+    code, needle, status, backend = FAULT_EXPECT[fault.id]
+    out = fault_results[fault.id]
+    assert out.exit == code, out.stderr
+    assert needle in out.message
+    assert "Traceback" not in out.message and "internal error" not in out.message
+    if status is None:
+        assert out.summary is None
+    else:
+        assert out.summary["status"].startswith(status) and out.summary["backend"] == backend
+
+
+@needs_cc
+def test_bad_inputs_doc_is_current(spec_results, design_results, fault_results) -> None:
+    text = bi.render(spec_results, design_results, fault_results)
+    current = bi.DOC.read_text() if bi.DOC.exists() else ""
+    assert current == text, "docs/bad_inputs.md is stale: run `python -m smcgen._badinputs`"
+
+
+def test_every_case_edits_its_base() -> None:
+    ids = [c.id for c in (*bi.SPEC_CASES, *bi.DESIGN_CASES)]
+    assert len(ids) == len(set(ids))
+    for case in (*bi.SPEC_CASES, *bi.DESIGN_CASES):
+        if case.raw is None and case.path == bi.SPEC_FILE:
+            assert bi.spec_text(case) != bi.BASES[case.base].encode() or not case.edits
+    # the bases themselves are valid (so each case tests its one change)
+    for name, text in bi.BASES.items():
+        parse_spec(tomllib.loads(text), source=name)
+
+
+# ------------------------------------------------------------------ expressions: long flat sums
+
+
+X = sp.Symbol("x", real=True)
+Y = sp.Symbol("y", real=True)
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("x" + " + x" * 499, 500 * X),
+    ("x" + " - y + x" * 166, 167 * X - 166 * Y),
+    ("x" + " * y" * 400, X * Y**400),
+    ("2" + " * x / y" * 200, 2 * X**200 / Y**200),
+    (" + ".join(f"{i}*x**{i % 7}*y" for i in range(1, 150)), sum(i * X ** (i % 7) * Y for i in range(1, 150))),
+], ids=["sum-500", "sum-sub-333", "product-400", "product-div-400", "polynomial-149"])
+def test_long_flat_chains_are_one_level(text: str, expected: sp.Expr) -> None:
+    assert len(text) <= MAX_LENGTH
+    assert sp.expand(parse_expr(text, {"x": X, "y": Y}, where="w") - expected) == 0
+
+
+def test_a_flat_chain_counts_one_level_but_its_operands_nest() -> None:
+    names = {"x": X}
+    # a sum of MAX_DEPTH - 1 nested negations: depth MAX_DEPTH through the chain's operand
+    assert parse_expr("x + " + "-" * (MAX_DEPTH - 2) + "x", names, where="w") is not None
+    with pytest.raises(SpecError, match="nested too deeply"):
+        parse_expr("x + " + "-" * (MAX_DEPTH - 1) + "x", names, where="w")
+    # parenthesised nesting is still nesting, also inside a chain
+    deep = "x * (" * MAX_DEPTH + "x" + ")" * MAX_DEPTH
+    with pytest.raises(SpecError, match="nested too deeply"):
+        parse_expr(deep, names, where="w")
+    with pytest.raises(SpecError, match="nested too deeply"):
+        parse_expr("x + " + deep, names, where="w")
+    # errors inside a long chain still name the right place
+    with pytest.raises(SpecError, match=r'column 2\d\d: "x/0"'):
+        parse_expr("x" + " + x" * 50 + " + x/0" + " + x" * 50, names, where="w")
+
+
+def test_a_plant_with_15_states_and_long_sums_is_accepted() -> None:
+    n = 15
+    states = [f"q{i}" for i in range(n)]
+    long_sum = " + ".join(f"{(i % 5) - 2}*{states[i % (n - 1)]}*{states[(3 * i) % n]}" for i in range(120))
+    dynamics = [states[i + 1] for i in range(n - 1)] + [
+        " - ".join(f"{i + 1}*{s}" for i, s in enumerate(states)) + " + " + long_sum + " + u + w"]
+    assert len(dynamics[-1]) > 1000
+    spec = parse_spec({
+        "name": "chain15",
+        "plant": {"states": states, "inputs": ["u"], "disturbances": ["w"], "dynamics": dynamics},
+        "controller": {"law": "adaptive", "F": [[1.0] * (n - 1)], "Q": np.eye(n - 1).tolist(), "gamma": [0.1],
+                       "omega": 0.1, "exponent": [5, 3], "mu": 10, "epsilon": 0.3, "Gamma": 0.3, "va0": 0.1},
+        "scenario": {"s": {"t_final": 1.0, "dt": 0.01, "x0": [0.1] * n, "disturbance": ["0"]}},
+    })
+    assert spec.plant.n == n
+
+
+# ------------------------------------------------------------------ docs/spec.md: the decision on c
+
+
+def _escape_time(rhs: ca.Function, p: np.ndarray, forced: bool, horizon: float, chunk: float = 0.5):
+    """First multiple of ``chunk`` at which the open loop (u = 0) leaves |x|_inf < 1e3, or None;
+    RK4 with dt = 1 ms and the disturbance at the stage times: the simulator's own scheme."""
+    x, t, off = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("off")
+    w = 0.2 * ca.sin(1.5 * ca.pi * (t + off)) if forced else 0
+    F = ca.integrator("F", "rk", {"x": x, "t": t, "p": off, "ode": rhs(x, 0, w, p)}, 0.0, chunk,
+                      {"number_of_finite_elements": round(chunk / 1e-3), "simplify": True})
+    xk, peak = np.array([0.4, 0.2, 0.2]), 0.0
+    for k in range(round(horizon / chunk)):
+        xk = np.asarray(F(x0=xk, p=k * chunk)["xf"], float).ravel()
+        if not np.abs(xk).max() < 1e3:
+            return (k + 1) * chunk, peak
+        peak = max(peak, float(np.abs(xk).max()))
+    return None, peak
+
+
+def test_the_open_loop_facts_behind_c_in_docs_spec() -> None:
+    """docs/spec.md: c = 0 stays bounded for 600 s; c = 0.1 escapes near 81 s unforced and near
+    44 s with w, both after the 20 s horizon; c = -0.1, 0.2, -0.2 escape sooner unforced.
+    Measured with the committed generated plant rhs (CasADi VM from the manifest)."""
+    man = json.loads((ROOT / "generated" / "plasma_torch" / "manifest.json").read_text())
+    rhs = ca.Function.deserialize(man["functions"]["plasma_torch_rhs"])
+    table = {e["name"]: e for e in man["parameters"]}
+    p = np.zeros(sum(e["size"] for e in man["parameters"]))
+    for e in man["parameters"]:
+        p[e["offset"]: e["offset"] + e["size"]] = [0.0 if v is None else v for v in e["value"]]
+
+    def with_c(c):
+        q = p.copy()
+        q[table["c"]["offset"]] = c
+        return q
+
+    bounded, peak = _escape_time(rhs, with_c(0.0), False, 600.0)
+    assert bounded is None and peak < 20
+    t_free, _ = _escape_time(rhs, with_c(0.1), False, 120.0)
+    t_forced, _ = _escape_time(rhs, with_c(0.1), True, 120.0)
+    assert 75 <= t_free <= 90 and 40 <= t_forced <= 50
+    for c in (-0.1, 0.2, -0.2):
+        t_c, _ = _escape_time(rhs, with_c(c), False, 120.0)
+        assert t_c is not None and t_c < t_free
+
+
+
+# ------------------------------------------------------------------ docs/spec.md: switch_fraction
+
+
+@needs_cc
+def test_switch_fraction_decision(paper_artifacts) -> None:
+    """docs/spec.md: the sampled loop's quasi-sliding band is ~ mu dt = 0.15 wide; a threshold
+    switch_fraction * epsilon below its floor never (or late) switches, one at or above the last
+    reaching sample (0.193) switches while still reaching, 0.5 switches on the first in-band sample."""
+    rows = {}
+    for sf in (0.0, 0.05, 0.1, 0.5, 1.0):
+        res = simulate(paper_artifacts, "nominal", "adaptive", overrides={"switch_fraction": sf})
+        s = res.summary()
+        k = np.flatnonzero(res.switched > 0.5)
+        rows[sf] = (s["switch_time"], abs(res.sigma[k[0], 0]) if k.size else None, s)
+        assert res.ok and s["guard_events"] == 0
+    assert rows[0.0][0] is None and rows[0.05][0] is None  # 0 never switches; 0.015 is below the band
+    assert rows[0.1][0] > 0.3  # late: waits for a sample with |sigma| <= 0.03
+    t_half, sig_half, s_half = rows[0.5]
+    t_one, sig_one, s_one = rows[1.0]
+    assert t_one == pytest.approx(0.020) and sig_one > 0.15  # (22) literally: a reaching sample
+    assert t_half == pytest.approx(0.021) and sig_half <= 0.15  # inside the band
+    assert s_half["max_abs_sigma_after_switch"] < s_one["max_abs_sigma_after_switch"]
+    assert s_half["iae"] == pytest.approx(s_one["iae"], rel=1e-4)
+    # the band: per-sample jumps of ~ (mu + vhat) dt in sliding
+    res = simulate(paper_artifacts, "nominal", "adaptive")
+    late = res.t >= 1.0
+    assert 0.15 <= np.abs(np.diff(res.sigma[late, 0])).max() <= 0.16

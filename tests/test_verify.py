@@ -1,0 +1,366 @@
+"""smcgen verify: every check passes on the paper spec and fails when it should.
+
+Wrong designs are built from the paper's design with ``dataclasses.replace``
+(a wrong P, a law with a sign error, a law without the phi' term, a sign error
+in C1, ...) or from specs that differ in one key; each test shows the check
+failing with a message that says what is wrong.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from conftest import PAPER_SPEC, ROOT
+from smcgen import verify
+from smcgen.cli import main
+from smcgen.design import derive
+from smcgen.errors import VerificationError
+from smcgen.spec import load_spec, parse_spec
+
+SPECS = ROOT / "tests" / "specs"
+PRINTED_P = SPECS / "paper_printed_P.toml"
+ASSUMPTIONS = {"assumption_1_controllable", "closed_loop_hurwitz", "q_positive_definite", "p_solves_3"}
+IDENTITIES = {"regular_form_1_2", "sliding_dynamics_7_8", "lyapunov_derivative_10", "terminal_manifold_12",
+              "sigma_dot_13_14", "sigma_dot_21", "sigma_dot_29", "switch_rule_22"}
+
+
+def by_name(design) -> dict[str, verify.Check]:
+    return {c.name: c for c in verify.run_checks(design)}
+
+
+@pytest.fixture(scope="module")
+def paper_checks(paper_design):
+    return by_name(paper_design)
+
+
+def with_law(d, law: str, **entries):
+    laws = {k: dict(v) for k, v in d.laws.items()}
+    laws[law].update(entries)
+    return dataclasses.replace(d, laws=laws)
+
+
+def with_values(d, **named):
+    """Replace design parameter values by name (scalars) or symbol dict."""
+    values = dict(d.values)
+    for name, v in named.items():
+        values[d.sym[name]] = sp.Rational(v)
+    return dataclasses.replace(d, values=values)
+
+
+def raw_paper() -> dict:
+    from smcgen._toml import read_toml
+
+    return read_toml(PAPER_SPEC)
+
+
+# --------------------------------------------------------------------------- the paper spec passes
+
+
+def test_paper_spec_passes_every_assumption_and_identity(paper_checks):
+    failed = [c for c in paper_checks.values() if not c.passed]
+    assert not failed, [(c.name, c.detail) for c in failed]
+    assert {n for n, c in paper_checks.items() if c.assumption} == ASSUMPTIONS
+    for name in IDENTITIES | ASSUMPTIONS:
+        assert paper_checks[name].status == "pass", (name, paper_checks[name].detail)
+
+
+def test_paper_P_exact_and_to_1e12(paper_checks, paper_design):
+    c = paper_checks["p_solves_3"]
+    assert c.method == "exact" and c.residual <= 1e-12
+    assert "[[11/10, 1/10], [1/10, 3/25]]" in c.detail
+    P, _, how = verify.exact_P(paper_design)
+    assert P == sp.Matrix([[sp.Rational(11, 10), sp.Rational(1, 10)], [sp.Rational(1, 10), sp.Rational(3, 25)]])
+    assert "exactly" in how
+    assert paper_checks["lyapunov_derivative_10"].method == "exact"
+    assert "identically 0" in paper_checks["lyapunov_derivative_10"].detail
+
+
+def test_every_check_names_its_equation(paper_checks):
+    assert len(paper_checks) == len(verify.CHECKS)
+    for c in paper_checks.values():
+        assert c.equation.startswith("(") or c.equation.startswith("Assumption"), c
+        assert c.status in verify.STATUSES and c.passed == (c.status != "fail")
+        assert c.detail
+
+
+def test_paper_claim_findings_are_reported(paper_checks):
+    assert paper_checks["decay_11"].status == "finding" and "strict" in paper_checks["decay_11"].detail
+    v3 = paper_checks["lyapunov_v3_25_28"].detail
+    assert "all with v_a < v" in v3 and "Omega -> 0" in v3
+    v4 = paper_checks["lyapunov_v4_30_33"].detail
+    assert "v_psb(0) = 0 needs sigma(0) = 0" in v4 and "is exact (m = 1)" in v4
+    assert "negative" in paper_checks["reaching_time_17_20"].detail
+    assert "lacks" not in paper_checks["paper_9_as_printed"].detail  # says what, not a canned phrase
+    assert "first brace without its factor P" in paper_checks["paper_9_as_printed"].detail
+    assert "-gamma/e" in paper_checks["phi_5_6"].detail
+
+
+def test_check_rejects_contradictory_status():
+    with pytest.raises(ValueError, match="contradicts"):
+        verify.Check("x", "(1)", True, "d", status="fail")
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+def test_cli_table_exit_0(capsys):
+    assert main(["verify", str(PAPER_SPEC)]) == 0
+    out = capsys.readouterr().out
+    for name in ASSUMPTIONS | IDENTITIES:
+        assert name in out
+    assert "0 FAIL" in out.splitlines()[-1]
+
+
+def test_cli_json_is_the_contract_object(capsys):
+    assert main(["verify", str(PAPER_SPEC), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) == {"P", "Q", "checks"}
+    np.testing.assert_allclose(obj["P"], [[1.1, 0.1], [0.1, 0.12]], rtol=1e-12, atol=1e-14)
+    assert obj["Q"] == [[1.0, 0.0], [0.0, 1.0]]
+    for c in obj["checks"]:
+        assert {"name", "passed", "detail"} <= set(c) and isinstance(c["passed"], bool)
+
+
+def test_printed_P_fails_and_names_3(capsys):
+    assert main(["verify", str(PRINTED_P)]) == 1
+    fails = [line for line in capsys.readouterr().out.splitlines() if line.startswith("FAIL")]
+    assert any("p_solves_3" in line and "(3)" in line and "NOT positive definite" in line for line in fails)
+    assert main(["verify", str(PRINTED_P), "--json"]) == 1
+    obj = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(obj["Q"], [[-5, -0.1], [-0.1, 7]], atol=1e-12)
+    failed = {c["name"]: c for c in obj["checks"] if not c["passed"]}
+    assert {"p_solves_3", "q_positive_definite"} <= set(failed)
+    assert all(c["equation"] in ("(3)", "(11)") for c in failed.values())
+
+
+def test_invalid_spec_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    import tomllib
+
+    text = PAPER_SPEC.read_text().replace("exponent = [5, 3]                   # a/b", "exponent = [4, 3]  # a/b")
+    bad.write_text(text)
+    assert tomllib.loads(text)["controller"]["exponent"] == [4, 3]
+    assert main(["verify", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "controller.exponent" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_generate_refuses_failed_assumption_and_force_marks_manifest(tmp_path):
+    from smcgen.pipeline import generate
+
+    spec = load_spec(PRINTED_P)
+    out = tmp_path / "refused"
+    with pytest.raises(VerificationError, match=r"p_solves_3 \(3\)"):
+        generate(spec, out, quiet=True)
+    assert not out.exists() or not any(out.iterdir())
+    forced = generate(spec, tmp_path / "forced", force=True, quiet=True)
+    manifest = json.loads((forced / "manifest.json").read_text())
+    assert manifest["forced"] is True
+    assert {c["name"] for c in manifest["checks"] if not c["passed"] and c["assumption"]} >= {"p_solves_3"}
+
+
+# --------------------------------------------------------------------------- each check fails when it should
+
+
+def test_wrong_P_fails_3_and_10(paper_design):
+    d = paper_design
+    wrong = d.lyap.P * 1.01
+    values = dict(d.values)
+    for i, j in ((0, 0), (0, 1), (1, 1)):
+        values[d.sym["P"][i, j]] = sp.Float(wrong[i, j], 17)
+    bad = dataclasses.replace(d, values=values, lyap=dataclasses.replace(d.lyap, P=wrong))
+    c = by_name(bad)
+    assert not c["p_solves_3"].passed and "residual of (3)" in c["p_solves_3"].detail
+    assert c["p_solves_3"].residual > 1e-3
+    assert not c["lyapunov_derivative_10"].passed
+    assert "P does not solve (3)" in c["lyapunov_derivative_10"].detail
+
+
+def test_P_in_the_code_differing_from_3_fails(paper_design):
+    d = paper_design
+    values = dict(d.values)
+    values[d.sym["P"][0, 1]] = sp.Float(0.2, 17)
+    c = verify.p_solves_3(dataclasses.replace(d, values=values))
+    assert not c.passed and "differs from the P of (3)" in c.detail
+
+
+def _law_without_phidot(d, vhat):
+    rf = d.rf
+    inner = ((d.C1 * rf.A11 + rf.A21) * rf.x1 + (d.C1 * rf.A12 + rf.A22) * rf.x2 + rf.f
+             + d.sym["omega"] * d.spow + (vhat + d.sym["mu"]) * d.sw)
+    return -rf.B.inv() * inner
+
+
+def test_missing_phidot_fails_the_sigma_identities(paper_design):
+    d = paper_design
+    bad = with_law(d, "fixed", u=_law_without_phidot(d, d.sym["v"]))
+    c = verify.sigma_dot_13_14(bad)
+    assert not c.passed and "does not cancel" in c.detail and "gamma_0" in c.detail
+    ad = d.laws["adaptive"]
+    bad = with_law(d, "adaptive", u=_law_without_phidot(d, ad["vhat"]))
+    for fn in (verify.sigma_dot_21, verify.sigma_dot_29, verify.lyapunov_v3_25_28, verify.lyapunov_v4_30_33):
+        c = fn(bad)
+        assert not c.passed, c.name
+    assert "(21)" in verify.lyapunov_v3_25_28(bad).detail
+
+
+def test_sign_error_in_the_law_fails(paper_design):
+    d = paper_design
+    flip = 2 * d.rf.B.inv() * d.rf.f  # u = -B^-1(... + f ...) -> -B^-1(... - f ...)
+    bad = with_law(d, "fixed", u=d.laws["fixed"]["u"] + flip)
+    c = verify.sigma_dot_13_14(bad)
+    assert not c.passed and "x**3" in c.detail
+    bad = with_law(d, "adaptive", u=d.laws["adaptive"]["u"] - 2 * d.rf.B.inv() * d.sym["omega"] * d.spow)
+    assert not verify.sigma_dot_21(bad).passed
+    assert not verify.sigma_dot_29(bad).passed
+    assert verify.sigma_dot_13_14(bad).passed  # the fixed law is untouched
+
+
+def test_sign_error_in_C1_fails_7_10_and_11(paper_design):
+    d = paper_design
+    Phi = sp.diag(*d.phi)
+    C1 = d.sym["F"] + Phi * d.rf.A12.T * d.sym["P"]
+    bad = dataclasses.replace(d, C1=C1, s=C1 * d.rf.x1 + d.rf.x2)
+    c = by_name(bad)
+    assert not c["sliding_dynamics_7_8"].passed and "(7)" in c["sliding_dynamics_7_8"].detail
+    assert not c["lyapunov_derivative_10"].passed
+    assert not c["paper_9_as_printed"].passed
+    assert not c["decay_11"].passed and "fails on" in c["decay_11"].detail
+
+
+def test_wrong_regular_form_fails(paper_design):
+    d = paper_design
+    bad = dataclasses.replace(d, rf=dataclasses.replace(d.rf, f=2 * d.rf.f))
+    c = verify.regular_form_1_2(bad)
+    assert not c.passed and "dynamics[2]" in c.detail
+
+
+def test_positive_phi_fails_6_and_11(paper_design):
+    d = paper_design
+    values = dict(d.values)
+    values[d.sym["gamma"][0]] = sp.Rational(-1, 10)
+    bad = dataclasses.replace(d, values=values)
+    c = verify.phi_5_6(bad)
+    assert not c.passed and "phi > 0" in c.detail
+    assert not verify.decay_11(bad).passed
+
+
+def test_nonpositive_mu_fails_the_theorems(paper_design):
+    bad = with_values(paper_design, mu=-1)
+    for fn in (verify.reaching_16, verify.lyapunov_v3_25_28, verify.lyapunov_v4_30_33):
+        c = fn(bad)
+        assert not c.passed and "mu > 0" in c.detail, c.name
+
+
+def test_wrong_switch_rule_fails(paper_design):
+    d = paper_design
+    ad = d.laws["adaptive"]
+    bad = with_law(d, "adaptive", vhat=d.v_psb)  # the barrier gain from t = 0, no v_a
+    c = verify.switch_rule_22(bad)
+    assert not c.passed and "mode 0" in c.detail
+    nxt = ad["state_next"].copy()
+    nxt[d.m + 1] = sp.Integer(0)  # never switches
+    assert not verify.switch_rule_22(with_law(d, "adaptive", state_next=nxt)).passed
+
+
+def test_spow_without_sign_fails_12(paper_design):
+    d = paper_design
+    a, b = d.spec.controller.exponent
+    bad = dataclasses.replace(d, spow=d.s.applyfunc(lambda z: sp.Abs(z) ** sp.Rational(a, b)))
+    c = verify.terminal_manifold_12(bad)
+    assert not c.passed and "sign(s)|s|^(a/b)" in c.detail
+
+
+def test_reaching_time_check_fails_on_a_wrong_closed_form(paper_design, monkeypatch):
+    monkeypatch.setattr(verify, "s_on_manifold", lambda s0, omega, e, t: s0 * np.exp(-omega * np.asarray(t)))
+    c = verify.reaching_time_17_20(paper_design)
+    assert not c.passed and "numerical integration" in c.detail
+
+
+def test_dt_too_large_fails_the_barrier_phase():
+    raw = raw_paper()
+    for sc in raw["scenario"].values():
+        sc["dt"] = 0.005  # (v_psb + mu) dt > epsilon
+    d = derive(parse_spec(raw))
+    c = verify.quasi_sliding_band(d)
+    assert not c.passed and "CANNOT hold" in c.detail
+    b = verify.barrier_fixed_point(0.005, 0.3, 150.0, 0.2)
+    assert b is None
+    b = verify.barrier_fixed_point(0.001, 0.3, 150.0, 0.2)
+    assert b is not None and abs(b - 0.001 * (b / (0.3 - b) + 150.2)) < 1e-12
+
+
+def test_small_switch_fraction_warns():
+    raw = raw_paper()
+    raw["controller"]["switch_fraction"] = 0.1
+    c = verify.quasi_sliding_band(derive(parse_spec(raw)))
+    assert c.passed and c.status == "warning" and "NOT guaranteed" in c.detail
+
+
+def test_sat_switching_identities_hold_and_16_is_a_finding():
+    raw = raw_paper()
+    raw["controller"].update(switching="sat", boundary_layer=0.05)
+    c = by_name(derive(parse_spec(raw)))
+    for name in ("sigma_dot_13_14", "sigma_dot_21", "sigma_dot_29"):
+        assert c[name].status == "pass" and "sat(sigma/delta)" in c[name].detail
+    assert c["reaching_16"].status == "finding" and "boundary layer" in c["reaching_16"].detail
+
+
+# --------------------------------------------------------------------------- other plants
+
+
+def test_two_input_plant_reports_the_m1_only_steps():
+    c = by_name(derive(load_spec(SPECS / "coupled4.toml")))
+    assert all(x.passed for x in c.values())
+    assert "not the derivative of (24) for m = 2" in c["lyapunov_v4_30_33"].detail
+    assert "not defined for m = 2" in c["paper_9_as_printed"].detail
+    assert c["p_solves_3"].method == "exact"
+
+
+def test_spec_giving_P_implies_Q_exactly():
+    c = verify.p_solves_3(derive(load_spec(SPECS / "dcmotor.toml")))
+    assert c.passed and c.method == "exact" and "[[2, 0], [0, 5/2]]" in c.detail
+
+
+def test_irrational_blocks_use_the_numeric_bound():
+    raw = raw_paper()
+    raw["plant"]["dynamics"][0] = "y + 0.5*sin(pi/4)*x"  # A11 has sqrt(2): no exact solve
+    raw["controller"]["F"] = [[6, 5]]
+    d = derive(parse_spec(raw))
+    assert verify.exact_P(d)[0] is None
+    c = by_name(d)
+    assert c["p_solves_3"].passed and c["p_solves_3"].method == "numeric"
+    assert c["lyapunov_derivative_10"].passed and c["lyapunov_derivative_10"].method == "numeric"
+    assert "no exact P" in c["lyapunov_derivative_10"].detail
+
+
+def test_tables_and_json_keep_every_field(paper_checks):
+    text = verify.format_table(list(paper_checks.values()))
+    assert text.splitlines()[0].split()[:3] == ["STATUS", "CHECK", "EQUATION"]
+    for c in paper_checks.values():
+        assert set(c.as_dict()) == {"name", "equation", "passed", "detail", "residual", "assumption", "status",
+                                    "method"}
+    json.dumps([c.as_dict() for c in paper_checks.values()])
+    assert copy.deepcopy(paper_checks)  # frozen dataclasses, plain data
+
+
+@pytest.mark.parametrize(
+    ("edit", "failing"),
+    [
+        (lambda r: r["plant"]["dynamics"].__setitem__(0, "-x"), {"assumption_1_controllable"}),
+        (lambda r: r["controller"].__setitem__("F", [[-5, 5]]), {"closed_loop_hurwitz", "p_solves_3"}),
+        (lambda r: r["controller"].__setitem__("Q", [[1, 0], [0, -1]]), {"q_positive_definite", "p_solves_3"}),
+    ],
+    ids=["uncontrollable", "not_hurwitz", "Q_indefinite"],
+)
+def test_each_design_assumption_can_fail(edit, failing):
+    raw = raw_paper()
+    edit(raw)
+    c = by_name(derive(parse_spec(raw)))
+    assert failing <= {n for n, x in c.items() if not x.passed and x.assumption}, {n: x.detail for n, x in c.items()}
