@@ -191,6 +191,10 @@ def load_artifacts(folder: str | Path, *, spec_hash: str | None = None, allow_vm
             raise CodegenError(f"cannot use the artifacts: {reason}; run `smcgen generate SPEC`")
         man = read_manifest(folder)
         assert man is not None
+        if man.get("forced"):
+            failed = ", ".join(c["name"] for c in man.get("checks", []) if not c.get("passed", True))
+            print(f"smcgen: warning: the artifacts in {folder} were emitted with --force although the design "
+                  f"fails {failed or 'a check'}", file=sys.stderr)
         c_files = [f for f in man["files"] if f.endswith(".c")]
         try:
             lib, build = compiled_library(folder / c_files[0], man["files"][c_files[0]])
