@@ -1,0 +1,277 @@
+"""The sliding surface and the sliding dynamics: (4)-(11).
+
+phi of (5)-(6), s = C1 x1 + x2 with the sliding dynamics (7)-(8), V1' of (9)-(10)
+and the exponential decay of (11).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import sympy as sp
+
+from ..design import Design
+from .base import (
+    EXACT_MATCH_TOL,
+    N_SAMPLES,
+    RESIDUAL_TOL,
+    SEED,
+    Check,
+    _fmt,
+    _P_design,
+    _poly_rel_residual,
+    _rational,
+    _sample_vectors,
+    _short,
+    _steps,
+    _zero_residual,
+    check,
+    exact_P,
+    numeric_values,
+)
+
+# --------------------------------------------------------------------------- (5)-(11)
+
+
+@check
+def phi_5_6(d: Design) -> Check:
+    """(5)-(6): phi_i = -gamma_i exp(-|x1|^2/|x1_ref|^2) is non-positive, -gamma at 0, -gamma/e at x1_ref.
+
+    The paper writes (x1/x1_0)^2 for a vector x1; the design reads it as
+    |x1|^2 / |x1_0|^2 (docs/paper_audit.md).  The text says phi goes "from zero"
+    at x1(0) to -gamma at the origin; (6) gives -gamma/e at x1(0).
+    """
+    r = d.n - d.m
+    vals = numeric_values(d)
+    gam = [float(vals[g]) for g in d.sym["gamma"]]
+    x1 = list(d.rf.x1)
+    ref = [float(vals[s]) for s in d.sym["x1_ref"]]
+    phi = sp.lambdify(x1, list(d.phi.xreplace(vals)), "numpy")
+    rng = np.random.default_rng(SEED)
+    nref = float(np.linalg.norm(ref))
+    pts = _sample_vectors(rng, r, N_SAMPLES, 1e-3 * nref, 1e2 * nref)
+    vals_s = np.array([phi(*p) for p in pts], float).reshape(len(pts), d.m)
+    at0 = np.array(phi(*([0.0] * r)), float).ravel()
+    atref = np.array(phi(*ref), float).ravel()
+    g = np.array(gam)
+    problems = []
+    if (vals_s > 1e-15).any():
+        problems.append(f"phi > 0 at {int((vals_s > 1e-15).any(axis=1).sum())} samples (max {vals_s.max():.3g})")
+    if not np.allclose(at0, -g, rtol=1e-14, atol=1e-300):
+        problems.append(f"phi(0) = {_fmt(at0)}, expected -gamma = {_fmt(-g)}")
+    if not np.allclose(atref, -g / math.e, rtol=1e-13, atol=1e-300):
+        problems.append(f"phi(x1_ref) = {_fmt(atref)}, expected -gamma/e = {_fmt(-g / math.e)}")
+    if problems:
+        return Check("phi_5_6", "(5)-(6)", False, "; ".join(problems), method="samples")
+    detail = (f"phi_i <= 0 on {len(pts)} samples; phi(0) = -gamma = {_fmt(-g)}; (x1/x1_0)^2 read as "
+              f"|x1|^2/|x1_ref|^2 with x1_ref = {_fmt(np.array(ref))}")
+    if (g > 0).any():
+        return Check("phi_5_6", "(5)-(6)", True,
+                     detail + f"; finding: at x1 = x1_ref (x1(0)) (6) gives phi = -gamma/e = {_fmt(atref)}, not the "
+                     "zero the text of 3.1 says", status="finding", method="samples")
+    return Check("phi_5_6", "(5)-(6)", True, detail + " (gamma = 0: phi = 0, C1 = F)", method="samples")
+
+
+def _sliding(d: Design) -> tuple[sp.Matrix | None, str]:
+    """x2 on s = 0 from the design's s (None if s is not C1 x1 + x2)."""
+    x2 = d.rf.x2
+    J = d.s.jacobian(x2)
+    if J != sp.eye(d.m):
+        return None, f"(4): ds/dx2 = {_short(J)}, expected the identity (s = C1 x1 + x2)"
+    zero = {v: 0 for v in x2}
+    return -d.s.xreplace(zero), ""
+
+
+@check
+def sliding_dynamics_7_8(d: Design) -> Check:
+    """(4), (7), (8): s = 0 gives x2 = (phi A12^T P - F) x1 and x1' = {A11 + A12(phi A12^T P - F)} x1.
+
+    Symbolic in F, P, gamma and the plant parameters: checks the design's C1.
+    """
+    x2s, why = _sliding(d)
+    if x2s is None:
+        return Check("sliding_dynamics_7_8", "(4), (7)-(8)", False, why, method="symbolic")
+    rf, P, F = d.rf, d.sym["P"], d.sym["F"]
+    Phi = sp.diag(*d.phi)
+    printed7 = (Phi * rf.A12.T * P - F) * rf.x1
+    printed8 = (rf.A11 + rf.A12 * (Phi * rf.A12.T * P - F)) * rf.x1
+    bad7, R7 = _zero_residual(x2s - printed7)
+    if bad7:
+        return Check("sliding_dynamics_7_8", "(4), (7)-(8)", False,
+                     f"(7): x2 on s = 0 differs from (phi A12^T P - F) x1 by {_short(R7[bad7[0]])} "
+                     "(C1 of the design is not F - phi A12^T P)", method="symbolic")
+    bad8, R8 = _zero_residual(rf.A11 * rf.x1 + rf.A12 * x2s - printed8)
+    if bad8:
+        return Check("sliding_dynamics_7_8", "(4), (7)-(8)", False,
+                     f"(8): the sliding dynamics differ by {_short(R8[bad8[0]])}", method="symbolic")
+    return Check("sliding_dynamics_7_8", "(4), (7)-(8)", True,
+                 "s = C1 x1 + x2 with C1 = F - phi A12^T P; on s = 0, x2 = (phi A12^T P - F) x1 (7) and "
+                 "x1' = {A11 + A12(phi A12^T P - F)} x1 (8), identically (symbolic in F, P, gamma and the plant "
+                 "parameters)", residual=0.0, method="symbolic")
+
+
+def _v1dot(d: Design, P: sp.Matrix, x2s: sp.Matrix) -> sp.Expr:
+    x1 = d.rf.x1
+    x1dot = d.rf.A11 * x1 + d.rf.A12 * x2s
+    return (x1dot.T * P * x1 + x1.T * P * x1dot)[0]
+
+
+def _phi_atom(d: Design) -> tuple[dict[sp.Basic, sp.Symbol], list[sp.Symbol]]:
+    """exp(-|x1|^2/|x1_ref|^2) -> a symbol E (the only transcendental atom of (10))."""
+    atoms = set()
+    for e in d.phi:
+        atoms |= e.atoms(sp.exp)
+    rep = {a: sp.Dummy(f"E{k}") for k, a in enumerate(sorted(atoms, key=sp.default_sort_key))}
+    return rep, list(rep.values())
+
+
+@check
+def lyapunov_derivative_10(d: Design) -> Check:
+    """(8)-(10): V1' - x1^T(2 P A12 phi A12^T P - Q) x1 = 0 along the sliding dynamics (8).
+
+    With the plant's own matrices and the design's numbers substituted.  Where
+    SymPy's exact P exists and the design's P matches it, the residual is
+    computed with the exact P and must vanish identically; it is also computed
+    with the design's P (the control.lyap floats, as exact rationals) and its
+    coefficients bounded relative to those of V1'.
+    """
+    x2s, why = _sliding(d)
+    if x2s is None:
+        return Check("lyapunov_derivative_10", "(8)-(10)", False, why, method="symbolic")
+    x1 = list(d.rf.x1)
+    Pex, Qex, how = exact_P(d)
+    vals = numeric_values(d, exact=True)
+    Q = Qex if Qex is not None else sp.Matrix(d.lyap.Q).applyfunc(_rational)
+    A12 = d.rf.A12
+    Phi = sp.diag(*d.phi)
+    rep, E = _phi_atom(d)
+
+    def residual_with(P: sp.Matrix) -> tuple[sp.Expr, sp.Expr]:
+        sub = {k: v for k, v in vals.items() if k not in set(d.sym["P"])}
+        sub.update(dict(zip(d.sym["P"], P, strict=True)))
+        v1 = sp.expand(_v1dot(d, d.sym["P"], x2s).xreplace(rep).xreplace(sub))
+        target = (sp.Matrix(x1).T * (2 * P * A12 * Phi * A12.T * P - Q) * sp.Matrix(x1))[0]
+        target = target.xreplace(rep).xreplace(sub)
+        return sp.expand(v1 - target), v1
+
+    gens = x1 + E
+    Pd = _P_design(d, exact=True)
+    res_d, v1 = residual_with(Pd)
+    rel_d = _poly_rel_residual(res_d, gens, v1)
+    parts = []
+    ok = rel_d <= RESIDUAL_TOL
+    method = "numeric"
+    if Pex is not None:
+        dP = float(max(abs(a - b) for a, b in zip(Pd, Pex, strict=True)) / max(abs(v) for v in Pex))
+        if dP <= EXACT_MATCH_TOL:
+            res_x, _ = residual_with(Pex)
+            ok = ok and res_x == 0
+            method = "exact"
+            parts.append(f"with SymPy's exact P ({how}) the residual is {'identically 0' if res_x == 0 else 'NOT 0: '}"
+                         f"{'' if res_x == 0 else _short(res_x)}")
+        else:
+            parts.append(f"the design's P differs from the exact P by {dP:.3g} (relative): no exact identity")
+    else:
+        parts.append(f"no exact P ({how})")
+    parts.append(f"with the design's P the residual coefficients are {rel_d:.3g} relative to V1' "
+                 f"(need <= {RESIDUAL_TOL:g})")
+    if d.lyap.source == "spec":
+        parts.append("P is given, so Q is the implied one and (10) holds with it by construction; whether that Q "
+                     "is positive definite is the (3) check")
+    if not ok:
+        parts.insert(0, "V1' along (8) is not x1^T(2 P A12 phi A12^T P - Q) x1: P does not solve (3) with this Q "
+                        "or C1 is wrong")
+    return Check("lyapunov_derivative_10", "(8)-(10)", ok, "; ".join(parts), residual=rel_d, method=method)
+
+
+@check
+def paper_9_as_printed(d: Design) -> Check:
+    """(9) as printed against V1' along (8), symbolic in F and P.
+
+    The paper's (9) has x1^T({A11^T + (phi P A12 - F^T) A12^T} + P{...}) x1: the
+    first brace lacks its right factor P (x1'^T P x1).  With it restored (9) is
+    V1' exactly; as printed it is not (a finding; the check fails only if the
+    corrected form does not match, i.e. the design's C1 is wrong).
+    """
+    x2s, why = _sliding(d)
+    if x2s is None:
+        return Check("paper_9_as_printed", "(9)", False, why, method="symbolic")
+    rf, P, F = d.rf, d.sym["P"], d.sym["F"]
+    x1 = rf.x1
+    Phi = sp.diag(*d.phi)
+    v1 = _v1dot(d, P, x2s)
+    pbad: list[int] = []
+    second = P * (rf.A11 + rf.A12 * (Phi * rf.A12.T * P - F))
+    corrected = (rf.A11.T + (P * rf.A12 * Phi - F.T) * rf.A12.T) * P + second
+    bad, R = _zero_residual(sp.Matrix([v1 - (x1.T * corrected * x1)[0]]))
+    if bad:
+        return Check("paper_9_as_printed", "(9)", False,
+                     f"V1' along (8) differs from the corrected (9) by {_short(R[0])} (C1 of the design is wrong)",
+                     method="symbolic")
+    if d.m == 1:
+        printed = (rf.A11.T + (Phi[0, 0] * P * rf.A12 - F.T) * rf.A12.T) + second
+        pbad, PR = _zero_residual(sp.Matrix([v1 - (x1.T * printed * x1)[0]]))
+        as_printed = ("as printed (first brace without its factor P) it differs from V1' by "
+                      f"{_short(PR[0], 160)}" if pbad else "as printed it equals V1' for this plant")
+    else:
+        as_printed = (f"as printed it is not defined for m = {d.m} > 1 (phi P A12 multiplies an m x m matrix by an "
+                      f"r x r one); the corrected form uses P A12 phi")
+    status = "finding" if (d.m > 1 or pbad) else "pass"
+    return Check("paper_9_as_printed", "(9)", True,
+                 f"{'finding: ' if status == 'finding' else ''}with the factor P restored, "
+                 f"x1^T({{A11^T + (P A12 phi - F^T) A12^T}} P + P{{A11 + A12(phi A12^T P - F)}}) x1 = V1' identically; "
+                 + as_printed, residual=0.0, status=status, method="symbolic")
+
+
+@check
+def decay_11(d: Design) -> Check:
+    """(11): V1' <= -x1^T Q x1 <= -rho V1 < 0, rho = lambda_min(Q)/lambda_max(P), on samples of x1.
+
+    V1' is evaluated along the design's sliding dynamics (8) with its numbers.
+    The paper's middle '<' is strict; it is an equality where x1 is an
+    eigenvector of P for lambda_max(P) that is also one of Q for lambda_min(Q)
+    (for Q = I: the top eigenvector of P).  That is reported as a finding.
+    """
+    x2s, why = _sliding(d)
+    if x2s is None:
+        return Check("decay_11", "(11)", False, why, method="samples")
+    r = d.n - d.m
+    vals = numeric_values(d)
+    P = np.array(_P_design(d), float)
+    Q = np.array(d.lyap.Q, float)
+    lamQ = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
+    lamP_all, vecP = np.linalg.eigh(0.5 * (P + P.T))
+    rho = lamQ / float(lamP_all.max())
+    x1 = list(d.rf.x1)
+    v1 = sp.lambdify(x1, _v1dot(d, d.sym["P"], x2s).xreplace(vals), "numpy")
+    nref = float(np.linalg.norm([float(vals[s]) for s in d.sym["x1_ref"]]))
+    rng = np.random.default_rng(SEED + 11)
+    pts = _sample_vectors(rng, r, N_SAMPLES, 1e-2 * nref, 1e1 * nref)
+    special = [vecP[:, -1] * nref * k for k in (0.1, 1.0, 3.0)] + [vecP[:, 0] * nref]
+    pts = np.vstack([pts, np.array(special)])
+    V1dot = np.array([float(v1(*p)) for p in pts])
+    xQx = np.einsum("ki,ij,kj->k", pts, Q, pts)
+    xPx = np.einsum("ki,ij,kj->k", pts, P, pts)
+    steps = _steps([V1dot, -xQx, -rho * xPx, np.zeros_like(xPx)], ["V1'", "-x1'Qx1", "-rho V1", "0"],
+                   ["<=", "<=", "<="])
+    failed = [(lab, int(m.sum())) for lab, m in steps if m.any()]
+    neg = bool((V1dot < 0).all())
+    if failed or rho <= 0 or not neg:
+        what = "; ".join([f"V1' >= 0 on {int((V1dot >= 0).sum())}/{len(pts)} samples"] * (not neg)
+                         + [f"{lab} fails on {k}/{len(pts)} samples" for lab, k in failed])
+        return Check("decay_11", "(11)", False,
+                     f"rho = lambda_min(Q)/lambda_max(P) = {rho:.6g}; {what} (needs Q > 0, P solving (3), gamma >= 0)",
+                     method="samples")
+    strict_gap = (xQx - rho * xPx) / np.einsum("ki,ki->k", pts, pts)
+    tight = float(strict_gap.min())
+    first_gap = float(((-xQx - V1dot) / np.einsum("ki,ki->k", pts, pts)).min())
+    detail = (f"rho = {rho:.6g}; V1' <= -x1^T Q x1 <= -rho V1 < 0 on {len(pts)} samples (|x1| from 0.01 to 10 "
+              f"|x1_ref|, and the eigenvectors of P); min (x1^T Q x1 - rho V1)/|x1|^2 = {tight:.3g}, "
+              f"min (-x1^T Q x1 - V1')/|x1|^2 = {first_gap:.3g}")
+    if tight <= 1e-12 * (1 + abs(lamQ)):
+        return Check("decay_11", "(11)", True,
+                     "finding: the strict '-x1^T Q x1 < -rho V1' of (11) is an equality at the top eigenvector of P "
+                     "(it holds as '<='; exponential decay V1 <= V1(0) exp(-rho t) still follows); " + detail,
+                     status="finding", method="samples")
+    return Check("decay_11", "(11)", True, detail, method="samples")
