@@ -47,7 +47,7 @@ from smcgen import fused  # noqa: E402
 from smcgen.cache import COMPILE_FLAGS, compiler_command  # noqa: E402
 from smcgen.pipeline import ensure_artifacts, generate  # noqa: E402
 from smcgen.runtime import Artifacts, load_artifacts  # noqa: E402
-from smcgen.simulator import _disturbance_grid, _initial_controller_state, simulate  # noqa: E402
+from smcgen.simulator import PingPong, _disturbance_grid, _initial_controller_state, simulate  # noqa: E402
 
 LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")
 
@@ -249,25 +249,11 @@ def rebind_loop(step, x0, xc0, p, W3, NZ, dt):
 def views_loop(step, x0, xc0, p, W3, NZ, dt):
     """The ping-pong loop with precomputed row views (built before the loop, counted in the time)."""
     N, n = NZ.shape
-    nc, m3, nlog = len(xc0), W3.shape[1], step.size1_out(2)
-    rec, width = n + nc + nlog, n + nc + nlog + m3 + n
+    nc, m3 = len(xc0), W3.shape[1]
+    pp = PingPong(step, x0, xc0, p, dt, m3)  # the engine's own two buffers
+    rec = pp.rec
     R, IN = np.empty((N + 1, rec)), np.concatenate([W3, NZ], axis=1)
-    z = (np.empty(width), np.empty(width))
-    z[0][:n], z[0][n:n + nc] = x0, xc0
-    pv, dtv = np.array(p, float), np.array([dt])
-    keep, trig, ins, recs = [], [], [], []
-    for me, other in ((z[0], z[1]), (z[1], z[0])):
-        buf, t = step.buffer()
-        mm, mo = memoryview(me), memoryview(other)
-        for i, a in enumerate((mm[:n], mm[n:n + nc], memoryview(pv), mm[rec:rec + m3], mm[rec + m3:],
-                               memoryview(dtv))):
-            buf.set_arg(i, a)
-        for i, r in enumerate((mo[:n], mo[n:n + nc], mm[n + nc:rec])):
-            buf.set_res(i, r)
-        keep.append(buf)
-        trig.append(t)
-        ins.append(mm[rec:])
-        recs.append(mm[:rec])
+    trig, ins, recs = pp.triggers, pp.inputs, pp.records
     mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
     s = m3 + n
     in_rows = [mIN[k * s:(k + 1) * s] for k in range(N)]

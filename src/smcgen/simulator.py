@@ -133,6 +133,36 @@ def _initial_controller_state(art: Artifacts, law: str, overrides: dict[str, Any
     return xc
 
 
+class PingPong:
+    """Two ``Function.buffer()``s of the step that take turns (see :func:`_loop`).
+
+    ``z[j]`` is buffer j's memory ``[x, xc, log, w, nz]``; ``inputs[j]`` is its
+    ``[w, nz]`` part, ``records[j]`` its ``[x, xc, log]`` part, ``triggers[j]``
+    evaluates the step from ``z[j]`` into ``z[1 - j]``'s x and xc and ``z[j]``'s log.
+    """
+
+    def __init__(self, step, x0, xc0, p, dt: float, m3: int) -> None:
+        n, nc, nlog = len(x0), len(xc0), step.size1_out(2)
+        self.rec = rec = n + nc + nlog  # the record of sample k: x_k, xc_k, log_k
+        width = rec + m3 + n  # and the inputs of sample k: w_k, nz_k
+        self.z = (np.empty(width), np.empty(width))
+        self.z[0][:n], self.z[0][n:n + nc] = x0, xc0
+        self._pv, self._dtv = np.array(p, float), np.array([dt])
+        self._buffers, self.triggers, self.inputs, self.records = [], [], [], []
+        for me, other in ((self.z[0], self.z[1]), (self.z[1], self.z[0])):
+            buf, trigger = step.buffer()
+            mm, mo = memoryview(me), memoryview(other)
+            for i, a in enumerate((mm[:n], mm[n:n + nc], memoryview(self._pv), mm[rec:rec + m3], mm[rec + m3:],
+                                   memoryview(self._dtv))):
+                buf.set_arg(i, a)
+            for i, r in enumerate((mo[:n], mo[n:n + nc], mm[n + nc:rec])):
+                buf.set_res(i, r)
+            self._buffers.append(buf)  # a buffer must outlive its trigger
+            self.triggers.append(trigger)
+            self.inputs.append(mm[rec:])
+            self.records.append(mm[:rec])
+
+
 def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
     """The "loop" engine: one ``Function.buffer()`` call of the compiled step per sample.
 
@@ -147,32 +177,17 @@ def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
     binding; NumPy row copies about 0.2 us each.)
     """
     N, n = NZ.shape
-    nc, m3, nlog = len(xc0), W3.shape[1], step.size1_out(2)
-    rec = n + nc + nlog  # the record of sample k: x_k, xc_k, log_k
-    width = rec + m3 + n  # and the inputs of sample k: w_k, nz_k
+    nc, m3 = len(xc0), W3.shape[1]
+    pp = PingPong(step, x0, xc0, p, dt, m3)
+    rec, z = pp.rec, pp.z
     R = np.empty((N + 1, rec))
     R[N, n + nc:] = np.nan  # there is no log row N
     IN = np.empty((N, m3 + n))
     IN[:, :m3] = W3
     IN[:, m3:] = NZ
-    z = (np.empty(width), np.empty(width))
-    z[0][:n], z[0][n:n + nc] = x0, xc0
-    pv, dtv = np.array(p, float), np.array([dt])
-    triggers, inputs, records = [], [], []
-    for me, other in ((z[0], z[1]), (z[1], z[0])):
-        buf, trigger = step.buffer()
-        mm, mo = memoryview(me), memoryview(other)
-        for i, a in enumerate((mm[:n], mm[n:n + nc], memoryview(pv), mm[rec:rec + m3], mm[rec + m3:],
-                               memoryview(dtv))):
-            buf.set_arg(i, a)
-        for i, r in enumerate((mo[:n], mo[n:n + nc], mm[n + nc:rec])):
-            buf.set_res(i, r)
-        triggers.append((buf, trigger))  # the buffer must outlive its trigger
-        inputs.append(mm[rec:])
-        records.append(mm[:rec])
-    (_, ta), (_, tb) = triggers
-    ia, ib = inputs
-    ra, rb = records
+    ta, tb = pp.triggers
+    ia, ib = pp.inputs
+    ra, rb = pp.records
     mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
     s = m3 + n
     X, LOG = R[:, :n], R[:N, n + nc:]
