@@ -364,3 +364,24 @@ def test_each_design_assumption_can_fail(edit, failing):
     edit(raw)
     c = by_name(derive(parse_spec(raw)))
     assert failing <= {n for n, x in c.items() if not x.passed and x.assumption}, {n: x.detail for n, x in c.items()}
+
+
+def test_verify_json_is_strict_json_for_a_singular_design(tmp_path):
+    """(3) singular: P is undefined; --json still is strict JSON (null, not NaN) and exit 1."""
+    import json as _json
+    import subprocess as _sp
+    import sys as _sys
+
+    spec = tmp_path / "singular.toml"
+    spec.write_text(PAPER_SPEC.read_text().replace("F = [[5, 5]]", "F = [[0, 0]]"))
+    out = _sp.run([_sys.executable, "-m", "smcgen", "verify", str(spec), "--json"], capture_output=True, text=True,
+                  check=False)
+    assert out.returncode == 1, out.stderr
+
+    def refuse(constant):
+        raise ValueError(f"not strict JSON: {constant}")
+
+    obj = _json.loads(out.stdout, parse_constant=refuse)
+    assert obj["P"] == [[None, None], [None, None]]
+    failed = {c["name"] for c in obj["checks"] if not c["passed"]}
+    assert {"closed_loop_hurwitz", "p_solves_3"} <= failed

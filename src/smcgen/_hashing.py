@@ -59,5 +59,18 @@ def atomic_write(path: str | os.PathLike[str], data: bytes | str) -> None:
         raise
 
 
+def json_safe(obj: Any) -> Any:
+    """NumPy scalars to Python numbers, NaN and Inf to null (strict JSON has neither)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "ndim", None) == 0:
+        obj = obj.item()  # a NumPy scalar
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None

@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from ._hashing import json_safe
 from .errors import SmcgenError
 
 LAWS = ("fixed", "adaptive", "barrier", "reference")
@@ -95,8 +96,8 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     checks = run_checks(design)
     ok = all(c.passed for c in checks)
     if a.json:  # exactly the object of CONTRACT.md section 4 (extra keys inside each check)
-        print(json.dumps({"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(),
-                          "checks": [c.as_dict() for c in checks]}, indent=1))
+        obj = {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "checks": [c.as_dict() for c in checks]}
+        print(json.dumps(json_safe(obj), indent=1, allow_nan=False))  # NaN/Inf (a singular (3)) as null
     else:
         print(format_table(checks))
     return 0 if ok else 1

@@ -22,7 +22,7 @@ from typing import Any
 import casadi as ca
 import sympy as sp
 
-from ._hashing import GENERATOR_VERSION, atomic_write, file_sha256
+from ._hashing import GENERATOR_VERSION, atomic_write, file_sha256, json_safe
 from .cache import COMPILE_FLAGS, compiler_command, folder_lock
 from .design import Design
 from .errors import CodegenError
@@ -211,7 +211,7 @@ def write_artifacts(design: Design, out_dir: str | Path, *, checks: list[dict[st
         for fname in sorted(produced):
             atomic_write(out_dir / fname, produced[fname])
             files[fname] = file_sha256(out_dir / fname)
-        manifest = manifest_for(design, files, funcs, checks or [], forced)
+        manifest = json_safe(manifest_for(design, files, funcs, checks or [], forced))  # strict JSON
         manifest["manifest_sha256"] = manifest_digest(manifest)
-        atomic_write(mpath, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+        atomic_write(mpath, json.dumps(manifest, indent=1, sort_keys=True, allow_nan=False) + "\n")
     return out_dir

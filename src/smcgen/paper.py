@@ -38,7 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import __version__
-from ._hashing import atomic_write, spec_hash
+from ._hashing import atomic_write, json_safe, spec_hash
 from ._toml import read_toml
 from .claims import Context, results_markdown
 from .errors import SimulationError, SmcgenError, SpecError
@@ -496,7 +496,7 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
                 "sim_wall_s": store.sim_wall, "wall_s": time.perf_counter() - t_start, "failed": failed}
         runs_json = {"meta": meta, "runs": [{"key": r.key, "scenario": r.scenario, "law": r.law,
                                              "overrides": r.as_dict(), "metrics": store.metrics[r.key]} for r in runs]}
-        atomic_write(stage / "runs.json", json.dumps(_json_safe(runs_json), indent=1, allow_nan=False) + "\n")
+        atomic_write(stage / "runs.json", json.dumps(json_safe(runs_json), indent=1, allow_nan=False) + "\n")
         atomic_write(stage / "README.md", _index(meta, audit_line, checks))
         _publish(stage, out)
     finally:
@@ -509,16 +509,3 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
         what = "; ".join(f"{k}: {v}" for k, v in failed.items())
         raise SimulationError(f"{len(failed)} run(s) failed numerically ({what}); everything computed is written "
                               f"to {out}, marked failed")
-
-
-def _json_safe(o: Any) -> Any:
-    """NumPy scalars to Python, NaN and Inf to null."""
-    if isinstance(o, dict):
-        return {k: _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, (np.floating, np.integer)):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ._hashing import atomic_write, finite_or_none
+from ._hashing import atomic_write, finite_or_none, json_safe
 from .errors import SpecError
 from .fused import first_bad
 from .runtime import Artifacts
@@ -338,17 +338,6 @@ def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
     return header, data
 
 
-def _json_safe(obj: Any) -> Any:
-    """NaN and Inf become null (JSON has neither)."""
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def write_results(res: SimulationResult, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``trajectory.csv`` and ``summary.json`` into ``out`` (each atomically)."""
     out = Path(out)
@@ -358,5 +347,5 @@ def write_results(res: SimulationResult, out: str | Path, extra: dict[str, Any] 
     atomic_write(out / "trajectory.csv", buf.getvalue())
     summary = res.summary()
     summary.update(extra or {})
-    atomic_write(out / "summary.json", json.dumps(_json_safe(summary), indent=1, allow_nan=False) + "\n")
+    atomic_write(out / "summary.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
     return out

@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from ._hashing import atomic_write
+from ._hashing import atomic_write, json_safe
 from .errors import SpecError
 from .runtime import Artifacts, load_artifacts
-from .simulator import ENGINES, SimulationResult, _json_safe, simulate
+from .simulator import ENGINES, SimulationResult, simulate
 
 __all__ = ["DEFAULT_METRICS", "RUN_KEYS", "monte_carlo_runs", "sweep", "write_sweep"]
 
@@ -325,7 +325,7 @@ def write_sweep(out: str | Path, runs: Sequence[dict[str, Any]], results: Sequen
                         "count": int(vals.size)}
     summary = {"runs": len(results), "ok": len(ok), "failed": len(results) - len(ok), "metrics": agg,
                **(extra or {})}
-    atomic_write(out / "sweep.json", json.dumps(_json_safe(summary), indent=1, allow_nan=False) + "\n")
+    atomic_write(out / "sweep.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
     return out
 
 
