@@ -57,6 +57,12 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         names = ", ".join(c.name for c in failed)
         print(f"smcgen: warning: {spec.name} emitted although it fails {names} (--force); "
               "the manifest records it as forced", file=sys.stderr)
+    # a failed check that is not a design assumption (CONTRACT.md section 1) does not stop
+    # generation (say, a barrier that cannot hold at this dt), but it is never silent
+    others = [c.name for c in checks if not c.passed and not c.assumption]
+    if others:
+        print(f"smcgen: warning: {spec.name}: check(s) {', '.join(others)} failed; "
+              f"`smcgen verify` says why (recorded in the manifest)", file=sys.stderr)
     if not quiet:
         print(f"smcgen: generated {spec.name} into {folder}", file=sys.stderr)
     return folder
