@@ -55,6 +55,17 @@ LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")
 _DEFERRED: list[tuple[dict[str, Any], Any, Any, list[float]]] | None = None
 
 
+def paper_inputs(art: Artifacts) -> tuple[int, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The paper scenario's inputs to a step loop: N, dt, x0, p, xc0, the w grid and zero noise."""
+    scen = art.scenario("nominal")
+    N, dt = 20000, 1e-3
+    x0 = np.array(scen["x0"])
+    p = art.parameter_vector({}, x0=x0)
+    xc0 = _initial_controller_state(art, "adaptive", {})
+    W3 = np.ascontiguousarray(_disturbance_grid(art, scen, N, dt))
+    return N, dt, x0, p, xc0, W3, np.zeros((N, 3))
+
+
 def run_interleaved() -> None:
     """Time every deferred entry round-robin: each round runs each entry once, so a load that comes and goes
     (the machine is shared) falls on all of them alike and their ratios stay meaningful."""
@@ -169,12 +180,7 @@ def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
     total = timeit(lambda: simulate(art, "nominal", "adaptive", engine=engine), reps, setup=grid._memo.clear)
     cached = timeit(lambda: simulate(art, "nominal", "adaptive", engine=engine), reps)
     fh = fused.fused_horizon(art, "adaptive")
-    scen = art.scenario("nominal")
-    x0 = np.array(scen["x0"])
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, "adaptive", {})
-    W3 = _disturbance_grid(art, scen, 20000, 1e-3)
-    NZ = np.zeros((20000, 3))
+    _, _, x0, p, xc0, W3, NZ = paper_inputs(art)
     step = art.step("adaptive")
     from smcgen.simulator import _loop
 
@@ -272,13 +278,7 @@ def views_loop(step, x0, xc0, p, W3, NZ, dt):
 
 
 def bench_loop_variants(art: Artifacts, reps: int, ref) -> dict[str, Any]:
-    scen = art.scenario("nominal")
-    N, dt = 20000, 1e-3
-    x0 = np.array(scen["x0"])
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, "adaptive", {})
-    W3 = np.array(_disturbance_grid(art, scen, N, dt))
-    NZ = np.zeros((N, 3))
+    N, dt, x0, p, xc0, W3, NZ = paper_inputs(art)
     step = art.step("adaptive")
     out = {}
     for name, fn in (("numpy row copies (before)", old_loop), ("set_arg per row", rebind_loop),
@@ -292,13 +292,7 @@ def bench_loop_variants(art: Artifacts, reps: int, ref) -> dict[str, Any]:
 def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
     """Chunk sets, and one function per N (generated and compiled for N = 20000)."""
     out: dict[str, Any] = {}
-    scen = art.scenario("nominal")
-    N, dt = 20000, 1e-3
-    x0 = np.array(scen["x0"])
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, "adaptive", {})
-    W3 = np.array(_disturbance_grid(art, scen, N, dt))
-    NZ = np.zeros((N, 3))
+    N, dt, x0, p, xc0, W3, NZ = paper_inputs(art)
     for chunks in ((1000, 100, 10), (10000, 1000, 100, 10), (100, 10)):
         t0 = time.perf_counter()
         fh = fused.FusedHorizon(art, "adaptive", chunks)
@@ -351,12 +345,7 @@ def bench_vm(art: Artifacts, reps: int, ref) -> dict[str, Any]:
 
 def bench_naive(art: Artifacts, reps: int, ref) -> dict[str, Any]:
     """The step called the ordinary way, f(*args) -> DM, once per sample."""
-    scen = art.scenario("nominal")
-    N, dt = 20000, 1e-3
-    x0 = np.array(scen["x0"])
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, "adaptive", {})
-    W3 = np.array(_disturbance_grid(art, scen, N, dt))
+    N, dt, x0, p, xc0, W3, _ = paper_inputs(art)
     step = art.step("adaptive")
 
     def run() -> tuple[np.ndarray, np.ndarray]:
@@ -446,13 +435,7 @@ def bench_step_loop(art: Artifacts, reps: int, ref, tmp: Path) -> dict[str, Any]
                     "-o", str(lib_path), "-lm"], check=True)
     fn = ctypes.CDLL(str(lib_path)).step_loop_run
     fn.restype = ctypes.c_int
-    scen = art.scenario("nominal")
-    N, dt = 20000, 1e-3
-    x0 = np.array(scen["x0"])
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, "adaptive", {})
-    W3 = np.ascontiguousarray(_disturbance_grid(art, scen, N, dt))
-    NZ = np.zeros((N, 3))
+    N, dt, x0, p, xc0, W3, NZ = paper_inputs(art)
     ptr = ctypes.c_void_p
 
     def run() -> tuple[np.ndarray, np.ndarray]:
