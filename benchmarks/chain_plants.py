@@ -42,8 +42,9 @@ def chain_spec(n: int, m: int, *, t_final: float = 1.0, dt: float = 1e-3) -> str
         first, second = ch[0], ch[1] if len(ch) > 1 else ch[0]
         nxt = chains[(j + 1) % m][0]
         coupling = f" + 0.2*{nxt}" if m > 1 else ""
-        dyn[ch[-1]] = (f"-{first} - 0.5*{second}{coupling} - c*sin({first}) - d*{first}*{second}**2"
-                       f" + u{j + 1} + w{j + 1}")
+        dyn[ch[-1]] = (
+            f"-{first} - 0.5*{second}{coupling} - c*sin({first}) - d*{first}*{second}**2 + u{j + 1} + w{j + 1}"
+        )
     r = n - m
     F = [[0.0] * r for _ in range(m)]
     for j, ch in enumerate(chains):

@@ -57,8 +57,13 @@ def run(N: int, dt: float, x0: np.ndarray, prm: dict[str, float]) -> tuple[np.nd
             vhat = nsig / (eps - nsig)
         else:
             guard, vhat = 1, va
-        u = -((C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ x1 + (C1 @ A12 + A22) @ x2 + f(x)
-              + omega * spow + (vhat + mu) * np.sign(sigma))
+        u = -(
+            (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ x1
+            + (C1 @ A12 + A22) @ x2
+            + f(x)
+            + omega * spow
+            + (vhat + mu) * np.sign(sigma)
+        )
         t = k * dt
         w0, wh, w1 = (amp * math.sin(freq * tt) for tt in (t, (k + 0.5) * dt, (k + 1) * dt))
         k1 = rhs(x, u, w0)

@@ -107,13 +107,27 @@ def paper_params(art: Artifacts) -> dict[str, float]:
     """The numbers of the paper scenario, from the artifacts' parameter table."""
     p = art.parameter_vector({}, x0=np.array(art.scenario("nominal")["x0"]))
     off = {e["name"]: e["offset"] for e in art.manifest["parameters"]}
-    x1_ref = p[off["x1_ref"]:off["x1_ref"] + 2]
+    x1_ref = p[off["x1_ref"] : off["x1_ref"] + 2]
     return {
-        "a": p[off["a"]], "b": p[off["b"]], "c": p[off["c"]], "F1": p[off["F"]], "F2": p[off["F"] + 1],
-        "P11": p[off["P"]], "P12": p[off["P"] + 1], "P22": p[off["P"] + 2], "gamma": p[off["gamma"]],
-        "omega": p[off["omega"]], "mu": p[off["mu"]], "epsilon": p[off["epsilon"]], "Gamma": p[off["Gamma"]],
-        "switch_fraction": p[off["switch_fraction"]], "x1_ref_sq": float(x1_ref @ x1_ref),
-        "exponent": 5 / 3, "va0": art.manifest["initial"]["va0"], "w_amp": 0.2, "w_freq": 1.5 * math.pi,
+        "a": p[off["a"]],
+        "b": p[off["b"]],
+        "c": p[off["c"]],
+        "F1": p[off["F"]],
+        "F2": p[off["F"] + 1],
+        "P11": p[off["P"]],
+        "P12": p[off["P"] + 1],
+        "P22": p[off["P"] + 2],
+        "gamma": p[off["gamma"]],
+        "omega": p[off["omega"]],
+        "mu": p[off["mu"]],
+        "epsilon": p[off["epsilon"]],
+        "Gamma": p[off["Gamma"]],
+        "switch_fraction": p[off["switch_fraction"]],
+        "x1_ref_sq": float(x1_ref @ x1_ref),
+        "exponent": 5 / 3,
+        "va0": art.manifest["initial"]["va0"],
+        "w_amp": 0.2,
+        "w_freq": 1.5 * math.pi,
     }
 
 
@@ -126,24 +140,56 @@ def reference(art: Artifacts) -> tuple[np.ndarray, np.ndarray]:
 def agreement(X: np.ndarray, LOG: np.ndarray, Xr: np.ndarray, Lr: np.ndarray) -> dict[str, Any]:
     rows = min(len(X), len(Xr))
     dx = float(np.abs(X[:rows] - Xr[:rows]).max())
-    du = float(np.abs(LOG[:rows - 1, 0] - Lr[:rows - 1, 0]).max())
-    same_modes = bool(np.array_equal(LOG[:rows - 1, 4:], Lr[:rows - 1, 4:]))
-    return {"max_abs_dx": dx, "max_abs_du": du, "same_mode_guard_switch": same_modes,
-            "bitwise": bool(np.array_equal(X[:rows], Xr[:rows]) and np.array_equal(LOG[:rows - 1], Lr[:rows - 1]))}
+    du = float(np.abs(LOG[: rows - 1, 0] - Lr[: rows - 1, 0]).max())
+    same_modes = bool(np.array_equal(LOG[: rows - 1, 4:], Lr[: rows - 1, 4:]))
+    return {
+        "max_abs_dx": dx,
+        "max_abs_du": du,
+        "same_mode_guard_switch": same_modes,
+        "bitwise": bool(np.array_equal(X[:rows], Xr[:rows]) and np.array_equal(LOG[: rows - 1], Lr[: rows - 1])),
+    }
 
 
 # ---------------------------------------------------------------- the floor
 
+
 class FloorParams(ctypes.Structure):
-    _fields_ = [(k, ctypes.c_double) for k in (
-        "a", "b", "c", "F1", "F2", "P12", "P22", "gamma", "omega", "mu", "epsilon", "Gamma", "switch_fraction",
-        "x1_ref_sq", "exponent", "va0", "w_amp", "w_freq")]
+    _fields_ = [
+        (k, ctypes.c_double)
+        for k in (
+            "a",
+            "b",
+            "c",
+            "F1",
+            "F2",
+            "P12",
+            "P22",
+            "gamma",
+            "omega",
+            "mu",
+            "epsilon",
+            "Gamma",
+            "switch_fraction",
+            "x1_ref_sq",
+            "exponent",
+            "va0",
+            "w_amp",
+            "w_freq",
+        )
+    ]
 
 
 def bench_floor(art: Artifacts, ref, reps: int, tmp: Path, defines: tuple[str, ...] = ()) -> dict[str, Any]:
     lib_path = tmp / f"paper_floor{''.join(defines)}.so"
-    cmd = [shutil.which(compiler_command()) or "cc", *COMPILE_FLAGS, *defines, str(HERE / "paper_floor.c"), "-o",
-           str(lib_path), "-lm"]
+    cmd = [
+        shutil.which(compiler_command()) or "cc",
+        *COMPILE_FLAGS,
+        *defines,
+        str(HERE / "paper_floor.c"),
+        "-o",
+        str(lib_path),
+        "-lm",
+    ]
     subprocess.run(cmd, check=True)
     lib = ctypes.CDLL(str(lib_path))
     fn = lib.paper_floor_run
@@ -155,22 +201,39 @@ def bench_floor(art: Artifacts, ref, reps: int, tmp: Path, defines: tuple[str, .
 
     def run() -> tuple[np.ndarray, np.ndarray, int]:
         X, LOG = np.empty((N + 1, 3)), np.empty((N, 7))  # allocated per run, as every engine must
-        k = fn(ctypes.byref(cp), x0.ctypes.data_as(ctypes.c_void_p), ctypes.c_int(N), ctypes.c_double(dt),
-               X.ctypes.data_as(ctypes.c_void_p), LOG.ctypes.data_as(ctypes.c_void_p))
+        k = fn(
+            ctypes.byref(cp),
+            x0.ctypes.data_as(ctypes.c_void_p),
+            ctypes.c_int(N),
+            ctypes.c_double(dt),
+            X.ctypes.data_as(ctypes.c_void_p),
+            LOG.ctypes.data_as(ctypes.c_void_p),
+        )
         return X, LOG, k
 
     X, LOG, k = run()
     assert k == N, k
     t = timeit(run, reps)
     X0, L0 = np.empty((N + 1, 3)), np.empty((N, 7))
-    args = (ctypes.byref(cp), x0.ctypes.data_as(ctypes.c_void_p), ctypes.c_int(N), ctypes.c_double(dt),
-            X0.ctypes.data_as(ctypes.c_void_p), L0.ctypes.data_as(ctypes.c_void_p))
+    args = (
+        ctypes.byref(cp),
+        x0.ctypes.data_as(ctypes.c_void_p),
+        ctypes.c_int(N),
+        ctypes.c_double(dt),
+        X0.ctypes.data_as(ctypes.c_void_p),
+        L0.ctypes.data_as(ctypes.c_void_p),
+    )
     t_reuse = timeit(lambda: fn(*args), reps)
-    return {"time": t, "time_reused_arrays": t_reuse, "agreement": agreement(X, LOG, *ref),
-            "command": " ".join([*cmd[:1], *COMPILE_FLAGS, *defines, "benchmarks/paper_floor.c", "-lm"])}
+    return {
+        "time": t,
+        "time_reused_arrays": t_reuse,
+        "agreement": agreement(X, LOG, *ref),
+        "command": " ".join([*cmd[:1], *COMPILE_FLAGS, *defines, "benchmarks/paper_floor.c", "-lm"]),
+    }
 
 
 # ---------------------------------------------------------------- engines
+
 
 def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
     grid = fused.disturbance_grid(art)
@@ -184,8 +247,11 @@ def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
     step = art.step("adaptive")
     from smcgen.simulator import _loop
 
-    core_fn = ((lambda: fh.run(x0, xc0, p, W3, NZ, 1e-3, 1e8)) if engine == "fused"
-               else (lambda: _loop(step, x0, xc0, p, W3, NZ, 1e-3, 1e8)))
+    core_fn = (
+        (lambda: fh.run(x0, xc0, p, W3, NZ, 1e-3, 1e8))
+        if engine == "fused"
+        else (lambda: _loop(step, x0, xc0, p, W3, NZ, 1e-3, 1e8))
+    )
     core = timeit(core_fn, reps)
     return {"time": total, "time_grid_cached": cached, "engine_only": core, "agreement": agreement(X, L, *ref)}
 
@@ -241,13 +307,13 @@ def rebind_loop(step, x0, xc0, p, W3, NZ, dt):
     mX, mXC, mL, mW, mN = (memoryview(a.reshape(-1)) for a in (X, XC, LOG, W3, NZ))
     m3 = W3.shape[1]
     for k in range(N):
-        buf.set_arg(0, mX[k * n:(k + 1) * n])
-        buf.set_arg(1, mXC[k * nc:(k + 1) * nc])
-        buf.set_arg(3, mW[k * m3:(k + 1) * m3])
-        buf.set_arg(4, mN[k * n:(k + 1) * n])
-        buf.set_res(0, mX[(k + 1) * n:(k + 2) * n])
-        buf.set_res(1, mXC[(k + 1) * nc:(k + 2) * nc])
-        buf.set_res(2, mL[k * nlog:(k + 1) * nlog])
+        buf.set_arg(0, mX[k * n : (k + 1) * n])
+        buf.set_arg(1, mXC[k * nc : (k + 1) * nc])
+        buf.set_arg(3, mW[k * m3 : (k + 1) * m3])
+        buf.set_arg(4, mN[k * n : (k + 1) * n])
+        buf.set_res(0, mX[(k + 1) * n : (k + 2) * n])
+        buf.set_res(1, mXC[(k + 1) * nc : (k + 2) * nc])
+        buf.set_res(2, mL[k * nlog : (k + 1) * nlog])
         trigger()
     return X, LOG
 
@@ -262,8 +328,8 @@ def views_loop(step, x0, xc0, p, W3, NZ, dt):
     trig, ins, recs = pp.triggers, pp.inputs, pp.records
     mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
     s = m3 + n
-    in_rows = [mIN[k * s:(k + 1) * s] for k in range(N)]
-    out_rows = [mR[k * rec:(k + 1) * rec] for k in range(N)]
+    in_rows = [mIN[k * s : (k + 1) * s] for k in range(N)]
+    out_rows = [mR[k * rec : (k + 1) * rec] for k in range(N)]
     ta, tb = trig
     ia, ib = ins
     ra, rb = recs
@@ -274,18 +340,23 @@ def views_loop(step, x0, xc0, p, W3, NZ, dt):
         ib[:] = in_rows[k + 1]
         tb()
         out_rows[k + 1][:] = rb
-    return R[:, :n], R[:N, n + nc:]
+    return R[:, :n], R[:N, n + nc :]
 
 
 def bench_loop_variants(art: Artifacts, reps: int, ref) -> dict[str, Any]:
     N, dt, x0, p, xc0, W3, NZ = paper_inputs(art)
     step = art.step("adaptive")
     out = {}
-    for name, fn in (("numpy row copies (before)", old_loop), ("set_arg per row", rebind_loop),
-                     ("precomputed row views", views_loop)):
+    for name, fn in (
+        ("numpy row copies (before)", old_loop),
+        ("set_arg per row", rebind_loop),
+        ("precomputed row views", views_loop),
+    ):
         X, L = fn(step, x0, xc0, p, W3, NZ, dt)
-        out[name] = {"time": timeit(lambda fn=fn: fn(step, x0, xc0, p, W3, NZ, dt), reps),
-                     "bitwise": bool(np.array_equal(X[:N], ref[0][:N]) and np.array_equal(L, ref[1]))}
+        out[name] = {
+            "time": timeit(lambda fn=fn: fn(step, x0, xc0, p, W3, NZ, dt), reps),
+            "bitwise": bool(np.array_equal(X[:N], ref[0][:N]) and np.array_equal(L, ref[1])),
+        }
     return out
 
 
@@ -299,8 +370,10 @@ def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
         load = time.perf_counter() - t0
         X, L, _ = fh.run(x0, xc0, p, W3, NZ, dt, 1e8)
         out[f"chunks {','.join(map(str, chunks))}"] = {
-            "time": timeit(lambda fh=fh: fh.run(x0, xc0, p, W3, NZ, dt, 1e8), reps), "first_load_s": load,
-            "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1]))}
+            "time": timeit(lambda fh=fh: fh.run(x0, xc0, p, W3, NZ, dt, 1e8), reps),
+            "first_load_s": load,
+            "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1])),
+        }
     # one function for exactly this N
     step = ca.Function.deserialize(art.manifest["functions"]["plasma_torch_step_adaptive"])
     t0 = time.perf_counter()
@@ -309,8 +382,17 @@ def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
     cg = ca.CodeGenerator("fused_N.c", fused.CODEGEN_OPTIONS)
     cg.add(f)
     cg.generate(str(tmp) + "/")
-    subprocess.run([shutil.which(compiler_command()) or "cc", *COMPILE_FLAGS, str(tmp / "fused_N.c"), "-o",
-                    str(tmp / "fused_N.so"), "-lm"], check=True)
+    subprocess.run(
+        [
+            shutil.which(compiler_command()) or "cc",
+            *COMPILE_FLAGS,
+            str(tmp / "fused_N.c"),
+            "-o",
+            str(tmp / "fused_N.so"),
+            "-lm",
+        ],
+        check=True,
+    )
     fe = ca.external(f.name(), str(tmp / "fused_N.so"))
     build = time.perf_counter() - t0
     buf, trigger = fe.buffer()
@@ -325,8 +407,10 @@ def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
     trigger()
     out["one function per N (N = 20000)"] = {
         # the lambda keeps the buffer and the bound arrays alive until the deferred timing has run
-        "time": timeit(lambda keep=(buf, fe, X, XC, L, W3, NZ, xcv, pv, dtv): trigger(), reps), "first_load_s": build,
-        "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1]))}
+        "time": timeit(lambda keep=(buf, fe, X, XC, L, W3, NZ, xcv, pv, dtv): trigger(), reps),
+        "first_load_s": build,
+        "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1])),
+    }
     shutil.rmtree(tmp, ignore_errors=True)
     return out
 
@@ -338,8 +422,10 @@ def bench_vm(art: Artifacts, reps: int, ref) -> dict[str, Any]:
         res = simulate(vm, "nominal", "adaptive", engine=engine)
         X = np.vstack([res.x, res.x_final])
         L = np.column_stack([res.u, res.s, res.sigma, res.vhat, res.mode, res.guard, res.switched])
-        out[engine] = {"time": timeit(lambda e=engine: simulate(vm, "nominal", "adaptive", engine=e), reps),
-                       "agreement": agreement(X, L, *ref)}
+        out[engine] = {
+            "time": timeit(lambda e=engine: simulate(vm, "nominal", "adaptive", engine=e), reps),
+            "agreement": agreement(X, L, *ref),
+        }
     return out
 
 
@@ -396,8 +482,9 @@ def bench_opensmc(art: Artifacts, reps: int) -> dict[str, Any]:
 
         def dynamics(self, t, x, u, d=None):
             w = 0.0 if d is None else d[0]
-            return np.array([x[1], x[2], a * x[0] - b * x[1] - x[2] - c * x[0] * x[1] - x[0] ** 3
-                             + float(np.atleast_1d(u)[0]) + w])
+            return np.array(
+                [x[1], x[2], a * x[0] - b * x[1] - x[2] - c * x[0] * x[1] - x[0] ** 3 + float(np.atleast_1d(u)[0]) + w]
+            )
 
     class Closest(Controller):
         def __init__(self) -> None:
@@ -419,20 +506,34 @@ def bench_opensmc(art: Artifacts, reps: int) -> dict[str, Any]:
     sim = Simulator(dt=1e-3, T=20.0, method="rk4")
 
     def run() -> dict[str, Any]:
-        return sim.run(Closest(), Torch(), dist_fn=lambda t: np.array([0.2 * math.sin(1.5 * math.pi * t), 0, 0]),
-                       x0=x0)
+        return sim.run(Closest(), Torch(), dist_fn=lambda t: np.array([0.2 * math.sin(1.5 * math.pi * t), 0, 0]), x0=x0)
 
     res = run()
-    return {"time": timeit(run, reps), "version": opensmc.__version__, "samples": len(res["t"]),
-            "final_state": res["x"][-1].tolist(), "max_abs_x1_after_5s": float(np.abs(res["x"][5000:, :2]).max())}
+    return {
+        "time": timeit(run, reps),
+        "version": opensmc.__version__,
+        "samples": len(res["t"]),
+        "final_state": res["x"][-1].tolist(),
+        "max_abs_x1_after_5s": float(np.abs(res["x"][5000:, :2]).max()),
+    }
 
 
 def bench_step_loop(art: Artifacts, reps: int, ref, tmp: Path) -> dict[str, Any]:
     """The artifacts' generated step called from a plain C loop (same compiler flags as the cache)."""
     lib_path = tmp / "step_loop.so"
     c_file = Path(art.folder) / f"{art.name}.c"
-    subprocess.run([shutil.which(compiler_command()) or "cc", *COMPILE_FLAGS, str(HERE / "step_loop.c"), str(c_file),
-                    "-o", str(lib_path), "-lm"], check=True)
+    subprocess.run(
+        [
+            shutil.which(compiler_command()) or "cc",
+            *COMPILE_FLAGS,
+            str(HERE / "step_loop.c"),
+            str(c_file),
+            "-o",
+            str(lib_path),
+            "-lm",
+        ],
+        check=True,
+    )
     fn = ctypes.CDLL(str(lib_path)).step_loop_run
     fn.restype = ctypes.c_int
     N, dt, x0, p, xc0, W3, NZ = paper_inputs(art)
@@ -440,9 +541,17 @@ def bench_step_loop(art: Artifacts, reps: int, ref, tmp: Path) -> dict[str, Any]
 
     def run() -> tuple[np.ndarray, np.ndarray]:
         X, LOG = np.empty((N + 1, 3)), np.empty((N, 7))
-        fn(p.ctypes.data_as(ptr), x0.ctypes.data_as(ptr), xc0.ctypes.data_as(ptr), W3.ctypes.data_as(ptr),
-           NZ.ctypes.data_as(ptr), ctypes.c_int(N), ctypes.c_double(dt), X.ctypes.data_as(ptr),
-           LOG.ctypes.data_as(ptr))
+        fn(
+            p.ctypes.data_as(ptr),
+            x0.ctypes.data_as(ptr),
+            xc0.ctypes.data_as(ptr),
+            W3.ctypes.data_as(ptr),
+            NZ.ctypes.data_as(ptr),
+            ctypes.c_int(N),
+            ctypes.c_double(dt),
+            X.ctypes.data_as(ptr),
+            LOG.ctypes.data_as(ptr),
+        )
         return X, LOG
 
     X, L = run()
@@ -481,27 +590,48 @@ def bench_ivp(art: Artifacts, limit: float, method: str = "RK45") -> dict[str, A
             state["mode"] = 1
         vhat = va if state["mode"] == 0 or nsig >= eps else nsig / (eps - nsig)
         f = -c * x * y - x**3
-        u = -((a - dphi * P12) * x + (C11 - b - dphi * P22) * y + (C12 - 1.0) * zz + f + omega * spow
-              + (vhat + mu) * math.copysign(1.0, sigma) * (sigma != 0))
+        u = -(
+            (a - dphi * P12) * x
+            + (C11 - b - dphi * P22) * y
+            + (C12 - 1.0) * zz
+            + f
+            + omega * spow
+            + (vhat + mu) * math.copysign(1.0, sigma) * (sigma != 0)
+        )
         w = 0.2 * math.sin(1.5 * math.pi * t)
-        return np.array([y, zz, a * x - b * y - zz - c * x * y - x**3 + u + w, spow,
-                         Gam * nsig if state["mode"] == 0 else 0.0])
+        return np.array(
+            [y, zz, a * x - b * y - zz - c * x * y - x**3 + u + w, spow, Gam * nsig if state["mode"] == 0 else 0.0]
+        )
 
     z0 = np.array([0.4, 0.2, 0.2, 0.0, prm["va0"]])
     try:
-        sol = solve_ivp(rhs, (0.0, 20.0), z0, method=method, rtol=1e-6, atol=1e-9,
-                        t_eval=np.arange(20000) * 1e-3)
+        sol = solve_ivp(rhs, (0.0, 20.0), z0, method=method, rtol=1e-6, atol=1e-9, t_eval=np.arange(20000) * 1e-3)
         wall = time.perf_counter() - t_start
-        return {"method": method, "finished": True, "success": bool(sol.success), "wall_s": wall,
-                "rhs_evals": state["evals"], "status": sol.message,
-                "t_reached": float(sol.t[-1]) if sol.t.size else 0.0,
-                "final_state": sol.y[:3, -1].tolist() if sol.t.size else None, "limit_s": limit}
+        return {
+            "method": method,
+            "finished": True,
+            "success": bool(sol.success),
+            "wall_s": wall,
+            "rhs_evals": state["evals"],
+            "status": sol.message,
+            "t_reached": float(sol.t[-1]) if sol.t.size else 0.0,
+            "final_state": sol.y[:3, -1].tolist() if sol.t.size else None,
+            "limit_s": limit,
+        }
     except OutOfTime:
-        return {"method": method, "finished": False, "success": False, "wall_s": time.perf_counter() - t_start,
-                "limit_s": limit, "t_reached": state["t"], "rhs_evals": state["evals"]}
+        return {
+            "method": method,
+            "finished": False,
+            "success": False,
+            "wall_s": time.perf_counter() - t_start,
+            "limit_s": limit,
+            "t_reached": state["t"],
+            "rhs_evals": state["evals"],
+        }
 
 
 # ---------------------------------------------------------------- regeneration
+
 
 def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
     old = os.environ.get("SMCGEN_CACHE")
@@ -528,9 +658,16 @@ def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
             os.environ.pop("SMCGEN_CACHE", None)
         else:
             os.environ["SMCGEN_CACHE"] = old
-    return {"cold": {"median": statistics.median(colds), "min": min(colds), "max": max(colds), "reps": reps_cold,
-                     "stages": stages},
-            "cached": {k: v for k, v in cached.items() if k != "last"}}
+    return {
+        "cold": {
+            "median": statistics.median(colds),
+            "min": min(colds),
+            "max": max(colds),
+            "reps": reps_cold,
+            "stages": stages,
+        },
+        "cached": {k: v for k, v in cached.items() if k != "last"},
+    }
 
 
 def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
@@ -562,9 +699,18 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
             t.append(time.perf_counter())
             art = load_artifacts(tmp / "art")
             t.append(time.perf_counter())
-            row.update({"parse": t[1] - t[0], "derive": t[2] - t[1], "verify": t[3] - t[2],
-                        "generate": t[4] - t[3], "compile_load": t[5] - t[4], "total": t[5] - t[0],
-                        "failed_checks": failed, "c_bytes": (tmp / "art" / f"{spec.name}.c").stat().st_size})
+            row.update(
+                {
+                    "parse": t[1] - t[0],
+                    "derive": t[2] - t[1],
+                    "verify": t[3] - t[2],
+                    "generate": t[4] - t[3],
+                    "compile_load": t[5] - t[4],
+                    "total": t[5] - t[0],
+                    "failed_checks": failed,
+                    "c_bytes": (tmp / "art" / f"{spec.name}.c").stat().st_size,
+                }
+            )
             res = simulate(art, engine="fused")  # compiles the fused library once
             t0 = time.perf_counter()
             res = simulate(art, engine="fused", repeat=5)
@@ -572,9 +718,11 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
             row["simulate_status"] = res.status
             row["fused_first_use_s"] = t0 - t[5]
             rows.append(row)
-            print(f"  n = {n:2d}, m = {m}: total {row['total']:.2f} s (derive {row['derive']:.2f}, verify "
-                  f"{row['verify']:.2f}, generate {row['generate']:.2f}, compile {row['compile_load']:.2f})",
-                  file=sys.stderr)
+            print(
+                f"  n = {n:2d}, m = {m}: total {row['total']:.2f} s (derive {row['derive']:.2f}, verify "
+                f"{row['verify']:.2f}, generate {row['generate']:.2f}, compile {row['compile_load']:.2f})",
+                file=sys.stderr,
+            )
             shutil.rmtree(tmp, ignore_errors=True)
     finally:
         if old is None:
@@ -587,16 +735,23 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
 def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
     from smcgen.sweep import monte_carlo_runs, sweep
 
-    todo = monte_carlo_runs(art, runs, seed=1, x0_spread=0.1, amplitude=(0.5, 2.0), frequency=(0.5, 2.0),
-                            vary={"mu": (100.0, 200.0)})
+    todo = monte_carlo_runs(
+        art, runs, seed=1, x0_spread=0.1, amplitude=(0.5, 2.0), frequency=(0.5, 2.0), vary={"mu": (100.0, 200.0)}
+    )
     t0 = time.perf_counter()
     out = sweep(art, todo, progress=False)
     wall = time.perf_counter() - t0
-    return {"runs": runs, "wall_s": wall, "workers": os.cpu_count(), "ok": sum(r["status"] == "ok" for r in out),
-            "varied": "x0 +- 0.1, amplitude 0.5..2, frequency 0.5..2, mu 100..200"}
+    return {
+        "runs": runs,
+        "wall_s": wall,
+        "workers": os.cpu_count(),
+        "ok": sum(r["status"] == "ok" for r in out),
+        "varied": "x0 +- 0.1, amplitude 0.5..2, frequency 0.5..2, mu 100..200",
+    }
 
 
 # ---------------------------------------------------------------- report
+
 
 def ms(t: dict[str, Any] | float) -> str:
     if isinstance(t, dict):
@@ -618,8 +773,9 @@ def write_report(R: dict[str, Any], path: Path) -> None:
     def agree(a: dict[str, Any]) -> str:
         if a["bitwise"]:
             return "bit-identical to the loop engine"
-        return (f"max abs diff from the generated trajectory: x {a['max_abs_dx']:.1e}, u {a['max_abs_du']:.1e}"
-                + ("" if a["same_mode_guard_switch"] else "; mode/guard/switch differ"))
+        return f"max abs diff from the generated trajectory: x {a['max_abs_dx']:.1e}, u {a['max_abs_du']:.1e}" + (
+            "" if a["same_mode_guard_switch"] else "; mode/guard/switch differ"
+        )
 
     L = [
         "# Benchmarks",
@@ -639,59 +795,122 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         "| --- | --- | --- | --- |",
     ]
     fl = R["floor"]
-    L.append(row("hand-written C (`benchmarks/paper_floor.c`, -O3)", floor,
-                 f"the floor; output arrays allocated per run; {agree(fl['agreement'])}; "
-                 f"{fl['time_reused_arrays']['median'] * 1e3:.2f} ms with reused arrays", sp(fl["time"])))
+    L.append(
+        row(
+            "hand-written C (`benchmarks/paper_floor.c`, -O3)",
+            floor,
+            f"the floor; output arrays allocated per run; {agree(fl['agreement'])}; "
+            f"{fl['time_reused_arrays']['median'] * 1e3:.2f} ms with reused arrays",
+            sp(fl["time"]),
+        )
+    )
     fb = R["floor_all_branches"]
-    L.append(row("hand-written C, also computing sat and tanh each sample", fb["time"]["median"],
-                 "`-DFLOOR_ALL_BRANCHES`: the branches the generated step evaluates for the runtime switching kind",
-                 sp(fb["time"])))
+    L.append(
+        row(
+            "hand-written C, also computing sat and tanh each sample",
+            fb["time"]["median"],
+            "`-DFLOOR_ALL_BRANCHES`: the branches the generated step evaluates for the runtime switching kind",
+            sp(fb["time"]),
+        )
+    )
     for eng in ("fused", "loop"):
         e = R["engines"][eng]
-        L.append(row(f"smcgen `simulate(engine=\"{eng}\")`", e["time"]["median"],
-                     f"whole call, disturbance grid computed; {e['time_grid_cached']['median'] * 1e3:.2f} ms with "
-                     f"the grid cached (a sweep over gains); engine alone {e['engine_only']['median'] * 1e3:.2f} ms; "
-                     f"{agree(e['agreement'])}", sp(e["time"])))
+        L.append(
+            row(
+                f'smcgen `simulate(engine="{eng}")`',
+                e["time"]["median"],
+                f"whole call, disturbance grid computed; {e['time_grid_cached']['median'] * 1e3:.2f} ms with "
+                f"the grid cached (a sweep over gains); engine alone {e['engine_only']['median'] * 1e3:.2f} ms; "
+                f"{agree(e['agreement'])}",
+                sp(e["time"]),
+            )
+        )
     sl = R["step_loop"]
-    L.append(row("generated step in a plain C loop (`benchmarks/step_loop.c`)", sl["time"]["median"],
-                 f"the artifacts' C, same flags, precomputed w grid: what the generated arithmetic costs; "
-                 f"{agree(sl['agreement'])}", sp(sl["time"])))
+    L.append(
+        row(
+            "generated step in a plain C loop (`benchmarks/step_loop.c`)",
+            sl["time"]["median"],
+            f"the artifacts' C, same flags, precomputed w grid: what the generated arithmetic costs; "
+            f"{agree(sl['agreement'])}",
+            sp(sl["time"]),
+        )
+    )
     for name, v in R["fused_alternatives"].items():
-        L.append(row(f"fused engine core, {name}", v["time"]["median"],
-                     f"{'bit-identical' if v['bitwise'] else 'DIFFERS'}; loading it took {v['first_load_s']:.2f} s "
-                     "(generate + compile, or 0 when found in the compile cache)", sp(v["time"])))
+        L.append(
+            row(
+                f"fused engine core, {name}",
+                v["time"]["median"],
+                f"{'bit-identical' if v['bitwise'] else 'DIFFERS'}; loading it took {v['first_load_s']:.2f} s "
+                "(generate + compile, or 0 when found in the compile cache)",
+                sp(v["time"]),
+            )
+        )
     for name, v in R["loop_variants"].items():
-        L.append(row(f"loop engine core, {name}", v["time"]["median"],
-                     "bit-identical" if v["bitwise"] else "DIFFERS", sp(v["time"])))
+        L.append(
+            row(
+                f"loop engine core, {name}",
+                v["time"]["median"],
+                "bit-identical" if v["bitwise"] else "DIFFERS",
+                sp(v["time"]),
+            )
+        )
     for eng, v in R["vm"].items():
-        L.append(row(f"CasADi VM (no compiler), `engine=\"{eng}\"`", v["time"]["median"],
-                     f"the fallback without a C compiler; {agree(v['agreement'])}", sp(v["time"])))
+        L.append(
+            row(
+                f'CasADi VM (no compiler), `engine="{eng}"`',
+                v["time"]["median"],
+                f"the fallback without a C compiler; {agree(v['agreement'])}",
+                sp(v["time"]),
+            )
+        )
     nv = R["naive"]
-    L.append(row("naive Python loop, `step(x, xc, p, w, nz, dt)` per sample", nv["time"]["median"],
-                 agree(nv["agreement"]), sp(nv["time"])))
+    L.append(
+        row(
+            "naive Python loop, `step(x, xc, p, w, nz, dt)` per sample",
+            nv["time"]["median"],
+            agree(nv["agreement"]),
+            sp(nv["time"]),
+        )
+    )
     npl = R["numpy"]
-    L.append(row("plain NumPy loop (`benchmarks/numpy_loop.py`)", npl["time"]["median"],
-                 agree(npl["agreement"]), sp(npl["time"])))
+    L.append(
+        row(
+            "plain NumPy loop (`benchmarks/numpy_loop.py`)",
+            npl["time"]["median"],
+            agree(npl["agreement"]),
+            sp(npl["time"]),
+        )
+    )
     osmc = R["opensmc"]
     if "error" in osmc:
         L.append(row("OpenSMC 2.0", None, osmc["error"]))
     else:
-        L.append(row(f"OpenSMC {osmc['version']} `Simulator` (rk4, dt = 1 ms)", osmc["time"]["median"],
-                     f"its closest law (AdaptiveSMC's adaptation on s = F x1 + z, no NTSM integral, no barrier), "
-                     f"same plant; {osmc['samples']} samples; a different controller, so no trajectory check "
-                     f"(max |x1| after 5 s: {osmc['max_abs_x1_after_5s']:.1e})", sp(osmc["time"])))
+        L.append(
+            row(
+                f"OpenSMC {osmc['version']} `Simulator` (rk4, dt = 1 ms)",
+                osmc["time"]["median"],
+                f"its closest law (AdaptiveSMC's adaptation on s = F x1 + z, no NTSM integral, no barrier), "
+                f"same plant; {osmc['samples']} samples; a different controller, so no trajectory check "
+                f"(max |x1| after 5 s: {osmc['max_abs_x1_after_5s']:.1e})",
+                sp(osmc["time"]),
+            )
+        )
     for ivp in R["ivp"]:
         name = f"scipy `solve_ivp` ({ivp['method']}, rtol 1e-6, atol 1e-9), law in the RHS"
         if ivp["finished"] and ivp["success"]:
             L.append(row(name, ivp["wall_s"], f"continuous time (no sampling), {ivp['rhs_evals']} RHS evaluations"))
         elif ivp["finished"]:
-            L.append(f"| {name} | failed after {ivp['wall_s'] * 1e3:.0f} | – | gave up at t = {ivp['t_reached']:.3g} "
-                     f"s of 20 s after {ivp['rhs_evals']} RHS evaluations: \"{ivp['status']}\" (the sign switching "
-                     "and the switch of (22) make the right-hand side discontinuous) |")
+            L.append(
+                f"| {name} | failed after {ivp['wall_s'] * 1e3:.0f} | – | gave up at t = {ivp['t_reached']:.3g} "
+                f's of 20 s after {ivp["rhs_evals"]} RHS evaluations: "{ivp["status"]}" (the sign switching '
+                "and the switch of (22) make the right-hand side discontinuous) |"
+            )
         else:
-            L.append(f"| {name} | > {ivp['limit_s'] * 1e3:.0f} (stopped) | > {ivp['limit_s'] / floor:.0f}× | did not "
-                     f"finish within the {ivp['limit_s']:.0f} s limit: reached t = {ivp['t_reached']:.3g} s of 20 s "
-                     f"after {ivp['rhs_evals']} RHS evaluations (the sign switching makes the step size collapse) |")
+            L.append(
+                f"| {name} | > {ivp['limit_s'] * 1e3:.0f} (stopped) | > {ivp['limit_s'] / floor:.0f}× | did not "
+                f"finish within the {ivp['limit_s']:.0f} s limit: reached t = {ivp['t_reached']:.3g} s of 20 s "
+                f"after {ivp['rhs_evals']} RHS evaluations (the sign switching makes the step size collapse) |"
+            )
     g = R["grid"]
     L += [
         "",
@@ -724,14 +943,24 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in R["growth"]:
-        L.append(f"| {r['n']} | {r['m']} | {r['parse']:.2f} | {r['derive']:.2f} | {r['verify']:.2f} | "
-                 f"{r['generate']:.2f} | {r['compile_load']:.2f} | {r['total']:.2f} | {r['c_bytes']} | "
-                 f"{r['fused_ns_per_step']:.0f} |")
+        L.append(
+            f"| {r['n']} | {r['m']} | {r['parse']:.2f} | {r['derive']:.2f} | {r['verify']:.2f} | "
+            f"{r['generate']:.2f} | {r['compile_load']:.2f} | {r['total']:.2f} | {r['c_bytes']} | "
+            f"{r['fused_ns_per_step']:.0f} |"
+        )
     L.append("")
-    L.append("Seconds, one cold run each (empty compile cache). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
-             "not a plant of form (1)-(2). " + ("Checks that failed (emitted with force): " + "; ".join(
-                 f"n={r['n']} m={r['m']}: {', '.join(r['failed_checks'])}" for r in R["growth"] if r["failed_checks"])
-                 if any(r["failed_checks"] for r in R["growth"]) else "Every design check passed."))
+    L.append(
+        "Seconds, one cold run each (empty compile cache). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
+        "not a plant of form (1)-(2). "
+        + (
+            "Checks that failed (emitted with force): "
+            + "; ".join(
+                f"n={r['n']} m={r['m']}: {', '.join(r['failed_checks'])}" for r in R["growth"] if r["failed_checks"]
+            )
+            if any(r["failed_checks"] for r in R["growth"])
+            else "Every design check passed."
+        )
+    )
     sw = R["sweep"]
     L += [
         "",
@@ -754,24 +983,40 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
     out = [
         {"target": "fused within 2× of hand C (aim 1.2×)", "measured": f"{fz / floor:.2f}×", "met": fz <= 2 * floor},
         {"target": "loop within 10× of hand C (aim 5×)", "measured": f"{lp / floor:.1f}×", "met": lp <= 10 * floor},
-        {"target": "fused ≥ 100× faster than the plain NumPy loop", "measured": f"{npy / fz:.0f}×",
-         "met": npy / fz >= 100},
-        {"target": "loop ≥ 20× faster than the plain NumPy loop", "measured": f"{npy / lp:.0f}×",
-         "met": npy / lp >= 20},
+        {
+            "target": "fused ≥ 100× faster than the plain NumPy loop",
+            "measured": f"{npy / fz:.0f}×",
+            "met": npy / fz >= 100,
+        },
+        {
+            "target": "loop ≥ 20× faster than the plain NumPy loop",
+            "measured": f"{npy / lp:.0f}×",
+            "met": npy / lp >= 20,
+        },
     ]
     if osmc is not None:
-        out += [{"target": "fused ≥ 100× faster than OpenSMC", "measured": f"{osmc / fz:.0f}×",
-                 "met": osmc / fz >= 100},
-                {"target": "loop ≥ 20× faster than OpenSMC", "measured": f"{osmc / lp:.0f}×", "met": osmc / lp >= 20}]
+        out += [
+            {"target": "fused ≥ 100× faster than OpenSMC", "measured": f"{osmc / fz:.0f}×", "met": osmc / fz >= 100},
+            {"target": "loop ≥ 20× faster than OpenSMC", "measured": f"{osmc / lp:.0f}×", "met": osmc / lp >= 20},
+        ]
     rg = R["regenerate"]
     out += [
-        {"target": "regenerate the paper plant cold ≤ 3 s", "measured": f"{rg['cold']['median']:.2f} s",
-         "met": rg["cold"]["median"] <= 3},
-        {"target": "regenerate when nothing changed ≤ 0.3 s", "measured": f"{rg['cached']['median'] * 1e3:.1f} ms",
-         "met": rg["cached"]["median"] <= 0.3},
-        {"target": f"{R['sweep']['runs']} sweep simulations (fused) ≤ {60 * R['sweep']['runs'] / 10000:.0f} s "
-                   "on 2 cores", "measured": f"{R['sweep']['wall_s']:.1f} s",
-         "met": R["sweep"]["wall_s"] <= 60 * R["sweep"]["runs"] / 10000},
+        {
+            "target": "regenerate the paper plant cold ≤ 3 s",
+            "measured": f"{rg['cold']['median']:.2f} s",
+            "met": rg["cold"]["median"] <= 3,
+        },
+        {
+            "target": "regenerate when nothing changed ≤ 0.3 s",
+            "measured": f"{rg['cached']['median'] * 1e3:.1f} ms",
+            "met": rg["cached"]["median"] <= 0.3,
+        },
+        {
+            "target": f"{R['sweep']['runs']} sweep simulations (fused) ≤ {60 * R['sweep']['runs'] / 10000:.0f} s "
+            "on 2 cores",
+            "measured": f"{R['sweep']['wall_s']:.1f} s",
+            "met": R["sweep"]["wall_s"] <= 60 * R["sweep"]["runs"] / 10000,
+        },
     ]
     return out
 
@@ -790,10 +1035,12 @@ def main() -> None:
     reps, reps_slow = (5, 1) if q else (31, 3)
     tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-"))
     os.environ.setdefault("SMCGEN_CACHE", str(tmp / "cache"))
-    R: dict[str, Any] = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-                                    f"Python {platform.python_version()}, casadi {ca.__version__}, numpy "
-                                    f"{np.__version__}",
-                         "when": time.strftime("%Y-%m-%d %H:%M")}
+    R: dict[str, Any] = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, casadi {ca.__version__}, numpy "
+        f"{np.__version__}",
+        "when": time.strftime("%Y-%m-%d %H:%M"),
+    }
     print("regeneration ...", file=sys.stderr)
     R["regenerate"] = bench_regenerate(3 if not q else 1, 21)
     art = ensure_artifacts(SPEC, tmp / "art", quiet=True)
@@ -824,8 +1071,19 @@ def main() -> None:
     sizes = [(n, m) for n in (3, 6, 10) + (() if q else (15,)) for m in (1, 2, 3) if m < n]
     R["growth"] = bench_growth(sizes)
     R["targets"] = targets(R)
-    for part in ("floor", "floor_all_branches", "engines", "vm", "naive", "numpy", "opensmc", "fused_alternatives",
-                 "loop_variants", "grid", "step_loop"):
+    for part in (
+        "floor",
+        "floor_all_branches",
+        "engines",
+        "vm",
+        "naive",
+        "numpy",
+        "opensmc",
+        "fused_alternatives",
+        "loop_variants",
+        "grid",
+        "step_loop",
+    ):
         _drop_last(R[part])
     (HERE / "results.json").write_text(json.dumps(R, indent=1, default=str) + "\n")
     write_report(R, Path(a.out))
@@ -883,9 +1141,12 @@ def notes(R: dict[str, Any]) -> list[str]:
         f"code to rounding (x to {R['floor']['agreement']['max_abs_dx']:.0e}).",
     ]
     if missed:
-        out.append("- **Missed targets.** " + "; ".join(f"{t['target']}: {t['measured']}" for t in missed)
-                   + ". The fused engine's distance to the floor is the sum above; the ratios to OpenSMC and NumPy "
-                   "follow from it.")
+        out.append(
+            "- **Missed targets.** "
+            + "; ".join(f"{t['target']}: {t['measured']}" for t in missed)
+            + ". The fused engine's distance to the floor is the sum above; the ratios to OpenSMC and NumPy "
+            "follow from it."
+        )
     out.append("")
     return out
 

@@ -57,9 +57,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PAPER_T_FINAL = {"nominal": 5.0, "noise": 5.0, "abrupt": 6.0}
 PAPER_LAWS = ["adaptive", "fixed", "barrier", "reference"]
 
-RUNS: list[tuple[str, str, str]] = [
-    ("plasma_torch", sc, law) for sc in PAPER_T_FINAL for law in PAPER_LAWS
-]
+RUNS: list[tuple[str, str, str]] = [("plasma_torch", sc, law) for sc in PAPER_T_FINAL for law in PAPER_LAWS]
 for _name in ("coupled4", "pendulum", "dcmotor"):
     for _sc in CASES[_name].scenarios:
         for _law in CASES[_name].laws:
@@ -102,13 +100,29 @@ def _env() -> dict:
 
 def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Path) -> dict:
     cmd = [
-        sys.executable, "-m", "smcgen", "simulate", str(spec),
-        "--scenario", scenario, "--law", law, "-o", str(out), "--artifacts", str(artifacts),
+        sys.executable,
+        "-m",
+        "smcgen",
+        "simulate",
+        str(spec),
+        "--scenario",
+        scenario,
+        "--law",
+        law,
+        "-o",
+        str(out),
+        "--artifacts",
+        str(artifacts),
     ]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=ROOT, timeout=600)
-    res = {"cmd": cmd, "rc": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr,
-           "wall": time.perf_counter() - t0}
+    res = {
+        "cmd": cmd,
+        "rc": proc.returncode,
+        "stdout": proc.stdout,
+        "stderr": proc.stderr,
+        "wall": time.perf_counter() - t0,
+    }
     traj, summ = out / "trajectory.csv", out / "summary.json"
     if traj.exists():
         with open(traj, newline="") as fh:
@@ -171,8 +185,13 @@ def _get(results, key):
 def _columns(name: str) -> list[str]:
     p = CASES[name].plant
     m = p.m
-    return (["t", *p.states] + [f"u{i + 1}" for i in range(m)] + [f"s{i + 1}" for i in range(m)]
-            + [f"sigma{i + 1}" for i in range(m)] + ["vhat", "mode"])
+    return (
+        ["t", *p.states]
+        + [f"u{i + 1}" for i in range(m)]
+        + [f"s{i + 1}" for i in range(m)]
+        + [f"sigma{i + 1}" for i in range(m)]
+        + ["vhat", "mode"]
+    )
 
 
 def _mine_matrix(mine: dict) -> np.ndarray:
@@ -215,8 +234,7 @@ def test_trajectory_layout(results, key):
 def test_first_samples_agree_tightly(results, key):
     theirs, mine = _get(results, key)
     upto = min(STRICT_SAMPLES, mine["N"])
-    _compare(theirs["data"], _mine_matrix(mine), _columns(key[0]), upto, 1e-9, 1e-12,
-             f"first {upto} samples")
+    _compare(theirs["data"], _mine_matrix(mine), _columns(key[0]), upto, 1e-9, 1e-12, f"first {upto} samples")
 
 
 @pytest.mark.parametrize("key", RUNS, ids=[_ids(k) for k in RUNS])
@@ -224,8 +242,9 @@ def test_whole_run_agrees_loosely(results, key):
     theirs, mine = _get(results, key)
     upto = _clean_samples(mine)
     assert upto >= min(STRICT_SAMPLES, mine["N"]), "a decision is near flipping in the first samples"
-    _compare(theirs["data"], _mine_matrix(mine), _columns(key[0]), upto, 1e-6, 1e-8,
-             f"samples 0..{upto - 1} of {mine['N']}")
+    _compare(
+        theirs["data"], _mine_matrix(mine), _columns(key[0]), upto, 1e-6, 1e-8, f"samples 0..{upto - 1} of {mine['N']}"
+    )
 
 
 def _event_indices(ev, dt):

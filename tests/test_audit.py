@@ -14,8 +14,22 @@ from smcgen import audit
 from smcgen.chaos import lyapunov_spectrum, open_loop
 from smcgen.spec import load_spec, parse_spec
 
-REQUIRED = {"P", "f_shape", "phi_vector", "c_and_ab", "tbar", "eq20", "noise", "eq9", "eq31", "eq28", "vpsb0",
-            "fraktur", "kappa", "chaos"}
+REQUIRED = {
+    "P",
+    "f_shape",
+    "phi_vector",
+    "c_and_ab",
+    "tbar",
+    "eq20",
+    "noise",
+    "eq9",
+    "eq31",
+    "eq28",
+    "vpsb0",
+    "fraktur",
+    "kappa",
+    "chaos",
+}
 
 
 @pytest.fixture(scope="module")
@@ -88,11 +102,29 @@ def test_check_mode_detects_a_stale_file(tmp_path, monkeypatch, capsys):
 
 def test_benettin_on_a_linear_plant_gives_its_eigenvalues():
     """x'' = -2x - 3x': exponents -1 and -2 exactly, their sum the trace -3."""
-    raw = {"name": "lin", "plant": {"states": ["x", "y"], "inputs": ["u"], "disturbances": ["w"],
-                                    "dynamics": ["y", "-2*x - 3*y + u + w"]},
-           "controller": {"law": "fixed", "F": [[1]], "Q": [[1]], "gamma": [0], "omega": 0.1, "exponent": [5, 3],
-                          "mu": 1, "v": 0, "epsilon": 0.1, "Gamma": 0, "va0": 0},
-           "scenario": {"nominal": {"t_final": 1.0, "dt": 0.01, "x0": [1.0, 0.5], "disturbance": ["0"]}}}
+    raw = {
+        "name": "lin",
+        "plant": {
+            "states": ["x", "y"],
+            "inputs": ["u"],
+            "disturbances": ["w"],
+            "dynamics": ["y", "-2*x - 3*y + u + w"],
+        },
+        "controller": {
+            "law": "fixed",
+            "F": [[1]],
+            "Q": [[1]],
+            "gamma": [0],
+            "omega": 0.1,
+            "exponent": [5, 3],
+            "mu": 1,
+            "v": 0,
+            "epsilon": 0.1,
+            "Gamma": 0,
+            "va0": 0,
+        },
+        "scenario": {"nominal": {"t_final": 1.0, "dt": 0.01, "x0": [1.0, 0.5], "disturbance": ["0"]}},
+    }
     r = open_loop(parse_spec(raw), t_final=200.0, dt=0.01, renorm_steps=10)
     assert r.escape_time is None
     np.testing.assert_allclose(np.sort(r.exponents)[::-1], [-1.0, -2.0], atol=0.01)
@@ -103,8 +135,9 @@ def test_benettin_on_lorenz():
     """The Lorenz system (not in regular form, so through lyapunov_spectrum): lambda1 ~ 0.906, sum -(10 + 1 + 8/3)."""
     x, y, z = sp.symbols("x y z", real=True)
     rhs = sp.Matrix([10 * (y - x), x * (28 - z) - y, x * y - sp.Rational(8, 3) * z])
-    r = lyapunov_spectrum(rhs, (x, y, z), [1.0, 1.0, 1.0], t_final=400.0, dt=0.005, box_radius=1e3,
-                          escape_radius=1e4, reference_rtols=())
+    r = lyapunov_spectrum(
+        rhs, (x, y, z), [1.0, 1.0, 1.0], t_final=400.0, dt=0.005, box_radius=1e3, escape_radius=1e4, reference_rtols=()
+    )
     lam = np.sort(r.exponents)[::-1]
     assert abs(lam[0] - 0.906) < 0.08 and abs(lam[1]) < 0.03
     assert abs(r.exponent_sum + 41 / 3) < 5e-5  # RK4 error with |lambda3| dt = 0.07

@@ -61,7 +61,7 @@ def test_casadi_matches_sympy_at_random_points(paper_design, paper_artifacts, la
         s_ref = np.array([float(e.xreplace(subs).evalf(30)) for e in exprs["sigma"]])
         nxt = np.array([float(e.xreplace(subs).evalf(30)) for e in exprs["state_next"]])
         np.testing.assert_allclose(u, u_ref, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(log[2 * paper_design.m: 3 * paper_design.m], s_ref, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(log[2 * paper_design.m : 3 * paper_design.m], s_ref, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(xcn, nxt, rtol=1e-12, atol=1e-13)
 
 
@@ -75,8 +75,14 @@ def test_compiled_equals_vm(paper_artifacts, law):
     p = paper_artifacts.parameter_vector(x0=np.array([0.4, 0.2, 0.2]))
     nc = compiled.size1_in(1)
     for _ in range(50):
-        args = [rng.normal(size=3), np.abs(rng.normal(size=nc)), p, rng.normal(size=3), rng.normal(scale=0.01, size=3),
-                1e-3]
+        args = [
+            rng.normal(size=3),
+            np.abs(rng.normal(size=nc)),
+            p,
+            rng.normal(size=3),
+            rng.normal(scale=0.01, size=3),
+            1e-3,
+        ]
         for a, b in zip(compiled(*args), vm(*args)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-14)
 
@@ -131,7 +137,8 @@ def test_generated_folder_does_not_drift(tmp_path):
     old_l, new_l = old.pop("lyapunov"), new.pop("lyapunov")
     assert old == new, f"generated/plasma_torch/manifest.json {hint}"
     assert [{k: v for k, v in e.items() if k != "value"} for e in old_p] == [
-        {k: v for k, v in e.items() if k != "value"} for e in new_p]
+        {k: v for k, v in e.items() if k != "value"} for e in new_p
+    ]
     for a, b in zip(old_p, new_p):
         np.testing.assert_allclose(np.array(a["value"], float), np.array(b["value"], float), rtol=1e-13, atol=1e-15)
     for key in ("P", "Q"):

@@ -22,8 +22,13 @@ CC = shutil.which(os.environ.get("CC", "cc")) or "cc"
 
 
 def _build(folder: Path, prefix: str, flags=(*STRICT_FLAGS, *SUPPRESSIONS)) -> subprocess.CompletedProcess:
-    return subprocess.run([CC, *flags, "-O2", f"{prefix}.c", f"{prefix}_casadi.c", "example_main.c", "-lm", "-o",
-                           "controller"], cwd=folder, capture_output=True, text=True, check=False)
+    return subprocess.run(
+        [CC, *flags, "-O2", f"{prefix}.c", f"{prefix}_casadi.c", "example_main.c", "-lm", "-o", "controller"],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
 
 
 def _run(folder: Path, y: np.ndarray) -> np.ndarray:
@@ -76,8 +81,9 @@ def test_each_listed_suppression_is_needed_and_enough(paper_artifacts, tmp_path)
     assert {f"-Wno-{w}" for w in named} == set(SUPPRESSIONS)
     # the wrapper and the example compile without any suppression
     for src in ("plasma_torch_adaptive.c", "example_main.c"):
-        r = subprocess.run([CC, *STRICT_FLAGS, "-c", src, "-o", os.devnull], cwd=out, capture_output=True,
-                           text=True, check=False)
+        r = subprocess.run(
+            [CC, *STRICT_FLAGS, "-c", src, "-o", os.devnull], cwd=out, capture_output=True, text=True, check=False
+        )
         assert r.returncode == 0, r.stderr
 
 
@@ -99,8 +105,11 @@ def test_parameters_can_be_changed_at_run_time(paper_artifacts, tmp_path):
     """A gain written into c.p by the user's code changes u exactly as an override does in Python."""
     out = export_controller(paper_artifacts, tmp_path / "e", "fixed")
     off = next(e["offset"] for e in paper_artifacts.manifest["parameters"] if e["name"] == "mu")
-    main = (out / "example_main.c").read_text().replace(
-        "plasma_torch_fixed_init(&ctrl);", f"plasma_torch_fixed_init(&ctrl);\n    ctrl.p[{off}] = 100.0;")
+    main = (
+        (out / "example_main.c")
+        .read_text()
+        .replace("plasma_torch_fixed_init(&ctrl);", f"plasma_torch_fixed_init(&ctrl);\n    ctrl.p[{off}] = 100.0;")
+    )
     (out / "example_main.c").write_text(main)
     assert _build(out, "plasma_torch_fixed").returncode == 0
     y = np.array([[0.4, 0.2, 0.2], [0.35, 0.1, -0.3]])
@@ -125,15 +134,50 @@ def test_two_input_plant(tmp_path):
 
 
 def test_cli_export(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(PAPER_SPEC), "--law", "adaptive",
-                          "--artifacts", str(tmp_path / "art"), "-o", str(tmp_path / "x")], capture_output=True,
-                         text=True, check=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "smcgen",
+            "export",
+            str(PAPER_SPEC),
+            "--law",
+            "adaptive",
+            "--artifacts",
+            str(tmp_path / "art"),
+            "-o",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in (tmp_path / "x").iterdir()) == [
-        "example_main.c", "export.json", "plasma_torch_adaptive.c", "plasma_torch_adaptive.h",
-        "plasma_torch_adaptive_casadi.c", "plasma_torch_adaptive_casadi.h"]
-    bad = subprocess.run([sys.executable, "-m", "smcgen", "export", str(PAPER_SPEC), "--scenario", "nope",
-                          "--artifacts", str(tmp_path / "art"), "-o", str(tmp_path / "y")], capture_output=True,
-                         text=True, check=False)
+        "example_main.c",
+        "export.json",
+        "plasma_torch_adaptive.c",
+        "plasma_torch_adaptive.h",
+        "plasma_torch_adaptive_casadi.c",
+        "plasma_torch_adaptive_casadi.h",
+    ]
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "smcgen",
+            "export",
+            str(PAPER_SPEC),
+            "--scenario",
+            "nope",
+            "--artifacts",
+            str(tmp_path / "art"),
+            "-o",
+            str(tmp_path / "y"),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert bad.returncode == 2 and "no scenario named 'nope'" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "y").exists()

@@ -43,34 +43,59 @@ def refusal(text: str) -> str:
 ALLOWED = [
     ("a*x - b*y - z - c*x*y - x**3 + u + w", a * x - b * y - z - c * x * y - x**3 + u + w),
     ("0.2*sin(1.5*pi*t)", R(1, 5) * sympy.sin(R(3, 2) * sympy.pi * t)),
-    (PAPER_W, sympy.Piecewise(
-        (R(15, 2) * sympy.sin(R(3, 2) * sympy.pi * t), sympy.And(5 < t, t < 10)),
-        (R(1, 5) * sympy.sin(R(3, 2) * sympy.pi * t), True))),
-    ("+x", x), ("-x", -x), ("x/y", x / y), ("x**2", x**2), ("2**-1", R(1, 2)),
-    ("-x**2", -(x**2)), ("(-x)**2", x**2), ("x**y**2", x ** (y**2)),
-    ("x - y - z", x - y - z), ("x / y / z", x / (y * z)), ("(x + y) * z", (x + y) * z),
-    ("pi", sympy.pi), ("3", sympy.Integer(3)), ("1_000", sympy.Integer(1000)),
-    ("0.1", R(1, 10)), ("1e-4", R(1, 10000)), ("2.5E3", sympy.Integer(2500)),
-    ("1.5e-3", R(3, 2000)), ("1e22", sympy.Integer(10**22)), (".5", R(1, 2)),
-    ("sin(x)", sympy.sin(x)), ("cos(x)", sympy.cos(x)), ("tan(x)", sympy.tan(x)),
-    ("exp(x)", sympy.exp(x)), ("log(x)", sympy.log(x)), ("sqrt(x)", sympy.sqrt(x)),
-    ("tanh(x)", sympy.tanh(x)), ("abs(x)", sympy.Abs(x)), ("sign(x)", sympy.sign(x)),
-    ("min(x, y)", sympy.Min(x, y)), ("max(x, y, z)", sympy.Max(x, y, z)),
+    (
+        PAPER_W,
+        sympy.Piecewise(
+            (R(15, 2) * sympy.sin(R(3, 2) * sympy.pi * t), sympy.And(5 < t, t < 10)),
+            (R(1, 5) * sympy.sin(R(3, 2) * sympy.pi * t), True),
+        ),
+    ),
+    ("+x", x),
+    ("-x", -x),
+    ("x/y", x / y),
+    ("x**2", x**2),
+    ("2**-1", R(1, 2)),
+    ("-x**2", -(x**2)),
+    ("(-x)**2", x**2),
+    ("x**y**2", x ** (y**2)),
+    ("x - y - z", x - y - z),
+    ("x / y / z", x / (y * z)),
+    ("(x + y) * z", (x + y) * z),
+    ("pi", sympy.pi),
+    ("3", sympy.Integer(3)),
+    ("1_000", sympy.Integer(1000)),
+    ("0.1", R(1, 10)),
+    ("1e-4", R(1, 10000)),
+    ("2.5E3", sympy.Integer(2500)),
+    ("1.5e-3", R(3, 2000)),
+    ("1e22", sympy.Integer(10**22)),
+    (".5", R(1, 2)),
+    ("sin(x)", sympy.sin(x)),
+    ("cos(x)", sympy.cos(x)),
+    ("tan(x)", sympy.tan(x)),
+    ("exp(x)", sympy.exp(x)),
+    ("log(x)", sympy.log(x)),
+    ("sqrt(x)", sympy.sqrt(x)),
+    ("tanh(x)", sympy.tanh(x)),
+    ("abs(x)", sympy.Abs(x)),
+    ("sign(x)", sympy.sign(x)),
+    ("min(x, y)", sympy.Min(x, y)),
+    ("max(x, y, z)", sympy.Max(x, y, z)),
     ("ifelse(x < 1, x, y)", sympy.Piecewise((x, x < 1), (y, True))),
     ("ifelse(x <= 1, x, y)", sympy.Piecewise((x, x <= 1), (y, True))),
     ("ifelse(x > 1, x, y)", sympy.Piecewise((x, x > 1), (y, True))),
     ("ifelse(x >= 1, x, y)", sympy.Piecewise((x, x >= 1), (y, True))),
     ("ifelse(x == 1, x, y)", sympy.Piecewise((x, sympy.Eq(x, 1)), (y, True))),
     ("ifelse(x != 1, x, y)", sympy.Piecewise((x, sympy.Ne(x, 1)), (y, True))),
-    ("ifelse(x < y <= z, 1, 0)",
-     sympy.Piecewise((1, sympy.And(x < y, y <= z)), (0, True))),
-    ("ifelse(x < 1 and y > 2, 1, 0)",
-     sympy.Piecewise((1, sympy.And(x < 1, y > 2)), (0, True))),
-    ("ifelse(x < 1 or not y > 2, 1, 0)",
-     sympy.Piecewise((1, sympy.Or(x < 1, sympy.Not(y > 2))), (0, True))),
-    ("ifelse(1 < 2, x, y)", x), ("ifelse(1 > 2, x, y)", y),
-    ("ifelse(x < 1, ifelse(y < 1, 1, 2), 3)",
-     sympy.Piecewise((sympy.Piecewise((1, y < 1), (2, True)), x < 1), (3, True))),
+    ("ifelse(x < y <= z, 1, 0)", sympy.Piecewise((1, sympy.And(x < y, y <= z)), (0, True))),
+    ("ifelse(x < 1 and y > 2, 1, 0)", sympy.Piecewise((1, sympy.And(x < 1, y > 2)), (0, True))),
+    ("ifelse(x < 1 or not y > 2, 1, 0)", sympy.Piecewise((1, sympy.Or(x < 1, sympy.Not(y > 2))), (0, True))),
+    ("ifelse(1 < 2, x, y)", x),
+    ("ifelse(1 > 2, x, y)", y),
+    (
+        "ifelse(x < 1, ifelse(y < 1, 1, 2), 3)",
+        sympy.Piecewise((sympy.Piecewise((1, y < 1), (2, True)), x < 1), (3, True)),
+    ),
     ("(x +\n y)", x + y),
 ]
 
@@ -84,14 +109,20 @@ def test_allowed_constructs_translate_as_built_by_hand(text: str, expected: symp
 def test_every_function_is_covered() -> None:
     called = {text.split("(")[0] for text, _ in ALLOWED if "(" in text}
     assert FUNCTIONS <= called
-    assert FUNCTIONS == {"sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "abs",
-                         "sign", "min", "max", "ifelse"}
+    assert FUNCTIONS == {"sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "abs", "sign", "min", "max", "ifelse"}
 
 
-@pytest.mark.parametrize(("text", "value"), [
-    ("0.1", R(1, 10)), ("0.2", R(1, 5)), ("1.5", R(3, 2)), ("7.5", R(15, 2)),
-    ("1e-4", R(1, 10000)), ("3.14159", R(314159, 100000)),
-])
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [
+        ("0.1", R(1, 10)),
+        ("0.2", R(1, 5)),
+        ("1.5", R(3, 2)),
+        ("7.5", R(15, 2)),
+        ("1e-4", R(1, 10000)),
+        ("3.14159", R(314159, 100000)),
+    ],
+)
 def test_floats_become_exact_decimal_rationals(text: str, value: sympy.Rational) -> None:
     result = parse(text)
     assert isinstance(result, sympy.Rational) and result == value
@@ -111,11 +142,9 @@ def test_paper_disturbance_numerically(tv: float) -> None:
 
 def test_paper_dynamics_numerically() -> None:
     env = {"a": 1.5, "b": -0.25, "c": 2.0, "x": 0.75, "y": -1.25, "z": 0.5, "u": 3.0, "w": -0.5}
-    value = float(parse("a*x - b*y - z - c*x*y - x**3 + u + w").subs(
-        {NAMES[k]: R(repr(v)) for k, v in env.items()}))
+    value = float(parse("a*x - b*y - z - c*x*y - x**3 + u + w").subs({NAMES[k]: R(repr(v)) for k, v in env.items()}))
     e = env
-    want = (e["a"] * e["x"] - e["b"] * e["y"] - e["z"] - e["c"] * e["x"] * e["y"]
-            - e["x"] ** 3 + e["u"] + e["w"])
+    want = e["a"] * e["x"] - e["b"] * e["y"] - e["z"] - e["c"] * e["x"] * e["y"] - e["x"] ** 3 + e["u"] + e["w"]
     assert math.isclose(value, want, rel_tol=1e-14)
 
 
@@ -149,16 +178,24 @@ REFUSED = [
     ("__builtins__", 'names starting with "_" are not allowed'),
     ("q + 1", "unknown name 'q'; known names: a, b, c, pi, t, u, w, x, y, z"),
     ("sin + 1", "sin is a function"),
-    ("'a'", "strings are not allowed"), ("b'a'", "strings are not allowed"),
+    ("'a'", "strings are not allowed"),
+    ("b'a'", "strings are not allowed"),
     ("f'{x}'", "strings are not allowed"),
-    ("[x, y]", "containers"), ("(x, y)", "containers"), ("{x: 1}", "containers"),
-    ("{x}", "containers"), ("x, y", "containers"),
+    ("[x, y]", "containers"),
+    ("(x, y)", "containers"),
+    ("{x: 1}", "containers"),
+    ("{x}", "containers"),
+    ("x, y", "containers"),
     ("(x := 1)", "assignment expressions (:=) are not allowed"),
     ("x if y else z", "use ifelse(cond, a, b)"),
-    ("x ^ 2", "use ** for powers"), ("x & y", "bitwise operator & is not allowed"),
-    ("x | y", "bitwise operator | is not allowed"), ("x << 1", "bitwise operator <<"),
-    ("x >> 1", "bitwise operator >>"), ("~x", "bitwise operator ~"),
-    ("x // 2", "floor division // is not allowed"), ("x % 2", "modulo operator %"),
+    ("x ^ 2", "use ** for powers"),
+    ("x & y", "bitwise operator & is not allowed"),
+    ("x | y", "bitwise operator | is not allowed"),
+    ("x << 1", "bitwise operator <<"),
+    ("x >> 1", "bitwise operator >>"),
+    ("~x", "bitwise operator ~"),
+    ("x // 2", "floor division // is not allowed"),
+    ("x % 2", "modulo operator %"),
     ("x @ y", "matrix multiplication @"),
     ("sin(x, y)", "sin() takes exactly 1 argument (2 given)"),
     ("exp()", "exp() takes exactly 1 argument (0 given)"),
@@ -177,16 +214,27 @@ REFUSED = [
     ("ifelse(x is y, 1, 2)", "only the comparisons < <= > >= == != are allowed"),
     ("ifelse(x in y, 1, 2)", "only the comparisons"),
     ("ifelse(x < 1, y < 1, 2)", "only allowed as the first argument of ifelse"),
-    ("True", "True is not allowed"), ("None", "None is not allowed"),
-    ("...", "Ellipsis is not allowed"), ("1j", "complex numbers are not allowed"),
-    ("1e999", "the number is not finite"), ("-1e400 + x", "the number is not finite"),
-    ("1/0", "not a finite real number"), ("log(0)", "not a finite real number"),
-    ("sqrt(-1)", "not a finite real number"), ("x/(1 - 1)", "not a finite real number"),
-    ("9**9**9", "too large to compute exactly"), ("10**1001", "too large"),
-    ("", "the expression is empty"), ("  \n ", "the expression is empty"),
-    ("x +", "syntax error"), ("sin(x", "syntax error ('(' was never closed)"),
-    ("import os", "syntax error"), ("x = 1", "syntax error"), ("x; y", "syntax error"),
-    ("a\0b", "syntax error"), ("await x", "Await is not allowed"),
+    ("True", "True is not allowed"),
+    ("None", "None is not allowed"),
+    ("...", "Ellipsis is not allowed"),
+    ("1j", "complex numbers are not allowed"),
+    ("1e999", "the number is not finite"),
+    ("-1e400 + x", "the number is not finite"),
+    ("1/0", "not a finite real number"),
+    ("log(0)", "not a finite real number"),
+    ("sqrt(-1)", "not a finite real number"),
+    ("x/(1 - 1)", "not a finite real number"),
+    ("9**9**9", "too large to compute exactly"),
+    ("10**1001", "too large"),
+    ("", "the expression is empty"),
+    ("  \n ", "the expression is empty"),
+    ("x +", "syntax error"),
+    ("sin(x", "syntax error ('(' was never closed)"),
+    ("import os", "syntax error"),
+    ("x = 1", "syntax error"),
+    ("x; y", "syntax error"),
+    ("a\0b", "syntax error"),
+    ("await x", "Await is not allowed"),
 ]
 
 
@@ -195,13 +243,16 @@ def test_refused_constructs_name_the_reason(text: str, reason: str) -> None:
     assert reason in refusal(text)
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ("1 + os.system", f'{WHERE}: column 5: "os.system": attribute access is not allowed'),
-    ("x ^ 2", f'{WHERE}: column 1: "x ^ 2": bitwise operator ^ is not allowed; use ** for powers'),
-    ("θ + x.y", f'{WHERE}: column 5: "x.y": attribute access is not allowed'),
-    ("(x +\n  y.z)", f'{WHERE}: line 2, column 3: "y.z": attribute access is not allowed'),
-    ("x +* 2", f'{WHERE}: column 4: "*": syntax error (invalid syntax)'),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("1 + os.system", f'{WHERE}: column 5: "os.system": attribute access is not allowed'),
+        ("x ^ 2", f'{WHERE}: column 1: "x ^ 2": bitwise operator ^ is not allowed; use ** for powers'),
+        ("θ + x.y", f'{WHERE}: column 5: "x.y": attribute access is not allowed'),
+        ("(x +\n  y.z)", f'{WHERE}: line 2, column 3: "y.z": attribute access is not allowed'),
+        ("x +* 2", f'{WHERE}: column 4: "*": syntax error (invalid syntax)'),
+    ],
+)
 def test_message_format(text: str, message: str) -> None:
     names = {**NAMES, "θ": sympy.Symbol("θ")}
     with pytest.raises(SpecError) as info:
@@ -214,19 +265,21 @@ def test_long_segments_are_shortened_in_messages() -> None:
     assert '..."' in message and len(message) < 200
 
 
-@pytest.mark.parametrize("payload", [
-    "__import__('os').system('touch {marker}')",
-    "__import__('os').system",
-    "().__class__.__bases__[0].__subclasses__()",
-    "open('{marker}', 'w').write('x')",
-    "exec(\"open('{marker}', 'w')\")",
-    "getattr(__import__('os'), 'system')('touch {marker}')",
-    "(lambda: __import__('os').system('touch {marker}'))()",
-    "[__import__('os').system('touch {marker}') for _ in x]",
-    "ifelse(x < 1, __import__('os').system('touch {marker}'), 0)",
-])
-def test_payloads_run_nothing(payload: str, tmp_path: Path,
-                              monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(
+    "payload",
+    [
+        "__import__('os').system('touch {marker}')",
+        "__import__('os').system",
+        "().__class__.__bases__[0].__subclasses__()",
+        "open('{marker}', 'w').write('x')",
+        "exec(\"open('{marker}', 'w')\")",
+        "getattr(__import__('os'), 'system')('touch {marker}')",
+        "(lambda: __import__('os').system('touch {marker}'))()",
+        "[__import__('os').system('touch {marker}') for _ in x]",
+        "ifelse(x < 1, __import__('os').system('touch {marker}'), 0)",
+    ],
+)
+def test_payloads_run_nothing(payload: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     marker = tmp_path / "pwned_smcgen"
     calls: list[object] = []
     monkeypatch.setattr(os, "system", lambda *args: calls.append(args) or 0)
@@ -240,9 +293,11 @@ def test_payloads_run_nothing(payload: str, tmp_path: Path,
 
 def test_the_module_never_evaluates_strings() -> None:
     tree = ast.parse(Path(expr_module.__file__).read_text(encoding="utf-8"))
-    called = {node.func.id if isinstance(node.func, ast.Name) else node.func.attr
-              for node in ast.walk(tree) if isinstance(node, ast.Call)
-              and isinstance(node.func, (ast.Name, ast.Attribute))}
+    called = {
+        node.func.id if isinstance(node.func, ast.Name) else node.func.attr
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call) and isinstance(node.func, (ast.Name, ast.Attribute))
+    }
     assert "parse" in called  # ast.parse is the only parser
     assert not called & {"eval", "exec", "compile", "sympify", "parse_expr", "S", "__import__"}
 
@@ -250,23 +305,29 @@ def test_the_module_never_evaluates_strings() -> None:
 # ---------------------------------------------------------------- limits
 
 
-@pytest.mark.parametrize("text", [
-    "(" * 10_000 + "1" + ")" * 10_000,
-    "-" * 100_000 + "1",
-    "x" + "+x" * 5_000,
-    "sin(" * 100_000 + "x" + ")" * 100_000,
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "(" * 10_000 + "1" + ")" * 10_000,
+        "-" * 100_000 + "1",
+        "x" + "+x" * 5_000,
+        "sin(" * 100_000 + "x" + ")" * 100_000,
+    ],
+)
 def test_huge_inputs_are_refused_by_length(text: str) -> None:
     assert f"longer than {MAX_LENGTH} characters" in refusal(text)
 
 
-@pytest.mark.parametrize("text", [
-    "-" * (MAX_LENGTH - 1) + "1",
-    "sin(" * 300 + "x" + ")" * 300,
-    "x*(" * 150 + "x" + ")" * 150,  # genuine nesting; a flat x + x + ... is one level (test_spec_validation.py)
-    "ifelse(" + "not " * 400 + "x < 1, 1, 0)",
-    "(" * 300 + "1" + ")" * 300,
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "-" * (MAX_LENGTH - 1) + "1",
+        "sin(" * 300 + "x" + ")" * 300,
+        "x*(" * 150 + "x" + ")" * 150,  # genuine nesting; a flat x + x + ... is one level (test_spec_validation.py)
+        "ifelse(" + "not " * 400 + "x < 1, 1, 0)",
+        "(" * 300 + "1" + ")" * 300,
+    ],
+)
 def test_deep_nesting_is_refused_cleanly(text: str) -> None:
     assert len(text) <= MAX_LENGTH
     message = refusal(text)
@@ -280,8 +341,7 @@ def test_depth_limit_is_exact() -> None:
 
 
 @pytest.mark.parametrize("error", [RecursionError, MemoryError])
-def test_parser_exhaustion_becomes_spec_error(error: type[BaseException],
-                                              monkeypatch: pytest.MonkeyPatch) -> None:
+def test_parser_exhaustion_becomes_spec_error(error: type[BaseException], monkeypatch: pytest.MonkeyPatch) -> None:
     def exhausted(*args: object, **kwargs: object) -> None:
         raise error()
 
@@ -425,8 +485,9 @@ def function(name: str, a: Node) -> Node:
             raise Reject
         return float((va > 0) - (va < 0)), 0.0
 
-    text = {"sqrt": "sqrt(abs({}))", "log": "log(1 + abs({}))",
-            "tan": "tan(tanh({}))"}.get(name, name + "({})").format(a.text)
+    text = {"sqrt": "sqrt(abs({}))", "log": "log(1 + abs({}))", "tan": "tan(tanh({}))"}.get(name, name + "({})").format(
+        a.text
+    )
     return Node(text, 100, ev)
 
 
@@ -441,8 +502,13 @@ def extremum(name: str, args: list[Node]) -> Node:
 
 
 COMPARE: dict[str, Callable[[float, float], bool]] = {
-    "<": lambda p, q: p < q, "<=": lambda p, q: p <= q, ">": lambda p, q: p > q,
-    ">=": lambda p, q: p >= q, "==": lambda p, q: p == q, "!=": lambda p, q: p != q}
+    "<": lambda p, q: p < q,
+    "<=": lambda p, q: p <= q,
+    ">": lambda p, q: p > q,
+    ">=": lambda p, q: p >= q,
+    "==": lambda p, q: p == q,
+    "!=": lambda p, q: p != q,
+}
 
 
 def compare(operands: list[Node], ops: list[str]) -> Node:
@@ -465,12 +531,14 @@ def compare(operands: list[Node], ops: list[str]) -> Node:
 
 def logic(op: str, parts: list[Node]) -> Node:
     if op == "not":
-        return Node(f"not {wrap(parts[0], 40)}", 40,
-                    lambda env: (float(not parts[0].ev(env)[0]), 0.0))
+        return Node(f"not {wrap(parts[0], 40)}", 40, lambda env: (float(not parts[0].ev(env)[0]), 0.0))
     prec = 30 if op == "and" else 20
     pick = all if op == "and" else any
-    return Node(f" {op} ".join(wrap(part, prec + 1) for part in parts), prec,
-                lambda env: (float(pick([bool(p.ev(env)[0]) for p in parts])), 0.0))
+    return Node(
+        f" {op} ".join(wrap(part, prec + 1) for part in parts),
+        prec,
+        lambda env: (float(pick([bool(p.ev(env)[0]) for p in parts])), 0.0),
+    )
 
 
 def ifelse(cond: Node, then: Node, other: Node) -> Node:
@@ -489,12 +557,19 @@ LEAVES = st.one_of(
 
 
 def conditions(exprs: st.SearchStrategy[Node]) -> st.SearchStrategy[Node]:
-    base = st.builds(compare, st.lists(exprs, min_size=2, max_size=3),
-                     st.lists(st.sampled_from(sorted(COMPARE)), min_size=2, max_size=2))
-    return st.recursive(base, lambda cs: st.one_of(
-        st.builds(logic, st.sampled_from(["and", "or"]), st.lists(cs, min_size=2, max_size=3)),
-        st.builds(logic, st.just("not"), st.lists(cs, min_size=1, max_size=1))),
-        max_leaves=3)
+    base = st.builds(
+        compare,
+        st.lists(exprs, min_size=2, max_size=3),
+        st.lists(st.sampled_from(sorted(COMPARE)), min_size=2, max_size=2),
+    )
+    return st.recursive(
+        base,
+        lambda cs: st.one_of(
+            st.builds(logic, st.sampled_from(["and", "or"]), st.lists(cs, min_size=2, max_size=3)),
+            st.builds(logic, st.just("not"), st.lists(cs, min_size=1, max_size=1)),
+        ),
+        max_leaves=3,
+    )
 
 
 def extend(children: st.SearchStrategy[Node]) -> st.SearchStrategy[Node]:
@@ -504,8 +579,7 @@ def extend(children: st.SearchStrategy[Node]) -> st.SearchStrategy[Node]:
         st.builds(divide, children, children),
         st.builds(power, children, st.integers(0, 3)),
         st.builds(function, st.sampled_from(sorted(_UNARY_NAMES)), children),
-        st.builds(extremum, st.sampled_from(["min", "max"]),
-                  st.lists(children, min_size=2, max_size=3)),
+        st.builds(extremum, st.sampled_from(["min", "max"]), st.lists(children, min_size=2, max_size=3)),
         st.builds(ifelse, conditions(children), children, children),
     )
 
@@ -515,8 +589,7 @@ TREES = st.recursive(LEAVES, extend, max_leaves=12)
 
 
 @pytest.mark.filterwarnings("ignore:Generating overly large repr")
-@settings(max_examples=400, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(tree=TREES, quarters=st.tuples(*[st.integers(-8, 8)] * len(VARS)))
 def test_random_trees_match_python_arithmetic(tree: Node, quarters: tuple[int, ...]) -> None:
     env = {name: q / 4 for name, q in zip(sorted(VARS), quarters, strict=True)}

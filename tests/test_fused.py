@@ -65,8 +65,15 @@ def test_small_chunks_cover_any_horizon(odd_artifacts):
     scen = odd_artifacts.scenario("nominal")
     x0 = np.array(scen["x0"])
     W3 = _disturbance_grid(odd_artifacts, scen, 1023, 1e-3)
-    X, LOG, failed = fh.run(x0, _initial_controller_state(odd_artifacts, "adaptive", {}),
-                            odd_artifacts.parameter_vector({}, x0=x0), W3, np.zeros((1023, 3)), 1e-3, 1e8)
+    X, LOG, failed = fh.run(
+        x0,
+        _initial_controller_state(odd_artifacts, "adaptive", {}),
+        odd_artifacts.parameter_vector({}, x0=x0),
+        W3,
+        np.zeros((1023, 3)),
+        1e-3,
+        1e8,
+    )
     assert failed is None
     assert np.array_equal(X[:-1], ref.x) and np.array_equal(X[-1], ref.x_final)
     assert np.array_equal(LOG[:, 0], ref.u[:, 0]) and np.array_equal(LOG[:, 2], ref.sigma[:, 0])
@@ -139,8 +146,9 @@ def test_disturbance_grid_is_amp_times_w_of_freq_t(paper_artifacts):
 
 def test_scaled_disturbance_in_simulate(paper_artifacts):
     a = simulate(paper_artifacts, "nominal", "fixed", engine="fused", disturbance_amplitude=0.0)
-    b = simulate(paper_artifacts, "nominal", "fixed", engine="fused", disturbance_amplitude=[0.0],
-                 disturbance_frequency=3.0)
+    b = simulate(
+        paper_artifacts, "nominal", "fixed", engine="fused", disturbance_amplitude=[0.0], disturbance_frequency=3.0
+    )
     assert np.array_equal(a.x, b.x)  # no disturbance: the frequency does not matter
     c = simulate(paper_artifacts, "nominal", "fixed", engine="fused")
     assert not np.array_equal(a.x, c.x)
@@ -172,9 +180,24 @@ def test_cli_engine_fused(tmp_path):
     import sys
 
     out = tmp_path / "out"
-    res = subprocess.run([sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--engine", "fused",
-                          "--artifacts", str(tmp_path / "art"), "-o", str(out)], capture_output=True, text=True,
-                         check=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "smcgen",
+            "simulate",
+            str(PAPER_SPEC),
+            "--engine",
+            "fused",
+            "--artifacts",
+            str(tmp_path / "art"),
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["engine"] == "fused" and summary["status"] == "ok" and summary["steps"] == 20000

@@ -33,6 +33,7 @@ SPECS = Path(__file__).resolve().parent / "specs"
 
 # -- the reference method of [1]: sigma_r' has the form of the issue --------------------------------
 
+
 def _sigma_r_dot_residual(design) -> list[sp.Expr]:
     """sigma_r' along the spec's ODEs under the reference u, minus p/(q beta)|zeta'|^(p/q-1)(-(k+eta) sw + G A12 w).
 
@@ -98,6 +99,7 @@ def test_reference_sigma_r_dot_check_can_fail(paper_design):
 
 
 # -- the closed loop of section 4 --------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def runs(paper_artifacts):
@@ -201,14 +203,16 @@ def test_sat_with_a_wide_layer_removes_the_sampling_chattering(paper_artifacts, 
     """sign: u alternates sample by sample; sat with delta > (mu + vhat) dt settles."""
     sign = run_metrics(runs["nominal", "adaptive"])
     assert sign["u_sign_change_fraction"] > 0.9
-    sat = run_metrics(simulate(paper_artifacts, "nominal", "adaptive", overrides={"switching": 1,
-                                                                                  "boundary_layer": 0.2}))
+    sat = run_metrics(
+        simulate(paper_artifacts, "nominal", "adaptive", overrides={"switching": 1, "boundary_layer": 0.2})
+    )
     assert sat["u_sign_change_fraction"] < 0.01
     assert sat["control_total_variation"] < 1e-3 * sign["control_total_variation"]
     assert sat["residual_x1"] < sign["residual_x1"]
 
 
 # -- metrics and figures helpers ---------------------------------------------------------------------
+
 
 def test_settling_time_and_sign_changes_on_known_signals():
     t = np.arange(0, 10, 0.001)
@@ -238,6 +242,7 @@ def test_minmax_decimation_keeps_every_extreme():
 
 # -- the command --------------------------------------------------------------------------------------
 
+
 def _tree_digest(*folders: Path) -> str:
     h = hashlib.sha256()
     for folder in folders:
@@ -253,8 +258,13 @@ def test_paper_command_end_to_end(tmp_path):
     """`smcgen paper -o OUT` writes figures 2-10, tables, verification and an index; the repo is unchanged."""
     before = _tree_digest(ROOT / "derivation", ROOT / "generated")
     out = tmp_path / "out"
-    res = subprocess.run([sys.executable, "-m", "smcgen", "paper", "-o", str(out)], capture_output=True, text=True,
-                         cwd=tmp_path, check=False)
+    res = subprocess.run(
+        [sys.executable, "-m", "smcgen", "paper", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        check=False,
+    )
     assert res.returncode == 0, res.stderr
     assert "smcgen paper" in res.stderr  # progress and the final line
     for stem in FIGURES:
@@ -262,8 +272,16 @@ def test_paper_command_end_to_end(tmp_path):
         assert (out / f"{stem}.pdf").stat().st_size > 5_000
     assert sorted(p.name[:5] for p in out.glob("fig*.png")) == [f"fig{i:02d}" for i in range(2, 11)]
     index = (out / "README.md").read_text()
-    for name in ("metrics.md", "metrics.csv", "ablation.md", "ablation.csv", "verification.md", "results.md",
-                 "runs.json", *(f"{s}.png" for s in FIGURES)):
+    for name in (
+        "metrics.md",
+        "metrics.csv",
+        "ablation.md",
+        "ablation.csv",
+        "verification.md",
+        "results.md",
+        "runs.json",
+        *(f"{s}.png" for s in FIGURES),
+    ):
         assert (out / name).is_file(), name
         assert f"]({name})" in index, name
     assert "audit" in index
@@ -272,7 +290,8 @@ def test_paper_command_end_to_end(tmp_path):
     assert len(rows) == 16  # 4 laws x 4 scenarios
     assert {r["status"] for r in rows} == {"ok"}
     assert {(r["run_scenario"], r["run_law"]) for r in rows} == {
-        (s, law) for s in TRUE_BOUND for law in ("adaptive", "barrier", "fixed", "reference")}
+        (s, law) for s in TRUE_BOUND for law in ("adaptive", "barrier", "fixed", "reference")
+    }
     abl = (out / "ablation.csv").read_text()
     assert "switch_fraction" in abl and "boundary_layer" in abl and "gamma" in abl
     runs = json.loads((out / "runs.json").read_text())
@@ -302,7 +321,12 @@ def test_stale_committed_artifacts_are_generated_into_the_cache_not_the_checkout
 def test_paper_refuses_an_out_that_is_a_file(tmp_path):
     target = tmp_path / "file"
     target.write_text("keep")
-    res = subprocess.run([sys.executable, "-m", "smcgen", "paper", "-o", str(target)], capture_output=True,
-                         text=True, cwd=tmp_path, check=False)
+    res = subprocess.run(
+        [sys.executable, "-m", "smcgen", "paper", "-o", str(target)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        check=False,
+    )
     assert res.returncode == 2 and "not a folder" in res.stderr and "Traceback" not in res.stderr
     assert target.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]

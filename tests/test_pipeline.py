@@ -64,8 +64,18 @@ def _spec_with(**plant):
     base = {
         "name": "t",
         "plant": {"states": ["x", "y"], "inputs": ["u"], "disturbances": ["w"], "dynamics": ["y", "-x + u + w"]},
-        "controller": {"law": "adaptive", "F": [[2]], "Q": [[1]], "gamma": [0.1], "omega": 0.1,
-                       "exponent": [5, 3], "mu": 5, "epsilon": 0.3, "Gamma": 0.3, "va0": 0.1},
+        "controller": {
+            "law": "adaptive",
+            "F": [[2]],
+            "Q": [[1]],
+            "gamma": [0.1],
+            "omega": 0.1,
+            "exponent": [5, 3],
+            "mu": 5,
+            "epsilon": 0.3,
+            "Gamma": 0.3,
+            "va0": 0.1,
+        },
         "scenario": {"nominal": {"t_final": 1.0, "dt": 0.01, "x0": [1.0, 0.0], "disturbance": ["0"]}},
     }
     base["plant"].update(plant)

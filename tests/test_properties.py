@@ -145,16 +145,25 @@ def random_plants(draw) -> RandomPlant:
     x0 = [0.3 + 0.1 * i for i in range(n)]
     spec = {
         "name": f"rand{n}x{m}",
-        "plant": {"states": states, "inputs": inputs, "disturbances": dists, "parameters": {"c": 0.5},
-                  "dynamics": dyn},
+        "plant": {"states": states, "inputs": inputs, "disturbances": dists, "parameters": {"c": 0.5}, "dynamics": dyn},
         "controller": {
-            "law": "adaptive", "F": [[float(F[i, j]) for j in range(r)] for i in range(m)],
-            "Q": np.eye(r).tolist(), "gamma": [0.1 * (i + 1) for i in range(m)], "omega": 0.2,
-            "exponent": [5, 3], "mu": 20, "v": 0.3, "epsilon": 0.3, "Gamma": 0.3, "va0": 0.2,
-            "switch_fraction": 0.5, "x1_ref": x0[:r],
+            "law": "adaptive",
+            "F": [[float(F[i, j]) for j in range(r)] for i in range(m)],
+            "Q": np.eye(r).tolist(),
+            "gamma": [0.1 * (i + 1) for i in range(m)],
+            "omega": 0.2,
+            "exponent": [5, 3],
+            "mu": 20,
+            "v": 0.3,
+            "epsilon": 0.3,
+            "Gamma": 0.3,
+            "va0": 0.2,
+            "switch_fraction": 0.5,
+            "x1_ref": x0[:r],
         },
-        "scenario": {"nominal": {"t_final": 0.1, "dt": 0.001, "x0": x0,
-                                 "disturbance": [f"0.1*sin({i + 1}*t)" for i in range(m)]}},
+        "scenario": {
+            "nominal": {"t_final": 0.1, "dt": 0.001, "x0": x0, "disturbance": [f"0.1*sin({i + 1}*t)" for i in range(m)]}
+        },
     }
     return RandomPlant(r, m, A11, A12, A21e, A22e, B, F, spec)
 
@@ -164,9 +173,12 @@ def _exact_F(plant: RandomPlant) -> sp.Matrix:
     return sp.Matrix([[sp.Rational(repr(v)) for v in row] for row in plant.spec["controller"]["F"]])
 
 
-SETTINGS = settings(max_examples=8, deadline=None, derandomize=False,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                           HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=8,
+    deadline=None,
+    derandomize=False,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture],
+)
 
 
 @SETTINGS
@@ -242,9 +254,11 @@ def test_sigma_dot_cancels_as_14_to_16(plant: RandomPlant, rnd) -> None:
 
 
 @needs_cc
-@settings(max_examples=4, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                 HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=4,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture],
+)
 @given(plant=random_plants(), rnd=st.randoms(use_true_random=False))
 def test_compiled_equals_vm_equals_sympy(plant: RandomPlant, rnd, tmp_path_factory) -> None:
     spec = parse_spec(plant.spec)
@@ -281,7 +295,7 @@ def test_compiled_equals_vm_equals_sympy(plant: RandomPlant, rnd, tmp_path_facto
         scale = 1 + np.abs(u_ref).max()
         np.testing.assert_allclose(compiled[0], u_ref, rtol=1e-11, atol=1e-11 * scale)
         np.testing.assert_allclose(compiled[1], next_ref, rtol=1e-11, atol=1e-12)
-        np.testing.assert_allclose(compiled[2][2 * m:3 * m], sigma_ref, rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(compiled[2][2 * m : 3 * m], sigma_ref, rtol=1e-11, atol=1e-12)
         # the step: compiled = VM
         step = art.law_entry("adaptive")["step"]
         args = [y, xc, p, np.array([rnd.uniform(-0.2, 0.2) for _ in range(3 * m)]), np.zeros(n), dt]
@@ -293,9 +307,27 @@ def test_menu_templates_parse() -> None:
     """Every text of the menu is a valid expression for the parser (guards the strategy itself)."""
     for template, _ in MENU:
         text = template.format(k=2, a="x1", b="x2")
-        spec = {"name": "m", "plant": {"states": ["x1", "x2"], "inputs": ["f1"], "disturbances": ["w1"],
-                                       "parameters": {"c": 0.5}, "dynamics": ["x2", f"{text} + f1 + w1"]},
-                "controller": {"law": "adaptive", "F": [[1.0]], "Q": [[1.0]], "gamma": [0.1], "omega": 0.1,
-                               "exponent": [5, 3], "mu": 1, "epsilon": 0.3, "Gamma": 0.3, "va0": 0.0},
-                "scenario": {"s": {"t_final": 0.1, "dt": 0.01, "x0": [1.0, 0.0], "disturbance": ["0"]}}}
+        spec = {
+            "name": "m",
+            "plant": {
+                "states": ["x1", "x2"],
+                "inputs": ["f1"],
+                "disturbances": ["w1"],
+                "parameters": {"c": 0.5},
+                "dynamics": ["x2", f"{text} + f1 + w1"],
+            },
+            "controller": {
+                "law": "adaptive",
+                "F": [[1.0]],
+                "Q": [[1.0]],
+                "gamma": [0.1],
+                "omega": 0.1,
+                "exponent": [5, 3],
+                "mu": 1,
+                "epsilon": 0.3,
+                "Gamma": 0.3,
+                "va0": 0.0,
+            },
+            "scenario": {"s": {"t_final": 0.1, "dt": 0.01, "x0": [1.0, 0.0], "disturbance": ["0"]}},
+        }
         assert len(parse_spec(spec).plant.dynamics) == 2

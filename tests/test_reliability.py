@@ -41,8 +41,15 @@ COMMITTED = ROOT / "generated" / "plasma_torch"
 
 def _cli(*args, cwd=None, env=None, timeout=300):
     full_env = dict(os.environ, **(env or {}))
-    return subprocess.run([sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=full_env, check=False, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "smcgen", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=full_env,
+        check=False,
+        timeout=timeout,
+    )
 
 
 @pytest.fixture
@@ -137,16 +144,19 @@ def test_compiled_library_refuses_a_c_file_that_does_not_match(artifacts_copy) -
         compiled_library(c_file, recorded)
 
 
-@pytest.mark.parametrize(("damage", "needle"), [
-    ("c-flip", "plasma_torch.c is missing or does not match its recorded hash"),
-    ("c-delete", "plasma_torch.c is missing or does not match its recorded hash"),
-    ("h-edit", "plasma_torch.h is missing or does not match its recorded hash"),
-    ("manifest-value", "manifest.json is unreadable or was altered"),
-    ("manifest-truncate", "manifest.json is unreadable or was altered"),
-    ("manifest-not-json", "manifest.json is unreadable or was altered"),
-    ("manifest-delete", "no artifacts in"),
-    ("folder-delete", "no artifacts in"),
-])
+@pytest.mark.parametrize(
+    ("damage", "needle"),
+    [
+        ("c-flip", "plasma_torch.c is missing or does not match its recorded hash"),
+        ("c-delete", "plasma_torch.c is missing or does not match its recorded hash"),
+        ("h-edit", "plasma_torch.h is missing or does not match its recorded hash"),
+        ("manifest-value", "manifest.json is unreadable or was altered"),
+        ("manifest-truncate", "manifest.json is unreadable or was altered"),
+        ("manifest-not-json", "manifest.json is unreadable or was altered"),
+        ("manifest-delete", "no artifacts in"),
+        ("folder-delete", "no artifacts in"),
+    ],
+)
 def test_altered_artifacts_are_refused(artifacts_copy, damage, needle) -> None:
     folder = artifacts_copy
     man = folder / "manifest.json"
@@ -201,8 +211,16 @@ def test_concurrent_generators_end_with_one_valid_artifact_set(tmp_path) -> None
     spec = _small_spec(tmp_path)
     out = tmp_path / "art"
     env = dict(os.environ, SMCGEN_CACHE=str(tmp_path / "cache"))
-    procs = [subprocess.Popen([sys.executable, "-m", "smcgen", "generate", str(spec), "-o", str(out)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "smcgen", "generate", str(spec), "-o", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for _ in range(2)
+    ]
     results = [(*p.communicate(timeout=300), p.returncode) for p in procs]
     for _, err, code in results:
         assert code == 0, err
@@ -215,9 +233,26 @@ def test_concurrent_generators_end_with_one_valid_artifact_set(tmp_path) -> None
 def test_concurrent_simulations_of_an_empty_folder_both_succeed(tmp_path) -> None:
     spec = _small_spec(tmp_path)
     env = dict(os.environ, SMCGEN_CACHE=str(tmp_path / "cache"))
-    procs = [subprocess.Popen([sys.executable, "-m", "smcgen", "simulate", str(spec), "--artifacts",
-                               str(tmp_path / "art"), "-o", str(tmp_path / f"out{i}")],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "smcgen",
+                "simulate",
+                str(spec),
+                "--artifacts",
+                str(tmp_path / "art"),
+                "-o",
+                str(tmp_path / f"out{i}"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for i in range(2)
+    ]
     for p in procs:
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
@@ -245,8 +280,13 @@ def test_generator_waits_for_the_folder_lock(tmp_path) -> None:
     out.mkdir()
     env = dict(os.environ, SMCGEN_CACHE=str(tmp_path / "cache"))
     with folder_lock(out):
-        proc = subprocess.Popen([sys.executable, "-m", "smcgen", "generate", str(spec), "-o", str(out)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "smcgen", "generate", str(spec), "-o", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         _wait_until_blocked(proc)
         assert proc.poll() is None, "the generator finished while the lock was held"
         assert sorted(p.name for p in out.iterdir()) == []
@@ -280,8 +320,17 @@ def test_no_compiler_falls_back_to_the_vm_loudly(tmp_path) -> None:
     spec.write_text(PAPER_SPEC.read_text())
     art = tmp_path / "art"
     shutil.copytree(COMMITTED, art)
-    vm = _cli("simulate", spec, "--artifacts", art, "-o", tmp_path / "vm", "--scenario", "abrupt",
-              env={"CC": "/nonexistent/cc", "SMCGEN_CACHE": str(tmp_path / "cache-vm")})
+    vm = _cli(
+        "simulate",
+        spec,
+        "--artifacts",
+        art,
+        "-o",
+        tmp_path / "vm",
+        "--scenario",
+        "abrupt",
+        env={"CC": "/nonexistent/cc", "SMCGEN_CACHE": str(tmp_path / "cache-vm")},
+    )
     assert vm.returncode == 0, vm.stderr
     assert "no C compiler found (looked for '/nonexistent/cc'" in vm.stderr
     assert "falling back to CasADi's VM" in vm.stderr and "recorded as backend 'vm'" in vm.stderr
@@ -291,8 +340,17 @@ def test_no_compiler_falls_back_to_the_vm_loudly(tmp_path) -> None:
     assert not list((tmp_path / "cache-vm").glob("*/*.so"))
     if shutil.which(os.environ.get("CC", "cc")) is None:
         return
-    cc = _cli("simulate", spec, "--artifacts", art, "-o", tmp_path / "cc", "--scenario", "abrupt",
-              env={"SMCGEN_CACHE": str(tmp_path / "cache-cc")})
+    cc = _cli(
+        "simulate",
+        spec,
+        "--artifacts",
+        art,
+        "-o",
+        tmp_path / "cc",
+        "--scenario",
+        "abrupt",
+        env={"SMCGEN_CACHE": str(tmp_path / "cache-cc")},
+    )
     assert cc.returncode == 0, cc.stderr
     assert json.loads((tmp_path / "cc" / "summary.json").read_text())["backend"] == "compiled"
     a = np.loadtxt(tmp_path / "vm" / "trajectory.csv", delimiter=",", skiprows=1)
@@ -316,8 +374,9 @@ def test_blow_up_exits_3_and_writes_what_was_computed(tmp_path) -> None:
     spec = tmp_path / "pt.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("dt = 0.001", "dt = 0.4", 1))
     out = tmp_path / "out"
-    res = _cli("simulate", spec, "--artifacts", tmp_path / "art", "-o", out,
-               env={"SMCGEN_CACHE": str(tmp_path / "cache")})
+    res = _cli(
+        "simulate", spec, "--artifacts", tmp_path / "art", "-o", out, env={"SMCGEN_CACHE": str(tmp_path / "cache")}
+    )
     assert res.returncode == 3, res.stderr
     assert "Traceback" not in res.stderr
     assert "smcgen: error: the simulation failed: state z is beyond the state bound 1e+08 at sample" in res.stderr
@@ -339,12 +398,14 @@ def test_state_bound_option_and_partial_results(tmp_path, paper_artifacts) -> No
     assert len(cut.t) == k + 1 and np.abs(cut.x).max() <= 0.41 and abs(cut.x_final[2]) > 0.41
     np.testing.assert_array_equal(cut.x, full.x[: k + 1])  # exactly what the full run computed
     np.testing.assert_array_equal(cut.u, full.u[: k + 1])
-    res = _cli("simulate", PAPER_SPEC, "--artifacts", paper_artifacts.folder, "-o", tmp_path / "o",
-               "--state-bound", "0.41")
+    res = _cli(
+        "simulate", PAPER_SPEC, "--artifacts", paper_artifacts.folder, "-o", tmp_path / "o", "--state-bound", "0.41"
+    )
     assert res.returncode == 3, res.stderr
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["status"] == cut.status
-    bad = _cli("simulate", PAPER_SPEC, "--artifacts", paper_artifacts.folder, "-o", tmp_path / "p",
-               "--state-bound", "-1")
+    bad = _cli(
+        "simulate", PAPER_SPEC, "--artifacts", paper_artifacts.folder, "-o", tmp_path / "p", "--state-bound", "-1"
+    )
     assert bad.returncode == 2 and "--state-bound" in bad.stderr and not (tmp_path / "p").exists()
 
 
@@ -356,8 +417,9 @@ def test_nan_is_caught_at_its_sample(tmp_path) -> None:
     assert old in text
     spec.write_text(text.replace(old, 'disturbance = ["ifelse(t < 0.25, 0.2, sqrt(t - 1))"]\n\n[scenario.noise]'))
     out = tmp_path / "out"
-    res = _cli("simulate", spec, "--artifacts", tmp_path / "art", "-o", out,
-               env={"SMCGEN_CACHE": str(tmp_path / "cache")})
+    res = _cli(
+        "simulate", spec, "--artifacts", tmp_path / "art", "-o", out, env={"SMCGEN_CACHE": str(tmp_path / "cache")}
+    )
     assert res.returncode == 3, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     # w is NaN from t = 0.25: only the last RK4 stage of sample 249 sees it, and w enters z' only,
@@ -401,8 +463,9 @@ def _check_section_3(res, *, v0: float, Gamma: float, eps: float, sf: float, sat
 
 
 @needs_cc
-@pytest.mark.parametrize(("policy", "scenario"), [("readapt", "nominal"), ("readapt", "abrupt"),
-                                                  ("saturate", "abrupt")])
+@pytest.mark.parametrize(
+    ("policy", "scenario"), [("readapt", "nominal"), ("readapt", "abrupt"), ("saturate", "abrupt")]
+)
 def test_barrier_guard_follows_section_3(paper_artifacts, policy, scenario) -> None:
     """epsilon = 0.1 < mu dt = 0.15: the sampled quasi-sliding band does not fit in the barrier,
     so |sigma| >= epsilon happens in the barrier phase and the guard engages."""
@@ -416,7 +479,7 @@ def test_barrier_guard_follows_section_3(paper_artifacts, policy, scenario) -> N
     g = res.guard > 0.5
     after = np.flatnonzero(g[:-1])
     if saturate:  # mode stays 1 from the switch on; vhat = v_max on every guard sample
-        assert res.mode[np.flatnonzero(res.mode)[0]:].min() == 1
+        assert res.mode[np.flatnonzero(res.mode)[0] :].min() == 1
         assert np.all(res.vhat[g] == 1500.0)
         assert s["guard_episodes"] < s["guard_events"]
     else:  # each guard sample re-enters the adaptive phase: mode_{k+1} = 0
@@ -437,13 +500,16 @@ def test_no_guard_with_the_paper_epsilon(paper_artifacts) -> None:
 # ------------------------------------------------------------------------ usage errors
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["-o", "afile"], "-o: expected a folder"),
-    (["--state-bound", "-1"], "--state-bound"),
-    (["--state-bound", "inf"], "--state-bound"),
-    (["--repeat", "0"], "--repeat"),
-    (["--scenario", "nope"], "--scenario: no scenario named 'nope'"),
-])
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["-o", "afile"], "-o: expected a folder"),
+        (["--state-bound", "-1"], "--state-bound"),
+        (["--state-bound", "inf"], "--state-bound"),
+        (["--repeat", "0"], "--repeat"),
+        (["--scenario", "nope"], "--scenario: no scenario named 'nope'"),
+    ],
+)
 def test_usage_errors_write_nothing(tmp_path, args, needle) -> None:
     (tmp_path / "spec.toml").write_text(bi.BASE)
     (tmp_path / "afile").write_text("")

@@ -16,8 +16,9 @@ pytestmark = needs_cc
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True, cwd=cwd, check=False
+    )
 
 
 @pytest.fixture(scope="module")
@@ -68,9 +69,24 @@ def test_simulate_cli_writes_contract_files(tmp_path):
     rows = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert rows.shape == (20000, 9)
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("law", "engine", "steps", "dt", "status", "wall_s_per_run", "reach_time", "switch_time",
-                "final_state", "max_abs_sigma_after_switch", "guard_events", "guard_episodes", "iae", "ise",
-                "control_energy", "control_total_variation"):
+    for key in (
+        "law",
+        "engine",
+        "steps",
+        "dt",
+        "status",
+        "wall_s_per_run",
+        "reach_time",
+        "switch_time",
+        "final_state",
+        "max_abs_sigma_after_switch",
+        "guard_events",
+        "guard_episodes",
+        "iae",
+        "ise",
+        "control_energy",
+        "control_total_variation",
+    ):
         assert key in summary
     assert summary["status"] == "ok" and summary["steps"] == 20000
     # second run: artifacts are current, no regeneration
@@ -106,10 +122,10 @@ def test_editing_the_spec_runs_the_new_controller(tmp_path):
         (("mu = 150", "mu = -1"), "controller.mu"),
         (("exponent = [5, 3]                   # a/b", "exponent = [4, 3]  # a/b"), "controller.exponent"),
         (('law = "adaptive"', 'law = "pid"'), "controller.law"),
-        (("x0 = [0.4, 0.2, 0.2]\ndisturbance = [\"0.2", "x0 = [0.4, 0.2]\ndisturbance = [\"0.2"), "x0"),
+        (('x0 = [0.4, 0.2, 0.2]\ndisturbance = ["0.2', 'x0 = [0.4, 0.2]\ndisturbance = ["0.2'), "x0"),
         (("dt = 0.001", "dt = 0.0007"), "t_final"),
         (('"y", "z", "a*x', '"y + u", "z", "a*x'), "plant.dynamics[0]"),
-        (('"0.2*sin(1.5*pi*t)"]', '"__import__(\'os\').system(\'x\')"]'), "disturbance"),
+        (('"0.2*sin(1.5*pi*t)"]', "\"__import__('os').system('x')\"]"), "disturbance"),
     ],
 )
 def test_invalid_spec_exit_2_and_nothing_written(tmp_path, edit, needle):

@@ -55,8 +55,15 @@ def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
     spec = bi.prepare(case, folder)
     before = {p for p in folder.rglob("*")}
     env = dict(os.environ, PYTHONWARNINGS="default")
-    res = subprocess.run([sys.executable, "-m", "smcgen", *command, spec], capture_output=True, text=True,
-                         cwd=folder, env=env, check=False, timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-m", "smcgen", *command, spec],
+        capture_output=True,
+        text=True,
+        cwd=folder,
+        env=env,
+        check=False,
+        timeout=300,
+    )
     written = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p not in before and p.is_file())
     lines = [ln for ln in bi._portable(res.stderr).splitlines() if ln.strip()]
     return bi.Outcome(res.returncode, lines, res.stdout, written)
@@ -66,8 +73,18 @@ def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
 #: the commands rotating, and those where a fresh interpreter could differ from main() in
 #: process (warnings on stderr, the parser's recursion limits, file reading, the payload)
 SUBPROCESS = set(SPEC_IDS[::5]) | {
-    "not-utf8", "toml-deep-arrays", "toml-date", "huge-file", "dynamics-payload", "dynamics-deep",
-    "dynamics-too-long", "too-many-steps", "param-huge-int", "A21-undefined", "disturbance-payload"}
+    "not-utf8",
+    "toml-deep-arrays",
+    "toml-date",
+    "huge-file",
+    "dynamics-payload",
+    "dynamics-deep",
+    "dynamics-too-long",
+    "too-many-steps",
+    "param-huge-int",
+    "A21-undefined",
+    "disturbance-payload",
+}
 SUBPROCESS_DESIGN = {"not-hurwitz", "uncontrollable"}
 
 
@@ -118,8 +135,9 @@ def test_payload_ran_nothing(spec_results) -> None:
 
 
 @pytest.mark.parametrize("case", bi.DESIGN_CASES, ids=[c.id for c in bi.DESIGN_CASES])
-def test_design_assumption_is_a_check_not_a_spec_error(case: bi.Case, design_results, subprocess_results,
-                                                       request) -> None:
+def test_design_assumption_is_a_check_not_a_spec_error(
+    case: bi.Case, design_results, subprocess_results, request
+) -> None:
     if case.id in DESIGN_BROKEN:
         request.applymarker(pytest.mark.xfail(reason=DESIGN_BROKEN[case.id], strict=True))
     gen, ver, force = (design_results[case.id][k] for k in ("generate", "verify", "generate --force"))
@@ -199,13 +217,17 @@ X = sp.Symbol("x", real=True)
 Y = sp.Symbol("y", real=True)
 
 
-@pytest.mark.parametrize(("text", "expected"), [
-    ("x" + " + x" * 499, 500 * X),
-    ("x" + " - y + x" * 166, 167 * X - 166 * Y),
-    ("x" + " * y" * 400, X * Y**400),
-    ("2" + " * x / y" * 200, 2 * X**200 / Y**200),
-    (" + ".join(f"{i}*x**{i % 7}*y" for i in range(1, 150)), sum(i * X ** (i % 7) * Y for i in range(1, 150))),
-], ids=["sum-500", "sum-sub-333", "product-400", "product-div-400", "polynomial-149"])
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("x" + " + x" * 499, 500 * X),
+        ("x" + " - y + x" * 166, 167 * X - 166 * Y),
+        ("x" + " * y" * 400, X * Y**400),
+        ("2" + " * x / y" * 200, 2 * X**200 / Y**200),
+        (" + ".join(f"{i}*x**{i % 7}*y" for i in range(1, 150)), sum(i * X ** (i % 7) * Y for i in range(1, 150))),
+    ],
+    ids=["sum-500", "sum-sub-333", "product-400", "product-div-400", "polynomial-149"],
+)
 def test_long_flat_chains_are_one_level(text: str, expected: sp.Expr) -> None:
     assert len(text) <= MAX_LENGTH
     assert sp.expand(parse_expr(text, {"x": X, "y": Y}, where="w") - expected) == 0
@@ -233,15 +255,28 @@ def test_a_plant_with_15_states_and_long_sums_is_accepted() -> None:
     states = [f"q{i}" for i in range(n)]
     long_sum = " + ".join(f"{(i % 5) - 2}*{states[i % (n - 1)]}*{states[(3 * i) % n]}" for i in range(120))
     dynamics = [states[i + 1] for i in range(n - 1)] + [
-        " - ".join(f"{i + 1}*{s}" for i, s in enumerate(states)) + " + " + long_sum + " + u + w"]
+        " - ".join(f"{i + 1}*{s}" for i, s in enumerate(states)) + " + " + long_sum + " + u + w"
+    ]
     assert len(dynamics[-1]) > 1000
-    spec = parse_spec({
-        "name": "chain15",
-        "plant": {"states": states, "inputs": ["u"], "disturbances": ["w"], "dynamics": dynamics},
-        "controller": {"law": "adaptive", "F": [[1.0] * (n - 1)], "Q": np.eye(n - 1).tolist(), "gamma": [0.1],
-                       "omega": 0.1, "exponent": [5, 3], "mu": 10, "epsilon": 0.3, "Gamma": 0.3, "va0": 0.1},
-        "scenario": {"s": {"t_final": 1.0, "dt": 0.01, "x0": [0.1] * n, "disturbance": ["0"]}},
-    })
+    spec = parse_spec(
+        {
+            "name": "chain15",
+            "plant": {"states": states, "inputs": ["u"], "disturbances": ["w"], "dynamics": dynamics},
+            "controller": {
+                "law": "adaptive",
+                "F": [[1.0] * (n - 1)],
+                "Q": np.eye(n - 1).tolist(),
+                "gamma": [0.1],
+                "omega": 0.1,
+                "exponent": [5, 3],
+                "mu": 10,
+                "epsilon": 0.3,
+                "Gamma": 0.3,
+                "va0": 0.1,
+            },
+            "scenario": {"s": {"t_final": 1.0, "dt": 0.01, "x0": [0.1] * n, "disturbance": ["0"]}},
+        }
+    )
     assert spec.plant.n == n
 
 
@@ -253,8 +288,14 @@ def _escape_time(rhs: ca.Function, p: np.ndarray, forced: bool, horizon: float, 
     RK4 with dt = 1 ms and the disturbance at the stage times: the simulator's own scheme."""
     x, t, off = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("off")
     w = 0.2 * ca.sin(1.5 * ca.pi * (t + off)) if forced else 0
-    F = ca.integrator("F", "rk", {"x": x, "t": t, "p": off, "ode": rhs(x, 0, w, p)}, 0.0, chunk,
-                      {"number_of_finite_elements": round(chunk / 1e-3), "simplify": True})
+    F = ca.integrator(
+        "F",
+        "rk",
+        {"x": x, "t": t, "p": off, "ode": rhs(x, 0, w, p)},
+        0.0,
+        chunk,
+        {"number_of_finite_elements": round(chunk / 1e-3), "simplify": True},
+    )
     xk, peak = np.array([0.4, 0.2, 0.2]), 0.0
     for k in range(round(horizon / chunk)):
         xk = np.asarray(F(x0=xk, p=k * chunk)["xf"], float).ravel()
@@ -273,7 +314,7 @@ def test_the_open_loop_facts_behind_c_in_docs_spec() -> None:
     table = {e["name"]: e for e in man["parameters"]}
     p = np.zeros(sum(e["size"] for e in man["parameters"]))
     for e in man["parameters"]:
-        p[e["offset"]: e["offset"] + e["size"]] = [0.0 if v is None else v for v in e["value"]]
+        p[e["offset"] : e["offset"] + e["size"]] = [0.0 if v is None else v for v in e["value"]]
 
     def with_c(c):
         q = p.copy()
@@ -288,7 +329,6 @@ def test_the_open_loop_facts_behind_c_in_docs_spec() -> None:
     for c in (-0.1, 0.2, -0.2):
         t_c, _ = _escape_time(rhs, with_c(c), False, 120.0)
         assert t_c is not None and t_c < t_free
-
 
 
 # ------------------------------------------------------------------ docs/spec.md: switch_fraction

@@ -28,9 +28,16 @@ RUNS = [
 
 
 def _expected(art, run):
-    res = simulate(art, run.get("scenario", "nominal"), run.get("law"), overrides=run.get("overrides"),
-                   x0=run.get("x0"), disturbance_amplitude=run.get("disturbance_amplitude", 1.0),
-                   disturbance_frequency=run.get("disturbance_frequency", 1.0), noise_seed=run.get("noise_seed"))
+    res = simulate(
+        art,
+        run.get("scenario", "nominal"),
+        run.get("law"),
+        overrides=run.get("overrides"),
+        x0=run.get("x0"),
+        disturbance_amplitude=run.get("disturbance_amplitude", 1.0),
+        disturbance_frequency=run.get("disturbance_frequency", 1.0),
+        noise_seed=run.get("noise_seed"),
+    )
     s = res.summary()
     return {k: s[k] for k in DEFAULT_METRICS}
 
@@ -56,14 +63,19 @@ def test_thread_pool_gives_the_same(paper_artifacts, serial):
     """Buffers are per thread: concurrent runs in one process do not share work memory."""
     with cf.ThreadPoolExecutor(4) as ex:
         got = sweep(paper_artifacts, RUNS * 3, executor=ex, batch_size=1, progress=False)
-    assert [{k: v for k, v in r.items() if k != "run"} for r in got] == \
-        [{k: v for k, v in r.items() if k != "run"} for r in serial * 3]
+    assert [{k: v for k, v in r.items() if k != "run"} for r in got] == [
+        {k: v for k, v in r.items() if k != "run"} for r in serial * 3
+    ]
 
 
 def test_dask_local_cluster(paper_artifacts, serial):
     distributed = pytest.importorskip("distributed", reason="dask[distributed] is not installed (extra 'dask')")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=40) as cluster, distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         got = sweep(paper_artifacts.folder, RUNS, executor=client, batch_size=2, progress=False)
     assert got == serial
 
@@ -71,12 +83,19 @@ def test_dask_local_cluster(paper_artifacts, serial):
 def test_keep_results_and_custom_metrics(paper_artifacts):
     runs = RUNS[:2]
     kept = sweep(paper_artifacts, runs, workers=1, keep_results=True, progress=False)
-    assert np.array_equal(kept[1]["result"].x, simulate(paper_artifacts, x0=runs[1]["x0"],
-                                                        overrides=runs[1]["overrides"], engine="fused").x)
+    assert np.array_equal(
+        kept[1]["result"].x,
+        simulate(paper_artifacts, x0=runs[1]["x0"], overrides=runs[1]["overrides"], engine="fused").x,
+    )
     light = sweep(paper_artifacts, runs, workers=1, progress=False)
     assert "result" not in light[0]
-    custom = sweep(paper_artifacts, runs, workers=1, progress=False,
-                   metrics=lambda res: {"peak_sigma": float(np.abs(res.sigma).max())})
+    custom = sweep(
+        paper_artifacts,
+        runs,
+        workers=1,
+        progress=False,
+        metrics=lambda res: {"peak_sigma": float(np.abs(res.sigma).max())},
+    )
     assert set(custom[0]) == {"run", "peak_sigma"}
 
 
@@ -108,11 +127,28 @@ def test_unknown_metric(paper_artifacts):
 
 
 def test_monte_carlo_runs_are_reproducible_and_in_range(paper_artifacts):
-    a = monte_carlo_runs(paper_artifacts, 50, seed=3, scenario="noise", x0_spread=0.1, amplitude=(0.5, 2.0),
-                         frequency=(1.0, 1.5), vary={"mu": (100, 200), "va0": (0.1, 0.3)}, noise_seeds=True)
-    assert a == monte_carlo_runs(paper_artifacts, 50, seed=3, scenario="noise", x0_spread=0.1,
-                                 amplitude=(0.5, 2.0), frequency=(1.0, 1.5),
-                                 vary={"mu": (100, 200), "va0": (0.1, 0.3)}, noise_seeds=True)
+    a = monte_carlo_runs(
+        paper_artifacts,
+        50,
+        seed=3,
+        scenario="noise",
+        x0_spread=0.1,
+        amplitude=(0.5, 2.0),
+        frequency=(1.0, 1.5),
+        vary={"mu": (100, 200), "va0": (0.1, 0.3)},
+        noise_seeds=True,
+    )
+    assert a == monte_carlo_runs(
+        paper_artifacts,
+        50,
+        seed=3,
+        scenario="noise",
+        x0_spread=0.1,
+        amplitude=(0.5, 2.0),
+        frequency=(1.0, 1.5),
+        vary={"mu": (100, 200), "va0": (0.1, 0.3)},
+        noise_seeds=True,
+    )
     x0 = np.array([r["x0"] for r in a])
     assert np.all(np.abs(x0 - [0.4, 0.2, 0.2]) <= 0.1) and x0.std(axis=0).min() > 0.03
     assert all(0.5 <= r["disturbance_amplitude"] <= 2 and 100 <= r["overrides"]["mu"] <= 200 for r in a)
@@ -124,15 +160,34 @@ def test_monte_carlo_runs_are_reproducible_and_in_range(paper_artifacts):
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True, cwd=cwd, check=False
+    )
 
 
 def test_cli_sweep_writes_table_and_summary(tmp_path, paper_artifacts):
     out = tmp_path / "sw"
-    res = _cli("sweep", PAPER_SPEC, "--artifacts", paper_artifacts.folder, "--samples", "8", "--seed", "2",
-               "--x0-spread", "0.05", "--amplitude", "0.5:1.5", "--vary", "mu=120:180", "--workers", "1",
-               "--no-progress", "-o", out)
+    res = _cli(
+        "sweep",
+        PAPER_SPEC,
+        "--artifacts",
+        paper_artifacts.folder,
+        "--samples",
+        "8",
+        "--seed",
+        "2",
+        "--x0-spread",
+        "0.05",
+        "--amplitude",
+        "0.5:1.5",
+        "--vary",
+        "mu=120:180",
+        "--workers",
+        "1",
+        "--no-progress",
+        "-o",
+        out,
+    )
     assert res.returncode == 0, res.stderr
     lines = (out / "runs.csv").read_text().splitlines()
     assert len(lines) == 9
@@ -145,8 +200,19 @@ def test_cli_sweep_writes_table_and_summary(tmp_path, paper_artifacts):
     # the same runs from a file give the same table
     runs = monte_carlo_runs(paper_artifacts, 8, seed=2, x0_spread=0.05, amplitude=(0.5, 1.5), vary={"mu": (120, 180)})
     (tmp_path / "runs.json").write_text(json.dumps(runs))
-    res = _cli("sweep", PAPER_SPEC, "--artifacts", paper_artifacts.folder, "--runs", tmp_path / "runs.json",
-               "--workers", "1", "--no-progress", "-o", tmp_path / "sw2")
+    res = _cli(
+        "sweep",
+        PAPER_SPEC,
+        "--artifacts",
+        paper_artifacts.folder,
+        "--runs",
+        tmp_path / "runs.json",
+        "--workers",
+        "1",
+        "--no-progress",
+        "-o",
+        tmp_path / "sw2",
+    )
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "sw2" / "runs.csv").read_text() == (out / "runs.csv").read_text()
 
@@ -172,8 +238,7 @@ def test_cli_sweep_never_writes_into_the_repository(tmp_path):
     """Without --artifacts and with no current generated/<name>, the artifacts go to the cache."""
     spec = tmp_path / "pt.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 0.5"))
-    res = _cli("sweep", spec, "--samples", "2", "--workers", "1", "--no-progress", "-o", tmp_path / "out",
-               cwd=tmp_path)
+    res = _cli("sweep", spec, "--samples", "2", "--workers", "1", "--no-progress", "-o", tmp_path / "out", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert not (tmp_path / "generated").exists()
     assert (tmp_path / "out" / "runs.csv").is_file()

@@ -26,8 +26,16 @@ from smcgen.spec import load_spec, parse_spec
 SPECS = ROOT / "tests" / "specs"
 PRINTED_P = SPECS / "paper_printed_P.toml"
 ASSUMPTIONS = {"assumption_1_controllable", "closed_loop_hurwitz", "q_positive_definite", "p_solves_3"}
-IDENTITIES = {"regular_form_1_2", "sliding_dynamics_7_8", "lyapunov_derivative_10", "terminal_manifold_12",
-              "sigma_dot_13_14", "sigma_dot_21", "sigma_dot_29", "switch_rule_22"}
+IDENTITIES = {
+    "regular_form_1_2",
+    "sliding_dynamics_7_8",
+    "lyapunov_derivative_10",
+    "terminal_manifold_12",
+    "sigma_dot_13_14",
+    "sigma_dot_21",
+    "sigma_dot_29",
+    "switch_rule_22",
+}
 
 
 def by_name(design) -> dict[str, verify.Check]:
@@ -192,8 +200,13 @@ def test_P_in_the_code_differing_from_3_fails(paper_design):
 
 def _law_without_phidot(d, vhat):
     rf = d.rf
-    inner = ((d.C1 * rf.A11 + rf.A21) * rf.x1 + (d.C1 * rf.A12 + rf.A22) * rf.x2 + rf.f
-             + d.sym["omega"] * d.spow + (vhat + d.sym["mu"]) * d.sw)
+    inner = (
+        (d.C1 * rf.A11 + rf.A21) * rf.x1
+        + (d.C1 * rf.A12 + rf.A22) * rf.x2
+        + rf.f
+        + d.sym["omega"] * d.spow
+        + (vhat + d.sym["mu"]) * d.sw
+    )
     return -rf.B.inv() * inner
 
 
@@ -344,8 +357,16 @@ def test_tables_and_json_keep_every_field(paper_checks):
     text = verify.format_table(list(paper_checks.values()))
     assert text.splitlines()[0].split()[:3] == ["STATUS", "CHECK", "EQUATION"]
     for c in paper_checks.values():
-        assert set(c.as_dict()) == {"name", "equation", "passed", "detail", "residual", "assumption", "status",
-                                    "method"}
+        assert set(c.as_dict()) == {
+            "name",
+            "equation",
+            "passed",
+            "detail",
+            "residual",
+            "assumption",
+            "status",
+            "method",
+        }
     json.dumps([c.as_dict() for c in paper_checks.values()])
     assert copy.deepcopy(paper_checks)  # frozen dataclasses, plain data
 
@@ -374,8 +395,9 @@ def test_verify_json_is_strict_json_for_a_singular_design(tmp_path):
 
     spec = tmp_path / "singular.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("F = [[5, 5]]", "F = [[0, 0]]"))
-    out = _sp.run([_sys.executable, "-m", "smcgen", "verify", str(spec), "--json"], capture_output=True, text=True,
-                  check=False)
+    out = _sp.run(
+        [_sys.executable, "-m", "smcgen", "verify", str(spec), "--json"], capture_output=True, text=True, check=False
+    )
     assert out.returncode == 1, out.stderr
 
     def refuse(constant):

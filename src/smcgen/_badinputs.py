@@ -18,7 +18,6 @@ Three groups:
   numerically (exit 3, results written and marked failed).
 """
 
-# ruff: noqa: E501 - the case tables below are data, one case a line
 from __future__ import annotations
 
 import contextlib
@@ -191,9 +190,9 @@ def _e(*pairs: str) -> tuple[tuple[str, str], ...]:
 _DYN = '"y", "z", "a*x - b*y - z - c*x*y - x**3 + u + w"'
 _NOM = '[scenario.nominal]\nt_final = 20.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0.2*sin(1.5*pi*t)"]'
 _NOISE = "noise = { power = 1e-4, sample_time = 0.01, seed = 1 }"
-_PLANT = BASE[BASE.index("[plant]"):BASE.index("[controller]")]
-_CTRL = BASE[BASE.index("[controller]"):BASE.index("[scenario.nominal]")]
-_SCEN = BASE[BASE.index("[scenario.nominal]"):]
+_PLANT = BASE[BASE.index("[plant]") : BASE.index("[controller]")]
+_CTRL = BASE[BASE.index("[controller]") : BASE.index("[scenario.nominal]")]
+_SCEN = BASE[BASE.index("[scenario.nominal]") :]
 
 
 def _dyn(text: str) -> tuple[tuple[str, str], ...]:
@@ -209,16 +208,31 @@ SPEC_CASES: tuple[Case, ...] = (
     # ---- the file
     Case("missing-file", "the spec file does not exist", "nope.toml: no such spec file", path="nope.toml"),
     Case("folder", "SPEC is a folder", "is a folder", path="specdir", folder=True),
-    Case("not-utf8", "the file is not UTF-8", "cannot read the spec", raw=b"name = \"\xff\xfe\"\n"),
+    Case("not-utf8", "the file is not UTF-8", "cannot read the spec", raw=b'name = "\xff\xfe"\n'),
     Case("not-toml", "not TOML at all", "not valid TOML", raw=b"this is not toml\n"),
-    Case("toml-unclosed", "TOML syntax error (unclosed list)", "not valid TOML", _e('states = ["x", "y", "z"]', 'states = ["x", "y", "z"')),
+    Case(
+        "toml-unclosed",
+        "TOML syntax error (unclosed list)",
+        "not valid TOML",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "z"'),
+    ),
     Case("toml-duplicate-key", "a key given twice", "not valid TOML", _e("mu = 150\n", "mu = 150\nmu = 100\n")),
-    Case("toml-deep-arrays", "arrays nested 1000 deep", "nested too deeply", raw=b"name = " + b"[" * 1000 + b"]" * 1000 + b"\n"),
+    Case(
+        "toml-deep-arrays",
+        "arrays nested 1000 deep",
+        "nested too deeply",
+        raw=b"name = " + b"[" * 1000 + b"]" * 1000 + b"\n",
+    ),
     Case("toml-date", "a TOML date where a number is expected", "controller.mu", _e("mu = 150\n", "mu = 1979-05-27\n")),
     Case("huge-file", "a 2 MB file", "at most 1,000,000 bytes", raw=b"# " + b"x" * 2_000_000 + b"\n"),
     Case("empty-file", "an empty file", "missing required key", raw=b""),
     # ---- top level
-    Case("unknown-top-key", "unknown top-level key (typo)", "nmae", _e('name = "plasma_torch"', 'name = "plasma_torch"\nnmae = "x"')),
+    Case(
+        "unknown-top-key",
+        "unknown top-level key (typo)",
+        "nmae",
+        _e('name = "plasma_torch"', 'name = "plasma_torch"\nnmae = "x"'),
+    ),
     Case("missing-name", "no name", "name: missing required key", _e('name = "plasma_torch"\n', "")),
     Case("name-number", "name is a number", "name", _e('name = "plasma_torch"', "name = 5")),
     Case("name-traversal", "name with a path in it", "name", _e('name = "plasma_torch"', 'name = "../../etc/x"')),
@@ -227,49 +241,149 @@ SPEC_CASES: tuple[Case, ...] = (
     Case("missing-scenario", "no scenario at all", "scenario: missing required key", _e(_SCEN, "")),
     # ---- plant: names
     Case("plant-not-table", "plant is a number", "plant", _e(_PLANT, "plant = 3\n\n")),
-    Case("plant-unknown-key", "unknown key in [plant] (typo)", "plant: unknown key 'dynamic'", _e("dynamics = [", "dynamic = [")),
-    Case("plant-missing-dynamics", "no dynamics", "plant.dynamics: missing required key", _e("dynamics = [" + _DYN + "]\n", "")),
+    Case(
+        "plant-unknown-key",
+        "unknown key in [plant] (typo)",
+        "plant: unknown key 'dynamic'",
+        _e("dynamics = [", "dynamic = ["),
+    ),
+    Case(
+        "plant-missing-dynamics",
+        "no dynamics",
+        "plant.dynamics: missing required key",
+        _e("dynamics = [" + _DYN + "]\n", ""),
+    ),
     Case("states-empty", "no states", "plant.states", _e('states = ["x", "y", "z"]', "states = []")),
-    Case("states-not-strings", "states are numbers", "plant.states", _e('states = ["x", "y", "z"]', "states = [1, 2, 3]")),
-    Case("state-reserved-t", "a state named t", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["x", "y", "t"]')),
-    Case("state-keyword", "a state named lambda (a Python keyword)", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["x", "y", "lambda"]')),
-    Case("state-function-name", "a state named sin", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["x", "y", "sin"]')),
-    Case("state-bad-identifier", "a state named x-1", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["x-1", "y", "z"]')),
-    Case("state-underscore", "a state named _x", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["_x", "y", "z"]')),
-    Case("state-csv-column", "a state named like a trajectory.csv column (mode)", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["x", "y", "mode"]')),
-    Case("states-duplicate", "the same state twice", "plant.states", _e('states = ["x", "y", "z"]', 'states = ["x", "y", "y"]')),
-    Case("state-is-parameter", "a parameter with a state's name", "plant.parameters", _e("parameters = { a = 5, b = 3, c = 0.1 }", "parameters = { a = 5, b = 3, c = 0.1, x = 1 }")),
+    Case(
+        "states-not-strings", "states are numbers", "plant.states", _e('states = ["x", "y", "z"]', "states = [1, 2, 3]")
+    ),
+    Case(
+        "state-reserved-t",
+        "a state named t",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "t"]'),
+    ),
+    Case(
+        "state-keyword",
+        "a state named lambda (a Python keyword)",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "lambda"]'),
+    ),
+    Case(
+        "state-function-name",
+        "a state named sin",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "sin"]'),
+    ),
+    Case(
+        "state-bad-identifier",
+        "a state named x-1",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x-1", "y", "z"]'),
+    ),
+    Case(
+        "state-underscore",
+        "a state named _x",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["_x", "y", "z"]'),
+    ),
+    Case(
+        "state-csv-column",
+        "a state named like a trajectory.csv column (mode)",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "mode"]'),
+    ),
+    Case(
+        "states-duplicate",
+        "the same state twice",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "y"]'),
+    ),
+    Case(
+        "state-is-parameter",
+        "a parameter with a state's name",
+        "plant.parameters",
+        _e("parameters = { a = 5, b = 3, c = 0.1 }", "parameters = { a = 5, b = 3, c = 0.1, x = 1 }"),
+    ),
     Case("input-is-state", "an input with a state's name", "plant.inputs", _e('inputs = ["u"]', 'inputs = ["x"]')),
-    Case("too-many-inputs", "as many inputs as states", "plant.inputs", _e('inputs = ["u"]', 'inputs = ["u", "v1", "v2"]')),
-    Case("disturbances-count", "two disturbances for one input", "plant.disturbances", _e('disturbances = ["w"]', 'disturbances = ["w", "w2"]')),
-    Case("too-many-states", "65 states", "plant.states", _e('states = ["x", "y", "z"]', "states = [" + ", ".join(f'"s{i}"' for i in range(65)) + "]")),
+    Case(
+        "too-many-inputs",
+        "as many inputs as states",
+        "plant.inputs",
+        _e('inputs = ["u"]', 'inputs = ["u", "v1", "v2"]'),
+    ),
+    Case(
+        "disturbances-count",
+        "two disturbances for one input",
+        "plant.disturbances",
+        _e('disturbances = ["w"]', 'disturbances = ["w", "w2"]'),
+    ),
+    Case(
+        "too-many-states",
+        "65 states",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', "states = [" + ", ".join(f'"s{i}"' for i in range(65)) + "]"),
+    ),
     # ---- plant: parameters
     Case("param-string", "a parameter given as a string", "plant.parameters.a", _e("a = 5, b", 'a = "5", b')),
     Case("param-bool", "a parameter given as true", "plant.parameters.a", _e("a = 5, b", "a = true, b")),
     Case("param-nan", "a parameter = nan", "plant.parameters.c", _e("c = 0.1 }", "c = nan }")),
     Case("param-inf", "a parameter = inf", "plant.parameters.c", _e("c = 0.1 }", "c = -inf }")),
-    Case("param-huge-int", "an integer parameter beyond a double", "plant.parameters.a", _e("a = 5, b", "a = " + "9" * 400 + ", b")),
+    Case(
+        "param-huge-int",
+        "an integer parameter beyond a double",
+        "plant.parameters.a",
+        _e("a = 5, b", "a = " + "9" * 400 + ", b"),
+    ),
     Case("param-list", "a parameter given as a list", "plant.parameters.a", _e("a = 5, b", "a = [5], b")),
-    Case("param-complex-value", "a parameter value that makes the dynamics complex (sqrt(a), a < 0)", "plant.dynamics[0]",
-         _e("a = 5, b", "a = -5, b", '"y", "z", "a*x', '"sqrt(a)*y", "z", "a*x')),
+    Case(
+        "param-complex-value",
+        "a parameter value that makes the dynamics complex (sqrt(a), a < 0)",
+        "plant.dynamics[0]",
+        _e("a = 5, b", "a = -5, b", '"y", "z", "a*x', '"sqrt(a)*y", "z", "a*x'),
+    ),
     # ---- plant: dynamics
     Case("dynamics-count", "two equations for three states", "plant.dynamics", _dyn('"y", "z"')),
     Case("dynamics-not-strings", "an equation given as a number", "plant.dynamics", _dyn('"y", 1, "u + w"')),
-    Case("dynamics-unknown-name", "an unknown name in an equation", "plant.dynamics[2]", _dyn('"y", "z", "a*x - k*y + u + w"')),
+    Case(
+        "dynamics-unknown-name",
+        "an unknown name in an equation",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "a*x - k*y + u + w"'),
+    ),
     Case("dynamics-syntax", "a syntax error", "plant.dynamics[1]", _dyn('"y", "z +* 2", "u + w"')),
     Case("dynamics-empty", "an empty equation", "plant.dynamics[0]", _dyn('"", "z", "u + w"')),
     Case("dynamics-time", "t in the plant", "plant.dynamics[2]", _dyn('"y", "z", "sin(t)*x + u + w"')),
-    Case("dynamics-payload", "__import__('os').system(...) (runs nothing: no file 'pwned' appears)", "plant.dynamics[2]",
-         _dyn('"y", "z", "__import__(\'os\').system(\'touch pwned\')"')),
+    Case(
+        "dynamics-payload",
+        "__import__('os').system(...) (runs nothing: no file 'pwned' appears)",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "__import__(\'os\').system(\'touch pwned\')"'),
+    ),
     Case("dynamics-attribute", "attribute access", "plant.dynamics[2]", _dyn('"y", "z", "x.real + u + w"')),
     Case("dynamics-lambda", "a lambda", "plant.dynamics[2]", _dyn('"y", "z", "(lambda: 1)() + u + w"')),
     Case("dynamics-subscript", "a subscript", "plant.dynamics[2]", _dyn('"y", "z", "x[0] + u + w"')),
     Case("dynamics-string", "a string constant", "plant.dynamics[2]", _dyn('"y", "z", "\'x\' + u + w"')),
     Case("dynamics-fstring", "an f-string", "plant.dynamics[2]", _dyn('"y", "z", "f\'{x}\' + u + w"')),
-    Case("dynamics-unknown-function", "a function outside the whitelist", "plant.dynamics[2]", _dyn('"y", "z", "eval(x) + u + w"')),
+    Case(
+        "dynamics-unknown-function",
+        "a function outside the whitelist",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "eval(x) + u + w"'),
+    ),
     Case("dynamics-dunder", "a dunder name", "plant.dynamics[2]", _dyn('"y", "z", "__builtins__ + u + w"')),
-    Case("dynamics-too-long", "an equation of 2001 characters", "plant.dynamics[2]", _dyn('"y", "z", "x' + " " * 2000 + '"')),
-    Case("dynamics-deep", "an equation nested 100 deep", "plant.dynamics[2]", _dyn('"y", "z", "' + "sin(" * 100 + "x" + ")" * 100 + ' + u + w"')),
+    Case(
+        "dynamics-too-long",
+        "an equation of 2001 characters",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "x' + " " * 2000 + '"'),
+    ),
+    Case(
+        "dynamics-deep",
+        "an equation nested 100 deep",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "' + "sin(" * 100 + "x" + ")" * 100 + ' + u + w"'),
+    ),
     Case("dynamics-div-zero", "a division by zero", "plant.dynamics[2]", _dyn('"y", "z", "x/0 + u + w"')),
     Case("dynamics-bitwise", "x ^ 2 (bitwise xor, not a power)", "plant.dynamics[2]", _dyn('"y", "z", "x^2 + u + w"')),
     Case("x1-input", "an input in an x1 equation", "plant.dynamics[0]", _dyn('"y + u", "z", "u + w"')),
@@ -280,33 +394,69 @@ SPEC_CASES: tuple[Case, ...] = (
     Case("B-state-dependent", "B depends on the state (x*u)", "plant.dynamics[2]", _dyn('"y", "z", "x*u + w"')),
     Case("B-nonlinear", "u enters nonlinearly (u**3)", "plant.dynamics[2]", _dyn('"y", "z", "u**3 + w"')),
     Case("B-zero", "u missing from the x2 equation (B = 0)", "plant.dynamics", _dyn('"y", "z", "-x + w"')),
-    Case("B-singular-by-parameter", "B = k with k = 0", "plant.dynamics",
-         _e("c = 0.1 }", "c = 0.1, k = 0 }") + _dyn('"y", "z", "-x + k*u + w"')),
+    Case(
+        "B-singular-by-parameter",
+        "B = k with k = 0",
+        "plant.dynamics",
+        _e("c = 0.1 }", "c = 0.1, k = 0 }") + _dyn('"y", "z", "-x + k*u + w"'),
+    ),
     Case("w-gain", "a disturbance with gain 2", "plant.dynamics[2]", _dyn('"y", "z", "u + 2*w"')),
     Case("w-nonlinear", "a disturbance entering as w**2", "plant.dynamics[2]", _dyn('"y", "z", "u + w**2"')),
     Case("w-missing", "no disturbance in the x2 equation", "plant.dynamics[2]", _dyn('"y", "z", "-x + u"')),
     Case("uw-product", "u*w in the x2 equation", "plant.dynamics[2]", _dyn('"y", "z", "u + w + u*w"')),
-    Case("A21-undefined", "sqrt(x) in the x2 equation (no linear part at 0)", "plant.dynamics", _dyn('"y", "z", "sqrt(x) + u + w"')),
-    Case("w-wrong-equation", "two inputs: w2 also in the first x2 equation", "plant.dynamics[2]",
-         _e('"-p1 + f1 + w1"', '"-p1 + f1 + w1 + w2"'), base="TWO"),
-    Case("w-swapped", "two inputs: w1 and w2 swapped", "plant.dynamics[2]",
-         _e('"-p1 + f1 + w1"', '"-p1 + f1 + w2"', "f2 + w2", "f2 + w1"), base="TWO"),
-    Case("B-singular-2x2", "two inputs: B = [[1, 1], [1, 1]]", "plant.dynamics",
-         _e('"-p1 + f1 + w1"', '"-p1 + f1 + f2 + w1"', "f2 + w2", "f1 + f2 + w2"), base="TWO"),
+    Case(
+        "A21-undefined",
+        "sqrt(x) in the x2 equation (no linear part at 0)",
+        "plant.dynamics",
+        _dyn('"y", "z", "sqrt(x) + u + w"'),
+    ),
+    Case(
+        "w-wrong-equation",
+        "two inputs: w2 also in the first x2 equation",
+        "plant.dynamics[2]",
+        _e('"-p1 + f1 + w1"', '"-p1 + f1 + w1 + w2"'),
+        base="TWO",
+    ),
+    Case(
+        "w-swapped",
+        "two inputs: w1 and w2 swapped",
+        "plant.dynamics[2]",
+        _e('"-p1 + f1 + w1"', '"-p1 + f1 + w2"', "f2 + w2", "f2 + w1"),
+        base="TWO",
+    ),
+    Case(
+        "B-singular-2x2",
+        "two inputs: B = [[1, 1], [1, 1]]",
+        "plant.dynamics",
+        _e('"-p1 + f1 + w1"', '"-p1 + f1 + f2 + w1"', "f2 + w2", "f1 + f2 + w2"),
+        base="TWO",
+    ),
     # ---- controller
-    Case("controller-unknown-key", "unknown controller key (typo)", "controller: unknown key 'epsilion'", _e("epsilon = 0.3", "epsilion = 0.3")),
+    Case(
+        "controller-unknown-key",
+        "unknown controller key (typo)",
+        "controller: unknown key 'epsilion'",
+        _e("epsilon = 0.3", "epsilion = 0.3"),
+    ),
     Case("controller-missing-mu", "no mu", "controller.mu: missing required key", _e("mu = 150\n", "")),
-    Case("law-unknown", "law = \"pid\"", "controller.law", _e('law = "adaptive"', 'law = "pid"')),
+    Case("law-unknown", 'law = "pid"', "controller.law", _e('law = "adaptive"', 'law = "pid"')),
     Case("law-number", "law = 1", "controller.law", _e('law = "adaptive"', "law = 1")),
     Case("F-shape", "F of the wrong shape", "controller.F", _e("F = [[5, 5]]", "F = [[5, 5, 5]]")),
     Case("F-scalar", "F given as a number", "controller.F", _e("F = [[5, 5]]", "F = 5")),
     Case("F-flat", "F given as a flat list", "controller.F", _e("F = [[5, 5]]", "F = [5, 5]")),
     Case("F-nan", "nan in F", "controller.F[0][1]", _e("F = [[5, 5]]", "F = [[5, nan]]")),
     Case("F-string", "a string in F", "controller.F[0][0]", _e("F = [[5, 5]]", 'F = [["5", 5]]')),
-    Case("Q-and-P", "both Q and P", "controller.Q", _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]\nP = [[1, 0], [0, 1]]")),
+    Case(
+        "Q-and-P",
+        "both Q and P",
+        "controller.Q",
+        _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, 1]]\nP = [[1, 0], [0, 1]]"),
+    ),
     Case("Q-missing", "neither Q nor P", "controller.Q", _e("Q = [[1, 0], [0, 1]]\n", "")),
     Case("Q-shape", "Q of the wrong shape", "controller.Q", _e("Q = [[1, 0], [0, 1]]", "Q = [[1]]")),
-    Case("Q-ragged", "Q with rows of different lengths", "controller.Q", _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0]]")),
+    Case(
+        "Q-ragged", "Q with rows of different lengths", "controller.Q", _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0]]")
+    ),
     Case("Q-inf", "inf in Q", "controller.Q[1][1]", _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 0], [0, inf]]")),
     Case("gamma-length", "gamma of the wrong length", "controller.gamma", _e("gamma = [0.1]", "gamma = [0.1, 0.1]")),
     Case("gamma-negative", "gamma < 0", "controller.gamma[0]", _e("gamma = [0.1]", "gamma = [-0.1]")),
@@ -317,45 +467,167 @@ SPEC_CASES: tuple[Case, ...] = (
     Case("mu-nan", "mu = nan", "controller.mu", _e("mu = 150\n", "mu = nan\n")),
     Case("mu-inf", "mu = inf", "controller.mu", _e("mu = 150\n", "mu = inf\n")),
     Case("mu-bool", "mu = true", "controller.mu", _e("mu = 150\n", "mu = true\n")),
-    Case("mu-string", "mu = \"150\"", "controller.mu", _e("mu = 150\n", 'mu = "150"\n')),
+    Case("mu-string", 'mu = "150"', "controller.mu", _e("mu = 150\n", 'mu = "150"\n')),
     Case("epsilon-zero", "epsilon = 0", "controller.epsilon", _e("epsilon = 0.3", "epsilon = 0.0")),
     Case("epsilon-negative", "epsilon < 0", "controller.epsilon", _e("epsilon = 0.3", "epsilon = -0.3")),
-    Case("exponent-even", "exponent [4, 3] (a even)", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [4, 3]\nmu")),
-    Case("exponent-ratio-high", "exponent [7, 3] (a/b > 2)", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [7, 3]\nmu")),
-    Case("exponent-ratio-one", "exponent [3, 3] (a/b = 1)", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [3, 3]\nmu")),
-    Case("exponent-ratio-low", "exponent [1, 3] (a/b < 1)", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [1, 3]\nmu")),
-    Case("exponent-negative", "exponent [-5, -3] (odd, ratio 5/3, negative)", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [-5, -3]\nmu")),
-    Case("exponent-floats", "exponent [5.0, 3.0]", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [5.0, 3.0]\nmu")),
+    Case(
+        "exponent-even",
+        "exponent [4, 3] (a even)",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [4, 3]\nmu"),
+    ),
+    Case(
+        "exponent-ratio-high",
+        "exponent [7, 3] (a/b > 2)",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [7, 3]\nmu"),
+    ),
+    Case(
+        "exponent-ratio-one",
+        "exponent [3, 3] (a/b = 1)",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [3, 3]\nmu"),
+    ),
+    Case(
+        "exponent-ratio-low",
+        "exponent [1, 3] (a/b < 1)",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [1, 3]\nmu"),
+    ),
+    Case(
+        "exponent-negative",
+        "exponent [-5, -3] (odd, ratio 5/3, negative)",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [-5, -3]\nmu"),
+    ),
+    Case(
+        "exponent-floats",
+        "exponent [5.0, 3.0]",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [5.0, 3.0]\nmu"),
+    ),
     Case("exponent-length", "exponent [5]", "controller.exponent", _e("exponent = [5, 3]\nmu", "exponent = [5]\nmu")),
     Case("Gamma-negative", "Gamma < 0", "controller.Gamma", _e("Gamma = 0.3", "Gamma = -0.3")),
     Case("va0-negative", "va0 < 0", "controller.va0", _e("va0 = 0.2", "va0 = -0.2")),
     Case("v-negative", "v < 0", "controller.v", _e("v = 0.2", "v = -0.2")),
-    Case("fixed-without-v", "law fixed without v", "controller.v", _e('law = "adaptive"', 'law = "fixed"', "v = 0.2\n", "")),
-    Case("switch-fraction-high", "switch_fraction = 1.5", "controller.switch_fraction", _e("switch_fraction = 0.5", "switch_fraction = 1.5")),
-    Case("switch-fraction-negative", "switch_fraction < 0", "controller.switch_fraction", _e("switch_fraction = 0.5", "switch_fraction = -0.5")),
-    Case("guard-unknown", "guard = \"clamp\"", "controller.guard", _e('guard = "readapt"', 'guard = "clamp"')),
-    Case("saturate-without-vmax", "guard saturate without v_max", "controller.v_max", _e('guard = "readapt"', 'guard = "saturate"')),
+    Case(
+        "fixed-without-v",
+        "law fixed without v",
+        "controller.v",
+        _e('law = "adaptive"', 'law = "fixed"', "v = 0.2\n", ""),
+    ),
+    Case(
+        "switch-fraction-high",
+        "switch_fraction = 1.5",
+        "controller.switch_fraction",
+        _e("switch_fraction = 0.5", "switch_fraction = 1.5"),
+    ),
+    Case(
+        "switch-fraction-negative",
+        "switch_fraction < 0",
+        "controller.switch_fraction",
+        _e("switch_fraction = 0.5", "switch_fraction = -0.5"),
+    ),
+    Case("guard-unknown", 'guard = "clamp"', "controller.guard", _e('guard = "readapt"', 'guard = "clamp"')),
+    Case(
+        "saturate-without-vmax",
+        "guard saturate without v_max",
+        "controller.v_max",
+        _e('guard = "readapt"', 'guard = "saturate"'),
+    ),
     Case("vmax-zero", "v_max = 0", "controller.v_max", _e('guard = "readapt"', 'guard = "saturate"\nv_max = 0')),
-    Case("switching-unknown", "switching = \"smooth\"", "controller.switching", _e('guard = "readapt"', 'guard = "readapt"\nswitching = "smooth"')),
-    Case("sat-without-layer", "switching sat without boundary_layer", "controller.boundary_layer", _e('guard = "readapt"', 'guard = "readapt"\nswitching = "sat"')),
-    Case("layer-zero", "boundary_layer = 0", "controller.boundary_layer", _e('guard = "readapt"', 'guard = "readapt"\nswitching = "tanh"\nboundary_layer = 0')),
+    Case(
+        "switching-unknown",
+        'switching = "smooth"',
+        "controller.switching",
+        _e('guard = "readapt"', 'guard = "readapt"\nswitching = "smooth"'),
+    ),
+    Case(
+        "sat-without-layer",
+        "switching sat without boundary_layer",
+        "controller.boundary_layer",
+        _e('guard = "readapt"', 'guard = "readapt"\nswitching = "sat"'),
+    ),
+    Case(
+        "layer-zero",
+        "boundary_layer = 0",
+        "controller.boundary_layer",
+        _e('guard = "readapt"', 'guard = "readapt"\nswitching = "tanh"\nboundary_layer = 0'),
+    ),
     Case("x1-ref-zero", "x1_ref = [0, 0]", "controller.x1_ref", _e("x1_ref = [0.4, 0.2]", "x1_ref = [0, 0]")),
-    Case("x1-ref-underflow", "x1_ref = [1e-200, 0] (|x1_ref|^2 underflows to 0)", "controller.x1_ref", _e("x1_ref = [0.4, 0.2]", "x1_ref = [1e-200, 0]")),
-    Case("x1-ref-length", "x1_ref of the wrong length", "controller.x1_ref", _e("x1_ref = [0.4, 0.2]", "x1_ref = [0.4, 0.2, 0.2]")),
-    Case("reference-missing", "law reference without [controller.reference]", "controller.reference",
-         _e('law = "adaptive"', 'law = "reference"', "[controller.reference]\nG = [[1, 1]]\nbeta = 1\nexponent = [5, 3]\neta = 150\nrate = 0.3\nk0 = 0.2\n", "")),
-    Case("reference-unknown-key", "unknown key in [controller.reference]", "controller.reference: unknown key", _e("k0 = 0.2", "k0 = 0.2\nkappa = 1")),
+    Case(
+        "x1-ref-underflow",
+        "x1_ref = [1e-200, 0] (|x1_ref|^2 underflows to 0)",
+        "controller.x1_ref",
+        _e("x1_ref = [0.4, 0.2]", "x1_ref = [1e-200, 0]"),
+    ),
+    Case(
+        "x1-ref-length",
+        "x1_ref of the wrong length",
+        "controller.x1_ref",
+        _e("x1_ref = [0.4, 0.2]", "x1_ref = [0.4, 0.2, 0.2]"),
+    ),
+    Case(
+        "reference-missing",
+        "law reference without [controller.reference]",
+        "controller.reference",
+        _e(
+            'law = "adaptive"',
+            'law = "reference"',
+            "[controller.reference]\nG = [[1, 1]]\nbeta = 1\nexponent = [5, 3]\neta = 150\nrate = 0.3\nk0 = 0.2\n",
+            "",
+        ),
+    ),
+    Case(
+        "reference-unknown-key",
+        "unknown key in [controller.reference]",
+        "controller.reference: unknown key",
+        _e("k0 = 0.2", "k0 = 0.2\nkappa = 1"),
+    ),
     Case("reference-G-shape", "G of the wrong shape", "controller.reference.G", _e("G = [[1, 1]]", "G = [[1]]")),
-    Case("reference-G-singular", "G A12 singular (G = [1, 0])", "controller.reference.G", _e("G = [[1, 1]]", "G = [[1, 0]]")),
+    Case(
+        "reference-G-singular",
+        "G A12 singular (G = [1, 0])",
+        "controller.reference.G",
+        _e("G = [[1, 1]]", "G = [[1, 0]]"),
+    ),
     Case("reference-beta-zero", "beta = 0", "controller.reference.beta", _e("beta = 1", "beta = 0")),
-    Case("reference-exponent", "reference exponent [5, 4]", "controller.reference.exponent", _e("exponent = [5, 3]\neta", "exponent = [5, 4]\neta")),
-    Case("reference-not-table", "reference = 1", "controller.reference",
-         _e("[controller.reference]\nG = [[1, 1]]\nbeta = 1\nexponent = [5, 3]\neta = 150\nrate = 0.3\nk0 = 0.2\n", "",
-            "x1_ref = [0.4, 0.2]", "x1_ref = [0.4, 0.2]\nreference = 1")),
+    Case(
+        "reference-exponent",
+        "reference exponent [5, 4]",
+        "controller.reference.exponent",
+        _e("exponent = [5, 3]\neta", "exponent = [5, 4]\neta"),
+    ),
+    Case(
+        "reference-not-table",
+        "reference = 1",
+        "controller.reference",
+        _e(
+            "[controller.reference]\nG = [[1, 1]]\nbeta = 1\nexponent = [5, 3]\neta = 150\nrate = 0.3\nk0 = 0.2\n",
+            "",
+            "x1_ref = [0.4, 0.2]",
+            "x1_ref = [0.4, 0.2]\nreference = 1",
+        ),
+    ),
     # ---- scenarios
-    Case("scenario-not-table", "scenario = 5", "scenario", _e(_SCEN, "", 'name = "plasma_torch"', 'name = "plasma_torch"\nscenario = 5')),
-    Case("scenario-bad-name", "a scenario named \"two words\"", "scenario", _e("[scenario.nominal]", '[scenario."two words"]')),
-    Case("scenario-unknown-key", "unknown scenario key (typo)", "scenario.nominal: unknown key 'tfinal'", _nom("t_final", "tfinal")),
+    Case(
+        "scenario-not-table",
+        "scenario = 5",
+        "scenario",
+        _e(_SCEN, "", 'name = "plasma_torch"', 'name = "plasma_torch"\nscenario = 5'),
+    ),
+    Case(
+        "scenario-bad-name",
+        'a scenario named "two words"',
+        "scenario",
+        _e("[scenario.nominal]", '[scenario."two words"]'),
+    ),
+    Case(
+        "scenario-unknown-key",
+        "unknown scenario key (typo)",
+        "scenario.nominal: unknown key 'tfinal'",
+        _nom("t_final", "tfinal"),
+    ),
     Case("scenario-missing-dt", "no dt", "scenario.nominal.dt: missing required key", _nom("dt = 0.001\n", "")),
     Case("t-final-zero", "t_final = 0", "scenario.nominal.t_final", _nom("t_final = 20.0", "t_final = 0.0")),
     Case("t-final-negative", "t_final < 0", "scenario.nominal.t_final", _nom("t_final = 20.0", "t_final = -1.0")),
@@ -363,44 +635,188 @@ SPEC_CASES: tuple[Case, ...] = (
     Case("dt-negative", "dt < 0", "scenario.nominal.dt", _nom("dt = 0.001", "dt = -0.001")),
     Case("dt-nan", "dt = nan", "scenario.nominal.dt", _nom("dt = 0.001", "dt = nan")),
     Case("dt-inf", "dt = inf", "scenario.nominal.dt", _nom("dt = 0.001", "dt = inf")),
-    Case("dt-not-divisor", "t_final / dt not an integer (dt = 0.0007)", "scenario.nominal.t_final", _nom("dt = 0.001", "dt = 0.0007")),
+    Case(
+        "dt-not-divisor",
+        "t_final / dt not an integer (dt = 0.0007)",
+        "scenario.nominal.t_final",
+        _nom("dt = 0.001", "dt = 0.0007"),
+    ),
     Case("dt-above-t-final", "dt > t_final", "scenario.nominal.t_final", _nom("dt = 0.001", "dt = 40.0")),
-    Case("too-many-steps", "t_final / dt = 10^12 samples (terabytes)", "scenario.nominal.t_final", _nom("t_final = 20.0", "t_final = 1e9")),
+    Case(
+        "too-many-steps",
+        "t_final / dt = 10^12 samples (terabytes)",
+        "scenario.nominal.t_final",
+        _nom("t_final = 20.0", "t_final = 1e9"),
+    ),
     Case("x0-length", "x0 of the wrong length", "scenario.nominal.x0", _nom("x0 = [0.4, 0.2, 0.2]", "x0 = [0.4, 0.2]")),
     Case("x0-nan", "nan in x0", "scenario.nominal.x0[2]", _nom("x0 = [0.4, 0.2, 0.2]", "x0 = [0.4, 0.2, nan]")),
-    Case("x0-zero-x1-default-ref", "x1(0) = 0 without x1_ref (|x1_ref| = 0)", "scenario.nominal.x0",
-         _e("x1_ref = [0.4, 0.2]\n", "") + _nom("x0 = [0.4, 0.2, 0.2]", "x0 = [0.0, 0.0, 0.2]")),
-    Case("disturbance-count", "two disturbance expressions for one input", "scenario.nominal.disturbance", _nom('["0.2*sin(1.5*pi*t)"]', '["0", "0"]')),
-    Case("disturbance-not-list", "disturbance as a string, not a list", "scenario.nominal.disturbance", _nom('["0.2*sin(1.5*pi*t)"]', '"0.2*sin(t)"')),
-    Case("disturbance-state", "a disturbance that uses a state", "scenario.nominal.disturbance[0]", _nom("0.2*sin(1.5*pi*t)", "0.2*sin(x)")),
-    Case("disturbance-input", "a disturbance that uses the input", "scenario.nominal.disturbance[0]", _nom("0.2*sin(1.5*pi*t)", "0.2*u")),
-    Case("disturbance-payload", "__import__('os') in a disturbance", "scenario.nominal.disturbance[0]", _nom("0.2*sin(1.5*pi*t)", "__import__('os').getcwd()")),
-    Case("disturbance-unknown", "an unknown name in a disturbance", "scenario.nominal.disturbance[0]", _nom("0.2*sin(1.5*pi*t)", "0.2*sin(omega*t)")),
-    Case("disturbance-ifelse-arity", "ifelse with two arguments", "scenario.nominal.disturbance[0]", _nom("0.2*sin(1.5*pi*t)", "ifelse(t < 5, 1)")),
-    Case("disturbance-log0", "log(0) in a disturbance", "scenario.nominal.disturbance[0]", _nom("0.2*sin(1.5*pi*t)", "log(0)*t")),
+    Case(
+        "x0-zero-x1-default-ref",
+        "x1(0) = 0 without x1_ref (|x1_ref| = 0)",
+        "scenario.nominal.x0",
+        _e("x1_ref = [0.4, 0.2]\n", "") + _nom("x0 = [0.4, 0.2, 0.2]", "x0 = [0.0, 0.0, 0.2]"),
+    ),
+    Case(
+        "disturbance-count",
+        "two disturbance expressions for one input",
+        "scenario.nominal.disturbance",
+        _nom('["0.2*sin(1.5*pi*t)"]', '["0", "0"]'),
+    ),
+    Case(
+        "disturbance-not-list",
+        "disturbance as a string, not a list",
+        "scenario.nominal.disturbance",
+        _nom('["0.2*sin(1.5*pi*t)"]', '"0.2*sin(t)"'),
+    ),
+    Case(
+        "disturbance-state",
+        "a disturbance that uses a state",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "0.2*sin(x)"),
+    ),
+    Case(
+        "disturbance-input",
+        "a disturbance that uses the input",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "0.2*u"),
+    ),
+    Case(
+        "disturbance-payload",
+        "__import__('os') in a disturbance",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "__import__('os').getcwd()"),
+    ),
+    Case(
+        "disturbance-unknown",
+        "an unknown name in a disturbance",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "0.2*sin(omega*t)"),
+    ),
+    Case(
+        "disturbance-ifelse-arity",
+        "ifelse with two arguments",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "ifelse(t < 5, 1)"),
+    ),
+    Case(
+        "disturbance-log0",
+        "log(0) in a disturbance",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "log(0)*t"),
+    ),
     Case("noise-not-table", "noise = 1", "scenario.noise.noise", _e(_NOISE, "noise = 1")),
-    Case("noise-unknown-key", "unknown noise key", "scenario.noise.noise: unknown key", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = 1, colour = 1 }")),
-    Case("noise-missing-seed", "noise without seed", "scenario.noise.noise.seed", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01 }")),
-    Case("noise-power-negative", "noise power < 0", "scenario.noise.noise.power", _e(_NOISE, "noise = { power = -1e-4, sample_time = 0.01, seed = 1 }")),
-    Case("noise-power-length", "noise power list of the wrong length", "scenario.noise.noise.power", _e(_NOISE, "noise = { power = [1e-4, 1e-4], sample_time = 0.01, seed = 1 }")),
-    Case("noise-sample-time-ratio", "noise sample_time / dt not an integer", "scenario.noise.noise.sample_time", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.0015, seed = 1 }")),
-    Case("noise-sample-time-zero", "noise sample_time = 0", "scenario.noise.noise.sample_time", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.0, seed = 1 }")),
-    Case("noise-seed-float", "noise seed = 1.5", "scenario.noise.noise.seed", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = 1.5 }")),
-    Case("noise-seed-negative", "noise seed = -1", "scenario.noise.noise.seed", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = -1 }")),
-    Case("noise-seed-bool", "noise seed = true", "scenario.noise.noise.seed", _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = true }")),
+    Case(
+        "noise-unknown-key",
+        "unknown noise key",
+        "scenario.noise.noise: unknown key",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = 1, colour = 1 }"),
+    ),
+    Case(
+        "noise-missing-seed",
+        "noise without seed",
+        "scenario.noise.noise.seed",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01 }"),
+    ),
+    Case(
+        "noise-power-negative",
+        "noise power < 0",
+        "scenario.noise.noise.power",
+        _e(_NOISE, "noise = { power = -1e-4, sample_time = 0.01, seed = 1 }"),
+    ),
+    Case(
+        "noise-power-length",
+        "noise power list of the wrong length",
+        "scenario.noise.noise.power",
+        _e(_NOISE, "noise = { power = [1e-4, 1e-4], sample_time = 0.01, seed = 1 }"),
+    ),
+    Case(
+        "noise-sample-time-ratio",
+        "noise sample_time / dt not an integer",
+        "scenario.noise.noise.sample_time",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.0015, seed = 1 }"),
+    ),
+    Case(
+        "noise-sample-time-zero",
+        "noise sample_time = 0",
+        "scenario.noise.noise.sample_time",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.0, seed = 1 }"),
+    ),
+    Case(
+        "noise-seed-float",
+        "noise seed = 1.5",
+        "scenario.noise.noise.seed",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = 1.5 }"),
+    ),
+    Case(
+        "noise-seed-negative",
+        "noise seed = -1",
+        "scenario.noise.noise.seed",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = -1 }"),
+    ),
+    Case(
+        "noise-seed-bool",
+        "noise seed = true",
+        "scenario.noise.noise.seed",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = true }"),
+    ),
 )
 
 #: valid specs whose design fails an assumption: exit 1, nothing written unless --force
 DESIGN_CASES: tuple[Case, ...] = (
-    Case("not-hurwitz", "A11 - A12 F not Hurwitz (F = -2)", "closed_loop_hurwitz", _e("F = [[2]]", "F = [[-2]]"), base="SMALL", exit=1),
-    Case("marginal", "A11 - A12 F = 0 (F = 0, (3) singular)", "closed_loop_hurwitz", _e("F = [[2]]", "F = [[0]]"), base="SMALL", exit=1),
-    Case("uncontrollable", "(A11, A12) not controllable (x' = -x)", "assumption_1_controllable",
-         _e('dynamics = ["y", "-x**3 + u + w"]', 'dynamics = ["-x", "-x**3 + u + w"]'), base="SMALL", exit=1),
-    Case("Q-not-pd", "Q not positive definite (Q = -1)", "q_positive_definite", _e("Q = [[1]]", "Q = [[-1]]"), base="SMALL", exit=1),
-    Case("P-not-pd", "a given P that is not positive definite (P = -1)", "p_solves_3", _e("Q = [[1]]", "P = [[-1]]"), base="SMALL", exit=1),
-    Case("P-wrong", "the paper's printed P = [[0.6, -0.5], [-0.5, 0.6]] with F = [5 5]", "q_positive_definite",
-         _e("Q = [[1, 0], [0, 1]]", "P = [[0.6, -0.5], [-0.5, 0.6]]"), exit=1),
-    Case("Q-asymmetric", "Q not symmetric", "q_positive_definite", _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 2], [0, 1]]"), exit=1),
+    Case(
+        "not-hurwitz",
+        "A11 - A12 F not Hurwitz (F = -2)",
+        "closed_loop_hurwitz",
+        _e("F = [[2]]", "F = [[-2]]"),
+        base="SMALL",
+        exit=1,
+    ),
+    Case(
+        "marginal",
+        "A11 - A12 F = 0 (F = 0, (3) singular)",
+        "closed_loop_hurwitz",
+        _e("F = [[2]]", "F = [[0]]"),
+        base="SMALL",
+        exit=1,
+    ),
+    Case(
+        "uncontrollable",
+        "(A11, A12) not controllable (x' = -x)",
+        "assumption_1_controllable",
+        _e('dynamics = ["y", "-x**3 + u + w"]', 'dynamics = ["-x", "-x**3 + u + w"]'),
+        base="SMALL",
+        exit=1,
+    ),
+    Case(
+        "Q-not-pd",
+        "Q not positive definite (Q = -1)",
+        "q_positive_definite",
+        _e("Q = [[1]]", "Q = [[-1]]"),
+        base="SMALL",
+        exit=1,
+    ),
+    Case(
+        "P-not-pd",
+        "a given P that is not positive definite (P = -1)",
+        "p_solves_3",
+        _e("Q = [[1]]", "P = [[-1]]"),
+        base="SMALL",
+        exit=1,
+    ),
+    Case(
+        "P-wrong",
+        "the paper's printed P = [[0.6, -0.5], [-0.5, 0.6]] with F = [5 5]",
+        "q_positive_definite",
+        _e("Q = [[1, 0], [0, 1]]", "P = [[0.6, -0.5], [-0.5, 0.6]]"),
+        exit=1,
+    ),
+    Case(
+        "Q-asymmetric",
+        "Q not symmetric",
+        "q_positive_definite",
+        _e("Q = [[1, 0], [0, 1]]", "Q = [[1, 2], [0, 1]]"),
+        exit=1,
+    ),
 )
 
 
@@ -485,16 +901,19 @@ def run_cli(argv: Sequence[str], cwd: Path, *, replace: dict[str, str] | None = 
     for old, new in {str(cwd.resolve()) + "/": "", str(cwd) + "/": "", **(replace or {})}.items():
         text = text.replace(old, new)
     text = _portable(text)
-    return Outcome(code, [line for line in text.splitlines() if line.strip()], out.getvalue(),
-                   sorted(_files(cwd) - before))
+    return Outcome(
+        code, [line for line in text.splitlines() if line.strip()], out.getvalue(), sorted(_files(cwd) - before)
+    )
 
 
 def _portable(text: str) -> str:
     """Machine-specific parts of a message (install paths, cache keys) replaced by labels."""
-    for label, path in (("<smcgen>", str(Path(__file__).resolve().parent)),
-                        ("<site-packages>", sysconfig.get_paths()["purelib"]),
-                        ("<site-packages>", sysconfig.get_paths()["platlib"]),
-                        ("<python>", sys.prefix)):
+    for label, path in (
+        ("<smcgen>", str(Path(__file__).resolve().parent)),
+        ("<site-packages>", sysconfig.get_paths()["purelib"]),
+        ("<site-packages>", sysconfig.get_paths()["platlib"]),
+        ("<python>", sys.prefix),
+    ):
         text = text.replace(path, label)
     text = re.sub(r"<lambdifygenerated-\d+>", "<lambdifygenerated>", text)
     return re.sub(r"(\$SMCGEN_CACHE/)[0-9a-f]{32}", r"\1<key>", text)
@@ -533,8 +952,11 @@ def design_outcomes(root: Path, cases: Sequence[Case] = DESIGN_CASES) -> dict[st
     results: dict[str, dict[str, Outcome]] = {}
     for case in cases:
         results[case.id] = {}
-        for label, argv in (("generate", ["generate"]), ("verify", ["verify"]),
-                            ("generate --force", ["generate", "--force"])):
+        for label, argv in (
+            ("generate", ["generate"]),
+            ("verify", ["verify"]),
+            ("generate --force", ["generate", "--force"]),
+        ):
             folder = _workdir(root, f"{case.id}-{label.replace(' ', '')}")
             results[case.id][label] = run_cli([*argv, prepare(case, folder)], folder)
     return results
@@ -554,8 +976,9 @@ class Fault:
     empty_cache: bool = False
 
 
-def _simulate(cwd: Path, cache: Path, *extra: str, env: dict[str, str | None] | None = None,
-              spec: str = SPEC_FILE) -> Outcome:
+def _simulate(
+    cwd: Path, cache: Path, *extra: str, env: dict[str, str | None] | None = None, spec: str = SPEC_FILE
+) -> Outcome:
     with _env(SMCGEN_CACHE=str(cache), **(env or {})):
         res = run_cli(["simulate", spec, "-o", "out", *extra], cwd, replace={str(cache): "$SMCGEN_CACHE"})
     summary = cwd / "out" / "summary.json"
@@ -607,7 +1030,9 @@ def _fault_flipped_c(cwd: Path, cache: Path) -> Outcome:
 
 def _fault_manifest_edit(cwd: Path, cache: Path) -> Outcome:
     man = cwd / "generated" / "plasma_torch" / "manifest.json"
-    man.write_text(man.read_text().replace('"epsilon"', '"epsilon" ', 1).replace('"law": "adaptive"', '"law": "fixed"', 1))
+    man.write_text(
+        man.read_text().replace('"epsilon"', '"epsilon" ', 1).replace('"law": "adaptive"', '"law": "fixed"', 1)
+    )
     return _simulate(cwd, cache)
 
 
@@ -634,8 +1059,11 @@ def _edit_spec(cwd: Path, *pairs: str) -> None:
 
 
 def _fault_blow_up(cwd: Path, cache: Path) -> Outcome:
-    _edit_spec(cwd, "dt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = [\"0.2*sin(1.5*pi*t)\"]\n\n[scenario.noise]",
-               "dt = 0.4\nx0 = [0.4, 0.2, 0.2]\ndisturbance = [\"0.2*sin(1.5*pi*t)\"]\n\n[scenario.noise]")
+    _edit_spec(
+        cwd,
+        'dt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0.2*sin(1.5*pi*t)"]\n\n[scenario.noise]',
+        'dt = 0.4\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0.2*sin(1.5*pi*t)"]\n\n[scenario.noise]',
+    )
     return _simulate(cwd, cache)
 
 
@@ -656,9 +1084,14 @@ FAULTS: tuple[Fault, ...] = (
     Fault("manifest-edited", "the manifest edited (law changed by hand)", _fault_manifest_edit),
     Fault("manifest-deleted", "the manifest deleted", _fault_manifest_deleted),
     Fault("no-compiler", "no C compiler (CC=/nonexistent/cc), empty cache", _fault_no_compiler, empty_cache=True),
-    Fault("broken-compiler", "a C compiler that fails (CC=false), empty cache", _fault_broken_compiler, empty_cache=True),
-    Fault("blow-up", "the closed loop blows up: nominal scenario with dt = 0.4 (mu dt = 60 >> epsilon = 0.3)",
-          _fault_blow_up),
+    Fault(
+        "broken-compiler", "a C compiler that fails (CC=false), empty cache", _fault_broken_compiler, empty_cache=True
+    ),
+    Fault(
+        "blow-up",
+        "the closed loop blows up: nominal scenario with dt = 0.4 (mu dt = 60 >> epsilon = 0.3)",
+        _fault_blow_up,
+    ),
     Fault("state-bound", "a state leaves --state-bound 0.41", _fault_state_bound),
     Fault("nan-disturbance", "a disturbance that is NaN for t < 1 (sqrt(t - 1))", _fault_nan_disturbance),
 )
@@ -712,8 +1145,9 @@ def _edit_cell(case: Case) -> str:
     return "; ".join(parts) + ("" if case.base == "BASE" else f" (base {case.base})")
 
 
-def render(spec: dict[str, dict[str, Outcome]], design: dict[str, dict[str, Outcome]],
-           faults: dict[str, Outcome]) -> str:
+def render(
+    spec: dict[str, dict[str, Outcome]], design: dict[str, dict[str, Outcome]], faults: dict[str, Outcome]
+) -> str:
     """The text of docs/bad_inputs.md."""
     lines = [
         "# Bad inputs and what smcgen says",
@@ -747,7 +1181,7 @@ def render(spec: dict[str, dict[str, Outcome]], design: dict[str, dict[str, Outc
         "",
         "Assumption 1, A11 - A12 F Hurwitz, Q symmetric positive definite and P solving (3) are",
         "verification checks. `generate` exits 1 and writes nothing; `verify` exits 1 and prints",
-        "the failing check; `generate --force` writes the artifacts and records `\"forced\": true`",
+        'the failing check; `generate --force` writes the artifacts and records `"forced": true`',
         "in the manifest. Base: a small plant `x' = y, y' = -x**3 + u + w` (or the paper's).",
         "",
         f"{len(design)} cases.",
@@ -760,8 +1194,10 @@ def render(spec: dict[str, dict[str, Outcome]], design: dict[str, dict[str, Outc
         gen, ver, force = outs["generate"], outs["verify"], outs["generate --force"]
         failing = [ln.split()[1] for ln in ver.stdout.splitlines() if ln.startswith("FAIL")]
         forced = "forced" if any(w.endswith("manifest.json") for w in force.written) else "not written"
-        lines.append(f"| {i} | {case.what} | {_edit_cell(case)} | exit {gen.exit}: {_cell(gen.said)} | "
-                     f"exit {ver.exit}: {', '.join(failing)} | exit {force.exit}, {forced} |")
+        lines.append(
+            f"| {i} | {case.what} | {_edit_cell(case)} | exit {gen.exit}: {_cell(gen.said)} | "
+            f"exit {ver.exit}: {', '.join(failing)} | exit {force.exit}, {forced} |"
+        )
     lines += [
         "",
         "## 3. Damaged artifacts and cache, no compiler, numerical failure",

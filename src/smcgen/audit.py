@@ -54,9 +54,11 @@ class AuditItem:
 
     def markdown(self, number: int) -> str:
         ev = "; ".join(f"`{e}`" for e in self.evidence)
-        text = (f"### {number}. {self.title} (`{self.key}`)\n\n"
-                f"- **Paper:** {self.paper}\n- **Tool:** {self.tool}\n- **Decision:** {self.decision}\n"
-                f"- **Evidence:** {ev}\n")
+        text = (
+            f"### {number}. {self.title} (`{self.key}`)\n\n"
+            f"- **Paper:** {self.paper}\n- **Tool:** {self.tool}\n- **Decision:** {self.decision}\n"
+            f"- **Evidence:** {ev}\n"
+        )
         return text + ("\n" + self.table + "\n" if self.table else "")
 
 
@@ -66,8 +68,10 @@ def _fmt(v: float, digits: int = 4) -> str:
 
 def _mat(M) -> str:
     M = sp.Matrix(M)
-    rows = ["[" + ", ".join(str(v) if isinstance(v, sp.Rational) else _fmt(float(v)) for v in M.row(i)) + "]"
-            for i in range(M.rows)]
+    rows = [
+        "[" + ", ".join(str(v) if isinstance(v, sp.Rational) else _fmt(float(v)) for v in M.row(i)) + "]"
+        for i in range(M.rows)
+    ]
     return "[" + ", ".join(rows) + "]"
 
 
@@ -140,7 +144,8 @@ def _item_P(a: Audit) -> AuditItem:
     eq = sorted({c.equation for c in failed})
     F = a.spec.controller.F.tolist()
     return AuditItem(
-        "P", "The printed P of section 4.2",
+        "P",
+        "The printed P of section 4.2",
         f"with F = {F} and (3), P = {PAPER_P}.",
         f"(3) as printed, (A11 - A12F)^T P + P(A11 - A12F) = -Q with Q = I, has the exact solution P = {_mat(P)} "
         f"(SymPy, rational); control.lyap's P differs from it by {rel:.2g} (relative). The printed "
@@ -158,7 +163,8 @@ def _item_P(a: Audit) -> AuditItem:
 def _item_f(a: Audit) -> AuditItem:
     rf = a.design.rf
     return AuditItem(
-        "f_shape", "The shape of f(x) in (36)",
+        "f_shape",
+        "The shape of f(x) in (36)",
         "f(x) = [-cxy; -x^3] is printed as a 2-vector, while x2 = z is scalar (m = 1) and f enters the z equation.",
         f"from the ODEs (34) the regular form gives f(x) = {sp.sstr(rf.f[0])} (m = {a.design.m} entry), "
         f"A21 = {sp.sstr(rf.A21.tolist())}, A22 = {sp.sstr(rf.A22.tolist())}, B = {sp.sstr(rf.B.tolist())}; "
@@ -178,7 +184,8 @@ def _item_phi(a: Audit) -> AuditItem:
     ours_h = -g * math.exp(-float(half @ half) / float(x10 @ x10))
     elem_h = -g * math.exp(-float(np.sum((half / x10) ** 2)))
     return AuditItem(
-        "phi_vector", "The reading of (6) for a vector x1, and what phi does",
+        "phi_vector",
+        "The reading of (6) for a vector x1, and what phi does",
         "phi_i = -gamma_i exp(-(x1/x1_0)^2) with x1 in R^(n-m) and x1_0 'the initial state of x1'; the text says "
         "phi goes 'from zero to the negative value -gamma_i as x1 goes from the initial value to the origin'.",
         f"(x1/x1_0)^2 is not defined for vectors. The tool reads it as |x1|^2/|x1_0|^2: phi(x1_0) = -gamma/e = "
@@ -194,13 +201,20 @@ def _item_phi(a: Audit) -> AuditItem:
 def _item_c(a: Audit) -> AuditItem:
     pl = a.spec.plant
     ol = a.open_loop
-    A = np.array(sp.Matrix(pl.dynamics).jacobian(sp.Matrix(pl.x)).xreplace(pl.parameter_values)
-                 .xreplace({s: 0 for s in pl.x}).xreplace({s: 0 for s in pl.u + pl.w}), float)
+    A = np.array(
+        sp.Matrix(pl.dynamics)
+        .jacobian(sp.Matrix(pl.x))
+        .xreplace(pl.parameter_values)
+        .xreplace({s: 0 for s in pl.x})
+        .xreplace({s: 0 for s in pl.u + pl.w}),
+        float,
+    )
     eig = np.sort_complex(np.linalg.eigvals(A))
     a_, b_ = a.spec.controller.exponent
     pa, pb, pc = (float(pl.parameters[k]) for k in ("a", "b", "c"))
     return AuditItem(
-        "c_and_ab", "The plant parameter c and the meaning of a, b in section 4.2",
+        "c_and_ab",
+        "The plant parameter c and the meaning of a, b in section 4.2",
         "(34) has parameters a, b, c; section 4.2 lists 'a = 5, b = 3' among the control parameters (gamma, omega, "
         "epsilon, mu), and (12) uses the same letters for the exponent a/b; c is never given.",
         f"the spec uses a = {pa:g}, b = {pb:g} in the plant and the exponent {a_}/{b_} in (12) (both readings of "
@@ -218,7 +232,8 @@ def _item_c(a: Audit) -> AuditItem:
 def _item_fraktur(a: Audit) -> AuditItem:
     c = a.spec.controller
     return AuditItem(
-        "fraktur", "The Fraktur I in section 4.2",
+        "fraktur",
+        "The Fraktur I in section 4.2",
         "the parameter list ends with 'and \u2111 = 0.3'; no symbol \u2111 appears in sections 2-3.",
         f"the only gain of (21)-(24) not otherwise given is the adaptation rate Gamma of (23); the spec sets "
         f"Gamma = {float(c.Gamma):g} (and va0 = {float(c.va0):g} from 4.1).",
@@ -229,7 +244,8 @@ def _item_fraktur(a: Audit) -> AuditItem:
 
 def _item_kappa(a: Audit) -> AuditItem:
     return AuditItem(
-        "kappa", "kappa in V3 of Theorem 3",
+        "kappa",
+        "kappa in V3 of Theorem 3",
         "V3 = 0.5(sigma^T sigma + kappa^-1 (v_a - v)^2) with 'kappa and v positive constants'; (27) needs "
         "kappa^-1 Gamma < 1; kappa is never given.",
         f"kappa is a proof device only (no law uses it); the check samples kappa in (Gamma, 10 Gamma]. "
@@ -241,7 +257,8 @@ def _item_kappa(a: Audit) -> AuditItem:
 
 def _item_eq28(a: Audit) -> AuditItem:
     return AuditItem(
-        "eq28", "The min{} of (28) contains |sigma|, and the step to |v_a - v|",
+        "eq28",
+        "The min{} of (28) contains |sigma|, and the step to |v_a - v|",
         "Omega = min{sqrt(2)(v - |w|), sqrt(2 kappa)(1 - Gamma/kappa)|sigma|} and V3' <= -Omega V3^0.5, from "
         "-(1 - Gamma/kappa)(v_a - v)|sigma| <= -... |v_a - v|.",
         "Omega -> 0 as sigma -> 0, so (28) is not a finite-time bound; the step replacing (v_a - v) by |v_a - v| "
@@ -264,7 +281,8 @@ def _tbar_numbers(a: Audit) -> tuple[float, float, float, float]:
 def _item_tbar(a: Audit) -> AuditItem:
     eps, h, lo, sf = _tbar_numbers(a)
     return AuditItem(
-        "tbar", "The switching time t-bar of (22)",
+        "tbar",
+        "The switching time t-bar of (22)",
         "vhat = v_a for 0 < t <= t-bar and v_psb for t > t-bar, with t-bar 'the time that the states are moved "
         "to the neighborhood epsilon of sigma'; what happens if |sigma| leaves that neighbourhood is not said.",
         f"read literally (switch at the first sample with |sigma| <= epsilon = {_fmt(eps)}), the sample lands "
@@ -283,7 +301,8 @@ def _item_tbar(a: Audit) -> AuditItem:
 def _item_eq20(a: Audit) -> AuditItem:
     c = a.spec.controller
     return AuditItem(
-        "eq20", "The reaching time (17)-(20) with 1 < a/b < 2",
+        "eq20",
+        "The reaching time (17)-(20) with 1 < a/b < 2",
         f"from sigma = 0, t_s = t0 + s(t0)^(1-a/b)/(omega(1-a/b)) (20), with a/b = {c.exponent[0]}/"
         f"{c.exponent[1]}; section 4 says s 'is converged to zero in the finite time'.",
         a.check("reaching_time_17_20"),
@@ -306,7 +325,8 @@ def _item_noise(a: Audit) -> AuditItem:
     eps = float(a.spec.controller.epsilon)
     inside = math.erf(eps / (s_std * math.sqrt(2)))
     return AuditItem(
-        "noise", "The measurement noise of section 4.3",
+        "noise",
+        "The measurement noise of section 4.3",
         "'measurement noise is considered as a bound-limited noise (power 0.0001, sample time 0.01)'; which "
         "states are measured is not said.",
         f"Simulink's band-limited white noise holds a Gaussian for each sample_time with variance power/"
@@ -322,7 +342,8 @@ def _item_noise(a: Audit) -> AuditItem:
 
 def _item_eq9(a: Audit) -> AuditItem:
     return AuditItem(
-        "eq9", "The typo in (9)",
+        "eq9",
+        "The typo in (9)",
         "V1' = x1^T({A11^T + (phi P A12 - F^T) A12^T} + P{A11 + A12(phi A12^T P - F)}) x1.",
         a.check("paper_9_as_printed") + "; " + a.check("lyapunov_derivative_10"),
         "the first brace needs its right factor P (x1'^T P x1); (10) follows from the corrected (9) and (3).",
@@ -332,7 +353,8 @@ def _item_eq9(a: Audit) -> AuditItem:
 
 def _item_eq11(a: Audit) -> AuditItem:
     return AuditItem(
-        "eq11", "The strict inequality in (11)",
+        "eq11",
+        "The strict inequality in (11)",
         "V1' <= -x1^T Q x1 < -rho V1 < 0 with rho = lambda_min(Q)/lambda_max(P).",
         a.check("decay_11"),
         "read the middle '<' as '<='; exponential convergence of (8) still follows.",
@@ -342,7 +364,8 @@ def _item_eq11(a: Audit) -> AuditItem:
 
 def _item_eq31(a: Audit) -> AuditItem:
     return AuditItem(
-        "eq31", "'Substituting the control signal (31)' before (32)",
+        "eq31",
+        "'Substituting the control signal (31)' before (32)",
         "(32) is obtained by 'substituting the control signal (31)' into (31); (31) is V4', the control signal "
         "is (29).",
         a.check("sigma_dot_29"),
@@ -353,7 +376,8 @@ def _item_eq31(a: Audit) -> AuditItem:
 
 def _item_vpsb0(a: Audit) -> AuditItem:
     return AuditItem(
-        "vpsb0", "v_psb(0) = 0 in (30)-(31), and the derivative of v_psb in (32)",
+        "vpsb0",
+        "v_psb(0) = 0 in (30)-(31), and the derivative of v_psb in (32)",
         "'substituting sigma-dot and v_psb(0) = 0 into (30)'; v_psb' = epsilon (epsilon - |sigma|)^-2 sgn(sigma) "
         "sigma-dot.",
         a.check("lyapunov_v4_30_33"),
@@ -371,7 +395,8 @@ def _item_fixed_v(a: Audit) -> AuditItem:
     bounds = {k: disturbance_bound(a.design, k) for k in a.spec.scenarios}
     worse = [k for k, w in bounds.items() if w > v]
     return AuditItem(
-        "bound_v", "The known bound v of (13) and the abrupt disturbance of 4.3",
+        "bound_v",
+        "The known bound v of (13) and the abrupt disturbance of 4.3",
         "Theorem 2 assumes |w(t)| <= v; 4.2 has w = 0.2 sin(1.5 pi t); 4.3 sets w = 7.5 sin(1.5 pi t) on (5, 10).",
         f"max |w| per scenario: {', '.join(f'{k} {_fmt(w)}' for k, w in bounds.items())}; with v = {_fmt(v)} "
         f"the assumption of (16) fails in {', '.join(worse) or 'no scenario'}.",
@@ -383,7 +408,8 @@ def _item_fixed_v(a: Audit) -> AuditItem:
 def _item_dt(a: Audit) -> AuditItem:
     dts = sorted({sc.dt for sc in a.spec.scenarios.values()})
     return AuditItem(
-        "dt", "The sample time is not given",
+        "dt",
+        "The sample time is not given",
         "no solver, step size or sample time is stated for section 4.",
         a.check("quasi_sliding_band"),
         f"dt = {', '.join(f'{v:g}' for v in dts)} in the paper spec, with zero-order hold and one RK4 step per "
@@ -395,24 +421,35 @@ def _item_dt(a: Audit) -> AuditItem:
 
 def _item_chaos(a: Audit) -> AuditItem:
     ol = a.open_loop
-    cases = [("unforced", "w = 0"), ("forced", "w = " + ", ".join(a.spec.scenario().disturbance_text)),
-             ("unforced_c0", "w = 0"), ("forced_c0", "w = " + ", ".join(a.spec.scenario().disturbance_text))]
-    rows = ["| case | horizon | exponents | largest at 1/4, 1/2, 3/4, 1 of the horizon | sum of exponents | "
-            "mean tr J | escape time (norm of x >= escape radius) |", "|---|---|---|---|---|---|---|"]
+    cases = [
+        ("unforced", "w = 0"),
+        ("forced", "w = " + ", ".join(a.spec.scenario().disturbance_text)),
+        ("unforced_c0", "w = 0"),
+        ("forced_c0", "w = " + ", ".join(a.spec.scenario().disturbance_text)),
+    ]
+    rows = [
+        "| case | horizon | exponents | largest at 1/4, 1/2, 3/4, 1 of the horizon | sum of exponents | "
+        "mean tr J | escape time (norm of x >= escape radius) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for key, wl in cases:
         r = ol[key]
         conv = ", ".join(f"{lam:.3g}" for _, lam in r.convergence())
         esc = ", ".join(f"{k}: {'bounded' if t is None else f'{t:.4g}'}" for k, t in r.escape_times.items())
-        rows.append(f"| c = {r.parameters['c']:g}, {wl} | [0, {r.horizon:.4g}] | "
-                    f"{', '.join(f'{v:.3g}' for v in r.exponents)} | {conv} | {r.exponent_sum:.9f} | "
-                    f"{r.divergence_mean:.9f} | {esc} |")
+        rows.append(
+            f"| c = {r.parameters['c']:g}, {wl} | [0, {r.horizon:.4g}] | "
+            f"{', '.join(f'{v:.3g}' for v in r.exponents)} | {conv} | {r.exponent_sum:.9f} | "
+            f"{r.divergence_mean:.9f} | {esc} |"
+        )
     r0, r1 = ol["unforced"], ol["forced"]
-    verdicts = "; ".join(f"c = {ol[k].parameters['c']:g}, {wl}: {ol[k].verdict()}; {ol[k].escape_summary()}"
-                         for k, wl in cases)
+    verdicts = "; ".join(
+        f"c = {ol[k].parameters['c']:g}, {wl}: {ol[k].verdict()}; {ol[k].escape_summary()}" for k, wl in cases
+    )
     c = a.spec.plant.parameters["c"]
     gaps = max(ol[k].trace_gap for k, _ in cases)
     return AuditItem(
-        "chaos", "Is the plant chaotic from the paper's initial state?",
+        "chaos",
+        "Is the plant chaotic from the paper's initial state?",
         "'the plasma torch jerk chaotic system' (34), x1(0) = [0.4, 0.2], x2(0) = 0.2, w = 0.2 sin(1.5 pi t).",
         f"Benettin with the symbolic Jacobian of (34) (u = 0), RK4 at dt = {r0.dt:g} of state and tangent in one "
         f"CasADi mapaccum, Gram-Schmidt every {r0.renorm:g}; exponents averaged while |x| <= {r0.box_radius:g}; "
@@ -430,10 +467,23 @@ def _item_chaos(a: Audit) -> AuditItem:
 
 
 ITEMS: dict[str, Callable[[Audit], AuditItem]] = {
-    "P": _item_P, "f_shape": _item_f, "phi_vector": _item_phi, "c_and_ab": _item_c, "fraktur": _item_fraktur,
-    "tbar": _item_tbar, "eq20": _item_eq20, "noise": _item_noise, "eq9": _item_eq9, "eq11": _item_eq11,
-    "eq28": _item_eq28, "kappa": _item_kappa, "eq31": _item_eq31, "vpsb0": _item_vpsb0, "bound_v": _item_fixed_v,
-    "dt": _item_dt, "chaos": _item_chaos,
+    "P": _item_P,
+    "f_shape": _item_f,
+    "phi_vector": _item_phi,
+    "c_and_ab": _item_c,
+    "fraktur": _item_fraktur,
+    "tbar": _item_tbar,
+    "eq20": _item_eq20,
+    "noise": _item_noise,
+    "eq9": _item_eq9,
+    "eq11": _item_eq11,
+    "eq28": _item_eq28,
+    "kappa": _item_kappa,
+    "eq31": _item_eq31,
+    "vpsb0": _item_vpsb0,
+    "bound_v": _item_fixed_v,
+    "dt": _item_dt,
+    "chaos": _item_chaos,
 }
 
 
@@ -449,12 +499,14 @@ def build_audit(spec_path: str | Path = DEFAULT_SPEC, keys: Sequence[str] | None
 
 def render(items: Sequence[AuditItem]) -> str:
     """The Markdown of ``docs/paper_audit.md``."""
-    head = ("# Audit of the paper\n\n"
-            "Generated by `python -m smcgen.audit` from `derivation/plasma_torch.toml`; do not edit by hand "
-            "(`tests/test_audit.py` checks that this file is current). Each item: what the paper says, what "
-            "smcgen computes (every number below is computed by the generator), the decision taken, and a "
-            "command that reproduces the evidence. What each verification check proves is in "
-            "`docs/verification.md`.\n\n")
+    head = (
+        "# Audit of the paper\n\n"
+        "Generated by `python -m smcgen.audit` from `derivation/plasma_torch.toml`; do not edit by hand "
+        "(`tests/test_audit.py` checks that this file is current). Each item: what the paper says, what "
+        "smcgen computes (every number below is computed by the generator), the decision taken, and a "
+        "command that reproduces the evidence. What each verification check proves is in "
+        "`docs/verification.md`.\n\n"
+    )
     index = "".join(f"{i}. [{it.title}](#{i}-{_anchor(it)})\n" for i, it in enumerate(items, 1))
     body = "\n".join(it.markdown(i) for i, it in enumerate(items, 1))
     return head + index + "\n" + body

@@ -111,9 +111,7 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
     """
     identity = compiler_identity()
     if identity is None:
-        raise CodegenError(
-            f"no C compiler found (looked for {compiler_command()!r}; set $CC or install gcc)"
-        )
+        raise CodegenError(f"no C compiler found (looked for {compiler_command()!r}; set $CC or install gcc)")
     try:
         matches = file_sha256(c_file) == c_sha256
     except OSError:
@@ -133,8 +131,11 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
         if lib.is_file() and recorded is not None and file_sha256(lib) == recorded:
             return lib, json.loads(meta.read_text())
         if lib.exists() or meta.exists():
-            print(f"smcgen: note: the cached library {lib} does not match the hash recorded in "
-                  f"{meta.name}; rebuilding it", file=sys.stderr)
+            print(
+                f"smcgen: note: the cached library {lib} does not match the hash recorded in "
+                f"{meta.name}; rebuilding it",
+                file=sys.stderr,
+            )
         return lib, _build(c_file, c_sha256, identity, lib, meta, verbose=verbose)
 
 
@@ -152,15 +153,21 @@ def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *,
             print(res.stderr.rstrip(), file=sys.stderr)  # warnings stay visible
         if res.returncode != 0:
             output = res.stderr.strip() or res.stdout.strip() or "no output"
-            raise CodegenError(f"compiling {c_file.name} with {compiler_command()!r} failed "
-                               f"(exit {res.returncode}): {output}")
+            raise CodegenError(
+                f"compiling {c_file.name} with {compiler_command()!r} failed (exit {res.returncode}): {output}"
+            )
         meta.unlink(missing_ok=True)  # never a new library beside an old record
         os.replace(tmp, lib)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    record = {"sha256": file_sha256(lib), "compiler": identity, "flags": list(COMPILE_FLAGS),
-              "source_sha256": c_sha256, "command": " ".join([*cmd[:-3], "-o", lib.name, "-lm"])}
+    record = {
+        "sha256": file_sha256(lib),
+        "compiler": identity,
+        "flags": list(COMPILE_FLAGS),
+        "source_sha256": c_sha256,
+        "command": " ".join([*cmd[:-3], "-o", lib.name, "-lm"]),
+    }
     atomic_write(meta, json.dumps(record, indent=1, sort_keys=True))
     if verbose:
         print(f"compiled {c_file.name} -> {lib}", file=sys.stderr)

@@ -76,10 +76,16 @@ class OpenLoopResult:
         keys = list(self.escape_times)
         fine = [keys[1], keys[-1]]  # RK4 at dt/2 and DOP853 at the tightest rtol
         a, b = (self.escape_times[k] for k in fine)
-        agree = (f"the two most accurate ({fine[0]}: {a:.4g}, {fine[1]}: {b:.4g}) agree within "
-                 f"{100 * abs(a - b) / min(a, b):.2g} %" if a is not None and b is not None else "")
-        return (f"escapes in every integration, at times from {lo:.4g} to {hi:.4g}: the escape time of this "
-                f"transient is ill-conditioned; {agree} ({each})")
+        agree = (
+            f"the two most accurate ({fine[0]}: {a:.4g}, {fine[1]}: {b:.4g}) agree within "
+            f"{100 * abs(a - b) / min(a, b):.2g} %"
+            if a is not None and b is not None
+            else ""
+        )
+        return (
+            f"escapes in every integration, at times from {lo:.4g} to {hi:.4g}: the escape time of this "
+            f"transient is ill-conditioned; {agree} ({each})"
+        )
 
     @property
     def exponents(self) -> np.ndarray:
@@ -108,27 +114,34 @@ class OpenLoopResult:
 
     def spread(self) -> float:
         """max - min of the running largest exponent over the second half of the horizon."""
-        half = self.running[len(self.running) // 2:].max(axis=1)
+        half = self.running[len(self.running) // 2 :].max(axis=1)
         return float(half.max() - half.min())
 
     def verdict(self) -> str:
         lam, spr = self.largest, self.spread()
-        second = self.running[len(self.running) // 2:].max(axis=1)
+        second = self.running[len(self.running) // 2 :].max(axis=1)
         positive = bool(second.min() > 0) and spr < lam  # the band of the running estimate stays above 0
         if self.escape_time is not None:
             kind = "transient chaos" if positive else "transient"
-            return (f"{kind}: the finite-time largest exponent over the bounded part [0, {self.horizon:.4g}] "
-                    f"is {lam:.3g} (spread {spr:.2g} over its second half), then the orbit escapes to infinity "
-                    f"(|x| >= {self.escape_radius:g}); not a bounded chaotic attractor from x0")
+            return (
+                f"{kind}: the finite-time largest exponent over the bounded part [0, {self.horizon:.4g}] "
+                f"is {lam:.3g} (spread {spr:.2g} over its second half), then the orbit escapes to infinity "
+                f"(|x| >= {self.escape_radius:g}); not a bounded chaotic attractor from x0"
+            )
         if positive:
-            return (f"chaotic: bounded over [0, {self.t_final:g}] (max |x| = {self.state_max:.3g}), largest exponent "
-                    f"{lam:.3g} > 0 with spread {spr:.2g} over the second half")
-        return (f"not shown chaotic: bounded, largest exponent {lam:.3g} with spread {spr:.2g} over the second half "
-                "(no clear positive exponent)")
+            return (
+                f"chaotic: bounded over [0, {self.t_final:g}] (max |x| = {self.state_max:.3g}), largest exponent "
+                f"{lam:.3g} > 0 with spread {spr:.2g} over the second half"
+            )
+        return (
+            f"not shown chaotic: bounded, largest exponent {lam:.3g} with spread {spr:.2g} over the second half "
+            "(no clear positive exponent)"
+        )
 
 
-def open_loop_rhs(spec: Spec, *, forced: bool, scenario: str | None = None,
-                  parameters: dict[str, float] | None = None) -> tuple[sp.Matrix, sp.Matrix, tuple[sp.Symbol, ...]]:
+def open_loop_rhs(
+    spec: Spec, *, forced: bool, scenario: str | None = None, parameters: dict[str, float] | None = None
+) -> tuple[sp.Matrix, sp.Matrix, tuple[sp.Symbol, ...]]:
     """The open-loop ODEs (u = 0; w from the scenario if ``forced``, else 0) and their symbolic Jacobian."""
     plant = spec.plant
     vals = dict(plant.parameter_values)
@@ -160,8 +173,9 @@ def _gram_schmidt(Y: ca.SX, n: int) -> tuple[ca.SX, ca.SX]:
     return ca.horzcat(*cols), ca.vertcat(*logs)
 
 
-def _functions(rhs: sp.Matrix, J: sp.Matrix, xs: tuple[sp.Symbol, ...], dt: float, K: int
-               ) -> tuple[ca.Function, ca.Function]:
+def _functions(
+    rhs: sp.Matrix, J: sp.Matrix, xs: tuple[sp.Symbol, ...], dt: float, K: int
+) -> tuple[ca.Function, ca.Function]:
     n = len(xs)
     X = ca.SX.sym("x", n)
     T = ca.SX.sym("t")
@@ -184,7 +198,7 @@ def _functions(rhs: sp.Matrix, J: sp.Matrix, xs: tuple[sp.Symbol, ...], dt: floa
 
     # Benettin block: K RK4 steps of (x, Y, int tr J), then Gram-Schmidt
     Z = ca.SX.sym("z", n + n * n + 2)  # x, vec(Y), c = int tr J, t
-    x, Y, c, t = Z[:n], ca.reshape(Z[n:n + n * n], n, n), Z[n + n * n], Z[n + n * n + 1]
+    x, Y, c, t = Z[:n], ca.reshape(Z[n : n + n * n], n, n), Z[n + n * n], Z[n + n * n + 1]
 
     def aug(x: ca.SX, Y: ca.SX, t: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
         Jx, tr = Jf(x, t)
@@ -211,8 +225,9 @@ def _first_escape(norms: np.ndarray, radius: float, dt: float) -> float | None:
     return float((int(np.argmax(bad)) + 1) * dt) if bad.any() else None
 
 
-def _reference_escape(rhs: sp.Matrix, xs: tuple[sp.Symbol, ...], x0: np.ndarray, t_final: float, *,
-                      radius: float, rtol: float) -> float | None:
+def _reference_escape(
+    rhs: sp.Matrix, xs: tuple[sp.Symbol, ...], x0: np.ndarray, t_final: float, *, radius: float, rtol: float
+) -> float | None:
     from scipy.integrate import solve_ivp
 
     t = sp.Symbol("t", real=True)
@@ -222,16 +237,26 @@ def _reference_escape(rhs: sp.Matrix, xs: tuple[sp.Symbol, ...], x0: np.ndarray,
         return float(np.linalg.norm(y) - radius)
 
     event.terminal = True  # type: ignore[attr-defined]
-    sol = solve_ivp(fn, (0.0, t_final), x0, method="DOP853", rtol=rtol, atol=rtol * 1e-2,
-                    events=event)
+    sol = solve_ivp(fn, (0.0, t_final), x0, method="DOP853", rtol=rtol, atol=rtol * 1e-2, events=event)
     return float(sol.t_events[0][0]) if sol.t_events[0].size else None
 
 
-def lyapunov_spectrum(rhs: sp.Matrix, xs: Sequence[sp.Symbol], x0: Sequence[float], *, name: str = "",
-                      t_final: float = 500.0, dt: float = 0.005, renorm_steps: int = 20,
-                      escape_radius: float = 1e3, box_radius: float = 100.0,
-                      reference_rtols: tuple[float, ...] = (1e-8, 1e-12), forced: bool = False,
-                      disturbance: str = "0", parameters: dict[str, float] | None = None) -> OpenLoopResult:
+def lyapunov_spectrum(
+    rhs: sp.Matrix,
+    xs: Sequence[sp.Symbol],
+    x0: Sequence[float],
+    *,
+    name: str = "",
+    t_final: float = 500.0,
+    dt: float = 0.005,
+    renorm_steps: int = 20,
+    escape_radius: float = 1e3,
+    box_radius: float = 100.0,
+    reference_rtols: tuple[float, ...] = (1e-8, 1e-12),
+    forced: bool = False,
+    disturbance: str = "0",
+    parameters: dict[str, float] | None = None,
+) -> OpenLoopResult:
     """Benettin's method for x' = rhs(x, t) (SymPy, in ``xs`` and ``t``) from ``x0``.
 
     The Jacobian is ``rhs.jacobian(xs)`` (symbolic).  See the module docstring.
@@ -252,13 +277,16 @@ def lyapunov_spectrum(rhs: sp.Matrix, xs: Sequence[sp.Symbol], x0: Sequence[floa
 
     nrm = norms(state_step, N)
     nrm_half = norms(half_step, 2 * N)
-    escapes = {f"RK4 dt={dt:g}": _first_escape(nrm, escape_radius, dt),
-               f"RK4 dt={dt / 2:g}": _first_escape(nrm_half, escape_radius, dt / 2)}
+    escapes = {
+        f"RK4 dt={dt:g}": _first_escape(nrm, escape_radius, dt),
+        f"RK4 dt={dt / 2:g}": _first_escape(nrm_half, escape_radius, dt / 2),
+    }
     for r in reference_rtols:
         escapes[f"DOP853 rtol={r:g}"] = _reference_escape(rhs, xs, x0, t_final, radius=escape_radius, rtol=r)
     # the bounded horizon: before the orbit (at dt and dt/2) first leaves |x| <= box_radius
-    boxes = [t for t in (_first_escape(nrm, box_radius, dt), _first_escape(nrm_half, box_radius, dt / 2))
-             if t is not None]
+    boxes = [
+        t for t in (_first_escape(nrm, box_radius, dt), _first_escape(nrm_half, box_radius, dt / 2)) if t is not None
+    ]
     n_blocks = N // K
     if boxes:
         n_blocks = max(1, int(min(boxes) / (K * dt)) - 1)  # the last renormalisation inside the box
@@ -271,15 +299,34 @@ def lyapunov_spectrum(rhs: sp.Matrix, xs: Sequence[sp.Symbol], x0: Sequence[floa
     horizon = float(times[-1])
     div = float(zs[n + n * n, -1]) / horizon
     return OpenLoopResult(
-        name=name, forced=forced, disturbance=disturbance, parameters=dict(parameters or {}),
-        x0=tuple(float(v) for v in x0), t_final=t_final, dt=dt, renorm=K * dt, escape_radius=escape_radius,
-        box_radius=box_radius, escape_times=escapes, horizon=horizon, times=times, running=running,
-        divergence_mean=div, state_max=float(np.asarray(xmax, float).max()), wall_s=time.perf_counter() - t0,
+        name=name,
+        forced=forced,
+        disturbance=disturbance,
+        parameters=dict(parameters or {}),
+        x0=tuple(float(v) for v in x0),
+        t_final=t_final,
+        dt=dt,
+        renorm=K * dt,
+        escape_radius=escape_radius,
+        box_radius=box_radius,
+        escape_times=escapes,
+        horizon=horizon,
+        times=times,
+        running=running,
+        divergence_mean=div,
+        state_max=float(np.asarray(xmax, float).max()),
+        wall_s=time.perf_counter() - t0,
     )
 
 
-def open_loop(spec: Spec, *, scenario: str | None = None, forced: bool = False,
-              parameters: dict[str, float] | None = None, **options: float) -> OpenLoopResult:
+def open_loop(
+    spec: Spec,
+    *,
+    scenario: str | None = None,
+    forced: bool = False,
+    parameters: dict[str, float] | None = None,
+    **options: float,
+) -> OpenLoopResult:
     """Lyapunov spectrum, escape time and divergence of the open-loop plant (u = 0) from the scenario's x0.
 
     Parameters
@@ -293,7 +340,16 @@ def open_loop(spec: Spec, *, scenario: str | None = None, forced: bool = False,
     """
     sc = spec.scenario(scenario)
     rhs, _, xs = open_loop_rhs(spec, forced=forced, scenario=scenario, parameters=parameters)
-    params = {k: float(v) for k, v in spec.plant.parameters.items()} | {k: float(v) for k, v in
-                                                                        (parameters or {}).items()}
-    return lyapunov_spectrum(rhs, xs, sc.x0, name=spec.name, forced=forced, parameters=params,
-                             disturbance=", ".join(sc.disturbance_text) if forced else "0", **options)
+    params = {k: float(v) for k, v in spec.plant.parameters.items()} | {
+        k: float(v) for k, v in (parameters or {}).items()
+    }
+    return lyapunov_spectrum(
+        rhs,
+        xs,
+        sc.x0,
+        name=spec.name,
+        forced=forced,
+        parameters=params,
+        disturbance=", ".join(sc.disturbance_text) if forced else "0",
+        **options,
+    )

@@ -20,8 +20,11 @@ BUG_EXIT = 70
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="smcgen", description="Barrier-function adaptive NTSMC: derive, verify, "
-                                "generate and simulate controllers for plants in the regular form (1)-(2).")
+    p = argparse.ArgumentParser(
+        prog="smcgen",
+        description="Barrier-function adaptive NTSMC: derive, verify, "
+        "generate and simulate controllers for plants in the regular form (1)-(2).",
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     g = sub.add_parser("generate", help="derive, verify and emit the controller of SPEC")
@@ -41,8 +44,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name>)")
     s.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/<scenario>)")
     s.add_argument("--repeat", type=int, default=1, metavar="N", help="run N times (timing); write the last")
-    s.add_argument("--state-bound", type=float, default=1e8, metavar="B",
-                   help="stop, marked failed (exit 3), when a state leaves [-B, B] (default 1e8)")
+    s.add_argument(
+        "--state-bound",
+        type=float,
+        default=1e8,
+        metavar="B",
+        help="stop, marked failed (exit 3), when a state leaves [-B, B] (default 1e8)",
+    )
 
     pa = sub.add_parser("paper", help="reproduce the paper's section 4")
     pa.add_argument("-o", dest="out", metavar="OUT", default="results/paper")
@@ -58,15 +66,20 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     sw.add_argument("--engine", choices=("loop", "fused"), default="fused")
     sw.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
     sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/sweep_<scenario>)")
-    sw.add_argument("--runs", metavar="FILE", help="JSON list of runs (keys: x0, overrides, disturbance_amplitude, "
-                    "disturbance_frequency, noise_seed, scenario, law)")
+    sw.add_argument(
+        "--runs",
+        metavar="FILE",
+        help="JSON list of runs (keys: x0, overrides, disturbance_amplitude, "
+        "disturbance_frequency, noise_seed, scenario, law)",
+    )
     sw.add_argument("--samples", type=int, metavar="N", help="Monte Carlo: N runs drawn uniformly (below)")
     sw.add_argument("--seed", type=int, default=0, metavar="S", help="Monte Carlo seed (default 0)")
     sw.add_argument("--x0-spread", type=float, default=0.0, metavar="D", help="x0 = scenario x0 + U(-D, D)")
     sw.add_argument("--amplitude", metavar="LO:HI", help="disturbance amplitude factor, uniform")
     sw.add_argument("--frequency", metavar="LO:HI", help="disturbance frequency factor, uniform")
-    sw.add_argument("--vary", action="append", default=[], metavar="NAME=LO:HI",
-                    help="a scalar parameter, uniform (repeatable)")
+    sw.add_argument(
+        "--vary", action="append", default=[], metavar="NAME=LO:HI", help="a scalar parameter, uniform (repeatable)"
+    )
     sw.add_argument("--noise-seeds", action="store_true", help="run i gets noise seed S + i")
     sw.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores; 1: this process)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -118,16 +131,22 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     out = Path(a.out) if a.out else Path("results") / art.name / res.scenario
     write_results(res, out, extra={"spec": str(a.spec), "artifacts": str(art.folder)})
     s = res.summary()
-    print(f"{art.name} / {res.scenario}: law {res.law}, engine {res.engine} ({res.backend}), "
-          f"{s['steps']} samples of dt = {res.dt:g}")
-    print(f"  status {res.status}; reach_time {s['reach_time']}, switch_time {s['switch_time']}, "
-          f"guard_events {s['guard_events']}")
+    print(
+        f"{art.name} / {res.scenario}: law {res.law}, engine {res.engine} ({res.backend}), "
+        f"{s['steps']} samples of dt = {res.dt:g}"
+    )
+    print(
+        f"  status {res.status}; reach_time {s['reach_time']}, switch_time {s['switch_time']}, "
+        f"guard_events {s['guard_events']}"
+    )
     fs = ", ".join(f"{n} = {v:.3g}" if v is not None else f"{n} = nan" for n, v in zip(res.states, s["final_state"]))
     print(f"  final state {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
     print(f"results: {out}")
     if not res.ok:
-        print(f"smcgen: error: the simulation {res.status}; what was computed up to there is in {out}, "
-              "marked failed", file=sys.stderr)
+        print(
+            f"smcgen: error: the simulation {res.status}; what was computed up to there is in {out}, marked failed",
+            file=sys.stderr,
+        )
     return 0 if res.ok else 3
 
 
@@ -161,8 +180,14 @@ def _usage(msg: str) -> _Usage:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"generate": _cmd_generate, "verify": _cmd_verify, "simulate": _cmd_simulate,
-                "paper": _cmd_paper, "sweep": _cmd_sweep, "export": _cmd_export}[args.command](args)
+        return {
+            "generate": _cmd_generate,
+            "verify": _cmd_verify,
+            "simulate": _cmd_simulate,
+            "paper": _cmd_paper,
+            "sweep": _cmd_sweep,
+            "export": _cmd_export,
+        }[args.command](args)
     except SmcgenError as exc:
         print(f"smcgen: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -170,6 +195,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("smcgen: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
-        print(f"smcgen: internal error ({type(exc).__name__}: {exc}). This is a bug in smcgen; "
-              "please file it with the spec and the command.", file=sys.stderr)
+        print(
+            f"smcgen: internal error ({type(exc).__name__}: {exc}). This is a bug in smcgen; "
+            "please file it with the spec and the command.",
+            file=sys.stderr,
+        )
         return BUG_EXIT

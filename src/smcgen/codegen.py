@@ -40,8 +40,9 @@ def controller_state_names(m: int, law: str) -> list[str]:
 
 def LOG_FIELDS(m: int) -> list[str]:
     r = range(1, m + 1)
-    return ([f"u{i}" for i in r] + [f"s{i}" for i in r] + [f"sigma{i}" for i in r]
-            + ["vhat", "mode", "guard", "switched"])
+    return (
+        [f"u{i}" for i in r] + [f"s{i}" for i in r] + [f"sigma{i}" for i in r] + ["vhat", "mode", "guard", "switched"]
+    )
 
 
 def _param_memo(design: Design, p: ca.SX) -> dict[sp.Basic, Any]:
@@ -75,8 +76,9 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
     memo.update(zip(spec.plant.x, ca.vertsplit(xs)))
     memo.update(zip(spec.plant.u, ca.vertsplit(us)))
     memo.update(zip(spec.plant.w, ca.vertsplit(ws)))
-    rhs = ca.Function(f"{name}_rhs", [xs, us, ws, ps], [_convert(list(spec.plant.dynamics), memo)],
-                      ["x", "u", "w", "p"], ["xdot"])
+    rhs = ca.Function(
+        f"{name}_rhs", [xs, us, ws, ps], [_convert(list(spec.plant.dynamics), memo)], ["x", "u", "w", "p"], ["xdot"]
+    )
     out[rhs.name()] = rhs
 
     for law, exprs in design.laws.items():
@@ -94,24 +96,40 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
             memo[design.mode] = xc[m + 1]
             mode = xc[m + 1]
         u = _convert(exprs["u"], memo)
-        log = ca.vertcat(u, _convert(exprs["s"], memo), _convert(exprs["sigma"], memo),
-                         to_casadi(exprs["vhat"], memo), mode, to_casadi(exprs["guard"], memo),
-                         to_casadi(exprs["switched"], memo))
+        log = ca.vertcat(
+            u,
+            _convert(exprs["s"], memo),
+            _convert(exprs["sigma"], memo),
+            to_casadi(exprs["vhat"], memo),
+            mode,
+            to_casadi(exprs["guard"], memo),
+            to_casadi(exprs["switched"], memo),
+        )
         xc_next = _convert(exprs["state_next"], memo)
-        ctrl = ca.Function(f"{name}_controller_{law}", [y, xc, p, dt], [u, xc_next, log],
-                           ["y", "xc", "p", "dt"], ["u", "xc_next", "log"])
+        ctrl = ca.Function(
+            f"{name}_controller_{law}",
+            [y, xc, p, dt],
+            [u, xc_next, log],
+            ["y", "xc", "p", "dt"],
+            ["u", "xc_next", "log"],
+        )
         out[ctrl.name()] = ctrl
 
         x, w3, nz = ca.SX.sym("x", n), ca.SX.sym("w", 3 * m), ca.SX.sym("nz", n)
         uk, xck, logk = ctrl(x + nz, xc, p, dt)
-        w0, wh, w1 = w3[:m], w3[m:2 * m], w3[2 * m:]
+        w0, wh, w1 = w3[:m], w3[m : 2 * m], w3[2 * m :]
         k1 = rhs(x, uk, w0, p)
         k2 = rhs(x + dt / 2 * k1, uk, wh, p)
         k3 = rhs(x + dt / 2 * k2, uk, wh, p)
         k4 = rhs(x + dt * k3, uk, w1, p)
         x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        step = ca.Function(f"{name}_step_{law}", [x, xc, p, w3, nz, dt], [x_next, xck, logk],
-                           ["x", "xc", "p", "w", "nz", "dt"], ["x_next", "xc_next", "log"])
+        step = ca.Function(
+            f"{name}_step_{law}",
+            [x, xc, p, w3, nz, dt],
+            [x_next, xck, logk],
+            ["x", "xc", "p", "w", "nz", "dt"],
+            ["x_next", "xc_next", "log"],
+        )
         out[step.name()] = step
 
     tsym = ca.SX.sym("t")
@@ -128,27 +146,44 @@ def _parameter_table(design: Design) -> list[dict[str, Any]]:
     table, offset = [], 0
     for par in design.params:
         vals = [design.values.get(s) for s in par.symbols]
-        table.append({
-            "name": par.name, "shape": list(par.shape), "symmetric": par.symmetric,
-            "offset": offset, "size": len(par.symbols),
-            "value": [None if v is None else float(v) for v in vals],
-        })
+        table.append(
+            {
+                "name": par.name,
+                "shape": list(par.shape),
+                "symmetric": par.symmetric,
+                "offset": offset,
+                "size": len(par.symbols),
+                "value": [None if v is None else float(v) for v in vals],
+            }
+        )
         offset += len(par.symbols)
     return table
 
 
-def manifest_for(design: Design, files: dict[str, str], functions: dict[str, ca.Function],
-                 checks: list[dict[str, Any]], forced: bool) -> dict[str, Any]:
+def manifest_for(
+    design: Design, files: dict[str, str], functions: dict[str, ca.Function], checks: list[dict[str, Any]], forced: bool
+) -> dict[str, Any]:
     spec, c = design.spec, design.spec.controller
-    laws = {law: {"step": f"{spec.name}_step_{law}", "controller": f"{spec.name}_controller_{law}",
-                  "controller_state": controller_state_names(design.m, law)}
-            for law in design.laws}
+    laws = {
+        law: {
+            "step": f"{spec.name}_step_{law}",
+            "controller": f"{spec.name}_controller_{law}",
+            "controller_state": controller_state_names(design.m, law),
+        }
+        for law in design.laws
+    }
     laws["barrier"] = dict(laws["adaptive"])
     scenarios = {
-        k: {"t_final": s.t_final, "dt": s.dt, "x0": list(s.x0), "disturbance": list(s.disturbance_text),
+        k: {
+            "t_final": s.t_final,
+            "dt": s.dt,
+            "x0": list(s.x0),
+            "disturbance": list(s.disturbance_text),
             "function": f"{spec.name}_w_{k}",
-            "noise": None if s.noise is None else {"power": list(s.noise.power), "sample_time": s.noise.sample_time,
-                                                   "seed": s.noise.seed}}
+            "noise": None
+            if s.noise is None
+            else {"power": list(s.noise.power), "sample_time": s.noise.sample_time, "seed": s.noise.seed},
+        }
         for k, s in spec.scenarios.items()
     }
     ref = c.reference
@@ -180,8 +215,9 @@ def manifest_for(design: Design, files: dict[str, str], functions: dict[str, ca.
     }
 
 
-def write_artifacts(design: Design, out_dir: str | Path, *, checks: list[dict[str, Any]] | None = None,
-                    forced: bool = False) -> Path:
+def write_artifacts(
+    design: Design, out_dir: str | Path, *, checks: list[dict[str, Any]] | None = None, forced: bool = False
+) -> Path:
     """Emit C source, header and ``manifest.json`` into ``out_dir`` (atomically, file by file).
 
     The manifest is written last, so an interrupted run leaves artifacts that

@@ -131,8 +131,9 @@ class Design:
         return expr.xreplace(vals)
 
 
-def _reference_law(spec: Spec, rf: RegularForm, sym: dict, k: sp.Symbol, dt: sp.Symbol,
-                   kind: sp.Symbol, delta: sp.Symbol) -> dict[str, sp.Basic]:
+def _reference_law(
+    spec: Spec, rf: RegularForm, sym: dict, k: sp.Symbol, dt: sp.Symbol, kind: sp.Symbol, delta: sp.Symbol
+) -> dict[str, sp.Basic]:
     """The comparison method of [1], reconstructed (docs/reference_method.md)."""
     G, beta, eta, rate = sym["G"], sym["beta"], sym["eta"], sym["rate"]
     p, q = spec.controller.reference.exponent
@@ -146,8 +147,14 @@ def _reference_law(spec: Spec, rf: RegularForm, sym: dict, k: sp.Symbol, dt: sp.
     target = -beta * sp.Rational(q, p) * zdot.applyfunc(lambda z: spow(z, 2 - e)) - (k + eta) * sw
     u = (G * rf.A12 * rf.B).inv() * (target - G * rf.A11 * x1dot - G * rf.A12 * r2)
     nsr = sp.sqrt(sum(z**2 for z in sigma_r))
-    return {"u": u, "s": zeta, "sigma": sigma_r, "vhat": k, "zeta_dot": zdot,
-            "state_next": sp.Matrix([k + dt * rate * nsr])}
+    return {
+        "u": u,
+        "s": zeta,
+        "sigma": sigma_r,
+        "vhat": k,
+        "zeta_dot": zdot,
+        "state_next": sp.Matrix([k + dt * rate * nsr]),
+    }
 
 
 def derive(spec: Spec) -> Design:
@@ -160,20 +167,34 @@ def derive(spec: Spec) -> Design:
     A11 = np.array(rf.A11.subs(theta_vals), float)
     A12 = np.array(rf.A12.subs(theta_vals), float)
     Fn = np.array(c.F, float)
-    lyap = (solve_P(A11, A12, Fn, np.array(c.Q, float)) if c.Q is not None
-            else implied_Q(A11, A12, Fn, np.array(c.P, float)))
+    lyap = (
+        solve_P(A11, A12, Fn, np.array(c.Q, float))
+        if c.Q is not None
+        else implied_Q(A11, A12, Fn, np.array(c.P, float))
+    )
 
     sym: dict[str, sp.Basic] = {
-        "F": _mat("F", m, r), "P": _symmat("P", r), "gamma": _vec("gamma", m),
-        "omega": _sym("omega"), "mu": _sym("mu"), "v": _sym("v"), "epsilon": _sym("epsilon"),
-        "Gamma": _sym("Gamma"), "switch_fraction": _sym("switch_fraction"), "v_max": _sym("v_max"),
-        "saturate": _sym("guard_saturate"), "x1_ref": _vec("x1_ref", r),
-        "switching": _sym("switching"), "boundary_layer": _sym("boundary_layer"),
+        "F": _mat("F", m, r),
+        "P": _symmat("P", r),
+        "gamma": _vec("gamma", m),
+        "omega": _sym("omega"),
+        "mu": _sym("mu"),
+        "v": _sym("v"),
+        "epsilon": _sym("epsilon"),
+        "Gamma": _sym("Gamma"),
+        "switch_fraction": _sym("switch_fraction"),
+        "v_max": _sym("v_max"),
+        "saturate": _sym("guard_saturate"),
+        "x1_ref": _vec("x1_ref", r),
+        "switching": _sym("switching"),
+        "boundary_layer": _sym("boundary_layer"),
     }
     gains = set(sym) | {"G", "beta", "eta", "rate", "va0", "k0"}
     # a plant parameter named like a gain is addressed as "plant.<name>" in overrides
-    params = [Parameter(f"plant.{name}" if name in gains else name, (), (s,))
-              for name, s in zip(plant.parameters, plant.theta)]
+    params = [
+        Parameter(f"plant.{name}" if name in gains else name, (), (s,))
+        for name, s in zip(plant.parameters, plant.theta)
+    ]
     values: dict[sp.Symbol, sp.Expr] = dict(theta_vals)
 
     def add(name: str, value, shape: tuple[int, ...], symmetric: bool = False) -> None:
@@ -232,8 +253,13 @@ def derive(spec: Spec) -> Design:
     nsig = sp.sqrt(sum(z**2 for z in sigma))
     sw = sigma.applyfunc(lambda z: switching_function(z, kind, delta))
     # (13) / (21) with vhat free
-    inner = ((C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * x1 + (C1 * rf.A12 + rf.A22) * x2
-             + rf.f + omega * sp_ + (vhat + mu) * sw)
+    inner = (
+        (C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * x1
+        + (C1 * rf.A12 + rf.A22) * x2
+        + rf.f
+        + omega * sp_
+        + (vhat + mu) * sw
+    )
     u_vhat = -rf.B.inv() * inner
     v_psb = nsig / (eps - nsig)  # (24)
 
@@ -251,12 +277,18 @@ def derive(spec: Spec) -> Design:
     va_next = sp.Piecewise((va + dt * Gam * nsig, mode < HALF), (va, True))
     I_next = I + dt * sp_
     adaptive = {
-        "u": u_vhat.xreplace({vhat: vhat_ad}), "vhat": vhat_ad, "guard": guard, "switched": switched,
+        "u": u_vhat.xreplace({vhat: vhat_ad}),
+        "vhat": vhat_ad,
+        "guard": guard,
+        "switched": switched,
         "state_next": I_next.col_join(sp.Matrix([va_next, mode_next])),
     }
     fixed = {
-        "u": u_vhat.xreplace({vhat: sym["v"]}), "vhat": sym["v"], "guard": sp.Integer(0),
-        "switched": sp.Integer(0), "state_next": I_next.col_join(sp.Matrix([va, mode])),
+        "u": u_vhat.xreplace({vhat: sym["v"]}),
+        "vhat": sym["v"],
+        "guard": sp.Integer(0),
+        "switched": sp.Integer(0),
+        "state_next": I_next.col_join(sp.Matrix([va, mode])),
     }
     laws: dict[str, dict[str, sp.Basic]] = {"fixed": fixed, "adaptive": adaptive}
     for law in laws.values():
@@ -266,8 +298,30 @@ def derive(spec: Spec) -> Design:
         laws["reference"].update({"guard": sp.Integer(0), "switched": sp.Integer(0)})
 
     return Design(
-        spec=spec, rf=rf, lyap=lyap, params=tuple(params), values=values,
-        x=x, I=I, va=va, mode=mode, vhat=vhat, k=k, dt=dt, t=t, sym=sym,
-        phi=phi, C1=C1, s=s, x1dot=x1dot, phidot=phidot, spow=sp_, sigma=sigma,
-        norm_sigma=nsig, sw=sw, u_vhat=u_vhat, v_psb=v_psb, laws=laws,
+        spec=spec,
+        rf=rf,
+        lyap=lyap,
+        params=tuple(params),
+        values=values,
+        x=x,
+        I=I,
+        va=va,
+        mode=mode,
+        vhat=vhat,
+        k=k,
+        dt=dt,
+        t=t,
+        sym=sym,
+        phi=phi,
+        C1=C1,
+        s=s,
+        x1dot=x1dot,
+        phidot=phidot,
+        spow=sp_,
+        sigma=sigma,
+        norm_sigma=nsig,
+        sw=sw,
+        u_vhat=u_vhat,
+        v_psb=v_psb,
+        laws=laws,
     )

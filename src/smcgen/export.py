@@ -41,7 +41,7 @@ __all__ = ["STRICT_FLAGS", "SUPPRESSIONS", "export_controller"]
 #: warnings CasADi's generated C needs switched off under -Wall -Wextra -Werror -pedantic, and why
 SUPPRESSIONS = {
     "-Wno-unused-parameter": "CasADi's generated functions take the work vectors iw, w and the memory index mem; "
-                             "an SX function without work vectors does not read them",
+    "an SX function without work vectors does not read them",
 }
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -50,8 +50,19 @@ def _c_number(v: float) -> str:
     return repr(float(v)) if np.isfinite(v) else "0.0"
 
 
-def _api_header(P: str, fn: str, n: int, m: int, nc: int, npar: int, nlog: int, table: list[dict[str, Any]],
-                state_names: list[str], log_fields: list[str], meta: dict[str, Any]) -> str:
+def _api_header(
+    P: str,
+    fn: str,
+    n: int,
+    m: int,
+    nc: int,
+    npar: int,
+    nlog: int,
+    table: list[dict[str, Any]],
+    state_names: list[str],
+    log_fields: list[str],
+    meta: dict[str, Any],
+) -> str:
     U = P.upper()
     lines = [
         f"/* {P}.h: the {meta['law']} controller of spec {meta['name']!r}, exported by smcgen {meta['smcgen']}.",
@@ -77,8 +88,9 @@ def _api_header(P: str, fn: str, n: int, m: int, nc: int, npar: int, nlog: int, 
         "/* offsets of the parameters in p (row-major; a symmetric matrix: its upper triangle) */",
     ]
     for e in table:
-        lines.append(f"#define {U}_P_{e['name']} {e['offset']}  /* {e['name']}, shape {e['shape']}, "
-                     f"{e['size']} value(s) */")
+        lines.append(
+            f"#define {U}_P_{e['name']} {e['offset']}  /* {e['name']}, shape {e['shape']}, {e['size']} value(s) */"
+        )
     lines += [
         "",
         "typedef struct {",
@@ -109,7 +121,7 @@ def _api_header(P: str, fn: str, n: int, m: int, nc: int, npar: int, nlog: int, 
 
 def _api_source(P: str, fn: str, p: np.ndarray, xc0: np.ndarray, dt: float) -> str:
     U = P.upper()
-    pvals = ",\n    ".join(", ".join(_c_number(v) for v in p[i:i + 4]) for i in range(0, len(p), 4))
+    pvals = ",\n    ".join(", ".join(_c_number(v) for v in p[i : i + 4]) for i in range(0, len(p), 4))
     xvals = ", ".join(_c_number(v) for v in xc0)
     return f"""/* {P}.c: see {P}.h. */
 #include "{P}.h"
@@ -177,8 +189,7 @@ int main(void) {{
 """
 
 
-def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = None,
-                      scenario: str | None = None) -> Path:
+def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = None, scenario: str | None = None) -> Path:
     """Write the standalone C controller of ``law`` into ``out_dir``; see the module docstring.
 
     Raises
@@ -209,8 +220,19 @@ def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = Non
         cg.add(ctrl)
         cg.generate(tmp + "/")
         produced = {q.name: q.read_bytes() for q in Path(tmp).iterdir()}
-    produced[f"{P}.h"] = _api_header(P, fn, n, m, len(xc0), len(p), ctrl.size1_out(2), table,
-                                     entry["controller_state"], art.manifest["log_fields"], meta).encode()
+    produced[f"{P}.h"] = _api_header(
+        P,
+        fn,
+        n,
+        m,
+        len(xc0),
+        len(p),
+        ctrl.size1_out(2),
+        table,
+        entry["controller_state"],
+        art.manifest["log_fields"],
+        meta,
+    ).encode()
     produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"])).encode()
     produced["example_main.c"] = _example(P).encode()
     out_dir = Path(out_dir)
@@ -219,10 +241,23 @@ def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = Non
         for fname in sorted(produced):
             atomic_write(out_dir / fname, produced[fname])
         record = {
-            **meta, "spec_hash": art.manifest["spec_hash"], "function": fn, "n": n, "m": m,
-            "controller_state": entry["controller_state"], "log_fields": art.manifest["log_fields"],
-            "parameters": [{"name": e["name"], "offset": e["offset"], "size": e["size"], "shape": e["shape"],
-                            "value": p[e["offset"]:e["offset"] + e["size"]].tolist()} for e in table],
+            **meta,
+            "spec_hash": art.manifest["spec_hash"],
+            "function": fn,
+            "n": n,
+            "m": m,
+            "controller_state": entry["controller_state"],
+            "log_fields": art.manifest["log_fields"],
+            "parameters": [
+                {
+                    "name": e["name"],
+                    "offset": e["offset"],
+                    "size": e["size"],
+                    "shape": e["shape"],
+                    "value": p[e["offset"] : e["offset"] + e["size"]].tolist(),
+                }
+                for e in table
+            ],
             "x1_ref_from_x0": any(v is None for v in x1_ref["value"]),
             "initial_controller_state": xc0.tolist(),
             "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",

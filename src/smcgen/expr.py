@@ -31,34 +31,58 @@ _MAX_POWER_BITS = 10_000  # largest exact power of two constants, in bits
 _MAX_CONSTANT_BITS = 3322  # largest constant in a result (about 1000 digits)
 
 _UNARY: dict[str, Callable[[sympy.Expr], sympy.Expr]] = {
-    "sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp, "log": sympy.log,
-    "sqrt": sympy.sqrt, "tanh": sympy.tanh, "abs": sympy.Abs, "sign": sympy.sign}
+    "sin": sympy.sin,
+    "cos": sympy.cos,
+    "tan": sympy.tan,
+    "exp": sympy.exp,
+    "log": sympy.log,
+    "sqrt": sympy.sqrt,
+    "tanh": sympy.tanh,
+    "abs": sympy.Abs,
+    "sign": sympy.sign,
+}
 _VARIADIC = {"min": sympy.Min, "max": sympy.Max}
 FUNCTIONS: frozenset[str] = frozenset({*_UNARY, *_VARIADIC, "ifelse"})
 
 _BINARY: dict[type, Callable[[sympy.Expr, sympy.Expr], sympy.Expr]] = {
-    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
-    ast.Div: operator.truediv, ast.Pow: operator.pow}
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+    ast.Pow: operator.pow,
+}
 _CHAINS = {op: group for group in ({ast.Add, ast.Sub}, {ast.Mult, ast.Div}) for op in group}
-_COMPARE = {ast.Lt: sympy.Lt, ast.LtE: sympy.Le, ast.Gt: sympy.Gt,
-            ast.GtE: sympy.Ge, ast.Eq: sympy.Eq, ast.NotEq: sympy.Ne}
+_COMPARE = {
+    ast.Lt: sympy.Lt,
+    ast.LtE: sympy.Le,
+    ast.Gt: sympy.Gt,
+    ast.GtE: sympy.Ge,
+    ast.Eq: sympy.Eq,
+    ast.NotEq: sympy.Ne,
+}
 _BITWISE = {ast.BitXor: "^", ast.BitAnd: "&", ast.BitOr: "|", ast.LShift: "<<", ast.RShift: ">>", ast.Invert: "~"}
 _BAD_OPS = {op: f"bitwise operator {sym} is not allowed" for op, sym in _BITWISE.items()}
 _BAD_OPS[ast.BitXor] += "; use ** for powers"
-_BAD_OPS |= {ast.FloorDiv: "floor division // is not allowed",
-             ast.Mod: "the modulo operator % is not allowed",
-             ast.MatMult: "matrix multiplication @ is not allowed"}
-_REFUSED = {kind: reason for kinds, reason in [
-    ((ast.Attribute,), "attribute access is not allowed"),
-    ((ast.Subscript, ast.Slice), "subscripts are not allowed"),
-    ((ast.Lambda,), "lambdas are not allowed"),
-    ((ast.ListComp, ast.SetComp, ast.DictComp, ast.GeneratorExp), "comprehensions are not allowed"),
-    ((ast.List, ast.Tuple, ast.Dict, ast.Set), "containers (list, tuple, dict, set) are not allowed"),
-    ((ast.NamedExpr,), "assignment expressions (:=) are not allowed"),
-    ((ast.IfExp,), "'a if cond else b' is not allowed; use ifelse(cond, a, b)"),
-    ((ast.JoinedStr, ast.FormattedValue), "strings are not allowed"),
-    ((ast.Starred,), "*args are not allowed"),
-] for kind in kinds}
+_BAD_OPS |= {
+    ast.FloorDiv: "floor division // is not allowed",
+    ast.Mod: "the modulo operator % is not allowed",
+    ast.MatMult: "matrix multiplication @ is not allowed",
+}
+_REFUSED = {
+    kind: reason
+    for kinds, reason in [
+        ((ast.Attribute,), "attribute access is not allowed"),
+        ((ast.Subscript, ast.Slice), "subscripts are not allowed"),
+        ((ast.Lambda,), "lambdas are not allowed"),
+        ((ast.ListComp, ast.SetComp, ast.DictComp, ast.GeneratorExp), "comprehensions are not allowed"),
+        ((ast.List, ast.Tuple, ast.Dict, ast.Set), "containers (list, tuple, dict, set) are not allowed"),
+        ((ast.NamedExpr,), "assignment expressions (:=) are not allowed"),
+        ((ast.IfExp,), "'a if cond else b' is not allowed; use ifelse(cond, a, b)"),
+        ((ast.JoinedStr, ast.FormattedValue), "strings are not allowed"),
+        ((ast.Starred,), "*args are not allowed"),
+    ]
+    for kind in kinds
+}
 _COND_HERE = "a condition (comparison, and, or, not) is only allowed as the first argument of ifelse(cond, a, b)"
 _NOT_FINITE = (sympy.S.NaN, sympy.S.ComplexInfinity, sympy.S.Infinity, sympy.S.NegativeInfinity, sympy.S.ImaginaryUnit)
 _UNDERSCORE = 'names starting with "_" are not allowed'
@@ -268,8 +292,9 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
     if reserved:
         raise ValueError(f"names must not contain the reserved names {reserved}")
     if not isinstance(text, str):
-        raise SpecError(f"{where}: expected an expression string, got "
-                        f"{type(text).__name__} {text!r:.40}; write it in quotes")
+        raise SpecError(
+            f"{where}: expected an expression string, got {type(text).__name__} {text!r:.40}; write it in quotes"
+        )
     if not text.strip():
         _fail(where, 1, 1, text, "the expression is empty")
     if len(text) > MAX_LENGTH:

@@ -61,8 +61,15 @@ def _line(ax: Any, t: Any, y: Any, style: dict[str, Any], label: str | None = No
     ax.plot(*minmax_decimate(np.asarray(t, float), np.asarray(y, float)), rasterized=True, **kw)
 
 
-def _zoom(ax: Any, t: Any, series: Sequence[tuple[Any, dict[str, Any]]], window: tuple[float, float], *,
-          where: Sequence[float] = (0.55, 0.5, 0.42, 0.42), marker: bool = False) -> None:
+def _zoom(
+    ax: Any,
+    t: Any,
+    series: Sequence[tuple[Any, dict[str, Any]]],
+    window: tuple[float, float],
+    *,
+    where: Sequence[float] = (0.55, 0.5, 0.42, 0.42),
+    marker: bool = False,
+) -> None:
     """An inset axes showing ``series`` over ``window`` (seconds)."""
     ins = ax.inset_axes(list(where))
     lo, hi = window
@@ -91,12 +98,16 @@ def _finish(fig: Any, axes: Sequence[Any], title: str) -> None:
 
 
 def _scenario_title(res: Any) -> str:
-    return {"nominal": "4.2, nominal", "noise": "measurement noise (4.3)",
-            "abrupt": "abrupt change of w for 5 < t < 10 s (4.3)",
-            "noise_abrupt": "noise and abrupt change"}.get(res.scenario, res.scenario)
+    return {
+        "nominal": "4.2, nominal",
+        "noise": "measurement noise (4.3)",
+        "abrupt": "abrupt change of w for 5 < t < 10 s (4.3)",
+        "noise_abrupt": "noise and abrupt change",
+    }.get(res.scenario, res.scenario)
 
 
 # -- panels: one axes, one scenario, proposed vs reference ---------------------------------------
+
 
 def _states_panel(axes: Sequence[Any], prop: Any, ref: Any) -> None:
     for i, ax in enumerate(axes):
@@ -117,8 +128,7 @@ def _sigma_panel(ax: Any, prop: Any, ref: Any) -> None:
     _line(ax, prop.t, prop.sigma[:, 0], PROPOSED, r"$\sigma$ (12), proposed")
     _line(ax, ref.t, ref.sigma[:, 0], REFERENCE, r"$\sigma_r$, reference [1]")
     for sgn in (1, -1):
-        ax.axhline(sgn * prop.epsilon, color="k", ls=":", lw=0.8,
-                   label=r"$\pm\varepsilon$ (24)" if sgn > 0 else None)
+        ax.axhline(sgn * prop.epsilon, color="k", ls=":", lw=0.8, label=r"$\pm\varepsilon$ (24)" if sgn > 0 else None)
     ax.set_ylabel(r"$\sigma(t)$,  $\sigma_r(t)$")
     _zoom(ax, prop.t, [(prop.sigma[:, 0], PROPOSED), (ref.sigma[:, 0], REFERENCE)], REACH_ZOOM)
 
@@ -134,6 +144,7 @@ def _control_panel(axes: Sequence[Any], prop: Any, ref: Any) -> None:
 
 
 # -- figures ---------------------------------------------------------------------------------
+
 
 def fig02_states(prop: Any, ref: Any) -> Any:
     fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
@@ -179,8 +190,15 @@ def fig06_control(prop: Any, ref: Any) -> Any:
     return fig
 
 
-def _two_scenarios(rows: int, height: float, draw: Callable[[Sequence[Any], Any, Any], None],
-                   a: tuple[Any, Any], b: tuple[Any, Any], *, title: str) -> Any:
+def _two_scenarios(
+    rows: int,
+    height: float,
+    draw: Callable[[Sequence[Any], Any, Any], None],
+    a: tuple[Any, Any],
+    b: tuple[Any, Any],
+    *,
+    title: str,
+) -> Any:
     fig, axes = plt.subplots(rows, 2, figsize=(11, height), sharex=True, squeeze=False)
     for col, (pair, tag) in enumerate(((a, "(a)"), (b, "(b)"))):
         draw(list(axes[:, col]), *pair)
@@ -200,24 +218,47 @@ def _two_scenarios(rows: int, height: float, draw: Callable[[Sequence[Any], Any,
 
 
 def fig07_states_43(a: tuple[Any, Any], b: tuple[Any, Any]) -> Any:
-    return _two_scenarios(3, 6.5, _states_panel, a, b, title="Figure 7. State trajectories (a) with noise "
-                          "(b) with an abrupt change of the disturbance")
+    return _two_scenarios(
+        3,
+        6.5,
+        _states_panel,
+        a,
+        b,
+        title="Figure 7. State trajectories (a) with noise (b) with an abrupt change of the disturbance",
+    )
 
 
 def fig08_surface_s_43(a: tuple[Any, Any], b: tuple[Any, Any]) -> Any:
-    return _two_scenarios(1, 3.9, lambda axes, p, r: _s_panel(axes[0], p, r), a, b,
-                          title="Figure 8. Nonlinear sliding surface (a) with noise (b) with an abrupt change")
+    return _two_scenarios(
+        1,
+        3.9,
+        lambda axes, p, r: _s_panel(axes[0], p, r),
+        a,
+        b,
+        title="Figure 8. Nonlinear sliding surface (a) with noise (b) with an abrupt change",
+    )
 
 
 def fig09_surface_sigma_43(a: tuple[Any, Any], b: tuple[Any, Any]) -> Any:
-    return _two_scenarios(1, 3.9, lambda axes, p, r: _sigma_panel(axes[0], p, r), a, b,
-                          title="Figure 9. Nonsingular terminal sliding surface (a) with noise (b) with an abrupt "
-                          "change")
+    return _two_scenarios(
+        1,
+        3.9,
+        lambda axes, p, r: _sigma_panel(axes[0], p, r),
+        a,
+        b,
+        title="Figure 9. Nonsingular terminal sliding surface (a) with noise (b) with an abrupt change",
+    )
 
 
 def fig10_control_43(a: tuple[Any, Any], b: tuple[Any, Any]) -> Any:
-    return _two_scenarios(2, 5.5, _control_panel, a, b, title="Figure 10. Control inputs (a) with noise (b) with an "
-                          "abrupt change; insets: sample by sample")
+    return _two_scenarios(
+        2,
+        5.5,
+        _control_panel,
+        a,
+        b,
+        title="Figure 10. Control inputs (a) with noise (b) with an abrupt change; insets: sample by sample",
+    )
 
 
 #: file stem -> (function, which runs it takes: "42" one pair, "43" two pairs)

@@ -113,8 +113,11 @@ def build_chunk_functions(step: ca.Function, chunks: Sequence[int]) -> list[ca.F
         nz = ca.MX.sym("nz", step.size1_in(4), K)
         dt = ca.MX.sym("dt")
         X, XC, LOG = acc(x0, xc0, ca.repmat(p, 1, K), w, nz, ca.repmat(dt, 1, K))
-        out.append(ca.Function(_chunk_name(step.name(), K), [x0, xc0, p, w, nz, dt], [X, XC, LOG],
-                               names_in, ["X", "XC", "LOG"]))
+        out.append(
+            ca.Function(
+                _chunk_name(step.name(), K), [x0, xc0, p, w, nz, dt], [X, XC, LOG], names_in, ["X", "XC", "LOG"]
+            )
+        )
     return out
 
 
@@ -131,8 +134,9 @@ def build_grid_function(fw: ca.Function, M: int = GRID_POINTS) -> ca.Function:
 
 def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]]) -> Path:
     """The compiled library of the functions ``build()`` gives, keyed by ``parts`` (cached)."""
-    key = hashlib.sha256("\0".join([FUSED_VERSION, ca.__version__, json.dumps(CODEGEN_OPTIONS, sort_keys=True),
-                                    *parts]).encode()).hexdigest()[:32]
+    key = hashlib.sha256(
+        "\0".join([FUSED_VERSION, ca.__version__, json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts]).encode()
+    ).hexdigest()[:32]
     folder = cache_dir() / "fused" / key
     c_file = folder / f"{stem}.c"
     meta = folder / "source.json"
@@ -179,9 +183,11 @@ class FusedHorizon:
         step_name = art.law_entry(law)["step"]
         serialized = art.manifest["functions"][step_name]
         if art.backend == "compiled":
-            lib = _library(["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, serialized],
-                           step_name.replace("_step_", "_fused_", 1),
-                           lambda: build_chunk_functions(ca.Function.deserialize(serialized), self.chunks))
+            lib = _library(
+                ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, serialized],
+                step_name.replace("_step_", "_fused_", 1),
+                lambda: build_chunk_functions(ca.Function.deserialize(serialized), self.chunks),
+            )
             functions = {K: ca.external(_chunk_name(step_name, K), str(lib)) for K in self.chunks}
         else:  # CasADi's VM: the same MX functions, evaluated without compiling
             functions = dict(zip(self.chunks, build_chunk_functions(self.step, self.chunks), strict=True))
@@ -189,8 +195,9 @@ class FusedHorizon:
         self.functions = functions
         self._bufs = _PerThread(functions)
 
-    def run(self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray,
-            dt: float, bound: float) -> tuple[np.ndarray, np.ndarray, int | None]:
+    def run(
+        self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray, dt: float, bound: float
+    ) -> tuple[np.ndarray, np.ndarray, int | None]:
         """Run N = len(NZ) samples; the same ``(X, LOG, failed)`` as the loop engine.
 
         ``X`` is ``(N + 1, n)`` with ``X[0] = x0``, ``LOG`` is ``(N, nlog)``.
@@ -222,14 +229,14 @@ class FusedHorizon:
                 buf.set_arg(1, memoryview(xcin))
                 buf.set_arg(2, memoryview(pv))
                 buf.set_arg(5, memoryview(dtv))
-                buf.set_res(1, mXC[:K * nc])
+                buf.set_res(1, mXC[: K * nc])
                 bound_now.add(K)
             stop = start + K
-            buf.set_arg(0, mX[start * n:(start + 1) * n])
-            buf.set_arg(3, mW[start * m3:stop * m3])
-            buf.set_arg(4, mN[start * n:stop * n])
-            buf.set_res(0, mX[(start + 1) * n:(stop + 1) * n])
-            buf.set_res(2, mL[start * nlog:stop * nlog])
+            buf.set_arg(0, mX[start * n : (start + 1) * n])
+            buf.set_arg(3, mW[start * m3 : stop * m3])
+            buf.set_arg(4, mN[start * n : stop * n])
+            buf.set_res(0, mX[(start + 1) * n : (stop + 1) * n])
+            buf.set_res(2, mL[start * nlog : stop * nlog])
             trigger()
             if stop - checked >= CHECK_SPAN or stop == N:
                 failed = first_bad(X, LOG, checked, stop, bound)
@@ -243,9 +250,9 @@ class FusedHorizon:
     def _run_vm(self, X, LOG, xc, pv, W3, NZ, dt, bound):
         start = 0
         for K in chunk_plan(len(NZ), self.chunks):
-            Xk, XCk, Lk = self.functions[K](X[start], xc, pv, W3[start:start + K].T, NZ[start:start + K].T, dt)
-            X[start + 1:start + K + 1] = np.asarray(Xk).T
-            LOG[start:start + K] = np.asarray(Lk).T
+            Xk, XCk, Lk = self.functions[K](X[start], xc, pv, W3[start : start + K].T, NZ[start : start + K].T, dt)
+            X[start + 1 : start + K + 1] = np.asarray(Xk).T
+            LOG[start : start + K] = np.asarray(Lk).T
             xc = np.asarray(XCk)[:, -1].copy()
             failed = first_bad(X, LOG, start, start + K, bound)
             if failed is not None:
@@ -260,7 +267,7 @@ def first_bad(X: np.ndarray, LOG: np.ndarray, start: int, stop: int, bound: floa
     A sum and a max decide quickly that there is none (a NaN or Inf makes
     either non-finite); only then is the sample located.
     """
-    L, Xn = LOG[start:stop], X[start + 1:stop + 1]
+    L, Xn = LOG[start:stop], X[start + 1 : stop + 1]
     if stop <= start or (np.isfinite(L.sum()) and Xn.max() <= bound and Xn.min() >= -bound):
         return None
     bad = ~np.isfinite(L).all(axis=1) | ~(np.abs(Xn) <= bound).all(axis=1)
@@ -273,8 +280,10 @@ def scaling(value: Any, m: int, what: str) -> tuple[float, ...]:
     if arr.size == 1:
         arr = np.repeat(arr, m)
     if arr.size != m or not np.all(np.isfinite(arr)):
-        raise SpecError(f"{what}: expected one finite number or {m} of them (one per disturbance), "
-                        f"found {np.asarray(value).tolist()!r}")
+        raise SpecError(
+            f"{what}: expected one finite number or {m} of them (one per disturbance), "
+            f"found {np.asarray(value).tolist()!r}"
+        )
     return tuple(float(v) for v in arr)
 
 
@@ -287,8 +296,11 @@ class DisturbanceGrid:
         names = sorted(s["function"] for s in art.manifest["scenarios"].values())
         serialized = [art.manifest["functions"][k] for k in names]
         if art.backend == "compiled":
-            lib = _library(["grid", str(GRID_POINTS), *names, *serialized], f"{art.name}_grid",
-                           lambda: [build_grid_function(ca.Function.deserialize(s)) for s in serialized])
+            lib = _library(
+                ["grid", str(GRID_POINTS), *names, *serialized],
+                f"{art.name}_grid",
+                lambda: [build_grid_function(ca.Function.deserialize(s)) for s in serialized],
+            )
             functions = {k: ca.external(f"{k}_grid", str(lib)) for k in names}
         else:
             functions = {k: build_grid_function(art.function(k)) for k in names}
@@ -302,26 +314,27 @@ class DisturbanceGrid:
         M, m = GRID_POINTS, self.m
         L = -(-len(t) // M) * M
         tt = np.zeros(L)
-        tt[:len(t)] = t
+        tt[: len(t)] = t
         out = np.empty((L, m))
         a, f = np.array(amp, float), np.array(freq, float)
         if self.backend != "compiled":
             fn = self.functions[function]
             for j in range(0, L, M):
-                out[j:j + M] = np.asarray(fn(tt[j:j + M].reshape(1, -1), a, f)).T
-            return out[:len(t)]
+                out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f)).T
+            return out[: len(t)]
         buf, trigger = self._bufs.buffers()[function]
         buf.set_arg(1, memoryview(a))
         buf.set_arg(2, memoryview(f))
         mt, mo = memoryview(tt), memoryview(out.reshape(-1))
         for j in range(0, L, M):
-            buf.set_arg(0, mt[j:j + M])
-            buf.set_res(0, mo[j * m:(j + M) * m])
+            buf.set_arg(0, mt[j : j + M])
+            buf.set_res(0, mo[j * m : (j + M) * m])
             trigger()
-        return out[:len(t)]
+        return out[: len(t)]
 
-    def grid(self, function: str, N: int, dt: float, amp: tuple[float, ...] = (),
-             freq: tuple[float, ...] = ()) -> np.ndarray:
+    def grid(
+        self, function: str, N: int, dt: float, amp: tuple[float, ...] = (), freq: tuple[float, ...] = ()
+    ) -> np.ndarray:
         """w at t_k, t_k + dt/2 and t_k + dt for k = 0..N-1, t_k = k dt: shape ``(N, 3m)``, read-only.
 
         The last few grids are kept (a sweep over gains reuses them).
@@ -338,9 +351,9 @@ class DisturbanceGrid:
         tt[1::2] = (np.arange(N) + 0.5) * dt
         W = self.values(function, tt, amp, freq)
         out = np.empty((N, 3 * m))
-        out[:, :m] = W[0:2 * N:2]
-        out[:, m:2 * m] = W[1:2 * N:2]
-        out[:, 2 * m:] = W[2:2 * N + 1:2]
+        out[:, :m] = W[0 : 2 * N : 2]
+        out[:, m : 2 * m] = W[1 : 2 * N : 2]
+        out[:, 2 * m :] = W[2 : 2 * N + 1 : 2]
         out.flags.writeable = False
         with self._lock:
             self._memo[key] = out

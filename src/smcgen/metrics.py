@@ -101,22 +101,24 @@ def run_metrics(res: Any, window: tuple[float, float] | None = None) -> dict[str
     reach = s["reach_time"]
     after_reach = ns[t >= reach] if reach is not None else np.empty(0)
     n_changes = sign_changes(res.u)
-    s.update({
-        "settling_band": band,
-        "settling_time": settling_time(t, x1, band),
-        "max_abs_sigma_after_reach": float(after_reach.max()) if after_reach.size else None,
-        "residual_x1": float(x1[tail].max()) if tail.any() else None,
-        "residual_x2": float(x2[tail].max()) if tail.any() else None,
-        "u_sign_changes": n_changes,
-        "u_sign_change_fraction": n_changes / max(1, (len(t) - 1) * res.u.shape[1]),
-        "final_norm": float(np.linalg.norm(res.x_final)),
-        "residual_s": float(np.linalg.norm(res.s, axis=1)[tail].max()) if tail.any() else None,
-        "residual_sigma": float(ns[tail].max()) if tail.any() else None,
-        "max_vhat": float(np.max(res.vhat)) if res.vhat.size else None,
-        "final_vhat": float(res.vhat[-1]) if res.vhat.size else None,
-        "s0": float(np.linalg.norm(res.s[0])) if len(res.s) else None,
-        "sigma0": float(ns[0]) if ns.size else None,
-    })
+    s.update(
+        {
+            "settling_band": band,
+            "settling_time": settling_time(t, x1, band),
+            "max_abs_sigma_after_reach": float(after_reach.max()) if after_reach.size else None,
+            "residual_x1": float(x1[tail].max()) if tail.any() else None,
+            "residual_x2": float(x2[tail].max()) if tail.any() else None,
+            "u_sign_changes": n_changes,
+            "u_sign_change_fraction": n_changes / max(1, (len(t) - 1) * res.u.shape[1]),
+            "final_norm": float(np.linalg.norm(res.x_final)),
+            "residual_s": float(np.linalg.norm(res.s, axis=1)[tail].max()) if tail.any() else None,
+            "residual_sigma": float(ns[tail].max()) if tail.any() else None,
+            "max_vhat": float(np.max(res.vhat)) if res.vhat.size else None,
+            "final_vhat": float(res.vhat[-1]) if res.vhat.size else None,
+            "s0": float(np.linalg.norm(res.s[0])) if len(res.s) else None,
+            "sigma0": float(ns[0]) if ns.size else None,
+        }
+    )
     if window is not None:
         sel = (t >= window[0]) & (t < window[1])
         s["x1_peak_in_window"] = float(x1[sel].max()) if sel.any() else None

@@ -66,6 +66,7 @@ class OutputError(SmcgenError, OSError):
 
 # -- the run plan ---------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Run:
     """One call of :func:`simulate`: scenario, law and parameter overrides."""
@@ -99,8 +100,12 @@ class Row:
 
 
 def _metrics_rows() -> list[Row]:
-    laws = (("proposed (21)-(24)", "adaptive", {}), ("barrier (29) from t = 0", "barrier", {}),
-            ("fixed gain (13), true bound", "fixed", None), ("reference [1]", "reference", {}))
+    laws = (
+        ("proposed (21)-(24)", "adaptive", {}),
+        ("barrier (29) from t = 0", "barrier", {}),
+        ("fixed gain (13), true bound", "fixed", None),
+        ("reference [1]", "reference", {}),
+    )
     rows = []
     for scen in SCENARIOS:
         for label, law, ov in laws:
@@ -122,8 +127,13 @@ def _ablation_rows(m: int) -> list[Row]:
                 ("fixed gain (13), true bound", "fixed", {"v": TRUE_BOUND[scen]}),
             ]
             if TRUE_BOUND[scen] != TRUE_BOUND["nominal"]:
-                variants.append((f"fixed gain (13), bound of 4.2 ({TRUE_BOUND['nominal']:g})", "fixed",
-                                 {"v": TRUE_BOUND["nominal"]}))
+                variants.append(
+                    (
+                        f"fixed gain (13), bound of 4.2 ({TRUE_BOUND['nominal']:g})",
+                        "fixed",
+                        {"v": TRUE_BOUND["nominal"]},
+                    )
+                )
             variants.append(("reference [1]", "reference", {}))
             rows += [Row("ablation", label, _run(scen, law, **g, **ov), gains) for label, law, ov in variants]
     return rows
@@ -136,8 +146,10 @@ def _switching_rows() -> list[Row]:
     rows = []
     for scen in ("nominal", "abrupt"):
         rows += [Row("switching", f"proposed, {k}", _run(scen, "adaptive", **ov)) for k, ov in kinds]
-        rows += [Row("switching", f"reference [1], {k}", _run(scen, "reference", **ov))
-                 for k, ov in (kinds[0], kinds[-1 - len(DELTAS)])]  # sign and sat with the largest delta
+        rows += [
+            Row("switching", f"reference [1], {k}", _run(scen, "reference", **ov))
+            for k, ov in (kinds[0], kinds[-1 - len(DELTAS)])
+        ]  # sign and sat with the largest delta
     return rows
 
 
@@ -147,14 +159,17 @@ FIGURE_RUNS = {s: (_run(s, "adaptive"), _run(s, "reference")) for s in ("nominal
 
 # -- artifacts --------------------------------------------------------------------------------------
 
+
 def _locate_spec() -> Path:
     """The paper spec: beside the package (editable install / source tree), else in the current folder."""
     here = Path(__file__).resolve().parents[2] / PAPER_SPEC
     for cand in (here, Path.cwd() / PAPER_SPEC):
         if cand.is_file():
             return cand
-    raise SpecError(f"cannot find the paper spec {PAPER_SPEC} (looked in {here.parents[1]} and {Path.cwd()}); "
-                    "run `smcgen paper` from a checkout of the repository")
+    raise SpecError(
+        f"cannot find the paper spec {PAPER_SPEC} (looked in {here.parents[1]} and {Path.cwd()}); "
+        "run `smcgen paper` from a checkout of the repository"
+    )
 
 
 def _artifacts(spec_path: Path) -> tuple[Artifacts, str]:
@@ -171,8 +186,7 @@ def _artifacts(spec_path: Path) -> tuple[Artifacts, str]:
 
     folder = cache_dir() / "paper-artifacts" / h[:24]
     if stale_reason(folder, h) is not None:
-        print(f"smcgen: the committed artifacts are not current ({reason}); generating into {folder}",
-              file=sys.stderr)
+        print(f"smcgen: the committed artifacts are not current ({reason}); generating into {folder}", file=sys.stderr)
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}-"))
         try:
@@ -183,8 +197,10 @@ def _artifacts(spec_path: Path) -> tuple[Artifacts, str]:
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
-    return (load_artifacts(folder, spec_hash=h),
-            f"generated into the cache `{folder}` (the committed ones were not current: {reason})")
+    return (
+        load_artifacts(folder, spec_hash=h),
+        f"generated into the cache `{folder}` (the committed ones were not current: {reason})",
+    )
 
 
 def _check_bounds(art: Artifacts) -> dict[str, float]:
@@ -197,13 +213,16 @@ def _check_bounds(art: Artifacts) -> dict[str, float]:
         w = np.asarray(art.function(sc["function"]).map(tt.size)(tt.reshape(1, -1)), float)
         wmax = float(np.abs(w).max())
         if not 0.99 * TRUE_BOUND[scen] <= wmax <= TRUE_BOUND[scen] * (1 + 1e-12):
-            raise SpecError(f"scenario {scen}: max |w| on the grid is {wmax:.6g}, but section 4 states the bound "
-                            f"{TRUE_BOUND[scen]:g}; the spec's disturbance is not the paper's")
+            raise SpecError(
+                f"scenario {scen}: max |w| on the grid is {wmax:.6g}, but section 4 states the bound "
+                f"{TRUE_BOUND[scen]:g}; the spec's disturbance is not the paper's"
+            )
         out[scen] = wmax
     return out
 
 
 # -- running --------------------------------------------------------------------------------------
+
 
 @dataclass
 class Store:
@@ -244,21 +263,57 @@ def _unique(runs: Iterable[Run]) -> list[Run]:
 
 # -- tables -------------------------------------------------------------------------------------------
 
+
 def _rows(store: Store, rows: list[Row]) -> list[dict[str, Any]]:
     out = []
     for r in rows:
         d = dict(store.m(r.run))
-        d.update(table=r.table, gains=r.gains, variant=r.label, run_scenario=r.run.scenario,
-                 run_law=r.run.law, overrides=json.dumps(r.run.as_dict(), sort_keys=True))
+        d.update(
+            table=r.table,
+            gains=r.gains,
+            variant=r.label,
+            run_scenario=r.run.scenario,
+            run_law=r.run.law,
+            overrides=json.dumps(r.run.as_dict(), sort_keys=True),
+        )
         out.append(d)
     return out
 
 
-CSV_KEYS = ("table", "gains", "variant", "run_scenario", "run_law", "overrides", "status", "reach_time", "switch_time",
-            "settling_band", "settling_time", "iae", "ise", "control_energy", "peak_abs_u", "control_total_variation",
-            "u_sign_changes", "u_sign_change_fraction", "max_abs_sigma_after_switch", "max_abs_sigma_after_reach",
-            "residual_x1", "residual_x2", "residual_s", "residual_sigma", "x1_peak_in_window", "vhat_peak_in_window",
-            "max_vhat", "final_vhat", "guard_events", "guard_episodes", "final_norm", "wall_s_per_run")
+CSV_KEYS = (
+    "table",
+    "gains",
+    "variant",
+    "run_scenario",
+    "run_law",
+    "overrides",
+    "status",
+    "reach_time",
+    "switch_time",
+    "settling_band",
+    "settling_time",
+    "iae",
+    "ise",
+    "control_energy",
+    "peak_abs_u",
+    "control_total_variation",
+    "u_sign_changes",
+    "u_sign_change_fraction",
+    "max_abs_sigma_after_switch",
+    "max_abs_sigma_after_reach",
+    "residual_x1",
+    "residual_x2",
+    "residual_s",
+    "residual_sigma",
+    "x1_peak_in_window",
+    "vhat_peak_in_window",
+    "max_vhat",
+    "final_vhat",
+    "guard_events",
+    "guard_episodes",
+    "final_norm",
+    "wall_s_per_run",
+)
 LABEL = Column("variant", "law / variant", "s")
 SCEN = Column("run_scenario", "scenario", "s")
 GAINS = Column("gains", "gains", "s")
@@ -267,39 +322,54 @@ WINDOW_COLS = (Column("x1_peak_in_window", "peak abs x1, 5–10 s"), Column("vha
 
 def _write_tables(stage: Path, store: Store, plan: dict[str, list[Row]]) -> None:
     met = _rows(store, plan["metrics"])
-    md = ["# Metrics: every law in every scenario\n",
-          "Section 4's plant (34)-(36) with the gains of 4.2; the fixed law (13) gets the true bound "
-          f"of each run ({TRUE_BOUND['nominal']:g} in 4.2 and 4.3 (a), {TRUE_BOUND['abrupt']:g} in 4.3 (b)). "
-          "Law `barrier` is (29) from t = 0 with guard `readapt`: where |σ(0)| ≥ ε its guard engages at the first "
-          "sample and it continues as the adaptive law (one guard episode).\n",
-          markdown_table(met, (SCEN, LABEL, *METRIC_COLUMNS)), f"\nDefinitions: {DEFINITIONS}\n"]
+    md = [
+        "# Metrics: every law in every scenario\n",
+        "Section 4's plant (34)-(36) with the gains of 4.2; the fixed law (13) gets the true bound "
+        f"of each run ({TRUE_BOUND['nominal']:g} in 4.2 and 4.3 (a), {TRUE_BOUND['abrupt']:g} in 4.3 (b)). "
+        "Law `barrier` is (29) from t = 0 with guard `readapt`: where |σ(0)| ≥ ε its guard engages at the first "
+        "sample and it continues as the adaptive law (one guard episode).\n",
+        markdown_table(met, (SCEN, LABEL, *METRIC_COLUMNS)),
+        f"\nDefinitions: {DEFINITIONS}\n",
+    ]
     atomic_write(stage / "metrics.md", "\n".join(md))
     atomic_write(stage / "metrics.csv", csv_table(met, CSV_KEYS))
 
     abl = _rows(store, plan["ablation"])
     sw = _rows(store, plan["switching"])
-    cols = (GAINS, SCEN, LABEL, *METRIC_COLUMNS[:9], METRIC_COLUMNS[10], *METRIC_COLUMNS[11:13], *WINDOW_COLS,
-            METRIC_COLUMNS[14])
-    md = ["# Ablation: what each contribution buys\n",
-          "The proposed law against itself without φ (contributions (i)/(iii): γ = 0 makes (4) the linear "
-          "surface F x1 + x2), without the terminal integral term of (12) (contribution (ii): ω = 0, σ = s), "
-          "without the barrier phase (contribution (iv): switch_fraction = 0, adaptive gain (23) only), with the "
-          "fixed gain (13) and the known bound, and against the reference method [1]. "
-          f"Two gain levels: the paper's μ = η = 150, and μ = η = {LOW_GAIN:g} (below the amplitude 7.5 of the "
-          "abrupt disturbance), where the switching gain no longer swamps the disturbance and the adaptation "
-          "has to do the work.\n",
-          markdown_table(abl, cols),
-          "\n# Switching function: what sat and tanh cost in accuracy and gain in chattering\n",
-          "The paper's gains; `switching` 0 sign, 1 sat(σ/δ), 2 tanh(σ/δ) with boundary layer δ "
-          "(runtime parameters of the same generated code). In the sampled loop the boundary layer is "
-          "linear with slope (v̂ + μ)/δ, so σ_k+1 ≈ (1 − (v̂ + μ) dt/δ) σ_k: it chatters (period-2 orbit) "
-          "for δ < (v̂ + μ) dt/2 and settles without overshoot for δ > (v̂ + μ) dt.\n",
-          markdown_table(sw, (SCEN, LABEL, *METRIC_COLUMNS[:13])), f"\nDefinitions: {DEFINITIONS}\n"]
+    cols = (
+        GAINS,
+        SCEN,
+        LABEL,
+        *METRIC_COLUMNS[:9],
+        METRIC_COLUMNS[10],
+        *METRIC_COLUMNS[11:13],
+        *WINDOW_COLS,
+        METRIC_COLUMNS[14],
+    )
+    md = [
+        "# Ablation: what each contribution buys\n",
+        "The proposed law against itself without φ (contributions (i)/(iii): γ = 0 makes (4) the linear "
+        "surface F x1 + x2), without the terminal integral term of (12) (contribution (ii): ω = 0, σ = s), "
+        "without the barrier phase (contribution (iv): switch_fraction = 0, adaptive gain (23) only), with the "
+        "fixed gain (13) and the known bound, and against the reference method [1]. "
+        f"Two gain levels: the paper's μ = η = 150, and μ = η = {LOW_GAIN:g} (below the amplitude 7.5 of the "
+        "abrupt disturbance), where the switching gain no longer swamps the disturbance and the adaptation "
+        "has to do the work.\n",
+        markdown_table(abl, cols),
+        "\n# Switching function: what sat and tanh cost in accuracy and gain in chattering\n",
+        "The paper's gains; `switching` 0 sign, 1 sat(σ/δ), 2 tanh(σ/δ) with boundary layer δ "
+        "(runtime parameters of the same generated code). In the sampled loop the boundary layer is "
+        "linear with slope (v̂ + μ)/δ, so σ_k+1 ≈ (1 − (v̂ + μ) dt/δ) σ_k: it chatters (period-2 orbit) "
+        "for δ < (v̂ + μ) dt/2 and settles without overshoot for δ > (v̂ + μ) dt.\n",
+        markdown_table(sw, (SCEN, LABEL, *METRIC_COLUMNS[:13])),
+        f"\nDefinitions: {DEFINITIONS}\n",
+    ]
     atomic_write(stage / "ablation.md", "\n".join(md))
     atomic_write(stage / "ablation.csv", csv_table(abl + sw, CSV_KEYS))
 
 
 # -- verification and audit ----------------------------------------------------------------------------
+
 
 def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
     """Write ``verification.md``; return the numbers passed and failed, and A12 of the design.
@@ -320,16 +390,34 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
     except Exception as exc:  # recorded in the report and on stderr, never hidden
         msg = f"{type(exc).__name__}: {exc}"
         print(f"smcgen: warning: run_checks raised {msg}; the verification report says so", file=sys.stderr)
-        atomic_write(stage / "verification.md", head + f"`run_checks(derive(spec))` raised instead of returning "
-                     f"its checks: `{msg}`. This is a bug in `smcgen.verify`; run `smcgen verify {PAPER_SPEC}`.\n")
+        atomic_write(
+            stage / "verification.md",
+            head + f"`run_checks(derive(spec))` raised instead of returning "
+            f"its checks: `{msg}`. This is a bug in `smcgen.verify`; run `smcgen verify {PAPER_SPEC}`.\n",
+        )
         return 0, 1, A12
-    rows = [{"name": c.name, "equation": c.equation, "result": "PASS" if c.passed else "FAIL",
-             "assumption": c.assumption, "detail": c.detail} for c in checks]
-    cols = (Column("name", "check", "s"), Column("equation", "equation", "s"), Column("result", "result", "s"),
-            Column("assumption", "design assumption"), Column("detail", "detail", "s"))
+    rows = [
+        {
+            "name": c.name,
+            "equation": c.equation,
+            "result": "PASS" if c.passed else "FAIL",
+            "assumption": c.assumption,
+            "detail": c.detail,
+        }
+        for c in checks
+    ]
+    cols = (
+        Column("name", "check", "s"),
+        Column("equation", "equation", "s"),
+        Column("result", "result", "s"),
+        Column("assumption", "design assumption"),
+        Column("detail", "detail", "s"),
+    )
     n_pass = sum(c.passed for c in checks)
-    text = (head + f"`run_checks(derive(spec))` ({len(checks)} checks, {n_pass} passed, {len(checks) - n_pass} "
-            f"failed); the same as `smcgen verify {PAPER_SPEC}`.\n\n" + markdown_table(rows, cols))
+    text = (
+        head + f"`run_checks(derive(spec))` ({len(checks)} checks, {n_pass} passed, {len(checks) - n_pass} "
+        f"failed); the same as `smcgen verify {PAPER_SPEC}`.\n\n" + markdown_table(rows, cols)
+    )
     atomic_write(stage / "verification.md", text)
     return n_pass, len(checks) - n_pass, A12
 
@@ -337,9 +425,11 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
 def _audit(stage: Path, spec_path: Path) -> str:
     """The paper audit of the verification issue, or a pointer to it while that is not done."""
     if importlib.util.find_spec("smcgen.audit") is None:
-        return ("The paper audit (the paper's printed equations and numbers checked against the derivation) is "
-                "produced by the verification issue's command; `smcgen.audit` is not available in this install, "
-                "so it is not included here.")
+        return (
+            "The paper audit (the paper's printed equations and numbers checked against the derivation) is "
+            "produced by the verification issue's command; `smcgen.audit` is not available in this install, "
+            "so it is not included here."
+        )
     from . import audit  # type: ignore[attr-defined]
 
     path = stage / "audit.md"
@@ -363,12 +453,26 @@ def _context(art: Artifacts, A12: np.ndarray, source: str) -> Context:
     nom, noise = art.scenario("nominal"), art.scenario("noise")["noise"]
     a, b = art.manifest["exponent"]
     return Context(
-        epsilon=float(vals["epsilon"][0]), omega=float(vals["omega"][0]), mu=float(vals["mu"][0]),
-        dt=float(nom["dt"]), t_final=float(nom["t_final"]), steps=round(nom["t_final"] / nom["dt"]),
-        exponent=(int(a), int(b)), F=vals["F"].reshape(art.m, r), gamma=vals["gamma"], P=P, A12=A12,
+        epsilon=float(vals["epsilon"][0]),
+        omega=float(vals["omega"][0]),
+        mu=float(vals["mu"][0]),
+        dt=float(nom["dt"]),
+        t_final=float(nom["t_final"]),
+        steps=round(nom["t_final"] / nom["dt"]),
+        exponent=(int(a), int(b)),
+        F=vals["F"].reshape(art.m, r),
+        gamma=vals["gamma"],
+        P=P,
+        A12=A12,
         noise_std=math.sqrt(float(np.max(noise["power"])) / noise["sample_time"]),
-        noise_power=float(np.max(noise["power"])), true_bound=dict(TRUE_BOUND),
-        low_gain=LOW_GAIN, deltas=DELTAS, window=ABRUPT_WINDOW, source=source, backend=art.backend)
+        noise_power=float(np.max(noise["power"])),
+        true_bound=dict(TRUE_BOUND),
+        low_gain=LOW_GAIN,
+        deltas=DELTAS,
+        window=ABRUPT_WINDOW,
+        source=source,
+        backend=art.backend,
+    )
 
 
 # -- index ------------------------------------------------------------------------------------------------
@@ -381,22 +485,25 @@ CAPTIONS = {
     "fig06_control": "Figure 6. Control inputs (4.2)",
     "fig07_states_43": "Figure 7. States (a) with noise (b) with the abrupt change",
     "fig08_surface_s_43": "Figure 8. Nonlinear sliding surface (a) with noise (b) with the abrupt change; s and σ "
-                          "are what the controller computes from the measurement",
+    "are what the controller computes from the measurement",
     "fig09_surface_sigma_43": "Figure 9. Nonsingular terminal sliding surface (a) with noise (b) with the abrupt "
-                              "change",
+    "change",
     "fig10_control_43": "Figure 10. Control inputs (a) with noise (b) with the abrupt change",
 }
 
 
 def _index(meta: dict[str, Any], audit_line: str, checks: tuple[int, int]) -> str:
     figs = "\n".join(f"- [{CAPTIONS[s]}]({s}.png) ([PDF]({s}.pdf))" for s in CAPTIONS)
-    warn = (f"\n**{checks[1]} verification check(s) failed: see [verification.md](verification.md).**\n"
-            if checks[1] else "")
+    warn = (
+        f"\n**{checks[1]} verification check(s) failed: see [verification.md](verification.md).**\n"
+        if checks[1]
+        else ""
+    )
     return f"""# smcgen paper: section 4 of the paper, reproduced
 {warn}
-Produced by `smcgen paper` (smcgen {meta['smcgen']}, CasADi {meta['casadi']}, Python {meta['python']}) in
-{meta['wall_s']:.1f} s wall time ({meta['runs']} closed-loop runs, {meta['sim_wall_s']:.1f} s of simulation).
-Spec `{meta['spec']}`; {meta['artifacts']}; backend {meta['backend']}.
+Produced by `smcgen paper` (smcgen {meta["smcgen"]}, CasADi {meta["casadi"]}, Python {meta["python"]}) in
+{meta["wall_s"]:.1f} s wall time ({meta["runs"]} closed-loop runs, {meta["sim_wall_s"]:.1f} s of simulation).
+Spec `{meta["spec"]}`; {meta["artifacts"]}; backend {meta["backend"]}.
 
 ## Results
 
@@ -425,6 +532,7 @@ Spec `{meta['spec']}`; {meta['artifacts']}; backend {meta['backend']}.
 
 
 # -- the command ----------------------------------------------------------------------------------------
+
 
 def _staging(out: Path) -> Path:
     if out.exists() and not out.is_dir():
@@ -465,12 +573,14 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
         art, source = _artifacts(spec_path)
         _check_bounds(art)
         plan = {"metrics": _metrics_rows(), "ablation": _ablation_rows(art.m), "switching": _switching_rows()}
-        runs = _unique([r.run for rows in plan.values() for r in rows]
-                       + [r for pair in FIGURE_RUNS.values() for r in pair])
+        runs = _unique(
+            [r.run for rows in plan.values() for r in rows] + [r for pair in FIGURE_RUNS.values() for r in pair]
+        )
         keep = {r.key for pair in FIGURE_RUNS.values() for r in pair}
         store = Store(art)
-        with tqdm(total=len(runs) + len(FIGURES) + 3, desc="smcgen paper", unit="step", disable=not progress,
-                  file=sys.stderr) as bar:
+        with tqdm(
+            total=len(runs) + len(FIGURES) + 3, desc="smcgen paper", unit="step", disable=not progress, file=sys.stderr
+        ) as bar:
             store.run_all(runs, keep, bar)
             bar.set_postfix_str("verification", refresh=False)
             *checks, A12 = _verification(stage, spec_path)
@@ -491,21 +601,43 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
                     write_figure(stem, stage, pairs["noise"], pairs["abrupt"])
                 bar.update(1)
         failed = {k: m["status"] for k, m in store.metrics.items() if m["status"] != "ok"}
-        meta = {"smcgen": __version__, "casadi": ca.__version__, "python": platform.python_version(),
-                "spec": str(spec_path), "artifacts": source, "backend": art.backend, "runs": len(runs),
-                "sim_wall_s": store.sim_wall, "wall_s": time.perf_counter() - t_start, "failed": failed}
-        runs_json = {"meta": meta, "runs": [{"key": r.key, "scenario": r.scenario, "law": r.law,
-                                             "overrides": r.as_dict(), "metrics": store.metrics[r.key]} for r in runs]}
+        meta = {
+            "smcgen": __version__,
+            "casadi": ca.__version__,
+            "python": platform.python_version(),
+            "spec": str(spec_path),
+            "artifacts": source,
+            "backend": art.backend,
+            "runs": len(runs),
+            "sim_wall_s": store.sim_wall,
+            "wall_s": time.perf_counter() - t_start,
+            "failed": failed,
+        }
+        runs_json = {
+            "meta": meta,
+            "runs": [
+                {
+                    "key": r.key,
+                    "scenario": r.scenario,
+                    "law": r.law,
+                    "overrides": r.as_dict(),
+                    "metrics": store.metrics[r.key],
+                }
+                for r in runs
+            ],
+        }
         atomic_write(stage / "runs.json", json.dumps(json_safe(runs_json), indent=1, allow_nan=False) + "\n")
         atomic_write(stage / "README.md", _index(meta, audit_line, checks))
         _publish(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     if checks[1]:
-        print(f"smcgen: warning: {checks[1]} verification check(s) failed; see {out / 'verification.md'}",
-              file=sys.stderr)
+        print(
+            f"smcgen: warning: {checks[1]} verification check(s) failed; see {out / 'verification.md'}", file=sys.stderr
+        )
     print(f"smcgen paper: wrote {out / 'README.md'} ({meta['wall_s']:.1f} s)", file=sys.stderr)
     if failed:
         what = "; ".join(f"{k}: {v}" for k, v in failed.items())
-        raise SimulationError(f"{len(failed)} run(s) failed numerically ({what}); everything computed is written "
-                              f"to {out}, marked failed")
+        raise SimulationError(
+            f"{len(failed)} run(s) failed numerically ({what}); everything computed is written to {out}, marked failed"
+        )

@@ -24,8 +24,7 @@ def default_artifact_dir(name: str) -> Path:
     return Path("generated") / name
 
 
-def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = False,
-             quiet: bool = False) -> Path:
+def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = False, quiet: bool = False) -> Path:
     """Derive, verify and emit the controller of ``spec`` (a path or a Spec).
 
     Raises
@@ -55,21 +54,26 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     write_artifacts(design, folder, checks=[c.as_dict() for c in checks], forced=bool(failed))
     if failed:
         names = ", ".join(c.name for c in failed)
-        print(f"smcgen: warning: {spec.name} emitted although it fails {names} (--force); "
-              "the manifest records it as forced", file=sys.stderr)
+        print(
+            f"smcgen: warning: {spec.name} emitted although it fails {names} (--force); "
+            "the manifest records it as forced",
+            file=sys.stderr,
+        )
     # a failed check that is not a design assumption (CONTRACT.md section 1) does not stop
     # generation (say, a barrier that cannot hold at this dt), but it is never silent
     others = [c.name for c in checks if not c.passed and not c.assumption]
     if others:
-        print(f"smcgen: warning: {spec.name}: check(s) {', '.join(others)} failed; "
-              f"`smcgen verify` says why (recorded in the manifest)", file=sys.stderr)
+        print(
+            f"smcgen: warning: {spec.name}: check(s) {', '.join(others)} failed; "
+            f"`smcgen verify` says why (recorded in the manifest)",
+            file=sys.stderr,
+        )
     if not quiet:
         print(f"smcgen: generated {spec.name} into {folder}", file=sys.stderr)
     return folder
 
 
-def ensure_artifacts(spec_path: str | Path, folder: str | Path | None = None, *,
-                     quiet: bool = False) -> Artifacts:
+def ensure_artifacts(spec_path: str | Path, folder: str | Path | None = None, *, quiet: bool = False) -> Artifacts:
     """Load current artifacts for the spec at ``spec_path``, regenerating them if stale."""
     raw = read_toml(spec_path)
     h = spec_hash(raw)

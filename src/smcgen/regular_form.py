@@ -73,8 +73,12 @@ def regular_form(plant) -> RegularForm:  # Plant (untyped: a circular import)
     A12 = top.jacobian(x2)
     linear = (top - A11 * x1 - A12 * x2).applyfunc(sp.expand) == sp.zeros(r, 1)
     if not (_constant(A11, states) and _constant(A12, states) and linear):
-        bad = [i for i in range(r) if not _constant(sp.Matrix([top[i]]).jacobian(x), states)
-               or sp.expand(top[i] - (A11[i, :] * x1)[0] - (A12[i, :] * x2)[0]) != 0]
+        bad = [
+            i
+            for i in range(r)
+            if not _constant(sp.Matrix([top[i]]).jacobian(x), states)
+            or sp.expand(top[i] - (A11[i, :] * x1)[0] - (A12[i, :] * x2)[0]) != 0
+        ]
         i = bad[0] if bad else 0
         raise SpecError(
             f"plant.dynamics[{i}]: expected an x1 equation linear in the states with constant "

@@ -129,8 +129,7 @@ class Artifacts:
             raise SpecError(f"--scenario: no scenario named {name!r}; the spec has {sorted(scen)}")
         return dict(scen[name], name=name)
 
-    def parameter_vector(self, overrides: dict[str, Any] | None = None,
-                         x0: np.ndarray | None = None) -> np.ndarray:
+    def parameter_vector(self, overrides: dict[str, Any] | None = None, x0: np.ndarray | None = None) -> np.ndarray:
         """Pack the parameter vector ``p``; ``overrides`` maps parameter names to values.
 
         ``x1_ref`` defaults to the x1 part of ``x0`` (CONTRACT.md section 1).
@@ -151,7 +150,7 @@ class Artifacts:
                 vals = np.asarray(x0, float)[: self.n - self.m]
             else:
                 vals = np.asarray(e["value"], float)
-            p[e["offset"]: e["offset"] + e["size"]] = vals
+            p[e["offset"] : e["offset"] + e["size"]] = vals
         return p
 
     def parameter_names(self) -> list[str]:
@@ -193,8 +192,11 @@ def load_artifacts(folder: str | Path, *, spec_hash: str | None = None, allow_vm
         assert man is not None
         if man.get("forced"):
             failed = ", ".join(c["name"] for c in man.get("checks", []) if not c.get("passed", True))
-            print(f"smcgen: warning: the artifacts in {folder} were emitted with --force although the design "
-                  f"fails {failed or 'a check'}", file=sys.stderr)
+            print(
+                f"smcgen: warning: the artifacts in {folder} were emitted with --force although the design "
+                f"fails {failed or 'a check'}",
+                file=sys.stderr,
+            )
         c_files = [f for f in man["files"] if f.endswith(".c")]
         try:
             lib, build = compiled_library(folder / c_files[0], man["files"][c_files[0]])
@@ -202,6 +204,8 @@ def load_artifacts(folder: str | Path, *, spec_hash: str | None = None, allow_vm
         except CodegenError as exc:
             if not allow_vm or "no C compiler" not in str(exc):
                 raise
-            print(f"smcgen: warning: {exc}; falling back to CasADi's VM (slower), recorded as backend 'vm'",
-                  file=sys.stderr)
+            print(
+                f"smcgen: warning: {exc}; falling back to CasADi's VM (slower), recorded as backend 'vm'",
+                file=sys.stderr,
+            )
             return Artifacts(folder, man, "vm", None, None)

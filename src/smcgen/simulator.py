@@ -69,7 +69,7 @@ class SimulationResult:
         reach = np.flatnonzero(ns <= self.epsilon)
         sw = np.flatnonzero(self.switched > 0.5)
         g = self.guard > 0.5
-        after = ns[sw[0]:] if sw.size else np.empty(0)
+        after = ns[sw[0] :] if sw.size else np.empty(0)
         du = np.abs(np.diff(self.u, axis=0)).sum() if len(self.u) > 1 else 0.0
         return {
             "law": self.law,
@@ -107,8 +107,9 @@ def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float
     return draws[np.arange(N) // r]
 
 
-def _disturbance_grid(art: Artifacts, scen: dict[str, Any], N: int, dt: float,
-                      amplitude: Any = 1.0, frequency: Any = 1.0) -> np.ndarray:
+def _disturbance_grid(
+    art: Artifacts, scen: dict[str, Any], N: int, dt: float, amplitude: Any = 1.0, frequency: Any = 1.0
+) -> np.ndarray:
     """w_run at t_k, t_k + dt/2, t_k + dt for every k: shape (N, 3m), read-only.
 
     ``w_run(t) = amplitude * w(frequency * t)`` per disturbance channel, with ``w``
@@ -146,16 +147,24 @@ class PingPong:
         self.rec = rec = n + nc + nlog  # the record of sample k: x_k, xc_k, log_k
         width = rec + m3 + n  # and the inputs of sample k: w_k, nz_k
         self.z = (np.empty(width), np.empty(width))
-        self.z[0][:n], self.z[0][n:n + nc] = x0, xc0
+        self.z[0][:n], self.z[0][n : n + nc] = x0, xc0
         self._pv, self._dtv = np.array(p, float), np.array([dt])
         self._buffers, self.triggers, self.inputs, self.records = [], [], [], []
         for me, other in ((self.z[0], self.z[1]), (self.z[1], self.z[0])):
             buf, trigger = step.buffer()
             mm, mo = memoryview(me), memoryview(other)
-            for i, a in enumerate((mm[:n], mm[n:n + nc], memoryview(self._pv), mm[rec:rec + m3], mm[rec + m3:],
-                                   memoryview(self._dtv))):
+            for i, a in enumerate(
+                (
+                    mm[:n],
+                    mm[n : n + nc],
+                    memoryview(self._pv),
+                    mm[rec : rec + m3],
+                    mm[rec + m3 :],
+                    memoryview(self._dtv),
+                )
+            ):
                 buf.set_arg(i, a)
-            for i, r in enumerate((mo[:n], mo[n:n + nc], mm[n + nc:rec])):
+            for i, r in enumerate((mo[:n], mo[n : n + nc], mm[n + nc : rec])):
                 buf.set_res(i, r)
             self._buffers.append(buf)  # a buffer must outlive its trigger
             self.triggers.append(trigger)
@@ -181,7 +190,7 @@ def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
     pp = PingPong(step, x0, xc0, p, dt, m3)
     rec, z = pp.rec, pp.z
     R = np.empty((N + 1, rec))
-    R[N, n + nc:] = np.nan  # there is no log row N
+    R[N, n + nc :] = np.nan  # there is no log row N
     IN = np.empty((N, m3 + n))
     IN[:, :m3] = W3
     IN[:, m3:] = NZ
@@ -190,35 +199,45 @@ def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
     ra, rb = pp.records
     mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
     s = m3 + n
-    X, LOG = R[:, :n], R[:N, n + nc:]
+    X, LOG = R[:, :n], R[:N, n + nc :]
     failed = None
     for start in range(0, N, CHECK_EVERY):  # CHECK_EVERY is even: sample `start` is A's
         stop = min(start + CHECK_EVERY, N)
         i, r = start * s, start * rec
         for _ in range((stop - start) // 2):
-            ia[:] = mIN[i:i + s]
+            ia[:] = mIN[i : i + s]
             ta()
-            mR[r:r + rec] = ra
-            ib[:] = mIN[i + s:i + 2 * s]
+            mR[r : r + rec] = ra
+            ib[:] = mIN[i + s : i + 2 * s]
             tb()
-            mR[r + rec:r + 2 * rec] = rb
+            mR[r + rec : r + 2 * rec] = rb
             i += 2 * s
             r += 2 * rec
         if (stop - start) % 2:
-            ia[:] = mIN[i:i + s]
+            ia[:] = mIN[i : i + s]
             ta()
-            mR[r:r + rec] = ra
-        R[stop, :n + nc] = z[stop % 2][:n + nc]  # x_stop, for the check (sample stop records it again)
+            mR[r : r + rec] = ra
+        R[stop, : n + nc] = z[stop % 2][: n + nc]  # x_stop, for the check (sample stop records it again)
         failed = first_bad(X, LOG, start, stop, bound)
         if failed is not None:
             break
     return X, LOG, failed
 
 
-def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None, *,
-             overrides: dict[str, Any] | None = None, engine: str = "loop", x0: Any = None,
-             state_bound: float = 1e8, repeat: int = 1, disturbance_amplitude: Any = 1.0,
-             disturbance_frequency: Any = 1.0, noise_seed: int | None = None) -> SimulationResult:
+def simulate(
+    art: Artifacts,
+    scenario: str | None = None,
+    law: str | None = None,
+    *,
+    overrides: dict[str, Any] | None = None,
+    engine: str = "loop",
+    x0: Any = None,
+    state_bound: float = 1e8,
+    repeat: int = 1,
+    disturbance_amplitude: Any = 1.0,
+    disturbance_frequency: Any = 1.0,
+    noise_seed: int | None = None,
+) -> SimulationResult:
     """Simulate one scenario with the generated step function.
 
     Parameters
@@ -269,8 +288,10 @@ def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None
 
         run = fused_horizon(art, law).run
     else:
+
         def run(*a):
             return _loop(step, *a)
+
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):
         X, LOG, failed = run(x0, xc0, p, W3, NZ, dt, state_bound)
@@ -282,11 +303,26 @@ def simulate(art: Artifacts, scenario: str | None = None, law: str | None = None
         rows = failed + 1
         status = _failure_message(art, X, LOG, failed, dt, state_bound)
     return SimulationResult(
-        law=law, engine=engine, scenario=scen["name"], dt=dt, t=np.arange(rows) * dt, x=X[:rows],
-        x_final=X[rows], u=LOG[:rows, :m], s=LOG[:rows, m:2 * m], sigma=LOG[:rows, 2 * m:3 * m],
-        vhat=LOG[:rows, 3 * m], mode=LOG[:rows, 3 * m + 1], guard=LOG[:rows, 3 * m + 2],
-        switched=LOG[:rows, 3 * m + 3], status=status, failed_at=failed, wall_s_per_run=wall,
-        backend=art.backend, epsilon=epsilon, states=list(art.manifest["states"]),
+        law=law,
+        engine=engine,
+        scenario=scen["name"],
+        dt=dt,
+        t=np.arange(rows) * dt,
+        x=X[:rows],
+        x_final=X[rows],
+        u=LOG[:rows, :m],
+        s=LOG[:rows, m : 2 * m],
+        sigma=LOG[:rows, 2 * m : 3 * m],
+        vhat=LOG[:rows, 3 * m],
+        mode=LOG[:rows, 3 * m + 1],
+        guard=LOG[:rows, 3 * m + 2],
+        switched=LOG[:rows, 3 * m + 3],
+        status=status,
+        failed_at=failed,
+        wall_s_per_run=wall,
+        backend=art.backend,
+        epsilon=epsilon,
+        states=list(art.manifest["states"]),
     )
 
 
@@ -332,8 +368,13 @@ def _failure_message(art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, dt:
 def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
     """Header and rows of ``trajectory.csv`` (CONTRACT.md section 4)."""
     m = res.u.shape[1]
-    header = (["t", *res.states] + [f"u{i}" for i in range(1, m + 1)] + [f"s{i}" for i in range(1, m + 1)]
-              + [f"sigma{i}" for i in range(1, m + 1)] + ["vhat", "mode"])
+    header = (
+        ["t", *res.states]
+        + [f"u{i}" for i in range(1, m + 1)]
+        + [f"s{i}" for i in range(1, m + 1)]
+        + [f"sigma{i}" for i in range(1, m + 1)]
+        + ["vhat", "mode"]
+    )
     data = np.column_stack([res.t, res.x, res.u, res.s, res.sigma, res.vhat, res.mode])
     return header, data
 

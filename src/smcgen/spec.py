@@ -169,9 +169,7 @@ class Spec:
         if name is None:
             name = "nominal" if "nominal" in self.scenarios else next(iter(self.scenarios))
         if name not in self.scenarios:
-            raise SpecError(
-                f"scenario: no scenario named {name!r}; the spec has {sorted(self.scenarios)}"
-            )
+            raise SpecError(f"scenario: no scenario named {name!r}; the spec has {sorted(self.scenarios)}")
         return self.scenarios[name]
 
 
@@ -180,7 +178,8 @@ class Spec:
 
 def _kind(value: Any) -> str:
     return {"dict": "table", "list": "list", "str": "string", "bool": "boolean", "int": "integer"}.get(
-        type(value).__name__, type(value).__name__)
+        type(value).__name__, type(value).__name__
+    )
 
 
 def _count(k: int, noun: str) -> str:
@@ -213,8 +212,9 @@ def _number(value: Any, where: str) -> sp.Rational:
         raise SpecError(f"{where}: expected a finite number, found {value!r}")
     if isinstance(value, int):
         if abs(value) > 2**1023:  # beyond a double: it could not reach the generated code
-            raise SpecError(f"{where}: expected a finite number (a double), found an integer of "
-                            f"{len(str(abs(value)))} digits")
+            raise SpecError(
+                f"{where}: expected a finite number (a double), found an integer of {len(str(abs(value)))} digits"
+            )
         return sp.Integer(value)
     return sp.Rational(repr(value))
 
@@ -261,11 +261,15 @@ def _matrix(value: Any, where: str, rows: int, cols: int) -> sp.Matrix:
 
 def _name(v: str, where: str, *, reserved: bool = True) -> str:
     if not _IDENT.match(v) or len(v) > MAX_NAME:
-        raise SpecError(f"{where}: expected a name of letters, digits and _ starting with a letter "
-                        f"(at most {MAX_NAME} characters), found {_show(v)}")
+        raise SpecError(
+            f"{where}: expected a name of letters, digits and _ starting with a letter "
+            f"(at most {MAX_NAME} characters), found {_show(v)}"
+        )
     if reserved and v in _RESERVED:
-        raise SpecError(f"{where}: expected a name that is not reserved, found {v!r} (reserved: t, pi, "
-                        "and, or, not, Python keywords and the functions of expressions)")
+        raise SpecError(
+            f"{where}: expected a name that is not reserved, found {v!r} (reserved: t, pi, "
+            "and, or, not, Python keywords and the functions of expressions)"
+        )
     return v
 
 
@@ -302,8 +306,12 @@ def _choice(value: Any, where: str, options: tuple[str, ...]) -> str:
 def _plant(raw: Any) -> Plant:
     if not isinstance(raw, dict):
         raise SpecError(f"plant: expected a table, found {_kind(raw)} {_show(raw)}")
-    _check_keys(raw, "plant", {"states", "inputs", "disturbances", "parameters", "dynamics"},
-                {"states", "inputs", "disturbances", "dynamics"})
+    _check_keys(
+        raw,
+        "plant",
+        {"states", "inputs", "disturbances", "parameters", "dynamics"},
+        {"states", "inputs", "disturbances", "dynamics"},
+    )
     states = _names(raw["states"], "plant.states")
     n = len(states)
     if n > MAX_STATES:
@@ -315,20 +323,27 @@ def _plant(raw: Any) -> Plant:
     columns = {f"{c}{i}" for c in ("u", "s", "sigma") for i in range(1, m + 1)} | {"vhat", "mode"}
     clash = [v for v in states if v in columns]
     if clash:
-        raise SpecError(f"plant.states: expected state names that differ from the other columns of "
-                        f"trajectory.csv ({', '.join(sorted(columns))}), found {clash[0]!r}")
+        raise SpecError(
+            f"plant.states: expected state names that differ from the other columns of "
+            f"trajectory.csv ({', '.join(sorted(columns))}), found {clash[0]!r}"
+        )
     dist = _names(raw["disturbances"], "plant.disturbances", m)
     params_raw = raw.get("parameters", {})
     if not isinstance(params_raw, dict):
         raise SpecError(f"plant.parameters: expected a table of numbers, found {_kind(params_raw)} {_show(params_raw)}")
     params = {_name(k, "plant.parameters"): _number(v, f"plant.parameters.{k}") for k, v in params_raw.items()}
     seen: dict[str, str] = {}
-    for where, group in (("plant.states", states), ("plant.inputs", inputs),
-                         ("plant.disturbances", dist), ("plant.parameters", tuple(params))):
+    for where, group in (
+        ("plant.states", states),
+        ("plant.inputs", inputs),
+        ("plant.disturbances", dist),
+        ("plant.parameters", tuple(params)),
+    ):
         for v in group:
             if v in seen:
-                raise SpecError(f"{where}: expected names used once in the plant, found {v!r}, "
-                                f"already used in {seen[v]}")
+                raise SpecError(
+                    f"{where}: expected names used once in the plant, found {v!r}, already used in {seen[v]}"
+                )
             seen[v] = where
     dyn = raw["dynamics"]
     if not isinstance(dyn, list) or not all(isinstance(d, str) for d in dyn):
@@ -339,9 +354,14 @@ def _plant(raw: Any) -> Plant:
     exprs = []
     for i, d in enumerate(dyn):
         where = f"plant.dynamics[{i}]"
-        e = _parse_without(d, symbols, {"t": "t"}, where,
-                           "expected an autonomous equation (form (1)-(2) has no t), found t in {text}; "
-                           "a time-varying input belongs in a scenario's disturbance")
+        e = _parse_without(
+            d,
+            symbols,
+            {"t": "t"},
+            where,
+            "expected an autonomous equation (form (1)-(2) has no t), found t in {text}; "
+            "a time-varying input belongs in a scenario's disturbance",
+        )
         _check_values(e, params, where, d)
         exprs.append(e)
     return Plant(states, inputs, dist, params, tuple(exprs), tuple(dyn))
@@ -358,8 +378,9 @@ def _names_used(text: str) -> set[str]:
     return {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
 
 
-def _parse_without(text: str, names: dict[str, sp.Symbol], forbidden: dict[str, str], where: str,
-                   reason: str) -> sp.Expr:
+def _parse_without(
+    text: str, names: dict[str, sp.Symbol], forbidden: dict[str, str], where: str, reason: str
+) -> sp.Expr:
     """:func:`parse_expr`; a name of ``forbidden`` (name -> what it is) is refused with ``reason``."""
     try:
         return parse_expr(text, names, where=where)
@@ -376,13 +397,32 @@ def _check_values(e: sp.Expr, params: dict[str, sp.Rational], where: str, text: 
     vals = {sp.Symbol(k, real=True): v for k, v in params.items()}
     num = e.xreplace(vals)
     if num.has(sp.I, sp.zoo, sp.nan, sp.oo, -sp.oo):
-        raise SpecError(f"{where}: expected a real, finite expression with the values of plant.parameters, "
-                        f"found {_show(text)}, which becomes {_show(str(num))}")
+        raise SpecError(
+            f"{where}: expected a real, finite expression with the values of plant.parameters, "
+            f"found {_show(text)}, which becomes {_show(str(num))}"
+        )
 
 
 _CONTROLLER_KEYS = {
-    "law", "F", "Q", "P", "gamma", "omega", "exponent", "mu", "v", "epsilon", "Gamma", "va0",
-    "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
+    "law",
+    "F",
+    "Q",
+    "P",
+    "gamma",
+    "omega",
+    "exponent",
+    "mu",
+    "v",
+    "epsilon",
+    "Gamma",
+    "va0",
+    "switch_fraction",
+    "guard",
+    "v_max",
+    "x1_ref",
+    "switching",
+    "boundary_layer",
+    "reference",
 }
 
 
@@ -404,8 +444,10 @@ def _reference(raw: Any, m: int, r: int, ctrl: Controller) -> Reference:
 def _x1_ref(value: Any, r: int) -> tuple[sp.Rational, ...]:
     x1_ref = _vector(value, "controller.x1_ref", r)
     if not sum(float(v) ** 2 for v in x1_ref) > 0:
-        raise SpecError(f"controller.x1_ref: expected a vector with |x1_ref|^2 > 0 in double precision "
-                        f"((6) divides by it), found {_show(value)}")
+        raise SpecError(
+            f"controller.x1_ref: expected a vector with |x1_ref|^2 > 0 in double precision "
+            f"((6) divides by it), found {_show(value)}"
+        )
     return x1_ref
 
 
@@ -419,8 +461,9 @@ def _controller(raw: Any, n: int, m: int) -> Controller:
     F = _matrix(raw["F"], "controller.F", m, r)
     if ("Q" in raw) == ("P" in raw):
         found = "both" if "Q" in raw else "neither"
-        raise SpecError(f"controller.Q: expected exactly one of Q (P is solved from (3)) or P "
-                        f"(checked against (3)), found {found}")
+        raise SpecError(
+            f"controller.Q: expected exactly one of Q (P is solved from (3)) or P (checked against (3)), found {found}"
+        )
     Q = _matrix(raw["Q"], "controller.Q", r, r) if "Q" in raw else None
     P = _matrix(raw["P"], "controller.P", r, r) if "P" in raw else None
     if law == "fixed" and "v" not in raw:
@@ -452,8 +495,9 @@ def _controller(raw: Any, n: int, m: int) -> Controller:
         v_max=_positive(raw["v_max"], "controller.v_max") if "v_max" in raw else None,
         x1_ref=_x1_ref(raw["x1_ref"], r) if "x1_ref" in raw else None,
         switching=switching,
-        boundary_layer=(_positive(raw["boundary_layer"], "controller.boundary_layer")
-                        if "boundary_layer" in raw else None),
+        boundary_layer=(
+            _positive(raw["boundary_layer"], "controller.boundary_layer") if "boundary_layer" in raw else None
+        ),
         reference=None,
     )
     if "reference" in raw:
@@ -477,17 +521,22 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
     t_final = float(_positive(raw["t_final"], f"{w}.t_final"))
     dt = float(_positive(raw["dt"], f"{w}.dt"))
     if not _is_multiple(t_final, dt):
-        raise SpecError(f"{w}.t_final: expected an integer multiple of dt = {dt}, "
-                        f"found t_final / dt = {t_final / dt!r}")
+        raise SpecError(
+            f"{w}.t_final: expected an integer multiple of dt = {dt}, found t_final / dt = {t_final / dt!r}"
+        )
     steps = round(t_final / dt)
     if steps > MAX_STEPS:
-        raise SpecError(f"{w}.t_final: expected at most {MAX_STEPS:,} samples t_final / dt (the simulator keeps "
-                        f"every sample in memory), found {steps:,}; use a larger dt or a shorter t_final")
+        raise SpecError(
+            f"{w}.t_final: expected at most {MAX_STEPS:,} samples t_final / dt (the simulator keeps "
+            f"every sample in memory), found {steps:,}; use a larger dt or a shorter t_final"
+        )
     x0 = tuple(float(v) for v in _vector(raw["x0"], f"{w}.x0", plant.n))
     r = plant.n - plant.m
     if not x1_ref_given and not sum(v * v for v in x0[:r]) > 0:
-        raise SpecError(f"{w}.x0: expected a non-zero x1 part, found {list(x0[:r])}: the default x1_ref = x1(0) "
-                        "gives |x1_ref| = 0 in (6); set controller.x1_ref")
+        raise SpecError(
+            f"{w}.x0: expected a non-zero x1 part, found {list(x0[:r])}: the default x1_ref = x1(0) "
+            "gives |x1_ref| = 0 in (6); set controller.x1_ref"
+        )
     dist = raw["disturbance"]
     if not isinstance(dist, list) or not all(isinstance(d, str) for d in dist):
         raise SpecError(f"{w}.disturbance: expected a list of {plant.m} expression strings, found {_show(dist)}")
@@ -495,13 +544,22 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
         raise SpecError(f"{w}.disturbance: expected {_count(plant.m, 'expression')} (one per input), found {len(dist)}")
     names = {k: sp.Symbol(k, real=True) for k in plant.parameters}
     names["t"] = sp.Symbol("t", real=True)
-    signals = {**{k: "the state" for k in plant.states}, **{k: "the input" for k in plant.inputs},
-               **{k: "the disturbance" for k in plant.disturbances}}
+    signals = {
+        **{k: "the state" for k in plant.states},
+        **{k: "the input" for k in plant.inputs},
+        **{k: "the disturbance" for k in plant.disturbances},
+    }
     exprs = []
     for i, d in enumerate(dist):
         where = f"{w}.disturbance[{i}]"
-        e = _parse_without(d, names, signals, where, "expected an expression in t and the plant parameters only "
-                           "(w(t) is an open-loop signal), found {found} in {text}")
+        e = _parse_without(
+            d,
+            names,
+            signals,
+            where,
+            "expected an expression in t and the plant parameters only "
+            "(w(t) is an open-loop signal), found {found} in {text}",
+        )
         _check_values(e, plant.parameters, where, d)
         exprs.append(e)
     noise = None
@@ -512,12 +570,16 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
             raise SpecError(f"{wn}: expected a table {{power, sample_time, seed}}, found {_kind(nz)} {_show(nz)}")
         _check_keys(nz, wn, {"power", "sample_time", "seed"}, {"power", "sample_time", "seed"})
         pw = nz["power"]
-        power = (tuple(float(p) for p in _nonneg_vector(pw, f"{wn}.power", plant.n))
-                 if isinstance(pw, list) else (float(_nonneg(pw, f"{wn}.power")),) * plant.n)
+        power = (
+            tuple(float(p) for p in _nonneg_vector(pw, f"{wn}.power", plant.n))
+            if isinstance(pw, list)
+            else (float(_nonneg(pw, f"{wn}.power")),) * plant.n
+        )
         st = float(_positive(nz["sample_time"], f"{wn}.sample_time"))
         if not _is_multiple(st, dt):
-            raise SpecError(f"{wn}.sample_time: expected an integer multiple of dt = {dt}, "
-                            f"found sample_time / dt = {st / dt!r}")
+            raise SpecError(
+                f"{wn}.sample_time: expected an integer multiple of dt = {dt}, found sample_time / dt = {st / dt!r}"
+            )
         seed = nz["seed"]
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise SpecError(f"{wn}.seed: expected a non-negative integer, found {_show(seed)}")
@@ -540,8 +602,9 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     _check_keys(raw, "", {"name", "plant", "controller", "scenario"}, {"name", "plant", "controller", "scenario"})
     name = raw["name"]
     if not isinstance(name, str):
-        raise SpecError(f"name: expected a name of letters, digits and _ starting with a letter, "
-                        f"found {_kind(name)} {_show(name)}")
+        raise SpecError(
+            f"name: expected a name of letters, digits and _ starting with a letter, found {_kind(name)} {_show(name)}"
+        )
     _name(name, "name", reserved=False)
     plant = _plant(raw["plant"])
     rf = regular_form(plant)
@@ -549,8 +612,10 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     if ctrl.reference is not None:
         GA12 = (ctrl.reference.G * rf.A12).xreplace(plant.parameter_values)
         if GA12.det() == 0:
-            raise SpecError(f"controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
-                            f"G A12 B), found G A12 = {_show(GA12.tolist())}")
+            raise SpecError(
+                f"controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
+                f"G A12 B), found G A12 = {_show(GA12.tolist())}"
+            )
     scen_raw = raw["scenario"]
     if not isinstance(scen_raw, dict) or not scen_raw:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")

@@ -46,9 +46,21 @@ __all__ = ["DEFAULT_METRICS", "RUN_KEYS", "monte_carlo_runs", "sweep", "write_sw
 
 RUN_KEYS = ("x0", "overrides", "disturbance_amplitude", "disturbance_frequency", "noise_seed", "scenario", "law")
 #: summary() keys returned per run by default
-DEFAULT_METRICS = ("status", "failed_at", "reach_time", "switch_time", "max_abs_sigma_after_switch", "guard_events",
-                   "guard_episodes", "iae", "ise", "control_energy", "control_total_variation", "peak_abs_u",
-                   "final_state")
+DEFAULT_METRICS = (
+    "status",
+    "failed_at",
+    "reach_time",
+    "switch_time",
+    "max_abs_sigma_after_switch",
+    "guard_events",
+    "guard_episodes",
+    "iae",
+    "ise",
+    "control_energy",
+    "control_total_variation",
+    "peak_abs_u",
+    "final_state",
+)
 
 Metrics = Sequence[str] | Callable[[SimulationResult], dict[str, Any]]
 
@@ -74,13 +86,28 @@ def _check_run(i: int, run: Any) -> dict[str, Any]:
     return run
 
 
-def _one(art: Artifacts, i: int, run: dict[str, Any], scenario: str | None, law: str | None, engine: str,
-         metrics: Metrics, keep: bool) -> dict[str, Any]:
+def _one(
+    art: Artifacts,
+    i: int,
+    run: dict[str, Any],
+    scenario: str | None,
+    law: str | None,
+    engine: str,
+    metrics: Metrics,
+    keep: bool,
+) -> dict[str, Any]:
     try:
-        res = simulate(art, run.get("scenario", scenario), run.get("law", law), overrides=run.get("overrides"),
-                       engine=engine, x0=run.get("x0"),
-                       disturbance_amplitude=run.get("disturbance_amplitude", 1.0),
-                       disturbance_frequency=run.get("disturbance_frequency", 1.0), noise_seed=run.get("noise_seed"))
+        res = simulate(
+            art,
+            run.get("scenario", scenario),
+            run.get("law", law),
+            overrides=run.get("overrides"),
+            engine=engine,
+            x0=run.get("x0"),
+            disturbance_amplitude=run.get("disturbance_amplitude", 1.0),
+            disturbance_frequency=run.get("disturbance_frequency", 1.0),
+            noise_seed=run.get("noise_seed"),
+        )
     except SpecError as exc:
         raise SpecError(f"run {i}: {exc}") from None
     if callable(metrics):
@@ -97,8 +124,15 @@ def _one(art: Artifacts, i: int, run: dict[str, Any], scenario: str | None, law:
     return out
 
 
-def _batch(folder: str, batch: list[tuple[int, dict[str, Any]]], scenario: str | None, law: str | None,
-           engine: str, metrics: Metrics, keep: bool) -> list[dict[str, Any]]:
+def _batch(
+    folder: str,
+    batch: list[tuple[int, dict[str, Any]]],
+    scenario: str | None,
+    law: str | None,
+    engine: str,
+    metrics: Metrics,
+    keep: bool,
+) -> list[dict[str, Any]]:
     """One task: a few runs in one worker (module level, so that it pickles)."""
     art = _artifacts(folder)
     return [_one(art, i, run, scenario, law, engine, metrics, keep) for i, run in batch]
@@ -110,10 +144,20 @@ def _batches(runs: Iterable[Any], size: int) -> Iterator[list[tuple[int, dict[st
         yield batch
 
 
-def sweep(art_or_folder: Artifacts | str | os.PathLike[str], runs: Iterable[dict[str, Any]], *,
-          scenario: str | None = None, law: str | None = None, engine: str = "fused",
-          executor: Any = None, workers: int | None = None, metrics: Metrics = DEFAULT_METRICS,
-          keep_results: bool = False, batch_size: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
+def sweep(
+    art_or_folder: Artifacts | str | os.PathLike[str],
+    runs: Iterable[dict[str, Any]],
+    *,
+    scenario: str | None = None,
+    law: str | None = None,
+    engine: str = "fused",
+    executor: Any = None,
+    workers: int | None = None,
+    metrics: Metrics = DEFAULT_METRICS,
+    keep_results: bool = False,
+    batch_size: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
     """Simulate every run and return its metrics, in the order of ``runs``.
 
     Parameters
@@ -186,8 +230,16 @@ def sweep(art_or_folder: Artifacts | str | os.PathLike[str], runs: Iterable[dict
                     results[r["run"]] = r
                 bar.update(len(batch))
         else:
-            _dispatch(executor, folder, runs, batch_size, 4 * n_workers, (scenario, law, engine, metrics, keep_results),
-                      results, bar)
+            _dispatch(
+                executor,
+                folder,
+                runs,
+                batch_size,
+                4 * n_workers,
+                (scenario, law, engine, metrics, keep_results),
+                results,
+                bar,
+            )
     finally:
         bar.close()
         if own:
@@ -195,8 +247,16 @@ def sweep(art_or_folder: Artifacts | str | os.PathLike[str], runs: Iterable[dict
     return [results[i] for i in sorted(results)]
 
 
-def _dispatch(executor: cf.Executor, folder: str, runs: Iterable[Any], batch_size: int, in_flight: int,
-              args: tuple, results: dict[int, dict[str, Any]], bar: Any) -> None:
+def _dispatch(
+    executor: cf.Executor,
+    folder: str,
+    runs: Iterable[Any],
+    batch_size: int,
+    in_flight: int,
+    args: tuple,
+    results: dict[int, dict[str, Any]],
+    bar: Any,
+) -> None:
     """Submit batches with at most ``in_flight`` outstanding; collect as they finish."""
     pending: set[cf.Future] = set()
     batches = _batches(runs, batch_size)
@@ -233,11 +293,18 @@ def _interval(value: Any, what: str) -> tuple[float, float]:
     return lo, hi
 
 
-def monte_carlo_runs(art: Artifacts, samples: int, *, seed: int = 0, scenario: str | None = None,
-                     x0_spread: float | Sequence[float] = 0.0, amplitude: tuple[float, float] | None = None,
-                     frequency: tuple[float, float] | None = None,
-                     vary: dict[str, tuple[float, float]] | None = None,
-                     noise_seeds: bool = False) -> list[dict[str, Any]]:
+def monte_carlo_runs(
+    art: Artifacts,
+    samples: int,
+    *,
+    seed: int = 0,
+    scenario: str | None = None,
+    x0_spread: float | Sequence[float] = 0.0,
+    amplitude: tuple[float, float] | None = None,
+    frequency: tuple[float, float] | None = None,
+    vary: dict[str, tuple[float, float]] | None = None,
+    noise_seeds: bool = False,
+) -> list[dict[str, Any]]:
     """``samples`` runs drawn with ``numpy.random.default_rng(seed)``, each quantity uniformly.
 
     ``x0`` = the scenario's x0 + U(-spread, spread) per state; amplitude and
@@ -292,16 +359,24 @@ def _flat(prefix: str, value: Any, names: Sequence[str] | None = None) -> dict[s
     return {prefix: value}
 
 
-def write_sweep(out: str | Path, runs: Sequence[dict[str, Any]], results: Sequence[dict[str, Any]],
-                states: Sequence[str], extra: dict[str, Any] | None = None) -> Path:
+def write_sweep(
+    out: str | Path,
+    runs: Sequence[dict[str, Any]],
+    results: Sequence[dict[str, Any]],
+    states: Sequence[str],
+    extra: dict[str, Any] | None = None,
+) -> Path:
     """``runs.csv`` (a row per run: its inputs and metrics) and ``sweep.json`` (what was run, aggregates)."""
     out = Path(out)
     rows = []
     for run, res in zip(runs, results, strict=True):
         row: dict[str, Any] = {"run": res["run"]}
         for k, v in run.items():
-            row.update(_flat(k if k != "overrides" else "", v, states if k == "x0" else None)
-                       if k == "overrides" else _flat(k, v, states if k == "x0" else None))
+            row.update(
+                _flat(k if k != "overrides" else "", v, states if k == "x0" else None)
+                if k == "overrides"
+                else _flat(k, v, states if k == "x0" else None)
+            )
         for k, v in res.items():
             if k not in ("run", "result"):
                 row.update(_flat(k, v, states if k == "final_state" else None))
@@ -317,20 +392,32 @@ def write_sweep(out: str | Path, runs: Sequence[dict[str, Any]], results: Sequen
     atomic_write(out / "runs.csv", buf.getvalue())
     ok = [r for r in results if r.get("status") == "ok"]
     agg: dict[str, Any] = {}
-    for key in ("reach_time", "switch_time", "max_abs_sigma_after_switch", "iae", "ise", "control_energy",
-                "control_total_variation", "peak_abs_u"):
+    for key in (
+        "reach_time",
+        "switch_time",
+        "max_abs_sigma_after_switch",
+        "iae",
+        "ise",
+        "control_energy",
+        "control_total_variation",
+        "peak_abs_u",
+    ):
         vals = np.array([r[key] for r in ok if isinstance(r.get(key), (int, float))], float)
         if vals.size:
-            agg[key] = {"min": float(vals.min()), "median": float(np.median(vals)), "max": float(vals.max()),
-                        "count": int(vals.size)}
-    summary = {"runs": len(results), "ok": len(ok), "failed": len(results) - len(ok), "metrics": agg,
-               **(extra or {})}
+            agg[key] = {
+                "min": float(vals.min()),
+                "median": float(np.median(vals)),
+                "max": float(vals.max()),
+                "count": int(vals.size),
+            }
+    summary = {"runs": len(results), "ok": len(ok), "failed": len(results) - len(ok), "metrics": agg, **(extra or {})}
     atomic_write(out / "sweep.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
     return out
 
 
-def artifacts_for(spec_path: str | os.PathLike[str], folder: str | os.PathLike[str] | None,
-                  quiet: bool = False) -> Artifacts:
+def artifacts_for(
+    spec_path: str | os.PathLike[str], folder: str | os.PathLike[str] | None, quiet: bool = False
+) -> Artifacts:
     """Current artifacts for a spec without touching the repository.
 
     With ``folder`` given: :func:`~smcgen.pipeline.ensure_artifacts` on it.  Otherwise
@@ -402,24 +489,55 @@ def run_cli(a: Any) -> int:
     art = artifacts_for(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)
     if runs_in is None:
-        runs_in = monte_carlo_runs(art, a.samples, seed=a.seed, scenario=scen["name"], x0_spread=a.x0_spread,
-                                   amplitude=amplitude, frequency=frequency, vary=vary, noise_seeds=a.noise_seeds)
+        runs_in = monte_carlo_runs(
+            art,
+            a.samples,
+            seed=a.seed,
+            scenario=scen["name"],
+            x0_spread=a.x0_spread,
+            amplitude=amplitude,
+            frequency=frequency,
+            vary=vary,
+            noise_seeds=a.noise_seeds,
+        )
     law = a.law or art.manifest["law"]
     out = Path(a.out) if a.out else Path("results") / art.name / f"sweep_{scen['name']}"
     t0 = time.perf_counter()
-    results = sweep(art, runs_in, scenario=scen["name"], law=law, engine=a.engine, workers=a.workers,
-                    progress=not a.no_progress)
+    results = sweep(
+        art, runs_in, scenario=scen["name"], law=law, engine=a.engine, workers=a.workers, progress=not a.no_progress
+    )
     wall = time.perf_counter() - t0
     failed = sum(r["status"] != "ok" for r in results)
-    write_sweep(out, runs_in, results, art.manifest["states"],
-                extra={"spec": str(a.spec), "artifacts": str(art.folder), "scenario": scen["name"], "law": law,
-                       "engine": a.engine, "workers": a.workers or os.cpu_count(), "wall_s": wall,
-                       "runs_per_s": len(results) / wall if wall > 0 else None,
-                       "monte_carlo": None if a.runs else {"samples": a.samples, "seed": a.seed,
-                                                           "x0_spread": a.x0_spread, "amplitude": amplitude,
-                                                           "frequency": frequency, "vary": vary,
-                                                           "noise_seeds": a.noise_seeds}})
-    print(f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {len(results)} runs in {wall:.2f} s "
-          f"({len(results) / wall:.0f} runs/s); {len(results) - failed} ok, {failed} failed")
+    write_sweep(
+        out,
+        runs_in,
+        results,
+        art.manifest["states"],
+        extra={
+            "spec": str(a.spec),
+            "artifacts": str(art.folder),
+            "scenario": scen["name"],
+            "law": law,
+            "engine": a.engine,
+            "workers": a.workers or os.cpu_count(),
+            "wall_s": wall,
+            "runs_per_s": len(results) / wall if wall > 0 else None,
+            "monte_carlo": None
+            if a.runs
+            else {
+                "samples": a.samples,
+                "seed": a.seed,
+                "x0_spread": a.x0_spread,
+                "amplitude": amplitude,
+                "frequency": frequency,
+                "vary": vary,
+                "noise_seeds": a.noise_seeds,
+            },
+        },
+    )
+    print(
+        f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {len(results)} runs in {wall:.2f} s "
+        f"({len(results) / wall:.0f} runs/s); {len(results) - failed} ok, {failed} failed"
+    )
     print(f"results: {out}", file=sys.stdout)
     return 0

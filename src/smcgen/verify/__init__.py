@@ -30,15 +30,57 @@ from __future__ import annotations
 # isort: off
 # Importing a topic module registers its checks (@check appends to CHECKS), so the order of these
 # imports is the order of `smcgen verify`'s table and of the manifest's "checks": do not sort them.
-from .base import (CHECKS, EXACT_MATCH_TOL, N_SAMPLES, RESIDUAL_TOL, SAMPLE_TOL, SEED, STATUSES, Check,  # noqa: F401
-                   acl_exact, check, disturbance_bound, exact_P, format_table, numeric_values, run_checks)
-from .assumptions import (assumption_1_controllable, closed_loop_hurwitz, p_solves_3,  # noqa: F401
-                          q_positive_definite, regular_form_1_2)
-from .sliding import decay_11, lyapunov_derivative_10, paper_9_as_printed, phi_5_6, sliding_dynamics_7_8  # noqa: F401
-from .reaching import (reaching_16, sigma_dot_13_14, sigma_dot_21, sigma_dot_29, sigma_dot_residual,  # noqa: F401
-                       switch_rule_22, terminal_manifold_12)
-from .lyapunov_steps import lyapunov_v3_25_28, lyapunov_v4_30_33  # noqa: F401
-from .discrete import barrier_fixed_point, quasi_sliding_band, reaching_time_17_20, s_on_manifold  # noqa: F401
+# The names are re-exported (``X as X``) for tests and the audit.
+from .base import (
+    CHECKS as CHECKS,
+    EXACT_MATCH_TOL as EXACT_MATCH_TOL,
+    N_SAMPLES as N_SAMPLES,
+    RESIDUAL_TOL as RESIDUAL_TOL,
+    SAMPLE_TOL as SAMPLE_TOL,
+    SEED as SEED,
+    STATUSES as STATUSES,
+    Check as Check,
+    acl_exact as acl_exact,
+    check as check,
+    disturbance_bound as disturbance_bound,
+    exact_P as exact_P,
+    format_table as format_table,
+    numeric_values as numeric_values,
+    run_checks as run_checks,
+)
+from .assumptions import (
+    assumption_1_controllable as assumption_1_controllable,
+    closed_loop_hurwitz as closed_loop_hurwitz,
+    p_solves_3 as p_solves_3,
+    q_positive_definite as q_positive_definite,
+    regular_form_1_2 as regular_form_1_2,
+)
+from .sliding import (
+    decay_11 as decay_11,
+    lyapunov_derivative_10 as lyapunov_derivative_10,
+    paper_9_as_printed as paper_9_as_printed,
+    phi_5_6 as phi_5_6,
+    sliding_dynamics_7_8 as sliding_dynamics_7_8,
+)
+from .reaching import (
+    reaching_16 as reaching_16,
+    sigma_dot_13_14 as sigma_dot_13_14,
+    sigma_dot_21 as sigma_dot_21,
+    sigma_dot_29 as sigma_dot_29,
+    sigma_dot_residual as sigma_dot_residual,
+    switch_rule_22 as switch_rule_22,
+    terminal_manifold_12 as terminal_manifold_12,
+)
+from .lyapunov_steps import (
+    lyapunov_v3_25_28 as lyapunov_v3_25_28,
+    lyapunov_v4_30_33 as lyapunov_v4_30_33,
+)
+from .discrete import (
+    barrier_fixed_point as barrier_fixed_point,
+    quasi_sliding_band as quasi_sliding_band,
+    reaching_time_17_20 as reaching_time_17_20,
+    s_on_manifold as s_on_manifold,
+)
 # isort: on
 
 __all__ = [

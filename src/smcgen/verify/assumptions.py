@@ -35,21 +35,39 @@ def regular_form_1_2(d: Design) -> Check:
     diff = rf.dynamics() - sp.Matrix(plant.dynamics)
     bad, R = _zero_residual(diff)
     forbidden = set(plant.x) | set(plant.u) | set(plant.w)
-    const = [name for name, M in (("A11", rf.A11), ("A12", rf.A12), ("A21", rf.A21), ("A22", rf.A22), ("B", rf.B))
-             if M.free_symbols & forbidden]
+    const = [
+        name
+        for name, M in (("A11", rf.A11), ("A12", rf.A12), ("A21", rf.A21), ("A22", rf.A22), ("B", rf.B))
+        if M.free_symbols & forbidden
+    ]
     params = ", ".join(plant.parameters) or "none"
     if bad:
         i = bad[0]
-        return Check("regular_form_1_2", "(1)-(2)", False,
-                     f"the blocks do not re-assemble dynamics[{i}] = {plant.dynamics_text[i]!r}: "
-                     f"difference {_short(R[i])}", method="symbolic")
+        return Check(
+            "regular_form_1_2",
+            "(1)-(2)",
+            False,
+            f"the blocks do not re-assemble dynamics[{i}] = {plant.dynamics_text[i]!r}: difference {_short(R[i])}",
+            method="symbolic",
+        )
     if const:
-        return Check("regular_form_1_2", "(1)-(2)", False,
-                     f"block(s) {const} depend on states, inputs or disturbances (must be constant)", method="symbolic")
-    return Check("regular_form_1_2", "(1)-(2)", True,
-                 f"A11 x1 + A12 x2 and A21 x1 + A22 x2 + f(x) + B u + w equal the spec's {plant.n} ODEs exactly "
-                 f"(symbolic in the parameters: {params}); f(x) = {_short(list(rf.f), 120)} has m = {d.m} entr"
-                 f"{'y' if d.m == 1 else 'ies'}", residual=0.0, method="symbolic")
+        return Check(
+            "regular_form_1_2",
+            "(1)-(2)",
+            False,
+            f"block(s) {const} depend on states, inputs or disturbances (must be constant)",
+            method="symbolic",
+        )
+    return Check(
+        "regular_form_1_2",
+        "(1)-(2)",
+        True,
+        f"A11 x1 + A12 x2 and A21 x1 + A22 x2 + f(x) + B u + w equal the spec's {plant.n} ODEs exactly "
+        f"(symbolic in the parameters: {params}); f(x) = {_short(list(rf.f), 120)} has m = {d.m} entr"
+        f"{'y' if d.m == 1 else 'ies'}",
+        residual=0.0,
+        method="symbolic",
+    )
 
 
 def _blocks(d: Design) -> tuple[np.ndarray, np.ndarray]:
@@ -66,8 +84,13 @@ def assumption_1_controllable(d: Design) -> Check:
     for _ in range(r - 1):
         blocks.append(A11 @ blocks[-1])
     rank = int(np.linalg.matrix_rank(np.hstack(blocks)))
-    return Check("assumption_1_controllable", "Assumption 1", rank == r,
-                 f"rank [A12, A11 A12, ...] = {rank}, need {r}", assumption=True)
+    return Check(
+        "assumption_1_controllable",
+        "Assumption 1",
+        rank == r,
+        f"rank [A12, A11 A12, ...] = {rank}, need {r}",
+        assumption=True,
+    )
 
 
 @check
@@ -75,8 +98,7 @@ def closed_loop_hurwitz(d: Design) -> Check:
     """A11 - A12 F is Hurwitz (needed for a positive definite P in (3))."""
     eig = np.linalg.eigvals(d.lyap.Acl)
     worst = float(eig.real.max())
-    return Check("closed_loop_hurwitz", "(3)", worst < 0,
-                 f"max Re eig(A11 - A12 F) = {worst:.6g}", assumption=True)
+    return Check("closed_loop_hurwitz", "(3)", worst < 0, f"max Re eig(A11 - A12 F) = {worst:.6g}", assumption=True)
 
 
 @check
@@ -87,8 +109,9 @@ def q_positive_definite(d: Design) -> Check:
     lam = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
     ok = sym <= 1e-12 * max(1.0, float(np.abs(Q).max())) and lam > 0
     where = "given" if d.lyap.source == "control.lyap" else "implied by the spec's P"
-    return Check("q_positive_definite", "(3)", ok, f"Q {where}: asymmetry {sym:.3g}, lambda_min = {lam:.6g}",
-                 assumption=True)
+    return Check(
+        "q_positive_definite", "(3)", ok, f"Q {where}: asymmetry {sym:.3g}, lambda_min = {lam:.6g}", assumption=True
+    )
 
 
 @check
@@ -107,25 +130,40 @@ def p_solves_3(d: Design) -> Check:
     Pex, Qex, how = exact_P(d)
     Pspec = d.spec.controller.P
     if Pspec is not None and Pspec != Pspec.T:
-        return Check("p_solves_3", "(3)", False, f"P given by the spec is not symmetric: {_fmt(sp.Matrix(Pspec))}",
-                     assumption=True, method="exact")
+        return Check(
+            "p_solves_3",
+            "(3)",
+            False,
+            f"P given by the spec is not symmetric: {_fmt(sp.Matrix(Pspec))}",
+            assumption=True,
+            method="exact",
+        )
     if drift > 0:
-        return Check("p_solves_3", "(3)", False,
-                     f"the design's parameter P differs from the P of (3) by {drift:.3g}: "
-                     f"P in the code {_fmt(Pd)}, P of (3) {_fmt(d.lyap.P)}", assumption=True)
+        return Check(
+            "p_solves_3",
+            "(3)",
+            False,
+            f"the design's parameter P differs from the P of (3) by {drift:.3g}: "
+            f"P in the code {_fmt(Pd)}, P of (3) {_fmt(d.lyap.P)}",
+            assumption=True,
+        )
     if d.lyap.source == "spec":
         if Qex is not None:
             pd = _is_pd_exact(Qex)
             minors = ", ".join(_fmt(m) for m in _leading_minors(Qex))
-            detail = (f"P given by the spec (checked, not solved): lambda_min(P) = {lam:.6g}; exactly, it solves (3) "
-                      f"with Q = {_fmt(Qex)} (leading minors {minors}), which is "
-                      f"{'positive definite' if pd else 'NOT positive definite: P solves (3) for no Q > 0'}")
+            detail = (
+                f"P given by the spec (checked, not solved): lambda_min(P) = {lam:.6g}; exactly, it solves (3) "
+                f"with Q = {_fmt(Qex)} (leading minors {minors}), which is "
+                f"{'positive definite' if pd else 'NOT positive definite: P solves (3) for no Q > 0'}"
+            )
             method = "exact"
         else:
             Qn = d.lyap.Q
             pd = bool(np.linalg.eigvalsh(0.5 * (Qn + Qn.T)).min() > 0)
-            detail = (f"P given by the spec: lambda_min(P) = {lam:.6g}; ({how}) the Q it implies is {_fmt(Qn)}, "
-                      f"{'positive definite' if pd else 'NOT positive definite'}")
+            detail = (
+                f"P given by the spec: lambda_min(P) = {lam:.6g}; ({how}) the Q it implies is {_fmt(Qn)}, "
+                f"{'positive definite' if pd else 'NOT positive definite'}"
+            )
             method = "numeric"
         ok = pd and lam > 0 and asym == 0
         return Check("p_solves_3", "(3)", ok, detail, assumption=True, method=method)
@@ -139,11 +177,15 @@ def p_solves_3(d: Design) -> Check:
         rel_dP = float(sp.sqrt(sum(v**2 for v in dP)) / sp.sqrt(sum(v**2 for v in Pex)))
         exact_ok = _is_pd_exact(Pex) and Acl.T * Pex + Pex * Acl + Qex == sp.zeros(*Qex.shape)
         ok = lam > 0 and asym == 0 and rel_res <= RESIDUAL_TOL and rel_dP <= EXACT_MATCH_TOL and exact_ok
-        detail = (f"{how}: P = {_fmt(Pex)}; control.lyap's P differs from it by {rel_dP:.3g} (relative, need <= "
-                  f"{EXACT_MATCH_TOL:g}); the residual of (3) for control.lyap's P, in exact arithmetic, is "
-                  f"{rel_res:.3g} relative to |Q|; lambda_min(P) = {lam:.6g}")
+        detail = (
+            f"{how}: P = {_fmt(Pex)}; control.lyap's P differs from it by {rel_dP:.3g} (relative, need <= "
+            f"{EXACT_MATCH_TOL:g}); the residual of (3) for control.lyap's P, in exact arithmetic, is "
+            f"{rel_res:.3g} relative to |Q|; lambda_min(P) = {lam:.6g}"
+        )
         return Check("p_solves_3", "(3)", ok, detail, residual=max(rel_res, rel_dP), assumption=True, method="exact")
     ok = lam > 0 and asym == 0 and res <= RESIDUAL_TOL
-    detail = (f"P from control.lyap ({how}): relative residual of (3) {res:.3g} (need <= {RESIDUAL_TOL:g}), "
-              f"lambda_min(P) = {lam:.6g}")
+    detail = (
+        f"P from control.lyap ({how}): relative residual of (3) {res:.3g} (need <= {RESIDUAL_TOL:g}), "
+        f"lambda_min(P) = {lam:.6g}"
+    )
     return Check("p_solves_3", "(3)", ok, detail, residual=res, assumption=True, method="numeric")

@@ -81,8 +81,14 @@ def _run_one(fn: CheckFn, d: Design) -> Check:
         else:
             why = f"{type(exc).__name__}: {exc}"
         doc = (fn.__doc__ or "").strip().splitlines()
-        return Check(fn.__name__, doc[0][:40] if doc else "-", False, f"could not be evaluated: {why}",
-                     assumption=fn.__name__ in _ASSUMPTIONS, status="fail")
+        return Check(
+            fn.__name__,
+            doc[0][:40] if doc else "-",
+            False,
+            f"could not be evaluated: {why}",
+            assumption=fn.__name__ in _ASSUMPTIONS,
+            status="fail",
+        )
 
 
 def run_checks(d: Design, *, assumptions_only: bool = False) -> list[Check]:
@@ -235,6 +241,7 @@ def _zero_residual(M: sp.Matrix) -> tuple[list[int], sp.Matrix]:
 
 def _poly_rel_residual(expr: sp.Expr, gens: Sequence[sp.Symbol], scale_expr: sp.Expr) -> float:
     """max |coefficient of expr| / max |coefficient of scale_expr| as polynomials in gens."""
+
     def coeffs(e: sp.Expr) -> list[float]:
         e = sp.expand(e)
         if e == 0:
@@ -314,9 +321,12 @@ def format_table(checks: Sequence[Check]) -> str:
     lines = [f"{'STATUS':<6}  {'CHECK':<{wn}}  {'EQUATION':<{we}}  {'METHOD':<{wm}}  {'RESIDUAL':<8}  DETAIL"]
     for c in checks:
         res = "-" if c.residual is None else f"{c.residual:.2g}"
-        lines.append(f"{_LABEL[c.status]:<6}  {c.name:<{wn}}  {c.equation:<{we}}  {c.method:<{wm}}  {res:<8}  "
-                     f"{c.detail}")
+        lines.append(
+            f"{_LABEL[c.status]:<6}  {c.name:<{wn}}  {c.equation:<{we}}  {c.method:<{wm}}  {res:<8}  {c.detail}"
+        )
     count = {k: sum(c.status == k for c in checks) for k in STATUSES}
-    lines.append(f"{len(checks)} checks: {count['pass']} PASS, {count['finding']} NOTE (passed; a finding about the "
-                 f"paper's own claim), {count['warning']} WARN (passed), {count['fail']} FAIL")
+    lines.append(
+        f"{len(checks)} checks: {count['pass']} PASS, {count['finding']} NOTE (passed; a finding about the "
+        f"paper's own claim), {count['warning']} WARN (passed), {count['fail']} FAIL"
+    )
     return "\n".join(lines)

@@ -50,9 +50,13 @@ def quasi_sliding_band(d: Design) -> Check:
     eps, mu, sf = _value(d, "epsilon"), _value(d, "mu"), _value(d, "switch_fraction")
     v, va0 = float(c.v), float(c.va0)
     if c.law == "reference":
-        return Check("quasi_sliding_band", "(22)-(24), dt", True,
-                     "law reference (the method of [1]) has no barrier phase; its gains are not checked here",
-                     method="numeric")
+        return Check(
+            "quasi_sliding_band",
+            "(22)-(24), dt",
+            True,
+            "law reference (the method of [1]) has no barrier phase; its gains are not checked here",
+            method="numeric",
+        )
     barrier = c.law in ("adaptive", "barrier")
     lines, warn, fail = [], False, False
     for name, sc in d.spec.scenarios.items():
@@ -60,8 +64,10 @@ def quasi_sliding_band(d: Design) -> Check:
         gain = v if c.law == "fixed" else va0
         band = (gain + mu + W) * sc.dt
         if not barrier:
-            lines.append(f"{name} (dt = {sc.dt:g}): band (v + mu + |w|) dt = {band:.4g} "
-                         f"{'<' if band < eps else '>='} epsilon = {eps:g}")
+            lines.append(
+                f"{name} (dt = {sc.dt:g}): band (v + mu + |w|) dt = {band:.4g} "
+                f"{'<' if band < eps else '>='} epsilon = {eps:g}"
+            )
             continue
         if c.law == "adaptive" and sf > 0:
             if band <= sf * eps:
@@ -71,12 +77,12 @@ def quasi_sliding_band(d: Design) -> Check:
             else:
                 sw = "is NOT guaranteed to fire (half the band exceeds switch_fraction eps)"
                 warn = True
-            reach = (f"band (v_a(0) + mu + |w|) dt = {band:.4g} vs switch_fraction eps = {sf * eps:.4g}: the switch "
-                     f"{sw}")
+            reach = f"band (v_a(0) + mu + |w|) dt = {band:.4g} vs switch_fraction eps = {sf * eps:.4g}: the switch {sw}"
         elif c.law == "barrier":
             n0 = float(np.linalg.norm(_sigma0(d, name)))
-            reach = (f"law barrier from t = 0 with |sigma(0)| = {n0:.4g}"
-                     + (f" >= epsilon: the guard ({c.guard}) engages at k = 0" if n0 >= eps else " < epsilon"))
+            reach = f"law barrier from t = 0 with |sigma(0)| = {n0:.4g}" + (
+                f" >= epsilon: the guard ({c.guard}) engages at k = 0" if n0 >= eps else " < epsilon"
+            )
         else:
             reach = "no switch (switch_fraction = 0)"
         b = barrier_fixed_point(sc.dt, eps, mu, W)
@@ -88,8 +94,9 @@ def quasi_sliding_band(d: Design) -> Check:
         lines.append(f"{name} (dt = {sc.dt:g}, max |w| = {W:.4g}): {reach}; {hold}")
     status = "fail" if fail else "warning" if warn else "pass"
     prefix = "warning: " if status == "warning" else ""
-    return Check("quasi_sliding_band", "(22)-(24), dt", not fail, prefix + "; ".join(lines), status=status,
-                 method="numeric")
+    return Check(
+        "quasi_sliding_band", "(22)-(24), dt", not fail, prefix + "; ".join(lines), status=status, method="numeric"
+    )
 
 
 def s_on_manifold(s0: float, omega: float, e: float, t: np.ndarray | float) -> np.ndarray:
@@ -124,35 +131,55 @@ def reaching_time_17_20(d: Design) -> Check:
         s_t = sgn_ * sol
         ode = sp.diff(s_t, t) + om * sp.sign(s_t) * sp.Abs(s_t) ** e
         if sp.simplify(ode) != 0 or sp.simplify(s_t.subs(t, 0) - sgn_ * q) != 0:
-            return Check("reaching_time_17_20", "(17)-(20)", False,
-                         f"the closed form does not solve s' = -omega s^({a}/{b}) (SymPy residual {_short(ode)})",
-                         method="symbolic")
+            return Check(
+                "reaching_time_17_20",
+                "(17)-(20)",
+                False,
+                f"the closed form does not solve s' = -omega s^({a}/{b}) (SymPy residual {_short(ode)})",
+                method="symbolic",
+            )
     omega = _value(d, "omega")
     sc = d.spec.scenario()
     sig0 = _sigma0(d, sc.name)  # sigma(0) = s(0) since I(0) = 0
     s0v = float(np.abs(sig0).max())
     ef = float(e)
     tt = np.linspace(0.0, sc.t_final, 11)
-    ref = solve_ivp(lambda _t, y: -omega * np.sign(y) * np.abs(y) ** ef, (0.0, sc.t_final), [s0v], t_eval=tt,
-                    rtol=1e-11, atol=1e-14, method="DOP853")
+    ref = solve_ivp(
+        lambda _t, y: -omega * np.sign(y) * np.abs(y) ** ef,
+        (0.0, sc.t_final),
+        [s0v],
+        t_eval=tt,
+        rtol=1e-11,
+        atol=1e-14,
+        method="DOP853",
+    )
     closed = s_on_manifold(s0v, omega, ef, tt)
     err = float(np.max(np.abs(ref.y[0] - closed)) / abs(s0v))
     if not ref.success or err > 1e-7:
-        return Check("reaching_time_17_20", "(17)-(20)", False,
-                     f"the closed form of s' = -omega s^({a}/{b}) differs from a numerical integration by {err:.3g} "
-                     f"(relative to |s(0)| = {s0v:.4g})", residual=err, method="symbolic+numeric")
+        return Check(
+            "reaching_time_17_20",
+            "(17)-(20)",
+            False,
+            f"the closed form of s' = -omega s^({a}/{b}) differs from a numerical integration by {err:.3g} "
+            f"(relative to |s(0)| = {s0v:.4g})",
+            residual=err,
+            method="symbolic+numeric",
+        )
     ts20 = s0v ** (1 - ef) / (omega * (1 - ef))
     s_end = float(abs(s_on_manifold(s0v, omega, ef, sc.t_final)))
     t_half = s0v ** (1 - ef) * (2 ** (ef - 1) - 1) / (omega * (ef - 1))
     ef_inv = 1 / ef
     ts_inv = s0v ** (1 - ef_inv) / (omega * (1 - ef_inv))
     which = "|s(0)|" if d.m == 1 else "max_i |s_i(0)|"
-    detail = (f"finding: on sigma = 0, s' = -omega s^({a}/{b}) has the exact solution s(t) = sign(s0)(|s0|^(1-e) + "
-              f"omega (e-1) t)^(-1/(e-1)) (SymPy; a numerical integration agrees to {err:.1g}), which tends to 0 only "
-              f"as t^(-{1 / (ef - 1):.4g}), never in finite time; scenario {sc.name}: {which} = {s0v:.4g}, omega = "
-              f"{omega:g}: (20) gives t_s - t0 = {ts20:.4g} (negative, since 1 - a/b < 0), while the exact |s| halves "
-              f"in {t_half:.4g} and is {s_end:.4g} at t_final = {sc.t_final:g} if sigma = 0 from t = 0; with b/a in "
-              f"place of a/b (20) would give {ts_inv:.4g}; (18) does not follow from (17) (int s^(a/b) != "
-              "(int s)^(a/b)) and with h(t0) = 0 at t0 = 0 the first form of (20) is 0^(1-a/b), infinite")
-    return Check("reaching_time_17_20", "(17)-(20)", True, detail, residual=err, status="finding",
-                 method="symbolic+numeric")
+    detail = (
+        f"finding: on sigma = 0, s' = -omega s^({a}/{b}) has the exact solution s(t) = sign(s0)(|s0|^(1-e) + "
+        f"omega (e-1) t)^(-1/(e-1)) (SymPy; a numerical integration agrees to {err:.1g}), which tends to 0 only "
+        f"as t^(-{1 / (ef - 1):.4g}), never in finite time; scenario {sc.name}: {which} = {s0v:.4g}, omega = "
+        f"{omega:g}: (20) gives t_s - t0 = {ts20:.4g} (negative, since 1 - a/b < 0), while the exact |s| halves "
+        f"in {t_half:.4g} and is {s_end:.4g} at t_final = {sc.t_final:g} if sigma = 0 from t = 0; with b/a in "
+        f"place of a/b (20) would give {ts_inv:.4g}; (18) does not follow from (17) (int s^(a/b) != "
+        "(int s)^(a/b)) and with h(t0) = 0 at t0 = 0 the first form of (20) is 0^(1-a/b), infinite"
+    )
+    return Check(
+        "reaching_time_17_20", "(17)-(20)", True, detail, residual=err, status="finding", method="symbolic+numeric"
+    )

@@ -66,8 +66,9 @@ def _v3_identities(d: Design) -> list[str]:
     ns, nw, Gam = sp.symbols("n_sigma n_w Gamma", positive=True)
     L2 = nw * ns - va * ns + Gam * (va - v) * ns / kap + v * ns - v * ns
     L3 = -(v - nw) * ns - (1 - Gam / kap) * (va - v) * ns
-    L4 = (-sp.sqrt(2) * (v - nw) * ns / sp.sqrt(2)
-          - sp.sqrt(2 * kap) * (1 - Gam / kap) * ns * (va - v) / sp.sqrt(2 * kap))
+    L4 = -sp.sqrt(2) * (v - nw) * ns / sp.sqrt(2) - sp.sqrt(2 * kap) * (1 - Gam / kap) * ns * (va - v) / sp.sqrt(
+        2 * kap
+    )
     if sp.simplify(L2 - L3) != 0 or sp.simplify(L3 - L4) != 0:
         problems.append("the algebraic lines of (27)-(28) do not agree")
     mu, Gv = _value(d, "mu"), _value(d, "Gamma")
@@ -98,17 +99,22 @@ def _v3_samples(d: Design) -> str:
     Om = np.minimum(math.sqrt(2) * (vv - nwn), np.sqrt(2 * kappa) * (1 - g) * nsn)
     E5 = -Om * (nsn / math.sqrt(2) + np.abs(van - vv) / np.sqrt(2 * kappa))
     E6 = -Om * np.sqrt(0.5 * (nsn**2 + (van - vv) ** 2 / kappa))
-    steps = _steps([E0, E1, E2, E4, E5, E6], ["V3' (27a)", "(27b)", "(27c)", "(28a)", "(28b)", "-Omega V3^0.5"],
-                   ["<=", "<=", "=", "<=", "<="])
+    steps = _steps(
+        [E0, E1, E2, E4, E5, E6],
+        ["V3' (27a)", "(27b)", "(27c)", "(28a)", "(28b)", "-Omega V3^0.5"],
+        ["<=", "<=", "=", "<=", "<="],
+    )
     conds = [(van < vv, ", all with v_a < v (the step replaces v_a - v by |v_a - v|)")]
     if kname != "sign":
         conds.append(((np.abs(sig) < delta).any(axis=1), f", all inside the boundary layer delta = {delta:g}"))
     notes = _describe(steps, conds)
     notes += _describe(_steps([E0, E6], ["the conclusion V3'", "-Omega V3^0.5"], ["<="]), conds[:1]) or [
-        "the conclusion V3' <= -Omega V3^0.5 holds on every sample"]
+        "the conclusion V3' <= -Omega V3^0.5 holds on every sample"
+    ]
     notes.append("Omega contains |sigma|, so Omega -> 0 as sigma -> 0: (28) does not give a finite reaching time")
-    return (f"on {N} samples (|w| < v, v_a from 0 to 3v, kappa from Gamma to 10 Gamma, switching {kname}): "
-            + "; ".join(notes))
+    return f"on {N} samples (|w| < v, v_a from 0 to 3v, kappa from Gamma to 10 Gamma, switching {kname}): " + "; ".join(
+        notes
+    )
 
 
 @check
@@ -123,9 +129,14 @@ def lyapunov_v3_25_28(d: Design) -> Check:
     problems = _v3_identities(d)
     if problems:
         return Check("lyapunov_v3_25_28", "(25)-(28)", False, "; ".join(problems), method="symbolic+samples")
-    return Check("lyapunov_v3_25_28", "(25)-(28)", True,
-                 "finding: identities (25)-(27a), (27c)-(28a) hold symbolically; " + _v3_samples(d),
-                 status="finding", method="symbolic+samples")
+    return Check(
+        "lyapunov_v3_25_28",
+        "(25)-(28)",
+        True,
+        "finding: identities (25)-(27a), (27c)-(28a) hold symbolically; " + _v3_samples(d),
+        status="finding",
+        method="symbolic+samples",
+    )
 
 
 # --------------------------------------------------------------------------- (30)-(33)
@@ -160,10 +171,12 @@ def _v4_identities(d: Design) -> tuple[list[str], str]:
         return problems, "v_psb' = eps (eps - |sigma|)^-2 sgn(sigma) sigma' as in (32) is exact (m = 1)"
     pt = {sg[0]: sp.Rational(1, 10), sg[1]: sp.Rational(1, 20), sgd[0]: 1, sgd[1]: -1, e_: 1}
     pt.update({s: 0 for s in list(sg[2:]) + list(sgd[2:])})
-    return problems, (f"v_psb' as printed in (32), eps (eps - |sigma|)^-2 sgn(sigma) sigma', is not the derivative "
-                      f"of (24) for m = {m} > 1 (e.g. {float(printed.xreplace(pt)):.4g} against "
-                      f"{float(dvp.xreplace(pt)):.4g}); the exact one is eps (eps - |sigma|)^-2 sigma^T "
-                      "sigma'/|sigma|")
+    return problems, (
+        f"v_psb' as printed in (32), eps (eps - |sigma|)^-2 sgn(sigma) sigma', is not the derivative "
+        f"of (24) for m = {m} > 1 (e.g. {float(printed.xreplace(pt)):.4g} against "
+        f"{float(dvp.xreplace(pt)):.4g}); the exact one is eps (eps - |sigma|)^-2 sigma^T "
+        "sigma'/|sigma|"
+    )
 
 
 def _v4_zero_note(d: Design) -> str:
@@ -172,10 +185,12 @@ def _v4_zero_note(d: Design) -> str:
     name = next(iter(d.spec.scenarios))
     n0 = float(np.linalg.norm(_sigma0(d, name)))
     at_switch = f"{sf / (1 - sf):.4g}" if sf < 1 else "infinity"
-    return (f"v_psb(0) = 0 needs sigma(0) = 0: scenario {name}: |sigma(0)| = {n0:.4g}, v_psb(0) = "
-            f"{n0 / (eps - n0):.4g}"
-            + (" (negative: |sigma(0)| > epsilon, so (24) is not positive semi-definite at t = 0)" if n0 > eps else "")
-            + f"; where the barrier starts (|sigma| <= switch_fraction eps) v_psb is up to {at_switch}")
+    return (
+        f"v_psb(0) = 0 needs sigma(0) = 0: scenario {name}: |sigma(0)| = {n0:.4g}, v_psb(0) = "
+        f"{n0 / (eps - n0):.4g}"
+        + (" (negative: |sigma(0)| > epsilon, so (24) is not positive semi-definite at t = 0)" if n0 > eps else "")
+        + f"; where the barrier starts (|sigma| <= switch_fraction eps) v_psb is up to {at_switch}"
+    )
 
 
 def _v4_samples(d: Design) -> tuple[str, list[str]]:
@@ -201,23 +216,33 @@ def _v4_samples(d: Design) -> tuple[str, list[str]]:
     Xi = math.sqrt(2) * (vp - nw) * np.minimum(1, k)
     P5 = -Xi * (ns / math.sqrt(2) + vp / math.sqrt(2))
     P6 = -Xi * np.sqrt(0.5 * (ns**2 + vp**2))
-    steps = _steps([T, P1, P2, P3, P4, P5, P6], ["V4' (31)", "(32a)", "(32b)", "(32c)", "(33a)", "(33b)",
-                                                 "-Xi V4^0.5"], ["=", "<=", "<=", "<=", "<=", "<="])
+    steps = _steps(
+        [T, P1, P2, P3, P4, P5, P6],
+        ["V4' (31)", "(32a)", "(32b)", "(32c)", "(33a)", "(33b)", "-Xi V4^0.5"],
+        ["=", "<=", "<=", "<=", "<=", "<="],
+    )
     conds = [(vp < nw, ", all with v_psb < |w|"), (np.full(Ns, m > 1), f" (m = {m} > 1)")]
     if kname != "sign":
         conds.append(((np.abs(sig) < delta).any(axis=1), f", all inside the boundary layer delta = {delta:g}"))
     notes = _describe(steps, conds)
     notes += _describe(_steps([T, P6], ["the conclusion V4'", "-Xi V4^0.5"], ["<="]), conds[:1]) or [
-        "the conclusion V4' <= -Xi V4^0.5 holds on every sample"]
-    notes.append(f"'v_psb > |w|' of (33) holds only for |sigma| > eps |w|/(1 + |w|) = {eps * W / (1 + W):.4g} at "
-                 f"the scenarios' max |w| = {W:.4g}")
+        "the conclusion V4' <= -Xi V4^0.5 holds on every sample"
+    ]
+    notes.append(
+        f"'v_psb > |w|' of (33) holds only for |sigma| > eps |w|/(1 + |w|) = {eps * W / (1 + W):.4g} at "
+        f"the scenarios' max |w| = {W:.4g}"
+    )
     dec = bool((T < 0).all())
-    notes.append(f"V4' < 0 on {'all' if dec else int((T < 0).sum())} of {Ns} samples"
-                 + (f" (mu = {mu:g} > max |w| suffices, not v_psb > |w|)" if dec and mu > W else ""))
+    notes.append(
+        f"V4' < 0 on {'all' if dec else int((T < 0).sum())} of {Ns} samples"
+        + (f" (mu = {mu:g} > max |w| suffices, not v_psb > |w|)" if dec and mu > W else "")
+    )
     if eps <= 1:
         notes.append(f"min{{1, eps (eps - |sigma|)^-2}} = 1 for every |sigma| < eps since eps = {eps:g} <= 1")
-    return (f"on {Ns} samples (|sigma| < epsilon = {eps:g}, |w| <= {W:.4g}, switching {kname}, v_psb(0) taken as 0 "
-            "as the paper does)"), notes
+    return (
+        f"on {Ns} samples (|sigma| < epsilon = {eps:g}, |w| <= {W:.4g}, switching {kname}, v_psb(0) taken as 0 "
+        "as the paper does)"
+    ), notes
 
 
 @check
@@ -234,6 +259,11 @@ def lyapunov_v4_30_33(d: Design) -> Check:
     if problems:
         return Check("lyapunov_v4_30_33", "(30)-(33)", False, "; ".join(problems), method="symbolic+samples")
     base, notes = _v4_samples(d)
-    return Check("lyapunov_v4_30_33", "(30)-(33)", True,
-                 f"finding: {base}: " + "; ".join([deriv, _v4_zero_note(d), *notes]),
-                 status="finding", method="symbolic+samples")
+    return Check(
+        "lyapunov_v4_30_33",
+        "(30)-(33)",
+        True,
+        f"finding: {base}: " + "; ".join([deriv, _v4_zero_note(d), *notes]),
+        status="finding",
+        method="symbolic+samples",
+    )

@@ -58,21 +58,30 @@ def sigma_dot_residual(d: Design, u: sp.Matrix, vhat: sp.Expr) -> tuple[list[int
     return _zero_residual(sigdot - target)
 
 
-def _identity_check(d: Design, name: str, eq: str, u: sp.Matrix, vhat: sp.Expr, *, what: str, vname: str
-                    ) -> Check:
+def _identity_check(d: Design, name: str, eq: str, u: sp.Matrix, vhat: sp.Expr, *, what: str, vname: str) -> Check:
     bad, R = sigma_dot_residual(d, u, vhat)
     kind = d.spec.controller.switching
     swname = "sgn(sigma)" if kind == "sign" else f"{kind}(sigma/delta) (the spec's switching; sgn in the paper)"
     if bad:
         i = bad[0]
-        return Check(name, eq, False,
-                     f"with u from {what}, sigma'_{i + 1} - (-({vname} + mu) {swname} + w) = "
-                     f"{_short(R[i])} != 0: the law does not cancel the plant (sign error or a missing term, "
-                     "e.g. phi')", method="symbolic")
-    return Check(name, eq, True,
-                 f"with u from {what}, sigma' = -({vname} + mu) {swname} + w identically (sigma' "
-                 "differentiated along the spec's ODEs, symbolic in every gain and parameter)",
-                 residual=0.0, method="symbolic")
+        return Check(
+            name,
+            eq,
+            False,
+            f"with u from {what}, sigma'_{i + 1} - (-({vname} + mu) {swname} + w) = "
+            f"{_short(R[i])} != 0: the law does not cancel the plant (sign error or a missing term, "
+            "e.g. phi')",
+            method="symbolic",
+        )
+    return Check(
+        name,
+        eq,
+        True,
+        f"with u from {what}, sigma' = -({vname} + mu) {swname} + w identically (sigma' "
+        "differentiated along the spec's ODEs, symbolic in every gain and parameter)",
+        residual=0.0,
+        method="symbolic",
+    )
 
 
 @check
@@ -95,9 +104,15 @@ def terminal_manifold_12(d: Design) -> Check:
     if problems:
         return Check("terminal_manifold_12", "(12)", False, "; ".join(problems), method="symbolic")
     a, b = d.spec.controller.exponent
-    return Check("terminal_manifold_12", "(12)", True,
-                 f"sigma = s + omega I with I' = sign(s)|s|^({a}/{b}) (the real odd power s^(a/b)), and the "
-                 "controller state I advances by dt sign(s)|s|^(a/b) in every law", residual=0.0, method="symbolic")
+    return Check(
+        "terminal_manifold_12",
+        "(12)",
+        True,
+        f"sigma = s + omega I with I' = sign(s)|s|^({a}/{b}) (the real odd power s^(a/b)), and the "
+        "controller state I advances by dt sign(s)|s|^(a/b) in every law",
+        residual=0.0,
+        method="symbolic",
+    )
 
 
 @check
@@ -117,14 +132,22 @@ def reaching_16(d: Design) -> Check:
     """
     v, mu = _value(d, "v"), _value(d, "mu")
     if mu <= 0 or v < 0:
-        return Check("reaching_16", "(16)", False, f"Theorem 2 needs mu > 0 and v >= 0; found mu = {mu:g}, v = {v:g}",
-                     method="samples")
+        return Check(
+            "reaching_16",
+            "(16)",
+            False,
+            f"Theorem 2 needs mu > 0 and v >= 0; found mu = {mu:g}, v = {v:g}",
+            method="samples",
+        )
     kind, delta, kname = _switching(d)
     rng = np.random.default_rng(SEED + 16)
     m = d.m
     sig = _sample_vectors(rng, m, N_SAMPLES, 1e-4, 1e2)
-    wdir = np.where(rng.uniform(size=(N_SAMPLES, 1)) < 0.5, sig / np.linalg.norm(sig, axis=1, keepdims=True),
-                    _sample_vectors(rng, m, N_SAMPLES, 1, 1))
+    wdir = np.where(
+        rng.uniform(size=(N_SAMPLES, 1)) < 0.5,
+        sig / np.linalg.norm(sig, axis=1, keepdims=True),
+        _sample_vectors(rng, m, N_SAMPLES, 1, 1),
+    )
     w = wdir * v * rng.uniform(0, 1, size=(N_SAMPLES, 1))
     w[:10] = wdir[:10] * v  # |w| = v exactly
     ns, nw = np.linalg.norm(sig, axis=1), np.linalg.norm(w, axis=1)
@@ -132,8 +155,9 @@ def reaching_16(d: Design) -> Check:
     L1 = -(v - nw) * ns - mu * ns
     L2 = -mu * ns
     L3 = -math.sqrt(2) * mu * np.sqrt(0.5 * ns**2)
-    steps = _steps([L0, L1, L2, L3], ["V2'", "-(v-|w|)|sigma| - mu|sigma|", "-mu|sigma|", "-sqrt(2) mu V2^0.5"],
-                   ["<=", "<=", "="])
+    steps = _steps(
+        [L0, L1, L2, L3], ["V2'", "-(v-|w|)|sigma| - mu|sigma|", "-mu|sigma|", "-sqrt(2) mu V2^0.5"], ["<=", "<=", "="]
+    )
     failed = [(lab, mask) for lab, mask in steps if mask.any()]
     base = f"on {N_SAMPLES} samples (|sigma| from 1e-4 to 1e2, |w| <= v = {v:g}, switching {kname})"
     if not failed:
@@ -143,16 +167,23 @@ def reaching_16(d: Design) -> Check:
         inside = bool((np.abs(sig[mask]) < delta).any(axis=1).all()) if kname != "sign" else False
         cond = f", all with some |sigma_i| < delta = {delta:g} (inside the boundary layer)" if inside else ""
         parts.append(f"{lab} fails on {int(mask.sum())} samples{cond}")
-    return Check("reaching_16", "(16)", True, f"finding: {'; '.join(parts)} {base}; (16) is proved for sgn only",
-                 status="finding", method="samples")
+    return Check(
+        "reaching_16",
+        "(16)",
+        True,
+        f"finding: {'; '.join(parts)} {base}; (16) is proved for sgn only",
+        status="finding",
+        method="samples",
+    )
 
 
 @check
 def sigma_dot_21(d: Design) -> Check:
     """(21): with u of (21), sigma' = -(vhat + mu) sgn(sigma) + w identically, vhat from (22)."""
     law = d.laws["adaptive"]
-    return _identity_check(d, "sigma_dot_21", "(21)", law["u"], law["vhat"],
-                           what="(21) (law adaptive, vhat of (22))", vname="vhat")
+    return _identity_check(
+        d, "sigma_dot_21", "(21)", law["u"], law["vhat"], what="(21) (law adaptive, vhat of (22))", vname="vhat"
+    )
 
 
 @check
@@ -162,9 +193,15 @@ def sigma_dot_29(d: Design) -> Check:
     nsig = sp.sqrt(sum(z**2 for z in d.s + d.sym["omega"] * d.I))
     v_psb = nsig / (d.sym["epsilon"] - nsig)
     u = law["u"].xreplace({law["vhat"]: v_psb})
-    return _identity_check(d, "sigma_dot_29", "(24), (29)", u, v_psb,
-                           what="(29) (the adaptive law's u with vhat = v_psb = |sigma|/(epsilon - |sigma|))",
-                           vname="v_psb")
+    return _identity_check(
+        d,
+        "sigma_dot_29",
+        "(24), (29)",
+        u,
+        v_psb,
+        what="(29) (the adaptive law's u with vhat = v_psb = |sigma|/(epsilon - |sigma|))",
+        vname="v_psb",
+    )
 
 
 @check
@@ -186,8 +223,9 @@ def switch_rule_22(d: Design) -> Check:
     zero_x = {s: 0 for s in d.spec.plant.x}
     sub = {k: v for k, v in vals.items() if k != sat_sym}
     fns = sp.lambdify(free, [sp.sympify(e).xreplace(zero_x).xreplace(sub) for e in exprs], "numpy")
-    qs = sorted({0.0, 0.25 * sf * eps, 0.999 * sf * eps, min(1.001 * sf * eps, 0.99 * eps), 0.999 * eps,
-                 1.001 * eps, 2 * eps})
+    qs = sorted(
+        {0.0, 0.25 * sf * eps, 0.999 * sf * eps, min(1.001 * sf * eps, 0.99 * eps), 0.999 * eps, 1.001 * eps, 2 * eps}
+    )
     bad = []
     n_pts = 0
     for sat in (0, 1):
@@ -207,14 +245,22 @@ def switch_rule_22(d: Design) -> Check:
                     exp_ = (vmax if sat else va, 1, 0, va, 1 if sat else 0)
                 got = (vh, guard, switched, va_n, mode_n)
                 if not np.allclose(got, exp_, rtol=1e-12, atol=1e-12):
-                    bad.append(f"mode {mode}, |sigma| = {q:.4g}, guard {'saturate' if sat else 'readapt'}: "
-                               f"(vhat, guard, switched, va_next, mode_next) = {_fmt(np.array(got))}, "
-                               f"expected {_fmt(np.array(exp_))}")
+                    bad.append(
+                        f"mode {mode}, |sigma| = {q:.4g}, guard {'saturate' if sat else 'readapt'}: "
+                        f"(vhat, guard, switched, va_next, mode_next) = {_fmt(np.array(got))}, "
+                        f"expected {_fmt(np.array(exp_))}"
+                    )
     if bad:
-        return Check("switch_rule_22", "(22)-(24)", False, f"{len(bad)} of {n_pts} points differ: {bad[0]}",
-                     method="samples")
-    return Check("switch_rule_22", "(22)-(24)", True,
-                 f"at {n_pts} points (both modes, both guards, |sigma| around switch_fraction*epsilon and epsilon) the "
-                 "design gives vhat = v_a before the switch, v_psb = |sigma|/(epsilon - |sigma|) after it, "
-                 f"v_a' = Gamma |sigma| (23) and the switch at |sigma| <= switch_fraction epsilon = {sf * eps:g}",
-                 residual=0.0, method="samples")
+        return Check(
+            "switch_rule_22", "(22)-(24)", False, f"{len(bad)} of {n_pts} points differ: {bad[0]}", method="samples"
+        )
+    return Check(
+        "switch_rule_22",
+        "(22)-(24)",
+        True,
+        f"at {n_pts} points (both modes, both guards, |sigma| around switch_fraction*epsilon and epsilon) the "
+        "design gives vhat = v_a before the switch, v_psb = |sigma|/(epsilon - |sigma|) after it, "
+        f"v_a' = Gamma |sigma| (23) and the switch at |sigma| <= switch_fraction epsilon = {sf * eps:g}",
+        residual=0.0,
+        method="samples",
+    )

@@ -64,12 +64,20 @@ def phi_5_6(d: Design) -> Check:
         problems.append(f"phi(x1_ref) = {_fmt(atref)}, expected -gamma/e = {_fmt(-g / math.e)}")
     if problems:
         return Check("phi_5_6", "(5)-(6)", False, "; ".join(problems), method="samples")
-    detail = (f"phi_i <= 0 on {len(pts)} samples; phi(0) = -gamma = {_fmt(-g)}; (x1/x1_0)^2 read as "
-              f"|x1|^2/|x1_ref|^2 with x1_ref = {_fmt(np.array(ref))}")
+    detail = (
+        f"phi_i <= 0 on {len(pts)} samples; phi(0) = -gamma = {_fmt(-g)}; (x1/x1_0)^2 read as "
+        f"|x1|^2/|x1_ref|^2 with x1_ref = {_fmt(np.array(ref))}"
+    )
     if (g > 0).any():
-        return Check("phi_5_6", "(5)-(6)", True,
-                     detail + f"; finding: at x1 = x1_ref (x1(0)) (6) gives phi = -gamma/e = {_fmt(atref)}, not the "
-                     "zero the text of 3.1 says", status="finding", method="samples")
+        return Check(
+            "phi_5_6",
+            "(5)-(6)",
+            True,
+            detail + f"; finding: at x1 = x1_ref (x1(0)) (6) gives phi = -gamma/e = {_fmt(atref)}, not the "
+            "zero the text of 3.1 says",
+            status="finding",
+            method="samples",
+        )
     return Check("phi_5_6", "(5)-(6)", True, detail + " (gamma = 0: phi = 0, C1 = F)", method="samples")
 
 
@@ -98,17 +106,33 @@ def sliding_dynamics_7_8(d: Design) -> Check:
     printed8 = (rf.A11 + rf.A12 * (Phi * rf.A12.T * P - F)) * rf.x1
     bad7, R7 = _zero_residual(x2s - printed7)
     if bad7:
-        return Check("sliding_dynamics_7_8", "(4), (7)-(8)", False,
-                     f"(7): x2 on s = 0 differs from (phi A12^T P - F) x1 by {_short(R7[bad7[0]])} "
-                     "(C1 of the design is not F - phi A12^T P)", method="symbolic")
+        return Check(
+            "sliding_dynamics_7_8",
+            "(4), (7)-(8)",
+            False,
+            f"(7): x2 on s = 0 differs from (phi A12^T P - F) x1 by {_short(R7[bad7[0]])} "
+            "(C1 of the design is not F - phi A12^T P)",
+            method="symbolic",
+        )
     bad8, R8 = _zero_residual(rf.A11 * rf.x1 + rf.A12 * x2s - printed8)
     if bad8:
-        return Check("sliding_dynamics_7_8", "(4), (7)-(8)", False,
-                     f"(8): the sliding dynamics differ by {_short(R8[bad8[0]])}", method="symbolic")
-    return Check("sliding_dynamics_7_8", "(4), (7)-(8)", True,
-                 "s = C1 x1 + x2 with C1 = F - phi A12^T P; on s = 0, x2 = (phi A12^T P - F) x1 (7) and "
-                 "x1' = {A11 + A12(phi A12^T P - F)} x1 (8), identically (symbolic in F, P, gamma and the plant "
-                 "parameters)", residual=0.0, method="symbolic")
+        return Check(
+            "sliding_dynamics_7_8",
+            "(4), (7)-(8)",
+            False,
+            f"(8): the sliding dynamics differ by {_short(R8[bad8[0]])}",
+            method="symbolic",
+        )
+    return Check(
+        "sliding_dynamics_7_8",
+        "(4), (7)-(8)",
+        True,
+        "s = C1 x1 + x2 with C1 = F - phi A12^T P; on s = 0, x2 = (phi A12^T P - F) x1 (7) and "
+        "x1' = {A11 + A12(phi A12^T P - F)} x1 (8), identically (symbolic in F, P, gamma and the plant "
+        "parameters)",
+        residual=0.0,
+        method="symbolic",
+    )
 
 
 def _v1dot(d: Design, P: sp.Matrix, x2s: sp.Matrix) -> sp.Expr:
@@ -168,20 +192,26 @@ def lyapunov_derivative_10(d: Design) -> Check:
             res_x, _ = residual_with(Pex)
             ok = ok and res_x == 0
             method = "exact"
-            parts.append(f"with SymPy's exact P ({how}) the residual is {'identically 0' if res_x == 0 else 'NOT 0: '}"
-                         f"{'' if res_x == 0 else _short(res_x)}")
+            parts.append(
+                f"with SymPy's exact P ({how}) the residual is {'identically 0' if res_x == 0 else 'NOT 0: '}"
+                f"{'' if res_x == 0 else _short(res_x)}"
+            )
         else:
             parts.append(f"the design's P differs from the exact P by {dP:.3g} (relative): no exact identity")
     else:
         parts.append(f"no exact P ({how})")
-    parts.append(f"with the design's P the residual coefficients are {rel_d:.3g} relative to V1' "
-                 f"(need <= {RESIDUAL_TOL:g})")
+    parts.append(
+        f"with the design's P the residual coefficients are {rel_d:.3g} relative to V1' (need <= {RESIDUAL_TOL:g})"
+    )
     if d.lyap.source == "spec":
-        parts.append("P is given, so Q is the implied one and (10) holds with it by construction; whether that Q "
-                     "is positive definite is the (3) check")
+        parts.append(
+            "P is given, so Q is the implied one and (10) holds with it by construction; whether that Q "
+            "is positive definite is the (3) check"
+        )
     if not ok:
-        parts.insert(0, "V1' along (8) is not x1^T(2 P A12 phi A12^T P - Q) x1: P does not solve (3) with this Q "
-                        "or C1 is wrong")
+        parts.insert(
+            0, "V1' along (8) is not x1^T(2 P A12 phi A12^T P - Q) x1: P does not solve (3) with this Q or C1 is wrong"
+        )
     return Check("lyapunov_derivative_10", "(8)-(10)", ok, "; ".join(parts), residual=rel_d, method=method)
 
 
@@ -206,22 +236,38 @@ def paper_9_as_printed(d: Design) -> Check:
     corrected = (rf.A11.T + (P * rf.A12 * Phi - F.T) * rf.A12.T) * P + second
     bad, R = _zero_residual(sp.Matrix([v1 - (x1.T * corrected * x1)[0]]))
     if bad:
-        return Check("paper_9_as_printed", "(9)", False,
-                     f"V1' along (8) differs from the corrected (9) by {_short(R[0])} (C1 of the design is wrong)",
-                     method="symbolic")
+        return Check(
+            "paper_9_as_printed",
+            "(9)",
+            False,
+            f"V1' along (8) differs from the corrected (9) by {_short(R[0])} (C1 of the design is wrong)",
+            method="symbolic",
+        )
     if d.m == 1:
         printed = (rf.A11.T + (Phi[0, 0] * P * rf.A12 - F.T) * rf.A12.T) + second
         pbad, PR = _zero_residual(sp.Matrix([v1 - (x1.T * printed * x1)[0]]))
-        as_printed = ("as printed (first brace without its factor P) it differs from V1' by "
-                      f"{_short(PR[0], 160)}" if pbad else "as printed it equals V1' for this plant")
+        as_printed = (
+            f"as printed (first brace without its factor P) it differs from V1' by {_short(PR[0], 160)}"
+            if pbad
+            else "as printed it equals V1' for this plant"
+        )
     else:
-        as_printed = (f"as printed it is not defined for m = {d.m} > 1 (phi P A12 multiplies an m x m matrix by an "
-                      f"r x r one); the corrected form uses P A12 phi")
+        as_printed = (
+            f"as printed it is not defined for m = {d.m} > 1 (phi P A12 multiplies an m x m matrix by an "
+            f"r x r one); the corrected form uses P A12 phi"
+        )
     status = "finding" if (d.m > 1 or pbad) else "pass"
-    return Check("paper_9_as_printed", "(9)", True,
-                 f"{'finding: ' if status == 'finding' else ''}with the factor P restored, "
-                 f"x1^T({{A11^T + (P A12 phi - F^T) A12^T}} P + P{{A11 + A12(phi A12^T P - F)}}) x1 = V1' identically; "
-                 + as_printed, residual=0.0, status=status, method="symbolic")
+    return Check(
+        "paper_9_as_printed",
+        "(9)",
+        True,
+        f"{'finding: ' if status == 'finding' else ''}with the factor P restored, "
+        f"x1^T({{A11^T + (P A12 phi - F^T) A12^T}} P + P{{A11 + A12(phi A12^T P - F)}}) x1 = V1' identically; "
+        + as_printed,
+        residual=0.0,
+        status=status,
+        method="symbolic",
+    )
 
 
 @check
@@ -253,25 +299,39 @@ def decay_11(d: Design) -> Check:
     V1dot = np.array([float(v1(*p)) for p in pts])
     xQx = np.einsum("ki,ij,kj->k", pts, Q, pts)
     xPx = np.einsum("ki,ij,kj->k", pts, P, pts)
-    steps = _steps([V1dot, -xQx, -rho * xPx, np.zeros_like(xPx)], ["V1'", "-x1'Qx1", "-rho V1", "0"],
-                   ["<=", "<=", "<="])
+    steps = _steps(
+        [V1dot, -xQx, -rho * xPx, np.zeros_like(xPx)], ["V1'", "-x1'Qx1", "-rho V1", "0"], ["<=", "<=", "<="]
+    )
     failed = [(lab, int(m.sum())) for lab, m in steps if m.any()]
     neg = bool((V1dot < 0).all())
     if failed or rho <= 0 or not neg:
-        what = "; ".join([f"V1' >= 0 on {int((V1dot >= 0).sum())}/{len(pts)} samples"] * (not neg)
-                         + [f"{lab} fails on {k}/{len(pts)} samples" for lab, k in failed])
-        return Check("decay_11", "(11)", False,
-                     f"rho = lambda_min(Q)/lambda_max(P) = {rho:.6g}; {what} (needs Q > 0, P solving (3), gamma >= 0)",
-                     method="samples")
+        what = "; ".join(
+            [f"V1' >= 0 on {int((V1dot >= 0).sum())}/{len(pts)} samples"] * (not neg)
+            + [f"{lab} fails on {k}/{len(pts)} samples" for lab, k in failed]
+        )
+        return Check(
+            "decay_11",
+            "(11)",
+            False,
+            f"rho = lambda_min(Q)/lambda_max(P) = {rho:.6g}; {what} (needs Q > 0, P solving (3), gamma >= 0)",
+            method="samples",
+        )
     strict_gap = (xQx - rho * xPx) / np.einsum("ki,ki->k", pts, pts)
     tight = float(strict_gap.min())
     first_gap = float(((-xQx - V1dot) / np.einsum("ki,ki->k", pts, pts)).min())
-    detail = (f"rho = {rho:.6g}; V1' <= -x1^T Q x1 <= -rho V1 < 0 on {len(pts)} samples (|x1| from 0.01 to 10 "
-              f"|x1_ref|, and the eigenvectors of P); min (x1^T Q x1 - rho V1)/|x1|^2 = {tight:.3g}, "
-              f"min (-x1^T Q x1 - V1')/|x1|^2 = {first_gap:.3g}")
+    detail = (
+        f"rho = {rho:.6g}; V1' <= -x1^T Q x1 <= -rho V1 < 0 on {len(pts)} samples (|x1| from 0.01 to 10 "
+        f"|x1_ref|, and the eigenvectors of P); min (x1^T Q x1 - rho V1)/|x1|^2 = {tight:.3g}, "
+        f"min (-x1^T Q x1 - V1')/|x1|^2 = {first_gap:.3g}"
+    )
     if tight <= 1e-12 * (1 + abs(lamQ)):
-        return Check("decay_11", "(11)", True,
-                     "finding: the strict '-x1^T Q x1 < -rho V1' of (11) is an equality at the top eigenvector of P "
-                     "(it holds as '<='; exponential decay V1 <= V1(0) exp(-rho t) still follows); " + detail,
-                     status="finding", method="samples")
+        return Check(
+            "decay_11",
+            "(11)",
+            True,
+            "finding: the strict '-x1^T Q x1 < -rho V1' of (11) is an equality at the top eigenvector of P "
+            "(it holds as '<='; exponential decay V1 <= V1(0) exp(-rho t) still follows); " + detail,
+            status="finding",
+            method="samples",
+        )
     return Check("decay_11", "(11)", True, detail, method="samples")
