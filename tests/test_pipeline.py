@@ -8,7 +8,7 @@ import sympy as sp
 
 from smcgen.errors import SpecError
 from smcgen.lyapunov import solve_P, solve_P_exact
-from smcgen.regular_form import regular_form
+from smcgen.regform import regular_form
 from smcgen.spec import parse_spec
 
 

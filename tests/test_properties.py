@@ -37,7 +37,7 @@ from conftest import needs_cc
 from smcgen.codegen import write_artifacts
 from smcgen.design import derive
 from smcgen.lyapunov import solve_P_exact
-from smcgen.regular_form import regular_form
+from smcgen.regform import regular_form
 from smcgen.runtime import load_artifacts
 from smcgen.spec import parse_spec
 

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -32,7 +33,7 @@ from smcgen import cache
 from smcgen._hashing import file_sha256, spec_hash
 from smcgen._toml import read_toml
 from smcgen.cache import compiled_library, folder_lock
-from smcgen.errors import CodegenError
+from smcgen.errors import CodegenError, SmcgenWarning
 from smcgen.runtime import load_artifacts, stale_reason
 from smcgen.simulator import simulate
 
@@ -87,7 +88,7 @@ def _vm_probe(art) -> np.ndarray:
 
 @needs_cc
 @pytest.mark.parametrize("damage", ["truncate", "flip", "empty", "record"])
-def test_damaged_library_is_rebuilt_not_loaded(artifacts_copy, capsys, damage) -> None:
+def test_damaged_library_is_rebuilt_not_loaded(artifacts_copy, damage) -> None:
     first = load_artifacts(artifacts_copy)
     lib, record = first.library, first.build
     good = lib.read_bytes()
@@ -103,22 +104,21 @@ def test_damaged_library_is_rebuilt_not_loaded(artifacts_copy, capsys, damage) -
     else:  # the record no longer matches the library
         meta = lib.parent / "build.json"
         meta.write_text(meta.read_text().replace(record["sha256"], "0" * 64))
-    capsys.readouterr()
-    again = load_artifacts(artifacts_copy)
-    err = capsys.readouterr().err
-    assert "does not match the hash recorded in build.json; rebuilding" in err
+    with pytest.warns(SmcgenWarning, match="does not match the hash recorded in build.json; rebuilding"):
+        again = load_artifacts(artifacts_copy)
     assert again.library == lib and file_sha256(lib) == again.build["sha256"]
     assert len(lib.read_bytes()) == len(good)  # a whole library again
     np.testing.assert_allclose(_probe(again), _vm_probe(again), rtol=1e-14, atol=1e-14)
 
 
 @needs_cc
-def test_intact_library_is_not_rebuilt(artifacts_copy, capsys) -> None:
+def test_intact_library_is_not_rebuilt(artifacts_copy) -> None:
     first = load_artifacts(artifacts_copy)
     mtime = first.library.stat().st_mtime_ns
-    capsys.readouterr()
-    again = load_artifacts(artifacts_copy)
-    assert again.library.stat().st_mtime_ns == mtime and "rebuilding" not in capsys.readouterr().err
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning at all, in particular no "rebuilding"
+        again = load_artifacts(artifacts_copy)
+    assert again.library.stat().st_mtime_ns == mtime
 
 
 @needs_cc

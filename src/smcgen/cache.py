@@ -13,17 +13,20 @@ import contextlib
 import fcntl
 import hashlib
 import json
+import logging
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
+import warnings
 from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
 
 from ._hashing import atomic_write, file_sha256
-from .errors import CodegenError
+from .errors import CodegenError, CompilerNotFound, SmcgenWarning
+
+log = logging.getLogger(__name__)
 
 __all__ = ["COMPILE_FLAGS", "cache_dir", "compiled_library", "compiler_command", "compiler_identity", "folder_lock"]
 
@@ -111,7 +114,7 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
     """
     identity = compiler_identity()
     if identity is None:
-        raise CodegenError(f"no C compiler found (looked for {compiler_command()!r}; set $CC or install gcc)")
+        raise CompilerNotFound(f"no C compiler found (looked for {compiler_command()!r}; set $CC or install gcc)")
     try:
         matches = file_sha256(c_file) == c_sha256
     except OSError:
@@ -131,10 +134,10 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
         if lib.is_file() and recorded is not None and file_sha256(lib) == recorded:
             return lib, json.loads(meta.read_text())
         if lib.exists() or meta.exists():
-            print(
-                f"smcgen: note: the cached library {lib} does not match the hash recorded in "
-                f"{meta.name}; rebuilding it",
-                file=sys.stderr,
+            warnings.warn(
+                f"the cached library {lib} does not match the hash recorded in {meta.name}; rebuilding it",
+                SmcgenWarning,
+                stacklevel=2,
             )
         return lib, _build(c_file, c_sha256, identity, lib, meta, verbose=verbose)
 
@@ -150,7 +153,7 @@ def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *,
         except OSError as exc:
             raise CodegenError(f"cannot run the C compiler: {exc}") from None
         if res.stderr.strip():
-            print(res.stderr.rstrip(), file=sys.stderr)  # warnings stay visible
+            log.warning("%s", res.stderr.rstrip())  # the compiler's warnings stay visible
         if res.returncode != 0:
             output = res.stderr.strip() or res.stdout.strip() or "no output"
             raise CodegenError(
@@ -170,5 +173,5 @@ def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *,
     }
     atomic_write(meta, json.dumps(record, indent=1, sort_keys=True))
     if verbose:
-        print(f"compiled {c_file.name} -> {lib}", file=sys.stderr)
+        log.info("compiled %s -> %s", c_file.name, lib)
     return record

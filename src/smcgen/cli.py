@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ._hashing import json_safe
 from .errors import SmcgenError
@@ -177,8 +180,33 @@ def _usage(msg: str) -> _Usage:
     return _Usage(msg)
 
 
+def _show_warning(
+    message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None, line: Any = None
+) -> None:
+    """Warnings as one line ``smcgen: warning: ...`` on stderr (no source line)."""
+    print(f"smcgen: warning: {message}", file=sys.stderr)
+
+
+class _StderrHandler(logging.Handler):
+    """Log records as ``smcgen: message`` on the *current* ``sys.stderr`` (which a caller may redirect)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"smcgen: {record.getMessage()}", file=sys.stderr)
+
+
+def _setup_output() -> None:
+    """The library logs to the ``smcgen`` logger and warns through :mod:`warnings`; the CLI shows both on stderr."""
+    logger = logging.getLogger("smcgen")
+    if not any(isinstance(h, _StderrHandler) for h in logger.handlers):
+        logger.addHandler(_StderrHandler())
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    warnings.showwarning = _show_warning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    _setup_output()
     try:
         return {
             "generate": _cmd_generate,

@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 
 from .lyapunov import LyapunovSolution, implied_Q, solve_P
-from .regular_form import RegularForm, regular_form
+from .regform import RegularForm, regular_form
 from .spec import Spec
 
 __all__ = ["SWITCHING_CODES", "Design", "Parameter", "derive"]

@@ -32,7 +32,15 @@ class CodegenError(SmcgenError, RuntimeError):
     exit_code = 2
 
 
+class CompilerNotFound(CodegenError):
+    """No usable C compiler (``$CC`` or ``cc``); the runtime falls back to CasADi's VM."""
+
+
 class SimulationError(SmcgenError, RuntimeError):
     """A simulation failed numerically (NaN, Inf or a state bound); exit 3."""
 
     exit_code = 3
+
+
+class SmcgenWarning(UserWarning):
+    """A result was produced, but under a condition the user must know (forced design, VM fallback)."""

@@ -7,16 +7,19 @@ the derivation (SymPy) only then.
 
 from __future__ import annotations
 
-import sys
+import logging
+import warnings
 from pathlib import Path
 from typing import Any
 
 from ._hashing import spec_hash
 from ._toml import read_toml
-from .errors import VerificationError
+from .errors import SmcgenWarning, VerificationError
 from .runtime import Artifacts, load_artifacts, stale_reason
 
 __all__ = ["default_artifact_dir", "ensure_artifacts", "generate"]
+
+log = logging.getLogger(__name__)
 
 
 def default_artifact_dir(name: str) -> Path:
@@ -54,22 +57,22 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     write_artifacts(design, folder, checks=[c.as_dict() for c in checks], forced=bool(failed))
     if failed:
         names = ", ".join(c.name for c in failed)
-        print(
-            f"smcgen: warning: {spec.name} emitted although it fails {names} (--force); "
-            "the manifest records it as forced",
-            file=sys.stderr,
+        warnings.warn(
+            f"{spec.name} emitted although it fails {names} (--force); the manifest records it as forced",
+            SmcgenWarning,
+            stacklevel=2,
         )
     # a failed check that is not a design assumption (CONTRACT.md section 1) does not stop
     # generation (say, a barrier that cannot hold at this dt), but it is never silent
     others = [c.name for c in checks if not c.passed and not c.assumption]
     if others:
-        print(
-            f"smcgen: warning: {spec.name}: check(s) {', '.join(others)} failed; "
-            f"`smcgen verify` says why (recorded in the manifest)",
-            file=sys.stderr,
+        warnings.warn(
+            f"{spec.name}: check(s) {', '.join(others)} failed; `smcgen verify` says why (recorded in the manifest)",
+            SmcgenWarning,
+            stacklevel=2,
         )
     if not quiet:
-        print(f"smcgen: generated {spec.name} into {folder}", file=sys.stderr)
+        log.info("generated %s into %s", spec.name, folder)
     return folder
 
 
@@ -91,6 +94,6 @@ def ensure_artifacts(spec_path: str | Path, folder: str | Path | None = None, *,
 
         spec = parse_spec(raw, source=str(spec_path))
         if not quiet:
-            print(f"smcgen: regenerating {spec.name} ({reason})", file=sys.stderr)
+            log.info("regenerating %s (%s)", spec.name, reason)
         generate(spec, folder, quiet=quiet)
     return load_artifacts(folder, spec_hash=h)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from ._hashing import GENERATOR_VERSION, canonical_json, file_sha256
-from .errors import CodegenError, SpecError
+from .errors import CodegenError, CompilerNotFound, SmcgenWarning, SpecError
 
 __all__ = ["MANIFEST", "Artifacts", "load_artifacts", "manifest_digest", "stale_reason"]
 
@@ -192,20 +192,19 @@ def load_artifacts(folder: str | Path, *, spec_hash: str | None = None, allow_vm
         assert man is not None
         if man.get("forced"):
             failed = ", ".join(c["name"] for c in man.get("checks", []) if not c.get("passed", True))
-            print(
-                f"smcgen: warning: the artifacts in {folder} were emitted with --force although the design "
-                f"fails {failed or 'a check'}",
-                file=sys.stderr,
+            warnings.warn(
+                f"the artifacts in {folder} were emitted with --force although the design fails {failed or 'a check'}",
+                SmcgenWarning,
+                stacklevel=2,
             )
         c_files = [f for f in man["files"] if f.endswith(".c")]
         try:
             lib, build = compiled_library(folder / c_files[0], man["files"][c_files[0]])
             return Artifacts(folder, man, "compiled", lib, build)
-        except CodegenError as exc:
-            if not allow_vm or "no C compiler" not in str(exc):
+        except CompilerNotFound as exc:
+            if not allow_vm:
                 raise
-            print(
-                f"smcgen: warning: {exc}; falling back to CasADi's VM (slower), recorded as backend 'vm'",
-                file=sys.stderr,
+            warnings.warn(
+                f"{exc}; falling back to CasADi's VM (slower), recorded as backend 'vm'", SmcgenWarning, stacklevel=2
             )
             return Artifacts(folder, man, "vm", None, None)

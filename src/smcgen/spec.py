@@ -595,7 +595,7 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     SpecError
         With one message naming the key, what was expected and what was found.
     """
-    from .regular_form import regular_form
+    from .regform import regular_form
 
     if not isinstance(raw, dict):
         raise SpecError(f"spec: expected a table, found {_kind(raw)}")
