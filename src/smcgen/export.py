@@ -272,9 +272,9 @@ def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = Non
 
 def run_cli(a: Any) -> int:
     """``smcgen export SPEC -o DIR``."""
-    from .sweep import artifacts_for
+    from .pipeline import resolve_artifacts
 
-    art = artifacts_for(a.spec, a.artifacts)
+    art = resolve_artifacts(a.spec, a.artifacts)
     law = a.law or art.manifest["law"]
     out = Path(a.out) if a.out else Path("results") / art.name / f"export_{law}"
     export_controller(art, out, law, a.scenario)

@@ -17,7 +17,7 @@ from ._toml import read_toml
 from .errors import SmcgenWarning, VerificationError
 from .runtime import Artifacts, load_artifacts, stale_reason
 
-__all__ = ["default_artifact_dir", "ensure_artifacts", "generate"]
+__all__ = ["default_artifact_dir", "ensure_artifacts", "generate", "resolve_artifacts"]
 
 log = logging.getLogger(__name__)
 
@@ -77,23 +77,92 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
 
 
 def ensure_artifacts(spec_path: str | Path, folder: str | Path | None = None, *, quiet: bool = False) -> Artifacts:
-    """Load current artifacts for the spec at ``spec_path``, regenerating them if stale."""
+    """Current artifacts for the spec at ``spec_path`` in ``folder``, regenerated *into* it if stale.
+
+    What ``smcgen simulate`` does (CONTRACT.md section 4); ``folder`` defaults to
+    ``generated/<name>``.  Use :func:`resolve_artifacts` to never write a given folder.
+    """
+    return resolve_artifacts(spec_path, folder, write=True, quiet=quiet)
+
+
+def resolve_artifacts(
+    spec_path: str | Path,
+    folder: str | Path | None = None,
+    *,
+    write: bool = False,
+    quiet: bool = False,
+) -> Artifacts:
+    """The one artifact lookup of every command (CONTRACT.md section 4).
+
+    ``folder`` (default ``generated/<name>`` under the current folder) is used when it
+    is current for the spec's content.  Otherwise, with ``write=True`` (``simulate``)
+    the controller is regenerated into ``folder``; with ``write=False`` (sweeps,
+    ``export``, ``paper``, ``tune``: they never modify the repository) ``folder`` is left
+    alone and the artifacts are generated into the cache,
+    ``$SMCGEN_CACHE/artifacts/<name>-<hash>``, through a temporary folder that replaces
+    the entry atomically.  Either way the spec is parsed (SymPy) only when something must
+    be generated.
+
+    Raises
+    ------
+    SpecError
+        If the spec is invalid (nothing is written).
+    VerificationError
+        If the design fails a design assumption (nothing is written).
+    """
     raw = read_toml(spec_path)
     h = spec_hash(raw)
     name = raw.get("name")
-    if folder is None:
-        if not isinstance(name, str):
-            from .spec import parse_spec
-
-            parse_spec(raw, source=str(spec_path))
-        folder = default_artifact_dir(str(name))
-    folder = Path(folder)
-    reason = stale_reason(folder, h)
-    if reason is not None:
+    if not isinstance(name, str):
         from .spec import parse_spec
 
-        spec = parse_spec(raw, source=str(spec_path))
-        if not quiet:
-            log.info("regenerating %s (%s)", spec.name, reason)
-        generate(spec, folder, quiet=quiet)
-    return load_artifacts(folder, spec_hash=h)
+        parse_spec(raw, source=str(spec_path))  # raises the spec's own message for the name
+        name = str(name)
+    primary = Path(folder) if folder is not None else default_artifact_dir(name)
+    reason = stale_reason(primary, h)
+    if reason is None:
+        return load_artifacts(primary, spec_hash=h)
+    if write:
+        target = primary
+    else:
+        from .cache import cache_dir
+
+        target = cache_dir() / "artifacts" / f"{name}-{h[:16]}"
+        if stale_reason(target, h) is None:
+            return load_artifacts(target, spec_hash=h)
+    from .spec import parse_spec
+
+    spec = parse_spec(raw, source=str(spec_path))
+    if not quiet:
+        where = "" if write else f" into {target}, {primary} left as it is"
+        log.info("regenerating %s (%s)%s", spec.name, reason, where)
+    if write:
+        generate(spec, target, quiet=quiet)
+    else:
+        _generate_atomically(spec, target, quiet=quiet)
+    return load_artifacts(target, spec_hash=h)
+
+
+def _generate_atomically(spec: Any, folder: Path, *, quiet: bool) -> None:
+    """Generate into a temporary sibling of ``folder``, then move it into place."""
+    import os
+    import shutil
+    import tempfile
+
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}-"))
+    except OSError as exc:
+        from .errors import CodegenError
+
+        raise CodegenError(f"cannot create the artifact folder {folder}: {exc}; set $SMCGEN_CACHE") from None
+    try:
+        generate(spec, tmp, quiet=True)
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    if not quiet:
+        log.info("generated %s into %s", spec.name, folder)

@@ -415,32 +415,6 @@ def write_sweep(
     return out
 
 
-def artifacts_for(
-    spec_path: str | os.PathLike[str], folder: str | os.PathLike[str] | None, quiet: bool = False
-) -> Artifacts:
-    """Current artifacts for a spec without touching the repository.
-
-    With ``folder`` given: :func:`~smcgen.pipeline.ensure_artifacts` on it.  Otherwise
-    ``generated/<name>`` if it is current, else a folder in the cache keyed by the
-    spec's content hash (regenerated there if needed), so that sweeps and
-    exports never modify the repository (CONTRACT.md section 4).
-    """
-    from ._hashing import spec_hash
-    from ._toml import read_toml
-    from .cache import cache_dir
-    from .pipeline import default_artifact_dir, ensure_artifacts
-    from .runtime import stale_reason
-
-    if folder is None:
-        raw = read_toml(spec_path)
-        name = raw.get("name")
-        h = spec_hash(raw)
-        if isinstance(name, str):
-            repo = default_artifact_dir(name)
-            folder = repo if stale_reason(repo, h) is None else cache_dir() / "artifacts" / f"{name}-{h[:16]}"
-    return ensure_artifacts(spec_path, folder, quiet=quiet)
-
-
 def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
     """``"LO:HI"`` -> (LO, HI)."""
     if text is None:
@@ -486,7 +460,9 @@ def run_cli(a: Any) -> int:
     amplitude = parse_interval(a.amplitude, "--amplitude")
     frequency = parse_interval(a.frequency, "--frequency")
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done
-    art = artifacts_for(a.spec, a.artifacts)
+    from .pipeline import resolve_artifacts
+
+    art = resolve_artifacts(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)
     if runs_in is None:
         runs_in = monte_carlo_runs(
