@@ -42,5 +42,14 @@ class SimulationError(SmcgenError, RuntimeError):
     exit_code = 3
 
 
+class SmcgenIOError(SmcgenError, OSError):
+    """An I/O or environment failure (an output that cannot be written, an unreadable input); exit 4.
+
+    The message names the path or command.
+    """
+
+    exit_code = 4
+
+
 class SmcgenWarning(UserWarning):
     """A result was produced, but under a condition the user must know (forced design, VM fallback)."""
