@@ -10,8 +10,8 @@ import pytest
 import sympy as sp
 
 from conftest import PAPER_SPEC, ROOT
-from smcgen import audit
-from smcgen.chaos import lyapunov_spectrum, open_loop
+from smcgen.apps.paper import audit
+from smcgen.apps.paper.chaos import lyapunov_spectrum, open_loop
 from smcgen.spec import load_spec, parse_spec
 
 REQUIRED = {
@@ -54,7 +54,7 @@ def test_committed_audit_is_current(items):
     if committed == fresh:
         return
     (sk_c, num_c), (sk_f, num_f) = _comparable(committed), _comparable(fresh)
-    hint = "docs/paper_audit.md differs from what the generator gives: run `python -m smcgen.audit`"
+    hint = f"docs/paper_audit.md differs from what the generator gives: run `{audit.MODULE}`"
     assert sk_c == sk_f, hint
     # rounding-level differences between machines are allowed, nothing more
     np.testing.assert_allclose(num_c, num_f, rtol=1e-6, atol=1e-12, err_msg=hint)

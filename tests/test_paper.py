@@ -13,6 +13,7 @@ import itertools
 import json
 import subprocess
 import sys
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +21,11 @@ import pytest
 import sympy as sp
 
 from conftest import PAPER_SPEC, ROOT, needs_cc
+from smcgen.apps.paper.figures import FIGURES, minmax_decimate
+from smcgen.apps.paper.runner import ABRUPT_WINDOW, TRUE_BOUND, _artifacts, packaged_spec
 from smcgen.cache import cache_dir
 from smcgen.design import derive, switching_function
-from smcgen.figures import FIGURES, minmax_decimate
 from smcgen.metrics import SETTLING_FRACTION, run_metrics, settling_time, sign_changes
-from smcgen.paper import ABRUPT_WINDOW, TRUE_BOUND, _artifacts
 from smcgen.simulator import band_limited_noise, simulate
 from smcgen.spec import load_spec
 
@@ -266,7 +267,9 @@ def test_paper_command_end_to_end(tmp_path):
         check=False,
     )
     assert res.returncode == 0, res.stderr
-    assert "smcgen paper" in res.stderr  # progress and the final line
+    assert "smcgen paper" in res.stderr and "smcgen: paper: wrote" in res.stderr  # progress and the final line
+    # run away from the checkout: the packaged spec, generated into the cache (no generated/ here)
+    assert "generated into the cache" in (out / "README.md").read_text()
     for stem in FIGURES:
         assert (out / f"{stem}.png").stat().st_size > 10_000
         assert (out / f"{stem}.pdf").stat().st_size > 5_000
@@ -306,15 +309,35 @@ def test_paper_command_end_to_end(tmp_path):
 
 
 @needs_cc
-def test_stale_committed_artifacts_are_generated_into_the_cache_not_the_checkout(tmp_path):
-    spec = tmp_path / "checkout" / "derivation" / "plasma_torch.toml"
+def test_stale_committed_artifacts_are_generated_into_the_cache_not_the_checkout(tmp_path, monkeypatch):
+    checkout = tmp_path / "checkout"
+    spec = checkout / "derivation" / "plasma_torch.toml"
     spec.parent.mkdir(parents=True)
     spec.write_text(PAPER_SPEC.read_text())
+    monkeypatch.chdir(checkout)  # generated/plasma_torch is looked for under the current folder
     art, source = _artifacts(spec)
     assert "not current" in source and "no artifacts" in source
-    assert art.folder.parent == cache_dir() / "paper-artifacts"
-    assert sorted(p.name for p in (tmp_path / "checkout").iterdir()) == ["derivation"]  # nothing beside the spec
+    assert art.folder.parent == cache_dir() / "artifacts"
+    assert sorted(p.name for p in checkout.iterdir()) == ["derivation"]  # nothing beside the spec
     assert simulate(art, "nominal", "adaptive").ok
+
+
+def test_current_committed_artifacts_are_used_read_only(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    with packaged_spec() as spec:
+        art, source = _artifacts(spec)
+    assert source == "committed artifacts `generated/plasma_torch` (current, used read-only)"
+    assert art.folder.resolve() == (ROOT / "generated" / "plasma_torch").resolve()
+
+
+def test_packaged_paper_spec_is_the_derivation_spec():
+    """`smcgen paper` runs the spec shipped as package data: byte for byte derivation/plasma_torch.toml."""
+    resource = resources.files("smcgen.apps.paper") / "plasma_torch.toml"
+    assert resource.read_bytes() == PAPER_SPEC.read_bytes(), (
+        "src/smcgen/apps/paper/plasma_torch.toml differs from derivation/plasma_torch.toml: copy it"
+    )
+    with packaged_spec() as spec:
+        assert spec.read_bytes() == PAPER_SPEC.read_bytes()
 
 
 @needs_cc

@@ -166,7 +166,7 @@ def _cmd_export(a: argparse.Namespace) -> int:
 
 
 def _cmd_paper(a: argparse.Namespace) -> int:
-    from .paper import run_paper
+    from .apps.paper import run_paper
 
     run_paper(Path(a.out))
     return 0

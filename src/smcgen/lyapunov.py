@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-__all__ = ["LyapunovSolution", "closed_loop_matrix", "implied_Q", "residual_3", "solve_P"]
+__all__ = ["LyapunovSolution", "closed_loop_matrix", "implied_Q", "residual_3", "solve_P", "solve_P_exact"]
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
+from smcgen.metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
 
 __all__ = ["TOLERANCE", "Context", "results_markdown"]
 
@@ -336,8 +336,8 @@ def _contributions(m: Lookup, c: Context) -> str:
         f"\nφ shifts C1 = F − φ A12ᵀP by at most γ |A12ᵀP| / |F| = {phi_share:.2%} of F with these numbers "
         f"(F = {c.F.tolist()}, γ = {c.gamma.tolist()}, r = {r})."
     )
-    base = m("nominal", "adaptive")
-    lim = (c.mu + base["max_vhat"]) * c.dt / 2
+    sign = m("nominal", "adaptive")  # the paper's switching function
+    lim = (c.mu + sign["max_vhat"]) * c.dt / 2
     parts = []
     for d in c.deltas:
         for code, name in ((1, "sat"), (2, "tanh")):
@@ -346,8 +346,8 @@ def _contributions(m: Lookup, c: Context) -> str:
                 f"{name} δ = {d:g}: TV(u) {_f(x['control_total_variation'])}, residual |x1| {_f(x['residual_x1'])}"
             )
     out.append(
-        f"\n**Switching function** (paper gains, nominal; sign: TV(u) {_f(base['control_total_variation'])}, "
-        f"residual |x1| {_f(base['residual_x1'])}): " + "; ".join(parts) + ". The sampled loop chatters "
+        f"\n**Switching function** (paper gains, nominal; sign: TV(u) {_f(sign['control_total_variation'])}, "
+        f"residual |x1| {_f(sign['residual_x1'])}): " + "; ".join(parts) + ". The sampled loop chatters "
         f"whatever the function while δ < (μ + v̂) dt/2 = {lim:.3g}; above it the boundary layer removes the "
         "chattering and, here, also improves accuracy, because the sign law's error is its own sampling "
         "oscillation."

@@ -3,14 +3,16 @@
 For each place where the paper is ambiguous, inconsistent or wrong: what the
 paper says, what the tool computes, the decision taken and a command that
 reproduces the evidence.  Every number in the file is computed here, from the
-paper spec ``derivation/plasma_torch.toml``, the checks of :mod:`smcgen.verify`
-and the open-loop analysis of :mod:`smcgen.chaos`.
+paper spec (the packaged copy of ``derivation/plasma_torch.toml`` unless ``--spec``
+says otherwise), the checks of :mod:`smcgen.verify` and the open-loop analysis of
+:mod:`smcgen.apps.paper.chaos`.
 
-Usage::
+Usage (paths relative to the current folder)::
 
-    python -m smcgen.audit                 # (re)write docs/paper_audit.md
-    python -m smcgen.audit --item P        # print one item
-    python -m smcgen.audit --check         # exit 1 if docs/paper_audit.md is not current
+    python -m smcgen.apps.paper.audit                 # (re)write docs/paper_audit.md
+    python -m smcgen.apps.paper.audit -o FILE         # write FILE instead
+    python -m smcgen.apps.paper.audit --item P        # print one item
+    python -m smcgen.apps.paper.audit --check         # exit 1 if docs/paper_audit.md is not current
 
 :func:`write_audit` is what ``smcgen paper`` calls.
 """
@@ -25,19 +27,29 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import sympy as sp
 
-__all__ = ["DEFAULT_OUT", "DEFAULT_SPEC", "Audit", "AuditItem", "build_audit", "main", "render", "write_audit"]
+import smcgen
+from smcgen.design import Design
+from smcgen.errors import SmcgenError, SpecError
+from smcgen.files import atomic_write
+from smcgen.lyapunov import solve_P_exact
+from smcgen.spec import parse_spec
+from smcgen.verify import Check, acl_exact, disturbance_bound, exact_P, numeric_values
 
-# the repository this module lives in (editable install); else the current folder
-_REPO = Path(__file__).resolve().parents[2]
-ROOT = _REPO if (_REPO / "derivation" / "plasma_torch.toml").is_file() else Path.cwd()
-DEFAULT_SPEC = ROOT / "derivation" / "plasma_torch.toml"
-DEFAULT_OUT = ROOT / "docs" / "paper_audit.md"
+from .chaos import OpenLoopResult, open_loop
+from .runner import PAPER_SPEC, packaged_spec
+
+__all__ = ["DEFAULT_OUT", "MODULE", "Audit", "AuditItem", "build_audit", "main", "render", "write_audit"]
+
+#: where ``python -m smcgen.apps.paper.audit`` writes, relative to the current folder
+DEFAULT_OUT = Path("docs") / "paper_audit.md"
+MODULE = "python -m smcgen.apps.paper.audit"
 PAPER_P = [[0.6, -0.5], [-0.5, 0.6]]  # section 4.2, as printed
-VERIFY = "smcgen verify derivation/plasma_torch.toml"
+VERIFY = f"smcgen verify {PAPER_SPEC.as_posix()}"
 
 
 @dataclass(frozen=True)
@@ -66,7 +78,7 @@ def _fmt(v: float, digits: int = 4) -> str:
     return f"{v:.{digits}g}"
 
 
-def _mat(M) -> str:
+def _mat(M: Any) -> str:
     M = sp.Matrix(M)
     rows = [
         "[" + ", ".join(str(v) if isinstance(v, sp.Rational) else _fmt(float(v)) for v in M.row(i)) + "]"
@@ -76,38 +88,36 @@ def _mat(M) -> str:
 
 
 class Audit:
-    """Everything the items need, computed once (the open-loop runs lazily)."""
+    """Everything the items need, computed once (the open-loop runs lazily).
 
-    def __init__(self, spec_path: str | Path = DEFAULT_SPEC) -> None:
-        from .design import derive
-        from .spec import load_spec
-        from .verify import run_checks
+    ``spec_path`` None is the paper spec shipped with the package.
+    """
 
-        self.spec_path = Path(spec_path)
-        self.spec = load_spec(self.spec_path)
-        self.design = derive(self.spec)
-        self.checks = {c.name: c for c in run_checks(self.design)}
+    def __init__(self, spec_path: str | Path | None = None) -> None:
+        if spec_path is None:
+            with packaged_spec() as path:
+                self.spec = smcgen.load_spec(path)
+            self.spec_path = Path(PAPER_SPEC)
+        else:
+            self.spec_path = Path(spec_path)
+            self.spec = smcgen.load_spec(self.spec_path)
+        self.design = smcgen.derive(self.spec)
+        self.checks: dict[str, Check] = {c.name: c for c in smcgen.run_checks(self.design)}
 
     def check(self, name: str) -> str:
         c = self.checks[name]
         return f"{c.name} [{c.status.upper()}]: {c.detail}"
 
     @cached_property
-    def printed_P(self):
-        from .design import derive
-        from .spec import parse_spec
-        from .verify import run_checks
-
+    def printed_P(self) -> tuple[Design, dict[str, Check]]:
         raw = copy.deepcopy(self.spec.raw)
         raw["controller"].pop("Q")
         raw["controller"]["P"] = PAPER_P
-        d = derive(parse_spec(raw, source="paper P"))
-        return d, {c.name: c for c in run_checks(d)}
+        d = smcgen.derive(parse_spec(raw, source="paper P"))
+        return d, {c.name: c for c in smcgen.run_checks(d)}
 
     @cached_property
-    def open_loop(self) -> dict[str, object]:
-        from .chaos import open_loop
-
+    def open_loop(self) -> dict[str, OpenLoopResult]:
         return {
             "unforced": open_loop(self.spec, forced=False),
             "forced": open_loop(self.spec, forced=True),
@@ -116,8 +126,6 @@ class Audit:
         }
 
     def acl_exact(self) -> sp.Matrix:
-        from .verify import acl_exact
-
         return acl_exact(self.design)
 
 
@@ -125,15 +133,16 @@ class Audit:
 
 
 def _item_P(a: Audit) -> AuditItem:
-    from .lyapunov import solve_P_exact
-    from .verify import exact_P
-
     Acl = a.acl_exact()
-    P, _, _ = exact_P(a.design)
+    P, _, how = exact_P(a.design)
+    if P is None:
+        raise SpecError(f"audit item P needs the exact solution of (3): {how}")
     Pp = sp.Matrix(PAPER_P).applyfunc(lambda v: sp.Rational(repr(v)))
     Q3 = -(Acl.T * Pp + Pp * Acl)
     QT = -(Acl * Pp + Pp * Acl.T)
-    PT = solve_P_exact(Acl.T, sp.eye(2))  # Acl X + X Acl^T = -I: MATLAB's lyap(Acl, I)
+    PT = solve_P_exact(Acl.T, sp.eye(Acl.rows))  # Acl X + X Acl^T = -I: MATLAB's lyap(Acl, I)
+    if PT is None:
+        raise SpecError("audit item P: the transposed equation Acl X + X Acl^T = -I has no unique exact solution")
     diffs = [abs(x - y) for x, y in zip(PT, Pp, strict=True)]
     k = int(np.argmax([float(v) for v in diffs]))
     dPT, worst = float(diffs[k]), f"{float(PT[k]):g} printed as {float(Pp[k]):g}"
@@ -156,7 +165,7 @@ def _item_P(a: Audit) -> AuditItem:
         f"equation gives Q = {_mat(QT)}. With the printed P, verify fails {len(failed)} checks "
         f"({', '.join(c.name for c in failed)}; equations {', '.join(eq)}).",
         "solve P from (3) as printed (Q = I); the printed P is kept as a test spec that verify must reject.",
-        ("smcgen verify tests/specs/paper_printed_P.toml", "python -m smcgen.audit --item P"),
+        ("smcgen verify tests/specs/paper_printed_P.toml", f"{MODULE} --item P"),
     )
 
 
@@ -170,7 +179,7 @@ def _item_f(a: Audit) -> AuditItem:
         f"A21 = {sp.sstr(rf.A21.tolist())}, A22 = {sp.sstr(rf.A22.tolist())}, B = {sp.sstr(rf.B.tolist())}; "
         f"{a.check('regular_form_1_2')}",
         "f is the sum of the two printed entries; the spec gives the ODEs (34) and the blocks are derived from them.",
-        (VERIFY, "python -m smcgen.audit --item f_shape"),
+        (VERIFY, f"{MODULE} --item f_shape"),
     )
 
 
@@ -194,7 +203,7 @@ def _item_phi(a: Audit) -> AuditItem:
         f"zero when a component of x1(0) is 0. Neither reading is 'zero' at x1(0). {a.check('phi_5_6')}",
         "the norm ratio |x1|^2/|x1_ref|^2, with x1_ref = x1(0) by default (controller.x1_ref in the spec); "
         "|x1_ref| = 0 is a spec error.",
-        (VERIFY, "python -m smcgen.audit --item phi_vector"),
+        (VERIFY, f"{MODULE} --item phi_vector"),
     )
 
 
@@ -225,7 +234,7 @@ def _item_c(a: Audit) -> AuditItem:
         "(derivation/plasma_torch.toml says why); the controller cancels f exactly, so c changes the closed loop "
         f"only through noise and sampling. The open-loop behaviour with c = {pc:g} is a finding: the plant from "
         "x0 is a chaotic transient that escapes, not a bounded chaotic attractor.",
-        ("python -m smcgen.audit --item c_and_ab", "python -m smcgen.audit --item chaos"),
+        (f"{MODULE} --item c_and_ab", f"{MODULE} --item chaos"),
     )
 
 
@@ -269,8 +278,6 @@ def _item_eq28(a: Audit) -> AuditItem:
 
 
 def _tbar_numbers(a: Audit) -> tuple[float, float, float, float]:
-    from .verify import disturbance_bound
-
     c = a.spec.controller
     sc = a.spec.scenario()
     eps, mu = float(c.epsilon), float(c.mu)
@@ -294,7 +301,7 @@ def _item_tbar(a: Audit) -> AuditItem:
         f"a state-based switch with a latched mode: switch when |sigma_k| <= switch_fraction epsilon "
         f"(switch_fraction = {sf} in the paper spec; 1 is the literal reading and is allowed), and a guard "
         f"('{a.spec.controller.guard}') when |sigma| >= epsilon in the barrier phase (CONTRACT section 3).",
-        (VERIFY, "python -m smcgen.audit --item tbar"),
+        (VERIFY, f"{MODULE} --item tbar"),
     )
 
 
@@ -315,10 +322,10 @@ def _item_eq20(a: Audit) -> AuditItem:
 def _item_noise(a: Audit) -> AuditItem:
     sc = a.spec.scenarios["noise"]
     nz = sc.noise
+    if nz is None:
+        raise SpecError("audit item noise: the spec's scenario 'noise' has no [scenario.noise.noise] table")
     std = [math.sqrt(p / nz.sample_time) for p in nz.power]
     d = a.design
-    from .verify import numeric_values
-
     vals = numeric_values(d)
     C1 = np.array(d.C1.xreplace(vals).xreplace({s: 0 for s in d.spec.plant.x}), float).ravel()
     s_std = math.sqrt(float(np.sum((C1 * std[0]) ** 2)) + std[-1] ** 2)
@@ -336,7 +343,7 @@ def _item_noise(a: Audit) -> AuditItem:
         "noise draws: the barrier phase cannot hold |sigma| < epsilon under this noise, and the guard engages.",
         "band-limited white noise on every measured state, y = x + n (CONTRACT section 3); the guard policy "
         "decides what happens when |sigma| >= epsilon.",
-        ("python -m smcgen.audit --item noise", "smcgen simulate derivation/plasma_torch.toml --scenario noise"),
+        (f"{MODULE} --item noise", "smcgen simulate derivation/plasma_torch.toml --scenario noise"),
     )
 
 
@@ -389,8 +396,6 @@ def _item_vpsb0(a: Audit) -> AuditItem:
 
 
 def _item_fixed_v(a: Audit) -> AuditItem:
-    from .verify import disturbance_bound
-
     v = float(a.spec.controller.v)
     bounds = {k: disturbance_bound(a.design, k) for k in a.spec.scenarios}
     worse = [k for k, w in bounds.items() if w > v]
@@ -401,7 +406,7 @@ def _item_fixed_v(a: Audit) -> AuditItem:
         f"max |w| per scenario: {', '.join(f'{k} {_fmt(w)}' for k, w in bounds.items())}; with v = {_fmt(v)} "
         f"the assumption of (16) fails in {', '.join(worse) or 'no scenario'}.",
         "v is the spec's known bound for law 'fixed' only; the adaptive law (21) does not use it.",
-        ("python -m smcgen.audit --item bound_v",),
+        (f"{MODULE} --item bound_v",),
     )
 
 
@@ -461,7 +466,7 @@ def _item_chaos(a: Audit) -> AuditItem:
         f"= mean tr J = {r0.divergence_mean:.6g}) that escapes to infinity, sooner with the forcing. The "
         "controller is designed for the model, not for its attractor, so the closed-loop results stand; c is "
         "recorded as the open question it is.",
-        ("python -m smcgen.audit --item chaos",),
+        (f"{MODULE} --item chaos",),
         table="\n".join(rows),
     )
 
@@ -487,8 +492,8 @@ ITEMS: dict[str, Callable[[Audit], AuditItem]] = {
 }
 
 
-def build_audit(spec_path: str | Path = DEFAULT_SPEC, keys: Sequence[str] | None = None) -> list[AuditItem]:
-    """Compute the audit items (all, or ``keys``)."""
+def build_audit(spec_path: str | Path | None = None, keys: Sequence[str] | None = None) -> list[AuditItem]:
+    """Compute the audit items (all, or ``keys``) for the spec at ``spec_path`` (None: the packaged paper spec)."""
     keys = list(ITEMS) if keys is None else list(keys)
     unknown = [k for k in keys if k not in ITEMS]
     if unknown:
@@ -501,7 +506,7 @@ def render(items: Sequence[AuditItem]) -> str:
     """The Markdown of ``docs/paper_audit.md``."""
     head = (
         "# Audit of the paper\n\n"
-        "Generated by `python -m smcgen.audit` from `derivation/plasma_torch.toml`; do not edit by hand "
+        f"Generated by `{MODULE}` from `{PAPER_SPEC.as_posix()}`; do not edit by hand "
         "(`tests/test_audit.py` checks that this file is current). Each item: what the paper says, what "
         "smcgen computes (every number below is computed by the generator), the decision taken, and a "
         "command that reproduces the evidence. What each verification check proves is in "
@@ -517,22 +522,22 @@ def _anchor(it: AuditItem) -> str:
     return "".join(ch if ch.isalnum() or ch in "- _" else "" for ch in text).replace(" ", "-")
 
 
-def write_audit(path: str | Path = DEFAULT_OUT, spec_path: str | Path = DEFAULT_SPEC) -> Path:
-    """Compute the audit and write it to ``path`` (atomically)."""
+def write_audit(path: str | Path, spec_path: str | Path | None = None) -> Path:
+    """Compute the audit of the spec at ``spec_path`` (None: the packaged paper spec), write it to ``path``
+    (atomically) and return ``path``."""
     path = Path(path)
     _write(path, render(build_audit(spec_path)))
     return path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m smcgen.audit", description="Generate docs/paper_audit.md.")
-    p.add_argument("-o", dest="out", default=str(DEFAULT_OUT), help="output file (default docs/paper_audit.md)")
-    p.add_argument("--spec", default=str(DEFAULT_SPEC), help="the paper spec")
+    """``python -m smcgen.apps.paper.audit``: write, check or print the audit (paths relative to the current folder)."""
+    p = argparse.ArgumentParser(prog=MODULE, description="Generate docs/paper_audit.md.")
+    p.add_argument("-o", dest="out", default=str(DEFAULT_OUT), help=f"output file (default {DEFAULT_OUT.as_posix()})")
+    p.add_argument("--spec", default=None, help="the spec (default: the paper spec shipped with smcgen)")
     p.add_argument("--item", metavar="KEY", help=f"print one item: {', '.join(ITEMS)}")
     p.add_argument("--check", action="store_true", help="exit 1 if the output file is not current")
     args = p.parse_args(argv)
-    from .errors import SmcgenError
-
     try:
         if args.item:
             print(build_audit(args.spec, [args.item])[0].markdown(1))
@@ -542,7 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.check:
             current = out.read_text() if out.exists() else None
             if current != text:
-                print(f"{out} is not current: run python -m smcgen.audit", file=sys.stderr)
+                print(f"{out} is not current: run {MODULE}", file=sys.stderr)
                 return 1
             print(f"{out} is current")
             return 0
@@ -550,13 +555,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"audit: {out}")
         return 0
     except (SmcgenError, KeyError) as exc:
-        print(f"smcgen.audit: error: {exc}", file=sys.stderr)
+        print(f"{MODULE.removeprefix('python -m ')}: error: {exc}", file=sys.stderr)
         return 2
 
 
 def _write(path: Path, text: str) -> None:
-    from ._hashing import atomic_write
-
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, text.encode())
 

@@ -8,19 +8,25 @@ a pointer to it), and an index ``OUT/README.md``.  ``OUT/results.md`` says,
 with the numbers of this run, where the paper's claims hold and where not
 (``docs/results.md`` is a copy of it).
 
-Every number goes through :func:`smcgen.simulator.simulate` on the generated
-artifacts.  The repository is never modified: the committed artifacts
-``generated/<name>`` are used read-only when they are current, otherwise the
-spec is generated into the cache folder (``$SMCGEN_CACHE``), and everything is
-written into a staging folder beside ``OUT`` and moved into ``OUT`` at the end,
-so that a failed run leaves ``OUT`` as it was.
+The paper spec is package data (``smcgen/apps/paper/plasma_torch.toml``, a
+byte-identical copy of the repository's ``derivation/plasma_torch.toml``), so the
+command runs from any folder of any install.  Every number goes through
+:func:`smcgen.simulator.simulate` on the generated artifacts, found by
+:func:`smcgen.pipeline.resolve_artifacts`: the artifacts ``generated/<name>`` under
+the current folder, read-only, when they are current for the spec, otherwise the
+spec generated into the cache folder (``$SMCGEN_CACHE``).  Nothing but ``OUT`` is
+written: everything goes into a staging folder beside ``OUT`` and is moved into
+``OUT`` at the end, so that a failed run leaves ``OUT`` as it was.
+
+This module is an application of the public API: it imports only names of the
+top-level ``smcgen`` namespace and the ``__all__`` of public modules.
 """
 
 from __future__ import annotations
 
-import importlib.util
-import inspect
+import contextlib
 import json
+import logging
 import math
 import os
 import platform
@@ -28,8 +34,10 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Iterable
+import warnings
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -37,18 +45,24 @@ import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
-from . import __version__
-from ._hashing import atomic_write, json_safe, spec_hash
-from ._toml import read_toml
+import smcgen
+from smcgen.errors import SimulationError, SmcgenError, SmcgenWarning, SpecError
+from smcgen.files import atomic_write, json_safe, read_toml, spec_hash
+from smcgen.metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table, run_metrics
+from smcgen.pipeline import resolve_artifacts
+from smcgen.runtime import Artifacts, stale_reason
+from smcgen.simulator import SimulationResult, simulate
+
 from .claims import Context, results_markdown
-from .errors import SimulationError, SmcgenError, SpecError
-from .metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table, run_metrics
-from .runtime import Artifacts, load_artifacts, stale_reason
-from .simulator import SimulationResult, simulate
 
-__all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "TRUE_BOUND", "run_paper"]
+__all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec", "run_paper"]
 
+log = logging.getLogger(__name__)
+
+#: the paper spec in the repository; the package ships a byte-identical copy (SPEC_RESOURCE)
 PAPER_SPEC = Path("derivation") / "plasma_torch.toml"
+#: the packaged copy of PAPER_SPEC, a resource of this package
+SPEC_RESOURCE = "plasma_torch.toml"
 #: |w| <= bound as section 4 states it: 0.2 in 4.2, 7.5 during the abrupt change of 4.3 (b)
 TRUE_BOUND = {"nominal": 0.2, "noise": 0.2, "abrupt": 7.5, "noise_abrupt": 7.5}
 #: the interval of the abrupt change, 5 < t < 10 s (4.3)
@@ -100,7 +114,7 @@ class Row:
 
 
 def _metrics_rows() -> list[Row]:
-    laws = (
+    laws: tuple[tuple[str, str, dict[str, Any] | None], ...] = (
         ("proposed (21)-(24)", "adaptive", {}),
         ("barrier (29) from t = 0", "barrier", {}),
         ("fixed gain (13), true bound", "fixed", None),
@@ -115,11 +129,14 @@ def _metrics_rows() -> list[Row]:
 
 
 def _ablation_rows(m: int) -> list[Row]:
-    blocks = (("paper: μ = η = 150", {}), (f"low: μ = η = {LOW_GAIN:g}", {"mu": LOW_GAIN, "eta": LOW_GAIN}))
+    blocks: tuple[tuple[str, dict[str, Any]], ...] = (
+        ("paper: μ = η = 150", {}),
+        (f"low: μ = η = {LOW_GAIN:g}", {"mu": LOW_GAIN, "eta": LOW_GAIN}),
+    )
     rows = []
     for gains, g in blocks:
         for scen in ("nominal", "abrupt", "noise"):
-            variants = [
+            variants: list[tuple[str, str, dict[str, Any]]] = [
                 ("proposed", "adaptive", {}),
                 ("(i)/(iii) φ ≡ 0 (γ = 0)", "adaptive", {"gamma": [0.0] * m}),
                 ("(ii) σ = s (ω = 0)", "adaptive", {"omega": 0.0}),
@@ -140,7 +157,7 @@ def _ablation_rows(m: int) -> list[Row]:
 
 
 def _switching_rows() -> list[Row]:
-    kinds = [("sign (the paper)", {})]
+    kinds: list[tuple[str, dict[str, Any]]] = [("sign (the paper)", {})]
     for code, name in ((1, "sat"), (2, "tanh")):
         kinds += [(f"{name}, δ = {d:g}", {"switching": code, "boundary_layer": d}) for d in DELTAS]
     rows = []
@@ -160,47 +177,30 @@ FIGURE_RUNS = {s: (_run(s, "adaptive"), _run(s, "reference")) for s in ("nominal
 # -- artifacts --------------------------------------------------------------------------------------
 
 
-def _locate_spec() -> Path:
-    """The paper spec: beside the package (editable install / source tree), else in the current folder."""
-    here = Path(__file__).resolve().parents[2] / PAPER_SPEC
-    for cand in (here, Path.cwd() / PAPER_SPEC):
-        if cand.is_file():
-            return cand
-    raise SpecError(
-        f"cannot find the paper spec {PAPER_SPEC} (looked in {here.parents[1]} and {Path.cwd()}); "
-        "run `smcgen paper` from a checkout of the repository"
-    )
+@contextlib.contextmanager
+def packaged_spec() -> Iterator[Path]:
+    """The paper spec shipped with the package, as a file path for the duration of the ``with``."""
+    resource = resources.files(__package__ or "smcgen.apps.paper") / SPEC_RESOURCE
+    if not resource.is_file():
+        raise SpecError(f"the paper spec {SPEC_RESOURCE} is missing from the installed package smcgen.apps.paper")
+    with resources.as_file(resource) as path:
+        yield Path(path)
 
 
-def _artifacts(spec_path: Path) -> tuple[Artifacts, str]:
-    """Current artifacts for the paper spec, without touching the repository."""
+def _artifacts(spec_path: Path, folder: str | Path | None = None) -> tuple[Artifacts, str]:
+    """Current artifacts for the spec and a sentence saying where they come from; the repository is not written.
+
+    ``folder`` (default ``generated/<name>`` under the current folder) is used read-only if it
+    is current for the spec, else the spec is generated into the cache
+    (:func:`smcgen.pipeline.resolve_artifacts` with ``write=False``).
+    """
     raw = read_toml(spec_path)
-    h = spec_hash(raw)
-    committed = spec_path.parent.parent / "generated" / str(raw.get("name"))
-    reason = stale_reason(committed, h)
-    shown = Path("generated") / str(raw.get("name"))
-    if reason is None:
-        return load_artifacts(committed, spec_hash=h), f"committed artifacts `{shown}` (current, used read-only)"
-    from .cache import cache_dir
-    from .pipeline import generate
-
-    folder = cache_dir() / "paper-artifacts" / h[:24]
-    if stale_reason(folder, h) is not None:
-        print(f"smcgen: the committed artifacts are not current ({reason}); generating into {folder}", file=sys.stderr)
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}-"))
-        try:
-            generate(spec_path, tmp, quiet=True)
-            if folder.exists():
-                shutil.rmtree(folder)
-            os.replace(tmp, folder)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-    return (
-        load_artifacts(folder, spec_hash=h),
-        f"generated into the cache `{folder}` (the committed ones were not current: {reason})",
-    )
+    committed = Path(folder) if folder is not None else Path("generated") / str(raw.get("name"))
+    reason = stale_reason(committed, spec_hash(raw))
+    art = resolve_artifacts(spec_path, committed, write=False)
+    if reason is None and Path(art.folder).resolve() == committed.resolve():
+        return art, f"committed artifacts `{committed}` (current, used read-only)"
+    return art, f"generated into the cache `{art.folder}` (the committed ones were not current: {reason})"
 
 
 def _check_bounds(art: Artifacts) -> dict[str, float]:
@@ -378,18 +378,14 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
     reported in the file and counted as failed, and the rest of the paper is
     still produced.
     """
-    from .design import derive
-    from .spec import load_spec
-    from .verify import run_checks
-
-    design = derive(load_spec(spec_path))
+    design = smcgen.derive(smcgen.load_spec(spec_path))
     A12 = np.array(design.rf.A12.subs(design.spec.plant.parameter_values), float)
     head = f"# Verification of the paper spec `{spec_path.name}`\n\n"
     try:
-        checks = run_checks(design)
-    except Exception as exc:  # recorded in the report and on stderr, never hidden
+        checks = smcgen.run_checks(design)
+    except Exception as exc:  # recorded in the report and warned about, never hidden
         msg = f"{type(exc).__name__}: {exc}"
-        print(f"smcgen: warning: run_checks raised {msg}; the verification report says so", file=sys.stderr)
+        warnings.warn(f"run_checks raised {msg}; the verification report says so", SmcgenWarning, stacklevel=2)
         atomic_write(
             stage / "verification.md",
             head + f"`run_checks(derive(spec))` raised instead of returning "
@@ -423,25 +419,20 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
 
 
 def _audit(stage: Path, spec_path: Path) -> str:
-    """The paper audit of the verification issue, or a pointer to it while that is not done."""
-    if importlib.util.find_spec("smcgen.audit") is None:
-        return (
-            "The paper audit (the paper's printed equations and numbers checked against the derivation) is "
-            "produced by the verification issue's command; `smcgen.audit` is not available in this install, "
-            "so it is not included here."
-        )
-    from . import audit  # type: ignore[attr-defined]
+    """Write the paper audit into ``stage``; return the index's line about it."""
+    from .audit import write_audit
 
     path = stage / "audit.md"
-    takes_spec = "spec_path" in inspect.signature(audit.write_audit).parameters
     try:
-        written = audit.write_audit(path, spec_path=spec_path) if takes_spec else audit.write_audit(path)
-    except Exception as exc:  # recorded in the index and on stderr, never hidden
+        written = write_audit(path, spec_path=spec_path)
+    except Exception as exc:  # recorded in the index and warned about, never hidden
         msg = f"{type(exc).__name__}: {exc}"
-        print(f"smcgen: warning: smcgen.audit.write_audit raised {msg}; the index says so", file=sys.stderr)
-        return f"**The paper audit failed**: `smcgen.audit.write_audit` raised `{msg}` (a bug in `smcgen.audit`)."
-    name = Path(written).name if isinstance(written, (str, os.PathLike)) else path.name
-    return f"[{name}]({name}): the paper audit (`smcgen.audit.write_audit`)."
+        warnings.warn(f"{AUDIT}.write_audit raised {msg}; the index says so", SmcgenWarning, stacklevel=2)
+        return f"**The paper audit failed**: `{AUDIT}.write_audit` raised `{msg}` (a bug in `{AUDIT}`)."
+    return f"[{written.name}]({written.name}): the paper audit (`{AUDIT}.write_audit`)."
+
+
+AUDIT = "smcgen.apps.paper.audit"
 
 
 def _context(art: Artifacts, A12: np.ndarray, source: str) -> Context:
@@ -563,11 +554,29 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
     OutputError
         If ``out`` cannot be written (nothing is written).
     """
-    from .figures import FIGURES, write_figure
-
     t_start = time.perf_counter()
     out = Path(out)
-    spec_path = _locate_spec()
+    with packaged_spec() as spec_path:
+        meta = _produce(out, spec_path, t_start, progress=progress)
+    failed = meta["failed"]
+    if meta["checks_failed"]:
+        warnings.warn(
+            f"{meta['checks_failed']} verification check(s) failed; see {out / 'verification.md'}",
+            SmcgenWarning,
+            stacklevel=2,
+        )
+    log.info("paper: wrote %s (%.1f s)", out / "README.md", meta["wall_s"])
+    if failed:
+        what = "; ".join(f"{k}: {v}" for k, v in failed.items())
+        raise SimulationError(
+            f"{len(failed)} run(s) failed numerically ({what}); everything computed is written to {out}, marked failed"
+        )
+
+
+def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> dict[str, Any]:
+    """Everything of :func:`run_paper` but the final messages; returns the run's metadata."""
+    from .figures import FIGURES, write_figure
+
     stage = _staging(out)
     try:
         art, source = _artifacts(spec_path)
@@ -583,7 +592,7 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
         ) as bar:
             store.run_all(runs, keep, bar)
             bar.set_postfix_str("verification", refresh=False)
-            *checks, A12 = _verification(stage, spec_path)
+            n_pass, n_fail, A12 = _verification(stage, spec_path)
             bar.update(1)
             bar.set_postfix_str("audit", refresh=False)
             audit_line = _audit(stage, spec_path)
@@ -601,9 +610,9 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
                     write_figure(stem, stage, pairs["noise"], pairs["abrupt"])
                 bar.update(1)
         failed = {k: m["status"] for k, m in store.metrics.items() if m["status"] != "ok"}
-        meta = {
-            "smcgen": __version__,
-            "casadi": ca.__version__,
+        meta: dict[str, Any] = {
+            "smcgen": smcgen.__version__,
+            "casadi": ca.CasadiMeta.version(),
             "python": platform.python_version(),
             "spec": str(spec_path),
             "artifacts": source,
@@ -627,17 +636,8 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
             ],
         }
         atomic_write(stage / "runs.json", json.dumps(json_safe(runs_json), indent=1, allow_nan=False) + "\n")
-        atomic_write(stage / "README.md", _index(meta, audit_line, checks))
+        atomic_write(stage / "README.md", _index(meta, audit_line, (n_pass, n_fail)))
         _publish(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
-    if checks[1]:
-        print(
-            f"smcgen: warning: {checks[1]} verification check(s) failed; see {out / 'verification.md'}", file=sys.stderr
-        )
-    print(f"smcgen paper: wrote {out / 'README.md'} ({meta['wall_s']:.1f} s)", file=sys.stderr)
-    if failed:
-        what = "; ".join(f"{k}: {v}" for k, v in failed.items())
-        raise SimulationError(
-            f"{len(failed)} run(s) failed numerically ({what}); everything computed is written to {out}, marked failed"
-        )
+    return meta | {"checks_failed": n_fail}

@@ -23,13 +23,14 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 import sympy as sp
 
-from .spec import Spec
-from .to_casadi import to_casadi
+from smcgen.spec import Spec
+from smcgen.to_casadi import to_casadi
 
 __all__ = ["OpenLoopResult", "lyapunov_spectrum", "open_loop", "open_loop_rhs"]
 
@@ -238,7 +239,8 @@ def _reference_escape(
 
     event.terminal = True  # type: ignore[attr-defined]
     sol = solve_ivp(fn, (0.0, t_final), x0, method="DOP853", rtol=rtol, atol=rtol * 1e-2, events=event)
-    return float(sol.t_events[0][0]) if sol.t_events[0].size else None
+    hits = sol.t_events[0] if sol.t_events is not None else np.empty(0)  # None only without events
+    return float(hits[0]) if hits.size else None
 
 
 def lyapunov_spectrum(
@@ -265,14 +267,14 @@ def lyapunov_spectrum(
     xs = tuple(xs)
     J = sp.Matrix(rhs).jacobian(sp.Matrix(xs))
     n = len(xs)
-    x0 = np.array(x0, float)
+    x_init = np.array(x0, float)
     N = round(t_final / dt)
     K = renorm_steps
     state_step, block = _functions(rhs, J, xs, dt, K)
     half_step, _ = _functions(rhs, J, xs, dt / 2, K)
 
     def norms(step: ca.Function, steps: int) -> np.ndarray:
-        out = step.mapaccum("run", steps)(np.append(x0, 0.0))
+        out = step.mapaccum("run", steps)(np.append(x_init, 0.0))
         return np.asarray(out[1], float).ravel()
 
     nrm = norms(state_step, N)
@@ -282,7 +284,7 @@ def lyapunov_spectrum(
         f"RK4 dt={dt / 2:g}": _first_escape(nrm_half, escape_radius, dt / 2),
     }
     for r in reference_rtols:
-        escapes[f"DOP853 rtol={r:g}"] = _reference_escape(rhs, xs, x0, t_final, radius=escape_radius, rtol=r)
+        escapes[f"DOP853 rtol={r:g}"] = _reference_escape(rhs, xs, x_init, t_final, radius=escape_radius, rtol=r)
     # the bounded horizon: before the orbit (at dt and dt/2) first leaves |x| <= box_radius
     boxes = [
         t for t in (_first_escape(nrm, box_radius, dt), _first_escape(nrm_half, box_radius, dt / 2)) if t is not None
@@ -290,7 +292,7 @@ def lyapunov_spectrum(
     n_blocks = N // K
     if boxes:
         n_blocks = max(1, int(min(boxes) / (K * dt)) - 1)  # the last renormalisation inside the box
-    z0 = np.concatenate([x0, np.eye(n).ravel(order="F"), [0.0, 0.0]])
+    z0 = np.concatenate([x_init, np.eye(n).ravel(order="F"), [0.0, 0.0]])
     zs, logs, xmax = block.mapaccum("benettin", n_blocks)(z0)
     logs = np.asarray(logs, float).T  # (n_blocks, n)
     zs = np.asarray(zs, float)
@@ -303,7 +305,7 @@ def lyapunov_spectrum(
         forced=forced,
         disturbance=disturbance,
         parameters=dict(parameters or {}),
-        x0=tuple(float(v) for v in x0),
+        x0=tuple(float(v) for v in x_init),
         t_final=t_final,
         dt=dt,
         renorm=K * dt,
@@ -325,7 +327,7 @@ def open_loop(
     scenario: str | None = None,
     forced: bool = False,
     parameters: dict[str, float] | None = None,
-    **options: float,
+    **options: Any,
 ) -> OpenLoopResult:
     """Lyapunov spectrum, escape time and divergence of the open-loop plant (u = 0) from the scenario's x0.
 
