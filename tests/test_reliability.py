@@ -27,8 +27,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import badinputs as bi
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen import _badinputs as bi
 from smcgen import cache
 from smcgen._hashing import file_sha256, spec_hash
 from smcgen._toml import read_toml

@@ -1,6 +1,6 @@
 """Every invalid spec is refused before anything is written (CONTRACT.md section 1).
 
-The cases live in :mod:`smcgen._badinputs` (which also writes docs/bad_inputs.md).
+The cases live in ``tests/badinputs.py`` (which also writes docs/bad_inputs.md).
 Each runs in process through ``generate``, ``verify`` and ``simulate`` (default output
 folders, an empty working folder); a fifth of them, and the risky ones, also as
 ``python -m smcgen`` subprocesses (one command each, rotating, in parallel). Asserted:
@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
+import badinputs as bi
 from conftest import ROOT, needs_cc
-from smcgen import _badinputs as bi
 from smcgen.errors import SpecError
 from smcgen.expr import MAX_DEPTH, MAX_LENGTH, parse_expr
 from smcgen.simulator import simulate
@@ -196,7 +196,7 @@ def test_fault_is_detected(fault, fault_results) -> None:
 def test_bad_inputs_doc_is_current(spec_results, design_results, fault_results) -> None:
     text = bi.render(spec_results, design_results, fault_results)
     current = bi.DOC.read_text() if bi.DOC.exists() else ""
-    assert current == text, "docs/bad_inputs.md is stale: run `python -m smcgen._badinputs`"
+    assert current == text, f"docs/bad_inputs.md is stale: run `{bi.REGENERATE}`"
 
 
 def test_every_case_edits_its_base() -> None:
