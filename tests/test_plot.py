@@ -248,6 +248,10 @@ def test_epsilon_from_artifacts_is_checked_against_reach_time(tmp_path: Path) ->
         manifest = {"parameters": [{"name": "epsilon", "value": [eps]}]}
         (art / "manifest.json").write_text(json.dumps(manifest))
         assert P.load_result(folder).epsilon == expected
+    summary = json.loads((folder / "summary.json").read_text())
+    (folder / "summary.json").write_text(json.dumps({**summary, "epsilon": None}))  # recorded as absent: final
+    (art / "manifest.json").write_text(json.dumps({"parameters": [{"name": "epsilon", "value": [0.3]}]}))
+    assert P.load_result(folder).epsilon is None
 
 
 def test_times_from_the_columns_without_summary(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ the same way over their own window. Reading the CSV (``numpy.loadtxt``) is what 
 time on large files: about 2 s per 10**6 rows of 10 columns.
 
 The band epsilon is not in ``summary.json`` of every version: it is taken from, in order,
-``summary.json`` ``epsilon``; its ``overrides.epsilon``; the ``epsilon`` parameter in the
+``summary.json`` ``epsilon`` (``null`` there: no band); its ``overrides.epsilon``; the ``epsilon`` parameter in the
 ``manifest.json`` of the folder named by ``summary.json`` ``artifacts``; ``[controller]
 epsilon`` of the spec named by ``summary.json`` ``spec``. A value found outside ``summary.json``
 is used only if it reproduces the recorded reach_time from the sigma columns (so an override or
@@ -210,7 +210,7 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def _numbered(header: Sequence[str], start: int, prefix: str, m: int) -> bool:
-    return list(header[start : start + m]) == [f"{prefix}{i}" for i in range(1, m + 1)]
+    return start >= 1 and list(header[start : start + m]) == [f"{prefix}{i}" for i in range(1, m + 1)]
 
 
 def _layout(header: list[str], path: Path) -> dict[str, Any]:
@@ -329,6 +329,10 @@ def _epsilon_candidates(summary: dict[str, Any], folder: Path) -> list[tuple[str
 
 def _find_epsilon(data: ResultData) -> None:
     recorded = data.summary.get("reach_time", "absent")
+    if "epsilon" in data.summary and data.summary["epsilon"] is None:  # a law run without epsilon (5.1)
+        data.epsilon_source = "summary.json epsilon is null"
+        log.debug("%s: summary.json epsilon is null; no band", data.folder)
+        return
     for source, value, trusted in _epsilon_candidates(data.summary, data.folder):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
             continue
@@ -345,7 +349,7 @@ def _find_epsilon(data: ResultData) -> None:
                 )
                 if not same:
                     log.info(
-                        "epsilon %g from %s does not reproduce reach_time %s of summary.json; band not drawn",
+                        "epsilon %g from %s does not reproduce reach_time %s of summary.json; not used",
                         eps,
                         source,
                         recorded,
