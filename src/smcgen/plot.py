@@ -22,7 +22,7 @@ consecutive samples, one bucket per pixel column of its axes (:func:`envelope_in
 a 10**6-row result draws as fast as a short one and a chattering trace keeps its envelope
 (plotting every sample would show the same picture, only slower). Zoom panels are decimated
 the same way over their own window. Reading the CSV (``numpy.loadtxt``) is what takes the
-time on large files: about 2 s per 10**6 rows of 10 columns.
+time on large files: about 2.5 s of CPU per 10**6 rows of 9 columns, 4 s of 19 (docs/plots.md).
 
 The band epsilon is not in ``summary.json`` of every version: it is taken from, in order,
 ``summary.json`` ``epsilon`` (``null`` there: no band); its ``overrides.epsilon``; the ``epsilon`` parameter in the
