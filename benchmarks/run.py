@@ -47,7 +47,7 @@ from smcgen import fused  # noqa: E402
 from smcgen.cache import COMPILE_FLAGS, compiler_command  # noqa: E402
 from smcgen.pipeline import ensure_artifacts, generate  # noqa: E402
 from smcgen.runtime import Artifacts, load_artifacts  # noqa: E402
-from smcgen.simulator import PingPong, _disturbance_grid, _initial_controller_state, simulate  # noqa: E402
+from smcgen.simulator import PingPong, _disturbance_grid, simulate  # noqa: E402
 
 LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")
 
@@ -60,8 +60,8 @@ def paper_inputs(art: Artifacts) -> tuple[int, float, np.ndarray, np.ndarray, np
     scen = art.scenario("nominal")
     N, dt = 20000, 1e-3
     x0 = np.array(scen["x0"])
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, "adaptive", {})
+    p = art.parameter_vector(x0=x0)
+    xc0 = art.initial_controller_state("adaptive")
     W3 = np.ascontiguousarray(_disturbance_grid(art, scen, N, dt))
     return N, dt, x0, p, xc0, W3, np.zeros((N, 3))
 
@@ -105,13 +105,14 @@ def timeit(fn, reps: int, setup=None) -> dict[str, Any]:
 
 def paper_params(art: Artifacts) -> dict[str, float]:
     """The numbers of the paper scenario, from the artifacts' parameter table."""
-    p = art.parameter_vector({}, x0=np.array(art.scenario("nominal")["x0"]))
+    rv = art.resolve(scenario="nominal")
+    p = rv.p
     off = {e["name"]: e["offset"] for e in art.manifest["parameters"]}
     x1_ref = p[off["x1_ref"] : off["x1_ref"] + 2]
     return {
-        "a": p[off["a"]],
-        "b": p[off["b"]],
-        "c": p[off["c"]],
+        "a": p[off["plant.a"]],
+        "b": p[off["plant.b"]],
+        "c": p[off["plant.c"]],
         "F1": p[off["F"]],
         "F2": p[off["F"] + 1],
         "P11": p[off["P"]],
@@ -125,7 +126,7 @@ def paper_params(art: Artifacts) -> dict[str, float]:
         "switch_fraction": p[off["switch_fraction"]],
         "x1_ref_sq": float(x1_ref @ x1_ref),
         "exponent": 5 / 3,
-        "va0": art.manifest["initial"]["va0"],
+        "va0": float(rv.values["va0"]),
         "w_amp": 0.2,
         "w_freq": 1.5 * math.pi,
     }

@@ -158,7 +158,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     boundary_layer, and the "reference" sub-dict).
     scen: t_final, dt, x0, disturbance (callable t -> array of m), noise
     (None or {power, sample_time, seed}).
-    law: "adaptive" | "fixed" | "barrier" | "reference" (default ctrl["law"]).
+    law: "adaptive" | "fixed" | "barrier" | "reference" | "super_twisting" (default ctrl["law"]).
 
     Returns arrays over the samples k = 0..N-1: t, x (true x_k), y (measured),
     noise, u, s, sigma, vhat, mode, guard (engaged at k), switched (the switch
@@ -169,7 +169,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     N, dt, law, status.
     """
     law = law or ctrl.get("law", "adaptive")
-    if law not in ("adaptive", "fixed", "barrier", "reference"):
+    if law not in ("adaptive", "fixed", "barrier", "reference", "super_twisting"):
         raise ValueError(f"unknown law {law!r}")
     n, m = plant.n, plant.m
     n1 = n - m
@@ -190,11 +190,11 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     x1_ref = ctrl.get("x1_ref")
     x1_ref = x0[:n1] if x1_ref is None else np.asarray(x1_ref, dtype=float)
     ref2 = float(x1_ref @ x1_ref)  # |x1_ref|^2
-    omega = float(ctrl["omega"])
-    a_exp, b_exp = ctrl["exponent"]
+    omega = float(ctrl.get("omega", math.nan))  # super_twisting needs none of these five
+    a_exp, b_exp = ctrl.get("exponent", (5, 3))
     ab = a_exp / b_exp
-    mu = float(ctrl["mu"])
-    eps = float(ctrl["epsilon"])
+    mu = float(ctrl.get("mu", math.nan))
+    eps = float(ctrl.get("epsilon", math.nan))
     Gamma = float(ctrl.get("Gamma", 0.0))
     sf = float(ctrl.get("switch_fraction", 0.0))
     guard_kind = ctrl.get("guard", "readapt")
@@ -234,6 +234,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     va = float(ctrl.get("va0", 0.0))  # v_a(0)
     mode = 1 if law == "barrier" else 0  # mode_0
     kref = float(ctrl["reference"]["k0"]) if law == "reference" else 0.0
+    z = np.zeros(m)  # super_twisting: the integral term z, z_0 = 0 (CONTRACT.md 5.1)
 
     for k in range(N):
         tk = k * dt  # t_k = k dt, computed from k
@@ -242,7 +243,30 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
         y1, y2 = yk[:n1], yk[n1:]
         margin = np.inf
 
-        if law == "reference":
+        if law == "super_twisting":
+            # ---- CONTRACT.md 5.1: Levant's super-twisting algorithm on s of (4) ----
+            st = ctrl["super_twisting"]
+            k1, k2 = float(st["k1"]), float(st["k2"])
+            phi = -gamma * math.exp(-float(y1 @ y1) / ref2)  # (5)-(6), as for the proposed laws
+            x1dot = A11 @ y1 + A12 @ y2
+            dphi = phi * (-2.0 * float(y1 @ x1dot) / ref2)
+            C1 = F - np.diag(phi) @ A12TP
+            s = C1 @ y1 + y2  # (4)
+            u = -np.linalg.solve(
+                B,
+                (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ y1
+                + (C1 @ A12 + A22) @ y2
+                + plant.f(yk)
+                + k1 * np.sign(s) * np.sqrt(np.abs(s))
+                - z,
+            )
+            S[k], SIG[k], VHAT[k], MODE[k] = s, s, float(np.linalg.norm(z)), 0
+            VA[k] = VHAT[k]
+            II[k] = z
+            if ctrl.get("switching", "sign") == "sign":
+                margin = min(margin, float(np.min(np.abs(s))))
+            z = z - dt * k2 * sw(s)  # z_{k+1} = z_k - dt k2 sgn(s_k)
+        elif law == "reference":
             # ---- the method of [1], reconstructed ----
             x1dot = A11 @ y1 + A12 @ y2  # (1) with y
             zeta = G @ y1

@@ -194,6 +194,7 @@ COUPLED4_CTRL = {
         "rate": 0.5,
         "k0": 0.1,
     },
+    "super_twisting": {"k1": 5.0, "k2": 8.0},
 }
 
 
@@ -215,7 +216,7 @@ COUPLED4 = Case(
         },
     },
     spec=SPECS / "coupled4.toml",
-    laws=["adaptive", "reference"],
+    laws=["adaptive", "reference", "super_twisting"],
 )
 
 

@@ -12,7 +12,8 @@ import pytest
 import sympy as sp
 
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen.codegen import build_functions, controller_state_names
+from smcgen.codegen import build_functions
+from smcgen.laws import get_law
 from smcgen.errors import CodegenError
 from smcgen.expr import FUNCTIONS, parse_expr
 from smcgen.to_casadi import to_casadi
@@ -21,7 +22,7 @@ from smcgen.to_casadi import to_casadi
 def _rand_inputs(design, law, rng):
     n, m = design.n, design.m
     y = rng.normal(scale=0.5, size=n)
-    nc = len(controller_state_names(m, law))
+    nc = len(get_law(law).state_names(m))
     xc = rng.normal(scale=0.3, size=nc)
     if law != "reference":
         xc[m] = abs(xc[m])

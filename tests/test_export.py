@@ -39,11 +39,9 @@ def _run(folder: Path, y: np.ndarray) -> np.ndarray:
 
 def _python_controller(art, law, y):
     """The Python controller (the compiled CasADi function of the artifacts) on the same inputs."""
-    from smcgen.simulator import _initial_controller_state
-
-    ctrl = art.controller(law)
-    p = art.parameter_vector({}, x0=np.array(art.scenario()["x0"]))
-    xc = _initial_controller_state(art, law, {})
+    ctrl = art.controller_for(law)  # barrier: the adaptive law's function from mode_0 = 1
+    p = art.parameter_vector()
+    xc = art.initial_controller_state(law)
     rows = []
     for yk in y:
         u, xc, log = ctrl(yk, xc, p, art.scenario()["dt"])

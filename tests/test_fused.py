@@ -60,14 +60,14 @@ def test_small_chunks_cover_any_horizon(odd_artifacts):
     """Chunks (7, 3) force every remainder path; the result is the loop's."""
     fh = FusedHorizon(odd_artifacts, "adaptive", chunks=(7, 3))
     ref = simulate(odd_artifacts, "nominal", "adaptive", engine="loop")
-    from smcgen.simulator import _disturbance_grid, _initial_controller_state
+    from smcgen.simulator import _disturbance_grid
 
     scen = odd_artifacts.scenario("nominal")
     x0 = np.array(scen["x0"])
     W3 = _disturbance_grid(odd_artifacts, scen, 1023, 1e-3)
     X, LOG, failed = fh.run(
         x0,
-        _initial_controller_state(odd_artifacts, "adaptive", {}),
+        odd_artifacts.initial_controller_state("adaptive"),
         odd_artifacts.parameter_vector({}, x0=x0),
         W3,
         np.zeros((1023, 3)),
@@ -93,13 +93,17 @@ def test_failure_semantics_are_the_same(odd_artifacts, engine):
     """A run that blows up stops with the same status, failed_at and rows in both engines."""
     # F = -50: the sliding surface is unstable, x grows like exp(51 t) until it leaves the bound
     for kw, what in (({}, "state bound"), ({"state_bound": float("inf")}, "not finite")):
-        loop = simulate(odd_artifacts, "nominal", "fixed", engine="loop", overrides={"F": [[-50, -50]]}, **kw)
-        other = simulate(odd_artifacts, "nominal", "fixed", engine=engine, overrides={"F": [[-50, -50]]}, **kw)
+        bad = {"overrides": {"F": [[-50, -50]]}, "force": True}  # not Hurwitz: the gate refuses unless forced
+        loop = simulate(odd_artifacts, "nominal", "fixed", engine="loop", **bad, **kw)
+        other = simulate(odd_artifacts, "nominal", "fixed", engine=engine, **bad, **kw)
+        assert loop.summary()["forced"] == ["closed_loop_hurwitz", "p_solves_3"]
         assert loop.status.startswith("failed") and what in loop.status, loop.status
         assert 100 < loop.failed_at < 1000 and len(loop.t) == loop.failed_at + 1
         _same(loop, other)
-    nan = simulate(odd_artifacts, "nominal", "fixed", engine=engine, x0=[np.nan, 0.0, 0.0])
-    assert nan.failed_at == 0 and "nan" in nan.status
+    with pytest.raises(SpecError, match=r"scenario.nominal.x0\[0\]: expected a finite number, found nan"):
+        simulate(odd_artifacts, "nominal", "fixed", engine=engine, x0=[np.nan, 0.0, 0.0])  # the gate refuses it
+    nan = simulate(odd_artifacts, "nominal", "fixed", engine=engine, disturbance_amplitude=1e300, state_bound=np.inf)
+    assert nan.failed_at is not None and nan.failed_at < 5 and ("nan" in nan.status or "not finite" in nan.status)
     # the state bound: the first sample whose next state leaves [-B, B]
     b = simulate(odd_artifacts, "nominal", "adaptive", engine=engine, state_bound=0.39)
     ref = simulate(odd_artifacts, "nominal", "adaptive", engine="loop")

@@ -168,9 +168,9 @@ def test_hand_written_plant_matches_its_spec_text(name):
 
     c = spec["controller"]
     for key, val in c.items():
-        if key == "reference":
+        if key in ("reference", "super_twisting"):
             for rk, rv in val.items():
-                np.testing.assert_array_equal(np.asarray(case.ctrl["reference"][rk], float), np.asarray(rv, float))
+                np.testing.assert_array_equal(np.asarray(case.ctrl[key][rk], float), np.asarray(rv, float))
         elif isinstance(val, str):
             assert case.ctrl[key] == val, key
         else:

@@ -205,7 +205,7 @@ def test_sat_with_a_wide_layer_removes_the_sampling_chattering(paper_artifacts, 
     sign = run_metrics(runs["nominal", "adaptive"])
     assert sign["u_sign_change_fraction"] > 0.9
     sat = run_metrics(
-        simulate(paper_artifacts, "nominal", "adaptive", overrides={"switching": 1, "boundary_layer": 0.2})
+        simulate(paper_artifacts, "nominal", "adaptive", overrides={"switching": "sat", "boundary_layer": 0.2})
     )
     assert sat["u_sign_change_fraction"] < 0.01
     assert sat["control_total_variation"] < 1e-3 * sign["control_total_variation"]

@@ -122,4 +122,5 @@ def test_plant_names_never_collide_with_design_symbols():
     u_fixed = d.laws["fixed"]["u"][0]
     assert {d.sym["mu"], mu_plant, d.sym["v"], v_state} <= u_fixed.free_symbols
     names = [p.name for p in d.params]
-    assert names[:2] == ["k", "plant.mu"] and names.count("mu") == 1
+    # plant parameters are always plant.<name> in the table; overrides may use a bare name no controller key has
+    assert names[:2] == ["plant.k", "plant.mu"] and names.count("mu") == 1

@@ -293,6 +293,8 @@ def test_compiled_equals_vm_equals_sympy(plant: RandomPlant, rnd, tmp_path_facto
         next_ref = np.array([float(e.xreplace(subs).evalf(30)) for e in exprs["state_next"]])
         sigma_ref = np.array([float(e.xreplace(subs).evalf(30)) for e in exprs["sigma"]])
         scale = 1 + np.abs(u_ref).max()
+        if np.abs(sigma_ref).min() < 1e-9:
+            continue  # on the switching surface sgn(sigma) jumps: double and 30-digit sigma may differ in sign
         np.testing.assert_allclose(compiled[0], u_ref, rtol=1e-11, atol=1e-11 * scale)
         np.testing.assert_allclose(compiled[1], next_ref, rtol=1e-11, atol=1e-12)
         np.testing.assert_allclose(compiled[2][2 * m : 3 * m], sigma_ref, rtol=1e-11, atol=1e-12)

@@ -470,7 +470,7 @@ def test_barrier_guard_follows_section_3(paper_artifacts, policy, scenario) -> N
     """epsilon = 0.1 < mu dt = 0.15: the sampled quasi-sliding band does not fit in the barrier,
     so |sigma| >= epsilon happens in the barrier phase and the guard engages."""
     saturate = policy == "saturate"
-    over = {"epsilon": 0.1, "saturate": int(saturate), "v_max": 1500.0}
+    over = {"epsilon": 0.1, "guard": policy, "v_max": 1500.0}
     res = simulate(paper_artifacts, scenario, "adaptive", overrides=over)
     assert res.ok
     s = res.summary()
@@ -492,7 +492,8 @@ def test_no_guard_with_the_paper_epsilon(paper_artifacts) -> None:
     """epsilon = 0.3 > mu dt: the guard never engages in the paper's scenarios (both policies)."""
     for scenario in ("nominal", "abrupt"):
         for sat in (0, 1):
-            res = simulate(paper_artifacts, scenario, "adaptive", overrides={"saturate": sat, "v_max": 1500.0})
+            guard = "saturate" if sat else "readapt"
+            res = simulate(paper_artifacts, scenario, "adaptive", overrides={"guard": guard, "v_max": 1500.0})
             assert res.ok and res.summary()["guard_events"] == 0
             _check_section_3(res, v0=0.2, Gamma=0.3, eps=0.3, sf=0.5, saturate=bool(sat), v_max=1500.0)
 

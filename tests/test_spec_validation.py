@@ -318,7 +318,7 @@ def test_the_open_loop_facts_behind_c_in_docs_spec() -> None:
 
     def with_c(c):
         q = p.copy()
-        q[table["c"]["offset"]] = c
+        q[table["plant.c"]["offset"]] = c
         return q
 
     bounded, peak = _escape_time(rhs, with_c(0.0), False, 600.0)

@@ -23,11 +23,15 @@ RUNS = [
     {"disturbance_amplitude": 2.5, "disturbance_frequency": 0.7},
     {"scenario": "noise", "noise_seed": 11},
     {"law": "fixed", "overrides": {"v": 0.5}},
-    {"overrides": {"F": [[-50, -50]]}},  # fails numerically: a result, not an error
+    {"disturbance_amplitude": 1e12},  # fails numerically (leaves the state bound): a result, not an error
+    {"overrides": {"F": [[-50, -50]]}},  # A11 - A12 F not Hurwitz: refused by the design checks, never run
+    {"overrides": {"mu": -5}},  # breaks a rule of the spec: refused
 ]
 
 
 def _expected(art, run):
+    if run.get("overrides", {}).get("F") == [[-50, -50]] or run.get("overrides", {}).get("mu") == -5:
+        return None  # refused: compared by status below
     res = simulate(
         art,
         run.get("scenario", "nominal"),
@@ -50,8 +54,13 @@ def serial(paper_artifacts):
 def test_each_run_is_its_simulation(paper_artifacts, serial):
     assert [r["run"] for r in serial] == list(range(len(RUNS)))
     for run, got in zip(RUNS, serial, strict=True):
-        assert {k: got[k] for k in DEFAULT_METRICS} == _expected(paper_artifacts, run)
+        want = _expected(paper_artifacts, run)
+        if want is not None:
+            assert {k: got[k] for k in DEFAULT_METRICS} == want
     assert serial[5]["status"].startswith("failed") and serial[0]["status"] == "ok"
+    assert serial[6]["status"].startswith("refused: the design fails") and "closed_loop_hurwitz" in serial[6]["status"]
+    assert serial[7]["status"] == "refused: controller.mu: expected a positive number, found -5"
+    assert serial[6]["iae"] is None and serial[7]["reach_time"] is None
     assert serial[2]["iae"] != serial[0]["iae"] and serial[3]["iae"] != serial[0]["iae"]
 
 
@@ -110,9 +119,9 @@ def test_a_lazy_generator_of_runs(paper_artifacts):
     ("runs", "needle"),
     [
         ([{}, {"mu": 3}], "run 1: unknown key 'mu'"),
-        ([{"overrides": {"nope": 1}}], "run 0: parameter 'nope'"),
+        ([{"overrides": {"nope": 1}}], "run 0: nope: not a key of this spec"),
+        ([{"overrides": {"exponent": [7, 5]}}], "run 0: exponent: structural"),
         ([{"scenario": "missing"}], "run 0: --scenario"),
-        ([{"x0": [1, 2]}], "run 0: x0"),
         (["x"], "run 0: expected a dict"),
     ],
 )
@@ -153,8 +162,10 @@ def test_monte_carlo_runs_are_reproducible_and_in_range(paper_artifacts):
     assert np.all(np.abs(x0 - [0.4, 0.2, 0.2]) <= 0.1) and x0.std(axis=0).min() > 0.03
     assert all(0.5 <= r["disturbance_amplitude"] <= 2 and 100 <= r["overrides"]["mu"] <= 200 for r in a)
     assert [r["noise_seed"] for r in a] == list(range(3, 53))
-    with pytest.raises(SpecError, match="only scalar"):
+    with pytest.raises(SpecError, match=r"vary F=1:2: controller.F: expected a 1 x 2 matrix"):
         monte_carlo_runs(paper_artifacts, 2, vary={"F": (1, 2)})
+    with pytest.raises(SpecError, match=r"vary mu=-10:-1: controller.mu: expected a positive number"):
+        monte_carlo_runs(paper_artifacts, 2, vary={"mu": (-10, -1)})
     with pytest.raises(SpecError, match="no noise table"):
         monte_carlo_runs(paper_artifacts, 2, noise_seeds=True)
 
@@ -223,7 +234,8 @@ def test_cli_sweep_writes_table_and_summary(tmp_path, paper_artifacts):
         ((), "either --runs FILE or --samples N"),
         (("--samples", "2", "--vary", "mu"), "NAME=LO:HI"),
         (("--samples", "2", "--amplitude", "2:1"), "LO <= HI"),
-        (("--samples", "2", "--vary", "zeta=1:2"), "'zeta' is not a parameter"),
+        (("--samples", "2", "--vary", "zeta=1:2"), "zeta: not a key of this spec"),
+        (("--samples", "2", "--vary", "mu=-10:-1"), "controller.mu: expected a positive number"),
         (("--samples", "0"), "positive integer"),
     ],
 )

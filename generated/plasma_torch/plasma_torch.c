@@ -32,6 +32,7 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f10 CASADI_PREFIX(f10)
+#define casadi_f11 CASADI_PREFIX(f11)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
@@ -47,6 +48,8 @@ extern "C" {
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
+#define casadi_s4 CASADI_PREFIX(s4)
+#define casadi_s5 CASADI_PREFIX(s5)
 #define casadi_sign CASADI_PREFIX(sign)
 #define casadi_sq CASADI_PREFIX(sq)
 
@@ -108,7 +111,9 @@ CASADI_SYMBOL_EXPORT int plasma_torch_casadi_real_size(void) { return (int) size
 static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 static const casadi_int casadi_s2[3] = {26, 1, 1};
-static const casadi_int casadi_s3[3] = {7, 1, 1};
+static const casadi_int casadi_s3[3] = {2, 2, 1};
+static const casadi_int casadi_s4[3] = {2, 1, 1};
+static const casadi_int casadi_s5[3] = {7, 1, 1};
 
 /* plasma_torch_rhs:(x[3],u,w,p[26])->(xdot[3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -216,8 +221,100 @@ CASADI_SYMBOL_EXPORT int plasma_torch_rhs_work_bytes(casadi_int *sz_arg, casadi_
   return 0;
 }
 
-/* plasma_torch_controller_fixed:(y[3],xc[3],p[26],dt)->(u,xc_next[3],log[7]) */
+/* plasma_torch_blocks:(x[3],p[26])->(A11[2x2],A12[2],B) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=0.;
+  if (res[0]!=0) res[0][0]=a0;
+  if (res[0]!=0) res[0][1]=a0;
+  a1=1.;
+  if (res[0]!=0) res[0][2]=a1;
+  if (res[0]!=0) res[0][3]=a0;
+  if (res[1]!=0) res[1][0]=a0;
+  if (res[1]!=0) res[1][1]=a1;
+  if (res[2]!=0) res[2][0]=a1;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_blocks(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f1(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_blocks_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_blocks_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_blocks_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_blocks_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_blocks_n_in(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_blocks_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real plasma_torch_blocks_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plasma_torch_blocks_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plasma_torch_blocks_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "A11";
+    case 1: return "A12";
+    case 2: return "B";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_blocks_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_blocks_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    case 1: return casadi_s4;
+    case 2: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_blocks_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_blocks_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* plasma_torch_controller_fixed:(y[3],xc[3],p[26],dt)->(u,xc_next[3],log[7]) */
+static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
   a00=arg[0]? arg[0][0] : 0;
@@ -227,9 +324,9 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a03=(2.*a00);
   a04=arg[0]? arg[0][1] : 0;
   a03=(a03*a04);
-  a05=arg[2]? arg[2][17] : 0;
+  a05=arg[2]? arg[2][9] : 0;
   a05=casadi_sq(a05);
-  a06=arg[2]? arg[2][18] : 0;
+  a06=arg[2]? arg[2][10] : 0;
   a06=casadi_sq(a06);
   a05=(a05+a06);
   a03=(a03/a05);
@@ -273,10 +370,10 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a07=(a07+a06);
   a07=(a09*a07);
   a01=(a01-a07);
-  a07=arg[2]? arg[2][10] : 0;
-  a10=arg[2]? arg[2][11] : 0;
+  a07=arg[2]? arg[2][14] : 0;
+  a10=arg[2]? arg[2][15] : 0;
   a07=(a07+a10);
-  a11=arg[2]? arg[2][19] : 0;
+  a11=arg[2]? arg[2][11] : 0;
   a12=5.0000000000000000e-01;
   a12=(a11<a12);
   a08=(a08+a03);
@@ -286,7 +383,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a04*a05);
   a03=(a03+a05);
   a06=arg[1]? arg[1][0] : 0;
-  a13=arg[2]? arg[2][9] : 0;
+  a13=arg[2]? arg[2][13] : 0;
   a14=(a06*a13);
   a03=(a03+a14);
   a14=casadi_sign(a03);
@@ -295,7 +392,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=1.5000000000000000e+00;
   a11=(a11<a15);
   a15=1.;
-  a16=arg[2]? arg[2][20] : 0;
+  a16=arg[2]? arg[2][12] : 0;
   a16=(a03/a16);
   a02=casadi_fmax(a02,a16);
   a15=casadi_fmin(a15,a02);
@@ -343,7 +440,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_controller_fixed(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f1(arg, res, iw, w, mem);
+  return casadi_f2(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_controller_fixed_checkout(void) {
@@ -402,7 +499,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_controller_fixed_sparsity_ou
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s0;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -424,7 +521,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_controller_fixed_work_bytes(casadi_int *sz
 }
 
 /* plasma_torch_step_fixed:(x[3],xc[3],p[26],w[3],nz[3],dt)->(x_next[3],xc_next[3],log[7]) */
-static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27;
@@ -450,9 +547,9 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a13=arg[4]? arg[4][1] : 0;
   a13=(a03+a13);
   a12=(a12*a13);
-  a14=arg[2]? arg[2][17] : 0;
+  a14=arg[2]? arg[2][9] : 0;
   a14=casadi_sq(a14);
-  a15=arg[2]? arg[2][18] : 0;
+  a15=arg[2]? arg[2][10] : 0;
   a15=casadi_sq(a15);
   a14=(a14+a15);
   a12=(a12/a14);
@@ -497,10 +594,10 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a16=(a16+a15);
   a16=(a18*a16);
   a10=(a10-a16);
-  a16=arg[2]? arg[2][10] : 0;
-  a21=arg[2]? arg[2][11] : 0;
+  a16=arg[2]? arg[2][14] : 0;
+  a21=arg[2]? arg[2][15] : 0;
   a16=(a16+a21);
-  a22=arg[2]? arg[2][19] : 0;
+  a22=arg[2]? arg[2][11] : 0;
   a23=5.0000000000000000e-01;
   a23=(a22<a23);
   a17=(a17+a20);
@@ -510,7 +607,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a13*a19);
   a20=(a20+a19);
   a15=arg[1]? arg[1][0] : 0;
-  a24=arg[2]? arg[2][9] : 0;
+  a24=arg[2]? arg[2][13] : 0;
   a25=(a15*a24);
   a20=(a20+a25);
   a25=casadi_sign(a20);
@@ -519,7 +616,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a26=1.5000000000000000e+00;
   a22=(a22<a26);
   a26=1.;
-  a27=arg[2]? arg[2][20] : 0;
+  a27=arg[2]? arg[2][12] : 0;
   a27=(a20/a27);
   a12=casadi_fmax(a12,a27);
   a26=casadi_fmin(a26,a12);
@@ -654,7 +751,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_step_fixed(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f2(arg, res, iw, w, mem);
+  return casadi_f3(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_step_fixed_checkout(void) {
@@ -717,7 +814,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_step_fixed_sparsity_out(casa
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -739,7 +836,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_fixed_work_bytes(casadi_int *sz_arg, 
 }
 
 /* plasma_torch_controller_adaptive:(y[3],xc[3],p[26],dt)->(u,xc_next[3],log[7]) */
-static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   a00=arg[0]? arg[0][0] : 0;
@@ -749,9 +846,9 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a03=(2.*a00);
   a04=arg[0]? arg[0][1] : 0;
   a03=(a03*a04);
-  a05=arg[2]? arg[2][17] : 0;
+  a05=arg[2]? arg[2][9] : 0;
   a05=casadi_sq(a05);
-  a06=arg[2]? arg[2][18] : 0;
+  a06=arg[2]? arg[2][10] : 0;
   a06=casadi_sq(a06);
   a05=(a05+a06);
   a03=(a03/a05);
@@ -795,7 +892,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a07=(a07+a06);
   a07=(a09*a07);
   a01=(a01-a07);
-  a07=arg[2]? arg[2][10] : 0;
+  a07=arg[2]? arg[2][14] : 0;
   a10=arg[1]? arg[1][2] : 0;
   a11=5.0000000000000000e-01;
   a12=(a10<a11);
@@ -809,19 +906,19 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a04*a05);
   a03=(a03+a05);
   a06=arg[1]? arg[1][0] : 0;
-  a16=arg[2]? arg[2][9] : 0;
+  a16=arg[2]? arg[2][13] : 0;
   a17=(a06*a16);
   a03=(a03+a17);
   a17=casadi_fabs(a03);
-  a18=arg[2]? arg[2][12] : 0;
+  a18=arg[2]? arg[2][16] : 0;
   a19=(a17<a18);
   a20=(a18-a17);
   a20=(a17/a20);
   a20=(a19?a20:0);
   a19=(!a19);
-  a21=arg[2]? arg[2][16] : 0;
+  a21=arg[2]? arg[2][20] : 0;
   a22=(a11<=a21);
-  a23=arg[2]? arg[2][15] : 0;
+  a23=arg[2]? arg[2][19] : 0;
   a23=(a22?a23:0);
   a22=(!a22);
   a22=(a22?a13:0);
@@ -831,7 +928,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a15?a20:0);
   a14=(a14+a15);
   a07=(a07+a14);
-  a15=arg[2]? arg[2][19] : 0;
+  a15=arg[2]? arg[2][11] : 0;
   a20=(a15<a11);
   a19=casadi_sign(a03);
   a19=(a20?a19:0);
@@ -839,7 +936,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a23=1.5000000000000000e+00;
   a15=(a15<a23);
   a23=1.;
-  a22=arg[2]? arg[2][20] : 0;
+  a22=arg[2]? arg[2][12] : 0;
   a22=(a03/a22);
   a02=casadi_fmax(a02,a22);
   a02=casadi_fmin(a23,a02);
@@ -871,7 +968,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a08);
   a05=(a05+a06);
   if (res[1]!=0) res[1][0]=a05;
-  a05=arg[2]? arg[2][13] : 0;
+  a05=arg[2]? arg[2][17] : 0;
   a05=(a17*a05);
   a05=(a05*a16);
   a05=(a05+a13);
@@ -881,7 +978,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05+a16);
   if (res[1]!=0) res[1][1]=a05;
   a05=0.;
-  a16=arg[2]? arg[2][14] : 0;
+  a16=arg[2]? arg[2][18] : 0;
   a05=(a05<a16);
   a05=(a05&&a12);
   a16=(a18*a16);
@@ -912,7 +1009,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_controller_adaptive(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f3(arg, res, iw, w, mem);
+  return casadi_f4(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_controller_adaptive_checkout(void) {
@@ -971,7 +1068,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_controller_adaptive_sparsity
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s0;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -993,7 +1090,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_controller_adaptive_work_bytes(casadi_int 
 }
 
 /* plasma_torch_step_adaptive:(x[3],xc[3],p[26],w[3],nz[3],dt)->(x_next[3],xc_next[3],log[7]) */
-static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34;
@@ -1019,9 +1116,9 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a13=arg[4]? arg[4][1] : 0;
   a13=(a03+a13);
   a12=(a12*a13);
-  a14=arg[2]? arg[2][17] : 0;
+  a14=arg[2]? arg[2][9] : 0;
   a14=casadi_sq(a14);
-  a15=arg[2]? arg[2][18] : 0;
+  a15=arg[2]? arg[2][10] : 0;
   a15=casadi_sq(a15);
   a14=(a14+a15);
   a12=(a12/a14);
@@ -1066,7 +1163,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a16=(a16+a15);
   a16=(a18*a16);
   a10=(a10-a16);
-  a16=arg[2]? arg[2][10] : 0;
+  a16=arg[2]? arg[2][14] : 0;
   a21=arg[1]? arg[1][2] : 0;
   a22=5.0000000000000000e-01;
   a23=(a21<a22);
@@ -1080,19 +1177,19 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a13*a19);
   a20=(a20+a19);
   a15=arg[1]? arg[1][0] : 0;
-  a27=arg[2]? arg[2][9] : 0;
+  a27=arg[2]? arg[2][13] : 0;
   a28=(a15*a27);
   a20=(a20+a28);
   a28=casadi_fabs(a20);
-  a29=arg[2]? arg[2][12] : 0;
+  a29=arg[2]? arg[2][16] : 0;
   a30=(a28<a29);
   a31=(a29-a28);
   a31=(a28/a31);
   a31=(a30?a31:0);
   a30=(!a30);
-  a32=arg[2]? arg[2][16] : 0;
+  a32=arg[2]? arg[2][20] : 0;
   a33=(a22<=a32);
-  a34=arg[2]? arg[2][15] : 0;
+  a34=arg[2]? arg[2][19] : 0;
   a34=(a33?a34:0);
   a33=(!a33);
   a33=(a33?a24:0);
@@ -1102,7 +1199,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a26=(a26?a31:0);
   a25=(a25+a26);
   a16=(a16+a25);
-  a26=arg[2]? arg[2][19] : 0;
+  a26=arg[2]? arg[2][11] : 0;
   a31=(a26<a22);
   a30=casadi_sign(a20);
   a30=(a31?a30:0);
@@ -1110,7 +1207,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a34=1.5000000000000000e+00;
   a26=(a26<a34);
   a34=1.;
-  a33=arg[2]? arg[2][20] : 0;
+  a33=arg[2]? arg[2][12] : 0;
   a33=(a20/a33);
   a12=casadi_fmax(a12,a33);
   a12=casadi_fmin(a34,a12);
@@ -1229,7 +1326,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a19*a17);
   a19=(a19+a15);
   if (res[1]!=0) res[1][0]=a19;
-  a19=arg[2]? arg[2][13] : 0;
+  a19=arg[2]? arg[2][17] : 0;
   a19=(a28*a19);
   a19=(a19*a01);
   a19=(a19+a24);
@@ -1239,7 +1336,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a19+a01);
   if (res[1]!=0) res[1][1]=a19;
   a19=0.;
-  a01=arg[2]? arg[2][14] : 0;
+  a01=arg[2]? arg[2][18] : 0;
   a19=(a19<a01);
   a19=(a19&&a23);
   a01=(a29*a01);
@@ -1270,7 +1367,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_step_adaptive(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f4(arg, res, iw, w, mem);
+  return casadi_f5(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_step_adaptive_checkout(void) {
@@ -1333,7 +1430,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_step_adaptive_sparsity_out(c
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s0;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -1355,7 +1452,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_adaptive_work_bytes(casadi_int *sz_ar
 }
 
 /* plasma_torch_controller_reference:(y[3],xc,p[26],dt)->(u,xc_next,log[7]) */
-static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
   a00=-5.9999999999999998e-01;
@@ -1378,7 +1475,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a09=arg[2]? arg[2][24] : 0;
   a10=arg[1]? arg[1][0] : 0;
   a09=(a09+a10);
-  a11=arg[2]? arg[2][19] : 0;
+  a11=arg[2]? arg[2][11] : 0;
   a12=5.0000000000000000e-01;
   a12=(a11<a12);
   a13=arg[0]? arg[0][0] : 0;
@@ -1397,7 +1494,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a11=(a11<a03);
   a03=1.;
   a07=-1.;
-  a16=arg[2]? arg[2][20] : 0;
+  a16=arg[2]? arg[2][12] : 0;
   a16=(a15/a16);
   a07=casadi_fmax(a07,a16);
   a03=casadi_fmin(a03,a07);
@@ -1448,7 +1545,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_controller_reference(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f5(arg, res, iw, w, mem);
+  return casadi_f6(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_controller_reference_checkout(void) {
@@ -1507,7 +1604,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_controller_reference_sparsit
   switch (i) {
     case 0: return casadi_s1;
     case 1: return casadi_s1;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -1529,7 +1626,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_controller_reference_work_bytes(casadi_int
 }
 
 /* plasma_torch_step_reference:(x[3],xc,p[26],w[3],nz[3],dt)->(x_next[3],xc_next,log[7]) */
-static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25;
@@ -1568,7 +1665,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=arg[2]? arg[2][24] : 0;
   a19=arg[1]? arg[1][0] : 0;
   a18=(a18+a19);
-  a20=arg[2]? arg[2][19] : 0;
+  a20=arg[2]? arg[2][11] : 0;
   a21=5.0000000000000000e-01;
   a21=(a20<a21);
   a22=arg[4]? arg[4][0] : 0;
@@ -1588,7 +1685,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a20=(a20<a12);
   a12=1.;
   a16=-1.;
-  a25=arg[2]? arg[2][20] : 0;
+  a25=arg[2]? arg[2][12] : 0;
   a25=(a24/a25);
   a16=casadi_fmax(a16,a25);
   a12=casadi_fmin(a12,a16);
@@ -1726,7 +1823,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_step_reference(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f6(arg, res, iw, w, mem);
+  return casadi_f7(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_step_reference_checkout(void) {
@@ -1789,7 +1886,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_step_reference_sparsity_out(
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -1811,7 +1908,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_reference_work_bytes(casadi_int *sz_a
 }
 
 /* plasma_torch_w_nominal:(t)->(w) */
-static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=2.0000000000000001e-01;
   a1=4.7123889803846897e+00;
@@ -1824,7 +1921,7 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f7(arg, res, iw, w, mem);
+  return casadi_f8(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_checkout(void) {
@@ -1895,7 +1992,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_work_bytes(casadi_int *sz_arg, c
 }
 
 /* plasma_torch_w_noise:(t)->(w) */
-static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=2.0000000000000001e-01;
   a1=4.7123889803846897e+00;
@@ -1908,7 +2005,7 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f8(arg, res, iw, w, mem);
+  return casadi_f9(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_checkout(void) {
@@ -1979,7 +2076,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* plasma_torch_w_abrupt:(t)->(w) */
-static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=5.;
   a1=arg[0]? arg[0][0] : 0;
@@ -2003,7 +2100,7 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f9(arg, res, iw, w, mem);
+  return casadi_f10(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_checkout(void) {
@@ -2074,7 +2171,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_work_bytes(casadi_int *sz_arg, ca
 }
 
 /* plasma_torch_w_noise_abrupt:(t)->(w) */
-static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=5.;
   a1=arg[0]? arg[0][0] : 0;
@@ -2098,7 +2195,7 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f10(arg, res, iw, w, mem);
+  return casadi_f11(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt_checkout(void) {

@@ -35,6 +35,24 @@ int plasma_torch_rhs_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_i
 #define plasma_torch_rhs_SZ_RES 1
 #define plasma_torch_rhs_SZ_IW 0
 #define plasma_torch_rhs_SZ_W 0
+int plasma_torch_blocks(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int plasma_torch_blocks_checkout(void);
+void plasma_torch_blocks_release(int mem);
+void plasma_torch_blocks_incref(void);
+void plasma_torch_blocks_decref(void);
+casadi_int plasma_torch_blocks_n_in(void);
+casadi_int plasma_torch_blocks_n_out(void);
+casadi_real plasma_torch_blocks_default_in(casadi_int i);
+const char* plasma_torch_blocks_name_in(casadi_int i);
+const char* plasma_torch_blocks_name_out(casadi_int i);
+const casadi_int* plasma_torch_blocks_sparsity_in(casadi_int i);
+const casadi_int* plasma_torch_blocks_sparsity_out(casadi_int i);
+int plasma_torch_blocks_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int plasma_torch_blocks_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define plasma_torch_blocks_SZ_ARG 2
+#define plasma_torch_blocks_SZ_RES 3
+#define plasma_torch_blocks_SZ_IW 0
+#define plasma_torch_blocks_SZ_W 0
 int plasma_torch_controller_fixed(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int plasma_torch_controller_fixed_checkout(void);
 void plasma_torch_controller_fixed_release(int mem);

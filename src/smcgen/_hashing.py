@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 #: Bumped whenever the generated code for the same spec would change.
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"
 
 
 def _umask() -> int:
@@ -29,8 +29,14 @@ def canonical_json(obj: Any) -> str:
 
 
 def spec_hash(raw: dict[str, Any]) -> str:
-    """SHA-256 of the parsed TOML content (comments and layout do not count)."""
-    return hashlib.sha256(canonical_json(raw).encode()).hexdigest()
+    """SHA-256 of the parsed TOML content (comments and layout do not count).
+
+    The order of the scenarios counts (the default scenario is the first where there is no
+    ``nominal``); the order of other keys does not.
+    """
+    scen = raw.get("scenario") if isinstance(raw, dict) else None
+    order = list(scen) if isinstance(scen, dict) else []
+    return hashlib.sha256(canonical_json({"spec": raw, "scenario_order": order}).encode()).hexdigest()
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:

@@ -18,8 +18,21 @@ from typing import Any
 from ._hashing import json_safe
 from .errors import SmcgenError
 
-LAWS = ("fixed", "adaptive", "barrier", "reference")
 BUG_EXIT = 70
+
+
+def _laws() -> tuple[str, ...]:
+    from .laws import LAW_NAMES
+
+    return LAW_NAMES
+
+
+SET_HELP = (
+    "a number of the run, KEY=VALUE with VALUE a TOML value (repeatable): a controller key (mu=100, "
+    "'F=[[2, 1]]', switching=tanh, reference.G=..., super_twisting.k1=...), a plant parameter (plant.NAME=...), "
+    "or a key of the scenario (scenario.dt=1e-4, scenario.x0=[...], scenario.noise.seed=3). Checked by the "
+    "spec's rules (exit 2) and the design checks (exit 1 unless --force); P is re-solved from (3)"
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -42,8 +55,12 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate a scenario of SPEC with the generated controller")
     s.add_argument("spec", metavar="SPEC")
     s.add_argument("--scenario", metavar="NAME")
-    s.add_argument("--law", choices=LAWS)
+    s.add_argument("--law", choices=_laws(), help="the law to run (default: the spec's controller.law)")
     s.add_argument("--engine", choices=("loop", "fused"), default="loop")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    s.add_argument(
+        "--force", action="store_true", help="run even if a design check fails with the --set values (recorded)"
+    )
     s.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name>)")
     s.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/<scenario>)")
     s.add_argument("--repeat", type=int, default=1, metavar="N", help="run N times (timing); write the last")
@@ -65,7 +82,7 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     sw = sub.add_parser("sweep", help="many simulations (batch or Monte Carlo), summary metrics per run")
     sw.add_argument("spec", metavar="SPEC")
     sw.add_argument("--scenario", metavar="NAME")
-    sw.add_argument("--law", choices=LAWS)
+    sw.add_argument("--law", choices=_laws(), help="the law to run (default: the spec's controller.law)")
     sw.add_argument("--engine", choices=("loop", "fused"), default="fused")
     sw.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
     sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/sweep_<scenario>)")
@@ -90,7 +107,9 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     ex = sub.add_parser("export", help="the controller alone as standalone C (header, source, example main)")
     ex.add_argument("spec", metavar="SPEC")
     ex.add_argument("-o", dest="out", metavar="DIR", help="output folder (default results/<name>/export_<law>)")
-    ex.add_argument("--law", choices=LAWS)
+    ex.add_argument("--law", choices=_laws(), help="the law to export (default: the spec's controller.law)")
+    ex.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    ex.add_argument("--force", action="store_true", help="export even if a design check fails with the --set values")
     ex.add_argument("--scenario", metavar="NAME", help="whose dt (and x0, for a default x1_ref) to use")
     ex.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
 
@@ -119,6 +138,27 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _checked_overrides(spec_path: str, items: list[str], scenario: str | None) -> dict[str, Any]:
+    """``--set`` items, checked with the spec's symbolic rules too (SymPy is here: the CLI).
+
+    The overrides are applied to the spec's content and the result parsed as a spec, so a
+    value gets exactly the message a spec with it would (exit 2); the runtime gate then checks
+    the numbers again and re-runs the design checks (:mod:`smcgen.gate`).
+    """
+    from .gate import apply_overrides, parse_set
+
+    overrides = parse_set(items)
+    if not overrides:
+        return overrides
+    from ._toml import read_toml
+    from .spec import parse_spec
+
+    raw = read_toml(spec_path)
+    spec = parse_spec(raw, source=str(spec_path))
+    parse_spec(apply_overrides(raw, overrides, spec.scenario(scenario).name), source=str(spec_path))
+    return overrides
+
+
 def _cmd_simulate(a: argparse.Namespace) -> int:
     from .pipeline import ensure_artifacts
     from .simulator import simulate, write_results
@@ -129,8 +169,18 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         raise _usage(f"--state-bound: expected a positive finite number, found {a.state_bound}")
     if a.out and Path(a.out).exists() and not Path(a.out).is_dir():
         raise _usage(f"-o: expected a folder for the results, found the file {a.out}")
+    overrides = _checked_overrides(a.spec, a.set, a.scenario)
     art = ensure_artifacts(a.spec, a.artifacts)
-    res = simulate(art, a.scenario, a.law, engine=a.engine, repeat=a.repeat, state_bound=a.state_bound)
+    res = simulate(
+        art,
+        a.scenario,
+        a.law,
+        overrides=overrides,
+        engine=a.engine,
+        repeat=a.repeat,
+        state_bound=a.state_bound,
+        force=a.force,
+    )
     out = Path(a.out) if a.out else Path("results") / art.name / res.scenario
     write_results(res, out, extra={"spec": str(a.spec), "artifacts": str(art.folder)})
     s = res.summary()

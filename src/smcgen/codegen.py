@@ -1,6 +1,7 @@
 """From a :class:`~smcgen.design.Design` to CasADi functions, C code and a manifest.
 
-Emitted per law ``L`` (``fixed``, ``adaptive`` (also ``barrier``), ``reference``)::
+Emitted per law ``L`` that owns functions (:mod:`smcgen.laws`: ``fixed``, ``adaptive``, which
+``barrier`` also runs, ``reference`` and ``super_twisting`` where the spec has their tables)::
 
     <name>_controller_L(y[n], xc[nc], p[np], dt) -> (u[m], xc_next[nc], log[3m+4])
     <name>_step_L(x[n], xc[nc], p[np], w[3m], nz[n], dt) -> (x_next[n], xc_next[nc], log[3m+4])
@@ -8,13 +9,14 @@ Emitted per law ``L`` (``fixed``, ``adaptive`` (also ``barrier``), ``reference``
 ``log = [u, s, sigma, vhat, mode, guard, switched]``; ``w`` holds the disturbance
 at t_k, t_k + dt/2 and t_k + dt; ``nz`` is the measurement noise n_k.  The step
 is CONTRACT.md section 3 exactly: controller at y = x + n, one RK4 step of the
-plant with u held.  Also ``<name>_rhs(x, u, w, p)`` (the plant) and
-``<name>_w_<scenario>(t)`` (each scenario's disturbance).
+plant with u held.  Also ``<name>_rhs(x, u, w, p)`` (the plant), ``<name>_blocks(x, p)``
+(A11, A12 and B of (1)-(2) for the runtime's design checks, :mod:`smcgen.gate`) and
+``<name>_w_<scenario>(t)`` (each scenario's disturbance).  The controller state layout of
+each law is its own (``Law.state_names``), recorded in the manifest.
 """
 
 from __future__ import annotations
 
-import json
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -26,23 +28,11 @@ from ._hashing import GENERATOR_VERSION, atomic_write, file_sha256, json_safe
 from .cache import COMPILE_FLAGS, compiler_command, folder_lock
 from .design import Design
 from .errors import CodegenError
-from .runtime import MANIFEST, manifest_digest
+from .laws import REGISTRY, log_fields
+from .manifest import FORMAT, MANIFEST, Manifest
 from .to_casadi import to_casadi
 
-__all__ = ["LOG_FIELDS", "build_functions", "controller_state_names", "write_artifacts"]
-
-
-def controller_state_names(m: int, law: str) -> list[str]:
-    if law == "reference":
-        return ["k"]
-    return [f"I{i + 1}" for i in range(m)] + ["v_a", "mode"]
-
-
-def LOG_FIELDS(m: int) -> list[str]:
-    r = range(1, m + 1)
-    return (
-        [f"u{i}" for i in r] + [f"s{i}" for i in r] + [f"sigma{i}" for i in r] + ["vhat", "mode", "guard", "switched"]
-    )
+__all__ = ["build_functions", "manifest_for", "write_artifacts"]
 
 
 def _param_memo(design: Design, p: ca.SX) -> dict[sp.Basic, Any]:
@@ -59,8 +49,13 @@ def n_params(design: Design) -> int:
     return sum(len(par.symbols) for par in design.params)
 
 
-def _convert(exprs: sp.Matrix | list, memo: dict) -> ca.SX:
+def _convert(exprs: sp.Matrix | list[Any], memo: dict[sp.Basic, Any]) -> ca.SX:
     return ca.vertcat(*[to_casadi(e, memo) for e in exprs])
+
+
+def _matrix(M: sp.Matrix, memo: dict[sp.Basic, Any]) -> ca.SX:
+    rows, cols = M.shape
+    return ca.vertcat(*[ca.horzcat(*[to_casadi(M[i, j], memo) for j in range(cols)]) for i in range(rows)])
 
 
 def build_functions(design: Design) -> dict[str, ca.Function]:
@@ -81,27 +76,34 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
     )
     out[rhs.name()] = rhs
 
+    # the blocks of (1)-(2) as functions of p (and B of x): the runtime's design checks (smcgen.gate)
+    xb, pb = ca.SX.sym("x", n), ca.SX.sym("p", npar)
+    memo = _param_memo(design, pb)
+    memo.update(zip(spec.plant.x, ca.vertsplit(xb), strict=True))
+    blocks = ca.Function(
+        f"{name}_blocks",
+        [xb, pb],
+        [_matrix(design.rf.A11, memo), _matrix(design.rf.A12, memo), _matrix(design.rf.B, memo)],
+        ["x", "p"],
+        ["A11", "A12", "B"],
+    )
+    out[blocks.name()] = blocks
+
     for law, exprs in design.laws.items():
-        nc = len(controller_state_names(m, law))
+        state = list(exprs["state"])
+        nc = len(state)
         y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
         memo = _param_memo(design, p)
-        memo.update(zip(spec.plant.x, ca.vertsplit(y)))
+        memo.update(zip(spec.plant.x, ca.vertsplit(y), strict=True))
         memo[design.dt] = dt
-        if law == "reference":
-            memo[design.k] = xc[0]
-            mode = ca.SX(0)
-        else:
-            memo.update(zip(list(design.I), ca.vertsplit(xc[:m])))
-            memo[design.va] = xc[m]
-            memo[design.mode] = xc[m + 1]
-            mode = xc[m + 1]
+        memo.update(zip(state, ca.vertsplit(xc), strict=True))
         u = _convert(exprs["u"], memo)
         log = ca.vertcat(
             u,
             _convert(exprs["s"], memo),
             _convert(exprs["sigma"], memo),
             to_casadi(exprs["vhat"], memo),
-            mode,
+            to_casadi(exprs["mode"], memo),
             to_casadi(exprs["guard"], memo),
             to_casadi(exprs["switched"], memo),
         )
@@ -164,15 +166,8 @@ def manifest_for(
     design: Design, files: dict[str, str], functions: dict[str, ca.Function], checks: list[dict[str, Any]], forced: bool
 ) -> dict[str, Any]:
     spec, c = design.spec, design.spec.controller
-    laws = {
-        law: {
-            "step": f"{spec.name}_step_{law}",
-            "controller": f"{spec.name}_controller_{law}",
-            "controller_state": controller_state_names(design.m, law),
-        }
-        for law in design.laws
-    }
-    laws["barrier"] = dict(laws["adaptive"])
+    # the runtime face of every law these functions run (smcgen.laws), in the registry's order
+    laws = {name: REGISTRY[name].descriptor(design.m, spec.name) for name in design.law_names}
     scenarios = {
         k: {
             "t_final": s.t_final,
@@ -186,9 +181,8 @@ def manifest_for(
         }
         for k, s in spec.scenarios.items()
     }
-    ref = c.reference
     return {
-        "format": 1,
+        "format": FORMAT,
         "generator": GENERATOR_VERSION,
         "name": spec.name,
         "spec_hash": spec.hash,
@@ -203,10 +197,13 @@ def manifest_for(
         "n": design.n,
         "m": design.m,
         "law": c.law,
-        "exponent": list(c.exponent),
-        "initial": {"va0": float(c.va0), "k0": None if ref is None else float(ref.k0)},
+        "exponent": None if c.exponent is None else list(c.exponent),
         "laws": laws,
-        "log_fields": LOG_FIELDS(design.m),
+        "log_fields": log_fields(design.m),
+        # the spec's content: the numbers every run starts from (smcgen.gate), and its scenarios' order
+        "spec": spec.raw,
+        "scenario_order": list(spec.scenarios),
+        "default_scenario": spec.scenario().name,
         "parameters": _parameter_table(design),
         "lyapunov": {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "source": design.lyap.source},
         "scenarios": scenarios,
@@ -247,7 +244,6 @@ def write_artifacts(
         for fname in sorted(produced):
             atomic_write(out_dir / fname, produced[fname])
             files[fname] = file_sha256(out_dir / fname)
-        manifest = json_safe(manifest_for(design, files, funcs, checks or [], forced))  # strict JSON
-        manifest["manifest_sha256"] = manifest_digest(manifest)
-        atomic_write(mpath, json.dumps(manifest, indent=1, sort_keys=True, allow_nan=False) + "\n")
+        manifest = Manifest.seal(json_safe(manifest_for(design, files, funcs, checks or [], forced)))  # strict JSON
+        atomic_write(mpath, manifest.to_json())
     return out_dir

@@ -14,18 +14,22 @@ Every expression is kept as a SymPy object so that notebooks can print it and
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import sympy as sp
 
+from .laws import REGISTRY, LawExpressions
 from .lyapunov import LyapunovSolution, implied_Q, solve_P
 from .regform import RegularForm, regular_form
 from .spec import Spec
 
-__all__ = ["SWITCHING_CODES", "Design", "Parameter", "derive"]
+__all__ = ["GUARD_CODES", "SWITCHING_CODES", "Design", "DesignContext", "Parameter", "derive", "spow"]
 
 #: numeric code of the switching function (a runtime parameter of the generated code)
 SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}
+#: numeric code of the guard policy (parameter ``guard``)
+GUARD_CODES = {"readapt": 0, "saturate": 1}
 HALF = sp.Rational(1, 2)
 
 
@@ -86,7 +90,13 @@ def switching_function(z: sp.Expr, kind: sp.Expr, delta: sp.Expr) -> sp.Expr:
 
 @dataclass(frozen=True)
 class Design:
-    """The derived controller: every expression of section 3 as SymPy objects."""
+    """The derived controller: every expression of section 3 as SymPy objects.
+
+    ``laws`` maps each law that owns generated functions (see :mod:`smcgen.laws`) to its
+    expressions.  The fields of the proposed laws' terminal manifold (``I``, ``sigma``,
+    ``u_vhat``, ...) are ``None`` where the spec gives none of their keys (a spec for law
+    ``super_twisting`` alone).
+    """
 
     spec: Spec
     rf: RegularForm
@@ -95,11 +105,11 @@ class Design:
     values: dict[sp.Symbol, sp.Expr]
     # symbols
     x: sp.Matrix
-    I: sp.Matrix
-    va: sp.Symbol
-    mode: sp.Symbol
-    vhat: sp.Symbol
-    k: sp.Symbol
+    I: sp.Matrix | None
+    va: sp.Symbol | None
+    mode: sp.Symbol | None
+    vhat: sp.Symbol | None
+    k: sp.Symbol | None
     dt: sp.Symbol
     t: sp.Symbol
     sym: dict[str, sp.Basic]
@@ -109,13 +119,13 @@ class Design:
     s: sp.Matrix
     x1dot: sp.Matrix
     phidot: sp.Matrix
-    spow: sp.Matrix
-    sigma: sp.Matrix
-    norm_sigma: sp.Expr
-    sw: sp.Matrix
-    u_vhat: sp.Matrix  # u of (13)/(21) with vhat a free symbol
-    v_psb: sp.Expr  # (24)
-    laws: dict[str, dict[str, sp.Basic]] = field(repr=False)
+    spow: sp.Matrix | None
+    sigma: sp.Matrix | None
+    norm_sigma: sp.Expr | None
+    sw: sp.Matrix | None
+    u_vhat: sp.Matrix | None  # u of (13)/(21) with vhat a free symbol
+    v_psb: sp.Expr | None  # (24)
+    laws: dict[str, LawExpressions] = field(repr=False)
 
     @property
     def n(self) -> int:
@@ -125,43 +135,87 @@ class Design:
     def m(self) -> int:
         return self.spec.plant.m
 
+    @property
+    def law_names(self) -> list[str]:
+        """Every law these functions can run (``barrier`` where ``adaptive`` is derived)."""
+        return [name for name, law in REGISTRY.items() if law.function in self.laws]
+
     def numeric(self, expr: sp.Basic, exact: bool = False) -> sp.Basic:
         """``expr`` with the spec's numbers in place of the parameter symbols."""
         vals = self.values if exact else {k: sp.Float(float(v), 17) for k, v in self.values.items()}
         return expr.xreplace(vals)
 
 
-def _reference_law(
-    spec: Spec, rf: RegularForm, sym: dict, k: sp.Symbol, dt: sp.Symbol, kind: sp.Symbol, delta: sp.Symbol
-) -> dict[str, sp.Basic]:
-    """The comparison method of [1], reconstructed (docs/reference_method.md)."""
-    G, beta, eta, rate = sym["G"], sym["beta"], sym["eta"], sym["rate"]
-    p, q = spec.controller.reference.exponent
-    e = sp.Rational(p, q)
-    x1dot = rf.A11 * rf.x1 + rf.A12 * rf.x2
-    zeta = G * rf.x1
-    zdot = G * x1dot
-    sigma_r = zeta + zdot.applyfunc(lambda z: spow(z, e)) / beta
-    sw = sigma_r.applyfunc(lambda z: switching_function(z, kind, delta))
-    r2 = rf.A21 * rf.x1 + rf.A22 * rf.x2 + rf.f
-    target = -beta * sp.Rational(q, p) * zdot.applyfunc(lambda z: spow(z, 2 - e)) - (k + eta) * sw
-    u = (G * rf.A12 * rf.B).inv() * (target - G * rf.A11 * x1dot - G * rf.A12 * r2)
-    nsr = sp.sqrt(sum(z**2 for z in sigma_r))
-    return {
-        "u": u,
-        "s": zeta,
-        "sigma": sigma_r,
-        "vhat": k,
-        "zeta_dot": zdot,
-        "state_next": sp.Matrix([k + dt * rate * nsr]),
-    }
+@dataclass
+class DesignContext:
+    """What every law's symbolic face builds on (:meth:`smcgen.laws.Law.expressions`).
+
+    The surface (4)-(6) and the model part of the equivalent control are computed once::
+
+        model_part = (C1 A11 + A21 - dPhi A12^T P) x1 + (C1 A12 + A22) x2 + f(x)
+
+    ``sym`` holds the design's parameter symbols (Dummies: a plant parameter called ``mu``
+    never collides with the gain), ``cache`` what laws share (:func:`smcgen.laws.ntsm.core`).
+    """
+
+    spec: Spec
+    rf: RegularForm
+    sym: dict[str, sp.Basic]
+    dt: sp.Symbol
+    t: sp.Symbol
+    phi: sp.Matrix
+    C1: sp.Matrix
+    s: sp.Matrix
+    x1dot: sp.Matrix
+    phidot: sp.Matrix
+    model_part: sp.Matrix
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.spec.plant.n
+
+    @property
+    def m(self) -> int:
+        return self.spec.plant.m
+
+    def switching(self, z: sp.Expr) -> sp.Expr:
+        """The switching function of the spec (a runtime parameter: sign, sat or tanh)."""
+        return switching_function(z, self.sym["switching"], self.sym["boundary_layer"])
+
+    def symbol(self, name: str) -> sp.Symbol:
+        return _sym(name)
+
+    def symbols(self, name: str, k: int) -> sp.Matrix:
+        return _vec(name, k)
+
+
+class _Table:
+    """The parameter table being built: names (as in overrides), symbols and the spec's values."""
+
+    def __init__(self) -> None:
+        self.params: list[Parameter] = []
+        self.values: dict[sp.Symbol, sp.Expr] = {}
+
+    def add(self, name: str, obj: Any, value: Any, shape: tuple[int, ...], symmetric: bool = False) -> None:
+        if isinstance(obj, sp.MatrixBase):
+            if symmetric:
+                syms = tuple(obj[i, j] for i in range(shape[0]) for j in range(i, shape[1]))
+                vals = [value[i][j] for i in range(shape[0]) for j in range(i, shape[1])]
+            else:
+                syms = tuple(obj)
+                vals = list(np.ravel(np.array(value, dtype=object)))
+        else:
+            syms, vals = (obj,), [value]
+        self.params.append(Parameter(name, shape, syms, symmetric))
+        for s_, v_ in zip(syms, vals, strict=True):
+            self.values[s_] = _exact(v_)
 
 
 def derive(spec: Spec) -> Design:
-    """Derive the symbolic controller of the paper for ``spec`` (any n, m)."""
+    """Derive the symbolic controller of the paper for ``spec`` (any n, m), every available law."""
     plant, c = spec.plant, spec.controller
-    n, m = plant.n, plant.m
-    r = n - m
+    m, r = plant.m, plant.n - plant.m
     rf = regular_form(plant)
     theta_vals = plant.parameter_values
     A11 = np.array(rf.A11.subs(theta_vals), float)
@@ -177,68 +231,40 @@ def derive(spec: Spec) -> Design:
         "F": _mat("F", m, r),
         "P": _symmat("P", r),
         "gamma": _vec("gamma", m),
-        "omega": _sym("omega"),
-        "mu": _sym("mu"),
-        "v": _sym("v"),
-        "epsilon": _sym("epsilon"),
-        "Gamma": _sym("Gamma"),
-        "switch_fraction": _sym("switch_fraction"),
-        "v_max": _sym("v_max"),
-        "saturate": _sym("guard_saturate"),
         "x1_ref": _vec("x1_ref", r),
         "switching": _sym("switching"),
         "boundary_layer": _sym("boundary_layer"),
+        **{k: _sym(k) for k in ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction", "v_max")},
+        "saturate": _sym("guard_saturate"),
+        "G": _mat("G", m, r),
+        **{k: _sym(k) for k in ("beta", "eta", "rate", "k1", "k2")},
     }
-    gains = set(sym) | {"G", "beta", "eta", "rate", "va0", "k0"}
-    # a plant parameter named like a gain is addressed as "plant.<name>" in overrides
-    params = [
-        Parameter(f"plant.{name}" if name in gains else name, (), (s,))
-        for name, s in zip(plant.parameters, plant.theta)
-    ]
-    values: dict[sp.Symbol, sp.Expr] = dict(theta_vals)
-
-    def add(name: str, value, shape: tuple[int, ...], symmetric: bool = False) -> None:
-        obj = sym[name]
-        if isinstance(obj, sp.MatrixBase):
-            if symmetric:
-                syms = tuple(obj[i, j] for i in range(shape[0]) for j in range(i, shape[1]))
-                vals = [value[i][j] for i in range(shape[0]) for j in range(i, shape[1])]
-            else:
-                syms = tuple(obj)
-                vals = list(np.ravel(np.array(value, dtype=object)))
-        else:
-            syms, vals = (obj,), [value]
-        params.append(Parameter(name, shape, syms, symmetric))
-        for s_, v_ in zip(syms, vals):
-            values[s_] = _exact(v_)
-
-    add("F", c.F.tolist(), (m, r))
-    add("P", lyap.P.tolist(), (r, r), symmetric=True)
-    add("gamma", list(c.gamma), (m,))
-    for name in ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction"):
-        add(name, getattr(c, name), ())
-    add("v_max", c.v_max if c.v_max is not None else 0, ())
-    add("saturate", 1 if c.guard == "saturate" else 0, ())
-    add("x1_ref", list(c.x1_ref) if c.x1_ref is not None else [None] * r, (r,))
-    add("switching", SWITCHING_CODES[c.switching], ())
-    add("boundary_layer", c.boundary_layer if c.boundary_layer is not None else 1, ())
+    table = _Table()
+    for name, s_ in zip(plant.parameters, plant.theta, strict=True):
+        table.add(f"plant.{name}", s_, plant.parameters[name], ())
+    # the surface (4)-(6), shared by every law
+    table.add("F", sym["F"], c.F.tolist(), (m, r))
+    table.add("P", sym["P"], lyap.P.tolist(), (r, r), symmetric=True)
+    table.add("gamma", sym["gamma"], list(c.gamma), (m,))
+    table.add("x1_ref", sym["x1_ref"], list(c.x1_ref) if c.x1_ref is not None else [None] * r, (r,))
+    table.add("switching", sym["switching"], SWITCHING_CODES[c.switching], ())
+    table.add("boundary_layer", sym["boundary_layer"], c.boundary_layer if c.boundary_layer is not None else 1, ())
+    if c.proposed:
+        for name in ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction"):
+            table.add(name, sym[name], getattr(c, name), ())
+        table.add("v_max", sym["v_max"], c.v_max if c.v_max is not None else 0, ())
+        table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())
     if c.reference is not None:
-        ref = c.reference
-        sym.update({"G": _mat("G", m, r), "beta": _sym("beta"), "eta": _sym("eta"), "rate": _sym("rate")})
-        add("G", ref.G.tolist(), (m, r))
+        table.add("reference.G", sym["G"], c.reference.G.tolist(), (m, r))
         for name in ("beta", "eta", "rate"):
-            add(name, getattr(ref, name), ())
-    x = sp.Matrix(plant.x)
-    x1, x2 = rf.x1, rf.x2
-    F, P, gamma, omega, mu = sym["F"], sym["P"], sym["gamma"], sym["omega"], sym["mu"]
-    eps, x1_ref = sym["epsilon"], sym["x1_ref"]
-    kind, delta = sym["switching"], sym["boundary_layer"]
-    I = _vec("I", m)
-    va, mode, vhat, k = _sym("v_a"), _sym("mode"), _sym("vhat"), _sym("k")
-    dt, t = _sym("dt"), sp.Symbol("t", real=True)  # t: the spec's time symbol (reserved there)
-    a, b = c.exponent
-    e = sp.Rational(a, b)
+            table.add(f"reference.{name}", sym[name], getattr(c.reference, name), ())
+    if c.super_twisting is not None:
+        for name in ("k1", "k2"):
+            table.add(f"super_twisting.{name}", sym[name], getattr(c.super_twisting, name), ())
 
+    x1, x2 = rf.x1, rf.x2
+    F, P, gamma, x1_ref = sym["F"], sym["P"], sym["gamma"], sym["x1_ref"]
+    dt, t = _sym("dt"), sp.Symbol("t", real=True)  # t: the spec's time symbol (reserved there)
     # (5)-(6): phi_i = -gamma_i exp(-|x1|^2 / |x1_ref|^2)
     ratio = (x1.T * x1)[0] / (x1_ref.T * x1_ref)[0]
     phi = sp.Matrix([-gamma[i] * sp.exp(-ratio) for i in range(m)])
@@ -248,67 +274,27 @@ def derive(spec: Spec) -> Design:
     x1dot = rf.A11 * x1 + rf.A12 * x2  # (1)
     phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * x1dot)[0] for i in range(m)])
     dPhi = sp.diag(*phidot)
-    sp_ = s.applyfunc(lambda z: spow(z, e))
-    sigma = s + omega * I  # (12), I = int_0^t s^(a/b)
-    nsig = sp.sqrt(sum(z**2 for z in sigma))
-    sw = sigma.applyfunc(lambda z: switching_function(z, kind, delta))
-    # (13) / (21) with vhat free
-    inner = (
-        (C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * x1
-        + (C1 * rf.A12 + rf.A22) * x2
-        + rf.f
-        + omega * sp_
-        + (vhat + mu) * sw
-    )
-    u_vhat = -rf.B.inv() * inner
-    v_psb = nsig / (eps - nsig)  # (24)
+    model_part = (C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * x1 + (C1 * rf.A12 + rf.A22) * x2 + rf.f
+    ctx = DesignContext(spec, rf, sym, dt, t, phi, C1, s, x1dot, phidot, model_part)
 
-    sf, vmax, sat, Gam = sym["switch_fraction"], sym["v_max"], sym["saturate"], sym["Gamma"]
-    in_barrier = mode >= HALF
-    guard = sp.Piecewise((1, sp.And(in_barrier, nsig >= eps)), (0, True))
-    v_guard = sp.Piecewise((vmax, sat >= HALF), (va, True))  # the guard's gain: saturate | readapt
-    vhat_ad = sp.Piecewise((va, mode < HALF), (v_psb, nsig < eps), (v_guard, True))
-    fires = sp.And(mode < HALF, sf > 0, nsig <= sf * eps)
-    switched = sp.Piecewise((1, fires), (0, True))
-    mode_next = sp.Piecewise(
-        (switched, mode < HALF),
-        (sp.Piecewise((0, sp.And(nsig >= eps, sat < HALF)), (1, True)), True),
-    )
-    va_next = sp.Piecewise((va + dt * Gam * nsig, mode < HALF), (va, True))
-    I_next = I + dt * sp_
-    adaptive = {
-        "u": u_vhat.xreplace({vhat: vhat_ad}),
-        "vhat": vhat_ad,
-        "guard": guard,
-        "switched": switched,
-        "state_next": I_next.col_join(sp.Matrix([va_next, mode_next])),
-    }
-    fixed = {
-        "u": u_vhat.xreplace({vhat: sym["v"]}),
-        "vhat": sym["v"],
-        "guard": sp.Integer(0),
-        "switched": sp.Integer(0),
-        "state_next": I_next.col_join(sp.Matrix([va, mode])),
-    }
-    laws: dict[str, dict[str, sp.Basic]] = {"fixed": fixed, "adaptive": adaptive}
-    for law in laws.values():
-        law.update({"s": s, "sigma": sigma})
-    if c.reference is not None:
-        laws["reference"] = _reference_law(spec, rf, sym, k, dt, kind, delta)
-        laws["reference"].update({"guard": sp.Integer(0), "switched": sp.Integer(0)})
-
+    laws: dict[str, LawExpressions] = {}
+    for law in REGISTRY.values():
+        if law.function == law.name and law.available(c):
+            laws[law.name] = law.expressions(ctx)
+    ntsm = ctx.cache.get("ntsm")
+    ref_k = laws["reference"]["state"][0] if "reference" in laws else None
     return Design(
         spec=spec,
         rf=rf,
         lyap=lyap,
-        params=tuple(params),
-        values=values,
-        x=x,
-        I=I,
-        va=va,
-        mode=mode,
-        vhat=vhat,
-        k=k,
+        params=tuple(table.params),
+        values=table.values,
+        x=sp.Matrix(plant.x),
+        I=None if ntsm is None else ntsm.I,
+        va=None if ntsm is None else ntsm.va,
+        mode=None if ntsm is None else ntsm.mode,
+        vhat=None if ntsm is None else ntsm.vhat,
+        k=ref_k,
         dt=dt,
         t=t,
         sym=sym,
@@ -317,11 +303,11 @@ def derive(spec: Spec) -> Design:
         s=s,
         x1dot=x1dot,
         phidot=phidot,
-        spow=sp_,
-        sigma=sigma,
-        norm_sigma=nsig,
-        sw=sw,
-        u_vhat=u_vhat,
-        v_psb=v_psb,
+        spow=None if ntsm is None else ntsm.spow,
+        sigma=None if ntsm is None else ntsm.sigma,
+        norm_sigma=None if ntsm is None else ntsm.norm_sigma,
+        sw=None if ntsm is None else ntsm.sw,
+        u_vhat=None if ntsm is None else ntsm.u_vhat,
+        v_psb=None if ntsm is None else ntsm.v_psb,
         laws=laws,
     )

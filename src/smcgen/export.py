@@ -87,10 +87,23 @@ def _api_header(
         "",
         "/* offsets of the parameters in p (row-major; a symmetric matrix: its upper triangle) */",
     ]
+    tied = {
+        "F": "tied to P by (3)",
+        "P": "DERIVED: solved from (3) with F and Q",
+    }
     for e in table:
+        note = f", {tied[e['name']]}" if e["name"] in tied else ""
         lines.append(
-            f"#define {U}_P_{e['name']} {e['offset']}  /* {e['name']}, shape {e['shape']}, {e['size']} value(s) */"
+            f"#define {U}_P_{c_name(e['name'])} {e['offset']}  /* {e['name']}, shape {e['shape']}, "
+            f"{e['size']} value(s){note} */"
         )
+    lines += [
+        "",
+        "/* F and P are one design: P solves (3), (A11 - A12 F)^T P + P (A11 - A12 F) = -Q.  Never",
+        " * write F (or P) alone into p: export again with the new numbers, which re-solves P,",
+        " *     smcgen export SPEC --set 'F=[[...]]' -o DIR     (or smcgen.gate.resolve in Python),",
+        f" * and copy the new {P}_p0.  The other entries of p may be set freely within the spec's rules. */",
+    ]
     lines += [
         "",
         "typedef struct {",
@@ -189,8 +202,24 @@ int main(void) {{
 """
 
 
-def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = None, scenario: str | None = None) -> Path:
+def c_name(name: str) -> str:
+    """A parameter name as a C identifier part (``reference.G`` -> ``reference_G``)."""
+    return name.replace(".", "_")
+
+
+def export_controller(
+    art: Artifacts,
+    out_dir: str | Path,
+    law: str | None = None,
+    scenario: str | None = None,
+    overrides: dict[str, Any] | None = None,
+    *,
+    force: bool = False,
+) -> Path:
     """Write the standalone C controller of ``law`` into ``out_dir``; see the module docstring.
+
+    The numbers are the spec's, with ``overrides`` applied through :mod:`smcgen.gate` (the
+    spec's rules and design checks; P re-solved from (3)).
 
     Raises
     ------
@@ -200,17 +229,16 @@ def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = Non
         The output folder cannot be written.
     """
     from . import __version__
-    from .simulator import _initial_controller_state
 
-    law = law or art.manifest["law"]
+    rv = art.resolve(law, scenario, overrides, force=force)
+    law = rv.law
     entry = art.law_entry(law)
-    scen = art.scenario(scenario)
+    scen = art.scenario(rv.scenario.name)
+    scen["dt"] = rv.scenario.dt
     fn = entry["controller"]
     P = f"{art.name}_{law}"
-    ctrl = ca.Function.deserialize(art.manifest["functions"][fn])
-    x0 = np.asarray(scen["x0"], float)
-    p = art.parameter_vector({}, x0=x0)
-    xc0 = _initial_controller_state(art, law, {})
+    ctrl = art.manifest.deserialize(fn)
+    p, xc0 = rv.p, rv.xc0
     table = art.manifest["parameters"]
     x1_ref = next(e for e in table if e["name"] == "x1_ref")
     n, m = art.n, art.m
@@ -260,6 +288,8 @@ def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = Non
             ],
             "x1_ref_from_x0": any(v is None for v in x1_ref["value"]),
             "initial_controller_state": xc0.tolist(),
+            "overrides": rv.overrides,
+            "forced": list(rv.forced),
             "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",
             "suppressions": SUPPRESSIONS,
             "files": {f: file_sha256(out_dir / f) for f in sorted(produced)},
@@ -272,12 +302,14 @@ def export_controller(art: Artifacts, out_dir: str | Path, law: str | None = Non
 
 def run_cli(a: Any) -> int:
     """``smcgen export SPEC -o DIR``."""
+    from .gate import parse_set
     from .pipeline import resolve_artifacts
 
+    overrides = parse_set(getattr(a, "set", None) or [])
     art = resolve_artifacts(a.spec, a.artifacts)
     law = a.law or art.manifest["law"]
     out = Path(a.out) if a.out else Path("results") / art.name / f"export_{law}"
-    export_controller(art, out, law, a.scenario)
+    export_controller(art, out, law, a.scenario, overrides, force=getattr(a, "force", False))
     P = f"{art.name}_{law}"
     print(f"exported the {law} controller of {art.name} into {out}")
     print(f"  build: cd {out} && cc -std=c99 -O2 {P}.c {P}_casadi.c example_main.c -lm -o controller")

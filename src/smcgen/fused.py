@@ -178,7 +178,7 @@ class FusedHorizon:
 
     def __init__(self, art: Artifacts, law: str, chunks: Sequence[int] = CHUNKS) -> None:
         self.chunks = tuple(sorted(set(chunks) - {1}, reverse=True))
-        self.step = art.step(law)
+        self.step = art.step_for(law)
         self.backend = art.backend
         step_name = art.law_entry(law)["step"]
         serialized = art.manifest["functions"][step_name]

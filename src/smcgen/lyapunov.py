@@ -9,6 +9,7 @@ that is exactly (3).  The residual is reported relative to ``|Q|``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import sympy as sp
@@ -24,7 +25,7 @@ class LyapunovSolution:
     Q: np.ndarray
     Acl: np.ndarray
     residual: float  # |Acl^T P + P Acl + Q|_F / |Q|_F
-    source: str  # "control.lyap" (P solved from Q) or "spec" (P given, Q implied)
+    source: Literal["control.lyap", "spec", "singular"]  # P solved from Q, P given (Q implied), or (3) singular
 
 
 def closed_loop_matrix(A11: np.ndarray, A12: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -35,7 +36,7 @@ def closed_loop_matrix(A11: np.ndarray, A12: np.ndarray, F: np.ndarray) -> np.nd
 def residual_3(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray) -> float:
     """Relative residual of (3): |Acl^T P + P Acl + Q|_F / max(|Q|_F, 1e-300)."""
     R = Acl.T @ P + P @ Acl + Q
-    return float(np.linalg.norm(R) / max(np.linalg.norm(Q), 1e-300))
+    return float(np.linalg.norm(R)) / max(float(np.linalg.norm(Q)), 1e-300)
 
 
 def lyapunov_singular(Acl: np.ndarray, rtol: float = 1e-10) -> bool:
@@ -62,7 +63,9 @@ def solve_P(A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray) -> L
         P = np.full_like(Q, np.nan)
         return LyapunovSolution(P, Q, Acl, float("inf"), "singular")
     if np.allclose(Q, Q.T, rtol=0, atol=0):
-        P = np.asarray(control.lyap(Acl.T, Q), float)
+        # method="scipy" pinned: SciPy's Bartels-Stewart, the solver smcgen.gate runs on the runtime
+        # path, so a spec and an override with the same numbers give the same bits (slycot would not)
+        P = np.asarray(control.lyap(Acl.T, Q, method="scipy"), float)
     else:
         P = np.asarray(scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q), float)
     P = 0.5 * (P + P.T)

@@ -53,6 +53,8 @@ class SimulationResult:
     backend: str = "compiled"
     epsilon: float = math.nan
     states: list[str] = field(default_factory=list)
+    forced: list[str] = field(default_factory=list)  # design checks that failed and were run anyway
+    overrides: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -92,6 +94,8 @@ class SimulationResult:
             "control_energy": float(dt * (self.u**2).sum()),
             "control_total_variation": float(du),
             "peak_abs_u": float(np.abs(self.u).max()) if self.u.size else None,
+            "overrides": self.overrides,
+            "forced": self.forced,
         }
 
 
@@ -121,17 +125,6 @@ def _disturbance_grid(
     amp = scaling(amplitude, art.m, "disturbance amplitude")
     freq = scaling(frequency, art.m, "disturbance frequency")
     return disturbance_grid(art).grid(scen["function"], N, dt, amp, freq)
-
-
-def _initial_controller_state(art: Artifacts, law: str, overrides: dict[str, Any]) -> np.ndarray:
-    m = art.m
-    init = art.manifest["initial"]
-    if law == "reference":
-        return np.array([float(overrides.get("k0", init["k0"]))])
-    xc = np.zeros(m + 2)
-    xc[m] = float(overrides.get("va0", init["va0"]))
-    xc[m + 1] = 1.0 if law == "barrier" else 0.0
-    return xc
 
 
 class PingPong:
@@ -237,6 +230,7 @@ def simulate(
     disturbance_amplitude: Any = 1.0,
     disturbance_frequency: Any = 1.0,
     noise_seed: int | None = None,
+    force: bool = False,
 ) -> SimulationResult:
     """Simulate one scenario with the generated step function.
 
@@ -247,7 +241,10 @@ def simulate(
     scenario, law : str, optional
         Default: the spec's ``nominal`` scenario (else the first) and its law.
     overrides : dict, optional
-        Parameter values by name (``mu``, ``F``, ``P``, ..., ``va0``, ``k0``).
+        Values by the spec's keys (CONTRACT.md 5.6): ``mu``, ``F``, ``reference.G``,
+        ``plant.<name>``, ``scenario.dt``, ... Each goes through :mod:`smcgen.gate`: the spec's
+        rules (:class:`~smcgen.errors.SpecError`), the design checks with the new numbers
+        (:class:`~smcgen.errors.VerificationError` unless ``force``), P re-solved from (3).
     engine : {"loop", "fused"}
         "loop" calls the compiled step once per sample from Python; "fused" runs
         the horizon in compiled chunks (:mod:`smcgen.fused`).  Same numbers.
@@ -263,26 +260,23 @@ def simulate(
     noise_seed : int, optional
         Seed of the scenario's measurement noise instead of the spec's (the
         scenario must have a noise table).
+    force : bool
+        Run even if a design check fails with these numbers (recorded in ``summary()["forced"]``).
     """
-    overrides = dict(overrides or {})
-    law = law or art.manifest["law"]
-    art.law_entry(law)
     if engine not in ENGINES:
         raise SpecError(f"--engine: expected one of {list(ENGINES)}, found {engine!r}")
-    scen = art.scenario(scenario)
-    dt = float(scen["dt"])
-    N = round(scen["t_final"] / dt)
-    x0 = np.asarray(scen["x0"] if x0 is None else x0, float)
-    if x0.shape != (art.n,):
-        raise SpecError(f"x0: expected {art.n} numbers, found shape {list(x0.shape)}")
-    init = {k: overrides.pop(k) for k in ("va0", "k0") if k in overrides}
-    p = art.parameter_vector(overrides, x0=x0)
-    xc0 = _initial_controller_state(art, law, init)
+    # every number through the gate: the spec's rules, the design checks, P from (3)
+    rv = art.resolve(law, scenario, overrides, x0=x0, noise_seed=noise_seed, force=force)
+    law = rv.law
+    sc = rv.scenario
+    dt, N = sc.dt, sc.steps
+    x0 = np.asarray(sc.x0, float)
+    p, xc0 = rv.p, rv.xc0
+    scen = art.scenario(sc.name)
     W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency)
-    NZ = _noise(art, scen, N, dt, noise_seed)
-    step = art.step(law)
-    eps_entry = next(e for e in art.manifest["parameters"] if e["name"] == "epsilon")
-    epsilon = float(p[eps_entry["offset"]])
+    NZ = _noise(art, sc, N, dt)
+    step = art.step_for(law)
+    epsilon = rv.epsilon
     if engine == "fused":
         from .fused import fused_horizon
 
@@ -322,7 +316,9 @@ def simulate(
         wall_s_per_run=wall,
         backend=art.backend,
         epsilon=epsilon,
-        states=list(art.manifest["states"]),
+        states=art.manifest.states,
+        forced=list(rv.forced),
+        overrides=rv.overrides,
     )
 
 
@@ -340,17 +336,12 @@ def _zeros(N: int, n: int) -> np.ndarray:
     return z
 
 
-def _noise(art: Artifacts, scen: dict[str, Any], N: int, dt: float, seed: int | None) -> np.ndarray:
-    nz = scen.get("noise")
-    if seed is not None:
-        if not nz:
-            raise SpecError(f"noise seed: scenario {scen['name']!r} has no noise table to seed")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise SpecError(f"noise seed: expected a non-negative integer, found {seed!r}")
-        nz = dict(nz, seed=int(seed))
-    if not nz:
+def _noise(art: Artifacts, sc: Any, N: int, dt: float) -> np.ndarray:
+    """n_k for k < N from the scenario's (resolved) noise table; zeros without one."""
+    nz = sc.noise
+    if nz is None:
         return _zeros(N, art.n)
-    return band_limited_noise(N, art.n, dt, nz["power"], nz["sample_time"], nz["seed"])
+    return band_limited_noise(N, art.n, dt, nz.power, nz.sample_time, nz.seed)
 
 
 def _failure_message(art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, dt: float, bound: float) -> str:

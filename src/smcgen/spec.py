@@ -9,21 +9,21 @@ symbolic checks of the verification stage are true identities.
 from __future__ import annotations
 
 import ast
-import difflib
 import keyword
-import math
 import re
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import sympy as sp
 
+from . import rules
 from ._hashing import spec_hash
 from ._toml import read_toml
 from .errors import SpecError
 from .expr import FUNCTIONS, parse_expr
 from .expr import MAX_LENGTH as MAX_EXPR_LENGTH
+from .rules import MAX_STEPS, PROPOSED_KEYS
 
 __all__ = [
     "MAX_NAME",
@@ -39,15 +39,10 @@ __all__ = [
     "parse_spec",
 ]
 
-LAWS = ("fixed", "adaptive", "barrier", "reference")
-GUARDS = ("readapt", "saturate")
-SWITCHINGS = ("sign", "sat", "tanh")
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _RESERVED = {"t", "pi", "ifelse", "and", "or", "not"} | set(FUNCTIONS) | set(keyword.kwlist)
 MAX_NAME = 64  # characters in a name (the spec name is a folder and a C identifier prefix)
 MAX_STATES = 64  # n: the derivation is symbolic; larger plants are out of scope
-MAX_STEPS = 10_000_000  # samples per scenario: the simulator keeps every sample in memory
-_SHOW = 60  # characters of a found value quoted in a message
 
 
 @dataclass(frozen=True)
@@ -104,6 +99,14 @@ class Reference:
 
 
 @dataclass(frozen=True)
+class SuperTwisting:
+    """Gains of Levant's super-twisting algorithm (``[controller.super_twisting]``, CONTRACT.md 5.1)."""
+
+    k1: sp.Rational
+    k2: sp.Rational
+
+
+@dataclass(frozen=True)
 class Controller:
     """The ``[controller]`` table; symbols follow the paper (docs/glossary.md)."""
 
@@ -112,13 +115,13 @@ class Controller:
     Q: sp.Matrix | None
     P: sp.Matrix | None
     gamma: tuple[sp.Rational, ...]
-    omega: sp.Rational
-    exponent: tuple[int, int]
-    mu: sp.Rational
+    omega: sp.Rational | None  # None: not given (law "super_twisting" needs none of these six)
+    exponent: tuple[int, int] | None
+    mu: sp.Rational | None
     v: sp.Rational
-    epsilon: sp.Rational
-    Gamma: sp.Rational
-    va0: sp.Rational
+    epsilon: sp.Rational | None
+    Gamma: sp.Rational | None
+    va0: sp.Rational | None
     switch_fraction: sp.Rational
     guard: str
     v_max: sp.Rational | None
@@ -126,6 +129,12 @@ class Controller:
     switching: str
     boundary_layer: sp.Rational | None
     reference: Reference | None
+    super_twisting: SuperTwisting | None = None
+
+    @property
+    def proposed(self) -> bool:
+        """The keys of the proposed laws (13), (21)-(24), (29) are all given (they can be derived)."""
+        return all(getattr(self, k) is not None for k in PROPOSED_KEYS)
 
 
 @dataclass(frozen=True)
@@ -176,87 +185,28 @@ class Spec:
 # --------------------------------------------------------------------------- readers
 
 
-def _kind(value: Any) -> str:
-    return {"dict": "table", "list": "list", "str": "string", "bool": "boolean", "int": "integer"}.get(
-        type(value).__name__, type(value).__name__
-    )
+_kind, _count, _show, _check_keys = rules.kind, rules.count, rules.show, rules.check_keys
 
 
-def _count(k: int, noun: str) -> str:
-    return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
+def _exact(value: rules.Number) -> sp.Rational:
+    """A validated TOML number as an exact Rational of its decimal text."""
+    return sp.Integer(value) if isinstance(value, int) else sp.Rational(repr(value))
 
 
-def _show(value: Any) -> str:
-    """``repr(value)`` on one line, shortened for a message."""
-    text = repr(value)
-    return text if len(text) <= _SHOW else text[: _SHOW - 3] + "..."
-
-
-def _check_keys(table: dict[str, Any], where: str, allowed: set[str], required: set[str]) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        close = difflib.get_close_matches(unknown[0], sorted(allowed), n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        head = f"{where}: unknown key" if where else "unknown top-level key"
-        raise SpecError(f"{head} {_show(unknown[0])}{hint}; expected one of {sorted(allowed)}")
-    missing = sorted(required - set(table))
-    if missing:
-        also = f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""
-        raise SpecError(f"{where + '.' if where else ''}{missing[0]}: missing required key{also}")
+def _exact_opt(value: rules.Number | None) -> sp.Rational | None:
+    return None if value is None else _exact(value)
 
 
 def _number(value: Any, where: str) -> sp.Rational:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SpecError(f"{where}: expected a number, found {_kind(value)} {_show(value)}")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise SpecError(f"{where}: expected a finite number, found {value!r}")
-    if isinstance(value, int):
-        if abs(value) > 2**1023:  # beyond a double: it could not reach the generated code
-            raise SpecError(
-                f"{where}: expected a finite number (a double), found an integer of {len(str(abs(value)))} digits"
-            )
-        return sp.Integer(value)
-    return sp.Rational(repr(value))
-
-
-def _positive(value: Any, where: str) -> sp.Rational:
-    x = _number(value, where)
-    if x <= 0:
-        raise SpecError(f"{where}: expected a positive number, found {value!r}")
-    return x
-
-
-def _nonneg(value: Any, where: str) -> sp.Rational:
-    x = _number(value, where)
-    if x < 0:
-        raise SpecError(f"{where}: expected a number >= 0, found {value!r}")
-    return x
-
-
-def _vector(value: Any, where: str, length: int) -> tuple[sp.Rational, ...]:
-    if not isinstance(value, list):
-        raise SpecError(f"{where}: expected a list of {length} numbers, found {_kind(value)} {_show(value)}")
-    if len(value) != length:
-        raise SpecError(f"{where}: expected {_count(length, 'number')}, found {len(value)}")
-    return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
+    return _exact(rules.number(value, where))
 
 
 def _nonneg_vector(value: Any, where: str, length: int) -> tuple[sp.Rational, ...]:
-    vec = _vector(value, where, length)
-    for i, v in enumerate(vec):
-        if v < 0:
-            raise SpecError(f"{where}[{i}]: expected a number >= 0, found {value[i]!r}")
-    return vec
+    return tuple(_exact(v) for v in rules.nonneg_vector(value, where, length))
 
 
-def _matrix(value: Any, where: str, rows: int, cols: int) -> sp.Matrix:
-    shape = f"a {rows} x {cols} matrix (list of {rows} rows of {cols} numbers)"
-    if not isinstance(value, list) or not all(isinstance(r, list) for r in value):
-        raise SpecError(f"{where}: expected {shape}, found {_show(value)}")
-    if len(value) != rows or any(len(r) != cols for r in value):
-        found = f"{len(value)} rows of lengths {_show([len(r) for r in value])}"
-        raise SpecError(f"{where}: expected {shape}, found {found}")
-    return sp.Matrix([[_number(v, f"{where}[{i}][{j}]") for j, v in enumerate(r)] for i, r in enumerate(value)])
+def _matrix(value: list[list[rules.Number]]) -> sp.Matrix:
+    return sp.Matrix([[_exact(v) for v in row] for row in value])
 
 
 def _name(v: str, where: str, *, reserved: bool = True) -> str:
@@ -279,25 +229,6 @@ def _names(value: Any, where: str, count: int | None = None) -> tuple[str, ...]:
     if count is not None and len(value) != count:
         raise SpecError(f"{where}: expected {_count(count, 'name')}, found {len(value)}")
     return tuple(_name(v, where) for v in value)
-
-
-def _exponent(value: Any, where: str) -> tuple[int, int]:
-    if (
-        not isinstance(value, list)
-        or len(value) != 2
-        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
-    ):
-        raise SpecError(f"{where}: expected two odd positive integers [a, b], found {_show(value)}")
-    a, b = value
-    if a <= 0 or b <= 0 or a % 2 == 0 or b % 2 == 0 or not (1 < a / b < 2):
-        raise SpecError(f"{where}: expected odd positive integers a, b with 1 < a/b < 2, found {value!r}")
-    return a, b
-
-
-def _choice(value: Any, where: str, options: tuple[str, ...]) -> str:
-    if not isinstance(value, str) or value not in options:
-        raise SpecError(f"{where}: expected one of {list(options)}, found {_show(value)}")
-    return value
 
 
 # --------------------------------------------------------------------------- sections
@@ -403,140 +334,50 @@ def _check_values(e: sp.Expr, params: dict[str, sp.Rational], where: str, text: 
         )
 
 
-_CONTROLLER_KEYS = {
-    "law",
-    "F",
-    "Q",
-    "P",
-    "gamma",
-    "omega",
-    "exponent",
-    "mu",
-    "v",
-    "epsilon",
-    "Gamma",
-    "va0",
-    "switch_fraction",
-    "guard",
-    "v_max",
-    "x1_ref",
-    "switching",
-    "boundary_layer",
-    "reference",
-}
-
-
-def _reference(raw: Any, m: int, r: int, ctrl: Controller) -> Reference:
-    w = "controller.reference"
-    if not isinstance(raw, dict):
-        raise SpecError(f"{w}: expected a table, found {_kind(raw)} {_show(raw)}")
-    _check_keys(raw, w, {"G", "beta", "exponent", "eta", "rate", "k0"}, {"G"})
-    return Reference(
-        G=_matrix(raw["G"], f"{w}.G", m, r),
-        beta=_positive(raw.get("beta", 1), f"{w}.beta"),
-        exponent=_exponent(raw["exponent"], f"{w}.exponent") if "exponent" in raw else ctrl.exponent,
-        eta=_positive(raw["eta"], f"{w}.eta") if "eta" in raw else ctrl.mu,
-        rate=_nonneg(raw["rate"], f"{w}.rate") if "rate" in raw else ctrl.Gamma,
-        k0=_nonneg(raw["k0"], f"{w}.k0") if "k0" in raw else ctrl.va0,
-    )
-
-
-def _x1_ref(value: Any, r: int) -> tuple[sp.Rational, ...]:
-    x1_ref = _vector(value, "controller.x1_ref", r)
-    if not sum(float(v) ** 2 for v in x1_ref) > 0:
-        raise SpecError(
-            f"controller.x1_ref: expected a vector with |x1_ref|^2 > 0 in double precision "
-            f"((6) divides by it), found {_show(value)}"
-        )
-    return x1_ref
-
-
 def _controller(raw: Any, n: int, m: int) -> Controller:
-    if not isinstance(raw, dict):
-        raise SpecError(f"controller: expected a table, found {_kind(raw)} {_show(raw)}")
-    required = {"law", "F", "gamma", "omega", "exponent", "mu", "epsilon", "Gamma", "va0"}
-    _check_keys(raw, "controller", _CONTROLLER_KEYS, required)
-    law = _choice(raw["law"], "controller.law", LAWS)
-    r = n - m
-    F = _matrix(raw["F"], "controller.F", m, r)
-    if ("Q" in raw) == ("P" in raw):
-        found = "both" if "Q" in raw else "neither"
-        raise SpecError(
-            f"controller.Q: expected exactly one of Q (P is solved from (3)) or P (checked against (3)), found {found}"
-        )
-    Q = _matrix(raw["Q"], "controller.Q", r, r) if "Q" in raw else None
-    P = _matrix(raw["P"], "controller.P", r, r) if "P" in raw else None
-    if law == "fixed" and "v" not in raw:
-        raise SpecError("controller.v: missing required key (law 'fixed' needs the known bound v)")
-    guard = _choice(raw.get("guard", "readapt"), "controller.guard", GUARDS)
-    if guard == "saturate" and "v_max" not in raw:
-        raise SpecError("controller.v_max: missing required key (guard 'saturate' needs v_max)")
-    switching = _choice(raw.get("switching", "sign"), "controller.switching", SWITCHINGS)
-    if switching != "sign" and "boundary_layer" not in raw:
-        raise SpecError(f"controller.boundary_layer: missing required key (switching {switching!r} needs it)")
-    sf = _nonneg(raw.get("switch_fraction", 1), "controller.switch_fraction")
-    if sf > 1:
-        raise SpecError(f"controller.switch_fraction: expected a number in [0, 1], found {raw['switch_fraction']!r}")
-    ctrl = Controller(
-        law=law,
-        F=F,
-        Q=Q,
-        P=P,
-        gamma=_nonneg_vector(raw["gamma"], "controller.gamma", m),
-        omega=_positive(raw["omega"], "controller.omega"),
-        exponent=_exponent(raw["exponent"], "controller.exponent"),
-        mu=_positive(raw["mu"], "controller.mu"),
-        v=_nonneg(raw.get("v", 0), "controller.v"),
-        epsilon=_positive(raw["epsilon"], "controller.epsilon"),
-        Gamma=_nonneg(raw["Gamma"], "controller.Gamma"),
-        va0=_nonneg(raw["va0"], "controller.va0"),
-        switch_fraction=sf,
-        guard=guard,
-        v_max=_positive(raw["v_max"], "controller.v_max") if "v_max" in raw else None,
-        x1_ref=_x1_ref(raw["x1_ref"], r) if "x1_ref" in raw else None,
-        switching=switching,
-        boundary_layer=(
-            _positive(raw["boundary_layer"], "controller.boundary_layer") if "boundary_layer" in raw else None
+    """The ``[controller]`` table: :func:`smcgen.rules.controller_values`, then exact numbers."""
+    from .laws import LAW_NAMES
+
+    c = rules.controller_values(raw, n, m, LAW_NAMES)
+    ref = c.reference
+    st = c.super_twisting
+    return Controller(
+        law=c.law,
+        F=_matrix(c.F),
+        Q=_matrix(c.Q) if c.Q is not None else None,
+        P=_matrix(c.P) if c.P is not None else None,
+        gamma=tuple(_exact(v) for v in c.gamma),
+        omega=_exact_opt(c.omega),
+        exponent=c.exponent,
+        mu=_exact_opt(c.mu),
+        v=_exact(c.v),
+        epsilon=_exact_opt(c.epsilon),
+        Gamma=_exact_opt(c.Gamma),
+        va0=_exact_opt(c.va0),
+        switch_fraction=_exact(c.switch_fraction),
+        guard=c.guard,
+        v_max=_exact_opt(c.v_max),
+        x1_ref=tuple(_exact(v) for v in c.x1_ref) if c.x1_ref is not None else None,
+        switching=c.switching,
+        boundary_layer=_exact_opt(c.boundary_layer),
+        reference=None
+        if ref is None
+        else Reference(
+            G=_matrix(ref.G),
+            beta=_exact(ref.beta),
+            exponent=ref.exponent,
+            eta=_exact(ref.eta),
+            rate=_exact(ref.rate),
+            k0=_exact(ref.k0),
         ),
-        reference=None,
+        super_twisting=None if st is None else SuperTwisting(_exact(st.k1), _exact(st.k2)),
     )
-    if "reference" in raw:
-        return replace(ctrl, reference=_reference(raw["reference"], m, r, ctrl))
-    if law == "reference":
-        raise SpecError("controller.reference: missing required table (law 'reference' needs at least G)")
-    return ctrl
-
-
-def _is_multiple(a: float, b: float) -> bool:
-    q = a / b
-    return abs(q - round(q)) <= 1e-9 * max(1.0, abs(q)) and round(q) >= 1
 
 
 def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario:
     w = f"scenario.{name}"
     _name(name, "scenario", reserved=False)
-    if not isinstance(raw, dict):
-        raise SpecError(f"{w}: expected a table, found {_kind(raw)} {_show(raw)}")
-    _check_keys(raw, w, {"t_final", "dt", "x0", "disturbance", "noise"}, {"t_final", "dt", "x0", "disturbance"})
-    t_final = float(_positive(raw["t_final"], f"{w}.t_final"))
-    dt = float(_positive(raw["dt"], f"{w}.dt"))
-    if not _is_multiple(t_final, dt):
-        raise SpecError(
-            f"{w}.t_final: expected an integer multiple of dt = {dt}, found t_final / dt = {t_final / dt!r}"
-        )
-    steps = round(t_final / dt)
-    if steps > MAX_STEPS:
-        raise SpecError(
-            f"{w}.t_final: expected at most {MAX_STEPS:,} samples t_final / dt (the simulator keeps "
-            f"every sample in memory), found {steps:,}; use a larger dt or a shorter t_final"
-        )
-    x0 = tuple(float(v) for v in _vector(raw["x0"], f"{w}.x0", plant.n))
-    r = plant.n - plant.m
-    if not x1_ref_given and not sum(v * v for v in x0[:r]) > 0:
-        raise SpecError(
-            f"{w}.x0: expected a non-zero x1 part, found {list(x0[:r])}: the default x1_ref = x1(0) "
-            "gives |x1_ref| = 0 in (6); set controller.x1_ref"
-        )
+    nums = rules.scenario_values(name, raw, plant.n, plant.m, x1_ref_given)
     dist = raw["disturbance"]
     if not isinstance(dist, list) or not all(isinstance(d, str) for d in dist):
         raise SpecError(f"{w}.disturbance: expected a list of {plant.m} expression strings, found {_show(dist)}")
@@ -562,29 +403,9 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
         )
         _check_values(e, plant.parameters, where, d)
         exprs.append(e)
-    noise = None
-    if "noise" in raw:
-        nz = raw["noise"]
-        wn = f"{w}.noise"
-        if not isinstance(nz, dict):
-            raise SpecError(f"{wn}: expected a table {{power, sample_time, seed}}, found {_kind(nz)} {_show(nz)}")
-        _check_keys(nz, wn, {"power", "sample_time", "seed"}, {"power", "sample_time", "seed"})
-        pw = nz["power"]
-        power = (
-            tuple(float(p) for p in _nonneg_vector(pw, f"{wn}.power", plant.n))
-            if isinstance(pw, list)
-            else (float(_nonneg(pw, f"{wn}.power")),) * plant.n
-        )
-        st = float(_positive(nz["sample_time"], f"{wn}.sample_time"))
-        if not _is_multiple(st, dt):
-            raise SpecError(
-                f"{wn}.sample_time: expected an integer multiple of dt = {dt}, found sample_time / dt = {st / dt!r}"
-            )
-        seed = nz["seed"]
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise SpecError(f"{wn}.seed: expected a non-negative integer, found {_show(seed)}")
-        noise = Noise(power, st, seed)
-    return Scenario(name, t_final, dt, x0, tuple(exprs), tuple(dist), noise)
+    nz = nums.noise
+    noise = None if nz is None else Noise(nz.power, nz.sample_time, nz.seed)
+    return Scenario(name, nums.t_final, nums.dt, nums.x0, tuple(exprs), tuple(dist), noise)
 
 
 def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:

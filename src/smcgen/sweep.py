@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ._hashing import atomic_write, json_safe
-from .errors import SpecError
+from .errors import SpecError, VerificationError
 from .runtime import Artifacts, load_artifacts
 from .simulator import ENGINES, SimulationResult, simulate
 
@@ -108,8 +108,12 @@ def _one(
             disturbance_frequency=run.get("disturbance_frequency", 1.0),
             noise_seed=run.get("noise_seed"),
         )
-    except SpecError as exc:
-        raise SpecError(f"run {i}: {exc}") from None
+    except (SpecError, VerificationError) as exc:
+        # a value that breaks a rule of the spec or a design check: the sample is refused, never "ok"
+        refused: dict[str, Any] = {"run": i, "status": f"refused: {exc}"}
+        if not callable(metrics):
+            refused.update({k: None for k in metrics if k != "status"})
+        return refused
     if callable(metrics):
         out = dict(metrics(res))
     else:
@@ -138,9 +142,37 @@ def _batch(
     return [_one(art, i, run, scenario, law, engine, metrics, keep) for i, run in batch]
 
 
-def _batches(runs: Iterable[Any], size: int) -> Iterator[list[tuple[int, dict[str, Any]]]]:
+class _KeyCheck:
+    """Refuses, before anything runs, a run whose keys the artifacts do not have (checked once per key set).
+
+    Values are the gate's business in the worker (a bad value refuses that sample only); an
+    unknown override key, scenario or law is a malformed sweep and stops it with the run named.
+    """
+
+    def __init__(self, art: Artifacts, scenario: str | None, law: str | None) -> None:
+        self.art, self.scenario, self.law = art, scenario, law
+        self.seen: set[tuple[Any, ...]] = set()
+
+    def __call__(self, i: int, run: dict[str, Any]) -> dict[str, Any]:
+        from .gate import apply_overrides
+
+        _check_run(i, run)
+        keys = (run.get("scenario", self.scenario), run.get("law", self.law), tuple(sorted(run.get("overrides") or {})))
+        if keys in self.seen:
+            return run
+        try:
+            scen = self.art.scenario(keys[0])["name"]
+            self.art.law_entry(keys[1] or self.art.manifest.law)
+            apply_overrides(self.art.manifest["spec"], dict.fromkeys(keys[2]), scen)
+        except SpecError as exc:
+            raise SpecError(f"run {i}: {exc}") from None
+        self.seen.add(keys)
+        return run
+
+
+def _batches(runs: Iterable[Any], size: int, check: _KeyCheck) -> Iterator[list[tuple[int, dict[str, Any]]]]:
     it = iter(enumerate(runs))
-    while batch := [(i, _check_run(i, r)) for i, r in itertools.islice(it, size)]:
+    while batch := [(i, check(i, r)) for i, r in itertools.islice(it, size)]:
         yield batch
 
 
@@ -185,8 +217,9 @@ def sweep(
     Returns
     -------
     list of dict
-        ``{"run": i, **metrics}`` per run, ``status`` "ok" or what failed (a
-        failed run is a result, not an error).
+        ``{"run": i, **metrics}`` per run, ``status`` "ok", what failed (a
+        failed run is a result, not an error), or ``"refused: ..."`` where the run's values
+        break a rule of the spec or a design check (:mod:`smcgen.gate`; nothing ran).
 
     Raises
     ------
@@ -221,11 +254,12 @@ def sweep(
         disturbance_grid(art)
         for lw in {law or art.manifest["law"]}:
             fused_horizon(art, lw)
+    check = _KeyCheck(art, scenario, law)
     results: dict[int, dict[str, Any]] = {}
     bar = tqdm(total=total, unit="run", desc=f"sweep {art.name}", disable=not progress, mininterval=0.5)
     try:
         if executor is None:
-            for batch in _batches(runs, batch_size):
+            for batch in _batches(runs, batch_size, check):
                 for r in _batch(folder, batch, scenario, law, engine, metrics, keep_results):
                     results[r["run"]] = r
                 bar.update(len(batch))
@@ -239,6 +273,7 @@ def sweep(
                 (scenario, law, engine, metrics, keep_results),
                 results,
                 bar,
+                check,
             )
     finally:
         bar.close()
@@ -256,10 +291,11 @@ def _dispatch(
     args: tuple,
     results: dict[int, dict[str, Any]],
     bar: Any,
+    check: _KeyCheck,
 ) -> None:
     """Submit batches with at most ``in_flight`` outstanding; collect as they finish."""
     pending: set[cf.Future] = set()
-    batches = _batches(runs, batch_size)
+    batches = _batches(runs, batch_size, check)
     exhausted = False
     try:
         while pending or not exhausted:
@@ -319,14 +355,17 @@ def monte_carlo_runs(
     rng = np.random.default_rng(seed)
     x0 = np.asarray(scen["x0"], float)
     spread = np.broadcast_to(np.asarray(x0_spread, float), x0.shape)
-    table = {e["name"]: e for e in art.manifest["parameters"]}
     vary = dict(vary or {})
     for name, iv in vary.items():
-        if name not in table and name not in ("va0", "k0"):
-            raise SpecError(f"vary: {name!r} is not a parameter of these artifacts; known: {sorted(table)}")
-        if name in table and table[name]["size"] != 1:
-            raise SpecError(f"vary: {name!r} has {table[name]['size']} entries; only scalar parameters can be varied")
-        vary[name] = _interval(iv, f"vary {name}")
+        lo_hi = _interval(iv, f"vary {name}")
+        vary[name] = lo_hi
+        # a range that breaks a rule of the spec is refused before any run (a design check that
+        # fails inside the range only refuses those samples)
+        for end in lo_hi:
+            try:
+                art.resolve(scenario=scen["name"], overrides={name: end}, force=True)
+            except SpecError as exc:
+                raise SpecError(f"vary {name}={lo_hi[0]:g}:{lo_hi[1]:g}: {exc}") from None
     amp = _interval(amplitude, "amplitude") if amplitude is not None else None
     freq = _interval(frequency, "frequency") if frequency is not None else None
     runs = []
@@ -410,7 +449,15 @@ def write_sweep(
                 "max": float(vals.max()),
                 "count": int(vals.size),
             }
-    summary = {"runs": len(results), "ok": len(ok), "failed": len(results) - len(ok), "metrics": agg, **(extra or {})}
+    refused = sum(str(r.get("status", "")).startswith("refused") for r in results)
+    summary = {
+        "runs": len(results),
+        "ok": len(ok),
+        "refused": refused,
+        "failed": len(results) - len(ok) - refused,
+        "metrics": agg,
+        **(extra or {}),
+    }
     atomic_write(out / "sweep.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
     return out
 
@@ -483,7 +530,8 @@ def run_cli(a: Any) -> int:
         art, runs_in, scenario=scen["name"], law=law, engine=a.engine, workers=a.workers, progress=not a.no_progress
     )
     wall = time.perf_counter() - t0
-    failed = sum(r["status"] != "ok" for r in results)
+    refused = sum(str(r["status"]).startswith("refused") for r in results)
+    failed = sum(r["status"] != "ok" for r in results) - refused
     write_sweep(
         out,
         runs_in,
@@ -513,7 +561,7 @@ def run_cli(a: Any) -> int:
     )
     print(
         f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {len(results)} runs in {wall:.2f} s "
-        f"({len(results) / wall:.0f} runs/s); {len(results) - failed} ok, {failed} failed"
+        f"({len(results) / wall:.0f} runs/s); {len(results) - failed - refused} ok, {refused} refused, {failed} failed"
     )
     print(f"results: {out}", file=sys.stdout)
     return 0

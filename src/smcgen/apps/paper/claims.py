@@ -18,6 +18,10 @@ import numpy as np
 
 from smcgen.metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
 
+#: "omega = 0" of the ablation: the spec's rules require omega > 0 (CONTRACT.md section 1), so the terminal
+#: term is switched off by a value at which omega I and omega sig(s)^(a/b) are below 1e-9 of s
+OMEGA_OFF = 1e-9
+
 __all__ = ["TOLERANCE", "Context", "results_markdown"]
 
 Lookup = Callable[..., dict[str, Any]]  # lookup(scenario, law, **overrides) -> metrics
@@ -98,7 +102,7 @@ def _claims(m: Lookup, c: Context) -> list[tuple[str, str, str, str]]:
     ts = nom["s0"] ** (1 - a / b) / (c.omega * (1 - a / b))
     s_noise = c.noise_std * math.sqrt(float(np.sum(c.F**2)) + 1.0)
     dmax = max(c.deltas)
-    sat = m("nominal", "adaptive", switching=1, boundary_layer=dmax)
+    sat = m("nominal", "adaptive", switching="sat", boundary_layer=dmax)
 
     def vs(key: str, s: str) -> str:
         return f"{_f(P[s][key])} vs {_f(R[s][key])}"
@@ -166,7 +170,7 @@ def _claims(m: Lookup, c: Context) -> list[tuple[str, str, str, str]]:
             _verdict(len(held) == len(scen), bool(held)) + (f" (holds in: {', '.join(held)})" if held else ""),
         )
     )
-    low = {s: m(s, "adaptive", mu=c.low_gain, eta=c.low_gain) for s in ("nominal", "abrupt")}
+    low = {s: m(s, "adaptive", **{"mu": c.low_gain, "reference.eta": c.low_gain}) for s in ("nominal", "abrupt")}
     ratio = P["abrupt"]["vhat_peak_in_window"] / P["nominal"]["vhat_peak_in_window"]
     ratio_low = low["abrupt"]["vhat_peak_in_window"] / low["nominal"]["vhat_peak_in_window"]
     rows.append(
@@ -258,7 +262,7 @@ def _summary(m: Lookup, c: Context) -> str:
     """One line per contribution: what removing it does to the IAE, at both gain levels."""
     variants = (
         ("(i)/(iii) φ (γ = 0 removes it)", {"gamma": [0.0] * c.gamma.size}),
-        ("(ii) the terminal surface (12) (ω = 0 removes it)", {"omega": 0.0}),
+        ("(ii) the terminal surface (12) (ω → 0 removes it)", {"omega": OMEGA_OFF}),
         ("(iv) the barrier phase (switch_fraction = 0 removes it)", {"switch_fraction": 0.0}),
     )
     lines = [
@@ -268,7 +272,7 @@ def _summary(m: Lookup, c: Context) -> str:
     ]
     for name, ov in variants:
         parts = []
-        for mu, g in ((c.mu, {}), (c.low_gain, {"mu": c.low_gain, "eta": c.low_gain})):
+        for mu, g in ((c.mu, {}), (c.low_gain, {"mu": c.low_gain, "reference.eta": c.low_gain})):
             eff = []
             for s in ("nominal", "abrupt"):
                 new, base = m(s, "adaptive", **ov, **g)["iae"], m(s, "adaptive", **g)["iae"]
@@ -285,11 +289,11 @@ def _contributions(m: Lookup, c: Context) -> str:
     phi_share = float(np.max(c.gamma) * np.linalg.norm(c.A12.T @ c.P) / np.linalg.norm(c.F))
     out = [_summary(m, c)]
     for low in (False, True):
-        g = {"mu": c.low_gain, "eta": c.low_gain} if low else {}
+        g = {"mu": c.low_gain, "reference.eta": c.low_gain} if low else {}
         mu = c.low_gain if low else c.mu
         base = {s: m(s, "adaptive", **g) for s in ("nominal", "abrupt")}
         no_phi = {s: m(s, "adaptive", gamma=[0.0] * (c.gamma.size), **g) for s in base}
-        no_w = {s: m(s, "adaptive", omega=0.0, **g) for s in base}
+        no_w = {s: m(s, "adaptive", omega=OMEGA_OFF, **g) for s in base}
         no_b = {s: m(s, "adaptive", switch_fraction=0.0, **g) for s in base}
         fx = m("abrupt", "fixed", v=c.true_bound["abrupt"], **g)
         fw = m("abrupt", "fixed", v=c.true_bound["nominal"], **g)
@@ -340,8 +344,8 @@ def _contributions(m: Lookup, c: Context) -> str:
     lim = (c.mu + sign["max_vhat"]) * c.dt / 2
     parts = []
     for d in c.deltas:
-        for code, name in ((1, "sat"), (2, "tanh")):
-            x = m("nominal", "adaptive", switching=code, boundary_layer=d)
+        for name in ("sat", "tanh"):
+            x = m("nominal", "adaptive", switching=name, boundary_layer=d)
             parts.append(
                 f"{name} δ = {d:g}: TV(u) {_f(x['control_total_variation'])}, residual |x1| {_f(x['residual_x1'])}"
             )

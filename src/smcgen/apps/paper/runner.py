@@ -53,7 +53,7 @@ from smcgen.pipeline import resolve_artifacts
 from smcgen.runtime import Artifacts, stale_reason
 from smcgen.simulator import SimulationResult, simulate
 
-from .claims import Context, results_markdown
+from .claims import OMEGA_OFF, Context, results_markdown
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec", "run_paper"]
 
@@ -131,7 +131,7 @@ def _metrics_rows() -> list[Row]:
 def _ablation_rows(m: int) -> list[Row]:
     blocks: tuple[tuple[str, dict[str, Any]], ...] = (
         ("paper: μ = η = 150", {}),
-        (f"low: μ = η = {LOW_GAIN:g}", {"mu": LOW_GAIN, "eta": LOW_GAIN}),
+        (f"low: μ = η = {LOW_GAIN:g}", {"mu": LOW_GAIN, "reference.eta": LOW_GAIN}),
     )
     rows = []
     for gains, g in blocks:
@@ -139,7 +139,7 @@ def _ablation_rows(m: int) -> list[Row]:
             variants: list[tuple[str, str, dict[str, Any]]] = [
                 ("proposed", "adaptive", {}),
                 ("(i)/(iii) φ ≡ 0 (γ = 0)", "adaptive", {"gamma": [0.0] * m}),
-                ("(ii) σ = s (ω = 0)", "adaptive", {"omega": 0.0}),
+                ("(ii) σ = s (ω → 0)", "adaptive", {"omega": OMEGA_OFF}),
                 ("(iv) adaptive gain only (switch_fraction = 0)", "adaptive", {"switch_fraction": 0.0}),
                 ("fixed gain (13), true bound", "fixed", {"v": TRUE_BOUND[scen]}),
             ]
@@ -158,8 +158,8 @@ def _ablation_rows(m: int) -> list[Row]:
 
 def _switching_rows() -> list[Row]:
     kinds: list[tuple[str, dict[str, Any]]] = [("sign (the paper)", {})]
-    for code, name in ((1, "sat"), (2, "tanh")):
-        kinds += [(f"{name}, δ = {d:g}", {"switching": code, "boundary_layer": d}) for d in DELTAS]
+    for name in ("sat", "tanh"):
+        kinds += [(f"{name}, δ = {d:g}", {"switching": name, "boundary_layer": d}) for d in DELTAS]
     rows = []
     for scen in ("nominal", "abrupt"):
         rows += [Row("switching", f"proposed, {k}", _run(scen, "adaptive", **ov)) for k, ov in kinds]

@@ -1,0 +1,473 @@
+"""Every number of a run goes through one gate: spec values plus overrides -> a checked parameter vector.
+
+:func:`resolve` is what ``simulate``, the engines, sweeps, ``export`` and ``tune`` call; it is
+the only place a parameter vector ``p`` is packed.  Given the artifacts' manifest (which
+records the spec's TOML content), a law, a scenario and overrides (``--set``), it
+
+1. applies the overrides to a copy of the spec's content (keys as in CONTRACT.md 5.6:
+   controller keys ``mu``, ``F``, ``reference.G``, ``super_twisting.k1``; plant parameters as
+   ``plant.<name>`` or the bare name where no controller key has it; scenario keys as
+   ``scenario.dt``, ``scenario.x0``, ``scenario.noise.power``, ...), refusing structural keys
+   (``exponent``, ``law``, expressions) with a message saying to edit the spec;
+2. validates the result with the spec's own rules (:mod:`smcgen.rules`: the same
+   :class:`~smcgen.errors.SpecError` messages, exit 2);
+3. re-runs the design with the new numbers: A11, A12 and B from the generated
+   ``<name>_blocks`` function, P re-solved from (3) by SciPy's Bartels-Stewart solver (the
+   solver the spec path runs through ``control.lyap(..., method="scipy")``, so a spec and an
+   override with the same numbers give the same bits), and the design checks numerically:
+   Assumption 1, A11 - A12 F Hurwitz, Q symmetric positive definite, P positive definite and
+   solving (3).  A failed check is a :class:`~smcgen.errors.VerificationError` (exit 1) unless
+   ``force``; a forced run records the failed checks (``Resolved.forced``, summary.json);
+4. packs ``p`` in the manifest's layout and the law's initial controller state.
+
+P is always derived here (from Q, or given by the spec): it cannot be overridden where the
+spec gives Q, and F cannot be overridden where the spec gives P (the pair would no longer
+satisfy (3)).  NumPy and SciPy only: the runtime never imports SymPy or python-control.  The
+rules that need the symbolic plant (an expression that is not finite with new parameter
+values) run only on the spec path (``smcgen simulate --set`` re-parses the spec with them);
+see docs/gate.md.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import json
+import math
+import threading
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import rules
+from .errors import SpecError, VerificationError
+from .laws import LAW_NAMES, REGISTRY, get_law
+from .manifest import Manifest
+
+__all__ = ["DesignCheck", "Resolved", "apply_overrides", "parse_set", "resolve", "solve_lyapunov_3"]
+
+#: relative residual of (3) accepted for P (the solver reaches about 1e-15)
+RESIDUAL_TOL = 1e-9
+#: scenario keys an override may set (the rest are expressions: structural)
+SCENARIO_OVERRIDES = ("t_final", "dt", "x0", "noise", "noise.power", "noise.sample_time", "noise.seed")
+#: controller keys that are structure baked into the generated code
+STRUCTURAL = {"exponent": "the exponents a/b are part of the generated code", "law": "choose the law with --law"}
+SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}
+GUARD_CODES = {"readapt": 0, "saturate": 1}
+
+
+@dataclass(frozen=True)
+class DesignCheck:
+    """One numeric design check of the gate (the runtime counterpart of ``smcgen verify``'s)."""
+
+    name: str
+    equation: str
+    passed: bool
+    detail: str
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """The checked numbers of one run."""
+
+    law: str
+    scenario: rules.ScenarioValues
+    controller: rules.ControllerValues
+    p: np.ndarray  # read-only
+    xc0: np.ndarray  # read-only
+    P: np.ndarray
+    Q: np.ndarray
+    checks: tuple[DesignCheck, ...]
+    forced: tuple[str, ...]  # names of failed checks run anyway (force=True)
+    overrides: dict[str, Any]
+    values: dict[str, Any] = field(repr=False)  # every parameter by its manifest name, as packed
+
+    @property
+    def epsilon(self) -> float:
+        """epsilon of the controller (NaN where the spec gives none: then reach_time is null)."""
+        eps = self.controller.epsilon
+        return math.nan if eps is None else float(eps)
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` items -> overrides; VALUE is a TOML value, a bare word is a string."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise SpecError(f"--set: expected KEY=VALUE, found {rules.show(item)}")
+        text = text.strip()
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            if text.replace("_", "").replace("-", "").isalnum():
+                value = text  # a bare word: switching=tanh
+            else:
+                raise SpecError(
+                    f'--set {key}: expected a TOML value (a number, [list], "string"), found {text!r}'
+                ) from None
+        out[key] = value
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """NumPy values and tuples as the plain lists and numbers of TOML."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _known_keys(raw: dict[str, Any]) -> list[str]:
+    ctrl = raw.get("controller", {})
+    keys = sorted(
+        (rules.CONTROLLER_KEYS - {"law", "exponent", "reference", "super_twisting"}) - {"P" if "Q" in ctrl else "Q"}
+    )
+    for table in ("reference", "super_twisting"):
+        if isinstance(ctrl.get(table), dict):
+            keys += [f"{table}.{k}" for k in sorted(ctrl[table]) if k != "exponent"]
+    keys += [f"plant.{k}" for k in raw["plant"].get("parameters", {})]
+    keys += [f"scenario.{k}" for k in SCENARIO_OVERRIDES]
+    return keys
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario: str) -> dict[str, Any]:
+    """A copy of the spec content ``raw`` with ``overrides`` applied to it and to ``[scenario.<scenario>]``.
+
+    Raises :class:`SpecError` for an unknown or structural key (nothing is validated here:
+    :func:`resolve` then runs the spec's rules on the result).
+    """
+    out = copy.deepcopy(raw)
+    ctrl: dict[str, Any] = out["controller"]
+    params: dict[str, Any] = out["plant"].setdefault("parameters", {})
+    scen: dict[str, Any] = out["scenario"][scenario]
+    for key, given in overrides.items():
+        if not isinstance(key, str):
+            raise SpecError(f"override: expected a key as in the spec (a string), found {key!r}")
+        value = _plain(given)
+        path = key.split(".")
+        if path[0] == "controller" and len(path) > 1:
+            path = path[1:]
+        head = path[0]
+        if head == "plant":
+            if len(path) != 2 or path[1] not in params:
+                raise SpecError(
+                    f"{key}: the plant has no parameter {'.'.join(path[1:])!r}; its parameters are {sorted(params)}"
+                )
+            params[path[1]] = value
+        elif head == "scenario":
+            sub = ".".join(path[1:])
+            if sub not in SCENARIO_OVERRIDES:
+                what = "is an expression: part of the generated code" if sub in ("disturbance", "reference") else ""
+                hint = f" ({sub} {what}; edit the spec)" if what else ""
+                raise SpecError(
+                    f"{key}: not a scenario key that can be set{hint}; expected one of {list(SCENARIO_OVERRIDES)}"
+                )
+            if path[1] == "noise" and len(path) == 3:
+                noise = scen.setdefault("noise", {})
+                if not isinstance(noise, dict):
+                    raise SpecError(f"scenario.{scenario}.noise: expected a table, found {rules.show(noise)}")
+                noise[path[2]] = value
+            else:
+                scen[path[1]] = value
+        elif head in ("reference", "super_twisting"):
+            table = ctrl.get(head)
+            if not isinstance(table, dict):
+                raise SpecError(
+                    f"{key}: the spec has no [controller.{head}] table, so the artifacts have no law {head!r}; "
+                    "add the table to the spec"
+                )
+            if len(path) != 2:
+                raise SpecError(f"{key}: expected {head}.<key>, e.g. {head}.{next(iter(table), 'G')}")
+            if head == "reference" and path[1] == "exponent":
+                raise SpecError(f"{key}: structural (the exponents p/q are part of the generated code); edit the spec")
+            table[path[1]] = value
+        elif len(path) == 1 and head in STRUCTURAL:
+            raise SpecError(f"{key}: structural ({STRUCTURAL[head]}); edit the spec")
+        elif len(path) == 1 and head in rules.CONTROLLER_KEYS - {"reference", "super_twisting"}:
+            if head == "P" and "Q" in ctrl:
+                raise SpecError("P: derived from (3) with the spec's Q, never set; override Q or F instead")
+            if head == "F" and "P" in ctrl:
+                raise SpecError(
+                    "F: the spec gives P, which (3) ties to F: F cannot change without it; "
+                    "give Q in the spec instead of P"
+                )
+            ctrl[head] = value
+        elif len(path) == 1 and head in params:
+            params[head] = value  # a plant parameter by its bare name (no controller key has it)
+        else:
+            known = _known_keys(raw)
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise SpecError(f"{key}: not a key of this spec{hint}; expected one of {known}")
+    return out
+
+
+# --------------------------------------------------------------------------- the design with new numbers
+
+
+def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """P of (3), Acl^T P + P Acl = -Q, symmetrised (SciPy's Bartels-Stewart; the spec path's solver)."""
+    import scipy.linalg
+
+    P = np.asarray(scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q), float)
+    return 0.5 * (P + P.T)
+
+
+def _singular_3(Acl: np.ndarray, rtol: float = 1e-10) -> bool:
+    lam = np.linalg.eigvals(Acl)
+    scale = max(1.0, float(np.abs(lam).max())) if lam.size else 1.0
+    return bool(np.abs(lam[:, None] + lam[None, :]).min() <= rtol * scale)
+
+
+def _fmt(a: np.ndarray) -> str:
+    return np.array2string(np.asarray(a), precision=4, separator=", ", suppress_small=False).replace("\n", "")
+
+
+def design_checks(A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray, P: np.ndarray) -> list[DesignCheck]:
+    """The design assumptions of CONTRACT.md section 1, numerically."""
+    r = A11.shape[0]
+    ctrb = np.hstack([np.linalg.matrix_power(A11, k) @ A12 for k in range(r)])
+    rank = int(np.linalg.matrix_rank(ctrb))
+    Acl = A11 - A12 @ F
+    lam = np.linalg.eigvals(Acl)
+    sym_q = bool(np.array_equal(Q, Q.T))
+    q_eig = np.linalg.eigvalsh(0.5 * (Q + Q.T))
+    finite_p = bool(np.all(np.isfinite(P)))
+    p_eig = np.linalg.eigvalsh(P) if finite_p else np.array([math.nan])
+    res = np.linalg.norm(Acl.T @ P + P @ Acl + Q) / max(np.linalg.norm(Q), 1e-300) if finite_p else math.inf
+    return [
+        DesignCheck(
+            "assumption_1_controllable", "Assumption 1", rank == r, f"rank [A12, A11 A12, ...] = {rank} of {r}"
+        ),
+        DesignCheck(
+            "closed_loop_hurwitz", "(3)", bool(np.all(lam.real < 0)), f"eigenvalues of A11 - A12 F: {_fmt(lam)}"
+        ),
+        DesignCheck(
+            "q_positive_definite",
+            "(3)",
+            sym_q and bool(q_eig.min() > 0),
+            f"Q {'symmetric' if sym_q else 'not symmetric'}, eigenvalues {_fmt(q_eig)}",
+        ),
+        DesignCheck(
+            "p_solves_3",
+            "(3)",
+            finite_p and bool(p_eig.min() > 0) and bool(res <= RESIDUAL_TOL),
+            f"P eigenvalues {_fmt(p_eig)}, relative residual of (3) {res:.2e}"
+            + ("" if finite_p else " ((3) is singular: eigenvalues of A11 - A12 F sum to zero)"),
+        ),
+    ]
+
+
+# --------------------------------------------------------------------------- resolve
+
+_CACHE: OrderedDict[tuple[Any, ...], Resolved] = OrderedDict()
+_LOCK = threading.Lock()
+_CACHE_SIZE = 256
+
+
+def resolve(
+    man: Manifest,
+    law: str | None = None,
+    scenario: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    x0: Any = None,
+    noise_seed: int | None = None,
+    force: bool = False,
+) -> Resolved:
+    """The checked numbers of one run: see the module docstring.
+
+    Parameters
+    ----------
+    man : Manifest
+        The artifacts' manifest (``Artifacts.manifest``).
+    law, scenario : str, optional
+        Default: the spec's law and the default scenario (``nominal``, else the first).
+    overrides : mapping, optional
+        Keys as in CONTRACT.md 5.6 (see :func:`apply_overrides`).
+    x0 : array, optional
+        Initial state instead of the scenario's (as ``scenario.x0``).
+    noise_seed : int, optional
+        Seed of the scenario's noise instead of the spec's (the scenario must have noise).
+    force : bool
+        Run even if a design check fails (recorded in ``Resolved.forced``).
+
+    Raises
+    ------
+    SpecError
+        An unknown or structural key, or a value the spec's rules refuse (exit 2).
+    VerificationError
+        A design check fails with the new numbers and ``force`` is false (exit 1).
+    """
+    ov = dict(overrides or {})
+    if x0 is not None:
+        ov["scenario.x0"] = x0
+    key = (man.digest, law, scenario, json.dumps(_plain(ov), sort_keys=True, default=repr), noise_seed, force)
+    with _LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            _CACHE.move_to_end(key)
+            return hit
+    out = _resolve(man, law, scenario, ov, noise_seed, force)
+    with _LOCK:
+        _CACHE[key] = out
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return out
+
+
+def _law(man: Manifest, law: str | None) -> str:
+    name = law or man.law
+    if name not in LAW_NAMES:
+        raise SpecError(f"--law: expected one of {list(LAW_NAMES)}, found {name!r}")
+    if name not in man["laws"]:
+        table = REGISTRY[name].table
+        extra = f" (add a [controller.{table}] table to the spec)" if table else ""
+        raise SpecError(f"--law: the artifacts have no law {name!r}; they have {man.law_names}{extra}")
+    return name
+
+
+def _resolve(
+    man: Manifest, law: str | None, scenario: str | None, ov: dict[str, Any], noise_seed: int | None, force: bool
+) -> Resolved:
+    law_name = _law(man, law)
+    raw0 = man["spec"]
+    scen_name = scenario if scenario is not None else man.default_scenario
+    if scen_name not in raw0["scenario"]:
+        raise SpecError(f"--scenario: no scenario named {scen_name!r}; the spec has {man.scenario_names}")
+    raw = apply_overrides(raw0, ov, scen_name)
+    if noise_seed is not None:
+        nz = raw["scenario"][scen_name].get("noise")
+        if not nz:
+            raise SpecError(f"noise seed: scenario {scen_name!r} has no noise table to seed")
+        if isinstance(noise_seed, bool) or not isinstance(noise_seed, (int, np.integer)) or noise_seed < 0:
+            raise SpecError(f"noise seed: expected a non-negative integer, found {noise_seed!r}")
+        nz["seed"] = int(noise_seed)
+    n, m = man.n, man.m
+    r = n - m
+    # 2. the spec's rules
+    plant_values = {
+        k: float(rules.number(v, f"plant.parameters.{k}")) for k, v in raw["plant"].get("parameters", {}).items()
+    }
+    c = rules.controller_values(raw["controller"], n, m, LAW_NAMES)
+    sc = rules.scenario_values(scen_name, raw["scenario"][scen_name], n, m, c.x1_ref is not None)
+    law_obj = get_law(law_name)
+    if not law_obj.available(c):
+        raise SpecError(f"--law {law_name}: the controller table no longer has what the law needs")
+    # 3. the design with these numbers
+    values: dict[str, Any] = {f"plant.{k}": v for k, v in plant_values.items()}
+    values.update(
+        {
+            "F": c.F,
+            "gamma": c.gamma,
+            "x1_ref": c.x1_ref if c.x1_ref is not None else list(sc.x0[:r]),
+            "switching": SWITCHING_CODES[c.switching],
+            "boundary_layer": c.boundary_layer if c.boundary_layer is not None else 1,
+            "omega": c.omega,
+            "mu": c.mu,
+            "v": c.v,
+            "epsilon": c.epsilon,
+            "Gamma": c.Gamma,
+            "switch_fraction": c.switch_fraction,
+            "v_max": c.v_max if c.v_max is not None else 0,
+            "guard": GUARD_CODES[c.guard],
+            "va0": c.va0,
+        }
+    )
+    if c.reference is not None:
+        ref = c.reference
+        values.update(
+            {
+                "reference.G": ref.G,
+                "reference.beta": ref.beta,
+                "reference.eta": ref.eta,
+                "reference.rate": ref.rate,
+                "reference.k0": ref.k0,
+            }
+        )
+    if c.super_twisting is not None:
+        values.update({"super_twisting.k1": c.super_twisting.k1, "super_twisting.k2": c.super_twisting.k2})
+    rr = n - m
+    values["P"] = np.zeros((rr, rr))
+    p = _pack(man, values)
+    blocks = man.deserialize(f"{man.name}_blocks")
+    A11, A12, B = (
+        np.array(M, float).reshape(shape)
+        for M, shape in zip(blocks(np.array(sc.x0), p), ((r, r), (r, m), (m, m)), strict=True)
+    )
+    F = np.array(c.F, float)
+    if c.Q is not None:
+        Q = np.array(c.Q, float)
+        Acl = A11 - A12 @ F
+        P = np.full((r, r), np.nan) if _singular_3(Acl) else solve_lyapunov_3(Acl, Q)
+    else:
+        P = np.array(c.P, float)
+        Acl = A11 - A12 @ F
+        Q = -(Acl.T @ P + P @ Acl)
+    values["P"] = P
+    p = _pack(man, values)
+    if not (np.linalg.cond(B) < 1e12):
+        raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {B.tolist()} (singular)")
+    if c.reference is not None and law_name == "reference":
+        GA12 = np.array(c.reference.G, float) @ A12
+        if abs(np.linalg.det(GA12)) == 0:
+            raise SpecError(
+                "controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
+                f"G A12 B), found G A12 = {rules.show(GA12.tolist())}"
+            )
+    checks = design_checks(A11, A12, F, Q, P)
+    failed = [ch for ch in checks if not ch.passed]
+    recorded = {ch.get("name") for ch in man.get("checks", []) if not ch.get("passed", True)}
+    # the spec's own numbers, emitted with --force: the manifest says so and loading warns
+    spec_forced = bool(man.get("forced")) and not ov and noise_seed is None
+    if failed and not (force or (spec_forced and {f.name for f in failed} <= recorded)):
+        lines = "; ".join(f"{ch.name} {ch.equation}: {ch.detail}" for ch in failed)
+        raise VerificationError(
+            f"the design fails {len(failed)} check(s) with these numbers, nothing run: {lines} "
+            "(use --force to run anyway; summary.json will say so)"
+        )
+    xc0 = np.array(law_obj.initial_state(m, values), float)
+    p.flags.writeable = False
+    xc0.flags.writeable = False
+    return Resolved(
+        law=law_name,
+        scenario=sc,
+        controller=c,
+        p=p,
+        xc0=xc0,
+        P=P,
+        Q=Q,
+        checks=tuple(checks),
+        forced=tuple(ch.name for ch in failed),
+        overrides=_plain(ov),
+        values=values,
+    )
+
+
+def _pack(man: Manifest, values: Mapping[str, Any]) -> np.ndarray:
+    """The parameter vector in the manifest's layout (a symmetric matrix: its upper triangle)."""
+    p = np.empty(man.n_params)
+    for e in man.parameters:
+        v = values.get(e.name)
+        if v is None:
+            raise SpecError(f"{e.name}: no value for this parameter of the artifacts")
+        arr = np.asarray(v, float)
+        if e.symmetric:
+            arr = arr[np.triu_indices(e.shape[0])]
+        p[e.offset : e.offset + e.size] = arr.ravel()
+    return p

@@ -1,0 +1,37 @@
+"""Law ``fixed``: (13) with the known disturbance bound v as the gain (vhat = v)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, ClassVar
+
+from .base import LawExpressions
+from .ntsm import ProposedLaw, core
+
+if TYPE_CHECKING:
+    from ..design import DesignContext
+
+__all__ = ["Fixed"]
+
+
+class Fixed(ProposedLaw):
+    name: ClassVar[str] = "fixed"
+    title: ClassVar[str] = "(13): the NTSM law with the known disturbance bound v"
+    function: ClassVar[str] = "fixed"
+
+    def expressions(self, ctx: DesignContext) -> LawExpressions:
+        import sympy as sp
+
+        k = core(ctx)
+        v = ctx.sym["v"]
+        I_next = k.I + ctx.dt * k.spow
+        return {
+            "state": [*k.I, k.va, k.mode],
+            "u": k.u_vhat.xreplace({k.vhat: v}),
+            "s": ctx.s,
+            "sigma": k.sigma,
+            "vhat": v,
+            "mode": k.mode,
+            "guard": sp.Integer(0),
+            "switched": sp.Integer(0),
+            "state_next": I_next.col_join(sp.Matrix([k.va, k.mode])),
+        }

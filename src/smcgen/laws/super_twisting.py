@@ -1,0 +1,69 @@
+"""Law ``super_twisting``: Levant's super-twisting algorithm on the paper's surface s of (4) (CONTRACT.md 5.1).
+
+From the measurement y: phi, C1, s and dphi/dt exactly as for the proposed laws, and
+
+    u = -B^-1 [ (C1 A11 + A21 - dPhi A12^T P) y1 + (C1 A12 + A22) y2 + f(y)
+                + k1 sig(s)^(1/2) - z ],          z_{k+1} = z_k - dt k2 sw(s_k)
+
+with z (m values, z_0 = 0) the controller state.  sig(s)^(1/2) = sign(s) |s|^(1/2) elementwise;
+sw is sign, or sat / tanh of s / boundary_layer with ``switching`` (only the z update changes).
+On the surface the closed loop is ds/dt = -k1 sig(s)^(1/2) + z + w, dz/dt = -k2 sgn(s):
+the gains must dominate |dw/dt| (k2 > L, the Lipschitz bound of w).  Rows record s = sigma = s_k,
+vhat = |z_k| (Euclidean), mode = guard = switched = 0.
+
+This is the practitioners' answer to chattering: u is continuous in s (the discontinuity sits
+in dz/dt), which is what the paper's "no chattering" claim is held against.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from .base import Law, LawExpressions
+
+if TYPE_CHECKING:
+    from ..design import DesignContext
+    from .base import Tables
+
+__all__ = ["SuperTwisting"]
+
+
+class SuperTwisting(Law):
+    name: ClassVar[str] = "super_twisting"
+    title: ClassVar[str] = "Levant's super-twisting algorithm on s of (4) (needs [controller.super_twisting])"
+    function: ClassVar[str] = "super_twisting"
+    table: ClassVar[str | None] = "super_twisting"
+    parameters: ClassVar[tuple[str, ...]] = ("super_twisting.k1", "super_twisting.k2")
+
+    def state_names(self, m: int) -> list[str]:
+        return [f"z{i + 1}" for i in range(m)]
+
+    def initial_state(self, m: int, values: Mapping[str, Any]) -> list[float]:
+        return [0.0] * m
+
+    def available(self, c: Tables) -> bool:
+        return c.super_twisting is not None
+
+    def expressions(self, ctx: DesignContext) -> LawExpressions:
+        import sympy as sp
+
+        from ..design import spow
+
+        k1, k2 = ctx.sym["k1"], ctx.sym["k2"]
+        z = ctx.symbols("z", ctx.m)
+        s = ctx.s
+        root = s.applyfunc(lambda e: spow(e, sp.Rational(1, 2)))
+        u = -ctx.rf.B.inv() * (ctx.model_part + k1 * root - z)
+        z_next = z - ctx.dt * k2 * s.applyfunc(ctx.switching)
+        return {
+            "state": list(z),
+            "u": u,
+            "s": s,
+            "sigma": s,
+            "vhat": sp.sqrt(sum(e**2 for e in z)),
+            "mode": sp.Integer(0),
+            "guard": sp.Integer(0),
+            "switched": sp.Integer(0),
+            "state_next": z_next,
+        }

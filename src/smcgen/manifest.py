@@ -1,0 +1,190 @@
+"""The artifact manifest: one typed reader and writer (CONTRACT.md section 4, docs/design.md).
+
+``generated/<name>/manifest.json`` records what the C code was generated from and how to
+call it.  The writer (:mod:`smcgen.codegen`) builds the body, :meth:`Manifest.seal` adds its
+own digest; every reader goes through :func:`inspect_artifacts`, which checks the digest,
+the spec content, the generator and CasADi versions and the generated files' hashes, and
+returns the parsed :class:`Manifest` with the reason it cannot be used (or ``None``), so the
+file is read once.
+
+A :class:`Manifest` is a read-only mapping of the JSON object (``man["functions"]``), with
+typed accessors for what the runtime uses.  NumPy and the standard library only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+from ._hashing import GENERATOR_VERSION, canonical_json, file_sha256
+
+__all__ = ["FORMAT", "MANIFEST", "Manifest", "ParameterEntry", "inspect_artifacts", "manifest_digest", "read_manifest"]
+
+MANIFEST = "manifest.json"
+#: the manifest's layout version (bumped with GENERATOR_VERSION when keys change)
+FORMAT = 2
+
+
+def manifest_digest(body: Mapping[str, Any]) -> str:
+    """SHA-256 of the manifest without its own ``manifest_sha256`` field."""
+    return hashlib.sha256(
+        canonical_json({k: v for k, v in body.items() if k != "manifest_sha256"}).encode()
+    ).hexdigest()
+
+
+@dataclass(frozen=True)
+class ParameterEntry:
+    """One named entry of the parameter vector ``p`` (row-major; a symmetric matrix: its upper triangle)."""
+
+    name: str
+    shape: tuple[int, ...]
+    symmetric: bool
+    offset: int
+    size: int
+    value: tuple[float | None, ...]  # the spec's numbers (None: derived at run time, e.g. a default x1_ref)
+
+
+class Manifest(Mapping[str, Any]):
+    """A sealed manifest (its digest checked), as a read-only mapping with typed accessors."""
+
+    def __init__(self, data: dict[str, Any]) -> None:
+        self._data = data
+        self._params = tuple(
+            ParameterEntry(
+                e["name"], tuple(e["shape"]), bool(e["symmetric"]), int(e["offset"]), int(e["size"]), tuple(e["value"])
+            )
+            for e in data.get("parameters", [])
+        )
+
+    # Mapping
+    def __getitem__(self, key: str) -> Any:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"Manifest({self.name!r}, laws={self.law_names}, digest={self.digest[:12]})"
+
+    # construction
+    @classmethod
+    def seal(cls, body: dict[str, Any]) -> Manifest:
+        """The manifest of ``body`` with its digest added (the writer's side)."""
+        data = {k: v for k, v in body.items() if k != "manifest_sha256"}
+        data["manifest_sha256"] = manifest_digest(data)
+        return cls(data)
+
+    def to_json(self) -> str:
+        return json.dumps(self._data, indent=1, sort_keys=True, allow_nan=False) + "\n"
+
+    def as_dict(self) -> dict[str, Any]:
+        """A deep copy of the JSON object."""
+        return json.loads(json.dumps(self._data))  # type: ignore[no-any-return]
+
+    # typed accessors
+    @property
+    def digest(self) -> str:
+        return str(self._data["manifest_sha256"])
+
+    @property
+    def name(self) -> str:
+        return str(self._data["name"])
+
+    @property
+    def n(self) -> int:
+        return int(self._data["n"])
+
+    @property
+    def m(self) -> int:
+        return int(self._data["m"])
+
+    @property
+    def states(self) -> list[str]:
+        return list(self._data["states"])
+
+    @property
+    def law(self) -> str:
+        """The spec's own law (``controller.law``)."""
+        return str(self._data["law"])
+
+    @property
+    def law_names(self) -> list[str]:
+        return list(self._data["laws"])
+
+    @property
+    def parameters(self) -> tuple[ParameterEntry, ...]:
+        return self._params
+
+    @property
+    def n_params(self) -> int:
+        return sum(e.size for e in self._params)
+
+    @property
+    def spec(self) -> dict[str, Any]:
+        """The spec's TOML content the artifacts were generated from (a copy)."""
+        return json.loads(json.dumps(self._data["spec"]))  # type: ignore[no-any-return]
+
+    @property
+    def default_scenario(self) -> str:
+        """``nominal``, else the first scenario of the spec file (CONTRACT.md section 4)."""
+        return str(self._data["default_scenario"])
+
+    @property
+    def scenario_names(self) -> list[str]:
+        """The scenarios in the order of the spec file."""
+        return list(self._data["scenario_order"])
+
+    def function_text(self, name: str) -> str:
+        """The serialized CasADi function ``name``."""
+        return str(self._data["functions"][name])
+
+    def deserialize(self, name: str) -> ca.Function:
+        return ca.Function.deserialize(self.function_text(name))
+
+
+def read_manifest(folder: str | Path) -> Manifest | None:
+    """The manifest in ``folder``, or ``None`` if it is missing, unreadable or altered."""
+    try:
+        data = json.loads((Path(folder) / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get("manifest_sha256") != manifest_digest(data):
+        return None
+    return Manifest(data)
+
+
+def inspect_artifacts(folder: str | Path, spec_hash: str | None) -> tuple[Manifest | None, str | None]:
+    """``(manifest, reason)``: the parsed manifest of ``folder`` and why it cannot serve the spec.
+
+    ``reason`` is ``None`` when the artifacts are current for the spec of content hash
+    ``spec_hash`` (``None``: any spec): the manifest is present and intact, made from the
+    same spec content, by this generator and CasADi version, and every generated file has
+    its recorded hash.
+    """
+    folder = Path(folder)
+    if not (folder / MANIFEST).exists():
+        return None, f"no artifacts in {folder}"
+    man = read_manifest(folder)
+    if man is None:
+        return None, f"{folder / MANIFEST} is unreadable or was altered"
+    if spec_hash is not None and man.get("spec_hash") != spec_hash:
+        return man, "the spec changed since the artifacts were generated"
+    if man.get("generator") != GENERATOR_VERSION:
+        return man, f"generated by generator version {man.get('generator')}, this is {GENERATOR_VERSION}"
+    versions = man.get("versions") or {}
+    if versions.get("casadi") != ca.__version__:
+        return man, f"generated with casadi {versions.get('casadi')}, this is {ca.__version__}"
+    for fname, digest in (man.get("files") or {}).items():
+        p = folder / fname
+        if not p.is_file() or file_sha256(p) != digest:
+            return man, f"{p} is missing or does not match its recorded hash"
+    return man, None

@@ -1,0 +1,426 @@
+"""The spec's validation rules on plain Python values (CONTRACT.md sections 1 and 5).
+
+One implementation of every rule about a *number* of the spec, used twice:
+
+* by :mod:`smcgen.spec` when a spec is loaded (SymPy; the values then become exact
+  Rationals), and
+* by :mod:`smcgen.gate` when numbers are given at run time (``overrides=``, ``--set``,
+  sweeps, ``tune``), on the runtime path that never imports SymPy.
+
+So an override is refused with exactly the message a spec with that value gets
+(:class:`~smcgen.errors.SpecError`, exit 2, naming the key).  Functions here take the
+TOML value (``int``, ``float``, ``str``, ``list``, ``dict``) and return it validated, as
+plain Python numbers: no SymPy, no NumPy.
+
+Rules that need the symbolic plant (an expression that is not finite with the parameter
+values, the regular form, a reference's consistency) stay in :mod:`smcgen.spec`; the
+runtime path runs their numeric counterparts (docs/gate.md).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import SpecError
+
+__all__ = [
+    "GUARDS",
+    "MAX_STEPS",
+    "PROPOSED_KEYS",
+    "SWITCHINGS",
+    "ControllerValues",
+    "NoiseValues",
+    "ReferenceValues",
+    "ScenarioValues",
+    "SuperTwistingValues",
+    "check_keys",
+    "controller_values",
+    "number",
+    "scenario_values",
+]
+
+GUARDS = ("readapt", "saturate")
+SWITCHINGS = ("sign", "sat", "tanh")
+MAX_STEPS = 10_000_000  # samples per scenario: the simulator keeps every sample in memory
+#: keys the proposed laws (13), (21)-(24), (29) read; law "reference" takes its defaults from them
+PROPOSED_KEYS = ("omega", "exponent", "mu", "epsilon", "Gamma", "va0")
+CONTROLLER_KEYS = {
+    "law", "F", "Q", "P", "gamma", "omega", "exponent", "mu", "v", "epsilon", "Gamma", "va0",
+    "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
+    "super_twisting",
+}  # fmt: skip
+SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise"}
+_SHOW = 60  # characters of a found value quoted in a message
+
+Number = int | float
+
+
+# --------------------------------------------------------------------------- messages
+
+
+def kind(value: Any) -> str:
+    """The TOML word for the type of ``value``."""
+    return {"dict": "table", "list": "list", "str": "string", "bool": "boolean", "int": "integer"}.get(
+        type(value).__name__, type(value).__name__
+    )
+
+
+def count(k: int, noun: str) -> str:
+    return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
+
+
+def show(value: Any) -> str:
+    """``repr(value)`` on one line, shortened for a message."""
+    text = repr(value)
+    return text if len(text) <= _SHOW else text[: _SHOW - 3] + "..."
+
+
+def check_keys(table: dict[str, Any], where: str, allowed: set[str], required: set[str]) -> None:
+    """Unknown keys (with a close match suggested) and missing required keys."""
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], sorted(allowed), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        head = f"{where}: unknown key" if where else "unknown top-level key"
+        raise SpecError(f"{head} {show(unknown[0])}{hint}; expected one of {sorted(allowed)}")
+    missing = sorted(required - set(table))
+    if missing:
+        also = f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""
+        raise SpecError(f"{where + '.' if where else ''}{missing[0]}: missing required key{also}")
+
+
+# --------------------------------------------------------------------------- numbers
+
+
+def number(value: Any, where: str) -> Number:
+    """A finite number that a double can hold."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where}: expected a number, found {kind(value)} {show(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SpecError(f"{where}: expected a finite number, found {value!r}")
+    if isinstance(value, int) and abs(value) > 2**1023:  # beyond a double: it could not reach the generated code
+        raise SpecError(
+            f"{where}: expected a finite number (a double), found an integer of {len(str(abs(value)))} digits"
+        )
+    return value
+
+
+def positive(value: Any, where: str) -> Number:
+    x = number(value, where)
+    if x <= 0:
+        raise SpecError(f"{where}: expected a positive number, found {value!r}")
+    return x
+
+
+def nonneg(value: Any, where: str) -> Number:
+    x = number(value, where)
+    if x < 0:
+        raise SpecError(f"{where}: expected a number >= 0, found {value!r}")
+    return x
+
+
+def vector(value: Any, where: str, length: int) -> list[Number]:
+    if not isinstance(value, list):
+        raise SpecError(f"{where}: expected a list of {length} numbers, found {kind(value)} {show(value)}")
+    if len(value) != length:
+        raise SpecError(f"{where}: expected {count(length, 'number')}, found {len(value)}")
+    return [number(v, f"{where}[{i}]") for i, v in enumerate(value)]
+
+
+def nonneg_vector(value: Any, where: str, length: int) -> list[Number]:
+    vec = vector(value, where, length)
+    for i, v in enumerate(vec):
+        if v < 0:
+            raise SpecError(f"{where}[{i}]: expected a number >= 0, found {value[i]!r}")
+    return vec
+
+
+def positive_vector(value: Any, where: str, length: int) -> list[Number]:
+    vec = vector(value, where, length)
+    for i, v in enumerate(vec):
+        if v <= 0:
+            raise SpecError(f"{where}[{i}]: expected a positive number, found {value[i]!r}")
+    return vec
+
+
+def matrix(value: Any, where: str, rows: int, cols: int) -> list[list[Number]]:
+    shape = f"a {rows} x {cols} matrix (list of {rows} rows of {cols} numbers)"
+    if not isinstance(value, list) or not all(isinstance(r, list) for r in value):
+        raise SpecError(f"{where}: expected {shape}, found {show(value)}")
+    if len(value) != rows or any(len(r) != cols for r in value):
+        found = f"{len(value)} rows of lengths {show([len(r) for r in value])}"
+        raise SpecError(f"{where}: expected {shape}, found {found}")
+    return [[number(v, f"{where}[{i}][{j}]") for j, v in enumerate(r)] for i, r in enumerate(value)]
+
+
+def exponent(value: Any, where: str) -> tuple[int, int]:
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise SpecError(f"{where}: expected two odd positive integers [a, b], found {show(value)}")
+    a, b = value
+    if a <= 0 or b <= 0 or a % 2 == 0 or b % 2 == 0 or not (1 < a / b < 2):
+        raise SpecError(f"{where}: expected odd positive integers a, b with 1 < a/b < 2, found {value!r}")
+    return a, b
+
+
+def choice(value: Any, where: str, options: Sequence[str]) -> str:
+    if not isinstance(value, str) or value not in options:
+        raise SpecError(f"{where}: expected one of {list(options)}, found {show(value)}")
+    return value
+
+
+def is_multiple(a: float, b: float) -> bool:
+    """``a / b`` is a positive integer (to 1e-9 relative)."""
+    q = a / b
+    return abs(q - round(q)) <= 1e-9 * max(1.0, abs(q)) and round(q) >= 1
+
+
+def x1_ref(value: Any, r: int) -> list[Number]:
+    ref = vector(value, "controller.x1_ref", r)
+    if not sum(float(v) ** 2 for v in ref) > 0:
+        raise SpecError(
+            "controller.x1_ref: expected a vector with |x1_ref|^2 > 0 in double precision "
+            f"((6) divides by it), found {show(value)}"
+        )
+    return ref
+
+
+# --------------------------------------------------------------------------- the controller table
+
+
+@dataclass(frozen=True)
+class ReferenceValues:
+    """``[controller.reference]``: the comparison method of [1], defaults filled in."""
+
+    G: list[list[Number]]
+    beta: Number
+    exponent: tuple[int, int]
+    eta: Number
+    rate: Number
+    k0: Number
+
+
+@dataclass(frozen=True)
+class SuperTwistingValues:
+    """``[controller.super_twisting]`` (CONTRACT.md section 5.1)."""
+
+    k1: Number
+    k2: Number
+
+
+@dataclass(frozen=True)
+class ControllerValues:
+    """The ``[controller]`` table, validated, as plain Python numbers (``None``: not given)."""
+
+    law: str
+    F: list[list[Number]]
+    Q: list[list[Number]] | None
+    P: list[list[Number]] | None
+    gamma: list[Number]
+    omega: Number | None
+    exponent: tuple[int, int] | None
+    mu: Number | None
+    v: Number
+    epsilon: Number | None
+    Gamma: Number | None
+    va0: Number | None
+    switch_fraction: Number
+    guard: str
+    v_max: Number | None
+    x1_ref: list[Number] | None
+    switching: str
+    boundary_layer: Number | None
+    reference: ReferenceValues | None
+    super_twisting: SuperTwistingValues | None
+
+    @property
+    def proposed(self) -> bool:
+        """The keys of the proposed laws (13), (21)-(24), (29) are all given."""
+        return all(getattr(self, k) is not None for k in PROPOSED_KEYS)
+
+
+def _reference(raw: Any, m: int, r: int, c: dict[str, Any]) -> ReferenceValues:
+    w = "controller.reference"
+    if not isinstance(raw, dict):
+        raise SpecError(f"{w}: expected a table, found {kind(raw)} {show(raw)}")
+    check_keys(raw, w, {"G", "beta", "exponent", "eta", "rate", "k0"}, {"G"})
+
+    def default(key: str, source: str) -> Any:
+        if key in raw:
+            return raw[key]
+        if c.get(source) is None:
+            raise SpecError(f"{w}.{key}: missing required key (controller.{source} is not given to default it)")
+        return c[source]
+
+    return ReferenceValues(
+        G=matrix(raw["G"], f"{w}.G", m, r),
+        beta=positive(raw.get("beta", 1), f"{w}.beta"),
+        exponent=exponent(raw["exponent"], f"{w}.exponent") if "exponent" in raw else default("exponent", "exponent"),
+        eta=positive(raw["eta"], f"{w}.eta") if "eta" in raw else default("eta", "mu"),
+        rate=nonneg(raw["rate"], f"{w}.rate") if "rate" in raw else default("rate", "Gamma"),
+        k0=nonneg(raw["k0"], f"{w}.k0") if "k0" in raw else default("k0", "va0"),
+    )
+
+
+def _super_twisting(raw: Any) -> SuperTwistingValues:
+    w = "controller.super_twisting"
+    if not isinstance(raw, dict):
+        raise SpecError(f"{w}: expected a table {{k1, k2}}, found {kind(raw)} {show(raw)}")
+    check_keys(raw, w, {"k1", "k2"}, {"k1", "k2"})
+    return SuperTwistingValues(k1=positive(raw["k1"], f"{w}.k1"), k2=positive(raw["k2"], f"{w}.k2"))
+
+
+def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> ControllerValues:
+    """Validate the ``[controller]`` table of a plant with n states and m inputs.
+
+    ``laws`` are the law names the spec may choose (the registry's, :mod:`smcgen.laws`).
+    """
+    if not isinstance(raw, dict):
+        raise SpecError(f"controller: expected a table, found {kind(raw)} {show(raw)}")
+    check_keys(raw, "controller", CONTROLLER_KEYS, {"law", "F", "gamma"})
+    law = choice(raw["law"], "controller.law", laws)
+    if law == "super_twisting":
+        if "super_twisting" not in raw:
+            raise SpecError("controller.super_twisting: missing required table (law 'super_twisting' needs k1 and k2)")
+    else:
+        check_keys(raw, "controller", CONTROLLER_KEYS, {"law", "F", "gamma", *PROPOSED_KEYS})
+    r = n - m
+    F = matrix(raw["F"], "controller.F", m, r)
+    if ("Q" in raw) == ("P" in raw):
+        found = "both" if "Q" in raw else "neither"
+        raise SpecError(
+            f"controller.Q: expected exactly one of Q (P is solved from (3)) or P (checked against (3)), found {found}"
+        )
+    Q = matrix(raw["Q"], "controller.Q", r, r) if "Q" in raw else None
+    P = matrix(raw["P"], "controller.P", r, r) if "P" in raw else None
+    if law == "fixed" and "v" not in raw:
+        raise SpecError("controller.v: missing required key (law 'fixed' needs the known bound v)")
+    guard = choice(raw.get("guard", "readapt"), "controller.guard", GUARDS)
+    if guard == "saturate" and "v_max" not in raw:
+        raise SpecError("controller.v_max: missing required key (guard 'saturate' needs v_max)")
+    switching = choice(raw.get("switching", "sign"), "controller.switching", SWITCHINGS)
+    if switching != "sign" and "boundary_layer" not in raw:
+        raise SpecError(f"controller.boundary_layer: missing required key (switching {switching!r} needs it)")
+    sf = nonneg(raw.get("switch_fraction", 1), "controller.switch_fraction")
+    if sf > 1:
+        raise SpecError(f"controller.switch_fraction: expected a number in [0, 1], found {raw['switch_fraction']!r}")
+
+    def opt(key: str, rule: Any) -> Any:
+        return rule(raw[key], f"controller.{key}") if key in raw else None
+
+    ctrl: dict[str, Any] = {
+        "omega": opt("omega", positive),
+        "exponent": opt("exponent", exponent),
+        "mu": opt("mu", positive),
+        "epsilon": opt("epsilon", positive),
+        "Gamma": opt("Gamma", nonneg),
+        "va0": opt("va0", nonneg),
+    }
+    gamma = nonneg_vector(raw["gamma"], "controller.gamma", m)
+    return ControllerValues(
+        law=law,
+        F=F,
+        Q=Q,
+        P=P,
+        gamma=gamma,
+        v=nonneg(raw.get("v", 0), "controller.v"),
+        switch_fraction=sf,
+        guard=guard,
+        v_max=opt("v_max", positive),
+        x1_ref=x1_ref(raw["x1_ref"], r) if "x1_ref" in raw else None,
+        switching=switching,
+        boundary_layer=opt("boundary_layer", positive),
+        reference=_reference(raw["reference"], m, r, ctrl) if "reference" in raw else _no_table(law, "reference"),
+        super_twisting=_super_twisting(raw["super_twisting"]) if "super_twisting" in raw else None,
+        **ctrl,
+    )
+
+
+def _no_table(law: str, table: str) -> None:
+    """A law that needs ``[controller.<table>]`` was chosen without it."""
+    if law == table:
+        raise SpecError(f"controller.{table}: missing required table (law {table!r} needs at least G)")
+
+
+# --------------------------------------------------------------------------- a scenario's numbers
+
+
+@dataclass(frozen=True)
+class NoiseValues:
+    """Band-limited white noise on the measured states (CONTRACT.md section 3)."""
+
+    power: tuple[float, ...]
+    sample_time: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class ScenarioValues:
+    """The numbers of one ``[scenario.NAME]`` table (its expressions are :mod:`smcgen.spec`'s)."""
+
+    name: str
+    t_final: float
+    dt: float
+    x0: tuple[float, ...]
+    noise: NoiseValues | None
+
+    @property
+    def steps(self) -> int:
+        return round(self.t_final / self.dt)
+
+
+def scenario_values(name: str, raw: Any, n: int, m: int, x1_ref_given: bool) -> ScenarioValues:
+    """Validate the numbers of ``[scenario.<name>]`` (keys, t_final, dt, x0, noise)."""
+    w = f"scenario.{name}"
+    if not isinstance(raw, dict):
+        raise SpecError(f"{w}: expected a table, found {kind(raw)} {show(raw)}")
+    check_keys(raw, w, SCENARIO_KEYS, {"t_final", "dt", "x0", "disturbance"})
+    t_final = float(positive(raw["t_final"], f"{w}.t_final"))
+    dt = float(positive(raw["dt"], f"{w}.dt"))
+    if not is_multiple(t_final, dt):
+        raise SpecError(
+            f"{w}.t_final: expected an integer multiple of dt = {dt}, found t_final / dt = {t_final / dt!r}"
+        )
+    steps = round(t_final / dt)
+    if steps > MAX_STEPS:
+        raise SpecError(
+            f"{w}.t_final: expected at most {MAX_STEPS:,} samples t_final / dt (the simulator keeps "
+            f"every sample in memory), found {steps:,}; use a larger dt or a shorter t_final"
+        )
+    x0 = tuple(float(v) for v in vector(raw["x0"], f"{w}.x0", n))
+    r = n - m
+    if not x1_ref_given and not sum(v * v for v in x0[:r]) > 0:
+        raise SpecError(
+            f"{w}.x0: expected a non-zero x1 part, found {list(x0[:r])}: the default x1_ref = x1(0) "
+            "gives |x1_ref| = 0 in (6); set controller.x1_ref"
+        )
+    noise = None
+    if "noise" in raw:
+        nz = raw["noise"]
+        wn = f"{w}.noise"
+        if not isinstance(nz, dict):
+            raise SpecError(f"{wn}: expected a table {{power, sample_time, seed}}, found {kind(nz)} {show(nz)}")
+        check_keys(nz, wn, {"power", "sample_time", "seed"}, {"power", "sample_time", "seed"})
+        pw = nz["power"]
+        power = (
+            tuple(float(p) for p in nonneg_vector(pw, f"{wn}.power", n))
+            if isinstance(pw, list)
+            else (float(nonneg(pw, f"{wn}.power")),) * n
+        )
+        st = float(positive(nz["sample_time"], f"{wn}.sample_time"))
+        if not is_multiple(st, dt):
+            raise SpecError(
+                f"{wn}.sample_time: expected an integer multiple of dt = {dt}, found sample_time / dt = {st / dt!r}"
+            )
+        seed = nz["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise SpecError(f"{wn}.seed: expected a non-negative integer, found {show(seed)}")
+        noise = NoiseValues(power, st, seed)
+    return ScenarioValues(name, t_final, dt, x0, noise)
