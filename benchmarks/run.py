@@ -734,7 +734,7 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
 
 
 def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
-    from smcgen.sweep import monte_carlo_runs, sweep
+    from smcgen.apps.sweep import monte_carlo_runs, sweep
 
     todo = monte_carlo_runs(
         art, runs, seed=1, x0_spread=0.1, amplitude=(0.5, 2.0), frequency=(0.5, 2.0), vary={"mu": (100.0, 200.0)}

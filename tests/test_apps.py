@@ -19,7 +19,7 @@ import pytest
 import smcgen
 
 APPS = Path(smcgen.__file__).resolve().parent / "apps"
-CHECKED = sorted((APPS / "paper").rglob("*.py"))
+CHECKED = sorted(APPS.rglob("*.py"))  # every application: paper, sweep, export, plot
 
 
 def _module_name(path: Path) -> str:

@@ -13,9 +13,9 @@ import sympy as sp
 
 from conftest import PAPER_SPEC, ROOT, needs_cc
 from smcgen.codegen import build_functions
-from smcgen.laws import get_law
 from smcgen.errors import CodegenError
 from smcgen.expr import FUNCTIONS, parse_expr
+from smcgen.laws import get_law
 from smcgen.to_casadi import to_casadi
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen.export import STRICT_FLAGS, SUPPRESSIONS, export_controller
+from smcgen.apps.export import STRICT_FLAGS, SUPPRESSIONS, export_controller
 from smcgen.simulator import band_limited_noise, simulate
 
 pytestmark = needs_cc

@@ -1,4 +1,4 @@
-"""smcgen.plot: figures drawn from result folders (synthetic ones, and one real `smcgen simulate` result)."""
+"""smcgen.apps.plot: figures drawn from result folders (synthetic ones, and one real `smcgen simulate` result)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smcgen import plot as P
+from smcgen.apps import plot as P
 from smcgen.errors import SmcgenError, SmcgenIOError, SpecError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,9 +210,9 @@ def test_decimation_keeps_the_envelope_and_is_fast() -> None:
 
 
 def test_failed_run_and_missing_epsilon(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    logger = logging.getLogger("smcgen.plot")
+    logger = logging.getLogger("smcgen.apps.plot")
     logger.addHandler(caplog.handler)  # the CLI's setup stops propagation from "smcgen"
-    caplog.set_level(logging.INFO, logger="smcgen.plot")
+    caplog.set_level(logging.INFO, logger="smcgen.apps.plot")
     folder = make_result(tmp_path / "f", 3, 1, rows=2000, failed_at=1500, summary={"epsilon": "DROP"})
     data = P.load_result(folder)
     assert data.epsilon is None and data.nonfinite == 1 and len(data.t) == 1501
@@ -315,7 +315,7 @@ def test_no_heavy_imports_and_no_pyplot(tmp_path: Path) -> None:
     code = (
         # the raw rcParams entry: matplotlib.get_backend() would resolve it (and import pyplot)
         "import sys, matplotlib; raw = lambda: dict.__getitem__(matplotlib.rcParams, 'backend'); before = raw(); "
-        "import io, smcgen.plot as P; figs = P.result_figures(P.load_result(sys.argv[1])); assert len(figs) == 4; "
+        "import io, smcgen.apps.plot as P; figs = P.result_figures(P.load_result(sys.argv[1])); assert len(figs) == 4; "
         "figs['sliding'].savefig(io.BytesIO(), format='png'); "
         "assert 'matplotlib.pyplot' not in sys.modules; "
         "bad = [m for m in ('sympy', 'casadi', 'control') if m in sys.modules]; assert not bad, bad; "

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from conftest import needs_cc
-from smcgen.export import export_controller
+from smcgen.apps.export import export_controller
 from smcgen.pipeline import generate
 from smcgen.runtime import load_artifacts
 from smcgen.simulator import simulate

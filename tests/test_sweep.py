@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_SPEC, needs_cc
+from smcgen.apps.sweep import DEFAULT_METRICS, monte_carlo_runs, sweep
 from smcgen.errors import SpecError
 from smcgen.simulator import simulate
-from smcgen.sweep import DEFAULT_METRICS, monte_carlo_runs, sweep
 
 pytestmark = needs_cc
 

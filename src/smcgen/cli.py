@@ -36,11 +36,17 @@ SET_HELP = (
 
 
 def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = argparse.ArgumentParser(
         prog="smcgen",
         description="Barrier-function adaptive NTSMC: derive, verify, "
         "generate and simulate controllers for plants in the regular form (1)-(2).",
+        epilog="exit status: 0 done; 1 a verification or design check failed; 2 invalid spec or usage; "
+        "3 the simulation failed numerically (what was computed is written, marked failed); "
+        "4 an I/O or environment failure; 70 a bug in smcgen (please file it)",
     )
+    p.add_argument("--version", action="version", version=f"smcgen {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     g = sub.add_parser("generate", help="derive, verify and emit the controller of SPEC")
@@ -61,6 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--force", action="store_true", help="run even if a design check fails with the --set values (recorded)"
     )
+    s.add_argument("--plot", action="store_true", help="also draw PNG figures into OUT/figures (smcgen plot)")
     s.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name>)")
     s.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/<scenario>)")
     s.add_argument("--repeat", type=int, default=1, metavar="N", help="run N times (timing); write the last")
@@ -71,6 +78,10 @@ def _parser() -> argparse.ArgumentParser:
         metavar="B",
         help="stop, marked failed (exit 3), when a state leaves [-B, B] (default 1e8)",
     )
+
+    pl = sub.add_parser("plot", help="PNG figures of a simulate or sweep result folder")
+    pl.add_argument("result", metavar="RESULT_DIR", help="a folder written by smcgen simulate or smcgen sweep")
+    pl.add_argument("-o", dest="out", metavar="DIR", help="where the PNGs go (default RESULT_DIR/figures)")
 
     pa = sub.add_parser("paper", help="reproduce the paper's section 4")
     pa.add_argument("-o", dest="out", metavar="OUT", default="results/paper")
@@ -195,6 +206,11 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     fs = ", ".join(f"{n} = {v:.3g}" if v is not None else f"{n} = nan" for n, v in zip(res.states, s["final_state"]))
     print(f"  final state {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
     print(f"results: {out}")
+    if a.plot:
+        from .apps.plot import plot_result
+
+        figures = plot_result(out)
+        print(f"figures: {figures[0].parent if figures else out} ({len(figures)} PNG)")
     if not res.ok:
         print(
             f"smcgen: error: the simulation {res.status}; what was computed up to there is in {out}, marked failed",
@@ -204,15 +220,24 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(a: argparse.Namespace) -> int:
-    from .sweep import run_cli
+    from .apps.sweep import run_cli
 
     return run_cli(a)
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from .export import run_cli
+    from .apps.export import run_cli
 
     return run_cli(a)
+
+
+def _cmd_plot(a: argparse.Namespace) -> int:
+    from .apps.plot import plot
+
+    figures = plot(a.result, a.out)
+    for f in figures:
+        print(f"figure: {f}")
+    return 0
 
 
 def _cmd_paper(a: argparse.Namespace) -> int:
@@ -263,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "verify": _cmd_verify,
             "simulate": _cmd_simulate,
             "paper": _cmd_paper,
+            "plot": _cmd_plot,
             "sweep": _cmd_sweep,
             "export": _cmd_export,
         }[args.command](args)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import CodegenError, CompilerNotFound, SmcgenWarning, SpecError
 from .gate import Resolved, resolve
-from .manifest import MANIFEST, Manifest, inspect_artifacts, manifest_digest, read_manifest
+from .manifest import MANIFEST, Manifest, inspect_artifacts, manifest_digest
 
 __all__ = ["MANIFEST", "Artifacts", "load_artifacts", "manifest_digest", "stale_reason"]
 

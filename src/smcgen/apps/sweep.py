@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from ._hashing import atomic_write, json_safe
-from .errors import SpecError, VerificationError
-from .runtime import Artifacts, load_artifacts
-from .simulator import ENGINES, SimulationResult, simulate
+from smcgen.errors import SpecError, VerificationError
+from smcgen.files import atomic_write, json_safe
+from smcgen.runtime import Artifacts, load_artifacts
+from smcgen.simulator import ENGINES, SimulationResult, simulate
 
 __all__ = ["DEFAULT_METRICS", "RUN_KEYS", "monte_carlo_runs", "sweep", "write_sweep"]
 
@@ -154,7 +154,7 @@ class _KeyCheck:
         self.seen: set[tuple[Any, ...]] = set()
 
     def __call__(self, i: int, run: dict[str, Any]) -> dict[str, Any]:
-        from .gate import apply_overrides
+        from smcgen.gate import apply_overrides
 
         _check_run(i, run)
         keys = (run.get("scenario", self.scenario), run.get("law", self.law), tuple(sorted(run.get("overrides") or {})))
@@ -249,7 +249,7 @@ def sweep(
         batch_size = max(1, min(64, math.ceil((total or 64 * n_workers) / (4 * n_workers))))
     # compile the helpers once here, so that workers find them in the cache instead of racing to build them
     if art.backend == "compiled" and engine == "fused":
-        from .fused import disturbance_grid, fused_horizon
+        from smcgen.fused import disturbance_grid, fused_horizon
 
         disturbance_grid(art)
         for lw in {law or art.manifest["law"]}:
@@ -507,7 +507,7 @@ def run_cli(a: Any) -> int:
     amplitude = parse_interval(a.amplitude, "--amplitude")
     frequency = parse_interval(a.frequency, "--frequency")
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done
-    from .pipeline import resolve_artifacts
+    from smcgen.pipeline import resolve_artifacts
 
     art = resolve_artifacts(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)

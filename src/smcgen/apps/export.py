@@ -32,9 +32,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ._hashing import atomic_write, file_sha256
-from .errors import CodegenError
-from .runtime import Artifacts
+from smcgen.errors import CodegenError
+from smcgen.files import atomic_write, file_sha256
+from smcgen.runtime import Artifacts
 
 __all__ = ["STRICT_FLAGS", "SUPPRESSIONS", "export_controller"]
 
@@ -228,7 +228,7 @@ def export_controller(
     CodegenError
         The output folder cannot be written.
     """
-    from . import __version__
+    from smcgen import __version__
 
     rv = art.resolve(law, scenario, overrides, force=force)
     law = rv.law
@@ -302,8 +302,8 @@ def export_controller(
 
 def run_cli(a: Any) -> int:
     """``smcgen export SPEC -o DIR``."""
-    from .gate import parse_set
-    from .pipeline import resolve_artifacts
+    from smcgen.gate import parse_set
+    from smcgen.pipeline import resolve_artifacts
 
     overrides = parse_set(getattr(a, "set", None) or [])
     art = resolve_artifacts(a.spec, a.artifacts)

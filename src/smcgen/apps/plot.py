@@ -33,7 +33,7 @@ an edited spec is never drawn as the band); otherwise the band is omitted, and t
 
 Matplotlib is used through :class:`~matplotlib.figure.Figure` objects with an Agg canvas, never
 through ``pyplot``: plotting here neither changes nor depends on the session's backend. Nothing
-is printed: messages go to ``logging.getLogger("smcgen.plot")``.
+is printed: messages go to ``logging.getLogger("smcgen.apps.plot")``.
 """
 
 from __future__ import annotations
@@ -56,8 +56,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import SmcgenIOError, SpecError
-from .files import atomic_write
+from smcgen.errors import SmcgenIOError, SpecError
+from smcgen.files import atomic_write
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
