@@ -20,11 +20,22 @@ import numpy as np
 import sympy as sp
 
 from .laws import REGISTRY, LawExpressions
+from .laws.context import DesignContext
+from .laws.symbolic import spow, switching_function
 from .lyapunov import LyapunovSolution, implied_Q, solve_P
 from .regform import RegularForm, regular_form
 from .spec import Spec
 
-__all__ = ["GUARD_CODES", "SWITCHING_CODES", "Design", "DesignContext", "Parameter", "derive", "spow"]
+__all__ = [
+    "GUARD_CODES",
+    "SWITCHING_CODES",
+    "Design",
+    "DesignContext",
+    "Parameter",
+    "derive",
+    "spow",
+    "switching_function",
+]
 
 #: numeric code of the switching function (a runtime parameter of the generated code)
 SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}
@@ -72,20 +83,6 @@ def _symmat(name: str, r: int) -> sp.Matrix:
 
 def _vec(name: str, k: int) -> sp.Matrix:
     return sp.Matrix(k, 1, lambda i, _j: _sym(f"{name}_{i}"))
-
-
-def spow(z: sp.Expr, e: sp.Rational) -> sp.Expr:
-    """Real odd power sig(z)^e = sign(z) |z|^e (the paper's s^(a/b))."""
-    return sp.sign(z) * sp.Abs(z) ** e
-
-
-def switching_function(z: sp.Expr, kind: sp.Expr, delta: sp.Expr) -> sp.Expr:
-    """sgn (kind 0, the paper), sat(z/delta) (1) or tanh(z/delta) (2)."""
-    return sp.Piecewise(
-        (sp.sign(z), kind < HALF),
-        (sp.Min(sp.Max(z / delta, -1), 1), kind < 3 * HALF),
-        (sp.tanh(z / delta), True),
-    )
 
 
 @dataclass(frozen=True)
@@ -144,50 +141,6 @@ class Design:
         """``expr`` with the spec's numbers in place of the parameter symbols."""
         vals = self.values if exact else {k: sp.Float(float(v), 17) for k, v in self.values.items()}
         return expr.xreplace(vals)
-
-
-@dataclass
-class DesignContext:
-    """What every law's symbolic face builds on (:meth:`smcgen.laws.Law.expressions`).
-
-    The surface (4)-(6) and the model part of the equivalent control are computed once::
-
-        model_part = (C1 A11 + A21 - dPhi A12^T P) x1 + (C1 A12 + A22) x2 + f(x)
-
-    ``sym`` holds the design's parameter symbols (Dummies: a plant parameter called ``mu``
-    never collides with the gain), ``cache`` what laws share (:func:`smcgen.laws.ntsm.core`).
-    """
-
-    spec: Spec
-    rf: RegularForm
-    sym: dict[str, sp.Basic]
-    dt: sp.Symbol
-    t: sp.Symbol
-    phi: sp.Matrix
-    C1: sp.Matrix
-    s: sp.Matrix
-    x1dot: sp.Matrix
-    phidot: sp.Matrix
-    model_part: sp.Matrix
-    cache: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def n(self) -> int:
-        return self.spec.plant.n
-
-    @property
-    def m(self) -> int:
-        return self.spec.plant.m
-
-    def switching(self, z: sp.Expr) -> sp.Expr:
-        """The switching function of the spec (a runtime parameter: sign, sat or tanh)."""
-        return switching_function(z, self.sym["switching"], self.sym["boundary_layer"])
-
-    def symbol(self, name: str) -> sp.Symbol:
-        return _sym(name)
-
-    def symbols(self, name: str, k: int) -> sp.Matrix:
-        return _vec(name, k)
 
 
 class _Table:

@@ -12,7 +12,7 @@ from .base import LawExpressions
 from .ntsm import ProposedLaw, core
 
 if TYPE_CHECKING:
-    from ..design import DesignContext
+    from .context import DesignContext
 
 __all__ = ["Adaptive"]
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 if TYPE_CHECKING:
-    from ..design import DesignContext
+    from .context import DesignContext
 
 __all__ = ["LOG_FIELDS", "Law", "LawExpressions", "Tables", "log_fields"]
 

@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from .base import Law
 
 if TYPE_CHECKING:
-    from ..design import DesignContext
     from .base import Tables
+    from .context import DesignContext
 
 __all__ = ["PROPOSED_PARAMETERS", "NtsmCore", "ProposedLaw", "core"]
 
@@ -49,7 +49,7 @@ def core(ctx: DesignContext) -> NtsmCore:
         return cached  # type: ignore[no-any-return]
     import sympy as sp
 
-    from ..design import spow
+    from .symbolic import spow
 
     c = ctx.spec.controller
     assert c.exponent is not None  # available() checked it

@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from .base import Law, LawExpressions
 
 if TYPE_CHECKING:
-    from ..design import DesignContext
     from .base import Tables
+    from .context import DesignContext
 
 __all__ = ["Reference"]
 
@@ -42,7 +42,7 @@ class Reference(Law):
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
-        from ..design import spow
+        from .symbolic import spow
 
         rf, sym = ctx.rf, ctx.sym
         ref = ctx.spec.controller.reference

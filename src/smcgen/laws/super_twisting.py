@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from .base import Law, LawExpressions
 
 if TYPE_CHECKING:
-    from ..design import DesignContext
     from .base import Tables
+    from .context import DesignContext
 
 __all__ = ["SuperTwisting"]
 
@@ -48,7 +48,7 @@ class SuperTwisting(Law):
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
-        from ..design import spow
+        from .symbolic import spow
 
         k1, k2 = ctx.sym["k1"], ctx.sym["k2"]
         z = ctx.symbols("z", ctx.m)

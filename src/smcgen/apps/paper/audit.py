@@ -41,7 +41,7 @@ from smcgen.spec import parse_spec
 from smcgen.verify import Check, acl_exact, disturbance_bound, exact_P, numeric_values
 
 from .chaos import OpenLoopResult, open_loop
-from .runner import PAPER_SPEC, packaged_spec
+from .data import PAPER_SPEC, packaged_spec
 
 __all__ = ["DEFAULT_OUT", "MODULE", "Audit", "AuditItem", "build_audit", "main", "render", "write_audit"]
 

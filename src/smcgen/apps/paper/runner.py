@@ -24,7 +24,6 @@ top-level ``smcgen`` namespace and the ``__all__`` of public modules.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
@@ -35,9 +34,8 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -54,15 +52,12 @@ from smcgen.runtime import Artifacts, stale_reason
 from smcgen.simulator import SimulationResult, simulate
 
 from .claims import OMEGA_OFF, Context, results_markdown
+from .data import PAPER_SPEC, SPEC_RESOURCE, packaged_spec
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec", "run_paper"]
 
 log = logging.getLogger(__name__)
 
-#: the paper spec in the repository; the package ships a byte-identical copy (SPEC_RESOURCE)
-PAPER_SPEC = Path("derivation") / "plasma_torch.toml"
-#: the packaged copy of PAPER_SPEC, a resource of this package
-SPEC_RESOURCE = "plasma_torch.toml"
 #: |w| <= bound as section 4 states it: 0.2 in 4.2, 7.5 during the abrupt change of 4.3 (b)
 TRUE_BOUND = {"nominal": 0.2, "noise": 0.2, "abrupt": 7.5, "noise_abrupt": 7.5}
 #: the interval of the abrupt change, 5 < t < 10 s (4.3)
@@ -175,16 +170,6 @@ FIGURE_RUNS = {s: (_run(s, "adaptive"), _run(s, "reference")) for s in ("nominal
 
 
 # -- artifacts --------------------------------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def packaged_spec() -> Iterator[Path]:
-    """The paper spec shipped with the package, as a file path for the duration of the ``with``."""
-    resource = resources.files(__package__ or "smcgen.apps.paper") / SPEC_RESOURCE
-    if not resource.is_file():
-        raise SpecError(f"the paper spec {SPEC_RESOURCE} is missing from the installed package smcgen.apps.paper")
-    with resources.as_file(resource) as path:
-        yield Path(path)
 
 
 def _artifacts(spec_path: Path, folder: str | Path | None = None) -> tuple[Artifacts, str]:

@@ -1,0 +1,66 @@
+"""The design context a law's symbolic face builds on (no SymPy at import: its fields hold SymPy objects)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import sympy as sp
+
+    from ..regform import RegularForm
+    from ..spec import Spec
+
+__all__ = ["DesignContext"]
+
+
+@dataclass
+class DesignContext:
+    """What every law's symbolic face builds on (:meth:`smcgen.laws.Law.expressions`).
+
+    The surface (4)-(6) and the model part of the equivalent control are computed once::
+
+        model_part = (C1 A11 + A21 - dPhi A12^T P) x1 + (C1 A12 + A22) x2 + f(x)
+
+    ``sym`` holds the design's parameter symbols (Dummies: a plant parameter called ``mu``
+    never collides with the gain), ``cache`` what laws share (:func:`smcgen.laws.ntsm.core`).
+    """
+
+    spec: Spec
+    rf: RegularForm
+    sym: dict[str, sp.Basic]
+    dt: sp.Symbol
+    t: sp.Symbol
+    phi: sp.Matrix
+    C1: sp.Matrix
+    s: sp.Matrix
+    x1dot: sp.Matrix
+    phidot: sp.Matrix
+    model_part: sp.Matrix
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.spec.plant.n
+
+    @property
+    def m(self) -> int:
+        return self.spec.plant.m
+
+    def switching(self, z: sp.Expr) -> sp.Expr:
+        """The switching function of the spec (a runtime parameter: sign, sat or tanh)."""
+        from .symbolic import switching_function
+
+        return switching_function(z, self.sym["switching"], self.sym["boundary_layer"])
+
+    def symbol(self, name: str) -> sp.Symbol:
+        """A new design symbol (a Dummy: never equal to a spec name)."""
+        import sympy as sp
+
+        return sp.Dummy(name, real=True)
+
+    def symbols(self, name: str, k: int) -> sp.Matrix:
+        """k new design symbols as a column."""
+        import sympy as sp
+
+        return sp.Matrix(k, 1, lambda i, _j: sp.Dummy(f"{name}_{i}", real=True))
