@@ -8,8 +8,6 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import sympy as sp
 
-    from ..regform import RegularForm
-    from ..spec import Spec
 
 __all__ = ["DesignContext"]
 
@@ -26,8 +24,8 @@ class DesignContext:
     never collides with the gain), ``cache`` what laws share (:func:`smcgen.laws.ntsm.core`).
     """
 
-    spec: Spec
-    rf: RegularForm
+    spec: Any  # smcgen.spec.Spec (not imported: the spec module imports the law registry)
+    rf: Any  # smcgen.regform.RegularForm
     sym: dict[str, sp.Basic]
     dt: sp.Symbol
     t: sp.Symbol
