@@ -33,6 +33,8 @@ extern "C" {
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f10 CASADI_PREFIX(f10)
 #define casadi_f11 CASADI_PREFIX(f11)
+#define casadi_f12 CASADI_PREFIX(f12)
+#define casadi_f13 CASADI_PREFIX(f13)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
@@ -110,12 +112,12 @@ CASADI_SYMBOL_EXPORT int plasma_torch_casadi_real_size(void) { return (int) size
 
 static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
-static const casadi_int casadi_s2[3] = {26, 1, 1};
+static const casadi_int casadi_s2[3] = {28, 1, 1};
 static const casadi_int casadi_s3[3] = {2, 2, 1};
 static const casadi_int casadi_s4[3] = {2, 1, 1};
 static const casadi_int casadi_s5[3] = {7, 1, 1};
 
-/* plasma_torch_rhs:(x[3],u,w,p[26])->(xdot[3]) */
+/* plasma_torch_rhs:(x[3],u,w,p[28])->(xdot[3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=arg[0]? arg[0][1] : 0;
@@ -221,7 +223,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_rhs_work_bytes(casadi_int *sz_arg, casadi_
   return 0;
 }
 
-/* plasma_torch_blocks:(x[3],p[26])->(A11[2x2],A12[2],B) */
+/* plasma_torch_blocks:(x[3],p[28])->(A11[2x2],A12[2],B) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=0.;
@@ -313,7 +315,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_blocks_work_bytes(casadi_int *sz_arg, casa
   return 0;
 }
 
-/* plasma_torch_controller_fixed:(y[3],xc[3],p[26],dt)->(u,xc_next[3],log[7]) */
+/* plasma_torch_controller_fixed:(y[3],xc[3],p[28],dt)->(u,xc_next[3],log[7]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
@@ -520,7 +522,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_controller_fixed_work_bytes(casadi_int *sz
   return 0;
 }
 
-/* plasma_torch_step_fixed:(x[3],xc[3],p[26],w[3],nz[3],dt)->(x_next[3],xc_next[3],log[7]) */
+/* plasma_torch_step_fixed:(x[3],xc[3],p[28],w[3],nz[3],dt)->(x_next[3],xc_next[3],log[7]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -835,7 +837,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_fixed_work_bytes(casadi_int *sz_arg, 
   return 0;
 }
 
-/* plasma_torch_controller_adaptive:(y[3],xc[3],p[26],dt)->(u,xc_next[3],log[7]) */
+/* plasma_torch_controller_adaptive:(y[3],xc[3],p[28],dt)->(u,xc_next[3],log[7]) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -1089,7 +1091,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_controller_adaptive_work_bytes(casadi_int 
   return 0;
 }
 
-/* plasma_torch_step_adaptive:(x[3],xc[3],p[26],w[3],nz[3],dt)->(x_next[3],xc_next[3],log[7]) */
+/* plasma_torch_step_adaptive:(x[3],xc[3],p[28],w[3],nz[3],dt)->(x_next[3],xc_next[3],log[7]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -1451,7 +1453,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_adaptive_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* plasma_torch_controller_reference:(y[3],xc,p[26],dt)->(u,xc_next,log[7]) */
+/* plasma_torch_controller_reference:(y[3],xc,p[28],dt)->(u,xc_next,log[7]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16;
@@ -1625,7 +1627,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_controller_reference_work_bytes(casadi_int
   return 0;
 }
 
-/* plasma_torch_step_reference:(x[3],xc,p[26],w[3],nz[3],dt)->(x_next[3],xc_next,log[7]) */
+/* plasma_torch_step_reference:(x[3],xc,p[28],w[3],nz[3],dt)->(x_next[3],xc_next,log[7]) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -1907,8 +1909,504 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_reference_work_bytes(casadi_int *sz_a
   return 0;
 }
 
-/* plasma_torch_w_nominal:(t)->(w) */
+/* plasma_torch_controller_super_twisting:(y[3],xc,p[28],dt)->(u,xc_next,log[7]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8, a9;
+  a0=arg[0]? arg[0][0] : 0;
+  a1=casadi_sq(a0);
+  a1=(a0*a1);
+  a2=arg[2]? arg[2][0] : 0;
+  a3=(2.*a0);
+  a4=arg[0]? arg[0][1] : 0;
+  a3=(a3*a4);
+  a5=arg[2]? arg[2][9] : 0;
+  a5=casadi_sq(a5);
+  a6=arg[2]? arg[2][10] : 0;
+  a6=casadi_sq(a6);
+  a5=(a5+a6);
+  a3=(a3/a5);
+  a6=arg[2]? arg[2][8] : 0;
+  a3=(a3*a6);
+  a7=casadi_sq(a0);
+  a8=casadi_sq(a4);
+  a7=(a7+a8);
+  a7=(a7/a5);
+  a7=(-a7);
+  a7=exp(a7);
+  a3=(a3*a7);
+  a8=(2.*a4);
+  a9=arg[0]? arg[0][2] : 0;
+  a8=(a8*a9);
+  a8=(a8/a5);
+  a8=(a8*a6);
+  a8=(a8*a7);
+  a3=(a3+a8);
+  a8=arg[2]? arg[2][6] : 0;
+  a5=(a3*a8);
+  a2=(a2-a5);
+  a2=(a0*a2);
+  a1=(a1-a2);
+  a8=(a8*a6);
+  a8=(a8*a7);
+  a2=arg[2]? arg[2][1] : 0;
+  a5=arg[2]? arg[2][7] : 0;
+  a3=(a3*a5);
+  a2=(a2+a3);
+  a2=(a8-a2);
+  a3=arg[2]? arg[2][3] : 0;
+  a2=(a2+a3);
+  a2=(a4*a2);
+  a1=(a1-a2);
+  a2=-1.;
+  a5=(a5*a6);
+  a5=(a5*a7);
+  a7=(a2+a5);
+  a6=arg[2]? arg[2][4] : 0;
+  a7=(a7+a6);
+  a7=(a9*a7);
+  a1=(a1-a7);
+  a7=arg[2]? arg[2][2] : 0;
+  a7=(a7*a0);
+  a7=(a7*a4);
+  a1=(a1+a7);
+  a8=(a8+a3);
+  a0=(a0*a8);
+  a9=(a9+a0);
+  a5=(a5+a6);
+  a4=(a4*a5);
+  a9=(a9+a4);
+  a4=casadi_fabs(a9);
+  a4=sqrt(a4);
+  a5=arg[2]? arg[2][26] : 0;
+  a4=(a4*a5);
+  a5=casadi_sign(a9);
+  a4=(a4*a5);
+  a1=(a1-a4);
+  a4=arg[1]? arg[1][0] : 0;
+  a1=(a1+a4);
+  if (res[0]!=0) res[0][0]=a1;
+  a6=arg[3]? arg[3][0] : 0;
+  a0=arg[2]? arg[2][27] : 0;
+  a6=(a6*a0);
+  a0=arg[2]? arg[2][11] : 0;
+  a8=5.0000000000000000e-01;
+  a8=(a0<a8);
+  a5=(a8?a5:0);
+  a8=(!a8);
+  a3=1.5000000000000000e+00;
+  a0=(a0<a3);
+  a3=1.;
+  a7=arg[2]? arg[2][12] : 0;
+  a7=(a9/a7);
+  a2=casadi_fmax(a2,a7);
+  a3=casadi_fmin(a3,a2);
+  a3=(a0?a3:0);
+  a0=(!a0);
+  a7=tanh(a7);
+  a0=(a0?a7:0);
+  a3=(a3+a0);
+  a8=(a8?a3:0);
+  a5=(a5+a8);
+  a6=(a6*a5);
+  a6=(a4-a6);
+  if (res[1]!=0) res[1][0]=a6;
+  if (res[2]!=0) res[2][0]=a1;
+  if (res[2]!=0) res[2][1]=a9;
+  if (res[2]!=0) res[2][2]=a9;
+  a4=casadi_fabs(a4);
+  if (res[2]!=0) res[2][3]=a4;
+  a4=0.;
+  if (res[2]!=0) res[2][4]=a4;
+  if (res[2]!=0) res[2][5]=a4;
+  if (res[2]!=0) res[2][6]=a4;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_controller_super_twisting(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f8(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_controller_super_twisting_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_controller_super_twisting_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_controller_super_twisting_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_controller_super_twisting_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_controller_super_twisting_n_in(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_controller_super_twisting_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real plasma_torch_controller_super_twisting_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plasma_torch_controller_super_twisting_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "y";
+    case 1: return "xc";
+    case 2: return "p";
+    case 3: return "dt";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plasma_torch_controller_super_twisting_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "u";
+    case 1: return "xc_next";
+    case 2: return "log";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_controller_super_twisting_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_controller_super_twisting_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    case 1: return casadi_s1;
+    case 2: return casadi_s5;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_controller_super_twisting_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_controller_super_twisting_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* plasma_torch_step_super_twisting:(x[3],xc,p[28],w[3],nz[3],dt)->(x_next[3],xc_next,log[7]) */
+static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=arg[5]? arg[5][0] : 0;
+  a02=6.;
+  a02=(a01/a02);
+  a03=arg[0]? arg[0][1] : 0;
+  a04=2.;
+  a05=(a01/a04);
+  a06=arg[0]? arg[0][2] : 0;
+  a07=(a05*a06);
+  a07=(a03+a07);
+  a08=(2.*a07);
+  a08=(a03+a08);
+  a04=(a01/a04);
+  a09=arg[4]? arg[4][0] : 0;
+  a09=(a00+a09);
+  a10=casadi_sq(a09);
+  a10=(a09*a10);
+  a11=arg[2]? arg[2][0] : 0;
+  a12=(2.*a09);
+  a13=arg[4]? arg[4][1] : 0;
+  a13=(a03+a13);
+  a12=(a12*a13);
+  a14=arg[2]? arg[2][9] : 0;
+  a14=casadi_sq(a14);
+  a15=arg[2]? arg[2][10] : 0;
+  a15=casadi_sq(a15);
+  a14=(a14+a15);
+  a12=(a12/a14);
+  a15=arg[2]? arg[2][8] : 0;
+  a12=(a12*a15);
+  a16=casadi_sq(a09);
+  a17=casadi_sq(a13);
+  a16=(a16+a17);
+  a16=(a16/a14);
+  a16=(-a16);
+  a16=exp(a16);
+  a12=(a12*a16);
+  a17=(2.*a13);
+  a18=arg[4]? arg[4][2] : 0;
+  a18=(a06+a18);
+  a17=(a17*a18);
+  a17=(a17/a14);
+  a17=(a17*a15);
+  a17=(a17*a16);
+  a12=(a12+a17);
+  a17=arg[2]? arg[2][6] : 0;
+  a14=(a12*a17);
+  a14=(a11-a14);
+  a14=(a09*a14);
+  a10=(a10-a14);
+  a17=(a17*a15);
+  a17=(a17*a16);
+  a14=arg[2]? arg[2][1] : 0;
+  a19=arg[2]? arg[2][7] : 0;
+  a12=(a12*a19);
+  a12=(a14+a12);
+  a12=(a17-a12);
+  a20=arg[2]? arg[2][3] : 0;
+  a12=(a12+a20);
+  a12=(a13*a12);
+  a10=(a10-a12);
+  a12=-1.;
+  a19=(a19*a15);
+  a19=(a19*a16);
+  a16=(a12+a19);
+  a15=arg[2]? arg[2][4] : 0;
+  a16=(a16+a15);
+  a16=(a18*a16);
+  a10=(a10-a16);
+  a16=arg[2]? arg[2][2] : 0;
+  a21=(a16*a09);
+  a21=(a21*a13);
+  a10=(a10+a21);
+  a17=(a17+a20);
+  a09=(a09*a17);
+  a18=(a18+a09);
+  a19=(a19+a15);
+  a13=(a13*a19);
+  a18=(a18+a13);
+  a13=casadi_fabs(a18);
+  a13=sqrt(a13);
+  a19=arg[2]? arg[2][26] : 0;
+  a13=(a13*a19);
+  a19=casadi_sign(a18);
+  a13=(a13*a19);
+  a10=(a10-a13);
+  a13=arg[1]? arg[1][0] : 0;
+  a10=(a10+a13);
+  a15=arg[3]? arg[3][0] : 0;
+  a15=(a10+a15);
+  a15=(a15-a06);
+  a09=casadi_sq(a00);
+  a09=(a00*a09);
+  a15=(a15-a09);
+  a09=(a11*a00);
+  a15=(a15+a09);
+  a09=(a14*a03);
+  a15=(a15-a09);
+  a09=(a16*a00);
+  a09=(a09*a03);
+  a15=(a15-a09);
+  a09=(a05*a15);
+  a09=(a06+a09);
+  a17=(a04*a09);
+  a17=(a03+a17);
+  a20=(2.*a17);
+  a08=(a08+a20);
+  a20=arg[3]? arg[3][1] : 0;
+  a21=(a10+a20);
+  a21=(a21-a09);
+  a05=(a05*a03);
+  a05=(a00+a05);
+  a22=casadi_sq(a05);
+  a22=(a05*a22);
+  a21=(a21-a22);
+  a22=(a11*a05);
+  a21=(a21+a22);
+  a22=(a14*a07);
+  a21=(a21-a22);
+  a05=(a16*a05);
+  a05=(a05*a07);
+  a21=(a21-a05);
+  a05=(a04*a21);
+  a05=(a06+a05);
+  a22=(a01*a05);
+  a22=(a03+a22);
+  a08=(a08+a22);
+  a08=(a02*a08);
+  a08=(a00+a08);
+  if (res[0]!=0) res[0][0]=a08;
+  a09=(2.*a09);
+  a09=(a06+a09);
+  a08=(2.*a05);
+  a09=(a09+a08);
+  a20=(a10+a20);
+  a20=(a20-a05);
+  a04=(a04*a07);
+  a04=(a00+a04);
+  a07=casadi_sq(a04);
+  a07=(a04*a07);
+  a20=(a20-a07);
+  a07=(a11*a04);
+  a20=(a20+a07);
+  a07=(a14*a17);
+  a20=(a20-a07);
+  a04=(a16*a04);
+  a04=(a04*a17);
+  a20=(a20-a04);
+  a04=(a01*a20);
+  a04=(a06+a04);
+  a09=(a09+a04);
+  a09=(a02*a09);
+  a03=(a03+a09);
+  if (res[0]!=0) res[0][1]=a03;
+  a21=(2.*a21);
+  a15=(a15+a21);
+  a20=(2.*a20);
+  a15=(a15+a20);
+  a20=arg[3]? arg[3][2] : 0;
+  a20=(a10+a20);
+  a20=(a20-a04);
+  a17=(a01*a17);
+  a00=(a00+a17);
+  a17=casadi_sq(a00);
+  a17=(a00*a17);
+  a20=(a20-a17);
+  a11=(a11*a00);
+  a20=(a20+a11);
+  a14=(a14*a22);
+  a20=(a20-a14);
+  a16=(a16*a00);
+  a16=(a16*a22);
+  a20=(a20-a16);
+  a15=(a15+a20);
+  a02=(a02*a15);
+  a06=(a06+a02);
+  if (res[0]!=0) res[0][2]=a06;
+  a06=arg[2]? arg[2][27] : 0;
+  a01=(a01*a06);
+  a06=arg[2]? arg[2][11] : 0;
+  a02=5.0000000000000000e-01;
+  a02=(a06<a02);
+  a19=(a02?a19:0);
+  a02=(!a02);
+  a15=1.5000000000000000e+00;
+  a06=(a06<a15);
+  a15=1.;
+  a20=arg[2]? arg[2][12] : 0;
+  a20=(a18/a20);
+  a12=casadi_fmax(a12,a20);
+  a15=casadi_fmin(a15,a12);
+  a15=(a06?a15:0);
+  a06=(!a06);
+  a20=tanh(a20);
+  a06=(a06?a20:0);
+  a15=(a15+a06);
+  a02=(a02?a15:0);
+  a19=(a19+a02);
+  a01=(a01*a19);
+  a01=(a13-a01);
+  if (res[1]!=0) res[1][0]=a01;
+  if (res[2]!=0) res[2][0]=a10;
+  if (res[2]!=0) res[2][1]=a18;
+  if (res[2]!=0) res[2][2]=a18;
+  a13=casadi_fabs(a13);
+  if (res[2]!=0) res[2][3]=a13;
+  a13=0.;
+  if (res[2]!=0) res[2][4]=a13;
+  if (res[2]!=0) res[2][5]=a13;
+  if (res[2]!=0) res[2][6]=a13;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_step_super_twisting(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f9(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_step_super_twisting_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_step_super_twisting_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_step_super_twisting_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void plasma_torch_step_super_twisting_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_step_super_twisting_n_in(void) { return 6;}
+
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_step_super_twisting_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real plasma_torch_step_super_twisting_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plasma_torch_step_super_twisting_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "xc";
+    case 2: return "p";
+    case 3: return "w";
+    case 4: return "nz";
+    case 5: return "dt";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* plasma_torch_step_super_twisting_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "x_next";
+    case 1: return "xc_next";
+    case 2: return "log";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_step_super_twisting_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s0;
+    case 4: return casadi_s0;
+    case 5: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_step_super_twisting_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s5;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_step_super_twisting_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 6;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int plasma_torch_step_super_twisting_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* plasma_torch_w_nominal:(t)->(w) */
+static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=2.0000000000000001e-01;
   a1=4.7123889803846897e+00;
@@ -1921,7 +2419,7 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f8(arg, res, iw, w, mem);
+  return casadi_f10(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_checkout(void) {
@@ -1992,7 +2490,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_work_bytes(casadi_int *sz_arg, c
 }
 
 /* plasma_torch_w_noise:(t)->(w) */
-static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=2.0000000000000001e-01;
   a1=4.7123889803846897e+00;
@@ -2005,7 +2503,7 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f9(arg, res, iw, w, mem);
+  return casadi_f11(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_checkout(void) {
@@ -2076,7 +2574,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* plasma_torch_w_abrupt:(t)->(w) */
-static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=5.;
   a1=arg[0]? arg[0][0] : 0;
@@ -2100,7 +2598,7 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f10(arg, res, iw, w, mem);
+  return casadi_f12(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_checkout(void) {
@@ -2171,7 +2669,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_work_bytes(casadi_int *sz_arg, ca
 }
 
 /* plasma_torch_w_noise_abrupt:(t)->(w) */
-static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=5.;
   a1=arg[0]? arg[0][0] : 0;
@@ -2195,7 +2693,7 @@ static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f11(arg, res, iw, w, mem);
+  return casadi_f13(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt_checkout(void) {

@@ -161,6 +161,42 @@ int plasma_torch_step_reference_work_bytes(casadi_int *sz_arg, casadi_int* sz_re
 #define plasma_torch_step_reference_SZ_RES 3
 #define plasma_torch_step_reference_SZ_IW 0
 #define plasma_torch_step_reference_SZ_W 0
+int plasma_torch_controller_super_twisting(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int plasma_torch_controller_super_twisting_checkout(void);
+void plasma_torch_controller_super_twisting_release(int mem);
+void plasma_torch_controller_super_twisting_incref(void);
+void plasma_torch_controller_super_twisting_decref(void);
+casadi_int plasma_torch_controller_super_twisting_n_in(void);
+casadi_int plasma_torch_controller_super_twisting_n_out(void);
+casadi_real plasma_torch_controller_super_twisting_default_in(casadi_int i);
+const char* plasma_torch_controller_super_twisting_name_in(casadi_int i);
+const char* plasma_torch_controller_super_twisting_name_out(casadi_int i);
+const casadi_int* plasma_torch_controller_super_twisting_sparsity_in(casadi_int i);
+const casadi_int* plasma_torch_controller_super_twisting_sparsity_out(casadi_int i);
+int plasma_torch_controller_super_twisting_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int plasma_torch_controller_super_twisting_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define plasma_torch_controller_super_twisting_SZ_ARG 4
+#define plasma_torch_controller_super_twisting_SZ_RES 3
+#define plasma_torch_controller_super_twisting_SZ_IW 0
+#define plasma_torch_controller_super_twisting_SZ_W 0
+int plasma_torch_step_super_twisting(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int plasma_torch_step_super_twisting_checkout(void);
+void plasma_torch_step_super_twisting_release(int mem);
+void plasma_torch_step_super_twisting_incref(void);
+void plasma_torch_step_super_twisting_decref(void);
+casadi_int plasma_torch_step_super_twisting_n_in(void);
+casadi_int plasma_torch_step_super_twisting_n_out(void);
+casadi_real plasma_torch_step_super_twisting_default_in(casadi_int i);
+const char* plasma_torch_step_super_twisting_name_in(casadi_int i);
+const char* plasma_torch_step_super_twisting_name_out(casadi_int i);
+const casadi_int* plasma_torch_step_super_twisting_sparsity_in(casadi_int i);
+const casadi_int* plasma_torch_step_super_twisting_sparsity_out(casadi_int i);
+int plasma_torch_step_super_twisting_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int plasma_torch_step_super_twisting_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define plasma_torch_step_super_twisting_SZ_ARG 6
+#define plasma_torch_step_super_twisting_SZ_RES 3
+#define plasma_torch_step_super_twisting_SZ_IW 0
+#define plasma_torch_step_super_twisting_SZ_W 0
 int plasma_torch_w_nominal(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int plasma_torch_w_nominal_checkout(void);
 void plasma_torch_w_nominal_release(int mem);
