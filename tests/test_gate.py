@@ -131,7 +131,7 @@ def test_a_bad_value_gets_the_spec_message(paper_artifacts, key, value) -> None:
         ("law", "law: structural (choose the law with --law)"),
         ("P", "P: derived from (3)"),
         ("scenario.disturbance", "scenario.disturbance: not a scenario key that can be set"),
-        ("super_twisting.k1", "no [controller.super_twisting] table"),
+        ("super_twisting.k3", "controller.super_twisting: unknown key 'k3'"),
         ("reference.exponent", "reference.exponent: structural"),
         ("zeta", "zeta: not a key of this spec"),
         ("plant.zz", "the plant has no parameter 'zz'"),

@@ -107,6 +107,15 @@ def test_it_drives_s_to_zero_and_u_is_continuous(st_artifacts) -> None:
     assert np.abs(np.diff(res.u[late], axis=0)).max() < 0.2
 
 
+def test_a_table_the_spec_lacks_is_refused(st_artifacts) -> None:
+    from smcgen.errors import SpecError
+
+    with pytest.raises(SpecError, match=r"no \[controller.reference\] table"):
+        st_artifacts.resolve(overrides={"reference.G": [[1, 0], [0, 1]]})
+    with pytest.raises(SpecError, match="the artifacts have no law 'adaptive'"):
+        st_artifacts.resolve("adaptive")
+
+
 def test_export_matches_python(st_artifacts, tmp_path) -> None:
     out = export_controller(st_artifacts, tmp_path / "e", "super_twisting")
     header = (out / "coupled4_st_super_twisting.h").read_text()

@@ -186,7 +186,7 @@ def manifest_for(
         "generator": GENERATOR_VERSION,
         "name": spec.name,
         "spec_hash": spec.hash,
-        "versions": {"casadi": ca.__version__, "sympy": sp.__version__},
+        "versions": {"casadi": ca.CasadiMeta.version(), "sympy": sp.__version__},
         "compiler": {"command": compiler_command(), "flags": list(COMPILE_FLAGS)},
         "forced": forced,
         # the outcome only: residuals and details (rounding-level numbers) are `smcgen verify`'s

@@ -58,7 +58,7 @@ class Parameter:
     symmetric: bool = False
 
 
-def _exact(v):
+def _exact(v: Any) -> Any:
     """Spec numbers stay exact; floats (P from control.lyap) become 17-digit Floats."""
     if v is None or isinstance(v, sp.Basic):
         return v

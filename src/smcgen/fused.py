@@ -135,7 +135,9 @@ def build_grid_function(fw: ca.Function, M: int = GRID_POINTS) -> ca.Function:
 def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]]) -> Path:
     """The compiled library of the functions ``build()`` gives, keyed by ``parts`` (cached)."""
     key = hashlib.sha256(
-        "\0".join([FUSED_VERSION, ca.__version__, json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts]).encode()
+        "\0".join(
+            [FUSED_VERSION, ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts]
+        ).encode()
     ).hexdigest()[:32]
     folder = cache_dir() / "fused" / key
     c_file = folder / f"{stem}.c"
@@ -219,16 +221,16 @@ class FusedHorizon:
         if self.backend != "compiled":
             return self._run_vm(X, LOG, xcin, pv, W3, NZ, dt, bound)
         bufs = self._bufs.buffers()
-        mX, mL, mW, mN = (memoryview(a.reshape(-1)) for a in (X, LOG, W3, NZ))
-        mXC, m3 = memoryview(XC.reshape(-1)), W3.shape[1]
+        mX, mL, mW, mN = (_view(a) for a in (X, LOG, W3, NZ))
+        mXC, m3 = _view(XC), W3.shape[1]
         bound_now: set[int] = set()
         start = checked = 0
         for K in chunk_plan(N, self.chunks):
             buf, trigger = bufs[K]
             if K not in bound_now:  # arguments that stay put during this run
-                buf.set_arg(1, memoryview(xcin))
-                buf.set_arg(2, memoryview(pv))
-                buf.set_arg(5, memoryview(dtv))
+                buf.set_arg(1, _view(xcin))
+                buf.set_arg(2, _view(pv))
+                buf.set_arg(5, _view(dtv))
                 buf.set_res(1, mXC[: K * nc])
                 bound_now.add(K)
             stop = start + K
@@ -247,7 +249,17 @@ class FusedHorizon:
             start = stop
         return X, LOG, None
 
-    def _run_vm(self, X, LOG, xc, pv, W3, NZ, dt, bound):
+    def _run_vm(
+        self,
+        X: np.ndarray,
+        LOG: np.ndarray,
+        xc: np.ndarray,
+        pv: np.ndarray,
+        W3: np.ndarray,
+        NZ: np.ndarray,
+        dt: float,
+        bound: float,
+    ) -> tuple[np.ndarray, np.ndarray, int | None]:
         start = 0
         for K in chunk_plan(len(NZ), self.chunks):
             Xk, XCk, Lk = self.functions[K](X[start], xc, pv, W3[start : start + K].T, NZ[start : start + K].T, dt)
@@ -259,6 +271,11 @@ class FusedHorizon:
                 return X, LOG, failed
             start += K
         return X, LOG, None
+
+
+def _view(a: np.ndarray) -> memoryview:
+    """The flat memory of a C-contiguous array (what ``Function.buffer`` binds)."""
+    return a.reshape(-1).data
 
 
 def first_bad(X: np.ndarray, LOG: np.ndarray, start: int, stop: int, bound: float) -> int | None:
@@ -323,9 +340,9 @@ class DisturbanceGrid:
                 out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f)).T
             return out[: len(t)]
         buf, trigger = self._bufs.buffers()[function]
-        buf.set_arg(1, memoryview(a))
-        buf.set_arg(2, memoryview(f))
-        mt, mo = memoryview(tt), memoryview(out.reshape(-1))
+        buf.set_arg(1, _view(a))
+        buf.set_arg(2, _view(f))
+        mt, mo = _view(tt), _view(out)
         for j in range(0, L, M):
             buf.set_arg(0, mt[j : j + M])
             buf.set_res(0, mo[j * m : (j + M) * m])

@@ -249,7 +249,9 @@ def design_checks(A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray
     q_eig = np.linalg.eigvalsh(0.5 * (Q + Q.T))
     finite_p = bool(np.all(np.isfinite(P)))
     p_eig = np.linalg.eigvalsh(P) if finite_p else np.array([math.nan])
-    res = np.linalg.norm(Acl.T @ P + P @ Acl + Q) / max(np.linalg.norm(Q), 1e-300) if finite_p else math.inf
+    res = (
+        float(np.linalg.norm(Acl.T @ P + P @ Acl + Q)) / max(float(np.linalg.norm(Q)), 1e-300) if finite_p else math.inf
+    )
     return [
         DesignCheck(
             "assumption_1_controllable", "Assumption 1", rank == r, f"rank [A12, A11 A12, ...] = {rank} of {r}"

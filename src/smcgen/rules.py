@@ -337,16 +337,17 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
         x1_ref=x1_ref(raw["x1_ref"], r) if "x1_ref" in raw else None,
         switching=switching,
         boundary_layer=opt("boundary_layer", positive),
-        reference=_reference(raw["reference"], m, r, ctrl) if "reference" in raw else _no_table(law, "reference"),
+        reference=_reference(raw["reference"], m, r, ctrl) if "reference" in raw else _no_table(law),
         super_twisting=_super_twisting(raw["super_twisting"]) if "super_twisting" in raw else None,
         **ctrl,
     )
 
 
-def _no_table(law: str, table: str) -> None:
-    """A law that needs ``[controller.<table>]`` was chosen without it."""
-    if law == table:
-        raise SpecError(f"controller.{table}: missing required table (law {table!r} needs at least G)")
+def _no_table(law: str) -> ReferenceValues | None:
+    """No ``[controller.reference]``: refused where law "reference" needs it."""
+    if law == "reference":
+        raise SpecError("controller.reference: missing required table (law 'reference' needs at least G)")
+    return None
 
 
 # --------------------------------------------------------------------------- a scenario's numbers

@@ -9,6 +9,7 @@ functions, says so on stderr and records it (``Artifacts.backend``).
 
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -161,7 +162,7 @@ class Artifacts:
         return [e.name for e in self.manifest.parameters]
 
 
-def load_artifacts(folder: str | Path, *, spec_hash: str | None = None, allow_vm: bool = True) -> Artifacts:
+def load_artifacts(folder: str | os.PathLike[str], *, spec_hash: str | None = None, allow_vm: bool = True) -> Artifacts:
     """Load the artifacts in ``folder`` (``generated/<name>`` by default in the CLI).
 
     Raises

@@ -8,10 +8,12 @@ pre-sampled, and the "loop" engine calls the compiled step through
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -135,7 +137,7 @@ class PingPong:
     evaluates the step from ``z[j]`` into ``z[1 - j]``'s x and xc and ``z[j]``'s log.
     """
 
-    def __init__(self, step, x0, xc0, p, dt: float, m3: int) -> None:
+    def __init__(self, step: Any, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, dt: float, m3: int) -> None:
         n, nc, nlog = len(x0), len(xc0), step.size1_out(2)
         self.rec = rec = n + nc + nlog  # the record of sample k: x_k, xc_k, log_k
         width = rec + m3 + n  # and the inputs of sample k: w_k, nz_k
@@ -145,15 +147,15 @@ class PingPong:
         self._buffers, self.triggers, self.inputs, self.records = [], [], [], []
         for me, other in ((self.z[0], self.z[1]), (self.z[1], self.z[0])):
             buf, trigger = step.buffer()
-            mm, mo = memoryview(me), memoryview(other)
+            mm, mo = me.data, other.data
             for i, a in enumerate(
                 (
                     mm[:n],
                     mm[n : n + nc],
-                    memoryview(self._pv),
+                    self._pv.data,
                     mm[rec : rec + m3],
                     mm[rec + m3 :],
-                    memoryview(self._dtv),
+                    self._dtv.data,
                 )
             ):
                 buf.set_arg(i, a)
@@ -165,7 +167,16 @@ class PingPong:
             self.records.append(mm[:rec])
 
 
-def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
+def _loop(
+    step: Any,
+    x0: np.ndarray,
+    xc0: np.ndarray,
+    p: np.ndarray,
+    W3: np.ndarray,
+    NZ: np.ndarray,
+    dt: float,
+    bound: float,
+) -> tuple[np.ndarray, np.ndarray, int | None]:
     """The "loop" engine: one ``Function.buffer()`` call of the compiled step per sample.
 
     Two buffers of the step take turns (ping-pong): buffer A reads x_k, xc_k
@@ -190,7 +201,7 @@ def _loop(step, x0, xc0, p, W3, NZ, dt, bound):
     ta, tb = pp.triggers
     ia, ib = pp.inputs
     ra, rb = pp.records
-    mIN, mR = memoryview(IN.reshape(-1)), memoryview(R.reshape(-1))
+    mIN, mR = IN.reshape(-1).data, R.reshape(-1).data
     s = m3 + n
     X, LOG = R[:, :n], R[:N, n + nc :]
     failed = None
@@ -277,14 +288,13 @@ def simulate(
     NZ = _noise(art, sc, N, dt)
     step = art.step_for(law)
     epsilon = rv.epsilon
+    run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if engine == "fused":
         from .fused import fused_horizon
 
         run = fused_horizon(art, law).run
     else:
-
-        def run(*a):
-            return _loop(step, *a)
+        run = functools.partial(_loop, step)
 
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):

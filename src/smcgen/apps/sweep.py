@@ -498,12 +498,13 @@ def run_cli(a: Any) -> int:
         raise SpecError("--workers: expected a positive integer")
     if a.samples is not None and a.samples < 1:
         raise SpecError("--samples: expected a positive integer")
-    vary = {}
+    vary: dict[str, tuple[float, float]] = {}
     for item in a.vary:
         name, sep, iv = item.partition("=")
-        if not sep or not name:
+        interval = parse_interval(iv, f"--vary {name}") if sep and name else None
+        if interval is None:
             raise SpecError(f"--vary: expected NAME=LO:HI, found {item!r}")
-        vary[name.strip()] = parse_interval(iv, f"--vary {name}")
+        vary[name.strip()] = interval
     amplitude = parse_interval(a.amplitude, "--amplitude")
     frequency = parse_interval(a.frequency, "--frequency")
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done

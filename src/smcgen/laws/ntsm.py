@@ -46,7 +46,7 @@ def core(ctx: DesignContext) -> NtsmCore:
     """The terminal manifold (12) and the law (13)/(21) with a free gain, built once per design."""
     cached = ctx.cache.get("ntsm")
     if cached is not None:
-        return cached  # type: ignore[no-any-return]
+        return cached
     import sympy as sp
 
     from .symbolic import spow
