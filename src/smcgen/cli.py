@@ -27,11 +27,18 @@ def _laws() -> tuple[str, ...]:
     return LAW_NAMES
 
 
+EXIT_STATUS = (
+    "exit status: 0 done; 1 a verification or design check failed; 2 invalid spec or usage; "
+    "3 the simulation failed numerically (what was computed is written, marked failed); "
+    "4 an I/O or environment failure; 70 a bug in smcgen (please file it)"
+)
+SPEC_HELP = "the plant and controller spec, a TOML file (docs/spec.md; derivation/plasma_torch.toml is the paper's)"
+
 SET_HELP = (
     "a number of the run, KEY=VALUE with VALUE a TOML value (repeatable): a controller key (mu=100, "
     "'F=[[2, 1]]', switching=tanh, reference.G=..., super_twisting.k1=...), a plant parameter (plant.NAME=...), "
     "or a key of the scenario (scenario.dt=1e-4, scenario.x0=[...], scenario.noise.seed=3). Checked by the "
-    "spec's rules (exit 2) and the design checks (exit 1 unless --force); P is re-solved from (3)"
+    "spec's rules (exit 2) and the design checks (exit 1 unless --force); P is re-solved from (3) (default: none)"
 )
 
 
@@ -42,87 +49,206 @@ def _parser() -> argparse.ArgumentParser:
         prog="smcgen",
         description="Barrier-function adaptive NTSMC: derive, verify, "
         "generate and simulate controllers for plants in the regular form (1)-(2).",
-        epilog="exit status: 0 done; 1 a verification or design check failed; 2 invalid spec or usage; "
-        "3 the simulation failed numerically (what was computed is written, marked failed); "
-        "4 an I/O or environment failure; 70 a bug in smcgen (please file it)",
+        epilog=EXIT_STATUS + "; `smcgen COMMAND --help` describes each command",
     )
-    p.add_argument("--version", action="version", version=f"smcgen {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p.add_argument("--version", action="version", version=f"smcgen {__version__}", help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", help="each has its own --help")
 
-    g = sub.add_parser("generate", help="derive, verify and emit the controller of SPEC")
-    g.add_argument("spec", metavar="SPEC")
-    g.add_argument("-o", dest="out", metavar="DIR", help="artifact folder (default generated/<name>)")
-    g.add_argument("--force", action="store_true", help="emit even if a design assumption fails (recorded)")
+    g = sub.add_parser(
+        "generate",
+        help="derive, verify and emit the controller of SPEC",
+        description="Derive the laws of SPEC, run the design checks and write C code, header and "
+        "manifest.json into DIR; the compiled library goes to the cache ($SMCGEN_CACHE, default ~/.cache/smcgen).",
+        epilog=EXIT_STATUS,
+    )
+    g.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    g.add_argument(
+        "-o", dest="out", metavar="DIR", help="artifact folder (default: generated/<name>, <name> the spec's)"
+    )
+    g.add_argument(
+        "--force",
+        action="store_true",
+        help="emit even if a design assumption fails (recorded in the manifest; default: refuse, exit 1)",
+    )
 
-    v = sub.add_parser("verify", help="run every check of the derivation on SPEC")
-    v.add_argument("spec", metavar="SPEC")
-    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v = sub.add_parser(
+        "verify",
+        help="run every check of the derivation on SPEC",
+        description="Run every check of the derivation on SPEC: the design assumptions, the identities of "
+        "the derivation and the paper's inequalities on samples (docs/verification.md).",
+        epilog=EXIT_STATUS,
+    )
+    v.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    v.add_argument(
+        "--json",
+        action="store_true",
+        help='print one JSON object {"P", "Q", "checks"} on stdout (default: a table for people)',
+    )
 
-    s = sub.add_parser("simulate", help="simulate a scenario of SPEC with the generated controller")
-    s.add_argument("spec", metavar="SPEC")
-    s.add_argument("--scenario", metavar="NAME")
+    s = sub.add_parser(
+        "simulate",
+        help="simulate a scenario of SPEC with the generated controller",
+        description="Simulate a scenario of SPEC with the generated controller (CONTRACT.md section 3) and "
+        "write OUT/trajectory.csv and OUT/summary.json. Artifacts that are missing or stale are regenerated first.",
+        epilog=EXIT_STATUS,
+    )
+    s.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    s.add_argument(
+        "--scenario", metavar="NAME", help="a [scenario.NAME] of the spec (default: nominal, else the spec's first)"
+    )
     s.add_argument("--law", choices=_laws(), help="the law to run (default: the spec's controller.law)")
-    s.add_argument("--engine", choices=("loop", "fused"), default="loop")
+    s.add_argument(
+        "--engine",
+        choices=("loop", "fused"),
+        default="loop",
+        help="loop: the compiled step called once per sample; fused: the horizon in compiled chunks, "
+        "the same numbers (default: %(default)s)",
+    )
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     s.add_argument(
-        "--force", action="store_true", help="run even if a design check fails with the --set values (recorded)"
+        "--force",
+        action="store_true",
+        help="run even if a design check fails with the --set values (recorded; default: refuse, exit 1)",
     )
-    s.add_argument("--plot", action="store_true", help="also draw PNG figures into OUT/figures (smcgen plot)")
-    s.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name>)")
-    s.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/<scenario>)")
-    s.add_argument("--repeat", type=int, default=1, metavar="N", help="run N times (timing); write the last")
+    s.add_argument(
+        "--plot", action="store_true", help="also draw PNG figures into OUT/figures (smcgen plot; default: none)"
+    )
+    s.add_argument(
+        "--artifacts",
+        metavar="DIR",
+        help="artifact folder, regenerated there if missing or stale (default: generated/<name>)",
+    )
+    s.add_argument("-o", dest="out", metavar="OUT", help="result folder (default: results/<name>/<scenario>)")
+    s.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N times in this process (timing) and write the last (default: %(default)s)",
+    )
     s.add_argument(
         "--state-bound",
         type=float,
         default=1e8,
         metavar="B",
-        help="stop, marked failed (exit 3), when a state leaves [-B, B] (default 1e8)",
+        help="stop, marked failed (exit 3), when a state leaves [-B, B] (default: 1e8)",
     )
 
-    pl = sub.add_parser("plot", help="PNG figures of a simulate or sweep result folder")
+    pl = sub.add_parser(
+        "plot",
+        help="PNG figures of a simulate or sweep result folder",
+        description="PNG figures of a result folder: states, s and sigma with the band, vhat and mode, "
+        "inputs (simulate); distributions of the metrics (sweep). docs/plots.md",
+        epilog=EXIT_STATUS,
+    )
     pl.add_argument("result", metavar="RESULT_DIR", help="a folder written by smcgen simulate or smcgen sweep")
-    pl.add_argument("-o", dest="out", metavar="DIR", help="where the PNGs go (default RESULT_DIR/figures)")
+    pl.add_argument("-o", dest="out", metavar="DIR", help="where the PNGs go (default: RESULT_DIR/figures)")
 
-    pa = sub.add_parser("paper", help="reproduce the paper's section 4")
-    pa.add_argument("-o", dest="out", metavar="OUT", default="results/paper")
+    pa = sub.add_parser(
+        "paper",
+        help="reproduce the paper's section 4",
+        description="Reproduce the paper's section 4 (figures, tables, audit, claims) from the packaged paper "
+        "spec; never writes the repository.",
+        epilog=EXIT_STATUS,
+    )
+    pa.add_argument(
+        "-o", dest="out", metavar="OUT", default="results/paper", help="result folder (default: %(default)s)"
+    )
     _add_sweep_export(sub)
     return p
 
 
 def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
-    sw = sub.add_parser("sweep", help="many simulations (batch or Monte Carlo), summary metrics per run")
-    sw.add_argument("spec", metavar="SPEC")
-    sw.add_argument("--scenario", metavar="NAME")
+    sw = sub.add_parser(
+        "sweep",
+        help="many simulations (batch or Monte Carlo), summary metrics per run",
+        description="Many simulations of one scenario, from a runs file (--runs) or drawn (--samples), "
+        "on all local cores; writes the summary metrics per run (docs/engines.md). Give --runs or --samples.",
+        epilog=EXIT_STATUS,
+    )
+    sw.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    sw.add_argument(
+        "--scenario",
+        metavar="NAME",
+        help="the scenario every run starts from (default: nominal, else the spec's first)",
+    )
     sw.add_argument("--law", choices=_laws(), help="the law to run (default: the spec's controller.law)")
-    sw.add_argument("--engine", choices=("loop", "fused"), default="fused")
-    sw.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
-    sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default results/<name>/sweep_<scenario>)")
+    sw.add_argument(
+        "--engine", choices=("loop", "fused"), default="fused", help="as for simulate (default: %(default)s)"
+    )
+    sw.add_argument(
+        "--artifacts",
+        metavar="DIR",
+        help="artifact folder, used if current (default: generated/<name> if current, else the cache)",
+    )
+    sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default: results/<name>/sweep_<scenario>)")
     sw.add_argument(
         "--runs",
         metavar="FILE",
         help="JSON list of runs (keys: x0, overrides, disturbance_amplitude, "
-        "disturbance_frequency, noise_seed, scenario, law)",
+        "disturbance_frequency, noise_seed, scenario, law) (default: none, give --samples)",
     )
-    sw.add_argument("--samples", type=int, metavar="N", help="Monte Carlo: N runs drawn uniformly (below)")
-    sw.add_argument("--seed", type=int, default=0, metavar="S", help="Monte Carlo seed (default 0)")
-    sw.add_argument("--x0-spread", type=float, default=0.0, metavar="D", help="x0 = scenario x0 + U(-D, D)")
-    sw.add_argument("--amplitude", metavar="LO:HI", help="disturbance amplitude factor, uniform")
-    sw.add_argument("--frequency", metavar="LO:HI", help="disturbance frequency factor, uniform")
     sw.add_argument(
-        "--vary", action="append", default=[], metavar="NAME=LO:HI", help="a scalar parameter, uniform (repeatable)"
+        "--samples",
+        type=int,
+        metavar="N",
+        help="Monte Carlo: N runs drawn uniformly as below (default: none, give --runs)",
     )
-    sw.add_argument("--noise-seeds", action="store_true", help="run i gets noise seed S + i")
+    sw.add_argument("--seed", type=int, default=0, metavar="S", help="Monte Carlo seed (default: %(default)s)")
+    sw.add_argument(
+        "--x0-spread",
+        type=float,
+        default=0.0,
+        metavar="D",
+        help="x0 = scenario x0 + U(-D, D) per state (default: %(default)s, the scenario's x0)",
+    )
+    sw.add_argument(
+        "--amplitude", metavar="LO:HI", help="disturbance amplitude factor, uniform (default: 1, as written)"
+    )
+    sw.add_argument(
+        "--frequency", metavar="LO:HI", help="disturbance frequency factor, uniform (default: 1, as written)"
+    )
+    sw.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="NAME=LO:HI",
+        help="a scalar parameter (a key of --set), uniform; repeatable (default: none)",
+    )
+    sw.add_argument(
+        "--noise-seeds",
+        action="store_true",
+        help="run i gets noise seed S + i (default: the scenario's seed for every run)",
+    )
     sw.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores; 1: this process)")
-    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: shown)")
 
-    ex = sub.add_parser("export", help="the controller alone as standalone C (header, source, example main)")
-    ex.add_argument("spec", metavar="SPEC")
-    ex.add_argument("-o", dest="out", metavar="DIR", help="output folder (default results/<name>/export_<law>)")
+    ex = sub.add_parser(
+        "export",
+        help="the controller alone as standalone C (header, source, example main)",
+        description="The controller alone as standalone C: header, source and an example main, with its "
+        "default parameters packed through the gate (--set re-solves P).",
+        epilog=EXIT_STATUS,
+    )
+    ex.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    ex.add_argument("-o", dest="out", metavar="DIR", help="output folder (default: results/<name>/export_<law>)")
     ex.add_argument("--law", choices=_laws(), help="the law to export (default: the spec's controller.law)")
     ex.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
-    ex.add_argument("--force", action="store_true", help="export even if a design check fails with the --set values")
-    ex.add_argument("--scenario", metavar="NAME", help="whose dt (and x0, for a default x1_ref) to use")
-    ex.add_argument("--artifacts", metavar="DIR", help="artifact folder (default generated/<name> if current)")
+    ex.add_argument(
+        "--force",
+        action="store_true",
+        help="export even if a design check fails with the --set values (default: refuse, exit 1)",
+    )
+    ex.add_argument(
+        "--scenario",
+        metavar="NAME",
+        help="whose dt (and x0, for a default x1_ref) to use (default: nominal, else the spec's first)",
+    )
+    ex.add_argument(
+        "--artifacts",
+        metavar="DIR",
+        help="artifact folder, used if current (default: generated/<name> if current, else the cache)",
+    )
 
 
 def _cmd_generate(a: argparse.Namespace) -> int:
