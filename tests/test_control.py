@@ -309,3 +309,18 @@ def test_interop_doc_examples_run(paper_artifacts):
         code = block.replace('smcgen.load_artifacts("generated/plasma_torch")', "ART")
         exec(compile(code, "docs/interop.md", "exec"), namespace)
     assert namespace["resp"].outputs.shape == (3, 1001)
+
+
+def test_plant_substeps_are_refused_not_run_differently(paper_artifacts):
+    from smcgen.control import closed_loop_iosys, plant_iosys
+
+    ov = {"scenario.plant_substeps": 2}
+    try:
+        paper_artifacts.resolve("adaptive", "nominal", ov)
+    except SpecError as exc:  # a tree without CONTRACT.md 5.5: the key is unknown to the gate
+        pytest.skip(f"plant_substeps is not a key here: {exc}")
+    with pytest.raises(SpecError, match="plant_substeps = 2"):
+        closed_loop_iosys(paper_artifacts, "adaptive", "nominal", ov)
+    with pytest.raises(SpecError, match="plant_substeps = 2"):
+        plant_iosys(paper_artifacts, 0.001, "nominal", ov)
+    plant_iosys(paper_artifacts, None, "nominal", ov)  # continuous time: nothing to refuse

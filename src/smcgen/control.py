@@ -41,8 +41,10 @@ A sampled-data study therefore uses the discretized plant (``plant_iosys(art, dt
 which is what ``closed_loop_iosys`` does, and what the contract defines), or integrates the
 continuous plant between samples with python-control's adaptive integrator in a loop of one
 ``input_output_response`` per sample (docs/interop.md shows both).  Plant sub-steps (several
-RK4 steps per controller sample, CONTRACT.md 5.5) are not implemented yet, in the simulator or
-here: the discretized plant takes one RK4 step per sample.
+RK4 steps per controller sample, CONTRACT.md 5.5, ``plant_substeps``) are not implemented here
+yet: the discretized plant takes one RK4 step per sample, and a scenario with
+``plant_substeps > 1`` is refused (a :class:`~smcgen.errors.SpecError`) rather than run
+differently from the simulator.
 
 python-control is imported when one of these functions runs, not when this module is imported;
 the simulator and the runtime never import it.
@@ -133,6 +135,16 @@ def _positive_dt(dt: Any) -> float:
     return value
 
 
+def _one_plant_step(rv: Resolved, what: str) -> None:
+    """Refuse a scenario with plant sub-steps (CONTRACT.md 5.5): this module takes one RK4 step per sample."""
+    K = int(getattr(rv.scenario, "plant_substeps", 1))
+    if K != 1:
+        raise SpecError(
+            f"{what}: scenario {rv.scenario.name!r} has plant_substeps = {K}; smcgen.control takes one RK4 step "
+            "per sample (plant sub-steps are not implemented here yet), so it would not be that scenario's run"
+        )
+
+
 def _plant_system(art: Artifacts, dt: float | None, scenario: str | None, p: np.ndarray, name: str, ct: Any) -> Any:
     """The plant as a python-control system with the parameter vector ``p`` (see :func:`plant_iosys`)."""
     states = list(art.manifest.states)
@@ -213,6 +225,8 @@ def plant_iosys(
     ct = _control()
     h = None if dt is None else _positive_dt(dt)
     rv = art.resolve(None, scenario, overrides)
+    if h is not None and scenario is not None:
+        _one_plant_step(rv, "plant_iosys")
     return _plant_system(art, h, scenario, rv.p, name or f"{art.name}_plant", ct)
 
 
@@ -301,6 +315,7 @@ def closed_loop_iosys(
     ct = _control()
     rv = art.resolve(law, scenario, overrides, force=force)
     sc = rv.scenario
+    _one_plant_step(rv, "closed_loop_iosys")
     if sc.noise is not None:
         warnings.warn(
             f"scenario {sc.name!r} has measurement noise; the python-control closed loop leaves it out",
