@@ -130,3 +130,25 @@ def test_the_spec_refuses_a_missing_table(tmp_path) -> None:
     bad.write_text(text)
     with pytest.raises(SpecError, match=r"controller.super_twisting: missing required table"):
         load_spec(bad)
+
+
+def test_verify_checks_the_law_and_skips_the_proposed_proofs() -> None:
+    """The 5.1 identity holds for the derived law and fails for a planted bug (k1's sign flipped)."""
+    import dataclasses
+
+    import sympy as sp
+
+    from smcgen.design import derive
+    from smcgen.verify import run_checks, super_twisting_5_1
+
+    d = derive(load_spec(SPEC))
+    checks = {c.name: c for c in run_checks(d)}
+    assert checks["super_twisting_5_1"].status == "pass"
+    assert checks["sigma_dot_21"].status == "skipped" and all(c.passed for c in checks.values())
+    law = dict(d.laws["super_twisting"])
+    k1 = d.sym["k1"]
+    law["u"] = law["u"].xreplace({k1: -k1})
+    bad = dataclasses.replace(d, laws={**d.laws, "super_twisting": law})
+    c = super_twisting_5_1(bad)
+    assert not c.passed and "does not cancel the plant" in c.detail
+    assert isinstance(law["u"], sp.MatrixBase)

@@ -81,6 +81,9 @@ from .discrete import (
     reaching_time_17_20 as reaching_time_17_20,
     s_on_manifold as s_on_manifold,
 )
+from .super_twisting import (
+    super_twisting_5_1 as super_twisting_5_1,
+)
 # isort: on
 
 __all__ = [

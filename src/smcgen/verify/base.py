@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 import sympy as sp
@@ -22,7 +23,7 @@ EXACT_MATCH_TOL = 1e-12  # control.lyap's P against SymPy's exact P, relative
 SAMPLE_TOL = 1e-9  # relative slack of an inequality on samples (rounding)
 N_SAMPLES = 600
 SEED = 20240611  # every sampled check draws from its own generator with this seed
-STATUSES = ("pass", "fail", "finding", "warning")
+STATUSES = ("pass", "fail", "finding", "warning", "skipped")
 _EXACT_MAX_R = 6  # exact SymPy solve of (3) up to this size of x1
 
 
@@ -32,7 +33,9 @@ class Check:
 
     ``status`` is ``"pass"``, ``"fail"``, ``"finding"`` (passed; the detail
     reports a step of the paper that holds only under a condition the paper
-    does not state) or ``"warning"`` (passed; something to look at).
+    does not state), ``"warning"`` (passed; something to look at) or ``"skipped"``
+    (not applicable to this design: a check of the proposed laws' proofs on a spec that
+    derives none of them, e.g. law ``super_twisting`` alone; counted apart).
     ``passed`` is ``status != "fail"``.  ``method`` says how it was checked:
     ``exact`` (rational arithmetic), ``symbolic``, ``numeric`` or ``samples``.
     """
@@ -54,7 +57,7 @@ class Check:
         if self.passed != (self.status != "fail"):
             raise ValueError(f"Check {self.name}: passed={self.passed} contradicts status {self.status!r}")
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -71,8 +74,35 @@ def check(fn: CheckFn) -> CheckFn:
 _ASSUMPTIONS = {"assumption_1_controllable", "closed_loop_hurwitz", "q_positive_definite", "p_solves_3"}
 
 
+#: checks of the proposed laws (12)-(33): they need the terminal manifold (12), which a spec derives only
+#: with the proposed laws' keys (omega, exponent, mu, epsilon, Gamma, va0; smcgen.laws.ntsm)
+NEEDS_PROPOSED = {
+    "terminal_manifold_12",
+    "sigma_dot_13_14",
+    "reaching_16",
+    "sigma_dot_21",
+    "sigma_dot_29",
+    "switch_rule_22",
+    "lyapunov_v3_25_28",
+    "lyapunov_v4_30_33",
+    "quasi_sliding_band",
+    "reaching_time_17_20",
+}
+
+
 def _run_one(fn: CheckFn, d: Design) -> Check:
     """Run one check; one that cannot be evaluated for this design fails, saying why."""
+    if fn.__name__ in NEEDS_PROPOSED and d.sigma is None:
+        doc = (fn.__doc__ or "").strip().splitlines()
+        return Check(
+            fn.__name__,
+            doc[0][:40] if doc else "-",
+            True,
+            f"not applicable: the design has no proposed law (the spec gives none of omega, exponent, mu, ...); "
+            f"it runs {', '.join(d.law_names)}",
+            status="skipped",
+            method="-",
+        )
     try:
         return fn(d)
     except Exception as exc:
@@ -102,8 +132,22 @@ def run_checks(d: Design, *, assumptions_only: bool = False) -> list[Check]:
 
 # --------------------------------------------------------------------------- helpers
 
+_T = TypeVar("_T")
 
-def _fmt(M) -> str:
+
+def _given(value: _T | None, what: str) -> _T:
+    """``value``, or a :class:`ValueError` saying that the design has no ``what``.
+
+    A spec for law ``super_twisting`` alone gives none of the proposed laws' keys (``omega``,
+    ``exponent``, ``mu``, ...), so the design has no terminal manifold (12); a check of those
+    laws then fails saying so instead of with a ``TypeError`` on ``None``.
+    """
+    if value is None:
+        raise ValueError(f"{what} is not defined: the spec gives no keys of the proposed laws (12)-(24)")
+    return value
+
+
+def _fmt(M: sp.MatrixBase | np.ndarray | sp.Expr | float) -> str:
     """A matrix or vector, short: exact entries as fractions, floats with 6 digits."""
     if isinstance(M, sp.MatrixBase):
         rows = [[_fmt(v) for v in M.row(i)] for i in range(M.rows)]
@@ -127,7 +171,7 @@ def _short(expr: sp.Basic, limit: int = 240) -> str:
     return text if len(text) <= limit else text[:limit] + " ..."
 
 
-def _rational(v) -> sp.Rational:
+def _rational(v: sp.Expr | float) -> sp.Rational:
     """A float or SymPy number as the exact rational it is (binary floats are rationals)."""
     if isinstance(v, sp.Rational):
         return v
@@ -304,13 +348,14 @@ def _sigma0(d: Design, scenario: str) -> np.ndarray:
     vals = numeric_values(d, scenario)
     x0 = d.spec.scenario(scenario).x0
     sub = dict(zip(d.spec.plant.x, [sp.Float(v, 17) for v in x0], strict=True))
-    sub.update({s: 0 for s in d.I})
-    return np.array(d.sigma.xreplace(vals).xreplace(sub).evalf(17), float).ravel()
+    sub.update({s: 0 for s in _given(d.I, "the integrator state I of (12)")})
+    sigma = _given(d.sigma, "sigma of (12)")
+    return np.array(sigma.xreplace(vals).xreplace(sub).evalf(17), float).ravel()
 
 
 # --------------------------------------------------------------------------- the table
 
-_LABEL = {"pass": "PASS", "fail": "FAIL", "finding": "NOTE", "warning": "WARN"}
+_LABEL = {"pass": "PASS", "fail": "FAIL", "finding": "NOTE", "warning": "WARN", "skipped": "SKIP"}
 
 
 def format_table(checks: Sequence[Check]) -> str:
@@ -328,5 +373,6 @@ def format_table(checks: Sequence[Check]) -> str:
     lines.append(
         f"{len(checks)} checks: {count['pass']} PASS, {count['finding']} NOTE (passed; a finding about the "
         f"paper's own claim), {count['warning']} WARN (passed), {count['fail']} FAIL"
+        + (f", {count['skipped']} SKIP (not applicable to this design)" if count["skipped"] else "")
     )
     return "\n".join(lines)
