@@ -157,7 +157,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     v, epsilon, Gamma, va0, switch_fraction, guard, v_max, x1_ref, switching,
     boundary_layer, and the "reference" sub-dict).
     scen: t_final, dt, x0, disturbance (callable t -> array of m), noise
-    (None or {power, sample_time, seed}).
+    (None or {power, sample_time, seed}), plant_substeps (K, default 1).
     law: "adaptive" | "fixed" | "barrier" | "reference" | "super_twisting" (default ctrl["law"]).
 
     Returns arrays over the samples k = 0..N-1: t, x (true x_k), y (measured),
@@ -181,6 +181,8 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     dist = scen["disturbance"]
     noise = noise_sequence(scen, N, n)
     sw = _switch_fn(ctrl)
+    K = int(scen.get("plant_substeps", 1))  # CONTRACT.md 5.5: plant RK4 steps per sample
+    h = dt / K
 
     # ----- constant design quantities -----
     F = np.atleast_2d(np.asarray(ctrl["F"], dtype=float))
@@ -350,15 +352,29 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
         U[k] = u
         MARGIN[k] = margin
 
-        # ---- step 4: one classic RK4 step, u_k held ----
-        w1 = np.asarray(dist(tk), dtype=float)
-        w2 = np.asarray(dist(tk + dt / 2), dtype=float)
-        w4 = np.asarray(dist(tk + dt), dtype=float)
-        k1 = plant.rhs(xk, u, w1)
-        k2 = plant.rhs(xk + dt / 2 * k1, u, w2)
-        k3 = plant.rhs(xk + dt / 2 * k2, u, w2)
-        k4 = plant.rhs(xk + dt * k3, u, w4)
-        X[k + 1] = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # ---- step 4: classic RK4, u_k held ----
+        if K == 1:  # one step over [t_k, t_k + dt]
+            w1 = np.asarray(dist(tk), dtype=float)
+            w2 = np.asarray(dist(tk + dt / 2), dtype=float)
+            w4 = np.asarray(dist(tk + dt), dtype=float)
+            k1 = plant.rhs(xk, u, w1)
+            k2 = plant.rhs(xk + dt / 2 * k1, u, w2)
+            k3 = plant.rhs(xk + dt / 2 * k2, u, w2)
+            k4 = plant.rhs(xk + dt * k3, u, w4)
+            X[k + 1] = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        else:  # CONTRACT.md 5.5: K steps of h = dt / K, sub-step j at (kK + j) h, (kK + j + 1/2) h, (kK + j + 1) h
+            xj = xk
+            for j in range(K):
+                i = k * K + j
+                w1 = np.asarray(dist(i * h), dtype=float)
+                w2 = np.asarray(dist((i + 0.5) * h), dtype=float)
+                w4 = np.asarray(dist((i + 1) * h), dtype=float)
+                k1 = plant.rhs(xj, u, w1)
+                k2 = plant.rhs(xj + h / 2 * k1, u, w2)
+                k3 = plant.rhs(xj + h / 2 * k2, u, w2)
+                k4 = plant.rhs(xj + h * k3, u, w4)
+                xj = xj + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            X[k + 1] = xj
         if not np.all(np.isfinite(X[k + 1])) or not np.all(np.isfinite(u)):
             status = f"failed: non-finite state at sample {k + 1}"
             break

@@ -91,6 +91,7 @@ PAPER_CTRL = {
         "rate": 0.3,
         "k0": 0.2,
     },
+    "super_twisting": {"k1": 10.0, "k2": 40.0},
 }
 
 

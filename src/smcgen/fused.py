@@ -51,7 +51,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -60,6 +60,9 @@ from ._hashing import atomic_write, file_sha256
 from .cache import cache_dir, compiled_library
 from .errors import SpecError
 from .runtime import Artifacts
+
+if TYPE_CHECKING:
+    from .steps import Structure
 
 __all__ = [
     "CHUNKS",
@@ -176,19 +179,36 @@ class _PerThread:
 
 
 class FusedHorizon:
-    """The chunk functions of one law of an artifact set, ready to run any horizon."""
+    """The chunk functions of one run structure of an artifact set, ready to run any horizon.
 
-    def __init__(self, art: Artifacts, law: str, chunks: Sequence[int] = CHUNKS) -> None:
+    ``law`` is a law name or a :class:`smcgen.steps.Structure` (plant sub-steps, ...); the
+    chunks roll the structure's step (:func:`smcgen.steps.step_function`).
+    """
+
+    def __init__(self, art: Artifacts, law: str | Structure, chunks: Sequence[int] = CHUNKS) -> None:
+        from .steps import build_step, step_function, structure_of
+
+        st = structure_of(art, law) if isinstance(law, str) else law
+        self.structure = st
         self.chunks = tuple(sorted(set(chunks) - {1}, reverse=True))
-        self.step = art.step_for(law)
+        self.step = step_function(art, st)
         self.backend = art.backend
-        step_name = art.law_entry(law)["step"]
-        serialized = art.manifest["functions"][step_name]
+        man = art.manifest
+        if st.base:
+            step_name = man["laws"][st.function]["step"]
+            serialized = man["functions"][step_name]
+            parts = ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, serialized]
+            source: Callable[[], ca.Function] = lambda: ca.Function.deserialize(serialized)  # noqa: E731
+        else:
+            step_name = self.step.name()
+            sources = [man.function_text(f"{man.name}_controller_{st.function}"), man.function_text(f"{man.name}_rhs")]
+            parts = ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, repr(st), *sources]
+            source = lambda: build_step(man, st)  # noqa: E731
         if art.backend == "compiled":
             lib = _library(
-                ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, serialized],
+                parts,
                 step_name.replace("_step_", "_fused_", 1),
-                lambda: build_chunk_functions(ca.Function.deserialize(serialized), self.chunks),
+                lambda: build_chunk_functions(source(), self.chunks),
             )
             functions = {K: ca.external(_chunk_name(step_name, K), str(lib)) for K in self.chunks}
         else:  # CasADi's VM: the same MX functions, evaluated without compiling
@@ -350,27 +370,47 @@ class DisturbanceGrid:
         return out[: len(t)]
 
     def grid(
-        self, function: str, N: int, dt: float, amp: tuple[float, ...] = (), freq: tuple[float, ...] = ()
+        self,
+        function: str,
+        N: int,
+        dt: float,
+        amp: tuple[float, ...] = (),
+        freq: tuple[float, ...] = (),
+        substeps: int = 1,
     ) -> np.ndarray:
-        """w at t_k, t_k + dt/2 and t_k + dt for k = 0..N-1, t_k = k dt: shape ``(N, 3m)``, read-only.
+        """w at the stage times of every sample k = 0..N-1: shape ``(N, (2K + 1) m)``, read-only.
 
-        The last few grids are kept (a sweep over gains reuses them).
+        K = ``substeps`` (CONTRACT.md 5.5): with h = dt / K, row k holds w at (kK + j) h and
+        (kK + j + 1/2) h for j = 0..K-1, then at (kK + K) h, each time computed as that multiple
+        of h.  K = 1: w at t_k, t_k + dt/2 and t_k + dt, t_k = k dt (section 3).  The last few
+        grids are kept (a sweep over gains reuses them).
         """
         m = self.m
         amp, freq = amp or (1.0,) * m, freq or (1.0,) * m
-        key = (function, int(N), float(dt), amp, freq)
+        K = int(substeps)
+        key = (function, int(N), float(dt), amp, freq, K)
         with self._lock:
             if key in self._memo:
                 self._memo.move_to_end(key)
                 return self._memo[key]
-        tt = np.empty(2 * N + 1)
-        tt[0::2] = np.arange(N + 1) * dt
-        tt[1::2] = (np.arange(N) + 0.5) * dt
-        W = self.values(function, tt, amp, freq)
-        out = np.empty((N, 3 * m))
-        out[:, :m] = W[0 : 2 * N : 2]
-        out[:, m : 2 * m] = W[1 : 2 * N : 2]
-        out[:, 2 * m :] = W[2 : 2 * N + 1 : 2]
+        if K == 1:
+            tt = np.empty(2 * N + 1)
+            tt[0::2] = np.arange(N + 1) * dt
+            tt[1::2] = (np.arange(N) + 0.5) * dt
+            W = self.values(function, tt, amp, freq)
+            out = np.empty((N, 3 * m))
+            out[:, :m] = W[0 : 2 * N : 2]
+            out[:, m : 2 * m] = W[1 : 2 * N : 2]
+            out[:, 2 * m :] = W[2 : 2 * N + 1 : 2]
+        else:
+            h = dt / K
+            NK = N * K
+            tt = np.empty(2 * NK + 1)
+            tt[0::2] = np.arange(NK + 1) * h
+            tt[1::2] = (np.arange(NK) + 0.5) * h
+            W = self.values(function, tt, amp, freq)
+            idx = 2 * K * np.arange(N)[:, None] + np.arange(2 * K + 1)[None, :]
+            out = W[idx].reshape(N, (2 * K + 1) * m)
         out.flags.writeable = False
         with self._lock:
             self._memo[key] = out
@@ -387,9 +427,13 @@ def _key(art: Artifacts, *extra: str) -> tuple:
     return (str(art.folder), art.manifest["manifest_sha256"], art.backend, *extra)
 
 
-def fused_horizon(art: Artifacts, law: str) -> FusedHorizon:
-    """The :class:`FusedHorizon` of ``law``, built (or loaded from the cache) once per process."""
-    key = _key(art, "fused", law)
+def fused_horizon(art: Artifacts, law: str | Structure) -> FusedHorizon:
+    """The :class:`FusedHorizon` of ``law`` (a name or a run structure), built (or loaded from the cache) once."""
+    if isinstance(law, str):
+        from .steps import structure_of
+
+        law = structure_of(art, law)
+    key = _key(art, "fused", repr(law))
     with _LOCK:
         if key not in _CACHE:
             _CACHE[key] = FusedHorizon(art, law)

@@ -52,7 +52,9 @@ __all__ = ["DesignCheck", "Resolved", "apply_overrides", "parse_set", "resolve",
 #: relative residual of (3) accepted for P (the solver reaches about 1e-15)
 RESIDUAL_TOL = 1e-9
 #: scenario keys an override may set (the rest are expressions: structural)
-SCENARIO_OVERRIDES = ("t_final", "dt", "x0", "noise", "noise.power", "noise.sample_time", "noise.seed")
+SCENARIO_OVERRIDES = (
+    "t_final", "dt", "x0", "noise", "noise.power", "noise.sample_time", "noise.seed", "plant_substeps",
+)  # fmt: skip
 #: controller keys that are structure baked into the generated code
 STRUCTURAL = {"exponent": "the exponents a/b are part of the generated code", "law": "choose the law with --law"}
 SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}

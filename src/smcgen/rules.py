@@ -40,6 +40,7 @@ __all__ = [
     "check_keys",
     "controller_values",
     "number",
+    "plant_substeps",
     "scenario_values",
 ]
 
@@ -53,7 +54,9 @@ CONTROLLER_KEYS = {
     "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
     "super_twisting",
 }  # fmt: skip
-SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise"}
+SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps"}
+#: plant RK4 steps per scenario, t_final / dt * plant_substeps: the disturbance is tabulated at every stage time
+MAX_PLANT_STEPS = MAX_STEPS
 _SHOW = 60  # characters of a found value quoted in a message
 
 Number = int | float
@@ -371,6 +374,7 @@ class ScenarioValues:
     dt: float
     x0: tuple[float, ...]
     noise: NoiseValues | None
+    plant_substeps: int = 1  # K: RK4 steps of dt / K per controller sample (CONTRACT.md 5.5)
 
     @property
     def steps(self) -> int:
@@ -424,4 +428,21 @@ def scenario_values(name: str, raw: Any, n: int, m: int, x1_ref_given: bool) -> 
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise SpecError(f"{wn}.seed: expected a non-negative integer, found {show(seed)}")
         noise = NoiseValues(power, st, seed)
-    return ScenarioValues(name, t_final, dt, x0, noise)
+    K = plant_substeps(raw.get("plant_substeps", 1), f"{w}.plant_substeps", steps)
+    return ScenarioValues(name, t_final, dt, x0, noise, K)
+
+
+def plant_substeps(value: Any, where: str, steps: int) -> int:
+    """K of CONTRACT.md 5.5: an integer >= 1 (not 2.0, not true), with N K plant steps in the memory bound."""
+    what = f"{where}: expected an integer >= 1 (RK4 steps of the plant per controller sample)"
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SpecError(f"{what}, found {kind(value)} {show(value)}")
+    if value < 1:
+        raise SpecError(f"{what}, found {value}")
+    if steps * value > MAX_PLANT_STEPS:
+        raise SpecError(
+            f"{where}: expected at most {MAX_PLANT_STEPS:,} plant steps t_final / dt * plant_substeps (the "
+            f"disturbance is tabulated at every RK4 stage), found {steps:,} * {value:,} = {steps * value:,}; "
+            "use fewer sub-steps or a shorter t_final"
+        )
+    return value

@@ -24,6 +24,7 @@ from ._hashing import atomic_write, finite_or_none, json_safe
 from .errors import SpecError
 from .fused import first_bad
 from .runtime import Artifacts
+from .steps import step_function, structure_of
 
 __all__ = ["ENGINES", "SimulationResult", "band_limited_noise", "simulate", "write_results"]
 
@@ -57,6 +58,7 @@ class SimulationResult:
     states: list[str] = field(default_factory=list)
     forced: list[str] = field(default_factory=list)  # design checks that failed and were run anyway
     overrides: dict[str, Any] = field(default_factory=dict)
+    plant_substeps: int = 1  # K: RK4 steps of the plant per sample (CONTRACT.md 5.5)
 
     @property
     def ok(self) -> bool:
@@ -82,6 +84,7 @@ class SimulationResult:
             "scenario": self.scenario,
             "steps": len(t),
             "dt": dt,
+            "plant_substeps": self.plant_substeps,
             "status": self.status,
             "failed_at": self.failed_at,
             "wall_s_per_run": self.wall_s_per_run,
@@ -114,10 +117,17 @@ def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float
 
 
 def _disturbance_grid(
-    art: Artifacts, scen: dict[str, Any], N: int, dt: float, amplitude: Any = 1.0, frequency: Any = 1.0
+    art: Artifacts,
+    scen: dict[str, Any],
+    N: int,
+    dt: float,
+    amplitude: Any = 1.0,
+    frequency: Any = 1.0,
+    substeps: int = 1,
 ) -> np.ndarray:
-    """w_run at t_k, t_k + dt/2, t_k + dt for every k: shape (N, 3m), read-only.
+    """w_run at the RK4 stage times of every sample: shape (N, (2K + 1) m), read-only.
 
+    K = 1: at t_k, t_k + dt/2, t_k + dt; K sub-steps: at the stage times of CONTRACT.md 5.5.
     ``w_run(t) = amplitude * w(frequency * t)`` per disturbance channel, with ``w``
     the scenario's generated function (evaluated in compiled code, see
     :mod:`smcgen.fused`); 1 and 1 give the scenario as written.
@@ -126,7 +136,7 @@ def _disturbance_grid(
 
     amp = scaling(amplitude, art.m, "disturbance amplitude")
     freq = scaling(frequency, art.m, "disturbance frequency")
-    return disturbance_grid(art).grid(scen["function"], N, dt, amp, freq)
+    return disturbance_grid(art).grid(scen["function"], N, dt, amp, freq, substeps)
 
 
 class PingPong:
@@ -284,17 +294,18 @@ def simulate(
     x0 = np.asarray(sc.x0, float)
     p, xc0 = rv.p, rv.xc0
     scen = art.scenario(sc.name)
-    W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency)
+    K = sc.plant_substeps
+    structure = structure_of(art, law, K)
+    W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K)
     NZ = _noise(art, sc, N, dt)
-    step = art.step_for(law)
     epsilon = rv.epsilon
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if engine == "fused":
         from .fused import fused_horizon
 
-        run = fused_horizon(art, law).run
+        run = fused_horizon(art, structure).run
     else:
-        run = functools.partial(_loop, step)
+        run = functools.partial(_loop, step_function(art, structure))
 
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):
@@ -329,6 +340,7 @@ def simulate(
         states=art.manifest.states,
         forced=list(rv.forced),
         overrides=rv.overrides,
+        plant_substeps=K,
     )
 
 

@@ -155,6 +155,7 @@ class Scenario:
     disturbance: tuple[sp.Expr, ...]
     disturbance_text: tuple[str, ...]
     noise: Noise | None
+    plant_substeps: int = 1  # K: RK4 steps of dt / K per controller sample (CONTRACT.md 5.5)
 
     @property
     def steps(self) -> int:
@@ -405,7 +406,7 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
         exprs.append(e)
     nz = nums.noise
     noise = None if nz is None else Noise(nz.power, nz.sample_time, nz.seed)
-    return Scenario(name, nums.t_final, nums.dt, nums.x0, tuple(exprs), tuple(dist), noise)
+    return Scenario(name, nums.t_final, nums.dt, nums.x0, tuple(exprs), tuple(dist), noise, nums.plant_substeps)
 
 
 def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
