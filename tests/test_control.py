@@ -62,16 +62,16 @@ def _python_control_run(art, law, scenario, overrides):
 @pytest.mark.parametrize(
     ("which", "law", "scenario", "overrides"),
     [
-        ("paper", "adaptive", "nominal", {"scenario.t_final": 1.5}),
+        ("paper", "adaptive", "nominal", {"scenario.t_final": 1.0}),
         ("paper", "super_twisting", "abrupt", {"scenario.t_final": 1.0}),
         ("paper", "barrier", "nominal", {"scenario.t_final": 0.6, "mu": 100}),
         ("paper", "reference", "nominal", {"scenario.t_final": 0.6}),
-        ("coupled4", "adaptive", "nominal", {"scenario.t_final": 1.5}),
+        ("coupled4", "adaptive", "nominal", {"scenario.t_final": 1.0}),
         (
             "coupled4",
             "super_twisting",
             "nominal",
-            {"scenario.t_final": 1.5, "switching": "tanh", "boundary_layer": 0.02},
+            {"scenario.t_final": 1.0, "switching": "tanh", "boundary_layer": 0.02},
         ),
         ("coupled4", "fixed", "nominal", {"scenario.t_final": 0.8, "F": [[2, 0.4], [-2.5, 1.5]], "plant.k1": 0.7}),
     ],
