@@ -324,3 +324,15 @@ def test_plant_substeps_are_refused_not_run_differently(paper_artifacts):
     with pytest.raises(SpecError, match="plant_substeps = 2"):
         plant_iosys(paper_artifacts, 0.001, "nominal", ov)
     plant_iosys(paper_artifacts, None, "nominal", ov)  # continuous time: nothing to refuse
+
+
+def test_actuator_limits_are_refused_not_run_differently(paper_artifacts):
+    from smcgen.control import closed_loop_iosys
+
+    ov = {"scenario.u_max": [300.0]}
+    try:
+        paper_artifacts.resolve("adaptive", "nominal", ov)
+    except SpecError as exc:  # a tree without CONTRACT.md 5.3: the key is unknown to the gate
+        pytest.skip(f"u_max is not a key here: {exc}")
+    with pytest.raises(SpecError, match=r"actuator limits \(u_max\)"):
+        closed_loop_iosys(paper_artifacts, "adaptive", "nominal", ov)

@@ -44,7 +44,9 @@ continuous plant between samples with python-control's adaptive integrator in a 
 RK4 steps per controller sample, CONTRACT.md 5.5, ``plant_substeps``) are not implemented here
 yet: the discretized plant takes one RK4 step per sample, and a scenario with
 ``plant_substeps > 1`` is refused (a :class:`~smcgen.errors.SpecError`) rather than run
-differently from the simulator.
+differently from the simulator.  Likewise actuator limits (CONTRACT.md 5.3, ``u_max``,
+``du_max``): the controller system outputs the law's commanded u, and ``closed_loop_iosys``
+refuses a scenario with limits.
 
 python-control is imported when one of these functions runs, not when this module is imported;
 the simulator and the runtime never import it.
@@ -142,6 +144,17 @@ def _one_plant_step(rv: Resolved, what: str) -> None:
         raise SpecError(
             f"{what}: scenario {rv.scenario.name!r} has plant_substeps = {K}; smcgen.control takes one RK4 step "
             "per sample (plant sub-steps are not implemented here yet), so it would not be that scenario's run"
+        )
+
+
+def _no_actuator_limits(rv: Resolved, what: str) -> None:
+    """Refuse a scenario with actuator limits (CONTRACT.md 5.3): the controller system outputs the commanded u."""
+    given = [k for k in ("u_max", "du_max") if getattr(rv.scenario, k, None) is not None]
+    if given:
+        raise SpecError(
+            f"{what}: scenario {rv.scenario.name!r} has actuator limits ({', '.join(given)}); smcgen.control's "
+            "controller outputs the commanded u (limits are not implemented here yet), so it would not be that "
+            "scenario's run"
         )
 
 
@@ -316,6 +329,7 @@ def closed_loop_iosys(
     rv = art.resolve(law, scenario, overrides, force=force)
     sc = rv.scenario
     _one_plant_step(rv, "closed_loop_iosys")
+    _no_actuator_limits(rv, "closed_loop_iosys")
     if sc.noise is not None:
         warnings.warn(
             f"scenario {sc.name!r} has measurement noise; the python-control closed loop leaves it out",
