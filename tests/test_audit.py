@@ -152,3 +152,16 @@ def test_paper_plant_forced_escapes_and_trace_matches():
     assert r.horizon < min(times) and r.largest > 0
     assert r.trace_gap < 1e-8 and abs(r.divergence_mean + 1) < 1e-12  # tr J = -1 for (34)
     assert "escapes to infinity" in r.verdict()
+
+
+def test_the_quasi_sliding_band_is_not_quoted_as_covering_the_noise(items):
+    """verify's band check is noise-free; where the audit quotes it, it says what it leaves out (no self-contradiction)."""
+    by = {it.key: it for it in items}
+    nz = load_spec(PAPER_SPEC).scenarios["noise"].noise
+    for key in ("tbar", "dt"):
+        tool = by[key].tool
+        assert "quasi_sliding_band" in tool
+        if "measurement noise" not in tool.split("quasi_sliding_band", 1)[1].split("Note:")[0]:
+            assert "Note: that band is noise-free" in tool, key
+            assert "noise: std(s) = " in tool and "the guard engages" in tool, key
+    assert nz is not None

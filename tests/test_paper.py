@@ -8,11 +8,14 @@ symbolically; the command is run once end to end.
 from __future__ import annotations
 
 import csv
+import fcntl
 import hashlib
 import itertools
 import json
+import re
 import subprocess
 import sys
+import tempfile
 from importlib import resources
 from pathlib import Path
 
@@ -20,7 +23,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import HAS_CC, PAPER_SPEC, ROOT, needs_cc
 from smcgen.apps.paper.figures import FIGURES, minmax_decimate
 from smcgen.apps.paper.runner import ABRUPT_WINDOW, TRUE_BOUND, _artifacts, packaged_spec
 from smcgen.cache import cache_dir
@@ -254,18 +257,42 @@ def _tree_digest(*folders: Path) -> str:
     return h.hexdigest()
 
 
-@needs_cc
-def test_paper_command_end_to_end(tmp_path):
-    """`smcgen paper -o OUT` writes figures 2-10, tables, verification and an index; the repo is unchanged."""
-    before = _tree_digest(ROOT / "derivation", ROOT / "generated")
-    out = tmp_path / "out"
-    res = subprocess.run(
-        [sys.executable, "-m", "smcgen", "paper", "-o", str(out)],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        check=False,
-    )
+@pytest.fixture(scope="module")
+def paper_out(request, tmp_path_factory):
+    """One `smcgen paper -o OUT` run, away from the checkout, shared by the tests of the command's output.
+
+    Under pytest-xdist every worker that runs one of these tests asks for it: the first runs the command
+    under a file lock in the session's shared temporary folder, the others wait and read its result.
+    """
+    if not HAS_CC:
+        pytest.skip("no C compiler on this machine")
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if getattr(request.config, "workerinput", None) is not None else base
+    record = shared / "paper_out.json"
+    with open(shared / "paper_out.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not record.exists():
+            before = _tree_digest(ROOT / "derivation", ROOT / "generated")
+            cwd = Path(tempfile.mkdtemp(prefix="paper_cwd", dir=shared))
+            out = cwd / "out"
+            res = subprocess.run(
+                [sys.executable, "-m", "smcgen", "paper", "-o", str(out)],
+                capture_output=True,
+                text=True,
+                cwd=cwd,
+                check=False,
+            )
+            after = _tree_digest(ROOT / "derivation", ROOT / "generated")
+            data = {"out": str(out), "returncode": res.returncode, "stderr": res.stderr, "unchanged": before == after}
+            record.write_text(json.dumps(data))
+        data = json.loads(record.read_text())
+    res = subprocess.CompletedProcess([], data["returncode"], "", data["stderr"])
+    return Path(data["out"]), res, data["unchanged"]
+
+
+def test_paper_command_end_to_end(paper_out):
+    """`smcgen paper -o OUT` writes figures 2-10, tables, claims, verification and an index; the repo is unchanged."""
+    out, res, unchanged = paper_out
     assert res.returncode == 0, res.stderr
     assert "smcgen paper" in res.stderr and "smcgen: paper: wrote" in res.stderr  # progress and the final line
     # run away from the checkout: the packaged spec, generated into the cache (no generated/ here)
@@ -282,6 +309,7 @@ def test_paper_command_end_to_end(tmp_path):
         "ablation.csv",
         "verification.md",
         "results.md",
+        "claims.json",
         "runs.json",
         *(f"{s}.png" for s in FIGURES),
     ):
@@ -299,13 +327,169 @@ def test_paper_command_end_to_end(tmp_path):
     assert "switch_fraction" in abl and "boundary_layer" in abl and "gamma" in abl
     runs = json.loads((out / "runs.json").read_text())
     assert runs["meta"]["wall_s"] > 0 and runs["meta"]["runs"] == len(runs["runs"])  # timing is reported, not tested
+    assert runs["meta"]["swept"] > 0  # the variations went through the sweep machinery
     by_key = {r["key"]: r for r in runs["runs"]}
     assert by_key["nominal/adaptive[switch_fraction=0.0]"]["metrics"]["switch_time"] is None
     assert by_key["abrupt/fixed[v=7.5]"]["overrides"] == {"v": 7.5}
+    assert by_key["noise/adaptive[scenario.noise.power=1e-06]"]["overrides"] == {"scenario.noise.power": 1e-06}
     results = (out / "results.md").read_text()
-    assert "**holds**" in results and "**does not hold**" in results and "(i)" in results and "(iv)" in results
-    assert not list(tmp_path.glob(".out.tmp-*"))  # the staging folder is gone
-    assert _tree_digest(ROOT / "derivation", ROOT / "generated") == before
+    assert "**holds**" in results and "**fails**" in results and "(i)" in results and "(iv)" in results
+    assert not list(out.parent.glob(".out.tmp-*"))  # the staging folder is gone
+    assert unchanged
+
+
+# -- claims.json (CONTRACT.md 5.6) ------------------------------------------------------------------------
+
+CLAIM_KEYS = {"id", "figure", "statement", "baseline_verdict", "verdict", "conditions"}
+CONDITION_KEYS = {"choice", "value", "verdict", "evidence"}
+REQUIRED_CHOICES = {"dt", "reference.G", "reference.beta", "noise", "guard", "switch_fraction", "plant.c"}
+
+
+@pytest.fixture(scope="module")
+def claims(paper_out):
+    out, res, _ = paper_out
+    assert res.returncode == 0, res.stderr
+    return json.loads((out / "claims.json").read_text())
+
+
+def test_claims_json_follows_the_schema(claims):
+    assert set(claims) == {"claims"} and claims["claims"]
+    ids = [c["id"] for c in claims["claims"]]
+    assert len(ids) == len(set(ids))
+    for c in claims["claims"]:
+        assert set(c) == CLAIM_KEYS, c["id"]
+        assert isinstance(c["id"], str) and c["id"]
+        assert c["figure"] is None or isinstance(c["figure"], str)
+        assert isinstance(c["statement"], str) and c["statement"]
+        assert c["baseline_verdict"] in ("holds", "fails")
+        assert c["verdict"] in ("holds", "fails", "depends")
+        assert isinstance(c["conditions"], list) and c["conditions"], c["id"]
+        for cond in c["conditions"]:
+            assert set(cond) == CONDITION_KEYS, (c["id"], cond)
+            assert isinstance(cond["choice"], str) and cond["choice"]
+            assert cond["verdict"] in ("holds", "fails")
+            assert isinstance(cond["evidence"], str) and cond["evidence"]
+            json.dumps(cond["value"])  # any JSON value
+
+
+def test_every_verdict_is_consistent_with_its_conditions(claims):
+    """ "depends" exactly where the one-at-a-time variations disagree; else the baseline verdict."""
+    for c in claims["claims"]:
+        seen = {cond["verdict"] for cond in c["conditions"]} | {c["baseline_verdict"]}
+        expected = "depends" if len(seen) > 1 else c["baseline_verdict"]
+        assert c["verdict"] == expected, c["id"]
+        # the spec's own value of a choice gives the baseline verdict, with the baseline's evidence
+        spec_rows = [cond for cond in c["conditions"] if cond["evidence"].startswith("the spec's choice")]
+        assert spec_rows, c["id"]
+        assert all(cond["verdict"] == c["baseline_verdict"] for cond in spec_rows), c["id"]
+        per_choice = {}
+        for cond in c["conditions"]:
+            per_choice.setdefault(cond["choice"], []).append(cond)
+        for choice, rows in per_choice.items():
+            assert sum(r["evidence"].startswith("the spec's choice") for r in rows) == 1, (c["id"], choice)
+            assert len({json.dumps(r["value"]) for r in rows}) == len(rows), (c["id"], choice)  # no value twice
+
+
+def test_the_open_choices_are_varied_and_plant_substeps_is_not_claimed(claims, paper_out):
+    choices = {cond["choice"] for c in claims["claims"] for cond in c["conditions"]}
+    assert REQUIRED_CHOICES <= choices, REQUIRED_CHOICES - choices
+    assert "plant_substeps" not in choices  # CONTRACT 5.5 is not implemented: no verdict without a run
+    dts = sorted({cond["value"] for c in claims["claims"] for cond in c["conditions"] if cond["choice"] == "dt"})
+    assert dts == pytest.approx([1e-5, 1e-4, 1e-3])
+    noise = {cond["value"] for c in claims["claims"] for cond in c["conditions"] if cond["choice"] == "noise"}
+    assert sorted(noise) == pytest.approx([0.01, 0.1])
+    # the claims the issue names flip where it says they do
+    by = {c["id"]: c for c in claims["claims"]}
+    flips = {
+        (cond["choice"], json.dumps(cond["value"]))
+        for cond in by["fig2_faster"]["conditions"]
+        if cond["verdict"] != by["fig2_faster"]["baseline_verdict"]
+    }
+    assert ("reference.G", "[[2, 1]]") in flips
+    acc = by["fig2_more_accurate"]
+    assert {cond["choice"] for cond in acc["conditions"] if cond["verdict"] != acc["baseline_verdict"]} >= {
+        "dt",
+        "reference.beta",
+    }
+    assert by["thm2_reaching_bound"]["baseline_verdict"] == "holds"
+    assert by["thm34_barrier_holds_noise"]["baseline_verdict"] == "fails"
+    results = (paper_out[0] / "results.md").read_text()
+    assert "plant_substeps" in results and "Not yet evaluated" in results
+
+
+def test_results_md_tabulates_every_claim_and_the_paper_side_by_side(claims, paper_out):
+    results = (paper_out[0] / "results.md").read_text()
+    for c in claims["claims"]:
+        row = next(line for line in results.splitlines() if line.startswith(f"| `{c['id']}` |"))
+        assert f"**{c['verdict']}**" in row, c["id"]
+    for heading in (
+        "## The paper against ours, side by side",
+        "## A fair comparison",
+        "## Notes on the figures",
+        "Theorem 2: reaching time of σ = 0",
+        "matched peak",
+    ):
+        assert heading in results, heading
+
+
+def test_committed_results_md_has_the_verdicts_of_the_code(claims):
+    """docs/results.md is a copy of OUT/results.md: its claims table has the verdicts this code computes."""
+    committed = (ROOT / "docs" / "results.md").read_text()
+    for c in claims["claims"]:
+        rows = [line for line in committed.splitlines() if line.startswith(f"| `{c['id']}` |")]
+        assert rows, f"docs/results.md has no row for {c['id']}: copy OUT/results.md of `smcgen paper`"
+        cells = re.split(r"(?<!\\)\|", rows[0])  # the cells; an escaped \| is part of a cell
+        assert f"**{c['verdict']}**" in cells[5], f"{c['id']}: docs/results.md is stale; copy OUT/results.md"
+
+
+# -- the claims machinery without simulations ----------------------------------------------------------------
+
+
+def test_verdict_depends_exactly_when_a_condition_disagrees():
+    from smcgen.apps.paper.claims import CLAIMS, Condition, Verdict
+
+    spec = Condition("dt", 1e-3, "dt = 1 ms", (("scenario.dt", 1e-3),), spec=True)
+    fine = Condition("dt", 1e-4, "dt = 0.1 ms", (("scenario.dt", 1e-4),))
+    claim = CLAIMS[0]
+    same = Verdict(claim, True, "ev", ((spec, True, "ev"), (fine, True, "ev2")))
+    assert same.verdict == "holds" and same.flips() == [] and same.depends_on() == []
+    flip = Verdict(claim, True, "ev", ((spec, True, "ev"), (fine, False, "ev2")))
+    assert flip.verdict == "depends" and flip.depends_on() == ["dt"]
+    js = flip.as_json()
+    assert js["baseline_verdict"] == "holds" and js["verdict"] == "depends"
+    assert js["conditions"][0]["evidence"].startswith("the spec's choice")
+    assert js["conditions"][1]["evidence"].startswith("dt = 0.1 ms (--set scenario.dt=0.0001)")
+
+
+def test_a_condition_touches_only_the_runs_it_concerns():
+    from smcgen.apps.paper.claims import Condition
+    from smcgen.apps.paper.study import make_run
+
+    ref_only = Condition("reference.G", [[2, 1]], "G", (("reference.G", ((2, 1),)),), laws=("reference",))
+    noisy = Condition("noise", 0.01, "std", (("scenario.noise.power", 1e-6),), noisy=True)
+    prop, ref = make_run("noise", "adaptive", mu=5.0), make_run("nominal", "reference")
+    assert ref_only.apply(prop) == prop
+    assert ref_only.apply(ref).as_dict() == {"reference.G": [[2, 1]]}
+    assert noisy.apply(ref) == ref
+    assert noisy.apply(prop).as_dict() == {"mu": 5.0, "scenario.noise.power": 1e-6}
+    assert noisy.apply(prop).key == "noise/adaptive[mu=5.0,scenario.noise.power=1e-06]"
+
+
+def test_match_effort_bisects_a_monotone_measure_and_reports_an_unreachable_target():
+    from smcgen.apps.paper.study import match_effort
+
+    calls = []
+
+    def measure(ov):
+        calls.append(ov)
+        return 3.0 * ov["g"] ** 2
+
+    m = match_effort(measure, lambda lam: {"g": 2.0 * lam}, 300.0, law="x", measure="e", bracket=(0.1, 100.0))
+    assert m.ok and m.scale == pytest.approx(5.0, rel=1e-3)
+    assert m.overrides == {"g": pytest.approx(10.0, rel=1e-3)} and m.achieved == pytest.approx(300.0, rel=2e-3)
+    assert len(calls) == m.evaluations < 30
+    far = match_effort(measure, lambda lam: {"g": lam}, 1e9, law="x", measure="e", bracket=(1.0, 10.0))
+    assert not far.ok and far.reach == (3.0, 300.0) and far.overrides == {}
 
 
 @needs_cc

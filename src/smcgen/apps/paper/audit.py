@@ -41,14 +41,13 @@ from smcgen.spec import parse_spec
 from smcgen.verify import Check, acl_exact, disturbance_bound, exact_P, numeric_values
 
 from .chaos import OpenLoopResult, open_loop
-from .data import PAPER_SPEC, packaged_spec
+from .data import PAPER_P, PAPER_SPEC, packaged_spec
 
 __all__ = ["DEFAULT_OUT", "MODULE", "Audit", "AuditItem", "build_audit", "main", "render", "write_audit"]
 
 #: where ``python -m smcgen.apps.paper.audit`` writes, relative to the current folder
 DEFAULT_OUT = Path("docs") / "paper_audit.md"
 MODULE = "python -m smcgen.apps.paper.audit"
-PAPER_P = [[0.6, -0.5], [-0.5, 0.6]]  # section 4.2, as printed
 VERIFY = f"smcgen verify {PAPER_SPEC.as_posix()}"
 
 
@@ -74,6 +73,17 @@ class AuditItem:
         return text + ("\n" + self.table + "\n" if self.table else "")
 
 
+def _given(value: Any, key: str) -> Any:
+    """``value``, or a SpecError naming ``key`` where the spec does not give it (the proposed law's keys)."""
+    if value is None:
+        raise SpecError(f"the audit of the paper needs controller.{key}, which the spec does not give")
+    return value
+
+
+def _num(value: Any, key: str) -> float:
+    return float(_given(value, key))
+
+
 def _fmt(v: float, digits: int = 4) -> str:
     return f"{v:.{digits}g}"
 
@@ -93,16 +103,27 @@ class Audit:
     ``spec_path`` None is the paper spec shipped with the package.
     """
 
-    def __init__(self, spec_path: str | Path | None = None) -> None:
-        if spec_path is None:
+    def __init__(
+        self,
+        spec_path: str | Path | None = None,
+        *,
+        design: Design | None = None,
+        checks: Sequence[Check] | None = None,
+    ) -> None:
+        if design is not None:
+            self.spec_path = Path(PAPER_SPEC) if spec_path is None else Path(spec_path)
+            self.spec = design.spec
+        elif spec_path is None:
             with packaged_spec() as path:
                 self.spec = smcgen.load_spec(path)
             self.spec_path = Path(PAPER_SPEC)
         else:
             self.spec_path = Path(spec_path)
             self.spec = smcgen.load_spec(self.spec_path)
-        self.design = smcgen.derive(self.spec)
-        self.checks: dict[str, Check] = {c.name: c for c in smcgen.run_checks(self.design)}
+        self.design = smcgen.derive(self.spec) if design is None else design
+        if checks is None:
+            checks = smcgen.run_checks(self.design)
+        self.checks: dict[str, Check] = {c.name: c for c in checks}
 
     def check(self, name: str) -> str:
         c = self.checks[name]
@@ -219,7 +240,7 @@ def _item_c(a: Audit) -> AuditItem:
         float,
     )
     eig = np.sort_complex(np.linalg.eigvals(A))
-    a_, b_ = a.spec.controller.exponent
+    a_, b_ = _given(a.spec.controller.exponent, "exponent")
     pa, pb, pc = (float(pl.parameters[k]) for k in ("a", "b", "c"))
     return AuditItem(
         "c_and_ab",
@@ -245,7 +266,7 @@ def _item_fraktur(a: Audit) -> AuditItem:
         "The Fraktur I in section 4.2",
         "the parameter list ends with 'and \u2111 = 0.3'; no symbol \u2111 appears in sections 2-3.",
         f"the only gain of (21)-(24) not otherwise given is the adaptation rate Gamma of (23); the spec sets "
-        f"Gamma = {float(c.Gamma):g} (and va0 = {float(c.va0):g} from 4.1).",
+        f"Gamma = {_num(c.Gamma, 'Gamma'):g} (and va0 = {_num(c.va0, 'va0'):g} from 4.1).",
         "read \u2111 as Gamma of (23).",
         ("grep -n Gamma derivation/plasma_torch.toml",),
     )
@@ -280,9 +301,40 @@ def _item_eq28(a: Audit) -> AuditItem:
 def _tbar_numbers(a: Audit) -> tuple[float, float, float, float]:
     c = a.spec.controller
     sc = a.spec.scenario()
-    eps, mu = float(c.epsilon), float(c.mu)
-    h = (float(c.va0) + mu + disturbance_bound(a.design, sc.name)) * sc.dt
+    eps, mu = _num(c.epsilon, "epsilon"), _num(c.mu, "mu")
+    h = (_num(c.va0, "va0") + mu + disturbance_bound(a.design, sc.name)) * sc.dt
     return eps, h, (eps - h) / h if h < eps else float("nan"), float(c.switch_fraction)
+
+
+def _noise_s_std(a: Audit, name: str) -> float:
+    """std of s = C1 n1 + n2 from the scenario's measurement noise alone, at x = 0."""
+    nz = a.spec.scenarios[name].noise
+    if nz is None:
+        return 0.0
+    power = list(nz.power) if len(nz.power) > 1 else [nz.power[0]] * a.design.n
+    std = np.sqrt(np.asarray(power, float) / nz.sample_time)
+    d = a.design
+    vals = numeric_values(d)
+    C1 = np.array(d.C1.xreplace(vals).xreplace({s: 0 for s in d.spec.plant.x}), float)
+    r = d.n - d.m
+    cov = C1 @ np.diag(std[:r] ** 2) @ C1.T + np.diag(std[r:] ** 2)
+    return float(math.sqrt(float(np.max(np.diag(cov)))))
+
+
+def _band_caveat(a: Audit) -> str:
+    """What the quasi_sliding_band check leaves out: the measurement noise of the noisy scenarios."""
+    c = a.checks["quasi_sliding_band"]
+    noisy = [k for k, sc in a.spec.scenarios.items() if sc.noise is not None]
+    if not noisy or "measurement noise" in c.detail:
+        return ""
+    eps = _num(a.spec.controller.epsilon, "epsilon")
+    parts = ", ".join(f"{k}: std(s) = {_fmt(_noise_s_std(a, k))}" for k in noisy)
+    return (
+        f" Note: that band is noise-free (only |w| and dt enter it), so for the scenarios with measurement noise it "
+        f"proves nothing about the barrier phase: the noise alone moves s by {parts}, against epsilon = {_fmt(eps)}, "
+        "so the measured |sigma| leaves the band, the guard engages and (24) spikes (item 'noise'; "
+        "`smcgen paper` counts the guard episodes, claim thm34_barrier_holds_noise of results.md)."
+    )
 
 
 def _item_tbar(a: Audit) -> AuditItem:
@@ -297,7 +349,7 @@ def _item_tbar(a: Audit) -> AuditItem:
         f"{a.spec.scenario().name}), where v_psb = |sigma|/(epsilon - |sigma|) is anywhere from {_fmt(lo)} to "
         f"infinity; with switch_fraction = {sf} the switch happens at |sigma| <= {_fmt(sf * eps)} where "
         f"v_psb <= {_fmt(sf / (1 - sf)) if sf < 1 else 'infinity'}. {a.check('switch_rule_22')}; "
-        f"{a.check('quasi_sliding_band')}",
+        f"{a.check('quasi_sliding_band')}.{_band_caveat(a)}",
         f"a state-based switch with a latched mode: switch when |sigma_k| <= switch_fraction epsilon "
         f"(switch_fraction = {sf} in the paper spec; 1 is the literal reading and is allowed), and a guard "
         f"('{a.spec.controller.guard}') when |sigma| >= epsilon in the barrier phase (CONTRACT section 3).",
@@ -306,12 +358,12 @@ def _item_tbar(a: Audit) -> AuditItem:
 
 
 def _item_eq20(a: Audit) -> AuditItem:
-    c = a.spec.controller
+    ab = _given(a.spec.controller.exponent, "exponent")
     return AuditItem(
         "eq20",
         "The reaching time (17)-(20) with 1 < a/b < 2",
-        f"from sigma = 0, t_s = t0 + s(t0)^(1-a/b)/(omega(1-a/b)) (20), with a/b = {c.exponent[0]}/"
-        f"{c.exponent[1]}; section 4 says s 'is converged to zero in the finite time'.",
+        f"from sigma = 0, t_s = t0 + s(t0)^(1-a/b)/(omega(1-a/b)) (20), with a/b = {ab[0]}/"
+        f"{ab[1]}; section 4 says s 'is converged to zero in the finite time'.",
         a.check("reaching_time_17_20"),
         "report it; the tool simulates (12) as written (a/b from the spec) and does not claim finite-time "
         "convergence of s. A spec can choose any odd a, b with 1 < a/b < 2.",
@@ -329,7 +381,7 @@ def _item_noise(a: Audit) -> AuditItem:
     vals = numeric_values(d)
     C1 = np.array(d.C1.xreplace(vals).xreplace({s: 0 for s in d.spec.plant.x}), float).ravel()
     s_std = math.sqrt(float(np.sum((C1 * std[0]) ** 2)) + std[-1] ** 2)
-    eps = float(a.spec.controller.epsilon)
+    eps = _num(a.spec.controller.epsilon, "epsilon")
     inside = math.erf(eps / (s_std * math.sqrt(2)))
     return AuditItem(
         "noise",
@@ -416,7 +468,7 @@ def _item_dt(a: Audit) -> AuditItem:
         "dt",
         "The sample time is not given",
         "no solver, step size or sample time is stated for section 4.",
-        a.check("quasi_sliding_band"),
+        a.check("quasi_sliding_band") + "." + _band_caveat(a),
         f"dt = {', '.join(f'{v:g}' for v in dts)} in the paper spec, with zero-order hold and one RK4 step per "
         "sample (CONTRACT section 3); verify reports the band per scenario and fails where the barrier phase "
         "cannot hold at the scenario's dt.",
@@ -492,13 +544,23 @@ ITEMS: dict[str, Callable[[Audit], AuditItem]] = {
 }
 
 
-def build_audit(spec_path: str | Path | None = None, keys: Sequence[str] | None = None) -> list[AuditItem]:
-    """Compute the audit items (all, or ``keys``) for the spec at ``spec_path`` (None: the packaged paper spec)."""
+def build_audit(
+    spec_path: str | Path | None = None,
+    keys: Sequence[str] | None = None,
+    *,
+    design: Design | None = None,
+    checks: Sequence[Check] | None = None,
+) -> list[AuditItem]:
+    """Compute the audit items (all, or ``keys``) for the spec at ``spec_path`` (None: the packaged paper spec).
+
+    ``design`` and ``checks``, where the caller has them already (``smcgen paper``), are
+    ``derive(spec)`` and ``run_checks(design)`` of that spec and are not computed again.
+    """
     keys = list(ITEMS) if keys is None else list(keys)
     unknown = [k for k in keys if k not in ITEMS]
     if unknown:
         raise KeyError(f"audit: unknown item {unknown[0]!r}; expected one of {list(ITEMS)}")
-    a = Audit(spec_path)
+    a = Audit(spec_path, design=design, checks=checks)
     return [ITEMS[k](a) for k in keys]
 
 
@@ -522,11 +584,17 @@ def _anchor(it: AuditItem) -> str:
     return "".join(ch if ch.isalnum() or ch in "- _" else "" for ch in text).replace(" ", "-")
 
 
-def write_audit(path: str | Path, spec_path: str | Path | None = None) -> Path:
+def write_audit(
+    path: str | Path,
+    spec_path: str | Path | None = None,
+    *,
+    design: Design | None = None,
+    checks: Sequence[Check] | None = None,
+) -> Path:
     """Compute the audit of the spec at ``spec_path`` (None: the packaged paper spec), write it to ``path``
-    (atomically) and return ``path``."""
+    (atomically) and return ``path``; ``design`` and ``checks`` as in :func:`build_audit`."""
     path = Path(path)
-    _write(path, render(build_audit(spec_path)))
+    _write(path, render(build_audit(spec_path, design=design, checks=checks)))
     return path
 
 

@@ -1,37 +1,66 @@
-"""``results.md`` of ``smcgen paper``: the claims of section 4 against the measured numbers.
+"""The claims of section 4 with their conditions: ``claims.json`` and ``results.md`` of ``smcgen paper``.
 
-Every number in the text comes from a run (the ``lookup`` callable returns
-the metrics of :func:`smcgen.metrics.run_metrics` for a scenario, a law and
-parameter overrides); every verdict and every "helps / hurts / no measurable
-effect" is computed from those numbers, so the text stays true when a number
-changes.  Nothing here simulates.
+Every claim the paper makes in section 4 is a :class:`Claim`: a statement and a test that decides, from the
+metrics of a few runs, whether it holds ("holds" / "fails") and says why with the numbers (the evidence).
+The test reads runs through a ``lookup(scenario, law, **overrides)`` callable only, so the same test is
+evaluated
+
+* under the spec's own choices (the baseline verdict), and
+* under each :class:`Condition`, one at a time: a choice the paper leaves open (the sample time, the
+  reconstruction of [1], the reading of the noise, the guard, switch_fraction, the plant parameter c, ...)
+  set to another sensible value through the public override API.
+
+A claim's verdict is its baseline verdict where every condition agrees, and "depends" where they disagree
+(CONTRACT.md 5.6). Which conditions touch a claim is found, not declared: a condition is listed for a
+claim when it changes at least one run the claim's test reads.  Nothing here simulates: the runner runs
+what :func:`claim_runs` asks for and passes the metrics in.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from smcgen.metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
 
+from .study import Match, Run, freeze, make_run, thaw
+
 #: "omega = 0" of the ablation: the spec's rules require omega > 0 (CONTRACT.md section 1), so the terminal
 #: term is switched off by a value at which omega I and omega sig(s)^(a/b) are below 1e-9 of s
 OMEGA_OFF = 1e-9
 
-__all__ = ["TOLERANCE", "Context", "results_markdown"]
+__all__ = [
+    "CLAIMS",
+    "OMEGA_OFF",
+    "TOLERANCE",
+    "VERDICTS",
+    "Claim",
+    "Condition",
+    "Context",
+    "NotEvaluated",
+    "Study",
+    "claim_runs",
+    "conditions",
+    "evaluate",
+    "results_markdown",
+]
 
 Lookup = Callable[..., dict[str, Any]]  # lookup(scenario, law, **overrides) -> metrics
-#: relative change below which an ablation has "no measurable effect"
+#: relative difference below which two numbers are "the same" (a comparison needs more than this to be won)
 TOLERANCE = 0.01
+#: the verdicts of claims.json
+VERDICTS = ("holds", "fails", "depends")
+#: "not sensitive" (Figure 5): the peak gain over the abrupt change grows by less than this factor
+INSENSITIVE = 1.5
 
 
 @dataclass(frozen=True)
 class Context:
-    """The numbers of the design and the plan that the text needs (from the artifacts)."""
+    """The numbers of the design and the plan that the text needs (from the artifacts and the design)."""
 
     epsilon: float
     omega: float
@@ -43,15 +72,30 @@ class Context:
     F: np.ndarray
     gamma: np.ndarray
     P: np.ndarray
+    A11: np.ndarray
     A12: np.ndarray
+    Q: np.ndarray
     noise_std: float
     noise_power: float
+    noise_sample_time: float
+    noise_seed: int
     true_bound: dict[str, float]
     low_gain: float
     deltas: tuple[float, ...]
     window: tuple[float, float]
     source: str
     backend: str
+    controller: dict[str, Any]  # the spec's [controller] table
+    plant_parameters: dict[str, float]
+    x0: tuple[float, ...]
+    v_max: float  # the v_max of the guard "saturate" condition
+
+
+class NotEvaluated(Exception):
+    """A run a claim needs under a condition was refused or failed: the condition is not evaluated."""
+
+
+# -- formatting ---------------------------------------------------------------------------------------
 
 
 def _f(v: Any, fmt: str = ".3g") -> str:
@@ -59,20 +103,779 @@ def _f(v: Any, fmt: str = ".3g") -> str:
 
 
 def _t(v: Any) -> str:
-    return "never" if v is None else f"{float(v):.3g} s"
+    return "never" if v is None else f"{float(v):.4g} s"
 
 
 def _cell(text: str) -> str:
-    return text.replace("|", "\\|")
+    return text.replace("|", "\\|").replace("\n", " ")
 
 
-def _lt(a: Any, b: Any) -> bool:
-    """a < b with None (never / not settled) as +infinity."""
-    return (math.inf if a is None else a) < (math.inf if b is None else b)
+def _inf(v: Any) -> float:
+    return math.inf if v is None else float(v)
 
 
-def _verdict(ok: bool, partly: bool = False) -> str:
-    return "**holds**" if ok else ("**partly**" if partly else "**does not hold**")
+def _lower(a: Any, b: Any) -> bool:
+    """a is lower than b by more than TOLERANCE (None is +infinity: never settled, never reached)."""
+    fa, fb = _inf(a), _inf(b)
+    if math.isinf(fa):
+        return False
+    if math.isinf(fb):
+        return True
+    return fa < fb - TOLERANCE * abs(fb)
+
+
+def _cmp(a: Any, b: Any) -> str:
+    """'<', '>' or '≈' (within TOLERANCE)."""
+    if _lower(a, b):
+        return "<"
+    if _lower(b, a):
+        return ">"
+    return "≈"
+
+
+# -- the claims ---------------------------------------------------------------------------------------------
+
+Test = Callable[[Lookup, Context], tuple[bool, str]]
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of section 4: what the paper says, how the verdict is decided, and the test."""
+
+    id: str
+    figure: str | None
+    statement: str
+    criterion: str
+    test: Test = field(repr=False)
+
+
+def _band_x2(p: dict[str, Any], c: Context) -> float:
+    """The sampling oscillation of the jerk state, (mu + vhat) dt / 2 (half a switching step)."""
+    return (c.mu + float(p["max_vhat"])) * float(p["dt"]) / 2
+
+
+def _x1_converges(m: Lookup, c: Context) -> tuple[bool, str]:
+    p = m("nominal", "adaptive")
+    ok = _inf(p["residual_x1"]) <= p["settling_band"]
+    return ok, (
+        f"residual |x1| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_x1'])} {'≤' if ok else '>'} the "
+        f"{SETTLING_FRACTION:.0%} band {_f(p['settling_band'])}; x1 settles at {_t(p['settling_time'])}"
+    )
+
+
+def _z_converges(m: Lookup, c: Context) -> tuple[bool, str]:
+    p = m("nominal", "adaptive")
+    ok = _inf(p["residual_x2"]) <= p["settling_band"]
+    return ok, (
+        f"residual |z| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_x2'])} {'≤' if ok else '>'} the band "
+        f"{_f(p['settling_band'])}: z keeps the sampling oscillation of the sign law, of the order of "
+        f"(μ + v̂) dt/2 = {_f(_band_x2(p, c))} at dt = {float(p['dt']):g} s"
+    )
+
+
+def _faster(m: Lookup, c: Context) -> tuple[bool, str]:
+    p, r = m("nominal", "adaptive"), m("nominal", "reference")
+    ok = _lower(p["settling_time"], r["settling_time"])
+    return ok, (
+        f"x1 settles ({SETTLING_FRACTION:.0%} band) at {_t(p['settling_time'])} (proposed) vs "
+        f"{_t(r['settling_time'])} ([1])"
+    )
+
+
+def _more_accurate(m: Lookup, c: Context) -> tuple[bool, str]:
+    p, r = m("nominal", "adaptive"), m("nominal", "reference")
+    ok = _lower(p["residual_x1"], r["residual_x1"])
+    return ok, (
+        f"residual |x1| {_f(p['residual_x1'])} (proposed) vs {_f(r['residual_x1'])} ([1]); IAE "
+        f"{_f(p['iae'])} vs {_f(r['iae'])}"
+    )
+
+
+def _ts20(s0: float, c: Context) -> float:
+    a, b = c.exponent
+    return float(s0 ** (1 - a / b) / (c.omega * (1 - a / b)))
+
+
+def _s_finite(scenario: str) -> Test:
+    def test(m: Lookup, c: Context) -> tuple[bool, str]:
+        p = m(scenario, "adaptive")
+        a, b = c.exponent
+        ts = _ts20(float(p["s0"]), c)
+        small = _inf(p["residual_s"]) <= SETTLING_FRACTION * float(p["s0"])
+        ok = small and ts > 0
+        return ok, (
+            f"residual |s| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_s'])} "
+            f"{'≤' if small else '>'} {SETTLING_FRACTION:.0%} of |s(0)| = {_f(p['s0'])}; (20) gives "
+            f"t_s − t_0 = s(0)^(1−a/b)/(ω(1−a/b)) = {ts:.3g} s"
+            + (
+                f": negative, because a/b = {a}/{b} > 1 makes s' = −ω s^(a/b) on σ = 0 converge only asymptotically"
+                if ts <= 0
+                else ""
+            )
+        )
+
+    return test
+
+
+def _sigma_faster(m: Lookup, c: Context) -> tuple[bool, str]:
+    p, r = m("nominal", "adaptive"), m("nominal", "reference")
+    ok = _lower(p["sigma_zero_time"], r["sigma_zero_time"])
+    rate_p = float(p["sigma0"]) / _inf(p["sigma_zero_time"])
+    rate_r = float(r["sigma0"]) / _inf(r["sigma_zero_time"])
+    return ok, (
+        f"σ reaches 0 at {_t(p['sigma_zero_time'])} from |σ(0)| = {_f(p['sigma0'])} (proposed) vs σ_r at "
+        f"{_t(r['sigma_zero_time'])} from |σ_r(0)| = {_f(r['sigma0'])} ([1]), mean rates {rate_p:.3g} and "
+        f"{rate_r:.3g} per s in each surface's own units; |σ| ≤ ε at {_t(p['reach_time'])} vs "
+        f"{_t(r['reach_time'])}"
+    )
+
+
+def _reaching_bound(m: Lookup, c: Context) -> tuple[bool, str]:
+    parts, ok = [], True
+    for s in ("nominal", "abrupt"):
+        p = m(s, "adaptive")
+        bound = float(p["sigma0"]) / c.mu
+        dt = float(p["dt"])
+        t0 = p["sigma_zero_sample"]
+        good = t0 is not None and t0 <= bound + dt * (1 + 1e-9)
+        ok = ok and good
+        parts.append(
+            f"{s}: σ reaches 0 at {_t(p['sigma_zero_time'])} (interpolated; the sample {_t(t0)}) against "
+            f"|σ(0)|/μ = {_f(bound, '.4g')} s"
+        )
+    return ok, "; ".join(parts) + " (the bound allows one sample of lag)"
+
+
+def _barrier_holds(scenarios: tuple[str, ...]) -> Test:
+    def test(m: Lookup, c: Context) -> tuple[bool, str]:
+        parts, ok = [], True
+        for s in scenarios:
+            p = m(s, "adaptive")
+            sw = p["switch_time"]
+            inside = sw is not None and _inf(p["max_abs_sigma_after_switch"]) < c.epsilon
+            good = inside and p["guard_events"] == 0
+            ok = ok and good
+            if sw is None:
+                parts.append(f"{s}: the switch of (22) never fires (no barrier phase)")
+            else:
+                parts.append(
+                    f"{s}: t̄ = {_t(sw)}, max |σ| after t̄ {_f(p['max_abs_sigma_after_switch'])} vs ε = "
+                    f"{c.epsilon:g}, guard episodes {p['guard_episodes']} ({p['guard_events']} samples)"
+                )
+        return ok, "; ".join(parts)
+
+    return test
+
+
+def _ratio(p: dict[str, Any], n: dict[str, Any]) -> float:
+    a, b = p["vhat_peak_in_window"], n["vhat_peak_in_window"]
+    return math.inf if a is None or not b else float(a) / float(b)
+
+
+def _insensitive(m: Lookup, c: Context) -> tuple[bool, str]:
+    nom, ab = m("nominal", "adaptive"), m("abrupt", "adaptive")
+    ratio = _ratio(ab, nom)
+    w = c.true_bound["abrupt"] / c.true_bound["nominal"]
+    ok = ratio <= INSENSITIVE
+    return ok, (
+        f"peak v̂ over {c.window[0]:g}–{c.window[1]:g} s: {_f(nom['vhat_peak_in_window'])} (w = "
+        f"{c.true_bound['nominal']:g} sin) vs {_f(ab['vhat_peak_in_window'])} (w = {c.true_bound['abrupt']:g} sin): "
+        f"{ratio:.3g}× for a {w:.3g}× disturbance; v_psb = |σ|/(ε − |σ|) follows |σ|, which follows |w|"
+    )
+
+
+def _unlike_1(m: Lookup, c: Context) -> tuple[bool, str]:
+    ratio = _ratio(m("abrupt", "adaptive"), m("nominal", "adaptive"))
+    rn, ra = m("nominal", "reference"), m("abrupt", "reference")
+    ratio_r = _ratio(ra, rn)
+    ok = ratio < ratio_r * (1 - TOLERANCE)
+    return ok, (
+        f"growth of the peak gain over {c.window[0]:g}–{c.window[1]:g} s with the abrupt change: v̂ {ratio:.3g}× "
+        f"(proposed) vs k {ratio_r:.3g}× ([1]; k = {_f(rn['vhat_peak_in_window'])} → "
+        f"{_f(ra['vhat_peak_in_window'])}); k̇ = rate |σ_r| only integrates, it never decreases"
+    )
+
+
+def _better_input(m: Lookup, c: Context) -> tuple[bool, str]:
+    p, r = m("nominal", "adaptive"), m("nominal", "reference")
+    keys = (("peak_abs_u", "peak |u|"), ("control_energy", "∫u² dt"), ("control_total_variation", "TV(u)"))
+    ok = all(_lower(p[k], r[k]) for k, _ in keys)
+    return ok, "; ".join(f"{lab} {_f(p[k])} {_cmp(p[k], r[k])} {_f(r[k])}" for k, lab in keys) + " (proposed vs [1])"
+
+
+def _no_chattering(m: Lookup, c: Context) -> tuple[bool, str]:
+    p = m("nominal", "adaptive")
+    frac = float(p["u_sign_change_fraction"])
+    ok = frac < 0.01
+    return ok, (
+        f"u changes sign at {frac:.1%} of the samples; TV(u) = {_f(p['control_total_variation'])} over "
+        f"{c.t_final:g} s with peak |u| {_f(p['peak_abs_u'])}"
+    )
+
+
+def _states_better(scenario: str) -> Test:
+    def test(m: Lookup, c: Context) -> tuple[bool, str]:
+        p, r = m(scenario, "adaptive"), m(scenario, "reference")
+        parts = [
+            ("IAE", _lower(p["iae"], r["iae"]), f"IAE {_f(p['iae'])} {_cmp(p['iae'], r['iae'])} {_f(r['iae'])}"),
+            (
+                "residual",
+                _lower(p["residual_x1"], r["residual_x1"]),
+                f"residual |x1| {_f(p['residual_x1'])} {_cmp(p['residual_x1'], r['residual_x1'])} "
+                f"{_f(r['residual_x1'])}",
+            ),
+        ]
+        if p["settling_time"] is not None or r["settling_time"] is not None:
+            parts.append(
+                (
+                    "settling",
+                    _lower(p["settling_time"], r["settling_time"]),
+                    f"settling {_t(p['settling_time'])} vs {_t(r['settling_time'])}",
+                )
+            )
+        ok = all(g for _, g, _ in parts)
+        ev = "; ".join(t for _, _, t in parts) + " (proposed vs [1])"
+        if p["settling_time"] is None and r["settling_time"] is None:
+            ev += f"; neither settles into the {SETTLING_FRACTION:.0%} band"
+        return ok, ev
+
+    return test
+
+
+def _sigma_better(scenario: str) -> Test:
+    def test(m: Lookup, c: Context) -> tuple[bool, str]:
+        p, r = m(scenario, "adaptive"), m(scenario, "reference")
+        inside = _inf(p["residual_sigma"]) < c.epsilon
+        better = _lower(p["residual_sigma"], r["residual_sigma"])
+        return inside and better, (
+            f"residual |σ| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_sigma'])} "
+            f"{'<' if inside else '≥'} ε = {c.epsilon:g}; vs |σ_r| of [1] {_f(r['residual_sigma'])} "
+            f"({'smaller' if better else 'not smaller'})"
+        )
+
+    return test
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "fig2_x1_converges",
+        "Fig. 2",
+        "4.2: the states converge to zero (x, y: the x1 part)",
+        f"residual |x1| over the last {RESIDUAL_WINDOW:g} s within {SETTLING_FRACTION:.0%} of |x1(0)|",
+        _x1_converges,
+    ),
+    Claim(
+        "fig2_z_converges",
+        "Fig. 2",
+        "4.2: the states converge to zero (z: the x2 part)",
+        f"residual |z| over the last {RESIDUAL_WINDOW:g} s within {SETTLING_FRACTION:.0%} of |x1(0)|",
+        _z_converges,
+    ),
+    Claim(
+        "fig2_faster",
+        "Fig. 2",
+        "4.2: the proposed method offers a fast response compared with the method of [1]",
+        f"settling time of x1 ({SETTLING_FRACTION:.0%} band) shorter than [1]'s by more than {TOLERANCE:.0%}",
+        _faster,
+    ),
+    Claim(
+        "fig2_more_accurate",
+        "Fig. 2",
+        "4.2: the proposed method offers an accurate response compared with the method of [1]",
+        f"residual |x1| smaller than [1]'s by more than {TOLERANCE:.0%}",
+        _more_accurate,
+    ),
+    Claim(
+        "fig3_s_finite_time",
+        "Fig. 3",
+        "4.2: the nonlinear sliding surface s converges to zero in finite time",
+        f"residual |s| within {SETTLING_FRACTION:.0%} of |s(0)| and a positive finite time from (20)",
+        _s_finite("nominal"),
+    ),
+    Claim(
+        "fig4_sigma_faster",
+        "Fig. 4",
+        "4.2: the proposed surface σ has a fast convergence rate with respect to σ_r of [1]",
+        "σ reaches 0 sooner than σ_r does, each from its own initial value (the reaching phase of each law; "
+        "the two surfaces are different functions of the same x(0), so the time to the level ε, which the "
+        "figure shows, compares different distances)",
+        _sigma_faster,
+    ),
+    Claim(
+        "thm2_reaching_bound",
+        None,
+        "Theorem 2 (16): σ reaches 0 within |σ(0)|/μ",
+        "the first sample with σ_k·σ_0 ≤ 0 at most one sample after |σ(0)|/μ (noise-free scenarios)",
+        _reaching_bound,
+    ),
+    Claim(
+        "thm34_barrier_holds",
+        None,
+        "Theorems 3–4: after t̄ the barrier function keeps |σ| < ε (the guard never engages), without noise",
+        "the switch fires, max |σ| after t̄ < ε and no guard sample (nominal and abrupt)",
+        _barrier_holds(("nominal", "abrupt")),
+    ),
+    Claim(
+        "thm34_barrier_holds_noise",
+        None,
+        "Theorems 3–4: after t̄ the barrier function keeps |σ| < ε (the guard never engages), with the noise of 4.3",
+        "the switch fires, max |σ| after t̄ < ε and no guard sample (noise and noise_abrupt)",
+        _barrier_holds(("noise", "noise_abrupt")),
+    ),
+    Claim(
+        "fig5_insensitive",
+        "Fig. 5",
+        "4.2: the barrier function is not sensitive to the external disturbance",
+        f"peak v̂ over the abrupt change's window grows by less than {INSENSITIVE:g}× when |w| grows 37.5×",
+        _insensitive,
+    ),
+    Claim(
+        "fig5_better_than_1",
+        "Fig. 5",
+        "4.2: the barrier function performs better (less sensitive to the disturbance) than the adaptive law of [1]",
+        "the peak gain grows less with the abrupt change than [1]'s gain k does",
+        _unlike_1,
+    ),
+    Claim(
+        "fig6_better_input",
+        "Fig. 6",
+        "4.2: better transient and steady-state control input than [1]",
+        f"peak |u|, ∫u² dt and TV(u) all smaller than [1]'s by more than {TOLERANCE:.0%}",
+        _better_input,
+    ),
+    Claim(
+        "fig6_no_chattering",
+        "Fig. 6",
+        "4.2: there is no chattering in the proposed control input",
+        "u changes sign at fewer than 1% of the samples",
+        _no_chattering,
+    ),
+    Claim(
+        "fig7a_states_noise",
+        "Fig. 7 (a)",
+        "4.3: the states are stabilized faster and better than with [1] (measurement noise)",
+        f"IAE, residual |x1| and (where either settles) the settling time all better by more than {TOLERANCE:.0%}",
+        _states_better("noise"),
+    ),
+    Claim(
+        "fig7b_states_abrupt",
+        "Fig. 7 (b)",
+        "4.3: the states are stabilized faster and better than with [1] (abrupt change of w)",
+        f"IAE, residual |x1| and (where either settles) the settling time all better by more than {TOLERANCE:.0%}",
+        _states_better("abrupt"),
+    ),
+    Claim(
+        "fig8a_s_noise",
+        "Fig. 8 (a)",
+        "4.3: s converges to the origin in finite time under measurement noise",
+        f"residual |s| within {SETTLING_FRACTION:.0%} of |s(0)| and a positive finite time from (20)",
+        _s_finite("noise"),
+    ),
+    Claim(
+        "fig8b_s_abrupt",
+        "Fig. 8 (b)",
+        "4.3: s converges to the origin in finite time under the abrupt change",
+        f"residual |s| within {SETTLING_FRACTION:.0%} of |s(0)| and a positive finite time from (20)",
+        _s_finite("abrupt"),
+    ),
+    Claim(
+        "fig9a_sigma_noise",
+        "Fig. 9 (a)",
+        "4.3: σ converges to the origin under measurement noise, compared with σ_r of [1]",
+        f"residual |σ| < ε and smaller than [1]'s |σ_r| by more than {TOLERANCE:.0%}",
+        _sigma_better("noise"),
+    ),
+    Claim(
+        "fig9b_sigma_abrupt",
+        "Fig. 9 (b)",
+        "4.3: σ converges to the origin under the abrupt change, compared with σ_r of [1]",
+        f"residual |σ| < ε and smaller than [1]'s |σ_r| by more than {TOLERANCE:.0%}",
+        _sigma_better("abrupt"),
+    ),
+)
+
+
+# -- the conditions -----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One choice the paper leaves open set to one value, applied to the runs it concerns."""
+
+    choice: str
+    value: Any  # as written in claims.json
+    label: str  # as written in results.md
+    overrides: tuple[tuple[str, Any], ...]
+    laws: tuple[str, ...] | None = None  # the laws it concerns (None: all)
+    noisy: bool = False  # only the scenarios with measurement noise
+    spec: bool = False  # the spec's own choice
+
+    def applies(self, run: Run) -> bool:
+        if self.laws is not None and run.law not in self.laws:
+            return False
+        return not self.noisy or run.scenario in NOISY
+
+    def apply(self, run: Run) -> Run:
+        if self.spec or not self.applies(run):
+            return run
+        return run.with_overrides(dict(self.overrides))
+
+    def lookup(self, base: Lookup) -> Lookup:
+        """``base`` with this condition applied to every run it concerns."""
+
+        def look(scenario: str, law: str, **overrides: Any) -> dict[str, Any]:
+            run = self.apply(make_run(scenario, law, **overrides))
+            return base(run.scenario, run.law, **run.as_dict())
+
+        return look
+
+    def describe(self) -> str:
+        """The overrides and the runs they go to, for the evidence."""
+        if self.spec:
+            return f"the spec's choice ({self.label})"
+        ov = ", ".join(f"{k}={thaw(v)}" for k, v in self.overrides)
+        where = []
+        if self.laws is not None:
+            where.append("law " + "/".join(self.laws))
+        if self.noisy:
+            where.append("the noise scenarios")
+        return f"{self.label} (--set {ov}" + (f" on {', '.join(where)}" if where else "") + ")"
+
+
+NOISY = ("noise", "noise_abrupt")
+PROPOSED_LAWS = ("adaptive", "barrier")
+
+
+def _c(choice: str, value: Any, label: str, overrides: dict[str, Any], **kw: Any) -> Condition:
+    return Condition(choice, value, label, tuple(sorted((k, freeze(v)) for k, v in overrides.items())), **kw)
+
+
+def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
+    """The one-at-a-time variations: for each choice the spec's value first, then the others."""
+    ctl = c.controller
+    ref = ctl.get("reference", {})
+    out: list[Condition] = []
+    dt = c.dt
+    for v in (dt, dt / 10, dt / 100):
+        out.append(_c("dt", v, f"dt = {v * 1e3:g} ms", {"scenario.dt": v}, spec=v == dt))
+    G0 = ref.get("G")
+    for G in [G0] + [g for g in ([[0.5, 1]], [[2, 1]], [[5, 1]]) if g != G0]:
+        out.append(
+            _c("reference.G", G, f"G = {G}", {"reference.G": G}, laws=("reference",), spec=G == G0),
+        )
+    b0 = float(ref.get("beta", 1))
+    for b in sorted({b0, 0.2, 0.5, 2.0, 5.0}, key=lambda v: (v != b0, v)):
+        out.append(
+            _c("reference.beta", b, f"β = {b:g}", {"reference.beta": b}, laws=("reference",), spec=b == b0),
+        )
+    eta0 = float(ref.get("eta", ctl["mu"]))
+    out.append(_c("reference.eta", eta0, f"η = {eta0:g} (= μ)", {}, laws=("reference",), spec=True))
+    for mt in matches:
+        if mt.law == "reference" and mt.ok:
+            eta = float(mt.overrides["reference.eta"])
+            what = "energy" if mt.measure == "control_energy" else "peak |u|"
+            out.append(
+                _c("reference.eta", eta, f"η = {eta:.4g} (matched {what})", {"reference.eta": eta}, laws=("reference",))
+            )
+    std0 = c.noise_std
+    out.append(_c("noise", std0, f"noise std {std0:g} (power / sample_time)", {}, noisy=True, spec=True))
+    power_as_variance = float(f"{c.noise_power * c.noise_sample_time:.12g}")  # then std = sqrt(power)
+    out.append(
+        _c(
+            "noise",
+            math.sqrt(c.noise_power),
+            f"noise std {math.sqrt(c.noise_power):g} (power read as the variance)",
+            {"scenario.noise.power": power_as_variance},
+            noisy=True,
+        )
+    )
+    seed0 = c.noise_seed
+    for seed in (seed0, seed0 + 1, seed0 + 2):
+        out.append(
+            _c("noise.seed", seed, f"noise seed {seed}", {"scenario.noise.seed": seed}, noisy=True, spec=seed == seed0)
+        )
+    g0 = str(ctl.get("guard", "readapt"))
+    for g in ("readapt", "saturate"):
+        ov: dict[str, Any] = {"guard": g}
+        label = f"guard = {g}"
+        if g == "saturate":
+            ov["v_max"] = c.v_max
+            label += f" (v_max = {c.v_max:g})"
+        out.append(_c("guard", g, label, ov, laws=PROPOSED_LAWS, spec=g == g0))
+    sf0 = float(ctl.get("switch_fraction", 1.0))
+    for sf in sorted({sf0, 0.1, 0.25, 1.0}, key=lambda v: (v != sf0, v)):
+        out.append(
+            _c(
+                "switch_fraction",
+                sf,
+                f"switch_fraction = {sf:g}",
+                {"switch_fraction": sf},
+                laws=PROPOSED_LAWS,
+                spec=sf == sf0,
+            )
+        )
+    c0 = float(c.plant_parameters["c"])
+    for cv in sorted({c0, -0.2, -0.1, 0.0, 0.2}, key=lambda v: (v != c0, v)):
+        out.append(_c("plant.c", cv, f"c = {cv:g}", {"plant.c": cv}, spec=cv == c0))
+    return out
+
+
+# -- evaluation ----------------------------------------------------------------------------------------------
+
+
+class _Recorder:
+    """A lookup that remembers the runs a claim's test reads."""
+
+    def __init__(self, base: Lookup) -> None:
+        self.base = base
+        self.runs: list[Run] = []
+
+    def __call__(self, scenario: str, law: str, **overrides: Any) -> dict[str, Any]:
+        self.runs.append(make_run(scenario, law, **overrides))
+        return self.base(scenario, law, **overrides)
+
+
+def _reads(claim: Claim, base: Lookup, c: Context) -> tuple[bool, str, list[Run]]:
+    rec = _Recorder(base)
+    ok, ev = claim.test(rec, c)
+    return ok, ev, list({r.key: r for r in rec.runs}.values())
+
+
+def claim_runs(base: Lookup, c: Context, conds: Sequence[Condition]) -> list[Run]:
+    """Every run the claims read under the conditions (``base``: the metrics of the spec's own runs)."""
+    out: dict[str, Run] = {}
+    for claim in CLAIMS:
+        _ok, _ev, used = _reads(claim, base, c)
+        for cond in conds:
+            for r in used:
+                if cond.applies(r) and not cond.spec:
+                    run = cond.apply(r)
+                    out.setdefault(run.key, run)
+    return list(out.values())
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A claim's baseline verdict and its verdict under each condition that concerns it."""
+
+    claim: Claim
+    baseline: bool
+    evidence: str
+    conditions: tuple[tuple[Condition, bool, str], ...]
+    not_evaluated: tuple[tuple[Condition, str], ...] = ()
+
+    @property
+    def baseline_verdict(self) -> str:
+        return "holds" if self.baseline else "fails"
+
+    @property
+    def verdict(self) -> str:
+        seen = {ok for _, ok, _ in self.conditions} | {self.baseline}
+        return "depends" if len(seen) > 1 else self.baseline_verdict
+
+    def flips(self) -> list[tuple[Condition, bool, str]]:
+        """The conditions under which the verdict is not the baseline's."""
+        return [x for x in self.conditions if x[1] != self.baseline]
+
+    def depends_on(self) -> list[str]:
+        return list(dict.fromkeys(cond.choice for cond, _, _ in self.flips()))
+
+    def as_json(self) -> dict[str, Any]:
+        return {
+            "id": self.claim.id,
+            "figure": self.claim.figure,
+            "statement": self.claim.statement,
+            "baseline_verdict": self.baseline_verdict,
+            "verdict": self.verdict,
+            "conditions": [
+                {
+                    "choice": cond.choice,
+                    "value": cond.value,
+                    "verdict": "holds" if ok else "fails",
+                    "evidence": f"{cond.describe()}: {ev}",
+                }
+                for cond, ok, ev in self.conditions
+            ],
+        }
+
+
+@dataclass(frozen=True)
+class Study:
+    """The verdicts of every claim, the conditions tried and the matched-effort baselines."""
+
+    verdicts: tuple[Verdict, ...]
+    conditions: tuple[Condition, ...]
+    matches: tuple[Match, ...] = ()
+
+    def claims_json(self) -> dict[str, Any]:
+        """``claims.json`` (CONTRACT.md 5.6)."""
+        return {"claims": [v.as_json() for v in self.verdicts]}
+
+
+def _checked(base: Lookup) -> Lookup:
+    def look(scenario: str, law: str, **overrides: Any) -> dict[str, Any]:
+        try:
+            met = base(scenario, law, **overrides)
+        except KeyError:
+            raise NotEvaluated(f"{make_run(scenario, law, **overrides).key} was not run") from None
+        if met.get("status") != "ok":
+            raise NotEvaluated(f"{make_run(scenario, law, **overrides).key}: {met.get('status')}")
+        return met
+
+    return look
+
+
+def evaluate(base: Lookup, c: Context, conds: Sequence[Condition], matches: Sequence[Match] = ()) -> Study:
+    """Every claim under the spec's choices and under each condition that changes a run it reads."""
+    base = _checked(base)
+    out = []
+    for claim in CLAIMS:
+        ok, ev, used = _reads(claim, base, c)
+        rows: list[tuple[Condition, bool, str]] = []
+        skipped: list[tuple[Condition, str]] = []
+        for cond in conds:
+            if not any(cond.applies(r) for r in used):
+                continue
+            if cond.spec:
+                rows.append((cond, ok, ev))
+                continue
+            try:
+                cok, cev = claim.test(cond.lookup(base), c)
+            except NotEvaluated as exc:
+                skipped.append((cond, str(exc)))
+                continue
+            rows.append((cond, cok, cev))
+        out.append(Verdict(claim, ok, ev, tuple(rows), tuple(skipped)))
+    return Study(tuple(out), tuple(conds), tuple(matches))
+
+
+# -- results.md ------------------------------------------------------------------------------------------------
+
+
+def _verdict_cell(v: Verdict) -> str:
+    if v.verdict != "depends":
+        return f"**{v.verdict}**"
+    return f"**depends** on {', '.join(v.depends_on())}"
+
+
+def _flips_cell(v: Verdict) -> str:
+    flips = v.flips()
+    if not flips:
+        n = len({cond.choice for cond, _, _ in v.conditions})
+        return f"none: the same verdict under every variation tried ({n} choices)"
+    parts = []
+    for cond, ok, ev in flips:
+        parts.append(f"{cond.label}: {'holds' if ok else 'fails'} ({ev})")
+    return "; ".join(parts)
+
+
+def claims_table(study: Study) -> str:
+    """The claims table of results.md: baseline verdict and evidence, verdict, and what flips it."""
+    head = [
+        "| claim | figure | statement | under the spec's choices | verdict | what flips it (one choice at a time) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    rows = [
+        "| "
+        + " | ".join(
+            _cell(x)
+            for x in (
+                f"`{v.claim.id}`",
+                v.claim.figure or "—",
+                f"{v.claim.statement} (test: {v.claim.criterion})",
+                f"**{v.baseline_verdict}**: {v.evidence}",
+                _verdict_cell(v),
+                _flips_cell(v),
+            )
+        )
+        + " |"
+        for v in study.verdicts
+    ]
+    return "\n".join(head + rows) + "\n"
+
+
+WHY = {
+    "dt": "the paper gives no sample time or solver; the sampled sign law's band scales with dt",
+    "reference.G": "[1]'s surface is reconstructed; G sets its zero dynamics ẋ = −(g1/g2) x",
+    "reference.beta": "[1]'s weight of the derivative term is not known",
+    "reference.eta": "[1]'s switching gain: = μ in the spec; matched to the proposed law's effort (below)",
+    "noise": "'power 0.0001' read as the PSD of Simulink's band-limited white noise, or as the variance",
+    "noise.seed": "one noise realisation is one sample of the claim",
+    "guard": "what (24) does when |σ| ≥ ε is not in the paper; the guard is ours",
+    "switch_fraction": "(22) reads 1; 0.5 was set to μ dt / ε at dt = 1 ms",
+    "plant.c": "c of (34) is not given; the controller cancels f, so c acts through noise and sampling only",
+}
+
+
+def conditions_table(study: Study) -> str:
+    by: dict[str, list[Condition]] = {}
+    for cond in study.conditions:
+        by.setdefault(cond.choice, []).append(cond)
+    rows = [
+        "| choice | the spec's value | also tried | runs it changes | why it is open |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for choice, cs in by.items():
+        spec = [x.label for x in cs if x.spec]
+        other = [x.label for x in cs if not x.spec]
+        c0 = cs[-1]
+        where = "law " + "/".join(c0.laws) if c0.laws else "every law"
+        if c0.noisy:
+            where += ", the noise scenarios"
+        rows.append(
+            "| "
+            + " | ".join(
+                _cell(x)
+                for x in (f"`{choice}`", ", ".join(spec) or "—", ", ".join(other) or "—", where, WHY.get(choice, ""))
+            )
+            + " |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+#: the numbers shown per variation: (scenario, law, metric, heading)
+EFFECT_COLUMNS = (
+    ("nominal", "adaptive", "iae", "proposed: IAE"),
+    ("nominal", "adaptive", "residual_x1", "proposed: residual abs x1"),
+    ("noise", "adaptive", "iae", "proposed, noise: IAE"),
+    ("noise", "adaptive", "peak_abs_u", "proposed, noise: peak abs u"),
+    ("noise", "adaptive", "guard_episodes", "proposed, noise: guard episodes"),
+    ("nominal", "reference", "iae", "[1]: IAE"),
+    ("nominal", "reference", "residual_x1", "[1]: residual abs x1"),
+    ("nominal", "reference", "settling_time", "[1]: settle x1 [s]"),
+    ("noise", "reference", "iae", "[1], noise: IAE"),
+)
+
+
+def effects_table(m: Lookup, study: Study) -> str:
+    """The main numbers under each variation (nominal unless the heading says noise)."""
+    head = ["variation", *(h for *_, h in EFFECT_COLUMNS)]
+    rows = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
+    look = _checked(m)
+    spec = [x for x in study.conditions if x.spec][:1]  # every spec row is the same: show it once
+    for cond in spec + [x for x in study.conditions if not x.spec]:
+        lm = cond.lookup(look)
+        cells = ["the spec's own choices" if cond.spec else cond.label]
+        for scen, law, key, _h in EFFECT_COLUMNS:
+            try:
+                v = lm(scen, law)[key]
+            except NotEvaluated:
+                cells.append("not run")
+                continue
+            cells.append(str(v) if key == "guard_episodes" else _f(v))
+        rows.append("| " + " | ".join(_cell(x) for x in cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def _not_evaluated(study: Study) -> str:
+    lines = []
+    for v in study.verdicts:
+        for cond, why in v.not_evaluated:
+            lines.append(f"- `{v.claim.id}` under {cond.label}: not evaluated ({why})")
+    return "\n".join(dict.fromkeys(lines))
+
+
+# -- the ablation (contributions (i)-(iv)) ---------------------------------------------------------------
 
 
 def _rel(new: Any, base: Any) -> float | None:
@@ -89,166 +892,6 @@ def _effect(new: Any, base: Any, what: str) -> str:
     if abs(d) < TOLERANCE:
         return f"{what} changes by {d:+.1%} without it (no measurable effect)"
     return f"{what} is {d:+.1%} without it ({'it helps' if d > 0 else 'it hurts'})"
-
-
-def _claims(m: Lookup, c: Context) -> list[tuple[str, str, str, str]]:
-    scen = ("nominal", "noise", "abrupt", "noise_abrupt")
-    P = {s: m(s, "adaptive") for s in scen}
-    R = {s: m(s, "reference") for s in scen}
-    a, b = c.exponent
-    nom = P["nominal"]
-    band = nom["settling_band"]
-    lim = (c.mu + nom["max_vhat"]) * c.dt / 2
-    ts = nom["s0"] ** (1 - a / b) / (c.omega * (1 - a / b))
-    s_noise = c.noise_std * math.sqrt(float(np.sum(c.F**2)) + 1.0)
-    dmax = max(c.deltas)
-    sat = m("nominal", "adaptive", switching="sat", boundary_layer=dmax)
-
-    def vs(key: str, s: str) -> str:
-        return f"{_f(P[s][key])} vs {_f(R[s][key])}"
-
-    rows = []
-    x1_ok = all(_lt(x["residual_x1"], band) for x in (nom, R["nominal"]))
-    z_band = nom["residual_x2"] > band
-    rows.append(
-        (
-            "Fig. 2",
-            "4.2: the states converge to zero",
-            f"residual |x1| (last {RESIDUAL_WINDOW:g} s): proposed {_f(nom['residual_x1'])}, reference "
-            f"{_f(R['nominal']['residual_x1'])} (settling band {_f(band)}); residual |x2| (the jerk state z) "
-            f"{_f(nom['residual_x2'])} vs {_f(R['nominal']['residual_x2'])}, of the order of the sampling "
-            f"oscillation (μ + v̂) dt/2 = {_f(lim)}",
-            _verdict(x1_ok) + (" for x1; z oscillates in a band, it does not converge to zero" if z_band else ""),
-        )
-    )
-    f1 = _lt(nom["settling_time"], R["nominal"]["settling_time"])
-    f2 = nom["iae"] < R["nominal"]["iae"]
-    rows.append(
-        (
-            "Fig. 2",
-            "4.2: the proposed method is faster and more accurate than [1]",
-            f"settling time of x1 ({SETTLING_FRACTION:.0%} band): {_t(nom['settling_time'])} vs "
-            f"{_t(R['nominal']['settling_time'])}; IAE {vs('iae', 'nominal')}; residual |x1| "
-            f"{vs('residual_x1', 'nominal')}",
-            _verdict(f1 and f2, f1 or f2),
-        )
-    )
-    s_zero = nom["residual_s"] < 1e-3
-    rows.append(
-        (
-            "Fig. 3",
-            "4.2: the nonlinear surface s converges to zero in finite time",
-            f"|s| stays in a band of {_f(nom['residual_s'])} (last {RESIDUAL_WINDOW:g} s); on σ = 0, "
-            f"s' = −ω s^(a/b) with a/b = {a}/{b} > 1 converges only asymptotically, and (20) gives "
-            f"t_s − t_0 = s(0)^(1−a/b)/(ω(1−a/b)) = {ts:.3g} s for s(0) = {nom['s0']:.4g}"
-            + (" (negative: (20) is not a reaching time for a/b > 1)" if ts < 0 else ""),
-            _verdict(s_zero and a < b),
-        )
-    )
-    rows.append(
-        (
-            "Fig. 4",
-            "4.2: the proposed σ converges faster than σ_r of [1]",
-            f"reach time (|σ| ≤ ε = {c.epsilon:g}): {_t(nom['reach_time'])} vs {_t(R['nominal']['reach_time'])}, "
-            f"from |σ(0)| = {_f(nom['sigma0'])} vs |σ_r(0)| = {_f(R['nominal']['sigma0'])}",
-            _verdict(_lt(nom["reach_time"], R["nominal"]["reach_time"])),
-        )
-    )
-    inside = {s: _lt(P[s]["max_abs_sigma_after_switch"], c.epsilon) and P[s]["guard_events"] == 0 for s in scen}
-    held = [s for s in scen if inside[s]]
-    rows.append(
-        (
-            "Thm. 3–4",
-            "after t̄ the barrier keeps |σ| < ε: the guard never engages",
-            "; ".join(
-                f"{s}: max |σ| after t̄ {_f(P[s]['max_abs_sigma_after_switch'])}, guard episodes "
-                f"{P[s]['guard_episodes']}"
-                for s in scen
-            )
-            + f". The measured σ carries the noise through s = C1 y1 + y2: std ≈ {c.noise_std:.3g}·sqrt(|F|² + 1) "
-            f"= {s_noise:.3g}" + (" > ε" if s_noise > c.epsilon else ""),
-            _verdict(len(held) == len(scen), bool(held)) + (f" (holds in: {', '.join(held)})" if held else ""),
-        )
-    )
-    low = {s: m(s, "adaptive", **{"mu": c.low_gain, "reference.eta": c.low_gain}) for s in ("nominal", "abrupt")}
-    ratio = P["abrupt"]["vhat_peak_in_window"] / P["nominal"]["vhat_peak_in_window"]
-    ratio_low = low["abrupt"]["vhat_peak_in_window"] / low["nominal"]["vhat_peak_in_window"]
-    rows.append(
-        (
-            "Fig. 5",
-            "4.2: the barrier function is not sensitive to the disturbance, unlike the adaptive law of [1]",
-            f"peak v̂ over {c.window[0]:g}–{c.window[1]:g} s, w = {c.true_bound['nominal']:g} sin vs "
-            f"{c.true_bound['abrupt']:g} sin: {_f(P['nominal']['vhat_peak_in_window'])} vs "
-            f"{_f(P['abrupt']['vhat_peak_in_window'])} ({ratio:.3g}×) at μ = {c.mu:g}, "
-            f"{_f(low['nominal']['vhat_peak_in_window'])} vs {_f(low['abrupt']['vhat_peak_in_window'])} "
-            f"({ratio_low:.3g}×) at μ = {c.low_gain:g}: v_psb = |σ|/(ε − |σ|) follows |σ|, which follows |w|. "
-            f"The gain k of [1] at {c.t_final:g} s: {_f(R['nominal']['final_vhat'])} (nominal), "
-            f"{_f(R['abrupt']['final_vhat'])} (abrupt); it never decreases",
-            _verdict(ratio <= 1.5 and ratio_low <= 1.5, ratio <= 1.5)
-            + (f" (only at μ = {c.mu:g}, where μ ≫ |w| keeps |σ| small)" if ratio <= 1.5 < ratio_low else ""),
-        )
-    )
-    keys = ("peak_abs_u", "control_energy", "control_total_variation")
-    u_better = [nom[k] < R["nominal"][k] for k in keys]
-    rows.append(
-        (
-            "Fig. 6",
-            "4.2: better transient and steady-state control input than [1]",
-            f"peak |u| {vs('peak_abs_u', 'nominal')}; ∫u² dt {vs('control_energy', 'nominal')}; "
-            f"TV(u) {vs('control_total_variation', 'nominal')}",
-            _verdict(all(u_better), any(u_better)),
-        )
-    )
-    chat = nom["u_sign_change_fraction"]
-    rows.append(
-        (
-            "Fig. 6",
-            "4.2: there is no chattering in the proposed control input",
-            f"u changes sign at {chat:.1%} of the samples, TV(u) = {_f(nom['control_total_variation'])} over "
-            f"{c.t_final:g} s with peak |u| {_f(nom['peak_abs_u'])}; with sat, δ = {dmax:g}: "
-            f"{sat['u_sign_change_fraction']:.2%} sign changes, TV(u) = {_f(sat['control_total_variation'])}, "
-            f"residual |x1| {_f(sat['residual_x1'])} (sign: {_f(nom['residual_x1'])})",
-            _verdict(chat < 0.01),
-        )
-    )
-    for s, fig in (("noise", "Fig. 7 (a)"), ("abrupt", "Fig. 7 (b)")):
-        g = [P[s]["iae"] < R[s]["iae"], _lt(P[s]["residual_x1"], R[s]["residual_x1"])]
-        if P[s]["settling_time"] is not None or R[s]["settling_time"] is not None:  # else neither settles
-            g.append(_lt(P[s]["settling_time"], R[s]["settling_time"]))
-        rows.append(
-            (
-                fig,
-                f"4.3: the states are stabilized faster and better than with [1] ({s})",
-                f"settling {_t(P[s]['settling_time'])} vs {_t(R[s]['settling_time'])}; IAE {vs('iae', s)}; "
-                f"residual |x1| {vs('residual_x1', s)}; peak |x1| over {c.window[0]:g}–{c.window[1]:g} s "
-                f"{vs('x1_peak_in_window', s)}",
-                _verdict(all(g), any(g)),
-            )
-        )
-    rows.append(
-        (
-            "Fig. 8",
-            "4.3: s converges to the origin in finite time under noise and the abrupt change",
-            f"residual |s| (last {RESIDUAL_WINDOW:g} s): noise {_f(P['noise']['residual_s'])}, abrupt "
-            f"{_f(P['abrupt']['residual_s'])} (nominal {_f(nom['residual_s'])})",
-            _verdict(max(P["noise"]["residual_s"], P["abrupt"]["residual_s"]) < 1e-3),
-        )
-    )
-    sig_ok = {s: P[s]["residual_sigma"] < c.epsilon for s in ("noise", "abrupt")}
-    rows.append(
-        (
-            "Fig. 9",
-            "4.3: σ converges under noise and the abrupt change, better than σ_r of [1]",
-            f"residual |σ| vs |σ_r| (last {RESIDUAL_WINDOW:g} s): noise {vs('residual_sigma', 'noise')}, abrupt "
-            f"{vs('residual_sigma', 'abrupt')}; within ε = {c.epsilon:g}: "
-            + ", ".join(f"{s} {'yes' if ok else 'no'}" for s, ok in sig_ok.items()),
-            _verdict(
-                all(sig_ok.values()) and all(P[s]["residual_sigma"] < R[s]["residual_sigma"] for s in sig_ok),
-                any(sig_ok.values()),
-            ),
-        )
-    )
-    return rows
 
 
 def _kind(new: Any, base: Any) -> str:
@@ -359,34 +1002,67 @@ def _contributions(m: Lookup, c: Context) -> str:
     return "\n".join(out) + "\n"
 
 
-def results_markdown(m: Lookup, c: Context) -> str:
-    """The whole ``results.md``."""
-    rows = _claims(m, c)
-    table = [
-        "| figure | claim | measured (proposed vs reference where two numbers) | verdict |",
-        "| --- | --- | --- | --- |",
-    ]
-    table += ["| " + " | ".join(_cell(x) for x in row) + " |" for row in rows]
-    n_hold = sum("**holds**" in r[3] for r in rows)
+def _counts(study: Study) -> str:
+    n = {k: sum(v.verdict == k for v in study.verdicts) for k in VERDICTS}
+    b = sum(v.baseline for v in study.verdicts)
+    return (
+        f"{len(study.verdicts)} claims; under the spec's own choices {b} hold and {len(study.verdicts) - b} fail; "
+        f"over the variations {n['holds']} hold throughout, {n['fails']} fail throughout and {n['depends']} depend "
+        "on a choice"
+    )
+
+
+def results_markdown(m: Lookup, c: Context, study: Study, sections: Sequence[str] = ()) -> str:
+    """The whole ``results.md``: the claims with their conditions, ``sections`` (side by side, fair
+    comparison, figure notes) and the ablation of the contributions."""
+    skipped = _not_evaluated(study)
     return "\n".join(
         [
             "# Results: where the paper's section 4 holds and where not",
             "",
             "Written by `smcgen paper` from its own runs; `docs/results.md` is a copy of `OUT/results.md` "
-            "(`smcgen paper -o /tmp/paper_out && cp /tmp/paper_out/results.md docs/results.md`). "
-            f"Artifacts: {c.source}; backend {c.backend}. Every run: dt = {c.dt:g} s, t_final = {c.t_final:g} s "
-            f"({c.steps} samples), sampled-data controller with zero-order hold, RK4 plant step (CONTRACT.md "
-            "section 3). Proposed = law `adaptive` (21)-(24) with the gains of 4.2; reference = the reconstruction "
-            "of [1] (docs/reference_method.md) with the same sample time, p/q, η = μ, k(0) = v_a(0) and rate = Γ. "
-            f"The fixed law (13) gets the true bound of each run ({c.true_bound['nominal']:g}, or "
-            f"{c.true_bound['abrupt']:g} with the abrupt change). Noise of 4.3 (a): Simulink's band-limited white "
-            f"noise, variance power / sample_time, i.e. std {c.noise_std:.3g} on every measured state (read as the "
-            f"variance itself, power would give std {math.sqrt(c.noise_power):.3g}; that reading is not run here).",
+            "(`smcgen paper -o /tmp/paper_out && cp /tmp/paper_out/results.md docs/results.md`), and "
+            "`OUT/claims.json` holds the same verdicts with every condition (CONTRACT.md 5.6). "
+            f"Artifacts: {c.source}; backend {c.backend}. The spec's runs: dt = {c.dt:g} s, t_final = {c.t_final:g} s "
+            f"({c.steps} samples), sampled-data controller with zero-order hold, one RK4 plant step per sample "
+            "(CONTRACT.md section 3). Proposed = law `adaptive` (21)-(24) with the gains of 4.2; [1] = the "
+            "reconstruction of the reference method (docs/reference_method.md) with the same sample time, p/q, "
+            "η = μ, k(0) = v_a(0) and rate = Γ. The fixed law (13) gets the true bound of each run "
+            f"({c.true_bound['nominal']:g}, or {c.true_bound['abrupt']:g} with the abrupt change). Noise of 4.3 (a): "
+            "Simulink's band-limited white noise, variance power / sample_time, i.e. std "
+            f"{c.noise_std:.3g} on every measured state; the other reading (power as the variance: std "
+            f"{math.sqrt(c.noise_power):.3g}) is the condition `noise` below.",
             "",
-            f"## The paper's claims ({n_hold} of {len(rows)} hold as stated)",
+            "## The claims of section 4, and what their verdicts depend on",
             "",
-            "\n".join(table),
+            f"{_counts(study)}. Each claim is tested under the spec's own choices (the baseline verdict, with "
+            "its evidence) and again with one choice the paper leaves open set to another value (the "
+            "conditions, all through the public override API, `--set KEY=VALUE`); its verdict is "
+            "**depends** where these one-at-a-time variations disagree, and the last column lists the "
+            f"variations that flip it. Comparisons need a margin of more than {TOLERANCE:.0%} to be won "
+            "(a smaller difference is a tie, which is not 'better').",
             "",
+            claims_table(study),
+            "### The variations",
+            "",
+            "Each row is one choice; every other choice stays the spec's. A choice is tried on a claim only "
+            "where it changes a run the claim reads (the [1] choices do not touch claims about the proposed "
+            "law alone, the noise choices only touch the noise scenarios).",
+            "",
+            conditions_table(study),
+            "What the variations do to the main numbers (the nominal scenario unless the column says noise; "
+            "a variation of [1] leaves the proposed law's columns as they are, and the other way round):",
+            "",
+            effects_table(m, study),
+            "**Not yet evaluated: plant sub-steps** (`plant_substeps`, CONTRACT.md 5.5: a sampled controller "
+            "against a finely integrated plant). The override `scenario.plant_substeps` is not implemented "
+            "yet (the gate refuses it as an unknown key), so this condition is left out of `claims.json` "
+            "rather than given a verdict it did not earn. Until it exists, the `dt` condition changes the "
+            "controller's sample time and the plant's integration step together: a verdict that flips with "
+            "dt may flip through either.",
+            "",
+            (skipped + "\n") if skipped else "",
+            *sections,
             "## What each contribution (i)-(iv) changes in the numbers",
             "",
             "(i) the nonlinear surface (4) and (iii) the function φ in it are one knob here: with γ = 0 the surface "
@@ -402,7 +1078,8 @@ def results_markdown(m: Lookup, c: Context) -> str:
             "",
             DEFINITIONS,
             "",
-            "The full tables are `metrics.md` and `ablation.md` beside this file (CSV: `metrics.csv`, `ablation.csv`).",
+            "The full tables are `metrics.md` and `ablation.md` beside this file (CSV: `metrics.csv`, "
+            "`ablation.csv`); every run with its overrides and metrics is in `runs.json`.",
             "",
         ]
     )

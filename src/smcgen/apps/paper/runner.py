@@ -4,9 +4,18 @@ One command reproduces Figures 2-10 (proposed law against the reference
 method of [1]), the metrics table of every law in every scenario, the ablation
 of the paper's contributions (i)-(iv), the cost and gain of the switching
 functions sign / sat / tanh, the verification report and the paper audit (or
-a pointer to it), and an index ``OUT/README.md``.  ``OUT/results.md`` says,
-with the numbers of this run, where the paper's claims hold and where not
+a pointer to it), and an index ``OUT/README.md``.  ``OUT/claims.json`` gives
+every claim of section 4 its verdict under the spec's own choices and under
+one-at-a-time variations of the choices the paper leaves open (CONTRACT.md 5.6;
+the variations run through the sweep machinery, a process pool);
+``OUT/results.md`` says the same with the numbers of this run, puts the paper
+beside ours and compares the baselines at matched control effort
 (``docs/results.md`` is a copy of it).
+
+The order: the plan's runs here (the figures need their arrays), the
+matched-effort bisections here (each step needs the last), then every run the
+claims read under the variations and the fair comparison in one sweep, then
+verification, audit, tables, claims and figures.
 
 The paper spec is package data (``smcgen/apps/paper/plasma_torch.toml``, a
 byte-identical copy of the repository's ``derivation/plasma_torch.toml``), so the
@@ -46,23 +55,22 @@ from tqdm import tqdm
 import smcgen
 from smcgen.errors import SimulationError, SmcgenError, SmcgenWarning, SpecError
 from smcgen.files import atomic_write, json_safe, read_toml, spec_hash
-from smcgen.metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table, run_metrics
+from smcgen.metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table
 from smcgen.pipeline import resolve_artifacts
 from smcgen.runtime import Artifacts, stale_reason
 from smcgen.simulator import SimulationResult, simulate
 
-from .claims import OMEGA_OFF, Context, results_markdown
-from .data import PAPER_SPEC, SPEC_RESOURCE, packaged_spec
+from .claims import OMEGA_OFF, Context, Study, claim_runs, conditions, evaluate, results_markdown
+from .compare import baselines, fair_comparison, fair_runs, figure_notes, side_by_side
+from .data import ABRUPT_WINDOW, PAPER_SPEC, SCENARIOS, SPEC_RESOURCE, TRUE_BOUND, packaged_spec
+from .study import EFFORT_MEASURES, Match, Run, make_run, match_effort, paper_metrics, run_many
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec", "run_paper"]
 
 log = logging.getLogger(__name__)
 
-#: |w| <= bound as section 4 states it: 0.2 in 4.2, 7.5 during the abrupt change of 4.3 (b)
-TRUE_BOUND = {"nominal": 0.2, "noise": 0.2, "abrupt": 7.5, "noise_abrupt": 7.5}
-#: the interval of the abrupt change, 5 < t < 10 s (4.3)
-ABRUPT_WINDOW = (5.0, 10.0)
-SCENARIOS = ("nominal", "noise", "abrupt", "noise_abrupt")
+#: the v_max of the guard "saturate" condition: 10 mu (as docs/spec.md and tests/test_reliability.py use it)
+V_MAX_FACTOR = 10.0
 LOW_GAIN = 5.0  # mu = eta for the low-gain ablation: below the abrupt disturbance's amplitude 7.5
 DELTAS = (0.05, 0.1, 0.2)  # boundary layers of sat / tanh: below, between and above the sampled-loop limits
 
@@ -76,26 +84,7 @@ class OutputError(SmcgenError, OSError):
 # -- the run plan ---------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Run:
-    """One call of :func:`simulate`: scenario, law and parameter overrides."""
-
-    scenario: str
-    law: str
-    overrides: tuple[tuple[str, Any], ...] = ()
-
-    @property
-    def key(self) -> str:
-        ov = ",".join(f"{k}={v}" for k, v in self.overrides)
-        return f"{self.scenario}/{self.law}" + (f"[{ov}]" if ov else "")
-
-    def as_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.overrides}
-
-
-def _run(scenario: str, law: str, **overrides: Any) -> Run:
-    items = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()))
-    return Run(scenario, law, items)
+_run = make_run
 
 
 @dataclass(frozen=True)
@@ -211,25 +200,49 @@ def _check_bounds(art: Artifacts) -> dict[str, float]:
 
 @dataclass
 class Store:
-    """Runs by key: metrics for every run, arrays for the figures' runs."""
+    """Runs by key: the :func:`paper_metrics` of every run, arrays for the figures' runs."""
 
     art: Artifacts
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
+    runs: dict[str, Run] = field(default_factory=dict)
     results: dict[str, SimulationResult] = field(default_factory=dict)
     sim_wall: float = 0.0
+    swept: int = 0
+
+    def run_one(self, run: Run, keep: bool = False) -> dict[str, Any]:
+        """Simulate ``run`` here (the loop engine) unless it was run; its metrics."""
+        if run.key in self.metrics and (not keep or run.key in self.results):
+            return self.metrics[run.key]
+        t0 = time.perf_counter()
+        res = simulate(self.art, run.scenario, run.law, overrides=run.as_dict())
+        self.sim_wall += time.perf_counter() - t0
+        self.metrics[run.key] = paper_metrics(res)
+        self.runs[run.key] = run
+        if keep:
+            self.results[run.key] = res
+        return self.metrics[run.key]
 
     def run_all(self, runs: Iterable[Run], keep: set[str], bar: tqdm) -> None:
         for run in runs:
             if run.key in self.metrics:
                 continue
             bar.set_postfix_str(run.key[:48], refresh=False)
-            t0 = time.perf_counter()
-            res = simulate(self.art, run.scenario, run.law, overrides=run.as_dict())
-            self.sim_wall += time.perf_counter() - t0
-            self.metrics[run.key] = run_metrics(res, window=ABRUPT_WINDOW)
-            if run.key in keep:
-                self.results[run.key] = res
+            self.run_one(run, keep=run.key in keep)
             bar.update(1)
+
+    def sweep(self, runs: Iterable[Run], bar: tqdm) -> None:
+        """The runs not yet run, through the sweep machinery (a process pool); metrics only."""
+        todo = [r for r in _unique(runs) if r.key not in self.metrics]
+        if not todo:
+            return
+        bar.total = (bar.total or 0) + len(todo)
+        bar.set_postfix_str(f"sweep: {len(todo)} runs", refresh=True)
+        t0 = time.perf_counter()
+        self.metrics.update(run_many(self.art, todo))
+        self.sim_wall += time.perf_counter() - t0
+        self.runs.update({r.key: r for r in todo})
+        self.swept += len(todo)
+        bar.update(len(todo))
 
     def m(self, run: Run) -> dict[str, Any]:
         return self.metrics[run.key]
@@ -244,6 +257,21 @@ def _unique(runs: Iterable[Run]) -> list[Run]:
     for r in runs:
         seen.setdefault(r.key, r)
     return list(seen.values())
+
+
+def _matches(store: Store, ctx: Context, bar: tqdm) -> list[Match]:
+    """Each baseline's gains scaled to the proposed law's energy and peak |u| (nominal), by bisection here."""
+    prop = store.run_one(_run("nominal", "adaptive"))
+    out = []
+    for law, (gains, bracket) in baselines(ctx).items():
+        for measure in EFFORT_MEASURES:
+            bar.set_postfix_str(f"matching {law}: {measure}", refresh=True)
+
+            def measure_of(ov: dict[str, Any], law: str = law, measure: str = measure) -> float:
+                return float(store.run_one(_run("nominal", law, **ov))[measure])
+
+            out.append(match_effort(measure_of, gains, float(prop[measure]), law=law, measure=measure, bracket=bracket))
+    return out
 
 
 # -- tables -------------------------------------------------------------------------------------------
@@ -356,15 +384,13 @@ def _write_tables(stage: Path, store: Store, plan: dict[str, list[Row]]) -> None
 # -- verification and audit ----------------------------------------------------------------------------
 
 
-def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
-    """Write ``verification.md``; return the numbers passed and failed, and A12 of the design.
+def _verification(stage: Path, spec_path: Path, design: smcgen.Design) -> tuple[int, int, list[Any] | None]:
+    """Write ``verification.md``; return the numbers of checks passed and failed, and the checks.
 
     A check that raises instead of returning is a bug of the check: it is
     reported in the file and counted as failed, and the rest of the paper is
     still produced.
     """
-    design = smcgen.derive(smcgen.load_spec(spec_path))
-    A12 = np.array(design.rf.A12.subs(design.spec.plant.parameter_values), float)
     head = f"# Verification of the paper spec `{spec_path.name}`\n\n"
     try:
         checks = smcgen.run_checks(design)
@@ -376,7 +402,7 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
             head + f"`run_checks(derive(spec))` raised instead of returning "
             f"its checks: `{msg}`. This is a bug in `smcgen.verify`; run `smcgen verify {PAPER_SPEC}`.\n",
         )
-        return 0, 1, A12
+        return 0, 1, None
     rows = [
         {
             "name": c.name,
@@ -400,16 +426,17 @@ def _verification(stage: Path, spec_path: Path) -> tuple[int, int, np.ndarray]:
         f"failed); the same as `smcgen verify {PAPER_SPEC}`.\n\n" + markdown_table(rows, cols)
     )
     atomic_write(stage / "verification.md", text)
-    return n_pass, len(checks) - n_pass, A12
+    return n_pass, len(checks) - n_pass, list(checks)
 
 
-def _audit(stage: Path, spec_path: Path) -> str:
-    """Write the paper audit into ``stage``; return the index's line about it."""
+def _audit(stage: Path, spec_path: Path, design: smcgen.Design, checks: list[Any] | None) -> str:
+    """Write the paper audit into ``stage`` (from the design and checks of the verification, where they
+    exist); return the index's line about it."""
     from .audit import write_audit
 
     path = stage / "audit.md"
     try:
-        written = write_audit(path, spec_path=spec_path)
+        written = write_audit(path, spec_path=spec_path, design=design, checks=checks)
     except Exception as exc:  # recorded in the index and warned about, never hidden
         msg = f"{type(exc).__name__}: {exc}"
         warnings.warn(f"{AUDIT}.write_audit raised {msg}; the index says so", SmcgenWarning, stacklevel=2)
@@ -420,7 +447,7 @@ def _audit(stage: Path, spec_path: Path) -> str:
 AUDIT = "smcgen.apps.paper.audit"
 
 
-def _context(art: Artifacts, A12: np.ndarray, source: str) -> Context:
+def _context(art: Artifacts, design: smcgen.Design, source: str) -> Context:
     vals = {e["name"]: np.asarray(e["value"], float) for e in art.manifest["parameters"]}
     r = art.n - art.m
     P = np.zeros((r, r))
@@ -428,10 +455,13 @@ def _context(art: Artifacts, A12: np.ndarray, source: str) -> Context:
     P = P + np.triu(P, 1).T
     nom, noise = art.scenario("nominal"), art.scenario("noise")["noise"]
     a, b = art.manifest["exponent"]
+    pv = design.spec.plant.parameter_values
+    raw = art.manifest["spec"]
+    mu = float(vals["mu"][0])
     return Context(
         epsilon=float(vals["epsilon"][0]),
         omega=float(vals["omega"][0]),
-        mu=float(vals["mu"][0]),
+        mu=mu,
         dt=float(nom["dt"]),
         t_final=float(nom["t_final"]),
         steps=round(nom["t_final"] / nom["dt"]),
@@ -439,15 +469,23 @@ def _context(art: Artifacts, A12: np.ndarray, source: str) -> Context:
         F=vals["F"].reshape(art.m, r),
         gamma=vals["gamma"],
         P=P,
-        A12=A12,
+        A11=np.array(design.rf.A11.subs(pv), float),
+        A12=np.array(design.rf.A12.subs(pv), float),
+        Q=np.asarray(design.lyap.Q, float),
         noise_std=math.sqrt(float(np.max(noise["power"])) / noise["sample_time"]),
         noise_power=float(np.max(noise["power"])),
+        noise_sample_time=float(noise["sample_time"]),
+        noise_seed=int(noise["seed"]),
         true_bound=dict(TRUE_BOUND),
         low_gain=LOW_GAIN,
         deltas=DELTAS,
         window=ABRUPT_WINDOW,
         source=source,
         backend=art.backend,
+        controller=dict(raw["controller"]),
+        plant_parameters={k: float(v) for k, v in raw["plant"]["parameters"].items()},
+        x0=tuple(float(v) for v in nom["x0"]),
+        v_max=V_MAX_FACTOR * mu,
     )
 
 
@@ -464,7 +502,8 @@ CAPTIONS = {
     "are what the controller computes from the measurement",
     "fig09_surface_sigma_43": "Figure 9. Nonsingular terminal sliding surface (a) with noise (b) with the abrupt "
     "change",
-    "fig10_control_43": "Figure 10. Control inputs (a) with noise (b) with the abrupt change",
+    "fig10_control_43": "Figure 10. Control inputs (a) with noise (b) with the abrupt change; the spike of (a) is the "
+    "barrier gain (24) where the noisy |σ| lands just below ε (results.md, notes on the figures)",
 }
 
 
@@ -478,13 +517,16 @@ def _index(meta: dict[str, Any], audit_line: str, checks: tuple[int, int]) -> st
     return f"""# smcgen paper: section 4 of the paper, reproduced
 {warn}
 Produced by `smcgen paper` (smcgen {meta["smcgen"]}, CasADi {meta["casadi"]}, Python {meta["python"]}) in
-{meta["wall_s"]:.1f} s wall time ({meta["runs"]} closed-loop runs, {meta["sim_wall_s"]:.1f} s of simulation).
+{meta["wall_s"]:.1f} s wall time ({meta["runs"]} closed-loop runs, {meta["swept"]} of them in a process pool;
+{meta["sim_wall_s"]:.1f} s of simulation).
 Spec `{meta["spec"]}`; {meta["artifacts"]}; backend {meta["backend"]}.
 
 ## Results
 
-- [results.md](results.md): where the paper's claims hold and where not, with the numbers of this run, and what
-  each contribution (i)-(iv) changes
+- [results.md](results.md): every claim of section 4 with its verdict under the spec's choices and what flips it,
+  the paper against ours side by side, the baselines at matched control effort, and what each contribution
+  (i)-(iv) changes
+- [claims.json](claims.json): the verdicts with every condition (CONTRACT.md 5.6)
 
 ## Figures (proposed law vs the reference method of [1])
 
@@ -558,14 +600,26 @@ def run_paper(out: Path, *, progress: bool = True) -> None:
         )
 
 
+def _disturbances(art: Artifacts, scenarios: Iterable[str]) -> dict[str, np.ndarray]:
+    """w(t_k) of each scenario on its sample grid, (N, m)."""
+    out = {}
+    for scen in scenarios:
+        sc = art.scenario(scen)
+        n = round(sc["t_final"] / sc["dt"])
+        tt = np.arange(n) * sc["dt"]
+        out[scen] = np.asarray(art.function(sc["function"]).map(n)(tt.reshape(1, -1)), float).T
+    return out
+
+
 def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> dict[str, Any]:
     """Everything of :func:`run_paper` but the final messages; returns the run's metadata."""
-    from .figures import FIGURES, write_figure
+    from .figures import FIGURES, FigureData, write_figure
 
     stage = _staging(out)
     try:
         art, source = _artifacts(spec_path)
         _check_bounds(art)
+        design = smcgen.derive(smcgen.load_spec(spec_path))
         plan = {"metrics": _metrics_rows(), "ablation": _ablation_rows(art.m), "switching": _switching_rows()}
         runs = _unique(
             [r.run for rows in plan.values() for r in rows] + [r for pair in FIGURE_RUNS.values() for r in pair]
@@ -573,28 +627,36 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
         keep = {r.key for pair in FIGURE_RUNS.values() for r in pair}
         store = Store(art)
         with tqdm(
-            total=len(runs) + len(FIGURES) + 3, desc="smcgen paper", unit="step", disable=not progress, file=sys.stderr
+            total=len(runs) + len(FIGURES) + 4, desc="smcgen paper", unit="step", disable=not progress, file=sys.stderr
         ) as bar:
             store.run_all(runs, keep, bar)
+            ctx = _context(art, design, source)
+            matches = _matches(store, ctx, bar)
+            conds = conditions(ctx, matches)
+            store.sweep(claim_runs(store.lookup, ctx, conds) + fair_runs(ctx, matches), bar)
+            study = evaluate(store.lookup, ctx, conds, matches)
             bar.set_postfix_str("verification", refresh=False)
-            n_pass, n_fail, A12 = _verification(stage, spec_path)
+            n_pass, n_fail, checks = _verification(stage, spec_path, design)
             bar.update(1)
             bar.set_postfix_str("audit", refresh=False)
-            audit_line = _audit(stage, spec_path)
+            audit_line = _audit(stage, spec_path, design, checks)
             bar.update(1)
             bar.set_postfix_str("tables", refresh=False)
             _write_tables(stage, store, plan)
-            atomic_write(stage / "results.md", results_markdown(store.lookup, _context(art, A12, source)))
-            bar.update(1)
-            pairs = {s: tuple(store.results[r.key] for r in FIGURE_RUNS[s]) for s in FIGURE_RUNS}
-            for stem, (_fn, kind) in FIGURES.items():
+            _write_claims(stage, store, ctx, study)
+            bar.update(2)
+            data = FigureData(
+                pairs={s: (store.results[a.key], store.results[b.key]) for s, (a, b) in FIGURE_RUNS.items()},
+                disturbance=_disturbances(art, FIGURE_RUNS),
+                window=ABRUPT_WINDOW,
+                epsilon=ctx.epsilon,
+            )
+            for stem in FIGURES:
                 bar.set_postfix_str(stem, refresh=False)
-                if kind == "42":
-                    write_figure(stem, stage, *pairs["nominal"])
-                else:
-                    write_figure(stem, stage, pairs["noise"], pairs["abrupt"])
+                write_figure(stem, stage, data)
                 bar.update(1)
-        failed = {k: m["status"] for k, m in store.metrics.items() if m["status"] != "ok"}
+        # the plan's runs must run; a condition's run that fails is a finding, reported in results.md
+        failed = {r.key: store.metrics[r.key]["status"] for r in runs if store.metrics[r.key]["status"] != "ok"}
         meta: dict[str, Any] = {
             "smcgen": smcgen.__version__,
             "casadi": ca.CasadiMeta.version(),
@@ -602,7 +664,8 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
             "spec": str(spec_path),
             "artifacts": source,
             "backend": art.backend,
-            "runs": len(runs),
+            "runs": len(store.metrics),
+            "swept": store.swept,
             "sim_wall_s": store.sim_wall,
             "wall_s": time.perf_counter() - t_start,
             "failed": failed,
@@ -617,7 +680,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
                     "overrides": r.as_dict(),
                     "metrics": store.metrics[r.key],
                 }
-                for r in runs
+                for r in store.runs.values()
             ],
         }
         atomic_write(stage / "runs.json", json.dumps(json_safe(runs_json), indent=1, allow_nan=False) + "\n")
@@ -626,3 +689,11 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return meta | {"checks_failed": n_fail}
+
+
+def _write_claims(stage: Path, store: Store, ctx: Context, study: Study) -> None:
+    """``claims.json`` and ``results.md``."""
+    m = store.lookup
+    sections = [side_by_side(m, ctx), fair_comparison(m, ctx, study.matches), figure_notes(m, ctx, study)]
+    atomic_write(stage / "claims.json", json.dumps(json_safe(study.claims_json()), indent=1, allow_nan=False) + "\n")
+    atomic_write(stage / "results.md", results_markdown(m, ctx, study, sections))
