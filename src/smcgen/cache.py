@@ -22,6 +22,7 @@ import warnings
 from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 from ._hashing import atomic_write, file_sha256
 from .errors import CodegenError, CompilerNotFound, SmcgenWarning
@@ -99,7 +100,7 @@ def folder_lock(folder: str | os.PathLike[str], *, shared: bool = False) -> Iter
         os.close(fd)  # closing releases the lock
 
 
-def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> tuple[Path, dict]:
+def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> tuple[Path, dict[str, Any]]:
     """Path of the shared library for ``c_file`` (compiled now if not cached) and its build record.
 
     A cached library whose SHA-256 differs from the one recorded in its
@@ -142,7 +143,7 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
         return lib, _build(c_file, c_sha256, identity, lib, meta, verbose=verbose)
 
 
-def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *, verbose: bool) -> dict:
+def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *, verbose: bool) -> dict[str, Any]:
     """Compile into a temporary file, then move the library and its record into place."""
     fd, tmp = tempfile.mkstemp(dir=lib.parent, prefix=".build-", suffix=".so")
     os.close(fd)

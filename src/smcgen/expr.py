@@ -61,14 +61,14 @@ _COMPARE = {
     ast.NotEq: sympy.Ne,
 }
 _BITWISE = {ast.BitXor: "^", ast.BitAnd: "&", ast.BitOr: "|", ast.LShift: "<<", ast.RShift: ">>", ast.Invert: "~"}
-_BAD_OPS = {op: f"bitwise operator {sym} is not allowed" for op, sym in _BITWISE.items()}
+_BAD_OPS: dict[type[ast.AST], str] = {op: f"bitwise operator {sym} is not allowed" for op, sym in _BITWISE.items()}
 _BAD_OPS[ast.BitXor] += "; use ** for powers"
 _BAD_OPS |= {
     ast.FloorDiv: "floor division // is not allowed",
     ast.Mod: "the modulo operator % is not allowed",
     ast.MatMult: "matrix multiplication @ is not allowed",
 }
-_REFUSED = {
+_REFUSED: dict[type[ast.AST], str] = {
     kind: reason
     for kinds, reason in [
         ((ast.Attribute,), "attribute access is not allowed"),

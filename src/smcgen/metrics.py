@@ -29,7 +29,7 @@ import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -66,6 +66,28 @@ DEFINITIONS = (
 )
 
 
+class _Run(Protocol):
+    """What :func:`run_metrics` reads of a run (a :class:`smcgen.simulator.SimulationResult`)."""
+
+    @property
+    def dt(self) -> float: ...
+    @property
+    def t(self) -> np.ndarray: ...
+    @property
+    def x(self) -> np.ndarray: ...
+    @property
+    def x_final(self) -> np.ndarray: ...
+    @property
+    def u(self) -> np.ndarray: ...
+    @property
+    def s(self) -> np.ndarray: ...
+    @property
+    def sigma(self) -> np.ndarray: ...
+    @property
+    def vhat(self) -> np.ndarray: ...
+    def summary(self) -> dict[str, Any]: ...
+
+
 def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
     """First ``t_k`` after the last sample with ``norm > band`` (see the module docs)."""
     out = np.flatnonzero(~(norm <= band))  # NaN counts as outside
@@ -84,7 +106,7 @@ def sign_changes(u: np.ndarray) -> int:
     return int(np.count_nonzero(s[1:] != s[:-1]))
 
 
-def run_metrics(res: Any, window: tuple[float, float] | None = None) -> dict[str, Any]:
+def run_metrics(res: _Run, window: tuple[float, float] | None = None) -> dict[str, Any]:
     """``res.summary()`` plus the metrics defined in the module docs.
 
     With ``window = (t0, t1)`` also the peaks of ``|x1|`` and of the gain

@@ -16,10 +16,14 @@ spec's parameter values.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
 from .errors import SpecError
+
+if TYPE_CHECKING:  # spec imports this module (lazily): no import at run time
+    from .spec import Plant
 
 __all__ = ["RegularForm", "regular_form"]
 
@@ -50,7 +54,7 @@ def _constant(M: sp.Matrix, forbidden: set[sp.Symbol]) -> bool:
     return not (M.free_symbols & forbidden)
 
 
-def regular_form(plant) -> RegularForm:  # Plant (untyped: a circular import)
+def regular_form(plant: Plant) -> RegularForm:
     """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
     n, m = plant.n, plant.m
     r = n - m
@@ -73,13 +77,13 @@ def regular_form(plant) -> RegularForm:  # Plant (untyped: a circular import)
     A12 = top.jacobian(x2)
     linear = (top - A11 * x1 - A12 * x2).applyfunc(sp.expand) == sp.zeros(r, 1)
     if not (_constant(A11, states) and _constant(A12, states) and linear):
-        bad = [
+        rows = [
             i
             for i in range(r)
             if not _constant(sp.Matrix([top[i]]).jacobian(x), states)
             or sp.expand(top[i] - (A11[i, :] * x1)[0] - (A12[i, :] * x2)[0]) != 0
         ]
-        i = bad[0] if bad else 0
+        i = rows[0] if rows else 0
         raise SpecError(
             f"plant.dynamics[{i}]: expected an x1 equation linear in the states with constant "
             f"coefficients (form (1)), found {plant.dynamics_text[i]!r}"

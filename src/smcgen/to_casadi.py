@@ -25,21 +25,21 @@ def _args(e: sp.Basic, memo: Memo) -> list[Any]:
     return [to_casadi(a, memo) for a in e.args]
 
 
-def _add(e, memo):
+def _add(e: sp.Basic, memo: Memo) -> Any:
     out = None
     for a in _args(e, memo):
         out = a if out is None else out + a
     return out
 
 
-def _mul(e, memo):
+def _mul(e: sp.Basic, memo: Memo) -> Any:
     out = None
     for a in _args(e, memo):
         out = a if out is None else out * a
     return out
 
 
-def _pow(e, memo):
+def _pow(e: sp.Basic, memo: Memo) -> Any:
     base, ex = e.args
     b = to_casadi(base, memo)
     if ex == sp.Rational(1, 2):
@@ -58,7 +58,7 @@ def _pow(e, memo):
     return ca.power(b, to_casadi(ex, memo))
 
 
-def _piecewise(e, memo):
+def _piecewise(e: sp.Basic, memo: Memo) -> Any:
     out = None
     for expr, cond in reversed(e.args):
         val = to_casadi(expr, memo)
@@ -72,7 +72,7 @@ def _piecewise(e, memo):
 
 
 def _fold(op: Callable[[Any, Any], Any]) -> Callable[[sp.Basic, Memo], Any]:
-    def handler(e, memo):
+    def handler(e: sp.Basic, memo: Memo) -> Any:
         args = _args(e, memo)
         out = args[0]
         for a in args[1:]:
@@ -90,7 +90,7 @@ def _binary(fn: Callable[[Any, Any], Any]) -> Callable[[sp.Basic, Memo], Any]:
     return lambda e, memo: fn(to_casadi(e.args[0], memo), to_casadi(e.args[1], memo))
 
 
-def _number(e, memo):
+def _number(e: sp.Basic, memo: Memo) -> Any:
     return ca.DM(float(e))
 
 

@@ -169,7 +169,7 @@ def p_solves_3(d: Design) -> Check:
         return Check("p_solves_3", "(3)", ok, detail, assumption=True, method=method)
     res = d.lyap.residual
     Acl = acl_exact(d)
-    if Pex is not None:
+    if Pex is not None and Qex is not None:  # exact_P gives Q wherever it gives P
         Pr = _P_design(d, exact=True)
         R = Acl.T * Pr + Pr * Acl + Qex
         rel_res = float(sp.sqrt(sum(v**2 for v in R)) / sp.sqrt(sum(v**2 for v in Qex)))

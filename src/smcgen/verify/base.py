@@ -139,8 +139,9 @@ def _given(value: _T | None, what: str) -> _T:
     """``value``, or a :class:`ValueError` saying that the design has no ``what``.
 
     A spec for law ``super_twisting`` alone gives none of the proposed laws' keys (``omega``,
-    ``exponent``, ``mu``, ...), so the design has no terminal manifold (12); a check of those
-    laws then fails saying so instead of with a ``TypeError`` on ``None``.
+    ``exponent``, ``mu``, ...), so the design has no terminal manifold (12).  :func:`_run_one`
+    skips the checks of :data:`NEEDS_PROPOSED` on such a design; this narrows the optional
+    fields they read, and a check run on one anyway fails saying so, not with a ``TypeError``.
     """
     if value is None:
         raise ValueError(f"{what} is not defined: the spec gives no keys of the proposed laws (12)-(24)")

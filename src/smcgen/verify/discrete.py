@@ -11,7 +11,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
-from .base import Check, _short, _sigma0, _value, check, disturbance_bound
+from .base import Check, _given, _short, _sigma0, _value, check, disturbance_bound
 
 
 def barrier_fixed_point(dt: float, epsilon: float, mu: float, w_bound: float, start: float = 0.0) -> float | None:
@@ -48,7 +48,7 @@ def quasi_sliding_band(d: Design) -> Check:
     """
     c = d.spec.controller
     eps, mu, sf = _value(d, "epsilon"), _value(d, "mu"), _value(d, "switch_fraction")
-    v, va0 = float(c.v), float(c.va0)
+    v, va0 = float(c.v), float(_given(c.va0, "controller.va0"))
     if c.law == "reference":
         return Check(
             "quasi_sliding_band",
@@ -123,7 +123,7 @@ def reaching_time_17_20(d: Design) -> Check:
     from . import s_on_manifold  # the package's name, looked up per call: the one to patch
 
     c = d.spec.controller
-    a, b = c.exponent
+    a, b = _given(c.exponent, "controller.exponent")
     e = sp.Rational(a, b)
     t, om, q = sp.symbols("t omega q", positive=True)
     sol = (q ** (1 - e) + om * (e - 1) * t) ** (-1 / (e - 1))

@@ -17,6 +17,7 @@ from .base import (
     SEED,
     Check,
     _fmt,
+    _given,
     _sample_vectors,
     _short,
     _steps,
@@ -32,7 +33,7 @@ from .base import (
 
 
 def _spow_ind(d: Design) -> sp.Matrix:
-    a, b = d.spec.controller.exponent
+    a, b = _given(d.spec.controller.exponent, "controller.exponent")
     e = sp.Rational(a, b)
     return d.s.applyfunc(lambda z: sp.sign(z) * sp.Abs(z) ** e)
 
@@ -103,7 +104,7 @@ def terminal_manifold_12(d: Design) -> Check:
             problems.append(f"law {law}: I_next - I - dt sig(s)^(a/b) = {_short(R[bad[0]])}")
     if problems:
         return Check("terminal_manifold_12", "(12)", False, "; ".join(problems), method="symbolic")
-    a, b = d.spec.controller.exponent
+    a, b = _given(d.spec.controller.exponent, "controller.exponent")
     return Check(
         "terminal_manifold_12",
         "(12)",
@@ -219,7 +220,7 @@ def switch_rule_22(d: Design) -> Check:
     om = fv[d.sym["omega"]]
     sat_sym = d.sym["saturate"]
     exprs = [law["vhat"], law["guard"], law["switched"], *list(law["state_next"])]
-    free = [sat_sym, d.va, d.mode, d.dt, *list(d.I)]
+    free = [sat_sym, d.va, d.mode, d.dt, *list(_given(d.I, "the integrator state I of (12)"))]
     zero_x = {s: 0 for s in d.spec.plant.x}
     sub = {k: v for k, v in vals.items() if k != sat_sym}
     fns = sp.lambdify(free, [sp.sympify(e).xreplace(zero_x).xreplace(sub) for e in exprs], "numpy")
