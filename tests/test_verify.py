@@ -92,7 +92,8 @@ def test_paper_P_exact_and_to_1e12(paper_checks, paper_design):
 def test_every_check_names_its_equation(paper_checks):
     assert len(paper_checks) == len(verify.CHECKS)
     for c in paper_checks.values():
-        assert c.equation.startswith("(") or c.equation.startswith("Assumption"), c
+        # the paper's equation numbers, its Assumption 1, or a section of the contract (law super_twisting)
+        assert c.equation.startswith(("(", "Assumption", "CONTRACT")), c
         assert c.status in verify.STATUSES and c.passed == (c.status != "fail")
         assert c.detail
 
