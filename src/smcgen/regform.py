@@ -15,17 +15,48 @@ spec's parameter values.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import sympy as sp
 
 from .errors import SpecError
 
-if TYPE_CHECKING:  # spec imports this module (lazily): no import at run time
-    from .spec import Plant
 
-__all__ = ["RegularForm", "regular_form"]
+class PlantLike(Protocol):
+    """What the regular form reads of a plant (:class:`smcgen.spec.Plant` has it; not imported: the spec
+    parser imports this module, so the pipeline's import graph stays one-way)."""
+
+    @property
+    def n(self) -> int: ...
+
+    @property
+    def m(self) -> int: ...
+
+    @property
+    def x(self) -> Sequence[sp.Symbol]: ...
+
+    @property
+    def u(self) -> Sequence[sp.Symbol]: ...
+
+    @property
+    def w(self) -> Sequence[sp.Symbol]: ...
+
+    @property
+    def parameter_values(self) -> Mapping[sp.Symbol, Any]: ...
+
+    @property
+    def dynamics(self) -> Sequence[sp.Expr]: ...
+
+    @property
+    def dynamics_text(self) -> Sequence[str]: ...
+
+    @property
+    def disturbances(self) -> Sequence[str]: ...
+
+
+__all__ = ["PlantLike", "RegularForm", "regular_form"]
 
 
 @dataclass(frozen=True)
@@ -54,7 +85,7 @@ def _constant(M: sp.Matrix, forbidden: set[sp.Symbol]) -> bool:
     return not (M.free_symbols & forbidden)
 
 
-def regular_form(plant: Plant) -> RegularForm:
+def regular_form(plant: PlantLike) -> RegularForm:
     """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
     n, m = plant.n, plant.m
     r = n - m
