@@ -157,7 +157,8 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     v, epsilon, Gamma, va0, switch_fraction, guard, v_max, x1_ref, switching,
     boundary_layer, and the "reference" sub-dict).
     scen: t_final, dt, x0, disturbance (callable t -> array of m), noise
-    (None or {power, sample_time, seed}), plant_substeps (K, default 1).
+    (None or {power, sample_time, seed}), plant_substeps (K, default 1), u_max and
+    du_max (m numbers each, or None; CONTRACT.md 5.3); ctrl["anti_windup"] "none" | "freeze".
     law: "adaptive" | "fixed" | "barrier" | "reference" | "super_twisting" (default ctrl["law"]).
 
     Returns arrays over the samples k = 0..N-1: t, x (true x_k), y (measured),
@@ -183,6 +184,28 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     sw = _switch_fn(ctrl)
     K = int(scen.get("plant_substeps", 1))  # CONTRACT.md 5.5: plant RK4 steps per sample
     h = dt / K
+    # CONTRACT.md 5.3: actuator limits; each clip only where its key is given
+    u_max = None if scen.get("u_max") is None else np.asarray(scen["u_max"], dtype=float)
+    du_max = None if scen.get("du_max") is None else np.asarray(scen["du_max"], dtype=float)
+    freeze = ctrl.get("anti_windup", "none") == "freeze"
+    ubar_prev = np.zeros(m)  # ubar_{-1} = 0
+
+    def limit(u: np.ndarray) -> tuple[np.ndarray, bool]:
+        """ubar_k = clip(clip(u_k, ubar_{k-1} -+ du_max), -+u_max) and whether ubar_k != u_k."""
+        nonlocal limit_margin
+        ub = np.array(u, dtype=float)
+        lo, hi = np.full(m, -np.inf), np.full(m, np.inf)  # ub != u exactly where u is outside [lo, hi]
+        if du_max is not None:
+            ub = np.clip(ub, ubar_prev - du_max, ubar_prev + du_max)
+            lo, hi = np.maximum(lo, ubar_prev - du_max), np.minimum(hi, ubar_prev + du_max)
+        if u_max is not None:
+            ub = np.clip(ub, -u_max, u_max)
+            lo, hi = np.maximum(lo, -u_max), np.minimum(hi, u_max)
+        # how close the test ub != u (freeze's) is to deciding otherwise, for the comparisons' margin
+        limit_margin = float(np.min(np.minimum(np.abs(u - lo), np.abs(u - hi))))
+        return ub, bool(np.any(ub != u))
+
+    limit_margin = np.inf
 
     # ----- constant design quantities -----
     F = np.atleast_2d(np.asarray(ctrl["F"], dtype=float))
@@ -218,7 +241,8 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     t = np.arange(N) * dt
     X = np.full((N + 1, n), np.nan)
     X[0] = x0
-    U = np.full((N, m), np.nan)
+    U = np.full((N, m), np.nan)  # the applied input (= the commanded one without limits)
+    UCMD = np.full((N, m), np.nan)  # the commanded input
     S = np.full((N, m), np.nan)
     SIG = np.full((N, m), np.nan)
     VHAT = np.full(N, np.nan)
@@ -262,12 +286,17 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 + k1 * np.sign(s) * np.sqrt(np.abs(s))
                 - z,
             )
+            if not np.all(np.isfinite(u)):
+                status = f"failed: non-finite commanded u at sample {k}"
+                break
+            ubar, limited = limit(u)
             S[k], SIG[k], VHAT[k], MODE[k] = s, s, float(np.linalg.norm(z)), 0
             VA[k] = VHAT[k]
             II[k] = z
             if ctrl.get("switching", "sign") == "sign":
                 margin = min(margin, float(np.min(np.abs(s))))
-            z = z - dt * k2 * sw(s)  # z_{k+1} = z_k - dt k2 sgn(s_k)
+            if not (freeze and limited):  # "freeze": z_{k+1} = z_k where ubar_k != u_k
+                z = z - dt * k2 * sw(s)  # z_{k+1} = z_k - dt k2 sgn(s_k)
         elif law == "reference":
             # ---- the method of [1], reconstructed ----
             x1dot = A11 @ y1 + A12 @ y2  # (1) with y
@@ -281,6 +310,10 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 - GA11 @ x1dot
                 - GA12 @ (A21 @ y1 + A22 @ y2 + plant.f(yk)),
             )
+            if not np.all(np.isfinite(u)):
+                status = f"failed: non-finite commanded u at sample {k}"
+                break
+            ubar, limited = limit(u)  # k still adapts
             S[k], SIG[k], VHAT[k], MODE[k] = zeta, sigma, kref, 0
             VA[k] = kref
             II[k] = 0.0
@@ -331,6 +364,10 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 + omega * spow
                 + (vhat + mu) * sw(sigma),
             )
+            if not np.all(np.isfinite(u)):
+                status = f"failed: non-finite commanded u at sample {k}"
+                break
+            ubar, limited = limit(u)
             if ctrl.get("switching", "sign") == "sign":
                 margin = min(margin, float(np.min(np.abs(sigma))))
 
@@ -339,7 +376,8 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
             II[k] = I
 
             # ---- step 5: controller state update ----
-            I = I + dt * spow
+            if not (freeze and limited):  # "freeze": I_{k+1} = I_k (all channels) where ubar_k != u_k
+                I = I + dt * spow
             if law in ("adaptive", "barrier"):
                 if mode == 0:
                     va = va + dt * Gamma * nsig  # (23)
@@ -349,8 +387,11 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 elif guard and guard_kind == "readapt":
                     mode = 0
 
-        U[k] = u
-        MARGIN[k] = margin
+        U[k] = ubar
+        UCMD[k] = u
+        ubar_prev = ubar
+        MARGIN[k] = min(margin, limit_margin) if freeze else margin  # clip is continuous; freeze's test is not
+        u = ubar  # the plant receives the applied input
 
         # ---- step 4: classic RK4, u_k held ----
         if K == 1:  # one step over [t_k, t_k + dt]
@@ -386,6 +427,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
         "y": X[:N] + noise,
         "noise": noise,
         "u": U,
+        "u_cmd": UCMD,
         "s": S,
         "sigma": SIG,
         "vhat": VHAT,
@@ -436,4 +478,5 @@ def summarize(res: dict, ctrl: dict) -> dict:
         "ise": float(dt * np.sum(x * x)),
         "control_energy": float(dt * np.sum(u * u)),
         "control_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))),
+        "saturated_fraction": float(np.mean(np.any(u != res["u_cmd"], axis=1))),
     }

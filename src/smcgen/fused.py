@@ -105,22 +105,33 @@ def _chunk_name(step_name: str, K: int) -> str:
     return step_name.replace("_step_", "_fused_", 1) + f"_{K}"
 
 
-def build_chunk_functions(step: ca.Function, chunks: Sequence[int]) -> list[ca.Function]:
-    """The MX functions that run ``K`` steps of ``step`` in one call, one per chunk size."""
+def build_chunk_functions(
+    step: ca.Function, chunks: Sequence[int], per_sample: Sequence[int] = (3, 4)
+) -> list[ca.Function]:
+    """The MX functions that run ``K`` steps of ``step`` in one call, one per chunk size.
+
+    Inputs 0 and 1 (x, xc) are accumulated; the inputs ``per_sample`` (w, nz, and a reference where
+    the structure tracks one) take one column per sample; every other input (p, dt, actuator limits)
+    is the same for all samples.
+    """
     out = []
-    names_in = ["x0", "xc0", "p", "w", "nz", "dt"]
+    names_in = ["x0", "xc0", *(step.name_in(i) for i in range(2, step.n_in()))]
     for K in chunks:
         acc = step.mapaccum(f"{step.name()}_acc{K}", K, 2, {"base": BASE})
-        x0, xc0, p = (ca.MX.sym(names_in[i], step.sparsity_in(i)) for i in range(3))
-        w = ca.MX.sym("w", step.size1_in(3), K)
-        nz = ca.MX.sym("nz", step.size1_in(4), K)
-        dt = ca.MX.sym("dt")
-        X, XC, LOG = acc(x0, xc0, ca.repmat(p, 1, K), w, nz, ca.repmat(dt, 1, K))
-        out.append(
-            ca.Function(
-                _chunk_name(step.name(), K), [x0, xc0, p, w, nz, dt], [X, XC, LOG], names_in, ["X", "XC", "LOG"]
-            )
-        )
+        args, call = [], []
+        for i, nm in enumerate(names_in):
+            if i < 2:
+                a = ca.MX.sym(nm, step.sparsity_in(i))
+                call.append(a)
+            elif i in per_sample:
+                a = ca.MX.sym(nm, step.size1_in(i), K)
+                call.append(a)
+            else:
+                a = ca.MX.sym(nm, step.sparsity_in(i))
+                call.append(ca.repmat(a, 1, K))
+            args.append(a)
+        X, XC, LOG = acc(*call)
+        out.append(ca.Function(_chunk_name(step.name(), K), args, [X, XC, LOG], names_in, ["X", "XC", "LOG"]))
     return out
 
 
@@ -186,7 +197,7 @@ class FusedHorizon:
     """
 
     def __init__(self, art: Artifacts, law: str | Structure, chunks: Sequence[int] = CHUNKS) -> None:
-        from .steps import build_step, step_function, structure_of
+        from .steps import build_step, sources, step_function, structure_of
 
         st = structure_of(art, law) if isinstance(law, str) else law
         self.structure = st
@@ -194,6 +205,8 @@ class FusedHorizon:
         self.step = step_function(art, st)
         self.backend = art.backend
         man = art.manifest
+        per_sample = [3, 4] + [6 + i for i, (_, _, each) in enumerate(st.extra_inputs(art.m)) if each]
+        self.per_sample = tuple(per_sample)
         if st.base:
             step_name = man["laws"][st.function]["step"]
             serialized = man["functions"][step_name]
@@ -201,37 +214,47 @@ class FusedHorizon:
             source: Callable[[], ca.Function] = lambda: ca.Function.deserialize(serialized)  # noqa: E731
         else:
             step_name = self.step.name()
-            sources = [man.function_text(f"{man.name}_controller_{st.function}"), man.function_text(f"{man.name}_rhs")]
-            parts = ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, repr(st), *sources]
+            parts = ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, repr(st), *sources(man, st)]
             source = lambda: build_step(man, st)  # noqa: E731
         if art.backend == "compiled":
             lib = _library(
                 parts,
                 step_name.replace("_step_", "_fused_", 1),
-                lambda: build_chunk_functions(source(), self.chunks),
+                lambda: build_chunk_functions(source(), self.chunks, self.per_sample),
             )
             functions = {K: ca.external(_chunk_name(step_name, K), str(lib)) for K in self.chunks}
         else:  # CasADi's VM: the same MX functions, evaluated without compiling
-            functions = dict(zip(self.chunks, build_chunk_functions(self.step, self.chunks), strict=True))
+            functions = dict(
+                zip(self.chunks, build_chunk_functions(self.step, self.chunks, self.per_sample), strict=True)
+            )
         functions[1] = self.step
         self.functions = functions
         self._bufs = _PerThread(functions)
 
     def run(
-        self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray, dt: float, bound: float
+        self,
+        x0: np.ndarray,
+        xc0: np.ndarray,
+        p: np.ndarray,
+        W3: np.ndarray,
+        NZ: np.ndarray,
+        dt: float,
+        bound: float,
+        extras: Sequence[np.ndarray] = (),
     ) -> tuple[np.ndarray, np.ndarray, int | None]:
         """Run N = len(NZ) samples; the same ``(X, LOG, failed)`` as the loop engine.
 
-        ``X`` is ``(N + 1, n)`` with ``X[0] = x0``, ``LOG`` is ``(N, nlog)``.
-        The NaN/Inf and state-bound check runs every :data:`CHECK_SPAN`
-        samples (the run stops there); ``failed`` is the first bad sample, as
-        in the loop.
+        ``X`` is ``(N + 1, n)`` with ``X[0] = x0``, ``LOG`` is ``(N, nlog)``.  ``extras`` are the
+        step's inputs after dt (:meth:`smcgen.steps.Structure.extra_inputs`): ``(N, size)`` per
+        sample, else one vector.  The NaN/Inf and state-bound check runs every :data:`CHECK_SPAN`
+        samples (the run stops there); ``failed`` is the first bad sample, as in the loop.
         """
         N, n = NZ.shape
         nlog = self.step.size1_out(2)
         nc = len(xc0)
         W3 = np.ascontiguousarray(W3, float)
         NZ = np.ascontiguousarray(NZ, float)
+        ex = [np.ascontiguousarray(e, float) for e in extras]
         X = np.empty((N + 1, n))
         LOG = np.empty((N, nlog))
         X[0] = x0
@@ -239,10 +262,11 @@ class FusedHorizon:
         pv, dtv = np.array(p, float), np.array([dt])
         xcin = np.array(xc0, float)  # the controller state going into the next chunk
         if self.backend != "compiled":
-            return self._run_vm(X, LOG, xcin, pv, W3, NZ, dt, bound)
+            return self._run_vm(X, LOG, xcin, pv, W3, NZ, dt, bound, ex)
         bufs = self._bufs.buffers()
         mX, mL, mW, mN = (_view(a) for a in (X, LOG, W3, NZ))
         mXC, m3 = _view(XC), W3.shape[1]
+        mE = [(6 + i, _view(e), e.shape[1] if (6 + i) in self.per_sample else 0) for i, e in enumerate(ex)]
         bound_now: set[int] = set()
         start = checked = 0
         for K in chunk_plan(N, self.chunks):
@@ -251,12 +275,18 @@ class FusedHorizon:
                 buf.set_arg(1, _view(xcin))
                 buf.set_arg(2, _view(pv))
                 buf.set_arg(5, _view(dtv))
+                for i, me, width in mE:
+                    if not width:
+                        buf.set_arg(i, me)
                 buf.set_res(1, mXC[: K * nc])
                 bound_now.add(K)
             stop = start + K
             buf.set_arg(0, mX[start * n : (start + 1) * n])
             buf.set_arg(3, mW[start * m3 : stop * m3])
             buf.set_arg(4, mN[start * n : stop * n])
+            for i, me, width in mE:
+                if width:
+                    buf.set_arg(i, me[start * width : stop * width])
             buf.set_res(0, mX[(start + 1) * n : (stop + 1) * n])
             buf.set_res(2, mL[start * nlog : stop * nlog])
             trigger()
@@ -279,10 +309,14 @@ class FusedHorizon:
         NZ: np.ndarray,
         dt: float,
         bound: float,
+        ex: Sequence[np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray, int | None]:
         start = 0
         for K in chunk_plan(len(NZ), self.chunks):
-            Xk, XCk, Lk = self.functions[K](X[start], xc, pv, W3[start : start + K].T, NZ[start : start + K].T, dt)
+            more = [e[start : start + K].T if (6 + i) in self.per_sample else e for i, e in enumerate(ex)]
+            Xk, XCk, Lk = self.functions[K](
+                X[start], xc, pv, W3[start : start + K].T, NZ[start : start + K].T, dt, *more
+            )
             X[start + 1 : start + K + 1] = np.asarray(Xk).T
             LOG[start : start + K] = np.asarray(Lk).T
             xc = np.asarray(XCk)[:, -1].copy()

@@ -54,6 +54,7 @@ RESIDUAL_TOL = 1e-9
 #: scenario keys an override may set (the rest are expressions: structural)
 SCENARIO_OVERRIDES = (
     "t_final", "dt", "x0", "noise", "noise.power", "noise.sample_time", "noise.seed", "plant_substeps",
+    "u_max", "du_max",
 )  # fmt: skip
 #: controller keys that are structure baked into the generated code
 STRUCTURAL = {"exponent": "the exponents a/b are part of the generated code", "law": "choose the law with --law"}

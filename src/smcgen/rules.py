@@ -28,6 +28,7 @@ from typing import Any
 from .errors import SpecError
 
 __all__ = [
+    "ANTI_WINDUP",
     "GUARDS",
     "MAX_STEPS",
     "PROPOSED_KEYS",
@@ -45,6 +46,8 @@ __all__ = [
 ]
 
 GUARDS = ("readapt", "saturate")
+#: controller.anti_windup (CONTRACT.md 5.3): what the integrators do while the actuator limits the input
+ANTI_WINDUP = ("none", "freeze")
 SWITCHINGS = ("sign", "sat", "tanh")
 MAX_STEPS = 10_000_000  # samples per scenario: the simulator keeps every sample in memory
 #: keys the proposed laws (13), (21)-(24), (29) read; law "reference" takes its defaults from them
@@ -52,9 +55,9 @@ PROPOSED_KEYS = ("omega", "exponent", "mu", "epsilon", "Gamma", "va0")
 CONTROLLER_KEYS = {
     "law", "F", "Q", "P", "gamma", "omega", "exponent", "mu", "v", "epsilon", "Gamma", "va0",
     "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
-    "super_twisting",
+    "super_twisting", "anti_windup",
 }  # fmt: skip
-SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps"}
+SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps", "u_max", "du_max"}
 #: plant RK4 steps per scenario, t_final / dt * plant_substeps: the disturbance is tabulated at every stage time
 MAX_PLANT_STEPS = MAX_STEPS
 _SHOW = 60  # characters of a found value quoted in a message
@@ -242,6 +245,7 @@ class ControllerValues:
     boundary_layer: Number | None
     reference: ReferenceValues | None
     super_twisting: SuperTwistingValues | None
+    anti_windup: str = "none"  # CONTRACT.md 5.3: "freeze" holds the integrators while the input is limited
 
     @property
     def proposed(self) -> bool:
@@ -342,6 +346,7 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
         boundary_layer=opt("boundary_layer", positive),
         reference=_reference(raw["reference"], m, r, ctrl) if "reference" in raw else _no_table(law),
         super_twisting=_super_twisting(raw["super_twisting"]) if "super_twisting" in raw else None,
+        anti_windup=choice(raw.get("anti_windup", "none"), "controller.anti_windup", ANTI_WINDUP),
         **ctrl,
     )
 
@@ -375,10 +380,17 @@ class ScenarioValues:
     x0: tuple[float, ...]
     noise: NoiseValues | None
     plant_substeps: int = 1  # K: RK4 steps of dt / K per controller sample (CONTRACT.md 5.5)
+    u_max: tuple[float, ...] | None = None  # CONTRACT.md 5.3: |applied u_i| <= u_max_i
+    du_max: tuple[float, ...] | None = None  # CONTRACT.md 5.3: |ubar_k,i - ubar_k-1,i| <= du_max_i
 
     @property
     def steps(self) -> int:
         return round(self.t_final / self.dt)
+
+    @property
+    def limited(self) -> bool:
+        """The actuator has limits (``u_max`` or ``du_max``): the plant receives the limited input."""
+        return self.u_max is not None or self.du_max is not None
 
 
 def scenario_values(name: str, raw: Any, n: int, m: int, x1_ref_given: bool) -> ScenarioValues:
@@ -429,7 +441,11 @@ def scenario_values(name: str, raw: Any, n: int, m: int, x1_ref_given: bool) -> 
             raise SpecError(f"{wn}.seed: expected a non-negative integer, found {show(seed)}")
         noise = NoiseValues(power, st, seed)
     K = plant_substeps(raw.get("plant_substeps", 1), f"{w}.plant_substeps", steps)
-    return ScenarioValues(name, t_final, dt, x0, noise, K)
+    limits = [
+        tuple(float(v) for v in positive_vector(raw[key], f"{w}.{key}", m)) if key in raw else None
+        for key in ("u_max", "du_max")
+    ]
+    return ScenarioValues(name, t_final, dt, x0, noise, K, *limits)
 
 
 def plant_substeps(value: Any, where: str, steps: int) -> int:

@@ -13,7 +13,7 @@ import io
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ from ._hashing import atomic_write, finite_or_none, json_safe
 from .errors import SpecError
 from .fused import first_bad
 from .runtime import Artifacts
-from .steps import step_function, structure_of
+from .steps import initial_state, limit_vector, log_fields, step_function, structure_of
 
 __all__ = ["ENGINES", "SimulationResult", "band_limited_noise", "simulate", "write_results"]
 
@@ -59,10 +59,24 @@ class SimulationResult:
     forced: list[str] = field(default_factory=list)  # design checks that failed and were run anyway
     overrides: dict[str, Any] = field(default_factory=dict)
     plant_substeps: int = 1  # K: RK4 steps of the plant per sample (CONTRACT.md 5.5)
+    u_cmd: np.ndarray | None = None  # with actuator limits: the commanded input (u is the applied one)
+    limits: dict[str, Any] | None = None  # with actuator limits: u_max, du_max, anti_windup (CONTRACT.md 5.3)
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Samples at which the applied input differs from the commanded one (any input; CONTRACT.md 5.3)."""
+        if self.u_cmd is None:
+            return np.zeros(len(self.t), bool)
+        return np.asarray((self.u != self.u_cmd).any(axis=1))
+
+    @property
+    def saturated_fraction(self) -> float:
+        """The share of samples with ubar_k != u_k (0 without actuator limits)."""
+        return float(self.saturated.mean()) if len(self.t) else 0.0
 
     def summary(self) -> dict[str, Any]:
         """The metrics of CONTRACT.md section 4 (``summary.json``)."""
@@ -99,6 +113,8 @@ class SimulationResult:
             "control_energy": float(dt * (self.u**2).sum()),
             "control_total_variation": float(du),
             "peak_abs_u": float(np.abs(self.u).max()) if self.u.size else None,
+            "saturated_fraction": self.saturated_fraction,
+            "limits": self.limits,
             "overrides": self.overrides,
             "forced": self.forced,
         }
@@ -142,18 +158,32 @@ def _disturbance_grid(
 class PingPong:
     """Two ``Function.buffer()``s of the step that take turns (see :func:`_loop`).
 
-    ``z[j]`` is buffer j's memory ``[x, xc, log, w, nz]``; ``inputs[j]`` is its
-    ``[w, nz]`` part, ``records[j]`` its ``[x, xc, log]`` part, ``triggers[j]``
-    evaluates the step from ``z[j]`` into ``z[1 - j]``'s x and xc and ``z[j]``'s log.
+    ``z[j]`` is buffer j's memory ``[x, xc, log, w, nz, e]`` (``e``: the step's inputs after dt
+    that change every sample, e.g. a reference); ``inputs[j]`` is its ``[w, nz, e]`` part,
+    ``records[j]`` its ``[x, xc, log]`` part, ``triggers[j]`` evaluates the step from ``z[j]`` into
+    ``z[1 - j]``'s x and xc and ``z[j]``'s log.  ``constants`` are the step's other inputs after dt
+    (e.g. actuator limits), ``(index, vector)``; ``each`` the per-sample ones, ``(index, size)``.
     """
 
-    def __init__(self, step: Any, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, dt: float, m3: int) -> None:
+    def __init__(
+        self,
+        step: Any,
+        x0: np.ndarray,
+        xc0: np.ndarray,
+        p: np.ndarray,
+        dt: float,
+        m3: int,
+        each: Sequence[tuple[int, int]] = (),
+        constants: Sequence[tuple[int, np.ndarray]] = (),
+    ) -> None:
         n, nc, nlog = len(x0), len(xc0), step.size1_out(2)
         self.rec = rec = n + nc + nlog  # the record of sample k: x_k, xc_k, log_k
-        width = rec + m3 + n  # and the inputs of sample k: w_k, nz_k
+        extra = sum(size for _, size in each)
+        width = rec + m3 + n + extra  # and the inputs of sample k: w_k, nz_k, e_k
         self.z = (np.empty(width), np.empty(width))
         self.z[0][:n], self.z[0][n : n + nc] = x0, xc0
         self._pv, self._dtv = np.array(p, float), np.array([dt])
+        self._constants = [(i, np.array(v, float)) for i, v in constants]
         self._buffers, self.triggers, self.inputs, self.records = [], [], [], []
         for me, other in ((self.z[0], self.z[1]), (self.z[1], self.z[0])):
             buf, trigger = step.buffer()
@@ -164,11 +194,17 @@ class PingPong:
                     mm[n : n + nc],
                     self._pv.data,
                     mm[rec : rec + m3],
-                    mm[rec + m3 :],
+                    mm[rec + m3 : rec + m3 + n],
                     self._dtv.data,
                 )
             ):
                 buf.set_arg(i, a)
+            at = rec + m3 + n
+            for i, size in each:
+                buf.set_arg(i, mm[at : at + size])
+                at += size
+            for i, v in self._constants:
+                buf.set_arg(i, v.data)
             for i, r in enumerate((mo[:n], mo[n : n + nc], mm[n + nc : rec])):
                 buf.set_res(i, r)
             self._buffers.append(buf)  # a buffer must outlive its trigger
@@ -186,6 +222,7 @@ def _loop(
     NZ: np.ndarray,
     dt: float,
     bound: float,
+    extras: Sequence[np.ndarray] = (),
 ) -> tuple[np.ndarray, np.ndarray, int | None]:
     """The "loop" engine: one ``Function.buffer()`` call of the compiled step per sample.
 
@@ -197,22 +234,31 @@ def _loop(
     out of it (another), then triggers the compiled step.  Nothing is
     allocated per sample but the two slice objects.  (Measured alternatives,
     docs/benchmarks.md: binding rows with ``set_arg`` costs about 1 us per
-    binding; NumPy row copies about 0.2 us each.)
+    binding; NumPy row copies about 0.2 us each.)  ``extras`` are the step's
+    inputs after dt: ``(N, size)`` arrays change every sample (they join the row),
+    vectors stay put.
     """
     N, n = NZ.shape
     nc, m3 = len(xc0), W3.shape[1]
-    pp = PingPong(step, x0, xc0, p, dt, m3)
+    each = [(6 + i, e.shape[1]) for i, e in enumerate(extras) if e.ndim == 2]
+    constants = [(6 + i, e) for i, e in enumerate(extras) if e.ndim == 1]
+    pp = PingPong(step, x0, xc0, p, dt, m3, each, constants)
     rec, z = pp.rec, pp.z
     R = np.empty((N + 1, rec))
     R[N, n + nc :] = np.nan  # there is no log row N
-    IN = np.empty((N, m3 + n))
+    s = m3 + n + sum(size for _, size in each)
+    IN = np.empty((N, s))
     IN[:, :m3] = W3
-    IN[:, m3:] = NZ
+    IN[:, m3 : m3 + n] = NZ
+    at = m3 + n
+    for e in extras:
+        if e.ndim == 2:
+            IN[:, at : at + e.shape[1]] = e
+            at += e.shape[1]
     ta, tb = pp.triggers
     ia, ib = pp.inputs
     ra, rb = pp.records
     mIN, mR = IN.reshape(-1).data, R.reshape(-1).data
-    s = m3 + n
     X, LOG = R[:, :n], R[:N, n + nc :]
     failed = None
     for start in range(0, N, CHECK_EVERY):  # CHECK_EVERY is even: sample `start` is A's
@@ -294,10 +340,16 @@ def simulate(
     x0 = np.asarray(sc.x0, float)
     p, xc0 = rv.p, rv.xc0
     scen = art.scenario(sc.name)
+    m = art.m
     K = sc.plant_substeps
-    structure = structure_of(art, law, K)
+    structure = structure_of(art, law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze")
     W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K)
     NZ = _noise(art, sc, N, dt)
+    xc0 = initial_state(structure, xc0, m)
+    extras = [limit_vector(sc.u_max, sc.du_max, m)] if structure.limits else []
+    limits = None
+    if structure.limits:
+        limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
     epsilon = rv.epsilon
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if engine == "fused":
@@ -309,14 +361,13 @@ def simulate(
 
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):
-        X, LOG, failed = run(x0, xc0, p, W3, NZ, dt, state_bound)
+        X, LOG, failed = run(x0, xc0, p, W3, NZ, dt, state_bound, extras)
     wall = (time.perf_counter() - t0) / max(1, repeat)
-    m = art.m
     status = "ok"
     rows = N
     if failed is not None:
         rows = failed + 1
-        status = _failure_message(art, X, LOG, failed, dt, state_bound)
+        status = _failure_message(art, log_fields(m, structure), X, LOG, failed, dt, state_bound)
     return SimulationResult(
         law=law,
         engine=engine,
@@ -341,6 +392,8 @@ def simulate(
         forced=list(rv.forced),
         overrides=rv.overrides,
         plant_substeps=K,
+        u_cmd=LOG[:rows, 3 * m + 4 : 4 * m + 4] if structure.limits else None,
+        limits=limits,
     )
 
 
@@ -366,11 +419,20 @@ def _noise(art: Artifacts, sc: Any, N: int, dt: float) -> np.ndarray:
     return band_limited_noise(N, art.n, dt, nz.power, nz.sample_time, nz.seed)
 
 
-def _failure_message(art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, dt: float, bound: float) -> str:
-    names = art.manifest["log_fields"]
-    for j, v in enumerate(LOG[k]):
+def _failure_message(
+    art: Artifacts, names: Sequence[str], X: np.ndarray, LOG: np.ndarray, k: int, dt: float, bound: float
+) -> str:
+    """Why sample k failed: the first non-finite log entry (by ``names``), else the state that left the bound.
+
+    With actuator limits the commanded input is looked at first: a non-finite u_k fails the run
+    before any clip (CONTRACT.md 5.3).
+    """
+    order = sorted(range(len(names)), key=lambda j: not names[j].startswith("ucmd"))
+    for j in order:
+        v = LOG[k, j]
         if not math.isfinite(v):
-            return f"failed: {names[j]} is {v} at sample {k} (t = {k * dt:g})"
+            what = " (the commanded input, before the actuator limits)" if names[j].startswith("ucmd") else ""
+            return f"failed: {names[j]}{what} is {v} at sample {k} (t = {k * dt:g})"
     for j, v in enumerate(X[k + 1]):
         if not abs(v) <= bound:
             what = "not finite" if not math.isfinite(v) else f"beyond the state bound {bound:g}"
@@ -381,14 +443,16 @@ def _failure_message(art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, dt:
 def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
     """Header and rows of ``trajectory.csv`` (CONTRACT.md section 4)."""
     m = res.u.shape[1]
+    cmd = [] if res.u_cmd is None else [res.u_cmd]
     header = (
         ["t", *res.states]
         + [f"u{i}" for i in range(1, m + 1)]
+        + ([f"ucmd{i}" for i in range(1, m + 1)] if cmd else [])
         + [f"s{i}" for i in range(1, m + 1)]
         + [f"sigma{i}" for i in range(1, m + 1)]
         + ["vhat", "mode"]
     )
-    data = np.column_stack([res.t, res.x, res.u, res.s, res.sigma, res.vhat, res.mode])
+    data = np.column_stack([res.t, res.x, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode])
     return header, data
 
 

@@ -130,6 +130,7 @@ class Controller:
     boundary_layer: sp.Rational | None
     reference: Reference | None
     super_twisting: SuperTwisting | None = None
+    anti_windup: str = "none"  # CONTRACT.md 5.3
 
     @property
     def proposed(self) -> bool:
@@ -156,6 +157,8 @@ class Scenario:
     disturbance_text: tuple[str, ...]
     noise: Noise | None
     plant_substeps: int = 1  # K: RK4 steps of dt / K per controller sample (CONTRACT.md 5.5)
+    u_max: tuple[float, ...] | None = None  # actuator limits (CONTRACT.md 5.3)
+    du_max: tuple[float, ...] | None = None
 
     @property
     def steps(self) -> int:
@@ -372,6 +375,7 @@ def _controller(raw: Any, n: int, m: int) -> Controller:
             k0=_exact(ref.k0),
         ),
         super_twisting=None if st is None else SuperTwisting(_exact(st.k1), _exact(st.k2)),
+        anti_windup=c.anti_windup,
     )
 
 
@@ -406,7 +410,18 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
         exprs.append(e)
     nz = nums.noise
     noise = None if nz is None else Noise(nz.power, nz.sample_time, nz.seed)
-    return Scenario(name, nums.t_final, nums.dt, nums.x0, tuple(exprs), tuple(dist), noise, nums.plant_substeps)
+    return Scenario(
+        name,
+        nums.t_final,
+        nums.dt,
+        nums.x0,
+        tuple(exprs),
+        tuple(dist),
+        noise,
+        nums.plant_substeps,
+        nums.u_max,
+        nums.du_max,
+    )
 
 
 def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:

@@ -35,6 +35,7 @@ import numpy as np
 from smcgen.errors import CodegenError
 from smcgen.files import atomic_write, file_sha256
 from smcgen.runtime import Artifacts
+from smcgen.steps import controller_function, initial_state, limit_vector, log_fields, structure_of
 
 __all__ = ["STRICT_FLAGS", "SUPPRESSIONS", "export_controller"]
 
@@ -62,8 +63,20 @@ def _api_header(
     state_names: list[str],
     log_fields: list[str],
     meta: dict[str, Any],
+    limits: dict[str, Any] | None = None,
 ) -> str:
     U = P.upper()
+    lim_lines = []
+    if limits is not None:
+        lim_lines = [
+            " *",
+            " * Actuator limits (CONTRACT.md 5.3): u is the applied input ubar_k =",
+            " * clip(clip(u_k, ubar_{k-1} - du_max, ubar_{k-1} + du_max), -u_max, u_max) of the commanded",
+            f" * u_k (the log's ucmd); c->lim = [u_max ({m}), du_max ({m})], INFINITY where not limited;",
+            " * ubar_{k-1} is the last entries of xc (0 after init/reset); anti_windup "
+            f"{limits['anti_windup']!r}"
+            + (": the integrator states hold while ubar != u." if limits["anti_windup"] == "freeze" else "."),
+        ]
     lines = [
         f"/* {P}.h: the {meta['law']} controller of spec {meta['name']!r}, exported by smcgen {meta['smcgen']}.",
         " *",
@@ -72,6 +85,7 @@ def _api_header(
         " * controller state (CONTRACT.md section 3, steps 1-3 and 5).",
         f" * Controller state xc: {', '.join(state_names)}.",
         f" * log after each step: {', '.join(log_fields)}.",
+        *lim_lines,
         " * No heap memory: the struct holds everything, work arrays included.",
         " */",
         f"#ifndef {U}_H",
@@ -84,6 +98,7 @@ def _api_header(
         f"#define {U}_NC {nc}       /* controller state */",
         f"#define {U}_NP {npar}      /* parameters */",
         f"#define {U}_NLOG {nlog}     /* log entries */",
+        *([f"#define {U}_NLIM {2 * m}     /* actuator limits: u_max, du_max */"] if limits is not None else []),
         "",
         "/* offsets of the parameters in p (row-major; a symmetric matrix: its upper triangle) */",
     ]
@@ -111,6 +126,11 @@ def _api_header(
         "    casadi_real dt;                 /* sample time */",
         f"    casadi_real xc[{U}_NC];       /* controller state */",
         f"    casadi_real log[{U}_NLOG];    /* of the last step */",
+        *(
+            [f"    casadi_real lim[{U}_NLIM];    /* u_max, du_max (INFINITY: no limit) */"]
+            if limits is not None
+            else []
+        ),
         "    /* private */",
         f"    casadi_real xc_next[{U}_NC];",
         f"    const casadi_real *arg[{fn}_SZ_ARG];",
@@ -119,7 +139,9 @@ def _api_header(
         f"    casadi_real w[{fn}_SZ_W + 1];",
         f"}} {P}_t;",
         "",
-        "/* the spec's parameters, dt and the initial controller state */",
+        "/* the spec's parameters, dt"
+        + (", the actuator limits" if limits is not None else "")
+        + " and the initial controller state */",
         f"void {P}_init({P}_t *c);",
         "/* the controller state back to its value at t = 0 (parameters kept) */",
         f"void {P}_reset({P}_t *c);",
@@ -132,18 +154,25 @@ def _api_header(
     return "\n".join(lines)
 
 
-def _api_source(P: str, fn: str, p: np.ndarray, xc0: np.ndarray, dt: float) -> str:
+def _api_source(P: str, fn: str, p: np.ndarray, xc0: np.ndarray, dt: float, lim: np.ndarray | None = None) -> str:
     U = P.upper()
     pvals = ",\n    ".join(", ".join(_c_number(v) for v in p[i : i + 4]) for i in range(0, len(p), 4))
     xvals = ", ".join(_c_number(v) for v in xc0)
+    lim_decl = lim_init = lim_arg = includes = ""
+    if lim is not None:
+        lvals = ", ".join("INFINITY" if v == np.inf else _c_number(v) for v in lim)
+        includes = "#include <math.h>\n"
+        lim_decl = f"static const casadi_real {P}_lim0[{U}_NLIM] = {{{lvals}}};\n"
+        lim_init = f"\n    for (i = 0; i < {U}_NLIM; ++i) c->lim[i] = {P}_lim0[i];"
+        lim_arg = "\n    c->arg[4] = c->lim;"
     return f"""/* {P}.c: see {P}.h. */
-#include "{P}.h"
+{includes}#include "{P}.h"
 
 static const casadi_real {P}_p0[{U}_NP] = {{
     {pvals}
 }};
 static const casadi_real {P}_xc0[{U}_NC] = {{{xvals}}};
-
+{lim_decl}
 void {P}_reset({P}_t *c) {{
     int i;
     for (i = 0; i < {U}_NC; ++i) c->xc[i] = {P}_xc0[i];
@@ -152,7 +181,7 @@ void {P}_reset({P}_t *c) {{
 
 void {P}_init({P}_t *c) {{
     int i;
-    for (i = 0; i < {U}_NP; ++i) c->p[i] = {P}_p0[i];
+    for (i = 0; i < {U}_NP; ++i) c->p[i] = {P}_p0[i];{lim_init}
     c->dt = {_c_number(dt)};
     {P}_reset(c);
 }}
@@ -162,7 +191,7 @@ int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u) {{
     c->arg[0] = y;
     c->arg[1] = c->xc;
     c->arg[2] = c->p;
-    c->arg[3] = &c->dt;
+    c->arg[3] = &c->dt;{lim_arg}
     c->res[0] = u;
     c->res[1] = c->xc_next;
     c->res[2] = c->log;
@@ -235,13 +264,22 @@ def export_controller(
     entry = art.law_entry(law)
     scen = art.scenario(rv.scenario.name)
     scen["dt"] = rv.scenario.dt
-    fn = entry["controller"]
+    sc, m = rv.scenario, art.m
+    st = structure_of(art, law, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze")
     P = f"{art.name}_{law}"
-    ctrl = art.manifest.deserialize(fn)
-    p, xc0 = rv.p, rv.xc0
+    ctrl = controller_function(art.manifest, st)
+    fn = ctrl.name()
+    p, xc0 = rv.p, initial_state(st, rv.xc0, m)
+    limits = None
+    lim = None
+    if st.limits:
+        limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
+        lim = limit_vector(sc.u_max, sc.du_max, m)
+    state_names = entry["controller_state"] + ([f"ubar_prev{i + 1}" for i in range(m)] if st.limits else [])
+    log_names = log_fields(m, st)
     table = art.manifest["parameters"]
     x1_ref = next(e for e in table if e["name"] == "x1_ref")
-    n, m = art.n, art.m
+    n = art.n
     meta = {"name": art.name, "law": law, "scenario": scen["name"], "dt": float(scen["dt"]), "smcgen": __version__}
     with tempfile.TemporaryDirectory(prefix="smcgen-export-") as tmp:
         cg = ca.CodeGenerator(f"{P}_casadi.c", {"with_header": True, "static_aux": True})
@@ -257,11 +295,12 @@ def export_controller(
         len(p),
         ctrl.size1_out(2),
         table,
-        entry["controller_state"],
-        art.manifest["log_fields"],
+        state_names,
+        log_names,
         meta,
+        limits,
     ).encode()
-    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"])).encode()
+    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"]), lim).encode()
     produced["example_main.c"] = _example(P).encode()
     out_dir = Path(out_dir)
     try:
@@ -274,8 +313,9 @@ def export_controller(
             "function": fn,
             "n": n,
             "m": m,
-            "controller_state": entry["controller_state"],
-            "log_fields": art.manifest["log_fields"],
+            "controller_state": state_names,
+            "log_fields": log_names,
+            "limits": limits,
             "parameters": [
                 {
                     "name": e["name"],

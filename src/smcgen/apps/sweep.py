@@ -59,6 +59,7 @@ DEFAULT_METRICS = (
     "control_energy",
     "control_total_variation",
     "peak_abs_u",
+    "saturated_fraction",
     "final_state",
 )
 
@@ -440,6 +441,7 @@ def write_sweep(
         "control_energy",
         "control_total_variation",
         "peak_abs_u",
+        "saturated_fraction",
     ):
         vals = np.array([r[key] for r in ok if isinstance(r.get(key), (int, float))], float)
         if vals.size:

@@ -87,6 +87,10 @@ class Law:
         """Whether a spec with this ``[controller]`` table can derive (and so run) the law."""
         raise NotImplementedError
 
+    def integrators(self, m: int) -> list[int]:
+        """Indices in ``xc`` of the integrator states that ``anti_windup = "freeze"`` holds (CONTRACT.md 5.3)."""
+        return []
+
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         """The symbolic law (only for laws that own their functions: ``function == name``)."""
         raise NotImplementedError

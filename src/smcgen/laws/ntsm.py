@@ -83,3 +83,6 @@ class ProposedLaw(Law):
 
     def available(self, c: Tables) -> bool:
         return c.proposed
+
+    def integrators(self, m: int) -> list[int]:
+        return list(range(m))  # I of (12); v_a still adapts

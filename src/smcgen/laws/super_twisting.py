@@ -45,6 +45,9 @@ class SuperTwisting(Law):
     def available(self, c: Tables) -> bool:
         return c.super_twisting is not None
 
+    def integrators(self, m: int) -> list[int]:
+        return list(range(m))  # z
+
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
