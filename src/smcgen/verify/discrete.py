@@ -44,7 +44,10 @@ def quasi_sliding_band(d: Design) -> Check:
     switch of (22) fires at the first sample in the band if the band is below
     switch_fraction eps, within two samples if half the band is (the samples of
     a sign chatter straddle zero); the barrier phase holds if
-    b = dt (b/(eps - b) + mu + |w|) has a solution b < eps.
+    b = dt (b/(eps - b) + mu + |w|) has a solution b < eps.  The band is noise-free: for a
+    scenario with measurement noise the check says so and how far the noise alone moves the
+    measured s (a warning; under the paper's noise reading it exceeds epsilon, and the guard
+    engages, docs/results.md).
     """
     c = d.spec.controller
     eps, mu, sf = _value(d, "epsilon"), _value(d, "mu"), _value(d, "switch_fraction")
@@ -91,7 +94,22 @@ def quasi_sliding_band(d: Design) -> Check:
             hold = f"the barrier phase CANNOT hold: (v_psb + mu + |w|) dt exceeds epsilon = {eps:g} at this dt"
         else:
             hold = f"the barrier phase can hold |sigma| <= {b:.4g} < epsilon = {eps:g}"
-        lines.append(f"{name} (dt = {sc.dt:g}, max |w| = {W:.4g}): {reach}; {hold}")
+        noise = ""
+        if sc.noise is not None:
+            # the band above is noise-free: measurement noise moves the measured s by about
+            # sqrt(sum_j C1_ij^2 sd_j^2 + sd_x2^2), C1 ~ F (|phi| <= gamma), sd = sqrt(power / sample_time)
+            sd = np.sqrt(np.asarray(sc.noise.power, float) / sc.noise.sample_time)
+            F = np.array(d.spec.controller.F, float)
+            r = d.n - d.m
+            s_sd = float(np.sqrt(((F * sd[:r]) ** 2).sum(axis=1) + sd[r:] ** 2).max())
+            verdict = "the barrier phase cannot hold it" if s_sd >= eps else "compare it with the band"
+            noise = (
+                f"; NOT covered: measurement noise (sd {sd.max():.3g} per state) moves the measured s by about "
+                f"{s_sd:.3g} per sample ({'>=' if s_sd >= eps else '<'} epsilon: {verdict}), which this noise-free "
+                "band does not include"
+            )
+            warn = True
+        lines.append(f"{name} (dt = {sc.dt:g}, max |w| = {W:.4g}): {reach}; {hold}{noise}")
     status = "fail" if fail else "warning" if warn else "pass"
     prefix = "warning: " if status == "warning" else ""
     return Check(
