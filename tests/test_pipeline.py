@@ -124,3 +124,27 @@ def test_plant_names_never_collide_with_design_symbols():
     names = [p.name for p in d.params]
     # plant parameters are always plant.<name> in the table; overrides may use a bare name no controller key has
     assert names[:2] == ["plant.k", "plant.mu"] and names.count("mu") == 1
+
+
+def test_generate_with_nothing_changed_does_not_derive(tmp_path):
+    """A second `generate` of the same spec checks the hash and returns: no SymPy, no derivation."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import PAPER_SPEC
+    from smcgen.pipeline import generate
+
+    folder = generate(PAPER_SPEC, tmp_path / "art", quiet=True)
+    mtime = (folder / "manifest.json").stat().st_mtime_ns
+    code = (
+        "import sys, json; from smcgen.pipeline import generate; "
+        f"generate({str(PAPER_SPEC)!r}, {str(folder)!r}, quiet=True); "
+        "print(json.dumps('sympy' in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) is False
+    assert (folder / "manifest.json").stat().st_mtime_ns == mtime
+    # forced artifacts are never "current" for a generation without --force
+    man = json.loads((folder / "manifest.json").read_text())
+    assert man["forced"] is False

@@ -8,6 +8,7 @@ the derivation (SymPy) only then.
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ from typing import Any
 from ._hashing import spec_hash
 from ._toml import read_toml
 from .errors import SmcgenWarning, VerificationError
+from .manifest import inspect_artifacts
 from .runtime import Artifacts, load_artifacts, stale_reason
 
 __all__ = ["default_artifact_dir", "ensure_artifacts", "generate", "resolve_artifacts"]
@@ -37,6 +39,12 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     VerificationError
         If a design assumption fails and ``force`` is false (nothing is written).
     """
+    if isinstance(spec, (str, Path)) and not force:
+        current = _current(spec, out_dir)
+        if current is not None:  # nothing changed: check the hash, do not derive (no SymPy imported)
+            if not quiet:
+                log.info("%s is current for %s: nothing to do", current, spec)
+            return current
     from .codegen import write_artifacts
     from .design import derive
     from .spec import Spec, load_spec
@@ -73,6 +81,27 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         )
     if not quiet:
         log.info("generated %s into %s", spec.name, folder)
+    return folder
+
+
+def _current(spec_path: str | os.PathLike[str], out_dir: str | Path | None) -> Path | None:
+    """The artifact folder if it holds current, unforced artifacts for the spec file, else ``None``.
+
+    Current means what :func:`smcgen.manifest.inspect_artifacts` checks (the manifest intact, the
+    same spec content, generator and CasADi version, every file's hash). Forced artifacts are
+    never "current" for a generation without ``force``: that one must run the checks and refuse.
+    """
+    try:
+        raw = read_toml(spec_path)
+    except Exception:  # the full path reports a bad spec with its own message
+        return None
+    name = raw.get("name") if isinstance(raw, dict) else None
+    if not isinstance(name, str):
+        return None
+    folder = Path(out_dir) if out_dir is not None else default_artifact_dir(name)
+    man, reason = inspect_artifacts(folder, spec_hash(raw))
+    if reason is not None or man is None or man.get("forced"):
+        return None
     return folder
 
 
