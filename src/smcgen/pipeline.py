@@ -84,7 +84,7 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     return folder
 
 
-def _current(spec_path: str | os.PathLike[str], out_dir: str | Path | None) -> Path | None:
+def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
     """The artifact folder if it holds current, unforced artifacts for the spec file, else ``None``.
 
     Current means what :func:`smcgen.manifest.inspect_artifacts` checks (the manifest intact, the
