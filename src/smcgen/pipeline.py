@@ -174,7 +174,6 @@ def resolve_artifacts(
 
 def _generate_atomically(spec: Any, folder: Path, *, quiet: bool) -> None:
     """Generate into a temporary sibling of ``folder``, then move it into place."""
-    import os
     import shutil
     import tempfile
 
