@@ -124,6 +124,8 @@ def test_cli_table_exit_0(capsys):
     for name in ASSUMPTIONS | IDENTITIES:
         assert name in out
     assert "0 FAIL" in out.splitlines()[-1]
+    assert max(len(line) for line in out.splitlines()) <= 100
+    assert out.count("Notes on the paper's own proofs") == 1  # the paper's notes once, after the table
 
 
 def test_cli_json_is_the_contract_object(capsys):
@@ -138,8 +140,10 @@ def test_cli_json_is_the_contract_object(capsys):
 
 def test_printed_P_fails_and_names_3(capsys):
     assert main(["verify", str(PRINTED_P)]) == 1
-    fails = [line for line in capsys.readouterr().out.splitlines() if line.startswith("FAIL")]
-    assert any("p_solves_3" in line and "(3)" in line and "NOT positive definite" in line for line in fails)
+    text = capsys.readouterr().out
+    assert max(len(line) for line in text.splitlines()) <= 100  # wrapped at 100 columns
+    blocks = [" ".join(b.split()) for b in text.split("\nFAIL")[1:]]  # a FAIL row and its wrapped detail
+    assert any(b.split()[0] == "p_solves_3" and "(3)" in b and "NOT positive definite" in b for b in blocks)
     assert main(["verify", str(PRINTED_P), "--json"]) == 1
     obj = json.loads(capsys.readouterr().out)
     np.testing.assert_allclose(obj["Q"], [[-5, -0.1], [-0.1, 7]], atol=1e-12)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -155,7 +156,98 @@ def _parser() -> argparse.ArgumentParser:
         "-o", dest="out", metavar="OUT", default="results/paper", help="result folder (default: %(default)s)"
     )
     _add_sweep_export(sub)
+    _add_tune(sub)
     return p
+
+
+def _add_tune(sub: argparse._SubParsersAction) -> None:
+    """``smcgen tune`` (CONTRACT.md 5.6; docs/tune.md)."""
+    tu = sub.add_parser(
+        "tune",
+        help="choose gains by optimisation through the generated closed loop",
+        description="Tune numbers of the design (gains, F, ...) for an objective of the run metrics, averaged over "
+        "the scenarios and Monte Carlo draws; every candidate passes the spec's rules and the design checks. Writes "
+        "OUT/tuned.toml, OUT/tune.json, OUT/convergence.png and a held-out evaluation (docs/tune.md).",
+        epilog=EXIT_STATUS,
+    )
+    tu.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    tu.add_argument(
+        "--vary",
+        action="append",
+        required=True,
+        metavar="NAME[=LO:HI][,NAME[=LO:HI]...]",
+        help="the numbers to tune by their spec keys (mu, Gamma, epsilon, F, gamma, ...), with optional bounds "
+        "per entry (repeatable; required, no default; unbounded: the spec's value /100 to *100)",
+    )
+    tu.add_argument(
+        "--objective",
+        metavar="EXPR",
+        help="an expression of the metrics (iae, ise, control_energy, control_total_variation or tv, peak_abs_u, "
+        "final_error, reach_time, switch_time, guard_events, guard_episodes) and their baselines NAME_0 on the same "
+        "draw (default: iae / iae_0 + control_total_variation / tv_0)",
+    )
+    tu.add_argument(
+        "--scenario",
+        action="append",
+        metavar="NAME",
+        help="a scenario to average over (repeatable; default: nominal, else the spec's first)",
+    )
+    tu.add_argument(
+        "--samples",
+        type=int,
+        metavar="N",
+        help="Monte Carlo draws per scenario, drawn as below with seed 0; N held-out draws with seed N "
+        "(default: none, the nominal runs only)",
+    )
+    tu.add_argument(
+        "--x0-spread",
+        type=float,
+        default=0.0,
+        metavar="D",
+        help="draws: x0 = scenario x0 + U(-D, D) per state (default: 0.0, the scenario's x0)",
+    )
+    tu.add_argument(
+        "--amplitude", metavar="LO:HI", help="draws: disturbance amplitude factor, uniform (default: 1, as written)"
+    )
+    tu.add_argument(
+        "--frequency", metavar="LO:HI", help="draws: disturbance frequency factor, uniform (default: 1, as written)"
+    )
+    tu.add_argument(
+        "--noise-seeds",
+        action="store_true",
+        help="draws: draw i gets noise seed i (held-out: N + i) (default: the scenario's seed)",
+    )
+    tu.add_argument(
+        "--method",
+        choices=("gradient", "derivative-free"),
+        default="derivative-free",
+        help="derivative-free: CMA-ES over parallel sweeps (any switching, any objective); gradient: IPOPT with "
+        "CasADi's derivative of the horizon (sgn tuned as tanh, boundary layer epsilon/2) "
+        "(default: derivative-free)",
+    )
+    tu.add_argument(
+        "--max-evaluations",
+        type=int,
+        metavar="N",
+        help="budget: objective evaluations (derivative-free) or IPOPT iterations (gradient) "
+        "(default: 100 per tuned coordinate, at least 100; gradient 60)",
+    )
+    tu.add_argument(
+        "--workers", type=int, metavar="N", help="processes for the simulations (default: all cores; 1: this process)"
+    )
+    tu.add_argument(
+        "--artifacts",
+        metavar="DIR",
+        help="artifact folder, used if current (default: generated/<name> if current, else the cache)",
+    )
+    tu.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on stderr)")
+    tu.add_argument(
+        "-o",
+        dest="out",
+        metavar="OUT",
+        required=True,
+        help="result folder: tuned.toml, tune.json, convergence.png (required, no default)",
+    )
 
 
 def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
@@ -271,7 +363,7 @@ def _cmd_verify(a: argparse.Namespace) -> int:
         obj = {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "checks": [c.as_dict() for c in checks]}
         print(json.dumps(json_safe(obj), indent=1, allow_nan=False))  # NaN/Inf (a singular (3)) as null
     else:
-        print(format_table(checks))
+        print(format_table(checks, law=design.spec.controller.law))
     return 0 if ok else 1
 
 
@@ -357,6 +449,12 @@ def _cmd_export(a: argparse.Namespace) -> int:
     return run_cli(a)
 
 
+def _cmd_tune(a: argparse.Namespace) -> int:
+    from .apps.tune import run_cli
+
+    return run_cli(a)
+
+
 def _cmd_plot(a: argparse.Namespace) -> int:
     from .apps.plot import plot
 
@@ -417,10 +515,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             "plot": _cmd_plot,
             "sweep": _cmd_sweep,
             "export": _cmd_export,
+            "tune": _cmd_tune,
         }[args.command](args)
     except SmcgenError as exc:
         print(f"smcgen: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:  # the reader went away (smcgen verify SPEC | head): not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("smcgen: interrupted", file=sys.stderr)
         return 130

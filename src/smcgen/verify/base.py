@@ -359,21 +359,54 @@ def _sigma0(d: Design, scenario: str) -> np.ndarray:
 _LABEL = {"pass": "PASS", "fail": "FAIL", "finding": "NOTE", "warning": "WARN", "skipped": "SKIP"}
 
 
-def format_table(checks: Sequence[Check]) -> str:
-    """The ``smcgen verify`` table: status, name, equation, method, residual, detail; then a summary."""
+def format_table(checks: Sequence[Check], *, law: str | None = None, width: int = 100) -> str:
+    """The ``smcgen verify`` table, lines at most ``width`` columns; then the paper's notes; then a summary.
+
+    One row per check (status, name, equation, method, residual) with its detail wrapped below
+    it.  The findings about the paper's own proofs (NOTE) are the same for every plant: their
+    rows point to a numbered note, and the notes are printed once, after the table, where they
+    apply, i.e. where ``law`` (the spec's law) is one of the paper's (fixed, adaptive, barrier)
+    or not given.
+    """
+    import textwrap
+
     wn = max(len(c.name) for c in checks)
-    we = max(len(c.equation) for c in checks)
+    we = min(max(len(c.equation) for c in checks), 24)
     wm = max(len(c.method) for c in checks)
-    lines = [f"{'STATUS':<6}  {'CHECK':<{wn}}  {'EQUATION':<{we}}  {'METHOD':<{wm}}  {'RESIDUAL':<8}  DETAIL"]
+    indent = " " * 8
+    paper_law = law is None or law in ("fixed", "adaptive", "barrier")
+    lines = [f"{'STATUS':<6}  {'CHECK':<{wn}}  {'EQUATION':<{we}}  {'METHOD':<{wm}}  RESIDUAL"]
+    notes: list[Check] = []
     for c in checks:
         res = "-" if c.residual is None else f"{c.residual:.2g}"
-        lines.append(
-            f"{_LABEL[c.status]:<6}  {c.name:<{wn}}  {c.equation:<{we}}  {c.method:<{wm}}  {res:<8}  {c.detail}"
-        )
+        eq = c.equation if len(c.equation) <= we else c.equation[: we - 3] + "..."
+        lines.append(f"{_LABEL[c.status]:<6}  {c.name:<{wn}}  {eq:<{we}}  {c.method:<{wm}}  {res}"[:width])
+        if c.status == "finding":
+            notes.append(c)
+            text = (
+                f"a finding about the paper's own proof: note {len(notes)} below"
+                if paper_law
+                else "a finding about the paper's proof of its own laws (not this spec's law)"
+            )
+        else:
+            text = c.detail
+        lines += textwrap.wrap(text, width, initial_indent=indent, subsequent_indent=indent, break_on_hyphens=False)
+    if notes and paper_law:
+        lines += [
+            "",
+            "Notes on the paper's own proofs (they hold for every plant; docs/paper_audit.md has the evidence):",
+        ]
+        for k, c in enumerate(notes, 1):
+            head = f"{k}. {c.name} {c.equation}: "
+            lines += textwrap.wrap(
+                head + c.detail.removeprefix("finding: "), width, subsequent_indent="   ", break_on_hyphens=False
+            )
     count = {k: sum(c.status == k for c in checks) for k in STATUSES}
-    lines.append(
+    summary = (
         f"{len(checks)} checks: {count['pass']} PASS, {count['finding']} NOTE (passed; a finding about the "
         f"paper's own claim), {count['warning']} WARN (passed), {count['fail']} FAIL"
         + (f", {count['skipped']} SKIP (not applicable to this design)" if count["skipped"] else "")
     )
+    lines.append("")
+    lines += textwrap.wrap(summary, width)
     return "\n".join(lines)
