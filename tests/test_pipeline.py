@@ -148,3 +148,16 @@ def test_generate_with_nothing_changed_does_not_derive(tmp_path):
     # forced artifacts are never "current" for a generation without --force
     man = json.loads((folder / "manifest.json").read_text())
     assert man["forced"] is False
+
+
+def test_a_term_not_differentiable_at_0_gets_a_note():
+    """abs(x) in an x2 equation: A21 takes its derivative at 0 as 0 (the term goes into f), and the tool says so."""
+    import pytest
+
+    from smcgen.errors import SmcgenWarning
+
+    raw = _spec_with(dynamics=["y", "-abs(x) - 2*sin(x) - y + u + w"])
+    with pytest.warns(SmcgenWarning, match=r"Abs\(x\) is not differentiable at x = 0"):
+        spec = parse_spec(raw)
+    rf = regular_form(spec.plant)
+    assert rf.A21[0, 0] == -2  # abs contributes nothing to the linear part

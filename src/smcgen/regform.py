@@ -85,6 +85,35 @@ def _constant(M: sp.Matrix, forbidden: set[sp.Symbol]) -> bool:
     return not (M.free_symbols & forbidden)
 
 
+_NONSMOOTH = (sp.Abs, sp.sign, sp.Min, sp.Max, sp.Piecewise, sp.Heaviside)
+_WARNED: set[str] = set()  # once per message and process (a spec is put in regular form more than once)
+
+
+def _note_nonsmooth(res: sp.Matrix, states: set[sp.Symbol], plant: PlantLike, r: int) -> None:
+    """Warn where an x2 equation holds a term that is not differentiable at x = 0 (abs, sign, min, max, ifelse).
+
+    A21 and A22 are derivatives at the origin (CONTRACT.md section 2); SymPy differentiates abs(x)
+    to sign(x), which is 0 at x = 0, so such a term contributes nothing to A21, A22 and all of itself
+    to f(x).  That is the rule applied exactly, but silently surprising: say so.
+    """
+    import warnings
+
+    from .errors import SmcgenWarning
+
+    for i in range(res.rows):
+        terms = [a for a in res[i].atoms(*_NONSMOOTH) if a.free_symbols & states]
+        if terms:
+            shown = ", ".join(sorted(str(a) for a in terms)[:3])
+            msg = (
+                f"plant.dynamics[{r + i}]: {shown} is not differentiable at x = 0: A21 and A22 take its "
+                "derivative there as 0, so the term goes into f(x) whole (CONTRACT.md section 2); "
+                "write a smooth term if the linear part should see it"
+            )
+            if msg not in _WARNED:
+                _WARNED.add(msg)
+                warnings.warn(msg, SmcgenWarning, stacklevel=2)
+
+
 def regular_form(plant: PlantLike) -> RegularForm:
     """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
     n, m = plant.n, plant.m
@@ -144,6 +173,7 @@ def regular_form(plant: PlantLike) -> RegularForm:
             f"plant.dynamics[{r + i}]: expected inputs and disturbances to enter additively "
             f"(B u + w in (2)), found {plant.dynamics_text[r + i]!r}"
         )
+    _note_nonsmooth(res, states, plant, r)
     zero = {s: 0 for s in plant.x}
     A21 = res.jacobian(x1).subs(zero)
     A22 = res.jacobian(x2).subs(zero)
