@@ -390,10 +390,13 @@ def test_every_verdict_is_consistent_with_its_conditions(claims):
             assert len({json.dumps(r["value"]) for r in rows}) == len(rows), (c["id"], choice)  # no value twice
 
 
-def test_the_open_choices_are_varied_and_plant_substeps_is_not_claimed(claims, paper_out):
+def test_the_open_choices_are_varied(claims, paper_out):
     choices = {cond["choice"] for c in claims["claims"] for cond in c["conditions"]}
     assert REQUIRED_CHOICES <= choices, REQUIRED_CHOICES - choices
-    assert "plant_substeps" not in choices  # CONTRACT 5.5 is not implemented: no verdict without a run
+    subs = sorted(
+        {cond["value"] for c in claims["claims"] for cond in c["conditions"] if cond["choice"] == "plant_substeps"}
+    )
+    assert subs == [1, 10, 100]  # the 1 ms controller against a plant integrated at dt / K (CONTRACT 5.5)
     dts = sorted({cond["value"] for c in claims["claims"] for cond in c["conditions"] if cond["choice"] == "dt"})
     assert dts == pytest.approx([1e-5, 1e-4, 1e-3])
     noise = {cond["value"] for c in claims["claims"] for cond in c["conditions"] if cond["choice"] == "noise"}

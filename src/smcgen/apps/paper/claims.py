@@ -558,6 +558,9 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
     dt = c.dt
     for v in (dt, dt / 10, dt / 100):
         out.append(_c("dt", v, f"dt = {v * 1e3:g} ms", {"scenario.dt": v}, spec=v == dt))
+    for K in (1, 10, 100):  # a sampled controller at the spec's dt against a plant integrated at dt / K
+        ov_k = {"scenario.plant_substeps": K} if K != 1 else {}
+        out.append(_c("plant_substeps", K, f"plant sub-steps K = {K} (plant at dt/{K})", ov_k, spec=K == 1))
     G0 = ref.get("G")
     for G in [G0] + [g for g in ([[0.5, 1]], [[2, 1]], [[5, 1]]) if g != G0]:
         out.append(
@@ -796,6 +799,8 @@ def claims_table(study: Study) -> str:
 
 WHY = {
     "dt": "the paper gives no sample time or solver; the sampled sign law's band scales with dt",
+    "plant_substeps": "the paper gives no solver: the plant integrated finer than the controller samples "
+    "(the same 1 ms controller) separates sampling from integration error",
     "reference.G": "[1]'s surface is reconstructed; G sets its zero dynamics ẋ = −(g1/g2) x",
     "reference.beta": "[1]'s weight of the derivative term is not known",
     "reference.eta": "[1]'s switching gain: = μ in the spec; matched to the proposed law's effort (below)",
@@ -1054,12 +1059,10 @@ def results_markdown(m: Lookup, c: Context, study: Study, sections: Sequence[str
             "a variation of [1] leaves the proposed law's columns as they are, and the other way round):",
             "",
             effects_table(m, study),
-            "**Not yet evaluated: plant sub-steps** (`plant_substeps`, CONTRACT.md 5.5: a sampled controller "
-            "against a finely integrated plant). The override `scenario.plant_substeps` is not implemented "
-            "yet (the gate refuses it as an unknown key), so this condition is left out of `claims.json` "
-            "rather than given a verdict it did not earn. Until it exists, the `dt` condition changes the "
-            "controller's sample time and the plant's integration step together: a verdict that flips with "
-            "dt may flip through either.",
+            "**dt and plant sub-steps**: the `dt` condition changes the controller's sample time and the "
+            "plant's integration step together; `plant_substeps` keeps the controller at the spec's dt and "
+            "integrates the plant with K RK4 steps per sample (CONTRACT.md 5.5), so a verdict that flips with "
+            "dt but not with K flips through the sampling, not through the integration.",
             "",
             (skipped + "\n") if skipped else "",
             *sections,
