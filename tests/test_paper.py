@@ -417,7 +417,7 @@ def test_the_open_choices_are_varied(claims, paper_out):
     assert by["thm2_reaching_bound"]["baseline_verdict"] == "holds"
     assert by["thm34_barrier_holds_noise"]["baseline_verdict"] == "fails"
     results = (paper_out[0] / "results.md").read_text()
-    assert "plant_substeps" in results and "Not yet evaluated" in results
+    assert "plant_substeps" in results and "integrates the plant with K RK4 steps per sample" in results
 
 
 def test_results_md_tabulates_every_claim_and_the_paper_side_by_side(claims, paper_out):
