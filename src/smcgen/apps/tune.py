@@ -42,7 +42,8 @@ What is tuned, and how (docs/tune.md has the study on the paper plant):
   tuned values on draws not used for tuning (seed ``samples``; with noise seeds the held-out seeds
   start after the tuning ones), normalised by the paired held-out baseline runs.
 
-Nothing here prints: progress goes through tqdm, messages through ``logging`` (``smcgen.apps.tune``).
+Nothing here prints but :func:`run_cli` (the command's report, as ``smcgen sweep``'s): progress goes through
+tqdm, messages through ``logging`` (``smcgen.apps.tune``).
 """
 
 from __future__ import annotations
