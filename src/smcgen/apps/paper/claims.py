@@ -1066,6 +1066,11 @@ def results_markdown(m: Lookup, c: Context, study: Study, sections: Sequence[str
             "",
             (skipped + "\n") if skipped else "",
             *sections,
+            "**Gains chosen by optimisation instead of by hand**: `smcgen tune` (docs/tune.md) tunes μ, Γ, ε and F "
+            "through the compiled loop against held-out Monte Carlo draws; the chattering-against-accuracy "
+            "trade-off it measures on this plant, and what its default objective leaves out (peak |u|, whether "
+            "the loop slides), are tabulated there.",
+            "",
             "## What each contribution (i)-(iv) changes in the numbers",
             "",
             "(i) the nonlinear surface (4) and (iii) the function φ in it are one knob here: with γ = 0 the surface "
