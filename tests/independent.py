@@ -158,7 +158,8 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     boundary_layer, and the "reference" sub-dict).
     scen: t_final, dt, x0, disturbance (callable t -> array of m), noise
     (None or {power, sample_time, seed}), plant_substeps (K, default 1), u_max and
-    du_max (m numbers each, or None; CONTRACT.md 5.3); ctrl["anti_windup"] "none" | "freeze".
+    du_max (m numbers each, or None; CONTRACT.md 5.3); ctrl["anti_windup"] "none" | "freeze";
+    reference (t -> (x_r(t), d/dt x_r(t)), hand-derived, or None; CONTRACT.md 5.2).
     law: "adaptive" | "fixed" | "barrier" | "reference" | "super_twisting" (default ctrl["law"]).
 
     Returns arrays over the samples k = 0..N-1: t, x (true x_k), y (measured),
@@ -212,8 +213,12 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     P = design_P(plant, ctrl)
     A12TP = A12.T @ P  # m x (n-m)
     gamma = np.asarray(ctrl["gamma"], dtype=float).reshape(m)
+    reference = scen.get("reference")  # CONTRACT.md 5.2: t -> (x_r(t), d/dt x_r(t)), or None
     x1_ref = ctrl.get("x1_ref")
-    x1_ref = x0[:n1] if x1_ref is None else np.asarray(x1_ref, dtype=float)
+    if x1_ref is None:  # the x1 part of x0 (of x0 - x_r(0) with a reference)
+        x1_ref = x0[:n1] if reference is None else x0[:n1] - np.asarray(reference(0.0)[0], dtype=float)[:n1]
+    else:
+        x1_ref = np.asarray(x1_ref, dtype=float)
     ref2 = float(x1_ref @ x1_ref)  # |x1_ref|^2
     omega = float(ctrl.get("omega", math.nan))  # super_twisting needs none of these five
     a_exp, b_exp = ctrl.get("exponent", (5, 3))
@@ -241,6 +246,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     t = np.arange(N) * dt
     X = np.full((N + 1, n), np.nan)
     X[0] = x0
+    XR = np.zeros((N + 1, n))  # x_r(t_k) (zeros without a reference)
     U = np.full((N, m), np.nan)  # the applied input (= the commanded one without limits)
     UCMD = np.full((N, m), np.nan)  # the commanded input
     S = np.full((N, m), np.nan)
@@ -266,7 +272,15 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
         tk = k * dt  # t_k = k dt, computed from k
         xk = X[k]
         yk = xk + noise[k]  # measurement y_k = x_k + n_k
-        y1, y2 = yk[:n1], yk[n1:]
+        if reference is None:
+            y1, y2 = yk[:n1], yk[n1:]
+            fk = plant.f(yk)
+        else:  # CONTRACT.md 5.2: e_k = y_k - x_r,k in place of y_k; f~ = f(y) + A21 x1r + A22 x2r - d/dt x2r
+            xr, xrd = (np.asarray(v, dtype=float) for v in reference(tk))
+            XR[k] = xr
+            ek = yk - xr
+            y1, y2 = ek[:n1], ek[n1:]
+            fk = plant.f(yk) + A21 @ xr[:n1] + A22 @ xr[n1:] - xrd[n1:]
         margin = np.inf
 
         if law == "super_twisting":
@@ -282,7 +296,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 B,
                 (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ y1
                 + (C1 @ A12 + A22) @ y2
-                + plant.f(yk)
+                + fk
                 + k1 * np.sign(s) * np.sqrt(np.abs(s))
                 - z,
             )
@@ -308,7 +322,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 -beta * (q_exp / p_exp) * _sig(zdot, 2.0 - pq)
                 - (kref + eta) * sw(sigma)
                 - GA11 @ x1dot
-                - GA12 @ (A21 @ y1 + A22 @ y2 + plant.f(yk)),
+                - GA12 @ (A21 @ y1 + A22 @ y2 + fk),
             )
             if not np.all(np.isfinite(u)):
                 status = f"failed: non-finite commanded u at sample {k}"
@@ -360,7 +374,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
                 B,
                 (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ y1
                 + (C1 @ A12 + A22) @ y2
-                + plant.f(yk)
+                + fk
                 + omega * spow
                 + (vhat + mu) * sw(sigma),
             )
@@ -420,10 +434,14 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
             status = f"failed: non-finite state at sample {k + 1}"
             break
 
+    if reference is not None:
+        XR[N] = np.asarray(reference(N * dt)[0], dtype=float)
     return {
         "t": t,
         "x": X[:N],
         "x_final": X[N],
+        "x_ref": XR[:N],
+        "x_ref_final": XR[N],
         "y": X[:N] + noise,
         "noise": noise,
         "u": U,
@@ -462,7 +480,7 @@ def summarize(res: dict, ctrl: dict) -> dict:
     g = res["guard"]
     guard_events = [int(k) for k in np.flatnonzero(g)]
     episodes = int(np.count_nonzero(g & ~np.concatenate([[False], g[:-1]])))
-    x, u = res["x"], res["u"]
+    x, u = res["x"] - res["x_ref"], res["u"]  # the error x_k - x_r,k (CONTRACT.md 5.2)
     return {
         "law": res["law"],
         "steps": res["N"],
@@ -471,6 +489,7 @@ def summarize(res: dict, ctrl: dict) -> dict:
         "reach_time": reach_time,
         "switch_time": switch_time,
         "final_state": [float(v) for v in res["x_final"]],
+        "final_error": [float(v) for v in res["x_final"] - res["x_ref_final"]],
         "max_abs_sigma_after_switch": max_after,
         "guard_events": guard_events,
         "guard_episodes": episodes,

@@ -134,13 +134,58 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
         )
         out[step.name()] = step
 
+    tr = design.tracking
+    if tr is not None:  # CONTRACT.md 5.2: the laws in the error coordinates, ref = [x_r (n), d/dt x2r (m)]
+        for law, exprs in tr.laws.items():
+            state = list(exprs["state"])
+            nc = len(state)
+            y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
+            ref = ca.SX.sym("ref", n + m)
+            memo = _param_memo(design, p)
+            ys, rs = ca.vertsplit(y), ca.vertsplit(ref)
+            memo.update(zip(spec.plant.x, ys, strict=True))
+            memo.update(zip(tr.e, [ys[i] - rs[i] for i in range(n)], strict=True))
+            memo.update(zip(tr.xr, rs[:n], strict=True))
+            memo.update(zip(tr.x2r_dot, rs[n:], strict=True))
+            memo[design.dt] = dt
+            memo.update(zip(state, ca.vertsplit(xc), strict=True))
+            u = _convert(exprs["u"], memo)
+            log = ca.vertcat(
+                u,
+                _convert(exprs["s"], memo),
+                _convert(exprs["sigma"], memo),
+                to_casadi(exprs["vhat"], memo),
+                to_casadi(exprs["mode"], memo),
+                to_casadi(exprs["guard"], memo),
+                to_casadi(exprs["switched"], memo),
+            )
+            ctrl = ca.Function(
+                f"{name}_controller_{law}_track",
+                [y, xc, p, dt, ref],
+                [u, _convert(exprs["state_next"], memo), log],
+                ["y", "xc", "p", "dt", "ref"],
+                ["u", "xc_next", "log"],
+            )
+            out[ctrl.name()] = ctrl
+
     tsym = ca.SX.sym("t")
     vals = spec.plant.parameter_values
+    theta = ca.SX.sym("theta", len(spec.plant.theta))
     for sname, scen in spec.scenarios.items():
         memo = {design.t: tsym}
         wexpr = _convert([e.xreplace(vals) for e in scen.disturbance], memo)
         fw = ca.Function(f"{name}_w_{sname}", [tsym], [wexpr], ["t"], ["w"])
         out[fw.name()] = fw
+        if scen.reference is not None:  # x_r(t) and d/dt x_r(t) in the plant parameters (re-checked on override)
+            memo = {design.t: tsym, **dict(zip(spec.plant.theta, ca.vertsplit(theta), strict=True))}
+            fr = ca.Function(
+                f"{name}_ref_{sname}",
+                [tsym, theta],
+                [_convert(list(scen.reference.expressions), memo), _convert(list(scen.reference.derivative), memo)],
+                ["t", "theta"],
+                ["r", "rdot"],
+            )
+            out[fr.name()] = fr
     return out
 
 
@@ -178,6 +223,19 @@ def manifest_for(
             "noise": None
             if s.noise is None
             else {"power": list(s.noise.power), "sample_time": s.noise.sample_time, "seed": s.noise.seed},
+            **(
+                {}
+                if s.reference is None
+                else {
+                    "reference": {
+                        "expressions": list(s.reference.text),
+                        "function": f"{spec.name}_ref_{k}",
+                        "zero": s.reference.zero,
+                        "check": s.reference.check,
+                        "equations": list(s.reference.equations),
+                    }
+                }
+            ),
         }
         for k, s in spec.scenarios.items()
     }

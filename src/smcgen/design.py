@@ -32,6 +32,7 @@ __all__ = [
     "Design",
     "DesignContext",
     "Parameter",
+    "Tracking",
     "derive",
     "spow",
     "switching_function",
@@ -123,6 +124,7 @@ class Design:
     u_vhat: sp.Matrix | None  # u of (13)/(21) with vhat a free symbol
     v_psb: sp.Expr | None  # (24)
     laws: dict[str, LawExpressions] = field(repr=False)
+    tracking: Tracking | None = field(default=None, repr=False)  # CONTRACT.md 5.2: a scenario tracks x_r(t)
 
     @property
     def n(self) -> int:
@@ -141,6 +143,53 @@ class Design:
         """``expr`` with the spec's numbers in place of the parameter symbols."""
         vals = self.values if exact else {k: sp.Float(float(v), 17) for k, v in self.values.items()}
         return expr.xreplace(vals)
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """The laws in the error coordinates e = y - x_r (CONTRACT.md 5.2), where a scenario tracks a reference.
+
+    The error obeys (1)-(2) with f replaced by f~ = f(y) + A21 x1r + A22 x2r - d/dt x2r, provided
+    d/dt x1r = A11 x1r + A12 x2r (checked per scenario, :class:`smcgen.spec.Tracking`).  ``e``, ``xr``
+    and ``x2r_dot`` are symbols: the generated controller ``<name>_controller_<law>_track`` takes
+    ``ref = [x_r (n), d/dt x2r (m)]`` and computes e = y - x_r; f~ and B are at the measured y.
+    ``phi``, ``C1``, ``s``, ``x1dot`` and ``phidot`` are section 3's with e in place of y.
+    """
+
+    e: sp.Matrix
+    xr: sp.Matrix
+    x2r_dot: sp.Matrix
+    f_tilde: sp.Matrix
+    phi: sp.Matrix
+    C1: sp.Matrix
+    s: sp.Matrix
+    x1dot: sp.Matrix
+    phidot: sp.Matrix
+    model_part: sp.Matrix
+    laws: dict[str, LawExpressions] = field(repr=False)
+
+
+def _tracking(ctx: DesignContext, rf: RegularForm, P: sp.Matrix, c: Any) -> Tracking:
+    """The tracking design of every law that owns functions (see :class:`Tracking`)."""
+    spec = ctx.spec
+    plant = spec.plant
+    r = plant.n - plant.m
+    e = sp.Matrix([sp.Dummy(f"e_{name}", real=True) for name in plant.states])
+    xr = sp.Matrix([sp.Dummy(f"{name}_r", real=True) for name in plant.states])
+    x2r_dot = sp.Matrix([sp.Dummy(f"d{name}_r", real=True) for name in plant.states[r:]])
+    sub = dict(zip(plant.x, e, strict=True))
+    phi, C1, s, x1dot, phidot = (M.xreplace(sub) for M in (ctx.phi, ctx.C1, ctx.s, ctx.x1dot, ctx.phidot))
+    e1, e2 = e[:r, :], e[r:, :]
+    f_tilde = rf.f + rf.A21 * xr[:r, :] + rf.A22 * xr[r:, :] - x2r_dot
+    dPhi = sp.diag(*phidot)
+    model_part = (C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * e1 + (C1 * rf.A12 + rf.A22) * e2 + f_tilde
+    tctx = DesignContext(
+        spec, rf, ctx.sym, ctx.dt, ctx.t, phi, C1, s, x1dot, phidot, model_part, error=(e1, e2), f_tilde=f_tilde
+    )
+    laws = {
+        law.name: law.expressions(tctx) for law in REGISTRY.values() if law.function == law.name and law.available(c)
+    }
+    return Tracking(e, xr, x2r_dot, f_tilde, phi, C1, s, x1dot, phidot, model_part, laws)
 
 
 class _Table:
@@ -236,6 +285,8 @@ def derive(spec: Spec) -> Design:
             laws[law.name] = law.expressions(ctx)
     ntsm = ctx.cache.get("ntsm")
     ref_k = laws["reference"]["state"][0] if "reference" in laws else None
+    tracks = any(sc.reference is not None and not sc.reference.zero for sc in spec.scenarios.values())
+    tracking = _tracking(ctx, rf, P, c) if tracks else None
     return Design(
         spec=spec,
         rf=rf,
@@ -263,4 +314,5 @@ def derive(spec: Spec) -> Design:
         u_vhat=None if ntsm is None else ntsm.u_vhat,
         v_psb=None if ntsm is None else ntsm.v_psb,
         laws=laws,
+        tracking=tracking,
     )

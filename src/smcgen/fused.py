@@ -205,7 +205,7 @@ class FusedHorizon:
         self.step = step_function(art, st)
         self.backend = art.backend
         man = art.manifest
-        per_sample = [3, 4] + [6 + i for i, (_, _, each) in enumerate(st.extra_inputs(art.m)) if each]
+        per_sample = [3, 4] + [6 + i for i, (_, _, each) in enumerate(st.extra_inputs(art.n, art.m)) if each]
         self.per_sample = tuple(per_sample)
         if st.base:
             step_name = man["laws"][st.function]["step"]

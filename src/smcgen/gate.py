@@ -47,7 +47,16 @@ from .errors import SpecError, VerificationError
 from .laws import LAW_NAMES, REGISTRY, get_law
 from .manifest import Manifest
 
-__all__ = ["DesignCheck", "Resolved", "apply_overrides", "parse_set", "resolve", "solve_lyapunov_3"]
+__all__ = [
+    "DesignCheck",
+    "Resolved",
+    "apply_overrides",
+    "parse_set",
+    "reference_grid",
+    "reference_residual",
+    "resolve",
+    "solve_lyapunov_3",
+]
 
 #: relative residual of (3) accepted for P (the solver reaches about 1e-15)
 RESIDUAL_TOL = 1e-9
@@ -87,6 +96,13 @@ class Resolved:
     forced: tuple[str, ...]  # names of failed checks run anyway (force=True)
     overrides: dict[str, Any]
     values: dict[str, Any] = field(repr=False)  # every parameter by its manifest name, as packed
+    reference: dict[str, Any] | None = None  # the scenario's reference (the manifest's entry; CONTRACT.md 5.2)
+    theta: np.ndarray | None = None  # the plant parameters in the order of the generated functions
+
+    @property
+    def tracks(self) -> bool:
+        """The run tracks a non-zero reference (a zero one is the regulation run, bit for bit)."""
+        return self.reference is not None and not self.reference["zero"]
 
     @property
     def epsilon(self) -> float:
@@ -278,6 +294,32 @@ def design_checks(A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray
     ]
 
 
+# --------------------------------------------------------------------------- a reference against the x1 equations
+
+
+def reference_residual(
+    R: np.ndarray, RD: np.ndarray, A11: np.ndarray, A12: np.ndarray
+) -> tuple[bool, int, int, float, float]:
+    """d/dt x1r - (A11 x1r + A12 x2r) at every sample (CONTRACT.md 5.2), relative to 1e-9.
+
+    ``R`` and ``RD`` are x_r and d/dt x_r at the sample times, shape ``(N, n)``.  The residual of
+    equation i at sample k may be at most 1e-9 times the size of its terms there,
+    max(|d/dt x1r_i|, sum_j |A11_ij x1r_j| + sum_j |A12_ij x2r_j|).  Returns ``(ok, k, i, residual,
+    scale)`` of the worst sample.
+    """
+    r = A11.shape[0]
+    x1, x2, d1 = R[:, :r], R[:, r:], RD[:, :r]
+    rhs = x1 @ A11.T + x2 @ A12.T
+    res = np.abs(d1 - rhs)
+    scale = np.maximum(np.abs(d1), np.abs(x1) @ np.abs(A11).T + np.abs(x2) @ np.abs(A12).T)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(res == 0, 0.0, res / np.maximum(scale, 1e-300))
+    ratio = np.where(np.isfinite(ratio), ratio, np.inf)
+    k, i = np.unravel_index(int(np.argmax(ratio)), ratio.shape) if ratio.size else (0, 0)
+    ok = bool(ratio.size == 0 or ratio[k, i] <= rules.REFERENCE_TOL)
+    return ok, int(k), int(i), float(res[k, i]) if ratio.size else 0.0, float(scale[k, i]) if ratio.size else 0.0
+
+
 # --------------------------------------------------------------------------- resolve
 
 _CACHE: OrderedDict[tuple[Any, ...], Resolved] = OrderedDict()
@@ -370,7 +412,17 @@ def _resolve(
         k: float(rules.number(v, f"plant.parameters.{k}")) for k, v in raw["plant"].get("parameters", {}).items()
     }
     c = rules.controller_values(raw["controller"], n, m, LAW_NAMES)
-    sc = rules.scenario_values(scen_name, raw["scenario"][scen_name], n, m, c.x1_ref is not None)
+    # CONTRACT.md 5.2: a reference (its expressions are compiled: the generated <name>_ref_<scenario>)
+    ref_entry = man["scenarios"][scen_name].get("reference")
+    theta = np.array([plant_values[e.name[len("plant.") :]] for e in man.parameters if e.name.startswith("plant.")])
+    ref0 = None
+    if ref_entry is not None:
+        if ref_entry["zero"]:
+            ref0 = [0.0] * n
+        else:
+            r0, _ = man.deserialize(ref_entry["function"])(0.0, theta)
+            ref0 = np.asarray(r0, float).ravel().tolist()
+    sc = rules.scenario_values(scen_name, raw["scenario"][scen_name], n, m, c.x1_ref is not None, ref0)
     law_obj = get_law(law_name)
     if not law_obj.available(c):
         raise SpecError(f"--law {law_name}: the controller table no longer has what the law needs")
@@ -380,7 +432,7 @@ def _resolve(
         {
             "F": c.F,
             "gamma": c.gamma,
-            "x1_ref": c.x1_ref if c.x1_ref is not None else list(sc.x0[:r]),
+            "x1_ref": c.x1_ref if c.x1_ref is not None else _default_x1_ref(sc.x0[:r], ref_entry, ref0),
             "switching": SWITCHING_CODES[c.switching],
             "boundary_layer": c.boundary_layer if c.boundary_layer is not None else 1,
             "omega": c.omega,
@@ -435,6 +487,8 @@ def _resolve(
                 "controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
                 f"G A12 B), found G A12 = {rules.show(GA12.tolist())}"
             )
+    if ref_entry is not None and not ref_entry["zero"] and ref_entry["check"] != "symbolic" and ov:
+        _check_reference(man, scen_name, ref_entry, sc, theta, A11, A12)
     checks = design_checks(A11, A12, F, Q, P)
     failed = [ch for ch in checks if not ch.passed]
     recorded = {ch.get("name") for ch in man.get("checks", []) if not ch.get("passed", True)}
@@ -461,7 +515,37 @@ def _resolve(
         forced=tuple(ch.name for ch in failed),
         overrides=_plain(ov),
         values=values,
+        reference=None if ref_entry is None else dict(ref_entry),
+        theta=theta,
     )
+
+
+def _default_x1_ref(x1: Any, ref_entry: Any, ref0: Any) -> list[float]:
+    """The default x1_ref: the x1 part of x0, or of x0 - x_r(0) where the scenario tracks x_r (CONTRACT.md 5.2)."""
+    if ref_entry is None or ref_entry["zero"]:
+        return list(x1)
+    return [a - b for a, b in zip(x1, ref0, strict=False)]
+
+
+def reference_grid(man: Manifest, function: str, theta: np.ndarray, N: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """x_r and d/dt x_r at t_k = k dt, k = 0..N: two ``(N + 1, n)`` arrays (the generated ``<name>_ref_<scenario>``)."""
+    fr = man.deserialize(function).map(N + 1)
+    T = np.arange(N + 1) * dt
+    R, RD = fr(T.reshape(1, -1), np.repeat(np.asarray(theta, float).reshape(-1, 1), N + 1, axis=1))
+    return np.asarray(R, float).T, np.asarray(RD, float).T
+
+
+def _check_reference(
+    man: Manifest, scen: str, ref_entry: Any, sc: rules.ScenarioValues, theta: np.ndarray, A11: Any, A12: Any
+) -> None:
+    """Re-check a reference that simplification could not prove against the x1 equations, with these numbers."""
+    R, RD = reference_grid(man, ref_entry["function"], theta, sc.steps, sc.dt)
+    ok, k, i, res, _ = reference_residual(R, RD, A11, A12)
+    if not ok:  # the message of the spec path (smcgen.spec.reference_message)
+        raise SpecError(
+            f"scenario.{scen}.reference: the x1 equations are not satisfied: {ref_entry['equations'][i]} "
+            f"(|residual| = {res:.3g} at t = {k * sc.dt:g})"
+        )
 
 
 def _pack(man: Manifest, values: Mapping[str, Any]) -> np.ndarray:

@@ -57,7 +57,9 @@ CONTROLLER_KEYS = {
     "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
     "super_twisting", "anti_windup",
 }  # fmt: skip
-SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps", "u_max", "du_max"}
+SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps", "u_max", "du_max", "reference"}
+#: relative tolerance of the numeric check of a reference against the x1 equations (CONTRACT.md 5.2)
+REFERENCE_TOL = 1e-9
 #: plant RK4 steps per scenario, t_final / dt * plant_substeps: the disturbance is tabulated at every stage time
 MAX_PLANT_STEPS = MAX_STEPS
 _SHOW = 60  # characters of a found value quoted in a message
@@ -393,8 +395,14 @@ class ScenarioValues:
         return self.u_max is not None or self.du_max is not None
 
 
-def scenario_values(name: str, raw: Any, n: int, m: int, x1_ref_given: bool) -> ScenarioValues:
-    """Validate the numbers of ``[scenario.<name>]`` (keys, t_final, dt, x0, noise)."""
+def scenario_values(
+    name: str, raw: Any, n: int, m: int, x1_ref_given: bool, reference0: Sequence[float] | None = None
+) -> ScenarioValues:
+    """Validate the numbers of ``[scenario.<name>]`` (keys, t_final, dt, x0, noise, limits, sub-steps).
+
+    ``reference0`` is x_r(0) where the scenario tracks a reference (CONTRACT.md 5.2): the default
+    x1_ref is then the x1 part of x0 - x_r(0).
+    """
     w = f"scenario.{name}"
     if not isinstance(raw, dict):
         raise SpecError(f"{w}: expected a table, found {kind(raw)} {show(raw)}")
@@ -413,7 +421,14 @@ def scenario_values(name: str, raw: Any, n: int, m: int, x1_ref_given: bool) -> 
         )
     x0 = tuple(float(v) for v in vector(raw["x0"], f"{w}.x0", n))
     r = n - m
-    if not x1_ref_given and not sum(v * v for v in x0[:r]) > 0:
+    if reference0 is not None:
+        e0 = [a - float(b) for a, b in zip(x0[:r], reference0[:r], strict=True)]
+        if not x1_ref_given and not sum(v * v for v in e0) > 0:
+            raise SpecError(
+                f"{w}.x0: expected x0 - x_r(0) with a non-zero x1 part, found {e0}: the default x1_ref = "
+                "x1(0) - x1r(0) gives |x1_ref| = 0 in (6); set controller.x1_ref"
+            )
+    elif not x1_ref_given and not sum(v * v for v in x0[:r]) > 0:
         raise SpecError(
             f"{w}.x0: expected a non-zero x1 part, found {list(x0[:r])}: the default x1_ref = x1(0) "
             "gives |x1_ref| = 0 in (6); set controller.x1_ref"

@@ -61,6 +61,18 @@ class SimulationResult:
     plant_substeps: int = 1  # K: RK4 steps of the plant per sample (CONTRACT.md 5.5)
     u_cmd: np.ndarray | None = None  # with actuator limits: the commanded input (u is the applied one)
     limits: dict[str, Any] | None = None  # with actuator limits: u_max, du_max, anti_windup (CONTRACT.md 5.3)
+    x_ref: np.ndarray | None = None  # with a reference: x_r(t_k) per row (CONTRACT.md 5.2)
+    x_ref_final: np.ndarray | None = None  # x_r(t_N)
+
+    @property
+    def error(self) -> np.ndarray:
+        """x_k - x_r(t_k) (x_k without a reference): what iae and ise measure."""
+        return self.x if self.x_ref is None else self.x - self.x_ref
+
+    @property
+    def final_error(self) -> np.ndarray:
+        """x_N - x_r(t_N) (CONTRACT.md 5.2; x_N without a reference)."""
+        return self.x_final if self.x_ref_final is None else self.x_final - self.x_ref_final
 
     @property
     def ok(self) -> bool:
@@ -108,8 +120,9 @@ class SimulationResult:
             "max_abs_sigma_after_switch": float(after.max()) if after.size else None,
             "guard_events": int(g.sum()),
             "guard_episodes": int(np.count_nonzero(g[1:] & ~g[:-1]) + (1 if g.size and g[0] else 0)),
-            "iae": float(dt * np.abs(self.x).sum()),
-            "ise": float(dt * (self.x**2).sum()),
+            "final_error": [finite_or_none(v) for v in self.final_error],
+            "iae": float(dt * np.abs(self.error).sum()),
+            "ise": float(dt * (self.error**2).sum()),
             "control_energy": float(dt * (self.u**2).sum()),
             "control_total_variation": float(du),
             "peak_abs_u": float(np.abs(self.u).max()) if self.u.size else None,
@@ -342,11 +355,20 @@ def simulate(
     scen = art.scenario(sc.name)
     m = art.m
     K = sc.plant_substeps
-    structure = structure_of(art, law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze")
+    structure = structure_of(
+        art, law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks
+    )
     W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K)
     NZ = _noise(art, sc, N, dt)
     xc0 = initial_state(structure, xc0, m)
-    extras = [limit_vector(sc.u_max, sc.du_max, m)] if structure.limits else []
+    XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
+    extras: list[np.ndarray] = []
+    if rv.reference is not None:
+        XR, XRD = reference_values(art, rv, N, dt)
+        if structure.track:
+            extras.append(np.hstack([XR[:N], XRD[:N, art.n - m :]]))  # ref = [x_r, d/dt x2r] per sample
+    if structure.limits:
+        extras.append(limit_vector(sc.u_max, sc.du_max, m))
     limits = None
     if structure.limits:
         limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
@@ -394,7 +416,36 @@ def simulate(
         plant_substeps=K,
         u_cmd=LOG[:rows, 3 * m + 4 : 4 * m + 4] if structure.limits else None,
         limits=limits,
+        x_ref=None if XR is None else XR[:rows],
+        x_ref_final=None if XR is None else XR[rows],
     )
+
+
+def reference_values(art: Artifacts, rv: Any, N: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """x_r(t_k) and d/dt x_r(t_k) for k = 0..N, t_k = k dt: two ``(N + 1, n)`` arrays (CONTRACT.md 5.2).
+
+    From the generated ``<name>_ref_<scenario>(t, theta)`` with the run's plant parameters; zeros for
+    a zero reference (whose run is the regulation run).
+    """
+    n = art.n
+    if rv.reference is None or rv.reference["zero"]:
+        return np.zeros((N + 1, n)), np.zeros((N + 1, n))
+    key = (rv.reference["function"], N, dt, tuple(rv.theta))
+    hit = _REFERENCES.get(key)
+    if hit is None:
+        fr = art.function(rv.reference["function"]).map(N + 1)
+        T = np.arange(N + 1) * dt
+        R, RD = fr(T.reshape(1, -1), np.repeat(np.asarray(rv.theta, float).reshape(-1, 1), N + 1, axis=1))
+        hit = (np.asarray(R, float).T.copy(), np.asarray(RD, float).T.copy())
+        for a in hit:
+            a.flags.writeable = False
+        if len(_REFERENCES) >= 4:
+            _REFERENCES.clear()
+        _REFERENCES[(key)] = hit
+    return hit
+
+
+_REFERENCES: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
 
 
 _ZEROS: dict[tuple[int, int], np.ndarray] = {}
@@ -444,15 +495,17 @@ def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
     """Header and rows of ``trajectory.csv`` (CONTRACT.md section 4)."""
     m = res.u.shape[1]
     cmd = [] if res.u_cmd is None else [res.u_cmd]
+    ref = [] if res.x_ref is None else [res.x_ref]
     header = (
         ["t", *res.states]
+        + ([f"ref_{s}" for s in res.states] if ref else [])
         + [f"u{i}" for i in range(1, m + 1)]
         + ([f"ucmd{i}" for i in range(1, m + 1)] if cmd else [])
         + [f"s{i}" for i in range(1, m + 1)]
         + [f"sigma{i}" for i in range(1, m + 1)]
         + ["vhat", "mode"]
     )
-    data = np.column_stack([res.t, res.x, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode])
+    data = np.column_stack([res.t, res.x, *ref, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode])
     return header, data
 
 

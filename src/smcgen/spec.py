@@ -35,6 +35,7 @@ __all__ = [
     "Reference",
     "Scenario",
     "Spec",
+    "Tracking",
     "load_spec",
     "parse_spec",
 ]
@@ -148,6 +149,29 @@ class Noise:
 
 
 @dataclass(frozen=True)
+class Tracking:
+    """A scenario's reference x_r(t) (CONTRACT.md 5.2): expressions in t and the plant parameters.
+
+    ``derivative`` is d/dt x_r (SymPy), ``residual`` the x1 equations' d/dt x1r - (A11 x1r + A12 x2r)
+    as simplified, ``check`` how the reference was found consistent with them: ``"symbolic"``
+    (the residual simplifies to 0: for every parameter value) or ``"numeric"`` (1e-9 relative at
+    every sample time with the spec's numbers; re-checked at run time with other numbers).
+    """
+
+    expressions: tuple[sp.Expr, ...]
+    text: tuple[str, ...]
+    derivative: tuple[sp.Expr, ...]
+    residual: tuple[sp.Expr, ...]
+    check: str
+    equations: tuple[str, ...] = ()  # per x1 equation: "d/dt y_r - z_r = <residual>" (for the messages)
+
+    @property
+    def zero(self) -> bool:
+        """x_r = 0 identically: the run is the regulation run (CONTRACT.md 5.2), bit for bit."""
+        return all(e == 0 for e in self.expressions)
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     t_final: float
@@ -159,6 +183,7 @@ class Scenario:
     plant_substeps: int = 1  # K: RK4 steps of dt / K per controller sample (CONTRACT.md 5.5)
     u_max: tuple[float, ...] | None = None  # actuator limits (CONTRACT.md 5.3)
     du_max: tuple[float, ...] | None = None
+    reference: Tracking | None = None  # x_r(t) (CONTRACT.md 5.2)
 
     @property
     def steps(self) -> int:
@@ -261,6 +286,14 @@ def _plant(raw: Any) -> Plant:
         raise SpecError(
             f"plant.states: expected state names that differ from the other columns of "
             f"trajectory.csv ({', '.join(sorted(columns))}), found {clash[0]!r}"
+        )
+    # the columns of actuator limits and of a reference (CONTRACT.md 5.2, 5.3): ucmd1..m, ref_<state>
+    more = {f"ucmd{i}" for i in range(1, m + 1)} | {f"ref_{v}" for v in states}
+    clash = [v for v in states if v in more]
+    if clash:
+        raise SpecError(
+            f"plant.states: expected state names that differ from the columns of trajectory.csv with actuator "
+            f"limits and a reference (ucmd1..ucmd{m}, ref_<state>), found {clash[0]!r}"
         )
     dist = _names(raw["disturbances"], "plant.disturbances", m)
     params_raw = raw.get("parameters", {})
@@ -379,10 +412,15 @@ def _controller(raw: Any, n: int, m: int) -> Controller:
     )
 
 
-def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario:
+def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool, rf: Any = None) -> Scenario:
     w = f"scenario.{name}"
     _name(name, "scenario", reserved=False)
-    nums = rules.scenario_values(name, raw, plant.n, plant.m, x1_ref_given)
+    tracking = None
+    ref_exprs = None
+    if isinstance(raw, dict) and "reference" in raw:
+        ref_exprs = _reference_expressions(w, raw["reference"], plant)
+    ref0 = None if ref_exprs is None else _at_zero(ref_exprs, plant, f"{w}.reference")
+    nums = rules.scenario_values(name, raw, plant.n, plant.m, x1_ref_given, ref0)
     dist = raw["disturbance"]
     if not isinstance(dist, list) or not all(isinstance(d, str) for d in dist):
         raise SpecError(f"{w}.disturbance: expected a list of {plant.m} expression strings, found {_show(dist)}")
@@ -408,6 +446,8 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
         )
         _check_values(e, plant.parameters, where, d)
         exprs.append(e)
+    if ref_exprs is not None:
+        tracking = _tracking(w, ref_exprs, tuple(raw["reference"]), plant, rf, nums.t_final, nums.dt)
     nz = nums.noise
     noise = None if nz is None else Noise(nz.power, nz.sample_time, nz.seed)
     return Scenario(
@@ -421,7 +461,167 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool) -> Scenario
         nums.plant_substeps,
         nums.u_max,
         nums.du_max,
+        tracking,
     )
+
+
+# --------------------------------------------------------------------------- a reference (CONTRACT.md 5.2)
+
+
+def _reference_expressions(w: str, ref: Any, plant: Plant) -> tuple[sp.Expr, ...]:
+    """``reference = [...]``: n expressions in t and the plant parameters, real and finite with their values."""
+    n = plant.n
+    if not isinstance(ref, list) or not all(isinstance(d, str) for d in ref):
+        raise SpecError(
+            f"{w}.reference: expected a list of {n} expression strings (x_r(t), one per state), found {_show(ref)}"
+        )
+    if len(ref) != n:
+        raise SpecError(f"{w}.reference: expected {_count(n, 'expression')} (one per state), found {len(ref)}")
+    names = {k: sp.Symbol(k, real=True) for k in plant.parameters}
+    names["t"] = sp.Symbol("t", real=True)
+    signals = {
+        **{k: "the state" for k in plant.states},
+        **{k: "the input" for k in plant.inputs},
+        **{k: "the disturbance" for k in plant.disturbances},
+    }
+    out = []
+    for i, d in enumerate(ref):
+        where = f"{w}.reference[{i}]"
+        e = _parse_without(
+            d,
+            names,
+            signals,
+            where,
+            "expected an expression in t and the plant parameters only (x_r(t) is the desired "
+            "state, an open-loop signal), found {found} in {text}",
+        )
+        _check_values(e, plant.parameters, where, d)
+        out.append(e)
+    return tuple(out)
+
+
+def _numeric(exprs: Any, plant: Plant) -> Any:
+    """``t -> exprs`` with the parameters' values, as a CasADi function (the code generator's conversion)."""
+    import casadi as ca
+
+    from .to_casadi import to_casadi
+
+    tsym = ca.SX.sym("t")
+    memo: dict[sp.Basic, Any] = {sp.Symbol("t", real=True): tsym}
+    vals = plant.parameter_values
+    return ca.Function("f", [tsym], [ca.vertcat(*[to_casadi(e.xreplace(vals), memo) for e in exprs])])
+
+
+def _at_zero(exprs: tuple[sp.Expr, ...], plant: Plant, where: str) -> tuple[float, ...]:
+    vals = plant.parameter_values
+    t = sp.Symbol("t", real=True)
+    out = []
+    for i, e in enumerate(exprs):
+        v = e.xreplace(vals).subs(t, 0)
+        if not (v.is_real and v.is_finite):
+            raise SpecError(f"{where}[{i}]: expected a real, finite value at t = 0, found {_show(str(v))}")
+        out.append(float(v))
+    return tuple(out)
+
+
+def _tracking(
+    w: str, exprs: tuple[sp.Expr, ...], text: tuple[str, ...], plant: Plant, rf: Any, t_final: float, dt: float
+) -> Tracking:
+    """Differentiate x_r, refuse impulses and jumps, and check it against the x1 equations (CONTRACT.md 5.2)."""
+    import numpy as np
+
+    where = f"{w}.reference"
+    t = sp.Symbol("t", real=True)
+    r = plant.n - plant.m
+    deriv = tuple(sp.diff(e, t) for e in exprs)
+    for i, d in enumerate(deriv):
+        if d.has(sp.DiracDelta, sp.Heaviside):
+            kind = "DiracDelta" if d.has(sp.DiracDelta) else "Heaviside"
+            raise SpecError(
+                f"{where}[{i}]: expected a reference whose derivative has no {kind} (x_r must be continuous, "
+                f"with a piecewise continuous derivative, and no sign, min or max of t), found d/dt "
+                f"({_show(text[i])}) = {_show(str(d))}"
+            )
+        if d.has(sp.Derivative, sp.Subs):
+            raise SpecError(f"{where}[{i}]: the derivative of {_show(text[i])} cannot be formed, found {_show(str(d))}")
+    _continuous(where, exprs, text, plant)
+    xr = sp.Matrix(exprs)
+    residual = sp.Matrix(deriv[:r]) - (rf.A11 * xr[:r, :] + rf.A12 * xr[r:, :])
+    residual = residual.applyfunc(sp.simplify)
+    equations = tuple(_consistency_text(plant, rf, residual, i) for i in range(r))
+    if all(e == 0 for e in residual):
+        return Tracking(exprs, text, deriv, tuple(residual), "symbolic", equations)
+    # simplification cannot decide: every sample time, with the spec's numbers
+    N = round(t_final / dt)
+    f = _numeric((*exprs, *deriv), plant).map(N + 1)
+    T = np.arange(N + 1) * dt
+    V = np.asarray(f(T.reshape(1, -1))).T
+    vals = plant.parameter_values
+    A11 = np.array(rf.A11.xreplace(vals), float)
+    A12 = np.array(rf.A12.xreplace(vals), float)
+    from .gate import reference_residual
+
+    ok, k, i, res, _ = reference_residual(V[:, : plant.n], V[:, plant.n :], A11, A12)
+    if not ok:
+        raise SpecError(reference_message(where, equations[i], res, float(T[k])))
+    return Tracking(exprs, text, deriv, tuple(residual), "numeric", equations)
+
+
+def reference_message(where: str, equation: str, residual: float, t: float) -> str:
+    """The one message of a reference that does not satisfy the x1 equations (spec and run time alike)."""
+    return f"{where}: the x1 equations are not satisfied: {equation} (|residual| = {residual:.3g} at t = {t:g})"
+
+
+def _consistency_text(plant: Plant, rf: Any, residual: sp.Matrix, i: int) -> str:
+    """``the x1 equations are not satisfied: d/dt y_r - z_r = cos(t) - 1`` for equation i."""
+    sub = {s: sp.Symbol(f"{s.name}_r", real=True) for s in plant.x}
+    rhs = (rf.A11[i, :] * rf.x1 + rf.A12[i, :] * rf.x2)[0].xreplace(sub)
+    text = sp.sstr(rhs)
+    lhs = f"d/dt {plant.states[i]}_r - " + (f"({text})" if rhs.is_Add else text)
+    res = sp.sstr(residual[i])
+    return f"{lhs} = {res if len(res) <= 120 else res[:117] + '...'}"
+
+
+def _continuous(where: str, exprs: tuple[sp.Expr, ...], text: tuple[str, ...], plant: Plant) -> None:
+    """An ``ifelse`` of a reference must switch at constant times and join continuously there.
+
+    SymPy differentiates a Piecewise branch by branch, so a jump would vanish from d/dt x_r
+    instead of being refused as an impulse: each condition must be a comparison of t with
+    a number (after the parameters' values), and x_r must take the same value on both sides.
+    """
+    import math
+
+    t = sp.Symbol("t", real=True)
+    vals = plant.parameter_values
+    for i, e in enumerate(exprs):
+        pieces = list(e.atoms(sp.Piecewise))
+        if not pieces:
+            continue
+        times: set[float] = set()
+        for pw in pieces:
+            for _, cond in pw.args:
+                for rel in cond.atoms(sp.core.relational.Relational):
+                    diff = sp.expand((rel.lhs - rel.rhs).xreplace(vals))
+                    if not diff.has(t) or not diff.is_polynomial(t) or sp.degree(diff, t) != 1:
+                        raise SpecError(
+                            f"{where}[{i}]: expected ifelse conditions that compare t with a number (so that the "
+                            f"reference's continuity can be checked), found {_show(str(rel))} in {_show(text[i])}"
+                        )
+                    times.update(float(v) for v in sp.solve(diff, t))
+        f = _numeric((e,), plant)
+        for tc in sorted(times):
+            h = 1e-9 * max(1.0, abs(tc))
+            left, right = float(f(tc - h)), float(f(tc + h))
+            at = float(f(tc))
+            size = max(1.0, abs(left), abs(right))
+            if (
+                not (math.isfinite(left) and math.isfinite(right))
+                or max(abs(left - right), abs(at - left)) > 1e-6 * size
+            ):
+                raise SpecError(
+                    f"{where}[{i}]: expected a continuous reference (a jump in x_r is an impulse in its derivative), "
+                    f"found {_show(text[i])} jumping from {left:.6g} to {right:.6g} at t = {tc:g}"
+                )
 
 
 def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
@@ -456,7 +656,7 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     scen_raw = raw["scenario"]
     if not isinstance(scen_raw, dict) or not scen_raw:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")
-    scenarios = {k: _scenario(k, v, plant, ctrl.x1_ref is not None) for k, v in scen_raw.items()}
+    scenarios = {k: _scenario(k, v, plant, ctrl.x1_ref is not None, rf) for k, v in scen_raw.items()}
     return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source)
 
 

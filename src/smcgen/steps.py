@@ -31,6 +31,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .errors import SpecError
 from .manifest import Manifest
 from .runtime import Artifacts
 
@@ -59,15 +60,16 @@ class Structure:
     substeps: int = 1
     limits: bool = False  # CONTRACT.md 5.3: the plant receives the limited input ubar
     freeze: bool = False  # with limits: anti_windup = "freeze"
+    track: bool = False  # CONTRACT.md 5.2: the law in the error e = y - x_r, input ref = [x_r, d/dt x2r]
 
     @property
     def base(self) -> bool:
         """The artifacts' own step serves it (CONTRACT.md section 3 as before)."""
-        return self.substeps == 1 and not self.limits
+        return self.substeps == 1 and not self.limits and not self.track
 
     @property
     def controller_suffix(self) -> str:
-        return ("_lim_freeze" if self.freeze else "_lim") if self.limits else ""
+        return ("_track" if self.track else "") + (("_lim_freeze" if self.freeze else "_lim") if self.limits else "")
 
     @property
     def suffix(self) -> str:
@@ -77,16 +79,19 @@ class Structure:
         """Numbers of ``w`` per sample: the disturbance at the 2K + 1 stage times."""
         return (2 * self.substeps + 1) * m
 
-    def extra_inputs(self, m: int) -> list[tuple[str, int, bool]]:
+    def extra_inputs(self, n: int, m: int) -> list[tuple[str, int, bool]]:
         """The inputs after ``dt`` of the controller and the step: ``(name, size, per sample)``."""
-        return [("lim", 2 * m, False)] if self.limits else []
+        return [("ref", n + m, True)] * self.track + [("lim", 2 * m, False)] * self.limits
 
 
 def structure_of(
-    art: Artifacts, law: str, substeps: int = 1, *, limits: bool = False, freeze: bool = False
+    art: Artifacts, law: str, substeps: int = 1, *, limits: bool = False, freeze: bool = False, track: bool = False
 ) -> Structure:
-    """The structure of a run of ``law`` (its generated functions), K plant sub-steps, actuator limits."""
-    return Structure(art.law_entry(law)["function"], int(substeps), bool(limits), bool(limits and freeze))
+    """The structure of a run of ``law`` (its generated functions), K plant sub-steps, actuator limits, tracking."""
+    fn = art.law_entry(law)["function"]
+    if track and f"{art.name}_controller_{fn}_track" not in art.manifest["functions"]:
+        raise SpecError(f"--law {law}: the artifacts have no tracking functions (no scenario with a reference)")
+    return Structure(fn, int(substeps), bool(limits), bool(limits and freeze), bool(track))
 
 
 def log_fields(m: int, st: Structure) -> list[str]:
@@ -121,7 +126,7 @@ def controller_function(man: Manifest, st: Structure) -> ca.Function:
     (:meth:`smcgen.laws.Law.integrators`).  ``log`` is section 3's with u the applied input, then ucmd.
     """
     name, n, m = man.name, man.n, man.m
-    base = man.deserialize(f"{name}_controller_{st.function}")
+    base = man.deserialize(_controller_name(man, st))
     if not st.limits:
         return base
     from .laws import REGISTRY
@@ -129,8 +134,9 @@ def controller_function(man: Manifest, st: Structure) -> ca.Function:
     nc, npar = base.size1_in(1), base.size1_in(2)
     y, xce, p, dt, lim = (ca.SX.sym("y", n), ca.SX.sym("xc", nc + m), ca.SX.sym("p", npar), ca.SX.sym("dt"),
                           ca.SX.sym("lim", 2 * m))  # fmt: skip
+    ref = [ca.SX.sym("ref", n + m)] if st.track else []
     xc, prev = xce[:nc], xce[nc:]
-    u, xc_next, log = base(y, xc, p, dt)
+    u, xc_next, log = base(y, xc, p, dt, *ref)
     ubar = []
     for i in range(m):
         v = ca.fmin(ca.fmax(u[i], prev[i] - lim[m + i]), prev[i] + lim[m + i])
@@ -146,11 +152,16 @@ def controller_function(man: Manifest, st: Structure) -> ca.Function:
         xc_next = ca.vertcat(*[ca.if_else(limited, xc[i], xc_next[i]) if i in held else xc_next[i] for i in range(nc)])
     return ca.Function(
         f"{name}_controller_{st.function}{st.controller_suffix}",
-        [y, xce, p, dt, lim],
+        [y, xce, p, dt, *ref, lim],
         [ub, ca.vertcat(xc_next, ub), ca.vertcat(ub, log[m:], u)],
-        ["y", "xc", "p", "dt", "lim"],
+        ["y", "xc", "p", "dt", *(["ref"] if st.track else []), "lim"],
         ["u", "xc_next", "log"],
     )
+
+
+def _controller_name(man: Manifest, st: Structure) -> str:
+    """The generated controller a structure builds on: the law's, or its tracking one (CONTRACT.md 5.2)."""
+    return f"{man.name}_controller_{st.function}" + ("_track" if st.track else "")
 
 
 def _rk4_substep(rhs: ca.Function, n: int, m: int, npar: int) -> ca.Function:
@@ -185,7 +196,7 @@ def build_step(man: Manifest, st: Structure) -> ca.Function:
     S: Any = ca.SX if K <= UNROLL else ca.MX
     x, xc, p = S.sym("x", n), S.sym("xc", nc), S.sym("p", npar)
     w, nz, dt = S.sym("w", st.disturbance_width(m)), S.sym("nz", n), S.sym("dt")
-    extra = [S.sym(nm, size) for nm, size, _ in st.extra_inputs(m)]
+    extra = [S.sym(nm, size) for nm, size, _ in st.extra_inputs(n, m)]
     u, xc_next, log = ctrl(x + nz, xc, p, dt, *extra)
     h = dt / K
     if K <= UNROLL:
@@ -204,14 +215,14 @@ def build_step(man: Manifest, st: Structure) -> ca.Function:
         f"{name}_step_{st.function}{st.suffix}",
         [x, xc, p, w, nz, dt, *extra],
         [x_next, xc_next, log],
-        ["x", "xc", "p", "w", "nz", "dt", *(nm for nm, _, _ in st.extra_inputs(m))],
+        ["x", "xc", "p", "w", "nz", "dt", *(nm for nm, _, _ in st.extra_inputs(n, m))],
         ["x_next", "xc_next", "log"],
     )
 
 
 def sources(man: Manifest, st: Structure) -> list[str]:
     """The serialized functions a structure's step is built from (part of its compile-cache key)."""
-    return [man.function_text(f"{man.name}_controller_{st.function}"), man.function_text(f"{man.name}_rhs")]
+    return [man.function_text(_controller_name(man, st)), man.function_text(f"{man.name}_rhs")]
 
 
 _CACHE: dict[tuple[Any, ...], ca.Function] = {}

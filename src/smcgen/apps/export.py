@@ -64,9 +64,17 @@ def _api_header(
     log_fields: list[str],
     meta: dict[str, Any],
     limits: dict[str, Any] | None = None,
+    track: str | None = None,
 ) -> str:
     U = P.upper()
     lim_lines = []
+    if track is not None:
+        lim_lines += [
+            " *",
+            f" * Reference tracking (CONTRACT.md 5.2): {P}_step takes the sample time t_k = k dt and computes",
+            f" * ref = [x_r(t_k) ({n}), d/dt x2r(t_k) ({m})] with {track} (scenario {meta['scenario']!r},",
+            " * in the plant parameters of c->p); the law runs on the error e = y - x_r.",
+        ]
     if limits is not None:
         lim_lines = [
             " *",
@@ -99,6 +107,7 @@ def _api_header(
         f"#define {U}_NP {npar}      /* parameters */",
         f"#define {U}_NLOG {nlog}     /* log entries */",
         *([f"#define {U}_NLIM {2 * m}     /* actuator limits: u_max, du_max */"] if limits is not None else []),
+        *([f"#define {U}_NREF {n + m}     /* reference input: x_r, d/dt x2r */"] if track is not None else []),
         "",
         "/* offsets of the parameters in p (row-major; a symmetric matrix: its upper triangle) */",
     ]
@@ -137,6 +146,19 @@ def _api_header(
         f"    casadi_real *res[{fn}_SZ_RES];",
         f"    casadi_int iw[{fn}_SZ_IW + 1];",
         f"    casadi_real w[{fn}_SZ_W + 1];",
+        *(
+            [
+                f"    casadi_real ref[{U}_NREF];",
+                f"    casadi_real rdot[{U}_N];",
+                "    casadi_real t;",
+                f"    const casadi_real *rf_arg[{track}_SZ_ARG];",
+                f"    casadi_real *rf_res[{track}_SZ_RES];",
+                f"    casadi_int rf_iw[{track}_SZ_IW + 1];",
+                f"    casadi_real rf_w[{track}_SZ_W + 1];",
+            ]
+            if track is not None
+            else []
+        ),
         f"}} {P}_t;",
         "",
         "/* the spec's parameters, dt"
@@ -145,8 +167,19 @@ def _api_header(
         f"void {P}_init({P}_t *c);",
         "/* the controller state back to its value at t = 0 (parameters kept) */",
         f"void {P}_reset({P}_t *c);",
-        f"/* one sample: y[{U}_N] in, u[{U}_M] out; 0 on success */",
-        f"int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u);",
+        *(
+            [
+                f"/* ref[{U}_NREF] = [x_r(t), d/dt x2r(t)]; 0 on success */",
+                f"int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref);",
+                f"/* one sample at t_k: y[{U}_N] in, u[{U}_M] out; 0 on success */",
+                f"int {P}_step({P}_t *c, casadi_real t, const casadi_real *y, casadi_real *u);",
+            ]
+            if track is not None
+            else [
+                f"/* one sample: y[{U}_N] in, u[{U}_M] out; 0 on success */",
+                f"int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u);",
+            ]
+        ),
         "",
         f"#endif /* {U}_H */",
         "",
@@ -154,17 +187,43 @@ def _api_header(
     return "\n".join(lines)
 
 
-def _api_source(P: str, fn: str, p: np.ndarray, xc0: np.ndarray, dt: float, lim: np.ndarray | None = None) -> str:
+def _api_source(
+    P: str,
+    fn: str,
+    p: np.ndarray,
+    xc0: np.ndarray,
+    dt: float,
+    lim: np.ndarray | None = None,
+    track: str | None = None,
+    r: int = 0,
+) -> str:
     U = P.upper()
     pvals = ",\n    ".join(", ".join(_c_number(v) for v in p[i : i + 4]) for i in range(0, len(p), 4))
     xvals = ", ".join(_c_number(v) for v in xc0)
-    lim_decl = lim_init = lim_arg = includes = ""
+    lim_decl = lim_init = lim_arg = includes = ref_fn = ""
+    step_args = "const casadi_real *y, casadi_real *u"
+    if track is not None:
+        step_args = "casadi_real t, const casadi_real *y, casadi_real *u"
+        lim_arg = f"\n    if ({P}_reference(c, t, c->ref)) return 1;\n    c->arg[4] = c->ref;"
+        ref_fn = f"""
+int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref) {{
+    int i;
+    c->t = t;
+    c->rf_arg[0] = &c->t;
+    c->rf_arg[1] = c->p;  /* the plant parameters are the first entries of p */
+    c->rf_res[0] = ref;
+    c->rf_res[1] = c->rdot;
+    if ({track}(c->rf_arg, c->rf_res, c->rf_iw, c->rf_w, 0)) return 1;
+    for (i = 0; i < {U}_M; ++i) ref[{U}_N + i] = c->rdot[{r} + i];
+    return 0;
+}}
+"""
     if lim is not None:
         lvals = ", ".join("INFINITY" if v == np.inf else _c_number(v) for v in lim)
         includes = "#include <math.h>\n"
         lim_decl = f"static const casadi_real {P}_lim0[{U}_NLIM] = {{{lvals}}};\n"
         lim_init = f"\n    for (i = 0; i < {U}_NLIM; ++i) c->lim[i] = {P}_lim0[i];"
-        lim_arg = "\n    c->arg[4] = c->lim;"
+        lim_arg += f"\n    c->arg[{5 if track is not None else 4}] = c->lim;"
     return f"""/* {P}.c: see {P}.h. */
 {includes}#include "{P}.h"
 
@@ -185,8 +244,8 @@ void {P}_init({P}_t *c) {{
     c->dt = {_c_number(dt)};
     {P}_reset(c);
 }}
-
-int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u) {{
+{ref_fn}
+int {P}_step({P}_t *c, {step_args}) {{
     int i;
     c->arg[0] = y;
     c->arg[1] = c->xc;
@@ -202,8 +261,35 @@ int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u) {{
 """
 
 
-def _example(P: str) -> str:
+def _example(P: str, track: bool = False) -> str:
     U = P.upper()
+    if track:
+        return f"""/* example_main.c: run the exported controller on measurements read from stdin.
+ *
+ * Input: one sample a line, t_k then {U}_N numbers (the measured state y).
+ * Output: one line a sample: u ({U}_M numbers), then the log ({U}_NLOG numbers), %.17g.
+ * Build: cc -std=c99 -O2 {P}.c {P}_casadi.c example_main.c -lm -o controller
+ */
+#include <stdio.h>
+#include "{P}.h"
+
+int main(void) {{
+    {P}_t ctrl;
+    casadi_real t, y[{U}_N], u[{U}_M];
+    int i;
+    {P}_init(&ctrl);
+    for (;;) {{
+        if (scanf("%lf", &t) != 1) return 0;
+        for (i = 0; i < {U}_N; ++i) {{
+            if (scanf("%lf", &y[i]) != 1) return 1;
+        }}
+        if ({P}_step(&ctrl, t, y, u)) return 2;
+        for (i = 0; i < {U}_M; ++i) printf("%s%.17g", i ? " " : "", u[i]);
+        for (i = 0; i < {U}_NLOG; ++i) printf(" %.17g", ctrl.log[i]);
+        printf("\\n");
+    }}
+}}
+"""
     return f"""/* example_main.c: run the exported controller on measurements read from stdin.
  *
  * Input: one sample a line, {U}_N numbers (the measured state y).
@@ -265,7 +351,8 @@ def export_controller(
     scen = art.scenario(rv.scenario.name)
     scen["dt"] = rv.scenario.dt
     sc, m = rv.scenario, art.m
-    st = structure_of(art, law, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze")
+    st = structure_of(art, law, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks)
+    track = rv.reference["function"] if rv.tracks and rv.reference is not None else None
     P = f"{art.name}_{law}"
     ctrl = controller_function(art.manifest, st)
     fn = ctrl.name()
@@ -284,6 +371,8 @@ def export_controller(
     with tempfile.TemporaryDirectory(prefix="smcgen-export-") as tmp:
         cg = ca.CodeGenerator(f"{P}_casadi.c", {"with_header": True, "static_aux": True})
         cg.add(ctrl)
+        if track is not None:
+            cg.add(art.manifest.deserialize(track))
         cg.generate(tmp + "/")
         produced = {q.name: q.read_bytes() for q in Path(tmp).iterdir()}
     produced[f"{P}.h"] = _api_header(
@@ -299,9 +388,10 @@ def export_controller(
         log_names,
         meta,
         limits,
+        track,
     ).encode()
-    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"]), lim).encode()
-    produced["example_main.c"] = _example(P).encode()
+    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"]), lim, track, n - m).encode()
+    produced["example_main.c"] = _example(P, track is not None).encode()
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -316,6 +406,7 @@ def export_controller(
             "controller_state": state_names,
             "log_fields": log_names,
             "limits": limits,
+            "reference": None if rv.reference is None else {**rv.reference, "tracked": track is not None},
             "parameters": [
                 {
                     "name": e["name"],

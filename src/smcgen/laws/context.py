@@ -36,6 +36,25 @@ class DesignContext:
     phidot: sp.Matrix
     model_part: sp.Matrix
     cache: dict[str, Any] = field(default_factory=dict)
+    #: reference tracking (CONTRACT.md 5.2): the error e = y - x_r (e1, e2) in place of (x1, x2), and
+    #: f~ = f(y) + A21 x1r + A22 x2r - d/dt x2r in place of f; None: regulation (x1, x2 and f)
+    error: tuple[sp.Matrix, sp.Matrix] | None = None
+    f_tilde: sp.Matrix | None = None
+
+    @property
+    def error1(self) -> sp.Matrix:
+        """x1 of the laws: the plant's x1 (regulation) or e1 = y1 - x1r (tracking)."""
+        return self.rf.x1 if self.error is None else self.error[0]
+
+    @property
+    def error2(self) -> sp.Matrix:
+        """x2 of the laws: the plant's x2 (regulation) or e2 = y2 - x2r (tracking)."""
+        return self.rf.x2 if self.error is None else self.error[1]
+
+    @property
+    def f_model(self) -> sp.Matrix:
+        """f of (2) (regulation) or f~ of the error dynamics (tracking)."""
+        return self.rf.f if self.f_tilde is None else self.f_tilde
 
     @property
     def n(self) -> int:

@@ -51,12 +51,13 @@ class Reference(Law):
         k = ctx.symbol("k")
         p, q = ref.exponent
         e = sp.Rational(p, q)
-        x1dot = rf.A11 * rf.x1 + rf.A12 * rf.x2
-        zeta = G * rf.x1
+        x1, x2 = ctx.error1, ctx.error2  # the plant's x1, x2; tracking: the error e1, e2 (CONTRACT.md 5.2)
+        x1dot = rf.A11 * x1 + rf.A12 * x2
+        zeta = G * x1
         zdot = G * x1dot
         sigma_r = zeta + zdot.applyfunc(lambda z: spow(z, e)) / beta
         sw = sigma_r.applyfunc(ctx.switching)
-        r2 = rf.A21 * rf.x1 + rf.A22 * rf.x2 + rf.f
+        r2 = rf.A21 * x1 + rf.A22 * x2 + ctx.f_model
         target = -beta * sp.Rational(q, p) * zdot.applyfunc(lambda z: spow(z, 2 - e)) - (k + eta) * sw
         u = (G * rf.A12 * rf.B).inv() * (target - G * rf.A11 * x1dot - G * rf.A12 * r2)
         nsr = sp.sqrt(sum(z**2 for z in sigma_r))
