@@ -398,7 +398,12 @@ SPEC_CASES: tuple[Case, ...] = (
     Case("x1-nonlinear", "an x1 equation not linear in the states", "plant.dynamics[0]", _dyn('"x*y", "z", "u + w"')),
     Case("x1-affine", "an x1 equation with a constant term", "plant.dynamics[1]", _dyn('"y", "z + 1", "u + w"')),
     Case("x1-sin", "sin(x) in an x1 equation", "plant.dynamics[0]", _dyn('"sin(y)", "z", "u + w"')),
-    Case("B-state-dependent", "B depends on the state (x*u)", "plant.dynamics[2]", _dyn('"y", "z", "x*u + w"')),
+    Case(
+        "B-singular-at-x0",
+        "B(x) = x - 0.4 singular at x0 (CONTRACT.md 5.4)",
+        "scenario.nominal.x0",
+        _dyn('"y", "z", "(x - 0.4)*u + w"'),
+    ),
     Case("B-nonlinear", "u enters nonlinearly (u**3)", "plant.dynamics[2]", _dyn('"y", "z", "u**3 + w"')),
     Case("B-zero", "u missing from the x2 equation (B = 0)", "plant.dynamics", _dyn('"y", "z", "-x + w"')),
     Case(

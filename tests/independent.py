@@ -50,6 +50,8 @@ class Plant:
     B: np.ndarray
     f: Callable[[np.ndarray], np.ndarray]
     rhs: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+    #: CONTRACT.md 5.4: B(x) where the input gain depends on the states (then ``B`` is B(0), unused)
+    B_of_x: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         for name in ("A11", "A12", "A21", "A22", "B"):
@@ -68,7 +70,8 @@ class Plant:
         x = np.asarray(x, dtype=float)
         x1, x2 = x[: self.n - self.m], x[self.n - self.m :]
         d1 = self.A11 @ x1 + self.A12 @ x2
-        d2 = self.A21 @ x1 + self.A22 @ x2 + self.f(x) + self.B @ u + w
+        B = self.B if self.B_of_x is None else np.atleast_2d(self.B_of_x(x))
+        d2 = self.A21 @ x1 + self.A22 @ x2 + self.f(x) + B @ u + w
         return np.concatenate([d1, d2])
 
 
@@ -143,6 +146,15 @@ def _switch_fn(ctrl: dict) -> Callable[[np.ndarray], np.ndarray]:
     if kind == "tanh":
         return lambda z: np.tanh(z / delta)
     raise ValueError(f"unknown switching {kind!r}")
+
+
+def rcond_1(B: np.ndarray) -> float:
+    """1 / (|B|_1 |B^-1|_1), 0 for a singular B (CONTRACT.md 5.4)."""
+    try:
+        inv = np.linalg.inv(B)
+    except np.linalg.LinAlgError:
+        return 0.0
+    return float(1.0 / (np.linalg.norm(B, 1) * np.linalg.norm(inv, 1)))
 
 
 def _sig(z: np.ndarray, r: float) -> np.ndarray:
@@ -282,6 +294,12 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
             y1, y2 = ek[:n1], ek[n1:]
             fk = plant.f(yk) + A21 @ xr[:n1] + A22 @ xr[n1:] - xrd[n1:]
         margin = np.inf
+        if plant.B_of_x is not None:  # CONTRACT.md 5.4: B(y_k) in every law; singular: the run fails here
+            B = np.atleast_2d(np.asarray(plant.B_of_x(yk), dtype=float))
+            if not rcond_1(B) >= 1e-12:
+                status = f"failed: B(y) singular at sample {k}"
+                break
+            GA12B = G @ A12 @ B if law == "reference" else None
 
         if law == "super_twisting":
             # ---- CONTRACT.md 5.1: Levant's super-twisting algorithm on s of (4) ----

@@ -370,3 +370,161 @@ CASES = {
     "pendulum": PENDULUM,
     "dcmotor": DCMOTOR,
 }
+
+
+# ---------------------------------------------------------------------------
+# CONTRACT.md 5.4: plants with a state-dependent input gain B(x) (tests/test_input_gain.py).
+# Not in CASES: the arm has f(0) != 0 (gravity), which section 2 alone does not allow.
+# ---------------------------------------------------------------------------
+
+
+def _paper_bx_rhs(x, u, w):
+    X, Y, Z = x
+    return _arr(Y, Z, _a * X - _b * Y - Z - _c * X * Y - X**3 + (1 + 0.5 * X**2) * u[0] + w[0])
+
+
+#   B(x) = 1 + 0.5 x^2; r = a x - b y - z - c x y - x^3 as for the paper
+PAPER_BX_PLANT = Plant(
+    name="plasma_bx",
+    states=["x", "y", "z"],
+    A11=[[0.0, 1.0], [0.0, 0.0]],
+    A12=[[0.0], [1.0]],
+    A21=[[_a, -_b]],
+    A22=[[-1.0]],
+    B=[[1.0]],
+    f=lambda x: _arr(-_c * x[0] * x[1] - x[0] ** 3),
+    rhs=_paper_bx_rhs,
+    B_of_x=lambda x: np.array([[1 + 0.5 * x[0] ** 2]]),
+)
+
+PAPER_BX = Case(
+    plant=PAPER_BX_PLANT,
+    ctrl=PAPER_CTRL,
+    scenarios={k: dict(v, t_final=2.0) for k, v in PAPER.scenarios.items()},
+    spec=SPECS / "plasma_bx.toml",
+    laws=["adaptive", "fixed", "reference", "super_twisting"],
+)
+
+
+def _c4_bx_B(x):
+    return np.array([[2 + 0.5 * math.sin(x[0]), 0.5], [-0.4, 1.5 + 0.3 * math.cos(x[1])]])
+
+
+def _coupled4_bx_rhs(x, u, w):
+    q1, q2, p1, p2 = x
+    Bu = _c4_bx_B(x) @ u
+    return _arr(
+        0.2 * q1 + 0.5 * q2 + p1,
+        -0.5 * q1 + p1 + p2,
+        -q1 + 0.5 * q2 - 0.4 * p1 + _k1 * q1 * p2 + Bu[0] + w[0],
+        0.8 * q1 - q2 + 0.2 * p1 - 0.3 * p2 + _k2 * math.sin(q2) + Bu[1] + w[1],
+    )
+
+
+#   coupled4 with B(x) = [[2 + 0.5 sin(q1), 0.5], [-0.4, 1.5 + 0.3 cos(q2)]]; A21, A22, f as coupled4's
+COUPLED4_BX = Case(
+    plant=Plant(
+        name="coupled4_bx",
+        states=["q1", "q2", "p1", "p2"],
+        A11=COUPLED4_PLANT.A11,
+        A12=COUPLED4_PLANT.A12,
+        A21=COUPLED4_PLANT.A21,
+        A22=COUPLED4_PLANT.A22,
+        B=[[2.5, 0.5], [-0.4, 1.8]],
+        f=COUPLED4_PLANT.f,
+        rhs=_coupled4_bx_rhs,
+        B_of_x=_c4_bx_B,
+    ),
+    ctrl=COUPLED4_CTRL,
+    scenarios=COUPLED4.scenarios,
+    spec=SPECS / "coupled4_bx.toml",
+    laws=["adaptive", "reference", "super_twisting"],
+)
+
+
+# the two-link arm of derivation/two_link_arm.toml, by hand:
+#   M(q) = [[a1 + 2 a2 cos q2, a3 + a2 cos q2], [a3 + a2 cos q2, a3]]
+#   c(q, dq) = a2 sin q2 [-(2 dq1 dq2 + dq2^2), dq1^2],  g(q) = [b1 cos q1 + b2 cos(q1 + q2), b2 cos(q1 + q2)]
+#   x2' = M^-1 (tau - c - g) + w: B(x) = M(q)^-1, r = -M^-1 (c + g); dr/dx at 0 = 0 (sin 0 = 0 and c is
+#   quadratic in dq), so A21 = A22 = 0 and f = r, f(0) = -M(0)^-1 g(0) != 0 (gravity, CONTRACT.md 5.4)
+_A1, _A2, _A3, _B1, _B2 = 1.6666666666666667, 0.5, 0.3333333333333333, 14.715, 4.905
+
+
+def _arm_M(x):
+    c2 = math.cos(x[1])
+    return np.array([[_A1 + 2 * _A2 * c2, _A3 + _A2 * c2], [_A3 + _A2 * c2, _A3]])
+
+
+def _arm_cg(x):
+    q1, q2, d1, d2 = x
+    h = _A2 * math.sin(q2)
+    c = np.array([-h * (2 * d1 * d2 + d2**2), h * d1**2])
+    g = np.array([_B1 * math.cos(q1) + _B2 * math.cos(q1 + q2), _B2 * math.cos(q1 + q2)])
+    return c + g
+
+
+def _arm_rhs(x, u, w):
+    acc = np.linalg.solve(_arm_M(x), np.asarray(u, float) - _arm_cg(x))
+    return np.concatenate([x[2:], acc + w])
+
+
+ARM_CTRL = {
+    "law": "adaptive",
+    "F": [[4.0, 0.0], [0.0, 4.0]],
+    "Q": [[1.0, 0.0], [0.0, 1.0]],
+    "gamma": [0.1, 0.1],
+    "omega": 0.1,
+    "exponent": [5, 3],
+    "mu": 20.0,
+    "epsilon": 0.3,
+    "Gamma": 0.5,
+    "va0": 0.1,
+    "switch_fraction": 0.5,
+    "switching": "tanh",
+    "boundary_layer": 0.5,
+    "anti_windup": "freeze",
+    "x1_ref": [0.5, 0.3],
+}
+
+
+def _arm_w(t):
+    return _arr(0.5 * math.sin(2 * t), 0.3 * math.cos(3 * t))
+
+
+def _arm_ref(t):
+    """x_r = [0.5 sin t, 0.3 cos t, 0.5 cos t, -0.3 sin t] and its derivative."""
+    s, c = math.sin(t), math.cos(t)
+    return _arr(0.5 * s, 0.3 * c, 0.5 * c, -0.3 * s), _arr(0.5 * c, -0.3 * s, -0.5 * s, -0.3 * c)
+
+
+ARM = Case(
+    plant=Plant(
+        name="two_link_arm",
+        states=["q1", "q2", "dq1", "dq2"],
+        A11=np.zeros((2, 2)),
+        A12=np.eye(2),
+        A21=np.zeros((2, 2)),
+        A22=np.zeros((2, 2)),
+        B=np.linalg.inv(_arm_M(np.zeros(4))),
+        f=lambda x: -np.linalg.solve(_arm_M(x), _arm_cg(x)),
+        rhs=_arm_rhs,
+        B_of_x=lambda x: np.linalg.inv(_arm_M(x)),
+    ),
+    ctrl=ARM_CTRL,
+    scenarios={
+        "track": {
+            "t_final": 10.0,
+            "dt": 0.001,
+            "x0": [0.0, 0.0, 0.0, 0.0],
+            "disturbance": _arm_w,
+            "noise": None,
+            "reference": _arm_ref,
+            "u_max": [60.0, 25.0],
+            "du_max": [5.0, 5.0],
+        }
+    },
+    spec=ROOT / "derivation" / "two_link_arm.toml",
+    laws=["adaptive"],
+)
+
+INPUT_GAIN_CASES = {"plasma_bx": PAPER_BX, "coupled4_bx": COUPLED4_BX, "two_link_arm": ARM}

@@ -31,6 +31,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 PACKAGED_SPECS = {
     ROOT / "src" / "smcgen" / "apps" / "paper" / "plasma_torch.toml": ROOT / "derivation" / "plasma_torch.toml",
     ROOT / "src" / "smcgen" / "apps" / "specs" / "duffing2.toml": ROOT / "derivation" / "duffing2.toml",
+    ROOT / "src" / "smcgen" / "apps" / "specs" / "two_link_arm.toml": ROOT / "derivation" / "two_link_arm.toml",
 }
 TIMEOUT = 300
 
@@ -56,8 +57,12 @@ def kinds(cell: Any) -> list[tuple[str, ...]]:
     return out
 
 
-def test_the_two_notebooks_exist():
-    assert [p.name for p in NOTEBOOKS] == ["01_paper_derivation.ipynb", "02_change_the_plant.ipynb"]
+def test_the_notebooks_exist():
+    assert [p.name for p in NOTEBOOKS] == [
+        "01_paper_derivation.ipynb",
+        "02_change_the_plant.ipynb",
+        "03_two_link_arm.ipynb",
+    ]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -73,7 +78,7 @@ def test_committed_executed_with_outputs(path):
     assert not [o for c in code for o in c.outputs if o.output_type == "error"], f"{path.name}: an error output"
     text = "".join(c.source for c in code)
     assert "matplotlib.use" not in text and "derivation/" not in text  # the inline backend, the packaged specs
-    if path.name.startswith("02"):
+    if not path.name.startswith("01"):
         assert "image/png" in mimes, f"{path.name}: no inline figure in the committed outputs"
 
 
@@ -105,11 +110,11 @@ def test_packaged_specs_are_byte_identical_copies(packaged):
 
 @pytest.mark.parametrize(
     "path",
-    [pytest.param(p, marks=[needs_cc] if p.name.startswith("02") else []) for p in NOTEBOOKS],
+    [pytest.param(p, marks=[] if p.name.startswith("01") else [needs_cc]) for p in NOTEBOOKS],
     ids=lambda p: p.stem,
 )
 def test_notebook_runs_and_its_outputs_are_current(path, tmp_path):
-    """01 derives and checks only; 02 also generates, compiles and simulates (needs a C compiler)."""
+    """01 derives and checks only; 02 and 03 also generate, compile and simulate (need a C compiler)."""
     fresh = execute(path, tmp_path)  # a scratch folder: the specs come from the package
     committed = nbformat.read(path, as_version=4)
     code_fresh = [c for c in fresh.cells if c.cell_type == "code"]

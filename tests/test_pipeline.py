@@ -88,11 +88,11 @@ def _spec_with(**plant):
         (["y + u", "-x + u + w"], "may not contain inputs"),
         (["x*y", "-x + u + w"], "linear in the states"),
         (["y + 1", "-x + u + w"], "linear in the states"),
-        (["y", "-x + x*u + w"], "constant gain B"),
+        (["y", "-x + (x - 1)*u + w"], "input gain B\\(x\\) is nonsingular"),  # B(x0) = 0 (CONTRACT.md 5.4)
         (["y", "-x + 0*u + w"], "nonsingular input matrix"),
         (["y", "-x + u + 2*w"], "unit gain"),
         (["y", "-x + u + w**2"], "unit gain"),
-        (["y", "-x + u*u + w"], "constant gain B"),
+        (["y", "-x + u*u + w"], "affine in the inputs"),
     ],
 )
 def test_not_regular_form_is_refused(dynamics, message):

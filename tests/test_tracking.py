@@ -263,3 +263,19 @@ def test_bad_reference_on_the_command_line(tmp_path):
         from smcgen.gate import apply_overrides
 
         apply_overrides({"controller": {}, "plant": {}, "scenario": {"s": {}}}, {"scenario.reference": ["0"]}, "s")
+
+
+@pytest.mark.parametrize("state", ["ref_x", "ucmd1"])
+def test_state_names_that_would_clash_with_the_new_columns(state):
+    from smcgen._toml import read_toml
+    from smcgen.spec import parse_spec
+
+    raw = read_toml(PAPER_SPEC)
+    raw["plant"]["states"] = ["x", "y", state]
+    raw["plant"]["dynamics"] = ["y", state, f"a*x - b*y - {state} - c*x*y - x**3 + u + w"]
+    with pytest.raises(SpecError) as err:
+        parse_spec(raw)
+    assert str(err.value) == (
+        "plant.states: expected state names that differ from the columns of trajectory.csv with actuator limits "
+        f"and a reference (ucmd1..ucmd1, ref_<state>), found {state!r}"
+    )

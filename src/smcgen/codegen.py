@@ -58,6 +58,23 @@ def _matrix(M: sp.Matrix, memo: dict[sp.Basic, Any]) -> ca.SX:
     return ca.vertcat(*[ca.horzcat(*[to_casadi(M[i, j], memo) for j in range(cols)]) for i in range(rows)])
 
 
+#: the generated controllers of a plant with B(x) fail (u = NaN) where rcond_1(B(y)) is below this (CONTRACT.md 5.4)
+RCOND_MIN = 1e-12
+
+
+def _singular_guard(u: ca.SX, design: Design, memo: dict[sp.Basic, Any]) -> ca.SX:
+    """u, or NaN where the input gain B(y) is singular: rcond in the 1-norm, 1 / (|B|_1 |B^-1|_1) < 1e-12.
+
+    Only for a B that depends on the states (``design.B_inv``); the simulator then reports the sample.
+    """
+    if design.B_inv is None:
+        return u
+    B, Bi = _matrix(design.rf.B, memo), _matrix(design.B_inv, memo)
+    rcond = 1 / (ca.mmax(ca.sum1(ca.fabs(B))) * ca.mmax(ca.sum1(ca.fabs(Bi))))
+    ok = rcond >= RCOND_MIN
+    return ca.vertcat(*[ca.if_else(ok, u[i], ca.SX(float("nan"))) for i in range(u.shape[0])])
+
+
 def build_functions(design: Design) -> dict[str, ca.Function]:
     """Every CasADi function of the artifact set, keyed by its name."""
     spec = design.spec
@@ -97,7 +114,7 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
         memo.update(zip(spec.plant.x, ca.vertsplit(y), strict=True))
         memo[design.dt] = dt
         memo.update(zip(state, ca.vertsplit(xc), strict=True))
-        u = _convert(exprs["u"], memo)
+        u = _singular_guard(_convert(exprs["u"], memo), design, memo)
         log = ca.vertcat(
             u,
             _convert(exprs["s"], memo),
@@ -149,7 +166,7 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
             memo.update(zip(tr.x2r_dot, rs[n:], strict=True))
             memo[design.dt] = dt
             memo.update(zip(state, ca.vertsplit(xc), strict=True))
-            u = _convert(exprs["u"], memo)
+            u = _singular_guard(_convert(exprs["u"], memo), design, memo)
             log = ca.vertcat(
                 u,
                 _convert(exprs["s"], memo),
@@ -255,6 +272,7 @@ def manifest_for(
         "n": design.n,
         "m": design.m,
         "law": c.law,
+        **({"input_gain": "state-dependent"} if design.B_inv is not None else {}),  # CONTRACT.md 5.4
         "exponent": None if c.exponent is None else list(c.exponent),
         "laws": laws,
         "log_fields": log_fields(design.m),

@@ -34,6 +34,7 @@ __all__ = [
     "Parameter",
     "Tracking",
     "derive",
+    "input_gain_inverse",
     "spow",
     "switching_function",
 ]
@@ -125,6 +126,7 @@ class Design:
     v_psb: sp.Expr | None  # (24)
     laws: dict[str, LawExpressions] = field(repr=False)
     tracking: Tracking | None = field(default=None, repr=False)  # CONTRACT.md 5.2: a scenario tracks x_r(t)
+    B_inv: sp.Matrix | None = None  # B(x)^-1 where B depends on the states (CONTRACT.md 5.4)
 
     @property
     def n(self) -> int:
@@ -169,6 +171,18 @@ class Tracking:
     laws: dict[str, LawExpressions] = field(repr=False)
 
 
+def input_gain_inverse(rf: RegularForm, plant: Any) -> sp.Matrix | None:
+    """B(x)^-1 where B depends on the states (CONTRACT.md 5.4), simplified entry by entry up to m = 3; else None.
+
+    (For a two-link arm written with B = M(q)^-1 this gives M(q) back.)  A constant B keeps the laws'
+    own ``B.inv()`` (and so the generated code of every plant with a constant B).
+    """
+    if not rf.B.free_symbols & set(plant.x):
+        return None
+    inv = rf.B.inv()
+    return inv.applyfunc(sp.simplify) if plant.m <= 3 else inv
+
+
 def _tracking(ctx: DesignContext, rf: RegularForm, P: sp.Matrix, c: Any) -> Tracking:
     """The tracking design of every law that owns functions (see :class:`Tracking`)."""
     spec = ctx.spec
@@ -184,7 +198,20 @@ def _tracking(ctx: DesignContext, rf: RegularForm, P: sp.Matrix, c: Any) -> Trac
     dPhi = sp.diag(*phidot)
     model_part = (C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * e1 + (C1 * rf.A12 + rf.A22) * e2 + f_tilde
     tctx = DesignContext(
-        spec, rf, ctx.sym, ctx.dt, ctx.t, phi, C1, s, x1dot, phidot, model_part, error=(e1, e2), f_tilde=f_tilde
+        spec,
+        rf,
+        ctx.sym,
+        ctx.dt,
+        ctx.t,
+        phi,
+        C1,
+        s,
+        x1dot,
+        phidot,
+        model_part,
+        error=(e1, e2),
+        f_tilde=f_tilde,
+        B_inv=ctx.B_inv,
     )
     laws = {
         law.name: law.expressions(tctx) for law in REGISTRY.values() if law.function == law.name and law.available(c)
@@ -277,7 +304,8 @@ def derive(spec: Spec) -> Design:
     phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * x1dot)[0] for i in range(m)])
     dPhi = sp.diag(*phidot)
     model_part = (C1 * rf.A11 + rf.A21 - dPhi * rf.A12.T * P) * x1 + (C1 * rf.A12 + rf.A22) * x2 + rf.f
-    ctx = DesignContext(spec, rf, sym, dt, t, phi, C1, s, x1dot, phidot, model_part)
+    B_inv = input_gain_inverse(rf, plant)
+    ctx = DesignContext(spec, rf, sym, dt, t, phi, C1, s, x1dot, phidot, model_part, B_inv=B_inv)
 
     laws: dict[str, LawExpressions] = {}
     for law in REGISTRY.values():
@@ -315,4 +343,5 @@ def derive(spec: Spec) -> Design:
         v_psb=None if ntsm is None else ntsm.v_psb,
         laws=laws,
         tracking=tracking,
+        B_inv=B_inv,
     )

@@ -48,13 +48,16 @@ from .laws import LAW_NAMES, REGISTRY, get_law
 from .manifest import Manifest
 
 __all__ = [
+    "RCOND_MIN",
     "DesignCheck",
     "Resolved",
     "apply_overrides",
     "parse_set",
+    "rcond_1",
     "reference_grid",
     "reference_residual",
     "resolve",
+    "singular_input_gain",
     "solve_lyapunov_3",
 ]
 
@@ -294,6 +297,42 @@ def design_checks(A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray
     ]
 
 
+# --------------------------------------------------------------------------- the input gain B(x) (CONTRACT.md 5.4)
+
+#: B(y) with a reciprocal condition number (1-norm) below this is singular (CONTRACT.md 5.4)
+RCOND_MIN = 1e-12
+
+
+def rcond_1(B: Any) -> float:
+    """The reciprocal condition number of B in the 1-norm, 1 / (|B|_1 |B^-1|_1); 0 where B is singular or not finite.
+
+    What the generated controllers of a plant with a state-dependent B compute at every sample
+    (:data:`RCOND_MIN`), and what the gate checks at x0.
+    """
+    B = np.atleast_2d(np.asarray(B, float))
+    if B.size == 0:
+        return 1.0
+    if not np.all(np.isfinite(B)):
+        return 0.0
+    try:
+        inv = np.linalg.inv(B)
+    except np.linalg.LinAlgError:
+        return 0.0
+    nb, ni = float(np.linalg.norm(B, 1)), float(np.linalg.norm(inv, 1))
+    if not (np.isfinite(ni) and nb > 0):
+        return 0.0
+    return 1.0 / (nb * ni)
+
+
+def singular_input_gain(scenario: str, B: Any, rc: float) -> str:
+    """The one message of an initial state at which B(x) is singular (spec path and gate alike)."""
+    rows = "[" + ", ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in np.atleast_2d(B)) + "]"
+    return (
+        f"scenario.{scenario}.x0: expected an initial state at which the input gain B(x) is nonsingular "
+        f"(reciprocal condition number in the 1-norm >= {RCOND_MIN:g}), found B(x0) = {rows} with rcond {rc:.3g}"
+    )
+
+
 # --------------------------------------------------------------------------- a reference against the x1 equations
 
 
@@ -478,7 +517,11 @@ def _resolve(
         Q = -(Acl.T @ P + P @ Acl)
     values["P"] = P
     p = _pack(man, values)
-    if not (np.linalg.cond(B) < 1e12):
+    if man.get("input_gain") == "state-dependent":  # B(x) (CONTRACT.md 5.4): nonsingular at x0
+        rc = rcond_1(B)
+        if rc < RCOND_MIN:
+            raise SpecError(singular_input_gain(scen_name, B, rc))
+    elif not (np.linalg.cond(B) < 1e12):
         raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {B.tolist()} (singular)")
     if c.reference is not None and law_name == "reference":
         GA12 = np.array(c.reference.G, float) @ A12

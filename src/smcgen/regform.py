@@ -3,14 +3,15 @@
 ``x1 = states[:n-m]``, ``x2 = states[n-m:]``::
 
     A11 = d(x1')/dx1, A12 = d(x1')/dx2            constant        (1)
-    B   = d(x2')/du (constant, nonsingular), d(x2')/dw = I
-    r(x) = x2' - B u - w
+    B   = d(x2')/du, d(x2')/dw = I       B may depend on the states (CONTRACT.md 5.4)
+    r(x) = x2' - B(x) u - w
     A21 = dr/dx1 at x = 0, A22 = dr/dx2 at x = 0,
     f(x) = r(x) - A21 x1 - A22 x2                  exactly         (2)
 
-The blocks may contain the plant's parameter symbols; they may not contain
-states, inputs or disturbances.  Numeric checks (B nonsingular) use the
-spec's parameter values.
+The blocks may contain the plant's parameter symbols; A11, A12, A21, A22 may not contain
+states, inputs or disturbances, B may contain states (not inputs or disturbances; a
+time-varying gain is refused with t in the dynamics).  Numeric checks (B nonsingular; B(x0)
+per scenario in :mod:`smcgen.spec`) use the spec's parameter values.
 """
 
 from __future__ import annotations
@@ -85,6 +86,11 @@ def _constant(M: sp.Matrix, forbidden: set[sp.Symbol]) -> bool:
     return not (M.free_symbols & forbidden)
 
 
+def _short(value: object, limit: int = 200) -> str:
+    text = str(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 _NONSMOOTH = (sp.Abs, sp.sign, sp.Min, sp.Max, sp.Piecewise, sp.Heaviside)
 _WARNED: set[str] = set()  # once per message and process (a spec is put in regular form more than once)
 
@@ -149,16 +155,24 @@ def regular_form(plant: PlantLike) -> RegularForm:
             f"coefficients (form (1)), found {plant.dynamics_text[i]!r}"
         )
     B = bot.jacobian(u)
-    if not _constant(B, allv):
-        i = next(k for k in range(m) if not _constant(B[k, :], allv))
+    if not _constant(B, uw):  # B may depend on the states and parameters (CONTRACT.md 5.4), not on u or w
+        i = next(k for k in range(m) if not _constant(B[k, :], uw))
         raise SpecError(
-            f"plant.dynamics[{r + i}]: expected the inputs to enter with a constant gain B "
-            f"(form (2)), found d/du = {list(B[i, :])}"
+            f"plant.dynamics[{r + i}]: expected x2' affine in the inputs, with a gain B that does not depend on "
+            f"inputs or disturbances (form (2)), found d/du = {list(B[i, :])}"
         )
     vals = plant.parameter_values
     Bnum = B.subs(vals)
-    if Bnum.det() == 0:
-        raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {Bnum.tolist()} (singular)")
+    if _constant(B, states):
+        if Bnum.det() == 0:
+            raise SpecError(
+                f"plant.dynamics: expected a nonsingular input matrix B, found B = {Bnum.tolist()} (singular)"
+            )
+    elif sp.simplify(Bnum.det()) == 0:
+        raise SpecError(
+            f"plant.dynamics: expected an input matrix B(x) that is nonsingular somewhere, found det B(x) = 0 "
+            f"for every x, B = {_short(Bnum.tolist())}"
+        )
     Bw = bot.jacobian(w)
     if Bw != sp.eye(m):
         i = next(k for k in range(m) if Bw[k, :] != sp.eye(m)[k, :])

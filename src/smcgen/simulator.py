@@ -26,7 +26,15 @@ from .fused import first_bad
 from .runtime import Artifacts
 from .steps import initial_state, limit_vector, log_fields, step_function, structure_of
 
-__all__ = ["ENGINES", "SimulationResult", "band_limited_noise", "simulate", "write_results"]
+__all__ = [
+    "ENGINES",
+    "SimulationResult",
+    "band_limited_noise",
+    "input_gain_rcond",
+    "reference_values",
+    "simulate",
+    "write_results",
+]
 
 ENGINES = ("loop", "fused")
 CHECK_EVERY = 512  # samples between checks for NaN/Inf and the state bound
@@ -389,7 +397,7 @@ def simulate(
     rows = N
     if failed is not None:
         rows = failed + 1
-        status = _failure_message(art, log_fields(m, structure), X, LOG, failed, dt, state_bound)
+        status = _failure_message(art, log_fields(m, structure), X, LOG, failed, dt, state_bound, NZ, p)
     return SimulationResult(
         law=law,
         engine=engine,
@@ -470,14 +478,50 @@ def _noise(art: Artifacts, sc: Any, N: int, dt: float) -> np.ndarray:
     return band_limited_noise(N, art.n, dt, nz.power, nz.sample_time, nz.seed)
 
 
+def input_gain_rcond(art: Artifacts, X: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """rcond_1(B(x)) at every row of ``X`` (CONTRACT.md 5.4), from the generated ``<name>_blocks``.
+
+    :func:`smcgen.gate.rcond_1` of B(x_k); the design check of ``verify`` along a scenario's
+    trajectory calls it with the simulated states (or the measurements y_k = x_k + n_k).
+    """
+    from .gate import rcond_1
+
+    X = np.atleast_2d(np.asarray(X, float))
+    m = art.m
+    if not len(X):
+        return np.empty(0)
+    blocks = art.function(f"{art.name}_blocks").map(len(X))
+    Bs = np.asarray(blocks(X.T, np.repeat(np.asarray(p, float).reshape(-1, 1), len(X), axis=1))[2], float)
+    # the map stacks the m x m blocks side by side: column block k is B(x_k)
+    return np.array([rcond_1(Bs[:, k * m : (k + 1) * m]) for k in range(len(X))])
+
+
 def _failure_message(
-    art: Artifacts, names: Sequence[str], X: np.ndarray, LOG: np.ndarray, k: int, dt: float, bound: float
+    art: Artifacts,
+    names: Sequence[str],
+    X: np.ndarray,
+    LOG: np.ndarray,
+    k: int,
+    dt: float,
+    bound: float,
+    NZ: np.ndarray | None = None,
+    p: np.ndarray | None = None,
 ) -> str:
     """Why sample k failed: the first non-finite log entry (by ``names``), else the state that left the bound.
 
     With actuator limits the commanded input is looked at first: a non-finite u_k fails the run
-    before any clip (CONTRACT.md 5.3).
+    before any clip (CONTRACT.md 5.3).  Where B depends on the states and B(y_k) is singular
+    (rcond in the 1-norm below 1e-12), that is the reason given (CONTRACT.md 5.4).
     """
+    if art.manifest.get("input_gain") == "state-dependent" and NZ is not None and p is not None:
+        from .gate import RCOND_MIN
+
+        rc = float(input_gain_rcond(art, X[k] + NZ[k], p)[0])
+        if not rc >= RCOND_MIN:
+            return (
+                f"failed: the input gain B(y) is singular at sample {k} (t = {k * dt:g}): reciprocal condition "
+                f"number in the 1-norm {rc:.3g} < {RCOND_MIN:g}"
+            )
     order = sorted(range(len(names)), key=lambda j: not names[j].startswith("ucmd"))
     for j in order:
         v = LOG[k, j]

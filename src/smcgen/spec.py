@@ -624,6 +624,29 @@ def _continuous(where: str, exprs: tuple[sp.Expr, ...], text: tuple[str, ...], p
                 )
 
 
+def _input_gain_at_x0(plant: Plant, rf: Any, scenarios: dict[str, Scenario]) -> None:
+    """B(x) must be nonsingular at every scenario's x0 (CONTRACT.md 5.4): rcond in the 1-norm >= 1e-12."""
+    if not rf.B.free_symbols & set(plant.x):
+        return
+    import casadi as ca
+    import numpy as np
+
+    from .gate import RCOND_MIN, rcond_1, singular_input_gain
+    from .to_casadi import to_casadi
+
+    xs = ca.SX.sym("x", plant.n)
+    memo: dict[sp.Basic, Any] = dict(zip(plant.x, ca.vertsplit(xs), strict=True))
+    vals = plant.parameter_values
+    B = rf.B.xreplace(vals)
+    fB = ca.Function("B", [xs], [ca.vertcat(*[ca.horzcat(*[to_casadi(B[i, j], memo) for j in range(plant.m)])
+                                              for i in range(plant.m)])])  # fmt: skip
+    for name, sc in scenarios.items():
+        Bx0 = np.array(fB(np.array(sc.x0)), float).reshape(plant.m, plant.m)
+        rc = rcond_1(Bx0)
+        if rc < RCOND_MIN:
+            raise SpecError(singular_input_gain(name, Bx0, rc))
+
+
 def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     """Validate parsed TOML content and build a :class:`Spec`.
 
@@ -657,6 +680,7 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     if not isinstance(scen_raw, dict) or not scen_raw:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")
     scenarios = {k: _scenario(k, v, plant, ctrl.x1_ref is not None, rf) for k, v in scen_raw.items()}
+    _input_gain_at_x0(plant, rf, scenarios)
     return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source)
 
 

@@ -40,6 +40,16 @@ class DesignContext:
     #: f~ = f(y) + A21 x1r + A22 x2r - d/dt x2r in place of f; None: regulation (x1, x2 and f)
     error: tuple[sp.Matrix, sp.Matrix] | None = None
     f_tilde: sp.Matrix | None = None
+    #: B(x)^-1 where B depends on the states (CONTRACT.md 5.4), simplified once; None: B is constant
+    B_inv: sp.Matrix | None = None
+
+    def input_gain_inverse(self) -> sp.Matrix:
+        """B^-1 of the laws, at the measured y: the constant B's inverse, or B(y)^-1 (CONTRACT.md 5.4)."""
+        return self.rf.B.inv() if self.B_inv is None else self.B_inv
+
+    @property
+    def input_gain_varies(self) -> bool:
+        return self.B_inv is not None
 
     @property
     def error1(self) -> sp.Matrix:

@@ -63,7 +63,7 @@ def core(ctx: DesignContext) -> NtsmCore:
     nsig = sp.sqrt(sum(z**2 for z in sigma))
     sw = sigma.applyfunc(ctx.switching)
     inner = ctx.model_part + omega * sp_ + (vhat + mu) * sw
-    u_vhat = -ctx.rf.B.inv() * inner
+    u_vhat = -ctx.input_gain_inverse() * inner
     out = NtsmCore(I, va, mode, vhat, sp_, sigma, nsig, sw, u_vhat, nsig / (eps - nsig))
     ctx.cache["ntsm"] = out
     return out

@@ -59,7 +59,9 @@ class Reference(Law):
         sw = sigma_r.applyfunc(ctx.switching)
         r2 = rf.A21 * x1 + rf.A22 * x2 + ctx.f_model
         target = -beta * sp.Rational(q, p) * zdot.applyfunc(lambda z: spow(z, 2 - e)) - (k + eta) * sw
-        u = (G * rf.A12 * rf.B).inv() * (target - G * rf.A11 * x1dot - G * rf.A12 * r2)
+        # (G A12 B)^-1; with B(x) (CONTRACT.md 5.4): B(y)^-1 (G A12)^-1
+        gain = ctx.B_inv * (G * rf.A12).inv() if ctx.input_gain_varies else (G * rf.A12 * rf.B).inv()
+        u = gain * (target - G * rf.A11 * x1dot - G * rf.A12 * r2)
         nsr = sp.sqrt(sum(z**2 for z in sigma_r))
         return {
             "state": [k],

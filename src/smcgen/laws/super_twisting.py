@@ -57,7 +57,7 @@ class SuperTwisting(Law):
         z = ctx.symbols("z", ctx.m)
         s = ctx.s
         root = s.applyfunc(lambda e: spow(e, sp.Rational(1, 2)))
-        u = -ctx.rf.B.inv() * (ctx.model_part + k1 * root - z)
+        u = -ctx.input_gain_inverse() * (ctx.model_part + k1 * root - z)
         z_next = z - ctx.dt * k2 * s.applyfunc(ctx.switching)
         return {
             "state": list(z),
