@@ -426,26 +426,7 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool, rf: Any = N
         raise SpecError(f"{w}.disturbance: expected a list of {plant.m} expression strings, found {_show(dist)}")
     if len(dist) != plant.m:
         raise SpecError(f"{w}.disturbance: expected {_count(plant.m, 'expression')} (one per input), found {len(dist)}")
-    names = {k: sp.Symbol(k, real=True) for k in plant.parameters}
-    names["t"] = sp.Symbol("t", real=True)
-    signals = {
-        **{k: "the state" for k in plant.states},
-        **{k: "the input" for k in plant.inputs},
-        **{k: "the disturbance" for k in plant.disturbances},
-    }
-    exprs = []
-    for i, d in enumerate(dist):
-        where = f"{w}.disturbance[{i}]"
-        e = _parse_without(
-            d,
-            names,
-            signals,
-            where,
-            "expected an expression in t and the plant parameters only "
-            "(w(t) is an open-loop signal), found {found} in {text}",
-        )
-        _check_values(e, plant.parameters, where, d)
-        exprs.append(e)
+    exprs = _signals_of_t(dist, f"{w}.disturbance", plant, "w(t) is an open-loop signal")
     if ref_exprs is not None:
         tracking = _tracking(w, ref_exprs, tuple(raw["reference"]), plant, rf, nums.t_final, nums.dt)
     nz = nums.noise
@@ -477,6 +458,11 @@ def _reference_expressions(w: str, ref: Any, plant: Plant) -> tuple[sp.Expr, ...
         )
     if len(ref) != n:
         raise SpecError(f"{w}.reference: expected {_count(n, 'expression')} (one per state), found {len(ref)}")
+    return tuple(_signals_of_t(ref, f"{w}.reference", plant, "x_r(t) is the desired state, an open-loop signal"))
+
+
+def _signals_of_t(texts: list[str], key: str, plant: Plant, what: str) -> list[sp.Expr]:
+    """Expressions in t and the plant parameters only (a disturbance, a reference), each real and finite."""
     names = {k: sp.Symbol(k, real=True) for k in plant.parameters}
     names["t"] = sp.Symbol("t", real=True)
     signals = {
@@ -485,19 +471,18 @@ def _reference_expressions(w: str, ref: Any, plant: Plant) -> tuple[sp.Expr, ...
         **{k: "the disturbance" for k in plant.disturbances},
     }
     out = []
-    for i, d in enumerate(ref):
-        where = f"{w}.reference[{i}]"
+    for i, d in enumerate(texts):
+        where = f"{key}[{i}]"
         e = _parse_without(
             d,
             names,
             signals,
             where,
-            "expected an expression in t and the plant parameters only (x_r(t) is the desired "
-            "state, an open-loop signal), found {found} in {text}",
+            f"expected an expression in t and the plant parameters only ({what}), found {{found}} in {{text}}",
         )
         _check_values(e, plant.parameters, where, d)
         out.append(e)
-    return tuple(out)
+    return out
 
 
 def _numeric(exprs: Any, plant: Plant) -> Any:
