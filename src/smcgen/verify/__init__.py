@@ -38,6 +38,7 @@ from .base import (
     RESIDUAL_TOL as RESIDUAL_TOL,
     SAMPLE_TOL as SAMPLE_TOL,
     SEED as SEED,
+    KINDS as KINDS,
     STATUSES as STATUSES,
     Check as Check,
     acl_exact as acl_exact,
@@ -88,6 +89,7 @@ from .super_twisting import (
 
 __all__ = [
     "CHECKS",
+    "KINDS",
     "STATUSES",
     "Check",
     "acl_exact",

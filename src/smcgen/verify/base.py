@@ -24,6 +24,10 @@ SAMPLE_TOL = 1e-9  # relative slack of an inequality on samples (rounding)
 N_SAMPLES = 600
 SEED = 20240611  # every sampled check draws from its own generator with this seed
 STATUSES = ("pass", "fail", "finding", "warning", "skipped")
+#: what a check can say (CONTRACT.md section 5.6): ``design`` can fail on this spec (its numbers, its
+#: expressions or its generated code); ``paper`` is a property of the paper's algebra, the same for every
+#: design; ``note`` reports a finding and never fails
+KINDS = ("design", "paper", "note")
 _EXACT_MAX_R = 6  # exact SymPy solve of (3) up to this size of x1
 
 
@@ -48,8 +52,11 @@ class Check:
     assumption: bool = False
     status: str = ""
     method: str = "numeric"
+    kind: str = "design"
 
     def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"Check.kind: expected one of {KINDS}, found {self.kind!r}")
         if not self.status:
             object.__setattr__(self, "status", "pass" if self.passed else "fail")
         if self.status not in STATUSES:
