@@ -1,7 +1,12 @@
 """File helpers of the public API, for applications built on smcgen (``smcgen.apps``, your own scripts).
 
 * :func:`atomic_write` writes a file through a temporary file and ``os.replace``: a reader
-  never sees half a file, an interrupted write leaves the old one.
+  never sees half a file, an interrupted write leaves the old one; :func:`atomic_open` is the
+  same as a file object, for results written in pieces.  Both raise
+  :class:`~smcgen.errors.SmcgenIOError` (exit 4) naming the path when it cannot be written.
+* :func:`check_output_dir` checks, before any work, that a result folder can be written (an
+  existing file there is a usage error, exit 2; a folder that cannot be created or written,
+  exit 4); :func:`check_cache_dir` the same for the cache folder (``$SMCGEN_CACHE``).
 * :func:`json_safe` turns NumPy scalars and arrays into plain JSON values, NaN and Inf into ``null``.
 * :func:`read_toml` reads a spec's TOML (with the nesting limit of docs/spec.md);
   :func:`spec_hash` is its content hash (comments and formatting do not count), as recorded in
@@ -10,7 +15,77 @@
 
 from __future__ import annotations
 
-from ._hashing import atomic_write, file_sha256, json_safe, spec_hash
-from ._toml import read_toml
+import os
+import tempfile
+from pathlib import Path
 
-__all__ = ["atomic_write", "file_sha256", "json_safe", "read_toml", "spec_hash"]
+from ._hashing import atomic_open, atomic_write, file_sha256, json_safe, spec_hash
+from ._toml import read_toml
+from .errors import SmcgenIOError, SpecError
+
+__all__ = [
+    "atomic_open",
+    "atomic_write",
+    "check_cache_dir",
+    "check_output_dir",
+    "file_sha256",
+    "json_safe",
+    "read_toml",
+    "spec_hash",
+]
+
+
+def _probe(folder: Path, what: str, target: Path) -> None:
+    """Create and remove a temporary file in ``folder`` (root ignores permission bits, so
+    ``os.access`` is not enough; this also finds a read-only file system or a full disk)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".smcgen-probe-")
+    except OSError as exc:
+        raise SmcgenIOError(f"{what} {target}: cannot write in {folder}: {exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_dir(path: str | os.PathLike[str], what: str = "-o") -> Path:
+    """Check that the folder ``path`` exists and is writable, or can be created; create nothing.
+
+    Raises
+    ------
+    SpecError
+        ``path`` is an existing file (a usage error, exit 2).
+    SmcgenIOError
+        ``path`` cannot be created (a file in the way of a parent, a read-only location) or
+        written (exit 4); the message names the path.
+    """
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise SpecError(f"{what}: expected a folder for the results, found the file {target}")
+    folder = target.absolute()
+    while not folder.exists():
+        if folder.parent == folder:
+            break
+        folder = folder.parent
+    if not folder.is_dir():
+        raise SmcgenIOError(f"{what} {target}: cannot create the folder: {folder} is a file, not a folder")
+    _probe(folder, what, target)
+    return target
+
+
+def check_cache_dir() -> Path:
+    """Check that the cache folder (``$SMCGEN_CACHE``, docs) exists and is writable, or can be created.
+
+    Raises :class:`~smcgen.errors.SmcgenIOError` (exit 4) naming the folder otherwise.
+    """
+    from .cache import cache_dir
+
+    folder = cache_dir()
+    what = "the cache folder ($SMCGEN_CACHE)"
+    if folder.exists() and not folder.is_dir():
+        raise SmcgenIOError(f"{what} {folder} is a file, not a folder; set $SMCGEN_CACHE to a folder")
+    probe = folder.absolute()
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise SmcgenIOError(f"{what} {folder}: cannot be created, {probe} is a file; set $SMCGEN_CACHE to a folder")
+    _probe(probe, what, folder)
+    return folder

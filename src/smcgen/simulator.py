@@ -9,9 +9,9 @@ pre-sampled, and the "loop" engine calls the compiled step through
 from __future__ import annotations
 
 import functools
-import io
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from ._hashing import atomic_write, finite_or_none, json_safe
-from .errors import SpecError
+from ._hashing import atomic_open, atomic_write, finite_or_none, json_safe
+from .errors import SmcgenIOError, SpecError
 from .fused import first_bad
 from .runtime import Artifacts
 from .steps import initial_state, limit_vector, log_fields, step_function, structure_of
@@ -30,7 +30,9 @@ __all__ = [
     "ENGINES",
     "SimulationResult",
     "band_limited_noise",
+    "check_memory",
     "input_gain_rcond",
+    "memory_limit",
     "reference_values",
     "simulate",
     "write_results",
@@ -366,9 +368,13 @@ def simulate(
     structure = structure_of(
         art, law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks
     )
+    xc0 = initial_state(structure, xc0, m)
+    check_memory(
+        N,
+        _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None),
+    )
     W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K)
     NZ = _noise(art, sc, N, dt)
-    xc0 = initial_state(structure, xc0, m)
     XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
     extras: list[np.ndarray] = []
     if rv.reference is not None:
@@ -535,8 +541,7 @@ def _failure_message(
     return f"failed at sample {k}"
 
 
-def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
-    """Header and rows of ``trajectory.csv`` (CONTRACT.md section 4)."""
+def _columns(res: SimulationResult) -> tuple[list[str], list[np.ndarray]]:
     m = res.u.shape[1]
     cmd = [] if res.u_cmd is None else [res.u_cmd]
     ref = [] if res.x_ref is None else [res.x_ref]
@@ -549,18 +554,106 @@ def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
         + [f"sigma{i}" for i in range(1, m + 1)]
         + ["vhat", "mode"]
     )
-    data = np.column_stack([res.t, res.x, *ref, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode])
-    return header, data
+    return header, [res.t, res.x, *ref, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode]
+
+
+def trajectory_table(res: SimulationResult) -> tuple[list[str], np.ndarray]:
+    """Header and rows of ``trajectory.csv`` (CONTRACT.md section 4)."""
+    header, cols = _columns(res)
+    return header, np.column_stack(cols)
+
+
+#: rows of trajectory.csv formatted at a time: the memory of writing does not grow with the horizon
+WRITE_CHUNK = 1 << 15
 
 
 def write_results(res: SimulationResult, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write ``trajectory.csv`` and ``summary.json`` into ``out`` (each atomically)."""
+    """Write ``trajectory.csv`` and ``summary.json`` into ``out`` (each atomically).
+
+    The table is formatted in chunks of :data:`WRITE_CHUNK` rows into a temporary file that
+    replaces ``trajectory.csv`` when complete.  A failure to write (read-only, disk full) raises
+    :class:`~smcgen.errors.SmcgenIOError` naming the file and leaves no partial file.
+    """
     out = Path(out)
-    header, data = trajectory_table(res)
-    buf = io.StringIO()
-    np.savetxt(buf, data, fmt="%.17g", delimiter=",", header=",".join(header), comments="")
-    atomic_write(out / "trajectory.csv", buf.getvalue())
+    header, cols = _columns(res)
+    rows = len(res.t)
+    with atomic_open(out / "trajectory.csv", "w") as fh:
+        fh.write(",".join(header) + "\n")
+        for start in range(0, rows, WRITE_CHUNK):
+            chunk = np.column_stack([c[start : start + WRITE_CHUNK] for c in cols])
+            np.savetxt(fh, chunk, fmt="%.17g", delimiter=",")
     summary = res.summary()
     summary.update(extra or {})
     atomic_write(out / "summary.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
     return out
+
+
+# --------------------------------------------------------------------------- memory
+
+#: environment variable: the most memory one simulation may take, in bytes (suffixes K, M, G)
+MEMORY_ENV = "SMCGEN_MAX_MEMORY"
+
+
+def _floats_per_sample(n: int, m: int, K: int, nc: int, nlog: int, engine: str, reference: bool) -> int:
+    """The float64 values held per sample of the horizon while a run is computed (an upper estimate)."""
+    w3 = (2 * K + 1) * m  # the disturbance grid, and its time points
+    held = w3 + 2 * K + 1 + n  # + the noise
+    held += n + nc + nlog  # the record (loop) or X and LOG (fused)
+    if engine == "loop":
+        held += w3 + n  # the per-sample input rows
+    if reference:
+        held += 4 * n  # x_r, its derivative, and the tracking input
+    return held + n + 8  # summary temporaries (errors, masks) and the write chunk's share
+
+
+def _parse_bytes(text: str) -> int:
+    t = text.strip().upper().removesuffix("B")
+    scale = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}.get(t[-1:], 1)
+    value = float(t[:-1] if scale > 1 else t)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(text)
+    return int(value * scale)
+
+
+def memory_limit() -> tuple[int | None, str]:
+    """The most memory one simulation may take, and where that number comes from.
+
+    ``$SMCGEN_MAX_MEMORY`` (bytes, or with a suffix K, M, G, T) if set, else half the memory
+    available now (``MemAvailable`` of /proc/meminfo); ``None`` where neither is known.
+    """
+    env = os.environ.get(MEMORY_ENV)
+    if env:
+        try:
+            return _parse_bytes(env), f"${MEMORY_ENV}"
+        except (ValueError, IndexError):
+            raise SpecError(f"${MEMORY_ENV}: expected a number of bytes such as 4G, found {env!r}") from None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    half = int(line.split()[1]) * 1024 // 2
+                    return half, f"half the available memory; set ${MEMORY_ENV} to change it"
+    except (OSError, ValueError, IndexError):
+        pass
+    return None, "unknown"
+
+
+def _gb(nbytes: float) -> str:
+    if nbytes >= 1e8:
+        return f"{nbytes / 1e9:.3g} GB"
+    return f"{nbytes / 1e6:.3g} MB" if nbytes >= 1e5 else f"{int(nbytes)} bytes"
+
+
+def check_memory(N: int, floats_per_sample: int) -> None:
+    """Refuse, before anything is allocated, a run whose arrays would exceed :func:`memory_limit`.
+
+    Raises :class:`~smcgen.errors.SmcgenIOError` (exit 4) with the estimate and how to lower it.
+    """
+    need = 8 * (N + 1) * floats_per_sample
+    limit, why = memory_limit()
+    if limit is not None and need > limit:
+        raise SmcgenIOError(
+            f"the run needs about {_gb(need)} of memory ({N} samples of {floats_per_sample} numbers), more than "
+            f"the limit {_gb(limit)} ({why}); shorten the horizon (scenario.t_final) or lengthen the "
+            "step (--set scenario.dt=...)"
+        )
