@@ -159,6 +159,10 @@ def test_manifest_records_versions_and_hash():
 
 @needs_cc
 def test_runtime_path_imports_no_sympy(tmp_path):
+    from smcgen.runtime import provenance
+
+    # the committed artifacts verified once (docs/security.md: the first use on a machine derives); then trusted
+    assert provenance(ROOT / "generated" / "plasma_torch")[0]
     code = (
         "import sys\n"
         "from smcgen.pipeline import ensure_artifacts\n"

@@ -32,9 +32,10 @@ from conftest import PAPER_SPEC, ROOT, needs_cc
 from smcgen import cache
 from smcgen._hashing import file_sha256, spec_hash
 from smcgen._toml import read_toml
-from smcgen.cache import compiled_library, folder_lock
+from smcgen.cache import compiled_library, folder_lock, record_trust
 from smcgen.errors import CodegenError, SmcgenWarning
-from smcgen.runtime import load_artifacts, stale_reason
+from smcgen.manifest import read_manifest
+from smcgen.runtime import load_artifacts, provenance, stale_reason
 from smcgen.simulator import simulate
 
 COMMITTED = ROOT / "generated" / "plasma_torch"
@@ -53,12 +54,27 @@ def _cli(*args, cwd=None, env=None, timeout=300):
     )
 
 
+@pytest.fixture(scope="session")
+def committed_verified() -> bool:
+    """The committed artifacts regenerated once from their spec and found identical (docs/security.md)."""
+    ok, detail = provenance(COMMITTED, recheck=True)
+    assert ok, detail
+    return ok
+
+
 @pytest.fixture
-def artifacts_copy(tmp_path, monkeypatch):
-    """A private copy of the committed artifacts and an empty cache."""
+def artifacts_copy(tmp_path, monkeypatch, committed_verified):
+    """A private copy of the committed artifacts and an empty cache, but for the trust record.
+
+    The record is the one :func:`provenance` wrote after regenerating them (the session fixture);
+    tests/test_trust.py runs the verification of a fresh cache itself.
+    """
     folder = tmp_path / "art"
     shutil.copytree(COMMITTED, folder)
     monkeypatch.setenv("SMCGEN_CACHE", str(tmp_path / "cache"))
+    man = read_manifest(folder)
+    assert man is not None
+    record_trust(man, "regenerated")
     return folder
 
 

@@ -5,6 +5,13 @@ The key hashes the C source, the compiler's identity (command, resolved path and
 place with ``os.replace``; its SHA-256 is recorded beside it and checked before
 every load, so a truncated or altered library is rebuilt, never loaded.  A
 lock on the entry's folder makes concurrent builds of the same key end with one valid library.
+The build record also names the C source it was compiled from; a library recorded for other C
+(an entry moved or copied under another key) is rebuilt too, never loaded.
+
+The cache also holds the *trust records* of docs/security.md: ``trusted/<manifest digest>.json``
+says that this machine generated that artifact set from its spec, or regenerated it from the
+spec and found it byte-identical (:func:`record_trust`, :func:`trust_record`).  Only trusted
+artifacts are compiled or deserialized (:func:`smcgen.runtime.load_artifacts`).
 """
 
 from __future__ import annotations
@@ -29,7 +36,16 @@ from .errors import CodegenError, CompilerNotFound, SmcgenWarning
 
 log = logging.getLogger(__name__)
 
-__all__ = ["COMPILE_FLAGS", "cache_dir", "compiled_library", "compiler_command", "compiler_identity", "folder_lock"]
+__all__ = [
+    "COMPILE_FLAGS",
+    "cache_dir",
+    "compiled_library",
+    "compiler_command",
+    "compiler_identity",
+    "folder_lock",
+    "record_trust",
+    "trust_record",
+]
 
 COMPILE_FLAGS = ("-O3", "-fPIC", "-shared")
 
@@ -75,10 +91,18 @@ def _key(c_sha256: str, identity: str) -> str:
     return h.hexdigest()[:32]
 
 
-def _recorded(meta: Path) -> str | None:
+def _recorded(meta: Path, c_sha256: str, identity: str) -> str | None:
+    """The library hash of the build record, if the record is for this C source, compiler and flags."""
     try:
         record = json.loads(meta.read_text())
-        return str(record["sha256"]) if isinstance(record, dict) else None
+        if not isinstance(record, dict):
+            return None
+        same = (
+            record.get("source_sha256") == c_sha256
+            and record.get("compiler") == identity
+            and record.get("flags") == list(COMPILE_FLAGS)
+        )
+        return str(record["sha256"]) if same else None
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
@@ -104,8 +128,9 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
     """Path of the shared library for ``c_file`` (compiled now if not cached) and its build record.
 
     A cached library whose SHA-256 differs from the one recorded in its
-    ``build.json`` (truncated, altered, or the record edited) is reported on stderr
-    and rebuilt; it is never loaded.
+    ``build.json`` (truncated, altered, or the record edited), or whose record names
+    another C source, compiler or flags (an entry swapped with another one), is reported
+    on stderr and rebuilt; it is never loaded.
 
     Raises
     ------
@@ -131,16 +156,31 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
     lib = folder / (c_file.stem + ".so")
     meta = folder / "build.json"
     with folder_lock(folder):
-        recorded = _recorded(meta)
+        recorded = _recorded(meta, c_sha256, identity)
         if lib.is_file() and recorded is not None and file_sha256(lib) == recorded:
             return lib, json.loads(meta.read_text())
-        if lib.exists() or meta.exists():
+        if meta.exists() and recorded is None and _recorded_source(meta) not in (None, c_sha256):
+            warnings.warn(
+                f"the cached library {lib} was built from other C source than {c_file.name} "
+                f"(its {meta.name} names {_recorded_source(meta)}); rebuilding it",
+                SmcgenWarning,
+                stacklevel=2,
+            )
+        elif lib.exists() or meta.exists():
             warnings.warn(
                 f"the cached library {lib} does not match the hash recorded in {meta.name}; rebuilding it",
                 SmcgenWarning,
                 stacklevel=2,
             )
         return lib, _build(c_file, c_sha256, identity, lib, meta, verbose=verbose)
+
+
+def _recorded_source(meta: Path) -> str | None:
+    try:
+        record = json.loads(meta.read_text())
+        return str(record["source_sha256"]) if isinstance(record, dict) else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *, verbose: bool) -> dict[str, Any]:
@@ -176,3 +216,58 @@ def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *,
     if verbose:
         log.info("compiled %s -> %s", c_file.name, lib)
     return record
+
+
+# ------------------------------------------------------------------------ trust records (docs/security.md)
+
+
+def _trust_path(manifest_sha256: str) -> Path:
+    if not (len(manifest_sha256) == 64 and all(c in "0123456789abcdef" for c in manifest_sha256)):
+        raise CodegenError(f"not a manifest digest: {manifest_sha256!r}")
+    return cache_dir() / "trusted" / f"{manifest_sha256}.json"
+
+
+def trust_record(manifest_sha256: str, files: dict[str, str] | None = None) -> dict[str, Any] | None:
+    """The trust record of the artifact set whose manifest has digest ``manifest_sha256``, or ``None``.
+
+    ``files`` (the manifest's file hashes), when given, must be the ones recorded.
+    """
+    try:
+        record = json.loads(_trust_path(manifest_sha256).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("manifest_sha256") != manifest_sha256:
+        return None
+    if files is not None and record.get("files") != files:
+        return None
+    return record
+
+
+def record_trust(manifest: Any, how: str) -> Path | None:
+    """Record that this machine trusts the artifact set of ``manifest`` (a sealed manifest mapping).
+
+    ``how``: ``"generated"`` (written by this machine's generator), ``"regenerated"`` (regenerated
+    from its spec and found byte-identical) or ``"explicit"`` (:func:`smcgen.runtime.trust`).
+    Returns the record's path, or ``None`` with a warning if the cache cannot be written (the
+    artifacts are then verified again at their next load).
+    """
+    digest = str(manifest["manifest_sha256"])
+    path = _trust_path(digest)
+    record = {
+        "manifest_sha256": digest,
+        "name": manifest.get("name"),
+        "spec_hash": manifest.get("spec_hash"),
+        "files": dict(manifest.get("files") or {}),
+        "how": how,
+    }
+    try:
+        atomic_write(path, json.dumps(record, indent=1, sort_keys=True) + "\n")
+    except OSError as exc:
+        warnings.warn(
+            f"cannot record the artifacts of {record['name']} as trusted in {path.parent} ({exc}); "
+            "they are verified again at their next load",
+            SmcgenWarning,
+            stacklevel=2,
+        )
+        return None
+    return path

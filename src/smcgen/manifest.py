@@ -24,7 +24,17 @@ import casadi as ca
 
 from ._hashing import GENERATOR_VERSION, canonical_json, file_sha256
 
-__all__ = ["FORMAT", "MANIFEST", "Manifest", "ParameterEntry", "inspect_artifacts", "manifest_digest", "read_manifest"]
+__all__ = [
+    "FORMAT",
+    "MACHINE_KEYS",
+    "MANIFEST",
+    "Manifest",
+    "ParameterEntry",
+    "content_digest",
+    "inspect_artifacts",
+    "manifest_digest",
+    "read_manifest",
+]
 
 MANIFEST = "manifest.json"
 #: the manifest's layout version (bumped with GENERATOR_VERSION when keys change)
@@ -36,6 +46,28 @@ def manifest_digest(body: Mapping[str, Any]) -> str:
     return hashlib.sha256(
         canonical_json({k: v for k, v in body.items() if k != "manifest_sha256"}).encode()
     ).hexdigest()
+
+
+#: the keys that may differ between two machines generating the same code from the same spec (the
+#: compiler command, the versions: CasADi's is checked on its own) and the digest itself; every other
+#: key is what the code is (docs/security.md)
+MACHINE_KEYS = frozenset({"manifest_sha256", "compiler", "versions"})
+
+
+def content_digest(body: Mapping[str, Any]) -> str:
+    """SHA-256 of what the manifest says the code is: what two generations of one spec share.
+
+    It covers every key but :data:`MACHINE_KEYS`: the generated files' hashes, the serialized
+    CasADi functions, the parameter layout, the laws, the scenarios, the spec content and
+    ``forced``; of the recorded check outcomes it takes the names of the failed design
+    assumptions only (what the gate reads), not the wording of the checks.  Regenerating from the
+    spec gives the same digest exactly when it gives the same code (docs/security.md).
+    """
+    core = {k: v for k, v in body.items() if k not in MACHINE_KEYS}
+    core["checks"] = sorted(
+        str(c.get("name")) for c in body.get("checks") or [] if c.get("assumption") and not c.get("passed", True)
+    )
+    return hashlib.sha256(canonical_json(core).encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -131,8 +163,15 @@ class Manifest(Mapping[str, Any]):
 
     @property
     def spec(self) -> dict[str, Any]:
-        """The spec's TOML content the artifacts were generated from (a copy)."""
+        """The spec's TOML content the artifacts were generated from (a copy), its scenarios in the file's order.
+
+        (The JSON file sorts its keys; ``scenario_order`` restores the order, which the spec hash counts.)
+        """
         out: dict[str, Any] = json.loads(json.dumps(self._data["spec"]))
+        scen = out.get("scenario")
+        if isinstance(scen, dict):
+            order = [k for k in self._data.get("scenario_order", []) if k in scen]
+            out["scenario"] = {k: scen[k] for k in [*order, *(k for k in scen if k not in order)]}
         return out
 
     @property

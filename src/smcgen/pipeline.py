@@ -88,7 +88,8 @@ def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
     """The artifact folder if it holds current, unforced artifacts for the spec file, else ``None``.
 
     Current means what :func:`smcgen.manifest.inspect_artifacts` checks (the manifest intact, the
-    same spec content, generator and CasADi version, every file's hash). Forced artifacts are
+    same spec content, generator and CasADi version, every file's hash) and trusted on this machine
+    (docs/security.md: otherwise they are written anew, which records them). Forced artifacts are
     never "current" for a generation without ``force``: that one must run the checks and refuse.
     """
     try:
@@ -101,6 +102,10 @@ def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
     folder = Path(out_dir) if out_dir is not None else default_artifact_dir(name)
     man, reason = inspect_artifacts(folder, spec_hash(raw))
     if reason is not None or man is None or man.get("forced"):
+        return None
+    from .cache import trust_record
+
+    if trust_record(man.digest, dict(man["files"])) is None:  # not made (or verified) here: write them anew
         return None
     return folder
 
