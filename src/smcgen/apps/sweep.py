@@ -19,30 +19,54 @@ does not grow with the trajectories.  The default executor is a
 ``ProcessPoolExecutor`` over all local cores; any ``concurrent.futures.Executor``
 can be passed, and a Dask ``distributed.Client`` is turned into one with
 ``client.get_executor()``.
+
+Resources (docs/engines.md): runs are drawn and sent lazily, at most a few batches per
+worker in flight, and the command line streams each result row to disk, so a sweep's
+memory does not grow with its number of runs.  Local worker processes are capped at the
+usable cores (:func:`max_workers`, with a warning) and die with the process that started
+them (``PR_SET_PDEATHSIG`` on Linux, and a watchdog on the parent's pid); a Dask cluster
+you pass in is yours to manage.
 """
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import csv
-import io
 import itertools
 import json
 import math
 import os
+import random
+import signal
+import sys
+import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+import warnings
+from array import array
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SpecError, VerificationError
-from smcgen.files import atomic_write, json_safe
+from smcgen.errors import SmcgenIOError, SmcgenWarning, SpecError, VerificationError
+from smcgen.files import atomic_write, check_output_dir, json_safe
 from smcgen.runtime import Artifacts, load_artifacts
 from smcgen.simulator import ENGINES, SimulationResult, simulate
 
-__all__ = ["DEFAULT_METRICS", "RUN_KEYS", "monte_carlo_runs", "sweep", "write_sweep"]
+__all__ = [
+    "DEFAULT_METRICS",
+    "RUN_KEYS",
+    "SweepWriter",
+    "iter_monte_carlo_runs",
+    "iter_sweep",
+    "local_executor",
+    "max_workers",
+    "monte_carlo_runs",
+    "sweep",
+    "write_sweep",
+]
 
 RUN_KEYS = ("x0", "overrides", "disturbance_amplitude", "disturbance_frequency", "noise_seed", "scenario", "law")
 #: summary() keys returned per run by default
@@ -84,7 +108,36 @@ def _check_run(i: int, run: Any) -> dict[str, Any]:
         raise SpecError(f"run {i}: unknown key {unknown[0]!r}; expected keys among {list(RUN_KEYS)}")
     if run.get("overrides") is not None and not isinstance(run["overrides"], dict):
         raise SpecError(f"run {i}: overrides: expected a dict of parameter values by name")
+    # the types of the values (their ranges are the gate's business, per sample)
+    if "x0" in run and not _numbers(run["x0"], scalar=False):
+        raise SpecError(f"run {i}: x0: expected a list of numbers, found {_short(run['x0'])}")
+    for key in ("disturbance_amplitude", "disturbance_frequency"):
+        if key in run and not _numbers(run[key], scalar=True):
+            raise SpecError(f"run {i}: {key}: expected a number or a list of numbers, found {_short(run[key])}")
+    seed = run.get("noise_seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise SpecError(f"run {i}: noise_seed: expected a non-negative integer, found {_short(seed)}")
+    for key in ("scenario", "law"):
+        if run.get(key) is not None and not isinstance(run[key], str):
+            raise SpecError(f"run {i}: {key}: expected a name, found {_short(run[key])}")
     return run
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _numbers(value: Any, *, scalar: bool) -> bool:
+    if scalar and _number(value):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.ndim == 1 and value.dtype.kind in "iuf"
+    return isinstance(value, (list, tuple)) and all(_number(v) for v in value)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _one(
@@ -177,6 +230,79 @@ def _batches(runs: Iterable[Any], size: int, check: _KeyCheck) -> Iterator[list[
         yield batch
 
 
+#: the most local worker processes a sweep starts, whatever is asked: the usable cores
+def max_workers() -> int:
+    """The usable cores of this process (its CPU affinity), the cap on local workers."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _capped(workers: int | None) -> int:
+    cap = max_workers()
+    if workers is None:
+        return cap
+    if workers > cap:
+        warnings.warn(
+            f"--workers {workers}: more than the {cap} usable cores; using {cap} worker processes",
+            SmcgenWarning,
+            stacklevel=3,
+        )
+        return cap
+    return workers
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def _worker_init(parent: int) -> None:
+    """In each local worker: die with the parent (SIGKILL on its death, Linux), and a watchdog
+    thread for where that is not available (or the parent died before this line)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it ends the workers
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="smcgen-parent-watchdog").start()
+
+
+def local_executor(workers: int | None = None) -> cf.ProcessPoolExecutor:
+    """A ``ProcessPoolExecutor`` of at most :func:`max_workers` processes that die with this one.
+
+    Each worker sets ``PR_SET_PDEATHSIG`` (Linux) and watches its parent's pid, so a sweep
+    killed with SIGKILL leaves no worker behind; end it with :func:`_terminate` (or ``shutdown``).
+    """
+    return cf.ProcessPoolExecutor(max_workers=_capped(workers), initializer=_worker_init, initargs=(os.getpid(),))
+
+
+def _terminate(executor: cf.ProcessPoolExecutor) -> None:
+    """Stop a local pool now: cancel what is queued, kill the workers, reap them."""
+    procs = list((getattr(executor, "_processes", None) or {}).values())  # private, but stable since 3.3
+    executor.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5)
+
+
 def sweep(
     art_or_folder: Artifacts | str | os.PathLike[str],
     runs: Iterable[dict[str, Any]],
@@ -202,9 +328,9 @@ def sweep(
     scenario, law, engine
         Defaults of every run, as in :func:`smcgen.simulator.simulate` (engine: "fused").
     executor : concurrent.futures.Executor or distributed.Client, optional
-        Where the batches run.  Default: a ``ProcessPoolExecutor`` with ``workers``
-        processes (default: all local cores); ``workers=1`` without an executor runs
-        in this process.
+        Where the batches run.  Default: :func:`local_executor` with ``workers``
+        processes (default and cap: the usable cores, :func:`max_workers`; more is
+        capped with a warning); ``workers=1`` without an executor runs in this process.
     metrics : sequence of summary() keys, or callable
         What is kept of each run: summary keys (default :data:`DEFAULT_METRICS`), or
         ``metrics(result) -> dict`` (picklable, for process executors).
@@ -221,6 +347,7 @@ def sweep(
         ``{"run": i, **metrics}`` per run, ``status`` "ok", what failed (a
         failed run is a result, not an error), or ``"refused: ..."`` where the run's values
         break a rule of the spec or a design check (:mod:`smcgen.gate`; nothing ran).
+        :func:`iter_sweep` yields the same rows one by one (memory independent of the runs).
 
     Raises
     ------
@@ -228,6 +355,42 @@ def sweep(
         A run is malformed or names an unknown parameter, scenario or law (the
         message names the run).
     """
+    return list(
+        iter_sweep(
+            art_or_folder,
+            runs,
+            scenario=scenario,
+            law=law,
+            engine=engine,
+            executor=executor,
+            workers=workers,
+            metrics=metrics,
+            keep_results=keep_results,
+            batch_size=batch_size,
+            progress=progress,
+        )
+    )
+
+
+def iter_sweep(
+    art_or_folder: Artifacts | str | os.PathLike[str],
+    runs: Iterable[dict[str, Any]],
+    *,
+    scenario: str | None = None,
+    law: str | None = None,
+    engine: str = "fused",
+    executor: Any = None,
+    workers: int | None = None,
+    metrics: Metrics = DEFAULT_METRICS,
+    keep_results: bool = False,
+    batch_size: int | None = None,
+    progress: bool = True,
+    total: int | None = None,
+) -> Generator[dict[str, Any], None, None]:
+    """:func:`sweep`, as a generator of the rows in the order of ``runs``: at most a few batches
+    per worker are drawn, in flight or waiting to be yielded, so memory does not grow with the
+    number of runs.  ``total``: the number of runs, for the progress bar (default ``len(runs)``).
+    Closing the generator early (or an exception) stops a local pool's workers at once."""
     from tqdm import tqdm
 
     art = art_or_folder if isinstance(art_or_folder, Artifacts) else load_artifacts(art_or_folder)
@@ -238,14 +401,16 @@ def sweep(
         metrics = tuple(metrics)
         if isinstance(metrics, str) or not all(isinstance(k, str) for k in metrics):
             raise SpecError("metrics: expected a sequence of summary() keys or a callable")
-    total = len(runs) if hasattr(runs, "__len__") else None  # type: ignore[arg-type]
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise SpecError(f"workers: expected a positive integer, found {workers!r}")
+    if total is None and hasattr(runs, "__len__"):
+        total = len(runs)  # type: ignore[arg-type]
     own = executor is None and workers != 1
     if own:
-        workers = workers or os.cpu_count() or 1
-        executor = cf.ProcessPoolExecutor(max_workers=workers)
+        workers = _capped(workers)
     elif executor is not None and not isinstance(executor, cf.Executor) and hasattr(executor, "get_executor"):
         executor = executor.get_executor()  # a Dask distributed Client
-    n_workers = workers or os.cpu_count() or 1
+    n_workers = workers or max_workers()
     if batch_size is None:
         batch_size = max(1, min(64, math.ceil((total or 64 * n_workers) / (4 * n_workers))))
     # compile the helpers once here, so that workers find them in the cache instead of racing to build them
@@ -256,68 +421,57 @@ def sweep(
         for lw in {law or art.manifest["law"]}:
             fused_horizon(art, lw)
     check = _KeyCheck(art, scenario, law)
-    results: dict[int, dict[str, Any]] = {}
+    args = (scenario, law, engine, metrics, keep_results)
     bar = tqdm(total=total, unit="run", desc=f"sweep {art.name}", disable=not progress, mininterval=0.5)
+    pool = local_executor(workers) if own else None
+    clean = False
     try:
-        if executor is None:
+        if pool is None and executor is None:
             for batch in _batches(runs, batch_size, check):
-                for r in _batch(folder, batch, scenario, law, engine, metrics, keep_results):
-                    results[r["run"]] = r
-                bar.update(len(batch))
+                rows = _batch(folder, batch, *args)
+                bar.update(len(rows))
+                yield from rows
         else:
-            _dispatch(
-                executor,
-                folder,
-                runs,
-                batch_size,
-                4 * n_workers,
-                (scenario, law, engine, metrics, keep_results),
-                results,
-                bar,
-                check,
-            )
+            for rows in _ordered(pool or executor, folder, runs, batch_size, 4 * n_workers, args, check):
+                bar.update(len(rows))
+                yield from rows
+        clean = True
     finally:
         bar.close()
-        if own:
-            executor.shutdown(wait=True, cancel_futures=True)
-    return [results[i] for i in sorted(results)]
+        if pool is not None:
+            if clean:
+                pool.shutdown(wait=True)
+            else:
+                _terminate(pool)
 
 
-def _dispatch(
+def _ordered(
     executor: cf.Executor,
     folder: str,
     runs: Iterable[Any],
     batch_size: int,
     in_flight: int,
     args: tuple,
-    results: dict[int, dict[str, Any]],
-    bar: Any,
     check: _KeyCheck,
-) -> None:
-    """Submit batches with at most ``in_flight`` outstanding; collect as they finish."""
-    pending: set[cf.Future] = set()
+) -> Iterator[list[dict[str, Any]]]:
+    """The rows of each batch, in order; at most ``in_flight`` batches submitted and not yet yielded."""
+    window: collections.deque[cf.Future] = collections.deque()
     batches = _batches(runs, batch_size, check)
     exhausted = False
     try:
-        while pending or not exhausted:
-            while not exhausted and len(pending) < in_flight:
+        while True:
+            while not exhausted and len(window) < in_flight:
                 batch = next(batches, None)
                 if batch is None:
                     exhausted = True
                     break
-                pending.add(executor.submit(_batch, folder, batch, *args))
-            if not pending:
-                break
-            done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            for fut in done:
-                rows = fut.result()
-                for r in rows:
-                    results[r["run"]] = r
-                bar.update(len(rows))
-    except BaseException:
-        for fut in pending:
+                window.append(executor.submit(_batch, folder, batch, *args))
+            if not window:
+                return
+            yield window.popleft().result()
+    finally:
+        for fut in window:
             fut.cancel()
-        raise
 
 
 def _interval(value: Any, what: str) -> tuple[float, float]:
@@ -347,15 +501,55 @@ def monte_carlo_runs(
     ``x0`` = the scenario's x0 + U(-spread, spread) per state; amplitude and
     frequency factors in [LO, HI]; each scalar parameter in ``vary`` in
     [LO, HI]; with ``noise_seeds``, run i gets noise seed ``seed + i``.
+    :func:`iter_monte_carlo_runs` draws the same runs lazily.
     """
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+    return list(
+        iter_monte_carlo_runs(
+            art,
+            samples,
+            seed=seed,
+            scenario=scenario,
+            x0_spread=x0_spread,
+            amplitude=amplitude,
+            frequency=frequency,
+            vary=vary,
+            noise_seeds=noise_seeds,
+        )
+    )
+
+
+def iter_monte_carlo_runs(
+    art: Artifacts,
+    samples: int,
+    *,
+    seed: int = 0,
+    scenario: str | None = None,
+    x0_spread: float | Sequence[float] = 0.0,
+    amplitude: tuple[float, float] | None = None,
+    frequency: tuple[float, float] | None = None,
+    vary: dict[str, tuple[float, float]] | None = None,
+    noise_seeds: bool = False,
+) -> Iterator[dict[str, Any]]:
+    """The runs of :func:`monte_carlo_runs`, drawn one at a time (memory independent of ``samples``).
+
+    Every argument is checked here, before the first run is drawn (:class:`SpecError`).
+    """
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise SpecError(f"samples: expected a positive integer, found {samples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SpecError(f"seed: expected a non-negative integer, found {seed!r}")
     scen = art.scenario(scenario)
     if noise_seeds and not scen.get("noise"):
         raise SpecError(f"noise seeds: scenario {scen['name']!r} has no noise table")
-    rng = np.random.default_rng(seed)
     x0 = np.asarray(scen["x0"], float)
-    spread = np.broadcast_to(np.asarray(x0_spread, float), x0.shape)
+    try:
+        spread = np.broadcast_to(np.asarray(x0_spread, float), x0.shape)
+    except (TypeError, ValueError):
+        raise SpecError(
+            f"x0 spread: expected a number or {x0.size} numbers (one per state), found {x0_spread!r}"
+        ) from None
+    if not (np.all(np.isfinite(spread)) and np.all(spread >= 0)):
+        raise SpecError(f"x0 spread: expected finite numbers >= 0, found {x0_spread!r}")
     vary = dict(vary or {})
     for name, iv in vary.items():
         lo_hi = _interval(iv, f"vary {name}")
@@ -369,10 +563,24 @@ def monte_carlo_runs(
                 raise SpecError(f"vary {name}={lo_hi[0]:g}:{lo_hi[1]:g}: {exc}") from None
     amp = _interval(amplitude, "amplitude") if amplitude is not None else None
     freq = _interval(frequency, "frequency") if frequency is not None else None
-    runs = []
+    return _draw(int(samples), int(seed), x0, spread, amp, freq, vary, noise_seeds)
+
+
+def _draw(
+    samples: int,
+    seed: int,
+    x0: np.ndarray,
+    spread: np.ndarray,
+    amp: tuple[float, float] | None,
+    freq: tuple[float, float] | None,
+    vary: dict[str, tuple[float, float]],
+    noise_seeds: bool,
+) -> Iterator[dict[str, Any]]:
+    rng = np.random.default_rng(seed)
+    spread_any = bool(np.any(spread > 0))
     for i in range(samples):
         run: dict[str, Any] = {}
-        if np.any(spread > 0):
+        if spread_any:
             run["x0"] = (x0 + rng.uniform(-spread, spread)).tolist()
         if amp is not None:
             run["disturbance_amplitude"] = float(rng.uniform(*amp))
@@ -381,9 +589,8 @@ def monte_carlo_runs(
         if vary:
             run["overrides"] = {k: float(rng.uniform(*iv)) for k, iv in vary.items()}
         if noise_seeds:
-            run["noise_seed"] = int(seed) + i
-        runs.append(run)
-    return runs
+            run["noise_seed"] = seed + i
+        yield run
 
 
 def _flat(prefix: str, value: Any, names: Sequence[str] | None = None) -> dict[str, Any]:
@@ -399,6 +606,169 @@ def _flat(prefix: str, value: Any, names: Sequence[str] | None = None) -> dict[s
     return {prefix: value}
 
 
+AGGREGATED = (
+    "reach_time",
+    "switch_time",
+    "max_abs_sigma_after_switch",
+    "iae",
+    "ise",
+    "control_energy",
+    "control_total_variation",
+    "peak_abs_u",
+    "saturated_fraction",
+)
+#: values kept per metric for the exact median; beyond, a uniform sample of this many (docs/engines.md)
+MEDIAN_SAMPLE = 1 << 20
+#: metrics that are one number per state
+_PER_STATE = ("final_state", "final_error")
+
+
+def _row(run: dict[str, Any], res: dict[str, Any], states: Sequence[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {"run": res["run"]}
+    for k, v in run.items():
+        row.update(_flat("", v) if k == "overrides" else _flat(k, v, states if k == "x0" else None))
+    for k, v in res.items():
+        if k not in ("run", "result"):
+            row.update(_flat(k, v, states if k in _PER_STATE else None))
+    return row
+
+
+class SweepWriter:
+    """``runs.csv`` written row by row, and ``sweep.json`` at the end, in the folder ``out``.
+
+    The table goes to a temporary file in ``out`` that becomes ``runs.csv`` on :meth:`close`
+    (``os.replace``); on :meth:`abort` (an interrupted sweep) the rows written so far become
+    ``runs.partial.csv``.  Counts, min and max of each metric are exact; the median is exact up
+    to :data:`MEDIAN_SAMPLE` values, else that of a uniform sample of them (``sweep.json`` says
+    which).  The columns: ``run``, the inputs (``columns``), then the metrics; a row with other
+    columns is refused (:class:`SpecError`).  Write failures raise :class:`SmcgenIOError`
+    naming the file.
+    """
+
+    def __init__(self, out: str | Path, columns: Sequence[str], states: Sequence[str]) -> None:
+        import tempfile
+
+        self.out = Path(out)
+        self.states = list(states)
+        self.header = ["run", *(c for c in columns if c != "run")]
+        self.rows = 0
+        self.counts = {"ok": 0, "refused": 0, "failed": 0}
+        self.values: dict[str, array] = {k: array("d") for k in AGGREGATED}
+        self.seen: dict[str, int] = dict.fromkeys(AGGREGATED, 0)
+        self.lo: dict[str, float] = {}
+        self.hi: dict[str, float] = {}
+        self._rng = random.Random(0)
+        self.path = self.out / "runs.csv"
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            fd, self.tmp = tempfile.mkstemp(dir=self.out, prefix=".runs.csv.", suffix=".tmp")
+            self._fh = os.fdopen(fd, "w", newline="")
+        except OSError as exc:
+            raise SmcgenIOError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        self._csv = csv.DictWriter(self._fh, fieldnames=self.header, lineterminator="\n")
+        self._io(self._csv.writeheader)
+
+    def _io(self, fn: Callable[..., Any], *a: Any) -> None:
+        try:
+            fn(*a)
+        except OSError as exc:
+            self._discard()
+            raise SmcgenIOError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+
+    def add(self, run: dict[str, Any], res: dict[str, Any]) -> None:
+        row = _row(run, res, self.states)
+        extra = [k for k, v in row.items() if k not in self._csv.fieldnames and v is not None]
+        if extra:
+            self._discard()
+            raise SpecError(f"run {res['run']}: column {extra[0]!r} is not among the sweep's columns {self.header}")
+        cells = {k: ("" if v is None else (repr(v) if isinstance(v, float) else v)) for k, v in row.items()}
+        self._io(self._csv.writerow, {k: cells.get(k, "") for k in self.header})
+        self.rows += 1
+        status = str(res.get("status", ""))
+        kind = "ok" if status == "ok" else "refused" if status.startswith("refused") else "failed"
+        self.counts[kind] += 1
+        if kind == "ok":
+            for key in AGGREGATED:
+                v = res.get(key)
+                if isinstance(v, (int, float)) and not isinstance(v, bool):
+                    self._keep(key, float(v))
+
+    def _keep(self, key: str, v: float) -> None:
+        if not math.isfinite(v):
+            return
+        self.lo[key] = min(self.lo.get(key, v), v)
+        self.hi[key] = max(self.hi.get(key, v), v)
+        self.seen[key] += 1
+        vals = self.values[key]
+        if len(vals) < MEDIAN_SAMPLE:
+            vals.append(v)
+        else:  # reservoir sampling: every value so far equally likely to be kept
+            j = self._rng.randrange(self.seen[key])
+            if j < MEDIAN_SAMPLE:
+                vals[j] = v
+
+    def summary(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        agg: dict[str, Any] = {}
+        for key in AGGREGATED:
+            if self.seen[key]:
+                agg[key] = {
+                    "min": self.lo[key],
+                    "median": float(np.median(np.frombuffer(self.values[key], float))),
+                    "max": self.hi[key],
+                    "count": self.seen[key],
+                }
+                if self.seen[key] > MEDIAN_SAMPLE:
+                    agg[key]["median_of_sample"] = MEDIAN_SAMPLE
+        return {"runs": self.rows, **self.counts, "metrics": agg, **(extra or {})}
+
+    def close(self, extra: dict[str, Any] | None = None) -> Path:
+        """``runs.csv`` into place, then ``sweep.json`` (both whole or absent)."""
+        self._io(self._fh.close)
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as exc:
+            self._discard()
+            raise SmcgenIOError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        summary = self.summary(extra)
+        atomic_write(self.out / "sweep.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
+        return self.out
+
+    def abort(self) -> Path | None:
+        """Keep the rows written so far as ``runs.partial.csv`` (None if there are none)."""
+        try:
+            self._fh.close()
+            if self.rows:
+                partial = self.out / "runs.partial.csv"
+                os.replace(self.tmp, partial)
+                return partial
+        except OSError:
+            pass
+        self._discard()
+        return None
+
+    def _discard(self) -> None:
+        try:
+            self._fh.close()
+        except OSError:
+            pass
+        if os.path.exists(self.tmp):
+            os.unlink(self.tmp)
+
+
+def _columns(runs: Iterable[dict[str, Any]], metrics: Sequence[str], states: Sequence[str]) -> list[str]:
+    """The columns of runs.csv: the runs' inputs (in order of appearance), then the metrics."""
+    cols: dict[str, None] = {}
+    for run in runs:
+        for k, v in run.items():
+            cols.update(dict.fromkeys(_flat("", v) if k == "overrides" else _flat(k, v, states if k == "x0" else None)))
+    for k in metrics:
+        if k in _PER_STATE:
+            cols.update(dict.fromkeys(f"{k}_{s}" for s in states))
+        elif k != "run":
+            cols[k] = None
+    return list(cols)
+
+
 def write_sweep(
     out: str | Path,
     runs: Sequence[dict[str, Any]],
@@ -407,61 +777,18 @@ def write_sweep(
     extra: dict[str, Any] | None = None,
 ) -> Path:
     """``runs.csv`` (a row per run: its inputs and metrics) and ``sweep.json`` (what was run, aggregates)."""
-    out = Path(out)
-    rows = []
-    for run, res in zip(runs, results, strict=True):
-        row: dict[str, Any] = {"run": res["run"]}
-        for k, v in run.items():
-            row.update(
-                _flat(k if k != "overrides" else "", v, states if k == "x0" else None)
-                if k == "overrides"
-                else _flat(k, v, states if k == "x0" else None)
-            )
-        for k, v in res.items():
-            if k not in ("run", "result"):
-                row.update(_flat(k, v, states if k == "final_state" else None))
-        rows.append(row)
-    header: list[str] = []
+    rows = [_row(run, res, states) for run, res in zip(runs, results, strict=True)]
+    header: dict[str, None] = {}
     for row in rows:
-        header.extend(k for k in row if k not in header)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=header, lineterminator="\n")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: ("" if v is None else (repr(v) if isinstance(v, float) else v)) for k, v in row.items()})
-    atomic_write(out / "runs.csv", buf.getvalue())
-    ok = [r for r in results if r.get("status") == "ok"]
-    agg: dict[str, Any] = {}
-    for key in (
-        "reach_time",
-        "switch_time",
-        "max_abs_sigma_after_switch",
-        "iae",
-        "ise",
-        "control_energy",
-        "control_total_variation",
-        "peak_abs_u",
-        "saturated_fraction",
-    ):
-        vals = np.array([r[key] for r in ok if isinstance(r.get(key), (int, float))], float)
-        if vals.size:
-            agg[key] = {
-                "min": float(vals.min()),
-                "median": float(np.median(vals)),
-                "max": float(vals.max()),
-                "count": int(vals.size),
-            }
-    refused = sum(str(r.get("status", "")).startswith("refused") for r in results)
-    summary = {
-        "runs": len(results),
-        "ok": len(ok),
-        "refused": refused,
-        "failed": len(results) - len(ok) - refused,
-        "metrics": agg,
-        **(extra or {}),
-    }
-    atomic_write(out / "sweep.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
-    return out
+        header.update(dict.fromkeys(row))
+    writer = SweepWriter(out, list(header), states)
+    try:
+        for run, res in zip(runs, results, strict=True):
+            writer.add(run, res)
+    except BaseException:
+        writer._discard()
+        raise
+    return writer.close(extra)
 
 
 def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
@@ -485,21 +812,36 @@ def _read_runs(path: str) -> list[dict[str, Any]]:
         raise SpecError(f"--runs: cannot read {path}: {exc.strerror}") from None
     except ValueError as exc:
         raise SpecError(f"--runs: {path} is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise SpecError(f"--runs: {path} is nested too deeply to be a list of runs") from None
     if not isinstance(data, list) or not data:
         raise SpecError(f"--runs: expected a non-empty JSON list of runs in {path}")
-    return [_check_run(i, r) for i, r in enumerate(data)]
+    try:
+        return [_check_run(i, r) for i, r in enumerate(data)]
+    except SpecError as exc:
+        raise SpecError(f"--runs {path}: {exc}") from None
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that the sweep stops its workers and keeps its rows."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise _Terminated
 
 
 def run_cli(a: Any) -> int:
-    """``smcgen sweep``: see ``smcgen sweep --help`` and docs/sweeps.md."""
-    import sys
-
+    """``smcgen sweep``: see ``smcgen sweep --help`` and docs/engines.md."""
     if (a.runs is None) == (a.samples is None):
         raise SpecError("sweep: give either --runs FILE or --samples N")
     if a.workers is not None and a.workers < 1:
         raise SpecError("--workers: expected a positive integer")
     if a.samples is not None and a.samples < 1:
         raise SpecError("--samples: expected a positive integer")
+    if a.seed < 0:
+        raise SpecError(f"--seed: expected a non-negative integer, found {a.seed}")
+    if not (math.isfinite(a.x0_spread) and a.x0_spread >= 0):
+        raise SpecError(f"--x0-spread: expected a finite number >= 0, found {a.x0_spread}")
     vary: dict[str, tuple[float, float]] = {}
     for item in a.vary:
         name, sep, iv = item.partition("=")
@@ -509,13 +851,17 @@ def run_cli(a: Any) -> int:
         vary[name.strip()] = interval
     amplitude = parse_interval(a.amplitude, "--amplitude")
     frequency = parse_interval(a.frequency, "--frequency")
+    if a.out:
+        check_output_dir(a.out)
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done
     from smcgen.pipeline import resolve_artifacts
 
     art = resolve_artifacts(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)
+    states = art.manifest["states"]
+    runs: Iterable[dict[str, Any]]
     if runs_in is None:
-        runs_in = monte_carlo_runs(
+        runs = iter_monte_carlo_runs(
             art,
             a.samples,
             seed=a.seed,
@@ -526,45 +872,110 @@ def run_cli(a: Any) -> int:
             vary=vary,
             noise_seeds=a.noise_seeds,
         )
+        first = next(
+            iter_monte_carlo_runs(  # every drawn run has the same keys
+                art,
+                1,
+                seed=a.seed,
+                scenario=scen["name"],
+                x0_spread=a.x0_spread,
+                amplitude=amplitude,
+                frequency=frequency,
+                vary=vary,
+                noise_seeds=a.noise_seeds,
+            )
+        )
+        columns = _columns([first], DEFAULT_METRICS, states)
+        total = a.samples
+    else:
+        runs, columns, total = runs_in, _columns(runs_in, DEFAULT_METRICS, states), len(runs_in)
     law = a.law or art.manifest["law"]
     out = Path(a.out) if a.out else Path("results") / art.name / f"sweep_{scen['name']}"
+    check_output_dir(out)
+    workers = _capped(a.workers)
+    writer = SweepWriter(out, columns, states)
+    old = signal.signal(signal.SIGTERM, _on_sigterm) if threading.current_thread() is threading.main_thread() else None
     t0 = time.perf_counter()
-    results = sweep(
-        art, runs_in, scenario=scen["name"], law=law, engine=a.engine, workers=a.workers, progress=not a.no_progress
-    )
-    wall = time.perf_counter() - t0
-    refused = sum(str(r["status"]).startswith("refused") for r in results)
-    failed = sum(r["status"] != "ok" for r in results) - refused
-    write_sweep(
-        out,
-        runs_in,
-        results,
-        art.manifest["states"],
-        extra={
-            "spec": str(a.spec),
-            "artifacts": str(art.folder),
-            "scenario": scen["name"],
-            "law": law,
-            "engine": a.engine,
-            "workers": a.workers or os.cpu_count(),
-            "wall_s": wall,
-            "runs_per_s": len(results) / wall if wall > 0 else None,
-            "monte_carlo": None
-            if a.runs
-            else {
-                "samples": a.samples,
-                "seed": a.seed,
-                "x0_spread": a.x0_spread,
-                "amplitude": amplitude,
-                "frequency": frequency,
-                "vary": vary,
-                "noise_seeds": a.noise_seeds,
-            },
-        },
-    )
+    runs_iter = iter(runs)
+    try:
+        # the inputs of each row: the runs are drawn once, here, and sent to the workers
+        pending: collections.deque[dict[str, Any]] = collections.deque()
+
+        def feed() -> Iterator[dict[str, Any]]:
+            for run in runs_iter:
+                pending.append(run)
+                yield run
+
+        rows = iter_sweep(
+            art,
+            feed(),
+            scenario=scen["name"],
+            law=law,
+            engine=a.engine,
+            workers=workers,
+            progress=not a.no_progress,
+            total=total,
+        )
+        try:
+            for res in rows:
+                writer.add(pending.popleft(), res)
+        finally:
+            rows.close()
+        wall = time.perf_counter() - t0
+        n = writer.rows
+        writer.close(
+            extra={
+                "spec": str(a.spec),
+                "artifacts": str(art.folder),
+                "scenario": scen["name"],
+                "law": law,
+                "engine": a.engine,
+                "workers": workers,
+                "wall_s": wall,
+                "runs_per_s": n / wall if wall > 0 else None,
+                "monte_carlo": None
+                if a.runs
+                else {
+                    "samples": a.samples,
+                    "seed": a.seed,
+                    "x0_spread": a.x0_spread,
+                    "amplitude": amplitude,
+                    "frequency": frequency,
+                    "vary": vary,
+                    "noise_seeds": a.noise_seeds,
+                },
+            }
+        )
+    except BaseException as exc:
+        partial = writer.abort()  # what was computed is kept
+        kept = f"the {writer.rows} runs done are in {partial}" if partial else "no run was done"
+        if isinstance(exc, _Terminated):
+            print(f"smcgen: terminated (SIGTERM); {kept}", file=sys.stderr)
+            return 143
+        if partial:
+            print(f"smcgen: the sweep stopped; {kept}", file=sys.stderr)
+        raise
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+    c = writer.counts
     print(
-        f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {len(results)} runs in {wall:.2f} s "
-        f"({len(results) / wall:.0f} runs/s); {len(results) - failed - refused} ok, {refused} refused, {failed} failed"
+        f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {n} runs in {wall:.2f} s "
+        f"({n / wall:.0f} runs/s); {c['ok']} ok, {c['refused']} refused, {c['failed']} failed"
     )
     print(f"results: {out}", file=sys.stdout)
+    if c["ok"] == 0 and c["failed"]:
+        print(
+            f"smcgen: error: no run of the sweep ended ok ({c['failed']} failed, {c['refused']} refused); "
+            f"the rows are in {out / 'runs.csv'}",
+            file=sys.stderr,
+        )
+        return 3
+    if c["ok"] == 0:
+        print(
+            f"smcgen: error: every run was refused (their values break a rule of the spec or a design check); "
+            f"the reasons are in {out / 'runs.csv'}",
+            file=sys.stderr,
+        )
+        return 2
     return 0
