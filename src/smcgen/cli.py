@@ -1,7 +1,9 @@
 """Command line: ``smcgen generate | verify | simulate | paper | sweep | export`` (CONTRACT.md section 4).
 
 Exit status: 0 done; 1 a verification check failed; 2 invalid spec or usage;
-3 the simulation failed numerically (what was computed is still written).
+3 the simulation failed numerically (what was computed is still written); 4 an I/O or
+environment failure (an output folder or the cache that cannot be written, checked before
+any work where it can be), with the path named.
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--force",
         action="store_true",
-        help="emit even if a design assumption fails (recorded in the manifest; default: refuse, exit 1)",
+        help="emit even if a design assumption, an identity of the derivation or a code check fails "
+        "(recorded in the manifest; default: refuse, exit 1)",
     )
 
     v = sub.add_parser(
@@ -84,6 +87,12 @@ def _parser() -> argparse.ArgumentParser:
         "--json",
         action="store_true",
         help='print one JSON object {"P", "Q", "checks"} on stdout (default: a table for people)',
+    )
+    v.add_argument(
+        "--artifacts",
+        metavar="DIR",
+        help="also check the artifacts in DIR (their provenance, compiled library and manifest functions) "
+        "against the design (CONTRACT.md 5.6)",
     )
 
     s = sub.add_parser(
@@ -343,9 +352,48 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     )
 
 
+def _writable(*outs: str | Path | None, cache: bool = True) -> None:
+    """Before any work: each output folder can be written, and the cache (exit 2 or 4, the path named)."""
+    from .files import check_cache_dir, check_output_dir
+
+    for out in outs:
+        if out is not None:
+            check_output_dir(out)
+    if cache:
+        check_cache_dir()
+
+
+def _own_artifact_folder(spec_path: str, folder: str | Path | None, what: str) -> None:
+    """Refuse to replace an artifact folder of another plant (or a folder of other files) with this spec's."""
+    if folder is None or not Path(folder).is_dir() or not any(Path(folder).iterdir()):
+        return
+    from ._toml import read_toml
+
+    try:
+        name = read_toml(spec_path).get("name")
+    except SmcgenError:
+        return  # the spec's own error comes next, as for every command
+    manifest = Path(folder) / "manifest.json"
+    try:
+        theirs = json.loads(manifest.read_text()).get("name") if manifest.is_file() else None
+    except (OSError, ValueError, AttributeError):
+        theirs = None
+    if theirs is not None and theirs == name:
+        return
+    if theirs is None and all(p.name.startswith(f"{name}") or p.name.startswith(".") for p in Path(folder).iterdir()):
+        return  # this plant's files without (or with a damaged) manifest
+    found = f"the artifacts of {theirs!r}" if theirs is not None else "files that are not artifacts of it"
+    raise _usage(
+        f"{what} {folder}: holds {found}, not of {name!r}; give an empty folder or one of {name!r} "
+        "(nothing was replaced)"
+    )
+
+
 def _cmd_generate(a: argparse.Namespace) -> int:
     from .pipeline import generate
 
+    _writable(a.out)
+    _own_artifact_folder(a.spec, a.out, "-o")
     folder = generate(a.spec, a.out, force=a.force)
     print(f"artifacts: {folder}")
     return 0
@@ -354,10 +402,12 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 def _cmd_verify(a: argparse.Namespace) -> int:
     from .design import derive
     from .spec import load_spec
-    from .verify import format_table, run_checks
+    from .verify import format_table, verify_all
 
     design = derive(load_spec(a.spec))
-    checks = run_checks(design)
+    if a.artifacts is not None and not Path(a.artifacts).is_dir():
+        raise _usage(f"--artifacts: expected an artifact folder, found no folder {a.artifacts}")
+    checks = verify_all(design, a.artifacts)
     ok = all(c.passed for c in checks)
     if a.json:  # exactly the object of CONTRACT.md section 4 (extra keys inside each check)
         obj = {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "checks": [c.as_dict() for c in checks]}
@@ -398,8 +448,12 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         raise _usage(f"--state-bound: expected a positive finite number, found {a.state_bound}")
     if a.out and Path(a.out).exists() and not Path(a.out).is_dir():
         raise _usage(f"-o: expected a folder for the results, found the file {a.out}")
+    _writable(a.out)
     overrides = _checked_overrides(a.spec, a.set, a.scenario)
+    _own_artifact_folder(a.spec, a.artifacts, "--artifacts")
     art = ensure_artifacts(a.spec, a.artifacts)
+    if not a.out:  # the default folder, checked before the run too
+        _writable(Path("results") / art.name / art.scenario(a.scenario)["name"], cache=False)
     res = simulate(
         art,
         a.scenario,
@@ -440,24 +494,28 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 def _cmd_sweep(a: argparse.Namespace) -> int:
     from .apps.sweep import run_cli
 
+    _writable(a.out)
     return run_cli(a)
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
     from .apps.export import run_cli
 
+    _writable(a.out)
     return run_cli(a)
 
 
 def _cmd_tune(a: argparse.Namespace) -> int:
     from .apps.tune import run_cli
 
+    _writable(a.out)
     return run_cli(a)
 
 
 def _cmd_plot(a: argparse.Namespace) -> int:
     from .apps.plot import plot
 
+    _writable(a.out or Path(a.result) / "figures", cache=False)
     figures = plot(a.result, a.out)
     for f in figures:
         print(f"figure: {f}")
@@ -467,6 +525,7 @@ def _cmd_plot(a: argparse.Namespace) -> int:
 def _cmd_paper(a: argparse.Namespace) -> int:
     from .apps.paper import run_paper
 
+    _writable(a.out)
     run_paper(Path(a.out))
     return 0
 
@@ -527,6 +586,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("smcgen: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # an I/O or environment failure not turned into SmcgenIOError where it happened
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"smcgen: error: I/O error{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 4
     except Exception as exc:
         print(
             f"smcgen: internal error ({type(exc).__name__}: {exc}). This is a bug in smcgen; "
