@@ -49,16 +49,19 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     from .design import derive
     from .spec import Spec, load_spec
     from .verify import run_checks
+    from .verify.artifacts import code_checks, gates_generation
 
     if not isinstance(spec, Spec):
         spec = load_spec(spec)
     design = derive(spec)
-    checks = run_checks(design)
-    failed = [c for c in checks if not c.passed and c.assumption]
+    # the design's checks, then its generated functions against an independent evaluation (issue 10)
+    checks = run_checks(design) + code_checks(design)
+    failed = [c for c in checks if not c.passed and gates_generation(c)]
     if failed and not force:
         lines = "; ".join(f"{c.name} {c.equation}: {c.detail}" for c in failed)
         raise VerificationError(
-            f"{spec.name}: the design fails {len(failed)} assumption check(s), nothing written: {lines} "
+            f"{spec.name}: the design fails {len(failed)} check(s) that gate generation (design assumptions, "
+            f"identities of the derivation, the generated code), nothing written: {lines} "
             "(use --force to emit anyway; the manifest will say so)"
         )
     folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
@@ -72,7 +75,7 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         )
     # a failed check that is not a design assumption (CONTRACT.md section 1) does not stop
     # generation (say, a barrier that cannot hold at this dt), but it is never silent
-    others = [c.name for c in checks if not c.passed and not c.assumption]
+    others = [c.name for c in checks if not c.passed and not gates_generation(c)]
     if others:
         warnings.warn(
             f"{spec.name}: check(s) {', '.join(others)} failed; `smcgen verify` says why (recorded in the manifest)",

@@ -1,0 +1,601 @@
+"""The generated code as a verification subject (issue 10, CONTRACT.md 5.6): ``code.*`` checks.
+
+The identity checks of :mod:`smcgen.verify` prove statements about the design's SymPy
+expressions.  The checks here prove that the generated CasADi functions compute those
+expressions, by a second translation that shares nothing with the code generator
+(:mod:`smcgen.to_casadi`, :mod:`smcgen.codegen`, :mod:`smcgen.steps`):
+
+* every expression is translated to NumPy by SymPy's own ``lambdify`` (its printer, not ours);
+* the plant's RK4 step is written here again in NumPy, from the spec's ODE text and the
+  scenario's disturbance text, with the sub-steps of 5.5 and the clip of 5.3;
+* the reference's derivative is differentiated here again from its text.
+
+Each function is evaluated at random points and at samples of the scenario's own trajectory
+(every law, every scenario, every output: u, s, sigma, v_hat, mode, guard, switched, the
+controller state, x_next) and compared to :data:`CODE_TOL` relative to the output's scale.  The
+subject is the functions a design produces in memory (what ``generate`` is about to write: the
+serialized SX of the manifest and so of the C code) and, with ``verify --artifacts DIR``, the
+compiled library and the manifest's functions of DIR.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from ..design import Design
+from .base import SEED, Check
+
+__all__ = [
+    "CODE_TOL",
+    "IDENTITIES",
+    "artifact_checks",
+    "code_checks",
+    "gates_generation",
+    "memory_artifacts",
+    "provenance_check",
+    "verify_all",
+]
+
+#: |generated - reference| <= CODE_TOL * (1 + max |reference|) per output vector (rounding only:
+#: both evaluate the same expression in double precision, in different orders)
+CODE_TOL = 1e-9
+N_RANDOM = 24  # random points per function
+N_TRAJECTORY = 40  # trajectory samples per law and scenario
+_CHUNK = 500  # samples per rolled call of the step along a trajectory
+
+_NUMPY: list[Any] = [{"sign": np.sign, "Heaviside": lambda x, h=0.5: np.heaviside(x, h)}, "numpy"]
+
+
+def memory_artifacts(design: Design) -> Any:
+    """The design's generated functions as an in-memory :class:`~smcgen.runtime.Artifacts` (CasADi's VM).
+
+    Nothing is written or compiled: the manifest is the one ``generate`` would write, without files.
+    """
+    from ..codegen import build_functions, manifest_for
+    from ..files import json_safe
+    from ..manifest import Manifest
+    from ..runtime import Artifacts
+
+    funcs = build_functions(design)
+    man = Manifest.seal(json_safe(manifest_for(design, {}, funcs, [], False)))
+    return Artifacts(folder=Path(f"<memory:{design.spec.name}>"), manifest=man, backend="vm", library=None, build=None)
+
+
+# --------------------------------------------------------------------------- the reference evaluation
+
+
+class _Reference:
+    """The design and the spec evaluated by SymPy's ``lambdify`` (NumPy), independently of the code generator."""
+
+    def __init__(self, d: Design) -> None:
+        self.d = d
+        spec = d.spec
+        self.plant = spec.plant
+        self.params: list[sp.Symbol] = [s for par in d.params for s in par.symbols]
+        self.t = sp.Symbol("t", real=True)
+        self._cache: dict[tuple[Any, ...], Callable[..., Any]] = {}
+
+    def _lam(self, key: tuple[Any, ...], args: list[Any], exprs: list[sp.Expr]) -> Callable[..., Any]:
+        fn = self._cache.get(key)
+        if fn is None:
+            fn = sp.lambdify(args, exprs, modules=_NUMPY, cse=True)
+            self._cache[key] = fn
+        return fn
+
+    def theta(self, p: np.ndarray) -> dict[sp.Symbol, float]:
+        return dict(zip(self.params, (float(v) for v in p), strict=True))
+
+    def law(self, law: str, track: bool) -> Callable[..., np.ndarray]:
+        """``(y, xc, p, dt[, ref]) -> [u, s, sigma, vhat, mode, guard, switched, xc_next]`` of the design's law."""
+        d, plant = self.d, self.plant
+        if track:
+            tr = d.tracking
+            assert tr is not None
+            ex = tr.laws[law]
+        else:
+            ex = d.laws[law]
+        state = list(ex["state"])
+        outs = [*ex["u"], *ex["s"], *ex["sigma"], ex["vhat"], ex["mode"], ex["guard"], ex["switched"]]
+        outs += list(ex["state_next"])
+        n, m = plant.n, plant.m
+        if track:
+            tr = d.tracking
+            assert tr is not None
+            yv, rv = sp.symbols(f"y0:{n}", real=True), sp.symbols(f"r0:{n + m}", real=True)
+            sub = dict(zip(plant.x, yv, strict=True))
+            sub.update({tr.e[i]: yv[i] - rv[i] for i in range(n)})
+            sub.update({tr.xr[i]: rv[i] for i in range(n)})
+            sub.update({tr.x2r_dot[i]: rv[n + i] for i in range(m)})
+            outs = [sp.sympify(o).xreplace(sub) for o in outs]
+            args = [*yv, *state, *self.params, d.dt, *rv]
+        else:
+            args = [*plant.x, *state, *self.params, d.dt]
+        fn = self._lam(("law", law, track), args, [sp.sympify(o) for o in outs])
+
+        def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
+            vals = fn(*np.asarray(y, float), *np.asarray(xc, float), *np.asarray(p, float), dt, *np.asarray(ref, float))
+            return np.array([float(v) for v in vals])
+
+        return call
+
+    def rhs(self) -> Callable[..., np.ndarray]:
+        """The spec's ODEs as written: ``(x, u, w, p) -> dx/dt``."""
+        pl = self.plant
+        fn = self._lam(("rhs",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+
+        def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
+            return np.array([float(v) for v in fn(*x, *u, *w, *p)])
+
+        return call
+
+    def disturbance(self, scenario: str) -> Callable[[float, Any], np.ndarray]:
+        """The scenario's disturbance text: ``(t, p) -> w(t)`` with the plant parameters of ``p``."""
+        exprs = list(self.d.spec.scenarios[scenario].disturbance)
+        fn = self._lam(("w", scenario), [self.t, *self.params], exprs)
+
+        def call(t: float, p: Any) -> np.ndarray:
+            return np.array([float(v) for v in fn(t, *p)], float)
+
+        return call
+
+    def reference(self, scenario: str) -> Callable[[float, Any], tuple[np.ndarray, np.ndarray]]:
+        """x_r(t) and d/dt x_r(t), differentiated here from the reference's expressions."""
+        ref = self.d.spec.scenarios[scenario].reference
+        assert ref is not None
+        exprs = list(ref.expressions)
+        ders = [sp.diff(e, self.t) for e in exprs]
+        fn = self._lam(("ref", scenario), [self.t, *self.params], exprs + ders)
+        n = self.plant.n
+
+        def call(t: float, p: Any) -> tuple[np.ndarray, np.ndarray]:
+            v = np.array([float(x) for x in fn(t, *p)])
+            return v[:n], v[n:]
+
+        return call
+
+    def blocks(self) -> Callable[[Any, Any], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """A11 = d(x1')/dx1, A12 = d(x1')/dx2, B(x) = d(x2')/du of the spec's ODEs (section 2, 5.4)."""
+        pl = self.plant
+        r = pl.n - pl.m
+        dyn = sp.Matrix(list(pl.dynamics))
+        x1, x2 = sp.Matrix(pl.x[:r]), sp.Matrix(pl.x[r:])
+        A11 = dyn[:r, :].jacobian(x1)
+        A12 = dyn[:r, :].jacobian(x2)
+        B = dyn[r:, :].jacobian(sp.Matrix(pl.u)).xreplace(dict.fromkeys(pl.u, 0))
+        exprs = list(A11) + list(A12) + list(B)
+        fn = self._lam(("blocks",), [*pl.x, *pl.w, *self.params], exprs)
+        m = pl.m
+
+        def call(x: Any, p: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            v = np.array([float(e) for e in fn(*x, *np.zeros(m), *p)])
+            a, b = r * r, r * m
+            return v[:a].reshape(r, r), v[a : a + b].reshape(r, m), v[a + b :].reshape(m, m)
+
+        return call
+
+    def input_gain(self) -> Callable[[np.ndarray, Any], np.ndarray]:
+        """B(x) = d(x2')/du of the spec's ODEs at every row of X: shape (len(X), m, m)."""
+        pl = self.plant
+        r, m = pl.n - pl.m, pl.m
+        dyn = sp.Matrix(list(pl.dynamics))
+        B = dyn[r:, :].jacobian(sp.Matrix(pl.u)).xreplace(dict.fromkeys(pl.u, 0)).xreplace(dict.fromkeys(pl.w, 0))
+        fn = self._lam(("B",), [*pl.x, *self.params], list(B))
+
+        def call(X: np.ndarray, p: Any) -> np.ndarray:
+            X = np.atleast_2d(np.asarray(X, float))
+            vals = fn(*X.T, *p)
+            return np.stack([np.broadcast_to(np.asarray(v, float), (len(X),)) for v in vals], axis=1).reshape(-1, m, m)
+
+        return call
+
+
+# --------------------------------------------------------------------------- comparisons
+
+
+class _Tally:
+    """The worst mismatch of one check over its evaluations."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.worst = 0.0
+        self.where = ""
+
+    def compare(self, got: Any, want: Any, where: str) -> None:
+        g, w = np.asarray(got, float).reshape(-1), np.asarray(want, float).reshape(-1)
+        self.count += 1
+        if g.shape != w.shape:
+            self.worst, self.where = math.inf, f"{where}: {g.size} outputs, expected {w.size}"
+            return
+        both_nan = np.isnan(g) & np.isnan(w)
+        scale = 1.0 + float(np.max(np.abs(w[np.isfinite(w)]), initial=0.0))
+        with np.errstate(invalid="ignore"):
+            err = np.where(both_nan, 0.0, np.abs(g - w) / scale)
+        err = np.where(np.isnan(err), math.inf, err)
+        e = float(err.max(initial=0.0))
+        if e > self.worst:
+            self.worst = e
+            i = int(err.argmax())
+            self.where = f"{where}: output {i} is {g[i]:.17g}, the reference {w[i]:.17g}"
+
+    def check(self, name: str, equation: str, what: str) -> Check:
+        ok = self.worst <= CODE_TOL
+        if ok:
+            detail = (
+                f"{what}: {self.count} evaluations agree with the independent evaluation, worst relative "
+                f"difference {self.worst:.2g} (need <= {CODE_TOL:g})"
+            )
+        else:
+            detail = f"{what}: differs from the independent evaluation by {self.worst:.3g} relative; {self.where}"
+        return Check(name, equation, ok, detail, residual=self.worst, method="samples", kind="design")
+
+
+def _call(fn: ca.Function, *args: Any) -> list[np.ndarray]:
+    return [np.asarray(o, float).reshape(-1) for o in fn.call([np.asarray(a, float) for a in args])]
+
+
+def _random_states(rng: np.random.Generator, x0: np.ndarray, state: list[Any], k: int) -> Iterable[tuple[Any, Any]]:
+    """k points (y, xc) around x0's scale; mode-like states 0 or 1, the others of both signs."""
+    scale = max(float(np.abs(x0).max(initial=0.0)), 0.1)
+    for j in range(k):
+        y = rng.standard_normal(x0.size) * scale * (0.05, 0.5, 2.0)[j % 3]
+        xc = []
+        for s in state:
+            nm = str(s).lower()
+            if "mode" in nm:
+                xc.append(float(j % 2))
+            elif nm.endswith("v_a") or nm.endswith("_k"):
+                xc.append(abs(rng.standard_normal()) * 10)
+            else:
+                xc.append(rng.standard_normal() * 0.1 * scale)
+        yield y, np.array(xc)
+
+
+class _Subject:
+    """One backend's functions: the in-memory VM of a design, or a folder's compiled library or manifest."""
+
+    def __init__(self, art: Any, label: str, vm: bool) -> None:
+        self.art, self.label, self.vm = art, label, vm
+        self.man = art.manifest
+
+    def fn(self, name: str) -> ca.Function:
+        return self.man.deserialize(name) if self.vm else self.art.function(name)
+
+
+def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bool]] | None = None) -> list[Check]:
+    """The ``code.*`` checks of the generated functions against the independent evaluation.
+
+    ``art``: artifacts of this design to check (their compiled library, or the VM where there is none,
+    and their manifest's serialized functions); default the design's own functions in memory.
+    """
+    if subjects is None:
+        if art is None:
+            art = memory_artifacts(d)
+            subjects = [(art, "the design's functions (CasADi VM, in memory)", True)]
+        else:
+            subjects = [(art, f"{art.folder}'s {art.backend} functions", art.backend == "vm")]
+            if art.backend != "vm":
+                subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
+    ref = _Reference(d)
+    tallies = {k: _Tally() for k in ("controller", "step", "rhs", "disturbance", "reference", "blocks")}
+    rng = np.random.default_rng(SEED)
+    errors: list[str] = []
+    for art_, label, vm in subjects:
+        sub = _Subject(art_, label, vm)
+        try:
+            _check_subject(d, ref, sub, tallies, rng)
+        except Exception as exc:  # a function missing or of the wrong shape: the code does not match the design
+            errors.append(f"{label}: {type(exc).__name__}: {exc}")
+    what = "; ".join(label for _, label, _ in subjects)
+    rows = [(name, eq, key, desc) for (name, eq), (key, desc) in zip(_CODE_ROWS, _CODE_WHAT, strict=True)]
+    out = []
+    for name, eq, key, desc in rows:
+        t = tallies[key]
+        if errors:
+            out.append(Check(name, eq, False, f"could not be evaluated: {'; '.join(errors)}", kind="design"))
+        elif t.count == 0:
+            out.append(Check(name, eq, True, "not applicable: no such function", status="skipped", method="-"))
+        else:
+            out.append(t.check(name, eq, f"{desc}; {what}"))
+    return out
+
+
+_CODE_ROWS = [
+    ("code.controller", "(13)-(33), 5.1-5.3"),
+    ("code.step", "section 3, 5.5"),
+    ("code.rhs", "(1)-(2)"),
+    ("code.disturbance", "section 3"),
+    ("code.reference", "5.2"),
+    ("code.blocks", "(1)-(2), 5.4"),
+]
+_CODE_WHAT = [
+    ("controller", "every law's u, s, sigma, v_hat, mode, guard, switched and controller state (with limits and "
+     "tracking where a scenario has them)"),
+    ("step", "the step's x_next against an RK4 of the spec's ODE text (K sub-steps, the applied input), and its "
+     "controller outputs"),
+    ("rhs", "the plant's ODEs against the spec's text"),
+    ("disturbance", "every scenario's w(t) against its text"),
+    ("reference", "x_r(t) and d/dt x_r(t) against the reference's text and its derivative"),
+    ("blocks", "A11, A12 and B(x) against the Jacobians of the spec's ODEs"),
+]  # fmt: skip
+
+
+def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any) -> None:
+    from ..simulator import _disturbance_grid, reference_values
+    from ..steps import controller_function, initial_state, limit_vector, structure_of
+
+    art, man = sub.art, sub.man
+    name, n, m = man.name, man.n, man.m
+    spec = d.spec
+    default = spec.scenario().name
+    p0 = art.parameter_vector(scenario=default, force=True)
+    x0 = np.asarray(spec.scenarios[default].x0, float)
+
+    # the plant, the blocks
+    rhs_ref, rhs = ref.rhs(), sub.fn(f"{name}_rhs")
+    blk_ref, blk = ref.blocks(), sub.fn(f"{name}_blocks")
+    scale = max(float(np.abs(x0).max(initial=0.0)), 0.1)
+    for j in range(N_RANDOM):
+        x = rng.standard_normal(n) * scale * (0.1, 1.0, 3.0)[j % 3]
+        u, w = rng.standard_normal(m) * 10, rng.standard_normal(m)
+        tallies["rhs"].compare(_call(rhs, x, u, w, p0)[0], rhs_ref(x, u, w, p0), f"{sub.label} {name}_rhs at x = {x}")
+        A11, A12, B = _call(blk, x, p0)
+        R11, R12, RB = blk_ref(x, p0)
+        tallies["blocks"].compare(np.concatenate([A11, A12, B]), np.concatenate([R11.ravel(), R12.ravel(),
+                                  RB.ravel()]), f"{sub.label} {name}_blocks at x = {x}")  # fmt: skip
+
+    # every law's controller at random points
+    for law in d.laws:
+        ctrl, lref = sub.fn(f"{name}_controller_{law}"), ref.law(law, False)
+        state = list(d.laws[law]["state"])
+        pl = art.parameter_vector(law=law, scenario=default, force=True)
+        for y, xc in _random_states(rng, x0, state, N_RANDOM):
+            u, xcn, log = _call(ctrl, y, xc, pl, spec.scenarios[default].dt)
+            want = lref(y, xc, pl, spec.scenarios[default].dt)
+            tallies["controller"].compare(np.concatenate([log, xcn]), want, f"{sub.label} {law} at y = {y}, xc = {xc}")
+            tallies["controller"].compare(u, want[:m], f"{sub.label} {law}: u against its log at y = {y}")
+
+    # every scenario: w(t), x_r(t), and the trajectory of each law with the scenario's structure
+    for sname, sc in spec.scenarios.items():
+        entry = art.scenario(sname)
+        wfn = sub.fn(entry["function"])
+        w_ref = ref.disturbance(sname)
+        ps = art.parameter_vector(scenario=sname, force=True)
+        ts = np.concatenate([rng.uniform(0, sc.t_final, N_RANDOM), [0.0, sc.dt / 2, sc.t_final]])
+        for t in ts:
+            tallies["disturbance"].compare(_call(wfn, t, *_theta_args(wfn, man, ps))[0], w_ref(t, ps),
+                                           f"{sub.label} {entry['function']} at t = {t!r}")  # fmt: skip
+        if sc.reference is not None:
+            rfn, r_ref = sub.fn(entry["reference"]["function"]), ref.reference(sname)
+            theta = _plant_theta(man, ps)
+            for t in ts:
+                r, rdot = _call(rfn, t, theta)
+                want_r, want_rd = r_ref(t, ps)
+                tallies["reference"].compare(np.concatenate([r, rdot]), np.concatenate([want_r, want_rd]),
+                                             f"{sub.label} {rfn.name()} at t = {t!r}")  # fmt: skip
+        for law in _scenario_laws(d, sc):
+            rv = art.resolve(law, sname, force=True)
+            rsc = rv.scenario
+            K = rsc.plant_substeps
+            tracks = bool(rv.tracks)
+            st = structure_of(art, law, K, limits=rsc.limited, freeze=rv.controller.anti_windup == "freeze",
+                              track=tracks)  # fmt: skip
+            ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
+            from ..steps import build_step, step_function
+
+            step = build_step(man, st) if sub.vm else step_function(art, st)
+            N, dt = rsc.steps, rsc.dt
+            W = np.asarray(_disturbance_grid(art, entry, N, dt, 1.0, 1.0, K))
+            extras_k: list[np.ndarray] = []
+            REF = None
+            if rv.reference is not None:
+                XR, XRD = reference_values(art, rv, N, dt)
+                if tracks:
+                    REF = np.hstack([XR[:N], XRD[:N, n - m :]])
+            lim = limit_vector(rsc.u_max, rsc.du_max, m) if st.limits else None
+            xc0 = initial_state(st, rv.xc0, m)
+            X, XC = _trajectory(step, x0=np.asarray(rsc.x0, float), xc0=xc0, p=rv.p, W=W, dt=dt, REF=REF, lim=lim)
+            fnname = art.law_entry(law)["function"]
+            lref = ref.law(fnname, tracks)
+            nc = len(rv.xc0)
+            ks = _samples(N, len(X) - 1)
+            for k in ks:
+                y, xc = X[k], XC[k]
+                extras_k = ([REF[k]] if REF is not None else []) + ([lim] if lim is not None else [])
+                got_u, got_xcn, got_log = _call(ctrl, y, xc, rv.p, dt, *extras_k)
+                want = lref(y, xc[:nc], rv.p, dt, REF[k] if REF is not None else ())
+                ucmd = want[:m]
+                ubar, xcn_want = ucmd, want[4 + 3 * m :]
+                if lim is not None:
+                    ubar = _clip(ucmd, xc[nc:], lim, m)
+                    if st.freeze and np.any(ubar != ucmd):
+                        from ..laws import REGISTRY
+
+                        held = set(REGISTRY[fnname].integrators(m))
+                        xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
+                    xcn_want = np.concatenate([xcn_want, ubar])
+                    want_log = np.concatenate([ubar, want[m : 4 + 3 * m], ucmd])
+                else:
+                    want_log = want[: 4 + 3 * m]
+                where = f"{sub.label} law {law}, scenario {sname}, sample {k}"
+                tallies["controller"].compare(np.concatenate([got_u, got_xcn, got_log]),
+                                              np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
+                # the step: the same controller outputs, and x_next from an RK4 of the spec's text
+                sx, sxc, slog = _call(step, y, xc, rv.p, W[k], np.zeros(n), dt, *extras_k)
+                x_next = _rk4(rhs_ref, ref.disturbance(sname), y, ubar, rv.p, k, dt, K)
+                tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
+                                        where)  # fmt: skip
+
+
+def _theta_args(wfn: ca.Function, man: Any, p: np.ndarray) -> list[np.ndarray]:
+    """The disturbance function's inputs after t: none, or the plant parameters (where it takes them)."""
+    if wfn.n_in() == 1:
+        return []
+    if wfn.size1_in(1) == p.size:
+        return [p]
+    return [_plant_theta(man, p)]
+
+
+def _plant_theta(man: Any, p: np.ndarray) -> np.ndarray:
+    """The plant parameters' values in p, in the spec's order."""
+    vals = [p[e.offset] for e in man.parameters if e.name.startswith("plant.")]
+    return np.array(vals, float)
+
+
+def _scenario_laws(d: Design, sc: Any) -> list[str]:
+    """The laws run along a scenario's trajectory: every law of the design (barrier included)."""
+    return list(d.law_names)
+
+
+def _structure_controller(art: Any, man: Any, st: Any) -> ca.Function:
+    """The compiled controller of a structure: the library's own where the structure is the artifacts'."""
+    from ..steps import controller_function
+
+    if not st.limits:
+        return art.function(f"{man.name}_controller_{st.function}" + ("_track" if st.track else ""))
+    return controller_function(man, st)
+
+
+def _samples(N: int, available: int) -> list[int]:
+    """Trajectory samples to check: the first few, then evenly spread over the run."""
+    last = min(N, available) - 1
+    if last < 0:
+        return []
+    head = list(range(min(8, last + 1)))
+    spread = np.linspace(0, last, N_TRAJECTORY - len(head)).round().astype(int).tolist()
+    return sorted(set(head + spread))
+
+
+def _trajectory(
+    step: ca.Function, *, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W: np.ndarray, dt: float,
+    REF: np.ndarray | None, lim: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(x_k, xc_k), k = 0..N, by one call of the step rolled over the horizon (stopped where it diverges)."""
+    N, n = W.shape[0], x0.size
+    L = min(N, _CHUNK)
+    acc = step.mapaccum("trajectory", L, [0, 1], [0, 1])  # built once: its cost grows faster than L
+    xs, xcs = [], []
+    x, xc = x0, xc0
+    with np.errstate(all="ignore"):
+        for a in range(0, N, L):
+            b = min(a + L, N)
+            pad = L - (b - a)  # the last chunk padded with its last column (those samples are dropped)
+            Wc = np.vstack([W[a:b], np.repeat(W[b - 1 : b], pad, axis=0)]).T
+            extras = []
+            if REF is not None:
+                extras.append(np.vstack([REF[a:b], np.repeat(REF[b - 1 : b], pad, axis=0)]).T)
+            if lim is not None:
+                extras.append(lim)
+            Xc, XCc, _ = acc(x, xc, p, Wc, np.zeros((n, L)), dt, *extras)
+            Xc, XCc = np.asarray(Xc, float)[:, : b - a], np.asarray(XCc, float).reshape(xc0.size, L)[:, : b - a]
+            xs.append(Xc.T)
+            xcs.append(XCc.T)
+            x, xc = Xc[:, -1], XCc[:, -1]
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xc)) and np.abs(x).max(initial=0.0) < 1e8):
+                break
+    Xn, XCn = np.vstack(xs).T, np.vstack(xcs).T
+    X = np.vstack([x0, Xn.T])
+    XC = np.vstack([xc0, XCn.T])
+    good = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(XC), axis=1) & (np.abs(X).max(axis=1) < 1e8)
+    stop = int(np.argmin(good)) if not good.all() else len(X)
+    return X[:stop], XC[:stop]
+
+
+def _clip(u: np.ndarray, prev: np.ndarray, lim: np.ndarray, m: int) -> np.ndarray:
+    """ubar of CONTRACT.md 5.3: clip(clip(u, prev - du_max, prev + du_max), -u_max, u_max); non-finite u passes."""
+    umax, dumax = lim[:m], lim[m:]
+    v = np.minimum(np.maximum(u, prev - dumax), prev + dumax)
+    v = np.minimum(np.maximum(v, -umax), umax)
+    return np.where(np.isfinite(u), v, u)
+
+
+def _rk4(
+    rhs: Callable[..., np.ndarray], w: Callable[[float, Any], np.ndarray], x: np.ndarray, u: np.ndarray,
+    p: np.ndarray, k: int, dt: float, K: int,
+) -> np.ndarray:  # fmt: skip
+    """K classic RK4 steps of h = dt / K from sample k with u held (CONTRACT.md section 3 step 4 and 5.5)."""
+    h = dt / K
+    for j in range(K):
+        i = k * K + j
+        w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
+        k1 = rhs(x, u, w0, p)
+        k2 = rhs(x + h / 2 * k1, u, wh, p)
+        k3 = rhs(x + h / 2 * k2, u, wh, p)
+        k4 = rhs(x + h * k3, u, w1, p)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+#: the identities of the derivation: like the design assumptions and the code checks, ``generate``
+#: refuses a design that fails one of them unless forced (issue 10; docs/verification.md)
+IDENTITIES = frozenset(
+    {
+        "regular_form_1_2",
+        "phi_5_6",
+        "sliding_dynamics_7_8",
+        "lyapunov_derivative_10",
+        "terminal_manifold_12",
+        "sigma_dot_13_14",
+        "sigma_dot_21",
+        "sigma_dot_29",
+        "switch_rule_22",
+        "super_twisting_5_1",
+    }
+)
+
+
+def gates_generation(c: Check) -> bool:
+    """Whether a failure of ``c`` stops ``generate`` (unless forced): an assumption, an identity, a code check."""
+    return c.assumption or c.name in IDENTITIES or c.name.startswith(("code.", "artifacts."))
+
+
+# --------------------------------------------------------------------------- provenance
+
+
+def provenance_check(folder: str | Path, d: Design) -> Check:
+    """``artifacts.provenance`` (CONTRACT.md 5.6): the artifacts in ``folder`` come from this spec and are intact."""
+    from ..runtime import provenance
+
+    ok, detail = provenance(folder, d.spec.hash)
+    return Check("artifacts.provenance", "5.6", ok, f"{folder}: {detail}", method="exact", kind="design")
+
+
+def artifact_checks(folder: str | Path, d: Design) -> list[Check]:
+    """``verify --artifacts DIR``: ``artifacts.provenance``, then the code checks of DIR's functions (``artifacts.*``).
+
+    DIR's code is loaded (and compiled, through the trust model of docs/security.md) only once its
+    provenance has passed; otherwise the other checks fail saying so.
+    """
+    from ..runtime import load_artifacts
+
+    prov = provenance_check(folder, d)
+    names = [("artifacts." + c.split(".", 1)[1], eq) for c, eq in _CODE_ROWS]
+    if not prov.passed:
+        return [prov] + [
+            Check(nm, eq, False, f"not run: the artifacts in {folder} are not this design's (artifacts.provenance)")
+            for nm, eq in names
+        ]
+    try:
+        art = load_artifacts(folder, spec_hash=d.spec.hash)
+    except Exception as exc:  # refused by the trust model, or a library that does not load
+        return [prov] + [Check(nm, eq, False, f"not run: {folder} could not be loaded: {exc}") for nm, eq in names]
+    out = [prov]
+    for c in code_checks(d, art):
+        out.append(Check(**{**c.as_dict(), "name": "artifacts." + c.name.split(".", 1)[1]}))
+    return out
+
+
+def verify_all(d: Design, artifacts: str | Path | None = None) -> list[Check]:
+    """What ``smcgen verify`` runs: the design's checks, the code checks of its functions, and DIR's."""
+    from .base import run_checks
+
+    checks = run_checks(d) + code_checks(d)
+    if artifacts is not None:
+        checks += artifact_checks(artifacts, d)
+    return checks

@@ -1,0 +1,75 @@
+"""The input gain B(x) of (2) is invertible where the controller runs (CONTRACT.md 5.4).
+
+Every law uses B(y_k)^-1.  For a constant B that is one number; for a state-dependent B
+(a two-link arm's M(q)^-1) the check evaluates rcond_1(B(x)) at x0 of every scenario and at
+every sample of the scenario's simulated trajectory (the spec's law, the design's own
+functions in CasADi's VM, nothing written), with B from the Jacobian of the spec's ODEs,
+not from the regular form under test.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..design import Design
+from .base import Check, check
+
+
+@check
+def input_gain_rcond_5_4(d: Design) -> Check:
+    """5.4: rcond_1(B(x)) >= 1e-12 at x0 of every scenario and along its simulated trajectory."""
+    from ..gate import RCOND_MIN, rcond_1
+    from .artifacts import _Reference, memory_artifacts
+
+    ref = _Reference(d)
+    gain = ref.input_gain()
+    spec = d.spec
+    p = np.array([float(d.values.get(s, 0.0) or 0.0) for s in ref.params])  # only the plant's entries matter
+    if d.B_inv is None:  # a constant B: one number, wherever the plant is
+        sc = spec.scenario()
+        rc = rcond_1(gain(np.asarray(sc.x0, float), p)[0])
+        return Check(
+            "input_gain_rcond_5_4",
+            "5.4",
+            rc >= RCOND_MIN,
+            f"B is constant: rcond_1(B) = {rc:.6g} (need >= {RCOND_MIN:g})",
+            residual=None,
+            method="numeric",
+        )
+    art = memory_artifacts(d)
+    from ..simulator import simulate
+
+    worst, where, parts = np.inf, "", []
+    for name, sc in spec.scenarios.items():
+        with np.errstate(all="ignore"):
+            res = simulate(art, name, spec.controller.law, force=True)
+        X = np.vstack([res.x, res.x_final]) if res.status == "ok" else res.x
+        X = X[np.all(np.isfinite(X), axis=1)]
+        rcs = _rcond_many(gain(np.vstack([np.asarray(sc.x0, float), X]), p))
+        lo = float(rcs.min())
+        parts.append(f"{name}: {lo:.3g} at x0 and {len(X)} samples ({res.status})")
+        if lo < worst:
+            worst, where = lo, name
+    ok = worst >= RCOND_MIN
+    return Check(
+        "input_gain_rcond_5_4",
+        "5.4",
+        ok,
+        f"B(x) depends on the states: min rcond_1(B(x)) at x0 and along the trajectory (law "
+        f"{spec.controller.law}) = {worst:.3g} in scenario {where} (need >= {RCOND_MIN:g}); " + "; ".join(parts),
+        residual=None,
+        method="samples",
+    )
+
+
+def _rcond_many(B: np.ndarray) -> np.ndarray:
+    """rcond_1 of every matrix of a stack (:func:`smcgen.gate.rcond_1`, vectorised): 0 where singular."""
+    with np.errstate(all="ignore"):
+        finite = np.all(np.isfinite(B), axis=(1, 2))
+        Bf = np.where(finite[:, None, None], B, 0.0)
+        det_ok = np.abs(np.linalg.det(Bf)) > 0
+        inv = np.linalg.inv(np.where(det_ok[:, None, None], Bf, np.eye(B.shape[1])))
+        nb = np.abs(Bf).sum(axis=1).max(axis=1)
+        ni = np.abs(inv).sum(axis=1).max(axis=1)
+        rc = 1.0 / (nb * ni)
+    return np.where(finite & det_ok & np.isfinite(rc) & (nb > 0), rc, 0.0)
