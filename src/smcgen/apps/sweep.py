@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from smcgen.errors import SmcgenIOError, SmcgenWarning, SpecError, VerificationError
+from smcgen._hashing import _UMASK
 from smcgen.files import atomic_write, check_output_dir, json_safe
 from smcgen.runtime import Artifacts, load_artifacts
 from smcgen.simulator import ENGINES, SimulationResult, simulate
@@ -725,6 +726,7 @@ class SweepWriter:
         """``runs.csv`` into place, then ``sweep.json`` (both whole or absent)."""
         self._io(self._fh.close)
         try:
+            os.chmod(self.tmp, 0o666 & ~_UMASK)
             os.replace(self.tmp, self.path)
         except OSError as exc:
             self._discard()
@@ -739,6 +741,7 @@ class SweepWriter:
             self._fh.close()
             if self.rows:
                 partial = self.out / "runs.partial.csv"
+                os.chmod(self.tmp, 0o666 & ~_UMASK)
                 os.replace(self.tmp, partial)
                 return partial
         except OSError:
