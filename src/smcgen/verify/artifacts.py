@@ -120,8 +120,11 @@ class _Reference:
         fn = self._lam(("law", law, track), args, [sp.sympify(o) for o in outs])
 
         def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
-            vals = fn(*np.asarray(y, float), *np.asarray(xc, float), *np.asarray(p, float), dt, *np.asarray(ref, float))
-            return np.array([float(v) for v in vals])
+            with np.errstate(all="ignore"):  # a NaN or Inf is a finding of the comparison, not a warning
+                vals = fn(
+                    *np.asarray(y, float), *np.asarray(xc, float), *np.asarray(p, float), dt, *np.asarray(ref, float)
+                )
+                return np.array([float(v) for v in vals])
 
         return call
 
@@ -131,7 +134,8 @@ class _Reference:
         fn = self._lam(("rhs",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
 
         def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
-            return np.array([float(v) for v in fn(*x, *u, *w, *p)])
+            with np.errstate(all="ignore"):  # a NaN or Inf is a finding of the comparison, not a warning
+                return np.array([float(v) for v in fn(*x, *u, *w, *p)])
 
         return call
 
@@ -141,7 +145,8 @@ class _Reference:
         fn = self._lam(("w", scenario), [self.t, *self.params], exprs)
 
         def call(t: float, p: Any) -> np.ndarray:
-            return np.array([float(v) for v in fn(t, *p)], float)
+            with np.errstate(all="ignore"):  # sqrt(t - 1) at t < 1 is NaN: the simulation's finding, not a warning
+                return np.array([float(v) for v in fn(t, *p)], float)
 
         return call
 
