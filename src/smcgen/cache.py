@@ -21,10 +21,14 @@ import fcntl
 import hashlib
 import json
 import logging
+import math
 import os
+import shlex
 import shutil
+import signal
 import subprocess
 import tempfile
+import time
 import warnings
 from collections.abc import Iterator
 from functools import lru_cache
@@ -32,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from ._hashing import atomic_write, file_sha256
-from .errors import CodegenError, CompilerNotFound, SmcgenWarning
+from .errors import CodegenError, CompilerNotFound, SmcgenIOError, SmcgenWarning
 
 log = logging.getLogger(__name__)
 
@@ -60,17 +64,43 @@ def cache_dir() -> Path:
 
 
 def compiler_command() -> str:
-    """The C compiler: ``$CC`` or ``cc``."""
+    """The C compiler: ``$CC`` or ``cc`` (a command line: ``CC="gcc -O2"`` is gcc with -O2)."""
     return os.environ.get("CC", "cc")
+
+
+def _argv(cmd: str) -> list[str]:
+    """``$CC`` split as a shell would (``gcc -O2`` -> ``["gcc", "-O2"]``); ``[]`` if it cannot be."""
+    try:
+        return shlex.split(cmd)
+    except ValueError:
+        return []
+
+
+#: seconds a compile may take ($SMCGEN_CC_TIMEOUT); a compiler that never finishes is an environment failure
+CC_TIMEOUT = 300.0
+
+
+def compile_timeout() -> float:
+    env = os.environ.get("SMCGEN_CC_TIMEOUT")
+    if not env:
+        return CC_TIMEOUT
+    try:
+        value = float(env)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise SmcgenIOError(f"$SMCGEN_CC_TIMEOUT: expected a positive number of seconds, found {env!r}")
+    return value
 
 
 @lru_cache(maxsize=8)
 def _identity(cmd: str) -> str | None:
-    path = shutil.which(cmd)
+    argv = _argv(cmd)
+    path = shutil.which(argv[0]) if argv else None
     if path is None:
         return None
     try:
-        out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=30, check=False)
+        out = subprocess.run([path, *argv[1:], "--version"], capture_output=True, text=True, timeout=30, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
     first = (out.stdout or out.stderr).splitlines()
@@ -184,13 +214,26 @@ def _recorded_source(meta: Path) -> str | None:
 
 
 def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *, verbose: bool) -> dict[str, Any]:
-    """Compile into a temporary file, then move the library and its record into place."""
-    fd, tmp = tempfile.mkstemp(dir=lib.parent, prefix=".build-", suffix=".so")
+    """Compile into a temporary file, then move the library and its record into place.
+
+    The temporary file is named for this process and removed if the compile fails, times out
+    ($SMCGEN_CC_TIMEOUT, exit 4) or is interrupted; one left by a process that was killed is
+    removed by the next build in the folder (which holds the folder's lock) once it is an hour old.
+    """
+    _sweep_stale(lib.parent)
+    timeout = compile_timeout()
+    fd, tmp = tempfile.mkstemp(dir=lib.parent, prefix=f".build-{os.getpid()}-", suffix=".so")
     os.close(fd)
-    cmd = [shutil.which(compiler_command()) or compiler_command(), *COMPILE_FLAGS, str(c_file), "-o", tmp, "-lm"]
+    argv = _argv(compiler_command())
+    cmd = [shutil.which(argv[0]) or argv[0], *argv[1:], *COMPILE_FLAGS, str(c_file), "-o", tmp, "-lm"]
     try:
         try:
-            res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            res = _run(cmd, timeout)
+        except subprocess.TimeoutExpired:
+            raise SmcgenIOError(
+                f"compiling {c_file.name} with {compiler_command()!r} did not finish in {timeout:g} s "
+                f"(command: {' '.join(cmd)}); set $SMCGEN_CC_TIMEOUT to wait longer"
+            ) from None
         except OSError as exc:
             raise CodegenError(f"cannot run the C compiler: {exc}") from None
         if res.stderr.strip():
@@ -219,6 +262,30 @@ def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *,
 
 
 # ------------------------------------------------------------------------ trust records (docs/security.md)
+
+
+def _run(cmd: list[str], timeout: float) -> subprocess.CompletedProcess[str]:
+    """``cmd`` in its own process group, killed with all its children (cc1, as, ld) on timeout."""
+    with subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    ) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def _sweep_stale(folder: Path, age: float = 3600.0) -> None:
+    """Remove ``.build-*`` temporaries in ``folder`` older than ``age`` seconds (a killed build's)."""
+    now = time.time()
+    for old in folder.glob(".build-*"):
+        with contextlib.suppress(OSError):
+            if now - old.stat().st_mtime > age:
+                old.unlink()
 
 
 def _trust_path(manifest_sha256: str) -> Path:
