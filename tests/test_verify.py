@@ -92,8 +92,8 @@ def test_paper_P_exact_and_to_1e12(paper_checks, paper_design):
 def test_every_check_names_its_equation(paper_checks):
     assert len(paper_checks) == len(verify.CHECKS)
     for c in paper_checks.values():
-        # the paper's equation numbers, its Assumption 1, or a section of the contract (law super_twisting)
-        assert c.equation.startswith(("(", "Assumption", "CONTRACT")), c
+        # the paper's equation numbers, its Assumption 1, or a section of the contract (super_twisting, 5.4)
+        assert c.equation.startswith(("(", "Assumption", "CONTRACT", "5.")), c
         assert c.status in verify.STATUSES and c.passed == (c.status != "fail")
         assert c.detail
 
@@ -107,7 +107,7 @@ def test_paper_claim_findings_are_reported(paper_checks):
     assert "negative" in paper_checks["reaching_time_17_20"].detail
     assert "lacks" not in paper_checks["paper_9_as_printed"].detail  # says what, not a canned phrase
     assert "first brace without its factor P" in paper_checks["paper_9_as_printed"].detail
-    assert "-gamma/e" in paper_checks["phi_5_6"].detail
+    assert "-gamma/e" in paper_checks["phi_text_3_1"].detail
 
 
 def test_check_rejects_contradictory_status():
@@ -123,7 +123,8 @@ def test_cli_table_exit_0(capsys):
     out = capsys.readouterr().out
     for name in ASSUMPTIONS | IDENTITIES:
         assert name in out
-    assert "0 FAIL" in out.splitlines()[-1]
+    summary = " ".join(out.split("\n\n")[-1].split())
+    assert "design checks:" in summary and " 0 FAIL" in summary and "FAIL" not in summary.replace("0 FAIL", ""), summary
     assert max(len(line) for line in out.splitlines()) <= 100
     assert out.count("Notes on the paper's own proofs") == 1  # the paper's notes once, after the table
 
@@ -222,10 +223,11 @@ def test_missing_phidot_fails_the_sigma_identities(paper_design):
     assert not c.passed and "does not cancel" in c.detail and "gamma_0" in c.detail
     ad = d.laws["adaptive"]
     bad = with_law(d, "adaptive", u=_law_without_phidot(d, ad["vhat"]))
-    for fn in (verify.sigma_dot_21, verify.sigma_dot_29, verify.lyapunov_v3_25_28, verify.lyapunov_v4_30_33):
+    for fn in (verify.sigma_dot_21, verify.sigma_dot_29):
         c = fn(bad)
         assert not c.passed, c.name
-    assert "(21)" in verify.lyapunov_v3_25_28(bad).detail
+    # the proofs of Theorems 3 and 4 are the paper's algebra: they do not repeat the design's identity
+    assert verify.lyapunov_v3_25_28(bad).passed and verify.lyapunov_v4_30_33(bad).passed
 
 
 def test_sign_error_in_the_law_fails(paper_design):
@@ -246,10 +248,13 @@ def test_sign_error_in_C1_fails_7_10_and_11(paper_design):
     C1 = d.sym["F"] + Phi * d.rf.A12.T * d.sym["P"]
     bad = dataclasses.replace(d, C1=C1, s=C1 * d.rf.x1 + d.rf.x2)
     c = by_name(bad)
-    assert not c["sliding_dynamics_7_8"].passed and "(7)" in c["sliding_dynamics_7_8"].detail
+    assert not c["sliding_dynamics_7_8"].passed and "(4): C1" in c["sliding_dynamics_7_8"].detail
     assert not c["lyapunov_derivative_10"].passed
-    assert not c["paper_9_as_printed"].passed
-    assert not c["decay_11"].passed and "fails on" in c["decay_11"].detail
+    # (9) and (11) are the paper's algebra on the target s, not on the design: they do not double-count it
+    assert c["paper_9_as_printed"].passed and c["decay_11"].passed
+    only_s = dataclasses.replace(d, s=C1 * d.rf.x1 + d.rf.x2)  # C1 right, s built with the wrong one
+    bad_s = verify.sliding_dynamics_7_8(only_s)
+    assert not bad_s.passed and "(7)" in bad_s.detail
 
 
 def test_wrong_regular_form_fails(paper_design):
@@ -371,6 +376,7 @@ def test_tables_and_json_keep_every_field(paper_checks):
             "assumption",
             "status",
             "method",
+            "kind",
         }
     json.dumps([c.as_dict() for c in paper_checks.values()])
     assert copy.deepcopy(paper_checks)  # frozen dataclasses, plain data
@@ -412,3 +418,204 @@ def test_verify_json_is_strict_json_for_a_singular_design(tmp_path):
     assert obj["P"] == [[None, None], [None, None]]
     failed = {c["name"] for c in obj["checks"] if not c["passed"]}
     assert {"closed_loop_hurwitz", "p_solves_3"} <= failed
+
+
+# --------------------------------------------------------------------------- planted bugs (issue 10)
+#
+# Each design check against a design with one real bug; the targets of the checks are written from the
+# paper's equations (smcgen.verify.base.targets), so a bug in the design module is not also in the target.
+
+
+def test_every_check_has_a_kind_and_findings_are_notes(paper_checks):
+    assert set(verify.KIND_OF) == {fn.__name__ for fn in verify.CHECKS}
+    assert set(verify.KIND_OF.values()) <= set(verify.KINDS)
+    for c in paper_checks.values():
+        assert c.kind in verify.KINDS, c
+        assert (c.kind == "note") == (c.status == "finding"), c
+        assert verify.KIND_OF[c.name] == ("paper" if c.kind == "note" else c.kind), c
+    design = {n for n, c in paper_checks.items() if c.kind == "design"}
+    assert ASSUMPTIONS | IDENTITIES | {"phi_5_6", "quasi_sliding_band"} <= design
+    assert not {"paper_9_as_printed", "decay_11", "reaching_16", "lyapunov_v3_25_28"} & design
+
+
+def test_summary_counts_design_checks_apart(paper_checks):
+    checks = list(paper_checks.values())
+    line = verify.summary_line(checks)
+    n = {k: sum(c.kind == k for c in checks) for k in verify.KINDS}
+    assert line.startswith(f"{n['design']} design checks: ")
+    assert f"; {n['paper']} propert" in line and "of the paper's algebra (all hold)" in line
+    assert f"; {n['note']} notes on the paper's own claims (NOTE)" in line
+    assert n["note"] >= 5 and n["paper"] >= 1
+    text = verify.format_table(checks)
+    assert " ".join(text.split("\n\n")[-1].split()) == line
+
+
+def test_adaptive_law_built_from_the_fixed_law_fails(paper_design):
+    d = paper_design
+    bad = with_law(d, "adaptive", u=d.laws["fixed"]["u"])
+    for fn in (verify.sigma_dot_21, verify.sigma_dot_29):
+        c = fn(bad)
+        assert not c.passed and "does not cancel" in c.detail, (c.name, c.detail)
+    whole = dataclasses.replace(d, laws={**d.laws, "adaptive": d.laws["fixed"]})  # gain v, no v_a
+    assert not verify.sigma_dot_21(whole).passed
+    assert not verify.switch_rule_22(whole).passed
+
+
+def _flipped_switching(monkeypatch):
+    import smcgen.design
+    import smcgen.laws.symbolic
+
+    original = smcgen.laws.symbolic.switching_function
+
+    def flipped(z, kind, delta):
+        return -original(z, kind, delta)
+
+    monkeypatch.setattr(smcgen.laws.symbolic, "switching_function", flipped)
+    monkeypatch.setattr(smcgen.design, "switching_function", flipped)
+
+
+@pytest.mark.parametrize("switching", ["sign", "tanh"])
+def test_switching_sign_flipped_in_the_design_fails(monkeypatch, switching):
+    raw = raw_paper()
+    if switching != "sign":
+        raw["controller"].update(switching=switching, boundary_layer=0.05)
+    _flipped_switching(monkeypatch)
+    bad = derive(parse_spec(raw))
+    for fn in (verify.sigma_dot_13_14, verify.sigma_dot_21, verify.sigma_dot_29):
+        c = fn(bad)
+        assert not c.passed and "does not cancel" in c.detail, (c.name, c.detail)
+
+
+def test_switching_parameter_of_another_function_fails(paper_design):
+    bad = with_values(paper_design, switching=2)  # the code runs tanh, the spec says sign
+    assert not verify.sigma_dot_13_14(bad).passed
+    assert not verify.sigma_dot_21(bad).passed
+
+
+def test_equivalent_law_written_differently_passes_at_points():
+    raw = raw_paper()
+    raw["controller"].update(switching="sat", boundary_layer=0.05)
+    d = derive(parse_spec(raw))
+    law = d.laws["fixed"]
+    mins = {}
+    for a in law["u"].atoms(sp.Min):
+        inner = [b for b in a.args if isinstance(b, sp.Max)]
+        if inner:
+            z = next(b for b in inner[0].args if b != -1)
+            mins[a] = sp.Max(sp.Min(z, 1), -1)  # sat(z) with the clips the other way round
+    assert mins
+    c = verify.sigma_dot_13_14(with_law(d, "fixed", u=law["u"].xreplace(mins)))
+    assert c.passed and "symbolic+points" in c.detail
+
+
+def _unsquared(d):
+    x1, ref = d.rf.x1, d.sym["x1_ref"]
+    ratio = sp.sqrt((x1.T * x1)[0]) / sp.sqrt((ref.T * ref)[0])  # |x1|/|x1_ref|, not squared
+    phi = sp.Matrix([-d.sym["gamma"][i] * sp.exp(-ratio) for i in range(d.m)])
+    C1 = d.sym["F"] - sp.diag(*phi) * d.rf.A12.T * d.sym["P"]
+    phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * d.x1dot)[0] for i in range(d.m)])
+    return dataclasses.replace(d, phi=phi, phidot=phidot, C1=C1, s=C1 * x1 + d.rf.x2)
+
+
+def test_phi_with_unsquared_norm_fails(paper_design):
+    bad = _unsquared(paper_design)
+    c = verify.phi_5_6(bad)
+    assert not c.passed and "not (5)-(6)" in c.detail
+    assert not verify.sliding_dynamics_7_8(bad).passed
+    wrong_dot = dataclasses.replace(paper_design, phidot=2 * paper_design.phidot)
+    c = verify.phi_5_6(wrong_dot)
+    assert not c.passed and "phi'" in c.detail
+
+
+def test_guard_mapping_inverted_fails(paper_design, monkeypatch):
+    import smcgen.design
+
+    sat = paper_design.values[paper_design.sym["saturate"]]
+    c = verify.switch_rule_22(with_values(paper_design, saturate=1 - sat))
+    assert not c.passed and "guard" in c.detail
+    monkeypatch.setattr(smcgen.design, "GUARD_CODES", {"readapt": 1, "saturate": 0})
+    c = verify.switch_rule_22(derive(load_spec(PAPER_SPEC)))
+    assert not c.passed and "runtime's code" in c.detail and "points differ" in c.detail
+
+
+def test_guard_expression_inverted_fails(paper_design):
+    d = paper_design
+    ad = d.laws["adaptive"]
+    vhat = ad["vhat"]
+    flip = {a: sp.Piecewise((a.args[1].expr, a.args[0].cond), (a.args[0].expr, True)) for a in vhat.atoms(sp.Piecewise)}
+    inner = [a for a in flip if a.has(d.sym["v_max"]) and not a.has(d.mode)]
+    assert inner
+    c = verify.switch_rule_22(with_law(d, "adaptive", vhat=vhat.xreplace({inner[0]: flip[inner[0]]})))
+    assert not c.passed and "guard" in c.detail
+
+
+def test_switch_rule_sees_sigma_of_both_signs(paper_design):
+    d = paper_design
+    ad = d.laws["adaptive"]
+    signed = {d.norm_sigma: d.sigma[0]}  # sigma_1 in place of |sigma|: right for sigma >= 0 only
+    bad = with_law(d, "adaptive", vhat=ad["vhat"].xreplace(signed), state_next=ad["state_next"].xreplace(signed))
+    c = verify.switch_rule_22(bad)
+    assert not c.passed and "sigma = [-" in c.detail, c.detail
+
+
+def test_switch_rule_for_two_inputs():
+    d = derive(load_spec(SPECS / "coupled4.toml"))
+    assert verify.switch_rule_22(d).passed
+    ad = d.laws["adaptive"]
+    one_axis = {d.norm_sigma: sp.Abs(d.sigma[0])}  # the norm of the first channel only
+    c = verify.switch_rule_22(with_law(d, "adaptive", vhat=ad["vhat"].xreplace(one_axis)))
+    assert not c.passed and "points differ" in c.detail
+
+
+def test_barrier_gain_wrong_fails_29(paper_design):
+    d = paper_design
+    half = sp.Rational(1, 2)
+    eps = d.sym["epsilon"]
+    vhat = sp.Piecewise((d.va, d.mode < half), (2 * d.v_psb, d.norm_sigma < eps), (d.va, True))
+    bad = with_law(d, "adaptive", vhat=vhat, u=d.u_vhat.xreplace({d.vhat: vhat}))
+    c = verify.sigma_dot_29(bad)
+    assert not c.passed and "v_psb" in c.detail
+    assert verify.sigma_dot_21(bad).passed  # the cancellation holds for any gain
+    assert not verify.switch_rule_22(bad).passed
+
+
+def test_A21_sign_flip_absorbed_into_f_fails(paper_design):
+    d = paper_design
+    rf = d.rf
+    bad = dataclasses.replace(d, rf=dataclasses.replace(rf, A21=-rf.A21, f=rf.f + 2 * rf.A21 * rf.x1))
+    assert (bad.rf.dynamics() - rf.dynamics()).applyfunc(sp.expand) == sp.zeros(d.n, 1)  # re-assembles
+    c = verify.regular_form_1_2(bad)
+    assert not c.passed and "A21" in c.detail and "df/dx at x = 0" in c.detail
+
+
+def test_state_dependent_input_gain_passes_the_regular_form():
+    d = derive(load_spec(ROOT / "derivation" / "two_link_arm.toml"))
+    c = verify.regular_form_1_2(d)
+    assert c.passed and "B depends on the states" in c.detail and "f(0)" in c.detail, c.detail
+    rf = d.rf
+    bad = dataclasses.replace(d, rf=dataclasses.replace(rf, B=rf.B.xreplace({d.x[1]: d.x[1] + rf.u[0]})))
+    c = verify.regular_form_1_2(bad)
+    assert not c.passed and "inputs" in c.detail
+
+
+def test_wrong_C1_alone_fails(paper_design):
+    d = paper_design
+    bad = dataclasses.replace(d, C1=d.sym["F"])  # phi left out of C1
+    c = verify.sliding_dynamics_7_8(bad)
+    assert not c.passed and "(4): C1" in c.detail
+
+
+def test_wrong_P_value_in_the_code_fails(paper_design):
+    d = paper_design
+    values = dict(d.values)
+    values[d.sym["P"][1, 1]] = values[d.sym["P"][1, 1]] * 2  # the generated code's P, lyap's P untouched
+    bad = dataclasses.replace(d, values=values)
+    assert not verify.p_solves_3(bad).passed
+    assert not verify.lyapunov_derivative_10(bad).passed
+
+
+def test_wrong_sigma_and_integrator_fail_12(paper_design):
+    d = paper_design
+    bad = dataclasses.replace(d, sigma=d.s - d.sym["omega"] * d.I)
+    c = verify.terminal_manifold_12(bad)
+    assert not c.passed and "sigma - (s + omega I)" in c.detail

@@ -23,56 +23,115 @@ from .base import (
     acl_exact,
     check,
     exact_P,
+    targets,
 )
 
 # --------------------------------------------------------------------------- (1)-(2), (3)
 
 
+def _differs(A: sp.Matrix, B: sp.Matrix) -> list[int]:
+    """Entries where A - B is not identically 0 (expanded; a rational or trigonometric rest is simplified)."""
+    out = []
+    for i, (a, b) in enumerate(zip(A, B, strict=True)):
+        e = sp.expand(a - b)
+        if e != 0 and sp.simplify(e) != 0:
+            out.append(i)
+    return out
+
+
 @check
 def regular_form_1_2(d: Design) -> Check:
-    """(1)-(2): A11 x1 + A12 x2 and A21 x1 + A22 x2 + f + B u + w re-assemble the spec's ODEs exactly."""
-    rf, plant = d.rf, d.spec.plant
-    diff = rf.dynamics() - sp.Matrix(plant.dynamics)
-    bad, R = _zero_residual(diff)
-    forbidden = set(plant.x) | set(plant.u) | set(plant.w)
-    const = [
-        name
-        for name, M in (("A11", rf.A11), ("A12", rf.A12), ("A21", rf.A21), ("A22", rf.A22), ("B", rf.B))
-        if M.free_symbols & forbidden
-    ]
-    params = ", ".join(plant.parameters) or "none"
-    if bad:
-        i = bad[0]
-        return Check(
-            "regular_form_1_2",
-            "(1)-(2)",
-            False,
-            f"the blocks do not re-assemble dynamics[{i}] = {plant.dynamics_text[i]!r}: difference {_short(R[i])}",
-            method="symbolic",
+    """(1)-(2), CONTRACT section 2: the design's blocks are those of the spec's ODEs, re-derived here.
+
+    x1' = A11 x1 + A12 x2 with A11, A12 constant; B = d(x2')/du free of u, w and t (it may depend on the
+    states, 5.4); d(x2')/dw = I; r = x2' - B u - w free of u and w; A21 = dr/dx1 and A22 = dr/dx2 at
+    x = 0; f = r - A21 x1 - A22 x2 with df/dx(0) = 0 (f(0) may be non-zero); the blocks re-assemble the ODEs.
+    """
+    rf, pl = d.rf, d.spec.plant
+    r = d.n - d.m
+    eq = "(1)-(2)"
+    x = sp.Matrix(pl.x)
+    x1, x2 = x[:r, :], x[r:, :]
+    u, w = sp.Matrix(pl.u), sp.Matrix(pl.w)
+    t = sp.Symbol("t", real=True)
+    rhs = sp.Matrix(pl.dynamics)
+    top, bot = rhs[:r, :], rhs[r:, :]
+    zero = {v: 0 for v in pl.x}
+    states, uw = set(pl.x), set(pl.u) | set(pl.w) | {t}
+    A11, A12 = top.jacobian(x1), top.jacobian(x2)
+    B = bot.jacobian(u)
+    res = (bot - B * u - w).applyfunc(sp.expand)
+    A21, A22 = res.jacobian(x1).xreplace(zero), res.jacobian(x2).xreplace(zero)
+    f = res - A21 * x1 - A22 * x2
+    problems: list[str] = []
+    for name, M in (("A11", A11), ("A12", A12)):
+        if M.free_symbols & (states | uw):
+            problems.append(f"{name} of the spec's x1 equations is not constant: {_short(M)}")
+    if any(sp.expand(e) != 0 for e in top - A11 * x1 - A12 * x2):
+        problems.append("the spec's x1 equations are not linear in the states (form (1))")
+    if B.free_symbols & uw:
+        problems.append(f"B = d(x2')/du depends on inputs, disturbances or t: {_short(B)}")
+    if bot.jacobian(w) != sp.eye(d.m):
+        problems.append(f"d(x2')/dw = {_short(bot.jacobian(w))}, not I")
+    if res.free_symbols & (set(pl.u) | set(pl.w)):
+        problems.append("x2' is not affine in u and w (r = x2' - B u - w still contains them)")
+    for name, mine, theirs in (
+        ("A11", A11, rf.A11),
+        ("A12", A12, rf.A12),
+        ("A21", A21, rf.A21),
+        ("A22", A22, rf.A22),
+        ("B", B, rf.B),
+        ("f", f, rf.f),
+    ):
+        if mine.shape != theirs.shape:
+            problems.append(f"the design's {name} has shape {theirs.shape}, expected {mine.shape}")
+            continue
+        bad = _differs(theirs, mine)
+        if bad:
+            i = bad[0]
+            expect = {"A21": "dr/dx1 at x = 0", "A22": "dr/dx2 at x = 0", "f": "r - A21 x1 - A22 x2"}.get(
+                name, f"{name} of the spec's ODEs"
+            )
+            problems.append(
+                f"the design's {name}[{i}] = {_short(theirs[i], 120)} is not {expect} = {_short(mine[i], 120)}"
+            )
+    for name, M in (("A11", rf.A11), ("A12", rf.A12), ("A21", rf.A21), ("A22", rf.A22)):
+        if M.free_symbols & (states | uw):
+            problems.append(f"the design's {name} depends on states, inputs, disturbances or t (must be constant)")
+    if rf.B.free_symbols & uw:
+        problems.append("the design's B depends on inputs, disturbances or t (CONTRACT 5.4: states only)")
+    df0 = rf.f.jacobian(x).xreplace(zero)
+    if any(sp.expand(e) != 0 for e in df0):
+        problems.append(f"df/dx at x = 0 is {_short(df0, 160)}, not 0 (the linear part belongs in A21, A22)")
+    bad_r, R = _zero_residual(rf.dynamics() - rhs)
+    if bad_r:
+        i = bad_r[0]
+        problems.append(
+            f"the blocks do not re-assemble dynamics[{i}] = {pl.dynamics_text[i]!r}: difference {_short(R[i])}"
         )
-    if const:
-        return Check(
-            "regular_form_1_2",
-            "(1)-(2)",
-            False,
-            f"block(s) {const} depend on states, inputs or disturbances (must be constant)",
-            method="symbolic",
-        )
+    if problems:
+        return Check("regular_form_1_2", eq, False, "; ".join(problems), method="symbolic")
+    params = ", ".join(pl.parameters) or "none"
+    f0 = [sp.expand(e) for e in rf.f.xreplace(zero)]
+    bx = "B depends on the states (CONTRACT 5.4)" if rf.B.free_symbols & states else "B constant"
     return Check(
         "regular_form_1_2",
-        "(1)-(2)",
+        eq,
         True,
-        f"A11 x1 + A12 x2 and A21 x1 + A22 x2 + f(x) + B u + w equal the spec's {plant.n} ODEs exactly "
-        f"(symbolic in the parameters: {params}); f(x) = {_short(list(rf.f), 120)} has m = {d.m} entr"
-        f"{'y' if d.m == 1 else 'ies'}",
+        f"A11, A12, A21 = dr/dx1(0), A22 = dr/dx2(0), B, f = r - A21 x1 - A22 x2 equal those re-derived from the "
+        f"spec's {pl.n} ODEs and re-assemble them exactly (symbolic in the parameters: {params}); df/dx(0) = 0; "
+        f"{bx}; f(x) = {_short(list(rf.f), 120)} has m = {d.m} entr{'y' if d.m == 1 else 'ies'}"
+        + (f", f(0) = {_short(f0, 80)}" if any(e != 0 for e in f0) else ""),
         residual=0.0,
         method="symbolic",
     )
 
 
 def _blocks(d: Design) -> tuple[np.ndarray, np.ndarray]:
+    """A11, A12 of the spec's ODEs (:func:`targets`) with the spec's parameter values."""
     vals = d.spec.plant.parameter_values
-    return np.array(d.rf.A11.subs(vals), float), np.array(d.rf.A12.subs(vals), float)
+    T = targets(d)
+    return np.array(T.A11.subs(vals), float), np.array(T.A12.subs(vals), float)
 
 
 @check
@@ -95,8 +154,9 @@ def assumption_1_controllable(d: Design) -> Check:
 
 @check
 def closed_loop_hurwitz(d: Design) -> Check:
-    """A11 - A12 F is Hurwitz (needed for a positive definite P in (3))."""
-    eig = np.linalg.eigvals(d.lyap.Acl)
+    """A11 - A12 F is Hurwitz (needed for a positive definite P in (3)); A11, A12 of the spec's ODEs."""
+    A11, A12 = _blocks(d)
+    eig = np.linalg.eigvals(A11 - A12 @ np.array(d.spec.controller.F, float))
     worst = float(eig.real.max())
     return Check("closed_loop_hurwitz", "(3)", worst < 0, f"max Re eig(A11 - A12 F) = {worst:.6g}", assumption=True)
 
@@ -104,11 +164,12 @@ def closed_loop_hurwitz(d: Design) -> Check:
 @check
 def q_positive_definite(d: Design) -> Check:
     """Q symmetric positive definite (given, or implied by a given P)."""
-    Q = d.lyap.Q
+    c = d.spec.controller
+    Q = np.array(c.Q, float) if c.Q is not None else d.lyap.Q
     sym = float(np.abs(Q - Q.T).max())
     lam = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
     ok = sym <= 1e-12 * max(1.0, float(np.abs(Q).max())) and lam > 0
-    where = "given" if d.lyap.source == "control.lyap" else "implied by the spec's P"
+    where = "given" if c.Q is not None else "implied by the spec's P"
     return Check(
         "q_positive_definite", "(3)", ok, f"Q {where}: asymmetry {sym:.3g}, lambda_min = {lam:.6g}", assumption=True
     )

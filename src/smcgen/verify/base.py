@@ -7,15 +7,16 @@ A topic module registers its checks with :func:`check` when it is imported;
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import numpy as np
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
-from ..design import SWITCHING_CODES, Design
+from ..design import Design
 from ..lyapunov import solve_P_exact
 
 RESIDUAL_TOL = 1e-9  # relative residual of (3) and of the numeric identity coefficients
@@ -70,12 +71,31 @@ class Check:
 
 CheckFn = Callable[[Design], Check]
 CHECKS: list[CheckFn] = []
+#: the kind of every registered check, by name: ``design``, or ``paper`` for a check of the paper's
+#: algebra (whose result is a ``note`` where it reports a finding)
+KIND_OF: dict[str, str] = {}
 
 
-def check(fn: CheckFn) -> CheckFn:
-    """Register ``fn`` as a verification check (run in registration order)."""
-    CHECKS.append(fn)
-    return fn
+@overload
+def check(fn: CheckFn, *, kind: str = "design") -> CheckFn: ...
+@overload
+def check(fn: None = None, *, kind: str = "design") -> Callable[[CheckFn], CheckFn]: ...
+def check(fn: CheckFn | None = None, *, kind: str = "design") -> CheckFn | Callable[[CheckFn], CheckFn]:
+    """Register ``fn`` as a verification check (run in registration order): ``@check`` or ``@check(kind=...)``."""
+    if kind not in KINDS:
+        raise ValueError(f"check kind: expected one of {KINDS}, found {kind!r}")
+
+    def register(f: CheckFn) -> CheckFn:
+        CHECKS.append(f)
+        KIND_OF[f.__name__] = kind
+        return f
+
+    return register if fn is None else register(fn)
+
+
+def paper_kind(status: str) -> str:
+    """The kind of a check of the paper's algebra with this status: a finding is a ``note``."""
+    return "note" if status == "finding" else "paper"
 
 
 _ASSUMPTIONS = {"assumption_1_controllable", "closed_loop_hurwitz", "q_positive_definite", "p_solves_3"}
@@ -109,6 +129,7 @@ def _run_one(fn: CheckFn, d: Design) -> Check:
             f"it runs {', '.join(d.law_names)}",
             status="skipped",
             method="-",
+            kind=KIND_OF.get(fn.__name__, "design"),
         )
     try:
         return fn(d)
@@ -125,6 +146,7 @@ def _run_one(fn: CheckFn, d: Design) -> Check:
             f"could not be evaluated: {why}",
             assumption=fn.__name__ in _ASSUMPTIONS,
             status="fail",
+            kind=KIND_OF.get(fn.__name__, "design"),
         )
 
 
@@ -218,9 +240,10 @@ def _plant_exact(M: sp.Matrix, d: Design) -> sp.Matrix:
 
 
 def acl_exact(d: Design) -> sp.Matrix:
-    """A11 - A12 F with the spec's exact numbers."""
+    """A11 - A12 F with the spec's exact numbers (A11, A12 of the spec's ODEs, :func:`targets`)."""
     F = sp.Matrix(d.spec.controller.F)
-    return _plant_exact(d.rf.A11, d) - _plant_exact(d.rf.A12, d) * F
+    T = targets(d)
+    return _plant_exact(T.A11, d) - _plant_exact(T.A12, d) * F
 
 
 def _all_rational(M: sp.Matrix) -> bool:
@@ -305,18 +328,21 @@ def _poly_rel_residual(expr: sp.Expr, gens: Sequence[sp.Symbol], scale_expr: sp.
     return num / den
 
 
-def _sw_np(z: np.ndarray, kind: int, delta: float) -> np.ndarray:
-    """The switching function of the spec, in NumPy: sgn, sat(z/delta) or tanh(z/delta)."""
-    if kind == SWITCHING_CODES["sign"]:
+def _sw_np(z: np.ndarray, name: str, delta: float) -> np.ndarray:
+    """The switching function named by the spec, in NumPy: sgn, sat(z/delta) or tanh(z/delta)."""
+    if name == "sign":
         return np.sign(z)
-    if kind == SWITCHING_CODES["sat"]:
+    if name == "sat":
         return np.clip(z / delta, -1.0, 1.0)
-    return np.tanh(z / delta)
+    if name == "tanh":
+        return np.tanh(z / delta)
+    raise ValueError(f"switching: expected sign, sat or tanh, found {name!r}")
 
 
-def _switching(d: Design) -> tuple[int, float, str]:
+def _switching(d: Design) -> tuple[str, float]:
+    """The spec's switching function (its name) and boundary layer."""
     c = d.spec.controller
-    return SWITCHING_CODES[c.switching], float(c.boundary_layer or 1), c.switching
+    return c.switching, float(c.boundary_layer or 1)
 
 
 def _sample_vectors(rng: np.random.Generator, dim: int, count: int, lo: float, hi: float) -> np.ndarray:
@@ -353,12 +379,164 @@ def disturbance_bound(d: Design, scenario: str) -> float:
 
 
 def _sigma0(d: Design, scenario: str) -> np.ndarray:
+    """sigma(0) of (12) (I = 0) at the scenario's x0, from the target s (:func:`targets`)."""
     vals = numeric_values(d, scenario)
     x0 = d.spec.scenario(scenario).x0
     sub = dict(zip(d.spec.plant.x, [sp.Float(v, 17) for v in x0], strict=True))
-    sub.update({s: 0 for s in _given(d.I, "the integrator state I of (12)")})
-    sigma = _given(d.sigma, "sigma of (12)")
-    return np.array(sigma.xreplace(vals).xreplace(sub).evalf(17), float).ravel()
+    return np.array(targets(d).s.xreplace(vals).xreplace(sub).evalf(17), float).ravel()
+
+
+# --------------------------------------------------------------------------- independent targets
+#
+# The objects a check compares the design with are written here again from the paper's equations,
+# with their own primitives (sign, sat, tanh, phi of (5)-(6), the Euclidean norm), from the spec's ODEs,
+# names and numbers and the design's parameter *symbols* (the names of the generated code's parameter
+# vector, so that an identity holds for every value).  Nothing here is taken from smcgen.design, the
+# laws or smcgen.regform: a bug there cannot also be in the target.
+
+
+def switching_target(name: str, z: sp.Expr, delta: sp.Expr) -> sp.Expr:
+    """The switching function the spec names: sgn(z) (the paper), sat(z/delta) or tanh(z/delta)."""
+    if name == "sign":
+        return sp.sign(z)
+    if name == "sat":
+        return sp.Min(sp.Max(z / delta, -1), 1)
+    if name == "tanh":
+        return sp.tanh(z / delta)
+    raise ValueError(f"switching: expected sign, sat or tanh, found {name!r}")
+
+
+@dataclass(frozen=True)
+class Targets:
+    """The paper's objects rebuilt from the spec: (1) blocks, phi (5)-(6), C1 and s (4), (12), (24).
+
+    ``A11``, ``A12`` are d(x1')/dx1, d(x1')/dx2 of the spec's ODEs; ``phi_i = -gamma_i exp(-|x1|^2 /
+    |x1_ref|^2)``; ``C1 = F - Phi A12^T P``; ``s = C1 x1 + x2``; ``phidot = (dphi/dx1)(A11 x1 + A12 x2)``;
+    ``sigma = s + omega I`` with the design's integrator symbols ``I``; ``spow = sign(s)|s|^(a/b)``;
+    ``v_psb = |sigma|/(epsilon - |sigma|)``.  The proposed laws' fields are None without their keys.
+    """
+
+    x: sp.Matrix
+    x1: sp.Matrix
+    x2: sp.Matrix
+    u: sp.Matrix
+    w: sp.Matrix
+    A11: sp.Matrix
+    A12: sp.Matrix
+    phi: sp.Matrix
+    C1: sp.Matrix
+    s: sp.Matrix
+    x1dot: sp.Matrix
+    phidot: sp.Matrix
+    sigma: sp.Matrix | None
+    spow: sp.Matrix | None
+    norm_sigma: sp.Expr | None
+    v_psb: sp.Expr | None
+    switching: str
+    delta: sp.Expr
+
+    def sw(self, z: sp.Expr) -> sp.Expr:
+        return switching_target(self.switching, z, self.delta)
+
+
+_MEMO: dict[int, tuple[weakref.ref[Design], dict[str, Any]]] = {}
+
+
+def memo(d: Design, key: str, make: Callable[[], _T]) -> _T:
+    """``make()`` once per design object and key (checks that share a target or a residual)."""
+    hit = _MEMO.get(id(d))
+    if hit is None or hit[0]() is not d:
+        for k in [k for k, (ref, _) in _MEMO.items() if ref() is None]:
+            del _MEMO[k]
+        hit = (weakref.ref(d), {})
+        _MEMO[id(d)] = hit
+    table = hit[1]
+    if key not in table:
+        table[key] = make()
+    out: _T = table[key]
+    return out
+
+
+def targets(d: Design) -> Targets:
+    """The independent targets of ``d`` (:class:`Targets`), built once per design."""
+    return memo(d, "targets", lambda: _build_targets(d))
+
+
+def _build_targets(d: Design) -> Targets:
+    pl, c = d.spec.plant, d.spec.controller
+    n, m = pl.n, pl.m
+    r = n - m
+    x = sp.Matrix(pl.x)
+    x1, x2 = x[:r, :], x[r:, :]
+    top = sp.Matrix(pl.dynamics[:r])
+    A11, A12 = top.jacobian(x1), top.jacobian(x2)
+    F, P, gam, ref = d.sym["F"], d.sym["P"], d.sym["gamma"], d.sym["x1_ref"]
+    assert isinstance(F, sp.MatrixBase) and isinstance(P, sp.MatrixBase)
+    assert isinstance(gam, sp.MatrixBase) and isinstance(ref, sp.MatrixBase)
+    ratio = sum(v**2 for v in x1) / sum(v**2 for v in ref)  # |x1|^2 / |x1_ref|^2, (6)
+    phi = sp.Matrix([-gam[i] * sp.exp(-ratio) for i in range(m)])  # (5)-(6)
+    C1 = F - sp.diag(*phi) * A12.T * P  # (4)
+    s = C1 * x1 + x2  # (4)
+    x1dot = A11 * x1 + A12 * x2  # (1)
+    phidot = phi.jacobian(x1) * x1dot
+    sigma = spow = nsig = v_psb = None
+    if d.I is not None and c.exponent is not None:
+        a, b = c.exponent
+        e = sp.Rational(a, b)
+        sigma = s + d.sym["omega"] * d.I  # (12)
+        spow = s.applyfunc(lambda z: sp.sign(z) * sp.Abs(z) ** e)
+        nsig = sp.sqrt(sum(z**2 for z in sigma))
+        v_psb = nsig / (d.sym["epsilon"] - nsig)  # (24)
+    return Targets(
+        x, x1, x2, sp.Matrix(pl.u), sp.Matrix(pl.w), A11, A12, phi, C1, s, x1dot, phidot,
+        sigma, spow, nsig, v_psb, c.switching, d.sym["boundary_layer"],
+    )  # fmt: skip
+
+
+IDENTITY_DIGITS = 30
+IDENTITY_TOL = 1e-18  # a residual at the exact sample points, 30 digits (a true identity gives ~1e-28)
+
+
+def identity_residual(M: sp.Matrix, points: int = 8) -> tuple[list[int], sp.Matrix, str]:
+    """Entries of ``M`` that are not identically 0, ``M`` simplified, and how it was decided.
+
+    Structural cancellation first (:func:`_zero_residual`; a target written like the design cancels
+    exactly, ``"symbolic"``).  Entries it leaves are evaluated at ``points`` random points (every free
+    symbol drawn in +-[0.3, 1.7], positive ones positive, 30 digits): an identity written differently
+    from the design holds there (``"symbolic+points"``), a wrong design does not.  Fixed seed; every
+    second point mirrors the one before (signed symbols negated), so s and sigma take both signs.
+    """
+    bad, R = _zero_residual(M)
+    if not bad:
+        return [], R, "symbolic"
+    rng = np.random.default_rng(SEED + 1)
+    syms = sorted(set().union(*(M[i].free_symbols for i in bad)), key=sp.default_sort_key)
+    still: set[int] = set()
+    done = 0
+    prev: dict[sp.Symbol, sp.Float] = {}
+    for _ in range(4 * points):
+        if done == points:
+            break
+        if done % 2 and prev:  # the mirror point: every signed symbol negated (s and sigma change sign)
+            pt = {v: (val if v.is_nonnegative else -val) for v, val in prev.items()}
+        else:
+            pt = {}
+            for v in syms:
+                sgn = 1 if v.is_nonnegative else int(rng.choice([-1, 1]))
+                pt[v] = sp.Float(sgn * float(rng.uniform(0.3, 1.7)), IDENTITY_DIGITS)
+        prev = pt
+        vals = {}
+        for i in bad:
+            z = complex(M[i].xreplace(pt).evalf(IDENTITY_DIGITS))
+            if not np.isfinite(z):
+                break
+            vals[i] = abs(z)
+        else:
+            done += 1
+            still |= {i for i, z in vals.items() if z > IDENTITY_TOL}
+    if done < points:
+        return bad, R, "symbolic"
+    return sorted(still), R, "symbolic+points"
 
 
 # --------------------------------------------------------------------------- the table
@@ -408,12 +586,43 @@ def format_table(checks: Sequence[Check], *, law: str | None = None, width: int 
             lines += textwrap.wrap(
                 head + c.detail.removeprefix("finding: "), width, subsequent_indent="   ", break_on_hyphens=False
             )
-    count = {k: sum(c.status == k for c in checks) for k in STATUSES}
-    summary = (
-        f"{len(checks)} checks: {count['pass']} PASS, {count['finding']} NOTE (passed; a finding about the "
-        f"paper's own claim), {count['warning']} WARN (passed), {count['fail']} FAIL"
-        + (f", {count['skipped']} SKIP (not applicable to this design)" if count["skipped"] else "")
-    )
+    summary = summary_line(checks)
     lines.append("")
     lines += textwrap.wrap(summary, width)
     return "\n".join(lines)
+
+
+def summary_line(checks: Sequence[Check]) -> str:
+    """The counts of ``smcgen verify``'s last line: design checks apart from the paper's algebra and the notes.
+
+    e.g. ``12 design checks: 11 PASS, 1 WARN (passed), 0 FAIL; 5 properties of the paper's algebra (all
+    hold); 6 notes on the paper's own claims (NOTE)``.  Only design checks say something about this spec's
+    controller; a property of the paper's algebra or a note that fails (a defect of the check, or a design
+    outside the theorem's preconditions) is counted as FAIL in its group.
+    """
+
+    def count(kind: str, status: str) -> int:
+        return sum(c.kind == kind and c.status == status for c in checks)
+
+    n = {k: sum(c.kind == k for c in checks) for k in KINDS}
+    design = (
+        f"{n['design']} design check{'s' * (n['design'] != 1)}: {count('design', 'pass')} PASS, "
+        f"{count('design', 'warning')} WARN (passed), {count('design', 'fail')} FAIL"
+        + (f", {count('design', 'skipped')} SKIP (not applicable to this design)" if count("design", "skipped") else "")
+    )
+    extra: list[str] = []
+    for kind in ("paper", "note"):
+        fail, skip = count(kind, "fail"), count(kind, "skipped")
+        if fail:
+            extra.append(f"{fail} FAIL")
+        if skip:
+            extra.append(f"{skip} SKIP")
+        if kind == "paper":
+            what = f"{n['paper']} propert{'y' if n['paper'] == 1 else 'ies'} of the paper's algebra"
+            extra_ok = "all hold" if not (fail or skip) else ", ".join(extra)
+        else:
+            what = f"{n['note']} note{'s' * (n['note'] != 1)} on the paper's own claims (NOTE)"
+            extra_ok = "" if not (fail or skip) else ", ".join(extra)
+        extra.clear()
+        design += f"; {what}" + (f" ({extra_ok})" if extra_ok else "")
+    return design

@@ -11,7 +11,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
-from .base import Check, _given, _short, _sigma0, _value, check, disturbance_bound
+from .base import Check, _given, _short, _sigma0, _value, check, disturbance_bound, paper_kind
 
 
 def barrier_fixed_point(dt: float, epsilon: float, mu: float, w_bound: float, start: float = 0.0) -> float | None:
@@ -126,7 +126,7 @@ def s_on_manifold(s0: float, omega: float, e: float, t: np.ndarray | float) -> n
     return np.sign(s0) * (abs(s0) ** (1 - e) + omega * (e - 1) * t) ** (-1 / (e - 1))
 
 
-@check
+@check(kind="paper")
 def reaching_time_17_20(d: Design) -> Check:
     """(17)-(20): on sigma = 0, s' = -omega s^(a/b); what (20) gives against the exact solution.
 
@@ -155,12 +155,25 @@ def reaching_time_17_20(d: Design) -> Check:
                 False,
                 f"the closed form does not solve s' = -omega s^({a}/{b}) (SymPy residual {_short(ode)})",
                 method="symbolic",
+                kind="paper",
             )
     omega = _value(d, "omega")
     sc = d.spec.scenario()
     sig0 = _sigma0(d, sc.name)  # sigma(0) = s(0) since I(0) = 0
     s0v = float(np.abs(sig0).max())
     ef = float(e)
+    if s0v == 0:
+        return Check(
+            "reaching_time_17_20",
+            "(17)-(20)",
+            True,
+            f"finding: on sigma = 0, s' = -omega s^({a}/{b}) has the exact solution s(t) = sign(s0)(|s0|^(1-e) + "
+            f"omega (e-1) t)^(-1/(e-1)) (SymPy), which tends to 0 only as t^(-{1 / (ef - 1):.4g}), never in "
+            f"finite time; scenario {sc.name} starts on s = 0 (s(0) = 0), so (20) is not evaluated for it",
+            status="finding",
+            method="symbolic",
+            kind=paper_kind("finding"),
+        )
     tt = np.linspace(0.0, sc.t_final, 11)
     ref = solve_ivp(
         lambda _t, y: -omega * np.sign(y) * np.abs(y) ** ef,
@@ -182,6 +195,7 @@ def reaching_time_17_20(d: Design) -> Check:
             f"(relative to |s(0)| = {s0v:.4g})",
             residual=err,
             method="symbolic+numeric",
+            kind="paper",
         )
     ts20 = s0v ** (1 - ef) / (omega * (1 - ef))
     s_end = float(abs(s_on_manifold(s0v, omega, ef, sc.t_final)))
@@ -199,5 +213,12 @@ def reaching_time_17_20(d: Design) -> Check:
         "(int s)^(a/b)) and with h(t0) = 0 at t0 = 0 the first form of (20) is 0^(1-a/b), infinite"
     )
     return Check(
-        "reaching_time_17_20", "(17)-(20)", True, detail, residual=err, status="finding", method="symbolic+numeric"
+        "reaching_time_17_20",
+        "(17)-(20)",
+        True,
+        detail,
+        residual=err,
+        status="finding",
+        method="symbolic+numeric",
+        kind=paper_kind("finding"),
     )

@@ -17,7 +17,6 @@ from .base import (
     SEED,
     Check,
     _sample_vectors,
-    _short,
     _sigma0,
     _steps,
     _sw_np,
@@ -25,8 +24,8 @@ from .base import (
     _value,
     check,
     disturbance_bound,
+    paper_kind,
 )
-from .reaching import sigma_dot_residual
 
 # --------------------------------------------------------------------------- (25)-(28)
 
@@ -47,7 +46,11 @@ def _describe(steps: list[tuple[str, np.ndarray]], conditions: list[tuple[np.nda
 
 
 def _v3_identities(d: Design) -> list[str]:
-    """The identity steps of (25)-(28); a list of what fails."""
+    """The identity steps of (25)-(28) on fresh symbols; a list of what fails.
+
+    The design's parts of the proof are checked elsewhere: the cancellation of (21) that (27a) needs by
+    ``sigma_dot_21``, v_a' = Gamma |sigma| of (23) that (26) needs by ``switch_rule_22``.
+    """
     m = d.m
     problems = []
     sg, sgd = _vec_syms("sigma", m), _vec_syms("sigmadot", m)
@@ -56,20 +59,13 @@ def _v3_identities(d: Design) -> list[str]:
     chain = sum(sp.diff(V3, sg[i]) * sgd[i] for i in range(m)) + sp.diff(V3, va) * vad
     if sp.expand(chain - ((sg.T * sgd)[0] + (va - v) * vad / kap)) != 0:
         problems.append("(25) is not the derivative of V3")
-    law = d.laws["adaptive"]
-    va_rate = (law["state_next"][m] - d.va) / d.dt
-    rate_res = sp.simplify(va_rate.xreplace({d.mode: 0}) - d.sym["Gamma"] * d.norm_sigma)
-    if rate_res != 0:
-        problems.append(f"the design's v_a' is not Gamma |sigma| (23): difference {_short(rate_res)}")
-    if sigma_dot_residual(d, law["u"], law["vhat"])[0]:
-        problems.append("(27a) needs the cancellation of (21), which fails (see sigma_dot_21)")
     ns, nw, Gam = sp.symbols("n_sigma n_w Gamma", positive=True)
     L2 = nw * ns - va * ns + Gam * (va - v) * ns / kap + v * ns - v * ns
     L3 = -(v - nw) * ns - (1 - Gam / kap) * (va - v) * ns
     L4 = -sp.sqrt(2) * (v - nw) * ns / sp.sqrt(2) - sp.sqrt(2 * kap) * (1 - Gam / kap) * ns * (va - v) / sp.sqrt(
         2 * kap
     )
-    if sp.simplify(L2 - L3) != 0 or sp.simplify(L3 - L4) != 0:
+    if sp.expand(L2 - L3) != 0 or sp.expand(L3 - L4) != 0:
         problems.append("the algebraic lines of (27)-(28) do not agree")
     mu, Gv = _value(d, "mu"), _value(d, "Gamma")
     if mu <= 0 or Gv < 0:
@@ -81,7 +77,7 @@ def _v3_samples(d: Design) -> str:
     """The inequality steps of (27)-(28) on samples; a description of where they fail."""
     m, N = d.m, N_SAMPLES
     mu, Gv = _value(d, "mu"), _value(d, "Gamma")
-    kind, delta, kname = _switching(d)
+    kname, delta = _switching(d)
     rng = np.random.default_rng(SEED + 25)
     sig = _sample_vectors(rng, m, N, 1e-3, 1e1)
     nsn = np.linalg.norm(sig, axis=1)
@@ -91,7 +87,7 @@ def _v3_samples(d: Design) -> str:
     van = vv * rng.uniform(0, 3, N)
     kappa = (Gv if Gv > 0 else 1.0) * rng.uniform(1.001, 10, N)
     g = Gv / kappa
-    swv = _sw_np(sig, kind, delta)
+    swv = _sw_np(sig, kname, delta)
     E0 = np.einsum("ki,ki->k", sig, w - (van + mu)[:, None] * swv) + g * (van - vv) * nsn
     E1 = -mu * nsn + nsn * nwn - van * np.einsum("ki,ki->k", sig, swv) + g * (van - vv) * nsn
     E2 = nwn * nsn - van * nsn + g * (van - vv) * nsn
@@ -117,25 +113,29 @@ def _v3_samples(d: Design) -> str:
     )
 
 
-@check
+@check(kind="paper")
 def lyapunov_v3_25_28(d: Design) -> Check:
     """(25)-(28): the identity steps of V3' symbolically, the inequalities on samples.
 
-    Identities: (25) is the chain rule of V3 = (sigma^T sigma + (v_a - v)^2/kappa)/2;
-    (26)-(27a) use v_a' = Gamma|sigma| from the design and the (21) cancellation;
-    the third and fourth lines of (27)-(28) are algebra.  Inequalities on samples
-    (kappa > Gamma as the paper requires; kappa is never given).
+    Identities on fresh symbols: (25) is the chain rule of V3 = (sigma^T sigma + (v_a - v)^2/kappa)/2;
+    the third and fourth lines of (27)-(28) are algebra.  (26)-(27a) use v_a' = Gamma|sigma| and the (21)
+    cancellation, the design's parts, checked by ``switch_rule_22`` and ``sigma_dot_21``.  Inequalities on
+    samples (kappa > Gamma as the paper requires; kappa is never given).  The paper's algebra: a note.
     """
     problems = _v3_identities(d)
     if problems:
-        return Check("lyapunov_v3_25_28", "(25)-(28)", False, "; ".join(problems), method="symbolic+samples")
+        return Check(
+            "lyapunov_v3_25_28", "(25)-(28)", False, "; ".join(problems), method="symbolic+samples", kind="paper"
+        )
     return Check(
         "lyapunov_v3_25_28",
         "(25)-(28)",
         True,
-        "finding: identities (25)-(27a), (27c)-(28a) hold symbolically; " + _v3_samples(d),
+        "finding: identities (25), (27c)-(28a) hold symbolically ((26)-(27a) rest on sigma_dot_21 and "
+        "switch_rule_22); " + _v3_samples(d),
         status="finding",
         method="symbolic+samples",
+        kind=paper_kind("finding"),
     )
 
 
@@ -143,14 +143,12 @@ def lyapunov_v3_25_28(d: Design) -> Check:
 
 
 def _v4_identities(d: Design) -> tuple[list[str], str]:
-    """The identity steps of (30)-(32): (what fails, what the derivative of v_psb in (32) is)."""
+    """The identity steps of (30)-(32) on fresh symbols: (what fails, what the derivative of v_psb in (32) is).
+
+    The cancellation of (29) that (32) needs is the design's part, checked by ``sigma_dot_29``.
+    """
     m = d.m
     problems = []
-    law = d.laws["adaptive"]
-    nsig = sp.sqrt(sum(z**2 for z in d.s + d.sym["omega"] * d.I))
-    v_psb = nsig / (d.sym["epsilon"] - nsig)
-    if sigma_dot_residual(d, law["u"].xreplace({law["vhat"]: v_psb}), v_psb)[0]:
-        problems.append("(32) needs the cancellation of (29), which fails (see sigma_dot_29)")
     mu, eps = _value(d, "mu"), _value(d, "epsilon")
     if mu <= 0 or eps <= 0:
         problems.append(f"Theorem 4 needs mu > 0 and epsilon > 0; found mu = {mu:g}, epsilon = {eps:g}")
@@ -161,7 +159,8 @@ def _v4_identities(d: Design) -> tuple[list[str], str]:
     dvp = sum(sp.diff(vp, sg[i]) * sgd[i] for i in range(m))
     V4 = (sg.T * sg)[0] / 2 + (vp - p0) ** 2 / 2
     chain = sum(sp.diff(V4, sg[i]) * sgd[i] for i in range(m))
-    if sp.simplify(chain - ((sg.T * sgd)[0] + (vp - p0) * dvp)) != 0:
+    gap = sp.expand(chain - ((sg.T * sgd)[0] + (vp - p0) * dvp))
+    if gap != 0 and sp.simplify(gap) != 0:
         problems.append("(30) is not the derivative of V4")
     printed = e_ / (e_ - N_) ** 2 * sum(sp.sign(sg[i]) * sgd[i] for i in range(m))
     if m == 1:
@@ -198,7 +197,7 @@ def _v4_samples(d: Design) -> tuple[str, list[str]]:
     m, Ns = d.m, N_SAMPLES
     mu, eps = _value(d, "mu"), _value(d, "epsilon")
     W = max(disturbance_bound(d, k) for k in d.spec.scenarios)
-    kind, delta, kname = _switching(d)
+    kname, delta = _switching(d)
     rng = np.random.default_rng(SEED + 30)
     sig = _sample_vectors(rng, m, Ns, 1e-4 * eps, 0.999 * eps)
     ns = np.linalg.norm(sig, axis=1)
@@ -207,7 +206,7 @@ def _v4_samples(d: Design) -> tuple[str, list[str]]:
     vp = ns / (eps - ns)
     k = eps / (eps - ns) ** 2
     sgn = np.sign(sig)
-    sdot = w - (vp + mu)[:, None] * _sw_np(sig, kind, delta)
+    sdot = w - (vp + mu)[:, None] * _sw_np(sig, kname, delta)
     T = np.einsum("ki,ki->k", sig, sdot) * (1 + vp * k / ns)  # exact V4' with v_psb(0) = 0
     P1 = np.einsum("ki,ki->k", sig, sdot) + vp * k * np.einsum("ki,ki->k", sgn, sdot)
     P2 = -mu * ns + nw * ns - vp * ns + vp * k * np.einsum("ki,ki->k", sgn, w - (vp + mu)[:, None] * sgn)
@@ -245,7 +244,7 @@ def _v4_samples(d: Design) -> tuple[str, list[str]]:
     ), notes
 
 
-@check
+@check(kind="paper")
 def lyapunov_v4_30_33(d: Design) -> Check:
     """(30)-(33): the identity steps of V4' symbolically, the inequalities on samples.
 
@@ -253,11 +252,14 @@ def lyapunov_v4_30_33(d: Design) -> Check:
     (31) drops (v_psb - v_psb(0)) only if v_psb(0) = 0, i.e. sigma(0) = 0; the
     derivative of v_psb used in (32), eps (eps - |sigma|)^-2 sgn(sigma) sigma', is
     the exact one for m = 1 only (for m > 1 it is eps (eps-|sigma|)^-2 sigma^T sigma'/|sigma|).
-    Inequalities on samples with |sigma| < epsilon and |w| up to the scenarios' bound.
+    Inequalities on samples with |sigma| < epsilon and |w| up to the scenarios' bound.  The cancellation
+    of (29) that (32) needs is the design's part, checked by ``sigma_dot_29``.  The paper's algebra: a note.
     """
     problems, deriv = _v4_identities(d)
     if problems:
-        return Check("lyapunov_v4_30_33", "(30)-(33)", False, "; ".join(problems), method="symbolic+samples")
+        return Check(
+            "lyapunov_v4_30_33", "(30)-(33)", False, "; ".join(problems), method="symbolic+samples", kind="paper"
+        )
     base, notes = _v4_samples(d)
     return Check(
         "lyapunov_v4_30_33",
@@ -266,4 +268,5 @@ def lyapunov_v4_30_33(d: Design) -> Check:
         f"finding: {base}: " + "; ".join([deriv, _v4_zero_note(d), *notes]),
         status="finding",
         method="symbolic+samples",
+        kind=paper_kind("finding"),
     )

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import sympy as sp
 
-from ..design import Design, switching_function
+from ..design import Design
 from .base import (
     N_SAMPLES,
     SEED,
@@ -24,45 +24,48 @@ from .base import (
     _sw_np,
     _switching,
     _value,
-    _zero_residual,
     check,
+    identity_residual,
+    memo,
     numeric_values,
+    paper_kind,
+    targets,
 )
 
 # --------------------------------------------------------------------------- (12)-(16), (21), (29)
 
 
-def _spow_ind(d: Design) -> sp.Matrix:
-    a, b = _given(d.spec.controller.exponent, "controller.exponent")
-    e = sp.Rational(a, b)
-    return d.s.applyfunc(lambda z: sp.sign(z) * sp.Abs(z) ** e)
+def sigma_dot_residual(d: Design, u: sp.Matrix, gain: sp.Expr) -> tuple[list[int], sp.Matrix, str]:
+    """sigma' - (-(gain + mu) sw(sigma) + w) with sigma' differentiated along the spec's ODEs.
 
-
-def sigma_dot_residual(d: Design, u: sp.Matrix, vhat: sp.Expr) -> tuple[list[int], sp.Matrix]:
-    """sigma' - (-(vhat + mu) sw(sigma) + w) with sigma' differentiated along the spec's ODEs.
-
-    sigma = s + omega I (12) with I' = sig(s)^(a/b); s' = (ds/dx) x' where x' is
-    the spec's dynamics with the law ``u`` substituted for the inputs.  The
-    switching function and sig(.)^(a/b) are built here, independently of the
-    design's own objects.
+    sigma, s and sig(s)^(a/b) are the targets of :func:`targets` (sigma = s + omega I, I' = sig(s)^(a/b));
+    sw is the switching function the spec names, written here (sign, sat, tanh); the law ``u`` (with the
+    design's switching parameter at the spec's value) is substituted for the inputs of the spec's ODEs.
+    Returns the entries that are not 0, the residual and how it was decided (:func:`identity_residual`).
     """
+    T = targets(d)
     pl = d.spec.plant
-    x = sp.Matrix(pl.x)
+    kind = d.sym["switching"]
+    u = u.xreplace({kind: d.values[kind]})
     xdot = sp.Matrix(pl.dynamics).xreplace(dict(zip(pl.u, list(u), strict=True)))
-    sdot = d.s.jacobian(x) * xdot
+    sdot = T.s.jacobian(T.x) * xdot
     omega, mu = d.sym["omega"], d.sym["mu"]
-    sigma = d.s + omega * d.I
-    sigdot = sdot + omega * _spow_ind(d)
-    kind, delta = d.sym["switching"], d.sym["boundary_layer"]
-    sw = sigma.applyfunc(lambda z: switching_function(z, kind, delta))
-    target = -(vhat + mu) * sw + sp.Matrix(pl.w)
-    return _zero_residual(sigdot - target)
+    sigma = _given(T.sigma, "sigma of (12)")
+    sigdot = sdot + omega * _given(T.spow, "sig(s)^(a/b) of (12)")
+    target = -(gain + mu) * sigma.applyfunc(T.sw) + T.w
+    return identity_residual(sigdot - target)
 
 
-def _identity_check(d: Design, name: str, eq: str, u: sp.Matrix, vhat: sp.Expr, *, what: str, vname: str) -> Check:
-    bad, R = sigma_dot_residual(d, u, vhat)
+def _swname(d: Design) -> str:
     kind = d.spec.controller.switching
-    swname = "sgn(sigma)" if kind == "sign" else f"{kind}(sigma/delta) (the spec's switching; sgn in the paper)"
+    return "sgn(sigma)" if kind == "sign" else f"{kind}(sigma/delta) (the spec's switching; sgn in the paper)"
+
+
+def _identity_check(
+    d: Design, name: str, eq: str, result: tuple[list[int], sp.Matrix, str], *, what: str, vname: str
+) -> Check:
+    bad, R, how = result
+    swname = _swname(d)
     if bad:
         i = bad[0]
         return Check(
@@ -79,7 +82,7 @@ def _identity_check(d: Design, name: str, eq: str, u: sp.Matrix, vhat: sp.Expr, 
         eq,
         True,
         f"with u from {what}, sigma' = -({vname} + mu) {swname} + w identically (sigma' "
-        "differentiated along the spec's ODEs, symbolic in every gain and parameter)",
+        f"differentiated along the spec's ODEs, {how} in every gain and parameter)",
         residual=0.0,
         method="symbolic",
     )
@@ -89,17 +92,18 @@ def _identity_check(d: Design, name: str, eq: str, u: sp.Matrix, vhat: sp.Expr, 
 def terminal_manifold_12(d: Design) -> Check:
     """(12): sigma = s + omega int sig(s)^(a/b); the design's integrator state advances by dt sig(s)^(a/b)."""
     m = d.m
+    T = targets(d)
     problems = []
-    sig_ind = d.s + d.sym["omega"] * d.I
-    bad, R = _zero_residual(d.sigma - sig_ind)
+    target_sigma, target_spow = _given(T.sigma, "sigma of (12)"), _given(T.spow, "sig(s)^(a/b)")
+    bad, R, _ = identity_residual(_given(d.sigma, "sigma") - target_sigma)
     if bad:
         problems.append(f"sigma - (s + omega I) = {_short(R[bad[0]])}")
-    bad, R = _zero_residual(d.spow - _spow_ind(d))
+    bad, R, _ = identity_residual(_given(d.spow, "spow") - target_spow)
     if bad:
         problems.append(f"the design's s^(a/b) differs from sign(s)|s|^(a/b) by {_short(R[bad[0]])}")
     for law in ("fixed", "adaptive"):
         nxt = d.laws[law]["state_next"][:m, :]
-        bad, R = _zero_residual((nxt - d.I) - d.dt * _spow_ind(d))
+        bad, R, _ = identity_residual((nxt - d.I) - d.dt * target_spow)
         if bad:
             problems.append(f"law {law}: I_next - I - dt sig(s)^(a/b) = {_short(R[bad[0]])}")
     if problems:
@@ -120,14 +124,16 @@ def terminal_manifold_12(d: Design) -> Check:
 def sigma_dot_13_14(d: Design) -> Check:
     """(13)-(15): with u of (13), sigma' = -(v + mu) sgn(sigma) + w identically."""
     law = d.laws["fixed"]
-    return _identity_check(d, "sigma_dot_13_14", "(13)-(15)", law["u"], law["vhat"], what="(13) (law fixed)", vname="v")
+    res = sigma_dot_residual(d, law["u"], d.sym["v"])
+    return _identity_check(d, "sigma_dot_13_14", "(13)-(15)", res, what="(13) (law fixed)", vname="v")
 
 
-@check
+@check(kind="paper")
 def reaching_16(d: Design) -> Check:
     """(16): -sigma^T((v+mu) sgn sigma - w) <= -(v-|w|)|sigma| - mu|sigma| <= -mu|sigma| = -sqrt(2) mu V2^0.5.
 
-    On samples of sigma and |w| <= v with the spec's switching function.  With
+    On samples of sigma and |w| <= v with the spec's switching function: the paper's algebra at the
+    spec's v and mu, independent of the design (whose law is checked by (13)-(15)).  With
     sgn every step holds (sigma^T sgn sigma = |sigma|_1 >= |sigma|); with sat or
     tanh the first step fails inside the boundary layer (a finding).
     """
@@ -139,8 +145,9 @@ def reaching_16(d: Design) -> Check:
             False,
             f"Theorem 2 needs mu > 0 and v >= 0; found mu = {mu:g}, v = {v:g}",
             method="samples",
+            kind="paper",
         )
-    kind, delta, kname = _switching(d)
+    kname, delta = _switching(d)
     rng = np.random.default_rng(SEED + 16)
     m = d.m
     sig = _sample_vectors(rng, m, N_SAMPLES, 1e-4, 1e2)
@@ -152,7 +159,7 @@ def reaching_16(d: Design) -> Check:
     w = wdir * v * rng.uniform(0, 1, size=(N_SAMPLES, 1))
     w[:10] = wdir[:10] * v  # |w| = v exactly
     ns, nw = np.linalg.norm(sig, axis=1), np.linalg.norm(w, axis=1)
-    L0 = -np.einsum("ki,ki->k", sig, (v + mu) * _sw_np(sig, kind, delta) - w)
+    L0 = -np.einsum("ki,ki->k", sig, (v + mu) * _sw_np(sig, kname, delta) - w)
     L1 = -(v - nw) * ns - mu * ns
     L2 = -mu * ns
     L3 = -math.sqrt(2) * mu * np.sqrt(0.5 * ns**2)
@@ -162,7 +169,7 @@ def reaching_16(d: Design) -> Check:
     failed = [(lab, mask) for lab, mask in steps if mask.any()]
     base = f"on {N_SAMPLES} samples (|sigma| from 1e-4 to 1e2, |w| <= v = {v:g}, switching {kname})"
     if not failed:
-        return Check("reaching_16", "(16)", True, f"every step of (16) holds {base}", method="samples")
+        return Check("reaching_16", "(16)", True, f"every step of (16) holds {base}", method="samples", kind="paper")
     parts = []
     for lab, mask in failed:
         inside = bool((np.abs(sig[mask]) < delta).any(axis=1).all()) if kname != "sign" else False
@@ -175,93 +182,189 @@ def reaching_16(d: Design) -> Check:
         f"finding: {'; '.join(parts)} {base}; (16) is proved for sgn only",
         status="finding",
         method="samples",
+        kind=paper_kind("finding"),
     )
+
+
+def adaptive_identity(d: Design) -> tuple[list[int], sp.Matrix, str]:
+    """The (21) residual with the adaptive law's gain vhat replaced by a free symbol (any gain; so (29) too)."""
+
+    def make() -> tuple[list[int], sp.Matrix, str]:
+        law = d.laws["adaptive"]
+        gain = sp.Dummy("vhat_gain", real=True)
+        return sigma_dot_residual(d, law["u"].xreplace({law["vhat"]: gain}), gain)
+
+    return memo(d, "sigma_dot_21", make)
 
 
 @check
 def sigma_dot_21(d: Design) -> Check:
-    """(21): with u of (21), sigma' = -(vhat + mu) sgn(sigma) + w identically, vhat from (22)."""
+    """(21): with u of (21), sigma' = -(vhat + mu) sgn(sigma) + w identically, for the gain vhat of (22).
+
+    The adaptive law's gain (its ``vhat``, checked against (22)-(24) by ``switch_rule_22``) is replaced by
+    a free symbol in u, so the identity holds for every value of the gain, v_psb of (29) included.
+    """
     law = d.laws["adaptive"]
+    if d.va is None or d.va not in sp.sympify(law["vhat"]).free_symbols:
+        return Check(
+            "sigma_dot_21",
+            "(21)",
+            False,
+            f"the adaptive law's gain vhat = {_short(law['vhat'])} does not use v_a (23): not the gain of (22)",
+            method="symbolic",
+        )
     return _identity_check(
-        d, "sigma_dot_21", "(21)", law["u"], law["vhat"], what="(21) (law adaptive, vhat of (22))", vname="vhat"
+        d, "sigma_dot_21", "(21)", adaptive_identity(d), what="(21) (law adaptive, any gain vhat)", vname="vhat"
     )
+
+
+def _decide(e: sp.Basic) -> sp.Basic:
+    """Decide the comparisons in ``e`` whose sides differ by a term of known sign (|sigma| < |sigma| + eta)."""
+
+    def one(rel: sp.Basic) -> sp.Basic:
+        assert isinstance(rel, sp.core.relational.Relational)
+        return rel.func(sp.expand(rel.lhs - rel.rhs), 0)
+
+    return e.replace(lambda a: isinstance(a, sp.core.relational.Relational), one)
 
 
 @check
 def sigma_dot_29(d: Design) -> Check:
-    """(29): the adaptive law with vhat = v_psb of (24): sigma' = -(v_psb + mu) sgn(sigma) + w identically."""
+    """(24), (29): in the barrier phase the design's gain is v_psb = |sigma|/(epsilon - |sigma|), and (21) cancels.
+
+    The gain of the adaptive law in mode 1 with |sigma| < epsilon (epsilon written as |sigma| + eta,
+    eta > 0) against (24) built here from the Euclidean norm of the target sigma, symbolically; the
+    cancellation for any gain is that of ``sigma_dot_21`` (the same residual).
+    """
+    eq = "(24), (29)"
     law = d.laws["adaptive"]
-    nsig = sp.sqrt(sum(z**2 for z in d.s + d.sym["omega"] * d.I))
-    v_psb = nsig / (d.sym["epsilon"] - nsig)
-    u = law["u"].xreplace({law["vhat"]: v_psb})
-    return _identity_check(
-        d,
+    T = targets(d)
+    nsig, v_psb = _given(T.norm_sigma, "|sigma|"), _given(T.v_psb, "v_psb of (24)")
+    eta = sp.Dummy("eta", positive=True)
+    sub = {_given(d.mode, "mode"): sp.Integer(1), d.sym["epsilon"]: nsig + eta}
+    gain = _decide(sp.sympify(law["vhat"]).xreplace(sub))
+    bad, R, how = identity_residual(sp.Matrix([gain - v_psb.xreplace(sub)]))
+    if bad:
+        return Check(
+            "sigma_dot_29",
+            eq,
+            False,
+            f"in the barrier phase (mode 1, |sigma| < epsilon) the design's gain differs from v_psb = "
+            f"|sigma|/(epsilon - |sigma|) of (24) by {_short(R[0])}",
+            method="symbolic",
+        )
+    res = adaptive_identity(d)
+    if res[0]:
+        return _identity_check(
+            d, "sigma_dot_29", eq, res, what="(29) (the adaptive law's u; see sigma_dot_21)", vname="v_psb"
+        )
+    return Check(
         "sigma_dot_29",
-        "(24), (29)",
-        u,
-        v_psb,
-        what="(29) (the adaptive law's u with vhat = v_psb = |sigma|/(epsilon - |sigma|))",
-        vname="v_psb",
+        eq,
+        True,
+        f"in the barrier phase (mode 1, |sigma| < epsilon) the design's gain is v_psb = |sigma|/(epsilon - "
+        f"|sigma|) of (24) identically ({how}), and with it sigma' = -(v_psb + mu) {_swname(d)} + w (the "
+        "identity of (21) for any gain)",
+        residual=0.0,
+        method="symbolic",
     )
+
+
+def _directions(rng: np.random.Generator, m: int) -> list[np.ndarray]:
+    """Unit vectors of sigma: both signs of each axis (up to 2), of the diagonal and of a random direction."""
+    base = [np.eye(m)[i] for i in range(min(m, 2))] + [np.ones(m) / np.sqrt(m)]
+    v = rng.standard_normal(m)
+    base.append(v / np.linalg.norm(v))
+    out: list[np.ndarray] = []
+    for b in base:
+        for sgn in (1.0, -1.0):
+            if not any(np.allclose(sgn * b, o) for o in out):
+                out.append(sgn * b)
+    return out
 
 
 @check
 def switch_rule_22(d: Design) -> Check:
-    """(22)-(24) and CONTRACT section 3 step 2 and 5: the design's vhat, mode and v_a updates on samples.
+    """(22)-(24) and CONTRACT section 3 steps 2 and 5: the design's vhat, guard, mode and v_a updates.
 
-    Evaluates the generated expressions at points with a chosen |sigma| (x = 0,
-    I = sigma/omega) in both modes, with both guard policies.
+    Evaluates the design's expressions at states x drawn at random and I = (sigma - s(x))/omega (s the
+    target of (4)) for sigma of chosen norms around switch_fraction epsilon and epsilon, in several
+    directions and both signs, in both modes, for both guard policies: the spec's policy with the design's
+    guard parameter, the other with the code the runtime passes for it (``smcgen.gate.GUARD_CODES``); the
+    expected values follow the policy *names* of CONTRACT section 3.
     """
+    from ..gate import GUARD_CODES  # the runtime's encoding of the guard names (overrides pass it)
+
     law = d.laws["adaptive"]
     m = d.m
+    T = targets(d)
+    c = d.spec.controller
     vals = numeric_values(d)
     fv = {k: float(v) for k, v in vals.items()}
     eps, sf, Gam, vmax = fv[d.sym["epsilon"]], fv[d.sym["switch_fraction"]], fv[d.sym["Gamma"]], fv[d.sym["v_max"]]
     om = fv[d.sym["omega"]]
     sat_sym = d.sym["saturate"]
+    problems: list[str] = []
+    spec_code = float(d.values[sat_sym])
+    if float(GUARD_CODES[c.guard]) != spec_code:
+        problems.append(
+            f"the design's guard parameter for the spec's {c.guard!r} is {spec_code:g}, the runtime's code "
+            f"for it {GUARD_CODES[c.guard]}"
+        )
+    policies = [(c.guard, spec_code)] + [(g, float(k)) for g, k in GUARD_CODES.items() if g != c.guard]
+    I = list(_given(d.I, "the integrator state I of (12)"))
+    x = list(d.spec.plant.x)
     exprs = [law["vhat"], law["guard"], law["switched"], *list(law["state_next"])]
-    free = [sat_sym, d.va, d.mode, d.dt, *list(_given(d.I, "the integrator state I of (12)"))]
-    zero_x = {s: 0 for s in d.spec.plant.x}
+    free = [sat_sym, d.va, d.mode, d.dt, *x, *I]
     sub = {k: v for k, v in vals.items() if k != sat_sym}
-    fns = sp.lambdify(free, [sp.sympify(e).xreplace(zero_x).xreplace(sub) for e in exprs], "numpy")
+    fns = sp.lambdify(free, [sp.sympify(e).xreplace(sub) for e in exprs], "numpy")
+    s_of_x = sp.lambdify(x, list(T.s.xreplace(vals)), "numpy")
+    rng = np.random.default_rng(SEED + 22)
+    dirs = _directions(rng, m)
     qs = sorted(
         {0.0, 0.25 * sf * eps, 0.999 * sf * eps, min(1.001 * sf * eps, 0.99 * eps), 0.999 * eps, 1.001 * eps, 2 * eps}
     )
+    nref = float(np.linalg.norm([fv[v] for v in d.sym["x1_ref"]])) or 1.0
     bad = []
     n_pts = 0
-    for sat in (0, 1):
+    va, dt = 0.7, 1e-3
+    for gname, code in policies:
+        saturate = gname == "saturate"
         for mode in (0, 1):
             for q in qs:
-                va, dt = 0.7, 1e-3
-                Ivec = [q / om] + [0.0] * (m - 1)
-                out = [float(v) for v in fns(sat, va, mode, dt, *Ivec)]
-                vh, guard, switched, va_n, mode_n = out[0], out[1], out[2], out[m + 3], out[m + 4]
-                n_pts += 1
-                if mode == 0:
-                    fires = sf > 0 and q <= sf * eps
-                    exp_ = (va, 0, int(fires), va + dt * Gam * q, int(fires))
-                elif q < eps:
-                    exp_ = (q / (eps - q), 0, 0, va, 1)
-                else:
-                    exp_ = (vmax if sat else va, 1, 0, va, 1 if sat else 0)
-                got = (vh, guard, switched, va_n, mode_n)
-                if not np.allclose(got, exp_, rtol=1e-12, atol=1e-12):
-                    bad.append(
-                        f"mode {mode}, |sigma| = {q:.4g}, guard {'saturate' if sat else 'readapt'}: "
-                        f"(vhat, guard, switched, va_next, mode_next) = {_fmt(np.array(got))}, "
-                        f"expected {_fmt(np.array(exp_))}"
-                    )
+                for u_ in dirs:
+                    xs = rng.uniform(-1, 1, d.n) * nref * (0 if n_pts % 5 == 0 else 1)
+                    sig = q * u_
+                    Ivec = (sig - np.array(s_of_x(*xs), float).ravel()) / om
+                    out = [float(v) for v in fns(code, va, mode, dt, *xs, *Ivec)]
+                    vh, guard, switched, va_n, mode_n = out[0], out[1], out[2], out[m + 3], out[m + 4]
+                    n_pts += 1
+                    if mode == 0:
+                        fires = sf > 0 and q <= sf * eps
+                        exp_ = (va, 0, int(fires), va + dt * Gam * q, int(fires))
+                    elif q < eps:
+                        exp_ = (q / (eps - q), 0, 0, va, 1)
+                    else:
+                        exp_ = (vmax if saturate else va, 1, 0, va, 1 if saturate else 0)
+                    got = (vh, guard, switched, va_n, mode_n)
+                    if not np.allclose(got, exp_, rtol=1e-9, atol=1e-9):
+                        bad.append(
+                            f"mode {mode}, sigma = {_fmt(sig)}, guard {gname!r}: (vhat, guard, switched, va_next, "
+                            f"mode_next) = {_fmt(np.array(got))}, expected {_fmt(np.array(exp_))}"
+                        )
     if bad:
-        return Check(
-            "switch_rule_22", "(22)-(24)", False, f"{len(bad)} of {n_pts} points differ: {bad[0]}", method="samples"
-        )
+        problems.append(f"{len(bad)} of {n_pts} points differ: {bad[0]}")
+    if problems:
+        return Check("switch_rule_22", "(22)-(24)", False, "; ".join(problems), method="samples")
     return Check(
         "switch_rule_22",
         "(22)-(24)",
         True,
-        f"at {n_pts} points (both modes, both guards, |sigma| around switch_fraction*epsilon and epsilon) the "
-        "design gives vhat = v_a before the switch, v_psb = |sigma|/(epsilon - |sigma|) after it, "
-        f"v_a' = Gamma |sigma| (23) and the switch at |sigma| <= switch_fraction epsilon = {sf * eps:g}",
+        f"at {n_pts} points (both modes, guard policies {', '.join(g for g, _ in policies)}, |sigma| around "
+        f"switch_fraction*epsilon and epsilon, {len(dirs)} directions of sigma, random x) the design gives vhat = "
+        "v_a before the switch, v_psb = |sigma|/(epsilon - |sigma|) after it, the guard's gain and mode by the "
+        f"policy's name, v_a' = Gamma |sigma| (23) and the switch at |sigma| <= switch_fraction epsilon = "
+        f"{sf * eps:g}",
         residual=0.0,
         method="samples",
     )

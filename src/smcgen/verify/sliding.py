@@ -1,7 +1,8 @@
 """The sliding surface and the sliding dynamics: (4)-(11).
 
 phi of (5)-(6), s = C1 x1 + x2 with the sliding dynamics (7)-(8), V1' of (9)-(10)
-and the exponential decay of (11).
+and the exponential decay of (11).  The design's phi, phi', C1 and s are compared with the
+targets of :func:`smcgen.verify.base.targets`, written from the paper's equations.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from .base import (
     RESIDUAL_TOL,
     SEED,
     Check,
+    Targets,
     _fmt,
     _P_design,
     _poly_rel_residual,
@@ -28,7 +30,10 @@ from .base import (
     _zero_residual,
     check,
     exact_P,
+    identity_residual,
     numeric_values,
+    paper_kind,
+    targets,
 )
 
 # --------------------------------------------------------------------------- (5)-(11)
@@ -36,115 +41,166 @@ from .base import (
 
 @check
 def phi_5_6(d: Design) -> Check:
-    """(5)-(6): phi_i = -gamma_i exp(-|x1|^2/|x1_ref|^2) is non-positive, -gamma at 0, -gamma/e at x1_ref.
+    """(5)-(6): the design's phi and phi' are phi_i = -gamma_i exp(-|x1|^2/|x1_ref|^2) and (dphi/dx1) x1'.
 
-    The paper writes (x1/x1_0)^2 for a vector x1; the design reads it as
-    |x1|^2 / |x1_0|^2 (docs/paper_audit.md).  The text says phi goes "from zero"
-    at x1(0) to -gamma at the origin; (6) gives -gamma/e at x1(0).
+    Symbolic: against the definitions written again here (:func:`targets`), in every gamma, x1_ref and
+    plant parameter; the paper's (x1/x1_0)^2 for a vector x1 is read as |x1|^2 / |x1_0|^2
+    (docs/paper_audit.md).  The design's values of gamma are the spec's and >= 0 (so phi <= 0), those
+    of x1_ref the spec's (where it gives them) and not all 0.
     """
-    r = d.n - d.m
-    vals = numeric_values(d)
-    gam = [float(vals[g]) for g in d.sym["gamma"]]
-    x1 = list(d.rf.x1)
-    ref = [float(vals[s]) for s in d.sym["x1_ref"]]
-    phi = sp.lambdify(x1, list(d.phi.xreplace(vals)), "numpy")
-    rng = np.random.default_rng(SEED)
-    nref = float(np.linalg.norm(ref))
-    pts = _sample_vectors(rng, r, N_SAMPLES, 1e-3 * nref, 1e2 * nref)
-    vals_s = np.array([phi(*p) for p in pts], float).reshape(len(pts), d.m)
-    at0 = np.array(phi(*([0.0] * r)), float).ravel()
-    atref = np.array(phi(*ref), float).ravel()
-    g = np.array(gam)
-    problems = []
-    if (vals_s > 1e-15).any():
-        problems.append(f"phi > 0 at {int((vals_s > 1e-15).any(axis=1).sum())} samples (max {vals_s.max():.3g})")
-    if not np.allclose(at0, -g, rtol=1e-14, atol=1e-300):
-        problems.append(f"phi(0) = {_fmt(at0)}, expected -gamma = {_fmt(-g)}")
-    if not np.allclose(atref, -g / math.e, rtol=1e-13, atol=1e-300):
-        problems.append(f"phi(x1_ref) = {_fmt(atref)}, expected -gamma/e = {_fmt(-g / math.e)}")
+    T = targets(d)
+    c = d.spec.controller
+    eq = "(5)-(6)"
+    problems: list[str] = []
+    if d.phi.shape != T.phi.shape:
+        return Check("phi_5_6", eq, False, f"phi has shape {d.phi.shape}, expected {T.phi.shape}", method="symbolic")
+    bad, R, how = identity_residual(d.phi - T.phi)
+    if bad:
+        problems.append(f"phi_{bad[0] + 1} - (-gamma exp(-|x1|^2/|x1_ref|^2)) = {_short(R[bad[0]])} != 0 (not (5)-(6))")
+    else:
+        bad, R, how_d = identity_residual(d.phidot - T.phidot)
+        how = how if how_d == "symbolic" else how_d
+        if bad:
+            problems.append(f"phi'_{bad[0] + 1} - (dphi/dx1)(A11 x1 + A12 x2) = {_short(R[bad[0]])} != 0")
+    vals = d.values
+    gam = [vals.get(g) for g in d.sym["gamma"]]
+    spec_gam = list(c.gamma)
+    if gam != spec_gam:
+        problems.append(f"the design's gamma = {gam}, the spec's {spec_gam}")
+    if any(g is None or g < 0 for g in gam):
+        problems.append(f"gamma = {gam}: phi > 0 where gamma < 0 (needs gamma >= 0)")
+    ref = [vals.get(v) for v in d.sym["x1_ref"]]
+    if c.x1_ref is not None and ref != list(c.x1_ref):
+        problems.append(f"the design's x1_ref = {ref}, the spec's {list(c.x1_ref)}")
+    if c.x1_ref is not None and all(v == 0 for v in ref):
+        problems.append("x1_ref = 0: (6) divides by |x1_ref|^2 = 0")
     if problems:
-        return Check("phi_5_6", "(5)-(6)", False, "; ".join(problems), method="samples")
-    detail = (
-        f"phi_i <= 0 on {len(pts)} samples; phi(0) = -gamma = {_fmt(-g)}; (x1/x1_0)^2 read as "
-        f"|x1|^2/|x1_ref|^2 with x1_ref = {_fmt(np.array(ref))}"
+        return Check("phi_5_6", eq, False, "; ".join(problems), method="symbolic")
+    return Check(
+        "phi_5_6",
+        eq,
+        True,
+        f"phi_i = -gamma_i exp(-|x1|^2/|x1_ref|^2) and phi' = (dphi/dx1)(A11 x1 + A12 x2) identically "
+        f"({how}, in gamma, x1_ref and the plant parameters; (x1/x1_0)^2 read as |x1|^2/|x1_ref|^2); "
+        f"gamma = {_fmt(sp.Matrix(gam).T)} >= 0, so phi <= 0",
+        residual=0.0,
+        method="symbolic",
     )
+
+
+@check(kind="paper")
+def phi_text_3_1(d: Design) -> Check:
+    """(6) against the text of 3.1: phi is -gamma at the origin and -gamma/e at x1 = x1_ref, never zero.
+
+    The text says phi goes "from zero" at x1(0) to -gamma at the origin; (6) gives -gamma/e at x1(0)
+    (the default x1_ref).  Algebra of (6) on the target phi (:func:`targets`), the spec's gamma.
+    """
+    T = targets(d)
+    ref = list(d.sym["x1_ref"])
+    at0 = T.phi.xreplace({v: 0 for v in T.x1})
+    atref = T.phi.xreplace(dict(zip(list(T.x1), ref, strict=True)))
+    gam = sp.Matrix(list(d.sym["gamma"]))
+    if at0 != -gam or atref != -gam * sp.exp(-1):
+        return Check(
+            "phi_text_3_1",
+            "(6)",
+            False,
+            f"phi(0) = {_short(at0)}, phi(x1_ref) = {_short(atref)}",
+            method="symbolic",
+            kind="paper",
+        )
+    g = np.array([float(v) for v in d.spec.controller.gamma])
     if (g > 0).any():
         return Check(
-            "phi_5_6",
-            "(5)-(6)",
+            "phi_text_3_1",
+            "(6)",
             True,
-            detail + f"; finding: at x1 = x1_ref (x1(0)) (6) gives phi = -gamma/e = {_fmt(atref)}, not the "
-            "zero the text of 3.1 says",
+            f"finding: phi(0) = -gamma = {_fmt(-g)}; at x1 = x1_ref (x1(0)) (6) gives phi = -gamma/e = "
+            f"{_fmt(-g / math.e)}, not the zero the text of 3.1 says",
             status="finding",
-            method="samples",
+            method="symbolic",
+            kind="note",
         )
-    return Check("phi_5_6", "(5)-(6)", True, detail + " (gamma = 0: phi = 0, C1 = F)", method="samples")
+    return Check("phi_text_3_1", "(6)", True, "gamma = 0: phi = 0 everywhere, C1 = F", method="symbolic", kind="paper")
 
 
-def _sliding(d: Design) -> tuple[sp.Matrix | None, str]:
-    """x2 on s = 0 from the design's s (None if s is not C1 x1 + x2)."""
-    x2 = d.rf.x2
-    J = d.s.jacobian(x2)
-    if J != sp.eye(d.m):
+def _sliding(s: sp.Matrix, x2: sp.Matrix) -> tuple[sp.Matrix | None, str]:
+    """x2 on s = 0 (None if s is not C1 x1 + x2)."""
+    J = s.jacobian(x2)
+    if J != sp.eye(x2.rows):
         return None, f"(4): ds/dx2 = {_short(J)}, expected the identity (s = C1 x1 + x2)"
-    zero = {v: 0 for v in x2}
-    return -d.s.xreplace(zero), ""
+    return -s.xreplace({v: 0 for v in x2}), ""
 
 
 @check
 def sliding_dynamics_7_8(d: Design) -> Check:
-    """(4), (7), (8): s = 0 gives x2 = (phi A12^T P - F) x1 and x1' = {A11 + A12(phi A12^T P - F)} x1.
+    """(4), (7), (8): the design's C1 and s are F - phi A12^T P and C1 x1 + x2; on s = 0 (7) and (8) follow.
 
-    Symbolic in F, P, gamma and the plant parameters: checks the design's C1.
+    Symbolic in F, P, gamma and the plant parameters, against the targets of :func:`targets`.
     """
-    x2s, why = _sliding(d)
+    eq = "(4), (7)-(8)"
+    T = targets(d)
+    if d.C1.shape != T.C1.shape:
+        return Check("sliding_dynamics_7_8", eq, False, f"C1 has shape {d.C1.shape}", method="symbolic")
+    bad, R, how = identity_residual(d.C1 - T.C1)
+    if bad:
+        i, j = divmod(bad[0], T.C1.cols)
+        return Check(
+            "sliding_dynamics_7_8",
+            eq,
+            False,
+            f"(4): C1[{i}, {j}] - (F - phi A12^T P)[{i}, {j}] = {_short(R[bad[0]])} != 0",
+            method="symbolic",
+        )
+    x2s, why = _sliding(d.s, T.x2)
     if x2s is None:
-        return Check("sliding_dynamics_7_8", "(4), (7)-(8)", False, why, method="symbolic")
-    rf, P, F = d.rf, d.sym["P"], d.sym["F"]
-    Phi = sp.diag(*d.phi)
-    printed7 = (Phi * rf.A12.T * P - F) * rf.x1
-    printed8 = (rf.A11 + rf.A12 * (Phi * rf.A12.T * P - F)) * rf.x1
-    bad7, R7 = _zero_residual(x2s - printed7)
+        return Check("sliding_dynamics_7_8", eq, False, why, method="symbolic")
+    P, F = d.sym["P"], d.sym["F"]
+    Phi = sp.diag(*T.phi)
+    printed7 = (Phi * T.A12.T * P - F) * T.x1
+    printed8 = (T.A11 + T.A12 * (Phi * T.A12.T * P - F)) * T.x1
+    bad7, R7, how7 = identity_residual(x2s - printed7)
     if bad7:
         return Check(
             "sliding_dynamics_7_8",
-            "(4), (7)-(8)",
+            eq,
             False,
-            f"(7): x2 on s = 0 differs from (phi A12^T P - F) x1 by {_short(R7[bad7[0]])} "
-            "(C1 of the design is not F - phi A12^T P)",
+            f"(7): x2 on the design's s = 0 differs from (phi A12^T P - F) x1 by {_short(R7[bad7[0]])} "
+            "(s is not C1 x1 + x2 with C1 = F - phi A12^T P)",
             method="symbolic",
         )
-    bad8, R8 = _zero_residual(rf.A11 * rf.x1 + rf.A12 * x2s - printed8)
+    bad8, R8, _ = identity_residual(T.A11 * T.x1 + T.A12 * x2s - printed8)
     if bad8:
         return Check(
             "sliding_dynamics_7_8",
-            "(4), (7)-(8)",
+            eq,
             False,
             f"(8): the sliding dynamics differ by {_short(R8[bad8[0]])}",
             method="symbolic",
         )
+    how = how if how7 == "symbolic" else how7
     return Check(
         "sliding_dynamics_7_8",
-        "(4), (7)-(8)",
+        eq,
         True,
-        "s = C1 x1 + x2 with C1 = F - phi A12^T P; on s = 0, x2 = (phi A12^T P - F) x1 (7) and "
-        "x1' = {A11 + A12(phi A12^T P - F)} x1 (8), identically (symbolic in F, P, gamma and the plant "
+        "C1 = F - phi A12^T P and s = C1 x1 + x2; on s = 0, x2 = (phi A12^T P - F) x1 (7) and "
+        f"x1' = {{A11 + A12(phi A12^T P - F)}} x1 (8), identically ({how}, in F, P, gamma and the plant "
         "parameters)",
         residual=0.0,
         method="symbolic",
     )
 
 
-def _v1dot(d: Design, P: sp.Matrix, x2s: sp.Matrix) -> sp.Expr:
-    x1 = d.rf.x1
-    x1dot = d.rf.A11 * x1 + d.rf.A12 * x2s
+def _v1dot(T: Targets, P: sp.Matrix, x2s: sp.Matrix) -> sp.Expr:
+    x1 = T.x1
+    x1dot = T.A11 * x1 + T.A12 * x2s
     return (x1dot.T * P * x1 + x1.T * P * x1dot)[0]
 
 
-def _phi_atom(d: Design) -> tuple[dict[sp.Basic, sp.Symbol], list[sp.Symbol]]:
-    """exp(-|x1|^2/|x1_ref|^2) -> a symbol E (the only transcendental atom of (10))."""
-    atoms = set()
-    for e in d.phi:
+def _exp_atoms(*exprs: sp.Basic) -> tuple[dict[sp.Basic, sp.Symbol], list[sp.Symbol]]:
+    """exp(...) -> a symbol E (the only transcendental atoms of (10))."""
+    atoms: set[sp.Basic] = set()
+    for e in exprs:
         atoms |= e.atoms(sp.exp)
     rep = {a: sp.Dummy(f"E{k}") for k, a in enumerate(sorted(atoms, key=sp.default_sort_key))}
     return rep, list(rep.values())
@@ -160,21 +216,23 @@ def lyapunov_derivative_10(d: Design) -> Check:
     with the design's P (the control.lyap floats, as exact rationals) and its
     coefficients bounded relative to those of V1'.
     """
-    x2s, why = _sliding(d)
+    T = targets(d)
+    x2s, why = _sliding(d.s, T.x2)
     if x2s is None:
         return Check("lyapunov_derivative_10", "(8)-(10)", False, why, method="symbolic")
-    x1 = list(d.rf.x1)
+    x1 = list(T.x1)
     Pex, Qex, how = exact_P(d)
     vals = numeric_values(d, exact=True)
     Q = Qex if Qex is not None else sp.Matrix(d.lyap.Q).applyfunc(_rational)
-    A12 = d.rf.A12
-    Phi = sp.diag(*d.phi)
-    rep, E = _phi_atom(d)
+    A12 = T.A12
+    Phi = sp.diag(*T.phi)
+    v1_sym = _v1dot(T, d.sym["P"], x2s)
+    rep, E = _exp_atoms(v1_sym, T.phi)
 
     def residual_with(P: sp.Matrix) -> tuple[sp.Expr, sp.Expr]:
         sub = {k: v for k, v in vals.items() if k not in set(d.sym["P"])}
         sub.update(dict(zip(d.sym["P"], P, strict=True)))
-        v1 = sp.expand(_v1dot(d, d.sym["P"], x2s).xreplace(rep).xreplace(sub))
+        v1 = sp.expand(v1_sym.xreplace(rep).xreplace(sub))
         target = (sp.Matrix(x1).T * (2 * P * A12 * Phi * A12.T * P - Q) * sp.Matrix(x1))[0]
         target = target.xreplace(rep).xreplace(sub)
         return sp.expand(v1 - target), v1
@@ -215,22 +273,24 @@ def lyapunov_derivative_10(d: Design) -> Check:
     return Check("lyapunov_derivative_10", "(8)-(10)", ok, "; ".join(parts), residual=rel_d, method=method)
 
 
-@check
+@check(kind="paper")
 def paper_9_as_printed(d: Design) -> Check:
     """(9) as printed against V1' along (8), symbolic in F and P.
 
     The paper's (9) has x1^T({A11^T + (phi P A12 - F^T) A12^T} + P{...}) x1: the
     first brace lacks its right factor P (x1'^T P x1).  With it restored (9) is
     V1' exactly; as printed it is not (a finding; the check fails only if the
-    corrected form does not match, i.e. the design's C1 is wrong).
+    corrected form does not match).  The paper's algebra on the targets of (4)-(6) (:func:`targets`),
+    not on the design (whose s is checked by ``sliding_dynamics_7_8``).
     """
-    x2s, why = _sliding(d)
+    T = targets(d)
+    x2s, why = _sliding(T.s, T.x2)
     if x2s is None:
-        return Check("paper_9_as_printed", "(9)", False, why, method="symbolic")
-    rf, P, F = d.rf, d.sym["P"], d.sym["F"]
+        return Check("paper_9_as_printed", "(9)", False, why, method="symbolic", kind="paper")
+    rf, P, F = T, d.sym["P"], d.sym["F"]
     x1 = rf.x1
-    Phi = sp.diag(*d.phi)
-    v1 = _v1dot(d, P, x2s)
+    Phi = sp.diag(*T.phi)
+    v1 = _v1dot(T, P, x2s)
     pbad: list[int] = []
     second = P * (rf.A11 + rf.A12 * (Phi * rf.A12.T * P - F))
     corrected = (rf.A11.T + (P * rf.A12 * Phi - F.T) * rf.A12.T) * P + second
@@ -240,8 +300,9 @@ def paper_9_as_printed(d: Design) -> Check:
             "paper_9_as_printed",
             "(9)",
             False,
-            f"V1' along (8) differs from the corrected (9) by {_short(R[0])} (C1 of the design is wrong)",
+            f"V1' along (8) differs from the corrected (9) by {_short(R[0])}",
             method="symbolic",
+            kind="paper",
         )
     if d.m == 1:
         printed = (rf.A11.T + (Phi[0, 0] * P * rf.A12 - F.T) * rf.A12.T) + second
@@ -267,21 +328,24 @@ def paper_9_as_printed(d: Design) -> Check:
         residual=0.0,
         status=status,
         method="symbolic",
+        kind=paper_kind(status),
     )
 
 
-@check
+@check(kind="paper")
 def decay_11(d: Design) -> Check:
     """(11): V1' <= -x1^T Q x1 <= -rho V1 < 0, rho = lambda_min(Q)/lambda_max(P), on samples of x1.
 
-    V1' is evaluated along the design's sliding dynamics (8) with its numbers.
+    V1' is evaluated along the sliding dynamics (8) of the target s (:func:`targets`) with the design's
+    numbers (P, gamma, x1_ref): a property of (10) and phi <= 0 at this spec's P and Q.
     The paper's middle '<' is strict; it is an equality where x1 is an
     eigenvector of P for lambda_max(P) that is also one of Q for lambda_min(Q)
     (for Q = I: the top eigenvector of P).  That is reported as a finding.
     """
-    x2s, why = _sliding(d)
+    T = targets(d)
+    x2s, why = _sliding(T.s, T.x2)
     if x2s is None:
-        return Check("decay_11", "(11)", False, why, method="samples")
+        return Check("decay_11", "(11)", False, why, method="samples", kind="paper")
     r = d.n - d.m
     vals = numeric_values(d)
     P = np.array(_P_design(d), float)
@@ -289,8 +353,8 @@ def decay_11(d: Design) -> Check:
     lamQ = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
     lamP_all, vecP = np.linalg.eigh(0.5 * (P + P.T))
     rho = lamQ / float(lamP_all.max())
-    x1 = list(d.rf.x1)
-    v1 = sp.lambdify(x1, _v1dot(d, d.sym["P"], x2s).xreplace(vals), "numpy")
+    x1 = list(T.x1)
+    v1 = sp.lambdify(x1, _v1dot(T, d.sym["P"], x2s).xreplace(vals), "numpy")
     nref = float(np.linalg.norm([float(vals[s]) for s in d.sym["x1_ref"]]))
     rng = np.random.default_rng(SEED + 11)
     pts = _sample_vectors(rng, r, N_SAMPLES, 1e-2 * nref, 1e1 * nref)
@@ -315,6 +379,7 @@ def decay_11(d: Design) -> Check:
             False,
             f"rho = lambda_min(Q)/lambda_max(P) = {rho:.6g}; {what} (needs Q > 0, P solving (3), gamma >= 0)",
             method="samples",
+            kind="paper",
         )
     strict_gap = (xQx - rho * xPx) / np.einsum("ki,ki->k", pts, pts)
     tight = float(strict_gap.min())
@@ -333,5 +398,6 @@ def decay_11(d: Design) -> Check:
             "(it holds as '<='; exponential decay V1 <= V1(0) exp(-rho t) still follows); " + detail,
             status="finding",
             method="samples",
+            kind="note",
         )
-    return Check("decay_11", "(11)", True, detail, method="samples")
+    return Check("decay_11", "(11)", True, detail, method="samples", kind="paper")

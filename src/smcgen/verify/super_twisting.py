@@ -6,7 +6,8 @@ With u of 5.1 substituted in the spec's ODEs (no noise, y = x), s of (4) must ob
 
 identically in every gain and parameter: the super-twisting algorithm on s, with the
 disturbance entering unscaled.  The target is built here from its definition (sign, abs,
-the square root), nothing taken from the law module under test.
+the square root) and s of (4) from :func:`smcgen.verify.base.targets`, nothing taken from the law
+module or the design under test.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import sympy as sp
 
 from ..design import Design
-from .base import Check, _short, _zero_residual, check
+from .base import Check, _short, check, identity_residual, targets
 
 
 @check
@@ -34,12 +35,13 @@ def super_twisting_5_1(d: Design) -> Check:
     pl = d.spec.plant
     x = sp.Matrix(pl.x)
     xdot = sp.Matrix(pl.dynamics).xreplace(dict(zip(pl.u, list(law["u"]), strict=True)))
-    sdot = d.s.jacobian(x) * xdot
+    s = targets(d).s  # (4) written from the spec, not the design's s
+    sdot = s.jacobian(x) * xdot
     z = sp.Matrix(law["state"])
     k1 = d.sym["k1"]
-    root = d.s.applyfunc(lambda e: sp.sign(e) * sp.sqrt(sp.Abs(e)))
+    root = s.applyfunc(lambda e: sp.sign(e) * sp.sqrt(sp.Abs(e)))
     target = -k1 * root + z + sp.Matrix(pl.w)
-    bad, R = _zero_residual(sdot - target)
+    bad, R, how = identity_residual(sdot - target)
     if bad:
         i = bad[0]
         return Check(
@@ -53,8 +55,9 @@ def super_twisting_5_1(d: Design) -> Check:
         "super_twisting_5_1",
         eq,
         True,
-        "s' = -k1 sig(s)^(1/2) + z + w identically (s' differentiated along the spec's ODEs with u of 5.1, "
-        "symbolic in every gain and parameter); the gains must dominate |dw/dt| (k2 > L)",
+        "s' = -k1 sig(s)^(1/2) + z + w identically (s of (4) written from the spec, s' differentiated along "
+        f"the spec's ODEs with u of 5.1, {how} in every gain and parameter); the gains must dominate |dw/dt| "
+        "(k2 > L)",
         residual=0.0,
         method="symbolic",
     )
