@@ -261,7 +261,7 @@ def bench_grid(art: Artifacts, reps: int) -> dict[str, Any]:
     grid = fused.disturbance_grid(art)
     scen = art.scenario("nominal")
     fast = timeit(lambda: grid.grid(scen["function"], 20000, 1e-3), reps, setup=grid._memo.clear)
-    fw = art.function(scen["function"])
+    fw = art.disturbance("nominal")
     tt = np.arange(40001) * 0.5e-3
 
     def via_map() -> np.ndarray:

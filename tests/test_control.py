@@ -158,7 +158,7 @@ def test_continuous_plant(c4_artifacts):
     # with a scenario the disturbance is built in: u is the only input
     ps = plant_iosys(art, scenario="nominal")
     assert ps.input_labels == ["u1", "u2"]
-    wt = np.asarray(art.function("coupled4_w_nominal")(0.3)).ravel()
+    wt = np.asarray(art.function("coupled4_w_nominal")(0.3, art.theta)).ravel()
     np.testing.assert_array_equal(ps._rhs(0.3, x, u), plant._rhs(0.3, x, np.r_[u, wt]))
     # a plant parameter override reaches the plant
     pk = plant_iosys(art, overrides={"plant.k1": 2.0})
@@ -186,7 +186,8 @@ def test_discretized_plant_is_one_rk4_step(c4_artifacts):
     np.testing.assert_allclose(plant._rhs(0.0, x, np.r_[u, w]), expected, rtol=1e-14, atol=1e-15)
     # with the scenario: the stage times k dt, (k + 1/2) dt, (k + 1) dt from the index k = round(t / dt)
     ps = plant_iosys(art, dt, "nominal")
-    fw = art.numpy_function("w_nominal")
+    fw0 = art.numpy_function("w_nominal")  # w(t, theta): theta the plant parameters
+    fw = lambda t: fw0(t, art.theta)  # noqa: E731
     k = 37
     w0, wh, w1 = fw(k * dt), fw((k + 0.5) * dt), fw((k + 1) * dt)
     k1 = rhs(x, u, w0, p)

@@ -137,7 +137,8 @@ def test_fused_library_is_cached_by_content(paper_artifacts):
 
 def test_disturbance_grid_is_amp_times_w_of_freq_t(paper_artifacts):
     g = disturbance_grid(paper_artifacts)
-    fw = paper_artifacts.function("plasma_torch_w_abrupt")
+    f = paper_artifacts.function("plasma_torch_w_abrupt")
+    fw = lambda t: f(t, g.theta0)  # noqa: E731  (w(t, theta): theta the spec's plant parameters)
     N, dt, amp, freq = 12000, 1e-3, 1.7, 0.6
     W3 = g.grid("plasma_torch_w_abrupt", N, dt, (amp,), (freq,))
     for k in (0, 1, 5000, 8333, 11999):

@@ -185,7 +185,7 @@ def test_noise_of_43a_has_the_stated_variance_and_enters_the_measurement(paper_a
 def test_abrupt_change_is_where_the_paper_puts_it(paper_artifacts):
     """w = 7.5 sin(1.5 pi t) for 5 < t < 10 s, else 0.2 sin(1.5 pi t) (4.3 (b))."""
     art = paper_artifacts
-    fw = art.function(art.scenario("abrupt")["function"])
+    fw = art.disturbance("abrupt")
     t = np.linspace(0.0, 20.0, 40001)
     w = np.asarray(fw.map(t.size)(t.reshape(1, -1)), float).ravel()
     inside = (t > ABRUPT_WINDOW[0]) & (t < ABRUPT_WINDOW[1])
@@ -198,7 +198,7 @@ def test_abrupt_change_is_where_the_paper_puts_it(paper_artifacts):
     w10 = np.asarray(fw(np.array([10.0 - d, 10.0 + d])), float).ravel()
     assert abs(w10[0]) == pytest.approx(7.5 * abs(np.sin(1.5 * np.pi * d)), rel=1e-9)
     assert abs(w10[1]) == pytest.approx(0.2 * abs(np.sin(1.5 * np.pi * d)), rel=1e-9)
-    wn = np.asarray(art.function(art.scenario("nominal")["function"]).map(t.size)(t.reshape(1, -1)), float).ravel()
+    wn = np.asarray(art.disturbance("nominal").map(t.size)(t.reshape(1, -1)), float).ravel()
     np.testing.assert_allclose(wn, 0.2 * np.sin(1.5 * np.pi * t), rtol=0, atol=1e-12)
 
 

@@ -2405,7 +2405,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_step_super_twisting_work_bytes(casadi_int 
   return 0;
 }
 
-/* plasma_torch_w_nominal:(t)->(w) */
+/* plasma_torch_w_nominal:(t,theta[3])->(w) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=2.0000000000000001e-01;
@@ -2435,7 +2435,7 @@ CASADI_SYMBOL_EXPORT void plasma_torch_w_nominal_incref(void) {
 CASADI_SYMBOL_EXPORT void plasma_torch_w_nominal_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_nominal_n_in(void) { return 1;}
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_nominal_n_in(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_nominal_n_out(void) { return 1;}
 
@@ -2448,6 +2448,7 @@ CASADI_SYMBOL_EXPORT casadi_real plasma_torch_w_nominal_default_in(casadi_int i)
 CASADI_SYMBOL_EXPORT const char* plasma_torch_w_nominal_name_in(casadi_int i) {
   switch (i) {
     case 0: return "t";
+    case 1: return "theta";
     default: return 0;
   }
 }
@@ -2462,6 +2463,7 @@ CASADI_SYMBOL_EXPORT const char* plasma_torch_w_nominal_name_out(casadi_int i) {
 CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_nominal_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s1;
+    case 1: return casadi_s0;
     default: return 0;
   }
 }
@@ -2474,7 +2476,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_nominal_sparsity_out(casad
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1;
+  if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -2482,14 +2484,14 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_work(casadi_int *sz_arg, casadi_
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_nominal_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
 }
 
-/* plasma_torch_w_noise:(t)->(w) */
+/* plasma_torch_w_noise:(t,theta[3])->(w) */
 static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=2.0000000000000001e-01;
@@ -2519,7 +2521,7 @@ CASADI_SYMBOL_EXPORT void plasma_torch_w_noise_incref(void) {
 CASADI_SYMBOL_EXPORT void plasma_torch_w_noise_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_noise_n_in(void) { return 1;}
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_noise_n_in(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_noise_n_out(void) { return 1;}
 
@@ -2532,6 +2534,7 @@ CASADI_SYMBOL_EXPORT casadi_real plasma_torch_w_noise_default_in(casadi_int i) {
 CASADI_SYMBOL_EXPORT const char* plasma_torch_w_noise_name_in(casadi_int i) {
   switch (i) {
     case 0: return "t";
+    case 1: return "theta";
     default: return 0;
   }
 }
@@ -2546,6 +2549,7 @@ CASADI_SYMBOL_EXPORT const char* plasma_torch_w_noise_name_out(casadi_int i) {
 CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_noise_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s1;
+    case 1: return casadi_s0;
     default: return 0;
   }
 }
@@ -2558,7 +2562,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_noise_sparsity_out(casadi_
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1;
+  if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -2566,14 +2570,14 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_work(casadi_int *sz_arg, casadi_in
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
 }
 
-/* plasma_torch_w_abrupt:(t)->(w) */
+/* plasma_torch_w_abrupt:(t,theta[3])->(w) */
 static int casadi_f12(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=5.;
@@ -2614,7 +2618,7 @@ CASADI_SYMBOL_EXPORT void plasma_torch_w_abrupt_incref(void) {
 CASADI_SYMBOL_EXPORT void plasma_torch_w_abrupt_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_abrupt_n_in(void) { return 1;}
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_abrupt_n_in(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_abrupt_n_out(void) { return 1;}
 
@@ -2627,6 +2631,7 @@ CASADI_SYMBOL_EXPORT casadi_real plasma_torch_w_abrupt_default_in(casadi_int i) 
 CASADI_SYMBOL_EXPORT const char* plasma_torch_w_abrupt_name_in(casadi_int i) {
   switch (i) {
     case 0: return "t";
+    case 1: return "theta";
     default: return 0;
   }
 }
@@ -2641,6 +2646,7 @@ CASADI_SYMBOL_EXPORT const char* plasma_torch_w_abrupt_name_out(casadi_int i) {
 CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_abrupt_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s1;
+    case 1: return casadi_s0;
     default: return 0;
   }
 }
@@ -2653,7 +2659,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_abrupt_sparsity_out(casadi
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1;
+  if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -2661,14 +2667,14 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_work(casadi_int *sz_arg, casadi_i
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_abrupt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
 }
 
-/* plasma_torch_w_noise_abrupt:(t)->(w) */
+/* plasma_torch_w_noise_abrupt:(t,theta[3])->(w) */
 static int casadi_f13(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=5.;
@@ -2709,7 +2715,7 @@ CASADI_SYMBOL_EXPORT void plasma_torch_w_noise_abrupt_incref(void) {
 CASADI_SYMBOL_EXPORT void plasma_torch_w_noise_abrupt_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_noise_abrupt_n_in(void) { return 1;}
+CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_noise_abrupt_n_in(void) { return 2;}
 
 CASADI_SYMBOL_EXPORT casadi_int plasma_torch_w_noise_abrupt_n_out(void) { return 1;}
 
@@ -2722,6 +2728,7 @@ CASADI_SYMBOL_EXPORT casadi_real plasma_torch_w_noise_abrupt_default_in(casadi_i
 CASADI_SYMBOL_EXPORT const char* plasma_torch_w_noise_abrupt_name_in(casadi_int i) {
   switch (i) {
     case 0: return "t";
+    case 1: return "theta";
     default: return 0;
   }
 }
@@ -2736,6 +2743,7 @@ CASADI_SYMBOL_EXPORT const char* plasma_torch_w_noise_abrupt_name_out(casadi_int
 CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_noise_abrupt_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s1;
+    case 1: return casadi_s0;
     default: return 0;
   }
 }
@@ -2748,7 +2756,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* plasma_torch_w_noise_abrupt_sparsity_out(
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1;
+  if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -2756,7 +2764,7 @@ CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt_work(casadi_int *sz_arg, ca
 }
 
 CASADI_SYMBOL_EXPORT int plasma_torch_w_noise_abrupt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

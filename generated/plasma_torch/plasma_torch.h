@@ -211,7 +211,7 @@ const casadi_int* plasma_torch_w_nominal_sparsity_in(casadi_int i);
 const casadi_int* plasma_torch_w_nominal_sparsity_out(casadi_int i);
 int plasma_torch_w_nominal_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int plasma_torch_w_nominal_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define plasma_torch_w_nominal_SZ_ARG 1
+#define plasma_torch_w_nominal_SZ_ARG 2
 #define plasma_torch_w_nominal_SZ_RES 1
 #define plasma_torch_w_nominal_SZ_IW 0
 #define plasma_torch_w_nominal_SZ_W 0
@@ -229,7 +229,7 @@ const casadi_int* plasma_torch_w_noise_sparsity_in(casadi_int i);
 const casadi_int* plasma_torch_w_noise_sparsity_out(casadi_int i);
 int plasma_torch_w_noise_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int plasma_torch_w_noise_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define plasma_torch_w_noise_SZ_ARG 1
+#define plasma_torch_w_noise_SZ_ARG 2
 #define plasma_torch_w_noise_SZ_RES 1
 #define plasma_torch_w_noise_SZ_IW 0
 #define plasma_torch_w_noise_SZ_W 0
@@ -247,7 +247,7 @@ const casadi_int* plasma_torch_w_abrupt_sparsity_in(casadi_int i);
 const casadi_int* plasma_torch_w_abrupt_sparsity_out(casadi_int i);
 int plasma_torch_w_abrupt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int plasma_torch_w_abrupt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define plasma_torch_w_abrupt_SZ_ARG 1
+#define plasma_torch_w_abrupt_SZ_ARG 2
 #define plasma_torch_w_abrupt_SZ_RES 1
 #define plasma_torch_w_abrupt_SZ_IW 0
 #define plasma_torch_w_abrupt_SZ_W 0
@@ -265,7 +265,7 @@ const casadi_int* plasma_torch_w_noise_abrupt_sparsity_in(casadi_int i);
 const casadi_int* plasma_torch_w_noise_abrupt_sparsity_out(casadi_int i);
 int plasma_torch_w_noise_abrupt_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int plasma_torch_w_noise_abrupt_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define plasma_torch_w_noise_abrupt_SZ_ARG 1
+#define plasma_torch_w_noise_abrupt_SZ_ARG 2
 #define plasma_torch_w_noise_abrupt_SZ_RES 1
 #define plasma_torch_w_noise_abrupt_SZ_IW 0
 #define plasma_torch_w_noise_abrupt_SZ_W 0

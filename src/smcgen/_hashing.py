@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import IO, Any
 
 #: Bumped whenever the generated code for the same spec would change.
-GENERATOR_VERSION = "3"
+GENERATOR_VERSION = "4"
 
 
 def _umask() -> int:

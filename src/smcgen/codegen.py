@@ -11,8 +11,8 @@ at t_k, t_k + dt/2 and t_k + dt; ``nz`` is the measurement noise n_k.  The step
 is CONTRACT.md section 3 exactly: controller at y = x + n, one RK4 step of the
 plant with u held.  Also ``<name>_rhs(x, u, w, p)`` (the plant), ``<name>_blocks(x, p)``
 (A11, A12 and B of (1)-(2) for the runtime's design checks, :mod:`smcgen.gate`) and
-``<name>_w_<scenario>(t)`` (each scenario's disturbance).  The controller state layout of
-each law is its own (``Law.state_names``), recorded in the manifest.
+``<name>_w_<scenario>(t, theta)`` (each scenario's disturbance, theta the plant parameters).
+The controller state layout of each law is its own (``Law.state_names``), recorded in the manifest.
 """
 
 from __future__ import annotations
@@ -187,12 +187,12 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
             out[ctrl.name()] = ctrl
 
     tsym = ca.SX.sym("t")
-    vals = spec.plant.parameter_values
     theta = ca.SX.sym("theta", len(spec.plant.theta))
     for sname, scen in spec.scenarios.items():
-        memo = {design.t: tsym}
-        wexpr = _convert([e.xreplace(vals) for e in scen.disturbance], memo)
-        fw = ca.Function(f"{name}_w_{sname}", [tsym], [wexpr], ["t"], ["w"])
+        # w(t) in the plant parameters: an override of one (plant.k) changes the disturbance too
+        memo = {design.t: tsym, **dict(zip(spec.plant.theta, ca.vertsplit(theta), strict=True))}
+        wexpr = _convert(list(scen.disturbance), memo)
+        fw = ca.Function(f"{name}_w_{sname}", [tsym, theta], [wexpr], ["t", "theta"], ["w"])
         out[fw.name()] = fw
         if scen.reference is not None:  # x_r(t) and d/dt x_r(t) in the plant parameters (re-checked on override)
             memo = {design.t: tsym, **dict(zip(spec.plant.theta, ca.vertsplit(theta), strict=True))}

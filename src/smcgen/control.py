@@ -24,7 +24,7 @@ Three functions give python-control's own objects, so the rest of that package w
   (``dt`` given): one classic RK4 step over [t_k, t_k + dt] with u held and the disturbance at
   the stage times t_k, t_k + dt/2, t_k + dt/2, t_k + dt (CONTRACT.md section 3, step 4).  With
   ``scenario`` the scenario's disturbance is built in (its generated function
-  ``<name>_w_<scenario>(t)``) and u is the only input; t_k is k dt with k the sample index
+  ``<name>_w_<scenario>(t, theta)``) and u is the only input; t_k is k dt with k the sample index
   (``round(t / dt)`` of the time python-control passes), never accumulated, and the stage times
   are computed as ``k * dt``, ``(k + 0.5) * dt`` and ``(k + 1) * dt`` as the simulator does.
   Without a scenario the discretized plant holds its input w over the sample, like u.
@@ -169,9 +169,14 @@ def _plant_system(art: Artifacts, dt: float | None, scenario: str | None, p: np.
     fw: Callable[[float], np.ndarray] | None = None
     if scenario is not None:
         w_fn = art.function(art.scenario(scenario)["function"])
+        # the plant parameters of p (the disturbance may use them: generated w(t, theta))
+        theta = np.concatenate(
+            [pv[e.offset : e.offset + e.size] for e in art.manifest.parameters if e.name.startswith("plant.")]
+            or [np.zeros(0)]
+        )
 
         def fw(t: float) -> np.ndarray:
-            return np.asarray(w_fn(t), float).reshape(-1)
+            return np.asarray(w_fn(t, theta), float).reshape(-1)
 
     else:
         inputs = inputs + disturbances
@@ -220,7 +225,7 @@ def plant_iosys(
         ODEs.  A sample time: discrete time, one classic RK4 step per sample with u held and the
         disturbance at the stage times (CONTRACT.md section 3, step 4).
     scenario : str, optional
-        Build this scenario's disturbance in (its generated ``<name>_w_<scenario>(t)``; in
+        Build this scenario's disturbance in (its generated ``<name>_w_<scenario>(t, theta)``; in
         discrete time at ``k dt``, ``(k + 0.5) dt``, ``(k + 1) dt`` with k = round(t / dt)):
         the inputs are then u only.  Without it the inputs are u and w (named as in the spec);
         the discretized plant holds w over the sample.

@@ -136,14 +136,22 @@ def build_chunk_functions(
 
 
 def build_grid_function(fw: ca.Function, M: int = GRID_POINTS) -> ca.Function:
-    """``<fw>_grid(t[1 x M], amp[m], freq[m]) -> w[m x M]`` with ``w_i = amp_i * fw(freq_i * t)_i``."""
-    m = fw.size1_out(0)
-    t, amp, freq = ca.MX.sym("t"), ca.MX.sym("amp", m), ca.MX.sym("freq", m)
-    w = ca.vertcat(*[fw(freq[i] * t)[i] for i in range(m)])
-    h = ca.Function(f"{fw.name()}_scaled", [t, amp, freq], [amp * w], ["t", "amp", "freq"], ["w"])
-    T, A, Fq = ca.MX.sym("t", 1, M), ca.MX.sym("amp", m), ca.MX.sym("freq", m)
-    W = h.map(M)(T, ca.repmat(A, 1, M), ca.repmat(Fq, 1, M))
-    return ca.Function(f"{fw.name()}_grid", [T, A, Fq], [W], ["t", "amp", "freq"], ["w"])
+    """``<fw>_grid(t[1 x M], amp[m], freq[m], theta) -> w[m x M]`` with ``w_i = amp_i * fw(freq_i * t, theta)_i``.
+
+    ``fw`` is a generated ``<name>_w_<scenario>(t, theta)``, theta the plant parameters.
+    """
+    m, nth = fw.size1_out(0), fw.size1_in(1)
+    t, amp, freq, th = ca.MX.sym("t"), ca.MX.sym("amp", m), ca.MX.sym("freq", m), ca.MX.sym("theta", nth)
+    T, A, Fq, TH = ca.MX.sym("t", 1, M), ca.MX.sym("amp", m), ca.MX.sym("freq", m), ca.MX.sym("theta", nth)
+    if nth:
+        w = ca.vertcat(*[fw(freq[i] * t, th)[i] for i in range(m)])
+        h = ca.Function(f"{fw.name()}_scaled", [t, amp, freq, th], [amp * w], ["t", "amp", "freq", "theta"], ["w"])
+        W = h.map(M)(T, ca.repmat(A, 1, M), ca.repmat(Fq, 1, M), ca.repmat(TH, 1, M))
+    else:  # no plant parameters: no empty theta through the map (CasADi's C for it does not compile cleanly)
+        w = ca.vertcat(*[fw(freq[i] * t, ca.MX(0, 1))[i] for i in range(m)])
+        h = ca.Function(f"{fw.name()}_scaled", [t, amp, freq], [amp * w], ["t", "amp", "freq"], ["w"])
+        W = h.map(M)(T, ca.repmat(A, 1, M), ca.repmat(Fq, 1, M))
+    return ca.Function(f"{fw.name()}_grid", [T, A, Fq, TH], [W], ["t", "amp", "freq", "theta"], ["w"])
 
 
 def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]]) -> Path:
@@ -364,6 +372,10 @@ class DisturbanceGrid:
     def __init__(self, art: Artifacts) -> None:
         self.m = art.m
         self.backend = art.backend
+        #: the spec's plant parameters (the default theta of the disturbance functions)
+        self.theta0 = tuple(
+            float(v) for e in art.manifest.parameters if e.name.startswith("plant.") for v in e.value if v is not None
+        )
         names = sorted(s["function"] for s in art.manifest["scenarios"].values())
         serialized = [art.manifest["functions"][k] for k in names]
         if art.backend == "compiled":
@@ -380,9 +392,17 @@ class DisturbanceGrid:
         self._memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
 
-    def values(self, function: str, t: np.ndarray, amp: tuple[float, ...], freq: tuple[float, ...]) -> np.ndarray:
-        """``amp * w(freq * t)`` at the times ``t``: shape ``(len(t), m)``."""
+    def values(
+        self,
+        function: str,
+        t: np.ndarray,
+        amp: tuple[float, ...],
+        freq: tuple[float, ...],
+        theta: tuple[float, ...] | None = None,
+    ) -> np.ndarray:
+        """``amp * w(freq * t, theta)`` at the times ``t``: shape ``(len(t), m)`` (theta: the spec's by default)."""
         M, m = GRID_POINTS, self.m
+        th = np.array(self.theta0 if theta is None else theta, float)
         L = -(-len(t) // M) * M
         tt = np.zeros(L)
         tt[: len(t)] = t
@@ -391,11 +411,12 @@ class DisturbanceGrid:
         if self.backend != "compiled":
             fn = self.functions[function]
             for j in range(0, L, M):
-                out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f)).T
+                out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f, th)).T
             return out[: len(t)]
         buf, trigger = self._bufs.buffers()[function]
         buf.set_arg(1, _view(a))
         buf.set_arg(2, _view(f))
+        buf.set_arg(3, _view(th))
         mt, mo = _view(tt), _view(out)
         for j in range(0, L, M):
             buf.set_arg(0, mt[j : j + M])
@@ -411,8 +432,12 @@ class DisturbanceGrid:
         amp: tuple[float, ...] = (),
         freq: tuple[float, ...] = (),
         substeps: int = 1,
+        theta: Any = None,
     ) -> np.ndarray:
         """w at the stage times of every sample k = 0..N-1: shape ``(N, (2K + 1) m)``, read-only.
+
+        ``theta``: the run's plant parameters (``Resolved.theta``: an override of a plant parameter
+        changes the disturbance that uses it); default the spec's.
 
         K = ``substeps`` (CONTRACT.md 5.5): with h = dt / K, row k holds w at (kK + j) h and
         (kK + j + 1/2) h for j = 0..K-1, then at (kK + K) h, each time computed as that multiple
@@ -422,7 +447,8 @@ class DisturbanceGrid:
         m = self.m
         amp, freq = amp or (1.0,) * m, freq or (1.0,) * m
         K = int(substeps)
-        key = (function, int(N), float(dt), amp, freq, K)
+        th = self.theta0 if theta is None else tuple(float(v) for v in np.asarray(theta, float).ravel())
+        key = (function, int(N), float(dt), amp, freq, K, th)
         with self._lock:
             if key in self._memo:
                 self._memo.move_to_end(key)
@@ -431,7 +457,7 @@ class DisturbanceGrid:
             tt = np.empty(2 * N + 1)
             tt[0::2] = np.arange(N + 1) * dt
             tt[1::2] = (np.arange(N) + 0.5) * dt
-            W = self.values(function, tt, amp, freq)
+            W = self.values(function, tt, amp, freq, th)
             out = np.empty((N, 3 * m))
             out[:, :m] = W[0 : 2 * N : 2]
             out[:, m : 2 * m] = W[1 : 2 * N : 2]
@@ -442,7 +468,7 @@ class DisturbanceGrid:
             tt = np.empty(2 * NK + 1)
             tt[0::2] = np.arange(NK + 1) * h
             tt[1::2] = (np.arange(NK) + 0.5) * h
-            W = self.values(function, tt, amp, freq)
+            W = self.values(function, tt, amp, freq, th)
             idx = 2 * K * np.arange(N)[:, None] + np.arange(2 * K + 1)[None, :]
             out = W[idx].reshape(N, (2 * K + 1) * m)
         out.flags.writeable = False

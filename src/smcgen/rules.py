@@ -309,6 +309,10 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
         )
     Q = matrix(raw["Q"], "controller.Q", r, r) if "Q" in raw else None
     P = matrix(raw["P"], "controller.P", r, r) if "P" in raw else None
+    if P is not None and any(P[i][j] != P[j][i] for i in range(r) for j in range(i)):
+        # the generated code takes P's upper triangle (P of (3) is symmetric): a non-symmetric P
+        # would be recorded as given and run as another matrix, so it is refused (docs/security.md)
+        raise SpecError(f"controller.P: expected a symmetric matrix (P of (3) is symmetric), found {show(raw['P'])}")
     if law == "fixed" and "v" not in raw:
         raise SpecError("controller.v: missing required key (law 'fixed' needs the known bound v)")
     guard = choice(raw.get("guard", "readapt"), "controller.guard", GUARDS)

@@ -239,6 +239,23 @@ class Artifacts:
             raise SpecError(f"--scenario: no scenario named {name!r}; the spec has {self.manifest.scenario_names}")
         return dict(scen[name], name=name)
 
+    @property
+    def theta(self) -> np.ndarray:
+        """The spec's plant parameters, in the order of the generated functions' ``theta`` input."""
+        vals = [v for e in self.manifest.parameters if e.name.startswith("plant.") for v in e.value]
+        return np.array([0.0 if v is None else v for v in vals], float)
+
+    def disturbance(self, scenario: str | None = None, theta: Any = None) -> ca.Function:
+        """``w(t)`` of ``scenario``: the generated ``<name>_w_<scenario>(t, theta)`` with theta bound.
+
+        ``theta``: the plant parameters (``Resolved.theta`` of a run with overrides); default the
+        spec's (:attr:`theta`).  A CasADi function of t alone (``.map(N)`` evaluates a grid).
+        """
+        fw = self.function(self.scenario(scenario)["function"])
+        th = ca.DM(self.theta if theta is None else np.asarray(theta, float).reshape(-1))
+        t = ca.MX.sym("t")
+        return ca.Function(f"{fw.name()}_at_theta", [t], [fw(t, th)], ["t"], ["w"])
+
     def resolve(
         self,
         law: str | None = None,

@@ -163,6 +163,7 @@ def _disturbance_grid(
     amplitude: Any = 1.0,
     frequency: Any = 1.0,
     substeps: int = 1,
+    theta: Any = None,
 ) -> np.ndarray:
     """w_run at the RK4 stage times of every sample: shape (N, (2K + 1) m), read-only.
 
@@ -175,7 +176,7 @@ def _disturbance_grid(
 
     amp = scaling(amplitude, art.m, "disturbance amplitude")
     freq = scaling(frequency, art.m, "disturbance frequency")
-    return disturbance_grid(art).grid(scen["function"], N, dt, amp, freq, substeps)
+    return disturbance_grid(art).grid(scen["function"], N, dt, amp, freq, substeps, theta)
 
 
 class PingPong:
@@ -373,7 +374,7 @@ def simulate(
         N,
         _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None),
     )
-    W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K)
+    W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K, rv.theta)
     NZ = _noise(art, sc, N, dt)
     XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
     extras: list[np.ndarray] = []

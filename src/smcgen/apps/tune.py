@@ -778,8 +778,9 @@ class Problem:
         out = []
         for name in self.art.manifest.scenario_names:
             ov = self.fixed if name in self.scenarios else other
-            sc = self.art.resolve(self.law, name, ov).scenario
-            W3 = grid.grid(self.art.scenario(name)["function"], sc.steps, sc.dt)
+            rv = self.art.resolve(self.law, name, ov)
+            sc = rv.scenario
+            W3 = grid.grid(self.art.scenario(name)["function"], sc.steps, sc.dt, theta=rv.theta)
             m = self.art.m
             W = max(float(np.linalg.norm(W3[:, j * m : (j + 1) * m], axis=1).max()) for j in range(3))
             out.append((sc.dt, W))
@@ -1019,7 +1020,7 @@ class AdObjective:
             N, dt = sc.steps, sc.dt
             amp = scaling(d.get("disturbance_amplitude", 1.0), m, "disturbance amplitude")
             freq = scaling(d.get("disturbance_frequency", 1.0), m, "disturbance frequency")
-            W3 = grid.grid(art.scenario(sc.name)["function"], N, dt, amp, freq)
+            W3 = grid.grid(art.scenario(sc.name)["function"], N, dt, amp, freq, theta=rv.theta)
             if sc.noise is None:
                 NZ = np.zeros((N, n))
             else:

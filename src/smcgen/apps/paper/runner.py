@@ -184,7 +184,7 @@ def _check_bounds(art: Artifacts) -> dict[str, float]:
         sc = art.scenario(scen)
         n = round(sc["t_final"] / sc["dt"])
         tt = np.arange(2 * n + 1) * (sc["dt"] / 2)
-        w = np.asarray(art.function(sc["function"]).map(tt.size)(tt.reshape(1, -1)), float)
+        w = np.asarray(art.disturbance(scen).map(tt.size)(tt.reshape(1, -1)), float)
         wmax = float(np.abs(w).max())
         if not 0.99 * TRUE_BOUND[scen] <= wmax <= TRUE_BOUND[scen] * (1 + 1e-12):
             raise SpecError(
@@ -607,7 +607,7 @@ def _disturbances(art: Artifacts, scenarios: Iterable[str]) -> dict[str, np.ndar
         sc = art.scenario(scen)
         n = round(sc["t_final"] / sc["dt"])
         tt = np.arange(n) * sc["dt"]
-        out[scen] = np.asarray(art.function(sc["function"]).map(n)(tt.reshape(1, -1)), float).T
+        out[scen] = np.asarray(art.disturbance(scen).map(n)(tt.reshape(1, -1)), float).T
     return out
 
 
