@@ -50,8 +50,8 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SmcgenIOError, SmcgenWarning, SpecError, VerificationError
 from smcgen._hashing import _UMASK
+from smcgen.errors import SmcgenIOError, SmcgenWarning, SpecError, VerificationError
 from smcgen.files import atomic_write, check_output_dir, json_safe
 from smcgen.runtime import Artifacts, load_artifacts
 from smcgen.simulator import ENGINES, SimulationResult, simulate
@@ -276,6 +276,7 @@ def _worker_init(parent: int) -> None:
         except (OSError, AttributeError):
             pass
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it ends the workers
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler (inherited through fork)
     if os.getppid() != parent:
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="smcgen-parent-watchdog").start()
