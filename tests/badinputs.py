@@ -1109,6 +1109,91 @@ FAULTS: tuple[Fault, ...] = (
 )
 
 
+# ---- resources, write failures, environment (issue 11, classes 3 and 4; tests/test_robustness.py)
+
+
+def _sweep(cwd: Path, cache: Path, *extra: str, env: dict[str, str | None] | None = None) -> Outcome:
+    with _env(SMCGEN_CACHE=str(cache), **(env or {})):
+        argv = ["sweep", SPEC_FILE, "--workers", "1", "--no-progress", "-o", "sw", *extra]
+        return run_cli(argv, cwd, replace={str(cache): "$SMCGEN_CACHE"})
+
+
+def _fault_out_parent_file(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "afile").write_text("")
+    with _env(SMCGEN_CACHE=str(cache)):
+        return run_cli(["simulate", SPEC_FILE, "-o", "afile/out"], cwd, replace={str(cache): "$SMCGEN_CACHE"})
+
+
+def _fault_cache_is_file(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "cachefile").write_text("")
+    return _simulate(cwd, cwd / "cachefile")
+
+
+def _fault_memory_limit(cwd: Path, cache: Path) -> Outcome:
+    return _simulate(cwd, cache, env={"SMCGEN_MAX_MEMORY": "1M"})
+
+
+def _fault_cc_flags(cwd: Path, cache: Path) -> Outcome:
+    return _simulate(cwd, cache, env={"CC": "cc -O2"})
+
+
+def _fault_cc_timeout(cwd: Path, cache: Path) -> Outcome:
+    cc = cwd / "hangcc"
+    cc.write_text('#!/bin/sh\nif [ "$1" = --version ]; then echo hangcc 1.0; exit 0; fi\nexec sleep 1000\n')
+    cc.chmod(0o755)
+    out = _simulate(cwd, cache, env={"CC": str(cc), "SMCGEN_CC_TIMEOUT": "1"})
+    out.stderr = [re.sub(r"\.build-\d+-\w+\.so", ".build-<pid>-<tmp>.so", ln) for ln in out.stderr]
+    return out
+
+
+def _fault_sweep_seed(cwd: Path, cache: Path) -> Outcome:
+    return _sweep(cwd, cache, "--samples", "2", "--seed", "-1")
+
+
+def _fault_sweep_spread(cwd: Path, cache: Path) -> Outcome:
+    return _sweep(cwd, cache, "--samples", "2", "--x0-spread", "inf")
+
+
+def _fault_sweep_run_type(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "runs.json").write_text('[{"disturbance_amplitude": "x"}]')
+    return _sweep(cwd, cache, "--runs", "runs.json")
+
+
+def _fault_sweep_all_failed(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "runs.json").write_text('[{"disturbance_amplitude": 1e12}]')
+    return _sweep(cwd, cache, "--runs", "runs.json")
+
+
+def _fault_generate_other_plant(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "other.toml").write_text(BASE.replace('name = "plasma_torch"', 'name = "other_plant"', 1))
+    with _env(SMCGEN_CACHE=str(cache)):
+        return run_cli(["generate", "other.toml", "-o", "generated/plasma_torch"], cwd)
+
+
+FAULTS = (
+    *FAULTS,
+    Fault("out-parent-file", "simulate -o afile/out with afile a file", _fault_out_parent_file),
+    Fault("cache-is-file", "SMCGEN_CACHE names a file", _fault_cache_is_file),
+    Fault("memory-limit", "the run's memory above SMCGEN_MAX_MEMORY=1M", _fault_memory_limit),
+    Fault("cc-with-flags", "CC='cc -O2' (a compiler with flags), empty cache", _fault_cc_flags, empty_cache=True),
+    Fault(
+        "cc-timeout",
+        "a compiler that never finishes, SMCGEN_CC_TIMEOUT=1, empty cache",
+        _fault_cc_timeout,
+        empty_cache=True,
+    ),
+    Fault("sweep-seed", "smcgen sweep --samples 2 --seed -1", _fault_sweep_seed),
+    Fault("sweep-spread", "smcgen sweep --samples 2 --x0-spread inf", _fault_sweep_spread),
+    Fault("sweep-run-type", 'smcgen sweep --runs with a run\'s amplitude "x"', _fault_sweep_run_type),
+    Fault("sweep-all-failed", "smcgen sweep whose every run fails (amplitude 1e12)", _fault_sweep_all_failed),
+    Fault(
+        "generate-other-plant",
+        "smcgen generate other.toml -o generated/plasma_torch (another plant's folder)",
+        _fault_generate_other_plant,
+    ),
+)
+
+
 def fault_outcomes(root: Path, faults: Sequence[Fault] = FAULTS) -> dict[str, Outcome]:
     """Each fault on its own copy of a working folder with current artifacts and cache."""
     template, template_cache = _workdir(root, "fault-template"), _workdir(root, "fault-template-cache")
