@@ -23,12 +23,18 @@ import sympy
 
 from smcgen.errors import SpecError
 
-__all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_LENGTH", "parse_expr"]
+__all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_EXPONENT", "MAX_LENGTH", "MAX_TERMS", "expanded_terms", "parse_expr"]
 
 MAX_LENGTH = 2000  # characters
 MAX_DEPTH = 60  # nesting depth; a flat chain a + b - c + ... or a * b / c ... is one level
 _MAX_POWER_BITS = 10_000  # largest exact power of two constants, in bits
 _MAX_CONSTANT_BITS = 3322  # largest constant in a result (about 1000 digits)
+#: largest |exponent| of a number power on anything but a rational number (``x**1000``, ``sqrt(3)**1000``),
+#: here and in the result (``(x**100)**100`` is x**10000): SymPy computes ``(3*x)**n``, ``sqrt(3)**n`` exactly
+MAX_EXPONENT = 1000
+#: largest number of terms of an expression multiplied out (``(x + y + z + 1)**60`` has 39,711): the
+#: regular form expands the equations, and the design differentiates, simplifies and converts every term
+MAX_TERMS = 1000
 
 _UNARY: dict[str, Callable[[sympy.Expr], sympy.Expr]] = {
     "sin": sympy.sin,
@@ -255,11 +261,30 @@ class _Translator:
             self.fail(node, f"expression is nested too deeply (more than {MAX_DEPTH} levels)")
 
     def check_power(self, node: ast.AST, base: sympy.Expr, exponent: sympy.Expr) -> None:
-        """Refuse a power of two constants too large to compute exactly."""
-        if base.is_Rational and exponent.is_Rational and max(abs(base.p), base.q) > 1:
-            bits = max(abs(base.p).bit_length(), base.q.bit_length()) * abs(exponent.p)
-            if bits > _MAX_POWER_BITS:
-                self.fail(node, "the constant power is too large to compute exactly")
+        """Refuse, before SymPy computes it, a power too large to compute exactly.
+
+        A rational number to a rational power (``10**300`` is fine, ``3**(10**12)`` is not); any other
+        base to a number power of magnitude above :data:`MAX_EXPONENT` (SymPy multiplies out
+        ``(3*x)**n`` and ``sqrt(3)**n``), and the rational numbers inside such a base, to that power.
+        """
+        if not exponent.is_Number:
+            return
+        if base.is_Rational:
+            if exponent.is_Rational and max(abs(base.p), base.q) > 1:
+                bits = max(abs(base.p).bit_length(), base.q.bit_length()) * abs(exponent.p)
+                if bits > _MAX_POWER_BITS:
+                    self.fail(node, "the constant power is too large to compute exactly")
+            return
+        size = abs(exponent)
+        if size > MAX_EXPONENT:
+            self.fail(
+                node,
+                f"expected an exponent of magnitude at most {MAX_EXPONENT} on an expression, "
+                f"found {_quote(str(exponent))}",
+            )
+        bits = max((max(abs(r.p).bit_length(), r.q.bit_length()) for r in base.atoms(sympy.Rational)), default=0)
+        if bits * math.ceil(size) > _MAX_POWER_BITS:
+            self.fail(node, "the constant power is too large to compute exactly")
 
 
 def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> sympy.Expr:
@@ -319,4 +344,56 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
     result = translator.expr(tree.body, 1)
     if any(max(abs(r.p), r.q).bit_length() > _MAX_CONSTANT_BITS for r in result.atoms(sympy.Rational)):
         translator.fail(tree.body, "a constant is too large (more than about 1000 digits)")
+    for power in result.atoms(sympy.Pow):
+        if power.exp.is_Number and abs(power.exp) > MAX_EXPONENT and not power.base.is_Number:
+            translator.fail(
+                tree.body, f"expected exponents of magnitude at most {MAX_EXPONENT}, found {_quote(str(power), 60)}"
+            )
+    terms = expanded_terms(result)
+    if terms > MAX_TERMS:
+        translator.fail(
+            tree.body,
+            f"expected at most {MAX_TERMS:,} terms multiplied out (the regular form expands the equations), "
+            "found " + (f"about {terms:,}" if terms < 10**12 else "more than 10**12"),
+        )
     return result
+
+
+def expanded_terms(expr: sympy.Basic) -> int:
+    """An upper bound of the number of terms of ``sympy.expand(expr)``, computed without expanding.
+
+    A sum has the terms of its parts, a product their product, ``(a + b + ...)**n`` (T terms,
+    integer part n of the exponent) the ``C(n + T - 1, T - 1)`` monomials of the multinomial;
+    a function of an expression is one term (its argument is bounded on its own, as every
+    sub-expression is).  The count stops growing at 10**12.
+    """
+    cap = 10**12
+    memo: dict[sympy.Basic, int] = {}
+
+    def terms(e: sympy.Basic) -> int:
+        if e in memo:
+            return memo[e]
+        if not e.args:
+            out = 1
+        elif isinstance(e, sympy.Add):
+            out = min(cap, sum(terms(a) for a in e.args))
+        elif isinstance(e, sympy.Mul):
+            out = 1
+            for a in e.args:
+                out = min(cap, out * terms(a))
+        elif isinstance(e, sympy.Pow):
+            t = terms(e.base)
+            terms(e.exp)
+            n = int(abs(e.exp)) if e.exp.is_Number else 0
+            out = 1 if t == 1 or n <= 1 else min(cap, math.comb(n + t - 1, t - 1))
+            out = max(out, t) if n else out
+        else:
+            for a in e.args:
+                terms(a)
+            out = 1
+        if any(memo.get(a, 1) >= cap for a in e.args):
+            out = cap
+        memo[e] = out
+        return out
+
+    return terms(expr)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +31,10 @@ from .errors import SpecError
 __all__ = [
     "ANTI_WINDUP",
     "GUARDS",
+    "MAX_EXPONENT",
+    "MAX_NAME",
     "MAX_STEPS",
+    "MAX_T_FINAL",
     "PROPOSED_KEYS",
     "SWITCHINGS",
     "ControllerValues",
@@ -40,6 +44,7 @@ __all__ = [
     "SuperTwistingValues",
     "check_keys",
     "controller_values",
+    "name",
     "number",
     "plant_substeps",
     "scenario_values",
@@ -50,6 +55,25 @@ GUARDS = ("readapt", "saturate")
 ANTI_WINDUP = ("none", "freeze")
 SWITCHINGS = ("sign", "sat", "tanh")
 MAX_STEPS = 10_000_000  # samples per scenario: the simulator keeps every sample in memory
+#: t_final at most 1e9 s (31.7 years): the time t of the disturbance and reference expressions is a
+#: double (sin(1.5 pi t) has no correct digit at t = 1e16) and the verification integrates over [0, t_final]
+MAX_T_FINAL = 1e9
+#: the integers a, b of an exponent [a, b] (the terminal manifold's a/b): SymPy simplifies with them exactly
+MAX_EXPONENT = 1000
+#: characters in a name (the spec name is a folder and a C identifier prefix)
+MAX_NAME = 64
+#: CasADi refuses these as Function names (casadi::Function::check_name)
+CASADI_KEYWORDS = ("null", "jac", "hess")
+#: what CasADi's code generator appends to a Function name for its C symbols: a scenario name must not be
+#: another's with one of these appended (``<spec>_w_<scenario>`` is a Function of each scenario)
+CASADI_SUFFIXES = (
+    "SZ_ARG", "SZ_IW", "SZ_RES", "SZ_W", "alloc_mem", "checkout", "decref", "default_in", "free_mem",
+    "incref", "init_mem", "n_in", "n_out", "name_in", "name_out", "release", "sparsity_in", "sparsity_out",
+    "work", "work_bytes",
+)  # fmt: skip
+#: letters and digits, single underscores between them, a letter first: a CasADi Function name (no ``__``),
+#: also once a suffix ``_rhs`` follows (no trailing ``_``), a C identifier, a file name, a CSV column
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*")
 #: keys the proposed laws (13), (21)-(24), (29) read; law "reference" takes its defaults from them
 PROPOSED_KEYS = ("omega", "exponent", "mu", "epsilon", "Gamma", "va0")
 CONTROLLER_KEYS = {
@@ -99,6 +123,58 @@ def check_keys(table: dict[str, Any], where: str, allowed: set[str], required: s
     if missing:
         also = f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""
         raise SpecError(f"{where + '.' if where else ''}{missing[0]}: missing required key{also}")
+
+
+# --------------------------------------------------------------------------- names
+
+
+def name(value: Any, where: str, reserved: frozenset[str] | set[str] = frozenset()) -> str:
+    """A name every backend accepts (CONTRACT.md section 1; docs/spec.md, Limits).
+
+    Names become CasADi Function names with a prefix and a suffix (``<name>_rhs``,
+    ``<name>_controller_barrier_track``, ``<name>_w_<scenario>``), C identifiers and macros of the
+    generated and exported code (``<NAME>_ADAPTIVE_P_plant_<parameter>``), folder and file names and
+    CSV columns.  So: letters and digits with single underscores between them, a letter first, at
+    most :data:`MAX_NAME` characters, not one of CasADi's keywords ``null``, ``jac``, ``hess``.  The
+    whole text must match (a trailing newline is not let through); ``reserved`` are refused too.
+    """
+    if not isinstance(value, str):
+        raise SpecError(f"{where}: expected a name (a string), found {kind(value)} {show(value)}")
+    if _NAME.fullmatch(value) is None or len(value) > MAX_NAME:
+        raise SpecError(
+            f"{where}: expected a name of letters and digits with single underscores between them, starting "
+            f"with a letter (at most {MAX_NAME} characters; it becomes a CasADi function name, a C identifier "
+            f"and a file name), found {show(value)}"
+        )
+    if value in CASADI_KEYWORDS:
+        raise SpecError(f"{where}: expected a name that is not a CasADi keyword (null, jac, hess), found {value!r}")
+    if value in reserved:
+        raise SpecError(
+            f"{where}: expected a name that is not reserved, found {value!r} (reserved: t, pi, "
+            "and, or, not, Python keywords and the functions of expressions)"
+        )
+    return value
+
+
+def scenario_names(names: Sequence[str]) -> None:
+    """Scenario names that stay distinct as file names and as C symbols (see :data:`CASADI_SUFFIXES`)."""
+    folded: dict[str, str] = {}
+    for s in names:
+        if s.lower() in folded:
+            raise SpecError(
+                f"scenario.{s}: expected scenario names that differ in more than letter case (they are folder "
+                f"names, and some file systems ignore case), found {s!r} and {folded[s.lower()]!r}"
+            )
+        folded[s.lower()] = s
+    given = set(names)
+    for s in names:
+        for suffix in CASADI_SUFFIXES:
+            stem = s[: -len(suffix) - 1]
+            if s.endswith("_" + suffix) and stem in given:
+                raise SpecError(
+                    f"scenario.{s}: expected a scenario name that is not another's with _{suffix} appended (the "
+                    f"generated C would define <name>_w_{stem}_{suffix} twice), found {s!r} and {stem!r}"
+                )
 
 
 # --------------------------------------------------------------------------- numbers
@@ -173,6 +249,11 @@ def exponent(value: Any, where: str) -> tuple[int, int]:
     ):
         raise SpecError(f"{where}: expected two odd positive integers [a, b], found {show(value)}")
     a, b = value
+    if a > MAX_EXPONENT or b > MAX_EXPONENT:
+        raise SpecError(
+            f"{where}: expected odd positive integers a, b of at most {MAX_EXPONENT} (the design simplifies "
+            f"with a/b exactly), found {show(value)}"
+        )
     if a <= 0 or b <= 0 or a % 2 == 0 or b % 2 == 0 or not (1 < a / b < 2):
         raise SpecError(f"{where}: expected odd positive integers a, b with 1 < a/b < 2, found {value!r}")
     return a, b
@@ -412,17 +493,21 @@ def scenario_values(
         raise SpecError(f"{w}: expected a table, found {kind(raw)} {show(raw)}")
     check_keys(raw, w, SCENARIO_KEYS, {"t_final", "dt", "x0", "disturbance"})
     t_final = float(positive(raw["t_final"], f"{w}.t_final"))
-    dt = float(positive(raw["dt"], f"{w}.dt"))
-    if not is_multiple(t_final, dt):
+    if t_final > MAX_T_FINAL:
         raise SpecError(
-            f"{w}.t_final: expected an integer multiple of dt = {dt}, found t_final / dt = {t_final / dt!r}"
+            f"{w}.t_final: expected at most {MAX_T_FINAL:g} s (t is a double in the disturbance and reference "
+            f"expressions, and the verification integrates over [0, t_final]), found {raw['t_final']!r}"
         )
-    steps = round(t_final / dt)
-    if steps > MAX_STEPS:
+    dt = float(positive(raw["dt"], f"{w}.dt"))
+    ratio = t_final / dt  # inf where it overflows (t_final = 1e9, dt = 1e-320)
+    if ratio > MAX_STEPS + 0.5:
         raise SpecError(
             f"{w}.t_final: expected at most {MAX_STEPS:,} samples t_final / dt (the simulator keeps "
-            f"every sample in memory), found {steps:,}; use a larger dt or a shorter t_final"
+            f"every sample in memory), found {ratio:,.0f}; use a larger dt or a shorter t_final"
         )
+    if not is_multiple(t_final, dt):
+        raise SpecError(f"{w}.t_final: expected an integer multiple of dt = {dt}, found t_final / dt = {ratio!r}")
+    steps = round(ratio)
     x0 = tuple(float(v) for v in vector(raw["x0"], f"{w}.x0", n))
     r = n - m
     if reference0 is not None:
@@ -451,6 +536,11 @@ def scenario_values(
             else (float(nonneg(pw, f"{wn}.power")),) * n
         )
         st = float(positive(nz["sample_time"], f"{wn}.sample_time"))
+        if st > t_final:
+            raise SpecError(
+                f"{wn}.sample_time: expected at most t_final = {t_final:g} (one noise sample per sample_time), "
+                f"found {nz['sample_time']!r}"
+            )
         if not is_multiple(st, dt):
             raise SpecError(
                 f"{wn}.sample_time: expected an integer multiple of dt = {dt}, found sample_time / dt = {st / dt!r}"

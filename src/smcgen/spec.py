@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ast
 import keyword
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ from ._toml import read_toml
 from .errors import SpecError
 from .expr import FUNCTIONS, parse_expr
 from .expr import MAX_LENGTH as MAX_EXPR_LENGTH
-from .rules import MAX_STEPS, PROPOSED_KEYS
+from .rules import MAX_NAME, MAX_STEPS, PROPOSED_KEYS
 
 __all__ = [
     "MAX_NAME",
@@ -40,9 +39,7 @@ __all__ = [
     "parse_spec",
 ]
 
-_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
-_RESERVED = {"t", "pi", "ifelse", "and", "or", "not"} | set(FUNCTIONS) | set(keyword.kwlist)
-MAX_NAME = 64  # characters in a name (the spec name is a folder and a C identifier prefix)
+_RESERVED = frozenset({"t", "pi", "ifelse", "and", "or", "not"} | set(FUNCTIONS) | set(keyword.kwlist))
 MAX_STATES = 64  # n: the derivation is symbolic; larger plants are out of scope
 
 
@@ -238,18 +235,9 @@ def _matrix(value: list[list[rules.Number]]) -> sp.Matrix:
     return sp.Matrix([[_exact(v) for v in row] for row in value])
 
 
-def _name(v: str, where: str, *, reserved: bool = True) -> str:
-    if not _IDENT.match(v) or len(v) > MAX_NAME:
-        raise SpecError(
-            f"{where}: expected a name of letters, digits and _ starting with a letter "
-            f"(at most {MAX_NAME} characters), found {_show(v)}"
-        )
-    if reserved and v in _RESERVED:
-        raise SpecError(
-            f"{where}: expected a name that is not reserved, found {v!r} (reserved: t, pi, "
-            "and, or, not, Python keywords and the functions of expressions)"
-        )
-    return v
+def _name(v: Any, where: str, *, reserved: bool = True) -> str:
+    """:func:`smcgen.rules.name`: one rule for every name, what every backend accepts."""
+    return rules.name(v, where, _RESERVED if reserved else frozenset())
 
 
 def _names(value: Any, where: str, count: int | None = None) -> tuple[str, ...]:
@@ -369,6 +357,31 @@ def _check_values(e: sp.Expr, params: dict[str, sp.Rational], where: str, text: 
             f"{where}: expected a real, finite expression with the values of plant.parameters, "
             f"found {_show(text)}, which becomes {_show(str(num))}"
         )
+    _constants_are_doubles(num, where, text)
+
+
+def _constants_are_doubles(num: sp.Basic, where: str, text: str) -> None:
+    """Every constant part of ``num`` (the parameters' values in) is a finite double, as the generated code
+    computes it (CasADi's own conversion): ``1e308*1e308``, ``exp(10**300)``, ``a*a`` with a = 1e300 are
+    finite for SymPy but infinite in C."""
+    import math
+
+    from .to_casadi import to_casadi
+
+    stack = [num]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, sp.Expr) and not node.free_symbols:
+            value = float(to_casadi(node, {}))
+            if not math.isfinite(value):
+                part = sp.sstr(node)
+                part = f"{part!r} is" if len(part) <= 40 and part != text else "a constant part is"
+                raise SpecError(
+                    f"{where}: expected constants that are finite doubles (with the values of plant.parameters), "
+                    f"found {_show(text)}, where {part} {value} in double precision"
+                )
+            continue
+        stack.extend(node.args)
 
 
 def _controller(raw: Any, n: int, m: int) -> Controller:
@@ -646,10 +659,6 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
         raise SpecError(f"spec: expected a table, found {_kind(raw)}")
     _check_keys(raw, "", {"name", "plant", "controller", "scenario"}, {"name", "plant", "controller", "scenario"})
     name = raw["name"]
-    if not isinstance(name, str):
-        raise SpecError(
-            f"name: expected a name of letters, digits and _ starting with a letter, found {_kind(name)} {_show(name)}"
-        )
     _name(name, "name", reserved=False)
     plant = _plant(raw["plant"])
     rf = regular_form(plant)
@@ -664,6 +673,7 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     scen_raw = raw["scenario"]
     if not isinstance(scen_raw, dict) or not scen_raw:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")
+    rules.scenario_names([_name(k, "scenario", reserved=False) for k in scen_raw])
     scenarios = {k: _scenario(k, v, plant, ctrl.x1_ref is not None, rf) for k, v in scen_raw.items()}
     _input_gain_at_x0(plant, rf, scenarios)
     return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source)
