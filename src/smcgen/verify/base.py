@@ -502,7 +502,8 @@ def identity_residual(M: sp.Matrix, points: int = 8) -> tuple[list[int], sp.Matr
 
     Structural cancellation first (:func:`_zero_residual`; a target written like the design cancels
     exactly, ``"symbolic"``).  Entries it leaves are evaluated at ``points`` random points (every free
-    symbol drawn in +-[0.3, 1.7], positive ones positive, 30 digits): an identity written differently
+    symbol an exact rational in +-[0.3, 1.7], positive ones positive; SymPy's adaptive evalf to 30
+    digits, so cancellation inside the expression does not lose them): an identity written differently
     from the design holds there (``"symbolic+points"``), a wrong design does not.  Fixed seed; every
     second point mirrors the one before (signed symbols negated), so s and sigma take both signs.
     """
@@ -513,7 +514,7 @@ def identity_residual(M: sp.Matrix, points: int = 8) -> tuple[list[int], sp.Matr
     syms = sorted(set().union(*(M[i].free_symbols for i in bad)), key=sp.default_sort_key)
     still: set[int] = set()
     done = 0
-    prev: dict[sp.Symbol, sp.Float] = {}
+    prev: dict[sp.Symbol, sp.Rational] = {}
     for _ in range(4 * points):
         if done == points:
             break
@@ -523,7 +524,7 @@ def identity_residual(M: sp.Matrix, points: int = 8) -> tuple[list[int], sp.Matr
             pt = {}
             for v in syms:
                 sgn = 1 if v.is_nonnegative else int(rng.choice([-1, 1]))
-                pt[v] = sp.Float(sgn * float(rng.uniform(0.3, 1.7)), IDENTITY_DIGITS)
+                pt[v] = sp.Rational(sgn * int(rng.integers(300, 1700)), 1000)
         prev = pt
         vals = {}
         for i in bad:
