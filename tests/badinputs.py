@@ -1088,6 +1088,55 @@ def _fault_nan_disturbance(cwd: Path, cache: Path) -> Outcome:
     return _simulate(cwd, cache)
 
 
+# ---- issue 11 (trust, docs/security.md): edits whose hashes were recomputed (the digest is public)
+
+
+def _reseal(folder: Path, edit: Callable[[dict], None] | None = None) -> None:
+    from smcgen._hashing import file_sha256
+    from smcgen.manifest import manifest_digest
+
+    path = folder / "manifest.json"
+    man = json.loads(path.read_text())
+    if edit is not None:
+        edit(man)
+    for fname in man["files"]:
+        man["files"][fname] = file_sha256(folder / fname)
+    man["manifest_sha256"] = manifest_digest(man)
+    path.write_text(json.dumps(man, indent=1, sort_keys=True))
+
+
+def _fault_c_edited_resealed(cwd: Path, cache: Path) -> Outcome:
+    folder = cwd / "generated" / "plasma_torch"
+    c_file = folder / "plasma_torch.c"
+    c_file.write_text(c_file.read_text() + "\n__attribute__((constructor)) static void payload(void) { }\n")
+    _reseal(folder)
+    return _simulate(cwd, cache)
+
+
+def _fault_function_replaced(cwd: Path, cache: Path) -> Outcome:
+    def swap(man: dict) -> None:  # the adaptive law's serialized step replaced by the fixed law's
+        fns = man["functions"]
+        fns["plasma_torch_step_adaptive"] = fns["plasma_torch_step_fixed"]
+
+    _reseal(cwd / "generated" / "plasma_torch", swap)
+    return _simulate(cwd, cache, "--engine", "fused")
+
+
+TRUST_FAULTS: tuple[Fault, ...] = (
+    Fault(
+        "c-edited-resealed",
+        "a constructor appended to the generated C and every manifest hash recomputed",
+        _fault_c_edited_resealed,
+    ),
+    Fault(
+        "function-replaced",
+        "a serialized function of the manifest replaced, hashes recomputed (--engine fused)",
+        _fault_function_replaced,
+    ),
+)
+
+# ---- end of issue 11's cases
+
 FAULTS: tuple[Fault, ...] = (
     Fault("so-truncated", "the compiled library in the cache truncated to half", _fault_truncated_so),
     Fault("so-flipped", "one byte of the compiled library flipped", _fault_flipped_so),
@@ -1106,6 +1155,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault("state-bound", "a state leaves --state-bound 0.41", _fault_state_bound),
     Fault("nan-disturbance", "a disturbance that is NaN for t < 1 (sqrt(t - 1))", _fault_nan_disturbance),
+    *TRUST_FAULTS,
 )
 
 

@@ -175,6 +175,14 @@ FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, ba
     "blow-up": (3, "the simulation failed: state z is beyond the state bound", "failed: state z", "compiled"),
     "state-bound": (3, "beyond the state bound 0.41 at sample", "failed: state z", "compiled"),
     "nan-disturbance": (3, "is not finite", "failed: state x is not finite", "compiled"),
+    # issue 11 (docs/security.md): edits with recomputed hashes are refused, never compiled or deserialized
+    "c-edited-resealed": (2, "plasma_torch.c differs from the code its spec gives", None, None),
+    "function-replaced": (
+        2,
+        "differs from the manifest its spec gives in functions (plasma_torch_step_adaptive)",
+        None,
+        None,
+    ),
 }
 
 
