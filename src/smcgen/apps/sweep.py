@@ -295,14 +295,11 @@ def _terminate(executor: cf.ProcessPoolExecutor) -> None:
     """Stop a local pool now: cancel what is queued, kill the workers, reap them."""
     procs = list((getattr(executor, "_processes", None) or {}).values())  # private, but stable since 3.3
     executor.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        if proc.is_alive():
-            proc.terminate()
+    for proc in procs:  # SIGKILL: a worker holds nothing to clean up (and one just forked may still
+        if proc.is_alive():  # have the parent's SIGTERM handler, which would print a traceback)
+            proc.kill()
     for proc in procs:
         proc.join(timeout=5)
-        if proc.is_alive():
-            proc.kill()
-            proc.join(timeout=5)
 
 
 def sweep(
