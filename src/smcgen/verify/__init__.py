@@ -92,26 +92,46 @@ from .discrete import (
 from .super_twisting import (
     super_twisting_5_1 as super_twisting_5_1,
 )
+from .input_gain import (
+    input_gain_rcond_5_4 as input_gain_rcond_5_4,
+)
+from .updates import (
+    state_updates as state_updates,
+)
+from .artifacts import (
+    IDENTITIES as IDENTITIES,
+    gates_generation as gates_generation,
+    artifact_checks as artifact_checks,
+    code_checks as code_checks,
+    memory_artifacts as memory_artifacts,
+    verify_all as verify_all,
+)
 # isort: on
 
 __all__ = [
     "CHECKS",
+    "IDENTITIES",
     "KINDS",
     "KIND_OF",
     "STATUSES",
     "Check",
     "Targets",
     "acl_exact",
+    "artifact_checks",
     "barrier_fixed_point",
     "check",
+    "code_checks",
     "disturbance_bound",
     "exact_P",
     "format_table",
+    "gates_generation",
     "identity_residual",
+    "memory_artifacts",
     "numeric_values",
     "run_checks",
     "s_on_manifold",
     "sigma_dot_residual",
     "summary_line",
     "targets",
+    "verify_all",
 ]

@@ -46,6 +46,8 @@ __all__ = [
 #: |generated - reference| <= CODE_TOL * (1 + max |reference|) per output vector (rounding only:
 #: both evaluate the same expression in double precision, in different orders)
 CODE_TOL = 1e-9
+#: the runtime's parameter vector against the design's numbers: the same numbers, so bits up to the last
+PARAM_TOL = 1e-12
 N_RANDOM = 24  # random points per function
 N_TRAJECTORY = 40  # trajectory samples per law and scenario
 _CHUNK = 500  # samples per rolled call of the step along a trajectory
@@ -207,7 +209,8 @@ class _Reference:
 class _Tally:
     """The worst mismatch of one check over its evaluations."""
 
-    def __init__(self) -> None:
+    def __init__(self, tol: float = CODE_TOL) -> None:
+        self.tol = tol
         self.count = 0
         self.worst = 0.0
         self.where = ""
@@ -230,11 +233,11 @@ class _Tally:
             self.where = f"{where}: output {i} is {g[i]:.17g}, the reference {w[i]:.17g}"
 
     def check(self, name: str, equation: str, what: str) -> Check:
-        ok = self.worst <= CODE_TOL
+        ok = self.worst <= self.tol
         if ok:
             detail = (
                 f"{what}: {self.count} evaluations agree with the independent evaluation, worst relative "
-                f"difference {self.worst:.2g} (need <= {CODE_TOL:g})"
+                f"difference {self.worst:.2g} (need <= {self.tol:g})"
             )
         else:
             detail = f"{what}: differs from the independent evaluation by {self.worst:.3g} relative; {self.where}"
@@ -288,7 +291,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
             if art.backend != "vm":
                 subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
     ref = _Reference(d)
-    tallies = {k: _Tally() for k in ("controller", "step", "rhs", "disturbance", "reference", "blocks")}
+    tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for k, _ in _CODE_WHAT}
     rng = np.random.default_rng(SEED)
     errors: list[str] = []
     for art_, label, vm in subjects:
@@ -318,6 +321,7 @@ _CODE_ROWS = [
     ("code.disturbance", "section 3"),
     ("code.reference", "5.2"),
     ("code.blocks", "(1)-(2), 5.4"),
+    ("code.parameters", "(3), section 1"),
 ]
 _CODE_WHAT = [
     ("controller", "every law's u, s, sigma, v_hat, mode, guard, switched and controller state (with limits and "
@@ -328,6 +332,8 @@ _CODE_WHAT = [
     ("disturbance", "every scenario's w(t) against its text"),
     ("reference", "x_r(t) and d/dt x_r(t) against the reference's text and its derivative"),
     ("blocks", "A11, A12 and B(x) against the Jacobians of the spec's ODEs"),
+    ("parameters", f"the parameter vector p the runtime packs (smcgen.gate: P re-solved from (3)) against the "
+     f"design's numbers, every law and scenario, to {PARAM_TOL:g} relative"),
 ]  # fmt: skip
 
 
@@ -355,6 +361,17 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
         tallies["blocks"].compare(np.concatenate([A11, A12, B]), np.concatenate([R11.ravel(), R12.ravel(),
                                   RB.ravel()]), f"{sub.label} {name}_blocks at x = {x}")  # fmt: skip
 
+    # the numbers: the gate's p of every law and scenario against the design's (P from (3) included)
+    design_p = [d.values.get(s) for s in ref.params]
+    for law in d.law_names:
+        for sname in spec.scenarios:
+            pv = art.parameter_vector(law=law, scenario=sname, force=True)
+            known = [i for i, v in enumerate(design_p) if v is not None and not _scenario_default(ref.params[i])]
+            tallies["parameters"].compare(pv[known], [float(design_p[i]) for i in known],  # type: ignore[arg-type]
+                                          f"{sub.label} p of law {law}, scenario {sname}")  # fmt: skip
+
+    singular = _singular_guard(d, ref, m)
+
     # every law's controller at random points
     for law in d.laws:
         ctrl, lref = sub.fn(f"{name}_controller_{law}"), ref.law(law, False)
@@ -362,7 +379,7 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
         pl = art.parameter_vector(law=law, scenario=default, force=True)
         for y, xc in _random_states(rng, x0, state, N_RANDOM):
             u, xcn, log = _call(ctrl, y, xc, pl, spec.scenarios[default].dt)
-            want = lref(y, xc, pl, spec.scenarios[default].dt)
+            want = singular(lref(y, xc, pl, spec.scenarios[default].dt), y, pl)
             tallies["controller"].compare(np.concatenate([log, xcn]), want, f"{sub.label} {law} at y = {y}, xc = {xc}")
             tallies["controller"].compare(u, want[:m], f"{sub.label} {law}: u against its log at y = {y}")
 
@@ -394,7 +411,10 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
             ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
             from ..steps import build_step, step_function
 
-            step = build_step(man, st) if sub.vm else step_function(art, st)
+            if st.base:  # the artifacts' own generated step (codegen), not a composition
+                step = sub.fn(man["laws"][st.function]["step"])
+            else:
+                step = build_step(man, st) if sub.vm else step_function(art, st)
             N, dt = rsc.steps, rsc.dt
             W = np.asarray(_disturbance_grid(art, entry, N, dt, 1.0, 1.0, K))
             extras_k: list[np.ndarray] = []
@@ -414,7 +434,7 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
                 y, xc = X[k], XC[k]
                 extras_k = ([REF[k]] if REF is not None else []) + ([lim] if lim is not None else [])
                 got_u, got_xcn, got_log = _call(ctrl, y, xc, rv.p, dt, *extras_k)
-                want = lref(y, xc[:nc], rv.p, dt, REF[k] if REF is not None else ())
+                want = singular(lref(y, xc[:nc], rv.p, dt, REF[k] if REF is not None else ()), y, rv.p)
                 ucmd = want[:m]
                 ubar, xcn_want = ucmd, want[4 + 3 * m :]
                 if lim is not None:
@@ -436,6 +456,29 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
                 x_next = _rk4(rhs_ref, ref.disturbance(sname), y, ubar, rv.p, k, dt, K)
                 tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
                                         where)  # fmt: skip
+
+
+def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
+    """CONTRACT.md 5.4 on the reference's outputs: u is NaN where rcond_1(B(y)) < 1e-12 (B depending on x only)."""
+    from ..gate import RCOND_MIN
+    from .input_gain import _rcond_many
+
+    if d.B_inv is None:
+        return lambda out, y, p: out
+    gain = ref.input_gain()
+
+    def apply(out: np.ndarray, y: Any, p: Any) -> np.ndarray:
+        if float(_rcond_many(gain(np.asarray(y, float), p))[0]) < RCOND_MIN:
+            out = out.copy()
+            out[:m] = np.nan
+        return out
+
+    return apply
+
+
+def _scenario_default(sym: sp.Symbol) -> bool:
+    """A parameter whose default the runtime takes from the scenario (x1_ref from x0 - x_r(0))."""
+    return str(sym).startswith("_x1_ref")
 
 
 def _theta_args(wfn: ca.Function, man: Any, p: np.ndarray) -> list[np.ndarray]:
@@ -551,6 +594,7 @@ IDENTITIES = frozenset(
         "sigma_dot_29",
         "switch_rule_22",
         "super_twisting_5_1",
+        "state_updates",
     }
 )
 
@@ -567,7 +611,7 @@ def provenance_check(folder: str | Path, d: Design) -> Check:
     """``artifacts.provenance`` (CONTRACT.md 5.6): the artifacts in ``folder`` come from this spec and are intact."""
     from ..runtime import provenance
 
-    ok, detail = provenance(folder, d.spec.hash)
+    ok, detail = provenance(folder, d.spec.hash, recheck=True)  # regenerate and compare, whatever the cache says
     return Check("artifacts.provenance", "5.6", ok, f"{folder}: {detail}", method="exact", kind="design")
 
 

@@ -1,0 +1,274 @@
+"""The mutation suite of issue 10: plant a bug, show that ``smcgen verify`` (and the tests) catch it.
+
+A test tool, not part of the package.  Each :class:`Mutation` replaces one snippet of
+``src/smcgen`` (it must occur exactly once) in a temporary copy of the package; then, in a fresh
+interpreter on that copy:
+
+1. the paper spec's ``nominal`` scenario is simulated with every law (the design's own functions
+   in CasADi's VM: nothing compiled, nothing written) and compared with the unmutated run: a
+   mutation *changes the closed loop* when some law's trajectory moves by more than 1e-9
+   relative (:data:`MOVED`);
+2. ``smcgen verify derivation/plasma_torch.toml --json`` runs; the mutation is *caught* when it exits
+   1 and the failing checks are listed;
+3. with ``--tests`` (the full form), the independent comparison of the test suite
+   (:data:`SUITE`) runs on the copy too and must fail.
+
+Every mutation that changes the closed loop must be caught by verify.  One that does not
+change it (a guard that never engages in this scenario, say) is reported and must still be
+caught where a check can see it (``caught_anyway``); the catalogue says which.
+
+``python tests/mutations.py`` runs the whole catalogue (about 10 s a mutation, two at a time)
+and prints the table; ``--tests`` adds the test-suite column; ``--only ID,ID``.
+``tests/test_mutations.py`` runs the fast subset (:data:`FAST`) in CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "derivation" / "plasma_torch.toml"
+MOVED = 1e-9
+SUITE = ["tests/test_against_independent.py"]
+
+
+@dataclass(frozen=True)
+class Mutation:
+    """One planted bug: ``old`` replaced by ``new`` in ``src/smcgen/<file>``."""
+
+    id: str
+    file: str
+    old: str
+    new: str
+    what: str
+    loop: bool = True  # expected to change the paper scenario's closed loop
+
+
+CATALOGUE: tuple[Mutation, ...] = (
+    # ---- the 17 kinds of the audit (issue 10), adapted to the code
+    Mutation("adaptive-as-fixed", "laws/adaptive.py", '"u": k.u_vhat.xreplace({k.vhat: vhat}),',
+             '"u": k.u_vhat.xreplace({k.vhat: ctx.sym["v"]}),', "the adaptive law emitted with the fixed law's gain"),
+    Mutation("abs-identity", "to_casadi.py", "sp.Abs: _unary(ca.fabs),", "sp.Abs: _unary(lambda v: v),",
+             "Abs translated to the identity in the SymPy -> CasADi visitor"),
+    Mutation("rk4-k3-w0", "codegen.py", "k3 = rhs(x + dt / 2 * k2, uk, wh, p)", "k3 = rhs(x + dt / 2 * k2, uk, w0, p)",
+             "the RK4 stage k3 takes w(t_k) instead of w(t_k + dt/2)"),
+    Mutation("switching-sign", "laws/ntsm.py", "sw = sigma.applyfunc(ctx.switching)",
+             "sw = sigma.applyfunc(lambda z: -ctx.switching(z))", "the switching function's sign flipped"),
+    Mutation("phi-unsquared", "design.py", "ratio = (x1.T * x1)[0] / (x1_ref.T * x1_ref)[0]",
+             "ratio = sp.sqrt((x1.T * x1)[0]) / (x1_ref.T * x1_ref)[0]", "phi of (5) with an unsquared norm"),
+    Mutation("guard-inverted", "design.py", 'table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())',
+             'table.add("guard", sym["saturate"], 1 - GUARD_CODES[c.guard], ())', "the guard flag's mapping inverted",
+             loop=False),
+    Mutation("a21-into-f", "regform.py", "A21 = res.jacobian(x1).subs(zero)", "A21 = -res.jacobian(x1).subs(zero)",
+             "A21 with a flipped sign, absorbed into f", loop=False),
+    Mutation("c1-sign", "design.py", "C1 = F - Phi * rf.A12.T * P  # (4)", "C1 = F + Phi * rf.A12.T * P  # (4)",
+             "C1 of (4) with the sign of its Phi term flipped"),
+    Mutation("phidot-factor", "design.py", "phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * x1dot)[0]",
+             "phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * 2 * x1dot)[0]", "d(phi)/dt off by a factor 2"),
+    Mutation("power-inverted", "laws/ntsm.py", "sp_ = ctx.s.applyfunc(lambda z: spow(z, sp.Rational(a, b)))",
+             "sp_ = ctx.s.applyfunc(lambda z: spow(z, sp.Rational(b, a)))", "s^(a/b) of (12) as s^(b/a)"),
+    Mutation("integrator-no-dt", "laws/adaptive.py", "I_next = k.I + ctx.dt * k.spow", "I_next = k.I + k.spow",
+             "the adaptive law's integral I advanced without dt"),
+    Mutation("adaptation-squared", "laws/adaptive.py", "va + ctx.dt * Gam * nsig, mode < half",
+             "va + ctx.dt * Gam * nsig**2, mode < half", "(23): v_a adapted with |sigma|^2"),
+    Mutation("barrier-24-sign", "laws/ntsm.py", "nsig / (eps - nsig)", "nsig / (eps + nsig)",
+             "the barrier function (24) with eps + |sigma|"),
+    Mutation("switch-rule", "laws/adaptive.py", "nsig <= sf * eps)", "nsig <= eps)",
+             "the switch rule (22) without its fraction"),
+    Mutation("mu-dropped", "laws/ntsm.py", "(vhat + mu) * sw", "vhat * sw", "the gain mu dropped from (13)/(21)"),
+    Mutation("f-dropped", "design.py", "(C1 * rf.A12 + rf.A22) * x2 + rf.f", "(C1 * rf.A12 + rf.A22) * x2",
+             "f(x) left out of the equivalent control"),
+    Mutation("gate-P-scaled", "gate.py", "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
+             "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n    return 1.0000001 * _solve3(Acl, Q)"
+             "\n\n\ndef _solve3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
+             "the runtime's P of (3) scaled by 1 + 1e-7", loop=False),
+    # ---- more kinds
+    Mutation("super-twisting-z-sign", "laws/super_twisting.py", "z_next = z - ctx.dt * k2",
+             "z_next = z + ctx.dt * k2", "super-twisting's integral term with the wrong sign"),
+    Mutation("reference-rate", "laws/reference.py", "k + ctx.dt * rate * nsr", "k + rate * nsr",
+             "the method of [1]: k' integrated without dt"),
+    Mutation("sign-as-tanh", "to_casadi.py", "sp.sign: _unary(ca.sign),", "sp.sign: _unary(ca.tanh),",
+             "sign translated to tanh in the visitor"),
+    Mutation("rk4-weights", "codegen.py", "x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)",
+             "x_next = x + dt / 6 * (k1 + 2 * k2 + k3 + 2 * k4)", "the RK4 weights of the step swapped"),
+    Mutation("param-order", "codegen.py", "            memo[s] = p[k]\n", "            memo[s] = p[min(k + 1, p.shape[0] - 1)]\n",
+             "the generated code reads the parameter vector off by one"),
+)  # fmt: skip
+
+#: the subset run in CI (tests/test_mutations.py): one of each layer (law, visitor, step, design, code generator)
+FAST = ("adaptive-as-fixed", "abs-identity", "rk4-k3-w0", "switching-sign", "param-order")
+
+_DRIVER = r"""
+import json, sys, warnings
+import numpy as np
+warnings.simplefilter("ignore")
+from smcgen.spec import load_spec
+from smcgen.design import derive
+from smcgen.simulator import simulate
+from smcgen.verify.artifacts import memory_artifacts
+spec = sys.argv[1]
+d = derive(load_spec(spec))
+art = memory_artifacts(d)
+traj = {}
+for law in d.law_names:
+    try:
+        with np.errstate(all="ignore"):
+            r = simulate(art, "nominal", law, force=True)
+        traj[law] = np.vstack([r.x, r.x_final]).tolist()
+    except Exception as exc:
+        traj[law] = repr(exc)
+import contextlib, io
+from smcgen.cli import main
+buf = io.StringIO()
+with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+    rc = main(["verify", spec, "--json"])
+try:
+    failed = [c["name"] for c in json.loads(buf.getvalue())["checks"] if c["status"] == "fail"]
+except Exception:
+    failed = ["(no JSON: " + buf.getvalue()[:200] + ")"]
+json.dump({"trajectories": traj, "verify_exit": rc, "failed": failed}, sys.stdout)
+"""
+
+
+def _copy_package(tmp: Path) -> Path:
+    src = tmp / "src"
+    shutil.copytree(ROOT / "src" / "smcgen", src / "smcgen", ignore=shutil.ignore_patterns("__pycache__"))
+    return src
+
+
+def _apply(src: Path, mut: Mutation) -> None:
+    path = src / "smcgen" / mut.file
+    text = path.read_text()
+    count = text.count(mut.old)
+    if count != 1:
+        raise AssertionError(f"mutation {mut.id}: {mut.old!r} occurs {count} times in {mut.file} (expected once)")
+    path.write_text(text.replace(mut.old, mut.new))
+
+
+def _env(src: Path, cache: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    env["SMCGEN_CACHE"] = str(cache)
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
+
+
+def _drive(src: Path, cache: Path) -> dict[str, Any]:
+    out = subprocess.run(
+        [sys.executable, "-c", _DRIVER, str(SPEC)],
+        env=_env(src, cache),
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=str(cache),
+    )
+    if out.returncode != 0:
+        return {"trajectories": {}, "verify_exit": None, "failed": [], "error": out.stderr[-2000:]}
+    result: dict[str, Any] = json.loads(out.stdout)
+    return result
+
+
+def baseline(workdir: Path) -> dict[str, Any]:
+    """The unmutated run (trajectories of every law in the nominal scenario, verify's outcome)."""
+    src = _copy_package(workdir / "baseline")
+    (workdir / "baseline" / "cache").mkdir()
+    return _drive(src, workdir / "baseline" / "cache")
+
+
+def moved(base: dict[str, Any], run: dict[str, Any]) -> float:
+    """The largest relative move of a law's trajectory (inf where a run failed or has another length)."""
+    import numpy as np
+
+    worst = 0.0
+    for law, ref in base["trajectories"].items():
+        got = run["trajectories"].get(law)
+        if isinstance(ref, str) or isinstance(got, str) or got is None:
+            if ref != got:
+                return float("inf")
+            continue
+        a, b = np.asarray(ref, float), np.asarray(got, float)
+        if a.shape != b.shape or not np.all(np.isfinite(b)):
+            return float("inf")
+        worst = max(worst, float(np.abs(a - b).max() / max(1e-300, float(np.abs(a).max()))))
+    return worst
+
+
+def run_mutation(mut: Mutation, base: dict[str, Any], workdir: Path, *, tests: bool = False) -> dict[str, Any]:
+    """Plant ``mut`` in a copy, run the driver (and the suite's independent comparison with ``tests``)."""
+    tmp = workdir / mut.id
+    src = _copy_package(tmp)
+    _apply(src, mut)
+    cache = tmp / "cache"
+    cache.mkdir()
+    run = _drive(src, cache)
+    move = moved(base, run) if "error" not in run else float("inf")
+    row: dict[str, Any] = {
+        "id": mut.id,
+        "what": mut.what,
+        "moved": move,
+        "changes_loop": move > MOVED,
+        "verify_exit": run.get("verify_exit"),
+        "failed": run.get("failed", []),
+        "caught": run.get("verify_exit") == 1 or "error" in run,
+        "error": run.get("error"),
+    }
+    if tests:
+        out = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *SUITE],
+            env=_env(src, cache),
+            capture_output=True,
+            text=True,
+            timeout=1800,
+            cwd=str(ROOT),
+        )
+        row["suite_fails"] = out.returncode != 0
+    return row
+
+
+def run_catalogue(ids: list[str] | None = None, *, tests: bool = False, workers: int = 2) -> list[dict[str, Any]]:
+    muts = [m for m in CATALOGUE if ids is None or m.id in ids]
+    with tempfile.TemporaryDirectory(prefix="smcgen-mut-") as tmp:
+        work = Path(tmp)
+        base = baseline(work)
+        if "error" in base or base["verify_exit"] != 0:
+            raise SystemExit(f"the unmutated package does not verify: {base.get('error') or base['failed']}")
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            return list(pool.map(lambda m: run_mutation(m, base, work, tests=tests), muts))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--only", help="comma-separated mutation ids")
+    ap.add_argument("--fast", action="store_true", help="the CI subset")
+    ap.add_argument("--tests", action="store_true", help="also run the test suite's independent comparison")
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    ids = a.only.split(",") if a.only else (list(FAST) if a.fast else None)
+    rows = run_catalogue(ids, tests=a.tests, workers=a.workers)
+    bad = 0
+    print("| mutation | what | moves the loop by | verify | failing checks |" + (" suite |" if a.tests else ""))
+    print("|---|---|---|---|---|" + ("---|" if a.tests else ""))
+    for r in rows:
+        verdict = "exit 1" if r["caught"] else f"exit {r['verify_exit']} (MISSED)"
+        if r["changes_loop"] and not r["caught"]:
+            bad += 1
+        if a.tests and r["changes_loop"] and not r.get("suite_fails"):
+            bad += 1
+        failed = ", ".join(r["failed"][:6]) + (" ..." if len(r["failed"]) > 6 else "")
+        suite = (" fails |" if r.get("suite_fails") else " passes |") if a.tests else ""
+        print(f"| `{r['id']}` | {r['what']} | {r['moved']:.2g} | {verdict} | {failed} |{suite}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
