@@ -266,7 +266,9 @@ def manifest_for(
         "compiler": {"command": compiler_command(), "flags": list(COMPILE_FLAGS)},
         "forced": forced,
         # the outcome only: residuals and details (rounding-level numbers) are `smcgen verify`'s
-        "checks": [{k: c[k] for k in ("name", "equation", "status", "passed", "assumption") if k in c} for c in checks],
+        "checks": [
+            {k: c[k] for k in ("name", "equation", "kind", "status", "passed", "assumption") if k in c} for c in checks
+        ],
         "states": list(spec.plant.states),
         "inputs": list(spec.plant.inputs),
         "disturbances": list(spec.plant.disturbances),
