@@ -188,6 +188,8 @@ class Case:
     path: str = SPEC_FILE  # the SPEC argument (a missing file, a folder)
     folder: bool = False  # create SPEC as a folder
     exit: int = 2
+    commands: tuple[str, ...] = ("generate", "verify", "simulate")  # where an option exists in one command only
+    args: tuple[str, ...] = ()  # after SPEC
 
 
 def _e(*pairs: str) -> tuple[tuple[str, str], ...]:
@@ -771,6 +773,245 @@ SPEC_CASES: tuple[Case, ...] = (
         "scenario.noise.noise.seed",
         _e(_NOISE, "noise = { power = 1e-4, sample_time = 0.01, seed = true }"),
     ),
+    # ---- issue 11, names: every name is valid for every backend (CasADi Function names with their
+    # suffixes, C identifiers and macros, file names); they used to pass and crash codegen (exit 70)
+    Case("name-jac", 'name = "jac" (a CasADi keyword)', "name", _e('name = "plasma_torch"', 'name = "jac"')),
+    Case(
+        "name-double-underscore",
+        'name = "plasma__torch" (CasADi refuses __)',
+        "name",
+        _e('name = "plasma_torch"', 'name = "plasma__torch"'),
+    ),
+    Case(
+        "name-trailing-underscore",
+        'name = "plasma_torch_" (plasma_torch__rhs)',
+        "name",
+        _e('name = "plasma_torch"', 'name = "plasma_torch_"'),
+    ),
+    Case(
+        "name-newline",
+        "name with a trailing newline",
+        "name",
+        _e('name = "plasma_torch"', 'name = "plasma_torch\\n"'),
+    ),
+    Case(
+        "param-newline",
+        'a parameter named "k\\n" (broke the exported C header)',
+        "plant.parameters",
+        _e("c = 0.1 }", 'c = 0.1, "k\\n" = 1 }'),
+    ),
+    Case(
+        "param-double-underscore",
+        "a parameter named k__1",
+        "plant.parameters",
+        _e("c = 0.1 }", "c = 0.1, k__1 = 1 }"),
+    ),
+    Case(
+        "state-casadi-keyword",
+        "a state named null",
+        "plant.states",
+        _e('states = ["x", "y", "z"]', 'states = ["x", "y", "null"]'),
+    ),
+    Case(
+        "scenario-trailing-underscore",
+        "a scenario named nominal_",
+        "scenario",
+        _e("[scenario.nominal]", "[scenario.nominal_]"),
+    ),
+    Case(
+        "scenario-casadi-suffix",
+        "scenarios noise and noise_n_in (the C of noise_n_in's function clashes with noise's)",
+        "scenario.noise_n_in",
+        _e("[scenario.nominal]", "[scenario.noise_n_in]"),
+    ),
+    Case(
+        "scenario-case-clash",
+        "scenarios noise and Noise (one folder on a case-insensitive file system)",
+        "scenario.noise",
+        _e("[scenario.nominal]", "[scenario.Noise]"),
+    ),
+    # ---- issue 11, numbers that overflowed later (exit 70) or hung the verification
+    Case(
+        "t-final-huge",
+        "t_final = 1e30, dt = 1e24 (the verification integrated over [0, 1e30] for ever)",
+        "scenario.nominal.t_final",
+        _nom("t_final = 20.0\ndt = 0.001", "t_final = 1e30\ndt = 1e24"),
+    ),
+    Case(
+        "t-final-huge-dt-tiny",
+        "t_final = 1e30, dt = 1e-300 (t_final / dt overflows)",
+        "scenario.nominal.t_final",
+        _nom("t_final = 20.0\ndt = 0.001", "t_final = 1e30\ndt = 1e-300"),
+    ),
+    Case(
+        "steps-overflow",
+        "t_final = 1e9, dt = 1e-310 (t_final / dt = inf)",
+        "scenario.nominal.t_final",
+        _nom("t_final = 20.0\ndt = 0.001", "t_final = 1e9\ndt = 1e-310"),
+    ),
+    Case(
+        "noise-sample-time-huge",
+        "noise sample_time = 1e20 (a multiple of dt, beyond t_final)",
+        "scenario.noise.noise.sample_time",
+        _e(_NOISE, "noise = { power = 1e-4, sample_time = 1e20, seed = 1 }"),
+    ),
+    Case(
+        "disturbance-overflow",
+        "a disturbance constant 1e308*1e308 (finite for SymPy, inf as a double)",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "1e308*1e308*sin(t)"),
+    ),
+    Case(
+        "disturbance-exp-overflow",
+        "exp(10**300) in a disturbance",
+        "scenario.nominal.disturbance[0]",
+        _nom("0.2*sin(1.5*pi*t)", "exp(10**300)*sin(t)"),
+    ),
+    Case(
+        "param-product-overflow",
+        "c = 1e300 and c*c in the dynamics (inf as a double)",
+        "plant.dynamics[2]",
+        _e("c = 0.1 }", "c = 1e300 }", "c*x*y", "c*c*x*y"),
+    ),
+    # ---- issue 11, short expressions that hung SymPy
+    Case(
+        "power-of-product",
+        "(3*x)**(10**12) (SymPy computed 3**(10**12))",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "(3*x)**(10**12) + u + w"'),
+    ),
+    Case(
+        "power-of-irrational",
+        "sqrt(3)**(10**9)*x (SymPy computed 3**(5*10**8))",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "sqrt(3)**(10**9)*x + u + w"'),
+    ),
+    Case(
+        "power-nested",
+        "(x**100)**100 (x**10000)",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "(x**100)**100 + u + w"'),
+    ),
+    Case(
+        "expansion-too-large",
+        "(x + y + z + 1)**60 (39,711 terms once expanded by the regular form)",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "-(x + y + z + 1)**60 + u + w"'),
+    ),
+    Case(
+        "exponent-huge",
+        "exponent [10**12 + 1, 10**12 - 1] (simplify hung)",
+        "controller.exponent",
+        _e("exponent = [5, 3]\nmu", "exponent = [1000000000001, 999999999999]\nmu"),
+    ),
+    # ---- issue 12's keys (CONTRACT.md 5.2-5.5): sub-steps, actuator limits, anti-windup, reference, B(x)
+    *(
+        Case(
+            f"plant-substeps-{cid}",
+            f"plant_substeps = {text}",
+            "scenario.nominal.plant_substeps",
+            _nom("dt = 0.001", f"dt = 0.001\nplant_substeps = {text}"),
+        )
+        for cid, text in (
+            ("zero", "0"),
+            ("negative", "-2"),
+            ("float", "2.0"),
+            ("bool", "true"),
+            ("string", '"4"'),
+            ("too-many", "1000"),
+        )
+    ),
+    *(
+        Case(
+            f"{key.replace('_', '-')}-{cid}",
+            f"{key} = {text}",
+            f"scenario.nominal.{key}",
+            _nom("dt = 0.001", f"dt = 0.001\n{key} = {text}"),
+        )
+        for key, cid, text in (
+            ("u_max", "zero", "[0.0]"),
+            ("u_max", "negative", "[-5]"),
+            ("u_max", "length", "[1, 2]"),
+            ("u_max", "scalar", "50.0"),
+            ("u_max", "string", '["a"]'),
+            ("u_max", "inf", "[inf]"),
+            ("du_max", "zero", "[0]"),
+            ("du_max", "empty", "[]"),
+        )
+    ),
+    Case(
+        "anti-windup-unknown",
+        'anti_windup = "clamp"',
+        "controller.anti_windup",
+        _e('guard = "readapt"', 'guard = "readapt"\nanti_windup = "clamp"'),
+    ),
+    Case(
+        "anti-windup-number",
+        "anti_windup = 1",
+        "controller.anti_windup",
+        _e('guard = "readapt"', 'guard = "readapt"\nanti_windup = 1'),
+    ),
+    *(
+        Case(
+            f"tracking-{cid}",
+            what,
+            "scenario.nominal.reference" + index,
+            _nom("dt = 0.001", f"dt = 0.001\nreference = {text}"),
+        )
+        for cid, what, index, text in (
+            ("inconsistent", "a reference that violates the x1 equations", "", '["sin(t)", "sin(t)", "0"]'),
+            ("count", "a reference of 2 expressions for 3 states", "", '["sin(t)", "cos(t)"]'),
+            ("string", "a reference given as a string", "", '"sin(t)"'),
+            ("state", "a state in a reference", "[0]", '["x", "0", "0"]'),
+            ("sign", "sign(t) in a reference (an impulse in d/dt x_r)", "[0]", '["sign(t)", "0", "0"]'),
+            ("max", "max(t, 0) in a reference", "[0]", '["max(t, 0)", "0", "0"]'),
+            ("jump", "an ifelse jump in a reference", "[0]", '["ifelse(t < 1, 0, 1)", "0", "0"]'),
+            ("ifelse-sin", "an ifelse on sin(t) in a reference", "[0]", '["ifelse(sin(t) < 0, 0, 1)", "0", "0"]'),
+            ("log", "log(t - 1) in a reference (complex at t = 0)", "[0]", '["log(t - 1)", "1/(t - 1)", "0"]'),
+        )
+    ),
+    Case(
+        "tracking-zero-error",
+        "x0 - x_r(0) with a zero x1 part and no x1_ref",
+        "scenario.nominal.x0",
+        _e("x1_ref = [0.4, 0.2]\n", "") + _nom("dt = 0.001", 'dt = 0.001\nreference = ["0.4 + 0.2*t", "0.2", "0"]'),
+    ),
+    Case(
+        "B-zero-identically",
+        "(x - x)*u: B simplifies to 0",
+        "plant.dynamics",
+        _dyn('"y", "z", "-x + (x - x)*u + w"'),
+    ),
+    Case(
+        "state-ref-column",
+        "a state named ref_x (the reference's column of x)",
+        "plant.states",
+        _e(
+            'states = ["x", "y", "z"]',
+            'states = ["x", "y", "ref_x"]',
+            _DYN,
+            '"y", "ref_x", "a*x - b*y - ref_x + u + w"',
+        ),
+    ),
+    Case(
+        "state-ucmd-column",
+        "a state named ucmd1 (the commanded input's column)",
+        "plant.states",
+        _e(
+            'states = ["x", "y", "z"]',
+            'states = ["x", "y", "ucmd1"]',
+            _DYN,
+            '"y", "ucmd1", "a*x - b*y - ucmd1 + u + w"',
+        ),
+    ),
+    Case(
+        "set-reference",
+        "--set scenario.reference=... (an expression: structural)",
+        "scenario.reference",
+        commands=("simulate",),
+        args=("--set", 'scenario.reference=["sin(t)", "cos(t)", "-sin(t)"]'),
+    ),
+    # ---- end of issue 11/12's spec cases
 )
 
 #: valid specs whose design fails an assumption: exit 1, nothing written unless --force
@@ -953,9 +1194,9 @@ def spec_outcomes(root: Path, cases: Sequence[Case] = SPEC_CASES) -> dict[str, d
     results: dict[str, dict[str, Outcome]] = {}
     for case in cases:
         results[case.id] = {}
-        for command in COMMANDS:
+        for command in case.commands:
             folder = _workdir(root, f"{case.id}-{command}")
-            results[case.id][command] = run_cli([command, prepare(case, folder)], folder)
+            results[case.id][command] = run_cli([command, prepare(case, folder), *case.args], folder)
     return results
 
 
@@ -1137,6 +1378,28 @@ TRUST_FAULTS: tuple[Fault, ...] = (
 
 # ---- end of issue 11's cases
 
+# ---- issue 12 (CONTRACT.md 5.4): a B(x) that becomes singular during the run
+
+
+def _fault_singular_bx(cwd: Path, cache: Path) -> Outcome:
+    spec = "singular_bx.toml"
+    shutil.copyfile(Path(__file__).resolve().parent / "specs" / spec, cwd / spec)
+    with _env(SMCGEN_CACHE=str(cache)):  # its design fails input_gain_rcond_5_4 (and code.controller): forced
+        forced = run_cli(["generate", "--force", spec], cwd)
+    assert forced.exit == 0, forced.stderr
+    return _simulate(cwd, cache, spec=spec)
+
+
+INPUT_GAIN_FAULTS: tuple[Fault, ...] = (
+    Fault(
+        "singular-bx",
+        "tests/specs/singular_bx.toml (B(x) nonsingular at x0, singular along the trajectory), after generate --force",
+        _fault_singular_bx,
+    ),
+)
+
+# ---- end of issue 12's faults
+
 FAULTS: tuple[Fault, ...] = (
     Fault("so-truncated", "the compiled library in the cache truncated to half", _fault_truncated_so),
     Fault("so-flipped", "one byte of the compiled library flipped", _fault_flipped_so),
@@ -1156,6 +1419,7 @@ FAULTS: tuple[Fault, ...] = (
     Fault("state-bound", "a state leaves --state-bound 0.41", _fault_state_bound),
     Fault("nan-disturbance", "a disturbance that is NaN for t < 1 (sqrt(t - 1))", _fault_nan_disturbance),
     *TRUST_FAULTS,
+    *INPUT_GAIN_FAULTS,
 )
 
 
@@ -1283,6 +1547,8 @@ def _edit_cell(case: Case) -> str:
         return "file content " + _cell(shown.replace("\n", "\\n"))
     if case.path != SPEC_FILE:
         return f"SPEC = {_cell(case.path)}" + (" (a folder)" if case.folder else "")
+    if case.args:
+        return f"`smcgen {' '.join(case.commands)} spec.toml` {_cell(' '.join(case.args))} (the paper's spec)"
     parts = []
     for old, new in case.edits:
         o, n = (s.replace("\n", "\\n") for s in (old, new))
@@ -1318,7 +1584,7 @@ def render(
     ]
     by_id = {c.id: c for c in (*SPEC_CASES, *DESIGN_CASES)}
     for i, (cid, outs) in enumerate(spec.items(), 1):
-        case, out = by_id[cid], outs["generate"]
+        case, out = by_id[cid], next(iter(outs.values()))  # "generate" unless the case runs fewer commands
         same = all(o.stderr == out.stderr and o.exit == out.exit for o in outs.values())
         note = "" if same else " (differs between commands)"
         lines.append(f"| {i} | {case.what} | {_edit_cell(case)} | {out.exit} | {_cell(out.said)}{note} |")

@@ -56,7 +56,7 @@ def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
     before = {p for p in folder.rglob("*")}
     env = dict(os.environ, PYTHONWARNINGS="default")
     res = subprocess.run(
-        [sys.executable, "-m", "smcgen", *command, spec],
+        [sys.executable, "-m", "smcgen", *command, spec, *case.args],
         capture_output=True,
         text=True,
         cwd=folder,
@@ -84,6 +84,13 @@ SUBPROCESS = set(SPEC_IDS[::5]) | {
     "param-huge-int",
     "A21-undefined",
     "disturbance-payload",
+    # issue 11: a fresh interpreter must refuse them as promptly (they crashed or hung before)
+    "name-newline",
+    "steps-overflow",
+    "power-of-product",
+    "expansion-too-large",
+    "exponent-huge",
+    "set-reference",
 }
 SUBPROCESS_DESIGN = {"not-hurwitz", "uncontrollable"}
 
@@ -94,7 +101,7 @@ def subprocess_results(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad_subprocess")
     jobs = {}
     for i, case in enumerate(c for c in bi.SPEC_CASES if c.id in SUBPROCESS):
-        command = bi.COMMANDS[i % 3]
+        command = case.commands[i % len(case.commands)]
         jobs[case.id] = (case, [command], root / f"{case.id}-{command}")
     for case in bi.DESIGN_CASES:
         if case.id in SUBPROCESS_DESIGN:
@@ -175,6 +182,13 @@ FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, ba
     "blow-up": (3, "the simulation failed: state z is beyond the state bound", "failed: state z", "compiled"),
     "state-bound": (3, "beyond the state bound 0.41 at sample", "failed: state z", "compiled"),
     "nan-disturbance": (3, "is not finite", "failed: state x is not finite", "compiled"),
+    # issue 12 (CONTRACT.md 5.4): B(y) singular during the run: the run fails at that sample
+    "singular-bx": (
+        3,
+        "the input gain B(y) is singular at sample 84",
+        "failed: the input gain B(y) is singular",
+        "compiled",
+    ),
     # issue 11 (docs/security.md): edits with recomputed hashes are refused, never compiled or deserialized
     "c-edited-resealed": (2, "plasma_torch.c differs from the code its spec gives", None, None),
     "function-replaced": (
@@ -366,3 +380,95 @@ def test_switch_fraction_decision(paper_artifacts) -> None:
     res = simulate(paper_artifacts, "nominal", "adaptive")
     late = res.t >= 1.0
     assert 0.15 <= np.abs(np.diff(res.sigma[late, 0])).max() <= 0.16
+
+
+# ------------------------------------------------------------------ issue 11: names, numbers, SymPy bounds
+
+
+@pytest.mark.parametrize(
+    "bad", ["jac", "hess", "null", "a__b", "ab_", "k\n", "x\n", "_x", "1x", "x-1", "x" * 65, "é", "x y", ""]
+)
+def test_a_name_every_backend_refuses_is_refused(bad: str) -> None:
+    from smcgen import rules
+
+    with pytest.raises(SpecError, match=r"^plant\.states: expected a name"):
+        rules.name(bad, "plant.states")
+
+
+@pytest.mark.parametrize("good", ["x", "x1", "a_b", "a_b_c1", "X", "int", "double", "main", "x" * 64])
+def test_a_name_every_backend_accepts_is_accepted(good: str) -> None:
+    """C keywords are fine: a name is never a whole C identifier (always a prefix or a suffix)."""
+    from smcgen import rules
+
+    assert rules.name(good, "plant.states") == good
+    x = ca.SX.sym("x")
+    ca.Function(f"{good}_rhs", [x], [x])  # CasADi takes it with a suffix
+    ca.Function(f"p_w_{good}", [x], [x])  # and as a scenario's part
+
+
+def test_states_and_parameters_named_like_c_keywords_parse() -> None:
+    raw = tomllib.loads(bi.SMALL.replace('states = ["x", "y"]', 'states = ["int", "y"]'))
+    raw["plant"]["parameters"] = {"double": 1}
+    raw["plant"]["dynamics"] = ["y", "-double*int**3 + u + w"]
+    assert parse_spec(raw).plant.states == ("int", "y")
+
+
+def test_the_runtime_rules_bound_times_before_they_overflow() -> None:
+    """rules.scenario_values is the gate's too (--set scenario.dt=...): no OverflowError, exit 2."""
+    from smcgen import rules
+
+    base = {"t_final": 1.0, "dt": 0.001, "x0": [0.4, 0.2], "disturbance": ["0"]}
+    for change, key in (
+        ({"t_final": 1e9, "dt": 1e-310}, "t_final"),
+        ({"t_final": 1e30, "dt": 1e-300}, "t_final"),
+        ({"t_final": 2e9, "dt": 1e3}, "t_final"),
+        ({"noise": {"power": 1e-4, "sample_time": 1e20, "seed": 1}}, "noise.sample_time"),
+    ):
+        with pytest.raises(SpecError, match=rf"^scenario\.s\.{key}: expected at most"):
+            rules.scenario_values("s", {**base, **change}, 2, 1, False)
+    assert rules.scenario_values("s", {**base, "t_final": 1e9, "dt": 1e3}, 2, 1, False).steps == 10**6
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "(3*x)**(10**12)",
+        "sqrt(3)**(10**9)*x",
+        "(x + y + 1)**(10**6)",
+        "(x + y + x*y + 1)**60",
+        "(x**1000)**1000",
+        "x**(-10**12)",
+        "(2*x)**1000 * (3*y)**1000 * (5*x*y)**1000",
+        "sin((x + y + 1)**100)",
+        "(1e300*x)**999",
+    ],
+)
+def test_expressions_that_hung_sympy_are_refused_promptly(text: str) -> None:
+    import time
+
+    start = time.monotonic()
+    with pytest.raises(SpecError, match=r"^w: column \d+: .*(exponent|terms|too large)"):
+        parse_expr(text, {"x": X, "y": Y}, where="w")
+    assert time.monotonic() - start < 2.0
+
+
+@pytest.mark.parametrize(
+    ("text", "terms"),
+    [("x", 1), ("x + y", 2), ("(x + y)**2", 3), ("(x + y + 1)**10", 66), ("(x + y)*(x - y + 1)", 6),
+     ("sin((x + y)**3) + x", 4), ("(x + y)**(5/2)", 3), ("1/(x + y)**3", 4)],
+)  # fmt: skip
+def test_expanded_terms_bounds_sympy_expand(text: str, terms: int) -> None:
+    from smcgen.expr import expanded_terms
+
+    e = parse_expr(text, {"x": X, "y": Y}, where="w")
+    assert expanded_terms(e) == terms
+    assert len(sp.Add.make_args(sp.expand(e))) <= terms
+
+
+def test_the_limits_leave_room_for_real_plants() -> None:
+    from smcgen.expr import MAX_EXPONENT, MAX_TERMS
+
+    names = {"x": X, "y": Y}
+    assert parse_expr("(x + 1)**(MAX)".replace("MAX", str(MAX_TERMS - 1)), names, where="w") is not None
+    assert parse_expr(f"x**{MAX_EXPONENT} + sqrt(3)**{MAX_EXPONENT}*y + (3*x)**{MAX_EXPONENT}", names, where="w")
+    assert parse_expr("exp(10**300)", names, where="w") is not None  # a constant: the spec refuses it as a double

@@ -360,12 +360,13 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
 
 
 def expanded_terms(expr: sympy.Basic) -> int:
-    """An upper bound of the number of terms of ``sympy.expand(expr)``, computed without expanding.
+    """The largest number of terms ``sympy.expand`` can give ``expr`` or one of its sub-expressions
+    (an upper bound, computed without expanding).
 
     A sum has the terms of its parts, a product their product, ``(a + b + ...)**n`` (T terms,
     integer part n of the exponent) the ``C(n + T - 1, T - 1)`` monomials of the multinomial;
-    a function of an expression is one term (its argument is bounded on its own, as every
-    sub-expression is).  The count stops growing at 10**12.
+    a function of an expression is one term where it is multiplied, but its argument is expanded
+    too, so it counts on its own.  The count stops growing at 10**12.
     """
     cap = 10**12
     memo: dict[sympy.Basic, int] = {}
@@ -391,9 +392,7 @@ def expanded_terms(expr: sympy.Basic) -> int:
             for a in e.args:
                 terms(a)
             out = 1
-        if any(memo.get(a, 1) >= cap for a in e.args):
-            out = cap
         memo[e] = out
         return out
 
-    return terms(expr)
+    return max(terms(expr), *memo.values())
