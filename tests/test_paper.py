@@ -538,5 +538,5 @@ def test_paper_refuses_an_out_that_is_a_file(tmp_path):
         cwd=tmp_path,
         check=False,
     )
-    assert res.returncode == 2 and "not a folder" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 2 and "expected a folder" in res.stderr and "Traceback" not in res.stderr
     assert target.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]

@@ -197,6 +197,17 @@ FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, ba
         None,
         None,
     ),
+    # issue 11: environment and output problems are exit 4 with the path or command, input gaps exit 2
+    "out-parent-file": (4, "-o afile/out: cannot create the folder: afile is a file", None, None),
+    "cache-is-file": (4, "the cache folder ($SMCGEN_CACHE) cachefile is a file, not a folder", None, None),
+    "memory-limit": (4, "more than the limit 1.05 MB ($SMCGEN_MAX_MEMORY)", None, None),
+    "cc-with-flags": (0, "verifying generated/plasma_torch against its spec", "ok", "compiled"),
+    "cc-timeout": (4, "compiling plasma_torch.c with 'hangcc' did not finish in 1 s", None, None),
+    "sweep-seed": (2, "--seed: expected a non-negative integer, found -1", None, None),
+    "sweep-spread": (2, "--x0-spread: expected a finite number >= 0, found inf", None, None),
+    "sweep-run-type": (2, "run 0: disturbance_amplitude: expected a number or a list of numbers", None, None),
+    "sweep-all-failed": (3, "no run of the sweep ended ok (1 failed, 0 refused)", None, None),
+    "generate-other-plant": (2, "holds the artifacts of 'plasma_torch', not of 'other_plant'", None, None),
 }
 
 

@@ -92,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
         "--artifacts",
         metavar="DIR",
         help="also check the artifacts in DIR (their provenance, compiled library and manifest functions) "
-        "against the design (CONTRACT.md 5.6)",
+        "against the design (CONTRACT.md 5.6; default: the design's own functions only, in memory)",
     )
 
     s = sub.add_parser(

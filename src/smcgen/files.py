@@ -19,11 +19,15 @@ import os
 import tempfile
 from pathlib import Path
 
-from ._hashing import atomic_open, atomic_write, file_sha256, json_safe, spec_hash
+from ._hashing import _UMASK, atomic_open, atomic_write, file_sha256, json_safe, spec_hash
 from ._toml import read_toml
 from .errors import SmcgenIOError, SpecError
 
+#: the mode of a file smcgen writes: 0o666 under the process's umask, like open() (a temp file starts 0o600)
+NEW_FILE_MODE = 0o666 & ~_UMASK
+
 __all__ = [
+    "NEW_FILE_MODE",
     "atomic_open",
     "atomic_write",
     "check_cache_dir",

@@ -50,9 +50,8 @@ from typing import Any
 
 import numpy as np
 
-from smcgen._hashing import _UMASK
 from smcgen.errors import SmcgenIOError, SmcgenWarning, SpecError, VerificationError
-from smcgen.files import atomic_write, check_output_dir, json_safe
+from smcgen.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
 from smcgen.runtime import Artifacts, load_artifacts
 from smcgen.simulator import ENGINES, SimulationResult, simulate
 
@@ -724,7 +723,7 @@ class SweepWriter:
         """``runs.csv`` into place, then ``sweep.json`` (both whole or absent)."""
         self._io(self._fh.close)
         try:
-            os.chmod(self.tmp, 0o666 & ~_UMASK)
+            os.chmod(self.tmp, NEW_FILE_MODE)
             os.replace(self.tmp, self.path)
         except OSError as exc:
             self._discard()
@@ -739,7 +738,7 @@ class SweepWriter:
             self._fh.close()
             if self.rows:
                 partial = self.out / "runs.partial.csv"
-                os.chmod(self.tmp, 0o666 & ~_UMASK)
+                os.chmod(self.tmp, NEW_FILE_MODE)
                 os.replace(self.tmp, partial)
                 return partial
         except OSError:

@@ -316,9 +316,9 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
 
 _CODE_ROWS = [
     ("code.controller", "(13)-(33), 5.1-5.3"),
-    ("code.step", "section 3, 5.5"),
+    ("code.step", "CONTRACT 3, 5.5"),
     ("code.rhs", "(1)-(2)"),
-    ("code.disturbance", "section 3"),
+    ("code.disturbance", "CONTRACT 3"),
     ("code.reference", "5.2"),
     ("code.blocks", "(1)-(2), 5.4"),
     ("code.parameters", "(3), section 1"),

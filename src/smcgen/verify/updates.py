@@ -128,7 +128,7 @@ def state_updates(d: Design) -> Check:
         if ok
         else f"differs from the contract's definition by {worst:.3g} relative; {where}"
     )
-    return Check("state_updates", "section 3, 5.1, [1]", ok, detail, residual=worst, method="samples", kind="design")
+    return Check("state_updates", "CONTRACT 3, 5.1, [1]", ok, detail, residual=worst, method="samples", kind="design")
 
 
 def _state_point(rng: Any, state: list[str], j: int, m: int) -> np.ndarray:
