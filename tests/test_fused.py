@@ -206,3 +206,21 @@ def test_cli_engine_fused(tmp_path):
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["engine"] == "fused" and summary["status"] == "ok" and summary["steps"] == 20000
+
+
+@needs_cc
+def test_a_zero_disturbance_grid_is_zero(tmp_path):
+    """A disturbance written "0" is a structurally zero CasADi output: the compiled grid writes no entry of
+    its buffer, so the grid must start from zeros (it was np.empty: garbage, runs that differed run to run)."""
+    from conftest import ROOT
+    from smcgen.pipeline import generate
+    from smcgen.runtime import load_artifacts
+
+    art = load_artifacts(generate(ROOT / "tests" / "specs" / "double_integrator.toml", tmp_path / "di", quiet=True))
+    assert art.backend == "compiled"
+    grid = disturbance_grid(art)
+    for _ in range(3):
+        W = grid.grid("double_integrator_w_nominal", 5000, 1e-3, (1.0,), (1.0,))
+        assert W.shape == (5000, 3) and not W.any()
+    a, b = (simulate(art, "nominal") for _ in range(2))
+    assert np.array_equal(a.x, b.x)

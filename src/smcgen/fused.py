@@ -406,7 +406,7 @@ class DisturbanceGrid:
         L = -(-len(t) // M) * M
         tt = np.zeros(L)
         tt[: len(t)] = t
-        out = np.empty((L, m))
+        out = np.zeros((L, m))  # zeros: a structurally zero w (disturbance "0") writes no entry
         a, f = np.array(amp, float), np.array(freq, float)
         if self.backend != "compiled":
             fn = self.functions[function]

@@ -60,6 +60,8 @@ def state_updates(d: Design) -> Check:
     A12 = np.array(dyn[:r, :].jacobian(sp.Matrix(pl.x[r:])), float)
     F = np.array([[float(v) for v in row] for row in sp.Matrix(c.F).tolist()], float)
     P = np.asarray(d.lyap.P, float)
+    if not np.all(np.isfinite(P)):
+        raise ValueError("P is undefined")  # run_checks says why: (3) has no unique solution
     gamma = np.array([float(g) for g in c.gamma], float)
     sw = _switch(c.switching, float(c.boundary_layer) if c.boundary_layer is not None else 1.0)
     dt = float(sc.dt)
