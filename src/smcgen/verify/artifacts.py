@@ -30,7 +30,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
-from .base import SEED, Check
+from .base import SEED, Check, lambdify, memo
 
 __all__ = [
     "CODE_TOL",
@@ -87,7 +87,7 @@ class _Reference:
     def _lam(self, key: tuple[Any, ...], args: list[Any], exprs: list[sp.Expr]) -> Callable[..., Any]:
         fn = self._cache.get(key)
         if fn is None:
-            fn = sp.lambdify(args, exprs, modules=_NUMPY, cse=True)
+            fn = lambdify(args, exprs, modules=_NUMPY, cse=True)
             self._cache[key] = fn
         return fn
 
@@ -203,6 +203,11 @@ class _Reference:
         return call
 
 
+def reference(d: Design) -> _Reference:
+    """The independent evaluation of ``d``, one per design: its lambdified functions are shared by the checks."""
+    return memo(d, "reference", lambda: _Reference(d))
+
+
 # --------------------------------------------------------------------------- comparisons
 
 
@@ -290,7 +295,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
             subjects = [(art, f"{art.folder}'s {art.backend} functions", art.backend == "vm")]
             if art.backend != "vm":
                 subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
-    ref = _Reference(d)
+    ref = reference(d)
     tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for k, _ in _CODE_WHAT}
     rng = np.random.default_rng(SEED)
     errors: list[str] = []

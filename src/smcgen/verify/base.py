@@ -14,6 +14,7 @@ from typing import Any, TypeVar, overload
 
 import numpy as np
 import sympy as sp
+from sympy.core.parameters import evaluate
 from sympy.printing.str import StrPrinter
 
 from ..design import Design
@@ -302,16 +303,142 @@ def _atomize(M: sp.Matrix) -> tuple[sp.Matrix, dict[sp.Symbol, sp.Basic]]:
     return out, back
 
 
-def _zero_residual(M: sp.Matrix) -> tuple[list[int], sp.Matrix]:
+#: the fields of the exact point test (:func:`_vanishes_at_points`): the Mersenne prime 2^61 - 1 and the
+#: largest prime below 2^62, one random point in each
+_PRIMES = (2**61 - 1, 2**62 - 57)
+
+
+_NOT_FINITE = (sp.nan, sp.zoo, sp.oo, -sp.oo)
+
+
+class _Undefined(Exception):
+    """A denominator vanishes at this point (or a value is not a finite number): draw another point."""
+
+
+class _FieldEval:
+    """Exact evaluation of SymPy expressions in GF(p) at one random point, sub-trees evaluated once.
+
+    Every symbol gets a random residue, except those ``env`` binds to an expression (evaluated in its
+    place: the law's u for the plant's inputs, so the law is never substituted into the ODEs; an atom
+    of bound symbols is substituted, the atom of their expressions).  Sums,
+    products and integer powers are the field's; every other node (sgn, |.|, exp, sin, Piecewise, Min,
+    Max, a non-integer power, pi) is an *atom*: a random residue of its own, the same for equal atoms.
+    That is the structural identity of :func:`_atomize` (atoms as free symbols) and the rest as a
+    rational function, evaluated instead of expanded.
+    """
+
+    def __init__(self, p: int, rng: np.random.Generator, env: dict[sp.Basic, sp.Basic]) -> None:
+        self.p, self.rng, self.env = p, rng, env
+        self.memo: dict[sp.Basic, int] = {}
+
+    def _rand(self) -> int:
+        return int(self.rng.integers(1, 2**62)) % self.p
+
+    def _inv(self, v: int) -> int:
+        if v == 0:
+            raise _Undefined
+        return pow(v, self.p - 2, self.p)
+
+    def value(self, e: sp.Basic) -> int:
+        memo = self.memo
+        hit = memo.get(e)
+        if hit is not None:
+            return hit
+        p = self.p
+        if e.is_Rational:
+            q = sp.Rational(e)
+            v = q.p % p * self._inv(q.q % p) % p
+        elif e.is_Float:
+            q = sp.Rational(e)  # a binary float is the rational it is
+            v = q.p % p * self._inv(q.q % p) % p
+        elif e.is_Symbol:
+            bound = self.env.get(e)
+            v = self.value(bound) if bound is not None else self._rand()
+        elif e.is_Add:
+            v = 0
+            for a in e.args:
+                v += self.value(a)
+            v %= p
+        elif e.is_Mul:
+            v = 1
+            for a in e.args:
+                v = v * self.value(a) % p
+        elif e.is_Pow and e.exp.is_Integer:
+            b, k = self.value(e.base), int(e.exp)
+            v = pow(b, k, p) if k >= 0 else pow(self._inv(b), -k, p)
+        elif e in _NOT_FINITE:
+            raise _Undefined
+        elif self.env and not e.free_symbols.isdisjoint(self.env):
+            # an atom of bound symbols is the atom of their expressions (sw(sigma) of the switching parameter's
+            # value is sgn(sigma)): substituted, so that it is the same atom as one written with them
+            v = self.value(_bind(e, self.env))
+        else:  # an atom
+            v = self._rand()
+        memo[e] = v
+        return v
+
+
+def _vanishes_at_points(M: sp.Matrix, env: dict[sp.Basic, sp.Basic] | None = None) -> list[bool]:
+    """For each entry of M: is it 0 at a random point of GF(p) for each of :data:`_PRIMES` (exactly)?
+
+    The entries are rational functions of the symbols and the atoms of :class:`_FieldEval` (the
+    structural identity of :func:`_zero_residual`).  One that is not identically 0 vanishes at a random
+    point with probability at most deg / p (Schwartz-Zippel; deg, the degree, is below 1e3 here, p > 2e18),
+    so two points in two fields leave it unnoticed with probability below 1e-30.  A value != 0 proves the
+    entry is not 0 as a rational function of symbols and atoms (it may still be an identity of the atoms'
+    functions: the caller expands it).
+    """
+    env = env or {}
+    zero = [True] * len(M)
+    rng = np.random.default_rng(SEED + 3)
+    for p in _PRIMES:
+        for _attempt in range(4):
+            ev = _FieldEval(p, rng, env)
+            try:
+                vals = [ev.value(sp.sympify(e)) if zero[i] else 1 for i, e in enumerate(M)]
+            except (_Undefined, RecursionError):
+                continue
+            zero = [z and v == 0 for z, v in zip(zero, vals, strict=True)]
+            break
+        else:  # no point where every entry is defined: decide all by expansion
+            return [False] * len(M)
+    return zero
+
+
+def _bind(e: sp.Basic, env: dict[sp.Basic, sp.Basic]) -> sp.Basic:
+    """``e`` with the symbols ``env`` binds replaced by their expressions (which may use bound symbols)."""
+    for _ in range(len(env) + 1):
+        if not (e.free_symbols & env.keys()):
+            return e
+        e = e.xreplace(env)
+    raise ValueError("env binds its symbols in a cycle")
+
+
+def _zero_residual(M: sp.Matrix, env: dict[sp.Basic, sp.Basic] | None = None) -> tuple[list[int], sp.Matrix]:
     """Indices of entries of M that are not identically zero, and the simplified M.
 
-    Entries are made polynomial by :func:`_atomize`, expanded and cancelled
-    (the design builds every expression from the same sub-trees, so a correct
-    identity cancels structurally; no heuristic ``simplify``).
+    Entries are made polynomial by :func:`_atomize` (non-polynomial sub-terms as free symbols) and
+    must vanish as rational functions of the symbols and atoms (the design builds every expression
+    from the same sub-trees, so a correct identity cancels structurally; no heuristic ``simplify``).
+    That is decided exactly at random points first (:func:`_vanishes_at_points`: no expansion, the
+    cost of evaluating each sub-tree once); an entry that does not vanish there is expanded and
+    cancelled, which is also the residual reported.  ``env`` binds symbols of M to expressions
+    (substituted for the expansion).
     """
-    A, back = _atomize(M)
-    R = A.applyfunc(lambda e: sp.cancel(sp.expand(e)))
-    return [i for i, e in enumerate(R) if e != 0], R.xreplace(back)
+    zero = _vanishes_at_points(M, env)
+    if all(zero):
+        return [], sp.zeros(M.rows, M.cols)
+    keep = [i for i, z in enumerate(zero) if not z]
+    flat = [sp.sympify(e) for e in M]
+    if env:
+        flat = [e if zero[i] else _bind(e, env) for i, e in enumerate(flat)]
+    sub = sp.Matrix([flat[i] for i in keep])
+    A, back = _atomize(sub)
+    R = A.applyfunc(lambda e: sp.cancel(sp.expand(e))).xreplace(back)
+    out = [sp.Integer(0)] * len(flat)
+    for i, e in zip(keep, R, strict=True):
+        out[i] = e
+    return [i for i in keep if out[i] != 0], sp.Matrix(M.rows, M.cols, out)
 
 
 def _poly_rel_residual(expr: sp.Expr, gens: Sequence[sp.Symbol], scale_expr: sp.Expr) -> float:
@@ -373,9 +500,30 @@ def disturbance_bound(d: Design, scenario: str) -> float:
     tt = np.arange(2 * N + 1) * (sc.dt / 2)
     W = np.zeros((d.m, tt.size))
     for i, e in enumerate(sc.disturbance):
-        f = sp.lambdify(t, e.xreplace(vals), "numpy")
+        f = lambdify([t], e.xreplace(vals))
         W[i] = np.broadcast_to(np.asarray(f(tt), float), tt.shape)
     return float(np.linalg.norm(W, axis=0).max())
+
+
+def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cse: bool = False) -> Callable[..., Any]:
+    """``sympy.lambdify(args, expr, modules, cse=cse)``, the arguments renamed to plain names first.
+
+    ``sympy.lambdify`` renames every argument itself when one is a Dummy (the design's symbols are), one
+    argument at a time, each a full ``xreplace`` of ``expr``: quadratic in the design's size (7 s of the
+    verification of a 15-state plant).  Here the arguments are replaced in one pass by symbols of the
+    same assumptions (so the expression is rebuilt the same) and printable names; SymPy's printer and
+    its ``cse`` are used as they are.  The renaming is done with SymPy's evaluation off: only leaves change,
+    so the tree is the one given (evaluating it again, Max's and Piecewise's simplifications, costs more than
+    the printing).
+    """
+    names = [sp.Symbol(f"_smcgen_arg{k}", **a.assumptions0) for k, a in enumerate(args)]
+    rep = dict(zip(args, names, strict=True))
+    with evaluate(False):  # a renaming: the same tree, not evaluated again (Max's and Piecewise's eval are slow)
+        if isinstance(expr, (list, tuple)):
+            body: Any = [sp.sympify(e).xreplace(rep) for e in expr]
+        else:
+            body = sp.sympify(expr).xreplace(rep)
+    return sp.lambdify(names, body, modules=modules, cse=cse, dummify=False)
 
 
 def _sigma0(d: Design, scenario: str) -> np.ndarray:
@@ -497,7 +645,9 @@ IDENTITY_DIGITS = 30
 IDENTITY_TOL = 1e-18  # a residual at the exact sample points, 30 digits (a true identity gives ~1e-28)
 
 
-def identity_residual(M: sp.Matrix, points: int = 8) -> tuple[list[int], sp.Matrix, str]:
+def identity_residual(
+    M: sp.Matrix, points: int = 8, env: dict[sp.Basic, sp.Basic] | None = None
+) -> tuple[list[int], sp.Matrix, str]:
     """Entries of ``M`` that are not identically 0, ``M`` simplified, and how it was decided.
 
     Structural cancellation first (:func:`_zero_residual`; a target written like the design cancels
@@ -505,11 +655,14 @@ def identity_residual(M: sp.Matrix, points: int = 8) -> tuple[list[int], sp.Matr
     symbol an exact rational in +-[0.3, 1.7], positive ones positive; SymPy's adaptive evalf to 30
     digits, so cancellation inside the expression does not lose them): an identity written differently
     from the design holds there (``"symbolic+points"``), a wrong design does not.  Fixed seed; every
-    second point mirrors the one before (signed symbols negated), so s and sigma take both signs.
+    second point mirrors the one before (signed symbols negated), so s and sigma take both signs.  ``env``
+    binds symbols of ``M`` to expressions (:func:`_zero_residual`).
     """
-    bad, R = _zero_residual(M)
+    bad, R = _zero_residual(M, env)
     if not bad:
         return [], R, "symbolic"
+    if env:
+        M = sp.Matrix(M.rows, M.cols, [_bind(sp.sympify(e), env) if i in bad else e for i, e in enumerate(M)])
     rng = np.random.default_rng(SEED + 1)
     syms = sorted(set().union(*(M[i].free_symbols for i in bad)), key=sp.default_sort_key)
     still: set[int] = set()

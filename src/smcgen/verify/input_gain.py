@@ -19,9 +19,9 @@ from .base import Check, check
 def input_gain_rcond_5_4(d: Design) -> Check:
     """5.4: rcond_1(B(x)) >= 1e-12 at x0 of every scenario and along its simulated trajectory."""
     from ..gate import RCOND_MIN, rcond_1
-    from .artifacts import _Reference, memory_artifacts
+    from .artifacts import memory_artifacts, reference
 
-    ref = _Reference(d)
+    ref = reference(d)
     gain = ref.input_gain()
     spec = d.spec
     p = np.array([float(d.values.get(s, 0.0) or 0.0) for s in ref.params])  # only the plant's entries matter

@@ -26,6 +26,7 @@ from .base import (
     _value,
     check,
     identity_residual,
+    lambdify,
     memo,
     numeric_values,
     paper_kind,
@@ -33,6 +34,27 @@ from .base import (
 )
 
 # --------------------------------------------------------------------------- (12)-(16), (21), (29)
+
+
+def _sdot(d: Design) -> sp.Matrix:
+    """s' of the target s along the spec's ODEs, in the ODEs' input symbols (bound to a law by the caller).
+
+    s = C1 x1 + x2 with C1 = F - Phi A12^T P (4): where A12 is constant (x1' linear in x2, form (1)),
+    s' = C1' x1 + C1 x1' + x2' with C1' = -diag(phi') A12^T P and phi' = (dphi/dx1) x1' (the product
+    rule: m x r derivatives of phi, not m x n of s); otherwise the Jacobian of s times x'.
+    """
+    T = targets(d)
+    pl = d.spec.plant
+    xdot = sp.Matrix(pl.dynamics)
+    if T.A12.free_symbols & set(T.x):
+        return T.s.jacobian(T.x) * xdot
+    r = d.n - d.m
+    x1dot, x2dot = xdot[:r, :], xdot[r:, :]
+    P = d.sym["P"]
+    assert isinstance(P, sp.MatrixBase)
+    phidot = T.phi.jacobian(T.x1) * x1dot
+    C1dot = -sp.diag(*phidot) * T.A12.T * P
+    return C1dot * T.x1 + T.C1 * x1dot + x2dot
 
 
 def sigma_dot_residual(d: Design, u: sp.Matrix, gain: sp.Expr) -> tuple[list[int], sp.Matrix, str]:
@@ -46,14 +68,15 @@ def sigma_dot_residual(d: Design, u: sp.Matrix, gain: sp.Expr) -> tuple[list[int
     T = targets(d)
     pl = d.spec.plant
     kind = d.sym["switching"]
-    u = u.xreplace({kind: d.values[kind]})
-    xdot = sp.Matrix(pl.dynamics).xreplace(dict(zip(pl.u, list(u), strict=True)))
-    sdot = T.s.jacobian(T.x) * xdot
+    # the law's u for the ODEs' inputs and the switching parameter's value, bound rather than substituted
+    env: dict[sp.Basic, sp.Basic] = {kind: sp.sympify(d.values[kind])}
+    env.update(zip(pl.u, list(u), strict=True))
+    sdot = memo(d, "sdot", lambda: _sdot(d))
     omega, mu = d.sym["omega"], d.sym["mu"]
     sigma = _given(T.sigma, "sigma of (12)")
     sigdot = sdot + omega * _given(T.spow, "sig(s)^(a/b) of (12)")
     target = -(gain + mu) * sigma.applyfunc(T.sw) + T.w
-    return identity_residual(sigdot - target)
+    return identity_residual(sigdot - target, env=env)
 
 
 def _swname(d: Design) -> str:
@@ -317,8 +340,8 @@ def switch_rule_22(d: Design) -> Check:
     exprs = [law["vhat"], law["guard"], law["switched"], *list(law["state_next"])]
     free = [sat_sym, d.va, d.mode, d.dt, *x, *I]
     sub = {k: v for k, v in vals.items() if k != sat_sym}
-    fns = sp.lambdify(free, [sp.sympify(e).xreplace(sub) for e in exprs], "numpy")
-    s_of_x = sp.lambdify(x, list(T.s.xreplace(vals)), "numpy")
+    fns = lambdify(free, [sp.sympify(e).xreplace(sub) for e in exprs])
+    s_of_x = lambdify(x, list(T.s.xreplace(vals)))
     rng = np.random.default_rng(SEED + 22)
     dirs = _directions(rng, m)
     qs = sorted(

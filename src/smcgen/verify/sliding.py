@@ -31,6 +31,8 @@ from .base import (
     check,
     exact_P,
     identity_residual,
+    lambdify,
+    memo,
     numeric_values,
     paper_kind,
     targets,
@@ -122,6 +124,12 @@ def phi_text_3_1(d: Design) -> Check:
             kind="note",
         )
     return Check("phi_text_3_1", "(6)", True, "gamma = 0: phi = 0 everywhere, C1 = F", method="symbolic", kind="paper")
+
+
+def _sliding_target(d: Design) -> tuple[sp.Matrix | None, str]:
+    """:func:`_sliding` of the target s, once per design (three checks use it)."""
+    T = targets(d)
+    return memo(d, "x2 on s = 0", lambda: _sliding(T.s, T.x2))
 
 
 def _sliding(s: sp.Matrix, x2: sp.Matrix) -> tuple[sp.Matrix | None, str]:
@@ -284,7 +292,7 @@ def paper_9_as_printed(d: Design) -> Check:
     not on the design (whose s is checked by ``sliding_dynamics_7_8``).
     """
     T = targets(d)
-    x2s, why = _sliding(T.s, T.x2)
+    x2s, why = _sliding_target(d)
     if x2s is None:
         return Check("paper_9_as_printed", "(9)", False, why, method="symbolic", kind="paper")
     rf, P, F = T, d.sym["P"], d.sym["F"]
@@ -292,9 +300,12 @@ def paper_9_as_printed(d: Design) -> Check:
     Phi = sp.diag(*T.phi)
     v1 = _v1dot(T, P, x2s)
     pbad: list[int] = []
-    second = P * (rf.A11 + rf.A12 * (Phi * rf.A12.T * P - F))
-    corrected = (rf.A11.T + (P * rf.A12 * Phi - F.T) * rf.A12.T) * P + second
-    bad, R = _zero_residual(sp.Matrix([v1 - (x1.T * corrected * x1)[0]]))
+    # the quadratic forms x1^T M x1 of (9), multiplied out from the left (row vector times matrix: r^2
+    # products per factor, not the r^3 of forming M)
+    Px1 = P * x1
+    second = (x1.T * P) * (rf.A11 * x1 + rf.A12 * (Phi * (rf.A12.T * Px1) - F * x1))
+    corrected = (x1.T * rf.A11.T + ((x1.T * P) * rf.A12 * Phi - x1.T * F.T) * rf.A12.T) * Px1 + second
+    bad, R = _zero_residual(sp.Matrix([v1 - corrected[0]]))
     if bad:
         return Check(
             "paper_9_as_printed",
@@ -305,8 +316,8 @@ def paper_9_as_printed(d: Design) -> Check:
             kind="paper",
         )
     if d.m == 1:
-        printed = (rf.A11.T + (Phi[0, 0] * P * rf.A12 - F.T) * rf.A12.T) + second
-        pbad, PR = _zero_residual(sp.Matrix([v1 - (x1.T * printed * x1)[0]]))
+        printed = (x1.T * rf.A11.T + (Phi[0, 0] * (x1.T * P) * rf.A12 - x1.T * F.T) * rf.A12.T) * x1 + second
+        pbad, PR = _zero_residual(sp.Matrix([v1 - printed[0]]))
         as_printed = (
             f"as printed (first brace without its factor P) it differs from V1' by {_short(PR[0], 160)}"
             if pbad
@@ -343,7 +354,7 @@ def decay_11(d: Design) -> Check:
     (for Q = I: the top eigenvector of P).  That is reported as a finding.
     """
     T = targets(d)
-    x2s, why = _sliding(T.s, T.x2)
+    x2s, why = _sliding_target(d)
     if x2s is None:
         return Check("decay_11", "(11)", False, why, method="samples", kind="paper")
     r = d.n - d.m
@@ -354,7 +365,7 @@ def decay_11(d: Design) -> Check:
     lamP_all, vecP = np.linalg.eigh(0.5 * (P + P.T))
     rho = lamQ / float(lamP_all.max())
     x1 = list(T.x1)
-    v1 = sp.lambdify(x1, _v1dot(T, d.sym["P"], x2s).xreplace(vals), "numpy")
+    v1 = lambdify(x1, _v1dot(T, d.sym["P"], x2s).xreplace(vals))
     nref = float(np.linalg.norm([float(vals[s]) for s in d.sym["x1_ref"]]))
     rng = np.random.default_rng(SEED + 11)
     pts = _sample_vectors(rng, r, N_SAMPLES, 1e-2 * nref, 1e1 * nref)

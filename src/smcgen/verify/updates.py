@@ -40,13 +40,13 @@ def _spow(z: np.ndarray, e: float) -> np.ndarray:
 @check
 def state_updates(d: Design) -> Check:
     """Every law's controller-state update and its s, sigma against the contract's definitions (samples)."""
-    from .artifacts import _Reference
+    from .artifacts import reference
 
     spec, c = d.spec, d.spec.controller
     pl = spec.plant
     n, m = pl.n, pl.m
     r = n - m
-    ref = _Reference(d)
+    ref = reference(d)
     vals: dict[sp.Symbol, Any] = {s: d.values.get(s) for s in ref.params}
     sc = spec.scenario()
     x0 = np.asarray(sc.x0, float)
