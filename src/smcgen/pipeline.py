@@ -11,13 +11,15 @@ import logging
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ._hashing import spec_hash
 from ._toml import read_toml
 from .errors import SmcgenWarning, VerificationError
 from .manifest import inspect_artifacts
-from .runtime import Artifacts, load_artifacts, stale_reason
+
+if TYPE_CHECKING:  # the runtime (CasADi, NumPy) is imported where artifacts are loaded, not by a no-op generate
+    from .runtime import Artifacts
 
 __all__ = ["default_artifact_dir", "ensure_artifacts", "generate", "resolve_artifacts"]
 
@@ -147,6 +149,8 @@ def resolve_artifacts(
     VerificationError
         If the design fails a design assumption (nothing is written).
     """
+    from .runtime import load_artifacts, stale_reason
+
     raw = read_toml(spec_path)
     h = spec_hash(raw)
     name = raw.get("name")

@@ -317,6 +317,7 @@ def switch_rule_22(d: Design) -> Check:
     expected values follow the policy *names* of CONTRACT section 3.
     """
     from ..gate import GUARD_CODES  # the runtime's encoding of the guard names (overrides pass it)
+    from .artifacts import reference
 
     law = d.laws["adaptive"]
     m = d.m
@@ -337,10 +338,24 @@ def switch_rule_22(d: Design) -> Check:
     policies = [(c.guard, spec_code)] + [(g, float(k)) for g, k in GUARD_CODES.items() if g != c.guard]
     I = list(_given(d.I, "the integrator state I of (12)"))
     x = list(d.spec.plant.x)
-    exprs = [law["vhat"], law["guard"], law["switched"], *list(law["state_next"])]
-    free = [sat_sym, d.va, d.mode, d.dt, *x, *I]
-    sub = {k: v for k, v in vals.items() if k != sat_sym}
-    fns = lambdify(free, [sp.sympify(e).xreplace(sub) for e in exprs])
+    # the law's expressions as SymPy's lambdify evaluates them (the one of the code checks: smcgen.verify.artifacts)
+    ref = reference(d)
+    law_fn = ref.law("adaptive", False)
+    state = list(law["state"])
+    slot = {sym: k for k, sym in enumerate(state)}
+    if set(slot) != {*I, d.va, d.mode}:
+        raise ValueError(f"the adaptive law's state is {state}: expected I, v_a and the mode")
+    p_of = {k: [k if sym == sat_sym else fv.get(sym, 0.0) for sym in ref.params] for _, k in policies}
+    base_ = 3 * m + 4  # [u, s, sigma, vhat, mode, guard, switched, state_next] of reference().law
+    va_at, mode_at = base_ + slot[d.va], base_ + slot[d.mode]
+
+    def fns(code: float, va: float, mode: float, dt: float, xs: np.ndarray, Ivec: np.ndarray) -> list[float]:
+        xc = np.zeros(len(state))
+        xc[[slot[v] for v in I]] = Ivec
+        xc[slot[d.va]], xc[slot[d.mode]] = va, mode
+        out = law_fn(xs, xc, p_of[code], dt)
+        return [float(out[3 * m]), float(out[3 * m + 2]), float(out[3 * m + 3]), float(out[va_at]), float(out[mode_at])]
+
     s_of_x = lambdify(x, list(T.s.xreplace(vals)))
     rng = np.random.default_rng(SEED + 22)
     dirs = _directions(rng, m)
@@ -359,8 +374,7 @@ def switch_rule_22(d: Design) -> Check:
                     xs = rng.uniform(-1, 1, d.n) * nref * (0 if n_pts % 5 == 0 else 1)
                     sig = q * u_
                     Ivec = (sig - np.array(s_of_x(*xs), float).ravel()) / om
-                    out = [float(v) for v in fns(code, va, mode, dt, *xs, *Ivec)]
-                    vh, guard, switched, va_n, mode_n = out[0], out[1], out[2], out[m + 3], out[m + 4]
+                    vh, guard, switched, va_n, mode_n = fns(code, va, mode, dt, xs, Ivec)
                     n_pts += 1
                     if mode == 0:
                         fires = sf > 0 and q <= sf * eps
