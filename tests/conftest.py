@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
+import pickle
 import shutil
 import tempfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_SPEC = ROOT / "derivation" / "plasma_torch.toml"
+T = TypeVar("T")
 
 if "SMCGEN_CACHE" not in os.environ:
     os.environ["SMCGEN_CACHE"] = tempfile.mkdtemp(prefix="smcgen-test-cache-")
@@ -38,6 +43,65 @@ def paper_artifacts(tmp_path_factory, paper_spec):
     from smcgen.pipeline import generate
     from smcgen.runtime import load_artifacts
 
-    folder = tmp_path_factory.mktemp("paper_artifacts")
-    generate(paper_spec, folder, quiet=True)
-    return load_artifacts(folder)
+    def build(folder: Path) -> Path:
+        generate(paper_spec, folder / "paper_artifacts", quiet=True)
+        return folder / "paper_artifacts"
+
+    # generated (derived, verified, compiled) once per session; each worker loads it
+    return load_artifacts(run_once(tmp_path_factory, "paper_artifacts", build))
+
+
+# ------------------------------------------------------------------ results shared by the xdist workers
+#
+# A session fixture runs once per pytest-xdist worker; these helpers make a costly computation run
+# once per test session instead: its result is pickled into the session's shared temporary folder
+# (the parent of each worker's basetemp, unique to the run) under a file lock, and the other
+# worker waits for it and reads it.  Without xdist the folder is the session's own basetemp.
+
+
+def shared_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared"
+    root.mkdir(exist_ok=True)
+    return root
+
+
+def _worker_index() -> int:
+    name = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return int(name[2:]) if name[2:].isdigit() else 0
+
+
+def run_once(tmp_path_factory: pytest.TempPathFactory, name: str, compute: Callable[[Path], T]) -> T:
+    """``compute(folder)`` once per test session (its result must pickle; ``folder`` stays, shared)."""
+    return run_split(tmp_path_factory, name, [compute])[0]
+
+
+def run_split(tmp_path_factory: pytest.TempPathFactory, name: str, parts: Sequence[Callable[[Path], T]]) -> list[T]:
+    """Every ``part(folder)`` once per test session, the workers splitting them: each takes the parts
+    nobody has taken (worker 0 from the first, worker 1 from the last), then waits for the others'."""
+    root = shared_root(tmp_path_factory) / name
+    root.mkdir(exist_ok=True)
+    order = list(range(len(parts)))
+    if _worker_index() % 2:
+        order.reverse()
+    done: dict[int, T] = {}
+    for blocking in (False, True):
+        for i in order:
+            if i in done:
+                continue
+            with open(root / f"{i}.lock", "w") as lock:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX if blocking else fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    continue  # another worker is computing it: come back to it
+                record = root / f"{i}.pickle"
+                if record.exists():
+                    done[i] = pickle.loads(record.read_bytes())
+                else:
+                    folder = root / f"{i}"
+                    if folder.exists():  # a part that raised in another worker: start afresh
+                        shutil.rmtree(folder)
+                    folder.mkdir()
+                    done[i] = parts[i](folder)
+                    record.write_bytes(pickle.dumps(done[i]))
+    return [done[i] for i in range(len(parts))]

@@ -49,6 +49,7 @@ pytestmark = pytest.mark.skipif(
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from conftest import run_once  # noqa: E402
 from independent import simulate, summarize  # noqa: E402
 from plants import CASES  # noqa: E402
 
@@ -135,7 +136,11 @@ def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Pa
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    base = tmp_path_factory.mktemp("against_independent")
+    # both sides once per session: an xdist worker that runs tests of this file reads the other's results
+    return run_once(tmp_path_factory, "against_independent", _results)
+
+
+def _results(base: Path) -> dict:
     # one spec copy and one artifacts folder per spec
     specs, arts = {}, {}
     for name in dict.fromkeys(r[0] for r in RUNS):

@@ -12,6 +12,7 @@ assumption exit 1 and write nothing unless ``--force``. The document must be cur
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
 import json
 import os
 import subprocess
@@ -25,7 +26,7 @@ import pytest
 import sympy as sp
 
 import badinputs as bi
-from conftest import ROOT, needs_cc
+from conftest import ROOT, needs_cc, run_once, run_split
 from smcgen.errors import SpecError
 from smcgen.expr import MAX_DEPTH, MAX_LENGTH, parse_expr
 from smcgen.simulator import simulate
@@ -36,19 +37,35 @@ DESIGN_BROKEN = {  # a design-assumption failure that crashes instead of exiting
 }
 
 
+# The catalogue's outcomes are computed once per session (tests/conftest.py run_split): the
+# per-case tests and the doc-current test of both xdist workers read the same results, the spec
+# cases in slices the workers share out (each case runs in its own fresh folder, so a slice's
+# outcomes do not depend on which process ran it; the doc test compares all of them).
+SPEC_SLICES = 8
+
+
+def _slices(cases, n):
+    size = -(-len(cases) // n)
+    return [cases[i : i + size] for i in range(0, len(cases), size)]
+
+
 @pytest.fixture(scope="session")
 def spec_results(tmp_path_factory):
-    return bi.spec_outcomes(tmp_path_factory.mktemp("bad_specs"))
+    parts = [functools.partial(bi.spec_outcomes, cases=s) for s in _slices(bi.SPEC_CASES, SPEC_SLICES)]
+    results: dict = {}
+    for part in run_split(tmp_path_factory, "bad_specs", parts):
+        results.update(part)  # in catalogue order: the document numbers the rows
+    return results
 
 
 @pytest.fixture(scope="session")
 def design_results(tmp_path_factory):
-    return bi.design_outcomes(tmp_path_factory.mktemp("bad_designs"))
+    return run_once(tmp_path_factory, "bad_designs", bi.design_outcomes)
 
 
 @pytest.fixture(scope="session")
 def fault_results(tmp_path_factory):
-    return bi.fault_outcomes(tmp_path_factory.mktemp("faults"))
+    return run_once(tmp_path_factory, "faults", bi.fault_outcomes)
 
 
 def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
@@ -97,8 +114,11 @@ SUBPROCESS_DESIGN = {"not-hurwitz", "uncontrollable"}
 
 @pytest.fixture(scope="session")
 def subprocess_results(tmp_path_factory):
+    return run_once(tmp_path_factory, "bad_subprocess", _subprocess_outcomes)
+
+
+def _subprocess_outcomes(root: Path) -> dict[str, tuple[str, bi.Outcome]]:
     """The cases of SUBPROCESS as real ``python -m smcgen`` processes, several at a time."""
-    root = tmp_path_factory.mktemp("bad_subprocess")
     jobs = {}
     for i, case in enumerate(c for c in bi.SPEC_CASES if c.id in SUBPROCESS):
         command = case.commands[i % len(case.commands)]
