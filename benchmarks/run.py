@@ -677,7 +677,7 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
     from smcgen.codegen import write_artifacts
     from smcgen.design import derive
     from smcgen.spec import load_spec
-    from smcgen.verify import run_checks
+    from smcgen.verify import code_checks, run_checks
 
     rows = []
     old = os.environ.get("SMCGEN_CACHE")
@@ -693,7 +693,7 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
             t.append(time.perf_counter())
             design = derive(spec)
             t.append(time.perf_counter())
-            checks = run_checks(design)
+            checks = run_checks(design) + code_checks(design)  # what generate runs
             t.append(time.perf_counter())
             failed = [ch.name for ch in checks if not ch.passed and ch.assumption]
             write_artifacts(design, tmp / "art", checks=[ch.as_dict() for ch in checks], forced=bool(failed))
@@ -734,21 +734,52 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
 
 
 def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
+    """``runs`` Monte Carlo runs on the local process pool and on a Dask LocalCluster (if installed)."""
     from smcgen.apps.sweep import monte_carlo_runs, sweep
 
     todo = monte_carlo_runs(
         art, runs, seed=1, x0_spread=0.1, amplitude=(0.5, 2.0), frequency=(0.5, 2.0), vary={"mu": (100.0, 200.0)}
     )
+    sweep(art, todo[:64], progress=False)  # warm: the workers' libraries are in the cache
     t0 = time.perf_counter()
     out = sweep(art, todo, progress=False)
     wall = time.perf_counter() - t0
-    return {
+    res: dict[str, Any] = {
         "runs": runs,
         "wall_s": wall,
         "workers": os.cpu_count(),
         "ok": sum(r["status"] == "ok" for r in out),
         "varied": "x0 +- 0.1, amplitude 0.5..2, frequency 0.5..2, mu 100..200",
+        "local": {"wall_s": wall, "runs_per_s": runs / wall},
     }
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        return res
+    with (
+        LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True) as cluster,
+        Client(cluster) as client,
+    ):
+        sweep(art, todo[:64], executor=client, progress=False)
+        t0 = time.perf_counter()
+        out = sweep(art, todo, executor=client, progress=False)
+        dwall = time.perf_counter() - t0
+    res["dask"] = {"wall_s": dwall, "runs_per_s": runs / dwall, "ok": sum(r["status"] == "ok" for r in out)}
+    return res
+
+
+def bench_noop_generate(reps: int) -> dict[str, Any]:
+    """``smcgen generate SPEC -o DIR`` as a process when DIR is current (imports included)."""
+    tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-noop-"))
+    cmd = [sys.executable, "-m", "smcgen", "generate", str(SPEC), "-o", str(tmp / "art")]
+    subprocess.run(cmd, check=True, capture_output=True)
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        times.append(time.perf_counter() - t0)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"median": statistics.median(times), "min": min(times), "max": max(times), "reps": reps}
 
 
 # ---------------------------------------------------------------- report
@@ -969,9 +1000,33 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         "",
         f"{sw['runs']} simulations of the paper scenario (fused engine, default executor: {sw['workers']} "
         f"processes), {sw['varied']}: {sw['wall_s']:.1f} s ({sw['runs'] / sw['wall_s']:.0f} runs/s), "
-        f"{sw['ok']} ok.",
+        f"{sw['ok']} ok."
+        + (
+            f" On a Dask LocalCluster ({sw['workers']} worker processes, 1 thread each): {sw['dask']['wall_s']:.1f} s "
+            f"({sw['dask']['runs_per_s']:.0f} runs/s)."
+            if "dask" in sw
+            else ""
+        ),
         "",
     ]
+    noop = R.get("noop_generate")
+    if noop is not None:
+        L += [
+            "## Regeneration when nothing changed, as a process",
+            "",
+            f"`python -m smcgen generate derivation/plasma_torch.toml -o DIR` with DIR current: {noop['median']:.3f} s "
+            f"({noop['min']:.3f}..{noop['max']:.3f}) over {noop['reps']} runs, imports included.",
+            "",
+        ]
+    suite = HERE / "suite.json"
+    if suite.exists():
+        S = json.loads(suite.read_text())
+        L += ["## The test suite", "", S["how"], ""]
+        for label in ("before", "after"):
+            part = S[label]
+            L += [f"**{label}**: {part['wall']}; the ten slowest:", "", "| s | test |", "| --- | --- |"]
+            L += [f"| {s} | `{name}` |" for s, name in part["slowest"]]
+            L.append("")
     L += notes(R)
     path.write_text("\n".join(L) + "\n")
 
@@ -982,8 +1037,11 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
     npy = R["numpy"]["time"]["median"]
     osmc = R["opensmc"].get("time", {}).get("median")
     out = [
-        {"target": "fused within 2× of hand C (aim 1.2×)", "measured": f"{fz / floor:.2f}×", "met": fz <= 2 * floor},
-        {"target": "loop within 10× of hand C (aim 5×)", "measured": f"{lp / floor:.1f}×", "met": lp <= 10 * floor},
+        {"target": "fused whole call ≤ 1.2× hand C (aim 1.05×)", "measured": f"{fz / floor:.2f}×",
+         "met": fz <= 1.2 * floor},
+        {"target": "loop whole call ≤ 5× hand C (aim 4×)", "measured": f"{lp / floor:.1f}×", "met": lp <= 5 * floor},
+    ]  # fmt: skip
+    out += [
         {
             "target": "fused ≥ 100× faster than the plain NumPy loop",
             "measured": f"{npy / fz:.0f}×",
@@ -1012,13 +1070,39 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
             "measured": f"{rg['cached']['median'] * 1e3:.1f} ms",
             "met": rg["cached"]["median"] <= 0.3,
         },
-        {
-            "target": f"{R['sweep']['runs']} sweep simulations (fused) ≤ {60 * R['sweep']['runs'] / 10000:.0f} s "
-            "on 2 cores",
-            "measured": f"{R['sweep']['wall_s']:.1f} s",
-            "met": R["sweep"]["wall_s"] <= 60 * R["sweep"]["runs"] / 10000,
-        },
     ]
+    sw = R["sweep"]
+    limit = sw["workers"] / fz  # runs per second that the cores allow at the fused whole-call time
+    for label, key in (("local processes", "local"), ("Dask LocalCluster", "dask")):
+        rate = sw.get(key, {}).get("runs_per_s")
+        if rate is None:
+            continue
+        out.append(
+            {
+                "target": f"sweep runs/s ≥ 90 % of cores ÷ fused whole call ({label}, {sw['workers']} cores)",
+                "measured": f"{rate:.0f} runs/s = {rate / limit:.0%} of {limit:.0f}",
+                "met": rate >= 0.9 * limit,
+            }
+        )
+    g = {(r["n"], r["m"]): r["total"] for r in R["growth"]}
+    if (3, 1) in g and (15, 3) in g:
+        ratio = g[(15, 3)] / g[(3, 1)]
+        out.append(
+            {
+                "target": "regeneration n = 15, m = 3 within 5× of n = 3, m = 1 (aim 3×)",
+                "measured": f"{ratio:.1f}× ({g[(15, 3)]:.2f} s / {g[(3, 1)]:.2f} s)",
+                "met": ratio <= 5,
+            }
+        )
+    noop = R.get("noop_generate")
+    if noop is not None:
+        out.append(
+            {
+                "target": "`smcgen generate` with nothing changed < 0.5 s as a process",
+                "measured": f"{noop['median']:.2f} s",
+                "met": noop["median"] < 0.5,
+            }
+        )
     return out
 
 
@@ -1071,6 +1155,8 @@ def main() -> None:
     print("growth ...", file=sys.stderr)
     sizes = [(n, m) for n in (3, 6, 10) + (() if q else (15,)) for m in (1, 2, 3) if m < n]
     R["growth"] = bench_growth(sizes)
+    print("no-op generate ...", file=sys.stderr)
+    R["noop_generate"] = bench_noop_generate(5 if q else 11)
     R["targets"] = targets(R)
     for part in (
         "floor",

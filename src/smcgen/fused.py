@@ -1,6 +1,10 @@
-"""Compiled horizons: the "fused" engine and the disturbance grid.
+"""Compiled horizons: the "fused" engine's chunks and the disturbance grid.
 
-**The fused engine.**  The step ``<name>_step_<law>`` is rolled with CasADi's
+With a C compiler, ``simulate(engine="fused")`` runs :mod:`smcgen.native` (the step in a C loop,
+the disturbance evaluated inside it).  The chunk functions below are what the fused engine runs
+on CasADi's VM (no compiler), and what ``benchmarks/run.py`` compares against.
+
+**The chunks.**  The step ``<name>_step_<law>`` is rolled with CasADi's
 ``mapaccum`` inside an MX wrapper (wrapping the SX step in SX would unroll
 every sample and take minutes to compile)::
 
@@ -154,11 +158,14 @@ def build_grid_function(fw: ca.Function, M: int = GRID_POINTS) -> ca.Function:
     return ca.Function(f"{fw.name()}_grid", [T, A, Fq, TH], [W], ["t", "amp", "freq", "theta"], ["w"])
 
 
-def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]]) -> Path:
-    """The compiled library of the functions ``build()`` gives, keyed by ``parts`` (cached)."""
+def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]], *, suffix: str = "") -> Path:
+    """The compiled library of the functions ``build()`` gives, keyed by ``parts`` (cached).
+
+    ``suffix``: C code appended after the generated functions (the native horizon's loop).
+    """
     key = hashlib.sha256(
         "\0".join(
-            [FUSED_VERSION, ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts]
+            [FUSED_VERSION, ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts, suffix]
         ).encode()
     ).hexdigest()[:32]
     folder = cache_dir() / "fused" / key
@@ -176,7 +183,7 @@ def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]]
         for f in build():
             cg.add(f)
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write(c_file, cg.dump())
+        atomic_write(c_file, cg.dump() + suffix)
         digest = file_sha256(c_file)
         atomic_write(meta, json.dumps({"sha256": digest, "parts": [p[:80] for p in parts]}))
     lib, _ = compiled_library(c_file, digest)

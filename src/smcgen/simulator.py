@@ -374,7 +374,11 @@ def simulate(
         N,
         _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None),
     )
-    W3 = _disturbance_grid(art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K, rv.theta)
+    # the fused engine with a compiler evaluates w(t) inside its C loop (smcgen.native): no grid
+    native = engine == "fused" and art.backend == "compiled"
+    W3: Any = None if native else _disturbance_grid(
+        art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K, rv.theta
+    )  # fmt: skip
     NZ = _noise(art, sc, N, dt)
     XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
     extras: list[np.ndarray] = []
@@ -389,7 +393,10 @@ def simulate(
         limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
     epsilon = rv.epsilon
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
-    if engine == "fused":
+    if native:
+        run = _native(art, structure, scen["function"], rv.theta, disturbance_amplitude, disturbance_frequency,
+                      sc.noise is not None)  # fmt: skip
+    elif engine == "fused":
         from .fused import fused_horizon
 
         run = fused_horizon(art, structure).run
@@ -434,6 +441,36 @@ def simulate(
         x_ref=None if XR is None else XR[:rows],
         x_ref_final=None if XR is None else XR[rows],
     )
+
+
+def _native(
+    art: Artifacts, st: Any, w_function: str, theta: Any, amplitude: Any, frequency: Any, noisy: bool
+) -> Callable[..., tuple[np.ndarray, np.ndarray, int | None]]:
+    """The fused engine's run with the C loop of :mod:`smcgen.native` (the same signature as the others)."""
+    from .fused import scaling
+    from .native import native_horizon
+
+    nh = native_horizon(art, st, w_function)
+    amp = np.array(scaling(amplitude, art.m, "disturbance amplitude"), float)
+    freq = np.array(scaling(frequency, art.m, "disturbance frequency"), float)
+    th = np.asarray(theta if theta is not None else (), float).reshape(-1)
+    n = art.n
+
+    def run(
+        x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: Any, NZ: np.ndarray, dt: float, bound: float,
+        extras: Sequence[np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
+        N = len(NZ)
+        X = np.empty((N + 1, n))
+        LOG = np.empty((N, nh.nlog))
+        ref = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 2), None)
+        lim = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 1), None)
+        nz = np.ascontiguousarray(NZ, float) if noisy else None
+        pv = np.ascontiguousarray(p, float)
+        failed = nh.run(x0, xc0, pv, th, amp, freq, None, nz, ref, lim, dt, N, bound, X, LOG)
+        return X, LOG, failed
+
+    return run
 
 
 def reference_values(art: Artifacts, rv: Any, N: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -645,12 +682,18 @@ def _gb(nbytes: float) -> str:
     return f"{nbytes / 1e6:.3g} MB" if nbytes >= 1e5 else f"{int(nbytes)} bytes"
 
 
+#: runs below this many bytes are not checked against the available memory (unless $SMCGEN_MAX_MEMORY is set)
+_SMALL_RUN = 64 * 2**20
+
+
 def check_memory(N: int, floats_per_sample: int) -> None:
     """Refuse, before anything is allocated, a run whose arrays would exceed :func:`memory_limit`.
 
     Raises :class:`~smcgen.errors.SmcgenIOError` (exit 4) with the estimate and how to lower it.
     """
     need = 8 * (N + 1) * floats_per_sample
+    if need <= _SMALL_RUN and not os.environ.get(MEMORY_ENV):
+        return  # a few MB: not worth reading /proc/meminfo on every call (a sweep's runs)
     limit, why = memory_limit()
     if limit is not None and need > limit:
         raise SmcgenIOError(

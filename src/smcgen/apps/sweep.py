@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures as cf
+import contextlib
 import csv
 import itertools
 import json
@@ -50,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SmcgenIOError, SmcgenWarning, SpecError, VerificationError
+from smcgen.errors import SmcgenError, SmcgenIOError, SmcgenWarning, SpecError, VerificationError
 from smcgen.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
 from smcgen.runtime import Artifacts, load_artifacts
 from smcgen.simulator import ENGINES, SimulationResult, simulate
@@ -412,12 +413,9 @@ def iter_sweep(
     if batch_size is None:
         batch_size = max(1, min(64, math.ceil((total or 64 * n_workers) / (4 * n_workers))))
     # compile the helpers once here, so that workers find them in the cache instead of racing to build them
-    if art.backend == "compiled" and engine == "fused":
-        from smcgen.fused import disturbance_grid, fused_horizon
-
-        disturbance_grid(art)
-        for lw in {law or art.manifest["law"]}:
-            fused_horizon(art, lw)
+    if art.backend == "compiled" and engine == "fused":  # one run builds the native horizon (smcgen.native)
+        with contextlib.suppress(SmcgenError), np.errstate(all="ignore"):
+            simulate(art, scenario, law, engine="fused", force=True)
     check = _KeyCheck(art, scenario, law)
     args = (scenario, law, engine, metrics, keep_results)
     bar = tqdm(total=total, unit="run", desc=f"sweep {art.name}", disable=not progress, mininterval=0.5)

@@ -1,0 +1,256 @@
+"""The fused engine's compiled horizon: the generated step in a C loop, the disturbance inside it.
+
+What ``simulate(engine="fused")`` runs where there is a C compiler (issue 15).  One C function,
+compiled once per run structure into the compile cache, runs the whole horizon::
+
+    long smcgen_horizon(x0, xc0, p, theta, amp, freq, W, NZ, REF, LIM, dt, N, bound, X, LOG)
+
+It calls the structure's step (the same CasADi-generated code as the artifacts' step, or the
+composed step of :mod:`smcgen.steps`, compiled with the same flags, so the results equal the loop
+engine's bit for bit) once per sample, with the controller state in two buffers that take turns,
+and writes x_(k+1) and log_k straight into the caller's arrays.  The disturbance is evaluated in
+the loop by the scenario's generated ``w(t, theta)`` at the stage times of CONTRACT.md section 3 and
+5.5, each computed as that multiple of h = dt / K, exactly as the disturbance grid computes them
+(``amp_i * w(freq_i * t)_i`` per channel; with amp = freq = 1 one call per time, else one per
+channel), and w at the end of a sample is reused as w at the start of the next; a precomputed grid
+``W`` may be passed instead.  ``NZ`` (measurement noise), ``REF`` (a tracked reference, one row per
+sample) and ``LIM`` (actuator limits) are optional.  After every sample the NaN/Inf and
+state-bound check of the loop engine runs (a few comparisons): the run stops at the first bad
+sample, whose index is returned (-1: none).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+if TYPE_CHECKING:
+    from .runtime import Artifacts
+    from .steps import Structure
+
+__all__ = ["NATIVE_VERSION", "NativeHorizon", "native_horizon"]
+
+NATIVE_VERSION = "2"
+
+_DRIVER = r"""
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define SMC_N {n}
+#define SMC_M {m}
+#define SMC_NC {nc}
+#define SMC_NLOG {nlog}
+#define SMC_K {K}
+#define SMC_NTH {nth}
+#define SMC_NREF {nref}
+#define SMC_NLIM {nlim}
+#define SMC_WW ((2 * SMC_K + 1) * SMC_M)
+
+static int smc_w(double t, const double *theta, const double *amp, const double *freq, int unit, double *out,
+                 const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *wk) {{
+    double tmp[SMC_M];
+    int i;
+    arg[1] = theta;
+    if (unit) {{
+        arg[0] = &t;
+        res[0] = out;
+        for (i = 0; i < SMC_M; ++i) out[i] = 0.0;
+        return {wname}(arg, res, iw, wk, 0);
+    }}
+    for (i = 0; i < SMC_M; ++i) {{
+        double ti = freq[i] * t;
+        int j;
+        for (j = 0; j < SMC_M; ++j) tmp[j] = 0.0;
+        arg[0] = &ti;
+        res[0] = tmp;
+        if ({wname}(arg, res, iw, wk, 0)) return 1;
+        out[i] = amp[i] * tmp[i];
+    }}
+    return 0;
+}}
+
+long smcgen_horizon(const double *x0, const double *xc0, const double *p, const double *theta, const double *amp,
+                    const double *freq, const double *W, const double *NZ, const double *REF, const double *LIM,
+                    double dt, long N, double bound, double *X, double *LOG) {{
+    casadi_int sz_arg, sz_res, sz_iw, sz_w, wsz_arg, wsz_res, wsz_iw, wsz_w;
+    casadi_int *iw = 0;
+    casadi_real *wk = 0;
+    double xc[2][SMC_NC + 1], wbuf[SMC_WW], zeros[SMC_N];
+    const casadi_real **arg = 0;  /* CasADi's MX functions use arg and res beyond their inputs as work */
+    casadi_real **res = 0;
+    double h = dt / SMC_K;
+    int unit = 1, i;
+    long k, failed = -1;
+    {step}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    {wname}_work(&wsz_arg, &wsz_res, &wsz_iw, &wsz_w);
+    if (wsz_iw > sz_iw) sz_iw = wsz_iw;
+    if (wsz_w > sz_w) sz_w = wsz_w;
+    if (wsz_arg > sz_arg) sz_arg = wsz_arg;
+    if (wsz_res > sz_res) sz_res = wsz_res;
+    if (sz_arg < 8) sz_arg = 8;
+    if (sz_res < 3) sz_res = 3;
+    arg = (const casadi_real **)malloc(sizeof(casadi_real *) * sz_arg);
+    res = (casadi_real **)malloc(sizeof(casadi_real *) * sz_res);
+    if (sz_iw) iw = (casadi_int *)malloc(sizeof(casadi_int) * sz_iw);
+    if (sz_w) wk = (casadi_real *)malloc(sizeof(casadi_real) * sz_w);
+    if (!arg || !res || (sz_iw && !iw) || (sz_w && !wk)) {{ failed = -2; goto done; }}
+    for (i = 0; i < SMC_M; ++i) if (amp[i] != 1.0 || freq[i] != 1.0) unit = 0;
+    for (i = 0; i < SMC_N; ++i) {{ X[i] = x0[i]; zeros[i] = 0.0; }}
+    for (i = 0; i < SMC_NC; ++i) xc[0][i] = xc0[i];
+    if (!W && smc_w(0.0, theta, amp, freq, unit, wbuf + 2 * SMC_K * SMC_M, arg, res, iw, wk)) {{
+        failed = -3;
+        goto done;
+    }}
+    for (k = 0; k < N; ++k) {{
+        const double *wk_row;
+        const double *x = X + SMC_N * k;
+        double *xn = X + SMC_N * (k + 1), *lg = LOG + SMC_NLOG * k;
+        int j, bad = 0;
+        if (W) {{
+            wk_row = W + (long)SMC_WW * k;
+        }} else {{
+            long base = (long)SMC_K * k;
+            for (i = 0; i < SMC_M; ++i) wbuf[i] = wbuf[2 * SMC_K * SMC_M + i];  /* w(t_k): the last sample's end */
+            for (j = 0; j < SMC_K; ++j) {{
+                double tm = ((double)(base + j) + 0.5) * h, te = (double)(base + j + 1) * h;
+                if (smc_w(tm, theta, amp, freq, unit, wbuf + (2 * j + 1) * SMC_M, arg, res, iw, wk) ||
+                    smc_w(te, theta, amp, freq, unit, wbuf + (2 * j + 2) * SMC_M, arg, res, iw, wk)) {{
+                    failed = -3;
+                    goto done;
+                }}
+            }}
+            wk_row = wbuf;
+        }}
+        arg[0] = x; arg[1] = xc[k & 1]; arg[2] = p; arg[3] = wk_row;
+        arg[4] = NZ ? NZ + (long)SMC_N * k : zeros; arg[5] = &dt;
+        i = 6;
+        if (SMC_NREF) arg[i++] = REF + (long)SMC_NREF * k;
+        if (SMC_NLIM) arg[i++] = LIM;
+        res[0] = xn; res[1] = xc[(k + 1) & 1]; res[2] = lg;
+        if ({step}(arg, res, iw, wk, 0)) {{ failed = -3; goto done; }}
+        for (i = 0; i < SMC_NLOG; ++i) if (!isfinite(lg[i])) bad = 1;
+        for (i = 0; i < SMC_N; ++i) if (!(fabs(xn[i]) <= bound)) bad = 1;
+        if (bad) {{ failed = k; break; }}
+    }}
+done:
+    free(arg);
+    free(res);
+    free(iw);
+    free(wk);
+    return failed;
+}}
+"""
+
+
+class NativeHorizon:
+    """The compiled C loop of one run structure and scenario disturbance (see the module docs)."""
+
+    def __init__(self, art: Artifacts, st: Structure, w_function: str) -> None:
+        from .fused import _library
+        from .steps import build_step, sources
+
+        man = art.manifest
+        n, m = man.n, man.m
+        if st.base:
+            step_name = man["laws"][st.function]["step"]
+            serialized = man["functions"][step_name]
+            parts = [step_name, serialized]
+
+            def source() -> ca.Function:
+                return ca.Function.deserialize(serialized)
+        else:
+            step_name = f"{man.name}_step_{st.function}{st.suffix}"
+            parts = [step_name, repr(st), *sources(man, st)]
+
+            def source() -> ca.Function:
+                return build_step(man, st)
+
+        fw = man.deserialize(w_function)
+        self.nth = fw.size1_in(1) if fw.n_in() > 1 else 0
+        step = source()
+        self.nc, self.nlog = step.size1_in(1), step.size1_out(2)
+        extra = st.extra_inputs(n, m)
+        self.nref = sum(size for nm, size, _ in extra if nm == "ref")
+        self.nlim = sum(size for nm, size, _ in extra if nm == "lim")
+        self.n, self.m, self.K = n, m, st.substeps
+        driver = _DRIVER.format(
+            n=n, m=m, nc=self.nc, nlog=self.nlog, K=self.K, nth=self.nth, nref=self.nref, nlim=self.nlim,
+            step=step.name(), wname=fw.name(),
+        )  # fmt: skip
+        if fw.n_in() == 1:  # w(t) of artifacts without plant parameters in the disturbance: theta unused
+            driver = driver.replace("arg[1] = theta;", "(void)theta;")
+
+        def build() -> list[Any]:
+            return [source(), fw]
+
+        stem = f"{man.name}_native"
+        lib = _library(["native", NATIVE_VERSION, w_function, man["functions"][w_function], *parts], stem, build,
+                       suffix=driver)  # fmt: skip
+        dll = ctypes.CDLL(str(lib))
+        fn = dll.smcgen_horizon
+        vp = ctypes.c_void_p  # addresses of float64 arrays (a.ctypes.data): cheaper than typed pointers
+        fn.argtypes = [vp] * 10 + [ctypes.c_double, ctypes.c_long, ctypes.c_double, vp, vp]
+        fn.restype = ctypes.c_long
+        self._fn = fn
+        self._dll = dll
+
+    def run(
+        self,
+        x0: np.ndarray,
+        xc0: np.ndarray,
+        p: np.ndarray,
+        theta: np.ndarray,
+        amp: np.ndarray,
+        freq: np.ndarray,
+        W: np.ndarray | None,
+        NZ: np.ndarray | None,
+        REF: np.ndarray | None,
+        LIM: np.ndarray | None,
+        dt: float,
+        N: int,
+        bound: float,
+        X: np.ndarray,
+        LOG: np.ndarray,
+    ) -> int | None:
+        """Run N samples into ``X`` ((N + 1, n), C order) and ``LOG`` ((N, nlog)); the first bad sample or None."""
+
+        def ptr(a: np.ndarray | None) -> int | None:
+            if a is None:
+                return None
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise TypeError("smcgen_horizon: expected C-contiguous float64 arrays")
+            return int(a.ctypes.data)
+
+        # every array bound to a name for the duration of the call (ptr() passes bare addresses)
+        xc = np.zeros(self.nc + 1)
+        xc[: self.nc] = xc0
+        x0c = np.ascontiguousarray(x0, float)
+        th = np.ascontiguousarray(theta, float) if theta.size else np.zeros(1)
+        out = self._fn(
+            ptr(x0c), ptr(xc), ptr(p), ptr(th), ptr(amp), ptr(freq), ptr(W), ptr(NZ),
+            ptr(REF), ptr(LIM), float(dt), int(N), float(bound), ptr(X), ptr(LOG),
+        )  # fmt: skip
+        if out == -2:
+            raise MemoryError("smcgen_horizon: no memory for the work arrays")
+        if out == -3:
+            raise RuntimeError("smcgen_horizon: a generated function reported an error")
+        return None if out < 0 else int(out)
+
+
+_CACHE: dict[tuple[Any, ...], NativeHorizon] = {}
+_LOCK = threading.Lock()
+
+
+def native_horizon(art: Artifacts, st: Structure, w_function: str) -> NativeHorizon:
+    """The :class:`NativeHorizon` of a structure and disturbance function, built once per process."""
+    key = (str(art.folder), art.manifest.digest, st, w_function)
+    with _LOCK:
+        hit = _CACHE.get(key)
+        if hit is None:
+            hit = _CACHE[key] = NativeHorizon(art, st, w_function)
+        return hit
