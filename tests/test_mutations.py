@@ -8,7 +8,10 @@ the parameter vector the generated code reads), each of which moves the paper sc
 
 from __future__ import annotations
 
+import pytest
+
 import mutations as mt
+from conftest import run_once
 
 
 def test_catalogue_applies_to_the_code() -> None:
@@ -21,10 +24,22 @@ def test_catalogue_applies_to_the_code() -> None:
     assert set(mt.FAST) <= {m.id for m in mt.CATALOGUE}
 
 
-def test_fast_mutations_are_caught() -> None:
-    rows = mt.run_catalogue(list(mt.FAST), workers=2)
-    assert [r["id"] for r in rows] == list(mt.FAST)
-    for r in rows:
-        assert r["changes_loop"], f"{r['id']} does not move the closed loop (moved {r['moved']:.3g})"
-        assert r["caught"], f"{r['id']} moves the closed loop by {r['moved']:.3g} and verify exits {r['verify_exit']}"
-        assert r["failed"], f"{r['id']}: verify names no failing check"
+@pytest.fixture(scope="session")
+def baseline(tmp_path_factory):
+    """The unmutated run, once per session (conftest.run_once): what each mutation's run is compared with."""
+    base = run_once(tmp_path_factory, "mutation_baseline", mt.baseline)
+    assert "error" not in base and base["verify_exit"] == 0, (
+        f"the unmutated package does not verify: {base.get('error') or base['failed']}"
+    )
+    return base
+
+
+# one test per mutation (the same rows as mt.run_catalogue(list(mt.FAST))): pytest-xdist shares them out
+@pytest.mark.parametrize("mutation", mt.FAST)
+def test_fast_mutations_are_caught(mutation, baseline, tmp_path) -> None:
+    (mut,) = [m for m in mt.CATALOGUE if m.id == mutation]
+    r = mt.run_mutation(mut, baseline, tmp_path)
+    assert r["id"] == mutation
+    assert r["changes_loop"], f"{r['id']} does not move the closed loop (moved {r['moved']:.3g})"
+    assert r["caught"], f"{r['id']} moves the closed loop by {r['moved']:.3g} and verify exits {r['verify_exit']}"
+    assert r["failed"], f"{r['id']}: verify names no failing check"
