@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from conftest import PAPER_SPEC, ROOT
+from conftest import PAPER_SPEC, ROOT, run_once
 from smcgen.apps.paper import audit
 from smcgen.apps.paper.chaos import lyapunov_spectrum, open_loop
 from smcgen.spec import load_spec, parse_spec
@@ -33,8 +33,9 @@ REQUIRED = {
 
 
 @pytest.fixture(scope="module")
-def items():
-    return audit.build_audit(PAPER_SPEC)
+def items(tmp_path_factory):
+    # built once per session (conftest.run_once): both xdist workers read the same items
+    return run_once(tmp_path_factory, "paper_audit", lambda _folder: audit.build_audit(PAPER_SPEC))
 
 
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
