@@ -173,7 +173,16 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
     Raises :class:`SpecError` for an unknown or structural key (nothing is validated here:
     :func:`resolve` then runs the spec's rules on the result).
     """
-    out = copy.deepcopy(raw)
+    # a copy of the tables an override may change; the rest is shared (read only): a sweep resolves
+    # thousands of runs and a deep copy of the whole spec was a fifth of its time
+    out = dict(raw)
+    out["controller"] = copy.deepcopy(raw["controller"])
+    out["plant"] = dict(raw["plant"])
+    if "parameters" in raw["plant"]:
+        out["plant"]["parameters"] = dict(raw["plant"]["parameters"])
+    out["scenario"] = dict(raw["scenario"])
+    if scenario in raw["scenario"]:
+        out["scenario"][scenario] = copy.deepcopy(raw["scenario"][scenario])
     ctrl: dict[str, Any] = out["controller"]
     params: dict[str, Any] = out["plant"].setdefault("parameters", {})
     scen: dict[str, Any] = out["scenario"][scenario]
@@ -417,6 +426,54 @@ def resolve(
     return out
 
 
+_BLOCKS: dict[str, Any] = {}
+_DESIGNS: OrderedDict[bytes, tuple[np.ndarray, np.ndarray, list[DesignCheck]]] = OrderedDict()
+
+
+def _blocks_function(man: Manifest) -> Any:
+    """``<name>_blocks`` of the manifest, deserialized once per manifest."""
+    with _LOCK:
+        fn = _BLOCKS.get(man.digest)
+    if fn is None:
+        fn = man.deserialize(f"{man.name}_blocks")
+        with _LOCK:
+            _BLOCKS[man.digest] = fn
+    return fn
+
+
+def _design(
+    A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray | None, P_given: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, list[DesignCheck]]:
+    """P (solved from (3), or the spec's with the Q it implies), Q and the design checks, for these numbers.
+
+    A pure function of its inputs, memoised on their bytes (a sweep over gains that leave A11, A12, F and Q
+    alone solves (3) once): the same inputs give the same bits either way.
+    """
+    key = b"|".join(a.tobytes() + str(a.shape).encode() if a is not None else b"-" for a in (A11, A12, F, Q, P_given))
+    with _LOCK:
+        hit = _DESIGNS.get(key)
+        if hit is not None:
+            _DESIGNS.move_to_end(key)
+            return hit
+    r = A11.shape[0]
+    Acl = A11 - A12 @ F
+    if Q is not None:
+        P = np.full((r, r), np.nan) if _singular_3(Acl) else solve_lyapunov_3(Acl, Q)
+    else:
+        assert P_given is not None
+        P = P_given
+        Q = -(Acl.T @ P + P @ Acl)
+    checks = design_checks(A11, A12, F, Q, P)
+    P.flags.writeable = False
+    Q.flags.writeable = False
+    out = (P, Q, checks)
+    with _LOCK:
+        _DESIGNS[key] = out
+        while len(_DESIGNS) > _CACHE_SIZE:
+            _DESIGNS.popitem(last=False)
+    return out
+
+
 def _law(man: Manifest, law: str | None) -> str:
     name = law or man.law
     if name not in LAW_NAMES:
@@ -501,20 +558,14 @@ def _resolve(
     rr = n - m
     values["P"] = np.zeros((rr, rr))
     p = _pack(man, values)
-    blocks = man.deserialize(f"{man.name}_blocks")
+    blocks = _blocks_function(man)
     A11, A12, B = (
         np.array(M, float).reshape(shape)
         for M, shape in zip(blocks(np.array(sc.x0), p), ((r, r), (r, m), (m, m)), strict=True)
     )
     F = np.array(c.F, float)
-    if c.Q is not None:
-        Q = np.array(c.Q, float)
-        Acl = A11 - A12 @ F
-        P = np.full((r, r), np.nan) if _singular_3(Acl) else solve_lyapunov_3(Acl, Q)
-    else:
-        P = np.array(c.P, float)
-        Acl = A11 - A12 @ F
-        Q = -(Acl.T @ P + P @ Acl)
+    P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
+                           np.array(c.P, float))  # fmt: skip
     values["P"] = P
     p = _pack(man, values)
     if man.get("input_gain") == "state-dependent":  # B(x) (CONTRACT.md 5.4): nonsingular at x0
@@ -532,7 +583,6 @@ def _resolve(
             )
     if ref_entry is not None and not ref_entry["zero"] and ref_entry["check"] != "symbolic" and ov:
         _check_reference(man, scen_name, ref_entry, sc, theta, A11, A12)
-    checks = design_checks(A11, A12, F, Q, P)
     failed = [ch for ch in checks if not ch.passed]
     recorded = {ch.get("name") for ch in man.get("checks", []) if not ch.get("passed", True)}
     # the spec's own numbers, emitted with --force: the manifest says so and loading warns
