@@ -30,7 +30,6 @@ see docs/gate.md.
 
 from __future__ import annotations
 
-import copy
 import difflib
 import json
 import math
@@ -167,6 +166,15 @@ def _known_keys(raw: dict[str, Any]) -> list[str]:
     return keys
 
 
+def _copy_plain(v: Any) -> Any:
+    """A copy of TOML content (tables, arrays, scalars): what ``copy.deepcopy`` gives, without its memo."""
+    if isinstance(v, dict):
+        return {k: _copy_plain(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_copy_plain(x) for x in v]
+    return v
+
+
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario: str) -> dict[str, Any]:
     """A copy of the spec content ``raw`` with ``overrides`` applied to it and to ``[scenario.<scenario>]``.
 
@@ -176,13 +184,13 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
     # a copy of the tables an override may change; the rest is shared (read only): a sweep resolves
     # thousands of runs and a deep copy of the whole spec was a fifth of its time
     out = dict(raw)
-    out["controller"] = copy.deepcopy(raw["controller"])
+    out["controller"] = _copy_plain(raw["controller"])
     out["plant"] = dict(raw["plant"])
     if "parameters" in raw["plant"]:
         out["plant"]["parameters"] = dict(raw["plant"]["parameters"])
     out["scenario"] = dict(raw["scenario"])
     if scenario in raw["scenario"]:
-        out["scenario"][scenario] = copy.deepcopy(raw["scenario"][scenario])
+        out["scenario"][scenario] = _copy_plain(raw["scenario"][scenario])
     ctrl: dict[str, Any] = out["controller"]
     params: dict[str, Any] = out["plant"].setdefault("parameters", {})
     scen: dict[str, Any] = out["scenario"][scenario]
@@ -567,7 +575,7 @@ def _resolve(
     P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
                            np.array(c.P, float))  # fmt: skip
     values["P"] = P
-    p = _pack(man, values)
+    _pack_entry(man, p, "P", P)  # the rest of p is packed already
     if man.get("input_gain") == "state-dependent":  # B(x) (CONTRACT.md 5.4): nonsingular at x0
         rc = rcond_1(B)
         if rc < RCOND_MIN:
@@ -639,6 +647,16 @@ def _check_reference(
             f"scenario.{scen}.reference: the x1 equations are not satisfied: {ref_entry['equations'][i]} "
             f"(|residual| = {res:.3g} at t = {k * sc.dt:g})"
         )
+
+
+def _pack_entry(man: Manifest, p: np.ndarray, name: str, value: Any) -> None:
+    """Write one parameter's value into its slots of ``p`` (a symmetric matrix: its upper triangle)."""
+    for e in man.parameters:
+        if e.name == name:
+            arr = np.asarray(value, float)
+            if e.symmetric:
+                arr = arr[np.triu_indices(e.shape[0])]
+            p[e.offset : e.offset + e.size] = arr.ravel()
 
 
 def _pack(man: Manifest, values: Mapping[str, Any]) -> np.ndarray:
