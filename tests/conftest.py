@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import pickle
 import shutil
@@ -105,3 +106,22 @@ def run_split(tmp_path_factory: pytest.TempPathFactory, name: str, parts: Sequen
                     done[i] = parts[i](folder)
                     record.write_bytes(pickle.dumps(done[i]))
     return [done[i] for i in range(len(parts))]
+
+
+def shared_artifacts(tmp_path_factory: pytest.TempPathFactory, spec: Path, text: str | None = None):
+    """The artifacts of ``spec`` (or of ``text`` written to a file of ``spec``'s name), generated once
+    per session however many test files and workers ask for the same spec; each caller loads them."""
+    from smcgen.pipeline import generate
+    from smcgen.runtime import load_artifacts
+
+    content = spec.read_text() if text is None else text
+    key = hashlib.sha256(f"{spec.name}\0{content}".encode()).hexdigest()[:16]
+
+    def build(folder: Path) -> Path:
+        source = spec
+        if text is not None:
+            source = folder / spec.name
+            source.write_text(text)
+        return generate(source, folder / "art", quiet=True)
+
+    return load_artifacts(run_once(tmp_path_factory, f"artifacts-{spec.stem}-{key}", build))

@@ -22,10 +22,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from conftest import ROOT, needs_cc
+from conftest import ROOT, needs_cc, shared_artifacts
 from smcgen.errors import CodegenError, SmcgenWarning, SpecError
-from smcgen.pipeline import generate
-from smcgen.runtime import load_artifacts
 from smcgen.simulator import simulate
 
 pytestmark = needs_cc
@@ -36,7 +34,7 @@ REL = 1e-9
 
 @pytest.fixture(scope="module")
 def c4_artifacts(tmp_path_factory):
-    return load_artifacts(generate(COUPLED4, tmp_path_factory.mktemp("c4") / "art", quiet=True))
+    return shared_artifacts(tmp_path_factory, COUPLED4)  # once per session (conftest)
 
 
 @pytest.fixture(params=["paper", "coupled4"])

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER
 from smcgen.errors import SpecError
@@ -26,10 +26,8 @@ pytestmark = needs_cc
 
 @pytest.fixture(scope="module")
 def coupled4(tmp_path_factory):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
 
-    return load_artifacts(generate(COUPLED4.spec, tmp_path_factory.mktemp("c4") / "art", quiet=True))
+    return shared_artifacts(tmp_path_factory, COUPLED4.spec)  # once per session (conftest)
 
 
 def _lim(u_max=None, du_max=None, freeze=False):

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER
 from smcgen.errors import SpecError
@@ -27,10 +27,8 @@ SHORT = {"scenario.t_final": 1.0}
 
 @pytest.fixture(scope="module")
 def coupled4(tmp_path_factory):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
 
-    return load_artifacts(generate(COUPLED4.spec, tmp_path_factory.mktemp("c4") / "art", quiet=True))
+    return shared_artifacts(tmp_path_factory, COUPLED4.spec)  # once per session (conftest)
 
 
 def test_k1_is_the_artifacts_step_bit_for_bit(paper_artifacts, tmp_path):

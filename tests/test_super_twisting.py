@@ -14,10 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import needs_cc
+from conftest import needs_cc, shared_artifacts
 from smcgen.apps.export import export_controller
-from smcgen.pipeline import generate
-from smcgen.runtime import load_artifacts
 from smcgen.simulator import simulate
 from smcgen.spec import load_spec
 
@@ -57,7 +55,7 @@ SCENARIOS = {
 
 @pytest.fixture(scope="module")
 def st_artifacts(tmp_path_factory):
-    return load_artifacts(generate(SPEC, tmp_path_factory.mktemp("st") / "art", quiet=True))
+    return shared_artifacts(tmp_path_factory, SPEC)  # once per session (conftest)
 
 
 def test_only_the_law_it_needs_is_derived(st_artifacts) -> None:

@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER, SPECS
 from smcgen.errors import SpecError
@@ -60,21 +60,13 @@ def c4_ref(t):
 
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
-
-    tmp = tmp_path_factory.mktemp("ptrack")
-    spec = tmp / "plasma_torch.toml"
-    spec.write_text(PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 2.0") + PAPER_TRACK)
-    return load_artifacts(generate(spec, tmp / "art", quiet=True))
+    text = PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 2.0") + PAPER_TRACK
+    return shared_artifacts(tmp_path_factory, PAPER_SPEC, text)  # once per session (conftest)
 
 
 @pytest.fixture(scope="module")
 def c4(tmp_path_factory):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
-
-    return load_artifacts(generate(C4_SPEC, tmp_path_factory.mktemp("c4t") / "art", quiet=True))
+    return shared_artifacts(tmp_path_factory, C4_SPEC)
 
 
 def test_a_zero_reference_is_the_regulation_run_bit_for_bit(paper, c4):
