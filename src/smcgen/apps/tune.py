@@ -48,7 +48,6 @@ tqdm, messages through ``logging`` (``smcgen.apps.tune``).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import copy
 import io
 import json
@@ -66,7 +65,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from smcgen.apps.sweep import monte_carlo_runs, sweep
+from smcgen.apps.sweep import local_executor, max_workers, monte_carlo_runs, sweep
 from smcgen.errors import SimulationError, SmcgenIOError, SpecError, VerificationError
 from smcgen.files import atomic_write, json_safe
 from smcgen.runtime import Artifacts
@@ -649,12 +648,12 @@ class Problem:
             "scenarios": list(self.scenarios),
         }
         self.draws = self.make_draws(samples, 0)
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = min(workers or os.cpu_count() or 1, max_workers())
         if executor is not None:
             self._executor = executor
         elif self.workers > 1:
-            # the platform's default start method, as sweep's (fork on Linux: a script needs no __main__ guard)
-            self._executor = cf.ProcessPoolExecutor(max_workers=self.workers)
+            # sweep's pool: at most the usable cores, its workers die with this process (docs/engines.md)
+            self._executor = local_executor(self.workers)
             self._own_executor = True
         try:
             self.baseline_rows = self.run(self.baseline_overrides, self.draws)
