@@ -243,16 +243,26 @@ def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
     L = np.column_stack([res.u, res.s, res.sigma, res.vhat, res.mode, res.guard, res.switched])
     total = timeit(lambda: simulate(art, "nominal", "adaptive", engine=engine), reps, setup=grid._memo.clear)
     cached = timeit(lambda: simulate(art, "nominal", "adaptive", engine=engine), reps)
-    fh = fused.fused_horizon(art, "adaptive")
     _, _, x0, p, xc0, W3, NZ = paper_inputs(art)
     step = art.step("adaptive")
     from smcgen.simulator import _loop
 
-    core_fn = (
-        (lambda: fh.run(x0, xc0, p, W3, NZ, 1e-3, 1e8))
-        if engine == "fused"
-        else (lambda: _loop(step, x0, xc0, p, W3, NZ, 1e-3, 1e8))
-    )
+    if engine == "fused":  # the native C loop (smcgen.native): w evaluated inside it, no grid
+        from smcgen.native import native_horizon
+        from smcgen.steps import structure_of
+
+        nh = native_horizon(art, structure_of(art, "adaptive"), art.scenario("nominal")["function"])
+        rv = art.resolve("adaptive", "nominal")
+        one, th = np.ones(art.m), np.asarray(rv.theta, float)
+        Xb, Lb = np.empty((len(NZ) + 1, art.n)), np.empty((len(NZ), nh.nlog))
+
+        def core_fn() -> Any:
+            return nh.run(x0, xc0, p, th, one, one, None, None, None, None, 1e-3, len(NZ), 1e8, Xb, Lb)
+    else:
+
+        def core_fn() -> Any:
+            return _loop(step, x0, xc0, p, W3, NZ, 1e-3, 1e8)
+
     core = timeit(core_fn, reps)
     return {"time": total, "time_grid_cached": cached, "engine_only": core, "agreement": agreement(X, L, *ref)}
 
@@ -851,9 +861,14 @@ def write_report(R: dict[str, Any], path: Path) -> None:
             row(
                 f'smcgen `simulate(engine="{eng}")`',
                 e["time"]["median"],
-                f"whole call, disturbance grid computed; {e['time_grid_cached']['median'] * 1e3:.2f} ms with "
-                f"the grid cached (a sweep over gains); engine alone {e['engine_only']['median'] * 1e3:.2f} ms; "
-                f"{agree(e['agreement'])}",
+                (
+                    f"whole call; w(t) evaluated inside the C loop (`smcgen.native`), no grid; the C loop alone "
+                    f"{e['engine_only']['median'] * 1e3:.2f} ms; {agree(e['agreement'])}"
+                    if eng == "fused"
+                    else f"whole call, disturbance grid computed; {e['time_grid_cached']['median'] * 1e3:.2f} ms "
+                    f"with the grid cached (a sweep over gains); engine alone {e['engine_only']['median'] * 1e3:.2f} "
+                    f"ms; {agree(e['agreement'])}"
+                ),
                 sp(e["time"]),
             )
         )
@@ -1189,10 +1204,8 @@ def notes(R: dict[str, Any]) -> list[str]:
     """The prose under the tables, with the numbers of this run."""
     floor = R["floor"]["time"]["median"]
     fz, lp = R["engines"]["fused"], R["engines"]["loop"]
-    grid = R["grid"]["compiled_grid"]["median"]
     core = fz["engine_only"]["median"]
     step_c = R["step_loop"]["time"]["median"]
-    rest = fz["time"]["median"] - core - grid
     per_sample = (lp["engine_only"]["median"] - step_c) / 20000
     missed = [t for t in R["targets"] if not t["met"]]
     out = [
@@ -1202,27 +1215,28 @@ def notes(R: dict[str, Any]) -> list[str]:
         "grid, noise, the horizon and the result arrays. The hand C is called through ctypes with freshly "
         "allocated output arrays; it evaluates w(t) = 0.2 sin(1.5 pi t) inline (twice per sample: w(t_k + dt) "
         "is kept for the next sample).",
-        f"- **Fused vs the floor.** {fz['time']['median'] * 1e3:.2f} ms against {floor * 1e3:.2f} ms splits into: "
-        f"the disturbance grid as a separate pass ({grid * 1e3:.2f} ms, mostly its 40001 sines, which the hand C "
-        f"also evaluates, inline); the engine core ({core * 1e3:.2f} ms), of which the generated step's arithmetic "
-        f"alone is {step_c * 1e3:.2f} ms (a plain C loop over it) and the rest `mapaccum`'s tower (each level copies "
-        "its outputs, p is `repmat`ed), the fresh result arrays and about 0.1 ms of Python (binding buffers, the "
-        f"NaN/Inf check); and {rest * 1e3:.2f} ms of the rest of `simulate()`. The generated step does more "
-        "arithmetic than the hand C (every number is a runtime parameter, and SX evaluates every branch): "
-        "computing sat and tanh next to sgn costs the hand C only "
+        f"- **Fused vs the floor.** {fz['time']['median'] * 1e3:.2f} ms against {floor * 1e3:.2f} ms. The fused "
+        f"engine is one C call (`smcgen.native`): the horizon alone takes {core * 1e3:.2f} ms, of which the "
+        f"generated step's arithmetic is {step_c * 1e3:.2f} ms (the same step in a plain C loop over a precomputed "
+        f"w grid) and {(core - step_c) * 1e3:.2f} ms the 40000 evaluations of the generated w(t) inside the loop "
+        "(the hand C evaluates its sine inline too; the generated function is called through CasADi's calling "
+        f"convention); the remaining {(fz['time']['median'] - core) * 1e3:.2f} ms are `simulate()` around it (the "
+        "gate's cached numbers, the result arrays and their page faults, the result object). The generated step "
+        "does more arithmetic than the hand C (every number is a runtime parameter, and SX evaluates every "
+        "branch): computing sat and tanh next to sgn costs the hand C only "
         f"{(R['floor_all_branches']['time']['median'] - floor) * 1e3:+.2f} ms, so it is the bulk of the formulas, "
-        "not the branches.",
+        "not the branches. What 1.2× would take: a step specialised at generation on the spec's switching, guard "
+        "and law (constants folded instead of runtime parameters), and w inlined into the step's C.",
         f"- **Loop engine.** Two `Function.buffer()`s of the compiled step take turns (ping-pong), so the state "
         "never moves; per sample Python makes two memoryview slice copies (inputs in, record out) and one trigger: "
         f"{per_sample * 1e9:.0f} ns per sample on top of the step's arithmetic. The alternatives measured are in the "
         "table: binding each argument to its row with `set_arg` (seven bindings per sample); NumPy row copies "
         "(six per sample, the implementation before this change); precomputed row views (no slice objects per "
         "sample, but building them costs about as much as they save in one run).",
-        "- **Any N with one library.** The fused library holds chunks of 1000, 100 and 10 samples (and the step "
-        "for 1); the horizon runs as its decimal digits. One function per N (row 'one function per N') would save "
-        "the per-chunk Python calls (a few us each) but is slower, like the 10000-chunk: its repmat of p and its "
-        "work vectors span the whole horizon and leave the L2 cache; and it costs a generate + compile for every "
-        "new horizon. Chunks of 100 pay more calls and more tower levels per sample.",
+        "- **The mapaccum chunks** (rows 'fused engine core, chunks ...': the fused engine before `smcgen.native`, "
+        "and still its path on CasADi's VM) hold chunks of 1000, 100 and 10 samples and run the horizon as its "
+        "decimal digits; each level of `mapaccum`'s tower copies its outputs and p is `repmat`ed, and the "
+        "disturbance grid is a separate pass, which is what the native loop saves.",
         f"- **Bit-identity.** The fused, loop, rebinding and view variants give the same bits (same generated C, "
         f"same flags, `static_aux` only changes inlining). The hand C and the NumPy loop agree with the generated "
         f"code to rounding (x to {R['floor']['agreement']['max_abs_dx']:.0e}).",
