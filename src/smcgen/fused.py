@@ -384,15 +384,9 @@ class DisturbanceGrid:
             float(v) for e in art.manifest.parameters if e.name.startswith("plant.") for v in e.value if v is not None
         )
         names = sorted(s["function"] for s in art.manifest["scenarios"].values())
-        serialized = [art.manifest["functions"][k] for k in names]
-        if art.backend == "compiled":
-            lib = _library(
-                ["grid", str(GRID_POINTS), *names, *serialized],
-                f"{art.name}_grid",
-                lambda: [build_grid_function(ca.Function.deserialize(s)) for s in serialized],
-            )
-            functions = {k: ca.external(f"{k}_grid", str(lib)) for k in names}
-        else:
+        self._art = art
+        functions: dict[str, ca.Function] = {}
+        if art.backend != "compiled":  # compiled: smcgen.native's C loop over the generated w (below)
             functions = {k: build_grid_function(art.function(k)) for k in names}
         self.functions = functions
         self._bufs = _PerThread(functions)
@@ -415,20 +409,13 @@ class DisturbanceGrid:
         tt[: len(t)] = t
         out = np.zeros((L, m))  # zeros: a structurally zero w (disturbance "0") writes no entry
         a, f = np.array(amp, float), np.array(freq, float)
-        if self.backend != "compiled":
-            fn = self.functions[function]
-            for j in range(0, L, M):
-                out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f, th)).T
-            return out[: len(t)]
-        buf, trigger = self._bufs.buffers()[function]
-        buf.set_arg(1, _view(a))
-        buf.set_arg(2, _view(f))
-        buf.set_arg(3, _view(th))
-        mt, mo = _view(tt), _view(out)
+        if self.backend == "compiled":  # the generated w called from a C loop, as inside the native horizon
+            from .native import native_grid
+
+            return native_grid(self._art, function).values(np.asarray(t, float), th, a, f)
+        fn = self.functions[function]
         for j in range(0, L, M):
-            buf.set_arg(0, mt[j : j + M])
-            buf.set_res(0, mo[j * m : (j + M) * m])
-            trigger()
+            out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f, th)).T
         return out[: len(t)]
 
     def grid(

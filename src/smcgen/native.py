@@ -32,9 +32,34 @@ if TYPE_CHECKING:
     from .runtime import Artifacts
     from .steps import Structure
 
-__all__ = ["NATIVE_VERSION", "NativeHorizon", "native_horizon"]
+__all__ = ["NATIVE_VERSION", "NativeGrid", "NativeHorizon", "native_grid", "native_horizon"]
 
 NATIVE_VERSION = "2"
+
+_SMC_W = r"""
+static int smc_w(double t, const double *theta, const double *amp, const double *freq, int unit, double *out,
+                 const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *wk) {
+    double tmp[SMC_M];
+    int i;
+    arg[1] = theta;
+    if (unit) {
+        arg[0] = &t;
+        res[0] = out;
+        for (i = 0; i < SMC_M; ++i) out[i] = 0.0;
+        return {wname}(arg, res, iw, wk, 0);
+    }
+    for (i = 0; i < SMC_M; ++i) {
+        double ti = freq[i] * t;
+        int j;
+        for (j = 0; j < SMC_M; ++j) tmp[j] = 0.0;
+        arg[0] = &ti;
+        res[0] = tmp;
+        if ({wname}(arg, res, iw, wk, 0)) return 1;
+        out[i] = amp[i] * tmp[i];
+    }
+    return 0;
+}
+"""
 
 _DRIVER = r"""
 #include <math.h>
@@ -51,28 +76,7 @@ _DRIVER = r"""
 #define SMC_NLIM {nlim}
 #define SMC_WW ((2 * SMC_K + 1) * SMC_M)
 
-static int smc_w(double t, const double *theta, const double *amp, const double *freq, int unit, double *out,
-                 const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *wk) {{
-    double tmp[SMC_M];
-    int i;
-    arg[1] = theta;
-    if (unit) {{
-        arg[0] = &t;
-        res[0] = out;
-        for (i = 0; i < SMC_M; ++i) out[i] = 0.0;
-        return {wname}(arg, res, iw, wk, 0);
-    }}
-    for (i = 0; i < SMC_M; ++i) {{
-        double ti = freq[i] * t;
-        int j;
-        for (j = 0; j < SMC_M; ++j) tmp[j] = 0.0;
-        arg[0] = &ti;
-        res[0] = tmp;
-        if ({wname}(arg, res, iw, wk, 0)) return 1;
-        out[i] = amp[i] * tmp[i];
-    }}
-    return 0;
-}}
+{smc_w}
 
 long smcgen_horizon(const double *x0, const double *xc0, const double *p, const double *theta, const double *amp,
                     const double *freq, const double *W, const double *NZ, const double *REF, const double *LIM,
@@ -147,6 +151,105 @@ done:
 """
 
 
+_GRID = r"""
+#include <math.h>
+#include <stdlib.h>
+
+#define SMC_M {m}
+
+{smc_w}
+
+long smcgen_grid(const double *t, long L, const double *theta, const double *amp, const double *freq,
+                 double *out) {{
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    casadi_int *iw = 0;
+    casadi_real *wk = 0;
+    const casadi_real **arg = 0;
+    casadi_real **res = 0;
+    int unit = 1, i;
+    long l, failed = -1;
+    {wname}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    if (sz_arg < 2) sz_arg = 2;
+    if (sz_res < 1) sz_res = 1;
+    arg = (const casadi_real **)malloc(sizeof(casadi_real *) * sz_arg);
+    res = (casadi_real **)malloc(sizeof(casadi_real *) * sz_res);
+    if (sz_iw) iw = (casadi_int *)malloc(sizeof(casadi_int) * sz_iw);
+    if (sz_w) wk = (casadi_real *)malloc(sizeof(casadi_real) * sz_w);
+    if (!arg || !res || (sz_iw && !iw) || (sz_w && !wk)) {{
+        failed = -2;
+        goto done;
+    }}
+    for (i = 0; i < SMC_M; ++i) if (amp[i] != 1.0 || freq[i] != 1.0) unit = 0;
+    for (l = 0; l < L; ++l) {{
+        if (smc_w(t[l], theta, amp, freq, unit, out + (long)SMC_M * l, arg, res, iw, wk)) {{
+            failed = -3;
+            goto done;
+        }}
+    }}
+done:
+    free(arg);
+    free(res);
+    free(iw);
+    free(wk);
+    return failed;
+}}
+"""
+
+
+class NativeGrid:
+    """``amp_i * w(freq_i * t)_i`` at many times: the generated ``w`` called from a C loop (the disturbance grid).
+
+    The same evaluations, in the same order of operations, as the native horizon's (so the loop engine, which
+    reads this grid, and the fused engine, which evaluates w inside its loop, agree bit for bit).
+    """
+
+    def __init__(self, art: Artifacts, w_function: str) -> None:
+        from .fused import _library
+
+        man = art.manifest
+        fw = man.deserialize(w_function)
+        self.m = man.m
+        smc_w = _SMC_W.replace("{wname}", fw.name())
+        if fw.n_in() == 1:
+            smc_w = smc_w.replace("arg[1] = theta;", "(void)theta;")
+        driver = _GRID.format(m=self.m, smc_w=smc_w, wname=fw.name())
+        serialized = man["functions"][w_function]
+        lib = _library(["native-grid", NATIVE_VERSION, w_function, serialized], f"{man.name}_native_grid",
+                       lambda: [ca.Function.deserialize(serialized)], suffix=driver)  # fmt: skip
+        self._dll = ctypes.CDLL(str(lib))
+        fn = self._dll.smcgen_grid
+        vp = ctypes.c_void_p
+        fn.argtypes = [vp, ctypes.c_long, vp, vp, vp, vp]
+        fn.restype = ctypes.c_long
+        self._fn = fn
+
+    def values(self, t: np.ndarray, theta: np.ndarray, amp: np.ndarray, freq: np.ndarray) -> np.ndarray:
+        """w at the times ``t``: shape ``(len(t), m)``."""
+        tt = np.ascontiguousarray(t, float)
+        th = np.ascontiguousarray(theta, float) if theta.size else np.zeros(1)
+        a, f = np.ascontiguousarray(amp, float), np.ascontiguousarray(freq, float)
+        out = np.zeros((len(tt), self.m))
+        rc = self._fn(tt.ctypes.data, len(tt), th.ctypes.data, a.ctypes.data, f.ctypes.data, out.ctypes.data)
+        if rc == -2:
+            raise MemoryError("smcgen_grid: no memory for the work arrays")
+        if rc == -3:
+            raise RuntimeError("smcgen_grid: the generated disturbance function reported an error")
+        return out
+
+
+_GRIDS: dict[tuple[Any, ...], NativeGrid] = {}
+
+
+def native_grid(art: Artifacts, w_function: str) -> NativeGrid:
+    """The :class:`NativeGrid` of a disturbance function, built once per process."""
+    key = (str(art.folder), art.manifest.digest, w_function)
+    with _LOCK:
+        hit = _GRIDS.get(key)
+        if hit is None:
+            hit = _GRIDS[key] = NativeGrid(art, w_function)
+        return hit
+
+
 class NativeHorizon:
     """The compiled C loop of one run structure and scenario disturbance (see the module docs)."""
 
@@ -178,12 +281,13 @@ class NativeHorizon:
         self.nref = sum(size for nm, size, _ in extra if nm == "ref")
         self.nlim = sum(size for nm, size, _ in extra if nm == "lim")
         self.n, self.m, self.K = n, m, st.substeps
+        smc_w = _SMC_W.replace("{wname}", fw.name())
+        if fw.n_in() == 1:  # w(t) of artifacts without plant parameters in the disturbance: theta unused
+            smc_w = smc_w.replace("arg[1] = theta;", "(void)theta;")
         driver = _DRIVER.format(
             n=n, m=m, nc=self.nc, nlog=self.nlog, K=self.K, nth=self.nth, nref=self.nref, nlim=self.nlim,
-            step=step.name(), wname=fw.name(),
+            step=step.name(), wname=fw.name(), smc_w=smc_w,
         )  # fmt: skip
-        if fw.n_in() == 1:  # w(t) of artifacts without plant parameters in the disturbance: theta unused
-            driver = driver.replace("arg[1] = theta;", "(void)theta;")
 
         def build() -> list[Any]:
             return [source(), fw]
