@@ -34,11 +34,56 @@ if TYPE_CHECKING:
 
 __all__ = ["NATIVE_VERSION", "NativeGrid", "NativeHorizon", "native_grid", "native_horizon"]
 
-NATIVE_VERSION = "2"
+NATIVE_VERSION = "3"
 
+#: what both C loops share: the work arrays of CasADi's calling convention, and w(t) of one time
 _SMC_W = r"""
+/* CasADi's generated functions take work arrays; MX functions also use arg and res beyond their inputs */
+typedef struct {
+    const casadi_real **arg;
+    casadi_real **res;
+    casadi_int *iw;
+    casadi_real *w;
+} smc_work;
+
+static void smc_work_close(smc_work *wk) {
+    free(wk->arg);
+    free(wk->res);
+    free(wk->iw);
+    free(wk->w);
+}
+
+/* work arrays large enough for nfun functions of these sizes, and for n_arg inputs and n_res outputs */
+static int smc_work_open(smc_work *wk, const casadi_int *sz, int nfun, casadi_int n_arg, casadi_int n_res) {
+    casadi_int s[4] = {n_arg, n_res, 0, 0};
+    int f, i;
+    for (f = 0; f < nfun; ++f)
+        for (i = 0; i < 4; ++i)
+            if (sz[4 * f + i] > s[i]) s[i] = sz[4 * f + i];
+    wk->arg = (const casadi_real **)malloc(sizeof(casadi_real *) * s[0]);
+    wk->res = (casadi_real **)malloc(sizeof(casadi_real *) * s[1]);
+    wk->iw = s[2] ? (casadi_int *)malloc(sizeof(casadi_int) * s[2]) : 0;
+    wk->w = s[3] ? (casadi_real *)malloc(sizeof(casadi_real) * s[3]) : 0;
+    if (!wk->arg || !wk->res || (s[2] && !wk->iw) || (s[3] && !wk->w)) {
+        smc_work_close(wk);
+        return 1;
+    }
+    return 0;
+}
+
+/* 1 where every amplitude and frequency factor is 1 (then one call of w per time) */
+static int smc_unit(const double *amp, const double *freq) {
+    int i;
+    for (i = 0; i < SMC_M; ++i)
+        if (amp[i] != 1.0 || freq[i] != 1.0) return 0;
+    return 1;
+}
+
+/* amp_i * w(freq_i * t)_i, as the CasADi grid function computes it */
 static int smc_w(double t, const double *theta, const double *amp, const double *freq, int unit, double *out,
-                 const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *wk) {
+                 smc_work *wk) {
+    const casadi_real **arg = wk->arg;
+    casadi_real **res = wk->res;
     double tmp[SMC_M];
     int i;
     arg[1] = theta;
@@ -46,7 +91,7 @@ static int smc_w(double t, const double *theta, const double *amp, const double 
         arg[0] = &t;
         res[0] = out;
         for (i = 0; i < SMC_M; ++i) out[i] = 0.0;
-        return {wname}(arg, res, iw, wk, 0);
+        return {wname}(arg, res, wk->iw, wk->w, 0);
     }
     for (i = 0; i < SMC_M; ++i) {
         double ti = freq[i] * t;
@@ -54,7 +99,7 @@ static int smc_w(double t, const double *theta, const double *amp, const double 
         for (j = 0; j < SMC_M; ++j) tmp[j] = 0.0;
         arg[0] = &ti;
         res[0] = tmp;
-        if ({wname}(arg, res, iw, wk, 0)) return 1;
+        if ({wname}(arg, res, wk->iw, wk->w, 0)) return 1;
         out[i] = amp[i] * tmp[i];
     }
     return 0;
@@ -64,14 +109,12 @@ static int smc_w(double t, const double *theta, const double *amp, const double 
 _DRIVER = r"""
 #include <math.h>
 #include <stdlib.h>
-#include <string.h>
 
 #define SMC_N {n}
 #define SMC_M {m}
 #define SMC_NC {nc}
 #define SMC_NLOG {nlog}
 #define SMC_K {K}
-#define SMC_NTH {nth}
 #define SMC_NREF {nref}
 #define SMC_NLIM {nlim}
 #define SMC_WW ((2 * SMC_K + 1) * SMC_M)
@@ -81,32 +124,22 @@ _DRIVER = r"""
 long smcgen_horizon(const double *x0, const double *xc0, const double *p, const double *theta, const double *amp,
                     const double *freq, const double *W, const double *NZ, const double *REF, const double *LIM,
                     double dt, long N, double bound, double *X, double *LOG) {{
-    casadi_int sz_arg, sz_res, sz_iw, sz_w, wsz_arg, wsz_res, wsz_iw, wsz_w;
-    casadi_int *iw = 0;
-    casadi_real *wk = 0;
+    casadi_int sz[8];
+    smc_work wk;
+    const casadi_real **arg;
+    casadi_real **res;
     double xc[2][SMC_NC + 1], wbuf[SMC_WW], zeros[SMC_N];
-    const casadi_real **arg = 0;  /* CasADi's MX functions use arg and res beyond their inputs as work */
-    casadi_real **res = 0;
     double h = dt / SMC_K;
-    int unit = 1, i;
+    int unit = smc_unit(amp, freq), i;
     long k, failed = -1;
-    {step}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    {wname}_work(&wsz_arg, &wsz_res, &wsz_iw, &wsz_w);
-    if (wsz_iw > sz_iw) sz_iw = wsz_iw;
-    if (wsz_w > sz_w) sz_w = wsz_w;
-    if (wsz_arg > sz_arg) sz_arg = wsz_arg;
-    if (wsz_res > sz_res) sz_res = wsz_res;
-    if (sz_arg < 8) sz_arg = 8;
-    if (sz_res < 3) sz_res = 3;
-    arg = (const casadi_real **)malloc(sizeof(casadi_real *) * sz_arg);
-    res = (casadi_real **)malloc(sizeof(casadi_real *) * sz_res);
-    if (sz_iw) iw = (casadi_int *)malloc(sizeof(casadi_int) * sz_iw);
-    if (sz_w) wk = (casadi_real *)malloc(sizeof(casadi_real) * sz_w);
-    if (!arg || !res || (sz_iw && !iw) || (sz_w && !wk)) {{ failed = -2; goto done; }}
-    for (i = 0; i < SMC_M; ++i) if (amp[i] != 1.0 || freq[i] != 1.0) unit = 0;
+    {step}_work(sz, sz + 1, sz + 2, sz + 3);
+    {wname}_work(sz + 4, sz + 5, sz + 6, sz + 7);
+    if (smc_work_open(&wk, sz, 2, 8, 3)) return -2;
+    arg = wk.arg;
+    res = wk.res;
     for (i = 0; i < SMC_N; ++i) {{ X[i] = x0[i]; zeros[i] = 0.0; }}
     for (i = 0; i < SMC_NC; ++i) xc[0][i] = xc0[i];
-    if (!W && smc_w(0.0, theta, amp, freq, unit, wbuf + 2 * SMC_K * SMC_M, arg, res, iw, wk)) {{
+    if (!W && smc_w(0.0, theta, amp, freq, unit, wbuf + 2 * SMC_K * SMC_M, &wk)) {{
         failed = -3;
         goto done;
     }}
@@ -122,8 +155,8 @@ long smcgen_horizon(const double *x0, const double *xc0, const double *p, const 
             for (i = 0; i < SMC_M; ++i) wbuf[i] = wbuf[2 * SMC_K * SMC_M + i];  /* w(t_k): the last sample's end */
             for (j = 0; j < SMC_K; ++j) {{
                 double tm = ((double)(base + j) + 0.5) * h, te = (double)(base + j + 1) * h;
-                if (smc_w(tm, theta, amp, freq, unit, wbuf + (2 * j + 1) * SMC_M, arg, res, iw, wk) ||
-                    smc_w(te, theta, amp, freq, unit, wbuf + (2 * j + 2) * SMC_M, arg, res, iw, wk)) {{
+                if (smc_w(tm, theta, amp, freq, unit, wbuf + (2 * j + 1) * SMC_M, &wk) ||
+                    smc_w(te, theta, amp, freq, unit, wbuf + (2 * j + 2) * SMC_M, &wk)) {{
                     failed = -3;
                     goto done;
                 }}
@@ -136,16 +169,13 @@ long smcgen_horizon(const double *x0, const double *xc0, const double *p, const 
         if (SMC_NREF) arg[i++] = REF + (long)SMC_NREF * k;
         if (SMC_NLIM) arg[i++] = LIM;
         res[0] = xn; res[1] = xc[(k + 1) & 1]; res[2] = lg;
-        if ({step}(arg, res, iw, wk, 0)) {{ failed = -3; goto done; }}
+        if ({step}(arg, res, wk.iw, wk.w, 0)) {{ failed = -3; goto done; }}
         for (i = 0; i < SMC_NLOG; ++i) if (!isfinite(lg[i])) bad = 1;
         for (i = 0; i < SMC_N; ++i) if (!(fabs(xn[i]) <= bound)) bad = 1;
         if (bad) {{ failed = k; break; }}
     }}
 done:
-    free(arg);
-    free(res);
-    free(iw);
-    free(wk);
+    smc_work_close(&wk);
     return failed;
 }}
 """
@@ -161,36 +191,19 @@ _GRID = r"""
 
 long smcgen_grid(const double *t, long L, const double *theta, const double *amp, const double *freq,
                  double *out) {{
-    casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    casadi_int *iw = 0;
-    casadi_real *wk = 0;
-    const casadi_real **arg = 0;
-    casadi_real **res = 0;
-    int unit = 1, i;
+    casadi_int sz[4];
+    smc_work wk;
+    int unit = smc_unit(amp, freq);
     long l, failed = -1;
-    {wname}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    if (sz_arg < 2) sz_arg = 2;
-    if (sz_res < 1) sz_res = 1;
-    arg = (const casadi_real **)malloc(sizeof(casadi_real *) * sz_arg);
-    res = (casadi_real **)malloc(sizeof(casadi_real *) * sz_res);
-    if (sz_iw) iw = (casadi_int *)malloc(sizeof(casadi_int) * sz_iw);
-    if (sz_w) wk = (casadi_real *)malloc(sizeof(casadi_real) * sz_w);
-    if (!arg || !res || (sz_iw && !iw) || (sz_w && !wk)) {{
-        failed = -2;
-        goto done;
-    }}
-    for (i = 0; i < SMC_M; ++i) if (amp[i] != 1.0 || freq[i] != 1.0) unit = 0;
+    {wname}_work(sz, sz + 1, sz + 2, sz + 3);
+    if (smc_work_open(&wk, sz, 1, 2, 1)) return -2;
     for (l = 0; l < L; ++l) {{
-        if (smc_w(t[l], theta, amp, freq, unit, out + (long)SMC_M * l, arg, res, iw, wk)) {{
+        if (smc_w(t[l], theta, amp, freq, unit, out + (long)SMC_M * l, &wk)) {{
             failed = -3;
-            goto done;
+            break;
         }}
     }}
-done:
-    free(arg);
-    free(res);
-    free(iw);
-    free(wk);
+    smc_work_close(&wk);
     return failed;
 }}
 """
@@ -274,7 +287,6 @@ class NativeHorizon:
                 return build_step(man, st)
 
         fw = man.deserialize(w_function)
-        self.nth = fw.size1_in(1) if fw.n_in() > 1 else 0
         step = source()
         self.nc, self.nlog = step.size1_in(1), step.size1_out(2)
         extra = st.extra_inputs(n, m)
@@ -285,7 +297,7 @@ class NativeHorizon:
         if fw.n_in() == 1:  # w(t) of artifacts without plant parameters in the disturbance: theta unused
             smc_w = smc_w.replace("arg[1] = theta;", "(void)theta;")
         driver = _DRIVER.format(
-            n=n, m=m, nc=self.nc, nlog=self.nlog, K=self.K, nth=self.nth, nref=self.nref, nlim=self.nlim,
+            n=n, m=m, nc=self.nc, nlog=self.nlog, K=self.K, nref=self.nref, nlim=self.nlim,
             step=step.name(), wname=fw.name(), smc_w=smc_w,
         )  # fmt: skip
 

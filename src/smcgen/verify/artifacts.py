@@ -253,21 +253,27 @@ def _call(fn: ca.Function, *args: Any) -> list[np.ndarray]:
     return [np.asarray(o, float).reshape(-1) for o in fn.call([np.asarray(a, float) for a in args])]
 
 
+def state_point(rng: np.random.Generator, state: list[Any], j: int, scale: float = 1.0) -> np.ndarray:
+    """A controller state to evaluate a law at: mode 0 or 1 (by ``j``), gains (v_a, k) positive, the
+    integrals of both signs around ``0.1 * scale``; one draw of ``rng`` per state."""
+    out = []
+    for s in state:
+        nm = str(s).lower()
+        if "mode" in nm:
+            out.append(float(j % 2))
+        elif nm.endswith(("v_a", "_k")) or nm == "k":
+            out.append(abs(rng.standard_normal()) * 10)
+        else:
+            out.append(rng.standard_normal() * 0.1 * scale)
+    return np.array(out)
+
+
 def _random_states(rng: np.random.Generator, x0: np.ndarray, state: list[Any], k: int) -> Iterable[tuple[Any, Any]]:
-    """k points (y, xc) around x0's scale; mode-like states 0 or 1, the others of both signs."""
+    """k points (y, xc) around x0's scale (:func:`state_point` for xc)."""
     scale = max(float(np.abs(x0).max(initial=0.0)), 0.1)
     for j in range(k):
         y = rng.standard_normal(x0.size) * scale * (0.05, 0.5, 2.0)[j % 3]
-        xc = []
-        for s in state:
-            nm = str(s).lower()
-            if "mode" in nm:
-                xc.append(float(j % 2))
-            elif nm.endswith("v_a") or nm.endswith("_k"):
-                xc.append(abs(rng.standard_normal()) * 10)
-            else:
-                xc.append(rng.standard_normal() * 0.1 * scale)
-        yield y, np.array(xc)
+        yield y, state_point(rng, state, j, scale)
 
 
 class _Subject:
@@ -296,7 +302,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
             if art.backend != "vm":
                 subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
     ref = reference(d)
-    tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for k, _ in _CODE_WHAT}
+    tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for _, _, k, _ in _CODES}
     rng = np.random.default_rng(SEED)
     errors: list[str] = []
     for art_, label, vm in subjects:
@@ -306,9 +312,8 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
         except Exception as exc:  # a function missing or of the wrong shape: the code does not match the design
             errors.append(f"{label}: {type(exc).__name__}: {exc}")
     what = "; ".join(label for _, label, _ in subjects)
-    rows = [(name, eq, key, desc) for (name, eq), (key, desc) in zip(_CODE_ROWS, _CODE_WHAT, strict=True)]
     out = []
-    for name, eq, key, desc in rows:
+    for name, eq, key, desc in _CODES:
         t = tallies[key]
         if errors:
             out.append(Check(name, eq, False, f"could not be evaluated: {'; '.join(errors)}", kind="design"))
@@ -319,32 +324,24 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
     return out
 
 
-_CODE_ROWS = [
-    ("code.controller", "(13)-(33), 5.1-5.3"),
-    ("code.step", "CONTRACT 3, 5.5"),
-    ("code.rhs", "(1)-(2)"),
-    ("code.disturbance", "CONTRACT 3"),
-    ("code.reference", "5.2"),
-    ("code.blocks", "(1)-(2), 5.4"),
-    ("code.parameters", "(3), section 1"),
-]
-_CODE_WHAT = [
-    ("controller", "every law's u, s, sigma, v_hat, mode, guard, switched and controller state (with limits and "
-     "tracking where a scenario has them)"),
-    ("step", "the step's x_next against an RK4 of the spec's ODE text (K sub-steps, the applied input), and its "
-     "controller outputs"),
-    ("rhs", "the plant's ODEs against the spec's text"),
-    ("disturbance", "every scenario's w(t) against its text"),
-    ("reference", "x_r(t) and d/dt x_r(t) against the reference's text and its derivative"),
-    ("blocks", "A11, A12 and B(x) against the Jacobians of the spec's ODEs"),
-    ("parameters", f"the parameter vector p the runtime packs (smcgen.gate: P re-solved from (3)) against the "
-     f"design's numbers, every law and scenario, to {PARAM_TOL:g} relative"),
+#: the code checks: name, equation, the tally that feeds it, what it evaluates
+_CODES = [
+    ("code.controller", "(13)-(33), 5.1-5.3", "controller", "every law's u, s, sigma, v_hat, mode, guard, switched "
+     "and controller state (with limits and tracking where a scenario has them)"),
+    ("code.step", "CONTRACT 3, 5.5", "step", "the step's x_next against an RK4 of the spec's ODE text (K sub-steps, "
+     "the applied input), and its controller outputs"),
+    ("code.rhs", "(1)-(2)", "rhs", "the plant's ODEs against the spec's text"),
+    ("code.disturbance", "CONTRACT 3", "disturbance", "every scenario's w(t) against its text"),
+    ("code.reference", "5.2", "reference", "x_r(t) and d/dt x_r(t) against the reference's text and its derivative"),
+    ("code.blocks", "(1)-(2), 5.4", "blocks", "A11, A12 and B(x) against the Jacobians of the spec's ODEs"),
+    ("code.parameters", "(3), section 1", "parameters", f"the parameter vector p the runtime packs (smcgen.gate: P "
+     f"re-solved from (3)) against the design's numbers, every law and scenario, to {PARAM_TOL:g} relative"),
 ]  # fmt: skip
 
 
 def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any) -> None:
     from ..simulator import _disturbance_grid, reference_values
-    from ..steps import controller_function, initial_state, limit_vector, structure_of
+    from ..steps import build_step, controller_function, initial_state, limit_vector, step_function, structure_of
 
     art, man = sub.art, sub.man
     name, n, m = man.name, man.n, man.m
@@ -406,7 +403,7 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
                 want_r, want_rd = r_ref(t, ps)
                 tallies["reference"].compare(np.concatenate([r, rdot]), np.concatenate([want_r, want_rd]),
                                              f"{sub.label} {rfn.name()} at t = {t!r}")  # fmt: skip
-        for law in _scenario_laws(d, sc):
+        for law in d.law_names:  # every law of the design (barrier included) along every scenario
             rv = art.resolve(law, sname, force=True)
             rsc = rv.scenario
             K = rsc.plant_substeps
@@ -414,8 +411,6 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
             st = structure_of(art, law, K, limits=rsc.limited, freeze=rv.controller.anti_windup == "freeze",
                               track=tracks)  # fmt: skip
             ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
-            from ..steps import build_step, step_function
-
             if st.base:  # the artifacts' own generated step (codegen), not a composition
                 step = sub.fn(man["laws"][st.function]["step"])
             else:
@@ -499,11 +494,6 @@ def _plant_theta(man: Any, p: np.ndarray) -> np.ndarray:
     """The plant parameters' values in p, in the spec's order."""
     vals = [p[e.offset] for e in man.parameters if e.name.startswith("plant.")]
     return np.array(vals, float)
-
-
-def _scenario_laws(d: Design, sc: Any) -> list[str]:
-    """The laws run along a scenario's trajectory: every law of the design (barrier included)."""
-    return list(d.law_names)
 
 
 def _structure_controller(art: Any, man: Any, st: Any) -> ca.Function:
@@ -629,7 +619,7 @@ def artifact_checks(folder: str | Path, d: Design) -> list[Check]:
     from ..runtime import load_artifacts
 
     prov = provenance_check(folder, d)
-    names = [("artifacts." + c.split(".", 1)[1], eq) for c, eq in _CODE_ROWS]
+    names = [("artifacts." + c.split(".", 1)[1], eq) for c, eq, _, _ in _CODES]
     if not prov.passed:
         return [prov] + [
             Check(nm, eq, False, f"not run: the artifacts in {folder} are not this design's (artifacts.provenance)")

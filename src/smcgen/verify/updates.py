@@ -40,7 +40,7 @@ def _spow(z: np.ndarray, e: float) -> np.ndarray:
 @check
 def state_updates(d: Design) -> Check:
     """Every law's controller-state update and its s, sigma against the contract's definitions (samples)."""
-    from .artifacts import reference
+    from .artifacts import reference, state_point
 
     spec, c = d.spec, d.spec.controller
     pl = spec.plant
@@ -89,7 +89,7 @@ def state_updates(d: Design) -> Check:
             x1, x2 = y[:r], y[r:]
             phi = -gamma * np.exp(-float(x1 @ x1) / float(x1_ref @ x1_ref))
             s = (F - np.diag(phi) @ A12.T @ P) @ x1 + x2
-            xc = _state_point(rng, state, j, m)
+            xc = state_point(rng, state, j)
             out = fn(y, xc, p, dt)
             s_got, sig_got, xcn = out[m : 2 * m], out[2 * m : 3 * m], out[4 + 3 * m :]
             at = f"law {law} at y = {np.array2string(y, precision=4)}, xc = {np.array2string(xc, precision=4)}"
@@ -131,17 +131,3 @@ def state_updates(d: Design) -> Check:
         else f"differs from the contract's definition by {worst:.3g} relative; {where}"
     )
     return Check("state_updates", "CONTRACT 3, 5.1, [1]", ok, detail, residual=worst, method="samples", kind="design")
-
-
-def _state_point(rng: Any, state: list[str], j: int, m: int) -> np.ndarray:
-    """A controller state: mode 0 or 1, gains positive, integrals of both signs."""
-    out = []
-    for nm in state:
-        low = nm.lower()
-        if "mode" in low:
-            out.append(float(j % 2))
-        elif low.endswith(("v_a", "_k")) or low == "k":
-            out.append(abs(rng.standard_normal()) * 10)
-        else:
-            out.append(rng.standard_normal() * 0.1)
-    return np.array(out)
