@@ -766,15 +766,25 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
         from dask.distributed import Client, LocalCluster
     except ImportError:
         return res
-    with (
-        LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True) as cluster,
-        Client(cluster) as client,
+    import dask
+
+    # Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ):
+    # glibc then hands every freed block above 64 KiB back to the system, and each run's result arrays and
+    # summary temporaries (about 2 MB) are page-faulted in again. Timed as configured, and with it unset.
+    for key, cfg in (
+        ("dask", {}),
+        ("dask_no_trim", {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}),
     ):
-        sweep(art, todo[:64], executor=client, progress=False)
-        t0 = time.perf_counter()
-        out = sweep(art, todo, executor=client, progress=False)
-        dwall = time.perf_counter() - t0
-    res["dask"] = {"wall_s": dwall, "runs_per_s": runs / dwall, "ok": sum(r["status"] == "ok" for r in out)}
+        with (
+            dask.config.set(cfg),
+            LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True) as cluster,
+            Client(cluster) as client,
+        ):
+            sweep(art, todo[:64], executor=client, progress=False)
+            t0 = time.perf_counter()
+            out = sweep(art, todo, executor=client, progress=False)
+            dwall = time.perf_counter() - t0
+        res[key] = {"wall_s": dwall, "runs_per_s": runs / dwall, "ok": sum(r["status"] == "ok" for r in out)}
     return res
 
 
@@ -1018,7 +1028,16 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         f"{sw['ok']} ok."
         + (
             f" On a Dask LocalCluster ({sw['workers']} worker processes, 1 thread each): {sw['dask']['wall_s']:.1f} s "
-            f"({sw['dask']['runs_per_s']:.0f} runs/s)."
+            f"({sw['dask']['runs_per_s']:.0f} runs/s)"
+            + (
+                f"; with `MALLOC_TRIM_THRESHOLD_` not set in the workers (Dask sets it to 65536, and glibc then "
+                f"returns each run's freed arrays to the system, to be page-faulted in again by the next run): "
+                f"{sw['dask_no_trim']['wall_s']:.1f} s ({sw['dask_no_trim']['runs_per_s']:.0f} runs/s). "
+                'To run a sweep on a cluster of your own: `dask.config.set({"distributed.nanny.pre-spawn-environ.'
+                'MALLOC_TRIM_THRESHOLD_": None})` before the cluster starts.'
+                if "dask_no_trim" in sw
+                else "."
+            )
             if "dask" in sw
             else ""
         ),
@@ -1088,7 +1107,11 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
     ]
     sw = R["sweep"]
     limit = sw["workers"] / fz  # runs per second that the cores allow at the fused whole-call time
-    for label, key in (("local processes", "local"), ("Dask LocalCluster", "dask")):
+    for label, key in (
+        ("local processes", "local"),
+        ("Dask LocalCluster", "dask"),
+        ("Dask LocalCluster, MALLOC_TRIM_THRESHOLD_ unset", "dask_no_trim"),
+    ):
         rate = sw.get(key, {}).get("runs_per_s")
         if rate is None:
             continue

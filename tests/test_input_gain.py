@@ -56,6 +56,31 @@ def test_the_hand_written_plant_is_the_spec(arts, name):
         np.testing.assert_allclose(p.blocks_rhs(x, u, w), p.rhs(x, u, w), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", list(INPUT_GAIN_CASES))
+def test_the_gate_memo_of_the_blocks_is_a_direct_evaluation(arts, name):
+    """The gate evaluates A11, A12, B(x0) once per value of what they depend on (x, plant parameters):
+    each memoised answer is the blocks function's own at that x0 and p, and another x0 is another B."""
+    from smcgen import gate
+
+    art = arts[name]
+    scen = next(iter(art.manifest.scenario_names))
+    fn, on_x, on_p = gate._blocks_function(art.manifest)
+    assert on_x.size > 0  # B depends on the state
+    x0 = np.asarray(art.resolve(None, scen).scenario.x0, float)
+    rng = np.random.default_rng(5)
+    seen = set()
+    for k in range(6):
+        x = x0 + (0.05 * rng.normal(size=x0.size) if k % 2 else 0.0)
+        rv = art.resolve(None, scen, x0=list(x))
+        A11, A12, B, cond = gate._blocks(art.manifest, x, rv.p)
+        direct = [np.asarray(M) for M in fn(x, rv.p)]
+        for got, want in zip((A11, A12, B), direct, strict=True):
+            assert np.array_equal(got.ravel(order="F"), want.ravel(order="F"))
+        assert cond == np.linalg.cond(direct[2])
+        seen.add(B.tobytes())
+    assert len(seen) == 4  # x0 itself and three perturbed states
+
+
 def test_the_arm_design_gives_M_back():
     """B = M(q)^-1 as written: the laws' B(y)^-1 is M(q), simplified, and gravity is in f (f(0) != 0)."""
     import sympy as sp

@@ -184,7 +184,7 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
     # a copy of the tables an override may change; the rest is shared (read only): a sweep resolves
     # thousands of runs and a deep copy of the whole spec was a fifth of its time
     out = dict(raw)
-    out["controller"] = _copy_plain(raw["controller"])
+    out["controller"] = dict(raw["controller"])  # its sub-tables copied when an override writes into them
     out["plant"] = dict(raw["plant"])
     if "parameters" in raw["plant"]:
         out["plant"]["parameters"] = dict(raw["plant"]["parameters"])
@@ -234,6 +234,7 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
                 raise SpecError(f"{key}: expected {head}.<key>, e.g. {head}.{next(iter(table), 'G')}")
             if head == "reference" and path[1] == "exponent":
                 raise SpecError(f"{key}: structural (the exponents p/q are part of the generated code); edit the spec")
+            table = ctrl[head] = dict(table)
             table[path[1]] = value
         elif len(path) == 1 and head in STRUCTURAL:
             raise SpecError(f"{key}: structural ({STRUCTURAL[head]}); edit the spec")
@@ -434,19 +435,49 @@ def resolve(
     return out
 
 
-_BLOCKS: dict[str, Any] = {}
+_BLOCKS: dict[str, tuple[Any, np.ndarray, np.ndarray]] = {}
+_BLOCK_VALUES: OrderedDict[tuple[str, bytes, bytes], tuple[np.ndarray, np.ndarray, np.ndarray, float]] = OrderedDict()
 _DESIGNS: OrderedDict[bytes, tuple[np.ndarray, np.ndarray, list[DesignCheck]]] = OrderedDict()
 
 
-def _blocks_function(man: Manifest) -> Any:
-    """``<name>_blocks`` of the manifest, deserialized once per manifest."""
+def _blocks_function(man: Manifest) -> tuple[Any, np.ndarray, np.ndarray]:
+    """``<name>_blocks`` of the manifest, deserialized once per manifest, with the entries of x and p it
+    depends on (CasADi's structural dependency: the plant parameters, and x where B depends on x)."""
     with _LOCK:
-        fn = _BLOCKS.get(man.digest)
-    if fn is None:
+        hit = _BLOCKS.get(man.digest)
+    if hit is None:
         fn = man.deserialize(f"{man.name}_blocks")
+        outs = [fn.name_out(i) for i in range(fn.n_out())]
+        on_x = np.flatnonzero(np.array(fn.which_depends("x", outs, 1, False), bool))
+        on_p = np.flatnonzero(np.array(fn.which_depends("p", outs, 1, False), bool))
+        hit = (fn, on_x, on_p)
         with _LOCK:
-            _BLOCKS[man.digest] = fn
-    return fn
+            _BLOCKS[man.digest] = hit
+    return hit
+
+
+def _blocks(man: Manifest, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """A11, A12, B(x0) and cond(B) with these numbers: memoised on the entries of x0 and p the blocks depend
+    on (a sweep over gains or the initial state evaluates them once), the same bits either way."""
+    fn, on_x, on_p = _blocks_function(man)
+    key = (man.digest, x0[on_x].tobytes(), p[on_p].tobytes())
+    with _LOCK:
+        hit = _BLOCK_VALUES.get(key)
+        if hit is not None:
+            _BLOCK_VALUES.move_to_end(key)
+            return hit
+    r, m = man.n - man.m, man.m
+    A11, A12, B = (
+        np.array(M, float).reshape(shape) for M, shape in zip(fn(x0, p), ((r, r), (r, m), (m, m)), strict=True)
+    )
+    for a in (A11, A12, B):
+        a.flags.writeable = False
+    out = (A11, A12, B, float(np.linalg.cond(B)))
+    with _LOCK:
+        _BLOCK_VALUES[key] = out
+        while len(_BLOCK_VALUES) > _CACHE_SIZE:
+            _BLOCK_VALUES.popitem(last=False)
+    return out
 
 
 def _design(
@@ -566,11 +597,7 @@ def _resolve(
     rr = n - m
     values["P"] = np.zeros((rr, rr))
     p = _pack(man, values)
-    blocks = _blocks_function(man)
-    A11, A12, B = (
-        np.array(M, float).reshape(shape)
-        for M, shape in zip(blocks(np.array(sc.x0), p), ((r, r), (r, m), (m, m)), strict=True)
-    )
+    A11, A12, B, cond_B = _blocks(man, np.array(sc.x0, float), p)
     F = np.array(c.F, float)
     P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
                            np.array(c.P, float))  # fmt: skip
@@ -580,7 +607,7 @@ def _resolve(
         rc = rcond_1(B)
         if rc < RCOND_MIN:
             raise SpecError(singular_input_gain(scen_name, B, rc))
-    elif not (np.linalg.cond(B) < 1e12):
+    elif not (cond_B < 1e12):
         raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {B.tolist()} (singular)")
     if c.reference is not None and law_name == "reference":
         GA12 = np.array(c.reference.G, float) @ A12
@@ -649,25 +676,36 @@ def _check_reference(
         )
 
 
+_LAYOUTS: dict[str, list[tuple[str, int, int, Any]]] = {}
+
+
+def _layout(man: Manifest) -> list[tuple[str, int, int, Any]]:
+    """(name, offset, size, upper-triangle index or None) of every entry of p: built once per manifest."""
+    hit = _LAYOUTS.get(man.digest)
+    if hit is None:
+        hit = [(e.name, e.offset, e.size, np.triu_indices(e.shape[0]) if e.symmetric else None) for e in man.parameters]
+        _LAYOUTS[man.digest] = hit
+    return hit
+
+
 def _pack_entry(man: Manifest, p: np.ndarray, name: str, value: Any) -> None:
     """Write one parameter's value into its slots of ``p`` (a symmetric matrix: its upper triangle)."""
-    for e in man.parameters:
-        if e.name == name:
+    for e_name, offset, size, triu in _layout(man):
+        if e_name == name:
             arr = np.asarray(value, float)
-            if e.symmetric:
-                arr = arr[np.triu_indices(e.shape[0])]
-            p[e.offset : e.offset + e.size] = arr.ravel()
+            p[offset : offset + size] = (arr if triu is None else arr[triu]).ravel()
 
 
 def _pack(man: Manifest, values: Mapping[str, Any]) -> np.ndarray:
     """The parameter vector in the manifest's layout (a symmetric matrix: its upper triangle)."""
     p = np.empty(man.n_params)
-    for e in man.parameters:
-        v = values.get(e.name)
+    for name, offset, size, triu in _layout(man):
+        v = values.get(name)
         if v is None:
-            raise SpecError(f"{e.name}: no value for this parameter of the artifacts")
+            raise SpecError(f"{name}: no value for this parameter of the artifacts")
+        if triu is None and size == 1 and isinstance(v, (int, float)):
+            p[offset] = v  # a scalar: no array
+            continue
         arr = np.asarray(v, float)
-        if e.symmetric:
-            arr = arr[np.triu_indices(e.shape[0])]
-        p[e.offset : e.offset + e.size] = arr.ravel()
+        p[offset : offset + size] = (arr if triu is None else arr[triu]).ravel()
     return p

@@ -98,7 +98,7 @@ class SimulationResult:
     @property
     def saturated_fraction(self) -> float:
         """The share of samples with ubar_k != u_k (0 without actuator limits)."""
-        return float(self.saturated.mean()) if len(self.t) else 0.0
+        return float(self.saturated.mean()) if len(self.t) and self.u_cmd is not None else 0.0
 
     def summary(self) -> dict[str, Any]:
         """The metrics of CONTRACT.md section 4 (``summary.json``)."""
@@ -106,13 +106,20 @@ class SimulationResult:
             return self._summary()
 
     def _summary(self) -> dict[str, Any]:
+        # one pass per quantity over the logged columns, first indices by argmax (a sweep computes this
+        # for every run: it was a tenth of a run's time); the sums are NumPy's as before, the same bits
         dt, t = self.dt, self.t
-        ns = np.linalg.norm(self.sigma, axis=1)
-        reach = np.flatnonzero(ns <= self.epsilon)
-        sw = np.flatnonzero(self.switched > 0.5)
+        sig = self.sigma
+        ns = np.abs(sig[:, 0]) if sig.shape[1] == 1 else np.sqrt(np.add.reduce(sig * sig, axis=1))
+        reach = _first(ns <= self.epsilon)
+        sw = _first(self.switched > 0.5)
         g = self.guard > 0.5
-        after = ns[sw[0] :] if sw.size else np.empty(0)
-        du = np.abs(np.diff(self.u, axis=0)).sum() if len(self.u) > 1 else 0.0
+        events = int(np.count_nonzero(g))
+        episodes = int(np.count_nonzero(g[1:] & ~g[:-1]) + (1 if g.size and g[0] else 0)) if events else 0
+        after = float(ns[sw:].max()) if sw is not None else None
+        u = np.ascontiguousarray(self.u)
+        du = np.abs(np.diff(u, axis=0)).sum() if len(u) > 1 else 0.0
+        err = self.error
         return {
             "law": self.law,
             "engine": self.engine,
@@ -124,23 +131,29 @@ class SimulationResult:
             "status": self.status,
             "failed_at": self.failed_at,
             "wall_s_per_run": self.wall_s_per_run,
-            "reach_time": float(t[reach[0]]) if reach.size else None,
-            "switch_time": float(t[sw[0]]) if sw.size else None,
+            "reach_time": float(t[reach]) if reach is not None else None,
+            "switch_time": float(t[sw]) if sw is not None else None,
             "final_state": [finite_or_none(v) for v in self.x_final],
-            "max_abs_sigma_after_switch": float(after.max()) if after.size else None,
-            "guard_events": int(g.sum()),
-            "guard_episodes": int(np.count_nonzero(g[1:] & ~g[:-1]) + (1 if g.size and g[0] else 0)),
+            "max_abs_sigma_after_switch": after,
+            "guard_events": events,
+            "guard_episodes": episodes,
             "final_error": [finite_or_none(v) for v in self.final_error],
-            "iae": float(dt * np.abs(self.error).sum()),
-            "ise": float(dt * (self.error**2).sum()),
-            "control_energy": float(dt * (self.u**2).sum()),
+            "iae": float(dt * np.abs(err).sum()),
+            "ise": float(dt * (err**2).sum()),
+            "control_energy": float(dt * (u**2).sum()),
             "control_total_variation": float(du),
-            "peak_abs_u": float(np.abs(self.u).max()) if self.u.size else None,
+            "peak_abs_u": float(np.abs(u).max()) if u.size else None,
             "saturated_fraction": self.saturated_fraction,
             "limits": self.limits,
             "overrides": self.overrides,
             "forced": self.forced,
         }
+
+
+def _first(mask: np.ndarray) -> int | None:
+    """The first index where ``mask`` holds, or None."""
+    k = int(np.argmax(mask)) if mask.size else 0
+    return k if mask.size and mask[k] else None
 
 
 def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float, seed: int) -> np.ndarray:
