@@ -224,3 +224,24 @@ def test_a_zero_disturbance_grid_is_zero(tmp_path):
         assert W.shape == (5000, 3) and not W.any()
     a, b = (simulate(art, "nominal") for _ in range(2))
     assert np.array_equal(a.x, b.x)
+
+
+@needs_cc
+def test_result_arrays_are_reused_only_when_nothing_refers_to_them(paper_artifacts):
+    """The native engine writes a run into the last run's arrays only when no result, view or slice of
+    them is alive: a kept result never changes, a dropped one's memory is used again."""
+    data = lambda res: res.x.__array_interface__["data"][0]  # noqa: E731
+    a = simulate(paper_artifacts, engine="fused")
+    kept = a.x.copy(), a.u.copy()
+    b = simulate(paper_artifacts, engine="fused", overrides={"mu": 120})
+    assert data(a) != data(b)  # a is alive: not reused
+    assert np.array_equal(a.x, kept[0]) and np.array_equal(a.u, kept[1])
+    where = data(b)
+    del b
+    c = simulate(paper_artifacts, engine="fused", overrides={"mu": 120})
+    assert data(c) == where  # b is gone: its memory is used again
+    u = c.u  # a view of the log keeps it alive
+    del c
+    d = simulate(paper_artifacts, engine="fused")
+    assert data(d) != where and np.array_equal(d.x, a.x) and np.array_equal(d.u, a.u)
+    assert not np.array_equal(u, d.u)  # the view still holds the mu = 120 run

@@ -22,6 +22,7 @@ sample, whose index is returned (-1: none).
 from __future__ import annotations
 
 import ctypes
+import sys
 import threading
 from typing import TYPE_CHECKING, Any
 
@@ -314,6 +315,25 @@ class NativeHorizon:
         fn.restype = ctypes.c_long
         self._fn = fn
         self._dll = dll
+        self._buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._lock = threading.Lock()
+
+    def buffers(self, N: int) -> tuple[np.ndarray, np.ndarray]:
+        """Result arrays ``X`` ((N + 1, n)) and ``LOG`` ((N, nlog)) for a run of N samples.
+
+        The arrays of the last run of this length are handed out again when nothing refers to them
+        any more (no result, view or copy of a view: their reference count says so), so repeated
+        runs whose results are dropped (a timing loop, a sweep keeping metrics) write into memory that
+        is already mapped; arrays still referenced are never reused, so a result stays valid.
+        """
+        with self._lock:
+            held = self._buffers.get(N)
+            # references: the dict's tuple, `held` and getrefcount's argument
+            if held is not None and all(sys.getrefcount(a) == 3 for a in held):
+                return held
+            fresh = (np.empty((N + 1, self.n)), np.empty((N, self.nlog)))
+            self._buffers = {N: fresh}  # one length kept: a sweep over dt does not pile up buffers
+            return fresh
 
     def run(
         self,

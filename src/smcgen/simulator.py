@@ -467,15 +467,13 @@ def _native(
     amp = np.array(scaling(amplitude, art.m, "disturbance amplitude"), float)
     freq = np.array(scaling(frequency, art.m, "disturbance frequency"), float)
     th = np.asarray(theta if theta is not None else (), float).reshape(-1)
-    n = art.n
 
     def run(
         x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: Any, NZ: np.ndarray, dt: float, bound: float,
         extras: Sequence[np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
         N = len(NZ)
-        X = np.empty((N + 1, n))
-        LOG = np.empty((N, nh.nlog))
+        X, LOG = nh.buffers(N)  # reused when the last run's result is gone
         ref = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 2), None)
         lim = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 1), None)
         nz = np.ascontiguousarray(NZ, float) if noisy else None
