@@ -743,6 +743,30 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
     return rows
 
 
+def bench_run_costs(art: Artifacts, reps: int) -> dict[str, Any]:
+    """What one sweep run costs in one process, part by part: the whole call with the gate's numbers cached,
+    the gate with a new override (rules, blocks, P, checks, packing), the summary of the result."""
+    from smcgen import gate
+
+    rng = np.random.default_rng(7)
+    man = art.manifest
+    res = simulate(art, "nominal", "adaptive", engine="fused")
+
+    def new_override() -> Any:
+        return gate._resolve(man, "adaptive", "nominal", {"mu": float(rng.uniform(100, 200))}, None, False)
+
+    def full_run() -> Any:
+        r = simulate(art, "nominal", "adaptive", engine="fused", overrides={"mu": float(rng.uniform(100, 200))})
+        return r.summary()
+
+    return {
+        "whole_call": timeit(lambda: simulate(art, "nominal", "adaptive", engine="fused"), reps),
+        "resolve_new_override": timeit(new_override, reps),
+        "summary": timeit(res.summary, reps),
+        "run_with_new_override_and_summary": timeit(full_run, reps),
+    }
+
+
 def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
     """``runs`` Monte Carlo runs on the local process pool and on a Dask LocalCluster (if installed)."""
     from smcgen.apps.sweep import monte_carlo_runs, sweep
@@ -803,6 +827,11 @@ def bench_noop_generate(reps: int) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- report
+
+
+def ms1(t: dict[str, Any]) -> str:
+    """A median in ms, two decimals."""
+    return f"{t['median'] * 1e3:.2f} ms"
 
 
 def ms(t: dict[str, Any] | float) -> str:
@@ -1189,6 +1218,7 @@ def main() -> None:
     print("solve_ivp ...", file=sys.stderr)
     R["ivp"] = [bench_ivp(art, a.ivp_limit, m) for m in ("RK45", "LSODA")]
     print("sweep ...", file=sys.stderr)
+    R["run_costs"] = bench_run_costs(art, 50 if q else 300)
     R["sweep"] = bench_sweep(art, 1000 if q else 10000)
     print("growth ...", file=sys.stderr)
     sizes = [(n, m) for n in (3, 6, 10) + (() if q else (15,)) for m in (1, 2, 3) if m < n]
@@ -1208,6 +1238,7 @@ def main() -> None:
         "loop_variants",
         "grid",
         "step_loop",
+        "run_costs",
     ):
         _drop_last(R[part])
     (HERE / "results.json").write_text(json.dumps(R, indent=1, default=str) + "\n")
@@ -1264,6 +1295,25 @@ def notes(R: dict[str, Any]) -> list[str]:
         f"same flags, `static_aux` only changes inlining). The hand C and the NumPy loop agree with the generated "
         f"code to rounding (x to {R['floor']['agreement']['max_abs_dx']:.0e}).",
     ]
+    rc = R.get("run_costs")
+    sw = R["sweep"]
+    if rc is not None:
+        per_core = sw["workers"] / sw["local"]["runs_per_s"]
+        out.append(
+            f"- **Where a sweep run's time goes** (one process, medians): the whole call with the gate's numbers "
+            f"cached {ms1(rc['whole_call'])}, the gate with a new override (the spec's rules, the blocks, P of (3) "
+            f"and the checks memoised, p packed) {ms1(rc['resolve_new_override'])}, the summary "
+            f"{ms1(rc['summary'])}; a run with a new override and its summary "
+            f"{ms1(rc['run_with_new_override_and_summary'])}. "
+            f"In the sweep a run took {per_core * 1e3:.2f} ms of a core: the rest is the pool (pickling runs and "
+            "rows, the parent writing runs.csv, which shares the two cores with the workers). "
+            "On Dask the workers run the same code; the distance is Dask's own (scheduler, nannies and client "
+            "on the same two cores) and, as configured, its `MALLOC_TRIM_THRESHOLD_` (above)."
+        )
+    out.append(
+        "- **One machine, one run.** The machine is a shared VM: the same hand-written C took 1.44 ms in one "
+        "session and 1.91 ms in another; compare rows of one run (the interleaved rows share the load), not runs."
+    )
     if missed:
         out.append(
             "- **Missed targets.** "

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -362,6 +363,8 @@ def first_bad(X: np.ndarray, LOG: np.ndarray, start: int, stop: int, bound: floa
 
 def scaling(value: Any, m: int, what: str) -> tuple[float, ...]:
     """A disturbance amplitude or frequency factor: one finite number, or m of them."""
+    if type(value) in (float, int) and math.isfinite(value):
+        return (float(value),) * m  # one number, the common case (1.0: the scenario as written)
     arr = np.asarray(value, float).reshape(-1) if np.size(value) else np.empty(0)
     if arr.size == 1:
         arr = np.repeat(arr, m)

@@ -150,6 +150,13 @@ class SimulationResult:
         }
 
 
+def _times(rows: int, dt: float) -> np.ndarray:
+    """t_k = k dt, k < rows: ``np.arange(rows) * dt`` (the same bits) without the integer temporary."""
+    t = np.arange(rows, dtype=float)
+    t *= dt
+    return t
+
+
 def _first(mask: np.ndarray) -> int | None:
     """The first index where ``mask`` holds, or None."""
     k = int(np.argmax(mask)) if mask.size else 0
@@ -430,7 +437,7 @@ def simulate(
         engine=engine,
         scenario=scen["name"],
         dt=dt,
-        t=np.arange(rows) * dt,
+        t=_times(rows, dt),
         x=X[:rows],
         x_final=X[rows],
         u=LOG[:rows, :m],
