@@ -131,7 +131,7 @@ def test_two_input_plant(tmp_path):
     assert np.array_equal(got, want)
 
 
-def test_cli_export(tmp_path):
+def test_cli_export(tmp_path, paper_artifacts):
     res = subprocess.run(
         [
             sys.executable,
@@ -142,7 +142,7 @@ def test_cli_export(tmp_path):
             "--law",
             "adaptive",
             "--artifacts",
-            str(tmp_path / "art"),
+            str(paper_artifacts.folder),
             "-o",
             str(tmp_path / "x"),
         ],
@@ -169,7 +169,7 @@ def test_cli_export(tmp_path):
             "--scenario",
             "nope",
             "--artifacts",
-            str(tmp_path / "art"),
+            str(paper_artifacts.folder),
             "-o",
             str(tmp_path / "y"),
         ],

@@ -179,7 +179,7 @@ def test_noise_seed_override(paper_artifacts):
         simulate(paper_artifacts, "noise", noise_seed=-1)
 
 
-def test_cli_engine_fused(tmp_path):
+def test_cli_engine_fused(tmp_path, paper_artifacts):
     import json
     import subprocess
     import sys
@@ -195,7 +195,7 @@ def test_cli_engine_fused(tmp_path):
             "--engine",
             "fused",
             "--artifacts",
-            str(tmp_path / "art"),
+            str(paper_artifacts.folder),  # current: the command runs them, generates nothing
             "-o",
             str(out),
         ],

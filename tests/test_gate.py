@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc
+from conftest import PAPER_SPEC, needs_cc, shared_artifacts
 from smcgen._toml import read_toml
 from smcgen.design import derive
 from smcgen.errors import SpecError, VerificationError
@@ -76,10 +76,10 @@ def _dump_toml(raw: dict) -> str:
     ],
     ids=["F", "mu-Q", "plant.c-gamma", "dt-x0", "coupled4-F-k1"],
 )
-def test_an_override_is_the_spec_written_with_it(tmp_path, spec, overrides) -> None:
+def test_an_override_is_the_spec_written_with_it(tmp_path, tmp_path_factory, spec, overrides) -> None:
     """Same p (P re-solved from (3)), same trajectory, bit for bit, in both engines."""
     raw = read_toml(spec)
-    base = load_artifacts(generate(spec, tmp_path / "base", quiet=True))
+    base = shared_artifacts(tmp_path_factory, spec)  # the spec's own artifacts, generated once per session
     scen = base.manifest.default_scenario
     written = _artifacts_of(apply_overrides(raw, overrides, scen), tmp_path, "written")
     for engine in ("loop", "fused"):
@@ -93,9 +93,9 @@ def test_an_override_is_the_spec_written_with_it(tmp_path, spec, overrides) -> N
 
 
 @pytest.mark.parametrize("spec", [PAPER_SPEC, COUPLED4])
-def test_the_spec_path_and_the_gate_solve_3_alike(paper_artifacts, spec, tmp_path) -> None:
+def test_the_spec_path_and_the_gate_solve_3_alike(paper_artifacts, spec, tmp_path_factory) -> None:
     """derive() (control.lyap, method scipy) and the gate (SciPy) give the same P, bit for bit."""
-    art = paper_artifacts if spec == PAPER_SPEC else load_artifacts(generate(spec, tmp_path / "a", quiet=True))
+    art = paper_artifacts if spec == PAPER_SPEC else shared_artifacts(tmp_path_factory, spec)
     P_spec = derive(load_spec(spec)).lyap.P
     assert np.array_equal(art.resolve().P, P_spec)
 

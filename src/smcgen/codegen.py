@@ -18,7 +18,10 @@ The controller state layout of each law is its own (``Law.state_names``), record
 from __future__ import annotations
 
 import hashlib
+import json
 import tempfile
+import threading
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -328,12 +331,30 @@ def regenerate(
     from .spec import parse_spec
     from .verify import run_checks
 
+    # the same spec content gives the same artifacts (a pure function of it and of this process's code):
+    # a process that checks several copies of one artifact set (a test session, a tool walking folders)
+    # derives them once
+    key = json.dumps(raw, sort_keys=True, default=repr)
+    with _REGENERATED_LOCK:
+        hit = _REGENERATED.get(key)
+        if hit is not None:
+            _REGENERATED.move_to_end(key)
+            return dict(hit[0]), hit[1]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         design = derive(parse_spec(raw, source=source))
         checks = run_checks(design)
     forced = any(not c.passed and c.assumption for c in checks)
-    return render_artifacts(design, checks=[c.as_dict() for c in checks], forced=forced)
+    produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=forced)
+    with _REGENERATED_LOCK:
+        _REGENERATED[key] = (dict(produced), manifest)
+        while len(_REGENERATED) > 4:
+            _REGENERATED.popitem(last=False)
+    return produced, manifest
+
+
+_REGENERATED: OrderedDict[str, tuple[dict[str, bytes], Manifest]] = OrderedDict()
+_REGENERATED_LOCK = threading.Lock()
 
 
 def write_artifacts(

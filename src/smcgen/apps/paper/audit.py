@@ -120,10 +120,17 @@ class Audit:
         else:
             self.spec_path = Path(spec_path)
             self.spec = smcgen.load_spec(self.spec_path)
-        self.design = smcgen.derive(self.spec) if design is None else design
-        if checks is None:
-            checks = smcgen.run_checks(self.design)
-        self.checks: dict[str, Check] = {c.name: c for c in checks}
+        # derived and checked when an item first needs them (an item about notation needs neither)
+        self._design, self._checks = design, checks
+
+    @cached_property
+    def design(self) -> Design:
+        return smcgen.derive(self.spec) if self._design is None else self._design
+
+    @cached_property
+    def checks(self) -> dict[str, Check]:
+        checks = smcgen.run_checks(self.design) if self._checks is None else self._checks
+        return {c.name: c for c in checks}
 
     def check(self, name: str) -> str:
         c = self.checks[name]
