@@ -1090,6 +1090,8 @@ def write_report(R: dict[str, Any], path: Path) -> None:
             L += [f"**{label}**: {part['wall']}; the ten slowest:", "", "| s | test |", "| --- | --- |"]
             L += [f"| {s} | `{name}` |" for s, name in part["slowest"]]
             L.append("")
+        if S.get("where"):
+            L += [*S["where"], ""]
     L += notes(R)
     path.write_text("\n".join(L) + "\n")
 
