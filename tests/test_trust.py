@@ -26,11 +26,11 @@ import pytest
 
 import badinputs as bi
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen._hashing import file_sha256, spec_hash
+from smcgen._hashing import spec_hash
 from smcgen._toml import read_toml
 from smcgen.cache import trust_record
 from smcgen.errors import SmcgenWarning
-from smcgen.manifest import manifest_digest, read_manifest
+from smcgen.manifest import read_manifest
 from smcgen.pipeline import generate
 from smcgen.runtime import UntrustedArtifacts, load_artifacts, provenance, trust
 from smcgen.simulator import simulate
@@ -54,16 +54,8 @@ def _cli(*args, cwd=None, env=None, timeout=600):
     )
 
 
-def _reseal(folder: Path, edit=None) -> None:
-    """Recompute every hash of the manifest after an edit (what anyone can do: the digest is public)."""
-    path = folder / "manifest.json"
-    man = json.loads(path.read_text())
-    if edit is not None:
-        edit(man)
-    for fname in man["files"]:
-        man["files"][fname] = file_sha256(folder / fname)
-    man["manifest_sha256"] = manifest_digest(man)
-    path.write_text(json.dumps(man, indent=1, sort_keys=True))
+# recompute every hash of the manifest after an edit (what anyone can do: the digest is public)
+_reseal = bi._reseal
 
 
 @pytest.fixture
