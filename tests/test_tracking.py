@@ -271,3 +271,18 @@ def test_state_names_that_would_clash_with_the_new_columns(state):
         "plant.states: expected state names that differ from the columns of trajectory.csv with actuator limits "
         f"and a reference (ucmd1..ucmd1, ref_<state>), found {state!r}"
     )
+
+
+def test_verify_defaults_x1_ref_as_the_runtime_does(c4):
+    """Without x1_ref, (6)'s scale is the x1 part of x0 - x_r(0) in verify as in the gate (the same doubles)."""
+    from smcgen.design import derive
+    from smcgen.spec import load_spec
+    from smcgen.verify.base import numeric_values
+
+    d = derive(load_spec(C4_SPEC))
+    x0 = np.array([0.5, -0.3])
+    expected = {"track": (x0 - c4_ref(0.0)[0][:2]).tolist(), "nominal": x0.tolist()}  # by hand
+    for scen, want in expected.items():
+        ran = [float(v) for v in np.ravel(c4.resolve(scenario=scen, law="adaptive").values["x1_ref"])]
+        checked = [float(numeric_values(d, scen, exact=True)[s]) for s in d.sym["x1_ref"][: d.n - d.m]]
+        assert ran == want and checked == want, (scen, ran, checked)

@@ -432,7 +432,7 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool, rf: Any = N
     ref_exprs = None
     if isinstance(raw, dict) and "reference" in raw:
         ref_exprs = _reference_expressions(w, raw["reference"], plant)
-    ref0 = None if ref_exprs is None else _at_zero(ref_exprs, plant, f"{w}.reference")
+    ref0 = None if ref_exprs is None else reference_at_zero(ref_exprs, plant, f"{w}.reference")
     nums = rules.scenario_values(name, raw, plant.n, plant.m, x1_ref_given, ref0)
     dist = raw["disturbance"]
     if not isinstance(dist, list) or not all(isinstance(d, str) for d in dist):
@@ -510,7 +510,8 @@ def _numeric(exprs: Any, plant: Plant) -> Any:
     return ca.Function("f", [tsym], [ca.vertcat(*[to_casadi(e.xreplace(vals), memo) for e in exprs])])
 
 
-def _at_zero(exprs: tuple[sp.Expr, ...], plant: Plant, where: str) -> tuple[float, ...]:
+def reference_at_zero(exprs: tuple[sp.Expr, ...], plant: Plant, where: str) -> tuple[float, ...]:
+    """The signals' values at t = 0 with the plant's parameter values (x_r(0) of CONTRACT.md 5.2)."""
     vals = plant.parameter_values
     t = sp.Symbol("t", real=True)
     out = []

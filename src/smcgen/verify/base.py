@@ -19,6 +19,7 @@ from sympy.printing.str import StrPrinter
 
 from ..design import Design
 from ..lyapunov import solve_P_exact
+from ..spec import reference_at_zero
 
 RESIDUAL_TOL = 1e-9  # relative residual of (3) and of the numeric identity coefficients
 EXACT_MATCH_TOL = 1e-12  # control.lyap's P against SymPy's exact P, relative
@@ -210,17 +211,25 @@ def _rational(v: sp.Expr | float) -> sp.Rational:
 
 
 def numeric_values(d: Design, scenario: str | None = None, exact: bool = False) -> dict[sp.Symbol, sp.Expr]:
-    """The design's parameter values, with x1_ref defaulted to the scenario's x1(0).
+    """The design's parameter values, with x1_ref defaulted as the runtime does (CONTRACT.md 5.2).
 
+    The default x1_ref is the x1 part of the scenario's x0, or of x0 - x_r(0) where the scenario
+    tracks a reference x_r (the same doubles as :func:`smcgen.gate.resolve`).
     ``exact=True`` keeps the spec's rationals and turns floats (P from
     ``control.lyap``) into the exact rationals they are; otherwise 17-digit Floats.
     """
     vals = dict(d.values)
     r = d.n - d.m
     if any(vals.get(s) is None for s in d.sym["x1_ref"]):
-        x0 = d.spec.scenario(scenario).x0
+        sc = d.spec.scenario(scenario)
+        x0 = sc.x0
+        if sc.reference is None or sc.reference.zero:
+            default = [sp.Rational(repr(x0[i])) for i in range(r)]
+        else:
+            ref0 = reference_at_zero(sc.reference.expressions, d.spec.plant, f"scenario.{sc.name}.reference")
+            default = [sp.Rational(float(x0[i]) - ref0[i]) for i in range(r)]
         for i, s in enumerate(d.sym["x1_ref"]):
-            vals[s] = sp.Rational(repr(x0[i])) if i < r else None
+            vals[s] = default[i] if i < r else None
     if exact:
         return {k: _rational(v) for k, v in vals.items() if v is not None}
     return {k: sp.Float(float(v), 17) for k, v in vals.items() if v is not None}
