@@ -42,9 +42,12 @@ _NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
 def _comparable(text: str) -> tuple[list[str], list[float]]:
-    """Text skeleton and numbers; lines about escape times of the chaotic transient are left
-    out, since those amplify last-bit differences of libm between CPUs (the audit says so)."""
+    """Text skeleton and numbers; the escape times of the chaotic transient (the lines about them
+    and the last cell of the chaos table's rows) are left out, since those amplify last-bit
+    differences of libm and SciPy between machines and installs (the audit says they are
+    ill-conditioned: DOP853 at rtol 1e-8 gave 385.1 on one install and 325.1 on another)."""
     lines = [ln for ln in text.splitlines() if "escape" not in ln]
+    lines = [ln.rsplit("|", 2)[0] if "DOP853 rtol=" in ln and ln.startswith("|") else ln for ln in lines]
     body = "\n".join(lines)
     return _NUMBER.sub("#", body).splitlines(), [float(x) for x in _NUMBER.findall(body)]
 
