@@ -514,6 +514,37 @@ def disturbance_bound(d: Design, scenario: str) -> float:
     return float(np.linalg.norm(W, axis=0).max())
 
 
+def rename(e: sp.Basic, rep: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, sp.Basic] | None = None) -> sp.Basic:
+    """``e.xreplace(rep)`` for a renaming of leaves, each shared sub-expression visited once.
+
+    ``Basic.xreplace`` walks an expression as a tree: a sub-tree that a law uses many times (s, sigma,
+    phi in u) is walked every time it occurs, and the laws of a 15-state plant share a lot
+    (1 s of its verification).  Here every distinct sub-expression is rebuilt once (``memo``, by
+    SymPy's structural equality, may be shared between calls with the same ``rep``).  Call it with
+    evaluation off where the tree must stay as given.
+    """
+    memo = {} if memo is None else memo
+    stack: list[tuple[sp.Basic, bool]] = [(e, False)]
+    while stack:  # iterative post-order: deep expressions do not meet the recursion limit
+        node, done = stack.pop()
+        if node in memo:
+            continue
+        if node in rep:
+            memo[node] = rep[node]
+            continue
+        args = node.args
+        if not args:
+            memo[node] = node
+            continue
+        if not done:
+            stack.append((node, True))
+            stack.extend((a, False) for a in args if a not in memo)
+            continue
+        new = [memo[a] for a in args]
+        memo[node] = node.func(*new) if any(n is not a for n, a in zip(new, args, strict=True)) else node
+    return memo[e]
+
+
 def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cse: bool = False) -> Callable[..., Any]:
     """``sympy.lambdify(args, expr, modules, cse=cse)``, the arguments renamed to plain names first.
 
@@ -523,16 +554,30 @@ def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cs
     same assumptions (so the expression is rebuilt the same) and printable names; SymPy's printer and
     its ``cse`` are used as they are.  The renaming is done with SymPy's evaluation off: only leaves change,
     so the tree is the one given (evaluating it again, Max's and Piecewise's simplifications, costs more than
-    the printing).
+    the printing).  ``use_imps=False``: no ``implemented_function`` is ever in a design, and looking for one
+    walks the expression as a tree, not a DAG (0.5-0.7 s of the verification of a 15-state plant).
+    The common sub-expressions are found in the order the expressions are stored (:func:`_cse_as_built`).
     """
     names = [sp.Symbol(f"_smcgen_arg{k}", **a.assumptions0) for k, a in enumerate(args)]
-    rep = dict(zip(args, names, strict=True))
+    rep: dict[sp.Basic, sp.Basic] = dict(zip(args, names, strict=True))
+    memo: dict[sp.Basic, sp.Basic] = {}
     with evaluate(False):  # a renaming: the same tree, not evaluated again (Max's and Piecewise's eval are slow)
         if isinstance(expr, (list, tuple)):
-            body: Any = [sp.sympify(e).xreplace(rep) for e in expr]
+            body: Any = [rename(sp.sympify(e), rep, memo) for e in expr]
         else:
-            body = sp.sympify(expr).xreplace(rep)
-    return sp.lambdify(names, body, modules=modules, cse=cse, dummify=False)
+            body = rename(sp.sympify(expr), rep, memo)
+    common: Any = _cse_as_built if cse else False
+    return sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False)
+
+
+def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
+    """SymPy's ``cse`` with the arguments in the order they are stored (``order="none"``), for lambdify.
+
+    The canonical order sorts the arguments of every Add and Mul by a key that counts the nodes of the
+    sub-tree as a tree (about a quarter of the CSE of a 15-state plant's laws); the expressions are the
+    same either way, only the evaluation order of a sum's terms can differ (rounding-level).
+    """
+    return sp.cse(exprs, list=False, order="none")
 
 
 def _sigma0(d: Design, scenario: str) -> np.ndarray:
