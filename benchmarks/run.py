@@ -681,8 +681,29 @@ def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
     }
 
 
-def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
+def bench_growth(sizes: list[tuple[int, int]], rounds: int = 3) -> list[dict[str, Any]]:
+    """Cold regeneration of each chain plant, ``rounds`` times round-robin over the sizes (a load or a slow
+    spell of the shared machine falls on every size alike); each column is the median over the rounds."""
+    runs: dict[tuple[int, int], list[dict[str, Any]]] = {}
+    for k in range(rounds):
+        for row in _growth_round(sizes, verbose=k == rounds - 1):
+            runs.setdefault((row["n"], row["m"]), []).append(row)
+    out = []
+    for n, m in sizes:
+        rs = runs[(n, m)]
+        row = dict(rs[-1])
+        for key in ("parse", "derive", "verify", "generate", "compile_load", "total", "fused_ns_per_step"):
+            row[key] = float(np.median([r[key] for r in rs]))
+        row["total_all"] = [r["total"] for r in rs]
+        row["rounds"] = len(rs)
+        row["failed_checks"] = sorted({c for r in rs for c in r["failed_checks"]})
+        out.append(row)
+    return out
+
+
+def _growth_round(sizes: list[tuple[int, int]], verbose: bool) -> list[dict[str, Any]]:
     from chain_plants import chain_spec
+    from sympy.core.cache import clear_cache
 
     from smcgen.codegen import write_artifacts
     from smcgen.design import derive
@@ -698,6 +719,7 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
             spec_path = tmp / "spec.toml"
             spec_path.write_text(chain_spec(n, m))
             row: dict[str, Any] = {"n": n, "m": m}
+            clear_cache()  # SymPy's: every run derives cold, not from the previous round's sub-expressions
             t = [time.perf_counter()]
             spec = load_spec(spec_path)
             t.append(time.perf_counter())
@@ -729,11 +751,12 @@ def bench_growth(sizes: list[tuple[int, int]]) -> list[dict[str, Any]]:
             row["simulate_status"] = res.status
             row["fused_first_use_s"] = t0 - t[5]
             rows.append(row)
-            print(
-                f"  n = {n:2d}, m = {m}: total {row['total']:.2f} s (derive {row['derive']:.2f}, verify "
-                f"{row['verify']:.2f}, generate {row['generate']:.2f}, compile {row['compile_load']:.2f})",
-                file=sys.stderr,
-            )
+            if verbose:
+                print(
+                    f"  n = {n:2d}, m = {m}: total {row['total']:.2f} s (derive {row['derive']:.2f}, verify "
+                    f"{row['verify']:.2f}, generate {row['generate']:.2f}, compile {row['compile_load']:.2f})",
+                    file=sys.stderr,
+                )
             shutil.rmtree(tmp, ignore_errors=True)
     finally:
         if old is None:
@@ -1036,7 +1059,9 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         )
     L.append("")
     L.append(
-        "Seconds, one cold run each (empty compile cache). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
+        f"Seconds, medians of {R['growth'][0].get('rounds', 1)} cold runs each (empty compile cache, SymPy's "
+        "cache cleared; the sizes run round-robin, so a slow spell of the machine falls on all of them; total "
+        "min..max in the notes). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
         "not a plant of form (1)-(2). "
         + (
             "Checks that failed (emitted with force): "
@@ -1156,10 +1181,13 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
     g = {(r["n"], r["m"]): r["total"] for r in R["growth"]}
     if (3, 1) in g and (15, 3) in g:
         ratio = g[(15, 3)] / g[(3, 1)]
+        every = {(r["n"], r["m"]): r.get("total_all", [r["total"]]) for r in R["growth"]}
+        per_round = [a / b for a, b in zip(every[(15, 3)], every[(3, 1)], strict=False)]
+        spread = f"; round by round {min(per_round):.1f}..{max(per_round):.1f}×" if len(per_round) > 1 else ""
         out.append(
             {
                 "target": "regeneration n = 15, m = 3 within 5× of n = 3, m = 1 (aim 3×)",
-                "measured": f"{ratio:.1f}× ({g[(15, 3)]:.2f} s / {g[(3, 1)]:.2f} s)",
+                "measured": f"{ratio:.1f}× ({g[(15, 3)]:.2f} s / {g[(3, 1)]:.2f} s, medians{spread})",
                 "met": ratio <= 5,
             }
         )

@@ -602,7 +602,9 @@ def switching_target(name: str, z: sp.Expr, delta: sp.Expr) -> sp.Expr:
     if name == "sign":
         return sp.sign(z)
     if name == "sat":
-        return sp.Min(sp.Max(z / delta, -1), 1)
+        q = z / delta  # min(max(q, -1), 1) as written (SymPy's evaluation of Max/Min factors pairs: slow)
+        fold = not q.free_symbols
+        return sp.Min(sp.Max(q, -1, evaluate=fold), 1, evaluate=fold)
     if name == "tanh":
         return sp.tanh(z / delta)
     raise ValueError(f"switching: expected sign, sat or tanh, found {name!r}")
