@@ -798,16 +798,25 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
         art, runs, seed=1, x0_spread=0.1, amplitude=(0.5, 2.0), frequency=(0.5, 2.0), vary={"mu": (100.0, 200.0)}
     )
     sweep(art, todo[:64], progress=False)  # warm: the workers' libraries are in the cache
+    import resource
+
+    def cpu(who: int) -> float:
+        ru = resource.getrusage(who)
+        return ru.ru_utime + ru.ru_stime
+
+    p0, c0 = cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = sweep(art, todo, progress=False)
     wall = time.perf_counter() - t0
+    # the pool's workers are reaped when the sweep ends, so their CPU time is the children's
+    parent_cpu, workers_cpu = cpu(resource.RUSAGE_SELF) - p0, cpu(resource.RUSAGE_CHILDREN) - c0
     res: dict[str, Any] = {
         "runs": runs,
         "wall_s": wall,
         "workers": os.cpu_count(),
         "ok": sum(r["status"] == "ok" for r in out),
         "varied": "x0 +- 0.1, amplitude 0.5..2, frequency 0.5..2, mu 100..200",
-        "local": {"wall_s": wall, "runs_per_s": runs / wall},
+        "local": {"wall_s": wall, "runs_per_s": runs / wall, "parent_cpu_s": parent_cpu, "workers_cpu_s": workers_cpu},
     }
     try:
         from dask.distributed import Client, LocalCluster
@@ -1060,8 +1069,8 @@ def write_report(R: dict[str, Any], path: Path) -> None:
     L.append("")
     L.append(
         f"Seconds, medians of {R['growth'][0].get('rounds', 1)} cold runs each (empty compile cache, SymPy's "
-        "cache cleared; the sizes run round-robin, so a slow spell of the machine falls on all of them; total "
-        "min..max in the notes). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
+        "cache cleared; the sizes run round-robin, so a slow spell of the machine falls on all of them; the "
+        "target ratio round by round in the targets table). (n, m) = (3, 3) has no x1 (n - m = 0) and is "
         "not a plant of form (1)-(2). "
         + (
             "Checks that failed (emitted with force): "
@@ -1335,10 +1344,31 @@ def notes(R: dict[str, Any]) -> list[str]:
             f"and the checks memoised, p packed) {ms1(rc['resolve_new_override'])}, the summary "
             f"{ms1(rc['summary'])}; a run with a new override and its summary "
             f"{ms1(rc['run_with_new_override_and_summary'])}. "
-            f"In the sweep a run took {per_core * 1e3:.2f} ms of a core: the rest is the pool (pickling runs and "
-            "rows, the parent writing runs.csv, which shares the two cores with the workers). "
+            f"In the sweep a run took {per_core * 1e3:.2f} ms of a core"
+            + (
+                f" ({sw['local']['workers_cpu_s'] / sw['runs'] * 1e3:.2f} ms of the workers' CPU per run, their start "
+                f"included, and {sw['local']['parent_cpu_s'] / sw['runs'] * 1e3:.3f} ms of the parent's)"
+                if "workers_cpu_s" in sw["local"]
+                else ""
+            )
+            + ": what is not the whole call is the gate and the summary above, the pool's pickling of runs and "
+            "rows, and the workers' start (importing NumPy and CasADi, loading the artifacts). "
             "On Dask the workers run the same code; the distance is Dask's own (scheduler, nannies and client "
             "on the same two cores) and, as configured, its `MALLOC_TRIM_THRESHOLD_` (above)."
+        )
+    g = {(r["n"], r["m"]): r for r in R["growth"]}
+    if (3, 1) in g and (15, 3) in g:
+        a, b = g[(3, 1)], g[(15, 3)]
+        out.append(
+            f"- **Regeneration growth.** n = 15, m = 3 against n = 3, m = 1 (medians): derive {b['derive']:.2f} s "
+            f"against {a['derive']:.2f}, verify {b['verify']:.2f} against {a['verify']:.2f}, compile and load "
+            f"{b['compile_load']:.2f} against {a['compile_load']:.2f} (the C grows from {a['c_bytes']} to "
+            f"{b['c_bytes']} bytes). Verification is the symbolic checks plus the code checks' `lambdify` of every "
+            "law (SymPy's CSE and printing of the laws' expressions: the largest single part at n = 15). Cut in "
+            "this round: SymPy's `Max`/`Min` evaluation in the sat branch (it factors the difference of every "
+            "argument pair: 0.8 s of the n = 15 derivation), `lambdify`'s renaming as a tree walk and its search "
+            "for implemented functions (about a third of the code checks' `lambdify`); every check still runs, "
+            "exact where the numbers are rational, with the same results."
         )
     out.append(
         "- **One machine, one run.** The machine is a shared VM: the same hand-written C took 1.44 ms in one "
