@@ -804,6 +804,16 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
         ru = resource.getrusage(who)
         return ru.ru_utime + ru.ru_stime
 
+    def whole_call() -> float:
+        """The fused whole call, timed next to a sweep (the shared machine's speed drifts within a run)."""
+        ts = []
+        for _ in range(60):
+            t = time.perf_counter()
+            simulate(art, "nominal", "adaptive", engine="fused")
+            ts.append(time.perf_counter() - t)
+        return statistics.median(ts)
+
+    before = whole_call()
     p0, c0 = cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = sweep(art, todo, progress=False)
@@ -816,7 +826,13 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
         "workers": os.cpu_count(),
         "ok": sum(r["status"] == "ok" for r in out),
         "varied": "x0 +- 0.1, amplitude 0.5..2, frequency 0.5..2, mu 100..200",
-        "local": {"wall_s": wall, "runs_per_s": runs / wall, "parent_cpu_s": parent_cpu, "workers_cpu_s": workers_cpu},
+        "local": {
+            "wall_s": wall,
+            "runs_per_s": runs / wall,
+            "parent_cpu_s": parent_cpu,
+            "workers_cpu_s": workers_cpu,
+            "whole_call_s": (before + whole_call()) / 2,
+        },
     }
     try:
         from dask.distributed import Client, LocalCluster
@@ -837,10 +853,17 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
             Client(cluster) as client,
         ):
             sweep(art, todo[:64], executor=client, progress=False)
+            before = whole_call()
             t0 = time.perf_counter()
             out = sweep(art, todo, executor=client, progress=False)
             dwall = time.perf_counter() - t0
-        res[key] = {"wall_s": dwall, "runs_per_s": runs / dwall, "ok": sum(r["status"] == "ok" for r in out)}
+            after = whole_call()
+        res[key] = {
+            "wall_s": dwall,
+            "runs_per_s": runs / dwall,
+            "ok": sum(r["status"] == "ok" for r in out),
+            "whole_call_s": (before + after) / 2,
+        }
     return res
 
 
@@ -1180,11 +1203,17 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
         rate = sw.get(key, {}).get("runs_per_s")
         if rate is None:
             continue
+        # the limit at the whole call timed next to this sweep (the machine's speed drifts within a run);
+        # the one of the engines table beside it
+        near = sw[key].get("whole_call_s")
+        lim = sw["workers"] / near if near else limit
+        also = f"; {rate / limit:.0%} of {limit:.0f} at the table's {fz * 1e3:.2f} ms" if near else ""
         out.append(
             {
                 "target": f"sweep runs/s ≥ 90 % of cores ÷ fused whole call ({label}, {sw['workers']} cores)",
-                "measured": f"{rate:.0f} runs/s = {rate / limit:.0%} of {limit:.0f}",
-                "met": rate >= 0.9 * limit,
+                "measured": f"{rate:.0f} runs/s = {rate / lim:.0%} of {lim:.0f}"
+                + (f" (whole call timed beside the sweep: {near * 1e3:.2f} ms{also})" if near else ""),
+                "met": rate >= 0.9 * lim,
             }
         )
     g = {(r["n"], r["m"]): r["total"] for r in R["growth"]}
