@@ -61,3 +61,24 @@ def test_noop_generate_imports_no_heavy_library(tmp_path: Path) -> None:
     assert "is current" in proc.stderr, proc.stderr  # the no-op path, not a regeneration
     assert out["heavy"] == [], f"a no-op generate imported {out['heavy']}"
     assert {p.name: p.read_bytes() for p in art.iterdir()} == before
+
+
+def test_a_spec_without_its_tables_is_refused_before_casadi_is_imported(tmp_path: Path) -> None:
+    """``generate`` reads the spec before it imports the code generation (CasADi) and the derivation.
+
+    (The spec's expressions are checked with CasADi's own arithmetic, so a spec refused for an
+    expression has imported it; one refused for its structure has not.)"""
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n')
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROBE, str(bad), str(tmp_path / "out"), "casadi"],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, SMCGEN_CACHE=str(tmp_path / "cache")),
+        timeout=120,
+    )
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["code"] == 2, proc.stderr
+    assert "missing required key" in proc.stderr, proc.stderr
+    assert out["heavy"] == [], "a spec refused for its structure imported CasADi"
+    assert not (tmp_path / "out").exists()

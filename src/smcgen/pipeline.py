@@ -47,14 +47,15 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
             if not quiet:
                 log.info("%s is current for %s: nothing to do", current, spec)
             return current
+    from .spec import Spec, load_spec
+
+    if not isinstance(spec, Spec):
+        spec = load_spec(spec)  # a bad spec is refused before CasADi and the derivation are imported
     from .codegen import write_artifacts
     from .design import derive
-    from .spec import Spec, load_spec
     from .verify import run_checks
     from .verify.artifacts import code_checks, gates_generation
 
-    if not isinstance(spec, Spec):
-        spec = load_spec(spec)
     design = derive(spec)
     # the design's checks, then its generated functions against an independent evaluation (issue 10)
     checks = run_checks(design) + code_checks(design)
