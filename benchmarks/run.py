@@ -804,14 +804,31 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
         ru = resource.getrusage(who)
         return ru.ru_utime + ru.ru_stime
 
-    def whole_call() -> float:
-        """The fused whole call, timed next to a sweep (the shared machine's speed drifts within a run)."""
-        ts = []
-        for _ in range(60):
+    def whole_call() -> tuple[float, float]:
+        """The fused whole call of the paper run and of the sweep's own runs (their x0, disturbance and mu),
+        interleaved and timed next to a sweep (the shared machine's speed drifts within a run)."""
+        paper, own = [], []
+        for k in range(60):
             t = time.perf_counter()
             simulate(art, "nominal", "adaptive", engine="fused")
-            ts.append(time.perf_counter() - t)
-        return statistics.median(ts)
+            paper.append(time.perf_counter() - t)
+            run = todo[k]
+            t = time.perf_counter()
+            simulate(
+                art,
+                "nominal",
+                "adaptive",
+                engine="fused",
+                overrides=run.get("overrides"),
+                x0=run.get("x0"),
+                disturbance_amplitude=run.get("disturbance_amplitude", 1.0),
+                disturbance_frequency=run.get("disturbance_frequency", 1.0),
+            )
+            own.append(time.perf_counter() - t)
+        return statistics.median(paper), statistics.median(own)
+
+    def around(a: tuple[float, float], b: tuple[float, float]) -> dict[str, float]:
+        return {"whole_call_s": (a[0] + b[0]) / 2, "own_runs_whole_call_s": (a[1] + b[1]) / 2}
 
     before = whole_call()
     p0, c0 = cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
@@ -831,7 +848,7 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
             "runs_per_s": runs / wall,
             "parent_cpu_s": parent_cpu,
             "workers_cpu_s": workers_cpu,
-            "whole_call_s": (before + whole_call()) / 2,
+            **around(before, whole_call()),
         },
     }
     try:
@@ -862,7 +879,7 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
             "wall_s": dwall,
             "runs_per_s": runs / dwall,
             "ok": sum(r["status"] == "ok" for r in out),
-            "whole_call_s": (before + after) / 2,
+            **around(before, after),
         }
     return res
 
@@ -917,7 +934,13 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         "# Benchmarks",
         "",
         "Written by `python benchmarks/run.py` (do not edit by hand); raw numbers in `benchmarks/results.json`.",
-        f"Machine: {R['machine']}. {R['when']}.",
+        f"Machine: {R['machine']}. {R['when']}."
+        + (
+            f" The hypervisor took {R['steal']:.0%} of the busy CPU time during the run (steal, /proc/stat): "
+            "the shared machine's speed is not constant, compare rows of one run."
+            if R.get("steal") is not None
+            else ""
+        ),
         "",
         "The paper scenario: plasma torch (34), law `adaptive`, scenario `nominal`: 20 s, dt = 1 ms, "
         "N = 20000 samples, every sample logged (x, u, s, sigma, vhat, mode, guard, switched).",
@@ -1205,14 +1228,23 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
             continue
         # the limit at the whole call timed next to this sweep (the machine's speed drifts within a run);
         # the one of the engines table beside it
-        near = sw[key].get("whole_call_s")
-        lim = sw["workers"] / near if near else limit
-        also = f"; {rate / limit:.0%} of {limit:.0f} at the table's {fz * 1e3:.2f} ms" if near else ""
+        near, own = sw[key].get("whole_call_s"), sw[key].get("own_runs_whole_call_s")
+        if near and own:
+            # parallel efficiency: the rate against the cores' worth of the sweep's own runs, each a whole call
+            # (their disturbances differ from the paper run's, and so does the cost of their arithmetic);
+            # beside it the paper run's whole call, timed at the same moment, and the engines table's
+            lim = sw["workers"] / own
+            measured = (
+                f"{rate:.0f} runs/s = {rate / lim:.0%} of {lim:.0f} (the sweep's runs, each a whole call of "
+                f"{own * 1e3:.2f} ms beside the sweep); {rate * near / sw['workers']:.0%} of the paper run's "
+                f"{near * 1e3:.2f} ms then, {rate / limit:.0%} of the engines table's {fz * 1e3:.2f} ms"
+            )
+        else:
+            lim, measured = limit, f"{rate:.0f} runs/s = {rate / limit:.0%} of {limit:.0f}"
         out.append(
             {
                 "target": f"sweep runs/s ≥ 90 % of cores ÷ fused whole call ({label}, {sw['workers']} cores)",
-                "measured": f"{rate:.0f} runs/s = {rate / lim:.0%} of {lim:.0f}"
-                + (f" (whole call timed beside the sweep: {near * 1e3:.2f} ms{also})" if near else ""),
+                "measured": measured,
                 "met": rate >= 0.9 * lim,
             }
         )
@@ -1241,6 +1273,24 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _cpu_ticks() -> list[int] | None:
+    """The machine's CPU time counters (/proc/stat: user, nice, system, idle, iowait, irq, softirq, steal)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+
+
+def _steal_share(a: list[int] | None, b: list[int] | None) -> float | None:
+    """The share of the busy CPU time the hypervisor took (steal) between two readings of /proc/stat."""
+    if a is None or b is None:
+        return None
+    d = [y - x for x, y in zip(a, b, strict=True)]
+    busy = sum(d) - d[3] - d[4]  # all but idle and iowait
+    return d[7] / busy if busy > 0 else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, a 1000-run sweep, n <= 10")
@@ -1261,6 +1311,7 @@ def main() -> None:
         f"{np.__version__}",
         "when": time.strftime("%Y-%m-%d %H:%M"),
     }
+    cpu0 = _cpu_ticks()
     print("regeneration ...", file=sys.stderr)
     R["regenerate"] = bench_regenerate(3 if not q else 1, 21)
     art = ensure_artifacts(SPEC, tmp / "art", quiet=True)
@@ -1293,6 +1344,7 @@ def main() -> None:
     R["growth"] = bench_growth(sizes)
     print("no-op generate ...", file=sys.stderr)
     R["noop_generate"] = bench_noop_generate(5 if q else 11)
+    R["steal"] = _steal_share(cpu0, _cpu_ticks())
     R["targets"] = targets(R)
     for part in (
         "floor",
