@@ -912,6 +912,36 @@ def ms(t: dict[str, Any] | float) -> str:
     return f"{t * 1e3:.2f}"
 
 
+HISTORY = HERE / "history.json"
+
+
+def history_entry(R: dict[str, Any]) -> dict[str, Any]:
+    """One line of benchmarks/history.json: the machine's state and the headline ratios of a run."""
+    floor = R["floor"]["time"]["median"]
+    sw = R["sweep"]["local"]
+    own = sw.get("own_runs_whole_call_s")
+    g = {(r["n"], r["m"]): r["total"] for r in R["growth"]}
+    return {
+        "when": R["when"],
+        "commit": R.get("commit"),
+        "steal": R.get("steal"),
+        "floor_ms": floor * 1e3,
+        "fused_ratio": R["engines"]["fused"]["time"]["median"] / floor,
+        "loop_ratio": R["engines"]["loop"]["time"]["median"] / floor,
+        "sweep_efficiency": sw["runs_per_s"] * own / R["sweep"]["workers"] if own else None,
+        "regen_ratio": g[(15, 3)] / g[(3, 1)] if (15, 3) in g and (3, 1) in g else None,
+    }
+
+
+def history_rows(R: dict[str, Any]) -> list[dict[str, Any]]:
+    """The recorded runs, this one included (once)."""
+    rows = json.loads(HISTORY.read_text()) if HISTORY.exists() else []
+    this = history_entry(R)
+    if not any(h["when"] == this["when"] for h in rows):
+        rows.append(this)
+    return rows
+
+
 def write_report(R: dict[str, Any], path: Path) -> None:
     floor = R["floor"]["time"]["median"]
 
@@ -1273,6 +1303,18 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _commit() -> str | None:
+    """The checkout's commit (``+`` when its tracked files differ from it), or None outside git."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, check=False)
+        dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], cwd=ROOT, capture_output=True, check=False)
+    except OSError:
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.decode().strip() + ("+" if dirty.stdout.strip() else "")
+
+
 def _cpu_ticks() -> list[int] | None:
     """The machine's CPU time counters (/proc/stat: user, nice, system, idle, iowait, irq, softirq, steal)."""
     try:
@@ -1310,6 +1352,7 @@ def main() -> None:
         f"Python {platform.python_version()}, casadi {ca.__version__}, numpy "
         f"{np.__version__}",
         "when": time.strftime("%Y-%m-%d %H:%M"),
+        "commit": _commit(),
     }
     cpu0 = _cpu_ticks()
     print("regeneration ...", file=sys.stderr)
@@ -1362,6 +1405,7 @@ def main() -> None:
     ):
         _drop_last(R[part])
     (HERE / "results.json").write_text(json.dumps(R, indent=1, default=str) + "\n")
+    HISTORY.write_text(json.dumps(history_rows(R), indent=1) + "\n")  # this run appended
     write_report(R, Path(a.out))
     print(Path(a.out).read_text())
     shutil.rmtree(tmp, ignore_errors=True)
@@ -1453,8 +1497,21 @@ def notes(R: dict[str, Any]) -> list[str]:
         )
     out.append(
         "- **One machine, one run.** The machine is a shared VM: the same hand-written C took 1.44 ms in one "
-        "session and 1.91 ms in another; compare rows of one run (the interleaved rows share the load), not runs."
+        "session and 1.91 ms in another; compare rows of one run (the interleaved rows share the load), not runs. "
+        "The runs of this benchmark so far (`benchmarks/history.json`, one line per run of `benchmarks/run.py`):"
     )
+    out += ["", "| run | code | steal | hand C ms | fused × | loop × | sweep (own runs) | regeneration 15/3 ÷ 3/1 |"]
+    out.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for h in history_rows(R):
+        steal = "–" if h.get("steal") is None else f"{h['steal']:.0%}"
+        sweep = "–" if h.get("sweep_efficiency") is None else f"{h['sweep_efficiency']:.0%}"
+        regen = "–" if h.get("regen_ratio") is None else f"{h['regen_ratio']:.1f}×"
+        out.append(
+            f"| {h['when']} | {h.get('commit') or '–'} | {steal} | {h['floor_ms']:.2f} | {h['fused_ratio']:.2f} | "
+            f"{h['loop_ratio']:.1f} | "
+            f"{sweep} | {regen} |"
+        )
+    out.append("")
     if missed:
         out.append(
             "- **Missed targets.** "
