@@ -392,7 +392,6 @@ class DisturbanceGrid:
         if art.backend != "compiled":  # compiled: smcgen.native's C loop over the generated w (below)
             functions = {k: build_grid_function(art.function(k)) for k in names}
         self.functions = functions
-        self._bufs = _PerThread(functions)
         self._memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
 
@@ -405,17 +404,18 @@ class DisturbanceGrid:
         theta: tuple[float, ...] | None = None,
     ) -> np.ndarray:
         """``amp * w(freq * t, theta)`` at the times ``t``: shape ``(len(t), m)`` (theta: the spec's by default)."""
-        M, m = GRID_POINTS, self.m
         th = np.array(self.theta0 if theta is None else theta, float)
-        L = -(-len(t) // M) * M
-        tt = np.zeros(L)
-        tt[: len(t)] = t
-        out = np.zeros((L, m))  # zeros: a structurally zero w (disturbance "0") writes no entry
         a, f = np.array(amp, float), np.array(freq, float)
         if self.backend == "compiled":  # the generated w called from a C loop, as inside the native horizon
             from .native import native_grid
 
             return native_grid(self._art, function).values(np.asarray(t, float), th, a, f)
+        # the VM: the mapped grid function over chunks of GRID_POINTS times (the last one padded)
+        M, m = GRID_POINTS, self.m
+        L = -(-len(t) // M) * M
+        tt = np.zeros(L)
+        tt[: len(t)] = t
+        out = np.zeros((L, m))  # zeros: a structurally zero w (disturbance "0") writes no entry
         fn = self.functions[function]
         for j in range(0, L, M):
             out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f, th)).T

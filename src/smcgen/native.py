@@ -107,6 +107,15 @@ static int smc_w(double t, const double *theta, const double *amp, const double 
 }
 """
 
+
+def _smc_w(fw: ca.Function) -> str:
+    """The shared C of both loops for the generated disturbance function ``fw``."""
+    code = _SMC_W.replace("{wname}", fw.name())
+    if fw.n_in() == 1:  # w(t) of artifacts without plant parameters in the disturbance: theta unused
+        code = code.replace("arg[1] = theta;", "(void)theta;")
+    return code
+
+
 _DRIVER = r"""
 #include <math.h>
 #include <stdlib.h>
@@ -223,10 +232,7 @@ class NativeGrid:
         man = art.manifest
         fw = man.deserialize(w_function)
         self.m = man.m
-        smc_w = _SMC_W.replace("{wname}", fw.name())
-        if fw.n_in() == 1:
-            smc_w = smc_w.replace("arg[1] = theta;", "(void)theta;")
-        driver = _GRID.format(m=self.m, smc_w=smc_w, wname=fw.name())
+        driver = _GRID.format(m=self.m, smc_w=_smc_w(fw), wname=fw.name())
         serialized = man["functions"][w_function]
         lib = _library(["native-grid", NATIVE_VERSION, w_function, serialized], f"{man.name}_native_grid",
                        lambda: [ca.Function.deserialize(serialized)], suffix=driver)  # fmt: skip
@@ -294,12 +300,9 @@ class NativeHorizon:
         self.nref = sum(size for nm, size, _ in extra if nm == "ref")
         self.nlim = sum(size for nm, size, _ in extra if nm == "lim")
         self.n, self.m, self.K = n, m, st.substeps
-        smc_w = _SMC_W.replace("{wname}", fw.name())
-        if fw.n_in() == 1:  # w(t) of artifacts without plant parameters in the disturbance: theta unused
-            smc_w = smc_w.replace("arg[1] = theta;", "(void)theta;")
         driver = _DRIVER.format(
             n=n, m=m, nc=self.nc, nlog=self.nlog, K=self.K, nref=self.nref, nlim=self.nlim,
-            step=step.name(), wname=fw.name(), smc_w=smc_w,
+            step=step.name(), wname=fw.name(), smc_w=_smc_w(fw),
         )  # fmt: skip
 
         def build() -> list[Any]:
