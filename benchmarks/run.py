@@ -44,7 +44,7 @@ import smcgen.codegen  # noqa: E402 - imported before any timing ("inside the pr
 import smcgen.design  # noqa: E402
 import smcgen.verify  # noqa: E402, F401
 from smcgen import fused  # noqa: E402
-from smcgen.cache import COMPILE_FLAGS, compiler_command  # noqa: E402
+from smcgen.cache import CODEGEN_OPTIONS, COMPILE_FLAGS, compiler_command  # noqa: E402
 from smcgen.pipeline import ensure_artifacts, generate  # noqa: E402
 from smcgen.runtime import Artifacts, load_artifacts  # noqa: E402
 from smcgen.simulator import PingPong, _disturbance_grid, simulate  # noqa: E402
@@ -390,7 +390,7 @@ def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
     t0 = time.perf_counter()
     (f,) = fused.build_chunk_functions(step, (N,))
     tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-"))
-    cg = ca.CodeGenerator("fused_N.c", fused.CODEGEN_OPTIONS)
+    cg = ca.CodeGenerator("fused_N.c", CODEGEN_OPTIONS)
     cg.add(f)
     cg.generate(str(tmp) + "/")
     subprocess.run(

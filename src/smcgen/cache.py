@@ -30,28 +30,38 @@ import subprocess
 import tempfile
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ._hashing import atomic_write, file_sha256
 from .errors import CodegenError, CompilerNotFound, SmcgenIOError, SmcgenWarning
 
+if TYPE_CHECKING:  # CasADi is imported where a library of functions is built, not by a no-op generate
+    import casadi as ca
+
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "CODEGEN_OPTIONS",
     "COMPILE_FLAGS",
+    "LIBRARY_VERSION",
     "cache_dir",
     "compiled_library",
     "compiler_command",
     "compiler_identity",
     "folder_lock",
+    "function_library",
     "record_trust",
     "trust_record",
 ]
 
 COMPILE_FLAGS = ("-O3", "-fPIC", "-shared")
+#: bumped whenever the C that :func:`function_library` writes would change (the fused chunks, the native loops)
+LIBRARY_VERSION = "1"
+#: CasADi code generator options: static helpers (casadi_sq, ...) can be inlined in a -fPIC library
+CODEGEN_OPTIONS = {"with_header": False, "static_aux": True}
 
 
 def cache_dir() -> Path:
@@ -338,3 +348,39 @@ def record_trust(manifest: Any, how: str) -> Path | None:
         )
         return None
     return path
+
+
+def function_library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]], *, suffix: str = "") -> Path:
+    """The compiled library of the CasADi functions ``build()`` gives, keyed by ``parts`` (cached).
+
+    The engines' own libraries (the fused chunks, the native loops, the structures' steps): their C
+    is written into ``$SMCGEN_CACHE/fused/<key>/`` by CasADi's code generator and compiled by
+    :func:`compiled_library`.  ``suffix``: C code appended after the generated functions (a loop).
+    """
+    import casadi as ca
+
+    key = hashlib.sha256(
+        "\0".join(
+            [LIBRARY_VERSION, ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts, suffix]
+        ).encode()
+    ).hexdigest()[:32]
+    folder = cache_dir() / "fused" / key
+    c_file = folder / f"{stem}.c"
+    meta = folder / "source.json"
+    digest = None
+    try:
+        recorded = json.loads(meta.read_text())["sha256"]
+        if c_file.is_file() and file_sha256(c_file) == recorded:
+            digest = recorded
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    if digest is None:
+        cg = ca.CodeGenerator(c_file.name, CODEGEN_OPTIONS)
+        for f in build():
+            cg.add(f)
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(c_file, cg.dump() + suffix)
+        digest = file_sha256(c_file)
+        atomic_write(meta, json.dumps({"sha256": digest, "parts": [p[:80] for p in parts]}))
+    lib, _ = compiled_library(c_file, digest)
+    return lib

@@ -36,8 +36,8 @@ through ``Function.map`` from Python costs about 70 ns per time point instead.
 Both are generated from the serialized functions of the manifest, so this
 module needs CasADi and NumPy only.  The C sources live in the compile cache
 (``$SMCGEN_CACHE/fused/<key>/``) keyed by the functions' content, the chunk
-sizes, the code generator options and :data:`FUSED_VERSION`, and are compiled
-by :mod:`smcgen.cache` like the artifacts (keyed by the C hash, compiler and
+sizes, the code generator options and :data:`smcgen.cache.LIBRARY_VERSION`, and are compiled
+by :func:`smcgen.cache.function_library` like the artifacts (keyed by the C hash, compiler and
 flags).  Helpers are emitted ``static`` (CasADi's ``static_aux``), which lets the
 compiler inline them in a ``-fPIC`` library.  Where the artifacts run on
 CasADi's VM (no compiler), the same MX functions run on the VM.
@@ -49,20 +49,16 @@ step, compiled with the same flags, so the fused engine's results equal the
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
-from ._hashing import atomic_write, file_sha256
-from .cache import cache_dir, compiled_library
+from .cache import function_library
 from .errors import SpecError
 from .runtime import Artifacts
 
@@ -82,8 +78,6 @@ __all__ = [
     "scaling",
 ]
 
-#: bumped whenever the generated C of this module would change
-FUSED_VERSION = "1"
 #: chunk sizes in samples, largest first; the step itself serves K = 1
 CHUNKS = (1000, 100, 10)
 #: mapaccum's "base": the tower unrolls at most this many calls per level
@@ -92,8 +86,6 @@ BASE = 10
 CHECK_SPAN = 10000
 #: time points per call of the disturbance grid function
 GRID_POINTS = 4096
-#: CasADi code generator options: static helpers (casadi_sq, ...) can be inlined in a -fPIC library
-CODEGEN_OPTIONS = {"with_header": False, "static_aux": True}
 
 
 def chunk_plan(N: int, chunks: Sequence[int]) -> list[int]:
@@ -159,38 +151,6 @@ def build_grid_function(fw: ca.Function, M: int = GRID_POINTS) -> ca.Function:
     return ca.Function(f"{fw.name()}_grid", [T, A, Fq, TH], [W], ["t", "amp", "freq", "theta"], ["w"])
 
 
-def _library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]], *, suffix: str = "") -> Path:
-    """The compiled library of the functions ``build()`` gives, keyed by ``parts`` (cached).
-
-    ``suffix``: C code appended after the generated functions (the native horizon's loop).
-    """
-    key = hashlib.sha256(
-        "\0".join(
-            [FUSED_VERSION, ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts, suffix]
-        ).encode()
-    ).hexdigest()[:32]
-    folder = cache_dir() / "fused" / key
-    c_file = folder / f"{stem}.c"
-    meta = folder / "source.json"
-    digest = None
-    try:
-        recorded = json.loads(meta.read_text())["sha256"]
-        if c_file.is_file() and file_sha256(c_file) == recorded:
-            digest = recorded
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
-    if digest is None:
-        cg = ca.CodeGenerator(c_file.name, CODEGEN_OPTIONS)
-        for f in build():
-            cg.add(f)
-        folder.mkdir(parents=True, exist_ok=True)
-        atomic_write(c_file, cg.dump() + suffix)
-        digest = file_sha256(c_file)
-        atomic_write(meta, json.dumps({"sha256": digest, "parts": [p[:80] for p in parts]}))
-    lib, _ = compiled_library(c_file, digest)
-    return lib
-
-
 class _PerThread:
     """One ``Function.buffer()`` per function and thread (a buffer owns work memory)."""
 
@@ -233,7 +193,7 @@ class FusedHorizon:
             parts = ["fused", str(BASE), ",".join(map(str, self.chunks)), step_name, repr(st), *sources(man, st)]
             source = lambda: build_step(man, st)  # noqa: E731
         if art.backend == "compiled":
-            lib = _library(
+            lib = function_library(
                 parts,
                 step_name.replace("_step_", "_fused_", 1),
                 lambda: build_chunk_functions(source(), self.chunks, self.per_sample),

@@ -227,15 +227,16 @@ class NativeGrid:
     """
 
     def __init__(self, art: Artifacts, w_function: str) -> None:
-        from .fused import _library
+        from .cache import function_library
 
         man = art.manifest
         fw = man.deserialize(w_function)
         self.m = man.m
         driver = _GRID.format(m=self.m, smc_w=_smc_w(fw), wname=fw.name())
         serialized = man["functions"][w_function]
-        lib = _library(["native-grid", NATIVE_VERSION, w_function, serialized], f"{man.name}_native_grid",
-                       lambda: [ca.Function.deserialize(serialized)], suffix=driver)  # fmt: skip
+        key = ["native-grid", NATIVE_VERSION, w_function, serialized]
+        build = lambda: [ca.Function.deserialize(serialized)]  # noqa: E731
+        lib = function_library(key, f"{man.name}_native_grid", build, suffix=driver)
         self._dll = ctypes.CDLL(str(lib))
         fn = self._dll.smcgen_grid
         vp = ctypes.c_void_p
@@ -274,7 +275,7 @@ class NativeHorizon:
     """The compiled C loop of one run structure and scenario disturbance (see the module docs)."""
 
     def __init__(self, art: Artifacts, st: Structure, w_function: str) -> None:
-        from .fused import _library
+        from .cache import function_library
         from .steps import build_step, sources
 
         man = art.manifest
@@ -309,8 +310,8 @@ class NativeHorizon:
             return [source(), fw]
 
         stem = f"{man.name}_native"
-        lib = _library(["native", NATIVE_VERSION, w_function, man["functions"][w_function], *parts], stem, build,
-                       suffix=driver)  # fmt: skip
+        key = ["native", NATIVE_VERSION, w_function, man["functions"][w_function], *parts]
+        lib = function_library(key, stem, build, suffix=driver)
         dll = ctypes.CDLL(str(lib))
         fn = dll.smcgen_horizon
         vp = ctypes.c_void_p  # addresses of float64 arrays (a.ctypes.data): cheaper than typed pointers

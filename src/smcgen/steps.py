@@ -240,10 +240,10 @@ def step_function(art: Artifacts, st: Structure) -> ca.Function:
         return hit
     man = art.manifest
     if art.backend == "compiled":
-        from .fused import _library
+        from .cache import function_library
 
         fname = f"{man.name}_step_{st.function}{st.suffix}"
-        lib = _library(["step", str(UNROLL), repr(st), *sources(man, st)], fname, lambda: [build_step(man, st)])
+        lib = function_library(["step", str(UNROLL), repr(st), *sources(man, st)], fname, lambda: [build_step(man, st)])
         fn = ca.external(fname, str(lib))
     else:  # CasADi's VM: the same function, evaluated without compiling
         fn = build_step(man, st)
