@@ -245,3 +245,29 @@ def test_result_arrays_are_reused_only_when_nothing_refers_to_them(paper_artifac
     d = simulate(paper_artifacts, engine="fused")
     assert data(d) != where and np.array_equal(d.x, a.x) and np.array_equal(d.u, a.u)
     assert not np.array_equal(u, d.u)  # the view still holds the mu = 120 run
+
+
+@needs_cc
+@pytest.mark.parametrize("switching", ["sign", "sat", "tanh"])
+@pytest.mark.parametrize("law", ["adaptive", "super_twisting"])
+def test_the_native_loop_compiled_for_the_codes_is_bitwise_the_loop(paper_artifacts, switching, law):
+    """The C loop compiled for the run's switching function and guard gives the generic step's numbers, bit for bit."""
+    from smcgen.native import coded_values, native_horizon
+    from smcgen.steps import structure_of
+
+    ov = {"switching": switching} if switching == "sign" else {"switching": switching, "boundary_layer": 0.05}
+    a = simulate(paper_artifacts, "abrupt", law, engine="loop", overrides=ov)
+    b = simulate(paper_artifacts, "abrupt", law, engine="fused", overrides=ov)
+    for name in ("x", "u", "s", "sigma", "vhat", "mode", "guard", "switched"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    rv = paper_artifacts.resolve(law, "abrupt", ov)
+    coded = coded_values(paper_artifacts, rv.p)
+    names = {e["offset"]: e["name"] for e in paper_artifacts.manifest["parameters"]}
+    assert {names[o] for o, _ in coded} == {"switching", "guard"}
+    nh = native_horizon(paper_artifacts, structure_of(paper_artifacts, law), "plasma_torch_w_abrupt", coded)
+    other = np.array(rv.p, float)
+    other[next(o for o, _ in coded if names[o] == "switching")] += 1
+    X, LOG = nh.buffers(10)
+    with pytest.raises(ValueError, match="compiled for p"):
+        nh.run(np.zeros(3), np.zeros(3), other, np.zeros(3), np.ones(1), np.ones(1), None, None, None, None,
+               1e-3, 10, 1e8, X, LOG)  # fmt: skip

@@ -33,9 +33,14 @@ if TYPE_CHECKING:
     from .runtime import Artifacts
     from .steps import Structure
 
-__all__ = ["NATIVE_VERSION", "NativeGrid", "NativeHorizon", "native_grid", "native_horizon"]
+__all__ = ["CODED", "NATIVE_VERSION", "NativeGrid", "NativeHorizon", "coded_values", "native_grid", "native_horizon"]
 
-NATIVE_VERSION = "3"
+NATIVE_VERSION = "4"
+
+#: the parameters whose value selects a branch of the law (codes of ``smcgen.design.SWITCHING_CODES`` and
+#: ``GUARD_CODES``): the native horizon is compiled for the run's codes (a structure), every other number stays
+#: an input
+CODED = ("switching", "guard")
 
 #: what both C loops share: the work arrays of CasADi's calling convention, and w(t) of one time
 _SMC_W = r"""
@@ -271,10 +276,44 @@ def native_grid(art: Artifacts, w_function: str) -> NativeGrid:
         return hit
 
 
-class NativeHorizon:
-    """The compiled C loop of one run structure and scenario disturbance (see the module docs)."""
+def coded_values(art: Artifacts, p: np.ndarray) -> tuple[tuple[int, float], ...]:
+    """``(offset, value)`` in the parameter vector ``p`` of every :data:`CODED` parameter the artifacts have."""
+    return tuple(
+        (int(e["offset"]), float(p[int(e["offset"])])) for e in art.manifest["parameters"] if e["name"] in CODED
+    )
 
-    def __init__(self, art: Artifacts, st: Structure, w_function: str) -> None:
+
+def specialise(step: ca.Function, coded: tuple[tuple[int, float], ...]) -> ca.Function:
+    """``step`` with the entries ``coded`` of its input ``p`` (the third) fixed: the branches they rule out dropped.
+
+    CasADi folds an operation on constants where the expression is built, so the comparisons of a
+    coded parameter become constants and ``if_else`` keeps the branch taken: the sign switching
+    no longer computes tanh and sat beside it (0.3 ms of the paper run).  The operations that remain
+    are those the generic step performs, in the same order, so the result is the same number (an
+    untaken branch's ``+ 0`` is gone: at most the sign of an exact zero differs).  A step that is not
+    an SX function (rolled sub-steps, ``mapaccum``) is returned as it is (its codes stay inputs).
+    """
+    if not coded or not step.is_a("SXFunction"):
+        return step
+    ins = step.sx_in()
+    p = ins[2]
+    entries = [p[i] for i in range(p.numel())]
+    for offset, value in coded:
+        entries[offset] = ca.SX(value)
+    outs = step.call([*ins[:2], ca.vertcat(*entries), *ins[3:]])
+    return ca.Function(f"{step.name()}_coded", ins, outs, step.name_in(), step.name_out(), {"cse": True})
+
+
+class NativeHorizon:
+    """The compiled C loop of one run structure, its coded parameters and scenario disturbance (module docs).
+
+    ``coded`` (:func:`coded_values`) are compiled in (:func:`specialise`): a run with other codes
+    needs another horizon (:func:`native_horizon` builds it), a run with other numbers does not.
+    """
+
+    def __init__(
+        self, art: Artifacts, st: Structure, w_function: str, coded: tuple[tuple[int, float], ...] = ()
+    ) -> None:
         from .cache import function_library
         from .steps import build_step, sources
 
@@ -295,7 +334,8 @@ class NativeHorizon:
                 return build_step(man, st)
 
         fw = man.deserialize(w_function)
-        step = source()
+        step = specialise(source(), coded)
+        self.coded = coded
         self.nc, self.nlog = step.size1_in(1), step.size1_out(2)
         extra = st.extra_inputs(n, m)
         self.nref = sum(size for nm, size, _ in extra if nm == "ref")
@@ -307,10 +347,10 @@ class NativeHorizon:
         )  # fmt: skip
 
         def build() -> list[Any]:
-            return [source(), fw]
+            return [specialise(source(), coded), fw]
 
         stem = f"{man.name}_native"
-        key = ["native", NATIVE_VERSION, w_function, man["functions"][w_function], *parts]
+        key = ["native", NATIVE_VERSION, w_function, man["functions"][w_function], repr(coded), *parts]
         lib = function_library(key, stem, build, suffix=driver)
         dll = ctypes.CDLL(str(lib))
         fn = dll.smcgen_horizon
@@ -366,6 +406,9 @@ class NativeHorizon:
                 raise TypeError("smcgen_horizon: expected C-contiguous float64 arrays")
             return int(a.ctypes.data)
 
+        for offset, value in self.coded:
+            if p[offset] != value:
+                raise ValueError(f"smcgen_horizon: compiled for p[{offset}] = {value}, called with {p[offset]}")
         # every array bound to a name for the duration of the call (ptr() passes bare addresses)
         xc = np.zeros(self.nc + 1)
         xc[: self.nc] = xc0
@@ -386,11 +429,13 @@ _CACHE: dict[tuple[Any, ...], NativeHorizon] = {}
 _LOCK = threading.Lock()
 
 
-def native_horizon(art: Artifacts, st: Structure, w_function: str) -> NativeHorizon:
-    """The :class:`NativeHorizon` of a structure and disturbance function, built once per process."""
-    key = (str(art.folder), art.manifest.digest, st, w_function)
+def native_horizon(
+    art: Artifacts, st: Structure, w_function: str, coded: tuple[tuple[int, float], ...] = ()
+) -> NativeHorizon:
+    """The :class:`NativeHorizon` of a structure, coded parameters and disturbance function, built once per process."""
+    key = (str(art.folder), art.manifest.digest, st, w_function, coded)
     with _LOCK:
         hit = _CACHE.get(key)
         if hit is None:
-            hit = _CACHE[key] = NativeHorizon(art, st, w_function)
+            hit = _CACHE[key] = NativeHorizon(art, st, w_function, coded)
         return hit

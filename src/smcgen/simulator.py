@@ -414,7 +414,7 @@ def simulate(
     epsilon = rv.epsilon
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if native:
-        run = _native(art, structure, scen["function"], rv.theta, disturbance_amplitude, disturbance_frequency,
+        run = _native(art, structure, scen["function"], p, rv.theta, disturbance_amplitude, disturbance_frequency,
                       sc.noise is not None)  # fmt: skip
     elif engine == "fused":
         from .fused import fused_horizon
@@ -464,13 +464,16 @@ def simulate(
 
 
 def _native(
-    art: Artifacts, st: Any, w_function: str, theta: Any, amplitude: Any, frequency: Any, noisy: bool
+    art: Artifacts, st: Any, w_function: str, p: np.ndarray, theta: Any, amplitude: Any, frequency: Any, noisy: bool
 ) -> Callable[..., tuple[np.ndarray, np.ndarray, int | None]]:
-    """The fused engine's run with the C loop of :mod:`smcgen.native` (the same signature as the others)."""
-    from .fused import scaling
-    from .native import native_horizon
+    """The fused engine's run with the C loop of :mod:`smcgen.native` (the same signature as the others).
 
-    nh = native_horizon(art, st, w_function)
+    The C loop is the one compiled for the codes (switching function, guard policy) of the run's ``p``.
+    """
+    from .fused import scaling
+    from .native import coded_values, native_horizon
+
+    nh = native_horizon(art, st, w_function, coded_values(art, p))
     amp = np.array(scaling(amplitude, art.m, "disturbance amplitude"), float)
     freq = np.array(scaling(frequency, art.m, "disturbance frequency"), float)
     th = np.asarray(theta if theta is not None else (), float).reshape(-1)
