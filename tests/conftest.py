@@ -20,6 +20,10 @@ T = TypeVar("T")
 
 if "SMCGEN_CACHE" not in os.environ:
     os.environ["SMCGEN_CACHE"] = tempfile.mkdtemp(prefix="smcgen-test-cache-")
+# the generations of the session's spec contents, shared by the tests that make a compile cache of their own
+# (a fresh cache to compile into, a fault's): such a test derives a spec only where it is the first to
+if "SMCGEN_GENERATIONS" not in os.environ:
+    os.environ["SMCGEN_GENERATIONS"] = os.path.join(os.environ["SMCGEN_CACHE"], "generations")
 
 HAS_CC = shutil.which(os.environ.get("CC", "cc")) is not None
 needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler on this machine")

@@ -177,6 +177,9 @@ def test_generate_refuses_failed_assumption_and_force_marks_manifest(tmp_path):
     manifest = json.loads((forced / "manifest.json").read_text())
     assert manifest["forced"] is True
     assert {c["name"] for c in manifest["checks"] if not c["passed"] and c["assumption"]} >= {"p_solves_3"}
+    from smcgen.cache import cached_generation
+
+    assert cached_generation(spec.hash) is None  # a refused or forced generation is never kept: derived every time
 
 
 # --------------------------------------------------------------------------- each check fails when it should

@@ -12,6 +12,13 @@ The cache also holds the *trust records* of docs/security.md: ``trusted/<manifes
 says that this machine generated that artifact set from its spec, or regenerated it from the
 spec and found it byte-identical (:func:`record_trust`, :func:`trust_record`).  Only trusted
 artifacts are compiled or deserialized (:func:`smcgen.runtime.load_artifacts`).
+
+And it holds *generations* (:func:`cached_generation`, :func:`store_generation`): the files and
+manifest that ``smcgen generate`` wrote for a spec content, keyed by that content and by the digest of
+this smcgen's own source and of the versions of the libraries the design runs on
+(:func:`code_digest`), so that generating the same spec again (into another folder, after the
+folder was deleted, from another test) writes the same bytes without deriving them again.  Only a
+generation whose every check passed and that warned of nothing is kept; ``--force`` always derives.
 """
 
 from __future__ import annotations
@@ -46,14 +53,19 @@ log = logging.getLogger(__name__)
 __all__ = [
     "CODEGEN_OPTIONS",
     "COMPILE_FLAGS",
+    "GENERATIONS_KEPT",
     "LIBRARY_VERSION",
     "cache_dir",
+    "cached_generation",
+    "code_digest",
     "compiled_library",
     "compiler_command",
     "compiler_identity",
     "folder_lock",
     "function_library",
+    "generations_dir",
     "record_trust",
+    "store_generation",
     "trust_record",
 ]
 
@@ -62,6 +74,10 @@ COMPILE_FLAGS = ("-O3", "-fPIC", "-shared")
 LIBRARY_VERSION = "1"
 #: CasADi code generator options: static helpers (casadi_sq, ...) can be inlined in a -fPIC library
 CODEGEN_OPTIONS = {"with_header": False, "static_aux": True}
+#: generations kept in the cache (the most recently stored); one is some 100-300 kB
+GENERATIONS_KEPT = 128
+#: what a generation's key depends on besides smcgen's own source
+_DESIGN_LIBRARIES = ("sympy", "casadi", "numpy", "scipy", "control", "mpmath")
 
 
 def cache_dir() -> Path:
@@ -384,3 +400,121 @@ def function_library(parts: list[str], stem: str, build: Callable[[], list[ca.Fu
         atomic_write(meta, json.dumps({"sha256": digest, "parts": [p[:80] for p in parts]}))
     lib, _ = compiled_library(c_file, digest)
     return lib
+
+
+# --------------------------------------------------------------------------- generations
+
+
+@lru_cache(maxsize=1)
+def code_digest() -> str:
+    """SHA-256 of this smcgen's package files and of the versions the derivation and code generation run on.
+
+    Every file under the installed package (``*.py`` and the data beside it, ``__pycache__`` aside)
+    by its relative path and bytes, then Python's version and those of :data:`_DESIGN_LIBRARIES` (by
+    their installed metadata: nothing is imported).  A copy of the package with one line changed (the
+    mutation suite's) has another digest, so it never meets the generations of this one.
+    """
+    import sys
+
+    pkg = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(pkg.rglob("*")):
+        if f.is_file() and "__pycache__" not in f.parts and f.suffix not in {".pyc", ".so"}:
+            h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    h.update(sys.version.encode())
+    for dist, version in sorted(_installed_versions().items()):
+        h.update(f"\0{dist}={version}".encode())
+    return h.hexdigest()
+
+
+def _installed_versions() -> dict[str, str]:
+    """``{name: version}`` of :data:`_DESIGN_LIBRARIES` as installed (the first ``*.dist-info`` on ``sys.path``).
+
+    One listing of each ``sys.path`` folder: ``importlib.metadata`` takes some 100 ms for the six,
+    which a generation found in the cache would spend on nothing else.
+    """
+    import sys
+
+    found: dict[str, str] = {}
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for name in names:
+            if name.endswith(".dist-info") and "-" in name:
+                dist, version = name[: -len(".dist-info")].split("-", 1)
+                dist = dist.lower().replace("_", "-")
+                if dist in _DESIGN_LIBRARIES and dist not in found:
+                    found[dist] = version
+    return {d: found.get(d, "-") for d in _DESIGN_LIBRARIES}
+
+
+def _generation_path(spec_hash: str) -> Path:
+    # the manifest records the compiler command and flags: another $CC is another generation
+    parts = ["generation", code_digest(), compiler_command(), *COMPILE_FLAGS, spec_hash]
+    key = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:32]
+    return generations_dir() / key
+
+
+def generations_dir() -> Path:
+    """Where generations are kept: ``$SMCGEN_GENERATIONS`` if set, else ``$SMCGEN_CACHE/generations``.
+
+    A folder of its own lets caches that are emptied or made per job (a test's, a CI step's) share the
+    generations; it is trusted as the cache is (docs/security.md).
+    """
+    env = os.environ.get("SMCGEN_GENERATIONS")
+    return Path(env).expanduser() if env else cache_dir() / "generations"
+
+
+def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], str, list[str]] | None:
+    """The stored generation of the spec content ``spec_hash``: ``(files, manifest JSON, warnings)``, or ``None``.
+
+    Every file is checked against the manifest's SHA-256 and the manifest against its own seal; an
+    entry that fails either (truncated, edited, another key's) is ignored, as a missing one is.
+    """
+    from .manifest import manifest_digest
+
+    folder = _generation_path(spec_hash)
+    try:
+        text = (folder / "manifest.json").read_text()
+        man = json.loads(text)
+        warned = json.loads((folder / "warnings.json").read_text())
+        files = {name: (folder / name).read_bytes() for name in man["files"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    body = {k: v for k, v in man.items() if k != "manifest_sha256"}
+    if man.get("spec_hash") != spec_hash or man.get("manifest_sha256") != manifest_digest(body):
+        return None
+    if any(hashlib.sha256(data).hexdigest() != man["files"][name] for name, data in files.items()):
+        return None
+    if not isinstance(warned, list) or not all(isinstance(w, str) for w in warned):
+        return None
+    return files, text, warned
+
+
+def store_generation(spec_hash: str, files: dict[str, bytes], manifest_json: str, warned: list[str]) -> None:
+    """Keep a generation for :func:`cached_generation` (a folder moved into place whole; the oldest dropped).
+
+    A cache that cannot be written costs only the next derivation: nothing is raised.
+    """
+    folder = _generation_path(spec_hash)
+    root = folder.parent
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=root, prefix=".new-"))
+        try:
+            for name, data in files.items():
+                (tmp / name).write_bytes(data)
+            (tmp / "warnings.json").write_text(json.dumps(warned))
+            (tmp / "manifest.json").write_text(manifest_json)
+            os.replace(tmp, folder)  # a folder already there (a concurrent generation) keeps its own
+        except OSError:
+            shutil.rmtree(tmp, ignore_errors=True)
+            return
+        kept = sorted((p for p in root.iterdir() if not p.name.startswith(".")), key=lambda p: p.stat().st_mtime)
+        for old in kept[:-GENERATIONS_KEPT]:
+            shutil.rmtree(old, ignore_errors=True)
+        _sweep_stale(root)
+    except OSError:
+        return

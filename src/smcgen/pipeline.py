@@ -7,6 +7,7 @@ the derivation (SymPy) only then.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import warnings
@@ -51,14 +52,31 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
 
     if not isinstance(spec, Spec):
         spec = load_spec(spec)  # a bad spec is refused before CasADi and the derivation are imported
-    from .codegen import write_artifacts
+    folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
+    from .cache import cached_generation, store_generation
+    from .manifest import Manifest, write_rendered
+
+    hit = None if force else cached_generation(spec.hash)
+    if hit is not None:  # this spec content generated before by this code: the same bytes, not derived again
+        files, text, warned = hit
+        for message in warned:
+            warnings.warn(message, SmcgenWarning, stacklevel=2)
+        write_rendered(files, Manifest(json.loads(text)), folder)
+        if not quiet:
+            log.info("generated %s into %s", spec.name, folder)  # as derived: the same files, the same words
+        return folder
+    from .codegen import render_artifacts
     from .design import derive
     from .verify import run_checks
     from .verify.artifacts import code_checks, gates_generation
 
-    design = derive(spec)
-    # the design's checks, then its generated functions against an independent evaluation (issue 10)
-    checks = run_checks(design) + code_checks(design)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")  # every warning of the derivation seen here, then given on
+        design = derive(spec)
+        # the design's checks, then its generated functions against an independent evaluation (issue 10)
+        checks = run_checks(design) + code_checks(design)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
     failed = [c for c in checks if not c.passed and gates_generation(c)]
     if failed and not force:
         lines = "; ".join(f"{c.name} {c.equation}: {c.detail}" for c in failed)
@@ -67,8 +85,10 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
             f"identities of the derivation, the generated code), nothing written: {lines} "
             "(use --force to emit anyway; the manifest will say so)"
         )
-    folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
-    write_artifacts(design, folder, checks=[c.as_dict() for c in checks], forced=bool(failed))
+    produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
+    write_rendered(produced, manifest, folder)
+    if all(c.passed for c in checks) and all(issubclass(w.category, SmcgenWarning) for w in caught):
+        store_generation(spec.hash, produced, manifest.to_json(), [str(w.message) for w in caught])
     if failed:
         names = ", ".join(c.name for c in failed)
         warnings.warn(

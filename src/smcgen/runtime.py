@@ -14,6 +14,7 @@ refused (:class:`UntrustedArtifacts`), never compiled or deserialized.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import warnings
@@ -57,14 +58,24 @@ def _first_difference(a: bytes, b: bytes) -> str:
     return f"byte {k} (line {line}; {len(a)} bytes on disk, {len(b)} regenerated)"
 
 
-def _compare(folder: Path, man: Manifest) -> str | None:
-    """Regenerate the artifacts of the spec content of ``man`` in memory: what differs (``None``: nothing)."""
-    from .codegen import regenerate  # the derivation: SymPy, only for artifacts not yet trusted
+def _compare(folder: Path, man: Manifest, *, derive: bool = False) -> str | None:
+    """Regenerate the artifacts of the spec content of ``man`` in memory: what differs (``None``: nothing).
 
-    try:
-        produced, fresh = regenerate(man.spec)
-    except SmcgenError as exc:
-        return f"its recorded spec content does not regenerate ({exc})"
+    A generation of that spec content by this code in the cache (:func:`smcgen.cache.cached_generation`:
+    what this machine's generator wrote for it) stands for the regeneration unless ``derive``.
+    """
+    from .cache import cached_generation
+
+    hit = None if derive else cached_generation(str(man["spec_hash"]))
+    if hit is not None:
+        produced, fresh = hit[0], Manifest(json.loads(hit[1]))
+    else:
+        from .codegen import regenerate  # the derivation: SymPy, only for artifacts not yet trusted
+
+        try:
+            produced, fresh = regenerate(man.spec)
+        except SmcgenError as exc:
+            return f"its recorded spec content does not regenerate ({exc})"
     for fname in sorted(set(produced) | set(man["files"])):
         path = folder / fname
         if fname not in produced:
@@ -119,7 +130,7 @@ def _provenance(folder: Path, man: Manifest, *, recheck: bool = False) -> tuple[
         if record is not None:
             return True, f"trusted: {record.get('how', 'recorded')} on this machine (cache record {man.digest[:16]})"
     log.info("verifying %s against its spec (first use on this machine: regenerating it in memory)", folder)
-    diff = _compare(folder, man)
+    diff = _compare(folder, man, derive=recheck)
     if diff is not None:
         return False, diff
     record_trust(man, "regenerated")
