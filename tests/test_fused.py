@@ -271,3 +271,22 @@ def test_the_native_loop_compiled_for_the_codes_is_bitwise_the_loop(paper_artifa
     with pytest.raises(ValueError, match="compiled for p"):
         nh.run(np.zeros(3), np.zeros(3), other, np.zeros(3), np.ones(1), np.ones(1), None, None, None, None,
                1e-3, 10, 1e8, X, LOG)  # fmt: skip
+
+
+@pytest.mark.parametrize("engine", ["loop", "fused"])
+def test_a_repeated_run_reuses_its_plan_and_gives_the_same_numbers(paper_artifacts, engine):
+    """simulate() builds a run's inputs and engine once per resolved numbers: the same call again reuses them
+    (no new plan), other numbers get their own; every result stays its own and the plan's inputs are read-only."""
+    import smcgen.simulator as sim
+
+    first = simulate(paper_artifacts, "noise", engine=engine)
+    kept = first.x.copy()
+    plans = dict(sim._PLANS)
+    again = simulate(paper_artifacts, "noise", engine=engine)
+    assert list(sim._PLANS) == list(plans) and all(sim._PLANS[k] is plans[k] for k in plans)  # reused, none added
+    assert np.array_equal(again.x, kept) and np.array_equal(first.x, kept)
+    plan = next(pl for pl in sim._PLANS.values() if pl.scenario == "noise" and pl.rv.law == first.law)
+    assert not plan.NZ.flags.writeable and not again.t.flags.writeable
+    other = simulate(paper_artifacts, "noise", engine=engine, overrides={"mu": 120})
+    assert any(pl.rv is not plan.rv and pl.scenario == "noise" for pl in sim._PLANS.values())
+    assert not np.array_equal(other.u, first.u) and np.array_equal(first.x, kept)

@@ -12,6 +12,7 @@ import functools
 import json
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -151,10 +152,20 @@ class SimulationResult:
 
 
 def _times(rows: int, dt: float) -> np.ndarray:
-    """t_k = k dt, k < rows: ``np.arange(rows) * dt`` (the same bits) without the integer temporary."""
-    t = np.arange(rows, dtype=float)
-    t *= dt
+    """t_k = k dt, k < rows: ``np.arange(rows) * dt`` (the same bits), read-only, kept for the next run."""
+    key = (rows, dt)
+    t = _TIMES.get(key)
+    if t is None:
+        t = np.arange(rows, dtype=float)
+        t *= dt
+        t.flags.writeable = False
+        if len(_TIMES) >= 4:
+            _TIMES.clear()
+        _TIMES[key] = t
     return t
+
+
+_TIMES: dict[tuple[int, float], np.ndarray] = {}
 
 
 def _first(mask: np.ndarray) -> int | None:
@@ -376,53 +387,14 @@ def simulate(
     """
     if engine not in ENGINES:
         raise SpecError(f"--engine: expected one of {list(ENGINES)}, found {engine!r}")
-    # every number through the gate: the spec's rules, the design checks, P from (3)
+    # every number through the gate: the spec's rules, the design checks, P from (3) (memoised on its inputs)
     rv = art.resolve(law, scenario, overrides, x0=x0, noise_seed=noise_seed, force=force)
-    law = rv.law
-    sc = rv.scenario
-    dt, N = sc.dt, sc.steps
-    x0 = np.asarray(sc.x0, float)
-    p, xc0 = rv.p, rv.xc0
-    scen = art.scenario(sc.name)
-    m = art.m
-    K = sc.plant_substeps
-    structure = structure_of(
-        art, law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks
-    )
-    xc0 = initial_state(structure, xc0, m)
-    check_memory(
-        N,
-        _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None),
-    )
-    # the fused engine with a compiler evaluates w(t) inside its C loop (smcgen.native): no grid
-    native = engine == "fused" and art.backend == "compiled"
-    W3: Any = None if native else _disturbance_grid(
-        art, scen, N, dt, disturbance_amplitude, disturbance_frequency, K, rv.theta
-    )  # fmt: skip
-    NZ = _noise(art, sc, N, dt)
-    XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
-    extras: list[np.ndarray] = []
-    if rv.reference is not None:
-        XR, XRD = reference_values(art, rv, N, dt)
-        if structure.track:
-            extras.append(np.hstack([XR[:N], XRD[:N, art.n - m :]]))  # ref = [x_r, d/dt x2r] per sample
-    if structure.limits:
-        extras.append(limit_vector(sc.u_max, sc.du_max, m))
-    limits = None
-    if structure.limits:
-        limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
-    epsilon = rv.epsilon
-    run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
-    if native:
-        run = _native(art, structure, scen["function"], p, rv.theta, disturbance_amplitude, disturbance_frequency,
-                      sc.noise is not None)  # fmt: skip
-    elif engine == "fused":
-        from .fused import fused_horizon
-
-        run = fused_horizon(art, structure).run
-    else:
-        run = functools.partial(_loop, step_function(art, structure))
-
+    plan = _plan(art, rv, engine, disturbance_amplitude, disturbance_frequency)
+    law, sc, structure, m = rv.law, rv.scenario, plan.structure, art.m
+    dt, N, K = sc.dt, sc.steps, sc.plant_substeps
+    x0, p, xc0 = plan.x0, rv.p, plan.xc0
+    check_memory(N, plan.floats_per_sample)  # the memory available now
+    run, W3, NZ, XR, extras = plan.run, plan.W3, plan.NZ, plan.XR, plan.extras
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):
         X, LOG, failed = run(x0, xc0, p, W3, NZ, dt, state_bound, extras)
@@ -435,7 +407,7 @@ def simulate(
     return SimulationResult(
         law=law,
         engine=engine,
-        scenario=scen["name"],
+        scenario=plan.scenario,
         dt=dt,
         t=_times(rows, dt),
         x=X[:rows],
@@ -451,16 +423,102 @@ def simulate(
         failed_at=failed,
         wall_s_per_run=wall,
         backend=art.backend,
-        epsilon=epsilon,
+        epsilon=rv.epsilon,
         states=art.manifest.states,
         forced=list(rv.forced),
         overrides=rv.overrides,
         plant_substeps=K,
         u_cmd=LOG[:rows, 3 * m + 4 : 4 * m + 4] if structure.limits else None,
-        limits=limits,
+        limits=plan.limits,
         x_ref=None if XR is None else XR[:rows],
         x_ref_final=None if XR is None else XR[rows],
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """What :func:`simulate` computes from the gate's numbers before the run (memoised by :func:`_plan`)."""
+
+    rv: Any  # the gate's Resolved: the plan holds it, so its id stays its own
+    scenario: str
+    structure: Any
+    x0: np.ndarray
+    xc0: np.ndarray
+    floats_per_sample: int
+    W3: Any
+    NZ: np.ndarray
+    XR: np.ndarray | None
+    extras: list[np.ndarray]
+    limits: dict[str, Any] | None
+    run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
+
+
+_PLANS: dict[tuple[Any, ...], _Plan] = {}
+_PLANS_SIZE = 16
+_PLANS_LOCK = threading.Lock()
+
+
+def _factor_key(value: Any) -> Any:
+    """A disturbance amplitude or frequency as a key (a float, or its floats' bytes)."""
+    if isinstance(value, (int, float)):
+        return float(value)
+    return np.asarray(value, float).tobytes()
+
+
+def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) -> _Plan:
+    """The structure, the inputs and the engine's run of a resolved run, built once per resolved numbers.
+
+    The gate returns the same :class:`~smcgen.gate.Resolved` for the same artifacts and overrides, so a
+    repeated call (a timing loop, ``repeat``, the same run again) reuses what was built from it:
+    the disturbance grid or the native loop, the noise, the reference, the limits.  Every array
+    in it is only read by the engines.
+    """
+    key = (str(art.folder), art.manifest.digest, art.backend, id(rv), engine, _factor_key(amplitude),
+           _factor_key(frequency))  # fmt: skip
+    with _PLANS_LOCK:
+        hit = _PLANS.get(key)
+    if hit is not None and hit.rv is rv:
+        return hit
+    sc = rv.scenario
+    dt, N, m, K = sc.dt, sc.steps, art.m, sc.plant_substeps
+    scen = art.scenario(sc.name)
+    structure = structure_of(
+        art, rv.law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks
+    )
+    xc0 = initial_state(structure, rv.xc0, m)
+    floats = _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None)
+    check_memory(N, floats)  # before the grids of this plan are allocated
+    # the fused engine with a compiler evaluates w(t) inside its C loop (smcgen.native): no grid
+    native = engine == "fused" and art.backend == "compiled"
+    W3: Any = None if native else _disturbance_grid(art, scen, N, dt, amplitude, frequency, K, rv.theta)
+    NZ = _noise(art, sc, N, dt)
+    XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
+    extras: list[np.ndarray] = []
+    if rv.reference is not None:
+        XR, XRD = reference_values(art, rv, N, dt)
+        if structure.track:
+            extras.append(np.hstack([XR[:N], XRD[:N, art.n - m :]]))  # ref = [x_r, d/dt x2r] per sample
+    limits = None
+    if structure.limits:
+        extras.append(limit_vector(sc.u_max, sc.du_max, m))
+        limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
+    run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
+    if native:
+        run = _native(art, structure, scen["function"], rv.p, rv.theta, amplitude, frequency, sc.noise is not None)
+    elif engine == "fused":
+        from .fused import fused_horizon
+
+        run = fused_horizon(art, structure).run
+    else:
+        run = functools.partial(_loop, step_function(art, structure))
+    for a in (NZ, *extras):
+        a.flags.writeable = False
+    plan = _Plan(rv, scen["name"], structure, np.asarray(sc.x0, float), xc0, floats, W3, NZ, XR, extras, limits, run)
+    with _PLANS_LOCK:
+        while len(_PLANS) >= _PLANS_SIZE:
+            _PLANS.pop(next(iter(_PLANS)))
+        _PLANS[key] = plan
+    return plan
 
 
 def _native(
