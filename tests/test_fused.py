@@ -260,6 +260,10 @@ def test_the_native_loop_compiled_for_the_codes_is_bitwise_the_loop(paper_artifa
     b = simulate(paper_artifacts, "abrupt", law, engine="fused", overrides=ov)
     for name in ("x", "u", "s", "sigma", "vhat", "mode", "guard", "switched"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    scaled = {"disturbance_amplitude": 1.7, "disturbance_frequency": 0.6}  # w inside the sample function
+    a = simulate(paper_artifacts, "abrupt", law, engine="loop", overrides=ov, **scaled)
+    b = simulate(paper_artifacts, "abrupt", law, engine="fused", overrides=ov, **scaled)
+    assert a.x.tobytes() == b.x.tobytes() and a.u.tobytes() == b.u.tobytes()
     rv = paper_artifacts.resolve(law, "abrupt", ov)
     coded = coded_values(paper_artifacts, rv.p)
     names = {e["offset"]: e["name"] for e in paper_artifacts.manifest["parameters"]}
@@ -269,7 +273,7 @@ def test_the_native_loop_compiled_for_the_codes_is_bitwise_the_loop(paper_artifa
     other[next(o for o, _ in coded if names[o] == "switching")] += 1
     X, LOG = nh.buffers(10)
     with pytest.raises(ValueError, match="compiled for p"):
-        nh.run(np.zeros(3), np.zeros(3), other, np.zeros(3), np.ones(1), np.ones(1), None, None, None, None,
+        nh.run(np.zeros(3), np.zeros(3), other, np.zeros(3), np.ones(1), np.ones(1), None, None, None,
                1e-3, 10, 1e8, X, LOG)  # fmt: skip
 
 

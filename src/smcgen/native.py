@@ -3,20 +3,19 @@
 What ``simulate(engine="fused")`` runs where there is a C compiler (issue 15).  One C function,
 compiled once per run structure into the compile cache, runs the whole horizon::
 
-    long smcgen_horizon(x0, xc0, p, theta, amp, freq, W, NZ, REF, LIM, dt, N, bound, X, LOG)
+    long smcgen_horizon(x0, xc0, p, theta, amp, freq, NZ, REF, LIM, dt, N, bound, X, LOG)
 
-It calls the structure's step (the same CasADi-generated code as the artifacts' step, or the
-composed step of :mod:`smcgen.steps`, compiled with the same flags, so the results equal the loop
-engine's bit for bit) once per sample, with the controller state in two buffers that take turns,
-and writes x_(k+1) and log_k straight into the caller's arrays.  The disturbance is evaluated in
-the loop by the scenario's generated ``w(t, theta)`` at the stage times of CONTRACT.md section 3 and
-5.5, each computed as that multiple of h = dt / K, exactly as the disturbance grid computes them
-(``amp_i * w(freq_i * t)_i`` per channel; with amp = freq = 1 one call per time, else one per
-channel), and w at the end of a sample is reused as w at the start of the next; a precomputed grid
-``W`` may be passed instead.  ``NZ`` (measurement noise), ``REF`` (a tracked reference, one row per
-sample) and ``LIM`` (actuator limits) are optional.  After every sample the NaN/Inf and
-state-bound check of the loop engine runs (a few comparisons): the run stops at the first bad
-sample, whose index is returned (-1: none).
+It calls one function per sample (:func:`sample_function`): the scenario's generated ``w(t, theta)``
+at the sample's stage times (CONTRACT.md sections 3 and 5.5, each time that multiple of h = dt / K,
+``amp_i * w(freq_i * t)_i`` per channel, as the disturbance grid computes them) and the
+structure's step (the artifacts' step or the composed step of :mod:`smcgen.steps`, compiled for
+the run's codes, :func:`specialise`), composed symbolically and generated as one function with
+the same flags, so the results equal the loop engine's bit for bit.  The controller state and w
+at the sample's end (w at the start of the next) live in two buffers that take turns; x_(k+1)
+and log_k are written straight into the caller's arrays.  ``NZ`` (measurement noise), ``REF`` (a
+tracked reference, one row per sample) and ``LIM`` (actuator limits) are optional.  After every
+sample the NaN/Inf and state-bound check of the loop engine runs (a few comparisons): the run
+stops at the first bad sample, whose index is returned (-1: none).
 """
 
 from __future__ import annotations
@@ -35,7 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = ["CODED", "NATIVE_VERSION", "NativeGrid", "NativeHorizon", "coded_values", "native_grid", "native_horizon"]
 
-NATIVE_VERSION = "4"
+NATIVE_VERSION = "5"
 
 #: the parameters whose value selects a branch of the law (codes of ``smcgen.design.SWITCHING_CODES`` and
 #: ``GUARD_CODES``): the native horizon is compiled for the run's codes (a structure), every other number stays
@@ -129,62 +128,45 @@ _DRIVER = r"""
 #define SMC_M {m}
 #define SMC_NC {nc}
 #define SMC_NLOG {nlog}
-#define SMC_K {K}
 #define SMC_NREF {nref}
 #define SMC_NLIM {nlim}
-#define SMC_WW ((2 * SMC_K + 1) * SMC_M)
 
 {smc_w}
 
 long smcgen_horizon(const double *x0, const double *xc0, const double *p, const double *theta, const double *amp,
-                    const double *freq, const double *W, const double *NZ, const double *REF, const double *LIM,
+                    const double *freq, const double *NZ, const double *REF, const double *LIM,
                     double dt, long N, double bound, double *X, double *LOG) {{
     casadi_int sz[8];
     smc_work wk;
     const casadi_real **arg;
     casadi_real **res;
-    double xc[2][SMC_NC + 1], wbuf[SMC_WW], zeros[SMC_N];
-    double h = dt / SMC_K;
-    int unit = smc_unit(amp, freq), i;
+    double xc[2][SMC_NC + 1], wb[2][SMC_M], zeros[SMC_N], kf;
+    int i;
     long k, failed = -1;
-    {step}_work(sz, sz + 1, sz + 2, sz + 3);
+    {sample}_work(sz, sz + 1, sz + 2, sz + 3);
     {wname}_work(sz + 4, sz + 5, sz + 6, sz + 7);
-    if (smc_work_open(&wk, sz, 2, 8, 3)) return -2;
+    if (smc_work_open(&wk, sz, 2, 12, 4)) return -2;
     arg = wk.arg;
     res = wk.res;
     for (i = 0; i < SMC_N; ++i) {{ X[i] = x0[i]; zeros[i] = 0.0; }}
     for (i = 0; i < SMC_NC; ++i) xc[0][i] = xc0[i];
-    if (!W && smc_w(0.0, theta, amp, freq, unit, wbuf + 2 * SMC_K * SMC_M, &wk)) {{
+    /* w(t_0); every later sample starts from the w its predecessor ended with (the same time) */
+    if (smc_w(0.0, theta, amp, freq, smc_unit(amp, freq), wb[0], &wk)) {{
         failed = -3;
         goto done;
     }}
     for (k = 0; k < N; ++k) {{
-        const double *wk_row;
         const double *x = X + SMC_N * k;
         double *xn = X + SMC_N * (k + 1), *lg = LOG + SMC_NLOG * k;
-        int j, bad = 0;
-        if (W) {{
-            wk_row = W + (long)SMC_WW * k;
-        }} else {{
-            long base = (long)SMC_K * k;
-            for (i = 0; i < SMC_M; ++i) wbuf[i] = wbuf[2 * SMC_K * SMC_M + i];  /* w(t_k): the last sample's end */
-            for (j = 0; j < SMC_K; ++j) {{
-                double tm = ((double)(base + j) + 0.5) * h, te = (double)(base + j + 1) * h;
-                if (smc_w(tm, theta, amp, freq, unit, wbuf + (2 * j + 1) * SMC_M, &wk) ||
-                    smc_w(te, theta, amp, freq, unit, wbuf + (2 * j + 2) * SMC_M, &wk)) {{
-                    failed = -3;
-                    goto done;
-                }}
-            }}
-            wk_row = wbuf;
-        }}
-        arg[0] = x; arg[1] = xc[k & 1]; arg[2] = p; arg[3] = wk_row;
-        arg[4] = NZ ? NZ + (long)SMC_N * k : zeros; arg[5] = &dt;
-        i = 6;
+        int bad = 0;
+        kf = (double)k;
+        arg[0] = x; arg[1] = xc[k & 1]; arg[2] = p; arg[3] = theta; arg[4] = amp; arg[5] = freq;
+        arg[6] = wb[k & 1]; arg[7] = &kf; arg[8] = &dt; arg[9] = NZ ? NZ + (long)SMC_N * k : zeros;
+        i = 10;
         if (SMC_NREF) arg[i++] = REF + (long)SMC_NREF * k;
         if (SMC_NLIM) arg[i++] = LIM;
-        res[0] = xn; res[1] = xc[(k + 1) & 1]; res[2] = lg;
-        if ({step}(arg, res, wk.iw, wk.w, 0)) {{ failed = -3; goto done; }}
+        res[0] = xn; res[1] = xc[(k + 1) & 1]; res[2] = lg; res[3] = wb[(k + 1) & 1];
+        if ({sample}(arg, res, wk.iw, wk.w, 0)) {{ failed = -3; goto done; }}
         for (i = 0; i < SMC_NLOG; ++i) if (!isfinite(lg[i])) bad = 1;
         for (i = 0; i < SMC_N; ++i) if (!(fabs(xn[i]) <= bound)) bad = 1;
         if (bad) {{ failed = k; break; }}
@@ -194,6 +176,49 @@ done:
     return failed;
 }}
 """
+
+
+def sample_function(
+    step: ca.Function, fw: ca.Function, n: int, m: int, K: int, extra: list[tuple[str, int]]
+) -> ca.Function:
+    """One sample of the fused engine: the disturbance at the sample's stage times, then the step, as one function::
+
+        <step>_sample(x, xc, p, theta, amp, freq, w0[m], k, dt, nz[, ref][, lim]) -> (x_next, xc_next, log, w_end[m])
+
+    ``w0`` is w at t_k (the last sample's ``w_end``); the stage times are t = ((kK + j) + 1/2) h and
+    (kK + j + 1) h with h = dt / K, j < K, and w there is ``amp_i * w(freq_i t)_i``: the operations
+    of the disturbance grid (:class:`NativeGrid`: with amp = freq = 1 the products are by 1, exact),
+    so the result is the loop engine's, bit for bit; compiled into one function, the generated
+    arithmetic of w and of the step run without a call between them.  SX where both are SX, else MX.
+    """
+    S: Any = ca.SX if step.is_a("SXFunction") and fw.is_a("SXFunction") else ca.MX
+    x, xc, p = S.sym("x", n), S.sym("xc", step.size1_in(1)), S.sym("p", step.size1_in(2))
+    theta = S.sym("theta", fw.size1_in(1) if fw.n_in() > 1 else 1)
+    amp, freq, w0, k, dt, nz = (
+        S.sym("amp", m),
+        S.sym("freq", m),
+        S.sym("w0", m),
+        S.sym("k"),
+        S.sym("dt"),
+        S.sym("nz", n),
+    )
+    extras = [S.sym(name, size) for name, size in extra]
+    h = dt / K
+
+    def w_at(t: Any) -> Any:
+        rows = []
+        for i in range(m):
+            wi = fw(freq[i] * t, theta) if fw.n_in() > 1 else fw(freq[i] * t)
+            rows.append(amp[i] * wi[i])
+        return ca.vertcat(*rows)
+
+    stages = [w0]
+    for j in range(K):
+        stages += [w_at(((k * K + j) + 0.5) * h), w_at((k * K + j + 1) * h)]
+    x_next, xc_next, log = step(x, xc, p, ca.vertcat(*stages), nz, dt, *extras)
+    names = ["x", "xc", "p", "theta", "amp", "freq", "w0", "k", "dt", "nz", *(name for name, _ in extra)]
+    return ca.Function(f"{step.name()}_sample", [x, xc, p, theta, amp, freq, w0, k, dt, nz, *extras],
+                       [x_next, xc_next, log, stages[-1]], names, ["x_next", "xc_next", "log", "w_end"])  # fmt: skip
 
 
 _GRID = r"""
@@ -334,20 +359,24 @@ class NativeHorizon:
                 return build_step(man, st)
 
         fw = man.deserialize(w_function)
-        step = specialise(source(), coded)
-        self.coded = coded
-        self.nc, self.nlog = step.size1_in(1), step.size1_out(2)
         extra = st.extra_inputs(n, m)
+        self.n, self.m, self.K = n, m, st.substeps
+
+        def sample() -> ca.Function:
+            return sample_function(specialise(source(), coded), fw, n, m, self.K, [(nm, sz) for nm, sz, _ in extra])
+
+        fs = sample()
+        self.coded = coded
+        self.nc, self.nlog = fs.size1_in(1), fs.size1_out(2)
         self.nref = sum(size for nm, size, _ in extra if nm == "ref")
         self.nlim = sum(size for nm, size, _ in extra if nm == "lim")
-        self.n, self.m, self.K = n, m, st.substeps
         driver = _DRIVER.format(
-            n=n, m=m, nc=self.nc, nlog=self.nlog, K=self.K, nref=self.nref, nlim=self.nlim,
-            step=step.name(), wname=fw.name(), smc_w=_smc_w(fw),
+            n=n, m=m, nc=self.nc, nlog=self.nlog, nref=self.nref, nlim=self.nlim,
+            sample=fs.name(), wname=fw.name(), smc_w=_smc_w(fw),
         )  # fmt: skip
 
         def build() -> list[Any]:
-            return [specialise(source(), coded), fw]
+            return [sample(), fw]
 
         stem = f"{man.name}_native"
         key = ["native", NATIVE_VERSION, w_function, man["functions"][w_function], repr(coded), *parts]
@@ -355,7 +384,7 @@ class NativeHorizon:
         dll = ctypes.CDLL(str(lib))
         fn = dll.smcgen_horizon
         vp = ctypes.c_void_p  # addresses of float64 arrays (a.ctypes.data): cheaper than typed pointers
-        fn.argtypes = [vp] * 10 + [ctypes.c_double, ctypes.c_long, ctypes.c_double, vp, vp]
+        fn.argtypes = [vp] * 9 + [ctypes.c_double, ctypes.c_long, ctypes.c_double, vp, vp]
         fn.restype = ctypes.c_long
         self._fn = fn
         self._dll = dll
@@ -387,7 +416,6 @@ class NativeHorizon:
         theta: np.ndarray,
         amp: np.ndarray,
         freq: np.ndarray,
-        W: np.ndarray | None,
         NZ: np.ndarray | None,
         REF: np.ndarray | None,
         LIM: np.ndarray | None,
@@ -415,7 +443,7 @@ class NativeHorizon:
         x0c = np.ascontiguousarray(x0, float)
         th = np.ascontiguousarray(theta, float) if theta.size else np.zeros(1)
         out = self._fn(
-            ptr(x0c), ptr(xc), ptr(p), ptr(th), ptr(amp), ptr(freq), ptr(W), ptr(NZ),
+            ptr(x0c), ptr(xc), ptr(p), ptr(th), ptr(amp), ptr(freq), ptr(NZ),
             ptr(REF), ptr(LIM), float(dt), int(N), float(bound), ptr(X), ptr(LOG),
         )  # fmt: skip
         if out == -2:

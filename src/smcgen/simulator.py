@@ -546,7 +546,7 @@ def _native(
         lim = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 1), None)
         nz = np.ascontiguousarray(NZ, float) if noisy else None
         pv = np.ascontiguousarray(p, float)
-        failed = nh.run(x0, xc0, pv, th, amp, freq, None, nz, ref, lim, dt, N, bound, X, LOG)
+        failed = nh.run(x0, xc0, pv, th, amp, freq, nz, ref, lim, dt, N, bound, X, LOG)
         return X, LOG, failed
 
     return run
