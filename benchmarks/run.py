@@ -31,6 +31,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+# as the smcgen command sets it (smcgen/cli.py): one BLAS thread per process, for every row alike
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
@@ -972,6 +975,14 @@ def write_report(R: dict[str, Any], path: Path) -> None:
             else ""
         ),
         "",
+        (
+            f"OPENBLAS_NUM_THREADS={R['blas_threads']} in this process and its workers, as the `smcgen` command sets "
+            "it "
+            "(the idle threads of NumPy's and SciPy's OpenBLAS pools otherwise spin beside the loops on the 2 cores)."
+            if R.get("blas_threads")
+            else "OpenBLAS with its default threads."
+        ),
+        "",
         "The paper scenario: plasma torch (34), law `adaptive`, scenario `nominal`: 20 s, dt = 1 ms, "
         "N = 20000 samples, every sample logged (x, u, s, sigma, vhat, mode, guard, switched).",
         "Times are medians of R runs in one process (min..max in brackets); the ratio is to the hand-written C. "
@@ -1348,6 +1359,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-"))
     os.environ.setdefault("SMCGEN_CACHE", str(tmp / "cache"))
     R: dict[str, Any] = {
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}, casadi {ca.__version__}, numpy "
         f"{np.__version__}",

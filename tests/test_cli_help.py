@@ -80,3 +80,18 @@ def test_every_option_has_help_and_its_default(command, capsys):
                     assert float(shown.group(1).split()[0]) == action.default, (command, name, text)
                 else:
                     assert shown.group(1).startswith(str(action.default)), (command, name, text)
+
+
+def test_the_command_runs_one_blas_thread_unless_told_otherwise():
+    """smcgen.cli sets OPENBLAS_NUM_THREADS=1 before NumPy is imported, and keeps a value the user set."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import smcgen.cli, os, numpy; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "3"}, capture_output=True,
+                         text=True, check=True)  # fmt: skip
+    assert out.stdout.strip() == "3"

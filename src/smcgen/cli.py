@@ -18,6 +18,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+# One BLAS thread per process, unless the user says otherwise, set before NumPy is imported: smcgen's
+# matrices are a few states wide, where BLAS threads never help, and on a small machine the idle
+# threads of NumPy's and SciPy's two OpenBLAS pools spin beside the compiled loop and the sweep's
+# workers (a 2-core sweep ran some 13 % more runs per second with it; docs/benchmarks.md).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from ._hashing import json_safe
 from .errors import SmcgenError
 
