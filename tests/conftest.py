@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER_SPEC = ROOT / "derivation" / "plasma_torch.toml"
 T = TypeVar("T")
 
+# one BLAS thread per process, as the smcgen command runs (smcgen/cli.py); set before the xdist workers start
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 if "SMCGEN_CACHE" not in os.environ:
     os.environ["SMCGEN_CACHE"] = tempfile.mkdtemp(prefix="smcgen-test-cache-")
 # the generations of the session's spec contents, shared by the tests that make a compile cache of their own
