@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import shutil
 import warnings
+from pathlib import Path
 
 import pytest
 
@@ -121,3 +122,23 @@ def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch,
         record.unlink()
     ok, detail = provenance(folder)  # edited (hash recomputed or not): never trusted through the cache
     assert not ok
+
+
+def test_the_key_follows_the_code_the_compiler_and_the_content(tmp_path, monkeypatch):
+    """Any changed line of the package is another digest (the mutation suite's copies never meet this code's
+    generations); bytecode does not count; another $CC or spec content is another key."""
+    from smcgen import cache
+
+    pkg = tmp_path / "pkg"
+    shutil.copytree(Path(cache.__file__).parent, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    base = cache._tree_digest(pkg)
+    (pkg / "__pycache__").mkdir(exist_ok=True)
+    (pkg / "__pycache__" / "x.cpython-311.pyc").write_bytes(b"bytecode")
+    assert cache._tree_digest(pkg) == base
+    laws = pkg / "laws" / "adaptive.py"
+    laws.write_text(laws.read_text().replace("ctx.sym", "ctx.sym ", 1))
+    assert cache._tree_digest(pkg) != base
+    key = cache._generation_path("a" * 64)
+    assert cache._generation_path("b" * 64) != key
+    monkeypatch.setenv("CC", "cc -O1")
+    assert cache._generation_path("a" * 64) != key

@@ -416,14 +416,19 @@ def code_digest() -> str:
     """
     import sys
 
-    pkg = Path(__file__).resolve().parent
+    h = hashlib.sha256(_tree_digest(Path(__file__).resolve().parent).encode())
+    h.update(sys.version.encode())
+    for dist, version in sorted(_installed_versions().items()):
+        h.update(f"\0{dist}={version}".encode())
+    return h.hexdigest()
+
+
+def _tree_digest(pkg: Path) -> str:
+    """SHA-256 of the files under ``pkg`` by relative path and content (``__pycache__``, ``*.pyc``, ``*.so`` aside)."""
     h = hashlib.sha256()
     for f in sorted(pkg.rglob("*")):
         if f.is_file() and "__pycache__" not in f.parts and f.suffix not in {".pyc", ".so"}:
             h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
-    h.update(sys.version.encode())
-    for dist, version in sorted(_installed_versions().items()):
-        h.update(f"\0{dist}={version}".encode())
     return h.hexdigest()
 
 
