@@ -283,6 +283,7 @@ def test_a_repeated_run_reuses_its_plan_and_gives_the_same_numbers(paper_artifac
     (no new plan), other numbers get their own; every result stays its own and the plan's inputs are read-only."""
     import smcgen.simulator as sim
 
+    sim._PLANS.clear()  # this test's plans only (the memo is the process's)
     first = simulate(paper_artifacts, "noise", engine=engine)
     kept = first.x.copy()
     plans = dict(sim._PLANS)
@@ -290,6 +291,10 @@ def test_a_repeated_run_reuses_its_plan_and_gives_the_same_numbers(paper_artifac
     assert list(sim._PLANS) == list(plans) and all(sim._PLANS[k] is plans[k] for k in plans)  # reused, none added
     assert np.array_equal(again.x, kept) and np.array_equal(first.x, kept)
     plan = next(pl for pl in sim._PLANS.values() if pl.scenario == "noise" and pl.rv.law == first.law)
+    other = "fused" if engine == "loop" else "loop"
+    simulate(paper_artifacts, "noise", engine=other)  # the same numbers, the other engine: a plan of its own
+    runs = [pl.run for pl in sim._PLANS.values() if pl.rv is plan.rv]
+    assert len(runs) == 2 and sum(getattr(r, "func", None) is sim._loop for r in runs) == 1
     assert not plan.NZ.flags.writeable and not again.t.flags.writeable
     other = simulate(paper_artifacts, "noise", engine=engine, overrides={"mu": 120})
     assert any(pl.rv is not plan.rv and pl.scenario == "noise" for pl in sim._PLANS.values())

@@ -48,6 +48,8 @@ from .errors import CodegenError, CompilerNotFound, SmcgenIOError, SmcgenWarning
 if TYPE_CHECKING:  # CasADi is imported where a library of functions is built, not by a no-op generate
     import casadi as ca
 
+    from .manifest import Manifest
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -372,14 +374,18 @@ def function_library(parts: list[str], stem: str, build: Callable[[], list[ca.Fu
     The engines' own libraries (the fused chunks, the native loops, the structures' steps): their C
     is written into ``$SMCGEN_CACHE/fused/<key>/`` by CasADi's code generator and compiled by
     :func:`compiled_library`.  ``suffix``: C code appended after the generated functions (a loop).
+    The key also holds :func:`code_digest`: the Python that composes the functions (the coded
+    step, the sample function, the composed structures) is part of what the C is, so a changed
+    line of smcgen builds its libraries anew instead of loading those of the old code.
     """
     import casadi as ca
 
     key = hashlib.sha256(
         "\0".join(
-            [LIBRARY_VERSION, ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True), *parts, suffix]
+            [LIBRARY_VERSION, code_digest(), ca.CasadiMeta.version(), json.dumps(CODEGEN_OPTIONS, sort_keys=True),
+             *parts, suffix]
         ).encode()
-    ).hexdigest()[:32]
+    ).hexdigest()[:32]  # fmt: skip
     folder = cache_dir() / "fused" / key
     c_file = folder / f"{stem}.c"
     meta = folder / "source.json"
@@ -472,30 +478,32 @@ def generations_dir() -> Path:
     return Path(env).expanduser() if env else cache_dir() / "generations"
 
 
-def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], str, list[str]] | None:
-    """The stored generation of the spec content ``spec_hash``: ``(files, manifest JSON, warnings)``, or ``None``.
+def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], Manifest, list[str]] | None:
+    """The stored generation of the spec content ``spec_hash``: ``(files, manifest, warnings)``, or ``None``.
 
     Every file is checked against the manifest's SHA-256 and the manifest against its own seal; an
     entry that fails either (truncated, edited, another key's) is ignored, as a missing one is.
     """
-    from .manifest import manifest_digest
+    from .manifest import Manifest, manifest_digest
 
     folder = _generation_path(spec_hash)
     try:
-        text = (folder / "manifest.json").read_text()
-        man = json.loads(text)
+        man = json.loads((folder / "manifest.json").read_text())
         warned = json.loads((folder / "warnings.json").read_text())
         files = {name: (folder / name).read_bytes() for name in man["files"]}
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    body = {k: v for k, v in man.items() if k != "manifest_sha256"}
-    if man.get("spec_hash") != spec_hash or man.get("manifest_sha256") != manifest_digest(body):
+    if (
+        not isinstance(man, dict)
+        or man.get("spec_hash") != spec_hash
+        or man.get("manifest_sha256") != manifest_digest(man)
+    ):
         return None
     if any(hashlib.sha256(data).hexdigest() != man["files"][name] for name, data in files.items()):
         return None
     if not isinstance(warned, list) or not all(isinstance(w, str) for w in warned):
         return None
-    return files, text, warned
+    return files, Manifest(man), warned
 
 
 def store_generation(spec_hash: str, files: dict[str, bytes], manifest_json: str, warned: list[str]) -> None:

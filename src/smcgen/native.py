@@ -313,7 +313,7 @@ def specialise(step: ca.Function, coded: tuple[tuple[int, float], ...]) -> ca.Fu
 
     CasADi folds an operation on constants where the expression is built, so the comparisons of a
     coded parameter become constants and ``if_else`` keeps the branch taken: the sign switching
-    no longer computes tanh and sat beside it (0.3 ms of the paper run).  The operations that remain
+    no longer computes tanh and sat beside it (the paper run's C loop 3.55 -> 3.32 ms, A/B).  The operations that remain
     are those the generic step performs, in the same order, so the result is the same number (an
     untaken branch's ``+ 0`` is gone: at most the sign of an exact zero differs).  A step that is not
     an SX function (rolled sub-steps, ``mapaccum``) is returned as it is (its codes stay inputs).
@@ -362,10 +362,7 @@ class NativeHorizon:
         extra = st.extra_inputs(n, m)
         self.n, self.m, self.K = n, m, st.substeps
 
-        def sample() -> ca.Function:
-            return sample_function(specialise(source(), coded), fw, n, m, self.K, [(nm, sz) for nm, sz, _ in extra])
-
-        fs = sample()
+        fs = sample_function(specialise(source(), coded), fw, n, m, self.K, [(nm, sz) for nm, sz, _ in extra])
         self.coded = coded
         self.nc, self.nlog = fs.size1_in(1), fs.size1_out(2)
         self.nref = sum(size for nm, size, _ in extra if nm == "ref")
@@ -376,7 +373,7 @@ class NativeHorizon:
         )  # fmt: skip
 
         def build() -> list[Any]:
-            return [sample(), fw]
+            return [fs, fw]
 
         stem = f"{man.name}_native"
         key = ["native", NATIVE_VERSION, w_function, man["functions"][w_function], repr(coded), *parts]

@@ -7,7 +7,6 @@ the derivation (SymPy) only then.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import warnings
@@ -54,14 +53,14 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         spec = load_spec(spec)  # a bad spec is refused before CasADi and the derivation are imported
     folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
     from .cache import cached_generation, store_generation
-    from .manifest import Manifest, write_rendered
+    from .manifest import write_rendered
 
     hit = None if force else cached_generation(spec.hash)
     if hit is not None:  # this spec content generated before by this code: the same bytes, not derived again
-        files, text, warned = hit
+        files, cached, warned = hit
         for message in warned:
             warnings.warn(message, SmcgenWarning, stacklevel=2)
-        write_rendered(files, Manifest(json.loads(text)), folder)
+        write_rendered(files, cached, folder)
         if not quiet:
             log.info("generated %s into %s", spec.name, folder)  # as derived: the same files, the same words
         return folder

@@ -14,7 +14,6 @@ refused (:class:`UntrustedArtifacts`), never compiled or deserialized.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import warnings
@@ -68,7 +67,7 @@ def _compare(folder: Path, man: Manifest, *, derive: bool = False) -> str | None
 
     hit = None if derive else cached_generation(str(man["spec_hash"]))
     if hit is not None:
-        produced, fresh = hit[0], Manifest(json.loads(hit[1]))
+        produced, fresh = hit[0], hit[1]
     else:
         from .codegen import regenerate  # the derivation: SymPy, only for artifacts not yet trusted
 
