@@ -159,7 +159,7 @@ def test_manifest_records_versions_and_hash():
 
 @needs_cc
 def test_runtime_path_imports_no_sympy(tmp_path):
-    from smcgen.runtime import provenance
+    from smcgen.provenance import provenance
 
     # the committed artifacts verified once (docs/security.md: the first use on a machine derives); then trusted
     assert provenance(ROOT / "generated" / "plasma_torch")[0]

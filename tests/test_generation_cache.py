@@ -98,7 +98,7 @@ def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch,
     ``recheck`` still derives."""
     import smcgen.codegen
     from smcgen.cache import generations_dir
-    from smcgen.runtime import provenance
+    from smcgen.provenance import provenance
 
     _, spec, first = generated_once
     folder = own_cache / "copied"

@@ -32,7 +32,8 @@ from smcgen.cache import trust_record
 from smcgen.errors import SmcgenWarning
 from smcgen.manifest import read_manifest
 from smcgen.pipeline import generate
-from smcgen.runtime import UntrustedArtifacts, load_artifacts, provenance, trust
+from smcgen.provenance import open_artifacts, provenance
+from smcgen.runtime import UntrustedArtifacts, load_artifacts, trust
 from smcgen.simulator import simulate
 
 COMMITTED = ROOT / "generated" / "plasma_torch"
@@ -115,7 +116,12 @@ def test_a_replaced_serialized_function_is_refused(clone) -> None:
         os.environ.update(env)
         try:
             with pytest.raises(UntrustedArtifacts, match=r"refusing the artifacts .*plasma_torch_step_adaptive"):
-                load_artifacts(folder)
+                open_artifacts(folder)  # the build layer: regenerates and names what differs
+            with pytest.raises(
+                UntrustedArtifacts,
+                match=r"refusing .*(not yet verified|plasma_torch_step_adaptive).*smcgen verify SPEC",
+            ):
+                load_artifacts(folder)  # the runtime: never derives (compares with the cached generation), says the fix
         finally:
             os.environ.pop("CC", None) if env else None
     assert trust_record(read_manifest(folder).digest) is None
@@ -288,3 +294,43 @@ def test_a_non_symmetric_P_override_is_refused(tmp_path, monkeypatch) -> None:
     assert res.exit == 2, res.stderr
     assert "controller.P: expected a symmetric matrix" in res.stderr[-1]
     assert not (tmp_path / "o").exists()
+
+
+#: the derivation's modules (SymPy, python-control): the runtime imports none of them, not even lazily (issue 21)
+DERIVATION = ("sympy", "control", "mpmath", "smcgen.spec", "smcgen.design", "smcgen.regform", "smcgen.codegen",
+              "smcgen.verify", "smcgen.to_casadi", "smcgen.expr", "smcgen.lyapunov", "smcgen.provenance")  # fmt: skip
+
+
+def test_the_runtime_refuses_an_untrusted_folder_without_importing_the_derivation(clone, tmp_path) -> None:
+    """A fresh interpreter: load_artifacts on a clone's folder refuses with the fix, derivation never imported."""
+    folder = clone / "generated" / "plasma_torch"
+    code = (
+        "import sys\n"
+        "from smcgen.runtime import UntrustedArtifacts, load_artifacts\n"
+        "try:\n"
+        f"    load_artifacts({str(folder)!r})\n"
+        "except UntrustedArtifacts as exc:\n"
+        "    assert 'smcgen verify SPEC --artifacts' in str(exc), exc\n"
+        "else:\n"
+        "    raise SystemExit('loaded an untrusted folder')\n"
+        f"bad = [m for m in sys.modules if m.startswith({DERIVATION!r})]\n"
+        "assert not bad, bad\n"
+    )
+    fresh = {"SMCGEN_CACHE": str(tmp_path / "cache"), "SMCGEN_GENERATIONS": str(tmp_path / "generations")}
+    env = {**os.environ, **fresh}  # no trust record, no generation of this content: the runtime cannot trust it
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=600, env=env
+    )
+    assert out.returncode == 0, out.stderr
+    assert trust_record(read_manifest(folder).digest) is None  # refused: nothing recorded
+    assert provenance(folder)[0]  # the build layer verifies it ...
+    code = (  # ... and then the runtime loads and simulates it, still without the derivation
+        "import sys\n"
+        "from smcgen.runtime import load_artifacts\n"
+        "from smcgen.simulator import simulate\n"
+        f"assert simulate(load_artifacts({str(folder)!r}), overrides={{'scenario.t_final': 0.05}}).ok\n"
+        f"bad = [m for m in sys.modules if m.startswith({DERIVATION!r})]\n"
+        "assert not bad, bad\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=600)
+    assert out.returncode == 0, out.stderr

@@ -33,8 +33,9 @@ from .cache import COMPILE_FLAGS, compiler_command
 from .design import Design
 from .errors import CodegenError
 from .laws import REGISTRY, log_fields
-from .manifest import FORMAT, Manifest, write_rendered
+from .manifest import FORMAT, Manifest
 from .to_casadi import to_casadi
+from .writer import write_rendered
 
 __all__ = ["build_functions", "manifest_for", "regenerate", "render_artifacts", "write_artifacts"]
 

@@ -53,7 +53,7 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         spec = load_spec(spec)  # a bad spec is refused before CasADi and the derivation are imported
     folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
     from .cache import cached_generation, store_generation
-    from .manifest import write_rendered
+    from .writer import write_rendered
 
     hit = None if force else cached_generation(spec.hash)
     if hit is not None:  # this spec content generated before by this code: the same bytes, not derived again
@@ -169,7 +169,8 @@ def resolve_artifacts(
     VerificationError
         If the design fails a design assumption (nothing is written).
     """
-    from .runtime import load_artifacts, stale_reason
+    from .provenance import open_artifacts
+    from .runtime import stale_reason
 
     raw = read_toml(spec_path)
     h = spec_hash(raw)
@@ -182,7 +183,7 @@ def resolve_artifacts(
     primary = Path(folder) if folder is not None else default_artifact_dir(name)
     reason = stale_reason(primary, h)
     if reason is None:
-        return load_artifacts(primary, spec_hash=h)
+        return open_artifacts(primary, spec_hash=h)
     if write:
         target = primary
     else:
@@ -190,7 +191,7 @@ def resolve_artifacts(
 
         target = cache_dir() / "artifacts" / f"{name}-{h[:16]}"
         if stale_reason(target, h) is None:
-            return load_artifacts(target, spec_hash=h)
+            return open_artifacts(target, spec_hash=h)
     from .spec import parse_spec
 
     spec = parse_spec(raw, source=str(spec_path))
@@ -201,7 +202,7 @@ def resolve_artifacts(
         generate(spec, target, quiet=quiet)
     else:
         _generate_atomically(spec, target, quiet=quiet)
-    return load_artifacts(target, spec_hash=h)
+    return open_artifacts(target, spec_hash=h)
 
 
 def _generate_atomically(spec: Any, folder: Path, *, quiet: bool) -> None:

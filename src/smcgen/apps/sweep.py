@@ -51,9 +51,10 @@ from typing import Any
 
 import numpy as np
 
+from smcgen import open_artifacts
 from smcgen.errors import SmcgenError, SmcgenIOError, SmcgenWarning, SpecError, VerificationError
 from smcgen.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
-from smcgen.runtime import Artifacts, load_artifacts
+from smcgen.runtime import Artifacts
 from smcgen.simulator import ENGINES, SimulationResult, simulate
 
 __all__ = [
@@ -97,7 +98,7 @@ def _artifacts(folder: str) -> Artifacts:
     """The artifacts in ``folder``, loaded once per process."""
     art = _WORKER_ARTIFACTS.get(folder)
     if art is None:
-        art = _WORKER_ARTIFACTS[folder] = load_artifacts(folder)
+        art = _WORKER_ARTIFACTS[folder] = open_artifacts(folder)
     return art
 
 
@@ -392,7 +393,7 @@ def iter_sweep(
     Closing the generator early (or an exception) stops a local pool's workers at once."""
     from tqdm import tqdm
 
-    art = art_or_folder if isinstance(art_or_folder, Artifacts) else load_artifacts(art_or_folder)
+    art = art_or_folder if isinstance(art_or_folder, Artifacts) else open_artifacts(art_or_folder)
     folder = str(Path(art.folder).resolve())
     if engine not in ENGINES:
         raise SpecError(f"engine: expected one of {list(ENGINES)}, found {engine!r}")

@@ -604,7 +604,7 @@ def gates_generation(c: Check) -> bool:
 
 def provenance_check(folder: str | Path, d: Design) -> Check:
     """``artifacts.provenance`` (CONTRACT.md 5.6): the artifacts in ``folder`` come from this spec and are intact."""
-    from ..runtime import provenance
+    from ..provenance import provenance
 
     ok, detail = provenance(folder, d.spec.hash, recheck=True)  # regenerate and compare, whatever the cache says
     return Check("artifacts.provenance", "5.6", ok, f"{folder}: {detail}", method="exact", kind="design")
