@@ -96,7 +96,7 @@ def test_another_spec_content_is_another_generation_with_its_warnings(own_cache,
 def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch, generated_once):
     """An untrusted folder whose bytes are the cached generation of its spec is trusted without deriving;
     ``recheck`` still derives."""
-    import smcgen.codegen
+    import smcgen.provenance
     from smcgen.cache import generations_dir
     from smcgen.provenance import provenance
 
@@ -112,7 +112,7 @@ def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch,
     def refuse(raw, **kw):
         raise AssertionError("regenerated")
 
-    monkeypatch.setattr(smcgen.codegen, "regenerate", refuse)
+    monkeypatch.setattr(smcgen.provenance, "regenerate", refuse)
     ok, detail = provenance(folder)
     assert ok and "regenerated from its spec content and found identical" in detail
     with pytest.raises(AssertionError, match="regenerated"):

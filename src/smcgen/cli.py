@@ -407,9 +407,9 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 def _cmd_verify(a: argparse.Namespace) -> int:
     from .design import derive
+    from .provenance import verify_all
     from .spec import load_spec
     from .verify import format_table
-    from .verify.artifacts import verify_all
 
     design = derive(load_spec(a.spec))
     if a.artifacts is not None and not Path(a.artifacts).is_dir():

@@ -18,10 +18,7 @@ The controller state layout of each law is its own (``Law.state_names``), record
 from __future__ import annotations
 
 import hashlib
-import json
 import tempfile
-import threading
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +34,7 @@ from .manifest import FORMAT, Manifest
 from .to_casadi import to_casadi
 from .writer import write_rendered
 
-__all__ = ["build_functions", "manifest_for", "regenerate", "render_artifacts", "write_artifacts"]
+__all__ = ["build_functions", "manifest_for", "render_artifacts", "write_artifacts"]
 
 
 def _param_memo(design: Design, p: ca.SX) -> dict[sp.Basic, Any]:
@@ -314,48 +311,6 @@ def render_artifacts(
     files = {fname: hashlib.sha256(produced[fname]).hexdigest() for fname in sorted(produced)}
     manifest = Manifest.seal(json_safe(manifest_for(design, files, funcs, checks or [], forced)))  # strict JSON
     return produced, manifest
-
-
-def regenerate(
-    raw: dict[str, Any], *, source: str = "the manifest's spec content"
-) -> tuple[dict[str, bytes], Manifest]:
-    """Derive, check and render the artifacts of the spec content ``raw`` in memory, as ``generate --force`` would.
-
-    What :func:`smcgen.runtime.provenance` compares a folder's artifacts with (docs/security.md):
-    the design, its checks (a failed design assumption gives ``"forced": true``, as the
-    forced generation that wrote such artifacts recorded) and the files, nothing written.
-    The warnings of the derivation are not repeated (the generation that wrote the folder gave them).
-    """
-    import warnings
-
-    from .design import derive
-    from .spec import parse_spec
-    from .verify import run_checks
-
-    # the same spec content gives the same artifacts (a pure function of it and of this process's code):
-    # a process that checks several copies of one artifact set (a test session, a tool walking folders)
-    # derives them once
-    key = json.dumps(raw, sort_keys=True, default=repr)
-    with _REGENERATED_LOCK:
-        hit = _REGENERATED.get(key)
-        if hit is not None:
-            _REGENERATED.move_to_end(key)
-            return dict(hit[0]), hit[1]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        design = derive(parse_spec(raw, source=source))
-        checks = run_checks(design)
-    forced = any(not c.passed and c.assumption for c in checks)
-    produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=forced)
-    with _REGENERATED_LOCK:
-        _REGENERATED[key] = (dict(produced), manifest)
-        while len(_REGENERATED) > 4:
-            _REGENERATED.popitem(last=False)
-    return produced, manifest
-
-
-_REGENERATED: OrderedDict[str, tuple[dict[str, bytes], Manifest]] = OrderedDict()
-_REGENERATED_LOCK = threading.Lock()
 
 
 def write_artifacts(

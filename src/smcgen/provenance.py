@@ -10,20 +10,68 @@ regenerating its spec content in memory (SymPy, seconds) and comparing byte for 
 
 from __future__ import annotations
 
+import json
 import logging
 import os
+import threading
+from collections import OrderedDict
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .errors import CodegenError, SmcgenError
 from .manifest import Manifest, artifact_difference, inspect_artifacts
 
 if TYPE_CHECKING:
+    from .design import Design
     from .runtime import Artifacts
+    from .verify.base import Check
 
-__all__ = ["open_artifacts", "provenance"]
+__all__ = ["open_artifacts", "provenance", "provenance_check", "regenerate", "verify_all"]
 
 log = logging.getLogger(__name__)
+
+
+def regenerate(
+    raw: dict[str, Any], *, source: str = "the manifest's spec content"
+) -> tuple[dict[str, bytes], Manifest]:
+    """Derive, check and render the artifacts of the spec content ``raw`` in memory, as ``generate --force`` would.
+
+    What :func:`provenance` compares a folder's artifacts with (docs/security.md):
+    the design, its checks (a failed design assumption gives ``"forced": true``, as the
+    forced generation that wrote such artifacts recorded) and the files, nothing written.
+    The warnings of the derivation are not repeated (the generation that wrote the folder gave them).
+    """
+    import warnings
+
+    from .codegen import render_artifacts
+    from .design import derive
+    from .spec import parse_spec
+    from .verify import run_checks
+
+    # the same spec content gives the same artifacts (a pure function of it and of this process's code):
+    # a process that checks several copies of one artifact set (a test session, a tool walking folders)
+    # derives them once
+    key = json.dumps(raw, sort_keys=True, default=repr)
+    with _REGENERATED_LOCK:
+        hit = _REGENERATED.get(key)
+        if hit is not None:
+            _REGENERATED.move_to_end(key)
+            return dict(hit[0]), hit[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        design = derive(parse_spec(raw, source=source))
+        checks = run_checks(design)
+    forced = any(not c.passed and c.assumption for c in checks)
+    produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=forced)
+    with _REGENERATED_LOCK:
+        _REGENERATED[key] = (dict(produced), manifest)
+        while len(_REGENERATED) > 4:
+            _REGENERATED.popitem(last=False)
+    return produced, manifest
+
+
+_REGENERATED: OrderedDict[str, tuple[dict[str, bytes], Manifest]] = OrderedDict()
+_REGENERATED_LOCK = threading.Lock()
 
 
 def _compare(folder: Path, man: Manifest, *, derive: bool = False) -> str | None:
@@ -38,9 +86,7 @@ def _compare(folder: Path, man: Manifest, *, derive: bool = False) -> str | None
     if hit is not None:
         produced, fresh = hit[0], hit[1]
     else:
-        from .codegen import regenerate  # the derivation: SymPy, only for artifacts not yet trusted
-
-        try:
+        try:  # the derivation: SymPy, only for artifacts not yet trusted
             produced, fresh = regenerate(man.spec)
         except SmcgenError as exc:
             return f"its recorded spec content does not regenerate ({exc})"
@@ -107,3 +153,26 @@ def open_artifacts(folder: str | os.PathLike[str], *, spec_hash: str | None = No
     if not ok:
         raise UntrustedArtifacts(untrusted_message(path, detail))
     return load_artifacts(path, spec_hash=spec_hash, allow_vm=allow_vm)
+
+
+def provenance_check(folder: str | Path, d: Design) -> Check:
+    """``artifacts.provenance`` (CONTRACT.md 5.6): the artifacts in ``folder`` come from this spec and are intact."""
+    from .verify.base import Check
+
+    ok, detail = provenance(folder, d.spec.hash, recheck=True)  # regenerate and compare, whatever the cache says
+    return Check("artifacts.provenance", "5.6", ok, f"{folder}: {detail}", method="exact", kind="design")
+
+
+def verify_all(d: Design, artifacts: str | Path | None = None) -> list[Check]:
+    """What ``smcgen verify`` runs: the design's checks, the code checks of its functions, and DIR's.
+
+    DIR's checks (:func:`smcgen.verify.artifacts.artifact_checks`) start from its provenance, which
+    regenerates the spec: that is why this function is the build layer's, not verify's.
+    """
+    from .verify.artifacts import artifact_checks, code_checks
+    from .verify.base import run_checks
+
+    checks = run_checks(d) + code_checks(d)
+    if artifacts is not None:
+        checks += artifact_checks(artifacts, d, provenance_check(artifacts, d))
+    return checks

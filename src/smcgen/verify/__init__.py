@@ -104,7 +104,6 @@ from .artifacts import (
     artifact_checks as artifact_checks,
     code_checks as code_checks,
     memory_artifacts as memory_artifacts,
-    verify_all as verify_all,
 )
 # isort: on
 
@@ -133,5 +132,4 @@ __all__ = [
     "sigma_dot_residual",
     "summary_line",
     "targets",
-    "verify_all",
 ]

@@ -39,8 +39,6 @@ __all__ = [
     "code_checks",
     "gates_generation",
     "memory_artifacts",
-    "provenance_check",
-    "verify_all",
 ]
 
 #: |generated - reference| <= CODE_TOL * (1 + max |reference|) per output vector (rounding only:
@@ -461,14 +459,14 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
 def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
     """CONTRACT.md 5.4 on the reference's outputs: u is NaN where rcond_1(B(y)) < 1e-12 (B depending on x only)."""
     from ..gate import RCOND_MIN
-    from .input_gain import _rcond_many
+    from .base import rcond_many
 
     if d.B_inv is None:
         return lambda out, y, p: out
     gain = ref.input_gain()
 
     def apply(out: np.ndarray, y: Any, p: Any) -> np.ndarray:
-        if float(_rcond_many(gain(np.asarray(y, float), p))[0]) < RCOND_MIN:
+        if float(rcond_many(gain(np.asarray(y, float), p))[0]) < RCOND_MIN:
             out = out.copy()
             out[:m] = np.nan
         return out
@@ -599,26 +597,18 @@ def gates_generation(c: Check) -> bool:
     return c.assumption or c.name in IDENTITIES or c.name.startswith(("code.", "artifacts."))
 
 
-# --------------------------------------------------------------------------- provenance
+# --------------------------------------------------------------------------- the artifacts of a folder
 
 
-def provenance_check(folder: str | Path, d: Design) -> Check:
-    """``artifacts.provenance`` (CONTRACT.md 5.6): the artifacts in ``folder`` come from this spec and are intact."""
-    from ..provenance import provenance
+def artifact_checks(folder: str | Path, d: Design, prov: Check) -> list[Check]:
+    """``verify --artifacts DIR``: ``artifacts.provenance`` (``prov``), then the code checks of DIR's functions.
 
-    ok, detail = provenance(folder, d.spec.hash, recheck=True)  # regenerate and compare, whatever the cache says
-    return Check("artifacts.provenance", "5.6", ok, f"{folder}: {detail}", method="exact", kind="design")
-
-
-def artifact_checks(folder: str | Path, d: Design) -> list[Check]:
-    """``verify --artifacts DIR``: ``artifacts.provenance``, then the code checks of DIR's functions (``artifacts.*``).
-
-    DIR's code is loaded (and compiled, through the trust model of docs/security.md) only once its
-    provenance has passed; otherwise the other checks fail saying so.
+    ``prov`` is DIR's provenance check (:func:`smcgen.provenance.provenance_check`: it regenerates the
+    spec, the build layer's work).  DIR's code is loaded (and compiled, through the trust model of
+    docs/security.md) only once its provenance has passed; otherwise the other checks fail saying so.
     """
     from ..runtime import load_artifacts
 
-    prov = provenance_check(folder, d)
     names = [("artifacts." + c.split(".", 1)[1], eq) for c, eq, _, _ in _CODES]
     if not prov.passed:
         return [prov] + [
@@ -633,13 +623,3 @@ def artifact_checks(folder: str | Path, d: Design) -> list[Check]:
     for c in code_checks(d, art):
         out.append(Check(**{**c.as_dict(), "name": "artifacts." + c.name.split(".", 1)[1]}))
     return out
-
-
-def verify_all(d: Design, artifacts: str | Path | None = None) -> list[Check]:
-    """What ``smcgen verify`` runs: the design's checks, the code checks of its functions, and DIR's."""
-    from .base import run_checks
-
-    checks = run_checks(d) + code_checks(d)
-    if artifacts is not None:
-        checks += artifact_checks(artifacts, d)
-    return checks

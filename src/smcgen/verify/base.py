@@ -836,3 +836,16 @@ def summary_line(checks: Sequence[Check]) -> str:
         extra.clear()
         design += f"; {what}" + (f" ({extra_ok})" if extra_ok else "")
     return design
+
+
+def rcond_many(B: np.ndarray) -> np.ndarray:
+    """rcond_1 of every matrix of a stack (:func:`smcgen.gate.rcond_1`, vectorised): 0 where singular."""
+    with np.errstate(all="ignore"):
+        finite = np.all(np.isfinite(B), axis=(1, 2))
+        Bf = np.where(finite[:, None, None], B, 0.0)
+        det_ok = np.abs(np.linalg.det(Bf)) > 0
+        inv = np.linalg.inv(np.where(det_ok[:, None, None], Bf, np.eye(B.shape[1])))
+        nb = np.abs(Bf).sum(axis=1).max(axis=1)
+        ni = np.abs(inv).sum(axis=1).max(axis=1)
+        rc = 1.0 / (nb * ni)
+    return np.where(finite & det_ok & np.isfinite(rc) & (nb > 0), rc, 0.0)

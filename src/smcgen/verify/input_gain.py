@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..design import Design
-from .base import Check, check
+from .base import Check, check, rcond_many
 
 
 @check
@@ -45,7 +45,7 @@ def input_gain_rcond_5_4(d: Design) -> Check:
             res = simulate(art, name, spec.controller.law, force=True)
         X = np.vstack([res.x, res.x_final]) if res.status == "ok" else res.x
         X = X[np.all(np.isfinite(X), axis=1)]
-        rcs = _rcond_many(gain(np.vstack([np.asarray(sc.x0, float), X]), p))
+        rcs = rcond_many(gain(np.vstack([np.asarray(sc.x0, float), X]), p))
         lo = float(rcs.min())
         parts.append(f"{name}: {lo:.3g} at x0 and {len(X)} samples ({res.status})")
         if lo < worst:
@@ -60,16 +60,3 @@ def input_gain_rcond_5_4(d: Design) -> Check:
         residual=None,
         method="samples",
     )
-
-
-def _rcond_many(B: np.ndarray) -> np.ndarray:
-    """rcond_1 of every matrix of a stack (:func:`smcgen.gate.rcond_1`, vectorised): 0 where singular."""
-    with np.errstate(all="ignore"):
-        finite = np.all(np.isfinite(B), axis=(1, 2))
-        Bf = np.where(finite[:, None, None], B, 0.0)
-        det_ok = np.abs(np.linalg.det(Bf)) > 0
-        inv = np.linalg.inv(np.where(det_ok[:, None, None], Bf, np.eye(B.shape[1])))
-        nb = np.abs(Bf).sum(axis=1).max(axis=1)
-        ni = np.abs(inv).sum(axis=1).max(axis=1)
-        rc = 1.0 / (nb * ni)
-    return np.where(finite & det_ok & np.isfinite(rc) & (nb > 0), rc, 0.0)
