@@ -304,7 +304,12 @@ def test_spow_without_sign_fails_12(paper_design):
 
 
 def test_reaching_time_check_fails_on_a_wrong_closed_form(paper_design, monkeypatch):
-    monkeypatch.setattr(verify, "s_on_manifold", lambda s0, omega, e, t: s0 * np.exp(-omega * np.asarray(t)))
+    import smcgen.verify.discrete
+
+    # the module's own name (looked up per call): the package re-exports it
+    monkeypatch.setattr(
+        smcgen.verify.discrete, "s_on_manifold", lambda s0, omega, e, t: s0 * np.exp(-omega * np.asarray(t))
+    )
     c = verify.reaching_time_17_20(paper_design)
     assert not c.passed and "numerical integration" in c.detail
 

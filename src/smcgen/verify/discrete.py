@@ -138,8 +138,6 @@ def reaching_time_17_20(d: Design) -> Check:
     """
     from scipy.integrate import solve_ivp
 
-    from . import s_on_manifold  # the package's name, looked up per call: the one to patch
-
     c = d.spec.controller
     a, b = _given(c.exponent, "controller.exponent")
     e = sp.Rational(a, b)

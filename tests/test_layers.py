@@ -1,0 +1,106 @@
+"""The house in layers (docs/design.md): no import circle, and the runtime never reaches the derivation.
+
+The import graph is read from the source with :mod:`ast`, imports inside functions included (a lazy
+import is still an arrow: it runs the first time the function does).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+PACKAGE = SRC / "smcgen"
+
+#: the runtime: loading, the gate, the engines (what a shipped controller needs)
+RUNTIME = ("smcgen.runtime", "smcgen.gate", "smcgen.simulator", "smcgen.fused", "smcgen.native", "smcgen.steps",
+           "smcgen.metrics", "smcgen.manifest", "smcgen.cache", "smcgen.rules")  # fmt: skip
+#: the derivation and the build layer above it (SymPy, python-control, the checks, regeneration)
+DERIVATION = ("smcgen.spec", "smcgen.design", "smcgen.regform", "smcgen.codegen", "smcgen.verify",
+              "smcgen.to_casadi", "smcgen.expr", "smcgen.lyapunov", "smcgen.provenance", "smcgen.pipeline")  # fmt: skip
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(SRC).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")
+                    base = base[: len(base) - node.level + 1]
+                    stem = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    stem = node.module or ""
+                targets = [stem] + [f"{stem}.{a.name}" for a in node.names]
+            for t in targets:
+                while t and t not in modules:  # smcgen.verify.run_checks -> smcgen.verify
+                    t = t.rpartition(".")[0]
+                if t and t != name:
+                    graph[name].add(t)
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                return [*stack[stack.index(n) :], n]
+            if n not in state and (found := visit(n)):
+                return found
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return None
+
+
+def _closure(graph: dict[str, set[str]], roots: tuple[str, ...]) -> set[str]:
+    seen: set[str] = set()
+    todo = [r for r in roots if r in graph]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo.extend(graph[m])
+    return seen
+
+
+def test_the_graph_is_read() -> None:
+    g = _graph()
+    assert "smcgen.manifest" in g["smcgen.runtime"] and "smcgen.codegen" in g["smcgen.provenance"]  # lazy too
+
+
+def test_no_import_circle() -> None:
+    assert _cycle(_graph()) is None, " -> ".join(_cycle(_graph()) or [])
+
+
+def test_a_planted_circle_is_found() -> None:
+    g = {k: set(v) for k, v in _graph().items()}
+    g["smcgen.manifest"].add("smcgen.runtime")
+    assert _cycle(g) is not None
+
+
+def test_the_runtime_never_reaches_the_derivation() -> None:
+    reached = _closure(_graph(), RUNTIME)
+    bad = sorted(m for m in reached if m.startswith(DERIVATION))
+    assert not bad, f"the runtime imports (lazily or not) {bad}"
