@@ -35,7 +35,8 @@ from smcgen._toml import read_toml
 from smcgen.cache import compiled_library, folder_lock, record_trust
 from smcgen.errors import CodegenError, SmcgenWarning
 from smcgen.manifest import read_manifest
-from smcgen.runtime import load_artifacts, provenance, stale_reason
+from smcgen.provenance import provenance
+from smcgen.runtime import load_artifacts, stale_reason
 from smcgen.simulator import simulate
 
 COMMITTED = ROOT / "generated" / "plasma_torch"

@@ -30,7 +30,7 @@ from .cache import COMPILE_FLAGS, compiler_command
 from .design import Design
 from .errors import CodegenError
 from .laws import REGISTRY, log_fields
-from .manifest import FORMAT, Manifest
+from .manifest import FORMAT, Manifest, key_order
 from .to_casadi import to_casadi
 from .writer import write_rendered
 
@@ -283,6 +283,7 @@ def manifest_for(
         # the spec's content: the numbers every run starts from (smcgen.gate), and its scenarios' order
         "spec": spec.raw,
         "scenario_order": list(spec.scenarios),
+        "spec_order": key_order(spec.raw),  # every table's keys in the file's order (issue 27: parameters)
         "default_scenario": spec.scenario().name,
         "parameters": _parameter_table(design),
         "lyapunov": {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "source": design.lyap.source},

@@ -36,8 +36,10 @@ __all__ = [
     "casadi_version",
     "content_digest",
     "inspect_artifacts",
+    "key_order",
     "manifest_digest",
     "read_manifest",
+    "restore_key_order",
 ]
 
 MANIFEST = "manifest.json"
@@ -169,9 +171,14 @@ class Manifest(Mapping[str, Any]):
     def spec(self) -> dict[str, Any]:
         """The spec's TOML content the artifacts were generated from (a copy), its scenarios in the file's order.
 
-        (The JSON file sorts its keys; ``scenario_order`` restores the order, which the spec hash counts.)
+        (The JSON file sorts its keys; ``spec_order`` restores the order of every table's keys, so that a
+        regeneration from this content orders the parameters, and so the generated code, as the spec file
+        does; manifests written before it had ``scenario_order`` only.)
         """
         out: dict[str, Any] = json.loads(json.dumps(self._data["spec"]))
+        if "spec_order" in self._data:  # every table's keys in the file's order (the parameters' reach the C)
+            restored: dict[str, Any] = restore_key_order(out, self._data["spec_order"])
+            return restored
         scen = out.get("scenario")
         if isinstance(scen, dict):
             order = [k for k in self._data.get("scenario_order", []) if k in scen]
@@ -293,3 +300,34 @@ def artifact_difference(folder: Path, man: Manifest, produced: Mapping[str, byte
         )
         return f"{folder / MANIFEST} differs from the manifest its spec gives in {detail or 'its content'}"
     return None
+
+
+def key_order(obj: Any) -> Any:
+    """The order of the keys of every table in ``obj`` (parsed TOML), as JSON (``None``: nothing to order).
+
+    A table gives ``{"keys": [...], "items": {key: order}}``, an array ``{"list": [order, ...]}``;
+    what :func:`restore_key_order` puts back after a JSON round trip with sorted keys.
+    """
+    if isinstance(obj, dict):
+        items = {k: o for k, v in obj.items() if (o := key_order(v)) is not None}
+        return {"keys": list(obj), **({"items": items} if items else {})}
+    if isinstance(obj, list):
+        inner = [key_order(v) for v in obj]
+        return {"list": inner} if any(o is not None for o in inner) else None
+    return None
+
+
+def restore_key_order(obj: Any, order: Any) -> Any:
+    """``obj`` with its tables' keys in the order :func:`key_order` recorded (keys it does not name last)."""
+    if not isinstance(order, dict):
+        return obj
+    if isinstance(obj, dict) and isinstance(order.get("keys"), list):
+        names = [k for k in order["keys"] if isinstance(k, str) and k in obj]
+        names += [k for k in obj if k not in names]
+        got = order.get("items")
+        items: dict[str, Any] = got if isinstance(got, dict) else {}
+        return {k: restore_key_order(obj[k], items.get(k)) for k in names}
+    if isinstance(obj, list) and isinstance(order.get("list"), list):
+        inner = order["list"]
+        return [restore_key_order(v, inner[i] if i < len(inner) else None) for i, v in enumerate(obj)]
+    return obj
