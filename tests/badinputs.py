@@ -1508,6 +1508,106 @@ FAULTS = (
 )
 
 
+# ---- issue 27 (reliability, third pass; docs/security.md): one row per root cause
+
+
+def _fault_link_in_folder(cwd: Path, cache: Path) -> Outcome:
+    header = cwd / "generated" / "plasma_torch" / "plasma_torch.h"
+    header.unlink()
+    header.symlink_to("/proc/self/pagemap")  # hashed without bound before: never followed now
+    return _simulate(cwd, cache)
+
+
+def _fault_manifest_dev_zero(cwd: Path, cache: Path) -> Outcome:
+    manifest = cwd / "generated" / "plasma_torch" / "manifest.json"
+    manifest.unlink()
+    manifest.symlink_to("/dev/zero")
+    return _simulate(cwd, cache)
+
+
+def _fault_generated_is_link(cwd: Path, cache: Path) -> Outcome:
+    outside = cwd.parent / f"{cwd.name}-outside"
+    outside.mkdir(exist_ok=True)
+    shutil.rmtree(cwd / "generated" / "plasma_torch")
+    (cwd / "generated" / "plasma_torch").symlink_to(outside)
+    out = _simulate(cwd, cache)
+    assert not any(outside.iterdir()), "smcgen wrote through the link"
+    return out
+
+
+def _fault_foreign_manifest(cwd: Path, cache: Path) -> Outcome:
+    folder = cwd / "generated" / "plasma_torch"
+    shutil.rmtree(folder)
+    folder.mkdir()
+    (folder / "manifest.json").write_text('{"name": "another_tool", "version": 3}\n')
+    return _simulate(cwd, cache)
+
+
+def _fault_cc_hangs_on_version(cwd: Path, cache: Path) -> Outcome:
+    cc = cwd / "hangcc"
+    cc.write_text("#!/bin/sh\nexec sleep 1000\n")
+    cc.chmod(0o755)
+    return _simulate(cwd, cache, env={"CC": str(cc), "SMCGEN_CC_TIMEOUT": "1"})
+
+
+def _fault_cache_relative(cwd: Path, cache: Path) -> Outcome:
+    with _env(SMCGEN_CACHE=".smcgen-cache"):
+        return run_cli(["simulate", SPEC_FILE, "-o", "out"], cwd)
+
+
+def _fault_cache_in_tree(cwd: Path, cache: Path) -> Outcome:
+    (cwd / ".git").mkdir()  # cwd is a clone's working tree
+    with _env(SMCGEN_CACHE=str(cwd / ".smcgen-cache")):
+        return run_cli(["simulate", SPEC_FILE, "-o", "out"], cwd, replace={str(cwd): "$CLONE"})
+
+
+def _fault_max_memory_malformed(cwd: Path, cache: Path) -> Outcome:
+    return _simulate(cwd, cache, env={"SMCGEN_MAX_MEMORY": "lots"})
+
+
+def _fault_set_huge_int(cwd: Path, cache: Path) -> Outcome:
+    return _simulate(cwd, cache, "--set", "mu=" + "9" * 5000)
+
+
+def _fault_runs_dev_zero(cwd: Path, cache: Path) -> Outcome:
+    return _sweep(cwd, cache, "--runs", "/dev/zero")
+
+
+def _fault_deep_json_artifacts(cwd: Path, cache: Path) -> Outcome:
+    folder = cwd / "other"
+    shutil.copytree(cwd / "generated" / "plasma_torch", folder)
+    (folder / "manifest.json").write_text("[" * 100_000 + "]" * 100_000)
+    return _simulate(cwd, cache, "--artifacts", "other")
+
+
+RELIABILITY_FAULTS: tuple[Fault, ...] = (
+    Fault("link-in-folder", "a generated file replaced by a link to /proc/self/pagemap", _fault_link_in_folder),
+    Fault("manifest-dev-zero", "manifest.json a link to /dev/zero", _fault_manifest_dev_zero),
+    Fault("generated-is-link", "generated/plasma_torch a link to a folder outside", _fault_generated_is_link),
+    Fault("foreign-manifest", "generated/plasma_torch holds another tool's manifest.json", _fault_foreign_manifest),
+    Fault(
+        "cc-hangs-on-version",
+        "a compiler that hangs on --version, SMCGEN_CC_TIMEOUT=1, empty cache",
+        _fault_cc_hangs_on_version,
+        empty_cache=True,
+    ),
+    Fault("cache-relative", "SMCGEN_CACHE=.smcgen-cache (relative)", _fault_cache_relative),
+    Fault("cache-in-tree", "SMCGEN_CACHE inside the git working tree", _fault_cache_in_tree),
+    Fault("max-memory-malformed", "SMCGEN_MAX_MEMORY=lots", _fault_max_memory_malformed),
+    Fault("set-huge-int", "--set mu=<an integer of 5000 digits>", _fault_set_huge_int),
+    Fault("runs-dev-zero", "smcgen sweep --runs /dev/zero", _fault_runs_dev_zero),
+    Fault(
+        "deep-json-artifacts",
+        "--artifacts DIR whose manifest.json is JSON nested 100 000 deep",
+        _fault_deep_json_artifacts,
+    ),
+)
+
+FAULTS = (*FAULTS, *RELIABILITY_FAULTS)
+
+# ---- end of issue 27's faults
+
+
 def fault_outcomes(root: Path, faults: Sequence[Fault] = FAULTS) -> dict[str, Outcome]:
     """Each fault on its own copy of a working folder with current artifacts and cache."""
     template, template_cache = _workdir(root, "fault-template"), _workdir(root, "fault-template-cache")

@@ -18,7 +18,7 @@ import pytest
 
 import badinputs as bi
 from conftest import PAPER_SPEC, needs_cc
-from smcgen.errors import SmcgenIOError, SpecError
+from smcgen.errors import SmcgenIOError
 
 pytestmark = needs_cc
 
@@ -216,7 +216,9 @@ def test_memory_limit_default_and_bad_value(monkeypatch):
     monkeypatch.setenv("SMCGEN_MAX_MEMORY", "2G")
     assert memory_limit()[0] == 2 << 30
     monkeypatch.setenv("SMCGEN_MAX_MEMORY", "lots")
-    with pytest.raises(SpecError, match="SMCGEN_MAX_MEMORY"):
+    from smcgen.errors import SmcgenIOError
+
+    with pytest.raises(SmcgenIOError, match="SMCGEN_MAX_MEMORY"):  # the environment, not the spec: exit 4
         memory_limit()
 
 

@@ -198,7 +198,7 @@ FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, ba
     "manifest-edited": (0, "manifest.json is unreadable or was altered", "ok", "compiled"),
     "manifest-deleted": (0, "regenerating plasma_torch (no artifacts", "ok", "compiled"),
     "no-compiler": (0, "falling back to CasADi's VM", "ok", "vm"),
-    "broken-compiler": (2, "compiling plasma_torch.c with 'false' failed", None, None),
+    "broken-compiler": (4, "compiling plasma_torch.c with 'false' failed", None, None),
     "blow-up": (3, "the simulation failed: state z is beyond the state bound", "failed: state z", "compiled"),
     "state-bound": (3, "beyond the state bound 0.41 at sample", "failed: state z", "compiled"),
     "nan-disturbance": (3, "is not finite", "failed: state x is not finite", "compiled"),
@@ -228,6 +228,23 @@ FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, ba
     "sweep-run-type": (2, "run 0: disturbance_amplitude: expected a number or a list of numbers", None, None),
     "sweep-all-failed": (3, "no run of the sweep ended ok (1 failed, 0 refused)", None, None),
     "generate-other-plant": (2, "holds the artifacts of 'plasma_torch', not of 'other_plant'", None, None),
+    # issue 27 (docs/security.md): links, sizes, ownership, in-tree caches, exit classes
+    "link-in-folder": (
+        0,
+        "plasma_torch.h is a symbolic link (links in an artifact folder are never followed)",
+        "ok",
+        "compiled",
+    ),
+    "manifest-dev-zero": (2, "manifest.json is a symbolic link; smcgen never writes through one", None, None),
+    "generated-is-link": (2, "generated/plasma_torch is a symbolic link; smcgen writes artifacts only", None, None),
+    "foreign-manifest": (2, "holds the artifacts of 'another_tool', not of 'plasma_torch'", None, None),
+    "cc-hangs-on-version": (4, "did not answer `--version` in 1 s", None, None),
+    "cache-relative": (4, "$SMCGEN_CACHE: expected an absolute path", None, None),
+    "cache-in-tree": (4, "is inside the git working tree", None, None),
+    "max-memory-malformed": (4, "$SMCGEN_MAX_MEMORY: expected a number of bytes", None, None),
+    "set-huge-int": (2, "--set mu: an integer of more than 4300 digits is not a number", None, None),
+    "runs-dev-zero": (2, "/dev/zero is not a regular file", None, None),
+    "deep-json-artifacts": (2, "--artifacts other holds files that are not artifacts of it", None, None),
 }
 
 

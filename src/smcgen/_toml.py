@@ -29,12 +29,17 @@ def _depth(obj: Any) -> int:
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file; a missing file or bad TOML is a :class:`SpecError`."""
     path = Path(path)
+    from ._safeio import InputRefused, read_bytes
+
     try:
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_SPEC_BYTES + 1)  # bounded: /dev/zero or a huge file is refused, not read
-        if len(data) > MAX_SPEC_BYTES:
-            raise SpecError(f"{path}: expected a spec file of at most {MAX_SPEC_BYTES:,} bytes, found more")
+        data = read_bytes(path, MAX_SPEC_BYTES)  # bounded, a regular file only: /dev/zero, a FIFO refused
         text = data.decode("utf-8")
+    except InputRefused as exc:
+        if "larger than" in str(exc):
+            raise SpecError(f"{path}: expected a spec file of at most {MAX_SPEC_BYTES:,} bytes, found more") from None
+        if "is a folder" in str(exc):
+            raise SpecError(f"{path}: is a folder, expected a spec file") from None
+        raise SpecError(f"{path}: cannot read the spec ({exc})") from None
     except FileNotFoundError:
         raise SpecError(f"{path}: no such spec file") from None
     except IsADirectoryError:
@@ -47,10 +52,16 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise SpecError(f"{path}: not valid TOML ({exc})") from None
     except RecursionError:
         raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)") from None
+    except ValueError as exc:  # tomllib's int() of an integer of more than 4300 digits
+        raise SpecError(f"{path}: not valid TOML for a spec ({_digits(exc)})") from None
     if _depth(raw) > MAX_NESTING:  # same answer whether or not tomllib's recursion gave out first
         raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)")
     _refuse_datetimes(raw, "")
     return raw
+
+
+def _digits(exc: ValueError) -> str:
+    return "an integer of more than 4300 digits" if "digits" in str(exc) else str(exc)
 
 
 def _refuse_datetimes(obj: Any, where: str) -> None:

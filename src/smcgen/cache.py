@@ -82,11 +82,36 @@ GENERATIONS_KEPT = 128
 _DESIGN_LIBRARIES = ("sympy", "casadi", "numpy", "scipy", "control", "mpmath")
 
 
+def _checked_env_folder(var: str, env: str) -> Path:
+    """The folder ``$var`` names, refused where a clone could ship its content (issue 27, cause 9).
+
+    The cache holds the trust records (docs/security.md): a relative path (resolved against whatever
+    folder a command runs in: a clone's ``.smcgen-cache/trusted/...``) or a folder inside a git working
+    tree would let a repository bring its own records and get forged code compiled.
+    """
+    path = Path(env).expanduser()
+    if not path.is_absolute():
+        raise SmcgenIOError(f"${var}: expected an absolute path, found {env!r} (a relative cache could be a clone's)")
+    for parent in (path, *path.parents):
+        if (parent / ".git").exists():
+            raise SmcgenIOError(
+                f"${var}: {path} is inside the git working tree {parent}; the cache holds trust records that a "
+                "repository must not ship: use a folder outside any checkout (docs/security.md)"
+            )
+    return path
+
+
+@lru_cache(maxsize=16)
+def _env_folder(var: str, env: str) -> Path:
+    return _checked_env_folder(var, env)
+
+
 def cache_dir() -> Path:
-    """``$SMCGEN_CACHE``, else ``$XDG_CACHE_HOME/smcgen``, else ``~/.cache/smcgen``."""
+    """``$SMCGEN_CACHE`` (absolute, outside any git working tree), else ``$XDG_CACHE_HOME/smcgen``, else
+    ``~/.cache/smcgen``."""
     env = os.environ.get("SMCGEN_CACHE")
     if env:
-        return Path(env)
+        return _env_folder("SMCGEN_CACHE", env)
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "smcgen"
 
@@ -127,9 +152,14 @@ def _identity(cmd: str) -> str | None:
     path = shutil.which(argv[0]) if argv else None
     if path is None:
         return None
-    try:
-        out = subprocess.run([path, *argv[1:], "--version"], capture_output=True, text=True, timeout=30, check=False)
-    except (OSError, subprocess.SubprocessError):
+    timeout = compile_timeout()
+    try:  # in its own process group, killed with its children when it does not answer (issue 27, cause 5)
+        out = _run([path, *argv[1:], "--version"], timeout)
+    except subprocess.TimeoutExpired:
+        raise SmcgenIOError(
+            f"the C compiler {cmd!r} did not answer `--version` in {timeout:g} s; fix $CC or set $SMCGEN_CC_TIMEOUT"
+        ) from None
+    except OSError:
         return None
     first = (out.stdout or out.stderr).splitlines()
     return f"{cmd} ({os.path.realpath(path)}): {first[0] if first else 'unknown version'}"
@@ -210,7 +240,9 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise CodegenError(f"cannot create the cache folder {folder} ({exc}); set $SMCGEN_CACHE") from None
+        raise SmcgenIOError(
+            f"cannot create the cache folder {folder} ({exc.strerror or exc}); set $SMCGEN_CACHE"
+        ) from None
     lib = folder / (c_file.stem + ".so")
     meta = folder / "build.json"
     with folder_lock(folder):
@@ -263,12 +295,12 @@ def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *,
                 f"(command: {' '.join(cmd)}); set $SMCGEN_CC_TIMEOUT to wait longer"
             ) from None
         except OSError as exc:
-            raise CodegenError(f"cannot run the C compiler: {exc}") from None
+            raise SmcgenIOError(f"cannot run the C compiler {compiler_command()!r}: {exc.strerror or exc}") from None
         if res.stderr.strip():
             log.warning("%s", res.stderr.rstrip())  # the compiler's warnings stay visible
-        if res.returncode != 0:
+        if res.returncode != 0:  # the C is ours and compiles with gcc and clang: the compiler is the environment
             output = res.stderr.strip() or res.stdout.strip() or "no output"
-            raise CodegenError(
+            raise SmcgenIOError(
                 f"compiling {c_file.name} with {compiler_command()!r} failed (exit {res.returncode}): {output}"
             )
         meta.unlink(missing_ok=True)  # never a new library beside an old record
@@ -475,7 +507,7 @@ def generations_dir() -> Path:
     generations; it is trusted as the cache is (docs/security.md).
     """
     env = os.environ.get("SMCGEN_GENERATIONS")
-    return Path(env).expanduser() if env else cache_dir() / "generations"
+    return _env_folder("SMCGEN_GENERATIONS", env) if env else cache_dir() / "generations"
 
 
 def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], Manifest, list[str]] | None:

@@ -370,29 +370,25 @@ def _writable(*outs: str | Path | None, cache: bool = True) -> None:
 
 
 def _own_artifact_folder(spec_path: str, folder: str | Path | None, what: str) -> None:
-    """Refuse to replace an artifact folder of another plant (or a folder of other files) with this spec's."""
-    if folder is None or not Path(folder).is_dir() or not any(Path(folder).iterdir()):
+    """Refuse, before any work, to replace an artifact folder of another plant (or of other files, or a link).
+
+    The same rule as the writer's (:func:`smcgen.writer.owner_problem`), which every path that writes
+    artifacts applies again; here it names the option and comes before the derivation.
+    """
+    if folder is None:
         return
     from ._toml import read_toml
+    from .writer import owner_problem
 
     try:
         name = read_toml(spec_path).get("name")
     except SmcgenError:
         return  # the spec's own error comes next, as for every command
-    manifest = Path(folder) / "manifest.json"
-    try:
-        theirs = json.loads(manifest.read_text()).get("name") if manifest.is_file() else None
-    except (OSError, ValueError, AttributeError):
-        theirs = None
-    if theirs is not None and theirs == name:
+    if not isinstance(name, str):
         return
-    if theirs is None and all(p.name.startswith(f"{name}") or p.name.startswith(".") for p in Path(folder).iterdir()):
-        return  # this plant's files without (or with a damaged) manifest
-    found = f"the artifacts of {theirs!r}" if theirs is not None else "files that are not artifacts of it"
-    raise _usage(
-        f"{what} {folder}: holds {found}, not of {name!r}; give an empty folder or one of {name!r} "
-        "(nothing was replaced)"
-    )
+    problem = owner_problem(folder, name)
+    if problem is not None:
+        raise _usage(f"{what} {problem}")
 
 
 def _cmd_generate(a: argparse.Namespace) -> int:
@@ -569,9 +565,39 @@ def _setup_output() -> None:
     warnings.showwarning = _show_warning
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread: every ``finally`` runs (a compiler's process group is killed,
+    a temporary file removed) before the command ends with exit 143 (issue 27, causes 5 and 11)."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def _handle_sigterm() -> Any:
+    """Install the SIGTERM handler where this is the main thread (the CLI); the previous one, or ``None``."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _on_sigterm)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _setup_output()
+    previous = _handle_sigterm()
+    try:
+        return _dispatch(args)
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         return {
             "generate": _cmd_generate,
@@ -590,9 +616,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    except Terminated:
+        print("smcgen: terminated (SIGTERM); nothing half-written was left", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("smcgen: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:  # the machine's or a ulimit's limit: an environment failure, not a bug (issue 27)
+        print(
+            "smcgen: error: out of memory (the machine's or a `ulimit -v` limit); shorten the horizon or lower "
+            "$SMCGEN_MAX_MEMORY so that a run is refused before it starts",
+            file=sys.stderr,
+        )
+        return 4
     except OSError as exc:  # an I/O or environment failure not turned into SmcgenIOError where it happened
         where = f" {exc.filename}" if exc.filename else ""
         print(f"smcgen: error: I/O error{where}: {exc.strerror or exc}", file=sys.stderr)

@@ -129,7 +129,9 @@ def parse_set(items: list[str]) -> dict[str, Any]:
         text = text.strip()
         try:
             value = tomllib.loads(f"v = {text}")["v"]
-        except tomllib.TOMLDecodeError:
+        except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
+            if "digits" in str(exc) and not isinstance(exc, tomllib.TOMLDecodeError):
+                raise SpecError(f"--set {key}: an integer of more than 4300 digits is not a number") from None
             if text.replace("_", "").replace("-", "").isalnum():
                 value = text  # a bare word: switching=tanh
             else:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ._hashing import atomic_open, atomic_write, finite_or_none, json_safe
+from ._hashing import atomic_open, atomic_write, file_sha256, finite_or_none, json_safe
 from .errors import SmcgenIOError, SpecError
 from .fused import first_bad
 from .runtime import Artifacts
@@ -685,23 +685,35 @@ WRITE_CHUNK = 1 << 15
 
 
 def write_results(res: SimulationResult, out: str | Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write ``trajectory.csv`` and ``summary.json`` into ``out`` (each atomically).
+    """Write ``trajectory.csv`` and ``summary.json`` into ``out`` (each atomically, the pair under the folder's lock).
+
+    ``summary.json`` records ``trajectory``: the file and the SHA-256 of the table it was written with.
 
     The table is formatted in chunks of :data:`WRITE_CHUNK` rows into a temporary file that
     replaces ``trajectory.csv`` when complete.  A failure to write (read-only, disk full) raises
     :class:`~smcgen.errors.SmcgenIOError` naming the file and leaves no partial file.
     """
+    from .cache import folder_lock
+
     out = Path(out)
     header, cols = _columns(res)
     rows = len(res.t)
-    with atomic_open(out / "trajectory.csv", "w") as fh:
-        fh.write(",".join(header) + "\n")
-        for start in range(0, rows, WRITE_CHUNK):
-            chunk = np.column_stack([c[start : start + WRITE_CHUNK] for c in cols])
-            np.savetxt(fh, chunk, fmt="%.17g", delimiter=",")
     summary = res.summary()
     summary.update(extra or {})
-    atomic_write(out / "summary.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SmcgenIOError(f"cannot create the result folder {out}: {exc.strerror or exc}") from None
+    # the folder is written as one unit: two runs into one folder take turns (the lock), and the summary
+    # names the trajectory it was written with (its SHA-256), so a pair from two runs is seen (issue 27)
+    with folder_lock(out):
+        with atomic_open(out / "trajectory.csv", "w") as fh:
+            fh.write(",".join(header) + "\n")
+            for start in range(0, rows, WRITE_CHUNK):
+                chunk = np.column_stack([c[start : start + WRITE_CHUNK] for c in cols])
+                np.savetxt(fh, chunk, fmt="%.17g", delimiter=",")
+        summary["trajectory"] = {"file": "trajectory.csv", "sha256": file_sha256(out / "trajectory.csv")}
+        atomic_write(out / "summary.json", json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n")
     return out
 
 
@@ -739,11 +751,43 @@ def memory_limit() -> tuple[int | None, str]:
     available now (``MemAvailable`` of /proc/meminfo); ``None`` where neither is known.
     """
     env = os.environ.get(MEMORY_ENV)
+    room = _address_space_left()
+    if room is not None:  # a `ulimit -v`: what is left of it bounds every other limit (issue 27, cause 7)
+        limit, why = memory_limit_without_rlimit(env)
+        if limit is None or room < limit:
+            return room, "what is left of the address-space limit (ulimit -v)"
+        return limit, why
+    return memory_limit_without_rlimit(env)
+
+
+def _address_space_left() -> int | None:
+    """Bytes left under ``RLIMIT_AS`` (``ulimit -v``) for this process, or ``None`` without such a limit."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError, ValueError):
+        return None
+    if soft == resource.RLIM_INFINITY or soft <= 0:
+        return None
+    used = 0
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    used = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return max(int(soft) - used, 0) // 2  # half of it: NumPy's temporaries and the C loop's work arrays besides
+
+
+def memory_limit_without_rlimit(env: str | None) -> tuple[int | None, str]:
+    """:func:`memory_limit` before the address-space limit: ``$SMCGEN_MAX_MEMORY``, else half the available."""
     if env:
         try:
             return _parse_bytes(env), f"${MEMORY_ENV}"
-        except (ValueError, IndexError):
-            raise SpecError(f"${MEMORY_ENV}: expected a number of bytes such as 4G, found {env!r}") from None
+        except (ValueError, IndexError, OverflowError):  # the environment, not the spec: exit 4 (issue 27)
+            raise SmcgenIOError(f"${MEMORY_ENV}: expected a number of bytes such as 4G, found {env!r}") from None
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -771,7 +815,7 @@ def check_memory(N: int, floats_per_sample: int) -> None:
     Raises :class:`~smcgen.errors.SmcgenIOError` (exit 4) with the estimate and how to lower it.
     """
     need = 8 * (N + 1) * floats_per_sample
-    if need <= _SMALL_RUN and not os.environ.get(MEMORY_ENV):
+    if need <= _SMALL_RUN and not os.environ.get(MEMORY_ENV) and _address_space_left() is None:
         return  # a few MB: not worth reading /proc/meminfo on every call (a sweep's runs)
     limit, why = memory_limit()
     if limit is not None and need > limit:

@@ -11,11 +11,55 @@ from __future__ import annotations
 from pathlib import Path
 
 from ._hashing import atomic_write, file_sha256
+from ._safeio import InputRefused, parse_json, read_bytes
 from .cache import folder_lock, record_trust
-from .errors import CodegenError
+from .errors import CodegenError, SmcgenIOError
 from .manifest import MANIFEST, Manifest
 
-__all__ = ["write_rendered"]
+__all__ = ["owner_problem", "write_rendered"]
+
+#: a manifest larger than this is not one of ours (the ownership check reads only its name)
+_MANIFEST_PEEK = 256 * 1024 * 1024
+
+
+def owner_problem(folder: str | Path, name: str) -> str | None:
+    """Why smcgen may not write the artifacts of plant ``name`` into ``folder`` (``None``: it may).
+
+    The rules of docs/security.md (issue 27, cause 2), for every path that writes artifacts
+    (``generate``, ``simulate`` regenerating ``generated/<name>``, ``-o``, ``--artifacts``):
+
+    - the folder (and its manifest) is never a symbolic link: a committed link
+      ``generated/<name> -> ../outside`` would make smcgen write outside the repository;
+    - a folder that exists and holds anything is smcgen's artifact folder of *this* plant: a
+      manifest naming ``name``, or (a damaged set) only files named after the plant; another
+      plant's artifacts, another tool's manifest or other files are never replaced.
+    """
+    folder = Path(folder)
+    if folder.is_symlink():
+        return f"{folder} is a symbolic link; smcgen writes artifacts only into a real folder (nothing was written)"
+    if not folder.exists():
+        return None
+    if not folder.is_dir():
+        return f"{folder} is a file, not an artifact folder (nothing was written)"
+    entries = list(folder.iterdir())
+    if not entries:
+        return None
+    mpath = folder / MANIFEST
+    theirs: object = None
+    if mpath.is_symlink():
+        return f"{mpath} is a symbolic link; smcgen never writes through one (nothing was written)"
+    if mpath.exists():
+        try:
+            data = parse_json(read_bytes(mpath, _MANIFEST_PEEK, follow_links=False), str(mpath))
+            theirs = data.get("name") if isinstance(data, dict) else None
+        except (InputRefused, OSError):
+            theirs = None
+    if theirs == name:
+        return None
+    if theirs is None and all(p.name.startswith(name) or p.name.startswith(".") for p in entries):
+        return None  # this plant's files without (or with a damaged) manifest
+    found = f"the artifacts of {theirs!r}" if isinstance(theirs, str) else "files that are not artifacts of it"
+    return f"{folder} holds {found}, not of {name!r}; give an empty folder or one of {name!r} (nothing was replaced)"
 
 
 def write_rendered(produced: dict[str, bytes], manifest: Manifest, out_dir: str | Path) -> Path:
@@ -28,12 +72,18 @@ def write_rendered(produced: dict[str, bytes], manifest: Manifest, out_dir: str 
     its manifest appears.
     """
     out_dir = Path(out_dir)
+    problem = owner_problem(out_dir, manifest.name)
+    if problem is not None:
+        raise CodegenError(problem)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CodegenError(f"cannot create the artifact folder {out_dir}: {exc}") from None
+    except OSError as exc:  # an environment failure, not a bad input (exit 4)
+        raise SmcgenIOError(f"cannot create the artifact folder {out_dir}: {exc.strerror or exc}") from None
     mpath = out_dir / MANIFEST
     with folder_lock(out_dir):  # concurrent generators of one folder take turns; readers wait
+        problem = owner_problem(out_dir, manifest.name)  # again, under the lock: what is there now
+        if problem is not None:
+            raise CodegenError(problem)
         mpath.unlink(missing_ok=True)  # invalidate first: never a new C file beside an old manifest
         for fname in sorted(produced):
             atomic_write(out_dir / fname, produced[fname])

@@ -188,8 +188,12 @@ def _float(text: str) -> float:
 
 
 def _read_text(path: Path) -> str:
+    from smcgen._safeio import MAX_INPUT_BYTES, InputRefused, read_bytes
+
     try:
-        return path.read_text()
+        return read_bytes(path, MAX_INPUT_BYTES).decode("utf-8")
+    except (InputRefused, UnicodeDecodeError) as exc:
+        raise SpecError(f"cannot read {path}: {exc}") from None
     except OSError as exc:
         raise SmcgenIOError(f"cannot read {path}: {exc.strerror or exc}") from None
 
@@ -198,12 +202,9 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
         log.debug("%s: no such file; figures without its times and status", path)
         return {}
-    try:
-        data = json.loads(_read_text(path))
-    except json.JSONDecodeError as exc:
-        raise SpecError(
-            f"{path}: not JSON ({exc.msg} at line {exc.lineno}); expected the summary.json of a result"
-        ) from None
+    from smcgen._safeio import parse_json
+
+    data = parse_json(_read_text(path), f"{path} (expected the summary.json of a result)", SpecError)
     if not isinstance(data, dict):
         raise SpecError(f"{path}: expected a JSON object, found {type(data).__name__}")
     return data
@@ -417,15 +418,19 @@ def load_sweep(sweep_dir: str | os.PathLike[str]) -> SweepData:
     folder = Path(sweep_dir)
     path = folder / "runs.csv"
     reader = csv.reader(io.StringIO(_read_text(path)))
-    header = next(reader, None)
-    if not header:
-        raise SpecError(f"{path}: empty; expected a header line and one row per run")
-    columns: dict[str, list[str]] = {name: [] for name in header}
-    for lineno, row in enumerate(reader, start=2):
-        if len(row) != len(header):
-            raise SpecError(f"{path}, line {lineno}: {len(row)} fields, the header has {len(header)}")
-        for name, value in zip(header, row, strict=True):
-            columns[name].append(value)
+    lineno = 1
+    try:
+        header = next(reader, None)
+        if not header:
+            raise SpecError(f"{path}: empty; expected a header line and one row per run")
+        columns: dict[str, list[str]] = {name: [] for name in header}
+        for lineno, row in enumerate(reader, start=2):
+            if len(row) != len(header):
+                raise SpecError(f"{path}, line {lineno}: {len(row)} fields, the header has {len(header)}")
+            for name, value in zip(header, row, strict=True):
+                columns[name].append(value)
+    except csv.Error as exc:  # a field over csv's limit (128 KiB), a NUL byte: not a runs.csv smcgen writes
+        raise SpecError(f"{path}, line {lineno}: not a runs.csv of smcgen sweep ({exc})") from None
     return SweepData(folder=folder, columns=columns, summary=_read_json(folder / "sweep.json"))
 
 

@@ -805,14 +805,14 @@ def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
 
 
 def _read_runs(path: str) -> list[dict[str, Any]]:
+    from smcgen._safeio import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
+
     try:
-        data = json.loads(Path(path).read_text())
+        data = parse_json(read_bytes(path, MAX_INPUT_BYTES), f"--runs: {path}", SpecError)
+    except InputRefused as exc:  # /dev/zero, a FIFO: refused, never read (issue 27)
+        raise SpecError(f"--runs: {exc}") from None
     except OSError as exc:
         raise SpecError(f"--runs: cannot read {path}: {exc.strerror}") from None
-    except ValueError as exc:
-        raise SpecError(f"--runs: {path} is not valid JSON ({exc})") from None
-    except RecursionError:
-        raise SpecError(f"--runs: {path} is nested too deeply to be a list of runs") from None
     if not isinstance(data, list) or not data:
         raise SpecError(f"--runs: expected a non-empty JSON list of runs in {path}")
     try:
