@@ -1012,6 +1012,53 @@ SPEC_CASES: tuple[Case, ...] = (
         args=("--set", 'scenario.reference=["sin(t)", "cos(t)", "-sin(t)"]'),
     ),
     # ---- end of issue 11/12's spec cases
+    # ---- issue 27 (silent acceptance, cause 8)
+    Case(
+        "dynamics-fullwidth",
+        "a fullwidth x (U+FF58) in an equation",
+        "plant.dynamics[2]",
+        _dyn('"y", "z", "a*\uff58 - b*y - z - c*x*y - x**3 + u + w"'),
+    ),
+    Case(
+        "dynamics-italic",
+        "a mathematical italic x (U+1D465) in an equation",
+        "plant.dynamics[0]",
+        _dyn('"\U0001d466", "z", "a*x - b*y - z - c*x*y - x**3 + u + w"'),
+    ),
+    Case("name-device", 'name = "con" (a reserved device name)', "name", _e('name = "plasma_torch"', 'name = "con"')),
+    Case("scenario-device", "a scenario called nul", "reserved device name", _e("[scenario.noise]", "[scenario.nul]")),
+    Case(
+        "too-many-scenarios",
+        "66 scenarios",
+        "at most 64 scenarios",
+        _e(
+            "noise = { power = 1e-4, sample_time = 0.01, seed = 1 }\n",
+            "noise = { power = 1e-4, sample_time = 0.01, seed = 1 }\n"
+            + '\n[scenario.s0]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s1]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s2]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s3]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s4]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s5]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s6]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s7]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s8]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s9]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s10]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s11]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s12]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s13]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s14]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s15]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s16]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s17]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s18]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s19]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s20]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s21]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s22]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s23]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s24]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s25]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s26]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s27]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s28]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s29]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s30]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s31]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s32]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s33]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s34]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s35]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s36]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s37]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s38]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s39]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s40]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s41]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s42]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s43]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s44]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s45]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s46]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s47]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s48]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s49]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s50]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s51]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s52]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s53]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s54]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s55]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s56]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s57]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s58]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s59]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s60]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s61]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s62]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n\n[scenario.s63]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\n',
+        ),
+    ),
+    Case(
+        "set-newline",
+        "--set 'mu=100<newline>Q=[[9]]' (a second key after a line break)",
+        "--set mu",
+        commands=("simulate",),
+        args=("--set", "mu=100\nQ=[[9]]"),
+    ),
+    Case(
+        "set-twice",
+        "--set mu=100 --set mu=120",
+        "--set mu",
+        commands=("simulate",),
+        args=("--set", "mu=100", "--set", "mu=120"),
+    ),
+    Case(
+        "set-alias",
+        "--set mu=100 --set controller.mu=120 (one number, two keys)",
+        "mu and controller.mu",
+        commands=("simulate",),
+        args=("--set", "mu=100", "--set", "controller.mu=120"),
+    ),
+    # ---- end of issue 27's spec cases
 )
 
 #: valid specs whose design fails an assumption: exit 1, nothing written unless --force

@@ -148,9 +148,16 @@ def test_paper_dynamics_numerically() -> None:
     assert math.isclose(value, want, rel_tol=1e-14)
 
 
-def test_non_ascii_names_are_normalised_like_python() -> None:
+def test_non_ascii_names_are_read_as_written() -> None:
     theta = sympy.Symbol("θ")
     assert parse_expr("2*θ", {"θ": theta}, where=WHERE) == 2 * theta
+
+
+@pytest.mark.parametrize("text", ["2*\uff58", "\U0001d465 + 1", "\u2460 + x"])  # fullwidth x, italic x, circled 1
+def test_look_alikes_python_would_fold_are_refused(text: str) -> None:
+    """NFKC folds these into other names (x) or digits (1): never silently (issue 27, cause 8)."""
+    with pytest.raises(SpecError, match="look-alike that Python reads as"):
+        parse_expr(text, NAMES, where=WHERE)
 
 
 # ---------------------------------------------------------------- refused

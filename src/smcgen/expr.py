@@ -324,6 +324,12 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
         _fail(where, 1, 1, text, "the expression is empty")
     if len(text) > MAX_LENGTH:
         _fail(where, 1, 1, text, f"the expression is longer than {MAX_LENGTH} characters ({len(text)})")
+    other = next((i for i, ch in enumerate(text) if not ch.isascii() and unicodedata.normalize("NFKC", ch) != ch), None)
+    if other is not None:  # Python folds look-alikes (fullwidth x, italic x) into other names (NFKC): never silently
+        ch = text[other]
+        folded = unicodedata.normalize("NFKC", ch)
+        _fail(where, 1, other + 1, ch, f"{ch!r} (U+{ord(ch):04X}) is a look-alike that Python reads as {folded!r}; "
+              "write the name as declared")  # fmt: skip
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -126,6 +126,10 @@ def parse_set(items: list[str]) -> dict[str, Any]:
         key = key.strip()
         if not sep or not key:
             raise SpecError(f"--set: expected KEY=VALUE, found {rules.show(item)}")
+        if any(ch in item for ch in "\n\r\x00"):  # TOML would read a second key after the line break
+            raise SpecError(f"--set {key}: expected one KEY=VALUE on one line, found a line break in {item!r}")
+        if key in out:
+            raise SpecError(f"--set {key}: given twice; give each key once")
         text = text.strip()
         try:
             value = tomllib.loads(f"v = {text}")["v"]
@@ -177,6 +181,21 @@ def _copy_plain(v: Any) -> Any:
     return v
 
 
+def _refuse_aliases(overrides: Mapping[str, Any], params: Mapping[str, Any]) -> None:
+    """Two keys that name one number (``mu`` and ``controller.mu``, ``k`` and ``plant.k``) are refused, never
+    resolved silently by their order (issue 27, cause 8)."""
+    seen: dict[str, str] = {}
+    for key in overrides:
+        if not isinstance(key, str):
+            continue
+        target = key.removeprefix("controller.")
+        if "." not in target and target in params and target not in rules.CONTROLLER_KEYS:
+            target = f"plant.{target}"
+        if target in seen:
+            raise SpecError(f"{seen[target]} and {key}: the same number given twice; give it once")
+        seen[target] = key
+
+
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario: str) -> dict[str, Any]:
     """A copy of the spec content ``raw`` with ``overrides`` applied to it and to ``[scenario.<scenario>]``.
 
@@ -196,6 +215,7 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
     ctrl: dict[str, Any] = out["controller"]
     params: dict[str, Any] = out["plant"].setdefault("parameters", {})
     scen: dict[str, Any] = out["scenario"][scenario]
+    _refuse_aliases(overrides, params)
     for key, given in overrides.items():
         if not isinstance(key, str):
             raise SpecError(f"override: expected a key as in the spec (a string), found {key!r}")
@@ -482,6 +502,28 @@ def _blocks(man: Manifest, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, n
     return out
 
 
+def _check_plant_finite(
+    man: Manifest, changed: list[str], x0: np.ndarray, p: np.ndarray, blocks: tuple[np.ndarray, ...]
+) -> None:
+    """A plant parameter override must leave the plant's equations real and finite (SpecError otherwise).
+
+    What the spec's rule checks symbolically (``sqrt(a)`` with ``a < 0``, a division by zero), checked
+    on every entry of a number (``--set``, ``--vary``, a runs file, ``export --set``, ``overrides=``):
+    the blocks A11, A12, B of (1)-(2) at x0 and the plant's right-hand side at x0 with u = w = 0.
+    """
+    fine = all(bool(np.all(np.isfinite(b))) for b in blocks)
+    if fine:
+        rhs = man.deserialize(f"{man.name}_rhs")
+        xdot = np.asarray(rhs(x0, np.zeros(man.m), np.zeros(man.m), p), float)
+        fine = bool(np.all(np.isfinite(xdot)))
+    if not fine:
+        shown = ", ".join(changed)
+        raise SpecError(
+            f"{shown}: expected values with which the plant's equations are real and finite, found a NaN or "
+            "an infinity in the plant at x0 with these values (e.g. the square root of a negative number)"
+        )
+
+
 def _design(
     A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray | None, P_given: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, list[DesignCheck]]:
@@ -600,6 +642,9 @@ def _resolve(
     values["P"] = np.zeros((rr, rr))
     p = _pack(man, values)
     A11, A12, B, cond_B = _blocks(man, np.array(sc.x0, float), p)
+    changed = sorted(k for k in ov if k.startswith("plant.") or k in plant_values)
+    if changed:  # the spec's symbolic rule "real and finite with these values", numerically (issue 27, cause 3)
+        _check_plant_finite(man, changed, np.array(sc.x0, float), p, (A11, A12, B))
     F = np.array(c.F, float)
     P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
                            np.array(c.P, float))  # fmt: skip

@@ -64,6 +64,12 @@ MAX_EXPONENT = 1000
 MAX_NAME = 64
 #: CasADi refuses these as Function names (casadi::Function::check_name)
 CASADI_KEYWORDS = ("null", "jac", "hess")
+#: file names Windows reserves (with any extension): a spec or scenario name becomes a folder or file name
+DEVICE_NAMES = frozenset(
+    {"con", "prn", "aux", "nul", *(f"com{i}" for i in range(1, 10)), *(f"lpt{i}" for i in range(1, 10))}
+)
+#: scenarios in one spec: each is a generated function (2 000 of them took over 600 s to derive)
+MAX_SCENARIOS = 64
 #: what CasADi's code generator appends to a Function name for its C symbols: a scenario name must not be
 #: another's with one of these appended (``<spec>_w_<scenario>`` is a Function of each scenario)
 CASADI_SUFFIXES = (
@@ -148,6 +154,11 @@ def name(value: Any, where: str, reserved: frozenset[str] | set[str] = frozenset
         )
     if value in CASADI_KEYWORDS:
         raise SpecError(f"{where}: expected a name that is not a CasADi keyword (null, jac, hess), found {value!r}")
+    if value.lower() in DEVICE_NAMES:
+        raise SpecError(
+            f"{where}: expected a name that is not a reserved device name on Windows (con, prn, aux, nul, com1-9, "
+            f"lpt1-9: it becomes a folder or file name), found {value!r}"
+        )
     if value in reserved:
         raise SpecError(
             f"{where}: expected a name that is not reserved, found {value!r} (reserved: t, pi, "
@@ -157,7 +168,13 @@ def name(value: Any, where: str, reserved: frozenset[str] | set[str] = frozenset
 
 
 def scenario_names(names: Sequence[str]) -> None:
-    """Scenario names that stay distinct as file names and as C symbols (see :data:`CASADI_SUFFIXES`)."""
+    """Scenario names that stay distinct as file names and as C symbols (see :data:`CASADI_SUFFIXES`),
+    at most :data:`MAX_SCENARIOS` of them (each is a generated disturbance function: issue 27)."""
+    if len(names) > MAX_SCENARIOS:
+        raise SpecError(
+            f"scenario: expected at most {MAX_SCENARIOS} scenarios (each is generated code), found {len(names)}; "
+            "vary numbers with --set or smcgen sweep instead"
+        )
     folded: dict[str, str] = {}
     for s in names:
         if s.lower() in folded:
