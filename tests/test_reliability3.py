@@ -50,3 +50,56 @@ def test_key_order_round_trip() -> None:
     back = restore_key_order(json.loads(json.dumps(raw, sort_keys=True)), json.loads(json.dumps(key_order(raw))))
     assert json.dumps(back) == json.dumps(raw)
     assert restore_key_order({"b": 1, "a": 2}, None) == {"b": 1, "a": 2}  # nothing recorded: as read
+
+
+def test_sign_in_an_x2_equation_goes_to_f_as_the_docs_say(tmp_path) -> None:
+    """Cause 11: d/dx sign(x) at 0 is taken as 0 (the warning's word), the term in f(x) whole; verify agrees."""
+    import sympy as sp
+
+    from smcgen.design import derive
+    from smcgen.spec import load_spec
+    from smcgen.verify import run_checks
+
+    spec = tmp_path / "coulomb.toml"
+    text = PAPER_SPEC.read_text().replace('name = "plasma_torch"', 'name = "coulomb"')
+    spec.write_text(text.replace("- x**3 + u + w", "- x**3 + 0.5*sign(x) + u + w"))
+    d = derive(load_spec(spec))
+    assert not d.rf.A21.has(sp.DiracDelta) and d.rf.f.has(sp.sign)
+    checks = {c.name: c for c in run_checks(d)}
+    assert checks["regular_form_1_2"].passed, checks["regular_form_1_2"].detail
+
+
+def test_a_summary_names_its_trajectory(paper_artifacts, tmp_path) -> None:
+    """Cause 4: the pair is written under the folder's lock and the summary carries the table's SHA-256."""
+    import hashlib
+    import json
+
+    from smcgen.simulator import simulate, write_results
+
+    out = write_results(simulate(paper_artifacts, overrides={"scenario.t_final": 0.05}), tmp_path / "r")
+    summary = json.loads((out / "summary.json").read_text())
+    digest = hashlib.sha256((out / "trajectory.csv").read_bytes()).hexdigest()
+    assert summary["trajectory"] == {"file": "trajectory.csv", "sha256": digest}
+
+
+def test_sigterm_ends_the_command_cleanly(tmp_path) -> None:
+    """Cause 5/11: SIGTERM becomes an exception in the main thread: exit 143, no temporary file, no child left."""
+    import signal
+    import time
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text(PAPER_SPEC.read_text())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "smcgen", "simulate", str(spec), "-o", str(tmp_path / "out"), "--repeat", "100000",
+         "--set", "scenario.t_final=0.5"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (tmp_path / "generated" / "plasma_torch" / "manifest.json").exists():
+        time.sleep(0.2)
+    time.sleep(1.0)  # in the run's repeats
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "terminated (SIGTERM)" in err and "Traceback" not in err
+    assert not list(tmp_path.rglob("*.tmp"))

@@ -189,8 +189,10 @@ def regular_form(plant: PlantLike) -> RegularForm:
         )
     _note_nonsmooth(res, states, plant, r)
     zero = {s: 0 for s in plant.x}
-    A21 = res.jacobian(x1).subs(zero)
-    A22 = res.jacobian(x2).subs(zero)
+    # the derivative of sign at 0 is taken as 0, as the warning above says (issue 27, cause 11): the term goes
+    # into f(x) whole; DiracDelta is what SymPy gives for d/dx sign(x), undefined at the origin
+    A21 = _no_delta(res.jacobian(x1)).subs(zero)
+    A22 = _no_delta(res.jacobian(x2)).subs(zero)
     for name, M in (("A21", A21), ("A22", A22)):
         if M.free_symbols & allv or M.has(sp.nan, sp.zoo, sp.oo, sp.DiracDelta, sp.Subs, sp.Derivative):
             raise SpecError(
@@ -199,3 +201,8 @@ def regular_form(plant: PlantLike) -> RegularForm:
             )
     f = (res - A21 * x1 - A22 * x2).applyfunc(sp.expand)
     return RegularForm(x1, x2, u, w, A11, A12, A21, A22, B, f)
+
+
+def _no_delta(M: sp.Matrix) -> sp.Matrix:
+    """``M`` with every DiracDelta (the derivative of a sign term) replaced by 0."""
+    return M.replace(lambda e: isinstance(e, sp.DiracDelta), lambda e: sp.S.Zero)

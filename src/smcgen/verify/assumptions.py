@@ -61,7 +61,12 @@ def regular_form_1_2(d: Design) -> Check:
     A11, A12 = top.jacobian(x1), top.jacobian(x2)
     B = bot.jacobian(u)
     res = (bot - B * u - w).applyfunc(sp.expand)
-    A21, A22 = res.jacobian(x1).xreplace(zero), res.jacobian(x2).xreplace(zero)
+
+    # d/dx sign(x) = 2 DiracDelta(x): its value at 0 taken as 0, the convention of docs/spec.md (the term in f whole)
+    def nodelta(M: sp.Matrix) -> sp.Matrix:
+        return M.replace(lambda e: isinstance(e, sp.DiracDelta), lambda e: sp.S.Zero)
+
+    A21, A22 = nodelta(res.jacobian(x1)).xreplace(zero), nodelta(res.jacobian(x2)).xreplace(zero)
     f = res - A21 * x1 - A22 * x2
     problems: list[str] = []
     for name, M in (("A11", A11), ("A12", A12)):
@@ -100,7 +105,7 @@ def regular_form_1_2(d: Design) -> Check:
             problems.append(f"the design's {name} depends on states, inputs, disturbances or t (must be constant)")
     if rf.B.free_symbols & uw:
         problems.append("the design's B depends on inputs, disturbances or t (CONTRACT 5.4: states only)")
-    df0 = rf.f.jacobian(x).xreplace(zero)
+    df0 = nodelta(rf.f.jacobian(x)).xreplace(zero)
     if any(sp.expand(e) != 0 for e in df0):
         problems.append(f"df/dx at x = 0 is {_short(df0, 160)}, not 0 (the linear part belongs in A21, A22)")
     bad_r, R = _zero_residual(rf.dynamics() - rhs)
