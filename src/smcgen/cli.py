@@ -352,6 +352,34 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
         help="whose dt (and x0, for a default x1_ref) to use (default: nominal, else the spec's first)",
     )
     ex.add_argument(
+        "--precision",
+        choices=["double", "single"],
+        default="double",
+        help="the controller's reals: double, or float with f constants and the float math functions "
+        "(then also run in closed loop on the host against simulate; default: double)",
+    )
+    ex.add_argument(
+        "--target",
+        choices=["host", "cortex-m4"],
+        default="host",
+        help="cortex-m4: cross-compile for a Cortex-M4F (arm-none-eabi-gcc, newlib), run the self-test on an "
+        "emulated MPS2-AN386 (qemu-system-arm) and record flash, RAM, stack and per-step cost (default: host)",
+    )
+    ex.add_argument(
+        "--fmu",
+        action="store_true",
+        help="also write FMI 2.0 co-simulation FMUs: DIR/<name>_<law>.fmu (the controller) and "
+        "DIR/<name>_<law>_closed_loop.fmu (plant and controller)",
+    )
+    ex.add_argument(
+        "--x1-ref",
+        dest="x1_ref",
+        choices=["scenario", "latch"],
+        default="scenario",
+        help="where the spec leaves x1_ref out: the x1 part of the scenario's x0 (default), or latch it from the "
+        "first measurement (the export then depends on no scenario's x0)",
+    )
+    ex.add_argument(
         "--artifacts",
         metavar="DIR",
         help="artifact folder, used if current (default: generated/<name> if current, else the cache)",

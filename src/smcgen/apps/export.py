@@ -32,7 +32,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from smcgen.errors import CodegenError
+from smcgen.errors import CodegenError, SpecError
 from smcgen.files import atomic_write, file_sha256
 from smcgen.runtime import Artifacts
 from smcgen.steps import controller_function, initial_state, limit_vector, log_fields, structure_of
@@ -47,8 +47,11 @@ SUPPRESSIONS = {
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
 
-def _c_number(v: float) -> str:
-    return repr(float(v)) if np.isfinite(v) else "0.0"
+def _c_number(v: float, single: bool = False) -> str:
+    text = repr(float(v)) if np.isfinite(v) else "0.0"
+    if single:
+        text += "f" if ("." in text or "e" in text) else ".0f"
+    return text
 
 
 def _api_header(
@@ -65,6 +68,7 @@ def _api_header(
     meta: dict[str, Any],
     limits: dict[str, Any] | None = None,
     track: str | None = None,
+    latch: tuple[int, int] | None = None,
 ) -> str:
     U = P.upper()
     lim_lines = []
@@ -94,6 +98,17 @@ def _api_header(
         f" * Controller state xc: {', '.join(state_names)}.",
         f" * log after each step: {', '.join(log_fields)}.",
         *lim_lines,
+        *(
+            [
+                " *",
+                f" * x1_ref is latched (smcgen export --x1-ref latch): the first {P}_eval after init or reset",
+                f" * writes the x1 part of its measurement{' error e = y - x_r' if track is not None else ''} into "
+                f"p[{latch[0]}..{latch[0] + latch[1] - 1}];",
+                " * the first commit keeps it; no scenario's x0 is built in.",
+            ]
+            if latch is not None
+            else []
+        ),
         " * No heap memory: the struct holds everything, work arrays included.",
         " */",
         f"#ifndef {U}_H",
@@ -141,6 +156,7 @@ def _api_header(
             else []
         ),
         "    /* private */",
+        *(["    int latched;                    /* x1_ref latched since init/reset */"] if latch is not None else []),
         f"    casadi_real xc_next[{U}_NC];",
         f"    const casadi_real *arg[{fn}_SZ_ARG];",
         f"    casadi_real *res[{fn}_SZ_RES];",
@@ -171,15 +187,21 @@ def _api_header(
             [
                 f"/* ref[{U}_NREF] = [x_r(t), d/dt x2r(t)]; 0 on success */",
                 f"int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref);",
-                f"/* one sample at t_k: y[{U}_N] in, u[{U}_M] out; 0 on success */",
+                f"/* one sample at t_k: y[{U}_N] in, u[{U}_M] out; 0 on success ({P}_eval, then {P}_commit) */",
                 f"int {P}_step({P}_t *c, casadi_real t, const casadi_real *y, casadi_real *u);",
+                f"/* u[{U}_M] and c->log of sample t_k from y[{U}_N], the controller state not advanced; 0 on success */",
+                f"int {P}_eval({P}_t *c, casadi_real t, const casadi_real *y, casadi_real *u);",
             ]
             if track is not None
             else [
-                f"/* one sample: y[{U}_N] in, u[{U}_M] out; 0 on success */",
+                f"/* one sample: y[{U}_N] in, u[{U}_M] out; 0 on success ({P}_eval, then {P}_commit) */",
                 f"int {P}_step({P}_t *c, const casadi_real *y, casadi_real *u);",
+                f"/* u[{U}_M] and c->log from y[{U}_N], the controller state not advanced; 0 on success */",
+                f"int {P}_eval({P}_t *c, const casadi_real *y, casadi_real *u);",
             ]
         ),
+        f"/* advance the controller state to the one the last {P}_eval computed */",
+        f"void {P}_commit({P}_t *c);",
         "",
         f"#endif /* {U}_H */",
         "",
@@ -196,14 +218,26 @@ def _api_source(
     lim: np.ndarray | None = None,
     track: str | None = None,
     r: int = 0,
+    single: bool = False,
+    latch: tuple[int, int] | None = None,
 ) -> str:
     U = P.upper()
-    pvals = ",\n    ".join(", ".join(_c_number(v) for v in p[i : i + 4]) for i in range(0, len(p), 4))
-    xvals = ", ".join(_c_number(v) for v in xc0)
-    lim_decl = lim_init = lim_arg = includes = ref_fn = ""
-    step_args = "const casadi_real *y, casadi_real *u"
+    pvals = ",\n    ".join(", ".join(_c_number(v, single) for v in p[i : i + 4]) for i in range(0, len(p), 4))
+    xvals = ", ".join(_c_number(v, single) for v in xc0)
+    lim_decl = lim_init = lim_arg = includes = ref_fn = reset_latch = latch_code = commit_latch = ""
+    if latch is not None:
+        reset_latch = "\n    c->latched = 0;"
+        commit_latch = "\n    c->latched = 1;"
+        ref_first = f"\n        if ({P}_reference(c, t, c->ref)) return 1;" if track is not None else ""
+        e1 = "y[i] - c->ref[i]" if track is not None else "y[i]"
+        latch_code = (
+            f"\n    int i;\n    if (!c->latched) {{{ref_first}\n"
+            f"        for (i = 0; i < {latch[1]}; ++i) c->p[{latch[0]} + i] = {e1};\n    }}"
+        )
+
+    step_args, call_args = "const casadi_real *y, casadi_real *u", "y, u"
     if track is not None:
-        step_args = "casadi_real t, const casadi_real *y, casadi_real *u"
+        step_args, call_args = "casadi_real t, const casadi_real *y, casadi_real *u", "t, y, u"
         lim_arg = f"\n    if ({P}_reference(c, t, c->ref)) return 1;\n    c->arg[4] = c->ref;"
         ref_fn = f"""
 int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref) {{
@@ -219,7 +253,7 @@ int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref) {{
 }}
 """
     if lim is not None:
-        lvals = ", ".join("INFINITY" if v == np.inf else _c_number(v) for v in lim)
+        lvals = ", ".join("INFINITY" if v == np.inf else _c_number(v, single) for v in lim)
         includes = "#include <math.h>\n"
         lim_decl = f"static const casadi_real {P}_lim0[{U}_NLIM] = {{{lvals}}};\n"
         lim_init = f"\n    for (i = 0; i < {U}_NLIM; ++i) c->lim[i] = {P}_lim0[i];"
@@ -235,18 +269,17 @@ static const casadi_real {P}_xc0[{U}_NC] = {{{xvals}}};
 void {P}_reset({P}_t *c) {{
     int i;
     for (i = 0; i < {U}_NC; ++i) c->xc[i] = {P}_xc0[i];
-    for (i = 0; i < {U}_NLOG; ++i) c->log[i] = 0;
+    for (i = 0; i < {U}_NLOG; ++i) c->log[i] = 0;{reset_latch}
 }}
 
 void {P}_init({P}_t *c) {{
     int i;
     for (i = 0; i < {U}_NP; ++i) c->p[i] = {P}_p0[i];{lim_init}
-    c->dt = {_c_number(dt)};
+    c->dt = {_c_number(dt, single)};
     {P}_reset(c);
 }}
 {ref_fn}
-int {P}_step({P}_t *c, {step_args}) {{
-    int i;
+int {P}_eval({P}_t *c, {step_args}) {{{latch_code}
     c->arg[0] = y;
     c->arg[1] = c->xc;
     c->arg[2] = c->p;
@@ -254,8 +287,17 @@ int {P}_step({P}_t *c, {step_args}) {{
     c->res[0] = u;
     c->res[1] = c->xc_next;
     c->res[2] = c->log;
-    if ({fn}(c->arg, c->res, c->iw, c->w, 0)) return 1;
-    for (i = 0; i < {U}_NC; ++i) c->xc[i] = c->xc_next[i];
+    return {fn}(c->arg, c->res, c->iw, c->w, 0) ? 1 : 0;
+}}
+
+void {P}_commit({P}_t *c) {{
+    int i;
+    for (i = 0; i < {U}_NC; ++i) c->xc[i] = c->xc_next[i];{commit_latch}
+}}
+
+int {P}_step({P}_t *c, {step_args}) {{
+    if ({P}_eval(c, {call_args})) return 1;
+    {P}_commit(c);
     return 0;
 }}
 """
@@ -273,19 +315,27 @@ def _example(P: str, track: bool = False) -> str:
 #include <stdio.h>
 #include "{P}.h"
 
+/* one number from stdin into a casadi_real (double or float: the export's precision) */
+static int read_real(casadi_real *v) {{
+    double d;
+    if (scanf("%lf", &d) != 1) return 0;
+    *v = (casadi_real)d;
+    return 1;
+}}
+
 int main(void) {{
     {P}_t ctrl;
     casadi_real t, y[{U}_N], u[{U}_M];
     int i;
     {P}_init(&ctrl);
     for (;;) {{
-        if (scanf("%lf", &t) != 1) return 0;
+        if (!read_real(&t)) return 0;
         for (i = 0; i < {U}_N; ++i) {{
-            if (scanf("%lf", &y[i]) != 1) return 1;
+            if (!read_real(&y[i])) return 1;
         }}
         if ({P}_step(&ctrl, t, y, u)) return 2;
-        for (i = 0; i < {U}_M; ++i) printf("%s%.17g", i ? " " : "", u[i]);
-        for (i = 0; i < {U}_NLOG; ++i) printf(" %.17g", ctrl.log[i]);
+        for (i = 0; i < {U}_M; ++i) printf("%s%.17g", i ? " " : "", (double)u[i]);
+        for (i = 0; i < {U}_NLOG; ++i) printf(" %.17g", (double)ctrl.log[i]);
         printf("\\n");
     }}
 }}
@@ -299,6 +349,14 @@ int main(void) {{
 #include <stdio.h>
 #include "{P}.h"
 
+/* one number from stdin into a casadi_real (double or float: the export's precision) */
+static int read_real(casadi_real *v) {{
+    double d;
+    if (scanf("%lf", &d) != 1) return 0;
+    *v = (casadi_real)d;
+    return 1;
+}}
+
 int main(void) {{
     {P}_t ctrl;
     casadi_real y[{U}_N], u[{U}_M];
@@ -306,11 +364,11 @@ int main(void) {{
     {P}_init(&ctrl);
     for (;;) {{
         for (i = 0; i < {U}_N; ++i) {{
-            if (scanf("%lf", &y[i]) != 1) return i == 0 ? 0 : 1;
+            if (!read_real(&y[i])) return i == 0 ? 0 : 1;
         }}
         if ({P}_step(&ctrl, y, u)) return 2;
-        for (i = 0; i < {U}_M; ++i) printf("%s%.17g", i ? " " : "", u[i]);
-        for (i = 0; i < {U}_NLOG; ++i) printf(" %.17g", ctrl.log[i]);
+        for (i = 0; i < {U}_M; ++i) printf("%s%.17g", i ? " " : "", (double)u[i]);
+        for (i = 0; i < {U}_NLOG; ++i) printf(" %.17g", (double)ctrl.log[i]);
         printf("\\n");
     }}
 }}
@@ -322,6 +380,16 @@ def c_name(name: str) -> str:
     return name.replace(".", "_")
 
 
+PRECISIONS = ("double", "single")
+TARGETS = ("host", "cortex-m4")
+X1_REF = ("scenario", "latch")
+
+
+def _choice(option: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise SpecError(f"{option}: expected one of {list(allowed)}, found {value!r}")
+
+
 def export_controller(
     art: Artifacts,
     out_dir: str | Path,
@@ -330,21 +398,33 @@ def export_controller(
     overrides: dict[str, Any] | None = None,
     *,
     force: bool = False,
+    precision: str = "double",
+    target: str = "host",
+    fmu: bool = False,
+    x1_ref: str = "scenario",
 ) -> Path:
     """Write the standalone C controller of ``law`` into ``out_dir``; see the module docstring.
 
     The numbers are the spec's, with ``overrides`` applied through :mod:`smcgen.gate` (the
-    spec's rules and design checks; P re-solved from (3)).
+    spec's rules and design checks; P re-solved from (3)).  ``precision``, ``target``, ``fmu``
+    and ``x1_ref`` as ``smcgen export --precision/--target/--fmu/--x1-ref`` (docs/export.md).
+    Everything is built and checked in a temporary folder first; nothing is written into
+    ``out_dir`` unless all of it succeeded.
 
     Raises
     ------
     SpecError
-        Unknown law or scenario.
+        Unknown law, scenario or option value; ``x1_ref="latch"`` where x1_ref is given.
+    SmcgenIOError
+        A tool of the target is missing, a build fails, a self-test does not pass (exit 4).
     CodegenError
         The output folder cannot be written.
     """
     from smcgen import __version__
 
+    _choice("--precision", precision, PRECISIONS)
+    _choice("--target", target, TARGETS)
+    _choice("--x1-ref", x1_ref, X1_REF)
     rv = art.resolve(law, scenario, overrides, force=force)
     law = rv.law
     entry = art.law_entry(law)
@@ -365,16 +445,33 @@ def export_controller(
     state_names = entry["controller_state"] + ([f"ubar_prev{i + 1}" for i in range(m)] if st.limits else [])
     log_names = log_fields(m, st)
     table = art.manifest["parameters"]
-    x1_ref = next(e for e in table if e["name"] == "x1_ref")
+    x1_entry = next(e for e in table if e["name"] == "x1_ref")
+    from_x0 = any(v is None for v in x1_entry["value"]) and "x1_ref" not in (overrides or {})
+    latch = None
+    if x1_ref == "latch":
+        if not from_x0:
+            raise SpecError(
+                "--x1-ref latch: x1_ref is given (controller.x1_ref or --set x1_ref); latching replaces only "
+                "an x1_ref the spec leaves out: drop --x1-ref latch"
+            )
+        latch = (int(x1_entry["offset"]), int(x1_entry["size"]))
+    single = precision == "single"
     n = art.n
     meta = {"name": art.name, "law": law, "scenario": scen["name"], "dt": float(scen["dt"]), "smcgen": __version__}
     with tempfile.TemporaryDirectory(prefix="smcgen-export-") as tmp:
-        cg = ca.CodeGenerator(f"{P}_casadi.c", {"with_header": True, "static_aux": True})
+        opts: dict[str, Any] = {"with_header": True, "static_aux": True}
+        if single:
+            opts["casadi_real"] = "float"
+        cg = ca.CodeGenerator(f"{P}_casadi.c", opts)
         cg.add(ctrl)
         if track is not None:
             cg.add(art.manifest.deserialize(track))
         cg.generate(tmp + "/")
         produced = {q.name: q.read_bytes() for q in Path(tmp).iterdir()}
+    if single:
+        from .export_targets import single_precision
+
+        produced = {k: single_precision(v.decode()).encode() for k, v in produced.items()}
     produced[f"{P}.h"] = _api_header(
         P,
         fn,
@@ -389,42 +486,59 @@ def export_controller(
         meta,
         limits,
         track,
+        latch,
     ).encode()
-    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"]), lim, track, n - m).encode()
+    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"]), lim, track, n - m, single, latch).encode()
     produced["example_main.c"] = _example(P, track is not None).encode()
+    record: dict[str, Any] = {
+        **meta,
+        "spec_hash": art.manifest["spec_hash"],
+        "function": fn,
+        "n": n,
+        "m": m,
+        "controller_state": state_names,
+        "log_fields": log_names,
+        "limits": limits,
+        "reference": None if rv.reference is None else {**rv.reference, "tracked": track is not None},
+        "parameters": [
+            {
+                "name": e["name"],
+                "offset": e["offset"],
+                "size": e["size"],
+                "shape": e["shape"],
+                "value": p[e["offset"] : e["offset"] + e["size"]].tolist(),
+            }
+            for e in table
+        ],
+        "x1_ref_from_x0": any(v is None for v in x1_entry["value"]),
+        "initial_controller_state": xc0.tolist(),
+        "overrides": rv.overrides,
+        "forced": list(rv.forced),
+        "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",
+        "suppressions": SUPPRESSIONS,
+    }
+    if single or target != "host" or fmu or latch is not None:
+        record["precision"] = precision
+        record["x1_ref"] = (
+            "latched at the first sample" if latch is not None else "the scenario's x0" if from_x0 else "given"
+        )
+        if single:
+            record["build"] += " (single precision: add -Wdouble-promotion; it compiles with it and -Werror)"
+    extra: dict[str, bytes] = {}
+    if single or target != "host" or fmu:
+        from .export_outputs import derived_outputs
+
+        extra, more = derived_outputs(
+            art, rv, st, P, produced, p, lim, precision=precision, target=target, fmu=fmu, latch=latch, meta=meta
+        )
+        record.update(more)
+    produced.update(extra)
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         for fname in sorted(produced):
             atomic_write(out_dir / fname, produced[fname])
-        record = {
-            **meta,
-            "spec_hash": art.manifest["spec_hash"],
-            "function": fn,
-            "n": n,
-            "m": m,
-            "controller_state": state_names,
-            "log_fields": log_names,
-            "limits": limits,
-            "reference": None if rv.reference is None else {**rv.reference, "tracked": track is not None},
-            "parameters": [
-                {
-                    "name": e["name"],
-                    "offset": e["offset"],
-                    "size": e["size"],
-                    "shape": e["shape"],
-                    "value": p[e["offset"] : e["offset"] + e["size"]].tolist(),
-                }
-                for e in table
-            ],
-            "x1_ref_from_x0": any(v is None for v in x1_ref["value"]),
-            "initial_controller_state": xc0.tolist(),
-            "overrides": rv.overrides,
-            "forced": list(rv.forced),
-            "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",
-            "suppressions": SUPPRESSIONS,
-            "files": {f: file_sha256(out_dir / f) for f in sorted(produced)},
-        }
+        record["files"] = {f: file_sha256(out_dir / f) for f in sorted(produced)}
         atomic_write(out_dir / "export.json", json.dumps(record, indent=1) + "\n")
     except OSError as exc:
         raise CodegenError(f"cannot write the export into {out_dir}: {exc}") from None
@@ -432,7 +546,7 @@ def export_controller(
 
 
 def run_cli(a: Any) -> int:
-    """``smcgen export SPEC -o DIR``."""
+    """``smcgen export SPEC [--precision] [--target] [--fmu] [--x1-ref] -o DIR``."""
     from smcgen.gate import parse_set
     from smcgen.pipeline import resolve_artifacts
 
@@ -440,8 +554,40 @@ def run_cli(a: Any) -> int:
     art = resolve_artifacts(a.spec, a.artifacts)
     law = a.law or art.manifest["law"]
     out = Path(a.out) if a.out else Path("results") / art.name / f"export_{law}"
-    export_controller(art, out, law, a.scenario, overrides, force=getattr(a, "force", False))
+    precision = getattr(a, "precision", None) or "double"
+    target = getattr(a, "target", None) or "host"
+    export_controller(
+        art,
+        out,
+        law,
+        a.scenario,
+        overrides,
+        force=getattr(a, "force", False),
+        precision=precision,
+        target=target,
+        fmu=bool(getattr(a, "fmu", False)),
+        x1_ref=getattr(a, "x1_ref", None) or "scenario",
+    )
     P = f"{art.name}_{law}"
-    print(f"exported the {law} controller of {art.name} into {out}")
+    print(f"exported the {law} controller of {art.name} into {out}" + (" (single precision)" if precision == "single" else ""))
     print(f"  build: cd {out} && cc -std=c99 -O2 {P}.c {P}_casadi.c example_main.c -lm -o controller")
+    record = json.loads((out / "export.json").read_text())
+    for tname, t in record.get("targets", {}).items():
+        if tname == "host":
+            continue
+        ps = t["per_step"]
+        print(
+            f"  {tname} ({t['precision']}): self-test passed, max |u error| {t['selftest']['max_abs_u_error']:.3g}; "
+            f".text {t['text_bytes']} B, .data {t['data_bytes']} B, .bss {t['bss_bytes']} B, stack {t['stack_bytes']} B, "
+            f"{ps['instructions_max']} instructions per step (max)"
+        )
+        print(f"  self-test: cd {out} && {t['selftest_command']}")
+    chk = record.get("single_precision_check")
+    if chk:
+        print(
+            f"  single precision closed loop on the host: same verdict as double: {chk['same_verdict']}, "
+            f"max state deviation {chk['max_abs_state_deviation']:.3g}, final {chk['final_state_deviation']:.3g}"
+        )
+    for f in record.get("fmu", {}).get("files", []):
+        print(f"  FMU: {out / f}")
     return 0

@@ -1,0 +1,738 @@
+"""``smcgen export --fmu``: FMI 2.0 co-simulation FMUs of the exported controller (CONTRACT.md 5.12).
+
+Two FMUs are written, each a zip with ``modelDescription.xml``, ``binaries/linux64/<id>.so`` (built
+here with the host C compiler) and ``sources/`` (the C it was built from, the three FMI 2.0 headers
+and their BSD license):
+
+``<name>_<law>.fmu`` (model identifier ``<name>_<law>``): the controller.
+    Inputs: the measured state y, one Real per state, named as the spec's states (start: the
+    scenario's x0).  Outputs: u, named as the spec's inputs, then the log of CONTRACT.md section 3
+    (``s1..sm``, ``sigma1..sigmam``, ``vhat``, ``mode``, ``guard``, ``switched``; with actuator limits
+    u is the applied input and ``ucmd1..ucmdm`` follow).  Parameters (tunable): every entry of the
+    parameter vector p, named by its override key (``mu``, ``plant.a``, ``gamma[1]``, ``F[1,2]``,
+    ``P[1,2]`` for the upper triangle of the symmetric P, ``reference.G[1,1]``; codes such as
+    ``switching`` and ``guard`` as their numbers), then ``u_max[i]``, ``du_max[i]`` with limits;
+    ``dt`` is a fixed parameter and the only step size the FMU accepts.
+    Semantics of one sample k (t_k = startTime + k dt, k counted by the FMU):
+    the master sets y_k (fmi2SetReal); fmi2GetReal of u or the log evaluates the controller at
+    y_k and the controller state of sample k without advancing it (``P_eval``; evaluated again
+    whenever an input or a parameter changed since); fmi2DoStep(t_k, dt) advances the controller
+    state to sample k + 1 (``P_commit``, evaluating first if nothing was read).  So u_k is
+    available before doStep(t_k, dt), as the contract asks, and a master that reads the outputs
+    after the step and sets the next inputs gets exactly simulate's sequence.
+``<name>_<law>_closed_loop.fmu``: plant and controller, no inputs.
+    Outputs: the plant state x_k (named as the states), then u and the log, all of sample k;
+    the same parameters.  Each doStep runs section 3's sample: y = x + n_k, the controller, one
+    (or K, CONTRACT.md 5.5) RK4 step with the scenario's disturbance at the stage times computed
+    from k exactly as the simulator computes them, n_k from the scenario's noise draws (embedded
+    as a table).  It is built from the step function the simulator runs, so ``fmpy.simulate_fmu``
+    with output interval dt reproduces ``trajectory.csv`` row by row.  Not written for a scenario
+    with a reference (5.2): export.json says so.
+
+No FMU state serialisation, no directional derivatives (capability flags false; those functions
+return fmi2Error).  Instances are allocated with the master's ``allocateMemory``; the controller
+inside is allocation-free.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import shlex
+import zipfile
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+import casadi as ca
+import numpy as np
+
+from smcgen.errors import SpecError
+
+from .export_targets import _checked, run_bounded, template
+
+__all__ = ["build_fmus", "parameter_variables"]
+
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+
+
+def parameter_variables(table: list[dict[str, Any]], p: np.ndarray) -> list[tuple[str, int, float, str]]:
+    """(name, index in p, value, description) of every entry of p, named by its override key."""
+    out = []
+    for e in table:
+        shape, off, name = list(e["shape"]), int(e["offset"]), e["name"]
+        if not shape:
+            idx = [()]
+        elif len(shape) == 1:
+            idx = [(i,) for i in range(shape[0])]
+        elif e.get("symmetric"):
+            idx = [(i, j) for i in range(shape[0]) for j in range(i, shape[1])]
+        else:
+            idx = [(i, j) for i in range(shape[0]) for j in range(shape[1])]
+        for k, ij in enumerate(idx):
+            label = name + ("[" + ",".join(str(v + 1) for v in ij) + "]" if ij else "")
+            note = {"P": "derived from (3) with F and Q: change F, Q and P together", "F": "tied to P by (3)"}.get(name)
+            out.append((label, off + k, float(p[off + k]), f"{name}{' (' + note + ')' if note else ''}"))
+    return out
+
+
+def _real(v: float) -> str:
+    if np.isnan(v):
+        return "NaN"
+    if np.isinf(v):
+        return "INF" if v > 0 else "-INF"
+    return repr(float(v))
+
+
+def _model_description(
+    ident: str,
+    description: str,
+    guid: str,
+    version: str,
+    variables: list[dict[str, Any]],
+    sources: list[str],
+    dt: float,
+    t_final: float,
+) -> str:
+    rows = []
+    for i, v in enumerate(variables):
+        attrs = f'name={quoteattr(v["name"])} valueReference="{i}" description={quoteattr(v["description"])} '
+        attrs += f'causality="{v["causality"]}" variability="{v["variability"]}"'
+        if "initial" in v:
+            attrs += f' initial="{v["initial"]}"'
+        start = f' start="{_real(v["start"])}"' if "start" in v else ""
+        rows.append(f"    <ScalarVariable {attrs}>\n      <Real{start}/>\n    </ScalarVariable>")
+    inputs = [str(i + 1) for i, v in enumerate(variables) if v["causality"] == "input"]
+    deps = f' dependencies="{" ".join(inputs)}"' if inputs else ' dependencies=""'
+    outs = [f'      <Unknown index="{i + 1}"{deps}/>' for i, v in enumerate(variables) if v["causality"] == "output"]
+    files = "\n".join(f'        <File name="{s}"/>' for s in sources)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription
+  fmiVersion="2.0"
+  modelName={quoteattr(ident)}
+  guid="{guid}"
+  description={quoteattr(description)}
+  generationTool="smcgen {version}"
+  variableNamingConvention="structured"
+  numberOfEventIndicators="0">
+  <CoSimulation
+    modelIdentifier="{ident}"
+    canHandleVariableCommunicationStepSize="false"
+    canGetAndSetFMUstate="false"
+    canSerializeFMUstate="false"
+    providesDirectionalDerivative="false">
+    <SourceFiles>
+{files}
+    </SourceFiles>
+  </CoSimulation>
+  <DefaultExperiment startTime="0.0" stopTime="{_real(t_final)}" stepSize="{_real(dt)}"/>
+  <ModelVariables>
+{chr(10).join(rows)}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+{chr(10).join(outs)}
+    </Outputs>
+    <InitialUnknowns>
+{chr(10).join(outs)}
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+# The FMI 2.0 functions common to both FMUs.  The model part defines: struct smcgen_model, model_init,
+# model_get(vr) -> double*, (1 input/parameter write may invalidate), model_eval, model_commit.
+_COMMON = r"""
+typedef struct {
+    smcgen_model m;
+    fmi2CallbackFunctions cb;
+    fmi2String name;
+    double start;
+    long k;
+    int fresh;   /* the outputs are those of the current inputs, parameters and state */
+    int failed;
+} smcgen_inst;
+
+static void smcgen_log(smcgen_inst *s, fmi2Status st, const char *msg) {
+    if (s->cb.logger) s->cb.logger(s->cb.componentEnvironment, s->name, st, "smcgen", msg);
+}
+
+FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+FMI2_Export const char *fmi2GetVersion(void) { return fmi2Version; }
+
+FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
+    (void)c; (void)on; (void)n; (void)cats;
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String location,
+                                          const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
+    smcgen_inst *s;
+    (void)location; (void)visible; (void)logging;
+    if (!cb || !cb->allocateMemory || !cb->freeMemory) return NULL;
+    if (type != fmi2CoSimulation || !guid || strcmp(guid, SMCGEN_GUID) != 0) {
+        if (cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Error, "smcgen",
+                                   "fmi2Instantiate: co-simulation only, and the GUID of this FMU's modelDescription");
+        return NULL;
+    }
+    s = (smcgen_inst *)cb->allocateMemory(1, sizeof(smcgen_inst));
+    if (!s) return NULL;
+    s->cb = *cb;
+    s->name = name;
+    s->start = 0.0;
+    s->k = 0;
+    s->fresh = 0;
+    s->failed = 0;
+    model_init(&s->m);
+    return s;
+}
+
+FMI2_Export void fmi2FreeInstance(fmi2Component c) {
+    smcgen_inst *s = (smcgen_inst *)c;
+    if (s) s->cb.freeMemory(s);
+}
+
+FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
+                                           fmi2Boolean stopDef, fmi2Real stop) {
+    (void)tolDef; (void)tol; (void)stopDef; (void)stop;
+    ((smcgen_inst *)c)->start = start;
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK; }
+FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) { ((smcgen_inst *)c)->fresh = 0; return fmi2OK; }
+FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
+
+FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
+    smcgen_inst *s = (smcgen_inst *)c;
+    model_init(&s->m);
+    s->k = 0;
+    s->fresh = 0;
+    s->failed = 0;
+    return fmi2OK;
+}
+
+static fmi2Status smcgen_eval(smcgen_inst *s) {
+    if (s->fresh) return fmi2OK;
+    if (model_eval(&s->m, s->k, s->start)) {
+        s->failed = 1;
+        smcgen_log(s, fmi2Error, "the controller failed at this sample (a non-finite value or a singular input gain)");
+        return fmi2Error;
+    }
+    s->fresh = 1;
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    smcgen_inst *s = (smcgen_inst *)c;
+    size_t i;
+    for (i = 0; i < nvr; ++i) {
+        if (vr[i] >= SMCGEN_NVR) return fmi2Error;
+        if (vr[i] >= SMCGEN_FIRST_COMPUTED && vr[i] < SMCGEN_FIRST_PARAMETER && smcgen_eval(s) != fmi2OK) return fmi2Error;
+        value[i] = model_get(&s->m, vr[i]);
+    }
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    smcgen_inst *s = (smcgen_inst *)c;
+    size_t i;
+    for (i = 0; i < nvr; ++i) {
+        if (model_set(&s->m, vr[i], value[i])) {
+            smcgen_log(s, fmi2Error, "fmi2SetReal: not an input or a parameter");
+            return fmi2Error;
+        }
+    }
+    s->fresh = 0;
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
+    (void)c; (void)vr; (void)v;
+    return n == 0 ? fmi2OK : fmi2Error;
+}
+FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) {
+    (void)c; (void)vr; (void)v;
+    return n == 0 ? fmi2OK : fmi2Error;
+}
+FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
+    (void)c; (void)vr; (void)v;
+    return n == 0 ? fmi2OK : fmi2Error;
+}
+FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
+    (void)c; (void)vr; (void)v;
+    return n == 0 ? fmi2OK : fmi2Error;
+}
+FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) {
+    (void)c; (void)vr; (void)v;
+    return n == 0 ? fmi2OK : fmi2Error;
+}
+FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
+    (void)c; (void)vr; (void)v;
+    return n == 0 ? fmi2OK : fmi2Error;
+}
+
+/* not supported (canGetAndSetFMUstate, canSerializeFMUstate, providesDirectionalDerivative are false) */
+FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) { (void)c; (void)st; return fmi2Error; }
+FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { (void)c; (void)st; return fmi2Error; }
+FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) { (void)c; (void)st; return fmi2Error; }
+FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t *n) {
+    (void)c; (void)st; (void)n;
+    return fmi2Error;
+}
+FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t n) {
+    (void)c; (void)st; (void)b; (void)n;
+    return fmi2Error;
+}
+FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *st) {
+    (void)c; (void)b; (void)n; (void)st;
+    return fmi2Error;
+}
+FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                                    const fmi2ValueReference z[], size_t nz, const fmi2Real du[],
+                                                    fmi2Real dz[]) {
+    (void)c; (void)u; (void)nu; (void)z; (void)nz; (void)du; (void)dz;
+    return fmi2Error;
+}
+FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                                   const fmi2Integer order[], const fmi2Real value[]) {
+    (void)c; (void)vr; (void)n; (void)order; (void)value;
+    return fmi2Error;
+}
+FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                                    const fmi2Integer order[], fmi2Real value[]) {
+    (void)c; (void)vr; (void)n; (void)order; (void)value;
+    return fmi2Error;
+}
+
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
+    smcgen_inst *s = (smcgen_inst *)c;
+    double dt = model_dt(&s->m);
+    (void)noSetPrior;
+    if (s->failed) return fmi2Error;
+    if (!(fabs(h - dt) <= 1e-9 * dt)) {
+        smcgen_log(s, fmi2Error, "fmi2DoStep: the communication step must be the controller's sample time dt");
+        return fmi2Error;
+    }
+    (void)t;
+    if (smcgen_eval(s) != fmi2OK) return fmi2Error;
+    model_commit(&s->m);
+    s->k += 1;
+    s->fresh = 0;
+    return fmi2OK;
+}
+
+FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v) {
+    (void)c; (void)k; (void)v;
+    return fmi2Discard;
+}
+FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
+    smcgen_inst *s = (smcgen_inst *)c;
+    if (k != fmi2LastSuccessfulTime) return fmi2Discard;
+    *v = s->start + (double)s->k * model_dt(&s->m);
+    return fmi2OK;
+}
+FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v) {
+    (void)c; (void)k; (void)v;
+    return fmi2Discard;
+}
+FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v) {
+    (void)c; (void)k; (void)v;
+    return fmi2Discard;
+}
+FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v) {
+    (void)c; (void)k; (void)v;
+    return fmi2Discard;
+}
+"""
+
+
+def _controller_model(P: str, n: int, m: int, nlog: int, npar: int, nlim: int, track: bool) -> str:
+    """The model part of the controller FMU on the exported API (P.h)."""
+    U = P.upper()
+    first_param = n + m + (nlog - m)
+    tcall = "(casadi_real)(start + (double)k * (double)s->c.dt), " if track else ""
+    lim_get = f"    if (vr < {first_param + npar + nlim}u) return (double)s->c.lim[vr - {first_param + npar}u];\n" if nlim else ""
+    lim_set = (
+        f"    if (vr < {first_param + npar + nlim}u) {{ s->c.lim[vr - {first_param + npar}u] = (casadi_real)v; return 0; }}\n"
+        if nlim
+        else ""
+    )
+    return f"""
+typedef struct {{
+    {P}_t c;
+    casadi_real y[{U}_N];
+    casadi_real u[{U}_M];
+}} smcgen_model;
+
+static void model_init(smcgen_model *s) {{
+    int i;
+    {P}_init(&s->c);
+    for (i = 0; i < {U}_N; ++i) s->y[i] = (casadi_real)smcgen_y0[i];
+    for (i = 0; i < {U}_M; ++i) s->u[i] = 0;
+}}
+
+static double model_dt(const smcgen_model *s) {{ return (double)s->c.dt; }}
+
+static int model_eval(smcgen_model *s, long k, double start) {{
+    (void)k; (void)start;
+    return {P}_eval(&s->c, {tcall}s->y, s->u);
+}}
+
+static void model_commit(smcgen_model *s) {{ {P}_commit(&s->c); }}
+
+static double model_get(const smcgen_model *s, fmi2ValueReference vr) {{
+    if (vr < {n}u) return (double)s->y[vr];
+    if (vr < {n + m}u) return (double)s->u[vr - {n}u];
+    if (vr < {first_param}u) return (double)s->c.log[vr - {n}u];
+    if (vr < {first_param + npar}u) return (double)s->c.p[vr - {first_param}u];
+{lim_get}    return (double)s->c.dt;
+}}
+
+static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
+    if (vr < {n}u) {{ s->y[vr] = (casadi_real)v; return 0; }}
+    if (vr < {first_param}u) return 1;
+    if (vr < {first_param + npar}u) {{ s->c.p[vr - {first_param}u] = (casadi_real)v; return 0; }}
+{lim_set}    if (vr == {first_param + npar + nlim}u) {{ s->c.dt = (casadi_real)v; return 0; }}
+    return 1;
+}}
+"""
+
+
+def _loop_model(
+    step: str,
+    wfun: str,
+    n: int,
+    m: int,
+    nc: int,
+    nlog: int,
+    npar: int,
+    nlim: int,
+    ntheta: int,
+    K: int,
+    sz: tuple[int, int, int, int],
+    wsz: tuple[int, int, int, int],
+) -> str:
+    """The model part of the closed-loop FMU on the simulator's step function."""
+    first_param = n + nlog
+    lim_arg = "    s->arg[6] = s->lim;\n" if nlim else ""
+    lim_get = f"    if (vr < {first_param + npar + nlim}u) return s->lim[vr - {first_param + npar}u];\n" if nlim else ""
+    lim_set = (
+        f"    if (vr < {first_param + npar + nlim}u) {{ s->lim[vr - {first_param + npar}u] = v; return 0; }}\n"
+        if nlim
+        else ""
+    )
+    return f"""
+int {step}(const double **arg, double **res, long long int *iw, double *w, int mem);
+int {wfun}(const double **arg, double **res, long long int *iw, double *w, int mem);
+
+typedef struct {{
+    double x[{n}], xc[{nc}], p[{npar}], lim[{max(nlim, 1)}], dt;
+    double x_next[{n}], xc_next[{nc}], log[{nlog}], w[{(2 * K + 1) * m}], nz[{n}], t;
+    const double *arg[{sz[0]}];
+    double *res[{sz[1]}];
+    long long int iw[{sz[2] + 1}];
+    double work[{sz[3] + 1}];
+    const double *warg[{wsz[0]}];
+    double *wres[{wsz[1]}];
+    long long int wiw[{wsz[2] + 1}];
+    double wwork[{wsz[3] + 1}];
+}} smcgen_model;
+
+static void model_init(smcgen_model *s) {{
+    int i;
+    for (i = 0; i < {n}; ++i) s->x[i] = smcgen_x0[i];
+    for (i = 0; i < {nc}; ++i) s->xc[i] = smcgen_xc0[i];
+    for (i = 0; i < {npar}; ++i) s->p[i] = smcgen_p0[i];
+    for (i = 0; i < {nlim}; ++i) s->lim[i] = smcgen_lim0[i];
+    for (i = 0; i < {nlog}; ++i) s->log[i] = 0.0;
+    s->dt = smcgen_dt0;
+}}
+
+static double model_dt(const smcgen_model *s) {{ return s->dt; }}
+
+/* w at the stage times of sample k (CONTRACT.md 3 and 5.5): (kK + j) h, (kK + j + 1/2) h, ..., (kK + K) h */
+static int model_w(smcgen_model *s, double t, double *out) {{
+    s->t = t;
+    s->warg[0] = &s->t;
+    s->warg[1] = s->p;  /* theta: the plant parameters are the first {ntheta} entries of p */
+    s->wres[0] = out;
+    return {wfun}(s->warg, s->wres, s->wiw, s->wwork, 0);
+}}
+
+static int model_eval(smcgen_model *s, long k, double start) {{
+    int j, i;
+    double h = s->dt / {K};
+    double kk = (double)(k * {K});
+    (void)start;
+    for (j = 0; j < {K}; ++j) {{
+        if (model_w(s, (kk + (double)j) * h, s->w + (2 * j) * {m})) return 1;
+        if (model_w(s, (kk + (double)j + 0.5) * h, s->w + (2 * j + 1) * {m})) return 1;
+    }}
+    if (model_w(s, (kk + {K}.0) * h, s->w + {2 * K * m})) return 1;
+    for (i = 0; i < {n}; ++i) s->nz[i] = smcgen_noise(k, i);
+    s->arg[0] = s->x;
+    s->arg[1] = s->xc;
+    s->arg[2] = s->p;
+    s->arg[3] = s->w;
+    s->arg[4] = s->nz;
+    s->arg[5] = &s->dt;
+{lim_arg}    s->res[0] = s->x_next;
+    s->res[1] = s->xc_next;
+    s->res[2] = s->log;
+    if ({step}(s->arg, s->res, s->iw, s->work, 0)) return 1;
+    for (i = 0; i < {nlog}; ++i) {{
+        if (!(s->log[i] == s->log[i])) return 1;
+    }}
+    return 0;
+}}
+
+static void model_commit(smcgen_model *s) {{
+    int i;
+    for (i = 0; i < {n}; ++i) s->x[i] = s->x_next[i];
+    for (i = 0; i < {nc}; ++i) s->xc[i] = s->xc_next[i];
+}}
+
+static double model_get(const smcgen_model *s, fmi2ValueReference vr) {{
+    if (vr < {n}u) return s->x[vr];
+    if (vr < {first_param}u) return s->log[vr - {n}u];
+    if (vr < {first_param + npar}u) return s->p[vr - {first_param}u];
+{lim_get}    return s->dt;
+}}
+
+static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
+    if (vr < {first_param}u) return 1;
+    if (vr < {first_param + npar}u) {{ s->p[vr - {first_param}u] = v; return 0; }}
+{lim_set}    if (vr == {first_param + npar + nlim}u) {{ s->dt = v; return 0; }}
+    return 1;
+}}
+"""
+
+
+def _carray(name: str, values: Any, ctype: str = "double") -> str:
+    vals = [("INFINITY" if v > 0 else "-INFINITY") if np.isinf(v) else repr(float(v)) for v in np.ravel(values)]
+    if not vals:
+        vals = ["0.0"]
+    return f"static const {ctype} {name}[{len(vals)}] = {{{', '.join(vals)}}};\n"
+
+
+def _guid(*parts: bytes) -> str:
+    h = hashlib.sha256(b"\0".join(parts)).hexdigest()
+    return "{" + f"{h[:8]}-{h[8:12]}-{h[12:16]}-{h[16:20]}-{h[20:32]}" + "}"
+
+
+def _fmu_zip(ident: str, md: str, sources: dict[str, bytes], so: bytes) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+
+        def add(name: str, data: bytes) -> None:
+            info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            z.writestr(info, data)
+
+        add("modelDescription.xml", md.encode())
+        add(f"binaries/linux64/{ident}.so", so)
+        for name in sorted(sources):
+            add(f"sources/{name}", sources[name])
+        add("documentation/LICENSE_fmi2_headers.txt", template("fmi2/LICENSE.txt"))
+    return buf.getvalue()
+
+
+def _build_so(ident: str, sources: dict[str, bytes], work: Path) -> bytes:
+    from smcgen.cache import _argv, compiler_command
+
+    folder = work / ident
+    folder.mkdir()
+    for name, data in sources.items():
+        (folder / name).write_bytes(data)
+    cc = _argv(compiler_command()) or ["cc"]
+    cfiles = sorted(s for s in sources if s.endswith(".c"))
+    cmd = [*cc, "-std=c99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=", "-I.",
+           *cfiles, "-lm", "-o", f"{ident}.so"]  # fmt: skip
+    _checked(run_bounded(cmd, folder, "cc"), f"building the FMU binary {ident}.so ({shlex.join(cmd)})")
+    return (folder / f"{ident}.so").read_bytes()
+
+
+def build_fmus(
+    art: Any,
+    rv: Any,
+    st: Any,
+    P: str,
+    files: dict[str, bytes],
+    p: np.ndarray,
+    lim: np.ndarray | None,
+    meta: dict[str, Any],
+    work: Path,
+) -> tuple[dict[str, bytes], dict[str, Any]]:
+    """The controller FMU and, without a reference, the closed-loop FMU; (files, record)."""
+    from smcgen.laws import log_fields as base_log
+    from smcgen.steps import build_step, log_fields
+
+    man = art.manifest
+    n, m = art.n, art.m
+    states, inputs = list(man["states"]), list(man["inputs"])
+    logs = log_fields(m, st)[m:]
+    taken = set(states) | set(inputs)
+    clash = sorted(taken & set(logs)) or sorted(set(states) & set(inputs))
+    if clash:
+        raise SpecError(f"--fmu: the FMU variable name(s) {clash} would name both a state/input and a log entry")
+    pvars = parameter_variables(man["parameters"], p)
+    limvars = []
+    if lim is not None:
+        limvars = [(f"u_max[{i + 1}]", lim[i], "scenario u_max (INF: none)") for i in range(m)]
+        limvars += [(f"du_max[{i + 1}]", lim[m + i], "scenario du_max (INF: none)") for i in range(m)]
+    sc = rv.scenario
+    dt, t_final = float(sc.dt), float(sc.t_final)
+    x0 = np.asarray(sc.x0, float)
+    from smcgen import __version__
+
+    def params() -> list[dict[str, Any]]:
+        out = [
+            {"name": nm, "description": d, "causality": "parameter", "variability": "tunable", "initial": "exact", "start": v}
+            for nm, _, v, d in pvars
+        ]
+        out += [
+            {"name": nm, "description": d, "causality": "parameter", "variability": "tunable", "initial": "exact", "start": v}
+            for nm, v, d in limvars
+        ]
+        out.append({"name": "dt", "description": "sample time [s]: the only communication step accepted",
+                    "causality": "parameter", "variability": "fixed", "initial": "exact", "start": dt})  # fmt: skip
+        return out
+
+    def outputs() -> list[dict[str, Any]]:
+        out = [{"name": u, "description": "control input u_k" + (" (applied)" if lim is not None else ""),
+                "causality": "output", "variability": "discrete"} for u in inputs]  # fmt: skip
+        out += [{"name": g, "description": f"log: {g}", "causality": "output", "variability": "discrete"} for g in logs]
+        return out
+
+    headers = {h: template(f"fmi2/{h}") for h in FMI_HEADERS}
+    produced: dict[str, bytes] = {}
+    record: dict[str, Any] = {"fmi_version": "2.0", "kind": "co-simulation", "files": []}
+    nlim = 0 if lim is None else 2 * m
+
+    # ------------------------------------------------------------------ the controller
+    variables = [
+        {"name": s, "description": f"measured state {s} (y_k)", "causality": "input", "variability": "continuous",
+         "start": float(x0[i])}
+        for i, s in enumerate(states)
+    ]  # fmt: skip
+    variables += outputs() + params()
+    ctrl_files = {k: v for k, v in files.items() if k != "example_main.c"}
+    guid = _guid(b"controller", *[ctrl_files[k] for k in sorted(ctrl_files)], repr(variables).encode())
+    nlog = n_log = len(log_fields(m, st))
+    model = _controller_model(P, n, m, n_log, len(p), nlim, rv.tracks)
+    wrapper = (
+        f"/* fmu.c: the FMI 2.0 co-simulation interface of {P} (smcgen export --fmu; see export_fmu.py) */\n"
+        "#include <math.h>\n#include <string.h>\n#include \"fmi2Functions.h\"\n"
+        f'#include "{P}.h"\n\n#define SMCGEN_GUID "{guid}"\n'
+        f"#define SMCGEN_NVR {len(variables)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n"
+        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n"
+        + _carray("smcgen_y0", x0)
+        + model
+        + _COMMON
+    )
+    srcs = {**ctrl_files, **headers, "fmu.c": wrapper.encode()}
+    md = _model_description(
+        P, f"the {meta['law']} controller of {art.name}, sample time dt (smcgen export --fmu)", guid, __version__,
+        variables, sorted(s for s in srcs if s.endswith(".c")), dt, t_final,
+    )  # fmt: skip
+    so = _build_so(P, srcs, work)
+    produced[f"{P}.fmu"] = _fmu_zip(P, md, srcs, so)
+    record["files"].append(f"{P}.fmu")
+    record["controller"] = {
+        "file": f"{P}.fmu",
+        "model_identifier": P,
+        "inputs": states,
+        "outputs": inputs + logs,
+        "parameters": [v["name"] for v in params()],
+        "step_size": dt,
+        "semantics": "u_k and the log are evaluated at fmi2GetReal from the inputs set for t_k (the controller state "
+        "not advanced); fmi2DoStep(t_k, dt) advances the controller state; t_k = startTime + k dt",
+    }
+    del nlog
+
+    # ------------------------------------------------------------------ the closed loop
+    if rv.tracks:
+        record["closed_loop"] = {"file": None, "why": "a scenario with a reference (CONTRACT.md 5.2): not built"}
+        return produced, record
+    K = int(sc.plant_substeps)
+    step = (
+        man.deserialize(man["laws"][st.function]["step"]) if st.base else build_step(man, st)
+    )
+    step_name = step.name()
+    wname = art.scenario(sc.name)["function"]
+    wfn = man.deserialize(wname)
+    cg = ca.CodeGenerator("loop_casadi.c", {"casadi_int": "long long int", "casadi_real": "double", "static_aux": True})
+    cg.add(step)
+    cg.add(wfn)
+    cg.generate(str(work) + "/")
+    loop_c = (work / "loop_casadi.c").read_bytes()
+    from smcgen.simulator import band_limited_noise
+
+    if sc.noise is None:
+        noise = "static double smcgen_noise(long k, int i) { (void)k; (void)i; return 0.0; }\n"
+    else:
+        N = int(sc.steps)
+        r = round(sc.noise.sample_time / dt)
+        nz = band_limited_noise(N, n, dt, sc.noise.power, sc.noise.sample_time, sc.noise.seed)[::r]
+        noise = _carray("smcgen_draws", nz) + (
+            f"static double smcgen_noise(long k, int i) {{\n    long d = k / {r};\n"
+            f"    return d < {len(nz)} ? smcgen_draws[d * {n} + i] : 0.0;\n}}\n"
+        )
+    nc = step.size1_in(1)
+    nlog = step.size1_out(2)
+    xc0 = np.asarray(files_xc0(rv, st, m), float)
+    lvars = [
+        {"name": s, "description": f"plant state {s} (x_k)", "causality": "output", "variability": "discrete"}
+        for s in states
+    ]
+    lvars += outputs() + params()
+    ident = f"{P}_closed_loop"
+    guid2 = _guid(b"closed loop", loop_c, repr(lvars).encode(), noise.encode())
+    wrapper2 = (
+        f"/* fmu_loop.c: the closed loop of {P} (plant, disturbance, noise, controller) as an FMI 2.0 co-simulation "
+        "FMU (smcgen export --fmu; see export_fmu.py) */\n"
+        "#include <math.h>\n#include <string.h>\n#include \"fmi2Functions.h\"\n\n"
+        f'#define SMCGEN_GUID "{guid2}"\n#define SMCGEN_NVR {len(lvars)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n'
+        f"#define SMCGEN_FIRST_PARAMETER {n + nlog}u\n"
+        + _carray("smcgen_x0", x0)
+        + _carray("smcgen_xc0", xc0)
+        + _carray("smcgen_p0", p)
+        + _carray("smcgen_lim0", [] if lim is None else lim)
+        + f"static const double smcgen_dt0 = {dt!r};\n"
+        + noise
+        + _loop_model(
+            step_name, wname, n, m, nc, nlog, len(p), nlim, len(rv.theta), K,
+            (step.sz_arg(), step.sz_res(), step.sz_iw(), step.sz_w()),
+            (wfn.sz_arg(), wfn.sz_res(), wfn.sz_iw(), wfn.sz_w()),
+        )  # fmt: skip
+        + _COMMON
+    )
+    srcs2 = {"loop_casadi.c": loop_c, **headers, "fmu_loop.c": wrapper2.encode()}
+    md2 = _model_description(
+        ident, f"plant and {meta['law']} controller of {art.name}, scenario {sc.name!r} (smcgen export --fmu)", guid2,
+        __version__, lvars, ["fmu_loop.c", "loop_casadi.c"], dt, t_final,
+    )  # fmt: skip
+    so2 = _build_so(ident, srcs2, work)
+    produced[f"{ident}.fmu"] = _fmu_zip(ident, md2, srcs2, so2)
+    record["files"].append(f"{ident}.fmu")
+    record["closed_loop"] = {
+        "file": f"{ident}.fmu",
+        "model_identifier": ident,
+        "scenario": sc.name,
+        "outputs": states + inputs + logs,
+        "built_from": step_name,
+        "noise": sc.noise is not None,
+        "base_log_fields": base_log(m),
+    }
+    return produced, record
+
+
+def files_xc0(rv: Any, st: Any, m: int) -> np.ndarray:
+    """The step's initial controller state (with limits: ubar_{-1} = 0 after the law's)."""
+    from smcgen.steps import initial_state
+
+    return initial_state(st, rv.xc0, m)
