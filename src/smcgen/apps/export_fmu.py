@@ -7,7 +7,8 @@ and their BSD license):
 ``<name>_<law>.fmu`` (model identifier ``<name>_<law>``): the controller.
     Inputs: the measured state y, one Real per state, named as the spec's states (start: the
     scenario's x0).  Outputs: u, named as the spec's inputs, then the log of CONTRACT.md section 3
-    (``s1..sm``, ``sigma1..sigmam``, ``vhat``, ``mode``, ``guard``, ``switched``; with actuator limits
+    (``s1..sm``, ``sigma1..sigmam``, ``vhat``, ``mode``, ``guard_engaged`` (the log's ``guard``: the name
+    ``guard`` is the parameter), ``switched``; with actuator limits
     u is the applied input and ``ucmd1..ucmdm`` follow).  Parameters (tunable): every entry of the
     parameter vector p, named by its override key (``mu``, ``plant.a``, ``gamma[1]``, ``F[1,2]``,
     ``P[1,2]`` for the upper triangle of the symmetric P, ``reference.G[1,1]``; codes such as
@@ -53,6 +54,8 @@ from .export_targets import _checked, run_bounded, template
 
 __all__ = ["build_fmus", "parameter_variables"]
 
+#: log entries renamed in the FMU: ``guard`` is also the parameter (the guard's code)
+LOG_NAMES = {"guard": "guard_engaged"}
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 
 
@@ -574,12 +577,13 @@ def build_fmus(
     man = art.manifest
     n, m = art.n, art.m
     states, inputs = list(man["states"]), list(man["inputs"])
-    logs = log_fields(m, st)[m:]
-    taken = set(states) | set(inputs)
-    clash = sorted(taken & set(logs)) or sorted(set(states) & set(inputs))
-    if clash:
-        raise SpecError(f"--fmu: the FMU variable name(s) {clash} would name both a state/input and a log entry")
+    logs = [LOG_NAMES.get(g, g) for g in log_fields(m, st)[m:]]
     pvars = parameter_variables(man["parameters"], p)
+    names = [*states, *inputs, *logs, *(v[0] for v in pvars), "dt"]
+    clash = sorted({v for v in names if names.count(v) > 1})
+    if clash:
+        raise SpecError(f"--fmu: the FMU variable name(s) {clash} would name two variables (a state, input, log entry "
+                        "or parameter): rename the state or input in the spec")  # fmt: skip
     limvars = []
     if lim is not None:
         limvars = [(f"u_max[{i + 1}]", lim[i], "scenario u_max (INF: none)") for i in range(m)]
