@@ -224,62 +224,66 @@ def _api_source(
     U = P.upper()
     pvals = ",\n    ".join(", ".join(_c_number(v, single) for v in p[i : i + 4]) for i in range(0, len(p), 4))
     xvals = ", ".join(_c_number(v, single) for v in xc0)
+    zero = _c_number(0.0, single)
     lim_decl = lim_init = lim_arg = includes = ref_fn = reset_latch = latch_code = commit_latch = ""
     if latch is not None:
         reset_latch = "\n    c->latched = 0;"
         commit_latch = "\n    c->latched = 1;"
-        ref_first = f"\n        if ({P}_reference(c, t, c->ref)) return 1;" if track is not None else ""
         e1 = "y[i] - c->ref[i]" if track is not None else "y[i]"
+        cond = "(rc == 0) && (c->latched == 0)" if track is not None else "c->latched == 0"
         latch_code = (
-            f"\n    int i;\n    if (!c->latched) {{{ref_first}\n"
-            f"        for (i = 0; i < {latch[1]}; ++i) c->p[{latch[0]} + i] = {e1};\n    }}"
+            f"\n    if ({cond}) {{\n        for (i = 0; i < {latch[1]}; ++i) {{\n"
+            f"            c->p[{latch[0]} + i] = {e1};\n        }}\n    }}"
         )
-
     step_args, call_args = "const casadi_real *y, casadi_real *u", "y, u"
+    eval_decl = "\n    int rc;" + ("\n    int i;" if latch is not None else "")
+    eval_first = ""
     if track is not None:
         step_args, call_args = "casadi_real t, const casadi_real *y, casadi_real *u", "t, y, u"
-        lim_arg = f"\n    if ({P}_reference(c, t, c->ref)) return 1;\n    c->arg[4] = c->ref;"
+        eval_first = f"\n    rc = {P}_reference(c, t, c->ref);"
+        lim_arg = "\n    c->arg[4] = c->ref;"
         ref_fn = f"""
 int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref) {{
     int i;
+    int rc;
     c->t = t;
     c->rf_arg[0] = &c->t;
     c->rf_arg[1] = c->p;  /* the plant parameters are the first entries of p */
     c->rf_res[0] = ref;
     c->rf_res[1] = c->rdot;
-    if ({track}(c->rf_arg, c->rf_res, c->rf_iw, c->rf_w, 0)) return 1;
-    for (i = 0; i < {U}_M; ++i) ref[{U}_N + i] = c->rdot[{r} + i];
-    return 0;
+    rc = 0;
+    if ({track}(c->rf_arg, c->rf_res, c->rf_iw, c->rf_w, 0) != 0) {{
+        rc = 1;
+    }}
+    if (rc == 0) {{
+        for (i = 0; i < {U}_M; ++i) {{
+            ref[{U}_N + i] = c->rdot[{r} + i];
+        }}
+    }}
+    return rc;
 }}
 """
     if lim is not None:
         lvals = ", ".join("INFINITY" if v == np.inf else _c_number(v, single) for v in lim)
         includes = "#include <math.h>\n"
-        lim_decl = f"static const casadi_real {P}_lim0[{U}_NLIM] = {{{lvals}}};\n"
-        lim_init = f"\n    for (i = 0; i < {U}_NLIM; ++i) c->lim[i] = {P}_lim0[i];"
+        lim_decl = f"\n    static const casadi_real {P}_lim0[{U}_NLIM] = {{{lvals}}};"
+        lim_init = f"\n    for (i = 0; i < {U}_NLIM; ++i) {{\n        c->lim[i] = {P}_lim0[i];\n    }}"
         lim_arg += f"\n    c->arg[{5 if track is not None else 4}] = c->lim;"
-    return f"""/* {P}.c: see {P}.h. */
-{includes}#include "{P}.h"
-
-static const casadi_real {P}_p0[{U}_NP] = {{
-    {pvals}
-}};
-static const casadi_real {P}_xc0[{U}_NC] = {{{xvals}}};
-{lim_decl}
-void {P}_reset({P}_t *c) {{
-    int i;
-    for (i = 0; i < {U}_NC; ++i) c->xc[i] = {P}_xc0[i];
-    for (i = 0; i < {U}_NLOG; ++i) c->log[i] = 0;{reset_latch}
-}}
-
-void {P}_init({P}_t *c) {{
-    int i;
-    for (i = 0; i < {U}_NP; ++i) c->p[i] = {P}_p0[i];{lim_init}
-    c->dt = {_c_number(dt, single)};
-    {P}_reset(c);
-}}
-{ref_fn}
-int {P}_eval({P}_t *c, {step_args}) {{{latch_code}
+    call = f"rc = 0;\n    if ({fn}(c->arg, c->res, c->iw, c->w, 0) != 0) {{\n        rc = 1;\n    }}"
+    if track is not None:
+        body = f"""
+    if (rc == 0) {{
+        c->arg[0] = y;
+        c->arg[1] = c->xc;
+        c->arg[2] = c->p;
+        c->arg[3] = &c->dt;{lim_arg.replace(chr(10), chr(10) + "    ")}
+        c->res[0] = u;
+        c->res[1] = c->xc_next;
+        c->res[2] = c->log;
+        {call.replace(chr(10), chr(10) + "    ")}
+    }}"""
+    else:
+        body = f"""
     c->arg[0] = y;
     c->arg[1] = c->xc;
     c->arg[2] = c->p;
@@ -287,18 +291,50 @@ int {P}_eval({P}_t *c, {step_args}) {{{latch_code}
     c->res[0] = u;
     c->res[1] = c->xc_next;
     c->res[2] = c->log;
-    return {fn}(c->arg, c->res, c->iw, c->w, 0) ? 1 : 0;
+    {call}"""
+    return f"""/* {P}.c: see {P}.h. */
+{includes}#include "{P}.h"
+
+void {P}_reset({P}_t *c) {{
+    static const casadi_real {P}_xc0[{U}_NC] = {{{xvals}}};
+    int i;
+    for (i = 0; i < {U}_NC; ++i) {{
+        c->xc[i] = {P}_xc0[i];
+    }}
+    for (i = 0; i < {U}_NLOG; ++i) {{
+        c->log[i] = {zero};
+    }}{reset_latch}
+}}
+
+void {P}_init({P}_t *c) {{
+    static const casadi_real {P}_p0[{U}_NP] = {{
+        {pvals.replace(chr(10), chr(10) + "    ")}
+    }};{lim_decl}
+    int i;
+    for (i = 0; i < {U}_NP; ++i) {{
+        c->p[i] = {P}_p0[i];
+    }}{lim_init}
+    c->dt = {_c_number(dt, single)};
+    {P}_reset(c);
+}}
+{ref_fn}
+int {P}_eval({P}_t *c, {step_args}) {{{eval_decl}{eval_first}{latch_code}{body}
+    return rc;
 }}
 
 void {P}_commit({P}_t *c) {{
     int i;
-    for (i = 0; i < {U}_NC; ++i) c->xc[i] = c->xc_next[i];{commit_latch}
+    for (i = 0; i < {U}_NC; ++i) {{
+        c->xc[i] = c->xc_next[i];
+    }}{commit_latch}
 }}
 
 int {P}_step({P}_t *c, {step_args}) {{
-    if ({P}_eval(c, {call_args})) return 1;
-    {P}_commit(c);
-    return 0;
+    int rc = {P}_eval(c, {call_args});
+    if (rc == 0) {{
+        {P}_commit(c);
+    }}
+    return rc;
 }}
 """
 

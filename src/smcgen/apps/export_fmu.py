@@ -12,7 +12,7 @@ and their BSD license):
     u is the applied input and ``ucmd1..ucmdm`` follow).  Parameters (tunable): every entry of the
     parameter vector p, named by its override key (``mu``, ``plant.a``, ``gamma[1]``, ``F[1,2]``,
     ``P[1,2]`` for the upper triangle of the symmetric P, ``reference.G[1,1]``; codes such as
-    ``switching`` and ``guard`` as their numbers), then ``u_max[i]``, ``du_max[i]`` with limits;
+    ``switching`` and ``guard`` as their numbers), then ``scenario.u_max[i]``, ``scenario.du_max[i]`` with limits;
     ``dt`` is a fixed parameter and the only step size the FMU accepts.
     Semantics of one sample k (t_k = startTime + k dt, k counted by the FMU):
     the master sets y_k (fmi2SetReal); fmi2GetReal of u or the log evaluates the controller at
@@ -586,8 +586,8 @@ def build_fmus(
                         "or parameter): rename the state or input in the spec")  # fmt: skip
     limvars = []
     if lim is not None:
-        limvars = [(f"u_max[{i + 1}]", lim[i], "scenario u_max (INF: none)") for i in range(m)]
-        limvars += [(f"du_max[{i + 1}]", lim[m + i], "scenario du_max (INF: none)") for i in range(m)]
+        limvars = [(f"scenario.u_max[{i + 1}]", lim[i], "actuator limit u_max (INF: none)") for i in range(m)]
+        limvars += [(f"scenario.du_max[{i + 1}]", lim[m + i], "rate limit du_max (INF: none)") for i in range(m)]
     sc = rv.scenario
     dt, t_final = float(sc.dt), float(sc.t_final)
     x0 = np.asarray(sc.x0, float)

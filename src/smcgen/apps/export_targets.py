@@ -56,6 +56,8 @@ from smcgen.errors import SmcgenIOError
 
 __all__ = [
     "ARM_FLAGS",
+    "MISRA_EXCEPTIONS",
+    "misra_findings",
     "SELFTEST_SAMPLES",
     "SINGLE_U_TOLERANCE",
     "check_single",
@@ -559,3 +561,32 @@ def check_single(
         "iae_relative_deviation": abs(iae2 - iae1) / max(abs(iae1), 1e-300),
         "max_abs_u_deviation": float(np.max(np.abs(U2 - U1))),
     }
+
+
+# ---------------------------------------------------------------------------------------------- MISRA
+
+#: the MISRA C:2012 rules cppcheck's addon reports on the wrapper (P.c with P.h), and why each stays
+MISRA_EXCEPTIONS = {
+    "2.5": "the header's macros (sizes, parameter offsets) are the API for the user's code; the wrapper's own "
+    "translation unit does not use them all",
+    "2.2": "the work arrays are declared SZ + 1 long: CasADi's SZ_IW and SZ_W are 0 for an SX function and C has "
+    "no zero-length arrays; cppcheck reads the + 0 + 1 as an operation without effect",
+    "8.7": "P_reset, P_eval, P_commit (and P_reference) have external linkage because they are the API (the FMU "
+    "wrapper calls them); within the wrapper's translation unit only P_step calls them",
+}
+
+
+def misra_findings(folder: Path, P: str) -> list[tuple[str, int, str]]:
+    """cppcheck --addon=misra on ``P.c`` (with ``P.h``), CasADi's generated header excluded: (file, line, rule)."""
+    exe = _tool("cppcheck", "cppcheck")
+    cmd = [exe, "--addon=misra", "--quiet", "--std=c99", f"--suppress=*:*{P}_casadi.h",
+           "--template={file}:{line}:{id}", f"{P}.c"]  # fmt: skip
+    res = run_bounded(cmd, folder, "cppcheck")
+    out = []
+    for line in res.stderr.splitlines():
+        mt = re.match(r"(.+?):(\d+):misra-c2012-([\d.]+)$", line.strip())
+        if mt:
+            out.append((Path(mt.group(1)).name, int(mt.group(2)), mt.group(3)))
+    if res.returncode != 0 and not out:
+        raise SmcgenIOError(f"cppcheck failed (exit {res.returncode}): {res.stderr.strip()[-300:]}")
+    return out
