@@ -125,7 +125,7 @@ def test_controller_fmu_replays_simulate(fmus, paper_artifacts):
 
 @needs_fmpy
 def test_controller_fmu_parameter_is_tunable(fmus, paper_artifacts):
-    from fmpy.fmi2 import FMICallException
+    from fmpy.fmi1 import FMICallException
 
     nominal, _, _ = fmus
     md, vr, s = _slave(nominal / f"{P}.fmu")

@@ -37,6 +37,7 @@ inside is allocation-free.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import shlex
@@ -663,9 +664,8 @@ def build_fmus(
         record["closed_loop"] = {"file": None, "why": "a scenario with a reference (CONTRACT.md 5.2): not built"}
         return produced, record
     K = int(sc.plant_substeps)
-    step = (
-        man.deserialize(man["laws"][st.function]["step"]) if st.base else build_step(man, st)
-    )
+    st = dataclasses.replace(st, substeps=K)  # the controller's structure, with the plant's sub-steps
+    step = man.deserialize(man["laws"][st.function]["step"]) if st.base else build_step(man, st)
     step_name = step.name()
     wname = art.scenario(sc.name)["function"]
     wfn = man.deserialize(wname)
