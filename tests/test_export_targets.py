@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, needs_cc
 from smcgen.apps.export import export_controller
 from smcgen.apps.export_targets import MISRA_EXCEPTIONS, SINGLE_U_TOLERANCE, misra_findings, single_precision
 from smcgen.errors import SmcgenIOError, SpecError
@@ -260,7 +260,9 @@ def test_cortex_m4_selftest_under_qemu(m4):
     assert rec["selftest"]["max_rel_u_error"] <= tol == rec["selftest"]["tolerance_rel"]
     for key in ("text_bytes", "data_bytes", "bss_bytes", "stack_bytes"):
         assert isinstance(rec[key], int) and rec[key] >= 0
-    assert rec["text_bytes"] > 1000 and rec["bss_bytes"] > 100 and rec["stack_bytes"] >= rec["stack"]["static_bytes"] > 0
+    assert (
+        rec["text_bytes"] > 1000 and rec["bss_bytes"] > 100 and rec["stack_bytes"] >= rec["stack"]["static_bytes"] > 0
+    )
     assert rec["stack"]["static_path"][0] == f"{P}_step"
     ps = rec["per_step"]
     assert "instructions" in ps["counted"] and 100 < ps["instructions_mean"] <= ps["instructions_max"]
@@ -277,7 +279,7 @@ def test_cortex_m4_selftest_under_qemu(m4):
 @needs_arm
 def test_cortex_m4_missing_tool_is_an_environment_error(paper_artifacts, tmp_path, monkeypatch):
     monkeypatch.setenv("PATH", str(tmp_path))
-    with pytest.raises(SmcgenIOError, match="arm-none-eabi-gcc not found.*gcc-arm-none-eabi"):
+    with pytest.raises(SmcgenIOError, match=r"arm-none-eabi-gcc not found.*gcc-arm-none-eabi"):
         export_controller(paper_artifacts, tmp_path / "e", "adaptive", target="cortex-m4")
     assert not (tmp_path / "e").exists()  # nothing half-written
 

@@ -189,7 +189,8 @@ def _api_header(
                 f"int {P}_reference({P}_t *c, casadi_real t, casadi_real *ref);",
                 f"/* one sample at t_k: y[{U}_N] in, u[{U}_M] out; 0 on success ({P}_eval, then {P}_commit) */",
                 f"int {P}_step({P}_t *c, casadi_real t, const casadi_real *y, casadi_real *u);",
-                f"/* u[{U}_M] and c->log of sample t_k from y[{U}_N], the controller state not advanced; 0 on success */",
+                f"/* u[{U}_M] and c->log of sample t_k from y[{U}_N], the controller state not advanced; "
+                "0 on success */",
                 f"int {P}_eval({P}_t *c, casadi_real t, const casadi_real *y, casadi_real *u);",
             ]
             if track is not None
@@ -605,7 +606,10 @@ def run_cli(a: Any) -> int:
         x1_ref=getattr(a, "x1_ref", None) or "scenario",
     )
     P = f"{art.name}_{law}"
-    print(f"exported the {law} controller of {art.name} into {out}" + (" (single precision)" if precision == "single" else ""))
+    print(
+        f"exported the {law} controller of {art.name} into {out}"
+        + (" (single precision)" if precision == "single" else "")
+    )
     print(f"  build: cd {out} && cc -std=c99 -O2 {P}.c {P}_casadi.c example_main.c -lm -o controller")
     record = json.loads((out / "export.json").read_text())
     for tname, t in record.get("targets", {}).items():
@@ -614,7 +618,8 @@ def run_cli(a: Any) -> int:
         ps = t["per_step"]
         print(
             f"  {tname} ({t['precision']}): self-test passed, max |u error| {t['selftest']['max_abs_u_error']:.3g}; "
-            f".text {t['text_bytes']} B, .data {t['data_bytes']} B, .bss {t['bss_bytes']} B, stack {t['stack_bytes']} B, "
+            f".text {t['text_bytes']} B, .data {t['data_bytes']} B, .bss {t['bss_bytes']} B, "
+            f"stack {t['stack_bytes']} B, "
             f"{ps['instructions_max']} instructions per step (max)"
         )
         print(f"  self-test: cd {out} && {t['selftest_command']}")

@@ -66,7 +66,7 @@ def parameter_variables(table: list[dict[str, Any]], p: np.ndarray) -> list[tupl
     for e in table:
         shape, off, name = list(e["shape"]), int(e["offset"]), e["name"]
         if not shape:
-            idx = [()]
+            idx: list[tuple[int, ...]] = [()]
         elif len(shape) == 1:
             idx = [(i,) for i in range(shape[0])]
         elif e.get("symmetric"):
@@ -233,7 +233,9 @@ FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[
     size_t i;
     for (i = 0; i < nvr; ++i) {
         if (vr[i] >= SMCGEN_NVR) return fmi2Error;
-        if (vr[i] >= SMCGEN_FIRST_COMPUTED && vr[i] < SMCGEN_FIRST_PARAMETER && smcgen_eval(s) != fmi2OK) return fmi2Error;
+        if (vr[i] >= SMCGEN_FIRST_COMPUTED && vr[i] < SMCGEN_FIRST_PARAMETER && smcgen_eval(s) != fmi2OK) {
+            return fmi2Error;
+        }
         value[i] = model_get(&s->m, vr[i]);
     }
     return fmi2OK;
@@ -358,9 +360,14 @@ def _controller_model(P: str, n: int, m: int, nlog: int, npar: int, nlim: int, t
     U = P.upper()
     first_param = n + m + (nlog - m)
     tcall = "(casadi_real)(start + (double)k * (double)s->c.dt), " if track else ""
-    lim_get = f"    if (vr < {first_param + npar + nlim}u) return (double)s->c.lim[vr - {first_param + npar}u];\n" if nlim else ""
+    lim_get = (
+        f"    if (vr < {first_param + npar + nlim}u) return (double)s->c.lim[vr - {first_param + npar}u];\n"
+        if nlim
+        else ""
+    )
     lim_set = (
-        f"    if (vr < {first_param + npar + nlim}u) {{ s->c.lim[vr - {first_param + npar}u] = (casadi_real)v; return 0; }}\n"
+        f"    if (vr < {first_param + npar + nlim}u) {{\n"
+        f"        s->c.lim[vr - {first_param + npar}u] = (casadi_real)v;\n        return 0;\n    }}\n"
         if nlim
         else ""
     )
@@ -596,11 +603,25 @@ def build_fmus(
 
     def params() -> list[dict[str, Any]]:
         out = [
-            {"name": nm, "description": d, "causality": "parameter", "variability": "tunable", "initial": "exact", "start": v}
+            {
+                "name": nm,
+                "description": d,
+                "causality": "parameter",
+                "variability": "tunable",
+                "initial": "exact",
+                "start": v,
+            }
             for nm, _, v, d in pvars
         ]
         out += [
-            {"name": nm, "description": d, "causality": "parameter", "variability": "tunable", "initial": "exact", "start": v}
+            {
+                "name": nm,
+                "description": d,
+                "causality": "parameter",
+                "variability": "tunable",
+                "initial": "exact",
+                "start": v,
+            }
             for nm, v, d in limvars
         ]
         out.append({"name": "dt", "description": "sample time [s]: the only communication step accepted",
@@ -631,13 +652,10 @@ def build_fmus(
     model = _controller_model(P, n, m, n_log, len(p), nlim, rv.tracks)
     wrapper = (
         f"/* fmu.c: the FMI 2.0 co-simulation interface of {P} (smcgen export --fmu; see export_fmu.py) */\n"
-        "#include <math.h>\n#include <string.h>\n#include \"fmi2Functions.h\"\n"
+        '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n'
         f'#include "{P}.h"\n\n#define SMCGEN_GUID "{guid}"\n'
         f"#define SMCGEN_NVR {len(variables)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n"
-        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n"
-        + _carray("smcgen_y0", x0)
-        + model
-        + _COMMON
+        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n" + _carray("smcgen_y0", x0) + model + _COMMON
     )
     srcs = {**ctrl_files, **headers, "fmu.c": wrapper.encode()}
     md = _model_description(
@@ -699,7 +717,7 @@ def build_fmus(
     wrapper2 = (
         f"/* fmu_loop.c: the closed loop of {P} (plant, disturbance, noise, controller) as an FMI 2.0 co-simulation "
         "FMU (smcgen export --fmu; see export_fmu.py) */\n"
-        "#include <math.h>\n#include <string.h>\n#include \"fmi2Functions.h\"\n\n"
+        '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n\n'
         f'#define SMCGEN_GUID "{guid2}"\n#define SMCGEN_NVR {len(lvars)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n'
         f"#define SMCGEN_FIRST_PARAMETER {n + nlog}u\n"
         + _carray("smcgen_x0", x0)
@@ -709,10 +727,19 @@ def build_fmus(
         + f"static const double smcgen_dt0 = {dt!r};\n"
         + noise
         + _loop_model(
-            step_name, wname, n, m, nc, nlog, len(p), nlim, len(rv.theta), K,
+            step_name,
+            wname,
+            n,
+            m,
+            nc,
+            nlog,
+            len(p),
+            nlim,
+            len(rv.theta),
+            K,
             (step.sz_arg(), step.sz_res(), step.sz_iw(), step.sz_w()),
             (wfn.sz_arg(), wfn.sz_res(), wfn.sz_iw(), wfn.sz_w()),
-        )  # fmt: skip
+        )
         + _COMMON
     )
     srcs2 = {"loop_casadi.c": loop_c, **headers, "fmu_loop.c": wrapper2.encode()}

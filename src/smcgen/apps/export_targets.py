@@ -57,12 +57,12 @@ from smcgen.errors import SmcgenIOError
 __all__ = [
     "ARM_FLAGS",
     "MISRA_EXCEPTIONS",
-    "misra_findings",
     "SELFTEST_SAMPLES",
     "SINGLE_U_TOLERANCE",
     "check_single",
     "cortex_m4",
     "host_closed_loop",
+    "misra_findings",
     "run_bounded",
     "single_precision",
     "template",
@@ -274,7 +274,9 @@ _EDGE = re.compile(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"')
 
 
 def static_stack(ci_files: list[Path], root: str) -> tuple[int, list[str], list[str]]:
-    """The worst stack from ``root`` through GCC's call graph (``-fcallgraph-info=su``): bytes, path, uncounted callees."""
+    """The worst stack from ``root`` through GCC's call graph (``-fcallgraph-info=su``).
+
+    Returns the bytes, the path and the callees it cannot see (library routines)."""
     own: dict[str, int] = {}
     edges: dict[str, set[str]] = {}
     for f in ci_files:
@@ -479,7 +481,13 @@ def plant_function(man: Any, K: int) -> Any:
     n, m = man.n, man.m
     rhs = man.deserialize(f"{man.name}_rhs")
     npar = rhs.size1_in(3)
-    x, u, w, p, dt = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("w", (2 * K + 1) * m), ca.SX.sym("p", npar), ca.SX.sym("dt")
+    x, u, w, p, dt = (
+        ca.SX.sym("x", n),
+        ca.SX.sym("u", m),
+        ca.SX.sym("w", (2 * K + 1) * m),
+        ca.SX.sym("p", npar),
+        ca.SX.sym("dt"),
+    )
     h = dt / K
     xk = x
     for j in range(K):
