@@ -190,7 +190,25 @@ def test_single_precision_rewrite():
 
 @pytest.fixture(scope="module")
 def single_host(paper_artifacts, tmp_path_factory):
-    return export_controller(paper_artifacts, tmp_path_factory.mktemp("single") / "e", "adaptive", precision="single")
+    fmu = HAS_FMPY
+    return export_controller(
+        paper_artifacts, tmp_path_factory.mktemp("single") / "e", "adaptive", precision="single", fmu=fmu
+    )
+
+
+@needs_fmpy
+def test_single_precision_controller_fmu(single_host, paper_artifacts):
+    """The FMU of a single-precision export runs the float controller (its interface stays fmi2Real)."""
+    sim = simulate(paper_artifacts, "nominal", "adaptive")
+    md, vr, s = _slave(single_host / f"{P}.fmu")
+    got = []
+    for k in range(300):
+        s.setReal([vr[n] for n in ("x", "y", "z")], list(sim.x[k]))
+        got.append(s.getReal([vr["u"]])[0])
+        s.doStep(k * 1e-3, 1e-3)  # dt = 0.001 although the controller holds it as the float 0.001f
+    s.freeInstance()
+    err = np.max(np.abs(np.array(got) - sim.u[:300, 0])) / max(1.0, np.max(np.abs(sim.u[:300, 0])))
+    assert 0 < err <= SINGLE_U_TOLERANCE
 
 
 def test_single_precision_compiles_with_double_promotion_errors(single_host, paper_artifacts):

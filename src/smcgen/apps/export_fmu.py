@@ -359,7 +359,7 @@ def _controller_model(P: str, n: int, m: int, nlog: int, npar: int, nlim: int, t
     """The model part of the controller FMU on the exported API (P.h)."""
     U = P.upper()
     first_param = n + m + (nlog - m)
-    tcall = "(casadi_real)(start + (double)k * (double)s->c.dt), " if track else ""
+    tcall = "(casadi_real)(start + (double)k * s->dt), " if track else ""
     lim_get = (
         f"    if (vr < {first_param + npar + nlim}u) return (double)s->c.lim[vr - {first_param + npar}u];\n"
         if nlim
@@ -376,6 +376,7 @@ typedef struct {{
     {P}_t c;
     casadi_real y[{U}_N];
     casadi_real u[{U}_M];
+    double dt;  /* the sample time as the master sees it (c.dt may be a float) */
 }} smcgen_model;
 
 static void model_init(smcgen_model *s) {{
@@ -383,9 +384,10 @@ static void model_init(smcgen_model *s) {{
     {P}_init(&s->c);
     for (i = 0; i < {U}_N; ++i) s->y[i] = (casadi_real)smcgen_y0[i];
     for (i = 0; i < {U}_M; ++i) s->u[i] = 0;
+    s->dt = smcgen_dt0;
 }}
 
-static double model_dt(const smcgen_model *s) {{ return (double)s->c.dt; }}
+static double model_dt(const smcgen_model *s) {{ return s->dt; }}
 
 static int model_eval(smcgen_model *s, long k, double start) {{
     (void)k; (void)start;
@@ -399,14 +401,18 @@ static double model_get(const smcgen_model *s, fmi2ValueReference vr) {{
     if (vr < {n + m}u) return (double)s->u[vr - {n}u];
     if (vr < {first_param}u) return (double)s->c.log[vr - {n}u];
     if (vr < {first_param + npar}u) return (double)s->c.p[vr - {first_param}u];
-{lim_get}    return (double)s->c.dt;
+{lim_get}    return s->dt;
 }}
 
 static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
     if (vr < {n}u) {{ s->y[vr] = (casadi_real)v; return 0; }}
     if (vr < {first_param}u) return 1;
     if (vr < {first_param + npar}u) {{ s->c.p[vr - {first_param}u] = (casadi_real)v; return 0; }}
-{lim_set}    if (vr == {first_param + npar + nlim}u) {{ s->c.dt = (casadi_real)v; return 0; }}
+{lim_set}    if (vr == {first_param + npar + nlim}u) {{
+        s->dt = v;
+        s->c.dt = (casadi_real)v;
+        return 0;
+    }}
     return 1;
 }}
 """
@@ -655,7 +661,11 @@ def build_fmus(
         '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n'
         f'#include "{P}.h"\n\n#define SMCGEN_GUID "{guid}"\n'
         f"#define SMCGEN_NVR {len(variables)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n"
-        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n" + _carray("smcgen_y0", x0) + model + _COMMON
+        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n"
+        + _carray("smcgen_y0", x0)
+        + f"static const double smcgen_dt0 = {dt!r};\n"
+        + model
+        + _COMMON
     )
     srcs = {**ctrl_files, **headers, "fmu.c": wrapper.encode()}
     md = _model_description(
