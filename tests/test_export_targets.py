@@ -124,6 +124,27 @@ def test_controller_fmu_replays_simulate(fmus, paper_artifacts):
 
 
 @needs_fmpy
+def test_controller_fmu_under_simulate_fmu_holds_u_over_the_step(fmus, paper_artifacts):
+    """fmpy.simulate_fmu applies y_k at t_k, steps, and records at t_k+1 before applying y_k+1: it sees u_k
+    held over the step (zero-order hold), next to the y_k it came from."""
+    from fmpy import simulate_fmu
+
+    nominal, _, _ = fmus
+    sim = simulate(paper_artifacts, "nominal", "adaptive")
+    N = 1500
+    inp = np.zeros(N, dtype=[("time", "f8"), ("x", "f8"), ("y", "f8"), ("z", "f8")])
+    inp["time"] = np.arange(N) * 1e-3
+    for i, name in enumerate("xyz"):
+        inp[name] = sim.x[:N, i]
+    res = simulate_fmu(str(nominal / f"{P}.fmu"), stop_time=(N - 1) * 1e-3, step_size=1e-3, output_interval=1e-3,
+                       input=inp, output=["u", "x", "sigma1"])  # fmt: skip
+    assert res["u"][0] == sim.u[0, 0]
+    np.testing.assert_allclose(res["u"][1:], sim.u[: N - 1, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res["sigma1"][1:], sim.sigma[: N - 1, 0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(res["x"][1:], sim.x[: N - 1, 0])
+
+
+@needs_fmpy
 def test_controller_fmu_parameter_is_tunable(fmus, paper_artifacts):
     from fmpy.fmi1 import FMICallException
 

@@ -18,7 +18,8 @@ and their BSD license):
     the master sets y_k (fmi2SetReal); fmi2GetReal of u or the log evaluates the controller at
     y_k and the controller state of sample k without advancing it (``P_eval``; evaluated again
     whenever an input or a parameter changed since); fmi2DoStep(t_k, dt) advances the controller
-    state to sample k + 1 (``P_commit``, evaluating first if nothing was read).  So u_k is
+    state to sample k + 1 (``P_commit``, evaluating first if nothing was read); until an input or
+    a parameter is set again the outputs hold u_k (zero-order hold over the step).  So u_k is
     available before doStep(t_k, dt), as the contract asks, and a master that reads the outputs
     after the step and sets the next inputs gets exactly simulate's sequence.
 ``<name>_<law>_closed_loop.fmu``: plant and controller, no inputs.
@@ -155,6 +156,7 @@ typedef struct {
     double start;
     long k;
     int fresh;   /* the outputs are those of the current inputs, parameters and state */
+    int touched; /* an input or a parameter was set since the last fmi2DoStep (or there was none yet) */
     int failed;
 } smcgen_inst;
 
@@ -187,6 +189,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2St
     s->start = 0.0;
     s->k = 0;
     s->fresh = 0;
+    s->touched = 1;
     s->failed = 0;
     model_init(&s->m);
     return s;
@@ -205,7 +208,11 @@ FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, 
 }
 
 FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK; }
-FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) { ((smcgen_inst *)c)->fresh = 0; return fmi2OK; }
+FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    ((smcgen_inst *)c)->fresh = 0;
+    ((smcgen_inst *)c)->touched = 1;
+    return fmi2OK;
+}
 FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
 
 FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
@@ -213,9 +220,14 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
     model_init(&s->m);
     s->k = 0;
     s->fresh = 0;
+    s->touched = 1;
     s->failed = 0;
     return fmi2OK;
 }
+
+/* the outputs for fmi2GetReal: evaluated where stale; with SMCGEN_HOLD, after a step and before any input
+ * or parameter is set, the outputs of that step are held (u_k over [t_k, t_k+1], zero-order hold) */
+static fmi2Status smcgen_outputs(smcgen_inst *s);
 
 static fmi2Status smcgen_eval(smcgen_inst *s) {
     if (s->fresh) return fmi2OK;
@@ -233,7 +245,7 @@ FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[
     size_t i;
     for (i = 0; i < nvr; ++i) {
         if (vr[i] >= SMCGEN_NVR) return fmi2Error;
-        if (vr[i] >= SMCGEN_FIRST_COMPUTED && vr[i] < SMCGEN_FIRST_PARAMETER && smcgen_eval(s) != fmi2OK) {
+        if (vr[i] >= SMCGEN_FIRST_COMPUTED && vr[i] < SMCGEN_FIRST_PARAMETER && smcgen_outputs(s) != fmi2OK) {
             return fmi2Error;
         }
         value[i] = model_get(&s->m, vr[i]);
@@ -251,7 +263,13 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
         }
     }
     s->fresh = 0;
+    s->touched = 1;
     return fmi2OK;
+}
+
+static fmi2Status smcgen_outputs(smcgen_inst *s) {
+    if (SMCGEN_HOLD && !s->touched) return fmi2OK;
+    return smcgen_eval(s);
 }
 
 FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
@@ -326,6 +344,7 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2B
     model_commit(&s->m);
     s->k += 1;
     s->fresh = 0;
+    s->touched = 0;
     return fmi2OK;
 }
 
@@ -661,7 +680,7 @@ def build_fmus(
         '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n'
         f'#include "{P}.h"\n\n#define SMCGEN_GUID "{guid}"\n'
         f"#define SMCGEN_NVR {len(variables)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n"
-        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n"
+        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n#define SMCGEN_HOLD 1\n"
         + _carray("smcgen_y0", x0)
         + f"static const double smcgen_dt0 = {dt!r};\n"
         + model
@@ -729,7 +748,7 @@ def build_fmus(
         "FMU (smcgen export --fmu; see export_fmu.py) */\n"
         '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n\n'
         f'#define SMCGEN_GUID "{guid2}"\n#define SMCGEN_NVR {len(lvars)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n'
-        f"#define SMCGEN_FIRST_PARAMETER {n + nlog}u\n"
+        f"#define SMCGEN_FIRST_PARAMETER {n + nlog}u\n#define SMCGEN_HOLD 0\n"
         + _carray("smcgen_x0", x0)
         + _carray("smcgen_xc0", xc0)
         + _carray("smcgen_p0", p)
