@@ -18,7 +18,13 @@ import pytest
 
 from conftest import PAPER_SPEC, needs_cc
 from smcgen.apps.export import export_controller
-from smcgen.apps.export_targets import MISRA_EXCEPTIONS, SINGLE_U_TOLERANCE, misra_findings, single_precision
+from smcgen.apps.export_targets import (
+    FMU_MISRA_EXCEPTIONS,
+    MISRA_EXCEPTIONS,
+    SINGLE_U_TOLERANCE,
+    misra_findings,
+    single_precision,
+)
 from smcgen.errors import SmcgenIOError, SpecError
 from smcgen.simulator import band_limited_noise, simulate
 
@@ -391,3 +397,19 @@ def test_wrapper_misra_findings_are_the_explained_exceptions(paper_artifacts, tm
             assert "_SZ_" in text and "+ 1]" in text, text
         if rule == "8.7":
             assert re.match(rf"(int|void) {P}_(reset|eval|commit|reference)\(", text), text
+
+
+@needs_cppcheck
+@needs_fmpy
+def test_fmu_wrapper_misra_findings_are_the_explained_exceptions(fmus, tmp_path):
+    """The FMI wrapper (fmu.c in the FMU's sources/): only the rules the FMI API brings, and P.h's."""
+    import zipfile
+
+    nominal, _, _ = fmus
+    with zipfile.ZipFile(nominal / f"{P}.fmu") as z:
+        z.extractall(tmp_path)
+    found = misra_findings(tmp_path / "sources", P, "fmu.c")
+    rules = sorted({f[2] for f in found})
+    print(f"MISRA findings in the FMU wrapper: {len(found)}, rules {rules}")
+    assert set(rules) <= set(FMU_MISRA_EXCEPTIONS), rules
+    assert {f[0] for f in found if f[2] in ("2.5", "2.2")} <= {f"{P}.h"}

@@ -160,8 +160,10 @@ typedef struct {
     int failed;
 } smcgen_inst;
 
-static void smcgen_log(smcgen_inst *s, fmi2Status st, const char *msg) {
-    if (s->cb.logger) s->cb.logger(s->cb.componentEnvironment, s->name, st, "smcgen", msg);
+static void smcgen_log(const smcgen_inst *s, fmi2Status st, const char *msg) {
+    if (s->cb.logger != NULL) {
+        s->cb.logger(s->cb.componentEnvironment, s->name, st, "smcgen", msg);
+    }
 }
 
 FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -174,30 +176,36 @@ FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size
 
 FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String location,
                                           const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
-    smcgen_inst *s;
+    smcgen_inst *s = NULL;
     (void)location; (void)visible; (void)logging;
-    if (!cb || !cb->allocateMemory || !cb->freeMemory) return NULL;
-    if (type != fmi2CoSimulation || !guid || strcmp(guid, SMCGEN_GUID) != 0) {
-        if (cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Error, "smcgen",
-                                   "fmi2Instantiate: co-simulation only, and the GUID of this FMU's modelDescription");
-        return NULL;
+    if ((cb != NULL) && (cb->allocateMemory != NULL) && (cb->freeMemory != NULL)) {
+        if ((type != fmi2CoSimulation) || (guid == NULL) || (strcmp(guid, SMCGEN_GUID) != 0)) {
+            if (cb->logger != NULL) {
+                cb->logger(cb->componentEnvironment, name, fmi2Error, "smcgen",
+                           "fmi2Instantiate: co-simulation only, and the GUID of this FMU's modelDescription");
+            }
+        } else {
+            s = (smcgen_inst *)cb->allocateMemory(1u, sizeof(smcgen_inst));
+            if (s != NULL) {
+                s->cb = *cb;
+                s->name = name;
+                s->start = 0.0;
+                s->k = 0;
+                s->fresh = 0;
+                s->touched = 1;
+                s->failed = 0;
+                model_init(&s->m);
+            }
+        }
     }
-    s = (smcgen_inst *)cb->allocateMemory(1, sizeof(smcgen_inst));
-    if (!s) return NULL;
-    s->cb = *cb;
-    s->name = name;
-    s->start = 0.0;
-    s->k = 0;
-    s->fresh = 0;
-    s->touched = 1;
-    s->failed = 0;
-    model_init(&s->m);
     return s;
 }
 
 FMI2_Export void fmi2FreeInstance(fmi2Component c) {
     smcgen_inst *s = (smcgen_inst *)c;
-    if (s) s->cb.freeMemory(s);
+    if (s != NULL) {
+        s->cb.freeMemory(s);
+    }
 }
 
 FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
@@ -230,71 +238,84 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
 static fmi2Status smcgen_outputs(smcgen_inst *s);
 
 static fmi2Status smcgen_eval(smcgen_inst *s) {
-    if (s->fresh) return fmi2OK;
-    if (model_eval(&s->m, s->k, s->start)) {
-        s->failed = 1;
-        smcgen_log(s, fmi2Error, "the controller failed at this sample (a non-finite value or a singular input gain)");
-        return fmi2Error;
+    fmi2Status rc = fmi2OK;
+    if (s->fresh == 0) {
+        if (model_eval(&s->m, s->k, s->start) != 0) {
+            s->failed = 1;
+            smcgen_log(s, fmi2Error, "the controller failed at this sample (a non-finite value, a singular gain)");
+            rc = fmi2Error;
+        } else {
+            s->fresh = 1;
+        }
     }
-    s->fresh = 1;
-    return fmi2OK;
+    return rc;
+}
+
+static fmi2Status smcgen_outputs(smcgen_inst *s) {
+    fmi2Status rc = fmi2OK;
+    if ((SMCGEN_HOLD == 0) || (s->touched != 0)) {
+        rc = smcgen_eval(s);
+    }
+    return rc;
 }
 
 FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     smcgen_inst *s = (smcgen_inst *)c;
+    fmi2Status rc = fmi2OK;
     size_t i;
-    for (i = 0; i < nvr; ++i) {
-        if (vr[i] >= SMCGEN_NVR) return fmi2Error;
-        if (vr[i] >= SMCGEN_FIRST_COMPUTED && vr[i] < SMCGEN_FIRST_PARAMETER && smcgen_outputs(s) != fmi2OK) {
-            return fmi2Error;
+    for (i = 0u; (i < nvr) && (rc == fmi2OK); ++i) {
+        if (vr[i] >= SMCGEN_NVR) {
+            rc = fmi2Error;
+        } else {
+            if ((vr[i] >= SMCGEN_FIRST_COMPUTED) && (vr[i] < SMCGEN_FIRST_PARAMETER)) {
+                rc = smcgen_outputs(s);
+            }
+            if (rc == fmi2OK) {
+                value[i] = model_get(&s->m, vr[i]);
+            }
         }
-        value[i] = model_get(&s->m, vr[i]);
     }
-    return fmi2OK;
+    return rc;
 }
 
 FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
     smcgen_inst *s = (smcgen_inst *)c;
+    fmi2Status rc = fmi2OK;
     size_t i;
-    for (i = 0; i < nvr; ++i) {
-        if (model_set(&s->m, vr[i], value[i])) {
+    for (i = 0u; (i < nvr) && (rc == fmi2OK); ++i) {
+        if (model_set(&s->m, vr[i], value[i]) != 0) {
             smcgen_log(s, fmi2Error, "fmi2SetReal: not an input or a parameter");
-            return fmi2Error;
+            rc = fmi2Error;
         }
     }
     s->fresh = 0;
     s->touched = 1;
-    return fmi2OK;
-}
-
-static fmi2Status smcgen_outputs(smcgen_inst *s) {
-    if (SMCGEN_HOLD && !s->touched) return fmi2OK;
-    return smcgen_eval(s);
+    return rc;
 }
 
 FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
     (void)c; (void)vr; (void)v;
-    return n == 0 ? fmi2OK : fmi2Error;
+    return (n == 0u) ? fmi2OK : fmi2Error;
 }
 FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) {
     (void)c; (void)vr; (void)v;
-    return n == 0 ? fmi2OK : fmi2Error;
+    return (n == 0u) ? fmi2OK : fmi2Error;
 }
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
     (void)c; (void)vr; (void)v;
-    return n == 0 ? fmi2OK : fmi2Error;
+    return (n == 0u) ? fmi2OK : fmi2Error;
 }
 FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
     (void)c; (void)vr; (void)v;
-    return n == 0 ? fmi2OK : fmi2Error;
+    return (n == 0u) ? fmi2OK : fmi2Error;
 }
 FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) {
     (void)c; (void)vr; (void)v;
-    return n == 0 ? fmi2OK : fmi2Error;
+    return (n == 0u) ? fmi2OK : fmi2Error;
 }
 FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
     (void)c; (void)vr; (void)v;
-    return n == 0 ? fmi2OK : fmi2Error;
+    return (n == 0u) ? fmi2OK : fmi2Error;
 }
 
 /* not supported (canGetAndSetFMUstate, canSerializeFMUstate, providesDirectionalDerivative are false) */
@@ -333,19 +354,23 @@ FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     smcgen_inst *s = (smcgen_inst *)c;
     double dt = model_dt(&s->m);
-    (void)noSetPrior;
-    if (s->failed) return fmi2Error;
-    if (!(fabs(h - dt) <= 1e-9 * dt)) {
+    fmi2Status rc;
+    (void)t; (void)noSetPrior;
+    if (s->failed != 0) {
+        rc = fmi2Error;
+    } else if (!(fabs(h - dt) <= (1e-9 * dt))) {
         smcgen_log(s, fmi2Error, "fmi2DoStep: the communication step must be the controller's sample time dt");
-        return fmi2Error;
+        rc = fmi2Error;
+    } else {
+        rc = smcgen_eval(s);
+        if (rc == fmi2OK) {
+            model_commit(&s->m);
+            s->k += 1;
+            s->fresh = 0;
+            s->touched = 0;
+        }
     }
-    (void)t;
-    if (smcgen_eval(s) != fmi2OK) return fmi2Error;
-    model_commit(&s->m);
-    s->k += 1;
-    s->fresh = 0;
-    s->touched = 0;
-    return fmi2OK;
+    return rc;
 }
 
 FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
@@ -354,10 +379,13 @@ FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fm
     return fmi2Discard;
 }
 FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) {
-    smcgen_inst *s = (smcgen_inst *)c;
-    if (k != fmi2LastSuccessfulTime) return fmi2Discard;
-    *v = s->start + (double)s->k * model_dt(&s->m);
-    return fmi2OK;
+    const smcgen_inst *s = (const smcgen_inst *)c;
+    fmi2Status rc = fmi2Discard;
+    if (k == fmi2LastSuccessfulTime) {
+        *v = s->start + ((double)s->k * model_dt(&s->m));
+        rc = fmi2OK;
+    }
+    return rc;
 }
 FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v) {
     (void)c; (void)k; (void)v;
@@ -374,22 +402,24 @@ FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind
 """
 
 
-def _controller_model(P: str, n: int, m: int, nlog: int, npar: int, nlim: int, track: bool) -> str:
+def _controller_model(
+    P: str, n: int, m: int, nlog: int, npar: int, nlim: int, track: bool, x0: np.ndarray, dt: float
+) -> str:
     """The model part of the controller FMU on the exported API (P.h)."""
     U = P.upper()
+    y0 = "    " + _carray("smcgen_y0", x0)
     first_param = n + m + (nlog - m)
     tcall = "(casadi_real)(start + (double)k * s->dt), " if track else ""
-    lim_get = (
-        f"    if (vr < {first_param + npar + nlim}u) return (double)s->c.lim[vr - {first_param + npar}u];\n"
-        if nlim
-        else ""
-    )
-    lim_set = (
-        f"    if (vr < {first_param + npar + nlim}u) {{\n"
-        f"        s->c.lim[vr - {first_param + npar}u] = (casadi_real)v;\n        return 0;\n    }}\n"
-        if nlim
-        else ""
-    )
+    lim_get = lim_set = ""
+    if nlim:
+        lim_get = (
+            f"    }} else if (vr < {first_param + npar + nlim}u) {{\n"
+            f"        v = (double)s->c.lim[vr - {first_param + npar}u];\n"
+        )
+        lim_set = (
+            f"    }} else if (vr < {first_param + npar + nlim}u) {{\n"
+            f"        s->c.lim[vr - {first_param + npar}u] = (casadi_real)v;\n"
+        )
     return f"""
 typedef struct {{
     {P}_t c;
@@ -399,10 +429,15 @@ typedef struct {{
 }} smcgen_model;
 
 static void model_init(smcgen_model *s) {{
+{y0}    static const double smcgen_dt0 = {dt!r};
     int i;
     {P}_init(&s->c);
-    for (i = 0; i < {U}_N; ++i) s->y[i] = (casadi_real)smcgen_y0[i];
-    for (i = 0; i < {U}_M; ++i) s->u[i] = 0;
+    for (i = 0; i < {U}_N; ++i) {{
+        s->y[i] = (casadi_real)smcgen_y0[i];
+    }}
+    for (i = 0; i < {U}_M; ++i) {{
+        s->u[i] = (casadi_real)0;
+    }}
     s->dt = smcgen_dt0;
 }}
 
@@ -416,23 +451,36 @@ static int model_eval(smcgen_model *s, long k, double start) {{
 static void model_commit(smcgen_model *s) {{ {P}_commit(&s->c); }}
 
 static double model_get(const smcgen_model *s, fmi2ValueReference vr) {{
-    if (vr < {n}u) return (double)s->y[vr];
-    if (vr < {n + m}u) return (double)s->u[vr - {n}u];
-    if (vr < {first_param}u) return (double)s->c.log[vr - {n}u];
-    if (vr < {first_param + npar}u) return (double)s->c.p[vr - {first_param}u];
-{lim_get}    return s->dt;
+    double v;
+    if (vr < {n}u) {{
+        v = (double)s->y[vr];
+    }} else if (vr < {n + m}u) {{
+        v = (double)s->u[vr - {n}u];
+    }} else if (vr < {first_param}u) {{
+        v = (double)s->c.log[vr - {n}u];
+    }} else if (vr < {first_param + npar}u) {{
+        v = (double)s->c.p[vr - {first_param}u];
+{lim_get}    }} else {{
+        v = s->dt;
+    }}
+    return v;
 }}
 
 static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
-    if (vr < {n}u) {{ s->y[vr] = (casadi_real)v; return 0; }}
-    if (vr < {first_param}u) return 1;
-    if (vr < {first_param + npar}u) {{ s->c.p[vr - {first_param}u] = (casadi_real)v; return 0; }}
-{lim_set}    if (vr == {first_param + npar + nlim}u) {{
+    int rc = 0;
+    if (vr < {n}u) {{
+        s->y[vr] = (casadi_real)v;
+    }} else if (vr < {first_param}u) {{
+        rc = 1;
+    }} else if (vr < {first_param + npar}u) {{
+        s->c.p[vr - {first_param}u] = (casadi_real)v;
+{lim_set}    }} else if (vr == {first_param + npar + nlim}u) {{
         s->dt = v;
         s->c.dt = (casadi_real)v;
-        return 0;
+    }} else {{
+        rc = 1;
     }}
-    return 1;
+    return rc;
 }}
 """
 
@@ -674,17 +722,13 @@ def build_fmus(
     ctrl_files = {k: v for k, v in files.items() if k != "example_main.c"}
     guid = _guid(b"controller", *[ctrl_files[k] for k in sorted(ctrl_files)], repr(variables).encode())
     nlog = n_log = len(log_fields(m, st))
-    model = _controller_model(P, n, m, n_log, len(p), nlim, rv.tracks)
+    model = _controller_model(P, n, m, n_log, len(p), nlim, rv.tracks, x0, dt)
     wrapper = (
         f"/* fmu.c: the FMI 2.0 co-simulation interface of {P} (smcgen export --fmu; see export_fmu.py) */\n"
         '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n'
         f'#include "{P}.h"\n\n#define SMCGEN_GUID "{guid}"\n'
         f"#define SMCGEN_NVR {len(variables)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n"
-        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n#define SMCGEN_HOLD 1\n"
-        + _carray("smcgen_y0", x0)
-        + f"static const double smcgen_dt0 = {dt!r};\n"
-        + model
-        + _COMMON
+        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n#define SMCGEN_HOLD 1\n" + model + _COMMON
     )
     srcs = {**ctrl_files, **headers, "fmu.c": wrapper.encode()}
     md = _model_description(

@@ -56,6 +56,7 @@ from smcgen.errors import SmcgenIOError
 
 __all__ = [
     "ARM_FLAGS",
+    "FMU_MISRA_EXCEPTIONS",
     "MISRA_EXCEPTIONS",
     "SELFTEST_SAMPLES",
     "SINGLE_U_TOLERANCE",
@@ -584,11 +585,21 @@ MISRA_EXCEPTIONS = {
 }
 
 
-def misra_findings(folder: Path, P: str) -> list[tuple[str, int, str]]:
-    """cppcheck --addon=misra on ``P.c`` (with ``P.h``), CasADi's generated header excluded: (file, line, rule)."""
+#: and on the FMI wrapper fmu.c of ``--fmu`` (with P.c's exceptions, through P.h)
+FMU_MISRA_EXCEPTIONS = {
+    **MISRA_EXCEPTIONS,
+    "11.5": "FMI 2.0 passes the instance as fmi2Component, a void pointer: each function converts it to the "
+    "instance struct",
+    "5.5": "the FMI 2.0 headers define every function name (fmi2GetReal, ...) also as a macro (FMI2_FUNCTION_PREFIX)",
+}
+
+
+def misra_findings(folder: Path, P: str, source: str | None = None) -> list[tuple[str, int, str]]:
+    """cppcheck --addon=misra on ``source`` (default ``P.c``, with ``P.h``); CasADi's generated header and the FMI
+    headers excluded: (file, line, rule)."""
     exe = _tool("cppcheck", "cppcheck")
-    cmd = [exe, "--addon=misra", "--quiet", "--std=c99", f"--suppress=*:*{P}_casadi.h",
-           "--template={file}:{line}:{id}", f"{P}.c"]  # fmt: skip
+    cmd = [exe, "--addon=misra", "--quiet", "--std=c99", f"--suppress=*:*{P}_casadi.h", "--suppress=*:*fmi2*.h",
+           "--template={file}:{line}:{id}", source or f"{P}.c"]  # fmt: skip
     res = run_bounded(cmd, folder, "cppcheck")
     out = []
     for line in res.stderr.splitlines():
