@@ -369,15 +369,15 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
         "--fmu",
         action="store_true",
         help="also write FMI 2.0 co-simulation FMUs: DIR/<name>_<law>.fmu (the controller) and "
-        "DIR/<name>_<law>_closed_loop.fmu (plant and controller)",
+        "DIR/<name>_<law>_closed_loop.fmu (plant and controller) (default: no FMU)",
     )
     ex.add_argument(
         "--x1-ref",
         dest="x1_ref",
         choices=["scenario", "latch"],
         default="scenario",
-        help="where the spec leaves x1_ref out: the x1 part of the scenario's x0 (default), or latch it from the "
-        "first measurement (the export then depends on no scenario's x0)",
+        help="where the spec leaves x1_ref out: scenario = the x1 part of the scenario's x0, latch = the x1 part of "
+        "the first measurement (the export then depends on no scenario's x0) (default: scenario)",
     )
     ex.add_argument(
         "--artifacts",

@@ -52,7 +52,7 @@ import numpy as np
 
 from smcgen.errors import SpecError
 
-from .export_targets import _checked, run_bounded, template
+from .export_targets import checked, compiler_argv, run_bounded, template
 
 __all__ = ["build_fmus", "parameter_variables"]
 
@@ -626,17 +626,15 @@ def _fmu_zip(ident: str, md: str, sources: dict[str, bytes], so: bytes) -> bytes
 
 
 def _build_so(ident: str, sources: dict[str, bytes], work: Path) -> bytes:
-    from smcgen.cache import _argv, compiler_command
-
     folder = work / ident
     folder.mkdir()
     for name, data in sources.items():
         (folder / name).write_bytes(data)
-    cc = _argv(compiler_command()) or ["cc"]
+    cc = compiler_argv()
     cfiles = sorted(s for s in sources if s.endswith(".c"))
     cmd = [*cc, "-std=c99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=", "-I.",
            *cfiles, "-lm", "-o", f"{ident}.so"]  # fmt: skip
-    _checked(run_bounded(cmd, folder, "cc"), f"building the FMU binary {ident}.so ({shlex.join(cmd)})")
+    checked(run_bounded(cmd, folder, "cc"), f"building the FMU binary {ident}.so ({shlex.join(cmd)})")
     return (folder / f"{ident}.so").read_bytes()
 
 

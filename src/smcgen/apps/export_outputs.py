@@ -18,13 +18,15 @@ __all__ = ["derived_outputs", "replay"]
 
 def replay(art: Any, rv: Any, latch: tuple[int, int] | None) -> Any:
     """``simulate``'s run of the exported numbers (with a latched x1_ref: the value the controller latches)."""
-    from smcgen.simulator import _noise, simulate
+    from smcgen.simulator import simulate
+
+    from .export_targets import measurement_noise
 
     ov = dict(rv.overrides)
     sim = simulate(art, rv.scenario.name, rv.law, overrides=ov or None, force=bool(rv.forced))
     if latch is not None:
         off, size = latch
-        NZ = _noise(art, rv.scenario, int(rv.scenario.steps), float(rv.scenario.dt))
+        NZ = measurement_noise(art.n, rv.scenario)
         e1 = sim.x[0, :size] + NZ[0, :size] - (0 if sim.x_ref is None else sim.x_ref[0, :size])
         if not np.array_equal(e1, rv.p[off : off + size]):
             ov["x1_ref"] = e1.tolist()
@@ -48,16 +50,16 @@ def derived_outputs(
     meta: dict[str, Any],
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """(files to add to the export, entries to add to export.json)."""
-    from smcgen.simulator import _disturbance_grid, _noise
+    from smcgen.fused import disturbance_grid
 
-    from .export_targets import SELFTEST_SAMPLES, check_single, cortex_m4, host_closed_loop
+    from .export_targets import SELFTEST_SAMPLES, check_single, cortex_m4, host_closed_loop, measurement_noise
 
     sc = rv.scenario
     N, dt = int(sc.steps), float(sc.dt)
     sim = replay(art, rv, latch)
     if sim.status != "ok":
         raise SmcgenIOError(f"export: simulate's run of scenario {sc.name!r} failed ({sim.status}); nothing to replay")
-    NZ = _noise(art, sc, N, dt)
+    NZ = measurement_noise(art.n, sc)
     added: dict[str, bytes] = {}
     record: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="smcgen-export-build-") as tmp:
@@ -65,7 +67,8 @@ def derived_outputs(
         if precision == "single":
             if shutil.which("cc") is None and shutil.which("gcc") is None:
                 raise SmcgenIOError("--precision single: the closed-loop check on the host needs a C compiler (cc)")
-            W = _disturbance_grid(art, art.scenario(sc.name), N, dt, substeps=int(sc.plant_substeps), theta=rv.theta)
+            fname = art.scenario(sc.name)["function"]
+            W = disturbance_grid(art).grid(fname, N, dt, substeps=int(sc.plant_substeps), theta=rv.theta)
             (work / "host").mkdir()
             X2, U2 = host_closed_loop(files, P, art.manifest, int(sc.plant_substeps), np.asarray(W), NZ,
                                       np.asarray(sc.x0, float), p, dt, rv.tracks, work / "host")  # fmt: skip

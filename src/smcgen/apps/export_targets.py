@@ -61,8 +61,11 @@ __all__ = [
     "SELFTEST_SAMPLES",
     "SINGLE_U_TOLERANCE",
     "check_single",
+    "checked",
+    "compiler_argv",
     "cortex_m4",
     "host_closed_loop",
+    "measurement_noise",
     "misra_findings",
     "run_bounded",
     "single_precision",
@@ -122,6 +125,26 @@ def run_bounded(cmd: list[str], cwd: Path, what: str, timeout: float = TIMEOUT) 
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
+def compiler_argv() -> list[str]:
+    """The host C compiler as an argument list (``$CC`` or ``cc``, split as a shell would)."""
+    from smcgen.cache import compiler_command
+
+    try:
+        return shlex.split(compiler_command()) or ["cc"]
+    except ValueError:
+        return ["cc"]
+
+
+def measurement_noise(n: int, sc: Any) -> np.ndarray:
+    """n_k, k < N, of a resolved scenario (CONTRACT.md section 3); zeros without a noise table."""
+    from smcgen.simulator import band_limited_noise
+
+    N, dt = int(sc.steps), float(sc.dt)
+    if sc.noise is None:
+        return np.zeros((N, n))
+    return band_limited_noise(N, n, dt, sc.noise.power, sc.noise.sample_time, sc.noise.seed)
+
+
 def _tool(name: str, package: str) -> str:
     path = shutil.which(name)
     if path is None:
@@ -129,7 +152,7 @@ def _tool(name: str, package: str) -> str:
     return path
 
 
-def _checked(res: subprocess.CompletedProcess[str], what: str) -> subprocess.CompletedProcess[str]:
+def checked(res: subprocess.CompletedProcess[str], what: str) -> subprocess.CompletedProcess[str]:
     if res.returncode != 0:
         tail = "\n".join((res.stderr or res.stdout).strip().splitlines()[-12:])
         raise SmcgenIOError(f"{what} failed (exit {res.returncode}): {shlex.join(res.args)}\n{tail}")
@@ -265,7 +288,7 @@ int main(void) {{
 
 
 def _sizes(size_tool: str, elf: Path) -> dict[str, int]:
-    res = _checked(run_bounded([size_tool, "-B", str(elf)], elf.parent, "arm-none-eabi-size"), "arm-none-eabi-size")
+    res = checked(run_bounded([size_tool, "-B", str(elf)], elf.parent, "arm-none-eabi-size"), "arm-none-eabi-size")
     text, data, bss = (int(v) for v in res.stdout.splitlines()[1].split()[:3])
     return {"text_bytes": text, "data_bytes": data, "bss_bytes": bss}
 
@@ -343,19 +366,19 @@ def cortex_m4(
     for src in ctrl_src:
         cmd = [gcc, *ARM_FLAGS, *strict, "-ffunction-sections", "-fdata-sections", "-fstack-usage",
                "-fcallgraph-info=su", "-c", src, "-o", src[:-2] + ".o"]  # fmt: skip
-        _checked(run_bounded(cmd, work, "arm-none-eabi-gcc"), f"cross-compiling {src}")
+        checked(run_bounded(cmd, work, "arm-none-eabi-gcc"), f"cross-compiling {src}")
     link = [gcc, *ARM_FLAGS, "-Wl,--gc-sections", "-T", "mps2.ld"]
     objs = [s[:-2] + ".o" for s in ctrl_src]
     selftest = [*link, "--specs=rdimon.specs", "startup.c", "selftest_main.c", *objs, "-lm", "-o", elf]
-    _checked(run_bounded(selftest, work, "arm-none-eabi-gcc"), "linking the self-test")
+    checked(run_bounded(selftest, work, "arm-none-eabi-gcc"), "linking the self-test")
     probe = [*link, "-ffunction-sections", "-fdata-sections", "-nostartfiles", "--specs=nano.specs",
              "--specs=nosys.specs", "startup.c", "probe_main.c", *objs, "-lm", "-o", "probe.elf"]  # fmt: skip
-    _checked(run_bounded(probe, work, "arm-none-eabi-gcc"), "linking the size probe")
+    checked(run_bounded(probe, work, "arm-none-eabi-gcc"), "linking the size probe")
     sizes = _sizes(size_tool, work / "probe.elf")
     objects = [_sizes(size_tool, work / o) for o in objs]
     run = [qemu, "-machine", "mps2-an386", "-nographic", "-monitor", "none", "-serial", "none", "-semihosting",
            "-icount", f"shift={ICOUNT_SHIFT}", "-kernel", elf]  # fmt: skip
-    res = _checked(run_bounded(run, work, "qemu-system-arm", timeout=120.0), "the Cortex-M4 self-test under QEMU")
+    res = checked(run_bounded(run, work, "qemu-system-arm", timeout=120.0), "the Cortex-M4 self-test under QEMU")
     got = dict(line.split("=", 1) for line in res.stdout.splitlines() if "=" in line)
     try:
         err, rel = float(got["max_abs_u_error"]), float(got["max_rel_u_error"])
@@ -477,8 +500,6 @@ def plant_function(man: Any, K: int) -> Any:
     """``<name>_plant_K<K>(x, u, w[(2K+1) m], p, dt) -> x_next``: section 3's step 4 (5.5 with K sub-steps)."""
     import casadi as ca
 
-    from smcgen.steps import _rk4
-
     n, m = man.n, man.m
     rhs = man.deserialize(f"{man.name}_rhs")
     npar = rhs.size1_in(3)
@@ -493,7 +514,11 @@ def plant_function(man: Any, K: int) -> Any:
     xk = x
     for j in range(K):
         w0, wh, w1 = (w[(2 * j + c) * m : (2 * j + c + 1) * m] for c in range(3))
-        xk = _rk4(rhs, xk, u, w0, wh, w1, p, h)
+        k1 = rhs(xk, u, w0, p)  # section 3, step 4, as smcgen.steps writes it
+        k2 = rhs(xk + h / 2 * k1, u, wh, p)
+        k3 = rhs(xk + h / 2 * k2, u, wh, p)
+        k4 = rhs(xk + h * k3, u, w1, p)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function(f"{man.name}_plant_K{K}", [x, u, w, p, dt], [xk], ["x", "u", "w", "p", "dt"], ["x_next"])
 
 
@@ -517,8 +542,6 @@ def host_closed_loop(
     """
     import casadi as ca
 
-    from smcgen.cache import _argv, compiler_command
-
     plant = plant_function(man, K)
     pname = plant.name()
     sz = (plant.sz_arg(), plant.sz_res(), plant.sz_iw(), plant.sz_w())
@@ -529,9 +552,9 @@ def host_closed_loop(
         (work / name).write_bytes(data)
     n, m, N = man.n, man.m, len(W)
     (work / "closed_loop_main.c").write_text(_closed_loop_main(P, pname, n, m, W.shape[1], track, sz))
-    cc = _argv(compiler_command()) or ["cc"]
+    cc = compiler_argv()
     cmd = [*cc, "-std=c99", "-O2", f"{P}.c", f"{P}_casadi.c", f"{pname}.c", "closed_loop_main.c", "-lm", "-o", "loop"]
-    _checked(run_bounded(cmd, work, "cc"), "compiling the host closed loop")
+    checked(run_bounded(cmd, work, "cc"), "compiling the host closed loop")
     blob = np.concatenate([[N, len(p), dt], np.column_stack([W, NZ]).ravel(), x0, p]).astype("<f8").tobytes()
     proc = subprocess.run([str(work / "loop")], input=blob, capture_output=True, timeout=TIMEOUT, check=False)
     if proc.returncode != 0:
