@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc
 from smcgen.apps.export import export_controller
 from smcgen.apps.export_targets import (
     FMU_MISRA_EXCEPTIONS,
@@ -413,3 +413,39 @@ def test_fmu_wrapper_misra_findings_are_the_explained_exceptions(fmus, tmp_path)
     print(f"MISRA findings in the FMU wrapper: {len(found)}, rules {rules}")
     assert set(rules) <= set(FMU_MISRA_EXCEPTIONS), rules
     assert {f[0] for f in found if f[2] in ("2.5", "2.2")} <= {f"{P}.h"}
+
+
+@needs_arm
+@needs_fmpy
+def test_cli_all_targets_on_the_four_state_plant(tmp_path):
+    """smcgen export --precision single --target cortex-m4 --fmu on a 4-state, 2-input plant: every record, and
+    the FMU driven by fmpy gives the float controller's u within the stated tolerance."""
+    spec = ROOT / "tests" / "specs" / "coupled4.toml"
+    out = tmp_path / "c4"
+    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(spec), "--precision", "single", "--target",
+                          "cortex-m4", "--fmu", "-o", str(out)], capture_output=True, text=True)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert "self-test passed" in res.stdout and "same verdict as double: True" in res.stdout
+    rec = json.loads((out / "export.json").read_text())
+    t = rec["targets"]["cortex-m4"]
+    assert (
+        t["precision"] == "single" and t["selftest"]["passed"] and t["selftest_command"].startswith("qemu-system-arm")
+    )
+    assert rec["single_precision_check"]["same_verdict"]
+    assert rec["fmu"]["files"] == ["coupled4_adaptive.fmu", "coupled4_adaptive_closed_loop.fmu"]
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(out / "coupled4_adaptive.fmu")) == []
+    md, vr, s = _slave(out / "coupled4_adaptive.fmu")
+    assert [v.name for v in md.modelVariables if v.causality == "output"][:2] == ["u1", "u2"]
+    from smcgen.pipeline import resolve_artifacts
+
+    sim = simulate(resolve_artifacts(spec, None), "nominal", "adaptive")
+    got = []
+    for k in range(200):
+        s.setReal([vr[n] for n in ("q1", "q2", "p1", "p2")], list(sim.x[k]))
+        got.append(s.getReal([vr["u1"], vr["u2"]]))
+        s.doStep(k * 1e-3, 1e-3)
+    s.freeInstance()
+    err = np.max(np.abs(np.array(got) - sim.u[:200])) / max(1.0, np.max(np.abs(sim.u[:200])))
+    assert 0 < err <= SINGLE_U_TOLERANCE
