@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SmcgenIOError
+from smcgen.errors import SmcgenIOError, SmcgenWarning
 
 __all__ = ["derived_outputs", "replay"]
 
@@ -80,6 +81,16 @@ def derived_outputs(
                 "host (closed_loop_main.c), against smcgen simulate (double)",
                 **check_single(X1, X2, sim.u, U2, XR, dt),
             }
+            chk = record["single_precision_check"]
+            if not chk["same_verdict"]:
+                warnings.warn(
+                    f"--precision single: the closed loop of scenario {sc.name!r} is "
+                    f"{'settled' if chk['single']['settled'] else 'not settled'} in single precision but "
+                    f"{'settled' if chk['double']['settled'] else 'not settled'} in double "
+                    f"(max state deviation {chk['max_abs_state_deviation']:.3g}; export.json, single_precision_check)",
+                    SmcgenWarning,
+                    stacklevel=2,
+                )
         if target == "cortex-m4":
             ns = min(SELFTEST_SAMPLES, len(sim.x))
             y = sim.x[:ns] + NZ[:ns]
