@@ -417,35 +417,48 @@ def test_fmu_wrapper_misra_findings_are_the_explained_exceptions(fmus, tmp_path)
 
 @needs_arm
 @needs_fmpy
-def test_cli_all_targets_on_the_four_state_plant(tmp_path):
-    """smcgen export --precision single --target cortex-m4 --fmu on a 4-state, 2-input plant: every record, and
-    the FMU driven by fmpy gives the float controller's u within the stated tolerance."""
-    spec = ROOT / "tests" / "specs" / "coupled4.toml"
+def test_cli_all_targets_on_a_four_state_tracking_plant(tmp_path):
+    """smcgen export --precision single --target cortex-m4 --fmu --x1-ref latch on a 4-state, 2-input plant that
+    tracks a reference (CONTRACT.md 5.2) and leaves x1_ref out: every record; the controller FMU gives the float
+    controller's u within the stated tolerance; the closed-loop FMU (double) is simulate's trajectory."""
+    from fmpy import simulate_fmu
+    from fmpy.validation import validate_fmu
+
+    from smcgen.pipeline import resolve_artifacts
+
+    spec = ROOT / "tests" / "specs" / "coupled4_track.toml"
     out = tmp_path / "c4"
-    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(spec), "--precision", "single", "--target",
-                          "cortex-m4", "--fmu", "-o", str(out)], capture_output=True, text=True)  # fmt: skip
+    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(spec), "--scenario", "track", "--precision",
+                          "single", "--target", "cortex-m4", "--fmu", "--x1-ref", "latch", "-o", str(out)],
+                         capture_output=True, text=True)  # fmt: skip
     assert res.returncode == 0, res.stderr
     assert "self-test passed" in res.stdout and "same verdict as double: True" in res.stdout
+    P4 = "coupled4_track_adaptive"
     rec = json.loads((out / "export.json").read_text())
     t = rec["targets"]["cortex-m4"]
     assert (
         t["precision"] == "single" and t["selftest"]["passed"] and t["selftest_command"].startswith("qemu-system-arm")
     )
-    assert rec["single_precision_check"]["same_verdict"]
-    assert rec["fmu"]["files"] == ["coupled4_adaptive.fmu", "coupled4_adaptive_closed_loop.fmu"]
-    from fmpy.validation import validate_fmu
-
-    assert validate_fmu(str(out / "coupled4_adaptive.fmu")) == []
-    md, vr, s = _slave(out / "coupled4_adaptive.fmu")
+    assert rec["single_precision_check"]["same_verdict"] and rec["x1_ref"] == "latched at the first sample"
+    assert rec["fmu"]["files"] == [f"{P4}.fmu", f"{P4}_closed_loop.fmu"]
+    for f in rec["fmu"]["files"]:
+        assert validate_fmu(str(out / f)) == [], f
+    art = resolve_artifacts(spec, None)
+    sim = simulate(art, "track", "adaptive")
+    states = ["q1", "q2", "p1", "p2"]
+    md, vr, s = _slave(out / f"{P4}.fmu")
     assert [v.name for v in md.modelVariables if v.causality == "output"][:2] == ["u1", "u2"]
-    from smcgen.pipeline import resolve_artifacts
-
-    sim = simulate(resolve_artifacts(spec, None), "nominal", "adaptive")
     got = []
-    for k in range(200):
-        s.setReal([vr[n] for n in ("q1", "q2", "p1", "p2")], list(sim.x[k]))
+    for k in range(len(sim.t)):
+        s.setReal([vr[n] for n in states], list(sim.x[k]))
         got.append(s.getReal([vr["u1"], vr["u2"]]))
         s.doStep(k * 1e-3, 1e-3)
     s.freeInstance()
-    err = np.max(np.abs(np.array(got) - sim.u[:200])) / max(1.0, np.max(np.abs(sim.u[:200])))
+    err = np.max(np.abs(np.array(got) - sim.u)) / max(1.0, np.max(np.abs(sim.u)))
     assert 0 < err <= SINGLE_U_TOLERANCE
+    loop = simulate_fmu(str(out / f"{P4}_closed_loop.fmu"), stop_time=2.0, step_size=1e-3, output_interval=1e-3,
+                        output=[*states, "u1", "u2"])  # fmt: skip
+    X = np.column_stack([loop[n] for n in states])
+    np.testing.assert_allclose(X[:-1], sim.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(X[-1], sim.x_final, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.column_stack([loop["u1"], loop["u2"]])[:-1], sim.u, rtol=1e-12, atol=1e-12)

@@ -28,8 +28,9 @@ and their BSD license):
     (or K, CONTRACT.md 5.5) RK4 step with the scenario's disturbance at the stage times computed
     from k exactly as the simulator computes them, n_k from the scenario's noise draws (embedded
     as a table).  It is built from the step function the simulator runs, so ``fmpy.simulate_fmu``
-    with output interval dt reproduces ``trajectory.csv`` row by row.  Not written for a scenario
-    with a reference (5.2): export.json says so.
+    with output interval dt reproduces ``trajectory.csv`` row by row.  With a reference (5.2) the
+    step's ``ref = [x_r(t_k), d/dt x2r(t_k)]`` comes from the scenario's generated reference function
+    at t_k = k dt, as in the simulator.
 
 No FMU state serialisation, no directional derivatives (capability flags false; those functions
 return fmi2Error).  Instances are allocated with the master's ``allocateMemory``; the controller
@@ -498,10 +499,26 @@ def _loop_model(
     K: int,
     sz: tuple[int, int, int, int],
     wsz: tuple[int, int, int, int],
+    rfun: str | None = None,
+    rsz: tuple[int, int, int, int] = (1, 1, 0, 0),
 ) -> str:
-    """The model part of the closed-loop FMU on the simulator's step function."""
+    """The model part of the closed-loop FMU on the simulator's step function (``rfun``: the reference's)."""
     first_param = n + nlog
-    lim_arg = "    s->arg[6] = s->lim;\n" if nlim else ""
+    lim_arg = f"    s->arg[{7 if rfun else 6}] = s->lim;\n" if nlim else ""
+    ref_decl = ref_arg = ""
+    if rfun is not None:
+        ref_decl = f"int {rfun}(const double **arg, double **res, long long int *iw, double *w, int mem);\n"
+        ref_arg = f"""    /* the reference at t_k = k dt (CONTRACT.md 5.2): ref = [x_r(t_k), d/dt x2r(t_k)] */
+    s->tr = (double)k * s->dt;
+    s->rarg[0] = &s->tr;
+    s->rarg[1] = s->p;
+    s->rres[0] = s->xr;
+    s->rres[1] = s->xrd;
+    if ({rfun}(s->rarg, s->rres, s->riw, s->rwork, 0) != 0) return 1;
+    for (i = 0; i < {n}; ++i) s->ref[i] = s->xr[i];
+    for (i = 0; i < {m}; ++i) s->ref[{n} + i] = s->xrd[{n - m} + i];
+    s->arg[6] = s->ref;
+"""
     lim_get = f"    if (vr < {first_param + npar + nlim}u) return s->lim[vr - {first_param + npar}u];\n" if nlim else ""
     lim_set = (
         f"    if (vr < {first_param + npar + nlim}u) {{ s->lim[vr - {first_param + npar}u] = v; return 0; }}\n"
@@ -511,7 +528,7 @@ def _loop_model(
     return f"""
 int {step}(const double **arg, double **res, long long int *iw, double *w, int mem);
 int {wfun}(const double **arg, double **res, long long int *iw, double *w, int mem);
-
+{ref_decl}
 typedef struct {{
     double x[{n}], xc[{nc}], p[{npar}], lim[{max(nlim, 1)}], dt;
     double x_next[{n}], xc_next[{nc}], log[{nlog}], w[{(2 * K + 1) * m}], nz[{n}], t;
@@ -523,6 +540,11 @@ typedef struct {{
     double *wres[{wsz[1]}];
     long long int wiw[{wsz[2] + 1}];
     double wwork[{wsz[3] + 1}];
+    double tr, xr[{n}], xrd[{n}], ref[{n + m}];
+    const double *rarg[{rsz[0]}];
+    double *rres[{rsz[1]}];
+    long long int riw[{rsz[2] + 1}];
+    double rwork[{rsz[3] + 1}];
 }} smcgen_model;
 
 static void model_init(smcgen_model *s) {{
@@ -563,7 +585,7 @@ static int model_eval(smcgen_model *s, long k, double start) {{
     s->arg[3] = s->w;
     s->arg[4] = s->nz;
     s->arg[5] = &s->dt;
-{lim_arg}    s->res[0] = s->x_next;
+{ref_arg}{lim_arg}    s->res[0] = s->x_next;
     s->res[1] = s->xc_next;
     s->res[2] = s->log;
     if ({step}(s->arg, s->res, s->iw, s->work, 0)) return 1;
@@ -749,9 +771,6 @@ def build_fmus(
     del nlog
 
     # ------------------------------------------------------------------ the closed loop
-    if rv.tracks:
-        record["closed_loop"] = {"file": None, "why": "a scenario with a reference (CONTRACT.md 5.2): not built"}
-        return produced, record
     K = int(sc.plant_substeps)
     st = dataclasses.replace(st, substeps=K)  # the controller's structure, with the plant's sub-steps
     step = man.deserialize(man["laws"][st.function]["step"]) if st.base else build_step(man, st)
@@ -761,6 +780,9 @@ def build_fmus(
     cg = ca.CodeGenerator("loop_casadi.c", {"casadi_int": "long long int", "casadi_real": "double", "static_aux": True})
     cg.add(step)
     cg.add(wfn)
+    rfn = man.deserialize(rv.reference["function"]) if st.track else None
+    if rfn is not None:
+        cg.add(rfn)
     cg.generate(str(work) + "/")
     loop_c = (work / "loop_casadi.c").read_bytes()
     from smcgen.simulator import band_limited_noise
@@ -810,6 +832,8 @@ def build_fmus(
             K,
             (step.sz_arg(), step.sz_res(), step.sz_iw(), step.sz_w()),
             (wfn.sz_arg(), wfn.sz_res(), wfn.sz_iw(), wfn.sz_w()),
+            None if rfn is None else rfn.name(),
+            (1, 1, 0, 0) if rfn is None else (rfn.sz_arg(), rfn.sz_res(), rfn.sz_iw(), rfn.sz_w()),
         )
         + _COMMON
     )
