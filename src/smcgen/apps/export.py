@@ -20,6 +20,13 @@ Compile with ``cc -std=c99 -O2 P.c P_casadi.c example_main.c -lm``.  With
 output only: ``-Wno-unused-parameter`` (the generated functions take work
 vectors ``iw``, ``w`` and a memory index ``mem`` that an SX function does not
 use).  The wrapper itself compiles without it.
+
+``P_step`` is ``P_eval`` (u and the log, the controller state not advanced) then
+``P_commit``.  The targets of CONTRACT.md 5.12 (docs/export.md): ``--precision single``
+(float, :func:`smcgen.apps.export_targets.single_precision`, with a closed-loop check on the
+host), ``--target cortex-m4`` (:mod:`smcgen.apps.export_targets`), ``--fmu``
+(:mod:`smcgen.apps.export_fmu`), ``--x1-ref latch``; :mod:`smcgen.apps.export_outputs` builds
+them in a temporary folder before anything is written.
 """
 
 from __future__ import annotations
