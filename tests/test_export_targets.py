@@ -389,6 +389,8 @@ def test_wrapper_misra_findings_are_the_explained_exceptions(paper_artifacts, tm
     rules = sorted({f[2] for f in found})
     print(f"MISRA findings in the wrapper ({precision}): {len(found)}, rules {rules}")
     assert set(rules) <= set(MISRA_EXCEPTIONS), rules
+    # the count docs/export.md gives for the paper's controller
+    assert {r: sum(f[2] == r for f in found) for r in rules} == {"2.2": 2, "2.5": 25, "8.7": 3}
     for path, line, rule in found:
         text = (out / path).read_text().splitlines()[line - 1]
         if rule == "2.5":
@@ -412,6 +414,7 @@ def test_fmu_wrapper_misra_findings_are_the_explained_exceptions(fmus, tmp_path)
     rules = sorted({f[2] for f in found})
     print(f"MISRA findings in the FMU wrapper: {len(found)}, rules {rules}")
     assert set(rules) <= set(FMU_MISRA_EXCEPTIONS), rules
+    assert len(found) == 69  # docs/export.md
     assert {f[0] for f in found if f[2] in ("2.5", "2.2")} <= {f"{P}.h"}
 
 
