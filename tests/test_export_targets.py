@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from smcgen.apps.export import export_controller
 from smcgen.apps.export_targets import (
     FMU_MISRA_EXCEPTIONS,
@@ -420,20 +420,19 @@ def test_fmu_wrapper_misra_findings_are_the_explained_exceptions(fmus, tmp_path)
 
 @needs_arm
 @needs_fmpy
-def test_cli_all_targets_on_a_four_state_tracking_plant(tmp_path):
+def test_cli_all_targets_on_a_four_state_tracking_plant(tmp_path, tmp_path_factory):
     """smcgen export --precision single --target cortex-m4 --fmu --x1-ref latch on a 4-state, 2-input plant that
     tracks a reference (CONTRACT.md 5.2) and leaves x1_ref out: every record; the controller FMU gives the float
     controller's u within the stated tolerance; the closed-loop FMU (double) is simulate's trajectory."""
     from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
-    from smcgen.pipeline import resolve_artifacts
-
     spec = ROOT / "tests" / "specs" / "coupled4_track.toml"
+    art = shared_artifacts(tmp_path_factory, spec)  # generated once per session (test_tracking.py uses them too)
     out = tmp_path / "c4"
-    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(spec), "--scenario", "track", "--precision",
-                          "single", "--target", "cortex-m4", "--fmu", "--x1-ref", "latch", "-o", str(out)],
-                         capture_output=True, text=True)  # fmt: skip
+    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(spec), "--artifacts", str(art.folder),
+                          "--scenario", "track", "--precision", "single", "--target", "cortex-m4", "--fmu",
+                          "--x1-ref", "latch", "-o", str(out)], capture_output=True, text=True)  # fmt: skip
     assert res.returncode == 0, res.stderr
     assert "self-test passed" in res.stdout and "same verdict as double: True" in res.stdout
     P4 = "coupled4_track_adaptive"
@@ -446,7 +445,6 @@ def test_cli_all_targets_on_a_four_state_tracking_plant(tmp_path):
     assert rec["fmu"]["files"] == [f"{P4}.fmu", f"{P4}_closed_loop.fmu"]
     for f in rec["fmu"]["files"]:
         assert validate_fmu(str(out / f)) == [], f
-    art = resolve_artifacts(spec, None)
     sim = simulate(art, "track", "adaptive")
     states = ["q1", "q2", "p1", "p2"]
     md, vr, s = _slave(out / f"{P4}.fmu")
