@@ -53,7 +53,14 @@ def derived_outputs(
     """(files to add to the export, entries to add to export.json)."""
     from smcgen.fused import disturbance_grid
 
-    from .export_targets import SELFTEST_SAMPLES, check_single, cortex_m4, host_closed_loop, measurement_noise
+    from .export_targets import (
+        SELFTEST_SAMPLES,
+        check_single,
+        compiler_argv,
+        cortex_m4,
+        host_closed_loop,
+        measurement_noise,
+    )
 
     sc = rv.scenario
     N, dt = int(sc.steps), float(sc.dt)
@@ -66,8 +73,11 @@ def derived_outputs(
     with tempfile.TemporaryDirectory(prefix="smcgen-export-build-") as tmp:
         work = Path(tmp)
         if precision == "single":
-            if shutil.which("cc") is None and shutil.which("gcc") is None:
-                raise SmcgenIOError("--precision single: the closed-loop check on the host needs a C compiler (cc)")
+            if shutil.which(compiler_argv()[0]) is None:
+                raise SmcgenIOError(
+                    f"--precision single: the closed-loop check on the host needs a C compiler ({compiler_argv()[0]!r}"
+                    " not found; set $CC or install gcc)"
+                )
             fname = art.scenario(sc.name)["function"]
             W = disturbance_grid(art).grid(fname, N, dt, substeps=int(sc.plant_substeps), theta=rv.theta)
             (work / "host").mkdir()

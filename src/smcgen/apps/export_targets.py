@@ -556,10 +556,17 @@ def host_closed_loop(
     cmd = [*cc, "-std=c99", "-O2", f"{P}.c", f"{P}_casadi.c", f"{pname}.c", "closed_loop_main.c", "-lm", "-o", "loop"]
     checked(run_bounded(cmd, work, "cc"), "compiling the host closed loop")
     blob = np.concatenate([[N, len(p), dt], np.column_stack([W, NZ]).ravel(), x0, p]).astype("<f8").tobytes()
-    proc = subprocess.run([str(work / "loop")], input=blob, capture_output=True, timeout=TIMEOUT, check=False)
+    proc = subprocess.Popen([str(work / "loop")], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
+    try:
+        stdout, _ = proc.communicate(input=blob, timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise SmcgenIOError(f"the host closed loop ({work / 'loop'}) did not finish in {TIMEOUT:g} s") from None
     if proc.returncode != 0:
         raise SmcgenIOError(f"the host closed loop failed (exit {proc.returncode}) in {work}")
-    out = np.frombuffer(proc.stdout, "<f8")
+    out = np.frombuffer(stdout, "<f8")
     X = out[: (N + 1) * n].reshape(N + 1, n)
     return X, out[(N + 1) * n :].reshape(N, m)
 
