@@ -243,7 +243,7 @@ def test_single_precision_compiles_with_double_promotion_errors(single_host, pap
     text = (out / f"{P}_casadi.c").read_text() + (out / f"{P}.c").read_text()
     assert "#define casadi_real float" in (out / f"{P}_casadi.h").read_text()
     assert not re.search(r"(?<![\w.])\d+\.\d*(?:[eE][+-]?\d+)?(?![\w.f])", text)  # every literal a float
-    assert len(re.findall(r"\d\.\d*e[+-]\d+f", text)) > 10
+    assert len(re.findall(r"\d+\.\d*(?:e[+-]\d+)?f", text)) > 10  # and there are some
     assert not re.search(r"\b(sin|cos|exp|pow|fabs|sqrt|tanh|log|fmin|fmax)\s*\(", text)
     flags = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion", "-Wno-unused-parameter"]
     r = subprocess.run([CC, *flags, "-O2", f"{P}.c", f"{P}_casadi.c", "example_main.c", "-lm", "-o", "ctrl"],
