@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -312,8 +313,9 @@ def test_cortex_m4_selftest_under_qemu(m4):
     assert rec["stack"]["static_path"][0] == f"{P}_step"
     ps = rec["per_step"]
     assert "instructions" in ps["counted"] and 100 < ps["instructions_mean"] <= ps["instructions_max"]
-    # the recorded command reruns the self-test from the export folder and prints the contract's line
-    res = subprocess.run(rec["selftest_command"].split(), cwd=out, capture_output=True, text=True, timeout=120)
+    # the recorded command reruns the self-test (from any folder) and prints the contract's line
+    res = subprocess.run(shlex.split(rec["selftest_command"]), cwd=out.parent, capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
     assert res.returncode == 0
     line = next(s for s in res.stdout.splitlines() if s.startswith("max_abs_u_error="))
     assert float(line.split("=")[1]) == rec["selftest"]["max_abs_u_error"]

@@ -573,7 +573,19 @@ def export_controller(
         from .export_outputs import derived_outputs
 
         extra, more = derived_outputs(
-            art, rv, st, P, produced, p, lim, precision=precision, target=target, fmu=fmu, latch=latch, meta=meta
+            art,
+            rv,
+            st,
+            P,
+            produced,
+            p,
+            lim,
+            precision=precision,
+            target=target,
+            fmu=fmu,
+            latch=latch,
+            meta=meta,
+            out_dir=Path(out_dir),
         )
         record.update(more)
     produced.update(extra)
@@ -629,7 +641,7 @@ def run_cli(a: Any) -> int:
             f"stack {t['stack_bytes']} B, "
             f"{ps['instructions_max']} instructions per step (max)"
         )
-        print(f"  self-test: cd {out} && {t['selftest_command']}")
+        print(f"  self-test: {t['selftest_command']}")
     chk = record.get("single_precision_check")
     if chk:
         print(

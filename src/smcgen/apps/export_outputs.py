@@ -49,6 +49,7 @@ def derived_outputs(
     fmu: bool,
     latch: tuple[int, int] | None,
     meta: dict[str, Any],
+    out_dir: Path | None = None,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """(files to add to the export, entries to add to export.json)."""
     from smcgen.fused import disturbance_grid
@@ -106,7 +107,7 @@ def derived_outputs(
             y = sim.x[:ns] + NZ[:ns]
             t = sim.t[:ns] if rv.tracks else None
             (work / "m4").mkdir()
-            files_m4, rec = cortex_m4(files, P, precision, y, sim.u[:ns], t, work / "m4")
+            files_m4, rec = cortex_m4(files, P, precision, y, sim.u[:ns], t, work / "m4", out_dir)
             added.update(files_m4)
             record["targets"] = {"cortex-m4": rec}
         if fmu:

@@ -339,8 +339,12 @@ def cortex_m4(
     u: np.ndarray,
     t: np.ndarray | None,
     work: Path,
+    dest: Path | None = None,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """Cross-compile the exported controller, run the self-test under QEMU; the files to add and the record.
+
+    ``dest``: the export folder the ELF is written to (the recorded self-test command names the ELF
+    there by its absolute path, so that it runs from any folder).
 
     ``files``: the exported C (name -> bytes); ``y``, ``u``: the replayed measurements and simulate's
     u (``t``: the sample times, with a reference).  Raises SmcgenIOError where a tool is missing,
@@ -421,7 +425,9 @@ def cortex_m4(
             "passed": passed,
         },
         "build_command": shlex.join([Path(c).name if c == gcc else c for c in selftest]),
-        "selftest_command": shlex.join([Path(c).name if c == qemu else c for c in run]),
+        "selftest_command": shlex.join(
+            [Path(qemu).name, *run[1:-1], str((dest / elf).resolve()) if dest is not None else elf]
+        ),
     }
     if not passed:
         raise SmcgenIOError(
