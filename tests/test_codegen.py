@@ -39,7 +39,7 @@ def _subs_for(design, law, y, xc, pvec, dt):
             k += 1
     subs[design.dt] = sp.Float(dt)
     if law == "reference":
-        subs[design.k] = sp.Float(xc[0])
+        subs[design.laws["reference"]["state"][0]] = sp.Float(xc[0])
     else:
         subs.update(zip(list(design.I), map(sp.Float, xc[: design.m])))
         subs[design.va] = sp.Float(xc[design.m])

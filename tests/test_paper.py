@@ -49,10 +49,10 @@ def _sigma_r_dot_residual(design) -> list[sp.Expr]:
     spec, rf, law = design.spec, design.rf, design.laws["reference"]
     plant = spec.plant
     m = plant.m
-    p, q = spec.controller.reference.exponent
+    p, q = spec.controller.tables["reference"].exponent
     e = sp.Rational(p, q)
-    G = design.sym["G"]
-    beta, eta, k = design.sym["beta"], design.sym["eta"], design.k
+    G = design.sym["reference.G"]
+    beta, eta, k = design.sym["reference.beta"], design.sym["reference.eta"], law["state"][0]
     kind, delta = design.sym["switching"], design.sym["boundary_layer"]
     sigma, u = law["sigma"], law["u"]
     S = sp.Matrix(m, 1, lambda i, _j: sp.Symbol(f"S_{i}", real=True))  # the switching function's value
@@ -90,7 +90,7 @@ def test_reference_sigma_r_dot_has_the_stated_form(spec_path):
 def test_reference_sigma_r_dot_check_can_fail(paper_design):
     """The same check on a law with a wrong equivalent term does not vanish."""
     law = dict(paper_design.laws["reference"])
-    beta = paper_design.sym["beta"]
+    beta = paper_design.sym["reference.beta"]
     law["u"] = law["u"] + sp.Matrix([beta / 7])  # the extra input appears in sigma_r'
 
     class Broken:

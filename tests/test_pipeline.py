@@ -118,7 +118,8 @@ def test_plant_names_never_collide_with_design_symbols():
     d = derive(parse_spec(raw))
     k_plant, mu_plant, v_state = (sp.Symbol(s, real=True) for s in ("k", "mu", "v"))
     u_ref = d.laws["reference"]["u"][0]
-    assert d.k in u_ref.free_symbols and k_plant in u_ref.free_symbols and d.k != k_plant
+    k_gain = d.laws["reference"]["state"][0]  # the gain k of [1], the law's controller state
+    assert k_gain in u_ref.free_symbols and k_plant in u_ref.free_symbols and k_gain != k_plant
     u_fixed = d.laws["fixed"]["u"][0]
     assert {d.sym["mu"], mu_plant, d.sym["v"], v_state} <= u_fixed.free_symbols
     names = [p.name for p in d.params]

@@ -144,7 +144,7 @@ def test_verify_checks_the_law_and_skips_the_proposed_proofs() -> None:
     assert checks["super_twisting_5_1"].status == "pass"
     assert checks["sigma_dot_21"].status == "skipped" and all(c.passed for c in checks.values())
     law = dict(d.laws["super_twisting"])
-    k1 = d.sym["k1"]
+    k1 = d.sym["super_twisting.k1"]
     law["u"] = law["u"].xreplace({k1: -k1})
     bad = dataclasses.replace(d, laws={**d.laws, "super_twisting": law})
     c = super_twisting_5_1(bad)

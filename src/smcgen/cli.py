@@ -36,6 +36,14 @@ def _laws() -> tuple[str, ...]:
     return LAW_NAMES
 
 
+def _law_help(verb: str) -> str:
+    """``--law``'s help: every registered law with its few words, then the default."""
+    from .laws import REGISTRY
+
+    laws = "; ".join(f"{name}: {law.short}" for name, law in REGISTRY.items())
+    return f"the law to {verb} ({laws}) (default: the spec's controller.law)"
+
+
 EXIT_STATUS = (
     "exit status: 0 done; 1 a verification or design check failed; 2 invalid spec or usage; "
     "3 the simulation failed numerically (what was computed is written, marked failed); "
@@ -112,7 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--scenario", metavar="NAME", help="a [scenario.NAME] of the spec (default: nominal, else the spec's first)"
     )
-    s.add_argument("--law", choices=_laws(), help="the law to run (default: the spec's controller.law)")
+    s.add_argument("--law", choices=_laws(), help=_law_help("run"))
     s.add_argument(
         "--engine",
         choices=("loop", "fused"),
@@ -279,7 +287,7 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
         metavar="NAME",
         help="the scenario every run starts from (default: nominal, else the spec's first)",
     )
-    sw.add_argument("--law", choices=_laws(), help="the law to run (default: the spec's controller.law)")
+    sw.add_argument("--law", choices=_laws(), help=_law_help("run"))
     sw.add_argument(
         "--engine", choices=("loop", "fused"), default="fused", help="as for simulate (default: %(default)s)"
     )
@@ -339,7 +347,7 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     )
     ex.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
     ex.add_argument("-o", dest="out", metavar="DIR", help="output folder (default: results/<name>/export_<law>)")
-    ex.add_argument("--law", choices=_laws(), help="the law to export (default: the spec's controller.law)")
+    ex.add_argument("--law", choices=_laws(), help=_law_help("export"))
     ex.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     ex.add_argument(
         "--force",

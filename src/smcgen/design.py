@@ -87,6 +87,28 @@ def _vec(name: str, k: int) -> sp.Matrix:
     return sp.Matrix(k, 1, lambda i, _j: _sym(f"{name}_{i}"))
 
 
+def _law_symbols(m: int, r: int) -> dict[str, sp.Basic]:
+    """One symbol (or matrix of symbols) per gain of every law's table, keyed ``<table>.<key>``.
+
+    Made for every registered law, in the registry's order and the order of its parameters (so the
+    symbols of the laws before a new one are made in the same order as without it); named by the key
+    (``k1``, ``G_0_1``), which is how a notebook prints them.
+    """
+    out: dict[str, sp.Basic] = {}
+    for law in REGISTRY.values():
+        for q in law.params:
+            if q.role != "gain":
+                continue
+            shape = q.shape(m, r)
+            if len(shape) == 2:
+                out[law.key(q.key)] = _mat(q.key, *shape)
+            elif shape:
+                out[law.key(q.key)] = _vec(q.key, shape[0])
+            else:
+                out[law.key(q.key)] = _sym(q.key)
+    return out
+
+
 @dataclass(frozen=True)
 class Design:
     """The derived controller: every expression of section 3 as SymPy objects.
@@ -108,7 +130,6 @@ class Design:
     va: sp.Symbol | None
     mode: sp.Symbol | None
     vhat: sp.Symbol | None
-    k: sp.Symbol | None
     dt: sp.Symbol
     t: sp.Symbol
     sym: dict[str, sp.Basic]
@@ -265,8 +286,7 @@ def derive(spec: Spec) -> Design:
         "boundary_layer": _sym("boundary_layer"),
         **{k: _sym(k) for k in ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction", "v_max")},
         "saturate": _sym("guard_saturate"),
-        "G": _mat("G", m, r),
-        **{k: _sym(k) for k in ("beta", "eta", "rate", "k1", "k2")},
+        **_law_symbols(m, r),
     }
     table = _Table()
     for name, s_ in zip(plant.parameters, plant.theta, strict=True):
@@ -283,13 +303,17 @@ def derive(spec: Spec) -> Design:
             table.add(name, sym[name], getattr(c, name), ())
         table.add("v_max", sym["v_max"], c.v_max if c.v_max is not None else 0, ())
         table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())
-    if c.reference is not None:
-        table.add("reference.G", sym["G"], c.reference.G.tolist(), (m, r))
-        for name in ("beta", "eta", "rate"):
-            table.add(f"reference.{name}", sym[name], getattr(c.reference, name), ())
-    if c.super_twisting is not None:
-        for name in ("k1", "k2"):
-            table.add(f"super_twisting.{name}", sym[name], getattr(c.super_twisting, name), ())
+    for law in REGISTRY.values():  # each law's gains, namespaced by its table: super_twisting.k1, reference.G
+        if law.table is not None and law.table in c.tables:
+            given = c.tables[law.table]
+            for q in law.params:
+                if q.role == "gain":
+                    value = given[q.key]
+                    value = value.tolist() if isinstance(value, sp.MatrixBase) else value
+                    if q.kind == "positives" and not isinstance(value, (list, tuple)):
+                        value = [value] * m
+                    table.add(law.key(q.key), sym[law.key(q.key)], list(value) if isinstance(value, tuple) else value,
+                              q.shape(m, r))  # fmt: skip
 
     x1, x2 = rf.x1, rf.x2
     F, P, gamma, x1_ref = sym["F"], sym["P"], sym["gamma"], sym["x1_ref"]
@@ -312,7 +336,6 @@ def derive(spec: Spec) -> Design:
         if law.function == law.name and law.available(c):
             laws[law.name] = law.expressions(ctx)
     ntsm = ctx.cache.get("ntsm")
-    ref_k = laws["reference"]["state"][0] if "reference" in laws else None
     tracks = any(sc.reference is not None and not sc.reference.zero for sc in spec.scenarios.values())
     tracking = _tracking(ctx, rf, P, c) if tracks else None
     return Design(
@@ -326,7 +349,6 @@ def derive(spec: Spec) -> Design:
         va=None if ntsm is None else ntsm.va,
         mode=None if ntsm is None else ntsm.mode,
         vhat=None if ntsm is None else ntsm.vhat,
-        k=ref_k,
         dt=dt,
         t=t,
         sym=sym,

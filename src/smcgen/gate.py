@@ -153,14 +153,18 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _law_tables() -> dict[str, Any]:
+    """Each law's ``[controller.<table>]`` name -> the law (the registry's, smcgen.laws)."""
+    return {law.table: law for law in REGISTRY.values() if law.table is not None}
+
+
 def _known_keys(raw: dict[str, Any]) -> list[str]:
     ctrl = raw.get("controller", {})
-    keys = sorted(
-        (rules.CONTROLLER_KEYS - {"law", "exponent", "reference", "super_twisting"}) - {"P" if "Q" in ctrl else "Q"}
-    )
-    for table in ("reference", "super_twisting"):
+    keys = sorted((rules.CONTROLLER_KEYS - {"law", "exponent"}) - {"P" if "Q" in ctrl else "Q"})
+    for table, law in _law_tables().items():
         if isinstance(ctrl.get(table), dict):
-            keys += [f"{table}.{k}" for k in sorted(ctrl[table]) if k != "exponent"]
+            structural = {q.key for q in law.params if q.role == "structural"}
+            keys += [f"{table}.{k}" for k in sorted(ctrl[table]) if k not in structural]
     keys += [f"plant.{k}" for k in raw["plant"].get("parameters", {})]
     keys += [f"scenario.{k}" for k in SCENARIO_OVERRIDES]
     return keys
@@ -194,6 +198,7 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
     ctrl: dict[str, Any] = out["controller"]
     params: dict[str, Any] = out["plant"].setdefault("parameters", {})
     scen: dict[str, Any] = out["scenario"][scenario]
+    tables = _law_tables()
     for key, given in overrides.items():
         if not isinstance(key, str):
             raise SpecError(f"override: expected a key as in the spec (a string), found {key!r}")
@@ -223,22 +228,24 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
                 noise[path[2]] = value
             else:
                 scen[path[1]] = value
-        elif head in ("reference", "super_twisting"):
+        elif head in tables:
+            owner = tables[head]
             table = ctrl.get(head)
             if not isinstance(table, dict):
                 raise SpecError(
-                    f"{key}: the spec has no [controller.{head}] table, so the artifacts have no law {head!r}; "
-                    "add the table to the spec"
+                    f"{key}: the spec has no [controller.{head}] table, so the artifacts have no law "
+                    f"{owner.name!r}; add the table to the spec"
                 )
             if len(path) != 2:
-                raise SpecError(f"{key}: expected {head}.<key>, e.g. {head}.{next(iter(table), 'G')}")
-            if head == "reference" and path[1] == "exponent":
-                raise SpecError(f"{key}: structural (the exponents p/q are part of the generated code); edit the spec")
+                raise SpecError(f"{key}: expected {head}.<key>, e.g. {head}.{next(iter(table), owner.params[0].key)}")
+            structural = {q.key: q.doc for q in owner.params if q.role == "structural"}
+            if path[1] in structural:
+                raise SpecError(f"{key}: structural ({structural[path[1]]}); edit the spec")
             table = ctrl[head] = dict(table)
             table[path[1]] = value
         elif len(path) == 1 and head in STRUCTURAL:
             raise SpecError(f"{key}: structural ({STRUCTURAL[head]}); edit the spec")
-        elif len(path) == 1 and head in rules.CONTROLLER_KEYS - {"reference", "super_twisting"}:
+        elif len(path) == 1 and head in rules.CONTROLLER_KEYS:
             if head == "P" and "Q" in ctrl:
                 raise SpecError("P: derived from (3) with the spec's Q, never set; override Q or F instead")
             if head == "F" and "P" in ctrl:
@@ -546,7 +553,7 @@ def _resolve(
     plant_values = {
         k: float(rules.number(v, f"plant.parameters.{k}")) for k, v in raw["plant"].get("parameters", {}).items()
     }
-    c = rules.controller_values(raw["controller"], n, m, LAW_NAMES)
+    c = rules.controller_values(raw["controller"], n, m, REGISTRY)
     # CONTRACT.md 5.2: a reference (its expressions are compiled: the generated <name>_ref_<scenario>)
     ref_entry = man["scenarios"][scen_name].get("reference")
     theta = np.array([plant_values[e.name[len("plant.") :]] for e in man.parameters if e.name.startswith("plant.")])
@@ -581,19 +588,14 @@ def _resolve(
             "va0": c.va0,
         }
     )
-    if c.reference is not None:
-        ref = c.reference
-        values.update(
-            {
-                "reference.G": ref.G,
-                "reference.beta": ref.beta,
-                "reference.eta": ref.eta,
-                "reference.rate": ref.rate,
-                "reference.k0": ref.k0,
-            }
-        )
-    if c.super_twisting is not None:
-        values.update({"super_twisting.k1": c.super_twisting.k1, "super_twisting.k2": c.super_twisting.k2})
+    for owner in REGISTRY.values():  # each law's table: its gains (entries of p) and initial-state keys
+        if owner.table is not None and owner.table in c.tables:
+            given = c.tables[owner.table]
+            for q in owner.params:
+                if q.role == "gain" and q.kind == "positives" and not isinstance(given[q.key], list):
+                    values[owner.key(q.key)] = [given[q.key]] * m  # a number for every input
+                elif q.role != "structural":
+                    values[owner.key(q.key)] = given[q.key]
     rr = n - m
     values["P"] = np.zeros((rr, rr))
     p = _pack(man, values)
@@ -609,13 +611,8 @@ def _resolve(
             raise SpecError(singular_input_gain(scen_name, B, rc))
     elif not (cond_B < 1e12):
         raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {B.tolist()} (singular)")
-    if c.reference is not None and law_name == "reference":
-        GA12 = np.array(c.reference.G, float) @ A12
-        if abs(np.linalg.det(GA12)) == 0:
-            raise SpecError(
-                "controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
-                f"G A12 B), found G A12 = {rules.show(GA12.tolist())}"
-            )
+    if law_obj.table is not None:  # the numeric design rules of the law's own table (e.g. G A12 nonsingular)
+        law_obj.check_numeric(c.tables[law_obj.table], A11, A12)
     if ref_entry is not None and not ref_entry["zero"] and ref_entry["check"] != "symbolic" and ov:
         _check_reference(man, scen_name, ref_entry, sc, theta, A11, A12)
     failed = [ch for ch in checks if not ch.passed]

@@ -22,11 +22,14 @@ from __future__ import annotations
 import difflib
 import math
 import re
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 from .errors import SpecError
+
+if TYPE_CHECKING:
+    from .laws.base import Law, LawTable
 
 __all__ = [
     "ANTI_WINDUP",
@@ -39,9 +42,7 @@ __all__ = [
     "SWITCHINGS",
     "ControllerValues",
     "NoiseValues",
-    "ReferenceValues",
     "ScenarioValues",
-    "SuperTwistingValues",
     "check_keys",
     "controller_values",
     "name",
@@ -76,10 +77,10 @@ CASADI_SUFFIXES = (
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*")
 #: keys the proposed laws (13), (21)-(24), (29) read; law "reference" takes its defaults from them
 PROPOSED_KEYS = ("omega", "exponent", "mu", "epsilon", "Gamma", "va0")
+#: the top-level [controller] keys; each law's own [controller.<table>] comes from the registry (smcgen.laws)
 CONTROLLER_KEYS = {
     "law", "F", "Q", "P", "gamma", "omega", "exponent", "mu", "v", "epsilon", "Gamma", "va0",
-    "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
-    "super_twisting", "anti_windup",
+    "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "anti_windup",
 }  # fmt: skip
 SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps", "u_max", "du_max", "reference"}
 #: relative tolerance of the numeric check of a reference against the x1 equations (CONTRACT.md 5.2)
@@ -285,26 +286,6 @@ def x1_ref(value: Any, r: int) -> list[Number]:
 
 
 @dataclass(frozen=True)
-class ReferenceValues:
-    """``[controller.reference]``: the comparison method of [1], defaults filled in."""
-
-    G: list[list[Number]]
-    beta: Number
-    exponent: tuple[int, int]
-    eta: Number
-    rate: Number
-    k0: Number
-
-
-@dataclass(frozen=True)
-class SuperTwistingValues:
-    """``[controller.super_twisting]`` (CONTRACT.md section 5.1)."""
-
-    k1: Number
-    k2: Number
-
-
-@dataclass(frozen=True)
 class ControllerValues:
     """The ``[controller]`` table, validated, as plain Python numbers (``None``: not given)."""
 
@@ -326,8 +307,8 @@ class ControllerValues:
     x1_ref: list[Number] | None
     switching: str
     boundary_layer: Number | None
-    reference: ReferenceValues | None
-    super_twisting: SuperTwistingValues | None
+    #: the laws' own ``[controller.<table>]`` tables given, validated by each law's parameters (smcgen.laws)
+    tables: Mapping[str, LawTable] = field(default_factory=dict)
     anti_windup: str = "none"  # CONTRACT.md 5.3: "freeze" holds the integrators while the input is limited
 
     @property
@@ -336,51 +317,21 @@ class ControllerValues:
         return all(getattr(self, k) is not None for k in PROPOSED_KEYS)
 
 
-def _reference(raw: Any, m: int, r: int, c: dict[str, Any]) -> ReferenceValues:
-    w = "controller.reference"
-    if not isinstance(raw, dict):
-        raise SpecError(f"{w}: expected a table, found {kind(raw)} {show(raw)}")
-    check_keys(raw, w, {"G", "beta", "exponent", "eta", "rate", "k0"}, {"G"})
-
-    def default(key: str, source: str) -> Any:
-        if key in raw:
-            return raw[key]
-        if c.get(source) is None:
-            raise SpecError(f"{w}.{key}: missing required key (controller.{source} is not given to default it)")
-        return c[source]
-
-    return ReferenceValues(
-        G=matrix(raw["G"], f"{w}.G", m, r),
-        beta=positive(raw.get("beta", 1), f"{w}.beta"),
-        exponent=exponent(raw["exponent"], f"{w}.exponent") if "exponent" in raw else default("exponent", "exponent"),
-        eta=positive(raw["eta"], f"{w}.eta") if "eta" in raw else default("eta", "mu"),
-        rate=nonneg(raw["rate"], f"{w}.rate") if "rate" in raw else default("rate", "Gamma"),
-        k0=nonneg(raw["k0"], f"{w}.k0") if "k0" in raw else default("k0", "va0"),
-    )
-
-
-def _super_twisting(raw: Any) -> SuperTwistingValues:
-    w = "controller.super_twisting"
-    if not isinstance(raw, dict):
-        raise SpecError(f"{w}: expected a table {{k1, k2}}, found {kind(raw)} {show(raw)}")
-    check_keys(raw, w, {"k1", "k2"}, {"k1", "k2"})
-    return SuperTwistingValues(k1=positive(raw["k1"], f"{w}.k1"), k2=positive(raw["k2"], f"{w}.k2"))
-
-
-def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> ControllerValues:
+def controller_values(raw: Any, n: int, m: int, laws: Mapping[str, Law]) -> ControllerValues:
     """Validate the ``[controller]`` table of a plant with n states and m inputs.
 
-    ``laws`` are the law names the spec may choose (the registry's, :mod:`smcgen.laws`).
+    ``laws`` is the registry (:data:`smcgen.laws.REGISTRY`): the law names the spec may choose, the
+    ``[controller.<table>]`` tables they own and the rules of those tables' keys.
     """
     if not isinstance(raw, dict):
         raise SpecError(f"controller: expected a table, found {kind(raw)} {show(raw)}")
-    check_keys(raw, "controller", CONTROLLER_KEYS, {"law", "F", "gamma"})
-    law = choice(raw["law"], "controller.law", laws)
-    if law == "super_twisting":
-        if "super_twisting" not in raw:
-            raise SpecError("controller.super_twisting: missing required table (law 'super_twisting' needs k1 and k2)")
-    else:
-        check_keys(raw, "controller", CONTROLLER_KEYS, {"law", "F", "gamma", *PROPOSED_KEYS})
+    tables = {law.table: law for law in laws.values() if law.table is not None}
+    allowed = CONTROLLER_KEYS | set(tables)
+    check_keys(raw, "controller", allowed, {"law", "F", "gamma"})
+    law = laws[choice(raw["law"], "controller.law", list(laws))]
+    check_keys(raw, "controller", allowed, {"law", "F", "gamma", *law.requires})
+    if law.table is not None and law.table not in raw:
+        raise SpecError(f"controller.{law.table}: missing required table (law {law.name!r} needs {law.needs})")
     r = n - m
     F = matrix(raw["F"], "controller.F", m, r)
     if ("Q" in raw) == ("P" in raw):
@@ -394,8 +345,9 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
         # the generated code takes P's upper triangle (P of (3) is symmetric): a non-symmetric P
         # would be recorded as given and run as another matrix, so it is refused (docs/security.md)
         raise SpecError(f"controller.P: expected a symmetric matrix (P of (3) is symmetric), found {show(raw['P'])}")
-    if law == "fixed" and "v" not in raw:
-        raise SpecError("controller.v: missing required key (law 'fixed' needs the known bound v)")
+    for key, why in law.requires_why.items():
+        if key not in raw:
+            raise SpecError(f"controller.{key}: missing required key (law {law.name!r} needs {why})")
     guard = choice(raw.get("guard", "readapt"), "controller.guard", GUARDS)
     if guard == "saturate" and "v_max" not in raw:
         raise SpecError("controller.v_max: missing required key (guard 'saturate' needs v_max)")
@@ -419,7 +371,7 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
     }
     gamma = nonneg_vector(raw["gamma"], "controller.gamma", m)
     return ControllerValues(
-        law=law,
+        law=law.name,
         F=F,
         Q=Q,
         P=P,
@@ -431,18 +383,10 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
         x1_ref=x1_ref(raw["x1_ref"], r) if "x1_ref" in raw else None,
         switching=switching,
         boundary_layer=opt("boundary_layer", positive),
-        reference=_reference(raw["reference"], m, r, ctrl) if "reference" in raw else _no_table(law),
-        super_twisting=_super_twisting(raw["super_twisting"]) if "super_twisting" in raw else None,
+        tables={t: owner.parse_table(raw[t], ctrl, m, r) for t, owner in tables.items() if t in raw},
         anti_windup=choice(raw.get("anti_windup", "none"), "controller.anti_windup", ANTI_WINDUP),
         **ctrl,
     )
-
-
-def _no_table(law: str) -> ReferenceValues | None:
-    """No ``[controller.reference]``: refused where law "reference" needs it."""
-    if law == "reference":
-        raise SpecError("controller.reference: missing required table (law 'reference' needs at least G)")
-    return None
 
 
 # --------------------------------------------------------------------------- a scenario's numbers

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import ast
 import keyword
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import sympy as sp
 
@@ -24,6 +25,9 @@ from .expr import FUNCTIONS, parse_expr
 from .expr import MAX_LENGTH as MAX_EXPR_LENGTH
 from .rules import MAX_NAME, MAX_STEPS, PROPOSED_KEYS
 
+if TYPE_CHECKING:
+    from .laws.base import LawTable, Param
+
 __all__ = [
     "MAX_NAME",
     "MAX_STATES",
@@ -31,7 +35,6 @@ __all__ = [
     "Controller",
     "Noise",
     "Plant",
-    "Reference",
     "Scenario",
     "Spec",
     "Tracking",
@@ -85,26 +88,6 @@ class Plant:
 
 
 @dataclass(frozen=True)
-class Reference:
-    """Parameters of the comparison method of [1] (``[controller.reference]``)."""
-
-    G: sp.Matrix
-    beta: sp.Rational
-    exponent: tuple[int, int]
-    eta: sp.Rational
-    rate: sp.Rational
-    k0: sp.Rational
-
-
-@dataclass(frozen=True)
-class SuperTwisting:
-    """Gains of Levant's super-twisting algorithm (``[controller.super_twisting]``, CONTRACT.md 5.1)."""
-
-    k1: sp.Rational
-    k2: sp.Rational
-
-
-@dataclass(frozen=True)
 class Controller:
     """The ``[controller]`` table; symbols follow the paper (docs/glossary.md)."""
 
@@ -126,8 +109,8 @@ class Controller:
     x1_ref: tuple[sp.Rational, ...] | None
     switching: str
     boundary_layer: sp.Rational | None
-    reference: Reference | None
-    super_twisting: SuperTwisting | None = None
+    #: each law's own ``[controller.<table>]`` given (smcgen.laws), exact: numbers Rational, matrices sp.Matrix
+    tables: Mapping[str, LawTable] = field(default_factory=dict)
     anti_windup: str = "none"  # CONTRACT.md 5.3
 
     @property
@@ -384,13 +367,23 @@ def _constants_are_doubles(num: sp.Basic, where: str, text: str) -> None:
         stack.extend(node.args)
 
 
+def _exact_param(param: Param, value: Any) -> Any:
+    """A law's table value as exact SymPy numbers (a matrix as sp.Matrix, a vector as a tuple, exponents as given)."""
+    if param.kind == "exponent":
+        return value
+    if param.kind == "matrix":
+        return _matrix(value)
+    if isinstance(value, list):
+        return tuple(_exact(v) for v in value)
+    return _exact(value)
+
+
 def _controller(raw: Any, n: int, m: int) -> Controller:
     """The ``[controller]`` table: :func:`smcgen.rules.controller_values`, then exact numbers."""
-    from .laws import LAW_NAMES
+    from .laws import REGISTRY
 
-    c = rules.controller_values(raw, n, m, LAW_NAMES)
-    ref = c.reference
-    st = c.super_twisting
+    c = rules.controller_values(raw, n, m, REGISTRY)
+    owners = {law.table: law for law in REGISTRY.values() if law.table is not None}
     return Controller(
         law=c.law,
         F=_matrix(c.F),
@@ -410,17 +403,7 @@ def _controller(raw: Any, n: int, m: int) -> Controller:
         x1_ref=tuple(_exact(v) for v in c.x1_ref) if c.x1_ref is not None else None,
         switching=c.switching,
         boundary_layer=_exact_opt(c.boundary_layer),
-        reference=None
-        if ref is None
-        else Reference(
-            G=_matrix(ref.G),
-            beta=_exact(ref.beta),
-            exponent=ref.exponent,
-            eta=_exact(ref.eta),
-            rate=_exact(ref.rate),
-            k0=_exact(ref.k0),
-        ),
-        super_twisting=None if st is None else SuperTwisting(_exact(st.k1), _exact(st.k2)),
+        tables={name: table.replace(_exact_param, owners[name].params) for name, table in c.tables.items()},
         anti_windup=c.anti_windup,
     )
 
@@ -664,13 +647,11 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     plant = _plant(raw["plant"])
     rf = regular_form(plant)
     ctrl = _controller(raw["controller"], plant.n, plant.m)
-    if ctrl.reference is not None:
-        GA12 = (ctrl.reference.G * rf.A12).xreplace(plant.parameter_values)
-        if GA12.det() == 0:
-            raise SpecError(
-                f"controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
-                f"G A12 B), found G A12 = {_show(GA12.tolist())}"
-            )
+    from .laws import REGISTRY
+
+    for law in REGISTRY.values():  # the design rules of each law's table that need the regular form
+        if law.table is not None and law.table in ctrl.tables:
+            law.check_exact(ctrl.tables[law.table], rf, plant)
     scen_raw = raw["scenario"]
     if not isinstance(scen_raw, dict) or not scen_raw:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")

@@ -68,6 +68,7 @@ import numpy as np
 from smcgen.apps.sweep import local_executor, max_workers, monte_carlo_runs, sweep
 from smcgen.errors import SimulationError, SmcgenIOError, SpecError, VerificationError
 from smcgen.files import atomic_write, json_safe
+from smcgen.laws import REGISTRY, get_law
 from smcgen.runtime import Artifacts
 from smcgen.simulator import SimulationResult
 
@@ -125,21 +126,22 @@ DOMAINS = {
     "omega": "positive",
     "v_max": "positive",
     "boundary_layer": "positive",
-    "reference.beta": "positive",
-    "reference.eta": "positive",
-    "super_twisting.k1": "positive",
-    "super_twisting.k2": "positive",
     "Gamma": "nonneg",
     "va0": "nonneg",
     "v": "nonneg",
     "gamma": "nonneg",
-    "reference.rate": "nonneg",
-    "reference.k0": "nonneg",
     "switch_fraction": "fraction",
     "F": "matrix",
+    # each law's scalar table keys by their rule (smcgen.laws: reference.eta, super_twisting.k1, ...)
+    **{
+        law.key(q.key): {"positives": "positive"}.get(q.kind, q.kind)
+        for law in REGISTRY.values()
+        for q in law.params
+        if q.role != "structural" and q.kind in ("positive", "positives", "nonneg")
+    },
 }
 #: keys that set the initial controller state only (not an entry of p)
-INITIAL_STATE_KEYS = ("va0", "reference.k0")
+INITIAL_STATE_KEYS = ("va0", *(law.key(q.key) for law in REGISTRY.values() for q in law.params if q.role == "initial"))
 #: the surface's numbers every law reads
 SURFACE_KEYS = ("F", "gamma", "boundary_layer")
 #: relative margin of the quasi-sliding-band condition (candidates; IPOPT's constraint uses BAND_MARGIN_IPOPT)
@@ -769,7 +771,7 @@ class Problem:
         """
         from smcgen.fused import disturbance_grid
 
-        if self.law not in ("adaptive", "barrier"):
+        if get_law(self.law).quasi_sliding not in ("switch", "barrier"):  # no barrier phase: no band to hold
             return []
         grid = disturbance_grid(self.art)
         scenario_keys = {k: v for k, v in self.fixed.items() if k.startswith("scenario.")}

@@ -15,8 +15,6 @@ imports SymPy when it is called (:mod:`smcgen.laws.base`).  To add a law: a modu
 
 from __future__ import annotations
 
-from typing import Literal
-
 from ..errors import SpecError
 from .adaptive import Adaptive
 from .barrier import Barrier
@@ -27,7 +25,8 @@ from .super_twisting import SuperTwisting
 
 __all__ = ["LAW_NAMES", "LOG_FIELDS", "REGISTRY", "Law", "LawExpressions", "LawName", "get_law", "log_fields"]
 
-LawName = Literal["fixed", "adaptive", "barrier", "reference", "super_twisting"]
+#: a law's name: a key of :data:`REGISTRY` (checked by :func:`get_law`)
+LawName = str
 
 #: every law, in the order of the docs and of ``--law``'s choices
 REGISTRY: dict[str, Law] = {law.name: law for law in (Fixed(), Adaptive(), Barrier(), Reference(), SuperTwisting())}

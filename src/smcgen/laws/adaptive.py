@@ -20,7 +20,12 @@ __all__ = ["Adaptive"]
 class Adaptive(ProposedLaw):
     name: ClassVar[str] = "adaptive"
     title: ClassVar[str] = "(21)-(24): adaptive gain, then the barrier function after the switch (22)"
+    short: ClassVar[str] = "(21)-(24)"
     function: ClassVar[str] = "adaptive"
+    adapts: ClassVar[bool] = True
+    quasi_sliding: ClassVar[str | None] = "switch"
+    identities: ClassVar[tuple[str, ...]] = ("sigma_dot_21", "switch_rule_22", "state_updates")
+    update_text: ClassVar[tuple[str, ...]] = ("I += dt sig(s)^(a/b)", "v_a += dt Gamma |sigma| before the switch")
 
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp

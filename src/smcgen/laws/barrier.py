@@ -17,5 +17,10 @@ __all__ = ["Barrier"]
 class Barrier(ProposedLaw):
     name: ClassVar[str] = "barrier"
     title: ClassVar[str] = "(29) from t = 0: the adaptive law's functions started in the barrier phase"
+    short: ClassVar[str] = "(29) from t = 0"
     function: ClassVar[str] = "adaptive"
     initial_mode: ClassVar[float] = 1.0
+    adapts: ClassVar[bool] = True
+    quasi_sliding: ClassVar[str | None] = "barrier"
+    identities: ClassVar[tuple[str, ...]] = ("sigma_dot_29", "state_updates")
+    update_text: ClassVar[tuple[str, ...]] = ("I += dt sig(s)^(a/b)", "v_a += dt Gamma |sigma| before the switch")

@@ -16,7 +16,12 @@ __all__ = ["Fixed"]
 class Fixed(ProposedLaw):
     name: ClassVar[str] = "fixed"
     title: ClassVar[str] = "(13): the NTSM law with the known disturbance bound v"
+    short: ClassVar[str] = "(13) with the known bound v"
     function: ClassVar[str] = "fixed"
+    requires_why: ClassVar[dict[str, str]] = {"v": "the known bound v"}
+    quasi_sliding: ClassVar[str | None] = "bound"
+    identities: ClassVar[tuple[str, ...]] = ("sigma_dot_13_14", "reaching_16", "state_updates")
+    update_text: ClassVar[tuple[str, ...]] = ("I += dt sig(s)^(a/b)",)
 
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp

@@ -15,13 +15,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from ..rules import PROPOSED_KEYS
 from .base import Law
 
 if TYPE_CHECKING:
-    from .base import Tables
+    import numpy as np
+
+    from .base import UpdatePoint
     from .context import DesignContext
 
-__all__ = ["PROPOSED_PARAMETERS", "NtsmCore", "ProposedLaw", "core"]
+__all__ = ["PROPOSED_KEYS", "PROPOSED_PARAMETERS", "NtsmCore", "ProposedLaw", "core"]
 
 PROPOSED_PARAMETERS = ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction", "v_max", "guard")
 
@@ -72,8 +75,12 @@ def core(ctx: DesignContext) -> NtsmCore:
 class ProposedLaw(Law):
     """Base of the paper's laws: ``xc = [I (m), v_a, mode]``, the proposed keys required."""
 
-    parameters: ClassVar[tuple[str, ...]] = PROPOSED_PARAMETERS
+    surface_parameters: ClassVar[tuple[str, ...]] = PROPOSED_PARAMETERS
+    requires: ClassVar[tuple[str, ...]] = PROPOSED_KEYS
+    paper: ClassVar[bool] = True
     initial_mode: ClassVar[float] = 0.0
+    #: v_a adapts by (23) in mode 0 (laws adaptive, barrier); law fixed keeps v_a
+    adapts: ClassVar[bool] = False
 
     def state_names(self, m: int) -> list[str]:
         return [f"I{i + 1}" for i in range(m)] + ["v_a", "mode"]
@@ -81,8 +88,19 @@ class ProposedLaw(Law):
     def initial_state(self, m: int, values: Mapping[str, Any]) -> list[float]:
         return [0.0] * m + [float(values["va0"]), self.initial_mode]
 
-    def available(self, c: Tables) -> bool:
-        return c.proposed
-
     def integrators(self, m: int) -> list[int]:
         return list(range(m))  # I of (12); v_a still adapts
+
+    def update_reference(self, pt: UpdatePoint) -> dict[str, np.ndarray]:
+        """sigma = s + omega I (12), I += dt sig(s)^(a/b), v_a += dt Gamma |sigma| in mode 0 (CONTRACT.md 3, step 5)."""
+        import numpy as np
+
+        c, m = pt.controller, pt.s.size
+        a, b = c.exponent
+        I = pt.xc[:m]
+        sigma = pt.s + float(c.omega) * I
+        I_next = I + pt.dt * (np.sign(pt.s) * np.abs(pt.s) ** (a / b))
+        nsig = float(np.sqrt(sigma @ sigma))
+        va, mode = pt.xc[m], pt.xc[m + 1]
+        va_next = va + pt.dt * float(c.Gamma) * nsig if self.adapts and mode < 0.5 else va
+        return {"s": pt.s, "sigma": sigma, "state_next": np.concatenate([I_next, [va_next]])}

@@ -14,10 +14,15 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from .base import Law, LawExpressions
+from .. import rules
+from ..errors import SpecError
+from ..rules import PROPOSED_KEYS
+from .base import FromKey, Law, LawExpressions, LawTable, Param
 
 if TYPE_CHECKING:
-    from .base import Tables
+    import numpy as np
+
+    from .base import UpdatePoint
     from .context import DesignContext
 
 __all__ = ["Reference"]
@@ -26,18 +31,64 @@ __all__ = ["Reference"]
 class Reference(Law):
     name: ClassVar[str] = "reference"
     title: ClassVar[str] = "the comparison method of [1] (reconstructed; needs [controller.reference])"
+    short: ClassVar[str] = "the method of [1]"
     function: ClassVar[str] = "reference"
     table: ClassVar[str | None] = "reference"
-    parameters: ClassVar[tuple[str, ...]] = ("reference.G", "reference.beta", "reference.eta", "reference.rate")
+    params: ClassVar[tuple[Param, ...]] = (
+        Param("G", "matrix", "zeta = G x1 (m x (n-m)), G A12 nonsingular"),
+        Param("beta", "positive", "sigma_r = zeta + sig(zeta')^(p/q) / beta", default=1),
+        Param(
+            "exponent",
+            "exponent",
+            "the exponents p/q are part of the generated code",
+            default=FromKey("exponent"),
+            role="structural",
+        ),
+        Param("eta", "positive", "the switching gain (default: mu)", default=FromKey("mu")),
+        Param("rate", "nonneg", "k' = rate |sigma_r| (default: Gamma)", default=FromKey("Gamma")),
+        Param("k0", "nonneg", "k(0) (default: va0)", default=FromKey("va0"), role="initial"),
+    )
+    needs: ClassVar[str] = "at least G"
+    requires: ClassVar[tuple[str, ...]] = PROPOSED_KEYS
+    identities: ClassVar[tuple[str, ...]] = ("state_updates",)
+    update_text: ClassVar[tuple[str, ...]] = ("k += dt rate |sigma_r|",)
 
     def state_names(self, m: int) -> list[str]:
         return ["k"]
 
     def initial_state(self, m: int, values: Mapping[str, Any]) -> list[float]:
-        return [float(values["reference.k0"])]
+        return [float(values[self.key("k0")])]
 
-    def available(self, c: Tables) -> bool:
-        return c.reference is not None
+    def check_exact(self, table: LawTable, rf: Any, plant: Any) -> None:
+        GA12 = (table.G * rf.A12).xreplace(plant.parameter_values)
+        if GA12.det() == 0:
+            raise SpecError(
+                f"controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
+                f"G A12 B), found G A12 = {rules.show(GA12.tolist())}"
+            )
+
+    def check_numeric(self, table: LawTable, A11: np.ndarray, A12: np.ndarray) -> None:
+        import numpy as np
+
+        GA12 = np.array(table.G, float) @ A12
+        if abs(np.linalg.det(GA12)) == 0:
+            raise SpecError(
+                "controller.reference.G: expected G A12 nonsingular (the method of [1] divides by "
+                f"G A12 B), found G A12 = {rules.show(GA12.tolist())}"
+            )
+
+    def update_reference(self, pt: UpdatePoint) -> dict[str, np.ndarray]:
+        """zeta = G x1, sigma_r = zeta + sig(zeta')^(p/q) / beta, k += dt rate |sigma_r| (the method of [1])."""
+        import numpy as np
+
+        rt = pt.controller.tables[self.table]
+        G = np.array(rt.G.tolist(), float)
+        pe, qe = rt.exponent
+        zeta = G @ pt.x1
+        zdot = G @ (pt.A11 @ pt.x1 + pt.A12 @ pt.x2)
+        sigma_r = zeta + np.sign(zdot) * np.abs(zdot) ** (pe / qe) / float(rt.beta)
+        k_next = pt.xc[0] + pt.dt * float(rt.rate) * float(np.sqrt(sigma_r @ sigma_r))
+        return {"s": zeta, "sigma": sigma_r, "state_next": np.array([k_next])}
 
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
@@ -45,9 +96,8 @@ class Reference(Law):
         from .symbolic import spow
 
         rf, sym = ctx.rf, ctx.sym
-        ref = ctx.spec.controller.reference
-        assert ref is not None
-        G, beta, eta, rate = sym["G"], sym["beta"], sym["eta"], sym["rate"]
+        ref = ctx.spec.controller.tables[self.table]
+        G, beta, eta, rate = (sym[self.key(k)] for k in ("G", "beta", "eta", "rate"))
         k = ctx.symbol("k")
         p, q = ref.exponent
         e = sp.Rational(p, q)

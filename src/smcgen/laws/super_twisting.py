@@ -20,21 +20,48 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from .base import Law, LawExpressions
+from .base import ClosedLoop, Law, LawExpressions, Param
 
 if TYPE_CHECKING:
-    from .base import Tables
+    import numpy as np
+
+    from .base import UpdatePoint
     from .context import DesignContext
 
 __all__ = ["SuperTwisting"]
 
 
+def _target(d: Any, ex: LawExpressions, s: Any) -> Any:
+    """-k1 sig(s)^(1/2) + z of 5.1, from its definition (sign, abs, the square root)."""
+    import sympy as sp
+
+    k1 = d.sym["super_twisting.k1"]
+    root = s.applyfunc(lambda e: sp.sign(e) * sp.sqrt(sp.Abs(e)))
+    return -k1 * root + sp.Matrix(ex["state"])
+
+
 class SuperTwisting(Law):
     name: ClassVar[str] = "super_twisting"
     title: ClassVar[str] = "Levant's super-twisting algorithm on s of (4) (needs [controller.super_twisting])"
+    short: ClassVar[str] = "Levant's super-twisting algorithm"
     function: ClassVar[str] = "super_twisting"
     table: ClassVar[str | None] = "super_twisting"
-    parameters: ClassVar[tuple[str, ...]] = ("super_twisting.k1", "super_twisting.k2")
+    params: ClassVar[tuple[Param, ...]] = (
+        Param("k1", "positive", "the square-root term k1 sig(s)^(1/2)"),
+        Param("k2", "positive", "the integral term z' = -k2 sgn(s); k2 > L = sup |dw/dt|"),
+    )
+    needs: ClassVar[str] = "k1 and k2"
+    identities: ClassVar[tuple[str, ...]] = ("super_twisting_5_1", "state_updates")
+    closed_loop: ClassVar[ClosedLoop | None] = ClosedLoop(
+        check="super_twisting_5_1",
+        equation="CONTRACT 5.1",
+        section="5.1",
+        text="-k1 sig(s)^(1/2) + z",
+        note="; the gains must dominate |dw/dt| (k2 > L)",
+        target=_target,
+        listed_when_absent=True,
+    )
+    update_text: ClassVar[tuple[str, ...]] = ("z -= dt k2 sw(s)",)
 
     def state_names(self, m: int) -> list[str]:
         return [f"z{i + 1}" for i in range(m)]
@@ -42,18 +69,20 @@ class SuperTwisting(Law):
     def initial_state(self, m: int, values: Mapping[str, Any]) -> list[float]:
         return [0.0] * m
 
-    def available(self, c: Tables) -> bool:
-        return c.super_twisting is not None
-
     def integrators(self, m: int) -> list[int]:
         return list(range(m))  # z
+
+    def update_reference(self, pt: UpdatePoint) -> dict[str, np.ndarray]:
+        """z_{k+1} = z_k - dt k2 sw(s_k) (CONTRACT.md 5.1); s logged as it is."""
+        k2 = float(pt.controller.tables[self.table].k2)
+        return {"s": pt.s, "state_next": pt.xc[: pt.s.size] - pt.dt * k2 * pt.sw(pt.s)}
 
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
         from .symbolic import spow
 
-        k1, k2 = ctx.sym["k1"], ctx.sym["k2"]
+        k1, k2 = ctx.sym[self.key("k1")], ctx.sym[self.key("k2")]
         z = ctx.symbols("z", ctx.m)
         s = ctx.s
         root = s.applyfunc(lambda e: spow(e, sp.Rational(1, 2)))

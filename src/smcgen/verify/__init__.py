@@ -89,8 +89,8 @@ from .discrete import (
     reaching_time_17_20 as reaching_time_17_20,
     s_on_manifold as s_on_manifold,
 )
-from .super_twisting import (
-    super_twisting_5_1 as super_twisting_5_1,
+from .closed_loop import (
+    CLOSED_LOOP_CHECKS as CLOSED_LOOP_CHECKS,
 )
 from .input_gain import (
     input_gain_rcond_5_4 as input_gain_rcond_5_4,
@@ -108,8 +108,12 @@ from .artifacts import (
 )
 # isort: on
 
+#: the super-twisting law's closed loop (CONTRACT.md 5.1), declared by smcgen.laws.super_twisting
+super_twisting_5_1 = CLOSED_LOOP_CHECKS["super_twisting_5_1"]
+
 __all__ = [
     "CHECKS",
+    "CLOSED_LOOP_CHECKS",
     "IDENTITIES",
     "KINDS",
     "KIND_OF",

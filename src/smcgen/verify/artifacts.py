@@ -30,6 +30,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
+from ..laws import REGISTRY
 from .base import SEED, Check, lambdify, memo
 
 __all__ = [
@@ -588,9 +589,10 @@ IDENTITIES = frozenset(
         "sigma_dot_21",
         "sigma_dot_29",
         "switch_rule_22",
-        "super_twisting_5_1",
         "state_updates",
     }
+    # each law's own closed loop (smcgen.verify.closed_loop): super_twisting_5_1, ...
+    | {law.closed_loop.check for law in REGISTRY.values() if law.closed_loop is not None}
 )
 
 

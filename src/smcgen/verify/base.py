@@ -18,6 +18,7 @@ from sympy.core.parameters import evaluate
 from sympy.printing.str import StrPrinter
 
 from ..design import Design
+from ..laws import REGISTRY
 from ..lyapunov import solve_P_exact
 from ..spec import reference_at_zero
 
@@ -73,6 +74,9 @@ class Check:
 
 CheckFn = Callable[[Design], Check]
 CHECKS: list[CheckFn] = []
+#: checks listed only in some designs, by name: listed where the predicate holds (a law's own check
+#: where the law is derived, smcgen.verify.closed_loop); every other check is listed in every design
+LISTED: dict[str, Callable[[Design], bool]] = {}
 #: the kind of every registered check, by name: ``design``, or ``paper`` for a check of the paper's
 #: algebra (whose result is a ``note`` where it reports a finding)
 KIND_OF: dict[str, str] = {}
@@ -157,7 +161,7 @@ def run_checks(d: Design, *, assumptions_only: bool = False) -> list[Check]:
     # sampled checks meet NaN/Inf on purpose (a disturbance outside its domain, a singular
     # design) and report it in their result; NumPy's floating-point warnings add nothing
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        out = [_run_one(fn, d) for fn in CHECKS]
+        out = [_run_one(fn, d) for fn in CHECKS if fn.__name__ not in LISTED or LISTED[fn.__name__](d)]
     return [c for c in out if c.assumption] if assumptions_only else out
 
 
@@ -769,7 +773,7 @@ def format_table(checks: Sequence[Check], *, law: str | None = None, width: int 
     we = min(max(len(c.equation) for c in checks), 24)
     wm = max(len(c.method) for c in checks)
     indent = " " * 8
-    paper_law = law is None or law in ("fixed", "adaptive", "barrier")
+    paper_law = law is None or (law in REGISTRY and REGISTRY[law].paper)
     lines = [f"{'STATUS':<6}  {'CHECK':<{wn}}  {'EQUATION':<{we}}  {'METHOD':<{wm}}  RESIDUAL"]
     notes: list[Check] = []
     for c in checks:

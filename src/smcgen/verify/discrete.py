@@ -11,6 +11,8 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
+from ..laws import REGISTRY
+from ..laws.base import QUASI_SLIDING
 from .base import Check, _given, _short, _sigma0, _value, check, disturbance_bound, paper_kind
 
 
@@ -52,19 +54,23 @@ def quasi_sliding_band(d: Design) -> Check:
     c = d.spec.controller
     eps, mu, sf = _value(d, "epsilon"), _value(d, "mu"), _value(d, "switch_fraction")
     v, va0 = float(c.v), float(_given(c.va0, "controller.va0"))
-    if c.law == "reference":
+    law = REGISTRY[c.law]
+    kind = law.quasi_sliding  # which analysis of (17)-(24) the spec's law has (smcgen.laws.Law.quasi_sliding)
+    if kind is None:
         return Check(
             "quasi_sliding_band",
             "(22)-(24), dt",
             True,
-            "law reference (the method of [1]) has no barrier phase; its gains are not checked here",
+            f"law {law.name} ({law.short}) has no barrier phase; its gains are not checked here",
             method="numeric",
         )
-    barrier = c.law in ("adaptive", "barrier")
+    if kind not in QUASI_SLIDING:
+        raise ValueError(f"law {law.name}: quasi_sliding expected one of {QUASI_SLIDING} or None, found {kind!r}")
+    barrier = kind in ("switch", "barrier")
     lines, warn, fail = [], False, False
     for name, sc in d.spec.scenarios.items():
         W = disturbance_bound(d, name)
-        gain = v if c.law == "fixed" else va0
+        gain = v if kind == "bound" else va0
         band = (gain + mu + W) * sc.dt
         if not barrier:
             lines.append(
@@ -72,7 +78,7 @@ def quasi_sliding_band(d: Design) -> Check:
                 f"{'<' if band < eps else '>='} epsilon = {eps:g}"
             )
             continue
-        if c.law == "adaptive" and sf > 0:
+        if kind == "switch" and sf > 0:
             if band <= sf * eps:
                 sw = "fires at the first sample in the band"
             elif band / 2 <= sf * eps:
@@ -81,7 +87,7 @@ def quasi_sliding_band(d: Design) -> Check:
                 sw = "is NOT guaranteed to fire (half the band exceeds switch_fraction eps)"
                 warn = True
             reach = f"band (v_a(0) + mu + |w|) dt = {band:.4g} vs switch_fraction eps = {sf * eps:.4g}: the switch {sw}"
-        elif c.law == "barrier":
+        elif kind == "barrier":
             n0 = float(np.linalg.norm(_sigma0(d, name)))
             reach = f"law barrier from t = 0 with |sigma(0)| = {n0:.4g}" + (
                 f" >= epsilon: the guard ({c.guard}) engages at k = 0" if n0 >= eps else " < epsilon"

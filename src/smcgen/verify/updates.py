@@ -1,4 +1,4 @@
-"""The controller-state updates of every law against their definitions (sections 3 and 5.1; the method of [1]).
+"""The controller-state updates of every law against their definitions (sections 3, 5.1, 5.7; the method of [1]).
 
 The identities of (12)-(33) prove the continuous-time laws; a law's *discrete* update of its
 controller state (the adaptation of v_a, super-twisting's z, the gain k of [1]) enters none of
@@ -6,6 +6,8 @@ them.  This check evaluates each law's ``state_next`` and its logged s and sigma
 (both phases, both signs) against NumPy written here from the contract's definitions, with its own
 primitives: s = C1 x1 + x2 with C1 = F - Phi A12^T P and phi_i = -gamma_i exp(-|x1|^2/|x1_ref|^2)
 of (4)-(6), A12 the Jacobian of the spec's ODEs, the spec's switching function by its name.
+What each law's s, sigma and next state must be at such a point is the law's own declaration
+(:meth:`smcgen.laws.Law.update_reference`); a law that declares none fails this check.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
+from ..laws import REGISTRY
+from ..laws.base import UpdatePoint
 from .base import SEED, Check, check
 
 TOL = 1e-9
@@ -31,10 +35,6 @@ def _switch(name: str, delta: float) -> Callable[[np.ndarray], np.ndarray]:
     if name == "tanh":
         return lambda z: np.tanh(z / delta)
     raise ValueError(f"unknown switching function {name!r}")
-
-
-def _spow(z: np.ndarray, e: float) -> np.ndarray:
-    return np.sign(z) * np.abs(z) ** e
 
 
 @check
@@ -83,6 +83,7 @@ def state_updates(d: Design) -> Check:
 
     for law, ex in d.laws.items():
         fn = ref.law(law, False)
+        owner = REGISTRY[law]  # a law without update semantics raises: the check fails saying so
         state = [str(s) for s in ex["state"]]
         for j in range(N_POINTS):
             y = rng.standard_normal(n) * scale * (0.05, 0.5, 2.0)[j % 3]
@@ -91,42 +92,20 @@ def state_updates(d: Design) -> Check:
             s = (F - np.diag(phi) @ A12.T @ P) @ x1 + x2
             xc = state_point(rng, state, j)
             out = fn(y, xc, p, dt)
-            s_got, sig_got, xcn = out[m : 2 * m], out[2 * m : 3 * m], out[4 + 3 * m :]
+            logged = {"s": out[m : 2 * m], "sigma": out[2 * m : 3 * m], "state_next": out[4 + 3 * m :]}
             at = f"law {law} at y = {np.array2string(y, precision=4)}, xc = {np.array2string(xc, precision=4)}"
-            if law in ("fixed", "adaptive"):
-                a, b = c.exponent  # type: ignore[misc]
-                omega = float(c.omega)  # type: ignore[arg-type]
-                I = xc[:m]
-                sigma = s + omega * I
-                I_next = I + dt * _spow(s, a / b)
-                nsig = float(np.sqrt(sigma @ sigma))
-                va, mode = xc[m], xc[m + 1]
-                if law == "adaptive":
-                    va_next = va + dt * float(c.Gamma) * nsig if mode < 0.5 else va  # type: ignore[arg-type]
-                else:
-                    va_next = va
-                compare(np.concatenate([s_got, sig_got, xcn[:m], xcn[m : m + 1]]),
-                        np.concatenate([s, sigma, I_next, [va_next]]), at)  # fmt: skip
-            elif law == "super_twisting":
-                st = c.super_twisting
-                assert st is not None
-                z = xc[:m]
-                compare(np.concatenate([s_got, xcn]), np.concatenate([s, z - dt * float(st.k2) * sw(s)]), at)
-            elif law == "reference":
-                rt = c.reference
-                assert rt is not None
-                G = np.array(rt.G.tolist(), float)
-                pe, qe = rt.exponent
-                zeta = G @ x1
-                zdot = G @ (A11 @ x1 + A12 @ x2)
-                sigma_r = zeta + _spow(zdot, pe / qe) / float(rt.beta)
-                k_next = xc[0] + dt * float(rt.rate) * float(np.sqrt(sigma_r @ sigma_r))
-                compare(np.concatenate([s_got, sig_got, xcn]), np.concatenate([zeta, sigma_r, [k_next]]), at)
+            want = owner.update_reference(UpdatePoint(x1, x2, s, xc, dt, A11, A12, sw, c))
+            unknown = set(want) - set(logged)
+            if unknown or not want:
+                raise ValueError(f"law {law}: update_reference gave {sorted(want)}, expected keys of {sorted(logged)}")
+            keys = [k for k in logged if k in want]
+            got = np.concatenate([logged[k][: len(want[k])] for k in keys])
+            compare(got, np.concatenate([want[k] for k in keys]), at)
+    words = ", ".join(dict.fromkeys(w for law in d.laws for w in REGISTRY[law].update_text))
     ok = worst <= TOL
     detail = (
         f"{count} evaluations of the laws {', '.join(d.laws)} (their s, sigma and controller-state updates: "
-        f"I += dt sig(s)^(a/b), v_a += dt Gamma |sigma| before the switch, z -= dt k2 sw(s), k += dt rate "
-        f"|sigma_r|) agree with the contract's definitions, worst relative difference {worst:.2g} (need <= {TOL:g})"
+        f"{words}) agree with the contract's definitions, worst relative difference {worst:.2g} (need <= {TOL:g})"
         if ok
         else f"differs from the contract's definition by {worst:.3g} relative; {where}"
     )
