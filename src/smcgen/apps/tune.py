@@ -771,7 +771,7 @@ class Problem:
         """
         from smcgen.fused import disturbance_grid
 
-        if get_law(self.law).quasi_sliding not in ("switch", "barrier"):  # no barrier phase: no band to hold
+        if get_law(self.law).quasi_sliding not in ("switch", "barrier_phase"):  # no barrier phase: no band to hold
             return []
         grid = disturbance_grid(self.art)
         scenario_keys = {k: v for k, v in self.fixed.items() if k.startswith("scenario.")}

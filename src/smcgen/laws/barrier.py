@@ -21,6 +21,6 @@ class Barrier(ProposedLaw):
     function: ClassVar[str] = "adaptive"
     initial_mode: ClassVar[float] = 1.0
     adapts: ClassVar[bool] = True
-    quasi_sliding: ClassVar[str | None] = "barrier"
+    quasi_sliding: ClassVar[str | None] = "barrier_phase"
     identities: ClassVar[tuple[str, ...]] = ("sigma_dot_29", "state_updates")
     update_text: ClassVar[tuple[str, ...]] = ("I += dt sig(s)^(a/b)", "v_a += dt Gamma |sigma| before the switch")

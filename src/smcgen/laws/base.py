@@ -72,7 +72,7 @@ PARAM_KINDS = ("positive", "nonneg", "positives", "matrix", "exponent")
 PARAM_ROLES = ("gain", "initial", "structural")
 #: the analysis of the sampled band (17)-(24) that ``quasi_sliding_band`` runs for a law: the fixed
 #: gain v, the adaptive gain with the switch (22), the barrier phase from t = 0; None: not applicable
-QUASI_SLIDING = ("bound", "switch", "barrier")
+QUASI_SLIDING = ("bound", "switch", "barrier_phase")
 
 
 @dataclass(frozen=True)
@@ -190,6 +190,7 @@ class ClosedLoop:
     note: str = ""  # appended to the passing detail
     target: Callable[[Any, LawExpressions, Any], Any] | None = None
     listed_when_absent: bool = False
+
 
 #: what every step and controller function logs, per sample (CONTRACT.md section 3)
 LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")

@@ -66,7 +66,7 @@ def quasi_sliding_band(d: Design) -> Check:
         )
     if kind not in QUASI_SLIDING:
         raise ValueError(f"law {law.name}: quasi_sliding expected one of {QUASI_SLIDING} or None, found {kind!r}")
-    barrier = kind in ("switch", "barrier")
+    barrier = kind in ("switch", "barrier_phase")
     lines, warn, fail = [], False, False
     for name, sc in d.spec.scenarios.items():
         W = disturbance_bound(d, name)
@@ -87,7 +87,7 @@ def quasi_sliding_band(d: Design) -> Check:
                 sw = "is NOT guaranteed to fire (half the band exceeds switch_fraction eps)"
                 warn = True
             reach = f"band (v_a(0) + mu + |w|) dt = {band:.4g} vs switch_fraction eps = {sf * eps:.4g}: the switch {sw}"
-        elif kind == "barrier":
+        elif kind == "barrier_phase":
             n0 = float(np.linalg.norm(_sigma0(d, name)))
             reach = f"law barrier from t = 0 with |sigma(0)| = {n0:.4g}" + (
                 f" >= epsilon: the guard ({c.guard}) engages at k = 0" if n0 >= eps else " < epsilon"
