@@ -89,8 +89,10 @@ def test_paper_P_exact_and_to_1e12(paper_checks, paper_design):
     assert "identically 0" in paper_checks["lyapunov_derivative_10"].detail
 
 
-def test_every_check_names_its_equation(paper_checks):
-    assert len(paper_checks) == len(verify.CHECKS)
+def test_every_check_names_its_equation(paper_checks, paper_design):
+    # every registered check, but a law's own check (smcgen.verify.closed_loop) only where the law is derived
+    listed = [fn.__name__ for fn in verify.CHECKS if verify.base.LISTED.get(fn.__name__, lambda d: True)(paper_design)]
+    assert list(paper_checks) == listed and "super_twisting_5_1" in listed
     for c in paper_checks.values():
         # the paper's equation numbers, its Assumption 1, or a section of the contract (super_twisting, 5.4)
         assert c.equation.startswith(("(", "Assumption", "CONTRACT", "5.")), c
