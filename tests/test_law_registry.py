@@ -12,7 +12,9 @@ incomplete law shows that the test can fail.
 from __future__ import annotations
 
 import ast
+import copy
 import inspect
+import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
@@ -136,6 +138,10 @@ def test_table_parameters_are_validated_from_their_declaration():
         "G": [[1, 1]], "beta": 1, "exponent": (5, 3), "eta": 150, "rate": 0.3, "k0": 0.2,
     }  # fmt: skip
     assert t.G == [[1, 1]]
+    for again in (pickle.loads(pickle.dumps(t)), copy.deepcopy(t)):  # sweep workers and tune copy it
+        assert again == t and again.G == [[1, 1]] and again.name == "reference"
+    with pytest.raises(AttributeError):
+        t.G = [[2, 2]]
     with pytest.raises(SpecError, match=r"controller\.reference\.beta: expected a positive number, found 0"):
         law.parse_table({"G": [[1, 1]], "beta": 0}, ctrl, 1, 2)
     with pytest.raises(SpecError, match=r"controller\.reference\.eta: missing required key \(controller\.mu"):

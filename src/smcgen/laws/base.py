@@ -146,6 +146,9 @@ class LawTable(Mapping[str, Any]):
     def __setattr__(self, key: str, value: Any) -> None:
         raise AttributeError("LawTable is read-only")
 
+    def __reduce__(self) -> tuple[Any, ...]:  # pickle and copy (sweep workers, tune): rebuilt, not set
+        return (LawTable, (self.name, self._values))
+
     def __repr__(self) -> str:
         return f"LawTable({self.name!r}, {self._values!r})"
 
