@@ -28,6 +28,7 @@ __all__ = [
     "lyapunov_P",
     "noise_sequence",
     "simulate",
+    "simulate_adaptive_super_twisting",
     "summarize",
 ]
 
@@ -516,4 +517,133 @@ def summarize(res: dict, ctrl: dict) -> dict:
         "control_energy": float(dt * np.sum(u * u)),
         "control_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))),
         "saturated_fraction": float(np.mean(np.any(u != res["u_cmd"], axis=1))),
+    }
+
+
+# ---------------------------------------------------------------------------
+# Law "adaptive_super_twisting" (CONTRACT.md 5.7; Shtessel, Taleb, Plestan 2012)
+# ---------------------------------------------------------------------------
+
+
+def simulate_adaptive_super_twisting(plant: Plant, ctrl: dict, scen: dict) -> dict:
+    """The sampled-data loop of CONTRACT.md section 3 with the law of 5.7, written from its text.
+
+    ctrl: F, Q or P, gamma, x1_ref (or None), switching and boundary_layer, anti_windup, and
+    ctrl["adaptive_super_twisting"] = {alpha0 (a number or m), omega1, gamma1, band, alpha_min, eta,
+    beta_gain}.  scen: t_final, dt, x0, disturbance (t -> m values), noise, plant_substeps, u_max,
+    du_max (regulation only: no reference).  Per sample k, from y_k = x_k + n_k:
+
+        phi, C1, s_k, dphi/dt as (4)-(6)
+        u_k = -B^-1 [(C1 A11 + A21 - dPhi A12^T P) y1 + (C1 A12 + A22) y2 + f(y) + alpha_k sig(s_k)^(1/2) - z_k]
+        z_{k+1} = z_k - dt beta_gain alpha_k sw(s_k)                  (held where "freeze" and ubar_k != u_k)
+        alpha_{k+1,i} = alpha_k,i + dt omega1 sqrt(gamma1/2) sgn(|s_k,i| - band)  if alpha_k,i > alpha_min
+                      = alpha_k,i + dt eta                                          otherwise
+
+    Returns t, x, x_final, u (applied), u_cmd, s, sigma (= s), vhat = |alpha_k|, mode (0), z, alpha,
+    margin (distance of sample k from the nearest discrete decision), N, dt, law, status.
+    """
+    n, m = plant.n, plant.m
+    n1 = n - m
+    A11, A12, A21, A22 = plant.A11, plant.A12, plant.A21, plant.A22
+    g = ctrl["adaptive_super_twisting"]
+    a0 = g["alpha0"]
+    alpha = np.array(a0, dtype=float) if isinstance(a0, (list, tuple)) else np.full(m, float(a0))
+    omega1, gamma1, band = float(g["omega1"]), float(g["gamma1"]), float(g["band"])
+    alpha_min, eta, beta_gain = float(g["alpha_min"]), float(g["eta"]), float(g["beta_gain"])
+    rate = omega1 * math.sqrt(gamma1 / 2.0)
+    dt = float(scen["dt"])
+    N = int(round(float(scen["t_final"]) / dt))
+    K = int(scen.get("plant_substeps", 1))
+    h = dt / K
+    x0 = np.asarray(scen["x0"], dtype=float)
+    noise = noise_sequence(scen, N, n)
+    sw = _switch_fn(ctrl)
+    sign_sw = ctrl.get("switching", "sign") == "sign"
+    freeze = ctrl.get("anti_windup", "none") == "freeze"
+    u_max = None if scen.get("u_max") is None else np.asarray(scen["u_max"], dtype=float)
+    du_max = None if scen.get("du_max") is None else np.asarray(scen["du_max"], dtype=float)
+    F = np.atleast_2d(np.asarray(ctrl["F"], dtype=float))
+    P = design_P(plant, ctrl)
+    A12TP = A12.T @ P
+    gamma = np.asarray(ctrl["gamma"], dtype=float).reshape(m)
+    x1_ref = x0[:n1] if ctrl.get("x1_ref") is None else np.asarray(ctrl["x1_ref"], dtype=float)
+    ref2 = float(x1_ref @ x1_ref)
+
+    X = np.full((N + 1, n), np.nan)
+    X[0] = x0
+    U, UCMD, S = (np.full((N, m), np.nan) for _ in range(3))
+    Z, AL = np.full((N, m), np.nan), np.full((N, m), np.nan)
+    VHAT, MARGIN = np.full(N, np.nan), np.full(N, np.inf)
+    z = np.zeros(m)
+    ubar_prev = np.zeros(m)
+    status = "ok"
+    for k in range(N):
+        xk = X[k]
+        yk = xk + noise[k]
+        y1, y2 = yk[:n1], yk[n1:]
+        B = plant.B if plant.B_of_x is None else np.atleast_2d(np.asarray(plant.B_of_x(yk), dtype=float))
+        if not rcond_1(B) >= 1e-12:
+            status = f"failed: B(y) singular at sample {k}"
+            break
+        phi = -gamma * math.exp(-float(y1 @ y1) / ref2)
+        x1dot = A11 @ y1 + A12 @ y2
+        dphi = phi * (-2.0 * float(y1 @ x1dot) / ref2)
+        C1 = F - np.diag(phi) @ A12TP
+        s = C1 @ y1 + y2
+        model = (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ y1 + (C1 @ A12 + A22) @ y2 + plant.f(yk)
+        u = -np.linalg.solve(B, model + alpha * np.sign(s) * np.sqrt(np.abs(s)) - z)
+        if not np.all(np.isfinite(u)):
+            status = f"failed: non-finite commanded u at sample {k}"
+            break
+        ubar = u.copy()
+        if du_max is not None:
+            ubar = np.clip(ubar, ubar_prev - du_max, ubar_prev + du_max)
+        if u_max is not None:
+            ubar = np.clip(ubar, -u_max, u_max)
+        limited = bool(np.any(ubar != u))
+        S[k], Z[k], AL[k], VHAT[k] = s, z, alpha, float(np.linalg.norm(alpha))
+        U[k], UCMD[k] = ubar, u
+        # the decisions: sgn(s) in z (with "sign"), sgn(|s| - band) and alpha > alpha_min in alpha
+        margin = min(float(np.min(np.abs(np.abs(s) - band))), float(np.min(np.abs(alpha - alpha_min))))
+        if sign_sw:
+            margin = min(margin, float(np.min(np.abs(s))))
+        if freeze and u_max is not None:  # freeze's test ubar_k != u_k is a decision too
+            margin = min(margin, float(np.min(np.abs(np.abs(u) - u_max))))
+        MARGIN[k] = margin
+        if not (freeze and limited):
+            z = z - dt * beta_gain * alpha * sw(s)
+        alpha = np.where(alpha > alpha_min, alpha + dt * rate * np.sign(np.abs(s) - band), alpha + dt * eta)
+        ubar_prev = ubar
+        xj = xk
+        for j in range(K):  # classic RK4 of h = dt / K, sub-step j at (kK + j) h, (kK + j + 1/2) h, (kK + j + 1) h
+            i = k * K + j
+            w1, w2, w4 = (
+                np.asarray(scen["disturbance"](tt), dtype=float) for tt in (i * h, (i + 0.5) * h, (i + 1) * h)
+            )
+            k1 = plant.rhs(xj, ubar, w1)
+            k2 = plant.rhs(xj + h / 2 * k1, ubar, w2)
+            k3 = plant.rhs(xj + h / 2 * k2, ubar, w2)
+            k4 = plant.rhs(xj + h * k3, ubar, w4)
+            xj = xj + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X[k + 1] = xj
+        if not np.all(np.isfinite(xj)):
+            status = f"failed: non-finite state at sample {k + 1}"
+            break
+    return {
+        "t": np.arange(N) * dt,
+        "x": X[:N],
+        "x_final": X[N],
+        "u": U,
+        "u_cmd": UCMD,
+        "s": S,
+        "sigma": S,
+        "vhat": VHAT,
+        "mode": np.zeros(N, dtype=int),
+        "z": Z,
+        "alpha": AL,
+        "margin": MARGIN,
+        "N": N,
+        "dt": dt,
+        "law": "adaptive_super_twisting",
+        "status": status,
     }

@@ -1,12 +1,13 @@
 """The control laws, one module each, and their registry.
 
-==================  ========================================================================
-``fixed``           (13) with the known disturbance bound v             :mod:`.fixed`
-``adaptive``        (21)-(24): adaptive gain, then the barrier (24)      :mod:`.adaptive`
-``barrier``         (29) from t = 0 (adaptive's functions, mode_0 = 1)  :mod:`.barrier`
-``reference``       the comparison method of [1], reconstructed          :mod:`.reference`
-``super_twisting``  Levant's super-twisting algorithm on s of (4)        :mod:`.super_twisting`
-==================  ========================================================================
+===========================  ==================================================  ===============================
+``fixed``                    (13) with the known disturbance bound v             :mod:`.fixed`
+``adaptive``                 (21)-(24): adaptive gain, then the barrier (24)     :mod:`.adaptive`
+``barrier``                  (29) from t = 0 (adaptive's functions, mode_0 = 1)  :mod:`.barrier`
+``reference``                the comparison method of [1], reconstructed         :mod:`.reference`
+``super_twisting``           Levant's super-twisting algorithm on s of (4)       :mod:`.super_twisting`
+``adaptive_super_twisting``  super-twisting with adaptive gains (5.7)            :mod:`.adaptive_super_twisting`
+===========================  ==================================================  ===============================
 
 Importing this package imports no SymPy (the runtime uses it); each law's symbolic face
 imports SymPy when it is called (:mod:`smcgen.laws.base`).  To add a law: a module with a
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 from ..errors import SpecError
 from .adaptive import Adaptive
+from .adaptive_super_twisting import AdaptiveSuperTwisting
 from .barrier import Barrier
 from .base import LOG_FIELDS, Law, LawExpressions, log_fields
 from .fixed import Fixed
@@ -29,7 +31,9 @@ __all__ = ["LAW_NAMES", "LOG_FIELDS", "REGISTRY", "Law", "LawExpressions", "LawN
 LawName = str
 
 #: every law, in the order of the docs and of ``--law``'s choices
-REGISTRY: dict[str, Law] = {law.name: law for law in (Fixed(), Adaptive(), Barrier(), Reference(), SuperTwisting())}
+REGISTRY: dict[str, Law] = {
+    law.name: law for law in (Fixed(), Adaptive(), Barrier(), Reference(), SuperTwisting(), AdaptiveSuperTwisting())
+}
 LAW_NAMES: tuple[str, ...] = tuple(REGISTRY)
 
 
