@@ -511,7 +511,9 @@ def generations_dir() -> Path:
 
 
 def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], Manifest, list[str]] | None:
-    """The stored generation of the spec content ``spec_hash``: ``(files, manifest, warnings)``, or ``None``.
+    """The stored generation of a spec content: ``(files, manifest, warnings)``, or ``None``.
+
+    ``spec_hash`` is :func:`smcgen.manifest.generation_id` of the content (its hash and its key order).
 
     Every file is checked against the manifest's SHA-256 and the manifest against its own seal; an
     entry that fails either (truncated, edited, another key's) is ignored, as a missing one is.
@@ -525,11 +527,12 @@ def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], Manifest, list[
         files = {name: (folder / name).read_bytes() for name in man["files"]}
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if (
-        not isinstance(man, dict)
-        or man.get("spec_hash") != spec_hash
-        or man.get("manifest_sha256") != manifest_digest(man)
-    ):
+    if not isinstance(man, dict) or man.get("manifest_sha256") != manifest_digest(man):
+        return None
+    try:
+        if Manifest(man).generation_id != spec_hash:  # the spec content and its key order (manifest.generation_id)
+            return None
+    except (KeyError, TypeError, ValueError):
         return None
     if any(hashlib.sha256(data).hexdigest() != man["files"][name] for name, data in files.items()):
         return None

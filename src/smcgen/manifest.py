@@ -36,6 +36,7 @@ __all__ = [
     "artifact_difference",
     "casadi_version",
     "content_digest",
+    "generation_id",
     "inspect_artifacts",
     "key_order",
     "manifest_digest",
@@ -185,6 +186,11 @@ class Manifest(Mapping[str, Any]):
             order = [k for k in self._data.get("scenario_order", []) if k in scen]
             out["scenario"] = {k: scen[k] for k in [*order, *(k for k in scen if k not in order)]}
         return out
+
+    @property
+    def generation_id(self) -> str:
+        """:func:`generation_id` of the spec content the artifacts were generated from."""
+        return generation_id(str(self._data["spec_hash"]), self._data.get("spec_order"))
 
     @property
     def default_scenario(self) -> str:
@@ -373,3 +379,14 @@ def restore_key_order(obj: Any, order: Any) -> Any:
         inner = order["list"]
         return [restore_key_order(v, inner[i] if i < len(inner) else None) for i, v in enumerate(obj)]
     return obj
+
+
+def generation_id(spec_hash: str, order: Any) -> str:
+    """What a generation of a spec content is kept under: its hash and the order of its keys.
+
+    The spec hash does not count the order of a table's keys, but the order of ``plant.parameters``
+    reaches the generated code (the parameter vector's layout): two spec files that differ only in it
+    are two generations, so ``generate`` writes what deriving that file gives, whatever the cache holds.
+    """
+    order_digest = hashlib.sha256(canonical_json(order).encode()).hexdigest()[:16]
+    return f"{spec_hash}-{order_digest}"

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 from ._hashing import spec_hash
 from ._toml import read_toml
 from .errors import SmcgenWarning, VerificationError
-from .manifest import inspect_artifacts
+from .manifest import generation_id, inspect_artifacts, key_order
 
 if TYPE_CHECKING:  # the runtime (CasADi, NumPy) is imported where artifacts are loaded, not by a no-op generate
     from .runtime import Artifacts
@@ -55,7 +55,8 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     from .cache import cached_generation, store_generation
     from .writer import write_rendered
 
-    hit = None if force else cached_generation(spec.hash)
+    gen_id = generation_id(spec.hash, key_order(spec.raw))
+    hit = None if force else cached_generation(gen_id)
     if hit is not None:  # this spec content generated before by this code: the same bytes, not derived again
         files, cached, warned = hit
         for message in warned:
@@ -87,7 +88,7 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
     write_rendered(produced, manifest, folder)
     if all(c.passed for c in checks) and all(issubclass(w.category, SmcgenWarning) for w in caught):
-        store_generation(spec.hash, produced, manifest.to_json(), [str(w.message) for w in caught])
+        store_generation(gen_id, produced, manifest.to_json(), [str(w.message) for w in caught])
     if failed:
         names = ", ".join(c.name for c in failed)
         warnings.warn(

@@ -82,7 +82,7 @@ def _compare(folder: Path, man: Manifest, *, derive: bool = False) -> str | None
     """
     from .cache import cached_generation
 
-    hit = None if derive else cached_generation(str(man["spec_hash"]))
+    hit = None if derive else cached_generation(man.generation_id)
     if hit is not None:
         produced, fresh = hit[0], hit[1]
     else:

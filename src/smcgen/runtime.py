@@ -66,7 +66,7 @@ def _trusted(folder: Path, man: Manifest) -> tuple[bool, str]:
     record = trust_record(man.digest, dict(man["files"]))
     if record is not None:
         return True, f"trusted: {record.get('how', 'recorded')} on this machine (cache record {man.digest[:16]})"
-    hit = cached_generation(str(man["spec_hash"]))
+    hit = cached_generation(man.generation_id)
     if hit is None:
         return False, "not generated on this machine and not yet verified against its spec"
     diff = artifact_difference(folder, man, hit[0], hit[1])
