@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 #: numeric code of the switching function (a runtime parameter of the generated code)
-SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}
+SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2, "implicit": 3}
 #: numeric code of the guard policy (parameter ``guard``)
 GUARD_CODES = {"readapt": 0, "saturate": 1}
 HALF = sp.Rational(1, 2)

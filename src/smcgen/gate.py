@@ -69,7 +69,7 @@ SCENARIO_OVERRIDES = (
 )  # fmt: skip
 #: controller keys that are structure baked into the generated code
 STRUCTURAL = {"exponent": "the exponents a/b are part of the generated code", "law": "choose the law with --law"}
-SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2}
+SWITCHING_CODES = {"sign": 0, "sat": 1, "tanh": 2, "implicit": 3}
 GUARD_CODES = {"readapt": 0, "saturate": 1}
 
 

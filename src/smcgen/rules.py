@@ -53,7 +53,7 @@ __all__ = [
 GUARDS = ("readapt", "saturate")
 #: controller.anti_windup (CONTRACT.md 5.3): what the integrators do while the actuator limits the input
 ANTI_WINDUP = ("none", "freeze")
-SWITCHINGS = ("sign", "sat", "tanh")
+SWITCHINGS = ("sign", "sat", "tanh", "implicit")  # implicit: CONTRACT.md 5.11, no boundary layer
 MAX_STEPS = 10_000_000  # samples per scenario: the simulator keeps every sample in memory
 #: t_final at most 1e9 s (31.7 years): the time t of the disturbance and reference expressions is a
 #: double (sin(1.5 pi t) has no correct digit at t = 1e16) and the verification integrates over [0, t_final]
@@ -400,7 +400,7 @@ def controller_values(raw: Any, n: int, m: int, laws: Sequence[str]) -> Controll
     if guard == "saturate" and "v_max" not in raw:
         raise SpecError("controller.v_max: missing required key (guard 'saturate' needs v_max)")
     switching = choice(raw.get("switching", "sign"), "controller.switching", SWITCHINGS)
-    if switching != "sign" and "boundary_layer" not in raw:
+    if switching in ("sat", "tanh") and "boundary_layer" not in raw:
         raise SpecError(f"controller.boundary_layer: missing required key (switching {switching!r} needs it)")
     sf = nonneg(raw.get("switch_fraction", 1), "controller.switch_fraction")
     if sf > 1:

@@ -75,10 +75,16 @@ class DesignContext:
         return self.spec.plant.m
 
     def switching(self, z: sp.Expr) -> sp.Expr:
-        """The switching function of the spec (a runtime parameter: sign, sat or tanh)."""
+        """The switching function of the spec (a runtime parameter: sign, sat or tanh; implicit: :meth:`implicit`)."""
         from .symbolic import switching_function
 
         return switching_function(z, self.sym["switching"], self.sym["boundary_layer"])
+
+    def implicit(self, sw: sp.Matrix, lam: sp.Matrix) -> sp.Matrix:
+        """``sw`` of :meth:`switching` with the implicit multiplier ``lam`` as switching code 3 (CONTRACT.md 5.11)."""
+        from .symbolic import with_implicit
+
+        return with_implicit(sw, lam, self.sym["switching"])
 
     def symbol(self, name: str) -> sp.Symbol:
         """A new design symbol (a Dummy: never equal to a spec name)."""

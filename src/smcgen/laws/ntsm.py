@@ -49,7 +49,7 @@ def core(ctx: DesignContext) -> NtsmCore:
         return cached
     import sympy as sp
 
-    from .symbolic import spow
+    from .symbolic import implicit_ball, spow
 
     c = ctx.spec.controller
     assert c.exponent is not None  # available() checked it
@@ -62,6 +62,8 @@ def core(ctx: DesignContext) -> NtsmCore:
     sigma = ctx.s + omega * I  # (12), I = int_0^t s^(a/b)
     nsig = sp.sqrt(sum(z**2 for z in sigma))
     sw = sigma.applyfunc(ctx.switching)
+    # switching code 3 (CONTRACT.md 5.11): the backward-Euler multiplier of sigma+ = sigma - dt K lam, K = vhat + mu
+    sw = ctx.implicit(sw, implicit_ball(sigma, ctx.dt * (vhat + mu)))
     inner = ctx.model_part + omega * sp_ + (vhat + mu) * sw
     u_vhat = -ctx.input_gain_inverse() * inner
     out = NtsmCore(I, va, mode, vhat, sp_, sigma, nsig, sw, u_vhat, nsig / (eps - nsig))

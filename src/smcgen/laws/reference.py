@@ -42,7 +42,7 @@ class Reference(Law):
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
-        from .symbolic import spow
+        from .symbolic import implicit_channels, spow
 
         rf, sym = ctx.rf, ctx.sym
         ref = ctx.spec.controller.reference
@@ -57,6 +57,10 @@ class Reference(Law):
         zdot = G * x1dot
         sigma_r = zeta + zdot.applyfunc(lambda z: spow(z, e)) / beta
         sw = sigma_r.applyfunc(ctx.switching)
+        # switching code 3 (CONTRACT.md 5.11): sigma_r' = -(e / beta) |zeta'_i|^(e - 1) (k + eta) sw_i per channel
+        # (the zeta' terms cancel), so sigma_r+ = sigma_r - dt g_i lam_i with that gain g_i (docs/laws.md, (I4))
+        layers = zdot.applyfunc(lambda z: ctx.dt * e / beta * sp.Abs(z) ** (e - 1) * (k + eta))
+        sw = ctx.implicit(sw, implicit_channels(sigma_r, layers))
         r2 = rf.A21 * x1 + rf.A22 * x2 + ctx.f_model
         target = -beta * sp.Rational(q, p) * zdot.applyfunc(lambda z: spow(z, 2 - e)) - (k + eta) * sw
         # (G A12 B)^-1; with B(x) (CONTRACT.md 5.4): B(y)^-1 (G A12)^-1

@@ -26,7 +26,37 @@ if TYPE_CHECKING:
     from .base import Tables
     from .context import DesignContext
 
-__all__ = ["SuperTwisting"]
+__all__ = ["SuperTwisting", "implicit_super_twisting"]
+
+
+def implicit_super_twisting(ctx: DesignContext, z: Any) -> tuple[Any, Any]:
+    """u and z_{k+1} of the implicit super-twisting step (Brogliato, Polyakov, Efimov, IEEE TAC 2020), closed form.
+
+    Per channel, with h = dt and the nominal one-step prediction of the loop s' = v + w held over the
+    sample (the model part cancelled), the backward-Euler step
+
+        s+ = s + h (-k1 sig(s+)^(1/2) + z+),   z+ = z - h k2 lam,   lam in Sgn(s+)              (I5)
+
+    gives with p = s + h z:  lam = p / max(|p|, h^2 k2);  s+ = 0 where |p| <= h^2 k2, else
+    s+ = sign(p) r^2 with r = (-h k1 + sqrt(h^2 k1^2 + 4 (|p| - h^2 k2))) / 2, the root >= 0 of
+    r^2 + h k1 r = |p| - h^2 k2 (I6).  The control applies v = -k1 sig(s+)^(1/2) + z+ over the sample:
+
+        u = -B^-1 [model part + k1 sign(p) r - z+],   z_{k+1} = z+                            (I7)
+    """
+    import sympy as sp
+
+    from .symbolic import implicit_channels
+
+    k1, k2, h = ctx.sym["k1"], ctx.sym["k2"], ctx.dt
+    pred = ctx.s + h * z
+    thr = h**2 * k2
+    lam = implicit_channels(pred, sp.Matrix([thr] * ctx.m))
+    z_next = z - h * k2 * lam
+    excess = [sp.Max(sp.Abs(q) - thr, 0, evaluate=False) for q in pred]
+    r = [(-h * k1 + sp.sqrt(h**2 * k1**2 + 4 * ex)) / 2 for ex in excess]
+    root = sp.Matrix([sp.sign(q) * ri for q, ri in zip(pred, r, strict=True)])
+    u = -ctx.input_gain_inverse() * (ctx.model_part + k1 * root - z_next)
+    return u, z_next
 
 
 class SuperTwisting(Law):
@@ -59,6 +89,11 @@ class SuperTwisting(Law):
         root = s.applyfunc(lambda e: spow(e, sp.Rational(1, 2)))
         u = -ctx.input_gain_inverse() * (ctx.model_part + k1 * root - z)
         z_next = z - ctx.dt * k2 * s.applyfunc(ctx.switching)
+        # switching code 3 (CONTRACT.md 5.11): the implicit super-twisting of Brogliato, Polyakov and Efimov
+        # (docs/laws.md, (I5)-(I7)); u and z_next as a whole get the extra branch, so codes 0-2 keep their bits
+        u_imp, z_imp = implicit_super_twisting(ctx, z)
+        u = ctx.implicit(u, u_imp)
+        z_next = ctx.implicit(z_next, z_imp)
         return {
             "state": list(z),
             "u": u,

@@ -7,9 +7,12 @@ from __future__ import annotations
 
 import sympy as sp
 
-__all__ = ["HALF", "sat", "spow", "switching_function"]
+__all__ = ["HALF", "IMPLICIT_FLOOR", "implicit_ball", "implicit_channels", "sat", "spow", "switching_function", "with_implicit"]
 
 HALF = sp.Rational(1, 2)
+#: the implicit multiplier's denominator is at least this (sigma = 0 with a zero layer gives 0, not 0/0;
+#: above single precision's smallest normal number, so an exported float controller keeps it)
+IMPLICIT_FLOOR = sp.Float("1e-30")
 
 
 def spow(z: sp.Expr, e: sp.Rational) -> sp.Expr:
@@ -37,3 +40,36 @@ def switching_function(z: sp.Expr, kind: sp.Expr, delta: sp.Expr) -> sp.Expr:
         (sat(z / delta), kind < 3 * HALF),
         (sp.tanh(z / delta), True),
     )
+
+
+def implicit_ball(sigma: sp.Matrix, layer: sp.Expr) -> sp.Matrix:
+    """The implicit (backward Euler) multiplier of CONTRACT.md 5.11 for a scalar gain (docs/laws.md, (I1)-(I3)).
+
+    With the one-step prediction sigma+ = sigma - layer lam (layer = dt K, K the law's gain), the
+    inclusion lam in Sgn(sigma+) (the unit ball's normal cone: lam = sigma+/|sigma+| where
+    sigma+ != 0, |lam| <= 1 where sigma+ = 0) has the one solution
+
+        lam = sigma / max(|sigma|, dt K)                                              (I3)
+
+    the projection of sigma / (dt K) on the unit ball: sigma+ = 0 where |sigma| <= dt K, sigma / |sigma|
+    (the sign for m = 1) where it is not.  A closed form: no solver in the generated code.
+    """
+    norm = sp.sqrt(sum(z**2 for z in sigma))
+    den = sp.Max(norm, layer, IMPLICIT_FLOOR, evaluate=False)
+    return sigma.applyfunc(lambda z: z / den)
+
+
+def implicit_channels(sigma: sp.Matrix, layers: sp.Matrix) -> sp.Matrix:
+    """(I3) channel by channel, for a law whose gain differs per channel (the method of [1]): lam_i in Sgn(sigma_i+)."""
+    return sp.Matrix(
+        [z / sp.Max(sp.Abs(z), g, IMPLICIT_FLOOR, evaluate=False) for z, g in zip(sigma, layers, strict=True)]
+    )
+
+
+def with_implicit(sw: sp.Matrix, lam: sp.Matrix, kind: sp.Expr) -> sp.Matrix:
+    """``sw`` (codes 0-2) with the implicit multiplier ``lam`` as code 3: one more branch around today's expression.
+
+    Codes 0-2 select ``sw`` unchanged (CasADi adds the untaken branch's exact 0), so their results
+    are the bits they were before the code existed.
+    """
+    return sp.Matrix([sp.Piecewise((a, kind < 5 * HALF), (b, True)) for a, b in zip(sw, lam, strict=True)])
