@@ -101,6 +101,15 @@ CATALOGUE: tuple[Mutation, ...] = (
              "sign translated to tanh in the visitor"),
     Mutation("rk4-weights", "codegen.py", "x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)",
              "x_next = x + dt / 6 * (k1 + 2 * k2 + k3 + 2 * k4)", "the RK4 weights of the step swapped"),
+    # ---- the implicit switching of CONTRACT.md 5.11 (the paper spec runs sgn: caught by implicit_inclusion_5_11)
+    Mutation("implicit-layer", "laws/symbolic.py", "den = sp.Max(norm, layer, IMPLICIT_FLOOR, evaluate=False)",
+             "den = sp.Max(norm, 2 * layer, IMPLICIT_FLOOR, evaluate=False)",
+             "the implicit multiplier with twice its layer (sigma+ is not brought to 0)", loop=False),
+    Mutation("implicit-as-sign", "laws/ntsm.py", "sw = ctx.implicit(sw, implicit_ball(sigma, ctx.dt * (vhat + mu)))",
+             "sw = ctx.implicit(sw, sigma.applyfunc(sp.sign))", "the explicit sgn planted as the implicit multiplier",
+             loop=False),
+    Mutation("implicit-st-threshold", "laws/super_twisting.py", "thr = h**2 * k2", "thr = h * k2",
+             "implicit super-twisting with the threshold h k2 in place of h^2 k2", loop=False),
     Mutation("param-order", "codegen.py", "            memo[s] = p[k]\n", "            memo[s] = p[min(k + 1, p.shape[0] - 1)]\n",
              "the generated code reads the parameter vector off by one"),
 )  # fmt: skip

@@ -7,7 +7,16 @@ from __future__ import annotations
 
 import sympy as sp
 
-__all__ = ["HALF", "IMPLICIT_FLOOR", "implicit_ball", "implicit_channels", "sat", "spow", "switching_function", "with_implicit"]
+__all__ = [
+    "HALF",
+    "IMPLICIT_FLOOR",
+    "implicit_ball",
+    "implicit_channels",
+    "sat",
+    "spow",
+    "switching_function",
+    "with_implicit",
+]
 
 HALF = sp.Rational(1, 2)
 #: the implicit multiplier's denominator is at least this (sigma = 0 with a zero layer gives 0, not 0/0;

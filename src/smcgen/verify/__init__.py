@@ -92,6 +92,9 @@ from .discrete import (
 from .super_twisting import (
     super_twisting_5_1 as super_twisting_5_1,
 )
+from .implicit import (
+    implicit_inclusion_5_11 as implicit_inclusion_5_11,
+)
 from .input_gain import (
     input_gain_rcond_5_4 as input_gain_rcond_5_4,
 )

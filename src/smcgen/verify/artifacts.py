@@ -589,6 +589,7 @@ IDENTITIES = frozenset(
         "sigma_dot_29",
         "switch_rule_22",
         "super_twisting_5_1",
+        "implicit_inclusion_5_11",
         "state_updates",
     }
 )

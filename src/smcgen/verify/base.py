@@ -464,20 +464,37 @@ def _poly_rel_residual(expr: sp.Expr, gens: Sequence[sp.Symbol], scale_expr: sp.
     return num / den
 
 
-def _sw_np(z: np.ndarray, name: str, delta: float) -> np.ndarray:
-    """The switching function named by the spec, in NumPy: sgn, sat(z/delta) or tanh(z/delta)."""
+def _sw_np(z: np.ndarray, name: str, delta: float, gain: Any = None) -> np.ndarray:
+    """The switching function named by the spec, in NumPy: sgn, sat(z/delta), tanh(z/delta) or implicit.
+
+    ``implicit`` (CONTRACT.md 5.11): the samples' rows z are sigma, ``delta`` the sample time and ``gain``
+    the law's gain K (a number or one per row); lam = z / max(|z|, dt K) row by row ((I3), docs/laws.md).
+    """
     if name == "sign":
         return np.sign(z)
     if name == "sat":
         return np.clip(z / delta, -1.0, 1.0)
     if name == "tanh":
         return np.tanh(z / delta)
-    raise ValueError(f"switching: expected sign, sat or tanh, found {name!r}")
+    if name == "implicit":
+        layer = delta * np.broadcast_to(np.asarray(gain, float), (z.shape[0],))
+        return z / np.maximum(np.linalg.norm(z, axis=1), layer)[:, None]
+    raise ValueError(f"switching: expected sign, sat, tanh or implicit, found {name!r}")
+
+
+def _in_layer(z: np.ndarray, name: str, delta: float, gain: Any = None) -> tuple[np.ndarray, str]:
+    """Rows of ``z`` inside the switching function's layer (where it is not sgn), and how that reads."""
+    if name == "implicit":
+        layer = delta * np.broadcast_to(np.asarray(gain, float), (z.shape[0],))
+        return np.linalg.norm(z, axis=1) < layer, f", all inside the implicit layer |sigma| < dt K (dt = {delta:g})"
+    return (np.abs(z) < delta).any(axis=1), f", all inside the boundary layer delta = {delta:g}"
 
 
 def _switching(d: Design) -> tuple[str, float]:
-    """The spec's switching function (its name) and boundary layer."""
+    """The spec's switching function (its name) and boundary layer; for ``implicit`` the smallest scenario dt."""
     c = d.spec.controller
+    if c.switching == "implicit":
+        return c.switching, min(float(sc.dt) for sc in d.spec.scenarios.values())
     return c.switching, float(c.boundary_layer or 1)
 
 
@@ -598,7 +615,10 @@ def _sigma0(d: Design, scenario: str) -> np.ndarray:
 
 
 def switching_target(name: str, z: sp.Expr, delta: sp.Expr) -> sp.Expr:
-    """The switching function the spec names: sgn(z) (the paper), sat(z/delta) or tanh(z/delta)."""
+    """The switching function the spec names: sgn(z) (the paper), sat(z/delta) or tanh(z/delta).
+
+    ``implicit`` is not elementwise: :func:`implicit_target`.
+    """
     if name == "sign":
         return sp.sign(z)
     if name == "sat":
@@ -608,6 +628,16 @@ def switching_target(name: str, z: sp.Expr, delta: sp.Expr) -> sp.Expr:
     if name == "tanh":
         return sp.tanh(z / delta)
     raise ValueError(f"switching: expected sign, sat or tanh, found {name!r}")
+
+
+def implicit_target(sigma: sp.Matrix, layer: sp.Expr) -> sp.Matrix:
+    """The implicit multiplier of CONTRACT.md 5.11 written from its two cases (docs/laws.md, (I2)).
+
+    sigma+ = sigma - layer lam is 0 where that needs |lam| <= 1 (|sigma| <= layer: lam = sigma / layer);
+    elsewhere lam = sigma / |sigma|, the unit vector sigma+ points along.
+    """
+    norm = sp.sqrt(sum(z**2 for z in sigma))
+    return sigma.applyfunc(lambda z: sp.Piecewise((z / layer, norm <= layer), (z / norm, True)))
 
 
 @dataclass(frozen=True)
@@ -641,6 +671,12 @@ class Targets:
 
     def sw(self, z: sp.Expr) -> sp.Expr:
         return switching_target(self.switching, z, self.delta)
+
+    def sw_vector(self, sigma: sp.Matrix, layer: sp.Expr) -> sp.Matrix:
+        """sw of every entry of ``sigma``; ``implicit``: :func:`implicit_target` with ``layer`` = dt K."""
+        if self.switching == "implicit":
+            return implicit_target(sigma, layer)
+        return sigma.applyfunc(self.sw)
 
 
 _MEMO: dict[int, tuple[weakref.ref[Design], dict[str, Any]]] = {}

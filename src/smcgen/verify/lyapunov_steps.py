@@ -16,6 +16,7 @@ from .base import (
     N_SAMPLES,
     SEED,
     Check,
+    _in_layer,
     _sample_vectors,
     _sigma0,
     _steps,
@@ -87,7 +88,7 @@ def _v3_samples(d: Design) -> str:
     van = vv * rng.uniform(0, 3, N)
     kappa = (Gv if Gv > 0 else 1.0) * rng.uniform(1.001, 10, N)
     g = Gv / kappa
-    swv = _sw_np(sig, kname, delta)
+    swv = _sw_np(sig, kname, delta, van + mu)
     E0 = np.einsum("ki,ki->k", sig, w - (van + mu)[:, None] * swv) + g * (van - vv) * nsn
     E1 = -mu * nsn + nsn * nwn - van * np.einsum("ki,ki->k", sig, swv) + g * (van - vv) * nsn
     E2 = nwn * nsn - van * nsn + g * (van - vv) * nsn
@@ -102,7 +103,7 @@ def _v3_samples(d: Design) -> str:
     )
     conds = [(van < vv, ", all with v_a < v (the step replaces v_a - v by |v_a - v|)")]
     if kname != "sign":
-        conds.append(((np.abs(sig) < delta).any(axis=1), f", all inside the boundary layer delta = {delta:g}"))
+        conds.append(_in_layer(sig, kname, delta, van + mu))
     notes = _describe(steps, conds)
     notes += _describe(_steps([E0, E6], ["the conclusion V3'", "-Omega V3^0.5"], ["<="]), conds[:1]) or [
         "the conclusion V3' <= -Omega V3^0.5 holds on every sample"
@@ -206,7 +207,7 @@ def _v4_samples(d: Design) -> tuple[str, list[str]]:
     vp = ns / (eps - ns)
     k = eps / (eps - ns) ** 2
     sgn = np.sign(sig)
-    sdot = w - (vp + mu)[:, None] * _sw_np(sig, kname, delta)
+    sdot = w - (vp + mu)[:, None] * _sw_np(sig, kname, delta, vp + mu)
     T = np.einsum("ki,ki->k", sig, sdot) * (1 + vp * k / ns)  # exact V4' with v_psb(0) = 0
     P1 = np.einsum("ki,ki->k", sig, sdot) + vp * k * np.einsum("ki,ki->k", sgn, sdot)
     P2 = -mu * ns + nw * ns - vp * ns + vp * k * np.einsum("ki,ki->k", sgn, w - (vp + mu)[:, None] * sgn)
@@ -222,7 +223,7 @@ def _v4_samples(d: Design) -> tuple[str, list[str]]:
     )
     conds = [(vp < nw, ", all with v_psb < |w|"), (np.full(Ns, m > 1), f" (m = {m} > 1)")]
     if kname != "sign":
-        conds.append(((np.abs(sig) < delta).any(axis=1), f", all inside the boundary layer delta = {delta:g}"))
+        conds.append(_in_layer(sig, kname, delta, vp + mu))
     notes = _describe(steps, conds)
     notes += _describe(_steps([T, P6], ["the conclusion V4'", "-Xi V4^0.5"], ["<="]), conds[:1]) or [
         "the conclusion V4' <= -Xi V4^0.5 holds on every sample"

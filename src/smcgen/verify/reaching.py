@@ -18,6 +18,7 @@ from .base import (
     Check,
     _fmt,
     _given,
+    _in_layer,
     _sample_vectors,
     _short,
     _steps,
@@ -75,12 +76,16 @@ def sigma_dot_residual(d: Design, u: sp.Matrix, gain: sp.Expr) -> tuple[list[int
     omega, mu = d.sym["omega"], d.sym["mu"]
     sigma = _given(T.sigma, "sigma of (12)")
     sigdot = sdot + omega * _given(T.spow, "sig(s)^(a/b) of (12)")
-    target = -(gain + mu) * sigma.applyfunc(T.sw) + T.w
+    target = -(gain + mu) * T.sw_vector(sigma, d.dt * (gain + mu)) + T.w
     return identity_residual(sigdot - target, env=env)
 
 
 def _swname(d: Design) -> str:
     kind = d.spec.controller.switching
+    if kind == "implicit":
+        return (
+            "lam (the implicit multiplier of (I3): sigma / max(|sigma|, dt K), the spec's switching; sgn in the paper)"
+        )
     return "sgn(sigma)" if kind == "sign" else f"{kind}(sigma/delta) (the spec's switching; sgn in the paper)"
 
 
@@ -182,7 +187,7 @@ def reaching_16(d: Design) -> Check:
     w = wdir * v * rng.uniform(0, 1, size=(N_SAMPLES, 1))
     w[:10] = wdir[:10] * v  # |w| = v exactly
     ns, nw = np.linalg.norm(sig, axis=1), np.linalg.norm(w, axis=1)
-    L0 = -np.einsum("ki,ki->k", sig, (v + mu) * _sw_np(sig, kname, delta) - w)
+    L0 = -np.einsum("ki,ki->k", sig, (v + mu) * _sw_np(sig, kname, delta, v + mu) - w)
     L1 = -(v - nw) * ns - mu * ns
     L2 = -mu * ns
     L3 = -math.sqrt(2) * mu * np.sqrt(0.5 * ns**2)
@@ -195,8 +200,9 @@ def reaching_16(d: Design) -> Check:
         return Check("reaching_16", "(16)", True, f"every step of (16) holds {base}", method="samples", kind="paper")
     parts = []
     for lab, mask in failed:
-        inside = bool((np.abs(sig[mask]) < delta).any(axis=1).all()) if kname != "sign" else False
-        cond = f", all with some |sigma_i| < delta = {delta:g} (inside the boundary layer)" if inside else ""
+        layer, how = _in_layer(sig[mask], kname, delta, v + mu)
+        inside = bool(layer.all()) if kname != "sign" else False
+        cond = how if inside else ""
         parts.append(f"{lab} fails on {int(mask.sum())} samples{cond}")
     return Check(
         "reaching_16",

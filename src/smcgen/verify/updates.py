@@ -30,6 +30,8 @@ def _switch(name: str, delta: float) -> Callable[[np.ndarray], np.ndarray]:
         return lambda z: np.clip(z / delta, -1.0, 1.0)
     if name == "tanh":
         return lambda z: np.tanh(z / delta)
+    if name == "implicit":
+        return np.sign  # not used: super-twisting's implicit z update is written out below (5.11, (I5)-(I7))
     raise ValueError(f"unknown switching function {name!r}")
 
 
@@ -111,7 +113,13 @@ def state_updates(d: Design) -> Check:
                 st = c.super_twisting
                 assert st is not None
                 z = xc[:m]
-                compare(np.concatenate([s_got, xcn]), np.concatenate([s, z - dt * float(st.k2) * sw(s)]), at)
+                k2 = float(st.k2)
+                if c.switching == "implicit":  # (I5)-(I6): lam = p / max(|p|, dt^2 k2) per channel, p = s + dt z
+                    pz = s + dt * z
+                    want_z = z - dt * k2 * np.where(np.abs(pz) <= dt**2 * k2, pz / (dt**2 * k2), np.sign(pz))
+                else:
+                    want_z = z - dt * k2 * sw(s)
+                compare(np.concatenate([s_got, xcn]), np.concatenate([s, want_z]), at)
             elif law == "reference":
                 rt = c.reference
                 assert rt is not None

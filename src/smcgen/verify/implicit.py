@@ -1,0 +1,161 @@
+"""CONTRACT.md 5.11: the implicit multiplier of every law satisfies its one-step inclusion (docs/laws.md, (I1)-(I7)).
+
+Whatever the spec's own switching, every artifact set carries switching code 3, so this check
+always runs: each law's expressions are evaluated (SymPy's ``lambdify``, the parameter vector with
+switching = 3) at random measurements and controller states, with sigma placed on both sides of
+the layer dt K and the sample time at dt and 10 dt of the first scenario.  At each point the
+nominal (w = 0) one-step prediction is formed *here*, from the spec's ODE text along the law's u and
+the targets of :mod:`smcgen.verify.base` (s of (4), sigma of (12)), not from the law module:
+
+* proposed laws (13), (21)-(24), (29): sigma' = s' + omega sig(s)^(a/b) along the ODEs; the
+  multiplier is lam = -sigma' / K with K = vhat + mu (the logged vhat), the prediction
+  sigma+ = sigma + dt sigma'.  Needed: |lam| <= 1; lam = sigma+/|sigma+| where sigma+ != 0 (I1).
+* the method of [1]: sigma_r' = zeta' + (e/beta)|zeta'|^(e-1) zeta'' per channel, lam_i =
+  -sigma_r,i' / ((e/beta)|zeta'_i|^(e-1) K): the inclusion channel by channel (I4).
+* super-twisting (5.1): lam = (z - z+) / (dt k2), s+ = s + dt s' along the ODEs; needed
+  lam in Sgn(s+) per channel and s' = -k1 sig(s+)^(1/2) + z+ (I5).
+
+A multiplier that misses the inclusion (a wrong layer, the explicit sgn, a sign) fails: sigma+ is
+then not 0 where |lam| < 1, or lam is not the sign of sigma+ where it is not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy as sp
+
+from ..design import Design
+from .base import SEED, Check, check, lambdify, memo, numeric_values, targets
+from .reaching import _sdot
+
+#: sigma+ counts as 0 below ZERO_TOL (1 + |sigma|) (the cancellation sigma - dt K lam of doubles)
+ZERO_TOL = 1e-9
+#: |lam| <= 1 + TOL and |lam - sigma+/|sigma+|| <= TOL
+TOL = 1e-7
+N_POINTS = 40
+
+
+def _spow(z: np.ndarray, e: float) -> np.ndarray:
+    return np.sign(z) * np.abs(z) ** e
+
+
+def _inclusion(lam: np.ndarray, nxt: np.ndarray, scale: float, ball: bool) -> tuple[float, bool]:
+    """The worst violation of lam in Sgn(nxt) (unit ball, or channel by channel), and whether nxt = 0 somewhere."""
+    groups = [np.arange(lam.size)] if ball else [np.array([i]) for i in range(lam.size)]
+    worst, zero = 0.0, False
+    for g in groups:
+        lg, ng = lam[g], nxt[g]
+        over = max(float(np.linalg.norm(lg)) - 1.0, 0.0)
+        nn = float(np.linalg.norm(ng))
+        if nn <= ZERO_TOL * (1.0 + scale):
+            zero = True
+            worst = max(worst, over)
+        else:
+            worst = max(worst, over, float(np.max(np.abs(lg - ng / nn))))
+    return worst, zero
+
+
+@check
+def implicit_inclusion_5_11(d: Design) -> Check:
+    """5.11: the implicit multiplier (switching code 3) solves lam in Sgn(sigma+) at sampled states, every law."""
+    from .artifacts import reference, state_point
+
+    eq = "CONTRACT 5.11, (I1)-(I7)"
+    spec, c = d.spec, d.spec.controller
+    pl = spec.plant
+    n, m = pl.n, pl.m
+    r = n - m
+    ref = reference(d)
+    vals = numeric_values(d)
+    p = np.array([float(vals[s]) if vals.get(s) is not None else 0.0 for s in ref.params])
+    p[ref.params.index(d.sym["switching"])] = 3.0  # the implicit branch, whatever the spec's switching
+    theta = {s: float(vals[s]) for s in pl.theta}
+    dyn = sp.Matrix(list(pl.dynamics)).xreplace(theta)
+    A11 = np.array(dyn[:r, :].jacobian(sp.Matrix(pl.x[:r])), float)
+    A12 = np.array(dyn[:r, :].jacobian(sp.Matrix(pl.x[r:])), float)
+    rhs = ref.rhs()
+    T = targets(d)
+    sdot_fn = memo(
+        d,
+        "implicit_sdot",
+        lambda: lambdify([*pl.x, *pl.u, *pl.w, *ref.params], list(_sdot(d)), modules="numpy"),
+    )
+    s_fn = memo(d, "implicit_s", lambda: lambdify([*pl.x, *ref.params], list(T.s), modules="numpy"))
+    sc = spec.scenario()
+    x0 = np.asarray(sc.x0, float)
+    scale = max(float(np.abs(x0).max(initial=0.0)), 0.1)
+    rng = np.random.default_rng(SEED + 511)
+    w0 = np.zeros(m)
+    worst, where = 0.0, ""
+    inside = outside = 0
+    for law, ex in d.laws.items():
+        fn = ref.law(law, False)
+        state = [str(s) for s in ex["state"]]
+        for j in range(N_POINTS):
+            dt = float(sc.dt) * (1.0, 10.0)[j % 2]
+            y = rng.standard_normal(n) * scale * (0.05, 0.5, 2.0)[j % 3]
+            xc = state_point(rng, state, j, scale)
+            s = np.array([float(v) for v in s_fn(*y, *p)])
+            if law in ("fixed", "adaptive"):
+                # place sigma = s + omega I at |sigma| / (dt K) log-uniform in [1e-2, 1e2]: both cases of (I3)
+                out = fn(y, xc, p, dt)
+                K = out[3 * m] + float(vals[d.sym["mu"]])
+                target = rng.standard_normal(m)
+                target *= dt * K * np.exp(rng.uniform(np.log(1e-2), np.log(1e2))) / np.linalg.norm(target)
+                xc[:m] = (target - s) / float(vals[d.sym["omega"]])
+            out = fn(y, xc, p, dt)
+            u = out[:m]
+            sig = out[2 * m : 3 * m]
+            sdot = np.array([float(v) for v in sdot_fn(*y, *u, *w0, *p)])
+            at = f"law {law} at y = {np.array2string(y, precision=4)}, dt = {dt:g}"
+            if law in ("fixed", "adaptive"):
+                a, b = c.exponent  # type: ignore[misc]
+                K = out[3 * m] + float(vals[d.sym["mu"]])
+                sigdot = sdot + float(vals[d.sym["omega"]]) * _spow(s, a / b)
+                lam, nxt = -sigdot / K, sig + dt * sigdot
+                err, zero = _inclusion(lam, nxt, float(np.linalg.norm(sig)), ball=True)
+            elif law == "reference":
+                rt = c.reference
+                assert rt is not None
+                e = rt.exponent[0] / rt.exponent[1]
+                G = np.array(rt.G.tolist(), float)
+                xdot = rhs(y, u, w0, p)
+                zd = G @ xdot[:r]
+                zdd = G @ (A11 @ xdot[:r] + A12 @ xdot[r:])
+                gain = e / float(rt.beta) * np.abs(zd) ** (e - 1) * (out[3 * m] + float(rt.eta))
+                sigdot = zd + e / float(rt.beta) * np.abs(zd) ** (e - 1) * zdd
+                lam = np.where(gain > 0, -sigdot / np.where(gain > 0, gain, 1.0), np.sign(sig))
+                nxt = sig + dt * sigdot
+                err, zero = _inclusion(lam, nxt, float(np.linalg.norm(sig)), ball=False)
+            else:  # super_twisting
+                st = c.super_twisting
+                assert st is not None
+                k1, k2 = float(st.k1), float(st.k2)
+                z, z_next = xc[:m], out[4 + 3 * m :]
+                lam, nxt = (z - z_next) / (dt * k2), s + dt * sdot
+                err, zero = _inclusion(lam, nxt, float(np.linalg.norm(s)), ball=False)
+                consistent = float(np.max(np.abs(sdot - (-k1 * _spow(nxt, 0.5) + z_next))))
+                err = max(err, consistent / (1.0 + float(np.max(np.abs(sdot)))))
+            inside += zero
+            outside += not zero
+            if not np.isfinite(err):
+                err = np.inf
+            if err > worst:
+                worst, where = (
+                    err,
+                    f"{at}: lam = {np.array2string(lam, precision=10)}, sigma+ = " + np.array2string(nxt, precision=10),
+                )
+    ok = worst <= TOL and inside > 0 and outside > 0
+    if ok:
+        detail = (
+            f"{inside + outside} evaluations of the laws {', '.join(d.laws)} with switching code 3 "
+            f"(dt = {float(sc.dt):g} "
+            f"and 10 dt): the multiplier solves the implicit inclusion lam in Sgn(sigma+) of the nominal one-step "
+            f"prediction (sigma+ from the spec's ODEs along u, w = 0): sigma+ = 0 with |lam| <= 1 at {inside} points, "
+            f"lam = sigma+/|sigma+| at {outside}; worst violation {worst:.2g} (need <= {TOL:g})"
+        )
+    elif worst > TOL:
+        detail = f"the implicit multiplier misses its inclusion by {worst:.3g}; {where}"
+    else:
+        detail = f"the samples did not reach both cases of the inclusion ({inside} with sigma+ = 0, {outside} without)"
+    return Check("implicit_inclusion_5_11", eq, ok, detail, residual=worst, method="samples", kind="design")
