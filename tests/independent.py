@@ -517,3 +517,161 @@ def summarize(res: dict, ctrl: dict) -> dict:
         "control_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))),
         "saturated_fraction": float(np.mean(np.any(u != res["u_cmd"], axis=1))),
     }
+
+
+# ---------------------------------------------------------------------------
+# CONTRACT.md 5.11: switching = "implicit" (docs/laws.md (I1)-(I7)), written from the inclusion
+# ---------------------------------------------------------------------------
+
+
+def implicit_multiplier(sigma: np.ndarray, layer: float) -> np.ndarray:
+    """lam in Sgn(sigma - layer lam) (unit ball): sigma / layer inside the ball |sigma| <= layer, else sigma / |sigma|."""
+    sigma = np.asarray(sigma, dtype=float)
+    norm = float(np.linalg.norm(sigma))
+    if norm <= layer:
+        return sigma / layer if layer > 0 else np.zeros_like(sigma)
+    return sigma / norm
+
+
+def implicit_channel_multiplier(sigma: np.ndarray, layers: np.ndarray) -> np.ndarray:
+    """lam_i in Sgn(sigma_i - layer_i lam_i), channel by channel (the method of [1]; super-twisting)."""
+    out = np.zeros(len(sigma))
+    for i, (z, g) in enumerate(zip(np.asarray(sigma, float), np.asarray(layers, float), strict=True)):
+        if abs(z) <= g:
+            out[i] = z / g if g > 0 else 0.0
+        else:
+            out[i] = math.copysign(1.0, z)
+    return out
+
+
+def implicit_super_twisting(s: np.ndarray, z: np.ndarray, dt: float, k1: float, k2: float) -> tuple:
+    """The backward-Euler super-twisting step (Brogliato, Polyakov, Efimov 2020), per channel, solved here.
+
+    s+ + dt k1 sig(s+)^(1/2) + dt^2 k2 lam = s + dt z with lam in Sgn(s+): solved for r = |s+|^(1/2)
+    by the quadratic formula. Returns (v, z+, s+) with v = -k1 sig(s+)^(1/2) + z+ (what u applies).
+    """
+    p = np.asarray(s, float) + dt * np.asarray(z, float)
+    thr = dt * dt * k2
+    lam = implicit_channel_multiplier(p, np.full(len(p), thr))
+    s_next = np.zeros(len(p))
+    for i, q in enumerate(p):
+        if abs(q) > thr:
+            c = abs(q) - thr
+            r = (-dt * k1 + math.sqrt((dt * k1) ** 2 + 4.0 * c)) / 2.0
+            s_next[i] = math.copysign(r * r, q)
+    z_next = np.asarray(z, float) - dt * k2 * lam
+    v = -k1 * np.sign(s_next) * np.sqrt(np.abs(s_next)) + z_next
+    return v, z_next, s_next
+
+
+def simulate_implicit(plant: Plant, ctrl: dict, scen: dict, law: str) -> dict:
+    """The loop of CONTRACT.md section 3 with switching = "implicit" (5.11): regulation, no limits, K = 1.
+
+    The laws fixed, adaptive, barrier (lam of (I3) with K = vhat + mu), reference (per channel with
+    g_i = dt (e/beta)|zeta'_i|^(e-1)(k + eta)) and super_twisting ((I5)-(I7)). Returns t, x, u, s, sigma,
+    vhat, mode and x_final.
+    """
+    n, m = plant.n, plant.m
+    n1 = n - m
+    A11, A12, A21, A22, B = plant.A11, plant.A12, plant.A21, plant.A22, plant.B
+    dt = float(scen["dt"])
+    N = int(round(float(scen["t_final"]) / dt))
+    x0 = np.asarray(scen["x0"], dtype=float)
+    dist = scen["disturbance"]
+    noise = noise_sequence(scen, N, n)
+    F = np.atleast_2d(np.asarray(ctrl["F"], dtype=float))
+    P = design_P(plant, ctrl)
+    A12TP = A12.T @ P
+    gamma = np.asarray(ctrl["gamma"], dtype=float).reshape(m)
+    x1_ref = np.asarray(ctrl["x1_ref"], float) if ctrl.get("x1_ref") is not None else x0[:n1]
+    ref2 = float(x1_ref @ x1_ref)
+    omega, mu = float(ctrl.get("omega", math.nan)), float(ctrl.get("mu", math.nan))
+    a_exp, b_exp = ctrl.get("exponent", (5, 3))
+    ab = a_exp / b_exp
+    eps = float(ctrl.get("epsilon", math.nan))
+    Gamma, sf = float(ctrl.get("Gamma", 0.0)), float(ctrl.get("switch_fraction", 0.0))
+    X = np.full((N + 1, n), np.nan)
+    X[0] = x0
+    U, S, SIG = np.full((N, m), np.nan), np.full((N, m), np.nan), np.full((N, m), np.nan)
+    VHAT, MODE = np.full(N, np.nan), np.zeros(N, dtype=int)
+    I, z = np.zeros(m), np.zeros(m)
+    va = float(ctrl.get("va0", 0.0))
+    mode = 1 if law == "barrier" else 0
+    kref = float(ctrl["reference"]["k0"]) if law == "reference" else 0.0
+    for k in range(N):
+        tk = k * dt
+        xk = X[k]
+        yk = xk + noise[k]
+        y1, y2 = yk[:n1], yk[n1:]
+        fk = plant.f(yk)
+        phi = -gamma * math.exp(-float(y1 @ y1) / ref2)
+        x1dot = A11 @ y1 + A12 @ y2
+        dphi = phi * (-2.0 * float(y1 @ x1dot) / ref2)
+        C1 = F - np.diag(phi) @ A12TP
+        s = C1 @ y1 + y2
+        model = (C1 @ A11 + A21 - np.diag(dphi) @ A12TP) @ y1 + (C1 @ A12 + A22) @ y2 + fk
+        if law == "super_twisting":
+            st = ctrl["super_twisting"]
+            v, z_next, _ = implicit_super_twisting(s, z, dt, float(st["k1"]), float(st["k2"]))
+            u = -np.linalg.solve(B, model - v)
+            S[k], SIG[k], VHAT[k] = s, s, float(np.linalg.norm(z))
+            z = z_next
+        elif law == "reference":
+            ref = ctrl["reference"]
+            G = np.atleast_2d(np.asarray(ref["G"], dtype=float))
+            beta, eta, rate = float(ref["beta"]), float(ref["eta"]), float(ref["rate"])
+            pq = ref["exponent"][0] / ref["exponent"][1]
+            zeta, zdot = G @ y1, G @ x1dot
+            sigma = zeta + _sig(zdot, pq) / beta
+            lam = implicit_channel_multiplier(sigma, dt * pq / beta * np.abs(zdot) ** (pq - 1) * (kref + eta))
+            u = np.linalg.solve(
+                G @ A12 @ B,
+                -beta / pq * _sig(zdot, 2.0 - pq)
+                - (kref + eta) * lam
+                - G @ A11 @ x1dot
+                - G @ A12 @ (A21 @ y1 + A22 @ y2 + fk),
+            )
+            S[k], SIG[k], VHAT[k] = zeta, sigma, kref
+            kref = kref + dt * rate * float(np.linalg.norm(sigma))
+        else:
+            sigma = s + omega * I
+            spow = np.sign(s) * np.abs(s) ** ab
+            nsig = float(np.linalg.norm(sigma))
+            guard = False
+            if law == "fixed":
+                vhat = float(ctrl["v"])
+            elif mode == 0:
+                vhat = va
+            elif nsig < eps:
+                vhat = nsig / (eps - nsig)
+            else:
+                guard = True
+                vhat = va if ctrl.get("guard", "readapt") == "readapt" else float(ctrl["v_max"])
+            lam = implicit_multiplier(sigma, dt * (vhat + mu))
+            u = -np.linalg.solve(B, model + omega * spow + (vhat + mu) * lam)
+            S[k], SIG[k], VHAT[k], MODE[k] = s, sigma, vhat, mode
+            I = I + dt * spow
+            if law in ("adaptive", "barrier"):
+                if mode == 0:
+                    va = va + dt * Gamma * nsig
+                    if sf > 0.0 and nsig <= sf * eps:
+                        mode = 1
+                elif guard and ctrl.get("guard", "readapt") == "readapt":
+                    mode = 0
+        U[k] = u
+        w1, w2, w4 = (np.asarray(dist(tt), dtype=float) for tt in (tk, tk + dt / 2, tk + dt))
+        k1_ = plant.rhs(xk, u, w1)
+        k2_ = plant.rhs(xk + dt / 2 * k1_, u, w2)
+        k3_ = plant.rhs(xk + dt / 2 * k2_, u, w2)
+        k4_ = plant.rhs(xk + dt * k3_, u, w4)
+        X[k + 1] = xk + dt / 6 * (k1_ + 2 * k2_ + 2 * k3_ + k4_)
+    return {
+        "t": np.arange(N) * dt,
+        "x": X[:N],
+        "x_final": X[N],
+        "u": U,
+        "s": S,
+        "sigma": SIG,
+        "vhat": VHAT,
+        "mode": MODE,
+    }

@@ -617,6 +617,9 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
                 spec=sf == sf0,
             )
         )
+    sw0 = str(ctl.get("switching", "sign"))
+    for sw in sorted({sw0, "implicit"}, key=lambda v: (v != sw0, v)):  # CONTRACT.md 5.11: no layer to choose
+        out.append(_c("switching", sw, f"switching = {sw}", {"switching": sw} if sw != sw0 else {}, spec=sw == sw0))
     c0 = float(c.plant_parameters["c"])
     for cv in sorted({c0, -0.2, -0.1, 0.0, 0.2}, key=lambda v: (v != c0, v)):
         out.append(_c("plant.c", cv, f"c = {cv:g}", {"plant.c": cv}, spec=cv == c0))
@@ -808,6 +811,8 @@ WHY = {
     "noise.seed": "one noise realisation is one sample of the claim",
     "guard": "what (24) does when |σ| ≥ ε is not in the paper; the guard is ours",
     "switch_fraction": "(22) reads 1; 0.5 was set to μ dt / ε at dt = 1 ms",
+    "switching": "the paper's sgn, or the implicit (backward-Euler) multiplier of CONTRACT.md 5.11, which needs "
+    "no boundary layer (docs/chattering.md)",
     "plant.c": "c of (34) is not given; the controller cancels f, so c acts through noise and sampling only",
 }
 

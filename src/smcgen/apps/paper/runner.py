@@ -60,6 +60,7 @@ from smcgen.pipeline import resolve_artifacts
 from smcgen.runtime import Artifacts, stale_reason
 from smcgen.simulator import SimulationResult, simulate
 
+from .chattering import run_chattering
 from .claims import OMEGA_OFF, Context, Study, claim_runs, conditions, evaluate, results_markdown
 from .compare import baselines, fair_comparison, fair_runs, figure_notes, side_by_side
 from .data import ABRUPT_WINDOW, PAPER_SPEC, SCENARIOS, SPEC_RESOURCE, TRUE_BOUND, packaged_spec
@@ -644,6 +645,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
             bar.set_postfix_str("tables", refresh=False)
             _write_tables(stage, store, plan)
             _write_claims(stage, store, ctx, study)
+            run_chattering(stage, art)  # chattering.md/json, figures/chattering.png (issue 24)
             bar.update(2)
             data = FigureData(
                 pairs={s: (store.results[a.key], store.results[b.key]) for s, (a, b) in FIGURE_RUNS.items()},
