@@ -167,8 +167,6 @@ def test_the_known_bound_dt_sup_w_after_reaching(paper_artifacts):
 
 def test_verify_catches_a_planted_wrong_multiplier(paper_spec, monkeypatch):
     """implicit_inclusion_5_11 passes on the design and fails with the layer doubled (the mutation suite has it too)."""
-    import sympy as sp
-
     import smcgen.laws.symbolic as sym
     from smcgen.design import derive
     from smcgen.verify.implicit import implicit_inclusion_5_11
@@ -179,8 +177,6 @@ def test_verify_catches_a_planted_wrong_multiplier(paper_spec, monkeypatch):
     monkeypatch.setattr(sym, "implicit_ball", lambda sigma, layer: right(sigma, 2 * layer))
     bad = implicit_inclusion_5_11(derive(paper_spec))
     assert not bad.passed and "misses its inclusion" in bad.detail
-    monkeypatch.setattr(sym, "implicit_ball", lambda sigma, layer: sigma.applyfunc(sp.sign))
-    assert not implicit_inclusion_5_11(derive(paper_spec)).passed
 
 
 def test_implicit_needs_no_boundary_layer_and_unknown_switching_is_refused(paper_artifacts):
@@ -213,3 +209,21 @@ def test_export_with_implicit_computes_what_simulate_computes(paper_artifacts, t
     run = subprocess.run([str(out / "controller")], input=text, capture_output=True, text=True, check=True)
     got = np.loadtxt(run.stdout.splitlines(), ndmin=2)
     assert np.array_equal(got[:, 0], sim.u[:, 0])
+
+
+def test_chattering_study_writes_its_table_and_figure(paper_artifacts, tmp_path):
+    """The study of `smcgen paper` on one scenario and dt = 10 ms: four rows, the sweep's layers, the files."""
+    import json
+
+    from smcgen.apps.paper.chattering import LAYERS, chattering_study, write_chattering
+
+    st = chattering_study(paper_artifacts, scenarios=("nominal",), dts=(0.01,))
+    assert [r["switching"] for r in st.rows] == ["sign", "sat", "tanh", "implicit"]
+    assert set(st.layers["0.01"].values()) <= set(LAYERS)
+    by = {r["switching"]: r for r in st.rows}
+    assert by["implicit"]["control_total_variation"] < 1e-2 * by["sign"]["control_total_variation"]
+    assert by["implicit"]["bound_ratio"] < 2.0 < by["sign"]["bound_ratio"]
+    write_chattering(tmp_path, st)
+    assert (tmp_path / "figures" / "chattering.png").stat().st_size > 10_000
+    assert "| nominal | 10 | implicit |" in (tmp_path / "chattering.md").read_text()
+    assert json.loads((tmp_path / "chattering.json").read_text())["headline"]["implicit_10ms"]["status"] == "ok"

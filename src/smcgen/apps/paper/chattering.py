@@ -93,7 +93,9 @@ def _after_reach(res: SimulationResult, mu: float) -> tuple[float | None, float 
     return float(res.t[k]), float(tail.max()) if tail.size else None
 
 
-def _row(res: SimulationResult, scenario: str, dt: float, switching: str, layer: float | None, mu: float) -> dict:
+def _row(
+    res: SimulationResult, scenario: str, dt: float, switching: str, layer: float | None, mu: float
+) -> dict[str, Any]:
     m = run_metrics(res)
     t_reach, sig_after = _after_reach(res, mu)
     w_sup = TRUE_BOUND.get(scenario, math.nan)
@@ -117,10 +119,12 @@ def _row(res: SimulationResult, scenario: str, dt: float, switching: str, layer:
     }
 
 
-def chattering_study(art: Artifacts, *, scenarios: tuple[str, ...] = SCENARIOS, dts: tuple[float, ...] = DTS) -> Any:
+def chattering_study(
+    art: Artifacts, *, scenarios: tuple[str, ...] = SCENARIOS, dts: tuple[float, ...] = DTS
+) -> ChatteringStudy:
     """Run the sweep of the layers (a process pool, fused engine) and the table's runs (fused, in this process)."""
     t0 = time.perf_counter()
-    mu = float(art.resolve(LAW, "nominal").controller.mu)
+    mu = float(art.resolve(LAW, "nominal").controller.mu or 0.0)
     sweep_runs: list[tuple[float, str, float, Run]] = [
         (dt, sw, d, make_run("nominal", LAW, **_overrides(dt, sw, d)))
         for dt in dts
@@ -133,9 +137,9 @@ def chattering_study(art: Artifacts, *, scenarios: tuple[str, ...] = SCENARIOS, 
     for dt in dts:
         chosen = {}
         for sw in ("sat", "tanh"):
-            rows = [(d, metrics[r.key]) for dt_, sw_, d, r in sweep_runs if dt_ == dt and sw_ == sw]
-            chosen[sw] = _best(rows)
-            for d, mt in rows:
+            layer_rows = [(d, metrics[r.key]) for dt_, sw_, d, r in sweep_runs if dt_ == dt and sw_ == sw]
+            chosen[sw] = _best(layer_rows)
+            for d, mt in layer_rows:
                 sweep_rows.append(
                     {
                         "dt": dt,
@@ -148,7 +152,7 @@ def chattering_study(art: Artifacts, *, scenarios: tuple[str, ...] = SCENARIOS, 
                     }
                 )
         layers[f"{dt:g}"] = chosen
-    rows = []
+    rows: list[dict[str, Any]] = []
     traces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for scen in scenarios:
         for dt in dts:
@@ -211,7 +215,8 @@ def _figure(study: ChatteringStudy, path: Path) -> None:
     a.set_xlabel("t [s]")
     a.set_ylabel("u")
     a.set_title("nominal, dt = 1 ms: u over 50 ms")
-    a.legend(fontsize=8)
+    if study.traces:
+        a.legend(fontsize=8)
     for sw in SWITCHINGS:
         rows = [r for r in study.rows if r["scenario"] == "nominal" and r["switching"] == sw]
         dts = [r["dt"] * 1e3 for r in rows]
