@@ -39,7 +39,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "derivation" / "plasma_torch.toml"
 MOVED = 1e-9
-SUITE = ["tests/test_against_independent.py"]
+SUITE = ["tests/test_against_independent.py", "tests/test_implicit.py"]
 
 
 @dataclass(frozen=True)

@@ -615,6 +615,11 @@ class Problem:
             self.switching = {"switching": "tanh", "boundary_layer": BOUNDARY_LAYER_FRACTION * float(eps)}
         elif method == "gradient" and self.spec_switching == "sat":
             log.info("--method gradient: the spec's sat switching is differentiable almost everywhere; tuned as it is")
+        elif method == "gradient" and self.spec_switching == "implicit":
+            log.info(
+                "--method gradient: the implicit multiplier sigma / max(|sigma|, dt K) is Lipschitz and smooth off "
+                "|sigma| = dt K (docs/tune.md); tuned as it is"
+            )
         self.fixed.update(self.switching)
         rv0 = art.resolve(self.law, self.scenarios[0], self.fixed)  # with the switching that is tuned
         for s in self.scenarios[1:]:
