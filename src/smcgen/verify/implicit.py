@@ -103,6 +103,13 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                 target = rng.standard_normal(m)
                 target *= dt * K * np.exp(rng.uniform(np.log(1e-2), np.log(1e2))) / np.linalg.norm(target)
                 xc[:m] = (target - s) / float(vals[d.sym["omega"]])
+            elif law == "super_twisting":
+                # place p = s + dt z at |p| / (dt^2 k2) log-uniform in [1e-2, 1e2]: both cases of (I6)
+                st = c.super_twisting
+                assert st is not None
+                target = rng.standard_normal(m)
+                scale_p = dt**2 * float(st.k2) * np.exp(rng.uniform(np.log(1e-2), np.log(1e2), size=m))
+                xc[:m] = (np.sign(target) * scale_p - s) / dt
             out = fn(y, xc, p, dt)
             u = out[:m]
             sig = out[2 * m : 3 * m]
@@ -134,7 +141,9 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                 z, z_next = xc[:m], out[4 + 3 * m :]
                 lam, nxt = (z - z_next) / (dt * k2), s + dt * sdot
                 err, zero = _inclusion(lam, nxt, float(np.linalg.norm(s)), ball=False)
-                consistent = float(np.max(np.abs(sdot - (-k1 * _spow(nxt, 0.5) + z_next))))
+                # s+ where it is 0 up to rounding taken as 0 (the square root would magnify the rounding)
+                landed = np.where(np.abs(nxt) <= ZERO_TOL * (1.0 + np.abs(s)), 0.0, nxt)
+                consistent = float(np.max(np.abs(sdot - (-k1 * _spow(landed, 0.5) + z_next))))
                 err = max(err, consistent / (1.0 + float(np.max(np.abs(sdot)))))
             inside += zero
             outside += not zero
@@ -145,7 +154,8 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                     err,
                     f"{at}: lam = {np.array2string(lam, precision=10)}, sigma+ = " + np.array2string(nxt, precision=10),
                 )
-    ok = worst <= TOL and inside > 0 and outside > 0
+    placed = any(law in d.laws for law in ("fixed", "adaptive", "super_twisting"))  # [1]'s sigma_r is not placed
+    ok = worst <= TOL and (not placed or (inside > 0 and outside > 0))
     if ok:
         detail = (
             f"{inside + outside} evaluations of the laws {', '.join(d.laws)} with switching code 3 "
