@@ -57,7 +57,9 @@ def _sigma_r_dot_residual(design) -> list[sp.Expr]:
     sigma, u = law["sigma"], law["u"]
     S = sp.Matrix(m, 1, lambda i, _j: sp.Symbol(f"S_{i}", real=True))  # the switching function's value
     sw = sigma.applyfunc(lambda z: switching_function(z, kind, delta))
-    u = u.xreplace({sw[i]: S[i] for i in range(m)})
+    # the law wraps sw in the implicit branch (switching code 3, CONTRACT 5.11): the value S stands for either
+    wrapped = {a: S[i] for a in u.atoms(sp.Piecewise) for i in range(m) if a.args[0][0] == sw[i]}
+    u = u.xreplace(wrapped).xreplace({sw[i]: S[i] for i in range(m)})
     assert not u.has(sp.Piecewise), "the reference u uses the switching function of sigma_r"
     x, w = sp.Matrix(plant.x), sp.Matrix(plant.w)
     # along the spec's ODEs, not the regular form
