@@ -32,6 +32,8 @@ from .reaching import _sdot
 ZERO_TOL = 1e-9
 #: |lam| <= 1 + TOL and |lam - sigma+/|sigma+|| <= TOL
 TOL = 1e-7
+#: points where cond_1(B(y)) exceeds this are skipped (counted in the detail)
+COND_MAX = 1e8
 N_POINTS = 40
 
 
@@ -87,7 +89,7 @@ def implicit_inclusion_5_11(d: Design) -> Check:
     rng = np.random.default_rng(SEED + 511)
     w0 = np.zeros(m)
     worst, where = 0.0, ""
-    inside = outside = 0
+    inside = outside = skipped = 0
     for law, ex in d.laws.items():
         fn = ref.law(law, False)
         state = [str(s) for s in ex["state"]]
@@ -110,6 +112,13 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                 target = rng.standard_normal(m)
                 scale_p = dt**2 * float(st.k2) * np.exp(rng.uniform(np.log(1e-2), np.log(1e2), size=m))
                 xc[:m] = (np.sign(target) * scale_p - s) / dt
+            # B(y) from the spec's ODEs (affine in u): where it is ill-conditioned (5.4: u is NaN below rcond 1e-12)
+            # the prediction formed here loses its digits, so the point says nothing about the multiplier
+            base = rhs(y, np.zeros(m), w0, p)[r:]
+            By = np.column_stack([rhs(y, np.eye(m)[j], w0, p)[r:] - base for j in range(m)])
+            if not np.all(np.isfinite(By)) or np.linalg.cond(By, 1) > COND_MAX:
+                skipped += 1
+                continue
             out = fn(y, xc, p, dt)
             u = out[:m]
             sig = out[2 * m : 3 * m]
@@ -163,6 +172,7 @@ def implicit_inclusion_5_11(d: Design) -> Check:
             f"and 10 dt): the multiplier solves the implicit inclusion lam in Sgn(sigma+) of the nominal one-step "
             f"prediction (sigma+ from the spec's ODEs along u, w = 0): sigma+ = 0 with |lam| <= 1 at {inside} points, "
             f"lam = sigma+/|sigma+| at {outside}; worst violation {worst:.2g} (need <= {TOL:g})"
+            + (f"; {skipped} points skipped where cond_1(B(y)) > {COND_MAX:g}" if skipped else "")
         )
     elif worst > TOL:
         detail = f"the implicit multiplier misses its inclusion by {worst:.3g}; {where}"
