@@ -79,6 +79,7 @@ class AdaptiveSuperTwisting(Law):
         "z -= dt beta_gain alpha sw(s)",
         "alpha += dt omega1 sqrt(gamma1/2) sign(|s| - band) above alpha_min, dt eta below",
     )
+    implicit: ClassVar[str | None] = "super_twisting"
 
     def state_names(self, m: int) -> list[str]:
         return [f"z{i + 1}" for i in range(m)] + [f"alpha{i + 1}" for i in range(m)]
@@ -103,6 +104,13 @@ class AdaptiveSuperTwisting(Law):
         u = -ctx.input_gain_inverse() * (ctx.model_part + sp.Matrix([alpha[i] * root[i] for i in range(m)]) - z)
         sw = s.applyfunc(ctx.switching)
         z_next = sp.Matrix([z[i] - dt * beta_gain * alpha[i] * sw[i] for i in range(m)])
+        # switching code 3 (CONTRACT.md 5.11): the implicit super-twisting step (docs/laws.md (I5)-(I7)) with the
+        # sample's gains k1 = alpha_k, k2 = beta_gain alpha_k held over the sample; alpha adapts as in 5.7
+        from .super_twisting import implicit_super_twisting
+
+        u_imp, z_imp = implicit_super_twisting(ctx, z, list(alpha), [beta_gain * a_ for a_ in alpha])
+        u = ctx.implicit(u, u_imp)
+        z_next = ctx.implicit(z_next, z_imp)
         rate = omega1 * sp.sqrt(gamma1 / 2)
         alpha_next = sp.Matrix(
             [
@@ -132,8 +140,21 @@ class AdaptiveSuperTwisting(Law):
         g = pt.controller.tables[self.table]
         m = pt.s.size
         z, alpha = pt.xc[:m], pt.xc[m : 2 * m]
-        z_next = z - pt.dt * float(g.beta_gain) * alpha * pt.sw(pt.s)
+        if pt.controller.switching == "implicit":  # (I5)-(I6) with k2 = beta_gain alpha_k per channel
+            k2 = float(g.beta_gain) * alpha
+            pz = pt.s + pt.dt * z
+            lam = np.where(np.abs(pz) <= pt.dt**2 * k2, pz / np.maximum(pt.dt**2 * k2, 1e-300), np.sign(pz))
+            z_next = z - pt.dt * k2 * lam
+        else:
+            z_next = z - pt.dt * float(g.beta_gain) * alpha * pt.sw(pt.s)
         rate = float(g.omega1) * np.sqrt(float(g.gamma1) / 2)
         grow = alpha + pt.dt * rate * np.sign(np.abs(pt.s) - float(g.band))
         alpha_next = np.where(alpha > float(g.alpha_min), grow, alpha + pt.dt * float(g.eta))
         return {"s": pt.s, "state_next": np.concatenate([z_next, alpha_next])}
+
+    def implicit_gains(self, table: Any, xc: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """k1 = alpha_k and k2 = beta_gain alpha_k per channel at controller state ``xc`` ((I5) with 5.7's gains)."""
+        import numpy as np
+
+        alpha = np.asarray(xc[m : 2 * m], float)
+        return alpha, float(table.beta_gain) * alpha

@@ -50,6 +50,7 @@ if TYPE_CHECKING:
     from .context import DesignContext
 
 __all__ = [
+    "IMPLICIT",
     "LOG_FIELDS",
     "PARAM_KINDS",
     "PARAM_ROLES",
@@ -70,6 +71,11 @@ PARAM_KINDS = ("positive", "nonneg", "positives", "matrix", "exponent")
 #: what a parameter is: an entry of ``p`` (a gain: overridable, tunable), the initial controller
 #: state only (overridable, not in ``p``) or structure baked into the generated code (not overridable)
 PARAM_ROLES = ("gain", "initial", "structural")
+#: the implicit inclusion of switching code 3 (CONTRACT.md 5.11) a law's multiplier solves, as
+#: ``verify``'s ``implicit_inclusion_5_11`` forms it: on sigma of (12) in the unit ball (the proposed laws, (I1)-(I3)),
+#: channel by channel on [1]'s sigma_r ((I4)), or the implicit super-twisting step on s ((I5)-(I7);
+#: the law gives its per-channel gains with :meth:`Law.implicit_gains`)
+IMPLICIT = ("ball", "channels", "super_twisting")
 #: the analysis of the sampled band (17)-(24) that ``quasi_sliding_band`` runs for a law: the fixed
 #: gain v, the adaptive gain with the switch (22), the barrier phase from t = 0; None: not applicable
 QUASI_SLIDING = ("bound", "switch", "barrier_phase")
@@ -259,6 +265,8 @@ class Law:
     closed_loop: ClassVar[ClosedLoop | None] = None
     #: the controller-state updates as ``state_updates``' detail words them ("z -= dt k2 sw(s)")
     update_text: ClassVar[tuple[str, ...]] = ()
+    #: the one-step inclusion its switching code 3 solves (:data:`IMPLICIT`; CONTRACT.md 5.11, docs/laws.md)
+    implicit: ClassVar[str | None] = None
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -298,6 +306,10 @@ class Law:
         contract defines by a formula); ``state_updates`` compares them with the generated functions.
         """
         raise NotImplementedError(f"law {self.name!r} declares no update semantics (Law.update_reference)")
+
+    def implicit_gains(self, table: Any, xc: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """k1 and k2 per channel at ``xc`` (``implicit == "super_twisting"`` only)."""
+        raise NotImplementedError(f"law {self.name!r} has no super-twisting gains")
 
     def parse_table(self, raw: Any, controller: Mapping[str, Any], m: int, r: int) -> LawTable:
         """``[controller.<table>]`` validated by :attr:`params` (defaults filled in; SpecError naming the key).

@@ -52,7 +52,7 @@ def core(ctx: DesignContext) -> NtsmCore:
         return cached
     import sympy as sp
 
-    from .symbolic import spow
+    from .symbolic import implicit_ball, spow
 
     c = ctx.spec.controller
     assert c.exponent is not None  # available() checked it
@@ -65,6 +65,8 @@ def core(ctx: DesignContext) -> NtsmCore:
     sigma = ctx.s + omega * I  # (12), I = int_0^t s^(a/b)
     nsig = sp.sqrt(sum(z**2 for z in sigma))
     sw = sigma.applyfunc(ctx.switching)
+    # switching code 3 (CONTRACT.md 5.11): the backward-Euler multiplier of sigma+ = sigma - dt K lam, K = vhat + mu
+    sw = ctx.implicit(sw, implicit_ball(sigma, ctx.dt * (vhat + mu)))
     inner = ctx.model_part + omega * sp_ + (vhat + mu) * sw
     u_vhat = -ctx.input_gain_inverse() * inner
     out = NtsmCore(I, va, mode, vhat, sp_, sigma, nsig, sw, u_vhat, nsig / (eps - nsig))
@@ -78,6 +80,7 @@ class ProposedLaw(Law):
     surface_parameters: ClassVar[tuple[str, ...]] = PROPOSED_PARAMETERS
     requires: ClassVar[tuple[str, ...]] = PROPOSED_KEYS
     paper: ClassVar[bool] = True
+    implicit: ClassVar[str | None] = "ball"
     initial_mode: ClassVar[float] = 0.0
     #: v_a adapts by (23) in mode 0 (laws adaptive, barrier); law fixed keeps v_a
     adapts: ClassVar[bool] = False

@@ -28,7 +28,40 @@ if TYPE_CHECKING:
     from .base import UpdatePoint
     from .context import DesignContext
 
-__all__ = ["SuperTwisting"]
+__all__ = ["SuperTwisting", "implicit_super_twisting"]
+
+
+def implicit_super_twisting(ctx: DesignContext, z: Any, k1: Any = None, k2: Any = None) -> tuple[Any, Any]:
+    """u and z_{k+1} of the implicit super-twisting step (Brogliato, Polyakov, Efimov, IEEE TAC 2020), closed form.
+
+    Per channel, with h = dt and the nominal one-step prediction of the loop s' = v + w held over the
+    sample (the model part cancelled), the backward-Euler step
+
+        s+ = s + h (-k1 sig(s+)^(1/2) + z+),   z+ = z - h k2 lam,   lam in Sgn(s+)              (I5)
+
+    gives with p = s + h z:  lam = p / max(|p|, h^2 k2);  s+ = 0 where |p| <= h^2 k2, else
+    s+ = sign(p) r^2 with r = (-h k1 + sqrt(h^2 k1^2 + 4 (|p| - h^2 k2))) / 2, the root >= 0 of
+    r^2 + h k1 r = |p| - h^2 k2 (I6).  The control applies v = -k1 sig(s+)^(1/2) + z+ over the sample:
+
+        u = -B^-1 [model part + k1 sign(p) r - z+],   z_{k+1} = z+                            (I7)
+    """
+    import sympy as sp
+
+    from .symbolic import implicit_channels
+
+    h, m = ctx.dt, ctx.m
+    # the gains per channel: the law's constants (super_twisting), or the adapted ones held over the sample
+    g1 = [ctx.sym["super_twisting.k1"]] * m if k1 is None else list(k1)
+    g2 = [ctx.sym["super_twisting.k2"]] * m if k2 is None else list(k2)
+    pred = ctx.s + h * z
+    thr = [h**2 * g for g in g2]
+    lam = implicit_channels(pred, sp.Matrix(thr))
+    z_next = sp.Matrix([z[i] - h * g2[i] * lam[i] for i in range(m)])
+    excess = [sp.Max(sp.Abs(q) - t, 0, evaluate=False) for q, t in zip(pred, thr, strict=True)]
+    r = [(-h * g + sp.sqrt(h**2 * g**2 + 4 * ex)) / 2 for g, ex in zip(g1, excess, strict=True)]
+    root = sp.Matrix([g1[i] * sp.sign(pred[i]) * r[i] for i in range(m)])
+    u = -ctx.input_gain_inverse() * (ctx.model_part + root - z_next)
+    return u, z_next
 
 
 def _target(d: Any, ex: LawExpressions, s: Any) -> Any:
@@ -62,6 +95,7 @@ class SuperTwisting(Law):
         listed_when_absent=True,
     )
     update_text: ClassVar[tuple[str, ...]] = ("z -= dt k2 sw(s)",)
+    implicit: ClassVar[str | None] = "super_twisting"
 
     def state_names(self, m: int) -> list[str]:
         return [f"z{i + 1}" for i in range(m)]
@@ -73,9 +107,23 @@ class SuperTwisting(Law):
         return list(range(m))  # z
 
     def update_reference(self, pt: UpdatePoint) -> dict[str, np.ndarray]:
-        """z_{k+1} = z_k - dt k2 sw(s_k) (CONTRACT.md 5.1); s logged as it is."""
+        """z_{k+1} = z_k - dt k2 sw(s_k) (CONTRACT.md 5.1); s logged as it is.  Implicit (5.11, (I5)-(I6)):
+        lam = p / max(|p|, dt^2 k2) per channel with p = s + dt z in place of sw(s)."""
+        import numpy as np
+
         k2 = float(pt.controller.tables[self.table].k2)
-        return {"s": pt.s, "state_next": pt.xc[: pt.s.size] - pt.dt * k2 * pt.sw(pt.s)}
+        z = pt.xc[: pt.s.size]
+        if pt.controller.switching == "implicit":
+            pz = pt.s + pt.dt * z
+            lam = np.where(np.abs(pz) <= pt.dt**2 * k2, pz / (pt.dt**2 * k2), np.sign(pz))
+            return {"s": pt.s, "state_next": z - pt.dt * k2 * lam}
+        return {"s": pt.s, "state_next": z - pt.dt * k2 * pt.sw(pt.s)}
+
+    def implicit_gains(self, table: Any, xc: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """k1 and k2 per channel at controller state ``xc`` (verify's implicit inclusion, (I5))."""
+        import numpy as np
+
+        return np.full(m, float(table.k1)), np.full(m, float(table.k2))
 
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
@@ -88,6 +136,11 @@ class SuperTwisting(Law):
         root = s.applyfunc(lambda e: spow(e, sp.Rational(1, 2)))
         u = -ctx.input_gain_inverse() * (ctx.model_part + k1 * root - z)
         z_next = z - ctx.dt * k2 * s.applyfunc(ctx.switching)
+        # switching code 3 (CONTRACT.md 5.11): the implicit super-twisting of Brogliato, Polyakov and Efimov
+        # (docs/laws.md, (I5)-(I7)); u and z_next as a whole get the extra branch, so codes 0-2 keep their bits
+        u_imp, z_imp = implicit_super_twisting(ctx, z)
+        u = ctx.implicit(u, u_imp)
+        z_next = ctx.implicit(z_next, z_imp)
         return {
             "state": list(z),
             "u": u,

@@ -92,6 +92,9 @@ from .discrete import (
 from .closed_loop import (
     CLOSED_LOOP_CHECKS as CLOSED_LOOP_CHECKS,
 )
+from .implicit import (
+    implicit_inclusion_5_11 as implicit_inclusion_5_11,
+)
 from .input_gain import (
     input_gain_rcond_5_4 as input_gain_rcond_5_4,
 )

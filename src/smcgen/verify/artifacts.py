@@ -587,6 +587,7 @@ IDENTITIES = frozenset(
         "sigma_dot_21",
         "sigma_dot_29",
         "switch_rule_22",
+        "implicit_inclusion_5_11",
         "state_updates",
     }
     # each law's own closed loop (smcgen.verify.closed_loop): super_twisting_5_1, ...

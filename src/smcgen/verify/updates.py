@@ -34,6 +34,8 @@ def _switch(name: str, delta: float) -> Callable[[np.ndarray], np.ndarray]:
         return lambda z: np.clip(z / delta, -1.0, 1.0)
     if name == "tanh":
         return lambda z: np.tanh(z / delta)
+    if name == "implicit":
+        return np.sign  # not used: super-twisting's implicit z update is written out below (5.11, (I5)-(I7))
     raise ValueError(f"unknown switching function {name!r}")
 
 
