@@ -79,7 +79,7 @@ class AdaptiveSuperTwisting(Law):
         "z -= dt beta_gain alpha sw(s)",
         "alpha += dt omega1 sqrt(gamma1/2) sign(|s| - band) above alpha_min, dt eta below",
     )
-    implicit: ClassVar[str | None] = "super_twisting"
+    implicit: ClassVar[str | None] = "twisting"
 
     def state_names(self, m: int) -> list[str]:
         return [f"z{i + 1}" for i in range(m)] + [f"alpha{i + 1}" for i in range(m)]

@@ -75,7 +75,7 @@ PARAM_ROLES = ("gain", "initial", "structural")
 #: ``verify``'s ``implicit_inclusion_5_11`` forms it: on sigma of (12) in the unit ball (the proposed laws, (I1)-(I3)),
 #: channel by channel on [1]'s sigma_r ((I4)), or the implicit super-twisting step on s ((I5)-(I7);
 #: the law gives its per-channel gains with :meth:`Law.implicit_gains`)
-IMPLICIT = ("ball", "channels", "super_twisting")
+IMPLICIT = ("ball", "channels", "twisting")
 #: the analysis of the sampled band (17)-(24) that ``quasi_sliding_band`` runs for a law: the fixed
 #: gain v, the adaptive gain with the switch (22), the barrier phase from t = 0; None: not applicable
 QUASI_SLIDING = ("bound", "switch", "barrier_phase")
@@ -308,7 +308,7 @@ class Law:
         raise NotImplementedError(f"law {self.name!r} declares no update semantics (Law.update_reference)")
 
     def implicit_gains(self, table: Any, xc: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-        """k1 and k2 per channel at ``xc`` (``implicit == "super_twisting"`` only)."""
+        """k1 and k2 per channel at ``xc`` (``implicit == "twisting"`` only)."""
         raise NotImplementedError(f"law {self.name!r} has no super-twisting gains")
 
     def parse_table(self, raw: Any, controller: Mapping[str, Any], m: int, r: int) -> LawTable:

@@ -95,7 +95,7 @@ class SuperTwisting(Law):
         listed_when_absent=True,
     )
     update_text: ClassVar[tuple[str, ...]] = ("z -= dt k2 sw(s)",)
-    implicit: ClassVar[str | None] = "super_twisting"
+    implicit: ClassVar[str | None] = "twisting"
 
     def state_names(self, m: int) -> list[str]:
         return [f"z{i + 1}" for i in range(m)]

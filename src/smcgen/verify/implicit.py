@@ -111,7 +111,7 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                 target = rng.standard_normal(m)
                 target *= dt * K * np.exp(rng.uniform(np.log(1e-2), np.log(1e2))) / np.linalg.norm(target)
                 xc[:m] = (target - s) / float(vals[d.sym["omega"]])
-            elif kind == "super_twisting":
+            elif kind == "twisting":
                 # place p = s + dt z at |p| / (dt^2 k2) log-uniform in [1e-2, 1e2]: both cases of (I6)
                 if "alpha1" in state:  # adapted gains: positive (alpha > 0 by 5.7)
                     xc[m : 2 * m] = np.abs(xc[m : 2 * m]) + 0.1
@@ -168,7 +168,7 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                     err,
                     f"{at}: lam = {np.array2string(lam, precision=10)}, sigma+ = " + np.array2string(nxt, precision=10),
                 )
-    placed = any(REGISTRY[law].implicit in ("ball", "super_twisting") for law in d.laws)  # [1]'s is not placed
+    placed = any(REGISTRY[law].implicit in ("ball", "twisting") for law in d.laws)  # [1]'s is not placed
     ok = worst <= TOL and (not placed or (inside > 0 and outside > 0))
     if ok:
         detail = (
