@@ -181,7 +181,8 @@ class FusedHorizon:
         self.step = step_function(art, st)
         self.backend = art.backend
         man = art.manifest
-        per_sample = [3, 4] + [6 + i for i, (_, _, each) in enumerate(st.extra_inputs(art.n, art.m)) if each]
+        extra = st.extra_inputs(art.n, art.m, self.step.size1_in(2))
+        per_sample = [3, 4] + [6 + i for i, (_, _, each) in enumerate(extra) if each]
         self.per_sample = tuple(per_sample)
         if st.base:
             step_name = man["laws"][st.function]["step"]

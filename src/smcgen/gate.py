@@ -65,7 +65,7 @@ RESIDUAL_TOL = 1e-9
 #: scenario keys an override may set (the rest are expressions: structural)
 SCENARIO_OVERRIDES = (
     "t_final", "dt", "x0", "noise", "noise.power", "noise.sample_time", "noise.seed", "plant_substeps",
-    "u_max", "du_max",
+    "u_max", "du_max", "delay", "actuator_tau",
 )  # fmt: skip
 #: controller keys that are structure baked into the generated code
 STRUCTURAL = {"exponent": "the exponents a/b are part of the generated code", "law": "choose the law with --law"}
@@ -100,6 +100,9 @@ class Resolved:
     values: dict[str, Any] = field(repr=False)  # every parameter by its manifest name, as packed
     reference: dict[str, Any] | None = None  # the scenario's reference (the manifest's entry; CONTRACT.md 5.2)
     theta: np.ndarray | None = None  # the plant parameters in the order of the generated functions
+    #: CONTRACT.md 5.8: the simulated plant's parameter vector (p with the true plant's values), None: the model's
+    p_true: np.ndarray | None = None
+    scales: tuple[float, ...] | None = None  # CONTRACT.md 5.9: [plant] scales
 
     @property
     def tracks(self) -> bool:
@@ -162,6 +165,7 @@ def _known_keys(raw: dict[str, Any]) -> list[str]:
         if isinstance(ctrl.get(table), dict):
             keys += [f"{table}.{k}" for k in sorted(ctrl[table]) if k != "exponent"]
     keys += [f"plant.{k}" for k in raw["plant"].get("parameters", {})]
+    keys += [f"true_plant.{k}" for k in raw["plant"].get("parameters", {})]
     keys += [f"scenario.{k}" for k in SCENARIO_OVERRIDES]
     return keys
 
@@ -208,6 +212,14 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
                     f"{key}: the plant has no parameter {'.'.join(path[1:])!r}; its parameters are {sorted(params)}"
                 )
             params[path[1]] = value
+        elif head == "true_plant":  # CONTRACT.md 5.8: the simulated plant alone
+            if len(path) != 2 or path[1] not in params:
+                raise SpecError(
+                    f"{key}: the plant has no parameter {'.'.join(path[1:])!r}; its parameters are {sorted(params)}"
+                )
+            true = scen.get("true_plant", {})
+            scen["true_plant"] = dict(true) if isinstance(true, dict) else {}
+            scen["true_plant"][path[1]] = value
         elif head == "scenario":
             sub = ".".join(path[1:])
             if sub not in SCENARIO_OVERRIDES:
@@ -557,7 +569,9 @@ def _resolve(
         else:
             r0, _ = man.deserialize(ref_entry["function"])(0.0, theta)
             ref0 = np.asarray(r0, float).ravel().tolist()
-    sc = rules.scenario_values(scen_name, raw["scenario"][scen_name], n, m, c.x1_ref is not None, ref0)
+    sc = rules.scenario_values(
+        scen_name, raw["scenario"][scen_name], n, m, c.x1_ref is not None, ref0, tuple(plant_values)
+    )
     law_obj = get_law(law_name)
     if not law_obj.available(c):
         raise SpecError(f"--law {law_name}: the controller table no longer has what the law needs")
@@ -629,6 +643,12 @@ def _resolve(
             "(use --force to run anyway; summary.json will say so)"
         )
     xc0 = np.array(law_obj.initial_state(m, values), float)
+    p_true = None
+    if sc.true_plant:  # CONTRACT.md 5.8: the model's parameters with the true plant's values in their place
+        p_true = p.copy()
+        for k, v in sc.true_plant:
+            _pack_entry(man, p_true, f"plant.{k}", v)
+        p_true.flags.writeable = False
     p.flags.writeable = False
     xc0.flags.writeable = False
     return Resolved(
@@ -645,6 +665,8 @@ def _resolve(
         values=values,
         reference=None if ref_entry is None else dict(ref_entry),
         theta=theta,
+        p_true=p_true,
+        scales=rules.plant_scales(raw["plant"], n),
     )
 
 

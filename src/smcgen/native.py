@@ -202,7 +202,21 @@ def sample_function(
         S.sym("dt"),
         S.sym("nz", n),
     )
-    extras = [S.sym(name, size) for name, size in extra]
+    # per-sample inputs (ref) stay one argument each; the constant ones (lim, and for CONTRACT.md 5.8 pt
+    # and tau) are one argument ``lim`` of the C loop, split here into the step's inputs
+    per = [(nm, sz) for nm, sz in extra if nm == "ref"]
+    const = [(nm, sz) for nm, sz in extra if nm != "ref"]
+    if len(const) <= 1:
+        extras = [S.sym(name, size) for name, size in extra]
+        step_extras = extras
+        arg_names = [name for name, _ in extra]
+    else:
+        refs = [S.sym(name, size) for name, size in per]
+        lim = S.sym("lim", sum(sz for _, sz in const))
+        offsets = np.cumsum([0] + [sz for _, sz in const])
+        step_extras = refs + [lim[int(a) : int(b)] for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+        extras = [*refs, lim]
+        arg_names = [name for name, _ in per] + ["lim"]
     h = dt / K
 
     def w_at(t: Any) -> Any:
@@ -215,8 +229,8 @@ def sample_function(
     stages = [w0]
     for j in range(K):
         stages += [w_at(((k * K + j) + 0.5) * h), w_at((k * K + j + 1) * h)]
-    x_next, xc_next, log = step(x, xc, p, ca.vertcat(*stages), nz, dt, *extras)
-    names = ["x", "xc", "p", "theta", "amp", "freq", "w0", "k", "dt", "nz", *(name for name, _ in extra)]
+    x_next, xc_next, log = step(x, xc, p, ca.vertcat(*stages), nz, dt, *step_extras)
+    names = ["x", "xc", "p", "theta", "amp", "freq", "w0", "k", "dt", "nz", *arg_names]
     return ca.Function(f"{step.name()}_sample", [x, xc, p, theta, amp, freq, w0, k, dt, nz, *extras],
                        [x_next, xc_next, log, stages[-1]], names, ["x_next", "xc_next", "log", "w_end"])  # fmt: skip
 
@@ -359,14 +373,15 @@ class NativeHorizon:
                 return build_step(man, st)
 
         fw = man.deserialize(w_function)
-        extra = st.extra_inputs(n, m)
+        step = specialise(source(), coded)
+        extra = st.extra_inputs(n, m, step.size1_in(2))
         self.n, self.m, self.K = n, m, st.substeps
 
-        fs = sample_function(specialise(source(), coded), fw, n, m, self.K, [(nm, sz) for nm, sz, _ in extra])
+        fs = sample_function(step, fw, n, m, self.K, [(nm, sz) for nm, sz, _ in extra])
         self.coded = coded
         self.nc, self.nlog = fs.size1_in(1), fs.size1_out(2)
         self.nref = sum(size for nm, size, _ in extra if nm == "ref")
-        self.nlim = sum(size for nm, size, _ in extra if nm == "lim")
+        self.nlim = sum(size for nm, size, _ in extra if nm != "ref")  # the constant inputs, one vector
         driver = _DRIVER.format(
             n=n, m=m, nc=self.nc, nlog=self.nlog, nref=self.nref, nlim=self.nlim,
             sample=fs.name(), wname=fw.name(), smc_w=_smc_w(fw),

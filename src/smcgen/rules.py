@@ -41,11 +41,13 @@ __all__ = [
     "NoiseValues",
     "ReferenceValues",
     "ScenarioValues",
+    "SettleValues",
     "SuperTwistingValues",
     "check_keys",
     "controller_values",
     "name",
     "number",
+    "plant_scales",
     "plant_substeps",
     "scenario_values",
 ]
@@ -81,7 +83,12 @@ CONTROLLER_KEYS = {
     "switch_fraction", "guard", "v_max", "x1_ref", "switching", "boundary_layer", "reference",
     "super_twisting", "anti_windup",
 }  # fmt: skip
-SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps", "u_max", "du_max", "reference"}
+SCENARIO_KEYS = {"t_final", "dt", "x0", "disturbance", "noise", "plant_substeps", "u_max", "du_max", "reference",
+                 "true_plant", "delay", "actuator_tau", "settle"}  # fmt: skip
+#: CONTRACT.md 5.8: whole samples of input delay at most (the delay line is part of the compiled step's state)
+MAX_DELAY = 1000
+#: CONTRACT.md 5.9: the keys of [scenario.X.settle]
+SETTLE_KEYS = {"band", "fraction", "window"}
 #: relative tolerance of the numeric check of a reference against the x1 equations (CONTRACT.md 5.2)
 REFERENCE_TOL = 1e-9
 #: plant RK4 steps per scenario, t_final / dt * plant_substeps: the disturbance is tabulated at every stage time
@@ -458,6 +465,19 @@ class NoiseValues:
 
 
 @dataclass(frozen=True)
+class SettleValues:
+    """``[scenario.X.settle]`` (CONTRACT.md 5.9): the settling bands and window of a scenario's verdict.
+
+    ``band``: n absolute band half-widths (the states' units); else ``fraction`` of each state's scale
+    (``[plant] scales`` or the peak |error| of the run).  ``window``: seconds at the end of the horizon.
+    """
+
+    band: tuple[float, ...] | None = None
+    fraction: float | None = None
+    window: float | None = None
+
+
+@dataclass(frozen=True)
 class ScenarioValues:
     """The numbers of one ``[scenario.NAME]`` table (its expressions are :mod:`smcgen.spec`'s)."""
 
@@ -469,6 +489,12 @@ class ScenarioValues:
     plant_substeps: int = 1  # K: RK4 steps of dt / K per controller sample (CONTRACT.md 5.5)
     u_max: tuple[float, ...] | None = None  # CONTRACT.md 5.3: |applied u_i| <= u_max_i
     du_max: tuple[float, ...] | None = None  # CONTRACT.md 5.3: |ubar_k,i - ubar_k-1,i| <= du_max_i
+    # CONTRACT.md 5.8: the simulated plant's own parameter values (name, value), a whole-sample delay of the
+    # applied input, a first-order actuator of time constants tau (m values)
+    true_plant: tuple[tuple[str, float], ...] = ()
+    delay: int = 0
+    actuator_tau: tuple[float, ...] | None = None
+    settle: SettleValues | None = None  # CONTRACT.md 5.9: [scenario.X.settle] (None: the defaults)
 
     @property
     def steps(self) -> int:
@@ -481,12 +507,19 @@ class ScenarioValues:
 
 
 def scenario_values(
-    name: str, raw: Any, n: int, m: int, x1_ref_given: bool, reference0: Sequence[float] | None = None
+    name: str,
+    raw: Any,
+    n: int,
+    m: int,
+    x1_ref_given: bool,
+    reference0: Sequence[float] | None = None,
+    parameters: Sequence[str] = (),
 ) -> ScenarioValues:
     """Validate the numbers of ``[scenario.<name>]`` (keys, t_final, dt, x0, noise, limits, sub-steps).
 
     ``reference0`` is x_r(0) where the scenario tracks a reference (CONTRACT.md 5.2): the default
-    x1_ref is then the x1 part of x0 - x_r(0).
+    x1_ref is then the x1 part of x0 - x_r(0).  ``parameters`` are the plant's parameter names (the
+    names ``true_plant`` may give, CONTRACT.md 5.8).
     """
     w = f"scenario.{name}"
     if not isinstance(raw, dict):
@@ -554,7 +587,76 @@ def scenario_values(
         tuple(float(v) for v in positive_vector(raw[key], f"{w}.{key}", m)) if key in raw else None
         for key in ("u_max", "du_max")
     ]
-    return ScenarioValues(name, t_final, dt, x0, noise, K, *limits)
+    plant5_8 = _true_plant_values(raw, w, m, steps, parameters)
+    settle = _settle_values(raw["settle"], f"{w}.settle", n, t_final) if "settle" in raw else None
+    return ScenarioValues(name, t_final, dt, x0, noise, K, *limits, *plant5_8, settle)
+
+
+def _true_plant_values(
+    raw: dict[str, Any], w: str, m: int, steps: int, parameters: Sequence[str]
+) -> tuple[tuple[tuple[str, float], ...], int, tuple[float, ...] | None]:
+    """``true_plant``, ``delay`` and ``actuator_tau`` of a scenario (CONTRACT.md 5.8)."""
+    true: tuple[tuple[str, float], ...] = ()
+    if "true_plant" in raw:
+        tp = raw["true_plant"]
+        if not isinstance(tp, dict):
+            raise SpecError(
+                f"{w}.true_plant: expected a table of plant parameter names and numbers, found {kind(tp)} {show(tp)}"
+            )
+        for key in tp:
+            if key not in parameters:
+                close = difflib.get_close_matches(str(key), list(parameters), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise SpecError(
+                    f"{w}.true_plant.{key}: not a plant parameter{hint}; expected one of {sorted(parameters)}"
+                )
+        true = tuple((str(k), float(number(v, f"{w}.true_plant.{k}"))) for k, v in tp.items())
+    delay = raw.get("delay", 0)
+    what = f"{w}.delay: expected an integer >= 0 (whole samples of input delay)"
+    if isinstance(delay, bool) or not isinstance(delay, int):
+        raise SpecError(f"{what}, found {kind(delay)} {show(delay)}")
+    if delay < 0:
+        raise SpecError(f"{what}, found {delay}")
+    if delay > MAX_DELAY or delay >= max(steps, 1):
+        raise SpecError(
+            f"{what} below the {steps:,} samples of the horizon and at most {MAX_DELAY} (the delay line is "
+            f"part of the compiled step's state), found {delay}"
+        )
+    tau = (
+        tuple(float(v) for v in positive_vector(raw["actuator_tau"], f"{w}.actuator_tau", m))
+        if "actuator_tau" in raw
+        else None
+    )
+    return true, delay, tau
+
+
+def plant_scales(raw_plant: dict[str, Any], n: int) -> tuple[float, ...] | None:
+    """``[plant] scales`` (CONTRACT.md 5.9): n numbers > 0, each state's scale in its own unit (None: not given)."""
+    if "scales" not in raw_plant:
+        return None
+    return tuple(float(v) for v in positive_vector(raw_plant["scales"], "plant.scales", n))
+
+
+def _settle_values(raw: Any, w: str, n: int, t_final: float) -> SettleValues:
+    """``[scenario.X.settle]``: band (n numbers > 0) or fraction (0 < f <= 1), window (0 < window <= t_final)."""
+    if not isinstance(raw, dict):
+        raise SpecError(f"{w}: expected a table {{band, fraction, window}}, found {kind(raw)} {show(raw)}")
+    check_keys(raw, w, SETTLE_KEYS, set())
+    if "band" in raw and "fraction" in raw:
+        raise SpecError(f"{w}: expected band (absolute) or fraction (of the scales), not both")
+    band = tuple(float(v) for v in positive_vector(raw["band"], f"{w}.band", n)) if "band" in raw else None
+    fraction = None
+    if "fraction" in raw:
+        fraction = float(positive(raw["fraction"], f"{w}.fraction"))
+        if fraction > 1:
+            raise SpecError(f"{w}.fraction: expected a number in (0, 1] (a share of each state's scale), found "
+                            f"{raw['fraction']!r}")  # fmt: skip
+    window = None
+    if "window" in raw:
+        window = float(positive(raw["window"], f"{w}.window"))
+        if window > t_final:
+            raise SpecError(f"{w}.window: expected at most t_final = {t_final:g} s, found {raw['window']!r}")
+    return SettleValues(band, fraction, window)
 
 
 def plant_substeps(value: Any, where: str, steps: int) -> int:

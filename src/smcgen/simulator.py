@@ -483,8 +483,9 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
     dt, N, m, K = sc.dt, sc.steps, art.m, sc.plant_substeps
     scen = art.scenario(sc.name)
     structure = structure_of(
-        art, rv.law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks
-    )
+        art, rv.law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks,
+        true_plant=rv.p_true is not None, delay=sc.delay, actuator=sc.actuator_tau is not None,
+    )  # fmt: skip
     xc0 = initial_state(structure, rv.xc0, m)
     floats = _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None)
     check_memory(N, floats)  # before the grids of this plan are allocated
@@ -502,6 +503,10 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
     if structure.limits:
         extras.append(limit_vector(sc.u_max, sc.du_max, m))
         limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
+    if structure.true_plant:  # CONTRACT.md 5.8: the simulated plant's parameter vector
+        extras.append(np.array(rv.p_true, float))
+    if structure.actuator:
+        extras.append(np.array(sc.actuator_tau, float))
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if native:
         run = _native(art, structure, scen["function"], rv.p, rv.theta, amplitude, frequency, sc.noise is not None)
@@ -543,7 +548,9 @@ def _native(
         N = len(NZ)
         X, LOG = nh.buffers(N)  # reused when the last run's result is gone
         ref = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 2), None)
-        lim = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 1), None)
+        # the constant inputs (limits, true plant, actuator) in one vector: the C loop's LIM (smcgen.native)
+        constants = [e for e in extras if e.ndim == 1]
+        lim = None if not constants else np.ascontiguousarray(np.concatenate(constants), float)
         nz = np.ascontiguousarray(NZ, float) if noisy else None
         pv = np.ascontiguousarray(p, float)
         failed = nh.run(x0, xc0, pv, th, amp, freq, nz, ref, lim, dt, N, bound, X, LOG)

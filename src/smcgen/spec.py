@@ -257,7 +257,7 @@ def _plant(raw: Any) -> Plant:
     _check_keys(
         raw,
         "plant",
-        {"states", "inputs", "disturbances", "parameters", "dynamics"},
+        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales"},
         {"states", "inputs", "disturbances", "dynamics"},
     )
     states = _names(raw["states"], "plant.states")
@@ -284,6 +284,7 @@ def _plant(raw: Any) -> Plant:
             f"limits and a reference (ucmd1..ucmd{m}, ref_<state>), found {clash[0]!r}"
         )
     dist = _names(raw["disturbances"], "plant.disturbances", m)
+    rules.plant_scales(raw, n)  # CONTRACT.md 5.9: validated here, read where a run's verdict is computed
     params_raw = raw.get("parameters", {})
     if not isinstance(params_raw, dict):
         raise SpecError(f"plant.parameters: expected a table of numbers, found {_kind(params_raw)} {_show(params_raw)}")
@@ -433,7 +434,7 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool, rf: Any = N
     if isinstance(raw, dict) and "reference" in raw:
         ref_exprs = _reference_expressions(w, raw["reference"], plant)
     ref0 = None if ref_exprs is None else reference_at_zero(ref_exprs, plant, f"{w}.reference")
-    nums = rules.scenario_values(name, raw, plant.n, plant.m, x1_ref_given, ref0)
+    nums = rules.scenario_values(name, raw, plant.n, plant.m, x1_ref_given, ref0, tuple(plant.parameters))
     dist = raw["disturbance"]
     if not isinstance(dist, list) or not all(isinstance(d, str) for d in dist):
         raise SpecError(f"{w}.disturbance: expected a list of {plant.m} expression strings, found {_show(dist)}")

@@ -61,37 +61,77 @@ class Structure:
     limits: bool = False  # CONTRACT.md 5.3: the plant receives the limited input ubar
     freeze: bool = False  # with limits: anti_windup = "freeze"
     track: bool = False  # CONTRACT.md 5.2: the law in the error e = y - x_r, input ref = [x_r, d/dt x2r]
+    # CONTRACT.md 5.8: the plant's rhs at its own parameter vector (input ``pt``), a delay line of D samples of
+    # the applied input, a first-order actuator (input ``tau``, state a integrated with x)
+    true_plant: bool = False
+    delay: int = 0
+    actuator: bool = False
 
     @property
     def base(self) -> bool:
         """The artifacts' own step serves it (CONTRACT.md section 3 as before)."""
-        return self.substeps == 1 and not self.limits and not self.track
+        return self.substeps == 1 and not self.limits and not self.track and not self.mismatch
+
+    @property
+    def mismatch(self) -> bool:
+        """The plant is not the model (CONTRACT.md 5.8): true parameters, a delay or an actuator."""
+        return self.true_plant or self.delay > 0 or self.actuator
 
     @property
     def controller_suffix(self) -> str:
         return ("_track" if self.track else "") + (("_lim_freeze" if self.freeze else "_lim") if self.limits else "")
 
     @property
+    def plant_suffix(self) -> str:
+        """The step name's part for CONTRACT.md 5.8 (empty without it)."""
+        return ("_true" if self.true_plant else "") + (f"_D{self.delay}" if self.delay else "") + (
+            "_act" if self.actuator else "")  # fmt: skip
+
+    @property
     def suffix(self) -> str:
-        return self.controller_suffix + (f"_K{self.substeps}" if self.substeps != 1 else "")
+        return self.controller_suffix + self.plant_suffix + (f"_K{self.substeps}" if self.substeps != 1 else "")
+
+    def plant_state(self, m: int) -> int:
+        """Numbers of the step's controller state after the controller's own: the delay line and the actuator."""
+        return self.delay * m + (m if self.actuator else 0)
 
     def disturbance_width(self, m: int) -> int:
         """Numbers of ``w`` per sample: the disturbance at the 2K + 1 stage times."""
         return (2 * self.substeps + 1) * m
 
-    def extra_inputs(self, n: int, m: int) -> list[tuple[str, int, bool]]:
-        """The inputs after ``dt`` of the controller and the step: ``(name, size, per sample)``."""
-        return [("ref", n + m, True)] * self.track + [("lim", 2 * m, False)] * self.limits
+    def extra_inputs(self, n: int, m: int, npar: int = 0) -> list[tuple[str, int, bool]]:
+        """The inputs after ``dt`` of the controller and the step: ``(name, size, per sample)``.
+
+        With a true plant (CONTRACT.md 5.8) ``pt``, the plant's parameter vector (``npar`` numbers, the
+        layout of ``p``), and with an actuator ``tau`` (m time constants) follow the controller's.
+        """
+        if self.true_plant and npar <= 0:
+            raise ValueError("extra_inputs: a true plant's input pt needs the size of p (npar)")
+        return ([("ref", n + m, True)] * self.track + [("lim", 2 * m, False)] * self.limits
+                + [("pt", npar, False)] * self.true_plant + [("tau", m, False)] * self.actuator)  # fmt: skip
 
 
 def structure_of(
-    art: Artifacts, law: str, substeps: int = 1, *, limits: bool = False, freeze: bool = False, track: bool = False
+    art: Artifacts,
+    law: str,
+    substeps: int = 1,
+    *,
+    limits: bool = False,
+    freeze: bool = False,
+    track: bool = False,
+    true_plant: bool = False,
+    delay: int = 0,
+    actuator: bool = False,
 ) -> Structure:
-    """The structure of a run of ``law`` (its generated functions), K plant sub-steps, actuator limits, tracking."""
+    """The structure of a run of ``law`` (its generated functions), K plant sub-steps, actuator limits, tracking,
+    and the plant that is not the model (CONTRACT.md 5.8)."""
     fn = art.law_entry(law)["function"]
     if track and f"{art.name}_controller_{fn}_track" not in art.manifest["functions"]:
         raise SpecError(f"--law {law}: the artifacts have no tracking functions (no scenario with a reference)")
-    return Structure(fn, int(substeps), bool(limits), bool(limits and freeze), bool(track))
+    return Structure(
+        fn, int(substeps), bool(limits), bool(limits and freeze), bool(track), bool(true_plant), int(delay),
+        bool(actuator),
+    )  # fmt: skip
 
 
 def log_fields(m: int, st: Structure) -> list[str]:
@@ -102,9 +142,11 @@ def log_fields(m: int, st: Structure) -> list[str]:
 
 
 def initial_state(st: Structure, xc0: Any, m: int) -> np.ndarray:
-    """The step's initial controller state: the law's, and with limits ubar_{-1} = 0 after it."""
+    """The step's initial controller state: the law's, with limits ubar_{-1} = 0 after it, then (CONTRACT.md 5.8)
+    the delay line (zeros: the plant receives 0 before the first D samples) and the actuator state a_0 = 0."""
     xc0 = np.asarray(xc0, float)
-    return np.concatenate([xc0, np.zeros(m)]) if st.limits else xc0
+    xc0 = np.concatenate([xc0, np.zeros(m)]) if st.limits else xc0
+    return np.concatenate([xc0, np.zeros(st.plant_state(m))]) if st.mismatch else xc0
 
 
 def limit_vector(u_max: Any, du_max: Any, m: int) -> np.ndarray:
@@ -186,38 +228,88 @@ def build_step(man: Manifest, st: Structure) -> ca.Function:
 
         (x[n], xc, p, w[(2K+1) m], nz[n], dt, *extra) -> (x_next, xc_next, log)
 
-    ``extra`` as :meth:`Structure.extra_inputs` (``lim`` with actuator limits).
+    ``extra`` as :meth:`Structure.extra_inputs` (``lim`` with actuator limits, ``pt`` and ``tau`` for the
+    plant that is not the model).  With CONTRACT.md 5.8 the controller state ``xc`` is the controller's,
+    then the delay line ``[ubar_{k-1}, ..., ubar_{k-D}]`` (D m numbers, newest first), then the actuator
+    state a (m numbers): the plant receives v_k = ubar_{k-D} (0 before the first D samples) through
+    a' = (v_k - a) / tau, integrated with x in the same RK4 (the plant's rhs at ``pt`` in place of p).
     """
     name, n, m = man.name, man.n, man.m
     ctrl = controller_function(man, st)
     rhs = man.deserialize(f"{name}_rhs")
-    npar, nc = ctrl.size1_in(2), ctrl.size1_in(1)
+    npar, ncc = ctrl.size1_in(2), ctrl.size1_in(1)
+    nc = ncc + st.plant_state(m)
     K = st.substeps
     S: Any = ca.SX if K <= UNROLL else ca.MX
     x, xc, p = S.sym("x", n), S.sym("xc", nc), S.sym("p", npar)
     w, nz, dt = S.sym("w", st.disturbance_width(m)), S.sym("nz", n), S.sym("dt")
-    extra = [S.sym(nm, size) for nm, size, _ in st.extra_inputs(n, m)]
-    u, xc_next, log = ctrl(x + nz, xc, p, dt, *extra)
+    names = [nm for nm, _, _ in st.extra_inputs(n, m, npar)]
+    extra = [S.sym(nm, size) for nm, size, _ in st.extra_inputs(n, m, npar)]
+    by_name = dict(zip(names, extra, strict=True))
+    ctrl_extra = [by_name[nm] for nm in ("ref", "lim") if nm in by_name]
+    v: Any = None  # with CONTRACT.md 5.8: the input the plant (or its actuator) receives
+    if not st.mismatch:
+        u, xc_next, log = ctrl(x + nz, xc, p, dt, *ctrl_extra)
+    else:
+        u, xcc_next, log = ctrl(x + nz, xc[:ncc], p, dt, *ctrl_extra)
+        tail = []
+        v = u
+        if st.delay:  # CONTRACT.md 5.8: the plant receives ubar_{k-D}; the line shifts by one sample
+            line = xc[ncc : ncc + st.delay * m]
+            v = line[(st.delay - 1) * m : st.delay * m]
+            tail.append(ca.vertcat(u, line[: (st.delay - 1) * m]))
+        xc_next = ca.vertcat(xcc_next, *tail)
     h = dt / K
-    if K <= UNROLL:
+    pp = by_name.get("pt", p)
+    if st.actuator:  # the augmented state [x; a], a' = (v - a) / tau, v held over the sample
+        tau = by_name["tau"]
+        a0 = xc[nc - m : nc]
+        xa = ca.vertcat(x, a0)
+        for j in range(K):
+            w0, wh, w1 = (w[(2 * j + c) * m : (2 * j + c + 1) * m] for c in range(3))
+            xa = _rk4_actuated(rhs, xa, v, w0, wh, w1, pp, h, tau, n)
+        x_next = xa[:n]
+        xc_next = ca.vertcat(xc_next, xa[n:])
+    elif K <= UNROLL:
+        uu = v if st.mismatch else u
         xk = x
         for j in range(K):
             w0, wh, w1 = (w[(2 * j + c) * m : (2 * j + c + 1) * m] for c in range(3))
-            xk = _rk4(rhs, xk, u, w0, wh, w1, p, h)
+            xk = _rk4(rhs, xk, uu, w0, wh, w1, pp, h)
         x_next = xk
     else:
+        uu = v if st.mismatch else u
         Wm = ca.reshape(w, m, 2 * K + 1)  # column c: w at stage time c h / 2 of the sample
         sub = _rk4_substep(rhs, n, m, npar).mapaccum("rk4_substeps", K)
-        X = sub(x, ca.repmat(u, 1, K), Wm[:, 0 : 2 * K : 2], Wm[:, 1 : 2 * K : 2], Wm[:, 2 : 2 * K + 1 : 2],
-                ca.repmat(p, 1, K), ca.repmat(h, 1, K))  # fmt: skip
+        X = sub(x, ca.repmat(uu, 1, K), Wm[:, 0 : 2 * K : 2], Wm[:, 1 : 2 * K : 2], Wm[:, 2 : 2 * K + 1 : 2],
+                ca.repmat(pp, 1, K), ca.repmat(h, 1, K))  # fmt: skip
         x_next = X[:, K - 1]
     return ca.Function(
         f"{name}_step_{st.function}{st.suffix}",
         [x, xc, p, w, nz, dt, *extra],
         [x_next, xc_next, log],
-        ["x", "xc", "p", "w", "nz", "dt", *(nm for nm, _, _ in st.extra_inputs(n, m))],
+        ["x", "xc", "p", "w", "nz", "dt", *names],
         ["x_next", "xc_next", "log"],
     )
+
+
+def _rk4_actuated(
+    rhs: ca.Function, xa: Any, v: Any, w0: Any, wh: Any, w1: Any, p: Any, h: Any, tau: Any, n: int
+) -> Any:
+    """One classic RK4 step of the plant driven by a first-order actuator (CONTRACT.md 5.8)::
+
+        d/dt [x; a] = [rhs(x, a, w, p); (v - a) / tau]     (v held, elementwise division by tau)
+    """
+
+    def f(z: Any, w: Any) -> Any:
+        a = z[n:]
+        return ca.vertcat(rhs(z[:n], a, w, p), (v - a) / tau)
+
+    k1 = f(xa, w0)
+    k2 = f(xa + h / 2 * k1, wh)
+    k3 = f(xa + h / 2 * k2, wh)
+    k4 = f(xa + h * k3, w1)
+    return xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def sources(man: Manifest, st: Structure) -> list[str]:
