@@ -28,7 +28,9 @@ __all__ = [
     "lyapunov_P",
     "noise_sequence",
     "simulate",
+    "simulate_true_plant",
     "summarize",
+    "verdict",
 ]
 
 
@@ -202,6 +204,7 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
     du_max = None if scen.get("du_max") is None else np.asarray(scen["du_max"], dtype=float)
     freeze = ctrl.get("anti_windup", "none") == "freeze"
     ubar_prev = np.zeros(m)  # ubar_{-1} = 0
+    plant_step = scen.get("plant_step")  # CONTRACT.md 5.8: (k, x_k, ubar_k) -> x_{k+1}, see simulate_true_plant
 
     def limit(u: np.ndarray) -> tuple[np.ndarray, bool]:
         """ubar_k = clip(clip(u_k, ubar_{k-1} -+ du_max), -+u_max) and whether ubar_k != u_k."""
@@ -426,7 +429,9 @@ def simulate(plant: Plant, ctrl: dict, scen: dict, law: str | None = None) -> di
         u = ubar  # the plant receives the applied input
 
         # ---- step 4: classic RK4, u_k held ----
-        if K == 1:  # one step over [t_k, t_k + dt]
+        if plant_step is not None:  # CONTRACT.md 5.8: the plant that is not the model (simulate_true_plant)
+            X[k + 1] = plant_step(k, xk, u)
+        elif K == 1:  # one step over [t_k, t_k + dt]
             w1 = np.asarray(dist(tk), dtype=float)
             w2 = np.asarray(dist(tk + dt / 2), dtype=float)
             w4 = np.asarray(dist(tk + dt), dtype=float)
@@ -517,3 +522,118 @@ def summarize(res: dict, ctrl: dict) -> dict:
         "control_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))),
         "saturated_fraction": float(np.mean(np.any(u != res["u_cmd"], axis=1))),
     }
+
+
+# --------------------------------------------------------------------------- CONTRACT.md 5.8
+
+
+def true_plant_step(
+    rhs: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    dist: Callable[[float], np.ndarray],
+    dt: float,
+    K: int,
+    m: int,
+    delay: int = 0,
+    tau: np.ndarray | None = None,
+) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray]:
+    """Step 4 of section 3 for the plant that is not the model, written from CONTRACT.md 5.8 alone.
+
+    ``rhs(x, u, w)`` is the true plant (its own parameter values).  The applied input ubar_k (after
+    the limits of 5.3) enters a line of ``delay`` samples: the plant, or its actuator, receives
+    v_k = ubar_{k-delay} (0 for k < delay).  With ``tau`` a first-order actuator a' = (v_k - a) / tau
+    (a_0 = 0) drives the plant, integrated with x in the same classic RK4 (K sub-steps of h = dt / K,
+    the stage times of 5.5); without it the plant receives v_k directly.  Called once per sample,
+    in order: the closure keeps the line and a.
+    """
+    h = dt / K
+    line = [np.zeros(m) for _ in range(delay)]  # ubar_{k-1}, ..., ubar_{k-delay}
+    a = np.zeros(m)
+
+    def step(k: int, x: np.ndarray, ubar: np.ndarray) -> np.ndarray:
+        nonlocal a
+        if delay:
+            v = line[-1]
+            line.insert(0, np.array(ubar, dtype=float))
+            line.pop()
+        else:
+            v = np.array(ubar, dtype=float)
+        n = len(x)
+        if tau is None:
+            def f(z: np.ndarray, w: np.ndarray) -> np.ndarray:
+                return np.asarray(rhs(z, v, w), dtype=float)
+            z = np.array(x, dtype=float)
+        else:
+            tv = np.asarray(tau, dtype=float)
+
+            def f(z: np.ndarray, w: np.ndarray) -> np.ndarray:
+                return np.concatenate([np.asarray(rhs(z[:n], z[n:], w), dtype=float), (v - z[n:]) / tv])
+            z = np.concatenate([np.array(x, dtype=float), a])
+        for j in range(K):
+            i = k * K + j
+            w1 = np.asarray(dist(i * h), dtype=float)
+            w2 = np.asarray(dist((i + 0.5) * h), dtype=float)
+            w4 = np.asarray(dist((i + 1) * h), dtype=float)
+            k1 = f(z, w1)
+            k2 = f(z + h / 2 * k1, w2)
+            k3 = f(z + h / 2 * k2, w2)
+            k4 = f(z + h * k3, w4)
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if tau is not None:
+            a = z[n:]
+        return z[:n]
+
+    return step
+
+
+def simulate_true_plant(
+    plant: Plant,
+    ctrl: dict,
+    scen: dict,
+    true_rhs: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+    delay: int = 0,
+    tau: np.ndarray | None = None,
+    law: str | None = None,
+) -> dict:
+    """:func:`simulate` with the controller designed on ``plant`` and the plant of CONTRACT.md 5.8 simulated.
+
+    ``true_rhs`` defaults to ``plant.rhs`` (the model), ``delay`` whole samples, ``tau`` the actuator's
+    m time constants (None: no actuator).
+    """
+    step = true_plant_step(true_rhs or plant.rhs, scen["disturbance"], float(scen["dt"]),
+                           int(scen.get("plant_substeps", 1)), plant.m, delay, tau)  # fmt: skip
+    return simulate(plant, ctrl, {**scen, "plant_step": step}, law)
+
+
+# --------------------------------------------------------------------------- CONTRACT.md 5.9
+
+
+def verdict(
+    dt: float,
+    error: np.ndarray,
+    final_error: np.ndarray,
+    status: str,
+    scales: np.ndarray | None = None,
+    band: np.ndarray | None = None,
+    fraction: float = 0.05,
+    window: float | None = None,
+    state_bound: float = 1e8,
+) -> str:
+    """The verdict of CONTRACT.md 5.9 from the error rows e_k (k < N) and e_N, written from its text.
+
+    failed: status not ok, unless a state is what failed (left the state bound, or not finite:
+    diverged).  diverged: |e_N| > 10 |e_0|.  settled: every state's |e| stays within its band at the
+    samples of the last window, k >= N - round(window / dt), and at N.  Default scale: the peak |e_i|
+    over k = 0..N; band: 5 % of it; window: the last 10 % of the horizon.
+    """
+    if status != "ok":
+        return "diverged" if "state" in status and "commanded" not in status else "failed"
+    E = np.vstack([error, final_error])
+    N = len(error)
+    d = 1.0 if scales is None else np.asarray(scales, dtype=float)  # given scales: norms of e / scale
+    if np.linalg.norm(final_error / d) > 10 * np.linalg.norm(error[0] / d) or np.any(np.abs(E) >= state_bound):
+        return "diverged"
+    sc = np.max(np.abs(E), axis=0) if scales is None else np.asarray(scales, dtype=float)
+    b = fraction * sc if band is None else np.asarray(band, dtype=float)
+    w = 0.1 * N * dt if window is None else window
+    start = max(0, N - round(w / dt))
+    return "settled" if bool(np.all(np.abs(E[start:]) <= b)) else "not settled"

@@ -130,6 +130,12 @@ def _parser() -> argparse.ArgumentParser:
         "--plot", action="store_true", help="also draw PNG figures into OUT/figures (smcgen plot; default: none)"
     )
     s.add_argument(
+        "--require",
+        choices=["settled"],
+        default=None,
+        help="exit 1 unless the run's verdict is this (CONTRACT.md 5.9; default: any verdict exits 0)",
+    )
+    s.add_argument(
         "--artifacts",
         metavar="DIR",
         help="artifact folder, regenerated there if missing or stale (default: generated/<name>)",
@@ -479,11 +485,14 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         f"{s['steps']} samples of dt = {res.dt:g}"
     )
     print(
-        f"  status {res.status}; reach_time {s['reach_time']}, switch_time {s['switch_time']}, "
-        f"guard_events {s['guard_events']}"
+        f"  status {res.status}; reach_time {_quantity(s['reach_time'], 's')}, "
+        f"switch_time {_quantity(s['switch_time'], 's')}, guard_events {s['guard_events']}"
     )
-    fs = ", ".join(f"{n} = {v:.3g}" if v is not None else f"{n} = nan" for n, v in zip(res.states, s["final_state"]))
-    print(f"  final state {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
+    # a tracking run: the error x_N - x_r(t_N) is what says how well it tracked (CONTRACT.md 5.2)
+    label, final = ("final error", s["final_error"]) if res.x_ref is not None else ("final state", s["final_state"])
+    fs = ", ".join(f"{n} = {_quantity(v)}" for n, v in zip(res.states, final, strict=False))
+    print(f"  {label} {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
+    print(f"  verdict {s['verdict']}: {s['verdict_reason']}")
     print(f"results: {out}")
     if a.plot:
         from .apps.plot import plot_result
@@ -495,7 +504,19 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
             f"smcgen: error: the simulation {res.status}; what was computed up to there is in {out}, marked failed",
             file=sys.stderr,
         )
-    return 0 if res.ok else 3
+        return 3
+    if a.require is not None and s["verdict"] != a.require:
+        print(f"smcgen: --require {a.require}: the verdict is {s['verdict']!r} ({s['verdict_reason']})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _quantity(v: Any, unit: str = "") -> str:
+    """A printed number to the digits that carry meaning (4 significant: 0.2171, not 0.21710000000000002)."""
+    if v is None:
+        return "none" if unit else "nan"
+    text = f"{float(v):.4g}"
+    return f"{text} {unit}" if unit else text
 
 
 def _cmd_sweep(a: argparse.Namespace) -> int:

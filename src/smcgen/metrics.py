@@ -44,10 +44,17 @@ __all__ = [
     "run_metrics",
     "settling_time",
     "sign_changes",
+    "verdict",
 ]
 
 #: settling band as a fraction of |x1(0)|
 SETTLING_FRACTION = 0.02
+#: CONTRACT.md 5.9 defaults: a state's band is this share of its scale, the window this share of the horizon,
+#: and a run whose final error is more than DIVERGED times its initial one diverged
+VERDICT_BAND = 0.05
+VERDICT_WINDOW = 0.1
+DIVERGED = 10.0
+VERDICTS = ("settled", "not settled", "diverged", "failed")
 #: seconds at the end of the horizon over which the residuals are taken
 RESIDUAL_WINDOW = 5.0
 
@@ -95,6 +102,95 @@ def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
         return float(t[0]) if t.size else None
     last = int(out[-1])
     return float(t[last + 1]) if last + 1 < t.size else None
+
+
+def verdict(
+    t: np.ndarray,
+    error: np.ndarray,
+    final_error: np.ndarray,
+    status: str,
+    dt: float,
+    states: Sequence[str],
+    scales: Sequence[float] | None = None,
+    band: Sequence[float] | None = None,
+    fraction: float | None = None,
+    window: float | None = None,
+    state_bound: float = 1e8,
+) -> dict[str, Any]:
+    """Whether the controller did its job (CONTRACT.md 5.9; docs/verdicts.md).
+
+    ``error`` holds e_k = x_k - x_r(t_k) for the rows k < N (x_k without a reference), ``final_error``
+    e_N.  Each state i has a scale (``scales``, else its peak |e_i| over k = 0..N) and a band (``band``,
+    else ``fraction`` (default 5 %) of its scale).  The window is the samples k >= N - round(window / dt)
+    and N (default window: the last 10 % of the horizon).  The verdict:
+
+    - "failed": the run failed (status not ok) for another reason than a state (non-finite u, singular B);
+    - "diverged": a state left the run's state bound or is not finite, or |e_N| > 10 |e_0| (with ``scales``
+      the norms of e / scale, elementwise: a norm that does not add radians to volts);
+    - "settled": every state's |e_i| <= band_i at every sample of the window;
+    - "not settled": otherwise.
+
+    Per state: ``settling_time`` (the first t_k from which |e_i| stays within the band up to t_N; None
+    where it is outside at t_N), ``overshoot`` (the largest excursion of e_i past zero, against the
+    sign of e_i,0, in the state's unit; for e_i,0 = 0 the peak |e_i|), ``final_error`` e_N,i, ``scale``
+    and ``band``.  Returns ``{"verdict", "verdict_reason", "settle_window", "per_state": {name: ...}}``.
+    """
+    N = len(t)
+    E = np.vstack([np.asarray(error, float).reshape(N, -1), np.asarray(final_error, float).reshape(1, -1)])
+    n = E.shape[1]
+    T = np.append(np.asarray(t, float), N * dt)
+    A = np.abs(E)
+    with np.errstate(invalid="ignore"):
+        peak = np.max(np.where(np.isfinite(A), A, 0.0), axis=0) if N + 1 else np.zeros(n)
+    sc = peak if scales is None else np.asarray(scales, float)
+    b = (VERDICT_BAND if fraction is None else fraction) * sc if band is None else np.asarray(band, float)
+    w = VERDICT_WINDOW * N * dt if window is None else float(window)
+    start = min(N, max(0, N - round(w / dt)))
+    per: dict[str, Any] = {}
+    for i, name in enumerate(states):
+        inside = A[:, i] <= b[i]
+        out = np.flatnonzero(~inside)
+        if out.size == 0:
+            settle: float | None = float(T[0])
+        elif out[-1] + 1 <= N:
+            settle = float(T[out[-1] + 1])
+        else:
+            settle = None
+        e0 = E[0, i]
+        past = -np.sign(e0) * E[:, i] if e0 != 0 else A[:, i]
+        finite = past[np.isfinite(past)]
+        per[name] = {
+            "settling_time": settle,
+            "overshoot": float(max(0.0, finite.max())) if finite.size else None,
+            "final_error": float(E[N, i]) if math.isfinite(E[N, i]) else None,
+            "scale": float(sc[i]),
+            "band": float(b[i]),
+        }
+    # with [plant] scales the norms are taken in scaled coordinates (e_i / scale_i: no mixed units)
+    div = 1.0 if scales is None else np.asarray(scales, float)
+    n0, nN = float(np.linalg.norm(E[0] / div)), float(np.linalg.norm(E[N] / div))
+    if status != "ok":
+        state_failed = status.startswith("failed: state ")
+        kind = "diverged" if state_failed else "failed"
+        reason = status
+    elif not math.isfinite(nN) or bool(np.any(A >= state_bound)):
+        kind, reason = "diverged", f"a state reached the state bound {state_bound:g}"
+    elif nN > DIVERGED * n0:
+        what = "|final error|" if scales is None else "|final error / scales|"
+        kind, reason = "diverged", f"{what} = {nN:.4g} > {DIVERGED:g} x its initial value {n0:.4g}"
+    else:
+        tail = A[start:]
+        bad = [i for i in range(n) if not bool(np.all(tail[:, i] <= b[i]))]
+        if not bad:
+            kind = "settled"
+            reason = f"every state within its band over the last {(N - start) * dt:.4g} s"
+        else:
+            i = bad[0]
+            k = start + int(np.argmax(tail[:, i]))
+            kind = "not settled"
+            reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {A[k, i]:.4g} at t = {T[k]:.4g} s"
+                      + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
+    return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
 
 
 def sign_changes(u: np.ndarray) -> int:

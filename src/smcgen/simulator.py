@@ -74,6 +74,11 @@ class SimulationResult:
     limits: dict[str, Any] | None = None  # with actuator limits: u_max, du_max, anti_windup (CONTRACT.md 5.3)
     x_ref: np.ndarray | None = None  # with a reference: x_r(t_k) per row (CONTRACT.md 5.2)
     x_ref_final: np.ndarray | None = None  # x_r(t_N)
+    # CONTRACT.md 5.9: what the verdict reads beyond the arrays ([plant] scales, [scenario.X.settle], the bound)
+    scales: tuple[float, ...] | None = None
+    settle: Any = None  # smcgen.rules.SettleValues or None
+    state_bound: float = 1e8
+    plant: dict[str, Any] | None = None  # CONTRACT.md 5.8: true_plant, delay, actuator_tau where given
 
     @property
     def error(self) -> np.ndarray:
@@ -148,7 +153,22 @@ class SimulationResult:
             "limits": self.limits,
             "overrides": self.overrides,
             "forced": self.forced,
+            "plant": self.plant,
+            **self.verdict(),
         }
+
+    def verdict(self) -> dict[str, Any]:
+        """CONTRACT.md 5.9: ``verdict``, its reason, the window and per state the settling time, overshoot,
+        final error, scale and band (:func:`smcgen.metrics.verdict`)."""
+        from .metrics import verdict
+
+        st = self.settle
+        return verdict(
+            self.t, self.error, self.final_error, self.status, self.dt, self.states or
+            [f"x{i + 1}" for i in range(self.x.shape[1])], self.scales,
+            None if st is None else st.band, None if st is None else st.fraction,
+            None if st is None else st.window, self.state_bound,
+        )  # fmt: skip
 
 
 def _times(rows: int, dt: float) -> np.ndarray:
@@ -432,7 +452,18 @@ def simulate(
         limits=plan.limits,
         x_ref=None if XR is None else XR[:rows],
         x_ref_final=None if XR is None else XR[rows],
+        scales=rv.scales,
+        settle=sc.settle,
+        state_bound=state_bound,
+        plant=_plant_entry(sc),
     )
+
+
+def _plant_entry(sc: Any) -> dict[str, Any] | None:
+    """summary.json's ``plant``: the plant that is not the model (CONTRACT.md 5.8), None where it is the model."""
+    if not (sc.true_plant or sc.delay or sc.actuator_tau is not None):
+        return None
+    return {"true_plant": dict(sc.true_plant), "delay": sc.delay, "actuator_tau": sc.actuator_tau}
 
 
 @dataclass(frozen=True, eq=False)
