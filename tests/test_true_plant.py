@@ -1,0 +1,274 @@
+"""CONTRACT.md 5.8 (the plant that is not the model) and 5.9 (verdicts) against tests/independent.py.
+
+The toolchain's run with ``true_plant.<name>``, ``scenario.delay`` and ``scenario.actuator_tau``
+overrides is compared sample by sample with the independent NumPy implementation
+(:func:`independent.simulate_true_plant`, the controller designed on the spec's parameters, the
+plant written by hand with the true ones): the first 200 samples to 1e-7 relative, the end of the
+run to 1e-6 (up to the first sample at which a decision of the controller is within 1e-9 of
+flipping, as tests/test_against_independent.py does).  Both engines give the same bits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from conftest import ROOT, needs_cc, run_once  # noqa: E402
+from independent import simulate_true_plant, verdict  # noqa: E402
+from plants import CASES  # noqa: E402
+
+pytestmark = needs_cc
+
+SPECS = ROOT / "tests" / "specs"
+STRICT = 200
+MARGIN_MIN = 1e-9
+
+
+def _arr(*v: float) -> np.ndarray:
+    return np.array(v, dtype=float)
+
+
+def _paper_rhs(a: float = 5.0, b: float = 3.0, c: float = 0.1):
+    def rhs(x, u, w):
+        X, Y, Z = x
+        return _arr(Y, Z, a * X - b * Y - Z - c * X * Y - X**3 + u[0] + w[0])
+
+    return rhs
+
+
+def _pendulum_rhs(k: float = 4.0, d: float = 0.5):
+    def rhs(x, u, w):
+        th, om = x
+        return _arr(om, -k * math.sin(th) - d * om + u[0] + w[0])
+
+    return rhs
+
+
+def _dcmotor_rhs(km=2.0, br=0.25, R=1.5, L=0.4, ke=0.5, kc=0.2):
+    def rhs(x, u, w):
+        pos, vel, cur = x
+        return _arr(vel, -br * vel + km * cur, (-R * cur - ke * vel + u[0]) / L - kc * cur * vel + 0.3 * math.sin(pos)
+                    + w[0])  # fmt: skip
+
+    return rhs
+
+
+def _coupled4_rhs(k1=0.6, k2=0.5):
+    def rhs(x, u, w):
+        q1, q2, p1, p2 = x
+        return _arr(
+            0.2 * q1 + 0.5 * q2 + p1,
+            -0.5 * q1 + p1 + p2,
+            -q1 + 0.5 * q2 - 0.4 * p1 + k1 * q1 * p2 + 2 * u[0] + 0.5 * u[1] + w[0],
+            0.8 * q1 - q2 + 0.2 * p1 - 0.3 * p2 + k2 * math.sin(q2) - 0.4 * u[0] + 1.5 * u[1] + w[1],
+        )
+
+    return rhs
+
+
+#: (case, spec, t_final, law, overrides, true rhs, delay, tau)
+RUNS = {
+    "paper_c": ("plasma_torch", ROOT / "derivation" / "plasma_torch.toml", 2.0, "adaptive",
+                {"true_plant.c": 0.3, "true_plant.a": 6.0}, _paper_rhs(a=6.0, c=0.3), 0, None),
+    "paper_all": ("plasma_torch", ROOT / "derivation" / "plasma_torch.toml", 2.0, "fixed",
+                  {"true_plant.c": 0.15, "scenario.delay": 2, "scenario.actuator_tau": [0.005]},
+                  _paper_rhs(c=0.15), 2, [0.005]),
+    "pendulum_delay": ("pendulum", SPECS / "pendulum.toml", 2.0, "fixed",
+                       {"true_plant.k": 5.0, "scenario.delay": 3}, _pendulum_rhs(k=5.0), 3, None),
+    "dcmotor_L": ("dcmotor", SPECS / "dcmotor.toml", 2.0, "adaptive",
+                  {"true_plant.L": 0.5, "true_plant.kc": 0.1, "scenario.actuator_tau": [0.01]},
+                  _dcmotor_rhs(L=0.5, kc=0.1), 0, [0.01]),
+    "coupled4_all": ("coupled4", SPECS / "coupled4.toml", 2.0, "adaptive",
+                     {"true_plant.k1": 0.9, "scenario.delay": 1, "scenario.actuator_tau": [0.004, 0.008]},
+                     _coupled4_rhs(k1=0.9), 1, [0.004, 0.008]),
+}  # fmt: skip
+
+
+def _artifacts(base: Path) -> dict[str, str]:
+    from smcgen.pipeline import generate
+
+    out = {}
+    for name, spec in {r[0]: r[1] for r in RUNS.values()}.items():
+        text = spec.read_text().replace("t_final = 20.0", "t_final = 2.0").replace("t_final = 4.0", "t_final = 2.0")
+        text = text.replace("t_final = 5.0", "t_final = 2.0")
+        path = base / f"{name}.toml"
+        path.write_text(text)
+        generate(path, base / name, quiet=True)
+        out[name] = str(base / name)
+    return out
+
+
+@pytest.fixture(scope="module")
+def arts(tmp_path_factory):
+    from smcgen.runtime import load_artifacts
+
+    folders = run_once(tmp_path_factory, "true_plant_artifacts", _artifacts)
+    return {k: load_artifacts(v) for k, v in folders.items()}
+
+
+def _mine(key: str) -> dict:
+    name, _, t_final, law, _, rhs, delay, tau = RUNS[key]
+    case = CASES[name]
+    scen = dict(case.scenarios["nominal"], t_final=t_final)
+    return simulate_true_plant(case.plant, case.ctrl, scen, rhs, delay, None if tau is None else np.array(tau), law)
+
+
+@pytest.mark.parametrize("key", list(RUNS))
+def test_true_plant_matches_independent(arts, key):
+    from smcgen.simulator import simulate
+
+    name, _, _, law, ov, _, _, _ = RUNS[key]
+    res = simulate(arts[name], "nominal", law, overrides=ov, engine="loop")
+    ref = _mine(key)
+    assert res.ok and ref["status"] == "ok"
+    scale = np.maximum(np.abs(ref["x"]), 1e-3)
+    np.testing.assert_allclose(res.x[:STRICT], ref["x"][:STRICT], rtol=1e-7, atol=1e-7 * scale[:STRICT].max())
+    np.testing.assert_allclose(res.u[:STRICT], ref["u"][:STRICT], rtol=1e-7, atol=1e-7 * max(1.0, np.abs(ref["u"]).max()))
+    close = np.flatnonzero(ref["margin"] < MARGIN_MIN)
+    stop = int(close[0]) if close.size else len(ref["t"])
+    assert stop > STRICT
+    np.testing.assert_allclose(res.x[:stop], ref["x"][:stop], rtol=1e-6, atol=1e-6 * scale[:stop].max())
+    if not close.size:
+        np.testing.assert_allclose(res.x_final, ref["x_final"], rtol=1e-6, atol=1e-6 * scale.max())
+    # the model's run differs: the controller did not see the true plant
+    base = simulate(arts[name], "nominal", law, engine="loop")
+    assert not np.array_equal(base.x, res.x)
+
+
+@pytest.mark.parametrize("key", ["paper_all", "coupled4_all", "dcmotor_L"])
+def test_engines_agree_bitwise(arts, key):
+    from smcgen.simulator import simulate
+
+    name, _, _, law, ov, _, _, _ = RUNS[key]
+    a = simulate(arts[name], "nominal", law, overrides=ov, engine="loop")
+    b = simulate(arts[name], "nominal", law, overrides=ov, engine="fused")
+    for f in ("x", "x_final", "u", "s", "sigma", "vhat"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    sa, sb = a.summary(), b.summary()
+    for k in ("engine", "wall_s_per_run"):
+        sa.pop(k), sb.pop(k)
+    assert sa == sb and sa["plant"]["delay"] == RUNS[key][6]
+
+
+def test_without_the_keys_the_run_is_the_model(arts):
+    """true_plant equal to the model, delay 0: the same bits as no key (and a plant.<name> moves both)."""
+    from smcgen.simulator import simulate
+
+    art = arts["plasma_torch"]
+    base = simulate(art, "nominal", "adaptive", engine="fused")
+    same = simulate(art, "nominal", "adaptive", overrides={"true_plant.c": 0.1, "scenario.delay": 0}, engine="fused")
+    assert np.array_equal(base.x, same.x) and np.array_equal(base.u, same.u)
+    # plant.c changes the model and the plant: the controller cancels it; true_plant.c the plant alone
+    both = simulate(art, "nominal", "adaptive", overrides={"plant.c": 0.6}, engine="fused")
+    alone = simulate(art, "nominal", "adaptive", overrides={"true_plant.c": 0.6}, engine="fused")
+    assert not np.array_equal(both.x, alone.x)
+
+
+def test_delay_shifts_the_input(arts):
+    """With delay D and a linear-in-u plant, the first D samples see u = 0: x_1 is the unforced RK4 step."""
+    from smcgen.simulator import simulate
+
+    art = arts["pendulum"]
+    res = simulate(art, "nominal", "fixed", overrides={"scenario.delay": 3}, engine="loop")
+    ref = simulate_true_plant(CASES["pendulum"].plant, CASES["pendulum"].ctrl,
+                              dict(CASES["pendulum"].scenarios["nominal"], t_final=2.0), None, 3, None, "fixed")  # fmt: skip
+    np.testing.assert_allclose(res.x[:4], ref["x"][:4], rtol=1e-12, atol=1e-14)
+    zero = simulate_true_plant(CASES["pendulum"].plant, CASES["pendulum"].ctrl,
+                               dict(CASES["pendulum"].scenarios["nominal"], t_final=2.0, u_max=[1e-300]), None, 0,
+                               None, "fixed")  # fmt: skip
+    np.testing.assert_allclose(res.x[:4], zero["x"][:4], rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"true_plant.nope": 1.0}, "true_plant.nope"),
+        ({"scenario.delay": -1}, "delay"),
+        ({"scenario.delay": 1.5}, "delay"),
+        ({"scenario.actuator_tau": [0.0]}, "actuator_tau"),
+        ({"scenario.actuator_tau": [0.1, 0.2]}, "actuator_tau"),
+        ({"true_plant.c": "x"}, "true_plant.c"),
+    ],
+)
+def test_bad_values_refused(arts, overrides, message):
+    from smcgen.errors import SpecError
+    from smcgen.simulator import simulate
+
+    with pytest.raises(SpecError, match=message):
+        simulate(arts["plasma_torch"], "nominal", "adaptive", overrides=overrides)
+
+
+# --------------------------------------------------------------------------- CONTRACT.md 5.9
+
+
+@pytest.mark.parametrize("key", ["paper_c", "pendulum_delay", "coupled4_all"])
+def test_verdict_matches_independent(arts, key):
+    from smcgen.simulator import simulate
+
+    name, _, _, law, ov, _, _, _ = RUNS[key]
+    res = simulate(arts[name], "nominal", law, overrides=ov, engine="fused")
+    ref = _mine(key)
+    err = ref["x"] - ref["x_ref"]
+    for window in (None, 0.5):
+        for fraction in (0.05, 0.5):
+            from smcgen.metrics import verdict as theirs
+
+            got = theirs(res.t, res.error, res.final_error, res.status, res.dt, res.states, None, None, fraction, window)
+            want = verdict(ref["dt"], err, ref["x_final"] - ref["x_ref_final"], ref["status"], None, None, fraction,
+                           window)  # fmt: skip
+            assert got["verdict"] == want, (window, fraction, got)
+
+
+def test_verdict_cases():
+    from smcgen.metrics import verdict as v
+
+    t = np.arange(100) * 0.1
+    decay = np.exp(-t)[:, None] * np.array([[1.0, -0.5]])
+    out = v(t, decay, decay[-1] * np.exp(-0.1), "ok", 0.1, ["a", "b"])
+    assert out["verdict"] == "settled" and out["per_state"]["a"]["overshoot"] == 0.0
+    assert out["per_state"]["a"]["settling_time"] == pytest.approx(3.0)  # e^-t <= 0.05 from t = 3.0 on
+    grow = np.exp(t / 2)[:, None] * np.array([[1.0, 1.0]])
+    assert v(t, grow, grow[-1], "ok", 0.1, ["a", "b"])["verdict"] == "diverged"
+    osc = np.cos(3 * t)[:, None] * np.array([[1.0, 1.0]])
+    out = v(t, osc, osc[-1], "ok", 0.1, ["a", "b"])
+    assert out["verdict"] == "not settled" and out["per_state"]["a"]["overshoot"] > 0.9
+    # an absolute band wide enough settles it; scales change the default band
+    assert v(t, osc, osc[-1], "ok", 0.1, ["a", "b"], band=[1.1, 1.1])["verdict"] == "settled"
+    assert v(t, osc, osc[-1], "ok", 0.1, ["a", "b"], scales=[100.0, 100.0])["verdict"] == "settled"
+    assert v(t, osc, osc[-1], "failed: u1 is nan at sample 3", 0.1, ["a", "b"])["verdict"] == "failed"
+    bound = "failed: state a is beyond the state bound 1e+08 at sample 9"
+    assert v(t, osc, osc[-1], bound, 0.1, ["a", "b"])["verdict"] == "diverged"
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "smcgen", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def test_motor_verdicts_via_cli(tmp_path):
+    """The motor with an inverted-pendulum load: nominal settles, |V| <= 0.5 V does not (exit 1 with --require)."""
+    spec = SPECS / "motor_pendulum.toml"
+    art = tmp_path / "art"
+    ok = _cli("simulate", str(spec), "--artifacts", str(art), "-o", str(tmp_path / "nom"), "--require", "settled",
+              "--engine", "fused", cwd=tmp_path)  # fmt: skip
+    assert ok.returncode == 0, ok.stderr
+    assert "verdict settled" in ok.stdout
+    s = json.loads((tmp_path / "nom" / "summary.json").read_text())
+    assert s["verdict"] == "settled" and set(s["per_state"]) == {"theta", "omega", "alpha"}
+    bad = _cli("simulate", str(spec), "--artifacts", str(art), "--scenario", "saturated", "-o", str(tmp_path / "sat"),
+               "--require", "settled", "--engine", "fused", cwd=tmp_path)  # fmt: skip
+    assert bad.returncode == 1, bad.stderr
+    assert "verdict not settled" in bad.stdout and "--require settled" in bad.stderr
+    s = json.loads((tmp_path / "sat" / "summary.json").read_text())
+    assert s["verdict"] == "not settled" and s["status"] == "ok" and s["final_state"][0] > 2.0
+    # without --require the same run exits 0 (the verdict is reported, not enforced)
+    plain = _cli("simulate", str(spec), "--artifacts", str(art), "--scenario", "saturated", "-o", str(tmp_path / "s2"),
+                 "--engine", "fused", cwd=tmp_path)  # fmt: skip
+    assert plain.returncode == 0, plain.stderr
