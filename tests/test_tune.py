@@ -232,8 +232,14 @@ def test_tuned_spec_text_keeps_the_spec_and_its_comments():
     assert raw["controller"]["mu"] == 12.5 and raw["controller"]["F"] == [[1.25, 3.5]]
     assert raw["controller"]["switching"] == "tanh" and raw["controller"]["boundary_layer"] == 0.15
     assert raw["scenario"]["nominal"]["t_final"] == 2.0 and raw["scenario"]["noise"]["t_final"] == 20.0
-    assert "mu = 12.5                           # (13)" in new  # the comment stays in its column
-    assert new.count("#") == text.count("#")
+    # the comment of a changed value described the old one: it says what the value was, in its column (issue 22)
+    assert "mu = 12.5                           # smcgen tune: was 150" in new
+    assert "F = [[1.25, 3.5]]                   # smcgen tune: was [[5, 5]]" in new and "(13)" not in new
+    assert "t_final = 2.0  # smcgen tune: was 20.0" in new
+    assert new.count("#") == text.count("#") + 1  # t_final had no comment
+    # a spec of its own name: its artifacts never replace the tuned spec's (generated/<name>_tuned)
+    assert raw["name"] == "plasma_torch_tuned"
+    assert tomllib.loads(tuned_spec_text(new, {"mu": 13.0}, ["nominal"]))["name"] == "plasma_torch_tuned"
     old, changed = text.splitlines(), new.splitlines()
     assert len(changed) == len(old) + 2  # switching and boundary_layer added, nothing else moved
 

@@ -406,7 +406,11 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
     _writable(a.out)
     _own_artifact_folder(a.spec, a.out, "-o")
+    from .pipeline import claim_folder, record_source
+
+    target, h = claim_folder(a.spec, a.out)
     folder = generate(a.spec, a.out, force=a.force)
+    record_source(folder, a.spec, h)
     print(f"artifacts: {folder}")
     return 0
 

@@ -21,7 +21,12 @@ from .manifest import inspect_artifacts
 if TYPE_CHECKING:  # the runtime (CasADi, NumPy) is imported where artifacts are loaded, not by a no-op generate
     from .runtime import Artifacts
 
-__all__ = ["default_artifact_dir", "ensure_artifacts", "generate", "resolve_artifacts"]
+__all__ = ["SOURCE_FILE", "default_artifact_dir", "ensure_artifacts", "generate", "recorded_source",
+           "resolve_artifacts"]  # fmt: skip
+
+#: the file in an artifact folder that says which spec file it was made from (issue 22: a folder belongs to
+#: its spec); beside the artifacts, not one of them (the manifest and its digest do not change)
+SOURCE_FILE = ".source.json"
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +189,7 @@ def resolve_artifacts(
     if reason is None:
         return load_artifacts(primary, spec_hash=h)
     if write:
+        _refuse_other_source(primary, spec_path, name, folder is None)
         target = primary
     else:
         from .cache import cache_dir
@@ -199,9 +205,80 @@ def resolve_artifacts(
         log.info("regenerating %s (%s)%s", spec.name, reason, where)
     if write:
         generate(spec, target, quiet=quiet)
+        record_source(target, spec_path, h)
     else:
         _generate_atomically(spec, target, quiet=quiet)
     return load_artifacts(target, spec_hash=h)
+
+
+def record_source(folder: str | Path, spec_path: str | Path, h: str) -> None:
+    """Write :data:`SOURCE_FILE` into ``folder``: the spec file (relative to the folder) and its content hash.
+
+    A failure to write it is not an error of the generation (the artifacts are complete): it is logged.
+    """
+    import json
+
+    folder = Path(folder)
+    try:
+        rel = os.path.relpath(Path(spec_path).resolve(), folder.resolve())
+    except ValueError:  # another drive (Windows)
+        rel = str(Path(spec_path).resolve())
+    text = json.dumps({"spec": rel, "spec_hash": h}) + "\n"
+    try:
+        if (folder / SOURCE_FILE).is_file() and (folder / SOURCE_FILE).read_text() == text:
+            return  # a no-op generation writes nothing
+        (folder / SOURCE_FILE).write_text(text)
+    except OSError as exc:
+        log.warning("could not record the spec file of %s (%s)", folder, exc)
+
+
+def recorded_source(folder: str | Path) -> Path | None:
+    """The spec file an artifact folder records it was made from (:data:`SOURCE_FILE`), or None."""
+    import json
+
+    folder = Path(folder)
+    try:
+        rec = json.loads((folder / SOURCE_FILE).read_text())
+        return (folder / str(rec["spec"])).resolve()
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def claim_folder(spec_path: str | Path, folder: str | Path | None) -> tuple[Path, str]:
+    """The folder ``smcgen generate`` writes for ``spec_path`` (default ``generated/<name>``) and the spec's hash,
+    refused (:class:`SpecError`) where it holds the artifacts of another spec file with the same name."""
+    raw = read_toml(spec_path)
+    name = raw.get("name")
+    if not isinstance(name, str):
+        from .spec import parse_spec
+
+        parse_spec(raw, source=str(spec_path))
+        name = str(name)
+    target = Path(folder) if folder is not None else default_artifact_dir(name)
+    h = spec_hash(raw)
+    if inspect_artifacts(target, h)[1] is not None:  # not current: generating would replace them
+        _refuse_other_source(target, spec_path, name, folder is None)
+    return target, h
+
+
+def _refuse_other_source(folder: Path, spec_path: str | Path, name: str, default: bool) -> None:
+    """A folder made from another spec file that still exists is never replaced by this one's artifacts.
+
+    Two spec files with the same ``name`` (a tuned copy, a variant) would otherwise take turns in
+    ``generated/<name>``, and a program loading that folder would get whichever ran last.
+    """
+    from .errors import SpecError
+
+    other = recorded_source(folder)
+    mine = Path(spec_path).resolve()
+    if other is None or other == mine or not other.is_file():
+        return
+    fix = f"give another folder with --artifacts DIR, or another name in {spec_path}"
+    where = f"{folder} (the default folder of name {name!r})" if default else str(folder)
+    raise SpecError(
+        f"{spec_path}: {where} holds the artifacts made from {other}, another spec file with the same name; "
+        f"nothing was replaced: {fix}"
+    )
 
 
 def _generate_atomically(spec: Any, folder: Path, *, quiet: bool) -> None:

@@ -1718,11 +1718,17 @@ def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
         gap = end
         while gap < len(text) and text[gap] in " \t":
             gap += 1
+        was = " ".join(text[found:end].split())
         if gap < len(text) and text[gap] == "#" and "\n" not in text[found:end]:
-            # keep the comment in its column where the new value leaves room (else one space before it)
+            # the comment described the old value: it is replaced by what the value was (issue 22), in its column
+            # where the new value leaves room (else one space before it)
+            line_end = text.find("\n", gap)
+            line_end = len(text) if line_end < 0 else line_end
             line_start = text.rfind("\n", 0, found) + 1
             pad = max(1, (gap - line_start) - (found - line_start) - len(new))
-            return text[:found] + new + " " * pad + text[gap:]
+            return text[:found] + new + " " * pad + f"# smcgen tune: was {was}" + text[line_end:]
+        if "\n" not in text[found:end] and key != "name":
+            return text[:found] + new + f"  # smcgen tune: was {was}" + text[end:]
         return text[:found] + new + text[end:]
     if start_line is None:  # no such table: append it
         sep = "" if text.endswith("\n") else "\n"
@@ -1780,6 +1786,13 @@ def _dump_toml(data: dict[str, Any], head: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def tuned_name(name: str) -> str:
+    """The name of a tuned spec: ``<name>_tuned`` (shortened to the name limit where needed)."""
+    from smcgen.rules import MAX_NAME
+
+    return name[: MAX_NAME - len("_tuned")].rstrip("_") + "_tuned"
+
+
 def tuned_spec_text(spec_text: str, overrides: dict[str, Any], scenarios: Sequence[str]) -> str:
     """The spec text with ``overrides`` written in (comments and layout kept), checked by re-reading it.
 
@@ -1791,8 +1804,13 @@ def tuned_spec_text(spec_text: str, overrides: dict[str, Any], scenarios: Sequen
     expected = copy.deepcopy(raw)
     for s in scenarios:
         expected = apply_overrides(expected, overrides, s)
+    # a spec of its own name (issue 22): its artifacts go to generated/<name>_tuned, never over the spec's
+    name = str(raw.get("name", ""))
+    expected["name"] = name if name.endswith("_tuned") else tuned_name(name)
     text = spec_text
     try:
+        if expected["name"] != name:
+            text = _set_key(text, (), "name", expected["name"])
         for table, key, value in _edits(raw, expected):
             text = _set_key(text, table, key, value)
         if tomllib.loads(text) == expected:
