@@ -272,3 +272,22 @@ def test_motor_verdicts_via_cli(tmp_path):
     plain = _cli("simulate", str(spec), "--artifacts", str(art), "--scenario", "saturated", "-o", str(tmp_path / "s2"),
                  "--engine", "fused", cwd=tmp_path)  # fmt: skip
     assert plain.returncode == 0, plain.stderr
+
+
+def test_fixed_law_premise_is_a_design_check(tmp_path):
+    """verify: v >= max |w| on the samples for law "fixed" (fails, kind design); a warning where fixed is a baseline."""
+    text = (SPECS / "pendulum.toml").read_text()
+    assert "v = 0.5" in text
+    bad = tmp_path / "v0.toml"
+    bad.write_text(text.replace("v = 0.5", "v = 0.0"))
+    out = _cli("verify", str(bad), "--json", cwd=tmp_path)
+    assert out.returncode == 1, out.stderr
+    (chk,) = [c for c in json.loads(out.stdout)["checks"] if c["name"] == "fixed_gain_premise_13"]
+    assert chk["kind"] == "design" and not chk["passed"] and "max |w| = 0.4" in chk["detail"]
+    good = _cli("verify", str(SPECS / "pendulum.toml"), "--json", cwd=tmp_path)
+    (chk,) = [c for c in json.loads(good.stdout)["checks"] if c["name"] == "fixed_gain_premise_13"]
+    assert chk["passed"] and chk["status"] == "pass"
+    # the paper's abrupt change (7.5) exceeds v = 0.2; its law is adaptive: a warning, verify passes
+    man = json.loads((ROOT / "generated" / "plasma_torch" / "manifest.json").read_text())
+    (chk,) = [c for c in man["checks"] if c["name"] == "fixed_gain_premise_13"]
+    assert chk["status"] == "warning" and chk["passed"]

@@ -95,6 +95,9 @@ from .super_twisting import (
 from .input_gain import (
     input_gain_rcond_5_4 as input_gain_rcond_5_4,
 )
+from .premises import (
+    fixed_gain_premise_13 as fixed_gain_premise_13,
+)
 from .updates import (
     state_updates as state_updates,
 )
