@@ -559,14 +559,17 @@ def true_plant_step(
             v = np.array(ubar, dtype=float)
         n = len(x)
         if tau is None:
+
             def f(z: np.ndarray, w: np.ndarray) -> np.ndarray:
                 return np.asarray(rhs(z, v, w), dtype=float)
+
             z = np.array(x, dtype=float)
         else:
             tv = np.asarray(tau, dtype=float)
 
             def f(z: np.ndarray, w: np.ndarray) -> np.ndarray:
                 return np.concatenate([np.asarray(rhs(z[:n], z[n:], w), dtype=float), (v - z[n:]) / tv])
+
             z = np.concatenate([np.array(x, dtype=float), a])
         for j in range(K):
             i = k * K + j

@@ -21,9 +21,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import ROOT, needs_cc, run_once  # noqa: E402
-from independent import simulate_true_plant, verdict  # noqa: E402
-from plants import CASES  # noqa: E402
+from conftest import ROOT, needs_cc, run_once
+from independent import simulate_true_plant, verdict
+from plants import CASES
 
 pytestmark = needs_cc
 
@@ -131,7 +131,9 @@ def test_true_plant_matches_independent(arts, key):
     assert res.ok and ref["status"] == "ok"
     scale = np.maximum(np.abs(ref["x"]), 1e-3)
     np.testing.assert_allclose(res.x[:STRICT], ref["x"][:STRICT], rtol=1e-7, atol=1e-7 * scale[:STRICT].max())
-    np.testing.assert_allclose(res.u[:STRICT], ref["u"][:STRICT], rtol=1e-7, atol=1e-7 * max(1.0, np.abs(ref["u"]).max()))
+    np.testing.assert_allclose(
+        res.u[:STRICT], ref["u"][:STRICT], rtol=1e-7, atol=1e-7 * max(1.0, np.abs(ref["u"]).max())
+    )
     close = np.flatnonzero(ref["margin"] < MARGIN_MIN)
     stop = int(close[0]) if close.size else len(ref["t"])
     assert stop > STRICT
@@ -221,7 +223,9 @@ def test_verdict_matches_independent(arts, key):
         for fraction in (0.05, 0.5):
             from smcgen.metrics import verdict as theirs
 
-            got = theirs(res.t, res.error, res.final_error, res.status, res.dt, res.states, None, None, fraction, window)
+            got = theirs(
+                res.t, res.error, res.final_error, res.status, res.dt, res.states, None, None, fraction, window
+            )
             want = verdict(ref["dt"], err, ref["x_final"] - ref["x_ref_final"], ref["status"], None, None, fraction,
                            window)  # fmt: skip
             assert got["verdict"] == want, (window, fraction, got)
@@ -291,3 +295,29 @@ def test_fixed_law_premise_is_a_design_check(tmp_path):
     man = json.loads((ROOT / "generated" / "plasma_torch" / "manifest.json").read_text())
     (chk,) = [c for c in man["checks"] if c["name"] == "fixed_gain_premise_13"]
     assert chk["status"] == "warning" and chk["passed"]
+
+
+@pytest.mark.parametrize(
+    ("key", "law"),
+    [("paper_all", "adaptive"), ("coupled4_all", "adaptive"), ("pendulum_delay", "fixed"), ("dcmotor_L", "adaptive")],
+)
+def test_closed_loop_iosys_carries_the_true_plant(arts, key, law):
+    """python-control's run of closed_loop_iosys with the true plant, delay and actuator is simulate's x_k."""
+    import control as ct
+
+    from smcgen.control import closed_loop_iosys
+    from smcgen.simulator import simulate
+
+    name, _, _, _, ov, _, delay, tau = RUNS[key]
+    ov = {**ov, "scenario.t_final": 0.3}
+    art = arts[name]
+    sys_, x0 = closed_loop_iosys(art, law, "nominal", ov)
+    res = simulate(art, "nominal", law, overrides=ov)
+    out = ct.input_output_response(sys_, res.dt * np.arange(len(res.t) + 1), 0, x0)
+    X = np.vstack([res.x, res.x_final]).T
+    np.testing.assert_allclose(out.outputs, X, rtol=1e-9, atol=1e-12)
+    assert list(sys_.output_labels) == list(art.manifest.states)
+    inputs = art.manifest["inputs"]
+    extra = [lab for lab in sys_.state_labels if lab.startswith("plant_") and "_delay" in lab]
+    assert len(extra) == delay * art.m and (not delay or extra[0] == f"plant_{inputs[0]}_delay1")
+    assert any(lab.endswith("_actuator") for lab in sys_.state_labels) == (tau is not None)

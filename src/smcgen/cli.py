@@ -408,7 +408,7 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     _own_artifact_folder(a.spec, a.out, "-o")
     from .pipeline import claim_folder, record_source
 
-    target, h = claim_folder(a.spec, a.out)
+    _, h = claim_folder(a.spec, a.out)
     folder = generate(a.spec, a.out, force=a.force)
     record_source(folder, a.spec, h)
     print(f"artifacts: {folder}")
@@ -510,7 +510,8 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         )
         return 3
     if a.require is not None and s["verdict"] != a.require:
-        print(f"smcgen: --require {a.require}: the verdict is {s['verdict']!r} ({s['verdict_reason']})", file=sys.stderr)
+        why = f"the verdict is {s['verdict']!r} ({s['verdict_reason']})"
+        print(f"smcgen: --require {a.require}: {why}", file=sys.stderr)
         return 1
     return 0
 

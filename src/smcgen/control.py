@@ -46,7 +46,11 @@ yet: the discretized plant takes one RK4 step per sample, and a scenario with
 ``plant_substeps > 1`` is refused (a :class:`~smcgen.errors.SpecError`) rather than run
 differently from the simulator.  Likewise actuator limits (CONTRACT.md 5.3, ``u_max``,
 ``du_max``): the controller system outputs the law's commanded u, and ``closed_loop_iosys``
-refuses a scenario with limits.
+refuses a scenario with limits.  The plant that is not the model (CONTRACT.md 5.8: ``true_plant``,
+``delay``, ``actuator_tau``) is carried: the discretized plant of such a scenario integrates the
+spec's ODEs at the true plant's parameters, and has the delay line (``<input>_delay1..D``) and the
+actuator state (``<input>_actuator``) as states of its own after x (:func:`mismatch_step_function`);
+its outputs stay the plant states, and ``closed_loop_iosys``'s x0 holds zeros for them.
 
 python-control is imported when one of these functions runs, not when this module is imported;
 the simulator and the runtime never import it.
@@ -67,7 +71,7 @@ if TYPE_CHECKING:
     from .gate import Resolved
     from .runtime import Artifacts
 
-__all__ = ["closed_loop_iosys", "controller_iosys", "plant_iosys", "rk4_step_function"]
+__all__ = ["closed_loop_iosys", "controller_iosys", "mismatch_step_function", "plant_iosys", "rk4_step_function"]
 
 
 def _control() -> Any:
@@ -158,8 +162,54 @@ def _no_actuator_limits(rv: Resolved, what: str) -> None:
         )
 
 
-def _plant_system(art: Artifacts, dt: float | None, scenario: str | None, p: np.ndarray, name: str, ct: Any) -> Any:
-    """The plant as a python-control system with the parameter vector ``p`` (see :func:`plant_iosys`)."""
+def mismatch_step_function(rhs: ca.Function, delay: int, actuator: bool) -> ca.Function:
+    """``step(z, u, w[3m], p, dt, tau[m]) -> z_next``: the plant that is not the model (CONTRACT.md 5.8), one sample.
+
+    ``z = [x, ubar_{k-1}, ..., ubar_{k-D}, a]`` (the delay line newest first, then the actuator state);
+    the plant, or its actuator a' = (v - a) / tau, receives v = ubar_{k-D}, integrated with x in one
+    classic RK4 step, the expression :func:`smcgen.steps.build_step` composes (the same numbers).
+    ``p`` is the plant's own parameter vector (the true plant's where the scenario gives one).
+    """
+    from .steps import _rk4, _rk4_actuated
+
+    n, m, npar = rhs.size1_in(0), rhs.size1_in(1), rhs.size1_in(3)
+    nz = n + delay * m + (m if actuator else 0)
+    z, u, w3, p = ca.SX.sym("z", nz), ca.SX.sym("u", m), ca.SX.sym("w", 3 * m), ca.SX.sym("p", npar)
+    dt, tau = ca.SX.sym("dt"), ca.SX.sym("tau", m)
+    w0, wh, w1 = w3[:m], w3[m : 2 * m], w3[2 * m :]
+    x = z[:n]
+    v = u
+    parts = []
+    if delay:
+        line = z[n : n + delay * m]
+        v = line[(delay - 1) * m : delay * m]
+        parts.append(ca.vertcat(u, line[: (delay - 1) * m]))
+    if actuator:
+        xa = _rk4_actuated(rhs, ca.vertcat(x, z[nz - m :]), v, w0, wh, w1, p, dt, tau, n)
+        z_next = ca.vertcat(xa[:n], *parts, xa[n:])
+    else:
+        z_next = ca.vertcat(_rk4(rhs, x, v, w0, wh, w1, p, dt), *parts)
+    return ca.Function(f"{rhs.name()}_rk4_5_8", [z, u, w3, p, dt, tau], [z_next], ["z", "u", "w", "p", "dt", "tau"],
+                       ["z_next"])  # fmt: skip
+
+
+def _plant_system(
+    art: Artifacts,
+    dt: float | None,
+    scenario: str | None,
+    p: np.ndarray,
+    name: str,
+    ct: Any,
+    rv: Resolved | None = None,
+) -> Any:
+    """The plant as a python-control system with the parameter vector ``p`` (see :func:`plant_iosys`).
+
+    With ``rv`` (discrete time, a scenario) the plant of CONTRACT.md 5.8: its own parameters ``rv.p_true``,
+    the delay line and the actuator state as further states of the system (its outputs stay the plant's x).
+    """
+    if rv is not None and dt is not None and scenario is not None and (
+            rv.p_true is not None or rv.scenario.delay or rv.scenario.actuator_tau is not None):  # fmt: skip
+        return _mismatch_system(art, dt, scenario, rv, name, ct)
     states = list(art.manifest.states)
     inputs = list(art.manifest["inputs"])
     disturbances = list(art.manifest["disturbances"])
@@ -206,6 +256,36 @@ def _plant_system(art: Artifacts, dt: float | None, scenario: str | None, p: np.
     return ct.NonlinearIOSystem(updfcn_d, None, inputs=inputs, outputs=states, states=states, dt=h, name=name)
 
 
+def _mismatch_system(art: Artifacts, dt: float, scenario: str, rv: Resolved, name: str, ct: Any) -> Any:
+    """The discretized plant of CONTRACT.md 5.8 (:func:`mismatch_step_function`) with the scenario's disturbance."""
+    sc = rv.scenario
+    m, n = art.m, art.n
+    inputs = list(art.manifest["inputs"])
+    states = list(art.manifest.states)
+    p = np.array(rv.p if rv.p_true is None else rv.p_true, float)
+    theta = np.asarray(rv.theta if rv.theta is not None else np.zeros(0), float)
+    w_fn = art.function(art.scenario(scenario)["function"])
+    tau = np.array(sc.actuator_tau if sc.actuator_tau is not None else np.ones(m), float)
+    step = mismatch_step_function(art.casadi_function(f"{art.name}_rhs"), sc.delay, sc.actuator_tau is not None)
+    g = _Evaluate(step, {3: p, 4: np.array([dt]), 5: tau})
+    h = float(dt)
+    extra = [f"{inputs[i]}_delay{j + 1}" for j in range(sc.delay) for i in range(m)]
+    extra += [f"{inputs[i]}_actuator" for i in range(m)] if sc.actuator_tau is not None else []
+
+    def fw(t: float) -> np.ndarray:
+        return np.asarray(w_fn(t, theta), float).reshape(-1)
+
+    def updfcn(t: float, z: np.ndarray, u: np.ndarray, params: Any) -> np.ndarray:
+        k = round(float(t) / h)
+        w3 = np.concatenate([fw(k * h), fw((k + 0.5) * h), fw((k + 1) * h)])
+        return g(z, np.asarray(u, float).reshape(-1)[:m], w3)[0]
+
+    def outfcn(t: float, z: np.ndarray, u: np.ndarray, params: Any) -> np.ndarray:
+        return np.asarray(z, float).reshape(-1)[:n]
+
+    return ct.NonlinearIOSystem(updfcn, outfcn, inputs=inputs, outputs=states, states=states + extra, dt=h, name=name)
+
+
 def plant_iosys(
     art: Artifacts,
     dt: float | None = None,
@@ -245,7 +325,7 @@ def plant_iosys(
     rv = art.resolve(None, scenario, overrides)
     if h is not None and scenario is not None:
         _one_plant_step(rv, "plant_iosys")
-    return _plant_system(art, h, scenario, rv.p, name or f"{art.name}_plant", ct)
+    return _plant_system(art, h, scenario, rv.p, name or f"{art.name}_plant", ct, rv)
 
 
 def _controller_system(art: Artifacts, rv: Resolved, name: str, ct: Any) -> Any:
@@ -342,7 +422,7 @@ def closed_loop_iosys(
             stacklevel=2,
         )
     dt = float(sc.dt)
-    plant = _plant_system(art, dt, sc.name, rv.p, "plant", ct)
+    plant = _plant_system(art, dt, sc.name, rv.p, "plant", ct, rv)
     ctrl = _controller_system(art, rv, "controller", ct)
     states = list(art.manifest.states)
     sys = ct.interconnect(
@@ -352,5 +432,7 @@ def closed_loop_iosys(
         outputs=states,
         name=f"{art.name}_closed_loop_{rv.law}",
     )
-    x0 = np.concatenate([np.asarray(sc.x0, float), np.asarray(rv.xc0, float)])
+    # CONTRACT.md 5.8: the delay line (zeros: u = 0 before the first D samples) and a_0 = 0 after x0
+    z0 = np.zeros(sc.delay * art.m + (art.m if sc.actuator_tau is not None else 0))
+    x0 = np.concatenate([np.asarray(sc.x0, float), z0, np.asarray(rv.xc0, float)])
     return sys, x0

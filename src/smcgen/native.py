@@ -21,6 +21,7 @@ stops at the first bad sample, whose index is returned (-1: none).
 from __future__ import annotations
 
 import ctypes
+import itertools
 import sys
 import threading
 from typing import TYPE_CHECKING, Any
@@ -214,7 +215,7 @@ def sample_function(
         refs = [S.sym(name, size) for name, size in per]
         lim = S.sym("lim", sum(sz for _, sz in const))
         offsets = np.cumsum([0] + [sz for _, sz in const])
-        step_extras = refs + [lim[int(a) : int(b)] for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+        step_extras = refs + [lim[int(a) : int(b)] for a, b in itertools.pairwise(offsets)]
         extras = [*refs, lim]
         arg_names = [name for name, _ in per] + ["lim"]
     h = dt / K

@@ -583,13 +583,13 @@ def scenario_values(
             raise SpecError(f"{wn}.seed: expected a non-negative integer, found {show(seed)}")
         noise = NoiseValues(power, st, seed)
     K = plant_substeps(raw.get("plant_substeps", 1), f"{w}.plant_substeps", steps)
-    limits = [
+    u_max, du_max = (
         tuple(float(v) for v in positive_vector(raw[key], f"{w}.{key}", m)) if key in raw else None
         for key in ("u_max", "du_max")
-    ]
-    plant5_8 = _true_plant_values(raw, w, m, steps, parameters)
+    )
+    true, delay, tau = _true_plant_values(raw, w, m, steps, parameters)
     settle = _settle_values(raw["settle"], f"{w}.settle", n, t_final) if "settle" in raw else None
-    return ScenarioValues(name, t_final, dt, x0, noise, K, *limits, *plant5_8, settle)
+    return ScenarioValues(name, t_final, dt, x0, noise, K, u_max, du_max, true, delay, tau, settle)
 
 
 def _true_plant_values(

@@ -298,7 +298,7 @@ def _rk4_actuated(
 ) -> Any:
     """One classic RK4 step of the plant driven by a first-order actuator (CONTRACT.md 5.8)::
 
-        d/dt [x; a] = [rhs(x, a, w, p); (v - a) / tau]     (v held, elementwise division by tau)
+    d/dt [x; a] = [rhs(x, a, w, p); (v - a) / tau]     (v held, elementwise division by tau)
     """
 
     def f(z: Any, w: Any) -> Any:

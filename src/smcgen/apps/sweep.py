@@ -73,6 +73,7 @@ RUN_KEYS = ("x0", "overrides", "disturbance_amplitude", "disturbance_frequency",
 #: summary() keys returned per run by default
 DEFAULT_METRICS = (
     "status",
+    "verdict",  # CONTRACT.md 5.9: settled | not settled | diverged | failed
     "failed_at",
     "reach_time",
     "switch_time",
@@ -649,6 +650,7 @@ class SweepWriter:
         self.header = ["run", *(c for c in columns if c != "run")]
         self.rows = 0
         self.counts = {"ok": 0, "refused": 0, "failed": 0}
+        self.verdicts: dict[str, int] = {}  # CONTRACT.md 5.9: runs per verdict (refused runs have none)
         self.values: dict[str, array] = {k: array("d") for k in AGGREGATED}
         self.seen: dict[str, int] = dict.fromkeys(AGGREGATED, 0)
         self.lo: dict[str, float] = {}
@@ -683,6 +685,9 @@ class SweepWriter:
         status = str(res.get("status", ""))
         kind = "ok" if status == "ok" else "refused" if status.startswith("refused") else "failed"
         self.counts[kind] += 1
+        verdict = res.get("verdict")
+        if isinstance(verdict, str):
+            self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
         if kind == "ok":
             for key in AGGREGATED:
                 v = res.get(key)
@@ -715,7 +720,7 @@ class SweepWriter:
                 }
                 if self.seen[key] > MEDIAN_SAMPLE:
                     agg[key]["median_of_sample"] = MEDIAN_SAMPLE
-        return {"runs": self.rows, **self.counts, "metrics": agg, **(extra or {})}
+        return {"runs": self.rows, **self.counts, "verdicts": dict(self.verdicts), "metrics": agg, **(extra or {})}
 
     def close(self, extra: dict[str, Any] | None = None) -> Path:
         """``runs.csv`` into place, then ``sweep.json`` (both whole or absent)."""
@@ -961,6 +966,10 @@ def run_cli(a: Any) -> int:
         f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {n} runs in {wall:.2f} s "
         f"({n / wall:.0f} runs/s); {c['ok']} ok, {c['refused']} refused, {c['failed']} failed"
     )
+    if writer.verdicts:  # CONTRACT.md 5.9: whether the controller did its job, run by run
+        order = ["settled", "not settled", "diverged", "failed"]
+        counted = sorted(writer.verdicts, key=lambda v: order.index(v) if v in order else len(order))
+        print("  verdicts: " + ", ".join(f"{writer.verdicts[v]} {v}" for v in counted))
     print(f"results: {out}", file=sys.stdout)
     if c["ok"] == 0 and c["failed"]:
         print(
