@@ -67,6 +67,7 @@ class SimulationResult:
     backend: str = "compiled"
     epsilon: float = math.nan
     states: list[str] = field(default_factory=list)
+    inputs: list[str] = field(default_factory=list)  # the spec's input names (CSV columns stay u1..um)
     forced: list[str] = field(default_factory=list)  # design checks that failed and were run anyway
     overrides: dict[str, Any] = field(default_factory=dict)
     plant_substeps: int = 1  # K: RK4 steps of the plant per sample (CONTRACT.md 5.5)
@@ -131,6 +132,7 @@ class SimulationResult:
             "engine": self.engine,
             "backend": self.backend,
             "scenario": self.scenario,
+            "inputs": list(self.inputs),
             "steps": len(t),
             "dt": dt,
             "plant_substeps": self.plant_substeps,
@@ -445,6 +447,7 @@ def simulate(
         backend=art.backend,
         epsilon=rv.epsilon,
         states=art.manifest.states,
+        inputs=list(art.manifest["inputs"]),
         forced=list(rv.forced),
         overrides=rv.overrides,
         plant_substeps=K,

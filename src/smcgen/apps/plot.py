@@ -527,6 +527,7 @@ def states_figure(data: ResultData) -> Figure:
             _trace(ax, data.t, data.ref[:, i], _REF, pixels, label=f"ref_{name}")
             if i == 0:  # one legend: the panels' y labels name the states
                 ax.legend(["state", "reference ref_<state>"], loc="upper right", fontsize=8)
+        _settle_band(ax, data, i, name)
         ax.set_ylabel(name)
         ax.grid(True, alpha=0.3)
         if i + cols >= n:  # the last panel of its column
@@ -534,8 +535,30 @@ def states_figure(data: ResultData) -> Figure:
         else:
             ax.tick_params(labelbottom=False)
     _tlim(axes[0], data.t)
-    _title(fig, data, f"states ({n})")
+    verdict = data.summary.get("verdict")
+    _title(fig, data, f"states ({n})" + (f", verdict {verdict}" if isinstance(verdict, str) else ""))
     return fig
+
+
+def _settle_band(ax: Axes, data: ResultData, i: int, name: str) -> None:
+    """CONTRACT.md 5.9: the state's settling band (about the reference where tracked) over the verdict's window."""
+    per = data.summary.get("per_state")
+    window = data.summary.get("settle_window")
+    if not isinstance(per, dict) or not isinstance(per.get(name), dict) or not len(data.t):
+        return
+    band = per[name].get("band")
+    if not isinstance(band, (int, float)) or not math.isfinite(band):
+        return
+    t = data.t
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    end = float(t[-1]) + dt
+    start = end - float(window) if isinstance(window, (int, float)) else float(t[0])
+    sel = t >= start - 1e-9 * max(1.0, abs(end))
+    center = data.ref[sel, i] if data.ref is not None else np.zeros(int(sel.sum()))
+    label = "settling band" if i == 0 else None
+    ax.fill_between(t[sel], center - band, center + band, color="C2", alpha=0.25, lw=0, label=label)
+    if i == 0:
+        ax.legend(loc="upper right", fontsize=8)
 
 
 def _early_end(t: FloatArray, event: float | None) -> float:
@@ -680,14 +703,15 @@ def inputs_figure(data: ResultData) -> Figure:
     for j in range(m):
         ax = fig.add_subplot(spec[j, 0])
         zoom = fig.add_subplot(spec[j, 1])
+        # the spec's input names (summary.json inputs); the CSV columns stay u1..um (CONTRACT.md section 4)
+        names = data.summary.get("inputs")
+        uname = str(names[j]) if isinstance(names, list) and len(names) == m else f"u{j + 1}"
         if data.ucmd is not None:
-            _trace(ax, t, data.ucmd[:, j], _COMMANDED, full_px, label=f"ucmd{j + 1} (commanded)")
+            _trace(ax, t, data.ucmd[:, j], _COMMANDED, full_px, label=f"{uname} commanded (ucmd{j + 1})")
             zoom.plot(t[tail], data.ucmd[tail, j], drawstyle="steps-post", **_COMMANDED)
-        _trace(
-            ax, t, data.u[:, j], _APPLIED, full_px, label=f"u{j + 1}" + (" (applied)" if data.ucmd is not None else "")
-        )
+        _trace(ax, t, data.u[:, j], _APPLIED, full_px, label=uname + (" (applied)" if data.ucmd is not None else ""))
         zoom.plot(t[tail], data.u[tail, j], drawstyle="steps-post", **_APPLIED)
-        ax.set_ylabel(f"u{j + 1}")
+        ax.set_ylabel(uname)
         ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncols=2, fontsize=8, frameon=False, borderaxespad=0.2)
         _tlim(ax, t)
         _tlim(zoom, t[tail])
