@@ -707,7 +707,8 @@ def inputs_figure(data: ResultData) -> Figure:
         names = data.summary.get("inputs")
         uname = str(names[j]) if isinstance(names, list) and len(names) == m else f"u{j + 1}"
         if data.ucmd is not None:
-            _trace(ax, t, data.ucmd[:, j], _COMMANDED, full_px, label=f"{uname} commanded (ucmd{j + 1})")
+            cname = f"ucmd{j + 1} (commanded)" if uname == f"u{j + 1}" else f"{uname} commanded (ucmd{j + 1})"
+            _trace(ax, t, data.ucmd[:, j], _COMMANDED, full_px, label=cname)
             zoom.plot(t[tail], data.ucmd[tail, j], drawstyle="steps-post", **_COMMANDED)
         _trace(ax, t, data.u[:, j], _APPLIED, full_px, label=uname + (" (applied)" if data.ucmd is not None else ""))
         zoom.plot(t[tail], data.u[tail, j], drawstyle="steps-post", **_APPLIED)
