@@ -321,3 +321,19 @@ def test_closed_loop_iosys_carries_the_true_plant(arts, key, law):
     extra = [lab for lab in sys_.state_labels if lab.startswith("plant_") and "_delay" in lab]
     assert len(extra) == delay * art.m and (not delay or extra[0] == f"plant_{inputs[0]}_delay1")
     assert any(lab.endswith("_actuator") for lab in sys_.state_labels) == (tau is not None)
+
+
+def test_robustness_study_margin_and_verdicts(arts, tmp_path):
+    """The worked example's module on a small grid: margin <= 1 exactly where the verdict is settled."""
+    from smcgen.apps.paper.robustness import Grid, write_robustness
+
+    grid = Grid(a=(5.0, 60.0), c=(0.1, 2.0), delay=(0, 2), tau=(0.0, 0.01))
+    data = write_robustness(tmp_path, arts["plasma_torch"], grid)
+    assert (tmp_path / "robustness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    saved = json.loads((tmp_path / "robustness.json").read_text())
+    assert saved["runs"] == 8 and [p["x"] for p in saved["panels"]] == ["c", "actuator_tau"]
+    cells = [c for p in saved["panels"] for c in p["cells"]]
+    assert len(cells) == 8
+    for c in cells:
+        assert (c["margin"] <= 1.0) == (c["verdict"] == "settled"), c
+    assert data["model"]["c"] == 0.1

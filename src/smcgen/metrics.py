@@ -117,7 +117,7 @@ def verdict(
     window: float | None = None,
     state_bound: float = 1e8,
 ) -> dict[str, Any]:
-    """Whether the controller did its job (CONTRACT.md 5.9; docs/verdicts.md).
+    """Whether the controller did its job (CONTRACT.md 5.9; docs/robustness.md).
 
     ``error`` holds e_k = x_k - x_r(t_k) for the rows k < N (x_k without a reference), ``final_error``
     e_N.  Each state i has a scale (``scales``, else its peak |e_i| over k = 0..N) and a band (``band``,

@@ -619,7 +619,9 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
         )
     c0 = float(c.plant_parameters["c"])
     for cv in sorted({c0, -0.2, -0.1, 0.0, 0.2}, key=lambda v: (v != c0, v)):
-        out.append(_c("plant.c", cv, f"c = {cv:g}", {"plant.c": cv}, spec=cv == c0))
+        # the simulated plant's c (CONTRACT.md 5.8): the controller keeps the spec's c and its cancellation of f
+        ov_c = {"true_plant.c": cv} if cv != c0 else {}
+        out.append(_c("plant.c", cv, f"c = {cv:g} (the plant; the controller's c = {c0:g})", ov_c, spec=cv == c0))
     return out
 
 
@@ -808,7 +810,8 @@ WHY = {
     "noise.seed": "one noise realisation is one sample of the claim",
     "guard": "what (24) does when |σ| ≥ ε is not in the paper; the guard is ours",
     "switch_fraction": "(22) reads 1; 0.5 was set to μ dt / ε at dt = 1 ms",
-    "plant.c": "c of (34) is not given; the controller cancels f, so c acts through noise and sampling only",
+    "plant.c": "c of (34) is not given; the plant's c is varied (true_plant.c), the controller keeps the spec's, "
+    "so its cancellation of f is off by (c - c0) x y",
 }
 
 

@@ -527,6 +527,8 @@ Spec `{meta["spec"]}`; {meta["artifacts"]}; backend {meta["backend"]}.
   the paper against ours side by side, the baselines at matched control effort, and what each contribution
   (i)-(iv) changes
 - [claims.json](claims.json): the verdicts with every condition (CONTRACT.md 5.6)
+- [robustness.png](robustness.png) ([JSON](robustness.json)): how much plant mismatch (a, c of (34)), input delay
+  and actuator lag the design takes before it stops settling (CONTRACT.md 5.8, 5.9; docs/robustness.md)
 
 ## Figures (proposed law vs the reference method of [1])
 
@@ -614,6 +616,7 @@ def _disturbances(art: Artifacts, scenarios: Iterable[str]) -> dict[str, np.ndar
 def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> dict[str, Any]:
     """Everything of :func:`run_paper` but the final messages; returns the run's metadata."""
     from .figures import FIGURES, FigureData, write_figure
+    from .robustness import write_robustness
 
     stage = _staging(out)
     try:
@@ -655,6 +658,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
                 bar.set_postfix_str(stem, refresh=False)
                 write_figure(stem, stage, data)
                 bar.update(1)
+            write_robustness(stage, art)  # CONTRACT.md 5.8/5.9: where the design stops settling (docs/robustness.md)
         # the plan's runs must run; a condition's run that fails is a finding, reported in results.md
         failed = {r.key: store.metrics[r.key]["status"] for r in runs if store.metrics[r.key]["status"] != "ok"}
         meta: dict[str, Any] = {
