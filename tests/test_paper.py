@@ -540,3 +540,16 @@ def test_paper_refuses_an_out_that_is_a_file(tmp_path):
     )
     assert res.returncode == 2 and "expected a folder" in res.stderr and "Traceback" not in res.stderr
     assert target.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_paper_writes_the_robustness_study(paper_out):
+    """CONTRACT.md 5.8/5.9 worked example: robustness.png and .json, linked from the index, with a boundary."""
+    out = paper_out[0]
+    assert (out / "robustness.png").stat().st_size > 10_000
+    assert "](robustness.png)" in (out / "README.md").read_text()
+    data = json.loads((out / "robustness.json").read_text())
+    assert [p["x"] for p in data["panels"]] == ["c", "actuator_tau"]
+    verdicts = {c["verdict"] for p in data["panels"] for c in p["cells"]}
+    assert {"settled", "not settled"} <= verdicts  # the grid crosses the boundary
+    model = next(c for c in data["panels"][1]["cells"] if c["delay"] == 0 and c["actuator_tau"] == 0)
+    assert model["verdict"] == "settled"

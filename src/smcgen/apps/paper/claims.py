@@ -621,7 +621,8 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
     for cv in sorted({c0, -0.2, -0.1, 0.0, 0.2}, key=lambda v: (v != c0, v)):
         # the simulated plant's c (CONTRACT.md 5.8): the controller keeps the spec's c and its cancellation of f
         ov_c = {"true_plant.c": cv} if cv != c0 else {}
-        out.append(_c("plant.c", cv, f"c = {cv:g} (the plant; the controller's c = {c0:g})", ov_c, spec=cv == c0))
+        label = f"c = {cv:g}" if cv == c0 else f"plant c = {cv:g}"
+        out.append(_c("plant.c", cv, label, ov_c, spec=cv == c0))
     return out
 
 
