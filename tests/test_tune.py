@@ -85,9 +85,9 @@ def test_default_objective_scores_two_at_the_baseline(smooth_problem):
 def test_objective_language_is_the_specs():
     ob = parse_objective("max(iae / iae_0, 0.5) + 0.1 * tv / tv_0 + ifelse(reach_time > 1, 1, 0)")
     assert ob.used == ("iae", "control_total_variation", "reach_time") and not ob.smooth
-    m = np.zeros(10)
+    m = np.zeros(11)  # METRICS: iae_scaled (issue 22) is the 11th
     m[0], m[3], m[6] = 2.0, 5.0, 2.0
-    m0 = np.ones(10)
+    m0 = np.ones(11)
     assert ob(m, m0) == pytest.approx(2.0 + 0.5 + 1.0)
     for text, needle in [
         ("iae +", "syntax error"),

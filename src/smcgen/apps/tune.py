@@ -49,6 +49,7 @@ tqdm, messages through ``logging`` (``smcgen.apps.tune``).
 from __future__ import annotations
 
 import copy
+import functools
 import io
 import json
 import logging
@@ -106,11 +107,15 @@ METRICS = (
     "switch_time",
     "guard_events",
     "guard_episodes",
+    "iae_scaled",  # issue 22: dt sum_k sum_i |e_k,i| / scale_i (no mixed units; Problem._scales)
 )
-#: the metrics the gradient method differentiates (the others are piecewise constant in the gains)
-SMOOTH_METRICS = METRICS[:6]
+#: the metrics the gradient method differentiates (the others are piecewise constant in the gains), in the
+#: order of the AD horizon's outputs
+SMOOTH_METRICS = (*METRICS[:6], "iae_scaled")
 ALIASES = {"tv": "control_total_variation"}
-DEFAULT_OBJECTIVE = "iae / iae_0 + control_total_variation / tv_0"
+#: issue 22 / CONTRACT.md 5.9: the error integral with each state in units of its scale (the contract's
+#: iae / iae_0 adds the states' numbers as they are: radians to volts); the baseline still scores 2
+DEFAULT_OBJECTIVE = "iae_scaled / iae_scaled_0 + control_total_variation / tv_0"
 METHODS = ("derivative-free", "gradient")
 #: default bounds of a positive variable: its baseline divided and multiplied by this factor
 BOUND_FACTOR = 100.0
@@ -148,6 +153,7 @@ BAND_MARGIN_IPOPT = 0.05
 #: the summary keys kept of each run (besides the metrics), for tune.json
 NOMINAL_KEYS = (
     "status",
+    "verdict",  # CONTRACT.md 5.9
     "reach_time",
     "switch_time",
     "final_state",
@@ -483,8 +489,12 @@ def _F_variable(
 # --------------------------------------------------------------------------- runs and metrics
 
 
-def run_metrics(res: SimulationResult) -> dict[str, Any]:
-    """What a tuning run keeps (module level: it pickles to sweep workers): :data:`NOMINAL_KEYS`."""
+def run_metrics(res: SimulationResult, scales: Sequence[float] | None = None) -> dict[str, Any]:
+    """What a tuning run keeps (module level: it pickles to sweep workers): :data:`NOMINAL_KEYS`.
+
+    With ``scales`` (issue 22: no mixed units) also ``iae_scaled`` = dt sum_k sum_i |e_k,i| / scale_i, each
+    state in units of its scale (:meth:`Problem._scales` says which scales).
+    """
     s = res.summary()
     fe = s.get("final_error")
     fs = fe if fe is not None else s["final_state"]
@@ -492,7 +502,22 @@ def run_metrics(res: SimulationResult) -> dict[str, Any]:
     out = {k: s.get(k) for k in NOMINAL_KEYS if k != "final_error"}
     out["final_error"] = float(np.linalg.norm(vals))
     out["t_final"] = float(len(res.t) * res.dt) if res.ok else None
+    if scales is not None and out.get("iae") is not None:
+        out["iae_scaled"] = float(res.dt * (np.abs(res.error) / np.asarray(scales, float)).sum())
     return out
+
+
+def settle_rule(M: np.ndarray, rows: Sequence[dict[str, Any]], baseline: Sequence[dict[str, Any]]) -> np.ndarray:
+    """Issue 22: a draw on which the baseline settles and the candidate does not counts as failed (NaN metrics).
+
+    So the objective (inf where a draw failed) never rewards a design that does not do its job; a draw on
+    which the baseline does not settle either is scored by its metrics alone.
+    """
+    M = np.array(M, float)
+    for j, (r, b) in enumerate(zip(rows, baseline, strict=True)):
+        if b.get("verdict") == "settled" and r.get("verdict") != "settled":
+            M[j] = np.nan
+    return M
 
 
 def _metric_vector(row: dict[str, Any], t_final: float) -> np.ndarray:
@@ -535,6 +560,7 @@ class Problem:
         self.draw_settings: dict[str, Any]
         self.draws: list[dict[str, Any]]
         self.t_final: dict[str, float]
+        self.scales: tuple[float, ...] | None = None  # each state's scale in iae (issue 22; Problem._scales)
         self.baseline_overrides: dict[str, Any]
         self.baseline_rows: list[dict[str, Any]]
         self.baseline_M: np.ndarray
@@ -638,6 +664,7 @@ class Problem:
                 except SpecError as exc:
                     raise SpecError(f"--vary {v.name}: the bounds break a rule: {exc}") from None
         self.t_final = {s: art.resolve(self.law, s, self.fixed).scenario.t_final for s in self.scenarios}
+        self.scales = self._scales(rv0)
         self.draw_settings = {
             "samples": samples,
             "seed": 0,
@@ -660,6 +687,13 @@ class Problem:
             self.baseline_M = np.array(
                 [_metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(self.baseline_rows, self.draws)]
             )
+            settled = sum(r.get("verdict") == "settled" for r in self.baseline_rows)
+            if not settled:
+                log.warning(
+                    "tune: the baseline settles on none of the %d tuning draws (CONTRACT.md 5.9 verdicts); "
+                    "the objective scores them by their metrics alone",
+                    len(self.draws),
+                )
             failed = [i for i, r in enumerate(self.baseline_rows) if r.get("status") != "ok"]
             if failed:
                 k = failed[0]
@@ -676,6 +710,18 @@ class Problem:
             self.close()
             raise
         return self
+
+    def _scales(self, rv: Any) -> tuple[float, ...]:
+        """Each state's scale for ``iae`` (issue 22): ``[plant] scales``, else the state's peak |error| in the
+        baseline's nominal run of the first scenario (1 for a state that stays at 0)."""
+        if rv.scales is not None:
+            return tuple(float(v) for v in rv.scales)
+        from smcgen.simulator import simulate
+
+        res = simulate(self.art, self.scenarios[0], self.law, overrides={**self.fixed, **self.baseline_overrides})
+        E = np.vstack([res.error, res.final_error])
+        peak = np.max(np.abs(np.where(np.isfinite(E), E, 0.0)), axis=0)
+        return tuple(float(v) if v > 0 else 1.0 for v in peak)
 
     def _variables(self, vary: dict[str, tuple[float, float] | None], rv: Any) -> list[Variable]:
         art, law = self.art, self.law
@@ -853,7 +899,7 @@ class Problem:
             engine="fused",
             executor=self._executor,
             workers=1 if self._executor is None else self.workers,
-            metrics=run_metrics,
+            metrics=functools.partial(run_metrics, scales=self.scales),
             progress=False,
         )
         self.simulations += len(runs)
@@ -876,7 +922,7 @@ class Problem:
         results = self.run_many([self.values(thetas[i]) for i in ok], self.draws)
         for i, rows in zip(ok, results, strict=True):
             M = np.array([_metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(rows, self.draws)])
-            out[i] = self.objective_of(M)
+            out[i] = self.objective_of(settle_rule(M, rows, self.baseline_rows))
         return out
 
     def nominal(self, values: dict[str, Any], extra: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
@@ -1043,7 +1089,7 @@ class AdObjective:
         self.metric_fns: dict[tuple[int, float], Any] = {}
         metrics_all = []
         for (N, dt), idx in groups.items():
-            H = _horizon(step, n, m, N, dt)
+            H = _horizon(step, n, m, N, dt, pb.scales)
             self.metric_fns[(N, dt)] = H
             D = len(idx)
             Hmap = H.map(D, "thread", max(1, min(threads, D))) if D > 1 else H
@@ -1060,7 +1106,7 @@ class AdObjective:
                 ca.DM(NZ),
             )
             K0 = len(METRICS) - len(SMOOTH_METRICS)
-            full = ca.vertcat(Mg, ca.MX.zeros(K0, D))
+            full = ca.vertcat(Mg[:6, :], ca.MX.zeros(K0, D), Mg[6:, :])  # in the order of METRICS
             M0 = ca.DM(np.nan_to_num(pb.baseline_M[idx].T, nan=0.0))
             obj = pb.objective.function.map(D) if D > 1 else pb.objective.function
             J = J + ca.sum2(obj(full, M0))
@@ -1124,7 +1170,7 @@ class AdObjective:
         return out
 
 
-def _horizon(step: Any, n: int, m: int, N: int, dt: float) -> Any:
+def _horizon(step: Any, n: int, m: int, N: int, dt: float, scales: Sequence[float] | None = None) -> Any:
     """``(p, x0, xc0, W[3m x N], NZ[n x N]) -> SMOOTH_METRICS`` of one run of N samples (MX, mapaccum)."""
     acc = step.mapaccum(f"tune_acc_{N}", N, 2, {"base": 10})
     p = ca.MX.sym("p", step.size1_in(2))
@@ -1136,6 +1182,8 @@ def _horizon(step: Any, n: int, m: int, N: int, dt: float) -> Any:
     Xk = ca.horzcat(x0, X[:, : N - 1]) if N > 1 else x0
     U = LOG[:m, :]
     iae = dt * ca.sum1(ca.sum2(ca.fabs(Xk)))
+    sc = ca.DM(list(scales) if scales is not None else [1.0] * n)
+    iae_scaled = dt * ca.sum1(ca.sum2(ca.fabs(Xk) / ca.repmat(sc, 1, N)))
     ise = dt * ca.sum1(ca.sum2(Xk * Xk))
     energy = dt * ca.sum1(ca.sum2(U * U))
     tv = ca.sum1(ca.sum2(ca.fabs(U[:, 1:] - U[:, : N - 1]))) if N > 1 else ca.MX(0)
@@ -1144,7 +1192,7 @@ def _horizon(step: Any, n: int, m: int, N: int, dt: float) -> Any:
     return ca.Function(
         f"tune_horizon_{N}",
         [p, x0, xc0, W, NZ],
-        [ca.vertcat(iae, ise, energy, tv, peak, final)],
+        [ca.vertcat(iae, ise, energy, tv, peak, final, iae_scaled)],
         ["p", "x0", "xc0", "W", "NZ"],
         ["metrics"],
     )
@@ -1435,6 +1483,11 @@ def _heldout(pb: Problem, tuned: dict[str, Any]) -> dict[str, Any]:
         "baseline": jb,
         "tuned": jt,
         "draws": {"samples": N, "seed": N, "runs": len(draws)},
+        # CONTRACT.md 5.9: on how many held-out draws each design does its job
+        "settled": {
+            "baseline": sum(r.get("verdict") == "settled" for r in base_rows),
+            "tuned": sum(r.get("verdict") == "settled" for r in tuned_rows),
+        },
         "relative_change": (jt - jb) / jb if jb else None,
         "tuned_better_on": int(sum(b < a for a, b in zip(per0, per1, strict=True))),
         "mean_metrics": {
@@ -1950,6 +2003,15 @@ def run_cli(a: Any) -> int:
             f"  held-out ({res.heldout['draws']['runs']} draws): baseline {res.heldout['baseline']:.6g}, "
             f"tuned {res.heldout['tuned']:.6g}"
         )
+    # CONTRACT.md 5.9: whether the designs do their job, nominally and on the held-out draws
+    verdicts = {sc: str(m.get("verdict")) for sc, m in res.tuned_metrics.items()}
+    print("  tuned verdicts: " + ", ".join(f"{sc} {v}" for sc, v in verdicts.items()))
+    if res.heldout.get("settled") is not None:
+        st = res.heldout["settled"]
+        runs = res.heldout["draws"]["runs"]
+        print(f"  settled on held-out draws: baseline {st['baseline']}, tuned {st['tuned']} of {runs}")
+    if all(v != "settled" for v in verdicts.values()) and not (res.heldout.get("settled") or {}).get("tuned"):
+        log.warning("tune: no settling design was found (the tuned design settles in no scenario and on no draw)")
     if res.sign is not None:
         print(
             f"  with the spec's sgn switching: baseline {res.sign['baseline']['objective']:.6g}, "
