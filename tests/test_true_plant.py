@@ -337,3 +337,31 @@ def test_robustness_study_margin_and_verdicts(arts, tmp_path):
     for c in cells:
         assert (c["margin"] <= 1.0) == (c["verdict"] == "settled"), c
     assert data["model"]["c"] == 0.1
+
+
+def test_default_tune_of_the_motor_settles_and_beats_the_baseline(tmp_path):
+    """issue 22: the default objective (states by their scales) on the motor; robust over true-plant draws."""
+    spec = SPECS / "motor_pendulum.toml"
+    common = ["--vary", "mu,F", "--samples", "4", "--x0-spread", "0.1", "--workers", "1", "--no-progress",
+              "--max-evaluations", "40", "--artifacts", str(tmp_path / "art")]  # fmt: skip
+    out = _cli("tune", str(spec), *common, "-o", str(tmp_path / "t1"), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    tj = json.loads((tmp_path / "t1" / "tune.json").read_text())
+    assert tj["objective"].startswith("iae_scaled / iae_scaled_0")
+    assert tj["tuned"]["metrics"]["nominal"]["verdict"] == "settled"
+    assert tj["heldout"]["tuned"] < tj["heldout"]["baseline"] == pytest.approx(2.0)
+    assert tj["heldout"]["settled"]["tuned"] == 4
+    assert "tuned verdicts: nominal settled" in out.stdout
+    tuned = (tmp_path / "t1" / "tuned.toml").read_text()
+    assert 'name = "motor_pendulum_tuned"' in tuned and "# smcgen tune: was 20" in tuned
+    # robust: the plant's mgl and b drawn, the worst draw's objective
+    rob = _cli("tune", str(spec), *common, "--true-plant", "mgl=0.15:0.3,b=0.0005:0.003", "--worst-case", "-o",
+               str(tmp_path / "t2"), cwd=tmp_path)  # fmt: skip
+    assert rob.returncode == 0, rob.stderr
+    tj = json.loads((tmp_path / "t2" / "tune.json").read_text())
+    assert tj["draws"]["true_plant"] == {"mgl": [0.15, 0.3], "b": [0.0005, 0.003]} and tj["draws"]["worst_case"]
+    assert tj["heldout"]["settled"]["tuned"] >= tj["heldout"]["settled"]["baseline"]
+    assert tj["tuned"]["objective"] <= tj["baseline"]["objective"]
+    bad = _cli("tune", str(spec), "--vary", "mu", "--true-plant", "mgl=0.1:0.2", "-o", str(tmp_path / "t3"),
+               "--artifacts", str(tmp_path / "art"), cwd=tmp_path)  # fmt: skip
+    assert bad.returncode == 2 and "--samples" in bad.stderr

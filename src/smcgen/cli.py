@@ -239,6 +239,18 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         help="draws: draw i gets noise seed i (held-out: N + i) (default: the scenario's seed)",
     )
     tu.add_argument(
+        "--true-plant",
+        action="append",
+        metavar="NAME=LO:HI[,...]",
+        help="draws: the simulated plant's parameter NAME uniform in [LO, HI], the controller keeping the spec's "
+        "(CONTRACT.md 5.8; robust tuning; needs --samples) (default: the plant is the model)",
+    )
+    tu.add_argument(
+        "--worst-case",
+        action="store_true",
+        help="the objective is the worst draw's, not the mean over the draws (default: the mean)",
+    )
+    tu.add_argument(
         "--method",
         choices=("gradient", "derivative-free"),
         default="derivative-free",

@@ -561,6 +561,7 @@ class Problem:
         self.draws: list[dict[str, Any]]
         self.t_final: dict[str, float]
         self.scales: tuple[float, ...] | None = None  # each state's scale in iae (issue 22; Problem._scales)
+        self.worst_case = False  # the objective of the worst draw instead of the mean (robust tuning)
         self.baseline_overrides: dict[str, Any]
         self.baseline_rows: list[dict[str, Any]]
         self.baseline_M: np.ndarray
@@ -590,6 +591,8 @@ class Problem:
         amplitude: tuple[float, float] | None = None,
         frequency: tuple[float, float] | None = None,
         noise_seeds: bool = False,
+        true_plant: dict[str, tuple[float, float]] | None = None,
+        worst_case: bool = False,
         method: str = "derivative-free",
         overrides: dict[str, Any] | None = None,
         workers: int | None = None,
@@ -612,6 +615,15 @@ class Problem:
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
             raise SpecError(f"--workers: expected a positive integer, found {workers!r}")
         vary_d = vary if isinstance(vary, dict) else parse_vary(vary)
+        # issue 22: robust tuning over true-plant draws (CONTRACT.md 5.8), the mean or the worst draw
+        true_plant = dict(true_plant or {})
+        if true_plant and not samples:
+            raise SpecError("--true-plant: draws of the plant need --samples N (N >= 1)")
+        if true_plant and method == "gradient":
+            raise SpecError(
+                "--true-plant: the gradient method differentiates the model's own step; use --method derivative-free"
+            )
+        self.worst_case = bool(worst_case)
         self.objective = parse_objective(objective)
         if method == "gradient" and not self.objective.smooth:
             bad = [u for u in self.objective.used if u not in SMOOTH_METRICS]
@@ -673,6 +685,8 @@ class Problem:
             "frequency": list(frequency) if frequency is not None else None,
             "noise_seeds": bool(noise_seeds),
             "scenarios": list(self.scenarios),
+            "true_plant": {k: list(v) for k, v in true_plant.items()},
+            "worst_case": self.worst_case,
         }
         self.draws = self.make_draws(samples, 0)
         self.workers = min(workers or os.cpu_count() or 1, max_workers())
@@ -875,6 +889,7 @@ class Problem:
                     amplitude=tuple(amp) if amp is not None else None,
                     frequency=tuple(freq) if freq is not None else None,
                     noise_seeds=ds["noise_seeds"],
+                    vary={f"true_plant.{k}": (float(v[0]), float(v[1])) for k, v in ds.get("true_plant", {}).items()},
                 )
             else:
                 runs = [{}]
@@ -889,7 +904,8 @@ class Problem:
         self, candidates: Sequence[dict[str, Any]], draws: Sequence[dict[str, Any]]
     ) -> list[list[dict[str, Any]]]:
         """:meth:`run` of several candidates in one parallel batch."""
-        runs = [{**d, "overrides": {**self.fixed, **c}} for c in candidates for d in draws]
+        # a draw's own overrides (true-plant draws) under the fixed numbers and the candidate's
+        runs = [{**d, "overrides": {**d.get("overrides", {}), **self.fixed, **c}} for c in candidates for d in draws]
         if not runs:
             return [[] for _ in candidates]
         rows = sweep(
@@ -912,7 +928,7 @@ class Problem:
         if np.isnan(M).any():
             return math.inf
         vals = [self.objective(m, m0) for m, m0 in zip(M, M0, strict=True)]
-        j = float(np.mean(vals))
+        j = float(np.max(vals) if self.worst_case else np.mean(vals))
         return j if math.isfinite(j) else math.inf
 
     def evaluate(self, thetas: Sequence[np.ndarray]) -> list[float]:
@@ -1970,6 +1986,14 @@ def run_cli(a: Any) -> int:
         raise SpecError(f"--max-evaluations: expected a positive integer, found {a.max_evaluations}")
     amplitude = _cli_interval(a.amplitude, "--amplitude")
     frequency = _cli_interval(a.frequency, "--frequency")
+    true_plant: dict[str, tuple[float, float]] = {}
+    for item in getattr(a, "true_plant", None) or []:
+        for part in item.split(","):
+            name, sep, rng = part.partition("=")
+            iv = _cli_interval(rng, f"--true-plant {name.strip()}") if sep else None
+            if iv is None or not name.strip():
+                raise SpecError(f"--true-plant: expected NAME=LO:HI (a plant parameter's range), found {part!r}")
+            true_plant[name.strip()] = iv
     try:
         spec_text = Path(a.spec).read_text()
     except OSError as exc:
@@ -1987,6 +2011,8 @@ def run_cli(a: Any) -> int:
         amplitude=amplitude,
         frequency=frequency,
         noise_seeds=a.noise_seeds,
+        true_plant=true_plant,
+        worst_case=bool(getattr(a, "worst_case", False)),
         method=a.method,
         workers=a.workers,
         progress=not a.no_progress,
