@@ -422,7 +422,8 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
     _, h = claim_folder(a.spec, a.out)
     folder = generate(a.spec, a.out, force=a.force)
-    record_source(folder, a.spec, h)
+    if h is not None:  # written now: the folder records its spec file (a no-op generation writes nothing)
+        record_source(folder, a.spec, h)
     print(f"artifacts: {folder}")
     return 0
 

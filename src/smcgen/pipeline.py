@@ -244,9 +244,10 @@ def recorded_source(folder: str | Path) -> Path | None:
         return None
 
 
-def claim_folder(spec_path: str | Path, folder: str | Path | None) -> tuple[Path, str]:
-    """The folder ``smcgen generate`` writes for ``spec_path`` (default ``generated/<name>``) and the spec's hash,
-    refused (:class:`SpecError`) where it holds the artifacts of another spec file with the same name."""
+def claim_folder(spec_path: str | Path, folder: str | Path | None) -> tuple[Path, str | None]:
+    """The folder ``smcgen generate`` writes for ``spec_path`` (default ``generated/<name>``) and the spec's hash
+    where the folder is not current (None: a no-op generation, which writes nothing), refused
+    (:class:`SpecError`) where it holds the artifacts of another spec file with the same name."""
     raw = read_toml(spec_path)
     name = raw.get("name")
     if not isinstance(name, str):
@@ -256,8 +257,9 @@ def claim_folder(spec_path: str | Path, folder: str | Path | None) -> tuple[Path
         name = str(name)
     target = Path(folder) if folder is not None else default_artifact_dir(name)
     h = spec_hash(raw)
-    if inspect_artifacts(target, h)[1] is not None:  # not current: generating would replace them
-        _refuse_other_source(target, spec_path, name, folder is None)
+    if inspect_artifacts(target, h)[1] is None:
+        return target, None
+    _refuse_other_source(target, spec_path, name, folder is None)  # not current: generating replaces them
     return target, h
 
 
