@@ -241,7 +241,13 @@ def test_concurrent_generators_end_with_one_valid_artifact_set(tmp_path) -> None
     for _, err, code in results:
         assert code == 0, err
     assert stale_reason(out, spec_hash(read_toml(spec))) is None
-    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "small.c", "small.h"]
+    # the artifacts, and beside them the record of the spec file they were made from (.source.json, issue 22)
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [
+        "manifest.json",
+        "small.c",
+        "small.h",
+    ]
+    assert {p.name for p in out.iterdir() if p.name.startswith(".")} <= {".source.json"}
     art = load_artifacts(out, allow_vm=True)
     assert simulate(art, "nominal").ok
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from ._hashing import spec_hash
 from ._toml import read_toml
-from .errors import SmcgenWarning, VerificationError
+from .errors import SmcgenError, SmcgenWarning, VerificationError
 from .manifest import inspect_artifacts
 
 if TYPE_CHECKING:  # the runtime (CasADi, NumPy) is imported where artifacts are loaded, not by a no-op generate
@@ -227,8 +227,10 @@ def record_source(folder: str | Path, spec_path: str | Path, h: str) -> None:
     try:
         if (folder / SOURCE_FILE).is_file() and (folder / SOURCE_FILE).read_text() == text:
             return  # a no-op generation writes nothing
-        (folder / SOURCE_FILE).write_text(text)
-    except OSError as exc:
+        from ._hashing import atomic_write
+
+        atomic_write(folder / SOURCE_FILE, text)  # concurrent generations: one whole file wins
+    except (OSError, SmcgenError) as exc:
         log.warning("could not record the spec file of %s (%s)", folder, exc)
 
 

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen._hashing import atomic_write, json_safe
+from smcgen.files import atomic_write, json_safe
 from smcgen.runtime import Artifacts
 
 __all__ = ["GRID", "Grid", "robustness_figure", "settling_margin", "study", "write_robustness"]
