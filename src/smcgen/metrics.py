@@ -136,59 +136,79 @@ def verdict(
     and ``band``.  Returns ``{"verdict", "verdict_reason", "settle_window", "per_state": {name: ...}}``.
     """
     N = len(t)
-    E = np.vstack([np.asarray(error, float).reshape(N, -1), np.asarray(final_error, float).reshape(1, -1)])
-    n = E.shape[1]
-    T = np.append(np.asarray(t, float), N * dt)
-    A = np.abs(E)
+    n = len(states)
+    X = np.asarray(error, float).reshape(N, n)
+    F = np.asarray(final_error, float).reshape(n)
+    # column by column (a reduction along axis 0 of an (N, n) array is ten times slower; a sweep computes
+    # this for every run)
+    A, aN = np.abs(X), np.abs(F)
+    cols = [A[:, i] for i in range(n)]
+    peak = np.zeros(n)
     with np.errstate(invalid="ignore"):
-        peak = np.max(np.where(np.isfinite(A), A, 0.0), axis=0) if N + 1 else np.zeros(n)
+        for i in range(n):
+            v = max(float(cols[i].max()), float(aN[i])) if N else float(aN[i])
+            if not math.isfinite(v):  # a failed run: NaN ignored
+                v = float(np.fmax(np.fmax.reduce(cols[i]), aN[i])) if N else float(aN[i])
+            peak[i] = v if math.isfinite(v) else 0.0
     sc = peak if scales is None else np.asarray(scales, float)
     b = (VERDICT_BAND if fraction is None else fraction) * sc if band is None else np.asarray(band, float)
     w = VERDICT_WINDOW * N * dt if window is None else float(window)
     start = min(N, max(0, N - round(w / dt)))
+    out_N = ~(aN <= b)
+    outside = []
     per: dict[str, Any] = {}
     for i, name in enumerate(states):
-        inside = A[:, i] <= b[i]
-        out = np.flatnonzero(~inside)
-        if out.size == 0:
-            settle: float | None = float(T[0])
-        elif out[-1] + 1 <= N:
-            settle = float(T[out[-1] + 1])
-        else:
+        col = ~(cols[i] <= b[i])  # NaN counts as outside
+        outside.append(col)
+        settle: float | None
+        if out_N[i]:
             settle = None
-        e0 = E[0, i]
-        past = -np.sign(e0) * E[:, i] if e0 != 0 else A[:, i]
-        finite = past[np.isfinite(past)]
+        elif not col.any():
+            settle = float(t[0]) if N else 0.0
+        else:
+            last = N - 1 - int(np.argmax(col[::-1]))
+            settle = float(t[last + 1]) if last + 1 < N else N * dt
+        e0 = X[0, i] if N else F[i]
+        xi = X[:, i]
+        with np.errstate(invalid="ignore"):
+            if e0 > 0:
+                over = -min(float(xi.min()), float(F[i])) if N else -float(F[i])
+            elif e0 < 0:
+                over = max(float(xi.max()), float(F[i])) if N else float(F[i])
+            else:
+                over = float(peak[i])
         per[name] = {
             "settling_time": settle,
-            "overshoot": float(max(0.0, finite.max())) if finite.size else None,
-            "final_error": float(E[N, i]) if math.isfinite(E[N, i]) else None,
+            "overshoot": max(0.0, over) if math.isfinite(over) else None,
+            "final_error": float(F[i]) if math.isfinite(F[i]) else None,
             "scale": float(sc[i]),
             "band": float(b[i]),
         }
+    E0 = X[0] if N else F
     # with [plant] scales the norms are taken in scaled coordinates (e_i / scale_i: no mixed units)
     div = 1.0 if scales is None else np.asarray(scales, float)
-    n0, nN = float(np.linalg.norm(E[0] / div)), float(np.linalg.norm(E[N] / div))
+    n0, nN = float(np.linalg.norm(E0 / div)), float(np.linalg.norm(F / div))
     if status != "ok":
         state_failed = status.startswith("failed: state ")
         kind = "diverged" if state_failed else "failed"
         reason = status
-    elif not math.isfinite(nN) or bool(np.any(A >= state_bound)):
+    elif not math.isfinite(nN) or bool((peak >= state_bound).any()):
         kind, reason = "diverged", f"a state reached the state bound {state_bound:g}"
     elif nN > DIVERGED * n0:
         what = "|final error|" if scales is None else "|final error / scales|"
         kind, reason = "diverged", f"{what} = {nN:.4g} > {DIVERGED:g} x its initial value {n0:.4g}"
     else:
-        tail = A[start:]
-        bad = [i for i in range(n) if not bool(np.all(tail[:, i] <= b[i]))]
+        bad = [i for i in range(n) if bool(out_N[i]) or bool(outside[i][start:].any())]
         if not bad:
             kind = "settled"
             reason = f"every state within its band over the last {(N - start) * dt:.4g} s"
         else:
             i = bad[0]
-            k = start + int(np.argmax(tail[:, i]))
+            tail = np.append(A[start:, i], aN[i])
+            k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
+            tk = float(t[k]) if k < N else N * dt
             kind = "not settled"
-            reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {A[k, i]:.4g} at t = {T[k]:.4g} s"
+            reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
                       + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
     return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
 
