@@ -365,3 +365,59 @@ def test_default_tune_of_the_motor_settles_and_beats_the_baseline(tmp_path):
     bad = _cli("tune", str(spec), "--vary", "mu", "--true-plant", "mgl=0.1:0.2", "-o", str(tmp_path / "t3"),
                "--artifacts", str(tmp_path / "art"), cwd=tmp_path)  # fmt: skip
     assert bad.returncode == 2 and "--samples" in bad.stderr
+
+
+def test_sweep_varies_the_true_plant_and_counts_verdicts(arts, tmp_path):
+    """--vary true_plant.c in a sweep: the plant alone changes (different results), verdicts counted."""
+    spec = tmp_path / "plasma_torch.toml"
+    spec.write_text((ROOT / "derivation" / "plasma_torch.toml").read_text().replace("t_final = 20.0", "t_final = 2.0"))
+    art = arts["plasma_torch"].folder
+    out = _cli("sweep", str(spec), "--artifacts", str(art), "--samples", "4", "--vary", "true_plant.c=0:3",
+               "--workers", "1", "--no-progress", "-o", str(tmp_path / "sw"), cwd=tmp_path)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    sw = json.loads((tmp_path / "sw" / "sweep.json").read_text())
+    assert sum(sw["verdicts"].values()) == 4 and "verdicts: " in out.stdout
+    rows = (tmp_path / "sw" / "runs.csv").read_text().splitlines()
+    assert rows[0].startswith("run,true_plant.c,status,verdict")
+    iae = {r.split(",")[rows[0].split(",").index("iae")] for r in rows[1:]}
+    assert len(iae) == 4  # the controller no longer cancels what changed
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        ("true_plant = { q = 1.0 }", "scenario.nominal.true_plant.q: not a plant parameter"),
+        ("delay = -2", "scenario.nominal.delay: expected an integer >= 0"),
+        ("actuator_tau = [0.0]", "scenario.nominal.actuator_tau[0]: expected a positive number"),
+        ("settle = { band = [0.1, 0.1] }", "scenario.nominal.settle.band: expected 3 numbers"),
+        ("settle = { fraction = 2.0 }", "scenario.nominal.settle.fraction: expected a number in (0, 1]"),
+        ("settle = { window = 50.0 }", "scenario.nominal.settle.window: expected at most t_final"),
+        ("settle = { bands = 1 }", "scenario.nominal.settle: unknown key 'bands'"),
+    ],
+)
+def test_bad_scenario_keys_are_one_message(tmp_path, edit, needle):
+    text = (ROOT / "derivation" / "plasma_torch.toml").read_text()
+    spec = tmp_path / "bad.toml"
+    spec.write_text(
+        text.replace('disturbance = ["0.2*sin(1.5*pi*t)"]\n', f'disturbance = ["0.2*sin(1.5*pi*t)"]\n{edit}\n', 1)
+    )
+    out = _cli("verify", str(spec), cwd=tmp_path)
+    assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+def test_settle_table_and_scales_set_the_verdict(tmp_path):
+    """[scenario.X.settle] and [plant] scales from the spec reach summary.json (bands, window)."""
+    text = (SPECS / "pendulum.toml").read_text().replace("t_final = 4.0", "t_final = 2.0")
+    text = text.replace('dynamics = ["om", "-k*sin(th) - d*om + u + w"]',
+                        'dynamics = ["om", "-k*sin(th) - d*om + u + w"]\nscales = [1.0, 2.0]')  # fmt: skip
+    assert "scales = [1.0, 2.0]" in text
+    spec = tmp_path / "p.toml"
+    spec.write_text(text + '\n[scenario.wide]\nt_final = 2.0\ndt = 0.001\nx0 = [0.6, 0.0]\n'
+                    'disturbance = ["0.3*sin(2*t) + 0.1"]\nsettle = { band = [0.5, 0.5], window = 0.5 }\n')  # fmt: skip
+    for scen, band, window in (("nominal", [0.05, 0.1], 0.2), ("wide", [0.5, 0.5], 0.5)):
+        out = _cli("simulate", str(spec), "--scenario", scen, "-o", str(tmp_path / scen), "--artifacts",
+                   str(tmp_path / "art"), cwd=tmp_path)  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        s = json.loads((tmp_path / scen / "summary.json").read_text())
+        assert [s["per_state"][k]["band"] for k in ("th", "om")] == pytest.approx(band)
+        assert s["settle_window"] == pytest.approx(window) and s["inputs"] == ["u"]
