@@ -81,6 +81,9 @@ RUNS = {
     "paper_all": ("plasma_torch", ROOT / "derivation" / "plasma_torch.toml", 2.0, "fixed",
                   {"true_plant.c": 0.15, "scenario.delay": 2, "scenario.actuator_tau": [0.005]},
                   _paper_rhs(c=0.15), 2, [0.005]),
+    "paper_substeps": ("plasma_torch", ROOT / "derivation" / "plasma_torch.toml", 2.0, "adaptive",
+                       {"true_plant.c": 0.2, "scenario.delay": 1, "scenario.actuator_tau": [0.003],
+                        "scenario.plant_substeps": 3}, _paper_rhs(c=0.2), 1, [0.003]),
     "pendulum_delay": ("pendulum", SPECS / "pendulum.toml", 2.0, "fixed",
                        {"true_plant.k": 5.0, "scenario.delay": 3}, _pendulum_rhs(k=5.0), 3, None),
     "dcmotor_L": ("dcmotor", SPECS / "dcmotor.toml", 2.0, "adaptive",
@@ -118,6 +121,7 @@ def _mine(key: str) -> dict:
     name, _, t_final, law, _, rhs, delay, tau = RUNS[key]
     case = CASES[name]
     scen = dict(case.scenarios["nominal"], t_final=t_final)
+    scen["plant_substeps"] = RUNS[key][4].get("scenario.plant_substeps", 1)  # CONTRACT.md 5.5 with 5.8
     return simulate_true_plant(case.plant, case.ctrl, scen, rhs, delay, None if tau is None else np.array(tau), law)
 
 
@@ -145,7 +149,7 @@ def test_true_plant_matches_independent(arts, key):
     assert not np.array_equal(base.x, res.x)
 
 
-@pytest.mark.parametrize("key", ["paper_all", "coupled4_all", "dcmotor_L"])
+@pytest.mark.parametrize("key", ["paper_all", "paper_substeps", "coupled4_all", "dcmotor_L"])
 def test_engines_agree_bitwise(arts, key):
     from smcgen.simulator import simulate
 
