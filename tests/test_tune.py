@@ -85,9 +85,9 @@ def test_default_objective_scores_two_at_the_baseline(smooth_problem):
 def test_objective_language_is_the_specs():
     ob = parse_objective("max(iae / iae_0, 0.5) + 0.1 * tv / tv_0 + ifelse(reach_time > 1, 1, 0)")
     assert ob.used == ("iae", "control_total_variation", "reach_time") and not ob.smooth
-    m = np.zeros(10)
+    m = np.zeros(11)  # METRICS: iae_scaled (issue 22) is the 11th
     m[0], m[3], m[6] = 2.0, 5.0, 2.0
-    m0 = np.ones(10)
+    m0 = np.ones(11)
     assert ob(m, m0) == pytest.approx(2.0 + 0.5 + 1.0)
     for text, needle in [
         ("iae +", "syntax error"),
@@ -232,8 +232,14 @@ def test_tuned_spec_text_keeps_the_spec_and_its_comments():
     assert raw["controller"]["mu"] == 12.5 and raw["controller"]["F"] == [[1.25, 3.5]]
     assert raw["controller"]["switching"] == "tanh" and raw["controller"]["boundary_layer"] == 0.15
     assert raw["scenario"]["nominal"]["t_final"] == 2.0 and raw["scenario"]["noise"]["t_final"] == 20.0
-    assert "mu = 12.5                           # (13)" in new  # the comment stays in its column
-    assert new.count("#") == text.count("#")
+    # the comment of a changed value described the old one: it says what the value was, in its column (issue 22)
+    assert "mu = 12.5                           # smcgen tune: was 150" in new
+    assert "F = [[1.25, 3.5]]                   # smcgen tune: was [[5, 5]]" in new and "(13)" not in new
+    assert "t_final = 2.0  # smcgen tune: was 20.0" in new
+    assert new.count("#") == text.count("#") + 1  # t_final had no comment
+    # a spec of its own name: its artifacts never replace the tuned spec's (generated/<name>_tuned)
+    assert raw["name"] == "plasma_torch_tuned"
+    assert tomllib.loads(tuned_spec_text(new, {"mu": 13.0}, ["nominal"]))["name"] == "plasma_torch_tuned"
     old, changed = text.splitlines(), new.splitlines()
     assert len(changed) == len(old) + 2  # switching and boundary_layer added, nothing else moved
 

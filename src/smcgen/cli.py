@@ -138,6 +138,12 @@ def _parser() -> argparse.ArgumentParser:
         "--plot", action="store_true", help="also draw PNG figures into OUT/figures (smcgen plot; default: none)"
     )
     s.add_argument(
+        "--require",
+        choices=["settled"],
+        default=None,
+        help="exit 1 unless the run's verdict is this (CONTRACT.md 5.9; default: any verdict exits 0)",
+    )
+    s.add_argument(
         "--artifacts",
         metavar="DIR",
         help="artifact folder, regenerated there if missing or stale (default: generated/<name>)",
@@ -239,6 +245,18 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         "--noise-seeds",
         action="store_true",
         help="draws: draw i gets noise seed i (held-out: N + i) (default: the scenario's seed)",
+    )
+    tu.add_argument(
+        "--true-plant",
+        action="append",
+        metavar="NAME=LO:HI[,...]",
+        help="draws: the simulated plant's parameter NAME uniform in [LO, HI], the controller keeping the spec's "
+        "(CONTRACT.md 5.8; robust tuning; needs --samples) (default: the plant is the model)",
+    )
+    tu.add_argument(
+        "--worst-case",
+        action="store_true",
+        help="the objective is the worst draw's, not the mean over the draws (default: the mean)",
     )
     tu.add_argument(
         "--method",
@@ -432,7 +450,12 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
     _writable(a.out)
     _own_artifact_folder(a.spec, a.out, "-o")
+    from .pipeline import claim_folder, record_source
+
+    _, h = claim_folder(a.spec, a.out)
     folder = generate(a.spec, a.out, force=a.force)
+    if h is not None:  # written now: the folder records its spec file (a no-op generation writes nothing)
+        record_source(folder, a.spec, h)
     print(f"artifacts: {folder}")
     return 0
 
@@ -511,11 +534,14 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         f"{s['steps']} samples of dt = {res.dt:g}"
     )
     print(
-        f"  status {res.status}; reach_time {s['reach_time']}, switch_time {s['switch_time']}, "
-        f"guard_events {s['guard_events']}"
+        f"  status {res.status}; reach_time {_quantity(s['reach_time'], 's')}, "
+        f"switch_time {_quantity(s['switch_time'], 's')}, guard_events {s['guard_events']}"
     )
-    fs = ", ".join(f"{n} = {v:.3g}" if v is not None else f"{n} = nan" for n, v in zip(res.states, s["final_state"]))
-    print(f"  final state {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
+    # a tracking run: the error x_N - x_r(t_N) is what says how well it tracked (CONTRACT.md 5.2)
+    label, final = ("final error", s["final_error"]) if res.x_ref is not None else ("final state", s["final_state"])
+    fs = ", ".join(f"{n} = {_quantity(v)}" for n, v in zip(res.states, final, strict=False))
+    print(f"  {label} {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
+    print(f"  verdict {s['verdict']}: {s['verdict_reason']}")
     print(f"results: {out}")
     if a.plot:
         from .apps.plot import plot_result
@@ -527,7 +553,20 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
             f"smcgen: error: the simulation {res.status}; what was computed up to there is in {out}, marked failed",
             file=sys.stderr,
         )
-    return 0 if res.ok else 3
+        return 3
+    if a.require is not None and s["verdict"] != a.require:
+        why = f"the verdict is {s['verdict']!r} ({s['verdict_reason']})"
+        print(f"smcgen: --require {a.require}: {why}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _quantity(v: Any, unit: str = "") -> str:
+    """A printed number to the digits that carry meaning (4 significant: 0.2171, not 0.21710000000000002)."""
+    if v is None:
+        return "none" if unit else "nan"
+    text = f"{float(v):.4g}"
+    return f"{text} {unit}" if unit else text
 
 
 def _cmd_sweep(a: argparse.Namespace) -> int:

@@ -44,10 +44,17 @@ __all__ = [
     "run_metrics",
     "settling_time",
     "sign_changes",
+    "verdict",
 ]
 
 #: settling band as a fraction of |x1(0)|
 SETTLING_FRACTION = 0.02
+#: CONTRACT.md 5.9 defaults: a state's band is this share of its scale, the window this share of the horizon,
+#: and a run whose final error is more than DIVERGED times its initial one diverged
+VERDICT_BAND = 0.05
+VERDICT_WINDOW = 0.1
+DIVERGED = 10.0
+VERDICTS = ("settled", "not settled", "diverged", "failed")
 #: seconds at the end of the horizon over which the residuals are taken
 RESIDUAL_WINDOW = 5.0
 
@@ -95,6 +102,115 @@ def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
         return float(t[0]) if t.size else None
     last = int(out[-1])
     return float(t[last + 1]) if last + 1 < t.size else None
+
+
+def verdict(
+    t: np.ndarray,
+    error: np.ndarray,
+    final_error: np.ndarray,
+    status: str,
+    dt: float,
+    states: Sequence[str],
+    scales: Sequence[float] | None = None,
+    band: Sequence[float] | None = None,
+    fraction: float | None = None,
+    window: float | None = None,
+    state_bound: float = 1e8,
+) -> dict[str, Any]:
+    """Whether the controller did its job (CONTRACT.md 5.9; docs/robustness.md).
+
+    ``error`` holds e_k = x_k - x_r(t_k) for the rows k < N (x_k without a reference), ``final_error``
+    e_N.  Each state i has a scale (``scales``, else its peak |e_i| over k = 0..N) and a band (``band``,
+    else ``fraction`` (default 5 %) of its scale).  The window is the samples k >= N - round(window / dt)
+    and N (default window: the last 10 % of the horizon).  The verdict:
+
+    - "failed": the run failed (status not ok) for another reason than a state (non-finite u, singular B);
+    - "diverged": a state left the run's state bound or is not finite, or |e_N| > 10 |e_0| (with ``scales``
+      the norms of e / scale, elementwise: a norm that does not add radians to volts);
+    - "settled": every state's |e_i| <= band_i at every sample of the window;
+    - "not settled": otherwise.
+
+    Per state: ``settling_time`` (the first t_k from which |e_i| stays within the band up to t_N; None
+    where it is outside at t_N), ``overshoot`` (the largest excursion of e_i past zero, against the
+    sign of e_i,0, in the state's unit; for e_i,0 = 0 the peak |e_i|), ``final_error`` e_N,i, ``scale``
+    and ``band``.  Returns ``{"verdict", "verdict_reason", "settle_window", "per_state": {name: ...}}``.
+    """
+    N = len(t)
+    n = len(states)
+    X = np.asarray(error, float).reshape(N, n)
+    F = np.asarray(final_error, float).reshape(n)
+    # column by column (a reduction along axis 0 of an (N, n) array is ten times slower; a sweep computes
+    # this for every run)
+    A, aN = np.abs(X), np.abs(F)
+    cols = [A[:, i] for i in range(n)]
+    peak = np.zeros(n)
+    with np.errstate(invalid="ignore"):
+        for i in range(n):
+            v = max(float(cols[i].max()), float(aN[i])) if N else float(aN[i])
+            if not math.isfinite(v):  # a failed run: NaN ignored
+                v = float(np.fmax(np.fmax.reduce(cols[i]), aN[i])) if N else float(aN[i])
+            peak[i] = v if math.isfinite(v) else 0.0
+    sc = peak if scales is None else np.asarray(scales, float)
+    b = (VERDICT_BAND if fraction is None else fraction) * sc if band is None else np.asarray(band, float)
+    w = VERDICT_WINDOW * N * dt if window is None else float(window)
+    start = min(N, max(0, N - round(w / dt)))
+    out_N = ~(aN <= b)
+    outside = []
+    per: dict[str, Any] = {}
+    for i, name in enumerate(states):
+        col = ~(cols[i] <= b[i])  # NaN counts as outside
+        outside.append(col)
+        settle: float | None
+        if out_N[i]:
+            settle = None
+        elif not col.any():
+            settle = float(t[0]) if N else 0.0
+        else:
+            last = N - 1 - int(np.argmax(col[::-1]))
+            settle = float(t[last + 1]) if last + 1 < N else N * dt
+        e0 = X[0, i] if N else F[i]
+        xi = X[:, i]
+        with np.errstate(invalid="ignore"):
+            if e0 > 0:
+                over = -min(float(xi.min()), float(F[i])) if N else -float(F[i])
+            elif e0 < 0:
+                over = max(float(xi.max()), float(F[i])) if N else float(F[i])
+            else:
+                over = float(peak[i])
+        per[name] = {
+            "settling_time": settle,
+            "overshoot": max(0.0, over) if math.isfinite(over) else None,
+            "final_error": float(F[i]) if math.isfinite(F[i]) else None,
+            "scale": float(sc[i]),
+            "band": float(b[i]),
+        }
+    E0 = X[0] if N else F
+    # with [plant] scales the norms are taken in scaled coordinates (e_i / scale_i: no mixed units)
+    div = 1.0 if scales is None else np.asarray(scales, float)
+    n0, nN = float(np.linalg.norm(E0 / div)), float(np.linalg.norm(F / div))
+    if status != "ok":
+        state_failed = status.startswith("failed: state ")
+        kind = "diverged" if state_failed else "failed"
+        reason = status
+    elif not math.isfinite(nN) or bool((peak >= state_bound).any()):
+        kind, reason = "diverged", f"a state reached the state bound {state_bound:g}"
+    elif nN > DIVERGED * n0:
+        what = "|final error|" if scales is None else "|final error / scales|"
+        kind, reason = "diverged", f"{what} = {nN:.4g} > {DIVERGED:g} x its initial value {n0:.4g}"
+    else:
+        bad = [i for i in range(n) if bool(out_N[i]) or bool(outside[i][start:].any())]
+        if not bad:
+            kind = "settled"
+            reason = f"every state within its band over the last {(N - start) * dt:.4g} s"
+        else:
+            i = bad[0]
+            tail = np.append(A[start:, i], aN[i])
+            k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
+            tk = float(t[k]) if k < N else N * dt
+            kind = "not settled"
+            reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
+                      + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
+    return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
 
 
 def sign_changes(u: np.ndarray) -> int:

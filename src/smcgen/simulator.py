@@ -67,6 +67,7 @@ class SimulationResult:
     backend: str = "compiled"
     epsilon: float = math.nan
     states: list[str] = field(default_factory=list)
+    inputs: list[str] = field(default_factory=list)  # the spec's input names (CSV columns stay u1..um)
     forced: list[str] = field(default_factory=list)  # design checks that failed and were run anyway
     overrides: dict[str, Any] = field(default_factory=dict)
     plant_substeps: int = 1  # K: RK4 steps of the plant per sample (CONTRACT.md 5.5)
@@ -74,6 +75,11 @@ class SimulationResult:
     limits: dict[str, Any] | None = None  # with actuator limits: u_max, du_max, anti_windup (CONTRACT.md 5.3)
     x_ref: np.ndarray | None = None  # with a reference: x_r(t_k) per row (CONTRACT.md 5.2)
     x_ref_final: np.ndarray | None = None  # x_r(t_N)
+    # CONTRACT.md 5.9: what the verdict reads beyond the arrays ([plant] scales, [scenario.X.settle], the bound)
+    scales: tuple[float, ...] | None = None
+    settle: Any = None  # smcgen.rules.SettleValues or None
+    state_bound: float = 1e8
+    plant: dict[str, Any] | None = None  # CONTRACT.md 5.8: true_plant, delay, actuator_tau where given
 
     @property
     def error(self) -> np.ndarray:
@@ -126,6 +132,7 @@ class SimulationResult:
             "engine": self.engine,
             "backend": self.backend,
             "scenario": self.scenario,
+            "inputs": list(self.inputs),
             "steps": len(t),
             "dt": dt,
             "plant_substeps": self.plant_substeps,
@@ -148,7 +155,22 @@ class SimulationResult:
             "limits": self.limits,
             "overrides": self.overrides,
             "forced": self.forced,
+            "plant": self.plant,
+            **self.verdict(),
         }
+
+    def verdict(self) -> dict[str, Any]:
+        """CONTRACT.md 5.9: ``verdict``, its reason, the window and per state the settling time, overshoot,
+        final error, scale and band (:func:`smcgen.metrics.verdict`)."""
+        from .metrics import verdict
+
+        st = self.settle
+        return verdict(
+            self.t, self.error, self.final_error, self.status, self.dt, self.states or
+            [f"x{i + 1}" for i in range(self.x.shape[1])], self.scales,
+            None if st is None else st.band, None if st is None else st.fraction,
+            None if st is None else st.window, self.state_bound,
+        )  # fmt: skip
 
 
 def _times(rows: int, dt: float) -> np.ndarray:
@@ -427,6 +449,7 @@ def simulate(
         backend=art.backend,
         epsilon=rv.epsilon,
         states=art.manifest.states,
+        inputs=list(art.manifest["inputs"]),
         forced=list(rv.forced),
         overrides=rv.overrides,
         plant_substeps=K,
@@ -434,7 +457,18 @@ def simulate(
         limits=plan.limits,
         x_ref=None if XR is None else XR[:rows],
         x_ref_final=None if XR is None else XR[rows],
+        scales=rv.scales,
+        settle=sc.settle,
+        state_bound=state_bound,
+        plant=_plant_entry(sc),
     )
+
+
+def _plant_entry(sc: Any) -> dict[str, Any] | None:
+    """summary.json's ``plant``: the plant that is not the model (CONTRACT.md 5.8), None where it is the model."""
+    if not (sc.true_plant or sc.delay or sc.actuator_tau is not None):
+        return None
+    return {"true_plant": dict(sc.true_plant), "delay": sc.delay, "actuator_tau": sc.actuator_tau}
 
 
 @dataclass(frozen=True, eq=False)
@@ -485,8 +519,9 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
     dt, N, m, K = sc.dt, sc.steps, art.m, sc.plant_substeps
     scen = art.scenario(sc.name)
     structure = structure_of(
-        art, rv.law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks
-    )
+        art, rv.law, K, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks,
+        true_plant=rv.p_true is not None, delay=sc.delay, actuator=sc.actuator_tau is not None,
+    )  # fmt: skip
     xc0 = initial_state(structure, rv.xc0, m)
     floats = _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None)
     check_memory(N, floats)  # before the grids of this plan are allocated
@@ -504,6 +539,10 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
     if structure.limits:
         extras.append(limit_vector(sc.u_max, sc.du_max, m))
         limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
+    if structure.true_plant:  # CONTRACT.md 5.8: the simulated plant's parameter vector
+        extras.append(np.array(rv.p_true, float))
+    if structure.actuator:
+        extras.append(np.array(sc.actuator_tau, float))
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if native:
         run = _native(art, structure, scen["function"], rv.p, rv.theta, amplitude, frequency, sc.noise is not None)
@@ -545,7 +584,9 @@ def _native(
         N = len(NZ)
         X, LOG = nh.buffers(N)  # reused when the last run's result is gone
         ref = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 2), None)
-        lim = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 1), None)
+        # the constant inputs (limits, true plant, actuator) in one vector: the C loop's LIM (smcgen.native)
+        constants = [e for e in extras if e.ndim == 1]
+        lim = None if not constants else np.ascontiguousarray(np.concatenate(constants), float)
         nz = np.ascontiguousarray(NZ, float) if noisy else None
         pv = np.ascontiguousarray(p, float)
         failed = nh.run(x0, xc0, pv, th, amp, freq, nz, ref, lim, dt, N, bound, X, LOG)

@@ -622,7 +622,10 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
         out.append(_c("switching", sw, f"switching = {sw}", {"switching": sw} if sw != sw0 else {}, spec=sw == sw0))
     c0 = float(c.plant_parameters["c"])
     for cv in sorted({c0, -0.2, -0.1, 0.0, 0.2}, key=lambda v: (v != c0, v)):
-        out.append(_c("plant.c", cv, f"c = {cv:g}", {"plant.c": cv}, spec=cv == c0))
+        # the simulated plant's c (CONTRACT.md 5.8): the controller keeps the spec's c and its cancellation of f
+        ov_c = {"true_plant.c": cv} if cv != c0 else {}
+        label = f"c = {cv:g}" if cv == c0 else f"plant c = {cv:g}"
+        out.append(_c("plant.c", cv, label, ov_c, spec=cv == c0))
     return out
 
 
@@ -813,7 +816,8 @@ WHY = {
     "switch_fraction": "(22) reads 1; 0.5 was set to μ dt / ε at dt = 1 ms",
     "switching": "the paper's sgn, or the implicit (backward-Euler) multiplier of CONTRACT.md 5.11, which needs "
     "no boundary layer (docs/chattering.md)",
-    "plant.c": "c of (34) is not given; the controller cancels f, so c acts through noise and sampling only",
+    "plant.c": "c of (34) is not given; the plant's c is varied (true_plant.c), the controller keeps the spec's, "
+    "so its cancellation of f is off by (c - c0) x y",
 }
 
 
