@@ -475,6 +475,14 @@ def export_controller(
     scen = art.scenario(rv.scenario.name)
     scen["dt"] = rv.scenario.dt
     sc, m = rv.scenario, art.m
+    unmodelled = [k for k, v in (("true_plant", sc.true_plant), ("delay", sc.delay), ("actuator_tau", sc.actuator_tau))
+                  if v]  # fmt: skip
+    if unmodelled:  # the example main's closed loop and the closed-loop FMU simulate the model (issue 22: not yet 5.8)
+        raise SpecError(
+            f"--scenario {sc.name}: has {', '.join(unmodelled)} (CONTRACT.md 5.8: a plant that is not the model), "
+            "which the exported closed loop (example main, closed-loop FMU) does not carry yet; export from a scenario "
+            "without them (the controller is the same) and simulate the mismatch with smcgen simulate"
+        )
     st = structure_of(art, law, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks)
     track = rv.reference["function"] if rv.tracks and rv.reference is not None else None
     P = f"{art.name}_{law}"
