@@ -124,11 +124,12 @@ def test_generated_folder_does_not_drift(tmp_path):
     committed = ROOT / "generated" / "plasma_torch"
     generate(PAPER_SPEC, tmp_path, quiet=True)
     hint = "differs from what derivation/plasma_torch.toml gives: run `smcgen generate derivation/plasma_torch.toml`"
-    for f in sorted(committed.iterdir()):
+    committed_files = [f for f in sorted(committed.iterdir()) if not f.name.startswith(".")]  # .source.json: local
+    for f in committed_files:
         if f.name == "manifest.json":
             continue
         assert (tmp_path / f.name).read_bytes() == f.read_bytes(), f"generated/plasma_torch/{f.name} {hint}"
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in committed.iterdir())
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == [f.name for f in committed_files]
     old = json.loads((committed / "manifest.json").read_text())
     new = json.loads((tmp_path / "manifest.json").read_text())
     # P comes from a floating-point solver: allow rounding-level differences between machines there

@@ -249,7 +249,9 @@ def test_concurrent_generators_end_with_one_valid_artifact_set(tmp_path) -> None
         "small.h",
     ]
     assert {p.name for p in out.iterdir() if p.name.startswith(".")} <= {".source.json"}
-    art = load_artifacts(out, allow_vm=True)
+    from smcgen.provenance import open_artifacts
+
+    art = open_artifacts(out, allow_vm=True)  # generated under another cache: verified, then loaded
     assert simulate(art, "nominal").ok
 
 

@@ -103,3 +103,23 @@ def test_sigterm_ends_the_command_cleanly(tmp_path) -> None:
     assert proc.returncode == 143, err
     assert "terminated (SIGTERM)" in err and "Traceback" not in err
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_export_refuses_a_closed_loop_it_would_simulate_as_the_model(tmp_path) -> None:
+    """The export's closed loop (example main, closed-loop FMU) does not carry CONTRACT 5.8 yet: refused, not wrong."""
+    import pytest
+
+    from smcgen.apps.export import export_controller as export
+    from smcgen.errors import SpecError
+    from smcgen.pipeline import generate
+    from smcgen.provenance import open_artifacts
+
+    text = PAPER_SPEC.read_text() + (
+        '\n[scenario.lagged]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\ndelay = 2\n'
+    )
+    spec = tmp_path / "spec.toml"
+    spec.write_text(text)
+    art = open_artifacts(generate(spec, tmp_path / "art", quiet=True))
+    with pytest.raises(SpecError, match=r"--scenario lagged: has delay \(CONTRACT.md 5.8"):
+        export(art, tmp_path / "out", scenario="lagged")
+    assert not (tmp_path / "out").exists()

@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 
 from ._hashing import _UMASK, atomic_open, atomic_write, file_sha256, json_safe, spec_hash
+from ._safeio import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
 from ._toml import read_toml
 from .errors import SmcgenIOError, SpecError
 
@@ -27,13 +28,17 @@ from .errors import SmcgenIOError, SpecError
 NEW_FILE_MODE = 0o666 & ~_UMASK
 
 __all__ = [
+    "MAX_INPUT_BYTES",
     "NEW_FILE_MODE",
+    "InputRefused",
     "atomic_open",
     "atomic_write",
     "check_cache_dir",
     "check_output_dir",
     "file_sha256",
     "json_safe",
+    "parse_json",
+    "read_bytes",
     "read_toml",
     "spec_hash",
 ]

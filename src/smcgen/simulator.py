@@ -409,8 +409,8 @@ def simulate(
     """
     if engine not in ENGINES:
         raise SpecError(f"--engine: expected one of {list(ENGINES)}, found {engine!r}")
-    if isinstance(state_bound, bool) or not (isinstance(state_bound, (int, float)) and 0 < state_bound < math.inf):
-        raise SpecError(f"state_bound: expected a positive finite number, found {state_bound!r}")
+    if isinstance(state_bound, bool) or not (isinstance(state_bound, (int, float)) and state_bound > 0):
+        raise SpecError(f"state_bound: expected a positive number (inf: no bound), found {state_bound!r}")
     # every number through the gate: the spec's rules, the design checks, P from (3) (memoised on its inputs)
     rv = art.resolve(law, scenario, overrides, x0=x0, noise_seed=noise_seed, force=force)
     plan = _plan(art, rv, engine, disturbance_amplitude, disturbance_frequency)

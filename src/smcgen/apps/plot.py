@@ -188,7 +188,7 @@ def _float(text: str) -> float:
 
 
 def _read_text(path: Path) -> str:
-    from smcgen._safeio import MAX_INPUT_BYTES, InputRefused, read_bytes
+    from smcgen.files import MAX_INPUT_BYTES, InputRefused, read_bytes
 
     try:
         return read_bytes(path, MAX_INPUT_BYTES).decode("utf-8")
@@ -202,7 +202,7 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
         log.debug("%s: no such file; figures without its times and status", path)
         return {}
-    from smcgen._safeio import parse_json
+    from smcgen.files import parse_json
 
     data = parse_json(_read_text(path), f"{path} (expected the summary.json of a result)", SpecError)
     if not isinstance(data, dict):

@@ -810,7 +810,7 @@ def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
 
 
 def _read_runs(path: str) -> list[dict[str, Any]]:
-    from smcgen._safeio import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
+    from smcgen.files import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
 
     try:
         data = parse_json(read_bytes(path, MAX_INPUT_BYTES), f"--runs: {path}", SpecError)

@@ -11,7 +11,13 @@ spec's law is another one (the fixed law is a baseline beside it) an exceeded pr
 from __future__ import annotations
 
 from ..design import Design
+from ..laws import REGISTRY
 from .base import Check, check, disturbance_bound
+
+
+def _known_bound(law: str) -> bool:
+    """The law runs on a known disturbance bound v (it declares the sampled-band analysis "bound": law fixed)."""
+    return REGISTRY[law].quasi_sliding == "bound"
 
 
 @check
@@ -19,7 +25,7 @@ def fixed_gain_premise_13(d: Design) -> Check:
     """(13): v >= max_k |w(t_k)| in every scenario (the known bound of the fixed-gain law)."""
     c = d.spec.controller
     name, eq = "fixed_gain_premise_13", "(13)"
-    if "fixed" not in d.law_names:
+    if not any(_known_bound(law) for law in d.law_names):
         return Check(name, eq, True, "law fixed is not derived for this spec", status="skipped", method="samples")
     v = float(c.v)
     bounds = {k: disturbance_bound(d, k) for k in d.spec.scenarios}
@@ -33,7 +39,7 @@ def fixed_gain_premise_13(d: Design) -> Check:
         f"v = {v:.4g} < max |w| = {over[worst]:.4g} in scenario {worst} ({len(over)} of {len(bounds)} scenarios "
         f"exceed it; {parts}): the fixed law (13) does not dominate the disturbance there"
     )
-    if c.law == "fixed":
+    if _known_bound(c.law):
         return Check(name, eq, False, detail + "; raise v to the bound", method="samples")
     return Check(name, eq, True, detail + f" (law fixed is a baseline here; the spec's law is {c.law})",
                  status="warning", method="samples")  # fmt: skip
