@@ -1058,6 +1058,12 @@ SPEC_CASES: tuple[Case, ...] = (
         commands=("simulate",),
         args=("--set", "mu=100", "--set", "controller.mu=120"),
     ),
+    Case(
+        "int-digits",
+        "mu = an integer of 5000 digits",
+        "an integer of more than 4300 digits",
+        _e("mu = 150\n", "mu = " + "9" * 5000 + "\n"),
+    ),
     # ---- end of issue 27's spec cases
 )
 
@@ -1627,7 +1633,37 @@ def _fault_deep_json_artifacts(cwd: Path, cache: Path) -> Outcome:
     return _simulate(cwd, cache, "--artifacts", "other")
 
 
+def _fault_manifest_wrong_shape(cwd: Path, cache: Path) -> Outcome:
+    def files_as_list(man: dict) -> None:
+        man["files"] = sorted(man["files"])  # sealed, but a list where the file hashes belong
+
+    folder = cwd / "generated" / "plasma_torch"
+    path = folder / "manifest.json"
+    man = json.loads(path.read_text())
+    files_as_list(man)
+    from smcgen.manifest import manifest_digest
+
+    man["manifest_sha256"] = manifest_digest(man)
+    path.write_text(json.dumps(man, indent=1, sort_keys=True))
+    return _simulate(cwd, cache)
+
+
+def _fault_artifacts_uncreatable(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "afile").write_text("")
+    return _simulate(cwd, cache, "--artifacts", "afile/art")
+
+
+def _fault_plot_csv_field(cwd: Path, cache: Path) -> Outcome:
+    (cwd / "sw").mkdir()
+    (cwd / "sw" / "runs.csv").write_text("run,iae\n0," + "1" * 200_000 + "\n")
+    with _env(SMCGEN_CACHE=str(cache)):
+        return run_cli(["plot", "sw", "-o", "figs"], cwd)
+
+
 RELIABILITY_FAULTS: tuple[Fault, ...] = (
+    Fault("manifest-wrong-shape", "a sealed manifest whose files table is a list", _fault_manifest_wrong_shape),
+    Fault("artifacts-uncreatable", "--artifacts afile/art with afile a file", _fault_artifacts_uncreatable),
+    Fault("plot-csv-field", "smcgen plot of a sweep folder whose runs.csv has a 200 kB field", _fault_plot_csv_field),
     Fault("link-in-folder", "a generated file replaced by a link to /proc/self/pagemap", _fault_link_in_folder),
     Fault("manifest-dev-zero", "manifest.json a link to /dev/zero", _fault_manifest_dev_zero),
     Fault("generated-is-link", "generated/plasma_torch a link to a folder outside", _fault_generated_is_link),

@@ -245,6 +245,9 @@ FAULT_EXPECT = {  # id: (exit, text in stderr, summary status prefix or None, ba
     "set-huge-int": (2, "--set mu: an integer of more than 4300 digits is not a number", None, None),
     "runs-dev-zero": (2, "/dev/zero is not a regular file", None, None),
     "deep-json-artifacts": (2, "--artifacts other holds files that are not artifacts of it", None, None),
+    "manifest-wrong-shape": (0, "is sealed but not of the shape smcgen writes", "ok", "compiled"),
+    "artifacts-uncreatable": (4, "cannot create the artifact folder afile/art", None, None),
+    "plot-csv-field": (2, "not a runs.csv of smcgen sweep (field larger than field limit", None, None),
 }
 
 

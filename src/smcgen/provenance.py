@@ -18,7 +18,7 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .errors import CodegenError, SmcgenError
+from .errors import SmcgenError
 from .manifest import Manifest, artifact_difference, inspect_artifacts
 
 if TYPE_CHECKING:
@@ -139,20 +139,9 @@ def open_artifacts(folder: str | os.PathLike[str], *, spec_hash: str | None = No
     differ from what their spec gives are refused (:class:`smcgen.runtime.UntrustedArtifacts`),
     never compiled or deserialized.
     """
-    from .cache import folder_lock
-    from .runtime import UntrustedArtifacts, load_artifacts, untrusted_message
+    from .runtime import load_artifacts
 
-    path = Path(folder)
-    if not path.is_dir():
-        raise CodegenError(f"cannot use the artifacts: no artifacts in {path}; run `smcgen generate SPEC`")
-    with folder_lock(path, shared=True):  # a generator writing this folder finishes first
-        man, reason = inspect_artifacts(path, spec_hash)
-        if reason is not None or man is None:
-            raise CodegenError(f"cannot use the artifacts: {reason}; run `smcgen generate SPEC`")
-        ok, detail = _provenance(path, man)
-    if not ok:
-        raise UntrustedArtifacts(untrusted_message(path, detail))
-    return load_artifacts(path, spec_hash=spec_hash, allow_vm=allow_vm)
+    return load_artifacts(folder, spec_hash=spec_hash, allow_vm=allow_vm, trust=_provenance)
 
 
 def provenance_check(folder: str | Path, d: Design) -> Check:
