@@ -356,6 +356,20 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     sw.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores; 1: this process)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: shown)")
 
+    an = sub.add_parser(
+        "analyze",
+        help="sliding-mode poles, the closed loop linearised, the Bode plot of the equivalent loop",
+        description="What a control engineer looks at first: the sliding-mode poles eig(A11 - A12 F), the "
+        "sampled closed loop linearised at the origin through python-control, and the Bode plot of the "
+        "equivalent loop s -> x1 (OUT/analyze.md, analyze.json, bode.png).",
+        epilog=EXIT_STATUS,
+    )
+    an.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    an.add_argument("-o", dest="out", metavar="DIR", help="output folder (default: results/<name>/analyze)")
+    an.add_argument("--law", choices=_laws(), help=_law_help("analyze"))
+    an.add_argument("--scenario", metavar="NAME", help="scenario (default: nominal, else the spec's first)")
+    an.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+
     ex = sub.add_parser(
         "export",
         help="the controller alone as standalone C (header, source, example main)",
@@ -576,6 +590,26 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     return run_cli(a)
 
 
+def _cmd_analyze(a: argparse.Namespace) -> int:
+    from .apps.analyze import analyze
+    from .pipeline import resolve_artifacts
+
+    _writable(a.out)
+    overrides = _checked_overrides(a.spec, a.set, a.scenario)
+    art = resolve_artifacts(a.spec)
+    out = Path(a.out) if a.out else Path("results") / art.name / "analyze"
+    rep = analyze(art, out, a.law, a.scenario, overrides)
+    poles = ", ".join(f"{p['re']:.4g}{p['im']:+.4g}j" for p in rep["sliding_mode_poles"])
+    loop = rep["closed_loop_linearisation"]
+    print(f"{art.name} / {rep['scenario']}: law {rep['law']}")
+    print(f"  sliding-mode poles eig(A11 - A12 F): {poles}")
+    marg = f", marginal in {', '.join(loop['marginal_states'])}" if loop["marginal_states"] else ""
+    print(f"  sampled closed loop at the origin: spectral radius {loop['spectral_radius']:.4g} "
+          f"({'stable' if loop['stable'] else 'NOT stable'}{marg})")  # fmt: skip
+    print(f"results: {out}")
+    return 0
+
+
 def _cmd_export(a: argparse.Namespace) -> int:
     from .apps.export import run_cli
 
@@ -682,6 +716,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             "plot": _cmd_plot,
             "sweep": _cmd_sweep,
             "export": _cmd_export,
+            "analyze": _cmd_analyze,
             "tune": _cmd_tune,
         }[args.command](args)
     except SmcgenError as exc:
