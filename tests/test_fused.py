@@ -294,7 +294,7 @@ def test_a_repeated_run_reuses_its_plan_and_gives_the_same_numbers(paper_artifac
     other = "fused" if engine == "loop" else "loop"
     simulate(paper_artifacts, "noise", engine=other)  # the same numbers, the other engine: a plan of its own
     runs = [pl.run for pl in sim._PLANS.values() if pl.rv is plan.rv]
-    assert len(runs) == 2 and sum(getattr(r, "func", None) is sim._loop for r in runs) == 1
+    assert len(runs) == 2 and sum(isinstance(r, sim._LoopRun) for r in runs) == 1
     assert not plan.NZ.flags.writeable and not again.t.flags.writeable
     other = simulate(paper_artifacts, "noise", engine=engine, overrides={"mu": 120})
     assert any(pl.rv is not plan.rv and pl.scenario == "noise" for pl in sim._PLANS.values())

@@ -11,9 +11,11 @@ from __future__ import annotations
 import functools
 import json
 import math
+import operator
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +43,7 @@ __all__ = [
 
 ENGINES = ("loop", "fused")
 CHECK_EVERY = 512  # samples between checks for NaN/Inf and the state bound
+RING = 64  # samples per block of the loop engine: one buffer of the step per row (divides CHECK_EVERY)
 
 
 @dataclass
@@ -233,7 +236,10 @@ def _disturbance_grid(
 
 
 class PingPong:
-    """Two ``Function.buffer()``s of the step that take turns (see :func:`_loop`).
+    """Two ``Function.buffer()``s of the step that take turns: the loop engine before issue 28.
+
+    Kept for benchmarks/run.py's loop variants (per sample two memoryview slice copies and one
+    trigger from Python); the engine is now :class:`Ring` (see :func:`_loop`).
 
     ``z[j]`` is buffer j's memory ``[x, xc, log, w, nz, e]`` (``e``: the step's inputs after dt
     that change every sample, e.g. a reference); ``inputs[j]`` is its ``[w, nz, e]`` part,
@@ -290,6 +296,121 @@ class PingPong:
             self.records.append(mm[:rec])
 
 
+class Ring:
+    """``B`` ``Function.buffer()``s of the step bound to the ``B + 1`` rows of one block (see :func:`_loop`).
+
+    Row j of ``Z`` is the record ``[x, xc, log]`` of the block's sample j and row j of ``I`` its
+    inputs ``[w, nz, e]`` (``e``: the step's inputs after dt that change every sample, e.g. a
+    reference); buffer j reads x, xc from ``Z[j]`` and the inputs from ``I[j]``, and writes x, xc
+    into ``Z[j + 1]`` and log into ``Z[j]``: evaluating buffers 0..B-1 in order runs B samples
+    with nothing moved in between.  ``p``, ``dt`` and the constant inputs after dt (e.g. actuator
+    limits, ``(index, size)`` in ``constants``) are bound to vectors of the ring that a run fills
+    first; ``each`` are the per-sample inputs after dt, ``(index, size)``.  ``evaluate(selves[j])``
+    evaluates buffer j (CasADi's ``Function.buffer()`` caller is ``partial(evaluate, self_j)``):
+    ``collections.deque(map(evaluate, selves), 0)`` runs the block without a Python-level call.
+    """
+
+    def __init__(
+        self,
+        step: Any,
+        n: int,
+        nc: int,
+        m3: int,
+        each: Sequence[tuple[int, int]] = (),
+        constants: Sequence[tuple[int, int]] = (),
+        size: int = RING,
+    ) -> None:
+        nlog = step.size1_out(2)
+        self.size, self.rec = size, n + nc + nlog
+        self.s = m3 + n + sum(k for _, k in each)
+        rec, s = self.rec, self.s
+        self.Z, self.I = np.zeros((size + 1, rec)), np.zeros((size, s))
+        self.p, self.dt = np.zeros(step.size1_in(2)), np.zeros(1)
+        self.constants = [(i, np.zeros(k)) for i, k in constants]
+        mz, mi = self.Z.reshape(-1).data, self.I.reshape(-1).data
+        self.zview, self.iview = mz, mi
+        self.state = [mz[j * rec : j * rec + n + nc] for j in range(size + 1)]  # x, xc of each row
+        self._buffers: list[Any] = []
+        triggers: list[Any] = []
+        for j in range(size):
+            buf, trigger = step.buffer()
+            r, o, i = j * rec, (j + 1) * rec, j * s
+            args = [mz[r : r + n], mz[r + n : r + n + nc], self.p.data, mi[i : i + m3], mi[i + m3 : i + m3 + n],
+                    self.dt.data]  # fmt: skip
+            for a, arg in enumerate(args):
+                buf.set_arg(a, arg)
+            at = i + m3 + n
+            for a, k in each:
+                buf.set_arg(a, mi[at : at + k])
+                at += k
+            for a, v in self.constants:
+                buf.set_arg(a, v.data)
+            for a, res in enumerate((mz[o : o + n], mz[o + n : o + n + nc], mz[r + n + nc : r + rec])):
+                buf.set_res(a, res)
+            self._buffers.append(buf)  # a buffer must outlive its caller
+            triggers.append(trigger)
+        # CasADi's caller is partial(_function_buffer_eval, self): map that function over the selves
+        fast = all(
+            isinstance(t, functools.partial) and t.func is triggers[0].func and len(t.args) == 1 and not t.keywords
+            for t in triggers
+        )
+        self.evaluate: Callable[[Any], Any] = triggers[0].func if fast else operator.call
+        self.selves: list[Any] = [t.args[0] for t in triggers] if fast else triggers
+
+
+_RINGS: dict[tuple[Any, ...], tuple[Any, list[Ring]]] = {}
+_RINGS_SIZE = 16
+_RINGS_LOCK = threading.Lock()
+
+
+def _ring_key(step: Any, layout: tuple[Any, ...]) -> tuple[Any, ...]:
+    return (id(step), *layout)
+
+
+def _take_ring(step: Any, layout: tuple[Any, ...]) -> Ring:
+    """A free ring of the step for this layout ``(n, nc, m3, each, constants)``, else a new one.
+
+    Building a ring binds ``RING * 13`` buffers (about 1.5 ms), so rings are kept for the next run
+    of the same step: a repeated call, a sweep's runs.  A ring is used by one run at a time (a
+    thread takes it from the free list and gives it back).
+    """
+    key = _ring_key(step, layout)
+    with _RINGS_LOCK:
+        entry = _RINGS.get(key)
+        if entry is not None and entry[0] is step and entry[1]:
+            return entry[1].pop()
+    n, nc, m3, each, constants = layout
+    return Ring(step, n, nc, m3, each, constants)
+
+
+def _give_ring(step: Any, layout: tuple[Any, ...], ring: Ring) -> None:
+    key = _ring_key(step, layout)
+    with _RINGS_LOCK:
+        entry = _RINGS.get(key)
+        if entry is None or entry[0] is not step:  # the entry holds the step: its id stays its own
+            while len(_RINGS) >= _RINGS_SIZE:
+                _RINGS.pop(next(iter(_RINGS)))
+            _RINGS[key] = entry = (step, [])
+        if len(entry[1]) < 4:
+            entry[1].append(ring)
+
+
+def _loop_inputs(W3: np.ndarray, NZ: np.ndarray, extras: Sequence[np.ndarray]) -> np.ndarray:
+    """The per-sample inputs of the horizon as one ``(N, s)`` array: rows ``[w_k, nz_k, e_k]``."""
+    N, n = NZ.shape
+    m3 = W3.shape[1]
+    s = m3 + n + sum(e.shape[1] for e in extras if e.ndim == 2)
+    IN = np.empty((N, s))
+    IN[:, :m3] = W3
+    IN[:, m3 : m3 + n] = NZ
+    at = m3 + n
+    for e in extras:
+        if e.ndim == 2:
+            IN[:, at : at + e.shape[1]] = e
+            at += e.shape[1]
+    return IN
+
+
 def _loop(
     step: Any,
     x0: np.ndarray,
@@ -300,65 +421,79 @@ def _loop(
     dt: float,
     bound: float,
     extras: Sequence[np.ndarray] = (),
+    inputs: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int | None]:
-    """The "loop" engine: one ``Function.buffer()`` call of the compiled step per sample.
+    """The "loop" engine: one ``Function.buffer()`` evaluation of the compiled step per sample.
 
-    Two buffers of the step take turns (ping-pong): buffer A reads x_k, xc_k
-    from its own memory and writes x_(k+1), xc_(k+1) into B's, and B does the
-    converse for k + 1, so no state is copied.  Each buffer's memory is one
-    row ``[x, xc, log, w, nz]``: per sample Python copies the inputs of the
-    sample into it (one memoryview slice) and the record ``[x_k, xc_k, log_k]``
-    out of it (another), then triggers the compiled step.  Nothing is
-    allocated per sample but the two slice objects.  (Measured alternatives,
-    docs/benchmarks.md: binding rows with ``set_arg`` costs about 1 us per
-    binding; NumPy row copies about 0.2 us each.)  ``extras`` are the step's
-    inputs after dt: ``(N, size)`` arrays change every sample (they join the row),
-    vectors stay put.
+    A :class:`Ring` of ``RING`` buffers of the step runs the horizon in blocks of ``RING``
+    samples: per block Python copies the block's inputs into the ring (one memoryview copy),
+    evaluates the buffers in order (``deque(map(evaluate, selves), 0)``: the iteration and the
+    calls are in C, no Python-level call per sample), copies the block's records
+    ``[x_k, xc_k, log_k]`` out (another) and moves x, xc of the block's end to its start.
+    Per sample that leaves the evaluation of the step; per block a handful of calls
+    (tests/test_loop_calls.py counts them).  ``extras`` are the step's inputs after dt:
+    ``(N, size)`` arrays change every sample (they join the inputs' rows), vectors stay put.
+    ``inputs``: the rows of :func:`_loop_inputs` for these ``W3``, ``NZ``, ``extras`` if already built.
     """
     N, n = NZ.shape
     nc, m3 = len(xc0), W3.shape[1]
-    each = [(6 + i, e.shape[1]) for i, e in enumerate(extras) if e.ndim == 2]
-    constants = [(6 + i, e) for i, e in enumerate(extras) if e.ndim == 1]
-    pp = PingPong(step, x0, xc0, p, dt, m3, each, constants)
-    rec, z = pp.rec, pp.z
+    each = tuple((6 + i, e.shape[1]) for i, e in enumerate(extras) if e.ndim == 2)
+    constants = tuple((6 + i, e) for i, e in enumerate(extras) if e.ndim == 1)
+    layout = (n, nc, m3, each, tuple((i, len(e)) for i, e in constants))
+    IN = _loop_inputs(W3, NZ, extras) if inputs is None else inputs
+    ring = _take_ring(step, layout)
+    rec, s, B = ring.rec, ring.s, ring.size
+    ring.p[:] = p
+    ring.dt[0] = dt
+    for (_, v), (_, e) in zip(ring.constants, constants, strict=True):
+        v[:] = e
+    ring.Z[0, :n] = x0
+    ring.Z[0, n : n + nc] = xc0
     R = np.empty((N + 1, rec))
     R[N, n + nc :] = np.nan  # there is no log row N
-    s = m3 + n + sum(size for _, size in each)
-    IN = np.empty((N, s))
-    IN[:, :m3] = W3
-    IN[:, m3 : m3 + n] = NZ
-    at = m3 + n
-    for e in extras:
-        if e.ndim == 2:
-            IN[:, at : at + e.shape[1]] = e
-            at += e.shape[1]
-    ta, tb = pp.triggers
-    ia, ib = pp.inputs
-    ra, rb = pp.records
     mIN, mR = IN.reshape(-1).data, R.reshape(-1).data
+    zview, iview, state, evaluate, selves = ring.zview, ring.iview, ring.state, ring.evaluate, ring.selves
+    first, block_records, block_inputs = state[0], B * rec, B * s
     X, LOG = R[:, :n], R[:N, n + nc :]
     failed = None
-    for start in range(0, N, CHECK_EVERY):  # CHECK_EVERY is even: sample `start` is A's
+    for start in range(0, N, CHECK_EVERY):  # CHECK_EVERY is a multiple of RING
         stop = min(start + CHECK_EVERY, N)
-        i, r = start * s, start * rec
-        for _ in range((stop - start) // 2):
-            ia[:] = mIN[i : i + s]
-            ta()
-            mR[r : r + rec] = ra
-            ib[:] = mIN[i + s : i + 2 * s]
-            tb()
-            mR[r + rec : r + 2 * rec] = rb
-            i += 2 * s
-            r += 2 * rec
-        if (stop - start) % 2:
-            ia[:] = mIN[i : i + s]
-            ta()
-            mR[r : r + rec] = ra
-        R[stop, : n + nc] = z[stop % 2][: n + nc]  # x_stop, for the check (sample stop records it again)
+        full = start + (stop - start) // B * B
+        for k in range(start, full, B):
+            iview[:] = mIN[k * s : k * s + block_inputs]
+            deque(map(evaluate, selves), 0)
+            mR[k * rec : k * rec + block_records] = zview[:block_records]
+            first[:] = state[B]  # x, xc after the block: the next block's start
+        if full < stop:  # the last samples of the horizon: the ring's first stop - full buffers
+            j = stop - full
+            iview[: j * s] = mIN[full * s : stop * s]
+            deque(map(evaluate, selves[:j]), 0)
+            mR[full * rec : stop * rec] = zview[: j * rec]
+            first[:] = state[j]
+        R[stop, : n + nc] = ring.Z[0, : n + nc]  # x_stop, for the check (sample stop records it again)
         failed = first_bad(X, LOG, start, stop, bound)
         if failed is not None:
             break
+    _give_ring(step, layout, ring)
     return X, LOG, failed
+
+
+class _LoopRun:
+    """The loop engine's run of one plan: :func:`_loop` with the inputs' rows built once for the plan's arrays."""
+
+    def __init__(self, step: Any) -> None:
+        self.step = step
+        self._inputs: tuple[tuple[Any, ...], np.ndarray] | None = None
+
+    def __call__(
+        self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray, dt: float,
+        bound: float, extras: Sequence[np.ndarray] = (),
+    ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
+        held = self._inputs
+        arrays = (W3, NZ, *extras)
+        if held is None or len(held[0]) != len(arrays) or any(a is not b for a, b in zip(held[0], arrays)):
+            held = self._inputs = (arrays, _loop_inputs(W3, NZ, extras))
+        return _loop(self.step, x0, xc0, p, W3, NZ, dt, bound, extras, held[1])
 
 
 def simulate(
@@ -551,7 +686,7 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
 
         run = fused_horizon(art, structure).run
     else:
-        run = functools.partial(_loop, step_function(art, structure))
+        run = _LoopRun(step_function(art, structure))
     for a in (NZ, *extras):
         a.flags.writeable = False
     plan = _Plan(rv, scen["name"], structure, np.asarray(sc.x0, float), xc0, floats, W3, NZ, XR, extras, limits, run)
