@@ -455,6 +455,7 @@ def _loop(
     zview, iview, state, evaluate, selves = ring.zview, ring.iview, ring.state, ring.evaluate, ring.selves
     first, block_records, block_inputs = state[0], B * rec, B * s
     X, LOG = R[:, :n], R[:N, n + nc :]
+    flat, high, low, isfinite = R.reshape(-1), np.maximum.reduce, np.minimum.reduce, math.isfinite
     failed = None
     for start in range(0, N, CHECK_EVERY):  # CHECK_EVERY is a multiple of RING
         stop = min(start + CHECK_EVERY, N)
@@ -471,6 +472,12 @@ def _loop(
             mR[full * rec : stop * rec] = zview[: j * rec]
             first[:] = state[j]
         R[stop, : n + nc] = ring.Z[0, : n + nc]  # x_stop, for the check (sample stop records it again)
+        # the check's filter: the records of the samples and x_stop, contiguous, every entry finite and within
+        # the bound clears them (a failure has a non-finite log entry or a state beyond it); else the exact search
+        chunk = flat[start * rec : stop * rec + n]
+        top, bottom = high(chunk), low(chunk)
+        if isfinite(top) and isfinite(bottom) and top <= bound and bottom >= -bound:
+            continue
         failed = first_bad(X, LOG, start, stop, bound)
         if failed is not None:
             break
