@@ -21,18 +21,19 @@ from smcgen import simulator as sim
 
 N1, N2 = 1024, 3072
 
-# The budget, per block of RING = 64 samples and per check of CHECK_EVERY = 512 samples.
+# The budget, exact: per block of RING = 64 samples and per check of CHECK_EVERY = 512 samples.
 # Per block _loop makes no Python-level call: `deque` and `map` are types, the 64 evaluations of
-# the step are called by `map` from C, slicing and copying memoryviews are operators. Its lines per
-# block: the `for` over the blocks, the inputs' memoryview copy, `deque(map(evaluate, selves), 0)`,
-# the records' copy, the state's copy. Per check it calls min() and first_bad (a Python function:
-# ndarray.sum, .max, .min, each a C method entering NumPy's Python _methods and its reduction;
-# 11 calls with NumPy 2) in about 14 lines; the per-check budgets leave room for another NumPy.
-# Without and with limits the loop is the same (the limits are a constant input bound once per run).
-CALLS_PER_BLOCK, CALLS_PER_CHECK = 0, 16
-LINES_PER_BLOCK, LINES_PER_CHECK = 5, 20
-CALLS_PER_SAMPLE = CALLS_PER_BLOCK / sim.RING + CALLS_PER_CHECK / sim.CHECK_EVERY  # 0.031; measured 11/512
-LINES_PER_SAMPLE = LINES_PER_BLOCK / sim.RING + LINES_PER_CHECK / sim.CHECK_EVERY  # 0.117; measured 54/512
+# the step are called by `map` from C, slicing and copying memoryviews are operators. Its 5 lines
+# per block: the `for` over the blocks, the inputs' memoryview copy, `deque(map(evaluate, selves), 0)`,
+# the records' copy, the state's copy. Per check it calls min(), np.maximum.reduce, np.minimum.reduce
+# and math.isfinite twice (5 calls; first_bad's exact search only runs for a block that fails the
+# filter) in 10 lines (the `for` over the checks, stop, full, the block loop's end, `if full < stop`,
+# x_stop, the chunk, its maximum and minimum, the filter, `continue`). Without and with limits the
+# loop is the same (the limits are a constant input bound once per run).
+CALLS_PER_BLOCK, CALLS_PER_CHECK = 0, 5
+LINES_PER_BLOCK, LINES_PER_CHECK = 5, 10
+CALLS_PER_SAMPLE = CALLS_PER_BLOCK / sim.RING + CALLS_PER_CHECK / sim.CHECK_EVERY  # 5/512 = 0.0098
+LINES_PER_SAMPLE = LINES_PER_BLOCK / sim.RING + LINES_PER_CHECK / sim.CHECK_EVERY  # 50/512 = 0.098
 
 
 def _count(run: Any, event_kind: str) -> int:
