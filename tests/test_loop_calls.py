@@ -145,3 +145,23 @@ def test_the_loop_engine_evaluates_the_step_once_per_sample(paper_artifacts, mon
     X, LOG, failed = again()
     assert len(seen) == 1000 and failed is None
     assert np.array_equal(X, plain[0]) and np.array_equal(LOG, plain[1])
+
+
+def test_concurrent_loop_runs_each_take_their_own_ring(paper_artifacts):
+    """Threads running the same plan at once (a thread-pool sweep) each take a ring of their own."""
+    import concurrent.futures as cf
+
+    rv = paper_artifacts.resolve("adaptive", "nominal")
+    plan = sim._plan(paper_artifacts, rv, "loop", 1.0, 1.0)
+    W3, NZ = plan.W3, plan.NZ  # 20000 samples: longer than the interpreter's switch interval (5 ms)
+    starts = [plan.x0 * (1 + 0.1 * i) for i in range(6)]
+
+    def run(x0: np.ndarray) -> Any:
+        return plan.run(x0, plan.xc0, rv.p, W3, NZ, rv.scenario.dt, 1e8, plan.extras)
+
+    serial = [run(x0) for x0 in starts]
+    with cf.ThreadPoolExecutor(3) as ex:
+        got = list(ex.map(run, starts * 3))
+    for (X, LOG, failed), (Xs, LOGs, fs) in zip(got, serial * 3, strict=True):
+        assert failed is fs is None and np.array_equal(X, Xs) and np.array_equal(LOG, LOGs)
+    assert len({X[-1].tobytes() for X, _, _ in serial}) == len(starts)
