@@ -370,9 +370,9 @@ def _ring_key(step: Any, layout: tuple[Any, ...]) -> tuple[Any, ...]:
 def _take_ring(step: Any, layout: tuple[Any, ...]) -> Ring:
     """A free ring of the step for this layout ``(n, nc, m3, each, constants)``, else a new one.
 
-    Building a ring binds ``RING * 13`` buffers (about 1.5 ms), so rings are kept for the next run
-    of the same step: a repeated call, a sweep's runs.  A ring is used by one run at a time (a
-    thread takes it from the free list and gives it back).
+    Building a ring binds ``RING`` buffers, 13 arguments each for the paper's step (about 1.3 ms),
+    so rings are kept for the next run of the same step: a repeated call, a sweep's runs.  A ring
+    is used by one run at a time (a thread takes it from the free list and gives it back).
     """
     key = _ring_key(step, layout)
     with _RINGS_LOCK:
