@@ -326,7 +326,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
 #: the code checks: name, equation, the tally that feeds it, what it evaluates
 _CODES = [
     ("code.controller", "(13)-(33), 5.1-5.3", "controller", "every law's u, s, sigma, v_hat, mode, guard, switched "
-     "and controller state (with limits and tracking where a scenario has them)"),
+     "and controller state (with limits and tracking where a scenario has them; every switching code 0-3)"),
     ("code.step", "CONTRACT 3, 5.5", "step", "the step's x_next against an RK4 of the spec's ODE text (K sub-steps, "
      "the applied input), and its controller outputs"),
     ("code.rhs", "(1)-(2)", "rhs", "the plant's ODEs against the spec's text"),
@@ -383,6 +383,7 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
             want = singular(lref(y, xc, pl, spec.scenarios[default].dt), y, pl)
             tallies["controller"].compare(np.concatenate([log, xcn]), want, f"{sub.label} {law} at y = {y}, xc = {xc}")
             tallies["controller"].compare(u, want[:m], f"{sub.label} {law}: u against its log at y = {y}")
+        _switching_sweep(sub, ctrl, lref, state, pl, spec.scenarios[default].dt, x0, singular, tallies, law, m)
 
     # every scenario: w(t), x_r(t), and the trajectory of each law with the scenario's structure
     for sname, sc in spec.scenarios.items():
@@ -455,6 +456,44 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
                 x_next = _rk4(rhs_ref, ref.disturbance(sname), y, ubar, rv.p, k, dt, K)
                 tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
                                         where)  # fmt: skip
+
+
+#: the switching codes every law is evaluated with (CONTRACT.md 5.1, laws/symbolic.py): 0 sgn, 1 sat,
+#: 2 tanh, 3 implicit; whatever the spec chose, the generated code can run each of them (p's entry)
+SWITCHING_CODES = (0, 1, 2, 3)
+N_SWITCHING = 8  # random points per law and switching code
+
+
+def _switching_sweep(
+    sub: _Subject, ctrl: ca.Function, lref: Callable[..., np.ndarray], state: list[Any], p: np.ndarray, dt: float,
+    x0: np.ndarray, singular: Callable[[np.ndarray, Any, Any], np.ndarray], tallies: dict[str, _Tally], law: str,
+    m: int,
+) -> None:  # fmt: skip
+    """The controller of ``law`` with p's ``switching`` entry set to every code of :data:`SWITCHING_CODES`.
+
+    The switching code is a runtime parameter: a spec that chooses sgn still ships the branches of sat,
+    tanh and the implicit multiplier, and ``gate.resolve`` or a tuned p can select them.  Each code is
+    evaluated at :data:`N_SWITCHING` random points with the boundary layer delta set, point by point,
+    to half or twice the point's largest |sigma_i| (so sat and tanh are evaluated inside and outside
+    the layer, where they differ from sgn and where a wrong clip shows).
+    """
+    offsets = {e.name: e.offset for e in sub.man.parameters}
+    if "switching" not in offsets or "boundary_layer" not in offsets:
+        return
+    i_sw, i_bl = offsets["switching"], offsets["boundary_layer"]
+    rng = np.random.default_rng(SEED + 7)  # its own stream: the other samples do not move with this sweep
+    for code in SWITCHING_CODES:
+        for j, (y, xc) in enumerate(_random_states(rng, x0, state, N_SWITCHING)):
+            pc = np.array(p, float)
+            pc[i_sw] = float(code)
+            sigma = lref(y, xc, pc, dt)[2 * m : 3 * m]
+            size = float(np.max(np.abs(sigma[np.isfinite(sigma)]), initial=0.0))
+            pc[i_bl] = size * (0.5, 2.0)[j % 2] if size > 0 else 1.0
+            u, xcn, log = _call(ctrl, y, xc, pc, dt)
+            want = singular(lref(y, xc, pc, dt), y, pc)
+            where = f"{sub.label} {law} with switching code {code}, delta = {pc[i_bl]:.6g} at y = {y}, xc = {xc}"
+            tallies["controller"].compare(np.concatenate([log, xcn]), want, where)
+            tallies["controller"].compare(u, want[:m], where + " (u)")
 
 
 def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
