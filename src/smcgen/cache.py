@@ -375,6 +375,8 @@ def record_trust(manifest: Any, how: str) -> Path | None:
 
     ``how``: ``"generated"`` (written by this machine's generator), ``"regenerated"`` (regenerated
     from its spec and found byte-identical) or ``"explicit"`` (:func:`smcgen.runtime.trust`).
+    The record holds :func:`code_digest` (the package source and the versions it runs on, this
+    machine's: the record is never committed), which ``generate``'s "nothing to do" compares.
     Returns the record's path, or ``None`` with a warning if the cache cannot be written (the
     artifacts are then verified again at their next load).
     """
@@ -386,6 +388,8 @@ def record_trust(manifest: Any, how: str) -> Path | None:
         "spec_hash": manifest.get("spec_hash"),
         "files": dict(manifest.get("files") or {}),
         "how": how,
+        # the smcgen that generated or regenerated them (issue 26): a no-op generate of another one is not
+        "code": code_digest(),
     }
     try:
         atomic_write(path, json.dumps(record, indent=1, sort_keys=True) + "\n")

@@ -120,7 +120,10 @@ def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
 
     Current means what :func:`smcgen.manifest.inspect_artifacts` checks (the manifest intact, the
     same spec content, generator and CasADi version, every file's hash) and trusted on this machine
-    (docs/security.md: otherwise they are written anew, which records them). Forced artifacts are
+    (docs/security.md: otherwise they are written anew, which records them) by this smcgen: the trust
+    record's :func:`smcgen.cache.code_digest` (the package source and the versions it runs on) is
+    this process's, so a changed smcgen never serves the artifacts of the old one (issue 26; a folder
+    trusted explicitly, :func:`smcgen.runtime.trust`, is the user's decision about those files and stays current). Forced artifacts are
     never "current" for a generation without ``force``: that one must run the checks and refuse.
     """
     try:
@@ -134,10 +137,13 @@ def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
     man, reason = inspect_artifacts(folder, spec_hash(raw))
     if reason is not None or man is None or man.get("forced"):
         return None
-    from .cache import trust_record
+    from .cache import code_digest, trust_record
 
-    if trust_record(man.digest, dict(man["files"])) is None:  # not made (or verified) here: write them anew
+    record = trust_record(man.digest, dict(man["files"]))
+    if record is None:  # not made (or verified) here: write them anew
         return None
+    if record.get("how") != "explicit" and record.get("code") != code_digest():
+        return None  # made or verified by another smcgen (issue 26): this one generates them (or finds them equal)
     return folder
 
 
