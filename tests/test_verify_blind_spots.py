@@ -10,6 +10,7 @@ import casadi as ca
 import pytest
 import sympy as sp
 
+from conftest import needs_cc
 from smcgen import to_casadi
 
 
@@ -57,3 +58,51 @@ def test_noop_generate_compares_the_code_digest(tmp_path, monkeypatch) -> None:
     record = json.loads(cache._trust_path(read_manifest(out).digest).read_text())
     assert record["code"] == "another smcgen"
     assert pipeline._current(PAPER_SPEC, out) == out
+
+
+# ------------------------------------------------------------------ item 8: generate checks the C it writes
+
+
+def _wrong_constant(produced: dict, manifest):
+    """The rendered files with one constant of the C changed (5/3 -> 5/2 everywhere), the manifest
+    resealed with the new file hash: C that disagrees with the functions in memory and the manifest."""
+    import hashlib
+
+    from smcgen.manifest import Manifest
+
+    (c_name,) = [f for f in produced if f.endswith(".c")]
+    text = produced[c_name].decode()
+    assert "1.6666666666666667e+00" in text
+    bad = dict(produced)
+    bad[c_name] = text.replace("1.6666666666666667e+00", "2.5000000000000000e+00").encode()
+    data = manifest.as_dict()
+    data["files"][c_name] = hashlib.sha256(bad[c_name]).hexdigest()
+    return bad, Manifest.seal(data)
+
+
+@needs_cc
+def test_emitted_checks_see_a_wrong_constant_in_the_c(paper_design) -> None:
+    from smcgen.codegen import render_artifacts
+    from smcgen.verify.artifacts import emitted_checks
+
+    produced, manifest = render_artifacts(paper_design, checks=[], forced=False)
+    good = emitted_checks(paper_design, produced, manifest)
+    assert all(c.passed for c in good), [(c.name, c.detail) for c in good if not c.passed]
+    assert {c.name for c in good if c.status == "pass"} >= {"emitted.controller", "emitted.step", "emitted.rhs"}
+    failed = [c.name for c in emitted_checks(paper_design, *_wrong_constant(produced, manifest)) if not c.passed]
+    assert "emitted.controller" in failed, failed
+
+
+@needs_cc
+def test_generate_refuses_c_that_fails_its_checks(paper_spec, tmp_path, monkeypatch) -> None:
+    """The bug passed ``generate`` (only ``verify --artifacts`` saw it): now nothing is written."""
+    from smcgen import cache, codegen
+    from smcgen.errors import VerificationError
+    from smcgen.pipeline import generate
+
+    render = codegen.render_artifacts
+    monkeypatch.setattr(codegen, "render_artifacts", lambda *a, **k: _wrong_constant(*render(*a, **k)))
+    monkeypatch.setattr(cache, "cached_generation", lambda gen_id: None)  # derived now, not found in the cache
+    with pytest.raises(VerificationError, match=r"emitted C fails .*emitted\.controller"):
+        generate(paper_spec, tmp_path / "art", quiet=True)
+    assert not (tmp_path / "art").exists()

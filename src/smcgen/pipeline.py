@@ -73,7 +73,7 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     from .codegen import render_artifacts
     from .design import derive
     from .verify import run_checks
-    from .verify.artifacts import code_checks, gates_generation
+    from .verify.artifacts import code_checks, emitted_checks, gates_generation
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")  # every warning of the derivation seen here, then given on
@@ -91,8 +91,22 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
             "(use --force to emit anyway; the manifest will say so)"
         )
     produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
+    # the C about to be written, compiled and checked like `verify --artifacts` (issue 26): not only the
+    # functions in memory; its outcome gates the write but is not in the manifest (sealed with the C's hash)
+    emitted = [c for c in emitted_checks(design, produced, manifest) if not c.passed]
+    if emitted and not force:
+        lines = "; ".join(f"{c.name}: {c.detail}" for c in emitted)
+        raise VerificationError(
+            f"{spec.name}: the emitted C fails {len(emitted)} code check(s), nothing written: {lines}"
+        )
     write_rendered(produced, manifest, folder)
-    if all(c.passed for c in checks) and all(issubclass(w.category, SmcgenWarning) for w in caught):
+    if emitted:
+        warnings.warn(
+            f"{spec.name} emitted although its C fails {', '.join(c.name for c in emitted)} (--force)",
+            SmcgenWarning,
+            stacklevel=2,
+        )
+    elif all(c.passed for c in checks) and all(issubclass(w.category, SmcgenWarning) for w in caught):
         store_generation(gen_id, produced, manifest.to_json(), [str(w.message) for w in caught])
     if failed:
         names = ", ".join(c.name for c in failed)
@@ -123,7 +137,8 @@ def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
     (docs/security.md: otherwise they are written anew, which records them) by this smcgen: the trust
     record's :func:`smcgen.cache.code_digest` (the package source and the versions it runs on) is
     this process's, so a changed smcgen never serves the artifacts of the old one (issue 26; a folder
-    trusted explicitly, :func:`smcgen.runtime.trust`, is the user's decision about those files and stays current). Forced artifacts are
+    trusted explicitly, :func:`smcgen.runtime.trust`, is the user's decision about those files and stays
+    current). Forced artifacts are
     never "current" for a generation without ``force``: that one must run the checks and refuse.
     """
     try:

@@ -38,6 +38,7 @@ __all__ = [
     "IDENTITIES",
     "artifact_checks",
     "code_checks",
+    "emitted_checks",
     "gates_generation",
     "memory_artifacts",
 ]
@@ -50,6 +51,7 @@ PARAM_TOL = 1e-12
 N_RANDOM = 24  # random points per function
 N_TRAJECTORY = 40  # trajectory samples per law and scenario
 _CHUNK = 500  # samples per rolled call of the step along a trajectory
+N_EMITTED_STEPS = 500  # steps of each trajectory in generate's check of the emitted C (emitted_checks)
 
 _NUMPY: list[Any] = [{"sign": np.sign, "Heaviside": lambda x, h=0.5: np.heaviside(x, h)}, "numpy"]
 
@@ -286,11 +288,16 @@ class _Subject:
         return self.man.deserialize(name) if self.vm else self.art.function(name)
 
 
-def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bool]] | None = None) -> list[Check]:
+def code_checks(
+    d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bool]] | None = None, library_only: bool = False
+) -> list[Check]:
     """The ``code.*`` checks of the generated functions against the independent evaluation.
 
     ``art``: artifacts of this design to check (their compiled library, or the VM where there is none,
     and their manifest's serialized functions); default the design's own functions in memory.
+    ``library_only``: the trajectories only of the structures whose step is the library's own function
+    (a composed step, limits or tracking, is built from the manifest's functions: the ``code.*``
+    checks' subject), each over its first :data:`N_EMITTED_STEPS` steps, for :func:`emitted_checks`.
     """
     if subjects is None:
         if art is None:
@@ -307,7 +314,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
     for art_, label, vm in subjects:
         sub = _Subject(art_, label, vm)
         try:
-            _check_subject(d, ref, sub, tallies, rng)
+            _check_subject(d, ref, sub, tallies, rng, library_only)
         except Exception as exc:  # a function missing or of the wrong shape: the code does not match the design
             errors.append(f"{label}: {type(exc).__name__}: {exc}")
     what = "; ".join(label for _, label, _ in subjects)
@@ -338,7 +345,9 @@ _CODES = [
 ]  # fmt: skip
 
 
-def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any) -> None:
+def _check_subject(
+    d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any, library_only: bool = False
+) -> None:
     from ..simulator import _disturbance_grid, reference_values
     from ..steps import build_step, controller_function, initial_state, limit_vector, step_function, structure_of
 
@@ -410,12 +419,16 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
             tracks = bool(rv.tracks)
             st = structure_of(art, law, K, limits=rsc.limited, freeze=rv.controller.anti_windup == "freeze",
                               track=tracks)  # fmt: skip
+            if library_only and not st.base:
+                continue
             ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
             if st.base:  # the artifacts' own generated step (codegen), not a composition
                 step = sub.fn(man["laws"][st.function]["step"])
             else:
                 step = build_step(man, st) if sub.vm else step_function(art, st)
             N, dt = rsc.steps, rsc.dt
+            if library_only:  # the emitted C's step along the run's start: its cost bounded, whatever t_final
+                N = min(N, N_EMITTED_STEPS)
             W = np.asarray(_disturbance_grid(art, entry, N, dt, 1.0, 1.0, K))
             extras_k: list[np.ndarray] = []
             REF = None
@@ -636,7 +649,7 @@ IDENTITIES = frozenset(
 
 def gates_generation(c: Check) -> bool:
     """Whether a failure of ``c`` stops ``generate`` (unless forced): an assumption, an identity, a code check."""
-    return c.assumption or c.name in IDENTITIES or c.name.startswith(("code.", "artifacts."))
+    return c.assumption or c.name in IDENTITIES or c.name.startswith(("code.", "artifacts.", "emitted."))
 
 
 # --------------------------------------------------------------------------- the artifacts of a folder
@@ -664,4 +677,45 @@ def artifact_checks(folder: str | Path, d: Design, prov: Check) -> list[Check]:
     out = [prov]
     for c in code_checks(d, art):
         out.append(Check(**{**c.as_dict(), "name": "artifacts." + c.name.split(".", 1)[1]}))
+    return out
+
+
+# --------------------------------------------------------------------------- the C that generate writes
+
+
+def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list[Check]:
+    """``generate``'s check of the C it is about to write (issue 26): the ``emitted.*`` checks.
+
+    The rendered C file (``produced``, the bytes :func:`smcgen.writer.write_rendered` writes) is
+    compiled through the compile cache (keyed by the C's SHA-256: the library a later load of the
+    folder uses, so the compile is not paid twice) and its functions go through the code checks,
+    as ``verify --artifacts`` does with a folder's library.  A wrong constant or a hand-made change
+    in the emitted C, which the in-memory functions cannot show, fails here and nothing is written.
+    Without a C compiler the check is skipped (the artifacts then run on CasADi's VM, whose functions
+    are the manifest's: the ``code.*`` checks' subject).
+    """
+    import tempfile
+
+    from ..cache import compiled_library
+    from ..errors import CompilerNotFound
+    from ..runtime import Artifacts
+
+    names = [("emitted." + c.split(".", 1)[1], eq) for c, eq, _, _ in _CODES]
+    c_files = sorted(f for f in produced if f.endswith(".c"))
+    if not c_files:
+        return [Check("emitted.code", "CONTRACT 5.6", True, "not applicable: no C file", status="skipped", method="-")]
+    with tempfile.TemporaryDirectory(prefix="smcgen-emitted-") as tmp:
+        c_file = Path(tmp) / c_files[0]
+        c_file.write_bytes(produced[c_files[0]])
+        try:
+            lib, build = compiled_library(c_file, str(manifest["files"][c_files[0]]))
+        except CompilerNotFound as exc:
+            return [Check("emitted.code", "CONTRACT 5.6", True, f"skipped: {exc}", status="skipped", method="-")]
+        except Exception as exc:  # C that does not compile is not the design's code
+            return [Check(nm, eq, False, f"the emitted C does not compile: {exc}") for nm, eq in names]
+    art = Artifacts(folder=Path(f"<emitted:{c_files[0]}>"), manifest=manifest, backend="compiled", library=lib,
+                    build=build)  # fmt: skip
+    out = []
+    for c in code_checks(d, subjects=[(art, f"the emitted {c_files[0]} (compiled)", False)], library_only=True):
+        out.append(Check(**{**c.as_dict(), "name": "emitted." + c.name.split(".", 1)[1]}))
     return out
