@@ -10,7 +10,7 @@ import casadi as ca
 import pytest
 import sympy as sp
 
-from conftest import needs_cc
+from conftest import ROOT, needs_cc
 from smcgen import to_casadi
 
 
@@ -106,3 +106,51 @@ def test_generate_refuses_c_that_fails_its_checks(paper_spec, tmp_path, monkeypa
     with pytest.raises(VerificationError, match=r"emitted C fails .*emitted\.controller"):
         generate(paper_spec, tmp_path / "art", quiet=True)
     assert not (tmp_path / "art").exists()
+
+
+# ------------------------------------------------------------------ item 9: limits with freeze, sub-steps, tracking
+
+VARIANT = ROOT / "tests" / "specs" / "plasma_verify.toml"
+
+
+@pytest.fixture(scope="module")
+def variant_design():
+    """tests/specs/plasma_verify.toml: the paper's spec with sub-steps, limits that clip, freeze and tracking."""
+    from smcgen.design import derive
+    from smcgen.spec import load_spec
+
+    return derive(load_spec(VARIANT))
+
+
+def test_the_variant_verifies(variant_design) -> None:
+    """The unmutated code: every code check of the variant passes, and the variant does run its paths."""
+    from smcgen.verify.artifacts import code_checks
+
+    spec = variant_design.spec
+    assert {sc.plant_substeps for sc in spec.scenarios.values()} == {2}
+    assert any(sc.reference is not None for sc in spec.scenarios.values())
+    checks = code_checks(variant_design)
+    assert not _failed(checks), [(c.name, c.detail) for c in checks if not c.passed]
+
+
+def test_freeze_reference_is_the_contracts(variant_design, monkeypatch) -> None:
+    """The law registry under test says super-twisting holds nothing under freeze (the generated code
+    follows it); verify's reference is CONTRACT.md 5.3 (z held), so code.controller fails."""
+    from smcgen.laws import REGISTRY
+    from smcgen.verify.artifacts import code_checks, frozen_states
+
+    assert frozen_states(["z1", "z2", "alpha1"], 2) == {0, 1} and frozen_states(["I1", "v_a", "mode"], 1) == {0}
+    monkeypatch.setattr(type(REGISTRY["super_twisting"]), "integrators", lambda self, m: [])
+    failed = _failed(code_checks(variant_design))
+    assert "code.controller" in failed, failed
+
+
+def test_substep_bug_is_seen(paper_design, variant_design, monkeypatch) -> None:
+    """Sub-steps of length dt instead of dt / K: invisible with K = 1 (the paper spec), seen with K = 2."""
+    from smcgen import steps
+    from smcgen.verify.artifacts import code_checks
+
+    rk4 = steps._rk4
+    monkeypatch.setattr(steps, "_rk4", lambda rhs, x, u, w0, wh, w1, p, h: rk4(rhs, x, u, w0, wh, w1, p, 2 * h))
+    assert "code.step" not in _failed(code_checks(paper_design))
+    assert "code.step" in _failed(code_checks(variant_design))

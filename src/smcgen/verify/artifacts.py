@@ -453,9 +453,7 @@ def _check_subject(
                 if lim is not None:
                     ubar = _clip(ucmd, xc[nc:], lim, m)
                     if st.freeze and np.any(ubar != ucmd):
-                        from ..laws import REGISTRY
-
-                        held = set(REGISTRY[fnname].integrators(m))
+                        held = frozen_states(art.law_entry(law)["controller_state"], m)
                         xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
                     xcn_want = np.concatenate([xcn_want, ubar])
                     want_log = np.concatenate([ubar, want[m : 4 + 3 * m], ucmd])
@@ -507,6 +505,18 @@ def _switching_sweep(
             where = f"{sub.label} {law} with switching code {code}, delta = {pc[i_bl]:.6g} at y = {y}, xc = {xc}"
             tallies["controller"].compare(np.concatenate([log, xcn]), want, where)
             tallies["controller"].compare(u, want[:m], where + " (u)")
+
+
+def frozen_states(names: Iterable[str], m: int) -> set[int]:
+    """The controller states that ``anti_windup = "freeze"`` holds, from CONTRACT.md 5.3 as written.
+
+    "the integrator states stay: I_{k+1} = I_k (all channels), and z_{k+1} = z_k for super_twisting;
+    v_a and k still adapt": the states named ``I1..Im`` (the proposed laws' integral of (12)) and
+    ``z1..zm`` (the super-twisting laws' integrator), whatever the law registry under test
+    (:meth:`smcgen.laws.base.Law.integrators`, which the generated code uses) says.
+    """
+    held = {f"I{i + 1}" for i in range(m)} | {f"z{i + 1}" for i in range(m)}
+    return {i for i, nm in enumerate(names) if nm in held}
 
 
 def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
