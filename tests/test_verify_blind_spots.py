@@ -154,3 +154,32 @@ def test_substep_bug_is_seen(paper_design, variant_design, monkeypatch) -> None:
     monkeypatch.setattr(steps, "_rk4", lambda rhs, x, u, w0, wh, w1, p, h: rk4(rhs, x, u, w0, wh, w1, p, 2 * h))
     assert "code.step" not in _failed(code_checks(paper_design))
     assert "code.step" in _failed(code_checks(variant_design))
+
+
+def _flip(v, sub):
+    if isinstance(v, (list, tuple)):
+        return type(v)(_flip(x, sub) for x in v)
+    return v.xreplace(sub) if isinstance(v, sp.Basic | sp.MatrixBase) else v
+
+
+def test_tracking_identity_sees_a_flipped_feed_forward(variant_design, monkeypatch) -> None:
+    """f~ with + d/dt x2r: the code checks compare the code with these (wrong) expressions and pass;
+    tracking_error_coordinates_5_2 compares them with the regulation law of e and fails."""
+    import dataclasses
+
+    from smcgen import design
+    from smcgen.spec import load_spec
+    from smcgen.verify.tracking import tracking_error_coordinates_5_2
+
+    assert tracking_error_coordinates_5_2(variant_design).status == "pass"
+    track = design._tracking
+
+    def flipped(*args, **kwargs):
+        tr = track(*args, **kwargs)
+        sub = {z: -z for z in tr.x2r_dot}
+        laws = {k: {key: _flip(v, sub) for key, v in ex.items()} for k, ex in tr.laws.items()}
+        return dataclasses.replace(tr, laws=laws, f_tilde=tr.f_tilde.xreplace(sub))
+
+    monkeypatch.setattr(design, "_tracking", flipped)
+    c = tracking_error_coordinates_5_2(design.derive(load_spec(VARIANT)))
+    assert not c.passed and "not the regulation law" in c.detail, c.detail

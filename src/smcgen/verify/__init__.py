@@ -104,6 +104,9 @@ from .premises import (
 from .updates import (
     state_updates as state_updates,
 )
+from .tracking import (
+    tracking_error_coordinates_5_2 as tracking_error_coordinates_5_2,
+)
 from .artifacts import (
     IDENTITIES as IDENTITIES,
     gates_generation as gates_generation,
