@@ -183,3 +183,23 @@ def test_tracking_identity_sees_a_flipped_feed_forward(variant_design, monkeypat
     monkeypatch.setattr(design, "_tracking", flipped)
     c = tracking_error_coordinates_5_2(design.derive(load_spec(VARIANT)))
     assert not c.passed and "not the regulation law" in c.detail, c.detail
+
+
+def test_override_path_sees_a_gate_that_keeps_the_specs_p(paper_design, monkeypatch) -> None:
+    """The gate solving (3) with the spec's F whatever the override (so keeping the spec's P): the
+    design checks see only the spec's numbers; gate_override_3 resolves F' = 1.5 F and fails."""
+    from collections import OrderedDict
+
+    import numpy as np
+
+    from smcgen import gate
+    from smcgen.verify.override import gate_override_3
+
+    assert gate_override_3(paper_design).status == "pass"
+    design = gate._design
+    F0 = np.array(paper_design.spec.controller.F.tolist(), float)
+    monkeypatch.setattr(gate, "_design", lambda A11, A12, F, Q, P: design(A11, A12, F0, Q, P))
+    monkeypatch.setattr(gate, "_CACHE", OrderedDict())
+    monkeypatch.setattr(gate, "_DESIGNS", OrderedDict())
+    c = gate_override_3(paper_design)
+    assert not c.passed and "does not solve (3)" in c.detail, c.detail

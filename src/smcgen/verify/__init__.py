@@ -107,6 +107,9 @@ from .updates import (
 from .tracking import (
     tracking_error_coordinates_5_2 as tracking_error_coordinates_5_2,
 )
+from .override import (
+    gate_override_3 as gate_override_3,
+)
 from .artifacts import (
     IDENTITIES as IDENTITIES,
     gates_generation as gates_generation,

@@ -652,6 +652,7 @@ IDENTITIES = frozenset(
         "implicit_inclusion_5_11",
         "state_updates",
         "tracking_error_coordinates_5_2",
+        "gate_override_3",
     }
     # each law's own closed loop (smcgen.verify.closed_loop): super_twisting_5_1, ...
     | {law.closed_loop.check for law in REGISTRY.values() if law.closed_loop is not None}

@@ -1,0 +1,57 @@
+"""An override path through the gate (issue 26): a new F must come with the P that solves (3) for it.
+
+``simulate --set F=...``, sweeps and ``tune`` change numbers after generation; :func:`smcgen.gate.resolve`
+checks them and re-solves P from (3).  The design checks see only the spec's numbers, so a gate that
+kept the spec's P for a new F passed them.  This check resolves one override of F (1.5 F: the same
+closed-loop structure, other poles) through the gate on the design's own manifest and checks that the
+P the generated code would read (the resolved parameter values) solves
+
+    (A11 - A12 F')^T P + P (A11 - A12 F') = -Q                                            (3)
+
+with A11, A12 the Jacobians of the spec's ODE text (not the regular form under test) and Q the spec's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..design import Design
+from .base import Check, check
+
+TOL = 1e-9
+SCALE = 1.5
+
+
+@check
+def gate_override_3(d: Design) -> Check:
+    """(3) with an overridden F: the gate re-solves P (CONTRACT.md 5.6 overrides)."""
+    from .artifacts import memory_artifacts, reference
+
+    name, eq = "gate_override_3", "(3), CONTRACT 5.6"
+    spec = d.spec
+    if spec.controller.Q is None:
+        return Check(name, eq, True, "not applicable: the spec gives P, not Q (P is kept)", status="skipped",
+                     method="-")  # fmt: skip
+    F = np.array(spec.controller.F.tolist(), float) * SCALE
+    Q = np.array(spec.controller.Q.tolist(), float)
+    try:
+        art = memory_artifacts(d)
+        rv = art.resolve(None, None, {"F": F.tolist()}, force=True)
+    except Exception as exc:  # the override refused, or the gate fails: a finding of this check
+        return Check(name, eq, False, f"F = {SCALE} F of the spec could not be resolved: {type(exc).__name__}: {exc}")
+    ref = reference(d)
+    A11, A12, _ = ref.blocks()(np.zeros(spec.plant.n), art.parameter_vector(force=True))
+    P = np.asarray(rv.values["P"], float)
+    if P.shape != Q.shape:
+        return Check(name, eq, False, f"the resolved P has shape {P.shape}, Q {Q.shape}")
+    Acl = A11 - A12 @ F
+    res = float(np.abs(Acl.T @ P + P @ Acl + Q).max() / max(float(np.abs(Q).max()), 1e-300))
+    ok = res <= TOL
+    detail = (
+        f"F overridden to {SCALE} F through smcgen.gate.resolve: the P packed for the run solves (3) with it, "
+        f"relative residual {res:.2g} (need <= {TOL:g})"
+        if ok
+        else f"F overridden to {SCALE} F: the P packed for the run does not solve (3) with it, relative residual "
+        f"{res:.3g} (the gate kept another F's P?)"
+    )
+    return Check(name, eq, ok, detail, residual=res, method="numeric")
