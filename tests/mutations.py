@@ -40,6 +40,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "derivation" / "plasma_torch.toml"
 MOVED = 1e-9
 SUITE = ["tests/test_against_independent.py", "tests/test_implicit.py"]
+#: the paper's spec with sub-steps, limits with freeze and tracking (issue 26)
+VARIANT = "tests/specs/plasma_verify.toml"
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,7 @@ class Mutation:
     new: str
     what: str
     loop: bool = True  # expected to change the paper scenario's closed loop
+    spec: str = "derivation/plasma_torch.toml"  # the spec verify runs on (and whose nominal loop is compared)
 
 
 CATALOGUE: tuple[Mutation, ...] = (
@@ -113,10 +116,27 @@ CATALOGUE: tuple[Mutation, ...] = (
              "implicit super-twisting with the threshold h k2 in place of h^2 k2", loop=False),
     Mutation("param-order", "codegen.py", "            memo[s] = p[k]\n", "            memo[s] = p[min(k + 1, p.shape[0] - 1)]\n",
              "the generated code reads the parameter vector off by one"),
+    # ---- issue 26: tracking, limits, sub-steps, the gate, the switching codes (VARIANT: what the paper never runs)
+    Mutation("sat-fmax", "to_casadi.py", "sp.Min: _fold(ca.fmin),", "sp.Min: _fold(ca.fmax),",
+             "Min translated to fmax (sat broken; the paper spec runs sgn)", loop=False),
+    Mutation("tracking-feedforward-sign", "design.py",
+             "f_tilde = rf.f + rf.A21 * xr[:r, :] + rf.A22 * xr[r:, :] - x2r_dot",
+             "f_tilde = rf.f + rf.A21 * xr[:r, :] + rf.A22 * xr[r:, :] + x2r_dot",
+             "f~ of 5.2 with + d/dt x2r", loop=False, spec=VARIANT),
+    Mutation("freeze-nothing", "steps.py", "held = set(REGISTRY[st.function].integrators(m))", "held = set()",
+             "anti_windup = freeze holds no integrator (5.3)", spec=VARIANT),
+    Mutation("substep-length", "steps.py", "    h = dt / K\n", "    h = dt\n",
+             "plant sub-steps of length dt instead of dt/K (5.5)", spec=VARIANT),
+    Mutation("gate-keeps-P", "gate.py", "P, Q, checks = _design(A11, A12, F,",
+             'P, Q, checks = _design(A11, A12, np.array(man.spec["controller"]["F"], float),',
+             "the gate solves (3) with the spec's F whatever the override (keeps the spec's P)", loop=False),
 )  # fmt: skip
 
 #: the subset run in CI (tests/test_mutations.py): one of each layer (law, visitor, step, design, code generator)
 FAST = ("adaptive-as-fixed", "abs-identity", "rk4-k3-w0", "switching-sign", "param-order")
+#: issue 26's bugs run in CI too (tests/test_mutations.py), each against its spec's own baseline: a switching
+#: code the paper does not run, tracking and freeze on the variant (the rest in tests/test_verify_blind_spots.py)
+FAST_26 = ("sat-fmax", "tracking-feedforward-sign", "freeze-nothing")
 
 _DRIVER = r"""
 import json, sys, warnings
@@ -173,9 +193,9 @@ def _env(src: Path, cache: Path) -> dict[str, str]:
     return env
 
 
-def _drive(src: Path, cache: Path) -> dict[str, Any]:
+def _drive(src: Path, cache: Path, spec: Path = SPEC) -> dict[str, Any]:
     out = subprocess.run(
-        [sys.executable, "-c", _DRIVER, str(SPEC)],
+        [sys.executable, "-c", _DRIVER, str(spec)],
         env=_env(src, cache),
         capture_output=True,
         text=True,
@@ -188,11 +208,13 @@ def _drive(src: Path, cache: Path) -> dict[str, Any]:
     return result
 
 
-def baseline(workdir: Path) -> dict[str, Any]:
-    """The unmutated run (trajectories of every law in the nominal scenario, verify's outcome)."""
-    src = _copy_package(workdir / "baseline")
-    (workdir / "baseline" / "cache").mkdir()
-    return _drive(src, workdir / "baseline" / "cache")
+def baseline(workdir: Path, spec: str | None = None) -> dict[str, Any]:
+    """The unmutated run (trajectories of every law in the nominal scenario, verify's outcome) of ``spec``
+    (default the paper's)."""
+    where = workdir / ("baseline" if spec is None else "baseline-" + Path(spec).stem)
+    src = _copy_package(where)
+    (where / "cache").mkdir()
+    return _drive(src, where / "cache", SPEC if spec is None else ROOT / spec)
 
 
 def moved(base: dict[str, Any], run: dict[str, Any]) -> float:
@@ -220,11 +242,12 @@ def run_mutation(mut: Mutation, base: dict[str, Any], workdir: Path, *, tests: b
     _apply(src, mut)
     cache = tmp / "cache"
     cache.mkdir()
-    run = _drive(src, cache)
+    run = _drive(src, cache, ROOT / mut.spec)
     move = moved(base, run) if "error" not in run else float("inf")
     row: dict[str, Any] = {
         "id": mut.id,
         "what": mut.what,
+        "spec": mut.spec,
         "moved": move,
         "changes_loop": move > MOVED,
         "verify_exit": run.get("verify_exit"),
@@ -249,11 +272,12 @@ def run_catalogue(ids: list[str] | None = None, *, tests: bool = False, workers:
     muts = [m for m in CATALOGUE if ids is None or m.id in ids]
     with tempfile.TemporaryDirectory(prefix="smcgen-mut-") as tmp:
         work = Path(tmp)
-        base = baseline(work)
-        if "error" in base or base["verify_exit"] != 0:
-            raise SystemExit(f"the unmutated package does not verify: {base.get('error') or base['failed']}")
+        bases = {s: baseline(work, None if s == str(SPEC.relative_to(ROOT)) else s) for s in {m.spec for m in muts}}
+        for s, base in bases.items():
+            if "error" in base or base["verify_exit"] != 0:
+                raise SystemExit(f"the unmutated package does not verify {s}: {base.get('error') or base['failed']}")
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            return list(pool.map(lambda m: run_mutation(m, base, work, tests=tests), muts))
+            return list(pool.map(lambda m: run_mutation(m, bases[m.spec], work, tests=tests), muts))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -266,8 +290,11 @@ def main(argv: list[str] | None = None) -> int:
     ids = a.only.split(",") if a.only else (list(FAST) if a.fast else None)
     rows = run_catalogue(ids, tests=a.tests, workers=a.workers)
     bad = 0
-    print("| mutation | what | moves the loop by | verify | failing checks |" + (" suite |" if a.tests else ""))
-    print("|---|---|---|---|---|" + ("---|" if a.tests else ""))
+    print(
+        "| mutation | what | spec | moves the loop by | verify alone | failing checks |"
+        + (" suite |" if a.tests else "")
+    )
+    print("|---|---|---|---|---|---|" + ("---|" if a.tests else ""))
     for r in rows:
         verdict = "exit 1" if r["caught"] else f"exit {r['verify_exit']} (MISSED)"
         if r["changes_loop"] and not r["caught"]:
@@ -276,7 +303,9 @@ def main(argv: list[str] | None = None) -> int:
             bad += 1
         failed = ", ".join(r["failed"][:6]) + (" ..." if len(r["failed"]) > 6 else "")
         suite = (" fails |" if r.get("suite_fails") else " passes |") if a.tests else ""
-        print(f"| `{r['id']}` | {r['what']} | {r['moved']:.2g} | {verdict} | {failed} |{suite}")
+        print(
+            f"| `{r['id']}` | {r['what']} | {Path(r['spec']).name} | {r['moved']:.2g} | {verdict} | {failed} |{suite}"
+        )
     return 1 if bad else 0
 
 

@@ -21,7 +21,7 @@ def test_catalogue_applies_to_the_code() -> None:
         assert text.count(mut.old) == 1, f"{mut.id}: {mut.old!r} occurs {text.count(mut.old)} times in {mut.file}"
     assert len({m.id for m in mt.CATALOGUE}) == len(mt.CATALOGUE)
     assert len(mt.CATALOGUE) >= 17
-    assert set(mt.FAST) <= {m.id for m in mt.CATALOGUE}
+    assert set(mt.FAST) | set(mt.FAST_26) <= {m.id for m in mt.CATALOGUE}
 
 
 @pytest.fixture(scope="session")
@@ -43,3 +43,22 @@ def test_fast_mutations_are_caught(mutation, baseline, tmp_path) -> None:
     assert r["changes_loop"], f"{r['id']} does not move the closed loop (moved {r['moved']:.3g})"
     assert r["caught"], f"{r['id']} moves the closed loop by {r['moved']:.3g} and verify exits {r['verify_exit']}"
     assert r["failed"], f"{r['id']}: verify names no failing check"
+
+
+@pytest.fixture(scope="session")
+def variant_baseline(tmp_path_factory):
+    """The unmutated run of the variant spec (sub-steps, limits with freeze, tracking), once per session."""
+    base = run_once(tmp_path_factory, "mutation_baseline_variant", lambda w: mt.baseline(w, mt.VARIANT))
+    assert "error" not in base and base["verify_exit"] == 0, (
+        f"the unmutated package does not verify {mt.VARIANT}: {base.get('error') or base['failed']}"
+    )
+    return base
+
+
+# issue 26: caught by verify alone, whether or not the bug moves the spec's nominal loop
+@pytest.mark.parametrize("mutation", mt.FAST_26)
+def test_issue_26_mutations_are_caught(mutation, baseline, variant_baseline, tmp_path) -> None:
+    (mut,) = [m for m in mt.CATALOGUE if m.id == mutation]
+    r = mt.run_mutation(mut, variant_baseline if mut.spec == mt.VARIANT else baseline, tmp_path)
+    assert r["changes_loop"] == mut.loop, f"{r['id']} moved the loop by {r['moved']:.3g}, expected loop={mut.loop}"
+    assert r["caught"] and r["failed"], f"{r['id']}: verify exits {r['verify_exit']}, failing {r['failed']}"
