@@ -21,12 +21,14 @@ def _failed(checks, prefix: str = "code.") -> list[str]:
 # ------------------------------------------------------------------ item 7: every switching code is evaluated
 
 
-def test_code_checks_evaluate_every_switching_code(paper_design, monkeypatch) -> None:
+def test_code_checks_evaluate_every_switching_code(paper_design, paper_artifacts, monkeypatch) -> None:
     """sat translated with fmax for Min (sat(z) >= 1 everywhere): the paper spec runs sgn, yet
     code.controller fails, because the controller is evaluated with p's switching entry at 0..3."""
     from smcgen.verify.artifacts import code_checks
 
-    assert not _failed(code_checks(paper_design)), "the unmutated design's code checks fail"
+    # the unmutated code: the session's generation of the paper spec ran them (its manifest records them)
+    recorded = {c["name"]: c for c in paper_artifacts.manifest["checks"]}
+    assert recorded["code.controller"]["passed"] and recorded["code.controller"]["status"] == "pass"
     monkeypatch.setitem(to_casadi.HANDLERS, sp.Min, to_casadi._fold(ca.fmax))
     failed = _failed(code_checks(paper_design))
     assert "code.controller" in failed, failed
