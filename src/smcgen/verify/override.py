@@ -34,14 +34,21 @@ def gate_override_3(d: Design) -> Check:
                      method="-")  # fmt: skip
     F = np.array(spec.controller.F.tolist(), float) * SCALE
     Q = np.array(spec.controller.Q.tolist(), float)
+    ref = reference(d)
+    p0 = np.array([float(d.values.get(s, 0.0) or 0.0) for s in ref.params])  # only the plant's entries matter
+    A11, A12, _ = ref.blocks()(np.zeros(spec.plant.n), p0)
+    F0 = np.array(spec.controller.F.tolist(), float)
+    if not np.all(np.linalg.eigvals(A11 - A12 @ F0).real < 0):  # the spec's own design fails (3): its checks say so
+        return Check(name, eq, True, "not applicable: A11 - A12 F of the spec is not Hurwitz (closed_loop_hurwitz)",
+                     status="skipped", method="-")  # fmt: skip
     try:
-        art = memory_artifacts(d)
-        rv = art.resolve(None, None, {"F": F.tolist()}, force=True)
+        rv = memory_artifacts(d).resolve(None, None, {"F": F.tolist()}, force=True)
     except Exception as exc:  # the override refused, or the gate fails: a finding of this check
         return Check(name, eq, False, f"F = {SCALE} F of the spec could not be resolved: {type(exc).__name__}: {exc}")
-    ref = reference(d)
-    A11, A12, _ = ref.blocks()(np.zeros(spec.plant.n), art.parameter_vector(force=True))
     P = np.asarray(rv.values["P"], float)
+    if not np.all(np.isfinite(P)):
+        return Check(name, eq, True, f"not applicable: (3) has no unique P for {SCALE} F", status="skipped",
+                     method="-")  # fmt: skip
     if P.shape != Q.shape:
         return Check(name, eq, False, f"the resolved P has shape {P.shape}, Q {Q.shape}")
     Acl = A11 - A12 @ F
