@@ -42,17 +42,21 @@ def gate_override_3(d: Design) -> Check:
         return Check(name, eq, True, "not applicable: A11 - A12 F of the spec is not Hurwitz (closed_loop_hurwitz)",
                      status="skipped", method="-")  # fmt: skip
     try:
-        rv = memory_artifacts(d).resolve(None, None, {"F": F.tolist()}, force=True)
+        art = memory_artifacts(d)
+        P0 = np.asarray(art.resolve(None, None, {}, force=True).values["P"], float)
+        rv = art.resolve(None, None, {"F": F.tolist()}, force=True)
     except Exception as exc:  # the override refused, or the gate fails: a finding of this check
         return Check(name, eq, False, f"F = {SCALE} F of the spec could not be resolved: {type(exc).__name__}: {exc}")
+    if not _residual(A11 - A12 @ F0, P0, Q) <= TOL:  # the premise: the spec's own numbers solve (3) (p_solves_3)
+        return Check(name, eq, True, "not applicable: the spec's own P does not solve (3) (p_solves_3, "
+                     "q_positive_definite say why)", status="skipped", method="-")  # fmt: skip
     P = np.asarray(rv.values["P"], float)
     if not np.all(np.isfinite(P)):
         return Check(name, eq, True, f"not applicable: (3) has no unique P for {SCALE} F", status="skipped",
                      method="-")  # fmt: skip
     if P.shape != Q.shape:
         return Check(name, eq, False, f"the resolved P has shape {P.shape}, Q {Q.shape}")
-    Acl = A11 - A12 @ F
-    res = float(np.abs(Acl.T @ P + P @ Acl + Q).max() / max(float(np.abs(Q).max()), 1e-300))
+    res = _residual(A11 - A12 @ F, P, Q)
     ok = res <= TOL
     detail = (
         f"F overridden to {SCALE} F through smcgen.gate.resolve: the P packed for the run solves (3) with it, "
@@ -62,3 +66,9 @@ def gate_override_3(d: Design) -> Check:
         f"{res:.3g} (the gate kept another F's P?)"
     )
     return Check(name, eq, ok, detail, residual=res, method="numeric")
+
+
+def _residual(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray) -> float:
+    """max |Acl^T P + P Acl + Q| / max |Q| (NaN where P is not finite)."""
+    with np.errstate(all="ignore"):
+        return float(np.abs(Acl.T @ P + P @ Acl + Q).max() / max(float(np.abs(Q).max()), 1e-300))
