@@ -38,6 +38,7 @@ __all__ = [
     "IDENTITIES",
     "artifact_checks",
     "code_checks",
+    "emitted_checks",
     "gates_generation",
     "memory_artifacts",
 ]
@@ -50,6 +51,7 @@ PARAM_TOL = 1e-12
 N_RANDOM = 24  # random points per function
 N_TRAJECTORY = 40  # trajectory samples per law and scenario
 _CHUNK = 500  # samples per rolled call of the step along a trajectory
+N_EMITTED_STEPS = 500  # steps of each trajectory in generate's check of the emitted C (emitted_checks)
 
 _NUMPY: list[Any] = [{"sign": np.sign, "Heaviside": lambda x, h=0.5: np.heaviside(x, h)}, "numpy"]
 
@@ -286,11 +288,16 @@ class _Subject:
         return self.man.deserialize(name) if self.vm else self.art.function(name)
 
 
-def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bool]] | None = None) -> list[Check]:
+def code_checks(
+    d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bool]] | None = None, library_only: bool = False
+) -> list[Check]:
     """The ``code.*`` checks of the generated functions against the independent evaluation.
 
     ``art``: artifacts of this design to check (their compiled library, or the VM where there is none,
     and their manifest's serialized functions); default the design's own functions in memory.
+    ``library_only``: the trajectories only of the structures whose step is the library's own function
+    (a composed step, limits or tracking, is built from the manifest's functions: the ``code.*``
+    checks' subject), each over its first :data:`N_EMITTED_STEPS` steps, for :func:`emitted_checks`.
     """
     if subjects is None:
         if art is None:
@@ -307,7 +314,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
     for art_, label, vm in subjects:
         sub = _Subject(art_, label, vm)
         try:
-            _check_subject(d, ref, sub, tallies, rng)
+            _check_subject(d, ref, sub, tallies, rng, library_only)
         except Exception as exc:  # a function missing or of the wrong shape: the code does not match the design
             errors.append(f"{label}: {type(exc).__name__}: {exc}")
     what = "; ".join(label for _, label, _ in subjects)
@@ -326,7 +333,7 @@ def code_checks(d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bo
 #: the code checks: name, equation, the tally that feeds it, what it evaluates
 _CODES = [
     ("code.controller", "(13)-(33), 5.1-5.3", "controller", "every law's u, s, sigma, v_hat, mode, guard, switched "
-     "and controller state (with limits and tracking where a scenario has them)"),
+     "and controller state (with limits and tracking where a scenario has them; every switching code 0-3)"),
     ("code.step", "CONTRACT 3, 5.5", "step", "the step's x_next against an RK4 of the spec's ODE text (K sub-steps, "
      "the applied input), and its controller outputs"),
     ("code.rhs", "(1)-(2)", "rhs", "the plant's ODEs against the spec's text"),
@@ -338,7 +345,9 @@ _CODES = [
 ]  # fmt: skip
 
 
-def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any) -> None:
+def _check_subject(
+    d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any, library_only: bool = False
+) -> None:
     from ..simulator import _disturbance_grid, reference_values
     from ..steps import build_step, controller_function, initial_state, limit_vector, step_function, structure_of
 
@@ -383,6 +392,7 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
             want = singular(lref(y, xc, pl, spec.scenarios[default].dt), y, pl)
             tallies["controller"].compare(np.concatenate([log, xcn]), want, f"{sub.label} {law} at y = {y}, xc = {xc}")
             tallies["controller"].compare(u, want[:m], f"{sub.label} {law}: u against its log at y = {y}")
+        _switching_sweep(sub, ctrl, lref, state, pl, spec.scenarios[default].dt, x0, singular, tallies, law, m)
 
     # every scenario: w(t), x_r(t), and the trajectory of each law with the scenario's structure
     for sname, sc in spec.scenarios.items():
@@ -409,12 +419,16 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
             tracks = bool(rv.tracks)
             st = structure_of(art, law, K, limits=rsc.limited, freeze=rv.controller.anti_windup == "freeze",
                               track=tracks)  # fmt: skip
+            if library_only and not st.base:
+                continue
             ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
             if st.base:  # the artifacts' own generated step (codegen), not a composition
                 step = sub.fn(man["laws"][st.function]["step"])
             else:
                 step = build_step(man, st) if sub.vm else step_function(art, st)
             N, dt = rsc.steps, rsc.dt
+            if library_only:  # the emitted C's step along the run's start: its cost bounded, whatever t_final
+                N = min(N, N_EMITTED_STEPS)
             W = np.asarray(_disturbance_grid(art, entry, N, dt, 1.0, 1.0, K))
             extras_k: list[np.ndarray] = []
             REF = None
@@ -439,9 +453,7 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
                 if lim is not None:
                     ubar = _clip(ucmd, xc[nc:], lim, m)
                     if st.freeze and np.any(ubar != ucmd):
-                        from ..laws import REGISTRY
-
-                        held = set(REGISTRY[fnname].integrators(m))
+                        held = frozen_states(art.law_entry(law)["controller_state"], m)
                         xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
                     xcn_want = np.concatenate([xcn_want, ubar])
                     want_log = np.concatenate([ubar, want[m : 4 + 3 * m], ucmd])
@@ -455,6 +467,56 @@ def _check_subject(d: Design, ref: _Reference, sub: _Subject, tallies: dict[str,
                 x_next = _rk4(rhs_ref, ref.disturbance(sname), y, ubar, rv.p, k, dt, K)
                 tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
                                         where)  # fmt: skip
+
+
+#: the switching codes every law is evaluated with (CONTRACT.md 5.1, laws/symbolic.py): 0 sgn, 1 sat,
+#: 2 tanh, 3 implicit; whatever the spec chose, the generated code can run each of them (p's entry)
+SWITCHING_CODES = (0, 1, 2, 3)
+N_SWITCHING = 8  # random points per law and switching code
+
+
+def _switching_sweep(
+    sub: _Subject, ctrl: ca.Function, lref: Callable[..., np.ndarray], state: list[Any], p: np.ndarray, dt: float,
+    x0: np.ndarray, singular: Callable[[np.ndarray, Any, Any], np.ndarray], tallies: dict[str, _Tally], law: str,
+    m: int,
+) -> None:  # fmt: skip
+    """The controller of ``law`` with p's ``switching`` entry set to every code of :data:`SWITCHING_CODES`.
+
+    The switching code is a runtime parameter: a spec that chooses sgn still ships the branches of sat,
+    tanh and the implicit multiplier, and ``gate.resolve`` or a tuned p can select them.  Each code is
+    evaluated at :data:`N_SWITCHING` random points with the boundary layer delta set, point by point,
+    to half or twice the point's largest |sigma_i| (so sat and tanh are evaluated inside and outside
+    the layer, where they differ from sgn and where a wrong clip shows).
+    """
+    offsets = {e.name: e.offset for e in sub.man.parameters}
+    if "switching" not in offsets or "boundary_layer" not in offsets:
+        return
+    i_sw, i_bl = offsets["switching"], offsets["boundary_layer"]
+    rng = np.random.default_rng(SEED + 7)  # its own stream: the other samples do not move with this sweep
+    for code in SWITCHING_CODES:
+        for j, (y, xc) in enumerate(_random_states(rng, x0, state, N_SWITCHING)):
+            pc = np.array(p, float)
+            pc[i_sw] = float(code)
+            sigma = lref(y, xc, pc, dt)[2 * m : 3 * m]
+            size = float(np.max(np.abs(sigma[np.isfinite(sigma)]), initial=0.0))
+            pc[i_bl] = size * (0.5, 2.0)[j % 2] if size > 0 else 1.0
+            u, xcn, log = _call(ctrl, y, xc, pc, dt)
+            want = singular(lref(y, xc, pc, dt), y, pc)
+            where = f"{sub.label} {law} with switching code {code}, delta = {pc[i_bl]:.6g} at y = {y}, xc = {xc}"
+            tallies["controller"].compare(np.concatenate([log, xcn]), want, where)
+            tallies["controller"].compare(u, want[:m], where + " (u)")
+
+
+def frozen_states(names: Iterable[str], m: int) -> set[int]:
+    """The controller states that ``anti_windup = "freeze"`` holds, from CONTRACT.md 5.3 as written.
+
+    "the integrator states stay: I_{k+1} = I_k (all channels), and z_{k+1} = z_k for super_twisting;
+    v_a and k still adapt": the states named ``I1..Im`` (the proposed laws' integral of (12)) and
+    ``z1..zm`` (the super-twisting laws' integrator), whatever the law registry under test
+    (:meth:`smcgen.laws.base.Law.integrators`, which the generated code uses) says.
+    """
+    held = {f"I{i + 1}" for i in range(m)} | {f"z{i + 1}" for i in range(m)}
+    return {i for i, nm in enumerate(names) if nm in held}
 
 
 def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
@@ -589,6 +651,8 @@ IDENTITIES = frozenset(
         "switch_rule_22",
         "implicit_inclusion_5_11",
         "state_updates",
+        "tracking_error_coordinates_5_2",
+        "gate_override_3",
     }
     # each law's own closed loop (smcgen.verify.closed_loop): super_twisting_5_1, ...
     | {law.closed_loop.check for law in REGISTRY.values() if law.closed_loop is not None}
@@ -597,7 +661,7 @@ IDENTITIES = frozenset(
 
 def gates_generation(c: Check) -> bool:
     """Whether a failure of ``c`` stops ``generate`` (unless forced): an assumption, an identity, a code check."""
-    return c.assumption or c.name in IDENTITIES or c.name.startswith(("code.", "artifacts."))
+    return c.assumption or c.name in IDENTITIES or c.name.startswith(("code.", "artifacts.", "emitted."))
 
 
 # --------------------------------------------------------------------------- the artifacts of a folder
@@ -625,4 +689,46 @@ def artifact_checks(folder: str | Path, d: Design, prov: Check) -> list[Check]:
     out = [prov]
     for c in code_checks(d, art):
         out.append(Check(**{**c.as_dict(), "name": "artifacts." + c.name.split(".", 1)[1]}))
+    return out
+
+
+# --------------------------------------------------------------------------- the C that generate writes
+
+
+def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list[Check]:
+    """``generate``'s check of the C it is about to write (issue 26): the ``emitted.*`` checks.
+
+    The rendered C file (``produced``, the bytes :func:`smcgen.writer.write_rendered` writes) is
+    compiled through the compile cache (keyed by the C's SHA-256: the library a later load of the
+    folder uses, so the compile is not paid twice) and its functions go through the code checks,
+    as ``verify --artifacts`` does with a folder's library.  A wrong constant or a hand-made change
+    in the emitted C, which the in-memory functions cannot show, fails here and nothing is written.
+    Without a C compiler the check is skipped (the artifacts then run on CasADi's VM, whose functions
+    are the manifest's: the ``code.*`` checks' subject); so it is where the compiler fails (a broken
+    toolchain, a timeout, an unwritable cache: the load of the folder reports it, as before).
+    """
+    import tempfile
+
+    from ..cache import compiled_library
+    from ..errors import CompilerNotFound, SmcgenError
+    from ..runtime import Artifacts
+
+    c_files = sorted(f for f in produced if f.endswith(".c"))
+    if not c_files:
+        return [Check("emitted.code", "CONTRACT 5.6", True, "not applicable: no C file", status="skipped", method="-")]
+    with tempfile.TemporaryDirectory(prefix="smcgen-emitted-") as tmp:
+        c_file = Path(tmp) / c_files[0]
+        c_file.write_bytes(produced[c_files[0]])
+        try:
+            lib, build = compiled_library(c_file, str(manifest["files"][c_files[0]]))
+        except (CompilerNotFound, SmcgenError) as exc:
+            # no compiler, or one that fails (a broken toolchain, a timeout, an unwritable cache): the
+            # environment's, reported where the folder is loaded as before; CasADi's C does compile
+            why = f"skipped: the emitted C was not compiled ({type(exc).__name__}: {exc})"
+            return [Check("emitted.code", "CONTRACT 5.6", True, why, status="skipped", method="-")]
+    art = Artifacts(folder=Path(f"<emitted:{c_files[0]}>"), manifest=manifest, backend="compiled", library=lib,
+                    build=build)  # fmt: skip
+    out = []
+    for c in code_checks(d, subjects=[(art, f"the emitted {c_files[0]} (compiled)", False)], library_only=True):
+        out.append(Check(**{**c.as_dict(), "name": "emitted." + c.name.split(".", 1)[1]}))
     return out
