@@ -24,12 +24,35 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from .errors import SpecError
 
-if TYPE_CHECKING:
-    from .laws.base import Law, LawTable
+
+class LawRules(Protocol):
+    """What the spec's rules ask of a law (:class:`smcgen.laws.base.Law` has it): its table and required keys.
+
+    A protocol, so that the rules never import the laws (which build on the rules: no circle, not even
+    for annotations).
+    """
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def table(self) -> str | None: ...
+
+    @property
+    def needs(self) -> str: ...
+
+    @property
+    def requires(self) -> tuple[str, ...]: ...
+
+    @property
+    def requires_why(self) -> Mapping[str, str]: ...
+
+    def parse_table(self, raw: Any, controller: Mapping[str, Any], m: int, r: int) -> Mapping[str, Any]: ...
+
 
 __all__ = [
     "ANTI_WINDUP",
@@ -332,7 +355,7 @@ class ControllerValues:
     switching: str
     boundary_layer: Number | None
     #: the laws' own ``[controller.<table>]`` tables given, validated by each law's parameters (smcgen.laws)
-    tables: Mapping[str, LawTable] = field(default_factory=dict)
+    tables: Mapping[str, Any] = field(default_factory=dict)  # smcgen.laws.base.LawTable by table name
     anti_windup: str = "none"  # CONTRACT.md 5.3: "freeze" holds the integrators while the input is limited
 
     @property
@@ -341,7 +364,7 @@ class ControllerValues:
         return all(getattr(self, k) is not None for k in PROPOSED_KEYS)
 
 
-def controller_values(raw: Any, n: int, m: int, laws: Mapping[str, Law]) -> ControllerValues:
+def controller_values(raw: Any, n: int, m: int, laws: Mapping[str, LawRules]) -> ControllerValues:
     """Validate the ``[controller]`` table of a plant with n states and m inputs.
 
     ``laws`` is the registry (:data:`smcgen.laws.REGISTRY`): the law names the spec may choose, the
