@@ -1,0 +1,216 @@
+"""tuned.toml: the spec's text with the tuned values written in place, checked by re-reading it."""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import re
+import tomllib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__package__)
+
+# --------------------------------------------------------------------------- tuned.toml
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        if not math.isfinite(f):
+            raise ValueError(f"not a finite number: {f}")
+        return repr(f)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise ValueError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+_HEADER = re.compile(r"^\s*\[([^\[\]]+)\]\s*(#.*)?$")
+
+
+def _value_end(text: str, start: int) -> int:
+    """The end of the TOML value that starts at ``start`` (strings, nested brackets and braces, comments)."""
+    depth, i, n = 0, start, len(text)
+    while i < n:
+        c = text[i]
+        if c in "\"'":
+            triple = text.startswith(c * 3, i)
+            quote = c * 3 if triple else c
+            i += len(quote)
+            while i < n and not text.startswith(quote, i):
+                i += 2 if (c == '"' and text[i] == "\\") else 1
+            i += len(quote)
+            continue
+        if c in "[{":
+            depth += 1
+        elif c in "]}":
+            depth -= 1
+        elif c == "#":
+            if depth == 0:
+                break
+            while i < n and text[i] != "\n":
+                i += 1
+            continue
+        elif c == "\n" and depth <= 0:
+            break
+        i += 1
+    while i > start and text[i - 1] in " \t":
+        i -= 1
+    return i
+
+
+def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
+    """``text`` with ``key = value`` in ``[table]`` (replaced where it is, else added after the table's last key)."""
+    lines = text.splitlines(keepends=True)
+    offsets = np.cumsum([0] + [len(s) for s in lines]).tolist()
+    current: tuple[str, ...] = ()
+    start_line = 0 if not table else None
+    end_line = len(lines)
+    key_re = re.compile(rf"^\s*(\"{re.escape(key)}\"|{re.escape(key)})\s*=\s*")
+    found = None
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        h = _HEADER.match(line)
+        if h:
+            name = tuple(p.strip().strip('"') for p in h.group(1).split("."))
+            if current == table and start_line is not None and name != table:
+                end_line = i
+                break
+            current = name
+            if name == table:
+                start_line = i + 1
+            i += 1
+            continue
+        if current == table and start_line is not None:
+            km = key_re.match(line)
+            if km:
+                found = offsets[i] + km.end()
+                break
+        i += 1
+    if found is not None:
+        end = _value_end(text, found)
+        new = _toml_value(value)
+        gap = end
+        while gap < len(text) and text[gap] in " \t":
+            gap += 1
+        was = " ".join(text[found:end].split())
+        if gap < len(text) and text[gap] == "#" and "\n" not in text[found:end]:
+            # the comment described the old value: it is replaced by what the value was (issue 22), in its column
+            # where the new value leaves room (else one space before it)
+            line_end = text.find("\n", gap)
+            line_end = len(text) if line_end < 0 else line_end
+            line_start = text.rfind("\n", 0, found) + 1
+            pad = max(1, (gap - line_start) - (found - line_start) - len(new))
+            return text[:found] + new + " " * pad + f"# smcgen tune: was {was}" + text[line_end:]
+        if "\n" not in text[found:end] and key != "name":
+            return text[:found] + new + f"  # smcgen tune: was {was}" + text[end:]
+        return text[:found] + new + text[end:]
+    if start_line is None:  # no such table: append it
+        sep = "" if text.endswith("\n") else "\n"
+        return f"{text}{sep}\n[{'.'.join(table)}]\n{_toml_key(key)} = {_toml_value(value)}\n"
+    # after the last non-blank, non-comment line of the table
+    last = start_line - 1
+    for j in range(start_line, end_line):
+        s = lines[j].strip()
+        if s and not s.startswith("#"):
+            last = j
+    ins = offsets[last + 1] if last >= 0 else 0
+    prefix = "" if ins == 0 or text[ins - 1] == "\n" else "\n"
+    return text[:ins] + prefix + f"{_toml_key(key)} = {_toml_value(value)}\n" + text[ins:]
+
+
+def _edits(raw: dict[str, Any], expected: dict[str, Any]) -> list[tuple[tuple[str, ...], str, Any]]:
+    """The (table, key, value) that turn the spec content ``raw`` into ``expected`` (tables one level deep)."""
+    out: list[tuple[tuple[str, ...], str, Any]] = []
+
+    def table(path: tuple[str, ...], old: dict[str, Any], new: dict[str, Any]) -> None:
+        for k, v in new.items():
+            if isinstance(v, dict) and isinstance(old.get(k), dict) and path == ("controller",):
+                table((*path, k), old[k], v)
+            elif old.get(k, _MISSING) != v:
+                out.append((path, k, v))
+
+    table(("controller",), raw.get("controller", {}), expected["controller"])
+    table(("plant",), raw.get("plant", {}), expected["plant"])
+    for s, scen in expected["scenario"].items():
+        table(("scenario", s), raw["scenario"].get(s, {}), scen)
+    return out
+
+
+_MISSING = object()
+
+
+def _dump_toml(data: dict[str, Any], head: str) -> str:
+    """A whole TOML document of ``data`` (the fallback when the spec's text cannot be edited in place)."""
+    lines = [head]
+    plain = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in plain.items()]
+
+    def tables(prefix: str, d: dict[str, Any]) -> None:
+        for k, v in d.items():
+            if not isinstance(v, dict):
+                continue
+            name = f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k)
+            inner = {a: b for a, b in v.items() if not isinstance(b, dict) or a in ("parameters", "noise")}
+            if inner or not any(isinstance(b, dict) for b in v.values()):
+                lines.append(f"\n[{name}]")
+                lines.extend(f"{_toml_key(a)} = {_toml_value(b)}" for a, b in inner.items())
+            tables(name, {a: b for a, b in v.items() if isinstance(b, dict) and a not in ("parameters", "noise")})
+
+    tables("", data)
+    return "\n".join(lines) + "\n"
+
+
+def tuned_name(name: str) -> str:
+    """The name of a tuned spec: ``<name>_tuned`` (shortened to the name limit where needed)."""
+    from smcgen.rules import MAX_NAME
+
+    return name[: MAX_NAME - len("_tuned")].rstrip("_") + "_tuned"
+
+
+def tuned_spec_text(spec_text: str, overrides: dict[str, Any], scenarios: Sequence[str]) -> str:
+    """The spec text with ``overrides`` written in (comments and layout kept), checked by re-reading it.
+
+    ``scenario.<key>`` overrides are written into every scenario of ``scenarios``.
+    """
+    from smcgen.gate import apply_overrides
+
+    raw = tomllib.loads(spec_text)
+    expected = copy.deepcopy(raw)
+    for s in scenarios:
+        expected = apply_overrides(expected, overrides, s)
+    # a spec of its own name (issue 22): its artifacts go to generated/<name>_tuned, never over the spec's
+    name = str(raw.get("name", ""))
+    expected["name"] = name if name.endswith("_tuned") else tuned_name(name)
+    text = spec_text
+    try:
+        if expected["name"] != name:
+            text = _set_key(text, (), "name", expected["name"])
+        for table, key, value in _edits(raw, expected):
+            text = _set_key(text, table, key, value)
+        if tomllib.loads(text) == expected:
+            return text
+    except tomllib.TOMLDecodeError:
+        pass
+    log.warning("tuned.toml: the spec's layout could not be edited in place; written without its comments")
+    text = _dump_toml(expected, "# the spec with the values chosen by smcgen tune (its comments could not be kept)")
+    if tomllib.loads(text) != expected:
+        raise RuntimeError("tune: tuned.toml does not read back as the spec with the tuned values (a bug)")
+    return text
