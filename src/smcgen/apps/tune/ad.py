@@ -49,18 +49,37 @@ class AdObjective:
     def __init__(self, problem: Problem, threads: int = 1) -> None:
         self.problem = pb = problem
         art = pb.art
-        man = art.manifest
-        step = man.deserialize(art.law_entry(pb.law)["step"])
-        n, m = art.n, art.m
-        r = n - m
+        step = art.manifest.deserialize(art.law_entry(pb.law)["step"])
         nth = self.theta_size = len(pb.lower)
         theta = ca.MX.sym("theta", nth)
+        rv0 = art.resolve(pb.law, pb.scenarios[0], {**pb.fixed, **pb.baseline_overrides})
+        self.Q = np.asarray(rv0.Q, float)
+        pd, xc_terms = self._parameters(theta)
+        self._initial_state(theta, xc_terms, len(rv0.xc0))
+        self._draws()
+        self._check(theta_fn_inputs=pb.start)
+        # the graph: theta -> per-draw metrics -> objective
+        J, metrics_all = self._graph(theta, step, threads)
+        J = ca.if_else(pd, J, np.nan)
+        self.theta = theta
+        self.J = J
+        self.f = ca.Function("tune_J", [theta], [J])
+        self.fg = ca.Function("tune_J_grad", [theta], [J, ca.gradient(J, theta)])
+        order = [k for idx, _ in metrics_all for k in idx]
+        Mcat = ca.horzcat(*[Mg for _, Mg in metrics_all])
+        self._order = order
+        self.metrics_fn = ca.Function("tune_metrics", [theta], [Mcat])
+
+    def _parameters(self, theta: Any) -> tuple[Any, list[tuple[str, Any, float]]]:
+        """p(theta) - p (the entries of the variables, and P(F) from (3) where F varies) as ``p_fn``, the
+        entries of p it replaces (``keep`` 0), and whether P > 0; the initial-state variables."""
+        pb = self.problem
+        man = pb.art.manifest
         layout = {e.name: e for e in man.parameters}
         npar = man.n_params
         keep = np.ones(npar)
         scatter: list[tuple[int, Any]] = []
         xc_terms: list[tuple[str, Any, float]] = []
-        rv0 = art.resolve(pb.law, pb.scenarios[0], {**pb.fixed, **pb.baseline_overrides})
         i = 0
         F_expr = None
         for v in pb.variables:
@@ -75,29 +94,37 @@ class AdObjective:
                     scatter.append((e.offset + j, vals[j]))
             elif v.name in INITIAL_STATE_KEYS:
                 xc_terms.append((v.name, vals[0], float(v.baseline)))
-        self.Q = np.asarray(rv0.Q, float)
-        self.P_fn = None
+        self.P_fn: Any = None
+        pd = ca.MX(1)
         if F_expr is not None:
-            A11, A12 = pb.A11, pb.A12
-            P = lyapunov_P(A11, A12, F_expr, self.Q)
-            self.P_fn = ca.Function("tune_P", [theta], [P])
-            e = layout["P"]
-            iu = np.triu_indices(r)
-            for j, (a, b) in enumerate(zip(*iu, strict=True)):
-                keep[e.offset + j] = 0
-                scatter.append((e.offset + j, P[int(a), int(b)]))
-            minors = [ca.det(P[:k, :k]) for k in range(1, r + 1)]
-            pd = minors[0] > 0
-            for mn in minors[1:]:
-                pd = ca.logic_and(pd, mn > 0)
-        else:
-            pd = ca.MX(1)
+            pd = self._P_entries(theta, F_expr, layout["P"], keep, scatter)
         rows = [s[0] for s in scatter]
         S = ca.DM(ca.Sparsity.triplet(npar, len(rows), rows, list(range(len(rows)))), 1.0)
         delta = ca.mtimes(S, ca.vertcat(*[s[1] for s in scatter])) if scatter else ca.MX.zeros(npar)
         self.p_fn = ca.Function("tune_p", [theta], [delta])
         self.keep = keep
-        # the initial controller state: affine in the initial-state keys (checked against the gate)
+        return pd, xc_terms
+
+    def _P_entries(self, theta: Any, F_expr: Any, e: Any, keep: np.ndarray, scatter: list[tuple[int, Any]]) -> Any:
+        """P(F) of (3) into the upper-triangle entries ``e`` of p (``P_fn``); returns P > 0 (leading minors)."""
+        pb = self.problem
+        r = pb.art.n - pb.art.m
+        P = lyapunov_P(pb.A11, pb.A12, F_expr, self.Q)
+        self.P_fn = ca.Function("tune_P", [theta], [P])
+        iu = np.triu_indices(r)
+        for j, (a, b) in enumerate(zip(*iu, strict=True)):
+            keep[e.offset + j] = 0
+            scatter.append((e.offset + j, P[int(a), int(b)]))
+        minors = [ca.det(P[:k, :k]) for k in range(1, r + 1)]
+        pd = minors[0] > 0
+        for mn in minors[1:]:
+            pd = ca.logic_and(pd, mn > 0)
+        return pd
+
+    def _initial_state(self, theta: Any, xc_terms: list[tuple[str, Any, float]], nxc: int) -> None:
+        """The initial controller state: affine in the initial-state keys (``xc_fn``, checked against the gate)."""
+        pb = self.problem
+        art = pb.art
         self.xc_slopes: dict[str, np.ndarray] = {}
         for name, _, base in xc_terms:
             xa = art.resolve(pb.law, pb.scenarios[0], {**pb.fixed, **pb.baseline_overrides, name: base}).xc0
@@ -106,12 +133,18 @@ class AdObjective:
         self.xc_fn = ca.Function(
             "tune_xc",
             [theta],
-            [sum((ca.DM(self.xc_slopes[nm]) * (val - base) for nm, val, base in xc_terms), ca.MX.zeros(len(rv0.xc0)))],
+            [sum((ca.DM(self.xc_slopes[nm]) * (val - base) for nm, val, base in xc_terms), ca.MX.zeros(nxc))],
         )
-        # per draw: p (from the gate, with the draw's x0 and noise seed), xc0, disturbance grid, noise
+
+    def _draws(self) -> None:
+        """Per draw: p (from the gate, with the draw's x0 and noise seed), xc0, disturbance grid, noise;
+        the draws grouped by (N, dt) (``groups``)."""
         from smcgen.fused import disturbance_grid, scaling
         from smcgen.simulator import band_limited_noise
 
+        pb = self.problem
+        art = pb.art
+        n, m = art.n, art.m
         grid = disturbance_grid(art)
         groups: dict[tuple[int, float], list[int]] = {}
         self.data: list[dict[str, Any]] = []
@@ -143,19 +176,22 @@ class AdObjective:
             )
             groups.setdefault((N, dt), []).append(k)
         self.groups = groups
-        self._check(theta_fn_inputs=pb.start)
-        # the graph: theta -> per-draw metrics -> objective
+
+    def _graph(self, theta: Any, step: Any, threads: int) -> tuple[Any, list[tuple[list[int], Any]]]:
+        """The mean over the draws of the objective (MX of theta), and each group's metrics."""
+        pb = self.problem
+        dims = (pb.art.n, pb.art.m)
         J: Any = 0
         p_delta = self.p_fn(theta)
         xc_delta = self.xc_fn(theta)
         self.metric_fns: dict[tuple[int, float], Any] = {}
         metrics_all = []
-        for (N, dt), idx in groups.items():
-            H = _horizon(step, n, m, N, dt, pb.scales)
+        for (N, dt), idx in self.groups.items():
+            H = _horizon(step, dims, N, dt, pb.scales)
             self.metric_fns[(N, dt)] = H
             D = len(idx)
             Hmap = H.map(D, "thread", max(1, min(threads, D))) if D > 1 else H
-            PB = np.column_stack([self.data[k]["p"] * keep for k in idx])
+            PB = np.column_stack([self.data[k]["p"] * self.keep for k in idx])
             X0 = np.column_stack([self.data[k]["x0"] for k in idx])
             XC0 = np.column_stack([self.data[k]["xc0"] for k in idx])
             W = np.hstack([self.data[k]["W"].T for k in idx])
@@ -173,16 +209,7 @@ class AdObjective:
             obj = pb.objective.function.map(D) if D > 1 else pb.objective.function
             J = J + ca.sum2(obj(full, M0))
             metrics_all.append((idx, Mg))
-        J = J / len(pb.draws)
-        J = ca.if_else(pd, J, np.nan)
-        self.theta = theta
-        self.J = J
-        self.f = ca.Function("tune_J", [theta], [J])
-        self.fg = ca.Function("tune_J_grad", [theta], [J, ca.gradient(J, theta)])
-        order = [k for idx, _ in metrics_all for k in idx]
-        Mcat = ca.horzcat(*[Mg for _, Mg in metrics_all])
-        self._order = order
-        self.metrics_fn = ca.Function("tune_metrics", [theta], [Mcat])
+        return J / len(pb.draws), metrics_all
 
     def _check(self, theta_fn_inputs: np.ndarray) -> None:
         """p and xc0 built here equal the gate's (P re-solved by SciPy) at theta and at a perturbed theta."""
@@ -232,8 +259,9 @@ class AdObjective:
         return out
 
 
-def _horizon(step: Any, n: int, m: int, N: int, dt: float, scales: Sequence[float] | None = None) -> Any:
-    """``(p, x0, xc0, W[3m x N], NZ[n x N]) -> SMOOTH_METRICS`` of one run of N samples (MX, mapaccum)."""
+def _horizon(step: Any, dims: tuple[int, int], N: int, dt: float, scales: Sequence[float] | None = None) -> Any:
+    """``(p, x0, xc0, W[3m x N], NZ[n x N]) -> SMOOTH_METRICS`` of one run of N samples (MX, mapaccum); dims (n, m)."""
+    n, m = dims
     acc = step.mapaccum(f"tune_acc_{N}", N, 2, {"base": 10})
     p = ca.MX.sym("p", step.size1_in(2))
     x0 = ca.MX.sym("x0", n)

@@ -5,12 +5,13 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from smcgen.errors import SmcgenIOError, SpecError
 
-from .core import tune
+from .core import TuneResult, tune
 from .objective import parse_objective
 from .problem import Problem
 from .report import write_tune
@@ -36,6 +37,29 @@ def _cli_interval(text: str | None, what: str) -> tuple[float, float] | None:
     return lo, hi
 
 
+def _checked_args(a: Any) -> None:
+    """The numbers of the command line that argparse cannot check (before anything is read)."""
+    if a.samples is not None and a.samples < 1:
+        raise SpecError(f"--samples: expected a positive integer, found {a.samples}")
+    if a.x0_spread < 0 or not math.isfinite(a.x0_spread):
+        raise SpecError(f"--x0-spread: expected a finite number >= 0, found {a.x0_spread}")
+    if a.max_evaluations is not None and a.max_evaluations < 1:
+        raise SpecError(f"--max-evaluations: expected a positive integer, found {a.max_evaluations}")
+
+
+def _true_plant_arg(items: Sequence[str] | None) -> dict[str, tuple[float, float]]:
+    """``--true-plant NAME=LO:HI[,NAME=LO:HI...]`` (given once or several times) -> {name: (lo, hi)}."""
+    true_plant: dict[str, tuple[float, float]] = {}
+    for item in items or []:
+        for part in item.split(","):
+            name, sep, rng = part.partition("=")
+            iv = _cli_interval(rng, f"--true-plant {name.strip()}") if sep else None
+            if iv is None or not name.strip():
+                raise SpecError(f"--true-plant: expected NAME=LO:HI (a plant parameter's range), found {part!r}")
+            true_plant[name.strip()] = iv
+    return true_plant
+
+
 def run_cli(a: Any) -> int:
     """``smcgen tune SPEC --vary ... -o OUT`` (see ``smcgen tune --help`` and docs/tune.md)."""
     from smcgen.pipeline import resolve_artifacts
@@ -44,22 +68,10 @@ def run_cli(a: Any) -> int:
     if out.exists() and not out.is_dir():
         raise SpecError(f"-o: expected a folder for the results, found the file {out}")
     vary = parse_vary(a.vary)
-    if a.samples is not None and a.samples < 1:
-        raise SpecError(f"--samples: expected a positive integer, found {a.samples}")
-    if a.x0_spread < 0 or not math.isfinite(a.x0_spread):
-        raise SpecError(f"--x0-spread: expected a finite number >= 0, found {a.x0_spread}")
-    if a.max_evaluations is not None and a.max_evaluations < 1:
-        raise SpecError(f"--max-evaluations: expected a positive integer, found {a.max_evaluations}")
+    _checked_args(a)
     amplitude = _cli_interval(a.amplitude, "--amplitude")
     frequency = _cli_interval(a.frequency, "--frequency")
-    true_plant: dict[str, tuple[float, float]] = {}
-    for item in getattr(a, "true_plant", None) or []:
-        for part in item.split(","):
-            name, sep, rng = part.partition("=")
-            iv = _cli_interval(rng, f"--true-plant {name.strip()}") if sep else None
-            if iv is None or not name.strip():
-                raise SpecError(f"--true-plant: expected NAME=LO:HI (a plant parameter's range), found {part!r}")
-            true_plant[name.strip()] = iv
+    true_plant = _true_plant_arg(getattr(a, "true_plant", None))
     try:
         spec_text = Path(a.spec).read_text()
     except OSError as exc:
@@ -87,8 +99,18 @@ def run_cli(a: Any) -> int:
         res = tune(pb, method=a.method, max_evaluations=a.max_evaluations)
     res.wall_s = time.perf_counter() - t0
     write_tune(res, out, spec_text)
+    _print_report(res, a.method, out)
+    if res.verify is not None and not res.verify["passed"]:
+        log.error("tuned.toml fails the check(s) %s of smcgen verify", ", ".join(res.verify["failed"]))
+        return 1
+    return 0
+
+
+def _print_report(res: TuneResult, method: str, out: Path) -> None:
+    """The command's report on stdout (as ``smcgen sweep``'s)."""
+    pb = res.problem
     names = ", ".join(f"{k} = {_short(v)}" for k, v in res.tuned.items())
-    print(f"{art.name}: {a.method} over {len(pb.draws)} run(s) of {', '.join(pb.scenarios)}, law {pb.law}")
+    print(f"{pb.art.name}: {method} over {len(pb.draws)} run(s) of {', '.join(pb.scenarios)}, law {pb.law}")
     print(f"  objective {pb.objective.text}: baseline {res.baseline_objective:.6g}, tuned {res.tuned_objective:.6g}")
     if res.heldout["tuned"] is not None:
         print(
@@ -112,10 +134,6 @@ def run_cli(a: Any) -> int:
     print(f"  tuned: {names}")
     print(f"  {res.evaluations} evaluations, {pb.simulations} simulations, {res.wall_s:.1f} s")
     print(f"results: {out}")
-    if res.verify is not None and not res.verify["passed"]:
-        log.error("tuned.toml fails the check(s) %s of smcgen verify", ", ".join(res.verify["failed"]))
-        return 1
-    return 0
 
 
 def _short(v: Any) -> str:

@@ -12,9 +12,9 @@ import numpy as np
 
 from smcgen.errors import SpecError
 
-from .objective import METRICS, _metric_vector
+from .draws import heldout, sign_report
 from .problem import METHODS, Problem
-from .search import _cmaes, _ipopt, _Trace
+from .search import _cmaes, _Evaluator, _ipopt, _Trace
 
 log = logging.getLogger(__package__)
 
@@ -77,34 +77,90 @@ class TuneResult:
         return out
 
 
-def _heldout(pb: Problem, tuned: dict[str, Any]) -> dict[str, Any]:
-    """The objective of baseline and tuned values on draws not used for tuning, paired by draw."""
-    N = int(pb.draw_settings["samples"])
-    if not N:
-        return {"baseline": None, "tuned": None, "draws": {"samples": 0, "seed": None, "runs": 0}}
-    draws = pb.make_draws(N, N)  # seed N: other draws, and noise seeds N.. after the tuning seeds 0..N-1
-    base_rows, tuned_rows = pb.run_many([pb.baseline_overrides, tuned], draws)
-    M0 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(base_rows, draws)])
-    M1 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(tuned_rows, draws)])
-    per0 = [pb.objective(a, a) for a in M0]
-    per1 = [pb.objective(b, a) for a, b in zip(M0, M1, strict=True)]
-    jb, jt = float(np.mean(per0)), float(np.mean(per1))
-    return {
-        "baseline": jb,
-        "tuned": jt,
-        "draws": {"samples": N, "seed": N, "runs": len(draws)},
-        # CONTRACT.md 5.9: on how many held-out draws each design does its job
-        "settled": {
-            "baseline": sum(r.get("verdict") == "settled" for r in base_rows),
-            "tuned": sum(r.get("verdict") == "settled" for r in tuned_rows),
-        },
-        "relative_change": (jt - jb) / jb if jb else None,
-        "tuned_better_on": int(sum(b < a for a, b in zip(per0, per1, strict=True))),
-        "mean_metrics": {
-            "baseline": dict(zip(METRICS, np.nanmean(M0, axis=0).tolist(), strict=True)),
-            "tuned": dict(zip(METRICS, np.nanmean(M1, axis=0).tolist(), strict=True)),
-        },
-    }
+@dataclass
+class _Box:
+    """The unit box of the optimisers: theta = lo + z span (span 1 where a coordinate's box is a point)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    span: np.ndarray
+
+    def to_theta(self, z: np.ndarray) -> np.ndarray:
+        return np.asarray(self.lo + np.asarray(z) * self.span, float)
+
+
+@dataclass
+class _Search:
+    """What an optimiser left: its trace, the candidates best first, the simulated objectives, its report."""
+
+    trace: _Trace
+    ranked: list[np.ndarray]
+    simulated: dict[bytes, float]
+    evaluations: int
+    solver: dict[str, Any]
+
+
+def _check_tune(pb: Problem, method: str, max_evaluations: int | None) -> None:
+    if method not in METHODS:
+        raise SpecError(f"--method: expected one of {list(METHODS)}, found {method!r}")
+    if method == "gradient" and not pb.objective.smooth:
+        raise SpecError("--objective: not differentiable in the gains; use --method derivative-free")
+    if max_evaluations is not None and (isinstance(max_evaluations, bool) or max_evaluations < 1):
+        raise SpecError(f"--max-evaluations: expected a positive integer, found {max_evaluations!r}")
+
+
+def _derivative_free(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: int | None, seed: int) -> _Search:
+    """CMA-ES in the unit box, each generation simulated in one batch."""
+    from tqdm import tqdm
+
+    trace = _Trace()
+    d = len(z0)
+    budget = max_evaluations or max(100, 100 * d)
+    bar = tqdm(total=budget, unit="eval", desc="tune", disable=not pb.progress, mininterval=0.5)
+    try:
+        why = _cmaes(
+            _Evaluator(lambda zs: pb.evaluate([box.to_theta(z) for z in zs]), trace, box.to_theta, bar),
+            z0,
+            budget,
+            seed=seed,
+        )
+    finally:
+        bar.close()
+    solver = {"name": "CMA-ES", "stop": why, "seed": seed, "popsize": 4 + int(3 * math.log(d))}
+    simulated = {th.tobytes(): f for th, f in zip(trace.thetas, (p[1] for p in trace.points), strict=True)}
+    return _Search(trace, trace.ranked(), simulated, len(trace.points), solver)
+
+
+def _gradient(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: int | None, j0: float) -> _Search:
+    """IPOPT on the differentiated horizon; its result and best iterate simulated, best first."""
+    trace = _Trace()
+    ad = pb.ad()
+    j_ad = ad.value(pb.start)
+    if not math.isclose(j_ad, j0, rel_tol=1e-7, abs_tol=1e-9):
+        raise RuntimeError(f"tune: the differentiated horizon gives {j_ad!r} at the baseline, the simulator {j0!r}")
+    z, info, hist = _ipopt(ad, z0, box.lo, box.hi, max_evaluations or 60)
+    for k, (fk, zk) in enumerate(hist):
+        trace.add(k, fk, box.to_theta(zk))
+    by_ad = trace.ranked()
+    first = [box.to_theta(z), *by_ad[:1]]
+    sims = pb.evaluate(first)
+    simulated = {th.tobytes(): f for th, f in zip(first, sims, strict=True)}
+    ranked = [first[i] for i in np.argsort(sims, kind="stable")] + by_ad[1:]
+    solver = {"name": "IPOPT", **info, "objective_ad_baseline": j_ad}
+    return _Search(trace, ranked, simulated, info["objective_evaluations"], solver)
+
+
+def _warn_at_bounds(pb: Problem, theta: np.ndarray) -> None:
+    for v, th in pb.split(theta):
+        sides = [b for b in v.at_bound(th) if b]
+        if sides:
+            log.warning(
+                "%s: tuned to the %s bound of its box (%s); the optimum may lie beyond: widen --vary %s=LO:HI",
+                v.name,
+                "/".join(sorted(set(sides))),
+                v.describe()["parametrisation"],
+                v.name,
+            )
 
 
 def tune(
@@ -123,83 +179,29 @@ def tune(
     fails, the next best evaluated candidate is taken (at most :data:`VERIFY_TRIES` are tried) and
     tune.json says so.
     """
-    from tqdm import tqdm
-
     pb = problem
-    if method not in METHODS:
-        raise SpecError(f"--method: expected one of {list(METHODS)}, found {method!r}")
-    if method == "gradient" and not pb.objective.smooth:
-        raise SpecError("--objective: not differentiable in the gains; use --method derivative-free")
-    if max_evaluations is not None and (isinstance(max_evaluations, bool) or max_evaluations < 1):
-        raise SpecError(f"--max-evaluations: expected a positive integer, found {max_evaluations!r}")
+    _check_tune(pb, method, max_evaluations)
     t0 = time.perf_counter()
     lo, hi = pb.lower, pb.upper
-    span = np.where(hi > lo, hi - lo, 1.0)
-    z0 = (pb.start - lo) / span
-
-    def to_theta(z: np.ndarray) -> np.ndarray:
-        return np.asarray(lo + np.asarray(z) * span, float)
-
-    trace = _Trace()
+    box = _Box(lo, hi, np.where(hi > lo, hi - lo, 1.0))
+    z0 = (pb.start - lo) / box.span
     j0 = pb.objective_of(pb.baseline_M)
-    solver: dict[str, Any]
-    simulated: dict[bytes, float] = {}
     if method == "derivative-free":
-        d = len(z0)
-        budget = max_evaluations or max(100, 100 * d)
-        bar = tqdm(total=budget, unit="eval", desc="tune", disable=not pb.progress, mininterval=0.5)
-        try:
-            why = _cmaes(
-                lambda zs: pb.evaluate([to_theta(z) for z in zs]),
-                z0,
-                budget,
-                seed=seed,
-                trace=trace,
-                to_theta=to_theta,
-                bar=bar,
-            )
-        finally:
-            bar.close()
-        evaluations = len(trace.points)
-        solver = {"name": "CMA-ES", "stop": why, "seed": seed, "popsize": 4 + int(3 * math.log(d))}
-        ranked = trace.ranked()
-        simulated = {th.tobytes(): f for th, f in zip(trace.thetas, (p[1] for p in trace.points), strict=True)}
+        found = _derivative_free(pb, box, z0, max_evaluations, seed)
     else:
-        ad = pb.ad()
-        j_ad = ad.value(pb.start)
-        if not math.isclose(j_ad, j0, rel_tol=1e-7, abs_tol=1e-9):
-            raise RuntimeError(f"tune: the differentiated horizon gives {j_ad!r} at the baseline, the simulator {j0!r}")
-        z, info, hist = _ipopt(ad, z0, lo, hi, max_evaluations or 60)
-        for k, (fk, zk) in enumerate(hist):
-            trace.add(k, fk, to_theta(zk))
-        by_ad = trace.ranked()
-        first = [to_theta(z), *by_ad[:1]]
-        sims = pb.evaluate(first)
-        simulated = {th.tobytes(): f for th, f in zip(first, sims, strict=True)}
-        ranked = [first[i] for i in np.argsort(sims, kind="stable")] + by_ad[1:]
-        evaluations = info["objective_evaluations"]
-        solver = {"name": "IPOPT", **info, "objective_ad_baseline": j_ad}
-    theta, checked = _accept(pb, ranked, verify)
+        found = _gradient(pb, box, z0, max_evaluations, j0)
+    theta, checked = _accept(pb, found.ranked, verify)
     tuned = pb.values(theta)
-    for v, th in pb.split(theta):
-        sides = [b for b in v.at_bound(th) if b]
-        if sides:
-            log.warning(
-                "%s: tuned to the %s bound of its box (%s); the optimum may lie beyond: widen --vary %s=LO:HI",
-                v.name,
-                "/".join(sorted(set(sides))),
-                v.describe()["parametrisation"],
-                v.name,
-            )
-    jt = simulated.get(theta.tobytes())
+    _warn_at_bounds(pb, theta)
+    jt = found.simulated.get(theta.tobytes())
     if jt is None:
         jt = pb.evaluate([theta])[0]
     base_nom = pb.nominal(pb.baseline_overrides)
     tuned_nom = pb.nominal(tuned)
-    heldout = _heldout(pb, tuned)
-    sign = _sign_report(pb, tuned) if pb.switching else None
+    held = heldout(pb, tuned)
+    sign = sign_report(pb, tuned) if pb.switching else None
     if checked is not None:
-        solver["verify_tries"] = checked.pop("tries")
+        found.solver["verify_tries"] = checked.pop("tries")
     return TuneResult(
         problem=pb,
         method=method,
@@ -209,11 +211,11 @@ def tune(
         tuned_objective=jt,
         baseline_metrics=base_nom,
         tuned_metrics=tuned_nom,
-        heldout=heldout,
-        evaluations=evaluations,
+        heldout=held,
+        evaluations=found.evaluations,
         wall_s=time.perf_counter() - t0,
-        history=trace.points,
-        solver=solver,
+        history=found.trace.points,
+        solver=found.solver,
         sign=sign,
         verify=checked,
     )
@@ -263,24 +265,3 @@ def verify_overrides(pb: Problem, overrides: dict[str, Any]) -> dict[str, Any]:
     checks = run_checks(derive(parse_spec(raw, source="tuned.toml")))
     failed = [c.name for c in checks if not c.passed]
     return {"passed": not failed, "checks": len(checks), "failed": failed}
-
-
-def _sign_report(pb: Problem, tuned: dict[str, Any]) -> dict[str, Any]:
-    """The spec's sgn switching with the baseline and the tuned gains (the gradient method tuned with tanh)."""
-    extra = {"switching": pb.spec_switching}
-    saved_fixed, saved_M, saved_rows = pb.fixed, pb.baseline_M, pb.baseline_rows
-    try:
-        pb.fixed = {k: v for k, v in pb.fixed.items() if k not in ("switching", "boundary_layer")} | extra
-        base_rows, tuned_rows = pb.run_many([pb.baseline_overrides, tuned], pb.draws)
-        M0 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(base_rows, pb.draws)])
-        M1 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(tuned_rows, pb.draws)])
-        pb.baseline_M = M0
-        out = {
-            "switching": pb.spec_switching,
-            "baseline": {"objective": pb.objective_of(M0, M0), "metrics": pb.nominal(pb.baseline_overrides)},
-            "tuned": {"objective": pb.objective_of(M1, M0), "metrics": pb.nominal(tuned)},
-            "heldout": _heldout(pb, tuned),
-        }
-    finally:
-        pb.fixed, pb.baseline_M, pb.baseline_rows = saved_fixed, saved_M, saved_rows
-    return out

@@ -11,11 +11,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from smcgen.apps.sweep import local_executor, max_workers, monte_carlo_runs, sweep
+from smcgen.apps.sweep import local_executor, max_workers, sweep
 from smcgen.errors import SimulationError, SpecError, VerificationError
 from smcgen.laws import get_law
 from smcgen.runtime import Artifacts
 
+from .draws import checked_true_plant, make_draws
 from .objective import (
     SMOOTH_METRICS,
     Objective,
@@ -51,6 +52,31 @@ BAND_MARGIN_IPOPT = 0.05
 
 
 # --------------------------------------------------------------------------- the problem
+
+
+def _checked_options(
+    vary: dict[str, tuple[float, float] | None] | Sequence[str] | str, method: str, samples: int, workers: int | None
+) -> dict[str, tuple[float, float] | None]:
+    """The method, samples and workers checked (in this order), and ``vary`` parsed."""
+    if method not in METHODS:
+        raise SpecError(f"--method: expected one of {list(METHODS)}, found {method!r}")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0:
+        raise SpecError(f"--samples: expected a positive integer, found {samples!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise SpecError(f"--workers: expected a positive integer, found {workers!r}")
+    return vary if isinstance(vary, dict) else parse_vary(vary)
+
+
+def _checked_objective(objective: str | None, method: str) -> Objective:
+    """The objective parsed; the gradient method takes only objectives with a useful derivative."""
+    obj = parse_objective(objective)
+    if method == "gradient" and not obj.smooth:
+        bad = [u for u in obj.used if u not in SMOOTH_METRICS]
+        raise SpecError(
+            f"--objective: {', '.join(bad)} is piecewise constant in the gains (no useful derivative); "
+            "use --method derivative-free, or an objective of " + ", ".join(SMOOTH_METRICS)
+        )
+    return obj
 
 
 class Problem:
@@ -91,7 +117,7 @@ class Problem:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def build(
+    def build(  # noqa: PLR0913  one keyword argument per option of `smcgen tune` (docs/tune.md)
         cls,
         art: Artifacts,
         vary: dict[str, tuple[float, float] | None] | Sequence[str] | str,
@@ -121,29 +147,49 @@ class Problem:
         self = cls()
         self.art = art
         self.progress = progress
-        if method not in METHODS:
-            raise SpecError(f"--method: expected one of {list(METHODS)}, found {method!r}")
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0:
-            raise SpecError(f"--samples: expected a positive integer, found {samples!r}")
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-            raise SpecError(f"--workers: expected a positive integer, found {workers!r}")
-        vary_d = vary if isinstance(vary, dict) else parse_vary(vary)
+        vary_d = _checked_options(vary, method, samples, workers)
         # issue 22: robust tuning over true-plant draws (CONTRACT.md 5.8), the mean or the worst draw
-        true_plant = dict(true_plant or {})
-        if true_plant and not samples:
-            raise SpecError("--true-plant: draws of the plant need --samples N (N >= 1)")
-        if true_plant and method == "gradient":
-            raise SpecError(
-                "--true-plant: the gradient method differentiates the model's own step; use --method derivative-free"
-            )
+        true_plant = checked_true_plant(true_plant, samples, method)
         self.worst_case = bool(worst_case)
-        self.objective = parse_objective(objective)
-        if method == "gradient" and not self.objective.smooth:
-            bad = [u for u in self.objective.used if u not in SMOOTH_METRICS]
-            raise SpecError(
-                f"--objective: {', '.join(bad)} is piecewise constant in the gains (no useful derivative); "
-                "use --method derivative-free, or an objective of " + ", ".join(SMOOTH_METRICS)
-            )
+        self.objective = _checked_objective(objective, method)
+        self._set_scenarios(law, scenarios, overrides, vary_d)
+        rv0 = self._set_switching(method)
+        self._set_design(vary_d, rv0)
+        self.draw_settings = {
+            "samples": samples,
+            "seed": 0,
+            "x0_spread": x0_spread,
+            "amplitude": list(amplitude) if amplitude is not None else None,
+            "frequency": list(frequency) if frequency is not None else None,
+            "noise_seeds": bool(noise_seeds),
+            "scenarios": list(self.scenarios),
+            "true_plant": {k: list(v) for k, v in true_plant.items()},
+            "worst_case": self.worst_case,
+        }
+        self.draws = self.make_draws(samples, 0)
+        self.workers = min(workers or os.cpu_count() or 1, max_workers())
+        if executor is not None:
+            self._executor = executor
+        elif self.workers > 1:
+            # sweep's pool: at most the usable cores, its workers die with this process (docs/engines.md)
+            self._executor = local_executor(self.workers)
+            self._own_executor = True
+        try:
+            self._run_baseline()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _set_scenarios(
+        self,
+        law: str | None,
+        scenarios: Sequence[str] | None,
+        overrides: dict[str, Any] | None,
+        vary: dict[str, tuple[float, float] | None],
+    ) -> None:
+        """The law, the scenarios and the fixed numbers (none of them a tuned variable)."""
+        art = self.art
         self.law = art.resolve(law).law
         names = list(scenarios) if scenarios else [art.manifest.default_scenario]
         if len(set(names)) != len(names):
@@ -151,8 +197,12 @@ class Problem:
         self.scenarios = [art.scenario(s)["name"] for s in names]
         self.fixed = dict(overrides or {})
         for key in self.fixed:
-            if key.split(".")[-1] in vary_d or key in vary_d:
+            if key.split(".")[-1] in vary or key in vary:
                 raise SpecError(f"overrides: {key} is also a tuned variable")
+
+    def _set_switching(self, method: str) -> Any:
+        """The switching that is tuned (the gradient method: tanh where the spec uses sgn); the resolved values."""
+        art = self.art
         rv0 = art.resolve(self.law, self.scenarios[0], self.fixed)  # the rules on the fixed numbers
         self.spec_switching = rv0.controller.switching
         self.switching = {}
@@ -175,6 +225,11 @@ class Problem:
         rv0 = art.resolve(self.law, self.scenarios[0], self.fixed)  # with the switching that is tuned
         for s in self.scenarios[1:]:
             art.resolve(self.law, s, self.fixed)
+        return rv0
+
+    def _set_design(self, vary: dict[str, tuple[float, float] | None], rv0: Any) -> None:
+        """The blocks of (2), Q, the variables (their boxes checked against the rules), the band, the scales."""
+        art = self.art
         blocks = art.function(f"{art.name}_blocks")
         r, m = art.n - art.m, art.m
         self.A11, self.A12 = (
@@ -182,9 +237,9 @@ class Problem:
             for M, shape in zip(blocks(np.array(rv0.scenario.x0), rv0.p)[:2], ((r, r), (r, m)), strict=True)
         )
         self.Q = np.asarray(rv0.Q, float)
-        self.variables = self._variables(vary_d, rv0)
+        self.variables = self._variables(vary, rv0)
         self.base_values = dict(rv0.values)
-        self.band = self._band_terms() if {"mu", "epsilon"} & set(vary_d) else []
+        self.band = self._band_terms() if {"mu", "epsilon"} & set(vary) else []
         self.baseline_overrides = {v.name: v.baseline for v in self.variables}
         # every value of the variables at the ends of their boxes must pass the spec's rules
         for v in self.variables:
@@ -195,53 +250,30 @@ class Problem:
                     raise SpecError(f"--vary {v.name}: the bounds break a rule: {exc}") from None
         self.t_final = {s: art.resolve(self.law, s, self.fixed).scenario.t_final for s in self.scenarios}
         self.scales = self._scales(rv0)
-        self.draw_settings = {
-            "samples": samples,
-            "seed": 0,
-            "x0_spread": x0_spread,
-            "amplitude": list(amplitude) if amplitude is not None else None,
-            "frequency": list(frequency) if frequency is not None else None,
-            "noise_seeds": bool(noise_seeds),
-            "scenarios": list(self.scenarios),
-            "true_plant": {k: list(v) for k, v in true_plant.items()},
-            "worst_case": self.worst_case,
-        }
-        self.draws = self.make_draws(samples, 0)
-        self.workers = min(workers or os.cpu_count() or 1, max_workers())
-        if executor is not None:
-            self._executor = executor
-        elif self.workers > 1:
-            # sweep's pool: at most the usable cores, its workers die with this process (docs/engines.md)
-            self._executor = local_executor(self.workers)
-            self._own_executor = True
-        try:
-            self.baseline_rows = self.run(self.baseline_overrides, self.draws)
-            self.baseline_M = np.array(
-                [_metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(self.baseline_rows, self.draws)]
+
+    def _run_baseline(self) -> None:
+        """The baseline on every tuning draw: each must run, and the objective must be finite there."""
+        self.baseline_rows = self.run(self.baseline_overrides, self.draws)
+        self.baseline_M = np.array(
+            [_metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(self.baseline_rows, self.draws)]
+        )
+        settled = sum(r.get("verdict") == "settled" for r in self.baseline_rows)
+        if not settled:
+            log.warning(
+                "tune: the baseline settles on none of the %d tuning draws (CONTRACT.md 5.9 verdicts); "
+                "the objective scores them by their metrics alone",
+                len(self.draws),
             )
-            settled = sum(r.get("verdict") == "settled" for r in self.baseline_rows)
-            if not settled:
-                log.warning(
-                    "tune: the baseline settles on none of the %d tuning draws (CONTRACT.md 5.9 verdicts); "
-                    "the objective scores them by their metrics alone",
-                    len(self.draws),
-                )
-            failed = [i for i, r in enumerate(self.baseline_rows) if r.get("status") != "ok"]
-            if failed:
-                k = failed[0]
-                raise SimulationError(
-                    f"the baseline run of draw {k} ({self.draws[k]}) {self.baseline_rows[k]['status']}"
-                )
-            j0 = self.objective_of(self.baseline_M)
-            if not math.isfinite(j0):
-                raise SpecError(
-                    f"--objective: {self.objective.text!r} is not a finite number at the baseline (a metric that is "
-                    "0 at the baseline in a denominator?)"
-                )
-        except BaseException:
-            self.close()
-            raise
-        return self
+        failed = [i for i, r in enumerate(self.baseline_rows) if r.get("status") != "ok"]
+        if failed:
+            k = failed[0]
+            raise SimulationError(f"the baseline run of draw {k} ({self.draws[k]}) {self.baseline_rows[k]['status']}")
+        j0 = self.objective_of(self.baseline_M)
+        if not math.isfinite(j0):
+            raise SpecError(
+                f"--objective: {self.objective.text!r} is not a finite number at the baseline (a metric that is "
+                "0 at the baseline in a denominator?)"
+            )
 
     def _scales(self, rv: Any) -> tuple[float, ...]:
         """Each state's scale for ``iae`` (issue 22): ``[plant] scales``, else the state's peak |error| in the
@@ -393,26 +425,7 @@ class Problem:
     # ------------------------------------------------------------------ draws and simulations
     def make_draws(self, samples: int, seed: int) -> list[dict[str, Any]]:
         """The runs of every scenario (without overrides): its nominal run, or ``samples`` Monte Carlo draws."""
-        ds = self.draw_settings
-        out: list[dict[str, Any]] = []
-        for s in self.scenarios:
-            if samples:
-                amp, freq = ds["amplitude"], ds["frequency"]
-                runs = monte_carlo_runs(
-                    self.art,
-                    samples,
-                    seed=seed,
-                    scenario=s,
-                    x0_spread=ds["x0_spread"],
-                    amplitude=tuple(amp) if amp is not None else None,
-                    frequency=tuple(freq) if freq is not None else None,
-                    noise_seeds=ds["noise_seeds"],
-                    vary={f"true_plant.{k}": (float(v[0]), float(v[1])) for k, v in ds.get("true_plant", {}).items()},
-                )
-            else:
-                runs = [{}]
-            out.extend({**r, "scenario": s} for r in runs)
-        return out
+        return make_draws(self.art, self.scenarios, self.draw_settings, samples, seed)
 
     def run(self, values: dict[str, Any], draws: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         """The metrics of the runs ``draws`` with the variables at ``values`` (through the gate, via sweep)."""

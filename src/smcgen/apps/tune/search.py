@@ -51,80 +51,133 @@ def _reflect(z: np.ndarray) -> np.ndarray:
     return np.where(z > 1, 2 - z, z)
 
 
-def _cmaes(
-    f: Callable[[list[np.ndarray]], list[float]],
-    z0: np.ndarray,
-    budget: int,
-    *,
-    sigma0: float = 0.2,
-    seed: int = 0,
-    popsize: int | None = None,
-    trace: _Trace,
-    to_theta: Callable[[np.ndarray], np.ndarray],
-    bar: Any = None,
-) -> str:
+#: CMA-ES's initial step size, in units of the box
+SIGMA0 = 0.2
+
+
+@dataclass
+class _Evaluator:
+    """The objective of a batch of points of the unit box; each point recorded in the trace (and the bar)."""
+
+    f: Callable[[list[np.ndarray]], list[float]]
+    trace: _Trace
+    to_theta: Callable[[np.ndarray], np.ndarray]
+    bar: Any = None
+    evals: int = 0
+
+    def __call__(self, zs: list[np.ndarray]) -> list[float]:
+        fs = self.f(zs)
+        for z, fz in zip(zs, fs, strict=True):
+            self.evals += 1
+            self.trace.add(self.evals, fz, self.to_theta(z))
+        if self.bar is not None:
+            self.bar.update(len(zs))
+        return fs
+
+
+@dataclass(frozen=True)
+class _Strategy:
+    """The strategy parameters of (mu/mu_w, lambda)-CMA-ES in dimension d (Hansen's tutorial, 2016)."""
+
+    d: int
+    lam: int
+    mu: int
+    w: np.ndarray
+    mueff: float
+    cc: float
+    cs: float
+    c1: float
+    cmu: float
+    damps: float
+    chin: float
+
+    @classmethod
+    def of(cls, d: int, popsize: int | None) -> _Strategy:
+        lam = popsize or 4 + int(3 * math.log(d))
+        mu = lam // 2
+        w = math.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+        w /= w.sum()
+        mueff = 1 / float((w**2).sum())
+        cc = (4 + mueff / d) / (d + 4 + 2 * mueff / d)
+        cs = (mueff + 2) / (d + mueff + 5)
+        c1 = 2 / ((d + 1.3) ** 2 + mueff)
+        cmu = min(1 - c1, 2 * (mueff - 2 + 1 / mueff) / ((d + 2) ** 2 + mueff))
+        damps = 1 + 2 * max(0.0, math.sqrt((mueff - 1) / (d + 1)) - 1) + cs
+        chin = math.sqrt(d) * (1 - 1 / (4 * d) + 1 / (21 * d * d))
+        return cls(d, lam, mu, w, mueff, cc, cs, c1, cmu, damps, chin)
+
+
+@dataclass
+class _State:
+    """CMA-ES's distribution: mean, step size, covariance and evolution paths; generations and stalls."""
+
+    mean: np.ndarray
+    sigma: float
+    C: np.ndarray
+    pc: np.ndarray
+    ps: np.ndarray
+    gen: int = 0
+    stall: int = 0
+
+    def update(self, s: _Strategy, Ysel: np.ndarray, vecs: np.ndarray, Dm: np.ndarray) -> None:
+        """Mean, paths, covariance and step size from the selected (repaired) steps ``Ysel``, best first."""
+        yw = s.w @ Ysel
+        self.mean = self.mean + self.sigma * yw
+        Cinvsqrt = (vecs / Dm) @ vecs.T
+        self.ps = (1 - s.cs) * self.ps + math.sqrt(s.cs * (2 - s.cs) * s.mueff) * (Cinvsqrt @ yw)
+        hsig = float(
+            np.linalg.norm(self.ps) / math.sqrt(1 - (1 - s.cs) ** (2 * self.gen)) / s.chin < 1.4 + 2 / (s.d + 1)
+        )
+        self.pc = (1 - s.cc) * self.pc + hsig * math.sqrt(s.cc * (2 - s.cc) * s.mueff) * yw
+        rank_mu = (Ysel.T * s.w) @ Ysel
+        C = self.C
+        C = (
+            (1 - s.c1 - s.cmu) * C
+            + s.c1 * (np.outer(self.pc, self.pc) + (1 - hsig) * s.cc * (2 - s.cc) * C)
+            + s.cmu * rank_mu
+        )
+        self.C = 0.5 * (C + C.T)
+        self.sigma *= math.exp((s.cs / s.damps) * (np.linalg.norm(self.ps) / s.chin - 1))
+        self.sigma = min(self.sigma, 1.0)
+
+
+def _generation(ev: _Evaluator, st: _State, s: _Strategy, rng: np.random.Generator) -> str | None:
+    """One generation: sample, evaluate, update; why it stops (None: go on)."""
+    st.gen += 1
+    vals, vecs = np.linalg.eigh(st.C)
+    vals = np.maximum(vals, 1e-20)
+    Dm = np.sqrt(vals)
+    arz = rng.standard_normal((s.lam, s.d))
+    ary = arz @ (vecs * Dm).T
+    X = _reflect(st.mean + st.sigma * ary)
+    Y = (X - st.mean) / st.sigma  # the repaired steps
+    fs = ev(list(X))
+    order = np.argsort(np.where(np.isfinite(fs), fs, np.inf), kind="stable")
+    if not np.isfinite(fs[order[0]]):
+        st.sigma *= 0.5  # every candidate was an evaluation error: look closer to the mean
+        return None
+    st.update(s, Y[order[: s.mu]], vecs, Dm)
+    if st.sigma * float(np.sqrt(vals.max())) < 1e-5:
+        return "converged (step size below 1e-5 of the box)"
+    points = ev.trace.points
+    recent = [p[2] for p in points[-(20 * s.lam) :]]
+    st.stall = st.stall + 1 if recent and recent[0] - recent[-1] <= 1e-9 * abs(recent[-1]) else 0
+    if st.gen > 20 and len(points) > 20 * s.lam and st.stall > 20:
+        return "converged (no improvement in 20 generations)"
+    return None
+
+
+def _cmaes(ev: _Evaluator, z0: np.ndarray, budget: int, *, seed: int = 0, popsize: int | None = None) -> str:
     """(mu/mu_w, lambda)-CMA-ES (Hansen's tutorial, 2016) in the unit box; returns why it stopped."""
     d = len(z0)
     rng = np.random.default_rng(seed)
-    lam = popsize or 4 + int(3 * math.log(d))
-    mu = lam // 2
-    w = math.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
-    w /= w.sum()
-    mueff = 1 / float((w**2).sum())
-    cc = (4 + mueff / d) / (d + 4 + 2 * mueff / d)
-    cs = (mueff + 2) / (d + mueff + 5)
-    c1 = 2 / ((d + 1.3) ** 2 + mueff)
-    cmu = min(1 - c1, 2 * (mueff - 2 + 1 / mueff) / ((d + 2) ** 2 + mueff))
-    damps = 1 + 2 * max(0.0, math.sqrt((mueff - 1) / (d + 1)) - 1) + cs
-    chin = math.sqrt(d) * (1 - 1 / (4 * d) + 1 / (21 * d * d))
-    mean, sigma = np.array(z0, float), sigma0
-    C, pc, ps = np.eye(d), np.zeros(d), np.zeros(d)
-    evals = 0
-    f0 = f([mean])[0]
-    evals += 1
-    trace.add(evals, f0, to_theta(mean))
-    if bar is not None:
-        bar.update(1)
-    gen = 0
-    stall = 0
-    while evals + lam <= budget:
-        gen += 1
-        vals, vecs = np.linalg.eigh(C)
-        vals = np.maximum(vals, 1e-20)
-        Dm = np.sqrt(vals)
-        arz = rng.standard_normal((lam, d))
-        ary = arz @ (vecs * Dm).T
-        X = _reflect(mean + sigma * ary)
-        Y = (X - mean) / sigma  # the repaired steps
-        fs = f(list(X))
-        for x, fx in zip(X, fs, strict=True):
-            evals += 1
-            trace.add(evals, fx, to_theta(x))
-        if bar is not None:
-            bar.update(lam)
-        order = np.argsort(np.where(np.isfinite(fs), fs, np.inf), kind="stable")
-        if not np.isfinite(fs[order[0]]):
-            sigma *= 0.5  # every candidate was an evaluation error: look closer to the mean
-            continue
-        old = mean
-        sel = order[:mu]
-        yw = w @ Y[sel]
-        mean = old + sigma * yw
-        Cinvsqrt = (vecs / Dm) @ vecs.T
-        ps = (1 - cs) * ps + math.sqrt(cs * (2 - cs) * mueff) * (Cinvsqrt @ yw)
-        hsig = float(np.linalg.norm(ps) / math.sqrt(1 - (1 - cs) ** (2 * gen)) / chin < 1.4 + 2 / (d + 1))
-        pc = (1 - cc) * pc + hsig * math.sqrt(cc * (2 - cc) * mueff) * yw
-        rank_mu = (Y[sel].T * w) @ Y[sel]
-        C = (1 - c1 - cmu) * C + c1 * (np.outer(pc, pc) + (1 - hsig) * cc * (2 - cc) * C) + cmu * rank_mu
-        C = 0.5 * (C + C.T)
-        sigma *= math.exp((cs / damps) * (np.linalg.norm(ps) / chin - 1))
-        sigma = min(sigma, 1.0)
-        if sigma * float(np.sqrt(vals.max())) < 1e-5:
-            return "converged (step size below 1e-5 of the box)"
-        recent = [p[2] for p in trace.points[-(20 * lam) :]]
-        stall = stall + 1 if recent and recent[0] - recent[-1] <= 1e-9 * abs(recent[-1]) else 0
-        if gen > 20 and len(trace.points) > 20 * lam and stall > 20:
-            return "converged (no improvement in 20 generations)"
+    s = _Strategy.of(d, popsize)
+    st = _State(np.array(z0, float), SIGMA0, np.eye(d), np.zeros(d), np.zeros(d))
+    ev([st.mean])
+    while ev.evals + s.lam <= budget:
+        why = _generation(ev, st, s, rng)
+        if why is not None:
+            return why
     return f"budget of {budget} evaluations reached"
 
 

@@ -9,6 +9,7 @@ import math
 import re
 import tomllib
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,90 +45,107 @@ def _toml_key(k: str) -> str:
 _HEADER = re.compile(r"^\s*\[([^\[\]]+)\]\s*(#.*)?$")
 
 
+_DEPTH = {"[": 1, "{": 1, "]": -1, "}": -1}
+
+
+def _string_end(text: str, i: int) -> int:
+    """The index after the TOML string that starts at ``i`` (basic or literal, single or triple quoted)."""
+    c = text[i]
+    quote = c * 3 if text.startswith(c * 3, i) else c
+    i += len(quote)
+    while i < len(text) and not text.startswith(quote, i):
+        i += 2 if (c == '"' and text[i] == "\\") else 1
+    return i + len(quote)
+
+
 def _value_end(text: str, start: int) -> int:
     """The end of the TOML value that starts at ``start`` (strings, nested brackets and braces, comments)."""
     depth, i, n = 0, start, len(text)
     while i < n:
         c = text[i]
         if c in "\"'":
-            triple = text.startswith(c * 3, i)
-            quote = c * 3 if triple else c
-            i += len(quote)
-            while i < n and not text.startswith(quote, i):
-                i += 2 if (c == '"' and text[i] == "\\") else 1
-            i += len(quote)
+            i = _string_end(text, i)
             continue
-        if c in "[{":
-            depth += 1
-        elif c in "]}":
-            depth -= 1
-        elif c == "#":
+        if c == "#":
             if depth == 0:
                 break
-            while i < n and text[i] != "\n":
-                i += 1
+            i = text.find("\n", i)  # a comment inside brackets: to the end of its line
+            i = n if i < 0 else i
             continue
-        elif c == "\n" and depth <= 0:
+        if c == "\n" and depth <= 0:
             break
+        depth += _DEPTH.get(c, 0)
         i += 1
     while i > start and text[i - 1] in " \t":
         i -= 1
     return i
 
 
-def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
-    """``text`` with ``key = value`` in ``[table]`` (replaced where it is, else added after the table's last key)."""
-    lines = text.splitlines(keepends=True)
-    offsets = np.cumsum([0] + [len(s) for s in lines]).tolist()
+@dataclass
+class _Place:
+    """Where ``key`` is in the text's lines: the table's first and past-the-end lines, the key's line."""
+
+    start_line: int | None  # None: the text has no such table
+    end_line: int
+    key_line: int | None = None  # None: the table has no such key
+    value_col: int = 0  # where the key's value starts in its line
+
+
+def _find_key(lines: list[str], table: tuple[str, ...], key: str) -> _Place:
     current: tuple[str, ...] = ()
     start_line = 0 if not table else None
-    end_line = len(lines)
     key_re = re.compile(rf"^\s*(\"{re.escape(key)}\"|{re.escape(key)})\s*=\s*")
-    found = None
-    i = 0
-    while i < len(lines):
-        line = lines[i]
+    for i, line in enumerate(lines):
         h = _HEADER.match(line)
         if h:
             name = tuple(p.strip().strip('"') for p in h.group(1).split("."))
             if current == table and start_line is not None and name != table:
-                end_line = i
-                break
+                return _Place(start_line, i)
             current = name
             if name == table:
                 start_line = i + 1
-            i += 1
             continue
         if current == table and start_line is not None:
             km = key_re.match(line)
             if km:
-                found = offsets[i] + km.end()
-                break
-        i += 1
-    if found is not None:
-        end = _value_end(text, found)
-        new = _toml_value(value)
-        gap = end
-        while gap < len(text) and text[gap] in " \t":
-            gap += 1
-        was = " ".join(text[found:end].split())
-        if gap < len(text) and text[gap] == "#" and "\n" not in text[found:end]:
-            # the comment described the old value: it is replaced by what the value was (issue 22), in its column
-            # where the new value leaves room (else one space before it)
-            line_end = text.find("\n", gap)
-            line_end = len(text) if line_end < 0 else line_end
-            line_start = text.rfind("\n", 0, found) + 1
-            pad = max(1, (gap - line_start) - (found - line_start) - len(new))
-            return text[:found] + new + " " * pad + f"# smcgen tune: was {was}" + text[line_end:]
-        if "\n" not in text[found:end] and key != "name":
-            return text[:found] + new + f"  # smcgen tune: was {was}" + text[end:]
-        return text[:found] + new + text[end:]
-    if start_line is None:  # no such table: append it
+                return _Place(start_line, len(lines), i, km.end())
+    return _Place(start_line, len(lines))
+
+
+def _replace_value(text: str, found: int, key: str, value: Any) -> str:
+    """``text`` with the value that starts at ``found`` replaced by ``value`` (its comment: what it was)."""
+    end = _value_end(text, found)
+    new = _toml_value(value)
+    gap = end
+    while gap < len(text) and text[gap] in " \t":
+        gap += 1
+    was = " ".join(text[found:end].split())
+    if gap < len(text) and text[gap] == "#" and "\n" not in text[found:end]:
+        # the comment described the old value: it is replaced by what the value was (issue 22), in its column
+        # where the new value leaves room (else one space before it)
+        line_end = text.find("\n", gap)
+        line_end = len(text) if line_end < 0 else line_end
+        line_start = text.rfind("\n", 0, found) + 1
+        pad = max(1, (gap - line_start) - (found - line_start) - len(new))
+        return text[:found] + new + " " * pad + f"# smcgen tune: was {was}" + text[line_end:]
+    if "\n" not in text[found:end] and key != "name":
+        return text[:found] + new + f"  # smcgen tune: was {was}" + text[end:]
+    return text[:found] + new + text[end:]
+
+
+def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
+    """``text`` with ``key = value`` in ``[table]`` (replaced where it is, else added after the table's last key)."""
+    lines = text.splitlines(keepends=True)
+    offsets = np.cumsum([0] + [len(s) for s in lines]).tolist()
+    place = _find_key(lines, table, key)
+    if place.key_line is not None:
+        return _replace_value(text, offsets[place.key_line] + place.value_col, key, value)
+    if place.start_line is None:  # no such table: append it
         sep = "" if text.endswith("\n") else "\n"
         return f"{text}{sep}\n[{'.'.join(table)}]\n{_toml_key(key)} = {_toml_value(value)}\n"
     # after the last non-blank, non-comment line of the table
-    last = start_line - 1
-    for j in range(start_line, end_line):
+    last = place.start_line - 1
+    for j in range(place.start_line, place.end_line):
         s = lines[j].strip()
         if s and not s.startswith("#"):
             last = j
