@@ -236,12 +236,48 @@ def test_tuned_spec_text_keeps_the_spec_and_its_comments():
     assert "mu = 12.5                           # smcgen tune: was 150" in new
     assert "F = [[1.25, 3.5]]                   # smcgen tune: was [[5, 5]]" in new and "(13)" not in new
     assert "t_final = 2.0  # smcgen tune: was 20.0" in new
-    assert new.count("#") == text.count("#") + 1  # t_final had no comment
+    assert new.count("#") == text.count("#") + 2  # t_final had no comment; the header line
+    assert new.startswith("# smcgen tune: the spec plasma_torch with tuned values; unmarked comments are its own")
     # a spec of its own name: its artifacts never replace the tuned spec's (generated/<name>_tuned)
     assert raw["name"] == "plasma_torch_tuned"
     assert tomllib.loads(tuned_spec_text(new, {"mu": 13.0}, ["nominal"]))["name"] == "plasma_torch_tuned"
     old, changed = text.splitlines(), new.splitlines()
-    assert len(changed) == len(old) + 2  # switching and boundary_layer added, nothing else moved
+    assert len(changed) == len(old) + 3  # the header line, switching and boundary_layer added, nothing else moved
+
+
+def test_tuned_spec_text_keeps_no_stale_comment():
+    """issue 22: a comment written for a value the tuning changed is replaced, or marked as the spec's."""
+    text = PAPER_SPEC.read_text()
+    layout = (
+        "# the surface (6): A11 - A12 F has the poles -5 +- j sqrt(5)\n"
+        "F = [\n    [5, 5],  # row 1: the paper's 4.2\n]  # section 4.2\n"
+    )
+    text = text.replace("F = [[5, 5]]                        # section 4.2\n", layout)
+    text = text.replace("mu = 150 ", "# the switching gain, 150 in the paper\n  mu = 150 ")
+    assert layout in text and "\n  mu = 150" in text and tomllib.loads(text)["controller"]["F"] == [[5, 5]]
+    new = tuned_spec_text(text, {"mu": 12.5, "F": [[1.25, 3.5]]}, ["nominal"])
+    assert tomllib.loads(new)["controller"]["F"] == [[1.25, 3.5]] and tomllib.loads(new)["controller"]["mu"] == 12.5
+    lines = new.splitlines()
+    # a value over several lines: its inner comments go with it, the one after it says what the value was
+    i = lines.index("F = [[1.25, 3.5]]  # smcgen tune: was [[5, 5]]")
+    assert "row 1" not in new and "section 4.2\n" not in new.split("[scenario")[0]
+    # the comment lines right above a changed key are kept, marked as written for the old value
+    assert lines[i - 2 : i] == [
+        "# the surface (6): A11 - A12 F has the poles -5 +- j sqrt(5)",
+        "# smcgen tune: F tuned from [[5, 5]]; the comment above was written for that value",
+    ]
+    j = lines.index("  mu = 12.5                           # smcgen tune: was 150")  # the comment column kept
+    assert lines[j - 2 : j] == [
+        "# the switching gain, 150 in the paper",
+        "  # smcgen tune: mu tuned from 150; the comment above was written for that value",
+    ]
+    # the comments of the values left alone stay as they were; the header says whose they are
+    assert "gamma = [0.1]                       # (6)" in lines and lines[0].startswith("# smcgen tune: the spec")
+    # tuned again: the notes and the header are replaced, not repeated
+    again = tuned_spec_text(new, {"mu": 13.0}, ["nominal"])
+    assert again.count("# smcgen tune: mu tuned from") == 1 and "mu tuned from 12.5;" in again
+    assert "mu = 13.0" in again and "was 12.5" in again and again.count("# smcgen tune: the spec") == 1
+    assert len(again.splitlines()) == len(lines)
 
 
 # --------------------------------------------------------------------------- the command line

@@ -112,25 +112,65 @@ def _find_key(lines: list[str], table: tuple[str, ...], key: str) -> _Place:
     return _Place(start_line, len(lines))
 
 
-def _replace_value(text: str, found: int, key: str, value: Any) -> str:
-    """``text`` with the value that starts at ``found`` replaced by ``value`` (its comment: what it was)."""
+#: the mark of every comment smcgen tune writes into tuned.toml
+MARK = "# smcgen tune:"
+
+
+def _old_value(old: str) -> str:
+    """The old value's text for ``was``: as written where it is on one line, else canonical (its comments dropped)."""
+    if "\n" not in old:
+        return " ".join(old.split())
+    try:
+        return _toml_value(tomllib.loads(f"v = {old}")["v"])
+    except (tomllib.TOMLDecodeError, ValueError):
+        return " ".join(old.split())
+
+
+def _replace_value(text: str, found: int, key: str, value: Any) -> tuple[str, str]:
+    """``text`` with the value that starts at ``found`` replaced by ``value``, and the old value's text.
+
+    Issue 22: the comments of the old value described it, so they go.  Comment lines inside a value that
+    spans lines go with the value; the comment after it becomes ``# smcgen tune: was OLD`` (in its column
+    where it was on the value's line and the new value leaves room, else one space before it; two spaces
+    after a value that spanned lines); a value without a comment gets one (but the spec's name).
+    """
     end = _value_end(text, found)
     new = _toml_value(value)
     gap = end
     while gap < len(text) and text[gap] in " \t":
         gap += 1
-    was = " ".join(text[found:end].split())
-    if gap < len(text) and text[gap] == "#" and "\n" not in text[found:end]:
-        # the comment described the old value: it is replaced by what the value was (issue 22), in its column
-        # where the new value leaves room (else one space before it)
+    was = _old_value(text[found:end])
+    if gap < len(text) and text[gap] == "#":
         line_end = text.find("\n", gap)
         line_end = len(text) if line_end < 0 else line_end
         line_start = text.rfind("\n", 0, found) + 1
-        pad = max(1, (gap - line_start) - (found - line_start) - len(new))
-        return text[:found] + new + " " * pad + f"# smcgen tune: was {was}" + text[line_end:]
-    if "\n" not in text[found:end] and key != "name":
-        return text[:found] + new + f"  # smcgen tune: was {was}" + text[end:]
-    return text[:found] + new + text[end:]
+        pad = max(1, (gap - line_start) - (found - line_start) - len(new)) if "\n" not in text[found:end] else 2
+        return text[:found] + new + " " * pad + f"{MARK} was {was}" + text[line_end:], was
+    if key != "name":
+        return text[:found] + new + f"  {MARK} was {was}" + text[end:], was
+    return text[:found] + new + text[end:], was
+
+
+def _note_above(lines: list[str], place: _Place, key: str, was: str) -> list[str]:
+    """The lines before the changed key's, with a note under the comment lines right above it (issue 22).
+
+    Those comments (no blank line between) were written for the old value: they are kept, as they may say
+    what the number means, with ``# smcgen tune: KEY tuned from OLD; ...`` under them (which replaces such a
+    note of an earlier tuning).  The spec's header above its name is not about the name: no note there.
+    """
+    k = place.key_line
+    assert k is not None and place.start_line is not None
+    head = lines[:k]
+    first = k
+    while first > place.start_line and lines[first - 1].lstrip().startswith("#"):
+        first -= 1
+    if first == k or key == "name":
+        return head
+    indent = lines[k][: len(lines[k]) - len(lines[k].lstrip())]
+    note = f"{indent}{MARK} {key} tuned from {was}; the comment above was written for that value\n"
+    if head[-1].lstrip().startswith(MARK):
+        return [*head[:-1], note]
+    return [*head, note]
 
 
 def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
@@ -139,7 +179,10 @@ def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
     offsets = np.cumsum([0] + [len(s) for s in lines]).tolist()
     place = _find_key(lines, table, key)
     if place.key_line is not None:
-        return _replace_value(text, offsets[place.key_line] + place.value_col, key, value)
+        # the lines before the key's are as they were (the value is replaced from its line on)
+        at = offsets[place.key_line]
+        text, was = _replace_value(text, at + place.value_col, key, value)
+        return "".join(_note_above(lines, place, key, was)) + text[at:]
     if place.start_line is None:  # no such table: append it
         sep = "" if text.endswith("\n") else "\n"
         return f"{text}{sep}\n[{'.'.join(table)}]\n{_toml_key(key)} = {_toml_value(value)}\n"
@@ -152,6 +195,11 @@ def _set_key(text: str, table: tuple[str, ...], key: str, value: Any) -> str:
     ins = offsets[last + 1] if last >= 0 else 0
     prefix = "" if ins == 0 or text[ins - 1] == "\n" else "\n"
     return text[:ins] + prefix + f"{_toml_key(key)} = {_toml_value(value)}\n" + text[ins:]
+
+
+def _header(name: str) -> str:
+    """The first line of tuned.toml: a comment smcgen tune did not write is the spec's, about its values."""
+    return f"{MARK} the spec {name} with tuned values; unmarked comments are its own, for its values\n"
 
 
 def _edits(raw: dict[str, Any], expected: dict[str, Any]) -> list[tuple[tuple[str, ...], str, Any]]:
@@ -223,6 +271,8 @@ def tuned_spec_text(spec_text: str, overrides: dict[str, Any], scenarios: Sequen
             text = _set_key(text, (), "name", expected["name"])
         for table, key, value in _edits(raw, expected):
             text = _set_key(text, table, key, value)
+        if not text.startswith(MARK):  # (a tuned.toml tuned again has it already)
+            text = _header(name) + text
         if tomllib.loads(text) == expected:
             return text
     except tomllib.TOMLDecodeError:
