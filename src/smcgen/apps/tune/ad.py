@@ -16,8 +16,6 @@ from .variables import INITIAL_STATE_KEYS
 if TYPE_CHECKING:
     from .problem import Problem
 
-# --------------------------------------------------------------------------- automatic differentiation
-
 
 def lyapunov_P(A11: np.ndarray, A12: np.ndarray, F: Any, Q: np.ndarray) -> Any:
     """P of (3), Acl^T P + P Acl = -Q with Acl = A11 - A12 F, solved in CasADi (F symbolic), symmetrised.

@@ -19,8 +19,6 @@ from .variables import parse_vary
 
 log = logging.getLogger(__package__)
 
-# --------------------------------------------------------------------------- the command line
-
 
 def _cli_interval(text: str | None, what: str) -> tuple[float, float] | None:
     if text is None:

@@ -14,7 +14,7 @@ from smcgen.errors import SpecError
 
 from .draws import heldout, sign_report
 from .problem import METHODS, Problem
-from .search import _cmaes, _Evaluator, _ipopt, _Trace
+from .search import Evaluator, Trace, cmaes, ipopt
 
 log = logging.getLogger(__package__)
 
@@ -93,7 +93,7 @@ class _Box:
 class _Search:
     """What an optimiser left: its trace, the candidates best first, the simulated objectives, its report."""
 
-    trace: _Trace
+    trace: Trace
     ranked: list[np.ndarray]
     simulated: dict[bytes, float]
     evaluations: int
@@ -113,13 +113,13 @@ def _derivative_free(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: in
     """CMA-ES in the unit box, each generation simulated in one batch."""
     from tqdm import tqdm
 
-    trace = _Trace()
+    trace = Trace()
     d = len(z0)
     budget = max_evaluations or max(100, 100 * d)
     bar = tqdm(total=budget, unit="eval", desc="tune", disable=not pb.progress, mininterval=0.5)
     try:
-        why = _cmaes(
-            _Evaluator(lambda zs: pb.evaluate([box.to_theta(z) for z in zs]), trace, box.to_theta, bar),
+        why = cmaes(
+            Evaluator(lambda zs: pb.evaluate([box.to_theta(z) for z in zs]), trace, box.to_theta, bar),
             z0,
             budget,
             seed=seed,
@@ -133,12 +133,12 @@ def _derivative_free(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: in
 
 def _gradient(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: int | None, j0: float) -> _Search:
     """IPOPT on the differentiated horizon; its result and best iterate simulated, best first."""
-    trace = _Trace()
+    trace = Trace()
     ad = pb.ad()
     j_ad = ad.value(pb.start)
     if not math.isclose(j_ad, j0, rel_tol=1e-7, abs_tol=1e-9):
         raise RuntimeError(f"tune: the differentiated horizon gives {j_ad!r} at the baseline, the simulator {j0!r}")
-    z, info, hist = _ipopt(ad, z0, box.lo, box.hi, max_evaluations or 60)
+    z, info, hist = ipopt(ad, z0, box.lo, box.hi, max_evaluations or 60)
     for k, (fk, zk) in enumerate(hist):
         trace.add(k, fk, box.to_theta(zk))
     by_ad = trace.ranked()

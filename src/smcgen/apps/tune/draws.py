@@ -11,7 +11,7 @@ from smcgen.apps.sweep import monte_carlo_runs
 from smcgen.errors import SpecError
 from smcgen.runtime import Artifacts
 
-from .objective import METRICS, _metric_vector
+from .objective import METRICS, metric_vector
 
 if TYPE_CHECKING:
     from .problem import Problem
@@ -63,8 +63,8 @@ def heldout(pb: Problem, tuned: dict[str, Any]) -> dict[str, Any]:
         return {"baseline": None, "tuned": None, "draws": {"samples": 0, "seed": None, "runs": 0}}
     draws = pb.make_draws(N, N)  # seed N: other draws, and noise seeds N.. after the tuning seeds 0..N-1
     base_rows, tuned_rows = pb.run_many([pb.baseline_overrides, tuned], draws)
-    M0 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(base_rows, draws)])
-    M1 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(tuned_rows, draws)])
+    M0 = np.array([metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(base_rows, draws)])
+    M1 = np.array([metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(tuned_rows, draws)])
     per0 = [pb.objective(a, a) for a in M0]
     per1 = [pb.objective(b, a) for a, b in zip(M0, M1, strict=True)]
     jb, jt = float(np.mean(per0)), float(np.mean(per1))
@@ -93,8 +93,8 @@ def sign_report(pb: Problem, tuned: dict[str, Any]) -> dict[str, Any]:
     try:
         pb.fixed = {k: v for k, v in pb.fixed.items() if k not in ("switching", "boundary_layer")} | extra
         base_rows, tuned_rows = pb.run_many([pb.baseline_overrides, tuned], pb.draws)
-        M0 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(base_rows, pb.draws)])
-        M1 = np.array([_metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(tuned_rows, pb.draws)])
+        M0 = np.array([metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(base_rows, pb.draws)])
+        M1 = np.array([metric_vector(r, pb.t_final[d["scenario"]]) for r, d in zip(tuned_rows, pb.draws)])
         pb.baseline_M = M0
         out = {
             "switching": pb.spec_switching,

@@ -133,7 +133,7 @@ def settle_rule(M: np.ndarray, rows: Sequence[dict[str, Any]], baseline: Sequenc
     return M
 
 
-def _metric_vector(row: dict[str, Any], t_final: float) -> np.ndarray:
+def metric_vector(row: dict[str, Any], t_final: float) -> np.ndarray:
     """The run's :data:`METRICS` (reach and switch times: t_final where null); NaN if the run is not ok."""
     if row.get("status") != "ok":
         return np.full(len(METRICS), np.nan)
@@ -146,5 +146,5 @@ def _metric_vector(row: dict[str, Any], t_final: float) -> np.ndarray:
     return np.array(out)
 
 
-def _nominal(row: dict[str, Any]) -> dict[str, Any]:
+def nominal_summary(row: dict[str, Any]) -> dict[str, Any]:
     return {k: row.get(k) for k in NOMINAL_KEYS}

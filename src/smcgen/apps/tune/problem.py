@@ -20,8 +20,8 @@ from .draws import checked_true_plant, make_draws
 from .objective import (
     SMOOTH_METRICS,
     Objective,
-    _metric_vector,
-    _nominal,
+    metric_vector,
+    nominal_summary,
     parse_objective,
     run_metrics,
     settle_rule,
@@ -31,9 +31,9 @@ from .variables import (
     INITIAL_STATE_KEYS,
     P_EXACT_TOLERANCE,
     SURFACE_KEYS,
+    F_variable,
     Variable,
-    _F_variable,
-    _log_variable,
+    log_variable,
     p_exact_error,
     parse_vary,
 )
@@ -49,9 +49,6 @@ BOUNDARY_LAYER_FRACTION = 0.5
 #: relative margin of the quasi-sliding-band condition (candidates; IPOPT's constraint uses BAND_MARGIN_IPOPT)
 BAND_MARGIN = 1e-3
 BAND_MARGIN_IPOPT = 0.05
-
-
-# --------------------------------------------------------------------------- the problem
 
 
 def _checked_options(
@@ -255,7 +252,7 @@ class Problem:
         """The baseline on every tuning draw: each must run, and the objective must be finite there."""
         self.baseline_rows = self.run(self.baseline_overrides, self.draws)
         self.baseline_M = np.array(
-            [_metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(self.baseline_rows, self.draws)]
+            [metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(self.baseline_rows, self.draws)]
         )
         settled = sum(r.get("verdict") == "settled" for r in self.baseline_rows)
         if not settled:
@@ -311,10 +308,10 @@ class Problem:
                     art.resolve(law, self.scenarios[0], {**self.fixed, "F": base}, force=True)
                 except SpecError as exc:
                     raise SpecError(f"--vary F: {exc}") from None
-                out.append(_F_variable(name, np.array(base, float), self.A11, self.A12, bounds))
+                out.append(F_variable(name, np.array(base, float), self.A11, self.A12, bounds))
             else:
                 shape: tuple[int, ...] = () if np.ndim(base) == 0 else (len(base),)
-                out.append(_log_variable(name, DOMAINS[name], shape, base, bounds))
+                out.append(log_variable(name, DOMAINS[name], shape, base, bounds))
         return out
 
     def _why_not(self, name: str, law: str) -> str:
@@ -468,7 +465,7 @@ class Problem:
         out = [math.inf] * len(thetas)
         results = self.run_many([self.values(thetas[i]) for i in ok], self.draws)
         for i, rows in zip(ok, results, strict=True):
-            M = np.array([_metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(rows, self.draws)])
+            M = np.array([metric_vector(r, self.t_final[d["scenario"]]) for r, d in zip(rows, self.draws)])
             out[i] = self.objective_of(settle_rule(M, rows, self.baseline_rows))
         return out
 
@@ -481,7 +478,7 @@ class Problem:
             rows = self.run(values, [{"scenario": s} for s in self.scenarios])
         finally:
             self.fixed = saved
-        return {s: _nominal(r) for s, r in zip(self.scenarios, rows, strict=True)}
+        return {s: nominal_summary(r) for s, r in zip(self.scenarios, rows, strict=True)}
 
     def close(self) -> None:
         if self._own_executor and self._executor is not None:

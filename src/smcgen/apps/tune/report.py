@@ -19,8 +19,6 @@ from .spec_text import tuned_spec_text
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-# --------------------------------------------------------------------------- output
-
 
 def convergence_figure(result: TuneResult) -> Figure:
     """The objective per evaluation (derivative-free) or per IPOPT iteration (gradient), and the best so far."""

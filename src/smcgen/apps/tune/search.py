@@ -13,11 +13,9 @@ import numpy as np
 from .ad import AdObjective
 from .problem import BAND_MARGIN_IPOPT
 
-# --------------------------------------------------------------------------- the optimisers
-
 
 @dataclass
-class _Trace:
+class Trace:
     """The optimiser's history: (evaluations so far, objective, best so far) and theta per point."""
 
     points: list[tuple[int, float, float]] = field(default_factory=list)
@@ -56,11 +54,11 @@ SIGMA0 = 0.2
 
 
 @dataclass
-class _Evaluator:
+class Evaluator:
     """The objective of a batch of points of the unit box; each point recorded in the trace (and the bar)."""
 
     f: Callable[[list[np.ndarray]], list[float]]
-    trace: _Trace
+    trace: Trace
     to_theta: Callable[[np.ndarray], np.ndarray]
     bar: Any = None
     evals: int = 0
@@ -141,7 +139,7 @@ class _State:
         self.sigma = min(self.sigma, 1.0)
 
 
-def _generation(ev: _Evaluator, st: _State, s: _Strategy, rng: np.random.Generator) -> str | None:
+def _generation(ev: Evaluator, st: _State, s: _Strategy, rng: np.random.Generator) -> str | None:
     """One generation: sample, evaluate, update; why it stops (None: go on)."""
     st.gen += 1
     vals, vecs = np.linalg.eigh(st.C)
@@ -167,7 +165,7 @@ def _generation(ev: _Evaluator, st: _State, s: _Strategy, rng: np.random.Generat
     return None
 
 
-def _cmaes(ev: _Evaluator, z0: np.ndarray, budget: int, *, seed: int = 0, popsize: int | None = None) -> str:
+def cmaes(ev: Evaluator, z0: np.ndarray, budget: int, *, seed: int = 0, popsize: int | None = None) -> str:
     """(mu/mu_w, lambda)-CMA-ES (Hansen's tutorial, 2016) in the unit box; returns why it stopped."""
     d = len(z0)
     rng = np.random.default_rng(seed)
@@ -217,7 +215,7 @@ class _IterationRecorder(ca.Callback):
         return [0]
 
 
-def _ipopt(
+def ipopt(
     ad: AdObjective, z0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int
 ) -> tuple[np.ndarray, dict[str, Any], list[tuple[float, np.ndarray]]]:
     """IPOPT (L-BFGS Hessian) on z in [0, 1]^d with theta = lo + z (hi - lo); the F-box where it is not exact."""
@@ -272,6 +270,3 @@ def _ipopt(
         "gradient_evaluations": int(stats.get("n_call_nlp_grad_f", 0)),
     }
     return np.asarray(res["x"], float).ravel(), info, rec.history
-
-
-# --------------------------------------------------------------------------- tune

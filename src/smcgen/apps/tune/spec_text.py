@@ -16,8 +16,6 @@ import numpy as np
 
 log = logging.getLogger(__package__)
 
-# --------------------------------------------------------------------------- tuned.toml
-
 
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):

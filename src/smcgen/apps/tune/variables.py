@@ -232,7 +232,7 @@ class Variable:
         }
 
 
-def _log_variable(
+def log_variable(
     name: str, kind: str, shape: tuple[int, ...], base: Any, bounds: tuple[float, float] | None
 ) -> Variable:
     flat = np.atleast_1d(np.asarray(base, float)).ravel()
@@ -268,7 +268,7 @@ def _log_variable(
     return Variable(name, "log", shape, base, bounds, lower, upper, start)
 
 
-def _F_variable(
+def F_variable(
     name: str, F: np.ndarray, A11: np.ndarray, A12: np.ndarray, bounds: tuple[float, float] | None
 ) -> Variable:
     m, r = F.shape
@@ -304,6 +304,3 @@ def _F_variable(
         width = np.maximum(10 * np.abs(flat), 1.0)
         lower, upper = flat - width, flat + width
     return Variable(name, "direct", F.shape, F.tolist(), bounds, lower, upper, np.clip(flat, lower, upper))
-
-
-# --------------------------------------------------------------------------- runs and metrics
