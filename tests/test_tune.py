@@ -353,6 +353,8 @@ def test_cli_tune_then_simulate_reproduces_tune_json(tmp_path, paper_artifacts, 
     [
         (("--vary", "zeta"), "--vary zeta: not a key of this spec"),
         (("--vary", "Q"), "--vary Q: the weight of (3), not a gain"),
+        # the names that can be tuned, in one order whatever the hash seed (Gamma before gamma)
+        (("--vary", "P"), "tunable here: ['epsilon', 'F', 'Gamma', 'gamma', 'mu', 'omega', 'switch_fraction',"),
         (("--vary", "reference.eta"), "law 'adaptive' does not use it"),
         (("--vary", "mu=0:10"), "expected 0 < LO < HI"),
         (("--vary", "mu=300:10"), "LO < HI"),

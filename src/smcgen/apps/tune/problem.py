@@ -297,7 +297,7 @@ class Problem:
         usable = {k for k in usable if k in DOMAINS}
         if rv.controller.switching == "sign":
             usable.discard("boundary_layer")
-        tunable = sorted(usable, key=str.lower)
+        tunable = sorted(usable, key=lambda k: (k.lower(), k))  # gamma and Gamma in one order, whatever the hash seed
         out = []
         for name, bounds in vary.items():
             if name not in DOMAINS or name not in usable:
