@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 import casadi as ca
+import mpmath
 import numpy as np
 import sympy as sp
 from hypothesis import HealthCheck, assume, given, settings
@@ -36,6 +37,7 @@ from hypothesis import strategies as st
 from conftest import needs_cc
 from smcgen.codegen import write_artifacts
 from smcgen.design import derive
+from smcgen.laws.symbolic import replace
 from smcgen.lyapunov import solve_P_exact
 from smcgen.regform import regular_form
 from smcgen.runtime import load_artifacts
@@ -214,10 +216,6 @@ def test_P_solves_3(plant: RandomPlant) -> None:
     assert (Acl.T * exact + exact * Acl + sp.eye(plant.r)).applyfunc(sp.simplify) == sp.zeros(plant.r, plant.r)
 
 
-def _sig(z: sp.Expr, e: sp.Rational) -> sp.Expr:
-    return sp.sign(z) * sp.Abs(z) ** e
-
-
 @SETTINGS
 @given(plant=random_plants(), rnd=st.randoms(use_true_random=False))
 def test_sigma_dot_cancels_as_14_to_16(plant: RandomPlant, rnd) -> None:
@@ -228,29 +226,37 @@ def test_sigma_dot_cancels_as_14_to_16(plant: RandomPlant, rnd) -> None:
     vals = {k: sp.Rational(v) for k, v in design.values.items() if v is not None}
     x = sp.Matrix(spec.plant.x)
     u_sym = sp.Matrix(spec.plant.u)
-    w_sym = sp.Matrix(spec.plant.w)
     # s (4) with the spec's numbers; differentiated directly along the spec's ODE text
-    s = design.s.xreplace(vals)
-    u = design.u_vhat.xreplace(vals)
+    s = replace(design.s, vals)
+    u = replace(design.u_vhat, vals)
     xdot = sp.Matrix(spec.plant.dynamics).xreplace(spec.plant.parameter_values)
-    e = sp.Rational(*c.exponent)
-    sigma = design.sigma.xreplace(vals)
-    mu, omega = c.mu, c.omega
-    for _ in range(3):
-        point = {s_: sp.Float(rnd.uniform(-0.8, 0.8), 40) for s_ in spec.plant.x}
-        point.update({i_: sp.Float(rnd.uniform(-0.5, 0.5), 40) for i_ in design.I})
-        point[design.vhat] = sp.Float(rnd.uniform(0, 3), 40)
-        wv = {w_: sp.Float(rnd.uniform(-0.3, 0.3), 40) for w_ in spec.plant.w}
-        u_at = u.xreplace(point).evalf(40)
-        flow = xdot.xreplace(dict(zip(u_sym, u_at, strict=True))).xreplace(wv).xreplace(point)
-        s_dot = (s.jacobian(x).xreplace(point) * flow).evalf(40)
-        s_at = s.xreplace(point).evalf(40)
-        sigma_dot = s_dot + omega * s_at.applyfunc(lambda z: _sig(z, e))  # I' = sig(s)^(a/b)
-        sig_at = sigma.xreplace(point).evalf(40)
-        target = (-(point[design.vhat] + mu) * sig_at.applyfunc(sp.sign) + w_sym.xreplace(wv)).evalf(40)
-        scale = 1 + max(abs(float(v)) for v in (*target, *s_dot))
-        for got, want in zip(sigma_dot.evalf(40), target, strict=True):
-            assert abs(float(got - want)) <= 1e-25 * scale, (got, want)
+    sigma = replace(design.sigma, vals)
+    # compiled once per plant to mpmath at 40 digits (xreplace on these trees costs seconds a point)
+    xs, Is, ws = list(spec.plant.x), list(design.I), list(spec.plant.w)
+    at = [*xs, *Is, design.vhat]
+    s_f = sp.lambdify(at, list(s), "mpmath")
+    ds_f = sp.lambdify(at, s.jacobian(x).tolist(), "mpmath")
+    u_f = sp.lambdify(at, list(u), "mpmath")
+    sigma_f = sp.lambdify(at, list(sigma), "mpmath")
+    flow_f = sp.lambdify([*xs, *u_sym, *ws], list(xdot), "mpmath")
+    with mpmath.workdps(40):
+        e = mpmath.mpf(c.exponent[0]) / c.exponent[1]
+        mu, omega = (mpmath.mpf(sp.Rational(v).p) / sp.Rational(v).q for v in (c.mu, c.omega))
+        for _ in range(3):
+            xv = [mpmath.mpf(rnd.uniform(-0.8, 0.8)) for _ in xs]
+            iv = [mpmath.mpf(rnd.uniform(-0.5, 0.5)) for _ in Is]
+            vh = mpmath.mpf(rnd.uniform(0, 3))
+            wv = [mpmath.mpf(rnd.uniform(-0.3, 0.3)) for _ in ws]
+            point = [*xv, *iv, vh]
+            flow = mpmath.matrix(flow_f(*xv, *u_f(*point), *wv))
+            s_dot = mpmath.matrix(ds_f(*point)) * flow
+            s_at = s_f(*point)
+            sig_at = sigma_f(*point)
+            for i in range(plant.m):
+                sigma_dot = s_dot[i] + omega * mpmath.sign(s_at[i]) * abs(s_at[i]) ** e  # I' = sig(s)^(a/b)
+                target = -(vh + mu) * mpmath.sign(sig_at[i]) + wv[i]
+                scale = 1 + max(abs(float(v)) for v in (target, s_dot[i]))
+                assert abs(float(sigma_dot - target)) <= 1e-25 * scale, (sigma_dot, target)
 
 
 @needs_cc
@@ -333,3 +339,16 @@ def test_menu_templates_parse() -> None:
             "scenario": {"s": {"t_final": 0.1, "dt": 0.01, "x0": [1.0, 0.0], "disturbance": ["0"]}},
         }
         assert len(parse_spec(spec).plant.dynamics) == 2
+
+
+def test_replace_is_xreplace_without_re_evaluating_the_lattices(paper_design) -> None:
+    """The laws' ``replace`` gives the tree SymPy's ``xreplace`` gives (it only skips re-evaluating Min/Max)."""
+    d = paper_design
+    rule = {d.vhat: sp.Symbol("v_test", positive=True)}
+    assert replace(d.u_vhat, rule) == d.u_vhat.xreplace(rule)
+    vals = {k: sp.Rational(v) for k, v in d.values.items() if v is not None}
+    assert replace(d.sigma, vals) == d.sigma.xreplace(vals)
+    z = sp.Symbol("z")
+    lattice = sp.Max(z, -1, evaluate=False)
+    assert replace(lattice, {z: sp.Integer(3)}) == 3  # free of symbols: evaluated, as sat() does
+    assert replace(lattice, {z: 2 * z}).args == sp.Max(2 * z, -1, evaluate=False).args

@@ -30,6 +30,8 @@ class Adaptive(ProposedLaw):
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
+        from .symbolic import replace
+
         half = sp.Rational(1, 2)
         k = core(ctx)
         sym = ctx.sym
@@ -49,7 +51,7 @@ class Adaptive(ProposedLaw):
         I_next = k.I + ctx.dt * k.spow
         return {
             "state": [*k.I, va, mode],
-            "u": k.u_vhat.xreplace({k.vhat: vhat}),
+            "u": replace(k.u_vhat, {k.vhat: vhat}),
             "s": ctx.s,
             "sigma": k.sigma,
             "vhat": vhat,

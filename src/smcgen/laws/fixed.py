@@ -26,12 +26,14 @@ class Fixed(ProposedLaw):
     def expressions(self, ctx: DesignContext) -> LawExpressions:
         import sympy as sp
 
+        from .symbolic import replace
+
         k = core(ctx)
         v = ctx.sym["v"]
         I_next = k.I + ctx.dt * k.spow
         return {
             "state": [*k.I, k.va, k.mode],
-            "u": k.u_vhat.xreplace({k.vhat: v}),
+            "u": replace(k.u_vhat, {k.vhat: v}),
             "s": ctx.s,
             "sigma": k.sigma,
             "vhat": v,

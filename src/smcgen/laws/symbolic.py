@@ -12,6 +12,7 @@ __all__ = [
     "IMPLICIT_FLOOR",
     "implicit_ball",
     "implicit_channels",
+    "replace",
     "sat",
     "spow",
     "switching_function",
@@ -27,6 +28,39 @@ IMPLICIT_FLOOR = sp.Float("1e-30")
 def spow(z: sp.Expr, e: sp.Rational) -> sp.Expr:
     """Real odd power sig(z)^e = sign(z) |z|^e (the paper's s^(a/b))."""
     return sp.sign(z) * sp.Abs(z) ** e
+
+
+def replace(expr: sp.Basic, rule: dict[sp.Basic, sp.Basic]) -> sp.Basic:
+    """``expr.xreplace(rule)`` that keeps the ``Min``/``Max`` built unevaluated (:func:`sat`, (I3)) unevaluated.
+
+    SymPy's ``xreplace`` rebuilds every node it changes with ``func(*args)``, so a lattice is
+    evaluated again and ``_find_localzeros`` factors the differences of its arguments: on a 6-state,
+    3-input plant that was 4 s of one law's derivation, for the same tree (see :func:`sat`).  A
+    lattice whose arguments became free of symbols is evaluated (a number), as :func:`sat` does.
+    Matrices are replaced element by element.
+    """
+    if isinstance(expr, sp.MatrixBase):
+        return expr.applyfunc(lambda e: replace(e, rule))
+    memo: dict[sp.Basic, sp.Basic] = {}
+
+    def walk(e: sp.Basic) -> sp.Basic:
+        if e in rule:
+            return rule[e]
+        if not e.args:
+            return e
+        if e in memo:
+            return memo[e]
+        args = tuple(walk(a) for a in e.args)
+        if all(a is b for a, b in zip(args, e.args, strict=True)):
+            out = e
+        elif isinstance(e, sp.Min | sp.Max):
+            out = e.func(*args, evaluate=not any(a.free_symbols for a in args))
+        else:
+            out = e.func(*args)
+        memo[e] = out
+        return out
+
+    return walk(expr)
 
 
 def sat(z: sp.Expr) -> sp.Expr:
