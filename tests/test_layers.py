@@ -27,7 +27,8 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _graph() -> dict[str, set[str]]:
+def _graph(annotations: bool = False) -> dict[str, set[str]]:
+    """Module -> the modules it imports; ``annotations``: imports under ``if TYPE_CHECKING`` too."""
     modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
     graph: dict[str, set[str]] = {m: set() for m in modules}
     for name, path in modules.items():
@@ -39,7 +40,8 @@ def _graph() -> dict[str, set[str]]:
             if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
             for stmt in node.body
             for n in ast.walk(stmt)
-        }  # annotations only: never run, no arrow
+            if not annotations
+        }  # annotations only: never run (an arrow for the reader, not for the interpreter)
         for node in ast.walk(tree):
             if id(node) in typing_only:
                 continue
@@ -102,6 +104,12 @@ def test_the_graph_is_read() -> None:
 
 def test_no_import_circle() -> None:
     assert _cycle(_graph()) is None, " -> ".join(_cycle(_graph()) or [])
+
+
+def test_no_circle_even_through_annotations() -> None:
+    """A reader follows a type-only import as an arrow too: a module annotated with a class of a module that
+    imports it is a circle in the house (a protocol in the lower module, or the code moved up, breaks it)."""
+    assert _cycle(_graph(annotations=True)) is None, " -> ".join(_cycle(_graph(annotations=True)) or [])
 
 
 def test_a_planted_circle_is_found() -> None:

@@ -26,6 +26,7 @@ from conftest import PAPER_SPEC, ROOT, needs_cc
 from smcgen.apps.tune import (
     DEFAULT_OBJECTIVE,
     P_EXACT_TOLERANCE,
+    AdObjective,
     Problem,
     p_exact_error,
     parse_objective,
@@ -63,7 +64,7 @@ def smooth_problem(paper_artifacts):
 
 @pytest.fixture(scope="module")
 def smooth_ad(smooth_problem):
-    return smooth_problem.ad(threads=1)
+    return AdObjective(smooth_problem, threads=1)
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,8 @@ import numpy as np
 
 from smcgen.errors import SpecError
 
-from .draws import heldout, sign_report
+from .ad import AdObjective
+from .heldout import heldout, sign_report
 from .problem import METHODS, Problem
 from .search import Evaluator, Trace, cmaes, ipopt
 
@@ -134,7 +135,7 @@ def _derivative_free(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: in
 def _gradient(pb: Problem, box: _Box, z0: np.ndarray, max_evaluations: int | None, j0: float) -> _Search:
     """IPOPT on the differentiated horizon; its result and best iterate simulated, best first."""
     trace = Trace()
-    ad = pb.ad()
+    ad = AdObjective(pb, threads=pb.workers)
     j_ad = ad.value(pb.start)
     if not math.isclose(j_ad, j0, rel_tol=1e-7, abs_tol=1e-9):
         raise RuntimeError(f"tune: the differentiated horizon gives {j_ad!r} at the baseline, the simulator {j0!r}")

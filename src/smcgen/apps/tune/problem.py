@@ -7,7 +7,7 @@ import logging
 import math
 import os
 from collections.abc import Iterator, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -37,9 +37,6 @@ from .variables import (
     p_exact_error,
     parse_vary,
 )
-
-if TYPE_CHECKING:
-    from .ad import AdObjective
 
 log = logging.getLogger(__package__)
 
@@ -491,10 +488,3 @@ class Problem:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-    # ------------------------------------------------------------------ the gradient method
-    def ad(self, threads: int | None = None) -> AdObjective:
-        """The objective on the tuning draws as a CasADi graph of theta (for the gradient method)."""
-        from .ad import AdObjective
-
-        return AdObjective(self, threads=threads or self.workers)
