@@ -475,14 +475,10 @@ def export_controller(
     scen = art.scenario(rv.scenario.name)
     scen["dt"] = rv.scenario.dt
     sc, m = rv.scenario, art.m
-    unmodelled = [k for k, v in (("true_plant", sc.true_plant), ("delay", sc.delay), ("actuator_tau", sc.actuator_tau))
-                  if v]  # fmt: skip
-    if unmodelled:  # the example main's closed loop and the closed-loop FMU simulate the model (issue 22: not yet 5.8)
-        raise SpecError(
-            f"--scenario {sc.name}: has {', '.join(unmodelled)} (CONTRACT.md 5.8: a plant that is not the model), "
-            "which the exported closed loop (example main, closed-loop FMU) does not carry yet; export from a scenario "
-            "without them (the controller is the same) and simulate the mismatch with smcgen simulate"
-        )
+    plant = None
+    if sc.true_plant or sc.delay or sc.actuator_tau is not None:
+        plant = {"true_plant": dict(sc.true_plant), "delay": int(sc.delay),
+                 "actuator_tau": None if sc.actuator_tau is None else list(sc.actuator_tau)}  # fmt: skip
     st = structure_of(art, law, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks)
     track = rv.reference["function"] if rv.tracks and rv.reference is not None else None
     P = f"{art.name}_{law}"
@@ -552,6 +548,9 @@ def export_controller(
         "log_fields": log_names,
         "limits": limits,
         "reference": None if rv.reference is None else {**rv.reference, "tracked": track is not None},
+        # CONTRACT.md 5.8: the scenario's plant that is not the model (the controller is the model's; the
+        # closed loops of --precision single and --fmu simulate this plant)
+        **({"plant": plant} if plant is not None else {}),
         "parameters": [
             {
                 "name": e["name"],

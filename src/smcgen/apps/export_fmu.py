@@ -501,10 +501,30 @@ def _loop_model(
     wsz: tuple[int, int, int, int],
     rfun: str | None = None,
     rsz: tuple[int, int, int, int] = (1, 1, 0, 0),
+    npt: int = 0,
+    ntrue: int = 0,
+    ntau: int = 0,
 ) -> str:
-    """The model part of the closed-loop FMU on the simulator's step function (``rfun``: the reference's)."""
+    """The model part of the closed-loop FMU on the simulator's step function (``rfun``: the reference's).
+
+    CONTRACT.md 5.8: ``npt`` > 0 where the step takes the true plant's parameter vector ``pt`` (its first
+    ``ntrue`` entries, the plant parameters, are the parameters ``true_plant.<name>``), ``ntau`` > 0 where it
+    takes the actuator's time constants ``tau`` (parameters ``scenario.actuator_tau[i]``); the delay line and
+    the actuator state are part of the step's controller state xc.
+    """
     first_param = n + nlog
-    lim_arg = f"    s->arg[{7 if rfun else 6}] = s->lim;\n" if nlim else ""
+    nxt = 7 if rfun else 6
+    lim_arg = pt_arg = tau_arg = ""
+    if nlim:
+        lim_arg, nxt = f"    s->arg[{nxt}] = s->lim;\n", nxt + 1
+    if npt:
+        pt_arg, nxt = f"    s->arg[{nxt}] = s->pt;\n", nxt + 1
+    if ntau:
+        tau_arg, nxt = f"    s->arg[{nxt}] = s->tau;\n", nxt + 1
+    lim_arg += pt_arg + tau_arg
+    first_true = first_param + npar + nlim
+    first_tau = first_true + ntrue
+    last = first_tau + ntau  # dt's value reference
     ref_decl = ref_arg = ""
     if rfun is not None:
         ref_decl = f"int {rfun}(const double **arg, double **res, long long int *iw, double *w, int mem);\n"
@@ -525,6 +545,15 @@ def _loop_model(
         if nlim
         else ""
     )
+    if ntrue:
+        lim_get += f"    if (vr < {first_tau}u) return s->pt[vr - {first_true}u];\n"
+        lim_set += f"    if (vr < {first_tau}u) {{ s->pt[vr - {first_true}u] = v; return 0; }}\n"
+    if ntau:
+        lim_get += f"    if (vr < {last}u) return s->tau[vr - {first_tau}u];\n"
+        lim_set += f"    if (vr < {last}u) {{ s->tau[vr - {first_tau}u] = v; return 0; }}\n"
+    more_decl = (f"\n    double pt[{npt}];" if npt else "") + (f"\n    double tau[{ntau}];" if ntau else "")
+    more_init = (f"\n    for (i = 0; i < {npt}; ++i) s->pt[i] = smcgen_pt0[i];" if npt else "") + (
+        f"\n    for (i = 0; i < {ntau}; ++i) s->tau[i] = smcgen_tau0[i];" if ntau else "")  # fmt: skip
     return f"""
 int {step}(const double **arg, double **res, long long int *iw, double *w, int mem);
 int {wfun}(const double **arg, double **res, long long int *iw, double *w, int mem);
@@ -544,7 +573,7 @@ typedef struct {{
     const double *rarg[{rsz[0]}];
     double *rres[{rsz[1]}];
     long long int riw[{rsz[2] + 1}];
-    double rwork[{rsz[3] + 1}];
+    double rwork[{rsz[3] + 1}];{more_decl}
 }} smcgen_model;
 
 static void model_init(smcgen_model *s) {{
@@ -553,7 +582,7 @@ static void model_init(smcgen_model *s) {{
     for (i = 0; i < {nc}; ++i) s->xc[i] = smcgen_xc0[i];
     for (i = 0; i < {npar}; ++i) s->p[i] = smcgen_p0[i];
     for (i = 0; i < {nlim}; ++i) s->lim[i] = smcgen_lim0[i];
-    for (i = 0; i < {nlog}; ++i) s->log[i] = 0.0;
+    for (i = 0; i < {nlog}; ++i) s->log[i] = 0.0;{more_init}
     s->dt = smcgen_dt0;
 }}
 
@@ -611,7 +640,7 @@ static double model_get(const smcgen_model *s, fmi2ValueReference vr) {{
 static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
     if (vr < {first_param}u) return 1;
     if (vr < {first_param + npar}u) {{ s->p[vr - {first_param}u] = v; return 0; }}
-{lim_set}    if (vr == {first_param + npar + nlim}u) {{ s->dt = v; return 0; }}
+{lim_set}    if (vr == {last}u) {{ s->dt = v; return 0; }}
     return 1;
 }}
 """
@@ -772,7 +801,9 @@ def build_fmus(
 
     # ------------------------------------------------------------------ the closed loop
     K = int(sc.plant_substeps)
-    st = dataclasses.replace(st, substeps=K)  # the controller's structure, with the plant's sub-steps
+    # the controller's structure, with the plant's sub-steps and the plant that is not the model (CONTRACT.md 5.8)
+    st = dataclasses.replace(st, substeps=K, true_plant=rv.p_true is not None, delay=int(sc.delay),
+                             actuator=sc.actuator_tau is not None)  # fmt: skip
     step = man.deserialize(man["laws"][st.function]["step"]) if st.base else build_step(man, st)
     step_name = step.name()
     wname = art.scenario(sc.name)["function"]
@@ -804,7 +835,9 @@ def build_fmus(
         {"name": s, "description": f"plant state {s} (x_k)", "causality": "output", "variability": "discrete"}
         for s in states
     ]
-    lvars += outputs() + params()
+    true_vars, tau_vars = _plant_variables(man["parameters"], rv, st, m)
+    lparams = params()
+    lvars += outputs() + lparams[:-1] + true_vars + tau_vars + lparams[-1:]
     ident = f"{P}_closed_loop"
     guid2 = _guid(b"closed loop", loop_c, repr(lvars).encode(), noise.encode())
     wrapper2 = (
@@ -817,6 +850,8 @@ def build_fmus(
         + _carray("smcgen_xc0", xc0)
         + _carray("smcgen_p0", p)
         + _carray("smcgen_lim0", [] if lim is None else lim)
+        + (_carray("smcgen_pt0", rv.p_true) if st.true_plant else "")
+        + (_carray("smcgen_tau0", sc.actuator_tau) if st.actuator else "")
         + f"static const double smcgen_dt0 = {dt!r};\n"
         + noise
         + _loop_model(
@@ -834,6 +869,9 @@ def build_fmus(
             (wfn.sz_arg(), wfn.sz_res(), wfn.sz_iw(), wfn.sz_w()),
             None if rfn is None else rfn.name(),
             (1, 1, 0, 0) if rfn is None else (rfn.sz_arg(), rfn.sz_res(), rfn.sz_iw(), rfn.sz_w()),
+            len(p) if st.true_plant else 0,
+            len(true_vars),
+            m if st.actuator else 0,
         )
         + _COMMON
     )
@@ -854,7 +892,43 @@ def build_fmus(
         "noise": sc.noise is not None,
         "base_log_fields": base_log(m),
     }
+    if st.mismatch:
+        record["closed_loop"]["plant"] = {
+            "true_plant": dict(sc.true_plant),
+            "delay": int(sc.delay),
+            "actuator_tau": None if sc.actuator_tau is None else list(sc.actuator_tau),
+            "parameters": [v["name"] for v in true_vars + tau_vars],
+        }
     return produced, record
+
+
+def _plant_variables(
+    table: list[dict[str, Any]], rv: Any, st: Any, m: int
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The closed-loop FMU's parameters of the plant that is not the model (CONTRACT.md 5.8): with a true plant
+    ``true_plant.<name>`` for every plant parameter (start: the simulated plant's value; ``plant.<name>`` is then
+    the model's alone), with an actuator ``scenario.actuator_tau[i]``.  The delay is compiled structure."""
+    true_vars: list[dict[str, Any]] = []
+    if st.true_plant:
+        plant = [e for e in table if e["name"].startswith("plant.")]
+        if [int(e["offset"]) for e in plant] != list(range(len(plant))) or any(int(e["size"]) != 1 for e in plant):
+            raise SpecError("--fmu: the plant parameters are not the first entries of p (an smcgen bug)")
+        true_vars = [
+            {"name": "true_plant." + e["name"][len("plant.") :], "causality": "parameter", "variability": "tunable",
+             "initial": "exact", "start": float(rv.p_true[int(e["offset"])]),
+             "description": f"the simulated plant's {e['name'][len('plant.') :]} (CONTRACT.md 5.8); "
+             f"{e['name']} is the controller's model"}
+            for e in plant
+        ]  # fmt: skip
+    tau_vars = []
+    if st.actuator:
+        tau_vars = [
+            {"name": f"scenario.actuator_tau[{i + 1}]", "causality": "parameter", "variability": "tunable",
+             "initial": "exact", "start": float(rv.scenario.actuator_tau[i]),
+             "description": "first-order actuator time constant [s] (CONTRACT.md 5.8)"}
+            for i in range(m)
+        ]  # fmt: skip
+    return true_vars, tau_vars
 
 
 def files_xc0(rv: Any, st: Any, m: int) -> np.ndarray:

@@ -83,7 +83,8 @@ def derived_outputs(
             W = disturbance_grid(art).grid(fname, N, dt, substeps=int(sc.plant_substeps), theta=rv.theta)
             (work / "host").mkdir()
             X2, U2 = host_closed_loop(files, P, art.manifest, int(sc.plant_substeps), np.asarray(W), NZ,
-                                      np.asarray(sc.x0, float), p, dt, rv.tracks, work / "host")  # fmt: skip
+                                      np.asarray(sc.x0, float), p, dt, rv.tracks, work / "host", p_true=rv.p_true,
+                                      delay=int(sc.delay), actuator_tau=sc.actuator_tau)  # fmt: skip
             X1 = np.vstack([sim.x, sim.x_final])
             XR = None if sim.x_ref is None else np.vstack([sim.x_ref, sim.x_ref_final])
             record["single_precision_check"] = {

@@ -442,11 +442,63 @@ def cortex_m4(
 # ---------------------------------------------------------------------------------------------- host
 
 
-def _closed_loop_main(P: str, plant: str, n: int, m: int, w_width: int, track: bool, sz: tuple[int, ...]) -> str:
+def _closed_loop_main(
+    P: str,
+    plant: str,
+    n: int,
+    m: int,
+    w_width: int,
+    track: bool,
+    sz: tuple[int, ...],
+    delay: int = 0,
+    actuator: bool = False,
+) -> str:
     call = f"{P}_step(&ctrl, (casadi_real)((double)k * dt), yc, uc)" if track else f"{P}_step(&ctrl, yc, uc)"
+    mismatch = delay > 0 or actuator
+    if not mismatch:
+        io_doc, decl, read_tau, setup, to_plant, plant_args, after = (
+            "", "", "", "", "", f"""        arg[0] = x + k * {n};
+        arg[1] = un;""", "")  # fmt: skip
+        res0 = f"        res[0] = x + (k + 1) * {n};"
+    else:  # CONTRACT.md 5.8: the delay line of ubar and the actuator state, integrated with x
+        io_doc = (
+            f"\n * CONTRACT.md 5.8: the plant receives v_k = ubar_(k-{delay}) (0 before)"
+            + (f"; a first-order actuator a' = (v - a) / tau drives it (a_0 = 0, tau: {m} more doubles after p, "
+               "integrated with x in the same RK4)" if actuator else "")
+            + "; p is the true plant's."
+        )  # fmt: skip
+        decl = f"\n    double v[{m}], xa[{n + m if actuator else n}], xa_next[{n + m if actuator else n}];"
+        read_tau = ""
+        if delay:
+            decl += f"\n    double line[{delay * m}];"
+        if actuator:
+            decl += f"\n    double tau[{m}];"
+            read_tau = f"\n    if (fread(tau, sizeof(double), {m}, stdin) != {m}) return 1;"
+        setup = "".join(
+            [
+                f"\n    for (i = 0; i < {delay * m}; ++i) line[i] = 0.0;" if delay else "",
+                f"\n    for (i = 0; i < {m}; ++i) xa[{n} + i] = 0.0;" if actuator else "",
+            ]
+        )
+        shift = (
+            f"""
+        /* the delay line, newest first: v_k = ubar_(k-{delay}), then the line shifts by one sample */
+        for (i = 0; i < {m}; ++i) v[i] = line[{(delay - 1) * m} + i];
+        for (i = {delay * m - 1}; i >= {m}; --i) line[i] = line[i - {m}];
+        for (i = 0; i < {m}; ++i) line[i] = un[i];"""
+            if delay
+            else f"\n        for (i = 0; i < {m}; ++i) v[i] = un[i];"
+        )
+        to_plant = shift + f"\n        for (i = 0; i < {n}; ++i) xa[i] = x[k * {n} + i];"
+        plant_args = """        arg[0] = xa;
+        arg[1] = v;"""
+        res0 = "        res[0] = xa_next;"
+        after = f"\n        for (i = 0; i < {n}; ++i) x[(k + 1) * {n} + i] = xa_next[i];" + (
+            f"\n        for (i = 0; i < {m}; ++i) xa[{n} + i] = xa_next[{n} + i];" if actuator else "")  # fmt: skip
+    tau_arg = "\n        arg[5] = tau;" if actuator else ""
     return f"""/* closed_loop_main.c: the exported controller (its precision) on the plant in double.
  * stdin (binary, doubles): N, then N rows of [w ({w_width}), nz ({n})], then x0 ({n}), then the plant's p.
- * stdout (binary, doubles): x_0..x_N ({n} each), then u_0..u_N-1 ({m} each).  Exit 2: the controller failed. */
+ * stdout (binary, doubles): x_0..x_N ({n} each), then u_0..u_N-1 ({m} each).  Exit 2: the controller failed.{io_doc} */
 #include <stdio.h>
 #include <stdlib.h>
 #include "{P}.h"
@@ -457,7 +509,7 @@ int {plant}(const double **arg, double **res, long long int *iw, double *w, int 
 static {P}_t ctrl;
 
 int main(void) {{
-    double nd, dt, *in, *x, *u, *p, y[{n}], un[{m}];
+    double nd, dt, *in, *x, *u, *p, y[{n}], un[{m}];{decl}
     const double *arg[{sz[0]}];
     double *res[{sz[1]}];
     long long int iw[{sz[2] + 1}];
@@ -477,8 +529,8 @@ int main(void) {{
     if (!in || !x || !u || !p) return 1;
     if (fread(in, sizeof(double), (size_t)(N * ({w_width} + {n})), stdin) != (size_t)(N * ({w_width} + {n}))) return 1;
     if (fread(x, sizeof(double), {n}, stdin) != {n}) return 1;
-    if (fread(p, sizeof(double), (size_t)np, stdin) != (size_t)np) return 1;
-    {P}_init(&ctrl);
+    if (fread(p, sizeof(double), (size_t)np, stdin) != (size_t)np) return 1;{read_tau}
+    {P}_init(&ctrl);{setup}
     for (k = 0; k < N; ++k) {{
         const double *row = in + k * ({w_width} + {n});
         for (i = 0; i < {n}; ++i) {{
@@ -486,14 +538,13 @@ int main(void) {{
             yc[i] = (casadi_real)y[i];
         }}
         if ({call}) return 2;
-        for (i = 0; i < {m}; ++i) un[i] = u[k * {m} + i] = (double)uc[i];
-        arg[0] = x + k * {n};
-        arg[1] = un;
+        for (i = 0; i < {m}; ++i) un[i] = u[k * {m} + i] = (double)uc[i];{to_plant}
+{plant_args}
         arg[2] = row;
         arg[3] = p;
-        arg[4] = &dt;
-        res[0] = x + (k + 1) * {n};
-        if ({plant}(arg, res, iw, w, 0)) return 2;
+        arg[4] = &dt;{tau_arg}
+{res0}
+        if ({plant}(arg, res, iw, w, 0)) return 2;{after}
     }}
     fwrite(x, sizeof(double), (size_t)((N + 1) * {n}), stdout);
     fwrite(u, sizeof(double), (size_t)(N * {m}), stdout);
@@ -502,29 +553,39 @@ int main(void) {{
 """
 
 
-def plant_function(man: Any, K: int) -> Any:
-    """``<name>_plant_K<K>(x, u, w[(2K+1) m], p, dt) -> x_next``: section 3's step 4 (5.5 with K sub-steps)."""
+def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
+    """``<name>_plant_K<K>(x, u, w[(2K+1) m], p, dt) -> x_next``: section 3's step 4 (5.5 with K sub-steps).
+
+    With ``actuator`` (CONTRACT.md 5.8) ``<name>_plant_K<K>_act(xa[n + m], v, w, p, dt, tau[m]) -> xa_next``:
+    the state is [x; a] and d/dt [x; a] = [rhs(x, a, w, p); (v - a) / tau], v held, as :mod:`smcgen.steps`
+    writes it.
+    """
     import casadi as ca
+
+    from smcgen.steps import _rk4, _rk4_actuated
 
     n, m = man.n, man.m
     rhs = man.deserialize(f"{man.name}_rhs")
     npar = rhs.size1_in(3)
     x, u, w, p, dt = (
-        ca.SX.sym("x", n),
+        ca.SX.sym("x", n + m if actuator else n),
         ca.SX.sym("u", m),
         ca.SX.sym("w", (2 * K + 1) * m),
         ca.SX.sym("p", npar),
         ca.SX.sym("dt"),
     )
+    tau = ca.SX.sym("tau", m)
     h = dt / K
     xk = x
     for j in range(K):
         w0, wh, w1 = (w[(2 * j + c) * m : (2 * j + c + 1) * m] for c in range(3))
-        k1 = rhs(xk, u, w0, p)  # section 3, step 4, as smcgen.steps writes it
-        k2 = rhs(xk + h / 2 * k1, u, wh, p)
-        k3 = rhs(xk + h / 2 * k2, u, wh, p)
-        k4 = rhs(xk + h * k3, u, w1, p)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if actuator:
+            xk = _rk4_actuated(rhs, xk, u, w0, wh, w1, p, h, tau, n)
+        else:  # section 3, step 4, as smcgen.steps writes it
+            xk = _rk4(rhs, xk, u, w0, wh, w1, p, h)
+    if actuator:
+        return ca.Function(f"{man.name}_plant_K{K}_act", [x, u, w, p, dt, tau], [xk],
+                           ["xa", "v", "w", "p", "dt", "tau"], ["xa_next"])  # fmt: skip
     return ca.Function(f"{man.name}_plant_K{K}", [x, u, w, p, dt], [xk], ["x", "u", "w", "p", "dt"], ["x_next"])
 
 
@@ -540,15 +601,23 @@ def host_closed_loop(
     dt: float,
     track: bool,
     work: Path,
+    *,
+    p_true: np.ndarray | None = None,
+    delay: int = 0,
+    actuator_tau: Any = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The exported controller (as written, its precision) in closed loop with the plant in double, on the host.
 
     ``W``: the disturbance at the stage times (N, (2K+1) m) as :mod:`smcgen.fused` computes it; ``NZ``
-    the noise (N, n).  Returns X (N + 1, n) and u (N, m).
+    the noise (N, n).  The plant that is not the model (CONTRACT.md 5.8): ``p_true`` the simulated plant's
+    parameter vector (default ``p``: the model), ``delay`` whole samples of the applied input, ``actuator_tau``
+    the first-order actuator's time constants (m values; None: no actuator), in the order of 5.8 (the controller's
+    ubar_k, then the delay, then the actuator).  Returns X (N + 1, n) and u (N, m).
     """
     import casadi as ca
 
-    plant = plant_function(man, K)
+    actuator = actuator_tau is not None
+    plant = plant_function(man, K, actuator)
     pname = plant.name()
     sz = (plant.sz_arg(), plant.sz_res(), plant.sz_iw(), plant.sz_w())
     cg = ca.CodeGenerator(f"{pname}.c", {"casadi_int": "long long int", "casadi_real": "double"})
@@ -557,11 +626,15 @@ def host_closed_loop(
     for name, data in files.items():
         (work / name).write_bytes(data)
     n, m, N = man.n, man.m, len(W)
-    (work / "closed_loop_main.c").write_text(_closed_loop_main(P, pname, n, m, W.shape[1], track, sz))
+    (work / "closed_loop_main.c").write_text(
+        _closed_loop_main(P, pname, n, m, W.shape[1], track, sz, int(delay), actuator)
+    )
     cc = compiler_argv()
     cmd = [*cc, "-std=c99", "-O2", f"{P}.c", f"{P}_casadi.c", f"{pname}.c", "closed_loop_main.c", "-lm", "-o", "loop"]
     checked(run_bounded(cmd, work, "cc"), "compiling the host closed loop")
-    blob = np.concatenate([[N, len(p), dt], np.column_stack([W, NZ]).ravel(), x0, p]).astype("<f8").tobytes()
+    pp = np.asarray(p if p_true is None else p_true, float)
+    tail = [np.asarray(actuator_tau, float).reshape(-1)] if actuator else []
+    blob = np.concatenate([[N, len(pp), dt], np.column_stack([W, NZ]).ravel(), x0, pp, *tail]).astype("<f8").tobytes()
     proc = subprocess.Popen([str(work / "loop")], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
     try:
