@@ -267,13 +267,14 @@ def test_times_from_the_columns_without_summary(tmp_path: Path) -> None:
 def test_sweep(tmp_path: Path) -> None:
     folder = make_sweep(tmp_path / "sw")
     paths = P.plot(folder)
-    assert [p.name for p in paths] == ["sweep_metrics.png", "sweep_status.png"]
+    # and each metric against each varied input (x0_x, mu): tests/test_sweep_plots.py
+    assert [p.name for p in paths] == ["sweep_metrics.png", "sweep_status.png", "sweep_vs_x0_x.png", "sweep_vs_mu.png"]
     assert_pngs(paths)
     data = P.load_sweep(folder)
     fig = P.metrics_figure(data)
     assert fig is not None
     # present, non-empty metrics only, in SWEEP_METRICS order
-    assert [ax.get_xlabel() for ax in fig.axes] == ["iae", "ise", "control_energy", "peak_abs_u", "reach_time"]
+    assert [ax.get_xlabel() for ax in fig.axes] == ["iae", "ise", "control_energy", "peak_abs_u", "reach_time [s]"]
     assert fig.axes[2].get_xscale() == "log"  # control_energy spans 4 decades
     vals, empty = data.numbers("reach_time")
     assert vals.size + empty == 54  # the ok runs

@@ -316,6 +316,12 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
     )
     sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default: results/<name>/sweep_<scenario>)")
     sw.add_argument(
+        "--plot",
+        action="store_true",
+        help="also draw PNG figures into OUT/figures: histograms, statuses, each metric against each varied "
+        "variable by verdict (smcgen plot; default: none)",
+    )
+    sw.add_argument(
         "--runs",
         metavar="FILE",
         help="JSON list of runs (keys: x0, overrides, disturbance_amplitude, "
@@ -541,7 +547,13 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         force=a.force,
     )
     out = Path(a.out) if a.out else Path("results") / art.name / res.scenario
-    write_results(res, out, extra={"spec": str(a.spec), "artifacts": str(art.folder)})
+    from .rules import plant_units
+
+    units = plant_units(art.manifest["spec"]["plant"]) or {}  # [plant] units: summary.json and the printout
+    extra: dict[str, Any] = {"spec": str(a.spec), "artifacts": str(art.folder)}
+    if units:
+        extra["units"] = units
+    write_results(res, out, extra=extra)
     s = res.summary()
     print(
         f"{art.name} / {res.scenario}: law {res.law}, engine {res.engine} ({res.backend}), "
@@ -553,7 +565,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     )
     # a tracking run: the error x_N - x_r(t_N) is what says how well it tracked (CONTRACT.md 5.2)
     label, final = ("final error", s["final_error"]) if res.x_ref is not None else ("final state", s["final_state"])
-    fs = ", ".join(f"{n} = {_quantity(v)}" for n, v in zip(res.states, final, strict=False))
+    fs = ", ".join(
+        f"{n} = {_quantity(v, units.get(n, ''), none='nan')}" for n, v in zip(res.states, final, strict=False)
+    )
     print(f"  {label} {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
     print(f"  verdict {s['verdict']}: {s['verdict_reason']}")
     print(f"results: {out}")
@@ -575,10 +589,12 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _quantity(v: Any, unit: str = "") -> str:
-    """A printed number to the digits that carry meaning (4 significant: 0.2171, not 0.21710000000000002)."""
+def _quantity(v: Any, unit: str = "", none: str | None = None) -> str:
+    """A printed number to the digits that carry meaning (4 significant: 0.2171, not 0.21710000000000002).
+
+    None prints as ``none`` (``nan`` without a unit, or ``none`` given)."""
     if v is None:
-        return "none" if unit else "nan"
+        return none if none is not None else "none" if unit else "nan"
     text = f"{float(v):.4g}"
     return f"{text} {unit}" if unit else text
 

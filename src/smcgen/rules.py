@@ -73,6 +73,7 @@ __all__ = [
     "number",
     "plant_scales",
     "plant_substeps",
+    "plant_units",
     "scenario_values",
 ]
 
@@ -619,6 +620,46 @@ def plant_scales(raw_plant: dict[str, Any], n: int) -> tuple[float, ...] | None:
     if "scales" not in raw_plant:
         return None
     return tuple(float(v) for v in positive_vector(raw_plant["scales"], "plant.scales", n))
+
+
+#: the longest unit string ``[plant] units`` accepts (a plot label, not a paragraph)
+MAX_UNIT = 32
+
+
+def plant_units(raw_plant: Mapping[str, Any], names: Sequence[str] | None = None) -> dict[str, str] | None:
+    """``[plant] units``: a table of unit strings by name, e.g. ``{ th = "rad", om = "rad/s", V = "V" }``.
+
+    Optional and partial: any of the plant's states, inputs, disturbances and parameters (``names``, the spec's
+    order; None: the names are not checked) may be given a unit; a unit is a non-empty string of at most
+    :data:`MAX_UNIT` printable characters.  Carried to summary.json, sweep.json, the plots and ``analyze``; never
+    into the CSV headers (CONTRACT.md section 4) or the generated code.  None where not given.
+    """
+    if "units" not in raw_plant:
+        return None
+    table = raw_plant["units"]
+    if not isinstance(table, Mapping):
+        raise SpecError(
+            f'plant.units: expected a table of unit strings by name (e.g. {{ x = "m", u = "N" }}), found '
+            f"{kind(table)} {show(table)}"
+        )
+    out: dict[str, str] = {}
+    for key, unit in table.items():
+        where = f"plant.units.{key}"
+        if names is not None and key not in names:
+            close = difflib.get_close_matches(str(key), list(names), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise SpecError(
+                f"{where}: not a name of the plant{hint}; expected one of its states, inputs, disturbances or "
+                f"parameters {list(names)}"
+            )
+        if not isinstance(unit, str):
+            raise SpecError(f'{where}: expected a unit string such as "rad/s", found {kind(unit)} {show(unit)}')
+        if not unit.strip() or len(unit) > MAX_UNIT or not unit.isprintable():
+            raise SpecError(
+                f"{where}: expected a non-empty unit of at most {MAX_UNIT} printable characters, found {show(unit)}"
+            )
+        out[str(key)] = unit.strip()
+    return out
 
 
 def _settle_values(raw: Any, w: str, n: int, t_final: float) -> SettleValues:

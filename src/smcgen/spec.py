@@ -240,7 +240,7 @@ def _plant(raw: Any) -> Plant:
     _check_keys(
         raw,
         "plant",
-        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales"},
+        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales", "units"},
         {"states", "inputs", "disturbances", "dynamics"},
     )
     states = _names(raw["states"], "plant.states")
@@ -285,6 +285,7 @@ def _plant(raw: Any) -> Plant:
                     f"{where}: expected names used once in the plant, found {v!r}, already used in {seen[v]}"
                 )
             seen[v] = where
+    rules.plant_units(raw, tuple(seen))  # validated here; read from the manifest's spec where results are written
     dyn = raw["dynamics"]
     if not isinstance(dyn, list) or not all(isinstance(d, str) for d in dyn):
         raise SpecError(f"plant.dynamics: expected a list of {n} expression strings, found {_show(dyn)}")

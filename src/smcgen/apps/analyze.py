@@ -67,11 +67,16 @@ def analyze(
     import control as ct
 
     from smcgen.control import closed_loop_iosys
+    from smcgen.rules import plant_units
 
     rv = art.resolve(law, scenario, overrides)
     sc = rv.scenario
+    units = plant_units(art.manifest["spec"]["plant"]) or {}  # [plant] units, where the spec gives them
+    names = list(art.manifest["states"])
+    # s_j has the unit of x2_j (s = C1 x1 + x2, (4)); G(s) maps s_j to x1_i
     m, n = art.m, art.n
     r = n - m
+    s_units = [units.get(v) for v in names[r:]]
     blocks = art.numpy_function("blocks")
     A11, A12, _ = blocks(np.asarray(sc.x0, float), rv.p)
     F = np.asarray(rv.values["F"], float).reshape(m, r)
@@ -139,16 +144,24 @@ def analyze(
                 below = np.flatnonzero(mag[i, j] < dc[i, j] / math.sqrt(2))
                 bw.append(float(w[below[0]]) if below.size and dc[i, j] > 0 else math.nan)
         bode = {"dc_gain": dc.tolist(), "bandwidth_rad_s": bw}
+        if units:  # the unit of each DC gain: x1_i per s_j
+            bode["dc_gain_units"] = [
+                [f"{units[names[i]]} per {s_units[j]}" if names[i] in units and s_units[j] else None for j in range(m)]
+                for i in range(r)
+            ]
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
-        names = list(art.manifest["states"])
+
+        def with_unit(name: str, unit: str | None) -> str:
+            return f"{name} [{unit}]" if unit else name
+
         for i in range(r):
             for j in range(m):
-                lbl = f"s{j + 1} -> {names[i]}"
+                lbl = f"{with_unit(f's{j + 1}', s_units[j])} -> {with_unit(names[i], units.get(names[i]))}"
                 ax[0].semilogx(w, 20 * np.log10(np.maximum(mag[i, j], 1e-300)), label=lbl)
                 ax[1].semilogx(w, np.degrees(np.unwrap(np.angle(data[i, j]))), label=lbl)
         ax[0].set_ylabel("|G| [dB]")
@@ -171,6 +184,7 @@ def analyze(
         "closed_loop_linearisation": loop,
         "equivalent_loop_bode": bode,
         "noise_left_out": sc.noise is not None,
+        **({"units": units} if units else {}),
     }
     atomic_write(out / "analyze.json", json.dumps(json_safe(report), indent=1, allow_nan=False) + "\n")
     atomic_write(out / "analyze.md", _markdown(report))
@@ -207,6 +221,11 @@ def _markdown(rep: dict[str, Any]) -> str:
             f"{_g(p['natural_frequency_rad_s'])} | {_g(p['damping'])} |"
         )
     loop = rep["closed_loop_linearisation"]
+
+    def unit(state: str) -> str:
+        u = (rep.get("units") or {}).get(state)
+        return f" [{u}]" if u else ""
+
     lines += [
         "",
         f"## The sampled closed loop linearised at the origin (dt = {loop['dt']:g} s)",
@@ -221,9 +240,19 @@ def _markdown(rep: dict[str, Any]) -> str:
         z, c = md["z"], md["continuous_equivalent"]
         ce = "-" if c is None else f"{_g(c['re'])} {'+' if c['im'] >= 0 else '-'} {_g(abs(c['im']))}j"
         lines.append(f"| {_g(z['re'])} {'+' if z['im'] >= 0 else '-'} {_g(abs(z['im']))}j | {_g(md['abs'])} | {ce} | "
-                     f"{md['kind']} | {md['state']} |")  # fmt: skip
+                     f"{md['kind']} | {md['state']}{unit(md['state'])} |")  # fmt: skip
     bode = rep["equivalent_loop_bode"]
     if bode:
         lines += ["", "## The equivalent loop s -> x1 (bode.png)", "",
                   f"Bandwidth (-3 dB) [rad/s]: {', '.join(_g(b) for b in bode['bandwidth_rad_s'])}.", ""]  # fmt: skip
+        if "dc_gain_units" in bode:
+            gains = [
+                f"{_g(g)}" + (f" {u}" if u else "")
+                for row, urow in zip(bode["dc_gain"], bode["dc_gain_units"], strict=True)
+                for g, u in zip(row, urow, strict=True)
+            ]
+            lines += [f"DC gain: {', '.join(gains)}.", ""]
+    units = rep.get("units") or {}
+    if units:
+        lines += ["Units ([plant] units): " + ", ".join(f"{k} [{v}]" for k, v in units.items()) + ".", ""]
     return "\n".join(lines) + "\n"

@@ -10,8 +10,9 @@ copied from any machine.
   after reach_time), ``gain.png`` (vhat with switch_time marked, mode as a step trace),
   ``inputs.png`` (applied u per input and, where the ``ucmd*`` columns exist, commanded; with a
   panel of the last samples, drawn as the zero-order hold they are).
-* :func:`plot_sweep` -- ``sweep_metrics.png`` (a histogram per metric of runs.csv) and
-  ``sweep_status.png`` (runs by status).
+* :func:`plot_sweep` -- ``sweep_metrics.png`` (a histogram per metric of runs.csv),
+  ``sweep_status.png`` (runs by status) and, per varied variable, ``sweep_vs_<variable>.png`` (each
+  metric against it, a marker per verdict).
 * :func:`plot` -- either, by what the folder holds.
 
 The ``*_figure`` functions return :class:`matplotlib.figure.Figure` objects (for notebooks and
@@ -77,10 +78,13 @@ __all__ = [
     "plot_result",
     "plot_sweep",
     "result_figures",
+    "scatter_figure",
     "sliding_figure",
     "states_figure",
     "status_figure",
     "sweep_figures",
+    "unit_of",
+    "varied_columns",
 ]
 
 log = logging.getLogger(__name__)
@@ -533,16 +537,22 @@ def states_figure(data: ResultData) -> Figure:
             if i == 0:  # one legend: the panels' y labels name the states
                 ax.legend(["state", "reference ref_<state>"], loc="upper right", fontsize=8)
         _settle_band(ax, data, i, name)
-        ax.set_ylabel(name)
+        ax.set_ylabel(_labelled(name, _units(data).get(name)))
         ax.grid(True, alpha=0.3)
         if i + cols >= n:  # the last panel of its column
-            ax.set_xlabel("t")
+            ax.set_xlabel("t [s]")
         else:
             ax.tick_params(labelbottom=False)
     _tlim(axes[0], data.t)
     verdict = data.summary.get("verdict")
     _title(fig, data, f"states ({n})" + (f", verdict {verdict}" if isinstance(verdict, str) else ""))
     return fig
+
+
+def _units(data: ResultData) -> dict[str, str]:
+    """``[plant] units`` as summary.json records them (empty where the spec gives none)."""
+    u = data.summary.get("units")
+    return {str(k): str(v) for k, v in u.items()} if isinstance(u, dict) else {}
 
 
 def _settle_band(ax: Axes, data: ResultData, i: int, name: str) -> None:
@@ -639,7 +649,7 @@ def sliding_figure(data: ResultData) -> Figure:
             ax.set_title("whole run", fontsize=9)
         if j == m - 1:
             for a in (first, ax, zoom):
-                a.set_xlabel("t")
+                a.set_xlabel("t [s]")
     what = "sliding variables s and sigma, " + (
         f"epsilon = {eps:g}" if eps is not None else f"no epsilon band ({data.epsilon_source})"
     )
@@ -685,7 +695,7 @@ def gain_figure(data: ResultData) -> Figure:
             a.grid(True, alpha=0.3)
         ax.tick_params(labelbottom=False)
         _tlim(ax, t[w])
-        md.set_xlabel("t")
+        md.set_xlabel("t [s]")
         if col == 0:
             ax.set_ylabel("vhat")
             md.set_ylabel("mode")
@@ -717,7 +727,7 @@ def inputs_figure(data: ResultData) -> Figure:
             zoom.plot(t[tail], data.ucmd[tail, j], drawstyle="steps-post", **_COMMANDED)
         _trace(ax, t, data.u[:, j], _APPLIED, full_px, label=uname + (" (applied)" if data.ucmd is not None else ""))
         zoom.plot(t[tail], data.u[tail, j], drawstyle="steps-post", **_APPLIED)
-        ax.set_ylabel(uname)
+        ax.set_ylabel(_labelled(uname, _units(data).get(uname)))
         ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncols=2, fontsize=8, frameon=False, borderaxespad=0.2)
         _tlim(ax, t)
         _tlim(zoom, t[tail])
@@ -725,8 +735,8 @@ def inputs_figure(data: ResultData) -> Figure:
         for a in (ax, zoom):
             a.grid(True, alpha=0.3)
         if j == m - 1:
-            ax.set_xlabel("t")
-            zoom.set_xlabel("t")
+            ax.set_xlabel("t [s]")
+            zoom.set_xlabel("t [s]")
     peak = data.summary.get("peak_abs_u")
     extra = f", peak |u| = {peak:.4g}" if isinstance(peak, (int, float)) else ""
     _title(fig, data, f"control input ({m}){extra}")
@@ -779,13 +789,170 @@ def metrics_figure(data: SweepData, metrics: Sequence[str] = SWEEP_METRICS) -> F
         med = float(np.median(vals))
         ax.axvline(med, color="k", ls="--", lw=1.0, label=f"median {med:.4g}")
         ax.legend(loc="upper right", fontsize=8)
-        ax.set_xlabel(name)
+        ax.set_xlabel(_labelled(name, unit_of(name, *_sweep_names(data))))
         ax.set_ylabel("runs")
         ax.grid(True, alpha=0.3)
         note = f", {empty} without a value" if empty else ""
         ax.set_title(f"{name}: n = {vals.size}{note}\nmin {lo:.4g}, max {hi:.4g}", fontsize=9)
     which = "runs with status ok" if "status" in data.columns else "all runs"
     fig.suptitle(f"{_sweep_label(data)}: metrics of {data.runs} runs ({which})", fontsize=11)
+    return fig
+
+
+# runs.csv columns that are results of a run, not its inputs (the rest, but run and noise_seed, are inputs)
+_RESULT_COLUMNS = frozenset(SWEEP_METRICS) | {"status", "verdict", "failed_at", "guard_events", "guard_episodes",
+                                              "scenario", "law", "run", "noise_seed"}  # fmt: skip
+_RESULT_PREFIXES = ("final_state_", "final_error_")
+#: how each verdict (CONTRACT.md 5.9) is drawn in the scatter figures
+_VERDICT_STYLE: dict[str, dict[str, Any]] = {
+    "settled": {"color": "C2", "marker": "o"},
+    "not settled": {"color": "C1", "marker": "^"},
+    "diverged": {"color": "C3", "marker": "x"},
+    "failed": {"color": "k", "marker": "s"},
+}
+#: units of the metrics that do not depend on the plant's
+_METRIC_UNITS = {"reach_time": "s", "switch_time": "s", "saturated_fraction": "share of samples"}
+
+
+def _sweep_names(data: SweepData) -> tuple[dict[str, str], list[str], list[str]]:
+    """``[plant] units``, the states and the inputs as sweep.json records them (the states from the
+    ``final_state_<state>`` columns of runs.csv where it does not)."""
+    sm = data.summary
+    u, st, inp = sm.get("units"), sm.get("states"), sm.get("inputs")
+    units = {str(k): str(v) for k, v in u.items()} if isinstance(u, dict) else {}
+    states = [str(v) for v in st] if isinstance(st, list) else [
+        c[len("final_state_") :] for c in data.columns if c.startswith("final_state_")]  # fmt: skip
+    inputs = [str(v) for v in inp] if isinstance(inp, list) else []
+    return units, states, inputs
+
+
+def varied_columns(data: SweepData) -> list[str]:
+    """The inputs of the runs that vary: columns of runs.csv that are not results (nor ``run``, ``noise_seed``),
+    with at least two distinct finite values, in the table's order."""
+    out = []
+    for name, col in data.columns.items():
+        if name in _RESULT_COLUMNS or name.startswith(_RESULT_PREFIXES):
+            continue
+        vals = np.array([_float(v) for v in col], float)
+        vals = vals[np.isfinite(vals)]
+        if vals.size and np.unique(vals).size >= 2:
+            out.append(name)
+    return out
+
+
+def _common(units: dict[str, str], names: Sequence[str]) -> str | None:
+    """The unit all of ``names`` share, None where one has none or they differ."""
+    got = {units.get(n) for n in names}
+    return next(iter(got)) if len(got) == 1 and None not in got else None
+
+
+def unit_of(column: str, units: dict[str, str], states: Sequence[str], inputs: Sequence[str]) -> str | None:
+    """The unit of a runs.csv column from ``[plant] units`` (sweep.json ``units``), None where none is known.
+
+    Inputs: ``x0_<state>``, ``true_plant.<p>``, ``plant.<p>`` or a bare parameter name, ``scenario.u_max_<i>``
+    and ``scenario.du_max_<i>`` (the input's unit, per sample for du_max), ``scenario.dt``, ``scenario.t_final``,
+    ``scenario.actuator_tau_<i>`` (s), ``scenario.delay`` (samples), ``disturbance_amplitude`` and
+    ``disturbance_frequency`` (factors of the scenario's). Metrics: reach and switch times (s), iae and ise (the
+    states' common unit times s, squared for ise), the input metrics (the inputs' common unit),
+    max_abs_sigma_after_switch (the unit of x2, the last m states), ``final_state_<state>``, ``final_error_<state>``.
+    """
+    if column in _METRIC_UNITS:
+        return _METRIC_UNITS[column]
+    if column.startswith("disturbance_"):
+        return "factor"
+    if column in ("scenario.dt", "scenario.t_final") or column.startswith("scenario.actuator_tau"):
+        return "s"
+    if column == "scenario.delay":
+        return "samples"
+    for prefix in ("x0_", *_RESULT_PREFIXES):
+        if column.startswith(prefix) and column[len(prefix) :] in states:
+            return units.get(column[len(prefix) :])
+    for prefix in ("scenario.u_max_", "scenario.du_max_"):
+        rest = column[len(prefix) :]
+        if column.startswith(prefix) and rest.isdigit() and 1 <= int(rest) <= len(inputs):
+            u = units.get(inputs[int(rest) - 1])
+            return None if u is None else u + (" per sample" if "du_max" in prefix else "")
+    for prefix in ("true_plant.", "plant.", ""):
+        if column.startswith(prefix) and column[len(prefix) :] in units and column[len(prefix) :] not in states:
+            return units[column[len(prefix) :]]
+    xs, us = _common(units, states), _common(units, inputs) if inputs else None
+    x2 = _common(units, states[len(states) - len(inputs) :]) if inputs else None
+    return {
+        "iae": None if xs is None else f"{xs}·s",
+        "ise": None if xs is None else f"{_squared(xs)}·s",
+        "control_energy": None if us is None else f"{_squared(us)}·s",
+        "control_total_variation": us,
+        "peak_abs_u": us,
+        "max_abs_sigma_after_switch": x2,
+    }.get(column)
+
+
+def _squared(unit: str) -> str:
+    """``N`` -> ``N²``, ``rad/s`` -> ``(rad/s)²``."""
+    return f"{unit}²" if unit.isalnum() else f"({unit})²"
+
+
+def _labelled(column: str, unit: str | None) -> str:
+    return f"{column} [{unit}]" if unit else column
+
+
+def _file_stem(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in name)
+
+
+def scatter_figure(data: SweepData, variable: str, metrics: Sequence[str] = SWEEP_METRICS) -> Figure | None:
+    """Each metric (and each state's final value) against one varied input of the runs, a marker per verdict.
+
+    Runs without a finite value of the metric or the variable are left out (a panel says how many). Axes are
+    labelled with the column names and the units of ``[plant] units`` where known (:func:`unit_of`). The y
+    axis is logarithmic where a metric is positive and spans more than two decades. None where no metric has
+    a value.
+    """
+    units, states, inputs = _sweep_names(data)
+    per_state = [c for c in data.columns if c.startswith("final_error_")] or [
+        c for c in data.columns if c.startswith("final_state_")
+    ]
+    names = [k for k in (*metrics, *per_state) if k in data.columns]
+    xv = np.array([_float(v) for v in data.columns.get(variable, [])], float)
+    verdicts = data.columns.get("verdict")
+    status = data.columns.get("status")
+    if verdicts is not None:
+        kinds = [v or (_status_class(status[i]) if status else "") for i, v in enumerate(verdicts)]
+    else:
+        kinds = [("settled" if s == "ok" else _status_class(s)) if status else "" for s in (status or [""] * len(xv))]
+    panels = []
+    for name in names:
+        yv = np.array([_float(v) for v in data.columns[name]], float)
+        good = np.isfinite(xv) & np.isfinite(yv)
+        if good.any():
+            panels.append((name, yv, good))
+    if not panels:
+        return None
+    rows, cols = -(-len(panels) // 3), min(3, len(panels))
+    fig = _new_figure(WIDTH if cols > 1 else 6.0, 0.9 + 2.8 * rows)
+    xlabel = _labelled(variable, unit_of(variable, units, states, inputs))
+    order = [*_VERDICT_STYLE, *sorted(set(kinds) - set(_VERDICT_STYLE))]
+    for i, (name, yv, good) in enumerate(panels):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        for kind in order:
+            sel = good & np.array([k == kind for k in kinds], bool)
+            if not sel.any():
+                continue
+            style = _VERDICT_STYLE.get(kind, {"color": "C7", "marker": "."})
+            ax.scatter(xv[sel], yv[sel], s=14, alpha=0.7, linewidths=0.8, label=f"{kind or 'no verdict'} ({sel.sum()})",
+                       rasterized=bool(sel.sum() > 2000), **style)  # fmt: skip
+        vals = yv[good]
+        if vals.min() > 0 and vals.max() / vals.min() > 100:
+            ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(_labelled(name, unit_of(name, units, states, inputs)))
+        ax.grid(True, alpha=0.3)
+        left = int((~good).sum())
+        ax.set_title(f"{name}" + (f" ({left} runs without a value)" if left else ""), fontsize=9)
+        if i == 0:
+            ax.legend(loc="best", fontsize=8, title="verdict" if verdicts is not None else "status",
+                      title_fontsize=8)  # fmt: skip
+    fig.suptitle(f"{_sweep_label(data)}: the metrics of {data.runs} runs against {xlabel}", fontsize=11)
     return fig
 
 
@@ -835,6 +1002,10 @@ def sweep_figures(data: SweepData) -> dict[str, Figure]:
     fig = status_figure(data)
     if fig is not None:
         out["sweep_status"] = fig
+    for variable in varied_columns(data):  # each metric against each varied input
+        fig = scatter_figure(data, variable)
+        if fig is not None:
+            out[f"sweep_vs_{_file_stem(variable)}"] = fig
     return out
 
 
@@ -888,7 +1059,8 @@ def plot_result(result_dir: str | os.PathLike[str], out_dir: str | os.PathLike[s
 def plot_sweep(sweep_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> list[Path]:
     """PNG figures of a ``smcgen sweep`` folder (default ``SWEEP_DIR/figures``); returns their paths.
 
-    ``sweep_metrics.png`` (a histogram per metric), ``sweep_status.png`` (runs by status).
+    ``sweep_metrics.png`` (a histogram per metric), ``sweep_status.png`` (runs by status), and per varied input
+    of the runs ``sweep_vs_<variable>.png`` (:func:`scatter_figure`).
 
     Metrics absent from runs.csv or empty in every run are skipped. Errors as :func:`plot_result`.
     """

@@ -894,6 +894,9 @@ def run_cli(a: Any) -> int:
     else:
         runs, columns, total = runs_in, _columns(runs_in, DEFAULT_METRICS, states), len(runs_in)
     law = a.law or art.manifest["law"]
+    from smcgen.rules import plant_units
+
+    units = plant_units(art.manifest["spec"]["plant"])
     out = Path(a.out) if a.out else Path("results") / art.name / f"sweep_{scen['name']}"
     check_output_dir(out)
     workers = _capped(a.workers)
@@ -937,6 +940,10 @@ def run_cli(a: Any) -> int:
                 "workers": workers,
                 "wall_s": wall,
                 "runs_per_s": n / wall if wall > 0 else None,
+                # the names (and [plant] units, where the spec gives them) the figures label their axes with
+                "states": list(states),
+                "inputs": list(art.manifest["inputs"]),
+                **({"units": units} if units else {}),
                 "monte_carlo": None
                 if a.runs
                 else {
@@ -972,6 +979,11 @@ def run_cli(a: Any) -> int:
         counted = sorted(writer.verdicts, key=lambda v: order.index(v) if v in order else len(order))
         print("  verdicts: " + ", ".join(f"{writer.verdicts[v]} {v}" for v in counted))
     print(f"results: {out}", file=sys.stdout)
+    if getattr(a, "plot", False) and n:
+        from .plot import plot_sweep
+
+        figures = plot_sweep(out)
+        print(f"figures: {figures[0].parent if figures else out} ({len(figures)} PNG)")
     if c["ok"] == 0 and c["failed"]:
         print(
             f"smcgen: error: no run of the sweep ended ok ({c['failed']} failed, {c['refused']} refused); "
