@@ -89,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
         "(recorded in the manifest; default: refuse, exit 1)",
     )
 
+    _add_progress(g)
+
     v = sub.add_parser(
         "verify",
         help="run every check of the derivation on SPEC",
@@ -108,6 +110,8 @@ def _parser() -> argparse.ArgumentParser:
         help="also check the artifacts in DIR (their provenance, compiled library and manifest functions) "
         "against the design (CONTRACT.md 5.6; default: the design's own functions only, in memory)",
     )
+
+    _add_progress(v)
 
     s = sub.add_parser(
         "simulate",
@@ -163,6 +167,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="B",
         help="stop, marked failed (exit 3), when a state leaves [-B, B] (default: 1e8)",
     )
+    _add_progress(s)
 
     pl = sub.add_parser(
         "plot",
@@ -482,14 +487,19 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 def _cmd_verify(a: argparse.Namespace) -> int:
     from .design import derive
+    from .progress import task
     from .provenance import verify_all
     from .spec import load_spec
     from .verify import format_table
 
-    design = derive(load_spec(a.spec))
-    if a.artifacts is not None and not Path(a.artifacts).is_dir():
-        raise _usage(f"--artifacts: expected an artifact folder, found no folder {a.artifacts}")
-    checks = verify_all(design, a.artifacts)
+    spec = load_spec(a.spec)
+    with task(f"verifying {spec.name}", 2) as step:  # on stderr, where asked; stdout keeps the table or the JSON
+        step("deriving")
+        design = derive(spec)
+        if a.artifacts is not None and not Path(a.artifacts).is_dir():
+            raise _usage(f"--artifacts: expected an artifact folder, found no folder {a.artifacts}")
+        step("checks" + (f" and the artifacts in {a.artifacts}" if a.artifacts else ""))
+        checks = verify_all(design, a.artifacts)
     ok = all(c.passed for c in checks)
     if a.json:  # exactly the object of CONTRACT.md section 4 (extra keys inside each check)
         obj = {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "checks": [c.as_dict() for c in checks]}
@@ -680,6 +690,41 @@ class _StderrHandler(logging.Handler):
         print(f"smcgen: {record.getMessage()}", file=sys.stderr)
 
 
+def _add_progress(p: argparse.ArgumentParser) -> None:
+    """``--progress`` / ``--no-progress`` of the commands that may derive and compile (smcgen.progress)."""
+    grp = p.add_mutually_exclusive_group()
+    grp.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_const",
+        const=True,
+        help="show progress on stderr while deriving, checking and compiling, also where stderr is not a terminal "
+        "(default: shown where stderr is a terminal)",
+    )
+    grp.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_const",
+        const=False,
+        help="never show progress (default: shown where stderr is a terminal)",
+    )
+
+
+def _configure_progress(args: argparse.Namespace) -> None:
+    """Progress bars on stderr (smcgen.progress): as asked, else where stderr is a terminal; never on stdout."""
+    from . import progress
+
+    want = getattr(args, "progress", None)
+    if getattr(args, "no_progress", False):  # sweep and tune: their own bars, and no progress where asked
+        want = False
+    if want is None:
+        try:
+            want = sys.stderr.isatty()
+        except (AttributeError, ValueError):
+            want = False
+    progress.configure(bool(want))
+
+
 def _setup_output() -> None:
     """The library logs to the ``smcgen`` logger and warns through :mod:`warnings`; the CLI shows both on stderr."""
     logger = logging.getLogger("smcgen")
@@ -712,6 +757,7 @@ def _handle_sigterm() -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _setup_output()
+    _configure_progress(args)
     previous = _handle_sigterm()
     try:
         return _dispatch(args)

@@ -72,33 +72,40 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         return folder
     from .codegen import render_artifacts
     from .design import derive
+    from .progress import task
     from .verify import run_checks
     from .verify.artifacts import code_checks, emitted_checks, gates_generation
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")  # every warning of the derivation seen here, then given on
-        design = derive(spec)
-        # the design's checks, then its generated functions against an independent evaluation (issue 10)
-        checks = run_checks(design) + code_checks(design)
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
-    failed = [c for c in checks if not c.passed and gates_generation(c)]
-    if failed and not force:
-        lines = "; ".join(f"{c.name} {c.equation}: {c.detail}" for c in failed)
-        raise VerificationError(
-            f"{spec.name}: the design fails {len(failed)} check(s) that gate generation (design assumptions, "
-            f"identities of the derivation, the generated code), nothing written: {lines} "
-            "(use --force to emit anyway; the manifest will say so)"
-        )
-    produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
-    # the C about to be written, compiled and checked like `verify --artifacts` (issue 26): not only the
-    # functions in memory; its outcome gates the write but is not in the manifest (sealed with the C's hash)
-    emitted = [c for c in emitted_checks(design, produced, manifest) if not c.passed]
-    if emitted and not force:
-        lines = "; ".join(f"{c.name}: {c.detail}" for c in emitted)
-        raise VerificationError(
-            f"{spec.name}: the emitted C fails {len(emitted)} code check(s), nothing written: {lines}"
-        )
+    with task(f"generating {spec.name}", 4) as step:  # on stderr, where asked (smcgen.progress)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")  # every warning of the derivation seen here, then given on
+            step("deriving")
+            design = derive(spec)
+            # the design's checks, then its generated functions against an independent evaluation (issue 10)
+            step("design checks")
+            checks = run_checks(design)
+            step("the generated functions against an independent evaluation")
+            checks += code_checks(design)
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+        failed = [c for c in checks if not c.passed and gates_generation(c)]
+        if failed and not force:
+            lines = "; ".join(f"{c.name} {c.equation}: {c.detail}" for c in failed)
+            raise VerificationError(
+                f"{spec.name}: the design fails {len(failed)} check(s) that gate generation (design assumptions, "
+                f"identities of the derivation, the generated code), nothing written: {lines} "
+                "(use --force to emit anyway; the manifest will say so)"
+            )
+        step("rendering, compiling and checking the C")
+        produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
+        # the C about to be written, compiled and checked like `verify --artifacts` (issue 26): not only the
+        # functions in memory; its outcome gates the write but is not in the manifest (sealed with the C's hash)
+        emitted = [c for c in emitted_checks(design, produced, manifest) if not c.passed]
+        if emitted and not force:
+            lines = "; ".join(f"{c.name}: {c.detail}" for c in emitted)
+            raise VerificationError(
+                f"{spec.name}: the emitted C fails {len(emitted)} code check(s), nothing written: {lines}"
+            )
     write_rendered(produced, manifest, folder)
     if emitted:
         warnings.warn(

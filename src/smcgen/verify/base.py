@@ -160,8 +160,14 @@ def run_checks(d: Design, *, assumptions_only: bool = False) -> list[Check]:
     """Run every registered check (or only the design assumptions)."""
     # sampled checks meet NaN/Inf on purpose (a disturbance outside its domain, a singular
     # design) and report it in their result; NumPy's floating-point warnings add nothing
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        out = [_run_one(fn, d) for fn in CHECKS if fn.__name__ not in LISTED or LISTED[fn.__name__](d)]
+    from ..progress import task
+
+    todo = [fn for fn in CHECKS if fn.__name__ not in LISTED or LISTED[fn.__name__](d)]
+    out = []
+    with task("checks", len(todo)) as step, np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for fn in todo:
+            step(fn.__name__)  # on stderr where asked (smcgen.progress): the symbolic checks take seconds
+            out.append(_run_one(fn, d))
     return [c for c in out if c.assumption] if assumptions_only else out
 
 

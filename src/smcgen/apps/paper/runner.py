@@ -232,18 +232,19 @@ class Store:
             bar.update(1)
 
     def sweep(self, runs: Iterable[Run], bar: tqdm) -> None:
-        """The runs not yet run, through the sweep machinery (a process pool); metrics only."""
+        """The runs not yet run, through the sweep machinery (a process pool); metrics only.
+
+        One step of the progress bar: the pool returns the metrics all at once, and how many runs the claims'
+        conditions read is known only after the matching, so counting them would move the bar's total."""
         todo = [r for r in _unique(runs) if r.key not in self.metrics]
-        if not todo:
-            return
-        bar.total = (bar.total or 0) + len(todo)
-        bar.set_postfix_str(f"sweep: {len(todo)} runs", refresh=True)
-        t0 = time.perf_counter()
-        self.metrics.update(run_many(self.art, todo))
-        self.sim_wall += time.perf_counter() - t0
-        self.runs.update({r.key: r for r in todo})
-        self.swept += len(todo)
-        bar.update(len(todo))
+        if todo:
+            bar.set_postfix_str(f"sweep: {len(todo)} runs", refresh=True)
+            t0 = time.perf_counter()
+            self.metrics.update(run_many(self.art, todo))
+            self.sim_wall += time.perf_counter() - t0
+            self.runs.update({r.key: r for r in todo})
+            self.swept += len(todo)
+        bar.update(1)
 
     def m(self, run: Run) -> dict[str, Any]:
         return self.metrics[run.key]
@@ -272,7 +273,14 @@ def _matches(store: Store, ctx: Context, bar: tqdm) -> list[Match]:
                 return float(store.run_one(_run("nominal", law, **ov))[measure])
 
             out.append(match_effort(measure_of, gains, float(prop[measure]), law=law, measure=measure, bracket=bracket))
+            bar.update(1)  # one step per matched law and measure (its bisection's runs are not counted)
     return out
+
+
+def _steps(runs: int, ctx: Context, figures: int) -> int:
+    """The progress bar's total, known before the first run: the plan's runs, one step per matched law and
+    measure, the claims' sweep, verification, audit, the tables (2), the figures and the robustness study."""
+    return runs + len(baselines(ctx)) * len(EFFORT_MEASURES) + 1 + 4 + figures + 1
 
 
 # -- tables -------------------------------------------------------------------------------------------
@@ -630,11 +638,12 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
         )
         keep = {r.key for pair in FIGURE_RUNS.values() for r in pair}
         store = Store(art)
+        ctx = _context(art, design, source)
         with tqdm(
-            total=len(runs) + len(FIGURES) + 4, desc="smcgen paper", unit="step", disable=not progress, file=sys.stderr
-        ) as bar:
+            total=_steps(len(runs), ctx, len(FIGURES)), desc="smcgen paper", unit="step", disable=not progress,
+            file=sys.stderr,
+        ) as bar:  # fmt: skip
             store.run_all(runs, keep, bar)
-            ctx = _context(art, design, source)
             matches = _matches(store, ctx, bar)
             conds = conditions(ctx, matches)
             store.sweep(claim_runs(store.lookup, ctx, conds) + fair_runs(ctx, matches), bar)
@@ -660,7 +669,9 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
                 bar.set_postfix_str(stem, refresh=False)
                 write_figure(stem, stage, data)
                 bar.update(1)
+            bar.set_postfix_str("robustness", refresh=False)
             write_robustness(stage, art)  # CONTRACT.md 5.8/5.9: where the design stops settling (docs/robustness.md)
+            bar.update(1)
         # the plan's runs must run; a condition's run that fails is a finding, reported in results.md
         failed = {r.key: store.metrics[r.key]["status"] for r in runs if store.metrics[r.key]["status"] != "ok"}
         meta: dict[str, Any] = {
