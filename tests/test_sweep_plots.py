@@ -99,3 +99,21 @@ def test_sweep_cli_plot_writes_the_scatter(paper_artifacts, tmp_path):
     assert "figures: " in out.stdout
     sw = json.loads((tmp_path / "sw" / "sweep.json").read_text())
     assert sw["states"] == ["x", "y", "z"] and sw["inputs"] == ["u"] and "units" not in sw
+
+
+def test_sweep_columns_are_named_as_the_spec_names():
+    """Entries of per-input and per-disturbance vectors are named by the spec's inputs and disturbances."""
+    from smcgen.apps.sweep import _columns, _row
+
+    names = {"inputs": ["V", "I"], "disturbances": ["w1", "w2"]}
+    run = {"x0": [0.1, 0.2, 0.3, 0.4], "overrides": {"scenario.u_max": [5.0, 6.0], "gamma": [0.1, 0.2], "mu": 3},
+           "disturbance_amplitude": [1.1, 0.9]}  # fmt: skip
+    states = ["th", "om", "a", "b"]
+    cols = _columns([run], ["iae", "final_state"], states, names)
+    assert cols == ["x0_th", "x0_om", "x0_a", "x0_b", "scenario.u_max_V", "scenario.u_max_I", "gamma_1", "gamma_2",
+                    "mu", "disturbance_amplitude_w1", "disturbance_amplitude_w2", "iae", "final_state_th",
+                    "final_state_om", "final_state_a", "final_state_b"]  # fmt: skip
+    assert _row(run, {"run": 0, "iae": 1.0}, states, names)["scenario.u_max_I"] == 6.0
+    # without the names (the Python API as before): numbered from 1
+    assert "scenario.u_max_2" in _columns([run], ["iae"], states)
+    assert P.unit_of("scenario.u_max_I", {"I": "A"}, states, names["inputs"]) == "A"

@@ -849,12 +849,13 @@ def _common(units: dict[str, str], names: Sequence[str]) -> str | None:
 def unit_of(column: str, units: dict[str, str], states: Sequence[str], inputs: Sequence[str]) -> str | None:
     """The unit of a runs.csv column from ``[plant] units`` (sweep.json ``units``), None where none is known.
 
-    Inputs: ``x0_<state>``, ``true_plant.<p>``, ``plant.<p>`` or a bare parameter name, ``scenario.u_max_<i>``
-    and ``scenario.du_max_<i>`` (the input's unit, per sample for du_max), ``scenario.dt``, ``scenario.t_final``,
-    ``scenario.actuator_tau_<i>`` (s), ``scenario.delay`` (samples), ``disturbance_amplitude`` and
-    ``disturbance_frequency`` (factors of the scenario's). Metrics: reach and switch times (s), iae and ise (the
-    states' common unit times s, squared for ise), the input metrics (the inputs' common unit),
-    max_abs_sigma_after_switch (the unit of x2, the last m states), ``final_state_<state>``, ``final_error_<state>``.
+    Inputs: ``x0_<state>``, ``true_plant.<p>``, ``plant.<p>`` or a bare parameter name, ``scenario.u_max_<input>``
+    and ``scenario.du_max_<input>`` (or numbered from 1: the input's unit, per sample for du_max), ``scenario.dt``,
+    ``scenario.t_final``, ``scenario.actuator_tau_<input>`` (s), ``scenario.delay`` (samples),
+    ``disturbance_amplitude`` and ``disturbance_frequency`` (factors of the scenario's). Metrics: reach and
+    switch times (s), iae and ise (the states' common unit times s, squared for ise), the input metrics (the
+    inputs' common unit), max_abs_sigma_after_switch (the unit of x2, the last m states), ``final_state_<state>``,
+    ``final_error_<state>``.
     """
     if column in _METRIC_UNITS:
         return _METRIC_UNITS[column]
@@ -869,8 +870,8 @@ def unit_of(column: str, units: dict[str, str], states: Sequence[str], inputs: S
             return units.get(column[len(prefix) :])
     for prefix in ("scenario.u_max_", "scenario.du_max_"):
         rest = column[len(prefix) :]
-        if column.startswith(prefix) and rest.isdigit() and 1 <= int(rest) <= len(inputs):
-            u = units.get(inputs[int(rest) - 1])
+        if column.startswith(prefix) and (rest in inputs or (rest.isdigit() and 1 <= int(rest) <= len(inputs))):
+            u = units.get(rest if rest in inputs else inputs[int(rest) - 1])
             return None if u is None else u + (" per sample" if "du_max" in prefix else "")
     for prefix in ("true_plant.", "plant.", ""):
         if column.startswith(prefix) and column[len(prefix) :] in units and column[len(prefix) :] not in states:

@@ -621,10 +621,32 @@ MEDIAN_SAMPLE = 1 << 20
 _PER_STATE = ("final_state", "final_error")
 
 
-def _row(run: dict[str, Any], res: dict[str, Any], states: Sequence[str]) -> dict[str, Any]:
-    row: dict[str, Any] = {"run": res["run"]}
+#: override keys whose values are one number per input (CONTRACT.md 5.3, 5.8): their columns are named by the inputs
+_PER_INPUT = ("scenario.u_max", "scenario.du_max", "scenario.actuator_tau")
+#: run keys with one number per disturbance
+_PER_DISTURBANCE = ("disturbance_amplitude", "disturbance_frequency")
+
+
+def _inputs_of(run: dict[str, Any], states: Sequence[str], names: dict[str, Sequence[str]]) -> dict[str, Any]:
+    """The columns of a run's inputs, vectors' entries named as the spec names them where it does (``x0_<state>``,
+    ``scenario.u_max_<input>``, ``disturbance_amplitude_<disturbance>``), else numbered from 1."""
+    out: dict[str, Any] = {}
     for k, v in run.items():
-        row.update(_flat("", v) if k == "overrides" else _flat(k, v, states if k == "x0" else None))
+        if k == "overrides":
+            for key, val in v.items():
+                labels = names.get("inputs") if key in _PER_INPUT else states if key == "scenario.x0" else None
+                out.update(_flat(key, val, labels))
+        else:
+            labels = states if k == "x0" else names.get("disturbances") if k in _PER_DISTURBANCE else None
+            out.update(_flat(k, v, labels))
+    return out
+
+
+def _row(
+    run: dict[str, Any], res: dict[str, Any], states: Sequence[str], names: dict[str, Sequence[str]] | None = None
+) -> dict[str, Any]:
+    row: dict[str, Any] = {"run": res["run"]}
+    row.update(_inputs_of(run, states, names or {}))
     for k, v in res.items():
         if k not in ("run", "result"):
             row.update(_flat(k, v, states if k in _PER_STATE else None))
@@ -643,11 +665,15 @@ class SweepWriter:
     naming the file.
     """
 
-    def __init__(self, out: str | Path, columns: Sequence[str], states: Sequence[str]) -> None:
+    def __init__(
+        self, out: str | Path, columns: Sequence[str], states: Sequence[str],
+        names: dict[str, Sequence[str]] | None = None,
+    ) -> None:  # fmt: skip
         import tempfile
 
         self.out = Path(out)
         self.states = list(states)
+        self.names = dict(names or {})  # the spec's inputs and disturbances, for the columns of vectors
         self.header = ["run", *(c for c in columns if c != "run")]
         self.rows = 0
         self.counts = {"ok": 0, "refused": 0, "failed": 0}
@@ -675,7 +701,7 @@ class SweepWriter:
             raise SmcgenIOError(f"cannot write {self.path}: {exc.strerror or exc}") from None
 
     def add(self, run: dict[str, Any], res: dict[str, Any]) -> None:
-        row = _row(run, res, self.states)
+        row = _row(run, res, self.states, self.names)
         extra = [k for k, v in row.items() if k not in self._csv.fieldnames and v is not None]
         if extra:
             self._discard()
@@ -759,12 +785,14 @@ class SweepWriter:
             os.unlink(self.tmp)
 
 
-def _columns(runs: Iterable[dict[str, Any]], metrics: Sequence[str], states: Sequence[str]) -> list[str]:
+def _columns(
+    runs: Iterable[dict[str, Any]], metrics: Sequence[str], states: Sequence[str],
+    names: dict[str, Sequence[str]] | None = None,
+) -> list[str]:  # fmt: skip
     """The columns of runs.csv: the runs' inputs (in order of appearance), then the metrics."""
     cols: dict[str, None] = {}
     for run in runs:
-        for k, v in run.items():
-            cols.update(dict.fromkeys(_flat("", v) if k == "overrides" else _flat(k, v, states if k == "x0" else None)))
+        cols.update(dict.fromkeys(_inputs_of(run, states, names or {})))
     for k in metrics:
         if k in _PER_STATE:
             cols.update(dict.fromkeys(f"{k}_{s}" for s in states))
@@ -779,13 +807,17 @@ def write_sweep(
     results: Sequence[dict[str, Any]],
     states: Sequence[str],
     extra: dict[str, Any] | None = None,
+    names: dict[str, Sequence[str]] | None = None,
 ) -> Path:
-    """``runs.csv`` (a row per run: its inputs and metrics) and ``sweep.json`` (what was run, aggregates)."""
-    rows = [_row(run, res, states) for run, res in zip(runs, results, strict=True)]
+    """``runs.csv`` (a row per run: its inputs and metrics) and ``sweep.json`` (what was run, aggregates).
+
+    ``names``: the spec's ``inputs`` and ``disturbances``, naming the columns of per-input and per-disturbance
+    vectors (numbered from 1 without)."""
+    rows = [_row(run, res, states, names) for run, res in zip(runs, results, strict=True)]
     header: dict[str, None] = {}
     for row in rows:
         header.update(dict.fromkeys(row))
-    writer = SweepWriter(out, list(header), states)
+    writer = SweepWriter(out, list(header), states, names)
     try:
         for run, res in zip(runs, results, strict=True):
             writer.add(run, res)
@@ -863,6 +895,10 @@ def run_cli(a: Any) -> int:
     art = resolve_artifacts(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)
     states = art.manifest["states"]
+    names: dict[str, Sequence[str]] = {
+        "inputs": list(art.manifest["inputs"]),
+        "disturbances": list(art.manifest["disturbances"]),
+    }
     runs: Iterable[dict[str, Any]]
     if runs_in is None:
         runs = iter_monte_carlo_runs(
@@ -889,10 +925,10 @@ def run_cli(a: Any) -> int:
                 noise_seeds=a.noise_seeds,
             )
         )
-        columns = _columns([first], DEFAULT_METRICS, states)
+        columns = _columns([first], DEFAULT_METRICS, states, names)
         total = a.samples
     else:
-        runs, columns, total = runs_in, _columns(runs_in, DEFAULT_METRICS, states), len(runs_in)
+        runs, columns, total = runs_in, _columns(runs_in, DEFAULT_METRICS, states, names), len(runs_in)
     law = a.law or art.manifest["law"]
     from smcgen.rules import plant_units
 
@@ -900,7 +936,7 @@ def run_cli(a: Any) -> int:
     out = Path(a.out) if a.out else Path("results") / art.name / f"sweep_{scen['name']}"
     check_output_dir(out)
     workers = _capped(a.workers)
-    writer = SweepWriter(out, columns, states)
+    writer = SweepWriter(out, columns, states, names)
     old = signal.signal(signal.SIGTERM, _on_sigterm) if threading.current_thread() is threading.main_thread() else None
     t0 = time.perf_counter()
     runs_iter = iter(runs)
