@@ -5,6 +5,8 @@ the first-order actuator as ``smcgen simulate`` does, to the 1e-12 of tests/test
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from conftest import needs_cc
 from smcgen.apps.export import export_controller
 from smcgen.simulator import simulate
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 pytestmark = needs_cc
 P = "plasma_torch_adaptive"
 #: the paper plant with c and a changed, two samples of delay and a 5 ms actuator, 1.5 s
@@ -68,6 +71,34 @@ def test_host_closed_loop_carries_the_true_plant(paper_artifacts, tmp_path, over
         paper_artifacts, "nominal", "adaptive", overrides={"scenario.t_final": overrides["scenario.t_final"]}
     )
     assert np.max(np.abs(sim.x - model.x)) > 1e-6
+
+
+def test_host_closed_loop_matches_the_independent_implementation(paper_artifacts, tmp_path):
+    """The exported controller with the harness's true plant, delay and actuator against tests/independent.py
+    (CONTRACT.md 5.8 written out by hand in NumPy): the first 200 samples to 1e-7, the run (up to a decision of
+    the controller within 1e-9 of flipping) to 1e-6, as tests/test_true_plant.py holds simulate to it."""
+    import math
+
+    from independent import simulate_true_plant
+    from plants import CASES
+
+    _, X, U = _host(paper_artifacts, tmp_path, MISMATCH)
+
+    def rhs(x, u, w, a=6.0, b=3.0, c=0.3):
+        X_, Y, Z = x
+        return np.array([Y, Z, a * X_ - b * Y - Z - c * X_ * Y - X_**3 + u[0] + w[0]])
+
+    case = CASES["plasma_torch"]
+    scen = dict(case.scenarios["nominal"], t_final=MISMATCH["scenario.t_final"])
+    ref = simulate_true_plant(case.plant, case.ctrl, scen, rhs, 2, np.array([0.005]), "adaptive")
+    assert ref["status"] == "ok" and math.isfinite(float(np.abs(X).max()))
+    scale = np.maximum(np.abs(ref["x"]), 1e-3).max()
+    np.testing.assert_allclose(X[:200], ref["x"][:200], rtol=1e-7, atol=1e-7 * scale)
+    np.testing.assert_allclose(U[:200], ref["u"][:200], rtol=1e-7, atol=1e-7 * max(1.0, np.abs(ref["u"]).max()))
+    close = np.flatnonzero(ref["margin"] < 1e-9)
+    stop = int(close[0]) if close.size else len(ref["t"])
+    assert stop > 200
+    np.testing.assert_allclose(X[:stop], ref["x"][:stop], rtol=1e-6, atol=1e-6 * scale)
 
 
 def test_export_without_the_keys_records_no_plant(paper_artifacts, tmp_path):
