@@ -31,6 +31,10 @@ and their BSD license):
     with output interval dt reproduces ``trajectory.csv`` row by row.  With a reference (5.2) the
     step's ``ref = [x_r(t_k), d/dt x2r(t_k)]`` comes from the scenario's generated reference function
     at t_k = k dt, as in the simulator.
+    With the plant that is not the model (CONTRACT.md 5.8: ``true_plant``, ``delay``, ``actuator_tau``) it is
+    the simulator's step of that structure: the plant's rhs at the true parameter vector (the parameters
+    ``true_plant.<name>``, after the others), the delay line and the actuator state in the step's controller
+    state, the time constants as the parameters ``scenario.actuator_tau[i]``; the delay is compiled structure.
 
 No FMU state serialisation, no directional derivatives (capability flags false; those functions
 return fmi2Error).  Instances are allocated with the master's ``allocateMemory``; the controller
