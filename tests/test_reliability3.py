@@ -105,12 +105,12 @@ def test_sigterm_ends_the_command_cleanly(tmp_path) -> None:
     assert not list(tmp_path.rglob("*.tmp"))
 
 
-def test_export_refuses_a_closed_loop_it_would_simulate_as_the_model(tmp_path) -> None:
-    """The export's closed loop (example main, closed-loop FMU) does not carry CONTRACT 5.8 yet: refused, not wrong."""
-    import pytest
+def test_export_of_a_scenario_with_a_plant_that_is_not_the_model(tmp_path) -> None:
+    """The export carries CONTRACT 5.8 (it refused it before): the controller is the model's, unchanged, and
+    export.json says which plant the closed loops simulate (tests/test_export_true_plant.py checks them)."""
+    import json
 
     from smcgen.apps.export import export_controller as export
-    from smcgen.errors import SpecError
     from smcgen.pipeline import generate
     from smcgen.provenance import open_artifacts
 
@@ -120,6 +120,10 @@ def test_export_refuses_a_closed_loop_it_would_simulate_as_the_model(tmp_path) -
     spec = tmp_path / "spec.toml"
     spec.write_text(text)
     art = open_artifacts(generate(spec, tmp_path / "art", quiet=True))
-    with pytest.raises(SpecError, match=r"--scenario lagged: has delay \(CONTRACT.md 5.8"):
-        export(art, tmp_path / "out", scenario="lagged")
-    assert not (tmp_path / "out").exists()
+    lagged = export(art, tmp_path / "out", scenario="lagged")
+    nominal = export(art, tmp_path / "nominal", scenario="nominal")
+    rec = json.loads((lagged / "export.json").read_text())
+    assert rec["plant"] == {"true_plant": {}, "delay": 2, "actuator_tau": None}
+    assert "plant" not in json.loads((nominal / "export.json").read_text())
+    name = "plasma_torch_adaptive_casadi.c"
+    assert (lagged / name).read_bytes() == (nominal / name).read_bytes()  # the same controller

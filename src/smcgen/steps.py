@@ -43,6 +43,8 @@ __all__ = [
     "initial_state",
     "limit_vector",
     "log_fields",
+    "rk4",
+    "rk4_actuated",
     "sources",
     "step_function",
     "structure_of",
@@ -310,6 +312,11 @@ def _rk4_actuated(
     k3 = f(xa + h / 2 * k2, wh)
     k4 = f(xa + h * k3, w1)
     return xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+#: the RK4 steps as the steps write them, for the plant models of ``smcgen export``'s closed loops
+rk4 = _rk4
+rk4_actuated = _rk4_actuated
 
 
 def sources(man: Manifest, st: Structure) -> list[str]:

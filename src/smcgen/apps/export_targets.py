@@ -562,7 +562,7 @@ def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
     """
     import casadi as ca
 
-    from smcgen.steps import _rk4, _rk4_actuated
+    from smcgen.steps import rk4, rk4_actuated
 
     n, m = man.n, man.m
     rhs = man.deserialize(f"{man.name}_rhs")
@@ -580,9 +580,9 @@ def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
     for j in range(K):
         w0, wh, w1 = (w[(2 * j + c) * m : (2 * j + c + 1) * m] for c in range(3))
         if actuator:
-            xk = _rk4_actuated(rhs, xk, u, w0, wh, w1, p, h, tau, n)
+            xk = rk4_actuated(rhs, xk, u, w0, wh, w1, p, h, tau, n)
         else:  # section 3, step 4, as smcgen.steps writes it
-            xk = _rk4(rhs, xk, u, w0, wh, w1, p, h)
+            xk = rk4(rhs, xk, u, w0, wh, w1, p, h)
     if actuator:
         return ca.Function(f"{man.name}_plant_K{K}_act", [x, u, w, p, dt, tau], [xk],
                            ["xa", "v", "w", "p", "dt", "tau"], ["xa_next"])  # fmt: skip
