@@ -89,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
         "(recorded in the manifest; default: refuse, exit 1)",
     )
 
+    _add_progress(g)
+
     v = sub.add_parser(
         "verify",
         help="run every check of the derivation on SPEC",
@@ -108,6 +110,8 @@ def _parser() -> argparse.ArgumentParser:
         help="also check the artifacts in DIR (their provenance, compiled library and manifest functions) "
         "against the design (CONTRACT.md 5.6; default: the design's own functions only, in memory)",
     )
+
+    _add_progress(v)
 
     s = sub.add_parser(
         "simulate",
@@ -163,6 +167,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="B",
         help="stop, marked failed (exit 3), when a state leaves [-B, B] (default: 1e8)",
     )
+    _add_progress(s)
 
     pl = sub.add_parser(
         "plot",
@@ -315,6 +320,12 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
         help="artifact folder, used if current (default: generated/<name> if current, else the cache)",
     )
     sw.add_argument("-o", dest="out", metavar="OUT", help="result folder (default: results/<name>/sweep_<scenario>)")
+    sw.add_argument(
+        "--plot",
+        action="store_true",
+        help="also draw PNG figures into OUT/figures: histograms, statuses, each metric against each varied "
+        "variable by verdict (smcgen plot; default: none)",
+    )
     sw.add_argument(
         "--runs",
         metavar="FILE",
@@ -476,14 +487,19 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 def _cmd_verify(a: argparse.Namespace) -> int:
     from .design import derive
+    from .progress import task
     from .provenance import verify_all
     from .spec import load_spec
     from .verify import format_table
 
-    design = derive(load_spec(a.spec))
-    if a.artifacts is not None and not Path(a.artifacts).is_dir():
-        raise _usage(f"--artifacts: expected an artifact folder, found no folder {a.artifacts}")
-    checks = verify_all(design, a.artifacts)
+    spec = load_spec(a.spec)
+    with task(f"verifying {spec.name}", 2) as step:  # on stderr, where asked; stdout keeps the table or the JSON
+        step("deriving")
+        design = derive(spec)
+        if a.artifacts is not None and not Path(a.artifacts).is_dir():
+            raise _usage(f"--artifacts: expected an artifact folder, found no folder {a.artifacts}")
+        step("checks" + (f" and the artifacts in {a.artifacts}" if a.artifacts else ""))
+        checks = verify_all(design, a.artifacts)
     ok = all(c.passed for c in checks)
     if a.json:  # exactly the object of CONTRACT.md section 4 (extra keys inside each check)
         obj = {"P": design.lyap.P.tolist(), "Q": design.lyap.Q.tolist(), "checks": [c.as_dict() for c in checks]}
@@ -541,7 +557,13 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         force=a.force,
     )
     out = Path(a.out) if a.out else Path("results") / art.name / res.scenario
-    write_results(res, out, extra={"spec": str(a.spec), "artifacts": str(art.folder)})
+    from .rules import plant_units
+
+    units = plant_units(art.manifest["spec"]["plant"]) or {}  # [plant] units: summary.json and the printout
+    extra: dict[str, Any] = {"spec": str(a.spec), "artifacts": str(art.folder)}
+    if units:
+        extra["units"] = units
+    write_results(res, out, extra=extra)
     s = res.summary()
     print(
         f"{art.name} / {res.scenario}: law {res.law}, engine {res.engine} ({res.backend}), "
@@ -553,7 +575,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     )
     # a tracking run: the error x_N - x_r(t_N) is what says how well it tracked (CONTRACT.md 5.2)
     label, final = ("final error", s["final_error"]) if res.x_ref is not None else ("final state", s["final_state"])
-    fs = ", ".join(f"{n} = {_quantity(v)}" for n, v in zip(res.states, final, strict=False))
+    fs = ", ".join(
+        f"{n} = {_quantity(v, units.get(n, ''), none='nan')}" for n, v in zip(res.states, final, strict=False)
+    )
     print(f"  {label} {fs}; wall {res.wall_s_per_run * 1e3:.1f} ms per run")
     print(f"  verdict {s['verdict']}: {s['verdict_reason']}")
     print(f"results: {out}")
@@ -575,10 +599,12 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _quantity(v: Any, unit: str = "") -> str:
-    """A printed number to the digits that carry meaning (4 significant: 0.2171, not 0.21710000000000002)."""
+def _quantity(v: Any, unit: str = "", none: str | None = None) -> str:
+    """A printed number to the digits that carry meaning (4 significant: 0.2171, not 0.21710000000000002).
+
+    None prints as ``none`` (``nan`` without a unit, or ``none`` given)."""
     if v is None:
-        return "none" if unit else "nan"
+        return none if none is not None else "none" if unit else "nan"
     text = f"{float(v):.4g}"
     return f"{text} {unit}" if unit else text
 
@@ -664,6 +690,41 @@ class _StderrHandler(logging.Handler):
         print(f"smcgen: {record.getMessage()}", file=sys.stderr)
 
 
+def _add_progress(p: argparse.ArgumentParser) -> None:
+    """``--progress`` / ``--no-progress`` of the commands that may derive and compile (smcgen.progress)."""
+    grp = p.add_mutually_exclusive_group()
+    grp.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_const",
+        const=True,
+        help="show progress on stderr while deriving, checking and compiling, also where stderr is not a terminal "
+        "(default: shown where stderr is a terminal)",
+    )
+    grp.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_const",
+        const=False,
+        help="never show progress (default: shown where stderr is a terminal)",
+    )
+
+
+def _configure_progress(args: argparse.Namespace) -> None:
+    """Progress bars on stderr (smcgen.progress): as asked, else where stderr is a terminal; never on stdout."""
+    from . import progress
+
+    want = getattr(args, "progress", None)
+    if getattr(args, "no_progress", False):  # sweep and tune: their own bars, and no progress where asked
+        want = False
+    if want is None:
+        try:
+            want = sys.stderr.isatty()
+        except (AttributeError, ValueError):
+            want = False
+    progress.configure(bool(want))
+
+
 def _setup_output() -> None:
     """The library logs to the ``smcgen`` logger and warns through :mod:`warnings`; the CLI shows both on stderr."""
     logger = logging.getLogger("smcgen")
@@ -696,6 +757,7 @@ def _handle_sigterm() -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _setup_output()
+    _configure_progress(args)
     previous = _handle_sigterm()
     try:
         return _dispatch(args)
