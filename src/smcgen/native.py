@@ -24,6 +24,7 @@ import ctypes
 import itertools
 import sys
 import threading
+from importlib import resources
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -42,75 +43,16 @@ NATIVE_VERSION = "5"
 #: an input
 CODED = ("switching", "guard")
 
+
+def _template(name: str) -> str:
+    """A C template of the fused engine (``smcgen/templates/NAME``), as the engine compiles it: without the file's
+    first line (its comment), after a newline."""
+    text = (resources.files("smcgen") / "templates" / name).read_text(encoding="utf-8")
+    return "\n" + text.split("\n", 1)[1]
+
+
 #: what both C loops share: the work arrays of CasADi's calling convention, and w(t) of one time
-_SMC_W = r"""
-/* CasADi's generated functions take work arrays; MX functions also use arg and res beyond their inputs */
-typedef struct {
-    const casadi_real **arg;
-    casadi_real **res;
-    casadi_int *iw;
-    casadi_real *w;
-} smc_work;
-
-static void smc_work_close(smc_work *wk) {
-    free(wk->arg);
-    free(wk->res);
-    free(wk->iw);
-    free(wk->w);
-}
-
-/* work arrays large enough for nfun functions of these sizes, and for n_arg inputs and n_res outputs */
-static int smc_work_open(smc_work *wk, const casadi_int *sz, int nfun, casadi_int n_arg, casadi_int n_res) {
-    casadi_int s[4] = {n_arg, n_res, 0, 0};
-    int f, i;
-    for (f = 0; f < nfun; ++f)
-        for (i = 0; i < 4; ++i)
-            if (sz[4 * f + i] > s[i]) s[i] = sz[4 * f + i];
-    wk->arg = (const casadi_real **)malloc(sizeof(casadi_real *) * s[0]);
-    wk->res = (casadi_real **)malloc(sizeof(casadi_real *) * s[1]);
-    wk->iw = s[2] ? (casadi_int *)malloc(sizeof(casadi_int) * s[2]) : 0;
-    wk->w = s[3] ? (casadi_real *)malloc(sizeof(casadi_real) * s[3]) : 0;
-    if (!wk->arg || !wk->res || (s[2] && !wk->iw) || (s[3] && !wk->w)) {
-        smc_work_close(wk);
-        return 1;
-    }
-    return 0;
-}
-
-/* 1 where every amplitude and frequency factor is 1 (then one call of w per time) */
-static int smc_unit(const double *amp, const double *freq) {
-    int i;
-    for (i = 0; i < SMC_M; ++i)
-        if (amp[i] != 1.0 || freq[i] != 1.0) return 0;
-    return 1;
-}
-
-/* amp_i * w(freq_i * t)_i, as the CasADi grid function computes it */
-static int smc_w(double t, const double *theta, const double *amp, const double *freq, int unit, double *out,
-                 smc_work *wk) {
-    const casadi_real **arg = wk->arg;
-    casadi_real **res = wk->res;
-    double tmp[SMC_M];
-    int i;
-    arg[1] = theta;
-    if (unit) {
-        arg[0] = &t;
-        res[0] = out;
-        for (i = 0; i < SMC_M; ++i) out[i] = 0.0;
-        return {wname}(arg, res, wk->iw, wk->w, 0);
-    }
-    for (i = 0; i < SMC_M; ++i) {
-        double ti = freq[i] * t;
-        int j;
-        for (j = 0; j < SMC_M; ++j) tmp[j] = 0.0;
-        arg[0] = &ti;
-        res[0] = tmp;
-        if ({wname}(arg, res, wk->iw, wk->w, 0)) return 1;
-        out[i] = amp[i] * tmp[i];
-    }
-    return 0;
-}
-"""
+_SMC_W = _template("smc_w.c")
 
 
 def _smc_w(fw: ca.Function) -> str:
@@ -121,62 +63,7 @@ def _smc_w(fw: ca.Function) -> str:
     return code
 
 
-_DRIVER = r"""
-#include <math.h>
-#include <stdlib.h>
-
-#define SMC_N {n}
-#define SMC_M {m}
-#define SMC_NC {nc}
-#define SMC_NLOG {nlog}
-#define SMC_NREF {nref}
-#define SMC_NLIM {nlim}
-
-{smc_w}
-
-long smcgen_horizon(const double *x0, const double *xc0, const double *p, const double *theta, const double *amp,
-                    const double *freq, const double *NZ, const double *REF, const double *LIM,
-                    double dt, long N, double bound, double *X, double *LOG) {{
-    casadi_int sz[8];
-    smc_work wk;
-    const casadi_real **arg;
-    casadi_real **res;
-    double xc[2][SMC_NC + 1], wb[2][SMC_M], zeros[SMC_N], kf;
-    int i;
-    long k, failed = -1;
-    {sample}_work(sz, sz + 1, sz + 2, sz + 3);
-    {wname}_work(sz + 4, sz + 5, sz + 6, sz + 7);
-    if (smc_work_open(&wk, sz, 2, 12, 4)) return -2;
-    arg = wk.arg;
-    res = wk.res;
-    for (i = 0; i < SMC_N; ++i) {{ X[i] = x0[i]; zeros[i] = 0.0; }}
-    for (i = 0; i < SMC_NC; ++i) xc[0][i] = xc0[i];
-    /* w(t_0); every later sample starts from the w its predecessor ended with (the same time) */
-    if (smc_w(0.0, theta, amp, freq, smc_unit(amp, freq), wb[0], &wk)) {{
-        failed = -3;
-        goto done;
-    }}
-    for (k = 0; k < N; ++k) {{
-        const double *x = X + SMC_N * k;
-        double *xn = X + SMC_N * (k + 1), *lg = LOG + SMC_NLOG * k;
-        int bad = 0;
-        kf = (double)k;
-        arg[0] = x; arg[1] = xc[k & 1]; arg[2] = p; arg[3] = theta; arg[4] = amp; arg[5] = freq;
-        arg[6] = wb[k & 1]; arg[7] = &kf; arg[8] = &dt; arg[9] = NZ ? NZ + (long)SMC_N * k : zeros;
-        i = 10;
-        if (SMC_NREF) arg[i++] = REF + (long)SMC_NREF * k;
-        if (SMC_NLIM) arg[i++] = LIM;
-        res[0] = xn; res[1] = xc[(k + 1) & 1]; res[2] = lg; res[3] = wb[(k + 1) & 1];
-        if ({sample}(arg, res, wk.iw, wk.w, 0)) {{ failed = -3; goto done; }}
-        for (i = 0; i < SMC_NLOG; ++i) if (!isfinite(lg[i])) bad = 1;
-        for (i = 0; i < SMC_N; ++i) if (!(fabs(xn[i]) <= bound)) bad = 1;
-        if (bad) {{ failed = k; break; }}
-    }}
-done:
-    smc_work_close(&wk);
-    return failed;
-}}
-"""
+_DRIVER = _template("horizon.c")
 
 
 def sample_function(
@@ -236,32 +123,7 @@ def sample_function(
                        [x_next, xc_next, log, stages[-1]], names, ["x_next", "xc_next", "log", "w_end"])  # fmt: skip
 
 
-_GRID = r"""
-#include <math.h>
-#include <stdlib.h>
-
-#define SMC_M {m}
-
-{smc_w}
-
-long smcgen_grid(const double *t, long L, const double *theta, const double *amp, const double *freq,
-                 double *out) {{
-    casadi_int sz[4];
-    smc_work wk;
-    int unit = smc_unit(amp, freq);
-    long l, failed = -1;
-    {wname}_work(sz, sz + 1, sz + 2, sz + 3);
-    if (smc_work_open(&wk, sz, 1, 2, 1)) return -2;
-    for (l = 0; l < L; ++l) {{
-        if (smc_w(t[l], theta, amp, freq, unit, out + (long)SMC_M * l, &wk)) {{
-            failed = -3;
-            break;
-        }}
-    }}
-    smc_work_close(&wk);
-    return failed;
-}}
-"""
+_GRID = _template("grid.c")
 
 
 class NativeGrid:
