@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -35,17 +35,23 @@ OMEGA_OFF = 1e-9
 
 __all__ = [
     "CLAIMS",
+    "CRITERIA",
+    "EFFORT_NAMES",
     "OMEGA_OFF",
     "TOLERANCE",
     "VERDICTS",
     "Claim",
     "Condition",
     "Context",
+    "Criterion",
     "NotEvaluated",
     "Study",
     "claim_runs",
     "conditions",
+    "criterion_conditions",
     "evaluate",
+    "flip_value",
+    "matched_bandwidth",
     "results_markdown",
 ]
 
@@ -89,6 +95,8 @@ class Context:
     plant_parameters: dict[str, float]
     x0: tuple[float, ...]
     v_max: float  # the v_max of the guard "saturate" condition
+    #: the cut-offs and metric choices of the verdicts (CRITERIA; absent: the spec's value)
+    criteria: dict[str, Any] = field(default_factory=dict)
 
 
 class NotEvaluated(Exception):
@@ -110,27 +118,133 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
+def _pc(v: Any) -> str:
+    return "—" if v is None else f"{100 * float(v):.3g}%"
+
+
 def _inf(v: Any) -> float:
     return math.inf if v is None else float(v)
 
 
-def _lower(a: Any, b: Any) -> bool:
-    """a is lower than b by more than TOLERANCE (None is +infinity: never settled, never reached)."""
+def _lower(a: Any, b: Any, tol: float = TOLERANCE) -> bool:
+    """a is lower than b by more than ``tol`` (relative; None is +infinity: never settled, never reached)."""
     fa, fb = _inf(a), _inf(b)
     if math.isinf(fa):
         return False
     if math.isinf(fb):
         return True
-    return fa < fb - TOLERANCE * abs(fb)
+    return fa < fb - tol * abs(fb)
 
 
-def _cmp(a: Any, b: Any) -> str:
-    """'<', '>' or '≈' (within TOLERANCE)."""
-    if _lower(a, b):
+def _cmp(a: Any, b: Any, tol: float = TOLERANCE) -> str:
+    """'<', '>' or '≈' (within ``tol``)."""
+    if _lower(a, b, tol):
         return "<"
-    if _lower(b, a):
+    if _lower(b, a, tol):
         return ">"
     return "≈"
+
+
+# -- the cut-offs and metrics of the verdicts (item 2 of issue 26) ------------------------------------------
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """A cut-off or a choice of metric that a verdict rests on: itself a condition of the claim.
+
+    Numeric cut-offs are tried at the ends of their ``sensible`` range, and the value at which the verdict
+    flips is searched over ``search`` (geometric where ``log``) and written into the evidence; a metric choice
+    is tried at each of its ``alternatives``.
+    """
+
+    name: str
+    value: Any
+    what: str  # what it is, for the labels and the variations table
+    sensible: tuple[Any, ...]
+    search: tuple[float, float] | None = None
+    log: bool = False
+    fmt: str = ".3g"
+
+    def label(self, v: Any) -> str:
+        return f"{self.what} = {v if isinstance(v, (str, list, tuple)) else format(float(v), self.fmt)}"
+
+
+CRITERIA: dict[str, Criterion] = {
+    c.name: c
+    for c in (
+        Criterion("margin", TOLERANCE, "tie margin of a comparison", (0.0, 0.05), (0.0, 1.0), fmt=".3g"),
+        Criterion(
+            "converge_fraction",
+            SETTLING_FRACTION,
+            "convergence band (share of the initial value)",
+            (0.01, 0.05),
+            (1e-6, 1.0),
+            log=True,
+        ),
+        Criterion("insensitive", INSENSITIVE, "insensitivity ratio (peak gain growth)", (1.1, 3.0), (1.0, 1e3), True),
+        Criterion(
+            "chatter_fraction",
+            0.01,
+            "chattering cut-off (share of samples with a sign change of u)",
+            (0.001, 0.1),
+            (1e-6, 1.0),
+            True,
+        ),
+        Criterion("cover", 0.95, "coverage cut-off (share of samples with v̂ ≥ |w|)", (0.9, 0.99), (0.0, 1.0)),
+        Criterion("robust_ratio", 2.0, "robustness ratio (abrupt against nominal)", (1.5, 5.0), (1.0, 1e3), True),
+        Criterion("rate_fraction", 1.0, "share of ρ the decay rate must reach", (0.5, 1.0), (1e-3, 1e3), True),
+        Criterion("reach_lag", 1.0, "samples of lag allowed after |σ(0)|/μ", (0.0, 2.0), (0.0, 100.0), fmt=".3g"),
+        Criterion("metric.fig2_fast", "settling_time", "metric of 'fast'", ("iae", "reach_time")),
+        Criterion("metric.fig2_accurate", "residual_x1", "metric of 'accurate'", ("iae", "ise")),
+        Criterion("metric.fig4", "time_to_zero", "metric of 'fast convergence rate'", ("time_to_epsilon", "mean_rate")),
+        Criterion(
+            "metric.fig6",
+            "all",
+            "metric of 'better input'",
+            ("peak_abs_u", "control_energy", "control_total_variation"),
+        ),
+        Criterion("metric.fig7", "all", "metric of 'faster and better'", ("iae", "residual_x1", "settling_time")),
+        # Q of (3) is not printed: the analytic claim of Theorem 1 is tried with other Q > 0 (P re-solved);
+        # None is the spec's Q, the alternatives are made for the design's dimension by conditions()
+        Criterion("Q", None, "Q of (3)", ()),
+    )
+}
+METRIC_NAMES = {
+    "settling_time": "settling time of x1",
+    "iae": "IAE",
+    "ise": "ISE",
+    "reach_time": "time to |σ| ≤ ε",
+    "residual_x1": "residual |x1|",
+    "time_to_zero": "time for σ to reach 0",
+    "time_to_epsilon": "time to |σ| ≤ ε",
+    "mean_rate": "mean rate |σ(0)|/t_0 (each surface's own units)",
+    "peak_abs_u": "peak |u|",
+    "control_energy": "∫u² dt",
+    "control_total_variation": "TV(u)",
+    "all": "all of them",
+}
+
+
+class _Seen(dict[str, Any]):
+    """The criteria of a Context, remembering which ones a claim's test reads."""
+
+    def __init__(self, base: dict[str, Any], seen: set[str]) -> None:
+        super().__init__(base)
+        self.seen = seen
+
+    def get(self, key: str, default: Any = None) -> Any:
+        self.seen.add(key)
+        return super().get(key, default)
+
+
+def _ch(c: Context, name: str) -> Any:
+    """The value of criterion ``name`` under ``c`` (the spec's: CRITERIA[name].value)."""
+    v = c.criteria.get(name, None)
+    return CRITERIA[name].value if v is None else v
+
+
+def _margin(c: Context) -> float:
+    return float(_ch(c, "margin"))
 
 
 # -- the claims ---------------------------------------------------------------------------------------------
@@ -140,7 +254,7 @@ Test = Callable[[Lookup, Context], tuple[bool, str]]
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim of section 4: what the paper says, how the verdict is decided, and the test."""
+    """One claim of the paper: where it is, what it says, how the verdict is decided, and the test."""
 
     id: str
     figure: str | None
@@ -154,40 +268,51 @@ def _band_x2(p: dict[str, Any], c: Context) -> float:
     return (c.mu + float(p["max_vhat"])) * float(p["dt"]) / 2
 
 
+def _band(p: dict[str, Any], c: Context) -> float:
+    """The convergence band: the criterion's share of |x1(0)| (settling_band is SETTLING_FRACTION |x1(0)|)."""
+    return float(p["settling_band"]) / SETTLING_FRACTION * float(_ch(c, "converge_fraction"))
+
+
 def _x1_converges(m: Lookup, c: Context) -> tuple[bool, str]:
     p = m("nominal", "adaptive")
-    ok = _inf(p["residual_x1"]) <= p["settling_band"]
+    band = _band(p, c)
+    ok = _inf(p["residual_x1"]) <= band
     return ok, (
         f"residual |x1| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_x1'])} {'≤' if ok else '>'} the "
-        f"{SETTLING_FRACTION:.0%} band {_f(p['settling_band'])}; x1 settles at {_t(p['settling_time'])}"
+        f"{float(_ch(c, 'converge_fraction')):.3g} |x1(0)| band {_f(band)}; x1 settles (2% band) at "
+        f"{_t(p['settling_time'])}"
     )
 
 
 def _z_converges(m: Lookup, c: Context) -> tuple[bool, str]:
     p = m("nominal", "adaptive")
-    ok = _inf(p["residual_x2"]) <= p["settling_band"]
+    band = _band(p, c)
+    ok = _inf(p["residual_x2"]) <= band
     return ok, (
         f"residual |z| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_x2'])} {'≤' if ok else '>'} the band "
-        f"{_f(p['settling_band'])}: z keeps the sampling oscillation of the sign law, of the order of "
+        f"{_f(band)}: z keeps the sampling oscillation of the sign law, of the order of "
         f"(μ + v̂) dt/2 = {_f(_band_x2(p, c))} at dt = {float(p['dt']):g} s"
     )
 
 
 def _faster(m: Lookup, c: Context) -> tuple[bool, str]:
     p, r = m("nominal", "adaptive"), m("nominal", "reference")
-    ok = _lower(p["settling_time"], r["settling_time"])
+    key = str(_ch(c, "metric.fig2_fast"))
+    ok = _lower(p[key], r[key], _margin(c))
+    val = _t if key.endswith("time") else _f
     return ok, (
-        f"x1 settles ({SETTLING_FRACTION:.0%} band) at {_t(p['settling_time'])} (proposed) vs "
-        f"{_t(r['settling_time'])} ([1])"
+        f"{METRIC_NAMES[key]} {val(p[key])} (proposed) vs {val(r[key])} ([1]); x1 settles (2% band) at "
+        f"{_t(p['settling_time'])} vs {_t(r['settling_time'])}, IAE {_f(p['iae'])} vs {_f(r['iae'])}"
     )
 
 
 def _more_accurate(m: Lookup, c: Context) -> tuple[bool, str]:
     p, r = m("nominal", "adaptive"), m("nominal", "reference")
-    ok = _lower(p["residual_x1"], r["residual_x1"])
+    key = str(_ch(c, "metric.fig2_accurate"))
+    ok = _lower(p[key], r[key], _margin(c))
     return ok, (
-        f"residual |x1| {_f(p['residual_x1'])} (proposed) vs {_f(r['residual_x1'])} ([1]); IAE "
-        f"{_f(p['iae'])} vs {_f(r['iae'])}"
+        f"{METRIC_NAMES[key]} {_f(p[key])} (proposed) vs {_f(r[key])} ([1]); residual |x1| "
+        f"{_f(p['residual_x1'])} vs {_f(r['residual_x1'])}, IAE {_f(p['iae'])} vs {_f(r['iae'])}"
     )
 
 
@@ -196,54 +321,127 @@ def _ts20(s0: float, c: Context) -> float:
     return float(s0 ** (1 - a / b) / (c.omega * (1 - a / b)))
 
 
-def _s_finite(scenario: str) -> Test:
+def _s_converges(scenario: str) -> Test:
     def test(m: Lookup, c: Context) -> tuple[bool, str]:
         p = m(scenario, "adaptive")
-        a, b = c.exponent
-        ts = _ts20(float(p["s0"]), c)
-        small = _inf(p["residual_s"]) <= SETTLING_FRACTION * float(p["s0"])
-        ok = small and ts > 0
+        frac = float(_ch(c, "converge_fraction"))
+        ok = _inf(p["residual_s"]) <= frac * float(p["s0"])
         return ok, (
-            f"residual |s| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_s'])} "
-            f"{'≤' if small else '>'} {SETTLING_FRACTION:.0%} of |s(0)| = {_f(p['s0'])}; (20) gives "
-            f"t_s − t_0 = s(0)^(1−a/b)/(ω(1−a/b)) = {ts:.3g} s"
-            + (
-                f": negative, because a/b = {a}/{b} > 1 makes s' = −ω s^(a/b) on σ = 0 converge only asymptotically"
-                if ts <= 0
-                else ""
-            )
+            f"residual |s| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_s'])} {'≤' if ok else '>'} "
+            f"{frac:.3g} |s(0)| = {_f(frac * float(p['s0']))} (|s(0)| = {_f(p['s0'])}); the finite time of (20) is "
+            "the analytic claim `eq20_finite_time`"
         )
 
     return test
 
 
+def _eq20(m: Lookup, c: Context) -> tuple[bool, str]:
+    p = m("nominal", "adaptive")
+    a, b = c.exponent
+    ts = _ts20(float(p["s0"]), c)
+    return ts > 0, (
+        f"(20) gives t_s − t_0 = s(0)^(1−a/b)/(ω(1−a/b)) = {ts:.3g} s with s(0) = {_f(p['s0'])}"
+        + (
+            f": negative for every s(0), because a/b = {a}/{b} > 1 makes 1 − a/b < 0; on σ = 0, s' = −ω s^(a/b) "
+            "converges only as t^(−b/(a−b)) (docs/paper_audit.md, item eq20)"
+            if ts <= 0
+            else ""
+        )
+    )
+
+
 def _sigma_faster(m: Lookup, c: Context) -> tuple[bool, str]:
     p, r = m("nominal", "adaptive"), m("nominal", "reference")
-    ok = _lower(p["sigma_zero_time"], r["sigma_zero_time"])
+    key = str(_ch(c, "metric.fig4"))
     rate_p = float(p["sigma0"]) / _inf(p["sigma_zero_time"])
     rate_r = float(r["sigma0"]) / _inf(r["sigma_zero_time"])
+    if key == "time_to_zero":
+        ok = _lower(p["sigma_zero_time"], r["sigma_zero_time"], _margin(c))
+    elif key == "time_to_epsilon":
+        ok = _lower(p["reach_time"], r["reach_time"], _margin(c))
+    else:  # a higher mean rate
+        ok = _lower(-rate_p, -rate_r, _margin(c)) if rate_r > 0 else rate_p > 0
     return ok, (
-        f"σ reaches 0 at {_t(p['sigma_zero_time'])} from |σ(0)| = {_f(p['sigma0'])} (proposed) vs σ_r at "
-        f"{_t(r['sigma_zero_time'])} from |σ_r(0)| = {_f(r['sigma0'])} ([1]), mean rates {rate_p:.3g} and "
-        f"{rate_r:.3g} per s in each surface's own units; |σ| ≤ ε at {_t(p['reach_time'])} vs "
+        f"by {METRIC_NAMES[key]}: σ reaches 0 at {_t(p['sigma_zero_time'])} from |σ(0)| = {_f(p['sigma0'])} "
+        f"(proposed) vs σ_r at {_t(r['sigma_zero_time'])} from |σ_r(0)| = {_f(r['sigma0'])} ([1]), mean rates "
+        f"{rate_p:.3g} and {rate_r:.3g} per s in each surface's own units; |σ| ≤ ε at {_t(p['reach_time'])} vs "
         f"{_t(r['reach_time'])}"
     )
 
 
+def _rho(c: Context, Q: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """ρ = λmin(Q)/λmax(P) of (11) and P of (3) for ``Q`` (default the spec's; P re-solved for another Q)."""
+    if Q is None:
+        Q, P = c.Q, c.P
+    else:
+        from scipy.linalg import solve_continuous_lyapunov
+
+        Acl = c.A11 - c.A12 @ c.F
+        P = solve_continuous_lyapunov(Acl.T, -Q)
+        P = (P + P.T) / 2
+    return float(np.min(np.linalg.eigvalsh(Q)) / np.max(np.linalg.eigvalsh(P))), P
+
+
+def _thm1_analytic(m: Lookup, c: Context) -> tuple[bool, str]:
+    q = _ch(c, "Q")
+    Q = np.asarray(c.Q if q is None else q, float)
+    rho, P = _rho(c, Q)
+    p_pd = bool(np.min(np.linalg.eigvalsh(P)) > 0)
+    worst = -math.inf
+    for g in np.linspace(0.0, 1.0, 21):  # phi from 0 to -gamma: the range (6) takes
+        phi = np.diag(-g * np.asarray(c.gamma, float).reshape(-1))
+        Acl = c.A11 + c.A12 @ (phi @ c.A12.T @ P - c.F)
+        M = Acl.T @ P + P @ Acl + rho * P
+        worst = max(worst, float(np.max(np.linalg.eigvalsh((M + M.T) / 2))))
+    scale = float(np.max(np.abs(np.linalg.eigvalsh(P)))) or 1.0
+    ok = p_pd and rho > 0 and worst <= 1e-9 * scale
+    return ok, (
+        f"for φ from 0 to −γ, max eig((8)ᵀP + P(8) + ρP) = {worst:.3g} ≤ 0 (numerically: ≤ {1e-9 * scale:.2g}) with "
+        f"ρ = λmin(Q)/λmax(P) = {rho:.4g}, P {'positive definite' if p_pd else 'NOT positive definite'} "
+        f"(Q = {np.round(Q, 6).tolist()}): V1 ≤ V1(0) e^(−ρt) on s = 0"
+    )
+
+
+def _thm1_simulated(m: Lookup, c: Context) -> tuple[bool, str]:
+    rho, _P = _rho(c)
+    frac = float(_ch(c, "rate_fraction"))
+    parts, ok = [], True
+    for s in ("nominal", "abrupt"):
+        p = m(s, "adaptive")
+        rate = p.get("v1_rate")
+        good = rate is not None and float(rate) >= frac * rho
+        ok = ok and good
+        parts.append(
+            f"{s}: V1 = x1ᵀPx1 falls at the mean rate {_f(rate)} per s from t = {_t(p.get('v1_decay_from'))} (σ = 0) "
+            f"to 1e-3 of its value there, {'≥' if good else '<'} {frac:.3g} ρ = {frac * rho:.4g}"
+        )
+    return ok, "; ".join(parts) + " (in the loop σ = 0, not s = 0: s = −ω∫s^(a/b) still drives x1)"
+
+
 def _reaching_bound(m: Lookup, c: Context) -> tuple[bool, str]:
     parts, ok = [], True
+    lag = float(_ch(c, "reach_lag"))
     for s in ("nominal", "abrupt"):
         p = m(s, "adaptive")
         bound = float(p["sigma0"]) / c.mu
         dt = float(p["dt"])
         t0 = p["sigma_zero_sample"]
-        good = t0 is not None and t0 <= bound + dt * (1 + 1e-9)
+        good = t0 is not None and t0 <= bound + lag * dt * (1 + 1e-9)
         ok = ok and good
         parts.append(
             f"{s}: σ reaches 0 at {_t(p['sigma_zero_time'])} (interpolated; the sample {_t(t0)}) against "
             f"|σ(0)|/μ = {_f(bound, '.4g')} s"
         )
-    return ok, "; ".join(parts) + " (the bound allows one sample of lag)"
+    return ok, "; ".join(parts) + f" (the bound allows {lag:g} sample(s) of lag)"
+
+
+def _reaches_epsilon(m: Lookup, c: Context) -> tuple[bool, str]:
+    parts, ok = [], True
+    for s in ("nominal", "noise", "abrupt", "noise_abrupt"):
+        p = m(s, "adaptive")
+        ok = ok and p["reach_time"] is not None
+        parts.append(f"{s}: |σ| ≤ ε at {_t(p['reach_time'])}")
+    return ok, "; ".join(parts)
 
 
 def _barrier_holds(scenarios: tuple[str, ...]) -> Test:
@@ -267,6 +465,38 @@ def _barrier_holds(scenarios: tuple[str, ...]) -> Test:
     return test
 
 
+def _estimates_bound(m: Lookup, c: Context) -> tuple[bool, str]:
+    cut = float(_ch(c, "cover"))
+    parts, ok = [], True
+    for s in ("nominal", "abrupt"):
+        p = m(s, "adaptive")
+        cov, covw = p.get("vhat_cover_fraction"), p.get("vhat_cover_fraction_window")
+        good = cov is not None and float(cov) >= cut
+        ok = ok and good
+        parts.append(
+            f"{s}: v̂ ≥ |w(t)| at {_pc(cov)} of the samples after t̄ = {_t(p.get('estimate_from'))} "
+            f"({'≥' if good else '<'} {_pc(cut)}), at {_pc(covw)} of those in {c.window[0]:g}–{c.window[1]:g} s, where "
+            f"max |w| = {_f(p.get('w_peak_in_window'))}, peak v̂ {_f(p['vhat_peak_in_window'])}, mean v̂ "
+            f"{_f(p.get('vhat_mean_over_w_window'))} max |w|"
+        )
+    return ok, "; ".join(parts)
+
+
+def _robust(m: Lookup, c: Context) -> tuple[bool, str]:
+    nom, ab = m("nominal", "adaptive"), m("abrupt", "adaptive")
+    lim = float(_ch(c, "robust_ratio"))
+    r_peak = _inf(ab["x1_peak_in_window"]) / float(nom["x1_peak_in_window"])
+    r_res = _inf(ab["residual_x1"]) / float(nom["residual_x1"])
+    ok = r_peak <= lim and r_res <= lim
+    w = c.true_bound["abrupt"] / c.true_bound["nominal"]
+    return ok, (
+        f"with |w| {w:.3g}× larger over {c.window[0]:g}–{c.window[1]:g} s: peak |x1| there "
+        f"{_f(ab['x1_peak_in_window'])} vs {_f(nom['x1_peak_in_window'])} without the change ({r_peak:.3g}×), "
+        f"residual |x1| (last {RESIDUAL_WINDOW:g} s) {_f(ab['residual_x1'])} vs {_f(nom['residual_x1'])} "
+        f"({r_res:.3g}×); both ≤ {lim:.3g}×: {'yes' if ok else 'no'}"
+    )
+
+
 def _ratio(p: dict[str, Any], n: dict[str, Any]) -> float:
     a, b = p["vhat_peak_in_window"], n["vhat_peak_in_window"]
     return math.inf if a is None or not b else float(a) / float(b)
@@ -276,65 +506,81 @@ def _insensitive(m: Lookup, c: Context) -> tuple[bool, str]:
     nom, ab = m("nominal", "adaptive"), m("abrupt", "adaptive")
     ratio = _ratio(ab, nom)
     w = c.true_bound["abrupt"] / c.true_bound["nominal"]
-    ok = ratio <= INSENSITIVE
+    lim = float(_ch(c, "insensitive"))
+    ok = ratio <= lim
     return ok, (
         f"peak v̂ over {c.window[0]:g}–{c.window[1]:g} s: {_f(nom['vhat_peak_in_window'])} (w = "
         f"{c.true_bound['nominal']:g} sin) vs {_f(ab['vhat_peak_in_window'])} (w = {c.true_bound['abrupt']:g} sin): "
-        f"{ratio:.3g}× for a {w:.3g}× disturbance; v_psb = |σ|/(ε − |σ|) follows |σ|, which follows |w|"
+        f"{ratio:.3g}× for a {w:.3g}× disturbance ({'≤' if ok else '>'} {lim:.3g}×); v_psb = |σ|/(ε − |σ|) "
+        "follows |σ|, which follows |w|"
     )
 
 
-def _unlike_1(m: Lookup, c: Context) -> tuple[bool, str]:
-    ratio = _ratio(m("abrupt", "adaptive"), m("nominal", "adaptive"))
-    rn, ra = m("nominal", "reference"), m("abrupt", "reference")
-    ratio_r = _ratio(ra, rn)
-    ok = ratio < ratio_r * (1 - TOLERANCE)
+def _covers_better_than_1(m: Lookup, c: Context) -> tuple[bool, str]:
+    p, r = m("abrupt", "adaptive"), m("abrupt", "reference")
+    a, b = p.get("vhat_cover_fraction_window"), r.get("vhat_cover_fraction_window")
+    ok = a is not None and b is not None and float(a) > float(b) + _margin(c) * abs(float(b))
     return ok, (
-        f"growth of the peak gain over {c.window[0]:g}–{c.window[1]:g} s with the abrupt change: v̂ {ratio:.3g}× "
-        f"(proposed) vs k {ratio_r:.3g}× ([1]; k = {_f(rn['vhat_peak_in_window'])} → "
-        f"{_f(ra['vhat_peak_in_window'])}); k̇ = rate |σ_r| only integrates, it never decreases"
+        f"share of the samples in {c.window[0]:g}–{c.window[1]:g} s where the gain covers |w(t)| (both gains "
+        f"multiply sgn σ where w enters, so both are in the units of w): v̂ {_pc(a)} (proposed) vs k {_pc(b)} ([1]); "
+        f"peak gain there {_f(p['vhat_peak_in_window'])} vs {_f(r['vhat_peak_in_window'])}, max |w| "
+        f"{_f(p.get('w_peak_in_window'))}"
     )
 
 
 def _better_input(m: Lookup, c: Context) -> tuple[bool, str]:
     p, r = m("nominal", "adaptive"), m("nominal", "reference")
     keys = (("peak_abs_u", "peak |u|"), ("control_energy", "∫u² dt"), ("control_total_variation", "TV(u)"))
-    ok = all(_lower(p[k], r[k]) for k, _ in keys)
-    return ok, "; ".join(f"{lab} {_f(p[k])} {_cmp(p[k], r[k])} {_f(r[k])}" for k, lab in keys) + " (proposed vs [1])"
+    which = str(_ch(c, "metric.fig6"))
+    tol = _margin(c)
+    ok = all(_lower(p[k], r[k], tol) for k, _ in keys if which in ("all", k))
+    ev = "; ".join(f"{lab} {_f(p[k])} {_cmp(p[k], r[k], tol)} {_f(r[k])}" for k, lab in keys)
+    return ok, (
+        f"{ev} (proposed vs [1]; peak |u| at t = {_f(p.get('peak_u_time'), '.4g')} s vs "
+        f"{_f(r.get('peak_u_time'), '.4g')} s); judged by {METRIC_NAMES[which]}"
+    )
 
 
 def _no_chattering(m: Lookup, c: Context) -> tuple[bool, str]:
     p = m("nominal", "adaptive")
     frac = float(p["u_sign_change_fraction"])
-    ok = frac < 0.01
+    cut = float(_ch(c, "chatter_fraction"))
+    ok = frac < cut
     return ok, (
-        f"u changes sign at {frac:.1%} of the samples; TV(u) = {_f(p['control_total_variation'])} over "
-        f"{c.t_final:g} s with peak |u| {_f(p['peak_abs_u'])}"
+        f"u changes sign at {frac:.3g} of the samples ({'<' if ok else '≥'} {cut:.3g}); TV(u) = "
+        f"{_f(p['control_total_variation'])} over {c.t_final:g} s with peak |u| {_f(p['peak_abs_u'])}"
     )
 
 
 def _states_better(scenario: str) -> Test:
     def test(m: Lookup, c: Context) -> tuple[bool, str]:
         p, r = m(scenario, "adaptive"), m(scenario, "reference")
+        tol = _margin(c)
+        which = str(_ch(c, "metric.fig7"))
         parts = [
-            ("IAE", _lower(p["iae"], r["iae"]), f"IAE {_f(p['iae'])} {_cmp(p['iae'], r['iae'])} {_f(r['iae'])}"),
             (
-                "residual",
-                _lower(p["residual_x1"], r["residual_x1"]),
-                f"residual |x1| {_f(p['residual_x1'])} {_cmp(p['residual_x1'], r['residual_x1'])} "
+                "iae",
+                _lower(p["iae"], r["iae"], tol),
+                f"IAE {_f(p['iae'])} {_cmp(p['iae'], r['iae'], tol)} {_f(r['iae'])}",
+            ),
+            (
+                "residual_x1",
+                _lower(p["residual_x1"], r["residual_x1"], tol),
+                f"residual |x1| {_f(p['residual_x1'])} {_cmp(p['residual_x1'], r['residual_x1'], tol)} "
                 f"{_f(r['residual_x1'])}",
             ),
         ]
         if p["settling_time"] is not None or r["settling_time"] is not None:
             parts.append(
                 (
-                    "settling",
-                    _lower(p["settling_time"], r["settling_time"]),
+                    "settling_time",
+                    _lower(p["settling_time"], r["settling_time"], tol),
                     f"settling {_t(p['settling_time'])} vs {_t(r['settling_time'])}",
                 )
             )
-        ok = all(g for _, g, _ in parts)
-        ev = "; ".join(t for _, _, t in parts) + " (proposed vs [1])"
+        used = [g for k, g, _ in parts if which in ("all", k)]
+        ok = bool(used) and all(used)
+        ev = "; ".join(t for _, _, t in parts) + f" (proposed vs [1]; judged by {METRIC_NAMES[which]})"
         if p["settling_time"] is None and r["settling_time"] is None:
             ev += f"; neither settles into the {SETTLING_FRACTION:.0%} band"
         return ok, ev
@@ -346,67 +592,129 @@ def _sigma_better(scenario: str) -> Test:
     def test(m: Lookup, c: Context) -> tuple[bool, str]:
         p, r = m(scenario, "adaptive"), m(scenario, "reference")
         inside = _inf(p["residual_sigma"]) < c.epsilon
-        better = _lower(p["residual_sigma"], r["residual_sigma"])
+        rel_p = _inf(p["residual_sigma"]) / float(p["sigma0"])
+        rel_r = _inf(r["residual_sigma"]) / float(r["sigma0"])
+        better = _lower(rel_p, rel_r, _margin(c))
         return inside and better, (
             f"residual |σ| (last {RESIDUAL_WINDOW:g} s) {_f(p['residual_sigma'])} "
-            f"{'<' if inside else '≥'} ε = {c.epsilon:g}; vs |σ_r| of [1] {_f(r['residual_sigma'])} "
-            f"({'smaller' if better else 'not smaller'})"
+            f"{'<' if inside else '≥'} ε = {c.epsilon:g}; relative to its own initial value {rel_p:.3g} "
+            f"(|σ(0)| = {_f(p['sigma0'])}) vs [1]'s |σ_r| {rel_r:.3g} (|σ_r(0)| = {_f(r['sigma0'])}) "
+            f"({'smaller' if better else 'not smaller'}; the two surfaces have different units, so only the ratios "
+            "are compared)"
         )
 
     return test
 
 
+def _barrier_improves(m: Lookup, c: Context) -> tuple[bool, str]:
+    p, q = m("abrupt", "adaptive"), m("abrupt", "adaptive", switch_fraction=0.0)
+    tol = _margin(c)
+    ok = _lower(p["iae"], q["iae"], tol)
+    return ok, (
+        f"abrupt change: IAE {_f(p['iae'], '.4g')} with the barrier phase vs {_f(q['iae'], '.4g')} with the adaptive "
+        f"gain (23) only (switch_fraction = 0), {_cmp(p['iae'], q['iae'], tol)}; peak |x1| in "
+        f"{c.window[0]:g}–{c.window[1]:g} s {_f(p['x1_peak_in_window'])} vs {_f(q['x1_peak_in_window'])}"
+    )
+
+
 CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "vhat_estimates_bound",
+        "Fig. 5",
+        "Abstract, 3.3, conclusion: the barrier function adaptive technique estimates the unknown upper bound of "
+        "the disturbance (the paper's central claim: v̂ against |w| over time)",
+        "after t̄, v̂(t) ≥ |w(t)| at a share of the samples of at least the coverage cut-off, in 4.2 and in 4.3 (b)",
+        _estimates_bound,
+    ),
+    Claim(
+        "robust_to_disturbance_change",
+        "Fig. 7 (b)",
+        "4.3, conclusion: the controlled system is robust against variations of the external disturbance "
+        "(absolute: the abrupt change against no change, not against [1])",
+        "peak |x1| over the abrupt change's window and residual |x1| each at most the robustness ratio times "
+        "their values without the change",
+        _robust,
+    ),
+    Claim(
+        "thm1_exponential_analytic",
+        None,
+        "Theorem 1 (10)-(11): on s = 0 the sliding dynamics (8) converge exponentially, V̇1 ≤ −ρ V1",
+        "(8)ᵀP + P(8) + ρP ≤ 0 for every φ in [−γ, 0] and P > 0 (computed, no simulation)",
+        _thm1_analytic,
+    ),
+    Claim(
+        "thm1_exponential_simulated",
+        None,
+        "Theorem 1: the states converge exponentially at least at the rate ρ = λmin(Q)/λmax(P)",
+        "mean decay rate of V1 = x1ᵀPx1 from σ = 0 until V1 is 1e-3 of its value there at least the cut-off "
+        "times ρ (nominal and abrupt)",
+        _thm1_simulated,
+    ),
     Claim(
         "fig2_x1_converges",
         "Fig. 2",
         "4.2: the states converge to zero (x, y: the x1 part)",
-        f"residual |x1| over the last {RESIDUAL_WINDOW:g} s within {SETTLING_FRACTION:.0%} of |x1(0)|",
+        "residual |x1| over the last 5 s within the convergence band of |x1(0)|",
         _x1_converges,
     ),
     Claim(
         "fig2_z_converges",
         "Fig. 2",
         "4.2: the states converge to zero (z: the x2 part)",
-        f"residual |z| over the last {RESIDUAL_WINDOW:g} s within {SETTLING_FRACTION:.0%} of |x1(0)|",
+        "residual |z| over the last 5 s within the convergence band of |x1(0)|",
         _z_converges,
     ),
     Claim(
         "fig2_faster",
         "Fig. 2",
         "4.2: the proposed method offers a fast response compared with the method of [1]",
-        f"settling time of x1 ({SETTLING_FRACTION:.0%} band) shorter than [1]'s by more than {TOLERANCE:.0%}",
+        "the metric of 'fast' (settling time of x1, 2% band) lower than [1]'s by more than the tie margin",
         _faster,
     ),
     Claim(
         "fig2_more_accurate",
         "Fig. 2",
         "4.2: the proposed method offers an accurate response compared with the method of [1]",
-        f"residual |x1| smaller than [1]'s by more than {TOLERANCE:.0%}",
+        "the metric of 'accurate' (residual |x1|) lower than [1]'s by more than the tie margin",
         _more_accurate,
     ),
     Claim(
         "fig3_s_finite_time",
         "Fig. 3",
-        "4.2: the nonlinear sliding surface s converges to zero in finite time",
-        f"residual |s| within {SETTLING_FRACTION:.0%} of |s(0)| and a positive finite time from (20)",
-        _s_finite("nominal"),
+        "4.2: the nonlinear sliding surface s converges to zero (the simulated part of 'in finite time'; the "
+        "analytic part is `eq20_finite_time`)",
+        "residual |s| within the convergence band of |s(0)|",
+        _s_converges("nominal"),
+    ),
+    Claim(
+        "eq20_finite_time",
+        "Fig. 3",
+        "(17)-(20): on σ = 0, s reaches zero in the finite time t_s of (20) (the analytic part)",
+        "(20) gives a positive t_s − t_0 for the run's s(0)",
+        _eq20,
     ),
     Claim(
         "fig4_sigma_faster",
         "Fig. 4",
         "4.2: the proposed surface σ has a fast convergence rate with respect to σ_r of [1]",
-        "σ reaches 0 sooner than σ_r does, each from its own initial value (the reaching phase of each law; "
-        "the two surfaces are different functions of the same x(0), so the time to the level ε, which the "
-        "figure shows, compares different distances)",
+        "the metric of 'fast convergence rate' (the time for σ to reach 0, each from its own initial value: the "
+        "two surfaces are different functions of the same x(0), so the time to the level ε, which the figure "
+        "shows, compares different distances) lower than [1]'s by more than the tie margin",
         _sigma_faster,
     ),
     Claim(
         "thm2_reaching_bound",
         None,
         "Theorem 2 (16): σ reaches 0 within |σ(0)|/μ",
-        "the first sample with σ_k·σ_0 ≤ 0 at most one sample after |σ(0)|/μ (noise-free scenarios)",
+        "the first sample with σ_k·σ_0 ≤ 0 at most the allowed lag (samples) after |σ(0)|/μ (noise-free scenarios)",
         _reaching_bound,
+    ),
+    Claim(
+        "thm3_reaches_epsilon",
+        None,
+        "Theorem 3: with v̂ = v_a the states reach the neighbourhood |σ| ≤ ε of the manifold (12)",
+        "|σ| ≤ ε at some sample, in each of the four scenarios",
+        _reaches_epsilon,
     ),
     Claim(
         "thm34_barrier_holds",
@@ -423,73 +731,91 @@ CLAIMS: tuple[Claim, ...] = (
         _barrier_holds(("noise", "noise_abrupt")),
     ),
     Claim(
+        "sec33_barrier_improves",
+        None,
+        "3.3: by employing the barrier-function adaptive TSMC approach the control performance is improved "
+        "(against the adaptive gain (23) alone)",
+        "IAE with the abrupt change lower with the barrier phase than with switch_fraction = 0 by more than the "
+        "tie margin",
+        _barrier_improves,
+    ),
+    Claim(
         "fig5_insensitive",
         "Fig. 5",
         "4.2: the barrier function is not sensitive to the external disturbance",
-        f"peak v̂ over the abrupt change's window grows by less than {INSENSITIVE:g}× when |w| grows 37.5×",
+        "peak v̂ over the abrupt change's window grows by at most the insensitivity ratio when |w| grows 37.5×",
         _insensitive,
     ),
     Claim(
         "fig5_better_than_1",
         "Fig. 5",
-        "4.2: the barrier function performs better (less sensitive to the disturbance) than the adaptive law of [1]",
-        "the peak gain grows less with the abrupt change than [1]'s gain k does",
-        _unlike_1,
+        "4.2: the barrier function has more and accurate performance than the adaptive law of [1] (restated: [1]'s "
+        "k is a monotone integrator, so 'less sensitive' cannot be won against it; both gains are compared "
+        "against |w| instead)",
+        "the share of the abrupt window's samples where the gain ≥ |w(t)| larger than for [1]'s k by more than "
+        "the tie margin",
+        _covers_better_than_1,
     ),
     Claim(
         "fig6_better_input",
         "Fig. 6",
         "4.2: better transient and steady-state control input than [1]",
-        f"peak |u|, ∫u² dt and TV(u) all smaller than [1]'s by more than {TOLERANCE:.0%}",
+        "the metric of 'better input' (peak |u|, ∫u² dt and TV(u) all) lower than [1]'s by more than the tie margin",
         _better_input,
     ),
     Claim(
         "fig6_no_chattering",
         "Fig. 6",
         "4.2: there is no chattering in the proposed control input",
-        "u changes sign at fewer than 1% of the samples",
+        "u changes sign at fewer than the chattering cut-off of the samples",
         _no_chattering,
     ),
     Claim(
         "fig7a_states_noise",
         "Fig. 7 (a)",
         "4.3: the states are stabilized faster and better than with [1] (measurement noise)",
-        f"IAE, residual |x1| and (where either settles) the settling time all better by more than {TOLERANCE:.0%}",
+        "the metric of 'faster and better' (IAE, residual |x1| and, where either settles, the settling time: all) "
+        "better by more than the tie margin",
         _states_better("noise"),
     ),
     Claim(
         "fig7b_states_abrupt",
         "Fig. 7 (b)",
         "4.3: the states are stabilized faster and better than with [1] (abrupt change of w)",
-        f"IAE, residual |x1| and (where either settles) the settling time all better by more than {TOLERANCE:.0%}",
+        "the metric of 'faster and better' (IAE, residual |x1| and, where either settles, the settling time: all) "
+        "better by more than the tie margin",
         _states_better("abrupt"),
     ),
     Claim(
         "fig8a_s_noise",
         "Fig. 8 (a)",
-        "4.3: s converges to the origin in finite time under measurement noise",
-        f"residual |s| within {SETTLING_FRACTION:.0%} of |s(0)| and a positive finite time from (20)",
-        _s_finite("noise"),
+        "4.3: s converges to the origin under measurement noise (the simulated part; the finite time is "
+        "`eq20_finite_time`)",
+        "residual |s| within the convergence band of |s(0)|",
+        _s_converges("noise"),
     ),
     Claim(
         "fig8b_s_abrupt",
         "Fig. 8 (b)",
-        "4.3: s converges to the origin in finite time under the abrupt change",
-        f"residual |s| within {SETTLING_FRACTION:.0%} of |s(0)| and a positive finite time from (20)",
-        _s_finite("abrupt"),
+        "4.3: s converges to the origin under the abrupt change (the simulated part; the finite time is "
+        "`eq20_finite_time`)",
+        "residual |s| within the convergence band of |s(0)|",
+        _s_converges("abrupt"),
     ),
     Claim(
         "fig9a_sigma_noise",
         "Fig. 9 (a)",
         "4.3: σ converges to the origin under measurement noise, compared with σ_r of [1]",
-        f"residual |σ| < ε and smaller than [1]'s |σ_r| by more than {TOLERANCE:.0%}",
+        "residual |σ| < ε, and residual over initial value smaller than [1]'s |σ_r| / |σ_r(0)| by more than the "
+        "tie margin (like with like: σ and σ_r have different units)",
         _sigma_better("noise"),
     ),
     Claim(
         "fig9b_sigma_abrupt",
         "Fig. 9 (b)",
         "4.3: σ converges to the origin under the abrupt change, compared with σ_r of [1]",
-        f"residual |σ| < ε and smaller than [1]'s |σ_r| by more than {TOLERANCE:.0%}",
+        "residual |σ| < ε, and residual over initial value smaller than [1]'s |σ_r| / |σ_r(0)| by more than the "
+        "tie margin (like with like: σ and σ_r have different units)",
         _sigma_better("abrupt"),
     ),
 )
@@ -500,7 +826,8 @@ CLAIMS: tuple[Claim, ...] = (
 
 @dataclass(frozen=True)
 class Condition:
-    """One choice the paper leaves open set to one value, applied to the runs it concerns."""
+    """One choice the paper leaves open set to one value, applied to the runs it concerns; or (``criteria``)
+    one cut-off or metric of the verdicts set to another value, which changes no run."""
 
     choice: str
     value: Any  # as written in claims.json
@@ -509,16 +836,31 @@ class Condition:
     laws: tuple[str, ...] | None = None  # the laws it concerns (None: all)
     noisy: bool = False  # only the scenarios with measurement noise
     spec: bool = False  # the spec's own choice
+    criteria: tuple[tuple[str, Any], ...] = ()  # (criterion, value): a condition of the verdict, not of a run
 
     def applies(self, run: Run) -> bool:
+        if self.criteria:
+            return False
         if self.laws is not None and run.law not in self.laws:
             return False
         return not self.noisy or run.scenario in NOISY
+
+    def concerns(self, runs: Sequence[Run], read: set[str]) -> bool:
+        """Whether the condition changes what a claim that reads ``runs`` and the criteria ``read`` sees."""
+        if self.criteria:
+            return any(k in read for k, _ in self.criteria)
+        return any(self.applies(r) for r in runs)
 
     def apply(self, run: Run) -> Run:
         if self.spec or not self.applies(run):
             return run
         return run.with_overrides(dict(self.overrides))
+
+    def context(self, c: Context) -> Context:
+        """``c`` with this condition's criteria."""
+        if not self.criteria or self.spec:
+            return c
+        return replace(c, criteria={**c.criteria, **{k: thaw(v) for k, v in self.criteria}})
 
     def lookup(self, base: Lookup) -> Lookup:
         """``base`` with this condition applied to every run it concerns."""
@@ -533,6 +875,8 @@ class Condition:
         """The overrides and the runs they go to, for the evidence."""
         if self.spec:
             return f"the spec's choice ({self.label})"
+        if self.criteria:
+            return f"{self.label} (a cut-off or metric of the verdict: no run changes)"
         ov = ", ".join(f"{k}={thaw(v)}" for k, v in self.overrides)
         where = []
         if self.laws is not None:
@@ -566,6 +910,18 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
         out.append(
             _c("reference.G", G, f"G = {G}", {"reference.G": G}, laws=("reference",), spec=G == G0),
         )
+    Gb, pole_p, pole_r = matched_bandwidth(c)
+    if Gb is not None and Gb != G0:
+        out.append(
+            _c(
+                "reference.G",
+                Gb,
+                f"G = {Gb} (matched bandwidth: [1]'s zero-dynamics pole −g1/g2 = {pole_r:.4g} = the slowest pole "
+                f"{pole_p:.4g} of the sliding dynamics (8) at x1 = 0)",
+                {"reference.G": Gb},
+                laws=("reference",),
+            )
+        )
     b0 = float(ref.get("beta", 1))
     for b in sorted({b0, 0.2, 0.5, 2.0, 5.0}, key=lambda v: (v != b0, v)):
         out.append(
@@ -573,12 +929,21 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
         )
     eta0 = float(ref.get("eta", ctl["mu"]))
     out.append(_c("reference.eta", eta0, f"η = {eta0:g} (= μ)", {}, laws=("reference",), spec=True))
+    seen_eta = {eta0}
     for mt in matches:
         if mt.law == "reference" and mt.ok:
             eta = float(mt.overrides["reference.eta"])
-            what = "energy" if mt.measure == "control_energy" else "peak |u|"
+            if eta in seen_eta:
+                continue
+            seen_eta.add(eta)
             out.append(
-                _c("reference.eta", eta, f"η = {eta:.4g} (matched {what})", {"reference.eta": eta}, laws=("reference",))
+                _c(
+                    "reference.eta",
+                    eta,
+                    f"η = {eta:.4g} (matched {EFFORT_NAMES.get(mt.measure, mt.measure)})",
+                    {"reference.eta": eta},
+                    laws=("reference",),
+                )
             )
     std0 = c.noise_std
     out.append(_c("noise", std0, f"noise std {std0:g} (power / sample_time)", {}, noisy=True, spec=True))
@@ -626,6 +991,55 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
         ov_c = {"true_plant.c": cv} if cv != c0 else {}
         label = f"c = {cv:g}" if cv == c0 else f"plant c = {cv:g}"
         out.append(_c("plant.c", cv, label, ov_c, spec=cv == c0))
+    return out + criterion_conditions(c)
+
+
+#: the effort measures of the matched comparison, in words
+EFFORT_NAMES = {
+    "control_energy": "energy",
+    "peak_abs_u": "peak |u|",
+    "control_total_variation": "TV(u)",
+    "iae": "accuracy (IAE)",
+}
+
+
+def matched_bandwidth(c: Context) -> tuple[list[list[float]] | None, float, float]:
+    """[1]'s G with its zero-dynamics pole at the slowest pole of the proposed law's sliding dynamics.
+
+    On ζ = G x1 = 0 (m = 1, r = 2: g1 x + g2 y = 0 with y = x') [1]'s zero dynamics is x' = −(g1/g2) x; the
+    proposed law's is (8), ẋ1 = (A11 − A12 F + A12 φ A12ᵀ P) x1, with φ = −γ at x1 = 0.  Matched bandwidth:
+    g1/g2 = |the slowest pole of (8)| (g2 kept).  Returns (G or None where the shapes differ, the pole of (8),
+    [1]'s pole).
+    """
+    G0 = c.controller.get("reference", {}).get("G")
+    r = c.F.shape[1]
+    A = c.A11 - c.A12 @ c.F - c.A12 @ np.diag(np.asarray(c.gamma, float).reshape(-1)) @ c.A12.T @ c.P
+    ev = np.linalg.eigvals(A)
+    slow = ev[int(np.argmax(ev.real))]
+    if G0 is None or c.F.shape[0] != 1 or r != 2 or abs(slow.imag) > 1e-12 or slow.real >= 0:
+        return None, float(slow.real), math.nan
+    g2 = float(G0[0][1])
+    g1 = float(f"{-slow.real * g2:.4g}")
+    return [[g1, g2]], float(slow.real), -g1 / g2
+
+
+def criterion_conditions(c: Context) -> list[Condition]:
+    """The cut-offs and metrics of the verdicts as conditions: the spec's value and the ends of the sensible
+    range (or the other metrics)."""
+    out = []
+    for cr in CRITERIA.values():
+        name = f"threshold.{cr.name}" if not cr.name.startswith("metric.") and cr.name != "Q" else cr.name
+        if cr.name == "Q":
+            r = c.Q.shape[0]
+            spec_q = np.asarray(c.Q, float).tolist()
+            alts = [np.diag([1.0] * (r - 1) + [10.0]).tolist(), np.diag([10.0] + [1.0] * (r - 1)).tolist()]
+            out.append(Condition(name, spec_q, cr.label(spec_q), (), spec=True, criteria=(("Q", None),)))
+            out += [Condition(name, q, cr.label(q), (), criteria=(("Q", freeze(q)),)) for q in alts if q != spec_q]
+            continue
+        out.append(Condition(name, cr.value, cr.label(cr.value), (), spec=True, criteria=((cr.name, cr.value),)))
+        for v in cr.sensible:
+            if v != cr.value:
+                out.append(Condition(name, v, cr.label(v), (), criteria=((cr.name, v),)))
     return out
 
 
@@ -644,23 +1058,60 @@ class _Recorder:
         return self.base(scenario, law, **overrides)
 
 
-def _reads(claim: Claim, base: Lookup, c: Context) -> tuple[bool, str, list[Run]]:
+def _reads(claim: Claim, base: Lookup, c: Context) -> tuple[bool, str, list[Run], set[str]]:
+    """The claim's baseline verdict and evidence, the runs its test reads and the criteria it reads."""
     rec = _Recorder(base)
-    ok, ev = claim.test(rec, c)
-    return ok, ev, list({r.key: r for r in rec.runs}.values())
+    seen: set[str] = set()
+    ok, ev = claim.test(rec, replace(c, criteria=_Seen(c.criteria, seen)))
+    return ok, ev, list({r.key: r for r in rec.runs}.values()), seen
 
 
 def claim_runs(base: Lookup, c: Context, conds: Sequence[Condition]) -> list[Run]:
     """Every run the claims read under the conditions (``base``: the metrics of the spec's own runs)."""
     out: dict[str, Run] = {}
     for claim in CLAIMS:
-        _ok, _ev, used = _reads(claim, base, c)
+        _ok, _ev, used, _read = _reads(claim, base, c)
+        for r in used:
+            out.setdefault(r.key, r)
         for cond in conds:
             for r in used:
                 if cond.applies(r) and not cond.spec:
                     run = cond.apply(r)
                     out.setdefault(run.key, run)
     return list(out.values())
+
+
+def flip_value(claim: Claim, base: Lookup, c: Context, name: str) -> float | None:
+    """The value of the numeric criterion ``name`` at which the claim's verdict flips (bisection over the
+    criterion's search range, geometric where it is logarithmic), or None where it does not flip there."""
+    cr = CRITERIA[name]
+    if cr.search is None:
+        return None
+
+    def verdict(v: float) -> bool:
+        return claim.test(base, replace(c, criteria={**c.criteria, name: v}))[0]
+
+    lo, hi = cr.search
+    a = verdict(lo)
+    if verdict(hi) == a:
+        return None
+    for _ in range(60):
+        mid = math.sqrt(lo * hi) if cr.log else (lo + hi) / 2
+        if verdict(mid) == a:
+            lo = mid
+        else:
+            hi = mid
+    return math.sqrt(lo * hi) if cr.log else (lo + hi) / 2
+
+
+def _flip_text(claim: Claim, base: Lookup, c: Context, name: str) -> str:
+    cr = CRITERIA[name]
+    if cr.search is None:
+        return ""
+    v = flip_value(claim, base, c, name)
+    if v is None:
+        return f"; the verdict does not flip for {cr.what} in [{cr.search[0]:g}, {cr.search[1]:g}]"
+    return f"; the verdict flips at {cr.what} = {v:.4g}"
 
 
 @dataclass(frozen=True)
@@ -735,26 +1186,29 @@ def _checked(base: Lookup) -> Lookup:
 
 
 def evaluate(base: Lookup, c: Context, conds: Sequence[Condition], matches: Sequence[Match] = ()) -> Study:
-    """Every claim under the spec's choices and under each condition that changes a run it reads."""
+    """Every claim under the spec's choices and under each condition that changes a run it reads or a
+    cut-off or metric its verdict rests on (the evidence of those gives the value at which the verdict flips)."""
     base = _checked(base)
     out = []
     for claim in CLAIMS:
-        ok, ev, used = _reads(claim, base, c)
+        ok, ev, used, read = _reads(claim, base, c)
+        flips = "".join(_flip_text(claim, base, c, k) for k in sorted(read) if k in CRITERIA)
         rows: list[tuple[Condition, bool, str]] = []
         skipped: list[tuple[Condition, str]] = []
         for cond in conds:
-            if not any(cond.applies(r) for r in used):
+            if not cond.concerns(used, read):
                 continue
+            flip = "".join(_flip_text(claim, base, c, k) for k, _ in cond.criteria)
             if cond.spec:
-                rows.append((cond, ok, ev))
+                rows.append((cond, ok, ev + flip))
                 continue
             try:
-                cok, cev = claim.test(cond.lookup(base), c)
+                cok, cev = claim.test(cond.lookup(base), cond.context(c))
             except NotEvaluated as exc:
                 skipped.append((cond, str(exc)))
                 continue
-            rows.append((cond, cok, cev))
-        out.append(Verdict(claim, ok, ev, tuple(rows), tuple(skipped)))
+            rows.append((cond, cok, cev + flip))
+        out.append(Verdict(claim, ok, ev + flips, tuple(rows), tuple(skipped)))
     return Study(tuple(out), tuple(conds), tuple(matches))
 
 
@@ -771,7 +1225,7 @@ def _flips_cell(v: Verdict) -> str:
     flips = v.flips()
     if not flips:
         n = len({cond.choice for cond, _, _ in v.conditions})
-        return f"none: the same verdict under every variation tried ({n} choices)"
+        return f"none: the same verdict under every variation tried ({n} choice{'s' if n != 1 else ''})"
     parts = []
     for cond, ok, ev in flips:
         parts.append(f"{cond.label}: {'holds' if ok else 'fails'} ({ev})")
@@ -818,6 +1272,20 @@ WHY = {
     "no boundary layer (docs/chattering.md)",
     "plant.c": "c of (34) is not given; the plant's c is varied (true_plant.c), the controller keeps the spec's, "
     "so its cancellation of f is off by (c - c0) x y",
+    "Q": "Q of (3) is not printed; P is re-solved for each Q > 0 (the analytic claim of Theorem 1 only)",
+    "threshold.margin": "ours: the relative difference below which a comparison is a tie",
+    "threshold.converge_fraction": "ours: 'converges to zero' over a finite horizon needs a band",
+    "threshold.insensitive": "ours: 'not sensitive' needs a cut-off on the gain's growth",
+    "threshold.chatter_fraction": "ours: 'no chattering' needs a cut-off on the sign changes of u",
+    "threshold.cover": "ours: 'estimates the bound' needs a share of samples where v̂ ≥ |w|",
+    "threshold.robust_ratio": "ours: 'robust' needs a cut-off on how much worse the abrupt change may make x1",
+    "threshold.rate_fraction": "ours: how much of ρ the measured decay rate must reach",
+    "threshold.reach_lag": "ours: a sampled loop reaches σ = 0 at a sample, not at |σ(0)|/μ",
+    "metric.fig2_fast": "'fast' names no metric",
+    "metric.fig2_accurate": "'accurate' names no metric",
+    "metric.fig4": "'fast convergence rate' of two surfaces in different units: time to 0, to ε, or mean rate",
+    "metric.fig6": "'better transient and steady-state input' names no metric",
+    "metric.fig7": "'faster and better' names no metric",
 }
 
 
@@ -836,6 +1304,8 @@ def conditions_table(study: Study) -> str:
         where = "law " + "/".join(c0.laws) if c0.laws else "every law"
         if c0.noisy:
             where += ", the noise scenarios"
+        if c0.criteria:
+            where = "none: a cut-off or metric of the verdicts"
         rows.append(
             "| "
             + " | ".join(

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .claims import TOLERANCE, Context, Lookup, Study
+from .claims import CLAIMS, EFFORT_NAMES, TOLERANCE, Context, Lookup, Study, matched_bandwidth
 from .data import PAPER_P
 from .study import Match, Run, make_run
 
@@ -144,7 +144,7 @@ def side_by_side(m: Lookup, c: Context) -> str:
             "sample time, solver",
             "not printed",
             f"dt = {c.dt * 1e3:g} ms, ZOH, RK4",
-            "condition `dt` (1, 0.1, 0.01 ms); plant sub-steps not yet evaluated",
+            "conditions `dt` (1, 0.1, 0.01 ms) and `plant_substeps` (K = 1, 10, 100 RK4 steps per sample)",
         ),
         (
             "t̄ of (22)",
@@ -267,8 +267,20 @@ def _rows(c: Context, matches: Sequence[Match]) -> list[tuple[str, str, str, dic
                 {},
             )
         )
+    Gb, pole_p, pole_r = matched_bandwidth(c)
+    if Gb is not None and Gb != ref.get("G"):
+        rows.append(
+            (
+                f"[1], G = {Gb}",
+                f"matched bandwidth: [1]'s zero-dynamics pole −g1/g2 = {pole_r:.4g} placed at the slowest pole "
+                f"{pole_p:.4g} of the proposed law's sliding dynamics (8) at x1 = 0 (the spec's G = {ref.get('G')} "
+                f"puts it at {-float(ref['G'][0][0]) / float(ref['G'][0][1]):.4g})",
+                "reference",
+                {"reference.G": Gb},
+            )
+        )
     for mt in matches:
-        what = "energy ∫u² dt" if mt.measure == "control_energy" else "peak |u|"
+        what = EFFORT_NAMES.get(mt.measure, mt.measure)
         name = "[1]" if mt.law == "reference" else "super-twisting"
         if not mt.ok:
             continue
@@ -290,8 +302,25 @@ def fair_runs(c: Context, matches: Sequence[Match]) -> list[Run]:
     return [make_run(s, law, **ov) for _l, _h, law, ov in _rows(c, matches) for s in FAIR_SCENARIOS]
 
 
+def _fig2_under(m: Lookup, c: Context, law: str, ov: dict[str, Any]) -> str:
+    """The verdicts of the Fig. 2 claims with this baseline in the place of [1]."""
+
+    def look(scenario: str, name: str, **over: Any) -> dict[str, Any]:
+        if name == "reference" and not over:
+            return m(scenario, law, **ov)
+        return m(scenario, name, **over)
+
+    out = []
+    for claim in CLAIMS:
+        if claim.id in ("fig2_faster", "fig2_more_accurate"):
+            ok, _ev = claim.test(look, c)
+            out.append(f"{claim.id.removeprefix('fig2_')}: {'holds' if ok else 'fails'}")
+    return ", ".join(out)
+
+
 def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
-    """The baselines at their chosen gains and at the proposed law's control effort."""
+    """The baselines at their chosen gains, at matched closed-loop bandwidth and at the proposed law's
+    control effort (energy, peak |u|, total variation) and accuracy; the Fig. 2 verdicts under each."""
     rows: list[tuple[str, ...]] = []
     verdicts = []
     prop = [m(s, "adaptive") for s in FAIR_SCENARIOS]
@@ -310,13 +339,14 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
                 _f(n["iae"]),
                 _f(n["residual_x1"]),
                 _t(n["settling_time"]),
-                _f(n["peak_abs_u"]),
+                f"{_f(n['peak_abs_u'])} at {_t(n.get('peak_u_time'))}",
                 _f(n["control_energy"]),
                 _f(n["control_total_variation"]),
                 _f(a["iae"]),
                 _f(a["x1_peak_in_window"]),
                 _f(z["iae"]),
                 _f(z["residual_x1"]),
+                "—" if law == "adaptive" else _fig2_under(m, c, law, ov),
             )
         )
     head = (
@@ -332,10 +362,11 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
         "abrupt: peak abs x1, 5–10 s",
         "noise: IAE",
         "noise: residual abs x1",
+        "Fig. 2 claims with it as [1]",
     )
     unreached = [
         f"{'[1]' if mt.law == 'reference' else 'super-twisting'} cannot match the proposed law's "
-        f"{'energy' if mt.measure == 'control_energy' else 'peak |u|'} ({_f(mt.target, '.4g')}) with its gains scaled "
+        f"{EFFORT_NAMES.get(mt.measure, mt.measure)} ({_f(mt.target, '.4g')}) with its gains scaled "
         f"in ×[{mt.bracket[0]:g}, {mt.bracket[1]:g}]: it spends {_f(mt.reach[0], '.4g')} to {_f(mt.reach[1], '.4g')}"
         for mt in matches
         if not mt.ok
@@ -348,9 +379,15 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
         "construction (the same switching margin η = μ, adaptation rate, initial gain, exponent, sample time and "
         "switching function), which leaves its control effort to chance; the comparison a reviewer trusts is the "
         "one at the same effort. So each baseline's gains are scaled by one factor λ ([1]: η → λη; super-twisting: "
-        "k1 → √λ k1, k2 → λ k2, which keeps Levant's ratio k1/√k2) and λ is bisected until the baseline's control "
-        "energy ∫u² dt, or its peak |u|, equals the proposed law's in the nominal scenario (`--set` with the printed "
-        "gains reproduces each row). Columns without a prefix are the nominal scenario (4.2).\n",
+        "k1 → √λ k1, k2 → λ k2, which keeps Levant's ratio k1/√k2) and λ is bisected until one measure of the "
+        "baseline equals the proposed law's in the nominal scenario: its control energy ∫u² dt, its peak |u|, its "
+        "total variation TV(u), or its accuracy (IAE); each measure is one row (`--set` with the printed gains "
+        "reproduces it). The event that sets each is in the table: the peak |u| column gives its time, and the energy and TV(u) of a sign law are "
+        "set by its sampling chattering, not by its transient (below). [1] is also run at matched closed-loop "
+        "bandwidth: its surface ζ = G x1 has the one zero-dynamics pole −g1/g2, placed at the slowest pole of the "
+        "proposed law's sliding dynamics (8). The last column gives the verdicts of the Fig. 2 claims `fig2_faster` "
+        "and `fig2_more_accurate` with that row's law in the place of [1]. Columns without a prefix are the nominal "
+        "scenario (4.2).\n",
         _table(head, rows),
     ]
     text.append("\n" + "\n".join(verdicts) + "\n")

@@ -27,8 +27,10 @@ import matplotlib.pyplot as plt
 
 __all__ = ["FIGURES", "FigureData", "minmax_decimate", "write_figure"]
 
-PROPOSED = {"color": "C0", "lw": 0.9, "label": "proposed (21)-(24)"}
-REFERENCE = {"color": "C3", "lw": 0.9, "alpha": 0.85, "label": "reference [1]"}
+# thick below, thin on top: where the two traces coincide the thin [1] runs inside the wide proposed one
+PROPOSED = {"color": "C0", "lw": 2.0, "label": "proposed (21)-(24)", "zorder": 2}
+REFERENCE = {"color": "C3", "lw": 0.8, "label": "reference [1]", "zorder": 3}
+ABS_W = {"color": "0.25", "lw": 0.9, "ls": ":", "label": r"$|w(t)|$", "zorder": 4}
 DISTURBANCE = {"color": "0.35", "lw": 0.9, "label": "disturbance w(t)"}
 SHADE = {"color": "0.88", "zorder": 0, "lw": 0}
 STATE_SYMBOLS = ("x", "y", "z")
@@ -72,20 +74,54 @@ def minmax_decimate(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.
     return tt, yy
 
 
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-bin time, minimum, maximum and mean of ``y`` (short traces: the samples themselves, three times)."""
+    n = len(t)
+    if n <= 2 * bins:
+        return t, y, y, y
+    per = -(-n // bins)
+    per += per % 2  # an even bin: the mean of a period-2 chattering is its centre, not a parity artefact
+    full = (n // per) * per
+    tb = t[:full].reshape(-1, per)
+    yb = y[:full].reshape(-1, per)
+    tt, lo, hi, mean = tb.mean(axis=1), yb.min(axis=1), yb.max(axis=1), yb.mean(axis=1)
+    if full < n:
+        rest = y[full:]
+        tt = np.append(tt, t[full:].mean())
+        lo, hi, mean = np.append(lo, rest.min()), np.append(hi, rest.max()), np.append(mean, rest.mean())
+    return tt, lo, hi, mean
+
+
 def _line(ax: Any, t: Any, y: Any, style: dict[str, Any], label: str | None = None) -> None:
+    """A full-horizon trace: its per-bin mean as the line and, where it oscillates within a bin (the
+    sampling chattering, the noise), the band from the bin's minimum to its maximum as a light envelope, so
+    that a chattering trace is not a wall of colour and two traces on one axes stay visible."""
     kw = dict(style)
     if label is not None:
         kw["label"] = label
-    ax.plot(*minmax_decimate(np.asarray(t, float), np.asarray(y, float)), rasterized=True, **kw)
+    tt, lo, hi, mean = envelope(np.asarray(t, float), np.asarray(y, float))
+    spread = hi - lo
+    scale = float(np.max(np.abs(mean))) if mean.size else 0.0
+    if scale > 0 and float(np.max(spread)) > 0.02 * scale:
+        ax.fill_between(tt, lo, hi, color=kw.get("color"), alpha=0.22, lw=0, rasterized=True, zorder=1)
+    ax.plot(tt, mean, rasterized=True, **kw)
 
 
 def _window_lines(
-    ax: Any, t: np.ndarray, series: Sequence[tuple[Any, dict[str, Any]]], window: tuple[float, float], marker: bool
+    ax: Any,
+    t: np.ndarray,
+    series: Sequence[tuple[Any, dict[str, Any]]],
+    window: tuple[float, float],
+    marker: bool,
+    held: bool = False,
 ) -> None:
+    """The samples in ``window``; ``held``: a signal held over each sample (u, the gain), drawn as stairs."""
     lo, hi = window
     sel = (t >= lo) & (t <= hi)
     for y, style in series:
         kw = dict(style)
+        if held:
+            kw["drawstyle"] = "steps-post"
         if marker:
             kw.update(marker=".", ms=2.5)
         ax.plot(t[sel], np.asarray(y)[sel], **kw)
@@ -116,6 +152,9 @@ def _finish(fig: Any, title: str, legend_rows: int = 1) -> None:
     for ax in fig.axes:
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
+        ax.tick_params(axis="x", labelbottom=True)  # every panel its own time axis
+        if not ax.get_xlabel():
+            ax.set_xlabel("t (s)", fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.035 * legend_rows + 0.01, 1, 0.97))
 
@@ -182,8 +221,8 @@ def _surface(axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind
 def _u_zoom(ax: Any, prop: Any, ref: Any) -> None:
     t_mid = prop.t[int(len(prop.t) * 0.375)]  # 7.5 s of 20: inside the abrupt change of 4.3
     window = (t_mid, t_mid + CHATTER_ZOOM)
-    _window_lines(ax, prop.t, [(prop.u[:, 0], PROPOSED), (ref.u[:, 0], REFERENCE)], window, marker=True)
-    ax.set_title(f"sample by sample, {window[0]:.4g}–{window[1]:.4g} s", fontsize=7, pad=2)
+    _window_lines(ax, prop.t, [(prop.u[:, 0], PROPOSED), (ref.u[:, 0], REFERENCE)], window, marker=True, held=True)
+    ax.set_title(f"sample by sample (held: stairs), {window[0]:.4g}–{window[1]:.4g} s", fontsize=7, pad=2)
     ax.set_ylabel("$u$", fontsize=8)
 
 
@@ -239,31 +278,41 @@ def fig04_surface_sigma(data: FigureData) -> Any:
 
 
 def fig05_gains(data: FigureData) -> Any:
-    prop, ref = data.pairs["nominal"]
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    """v̂ and [1]'s k against |w(t)|: the estimate of the disturbance bound (section 3.3), in 4.2 and with the
+    abrupt change of 4.3 (b)."""
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6.4))
     lp = r"$\hat v$ (22): $v_a$ (23) until $\bar t$, then $v_{psb}$ (24)"
     lr = r"$k$, adaptive gain of [1] ($\dot k = \mathrm{rate}\,|\sigma_r|$)"
-    _line(ax, prop.t, prop.vhat, PROPOSED, lp)
-    _line(ax, ref.t, ref.vhat, REFERENCE, lr)
-    sw = prop.t[prop.switched > 0.5]
-    t_bar = float(sw[0]) if sw.size else None
-    if t_bar is not None:
-        ax.axvline(t_bar, color="k", ls=":", lw=0.8, label=rf"$\bar t$ = {t_bar:.3g} s")
-    top = float(max(np.max(prop.vhat), np.max(ref.vhat)))
-    ax.set_ylim(0, top / 0.5)  # the data in the lower half: the inset's place above it stays empty
-    ax.set_xlim(prop.t[0], prop.t[-1])
-    ax.set_ylabel(r"$\hat v(t)$,  $k(t)$")
-    ax.set_xlabel("t (s)")
-    hi = 3 * t_bar if t_bar else REACH_ZOOM[1]
-    ins = ax.inset_axes((0.08, 0.56, 0.4, 0.38))
-    _window_lines(ins, prop.t, [(prop.vhat, PROPOSED), (ref.vhat, REFERENCE)], (0.0, hi), marker=True)
-    if t_bar is not None:
-        ins.axvline(t_bar, color="k", ls=":", lw=0.8)
-    ins.set_title(r"the $v_a$ phase: $\dot v_a = \Gamma|\sigma|$ until $\bar t$, then (24)", fontsize=6, pad=2)
-    ins.tick_params(labelsize=6)
-    ins.grid(alpha=0.3)
-    _legend(fig, [ax], ncol=2)
-    _finish(fig, "Figure 5. Barrier function and adaptive law (4.2)", legend_rows=2)
+    for ax, scen in zip(axes, ("nominal", "abrupt"), strict=True):
+        prop, ref = data.pairs[scen]
+        aw = np.linalg.norm(np.asarray(data.disturbance[scen], float).reshape(len(prop.t), -1), axis=1)
+        _line(ax, prop.t, prop.vhat, PROPOSED, lp)
+        _line(ax, ref.t, ref.vhat, REFERENCE, lr)
+        _line(ax, prop.t, aw, ABS_W)
+        sw = prop.t[prop.switched > 0.5]
+        t_bar = float(sw[0]) if sw.size else None
+        if t_bar is not None:
+            ax.axvline(t_bar, color="k", ls="-.", lw=0.8, label=r"$\bar t$ (switch of (22))")
+        ax.set_xlim(prop.t[0], prop.t[-1])
+        ax.set_ylabel(r"$\hat v$,  $k$,  $|w|$", fontsize=8)
+        ax.set_title(f"{_scenario_title(prop)}: the gain against the disturbance it must cover", fontsize=8, pad=2)
+        if scen == "abrupt":
+            _shade(ax, data)
+            continue
+        top = float(max(np.max(prop.vhat), np.max(ref.vhat), np.max(aw)))
+        ax.set_ylim(0, top / 0.5)  # the data in the lower half: the inset's place above it stays empty
+        hi = 3 * t_bar if t_bar else REACH_ZOOM[1]
+        ins = ax.inset_axes((0.08, 0.56, 0.4, 0.38))
+        _window_lines(ins, prop.t, [(prop.vhat, PROPOSED), (ref.vhat, REFERENCE)], (0.0, hi), marker=True, held=True)
+        if t_bar is not None:
+            ins.axvline(t_bar, color="k", ls=":", lw=0.8)
+        ins.set_title(r"the $v_a$ phase: $\dot v_a = \Gamma|\sigma|$ until $\bar t$, then (24)", fontsize=6, pad=2)
+        ins.tick_params(labelsize=6)
+        ins.set_xlabel("t (s)", fontsize=6, labelpad=1)
+        ins.grid(alpha=0.3)
+    axes[-1].set_xlabel("t (s)")
+    _legend(fig, list(axes), ncol=3)
+    _finish(fig, "Figure 5. Barrier function and adaptive law against |w(t)| (4.2 and 4.3 (b))", legend_rows=2)
     return fig
 
 
@@ -283,8 +332,8 @@ def fig06_control(data: FigureData) -> Any:
         ax.set_ylabel(f"$u(t)$, {name}", fontsize=8)
         ax.set_xlim(res.t[0], res.t[-1])
         t_mid = res.t[int(len(res.t) * 0.375)]
-        _window_lines(z, res.t, [(res.u[:, 0], style)], (t_mid, t_mid + CHATTER_ZOOM), marker=True)
-        z.set_title(f"sample by sample, {t_mid:.4g}–{t_mid + CHATTER_ZOOM:.4g} s", fontsize=7, pad=2)
+        _window_lines(z, res.t, [(res.u[:, 0], style)], (t_mid, t_mid + CHATTER_ZOOM), marker=True, held=True)
+        z.set_title(f"sample by sample (held: stairs), {t_mid:.4g}–{t_mid + CHATTER_ZOOM:.4g} s", fontsize=7, pad=2)
     full[1].set_xlabel("t (s)")
     zoom[1].set_xlabel("t (s)")
     _legend(fig, full)

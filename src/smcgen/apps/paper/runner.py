@@ -64,7 +64,7 @@ from .chattering import run_chattering
 from .claims import OMEGA_OFF, Context, Study, claim_runs, conditions, evaluate, results_markdown
 from .compare import baselines, fair_comparison, fair_runs, figure_notes, side_by_side
 from .data import ABRUPT_WINDOW, PAPER_SPEC, SCENARIOS, SPEC_RESOURCE, TRUE_BOUND, packaged_spec
-from .study import EFFORT_MEASURES, Match, Run, make_run, match_effort, paper_metrics, run_many
+from .study import EFFORT_MEASURES, Match, PaperMetrics, Run, make_run, match_effort, run_many
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec", "run_paper"]
 
@@ -209,6 +209,7 @@ class Store:
     results: dict[str, SimulationResult] = field(default_factory=dict)
     sim_wall: float = 0.0
     swept: int = 0
+    measure: PaperMetrics | None = None  # paper_metrics with w(t) and P (set by _produce)
 
     def run_one(self, run: Run, keep: bool = False) -> dict[str, Any]:
         """Simulate ``run`` here (the loop engine) unless it was run; its metrics."""
@@ -217,7 +218,8 @@ class Store:
         t0 = time.perf_counter()
         res = simulate(self.art, run.scenario, run.law, overrides=run.as_dict())
         self.sim_wall += time.perf_counter() - t0
-        self.metrics[run.key] = paper_metrics(res)
+        assert self.measure is not None
+        self.metrics[run.key] = self.measure(res)
         self.runs[run.key] = run
         if keep:
             self.results[run.key] = res
@@ -239,7 +241,8 @@ class Store:
         bar.total = (bar.total or 0) + len(todo)
         bar.set_postfix_str(f"sweep: {len(todo)} runs", refresh=True)
         t0 = time.perf_counter()
-        self.metrics.update(run_many(self.art, todo))
+        assert self.measure is not None
+        self.metrics.update(run_many(self.art, todo, metrics=self.measure))
         self.sim_wall += time.perf_counter() - t0
         self.runs.update({r.key: r for r in todo})
         self.swept += len(todo)
@@ -448,12 +451,20 @@ def _audit(stage: Path, spec_path: Path, design: smcgen.Design, checks: list[Any
 AUDIT = "smcgen.apps.paper.audit"
 
 
-def _context(art: Artifacts, design: smcgen.Design, source: str) -> Context:
+def _p_of(art: Artifacts) -> tuple[tuple[float, ...], ...]:
+    """The P of (3) from the artifacts' packed upper triangle."""
     vals = {e["name"]: np.asarray(e["value"], float) for e in art.manifest["parameters"]}
     r = art.n - art.m
     P = np.zeros((r, r))
     P[np.triu_indices(r)] = vals["P"]
     P = P + np.triu(P, 1).T
+    return tuple(tuple(float(v) for v in row) for row in P)
+
+
+def _context(art: Artifacts, design: smcgen.Design, source: str) -> Context:
+    vals = {e["name"]: np.asarray(e["value"], float) for e in art.manifest["parameters"]}
+    r = art.n - art.m
+    P = np.asarray(_p_of(art), float)
     nom, noise = art.scenario("nominal"), art.scenario("noise")["noise"]
     a, b = art.manifest["exponent"]
     pv = design.spec.plant.parameter_values
@@ -630,6 +641,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
         )
         keep = {r.key for pair in FIGURE_RUNS.values() for r in pair}
         store = Store(art)
+        store.measure = PaperMetrics.of(art, _p_of(art))
         with tqdm(
             total=len(runs) + len(FIGURES) + 4, desc="smcgen paper", unit="step", disable=not progress, file=sys.stderr
         ) as bar:

@@ -33,7 +33,9 @@ from .data import ABRUPT_WINDOW
 __all__ = [
     "EFFORT_MEASURES",
     "Match",
+    "PaperMetrics",
     "Run",
+    "disturbance_on_grid",
     "freeze",
     "make_run",
     "match_effort",
@@ -43,8 +45,11 @@ __all__ = [
     "warm_up",
 ]
 
-#: the effort measures of the matched comparison (summary keys)
-EFFORT_MEASURES = ("control_energy", "peak_abs_u")
+#: the effort measures of the matched comparison (summary keys): energy, peak, total variation of u, and
+#: the accuracy (IAE: matched where the baseline reaches the proposed law's error)
+EFFORT_MEASURES = ("control_energy", "peak_abs_u", "control_total_variation", "iae")
+#: at most this many samples of v-hat and |w| are compared (a stride over finer grids)
+COVER_SAMPLES = 200_000
 #: below this many runs a process pool costs more than it saves (start-up, one artifact load per worker)
 POOL_MIN_RUNS = 16
 
@@ -96,7 +101,66 @@ def _first(mask: np.ndarray) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def paper_metrics(res: SimulationResult) -> dict[str, Any]:
+def _disturbance_metrics(
+    res: SimulationResult, w_of: Callable[[np.ndarray], np.ndarray], P: np.ndarray | None, t_zero: float | None
+) -> dict[str, Any]:
+    """What the gain v-hat does against |w(t_k)| (the estimate of the bound, section 3.3) and how fast
+    V1 = x1^T P x1 falls once sigma has reached 0 (Theorem 1)."""
+    t = res.t
+    out: dict[str, Any] = {}
+    n = t.size
+    stride = max(1, -(-n // COVER_SAMPLES))
+    idx = np.arange(0, n, stride)
+    tk = t[idx]
+    w = np.asarray(w_of(tk), float).reshape(len(idx), -1)
+    aw = np.linalg.norm(w, axis=1)
+    vh = np.asarray(res.vhat, float)[idx]
+    win = (tk >= ABRUPT_WINDOW[0]) & (tk < ABRUPT_WINDOW[1])
+    out["w_peak"] = float(aw.max()) if aw.size else None
+    out["w_peak_in_window"] = float(aw[win].max()) if win.any() else None
+    # the estimate is judged once the gain law has done its first job: after t-bar (the switch of (22)),
+    # or, for a law without a switch, after sigma first reaches 0 (the end of the reaching phase)
+    sw = np.asarray(res.switched, float).reshape(-1) if np.size(res.switched) == n else None
+    start: float | None = None
+    if sw is not None and np.any(sw > 0):
+        start = float(t[int(np.flatnonzero(sw > 0)[0])])
+    else:
+        ns = np.linalg.norm(np.asarray(res.sigma, float), axis=1)
+        if n > 1 and ns[0] > 0:
+            k = _first(np.asarray(res.sigma, float) @ np.asarray(res.sigma, float)[0] <= 0)
+            start = None if k is None else float(t[k])
+    out["estimate_from"] = start
+    if start is None:
+        out.update(vhat_cover_fraction=None, vhat_cover_fraction_window=None, vhat_mean_over_w_window=None)
+    else:
+        after = tk >= start
+        cover = vh >= aw
+        out["vhat_cover_fraction"] = float(cover[after].mean()) if after.any() else None
+        wa = after & win
+        out["vhat_cover_fraction_window"] = float(cover[wa].mean()) if wa.any() else None
+        out["vhat_mean_over_w_window"] = float(vh[wa].mean() / aw[wa].max()) if wa.any() and aw[wa].max() > 0 else None
+    out.update(v1_rate=None, v1_decay_from=None)
+    if P is not None and n > 1:
+        r = P.shape[0]
+        x1 = np.asarray(res.x, float)[:, :r]
+        v1 = np.einsum("ki,ij,kj->k", x1, P, x1)
+        t0 = t_zero if t_zero is not None else start
+        if t0 is not None:
+            k0 = int(np.searchsorted(t, t0))
+            floor = 1e-3 * v1[k0] if v1[k0] > 0 else 0.0
+            below = np.flatnonzero(v1[k0:] <= floor)
+            k1 = k0 + int(below[0]) if below.size else n - 1
+            if k1 > k0 and v1[k0] > 0 and v1[k1] > 0:
+                out["v1_rate"] = float(math.log(v1[k0] / v1[k1]) / (t[k1] - t[k0]))
+                out["v1_decay_from"] = float(t[k0])
+    return out
+
+
+def paper_metrics(
+    res: SimulationResult,
+    w_of: Callable[[np.ndarray], np.ndarray] | None = None,
+    P: np.ndarray | None = None,
+) -> dict[str, Any]:
     """:func:`run_metrics` over the abrupt change's window, plus:
 
     - ``sigma_zero_time``: when sigma first reaches 0 (sigma_k . sigma_0 <= 0), interpolated linearly
@@ -104,7 +168,15 @@ def paper_metrics(res: SimulationResult) -> dict[str, Any]:
       ``sigma_zero_sample``, the sample time t_k itself: the end of the reaching phase (Theorem 2 bounds it by
       |sigma(0)|/mu), which Figure 4's comparison of two different surfaces needs;
     - ``peak_u_time``, ``vhat_at_peak_u``, ``sigma_at_peak_u``, ``mode_at_peak_u``: where the peak of |u|
-      is and what the gain and |sigma| were there (the spikes of Figure 10).
+      is and what the gain and |sigma| were there (the spikes of Figure 10);
+    - with ``w_of`` (t -> w(t) on a grid, (N, m)): ``w_peak``, ``w_peak_in_window``, ``estimate_from`` (t-bar,
+      or the end of the reaching phase for a law without a switch), ``vhat_cover_fraction`` (the share of the
+      samples from then on with v-hat_k >= |w(t_k)|: the gain covers the disturbance, as the estimate of its
+      bound must), the same over the abrupt change's window (``vhat_cover_fraction_window``) and the mean
+      v-hat over the window relative to max |w| there (``vhat_mean_over_w_window``);
+    - with ``P`` (the P of (3)): ``v1_rate``, the mean decay rate -d ln V1/dt of V1 = x1^T P x1 from the
+      sample where sigma reaches 0 until V1 is 1e-3 of its value there (or the end): Theorem 1's rate, which
+      (11) bounds below by rho = lambda_min(Q)/lambda_max(P) on s = 0.
     """
     m = run_metrics(res, window=ABRUPT_WINDOW)
     t, sig = res.t, np.asarray(res.sigma, float)
@@ -127,7 +199,47 @@ def paper_metrics(res: SimulationResult) -> dict[str, Any]:
             sigma_at_peak_u=float(ns[k]),
             mode_at_peak_u=float(res.mode[k]),
         )
+    if w_of is not None and res.status == "ok" and t.size:
+        m.update(_disturbance_metrics(res, w_of, P, zero_sample))
     return m
+
+
+#: the artifacts a sweep worker's :class:`PaperMetrics` loaded (one load per process)
+_LOADED: dict[str, Artifacts] = {}
+
+
+@dataclass(frozen=True)
+class PaperMetrics:
+    """:func:`paper_metrics` with the scenario's w(t) from the artifacts in ``folder`` and ``P`` (picklable,
+    for the sweep's worker processes; each loads the artifacts once)."""
+
+    folder: str
+    P: tuple[tuple[float, ...], ...]
+
+    @classmethod
+    def of(cls, art: Artifacts, P: tuple[tuple[float, ...], ...]) -> PaperMetrics:
+        """The metrics of runs of ``art`` (loaded here already: this process does not load them again)."""
+        _LOADED.setdefault(str(art.folder), art)
+        return cls(str(art.folder), P)
+
+    def __call__(self, res: SimulationResult) -> dict[str, Any]:
+        art = _LOADED.get(self.folder)
+        if art is None:
+            from smcgen.runtime import load_artifacts
+
+            art = _LOADED[self.folder] = load_artifacts(self.folder)
+        return paper_metrics(res, disturbance_on_grid(art, res.scenario), np.asarray(self.P, float))
+
+
+def disturbance_on_grid(art: Artifacts, scenario: str) -> Callable[[np.ndarray], np.ndarray]:
+    """t (N,) -> w(t) (N, m) of ``scenario`` (the spec's own plant parameters)."""
+    fw = art.disturbance(scenario)
+
+    def w_of(tt: np.ndarray) -> np.ndarray:
+        tt = np.asarray(tt, float).reshape(1, -1)
+        return np.asarray(fw.map(tt.shape[1])(tt), float).T
+
+    return w_of
 
 
 # -- many runs -----------------------------------------------------------------------------------------
@@ -142,7 +254,13 @@ def warm_up(art: Artifacts, laws: Iterable[str], scenario: str = "nominal") -> N
         simulate(art, scenario, law, engine="fused", overrides={"scenario.t_final": 10 * dt})
 
 
-def run_many(art: Artifacts, runs: Sequence[Run], *, workers: int | None = None) -> dict[str, dict[str, Any]]:
+def run_many(
+    art: Artifacts,
+    runs: Sequence[Run],
+    *,
+    workers: int | None = None,
+    metrics: Callable[[SimulationResult], dict[str, Any]] = paper_metrics,
+) -> dict[str, dict[str, Any]]:
     """The :func:`paper_metrics` of every run, by key, through :func:`smcgen.apps.sweep.sweep`.
 
     A process pool over ``workers`` processes (default: the local cores) where there are enough runs to
@@ -160,7 +278,7 @@ def run_many(art: Artifacts, runs: Sequence[Run], *, workers: int | None = None)
         [{"scenario": r.scenario, "law": r.law, "overrides": r.as_dict()} for r in runs],
         engine="fused",
         workers=n,
-        metrics=paper_metrics,
+        metrics=metrics,
         progress=False,
     )
     out = {}
@@ -209,7 +327,8 @@ def match_effort(
     max_steps: int = 40,
 ) -> Match:
     """Bisect the gain scale lambda (geometrically, in ``bracket``) until ``measure_of(gains(lambda))`` is
-    ``target`` to ``rtol``; the measure is assumed to grow with lambda.
+    ``target`` to ``rtol``; the measure is assumed monotone in lambda (growing or falling: the ends of the
+    bracket say which).
 
     ``measure_of(overrides)`` runs the baseline with those overrides and returns the measure;
     ``gains(lambda)`` gives the overrides of the baseline's gains at scale lambda.  The result's gains are
@@ -219,7 +338,8 @@ def match_effort(
     lo, hi = bracket
     f_lo, f_hi = measure_of(gains(lo)), measure_of(gains(hi))
     n = 2
-    if not f_lo <= target <= f_hi:
+    increasing = f_hi >= f_lo  # effort grows with the gains; an error measure (IAE) may fall instead
+    if not min(f_lo, f_hi) <= target <= max(f_lo, f_hi):
         return Match(law, measure, target, None, {}, None, bracket, (f_lo, f_hi), n)
     mid = math.sqrt(lo * hi)
     for _ in range(max_steps):
@@ -228,7 +348,7 @@ def match_effort(
         n += 1
         if abs(f / target - 1) <= rtol:
             break
-        if f < target:
+        if (f < target) == increasing:
             lo = mid
         else:
             hi = mid
