@@ -302,6 +302,21 @@ def fair_runs(c: Context, matches: Sequence[Match]) -> list[Run]:
     return [make_run(s, law, **ov) for _l, _h, law, ov in _rows(c, matches) for s in FAIR_SCENARIOS]
 
 
+def _peak_event(m: Lookup) -> str:
+    """The event that sets the proposed law's peak |u| (nominal), in words."""
+    p = m("nominal", "adaptive")
+    tp, sw = p.get("peak_u_time"), p.get("switch_time")
+    if tp is None:
+        return ""
+    where = "in the v_a phase (23)" if sw is None or tp < sw else "in the barrier phase (24)"
+    return (
+        f"The proposed law's peak |u| = {_f(p['peak_abs_u'])} is at t = {float(tp):.4g} s, {where} (t̄ = {_t(sw)}, "
+        f"v̂ = {_f(p.get('vhat_at_peak_u'))} there): the gain switch, not the initial error, sets it."
+        if sw is not None and tp >= sw and tp - sw <= 2 * float(p["dt"])
+        else f"The proposed law's peak |u| = {_f(p['peak_abs_u'])} is at t = {float(tp):.4g} s, {where}."
+    )
+
+
 def _fig2_under(m: Lookup, c: Context, law: str, ov: dict[str, Any]) -> str:
     """The verdicts of the Fig. 2 claims with this baseline in the place of [1]."""
 
@@ -382,8 +397,9 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
         "k1 → √λ k1, k2 → λ k2, which keeps Levant's ratio k1/√k2) and λ is bisected until one measure of the "
         "baseline equals the proposed law's in the nominal scenario: its control energy ∫u² dt, its peak |u|, its "
         "total variation TV(u), or its accuracy (IAE); each measure is one row (`--set` with the printed gains "
-        "reproduces it). The event that sets each is in the table: the peak |u| column gives its time, and the energy and TV(u) of a sign law are "
-        "set by its sampling chattering, not by its transient (below). [1] is also run at matched closed-loop "
+        "reproduces it). The event that sets each is in the table: the peak |u| column gives its time, and the "
+        "energy and TV(u) of a sign law are set by its sampling chattering, not by its transient (below). "
+        f"{_peak_event(m)} [1] is also run at matched closed-loop "
         "bandwidth: its surface ζ = G x1 has the one zero-dynamics pole −g1/g2, placed at the slowest pole of the "
         "proposed law's sliding dynamics (8). The last column gives the verdicts of the Fig. 2 claims `fig2_faster` "
         "and `fig2_more_accurate` with that row's law in the place of [1]. Columns without a prefix are the nominal "
