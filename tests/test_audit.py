@@ -16,6 +16,10 @@ from smcgen.spec import load_spec, parse_spec
 
 REQUIRED = {
     "P",
+    "assumption1",
+    "mu_bound",
+    "no_chattering",
+    "eq32_m",
     "f_shape",
     "phi_vector",
     "c_and_ab",

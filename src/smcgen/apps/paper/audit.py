@@ -449,7 +449,8 @@ def _item_vpsb0(a: Audit) -> AuditItem:
         a.check("lyapunov_v4_30_33"),
         "report it; the implementation uses (24) only in the barrier phase (|sigma| <= switch_fraction epsilon "
         "at its start) and guards |sigma| >= epsilon. For m > 1 the derivative of (24) is "
-        "epsilon (epsilon - |sigma|)^-2 sigma^T sigma-dot / |sigma| (see notebook 02 and the m = 2 plant).",
+        "epsilon (epsilon - |sigma|)^-2 sigma^T sigma-dot / |sigma|; (32)-(33) for m > 1 are spelled out in item "
+        "eq32_m.",
         (VERIFY, "smcgen verify derivation/duffing2.toml"),
     )
 
@@ -530,6 +531,169 @@ def _item_chaos(a: Audit) -> AuditItem:
     )
 
 
+def _item_mu(a: Audit) -> AuditItem:
+    c = a.spec.controller
+    mu = _num(c.mu, "mu")
+    bounds = {k: disturbance_bound(a.design, k) for k in a.spec.scenarios}
+    ratio = ", ".join(f"{k} {_fmt(mu / w)}×" if w > 0 else f"{k} (w = 0)" for k, w in bounds.items())
+    dts = sorted({sc.dt for sc in a.spec.scenarios.values()})
+    step = ", ".join(f"{_fmt(2 * mu * dt)} at dt = {dt:g}" for dt in dts)
+    return AuditItem(
+        "mu_bound",
+        "mu = 150 against the disturbance bounds",
+        f"section 4.2 sets mu = {mu:g} by 'trial and error'; the disturbances are |w| <= 0.2 (4.2) and 7.5 "
+        "(4.3 (b)); the adaptive gain is to 'estimate the unknown upper bound' of w.",
+        f"mu / max |w| per scenario: {ratio}. (16) and (27) need only mu + v-hat > |w|: with mu larger than every "
+        "|w| the inequality holds with v-hat = 0, so the adaptive gain (23)-(24) has nothing to estimate for the "
+        f"closed loop to reach and stay on sigma = 0; the sampled sign law then switches by 2 mu = {_fmt(2 * mu)} "
+        f"each sample in the band, a quasi-sliding step 2 mu dt of {step} against epsilon = "
+        f"{_num(c.epsilon, 'epsilon'):g}.",
+        "keep the paper's mu for the reproduction; results.md repeats the ablation of the contributions at "
+        "mu = eta = 5, below the amplitude of the abrupt disturbance, where the adaptation must do the work, and "
+        "the central claim `vhat_estimates_bound` measures v-hat against |w(t)|.",
+        (f"{MODULE} --item mu_bound", "smcgen paper -o OUT (results.md, the ablation at mu = 5)"),
+    )
+
+
+def _item_no_chattering(a: Audit) -> AuditItem:
+    c = a.spec.controller
+    mu, eps = _num(c.mu, "mu"), _num(c.epsilon, "epsilon")
+    va0 = _num(c.va0, "va0")
+    sc = a.spec.scenario()
+    dt = float(sc.dt)
+    wmax = disturbance_bound(a.design, sc.name)
+    # the reduced loop of one channel: sigma_k+1 = sigma_k + dt (w_k - (vhat + mu) sgn sigma_k), the sampled
+    # identity (21) -> sigma-dot of sigma_dot_21 with u held, from |sigma(0)| = 2 x the band
+    n = int(round(float(sc.t_final) / dt))
+    band = (va0 + mu + wmax) * dt
+    t_sym = sp.Symbol("t", real=True)
+    w_of = sp.lambdify([t_sym], sc.disturbance[0].xreplace(a.spec.plant.parameter_values))
+    tk = np.arange(n) * dt
+    wk = np.broadcast_to(np.asarray(w_of(tk), float), tk.shape)
+    sig, changes, prev = 2 * band, 0, 1.0
+    for k in range(n):
+        sg = 1.0 if sig > 0 else -1.0
+        if k and sg != prev:
+            changes += 1
+        prev = sg
+        sig += dt * (float(wk[k]) - (va0 + mu) * sg)
+    w_text = ", ".join(sc.disturbance_text)
+    return AuditItem(
+        "no_chattering",
+        "'there is no chattering in the proposed control input' (4.2)",
+        "4.2, on Figure 6: 'Moreover, there is no chattering in the proposed control input.'",
+        f"(21) applies (v-hat + mu) sgn(sigma) with a sign function; a sampled loop holds it over each sample, so "
+        f"sigma moves by about (v-hat + mu) dt = {_fmt((va0 + mu) * dt)} per sample and, once |sigma| < "
+        f"(v-hat + mu + |w|) dt = {_fmt(band)}, the sign alternates: u jumps by 2(v-hat + mu) >= {_fmt(2 * mu)} "
+        f"every sample. The reduced recurrence sigma_k+1 = sigma_k + dt (w_k - (v_a(0) + mu) sgn sigma_k) with "
+        f"the first channel of w = {w_text} (scenario {sc.name}) changes sign at {changes} of its {n - 1} sample steps "
+        f"({changes / max(1, n - 1):.1%}); the full closed loop is measured by the claim `fig6_no_chattering` "
+        f"(results.md). Epsilon = {eps:g} bounds |sigma|, not the switching of u.",
+        "report it as false for the sampled sign law; the boundary-layer functions sat / tanh with delta above "
+        "(v-hat + mu) dt / 2, and the implicit (backward-Euler) switching of CONTRACT 5.11, remove the sampling "
+        "chattering (docs/chattering.md); the claim's verdict lists `switching` as what flips it.",
+        (f"{MODULE} --item no_chattering", "smcgen paper -o OUT (claims.json: fig6_no_chattering)"),
+    )
+
+
+def _item_eq32_m(a: Audit) -> AuditItem:
+    """(32)-(33) for m > 1: the derivative of (24) and the sign terms, symbolic (m = 2) and sampled (m = 2, 3)."""
+    eps_s = sp.Symbol("epsilon", positive=True)
+    m2 = 2
+    sg = sp.Matrix(sp.symbols(f"sigma_1:{m2 + 1}", real=True))
+    sd = sp.Matrix(sp.symbols(f"sigmadot_1:{m2 + 1}", real=True))
+    tt = sp.Symbol("t", real=True)
+    path = sg + tt * sd  # sigma(t) through sigma with velocity sigma-dot at t = 0
+    norm = sp.sqrt((path.T * path)[0])
+    vpsb = norm / (eps_s - norm)
+    chain = sp.diff(vpsb, tt).subs(tt, 0)
+    n0 = sp.sqrt((sg.T * sg)[0])
+    claimed = eps_s / (eps_s - n0) ** 2 * (sg.T * sd)[0] / n0
+    identity = sp.simplify(chain - claimed) == 0
+    rng = np.random.default_rng(26)
+    eps = _num(a.spec.controller.epsilon, "epsilon")
+    mu = _num(a.spec.controller.mu, "mu")
+    counts = {}
+    for m in (2, 3):
+        ok = total = 0
+        for _ in range(300):
+            sig = rng.normal(size=m)
+            sig *= rng.uniform(0.01, 0.99) * eps / np.linalg.norm(sig)
+            w = rng.normal(size=m)
+            w *= rng.uniform(0.0, 7.5) / np.linalg.norm(w)
+            ns = float(np.linalg.norm(sig))
+            v = ns / (eps - ns)
+            sdot = w - (v + mu) * np.sign(sig)  # (21) componentwise: sigma-dot = w - (v_psb + mu) sgn(sigma)
+            vdot = eps / (eps - ns) ** 2 * float(sig @ sdot) / ns
+            V4dot = float(sig @ sdot) + v * vdot  # (30) with v_psb(0) = 0
+            bound = (
+                -eps / (eps - ns) ** 2 * v * ((v + mu) - float(np.linalg.norm(w)))
+                - ((v + mu) - float(np.linalg.norm(w))) * ns
+            )
+            total += 1
+            ok += V4dot <= bound + 1e-9 * (1 + abs(bound))
+        counts[m] = (ok, total)
+    sampled = "; ".join(f"m = {m}: {ok} of {n}" for m, (ok, n) in counts.items())
+    return AuditItem(
+        "eq32_m",
+        "(32)-(33) for m > 1, spelled out",
+        "(32) writes v_psb' = epsilon (epsilon - |sigma|)^-2 sgn(sigma) sigma-dot and multiplies sgn(sigma) by "
+        "sgn(sigma) as if it were 1, which holds for m = 1 only; the paper's plant has m = 1.",
+        "For sigma in R^m with |sigma| the Euclidean norm: (a) v_psb = |sigma|/(epsilon - |sigma|) has "
+        "v_psb' = epsilon (epsilon - |sigma|)^-2 sigma^T sigma-dot / |sigma| (SymPy, m = 2, along an arbitrary "
+        f"sigma-dot: {'identical' if identity else 'NOT identical'}); (b) with (21) read componentwise, "
+        "sigma-dot = w - (v_psb + mu) sgn(sigma), and sigma^T sgn(sigma) = |sigma|_1 >= |sigma|, so "
+        "sigma^T sigma-dot <= -((v_psb + mu) - |w|) |sigma| and sigma^T sigma-dot / |sigma| <= -((v_psb + mu) - "
+        "|w|); (c) hence V4' = sigma^T sigma-dot + v_psb v_psb' <= -((v_psb + mu) - |w|)(|sigma| + epsilon "
+        "(epsilon - |sigma|)^-2 v_psb), the m > 1 form of the last line of (32), with |w| the Euclidean norm of w "
+        "(the bound of section 2) in place of the scalar |w| and no product sgn(sigma) sgn(sigma). On random "
+        f"samples (|sigma| < epsilon = {eps:g}, |w| <= 7.5, mu = {mu:g}) V4' is below that bound on {sampled}. "
+        "(33) follows as for m = 1 where v_psb + mu > |w|.",
+        "the generated code uses |sigma| (Euclidean) in (24) and sgn componentwise in (21) for every m; the "
+        "m = 2 plant derivation/duffing2.toml is verified with the same checks.",
+        (f"{MODULE} --item eq32_m", "smcgen verify derivation/duffing2.toml"),
+    )
+
+
+def _item_assumption1(a: Audit) -> AuditItem:
+    from scipy.linalg import solve_continuous_lyapunov
+
+    d = a.design
+    pv = d.spec.plant.parameter_values
+    A11 = np.array(d.rf.A11.subs(pv), float)
+    A12 = np.array(d.rf.A12.subs(pv), float)
+    F = np.array(a.spec.controller.F, float)
+    r = A11.shape[0]
+    ctrb = np.hstack([np.linalg.matrix_power(A11, k) @ A12 for k in range(r)])
+    rank = int(np.linalg.matrix_rank(ctrb))
+    eig = np.linalg.eigvals(A11 - A12 @ F)
+    Fbad = -F
+    eig_bad = np.linalg.eigvals(A11 - A12 @ Fbad)
+    Acl = A11 - A12 @ Fbad
+    Q = np.eye(r)
+    try:
+        Pbad = solve_continuous_lyapunov(Acl.T, -Q)
+        pe = np.linalg.eigvalsh((Pbad + Pbad.T) / 2)
+        bad = f"P has eigenvalues {', '.join(_fmt(float(v)) for v in pe)} (not positive definite)"
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        bad = f"(3) has no solution ({exc})"
+    return AuditItem(
+        "assumption1",
+        "Assumption 1 needs A11 - A12 F Hurwitz, not only (A11, A12) controllable",
+        "'The pair (A11, A12) is assumed completely controllable; hence, for any specified symmetric positive "
+        "definite matrix Q, there exists a unique symmetric positive definite matrix P with (3)'.",
+        f"controllability (rank [A12, A11 A12, ...] = {rank} of {r}) only says that some F makes A11 - A12 F "
+        "Hurwitz; (3) has a positive definite solution for every Q > 0 exactly when A11 - A12 F is Hurwitz "
+        f"(Lyapunov). The spec's F = {F.tolist()} gives eig(A11 - A12 F) = "
+        f"{', '.join(f'{complex(v):.4g}' for v in eig)} (Hurwitz). The same controllable pair with F = "
+        f"{Fbad.tolist()} gives eig = {', '.join(f'{complex(v):.4g}' for v in eig_bad)}, and (3) with Q = I: "
+        f"{bad}. So the 'hence' is false as stated; the assumption must read: F is chosen with A11 - A12 F Hurwitz.",
+        "verify checks both: assumption_1_controllable and closed_loop_hurwitz (an assumption check: the design "
+        "is refused where it fails), and p_solves_3 checks P > 0.",
+        (VERIFY, f"{MODULE} --item assumption1"),
+    )
+
+
 ITEMS: dict[str, Callable[[Audit], AuditItem]] = {
     "P": _item_P,
     "f_shape": _item_f,
@@ -548,6 +712,10 @@ ITEMS: dict[str, Callable[[Audit], AuditItem]] = {
     "bound_v": _item_fixed_v,
     "dt": _item_dt,
     "chaos": _item_chaos,
+    "assumption1": _item_assumption1,
+    "mu_bound": _item_mu,
+    "no_chattering": _item_no_chattering,
+    "eq32_m": _item_eq32_m,
 }
 
 

@@ -28,8 +28,8 @@ import matplotlib.pyplot as plt
 __all__ = ["FIGURES", "FigureData", "minmax_decimate", "write_figure"]
 
 # thick below, thin on top: where the two traces coincide the thin [1] runs inside the wide proposed one
-PROPOSED = {"color": "C0", "lw": 2.0, "label": "proposed (21)-(24)", "zorder": 2}
-REFERENCE = {"color": "C3", "lw": 0.8, "label": "reference [1]", "zorder": 3}
+PROPOSED = {"color": "C0", "lw": 1.6, "label": "proposed (21)-(24)", "zorder": 2}
+REFERENCE = {"color": "C3", "lw": 0.7, "label": "reference [1]", "zorder": 3}
 ABS_W = {"color": "0.25", "lw": 0.9, "ls": ":", "label": r"$|w(t)|$", "zorder": 4}
 DISTURBANCE = {"color": "0.35", "lw": 0.9, "label": "disturbance w(t)"}
 SHADE = {"color": "0.88", "zorder": 0, "lw": 0}
@@ -39,6 +39,7 @@ REACH_ZOOM = (0.0, 0.1)  # s, the reaching phase
 CHATTER_ZOOM = 0.02  # s, width of the sample-by-sample zoom of u
 BAND_ZOOM = 1.2  # the y-zoom of s and sigma spans +-BAND_ZOOM epsilon
 BINS = 1500  # min/max bins of a full-horizon trace (more than the axes' width in pixels)
+MEAN_BINS = 400  # bins of the mean line of a full-horizon trace (50 ms at 1 ms over 20 s: it averages the noise)
 
 
 @dataclass(frozen=True)
@@ -99,12 +100,20 @@ def _line(ax: Any, t: Any, y: Any, style: dict[str, Any], label: str | None = No
     kw = dict(style)
     if label is not None:
         kw["label"] = label
-    tt, lo, hi, mean = envelope(np.asarray(t, float), np.asarray(y, float))
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    tt, lo, hi, _mean = envelope(t, y)
+    tm, _lo, _hi, mean = envelope(t, y, MEAN_BINS)
     spread = hi - lo
-    scale = float(np.max(np.abs(mean))) if mean.size else 0.0
-    if scale > 0 and float(np.max(spread)) > 0.02 * scale:
-        ax.fill_between(tt, lo, hi, color=kw.get("color"), alpha=0.22, lw=0, rasterized=True, zorder=1)
-    ax.plot(tt, mean, rasterized=True, **kw)
+    scale = float(np.max(np.abs(y))) if y.size else 0.0
+    if scale > 0 and float(np.max(spread)) > 0.05 * scale:
+        ax.fill_between(tt, lo, hi, color=kw.get("color"), alpha=0.2, lw=0, rasterized=True, zorder=1)
+        # the oscillation's centre (the envelope shows the rest); the reaching phase sample by sample, so that the
+        # line starts at the initial value and the transient is not averaged away
+        head = t < t[0] + REACH_ZOOM[1]
+        tail = tm >= t[0] + REACH_ZOOM[1]
+        ax.plot(np.concatenate([t[head], tm[tail]]), np.concatenate([y[head], mean[tail]]), rasterized=True, **kw)
+    else:
+        ax.plot(*minmax_decimate(t, y), rasterized=True, **kw)  # a smooth trace: every extreme drawn
 
 
 def _window_lines(
@@ -153,8 +162,7 @@ def _finish(fig: Any, title: str, legend_rows: int = 1) -> None:
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
         ax.tick_params(axis="x", labelbottom=True)  # every panel its own time axis
-        if not ax.get_xlabel():
-            ax.set_xlabel("t (s)", fontsize=7)
+        ax.set_xlabel("t (s)", fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.035 * legend_rows + 0.01, 1, 0.97))
 
@@ -253,7 +261,7 @@ def fig02_states(data: FigureData) -> Any:
     fig, axes = plt.subplots(4, 1, figsize=(7, 7), sharex=True, height_ratios=(1, 1, 1, 0.6))
     _states(axes[:3], prop, ref)
     _disturbance(axes[3], prop, data.disturbance["nominal"])
-    axes[-1].set_xlabel("t (s)")
+    axes[-1].set_xlim(prop.t[0], prop.t[-1])
     _legend(fig, axes)
     _finish(fig, "Figure 2. State trajectories (4.2)")
     return fig
