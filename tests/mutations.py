@@ -18,8 +18,12 @@ change it (a guard that never engages in this scenario, say) is reported and mus
 caught where a check can see it (``caught_anyway``); the catalogue says which.
 
 ``python tests/mutations.py`` runs the whole catalogue (about 10 s a mutation, two at a time)
-and prints the table; ``--tests`` adds the test-suite column; ``--only ID,ID``.
-``tests/test_mutations.py`` runs the fast subset (:data:`FAST`) in CI.
+and prints the table, whose column "verify alone" says for each bug whether ``smcgen verify`` by itself
+exits 1 (each mutation records the expectation, ``verify_alone``, and where verify does not catch it,
+``suite``, the tests that do); ``--tests`` adds the test-suite column; ``--only ID,ID``.
+``tests/test_mutations.py`` runs the subsets :data:`FAST`, :data:`FAST_26` and :data:`FAST_26_MORE` in CI:
+one bug of each layer, and of tracking, limits, B(x), sub-steps, the gate, adaptive super-twisting and the
+implicit switching.
 """
 
 from __future__ import annotations
@@ -42,6 +46,9 @@ MOVED = 1e-9
 SUITE = ["tests/test_against_independent.py", "tests/test_implicit.py"]
 #: the paper's spec with sub-steps, limits with freeze and tracking (issue 26)
 VARIANT = "tests/specs/plasma_verify.toml"
+#: the variant with the law adaptive_super_twisting (CONTRACT.md 5.7), and the plant with B(x) (5.4)
+AST_SPEC = "tests/specs/plasma_ast.toml"
+BX_SPEC = "tests/specs/plasma_bx.toml"
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,9 @@ class Mutation:
     what: str
     loop: bool = True  # expected to change the paper scenario's closed loop
     spec: str = "derivation/plasma_torch.toml"  # the spec verify runs on (and whose nominal loop is compared)
+    #: whether ``smcgen verify`` alone catches it (exit 1); where not, ``suite`` names the tests that do
+    verify_alone: bool = True
+    suite: tuple[str, ...] = ()
 
 
 CATALOGUE: tuple[Mutation, ...] = (
@@ -130,6 +140,20 @@ CATALOGUE: tuple[Mutation, ...] = (
     Mutation("gate-keeps-P", "gate.py", "P, Q, checks = _design(A11, A12, F,",
              'P, Q, checks = _design(A11, A12, np.array(man.spec["controller"]["F"], float),',
              "the gate solves (3) with the spec's F whatever the override (keeps the spec's P)", loop=False),
+    # ---- issue 26 item 11: limits, B(x), the new laws
+    Mutation("limit-rate-ignored", "steps.py",
+             "v = ca.fmin(ca.fmax(u[i], prev[i] - lim[m + i]), prev[i] + lim[m + i])", "v = u[i]",
+             "the rate limit du_max of 5.3 ignored (only u_max clips)", spec=VARIANT),
+    Mutation("bx-at-origin", "design.py", "    inv = rf.B.inv()\n",
+             "    inv = rf.B.inv().subs({v: 0 for v in plant.x})\n",
+             "B(x)^-1 of 5.4 evaluated at x = 0 (the constant B(0) in the equivalent control)", spec=BX_SPEC),
+    Mutation("ast-adaptation-sign", "laws/adaptive_super_twisting.py", "sp.sign(sp.Abs(s[i]) - band)",
+             "sp.sign(band - sp.Abs(s[i]))", "adaptive super-twisting's gain shrinks outside the band, grows inside",
+             spec=AST_SPEC),
+    Mutation("ast-beta-sign", "laws/adaptive_super_twisting.py",
+             "z_next = sp.Matrix([z[i] - dt * beta_gain * alpha[i] * sw[i] for i in range(m)])",
+             "z_next = sp.Matrix([z[i] + dt * beta_gain * alpha[i] * sw[i] for i in range(m)])",
+             "adaptive super-twisting's integral term with the wrong sign", spec=AST_SPEC),
 )  # fmt: skip
 
 #: the subset run in CI (tests/test_mutations.py): one of each layer (law, visitor, step, design, code generator)
@@ -137,6 +161,16 @@ FAST = ("adaptive-as-fixed", "abs-identity", "rk4-k3-w0", "switching-sign", "par
 #: issue 26's bugs run in CI too (tests/test_mutations.py), each against its spec's own baseline: a switching
 #: code the paper does not run, tracking and freeze on the variant (the rest in tests/test_verify_blind_spots.py)
 FAST_26 = ("sat-fmax", "tracking-feedforward-sign", "freeze-nothing")
+#: issue 26 item 11: the rest of tracking/limits/sub-steps/the gate, B(x) and the new laws (adaptive
+#: super-twisting, implicit switching), also in CI (tests/test_mutations.py)
+FAST_26_MORE = (
+    "substep-length",
+    "gate-keeps-P",
+    "implicit-as-sign",
+    "limit-rate-ignored",
+    "bx-at-origin",
+    "ast-adaptation-sign",
+)
 
 _DRIVER = r"""
 import json, sys, warnings
@@ -295,10 +329,19 @@ def main(argv: list[str] | None = None) -> int:
         + (" suite |" if a.tests else "")
     )
     print("|---|---|---|---|---|---|" + ("---|" if a.tests else ""))
+    by_id = {m.id: m for m in CATALOGUE}
     for r in rows:
-        verdict = "exit 1" if r["caught"] else f"exit {r['verify_exit']} (MISSED)"
-        if r["changes_loop"] and not r["caught"]:
+        mut = by_id[r["id"]]
+        if r["caught"]:
+            verdict = "yes (exit 1)"
+        elif mut.suite:
+            verdict = f"no (exit {r['verify_exit']}): the tests catch it ({', '.join(mut.suite)})"
+        else:
+            verdict = f"no (exit {r['verify_exit']}): MISSED"
+        if r["changes_loop"] and not r["caught"] and not mut.suite:
             bad += 1
+        if r["caught"] != mut.verify_alone:
+            bad += 1  # the catalogue's expectation no longer holds: the report says so
         if a.tests and r["changes_loop"] and not r.get("suite_fails"):
             bad += 1
         failed = ", ".join(r["failed"][:6]) + (" ..." if len(r["failed"]) > 6 else "")

@@ -21,7 +21,17 @@ def test_catalogue_applies_to_the_code() -> None:
         assert text.count(mut.old) == 1, f"{mut.id}: {mut.old!r} occurs {text.count(mut.old)} times in {mut.file}"
     assert len({m.id for m in mt.CATALOGUE}) == len(mt.CATALOGUE)
     assert len(mt.CATALOGUE) >= 17
-    assert set(mt.FAST) | set(mt.FAST_26) <= {m.id for m in mt.CATALOGUE}
+    assert set(mt.FAST) | set(mt.FAST_26) | set(mt.FAST_26_MORE) <= {m.id for m in mt.CATALOGUE}
+    # what CI covers (issue 26 item 11): every path the paper spec does not run has a bug in the CI subsets
+    ci = [m for m in mt.CATALOGUE if m.id in set(mt.FAST) | set(mt.FAST_26) | set(mt.FAST_26_MORE)]
+    files = {m.file for m in ci}
+    for path in ("steps.py", "gate.py", "laws/adaptive_super_twisting.py", "laws/ntsm.py", "design.py"):
+        assert path in files, path
+    specs = {m.spec for m in ci}
+    assert {mt.VARIANT, mt.AST_SPEC, mt.BX_SPEC} <= specs
+    assert any("tracking" in m.id for m in ci) and any("implicit" in m.id for m in ci)
+    # a bug verify does not catch alone names the tests that do
+    assert all(m.verify_alone or m.suite for m in mt.CATALOGUE)
 
 
 @pytest.fixture(scope="session")
@@ -55,10 +65,32 @@ def variant_baseline(tmp_path_factory):
     return base
 
 
-# issue 26: caught by verify alone, whether or not the bug moves the spec's nominal loop
-@pytest.mark.parametrize("mutation", mt.FAST_26)
-def test_issue_26_mutations_are_caught(mutation, baseline, variant_baseline, tmp_path) -> None:
+@pytest.fixture(scope="session")
+def spec_baselines(tmp_path_factory, baseline, variant_baseline):
+    """The unmutated run of each spec a mutation of the CI subsets names, once per session."""
+    out = {str(mt.SPEC.relative_to(mt.ROOT)): baseline, mt.VARIANT: variant_baseline}
+
+    def get(spec: str) -> dict:
+        if spec not in out:
+            base = run_once(
+                tmp_path_factory, "mutation_baseline_" + spec.replace("/", "_"), lambda w: mt.baseline(w, spec)
+            )
+            assert "error" not in base and base["verify_exit"] == 0, (
+                f"the unmutated package does not verify {spec}: {base.get('error') or base['failed']}"
+            )
+            out[spec] = base
+        return out[spec]
+
+    return get
+
+
+# issue 26: each bug's loop move as catalogued, and verify alone catches it exactly where the catalogue says
+# (the report of `python tests/mutations.py`, column "verify alone")
+@pytest.mark.parametrize("mutation", mt.FAST_26 + mt.FAST_26_MORE)
+def test_issue_26_mutations_are_caught(mutation, spec_baselines, tmp_path) -> None:
     (mut,) = [m for m in mt.CATALOGUE if m.id == mutation]
-    r = mt.run_mutation(mut, variant_baseline if mut.spec == mt.VARIANT else baseline, tmp_path)
+    r = mt.run_mutation(mut, spec_baselines(mut.spec), tmp_path)
     assert r["changes_loop"] == mut.loop, f"{r['id']} moved the loop by {r['moved']:.3g}, expected loop={mut.loop}"
-    assert r["caught"] and r["failed"], f"{r['id']}: verify exits {r['verify_exit']}, failing {r['failed']}"
+    assert r["caught"] == mut.verify_alone, f"{r['id']}: verify exits {r['verify_exit']}, failing {r['failed']}"
+    if mut.verify_alone:
+        assert r["failed"], f"{r['id']}: verify exits 1 and names no failing check"
