@@ -6,10 +6,14 @@ min/max-decimated and rasterized in the PDF so that the files stay small.  Every
 :class:`FigureData` (the runs' :class:`smcgen.simulator.SimulationResult` objects and the disturbances)
 and returns a figure; nothing is computed here that is not in the results.
 
-Readability rules: no inset covers data (the zooms are panels of their own; the one inset, the v_a phase
-of Figure 5, sits in space kept free above the data), legends go below the axes, the 5-10 s window of the
-abrupt change is shaded in the (b) panels, the disturbance w(t) has a panel in Figures 2, 7 and 10, and
-Figure 10 marks its largest spike with the barrier gain and |sigma| there.
+Readability rules (issue 26 item 6): no inset covers data (the zooms are panels of their own; the one inset,
+the v_a phase of Figure 5, sits in space kept free above the data), legends go below the axes, the 5-10 s
+window of the abrupt change is shaded in the (b) panels, the disturbance w(t) has a panel in Figures 2, 7
+and 10, and Figure 10 marks its largest spike with the barrier gain and |sigma| there.  Held signals (u,
+the gain) are drawn as stairs in the sample-by-sample zooms; a full-horizon trace that oscillates within
+a pixel column is drawn as its min/max envelope (light fill) with its bin mean as the line, so that no panel
+is a wall of colour; [1] is a thin line on top of the wide proposed one, so both show where they coincide;
+every panel has its time axis labelled; Figure 5 draws the gains against |w(t)| (the estimate of the bound).
 """
 
 from __future__ import annotations
