@@ -1502,7 +1502,7 @@ def results_markdown(m: Lookup, c: Context, study: Study, sections: Sequence[str
     skipped = _not_evaluated(study)
     return "\n".join(
         [
-            "# Results: where the paper's section 4 holds and where not",
+            "# Results: where the paper holds and where not",
             "",
             "Written by `smcgen paper` from its own runs; `docs/results.md` is a copy of `OUT/results.md` "
             "(`smcgen paper -o /tmp/paper_out && cp /tmp/paper_out/results.md docs/results.md`), and "
@@ -1517,14 +1517,19 @@ def results_markdown(m: Lookup, c: Context, study: Study, sections: Sequence[str
             f"{c.noise_std:.3g} on every measured state; the other reading (power as the variance: std "
             f"{math.sqrt(c.noise_power):.3g}) is the condition `noise` below.",
             "",
-            "## The claims of section 4, and what their verdicts depend on",
+            "## The claims of the paper, and what their verdicts depend on",
             "",
             f"{_counts(study)}. Each claim is tested under the spec's own choices (the baseline verdict, with "
             "its evidence) and again with one choice the paper leaves open set to another value (the "
             "conditions, all through the public override API, `--set KEY=VALUE`); its verdict is "
             "**depends** where these one-at-a-time variations disagree, and the last column lists the "
             f"variations that flip it. Comparisons need a margin of more than {TOLERANCE:.0%} to be won "
-            "(a smaller difference is a tie, which is not 'better').",
+            "(a smaller difference is a tie, which is not 'better'). The claims are those of the abstract, of "
+            "sections 3 and 4 and of the conclusion that a run or a computation can decide (docs/claims.md). "
+            "A verdict's own cut-off or choice of metric (the tie margin, the insensitivity ratio, the coverage "
+            "of |w| by v̂, 'fast' as settling time or IAE, ...) is a condition too (`threshold.*`, `metric.*`): "
+            "it is tried at the ends of a sensible range or at the other metrics, changes no run, and the "
+            "evidence gives the value at which the verdict flips.",
             "",
             claims_table(study),
             "### The variations",
