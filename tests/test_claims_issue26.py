@@ -265,9 +265,9 @@ def test_fig2_claims_carry_the_matched_bandwidth_and_matched_effort_conditions(c
         assert len(bw) == 1, cid
         g1 = bw[0]["value"][0][0]
         assert 1.0 < g1 < 2.0 and math.isfinite(g1)  # the slowest pole of (8) is about -1.38 for F = [5, 5]
-        matched = {x["evidence"].split("(matched ")[1].split(")")[0] for x in conds if "(matched " in x["evidence"]
-                   and x["choice"] == "reference.eta"}  # fmt: skip
-        assert {"energy", "peak |u|", "TV(u)"} <= matched, (cid, matched)
+        etas = [x["evidence"] for x in conds if x["choice"] == "reference.eta"]
+        for what in ("energy", "peak |u|", "TV(u)"):
+            assert any(f"(matched {what})" in ev for ev in etas), (cid, what)
 
 
 def test_results_md_has_the_fair_comparison_under_each_baseline(paper_out):  # noqa: F811

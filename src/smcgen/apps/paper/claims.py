@@ -1337,7 +1337,8 @@ def effects_table(m: Lookup, study: Study) -> str:
     rows = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     look = _checked(m)
     spec = [x for x in study.conditions if x.spec][:1]  # every spec row is the same: show it once
-    for cond in spec + [x for x in study.conditions if not x.spec]:
+    # a cut-off or metric of the verdicts changes no run: it has no row here
+    for cond in spec + [x for x in study.conditions if not x.spec and not x.criteria]:
         lm = cond.lookup(look)
         cells = ["the spec's own choices" if cond.spec else cond.label]
         for scen, law, key, _h in EFFECT_COLUMNS:
