@@ -275,3 +275,15 @@ def test_results_md_has_the_fair_comparison_under_each_baseline(paper_out):  # n
     assert "matched bandwidth" in text and "matched TV(u)" in text
     assert "Fig. 2 claims with it as [1]" in text
     assert "plant sub-steps not yet evaluated" not in text
+
+
+def test_fig4_compares_times_each_from_its_own_initial_value_never_a_rate_in_one_surfaces_units():
+    claim = BY_ID["fig4_sigma_faster"]
+    p = _metrics(sigma_zero_time=0.0213, sigma_tenth_time=0.019, reach_time=0.02, sigma0=3.2)
+    r = _metrics(sigma_zero_time=0.0075, sigma_tenth_time=0.03, reach_time=0.006, sigma0=0.82)
+    look = _lookup({("nominal", "adaptive"): p, ("nominal", "reference"): r})
+    ok, ev = claim.test(look, _ctx())
+    assert not ok and "per s" not in ev  # no mean rate in each surface's own units
+    ok, _ = claim.test(look, replace_criteria(_ctx(), **{"metric.fig4": "time_to_tenth"}))
+    assert ok
+    assert set(CRITERIA["metric.fig4"].sensible) == {"time_to_tenth", "time_to_epsilon"}

@@ -196,7 +196,9 @@ CRITERIA: dict[str, Criterion] = {
         Criterion("reach_lag", 1.0, "samples of lag allowed after |σ(0)|/μ", (0.0, 2.0), (0.0, 100.0), fmt=".3g"),
         Criterion("metric.fig2_fast", "settling_time", "metric of 'fast'", ("iae", "reach_time")),
         Criterion("metric.fig2_accurate", "residual_x1", "metric of 'accurate'", ("iae", "ise")),
-        Criterion("metric.fig4", "time_to_zero", "metric of 'fast convergence rate'", ("time_to_epsilon", "mean_rate")),
+        Criterion(
+            "metric.fig4", "time_to_zero", "metric of 'fast convergence rate'", ("time_to_tenth", "time_to_epsilon")
+        ),
         Criterion(
             "metric.fig6",
             "all",
@@ -217,7 +219,7 @@ METRIC_NAMES = {
     "residual_x1": "residual |x1|",
     "time_to_zero": "time for σ to reach 0",
     "time_to_epsilon": "time to |σ| ≤ ε",
-    "mean_rate": "mean rate |σ(0)|/t_0 (each surface's own units)",
+    "time_to_tenth": "time for |σ| to fall to 0.1 of its own initial value",
     "peak_abs_u": "peak |u|",
     "control_energy": "∫u² dt",
     "control_total_variation": "TV(u)",
@@ -353,19 +355,15 @@ def _eq20(m: Lookup, c: Context) -> tuple[bool, str]:
 def _sigma_faster(m: Lookup, c: Context) -> tuple[bool, str]:
     p, r = m("nominal", "adaptive"), m("nominal", "reference")
     key = str(_ch(c, "metric.fig4"))
-    rate_p = float(p["sigma0"]) / _inf(p["sigma_zero_time"])
-    rate_r = float(r["sigma0"]) / _inf(r["sigma_zero_time"])
-    if key == "time_to_zero":
-        ok = _lower(p["sigma_zero_time"], r["sigma_zero_time"], _margin(c))
-    elif key == "time_to_epsilon":
-        ok = _lower(p["reach_time"], r["reach_time"], _margin(c))
-    else:  # a higher mean rate
-        ok = _lower(-rate_p, -rate_r, _margin(c)) if rate_r > 0 else rate_p > 0
+    field_of = {"time_to_zero": "sigma_zero_time", "time_to_tenth": "sigma_tenth_time", "time_to_epsilon": "reach_time"}
+    f = field_of[key]
+    ok = _lower(p.get(f), r.get(f), _margin(c))
     return ok, (
-        f"by {METRIC_NAMES[key]}: σ reaches 0 at {_t(p['sigma_zero_time'])} from |σ(0)| = {_f(p['sigma0'])} "
-        f"(proposed) vs σ_r at {_t(r['sigma_zero_time'])} from |σ_r(0)| = {_f(r['sigma0'])} ([1]), mean rates "
-        f"{rate_p:.3g} and {rate_r:.3g} per s in each surface's own units; |σ| ≤ ε at {_t(p['reach_time'])} vs "
-        f"{_t(r['reach_time'])}"
+        f"by the {METRIC_NAMES[key]}: {_t(p.get(f))} (proposed, σ from |σ(0)| = {_f(p['sigma0'])}) vs "
+        f"{_t(r.get(f))} ([1], σ_r from |σ_r(0)| = {_f(r['sigma0'])}); to 0: {_t(p['sigma_zero_time'])} vs "
+        f"{_t(r['sigma_zero_time'])}, to 0.1 of the initial value: {_t(p.get('sigma_tenth_time'))} vs "
+        f"{_t(r.get('sigma_tenth_time'))}, to |σ| ≤ ε (the figure's level, a different distance for each surface): "
+        f"{_t(p['reach_time'])} vs {_t(r['reach_time'])}"
     )
 
 
@@ -1283,7 +1281,8 @@ WHY = {
     "threshold.reach_lag": "ours: a sampled loop reaches σ = 0 at a sample, not at |σ(0)|/μ",
     "metric.fig2_fast": "'fast' names no metric",
     "metric.fig2_accurate": "'accurate' names no metric",
-    "metric.fig4": "'fast convergence rate' of two surfaces in different units: time to 0, to ε, or mean rate",
+    "metric.fig4": "'fast convergence rate' of two surfaces in different units: time to 0, to 0.1 of each one's own "
+    "initial value, or to the level ε the figure shows",
     "metric.fig6": "'better transient and steady-state input' names no metric",
     "metric.fig7": "'faster and better' names no metric",
 }

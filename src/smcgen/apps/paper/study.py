@@ -48,6 +48,8 @@ __all__ = [
 #: the effort measures of the matched comparison (summary keys): energy, peak, total variation of u, and
 #: the accuracy (IAE: matched where the baseline reaches the proposed law's error)
 EFFORT_MEASURES = ("control_energy", "peak_abs_u", "control_total_variation", "iae")
+#: ``sigma_tenth_time``: the first sample with |sigma| <= TENTH |sigma(0)| (a distance in each surface's own scale)
+TENTH = 0.1
 #: at most this many samples of v-hat and |w| are compared (a stride over finer grids)
 COVER_SAMPLES = 200_000
 #: below this many runs a process pool costs more than it saves (start-up, one artifact load per worker)
@@ -166,7 +168,8 @@ def paper_metrics(
     - ``sigma_zero_time``: when sigma first reaches 0 (sigma_k . sigma_0 <= 0), interpolated linearly
       between the two samples around it (u is held over a sample, so sigma is nearly linear there), and
       ``sigma_zero_sample``, the sample time t_k itself: the end of the reaching phase (Theorem 2 bounds it by
-      |sigma(0)|/mu), which Figure 4's comparison of two different surfaces needs;
+      |sigma(0)|/mu), which Figure 4's comparison of two different surfaces needs, and ``sigma_tenth_time``,
+      the first sample with |sigma| <= 0.1 |sigma(0)| (the same share of each surface's own initial value);
     - ``peak_u_time``, ``vhat_at_peak_u``, ``sigma_at_peak_u``, ``mode_at_peak_u``: where the peak of |u|
       is and what the gain and |sigma| were there (the spikes of Figure 10);
     - with ``w_of`` (t -> w(t) on a grid, (N, m)): ``w_peak``, ``w_peak_in_window``, ``estimate_from`` (t-bar,
@@ -189,7 +192,10 @@ def paper_metrics(
             zero_sample = float(t[k])
             a, b = float(proj[k - 1]), float(proj[k])
             zero = float(t[k - 1] + res.dt * a / (a - b)) if a != b else zero_sample
-    m.update(sigma_zero_time=zero, sigma_zero_sample=zero_sample)
+    tenth = _first(ns <= TENTH * ns[0]) if len(t) and ns[0] > 0 else None
+    m.update(
+        sigma_zero_time=zero, sigma_zero_sample=zero_sample, sigma_tenth_time=None if tenth is None else float(t[tenth])
+    )
     if res.u.size:
         au = np.abs(np.asarray(res.u, float)).max(axis=1)
         k = int(np.argmax(au))
