@@ -507,7 +507,8 @@ CAPTIONS = {
     "fig02_states": "Figure 2. State trajectories x, y, z (4.2)",
     "fig03_surface_s": "Figure 3. Nonlinear sliding surface s (4); reference: its analogue ζ = G x1",
     "fig04_surface_sigma": "Figure 4. Nonsingular terminal sliding surface σ (12); reference: σ_r",
-    "fig05_gains": "Figure 5. Barrier function / adaptive law: v̂ (22)-(24) and the gain k of [1]",
+    "fig05_gains": "Figure 5. Barrier function / adaptive law: v̂ (22)-(24) and the gain k of [1] against |w(t)|, "
+    "in 4.2 and with the abrupt change (the estimate of the disturbance bound)",
     "fig06_control": "Figure 6. Control inputs (4.2)",
     "fig07_states_43": "Figure 7. States (a) with noise (b) with the abrupt change",
     "fig08_surface_s_43": "Figure 8. Nonlinear sliding surface (a) with noise (b) with the abrupt change; s and σ "
