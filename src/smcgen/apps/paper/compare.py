@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .claims import TOLERANCE, Context, Lookup, Study
+from .claims import CLAIMS, EFFORT_NAMES, TOLERANCE, Context, Lookup, Study, matched_bandwidth
 from .data import PAPER_P
 from .study import Match, Run, make_run
 
@@ -144,7 +144,7 @@ def side_by_side(m: Lookup, c: Context) -> str:
             "sample time, solver",
             "not printed",
             f"dt = {c.dt * 1e3:g} ms, ZOH, RK4",
-            "condition `dt` (1, 0.1, 0.01 ms); plant sub-steps not yet evaluated",
+            "conditions `dt` (1, 0.1, 0.01 ms) and `plant_substeps` (K = 1, 10, 100 RK4 steps per sample)",
         ),
         (
             "t̄ of (22)",
@@ -267,8 +267,20 @@ def _rows(c: Context, matches: Sequence[Match]) -> list[tuple[str, str, str, dic
                 {},
             )
         )
+    Gb, pole_p, pole_r = matched_bandwidth(c)
+    if Gb is not None and Gb != ref.get("G"):
+        rows.append(
+            (
+                f"[1], G = {Gb}",
+                f"matched bandwidth: [1]'s zero-dynamics pole −g1/g2 = {pole_r:.4g} placed at the slowest pole "
+                f"{pole_p:.4g} of the proposed law's sliding dynamics (8) at x1 = 0 (the spec's G = {ref.get('G')} "
+                f"puts it at {-float(ref['G'][0][0]) / float(ref['G'][0][1]):.4g})",
+                "reference",
+                {"reference.G": Gb},
+            )
+        )
     for mt in matches:
-        what = "energy ∫u² dt" if mt.measure == "control_energy" else "peak |u|"
+        what = EFFORT_NAMES.get(mt.measure, mt.measure)
         name = "[1]" if mt.law == "reference" else "super-twisting"
         if not mt.ok:
             continue
@@ -290,8 +302,40 @@ def fair_runs(c: Context, matches: Sequence[Match]) -> list[Run]:
     return [make_run(s, law, **ov) for _l, _h, law, ov in _rows(c, matches) for s in FAIR_SCENARIOS]
 
 
+def _peak_event(m: Lookup) -> str:
+    """The event that sets the proposed law's peak |u| (nominal), in words."""
+    p = m("nominal", "adaptive")
+    tp, sw = p.get("peak_u_time"), p.get("switch_time")
+    if tp is None:
+        return ""
+    where = "in the v_a phase (23)" if sw is None or tp < sw else "in the barrier phase (24)"
+    return (
+        f"The proposed law's peak |u| = {_f(p['peak_abs_u'])} is at t = {float(tp):.4g} s, {where} (t̄ = {_t(sw)}, "
+        f"v̂ = {_f(p.get('vhat_at_peak_u'))} there): the gain switch, not the initial error, sets it."
+        if sw is not None and tp >= sw and tp - sw <= 2 * float(p["dt"])
+        else f"The proposed law's peak |u| = {_f(p['peak_abs_u'])} is at t = {float(tp):.4g} s, {where}."
+    )
+
+
+def _fig2_under(m: Lookup, c: Context, law: str, ov: dict[str, Any]) -> str:
+    """The verdicts of the Fig. 2 claims with this baseline in the place of [1]."""
+
+    def look(scenario: str, name: str, **over: Any) -> dict[str, Any]:
+        if name == "reference" and not over:
+            return m(scenario, law, **ov)
+        return m(scenario, name, **over)
+
+    out = []
+    for claim in CLAIMS:
+        if claim.id in ("fig2_faster", "fig2_more_accurate"):
+            ok, _ev = claim.test(look, c)
+            out.append(f"{claim.id.removeprefix('fig2_')}: {'holds' if ok else 'fails'}")
+    return ", ".join(out)
+
+
 def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
-    """The baselines at their chosen gains and at the proposed law's control effort."""
+    """The baselines at their chosen gains, at matched closed-loop bandwidth and at the proposed law's
+    control effort (energy, peak |u|, total variation) and accuracy; the Fig. 2 verdicts under each."""
     rows: list[tuple[str, ...]] = []
     verdicts = []
     prop = [m(s, "adaptive") for s in FAIR_SCENARIOS]
@@ -310,13 +354,14 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
                 _f(n["iae"]),
                 _f(n["residual_x1"]),
                 _t(n["settling_time"]),
-                _f(n["peak_abs_u"]),
+                f"{_f(n['peak_abs_u'])} at {_t(n.get('peak_u_time'))}",
                 _f(n["control_energy"]),
                 _f(n["control_total_variation"]),
                 _f(a["iae"]),
                 _f(a["x1_peak_in_window"]),
                 _f(z["iae"]),
                 _f(z["residual_x1"]),
+                "—" if law == "adaptive" else _fig2_under(m, c, law, ov),
             )
         )
     head = (
@@ -332,10 +377,11 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
         "abrupt: peak abs x1, 5–10 s",
         "noise: IAE",
         "noise: residual abs x1",
+        "Fig. 2 claims with it as [1]",
     )
     unreached = [
         f"{'[1]' if mt.law == 'reference' else 'super-twisting'} cannot match the proposed law's "
-        f"{'energy' if mt.measure == 'control_energy' else 'peak |u|'} ({_f(mt.target, '.4g')}) with its gains scaled "
+        f"{EFFORT_NAMES.get(mt.measure, mt.measure)} ({_f(mt.target, '.4g')}) with its gains scaled "
         f"in ×[{mt.bracket[0]:g}, {mt.bracket[1]:g}]: it spends {_f(mt.reach[0], '.4g')} to {_f(mt.reach[1], '.4g')}"
         for mt in matches
         if not mt.ok
@@ -348,9 +394,16 @@ def fair_comparison(m: Lookup, c: Context, matches: Sequence[Match]) -> str:
         "construction (the same switching margin η = μ, adaptation rate, initial gain, exponent, sample time and "
         "switching function), which leaves its control effort to chance; the comparison a reviewer trusts is the "
         "one at the same effort. So each baseline's gains are scaled by one factor λ ([1]: η → λη; super-twisting: "
-        "k1 → √λ k1, k2 → λ k2, which keeps Levant's ratio k1/√k2) and λ is bisected until the baseline's control "
-        "energy ∫u² dt, or its peak |u|, equals the proposed law's in the nominal scenario (`--set` with the printed "
-        "gains reproduces each row). Columns without a prefix are the nominal scenario (4.2).\n",
+        "k1 → √λ k1, k2 → λ k2, which keeps Levant's ratio k1/√k2) and λ is bisected until one measure of the "
+        "baseline equals the proposed law's in the nominal scenario: its control energy ∫u² dt, its peak |u|, its "
+        "total variation TV(u), or its accuracy (IAE); each measure is one row (`--set` with the printed gains "
+        "reproduces it). The event that sets each is in the table: the peak |u| column gives its time, and the "
+        "energy and TV(u) of a sign law are set by its sampling chattering, not by its transient (below). "
+        f"{_peak_event(m)} [1] is also run at matched closed-loop "
+        "bandwidth: its surface ζ = G x1 has the one zero-dynamics pole −g1/g2, placed at the slowest pole of the "
+        "proposed law's sliding dynamics (8). The last column gives the verdicts of the Fig. 2 claims `fig2_faster` "
+        "and `fig2_more_accurate` with that row's law in the place of [1]. Columns without a prefix are the nominal "
+        "scenario (4.2).\n",
         _table(head, rows),
     ]
     text.append("\n" + "\n".join(verdicts) + "\n")
@@ -391,8 +444,16 @@ def figure_notes(m: Lookup, c: Context, study: Study) -> str:
         "nor discusses these spikes; its Theorem 4 assumes |σ| < ε, which the noise breaks.\n\n"
         "**How the figures are drawn.** No inset covers data: the zooms are panels of their own (the reaching "
         "phase 0–0.1 s; the quasi-sliding band of s and σ with the y-axis scaled to it, ±ε drawn in Figures 4 and "
-        "9; u sample by sample over 20 ms in Figures 6 and 10), except the inset of the v_a phase in Figure 5, "
-        "which sits in an empty part of the axes (the y-axis is extended above the data for it). The 5–10 s window "
-        "of the abrupt change is shaded in the (b) panels of Figures 7–10, the disturbance w(t) has its own panel "
-        "in Figures 2, 7 and 10, and the largest spike of Figure 10 (a) is marked with its v̂ and |σ|.\n"
+        "9; u sample by sample over 20 ms in Figures 6 and 10, drawn as stairs because u is held over each "
+        "sample), except the inset of the v_a phase in Figure 5 (v̂ as stairs too), which sits in an empty part of "
+        "the axes (the y-axis is extended above the data for it). A full-horizon trace that oscillates within a "
+        "pixel column (the sampling chattering, the noise) is drawn as its envelope, the band from its minimum to "
+        "its maximum over each of 1500 bins, lightly filled, with its mean over 400 bins as the line (the "
+        "reaching phase sample by sample), so that no panel is a wall of colour; a smooth trace is drawn through "
+        "every extreme. [1] is the thin line drawn on top of the wide proposed one, so that both show where they "
+        "coincide. Every panel has its time axis labelled. Figure 5 draws v̂ and [1]'s k against |w(t)|, in 4.2 "
+        "and with the abrupt change: the claim `vhat_estimates_bound`. The 5–10 s window of the abrupt change is "
+        "shaded in the (b) panels of Figures 7–10, the disturbance w(t) has its own panel in Figures 2, 7 and 10, "
+        "and the largest spike of Figure 10 (a) is marked with its v̂ and |σ|. [1]'s surface is labelled ζ = G x1 "
+        "(its analogue of s), never s.\n"
     )
