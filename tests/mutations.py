@@ -69,8 +69,8 @@ class Mutation:
 
 CATALOGUE: tuple[Mutation, ...] = (
     # ---- the 17 kinds of the audit (issue 10), adapted to the code
-    Mutation("adaptive-as-fixed", "laws/adaptive.py", '"u": k.u_vhat.xreplace({k.vhat: vhat}),',
-             '"u": k.u_vhat.xreplace({k.vhat: ctx.sym["v"]}),', "the adaptive law emitted with the fixed law's gain"),
+    Mutation("adaptive-as-fixed", "laws/adaptive.py", '"u": replace(k.u_vhat, {k.vhat: vhat}),',
+             '"u": replace(k.u_vhat, {k.vhat: ctx.sym["v"]}),', "the adaptive law emitted with the fixed law's gain"),
     Mutation("abs-identity", "to_casadi.py", "sp.Abs: _unary(ca.fabs),", "sp.Abs: _unary(lambda v: v),",
              "Abs translated to the identity in the SymPy -> CasADi visitor"),
     Mutation("rk4-k3-w0", "codegen.py", "k3 = rhs(x + dt / 2 * k2, uk, wh, p)", "k3 = rhs(x + dt / 2 * k2, uk, w0, p)",
