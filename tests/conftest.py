@@ -131,3 +131,28 @@ def shared_artifacts(tmp_path_factory: pytest.TempPathFactory, spec: Path, text:
         return generate(source, folder / "art", quiet=True)
 
     return load_artifacts(run_once(tmp_path_factory, f"artifacts-{spec.stem}-{key}", build))
+
+
+# ------------------------------------------------------------------ smcgen verify's checks, once per spec content
+
+_VERIFY_CHECKS: dict[str, list] = {}
+
+
+@pytest.fixture
+def shared_verify(monkeypatch):
+    """``smcgen verify SPEC`` (no ``--artifacts``) computes its checks once per spec content in this worker.
+
+    The command still runs whole (parse, derive, render, exit status): only ``verify_all``'s result is shared by
+    the tests that ask for this fixture, e.g. the table and the ``--json`` rendering of one spec."""
+    import smcgen.provenance as provenance
+
+    real = provenance.verify_all
+
+    def shared(d, artifacts=None):
+        if artifacts is not None:
+            return real(d, artifacts)
+        if d.spec.hash not in _VERIFY_CHECKS:
+            _VERIFY_CHECKS[d.spec.hash] = real(d)
+        return _VERIFY_CHECKS[d.spec.hash]
+
+    monkeypatch.setattr(provenance, "verify_all", shared)

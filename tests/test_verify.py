@@ -120,7 +120,7 @@ def test_check_rejects_contradictory_status():
 # --------------------------------------------------------------------------- the command line
 
 
-def test_cli_table_exit_0(capsys):
+def test_cli_table_exit_0(capsys, shared_verify):
     assert main(["verify", str(PAPER_SPEC)]) == 0
     out = capsys.readouterr().out
     for name in ASSUMPTIONS | IDENTITIES:
@@ -131,7 +131,7 @@ def test_cli_table_exit_0(capsys):
     assert out.count("Notes on the paper's own proofs") == 1  # the paper's notes once, after the table
 
 
-def test_cli_json_is_the_contract_object(capsys):
+def test_cli_json_is_the_contract_object(capsys, shared_verify):
     assert main(["verify", str(PAPER_SPEC), "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert set(obj) == {"P", "Q", "checks"}
@@ -141,7 +141,7 @@ def test_cli_json_is_the_contract_object(capsys):
         assert {"name", "passed", "detail"} <= set(c) and isinstance(c["passed"], bool)
 
 
-def test_printed_P_fails_and_names_3(capsys):
+def test_printed_P_fails_and_names_3(capsys, shared_verify):
     assert main(["verify", str(PRINTED_P)]) == 1
     text = capsys.readouterr().out
     assert max(len(line) for line in text.splitlines()) <= 100  # wrapped at 100 columns
