@@ -144,7 +144,7 @@ def shared_verify(monkeypatch):
 
     The command still runs whole (parse, derive, render, exit status): only ``verify_all``'s result is shared by
     the tests that ask for this fixture, e.g. the table and the ``--json`` rendering of one spec."""
-    import smcgen.provenance as provenance
+    from smcgen import provenance
 
     real = provenance.verify_all
 
