@@ -77,6 +77,17 @@ def _singular_guard(u: ca.SX, design: Design, memo: dict[sp.Basic, Any]) -> ca.S
     return ca.vertcat(*[ca.if_else(ok, u[i], ca.SX(float("nan"))) for i in range(u.shape[0])])
 
 
+def _states_of(design: Design, x: ca.SX, p: ca.SX) -> list[Any]:
+    """The design's state symbols in terms of the functions' input ``x``: ``x`` itself, or with
+    ``plant.output`` (CONTRACT.md 5.10) z = T(x) of the physical measurement, computed in the function."""
+    nf = design.spec.normal
+    if nf is None:
+        return list(ca.vertsplit(x))
+    memo = _param_memo(design, p)
+    memo.update(zip(nf.physical.x, ca.vertsplit(x), strict=True))
+    return [to_casadi(e, memo) for e in nf.T]
+
+
 def build_functions(design: Design) -> dict[str, ca.Function]:
     """Every CasADi function of the artifact set, keyed by its name."""
     spec = design.spec
@@ -84,21 +95,28 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
     npar = n_params(design)
     out: dict[str, ca.Function] = {}
 
-    # the plant (34)-style ODE exactly as written in the spec
+    # the plant (34)-style ODE exactly as written in the spec (with plant.output: the physical plant, 5.10)
+    plant = spec.plant if spec.normal is None else spec.normal.physical
     xs, us, ws, ps = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("w", m), ca.SX.sym("p", npar)
     memo = _param_memo(design, ps)
-    memo.update(zip(spec.plant.x, ca.vertsplit(xs)))
-    memo.update(zip(spec.plant.u, ca.vertsplit(us)))
-    memo.update(zip(spec.plant.w, ca.vertsplit(ws)))
+    memo.update(zip(plant.x, ca.vertsplit(xs)))
+    memo.update(zip(plant.u, ca.vertsplit(us)))
+    memo.update(zip(plant.w, ca.vertsplit(ws)))
     rhs = ca.Function(
-        f"{name}_rhs", [xs, us, ws, ps], [_convert(list(spec.plant.dynamics), memo)], ["x", "u", "w", "p"], ["xdot"]
+        f"{name}_rhs", [xs, us, ws, ps], [_convert(list(plant.dynamics), memo)], ["x", "u", "w", "p"], ["xdot"]
     )
     out[rhs.name()] = rhs
+    if spec.normal is not None:  # z = T(x): the coordinates of the outputs (CONTRACT.md 5.10)
+        xz, th = ca.SX.sym("x", n), ca.SX.sym("theta", len(spec.plant.theta))
+        mz: dict[sp.Basic, Any] = dict(zip(spec.plant.theta, ca.vertsplit(th), strict=True))
+        mz.update(zip(plant.x, ca.vertsplit(xz), strict=True))
+        zx = _convert(list(spec.normal.T), mz)
+        out[f"{name}_normal_form"] = ca.Function(f"{name}_normal_form", [xz, th], [zx], ["x", "theta"], ["z"])
 
     # the blocks of (1)-(2) as functions of p (and B of x): the runtime's design checks (smcgen.gate)
     xb, pb = ca.SX.sym("x", n), ca.SX.sym("p", npar)
     memo = _param_memo(design, pb)
-    memo.update(zip(spec.plant.x, ca.vertsplit(xb), strict=True))
+    memo.update(zip(spec.plant.x, _states_of(design, xb, pb), strict=True))
     blocks = ca.Function(
         f"{name}_blocks",
         [xb, pb],
@@ -113,7 +131,7 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
         nc = len(state)
         y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
         memo = _param_memo(design, p)
-        memo.update(zip(spec.plant.x, ca.vertsplit(y), strict=True))
+        memo.update(zip(spec.plant.x, _states_of(design, y, p), strict=True))
         memo[design.dt] = dt
         memo.update(zip(state, ca.vertsplit(xc), strict=True))
         u = _singular_guard(_convert(exprs["u"], memo), design, memo)
@@ -226,6 +244,20 @@ def _parameter_table(design: Design) -> list[dict[str, Any]]:
     return table
 
 
+def _normal_form_entry(design: Design) -> dict[str, Any]:
+    """What the manifest says of ``plant.output`` (CONTRACT.md 5.10): the map z = T(x) and its function."""
+    nf = design.spec.normal
+    assert nf is not None
+    return {
+        "output": list(nf.output_text),
+        "relative_degree": list(nf.degrees),
+        "coordinates": list(nf.names),
+        "map": [sp.sstr(e) for e in nf.T],
+        "inverse": [sp.sstr(e) for e in nf.inverse],
+        "function": f"{design.spec.name}_normal_form",
+    }
+
+
 def manifest_for(
     design: Design, files: dict[str, str], functions: dict[str, ca.Function], checks: list[dict[str, Any]], forced: bool
 ) -> dict[str, Any]:
@@ -270,13 +302,14 @@ def manifest_for(
         "checks": [
             {k: c[k] for k in ("name", "equation", "kind", "status", "passed", "assumption") if k in c} for c in checks
         ],
-        "states": list(spec.plant.states),
+        "states": list(spec.plant.states if spec.normal is None else spec.normal.physical.states),
         "inputs": list(spec.plant.inputs),
         "disturbances": list(spec.plant.disturbances),
         "n": design.n,
         "m": design.m,
         "law": c.law,
         **({"input_gain": "state-dependent"} if design.B_inv is not None else {}),  # CONTRACT.md 5.4
+        **({} if spec.normal is None else {"normal_form": _normal_form_entry(design)}),  # CONTRACT.md 5.10
         "exponent": None if c.exponent is None else list(c.exponent),
         "laws": laws,
         "log_fields": log_fields(design.m),

@@ -627,12 +627,13 @@ def _resolve(
     if not law_obj.available(c):
         raise SpecError(f"--law {law_name}: the controller table no longer has what the law needs")
     # 3. the design with these numbers
+    x0_design = _design_x0(man, sc.x0, theta)  # z = T(x0) with plant.output (CONTRACT.md 5.10)
     values: dict[str, Any] = {f"plant.{k}": v for k, v in plant_values.items()}
     values.update(
         {
             "F": c.F,
             "gamma": c.gamma,
-            "x1_ref": c.x1_ref if c.x1_ref is not None else _default_x1_ref(sc.x0[:r], ref_entry, ref0),
+            "x1_ref": c.x1_ref if c.x1_ref is not None else _default_x1_ref(x0_design[:r], ref_entry, ref0),
             "switching": SWITCHING_CODES[c.switching],
             "boundary_layer": c.boundary_layer if c.boundary_layer is not None else 1,
             "omega": c.omega,
@@ -712,6 +713,15 @@ def _resolve(
         p_true=p_true,
         scales=rules.plant_scales(raw["plant"], n),
     )
+
+
+def _design_x0(man: Manifest, x0: Any, theta: np.ndarray) -> list[float]:
+    """x0 in the design's coordinates: z = T(x0) with ``plant.output`` (CONTRACT.md 5.10), else x0."""
+    entry = man.get("normal_form")
+    if entry is None:
+        return list(x0)
+    z = man.deserialize(entry["function"])(np.asarray(x0, float), theta)
+    return np.asarray(z, float).ravel().tolist()
 
 
 def _default_x1_ref(x1: Any, ref_entry: Any, ref0: Any) -> list[float]:

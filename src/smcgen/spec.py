@@ -27,6 +27,7 @@ from .rules import MAX_NAME, MAX_STEPS, PROPOSED_KEYS
 
 if TYPE_CHECKING:
     from .laws.base import LawTable, Param
+    from .normal_form import NormalForm
 
 __all__ = [
     "MAX_NAME",
@@ -181,6 +182,8 @@ class Spec:
     raw: dict[str, Any] = field(repr=False)
     hash: str = ""
     source: str | None = None
+    #: CONTRACT.md 5.10: ``plant.output`` given; ``plant`` is then the z-plant, ``normal.physical`` the plant as written
+    normal: NormalForm | None = field(default=None, repr=False)
 
     def scenario(self, name: str | None = None) -> Scenario:
         """The named scenario; default ``nominal``, else the first."""
@@ -240,7 +243,7 @@ def _plant(raw: Any) -> Plant:
     _check_keys(
         raw,
         "plant",
-        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales"},
+        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales", "output"},
         {"states", "inputs", "disturbances", "dynamics"},
     )
     states = _names(raw["states"], "plant.states")
@@ -646,6 +649,12 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
     name = raw["name"]
     _name(name, "name", reserved=False)
     plant = _plant(raw["plant"])
+    normal = None
+    if "output" in raw["plant"]:  # CONTRACT.md 5.10: design in the coordinates of the outputs
+        from .normal_form import normal_form, refuse_reference, scenario_x0s
+
+        refuse_reference(raw.get("scenario"))
+        normal, plant = normal_form(plant, raw["plant"]["output"], scenario_x0s(raw.get("scenario"), plant.n))
     rf = regular_form(plant)
     ctrl = _controller(raw["controller"], plant.n, plant.m)
     from .laws import REGISTRY
@@ -658,8 +667,13 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")
     rules.scenario_names([_name(k, "scenario", reserved=False) for k in scen_raw])
     scenarios = {k: _scenario(k, v, plant, ctrl.x1_ref is not None, rf) for k, v in scen_raw.items()}
-    _input_gain_at_x0(plant, rf, scenarios)
-    return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source)
+    if normal is not None:
+        from .normal_form import check_scenarios
+
+        _input_gain_at_x0(plant, rf, check_scenarios(normal, scenarios))
+    else:
+        _input_gain_at_x0(plant, rf, scenarios)
+    return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source, normal)
 
 
 def load_spec(path: str | Path) -> Spec:

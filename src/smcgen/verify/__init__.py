@@ -98,6 +98,10 @@ from .implicit import (
 from .input_gain import (
     input_gain_rcond_5_4 as input_gain_rcond_5_4,
 )
+from .normal_form import (
+    normal_form_5_10 as normal_form_5_10,
+    normal_form_region_5_10 as normal_form_region_5_10,
+)
 from .premises import (
     fixed_gain_premise_13 as fixed_gain_premise_13,
 )

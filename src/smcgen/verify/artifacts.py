@@ -209,6 +209,60 @@ def reference(d: Design) -> _Reference:
     return memo(d, "reference", lambda: _Reference(d))
 
 
+class _PhysicalReference(_Reference):
+    """The generated functions' view of a design with ``plant.output`` (CONTRACT.md 5.10): the controller and
+    the blocks take the physical state x and the design is evaluated at z = T(x), T lambdified by SymPy from
+    the normal form's expressions; the plant is the physical ODE as written."""
+
+    def __init__(self, d: Design) -> None:
+        super().__init__(d)
+        nf = d.spec.normal
+        assert nf is not None
+        self.physical = nf.physical
+        self._T = lambdify([*nf.physical.x, *self.params], list(nf.T), modules=_NUMPY, cse=True)
+
+    def to_design(self, X: Any, p: Any) -> np.ndarray:
+        """Rows of physical states as rows of z = T(x)."""
+        X = np.atleast_2d(np.asarray(X, float))
+        with np.errstate(all="ignore"):
+            vals = self._T(*X.T, *np.asarray(p, float))
+        return np.stack([np.broadcast_to(np.asarray(v, float), (len(X),)) for v in vals], axis=1)
+
+    def law(self, law: str, track: bool) -> Callable[..., np.ndarray]:
+        inner = super().law(law, track)
+
+        def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
+            return inner(self.to_design(y, p)[0], xc, p, dt, ref)
+
+        return call
+
+    def rhs(self) -> Callable[..., np.ndarray]:
+        pl = self.physical
+        fn = self._lam(("rhs_physical",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+
+        def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
+            with np.errstate(all="ignore"):
+                return np.array([float(v) for v in fn(*x, *u, *w, *p)])
+
+        return call
+
+    def blocks(self) -> Callable[[Any, Any], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        inner = super().blocks()
+        return lambda x, p: inner(self.to_design(x, p)[0], p)
+
+    def input_gain(self) -> Callable[[np.ndarray, Any], np.ndarray]:
+        inner = super().input_gain()
+        return lambda X, p: inner(self.to_design(X, p), p)
+
+
+def code_reference(d: Design) -> _Reference:
+    """The independent evaluation of the generated functions' inputs and outputs: :func:`reference`, or with
+    ``plant.output`` its composition with z = T(x) (the functions take the physical state)."""
+    if d.spec.normal is None:
+        return reference(d)
+    return memo(d, "code_reference", lambda: _PhysicalReference(d))
+
+
 # --------------------------------------------------------------------------- comparisons
 
 
@@ -307,7 +361,7 @@ def code_checks(
             subjects = [(art, f"{art.folder}'s {art.backend} functions", art.backend == "vm")]
             if art.backend != "vm":
                 subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
-    ref = reference(d)
+    ref = code_reference(d)
     tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for _, _, k, _ in _CODES}
     rng = np.random.default_rng(SEED)
     errors: list[str] = []
@@ -651,6 +705,8 @@ IDENTITIES = frozenset(
         "switch_rule_22",
         "implicit_inclusion_5_11",
         "state_updates",
+        "normal_form_5_10",
+        "normal_form_region_5_10",
         "tracking_error_coordinates_5_2",
         "gate_override_3",
     }

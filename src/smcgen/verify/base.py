@@ -20,6 +20,7 @@ from sympy.printing.str import StrPrinter
 from ..design import Design
 from ..laws import REGISTRY
 from ..lyapunov import solve_P_exact
+from ..normal_form import design_x0
 from ..spec import reference_at_zero
 
 RESIDUAL_TOL = 1e-9  # relative residual of (3) and of the numeric identity coefficients
@@ -226,7 +227,7 @@ def numeric_values(d: Design, scenario: str | None = None, exact: bool = False) 
     r = d.n - d.m
     if any(vals.get(s) is None for s in d.sym["x1_ref"]):
         sc = d.spec.scenario(scenario)
-        x0 = sc.x0
+        x0 = design_x0(d.spec, sc.x0)  # z = T(x0) with plant.output (CONTRACT.md 5.10)
         if sc.reference is None or sc.reference.zero:
             default = [sp.Rational(repr(x0[i])) for i in range(r)]
         else:
@@ -604,7 +605,7 @@ def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
 def _sigma0(d: Design, scenario: str) -> np.ndarray:
     """sigma(0) of (12) (I = 0) at the scenario's x0, from the target s (:func:`targets`)."""
     vals = numeric_values(d, scenario)
-    x0 = d.spec.scenario(scenario).x0
+    x0 = design_x0(d.spec, d.spec.scenario(scenario).x0)
     sub = dict(zip(d.spec.plant.x, [sp.Float(v, 17) for v in x0], strict=True))
     return np.array(targets(d).s.xreplace(vals).xreplace(sub).evalf(17), float).ravel()
 

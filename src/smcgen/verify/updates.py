@@ -21,6 +21,7 @@ import sympy as sp
 from ..design import Design
 from ..laws import REGISTRY
 from ..laws.base import UpdatePoint
+from ..normal_form import design_x0
 from .base import SEED, Check, check
 
 TOL = 1e-9
@@ -51,7 +52,7 @@ def state_updates(d: Design) -> Check:
     ref = reference(d)
     vals: dict[sp.Symbol, Any] = {s: d.values.get(s) for s in ref.params}
     sc = spec.scenario()
-    x0 = np.asarray(sc.x0, float)
+    x0 = np.asarray(design_x0(spec, sc.x0), float)
     x1_ref = np.asarray([float(v) for v in c.x1_ref], float) if c.x1_ref is not None else x0[:r]
     for i, s in enumerate(sorted((s for s in ref.params if str(s).startswith("_x1_ref")), key=str)):
         vals[s] = float(x1_ref[i])
