@@ -928,3 +928,38 @@ def simulate_implicit(plant: Plant, ctrl: dict, scen: dict, law: str) -> dict:
         "vhat": VHAT,
         "mode": MODE,
     }
+
+
+# --------------------------------------------------------------------------- CONTRACT.md 5.10
+
+
+def simulate_normal_form(
+    zplant: Plant,
+    ctrl: dict,
+    scen: dict,
+    phys_rhs: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    T: Callable[[np.ndarray], np.ndarray],
+    T_inv: Callable[[np.ndarray], np.ndarray],
+    law: str | None = None,
+) -> dict:
+    """The closed loop of a plant given in physical coordinates with ``plant.output`` (CONTRACT.md 5.10).
+
+    The controller is :func:`simulate`'s on ``zplant``, the normal form (1)-(2) derived by hand, measuring
+    z = T(x); the plant is ``phys_rhs`` integrated by RK4 in its own coordinates (``true_plant_step``):
+    each sample maps z_k back to x_k = T_inv(z_k), steps the physical plant and maps x_{k+1} to z.
+    ``scen["x0"]`` is the physical initial state.  Noise-free only (noise enters the physical
+    measurement, before T).  Adds ``x_phys``, the physical states of the rows, and ``x_phys_final``.
+    """
+    if scen.get("noise") is not None:
+        raise ValueError("simulate_normal_form: noise-free scenarios only")
+    K = int(scen.get("plant_substeps", 1))
+    phys_step = true_plant_step(phys_rhs, scen["disturbance"], float(scen["dt"]), K, zplant.m)
+
+    def step(k: int, z: np.ndarray, ubar: np.ndarray) -> np.ndarray:
+        return np.asarray(T(phys_step(k, np.asarray(T_inv(z), dtype=float), ubar)), dtype=float)
+
+    x0 = np.asarray(scen["x0"], dtype=float)
+    res = simulate(zplant, ctrl, {**scen, "x0": np.asarray(T(x0), dtype=float), "plant_step": step}, law)
+    res["x_phys"] = np.array([T_inv(z) for z in res["x"]], dtype=float)
+    res["x_phys_final"] = np.asarray(T_inv(res["x_final"]), dtype=float)
+    return res
