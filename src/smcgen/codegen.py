@@ -88,6 +88,60 @@ def _states_of(design: Design, x: ca.SX, p: ca.SX) -> list[Any]:
     return [to_casadi(e, memo) for e in nf.T]
 
 
+class _CasadiOps:
+    """The operations :func:`smcgen.observer.update` needs, CasADi's."""
+
+    fabs = staticmethod(ca.fabs)
+    sign = staticmethod(ca.sign)
+
+    @staticmethod
+    def pow(a: Any, q: float) -> Any:
+        return a**q
+
+
+def _estimate(design: Design, y: ca.SX, xo: ca.SX, p: ca.SX) -> list[Any]:
+    """The estimates z-hat the law runs at (CONTRACT.md 5.10): ``xo = [zhat (n, the z-plant's state order),
+    started]``; at started = 0 the estimate is (h(y), 0, ...) per output (:mod:`smcgen.observer`)."""
+    from .observer import chain_positions
+
+    spec = design.spec
+    nf, ob = spec.normal, spec.observer
+    assert nf is not None and ob is not None
+    n = design.n
+    mp = _param_memo(design, p)
+    mp.update(zip(nf.physical.x, ca.vertsplit(y), strict=True))
+    zo, started = ca.vertsplit(xo[:n]), xo[n]
+    est: list[Any] = list(zo)
+    for i, chain in enumerate(chain_positions(nf.degrees)):
+        f = to_casadi(ob.measured[i], mp)
+        for j, k in enumerate(chain):
+            est[k] = ca.if_else(started > 0.5, zo[k], f if j == 0 else ca.SX(0.0))
+    return est
+
+
+def _observer_next(design: Design, y: ca.SX, est: list[Any], u: ca.SX, p: ca.SX, dt: ca.SX) -> ca.SX:
+    """The differentiator's next state ``[zhat_next, 1]`` from the estimates and h(y_k) (:mod:`smcgen.observer`);
+    kind ``levant_input`` adds the model's part of h^(r) at the estimate with the commanded u."""
+    from .observer import chain_positions, update
+
+    spec = design.spec
+    nf, ob = spec.normal, spec.observer
+    assert nf is not None and ob is not None
+    mp = _param_memo(design, p)
+    mp.update(zip(nf.physical.x, ca.vertsplit(y), strict=True))
+    mk = _param_memo(design, p)
+    mk.update(zip(spec.plant.x, est, strict=True))
+    mk.update(zip(spec.plant.u, ca.vertsplit(u), strict=True))
+    mk.update(dict.fromkeys(spec.plant.w, ca.SX(0.0)))
+    nxt: list[Any] = list(est)
+    for i, chain in enumerate(chain_positions(nf.degrees)):
+        f = to_casadi(ob.measured[i], mp)
+        known = to_casadi(spec.plant.dynamics[chain[-1]], mk) if ob.kind == "levant_input" else None
+        for k, v in zip(chain, update([est[k] for k in chain], f, ob.L[i], dt, _CasadiOps, known), strict=True):
+            nxt[k] = v
+    return ca.vertcat(*nxt, ca.SX(1.0))
+
+
 def build_functions(design: Design) -> dict[str, ca.Function]:
     """Every CasADi function of the artifact set, keyed by its name."""
     spec = design.spec
@@ -129,11 +183,16 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
     for law, exprs in design.laws.items():
         state = list(exprs["state"])
         nc = len(state)
-        y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
+        nobs = 0 if spec.observer is None else n + 1  # CONTRACT.md 5.10: the estimates and the flag started
+        y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc + nobs), ca.SX.sym("p", npar), ca.SX.sym("dt")
         memo = _param_memo(design, p)
-        memo.update(zip(spec.plant.x, _states_of(design, y, p), strict=True))
+        if spec.observer is None:
+            memo.update(zip(spec.plant.x, _states_of(design, y, p), strict=True))
+        else:
+            est = _estimate(design, y, xc[nc:], p)
+            memo.update(zip(spec.plant.x, est, strict=True))
         memo[design.dt] = dt
-        memo.update(zip(state, ca.vertsplit(xc), strict=True))
+        memo.update(zip(state, ca.vertsplit(xc[:nc]) if nobs else ca.vertsplit(xc), strict=True))
         u = _singular_guard(_convert(exprs["u"], memo), design, memo)
         log = ca.vertcat(
             u,
@@ -145,6 +204,9 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
             to_casadi(exprs["switched"], memo),
         )
         xc_next = _convert(exprs["state_next"], memo)
+        if nobs:  # the log gains the estimates the law ran at, the state the differentiator's next
+            log = ca.vertcat(log, *est)
+            xc_next = ca.vertcat(xc_next, _observer_next(design, y, est, u, p, dt))
         ctrl = ca.Function(
             f"{name}_controller_{law}",
             [y, xc, p, dt],
@@ -258,12 +320,37 @@ def _normal_form_entry(design: Design) -> dict[str, Any]:
     }
 
 
+def _observer_state(design: Design) -> list[str]:
+    return [f"zhat_{v}" for v in design.spec.plant.states] + ["observer_started"]
+
+
+def _observer_entry(design: Design) -> dict[str, Any]:
+    """What the manifest says of ``[observer]`` (CONTRACT.md 5.10): the differentiator, its gains, the estimates."""
+    from .observer import chain_positions, gains
+
+    ob, nf = design.spec.observer, design.spec.normal
+    assert ob is not None and nf is not None
+    return {
+        "kind": ob.kind,
+        "measured": list(ob.measured_text),
+        "L": list(ob.L),
+        "order": list(ob.orders),
+        "gains": [list(gains(k)) for k in ob.orders],
+        "chains": chain_positions(nf.degrees),
+        "estimates": [f"est_{v}" for v in design.spec.plant.states],
+        "state": _observer_state(design),
+    }
+
+
 def manifest_for(
     design: Design, files: dict[str, str], functions: dict[str, ca.Function], checks: list[dict[str, Any]], forced: bool
 ) -> dict[str, Any]:
     spec, c = design.spec, design.spec.controller
     # the runtime face of every law these functions run (smcgen.laws), in the registry's order
     laws = {name: REGISTRY[name].descriptor(design.m, spec.name) for name in design.law_names}
+    if spec.observer is not None:  # CONTRACT.md 5.10: the differentiator's state follows the law's
+        for entry in laws.values():
+            entry["controller_state"] = [*entry["controller_state"], *_observer_state(design)]
     scenarios = {
         k: {
             "t_final": s.t_final,
@@ -310,9 +397,10 @@ def manifest_for(
         "law": c.law,
         **({"input_gain": "state-dependent"} if design.B_inv is not None else {}),  # CONTRACT.md 5.4
         **({} if spec.normal is None else {"normal_form": _normal_form_entry(design)}),  # CONTRACT.md 5.10
+        **({} if spec.observer is None else {"observer": _observer_entry(design)}),
         "exponent": None if c.exponent is None else list(c.exponent),
         "laws": laws,
-        "log_fields": log_fields(design.m),
+        "log_fields": log_fields(design.m) + ([] if spec.observer is None else [f"est_{v}" for v in spec.plant.states]),
         # the spec's content: the numbers every run starts from (smcgen.gate), and its scenarios' order
         "spec": spec.raw,
         "scenario_order": list(spec.scenarios),

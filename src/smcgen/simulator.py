@@ -78,6 +78,9 @@ class SimulationResult:
     limits: dict[str, Any] | None = None  # with actuator limits: u_max, du_max, anti_windup (CONTRACT.md 5.3)
     x_ref: np.ndarray | None = None  # with a reference: x_r(t_k) per row (CONTRACT.md 5.2)
     x_ref_final: np.ndarray | None = None  # x_r(t_N)
+    #: CONTRACT.md 5.10, with [observer]: the estimates z-hat_k the law ran at (columns est_<coordinate>)
+    estimates: np.ndarray | None = None
+    estimate_names: list[str] = field(default_factory=list)
     # CONTRACT.md 5.9: what the verdict reads beyond the arrays ([plant] scales, [scenario.X.settle], the bound)
     scales: tuple[float, ...] | None = None
     settle: Any = None  # smcgen.rules.SettleValues or None
@@ -603,7 +606,17 @@ def simulate(
         settle=sc.settle,
         state_bound=state_bound,
         plant=_plant_entry(sc),
+        **_estimates(art, LOG, rows, m),
     )
+
+
+def _estimates(art: Artifacts, LOG: np.ndarray, rows: int, m: int) -> dict[str, Any]:
+    """The observer's estimates in the log after section 3's fields (CONTRACT.md 5.10); nothing without one."""
+    entry = art.manifest.get("observer")
+    if entry is None:
+        return {}
+    names = list(entry["estimates"])
+    return {"estimates": LOG[:rows, 3 * m + 4 : 3 * m + 4 + len(names)], "estimate_names": names}
 
 
 def _plant_entry(sc: Any) -> dict[str, Any] | None:
@@ -856,6 +869,9 @@ def _columns(res: SimulationResult) -> tuple[list[str], list[np.ndarray]]:
         + [f"sigma{i}" for i in range(1, m + 1)]
         + ["vhat", "mode"]
     )
+    if res.estimates is not None:  # CONTRACT.md 5.10: the observer's estimates after the section 4 columns
+        return header + res.estimate_names, [res.t, res.x, *ref, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode,
+                                             res.estimates]  # fmt: skip
     return header, [res.t, res.x, *ref, res.u, *cmd, res.s, res.sigma, res.vhat, res.mode]
 
 

@@ -28,6 +28,7 @@ from .rules import MAX_NAME, MAX_STEPS, PROPOSED_KEYS
 if TYPE_CHECKING:
     from .laws.base import LawTable, Param
     from .normal_form import NormalForm
+    from .observer import Observer
 
 __all__ = [
     "MAX_NAME",
@@ -184,6 +185,8 @@ class Spec:
     source: str | None = None
     #: CONTRACT.md 5.10: ``plant.output`` given; ``plant`` is then the z-plant, ``normal.physical`` the plant as written
     normal: NormalForm | None = field(default=None, repr=False)
+    #: CONTRACT.md 5.10: ``[observer]`` given: the controller measures the outputs and differentiates them
+    observer: Observer | None = field(default=None, repr=False)
 
     def scenario(self, name: str | None = None) -> Scenario:
         """The named scenario; default ``nominal``, else the first."""
@@ -645,7 +648,9 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
 
     if not isinstance(raw, dict):
         raise SpecError(f"spec: expected a table, found {_kind(raw)}")
-    _check_keys(raw, "", {"name", "plant", "controller", "scenario"}, {"name", "plant", "controller", "scenario"})
+    _check_keys(
+        raw, "", {"name", "plant", "controller", "scenario", "observer"}, {"name", "plant", "controller", "scenario"}
+    )
     name = raw["name"]
     _name(name, "name", reserved=False)
     plant = _plant(raw["plant"])
@@ -655,6 +660,12 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
 
         refuse_reference(raw.get("scenario"))
         normal, plant = normal_form(plant, raw["plant"]["output"], scenario_x0s(raw.get("scenario"), plant.n))
+    observer = None
+    if "observer" in raw:  # CONTRACT.md 5.10: measured outputs, the differentiator in the controller
+        from .observer import parse_observer, refuse_limits
+
+        observer = parse_observer(raw["observer"], plant if normal is None else normal.physical, normal)
+        refuse_limits(raw.get("scenario"))
     rf = regular_form(plant)
     ctrl = _controller(raw["controller"], plant.n, plant.m)
     from .laws import REGISTRY
@@ -673,7 +684,7 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
         _input_gain_at_x0(plant, rf, check_scenarios(normal, scenarios))
     else:
         _input_gain_at_x0(plant, rf, scenarios)
-    return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source, normal)
+    return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source, normal, observer)
 
 
 def load_spec(path: str | Path) -> Spec:

@@ -230,9 +230,62 @@ class _PhysicalReference(_Reference):
 
     def law(self, law: str, track: bool) -> Callable[..., np.ndarray]:
         inner = super().law(law, track)
+        if self.d.spec.observer is not None:
+            return self._observed(law, inner)
 
         def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
             return inner(self.to_design(y, p)[0], xc, p, dt, ref)
+
+        return call
+
+    def _observed(self, law: str, inner: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+        """With ``[observer]`` (CONTRACT.md 5.10): the law at the estimates, and the differentiator written here
+        again from Livne and Levant (2014)'s discretisation (not :func:`smcgen.observer.update`)::
+
+            zhat = (h(y), 0, ...) per output at started = 0, else the state's; e = zhat_0 - h(y)
+            zhat_j+ = zhat_j + sum_l dt^l / l! zhat_(j+l) [+ dt^(k+1-j) / (k+1-j)! known]
+                      - dt lt_(k-j) L^((j+1)/(k+1)) |e|^((k-j)/(k+1)) sgn(e)
+        """
+        from ..observer import chain_positions, gains
+
+        d = self.d
+        nf, ob = d.spec.normal, d.spec.observer
+        assert nf is not None and ob is not None
+        n, m = d.n, d.m
+        nlaw = len(d.laws[law]["state"])
+        chains = chain_positions(nf.degrees)
+        fh = lambdify([*nf.physical.x, *self.params], list(ob.measured), modules=_NUMPY)
+        zp = d.spec.plant
+        tops = [zp.dynamics[c[-1]].xreplace(dict.fromkeys(zp.w, 0)) for c in chains]
+        fk = lambdify([*zp.x, *zp.u, *self.params], tops, modules=_NUMPY)
+
+        def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
+            xc = np.asarray(xc, float)
+            zo, started = xc[nlaw : nlaw + n], xc[nlaw + n]
+            with np.errstate(all="ignore"):
+                h = [float(v) for v in fh(*np.asarray(y, float), *np.asarray(p, float))]
+            est = zo.copy()
+            if not started > 0.5:
+                est[:] = 0.0
+                for i, c in enumerate(chains):
+                    est[c[0]] = h[i]
+            out = inner(est, xc[:nlaw], p, dt, ref)
+            u = out[:m]
+            with np.errstate(all="ignore"):
+                known = [float(v) for v in fk(*est, *u, *np.asarray(p, float))]
+            nxt = est.copy()
+            for i, c in enumerate(chains):
+                k, L = len(c) - 1, ob.L[i]
+                lt = gains(k)
+                e = est[c[0]] - h[i]
+                for j in range(k + 1):
+                    v = est[c[j]] + sum(dt**q / math.factorial(q) * est[c[j + q]] for q in range(1, k - j + 1))
+                    if ob.kind == "levant_input":
+                        v += dt ** (k + 1 - j) / math.factorial(k + 1 - j) * known[i]
+                    v -= dt * lt[k - j] * L ** ((j + 1) / (k + 1)) * abs(e) ** ((k - j) / (k + 1)) * np.sign(e)
+                    nxt[c[j]] = v
+            nb = 3 * m + 4
+            return np.concatenate([out[:nb], est, out[nb:], nxt, [1.0]])
 
         return call
 
@@ -316,11 +369,20 @@ def state_point(rng: np.random.Generator, state: list[Any], j: int, scale: float
         nm = str(s).lower()
         if "mode" in nm:
             out.append(float(j % 2))
+        elif nm == "observer_started":  # CONTRACT.md 5.10: the differentiator started (1) or not (0)
+            out.append(float(j % 2))
         elif nm.endswith(("v_a", "_k")) or nm == "k":
             out.append(abs(rng.standard_normal()) * 10)
         else:
             out.append(rng.standard_normal() * 0.1 * scale)
     return np.array(out)
+
+
+def _observer_state(d: Design) -> list[str]:
+    """The names of the observer's controller state (CONTRACT.md 5.10), none without one."""
+    if d.spec.observer is None:
+        return []
+    return [f"zhat_{v}" for v in d.spec.plant.states] + ["observer_started"]
 
 
 def _random_states(rng: np.random.Generator, x0: np.ndarray, state: list[Any], k: int) -> Iterable[tuple[Any, Any]]:
@@ -435,11 +497,12 @@ def _check_subject(
                                           f"{sub.label} p of law {law}, scenario {sname}")  # fmt: skip
 
     singular = _singular_guard(d, ref, m)
+    nlog = 4 + 3 * m + (0 if spec.observer is None else n)  # with [observer] the log ends with the estimates
 
     # every law's controller at random points
     for law in d.laws:
         ctrl, lref = sub.fn(f"{name}_controller_{law}"), ref.law(law, False)
-        state = list(d.laws[law]["state"])
+        state = list(d.laws[law]["state"]) + _observer_state(d)
         pl = art.parameter_vector(law=law, scenario=default, force=True)
         for y, xc in _random_states(rng, x0, state, N_RANDOM):
             u, xcn, log = _call(ctrl, y, xc, pl, spec.scenarios[default].dt)
@@ -503,7 +566,7 @@ def _check_subject(
                 got_u, got_xcn, got_log = _call(ctrl, y, xc, rv.p, dt, *extras_k)
                 want = singular(lref(y, xc[:nc], rv.p, dt, REF[k] if REF is not None else ()), y, rv.p)
                 ucmd = want[:m]
-                ubar, xcn_want = ucmd, want[4 + 3 * m :]
+                ubar, xcn_want = ucmd, want[nlog:]
                 if lim is not None:
                     ubar = _clip(ucmd, xc[nc:], lim, m)
                     if st.freeze and np.any(ubar != ucmd):
@@ -512,7 +575,7 @@ def _check_subject(
                     xcn_want = np.concatenate([xcn_want, ubar])
                     want_log = np.concatenate([ubar, want[m : 4 + 3 * m], ucmd])
                 else:
-                    want_log = want[: 4 + 3 * m]
+                    want_log = want[:nlog]
                 where = f"{sub.label} law {law}, scenario {sname}, sample {k}"
                 tallies["controller"].compare(np.concatenate([got_u, got_xcn, got_log]),
                                               np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
