@@ -163,3 +163,62 @@ def refuse_limits(raw: Any) -> None:
                     f"scenario.{name}.{key}: actuator limits are not supported with [observer] (yet); "
                     "remove one of them"
                 )
+
+
+class _NumpyOps:
+    """The operations of :func:`update` in NumPy (elementwise: many runs side by side)."""
+
+    @staticmethod
+    def fabs(a: Any) -> Any:
+        import numpy as np
+
+        return np.abs(a)
+
+    @staticmethod
+    def sign(a: Any) -> Any:
+        import numpy as np
+
+        return np.sign(a)
+
+    @staticmethod
+    def pow(a: Any, q: float) -> Any:
+        import numpy as np
+
+        return np.power(a, q)
+
+
+#: the polynomial of the accuracy runs: f(t) = 0.5 + 0.3 t - 0.2 t^2 + ..., its top coefficient set by L
+_COEF = (0.5, 0.3, -0.2, 0.1, -0.05, 0.02, -0.01)
+
+
+def accuracy(
+    k: int, L: float, dt: float, cases: Sequence[tuple[float, int]], t_final: float = 10.0, seed: int = 1
+) -> list[list[float]]:
+    """max |z_j - f^(j)| over the second half of [0, t_final] (after convergence), j = 0..k, per case
+    ``(noise, degree)``: f sampled at dt, uniform noise in [-noise, noise] added, f the polynomial
+    0.5 + 0.3 t - 0.2 t^2 + ... of that degree, with f^(k+1) = L / 2 where the degree is k + 1.  The
+    differentiator of order k with bound L runs as in the controller (started from (f_0, 0, ...)); the
+    cases run side by side (NumPy)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    samples = round(t_final / dt)
+    t = np.arange(samples) * dt
+    polys, F = [], []
+    for noise, deg in cases:
+        coef = list(_COEF[: deg + 1]) + [0.0] * max(0, deg + 1 - len(_COEF))
+        if deg == k + 1:
+            coef[deg] = L / 2 / math.factorial(deg)
+        poly = np.polynomial.Polynomial(coef)
+        F.append(poly(t) + (rng.uniform(-noise, noise, samples) if noise > 0 else 0.0))
+        polys.append(poly)
+    Fm = np.array(F).T
+    truth = [np.column_stack([p.deriv(j)(t) for p in polys]) for j in range(k + 1)]
+    z = [Fm[0].copy()] + [np.zeros(len(cases)) for _ in range(k)]
+    err = np.zeros((k + 1, len(cases)))
+    for i in range(samples):
+        if i >= samples // 2:
+            for j in range(k + 1):
+                err[j] = np.maximum(err[j], np.abs(z[j] - truth[j][i]))
+        z = update(z, Fm[i], L, dt, _NumpyOps)
+    return [[float(err[j, c]) for j in range(k + 1)] for c in range(len(cases))]

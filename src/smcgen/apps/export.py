@@ -501,6 +501,11 @@ def export_controller(
     from_x0 = any(v is None for v in x1_entry["value"]) and "x1_ref" not in (overrides or {})
     latch = None
     if x1_ref == "latch":
+        if art.manifest.get("normal_form") is not None:  # CONTRACT.md 5.10: x1_ref is in z = T(y), not in y
+            raise SpecError(
+                "--x1-ref latch: not supported with plant.output (the latched x1_ref would be the measurement's, "
+                "x1_ref is in the coordinates z = T(y)); give controller.x1_ref or drop --x1-ref latch"
+            )
         if not from_x0:
             raise SpecError(
                 "--x1-ref latch: x1_ref is given (controller.x1_ref or --set x1_ref); latching replaces only "

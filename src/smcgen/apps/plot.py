@@ -137,6 +137,8 @@ class ResultData:
     reach_time: float | None = None
     switch_time: float | None = None
     nonfinite: int = 0  # non-finite values in the file (a failed run); drawn as gaps
+    est: FloatArray | None = None  # CONTRACT.md 5.10: the observer's estimates (N, n) or None
+    est_names: list[str] = field(default_factory=list)
 
     @property
     def n(self) -> int:
@@ -228,6 +230,12 @@ def _layout(header: list[str], path: Path) -> dict[str, Any]:
         raise SpecError(f"{path}: the header starts with {header[:1]!r}; {expected}")
     end = len(header)
     roles: dict[str, Any] = {"vhat": None, "mode": None, "s": None, "sigma": None, "ucmd": None, "ref": None}
+    est = 0  # CONTRACT.md 5.10: the observer's estimates est_<coordinate> after mode
+    while end - est > 1 and header[end - est - 1].startswith("est_"):
+        est += 1
+    if est and end - est > 1 and header[end - est - 1] == "mode":
+        roles["est"] = list(range(end - est, end))
+        end -= est
     if end > 1 and header[end - 1] == "mode":
         roles["mode"] = end - 1
         end -= 1
@@ -397,6 +405,8 @@ def load_result(result_dir: str | os.PathLike[str]) -> ResultData:
         mode=cols("mode"),
         summary=_read_json(folder / "summary.json"),
         nonfinite=nonfinite,
+        est=cols("est"),
+        est_names=[header[i] for i in roles.get("est") or []],
     )
     _find_epsilon(data)
     rt = data.summary.get("reach_time")
@@ -745,7 +755,36 @@ def result_figures(data: ResultData) -> dict[str, Figure]:
     else:
         log.info("%s: no vhat/mode columns; gain.png not drawn", data.folder)
     out["inputs"] = inputs_figure(data)
+    if data.est is not None:
+        out["estimates"] = estimates_figure(data)
     return out
+
+
+def estimates_figure(data: ResultData) -> Figure:
+    """CONTRACT.md 5.10: one panel per estimate ``est_<coordinate>`` of the observer; the state of the same
+    name (the measured output, and its derivatives where they are states) dashed under it."""
+    assert data.est is not None
+    n = len(data.est_names)
+    rows, cols = _grid(n)
+    fig = _new_figure(WIDTH, max(3.0, 0.9 + 2.1 * rows))
+    pixels = int(WIDTH * DPI / cols)
+    axes: list[Axes] = []
+    for i, name in enumerate(data.est_names):
+        ax = fig.add_subplot(rows, cols, i + 1, sharex=axes[0] if axes else None)
+        axes.append(ax)
+        _trace(ax, data.t, data.est[:, i], _STATE, pixels, label=name)
+        state = name[len("est_") :]
+        if state in data.states:
+            _trace(ax, data.t, data.x[:, data.states.index(state)], _REF, pixels, label=state)
+        ax.set_ylabel(name)
+        ax.grid(True, alpha=0.3)
+        if i + cols >= n:
+            ax.set_xlabel("t")
+        else:
+            ax.tick_params(labelbottom=False)
+    _tlim(axes[0], data.t)
+    _title(fig, data, f"observer estimates ({n}): Levant's differentiator in the controller")
+    return fig
 
 
 # --------------------------------------------------------------------------- sweep figures

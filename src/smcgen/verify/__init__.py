@@ -101,6 +101,7 @@ from .input_gain import (
 from .normal_form import (
     normal_form_5_10 as normal_form_5_10,
     normal_form_region_5_10 as normal_form_region_5_10,
+    observer_differentiator_5_10 as observer_differentiator_5_10,
 )
 from .premises import (
     fixed_gain_premise_13 as fixed_gain_premise_13,

@@ -770,6 +770,7 @@ IDENTITIES = frozenset(
         "state_updates",
         "normal_form_5_10",
         "normal_form_region_5_10",
+        "observer_differentiator_5_10",
         "tracking_error_coordinates_5_2",
         "gate_override_3",
     }

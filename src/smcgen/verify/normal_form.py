@@ -135,3 +135,54 @@ def normal_form_region_5_10(d: Design) -> Check:
 
 LISTED["normal_form_5_10"] = lambda d: d.spec.normal is not None
 LISTED["normal_form_region_5_10"] = lambda d: d.spec.normal is not None
+
+
+#: the measured orders of the differentiator may fall short of the theory's by this much
+ORDER_TOL = 0.3
+
+
+@check
+def observer_differentiator_5_10(d: Design) -> Check:
+    """5.10: the discrete differentiator (order k = r - 1, the spec's L, the scenario's dt) on polynomials."""
+    import math
+
+    from ..observer import accuracy
+
+    ob, nf = d.spec.observer, d.spec.normal
+    assert ob is not None and nf is not None
+    dt = float(d.spec.scenario().dt)
+    ok, parts = True, []
+    for i, (k, L) in enumerate(zip(ob.orders, ob.L, strict=True)):
+        T = max(2.0, 10.0 / L ** (1 / (k + 1)))  # past the convergence time, which scales as L^(-1/(k+1))
+        # without noise: |z_j - f^(j)| = O(L dt^(k+1-j)) after convergence, for f of degree k and k + 1
+        a = accuracy(k, L, dt, [(0.0, k + 1), (0.0, k)], T)
+        b = accuracy(k, L, dt / 2, [(0.0, k + 1), (0.0, k)], T)
+        dt_order = [math.log2(a[0][j] / b[0][j]) if b[0][j] > 0 else math.inf for j in range(k + 1)]
+        exact = [a[1][j] <= a[0][j] * 1.5 + 1e-14 for j in range(k + 1)]
+        # with noise eps >> L dt^(k+1): |z_j - f^(j)| = O(L^(j/(k+1)) eps^((k+1-j)/(k+1)))
+        e1, e2 = 1e3 * L * dt ** (k + 1), 1e5 * L * dt ** (k + 1)
+        c = accuracy(k, L, dt, [(e1, k + 1), (e2, k + 1)], T)
+        noise_order = [math.log(c[1][j] / c[0][j]) / math.log(100.0) for j in range(k + 1)]
+        good = all(dt_order[j] >= k + 1 - j - ORDER_TOL for j in range(k + 1)) and all(exact)
+        good = good and all(abs(noise_order[j] - (k + 1 - j) / (k + 1)) <= ORDER_TOL for j in range(1, k + 1))
+        ok = ok and good
+        parts.append(
+            f"output {nf.output_text[i]!r} (k = {k}, L = {L:g}, dt = {dt:g}): errors after convergence "
+            f"{', '.join(f'{v:.2g}' for v in a[0])} for f^({k + 1}) = L/2 and {', '.join(f'{v:.2g}' for v in a[1])} "
+            f"for a polynomial of degree {k}; order in dt {', '.join(f'{v:.2f}' for v in dt_order)} (theory "
+            f"{', '.join(str(k + 1 - j) for j in range(k + 1))}); order in the noise "
+            f"{', '.join(f'{v:.2f}' for v in noise_order)} (theory "
+            f"{', '.join(f'{(k + 1 - j) / (k + 1):.2f}' for j in range(k + 1))}, eps {e1:.2g} to {e2:.2g})"
+        )
+    return Check(
+        "observer_differentiator_5_10",
+        "5.10",
+        ok,
+        "Levant's differentiator as discretised in the controller (Livne-Levant 2014), on polynomial inputs: "
+        + "; ".join(parts)
+        + f" (orders to within {ORDER_TOL})",
+        method="samples",
+    )
+
+
+LISTED["observer_differentiator_5_10"] = lambda d: d.spec.observer is not None
