@@ -963,3 +963,36 @@ def simulate_normal_form(
     res["x_phys"] = np.array([T_inv(z) for z in res["x"]], dtype=float)
     res["x_phys_final"] = np.asarray(T_inv(res["x_final"]), dtype=float)
     return res
+
+
+def levant_gains(k: int) -> list[float]:
+    """Levant's (2003) differentiator of order k <= 5 in the non-recursive form: the gains of z_0..z_k.
+
+    From the recursive form's lambda = (1.1, 1.5, 2, 3, 5, 8): z_0' = -lambda_k L^(1/(k+1)) |e|^(k/(k+1)) sgn(e) + z_1,
+    then v_j = -lambda_(k-j) L^(1/(k-j+1)) |z_j - v_(j-1)|^((k-j)/(k-j+1)) sgn(.) + z_(j+1); on e alone the
+    coefficient of z_j is c_j = lambda_(k-j) c_(j-1)^((k-j)/(k-j+1)), c_0 = lambda_k (k = 2: 2, 2.12, 1.1).
+    """
+    lam = [1.1, 1.5, 2.0, 3.0, 5.0, 8.0]
+    c = [lam[k]]
+    for j in range(1, k + 1):
+        c.append(lam[k - j] * c[-1] ** ((k - j) / (k - j + 1)))
+    return c
+
+
+def levant_step(z: np.ndarray, f: float, L: float, dt: float, known: float | None = None) -> np.ndarray:
+    """One sample of the discrete differentiator of Livne and Levant (2014), written from the paper's form:
+    z_j+ = z_j + sum_(l=1..k-j) dt^l / l! z_(j+l) - dt c_j L^((j+1)/(k+1)) |e|^((k-j)/(k+1)) sgn(e), e = z_0 - f,
+    with a known part of f^(k+1) entering z_j as dt^(k+1-j) / (k+1-j)! known (kind "levant_input")."""
+    z = np.asarray(z, dtype=float)
+    k = len(z) - 1
+    c = levant_gains(k)
+    e = z[0] - f
+    out = np.empty_like(z)
+    for j in range(k + 1):
+        v = z[j]
+        for q in range(1, k - j + 1):
+            v += dt**q / math.factorial(q) * z[j + q]
+        if known is not None:
+            v += dt ** (k + 1 - j) / math.factorial(k + 1 - j) * known
+        out[j] = v - dt * c[j] * L ** ((j + 1) / (k + 1)) * abs(e) ** ((k - j) / (k + 1)) * np.sign(e)
+    return out

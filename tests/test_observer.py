@@ -1,0 +1,146 @@
+"""CONTRACT.md 5.10 ``[observer]``: the controller measures the outputs only and differentiates them.
+
+Levant's differentiator (Livne-Levant discretisation, smcgen.observer) runs inside the generated
+controller; here it is checked against tests/independent.py's own implementation along a simulated
+run, the paper's plant measuring x only settles with an IAE within 2x of the full-state run, the
+engines agree, the rows carry the estimates, and what the observer does not do is refused.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import independent as ind
+import smcgen
+from smcgen._toml import read_toml
+from smcgen.errors import SpecError
+from smcgen.observer import gains
+from smcgen.simulator import write_results
+from smcgen.spec import parse_spec
+from smcgen.verify import observer_differentiator_5_10
+from smcgen.verify.artifacts import code_checks, memory_artifacts
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = Path(__file__).parent / "specs"
+XONLY = SPECS / "plasma_x_only.toml"
+MOTOR = SPECS / "motor_physical.toml"
+
+
+@pytest.fixture(scope="module")
+def xonly() -> tuple:
+    d = smcgen.derive(smcgen.load_spec(XONLY))
+    art = memory_artifacts(d)
+    return d, art, smcgen.simulate(art)
+
+
+def test_gains_are_levants() -> None:
+    for k in range(6):
+        want = ind.levant_gains(k)  # for z_0 .. z_k
+        got = gains(k)  # lt_0 .. lt_k, lt_(k-j) for z_j
+        assert np.allclose([got[k - j] for j in range(k + 1)], want, rtol=1e-12, atol=0)
+    assert np.allclose(ind.levant_gains(2), [2.0, 2.1213203, 1.1], atol=1e-6)
+    assert np.allclose(ind.levant_gains(3), [3.0, 4.160168, 3.0594, 1.1], atol=1e-3)
+
+
+def test_estimates_against_the_independent_differentiator(xonly: tuple) -> None:
+    """The est_* rows are z-hat_k; z-hat_(k+1) = the independent step from z-hat_k, x_k and u_k."""
+    d, _, res = xonly
+    assert res.estimate_names == ["est_x", "est_x_d1", "est_x_d2"]
+    E, X, U = res.estimates, res.x, res.u[:, 0]
+    a, b, c = 5.0, 3.0, 0.1
+    dt, L = res.dt, 20.0
+    assert np.array_equal(E[0], [X[0, 0], 0.0, 0.0])  # started from the first measurement
+    worst = 0.0
+    for k in range(len(E) - 1):
+        x, y, z = E[k]
+        known = a * x - b * y - z - c * x * y - x**3 + U[k]  # the model's x''' at the estimate, w = 0
+        nxt = ind.levant_step(E[k], X[k, 0], L, dt, known)
+        worst = max(worst, float(np.max(np.abs(nxt - E[k + 1]) / (1.0 + np.abs(E[k + 1])))))
+    assert worst <= 1e-12
+
+
+def test_paper_plant_measuring_x_only_settles(xonly: tuple) -> None:
+    """Noise-free: the verdict is settled and the IAE within 2x of the full-state run of the paper's spec."""
+    _, _, res = xonly
+    full = smcgen.simulate(memory_artifacts(smcgen.derive(smcgen.load_spec(ROOT / "derivation/plasma_torch.toml"))),
+                           "nominal")  # fmt: skip
+    s, f = res.summary(), full.summary()
+    assert s["verdict"] == "settled" and f["verdict"] == "settled"
+    assert s["iae"] <= 2.0 * f["iae"]
+    assert np.max(np.abs(res.estimates[len(res.t) // 2 :, 0] - res.x[len(res.t) // 2 :, 0])) < 1e-3
+
+
+def test_pure_levant_on_the_motor() -> None:
+    """kind = "levant" (no model term): L bounds |theta'''| including the input; the motor settles on theta."""
+    raw = read_toml(MOTOR)
+    raw["observer"] = {"measured": ["theta"], "kind": "levant", "L": 300.0}
+    res = smcgen.simulate(memory_artifacts(smcgen.derive(parse_spec(raw))))
+    full = smcgen.simulate(memory_artifacts(smcgen.derive(smcgen.load_spec(MOTOR))))
+    assert res.summary()["verdict"] == "settled"
+    assert res.summary()["iae"] <= 2.0 * full.summary()["iae"]
+
+
+def test_rows_carry_the_estimates(xonly: tuple, tmp_path: Path) -> None:
+    _, _, res = xonly
+    write_results(res, tmp_path)
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header == ["t", "x", "y", "z", "u1", "s1", "sigma1", "vhat", "mode", "est_x", "est_x_d1", "est_x_d2"]
+
+
+def test_engines_agree_with_the_observer(xonly: tuple) -> None:
+    _, art, res = xonly
+    fused = smcgen.simulate(art, engine="fused")
+    assert np.array_equal(fused.x, res.x) and np.array_equal(fused.estimates, res.estimates)
+
+
+def _short(path: Path) -> dict:
+    raw = copy.deepcopy(read_toml(path))
+    for sc in raw["scenario"].values():
+        sc["t_final"] = 1.0
+    return raw
+
+
+def test_code_checks_cover_the_observer() -> None:
+    d = smcgen.derive(parse_spec(_short(XONLY)))
+    checks = code_checks(d)
+    assert not [(c.name, c.detail) for c in checks if not c.passed]
+    assert next(c for c in checks if c.name == "code.controller").residual is not None
+
+
+def test_differentiator_check_passes_and_can_fail(monkeypatch: pytest.MonkeyPatch) -> None:
+    d = smcgen.derive(parse_spec(_short(XONLY)))
+    c = observer_differentiator_5_10(d)
+    assert c.passed, c.detail
+    assert "order in dt 3.00, 2.00, 1.00" in c.detail
+    import smcgen.observer as obs
+
+    monkeypatch.setattr(obs, "LAMBDA", (1.1, 0.05, 0.05, 0.05, 0.05, 0.05))  # gains too small: no convergence
+    assert not observer_differentiator_5_10(d).passed
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        (lambda r: r["plant"].pop("output"), "observer: needs plant.output"),
+        (lambda r: r["observer"].update(measured=["y"]), "observer.measured[0]: expected the output"),
+        (lambda r: r["observer"].update(measured=["x", "y"]), "observer.measured: expected a list of 1"),
+        (lambda r: r["observer"].update(L=-1), "observer.L: expected a positive number"),
+        (lambda r: r["observer"].update(L=math.nan), "observer.L"),
+        (lambda r: r["observer"].update(kind="luenberger"), "observer.kind: expected one of"),
+        (lambda r: r["observer"].update(gain=3), "observer: unknown key 'gain'"),
+        (lambda r: r["observer"].pop("L"), "observer.L: missing required key"),
+        (lambda r: r["scenario"]["nominal"].update(u_max=[100.0]), "scenario.nominal.u_max: actuator limits"),
+    ],
+)
+def test_refusals(change, expected: str) -> None:
+    raw = read_toml(XONLY)
+    change(raw)
+    with pytest.raises(SpecError) as e:
+        parse_spec(raw)
+    assert expected in str(e.value), str(e.value)
+    assert "\n" not in str(e.value)
