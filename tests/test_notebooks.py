@@ -62,6 +62,7 @@ def test_the_notebooks_exist():
         "01_paper_derivation.ipynb",
         "02_change_the_plant.ipynb",
         "03_two_link_arm.ipynb",
+        "04_motor_pendulum_output.ipynb",
     ]
 
 
