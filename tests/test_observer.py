@@ -144,3 +144,10 @@ def test_refusals(change, expected: str) -> None:
         parse_spec(raw)
     assert expected in str(e.value), str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_limits_by_override_refused(xonly: tuple) -> None:
+    """The gate refuses actuator limits set by an override too (their log and the estimates' would overlap)."""
+    _, art, _ = xonly
+    with pytest.raises(SpecError, match="actuator limits are not supported with \\[observer\\]"):
+        smcgen.simulate(art, overrides={"scenario.u_max": [100.0]})

@@ -690,6 +690,9 @@ def _resolve(
     xc0 = np.array(law_obj.initial_state(m, values), float)
     if man.get("observer") is not None:  # CONTRACT.md 5.10: z-hat = 0 and started = 0 after the law's state
         xc0 = np.concatenate([xc0, np.zeros(n + 1)])
+        if sc.u_max is not None or sc.du_max is not None:
+            key = "u_max" if sc.u_max is not None else "du_max"
+            raise SpecError(f"scenario.{key}: actuator limits are not supported with [observer] (yet)")
     p_true = None
     if sc.true_plant:  # CONTRACT.md 5.8: the model's parameters with the true plant's values in their place
         p_true = p.copy()
