@@ -177,14 +177,13 @@ def _zero_dynamics(plant: Any, T: list[sp.Expr], drift: list[sp.Expr], A: sp.Mat
     return "(SymPy cannot solve T(x) = 0 for the states it fixes)"
 
 
-def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tuple[NormalForm, Any]:
-    """The normal form of ``plant`` for ``plant.output`` and the z-plant (a :class:`smcgen.spec.Plant`).
+def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tuple[NormalForm, tuple[Any, ...]]:
+    """The normal form of ``plant`` for ``plant.output`` and the z-plant's fields (those of
+    :class:`smcgen.spec.Plant`, which builds it: this module does not import the spec's, no import circle).
 
     ``x0s`` are the scenarios' initial states as far as they could be read: the branch of T^-1 is the
     one that maps T(x0) back to x0 (checked for every scenario once they are validated, :func:`check_x0`).
     """
-    from .spec import Plant
-
     outputs, text = parse_outputs(raw_output, plant)
     n, m = plant.n, plant.m
     x = list(plant.x)
@@ -279,7 +278,7 @@ def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tu
             a = rows[i].xreplace(to_z).applyfunc(sp.expand)
             e = sp.expand(drift[i].xreplace(to_z))
             dyn.append(sp.expand(e) + sum((a[q] * u[q] for q in range(m)), sp.S.Zero) + w[i])
-    zplant = Plant(
+    zplant = (
         tuple(zn),
         tuple(plant.inputs),
         tuple(plant.disturbances),

@@ -659,7 +659,8 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
         from .normal_form import normal_form, refuse_reference, scenario_x0s
 
         refuse_reference(raw.get("scenario"))
-        normal, plant = normal_form(plant, raw["plant"]["output"], scenario_x0s(raw.get("scenario"), plant.n))
+        normal, zfields = normal_form(plant, raw["plant"]["output"], scenario_x0s(raw.get("scenario"), plant.n))
+        plant = Plant(*zfields)  # the z-plant: what the design works on
     observer = None
     if "observer" in raw:  # CONTRACT.md 5.10: measured outputs, the differentiator in the controller
         from .observer import parse_observer, refuse_limits
