@@ -257,6 +257,18 @@ SPEC_CASES: tuple[Case, ...] = (
         _e("dynamics = [", "dynamic = ["),
     ),
     Case(
+        "plant-output-degree",
+        "an output of relative degree 2 < n = 3 (CONTRACT.md 5.10)",
+        "plant.output: relative degree 2",
+        _e("dynamics = [" + _DYN + "]", "dynamics = [" + _DYN + ']\noutput = ["y"]'),
+    ),
+    Case(
+        "observer-without-output",
+        "an [observer] without plant.output (CONTRACT.md 5.10)",
+        "observer: needs plant.output",
+        _e(_NOM, _NOM + '\n\n[observer]\nmeasured = ["x"]\nL = 20.0'),
+    ),
+    Case(
         "plant-missing-dynamics",
         "no dynamics",
         "plant.dynamics: missing required key",
