@@ -258,3 +258,28 @@ def test_default_x1_ref_is_in_z() -> None:
     h = memory_artifacts(smcgen.derive(parse_spec(rawh)))
     assert np.array_equal(a.parameter_vector(scenario="nominal", force=True),
                           h.parameter_vector(scenario="nominal", force=True))  # fmt: skip
+
+
+def test_two_outputs_with_and_without_observer() -> None:
+    """m = 2: outputs p1 + p2 and p1 - p2 of two double integrators, chains (y1, y1_d1), (y2, y2_d1);
+    the design checks and code checks pass, the loop settles (with the observer too)."""
+    raw = {
+        "name": "twin",
+        "plant": {"states": ["p1", "v1", "p2", "v2"], "inputs": ["u1", "u2"], "disturbances": ["w1", "w2"],
+                  "dynamics": ["v1", "u1 + (w1 + w2)/2", "v2", "u2 + (w1 - w2)/2"], "output": ["p1 + p2", "p1 - p2"]},
+        "controller": {"law": "super_twisting", "F": [[2, 0], [0, 2]], "Q": [[1, 0], [0, 1]], "gamma": [0, 0],
+                       "super_twisting": {"k1": 3, "k2": 5}},
+        "scenario": {"nominal": {"t_final": 3.0, "dt": 0.001, "x0": [0.3, 0, 0.1, 0],
+                                 "disturbance": ["0.1*sin(t)", "0"]}},
+    }  # fmt: skip
+    spec = parse_spec(raw)
+    assert spec.plant.states == ("y1", "y2", "y1_d1", "y2_d1")
+    assert spec.plant.dynamics_text[2:] == ("u1 + u2 + w1", "u1 - u2 + w2")
+    for observer in (None, {"measured": ["p1 + p2", "p1 - p2"], "L": [5, 5], "kind": "levant_input"}):
+        if observer is not None:
+            raw["observer"] = observer
+        d = smcgen.derive(parse_spec(raw))
+        assert not [c.name for c in run_checks(d) + code_checks(d) if not c.passed]
+        res = smcgen.simulate(memory_artifacts(d))
+        assert res.summary()["verdict"] == "settled"
+        assert (res.estimates is None) == (observer is None)
