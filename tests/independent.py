@@ -928,3 +928,71 @@ def simulate_implicit(plant: Plant, ctrl: dict, scen: dict, law: str) -> dict:
         "vhat": VHAT,
         "mode": MODE,
     }
+
+
+# --------------------------------------------------------------------------- CONTRACT.md 5.10
+
+
+def simulate_normal_form(
+    zplant: Plant,
+    ctrl: dict,
+    scen: dict,
+    phys_rhs: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    T: Callable[[np.ndarray], np.ndarray],
+    T_inv: Callable[[np.ndarray], np.ndarray],
+    law: str | None = None,
+) -> dict:
+    """The closed loop of a plant given in physical coordinates with ``plant.output`` (CONTRACT.md 5.10).
+
+    The controller is :func:`simulate`'s on ``zplant``, the normal form (1)-(2) derived by hand, measuring
+    z = T(x); the plant is ``phys_rhs`` integrated by RK4 in its own coordinates (``true_plant_step``):
+    each sample maps z_k back to x_k = T_inv(z_k), steps the physical plant and maps x_{k+1} to z.
+    ``scen["x0"]`` is the physical initial state.  Noise-free only (noise enters the physical
+    measurement, before T).  Adds ``x_phys``, the physical states of the rows, and ``x_phys_final``.
+    """
+    if scen.get("noise") is not None:
+        raise ValueError("simulate_normal_form: noise-free scenarios only")
+    K = int(scen.get("plant_substeps", 1))
+    phys_step = true_plant_step(phys_rhs, scen["disturbance"], float(scen["dt"]), K, zplant.m)
+
+    def step(k: int, z: np.ndarray, ubar: np.ndarray) -> np.ndarray:
+        return np.asarray(T(phys_step(k, np.asarray(T_inv(z), dtype=float), ubar)), dtype=float)
+
+    x0 = np.asarray(scen["x0"], dtype=float)
+    res = simulate(zplant, ctrl, {**scen, "x0": np.asarray(T(x0), dtype=float), "plant_step": step}, law)
+    res["x_phys"] = np.array([T_inv(z) for z in res["x"]], dtype=float)
+    res["x_phys_final"] = np.asarray(T_inv(res["x_final"]), dtype=float)
+    return res
+
+
+def levant_gains(k: int) -> list[float]:
+    """Levant's (2003) differentiator of order k <= 5 in the non-recursive form: the gains of z_0..z_k.
+
+    From the recursive form's lambda = (1.1, 1.5, 2, 3, 5, 8): z_0' = -lambda_k L^(1/(k+1)) |e|^(k/(k+1)) sgn(e) + z_1,
+    then v_j = -lambda_(k-j) L^(1/(k-j+1)) |z_j - v_(j-1)|^((k-j)/(k-j+1)) sgn(.) + z_(j+1); on e alone the
+    coefficient of z_j is c_j = lambda_(k-j) c_(j-1)^((k-j)/(k-j+1)), c_0 = lambda_k (k = 2: 2, 2.12, 1.1).
+    """
+    lam = [1.1, 1.5, 2.0, 3.0, 5.0, 8.0]
+    c = [lam[k]]
+    for j in range(1, k + 1):
+        c.append(lam[k - j] * c[-1] ** ((k - j) / (k - j + 1)))
+    return c
+
+
+def levant_step(z: np.ndarray, f: float, L: float, dt: float, known: float | None = None) -> np.ndarray:
+    """One sample of the discrete differentiator of Livne and Levant (2014), written from the paper's form:
+    z_j+ = z_j + sum_(l=1..k-j) dt^l / l! z_(j+l) - dt c_j L^((j+1)/(k+1)) |e|^((k-j)/(k+1)) sgn(e), e = z_0 - f,
+    with a known part of f^(k+1) entering z_j as dt^(k+1-j) / (k+1-j)! known (kind "levant_input")."""
+    z = np.asarray(z, dtype=float)
+    k = len(z) - 1
+    c = levant_gains(k)
+    e = z[0] - f
+    out = np.empty_like(z)
+    for j in range(k + 1):
+        v = z[j]
+        for q in range(1, k - j + 1):
+            v += dt**q / math.factorial(q) * z[j + q]
+        if known is not None:
+            v += dt ** (k + 1 - j) / math.factorial(k + 1 - j) * known
+        out[j] = v - dt * c[j] * L ** ((j + 1) / (k + 1)) * abs(e) ** ((k - j) / (k + 1)) * np.sign(e)
+    return out

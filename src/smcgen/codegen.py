@@ -77,6 +77,71 @@ def _singular_guard(u: ca.SX, design: Design, memo: dict[sp.Basic, Any]) -> ca.S
     return ca.vertcat(*[ca.if_else(ok, u[i], ca.SX(float("nan"))) for i in range(u.shape[0])])
 
 
+def _states_of(design: Design, x: ca.SX, p: ca.SX) -> list[Any]:
+    """The design's state symbols in terms of the functions' input ``x``: ``x`` itself, or with
+    ``plant.output`` (CONTRACT.md 5.10) z = T(x) of the physical measurement, computed in the function."""
+    nf = design.spec.normal
+    if nf is None:
+        return list(ca.vertsplit(x))
+    memo = _param_memo(design, p)
+    memo.update(zip(nf.physical.x, ca.vertsplit(x), strict=True))
+    return [to_casadi(e, memo) for e in nf.T]
+
+
+class _CasadiOps:
+    """The operations :func:`smcgen.observer.update` needs, CasADi's."""
+
+    fabs = staticmethod(ca.fabs)
+    sign = staticmethod(ca.sign)
+
+    @staticmethod
+    def pow(a: Any, q: float) -> Any:
+        return a**q
+
+
+def _estimate(design: Design, y: ca.SX, xo: ca.SX, p: ca.SX) -> list[Any]:
+    """The estimates z-hat the law runs at (CONTRACT.md 5.10): ``xo = [zhat (n, the z-plant's state order),
+    started]``; at started = 0 the estimate is (h(y), 0, ...) per output (:mod:`smcgen.observer`)."""
+    from .observer import chain_positions
+
+    spec = design.spec
+    nf, ob = spec.normal, spec.observer
+    assert nf is not None and ob is not None
+    n = design.n
+    mp = _param_memo(design, p)
+    mp.update(zip(nf.physical.x, ca.vertsplit(y), strict=True))
+    zo, started = ca.vertsplit(xo[:n]), xo[n]
+    est: list[Any] = list(zo)
+    for i, chain in enumerate(chain_positions(nf.degrees)):
+        f = to_casadi(ob.measured[i], mp)
+        for j, k in enumerate(chain):
+            est[k] = ca.if_else(started > 0.5, zo[k], f if j == 0 else ca.SX(0.0))
+    return est
+
+
+def _observer_next(design: Design, y: ca.SX, est: list[Any], u: ca.SX, p: ca.SX, dt: ca.SX) -> ca.SX:
+    """The differentiator's next state ``[zhat_next, 1]`` from the estimates and h(y_k) (:mod:`smcgen.observer`);
+    kind ``levant_input`` adds the model's part of h^(r) at the estimate with the commanded u."""
+    from .observer import chain_positions, update
+
+    spec = design.spec
+    nf, ob = spec.normal, spec.observer
+    assert nf is not None and ob is not None
+    mp = _param_memo(design, p)
+    mp.update(zip(nf.physical.x, ca.vertsplit(y), strict=True))
+    mk = _param_memo(design, p)
+    mk.update(zip(spec.plant.x, est, strict=True))
+    mk.update(zip(spec.plant.u, ca.vertsplit(u), strict=True))
+    mk.update(dict.fromkeys(spec.plant.w, ca.SX(0.0)))
+    nxt: list[Any] = list(est)
+    for i, chain in enumerate(chain_positions(nf.degrees)):
+        f = to_casadi(ob.measured[i], mp)
+        known = to_casadi(spec.plant.dynamics[chain[-1]], mk) if ob.kind == "levant_input" else None
+        for k, v in zip(chain, update([est[k] for k in chain], f, ob.L[i], dt, _CasadiOps, known), strict=True):
+            nxt[k] = v
+    return ca.vertcat(*nxt, ca.SX(1.0))
+
+
 def build_functions(design: Design) -> dict[str, ca.Function]:
     """Every CasADi function of the artifact set, keyed by its name."""
     spec = design.spec
@@ -84,21 +149,28 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
     npar = n_params(design)
     out: dict[str, ca.Function] = {}
 
-    # the plant (34)-style ODE exactly as written in the spec
+    # the plant (34)-style ODE exactly as written in the spec (with plant.output: the physical plant, 5.10)
+    plant = spec.plant if spec.normal is None else spec.normal.physical
     xs, us, ws, ps = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("w", m), ca.SX.sym("p", npar)
     memo = _param_memo(design, ps)
-    memo.update(zip(spec.plant.x, ca.vertsplit(xs)))
-    memo.update(zip(spec.plant.u, ca.vertsplit(us)))
-    memo.update(zip(spec.plant.w, ca.vertsplit(ws)))
+    memo.update(zip(plant.x, ca.vertsplit(xs)))
+    memo.update(zip(plant.u, ca.vertsplit(us)))
+    memo.update(zip(plant.w, ca.vertsplit(ws)))
     rhs = ca.Function(
-        f"{name}_rhs", [xs, us, ws, ps], [_convert(list(spec.plant.dynamics), memo)], ["x", "u", "w", "p"], ["xdot"]
+        f"{name}_rhs", [xs, us, ws, ps], [_convert(list(plant.dynamics), memo)], ["x", "u", "w", "p"], ["xdot"]
     )
     out[rhs.name()] = rhs
+    if spec.normal is not None:  # z = T(x): the coordinates of the outputs (CONTRACT.md 5.10)
+        xz, th = ca.SX.sym("x", n), ca.SX.sym("theta", len(spec.plant.theta))
+        mz: dict[sp.Basic, Any] = dict(zip(spec.plant.theta, ca.vertsplit(th), strict=True))
+        mz.update(zip(plant.x, ca.vertsplit(xz), strict=True))
+        zx = _convert(list(spec.normal.T), mz)
+        out[f"{name}_normal_form"] = ca.Function(f"{name}_normal_form", [xz, th], [zx], ["x", "theta"], ["z"])
 
     # the blocks of (1)-(2) as functions of p (and B of x): the runtime's design checks (smcgen.gate)
     xb, pb = ca.SX.sym("x", n), ca.SX.sym("p", npar)
     memo = _param_memo(design, pb)
-    memo.update(zip(spec.plant.x, ca.vertsplit(xb), strict=True))
+    memo.update(zip(spec.plant.x, _states_of(design, xb, pb), strict=True))
     blocks = ca.Function(
         f"{name}_blocks",
         [xb, pb],
@@ -111,11 +183,16 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
     for law, exprs in design.laws.items():
         state = list(exprs["state"])
         nc = len(state)
-        y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
+        nobs = 0 if spec.observer is None else n + 1  # CONTRACT.md 5.10: the estimates and the flag started
+        y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc + nobs), ca.SX.sym("p", npar), ca.SX.sym("dt")
         memo = _param_memo(design, p)
-        memo.update(zip(spec.plant.x, ca.vertsplit(y), strict=True))
+        if spec.observer is None:
+            memo.update(zip(spec.plant.x, _states_of(design, y, p), strict=True))
+        else:
+            est = _estimate(design, y, xc[nc:], p)
+            memo.update(zip(spec.plant.x, est, strict=True))
         memo[design.dt] = dt
-        memo.update(zip(state, ca.vertsplit(xc), strict=True))
+        memo.update(zip(state, ca.vertsplit(xc[:nc]) if nobs else ca.vertsplit(xc), strict=True))
         u = _singular_guard(_convert(exprs["u"], memo), design, memo)
         log = ca.vertcat(
             u,
@@ -127,6 +204,9 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
             to_casadi(exprs["switched"], memo),
         )
         xc_next = _convert(exprs["state_next"], memo)
+        if nobs:  # the log gains the estimates the law ran at, the state the differentiator's next
+            log = ca.vertcat(log, *est)
+            xc_next = ca.vertcat(xc_next, _observer_next(design, y, est, u, p, dt))
         ctrl = ca.Function(
             f"{name}_controller_{law}",
             [y, xc, p, dt],
@@ -226,12 +306,51 @@ def _parameter_table(design: Design) -> list[dict[str, Any]]:
     return table
 
 
+def _normal_form_entry(design: Design) -> dict[str, Any]:
+    """What the manifest says of ``plant.output`` (CONTRACT.md 5.10): the map z = T(x) and its function."""
+    nf = design.spec.normal
+    assert nf is not None
+    return {
+        "output": list(nf.output_text),
+        "relative_degree": list(nf.degrees),
+        "coordinates": list(nf.names),
+        "map": [sp.sstr(e) for e in nf.T],
+        "inverse": [sp.sstr(e) for e in nf.inverse],
+        "function": f"{design.spec.name}_normal_form",
+    }
+
+
+def _observer_state(design: Design) -> list[str]:
+    return [f"zhat_{v}" for v in design.spec.plant.states] + ["observer_started"]
+
+
+def _observer_entry(design: Design) -> dict[str, Any]:
+    """What the manifest says of ``[observer]`` (CONTRACT.md 5.10): the differentiator, its gains, the estimates."""
+    from .observer import chain_positions, gains
+
+    ob, nf = design.spec.observer, design.spec.normal
+    assert ob is not None and nf is not None
+    return {
+        "kind": ob.kind,
+        "measured": list(ob.measured_text),
+        "L": list(ob.L),
+        "order": list(ob.orders),
+        "gains": [list(gains(k)) for k in ob.orders],
+        "chains": chain_positions(nf.degrees),
+        "estimates": [f"est_{v}" for v in design.spec.plant.states],
+        "state": _observer_state(design),
+    }
+
+
 def manifest_for(
     design: Design, files: dict[str, str], functions: dict[str, ca.Function], checks: list[dict[str, Any]], forced: bool
 ) -> dict[str, Any]:
     spec, c = design.spec, design.spec.controller
     # the runtime face of every law these functions run (smcgen.laws), in the registry's order
     laws = {name: REGISTRY[name].descriptor(design.m, spec.name) for name in design.law_names}
+    if spec.observer is not None:  # CONTRACT.md 5.10: the differentiator's state follows the law's
+        for entry in laws.values():
+            entry["controller_state"] = [*entry["controller_state"], *_observer_state(design)]
     scenarios = {
         k: {
             "t_final": s.t_final,
@@ -270,16 +389,18 @@ def manifest_for(
         "checks": [
             {k: c[k] for k in ("name", "equation", "kind", "status", "passed", "assumption") if k in c} for c in checks
         ],
-        "states": list(spec.plant.states),
+        "states": list(spec.plant.states if spec.normal is None else spec.normal.physical.states),
         "inputs": list(spec.plant.inputs),
         "disturbances": list(spec.plant.disturbances),
         "n": design.n,
         "m": design.m,
         "law": c.law,
         **({"input_gain": "state-dependent"} if design.B_inv is not None else {}),  # CONTRACT.md 5.4
+        **({} if spec.normal is None else {"normal_form": _normal_form_entry(design)}),  # CONTRACT.md 5.10
+        **({} if spec.observer is None else {"observer": _observer_entry(design)}),
         "exponent": None if c.exponent is None else list(c.exponent),
         "laws": laws,
-        "log_fields": log_fields(design.m),
+        "log_fields": log_fields(design.m) + ([] if spec.observer is None else [f"est_{v}" for v in spec.plant.states]),
         # the spec's content: the numbers every run starts from (smcgen.gate), and its scenarios' order
         "spec": spec.raw,
         "scenario_order": list(spec.scenarios),

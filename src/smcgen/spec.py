@@ -27,6 +27,8 @@ from .rules import MAX_NAME, MAX_STEPS, PROPOSED_KEYS
 
 if TYPE_CHECKING:
     from .laws.base import LawTable, Param
+    from .normal_form import NormalForm
+    from .observer import Observer
 
 __all__ = [
     "MAX_NAME",
@@ -181,6 +183,10 @@ class Spec:
     raw: dict[str, Any] = field(repr=False)
     hash: str = ""
     source: str | None = None
+    #: CONTRACT.md 5.10: ``plant.output`` given; ``plant`` is then the z-plant, ``normal.physical`` the plant as written
+    normal: NormalForm | None = field(default=None, repr=False)
+    #: CONTRACT.md 5.10: ``[observer]`` given: the controller measures the outputs and differentiates them
+    observer: Observer | None = field(default=None, repr=False)
 
     def scenario(self, name: str | None = None) -> Scenario:
         """The named scenario; default ``nominal``, else the first."""
@@ -240,7 +246,7 @@ def _plant(raw: Any) -> Plant:
     _check_keys(
         raw,
         "plant",
-        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales", "units"},
+        {"states", "inputs", "disturbances", "parameters", "dynamics", "scales", "units", "output"},
         {"states", "inputs", "disturbances", "dynamics"},
     )
     states = _names(raw["states"], "plant.states")
@@ -643,10 +649,25 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
 
     if not isinstance(raw, dict):
         raise SpecError(f"spec: expected a table, found {_kind(raw)}")
-    _check_keys(raw, "", {"name", "plant", "controller", "scenario"}, {"name", "plant", "controller", "scenario"})
+    _check_keys(
+        raw, "", {"name", "plant", "controller", "scenario", "observer"}, {"name", "plant", "controller", "scenario"}
+    )
     name = raw["name"]
     _name(name, "name", reserved=False)
     plant = _plant(raw["plant"])
+    normal = None
+    if "output" in raw["plant"]:  # CONTRACT.md 5.10: design in the coordinates of the outputs
+        from .normal_form import normal_form, refuse_reference, scenario_x0s
+
+        refuse_reference(raw.get("scenario"))
+        normal, zfields = normal_form(plant, raw["plant"]["output"], scenario_x0s(raw.get("scenario"), plant.n))
+        plant = Plant(*zfields)  # the z-plant: what the design works on
+    observer = None
+    if "observer" in raw:  # CONTRACT.md 5.10: measured outputs, the differentiator in the controller
+        from .observer import parse_observer, refuse_limits
+
+        observer = parse_observer(raw["observer"], plant if normal is None else normal.physical, normal)
+        refuse_limits(raw.get("scenario"))
     rf = regular_form(plant)
     ctrl = _controller(raw["controller"], plant.n, plant.m)
     from .laws import REGISTRY
@@ -659,8 +680,13 @@ def parse_spec(raw: dict[str, Any], source: str | None = None) -> Spec:
         raise SpecError(f"scenario: expected at least one [scenario.NAME] table, found {_show(scen_raw)}")
     rules.scenario_names([_name(k, "scenario", reserved=False) for k in scen_raw])
     scenarios = {k: _scenario(k, v, plant, ctrl.x1_ref is not None, rf) for k, v in scen_raw.items()}
-    _input_gain_at_x0(plant, rf, scenarios)
-    return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source)
+    if normal is not None:
+        from .normal_form import check_scenarios
+
+        _input_gain_at_x0(plant, rf, check_scenarios(normal, scenarios))
+    else:
+        _input_gain_at_x0(plant, rf, scenarios)
+    return Spec(name, plant, ctrl, scenarios, raw, spec_hash(raw), source, normal, observer)
 
 
 def load_spec(path: str | Path) -> Spec:

@@ -209,6 +209,113 @@ def reference(d: Design) -> _Reference:
     return memo(d, "reference", lambda: _Reference(d))
 
 
+class _PhysicalReference(_Reference):
+    """The generated functions' view of a design with ``plant.output`` (CONTRACT.md 5.10): the controller and
+    the blocks take the physical state x and the design is evaluated at z = T(x), T lambdified by SymPy from
+    the normal form's expressions; the plant is the physical ODE as written."""
+
+    def __init__(self, d: Design) -> None:
+        super().__init__(d)
+        nf = d.spec.normal
+        assert nf is not None
+        self.physical = nf.physical
+        self._T = lambdify([*nf.physical.x, *self.params], list(nf.T), modules=_NUMPY, cse=True)
+
+    def to_design(self, X: Any, p: Any) -> np.ndarray:
+        """Rows of physical states as rows of z = T(x)."""
+        X = np.atleast_2d(np.asarray(X, float))
+        with np.errstate(all="ignore"):
+            vals = self._T(*X.T, *np.asarray(p, float))
+        return np.stack([np.broadcast_to(np.asarray(v, float), (len(X),)) for v in vals], axis=1)
+
+    def law(self, law: str, track: bool) -> Callable[..., np.ndarray]:
+        inner = super().law(law, track)
+        if self.d.spec.observer is not None:
+            return self._observed(law, inner)
+
+        def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
+            return inner(self.to_design(y, p)[0], xc, p, dt, ref)
+
+        return call
+
+    def _observed(self, law: str, inner: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
+        """With ``[observer]`` (CONTRACT.md 5.10): the law at the estimates, and the differentiator written here
+        again from Livne and Levant (2014)'s discretisation (not :func:`smcgen.observer.update`)::
+
+            zhat = (h(y), 0, ...) per output at started = 0, else the state's; e = zhat_0 - h(y)
+            zhat_j+ = zhat_j + sum_l dt^l / l! zhat_(j+l) [+ dt^(k+1-j) / (k+1-j)! known]
+                      - dt lt_(k-j) L^((j+1)/(k+1)) |e|^((k-j)/(k+1)) sgn(e)
+        """
+        from ..observer import chain_positions, gains
+
+        d = self.d
+        nf, ob = d.spec.normal, d.spec.observer
+        assert nf is not None and ob is not None
+        n, m = d.n, d.m
+        nlaw = len(d.laws[law]["state"])
+        chains = chain_positions(nf.degrees)
+        fh = lambdify([*nf.physical.x, *self.params], list(ob.measured), modules=_NUMPY)
+        zp = d.spec.plant
+        tops = [zp.dynamics[c[-1]].xreplace(dict.fromkeys(zp.w, 0)) for c in chains]
+        fk = lambdify([*zp.x, *zp.u, *self.params], tops, modules=_NUMPY)
+
+        def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
+            xc = np.asarray(xc, float)
+            zo, started = xc[nlaw : nlaw + n], xc[nlaw + n]
+            with np.errstate(all="ignore"):
+                h = [float(v) for v in fh(*np.asarray(y, float), *np.asarray(p, float))]
+            est = zo.copy()
+            if not started > 0.5:
+                est[:] = 0.0
+                for i, c in enumerate(chains):
+                    est[c[0]] = h[i]
+            out = inner(est, xc[:nlaw], p, dt, ref)
+            u = out[:m]
+            with np.errstate(all="ignore"):
+                known = [float(v) for v in fk(*est, *u, *np.asarray(p, float))]
+            nxt = est.copy()
+            for i, c in enumerate(chains):
+                k, L = len(c) - 1, ob.L[i]
+                lt = gains(k)
+                e = est[c[0]] - h[i]
+                for j in range(k + 1):
+                    v = est[c[j]] + sum(dt**q / math.factorial(q) * est[c[j + q]] for q in range(1, k - j + 1))
+                    if ob.kind == "levant_input":
+                        v += dt ** (k + 1 - j) / math.factorial(k + 1 - j) * known[i]
+                    v -= dt * lt[k - j] * L ** ((j + 1) / (k + 1)) * abs(e) ** ((k - j) / (k + 1)) * np.sign(e)
+                    nxt[c[j]] = v
+            nb = 3 * m + 4
+            return np.concatenate([out[:nb], est, out[nb:], nxt, [1.0]])
+
+        return call
+
+    def rhs(self) -> Callable[..., np.ndarray]:
+        pl = self.physical
+        fn = self._lam(("rhs_physical",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+
+        def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
+            with np.errstate(all="ignore"):
+                return np.array([float(v) for v in fn(*x, *u, *w, *p)])
+
+        return call
+
+    def blocks(self) -> Callable[[Any, Any], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        inner = super().blocks()
+        return lambda x, p: inner(self.to_design(x, p)[0], p)
+
+    def input_gain(self) -> Callable[[np.ndarray, Any], np.ndarray]:
+        inner = super().input_gain()
+        return lambda X, p: inner(self.to_design(X, p), p)
+
+
+def code_reference(d: Design) -> _Reference:
+    """The independent evaluation of the generated functions' inputs and outputs: :func:`reference`, or with
+    ``plant.output`` its composition with z = T(x) (the functions take the physical state)."""
+    if d.spec.normal is None:
+        return reference(d)
+    return memo(d, "code_reference", lambda: _PhysicalReference(d))
+
+
 # --------------------------------------------------------------------------- comparisons
 
 
@@ -262,11 +369,20 @@ def state_point(rng: np.random.Generator, state: list[Any], j: int, scale: float
         nm = str(s).lower()
         if "mode" in nm:
             out.append(float(j % 2))
+        elif nm == "observer_started":  # CONTRACT.md 5.10: the differentiator started (1) or not (0)
+            out.append(float(j % 2))
         elif nm.endswith(("v_a", "_k")) or nm == "k":
             out.append(abs(rng.standard_normal()) * 10)
         else:
             out.append(rng.standard_normal() * 0.1 * scale)
     return np.array(out)
+
+
+def _observer_state(d: Design) -> list[str]:
+    """The names of the observer's controller state (CONTRACT.md 5.10), none without one."""
+    if d.spec.observer is None:
+        return []
+    return [f"zhat_{v}" for v in d.spec.plant.states] + ["observer_started"]
 
 
 def _random_states(rng: np.random.Generator, x0: np.ndarray, state: list[Any], k: int) -> Iterable[tuple[Any, Any]]:
@@ -307,7 +423,7 @@ def code_checks(
             subjects = [(art, f"{art.folder}'s {art.backend} functions", art.backend == "vm")]
             if art.backend != "vm":
                 subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
-    ref = reference(d)
+    ref = code_reference(d)
     tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for _, _, k, _ in _CODES}
     rng = np.random.default_rng(SEED)
     errors: list[str] = []
@@ -381,11 +497,12 @@ def _check_subject(
                                           f"{sub.label} p of law {law}, scenario {sname}")  # fmt: skip
 
     singular = _singular_guard(d, ref, m)
+    nlog = 4 + 3 * m + (0 if spec.observer is None else n)  # with [observer] the log ends with the estimates
 
     # every law's controller at random points
     for law in d.laws:
         ctrl, lref = sub.fn(f"{name}_controller_{law}"), ref.law(law, False)
-        state = list(d.laws[law]["state"])
+        state = list(d.laws[law]["state"]) + _observer_state(d)
         pl = art.parameter_vector(law=law, scenario=default, force=True)
         for y, xc in _random_states(rng, x0, state, N_RANDOM):
             u, xcn, log = _call(ctrl, y, xc, pl, spec.scenarios[default].dt)
@@ -449,7 +566,7 @@ def _check_subject(
                 got_u, got_xcn, got_log = _call(ctrl, y, xc, rv.p, dt, *extras_k)
                 want = singular(lref(y, xc[:nc], rv.p, dt, REF[k] if REF is not None else ()), y, rv.p)
                 ucmd = want[:m]
-                ubar, xcn_want = ucmd, want[4 + 3 * m :]
+                ubar, xcn_want = ucmd, want[nlog:]
                 if lim is not None:
                     ubar = _clip(ucmd, xc[nc:], lim, m)
                     if st.freeze and np.any(ubar != ucmd):
@@ -458,7 +575,7 @@ def _check_subject(
                     xcn_want = np.concatenate([xcn_want, ubar])
                     want_log = np.concatenate([ubar, want[m : 4 + 3 * m], ucmd])
                 else:
-                    want_log = want[: 4 + 3 * m]
+                    want_log = want[:nlog]
                 where = f"{sub.label} law {law}, scenario {sname}, sample {k}"
                 tallies["controller"].compare(np.concatenate([got_u, got_xcn, got_log]),
                                               np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
@@ -651,6 +768,9 @@ IDENTITIES = frozenset(
         "switch_rule_22",
         "implicit_inclusion_5_11",
         "state_updates",
+        "normal_form_5_10",
+        "normal_form_region_5_10",
+        "observer_differentiator_5_10",
         "tracking_error_coordinates_5_2",
         "gate_override_3",
     }
