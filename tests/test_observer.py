@@ -151,3 +151,24 @@ def test_limits_by_override_refused(xonly: tuple) -> None:
     _, art, _ = xonly
     with pytest.raises(SpecError, match="actuator limits are not supported with \\[observer\\]"):
         smcgen.simulate(art, overrides={"scenario.u_max": [100.0]})
+
+
+def test_closed_loop_iosys_carries_the_observer(xonly: tuple) -> None:
+    """python-control's closed loop (smcgen.control, CONTRACT 5.6) runs the differentiator in its controller
+    state: its response is simulate's, the estimates included (measured on 1 s of the x-only paper plant)."""
+    import control as ct
+
+    from smcgen.control import closed_loop_iosys
+
+    _, art, _ = xonly
+    overrides = {"scenario.t_final": 1.0}
+    sys_, x0 = closed_loop_iosys(art, "adaptive", "nominal", overrides)
+    res = smcgen.simulate(art, "nominal", "adaptive", overrides=overrides)
+    assert res.ok and res.estimates is not None
+    out = ct.input_output_response(sys_, res.dt * np.arange(len(res.t) + 1), 0, x0)
+    X = np.vstack([res.x, res.x_final])
+    assert np.abs(out.outputs.T - X).max() <= 1e-9 * np.abs(X).max()
+    # the differentiator's z-hat and its start flag are part of the loop's state, after the law's
+    assert list(sys_.state_labels)[-4:] == [
+        "controller_zhat_x", "controller_zhat_x_d1", "controller_zhat_x_d2", "controller_observer_started"
+    ]  # fmt: skip

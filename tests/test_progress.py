@@ -87,10 +87,10 @@ def test_paper_bar_steps_do_not_depend_on_the_runs():
         def __init__(self) -> None:
             self.metrics, self.runs, self.results, self.calls = {}, {}, {}, 0
 
-        def run_one(self, run, keep=False):  # the reference law's effort grows with eta: the match is eta = 150
+        def run_one(self, run, keep=False):  # the reference law's effort grows with eta, its IAE falls: eta = 150
             self.calls += 1
             eta = float(run.as_dict().get("reference.eta", 150.0))
-            return {"control_energy": eta, "peak_abs_u": eta}
+            return {m: (150.0 / eta if m == "iae" else eta) for m in EFFORT_MEASURES}
 
     ctx, store = Ctx(), FakeStore()
     bar = _Bar(runner._steps(0, ctx, 0))
