@@ -50,7 +50,7 @@ from smcgen import fused  # noqa: E402
 from smcgen.cache import CODEGEN_OPTIONS, COMPILE_FLAGS, compiler_command  # noqa: E402
 from smcgen.pipeline import ensure_artifacts, generate  # noqa: E402
 from smcgen.runtime import Artifacts, load_artifacts  # noqa: E402
-from smcgen.simulator import PingPong, _disturbance_grid, simulate  # noqa: E402
+from smcgen.simulator import RING, PingPong, _disturbance_grid, simulate  # noqa: E402
 
 LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")
 
@@ -1477,12 +1477,13 @@ def notes(R: dict[str, Any]) -> list[str]:
         f"{(R['floor_all_branches']['time']['median'] - floor) * 1e3:+.2f} ms (what the coded step no longer does). "
         "What 1.2× would take: numbers folded into the step at generation (a controller compiled per gain set: the "
         "opposite of one gate for every number), or hand-shaped C for the law's formulas.",
-        f"- **Loop engine.** Two `Function.buffer()`s of the compiled step take turns (ping-pong), so the state "
-        "never moves; per sample Python makes two memoryview slice copies (inputs in, record out) and one trigger: "
-        f"{per_sample * 1e9:.0f} ns per sample on top of the step's arithmetic. The alternatives measured are in the "
-        "table: binding each argument to its row with `set_arg` (seven bindings per sample); NumPy row copies "
-        "(six per sample, the implementation before this change); precomputed row views (no slice objects per "
-        "sample, but building them costs about as much as they save in one run).",
+        f"- **Loop engine.** A ring of {RING} `Function.buffer()`s of the compiled step, each bound to its row of "
+        "one block (`smcgen.simulator.Ring`): the inputs of a block are written in one NumPy copy, the block runs "
+        "as `deque(map(evaluate, buffers), 0)` with no Python-level call per sample (`tests/test_loop_calls.py` "
+        f"counts them), and its records leave in one copy: {per_sample * 1e9:.0f} ns per sample on top of the "
+        "step's arithmetic. The alternatives in the table are the engine's earlier forms: binding each argument to "
+        "its row with `set_arg` (seven bindings per sample); NumPy row copies (six per sample); precomputed row "
+        "views of two buffers taking turns.",
         "- **The mapaccum chunks** (rows 'fused engine core, chunks ...': the fused engine before `smcgen.native`, "
         "and still its path on CasADi's VM) hold chunks of 1000, 100 and 10 samples and run the horizon as its "
         "decimal digits; each level of `mapaccum`'s tower copies its outputs and p is `repmat`ed, and the "

@@ -827,10 +827,8 @@ def write_sweep(
     return writer.close(extra)
 
 
-def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
-    """``"LO:HI"`` -> (LO, HI)."""
-    if text is None:
-        return None
+def split_interval(text: str, what: str) -> tuple[float, float]:
+    """``"LO:HI"`` -> the two numbers, unchecked (``sweep``'s and ``tune``'s options check their own range)."""
     parts = text.split(":")
     if len(parts) != 2:
         raise SpecError(f"{what}: expected LO:HI, found {text!r}")
@@ -838,7 +836,14 @@ def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
         lo, hi = float(parts[0]), float(parts[1])
     except ValueError:
         raise SpecError(f"{what}: expected LO:HI with numbers, found {text!r}") from None
-    return _interval((lo, hi), what)
+    return lo, hi
+
+
+def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
+    """``"LO:HI"`` -> (LO, HI)."""
+    if text is None:
+        return None
+    return _interval(split_interval(text, what), what)
 
 
 def _read_runs(path: str) -> list[dict[str, Any]]:

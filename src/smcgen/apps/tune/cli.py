@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from smcgen.apps.sweep import split_interval
 from smcgen.errors import SmcgenIOError, SpecError
 
 from .core import TuneResult, tune
@@ -23,13 +24,7 @@ log = logging.getLogger(__package__)
 def _cli_interval(text: str | None, what: str) -> tuple[float, float] | None:
     if text is None:
         return None
-    parts = text.split(":")
-    if len(parts) != 2:
-        raise SpecError(f"{what}: expected LO:HI, found {text!r}")
-    try:
-        lo, hi = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise SpecError(f"{what}: expected LO:HI with numbers, found {text!r}") from None
+    lo, hi = split_interval(text, what)
     if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
         raise SpecError(f"{what}: expected finite LO <= HI, found {text!r}")
     return lo, hi

@@ -10,6 +10,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from smcgen.apps.sweep import split_interval
 from smcgen.errors import SpecError
 from smcgen.laws import REGISTRY
 
@@ -45,13 +46,7 @@ SURFACE_KEYS = ("F", "gamma", "boundary_layer")
 
 
 def _interval(text: str, what: str) -> tuple[float, float]:
-    parts = text.split(":")
-    if len(parts) != 2:
-        raise SpecError(f"{what}: expected LO:HI, found {text!r}")
-    try:
-        lo, hi = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise SpecError(f"{what}: expected LO:HI with numbers, found {text!r}") from None
+    lo, hi = split_interval(text, what)
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise SpecError(f"{what}: expected finite numbers with LO < HI, found {text!r}")
     return lo, hi
