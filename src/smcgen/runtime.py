@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import CodegenError, CompilerNotFound, SmcgenWarning, SpecError
 from .gate import Resolved, resolve
+from .laws import LogLayout
 from .manifest import MANIFEST, Manifest, artifact_difference, inspect_artifacts, manifest_digest
 
 __all__ = [
@@ -467,16 +468,16 @@ class NumpyController:
         if yv.size != self.n:
             raise SpecError(f"controller: expected a measurement of {self.n} states, found {yv.size} values")
         u, xc_next, log = self.function.call([yv, self.xc, self.p, self._dt])
-        m = self.m
+        lay = LogLayout(self.m)
         lv = np.asarray(log, float).reshape(-1)
         self.log = {
-            "u": lv[:m].copy(),
-            "s": lv[m : 2 * m].copy(),
-            "sigma": lv[2 * m : 3 * m].copy(),
-            "vhat": float(lv[3 * m]),
-            "mode": float(lv[3 * m + 1]),
-            "guard": float(lv[3 * m + 2]),
-            "switched": float(lv[3 * m + 3]),
+            "u": lv[lay.u].copy(),
+            "s": lv[lay.s].copy(),
+            "sigma": lv[lay.sigma].copy(),
+            "vhat": float(lv[lay.vhat]),
+            "mode": float(lv[lay.mode]),
+            "guard": float(lv[lay.guard]),
+            "switched": float(lv[lay.switched]),
         }
         self.xc = np.asarray(xc_next, float).reshape(-1)
         self.k += 1

@@ -26,6 +26,7 @@ import numpy as np
 from ._hashing import atomic_open, atomic_write, file_sha256, finite_or_none, json_safe
 from .errors import SmcgenIOError, SpecError
 from .fused import first_bad
+from .laws import LogLayout
 from .runtime import Artifacts
 from .steps import initial_state, limit_vector, log_fields, step_function, structure_of
 
@@ -573,6 +574,7 @@ def simulate(
     if failed is not None:
         rows = failed + 1
         status = _failure_message(art, log_fields(m, structure), X, LOG, failed, dt, state_bound, NZ, p)
+    lay = LogLayout(m, m if structure.limits else 0, len(_estimate_names(art)))
     return SimulationResult(
         law=law,
         engine=engine,
@@ -581,13 +583,13 @@ def simulate(
         t=_times(rows, dt),
         x=X[:rows],
         x_final=X[rows],
-        u=LOG[:rows, :m],
-        s=LOG[:rows, m : 2 * m],
-        sigma=LOG[:rows, 2 * m : 3 * m],
-        vhat=LOG[:rows, 3 * m],
-        mode=LOG[:rows, 3 * m + 1],
-        guard=LOG[:rows, 3 * m + 2],
-        switched=LOG[:rows, 3 * m + 3],
+        u=LOG[:rows, lay.u],
+        s=LOG[:rows, lay.s],
+        sigma=LOG[:rows, lay.sigma],
+        vhat=LOG[:rows, lay.vhat],
+        mode=LOG[:rows, lay.mode],
+        guard=LOG[:rows, lay.guard],
+        switched=LOG[:rows, lay.switched],
         status=status,
         failed_at=failed,
         wall_s_per_run=wall,
@@ -598,7 +600,7 @@ def simulate(
         forced=list(rv.forced),
         overrides=rv.overrides,
         plant_substeps=K,
-        u_cmd=LOG[:rows, 3 * m + 4 : 4 * m + 4] if structure.limits else None,
+        u_cmd=LOG[:rows, lay.u_cmd] if structure.limits else None,
         limits=plan.limits,
         x_ref=None if XR is None else XR[:rows],
         x_ref_final=None if XR is None else XR[rows],
@@ -606,17 +608,22 @@ def simulate(
         settle=sc.settle,
         state_bound=state_bound,
         plant=_plant_entry(sc),
-        **_estimates(art, LOG, rows, m),
+        **_estimates(art, LOG, rows, lay),
     )
 
 
-def _estimates(art: Artifacts, LOG: np.ndarray, rows: int, m: int) -> dict[str, Any]:
-    """The observer's estimates in the log after section 3's fields (CONTRACT.md 5.10); nothing without one."""
+def _estimate_names(art: Artifacts) -> list[str]:
+    """The observer's estimates (``est_<coordinate>``, CONTRACT.md 5.10); none without an observer."""
     entry = art.manifest.get("observer")
-    if entry is None:
+    return [] if entry is None else list(entry["estimates"])
+
+
+def _estimates(art: Artifacts, LOG: np.ndarray, rows: int, lay: LogLayout) -> dict[str, Any]:
+    """The observer's estimates in the log after section 3's fields (CONTRACT.md 5.10); nothing without one."""
+    names = _estimate_names(art)
+    if not names:
         return {}
-    names = list(entry["estimates"])
-    return {"estimates": LOG[:rows, 3 * m + 4 : 3 * m + 4 + len(names)], "estimate_names": names}
+    return {"estimates": LOG[:rows, lay.est], "estimate_names": names}
 
 
 def _plant_entry(sc: Any) -> dict[str, Any] | None:

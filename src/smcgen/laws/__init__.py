@@ -20,12 +20,22 @@ from ..errors import SpecError
 from .adaptive import Adaptive
 from .adaptive_super_twisting import AdaptiveSuperTwisting
 from .barrier import Barrier
-from .base import LOG_FIELDS, Law, LawExpressions, log_fields
+from .base import LOG_FIELDS, Law, LawExpressions, LogLayout, log_fields
 from .fixed import Fixed
 from .reference import Reference
 from .super_twisting import SuperTwisting
 
-__all__ = ["LAW_NAMES", "LOG_FIELDS", "REGISTRY", "Law", "LawExpressions", "LawName", "get_law", "log_fields"]
+__all__ = [
+    "LAW_NAMES",
+    "LOG_FIELDS",
+    "REGISTRY",
+    "Law",
+    "LawExpressions",
+    "LawName",
+    "LogLayout",
+    "get_law",
+    "log_fields",
+]
 
 #: a law's name: a key of :data:`REGISTRY` (checked by :func:`get_law`)
 LawName = str

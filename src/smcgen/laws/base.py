@@ -60,6 +60,7 @@ __all__ = [
     "Law",
     "LawExpressions",
     "LawTable",
+    "LogLayout",
     "Param",
     "Tables",
     "UpdatePoint",
@@ -221,6 +222,66 @@ class Tables(Protocol):
 
     @property
     def tables(self) -> Mapping[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class LogLayout:
+    """Where each quantity sits in the log vector of the step and the controller (CONTRACT.md section 3).
+
+    ``[u (m), s (m), sigma (m), vhat, mode, guard, switched]`` (3m + 4 entries, :func:`log_fields`); with
+    actuator limits (5.3) the commanded ``u_cmd`` (m) follows, with an observer (5.10) its estimates (n).
+    The same layout starts the independent evaluation's vector in verify (which appends ``state_next``).
+    One object, so that no module slices the log by hand.
+    """
+
+    m: int
+    ucmd: int = 0  # entries of the commanded u after the base fields (m with actuator limits)
+    estimates: int = 0  # entries of the observer's estimates after those (n with [observer])
+
+    @property
+    def u(self) -> slice:
+        return slice(0, self.m)
+
+    @property
+    def s(self) -> slice:
+        return slice(self.m, 2 * self.m)
+
+    @property
+    def sigma(self) -> slice:
+        return slice(2 * self.m, 3 * self.m)
+
+    @property
+    def vhat(self) -> int:
+        return 3 * self.m
+
+    @property
+    def mode(self) -> int:
+        return 3 * self.m + 1
+
+    @property
+    def guard(self) -> int:
+        return 3 * self.m + 2
+
+    @property
+    def switched(self) -> int:
+        return 3 * self.m + 3
+
+    @property
+    def base(self) -> int:
+        """The entries of section 3's fields (3m + 4): where the extras (or verify's ``state_next``) start."""
+        return 3 * self.m + 4
+
+    @property
+    def u_cmd(self) -> slice:
+        return slice(self.base, self.base + self.ucmd)
+
+    @property
+    def est(self) -> slice:
+        return slice(self.base + self.ucmd, self.base + self.ucmd + self.estimates)
+
+    @property
+    def size(self) -> int:
+        return self.base + self.ucmd + self.estimates
 
 
 def log_fields(m: int) -> list[str]:

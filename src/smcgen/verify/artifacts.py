@@ -30,7 +30,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
-from ..laws import REGISTRY
+from ..laws import REGISTRY, LogLayout
 from .base import SEED, Check, lambdify, memo
 
 __all__ = [
@@ -284,7 +284,7 @@ class _PhysicalReference(_Reference):
                         v += dt ** (k + 1 - j) / math.factorial(k + 1 - j) * known[i]
                     v -= dt * lt[k - j] * L ** ((j + 1) / (k + 1)) * abs(e) ** ((k - j) / (k + 1)) * np.sign(e)
                     nxt[c[j]] = v
-            nb = 3 * m + 4
+            nb = LogLayout(m).base  # the estimates after section 3's fields, as the generated log has them
             return np.concatenate([out[:nb], est, out[nb:], nxt, [1.0]])
 
         return call
@@ -497,7 +497,8 @@ def _check_subject(
                                           f"{sub.label} p of law {law}, scenario {sname}")  # fmt: skip
 
     singular = _singular_guard(d, ref, m)
-    nlog = 4 + 3 * m + (0 if spec.observer is None else n)  # with [observer] the log ends with the estimates
+    lay = LogLayout(m, estimates=0 if spec.observer is None else n)  # [observer]: the log ends with the estimates
+    nlog = lay.size
 
     # every law's controller at random points
     for law in d.laws:
@@ -573,7 +574,7 @@ def _check_subject(
                         held = frozen_states(art.law_entry(law)["controller_state"], m)
                         xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
                     xcn_want = np.concatenate([xcn_want, ubar])
-                    want_log = np.concatenate([ubar, want[m : 4 + 3 * m], ucmd])
+                    want_log = np.concatenate([ubar, want[m : lay.base], ucmd])
                 else:
                     want_log = want[:nlog]
                 where = f"{sub.label} law {law}, scenario {sname}, sample {k}"
@@ -614,7 +615,7 @@ def _switching_sweep(
         for j, (y, xc) in enumerate(_random_states(rng, x0, state, N_SWITCHING)):
             pc = np.array(p, float)
             pc[i_sw] = float(code)
-            sigma = lref(y, xc, pc, dt)[2 * m : 3 * m]
+            sigma = lref(y, xc, pc, dt)[LogLayout(m).sigma]
             size = float(np.max(np.abs(sigma[np.isfinite(sigma)]), initial=0.0))
             pc[i_bl] = size * (0.5, 2.0)[j % 2] if size > 0 else 1.0
             u, xcn, log = _call(ctrl, y, xc, pc, dt)

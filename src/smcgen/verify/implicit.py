@@ -25,7 +25,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
-from ..laws import REGISTRY
+from ..laws import REGISTRY, LogLayout
 from .base import SEED, Check, check, lambdify, memo, numeric_values, targets
 from .reaching import _sdot
 
@@ -98,6 +98,7 @@ def implicit_inclusion_5_11(d: Design) -> Check:
             continue
         table = c.tables.get(owner.table) if owner.table is not None else None
         fn = ref.law(law, False)
+        lay = LogLayout(m)  # the reference law's vector: the log's fields, then state_next
         state = [str(s) for s in ex["state"]]
         for j in range(N_POINTS):
             dt = float(sc.dt) * (1.0, 10.0)[j % 2]
@@ -107,7 +108,7 @@ def implicit_inclusion_5_11(d: Design) -> Check:
             if kind == "ball":
                 # place sigma = s + omega I at |sigma| / (dt K) log-uniform in [1e-2, 1e2]: both cases of (I3)
                 out = fn(y, xc, p, dt)
-                K = out[3 * m] + float(vals[d.sym["mu"]])
+                K = out[lay.vhat] + float(vals[d.sym["mu"]])
                 target = rng.standard_normal(m)
                 target *= dt * K * np.exp(rng.uniform(np.log(1e-2), np.log(1e2))) / np.linalg.norm(target)
                 xc[:m] = (target - s) / float(vals[d.sym["omega"]])
@@ -127,13 +128,13 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                 skipped += 1
                 continue
             out = fn(y, xc, p, dt)
-            u = out[:m]
-            sig = out[2 * m : 3 * m]
+            u = out[lay.u]
+            sig = out[lay.sigma]
             sdot = np.array([float(v) for v in sdot_fn(*y, *u, *w0, *p)])
             at = f"law {law} at y = {np.array2string(y, precision=4)}, dt = {dt:g}"
             if kind == "ball":
                 a, b = c.exponent  # type: ignore[misc]
-                K = out[3 * m] + float(vals[d.sym["mu"]])
+                K = out[lay.vhat] + float(vals[d.sym["mu"]])
                 sigdot = sdot + float(vals[d.sym["omega"]]) * _spow(s, a / b)
                 lam, nxt = -sigdot / K, sig + dt * sigdot
                 err, zero = _inclusion(lam, nxt, float(np.linalg.norm(sig)), ball=True)
@@ -145,14 +146,14 @@ def implicit_inclusion_5_11(d: Design) -> Check:
                 xdot = rhs(y, u, w0, p)
                 zd = G @ xdot[:r]
                 zdd = G @ (A11 @ xdot[:r] + A12 @ xdot[r:])
-                gain = e / float(rt.beta) * np.abs(zd) ** (e - 1) * (out[3 * m] + float(rt.eta))
+                gain = e / float(rt.beta) * np.abs(zd) ** (e - 1) * (out[lay.vhat] + float(rt.eta))
                 sigdot = zd + e / float(rt.beta) * np.abs(zd) ** (e - 1) * zdd
                 lam = np.where(gain > 0, -sigdot / np.where(gain > 0, gain, 1.0), np.sign(sig))
                 nxt = sig + dt * sigdot
                 err, zero = _inclusion(lam, nxt, float(np.linalg.norm(sig)), ball=False)
             else:  # the implicit super-twisting step, with the law's gains at xc
                 k1, k2 = owner.implicit_gains(table, xc, m)
-                z, z_next = xc[:m], out[4 + 3 * m : 4 + 4 * m]
+                z, z_next = xc[:m], out[lay.base : lay.base + m]
                 lam, nxt = (z - z_next) / (dt * k2), s + dt * sdot
                 err, zero = _inclusion(lam, nxt, float(np.linalg.norm(s)), ball=False)
                 # s+ where it is 0 up to rounding taken as 0 (the square root would magnify the rounding)

@@ -12,6 +12,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
+from ..laws import LogLayout
 from .base import (
     N_SAMPLES,
     SEED,
@@ -352,15 +353,16 @@ def switch_rule_22(d: Design) -> Check:
     if set(slot) != {*I, d.va, d.mode}:
         raise ValueError(f"the adaptive law's state is {state}: expected I, v_a and the mode")
     p_of = {k: [k if sym == sat_sym else fv.get(sym, 0.0) for sym in ref.params] for _, k in policies}
-    base_ = 3 * m + 4  # [u, s, sigma, vhat, mode, guard, switched, state_next] of reference().law
-    va_at, mode_at = base_ + slot[d.va], base_ + slot[d.mode]
+    lay = LogLayout(m)  # [u, s, sigma, vhat, mode, guard, switched, state_next] of reference().law
+    va_at, mode_at = lay.base + slot[d.va], lay.base + slot[d.mode]
 
     def fns(code: float, va: float, mode: float, dt: float, xs: np.ndarray, Ivec: np.ndarray) -> list[float]:
         xc = np.zeros(len(state))
         xc[[slot[v] for v in I]] = Ivec
         xc[slot[d.va]], xc[slot[d.mode]] = va, mode
         out = law_fn(xs, xc, p_of[code], dt)
-        return [float(out[3 * m]), float(out[3 * m + 2]), float(out[3 * m + 3]), float(out[va_at]), float(out[mode_at])]
+        return [float(out[lay.vhat]), float(out[lay.guard]), float(out[lay.switched]), float(out[va_at]),
+                float(out[mode_at])]  # fmt: skip
 
     s_of_x = lambdify(x, list(T.s.xreplace(vals)))
     rng = np.random.default_rng(SEED + 22)

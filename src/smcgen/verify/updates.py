@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 
 from ..design import Design
-from ..laws import REGISTRY
+from ..laws import REGISTRY, LogLayout
 from ..laws.base import UpdatePoint
 from ..normal_form import design_x0
 from .base import SEED, Check, check
@@ -95,7 +95,8 @@ def state_updates(d: Design) -> Check:
             s = (F - np.diag(phi) @ A12.T @ P) @ x1 + x2
             xc = state_point(rng, state, j)
             out = fn(y, xc, p, dt)
-            logged = {"s": out[m : 2 * m], "sigma": out[2 * m : 3 * m], "state_next": out[4 + 3 * m :]}
+            lay = LogLayout(m)  # the reference law's vector: the log's fields, then state_next
+            logged = {"s": out[lay.s], "sigma": out[lay.sigma], "state_next": out[lay.base :]}
             at = f"law {law} at y = {np.array2string(y, precision=4)}, xc = {np.array2string(xc, precision=4)}"
             want = owner.update_reference(UpdatePoint(x1, x2, s, xc, dt, A11, A12, sw, c))
             unknown = set(want) - set(logged)
