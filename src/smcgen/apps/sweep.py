@@ -66,6 +66,8 @@ __all__ = [
     "local_executor",
     "max_workers",
     "monte_carlo_runs",
+    "parse_interval",
+    "split_interval",
     "sweep",
     "write_sweep",
 ]
