@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -172,3 +174,30 @@ def test_closed_loop_iosys_carries_the_observer(xonly: tuple) -> None:
     assert list(sys_.state_labels)[-4:] == [
         "controller_zhat_x", "controller_zhat_x_d1", "controller_zhat_x_d2", "controller_observer_started"
     ]  # fmt: skip
+
+
+@pytest.mark.skipif(shutil.which(os.environ.get("CC", "cc")) is None, reason="no C compiler on this machine")
+def test_exported_controller_runs_the_observer(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path) -> None:
+    """``smcgen export`` of the x-only paper plant: the exported C controller (its differentiator inside) in the
+    export's host closed loop gives simulate's states and inputs exactly (measured: a difference of 0.0)."""
+    from conftest import shared_artifacts
+    from smcgen.apps.export import export_controller
+    from smcgen.apps.export_targets import host_closed_loop
+    from smcgen.simulator import _disturbance_grid
+
+    art = shared_artifacts(tmp_path_factory, XONLY)
+    ov = {"scenario.t_final": 1.0}
+    out = export_controller(art, tmp_path / "export", "adaptive", "nominal", ov)
+    files = {f.name: f.read_bytes() for f in out.iterdir()}
+    rv = art.resolve("adaptive", "nominal", ov)
+    sc = rv.scenario
+    N = int(sc.steps)
+    W = _disturbance_grid(art, art.scenario("nominal"), N, sc.dt, substeps=int(sc.plant_substeps), theta=rv.theta)
+    (tmp_path / "work").mkdir()
+    X, U = host_closed_loop(files, "plasma_x_only_adaptive", art.manifest, int(sc.plant_substeps), np.asarray(W),
+                            np.zeros((N, art.n)), np.asarray(sc.x0, float), rv.p, sc.dt, False, tmp_path / "work",
+                            p_true=rv.p_true, delay=int(sc.delay), actuator_tau=sc.actuator_tau)  # fmt: skip
+    sim = smcgen.simulate(art, "nominal", "adaptive", overrides=ov)
+    assert sim.ok and sim.estimates is not None
+    np.testing.assert_allclose(X[:-1], sim.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(U, sim.u, rtol=1e-12, atol=1e-12)
