@@ -784,7 +784,7 @@ def _growth_round(sizes: list[tuple[int, int]], verbose: bool) -> list[dict[str,
 def bench_run_costs(art: Artifacts, reps: int) -> dict[str, Any]:
     """What one sweep run costs in one process, part by part: the whole call with the gate's numbers cached,
     the gate with a new override (rules, blocks, P, checks, packing), the summary of the result."""
-    from smcgen import gate
+    from smcgen.gate import resolver as gate
 
     rng = np.random.default_rng(7)
     man = art.manifest

@@ -102,7 +102,7 @@ CATALOGUE: tuple[Mutation, ...] = (
     Mutation("mu-dropped", "laws/ntsm.py", "(vhat + mu) * sw", "vhat * sw", "the gain mu dropped from (13)/(21)"),
     Mutation("f-dropped", "design.py", "(C1 * rf.A12 + rf.A22) * x2 + rf.f", "(C1 * rf.A12 + rf.A22) * x2",
              "f(x) left out of the equivalent control"),
-    Mutation("gate-P-scaled", "gate.py", "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
+    Mutation("gate-P-scaled", "gate/checks.py", "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
              "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n    return 1.0000001 * _solve3(Acl, Q)"
              "\n\n\ndef _solve3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
              "the runtime's P of (3) scaled by 1 + 1e-7", loop=False),
@@ -137,7 +137,7 @@ CATALOGUE: tuple[Mutation, ...] = (
              "anti_windup = freeze holds no integrator (5.3)", spec=VARIANT),
     Mutation("substep-length", "steps.py", "    h = dt / K\n", "    h = dt\n",
              "plant sub-steps of length dt instead of dt/K (5.5)", spec=VARIANT),
-    Mutation("gate-keeps-P", "gate.py", "P, Q, checks = _design(A11, A12, F,",
+    Mutation("gate-keeps-P", "gate/resolver.py", "P, Q, checks = _design(A11, A12, F,",
              'P, Q, checks = _design(A11, A12, np.array(man.spec["controller"]["F"], float),',
              "the gate solves (3) with the spec's F whatever the override (keeps the spec's P)", loop=False),
     # ---- issue 26 item 11: limits, B(x), the new laws

@@ -60,7 +60,7 @@ def test_the_hand_written_plant_is_the_spec(arts, name):
 def test_the_gate_memo_of_the_blocks_is_a_direct_evaluation(arts, name):
     """The gate evaluates A11, A12, B(x0) once per value of what they depend on (x, plant parameters):
     each memoised answer is the blocks function's own at that x0 and p, and another x0 is another B."""
-    from smcgen import gate
+    from smcgen.gate import resolver as gate
 
     art = arts[name]
     scen = next(iter(art.manifest.scenario_names))

@@ -194,7 +194,7 @@ def test_override_path_sees_a_gate_that_keeps_the_specs_p(paper_design, monkeypa
 
     import numpy as np
 
-    from smcgen import gate
+    from smcgen.gate import resolver as gate
     from smcgen.verify.override import gate_override_3
 
     assert gate_override_3(paper_design).status == "pass"
