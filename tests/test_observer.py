@@ -201,3 +201,23 @@ def test_exported_controller_runs_the_observer(tmp_path_factory: pytest.TempPath
     assert sim.ok and sim.estimates is not None
     np.testing.assert_allclose(X[:-1], sim.x, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(U, sim.u, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.skipif(shutil.which(os.environ.get("CC", "cc")) is None, reason="no C compiler on this machine")
+def test_closed_loop_fmu_runs_the_observer(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path) -> None:
+    """The closed-loop FMU of the x-only paper plant (its controller measures x and differentiates it), run by
+    fmpy, the independent FMI implementation, gives simulate's states and input."""
+    fmpy = pytest.importorskip("fmpy")
+    from conftest import shared_artifacts
+    from smcgen.apps.export import export_controller
+
+    art = shared_artifacts(tmp_path_factory, XONLY)
+    ov = {"scenario.t_final": 1.0}
+    out = export_controller(art, tmp_path / "fmu", "adaptive", "nominal", ov, fmu=True)
+    fmu = str(out / "plasma_x_only_adaptive_closed_loop.fmu")
+    sim = smcgen.simulate(art, "nominal", "adaptive", overrides=ov)
+    T = float(len(sim.t)) * sim.dt
+    res = fmpy.simulate_fmu(fmu, stop_time=T, step_size=sim.dt, output_interval=sim.dt, output=["x", "y", "z", "u"])
+    X = np.column_stack([res["x"], res["y"], res["z"]])
+    np.testing.assert_allclose(X[:-1], sim.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(res["u"][:-1], sim.u[:, 0], rtol=1e-12, atol=1e-12)
