@@ -43,14 +43,14 @@ SPEC = ROOT / "derivation" / "plasma_torch.toml"
 
 import casadi as ca  # noqa: E402
 
-import smcgen.codegen  # noqa: E402 - imported before any timing ("inside the process, after imports")
-import smcgen.design  # noqa: E402
+import smcgen.derivation.design  # noqa: E402
+import smcgen.emit.codegen  # noqa: E402 - imported before any timing ("inside the process, after imports")
 import smcgen.verify  # noqa: E402, F401
-from smcgen import fused  # noqa: E402
-from smcgen.cache import CODEGEN_OPTIONS, COMPILE_FLAGS, compiler_command  # noqa: E402
-from smcgen.pipeline import ensure_artifacts, generate  # noqa: E402
-from smcgen.runtime import Artifacts, load_artifacts  # noqa: E402
-from smcgen.simulator import RING, PingPong, _disturbance_grid, simulate  # noqa: E402
+from smcgen.artifacts.cache import CODEGEN_OPTIONS, COMPILE_FLAGS, compiler_command  # noqa: E402
+from smcgen.build.pipeline import ensure_artifacts, generate  # noqa: E402
+from smcgen.engines import fused  # noqa: E402
+from smcgen.engines.simulator import RING, PingPong, _disturbance_grid, simulate  # noqa: E402
+from smcgen.runtime.loader import Artifacts, load_artifacts  # noqa: E402
 
 LOG_FIELDS = ("u", "s", "sigma", "vhat", "mode", "guard", "switched")
 
@@ -244,7 +244,7 @@ def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
     res = simulate(art, "nominal", "adaptive", engine=engine)
     X = np.vstack([res.x, res.x_final])
     L = np.column_stack([res.u, res.s, res.sigma, res.vhat, res.mode, res.guard, res.switched])
-    from smcgen import simulator as sim
+    from smcgen.engines import simulator as sim
 
     def fresh() -> None:  # the first call with these numbers: no grid, no plan of the run (the gate's memo stays)
         grid._memo.clear()
@@ -259,11 +259,11 @@ def bench_engine(art: Artifacts, engine: str, reps: int, ref) -> dict[str, Any]:
     total, cached = (repeated, first) if engine == "fused" else (first, repeated)
     _, _, x0, p, xc0, W3, NZ = paper_inputs(art)
     step = art.step("adaptive")
-    from smcgen.simulator import _loop
+    from smcgen.engines.simulator import _loop
 
-    if engine == "fused":  # the native C loop (smcgen.native): w evaluated inside it, no grid
-        from smcgen.native import coded_values, native_horizon
-        from smcgen.steps import structure_of
+    if engine == "fused":  # the native C loop (smcgen.engines.native): w evaluated inside it, no grid
+        from smcgen.engines.native import coded_values, native_horizon
+        from smcgen.engines.steps import structure_of
 
         rv = art.resolve("adaptive", "nominal")
         coded = coded_values(art, rv.p)
@@ -720,9 +720,9 @@ def _growth_round(sizes: list[tuple[int, int]], verbose: bool) -> list[dict[str,
     from chain_plants import chain_spec
     from sympy.core.cache import clear_cache
 
-    from smcgen.codegen import write_artifacts
-    from smcgen.design import derive
-    from smcgen.spec import load_spec
+    from smcgen.derivation.design import derive
+    from smcgen.emit.codegen import write_artifacts
+    from smcgen.model.spec import load_spec
     from smcgen.verify import code_checks, run_checks
 
     rows = []
@@ -784,7 +784,7 @@ def _growth_round(sizes: list[tuple[int, int]], verbose: bool) -> list[dict[str,
 def bench_run_costs(art: Artifacts, reps: int) -> dict[str, Any]:
     """What one sweep run costs in one process, part by part: the whole call with the gate's numbers cached,
     the gate with a new override (rules, blocks, P, checks, packing), the summary of the result."""
-    from smcgen.gate import resolver as gate
+    from smcgen.runtime.gate import resolver as gate
 
     rng = np.random.default_rng(7)
     man = art.manifest
@@ -1034,7 +1034,7 @@ def write_report(R: dict[str, Any], path: Path) -> None:
                 (
                     f"whole call repeated (the run's plan and result arrays reused; "
                     f"{e['time_grid_cached']['median'] * 1e3:.2f} ms as the first call with these numbers); w(t) "
-                    f"inside the C loop (`smcgen.native`), no grid; the C loop alone "
+                    f"inside the C loop (`smcgen.engines.native`), no grid; the C loop alone "
                     f"{e['engine_only']['median'] * 1e3:.2f} ms; {agree(e['agreement'])}"
                     if eng == "fused"
                     else f"whole call, disturbance grid computed; {e['time_grid_cached']['median'] * 1e3:.2f} ms "
@@ -1464,7 +1464,7 @@ def notes(R: dict[str, Any]) -> list[str]:
         "allocated output arrays; it evaluates w(t) = 0.2 sin(1.5 pi t) inline (twice per sample: w(t_k + dt) "
         "is kept for the next sample).",
         f"- **Fused vs the floor.** {fz['time']['median'] * 1e3:.2f} ms against {floor * 1e3:.2f} ms. The fused "
-        f"engine is one C call (`smcgen.native`): the horizon alone takes {core * 1e3:.2f} ms, and "
+        f"engine is one C call (`smcgen.engines.native`): the horizon alone takes {core * 1e3:.2f} ms, and "
         f"{(fz['time']['median'] - core) * 1e3:.2f} ms are `simulate()` around it (the gate's memoised numbers, the "
         "run's plan, the result object; run after the 1.6 MB the loop wrote, this Python runs from cold caches). "
         "The C loop calls one generated function per sample (w at the stage times and the step, composed "
@@ -1478,13 +1478,15 @@ def notes(R: dict[str, Any]) -> list[str]:
         "What 1.2× would take: numbers folded into the step at generation (a controller compiled per gain set: the "
         "opposite of one gate for every number), or hand-shaped C for the law's formulas.",
         f"- **Loop engine.** A ring of {RING} `Function.buffer()`s of the compiled step, each bound to its row of "
-        "one block (`smcgen.simulator.Ring`): the inputs of a block are written in one NumPy copy, the block runs "
+        "one block (`smcgen.engines.simulator.Ring`): the inputs of a block are written in one NumPy copy, "
+        "the block runs "
         "as `deque(map(evaluate, buffers), 0)` with no Python-level call per sample (`tests/test_loop_calls.py` "
         f"counts them), and its records leave in one copy: {per_sample * 1e9:.0f} ns per sample on top of the "
         "step's arithmetic. The alternatives in the table are the engine's earlier forms: binding each argument to "
         "its row with `set_arg` (seven bindings per sample); NumPy row copies (six per sample); precomputed row "
         "views of two buffers taking turns.",
-        "- **The mapaccum chunks** (rows 'fused engine core, chunks ...': the fused engine before `smcgen.native`, "
+        "- **The mapaccum chunks** (rows 'fused engine core, chunks ...': the fused engine before "
+        "`smcgen.engines.native`, "
         "and still its path on CasADi's VM) hold chunks of 1000, 100 and 10 samples and run the horizon as its "
         "decimal digits; each level of `mapaccum`'s tower copies its outputs and p is `repmat`ed, and the "
         "disturbance grid is a separate pass, which is what the native loop saves.",

@@ -1398,8 +1398,8 @@ def _fault_nan_disturbance(cwd: Path, cache: Path) -> Outcome:
 
 
 def _reseal(folder: Path, edit: Callable[[dict], None] | None = None) -> None:
-    from smcgen._hashing import file_sha256
-    from smcgen.manifest import manifest_digest
+    from smcgen.artifacts.manifest import manifest_digest
+    from smcgen.core._hashing import file_sha256
 
     path = folder / "manifest.json"
     man = json.loads(path.read_text())
@@ -1653,7 +1653,7 @@ def _fault_manifest_wrong_shape(cwd: Path, cache: Path) -> Outcome:
     path = folder / "manifest.json"
     man = json.loads(path.read_text())
     files_as_list(man)
-    from smcgen.manifest import manifest_digest
+    from smcgen.artifacts.manifest import manifest_digest
 
     man["manifest_sha256"] = manifest_digest(man)
     path.write_text(json.dumps(man, indent=1, sort_keys=True))

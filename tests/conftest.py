@@ -33,22 +33,22 @@ needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler on this machine"
 
 @pytest.fixture(scope="session")
 def paper_spec():
-    from smcgen.spec import load_spec
+    from smcgen.model.spec import load_spec
 
     return load_spec(PAPER_SPEC)
 
 
 @pytest.fixture(scope="session")
 def paper_design(paper_spec):
-    from smcgen.design import derive
+    from smcgen.derivation.design import derive
 
     return derive(paper_spec)
 
 
 @pytest.fixture(scope="session")
 def paper_artifacts(tmp_path_factory, paper_spec):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     def build(folder: Path) -> Path:
         generate(paper_spec, folder / "paper_artifacts", quiet=True)
@@ -117,8 +117,8 @@ def run_split(tmp_path_factory: pytest.TempPathFactory, name: str, parts: Sequen
 def shared_artifacts(tmp_path_factory: pytest.TempPathFactory, spec: Path, text: str | None = None):
     """The artifacts of ``spec`` (or of ``text`` written to a file of ``spec``'s name), generated once
     per session however many test files and workers ask for the same spec; each caller loads them."""
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     content = spec.read_text() if text is None else text
     key = hashlib.sha256(f"{spec.name}\0{content}".encode()).hexdigest()[:16]
@@ -144,7 +144,7 @@ def shared_verify(monkeypatch):
 
     The command still runs whole (parse, derive, render, exit status): only ``verify_all``'s result is shared by
     the tests that ask for this fixture, e.g. the table and the ``--json`` rendering of one spec."""
-    from smcgen import provenance
+    from smcgen.build import provenance
 
     real = provenance.verify_all
 

@@ -71,23 +71,23 @@ CATALOGUE: tuple[Mutation, ...] = (
     # ---- the 17 kinds of the audit (issue 10), adapted to the code
     Mutation("adaptive-as-fixed", "laws/adaptive.py", '"u": replace(k.u_vhat, {k.vhat: vhat}),',
              '"u": replace(k.u_vhat, {k.vhat: ctx.sym["v"]}),', "the adaptive law emitted with the fixed law's gain"),
-    Mutation("abs-identity", "to_casadi.py", "sp.Abs: _unary(ca.fabs),", "sp.Abs: _unary(lambda v: v),",
+    Mutation("abs-identity", "model/to_casadi.py", "sp.Abs: _unary(ca.fabs),", "sp.Abs: _unary(lambda v: v),",
              "Abs translated to the identity in the SymPy -> CasADi visitor"),
-    Mutation("rk4-k3-w0", "codegen.py", "k3 = rhs(x + dt / 2 * k2, uk, wh, p)", "k3 = rhs(x + dt / 2 * k2, uk, w0, p)",
+    Mutation("rk4-k3-w0", "emit/codegen.py", "k3 = rhs(x + dt / 2 * k2, uk, wh, p)", "k3 = rhs(x + dt / 2 * k2, uk, w0, p)",
              "the RK4 stage k3 takes w(t_k) instead of w(t_k + dt/2)"),
     Mutation("switching-sign", "laws/ntsm.py", "sw = sigma.applyfunc(ctx.switching)",
              "sw = sigma.applyfunc(lambda z: -ctx.switching(z))", "the switching function's sign flipped"),
-    Mutation("phi-unsquared", "design.py", "ratio = (x1.T * x1)[0] / (x1_ref.T * x1_ref)[0]",
+    Mutation("phi-unsquared", "derivation/design.py", "ratio = (x1.T * x1)[0] / (x1_ref.T * x1_ref)[0]",
              "ratio = sp.sqrt((x1.T * x1)[0]) / (x1_ref.T * x1_ref)[0]", "phi of (5) with an unsquared norm"),
-    Mutation("guard-inverted", "design.py", 'table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())',
+    Mutation("guard-inverted", "derivation/design.py", 'table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())',
              'table.add("guard", sym["saturate"], 1 - GUARD_CODES[c.guard], ())', "the guard flag's mapping inverted",
              loop=False),
-    Mutation("a21-into-f", "regform.py", "A21 = _no_delta(res.jacobian(x1)).subs(zero)",
+    Mutation("a21-into-f", "model/regform.py", "A21 = _no_delta(res.jacobian(x1)).subs(zero)",
              "A21 = -_no_delta(res.jacobian(x1)).subs(zero)",
              "A21 with a flipped sign, absorbed into f", loop=False),
-    Mutation("c1-sign", "design.py", "C1 = F - Phi * rf.A12.T * P  # (4)", "C1 = F + Phi * rf.A12.T * P  # (4)",
+    Mutation("c1-sign", "derivation/design.py", "C1 = F - Phi * rf.A12.T * P  # (4)", "C1 = F + Phi * rf.A12.T * P  # (4)",
              "C1 of (4) with the sign of its Phi term flipped"),
-    Mutation("phidot-factor", "design.py", "phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * x1dot)[0]",
+    Mutation("phidot-factor", "derivation/design.py", "phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * x1dot)[0]",
              "phidot = sp.Matrix([(sp.Matrix([phi[i]]).jacobian(x1) * 2 * x1dot)[0]", "d(phi)/dt off by a factor 2"),
     Mutation("power-inverted", "laws/ntsm.py", "sp_ = ctx.s.applyfunc(lambda z: spow(z, sp.Rational(a, b)))",
              "sp_ = ctx.s.applyfunc(lambda z: spow(z, sp.Rational(b, a)))", "s^(a/b) of (12) as s^(b/a)"),
@@ -100,9 +100,9 @@ CATALOGUE: tuple[Mutation, ...] = (
     Mutation("switch-rule", "laws/adaptive.py", "nsig <= sf * eps)", "nsig <= eps)",
              "the switch rule (22) without its fraction"),
     Mutation("mu-dropped", "laws/ntsm.py", "(vhat + mu) * sw", "vhat * sw", "the gain mu dropped from (13)/(21)"),
-    Mutation("f-dropped", "design.py", "(C1 * rf.A12 + rf.A22) * x2 + rf.f", "(C1 * rf.A12 + rf.A22) * x2",
+    Mutation("f-dropped", "derivation/design.py", "(C1 * rf.A12 + rf.A22) * x2 + rf.f", "(C1 * rf.A12 + rf.A22) * x2",
              "f(x) left out of the equivalent control"),
-    Mutation("gate-P-scaled", "gate/checks.py", "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
+    Mutation("gate-P-scaled", "runtime/gate/checks.py", "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
              "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n    return 1.0000001 * _solve3(Acl, Q)"
              "\n\n\ndef _solve3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
              "the runtime's P of (3) scaled by 1 + 1e-7", loop=False),
@@ -111,9 +111,9 @@ CATALOGUE: tuple[Mutation, ...] = (
              "z_next = z + ctx.dt * k2", "super-twisting's integral term with the wrong sign"),
     Mutation("reference-rate", "laws/reference.py", "k + ctx.dt * rate * nsr", "k + rate * nsr",
              "the method of [1]: k' integrated without dt"),
-    Mutation("sign-as-tanh", "to_casadi.py", "sp.sign: _unary(ca.sign),", "sp.sign: _unary(ca.tanh),",
+    Mutation("sign-as-tanh", "model/to_casadi.py", "sp.sign: _unary(ca.sign),", "sp.sign: _unary(ca.tanh),",
              "sign translated to tanh in the visitor"),
-    Mutation("rk4-weights", "codegen.py", "x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)",
+    Mutation("rk4-weights", "emit/codegen.py", "x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)",
              "x_next = x + dt / 6 * (k1 + 2 * k2 + k3 + 2 * k4)", "the RK4 weights of the step swapped"),
     # ---- the implicit switching of CONTRACT.md 5.11 (the paper spec runs sgn: caught by implicit_inclusion_5_11)
     Mutation("implicit-layer", "laws/symbolic.py", "den = sp.Max(norm, layer, IMPLICIT_FLOOR, evaluate=False)",
@@ -124,27 +124,27 @@ CATALOGUE: tuple[Mutation, ...] = (
              loop=False),
     Mutation("implicit-st-threshold", "laws/super_twisting.py", "thr = [h**2 * g for g in g2]", "thr = [h * g for g in g2]",
              "implicit super-twisting with the threshold h k2 in place of h^2 k2", loop=False),
-    Mutation("param-order", "codegen.py", "            memo[s] = p[k]\n", "            memo[s] = p[min(k + 1, p.shape[0] - 1)]\n",
+    Mutation("param-order", "emit/codegen.py", "            memo[s] = p[k]\n", "            memo[s] = p[min(k + 1, p.shape[0] - 1)]\n",
              "the generated code reads the parameter vector off by one"),
     # ---- issue 26: tracking, limits, sub-steps, the gate, the switching codes (VARIANT: what the paper never runs)
-    Mutation("sat-fmax", "to_casadi.py", "sp.Min: _fold(ca.fmin),", "sp.Min: _fold(ca.fmax),",
+    Mutation("sat-fmax", "model/to_casadi.py", "sp.Min: _fold(ca.fmin),", "sp.Min: _fold(ca.fmax),",
              "Min translated to fmax (sat broken; the paper spec runs sgn)", loop=False),
-    Mutation("tracking-feedforward-sign", "design.py",
+    Mutation("tracking-feedforward-sign", "derivation/design.py",
              "f_tilde = rf.f + rf.A21 * xr[:r, :] + rf.A22 * xr[r:, :] - x2r_dot",
              "f_tilde = rf.f + rf.A21 * xr[:r, :] + rf.A22 * xr[r:, :] + x2r_dot",
              "f~ of 5.2 with + d/dt x2r", loop=False, spec=VARIANT),
-    Mutation("freeze-nothing", "steps.py", "held = set(REGISTRY[st.function].integrators(m))", "held = set()",
+    Mutation("freeze-nothing", "engines/steps.py", "held = set(REGISTRY[st.function].integrators(m))", "held = set()",
              "anti_windup = freeze holds no integrator (5.3)", spec=VARIANT),
-    Mutation("substep-length", "steps.py", "    h = dt / K\n", "    h = dt\n",
+    Mutation("substep-length", "engines/steps.py", "    h = dt / K\n", "    h = dt\n",
              "plant sub-steps of length dt instead of dt/K (5.5)", spec=VARIANT),
-    Mutation("gate-keeps-P", "gate/resolver.py", "P, Q, checks = _design(A11, A12, F,",
+    Mutation("gate-keeps-P", "runtime/gate/resolver.py", "P, Q, checks = _design(A11, A12, F,",
              'P, Q, checks = _design(A11, A12, np.array(man.spec["controller"]["F"], float),',
              "the gate solves (3) with the spec's F whatever the override (keeps the spec's P)", loop=False),
     # ---- issue 26 item 11: limits, B(x), the new laws
-    Mutation("limit-rate-ignored", "steps.py",
+    Mutation("limit-rate-ignored", "engines/steps.py",
              "v = ca.fmin(ca.fmax(u[i], prev[i] - lim[m + i]), prev[i] + lim[m + i])", "v = u[i]",
              "the rate limit du_max of 5.3 ignored (only u_max clips)", spec=VARIANT),
-    Mutation("bx-at-origin", "design.py", "    inv = rf.B.inv()\n",
+    Mutation("bx-at-origin", "derivation/design.py", "    inv = rf.B.inv()\n",
              "    inv = rf.B.inv().subs({v: 0 for v in plant.x})\n",
              "B(x)^-1 of 5.4 evaluated at x = 0 (the constant B(0) in the equivalent control)", spec=BX_SPEC),
     Mutation("ast-adaptation-sign", "laws/adaptive_super_twisting.py", "sp.sign(sp.Abs(s[i]) - band)",
@@ -176,9 +176,9 @@ _DRIVER = r"""
 import json, sys, warnings
 import numpy as np
 warnings.simplefilter("ignore")
-from smcgen.spec import load_spec
-from smcgen.design import derive
-from smcgen.simulator import simulate
+from smcgen.model.spec import load_spec
+from smcgen.derivation.design import derive
+from smcgen.engines.simulator import simulate
 from smcgen.verify.artifacts import memory_artifacts
 spec = sys.argv[1]
 d = derive(load_spec(spec))

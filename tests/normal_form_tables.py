@@ -1,6 +1,6 @@
 """The measured tables of docs/normal_form.md: ``python tests/normal_form_tables.py`` prints both (about 30 s).
 
-1. The discrete differentiator's accuracy against dt and noise (smcgen.observer.accuracy, L = 1).
+1. The discrete differentiator's accuracy against dt and noise (smcgen.model.observer.accuracy, L = 1).
 2. The paper's plant measuring x only (tests/specs/plasma_x_only.toml) per observer kind and L,
    against the same spec without [observer].
 """
@@ -12,9 +12,9 @@ import math
 from pathlib import Path
 
 import smcgen
-from smcgen._toml import read_toml
-from smcgen.observer import accuracy
-from smcgen.spec import parse_spec
+from smcgen.core._toml import read_toml
+from smcgen.model.observer import accuracy
+from smcgen.model.spec import parse_spec
 from smcgen.verify.artifacts import memory_artifacts
 
 SPEC = Path(__file__).parent / "specs" / "plasma_x_only.toml"

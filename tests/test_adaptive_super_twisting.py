@@ -23,8 +23,8 @@ import pytest
 from conftest import needs_cc, shared_artifacts
 from smcgen.apps.export import STRICT_FLAGS, SUPPRESSIONS, export_controller
 from smcgen.apps.sweep import DEFAULT_METRICS, sweep
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from independent import simulate_adaptive_super_twisting as independent
@@ -193,7 +193,7 @@ def test_cli_simulate_with_the_law(art, tmp_path) -> None:
     ids=["band-zero", "alpha0-length", "alpha0-negative", "eta-string", "unknown-key"],
 )
 def test_bad_values_in_the_table_are_refused(tmp_path, table, message) -> None:
-    from smcgen.spec import parse_spec
+    from smcgen.model.spec import parse_spec
 
     text = spec_text(**table)
     spec = tmp_path / "bad.toml"
@@ -212,7 +212,7 @@ def test_bad_values_in_the_table_are_refused(tmp_path, table, message) -> None:
 def test_a_spec_without_the_table_is_refused(tmp_path) -> None:
     import tomllib
 
-    from smcgen.spec import parse_spec
+    from smcgen.model.spec import parse_spec
 
     text = (
         spec_text().split(f"[controller.{LAW}]")[0] + "[scenario.nominal]" + spec_text().split("[scenario.nominal]")[1]

@@ -100,17 +100,17 @@ def test_app_module_uses_only_the_public_api(path):
 
 def test_the_check_catches_private_imports():
     text = (
-        "from smcgen._hashing import atomic_write\n"
-        "from smcgen.runtime import read_manifest\n"
-        "from ...design import derive\n"
-        "from ..._toml import read_toml\n"
+        "from smcgen.core._hashing import atomic_write\n"
+        "from smcgen.runtime.loader import read_manifest\n"
+        "from ..derivation.design import derive\n"
+        "from ...core._toml import read_toml\n"
         "from .runner import run_paper\n"
         "import smcgen\n"
         "smcgen._LAZY\n"
     )
     bad = _violations(APPS / "paper" / "probe.py", text)
     joined = "\n".join(bad)
-    assert "from smcgen._hashing" in joined and "from smcgen._toml" in joined
-    assert "from smcgen.runtime import read_manifest" in joined
+    assert "from smcgen.core._hashing" in joined and "from smcgen.core._toml" in joined
+    assert "from smcgen.runtime.loader import read_manifest" in joined
     assert "smcgen._LAZY" in joined
-    assert len(bad) == 4, bad  # smcgen.design.derive is public, .runner is the same application
+    assert len(bad) == 4, bad  # smcgen.derivation.design.derive is public, .runner is the same application

@@ -12,7 +12,7 @@ import sympy as sp
 from conftest import PAPER_SPEC, ROOT, run_once
 from smcgen.apps.paper import audit
 from smcgen.apps.paper.chaos import lyapunov_spectrum, open_loop
-from smcgen.spec import load_spec, parse_spec
+from smcgen.model.spec import load_spec, parse_spec
 
 REQUIRED = {
     "P",

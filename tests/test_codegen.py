@@ -12,11 +12,11 @@ import pytest
 import sympy as sp
 
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen.codegen import build_functions
-from smcgen.errors import CodegenError
-from smcgen.expr import FUNCTIONS, parse_expr
+from smcgen.core.errors import CodegenError
+from smcgen.emit.codegen import build_functions
 from smcgen.laws import get_law
-from smcgen.to_casadi import to_casadi
+from smcgen.model.expr import FUNCTIONS, parse_expr
+from smcgen.model.to_casadi import to_casadi
 
 
 def _rand_inputs(design, law, rng):
@@ -119,7 +119,7 @@ def test_unknown_node_is_named():
 
 def test_generated_folder_does_not_drift(tmp_path):
     """Regenerating the committed artifacts gives the same bytes."""
-    from smcgen.pipeline import generate
+    from smcgen.build.pipeline import generate
 
     committed = ROOT / "generated" / "plasma_torch"
     generate(PAPER_SPEC, tmp_path, quiet=True)
@@ -152,22 +152,22 @@ def test_manifest_records_versions_and_hash():
     man = json.loads((ROOT / "generated" / "plasma_torch" / "manifest.json").read_text())
     assert man["versions"]["casadi"] == ca.__version__
     assert man["compiler"]["flags"] == ["-O3", "-fPIC", "-shared"]
-    from smcgen._hashing import spec_hash
-    from smcgen._toml import read_toml
+    from smcgen.core._hashing import spec_hash
+    from smcgen.core._toml import read_toml
 
     assert man["spec_hash"] == spec_hash(read_toml(PAPER_SPEC))
 
 
 @needs_cc
 def test_runtime_path_imports_no_sympy(tmp_path):
-    from smcgen.provenance import provenance
+    from smcgen.build.provenance import provenance
 
     # the committed artifacts verified once (docs/security.md: the first use on a machine derives); then trusted
     assert provenance(ROOT / "generated" / "plasma_torch")[0]
     code = (
         "import sys\n"
-        "from smcgen.pipeline import ensure_artifacts\n"
-        "from smcgen.simulator import simulate\n"
+        "from smcgen.build.pipeline import ensure_artifacts\n"
+        "from smcgen.engines.simulator import simulate\n"
         f"art = ensure_artifacts({str(PAPER_SPEC)!r}, {str(ROOT / 'generated' / 'plasma_torch')!r})\n"
         "res = simulate(art, 'nominal')\n"
         "assert res.ok\n"

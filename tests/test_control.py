@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, needs_cc, shared_artifacts
-from smcgen.errors import CodegenError, SmcgenWarning, SpecError
-from smcgen.simulator import simulate
+from smcgen.core.errors import CodegenError, SmcgenWarning, SpecError
+from smcgen.engines.simulator import simulate
 
 pytestmark = needs_cc
 
@@ -109,7 +109,7 @@ def test_closed_loop_warns_that_noise_is_left_out(paper_artifacts):
 
 def test_closed_loop_goes_through_the_gate(paper_artifacts):
     from smcgen.control import closed_loop_iosys, controller_iosys
-    from smcgen.errors import VerificationError
+    from smcgen.core.errors import VerificationError
 
     with pytest.raises(VerificationError, match="closed_loop_hurwitz"):
         closed_loop_iosys(paper_artifacts, "adaptive", overrides={"F": [[1, -3]]})
@@ -203,8 +203,8 @@ def test_python_control_is_imported_lazily(tmp_path, paper_artifacts):
         "import sys\n"
         "import numpy as np\n"
         "import smcgen.control\n"
-        "from smcgen.runtime import load_artifacts\n"
-        "from smcgen.simulator import simulate\n"
+        "from smcgen.runtime.loader import load_artifacts\n"
+        "from smcgen.engines.simulator import simulate\n"
         f"art = load_artifacts({str(paper_artifacts.folder)!r})\n"
         "ctrl = art.controller_numpy('adaptive')\n"
         "u = ctrl(np.array([0.4, 0.2, 0.2]))\n"

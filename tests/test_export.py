@@ -15,7 +15,7 @@ import pytest
 
 from conftest import PAPER_SPEC, ROOT, needs_cc
 from smcgen.apps.export import STRICT_FLAGS, SUPPRESSIONS, export_controller
-from smcgen.simulator import band_limited_noise, simulate
+from smcgen.engines.simulator import band_limited_noise, simulate
 
 pytestmark = needs_cc
 CC = shutil.which(os.environ.get("CC", "cc")) or "cc"
@@ -117,8 +117,8 @@ def test_parameters_can_be_changed_at_run_time(paper_artifacts, tmp_path):
 
 
 def test_two_input_plant(tmp_path):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     spec = ROOT / "tests" / "specs" / "coupled4.toml"
     generate(spec, tmp_path / "art", quiet=True)

@@ -26,8 +26,8 @@ from smcgen.apps.export_targets import (
     misra_findings,
     single_precision,
 )
-from smcgen.errors import SmcgenIOError, SpecError
-from smcgen.simulator import band_limited_noise, simulate
+from smcgen.core.errors import SmcgenIOError, SpecError
+from smcgen.engines.simulator import band_limited_noise, simulate
 
 pytestmark = needs_cc
 CC = shutil.which(os.environ.get("CC", "cc")) or "cc"
@@ -271,7 +271,7 @@ def test_single_precision_closed_loop_on_the_host(single_host, paper_artifacts):
 def test_host_closed_loop_harness_in_double_is_simulate(paper_artifacts, tmp_path):
     """The harness of the single-precision check, run with the double export, is simulate to 1e-12."""
     from smcgen.apps.export_targets import host_closed_loop
-    from smcgen.simulator import _disturbance_grid
+    from smcgen.engines.simulator import _disturbance_grid
 
     out = export_controller(paper_artifacts, tmp_path / "d", "adaptive")
     files = {f.name: f.read_bytes() for f in out.iterdir()}
@@ -343,8 +343,8 @@ def _spec_without_x1_ref(tmp_path: Path) -> Path:
 
 
 def test_x1_ref_latched_at_the_first_sample(tmp_path):
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     generate(_spec_without_x1_ref(tmp_path), tmp_path / "art", quiet=True)
     art = load_artifacts(tmp_path / "art")

@@ -13,7 +13,7 @@ import pytest
 
 from conftest import needs_cc
 from smcgen.apps.export import export_controller
-from smcgen.simulator import simulate
+from smcgen.engines.simulator import simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 pytestmark = needs_cc
@@ -33,7 +33,7 @@ except ImportError:
 def _host(art, tmp_path, overrides, scenario="nominal"):
     """host_closed_loop with the double export of ``overrides``' controller and the scenario's plant."""
     from smcgen.apps.export_targets import host_closed_loop
-    from smcgen.simulator import _disturbance_grid
+    from smcgen.engines.simulator import _disturbance_grid
 
     out = export_controller(art, tmp_path / "d", "adaptive", scenario, overrides)
     rec = json.loads((out / "export.json").read_text())

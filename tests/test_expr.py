@@ -1,4 +1,4 @@
-"""Tests of smcgen.expr: whitelist translation of spec expressions to SymPy."""
+"""Tests of smcgen.model.expr: whitelist translation of spec expressions to SymPy."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import sympy
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from smcgen import expr as expr_module
-from smcgen.errors import SpecError
-from smcgen.expr import FUNCTIONS, MAX_DEPTH, MAX_LENGTH, parse_expr
+from smcgen.core.errors import SpecError
+from smcgen.model import expr as expr_module
+from smcgen.model.expr import FUNCTIONS, MAX_DEPTH, MAX_LENGTH, parse_expr
 
 a, b, c, t, u, w, x, y, z = sympy.symbols("a b c t u w x y z")
 NAMES = {str(s): s for s in (a, b, c, t, u, w, x, y, z)}

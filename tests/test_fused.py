@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_SPEC, needs_cc
-from smcgen.errors import SpecError
-from smcgen.fused import CHUNKS, FusedHorizon, chunk_plan, disturbance_grid, fused_horizon
-from smcgen.runtime import Artifacts
-from smcgen.simulator import band_limited_noise, simulate
+from smcgen.core.errors import SpecError
+from smcgen.engines.fused import CHUNKS, FusedHorizon, chunk_plan, disturbance_grid, fused_horizon
+from smcgen.engines.simulator import band_limited_noise, simulate
+from smcgen.runtime.loader import Artifacts
 
 pytestmark = needs_cc
 
@@ -29,8 +29,8 @@ def _same(a, b):
 @pytest.fixture(scope="module")
 def odd_artifacts(tmp_path_factory):
     """The paper spec with N = 1023 samples: odd, and not a multiple of any chunk or check span."""
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     tmp = tmp_path_factory.mktemp("odd")
     spec = tmp / "odd.toml"
@@ -60,7 +60,7 @@ def test_small_chunks_cover_any_horizon(odd_artifacts):
     """Chunks (7, 3) force every remainder path; the result is the loop's."""
     fh = FusedHorizon(odd_artifacts, "adaptive", chunks=(7, 3))
     ref = simulate(odd_artifacts, "nominal", "adaptive", engine="loop")
-    from smcgen.simulator import _disturbance_grid
+    from smcgen.engines.simulator import _disturbance_grid
 
     scen = odd_artifacts.scenario("nominal")
     x0 = np.array(scen["x0"])
@@ -122,7 +122,7 @@ def test_vm_fallback_runs_the_same_mx_functions(paper_artifacts):
 
 
 def test_fused_library_is_cached_by_content(paper_artifacts):
-    from smcgen.cache import cache_dir
+    from smcgen.artifacts.cache import cache_dir
 
     fused_horizon(paper_artifacts, "adaptive")
     sources = sorted((cache_dir() / "fused").glob("*/plasma_torch_fused_adaptive.c"))
@@ -213,8 +213,8 @@ def test_a_zero_disturbance_grid_is_zero(tmp_path):
     """A disturbance written "0" is a structurally zero CasADi output: the compiled grid writes no entry of
     its buffer, so the grid must start from zeros (it was np.empty: garbage, runs that differed run to run)."""
     from conftest import ROOT
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     art = load_artifacts(generate(ROOT / "tests" / "specs" / "double_integrator.toml", tmp_path / "di", quiet=True))
     assert art.backend == "compiled"
@@ -252,8 +252,8 @@ def test_result_arrays_are_reused_only_when_nothing_refers_to_them(paper_artifac
 @pytest.mark.parametrize("law", ["adaptive", "super_twisting"])
 def test_the_native_loop_compiled_for_the_codes_is_bitwise_the_loop(paper_artifacts, switching, law):
     """The C loop compiled for the run's switching function and guard gives the generic step's numbers, bit for bit."""
-    from smcgen.native import coded_values, native_horizon
-    from smcgen.steps import structure_of
+    from smcgen.engines.native import coded_values, native_horizon
+    from smcgen.engines.steps import structure_of
 
     ov = {"switching": switching} if switching == "sign" else {"switching": switching, "boundary_layer": 0.05}
     a = simulate(paper_artifacts, "abrupt", law, engine="loop", overrides=ov)
@@ -281,7 +281,7 @@ def test_the_native_loop_compiled_for_the_codes_is_bitwise_the_loop(paper_artifa
 def test_a_repeated_run_reuses_its_plan_and_gives_the_same_numbers(paper_artifacts, engine):
     """simulate() builds a run's inputs and engine once per resolved numbers: the same call again reuses them
     (no new plan), other numbers get their own; every result stays its own and the plan's inputs are read-only."""
-    import smcgen.simulator as sim
+    import smcgen.engines.simulator as sim
 
     sim._PLANS.clear()  # this test's plans only (the memo is the process's)
     first = simulate(paper_artifacts, "noise", engine=engine)

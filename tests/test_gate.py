@@ -1,4 +1,4 @@
-"""Every number through one gate (smcgen.gate): overrides = a spec written with those values.
+"""Every number through one gate (smcgen.runtime.gate): overrides = a spec written with those values.
 
 An override is checked by the spec's own rules (same message), re-runs the design checks
 with the new numbers (A11 - A12 F Hurwitz, Q and P positive definite) and re-solves P from
@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_SPEC, needs_cc, shared_artifacts
-from smcgen._toml import read_toml
-from smcgen.design import derive
-from smcgen.errors import SpecError, VerificationError
-from smcgen.gate import apply_overrides, parse_set
-from smcgen.pipeline import generate
-from smcgen.runtime import load_artifacts
-from smcgen.simulator import simulate
-from smcgen.spec import load_spec, parse_spec
+from smcgen.build.pipeline import generate
+from smcgen.core._toml import read_toml
+from smcgen.core.errors import SpecError, VerificationError
+from smcgen.derivation.design import derive
+from smcgen.engines.simulator import simulate
+from smcgen.model.spec import load_spec, parse_spec
+from smcgen.runtime.gate import apply_overrides, parse_set
+from smcgen.runtime.loader import load_artifacts
 
 pytestmark = needs_cc
 

@@ -1,4 +1,4 @@
-"""The generations in the cache (smcgen.cache.cached_generation): the same spec content, the same bytes, derived once.
+"""The generations in the cache (smcgen.artifacts.cache.cached_generation): the same spec content, the same bytes, derived once.
 
 Each test has a compile cache of its own, copied from one in which the paper spec was generated once.
 """
@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-import smcgen.design
+import smcgen.derivation.design
 from conftest import PAPER_SPEC
-from smcgen.cache import cache_dir
-from smcgen.errors import SmcgenWarning
-from smcgen.pipeline import generate
+from smcgen.artifacts.cache import cache_dir
+from smcgen.build.pipeline import generate
+from smcgen.core.errors import SmcgenWarning
 
 
 def _tree(folder):
@@ -48,7 +48,7 @@ def _refuse_derivation(monkeypatch):
     def refuse(spec):
         raise AssertionError("derived again")
 
-    monkeypatch.setattr(smcgen.design, "derive", refuse)
+    monkeypatch.setattr(smcgen.derivation.design, "derive", refuse)
 
 
 def test_the_same_spec_content_elsewhere_is_written_from_the_cache(own_cache, monkeypatch, generated_once):
@@ -66,8 +66,8 @@ def test_an_altered_entry_is_never_written(own_cache, monkeypatch, generated_onc
     c_file = entry / "plasma_torch.c"
     c_file.write_bytes(c_file.read_bytes().replace(b"casadi_real a0", b"casadi_real b0", 1))
     calls = []
-    real = smcgen.design.derive
-    monkeypatch.setattr(smcgen.design, "derive", lambda s: calls.append(s.name) or real(s))
+    real = smcgen.derivation.design.derive
+    monkeypatch.setattr(smcgen.derivation.design, "derive", lambda s: calls.append(s.name) or real(s))
     assert _tree(generate(spec, own_cache / "b", quiet=True)) == first
     assert calls == ["plasma_torch"]  # derived again, not copied
 
@@ -77,13 +77,13 @@ def test_another_spec_content_is_another_generation_with_its_warnings(own_cache,
     _, spec, first = generated_once
     other = own_cache / "other.toml"
     other.write_text(spec.read_text().replace("mu = 150", "mu = 151"))
-    real = smcgen.design.derive
+    real = smcgen.derivation.design.derive
 
     def warning_derive(s):
         warnings.warn("the derivation says something", SmcgenWarning, stacklevel=2)
         return real(s)
 
-    monkeypatch.setattr(smcgen.design, "derive", warning_derive)
+    monkeypatch.setattr(smcgen.derivation.design, "derive", warning_derive)
     with pytest.warns(SmcgenWarning, match="the derivation says something"):
         b = _tree(generate(other, own_cache / "b", quiet=True))
     assert b["manifest.json"] != first["manifest.json"]
@@ -96,9 +96,9 @@ def test_another_spec_content_is_another_generation_with_its_warnings(own_cache,
 def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch, generated_once):
     """An untrusted folder whose bytes are the cached generation of its spec is trusted without deriving;
     ``recheck`` still derives."""
-    import smcgen.provenance
-    from smcgen.cache import generations_dir
-    from smcgen.provenance import provenance
+    import smcgen.build.provenance
+    from smcgen.artifacts.cache import generations_dir
+    from smcgen.build.provenance import provenance
 
     _, spec, first = generated_once
     folder = own_cache / "copied"
@@ -112,7 +112,7 @@ def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch,
     def refuse(raw, **kw):
         raise AssertionError("regenerated")
 
-    monkeypatch.setattr(smcgen.provenance, "regenerate", refuse)
+    monkeypatch.setattr(smcgen.build.provenance, "regenerate", refuse)
     ok, detail = provenance(folder)
     assert ok and "regenerated from its spec content and found identical" in detail
     with pytest.raises(AssertionError, match="regenerated"):
@@ -127,10 +127,10 @@ def test_a_cached_generation_vouches_for_a_copied_folder(own_cache, monkeypatch,
 def test_the_key_follows_the_code_the_compiler_and_the_content(tmp_path, monkeypatch):
     """Any changed line of the package is another digest (the mutation suite's copies never meet this code's
     generations); bytecode does not count; another $CC or spec content is another key."""
-    from smcgen import cache
+    from smcgen.artifacts import cache
 
     pkg = tmp_path / "pkg"
-    shutil.copytree(Path(cache.__file__).parent, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(Path(cache.__file__).resolve().parents[1], pkg, ignore=shutil.ignore_patterns("__pycache__"))
     base = cache._tree_digest(pkg)
     (pkg / "__pycache__").mkdir(exist_ok=True)
     (pkg / "__pycache__" / "x.cpython-311.pyc").write_bytes(b"bytecode")

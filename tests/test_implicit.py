@@ -26,8 +26,8 @@ from independent import (
     simulate_implicit,
 )
 from plants import COUPLED4, PAPER
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 IMPLICIT = {"switching": "implicit"}
@@ -115,7 +115,7 @@ def test_loop_and_fused_give_the_same_bits(paper_artifacts):
 
 def test_scenario_1_at_1ms_tv_is_below_one_percent_of_sgn_and_10ms_settles(paper_artifacts):
     """Done-when of issue 24: TV(u) <= 1 % of sgn's, residual |x1| no worse; at 10 ms the loop still settles."""
-    from smcgen.metrics import run_metrics
+    from smcgen.core.metrics import run_metrics
 
     sgn = run_metrics(simulate(paper_artifacts, "nominal", "adaptive", engine="fused"))
     imp = run_metrics(simulate(paper_artifacts, "nominal", "adaptive", engine="fused", overrides=IMPLICIT))
@@ -168,7 +168,7 @@ def test_the_known_bound_dt_sup_w_after_reaching(paper_artifacts):
 def test_verify_catches_a_planted_wrong_multiplier(paper_spec, monkeypatch):
     """implicit_inclusion_5_11 passes on the design and fails with the layer doubled (the mutation suite has it too)."""
     import smcgen.laws.symbolic as sym
-    from smcgen.design import derive
+    from smcgen.derivation.design import derive
     from smcgen.verify.implicit import implicit_inclusion_5_11
 
     good = implicit_inclusion_5_11(derive(paper_spec))
@@ -180,7 +180,7 @@ def test_verify_catches_a_planted_wrong_multiplier(paper_spec, monkeypatch):
 
 
 def test_implicit_needs_no_boundary_layer_and_unknown_switching_is_refused(paper_artifacts):
-    from smcgen.rules import SWITCHINGS
+    from smcgen.core.rules import SWITCHINGS
 
     assert "implicit" in SWITCHINGS
     paper_artifacts.resolve("adaptive", "nominal", IMPLICIT)  # no boundary_layer asked for

@@ -20,17 +20,17 @@ import pytest
 from conftest import ROOT, needs_cc
 from feature_helpers import compare, independent, same_bits
 from plants import ARM, INPUT_GAIN_CASES, SPECS
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
 
 pytestmark = needs_cc
 
 
 def _artifacts(spec_path, folder):
-    from smcgen.codegen import write_artifacts
-    from smcgen.design import derive
-    from smcgen.runtime import load_artifacts
-    from smcgen.spec import load_spec
+    from smcgen.derivation.design import derive
+    from smcgen.emit.codegen import write_artifacts
+    from smcgen.model.spec import load_spec
+    from smcgen.runtime.loader import load_artifacts
 
     return load_artifacts(write_artifacts(derive(load_spec(spec_path)), folder))
 
@@ -60,7 +60,7 @@ def test_the_hand_written_plant_is_the_spec(arts, name):
 def test_the_gate_memo_of_the_blocks_is_a_direct_evaluation(arts, name):
     """The gate evaluates A11, A12, B(x0) once per value of what they depend on (x, plant parameters):
     each memoised answer is the blocks function's own at that x0 and p, and another x0 is another B."""
-    from smcgen.gate import resolver as gate
+    from smcgen.runtime.gate import resolver as gate
 
     art = arts[name]
     scen = next(iter(art.manifest.scenario_names))
@@ -85,8 +85,8 @@ def test_the_arm_design_gives_M_back():
     """B = M(q)^-1 as written: the laws' B(y)^-1 is M(q), simplified, and gravity is in f (f(0) != 0)."""
     import sympy as sp
 
-    from smcgen.design import derive
-    from smcgen.spec import load_spec
+    from smcgen.derivation.design import derive
+    from smcgen.model.spec import load_spec
 
     d = derive(load_spec(ARM.spec))
     a1, a2, a3 = (sp.Symbol(k, real=True) for k in ("a1", "a2", "a3"))
@@ -149,8 +149,8 @@ def test_a_singular_gain_fails_the_run_at_its_sample(tmp_path):
             "failed: the input gain B(y) is singular at sample 84 (t = 0.084): reciprocal condition number in the "
             "1-norm 9.59e-13 < 1e-12"
         ), res.status
-    from smcgen.gate import rcond_1
-    from smcgen.simulator import input_gain_rcond
+    from smcgen.engines.simulator import input_gain_rcond
+    from smcgen.runtime.gate import rcond_1
 
     rc = input_gain_rcond(art, res.x, art.resolve().p)
     assert rc[0] > 1e-12 and np.all(np.diff(rc[:80]) < 0)
@@ -214,8 +214,8 @@ BAD_DYNAMICS = [
 
 @pytest.mark.parametrize(("dynamics", "message"), BAD_DYNAMICS, ids=["u3", "uw", "singular-at-x0", "zero"])
 def test_bad_input_gains(dynamics, message):
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(ROOT / "derivation" / "plasma_torch.toml")
     raw["plant"]["dynamics"] = json.loads(f"[{dynamics}]")
@@ -228,8 +228,8 @@ def test_bad_input_gains(dynamics, message):
 
 def test_singular_at_an_overridden_x0_gets_the_same_message(arts):
     """B(x0) is checked by the gate too (a --set of x0): the spec path's message."""
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(SPECS / "singular_bx.toml")
     raw["scenario"]["nominal"]["x0"] = [2.0, 0.0, 0.0]

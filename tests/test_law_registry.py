@@ -22,8 +22,8 @@ from typing import Any, ClassVar
 import pytest
 
 import smcgen
-from smcgen import rules
-from smcgen.errors import SpecError
+from smcgen.core import rules
+from smcgen.core.errors import SpecError
 from smcgen.laws import LAW_NAMES, REGISTRY, Law
 from smcgen.laws.base import PARAM_KINDS, PARAM_ROLES, QUASI_SLIDING, LawTable, Param
 from smcgen.verify import CHECKS

@@ -13,11 +13,11 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "smcgen"
 
 #: the runtime: loading, the gate, the engines (what a shipped controller needs)
-RUNTIME = ("smcgen.runtime", "smcgen.gate", "smcgen.simulator", "smcgen.fused", "smcgen.native", "smcgen.steps",
-           "smcgen.metrics", "smcgen.manifest", "smcgen.cache", "smcgen.rules")  # fmt: skip
+RUNTIME = ("smcgen.runtime.loader", "smcgen.runtime.gate", "smcgen.engines.simulator", "smcgen.engines.fused", "smcgen.engines.native", "smcgen.engines.steps",
+           "smcgen.core.metrics", "smcgen.artifacts.manifest", "smcgen.artifacts.cache", "smcgen.core.rules")  # fmt: skip
 #: the derivation and the build layer above it (SymPy, python-control, the checks, regeneration)
-DERIVATION = ("smcgen.spec", "smcgen.design", "smcgen.regform", "smcgen.codegen", "smcgen.verify",
-              "smcgen.to_casadi", "smcgen.expr", "smcgen.lyapunov", "smcgen.provenance", "smcgen.pipeline")  # fmt: skip
+DERIVATION = ("smcgen.model.spec", "smcgen.derivation.design", "smcgen.model.regform", "smcgen.emit.codegen", "smcgen.verify",
+              "smcgen.model.to_casadi", "smcgen.model.expr", "smcgen.core.lyapunov", "smcgen.build.provenance", "smcgen.build.pipeline")  # fmt: skip
 
 
 def _module_name(path: Path) -> str:
@@ -99,7 +99,10 @@ def _closure(graph: dict[str, set[str]], roots: tuple[str, ...]) -> set[str]:
 
 def test_the_graph_is_read() -> None:
     g = _graph()
-    assert "smcgen.manifest" in g["smcgen.runtime"] and "smcgen.codegen" in g["smcgen.provenance"]  # lazy too
+    assert (
+        "smcgen.artifacts.manifest" in g["smcgen.runtime.loader"]
+        and "smcgen.emit.codegen" in g["smcgen.build.provenance"]
+    )  # lazy too
 
 
 def test_no_import_circle() -> None:
@@ -114,7 +117,7 @@ def test_no_circle_even_through_annotations() -> None:
 
 def test_a_planted_circle_is_found() -> None:
     g = {k: set(v) for k, v in _graph().items()}
-    g["smcgen.manifest"].add("smcgen.runtime")
+    g["smcgen.artifacts.manifest"].add("smcgen.runtime.loader")
     assert _cycle(g) is not None
 
 

@@ -18,8 +18,8 @@ import pytest
 from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate, write_results
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate, write_results
 
 pytestmark = needs_cc
 
@@ -136,7 +136,7 @@ def test_freeze_holds_the_integral_and_only_it(paper_artifacts):
 
 def test_windup_numbers_in_docs(paper_artifacts):
     """docs/features.md: x0 = [2, 0, 0], tanh with delta = 0.5, u_max = 25, 10 s."""
-    from smcgen.metrics import settling_time
+    from smcgen.core.metrics import settling_time
 
     rows = {}
     for aw in ("none", "freeze"):
@@ -173,7 +173,7 @@ def test_non_finite_command_fails_the_run_at_that_sample(paper_artifacts, tmp_pa
 @pytest.mark.parametrize("freeze", [False, True])
 def test_export_matches_the_simulation(paper_artifacts, coupled4, tmp_path, freeze):
     from smcgen.apps.export import export_controller
-    from smcgen.simulator import band_limited_noise
+    from smcgen.engines.simulator import band_limited_noise
     from test_export import _build, _run
 
     ov = {"scenario.t_final": 0.8, **_lim([60.0], [25.0], freeze)}
@@ -230,8 +230,8 @@ BAD = [
 @pytest.mark.parametrize(("key", "value", "message"), BAD, ids=[f"{b[0]}={b[1]!r}" for b in BAD])
 def test_bad_limits(paper_artifacts, key, value, message):
     """One message, the same from a spec and from an override."""
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(PAPER_SPEC)
     (raw["controller"] if key == "anti_windup" else raw["scenario"]["nominal"])[key] = value

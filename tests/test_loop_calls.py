@@ -1,6 +1,6 @@
 """The loop engine's per-sample work, counted rather than timed (issue 28).
 
-The loop engine (``smcgen.simulator._loop``) evaluates the compiled step once per sample. Every
+The loop engine (``smcgen.engines.simulator._loop``) evaluates the compiled step once per sample. Every
 Python-level call it makes is counted with ``sys.setprofile`` (a Python function entered, a C
 function called from Python code) and every Python line with ``sys.settrace``, over two horizons
 N1 < N2 of the same run; the marginal count per sample is ``(c(N2) - c(N1)) / (N2 - N1)``. N1 and
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from smcgen import simulator as sim
+from smcgen.engines import simulator as sim
 
 N1, N2 = 1024, 3072
 

@@ -33,7 +33,7 @@ print(json.dumps({"code": code, "heavy": heavy}))
 
 
 def test_noop_generate_imports_no_heavy_library(tmp_path: Path) -> None:
-    from smcgen.runtime import trust
+    from smcgen.runtime.loader import trust
 
     art = tmp_path / "plasma_torch"
     shutil.copytree(ROOT / "generated" / "plasma_torch", art)

@@ -21,9 +21,9 @@ import pytest
 
 import independent as ind
 import smcgen
-from smcgen._toml import read_toml
-from smcgen.errors import SpecError
-from smcgen.spec import parse_spec
+from smcgen.core._toml import read_toml
+from smcgen.core.errors import SpecError
+from smcgen.model.spec import parse_spec
 from smcgen.verify import normal_form_5_10, run_checks
 from smcgen.verify.artifacts import code_checks, memory_artifacts
 from smcgen.verify.base import LISTED

@@ -1,6 +1,6 @@
 """CONTRACT.md 5.10 ``[observer]``: the controller measures the outputs only and differentiates them.
 
-Levant's differentiator (Livne-Levant discretisation, smcgen.observer) runs inside the generated
+Levant's differentiator (Livne-Levant discretisation, smcgen.model.observer) runs inside the generated
 controller; here it is checked against tests/independent.py's own implementation along a simulated
 run, the paper's plant measuring x only settles with an IAE within 2x of the full-state run, the
 engines agree, the rows carry the estimates, and what the observer does not do is refused.
@@ -19,11 +19,11 @@ import pytest
 
 import independent as ind
 import smcgen
-from smcgen._toml import read_toml
-from smcgen.errors import SpecError
-from smcgen.observer import gains
-from smcgen.simulator import write_results
-from smcgen.spec import parse_spec
+from smcgen.core._toml import read_toml
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import write_results
+from smcgen.model.observer import gains
+from smcgen.model.spec import parse_spec
 from smcgen.verify import observer_differentiator_5_10
 from smcgen.verify.artifacts import code_checks, memory_artifacts
 
@@ -119,7 +119,7 @@ def test_differentiator_check_passes_and_can_fail(monkeypatch: pytest.MonkeyPatc
     c = observer_differentiator_5_10(d)
     assert c.passed, c.detail
     assert "order in dt 3.00, 2.00, 1.00" in c.detail
-    import smcgen.observer as obs
+    import smcgen.model.observer as obs
 
     monkeypatch.setattr(obs, "LAMBDA", (1.1, 0.05, 0.05, 0.05, 0.05, 0.05))  # gains too small: no convergence
     assert not observer_differentiator_5_10(d).passed
@@ -183,7 +183,7 @@ def test_exported_controller_runs_the_observer(tmp_path_factory: pytest.TempPath
     from conftest import shared_artifacts
     from smcgen.apps.export import export_controller
     from smcgen.apps.export_targets import host_closed_loop
-    from smcgen.simulator import _disturbance_grid
+    from smcgen.engines.simulator import _disturbance_grid
 
     art = shared_artifacts(tmp_path_factory, XONLY)
     ov = {"scenario.t_final": 1.0}

@@ -1,7 +1,7 @@
 """Section 4 of the paper: the claims that should hold, the reference method of [1], `smcgen paper`.
 
 Claims are checked on the closed loop (through `simulate` and the metrics of
-`smcgen.metrics`), not on pictures; the reference law's derivation is checked
+`smcgen.core.metrics`), not on pictures; the reference law's derivation is checked
 symbolically; the command is run once end to end.
 """
 
@@ -26,11 +26,11 @@ import sympy as sp
 from conftest import HAS_CC, PAPER_SPEC, ROOT, needs_cc
 from smcgen.apps.paper.figures import FIGURES, minmax_decimate
 from smcgen.apps.paper.runner import ABRUPT_WINDOW, TRUE_BOUND, _artifacts, packaged_spec
-from smcgen.cache import cache_dir
-from smcgen.design import derive, switching_function
-from smcgen.metrics import SETTLING_FRACTION, run_metrics, settling_time, sign_changes
-from smcgen.simulator import band_limited_noise, simulate
-from smcgen.spec import load_spec
+from smcgen.artifacts.cache import cache_dir
+from smcgen.core.metrics import SETTLING_FRACTION, run_metrics, settling_time, sign_changes
+from smcgen.derivation.design import derive, switching_function
+from smcgen.engines.simulator import band_limited_noise, simulate
+from smcgen.model.spec import load_spec
 
 SPECS = Path(__file__).resolve().parent / "specs"
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from smcgen.errors import SpecError
-from smcgen.lyapunov import solve_P, solve_P_exact
-from smcgen.regform import regular_form
-from smcgen.spec import parse_spec
+from smcgen.core.errors import SpecError
+from smcgen.core.lyapunov import solve_P, solve_P_exact
+from smcgen.model.regform import regular_form
+from smcgen.model.spec import parse_spec
 
 
 def test_paper_regular_form_matches_35_36(paper_spec):
@@ -110,7 +110,7 @@ def test_regular_form_keeps_parameters_symbolic():
 
 def test_plant_names_never_collide_with_design_symbols():
     """A plant parameter called k or mu and a state called v stay distinct from the gains."""
-    from smcgen.design import derive
+    from smcgen.derivation.design import derive
 
     raw = _spec_with(parameters={"k": 2.0, "mu": 3.0}, states=["v", "y"], dynamics=["y", "-k*v - mu*y + u + w"])
     raw["controller"]["reference"] = {"G": [[1]]}
@@ -134,12 +134,12 @@ def test_generate_with_nothing_changed_does_not_derive(tmp_path):
     import sys
 
     from conftest import PAPER_SPEC
-    from smcgen.pipeline import generate
+    from smcgen.build.pipeline import generate
 
     folder = generate(PAPER_SPEC, tmp_path / "art", quiet=True)
     mtime = (folder / "manifest.json").stat().st_mtime_ns
     code = (
-        "import sys, json; from smcgen.pipeline import generate; "
+        "import sys, json; from smcgen.build.pipeline import generate; "
         f"generate({str(PAPER_SPEC)!r}, {str(folder)!r}, quiet=True); "
         "print(json.dumps('sympy' in sys.modules))"
     )
@@ -155,7 +155,7 @@ def test_a_term_not_differentiable_at_0_gets_a_note():
     """abs(x) in an x2 equation: A21 takes its derivative at 0 as 0 (the term goes into f), and the tool says so."""
     import pytest
 
-    from smcgen.errors import SmcgenWarning
+    from smcgen.core.errors import SmcgenWarning
 
     raw = _spec_with(dynamics=["y", "-abs(x) - 2*sin(x) - y + u + w"])
     with pytest.warns(SmcgenWarning, match=r"Abs\(x\) is not differentiable at x = 0"):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from smcgen.apps import plot as P
-from smcgen.errors import SmcgenError, SmcgenIOError, SpecError
+from smcgen.core.errors import SmcgenError, SmcgenIOError, SpecError
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

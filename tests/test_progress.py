@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from conftest import ROOT
-from smcgen import progress
+from smcgen.core import progress
 
 SPEC = ROOT / "tests" / "specs" / "double_integrator.toml"
 

@@ -35,13 +35,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import needs_cc
-from smcgen.codegen import write_artifacts
-from smcgen.design import derive
+from smcgen.core.lyapunov import solve_P_exact
+from smcgen.derivation.design import derive
+from smcgen.emit.codegen import write_artifacts
 from smcgen.laws.symbolic import replace
-from smcgen.lyapunov import solve_P_exact
-from smcgen.regform import regular_form
-from smcgen.runtime import load_artifacts
-from smcgen.spec import parse_spec
+from smcgen.model.regform import regular_form
+from smcgen.model.spec import parse_spec
+from smcgen.runtime.loader import load_artifacts
 
 # menu of nonlinearities: (template, linear coefficient of {a} at 0); {k} a nonzero integer,
 # {a}, {b} state names, c a plant parameter

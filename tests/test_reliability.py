@@ -29,15 +29,15 @@ import pytest
 
 import badinputs as bi
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen import cache
-from smcgen._hashing import file_sha256, spec_hash
-from smcgen._toml import read_toml
-from smcgen.cache import compiled_library, folder_lock, record_trust
-from smcgen.errors import CodegenError, SmcgenWarning
-from smcgen.manifest import read_manifest
-from smcgen.provenance import provenance
-from smcgen.runtime import load_artifacts, stale_reason
-from smcgen.simulator import simulate
+from smcgen.artifacts import cache
+from smcgen.artifacts.cache import compiled_library, folder_lock, record_trust
+from smcgen.artifacts.manifest import read_manifest
+from smcgen.build.provenance import provenance
+from smcgen.core._hashing import file_sha256, spec_hash
+from smcgen.core._toml import read_toml
+from smcgen.core.errors import CodegenError, SmcgenWarning
+from smcgen.engines.simulator import simulate
+from smcgen.runtime.loader import load_artifacts, stale_reason
 
 COMMITTED = ROOT / "generated" / "plasma_torch"
 
@@ -249,7 +249,7 @@ def test_concurrent_generators_end_with_one_valid_artifact_set(tmp_path) -> None
         "small.h",
     ]
     assert {p.name for p in out.iterdir() if p.name.startswith(".")} <= {".source.json"}
-    from smcgen.provenance import open_artifacts
+    from smcgen.build.provenance import open_artifacts
 
     art = open_artifacts(out, allow_vm=True)  # generated under another cache: verified, then loaded
     assert simulate(art, "nominal").ok

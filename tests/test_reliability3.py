@@ -21,15 +21,15 @@ def _unsorted_spec(tmp_path: Path) -> Path:
 
 def test_a_folder_of_another_machine_with_unsorted_parameters_is_trusted(tmp_path) -> None:
     """Cause 10: the manifest sorts its keys; regenerating must give the spec's own parameter order (the C)."""
-    from smcgen.manifest import read_manifest
-    from smcgen.pipeline import generate
+    from smcgen.artifacts.manifest import read_manifest
+    from smcgen.build.pipeline import generate
 
     folder = generate(_unsorted_spec(tmp_path), tmp_path / "art", quiet=True)
     man = read_manifest(folder)
     assert [e.name for e in man.parameters if e.name.startswith("plant.")] == ["plant.c", "plant.a", "plant.b"]
     assert list(man.spec["plant"]["parameters"]) == ["c", "a", "b"]
     code = (
-        "from smcgen.provenance import provenance\n"
+        "from smcgen.build.provenance import provenance\n"
         f"ok, detail = provenance({str(folder)!r})\n"
         "assert ok and 'regenerated from its spec content' in detail, detail\n"
     )
@@ -44,7 +44,7 @@ def test_a_folder_of_another_machine_with_unsorted_parameters_is_trusted(tmp_pat
 def test_key_order_round_trip() -> None:
     import json
 
-    from smcgen.manifest import key_order, restore_key_order
+    from smcgen.artifacts.manifest import key_order, restore_key_order
 
     raw = {"z": 1, "plant": {"parameters": {"c": 1, "a": 2}, "states": ["x"]}, "scenario": {"b": {"x0": [1]}, "a": {}}}
     back = restore_key_order(json.loads(json.dumps(raw, sort_keys=True)), json.loads(json.dumps(key_order(raw))))
@@ -56,8 +56,8 @@ def test_sign_in_an_x2_equation_goes_to_f_as_the_docs_say(tmp_path) -> None:
     """Cause 11: d/dx sign(x) at 0 is taken as 0 (the warning's word), the term in f(x) whole; verify agrees."""
     import sympy as sp
 
-    from smcgen.design import derive
-    from smcgen.spec import load_spec
+    from smcgen.derivation.design import derive
+    from smcgen.model.spec import load_spec
     from smcgen.verify import run_checks
 
     spec = tmp_path / "coulomb.toml"
@@ -74,7 +74,7 @@ def test_a_summary_names_its_trajectory(paper_artifacts, tmp_path) -> None:
     import hashlib
     import json
 
-    from smcgen.simulator import simulate, write_results
+    from smcgen.engines.simulator import simulate, write_results
 
     out = write_results(simulate(paper_artifacts, overrides={"scenario.t_final": 0.05}), tmp_path / "r")
     summary = json.loads((out / "summary.json").read_text())
@@ -111,8 +111,8 @@ def test_export_of_a_scenario_with_a_plant_that_is_not_the_model(tmp_path) -> No
     import json
 
     from smcgen.apps.export import export_controller as export
-    from smcgen.pipeline import generate
-    from smcgen.provenance import open_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.build.provenance import open_artifacts
 
     text = PAPER_SPEC.read_text() + (
         '\n[scenario.lagged]\nt_final = 1.0\ndt = 0.001\nx0 = [0.4, 0.2, 0.2]\ndisturbance = ["0"]\ndelay = 2\n'

@@ -18,7 +18,7 @@ import pytest
 
 import badinputs as bi
 from conftest import PAPER_SPEC, needs_cc
-from smcgen.errors import SmcgenIOError
+from smcgen.core.errors import SmcgenIOError
 
 pytestmark = needs_cc
 
@@ -28,7 +28,7 @@ SHORT = PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 0.5")
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
     """A folder with spec.toml (the paper's, 0.5 s) and its artifacts in art/."""
-    from smcgen.pipeline import generate
+    from smcgen.build.pipeline import generate
 
     folder = tmp_path_factory.mktemp("robust")
     (folder / "spec.toml").write_text(SHORT)
@@ -131,7 +131,7 @@ def test_workers_are_capped_at_the_cores(short):
 
 def test_monte_carlo_runs_are_drawn_lazily(short):
     from smcgen.apps.sweep import iter_monte_carlo_runs, monte_carlo_runs
-    from smcgen.runtime import load_artifacts
+    from smcgen.runtime.loader import load_artifacts
 
     art = load_artifacts(short / "art")
     t0 = time.perf_counter()
@@ -208,7 +208,7 @@ def test_simulation_above_the_memory_limit_is_refused_before_it_runs(short, monk
 
 
 def test_memory_limit_default_and_bad_value(monkeypatch):
-    from smcgen.simulator import memory_limit
+    from smcgen.engines.simulator import memory_limit
 
     monkeypatch.delenv("SMCGEN_MAX_MEMORY", raising=False)
     limit, why = memory_limit()
@@ -216,15 +216,15 @@ def test_memory_limit_default_and_bad_value(monkeypatch):
     monkeypatch.setenv("SMCGEN_MAX_MEMORY", "2G")
     assert memory_limit()[0] == 2 << 30
     monkeypatch.setenv("SMCGEN_MAX_MEMORY", "lots")
-    from smcgen.errors import SmcgenIOError
+    from smcgen.core.errors import SmcgenIOError
 
     with pytest.raises(SmcgenIOError, match="SMCGEN_MAX_MEMORY"):  # the environment, not the spec: exit 4
         memory_limit()
 
 
 def test_trajectory_is_written_in_chunks(short, tmp_path, monkeypatch):
-    import smcgen.simulator as sim
-    from smcgen.runtime import load_artifacts
+    import smcgen.engines.simulator as sim
+    from smcgen.runtime.loader import load_artifacts
 
     res = sim.simulate(load_artifacts(short / "art"))
     sim.write_results(res, tmp_path / "a")
@@ -276,7 +276,7 @@ def test_cache_folder_that_is_a_file_is_exit_4(short, tmp_path, monkeypatch):
 
 
 def test_disk_full_is_exit_4_and_leaves_no_half_file(short, tmp_path, monkeypatch):
-    import smcgen._hashing as h
+    import smcgen.core._hashing as h
 
     real = os.fdopen
 
@@ -408,7 +408,7 @@ def test_no_numpy_warning_before_an_exit_3_message(tmp_path):
 
 
 def test_compiler_command_with_flags_is_a_compiler(monkeypatch):
-    from smcgen import cache
+    from smcgen.artifacts import cache
 
     monkeypatch.setenv("CC", f"{os.environ.get('CC', 'cc')} -O2")
     assert cache.compiler_identity() is not None and "-O2 (" in cache.compiler_identity()
@@ -435,7 +435,7 @@ def test_compile_timeout_is_exit_4_and_leaves_nothing(short, tmp_path, monkeypat
 
 
 def test_stale_build_temporaries_are_swept(tmp_path):
-    from smcgen.cache import _sweep_stale
+    from smcgen.artifacts.cache import _sweep_stale
 
     old, new = tmp_path / ".build-1-old.so", tmp_path / ".build-2-new.so"
     old.write_text("")

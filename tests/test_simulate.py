@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_SPEC, needs_cc
-from smcgen.simulator import band_limited_noise, simulate
+from smcgen.engines.simulator import band_limited_noise, simulate
 
 pytestmark = needs_cc
 

@@ -27,10 +27,10 @@ import sympy as sp
 
 import badinputs as bi
 from conftest import ROOT, needs_cc, run_once, run_split
-from smcgen.errors import SpecError
-from smcgen.expr import MAX_DEPTH, MAX_LENGTH, parse_expr
-from smcgen.simulator import simulate
-from smcgen.spec import parse_spec
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
+from smcgen.model.expr import MAX_DEPTH, MAX_LENGTH, parse_expr
+from smcgen.model.spec import parse_spec
 
 SPEC_IDS = [c.id for c in bi.SPEC_CASES]
 DESIGN_BROKEN = {  # a design-assumption failure that crashes instead of exiting 1: not in my files
@@ -440,7 +440,7 @@ def test_switch_fraction_decision(paper_artifacts) -> None:
     "bad", ["jac", "hess", "null", "a__b", "ab_", "k\n", "x\n", "_x", "1x", "x-1", "x" * 65, "é", "x y", ""]
 )
 def test_a_name_every_backend_refuses_is_refused(bad: str) -> None:
-    from smcgen import rules
+    from smcgen.core import rules
 
     with pytest.raises(SpecError, match=r"^plant\.states: expected a name"):
         rules.name(bad, "plant.states")
@@ -449,7 +449,7 @@ def test_a_name_every_backend_refuses_is_refused(bad: str) -> None:
 @pytest.mark.parametrize("good", ["x", "x1", "a_b", "a_b_c1", "X", "int", "double", "main", "x" * 64])
 def test_a_name_every_backend_accepts_is_accepted(good: str) -> None:
     """C keywords are fine: a name is never a whole C identifier (always a prefix or a suffix)."""
-    from smcgen import rules
+    from smcgen.core import rules
 
     assert rules.name(good, "plant.states") == good
     x = ca.SX.sym("x")
@@ -466,7 +466,7 @@ def test_states_and_parameters_named_like_c_keywords_parse() -> None:
 
 def test_the_runtime_rules_bound_times_before_they_overflow() -> None:
     """rules.scenario_values is the gate's too (--set scenario.dt=...): no OverflowError, exit 2."""
-    from smcgen import rules
+    from smcgen.core import rules
 
     base = {"t_final": 1.0, "dt": 0.001, "x0": [0.4, 0.2], "disturbance": ["0"]}
     for change, key in (
@@ -509,7 +509,7 @@ def test_expressions_that_hung_sympy_are_refused_promptly(text: str) -> None:
      ("sin((x + y)**3) + x", 4), ("(x + y)**(5/2)", 3), ("1/(x + y)**3", 4)],
 )  # fmt: skip
 def test_expanded_terms_bounds_sympy_expand(text: str, terms: int) -> None:
-    from smcgen.expr import expanded_terms
+    from smcgen.model.expr import expanded_terms
 
     e = parse_expr(text, {"x": X, "y": Y}, where="w")
     assert expanded_terms(e) == terms
@@ -517,7 +517,7 @@ def test_expanded_terms_bounds_sympy_expand(text: str, terms: int) -> None:
 
 
 def test_the_limits_leave_room_for_real_plants() -> None:
-    from smcgen.expr import MAX_EXPONENT, MAX_TERMS
+    from smcgen.model.expr import MAX_EXPONENT, MAX_TERMS
 
     names = {"x": X, "y": Y}
     assert parse_expr("(x + 1)**(MAX)".replace("MAX", str(MAX_TERMS - 1)), names, where="w") is not None

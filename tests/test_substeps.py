@@ -1,7 +1,7 @@
 """Plant sub-steps (CONTRACT.md 5.5): K RK4 steps of dt / K per controller sample, u held.
 
 K = 1 is bit for bit the artifacts' own step; the loop and fused engines agree bit for bit for
-every K (unrolled up to smcgen.steps.UNROLL, rolled beyond); the run matches the independent
+every K (unrolled up to smcgen.engines.steps.UNROLL, rolled beyond); the run matches the independent
 implementation on the paper plant and on coupled4 (n = 4, m = 2); export, sweeps and the gate.
 """
 
@@ -16,9 +16,9 @@ import pytest
 from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate
-from smcgen.steps import UNROLL
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
+from smcgen.engines.steps import UNROLL
 
 pytestmark = needs_cc
 
@@ -36,8 +36,8 @@ def test_k1_is_the_artifacts_step_bit_for_bit(paper_artifacts, tmp_path):
     k1 = simulate(paper_artifacts, "noise_abrupt", "adaptive", overrides={**SHORT, "scenario.plant_substeps": 1})
     same_bits(base, k1)
     # a spec that writes plant_substeps = 1 gives the same bits
-    from smcgen.pipeline import generate
-    from smcgen.runtime import load_artifacts
+    from smcgen.build.pipeline import generate
+    from smcgen.runtime.loader import load_artifacts
 
     text = PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 1.0")
     text = text.replace(
@@ -83,7 +83,7 @@ def test_matches_the_independent_implementation(paper_artifacts, coupled4, case,
 
 def test_disturbance_at_the_substep_times(paper_artifacts):
     """Row k holds w at (kK + j) h and (kK + j + 1/2) h, j < K, then (kK + K) h, h = dt / K."""
-    from smcgen.fused import disturbance_grid
+    from smcgen.engines.fused import disturbance_grid
 
     K, N, dt = 7, 50, 1e-3
     fn = paper_artifacts.scenario("abrupt")["function"]
@@ -141,8 +141,8 @@ BAD = [
 @pytest.mark.parametrize(("value", "message"), BAD, ids=[repr(b[0]) for b in BAD])
 def test_bad_plant_substeps(paper_artifacts, value, message):
     """One message, the same from a spec and from an override (exit 2 on the command line)."""
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(PAPER_SPEC)
     raw["scenario"]["nominal"]["plant_substeps"] = value

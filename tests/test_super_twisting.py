@@ -16,8 +16,8 @@ import pytest
 
 from conftest import needs_cc, shared_artifacts
 from smcgen.apps.export import export_controller
-from smcgen.simulator import simulate
-from smcgen.spec import load_spec
+from smcgen.engines.simulator import simulate
+from smcgen.model.spec import load_spec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from independent import simulate as independent
@@ -106,7 +106,7 @@ def test_it_drives_s_to_zero_and_u_is_continuous(st_artifacts) -> None:
 
 
 def test_a_table_the_spec_lacks_is_refused(st_artifacts) -> None:
-    from smcgen.errors import SpecError
+    from smcgen.core.errors import SpecError
 
     with pytest.raises(SpecError, match=r"no \[controller.reference\] table"):
         st_artifacts.resolve(overrides={"reference.G": [[1, 0], [0, 1]]})
@@ -121,7 +121,7 @@ def test_export_matches_python(st_artifacts, tmp_path) -> None:
 
 
 def test_the_spec_refuses_a_missing_table(tmp_path) -> None:
-    from smcgen.errors import SpecError
+    from smcgen.core.errors import SpecError
 
     text = SPEC.read_text().split("[controller.super_twisting]")[0] + SPEC.read_text().split("k2 = 8")[1]
     bad = tmp_path / "bad.toml"
@@ -136,7 +136,7 @@ def test_verify_checks_the_law_and_skips_the_proposed_proofs() -> None:
 
     import sympy as sp
 
-    from smcgen.design import derive
+    from smcgen.derivation.design import derive
     from smcgen.verify import run_checks, super_twisting_5_1
 
     d = derive(load_spec(SPEC))

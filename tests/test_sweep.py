@@ -12,8 +12,8 @@ import pytest
 
 from conftest import PAPER_SPEC, needs_cc
 from smcgen.apps.sweep import DEFAULT_METRICS, monte_carlo_runs, sweep
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
 
 pytestmark = needs_cc
 

@@ -21,8 +21,8 @@ import pytest
 from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER, SPECS
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate, write_results
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate, write_results
 
 pytestmark = needs_cc
 
@@ -156,8 +156,8 @@ def test_consistency_is_checked_at_every_sample_and_again_at_run_time(c4, tmp_pa
     with pytest.raises(SpecError) as gate_err:
         c4.resolve("adaptive", "param", {"plant.k2": 0.6})
     # the same message on the spec path (a spec written with k2 = 0.6)
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(C4_SPEC)
     raw["plant"]["parameters"]["k2"] = 0.6
@@ -226,8 +226,8 @@ BAD = [
 
 @pytest.mark.parametrize(("ref", "message"), BAD, ids=[str(b[0]) for b in BAD])
 def test_bad_references(ref, message, tmp_path):
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(PAPER_SPEC)
     raw["controller"].pop("x1_ref")
@@ -252,15 +252,15 @@ def test_bad_reference_on_the_command_line(tmp_path):
     assert not (tmp_path / "a").exists() and not (tmp_path / "o").exists()
     # a reference is an expression: compiled, not an override
     with pytest.raises(SpecError, match=r"scenario\.reference: not a scenario key that can be set"):
-        from smcgen.gate import apply_overrides
+        from smcgen.runtime.gate import apply_overrides
 
         apply_overrides({"controller": {}, "plant": {}, "scenario": {"s": {}}}, {"scenario.reference": ["0"]}, "s")
 
 
 @pytest.mark.parametrize("state", ["ref_x", "ucmd1"])
 def test_state_names_that_would_clash_with_the_new_columns(state):
-    from smcgen._toml import read_toml
-    from smcgen.spec import parse_spec
+    from smcgen.core._toml import read_toml
+    from smcgen.model.spec import parse_spec
 
     raw = read_toml(PAPER_SPEC)
     raw["plant"]["states"] = ["x", "y", state]
@@ -275,8 +275,8 @@ def test_state_names_that_would_clash_with_the_new_columns(state):
 
 def test_verify_defaults_x1_ref_as_the_runtime_does(c4):
     """Without x1_ref, (6)'s scale is the x1 part of x0 - x_r(0) in verify as in the gate (the same doubles)."""
-    from smcgen.design import derive
-    from smcgen.spec import load_spec
+    from smcgen.derivation.design import derive
+    from smcgen.model.spec import load_spec
     from smcgen.verify.base import numeric_values
 
     d = derive(load_spec(C4_SPEC))

@@ -96,7 +96,7 @@ RUNS = {
 
 
 def _artifacts(base: Path) -> dict[str, str]:
-    from smcgen.pipeline import generate
+    from smcgen.build.pipeline import generate
 
     out = {}
     for name, spec in {r[0]: r[1] for r in RUNS.values()}.items():
@@ -111,7 +111,7 @@ def _artifacts(base: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def arts(tmp_path_factory):
-    from smcgen.runtime import load_artifacts
+    from smcgen.runtime.loader import load_artifacts
 
     folders = run_once(tmp_path_factory, "true_plant_artifacts", _artifacts)
     return {k: load_artifacts(v) for k, v in folders.items()}
@@ -127,7 +127,7 @@ def _mine(key: str) -> dict:
 
 @pytest.mark.parametrize("key", list(RUNS))
 def test_true_plant_matches_independent(arts, key):
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     name, _, _, law, ov, _, _, _ = RUNS[key]
     res = simulate(arts[name], "nominal", law, overrides=ov, engine="loop")
@@ -151,7 +151,7 @@ def test_true_plant_matches_independent(arts, key):
 
 @pytest.mark.parametrize("key", ["paper_all", "paper_substeps", "coupled4_all", "dcmotor_L"])
 def test_engines_agree_bitwise(arts, key):
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     name, _, _, law, ov, _, _, _ = RUNS[key]
     a = simulate(arts[name], "nominal", law, overrides=ov, engine="loop")
@@ -166,7 +166,7 @@ def test_engines_agree_bitwise(arts, key):
 
 def test_without_the_keys_the_run_is_the_model(arts):
     """true_plant equal to the model, delay 0: the same bits as no key (and a plant.<name> moves both)."""
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     art = arts["plasma_torch"]
     base = simulate(art, "nominal", "adaptive", engine="fused")
@@ -180,7 +180,7 @@ def test_without_the_keys_the_run_is_the_model(arts):
 
 def test_delay_shifts_the_input(arts):
     """With delay D and a linear-in-u plant, the first D samples see u = 0: x_1 is the unforced RK4 step."""
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     art = arts["pendulum"]
     res = simulate(art, "nominal", "fixed", overrides={"scenario.delay": 3}, engine="loop")
@@ -205,8 +205,8 @@ def test_delay_shifts_the_input(arts):
     ],
 )
 def test_bad_values_refused(arts, overrides, message):
-    from smcgen.errors import SpecError
-    from smcgen.simulator import simulate
+    from smcgen.core.errors import SpecError
+    from smcgen.engines.simulator import simulate
 
     with pytest.raises(SpecError, match=message):
         simulate(arts["plasma_torch"], "nominal", "adaptive", overrides=overrides)
@@ -217,7 +217,7 @@ def test_bad_values_refused(arts, overrides, message):
 
 @pytest.mark.parametrize("key", ["paper_c", "pendulum_delay", "coupled4_all"])
 def test_verdict_matches_independent(arts, key):
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     name, _, _, law, ov, _, _, _ = RUNS[key]
     res = simulate(arts[name], "nominal", law, overrides=ov, engine="fused")
@@ -225,7 +225,7 @@ def test_verdict_matches_independent(arts, key):
     err = ref["x"] - ref["x_ref"]
     for window in (None, 0.5):
         for fraction in (0.05, 0.5):
-            from smcgen.metrics import verdict as theirs
+            from smcgen.core.metrics import verdict as theirs
 
             got = theirs(
                 res.t, res.error, res.final_error, res.status, res.dt, res.states, None, None, fraction, window
@@ -236,7 +236,7 @@ def test_verdict_matches_independent(arts, key):
 
 
 def test_verdict_cases():
-    from smcgen.metrics import verdict as v
+    from smcgen.core.metrics import verdict as v
 
     t = np.arange(100) * 0.1
     decay = np.exp(-t)[:, None] * np.array([[1.0, -0.5]])
@@ -310,7 +310,7 @@ def test_closed_loop_iosys_carries_the_true_plant(arts, key, law):
     import control as ct
 
     from smcgen.control import closed_loop_iosys
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     name, _, _, _, ov, _, delay, tau = RUNS[key]
     ov = {**ov, "scenario.t_final": 0.3}

@@ -26,15 +26,15 @@ import pytest
 
 import badinputs as bi
 from conftest import PAPER_SPEC, ROOT, needs_cc
-from smcgen._hashing import spec_hash
-from smcgen._toml import read_toml
-from smcgen.cache import trust_record
-from smcgen.errors import SmcgenWarning
-from smcgen.manifest import read_manifest
-from smcgen.pipeline import generate
-from smcgen.provenance import open_artifacts, provenance
-from smcgen.runtime import UntrustedArtifacts, load_artifacts, trust
-from smcgen.simulator import simulate
+from smcgen.artifacts.cache import trust_record
+from smcgen.artifacts.manifest import read_manifest
+from smcgen.build.pipeline import generate
+from smcgen.build.provenance import open_artifacts, provenance
+from smcgen.core._hashing import spec_hash
+from smcgen.core._toml import read_toml
+from smcgen.core.errors import SmcgenWarning
+from smcgen.engines.simulator import simulate
+from smcgen.runtime.loader import UntrustedArtifacts, load_artifacts, trust
 
 COMMITTED = ROOT / "generated" / "plasma_torch"
 CONSTRUCTOR = (
@@ -138,8 +138,8 @@ def test_a_fresh_clone_is_verified_once_then_trusted(clone) -> None:
     # the next use derives nothing: the runtime path imports no SymPy
     code = (
         "import sys\n"
-        "from smcgen.pipeline import resolve_artifacts\n"
-        "from smcgen.simulator import simulate\n"
+        "from smcgen.build.pipeline import resolve_artifacts\n"
+        "from smcgen.engines.simulator import simulate\n"
         f"art = resolve_artifacts({str(clone / 'spec.toml')!r}, {str(folder)!r})\n"
         "assert simulate(art, overrides={'scenario.t_final': 0.05}).ok\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('sympy', 'control', 'mpmath')]\n"
@@ -158,7 +158,7 @@ def test_generated_here_is_trusted_without_deriving_again(tmp_path, monkeypatch)
     assert trust_record(read_manifest(folder).digest)["how"] == "generated"
     code = (
         "import sys\n"
-        "from smcgen.pipeline import generate, resolve_artifacts\n"
+        "from smcgen.build.pipeline import generate, resolve_artifacts\n"
         f"generate({str(spec)!r}, {str(folder)!r}, quiet=True)\n"
         f"art = resolve_artifacts({str(spec)!r}, {str(folder)!r})\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('sympy', 'control', 'mpmath')]\n"
@@ -230,7 +230,7 @@ def test_the_default_scenario_is_the_same_everywhere(tmp_path, monkeypatch) -> N
     assert art.manifest.default_scenario == "zeta" and art.manifest.scenario_names == ["zeta", "alpha"]
     assert art.manifest.spec["scenario"].keys() == {"zeta": 0, "alpha": 0}.keys()
     assert list(art.manifest.spec["scenario"]) == ["zeta", "alpha"]  # the file's order, though the JSON sorts
-    from smcgen.spec import parse_spec
+    from smcgen.model.spec import parse_spec
 
     assert parse_spec(read_toml(tmp_path / "spec.toml")).scenario().name == "zeta"  # what verify takes
     swapped = read_toml(tmp_path / "spec.toml")
@@ -297,8 +297,8 @@ def test_a_non_symmetric_P_override_is_refused(tmp_path, monkeypatch) -> None:
 
 
 #: the derivation's modules (SymPy, python-control): the runtime imports none of them, not even lazily (issue 21)
-DERIVATION = ("sympy", "control", "mpmath", "smcgen.spec", "smcgen.design", "smcgen.regform", "smcgen.codegen",
-              "smcgen.verify", "smcgen.to_casadi", "smcgen.expr", "smcgen.lyapunov", "smcgen.provenance")  # fmt: skip
+DERIVATION = ("sympy", "control", "mpmath", "smcgen.model.spec", "smcgen.derivation.design", "smcgen.model.regform", "smcgen.emit.codegen",
+              "smcgen.verify", "smcgen.model.to_casadi", "smcgen.model.expr", "smcgen.core.lyapunov", "smcgen.build.provenance")  # fmt: skip
 
 
 def test_the_runtime_refuses_an_untrusted_folder_without_importing_the_derivation(clone, tmp_path) -> None:
@@ -306,7 +306,7 @@ def test_the_runtime_refuses_an_untrusted_folder_without_importing_the_derivatio
     folder = clone / "generated" / "plasma_torch"
     code = (
         "import sys\n"
-        "from smcgen.runtime import UntrustedArtifacts, load_artifacts\n"
+        "from smcgen.runtime.loader import UntrustedArtifacts, load_artifacts\n"
         "try:\n"
         f"    load_artifacts({str(folder)!r})\n"
         "except UntrustedArtifacts as exc:\n"
@@ -326,8 +326,8 @@ def test_the_runtime_refuses_an_untrusted_folder_without_importing_the_derivatio
     assert provenance(folder)[0]  # the build layer verifies it ...
     code = (  # ... and then the runtime loads and simulates it, still without the derivation
         "import sys\n"
-        "from smcgen.runtime import load_artifacts\n"
-        "from smcgen.simulator import simulate\n"
+        "from smcgen.runtime.loader import load_artifacts\n"
+        "from smcgen.engines.simulator import simulate\n"
         f"assert simulate(load_artifacts({str(folder)!r}), overrides={{'scenario.t_final': 0.05}}).ok\n"
         f"bad = [m for m in sys.modules if m.startswith({DERIVATION!r})]\n"
         "assert not bad, bad\n"

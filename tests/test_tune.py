@@ -35,8 +35,8 @@ from smcgen.apps.tune import (
     tuned_spec_text,
 )
 from smcgen.cli import main
-from smcgen.errors import SpecError
-from smcgen.simulator import simulate
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import simulate
 
 pytestmark = needs_cc
 
@@ -69,7 +69,7 @@ def smooth_ad(smooth_problem):
 
 @pytest.fixture(scope="module")
 def di_artifacts():
-    from smcgen.pipeline import resolve_artifacts
+    from smcgen.build.pipeline import resolve_artifacts
 
     return resolve_artifacts(DI_SPEC, None, write=False)
 

@@ -11,9 +11,9 @@ import sys
 import pytest
 
 from conftest import ROOT, needs_cc
-from smcgen.errors import SpecError
-from smcgen.rules import plant_units
-from smcgen.spec import parse_spec
+from smcgen.core.errors import SpecError
+from smcgen.core.rules import plant_units
+from smcgen.model.spec import parse_spec
 
 MOTOR = ROOT / "tests" / "specs" / "motor_pendulum.toml"
 UNITS = 'units = { theta = "rad", omega = "rad/s", alpha = "rad/s^2", V = "V", J = "kg m^2" }'
@@ -94,8 +94,8 @@ def test_units_reach_summary_printout_plots_and_analyze(tmp_path):
 def test_units_leave_the_generated_code_alone():
     """The key is no part of the design: the generated functions of a spec with units are those of the spec
     without (only the spec's own text, and so its hash, differ)."""
-    from smcgen.codegen import build_functions
-    from smcgen.design import derive
+    from smcgen.derivation.design import derive
+    from smcgen.emit.codegen import build_functions
 
     a, b = build_functions(derive(_parse(_motor()))), build_functions(derive(_parse(_motor(None))))
     assert sorted(a) == sorted(b)

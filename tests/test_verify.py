@@ -19,9 +19,9 @@ import sympy as sp
 from conftest import PAPER_SPEC, ROOT
 from smcgen import verify
 from smcgen.cli import main
-from smcgen.design import derive
-from smcgen.errors import VerificationError
-from smcgen.spec import load_spec, parse_spec
+from smcgen.core.errors import VerificationError
+from smcgen.derivation.design import derive
+from smcgen.model.spec import load_spec, parse_spec
 
 SPECS = ROOT / "tests" / "specs"
 PRINTED_P = SPECS / "paper_printed_P.toml"
@@ -62,7 +62,7 @@ def with_values(d, **named):
 
 
 def raw_paper() -> dict:
-    from smcgen._toml import read_toml
+    from smcgen.core._toml import read_toml
 
     return read_toml(PAPER_SPEC)
 
@@ -168,7 +168,7 @@ def test_invalid_spec_exit_2(tmp_path, capsys):
 
 
 def test_generate_refuses_failed_assumption_and_force_marks_manifest(tmp_path):
-    from smcgen.pipeline import generate
+    from smcgen.build.pipeline import generate
 
     spec = load_spec(PRINTED_P)
     out = tmp_path / "refused"
@@ -179,7 +179,7 @@ def test_generate_refuses_failed_assumption_and_force_marks_manifest(tmp_path):
     manifest = json.loads((forced / "manifest.json").read_text())
     assert manifest["forced"] is True
     assert {c["name"] for c in manifest["checks"] if not c["passed"] and c["assumption"]} >= {"p_solves_3"}
-    from smcgen.cache import cached_generation
+    from smcgen.artifacts.cache import cached_generation
 
     assert cached_generation(spec.hash) is None  # a refused or forced generation is never kept: derived every time
 
@@ -472,7 +472,7 @@ def test_adaptive_law_built_from_the_fixed_law_fails(paper_design):
 
 
 def _flipped_switching(monkeypatch):
-    import smcgen.design
+    import smcgen.derivation.design
     import smcgen.laws.symbolic
 
     original = smcgen.laws.symbolic.switching_function
@@ -481,7 +481,7 @@ def _flipped_switching(monkeypatch):
         return -original(z, kind, delta)
 
     monkeypatch.setattr(smcgen.laws.symbolic, "switching_function", flipped)
-    monkeypatch.setattr(smcgen.design, "switching_function", flipped)
+    monkeypatch.setattr(smcgen.derivation.design, "switching_function", flipped)
 
 
 @pytest.mark.parametrize("switching", ["sign", "tanh"])
@@ -538,12 +538,12 @@ def test_phi_with_unsquared_norm_fails(paper_design):
 
 
 def test_guard_mapping_inverted_fails(paper_design, monkeypatch):
-    import smcgen.design
+    import smcgen.derivation.design
 
     sat = paper_design.values[paper_design.sym["saturate"]]
     c = verify.switch_rule_22(with_values(paper_design, saturate=1 - sat))
     assert not c.passed and "guard" in c.detail
-    monkeypatch.setattr(smcgen.design, "GUARD_CODES", {"readapt": 1, "saturate": 0})
+    monkeypatch.setattr(smcgen.derivation.design, "GUARD_CODES", {"readapt": 1, "saturate": 0})
     c = verify.switch_rule_22(derive(load_spec(PAPER_SPEC)))
     assert not c.passed and "runtime's code" in c.detail and "points differ" in c.detail
 

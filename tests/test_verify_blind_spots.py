@@ -11,7 +11,7 @@ import pytest
 import sympy as sp
 
 from conftest import ROOT, needs_cc
-from smcgen import to_casadi
+from smcgen.model import to_casadi
 
 
 def _failed(checks, prefix: str = "code.") -> list[str]:
@@ -45,8 +45,9 @@ def test_noop_generate_compares_the_code_digest(tmp_path, monkeypatch) -> None:
     import json
 
     from conftest import PAPER_SPEC
-    from smcgen import cache, pipeline
-    from smcgen.manifest import read_manifest
+    from smcgen.artifacts import cache
+    from smcgen.artifacts.manifest import read_manifest
+    from smcgen.build import pipeline
 
     out = tmp_path / "art"
     pipeline.generate(PAPER_SPEC, out, quiet=True)
@@ -70,7 +71,7 @@ def _wrong_constant(produced: dict, manifest):
     resealed with the new file hash: C that disagrees with the functions in memory and the manifest."""
     import hashlib
 
-    from smcgen.manifest import Manifest
+    from smcgen.artifacts.manifest import Manifest
 
     (c_name,) = [f for f in produced if f.endswith(".c")]
     text = produced[c_name].decode()
@@ -84,7 +85,7 @@ def _wrong_constant(produced: dict, manifest):
 
 @needs_cc
 def test_emitted_checks_see_a_wrong_constant_in_the_c(paper_design) -> None:
-    from smcgen.codegen import render_artifacts
+    from smcgen.emit.codegen import render_artifacts
     from smcgen.verify.artifacts import emitted_checks
 
     produced, manifest = render_artifacts(paper_design, checks=[], forced=False)
@@ -98,9 +99,10 @@ def test_emitted_checks_see_a_wrong_constant_in_the_c(paper_design) -> None:
 @needs_cc
 def test_generate_refuses_c_that_fails_its_checks(paper_spec, tmp_path, monkeypatch) -> None:
     """The bug passed ``generate`` (only ``verify --artifacts`` saw it): now nothing is written."""
-    from smcgen import cache, codegen
-    from smcgen.errors import VerificationError
-    from smcgen.pipeline import generate
+    from smcgen.artifacts import cache
+    from smcgen.build.pipeline import generate
+    from smcgen.core.errors import VerificationError
+    from smcgen.emit import codegen
 
     render = codegen.render_artifacts
     monkeypatch.setattr(codegen, "render_artifacts", lambda *a, **k: _wrong_constant(*render(*a, **k)))
@@ -118,8 +120,8 @@ VARIANT = ROOT / "tests" / "specs" / "plasma_verify.toml"
 @pytest.fixture(scope="module")
 def variant_design():
     """tests/specs/plasma_verify.toml: the paper's spec with sub-steps, limits that clip, freeze and tracking."""
-    from smcgen.design import derive
-    from smcgen.spec import load_spec
+    from smcgen.derivation.design import derive
+    from smcgen.model.spec import load_spec
 
     return derive(load_spec(VARIANT))
 
@@ -149,7 +151,7 @@ def test_freeze_reference_is_the_contracts(variant_design, monkeypatch) -> None:
 
 def test_substep_bug_is_seen(paper_design, variant_design, monkeypatch) -> None:
     """Sub-steps of length dt instead of dt / K: invisible with K = 1 (the paper spec), seen with K = 2."""
-    from smcgen import steps
+    from smcgen.engines import steps
     from smcgen.verify.artifacts import code_checks
 
     rk4 = steps._rk4
@@ -169,8 +171,9 @@ def test_tracking_identity_sees_a_flipped_feed_forward(variant_design, monkeypat
     tracking_error_coordinates_5_2 compares them with the regulation law of e and fails."""
     import dataclasses
 
-    from smcgen import design
-    from smcgen.spec import load_spec
+    from smcgen.derive import design
+
+    from smcgen.model.spec import load_spec
     from smcgen.verify.tracking import tracking_error_coordinates_5_2
 
     assert tracking_error_coordinates_5_2(variant_design).status == "pass"
@@ -194,7 +197,7 @@ def test_override_path_sees_a_gate_that_keeps_the_specs_p(paper_design, monkeypa
 
     import numpy as np
 
-    from smcgen.gate import resolver as gate
+    from smcgen.runtime.gate import resolver as gate
     from smcgen.verify.override import gate_override_3
 
     assert gate_override_3(paper_design).status == "pass"

@@ -24,8 +24,8 @@ from typing import Any
 # workers (a 2-core sweep ran some 13 % more runs per second with it; docs/benchmarks.md).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from ._hashing import json_safe
-from .errors import SmcgenError
+from .core._hashing import json_safe
+from .core.errors import SmcgenError
 
 BUG_EXIT = 70
 
@@ -439,7 +439,7 @@ def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
 
 def _writable(*outs: str | Path | None, cache: bool = True) -> None:
     """Before any work: each output folder can be written, and the cache (exit 2 or 4, the path named)."""
-    from .files import check_cache_dir, check_output_dir
+    from .artifacts.files import check_cache_dir, check_output_dir
 
     for out in outs:
         if out is not None:
@@ -451,13 +451,13 @@ def _writable(*outs: str | Path | None, cache: bool = True) -> None:
 def _own_artifact_folder(spec_path: str, folder: str | Path | None, what: str) -> None:
     """Refuse, before any work, to replace an artifact folder of another plant (or of other files, or a link).
 
-    The same rule as the writer's (:func:`smcgen.writer.owner_problem`), which every path that writes
+    The same rule as the writer's (:func:`smcgen.artifacts.writer.owner_problem`), which every path that writes
     artifacts applies again; here it names the option and comes before the derivation.
     """
     if folder is None:
         return
-    from ._toml import read_toml
-    from .writer import owner_problem
+    from .artifacts.writer import owner_problem
+    from .core._toml import read_toml
 
     try:
         name = read_toml(spec_path).get("name")
@@ -471,11 +471,11 @@ def _own_artifact_folder(spec_path: str, folder: str | Path | None, what: str) -
 
 
 def _cmd_generate(a: argparse.Namespace) -> int:
-    from .pipeline import generate
+    from .build.pipeline import generate
 
     _writable(a.out)
     _own_artifact_folder(a.spec, a.out, "-o")
-    from .pipeline import claim_folder, record_source
+    from .build.pipeline import claim_folder, record_source
 
     _, h = claim_folder(a.spec, a.out)
     folder = generate(a.spec, a.out, force=a.force)
@@ -486,10 +486,10 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
 
 def _cmd_verify(a: argparse.Namespace) -> int:
-    from .design import derive
-    from .progress import task
-    from .provenance import verify_all
-    from .spec import load_spec
+    from .build.provenance import verify_all
+    from .core.progress import task
+    from .derivation.design import derive
+    from .model.spec import load_spec
     from .verify import format_table
 
     spec = load_spec(a.spec)
@@ -514,15 +514,15 @@ def _checked_overrides(spec_path: str, items: list[str], scenario: str | None) -
 
     The overrides are applied to the spec's content and the result parsed as a spec, so a
     value gets exactly the message a spec with it would (exit 2); the runtime gate then checks
-    the numbers again and re-runs the design checks (:mod:`smcgen.gate`).
+    the numbers again and re-runs the design checks (:mod:`smcgen.runtime.gate`).
     """
-    from .gate import apply_overrides, parse_set
+    from .runtime.gate import apply_overrides, parse_set
 
     overrides = parse_set(items)
     if not overrides:
         return overrides
-    from ._toml import read_toml
-    from .spec import parse_spec
+    from .core._toml import read_toml
+    from .model.spec import parse_spec
 
     raw = read_toml(spec_path)
     spec = parse_spec(raw, source=str(spec_path))
@@ -531,8 +531,8 @@ def _checked_overrides(spec_path: str, items: list[str], scenario: str | None) -
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
-    from .pipeline import ensure_artifacts
-    from .simulator import simulate, write_results
+    from .build.pipeline import ensure_artifacts
+    from .engines.simulator import simulate, write_results
 
     if a.repeat < 1:
         raise _usage("--repeat: expected a positive integer")
@@ -557,7 +557,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         force=a.force,
     )
     out = Path(a.out) if a.out else Path("results") / art.name / res.scenario
-    from .rules import plant_units
+    from .core.rules import plant_units
 
     units = plant_units(art.manifest["spec"]["plant"]) or {}  # [plant] units: summary.json and the printout
     extra: dict[str, Any] = {"spec": str(a.spec), "artifacts": str(art.folder)}
@@ -618,7 +618,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
 def _cmd_analyze(a: argparse.Namespace) -> int:
     from .apps.analyze import analyze
-    from .pipeline import resolve_artifacts
+    from .build.pipeline import resolve_artifacts
 
     _writable(a.out)
     overrides = _checked_overrides(a.spec, a.set, a.scenario)
@@ -691,7 +691,7 @@ class _StderrHandler(logging.Handler):
 
 
 def _add_progress(p: argparse.ArgumentParser) -> None:
-    """``--progress`` / ``--no-progress`` of the commands that may derive and compile (smcgen.progress)."""
+    """``--progress`` / ``--no-progress`` of the commands that may derive and compile (smcgen.core.progress)."""
     grp = p.add_mutually_exclusive_group()
     grp.add_argument(
         "--progress",
@@ -711,8 +711,8 @@ def _add_progress(p: argparse.ArgumentParser) -> None:
 
 
 def _configure_progress(args: argparse.Namespace) -> None:
-    """Progress bars on stderr (smcgen.progress): as asked, else where stderr is a terminal; never on stdout."""
-    from . import progress
+    """Progress bars on stderr (smcgen.core.progress): as asked, else where stderr is a terminal; never on stdout."""
+    from .core import progress
 
     want = getattr(args, "progress", None)
     if getattr(args, "no_progress", False):  # sweep and tune: their own bars, and no progress where asked

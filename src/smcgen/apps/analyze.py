@@ -1,6 +1,6 @@
 """``smcgen analyze``: what a control engineer looks at first (issue 22, item 5).
 
-For one law and scenario, with the numbers of the gate (:meth:`smcgen.runtime.Artifacts.resolve`):
+For one law and scenario, with the numbers of the gate (:meth:`smcgen.runtime.loader.Artifacts.resolve`):
 
 1. **The sliding-mode poles**: on s = 0 the x1 dynamics are x1' = (A11 - A12 F) x1 ((1) with
    x2 = -F x1, the design of (3)); their eigenvalues, time constants and damping.
@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SmcgenWarning
-from smcgen.files import atomic_write, json_safe
-from smcgen.runtime import Artifacts
+from smcgen.artifacts.files import atomic_write, json_safe
+from smcgen.core.errors import SmcgenWarning
+from smcgen.runtime.loader import Artifacts
 
 __all__ = ["MARGINAL", "analyze"]
 
@@ -66,8 +66,8 @@ def analyze(
     """The analysis of the module docstring, written into ``out_dir``; the report as a dict."""
     import control as ct
 
-    from smcgen.control import closed_loop_iosys
-    from smcgen.rules import plant_units
+    from smcgen.core.rules import plant_units
+    from smcgen.interop.python_control import closed_loop_iosys
 
     rv = art.resolve(law, scenario, overrides)
     sc = rv.scenario

@@ -39,10 +39,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from smcgen.errors import CodegenError, SpecError
-from smcgen.files import atomic_write, file_sha256
-from smcgen.runtime import Artifacts
-from smcgen.steps import controller_function, initial_state, limit_vector, log_fields, structure_of
+from smcgen.artifacts.files import atomic_write, file_sha256
+from smcgen.core.errors import CodegenError, SpecError
+from smcgen.engines.steps import controller_function, initial_state, limit_vector, log_fields, structure_of
+from smcgen.runtime.loader import Artifacts
 
 __all__ = ["STRICT_FLAGS", "SUPPRESSIONS", "export_controller"]
 
@@ -147,7 +147,7 @@ def _api_header(
         "",
         "/* F and P are one design: P solves (3), (A11 - A12 F)^T P + P (A11 - A12 F) = -Q.  Never",
         " * write F (or P) alone into p: export again with the new numbers, which re-solves P,",
-        " *     smcgen export SPEC --set 'F=[[...]]' -o DIR     (or smcgen.gate.resolve in Python),",
+        " *     smcgen export SPEC --set 'F=[[...]]' -o DIR     (or smcgen.runtime.gate.resolve in Python),",
         f" * and copy the new {P}_p0.  The other entries of p may be set freely within the spec's rules. */",
     ]
     lines += [
@@ -449,7 +449,7 @@ def export_controller(
 ) -> Path:
     """Write the standalone C controller of ``law`` into ``out_dir``; see the module docstring.
 
-    The numbers are the spec's, with ``overrides`` applied through :mod:`smcgen.gate` (the
+    The numbers are the spec's, with ``overrides`` applied through :mod:`smcgen.runtime.gate` (the
     spec's rules and design checks; P re-solved from (3)).  ``precision``, ``target``, ``fmu``
     and ``x1_ref`` as ``smcgen export --precision/--target/--fmu/--x1-ref`` (docs/export.md).
     Everything is built and checked in a temporary folder first; nothing is written into
@@ -615,8 +615,8 @@ def export_controller(
 
 def run_cli(a: Any) -> int:
     """``smcgen export SPEC [--precision] [--target] [--fmu] [--x1-ref] -o DIR``."""
-    from smcgen.gate import parse_set
-    from smcgen.pipeline import resolve_artifacts
+    from smcgen.build.pipeline import resolve_artifacts
+    from smcgen.runtime.gate import parse_set
 
     overrides = parse_set(getattr(a, "set", None) or [])
     art = resolve_artifacts(a.spec, a.artifacts)

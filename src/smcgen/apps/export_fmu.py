@@ -55,7 +55,7 @@ from xml.sax.saxutils import quoteattr
 import casadi as ca
 import numpy as np
 
-from smcgen.errors import SpecError
+from smcgen.core.errors import SpecError
 
 from .export_targets import checked, compiler_argv, run_bounded, template
 
@@ -454,8 +454,8 @@ def build_fmus(
     work: Path,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """The controller FMU and, without a reference, the closed-loop FMU; (files, record)."""
+    from smcgen.engines.steps import build_step, log_fields
     from smcgen.laws import log_fields as base_log
-    from smcgen.steps import build_step, log_fields
 
     man = art.manifest
     n, m = art.n, art.m
@@ -569,7 +569,7 @@ def build_fmus(
         cg.add(rfn)
     cg.generate(str(work) + "/")
     loop_c = (work / "loop_casadi.c").read_bytes()
-    from smcgen.simulator import band_limited_noise
+    from smcgen.engines.simulator import band_limited_noise
 
     if sc.noise is None:
         noise = "static double smcgen_noise(long k, int i) { (void)k; (void)i; return 0.0; }\n"
@@ -686,6 +686,6 @@ def _plant_variables(
 
 def files_xc0(rv: Any, st: Any, m: int) -> np.ndarray:
     """The step's initial controller state (with limits: ubar_{-1} = 0 after the law's)."""
-    from smcgen.steps import initial_state
+    from smcgen.engines.steps import initial_state
 
     return initial_state(st, rv.xc0, m)

@@ -12,14 +12,14 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SmcgenIOError, SmcgenWarning
+from smcgen.core.errors import SmcgenIOError, SmcgenWarning
 
 __all__ = ["derived_outputs", "replay"]
 
 
 def replay(art: Any, rv: Any, latch: tuple[int, int] | None) -> Any:
     """``simulate``'s run of the exported numbers (with a latched x1_ref: the value the controller latches)."""
-    from smcgen.simulator import simulate
+    from smcgen.engines.simulator import simulate
 
     from .export_targets import measurement_noise
 
@@ -52,7 +52,7 @@ def derived_outputs(
     out_dir: Path | None = None,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """(files to add to the export, entries to add to export.json)."""
-    from smcgen.fused import disturbance_grid
+    from smcgen.engines.fused import disturbance_grid
 
     from .export_targets import (
         SELFTEST_SAMPLES,

@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.errors import SmcgenIOError
+from smcgen.core.errors import SmcgenIOError
 
 __all__ = [
     "ARM_FLAGS",
@@ -127,7 +127,7 @@ def run_bounded(cmd: list[str], cwd: Path, what: str, timeout: float = TIMEOUT) 
 
 def compiler_argv() -> list[str]:
     """The host C compiler as an argument list (``$CC`` or ``cc``, split as a shell would)."""
-    from smcgen.cache import compiler_command
+    from smcgen.artifacts.cache import compiler_command
 
     try:
         return shlex.split(compiler_command()) or ["cc"]
@@ -137,7 +137,7 @@ def compiler_argv() -> list[str]:
 
 def measurement_noise(n: int, sc: Any) -> np.ndarray:
     """n_k, k < N, of a resolved scenario (CONTRACT.md section 3); zeros without a noise table."""
-    from smcgen.simulator import band_limited_noise
+    from smcgen.engines.simulator import band_limited_noise
 
     N, dt = int(sc.steps), float(sc.dt)
     if sc.noise is None:
@@ -557,12 +557,12 @@ def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
     """``<name>_plant_K<K>(x, u, w[(2K+1) m], p, dt) -> x_next``: section 3's step 4 (5.5 with K sub-steps).
 
     With ``actuator`` (CONTRACT.md 5.8) ``<name>_plant_K<K>_act(xa[n + m], v, w, p, dt, tau[m]) -> xa_next``:
-    the state is [x; a] and d/dt [x; a] = [rhs(x, a, w, p); (v - a) / tau], v held, as :mod:`smcgen.steps`
+    the state is [x; a] and d/dt [x; a] = [rhs(x, a, w, p); (v - a) / tau], v held, as :mod:`smcgen.engines.steps`
     writes it.
     """
     import casadi as ca
 
-    from smcgen.steps import rk4, rk4_actuated
+    from smcgen.engines.steps import rk4, rk4_actuated
 
     n, m = man.n, man.m
     rhs = man.deserialize(f"{man.name}_rhs")
@@ -581,7 +581,7 @@ def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
         w0, wh, w1 = (w[(2 * j + c) * m : (2 * j + c + 1) * m] for c in range(3))
         if actuator:
             xk = rk4_actuated(rhs, xk, u, w0, wh, w1, p, h, tau, n)
-        else:  # section 3, step 4, as smcgen.steps writes it
+        else:  # section 3, step 4, as smcgen.engines.steps writes it
             xk = rk4(rhs, xk, u, w0, wh, w1, p, h)
     if actuator:
         return ca.Function(f"{man.name}_plant_K{K}_act", [x, u, w, p, dt, tau], [xk],
@@ -608,7 +608,7 @@ def host_closed_loop(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The exported controller (as written, its precision) in closed loop with the plant in double, on the host.
 
-    ``W``: the disturbance at the stage times (N, (2K+1) m) as :mod:`smcgen.fused` computes it; ``NZ``
+    ``W``: the disturbance at the stage times (N, (2K+1) m) as :mod:`smcgen.engines.fused` computes it; ``NZ``
     the noise (N, n).  The plant that is not the model (CONTRACT.md 5.8): ``p_true`` the simulated plant's
     parameter vector (default ``p``: the model), ``delay`` whole samples of the applied input, ``actuator_tau``
     the first-order actuator's time constants (m values; None: no actuator), in the order of 5.8 (the controller's

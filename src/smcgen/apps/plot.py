@@ -57,8 +57,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from smcgen.errors import SmcgenIOError, SpecError
-from smcgen.files import atomic_write
+from smcgen.artifacts.files import atomic_write
+from smcgen.core.errors import SmcgenIOError, SpecError
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -194,7 +194,7 @@ def _float(text: str) -> float:
 
 
 def _read_text(path: Path) -> str:
-    from smcgen.files import MAX_INPUT_BYTES, InputRefused, read_bytes
+    from smcgen.artifacts.files import MAX_INPUT_BYTES, InputRefused, read_bytes
 
     try:
         return read_bytes(path, MAX_INPUT_BYTES).decode("utf-8")
@@ -208,7 +208,7 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
         log.debug("%s: no such file; figures without its times and status", path)
         return {}
-    from smcgen.files import parse_json
+    from smcgen.artifacts.files import parse_json
 
     data = parse_json(_read_text(path), f"{path} (expected the summary.json of a result)", SpecError)
     if not isinstance(data, dict):
@@ -1085,8 +1085,8 @@ def plot_result(result_dir: str | os.PathLike[str], out_dir: str | os.PathLike[s
     ``states.png``, ``sliding.png``, ``gain.png``, ``inputs.png`` (see the module docstring; a figure
     whose columns are absent is left out). Traces are decimated to the min/max of each pixel column
     (:func:`envelope_indices`): 10**6 rows plot in a few seconds, mostly spent reading the CSV.
-    Raises :class:`~smcgen.errors.SpecError` if the folder holds no readable trajectory.csv,
-    :class:`~smcgen.errors.SmcgenIOError` if ``out_dir`` cannot be written.
+    Raises :class:`~smcgen.core.errors.SpecError` if the folder holds no readable trajectory.csv,
+    :class:`~smcgen.core.errors.SmcgenIOError` if ``out_dir`` cannot be written.
     """
     folder = Path(result_dir)
     if not (folder / "trajectory.csv").is_file():
@@ -1115,8 +1115,8 @@ def plot_sweep(sweep_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str
 def plot(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> list[Path]:
     """Figures of a folder by what it holds: trajectory.csv -> :func:`plot_result`, runs.csv -> :func:`plot_sweep`.
 
-    A folder with both gets both (the file names differ). Raises :class:`~smcgen.errors.SpecError`
-    for a folder with neither (or a path that is not a folder), :class:`~smcgen.errors.SmcgenIOError`
+    A folder with both gets both (the file names differ). Raises :class:`~smcgen.core.errors.SpecError`
+    for a folder with neither (or a path that is not a folder), :class:`~smcgen.core.errors.SmcgenIOError`
     for an output folder that cannot be written.
     """
     folder = Path(path)

@@ -52,10 +52,10 @@ from typing import Any
 import numpy as np
 
 from smcgen import open_artifacts
-from smcgen.errors import SmcgenError, SmcgenIOError, SmcgenWarning, SpecError, VerificationError
-from smcgen.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
-from smcgen.runtime import Artifacts
-from smcgen.simulator import ENGINES, SimulationResult, simulate
+from smcgen.artifacts.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
+from smcgen.core.errors import SmcgenError, SmcgenIOError, SmcgenWarning, SpecError, VerificationError
+from smcgen.engines.simulator import ENGINES, SimulationResult, simulate
+from smcgen.runtime.loader import Artifacts
 
 __all__ = [
     "DEFAULT_METRICS",
@@ -213,7 +213,7 @@ class _KeyCheck:
         self.seen: set[tuple[Any, ...]] = set()
 
     def __call__(self, i: int, run: dict[str, Any]) -> dict[str, Any]:
-        from smcgen.gate import apply_overrides
+        from smcgen.runtime.gate import apply_overrides
 
         _check_run(i, run)
         keys = (run.get("scenario", self.scenario), run.get("law", self.law), tuple(sorted(run.get("overrides") or {})))
@@ -329,7 +329,7 @@ def sweep(
     runs : iterable of dict
         See the module docstring; read lazily (a generator of a million runs is fine).
     scenario, law, engine
-        Defaults of every run, as in :func:`smcgen.simulator.simulate` (engine: "fused").
+        Defaults of every run, as in :func:`smcgen.engines.simulator.simulate` (engine: "fused").
     executor : concurrent.futures.Executor or distributed.Client, optional
         Where the batches run.  Default: :func:`local_executor` with ``workers``
         processes (default and cap: the usable cores, :func:`max_workers`; more is
@@ -338,7 +338,7 @@ def sweep(
         What is kept of each run: summary keys (default :data:`DEFAULT_METRICS`), or
         ``metrics(result) -> dict`` (picklable, for process executors).
     keep_results : bool
-        Also return each run's :class:`~smcgen.simulator.SimulationResult` (key "result").
+        Also return each run's :class:`~smcgen.engines.simulator.SimulationResult` (key "result").
     batch_size : int, optional
         Runs per task (default: a few per worker, at most 64).
     progress : bool
@@ -349,7 +349,7 @@ def sweep(
     list of dict
         ``{"run": i, **metrics}`` per run, ``status`` "ok", what failed (a
         failed run is a result, not an error), or ``"refused: ..."`` where the run's values
-        break a rule of the spec or a design check (:mod:`smcgen.gate`; nothing ran).
+        break a rule of the spec or a design check (:mod:`smcgen.runtime.gate`; nothing ran).
         :func:`iter_sweep` yields the same rows one by one (memory independent of the runs).
 
     Raises
@@ -417,7 +417,7 @@ def iter_sweep(
     if batch_size is None:
         batch_size = max(1, min(64, math.ceil((total or 64 * n_workers) / (4 * n_workers))))
     # compile the helpers once here, so that workers find them in the cache instead of racing to build them
-    if art.backend == "compiled" and engine == "fused":  # one run builds the native horizon (smcgen.native)
+    if art.backend == "compiled" and engine == "fused":  # one run builds the native horizon (smcgen.engines.native)
         with contextlib.suppress(SmcgenError), np.errstate(all="ignore"):
             simulate(art, scenario, law, engine="fused", force=True)
     check = _KeyCheck(art, scenario, law)
@@ -849,7 +849,7 @@ def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
 
 
 def _read_runs(path: str) -> list[dict[str, Any]]:
-    from smcgen.files import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
+    from smcgen.artifacts.files import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
 
     try:
         data = parse_json(read_bytes(path, MAX_INPUT_BYTES), f"--runs: {path}", SpecError)
@@ -897,7 +897,7 @@ def run_cli(a: Any) -> int:
     if a.out:
         check_output_dir(a.out)
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done
-    from smcgen.pipeline import resolve_artifacts
+    from smcgen.build.pipeline import resolve_artifacts
 
     art = resolve_artifacts(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)
@@ -937,7 +937,7 @@ def run_cli(a: Any) -> int:
     else:
         runs, columns, total = runs_in, _columns(runs_in, DEFAULT_METRICS, states, names), len(runs_in)
     law = a.law or art.manifest["law"]
-    from smcgen.rules import plant_units
+    from smcgen.core.rules import plant_units
 
     units = plant_units(art.manifest["spec"]["plant"])
     out = Path(a.out) if a.out else Path("results") / art.name / f"sweep_{scen['name']}"

@@ -16,7 +16,7 @@ imports SymPy when it is called (:mod:`smcgen.laws.base`).  To add a law: a modu
 
 from __future__ import annotations
 
-from ..errors import SpecError
+from ..core.errors import SpecError
 from .adaptive import Adaptive
 from .adaptive_super_twisting import AdaptiveSuperTwisting
 from .barrier import Barrier

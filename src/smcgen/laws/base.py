@@ -4,11 +4,11 @@ A law is one object (one module under :mod:`smcgen.laws`) with two faces:
 
 * **runtime** (NumPy only, recorded in the manifest): its name, which generated functions run
   it, the layout and initial value of its controller state, the spec table it needs and the
-  parameters of ``p`` it reads.  :mod:`smcgen.runtime`, :mod:`smcgen.simulator`,
-  :mod:`smcgen.gate` and :mod:`smcgen.apps.export` use only this face.
+  parameters of ``p`` it reads.  :mod:`smcgen.runtime.loader`, :mod:`smcgen.engines.simulator`,
+  :mod:`smcgen.runtime.gate` and :mod:`smcgen.apps.export` use only this face.
 * **symbolic** (:meth:`Law.expressions`): u, s, sigma, vhat, the guard and switch flags and
   the controller-state update as SymPy expressions, built on the shared design context
-  (:class:`smcgen.design.DesignContext`).  SymPy is imported inside that method only, so
+  (:class:`smcgen.derivation.design.DesignContext`).  SymPy is imported inside that method only, so
   importing a law never imports SymPy (the runtime stays SymPy-free).
 
 Adding a law is one new module with a subclass of :class:`Law` and one line in
@@ -19,8 +19,8 @@ What a law declares (``tests/test_law_registry.py`` fails for a law that lacks o
 
 * its **parameters** (:attr:`Law.params`: key, rule, default, role, description) and the
   ``[controller.<table>]`` they live in (:attr:`Law.table`), or the top-level ``[controller]`` keys
-  it requires (:attr:`Law.requires`); :mod:`smcgen.rules` validates a table from these, the gate
-  accepts and packs the overrides ``<table>.<key>``, :mod:`smcgen.design` makes one symbol per
+  it requires (:attr:`Law.requires`); :mod:`smcgen.core.rules` validates a table from these, the gate
+  accepts and packs the overrides ``<table>.<key>``, :mod:`smcgen.derivation.design` makes one symbol per
   gain, named by the key and looked up as ``ctx.sym["<table>.<key>"]`` (two laws with a ``k1``
   never share a symbol);
 * its **controller state** (:meth:`Law.state_names`, :meth:`Law.initial_state`) and which of it
@@ -41,8 +41,8 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
-from .. import rules
-from ..errors import SpecError
+from ..core import rules
+from ..core.errors import SpecError
 
 if TYPE_CHECKING:
     import numpy as np
@@ -169,7 +169,7 @@ class UpdatePoint:
     """One random point of verify's ``state_updates``: what verify computed from its own primitives.
 
     ``s`` is s of (4) written from the contract (phi of (5)-(6), C1 = F - Phi A12^T P), ``sw`` the
-    spec's switching function by its name, ``controller`` the spec's :class:`smcgen.spec.Controller`.
+    spec's switching function by its name, ``controller`` the spec's :class:`smcgen.model.spec.Controller`.
     """
 
     x1: np.ndarray
@@ -213,8 +213,8 @@ LawExpressions = dict[str, Any]
 class Tables(Protocol):
     """What a law asks of a spec's controller to know whether it can be derived.
 
-    Both :class:`smcgen.spec.Controller` (exact numbers) and
-    :class:`smcgen.rules.ControllerValues` (plain numbers) have these.
+    Both :class:`smcgen.model.spec.Controller` (exact numbers) and
+    :class:`smcgen.core.rules.ControllerValues` (plain numbers) have these.
     """
 
     @property

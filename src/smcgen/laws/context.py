@@ -24,8 +24,8 @@ class DesignContext:
     never collides with the gain), ``cache`` what laws share (:func:`smcgen.laws.ntsm.core`).
     """
 
-    spec: Any  # smcgen.spec.Spec (not imported: the spec module imports the law registry)
-    rf: Any  # smcgen.regform.RegularForm
+    spec: Any  # smcgen.model.spec.Spec (not imported: the spec module imports the law registry)
+    rf: Any  # smcgen.model.regform.RegularForm
     sym: dict[str, sp.Basic]
     dt: sp.Symbol
     t: sp.Symbol

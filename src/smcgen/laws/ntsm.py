@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from ..rules import PROPOSED_KEYS
+from ..core.rules import PROPOSED_KEYS
 from .base import Law
 
 if TYPE_CHECKING:

@@ -14,9 +14,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from .. import rules
-from ..errors import SpecError
-from ..rules import PROPOSED_KEYS
+from ..core import rules
+from ..core.errors import SpecError
+from ..core.rules import PROPOSED_KEYS
 from .base import FromKey, Law, LawExpressions, LawTable, Param
 
 if TYPE_CHECKING:

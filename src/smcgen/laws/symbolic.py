@@ -1,6 +1,6 @@
 """SymPy building blocks the laws share: the real odd power sig(z)^e and the switching functions.
 
-Imported by the laws' symbolic faces and by :mod:`smcgen.design` only (SymPy at import).
+Imported by the laws' symbolic faces and by :mod:`smcgen.derivation.design` only (SymPy at import).
 """
 
 from __future__ import annotations

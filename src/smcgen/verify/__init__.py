@@ -79,42 +79,25 @@ from .reaching import (
     switch_rule_22 as switch_rule_22,
     terminal_manifold_12 as terminal_manifold_12,
 )
-from .lyapunov_steps import (
-    lyapunov_v3_25_28 as lyapunov_v3_25_28,
-    lyapunov_v4_30_33 as lyapunov_v4_30_33,
-)
+from .lyapunov_steps import lyapunov_v3_25_28 as lyapunov_v3_25_28, lyapunov_v4_30_33 as lyapunov_v4_30_33
 from .discrete import (
     barrier_fixed_point as barrier_fixed_point,
     quasi_sliding_band as quasi_sliding_band,
     reaching_time_17_20 as reaching_time_17_20,
     s_on_manifold as s_on_manifold,
 )
-from .closed_loop import (
-    CLOSED_LOOP_CHECKS as CLOSED_LOOP_CHECKS,
-)
-from .implicit import (
-    implicit_inclusion_5_11 as implicit_inclusion_5_11,
-)
-from .input_gain import (
-    input_gain_rcond_5_4 as input_gain_rcond_5_4,
-)
+from .closed_loop import CLOSED_LOOP_CHECKS as CLOSED_LOOP_CHECKS
+from .implicit import implicit_inclusion_5_11 as implicit_inclusion_5_11
+from .input_gain import input_gain_rcond_5_4 as input_gain_rcond_5_4
 from .normal_form import (
     normal_form_5_10 as normal_form_5_10,
     normal_form_region_5_10 as normal_form_region_5_10,
     observer_differentiator_5_10 as observer_differentiator_5_10,
 )
-from .premises import (
-    fixed_gain_premise_13 as fixed_gain_premise_13,
-)
-from .updates import (
-    state_updates as state_updates,
-)
-from .tracking import (
-    tracking_error_coordinates_5_2 as tracking_error_coordinates_5_2,
-)
-from .override import (
-    gate_override_3 as gate_override_3,
-)
+from .premises import fixed_gain_premise_13 as fixed_gain_premise_13
+from .updates import state_updates as state_updates
+from .tracking import tracking_error_coordinates_5_2 as tracking_error_coordinates_5_2
+from .override import gate_override_3 as gate_override_3
 from .artifacts import (
     IDENTITIES as IDENTITIES,
     gates_generation as gates_generation,

@@ -3,7 +3,7 @@
 The identity checks of :mod:`smcgen.verify` prove statements about the design's SymPy
 expressions.  The checks here prove that the generated CasADi functions compute those
 expressions, by a second translation that shares nothing with the code generator
-(:mod:`smcgen.to_casadi`, :mod:`smcgen.codegen`, :mod:`smcgen.steps`):
+(:mod:`smcgen.model.to_casadi`, :mod:`smcgen.emit.codegen`, :mod:`smcgen.engines.steps`):
 
 * every expression is translated to NumPy by SymPy's own ``lambdify`` (its printer, not ours);
 * the plant's RK4 step is written here again in NumPy, from the spec's ODE text and the
@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import REGISTRY, LogLayout
 from .base import SEED, Check, lambdify, memo
 
@@ -57,14 +57,14 @@ _NUMPY: list[Any] = [{"sign": np.sign, "Heaviside": lambda x, h=0.5: np.heavisid
 
 
 def memory_artifacts(design: Design) -> Any:
-    """The design's generated functions as an in-memory :class:`~smcgen.runtime.Artifacts` (CasADi's VM).
+    """The design's generated functions as an in-memory :class:`~smcgen.runtime.loader.Artifacts` (CasADi's VM).
 
     Nothing is written or compiled: the manifest is the one ``generate`` would write, without files.
     """
-    from ..codegen import build_functions, manifest_for
-    from ..files import json_safe
-    from ..manifest import Manifest
-    from ..runtime import Artifacts
+    from ..artifacts.files import json_safe
+    from ..artifacts.manifest import Manifest
+    from ..emit.codegen import build_functions, manifest_for
+    from ..runtime.loader import Artifacts
 
     funcs = build_functions(design)
     man = Manifest.seal(json_safe(manifest_for(design, {}, funcs, [], False)))
@@ -240,13 +240,13 @@ class _PhysicalReference(_Reference):
 
     def _observed(self, law: str, inner: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
         """With ``[observer]`` (CONTRACT.md 5.10): the law at the estimates, and the differentiator written here
-        again from Livne and Levant (2014)'s discretisation (not :func:`smcgen.observer.update`)::
+        again from Livne and Levant (2014)'s discretisation (not :func:`smcgen.model.observer.update`)::
 
             zhat = (h(y), 0, ...) per output at started = 0, else the state's; e = zhat_0 - h(y)
             zhat_j+ = zhat_j + sum_l dt^l / l! zhat_(j+l) [+ dt^(k+1-j) / (k+1-j)! known]
                       - dt lt_(k-j) L^((j+1)/(k+1)) |e|^((k-j)/(k+1)) sgn(e)
         """
-        from ..observer import chain_positions, gains
+        from ..model.observer import chain_positions, gains
 
         d = self.d
         nf, ob = d.spec.normal, d.spec.observer
@@ -456,7 +456,7 @@ _CODES = [
     ("code.disturbance", "CONTRACT 3", "disturbance", "every scenario's w(t) against its text"),
     ("code.reference", "5.2", "reference", "x_r(t) and d/dt x_r(t) against the reference's text and its derivative"),
     ("code.blocks", "(1)-(2), 5.4", "blocks", "A11, A12 and B(x) against the Jacobians of the spec's ODEs"),
-    ("code.parameters", "(3), section 1", "parameters", f"the parameter vector p the runtime packs (smcgen.gate: P "
+    ("code.parameters", "(3), section 1", "parameters", f"the parameter vector p the runtime packs (the gate: P "
      f"re-solved from (3)) against the design's numbers, every law and scenario, to {PARAM_TOL:g} relative"),
 ]  # fmt: skip
 
@@ -464,8 +464,15 @@ _CODES = [
 def _check_subject(
     d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any, library_only: bool = False
 ) -> None:
-    from ..simulator import _disturbance_grid, reference_values
-    from ..steps import build_step, controller_function, initial_state, limit_vector, step_function, structure_of
+    from ..engines.simulator import _disturbance_grid, reference_values
+    from ..engines.steps import (
+        build_step,
+        controller_function,
+        initial_state,
+        limit_vector,
+        step_function,
+        structure_of,
+    )
 
     art, man = sub.art, sub.man
     name, n, m = man.name, man.n, man.m
@@ -639,7 +646,7 @@ def frozen_states(names: Iterable[str], m: int) -> set[int]:
 
 def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
     """CONTRACT.md 5.4 on the reference's outputs: u is NaN where rcond_1(B(y)) < 1e-12 (B depending on x only)."""
-    from ..gate import RCOND_MIN
+    from ..core.numeric import RCOND_MIN
     from .base import rcond_many
 
     if d.B_inv is None:
@@ -677,7 +684,7 @@ def _plant_theta(man: Any, p: np.ndarray) -> np.ndarray:
 
 def _structure_controller(art: Any, man: Any, st: Any) -> ca.Function:
     """The compiled controller of a structure: the library's own where the structure is the artifacts'."""
-    from ..steps import controller_function
+    from ..engines.steps import controller_function
 
     if not st.limits:
         return art.function(f"{man.name}_controller_{st.function}" + ("_track" if st.track else ""))
@@ -791,11 +798,11 @@ def gates_generation(c: Check) -> bool:
 def artifact_checks(folder: str | Path, d: Design, prov: Check) -> list[Check]:
     """``verify --artifacts DIR``: ``artifacts.provenance`` (``prov``), then the code checks of DIR's functions.
 
-    ``prov`` is DIR's provenance check (:func:`smcgen.provenance.provenance_check`: it regenerates the
+    ``prov`` is DIR's provenance check (:func:`smcgen.build.provenance.provenance_check`: it regenerates the
     spec, the build layer's work).  DIR's code is loaded (and compiled, through the trust model of
     docs/security.md) only once its provenance has passed; otherwise the other checks fail saying so.
     """
-    from ..runtime import load_artifacts
+    from ..runtime.loader import load_artifacts
 
     names = [("artifacts." + c.split(".", 1)[1], eq) for c, eq, _, _ in _CODES]
     if not prov.passed:
@@ -819,7 +826,7 @@ def artifact_checks(folder: str | Path, d: Design, prov: Check) -> list[Check]:
 def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list[Check]:
     """``generate``'s check of the C it is about to write (issue 26): the ``emitted.*`` checks.
 
-    The rendered C file (``produced``, the bytes :func:`smcgen.writer.write_rendered` writes) is
+    The rendered C file (``produced``, the bytes :func:`smcgen.artifacts.writer.write_rendered` writes) is
     compiled through the compile cache (keyed by the C's SHA-256: the library a later load of the
     folder uses, so the compile is not paid twice) and its functions go through the code checks,
     as ``verify --artifacts`` does with a folder's library.  A wrong constant or a hand-made change
@@ -830,9 +837,9 @@ def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list
     """
     import tempfile
 
-    from ..cache import compiled_library
-    from ..errors import CompilerNotFound, SmcgenError
-    from ..runtime import Artifacts
+    from ..artifacts.cache import compiled_library
+    from ..core.errors import CompilerNotFound, SmcgenError
+    from ..runtime.loader import Artifacts
 
     c_files = sorted(f for f in produced if f.endswith(".c"))
     if not c_files:

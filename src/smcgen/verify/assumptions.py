@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from .base import (
     EXACT_MATCH_TOL,
     RESIDUAL_TOL,

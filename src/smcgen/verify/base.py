@@ -17,11 +17,11 @@ import sympy as sp
 from sympy.core.parameters import evaluate
 from sympy.printing.str import StrPrinter
 
-from ..design import Design
+from ..core.lyapunov import solve_P_exact
+from ..derivation.design import Design
 from ..laws import REGISTRY
-from ..lyapunov import solve_P_exact
-from ..normal_form import design_x0
-from ..spec import reference_at_zero
+from ..model.normal_form import design_x0
+from ..model.spec import reference_at_zero
 
 RESIDUAL_TOL = 1e-9  # relative residual of (3) and of the numeric identity coefficients
 EXACT_MATCH_TOL = 1e-12  # control.lyap's P against SymPy's exact P, relative
@@ -161,13 +161,13 @@ def run_checks(d: Design, *, assumptions_only: bool = False) -> list[Check]:
     """Run every registered check (or only the design assumptions)."""
     # sampled checks meet NaN/Inf on purpose (a disturbance outside its domain, a singular
     # design) and report it in their result; NumPy's floating-point warnings add nothing
-    from ..progress import task
+    from ..core.progress import task
 
     todo = [fn for fn in CHECKS if fn.__name__ not in LISTED or LISTED[fn.__name__](d)]
     out = []
     with task("checks", len(todo)) as step, np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for fn in todo:
-            step(fn.__name__)  # on stderr where asked (smcgen.progress): the symbolic checks take seconds
+            step(fn.__name__)  # on stderr where asked (smcgen.core.progress): the symbolic checks take seconds
             out.append(_run_one(fn, d))
     return [c for c in out if c.assumption] if assumptions_only else out
 
@@ -225,7 +225,7 @@ def numeric_values(d: Design, scenario: str | None = None, exact: bool = False) 
     """The design's parameter values, with x1_ref defaulted as the runtime does (CONTRACT.md 5.2).
 
     The default x1_ref is the x1 part of the scenario's x0, or of x0 - x_r(0) where the scenario
-    tracks a reference x_r (the same doubles as :func:`smcgen.gate.resolve`).
+    tracks a reference x_r (the same doubles as :func:`smcgen.runtime.gate.resolve`).
     ``exact=True`` keeps the spec's rationals and turns floats (P from
     ``control.lyap``) into the exact rationals they are; otherwise 17-digit Floats.
     """
@@ -621,8 +621,8 @@ def _sigma0(d: Design, scenario: str) -> np.ndarray:
 # The objects a check compares the design with are written here again from the paper's equations,
 # with their own primitives (sign, sat, tanh, phi of (5)-(6), the Euclidean norm), from the spec's ODEs,
 # names and numbers and the design's parameter *symbols* (the names of the generated code's parameter
-# vector, so that an identity holds for every value).  Nothing here is taken from smcgen.design, the
-# laws or smcgen.regform: a bug there cannot also be in the target.
+# vector, so that an identity holds for every value).  Nothing here is taken from smcgen.derivation.design, the
+# laws or smcgen.model.regform: a bug there cannot also be in the target.
 
 
 def switching_target(name: str, z: sp.Expr, delta: sp.Expr) -> sp.Expr:
@@ -886,7 +886,7 @@ def summary_line(checks: Sequence[Check]) -> str:
 
 
 def rcond_many(B: np.ndarray) -> np.ndarray:
-    """rcond_1 of every matrix of a stack (:func:`smcgen.gate.rcond_1`, vectorised): 0 where singular."""
+    """rcond_1 of every matrix of a stack (:func:`smcgen.runtime.gate.rcond_1`, vectorised): 0 where singular."""
     with np.errstate(all="ignore"):
         finite = np.all(np.isfinite(B), axis=(1, 2))
         Bf = np.where(finite[:, None, None], B, 0.0)

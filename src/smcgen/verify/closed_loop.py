@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import REGISTRY, Law
 from ..laws.base import ClosedLoop
 from .base import LISTED, Check, CheckFn, _short, check, identity_residual, targets

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import REGISTRY
 from ..laws.base import QUASI_SLIDING
 from .base import Check, _given, _short, _sigma0, _value, check, disturbance_bound, paper_kind

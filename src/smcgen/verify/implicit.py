@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import REGISTRY, LogLayout
 from .base import SEED, Check, check, lambdify, memo, numeric_values, targets
 from .reaching import _sdot

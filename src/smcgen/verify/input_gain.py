@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..design import Design
+from ..derivation.design import Design
 from .base import Check, check, rcond_many
 
 
 @check
 def input_gain_rcond_5_4(d: Design) -> Check:
     """5.4: rcond_1(B(x)) >= 1e-12 at x0 of every scenario and along its simulated trajectory."""
-    from ..gate import RCOND_MIN, rcond_1
+    from ..core.numeric import RCOND_MIN, rcond_1
     from .artifacts import code_reference, memory_artifacts
 
     ref = code_reference(d)  # B at the physical states of the runs (z = T(x) with plant.output: 5.10)
@@ -37,7 +37,7 @@ def input_gain_rcond_5_4(d: Design) -> Check:
             method="numeric",
         )
     art = memory_artifacts(d)
-    from ..simulator import simulate
+    from ..engines.simulator import simulate
 
     worst, where, parts = np.inf, "", []
     for name, sc in spec.scenarios.items():

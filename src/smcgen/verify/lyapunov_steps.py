@@ -11,7 +11,7 @@ import math
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from .base import (
     N_SAMPLES,
     SEED,

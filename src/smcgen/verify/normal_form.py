@@ -1,6 +1,6 @@
 """The normal form of a plant given with ``plant.output`` (CONTRACT.md 5.10).
 
-Listed only where the spec has ``plant.output`` (:mod:`smcgen.normal_form`):
+Listed only where the spec has ``plant.output`` (:mod:`smcgen.model.normal_form`):
 
 * ``normal_form_5_10``: z' = dT/dx x' of the physical ODE, identically in x, u and w: the z-plant the
   design works on is the physical plant in other coordinates.  The part in w is the disturbance as
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from .base import LISTED, Check, check, lambdify
 
 #: the relative error of T^-1(T(x)) against x that the region check accepts
@@ -81,8 +81,8 @@ def normal_form_5_10(d: Design) -> Check:
 @check
 def normal_form_region_5_10(d: Design) -> Check:
     """5.10: rcond_1(dT/dx) >= 1e-12 and T^-1(T(x)) = x at x0 and along every scenario's simulated trajectory."""
-    from ..gate import RCOND_MIN
-    from ..simulator import simulate
+    from ..core.numeric import RCOND_MIN
+    from ..engines.simulator import simulate
     from .artifacts import memory_artifacts, reference
     from .base import rcond_many
 
@@ -146,7 +146,7 @@ def observer_differentiator_5_10(d: Design) -> Check:
     """5.10: the discrete differentiator (order k = r - 1, the spec's L, the scenario's dt) on polynomials."""
     import math
 
-    from ..observer import accuracy
+    from ..model.observer import accuracy
 
     ob, nf = d.spec.observer, d.spec.normal
     assert ob is not None and nf is not None

@@ -1,6 +1,6 @@
 """An override path through the gate (issue 26): a new F must come with the P that solves (3) for it.
 
-``simulate --set F=...``, sweeps and ``tune`` change numbers after generation; :func:`smcgen.gate.resolve`
+``simulate --set F=...``, sweeps and ``tune`` change numbers after generation; :func:`smcgen.runtime.gate.resolve`
 checks them and re-solves P from (3).  The design checks see only the spec's numbers, so a gate that
 kept the spec's P for a new F passed them.  This check resolves one override of F (1.5 F: the same
 closed-loop structure, other poles) through the gate on the design's own manifest and checks that the
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..design import Design
+from ..derivation.design import Design
 from .base import Check, check
 
 TOL = 1e-9
@@ -59,7 +59,7 @@ def gate_override_3(d: Design) -> Check:
     res = _residual(A11 - A12 @ F, P, Q)
     ok = res <= TOL
     detail = (
-        f"F overridden to {SCALE} F through smcgen.gate.resolve: the P packed for the run solves (3) with it, "
+        f"F overridden to {SCALE} F through smcgen.runtime.gate.resolve: the P packed for the run solves (3) with it, "
         f"relative residual {res:.2g} (need <= {TOL:g})"
         if ok
         else f"F overridden to {SCALE} F: the P packed for the run does not solve (3) with it, relative residual "

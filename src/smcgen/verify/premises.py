@@ -10,7 +10,7 @@ spec's law is another one (the fixed law is a baseline beside it) an exceeded pr
 
 from __future__ import annotations
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import REGISTRY
 from .base import Check, check, disturbance_bound
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import LogLayout
 from .base import (
     N_SAMPLES,
@@ -320,10 +320,10 @@ def switch_rule_22(d: Design) -> Check:
     Evaluates the design's expressions at states x drawn at random and I = (sigma - s(x))/omega (s the
     target of (4)) for sigma of chosen norms around switch_fraction epsilon and epsilon, in several
     directions and both signs, in both modes, for both guard policies: the spec's policy with the design's
-    guard parameter, the other with the code the runtime passes for it (``smcgen.gate.GUARD_CODES``); the
+    guard parameter, the other with the code the runtime passes for it (``smcgen.runtime.gate.GUARD_CODES``); the
     expected values follow the policy *names* of CONTRACT section 3.
     """
-    from ..gate import GUARD_CODES  # the runtime's encoding of the guard names (overrides pass it)
+    from ..runtime.gate import GUARD_CODES  # the runtime's encoding of the guard names (overrides pass it)
     from .artifacts import reference
 
     law = d.laws["adaptive"]

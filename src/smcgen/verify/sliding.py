@@ -12,7 +12,7 @@ import math
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from .base import (
     EXACT_MATCH_TOL,
     N_SAMPLES,

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from .artifacts import _NUMPY
 from .base import SEED, Check, check, lambdify
 

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from ..design import Design
+from ..derivation.design import Design
 from ..laws import REGISTRY, LogLayout
 from ..laws.base import UpdatePoint
-from ..normal_form import design_x0
+from ..model.normal_form import design_x0
 from .base import SEED, Check, check
 
 TOL = 1e-9

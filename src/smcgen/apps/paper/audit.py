@@ -33,11 +33,11 @@ import numpy as np
 import sympy as sp
 
 import smcgen
-from smcgen.design import Design
-from smcgen.errors import SmcgenError, SpecError
-from smcgen.files import atomic_write
-from smcgen.lyapunov import solve_P_exact
-from smcgen.spec import parse_spec
+from smcgen.artifacts.files import atomic_write
+from smcgen.core.errors import SmcgenError, SpecError
+from smcgen.core.lyapunov import solve_P_exact
+from smcgen.derivation.design import Design
+from smcgen.model.spec import parse_spec
 from smcgen.verify import Check, acl_exact, disturbance_bound, exact_P, numeric_values
 
 from .chaos import OpenLoopResult, open_loop

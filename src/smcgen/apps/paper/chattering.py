@@ -32,10 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.files import atomic_write, json_safe
-from smcgen.metrics import run_metrics
-from smcgen.runtime import Artifacts
-from smcgen.simulator import SimulationResult, simulate
+from smcgen.artifacts.files import atomic_write, json_safe
+from smcgen.core.metrics import run_metrics
+from smcgen.engines.simulator import SimulationResult, simulate
+from smcgen.runtime.loader import Artifacts
 
 from .data import TRUE_BOUND
 from .study import Run, make_run, run_many

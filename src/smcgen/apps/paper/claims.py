@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
+from smcgen.core.metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
 
 from .study import Match, Run, freeze, make_run, thaw
 

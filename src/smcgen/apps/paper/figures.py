@@ -3,7 +3,7 @@
 matplotlib with the Agg backend; each figure is written as PNG and PDF, one file per figure, the figure
 number in the name (``fig02_states.png`` ... ``fig10_control_43.png``).  The dense, chattering traces are
 min/max-decimated and rasterized in the PDF so that the files stay small.  Every function takes a
-:class:`FigureData` (the runs' :class:`smcgen.simulator.SimulationResult` objects and the disturbances)
+:class:`FigureData` (the runs' :class:`smcgen.engines.simulator.SimulationResult` objects and the disturbances)
 and returns a figure; nothing is computed here that is not in the results.
 
 Readability rules (issue 26 item 6): no inset covers data (the zooms are panels of their own; the one inset,

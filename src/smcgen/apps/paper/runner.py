@@ -20,8 +20,8 @@ verification, audit, tables, claims and figures.
 The paper spec is package data (``smcgen/apps/paper/plasma_torch.toml``, a
 byte-identical copy of the repository's ``derivation/plasma_torch.toml``), so the
 command runs from any folder of any install.  Every number goes through
-:func:`smcgen.simulator.simulate` on the generated artifacts, found by
-:func:`smcgen.pipeline.resolve_artifacts`: the artifacts ``generated/<name>`` under
+:func:`smcgen.engines.simulator.simulate` on the generated artifacts, found by
+:func:`smcgen.build.pipeline.resolve_artifacts`: the artifacts ``generated/<name>`` under
 the current folder, read-only, when they are current for the spec, otherwise the
 spec generated into the cache folder (``$SMCGEN_CACHE``).  Nothing but ``OUT`` is
 written: everything goes into a staging folder beside ``OUT`` and is moved into
@@ -53,12 +53,12 @@ import numpy as np
 from tqdm import tqdm
 
 import smcgen
-from smcgen.errors import SimulationError, SmcgenError, SmcgenWarning, SpecError
-from smcgen.files import atomic_write, json_safe, read_toml, spec_hash
-from smcgen.metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table
-from smcgen.pipeline import resolve_artifacts
-from smcgen.runtime import Artifacts, stale_reason
-from smcgen.simulator import SimulationResult, simulate
+from smcgen.artifacts.files import atomic_write, json_safe, read_toml, spec_hash
+from smcgen.build.pipeline import resolve_artifacts
+from smcgen.core.errors import SimulationError, SmcgenError, SmcgenWarning, SpecError
+from smcgen.core.metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table
+from smcgen.engines.simulator import SimulationResult, simulate
+from smcgen.runtime.loader import Artifacts, stale_reason
 
 from .chattering import run_chattering
 from .claims import OMEGA_OFF, Context, Study, claim_runs, conditions, evaluate, results_markdown
@@ -167,7 +167,7 @@ def _artifacts(spec_path: Path, folder: str | Path | None = None) -> tuple[Artif
 
     ``folder`` (default ``generated/<name>`` under the current folder) is used read-only if it
     is current for the spec, else the spec is generated into the cache
-    (:func:`smcgen.pipeline.resolve_artifacts` with ``write=False``).
+    (:func:`smcgen.build.pipeline.resolve_artifacts` with ``write=False``).
     """
     raw = read_toml(spec_path)
     committed = Path(folder) if folder is not None else Path("generated") / str(raw.get("name"))

@@ -1,8 +1,8 @@
 """The runs of ``smcgen paper``: run plans, the metrics kept per run, sweeps, and the matched-effort bisection.
 
-* :class:`Run` is one call of :func:`smcgen.simulator.simulate` (scenario, law, overrides through the
+* :class:`Run` is one call of :func:`smcgen.engines.simulator.simulate` (scenario, law, overrides through the
   public override API); its :attr:`Run.key` names it in ``runs.json``.
-* :func:`paper_metrics` is what is kept of a run: :func:`smcgen.metrics.run_metrics` with the window of
+* :func:`paper_metrics` is what is kept of a run: :func:`smcgen.core.metrics.run_metrics` with the window of
   the abrupt change, plus the reaching quantities that Figure 4 and Theorem 2 need and where the peak of
   |u| happens (the spikes of Figure 10).  A module-level function, so that sweep workers can run it.
 * :func:`run_many` runs a list of runs through :func:`smcgen.apps.sweep.sweep` (a process pool over the
@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from smcgen.apps.sweep import sweep
-from smcgen.metrics import run_metrics
-from smcgen.runtime import Artifacts
-from smcgen.simulator import SimulationResult, simulate
+from smcgen.core.metrics import run_metrics
+from smcgen.engines.simulator import SimulationResult, simulate
+from smcgen.runtime.loader import Artifacts
 
 from .data import ABRUPT_WINDOW
 
@@ -231,7 +231,7 @@ class PaperMetrics:
     def __call__(self, res: SimulationResult) -> dict[str, Any]:
         art = _LOADED.get(self.folder)
         if art is None:
-            from smcgen.runtime import load_artifacts
+            from smcgen.runtime.loader import load_artifacts
 
             art = _LOADED[self.folder] = load_artifacts(self.folder)
         return paper_metrics(res, disturbance_on_grid(art, res.scenario), np.asarray(self.P, float))

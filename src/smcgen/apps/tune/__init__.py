@@ -5,7 +5,7 @@ What is tuned, and how (docs/tune.md has the study on the paper plant):
 * **Variables** are numbers of the design by their spec keys (``mu``, ``Gamma``, ``epsilon``, ``F``,
   ``gamma``, ``omega``, ``va0``, ``boundary_layer``, ``super_twisting.k1``, ...), each with optional
   bounds ``NAME=LO:HI`` (per entry for a vector or a matrix).  Every candidate is a set of
-  overrides that goes through the gate (:mod:`smcgen.gate`: the spec's rules, the design checks,
+  overrides that goes through the gate (:mod:`smcgen.runtime.gate`: the spec's rules, the design checks,
   P re-solved from (3)).  The optimisers work on a reparametrisation that no candidate can leave
   the rules with: a positive (or non-negative) number by its logarithm, ``switch_fraction`` by its
   logit, and F, where m = 1 and n - m <= 2, through the coefficients of the characteristic
@@ -14,7 +14,7 @@ What is tuned, and how (docs/tune.md has the study on the paper plant):
   check is an evaluation error for the solver (never simulated: refused by the gate, or NaN in the
   gradient method, where P > 0 from (3) is checked in the graph).
 * **The objective** is an expression of the run metrics (:data:`METRICS`) in the spec's expression
-  language (:func:`smcgen.expr.parse_expr`, a whitelist: nothing is evaluated as Python), where
+  language (:func:`smcgen.model.expr.parse_expr`, a whitelist: nothing is evaluated as Python), where
   ``M_0`` is the baseline's value of metric M *on the same draw* (so the objective of every draw is
   normalised by its paired baseline run, and the default :data:`DEFAULT_OBJECTIVE` scores exactly 2
   at the baseline); ``tv`` is ``control_total_variation``; ``reach_time`` and ``switch_time`` are

@@ -7,8 +7,8 @@ from collections.abc import Sequence
 from typing import Any
 
 from smcgen.apps.sweep import monte_carlo_runs
-from smcgen.errors import SpecError
-from smcgen.runtime import Artifacts
+from smcgen.core.errors import SpecError
+from smcgen.runtime.loader import Artifacts
 
 
 def checked_true_plant(

@@ -10,8 +10,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from smcgen.errors import SpecError
-from smcgen.simulator import SimulationResult
+from smcgen.core.errors import SpecError
+from smcgen.engines.simulator import SimulationResult
 
 #: the metrics an objective may use, in the order of the objective function's inputs
 METRICS = (
@@ -79,8 +79,8 @@ def parse_objective(text: str | None) -> Objective:
     """
     import sympy
 
-    from smcgen.expr import parse_expr
-    from smcgen.to_casadi import to_casadi
+    from smcgen.model.expr import parse_expr
+    from smcgen.model.to_casadi import to_casadi
 
     text = DEFAULT_OBJECTIVE if text is None else text
     names: dict[str, Any] = {}

@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 
 from smcgen.apps.sweep import split_interval
-from smcgen.errors import SpecError
+from smcgen.core.errors import SpecError
 from smcgen.laws import REGISTRY
 
 #: default bounds of a positive variable: its baseline divided and multiplied by this factor
