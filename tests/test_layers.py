@@ -125,3 +125,57 @@ def test_the_runtime_never_reaches_the_derivation() -> None:
     reached = _closure(_graph(), RUNTIME)
     bad = sorted(m for m in reached if m.startswith(DERIVATION))
     assert not bad, f"the runtime imports (lazily or not) {bad}"
+
+
+def _room(module: str) -> str:
+    """The room of a module: its stage package (``smcgen.engines.fused`` -> ``engines``), or the module itself
+    for a module directly under ``smcgen`` (``cli``, ``control``, ``__main__``; ``smcgen`` for the package's face)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "smcgen"
+
+
+def _rooms(annotations: bool = True) -> dict[str, set[str]]:
+    """Stage package -> the stage packages it imports (every import, lazy and type-only ones included)."""
+    rooms: dict[str, set[str]] = {}
+    for m, targets in _graph(annotations).items():
+        rooms.setdefault(_room(m), set()).update(_room(t) for t in targets if _room(t) != _room(m))
+    return rooms
+
+
+def _floors(rooms: dict[str, set[str]]) -> dict[str, int]:
+    """Floor 1 imports nothing of the house; every other room stands one floor above the highest it imports."""
+    floors: dict[str, int] = {}
+
+    def floor(r: str) -> int:
+        if r not in floors:
+            floors[r] = 1 + max((floor(t) for t in rooms[r]), default=0)
+        return floors[r]
+
+    for r in rooms:
+        floor(r)
+    return floors
+
+
+def test_the_stage_packages_stand_in_at_most_ten_floors() -> None:
+    """Issue 21: the stage packages import one another without a circle (so no arrow runs back up) on at most
+    ten floors; the pipeline's order is visible in them."""
+    rooms = _rooms()
+    assert _cycle(rooms) is None, " -> ".join(_cycle(rooms) or [])
+    floors = _floors(rooms)
+    assert max(floors.values()) <= 10, floors
+    assert floors["core"] == 1 and floors["cli"] > floors["apps"] > floors["build"] > floors["runtime"] > floors["core"]
+    assert floors["engines"] > floors["runtime"] and floors["emit"] > floors["derivation"] > floors["model"]
+
+
+if __name__ == "__main__":  # `python tests/test_layers.py`: the house's rooms by floor, top down (docs/design.md)
+    rooms = _rooms()
+    circle = _cycle(rooms)
+    floors = {} if circle else _floors(rooms)
+    lines = {r: sum(len(p.read_text().splitlines()) for p in (SRC / "smcgen" / r).rglob("*.py")) for r in rooms}
+    lines |= {r: len((PACKAGE / f"{r}.py").read_text().splitlines()) for r in rooms if (PACKAGE / f"{r}.py").exists()}
+    lines["smcgen"] = len((PACKAGE / "__init__.py").read_text().splitlines())
+    print(
+        f"{len(rooms)} rooms, {max(floors.values(), default=0)} floors, circle: {' -> '.join(circle or []) or 'none'}"
+    )
+    for r in sorted(rooms, key=lambda r: (-floors.get(r, 0), r)):
+        print(f"floor {floors.get(r, 0):2d}  {r:12s} {lines[r]:6d} lines  imports {', '.join(sorted(rooms[r])) or '-'}")
