@@ -913,6 +913,35 @@ def bench_noop_generate(reps: int) -> dict[str, Any]:
     return {"median": statistics.median(times), "min": min(times), "max": max(times), "reps": reps}
 
 
+def bench_startup(reps: int) -> dict[str, Any]:
+    """Start-up as processes (issue 28): ``python -c pass`` (the interpreter alone), ``python -c "import smcgen"``
+    and ``smcgen --help`` (``python -m smcgen --help``: the CLI's parser, no command run); each timed ``reps``
+    times, interleaved so that a drift of the machine meets all three alike; medians and minima in seconds.
+    The modules that ``--help`` imports are listed too (``-X importtime`` would time them; the names are what a
+    regression shows first)."""
+    cmds = {
+        "bare": [sys.executable, "-c", "pass"],
+        "import": [sys.executable, "-c", "import smcgen"],
+        "help": [sys.executable, "-m", "smcgen", "--help"],
+    }
+    times: dict[str, list[float]] = {k: [] for k in cmds}
+    for _ in range(reps):
+        for k, cmd in cmds.items():
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            times[k].append(time.perf_counter() - t0)
+    probe = (
+        "import sys, runpy; sys.argv = ['smcgen', '--help']\n"
+        "try:\n    runpy.run_module('smcgen', run_name='__main__')\nexcept SystemExit:\n    pass\n"
+        "top = {m.split('.')[0] for m in sys.modules}\n"
+        "print(' '.join(sorted(top & {'sympy', 'control', 'casadi', 'scipy', 'numpy'})), file=sys.stderr)"
+    )
+    heavy = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True).stderr.split()
+    out: dict[str, Any] = {k: {"median": statistics.median(v), "min": min(v), "reps": reps} for k, v in times.items()}
+    out["help_imports"] = heavy
+    return out
+
+
 # ---------------------------------------------------------------- report
 
 
@@ -1216,6 +1245,22 @@ def write_report(R: dict[str, Any], path: Path) -> None:
             f"({noop['min']:.3f}..{noop['max']:.3f}) over {noop['reps']} runs, imports included.",
             "",
         ]
+    st = R.get("startup")
+    if st is not None:
+        bare = st["bare"]["median"]
+        L += [
+            "## Start-up, as processes",
+            "",
+            "| command | median | min | beyond `python -c pass` |",
+            "| --- | --- | --- | --- |",
+        ]
+        for key, label in (("bare", "`python -c pass`"), ("import", '`python -c "import smcgen"`'),
+                           ("help", "`python -m smcgen --help`")):  # fmt: skip
+            s = st[key]
+            L.append(f"| {label} | {s['median'] * 1e3:.0f} ms | {s['min'] * 1e3:.0f} ms | "
+                     f"{(s['median'] - bare) * 1e3:+.0f} ms |")  # fmt: skip
+        heavy = ", ".join(st["help_imports"]) or "none of SymPy, python-control, CasADi, SciPy, NumPy"
+        L += ["", f"{st['bare']['reps']} runs of each, interleaved. `--help` imports: {heavy}.", ""]
     suite = HERE / "suite.json"
     if suite.exists():
         S = json.loads(suite.read_text())
@@ -1325,6 +1370,18 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
                 "met": noop["median"] < 0.5,
             }
         )
+    st = R.get("startup")
+    if st is not None:
+        out.append(
+            {
+                "target": "`smcgen --help` as a process within 150 ms of the bare interpreter, no SymPy or "
+                "python-control at start-up",
+                "measured": f"{(st['help']['median'] - st['bare']['median']) * 1e3:+.0f} ms; imports "
+                f"{', '.join(st['help_imports']) or 'none of them'}",
+                "met": st["help"]["median"] - st["bare"]["median"] <= 0.15
+                and not {"sympy", "control"} & set(st["help_imports"]),
+            }
+        )
     return out
 
 
@@ -1413,6 +1470,8 @@ def main() -> None:
     R["growth"] = bench_growth(sizes)
     print("no-op generate ...", file=sys.stderr)
     R["noop_generate"] = bench_noop_generate(5 if q else 11)
+    print("start-up ...", file=sys.stderr)
+    R["startup"] = bench_startup(5 if q else 21)
     R["steal"] = _steal_share(cpu0, _cpu_ticks())
     R["targets"] = targets(R)
     for part in (
