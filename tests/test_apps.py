@@ -102,7 +102,7 @@ def test_the_check_catches_private_imports():
     text = (
         "from smcgen.core._hashing import atomic_write\n"
         "from smcgen.runtime.loader import read_manifest\n"
-        "from ..derivation.design import derive\n"
+        "from ...derivation.design import derive\n"
         "from ...core._toml import read_toml\n"
         "from .runner import run_paper\n"
         "import smcgen\n"

@@ -25,7 +25,13 @@ def test_catalogue_applies_to_the_code() -> None:
     # what CI covers (issue 26 item 11): every path the paper spec does not run has a bug in the CI subsets
     ci = [m for m in mt.CATALOGUE if m.id in set(mt.FAST) | set(mt.FAST_26) | set(mt.FAST_26_MORE)]
     files = {m.file for m in ci}
-    for path in ("engines/steps.py", "runtime/gate/resolver.py", "laws/adaptive_super_twisting.py", "laws/ntsm.py", "derivation/design.py"):
+    for path in (
+        "engines/steps.py",
+        "runtime/gate/resolver.py",
+        "laws/adaptive_super_twisting.py",
+        "laws/ntsm.py",
+        "derivation/design.py",
+    ):
         assert path in files, path
     specs = {m.spec for m in ci}
     assert {mt.VARIANT, mt.AST_SPEC, mt.BX_SPEC} <= specs
