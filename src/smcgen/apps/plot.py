@@ -232,8 +232,27 @@ def _layout(header: list[str], path: Path) -> dict[str, Any]:
     )
     if not header or header[0] != "t":
         raise SpecError(f"{path}: the header starts with {header[:1]!r}; {expected}")
-    end = len(header)
     roles: dict[str, Any] = {"vhat": None, "mode": None, "s": None, "sigma": None, "ucmd": None, "ref": None}
+    end, m_sigma = _trailing_roles(header, roles)
+    inputs_at = _input_roles(header, end, m_sigma, roles)
+    if inputs_at is None:
+        raise SpecError(f"{path}: found no input columns u1..um before the s and sigma columns; {expected}")
+    names = header[1:inputs_at]
+    k = len(names) // 2
+    if len(names) % 2 == 0 and k and names[k:] == [f"ref_{s}" for s in names[:k]]:
+        roles["states"] = list(range(1, 1 + k))
+        roles["ref"] = list(range(1 + k, inputs_at))
+    else:
+        roles["states"] = list(range(1, inputs_at))
+    if not roles["states"]:
+        raise SpecError(f"{path}: no state columns between t and u1; {expected}")
+    return roles
+
+
+def _trailing_roles(header: list[str], roles: dict[str, Any]) -> tuple[int, int]:
+    """The roles of the columns after the inputs (est_*, mode, vhat, s and sigma), read from the end into
+    ``roles``; the index those columns start at, and the number of sigma columns found (0 without)."""
+    end = len(header)
     est = 0  # CONTRACT.md 5.10: the observer's estimates est_<coordinate> after mode
     while end - est > 1 and header[end - est - 1].startswith("est_"):
         est += 1
@@ -251,31 +270,22 @@ def _layout(header: list[str], path: Path) -> dict[str, Any]:
         roles["sigma"] = list(range(end - m_sigma, end))
         roles["s"] = list(range(end - 2 * m_sigma, end - m_sigma))
         end -= 2 * m_sigma
-    # the inputs: u1..um directly followed by ucmd1..ucmdm (5.3), or u1..um at the end
-    m = m_sigma
+    return end, m_sigma
+
+
+def _input_roles(header: list[str], end: int, m: int, roles: dict[str, Any]) -> int | None:
+    """The inputs before ``end``: u1..um directly followed by ucmd1..ucmdm (5.3), or u1..um at the end (m
+    of them where the sigma columns say so), into ``roles``; the index they start at, None without."""
     candidates = [m] if m else list(range(1, end))
     for mm in candidates:
         if _numbered(header, end - 2 * mm, "u", mm) and _numbered(header, end - mm, "ucmd", mm):
             roles["u"] = list(range(end - 2 * mm, end - mm))
             roles["ucmd"] = list(range(end - mm, end))
-            end -= 2 * mm
-            break
+            return end - 2 * mm
         if _numbered(header, end - mm, "u", mm):
             roles["u"] = list(range(end - mm, end))
-            end -= mm
-            break
-    else:
-        raise SpecError(f"{path}: found no input columns u1..um before the s and sigma columns; {expected}")
-    names = header[1:end]
-    k = len(names) // 2
-    if len(names) % 2 == 0 and k and names[k:] == [f"ref_{s}" for s in names[:k]]:
-        roles["states"] = list(range(1, 1 + k))
-        roles["ref"] = list(range(1 + k, end))
-    else:
-        roles["states"] = list(range(1, end))
-    if not roles["states"]:
-        raise SpecError(f"{path}: no state columns between t and u1; {expected}")
-    return roles
+            return end - mm
+    return None
 
 
 def _load_table(path: Path) -> tuple[list[str], FloatArray]:
@@ -310,34 +320,48 @@ def _epsilon_candidates(summary: dict[str, Any], folder: Path) -> list[tuple[str
     ov = summary.get("overrides")
     if isinstance(ov, dict) and "epsilon" in ov:
         out.append(("summary.json overrides.epsilon", ov["epsilon"], True))
-
-    def _existing(name: str) -> Path | None:
-        value = summary.get(name)
-        if not isinstance(value, str) or not value:
-            return None
-        for p in (Path(value), folder / value):
-            if p.exists():
-                return p
-        return None
-
-    art = _existing("artifacts")
+    art = _existing(summary, folder, "artifacts")
     if art is not None and (art / "manifest.json").is_file():
-        try:
-            manifest = json.loads((art / "manifest.json").read_text())
-            for par in manifest.get("parameters", []):
-                if par.get("name") == "epsilon":
-                    out.append((f"{art / 'manifest.json'}", par.get("value", [None])[0], False))
-        except (OSError, ValueError, AttributeError, TypeError, IndexError) as exc:
-            log.debug("%s: not read (%s)", art / "manifest.json", exc)
-    spec = _existing("spec")
+        out.extend(_manifest_epsilon(art / "manifest.json"))
+    spec = _existing(summary, folder, "spec")
     if spec is not None and spec.is_file():
-        try:
-            ctrl = tomllib.loads(spec.read_text()).get("controller", {})
-            if isinstance(ctrl, dict) and "epsilon" in ctrl:
-                out.append((f"{spec} [controller] epsilon", ctrl["epsilon"], False))
-        except (OSError, ValueError) as exc:
-            log.debug("%s: not read (%s)", spec, exc)
+        out.extend(_spec_epsilon(spec))
     return out
+
+
+def _existing(summary: dict[str, Any], folder: Path, name: str) -> Path | None:
+    """The path summary.json records under ``name``, as given or relative to the result's folder, if it exists."""
+    value = summary.get(name)
+    if not isinstance(value, str) or not value:
+        return None
+    for p in (Path(value), folder / value):
+        if p.exists():
+            return p
+    return None
+
+
+def _manifest_epsilon(path: Path) -> list[tuple[str, Any, bool]]:
+    """The epsilon parameters of an artifacts' manifest.json (untrusted candidates; none where it is not read)."""
+    out: list[tuple[str, Any, bool]] = []
+    try:
+        manifest = json.loads(path.read_text())
+        for par in manifest.get("parameters", []):
+            if par.get("name") == "epsilon":
+                out.append((f"{path}", par.get("value", [None])[0], False))
+    except (OSError, ValueError, AttributeError, TypeError, IndexError) as exc:
+        log.debug("%s: not read (%s)", path, exc)
+    return out
+
+
+def _spec_epsilon(spec: Path) -> list[tuple[str, Any, bool]]:
+    """The [controller] epsilon of a spec (an untrusted candidate; none where it is not read)."""
+    try:
+        ctrl = tomllib.loads(spec.read_text()).get("controller", {})
+        if isinstance(ctrl, dict) and "epsilon" in ctrl:
+            return [(f"{spec} [controller] epsilon", ctrl["epsilon"], False)]
+    except (OSError, ValueError) as exc:
+        log.debug("%s: not read (%s)", spec, exc)
+    return []
 
 
 def _find_epsilon(data: ResultData) -> None:
@@ -479,11 +503,10 @@ def envelope_indices(y: NDArray[Any], buckets: int) -> NDArray[np.intp]:
     return np.unique(idx)
 
 
-def _trace(
-    ax: Axes, t: FloatArray, y: FloatArray, style: dict[str, Any], pixels: int, label: str | None = None, **kw: Any
-) -> None:
+def _trace(ax: Axes, t: FloatArray, y: FloatArray, style: dict[str, Any], pixels: int, **kw: Any) -> None:
+    """y against t, thinned to its envelope at ``pixels``; ``kw``: more properties of the line (``label``, ...)."""
     idx = envelope_indices(y, pixels)
-    ax.plot(t[idx], y[idx], label=label, **style, **kw)
+    ax.plot(t[idx], y[idx], label=kw.pop("label", None), **style, **kw)
 
 
 def _window(t: FloatArray, lo: float, hi: float) -> slice:
@@ -625,30 +648,13 @@ def sliding_figure(data: ResultData) -> Figure:
         first = fig.add_subplot(spec[j, 0])
         ax = fig.add_subplot(spec[j, 1])
         zoom = fig.add_subplot(spec[j, 2])
-        stats = ""
         for a, w, pixels in ((first, early, px[0]), (ax, slice(None), px[1])):
             _trace(a, t[w], data.sigma[w, j], _SIGMA, pixels, label=f"sigma{j + 1}")
             _trace(a, t[w], data.s[w, j], _S, pixels, label=f"s{j + 1}")
             _tlim(a, t[w])
-        if start is not None and len(t):
-            w = _window(t, start, float(t[-1]))
-            _trace(zoom, t[w], data.sigma[w, j], _SIGMA, px[2])
-            _tlim(zoom, t[w])
-            after = np.abs(data.sigma[w, j])
-            late = np.abs(data.sigma[len(t) // 2 :, j])
-            if eps is not None and np.isfinite(after).any() and np.isfinite(late).any():
-                peak, peak_late = float(np.nanmax(after)), float(np.nanmax(late))
-                stats = (
-                    f"\nmax |sigma{j + 1}| {peak:.3g} = {100 * peak / eps:.3g} % of epsilon;"
-                    f"\nin the 2nd half {peak_late:.3g} = {100 * peak_late / eps:.3g} %"
-                )
+        stats = _zoom_on_band(zoom, data, j, start, px[2])
         for a in (first, ax, zoom):
-            if eps is not None:
-                a.axhline(eps, label="±epsilon", **_BAND)
-                a.axhline(-eps, **_BAND)
-                a.axhspan(-eps, eps, color="C3", alpha=0.06)
-            _mark_time(a, data.reach_time, "reach_time")
-            a.grid(True, alpha=0.3)
+            _band_and_reach(a, eps, data.reach_time)
         if eps is not None:
             zoom.set_ylim(-BAND_ZOOM * eps, BAND_ZOOM * eps)
         zoom.set_title(f"sigma{j + 1}: {zoom_where}{stats}", fontsize=8.5)
@@ -665,6 +671,36 @@ def sliding_figure(data: ResultData) -> Figure:
     )
     _title(fig, data, what)
     return fig
+
+
+def _zoom_on_band(zoom: Axes, data: ResultData, j: int, start: float | None, pixels: int) -> str:
+    """sigma_j from ``start`` to the end on ``zoom``; the title lines on its peaks, shares of epsilon ("" without)."""
+    sigma, t, eps = data.sigma, data.t, data.epsilon
+    assert sigma is not None  # sliding_figure refuses a result without sigma
+    if start is None or not len(t):
+        return ""
+    w = _window(t, start, float(t[-1]))
+    _trace(zoom, t[w], sigma[w, j], _SIGMA, pixels)
+    _tlim(zoom, t[w])
+    after = np.abs(sigma[w, j])
+    late = np.abs(sigma[len(t) // 2 :, j])
+    if eps is None or not (np.isfinite(after).any() and np.isfinite(late).any()):
+        return ""
+    peak, peak_late = float(np.nanmax(after)), float(np.nanmax(late))
+    return (
+        f"\nmax |sigma{j + 1}| {peak:.3g} = {100 * peak / eps:.3g} % of epsilon;"
+        f"\nin the 2nd half {peak_late:.3g} = {100 * peak_late / eps:.3g} %"
+    )
+
+
+def _band_and_reach(a: Axes, eps: float | None, reach_time: float | None) -> None:
+    """The +-epsilon band (where there is one), reach_time marked, and the grid, on a panel of sliding_figure."""
+    if eps is not None:
+        a.axhline(eps, label="±epsilon", **_BAND)
+        a.axhline(-eps, **_BAND)
+        a.axhspan(-eps, eps, color="C3", alpha=0.06)
+    _mark_time(a, reach_time, "reach_time")
+    a.grid(True, alpha=0.3)
 
 
 def gain_figure(data: ResultData) -> Figure:
@@ -896,25 +932,12 @@ def unit_of(column: str, units: dict[str, str], states: Sequence[str], inputs: S
     inputs' common unit), max_abs_sigma_after_switch (the unit of x2, the last m states), ``final_state_<state>``,
     ``final_error_<state>``.
     """
-    if column in _METRIC_UNITS:
-        return _METRIC_UNITS[column]
-    if column.startswith("disturbance_"):
-        return "factor"
-    if column in ("scenario.dt", "scenario.t_final") or column.startswith("scenario.actuator_tau"):
-        return "s"
-    if column == "scenario.delay":
-        return "samples"
-    for prefix in ("x0_", *_RESULT_PREFIXES):
-        if column.startswith(prefix) and column[len(prefix) :] in states:
-            return units.get(column[len(prefix) :])
-    for prefix in ("scenario.u_max_", "scenario.du_max_"):
-        rest = column[len(prefix) :]
-        if column.startswith(prefix) and (rest in inputs or (rest.isdigit() and 1 <= int(rest) <= len(inputs))):
-            u = units.get(rest if rest in inputs else inputs[int(rest) - 1])
-            return None if u is None else u + (" per sample" if "du_max" in prefix else "")
-    for prefix in ("true_plant.", "plant.", ""):
-        if column.startswith(prefix) and column[len(prefix) :] in units and column[len(prefix) :] not in states:
-            return units[column[len(prefix) :]]
+    fixed = _fixed_unit(column)
+    if fixed is not None:
+        return fixed
+    named, unit = _named_unit(column, units, states, inputs)
+    if named:
+        return unit
     xs, us = _common(units, states), _common(units, inputs) if inputs else None
     x2 = _common(units, states[len(states) - len(inputs) :]) if inputs else None
     return {
@@ -925,6 +948,36 @@ def unit_of(column: str, units: dict[str, str], states: Sequence[str], inputs: S
         "peak_abs_u": us,
         "max_abs_sigma_after_switch": x2,
     }.get(column)
+
+
+def _fixed_unit(column: str) -> str | None:
+    """The unit of a column that has the same one in every spec (times, factors, samples), None for the others."""
+    if column in _METRIC_UNITS:
+        return _METRIC_UNITS[column]
+    if column.startswith("disturbance_"):
+        return "factor"
+    if column in ("scenario.dt", "scenario.t_final") or column.startswith("scenario.actuator_tau"):
+        return "s"
+    return "samples" if column == "scenario.delay" else None
+
+
+def _named_unit(
+    column: str, units: dict[str, str], states: Sequence[str], inputs: Sequence[str]
+) -> tuple[bool, str | None]:
+    """Whether ``column`` names a state (x0_, final_state_, final_error_), an input's limit or a parameter, and
+    then its unit (None where the spec gives none)."""
+    for prefix in ("x0_", *_RESULT_PREFIXES):
+        if column.startswith(prefix) and column[len(prefix) :] in states:
+            return True, units.get(column[len(prefix) :])
+    for prefix in ("scenario.u_max_", "scenario.du_max_"):
+        rest = column[len(prefix) :]
+        if column.startswith(prefix) and (rest in inputs or (rest.isdigit() and 1 <= int(rest) <= len(inputs))):
+            u = units.get(rest if rest in inputs else inputs[int(rest) - 1])
+            return True, None if u is None else u + (" per sample" if "du_max" in prefix else "")
+    for prefix in ("true_plant.", "plant.", ""):
+        if column.startswith(prefix) and column[len(prefix) :] in units and column[len(prefix) :] not in states:
+            return True, units[column[len(prefix) :]]
+    return False, None
 
 
 def _squared(unit: str) -> str:

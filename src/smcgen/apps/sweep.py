@@ -46,10 +46,12 @@ import time
 import warnings
 from array import array
 from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from smcgen import open_artifacts
 from smcgen.artifacts.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
@@ -145,23 +147,28 @@ def _short(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _one(
-    art: Artifacts,
-    i: int,
-    run: dict[str, Any],
-    scenario: str | None,
-    law: str | None,
-    engine: str,
-    metrics: Metrics,
-    keep: bool,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Task:
+    """What every run of a sweep shares, sent with each batch to a worker (module level, so that it pickles):
+    the artifacts' folder, the default scenario and law, the engine, the metrics kept and whether results are."""
+
+    folder: str
+    scenario: str | None
+    law: str | None
+    engine: str
+    metrics: Metrics
+    keep: bool
+
+
+def _one(art: Artifacts, i: int, run: dict[str, Any], task: _Task) -> dict[str, Any]:
+    metrics = task.metrics
     try:
         res = simulate(
             art,
-            run.get("scenario", scenario),
-            run.get("law", law),
+            run.get("scenario", task.scenario),
+            run.get("law", task.law),
             overrides=run.get("overrides"),
-            engine=engine,
+            engine=task.engine,
             x0=run.get("x0"),
             disturbance_amplitude=run.get("disturbance_amplitude", 1.0),
             disturbance_frequency=run.get("disturbance_frequency", 1.0),
@@ -182,23 +189,15 @@ def _one(
             raise SpecError(f"metrics: {unknown[0]!r} is not a summary key; known: {sorted(summary)}")
         out = {k: summary[k] for k in metrics}
     out = {"run": i, **out}
-    if keep:
+    if task.keep:
         out["result"] = res
     return out
 
 
-def _batch(
-    folder: str,
-    batch: list[tuple[int, dict[str, Any]]],
-    scenario: str | None,
-    law: str | None,
-    engine: str,
-    metrics: Metrics,
-    keep: bool,
-) -> list[dict[str, Any]]:
+def _batch(task: _Task, batch: list[tuple[int, dict[str, Any]]]) -> list[dict[str, Any]]:
     """One task: a few runs in one worker (module level, so that it pickles)."""
-    art = _artifacts(folder)
-    return [_one(art, i, run, scenario, law, engine, metrics, keep) for i, run in batch]
+    art = _artifacts(task.folder)
+    return [_one(art, i, run, task) for i, run in batch]
 
 
 class _KeyCheck:
@@ -306,7 +305,7 @@ def _terminate(executor: cf.ProcessPoolExecutor) -> None:
         proc.join(timeout=5)
 
 
-def sweep(
+def sweep(  # noqa: PLR0913, RUF100  the artifacts, the runs, a keyword per option of a sweep (docs/engines.md)
     art_or_folder: Artifacts | str | os.PathLike[str],
     runs: Iterable[dict[str, Any]],
     *,
@@ -375,7 +374,7 @@ def sweep(
     )
 
 
-def iter_sweep(
+def iter_sweep(  # noqa: PLR0913, RUF100  sweep()'s arguments, and total for the progress bar (docs/engines.md)
     art_or_folder: Artifacts | str | os.PathLike[str],
     runs: Iterable[dict[str, Any]],
     *,
@@ -398,14 +397,7 @@ def iter_sweep(
 
     art = art_or_folder if isinstance(art_or_folder, Artifacts) else open_artifacts(art_or_folder)
     folder = str(Path(art.folder).resolve())
-    if engine not in ENGINES:
-        raise SpecError(f"engine: expected one of {list(ENGINES)}, found {engine!r}")
-    if not callable(metrics):
-        metrics = tuple(metrics)
-        if isinstance(metrics, str) or not all(isinstance(k, str) for k in metrics):
-            raise SpecError("metrics: expected a sequence of summary() keys or a callable")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise SpecError(f"workers: expected a positive integer, found {workers!r}")
+    metrics = _checked_options(engine, metrics, workers)
     if total is None and hasattr(runs, "__len__"):
         total = len(runs)  # type: ignore[arg-type]
     own = executor is None and workers != 1
@@ -416,23 +408,20 @@ def iter_sweep(
     n_workers = workers or max_workers()
     if batch_size is None:
         batch_size = max(1, min(64, math.ceil((total or 64 * n_workers) / (4 * n_workers))))
-    # compile the helpers once here, so that workers find them in the cache instead of racing to build them
-    if art.backend == "compiled" and engine == "fused":  # one run builds the native horizon (smcgen.engines.native)
-        with contextlib.suppress(SmcgenError), np.errstate(all="ignore"):
-            simulate(art, scenario, law, engine="fused", force=True)
-    check = _KeyCheck(art, scenario, law)
-    args = (scenario, law, engine, metrics, keep_results)
+    _build_once(art, scenario, law, engine)
+    task = _Task(folder, scenario, law, engine, metrics, keep_results)
+    batches = _batches(runs, batch_size, _KeyCheck(art, scenario, law))
     bar = tqdm(total=total, unit="run", desc=f"sweep {art.name}", disable=not progress, mininterval=0.5)
     pool = local_executor(workers) if own else None
     clean = False
     try:
         if pool is None and executor is None:
-            for batch in _batches(runs, batch_size, check):
-                rows = _batch(folder, batch, *args)
+            for batch in batches:
+                rows = _batch(task, batch)
                 bar.update(len(rows))
                 yield from rows
         else:
-            for rows in _ordered(pool or executor, folder, runs, batch_size, 4 * n_workers, args, check):
+            for rows in _ordered(pool or executor, task, batches, 4 * n_workers):
                 bar.update(len(rows))
                 yield from rows
         clean = True
@@ -445,18 +434,31 @@ def iter_sweep(
                 _terminate(pool)
 
 
+def _checked_options(engine: str, metrics: Metrics, workers: int | None) -> Metrics:
+    """The options of :func:`iter_sweep` checked before anything runs; the metrics, a tuple unless a callable."""
+    if engine not in ENGINES:
+        raise SpecError(f"engine: expected one of {list(ENGINES)}, found {engine!r}")
+    if not callable(metrics):
+        metrics = tuple(metrics)
+        if isinstance(metrics, str) or not all(isinstance(k, str) for k in metrics):
+            raise SpecError("metrics: expected a sequence of summary() keys or a callable")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise SpecError(f"workers: expected a positive integer, found {workers!r}")
+    return metrics
+
+
+def _build_once(art: Artifacts, scenario: str | None, law: str | None, engine: str) -> None:
+    """Compile the helpers once here, so that workers find them in the cache instead of racing to build them."""
+    if art.backend == "compiled" and engine == "fused":  # one run builds the native horizon (smcgen.engines.native)
+        with contextlib.suppress(SmcgenError), np.errstate(all="ignore"):
+            simulate(art, scenario, law, engine="fused", force=True)
+
+
 def _ordered(
-    executor: cf.Executor,
-    folder: str,
-    runs: Iterable[Any],
-    batch_size: int,
-    in_flight: int,
-    args: tuple,
-    check: _KeyCheck,
+    executor: cf.Executor, task: _Task, batches: Iterator[list[tuple[int, dict[str, Any]]]], in_flight: int
 ) -> Iterator[list[dict[str, Any]]]:
     """The rows of each batch, in order; at most ``in_flight`` batches submitted and not yet yielded."""
-    window: collections.deque[cf.Future] = collections.deque()
-    batches = _batches(runs, batch_size, check)
+    window: collections.deque[cf.Future[list[dict[str, Any]]]] = collections.deque()
     exhausted = False
     try:
         while True:
@@ -465,7 +467,7 @@ def _ordered(
                 if batch is None:
                     exhausted = True
                     break
-                window.append(executor.submit(_batch, folder, batch, *args))
+                window.append(executor.submit(_batch, task, batch))
             if not window:
                 return
             yield window.popleft().result()
@@ -484,7 +486,7 @@ def _interval(value: Any, what: str) -> tuple[float, float]:
     return lo, hi
 
 
-def monte_carlo_runs(
+def monte_carlo_runs(  # noqa: PLR0913, RUF100  the artifacts, the number of runs, a keyword per quantity drawn
     art: Artifacts,
     samples: int,
     *,
@@ -518,7 +520,7 @@ def monte_carlo_runs(
     )
 
 
-def iter_monte_carlo_runs(
+def iter_monte_carlo_runs(  # noqa: PLR0913, RUF100  monte_carlo_runs()'s arguments, drawn from lazily
     art: Artifacts,
     samples: int,
     *,
@@ -563,34 +565,37 @@ def iter_monte_carlo_runs(
                 raise SpecError(f"vary {name}={lo_hi[0]:g}:{lo_hi[1]:g}: {exc}") from None
     amp = _interval(amplitude, "amplitude") if amplitude is not None else None
     freq = _interval(frequency, "frequency") if frequency is not None else None
-    return _draw(int(samples), int(seed), x0, spread, amp, freq, vary, noise_seeds)
+    return _Draws(x0, spread, amp, freq, vary, noise_seeds).runs(int(samples), int(seed))
 
 
-def _draw(
-    samples: int,
-    seed: int,
-    x0: np.ndarray,
-    spread: np.ndarray,
-    amp: tuple[float, float] | None,
-    freq: tuple[float, float] | None,
-    vary: dict[str, tuple[float, float]],
-    noise_seeds: bool,
-) -> Iterator[dict[str, Any]]:
-    rng = np.random.default_rng(seed)
-    spread_any = bool(np.any(spread > 0))
-    for i in range(samples):
-        run: dict[str, Any] = {}
-        if spread_any:
-            run["x0"] = (x0 + rng.uniform(-spread, spread)).tolist()
-        if amp is not None:
-            run["disturbance_amplitude"] = float(rng.uniform(*amp))
-        if freq is not None:
-            run["disturbance_frequency"] = float(rng.uniform(*freq))
-        if vary:
-            run["overrides"] = {k: float(rng.uniform(*iv)) for k, iv in vary.items()}
-        if noise_seeds:
-            run["noise_seed"] = seed + i
-        yield run
+@dataclass(frozen=True)
+class _Draws:
+    """What each Monte Carlo run is drawn from, checked: the scenario's x0 and its spread per state, the
+    amplitude and frequency intervals, the interval of each varied parameter, and whether runs get noise seeds."""
+
+    x0: npt.NDArray[np.float64]
+    spread: npt.NDArray[np.float64]
+    amp: tuple[float, float] | None
+    freq: tuple[float, float] | None
+    vary: dict[str, tuple[float, float]]
+    noise_seeds: bool
+
+    def runs(self, samples: int, seed: int) -> Iterator[dict[str, Any]]:
+        rng = np.random.default_rng(seed)
+        spread_any = bool(np.any(self.spread > 0))
+        for i in range(samples):
+            run: dict[str, Any] = {}
+            if spread_any:
+                run["x0"] = (self.x0 + rng.uniform(-self.spread, self.spread)).tolist()
+            if self.amp is not None:
+                run["disturbance_amplitude"] = float(rng.uniform(*self.amp))
+            if self.freq is not None:
+                run["disturbance_frequency"] = float(rng.uniform(*self.freq))
+            if self.vary:
+                run["overrides"] = {k: float(rng.uniform(*iv)) for k, iv in self.vary.items()}
+            if self.noise_seeds:
+                run["noise_seed"] = seed + i
+            yield run
 
 
 def _flat(prefix: str, value: Any, names: Sequence[str] | None = None) -> dict[str, Any]:
@@ -680,7 +685,7 @@ class SweepWriter:
         self.rows = 0
         self.counts = {"ok": 0, "refused": 0, "failed": 0}
         self.verdicts: dict[str, int] = {}  # CONTRACT.md 5.9: runs per verdict (refused runs have none)
-        self.values: dict[str, array] = {k: array("d") for k in AGGREGATED}
+        self.values: dict[str, array[float]] = {k: array("d") for k in AGGREGATED}
         self.seen: dict[str, int] = dict.fromkeys(AGGREGATED, 0)
         self.lo: dict[str, float] = {}
         self.hi: dict[str, float] = {}
@@ -803,7 +808,7 @@ def _columns(
     return list(cols)
 
 
-def write_sweep(
+def write_sweep(  # noqa: PLR0913, RUF100  the folder, runs, rows, states, and SweepWriter's optional tables
     out: str | Path,
     runs: Sequence[dict[str, Any]],
     results: Sequence[dict[str, Any]],
@@ -873,8 +878,21 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     raise _Terminated
 
 
-def run_cli(a: Any) -> int:
-    """``smcgen sweep``: see ``smcgen sweep --help`` and docs/engines.md."""
+def _vary_option(items: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """``--vary NAME=LO:HI`` (repeated) -> {NAME: (LO, HI)}."""
+    vary: dict[str, tuple[float, float]] = {}
+    for item in items:
+        name, sep, iv = item.partition("=")
+        interval = parse_interval(iv, f"--vary {name}") if sep and name else None
+        if interval is None:
+            raise SpecError(f"--vary: expected NAME=LO:HI, found {item!r}")
+        vary[name.strip()] = interval
+    return vary
+
+
+def _cli_options(a: Any) -> dict[str, Any]:
+    """The options of ``smcgen sweep`` checked, in their order; those of the Monte Carlo draw as keyword
+    arguments of :func:`iter_monte_carlo_runs` (and the ``monte_carlo`` entry of sweep.json)."""
     if (a.runs is None) == (a.samples is None):
         raise SpecError("sweep: give either --runs FILE or --samples N")
     if a.workers is not None and a.workers < 1:
@@ -885,15 +903,80 @@ def run_cli(a: Any) -> int:
         raise SpecError(f"--seed: expected a non-negative integer, found {a.seed}")
     if not (math.isfinite(a.x0_spread) and a.x0_spread >= 0):
         raise SpecError(f"--x0-spread: expected a finite number >= 0, found {a.x0_spread}")
-    vary: dict[str, tuple[float, float]] = {}
-    for item in a.vary:
-        name, sep, iv = item.partition("=")
-        interval = parse_interval(iv, f"--vary {name}") if sep and name else None
-        if interval is None:
-            raise SpecError(f"--vary: expected NAME=LO:HI, found {item!r}")
-        vary[name.strip()] = interval
+    vary = _vary_option(a.vary)
     amplitude = parse_interval(a.amplitude, "--amplitude")
     frequency = parse_interval(a.frequency, "--frequency")
+    return {
+        "seed": a.seed,
+        "x0_spread": a.x0_spread,
+        "amplitude": amplitude,
+        "frequency": frequency,
+        "vary": vary,
+        "noise_seeds": a.noise_seeds,
+    }
+
+
+def _cli_runs(
+    art: Artifacts, samples: int | None, scenario: str, draw: dict[str, Any], runs_in: list[dict[str, Any]] | None
+) -> tuple[Iterable[dict[str, Any]], list[dict[str, Any]], int]:
+    """The runs of ``smcgen sweep`` (those of --runs, or drawn lazily), the runs its columns are read from
+    (every drawn run has the same keys: the first), and their number."""
+    if runs_in is not None:
+        return runs_in, runs_in, len(runs_in)
+    assert samples is not None  # _cli_options: --runs or --samples
+    runs = iter_monte_carlo_runs(art, samples, scenario=scenario, **draw)
+    first = next(iter_monte_carlo_runs(art, 1, scenario=scenario, **draw))
+    return runs, [first], samples
+
+
+def _write_rows(
+    writer: SweepWriter, rows: Generator[dict[str, Any], None, None], pending: collections.deque[dict[str, Any]]
+) -> None:
+    """Each row of the sweep to ``runs.csv`` with the inputs of its run, as it comes."""
+    try:
+        for res in rows:
+            writer.add(pending.popleft(), res)
+    finally:
+        rows.close()
+
+
+def _report(writer: SweepWriter, out: Path, heading: str, wall: float, plot: bool) -> int:
+    """What ``smcgen sweep`` prints once the sweep is written, and its exit code."""
+    n, c = writer.rows, writer.counts
+    print(
+        f"{heading}, {n} runs in {wall:.2f} s "
+        f"({n / wall:.0f} runs/s); {c['ok']} ok, {c['refused']} refused, {c['failed']} failed"
+    )
+    if writer.verdicts:  # CONTRACT.md 5.9: whether the controller did its job, run by run
+        order = ["settled", "not settled", "diverged", "failed"]
+        counted = sorted(writer.verdicts, key=lambda v: order.index(v) if v in order else len(order))
+        print("  verdicts: " + ", ".join(f"{writer.verdicts[v]} {v}" for v in counted))
+    print(f"results: {out}", file=sys.stdout)
+    if plot and n:
+        from .plot import plot_sweep
+
+        figures = plot_sweep(out)
+        print(f"figures: {figures[0].parent if figures else out} ({len(figures)} PNG)")
+    if c["ok"] == 0 and c["failed"]:
+        print(
+            f"smcgen: error: no run of the sweep ended ok ({c['failed']} failed, {c['refused']} refused); "
+            f"the rows are in {out / 'runs.csv'}",
+            file=sys.stderr,
+        )
+        return 3
+    if c["ok"] == 0:
+        print(
+            f"smcgen: error: every run was refused (their values break a rule of the spec or a design check); "
+            f"the reasons are in {out / 'runs.csv'}",
+            file=sys.stderr,
+        )
+        return 2
+    return 0
+
+
+def run_cli(a: Any) -> int:
+    """``smcgen sweep``: see ``smcgen sweep --help`` and docs/engines.md."""
+    draw = _cli_options(a)
     if a.out:
         check_output_dir(a.out)
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done
@@ -906,36 +989,8 @@ def run_cli(a: Any) -> int:
         "inputs": list(art.manifest["inputs"]),
         "disturbances": list(art.manifest["disturbances"]),
     }
-    runs: Iterable[dict[str, Any]]
-    if runs_in is None:
-        runs = iter_monte_carlo_runs(
-            art,
-            a.samples,
-            seed=a.seed,
-            scenario=scen["name"],
-            x0_spread=a.x0_spread,
-            amplitude=amplitude,
-            frequency=frequency,
-            vary=vary,
-            noise_seeds=a.noise_seeds,
-        )
-        first = next(
-            iter_monte_carlo_runs(  # every drawn run has the same keys
-                art,
-                1,
-                seed=a.seed,
-                scenario=scen["name"],
-                x0_spread=a.x0_spread,
-                amplitude=amplitude,
-                frequency=frequency,
-                vary=vary,
-                noise_seeds=a.noise_seeds,
-            )
-        )
-        columns = _columns([first], DEFAULT_METRICS, states, names)
-        total = a.samples
-    else:
-        runs, columns, total = runs_in, _columns(runs_in, DEFAULT_METRICS, states, names), len(runs_in)
+    runs, first, total = _cli_runs(art, a.samples, scen["name"], draw, runs_in)
+    columns = _columns(first, DEFAULT_METRICS, states, names)
     law = a.law or art.manifest["law"]
     from smcgen.core.rules import plant_units
 
@@ -966,11 +1021,7 @@ def run_cli(a: Any) -> int:
             progress=not a.no_progress,
             total=total,
         )
-        try:
-            for res in rows:
-                writer.add(pending.popleft(), res)
-        finally:
-            rows.close()
+        _write_rows(writer, rows, pending)
         wall = time.perf_counter() - t0
         n = writer.rows
         writer.close(
@@ -987,17 +1038,7 @@ def run_cli(a: Any) -> int:
                 "states": list(states),
                 "inputs": list(art.manifest["inputs"]),
                 **({"units": units} if units else {}),
-                "monte_carlo": None
-                if a.runs
-                else {
-                    "samples": a.samples,
-                    "seed": a.seed,
-                    "x0_spread": a.x0_spread,
-                    "amplitude": amplitude,
-                    "frequency": frequency,
-                    "vary": vary,
-                    "noise_seeds": a.noise_seeds,
-                },
+                "monte_carlo": None if a.runs else {"samples": a.samples, **draw},
             }
         )
     except BaseException as exc:
@@ -1012,33 +1053,5 @@ def run_cli(a: Any) -> int:
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
-    c = writer.counts
-    print(
-        f"{art.name} / {scen['name']}: law {law}, engine {a.engine}, {n} runs in {wall:.2f} s "
-        f"({n / wall:.0f} runs/s); {c['ok']} ok, {c['refused']} refused, {c['failed']} failed"
-    )
-    if writer.verdicts:  # CONTRACT.md 5.9: whether the controller did its job, run by run
-        order = ["settled", "not settled", "diverged", "failed"]
-        counted = sorted(writer.verdicts, key=lambda v: order.index(v) if v in order else len(order))
-        print("  verdicts: " + ", ".join(f"{writer.verdicts[v]} {v}" for v in counted))
-    print(f"results: {out}", file=sys.stdout)
-    if getattr(a, "plot", False) and n:
-        from .plot import plot_sweep
-
-        figures = plot_sweep(out)
-        print(f"figures: {figures[0].parent if figures else out} ({len(figures)} PNG)")
-    if c["ok"] == 0 and c["failed"]:
-        print(
-            f"smcgen: error: no run of the sweep ended ok ({c['failed']} failed, {c['refused']} refused); "
-            f"the rows are in {out / 'runs.csv'}",
-            file=sys.stderr,
-        )
-        return 3
-    if c["ok"] == 0:
-        print(
-            f"smcgen: error: every run was refused (their values break a rule of the spec or a design check); "
-            f"the reasons are in {out / 'runs.csv'}",
-            file=sys.stderr,
-        )
-        return 2
-    return 0
+    heading = f"{art.name} / {scen['name']}: law {law}, engine {a.engine}"
+    return _report(writer, out, heading, wall, getattr(a, "plot", False))
