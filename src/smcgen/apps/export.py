@@ -33,11 +33,13 @@ from __future__ import annotations
 
 import json
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from smcgen.artifacts.files import atomic_write, file_sha256
 from smcgen.core.errors import CodegenError, SpecError
@@ -61,22 +63,36 @@ def _c_number(v: float, single: bool = False) -> str:
     return text
 
 
-def _api_header(
-    P: str,
-    fn: str,
-    n: int,
-    m: int,
-    nc: int,
-    npar: int,
-    nlog: int,
-    table: list[dict[str, Any]],
-    state_names: list[str],
-    log_fields: list[str],
-    meta: dict[str, Any],
-    limits: dict[str, Any] | None = None,
-    track: str | None = None,
-    latch: tuple[int, int] | None = None,
-) -> str:
+@dataclass(frozen=True)
+class _CApi:
+    """What the small C API (``P.h``, ``P.c``) is written from: its prefix ``P`` and CasADi's function ``fn``,
+    the sizes, the numbers ``P_init`` loads, the names of the controller state and of the log, what
+    ``export.json`` says of the export (``meta``), and the options: actuator limits, the tracked reference's
+    function, the latched x1_ref's (offset, size) in p, single precision."""
+
+    P: str
+    fn: str
+    n: int
+    m: int
+    nlog: int
+    p: npt.NDArray[np.float64]
+    xc0: npt.NDArray[np.float64]
+    dt: float
+    table: list[dict[str, Any]]
+    state_names: list[str]
+    log_names: list[str]
+    meta: dict[str, Any]
+    limits: dict[str, Any] | None
+    lim: npt.NDArray[np.float64] | None
+    track: str | None
+    latch: tuple[int, int] | None
+    single: bool
+
+
+def _api_header(api: _CApi) -> str:
+    P, fn, n, m, nlog, meta = api.P, api.fn, api.n, api.m, api.nlog, api.meta
+    nc, npar, limits, track, latch = len(api.xc0), len(api.p), api.limits, api.track, api.latch
+    table, state_names, log_fields = api.table, api.state_names, api.log_names
     U = P.upper()
     lim_lines = []
     if track is not None:
@@ -217,18 +233,9 @@ def _api_header(
     return "\n".join(lines)
 
 
-def _api_source(
-    P: str,
-    fn: str,
-    p: np.ndarray,
-    xc0: np.ndarray,
-    dt: float,
-    lim: np.ndarray | None = None,
-    track: str | None = None,
-    r: int = 0,
-    single: bool = False,
-    latch: tuple[int, int] | None = None,
-) -> str:
+def _api_source(api: _CApi) -> str:
+    P, fn, p, xc0, dt, lim = api.P, api.fn, api.p, api.xc0, api.dt, api.lim
+    track, r, single, latch = api.track, api.n - api.m, api.single, api.latch
     U = P.upper()
     pvals = ",\n    ".join(", ".join(_c_number(v, single) for v in p[i : i + 4]) for i in range(0, len(p), 4))
     xvals = ", ".join(_c_number(v, single) for v in xc0)
@@ -434,7 +441,7 @@ def _choice(option: str, value: str, allowed: tuple[str, ...]) -> None:
         raise SpecError(f"{option}: expected one of {list(allowed)}, found {value!r}")
 
 
-def export_controller(
+def export_controller(  # noqa: PLR0913, RUF100  the artifacts, out_dir, law, scenario, overrides, a keyword per option
     art: Artifacts,
     out_dir: str | Path,
     law: str | None = None,
@@ -475,15 +482,10 @@ def export_controller(
     scen = art.scenario(rv.scenario.name)
     scen["dt"] = rv.scenario.dt
     sc, m = rv.scenario, art.m
-    plant = None
-    if sc.true_plant or sc.delay or sc.actuator_tau is not None:
-        plant = {"true_plant": dict(sc.true_plant), "delay": int(sc.delay),
-                 "actuator_tau": None if sc.actuator_tau is None else list(sc.actuator_tau)}  # fmt: skip
     st = structure_of(art, law, limits=sc.limited, freeze=rv.controller.anti_windup == "freeze", track=rv.tracks)
     track = rv.reference["function"] if rv.tracks and rv.reference is not None else None
     P = f"{art.name}_{law}"
     ctrl = controller_function(art.manifest, st)
-    fn = ctrl.name()
     p, xc0 = rv.p, initial_state(st, rv.xc0, m)
     limits = None
     lim = None
@@ -491,97 +493,43 @@ def export_controller(
         limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
         lim = limit_vector(sc.u_max, sc.du_max, m)
     state_names = entry["controller_state"] + ([f"ubar_prev{i + 1}" for i in range(m)] if st.limits else [])
-    log_names = log_fields(m, st)
     table = art.manifest["parameters"]
     x1_entry = next(e for e in table if e["name"] == "x1_ref")
     from_x0 = any(v is None for v in x1_entry["value"]) and "x1_ref" not in (overrides or {})
-    latch = None
-    if x1_ref == "latch":
-        if art.manifest.get("normal_form") is not None:  # CONTRACT.md 5.10: x1_ref is in z = T(y), not in y
-            raise SpecError(
-                "--x1-ref latch: not supported with plant.output (the latched x1_ref would be the measurement's, "
-                "x1_ref is in the coordinates z = T(y)); give controller.x1_ref or drop --x1-ref latch"
-            )
-        if not from_x0:
-            raise SpecError(
-                "--x1-ref latch: x1_ref is given (controller.x1_ref or --set x1_ref); latching replaces only "
-                "an x1_ref the spec leaves out: drop --x1-ref latch"
-            )
-        latch = (int(x1_entry["offset"]), int(x1_entry["size"]))
-    single = precision == "single"
-    n = art.n
-    meta = {"name": art.name, "law": law, "scenario": scen["name"], "dt": float(scen["dt"]), "smcgen": __version__}
-    with tempfile.TemporaryDirectory(prefix="smcgen-export-") as tmp:
-        opts: dict[str, Any] = {"with_header": True, "static_aux": True}
-        if single:
-            opts["casadi_real"] = "float"
-        cg = ca.CodeGenerator(f"{P}_casadi.c", opts)
-        cg.add(ctrl)
-        if track is not None:
-            cg.add(art.manifest.deserialize(track))
-        cg.generate(tmp + "/")
-        produced = {q.name: q.read_bytes() for q in Path(tmp).iterdir()}
-    if single:
-        from .export_targets import single_precision
-
-        produced = {k: single_precision(v.decode()).encode() for k, v in produced.items()}
-    produced[f"{P}.h"] = _api_header(
-        P,
-        fn,
-        n,
-        m,
-        len(xc0),
-        len(p),
-        ctrl.size1_out(2),
-        table,
-        state_names,
-        log_names,
-        meta,
-        limits,
-        track,
-        latch,
-    ).encode()
-    produced[f"{P}.c"] = _api_source(P, fn, p, xc0, float(scen["dt"]), lim, track, n - m, single, latch).encode()
+    latch = _latch(art, x1_entry, from_x0) if x1_ref == "latch" else None
+    api = _CApi(
+        P=P,
+        fn=ctrl.name(),
+        n=art.n,
+        m=m,
+        nlog=ctrl.size1_out(2),
+        p=p,
+        xc0=xc0,
+        dt=float(scen["dt"]),
+        table=table,
+        state_names=state_names,
+        log_names=log_fields(m, st),
+        meta={"name": art.name, "law": law, "scenario": scen["name"], "dt": float(scen["dt"]), "smcgen": __version__},
+        limits=limits,
+        lim=lim,
+        track=track,
+        latch=latch,
+        single=precision == "single",
+    )
+    produced = _casadi_code(art, api, ctrl)
+    produced[f"{P}.h"] = _api_header(api).encode()
+    produced[f"{P}.c"] = _api_source(api).encode()
     produced["example_main.c"] = _example(P, track is not None).encode()
-    record: dict[str, Any] = {
-        **meta,
-        "spec_hash": art.manifest["spec_hash"],
-        "function": fn,
-        "n": n,
-        "m": m,
-        "controller_state": state_names,
-        "log_fields": log_names,
-        "limits": limits,
-        "reference": None if rv.reference is None else {**rv.reference, "tracked": track is not None},
-        # CONTRACT.md 5.8: the scenario's plant that is not the model (the controller is the model's; the
-        # closed loops of --precision single and --fmu simulate this plant)
-        **({"plant": plant} if plant is not None else {}),
-        "parameters": [
-            {
-                "name": e["name"],
-                "offset": e["offset"],
-                "size": e["size"],
-                "shape": e["shape"],
-                "value": p[e["offset"] : e["offset"] + e["size"]].tolist(),
-            }
-            for e in table
-        ],
-        "x1_ref_from_x0": any(v is None for v in x1_entry["value"]),
-        "initial_controller_state": xc0.tolist(),
-        "overrides": rv.overrides,
-        "forced": list(rv.forced),
-        "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",
-        "suppressions": SUPPRESSIONS,
-    }
-    if single or target != "host" or fmu or latch is not None:
+    record = _record(art, rv, api, _plant_of(sc), any(v is None for v in x1_entry["value"]))
+    if api.single or target != "host" or fmu or latch is not None:
         record["precision"] = precision
         record["x1_ref"] = (
             "latched at the first sample" if latch is not None else "the scenario's x0" if from_x0 else "given"
         )
-        if single:
+        if api.single:
             record["build"] += " (single precision: add -Wdouble-promotion; it compiles with it and -Werror)"
     extra: dict[str, bytes] = {}
-    if single or target != "host" or fmu:
+    if api.single or target != "host" or fmu:
         from .export_outputs import derived_outputs
 
         extra, more = derived_outputs(
@@ -596,12 +544,93 @@ def export_controller(
             target=target,
             fmu=fmu,
             latch=latch,
-            meta=meta,
+            meta=api.meta,
             out_dir=Path(out_dir),
         )
         record.update(more)
     produced.update(extra)
-    out_dir = Path(out_dir)
+    return _write_export(Path(out_dir), produced, record)
+
+
+def _plant_of(sc: Any) -> dict[str, Any] | None:
+    """CONTRACT.md 5.8: the scenario's plant where it is not the model (None where it is)."""
+    if not (sc.true_plant or sc.delay or sc.actuator_tau is not None):
+        return None
+    return {"true_plant": dict(sc.true_plant), "delay": int(sc.delay),
+            "actuator_tau": None if sc.actuator_tau is None else list(sc.actuator_tau)}  # fmt: skip
+
+
+def _latch(art: Artifacts, x1_entry: dict[str, Any], from_x0: bool) -> tuple[int, int]:
+    """``--x1-ref latch``: the (offset, size) of x1_ref in p, refused where x1_ref is not the scenario's x0's."""
+    if art.manifest.get("normal_form") is not None:  # CONTRACT.md 5.10: x1_ref is in z = T(y), not in y
+        raise SpecError(
+            "--x1-ref latch: not supported with plant.output (the latched x1_ref would be the measurement's, "
+            "x1_ref is in the coordinates z = T(y)); give controller.x1_ref or drop --x1-ref latch"
+        )
+    if not from_x0:
+        raise SpecError(
+            "--x1-ref latch: x1_ref is given (controller.x1_ref or --set x1_ref); latching replaces only "
+            "an x1_ref the spec leaves out: drop --x1-ref latch"
+        )
+    return (int(x1_entry["offset"]), int(x1_entry["size"]))
+
+
+def _casadi_code(art: Artifacts, api: _CApi, ctrl: Any) -> dict[str, bytes]:
+    """CasADi's C for the controller (and the tracked reference), by file name; in float for single precision."""
+    with tempfile.TemporaryDirectory(prefix="smcgen-export-") as tmp:
+        opts: dict[str, Any] = {"with_header": True, "static_aux": True}
+        if api.single:
+            opts["casadi_real"] = "float"
+        cg = ca.CodeGenerator(f"{api.P}_casadi.c", opts)
+        cg.add(ctrl)
+        if api.track is not None:
+            cg.add(art.manifest.deserialize(api.track))
+        cg.generate(tmp + "/")
+        produced = {q.name: q.read_bytes() for q in Path(tmp).iterdir()}
+    if api.single:
+        from .export_targets import single_precision
+
+        produced = {k: single_precision(v.decode()).encode() for k, v in produced.items()}
+    return produced
+
+
+def _record(art: Artifacts, rv: Any, api: _CApi, plant: dict[str, Any] | None, x1_ref_from_x0: bool) -> dict[str, Any]:
+    """export.json before the options' entries: what was exported, from which spec, the parameter layout."""
+    P, p = api.P, api.p
+    return {
+        **api.meta,
+        "spec_hash": art.manifest["spec_hash"],
+        "function": api.fn,
+        "n": api.n,
+        "m": api.m,
+        "controller_state": api.state_names,
+        "log_fields": api.log_names,
+        "limits": api.limits,
+        "reference": None if rv.reference is None else {**rv.reference, "tracked": api.track is not None},
+        # CONTRACT.md 5.8: the scenario's plant that is not the model (the controller is the model's; the
+        # closed loops of --precision single and --fmu simulate this plant)
+        **({"plant": plant} if plant is not None else {}),
+        "parameters": [
+            {
+                "name": e["name"],
+                "offset": e["offset"],
+                "size": e["size"],
+                "shape": e["shape"],
+                "value": p[e["offset"] : e["offset"] + e["size"]].tolist(),
+            }
+            for e in api.table
+        ],
+        "x1_ref_from_x0": x1_ref_from_x0,
+        "initial_controller_state": api.xc0.tolist(),
+        "overrides": rv.overrides,
+        "forced": list(rv.forced),
+        "build": f"cc {' '.join(STRICT_FLAGS)} {' '.join(SUPPRESSIONS)} -O2 {P}.c {P}_casadi.c example_main.c -lm",
+        "suppressions": SUPPRESSIONS,
+    }
+
+
+def _write_export(out_dir: Path, produced: dict[str, bytes], record: dict[str, Any]) -> Path:
+    """The files into ``out_dir``, then export.json with their hashes."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         for fname in sorted(produced):

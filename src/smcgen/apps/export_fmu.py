@@ -94,7 +94,7 @@ def _real(v: float) -> str:
     return repr(float(v))
 
 
-def _model_description(
+def _model_description(  # noqa: PLR0913, RUF100  one argument per field of modelDescription.xml it fills in
     ident: str,
     description: str,
     guid: str,
@@ -156,7 +156,7 @@ def _model_description(
 _COMMON = "\n" + template("fmu_common.c").decode("utf-8").split("\n", 1)[1]
 
 
-def _controller_model(
+def _controller_model(  # noqa: PLR0913, RUF100  the prefix, sizes and defaults the controller FMU's C is written from
     P: str, n: int, m: int, nlog: int, npar: int, nlim: int, track: bool, x0: np.ndarray, dt: float
 ) -> str:
     """The model part of the controller FMU on the exported API (P.h)."""
@@ -239,7 +239,7 @@ static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
 """
 
 
-def _loop_model(
+def _loop_model(  # noqa: PLR0913, RUF100  the names and sizes (CasADi sz_* per function) the loop FMU is written from
     step: str,
     wfun: str,
     n: int,
@@ -442,23 +442,22 @@ def _build_so(ident: str, sources: dict[str, bytes], work: Path) -> bytes:
     return (folder / f"{ident}.so").read_bytes()
 
 
-def build_fmus(
+def build_fmus(  # noqa: PLR0913, RUF100  the export's pieces as derived_outputs has them, and the work folder
     art: Any,
     rv: Any,
     st: Any,
     P: str,
     files: dict[str, bytes],
-    p: np.ndarray,
-    lim: np.ndarray | None,
+    p: np.ndarray[Any, Any],
+    lim: np.ndarray[Any, Any] | None,
     meta: dict[str, Any],
     work: Path,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """The controller FMU and, without a reference, the closed-loop FMU; (files, record)."""
-    from smcgen.engines.steps import build_step, log_fields
-    from smcgen.laws import log_fields as base_log
+    from smcgen.engines.steps import log_fields
 
     man = art.manifest
-    n, m = art.n, art.m
+    m = art.m
     states, inputs = list(man["states"]), list(man["inputs"])
     logs = [LOG_NAMES.get(g, g) for g in log_fields(m, st)[m:]]
     pvars = parameter_variables(man["parameters"], p)
@@ -471,12 +470,49 @@ def build_fmus(
     if lim is not None:
         limvars = [(f"scenario.u_max[{i + 1}]", lim[i], "actuator limit u_max (INF: none)") for i in range(m)]
         limvars += [(f"scenario.du_max[{i + 1}]", lim[m + i], "rate limit du_max (INF: none)") for i in range(m)]
-    sc = rv.scenario
-    dt, t_final = float(sc.dt), float(sc.t_final)
-    x0 = np.asarray(sc.x0, float)
-    from smcgen import __version__
+    b = _Fmus(art, rv, st, P, p, lim, meta, work, states, inputs, logs, pvars, limvars,
+              {h: template(f"fmi2/{h}") for h in FMI_HEADERS})  # fmt: skip
+    produced: dict[str, bytes] = {}
+    record: dict[str, Any] = {"fmi_version": "2.0", "kind": "co-simulation", "files": []}
+    produced[f"{P}.fmu"], record["controller"] = _controller_fmu(b, files)
+    record["files"].append(f"{P}.fmu")
+    ident = f"{P}_closed_loop"
+    produced[f"{ident}.fmu"], loop = _loop_fmu(b, ident)
+    record["files"].append(f"{ident}.fmu")
+    record["closed_loop"] = loop
+    return produced, record
 
-    def params() -> list[dict[str, Any]]:
+
+@dataclasses.dataclass(frozen=True)
+class _Fmus:
+    """What both FMUs are built from: the export (artifacts, resolved values, structure, prefix P, p, the
+    limits, export.json's meta), the work folder, the names of the variables and the FMI headers."""
+
+    art: Any
+    rv: Any
+    st: Any
+    P: str
+    p: np.ndarray[Any, Any]
+    lim: np.ndarray[Any, Any] | None
+    meta: dict[str, Any]
+    work: Path
+    states: list[str]
+    inputs: list[str]
+    logs: list[str]
+    pvars: list[tuple[str, int, float, str]]
+    limvars: list[tuple[str, Any, str]]
+    headers: dict[str, bytes]
+
+    @property
+    def dt(self) -> float:
+        return float(self.rv.scenario.dt)
+
+    @property
+    def nlim(self) -> int:
+        return 0 if self.lim is None else 2 * self.art.m
+
+    def params(self) -> list[dict[str, Any]]:
+        """The parameters of both FMUs: the entries of p, the actuator limits, dt."""
         out = [
             {
                 "name": nm,
@@ -486,7 +522,7 @@ def build_fmus(
                 "initial": "exact",
                 "start": v,
             }
-            for nm, _, v, d in pvars
+            for nm, _, v, d in self.pvars
         ]
         out += [
             {
@@ -497,65 +533,93 @@ def build_fmus(
                 "initial": "exact",
                 "start": v,
             }
-            for nm, v, d in limvars
+            for nm, v, d in self.limvars
         ]
+        dt = self.dt
         out.append({"name": "dt", "description": "sample time [s]: the only communication step accepted",
                     "causality": "parameter", "variability": "fixed", "initial": "exact", "start": dt})  # fmt: skip
         return out
 
-    def outputs() -> list[dict[str, Any]]:
-        out = [{"name": u, "description": "control input u_k" + (" (applied)" if lim is not None else ""),
-                "causality": "output", "variability": "discrete"} for u in inputs]  # fmt: skip
-        out += [{"name": g, "description": f"log: {g}", "causality": "output", "variability": "discrete"} for g in logs]
+    def outputs(self) -> list[dict[str, Any]]:
+        """The controller's outputs in both FMUs: u, then the log."""
+        out = [{"name": u, "description": "control input u_k" + (" (applied)" if self.lim is not None else ""),
+                "causality": "output", "variability": "discrete"} for u in self.inputs]  # fmt: skip
+        out += [{"name": g, "description": f"log: {g}", "causality": "output", "variability": "discrete"}
+                for g in self.logs]  # fmt: skip
         return out
 
-    headers = {h: template(f"fmi2/{h}") for h in FMI_HEADERS}
-    produced: dict[str, bytes] = {}
-    record: dict[str, Any] = {"fmi_version": "2.0", "kind": "co-simulation", "files": []}
-    nlim = 0 if lim is None else 2 * m
 
-    # ------------------------------------------------------------------ the controller
+def _controller_fmu(b: _Fmus, files: dict[str, bytes]) -> tuple[bytes, dict[str, Any]]:
+    """The controller FMU on the exported API (P.h) and its entry of export.json."""
+    from smcgen import __version__
+    from smcgen.engines.steps import log_fields
+
+    art, P, dt = b.art, b.P, b.dt
+    n, m = art.n, art.m
+    x0 = np.asarray(b.rv.scenario.x0, float)
     variables = [
         {"name": s, "description": f"measured state {s} (y_k)", "causality": "input", "variability": "continuous",
          "start": float(x0[i])}
-        for i, s in enumerate(states)
+        for i, s in enumerate(b.states)
     ]  # fmt: skip
-    variables += outputs() + params()
+    variables += b.outputs() + b.params()
     ctrl_files = {k: v for k, v in files.items() if k != "example_main.c"}
     guid = _guid(b"controller", *[ctrl_files[k] for k in sorted(ctrl_files)], repr(variables).encode())
-    nlog = n_log = len(log_fields(m, st))
-    model = _controller_model(P, n, m, n_log, len(p), nlim, rv.tracks, x0, dt)
+    n_log = len(log_fields(m, b.st))
+    model = _controller_model(P, n, m, n_log, len(b.p), b.nlim, b.rv.tracks, x0, dt)
     wrapper = (
         f"/* fmu.c: the FMI 2.0 co-simulation interface of {P} (smcgen export --fmu; see export_fmu.py) */\n"
         '#include <math.h>\n#include <string.h>\n#include "fmi2Functions.h"\n'
         f'#include "{P}.h"\n\n#define SMCGEN_GUID "{guid}"\n'
         f"#define SMCGEN_NVR {len(variables)}u\n#define SMCGEN_FIRST_COMPUTED {n}u\n"
-        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(logs)}u\n#define SMCGEN_HOLD 1\n" + model + _COMMON
+        f"#define SMCGEN_FIRST_PARAMETER {n + m + len(b.logs)}u\n#define SMCGEN_HOLD 1\n" + model + _COMMON
     )
-    srcs = {**ctrl_files, **headers, "fmu.c": wrapper.encode()}
+    srcs = {**ctrl_files, **b.headers, "fmu.c": wrapper.encode()}
     md = _model_description(
-        P, f"the {meta['law']} controller of {art.name}, sample time dt (smcgen export --fmu)", guid, __version__,
-        variables, sorted(s for s in srcs if s.endswith(".c")), dt, t_final,
+        P, f"the {b.meta['law']} controller of {art.name}, sample time dt (smcgen export --fmu)", guid, __version__,
+        variables, sorted(s for s in srcs if s.endswith(".c")), dt, float(b.rv.scenario.t_final),
     )  # fmt: skip
-    so = _build_so(P, srcs, work)
-    produced[f"{P}.fmu"] = _fmu_zip(P, md, srcs, so)
-    record["files"].append(f"{P}.fmu")
-    record["controller"] = {
+    so = _build_so(P, srcs, b.work)
+    return _fmu_zip(P, md, srcs, so), {
         "file": f"{P}.fmu",
         "model_identifier": P,
-        "inputs": states,
-        "outputs": inputs + logs,
-        "parameters": [v["name"] for v in params()],
+        "inputs": b.states,
+        "outputs": b.inputs + b.logs,
+        "parameters": [v["name"] for v in b.params()],
         "step_size": dt,
         "semantics": "u_k and the log are evaluated at fmi2GetReal from the inputs set for t_k (the controller state "
         "not advanced); fmi2DoStep(t_k, dt) advances the controller state; t_k = startTime + k dt",
     }
-    del nlog
 
-    # ------------------------------------------------------------------ the closed loop
+
+def _noise_code(sc: Any, n: int, dt: float) -> str:
+    """C for the scenario's measurement noise n_k: its draws as a table (a function of 0 without noise)."""
+    from smcgen.engines.simulator import band_limited_noise
+
+    if sc.noise is None:
+        return "static double smcgen_noise(long k, int i) { (void)k; (void)i; return 0.0; }\n"
+    N = int(sc.steps)
+    r = round(sc.noise.sample_time / dt)
+    nz = band_limited_noise(N, n, dt, sc.noise.power, sc.noise.sample_time, sc.noise.seed)[::r]
+    return _carray("smcgen_draws", nz) + (
+        f"static double smcgen_noise(long k, int i) {{\n    long d = k / {r};\n"
+        f"    return d < {len(nz)} ? smcgen_draws[d * {n} + i] : 0.0;\n}}\n"
+    )
+
+
+def _loop_fmu(b: _Fmus, ident: str) -> tuple[bytes, dict[str, Any]]:
+    """The closed-loop FMU on the simulator's step function and its entry of export.json."""
+    from smcgen import __version__
+    from smcgen.engines.steps import build_step
+    from smcgen.laws import log_fields as base_log
+
+    art, rv, P, p, lim, dt = b.art, b.rv, b.P, b.p, b.lim, b.dt
+    man, sc = art.manifest, rv.scenario
+    n, m = art.n, art.m
+    x0 = np.asarray(sc.x0, float)
     K = int(sc.plant_substeps)
     # the controller's structure, with the plant's sub-steps and the plant that is not the model (CONTRACT.md 5.8)
-    st = dataclasses.replace(st, substeps=K, true_plant=rv.p_true is not None, delay=int(sc.delay),
+    st = dataclasses.replace(b.st, substeps=K, true_plant=rv.p_true is not None, delay=int(sc.delay),
                              actuator=sc.actuator_tau is not None)  # fmt: skip
     step = man.deserialize(man["laws"][st.function]["step"]) if st.base else build_step(man, st)
     step_name = step.name()
@@ -567,31 +631,18 @@ def build_fmus(
     rfn = man.deserialize(rv.reference["function"]) if st.track else None
     if rfn is not None:
         cg.add(rfn)
-    cg.generate(str(work) + "/")
-    loop_c = (work / "loop_casadi.c").read_bytes()
-    from smcgen.engines.simulator import band_limited_noise
-
-    if sc.noise is None:
-        noise = "static double smcgen_noise(long k, int i) { (void)k; (void)i; return 0.0; }\n"
-    else:
-        N = int(sc.steps)
-        r = round(sc.noise.sample_time / dt)
-        nz = band_limited_noise(N, n, dt, sc.noise.power, sc.noise.sample_time, sc.noise.seed)[::r]
-        noise = _carray("smcgen_draws", nz) + (
-            f"static double smcgen_noise(long k, int i) {{\n    long d = k / {r};\n"
-            f"    return d < {len(nz)} ? smcgen_draws[d * {n} + i] : 0.0;\n}}\n"
-        )
-    nc = step.size1_in(1)
+    cg.generate(str(b.work) + "/")
+    loop_c = (b.work / "loop_casadi.c").read_bytes()
+    noise = _noise_code(sc, n, dt)
     nlog = step.size1_out(2)
     xc0 = np.asarray(files_xc0(rv, st, m), float)
     lvars = [
         {"name": s, "description": f"plant state {s} (x_k)", "causality": "output", "variability": "discrete"}
-        for s in states
+        for s in b.states
     ]
     true_vars, tau_vars = _plant_variables(man["parameters"], rv, st, m)
-    lparams = params()
-    lvars += outputs() + lparams[:-1] + true_vars + tau_vars + lparams[-1:]
-    ident = f"{P}_closed_loop"
+    lparams = b.params()
+    lvars += b.outputs() + lparams[:-1] + true_vars + tau_vars + lparams[-1:]
     guid2 = _guid(b"closed loop", loop_c, repr(lvars).encode(), noise.encode())
     wrapper2 = (
         f"/* fmu_loop.c: the closed loop of {P} (plant, disturbance, noise, controller) as an FMI 2.0 co-simulation "
@@ -612,10 +663,10 @@ def build_fmus(
             wname,
             n,
             m,
-            nc,
+            step.size1_in(1),
             nlog,
             len(p),
-            nlim,
+            b.nlim,
             len(rv.theta),
             K,
             (step.sz_arg(), step.sz_res(), step.sz_iw(), step.sz_w()),
@@ -628,31 +679,29 @@ def build_fmus(
         )
         + _COMMON
     )
-    srcs2 = {"loop_casadi.c": loop_c, **headers, "fmu_loop.c": wrapper2.encode()}
+    srcs2 = {"loop_casadi.c": loop_c, **b.headers, "fmu_loop.c": wrapper2.encode()}
     md2 = _model_description(
-        ident, f"plant and {meta['law']} controller of {art.name}, scenario {sc.name!r} (smcgen export --fmu)", guid2,
-        __version__, lvars, ["fmu_loop.c", "loop_casadi.c"], dt, t_final,
+        ident, f"plant and {b.meta['law']} controller of {art.name}, scenario {sc.name!r} (smcgen export --fmu)",
+        guid2, __version__, lvars, ["fmu_loop.c", "loop_casadi.c"], dt, float(sc.t_final),
     )  # fmt: skip
-    so2 = _build_so(ident, srcs2, work)
-    produced[f"{ident}.fmu"] = _fmu_zip(ident, md2, srcs2, so2)
-    record["files"].append(f"{ident}.fmu")
-    record["closed_loop"] = {
+    so2 = _build_so(ident, srcs2, b.work)
+    loop: dict[str, Any] = {
         "file": f"{ident}.fmu",
         "model_identifier": ident,
         "scenario": sc.name,
-        "outputs": states + inputs + logs,
+        "outputs": b.states + b.inputs + b.logs,
         "built_from": step_name,
         "noise": sc.noise is not None,
         "base_log_fields": base_log(m),
     }
     if st.mismatch:
-        record["closed_loop"]["plant"] = {
+        loop["plant"] = {
             "true_plant": dict(sc.true_plant),
             "delay": int(sc.delay),
             "actuator_tau": None if sc.actuator_tau is None else list(sc.actuator_tau),
             "parameters": [v["name"] for v in true_vars + tau_vars],
         }
-    return produced, record
+    return _fmu_zip(ident, md2, srcs2, so2), loop
 
 
 def _plant_variables(
