@@ -194,7 +194,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _add_tune(sub: argparse._SubParsersAction) -> None:
+def _add_tune(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``smcgen tune`` (CONTRACT.md 5.6; docs/tune.md)."""
     tu = sub.add_parser(
         "tune",
@@ -296,7 +296,7 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
     )
 
 
-def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
+def _add_sweep_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sw = sub.add_parser(
         "sweep",
         help="many simulations (batch or Monte Carlo), summary metrics per run",

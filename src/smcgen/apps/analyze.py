@@ -67,22 +67,47 @@ def analyze(
     import control as ct
 
     from smcgen.core.rules import plant_units
-    from smcgen.interop.python_control import closed_loop_iosys
 
     rv = art.resolve(law, scenario, overrides)
     sc = rv.scenario
     units = plant_units(art.manifest["spec"]["plant"]) or {}  # [plant] units, where the spec gives them
     names = list(art.manifest["states"])
-    # s_j has the unit of x2_j (s = C1 x1 + x2, (4)); G(s) maps s_j to x1_i
     m, n = art.m, art.n
     r = n - m
-    s_units = [units.get(v) for v in names[r:]]
     blocks = art.numpy_function("blocks")
     A11, A12, _ = blocks(np.asarray(sc.x0, float), rv.p)
     F = np.asarray(rv.values["F"], float).reshape(m, r)
     Acl = A11 - A12 @ F
     sliding = _poles(np.linalg.eigvals(Acl)) if r else []
 
+    loop = _linearised_loop(art, rv, overrides)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    bode: dict[str, Any] = {}
+    if r:
+        G = ct.ss(Acl, A12, np.eye(r), np.zeros((r, m)))
+        bode = _bode(G, names, units, out / "bode.png", art.name)
+    report = {
+        "name": art.name,
+        "law": rv.law,
+        "scenario": sc.name,
+        "sliding_mode_poles": sliding,
+        "A11_minus_A12_F": Acl.tolist(),
+        "closed_loop_linearisation": loop,
+        "equivalent_loop_bode": bode,
+        "noise_left_out": sc.noise is not None,
+        **({"units": units} if units else {}),
+    }
+    atomic_write(out / "analyze.json", json.dumps(json_safe(report), indent=1, allow_nan=False) + "\n")
+    atomic_write(out / "analyze.md", _markdown(report))
+    return report
+
+
+def _linearised_loop(art: Artifacts, rv: Any, overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """Item 2 of the module docstring: the modes of the sampled closed loop linearised at its operating point."""
+    from smcgen.interop.python_control import closed_loop_iosys
+
+    sc, n = rv.scenario, art.n
     ov = dict(overrides or {})
     note = ""
     if rv.controller.switching == "sign":
@@ -118,7 +143,7 @@ def analyze(
         )
     marginal = [md for md in modes if md["kind"] == "marginal"]
     unstable = [md for md in modes if md["kind"] == "unstable"]
-    loop = {
+    return {
         "dt": dt,
         "states": labels,
         "modes": modes,
@@ -128,67 +153,58 @@ def analyze(
         "note": note,
     }
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    bode: dict[str, Any] = {}
-    if r:
-        G = ct.ss(Acl, A12, np.eye(r), np.zeros((r, m)))
-        w = np.logspace(-2, 4, 400)
-        resp = ct.frequency_response(G, w)
-        data = np.asarray(getattr(resp, "frdata", None) if hasattr(resp, "frdata") else resp.fresp)
-        mag = np.abs(data)  # (outputs, inputs, freqs)
-        dc = mag[:, :, 0]
-        bw = []
-        for i in range(r):
-            for j in range(m):
-                below = np.flatnonzero(mag[i, j] < dc[i, j] / math.sqrt(2))
-                bw.append(float(w[below[0]]) if below.size and dc[i, j] > 0 else math.nan)
-        bode = {"dc_gain": dc.tolist(), "bandwidth_rad_s": bw}
-        if units:  # the unit of each DC gain: x1_i per s_j
-            bode["dc_gain_units"] = [
-                [f"{units[names[i]]} per {s_units[j]}" if names[i] in units and s_units[j] else None for j in range(m)]
-                for i in range(r)
-            ]
-        import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+def _bode(G: Any, names: list[str], units: dict[str, str], png: Path, title: str) -> dict[str, Any]:
+    """Item 3 of the module docstring: the DC gains and bandwidths of G(s) (from the m sliding variables to the
+    r states x1), its Bode plot into ``png``; ``names`` the states, ``units`` their [plant] units."""
+    import control as ct
 
-        fig, ax = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    r, m = int(G.noutputs), int(G.ninputs)
+    # s_j has the unit of x2_j (s = C1 x1 + x2, (4)); G(s) maps s_j to x1_i
+    s_units = [units.get(v) for v in names[r:]]
 
-        def with_unit(name: str, unit: str | None) -> str:
-            return f"{name} [{unit}]" if unit else name
+    w = np.logspace(-2, 4, 400)
+    resp = ct.frequency_response(G, w)
+    data = np.asarray(getattr(resp, "frdata", None) if hasattr(resp, "frdata") else resp.fresp)
+    mag = np.abs(data)  # (outputs, inputs, freqs)
+    dc = mag[:, :, 0]
+    bw = []
+    for i in range(r):
+        for j in range(m):
+            below = np.flatnonzero(mag[i, j] < dc[i, j] / math.sqrt(2))
+            bw.append(float(w[below[0]]) if below.size and dc[i, j] > 0 else math.nan)
+    bode: dict[str, Any] = {"dc_gain": dc.tolist(), "bandwidth_rad_s": bw}
+    if units:  # the unit of each DC gain: x1_i per s_j
+        bode["dc_gain_units"] = [
+            [f"{units[names[i]]} per {s_units[j]}" if names[i] in units and s_units[j] else None for j in range(m)]
+            for i in range(r)
+        ]
+    import matplotlib
 
-        for i in range(r):
-            for j in range(m):
-                lbl = f"{with_unit(f's{j + 1}', s_units[j])} -> {with_unit(names[i], units.get(names[i]))}"
-                ax[0].semilogx(w, 20 * np.log10(np.maximum(mag[i, j], 1e-300)), label=lbl)
-                ax[1].semilogx(w, np.degrees(np.unwrap(np.angle(data[i, j]))), label=lbl)
-        ax[0].set_ylabel("|G| [dB]")
-        ax[1].set_ylabel("phase [deg]")
-        ax[1].set_xlabel("frequency [rad/s]")
-        ax[0].set_title(f"{art.name}: the equivalent loop (sI - (A11 - A12 F))^-1 A12")
-        ax[0].legend(fontsize=8)
-        for a in ax:
-            a.grid(True, which="both", alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "bode.png", dpi=110)
-        plt.close(fig)
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-    report = {
-        "name": art.name,
-        "law": rv.law,
-        "scenario": sc.name,
-        "sliding_mode_poles": sliding,
-        "A11_minus_A12_F": Acl.tolist(),
-        "closed_loop_linearisation": loop,
-        "equivalent_loop_bode": bode,
-        "noise_left_out": sc.noise is not None,
-        **({"units": units} if units else {}),
-    }
-    atomic_write(out / "analyze.json", json.dumps(json_safe(report), indent=1, allow_nan=False) + "\n")
-    atomic_write(out / "analyze.md", _markdown(report))
-    return report
+    fig, ax = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+
+    def with_unit(name: str, unit: str | None) -> str:
+        return f"{name} [{unit}]" if unit else name
+
+    for i in range(r):
+        for j in range(m):
+            lbl = f"{with_unit(f's{j + 1}', s_units[j])} -> {with_unit(names[i], units.get(names[i]))}"
+            ax[0].semilogx(w, 20 * np.log10(np.maximum(mag[i, j], 1e-300)), label=lbl)
+            ax[1].semilogx(w, np.degrees(np.unwrap(np.angle(data[i, j]))), label=lbl)
+    ax[0].set_ylabel("|G| [dB]")
+    ax[1].set_ylabel("phase [deg]")
+    ax[1].set_xlabel("frequency [rad/s]")
+    ax[0].set_title(f"{title}: the equivalent loop (sI - (A11 - A12 F))^-1 A12")
+    ax[0].legend(fontsize=8)
+    for a in ax:
+        a.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return bode
 
 
 def _verdict(loop: dict[str, Any]) -> str:

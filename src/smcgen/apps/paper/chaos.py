@@ -90,7 +90,8 @@ class OpenLoopResult:
 
     @property
     def exponents(self) -> np.ndarray:
-        return self.running[-1]
+        last: np.ndarray = self.running[-1]
+        return last
 
     @property
     def largest(self) -> float:

@@ -894,8 +894,18 @@ def _c(choice: str, value: Any, label: str, overrides: dict[str, Any], **kw: Any
 
 def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
     """The one-at-a-time variations: for each choice the spec's value first, then the others."""
-    ctl = c.controller
-    ref = ctl.get("reference", {})
+    return [
+        *_sampling_conditions(c),
+        *_reference_conditions(c, matches),
+        *_noise_conditions(c),
+        *_law_conditions(c),
+        *_plant_conditions(c),
+        *criterion_conditions(c),
+    ]
+
+
+def _sampling_conditions(c: Context) -> list[Condition]:
+    """dt, and the plant's sub-steps."""
     out: list[Condition] = []
     dt = c.dt
     for v in (dt, dt / 10, dt / 100):
@@ -903,6 +913,14 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
     for K in (1, 10, 100):  # a sampled controller at the spec's dt against a plant integrated at dt / K
         ov_k = {"scenario.plant_substeps": K} if K != 1 else {}
         out.append(_c("plant_substeps", K, f"plant sub-steps K = {K} (plant at dt/{K})", ov_k, spec=K == 1))
+    return out
+
+
+def _reference_conditions(c: Context, matches: Sequence[Match]) -> list[Condition]:
+    """[1]'s G (with the matched bandwidth), β, and η (with the matched efforts)."""
+    ctl = c.controller
+    ref = ctl.get("reference", {})
+    out: list[Condition] = []
     G0 = ref.get("G")
     for G in [G0] + [g for g in ([[0.5, 1]], [[2, 1]], [[5, 1]]) if g != G0]:
         out.append(
@@ -943,6 +961,12 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
                     laws=("reference",),
                 )
             )
+    return out
+
+
+def _noise_conditions(c: Context) -> list[Condition]:
+    """The noise's std (and its power read as the variance) and seed."""
+    out: list[Condition] = []
     std0 = c.noise_std
     out.append(_c("noise", std0, f"noise std {std0:g} (power / sample_time)", {}, noisy=True, spec=True))
     power_as_variance = float(f"{c.noise_power * c.noise_sample_time:.12g}")  # then std = sqrt(power)
@@ -960,6 +984,13 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
         out.append(
             _c("noise.seed", seed, f"noise seed {seed}", {"scenario.noise.seed": seed}, noisy=True, spec=seed == seed0)
         )
+    return out
+
+
+def _law_conditions(c: Context) -> list[Condition]:
+    """The law's guard, switch_fraction and switching."""
+    ctl = c.controller
+    out: list[Condition] = []
     g0 = str(ctl.get("guard", "readapt"))
     for g in ("readapt", "saturate"):
         ov: dict[str, Any] = {"guard": g}
@@ -983,13 +1014,19 @@ def conditions(c: Context, matches: Sequence[Match] = ()) -> list[Condition]:
     sw0 = str(ctl.get("switching", "sign"))
     for sw in sorted({sw0, "implicit"}, key=lambda v: (v != sw0, v)):  # CONTRACT.md 5.11: no layer to choose
         out.append(_c("switching", sw, f"switching = {sw}", {"switching": sw} if sw != sw0 else {}, spec=sw == sw0))
+    return out
+
+
+def _plant_conditions(c: Context) -> list[Condition]:
+    """The simulated plant's c."""
+    out: list[Condition] = []
     c0 = float(c.plant_parameters["c"])
     for cv in sorted({c0, -0.2, -0.1, 0.0, 0.2}, key=lambda v: (v != c0, v)):
         # the simulated plant's c (CONTRACT.md 5.8): the controller keeps the spec's c and its cancellation of f
         ov_c = {"true_plant.c": cv} if cv != c0 else {}
         label = f"c = {cv:g}" if cv == c0 else f"plant c = {cv:g}"
         out.append(_c("plant.c", cv, label, ov_c, spec=cv == c0))
-    return out + criterion_conditions(c)
+    return out
 
 
 #: the effort measures of the matched comparison, in words
@@ -1365,7 +1402,8 @@ def _not_evaluated(study: Study) -> str:
 def _rel(new: Any, base: Any) -> float | None:
     if new is None or base is None or base == 0:
         return None
-    return (new - base) / abs(base)
+    rel: float = (new - base) / abs(base)
+    return rel
 
 
 def _effect(new: Any, base: Any, what: str) -> str:
@@ -1427,7 +1465,7 @@ def _contributions(m: Lookup, c: Context) -> str:
         ref = m("abrupt", "reference", **g)
         out.append(f"\n**μ = η = {mu:g}{' (the paper)' if not low else ''}.**\n")
 
-        def eff(ablated: dict, s: str, key: str, label: str, base: dict = base) -> str:
+        def eff(ablated: dict[str, Any], s: str, key: str, label: str, base: dict[str, Any] = base) -> str:
             return _effect(ablated[s][key], base[s][key], label)
 
         out.append(

@@ -172,12 +172,14 @@ def _finish(fig: Any, title: str, legend_rows: int = 1) -> None:
 
 
 def _scenario_title(res: Any) -> str:
-    return {
+    name: str = res.scenario
+    titles = {
         "nominal": "4.2, nominal",
         "noise": "measurement noise (4.3)",
         "abrupt": "abrupt change of w for 5 < t < 10 s (4.3)",
         "noise_abrupt": "noise and abrupt change",
-    }.get(res.scenario, res.scenario)
+    }
+    return titles.get(name, name)
 
 
 # -- panels: one axes, one scenario, proposed vs reference ---------------------------------------

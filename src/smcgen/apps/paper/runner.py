@@ -225,7 +225,7 @@ class Store:
             self.results[run.key] = res
         return self.metrics[run.key]
 
-    def run_all(self, runs: Iterable[Run], keep: set[str], bar: tqdm) -> None:
+    def run_all(self, runs: Iterable[Run], keep: set[str], bar: tqdm[Any]) -> None:
         for run in runs:
             if run.key in self.metrics:
                 continue
@@ -233,7 +233,7 @@ class Store:
             self.run_one(run, keep=run.key in keep)
             bar.update(1)
 
-    def sweep(self, runs: Iterable[Run], bar: tqdm) -> None:
+    def sweep(self, runs: Iterable[Run], bar: tqdm[Any]) -> None:
         """The runs not yet run, through the sweep machinery (a process pool); metrics only.
 
         One step of the progress bar: the pool returns the metrics all at once, and how many runs the claims'
@@ -264,7 +264,7 @@ def _unique(runs: Iterable[Run]) -> list[Run]:
     return list(seen.values())
 
 
-def _matches(store: Store, ctx: Context, bar: tqdm) -> list[Match]:
+def _matches(store: Store, ctx: Context, bar: tqdm[Any]) -> list[Match]:
     """Each baseline's gains scaled to the proposed law's energy and peak |u| (nominal), by bisection here."""
     prop = store.run_one(_run("nominal", "adaptive"))
     out = []
