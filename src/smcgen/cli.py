@@ -676,7 +676,7 @@ def _usage(msg: str) -> _Usage:
     return _Usage(msg)
 
 
-def _show_warning(
+def _show_warning(  # noqa: PLR0913, RUF100  the signature of warnings.showwarning, which it replaces
     message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None, line: Any = None
 ) -> None:
     """Warnings as one line ``smcgen: warning: ...`` on stderr (no source line)."""
@@ -768,7 +768,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-def _dispatch(args: argparse.Namespace) -> int:
+def _dispatch(args: argparse.Namespace) -> int:  # noqa: PLR0911, RUF100  one except clause and exit code per failure
     try:
         return {
             "generate": _cmd_generate,

@@ -120,7 +120,7 @@ def _line(ax: Any, t: Any, y: Any, style: dict[str, Any], label: str | None = No
         ax.plot(*minmax_decimate(t, y), rasterized=True, **kw)  # a smooth trace: every extreme drawn
 
 
-def _window_lines(
+def _window_lines(  # noqa: PLR0913, RUF100  the axes, t, the series, the window and two drawing options
     ax: Any,
     t: np.ndarray,
     series: Sequence[tuple[Any, dict[str, Any]]],
@@ -198,7 +198,9 @@ def _disturbance(ax: Any, res: Any, w: np.ndarray) -> None:
     ax.set_ylabel("$w(t)$", fontsize=8)
 
 
-def _surface(axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind: str, shade: bool = False) -> None:
+def _surface(  # noqa: PLR0913, RUF100  the panels, the two runs, the figure's data and two options
+    axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind: str, shade: bool = False
+) -> None:
     """Three panels of s (or sigma): the full horizon, the reaching phase, the band with the y-axis scaled to it."""
     full, reach, band = axes
     if kind == "s":
@@ -355,7 +357,7 @@ def fig06_control(data: FigureData) -> Any:
     return fig
 
 
-def _two_scenarios(
+def _two_scenarios(  # noqa: PLR0913, RUF100  the figure's rows, height, panel drawer and data, and plt options
     rows: int,
     height: float,
     draw: Callable[[Sequence[Any], tuple[Any, Any], np.ndarray, bool], None],
