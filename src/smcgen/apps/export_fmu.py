@@ -94,7 +94,7 @@ def _real(v: float) -> str:
     return repr(float(v))
 
 
-def _model_description(  # noqa: PLR0913, RUF100  one argument per field of modelDescription.xml it fills in
+def _model_description(  # noqa: PLR0913, RUF100  each argument one field of modelDescription.xml (both FMUs call it)
     ident: str,
     description: str,
     guid: str,
@@ -156,7 +156,7 @@ def _model_description(  # noqa: PLR0913, RUF100  one argument per field of mode
 _COMMON = "\n" + template("fmu_common.c").decode("utf-8").split("\n", 1)[1]
 
 
-def _controller_model(  # noqa: PLR0913, RUF100  the prefix, sizes and defaults the controller FMU's C is written from
+def _controller_model(  # noqa: PLR0913, RUF100  each argument a placeholder of the controller FMU's C (called once)
     P: str, n: int, m: int, nlog: int, npar: int, nlim: int, track: bool, x0: np.ndarray, dt: float
 ) -> str:
     """The model part of the controller FMU on the exported API (P.h)."""
@@ -239,7 +239,7 @@ static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
 """
 
 
-def _loop_model(  # noqa: PLR0913, RUF100  the names and sizes (CasADi sz_* per function) the loop FMU is written from
+def _loop_model(  # noqa: PLR0913, RUF100  each argument a name or size (CasADi sz_*) in the loop FMU's C
     step: str,
     wfun: str,
     n: int,
@@ -442,7 +442,7 @@ def _build_so(ident: str, sources: dict[str, bytes], work: Path) -> bytes:
     return (folder / f"{ident}.so").read_bytes()
 
 
-def build_fmus(  # noqa: PLR0913, RUF100  the export's pieces as derived_outputs has them, and the work folder
+def build_fmus(  # noqa: PLR0913, RUF100  called once, by derived_outputs: the export's pieces, the work folder
     art: Any,
     rv: Any,
     st: Any,

@@ -35,7 +35,7 @@ def replay(art: Any, rv: Any, latch: tuple[int, int] | None) -> Any:
     return sim
 
 
-def derived_outputs(  # noqa: PLR0913, RUF100  the export's pieces and a keyword per option of smcgen export
+def derived_outputs(  # noqa: PLR0913, RUF100  called once, by export_controller: the export's pieces, its options
     art: Any,
     rv: Any,
     st: Any,

@@ -120,22 +120,17 @@ def _line(ax: Any, t: Any, y: Any, style: dict[str, Any], label: str | None = No
         ax.plot(*minmax_decimate(t, y), rasterized=True, **kw)  # a smooth trace: every extreme drawn
 
 
-def _window_lines(  # noqa: PLR0913, RUF100  the axes, t, the series, the window and two drawing options
-    ax: Any,
-    t: np.ndarray,
-    series: Sequence[tuple[Any, dict[str, Any]]],
-    window: tuple[float, float],
-    marker: bool,
-    held: bool = False,
+def _window_lines(
+    ax: Any, t: np.ndarray, series: Sequence[tuple[Any, dict[str, Any]]], window: tuple[float, float], *, held: bool
 ) -> None:
-    """The samples in ``window``; ``held``: a signal held over each sample (u, the gain), drawn as stairs."""
+    """The samples in ``window``; ``held``: a signal held over each sample (u, the gain), drawn as stairs with
+    its samples marked."""
     lo, hi = window
     sel = (t >= lo) & (t <= hi)
     for y, style in series:
         kw = dict(style)
         if held:
             kw["drawstyle"] = "steps-post"
-        if marker:
             kw.update(marker=".", ms=2.5)
         ax.plot(t[sel], np.asarray(y)[sel], **kw)
     ax.set_xlim(lo, hi)
@@ -198,7 +193,7 @@ def _disturbance(ax: Any, res: Any, w: np.ndarray) -> None:
     ax.set_ylabel("$w(t)$", fontsize=8)
 
 
-def _surface(  # noqa: PLR0913, RUF100  the panels, the two runs, the figure's data and two options
+def _surface(  # noqa: PLR0913, RUF100  the three panels, the two runs, the data, the kind of surface and its shading
     axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind: str, shade: bool = False
 ) -> None:
     """Three panels of s (or sigma): the full horizon, the reaching phase, the band with the y-axis scaled to it."""
@@ -216,7 +211,7 @@ def _surface(  # noqa: PLR0913, RUF100  the panels, the two runs, the figure's d
         _line(ax, prop.t, yp, sp_)
         _line(ax, ref.t, yr, sr_)
         ax.set_xlim(prop.t[0], prop.t[-1])
-    _window_lines(reach, prop.t, [(yp, sp_), (yr, sr_)], REACH_ZOOM, marker=False)
+    _window_lines(reach, prop.t, [(yp, sp_), (yr, sr_)], REACH_ZOOM, held=False)
     eps = data.epsilon
     lines = (full, reach, band) if kind == "sigma" else ()
     for ax in lines:
@@ -237,7 +232,7 @@ def _surface(  # noqa: PLR0913, RUF100  the panels, the two runs, the figure's d
 def _u_zoom(ax: Any, prop: Any, ref: Any) -> None:
     t_mid = prop.t[int(len(prop.t) * 0.375)]  # 7.5 s of 20: inside the abrupt change of 4.3
     window = (t_mid, t_mid + CHATTER_ZOOM)
-    _window_lines(ax, prop.t, [(prop.u[:, 0], PROPOSED), (ref.u[:, 0], REFERENCE)], window, marker=True, held=True)
+    _window_lines(ax, prop.t, [(prop.u[:, 0], PROPOSED), (ref.u[:, 0], REFERENCE)], window, held=True)
     ax.set_title(f"sample by sample (held: stairs), {window[0]:.4g}–{window[1]:.4g} s", fontsize=7, pad=2)
     ax.set_ylabel("$u$", fontsize=8)
 
@@ -319,7 +314,7 @@ def fig05_gains(data: FigureData) -> Any:
         ax.set_ylim(0, top / 0.5)  # the data in the lower half: the inset's place above it stays empty
         hi = 3 * t_bar if t_bar else REACH_ZOOM[1]
         ins = ax.inset_axes((0.08, 0.56, 0.4, 0.38))
-        _window_lines(ins, prop.t, [(prop.vhat, PROPOSED), (ref.vhat, REFERENCE)], (0.0, hi), marker=True, held=True)
+        _window_lines(ins, prop.t, [(prop.vhat, PROPOSED), (ref.vhat, REFERENCE)], (0.0, hi), held=True)
         if t_bar is not None:
             ins.axvline(t_bar, color="k", ls=":", lw=0.8)
         ins.set_title(r"the $v_a$ phase: $\dot v_a = \Gamma|\sigma|$ until $\bar t$, then (24)", fontsize=6, pad=2)
@@ -348,7 +343,7 @@ def fig06_control(data: FigureData) -> Any:
         ax.set_ylabel(f"$u(t)$, {name}", fontsize=8)
         ax.set_xlim(res.t[0], res.t[-1])
         t_mid = res.t[int(len(res.t) * 0.375)]
-        _window_lines(z, res.t, [(res.u[:, 0], style)], (t_mid, t_mid + CHATTER_ZOOM), marker=True, held=True)
+        _window_lines(z, res.t, [(res.u[:, 0], style)], (t_mid, t_mid + CHATTER_ZOOM), held=True)
         z.set_title(f"sample by sample (held: stairs), {t_mid:.4g}–{t_mid + CHATTER_ZOOM:.4g} s", fontsize=7, pad=2)
     full[1].set_xlabel("t (s)")
     zoom[1].set_xlabel("t (s)")
@@ -357,7 +352,7 @@ def fig06_control(data: FigureData) -> Any:
     return fig
 
 
-def _two_scenarios(  # noqa: PLR0913, RUF100  the figure's rows, height, panel drawer and data, and plt options
+def _two_scenarios(  # noqa: PLR0913, RUF100  rows, height, panel drawer, data, the plt.subplots options
     rows: int,
     height: float,
     draw: Callable[[Sequence[Any], tuple[Any, Any], np.ndarray, bool], None],
