@@ -530,23 +530,10 @@ def export_controller(  # noqa: PLR0913, RUF100  public API: art, out_dir, law, 
             record["build"] += " (single precision: add -Wdouble-promotion; it compiles with it and -Werror)"
     extra: dict[str, bytes] = {}
     if api.single or target != "host" or fmu:
-        from .export_outputs import derived_outputs
+        from .export_outputs import Exported, derived_outputs
 
-        extra, more = derived_outputs(
-            art,
-            rv,
-            st,
-            P,
-            produced,
-            p,
-            lim,
-            precision=precision,
-            target=target,
-            fmu=fmu,
-            latch=latch,
-            meta=api.meta,
-            out_dir=Path(out_dir),
-        )
+        exported = Exported(art, rv, st, P, produced, p, lim, latch, api.meta)
+        extra, more = derived_outputs(exported, precision=precision, target=target, fmu=fmu, out_dir=Path(out_dir))
         record.update(more)
     produced.update(extra)
     return _write_export(Path(out_dir), produced, record)

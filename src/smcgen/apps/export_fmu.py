@@ -49,7 +49,7 @@ import io
 import shlex
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from xml.sax.saxutils import quoteattr
 
 import casadi as ca
@@ -58,6 +58,9 @@ import numpy as np
 from smcgen.core.errors import SpecError
 
 from .export_targets import checked, compiler_argv, run_bounded, template
+
+if TYPE_CHECKING:
+    from .export_outputs import Exported
 
 __all__ = ["build_fmus", "parameter_variables"]
 
@@ -442,20 +445,11 @@ def _build_so(ident: str, sources: dict[str, bytes], work: Path) -> bytes:
     return (folder / f"{ident}.so").read_bytes()
 
 
-def build_fmus(  # noqa: PLR0913, RUF100  called once, by derived_outputs: the export's pieces, the work folder
-    art: Any,
-    rv: Any,
-    st: Any,
-    P: str,
-    files: dict[str, bytes],
-    p: np.ndarray[Any, Any],
-    lim: np.ndarray[Any, Any] | None,
-    meta: dict[str, Any],
-    work: Path,
-) -> tuple[dict[str, bytes], dict[str, Any]]:
+def build_fmus(ex: Exported, work: Path) -> tuple[dict[str, bytes], dict[str, Any]]:
     """The controller FMU and, without a reference, the closed-loop FMU; (files, record)."""
     from smcgen.engines.steps import log_fields
 
+    art, rv, st, P, p, lim = ex.art, ex.rv, ex.st, ex.P, ex.p, ex.lim
     man = art.manifest
     m = art.m
     states, inputs = list(man["states"]), list(man["inputs"])
@@ -470,11 +464,11 @@ def build_fmus(  # noqa: PLR0913, RUF100  called once, by derived_outputs: the e
     if lim is not None:
         limvars = [(f"scenario.u_max[{i + 1}]", lim[i], "actuator limit u_max (INF: none)") for i in range(m)]
         limvars += [(f"scenario.du_max[{i + 1}]", lim[m + i], "rate limit du_max (INF: none)") for i in range(m)]
-    b = _Fmus(art, rv, st, P, p, lim, meta, work, states, inputs, logs, pvars, limvars,
+    b = _Fmus(art, rv, st, P, p, lim, ex.meta, work, states, inputs, logs, pvars, limvars,
               {h: template(f"fmi2/{h}") for h in FMI_HEADERS})  # fmt: skip
     produced: dict[str, bytes] = {}
     record: dict[str, Any] = {"fmi_version": "2.0", "kind": "co-simulation", "files": []}
-    produced[f"{P}.fmu"], record["controller"] = _controller_fmu(b, files)
+    produced[f"{P}.fmu"], record["controller"] = _controller_fmu(b, ex.files)
     record["files"].append(f"{P}.fmu")
     ident = f"{P}_closed_loop"
     produced[f"{ident}.fmu"], loop = _loop_fmu(b, ident)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,21 +36,25 @@ def replay(art: Any, rv: Any, latch: tuple[int, int] | None) -> Any:
     return sim
 
 
-def derived_outputs(  # noqa: PLR0913, RUF100  called once, by export_controller: the export's pieces, its options
-    art: Any,
-    rv: Any,
-    st: Any,
-    P: str,
-    files: dict[str, bytes],
-    p: np.ndarray,
-    lim: np.ndarray | None,
-    *,
-    precision: str,
-    target: str,
-    fmu: bool,
-    latch: tuple[int, int] | None,
-    meta: dict[str, Any],
-    out_dir: Path | None = None,
+@dataclass(frozen=True)
+class Exported:
+    """What ``export_controller`` built, as its derived outputs need it: the artifacts, the resolved values, the
+    controller's structure, the prefix P, the exported C files (name -> bytes), the parameter vector, the actuator
+    limits (None without), the latched x1_ref's (offset, size) in p (None without) and export.json's meta."""
+
+    art: Any
+    rv: Any
+    st: Any
+    P: str
+    files: dict[str, bytes]
+    p: np.ndarray[Any, Any]
+    lim: np.ndarray[Any, Any] | None
+    latch: tuple[int, int] | None
+    meta: dict[str, Any]
+
+
+def derived_outputs(
+    ex: Exported, *, precision: str, target: str, fmu: bool, out_dir: Path | None = None
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """(files to add to the export, entries to add to export.json)."""
     from smcgen.engines.fused import disturbance_grid
@@ -63,6 +68,7 @@ def derived_outputs(  # noqa: PLR0913, RUF100  called once, by export_controller
         measurement_noise,
     )
 
+    art, rv, P, files, p, latch = ex.art, ex.rv, ex.P, ex.files, ex.p, ex.latch
     sc = rv.scenario
     N, dt = int(sc.steps), float(sc.dt)
     sim = replay(art, rv, latch)
@@ -115,7 +121,7 @@ def derived_outputs(  # noqa: PLR0913, RUF100  called once, by export_controller
             from .export_fmu import build_fmus
 
             (work / "fmu").mkdir()
-            files_fmu, rec = build_fmus(art, rv, st, P, files, p, lim, meta, work / "fmu")
+            files_fmu, rec = build_fmus(ex, work / "fmu")
             added.update(files_fmu)
             record["fmu"] = rec
     return added, record
