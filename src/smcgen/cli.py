@@ -194,7 +194,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _add_tune(sub: argparse._SubParsersAction) -> None:
+def _add_tune(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``smcgen tune`` (CONTRACT.md 5.6; docs/tune.md)."""
     tu = sub.add_parser(
         "tune",
@@ -296,7 +296,7 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
     )
 
 
-def _add_sweep_export(sub: argparse._SubParsersAction) -> None:
+def _add_sweep_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sw = sub.add_parser(
         "sweep",
         help="many simulations (batch or Monte Carlo), summary metrics per run",
@@ -676,7 +676,7 @@ def _usage(msg: str) -> _Usage:
     return _Usage(msg)
 
 
-def _show_warning(
+def _show_warning(  # noqa: PLR0913, RUF100  the signature of warnings.showwarning, which it replaces
     message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None, line: Any = None
 ) -> None:
     """Warnings as one line ``smcgen: warning: ...`` on stderr (no source line)."""
@@ -768,7 +768,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-def _dispatch(args: argparse.Namespace) -> int:
+def _dispatch(args: argparse.Namespace) -> int:  # noqa: PLR0911, RUF100  one except clause and exit code per failure
     try:
         return {
             "generate": _cmd_generate,

@@ -121,21 +121,16 @@ def _line(ax: Any, t: Any, y: Any, style: dict[str, Any], label: str | None = No
 
 
 def _window_lines(
-    ax: Any,
-    t: np.ndarray,
-    series: Sequence[tuple[Any, dict[str, Any]]],
-    window: tuple[float, float],
-    marker: bool,
-    held: bool = False,
+    ax: Any, t: np.ndarray, series: Sequence[tuple[Any, dict[str, Any]]], window: tuple[float, float], *, held: bool
 ) -> None:
-    """The samples in ``window``; ``held``: a signal held over each sample (u, the gain), drawn as stairs."""
+    """The samples in ``window``; ``held``: a signal held over each sample (u, the gain), drawn as stairs with
+    its samples marked."""
     lo, hi = window
     sel = (t >= lo) & (t <= hi)
     for y, style in series:
         kw = dict(style)
         if held:
             kw["drawstyle"] = "steps-post"
-        if marker:
             kw.update(marker=".", ms=2.5)
         ax.plot(t[sel], np.asarray(y)[sel], **kw)
     ax.set_xlim(lo, hi)
@@ -172,12 +167,14 @@ def _finish(fig: Any, title: str, legend_rows: int = 1) -> None:
 
 
 def _scenario_title(res: Any) -> str:
-    return {
+    name: str = res.scenario
+    titles = {
         "nominal": "4.2, nominal",
         "noise": "measurement noise (4.3)",
         "abrupt": "abrupt change of w for 5 < t < 10 s (4.3)",
         "noise_abrupt": "noise and abrupt change",
-    }.get(res.scenario, res.scenario)
+    }
+    return titles.get(name, name)
 
 
 # -- panels: one axes, one scenario, proposed vs reference ---------------------------------------
@@ -196,7 +193,9 @@ def _disturbance(ax: Any, res: Any, w: np.ndarray) -> None:
     ax.set_ylabel("$w(t)$", fontsize=8)
 
 
-def _surface(axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind: str, shade: bool = False) -> None:
+def _surface(  # noqa: PLR0913, RUF100  the three panels, the two runs, the data, the kind of surface and its shading
+    axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind: str, shade: bool = False
+) -> None:
     """Three panels of s (or sigma): the full horizon, the reaching phase, the band with the y-axis scaled to it."""
     full, reach, band = axes
     if kind == "s":
@@ -212,7 +211,7 @@ def _surface(axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind
         _line(ax, prop.t, yp, sp_)
         _line(ax, ref.t, yr, sr_)
         ax.set_xlim(prop.t[0], prop.t[-1])
-    _window_lines(reach, prop.t, [(yp, sp_), (yr, sr_)], REACH_ZOOM, marker=False)
+    _window_lines(reach, prop.t, [(yp, sp_), (yr, sr_)], REACH_ZOOM, held=False)
     eps = data.epsilon
     lines = (full, reach, band) if kind == "sigma" else ()
     for ax in lines:
@@ -233,7 +232,7 @@ def _surface(axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind
 def _u_zoom(ax: Any, prop: Any, ref: Any) -> None:
     t_mid = prop.t[int(len(prop.t) * 0.375)]  # 7.5 s of 20: inside the abrupt change of 4.3
     window = (t_mid, t_mid + CHATTER_ZOOM)
-    _window_lines(ax, prop.t, [(prop.u[:, 0], PROPOSED), (ref.u[:, 0], REFERENCE)], window, marker=True, held=True)
+    _window_lines(ax, prop.t, [(prop.u[:, 0], PROPOSED), (ref.u[:, 0], REFERENCE)], window, held=True)
     ax.set_title(f"sample by sample (held: stairs), {window[0]:.4g}–{window[1]:.4g} s", fontsize=7, pad=2)
     ax.set_ylabel("$u$", fontsize=8)
 
@@ -315,7 +314,7 @@ def fig05_gains(data: FigureData) -> Any:
         ax.set_ylim(0, top / 0.5)  # the data in the lower half: the inset's place above it stays empty
         hi = 3 * t_bar if t_bar else REACH_ZOOM[1]
         ins = ax.inset_axes((0.08, 0.56, 0.4, 0.38))
-        _window_lines(ins, prop.t, [(prop.vhat, PROPOSED), (ref.vhat, REFERENCE)], (0.0, hi), marker=True, held=True)
+        _window_lines(ins, prop.t, [(prop.vhat, PROPOSED), (ref.vhat, REFERENCE)], (0.0, hi), held=True)
         if t_bar is not None:
             ins.axvline(t_bar, color="k", ls=":", lw=0.8)
         ins.set_title(r"the $v_a$ phase: $\dot v_a = \Gamma|\sigma|$ until $\bar t$, then (24)", fontsize=6, pad=2)
@@ -344,7 +343,7 @@ def fig06_control(data: FigureData) -> Any:
         ax.set_ylabel(f"$u(t)$, {name}", fontsize=8)
         ax.set_xlim(res.t[0], res.t[-1])
         t_mid = res.t[int(len(res.t) * 0.375)]
-        _window_lines(z, res.t, [(res.u[:, 0], style)], (t_mid, t_mid + CHATTER_ZOOM), marker=True, held=True)
+        _window_lines(z, res.t, [(res.u[:, 0], style)], (t_mid, t_mid + CHATTER_ZOOM), held=True)
         z.set_title(f"sample by sample (held: stairs), {t_mid:.4g}–{t_mid + CHATTER_ZOOM:.4g} s", fontsize=7, pad=2)
     full[1].set_xlabel("t (s)")
     zoom[1].set_xlabel("t (s)")
@@ -353,7 +352,7 @@ def fig06_control(data: FigureData) -> Any:
     return fig
 
 
-def _two_scenarios(
+def _two_scenarios(  # noqa: PLR0913, RUF100  rows, height, panel drawer, data, the plt.subplots options
     rows: int,
     height: float,
     draw: Callable[[Sequence[Any], tuple[Any, Any], np.ndarray, bool], None],
