@@ -30,7 +30,8 @@ class LyapunovSolution:
 
 def closed_loop_matrix(A11: np.ndarray, A12: np.ndarray, F: np.ndarray) -> np.ndarray:
     """A11 - A12 F, the sliding-mode design matrix of (3)."""
-    return np.asarray(A11, float) - np.asarray(A12, float) @ np.asarray(F, float)
+    Acl: np.ndarray = np.asarray(A11, float) - np.asarray(A12, float) @ np.asarray(F, float)
+    return Acl
 
 
 def residual_3(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray) -> float:

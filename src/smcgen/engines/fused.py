@@ -353,7 +353,7 @@ class DisturbanceGrid:
         if art.backend != "compiled":  # compiled: smcgen.engines.native's C loop over the generated w (below)
             functions = {k: build_grid_function(art.function(k)) for k in names}
         self.functions = functions
-        self._memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._memo: OrderedDict[tuple[Any, ...], np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
 
     def values(
@@ -437,11 +437,11 @@ class DisturbanceGrid:
         return out
 
 
-_CACHE: dict[tuple, Any] = {}
+_CACHE: dict[tuple[Any, ...], Any] = {}
 _LOCK = threading.Lock()
 
 
-def _key(art: Artifacts, *extra: str) -> tuple:
+def _key(art: Artifacts, *extra: str) -> tuple[Any, ...]:
     return (str(art.folder), art.manifest["manifest_sha256"], art.backend, *extra)
 
 
@@ -455,7 +455,8 @@ def fused_horizon(art: Artifacts, law: str | Structure) -> FusedHorizon:
     with _LOCK:
         if key not in _CACHE:
             _CACHE[key] = FusedHorizon(art, law)
-        return _CACHE[key]
+        horizon: FusedHorizon = _CACHE[key]
+        return horizon
 
 
 def disturbance_grid(art: Artifacts) -> DisturbanceGrid:
@@ -464,4 +465,5 @@ def disturbance_grid(art: Artifacts) -> DisturbanceGrid:
     with _LOCK:
         if key not in _CACHE:
             _CACHE[key] = DisturbanceGrid(art)
-        return _CACHE[key]
+        grid: DisturbanceGrid = _CACHE[key]
+        return grid

@@ -37,7 +37,8 @@ def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:
     import scipy.linalg
 
     P = np.asarray(scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q), float)
-    return 0.5 * (P + P.T)
+    symmetric: np.ndarray = 0.5 * (P + P.T)
+    return symmetric
 
 
 def _singular_3(Acl: np.ndarray, rtol: float = 1e-10) -> bool:
