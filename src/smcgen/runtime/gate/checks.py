@@ -118,10 +118,10 @@ def reference_grid(man: Manifest, function: str, theta: np.ndarray, N: int, dt: 
     return np.asarray(R, float).T, np.asarray(RD, float).T
 
 
-def _check_reference(
-    man: Manifest, scen: str, ref_entry: Any, sc: rules.ScenarioValues, theta: np.ndarray, A11: Any, A12: Any
-) -> None:
-    """Re-check a reference that simplification could not prove against the x1 equations, with these numbers."""
+def _check_reference(man: Manifest, sc: rules.ScenarioValues, theta: np.ndarray, A11: Any, A12: Any) -> None:
+    """Re-check the reference of scenario ``sc`` that simplification could not prove against the x1 equations,
+    with these numbers."""
+    scen, ref_entry = sc.name, man["scenarios"][sc.name]["reference"]
     R, RD = reference_grid(man, ref_entry["function"], theta, sc.steps, sc.dt)
     ok, k, i, res, _ = reference_residual(R, RD, A11, A12)
     if not ok:  # the message of the spec path (smcgen.model.spec.reference_message)

@@ -5,7 +5,8 @@ rules."""
 from __future__ import annotations
 
 import difflib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -113,14 +114,50 @@ def _refuse_aliases(overrides: Mapping[str, Any], params: Mapping[str, Any]) -> 
         seen[target] = key
 
 
+@dataclass(frozen=True)
+class _Target:
+    """The copy an override writes into: its controller table, plant parameters and ``[scenario.<scenario>]``."""
+
+    raw: dict[str, Any]  # the spec content as given (for the known keys of an error message)
+    scenario: str
+    ctrl: dict[str, Any]
+    params: dict[str, Any]
+    scen: dict[str, Any]
+    tables: dict[str, Any]  # each law's table name -> the law
+
+
 def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario: str) -> dict[str, Any]:
     """A copy of the spec content ``raw`` with ``overrides`` applied to it and to ``[scenario.<scenario>]``.
 
     Raises :class:`SpecError` for an unknown or structural key (nothing is validated here:
     :func:`resolve` then runs the spec's rules on the result).
     """
-    # a copy of the tables an override may change; the rest is shared (read only): a sweep resolves
-    # thousands of runs and a deep copy of the whole spec was a fifth of its time
+    out = _writable_copy(raw, scenario)
+    target = _Target(
+        raw=raw,
+        scenario=scenario,
+        ctrl=out["controller"],
+        params=out["plant"].setdefault("parameters", {}),
+        scen=out["scenario"][scenario],
+        tables=_law_tables(),
+    )
+    _refuse_aliases(overrides, target.params)
+    for key, given in overrides.items():
+        if not isinstance(key, str):
+            raise SpecError(f"override: expected a key as in the spec (a string), found {key!r}")
+        value = _plain(given)
+        path = key.split(".")
+        if path[0] == "controller" and len(path) > 1:
+            path = path[1:]
+        _apply_one(target, key, path, value)
+    return out
+
+
+def _writable_copy(raw: dict[str, Any], scenario: str) -> dict[str, Any]:
+    """A copy of the tables an override may change; the rest is shared (read only).
+
+    A sweep resolves thousands of runs and a deep copy of the whole spec was a fifth of its time.
+    """
     out = dict(raw)
     out["controller"] = dict(raw["controller"])  # its sub-tables copied when an override writes into them
     out["plant"] = dict(raw["plant"])
@@ -129,79 +166,99 @@ def apply_overrides(raw: dict[str, Any], overrides: Mapping[str, Any], scenario:
     out["scenario"] = dict(raw["scenario"])
     if scenario in raw["scenario"]:
         out["scenario"][scenario] = _copy_plain(raw["scenario"][scenario])
-    ctrl: dict[str, Any] = out["controller"]
-    params: dict[str, Any] = out["plant"].setdefault("parameters", {})
-    scen: dict[str, Any] = out["scenario"][scenario]
-    _refuse_aliases(overrides, params)
-    tables = _law_tables()
-    for key, given in overrides.items():
-        if not isinstance(key, str):
-            raise SpecError(f"override: expected a key as in the spec (a string), found {key!r}")
-        value = _plain(given)
-        path = key.split(".")
-        if path[0] == "controller" and len(path) > 1:
-            path = path[1:]
-        head = path[0]
-        if head == "plant":
-            if len(path) != 2 or path[1] not in params:
-                raise SpecError(
-                    f"{key}: the plant has no parameter {'.'.join(path[1:])!r}; its parameters are {sorted(params)}"
-                )
-            params[path[1]] = value
-        elif head == "true_plant":  # CONTRACT.md 5.8: the simulated plant alone
-            if len(path) != 2 or path[1] not in params:
-                raise SpecError(
-                    f"{key}: the plant has no parameter {'.'.join(path[1:])!r}; its parameters are {sorted(params)}"
-                )
-            true = scen.get("true_plant", {})
-            scen["true_plant"] = dict(true) if isinstance(true, dict) else {}
-            scen["true_plant"][path[1]] = value
-        elif head == "scenario":
-            sub = ".".join(path[1:])
-            if sub not in SCENARIO_OVERRIDES:
-                what = "is an expression: part of the generated code" if sub in ("disturbance", "reference") else ""
-                hint = f" ({sub} {what}; edit the spec)" if what else ""
-                raise SpecError(
-                    f"{key}: not a scenario key that can be set{hint}; expected one of {list(SCENARIO_OVERRIDES)}"
-                )
-            if path[1] == "noise" and len(path) == 3:
-                noise = scen.setdefault("noise", {})
-                if not isinstance(noise, dict):
-                    raise SpecError(f"scenario.{scenario}.noise: expected a table, found {rules.show(noise)}")
-                noise[path[2]] = value
-            else:
-                scen[path[1]] = value
-        elif head in tables:
-            owner = tables[head]
-            table = ctrl.get(head)
-            if not isinstance(table, dict):
-                raise SpecError(
-                    f"{key}: the spec has no [controller.{head}] table, so the artifacts have no law "
-                    f"{owner.name!r}; add the table to the spec"
-                )
-            if len(path) != 2:
-                raise SpecError(f"{key}: expected {head}.<key>, e.g. {head}.{next(iter(table), owner.params[0].key)}")
-            structural = {q.key: q.doc for q in owner.params if q.role == "structural"}
-            if path[1] in structural:
-                raise SpecError(f"{key}: structural ({structural[path[1]]}); edit the spec")
-            table = ctrl[head] = dict(table)
-            table[path[1]] = value
-        elif len(path) == 1 and head in STRUCTURAL:
-            raise SpecError(f"{key}: structural ({STRUCTURAL[head]}); edit the spec")
-        elif len(path) == 1 and head in rules.CONTROLLER_KEYS:
-            if head == "P" and "Q" in ctrl:
-                raise SpecError("P: derived from (3) with the spec's Q, never set; override Q or F instead")
-            if head == "F" and "P" in ctrl:
-                raise SpecError(
-                    "F: the spec gives P, which (3) ties to F: F cannot change without it; "
-                    "give Q in the spec instead of P"
-                )
-            ctrl[head] = value
-        elif len(path) == 1 and head in params:
-            params[head] = value  # a plant parameter by its bare name (no controller key has it)
-        else:
-            known = _known_keys(raw)
-            close = difflib.get_close_matches(key, known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise SpecError(f"{key}: not a key of this spec{hint}; expected one of {known}")
     return out
+
+
+def _apply_one(t: _Target, key: str, path: list[str], value: Any) -> None:
+    """One override (``path``: its key split at the dots, ``controller.`` dropped) written into the copy."""
+    head = path[0]
+    setter = _SETTERS.get(head)
+    if setter is not None:
+        setter(t, key, path, value)
+    elif head in t.tables:
+        _set_law_key(t, key, path, value)
+    elif len(path) == 1 and head in STRUCTURAL:
+        raise SpecError(f"{key}: structural ({STRUCTURAL[head]}); edit the spec")
+    elif len(path) == 1 and head in rules.CONTROLLER_KEYS:
+        _set_controller_key(t, head, value)
+    elif len(path) == 1 and head in t.params:
+        t.params[head] = value  # a plant parameter by its bare name (no controller key has it)
+    else:
+        known = _known_keys(t.raw)
+        close = difflib.get_close_matches(key, known, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise SpecError(f"{key}: not a key of this spec{hint}; expected one of {known}")
+
+
+def _plant_parameter(t: _Target, key: str, path: list[str]) -> str:
+    """The parameter ``plant.<name>`` or ``true_plant.<name>`` names; refused unless the plant has it."""
+    if len(path) != 2 or path[1] not in t.params:
+        raise SpecError(
+            f"{key}: the plant has no parameter {'.'.join(path[1:])!r}; its parameters are {sorted(t.params)}"
+        )
+    return path[1]
+
+
+def _set_plant(t: _Target, key: str, path: list[str], value: Any) -> None:
+    t.params[_plant_parameter(t, key, path)] = value
+
+
+def _set_true_plant(t: _Target, key: str, path: list[str], value: Any) -> None:
+    """CONTRACT.md 5.8: a parameter of the simulated plant alone."""
+    name = _plant_parameter(t, key, path)
+    true = t.scen.get("true_plant", {})
+    t.scen["true_plant"] = dict(true) if isinstance(true, dict) else {}
+    t.scen["true_plant"][name] = value
+
+
+def _set_scenario(t: _Target, key: str, path: list[str], value: Any) -> None:
+    sub = ".".join(path[1:])
+    if sub not in SCENARIO_OVERRIDES:
+        what = "is an expression: part of the generated code" if sub in ("disturbance", "reference") else ""
+        hint = f" ({sub} {what}; edit the spec)" if what else ""
+        raise SpecError(f"{key}: not a scenario key that can be set{hint}; expected one of {list(SCENARIO_OVERRIDES)}")
+    if path[1] == "noise" and len(path) == 3:
+        noise = t.scen.setdefault("noise", {})
+        if not isinstance(noise, dict):
+            raise SpecError(f"scenario.{t.scenario}.noise: expected a table, found {rules.show(noise)}")
+        noise[path[2]] = value
+    else:
+        t.scen[path[1]] = value
+
+
+#: the overrides by their first key that are not the controller's: a setter each
+_SETTERS: dict[str, Callable[[_Target, str, list[str], Any], None]] = {
+    "plant": _set_plant,
+    "true_plant": _set_true_plant,
+    "scenario": _set_scenario,
+}
+
+
+def _set_law_key(t: _Target, key: str, path: list[str], value: Any) -> None:
+    """A key of a law's own table ``[controller.<table>]`` (its structural keys refused)."""
+    head = path[0]
+    owner = t.tables[head]
+    table = t.ctrl.get(head)
+    if not isinstance(table, dict):
+        raise SpecError(
+            f"{key}: the spec has no [controller.{head}] table, so the artifacts have no law "
+            f"{owner.name!r}; add the table to the spec"
+        )
+    if len(path) != 2:
+        raise SpecError(f"{key}: expected {head}.<key>, e.g. {head}.{next(iter(table), owner.params[0].key)}")
+    structural = {q.key: q.doc for q in owner.params if q.role == "structural"}
+    if path[1] in structural:
+        raise SpecError(f"{key}: structural ({structural[path[1]]}); edit the spec")
+    table = t.ctrl[head] = dict(table)
+    table[path[1]] = value
+
+
+def _set_controller_key(t: _Target, head: str, value: Any) -> None:
+    """A key of ``[controller]``; P and F where (3) ties them to the spec's Q or P are refused."""
+    if head == "P" and "Q" in t.ctrl:
+        raise SpecError("P: derived from (3) with the spec's Q, never set; override Q or F instead")
+    if head == "F" and "P" in t.ctrl:
+        raise SpecError(
+            "F: the spec gives P, which (3) ties to F: F cannot change without it; give Q in the spec instead of P"
+        )
+    t.ctrl[head] = value

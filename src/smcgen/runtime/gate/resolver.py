@@ -17,7 +17,7 @@ from ...artifacts.manifest import Manifest
 from ...core import rules
 from ...core.errors import SpecError, VerificationError
 from ...core.numeric import RCOND_MIN, rcond_1, singular_input_gain
-from ...laws import LAW_NAMES, REGISTRY, get_law
+from ...laws import LAW_NAMES, REGISTRY, Law, get_law
 from .checks import (
     DesignCheck,
     _check_plant_finite,
@@ -74,7 +74,7 @@ _LOCK = threading.Lock()
 _CACHE_SIZE = 256
 
 
-def resolve(
+def resolve(  # noqa: PLR0913, RUF100  the gate's public API: keyword-only x0, noise_seed, force as simulate's
     man: Manifest,
     law: str | None = None,
     scenario: str | None = None,
@@ -218,24 +218,12 @@ def _law(man: Manifest, law: str | None) -> str:
     return name
 
 
-def _resolve(
+def _resolve(  # noqa: PLR0913, RUF100  resolve()'s own arguments, passed on one to one after its memo lookup
     man: Manifest, law: str | None, scenario: str | None, ov: dict[str, Any], noise_seed: int | None, force: bool
 ) -> Resolved:
     law_name = _law(man, law)
-    raw0 = man["spec"]
-    scen_name = scenario if scenario is not None else man.default_scenario
-    if scen_name not in raw0["scenario"]:
-        raise SpecError(f"--scenario: no scenario named {scen_name!r}; the spec has {man.scenario_names}")
-    raw = apply_overrides(raw0, ov, scen_name)
-    if noise_seed is not None:
-        nz = raw["scenario"][scen_name].get("noise")
-        if not nz:
-            raise SpecError(f"noise seed: scenario {scen_name!r} has no noise table to seed")
-        if isinstance(noise_seed, bool) or not isinstance(noise_seed, (int, np.integer)) or noise_seed < 0:
-            raise SpecError(f"noise seed: expected a non-negative integer, found {noise_seed!r}")
-        nz["seed"] = int(noise_seed)
+    scen_name, raw = _overridden_spec(man, scenario, ov, noise_seed)
     n, m = man.n, man.m
-    r = n - m
     # 2. the spec's rules
     plant_values = {
         k: float(rules.number(v, f"plant.parameters.{k}")) for k, v in raw["plant"].get("parameters", {}).items()
@@ -244,13 +232,7 @@ def _resolve(
     # CONTRACT.md 5.2: a reference (its expressions are compiled: the generated <name>_ref_<scenario>)
     ref_entry = man["scenarios"][scen_name].get("reference")
     theta = np.array([plant_values[e.name[len("plant.") :]] for e in man.parameters if e.name.startswith("plant.")])
-    ref0 = None
-    if ref_entry is not None:
-        if ref_entry["zero"]:
-            ref0 = [0.0] * n
-        else:
-            r0, _ = man.deserialize(ref_entry["function"])(0.0, theta)
-            ref0 = np.asarray(r0, float).ravel().tolist()
+    ref0 = _reference_start(man, ref_entry, theta)
     sc = rules.scenario_values(
         scen_name, raw["scenario"][scen_name], n, m, c.x1_ref is not None, ref0, tuple(plant_values)
     )
@@ -259,12 +241,86 @@ def _resolve(
         raise SpecError(f"--law {law_name}: the controller table no longer has what the law needs")
     # 3. the design with these numbers
     x0_design = _design_x0(man, sc.x0, theta)  # z = T(x0) with plant.output (CONTRACT.md 5.10)
+    values = _parameter_values(man, c, plant_values, _default_x1_ref(x0_design[: n - m], ref_entry, ref0))
+    p = _pack(man, values)
+    A11, A12, B, cond_B = _blocks(man, np.array(sc.x0, float), p)
+    changed = sorted(k for k in ov if k.startswith("plant.") or k in plant_values)
+    if changed:  # the spec's symbolic rule "real and finite with these values", numerically (issue 27, cause 3)
+        _check_plant_finite(man, changed, np.array(sc.x0, float), p, (A11, A12, B))
+    F = np.array(c.F, float)
+    P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
+                           np.array(c.P, float))  # fmt: skip
+    values["P"] = P
+    _pack_entry(man, p, "P", P)  # the rest of p is packed already
+    _check_input_gain(man, scen_name, B, cond_B)
+    if law_obj.table is not None:  # the numeric design rules of the law's own table (e.g. G A12 nonsingular)
+        law_obj.check_numeric(c.tables[law_obj.table], A11, A12)
+    if ref_entry is not None and not ref_entry["zero"] and ref_entry["check"] != "symbolic" and ov:
+        _check_reference(man, sc, theta, A11, A12)
+    failed = _failed_checks(man, checks, bool(ov) or noise_seed is not None, force)
+    xc0 = _controller_start(man, law_obj, values, sc)
+    p_true = _true_parameters(man, p, sc)
+    p.flags.writeable = False
+    xc0.flags.writeable = False
+    return Resolved(
+        law=law_name,
+        scenario=sc,
+        controller=c,
+        p=p,
+        xc0=xc0,
+        P=P,
+        Q=Q,
+        checks=tuple(checks),
+        forced=tuple(ch.name for ch in failed),
+        overrides=_plain(ov),
+        values=values,
+        reference=None if ref_entry is None else dict(ref_entry),
+        theta=theta,
+        p_true=p_true,
+        scales=rules.plant_scales(raw["plant"], n),
+    )
+
+
+def _overridden_spec(
+    man: Manifest, scenario: str | None, ov: dict[str, Any], noise_seed: int | None
+) -> tuple[str, dict[str, Any]]:
+    """The scenario's name and the spec's raw tables with the overrides (and the noise seed) in place."""
+    scen_name = scenario if scenario is not None else man.default_scenario
+    if scen_name not in man["spec"]["scenario"]:
+        raise SpecError(f"--scenario: no scenario named {scen_name!r}; the spec has {man.scenario_names}")
+    raw = apply_overrides(man["spec"], ov, scen_name)
+    if noise_seed is not None:
+        nz = raw["scenario"][scen_name].get("noise")
+        if not nz:
+            raise SpecError(f"noise seed: scenario {scen_name!r} has no noise table to seed")
+        if isinstance(noise_seed, bool) or not isinstance(noise_seed, (int, np.integer)) or noise_seed < 0:
+            raise SpecError(f"noise seed: expected a non-negative integer, found {noise_seed!r}")
+        nz["seed"] = int(noise_seed)
+    return scen_name, raw
+
+
+def _reference_start(man: Manifest, ref_entry: Any, theta: np.ndarray) -> list[float] | None:
+    """x_r(0) of the scenario's reference (CONTRACT.md 5.2): zeros for a zero one, None without a reference."""
+    if ref_entry is None:
+        return None
+    if ref_entry["zero"]:
+        return [0.0] * man.n
+    r0, _ = man.deserialize(ref_entry["function"])(0.0, theta)
+    ref0: list[float] = np.asarray(r0, float).ravel().tolist()
+    return ref0
+
+
+def _parameter_values(
+    man: Manifest, c: rules.ControllerValues, plant_values: dict[str, float], default_x1_ref: list[float]
+) -> dict[str, Any]:
+    """Every parameter by its manifest name (P zero: solved after the blocks are evaluated with these)."""
+    n, m = man.n, man.m
     values: dict[str, Any] = {f"plant.{k}": v for k, v in plant_values.items()}
     values.update(
         {
             "F": c.F,
             "gamma": c.gamma,
-            "x1_ref": c.x1_ref if c.x1_ref is not None else _default_x1_ref(x0_design[:r], ref_entry, ref0),
+            "x1_ref": c.x1_ref if c.x1_ref is not None else default_x1_ref,
             "switching": SWITCHING_CODES[c.switching],
             "boundary_layer": c.boundary_layer if c.boundary_layer is not None else 1,
             "omega": c.omega,
@@ -288,67 +344,58 @@ def _resolve(
                     values[owner.key(q.key)] = given[q.key]
     rr = n - m
     values["P"] = np.zeros((rr, rr))
-    p = _pack(man, values)
-    A11, A12, B, cond_B = _blocks(man, np.array(sc.x0, float), p)
-    changed = sorted(k for k in ov if k.startswith("plant.") or k in plant_values)
-    if changed:  # the spec's symbolic rule "real and finite with these values", numerically (issue 27, cause 3)
-        _check_plant_finite(man, changed, np.array(sc.x0, float), p, (A11, A12, B))
-    F = np.array(c.F, float)
-    P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
-                           np.array(c.P, float))  # fmt: skip
-    values["P"] = P
-    _pack_entry(man, p, "P", P)  # the rest of p is packed already
+    return values
+
+
+def _check_input_gain(man: Manifest, scen_name: str, B: np.ndarray, cond_B: float) -> None:
+    """B nonsingular: B(x0) by its rcond where it depends on x (CONTRACT.md 5.4), else by its condition number."""
     if man.get("input_gain") == "state-dependent":  # B(x) (CONTRACT.md 5.4): nonsingular at x0
         rc = rcond_1(B)
         if rc < RCOND_MIN:
             raise SpecError(singular_input_gain(scen_name, B, rc))
     elif not (cond_B < 1e12):
         raise SpecError(f"plant.dynamics: expected a nonsingular input matrix B, found B = {B.tolist()} (singular)")
-    if law_obj.table is not None:  # the numeric design rules of the law's own table (e.g. G A12 nonsingular)
-        law_obj.check_numeric(c.tables[law_obj.table], A11, A12)
-    if ref_entry is not None and not ref_entry["zero"] and ref_entry["check"] != "symbolic" and ov:
-        _check_reference(man, scen_name, ref_entry, sc, theta, A11, A12)
+
+
+def _failed_checks(man: Manifest, checks: list[DesignCheck], changed: bool, force: bool) -> list[DesignCheck]:
+    """The design checks that fail; raises unless forced (or the spec's own numbers were emitted with --force).
+
+    ``changed``: the run has overrides or a noise seed (then the numbers are no longer the spec's own).
+    """
     failed = [ch for ch in checks if not ch.passed]
     recorded = {ch.get("name") for ch in man.get("checks", []) if not ch.get("passed", True)}
     # the spec's own numbers, emitted with --force: the manifest says so and loading warns
-    spec_forced = bool(man.get("forced")) and not ov and noise_seed is None
+    spec_forced = bool(man.get("forced")) and not changed
     if failed and not (force or (spec_forced and {f.name for f in failed} <= recorded)):
         lines = "; ".join(f"{ch.name} {ch.equation}: {ch.detail}" for ch in failed)
         raise VerificationError(
             f"the design fails {len(failed)} check(s) with these numbers, nothing run: {lines} "
             "(use --force to run anyway; summary.json will say so)"
         )
+    return failed
+
+
+def _controller_start(man: Manifest, law_obj: Law, values: dict[str, Any], sc: rules.ScenarioValues) -> np.ndarray:
+    """The controller's initial state: the law's, then z-hat = 0 and started = 0 with [observer] (CONTRACT.md 5.10)."""
+    n, m = man.n, man.m
     xc0 = np.array(law_obj.initial_state(m, values), float)
     if man.get("observer") is not None:  # CONTRACT.md 5.10: z-hat = 0 and started = 0 after the law's state
         xc0 = np.concatenate([xc0, np.zeros(n + 1)])
         if sc.u_max is not None or sc.du_max is not None:
             key = "u_max" if sc.u_max is not None else "du_max"
             raise SpecError(f"scenario.{key}: actuator limits are not supported with [observer] (yet)")
-    p_true = None
-    if sc.true_plant:  # CONTRACT.md 5.8: the model's parameters with the true plant's values in their place
-        p_true = p.copy()
-        for k, v in sc.true_plant:
-            _pack_entry(man, p_true, f"plant.{k}", v)
-        p_true.flags.writeable = False
-    p.flags.writeable = False
-    xc0.flags.writeable = False
-    return Resolved(
-        law=law_name,
-        scenario=sc,
-        controller=c,
-        p=p,
-        xc0=xc0,
-        P=P,
-        Q=Q,
-        checks=tuple(checks),
-        forced=tuple(ch.name for ch in failed),
-        overrides=_plain(ov),
-        values=values,
-        reference=None if ref_entry is None else dict(ref_entry),
-        theta=theta,
-        p_true=p_true,
-        scales=rules.plant_scales(raw["plant"], n),
-    )
+    return xc0
+
+
+def _true_parameters(man: Manifest, p: np.ndarray, sc: rules.ScenarioValues) -> np.ndarray | None:
+    """CONTRACT.md 5.8: the model's parameters with the true plant's values in their place (None: the model's)."""
+    if not sc.true_plant:
+        return None
+    p_true = p.copy()
+    for k, v in sc.true_plant:
+        _pack_entry(man, p_true, f"plant.{k}", v)
+    p_true.flags.writeable = False
+    return p_true
 
 
 def _design_x0(man: Manifest, x0: Any, theta: np.ndarray) -> list[float]:
