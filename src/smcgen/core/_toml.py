@@ -29,6 +29,15 @@ def _depth(obj: Any) -> int:
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file; a missing file or bad TOML is a :class:`SpecError`."""
     path = Path(path)
+    raw = _parse(path, _read_text(path))
+    if _depth(raw) > MAX_NESTING:  # same answer whether or not tomllib's recursion gave out first
+        raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)")
+    _refuse_datetimes(raw, "")
+    return raw
+
+
+def _read_text(path: Path) -> str:
+    """The spec file's text (bounded, UTF-8); what keeps it from being read is a :class:`SpecError`."""
     from ._safeio import InputRefused, read_bytes
 
     try:
@@ -46,18 +55,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise SpecError(f"{path}: is a folder, expected a spec file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: cannot read the spec ({exc})") from None
+    return text
+
+
+def _parse(path: Path, text: str) -> dict[str, Any]:
+    """The TOML ``text`` of ``path``; bad TOML (or nesting tomllib's recursion cannot take) is a :class:`SpecError`."""
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{path}: not valid TOML ({exc})") from None
     except RecursionError:
         raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)") from None
     except ValueError as exc:  # tomllib's int() of an integer of more than 4300 digits
         raise SpecError(f"{path}: not valid TOML for a spec ({_digits(exc)})") from None
-    if _depth(raw) > MAX_NESTING:  # same answer whether or not tomllib's recursion gave out first
-        raise SpecError(f"{path}: not valid TOML for a spec (arrays or tables nested too deeply)")
-    _refuse_datetimes(raw, "")
-    return raw
 
 
 def _digits(exc: ValueError) -> str:

@@ -104,7 +104,7 @@ def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
-def verdict(
+def verdict(  # noqa: PLR0913, RUF100  CONTRACT.md 5.9's inputs: a run's arrays and status, [plant] scales, [settle]
     t: np.ndarray,
     error: np.ndarray,
     final_error: np.ndarray,
@@ -143,13 +143,7 @@ def verdict(
     # this for every run)
     A, aN = np.abs(X), np.abs(F)
     cols = [A[:, i] for i in range(n)]
-    peak = np.zeros(n)
-    with np.errstate(invalid="ignore"):
-        for i in range(n):
-            v = max(float(cols[i].max()), float(aN[i])) if N else float(aN[i])
-            if not math.isfinite(v):  # a failed run: NaN ignored
-                v = float(np.fmax(np.fmax.reduce(cols[i]), aN[i])) if N else float(aN[i])
-            peak[i] = v if math.isfinite(v) else 0.0
+    peak = _peaks(cols, aN, N)
     sc = peak if scales is None else np.asarray(scales, float)
     b = (VERDICT_BAND if fraction is None else fraction) * sc if band is None else np.asarray(band, float)
     w = VERDICT_WINDOW * N * dt if window is None else float(window)
@@ -160,25 +154,9 @@ def verdict(
     for i, name in enumerate(states):
         col = ~(cols[i] <= b[i])  # NaN counts as outside
         outside.append(col)
-        settle: float | None
-        if out_N[i]:
-            settle = None
-        elif not col.any():
-            settle = float(t[0]) if N else 0.0
-        else:
-            last = N - 1 - int(np.argmax(col[::-1]))
-            settle = float(t[last + 1]) if last + 1 < N else N * dt
-        e0 = X[0, i] if N else F[i]
-        xi = X[:, i]
-        with np.errstate(invalid="ignore"):
-            if e0 > 0:
-                over = -min(float(xi.min()), float(F[i])) if N else -float(F[i])
-            elif e0 < 0:
-                over = max(float(xi.max()), float(F[i])) if N else float(F[i])
-            else:
-                over = float(peak[i])
+        over = _overshoot(X[0, i] if N else F[i], X[:, i], float(F[i]), float(peak[i]), N)
         per[name] = {
-            "settling_time": settle,
+            "settling_time": None if out_N[i] else _settles_at(col, t, dt),
             "overshoot": max(0.0, over) if math.isfinite(over) else None,
             "final_error": float(F[i]) if math.isfinite(F[i]) else None,
             "scale": float(sc[i]),
@@ -199,18 +177,64 @@ def verdict(
         kind, reason = "diverged", f"{what} = {nN:.4g} > {DIVERGED:g} x its initial value {n0:.4g}"
     else:
         bad = [i for i in range(n) if bool(out_N[i]) or bool(outside[i][start:].any())]
-        if not bad:
-            kind = "settled"
-            reason = f"every state within its band over the last {(N - start) * dt:.4g} s"
-        else:
-            i = bad[0]
-            tail = np.append(A[start:, i], aN[i])
-            k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
-            tk = float(t[k]) if k < N else N * dt
-            kind = "not settled"
-            reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
-                      + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
+        kind, reason = _settle_verdict(bad, A, aN, b, t, start, dt, states)
     return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
+
+
+def _peaks(cols: list[np.ndarray], aN: np.ndarray, N: int) -> np.ndarray:
+    """Per state its peak |e_i| over k = 0..N (NaN ignored; 0 where nothing is finite): the default scale."""
+    peak = np.zeros(len(cols))
+    with np.errstate(invalid="ignore"):
+        for i, col in enumerate(cols):
+            v = max(float(col.max()), float(aN[i])) if N else float(aN[i])
+            if not math.isfinite(v):  # a failed run: NaN ignored
+                v = float(np.fmax(np.fmax.reduce(col), aN[i])) if N else float(aN[i])
+            peak[i] = v if math.isfinite(v) else 0.0
+    return peak
+
+
+def _settles_at(outside: np.ndarray, t: np.ndarray, dt: float) -> float:
+    """The first t_k from which a state stays within its band (``outside``: the samples k < N it is not;
+    it is within at t_N)."""
+    N = len(outside)
+    if not outside.any():
+        return float(t[0]) if N else 0.0
+    last = N - 1 - int(np.argmax(outside[::-1]))
+    return float(t[last + 1]) if last + 1 < N else N * dt
+
+
+def _overshoot(e0: float, xi: np.ndarray, final: float, peak: float, N: int) -> float:
+    """The largest excursion of e_i past zero against the sign of e_i,0 (for e_i,0 = 0 the peak |e_i|)."""
+    with np.errstate(invalid="ignore"):
+        if e0 > 0:
+            return -min(float(xi.min()), final) if N else -final
+        if e0 < 0:
+            return max(float(xi.max()), final) if N else final
+        return peak
+
+
+def _settle_verdict(  # noqa: PLR0913, RUF100  the window's arrays of verdict(), each read once by the reason
+    bad: list[int],
+    A: np.ndarray,
+    aN: np.ndarray,
+    b: np.ndarray,
+    t: np.ndarray,
+    start: int,
+    dt: float,
+    states: Sequence[str],
+) -> tuple[str, str]:
+    """ "settled" where no state is outside its band in the window (``bad``: those that are), else "not settled"
+    with the first such state's largest |error| in the window."""
+    N = len(t)
+    if not bad:
+        return "settled", f"every state within its band over the last {(N - start) * dt:.4g} s"
+    i = bad[0]
+    tail = np.append(A[start:, i], aN[i])
+    k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
+    tk = float(t[k]) if k < N else N * dt
+    reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
+              + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
+    return "not settled", reason
 
 
 def sign_changes(u: np.ndarray) -> int:

@@ -382,17 +382,7 @@ def controller_values(raw: Any, n: int, m: int, laws: Mapping[str, LawRules]) ->
         raise SpecError(f"controller.{law.table}: missing required table (law {law.name!r} needs {law.needs})")
     r = n - m
     F = matrix(raw["F"], "controller.F", m, r)
-    if ("Q" in raw) == ("P" in raw):
-        found = "both" if "Q" in raw else "neither"
-        raise SpecError(
-            f"controller.Q: expected exactly one of Q (P is solved from (3)) or P (checked against (3)), found {found}"
-        )
-    Q = matrix(raw["Q"], "controller.Q", r, r) if "Q" in raw else None
-    P = matrix(raw["P"], "controller.P", r, r) if "P" in raw else None
-    if P is not None and any(P[i][j] != P[j][i] for i in range(r) for j in range(i)):
-        # the generated code takes P's upper triangle (P of (3) is symmetric): a non-symmetric P
-        # would be recorded as given and run as another matrix, so it is refused (docs/security.md)
-        raise SpecError(f"controller.P: expected a symmetric matrix (P of (3) is symmetric), found {show(raw['P'])}")
+    Q, P = _q_or_p(raw, r)
     for key, why in law.requires_why.items():
         if key not in raw:
             raise SpecError(f"controller.{key}: missing required key (law {law.name!r} needs {why})")
@@ -435,6 +425,22 @@ def controller_values(raw: Any, n: int, m: int, laws: Mapping[str, LawRules]) ->
         anti_windup=choice(raw.get("anti_windup", "none"), "controller.anti_windup", ANTI_WINDUP),
         **ctrl,
     )
+
+
+def _q_or_p(raw: dict[str, Any], r: int) -> tuple[Any, Any]:
+    """``controller.Q`` or ``controller.P`` (exactly one; P symmetric), the other None."""
+    if ("Q" in raw) == ("P" in raw):
+        found = "both" if "Q" in raw else "neither"
+        raise SpecError(
+            f"controller.Q: expected exactly one of Q (P is solved from (3)) or P (checked against (3)), found {found}"
+        )
+    Q = matrix(raw["Q"], "controller.Q", r, r) if "Q" in raw else None
+    P = matrix(raw["P"], "controller.P", r, r) if "P" in raw else None
+    if P is not None and any(P[i][j] != P[j][i] for i in range(r) for j in range(i)):
+        # the generated code takes P's upper triangle (P of (3) is symmetric): a non-symmetric P
+        # would be recorded as given and run as another matrix, so it is refused (docs/security.md)
+        raise SpecError(f"controller.P: expected a symmetric matrix (P of (3) is symmetric), found {show(raw['P'])}")
+    return Q, P
 
 
 # --------------------------------------------------------------------------- a scenario's numbers
@@ -491,7 +497,7 @@ class ScenarioValues:
         return self.u_max is not None or self.du_max is not None
 
 
-def scenario_values(
+def scenario_values(  # noqa: PLR0913, RUF100  the table and what its rules need of the plant and controller
     name: str,
     raw: Any,
     n: int,
@@ -510,6 +516,22 @@ def scenario_values(
     if not isinstance(raw, dict):
         raise SpecError(f"{w}: expected a table, found {kind(raw)} {show(raw)}")
     check_keys(raw, w, SCENARIO_KEYS, {"t_final", "dt", "x0", "disturbance"})
+    t_final, dt, steps = _horizon(raw, w)
+    x0 = tuple(float(v) for v in vector(raw["x0"], f"{w}.x0", n))
+    _check_default_x1_ref(x0[: n - m], reference0, x1_ref_given, w)
+    noise = _noise_values(raw["noise"], f"{w}.noise", n, t_final, dt) if "noise" in raw else None
+    K = plant_substeps(raw.get("plant_substeps", 1), f"{w}.plant_substeps", steps)
+    u_max, du_max = (
+        tuple(float(v) for v in positive_vector(raw[key], f"{w}.{key}", m)) if key in raw else None
+        for key in ("u_max", "du_max")
+    )
+    true, delay, tau = _true_plant_values(raw, w, m, steps, parameters)
+    settle = _settle_values(raw["settle"], f"{w}.settle", n, t_final) if "settle" in raw else None
+    return ScenarioValues(name, t_final, dt, x0, noise, K, u_max, du_max, true, delay, tau, settle)
+
+
+def _horizon(raw: dict[str, Any], w: str) -> tuple[float, float, int]:
+    """t_final, dt and the number of samples t_final / dt of a scenario (bounded: the simulator keeps them all)."""
     t_final = float(positive(raw["t_final"], f"{w}.t_final"))
     if t_final > MAX_T_FINAL:
         raise SpecError(
@@ -525,56 +547,53 @@ def scenario_values(
         )
     if not is_multiple(t_final, dt):
         raise SpecError(f"{w}.t_final: expected an integer multiple of dt = {dt}, found t_final / dt = {ratio!r}")
-    steps = round(ratio)
-    x0 = tuple(float(v) for v in vector(raw["x0"], f"{w}.x0", n))
-    r = n - m
+    return t_final, dt, round(ratio)
+
+
+def _check_default_x1_ref(
+    x1: tuple[float, ...], reference0: Sequence[float] | None, x1_ref_given: bool, w: str
+) -> None:
+    """Without ``controller.x1_ref`` its default (x1(0), or x1(0) - x1r(0) with a reference) must be non-zero:
+    |x1_ref| divides in (6)."""
     if reference0 is not None:
-        e0 = [a - float(b) for a, b in zip(x0[:r], reference0[:r], strict=True)]
+        e0 = [a - float(b) for a, b in zip(x1, reference0[: len(x1)], strict=True)]
         if not x1_ref_given and not sum(v * v for v in e0) > 0:
             raise SpecError(
                 f"{w}.x0: expected x0 - x_r(0) with a non-zero x1 part, found {e0}: the default x1_ref = "
                 "x1(0) - x1r(0) gives |x1_ref| = 0 in (6); set controller.x1_ref"
             )
-    elif not x1_ref_given and not sum(v * v for v in x0[:r]) > 0:
+    elif not x1_ref_given and not sum(v * v for v in x1) > 0:
         raise SpecError(
-            f"{w}.x0: expected a non-zero x1 part, found {list(x0[:r])}: the default x1_ref = x1(0) "
+            f"{w}.x0: expected a non-zero x1 part, found {list(x1)}: the default x1_ref = x1(0) "
             "gives |x1_ref| = 0 in (6); set controller.x1_ref"
         )
-    noise = None
-    if "noise" in raw:
-        nz = raw["noise"]
-        wn = f"{w}.noise"
-        if not isinstance(nz, dict):
-            raise SpecError(f"{wn}: expected a table {{power, sample_time, seed}}, found {kind(nz)} {show(nz)}")
-        check_keys(nz, wn, {"power", "sample_time", "seed"}, {"power", "sample_time", "seed"})
-        pw = nz["power"]
-        power = (
-            tuple(float(p) for p in nonneg_vector(pw, f"{wn}.power", n))
-            if isinstance(pw, list)
-            else (float(nonneg(pw, f"{wn}.power")),) * n
-        )
-        st = float(positive(nz["sample_time"], f"{wn}.sample_time"))
-        if st > t_final:
-            raise SpecError(
-                f"{wn}.sample_time: expected at most t_final = {t_final:g} (one noise sample per sample_time), "
-                f"found {nz['sample_time']!r}"
-            )
-        if not is_multiple(st, dt):
-            raise SpecError(
-                f"{wn}.sample_time: expected an integer multiple of dt = {dt}, found sample_time / dt = {st / dt!r}"
-            )
-        seed = nz["seed"]
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise SpecError(f"{wn}.seed: expected a non-negative integer, found {show(seed)}")
-        noise = NoiseValues(power, st, seed)
-    K = plant_substeps(raw.get("plant_substeps", 1), f"{w}.plant_substeps", steps)
-    u_max, du_max = (
-        tuple(float(v) for v in positive_vector(raw[key], f"{w}.{key}", m)) if key in raw else None
-        for key in ("u_max", "du_max")
+
+
+def _noise_values(nz: Any, wn: str, n: int, t_final: float, dt: float) -> NoiseValues:
+    """``[scenario.X.noise]``: power (one number or n), sample_time (a multiple of dt up to t_final), seed."""
+    if not isinstance(nz, dict):
+        raise SpecError(f"{wn}: expected a table {{power, sample_time, seed}}, found {kind(nz)} {show(nz)}")
+    check_keys(nz, wn, {"power", "sample_time", "seed"}, {"power", "sample_time", "seed"})
+    pw = nz["power"]
+    power = (
+        tuple(float(p) for p in nonneg_vector(pw, f"{wn}.power", n))
+        if isinstance(pw, list)
+        else (float(nonneg(pw, f"{wn}.power")),) * n
     )
-    true, delay, tau = _true_plant_values(raw, w, m, steps, parameters)
-    settle = _settle_values(raw["settle"], f"{w}.settle", n, t_final) if "settle" in raw else None
-    return ScenarioValues(name, t_final, dt, x0, noise, K, u_max, du_max, true, delay, tau, settle)
+    st = float(positive(nz["sample_time"], f"{wn}.sample_time"))
+    if st > t_final:
+        raise SpecError(
+            f"{wn}.sample_time: expected at most t_final = {t_final:g} (one noise sample per sample_time), "
+            f"found {nz['sample_time']!r}"
+        )
+    if not is_multiple(st, dt):
+        raise SpecError(
+            f"{wn}.sample_time: expected an integer multiple of dt = {dt}, found sample_time / dt = {st / dt!r}"
+        )
+    seed = nz["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SpecError(f"{wn}.seed: expected a non-negative integer, found {show(seed)}")
+    return NoiseValues(power, st, seed)
 
 
 def _true_plant_values(
