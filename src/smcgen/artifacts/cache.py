@@ -262,7 +262,7 @@ def compiled_library(c_file: Path, c_sha256: str, *, verbose: bool = False) -> t
                 SmcgenWarning,
                 stacklevel=2,
             )
-        return lib, _build(c_file, c_sha256, identity, lib, meta, verbose=verbose)
+        return lib, _build(c_file, c_sha256, identity, lib, verbose=verbose)
 
 
 def _recorded_source(meta: Path) -> str | None:
@@ -273,13 +273,14 @@ def _recorded_source(meta: Path) -> str | None:
         return None
 
 
-def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, meta: Path, *, verbose: bool) -> dict[str, Any]:
-    """Compile into a temporary file, then move the library and its record into place.
+def _build(c_file: Path, c_sha256: str, identity: str, lib: Path, *, verbose: bool) -> dict[str, Any]:
+    """Compile into a temporary file, then move the library and its record (``build.json`` beside it) into place.
 
     The temporary file is named for this process and removed if the compile fails, times out
     ($SMCGEN_CC_TIMEOUT, exit 4) or is interrupted; one left by a process that was killed is
     removed by the next build in the folder (which holds the folder's lock) once it is an hour old.
     """
+    meta = lib.parent / "build.json"
     _sweep_stale(lib.parent)
     timeout = compile_timeout()
     fd, tmp = tempfile.mkstemp(dir=lib.parent, prefix=f".build-{os.getpid()}-", suffix=".so")
@@ -522,27 +523,40 @@ def cached_generation(spec_hash: str) -> tuple[dict[str, bytes], Manifest, list[
     Every file is checked against the manifest's SHA-256 and the manifest against its own seal; an
     entry that fails either (truncated, edited, another key's) is ignored, as a missing one is.
     """
-    from .manifest import Manifest, manifest_digest
+    from .manifest import Manifest
 
-    folder = _generation_path(spec_hash)
+    entry = _read_generation(_generation_path(spec_hash))
+    if entry is None or not _generation_intact(*entry, spec_hash):
+        return None
+    files, man, warned = entry
+    return files, Manifest(man), warned
+
+
+def _read_generation(folder: Path) -> tuple[dict[str, bytes], Any, Any] | None:
+    """The files, the manifest and the warnings of a stored generation as read (``None``: unreadable)."""
     try:
         man = json.loads((folder / "manifest.json").read_text())
         warned = json.loads((folder / "warnings.json").read_text())
         files = {name: (folder / name).read_bytes() for name in man["files"]}
     except (OSError, ValueError, KeyError, TypeError):
         return None
+    return files, man, warned
+
+
+def _generation_intact(files: dict[str, bytes], man: Any, warned: Any, spec_hash: str) -> bool:
+    """The manifest sealed and of this spec content, every file of its SHA-256, the warnings a list of strings."""
+    from .manifest import Manifest, manifest_digest
+
     if not isinstance(man, dict) or man.get("manifest_sha256") != manifest_digest(man):
-        return None
+        return False
     try:
         if Manifest(man).generation_id != spec_hash:  # the spec content and its key order (manifest.generation_id)
-            return None
+            return False
     except (KeyError, TypeError, ValueError):
-        return None
+        return False
     if any(hashlib.sha256(data).hexdigest() != man["files"][name] for name, data in files.items()):
-        return None
-    if not isinstance(warned, list) or not all(isinstance(w, str) for w in warned):
-        return None
-    return files, Manifest(man), warned
+        return False
+    return isinstance(warned, list) and all(isinstance(w, str) for w in warned)
 
 
 def store_generation(spec_hash: str, files: dict[str, bytes], manifest_json: str, warned: list[str]) -> None:

@@ -44,6 +44,12 @@ def owner_problem(folder: str | Path, name: str) -> str | None:
     entries = list(folder.iterdir())
     if not entries:
         return None
+    return _contents_problem(folder, entries, name)
+
+
+def _contents_problem(folder: Path, entries: list[Path], name: str) -> str | None:
+    """:func:`owner_problem` of a folder that holds ``entries``: a real manifest naming ``name``, or only files
+    named after the plant."""
     mpath = folder / MANIFEST
     theirs: object = None
     if mpath.is_symlink():
