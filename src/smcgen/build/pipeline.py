@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -57,7 +58,7 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
     if not isinstance(spec, Spec):
         spec = load_spec(spec)  # a bad spec is refused before CasADi and the derivation are imported
     folder = Path(out_dir) if out_dir is not None else default_artifact_dir(spec.name)
-    from ..artifacts.cache import cached_generation, store_generation
+    from ..artifacts.cache import cached_generation
     from ..artifacts.writer import write_rendered
 
     gen_id = generation_id(spec.hash, key_order(spec.raw))
@@ -66,10 +67,31 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
         files, cached, warned = hit
         for message in warned:
             warnings.warn(message, SmcgenWarning, stacklevel=2)
-        write_rendered(files, cached, folder)
-        if not quiet:
-            log.info("generated %s into %s", spec.name, folder)  # as derived: the same files, the same words
-        return folder
+        write_rendered(files, cached, folder)  # logged below as derived: the same files, the same words
+    else:
+        made = _derive(spec, force)
+        write_rendered(made.produced, made.manifest, folder)
+        _warn_and_store(spec.name, gen_id, made)
+    if not quiet:
+        log.info("generated %s into %s", spec.name, folder)
+    return folder
+
+
+@dataclass(frozen=True)
+class _Derived:
+    """What :func:`_derive` made of a spec: its checks, the warnings they gave, and the rendered artifacts."""
+
+    checks: list[Any]
+    caught: list[warnings.WarningMessage]  # every warning of the derivation (already given on)
+    failed: list[Any]  # the failed checks that gate generation (emitted anyway: --force)
+    produced: Any
+    manifest: Any
+    emitted: list[Any]  # the emitted C's failed code checks (emitted anyway: --force)
+
+
+def _derive(spec: Any, force: bool) -> _Derived:
+    """Derive the design, run its checks, render the artifacts and check the C; raises where a check that gates
+    generation fails and ``force`` is false (nothing written)."""
     from ..core.progress import task
     from ..derivation.design import derive
     from ..emit.codegen import render_artifacts
@@ -106,34 +128,42 @@ def generate(spec: Any, out_dir: str | Path | None = None, *, force: bool = Fals
             raise VerificationError(
                 f"{spec.name}: the emitted C fails {len(emitted)} code check(s), nothing written: {lines}"
             )
-    write_rendered(produced, manifest, folder)
+    return _Derived(checks, caught, failed, produced, manifest, emitted)
+
+
+def _warn_and_store(name: str, gen_id: str, made: _Derived) -> None:
+    """After the write: the warnings of what was emitted anyway, or the clean generation kept in the cache.
+
+    The warnings point at :func:`generate`'s caller (``stacklevel=3``: this function, generate, its caller).
+    """
+    from ..artifacts.cache import store_generation
+    from ..verify.artifacts import gates_generation
+
+    checks, caught, failed, emitted = made.checks, made.caught, made.failed, made.emitted
     if emitted:
         warnings.warn(
-            f"{spec.name} emitted although its C fails {', '.join(c.name for c in emitted)} (--force)",
+            f"{name} emitted although its C fails {', '.join(c.name for c in emitted)} (--force)",
             SmcgenWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     elif all(c.passed for c in checks) and all(issubclass(w.category, SmcgenWarning) for w in caught):
-        store_generation(gen_id, produced, manifest.to_json(), [str(w.message) for w in caught])
+        store_generation(gen_id, made.produced, made.manifest.to_json(), [str(w.message) for w in caught])
     if failed:
         names = ", ".join(c.name for c in failed)
         warnings.warn(
-            f"{spec.name} emitted although it fails {names} (--force); the manifest records it as forced",
+            f"{name} emitted although it fails {names} (--force); the manifest records it as forced",
             SmcgenWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     # a failed check that is not a design assumption (CONTRACT.md section 1) does not stop
     # generation (say, a barrier that cannot hold at this dt), but it is never silent
     others = [c.name for c in checks if not c.passed and not gates_generation(c)]
     if others:
         warnings.warn(
-            f"{spec.name}: check(s) {', '.join(others)} failed; `smcgen verify` says why (recorded in the manifest)",
+            f"{name}: check(s) {', '.join(others)} failed; `smcgen verify` says why (recorded in the manifest)",
             SmcgenWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    if not quiet:
-        log.info("generated %s into %s", spec.name, folder)
-    return folder
 
 
 def _current(spec_path: str | Path, out_dir: str | Path | None) -> Path | None:
