@@ -104,7 +104,7 @@ def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
-def verdict(  # noqa: PLR0913, RUF100  CONTRACT.md 5.9's inputs: a run's arrays and status, [plant] scales, [settle]
+def verdict(  # noqa: PLR0913, RUF100  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
     t: np.ndarray,
     error: np.ndarray,
     final_error: np.ndarray,
@@ -177,7 +177,17 @@ def verdict(  # noqa: PLR0913, RUF100  CONTRACT.md 5.9's inputs: a run's arrays 
         kind, reason = "diverged", f"{what} = {nN:.4g} > {DIVERGED:g} x its initial value {n0:.4g}"
     else:
         bad = [i for i in range(n) if bool(out_N[i]) or bool(outside[i][start:].any())]
-        kind, reason = _settle_verdict(bad, A, aN, b, t, start, dt, states)
+        if not bad:
+            kind = "settled"
+            reason = f"every state within its band over the last {(N - start) * dt:.4g} s"
+        else:
+            i = bad[0]
+            tail = np.append(A[start:, i], aN[i])
+            k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
+            tk = float(t[k]) if k < N else N * dt
+            kind = "not settled"
+            reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
+                      + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
     return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
 
 
@@ -211,30 +221,6 @@ def _overshoot(e0: float, xi: np.ndarray, final: float, peak: float, N: int) -> 
         if e0 < 0:
             return max(float(xi.max()), final) if N else final
         return peak
-
-
-def _settle_verdict(  # noqa: PLR0913, RUF100  the window's arrays of verdict(), each read once by the reason
-    bad: list[int],
-    A: np.ndarray,
-    aN: np.ndarray,
-    b: np.ndarray,
-    t: np.ndarray,
-    start: int,
-    dt: float,
-    states: Sequence[str],
-) -> tuple[str, str]:
-    """ "settled" where no state is outside its band in the window (``bad``: those that are), else "not settled"
-    with the first such state's largest |error| in the window."""
-    N = len(t)
-    if not bad:
-        return "settled", f"every state within its band over the last {(N - start) * dt:.4g} s"
-    i = bad[0]
-    tail = np.append(A[start:, i], aN[i])
-    k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
-    tk = float(t[k]) if k < N else N * dt
-    reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
-              + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
-    return "not settled", reason
 
 
 def sign_changes(u: np.ndarray) -> int:
