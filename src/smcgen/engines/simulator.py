@@ -28,7 +28,7 @@ from ..core.errors import SmcgenIOError, SpecError
 from ..laws import LogLayout
 from ..runtime.loader import Artifacts
 from .fused import first_bad
-from .steps import initial_state, limit_vector, log_fields, step_function, structure_of
+from .steps import Structure, initial_state, limit_vector, log_fields, step_function, structure_of
 
 __all__ = [
     "ENGINES",
@@ -203,7 +203,9 @@ def _first(mask: np.ndarray) -> int | None:
     return k if mask.size and mask[k] else None
 
 
-def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float, seed: int) -> np.ndarray:
+def band_limited_noise(  # noqa: PLR0913, RUF100  the grid N, n, dt and Simulink's block parameters
+    N: int, n: int, dt: float, power: Any, sample_time: float, seed: int
+) -> np.ndarray:
     """Simulink's band-limited white noise, sampled at the controller rate (CONTRACT.md section 3).
 
     ``r = sample_time / dt`` samples per draw, ``draws ~ N(0, power / sample_time)``,
@@ -215,7 +217,7 @@ def band_limited_noise(N: int, n: int, dt: float, power: Any, sample_time: float
     return draws[np.arange(N) // r]
 
 
-def _disturbance_grid(
+def _disturbance_grid(  # noqa: PLR0913, RUF100  DisturbanceGrid.grid's inputs; tests, benchmarks call it so
     art: Artifacts,
     scen: dict[str, Any],
     N: int,
@@ -252,7 +254,7 @@ class PingPong:
     (e.g. actuator limits), ``(index, vector)``; ``each`` the per-sample ones, ``(index, size)``.
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913, RUF100  benchmarks/run.py's loop variants build it so
         self,
         step: Any,
         x0: np.ndarray,
@@ -314,7 +316,7 @@ class Ring:
     ``collections.deque(map(evaluate, selves), 0)`` runs the block without a Python-level call.
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913, RUF100  the layout _take_ring keys rings by
         self,
         step: Any,
         n: int,
@@ -415,7 +417,7 @@ def _loop_inputs(W3: np.ndarray, NZ: np.ndarray, extras: Sequence[np.ndarray]) -
     return IN
 
 
-def _loop(
+def _loop(  # noqa: PLR0913, RUF100  hot: run() and the prebuilt rows in one frame
     step: Any,
     x0: np.ndarray,
     xc0: np.ndarray,
@@ -496,7 +498,7 @@ class _LoopRun:
         self.step = step
         self._inputs: tuple[tuple[Any, ...], np.ndarray] | None = None
 
-    def __call__(
+    def __call__(  # noqa: PLR0913, RUF100  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray, dt: float,
         bound: float, extras: Sequence[np.ndarray] = (),
     ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
@@ -507,7 +509,7 @@ class _LoopRun:
         return _loop(self.step, x0, xc0, p, W3, NZ, dt, bound, extras, held[1])
 
 
-def simulate(
+def simulate(  # noqa: PLR0913, RUF100  keyword-only: the options of `smcgen simulate`
     art: Artifacts,
     scenario: str | None = None,
     law: str | None = None,
@@ -573,7 +575,7 @@ def simulate(
     rows = N
     if failed is not None:
         rows = failed + 1
-        status = _failure_message(art, log_fields(m, structure), X, LOG, failed, dt, state_bound, NZ, p)
+        status = plan.failure_message(art, X, LOG, failed, state_bound)
     lay = LogLayout(m, m if structure.limits else 0, len(_estimate_names(art)))
     return SimulationResult(
         law=law,
@@ -650,6 +652,35 @@ class _Plan:
     limits: dict[str, Any] | None
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
 
+    def failure_message(self, art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, bound: float) -> str:
+        """Why sample k of this plan's run failed: the first non-finite log entry, else the state that left the bound.
+
+        With actuator limits the commanded input is looked at first: a non-finite u_k fails the run
+        before any clip (CONTRACT.md 5.3).  Where B depends on the states and B(y_k) is singular
+        (rcond in the 1-norm below 1e-12), that is the reason given (CONTRACT.md 5.4).
+        """
+        names, dt = log_fields(art.m, self.structure), self.rv.scenario.dt
+        if art.manifest.get("input_gain") == "state-dependent":
+            from ..core.numeric import RCOND_MIN
+
+            rc = float(input_gain_rcond(art, X[k] + self.NZ[k], self.rv.p)[0])
+            if not rc >= RCOND_MIN:
+                return (
+                    f"failed: the input gain B(y) is singular at sample {k} (t = {k * dt:g}): reciprocal condition "
+                    f"number in the 1-norm {rc:.3g} < {RCOND_MIN:g}"
+                )
+        order = sorted(range(len(names)), key=lambda j: not names[j].startswith("ucmd"))
+        for j in order:
+            v = LOG[k, j]
+            if not math.isfinite(v):
+                what = " (the commanded input, before the actuator limits)" if names[j].startswith("ucmd") else ""
+                return f"failed: {names[j]}{what} is {v} at sample {k} (t = {k * dt:g})"
+        for j, v in enumerate(X[k + 1]):
+            if not abs(v) <= bound:
+                what = "not finite" if not math.isfinite(v) else f"beyond the state bound {bound:g}"
+                return f"failed: state {art.manifest['states'][j]} is {what} at sample {k + 1} (t = {(k + 1) * dt:g})"
+        return f"failed at sample {k}"
+
 
 _PLANS: dict[tuple[Any, ...], _Plan] = {}
 _PLANS_SIZE = 16
@@ -685,29 +716,16 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
         true_plant=rv.p_true is not None, delay=sc.delay, actuator=sc.actuator_tau is not None,
     )  # fmt: skip
     xc0 = initial_state(structure, rv.xc0, m)
-    floats = _floats_per_sample(art.n, m, K, len(xc0), len(log_fields(m, structure)), engine, rv.reference is not None)
+    floats = _floats_per_sample(art, structure, len(xc0), engine, rv.reference is not None)
     check_memory(N, floats)  # before the grids of this plan are allocated
     # the fused engine with a compiler evaluates w(t) inside its C loop (smcgen.engines.native): no grid
     native = engine == "fused" and art.backend == "compiled"
     W3: Any = None if native else _disturbance_grid(art, scen, N, dt, amplitude, frequency, K, rv.theta)
     NZ = _noise(art, sc, N, dt)
-    XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
-    extras: list[np.ndarray] = []
-    if rv.reference is not None:
-        XR, XRD = reference_values(art, rv, N, dt)
-        if structure.track:
-            extras.append(np.hstack([XR[:N], XRD[:N, art.n - m :]]))  # ref = [x_r, d/dt x2r] per sample
-    limits = None
-    if structure.limits:
-        extras.append(limit_vector(sc.u_max, sc.du_max, m))
-        limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
-    if structure.true_plant:  # CONTRACT.md 5.8: the simulated plant's parameter vector
-        extras.append(np.array(rv.p_true, float))
-    if structure.actuator:
-        extras.append(np.array(sc.actuator_tau, float))
+    XR, extras, limits = _step_extras(art, rv, structure)
     run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
     if native:
-        run = _native(art, structure, scen["function"], rv.p, rv.theta, amplitude, frequency, sc.noise is not None)
+        run = _native(art, structure, rv, (scen["function"], amplitude, frequency))
     elif engine == "fused":
         from .fused import fused_horizon
 
@@ -724,22 +742,49 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
     return plan
 
 
+def _step_extras(
+    art: Artifacts, rv: Any, structure: Structure
+) -> tuple[np.ndarray | None, list[np.ndarray], dict[str, Any] | None]:
+    """x_r(t_k) for k = 0..N (None without a reference), the step's inputs after dt in the order of
+    :meth:`~smcgen.engines.steps.Structure.extra_inputs`, and summary.json's ``limits`` (None without)."""
+    sc = rv.scenario
+    N, m = sc.steps, art.m
+    XR = None  # x_r(t_k), k = 0..N (CONTRACT.md 5.2); zeros for a zero reference
+    extras: list[np.ndarray] = []
+    if rv.reference is not None:
+        XR, XRD = reference_values(art, rv, N, sc.dt)
+        if structure.track:
+            extras.append(np.hstack([XR[:N], XRD[:N, art.n - m :]]))  # ref = [x_r, d/dt x2r] per sample
+    limits = None
+    if structure.limits:
+        extras.append(limit_vector(sc.u_max, sc.du_max, m))
+        limits = {"u_max": sc.u_max, "du_max": sc.du_max, "anti_windup": rv.controller.anti_windup}
+    if structure.true_plant:  # CONTRACT.md 5.8: the simulated plant's parameter vector
+        extras.append(np.array(rv.p_true, float))
+    if structure.actuator:
+        extras.append(np.array(sc.actuator_tau, float))
+    return XR, extras, limits
+
+
 def _native(
-    art: Artifacts, st: Any, w_function: str, p: np.ndarray, theta: Any, amplitude: Any, frequency: Any, noisy: bool
+    art: Artifacts, st: Structure, rv: Any, disturbance: tuple[str, Any, Any]
 ) -> Callable[..., tuple[np.ndarray, np.ndarray, int | None]]:
     """The fused engine's run with the C loop of :mod:`smcgen.engines.native` (the same signature as the others).
 
-    The C loop is the one compiled for the codes (switching function, guard policy) of the run's ``p``.
+    The C loop is the one compiled for the codes (switching function, guard policy) of the run's ``p``;
+    ``disturbance``: the scenario's generated w, the amplitude and the frequency of the run's.
     """
     from .fused import scaling
     from .native import coded_values, native_horizon
 
-    nh = native_horizon(art, st, w_function, coded_values(art, p))
+    w_function, amplitude, frequency = disturbance
+    theta, noisy = rv.theta, rv.scenario.noise is not None
+    nh = native_horizon(art, st, w_function, coded_values(art, rv.p))
     amp = np.array(scaling(amplitude, art.m, "disturbance amplitude"), float)
     freq = np.array(scaling(frequency, art.m, "disturbance frequency"), float)
     th = np.asarray(theta if theta is not None else (), float).reshape(-1)
 
-    def run(
+    def run(  # noqa: PLR0913, RUF100  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: Any, NZ: np.ndarray, dt: float, bound: float,
         extras: Sequence[np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
@@ -824,45 +869,6 @@ def input_gain_rcond(art: Artifacts, X: np.ndarray, p: np.ndarray) -> np.ndarray
     return np.array([rcond_1(Bs[:, k * m : (k + 1) * m]) for k in range(len(X))])
 
 
-def _failure_message(
-    art: Artifacts,
-    names: Sequence[str],
-    X: np.ndarray,
-    LOG: np.ndarray,
-    k: int,
-    dt: float,
-    bound: float,
-    NZ: np.ndarray | None = None,
-    p: np.ndarray | None = None,
-) -> str:
-    """Why sample k failed: the first non-finite log entry (by ``names``), else the state that left the bound.
-
-    With actuator limits the commanded input is looked at first: a non-finite u_k fails the run
-    before any clip (CONTRACT.md 5.3).  Where B depends on the states and B(y_k) is singular
-    (rcond in the 1-norm below 1e-12), that is the reason given (CONTRACT.md 5.4).
-    """
-    if art.manifest.get("input_gain") == "state-dependent" and NZ is not None and p is not None:
-        from ..core.numeric import RCOND_MIN
-
-        rc = float(input_gain_rcond(art, X[k] + NZ[k], p)[0])
-        if not rc >= RCOND_MIN:
-            return (
-                f"failed: the input gain B(y) is singular at sample {k} (t = {k * dt:g}): reciprocal condition "
-                f"number in the 1-norm {rc:.3g} < {RCOND_MIN:g}"
-            )
-    order = sorted(range(len(names)), key=lambda j: not names[j].startswith("ucmd"))
-    for j in order:
-        v = LOG[k, j]
-        if not math.isfinite(v):
-            what = " (the commanded input, before the actuator limits)" if names[j].startswith("ucmd") else ""
-            return f"failed: {names[j]}{what} is {v} at sample {k} (t = {k * dt:g})"
-    for j, v in enumerate(X[k + 1]):
-        if not abs(v) <= bound:
-            what = "not finite" if not math.isfinite(v) else f"beyond the state bound {bound:g}"
-            return f"failed: state {art.manifest['states'][j]} is {what} at sample {k + 1} (t = {(k + 1) * dt:g})"
-    return f"failed at sample {k}"
-
-
 def _columns(res: SimulationResult) -> tuple[list[str], list[np.ndarray]]:
     m = res.u.shape[1]
     cmd = [] if res.u_cmd is None else [res.u_cmd]
@@ -931,8 +937,9 @@ def write_results(res: SimulationResult, out: str | Path, extra: dict[str, Any] 
 MEMORY_ENV = "SMCGEN_MAX_MEMORY"
 
 
-def _floats_per_sample(n: int, m: int, K: int, nc: int, nlog: int, engine: str, reference: bool) -> int:
+def _floats_per_sample(art: Artifacts, structure: Structure, nc: int, engine: str, reference: bool) -> int:
     """The float64 values held per sample of the horizon while a run is computed (an upper estimate)."""
+    n, m, K, nlog = art.n, art.m, structure.substeps, len(log_fields(art.m, structure))
     w3 = (2 * K + 1) * m  # the disturbance grid, and its time points
     held = w3 + 2 * K + 1 + n  # + the noise
     held += n + nc + nlog  # the record (loop) or X and LOG (fused)
