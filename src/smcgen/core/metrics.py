@@ -104,7 +104,7 @@ def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
-def verdict(
+def verdict(  # noqa: PLR0913, RUF100  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
     t: np.ndarray,
     error: np.ndarray,
     final_error: np.ndarray,
@@ -143,13 +143,7 @@ def verdict(
     # this for every run)
     A, aN = np.abs(X), np.abs(F)
     cols = [A[:, i] for i in range(n)]
-    peak = np.zeros(n)
-    with np.errstate(invalid="ignore"):
-        for i in range(n):
-            v = max(float(cols[i].max()), float(aN[i])) if N else float(aN[i])
-            if not math.isfinite(v):  # a failed run: NaN ignored
-                v = float(np.fmax(np.fmax.reduce(cols[i]), aN[i])) if N else float(aN[i])
-            peak[i] = v if math.isfinite(v) else 0.0
+    peak = _peaks(cols, aN, N)
     sc = peak if scales is None else np.asarray(scales, float)
     b = (VERDICT_BAND if fraction is None else fraction) * sc if band is None else np.asarray(band, float)
     w = VERDICT_WINDOW * N * dt if window is None else float(window)
@@ -160,25 +154,9 @@ def verdict(
     for i, name in enumerate(states):
         col = ~(cols[i] <= b[i])  # NaN counts as outside
         outside.append(col)
-        settle: float | None
-        if out_N[i]:
-            settle = None
-        elif not col.any():
-            settle = float(t[0]) if N else 0.0
-        else:
-            last = N - 1 - int(np.argmax(col[::-1]))
-            settle = float(t[last + 1]) if last + 1 < N else N * dt
-        e0 = X[0, i] if N else F[i]
-        xi = X[:, i]
-        with np.errstate(invalid="ignore"):
-            if e0 > 0:
-                over = -min(float(xi.min()), float(F[i])) if N else -float(F[i])
-            elif e0 < 0:
-                over = max(float(xi.max()), float(F[i])) if N else float(F[i])
-            else:
-                over = float(peak[i])
+        over = _overshoot(X[0, i] if N else F[i], X[:, i], float(F[i]), float(peak[i]), N)
         per[name] = {
-            "settling_time": settle,
+            "settling_time": None if out_N[i] else _settles_at(col, t, dt),
             "overshoot": max(0.0, over) if math.isfinite(over) else None,
             "final_error": float(F[i]) if math.isfinite(F[i]) else None,
             "scale": float(sc[i]),
@@ -211,6 +189,38 @@ def verdict(
             reason = (f"{states[i]} outside its band {b[i]:.4g}: |error| = {tail[k - start]:.4g} at t = {tk:.4g} s"
                       + (f" (and {len(bad) - 1} more state(s))" if len(bad) > 1 else ""))  # fmt: skip
     return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
+
+
+def _peaks(cols: list[np.ndarray], aN: np.ndarray, N: int) -> np.ndarray:
+    """Per state its peak |e_i| over k = 0..N (NaN ignored; 0 where nothing is finite): the default scale."""
+    peak = np.zeros(len(cols))
+    with np.errstate(invalid="ignore"):
+        for i, col in enumerate(cols):
+            v = max(float(col.max()), float(aN[i])) if N else float(aN[i])
+            if not math.isfinite(v):  # a failed run: NaN ignored
+                v = float(np.fmax(np.fmax.reduce(col), aN[i])) if N else float(aN[i])
+            peak[i] = v if math.isfinite(v) else 0.0
+    return peak
+
+
+def _settles_at(outside: np.ndarray, t: np.ndarray, dt: float) -> float:
+    """The first t_k from which a state stays within its band (``outside``: the samples k < N it is not;
+    it is within at t_N)."""
+    N = len(outside)
+    if not outside.any():
+        return float(t[0]) if N else 0.0
+    last = N - 1 - int(np.argmax(outside[::-1]))
+    return float(t[last + 1]) if last + 1 < N else N * dt
+
+
+def _overshoot(e0: float, xi: np.ndarray, final: float, peak: float, N: int) -> float:
+    """The largest excursion of e_i past zero against the sign of e_i,0 (for e_i,0 = 0 the peak |e_i|)."""
+    with np.errstate(invalid="ignore"):
+        if e0 > 0:
+            return -min(float(xi.min()), final) if N else -final
+        if e0 < 0:
+            return max(float(xi.max()), final) if N else final
+        return peak
 
 
 def sign_changes(u: np.ndarray) -> int:

@@ -208,7 +208,7 @@ class FusedHorizon:
         self.functions = functions
         self._bufs = _PerThread(functions)
 
-    def run(
+    def run(  # noqa: PLR0913, RUF100  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         self,
         x0: np.ndarray,
         xc0: np.ndarray,
@@ -276,7 +276,7 @@ class FusedHorizon:
             start = stop
         return X, LOG, None
 
-    def _run_vm(
+    def _run_vm(  # noqa: PLR0913, RUF100  run()'s arrays, contiguous, for the VM's chunks
         self,
         X: np.ndarray,
         LOG: np.ndarray,
@@ -353,7 +353,7 @@ class DisturbanceGrid:
         if art.backend != "compiled":  # compiled: smcgen.engines.native's C loop over the generated w (below)
             functions = {k: build_grid_function(art.function(k)) for k in names}
         self.functions = functions
-        self._memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._memo: OrderedDict[tuple[Any, ...], np.ndarray] = OrderedDict()
         self._lock = threading.Lock()
 
     def values(
@@ -382,7 +382,7 @@ class DisturbanceGrid:
             out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f, th)).T
         return out[: len(t)]
 
-    def grid(
+    def grid(  # noqa: PLR0913, RUF100  the fields of the grid's memo key
         self,
         function: str,
         N: int,
@@ -437,11 +437,11 @@ class DisturbanceGrid:
         return out
 
 
-_CACHE: dict[tuple, Any] = {}
+_CACHE: dict[tuple[Any, ...], Any] = {}
 _LOCK = threading.Lock()
 
 
-def _key(art: Artifacts, *extra: str) -> tuple:
+def _key(art: Artifacts, *extra: str) -> tuple[Any, ...]:
     return (str(art.folder), art.manifest["manifest_sha256"], art.backend, *extra)
 
 
@@ -455,7 +455,8 @@ def fused_horizon(art: Artifacts, law: str | Structure) -> FusedHorizon:
     with _LOCK:
         if key not in _CACHE:
             _CACHE[key] = FusedHorizon(art, law)
-        return _CACHE[key]
+        horizon: FusedHorizon = _CACHE[key]
+        return horizon
 
 
 def disturbance_grid(art: Artifacts) -> DisturbanceGrid:
@@ -464,4 +465,5 @@ def disturbance_grid(art: Artifacts) -> DisturbanceGrid:
     with _LOCK:
         if key not in _CACHE:
             _CACHE[key] = DisturbanceGrid(art)
-        return _CACHE[key]
+        grid: DisturbanceGrid = _CACHE[key]
+        return grid
