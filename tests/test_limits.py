@@ -249,5 +249,9 @@ def test_bad_limit_on_the_command_line(tmp_path):
          "--artifacts", str(tmp_path / "a"), "-o", str(tmp_path / "o")],
         capture_output=True, text=True, cwd=ROOT, check=False,
     )  # fmt: skip
+    # the key is checked before a generation, the number once, by the gate (after the folder is made current)
     assert r.returncode == 2
-    assert r.stderr.strip() == "smcgen: error: scenario.nominal.u_max[0]: expected a positive number, found 0"
+    assert r.stderr.strip().splitlines()[-1] == (
+        "smcgen: error: scenario.nominal.u_max[0]: expected a positive number, found 0"
+    )
+    assert not (tmp_path / "o").exists()

@@ -161,8 +161,9 @@ def test_bad_plant_substeps_on_the_command_line(tmp_path):
         capture_output=True, text=True, cwd=ROOT, check=False,
     )  # fmt: skip
     assert r.returncode == 2, r.stderr
-    assert r.stderr.strip().splitlines() == [
+    # the key is checked before the generation of the (new) folder, the number once, by the gate
+    assert r.stderr.strip().splitlines()[-1] == (
         "smcgen: error: scenario.nominal.plant_substeps: expected an integer >= 1 (RK4 steps of the plant per "
         "controller sample), found 0"
-    ]
+    )
     assert not (tmp_path / "o").exists()

@@ -290,6 +290,9 @@ def test_a_non_symmetric_P_is_refused(tmp_path, force) -> None:
 def test_a_non_symmetric_P_override_is_refused(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("SMCGEN_CACHE", str(tmp_path / "cache"))
     (tmp_path / "spec.toml").write_text(bi.BASE.replace("Q = [[1, 0], [0, 1]]", "P = [[1, 0], [0, 1]]"))
+    # the spec's own P solves (3) for no Q > 0: its artifacts exist only forced; the override's numbers are then
+    # the gate's to refuse (the command line checks the keys of --set before a generation, the numbers once)
+    assert bi.run_cli(["generate", "spec.toml", "--force"], tmp_path).exit == 0
     res = bi.run_cli(["simulate", "spec.toml", "--set", "P=[[1, 0.5], [0, 1]]", "--force", "-o", "o"], tmp_path)
     assert res.exit == 2, res.stderr
     assert "controller.P: expected a symmetric matrix" in res.stderr[-1]

@@ -510,23 +510,25 @@ def _cmd_verify(a: argparse.Namespace) -> int:
 
 
 def _checked_overrides(spec_path: str, items: list[str], scenario: str | None) -> dict[str, Any]:
-    """``--set`` items, checked with the spec's symbolic rules too (SymPy is here: the CLI).
+    """``--set`` items, their keys checked against the spec's content before anything is generated.
 
-    The overrides are applied to the spec's content and the result parsed as a spec, so a
-    value gets exactly the message a spec with it would (exit 2); the runtime gate then checks
-    the numbers again and re-runs the design checks (:mod:`smcgen.runtime.gate`).
+    One validation of the numbers, the gate's (:mod:`smcgen.runtime.gate`: the spec's rules, then the design
+    checks with the new numbers), which :func:`~smcgen.engines.simulator.simulate` runs; here only what needs
+    no artifacts: an unknown, structural or doubly given key is refused before a regeneration (exit 2). No
+    SymPy: a spec that does not parse is reported by the generation that follows, with its own message.
     """
+    from .core._toml import read_toml
     from .runtime.gate import apply_overrides, parse_set
 
     overrides = parse_set(items)
     if not overrides:
         return overrides
-    from .core._toml import read_toml
-    from .model.spec import parse_spec
-
     raw = read_toml(spec_path)
-    spec = parse_spec(raw, source=str(spec_path))
-    parse_spec(apply_overrides(raw, overrides, spec.scenario(scenario).name), source=str(spec_path))
+    scenarios = raw.get("scenario")
+    if isinstance(raw.get("plant"), dict) and isinstance(raw.get("controller"), dict) and isinstance(scenarios, dict):
+        name = scenario or ("nominal" if "nominal" in scenarios else next(iter(scenarios), None))
+        if name is not None and isinstance(scenarios.get(name), dict):
+            apply_overrides(raw, overrides, name)
     return overrides
 
 
