@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -401,7 +402,7 @@ class _Subject:
         self.man = art.manifest
 
     def fn(self, name: str) -> ca.Function:
-        return self.man.deserialize(name) if self.vm else self.art.function(name)
+        return cast(ca.Function, self.man.deserialize(name) if self.vm else self.art.function(name))
 
 
 def code_checks(
@@ -428,9 +429,8 @@ def code_checks(
     rng = np.random.default_rng(SEED)
     errors: list[str] = []
     for art_, label, vm in subjects:
-        sub = _Subject(art_, label, vm)
         try:
-            _check_subject(d, ref, sub, tallies, rng, library_only)
+            _check_subject(_Run(d, ref, _Subject(art_, label, vm), tallies, rng, library_only))
         except Exception as exc:  # a function missing or of the wrong shape: the code does not match the design
             errors.append(f"{label}: {type(exc).__name__}: {exc}")
     what = "; ".join(label for _, label, _ in subjects)
@@ -461,27 +461,117 @@ _CODES = [
 ]  # fmt: skip
 
 
-def _check_subject(
-    d: Design, ref: _Reference, sub: _Subject, tallies: dict[str, _Tally], rng: Any, library_only: bool = False
-) -> None:
-    from ..engines.simulator import _disturbance_grid, reference_values
-    from ..engines.steps import (
-        build_step,
-        controller_function,
-        initial_state,
-        limit_vector,
-        step_function,
-        structure_of,
-    )
+@dataclass(frozen=True)
+class _Run:
+    """One subject's comparisons: the design, its independent evaluation, the functions under test, the
+    tallies the comparisons feed and the random stream their points are drawn from."""
 
-    art, man = sub.art, sub.man
-    name, n, m = man.name, man.n, man.m
+    d: Design
+    ref: _Reference
+    sub: _Subject
+    tallies: dict[str, _Tally]
+    rng: Any
+    library_only: bool = False  # code_checks' library_only: the trajectories of the library's own steps only
+
+
+@dataclass(frozen=True)
+class _Probe:
+    """One law's controller at the default scenario's p and dt, evaluated at random points around x0's scale;
+    ``singular`` is the guard of CONTRACT.md 5.4 on the reference's outputs."""
+
+    law: str
+    ctrl: ca.Function
+    lref: Callable[..., np.ndarray]
+    state: list[Any]
+    p: np.ndarray
+    dt: float
+    x0: np.ndarray
+    singular: Callable[[np.ndarray, Any, Any], np.ndarray]
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """The inputs of a step along a run: p, the disturbance samples W (one row a step), dt, and where the
+    structure has them the reference REF (one row a step) and the limits ``lim`` of CONTRACT.md 5.3."""
+
+    p: np.ndarray
+    W: np.ndarray
+    dt: float
+    REF: np.ndarray | None
+    lim: np.ndarray | None
+
+    def extras(self, k: int) -> list[np.ndarray]:
+        """The step's and the controller's inputs after dt at step k: the reference's row, the limits."""
+        return ([self.REF[k]] if self.REF is not None else []) + ([self.lim] if self.lim is not None else [])
+
+
+@dataclass(frozen=True)
+class _SpecRK4:
+    """The plant's step written again from the spec's text: ``rhs`` its ODEs, ``w`` the scenario's disturbance."""
+
+    rhs: Callable[..., np.ndarray]
+    w: Callable[[float, Any], np.ndarray]
+    dt: float
+    K: int
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, p: np.ndarray, k: int) -> np.ndarray:
+        """K classic RK4 steps of h = dt / K from sample k with u held (CONTRACT.md section 3 step 4 and 5.5)."""
+        rhs, w = self.rhs, self.w
+        h = self.dt / self.K
+        for j in range(self.K):
+            i = k * self.K + j
+            w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
+            k1 = rhs(x, u, w0, p)
+            k2 = rhs(x + h / 2 * k1, u, wh, p)
+            k3 = rhs(x + h / 2 * k2, u, wh, p)
+            k4 = rhs(x + h * k3, u, w1, p)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+
+@dataclass(frozen=True)
+class _Traj:
+    """One law along one scenario with the scenario's structure: the functions under test (the controller
+    and the step), the law's reference and the guard of 5.4 on it, the run's inputs, the spec's RK4;
+    ``nc`` the law's own controller states (the limits' previous input follows them), ``freeze`` whether
+    ``anti_windup = "freeze"`` holds the integrators where the input clips."""
+
+    law: str
+    scenario: str
+    ctrl: ca.Function
+    step: ca.Function
+    lref: Callable[..., np.ndarray]
+    singular: Callable[[np.ndarray, Any, Any], np.ndarray]
+    inputs: _Inputs
+    rk4: _SpecRK4
+    nc: int
+    freeze: bool
+    lay: LogLayout
+
+
+def _check_subject(run: _Run) -> None:
+    d, art = run.d, run.sub.art
     spec = d.spec
     default = spec.scenario().name
     p0 = art.parameter_vector(scenario=default, force=True)
     x0 = np.asarray(spec.scenarios[default].x0, float)
+    _check_plant(run, x0, p0)
+    _check_parameters(run)
+    singular = _singular_guard(d, run.ref, run.sub.man.m)
+    for law in d.laws:  # every law's controller at random points
+        _check_controller(run, law, x0, singular)
+    # every scenario: w(t), x_r(t), and the trajectory of each law with the scenario's structure
+    for sname, sc in spec.scenarios.items():
+        entry = art.scenario(sname)
+        _check_signals(run, sname, sc, entry)
+        for law in d.law_names:  # every law of the design (barrier included) along every scenario
+            _check_trajectory(run, law, sname, entry, singular)
 
-    # the plant, the blocks
+
+def _check_plant(run: _Run, x0: np.ndarray, p0: np.ndarray) -> None:
+    """The plant's right-hand side and its blocks A11, A12, B(x) at random points around x0's scale."""
+    ref, sub, rng, tallies = run.ref, run.sub, run.rng, run.tallies
+    name, n, m = sub.man.name, sub.man.n, sub.man.m
     rhs_ref, rhs = ref.rhs(), sub.fn(f"{name}_rhs")
     blk_ref, blk = ref.blocks(), sub.fn(f"{name}_blocks")
     scale = max(float(np.abs(x0).max(initial=0.0)), 0.1)
@@ -494,104 +584,139 @@ def _check_subject(
         tallies["blocks"].compare(np.concatenate([A11, A12, B]), np.concatenate([R11.ravel(), R12.ravel(),
                                   RB.ravel()]), f"{sub.label} {name}_blocks at x = {x}")  # fmt: skip
 
-    # the numbers: the gate's p of every law and scenario against the design's (P from (3) included)
+
+def _check_parameters(run: _Run) -> None:
+    """The numbers: the gate's p of every law and scenario against the design's (P from (3) included)."""
+    d, ref, sub = run.d, run.ref, run.sub
     design_p = [d.values.get(s) for s in ref.params]
     for law in d.law_names:
-        for sname in spec.scenarios:
-            pv = art.parameter_vector(law=law, scenario=sname, force=True)
+        for sname in d.spec.scenarios:
+            pv = sub.art.parameter_vector(law=law, scenario=sname, force=True)
             known = [i for i, v in enumerate(design_p) if v is not None and not _scenario_default(ref.params[i])]
-            tallies["parameters"].compare(pv[known], [float(design_p[i]) for i in known],  # type: ignore[arg-type]
-                                          f"{sub.label} p of law {law}, scenario {sname}")  # fmt: skip
+            run.tallies["parameters"].compare(pv[known], [float(design_p[i]) for i in known],  # type: ignore[arg-type]
+                                              f"{sub.label} p of law {law}, scenario {sname}")  # fmt: skip
 
-    singular = _singular_guard(d, ref, m)
-    lay = LogLayout(m, estimates=0 if spec.observer is None else n)  # [observer]: the log ends with the estimates
-    nlog = lay.size
 
-    # every law's controller at random points
-    for law in d.laws:
-        ctrl, lref = sub.fn(f"{name}_controller_{law}"), ref.law(law, False)
-        state = list(d.laws[law]["state"]) + _observer_state(d)
-        pl = art.parameter_vector(law=law, scenario=default, force=True)
-        for y, xc in _random_states(rng, x0, state, N_RANDOM):
-            u, xcn, log = _call(ctrl, y, xc, pl, spec.scenarios[default].dt)
-            want = singular(lref(y, xc, pl, spec.scenarios[default].dt), y, pl)
-            tallies["controller"].compare(np.concatenate([log, xcn]), want, f"{sub.label} {law} at y = {y}, xc = {xc}")
-            tallies["controller"].compare(u, want[:m], f"{sub.label} {law}: u against its log at y = {y}")
-        _switching_sweep(sub, ctrl, lref, state, pl, spec.scenarios[default].dt, x0, singular, tallies, law, m)
+def _check_controller(
+    run: _Run, law: str, x0: np.ndarray, singular: Callable[[np.ndarray, Any, Any], np.ndarray]
+) -> None:
+    """The controller of ``law`` at random points, then with every switching code (:func:`_switching_sweep`)."""
+    d, sub = run.d, run.sub
+    default = d.spec.scenario().name
+    dt = d.spec.scenarios[default].dt
+    ctrl, lref = sub.fn(f"{sub.man.name}_controller_{law}"), run.ref.law(law, False)
+    state = list(d.laws[law]["state"]) + _observer_state(d)
+    pl = sub.art.parameter_vector(law=law, scenario=default, force=True)
+    probe = _Probe(law, ctrl, lref, state, pl, dt, x0, singular)
+    m = sub.man.m
+    for y, xc in _random_states(run.rng, x0, state, N_RANDOM):
+        u, xcn, log = _call(ctrl, y, xc, pl, dt)
+        want = singular(lref(y, xc, pl, dt), y, pl)
+        run.tallies["controller"].compare(np.concatenate([log, xcn]), want, f"{sub.label} {law} at y = {y}, xc = {xc}")
+        run.tallies["controller"].compare(u, want[:m], f"{sub.label} {law}: u against its log at y = {y}")
+    _switching_sweep(run, probe)
 
-    # every scenario: w(t), x_r(t), and the trajectory of each law with the scenario's structure
-    for sname, sc in spec.scenarios.items():
-        entry = art.scenario(sname)
-        wfn = sub.fn(entry["function"])
-        w_ref = ref.disturbance(sname)
-        ps = art.parameter_vector(scenario=sname, force=True)
-        ts = np.concatenate([rng.uniform(0, sc.t_final, N_RANDOM), [0.0, sc.dt / 2, sc.t_final]])
+
+def _check_signals(run: _Run, sname: str, sc: Any, entry: dict[str, Any]) -> None:
+    """The scenario's w(t) and, where it has one, its reference x_r(t) and d/dt x_r(t) at random times."""
+    ref, sub, tallies = run.ref, run.sub, run.tallies
+    man = sub.man
+    wfn = sub.fn(entry["function"])
+    w_ref = ref.disturbance(sname)
+    ps = sub.art.parameter_vector(scenario=sname, force=True)
+    ts = np.concatenate([run.rng.uniform(0, sc.t_final, N_RANDOM), [0.0, sc.dt / 2, sc.t_final]])
+    for t in ts:
+        tallies["disturbance"].compare(_call(wfn, t, *_theta_args(wfn, man, ps))[0], w_ref(t, ps),
+                                       f"{sub.label} {entry['function']} at t = {t!r}")  # fmt: skip
+    if sc.reference is not None:
+        rfn, r_ref = sub.fn(entry["reference"]["function"]), ref.reference(sname)
+        theta = _plant_theta(man, ps)
         for t in ts:
-            tallies["disturbance"].compare(_call(wfn, t, *_theta_args(wfn, man, ps))[0], w_ref(t, ps),
-                                           f"{sub.label} {entry['function']} at t = {t!r}")  # fmt: skip
-        if sc.reference is not None:
-            rfn, r_ref = sub.fn(entry["reference"]["function"]), ref.reference(sname)
-            theta = _plant_theta(man, ps)
-            for t in ts:
-                r, rdot = _call(rfn, t, theta)
-                want_r, want_rd = r_ref(t, ps)
-                tallies["reference"].compare(np.concatenate([r, rdot]), np.concatenate([want_r, want_rd]),
-                                             f"{sub.label} {rfn.name()} at t = {t!r}")  # fmt: skip
-        for law in d.law_names:  # every law of the design (barrier included) along every scenario
-            rv = art.resolve(law, sname, force=True)
-            rsc = rv.scenario
-            K = rsc.plant_substeps
-            tracks = bool(rv.tracks)
-            st = structure_of(art, law, K, limits=rsc.limited, freeze=rv.controller.anti_windup == "freeze",
-                              track=tracks)  # fmt: skip
-            if library_only and not st.base:
-                continue
-            ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
-            if st.base:  # the artifacts' own generated step (codegen), not a composition
-                step = sub.fn(man["laws"][st.function]["step"])
-            else:
-                step = build_step(man, st) if sub.vm else step_function(art, st)
-            N, dt = rsc.steps, rsc.dt
-            if library_only:  # the emitted C's step along the run's start: its cost bounded, whatever t_final
-                N = min(N, N_EMITTED_STEPS)
-            W = np.asarray(_disturbance_grid(art, entry, N, dt, 1.0, 1.0, K))
-            extras_k: list[np.ndarray] = []
-            REF = None
-            if rv.reference is not None:
-                XR, XRD = reference_values(art, rv, N, dt)
-                if tracks:
-                    REF = np.hstack([XR[:N], XRD[:N, n - m :]])
-            lim = limit_vector(rsc.u_max, rsc.du_max, m) if st.limits else None
-            xc0 = initial_state(st, rv.xc0, m)
-            X, XC = _trajectory(step, x0=np.asarray(rsc.x0, float), xc0=xc0, p=rv.p, W=W, dt=dt, REF=REF, lim=lim)
-            fnname = art.law_entry(law)["function"]
-            lref = ref.law(fnname, tracks)
-            nc = len(rv.xc0)
-            ks = _samples(N, len(X) - 1)
-            for k in ks:
-                y, xc = X[k], XC[k]
-                extras_k = ([REF[k]] if REF is not None else []) + ([lim] if lim is not None else [])
-                got_u, got_xcn, got_log = _call(ctrl, y, xc, rv.p, dt, *extras_k)
-                want = singular(lref(y, xc[:nc], rv.p, dt, REF[k] if REF is not None else ()), y, rv.p)
-                ucmd = want[:m]
-                ubar, xcn_want = ucmd, want[nlog:]
-                if lim is not None:
-                    ubar = _clip(ucmd, xc[nc:], lim, m)
-                    if st.freeze and np.any(ubar != ucmd):
-                        held = frozen_states(art.law_entry(law)["controller_state"], m)
-                        xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
-                    xcn_want = np.concatenate([xcn_want, ubar])
-                    want_log = np.concatenate([ubar, want[m : lay.base], ucmd])
-                else:
-                    want_log = want[:nlog]
-                where = f"{sub.label} law {law}, scenario {sname}, sample {k}"
-                tallies["controller"].compare(np.concatenate([got_u, got_xcn, got_log]),
-                                              np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
-                # the step: the same controller outputs, and x_next from an RK4 of the spec's text
-                sx, sxc, slog = _call(step, y, xc, rv.p, W[k], np.zeros(n), dt, *extras_k)
-                x_next = _rk4(rhs_ref, ref.disturbance(sname), y, ubar, rv.p, k, dt, K)
-                tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
-                                        where)  # fmt: skip
+            r, rdot = _call(rfn, t, theta)
+            want_r, want_rd = r_ref(t, ps)
+            tallies["reference"].compare(np.concatenate([r, rdot]), np.concatenate([want_r, want_rd]),
+                                         f"{sub.label} {rfn.name()} at t = {t!r}")  # fmt: skip
+
+
+def _check_trajectory(
+    run: _Run, law: str, sname: str, entry: dict[str, Any], singular: Callable[[np.ndarray, Any, Any], np.ndarray]
+) -> None:
+    """``law`` along scenario ``sname`` with the scenario's structure: the trajectory of the subject's step,
+    and at samples of it the controller and the step against the reference (:func:`_check_sample`)."""
+    from ..engines.simulator import _disturbance_grid, reference_values
+    from ..engines.steps import initial_state, limit_vector, structure_of
+
+    art, man = run.sub.art, run.sub.man
+    n, m = man.n, man.m
+    rv = art.resolve(law, sname, force=True)
+    rsc = rv.scenario
+    K = rsc.plant_substeps
+    tracks = bool(rv.tracks)
+    st = structure_of(art, law, K, limits=rsc.limited, freeze=rv.controller.anti_windup == "freeze",
+                      track=tracks)  # fmt: skip
+    if run.library_only and not st.base:
+        return
+    ctrl, step = _structure_functions(run.sub, st)
+    N, dt = rsc.steps, rsc.dt
+    if run.library_only:  # the emitted C's step along the run's start: its cost bounded, whatever t_final
+        N = min(N, N_EMITTED_STEPS)
+    W = np.asarray(_disturbance_grid(art, entry, N, dt, 1.0, 1.0, K))
+    REF = None
+    if rv.reference is not None:
+        XR, XRD = reference_values(art, rv, N, dt)
+        if tracks:
+            REF = np.hstack([XR[:N], XRD[:N, n - m :]])
+    lim = limit_vector(rsc.u_max, rsc.du_max, m) if st.limits else None
+    inputs = _Inputs(p=rv.p, W=W, dt=dt, REF=REF, lim=lim)
+    X, XC = _trajectory(step, np.asarray(rsc.x0, float), initial_state(st, rv.xc0, m), inputs)
+    lay = LogLayout(m, estimates=0 if run.d.spec.observer is None else n)  # [observer]: the log ends with them
+    tr = _Traj(law=law, scenario=sname, ctrl=ctrl, step=step, lref=run.ref.law(art.law_entry(law)["function"], tracks),
+               singular=singular, inputs=inputs, rk4=_SpecRK4(run.ref.rhs(), run.ref.disturbance(sname), dt, K),
+               nc=len(rv.xc0), freeze=st.freeze, lay=lay)  # fmt: skip
+    for k in _samples(N, len(X) - 1):
+        _check_sample(run, tr, k, X[k], XC[k])
+
+
+def _structure_functions(sub: _Subject, st: Any) -> tuple[ca.Function, ca.Function]:
+    """The controller and the step of a structure: the artifacts' own generated step (codegen) where the
+    structure is the base one, otherwise the composition of the manifest's functions (or of the library's)."""
+    from ..engines.steps import build_step, controller_function, step_function
+
+    art, man = sub.art, sub.man
+    ctrl = controller_function(man, st) if sub.vm else _structure_controller(art, man, st)
+    if st.base:  # the artifacts' own generated step (codegen), not a composition
+        step = sub.fn(man["laws"][st.function]["step"])
+    else:
+        step = build_step(man, st) if sub.vm else step_function(art, st)
+    return ctrl, step
+
+
+def _check_sample(run: _Run, tr: _Traj, k: int, y: np.ndarray, xc: np.ndarray) -> None:
+    """At sample k of the trajectory: the controller's outputs, and the step's (x_next from an RK4 of the
+    spec's text), against the reference's, with the clip and the freeze of CONTRACT.md 5.3 applied to them."""
+    inp, m, nc = tr.inputs, run.sub.man.m, tr.nc
+    extras_k = inp.extras(k)
+    got_u, got_xcn, got_log = _call(tr.ctrl, y, xc, inp.p, inp.dt, *extras_k)
+    want = tr.singular(tr.lref(y, xc[:nc], inp.p, inp.dt, inp.REF[k] if inp.REF is not None else ()), y, inp.p)
+    ucmd = want[:m]
+    ubar, xcn_want = ucmd, want[tr.lay.size :]
+    if inp.lim is not None:
+        ubar = _clip(ucmd, xc[nc:], inp.lim, m)
+        if tr.freeze and np.any(ubar != ucmd):
+            held = frozen_states(run.sub.art.law_entry(tr.law)["controller_state"], m)
+            xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
+        xcn_want = np.concatenate([xcn_want, ubar])
+        want_log = np.concatenate([ubar, want[m : tr.lay.base], ucmd])
+    else:
+        want_log = want[: tr.lay.size]
+    where = f"{run.sub.label} law {tr.law}, scenario {tr.scenario}, sample {k}"
+    run.tallies["controller"].compare(np.concatenate([got_u, got_xcn, got_log]),
+                                      np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
+    # the step: the same controller outputs, and x_next from an RK4 of the spec's text
+    sx, sxc, slog = _call(tr.step, y, xc, inp.p, inp.W[k], np.zeros(run.sub.man.n), inp.dt, *extras_k)
+    x_next = tr.rk4(y, ubar, inp.p, k)
+    run.tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
+                                where)  # fmt: skip
 
 
 #: the switching codes every law is evaluated with (CONTRACT.md 5.1, laws/symbolic.py): 0 sgn, 1 sat,
@@ -600,11 +725,7 @@ SWITCHING_CODES = (0, 1, 2, 3)
 N_SWITCHING = 8  # random points per law and switching code
 
 
-def _switching_sweep(
-    sub: _Subject, ctrl: ca.Function, lref: Callable[..., np.ndarray], state: list[Any], p: np.ndarray, dt: float,
-    x0: np.ndarray, singular: Callable[[np.ndarray, Any, Any], np.ndarray], tallies: dict[str, _Tally], law: str,
-    m: int,
-) -> None:  # fmt: skip
+def _switching_sweep(run: _Run, probe: _Probe) -> None:
     """The controller of ``law`` with p's ``switching`` entry set to every code of :data:`SWITCHING_CODES`.
 
     The switching code is a runtime parameter: a spec that chooses sgn still ships the branches of sat,
@@ -613,23 +734,24 @@ def _switching_sweep(
     to half or twice the point's largest |sigma_i| (so sat and tanh are evaluated inside and outside
     the layer, where they differ from sgn and where a wrong clip shows).
     """
+    sub, m, lref, dt = run.sub, run.sub.man.m, probe.lref, probe.dt
     offsets = {e.name: e.offset for e in sub.man.parameters}
     if "switching" not in offsets or "boundary_layer" not in offsets:
         return
     i_sw, i_bl = offsets["switching"], offsets["boundary_layer"]
     rng = np.random.default_rng(SEED + 7)  # its own stream: the other samples do not move with this sweep
     for code in SWITCHING_CODES:
-        for j, (y, xc) in enumerate(_random_states(rng, x0, state, N_SWITCHING)):
-            pc = np.array(p, float)
+        for j, (y, xc) in enumerate(_random_states(rng, probe.x0, probe.state, N_SWITCHING)):
+            pc = np.array(probe.p, float)
             pc[i_sw] = float(code)
             sigma = lref(y, xc, pc, dt)[LogLayout(m).sigma]
             size = float(np.max(np.abs(sigma[np.isfinite(sigma)]), initial=0.0))
             pc[i_bl] = size * (0.5, 2.0)[j % 2] if size > 0 else 1.0
-            u, xcn, log = _call(ctrl, y, xc, pc, dt)
-            want = singular(lref(y, xc, pc, dt), y, pc)
-            where = f"{sub.label} {law} with switching code {code}, delta = {pc[i_bl]:.6g} at y = {y}, xc = {xc}"
-            tallies["controller"].compare(np.concatenate([log, xcn]), want, where)
-            tallies["controller"].compare(u, want[:m], where + " (u)")
+            u, xcn, log = _call(probe.ctrl, y, xc, pc, dt)
+            want = probe.singular(lref(y, xc, pc, dt), y, pc)
+            where = f"{sub.label} {probe.law} with switching code {code}, delta = {pc[i_bl]:.6g} at y = {y}, xc = {xc}"
+            run.tallies["controller"].compare(np.concatenate([log, xcn]), want, where)
+            run.tallies["controller"].compare(u, want[:m], where + " (u)")
 
 
 def frozen_states(names: Iterable[str], m: int) -> set[int]:
@@ -687,7 +809,7 @@ def _structure_controller(art: Any, man: Any, st: Any) -> ca.Function:
     from ..engines.steps import controller_function
 
     if not st.limits:
-        return art.function(f"{man.name}_controller_{st.function}" + ("_track" if st.track else ""))
+        return cast(ca.Function, art.function(f"{man.name}_controller_{st.function}" + ("_track" if st.track else "")))
     return controller_function(man, st)
 
 
@@ -701,11 +823,9 @@ def _samples(N: int, available: int) -> list[int]:
     return sorted(set(head + spread))
 
 
-def _trajectory(
-    step: ca.Function, *, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W: np.ndarray, dt: float,
-    REF: np.ndarray | None, lim: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _trajectory(step: ca.Function, x0: np.ndarray, xc0: np.ndarray, inputs: _Inputs) -> tuple[np.ndarray, np.ndarray]:
     """(x_k, xc_k), k = 0..N, by one call of the step rolled over the horizon (stopped where it diverges)."""
+    p, W, dt, REF, lim = inputs.p, inputs.W, inputs.dt, inputs.REF, inputs.lim
     N, n = W.shape[0], x0.size
     L = min(N, _CHUNK)
     acc = step.mapaccum("trajectory", L, [0, 1], [0, 1])  # built once: its cost grows faster than L
@@ -742,23 +862,6 @@ def _clip(u: np.ndarray, prev: np.ndarray, lim: np.ndarray, m: int) -> np.ndarra
     v = np.minimum(np.maximum(u, prev - dumax), prev + dumax)
     v = np.minimum(np.maximum(v, -umax), umax)
     return np.where(np.isfinite(u), v, u)
-
-
-def _rk4(
-    rhs: Callable[..., np.ndarray], w: Callable[[float, Any], np.ndarray], x: np.ndarray, u: np.ndarray,
-    p: np.ndarray, k: int, dt: float, K: int,
-) -> np.ndarray:  # fmt: skip
-    """K classic RK4 steps of h = dt / K from sample k with u held (CONTRACT.md section 3 step 4 and 5.5)."""
-    h = dt / K
-    for j in range(K):
-        i = k * K + j
-        w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
-        k1 = rhs(x, u, w0, p)
-        k2 = rhs(x + h / 2 * k1, u, wh, p)
-        k3 = rhs(x + h / 2 * k2, u, wh, p)
-        k4 = rhs(x + h * k3, u, w1, p)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 #: the identities of the derivation: like the design assumptions and the code checks, ``generate``

@@ -6,6 +6,9 @@ design assumptions (``assumption=True``) that ``generate`` refuses to violate un
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 import sympy as sp
 
@@ -39,6 +42,100 @@ def _differs(A: sp.Matrix, B: sp.Matrix) -> list[int]:
     return out
 
 
+def _nodelta(M: sp.Matrix) -> sp.Matrix:
+    """d/dx sign(x) = 2 DiracDelta(x): its value at 0 taken as 0, the convention of docs/spec.md (the term in f
+    whole)."""
+    return M.replace(lambda e: isinstance(e, sp.DiracDelta), lambda e: sp.S.Zero)
+
+
+@dataclass(frozen=True)
+class _Plant:
+    """The spec's plant as (1)-(2) reads it: x, its partition (x1, x2), the ODEs' right-hand sides, x = 0,
+    the states and what a constant block must be free of (u, w and t)."""
+
+    x: sp.Matrix
+    x1: sp.Matrix
+    x2: sp.Matrix
+    rhs: sp.Matrix
+    zero: dict[Any, int]
+    states: set[Any]
+    uw: set[Any]
+
+    @classmethod
+    def of(cls, d: Design) -> _Plant:
+        pl, r = d.spec.plant, d.n - d.m
+        x = sp.Matrix(pl.x)
+        t = sp.Symbol("t", real=True)
+        return cls(x=x, x1=x[:r, :], x2=x[r:, :], rhs=sp.Matrix(pl.dynamics), zero={v: 0 for v in pl.x},
+                   states=set(pl.x), uw=set(pl.u) | set(pl.w) | {t})  # fmt: skip
+
+
+def _rederived_blocks(d: Design, P: _Plant, problems: list[str]) -> dict[str, sp.Matrix]:
+    """A11, A12, A21, A22, B and f re-derived from the spec's ODEs; where the ODEs are not of the form (1)-(2),
+    the problems say so."""
+    pl, r = d.spec.plant, d.n - d.m
+    x1, x2 = P.x1, P.x2
+    u, w = sp.Matrix(pl.u), sp.Matrix(pl.w)
+    top, bot = P.rhs[:r, :], P.rhs[r:, :]
+    A11, A12 = top.jacobian(x1), top.jacobian(x2)
+    B = bot.jacobian(u)
+    res = (bot - B * u - w).applyfunc(sp.expand)
+    A21, A22 = _nodelta(res.jacobian(x1)).xreplace(P.zero), _nodelta(res.jacobian(x2)).xreplace(P.zero)
+    f = res - A21 * x1 - A22 * x2
+    for name, M in (("A11", A11), ("A12", A12)):
+        if M.free_symbols & (P.states | P.uw):
+            problems.append(f"{name} of the spec's x1 equations is not constant: {_short(M)}")
+    if any(sp.expand(e) != 0 for e in top - A11 * x1 - A12 * x2):
+        problems.append("the spec's x1 equations are not linear in the states (form (1))")
+    if B.free_symbols & P.uw:
+        problems.append(f"B = d(x2')/du depends on inputs, disturbances or t: {_short(B)}")
+    if bot.jacobian(w) != sp.eye(d.m):
+        problems.append(f"d(x2')/dw = {_short(bot.jacobian(w))}, not I")
+    if res.free_symbols & (set(pl.u) | set(pl.w)):
+        problems.append("x2' is not affine in u and w (r = x2' - B u - w still contains them)")
+    return {"A11": A11, "A12": A12, "A21": A21, "A22": A22, "B": B, "f": f}
+
+
+def _block_mismatches(d: Design, mine: dict[str, sp.Matrix], problems: list[str]) -> None:
+    """The design's blocks against those re-derived (``mine``): shapes, then the first entry that differs."""
+    rf = d.rf
+    theirs_of = {"A11": rf.A11, "A12": rf.A12, "A21": rf.A21, "A22": rf.A22, "B": rf.B, "f": rf.f}
+    for name, theirs in theirs_of.items():
+        m = mine[name]
+        if m.shape != theirs.shape:
+            problems.append(f"the design's {name} has shape {theirs.shape}, expected {m.shape}")
+            continue
+        bad = _differs(theirs, m)
+        if bad:
+            i = bad[0]
+            expect = {"A21": "dr/dx1 at x = 0", "A22": "dr/dx2 at x = 0", "f": "r - A21 x1 - A22 x2"}.get(
+                name, f"{name} of the spec's ODEs"
+            )
+            problems.append(
+                f"the design's {name}[{i}] = {_short(theirs[i], 120)} is not {expect} = {_short(m[i], 120)}"
+            )
+
+
+def _design_form_problems(d: Design, P: _Plant, problems: list[str]) -> None:
+    """The design's own blocks of the form (1)-(2): A constant, B of the states only, df/dx(0) = 0, and the
+    blocks re-assembling the spec's ODEs."""
+    rf, pl = d.rf, d.spec.plant
+    for name, M in (("A11", rf.A11), ("A12", rf.A12), ("A21", rf.A21), ("A22", rf.A22)):
+        if M.free_symbols & (P.states | P.uw):
+            problems.append(f"the design's {name} depends on states, inputs, disturbances or t (must be constant)")
+    if rf.B.free_symbols & P.uw:
+        problems.append("the design's B depends on inputs, disturbances or t (CONTRACT 5.4: states only)")
+    df0 = _nodelta(rf.f.jacobian(P.x)).xreplace(P.zero)
+    if any(sp.expand(e) != 0 for e in df0):
+        problems.append(f"df/dx at x = 0 is {_short(df0, 160)}, not 0 (the linear part belongs in A21, A22)")
+    bad_r, R = _zero_residual(rf.dynamics() - P.rhs)
+    if bad_r:
+        i = bad_r[0]
+        problems.append(
+            f"the blocks do not re-assemble dynamics[{i}] = {pl.dynamics_text[i]!r}: difference {_short(R[i])}"
+        )
+
+
 @check
 def regular_form_1_2(d: Design) -> Check:
     """(1)-(2), CONTRACT section 2: the design's blocks are those of the spec's ODEs, re-derived here.
@@ -48,72 +145,13 @@ def regular_form_1_2(d: Design) -> Check:
     x = 0; f = r - A21 x1 - A22 x2 with df/dx(0) = 0 (f(0) may be non-zero); the blocks re-assemble the ODEs.
     """
     rf, pl = d.rf, d.spec.plant
-    r = d.n - d.m
     eq = "(1)-(2)"
-    x = sp.Matrix(pl.x)
-    x1, x2 = x[:r, :], x[r:, :]
-    u, w = sp.Matrix(pl.u), sp.Matrix(pl.w)
-    t = sp.Symbol("t", real=True)
-    rhs = sp.Matrix(pl.dynamics)
-    top, bot = rhs[:r, :], rhs[r:, :]
-    zero = {v: 0 for v in pl.x}
-    states, uw = set(pl.x), set(pl.u) | set(pl.w) | {t}
-    A11, A12 = top.jacobian(x1), top.jacobian(x2)
-    B = bot.jacobian(u)
-    res = (bot - B * u - w).applyfunc(sp.expand)
-
-    # d/dx sign(x) = 2 DiracDelta(x): its value at 0 taken as 0, the convention of docs/spec.md (the term in f whole)
-    def nodelta(M: sp.Matrix) -> sp.Matrix:
-        return M.replace(lambda e: isinstance(e, sp.DiracDelta), lambda e: sp.S.Zero)
-
-    A21, A22 = nodelta(res.jacobian(x1)).xreplace(zero), nodelta(res.jacobian(x2)).xreplace(zero)
-    f = res - A21 * x1 - A22 * x2
+    P = _Plant.of(d)
     problems: list[str] = []
-    for name, M in (("A11", A11), ("A12", A12)):
-        if M.free_symbols & (states | uw):
-            problems.append(f"{name} of the spec's x1 equations is not constant: {_short(M)}")
-    if any(sp.expand(e) != 0 for e in top - A11 * x1 - A12 * x2):
-        problems.append("the spec's x1 equations are not linear in the states (form (1))")
-    if B.free_symbols & uw:
-        problems.append(f"B = d(x2')/du depends on inputs, disturbances or t: {_short(B)}")
-    if bot.jacobian(w) != sp.eye(d.m):
-        problems.append(f"d(x2')/dw = {_short(bot.jacobian(w))}, not I")
-    if res.free_symbols & (set(pl.u) | set(pl.w)):
-        problems.append("x2' is not affine in u and w (r = x2' - B u - w still contains them)")
-    for name, mine, theirs in (
-        ("A11", A11, rf.A11),
-        ("A12", A12, rf.A12),
-        ("A21", A21, rf.A21),
-        ("A22", A22, rf.A22),
-        ("B", B, rf.B),
-        ("f", f, rf.f),
-    ):
-        if mine.shape != theirs.shape:
-            problems.append(f"the design's {name} has shape {theirs.shape}, expected {mine.shape}")
-            continue
-        bad = _differs(theirs, mine)
-        if bad:
-            i = bad[0]
-            expect = {"A21": "dr/dx1 at x = 0", "A22": "dr/dx2 at x = 0", "f": "r - A21 x1 - A22 x2"}.get(
-                name, f"{name} of the spec's ODEs"
-            )
-            problems.append(
-                f"the design's {name}[{i}] = {_short(theirs[i], 120)} is not {expect} = {_short(mine[i], 120)}"
-            )
-    for name, M in (("A11", rf.A11), ("A12", rf.A12), ("A21", rf.A21), ("A22", rf.A22)):
-        if M.free_symbols & (states | uw):
-            problems.append(f"the design's {name} depends on states, inputs, disturbances or t (must be constant)")
-    if rf.B.free_symbols & uw:
-        problems.append("the design's B depends on inputs, disturbances or t (CONTRACT 5.4: states only)")
-    df0 = nodelta(rf.f.jacobian(x)).xreplace(zero)
-    if any(sp.expand(e) != 0 for e in df0):
-        problems.append(f"df/dx at x = 0 is {_short(df0, 160)}, not 0 (the linear part belongs in A21, A22)")
-    bad_r, R = _zero_residual(rf.dynamics() - rhs)
-    if bad_r:
-        i = bad_r[0]
-        problems.append(
-            f"the blocks do not re-assemble dynamics[{i}] = {pl.dynamics_text[i]!r}: difference {_short(R[i])}"
-        )
+    mine = _rederived_blocks(d, P, problems)
+    _block_mismatches(d, mine, problems)
+    _design_form_problems(d, P, problems)
+    zero, states = P.zero, P.states
     if problems:
         return Check("regular_form_1_2", eq, False, "; ".join(problems), method="symbolic")
     params = ", ".join(pl.parameters) or "none"

@@ -360,42 +360,46 @@ class _FieldEval:
         return pow(v, self.p - 2, self.p)
 
     def value(self, e: sp.Basic) -> int:
-        memo = self.memo
-        hit = memo.get(e)
+        hit = self.memo.get(e)
         if hit is not None:
             return hit
+        v = self._evaluate(e)
+        self.memo[e] = v
+        return v
+
+    def _evaluate(self, e: sp.Basic) -> int:
         p = self.p
-        if e.is_Rational:
+        if e.is_Rational or e.is_Float:  # a binary float is the rational it is
             q = sp.Rational(e)
-            v = q.p % p * self._inv(q.q % p) % p
-        elif e.is_Float:
-            q = sp.Rational(e)  # a binary float is the rational it is
-            v = q.p % p * self._inv(q.q % p) % p
-        elif e.is_Symbol:
+            return int(q.p % p * self._inv(q.q % p) % p)
+        if e.is_Symbol:
             bound = self.env.get(e)
-            v = self.value(bound) if bound is not None else self._rand()
-        elif e.is_Add:
+            return self.value(bound) if bound is not None else self._rand()
+        if e.is_Add or e.is_Mul or (e.is_Pow and e.exp.is_Integer):
+            return self._field(e)
+        if e in _NOT_FINITE:
+            raise _Undefined
+        if self.env and not e.free_symbols.isdisjoint(self.env):
+            # an atom of bound symbols is the atom of their expressions (sw(sigma) of the switching parameter's
+            # value is sgn(sigma)): substituted, so that it is the same atom as one written with them
+            return self.value(_bind(e, self.env))
+        return self._rand()  # an atom
+
+    def _field(self, e: sp.Basic) -> int:
+        """A sum, a product or an integer power: the field's operation on its arguments' residues."""
+        p = self.p
+        if e.is_Add:
             v = 0
             for a in e.args:
                 v += self.value(a)
-            v %= p
-        elif e.is_Mul:
+            return v % p
+        if e.is_Mul:
             v = 1
             for a in e.args:
                 v = v * self.value(a) % p
-        elif e.is_Pow and e.exp.is_Integer:
-            b, k = self.value(e.base), int(e.exp)
-            v = pow(b, k, p) if k >= 0 else pow(self._inv(b), -k, p)
-        elif e in _NOT_FINITE:
-            raise _Undefined
-        elif self.env and not e.free_symbols.isdisjoint(self.env):
-            # an atom of bound symbols is the atom of their expressions (sw(sigma) of the switching parameter's
-            # value is sgn(sigma)): substituted, so that it is the same atom as one written with them
-            v = self.value(_bind(e, self.env))
-        else:  # an atom
-            v = self._rand()
-        memo[e] = v
-        return v
+            return v
+        b, k = self.value(e.base), int(e.exp)
+        return pow(b, k, p) if k >= 0 else pow(self._inv(b), -k, p)
 
 
 def _vanishes_at_points(M: sp.Matrix, env: dict[sp.Basic, sp.Basic] | None = None) -> list[bool]:

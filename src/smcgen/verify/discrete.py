@@ -7,6 +7,8 @@ exact solution of s' = -omega s^(a/b) on sigma = 0 (:func:`s_on_manifold`).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import sympy as sp
 
@@ -52,7 +54,7 @@ def quasi_sliding_band(d: Design) -> Check:
     engages, docs/results.md).
     """
     c = d.spec.controller
-    eps, mu, sf = _value(d, "epsilon"), _value(d, "mu"), _value(d, "switch_fraction")
+    eps, mu = _value(d, "epsilon"), _value(d, "mu")
     v, va0 = float(c.v), float(_given(c.va0, "controller.va0"))
     law = REGISTRY[c.law]
     kind = law.quasi_sliding  # which analysis of (17)-(24) the spec's law has (smcgen.laws.Law.quasi_sliding)
@@ -78,48 +80,65 @@ def quasi_sliding_band(d: Design) -> Check:
                 f"{'<' if band < eps else '>='} epsilon = {eps:g}"
             )
             continue
-        if kind == "switch" and sf > 0:
-            if band <= sf * eps:
-                sw = "fires at the first sample in the band"
-            elif band / 2 <= sf * eps:
-                sw = "fires within two samples of entering the band"
-            else:
-                sw = "is NOT guaranteed to fire (half the band exceeds switch_fraction eps)"
-                warn = True
-            reach = f"band (v_a(0) + mu + |w|) dt = {band:.4g} vs switch_fraction eps = {sf * eps:.4g}: the switch {sw}"
-        elif kind == "barrier_phase":
-            n0 = float(np.linalg.norm(_sigma0(d, name)))
-            reach = f"law barrier from t = 0 with |sigma(0)| = {n0:.4g}" + (
-                f" >= epsilon: the guard ({c.guard}) engages at k = 0" if n0 >= eps else " < epsilon"
-            )
-        else:
-            reach = "no switch (switch_fraction = 0)"
+        reach, unsure = _reach(d, kind, name, band)
+        warn = warn or unsure
         b = barrier_fixed_point(sc.dt, eps, mu, W)
         if b is None:
             fail = True
             hold = f"the barrier phase CANNOT hold: (v_psb + mu + |w|) dt exceeds epsilon = {eps:g} at this dt"
         else:
             hold = f"the barrier phase can hold |sigma| <= {b:.4g} < epsilon = {eps:g}"
-        noise = ""
-        if sc.noise is not None:
-            # the band above is noise-free: measurement noise moves the measured s by about
-            # sqrt(sum_j C1_ij^2 sd_j^2 + sd_x2^2), C1 ~ F (|phi| <= gamma), sd = sqrt(power / sample_time)
-            sd = np.sqrt(np.asarray(sc.noise.power, float) / sc.noise.sample_time)
-            F = np.array(d.spec.controller.F, float)
-            r = d.n - d.m
-            s_sd = float(np.sqrt(((F * sd[:r]) ** 2).sum(axis=1) + sd[r:] ** 2).max())
-            verdict = "the barrier phase cannot hold it" if s_sd >= eps else "compare it with the band"
-            noise = (
-                f"; NOT covered: measurement noise (sd {sd.max():.3g} per state) moves the measured s by about "
-                f"{s_sd:.3g} per sample ({'>=' if s_sd >= eps else '<'} epsilon: {verdict}), which this noise-free "
-                "band does not include"
-            )
-            warn = True
+        noise = _noise(d, sc, eps)
+        warn = warn or bool(noise)
         lines.append(f"{name} (dt = {sc.dt:g}, max |w| = {W:.4g}): {reach}; {hold}{noise}")
     status = "fail" if fail else "warning" if warn else "pass"
     prefix = "warning: " if status == "warning" else ""
     return Check(
         "quasi_sliding_band", "(22)-(24), dt", not fail, prefix + "; ".join(lines), status=status, method="numeric"
+    )
+
+
+def _reach(d: Design, kind: str, name: str, band: float) -> tuple[str, bool]:
+    """How scenario ``name`` reaches the barrier phase (the switch of (22) and its band, or the law barrier's
+    |sigma(0)|), and whether the switch is not guaranteed to fire (a warning)."""
+    c = d.spec.controller
+    eps, sf = _value(d, "epsilon"), _value(d, "switch_fraction")
+    if kind == "switch" and sf > 0:
+        unsure = False
+        if band <= sf * eps:
+            sw = "fires at the first sample in the band"
+        elif band / 2 <= sf * eps:
+            sw = "fires within two samples of entering the band"
+        else:
+            sw = "is NOT guaranteed to fire (half the band exceeds switch_fraction eps)"
+            unsure = True
+        return (
+            f"band (v_a(0) + mu + |w|) dt = {band:.4g} vs switch_fraction eps = {sf * eps:.4g}: the switch {sw}",
+            unsure,
+        )
+    if kind == "barrier_phase":
+        n0 = float(np.linalg.norm(_sigma0(d, name)))
+        return f"law barrier from t = 0 with |sigma(0)| = {n0:.4g}" + (
+            f" >= epsilon: the guard ({c.guard}) engages at k = 0" if n0 >= eps else " < epsilon"
+        ), False
+    return "no switch (switch_fraction = 0)", False
+
+
+def _noise(d: Design, sc: Any, eps: float) -> str:
+    """What the noise-free band does not cover where scenario ``sc`` has measurement noise ("" without)."""
+    if sc.noise is None:
+        return ""
+    # the band above is noise-free: measurement noise moves the measured s by about
+    # sqrt(sum_j C1_ij^2 sd_j^2 + sd_x2^2), C1 ~ F (|phi| <= gamma), sd = sqrt(power / sample_time)
+    sd = np.sqrt(np.asarray(sc.noise.power, float) / sc.noise.sample_time)
+    F = np.array(d.spec.controller.F, float)
+    r = d.n - d.m
+    s_sd = float(np.sqrt(((F * sd[:r]) ** 2).sum(axis=1) + sd[r:] ** 2).max())
+    verdict = "the barrier phase cannot hold it" if s_sd >= eps else "compare it with the band"
+    return (
+        f"; NOT covered: measurement noise (sd {sd.max():.3g} per state) moves the measured s by about "
+        f"{s_sd:.3g} per sample ({'>=' if s_sd >= eps else '<'} epsilon: {verdict}), which this noise-free "
+        "band does not include"
     )
 
 

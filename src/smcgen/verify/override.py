@@ -20,14 +20,15 @@ from .base import Check, check
 
 TOL = 1e-9
 SCALE = 1.5
+NAME, EQ = "gate_override_3", "(3), CONTRACT 5.6"
 
 
 @check
 def gate_override_3(d: Design) -> Check:
     """(3) with an overridden F: the gate re-solves P (CONTRACT.md 5.6 overrides)."""
-    from .artifacts import memory_artifacts, reference
+    from .artifacts import reference
 
-    name, eq = "gate_override_3", "(3), CONTRACT 5.6"
+    name, eq = NAME, EQ
     spec = d.spec
     if spec.controller.Q is None:
         return Check(name, eq, True, "not applicable: the spec gives P, not Q (P is kept)", status="skipped",
@@ -41,19 +42,9 @@ def gate_override_3(d: Design) -> Check:
     if not np.all(np.linalg.eigvals(A11 - A12 @ F0).real < 0):  # the spec's own design fails (3): its checks say so
         return Check(name, eq, True, "not applicable: A11 - A12 F of the spec is not Hurwitz (closed_loop_hurwitz)",
                      status="skipped", method="-")  # fmt: skip
-    try:
-        art = memory_artifacts(d)
-        P0 = np.asarray(art.resolve(None, None, {}, force=True).values["P"], float)
-        rv = art.resolve(None, None, {"F": F.tolist()}, force=True)
-    except Exception as exc:  # the override refused, or the gate fails: a finding of this check
-        return Check(name, eq, False, f"F = {SCALE} F of the spec could not be resolved: {type(exc).__name__}: {exc}")
-    if not _residual(A11 - A12 @ F0, P0, Q) <= TOL:  # the premise: the spec's own numbers solve (3) (p_solves_3)
-        return Check(name, eq, True, "not applicable: the spec's own P does not solve (3) (p_solves_3, "
-                     "q_positive_definite say why)", status="skipped", method="-")  # fmt: skip
-    P = np.asarray(rv.values["P"], float)
-    if not np.all(np.isfinite(P)):
-        return Check(name, eq, True, f"not applicable: (3) has no unique P for {SCALE} F", status="skipped",
-                     method="-")  # fmt: skip
+    P = _resolved_P(d, F, A11 - A12 @ F0, Q)
+    if isinstance(P, Check):
+        return P
     if P.shape != Q.shape:
         return Check(name, eq, False, f"the resolved P has shape {P.shape}, Q {Q.shape}")
     res = _residual(A11 - A12 @ F, P, Q)
@@ -66,6 +57,28 @@ def gate_override_3(d: Design) -> Check:
         f"{res:.3g} (the gate kept another F's P?)"
     )
     return Check(name, eq, ok, detail, residual=res, method="numeric")
+
+
+def _resolved_P(d: Design, F: np.ndarray, Acl0: np.ndarray, Q: np.ndarray) -> np.ndarray | Check:
+    """The P the gate packs for the override F (the check's outcome where it cannot be judged: the override
+    refused, the spec's own P not solving (3) with Acl0 = A11 - A12 F of the spec, no unique P for F)."""
+    from .artifacts import memory_artifacts
+
+    name, eq = NAME, EQ
+    try:
+        art = memory_artifacts(d)
+        P0 = np.asarray(art.resolve(None, None, {}, force=True).values["P"], float)
+        rv = art.resolve(None, None, {"F": F.tolist()}, force=True)
+    except Exception as exc:  # the override refused, or the gate fails: a finding of this check
+        return Check(name, eq, False, f"F = {SCALE} F of the spec could not be resolved: {type(exc).__name__}: {exc}")
+    if not _residual(Acl0, P0, Q) <= TOL:  # the premise: the spec's own numbers solve (3) (p_solves_3)
+        return Check(name, eq, True, "not applicable: the spec's own P does not solve (3) (p_solves_3, "
+                     "q_positive_definite say why)", status="skipped", method="-")  # fmt: skip
+    P = np.asarray(rv.values["P"], float)
+    if not np.all(np.isfinite(P)):
+        return Check(name, eq, True, f"not applicable: (3) has no unique P for {SCALE} F", status="skipped",
+                     method="-")  # fmt: skip
+    return P
 
 
 def _residual(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray) -> float:

@@ -6,7 +6,11 @@ sigma of (12); the identity sigma' = -(vhat + mu) sw(sigma) + w for the laws of
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -91,8 +95,11 @@ def _swname(d: Design) -> str:
 
 
 def _identity_check(
-    d: Design, name: str, eq: str, result: tuple[list[int], sp.Matrix, str], *, what: str, vname: str
+    d: Design, name_eq: tuple[str, str], result: tuple[list[int], sp.Matrix, str], *, what: str, vname: str
 ) -> Check:
+    """The check ``name_eq`` (its name, its equation) of the identity sigma' = -(``vname`` + mu) sw + w with u
+    from ``what``, from ``result`` (:func:`identity_residual`'s)."""
+    name, eq = name_eq
     bad, R, how = result
     swname = _swname(d)
     if bad:
@@ -154,7 +161,7 @@ def sigma_dot_13_14(d: Design) -> Check:
     """(13)-(15): with u of (13), sigma' = -(v + mu) sgn(sigma) + w identically."""
     law = d.laws["fixed"]
     res = sigma_dot_residual(d, law["u"], d.sym["v"])
-    return _identity_check(d, "sigma_dot_13_14", "(13)-(15)", res, what="(13) (law fixed)", vname="v")
+    return _identity_check(d, ("sigma_dot_13_14", "(13)-(15)"), res, what="(13) (law fixed)", vname="v")
 
 
 @check(kind="paper")
@@ -244,7 +251,7 @@ def sigma_dot_21(d: Design) -> Check:
             method="symbolic",
         )
     return _identity_check(
-        d, "sigma_dot_21", "(21)", adaptive_identity(d), what="(21) (law adaptive, any gain vhat)", vname="vhat"
+        d, ("sigma_dot_21", "(21)"), adaptive_identity(d), what="(21) (law adaptive, any gain vhat)", vname="vhat"
     )
 
 
@@ -286,7 +293,7 @@ def sigma_dot_29(d: Design) -> Check:
     res = adaptive_identity(d)
     if res[0]:
         return _identity_check(
-            d, "sigma_dot_29", eq, res, what="(29) (the adaptive law's u; see sigma_dot_21)", vname="v_psb"
+            d, ("sigma_dot_29", eq), res, what="(29) (the adaptive law's u; see sigma_dot_21)", vname="v_psb"
         )
     return Check(
         "sigma_dot_29",
@@ -313,6 +320,74 @@ def _directions(rng: np.random.Generator, m: int) -> list[np.ndarray]:
     return out
 
 
+@dataclass(frozen=True)
+class _SwitchRule:
+    """The numbers of (22)-(24): epsilon, switch_fraction, Gamma and v_max."""
+
+    eps: float
+    sf: float
+    Gam: float
+    vmax: float
+
+    def expected(self, mode: int, q: float, va: float, dt: float, saturate: bool) -> tuple[float, ...]:
+        """(vhat, guard, switched, va_next, mode_next) at |sigma| = q by the policy names of CONTRACT section 3."""
+        eps, sf = self.eps, self.sf
+        if mode == 0:
+            fires = sf > 0 and q <= sf * eps
+            return (va, 0, int(fires), va + dt * self.Gam * q, int(fires))
+        if q < eps:
+            return (q / (eps - q), 0, 0, va, 1)
+        return (self.vmax if saturate else va, 1, 0, va, 1 if saturate else 0)
+
+
+def _guard_policies(d: Design, problems: list[str]) -> list[tuple[str, float]]:
+    """(name, code) of each guard policy: the spec's with the design's guard parameter first, then the others
+    with the runtime's code (``smcgen.runtime.gate.GUARD_CODES``); a design parameter that is not the runtime's
+    code for the spec's policy is a problem."""
+    from ..runtime.gate import GUARD_CODES  # the runtime's encoding of the guard names (overrides pass it)
+
+    c = d.spec.controller
+    spec_code = float(d.values[d.sym["saturate"]])
+    if float(GUARD_CODES[c.guard]) != spec_code:
+        problems.append(
+            f"the design's guard parameter for the spec's {c.guard!r} is {spec_code:g}, the runtime's code "
+            f"for it {GUARD_CODES[c.guard]}"
+        )
+    return [(c.guard, spec_code)] + [(g, float(k)) for g, k in GUARD_CODES.items() if g != c.guard]
+
+
+def _adaptive_outputs(
+    d: Design, policies: list[tuple[str, float]], fv: dict[Any, float], va: float, dt: float
+) -> Callable[[float, float, np.ndarray, np.ndarray], list[float]]:
+    """``(code, mode, x, I) -> [vhat, guard, switched, va_next, mode_next]`` of the adaptive law at v_a = ``va``
+    and step ``dt``, as SymPy's lambdify evaluates its expressions (the evaluation of the code checks:
+    smcgen.verify.artifacts), with the guard parameter set to ``code``."""
+    from .artifacts import reference
+
+    law = d.laws["adaptive"]
+    sat_sym = d.sym["saturate"]
+    I = list(_given(d.I, "the integrator state I of (12)"))
+    ref = reference(d)
+    law_fn = ref.law("adaptive", False)
+    state = list(law["state"])
+    slot = {sym: k for k, sym in enumerate(state)}
+    if set(slot) != {*I, d.va, d.mode}:
+        raise ValueError(f"the adaptive law's state is {state}: expected I, v_a and the mode")
+    p_of = {k: [k if sym == sat_sym else fv.get(sym, 0.0) for sym in ref.params] for _, k in policies}
+    lay = LogLayout(d.m)  # [u, s, sigma, vhat, mode, guard, switched, state_next] of reference().law
+    va_at, mode_at = lay.base + slot[d.va], lay.base + slot[d.mode]
+
+    def fns(code: float, mode: float, xs: np.ndarray, Ivec: np.ndarray) -> list[float]:
+        xc = np.zeros(len(state))
+        xc[[slot[v] for v in I]] = Ivec
+        xc[slot[d.va]], xc[slot[d.mode]] = va, mode
+        out = law_fn(xs, xc, p_of[code], dt)
+        return [float(out[lay.vhat]), float(out[lay.guard]), float(out[lay.switched]), float(out[va_at]),
+                float(out[mode_at])]  # fmt: skip
+
+    return fns
+
+
 @check
 def switch_rule_22(d: Design) -> Check:
     """(22)-(24) and CONTRACT section 3 steps 2 and 5: the design's vhat, guard, mode and v_a updates.
@@ -323,48 +398,18 @@ def switch_rule_22(d: Design) -> Check:
     guard parameter, the other with the code the runtime passes for it (``smcgen.runtime.gate.GUARD_CODES``); the
     expected values follow the policy *names* of CONTRACT section 3.
     """
-    from ..runtime.gate import GUARD_CODES  # the runtime's encoding of the guard names (overrides pass it)
-    from .artifacts import reference
-
-    law = d.laws["adaptive"]
     m = d.m
     T = targets(d)
-    c = d.spec.controller
     vals = numeric_values(d)
     fv = {k: float(v) for k, v in vals.items()}
-    eps, sf, Gam, vmax = fv[d.sym["epsilon"]], fv[d.sym["switch_fraction"]], fv[d.sym["Gamma"]], fv[d.sym["v_max"]]
+    rule = _SwitchRule(fv[d.sym["epsilon"]], fv[d.sym["switch_fraction"]], fv[d.sym["Gamma"]], fv[d.sym["v_max"]])
+    eps, sf = rule.eps, rule.sf
     om = fv[d.sym["omega"]]
-    sat_sym = d.sym["saturate"]
     problems: list[str] = []
-    spec_code = float(d.values[sat_sym])
-    if float(GUARD_CODES[c.guard]) != spec_code:
-        problems.append(
-            f"the design's guard parameter for the spec's {c.guard!r} is {spec_code:g}, the runtime's code "
-            f"for it {GUARD_CODES[c.guard]}"
-        )
-    policies = [(c.guard, spec_code)] + [(g, float(k)) for g, k in GUARD_CODES.items() if g != c.guard]
-    I = list(_given(d.I, "the integrator state I of (12)"))
-    x = list(d.spec.plant.x)
-    # the law's expressions as SymPy's lambdify evaluates them (the one of the code checks: smcgen.verify.artifacts)
-    ref = reference(d)
-    law_fn = ref.law("adaptive", False)
-    state = list(law["state"])
-    slot = {sym: k for k, sym in enumerate(state)}
-    if set(slot) != {*I, d.va, d.mode}:
-        raise ValueError(f"the adaptive law's state is {state}: expected I, v_a and the mode")
-    p_of = {k: [k if sym == sat_sym else fv.get(sym, 0.0) for sym in ref.params] for _, k in policies}
-    lay = LogLayout(m)  # [u, s, sigma, vhat, mode, guard, switched, state_next] of reference().law
-    va_at, mode_at = lay.base + slot[d.va], lay.base + slot[d.mode]
-
-    def fns(code: float, va: float, mode: float, dt: float, xs: np.ndarray, Ivec: np.ndarray) -> list[float]:
-        xc = np.zeros(len(state))
-        xc[[slot[v] for v in I]] = Ivec
-        xc[slot[d.va]], xc[slot[d.mode]] = va, mode
-        out = law_fn(xs, xc, p_of[code], dt)
-        return [float(out[lay.vhat]), float(out[lay.guard]), float(out[lay.switched]), float(out[va_at]),
-                float(out[mode_at])]  # fmt: skip
-
-    s_of_x = lambdify(x, list(T.s.xreplace(vals)))
+    policies = _guard_policies(d, problems)
+    va, dt = 0.7, 1e-3
+    fns = _adaptive_outputs(d, policies, fv, va, dt)
+    s_of_x = lambdify(list(d.spec.plant.x), list(T.s.xreplace(vals)))
     rng = np.random.default_rng(SEED + 22)
     dirs = _directions(rng, m)
     qs = sorted(
@@ -373,30 +418,18 @@ def switch_rule_22(d: Design) -> Check:
     nref = float(np.linalg.norm([fv[v] for v in d.sym["x1_ref"]])) or 1.0
     bad = []
     n_pts = 0
-    va, dt = 0.7, 1e-3
-    for gname, code in policies:
-        saturate = gname == "saturate"
-        for mode in (0, 1):
-            for q in qs:
-                for u_ in dirs:
-                    xs = rng.uniform(-1, 1, d.n) * nref * (0 if n_pts % 5 == 0 else 1)
-                    sig = q * u_
-                    Ivec = (sig - np.array(s_of_x(*xs), float).ravel()) / om
-                    vh, guard, switched, va_n, mode_n = fns(code, va, mode, dt, xs, Ivec)
-                    n_pts += 1
-                    if mode == 0:
-                        fires = sf > 0 and q <= sf * eps
-                        exp_ = (va, 0, int(fires), va + dt * Gam * q, int(fires))
-                    elif q < eps:
-                        exp_ = (q / (eps - q), 0, 0, va, 1)
-                    else:
-                        exp_ = (vmax if saturate else va, 1, 0, va, 1 if saturate else 0)
-                    got = (vh, guard, switched, va_n, mode_n)
-                    if not np.allclose(got, exp_, rtol=1e-9, atol=1e-9):
-                        bad.append(
-                            f"mode {mode}, sigma = {_fmt(sig)}, guard {gname!r}: (vhat, guard, switched, va_next, "
-                            f"mode_next) = {_fmt(np.array(got))}, expected {_fmt(np.array(exp_))}"
-                        )
+    for (gname, code), mode, q, u_ in itertools.product(policies, (0, 1), qs, dirs):
+        xs = rng.uniform(-1, 1, d.n) * nref * (0 if n_pts % 5 == 0 else 1)
+        sig = q * u_
+        Ivec = (sig - np.array(s_of_x(*xs), float).ravel()) / om
+        got = tuple(fns(code, mode, xs, Ivec))
+        n_pts += 1
+        exp_ = rule.expected(mode, q, va, dt, gname == "saturate")
+        if not np.allclose(got, exp_, rtol=1e-9, atol=1e-9):
+            bad.append(
+                f"mode {mode}, sigma = {_fmt(sig)}, guard {gname!r}: (vhat, guard, switched, va_next, "
+                f"mode_next) = {_fmt(np.array(got))}, expected {_fmt(np.array(exp_))}"
+            )
     if bad:
         problems.append(f"{len(bad)} of {n_pts} points differ: {bad[0]}")
     if problems:

@@ -17,6 +17,10 @@ second identity holds only where the law adds nothing outside B^-1).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 import sympy as sp
 
@@ -28,6 +32,61 @@ N_POINTS = 16
 TOL = 1e-9
 
 
+def _outs(x: dict[str, object], sub: dict[sp.Basic, sp.Basic] | None) -> list[sp.Expr]:
+    """A law's outputs but u: s, sigma, v_hat, mode, guard, switched, the controller's next state."""
+    rest = [*x["s"], *x["sigma"], x["vhat"], x["mode"], x["guard"], x["switched"], *x["state_next"]]  # type: ignore[misc]
+    exprs = [sp.sympify(o) for o in rest]
+    return [o.xreplace(sub) for o in exprs] if sub else exprs
+
+
+@dataclass(frozen=True)
+class _Blocks:
+    """B and f~ of the spec's ODE text (2), 5.2: f the regulation's, ft = f + A21 x1r + A22 x2r - d/dt x2r."""
+
+    B: sp.Matrix
+    f: sp.Matrix
+    ft: sp.Matrix
+
+
+def _blocks(d: Design) -> _Blocks | None:
+    """The blocks written here again from the spec's ODEs; None where B depends on the states (5.4)."""
+    pl, tr = d.spec.plant, d.tracking
+    assert tr is not None
+    r = pl.n - pl.m
+    dyn = sp.Matrix(list(pl.dynamics))
+    zero_uw = {**dict.fromkeys(pl.u, 0), **dict.fromkeys(pl.w, 0)}
+    B = dyn[r:, :].jacobian(sp.Matrix(pl.u)).xreplace(zero_uw)
+    if B.free_symbols & set(pl.x):
+        return None
+    res = dyn[r:, :].xreplace(zero_uw)
+    x1, x2 = sp.Matrix(pl.x[:r]), sp.Matrix(pl.x[r:])
+    at0 = dict.fromkeys(pl.x, 0)
+    A21, A22 = res.jacobian(x1).xreplace(at0), res.jacobian(x2).xreplace(at0)
+    f = res - A21 * x1 - A22 * x2
+    xr, xrd = tr.xr, tr.x2r_dot
+    return _Blocks(B, f, f + A21 * xr[:r, :] + A22 * xr[r:, :] - xrd)
+
+
+def _difference(d: Design, law: str, bl: _Blocks) -> tuple[Callable[..., Any], int]:
+    """``(y, e, x_r, d/dt x2r, xc, p, dt) -> [differences, the regulation law's values]`` of ``law`` (B u + f~
+    and the tracking law's other outputs against the regulation law's at x = e) and the differences' count."""
+    pl, tr = d.spec.plant, d.tracking
+    assert tr is not None
+    params = [s for par in d.params for s in par.symbols]
+    y, e = sp.Matrix(pl.x), tr.e
+    sub_e = dict(zip(pl.x, e, strict=True))
+    ex, reg = tr.laws[law], d.laws[law]
+    state = list(ex["state"])
+    u_t = sp.Matrix(list(ex["u"]))
+    sub = {**sub_e, **dict(zip(reg["state"], state, strict=True))}  # x -> e, the laws' state symbols
+    u_r = sp.Matrix(list(reg["u"])).xreplace(sub)
+    lhs = [*(bl.B * u_t + bl.ft), *_outs(ex, None)]
+    rhs_ = [*(bl.B * u_r + bl.f.xreplace(sub_e)), *_outs(reg, sub)]
+    diff = [sp.sympify(a - b) for a, b in zip(lhs, rhs_, strict=True)]
+    args = [*y, *e, *tr.xr, *tr.x2r_dot, *state, *params, d.dt]
+    return lambdify(args, diff + [sp.sympify(b) for b in rhs_], modules=_NUMPY, cse=True), len(diff)
+
+
 @check
 def tracking_error_coordinates_5_2(d: Design) -> Check:
     """5.2: the tracking law equals the regulation law of e = y - x_r, with f~ from the spec's ODEs."""
@@ -35,46 +94,19 @@ def tracking_error_coordinates_5_2(d: Design) -> Check:
     tr = d.tracking
     if tr is None:
         return Check(name, eq, True, "not applicable: no scenario tracks a reference", status="skipped", method="-")
-    pl = d.spec.plant
-    n, m = pl.n, pl.m
-    r = n - m
-    dyn = sp.Matrix(list(pl.dynamics))
-    zero_uw = {**dict.fromkeys(pl.u, 0), **dict.fromkeys(pl.w, 0)}
-    B = dyn[r:, :].jacobian(sp.Matrix(pl.u)).xreplace(zero_uw)
-    if B.free_symbols & set(pl.x):
+    bl = _blocks(d)
+    if bl is None:
         return Check(name, eq, True, "not applicable: B depends on the states (5.4)", status="skipped", method="-")
-    res = dyn[r:, :].xreplace(zero_uw)
-    x1, x2 = sp.Matrix(pl.x[:r]), sp.Matrix(pl.x[r:])
-    at0 = dict.fromkeys(pl.x, 0)
-    A21, A22 = res.jacobian(x1).xreplace(at0), res.jacobian(x2).xreplace(at0)
-    f = res - A21 * x1 - A22 * x2
+    n, m = d.spec.plant.n, d.spec.plant.m
     params = [s for par in d.params for s in par.symbols]
     # the design's numbers; a default the runtime takes from the scenario (x1_ref of 5.2) at 0.3
     theta = [float(d.values[s]) if d.values.get(s) is not None else 0.3 for s in params]
     dt = float(d.spec.scenario().dt)
     worst, where, count = 0.0, "", 0
     rng = np.random.default_rng(SEED + 11)
-    y, e = sp.Matrix(pl.x), tr.e
-    xr, xrd = tr.xr, tr.x2r_dot
-    ft = f + A21 * xr[:r, :] + A22 * xr[r:, :] - xrd
-    sub_e = dict(zip(pl.x, e, strict=True))
     for law, ex in tr.laws.items():
-        reg = d.laws[law]
         state = list(ex["state"])
-
-        def outs(x: dict[str, object], sub: dict[sp.Basic, sp.Basic] | None) -> list[sp.Expr]:
-            rest = [*x["s"], *x["sigma"], x["vhat"], x["mode"], x["guard"], x["switched"], *x["state_next"]]  # type: ignore[misc]
-            exprs = [sp.sympify(o) for o in rest]
-            return [o.xreplace(sub) for o in exprs] if sub else exprs
-
-        u_t = sp.Matrix(list(ex["u"]))
-        sub = {**sub_e, **dict(zip(reg["state"], state, strict=True))}  # x -> e, the laws' state symbols
-        u_r = sp.Matrix(list(reg["u"])).xreplace(sub)
-        lhs = [*(B * u_t + ft), *outs(ex, None)]
-        rhs_ = [*(B * u_r + f.xreplace(sub_e)), *outs(reg, sub)]
-        diff = [sp.sympify(a - b) for a, b in zip(lhs, rhs_, strict=True)]
-        args = [*y, *e, *xr, *xrd, *state, *params, d.dt]
-        fn = lambdify(args, diff + [sp.sympify(b) for b in rhs_], modules=_NUMPY, cse=True)
+        fn, k = _difference(d, law, bl)
         for j in range(N_POINTS):
             yv = rng.standard_normal(n) * (0.05, 0.5, 2.0)[j % 3]
             rv = rng.standard_normal(n) * 0.3
@@ -82,7 +114,6 @@ def tracking_error_coordinates_5_2(d: Design) -> Check:
             xc = [float(j % 2) if "mode" in str(s).lower() else abs(rng.standard_normal()) for s in state]
             with np.errstate(all="ignore"):
                 out = np.array([float(v) for v in fn(*yv, *(yv - rv), *rv, *rd, *xc, *theta, dt)])
-            k = len(diff)
             dv, scale = out[:k], 1.0 + float(np.max(np.abs(out[k:][np.isfinite(out[k:])]), initial=0.0))
             err = float(np.max(np.where(np.isnan(dv), 0.0, np.abs(dv)), initial=0.0)) / scale
             count += 1

@@ -13,6 +13,7 @@ What each law's s, sigma and next state must be at such a point is the law's own
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,15 +41,29 @@ def _switch(name: str, delta: float) -> Callable[[np.ndarray], np.ndarray]:
     raise ValueError(f"unknown switching function {name!r}")
 
 
-@check
-def state_updates(d: Design) -> Check:
-    """Every law's controller-state update and its s, sigma against the contract's definitions (samples)."""
-    from .artifacts import reference, state_point
+@dataclass(frozen=True)
+class _Numbers:
+    """The design's numbers at the default scenario: p (x1_ref of (5) from x0 where the spec gives none), A11
+    and A12 of the spec's ODEs, F, P, gamma of (4)-(6), the spec's switching function ``sw``, dt and x0."""
+
+    p: np.ndarray
+    x1_ref: np.ndarray
+    A11: np.ndarray
+    A12: np.ndarray
+    F: np.ndarray
+    P: np.ndarray
+    gamma: np.ndarray
+    sw: Callable[[np.ndarray], np.ndarray]
+    dt: float
+    x0: np.ndarray
+
+
+def _numbers(d: Design) -> _Numbers:
+    from .artifacts import reference
 
     spec, c = d.spec, d.spec.controller
     pl = spec.plant
-    n, m = pl.n, pl.m
-    r = n - m
+    r = pl.n - pl.m
     ref = reference(d)
     vals: dict[sp.Symbol, Any] = {s: d.values.get(s) for s in ref.params}
     sc = spec.scenario()
@@ -67,23 +82,40 @@ def state_updates(d: Design) -> Check:
         raise ValueError("P is undefined")  # run_checks says why: (3) has no unique solution
     gamma = np.array([float(g) for g in c.gamma], float)
     sw = _switch(c.switching, float(c.boundary_layer) if c.boundary_layer is not None else 1.0)
-    dt = float(sc.dt)
-    rng = np.random.default_rng(SEED + 7)
-    scale = max(float(np.abs(x0).max(initial=0.0)), 0.1)
-    worst, where, count = 0.0, "", 0
+    return _Numbers(p, x1_ref, A11, A12, F, P, gamma, sw, float(sc.dt), x0)
 
-    def compare(got: np.ndarray, want: np.ndarray, what: str) -> None:
-        nonlocal worst, where, count
-        count += 1
+
+class _Worst:
+    """The worst relative difference over the comparisons, and where."""
+
+    def __init__(self) -> None:
+        self.worst, self.where, self.count = 0.0, "", 0
+
+    def compare(self, got: np.ndarray, want: np.ndarray, what: str) -> None:
+        self.count += 1
         e = float(np.max(np.abs(got - want), initial=0.0) / (1.0 + np.max(np.abs(want), initial=0.0)))
         if not np.isfinite(e):
             e = np.inf
-        if e > worst:
-            worst, where = (
+        if e > self.worst:
+            self.worst, self.where = (
                 e,
                 f"{what}: {np.array2string(got, precision=10)} against {np.array2string(want, precision=10)}",
             )
 
+
+@check
+def state_updates(d: Design) -> Check:
+    """Every law's controller-state update and its s, sigma against the contract's definitions (samples)."""
+    from .artifacts import reference, state_point
+
+    c = d.spec.controller
+    n, m = d.spec.plant.n, d.spec.plant.m
+    r = n - m
+    ref = reference(d)
+    nb = _numbers(d)
+    rng = np.random.default_rng(SEED + 7)
+    scale = max(float(np.abs(nb.x0).max(initial=0.0)), 0.1)
+    tally = _Worst()
     for law, ex in d.laws.items():
         fn = ref.law(law, False)
         owner = REGISTRY[law]  # a law without update semantics raises: the check fails saying so
@@ -91,20 +123,21 @@ def state_updates(d: Design) -> Check:
         for j in range(N_POINTS):
             y = rng.standard_normal(n) * scale * (0.05, 0.5, 2.0)[j % 3]
             x1, x2 = y[:r], y[r:]
-            phi = -gamma * np.exp(-float(x1 @ x1) / float(x1_ref @ x1_ref))
-            s = (F - np.diag(phi) @ A12.T @ P) @ x1 + x2
+            phi = -nb.gamma * np.exp(-float(x1 @ x1) / float(nb.x1_ref @ nb.x1_ref))
+            s = (nb.F - np.diag(phi) @ nb.A12.T @ nb.P) @ x1 + x2
             xc = state_point(rng, state, j)
-            out = fn(y, xc, p, dt)
+            out = fn(y, xc, nb.p, nb.dt)
             lay = LogLayout(m)  # the reference law's vector: the log's fields, then state_next
             logged = {"s": out[lay.s], "sigma": out[lay.sigma], "state_next": out[lay.base :]}
             at = f"law {law} at y = {np.array2string(y, precision=4)}, xc = {np.array2string(xc, precision=4)}"
-            want = owner.update_reference(UpdatePoint(x1, x2, s, xc, dt, A11, A12, sw, c))
+            want = owner.update_reference(UpdatePoint(x1, x2, s, xc, nb.dt, nb.A11, nb.A12, nb.sw, c))
             unknown = set(want) - set(logged)
             if unknown or not want:
                 raise ValueError(f"law {law}: update_reference gave {sorted(want)}, expected keys of {sorted(logged)}")
             keys = [k for k in logged if k in want]
             got = np.concatenate([logged[k][: len(want[k])] for k in keys])
-            compare(got, np.concatenate([want[k] for k in keys]), at)
+            tally.compare(got, np.concatenate([want[k] for k in keys]), at)
+    worst, where, count = tally.worst, tally.where, tally.count
     words = ", ".join(dict.fromkeys(w for law in d.laws for w in REGISTRY[law].update_text))
     ok = worst <= TOL
     detail = (
