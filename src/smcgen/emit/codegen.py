@@ -20,7 +20,7 @@ from __future__ import annotations
 import hashlib
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import sympy as sp
@@ -52,12 +52,12 @@ def n_params(design: Design) -> int:
 
 
 def _convert(exprs: sp.Matrix | list[Any], memo: dict[sp.Basic, Any]) -> ca.SX:
-    return ca.vertcat(*[to_casadi(e, memo) for e in exprs])
+    return cast(ca.SX, ca.vertcat(*[to_casadi(e, memo) for e in exprs]))
 
 
 def _matrix(M: sp.Matrix, memo: dict[sp.Basic, Any]) -> ca.SX:
     rows, cols = M.shape
-    return ca.vertcat(*[ca.horzcat(*[to_casadi(M[i, j], memo) for j in range(cols)]) for i in range(rows)])
+    return cast(ca.SX, ca.vertcat(*[ca.horzcat(*[to_casadi(M[i, j], memo) for j in range(cols)]) for i in range(rows)]))
 
 
 #: the generated controllers of a plant with B(x) fail (u = NaN) where rcond_1(B(y)) is below this (CONTRACT.md 5.4)
@@ -119,11 +119,13 @@ def _estimate(design: Design, y: ca.SX, xo: ca.SX, p: ca.SX) -> list[Any]:
     return est
 
 
-def _observer_next(design: Design, y: ca.SX, est: list[Any], u: ca.SX, p: ca.SX, dt: ca.SX) -> ca.SX:
+def _observer_next(design: Design, y_p_dt: tuple[ca.SX, ca.SX, ca.SX], est: list[Any], u: ca.SX) -> ca.SX:
     """The differentiator's next state ``[zhat_next, 1]`` from the estimates and h(y_k) (:mod:`smcgen.model.observer`);
-    kind ``levant_input`` adds the model's part of h^(r) at the estimate with the commanded u."""
-    from ..model.observer import chain_positions, update
+    kind ``levant_input`` adds the model's part of h^(r) at the estimate with the commanded u.  ``y_p_dt``: the
+    controller's inputs y, p and dt."""
+    from ..model.observer import Differentiator, chain_positions, update
 
+    y, p, dt = y_p_dt
     spec = design.spec
     nf, ob = spec.normal, spec.observer
     assert nf is not None and ob is not None
@@ -137,7 +139,8 @@ def _observer_next(design: Design, y: ca.SX, est: list[Any], u: ca.SX, p: ca.SX,
     for i, chain in enumerate(chain_positions(nf.degrees)):
         f = to_casadi(ob.measured[i], mp)
         known = to_casadi(spec.plant.dynamics[chain[-1]], mk) if ob.kind == "levant_input" else None
-        for k, v in zip(chain, update([est[k] for k in chain], f, ob.L[i], dt, _CasadiOps, known), strict=True):
+        diff = Differentiator(ob.L[i], dt, _CasadiOps)
+        for k, v in zip(chain, update([est[k] for k in chain], f, diff, known), strict=True):
             nxt[k] = v
     return ca.vertcat(*nxt, ca.SX(1.0))
 
@@ -145,10 +148,31 @@ def _observer_next(design: Design, y: ca.SX, est: list[Any], u: ca.SX, p: ca.SX,
 def build_functions(design: Design) -> dict[str, ca.Function]:
     """Every CasADi function of the artifact set, keyed by its name."""
     spec = design.spec
+    out: dict[str, ca.Function] = {}
+    rhs = _plant_functions(design, out)
+    for law, exprs in design.laws.items():
+        ctrl = _controller(design, law, exprs)
+        out[ctrl.name()] = ctrl
+        step = _step(design, law, ctrl, rhs)
+        out[step.name()] = step
+    tr = design.tracking
+    if tr is not None:  # CONTRACT.md 5.2: the laws in the error coordinates, ref = [x_r (n), d/dt x2r (m)]
+        for law, exprs in tr.laws.items():
+            ctrl = _tracking_controller(design, law, exprs)
+            out[ctrl.name()] = ctrl
+    tsym = ca.SX.sym("t")
+    theta = ca.SX.sym("theta", len(spec.plant.theta))
+    for sname, scen in spec.scenarios.items():
+        _scenario_functions(design, sname, scen, (tsym, theta), out)
+    return out
+
+
+def _plant_functions(design: Design, out: dict[str, ca.Function]) -> ca.Function:
+    """The plant's functions into ``out``: its right-hand side (returned), z = T(x) with ``plant.output`` and the
+    blocks of (1)-(2)."""
+    spec = design.spec
     name, n, m = spec.name, design.n, design.m
     npar = n_params(design)
-    out: dict[str, ca.Function] = {}
-
     # the plant (34)-style ODE exactly as written in the spec (with plant.output: the physical plant, 5.10)
     plant = spec.plant if spec.normal is None else spec.normal.physical
     xs, us, ws, ps = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("w", m), ca.SX.sym("p", npar)
@@ -179,113 +203,126 @@ def build_functions(design: Design) -> dict[str, ca.Function]:
         ["A11", "A12", "B"],
     )
     out[blocks.name()] = blocks
+    return rhs
 
-    for law, exprs in design.laws.items():
-        state = list(exprs["state"])
-        nc = len(state)
-        nobs = 0 if spec.observer is None else n + 1  # CONTRACT.md 5.10: the estimates and the flag started
-        y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc + nobs), ca.SX.sym("p", npar), ca.SX.sym("dt")
-        memo = _param_memo(design, p)
-        if spec.observer is None:
-            memo.update(zip(spec.plant.x, _states_of(design, y, p), strict=True))
-        else:
-            est = _estimate(design, y, xc[nc:], p)
-            memo.update(zip(spec.plant.x, est, strict=True))
-        memo[design.dt] = dt
-        memo.update(zip(state, ca.vertsplit(xc[:nc]) if nobs else ca.vertsplit(xc), strict=True))
-        u = _singular_guard(_convert(exprs["u"], memo), design, memo)
-        log = ca.vertcat(
-            u,
-            _convert(exprs["s"], memo),
-            _convert(exprs["sigma"], memo),
-            to_casadi(exprs["vhat"], memo),
-            to_casadi(exprs["mode"], memo),
-            to_casadi(exprs["guard"], memo),
-            to_casadi(exprs["switched"], memo),
-        )
-        xc_next = _convert(exprs["state_next"], memo)
-        if nobs:  # the log gains the estimates the law ran at, the state the differentiator's next
-            log = ca.vertcat(log, *est)
-            xc_next = ca.vertcat(xc_next, _observer_next(design, y, est, u, p, dt))
-        ctrl = ca.Function(
-            f"{name}_controller_{law}",
-            [y, xc, p, dt],
-            [u, xc_next, log],
-            ["y", "xc", "p", "dt"],
-            ["u", "xc_next", "log"],
-        )
-        out[ctrl.name()] = ctrl
 
-        x, w3, nz = ca.SX.sym("x", n), ca.SX.sym("w", 3 * m), ca.SX.sym("nz", n)
-        uk, xck, logk = ctrl(x + nz, xc, p, dt)
-        w0, wh, w1 = w3[:m], w3[m : 2 * m], w3[2 * m :]
-        k1 = rhs(x, uk, w0, p)
-        k2 = rhs(x + dt / 2 * k1, uk, wh, p)
-        k3 = rhs(x + dt / 2 * k2, uk, wh, p)
-        k4 = rhs(x + dt * k3, uk, w1, p)
-        x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        step = ca.Function(
-            f"{name}_step_{law}",
-            [x, xc, p, w3, nz, dt],
-            [x_next, xck, logk],
-            ["x", "xc", "p", "w", "nz", "dt"],
-            ["x_next", "xc_next", "log"],
-        )
-        out[step.name()] = step
+def _log(exprs: dict[str, Any], u: ca.SX, memo: dict[sp.Basic, Any]) -> ca.SX:
+    """The log of section 3: [u, s, sigma, vhat, mode, guard, switched]."""
+    return ca.vertcat(
+        u,
+        _convert(exprs["s"], memo),
+        _convert(exprs["sigma"], memo),
+        to_casadi(exprs["vhat"], memo),
+        to_casadi(exprs["mode"], memo),
+        to_casadi(exprs["guard"], memo),
+        to_casadi(exprs["switched"], memo),
+    )
 
-    tr = design.tracking
-    if tr is not None:  # CONTRACT.md 5.2: the laws in the error coordinates, ref = [x_r (n), d/dt x2r (m)]
-        for law, exprs in tr.laws.items():
-            state = list(exprs["state"])
-            nc = len(state)
-            y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
-            ref = ca.SX.sym("ref", n + m)
-            memo = _param_memo(design, p)
-            ys, rs = ca.vertsplit(y), ca.vertsplit(ref)
-            memo.update(zip(spec.plant.x, ys, strict=True))
-            memo.update(zip(tr.e, [ys[i] - rs[i] for i in range(n)], strict=True))
-            memo.update(zip(tr.xr, rs[:n], strict=True))
-            memo.update(zip(tr.x2r_dot, rs[n:], strict=True))
-            memo[design.dt] = dt
-            memo.update(zip(state, ca.vertsplit(xc), strict=True))
-            u = _singular_guard(_convert(exprs["u"], memo), design, memo)
-            log = ca.vertcat(
-                u,
-                _convert(exprs["s"], memo),
-                _convert(exprs["sigma"], memo),
-                to_casadi(exprs["vhat"], memo),
-                to_casadi(exprs["mode"], memo),
-                to_casadi(exprs["guard"], memo),
-                to_casadi(exprs["switched"], memo),
-            )
-            ctrl = ca.Function(
-                f"{name}_controller_{law}_track",
-                [y, xc, p, dt, ref],
-                [u, _convert(exprs["state_next"], memo), log],
-                ["y", "xc", "p", "dt", "ref"],
-                ["u", "xc_next", "log"],
-            )
-            out[ctrl.name()] = ctrl
 
-    tsym = ca.SX.sym("t")
-    theta = ca.SX.sym("theta", len(spec.plant.theta))
-    for sname, scen in spec.scenarios.items():
-        # w(t) in the plant parameters: an override of one (plant.k) changes the disturbance too
+def _controller(design: Design, law: str, exprs: dict[str, Any]) -> ca.Function:
+    """``<name>_controller_<law>(y, xc, p, dt) -> (u, xc_next, log)``; with ``[observer]`` the law runs at the
+    estimates, which the log gains and the controller state carries (CONTRACT.md 5.10)."""
+    spec = design.spec
+    n, npar = design.n, n_params(design)
+    state = list(exprs["state"])
+    nc = len(state)
+    nobs = 0 if spec.observer is None else n + 1  # CONTRACT.md 5.10: the estimates and the flag started
+    y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc + nobs), ca.SX.sym("p", npar), ca.SX.sym("dt")
+    memo = _param_memo(design, p)
+    if spec.observer is None:
+        memo.update(zip(spec.plant.x, _states_of(design, y, p), strict=True))
+    else:
+        est = _estimate(design, y, xc[nc:], p)
+        memo.update(zip(spec.plant.x, est, strict=True))
+    memo[design.dt] = dt
+    memo.update(zip(state, ca.vertsplit(xc[:nc]) if nobs else ca.vertsplit(xc), strict=True))
+    u = _singular_guard(_convert(exprs["u"], memo), design, memo)
+    log = _log(exprs, u, memo)
+    xc_next = _convert(exprs["state_next"], memo)
+    if nobs:  # the log gains the estimates the law ran at, the state the differentiator's next
+        log = ca.vertcat(log, *est)
+        xc_next = ca.vertcat(xc_next, _observer_next(design, (y, p, dt), est, u))
+    return ca.Function(
+        f"{spec.name}_controller_{law}",
+        [y, xc, p, dt],
+        [u, xc_next, log],
+        ["y", "xc", "p", "dt"],
+        ["u", "xc_next", "log"],
+    )
+
+
+def _step(design: Design, law: str, ctrl: ca.Function, rhs: ca.Function) -> ca.Function:
+    """``<name>_step_<law>(x, xc, p, w, nz, dt)``: CONTRACT.md section 3, the controller at y = x + n, then one
+    RK4 step of the plant with u held."""
+    n, m = design.n, design.m
+    xc, p, dt = ctrl.sx_in(1), ctrl.sx_in(2), ctrl.sx_in(3)
+    x, w3, nz = ca.SX.sym("x", n), ca.SX.sym("w", 3 * m), ca.SX.sym("nz", n)
+    uk, xck, logk = ctrl(x + nz, xc, p, dt)
+    w0, wh, w1 = w3[:m], w3[m : 2 * m], w3[2 * m :]
+    k1 = rhs(x, uk, w0, p)
+    k2 = rhs(x + dt / 2 * k1, uk, wh, p)
+    k3 = rhs(x + dt / 2 * k2, uk, wh, p)
+    k4 = rhs(x + dt * k3, uk, w1, p)
+    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(
+        f"{design.spec.name}_step_{law}",
+        [x, xc, p, w3, nz, dt],
+        [x_next, xck, logk],
+        ["x", "xc", "p", "w", "nz", "dt"],
+        ["x_next", "xc_next", "log"],
+    )
+
+
+def _tracking_controller(design: Design, law: str, exprs: dict[str, Any]) -> ca.Function:
+    """``<name>_controller_<law>_track(y, xc, p, dt, ref)``: the law in the error coordinates e = y - x_r (5.2)."""
+    spec, tr = design.spec, design.tracking
+    assert tr is not None
+    n, m, npar = design.n, design.m, n_params(design)
+    state = list(exprs["state"])
+    nc = len(state)
+    y, xc, p, dt = ca.SX.sym("y", n), ca.SX.sym("xc", nc), ca.SX.sym("p", npar), ca.SX.sym("dt")
+    ref = ca.SX.sym("ref", n + m)
+    memo = _param_memo(design, p)
+    ys, rs = ca.vertsplit(y), ca.vertsplit(ref)
+    memo.update(zip(spec.plant.x, ys, strict=True))
+    memo.update(zip(tr.e, [ys[i] - rs[i] for i in range(n)], strict=True))
+    memo.update(zip(tr.xr, rs[:n], strict=True))
+    memo.update(zip(tr.x2r_dot, rs[n:], strict=True))
+    memo[design.dt] = dt
+    memo.update(zip(state, ca.vertsplit(xc), strict=True))
+    u = _singular_guard(_convert(exprs["u"], memo), design, memo)
+    log = _log(exprs, u, memo)
+    return ca.Function(
+        f"{spec.name}_controller_{law}_track",
+        [y, xc, p, dt, ref],
+        [u, _convert(exprs["state_next"], memo), log],
+        ["y", "xc", "p", "dt", "ref"],
+        ["u", "xc_next", "log"],
+    )
+
+
+def _scenario_functions(
+    design: Design, sname: str, scen: Any, t_theta: tuple[ca.SX, ca.SX], out: dict[str, ca.Function]
+) -> None:
+    """A scenario's w(t) and, where it has one, its x_r(t) and d/dt x_r(t), both in the plant parameters
+    (``t_theta``: the symbols t and theta all scenarios share) into ``out``."""
+    spec, name = design.spec, design.spec.name
+    tsym, theta = t_theta
+    # w(t) in the plant parameters: an override of one (plant.k) changes the disturbance too
+    memo = {design.t: tsym, **dict(zip(spec.plant.theta, ca.vertsplit(theta), strict=True))}
+    wexpr = _convert(list(scen.disturbance), memo)
+    fw = ca.Function(f"{name}_w_{sname}", [tsym, theta], [wexpr], ["t", "theta"], ["w"])
+    out[fw.name()] = fw
+    if scen.reference is not None:  # x_r(t) and d/dt x_r(t) in the plant parameters (re-checked on override)
         memo = {design.t: tsym, **dict(zip(spec.plant.theta, ca.vertsplit(theta), strict=True))}
-        wexpr = _convert(list(scen.disturbance), memo)
-        fw = ca.Function(f"{name}_w_{sname}", [tsym, theta], [wexpr], ["t", "theta"], ["w"])
-        out[fw.name()] = fw
-        if scen.reference is not None:  # x_r(t) and d/dt x_r(t) in the plant parameters (re-checked on override)
-            memo = {design.t: tsym, **dict(zip(spec.plant.theta, ca.vertsplit(theta), strict=True))}
-            fr = ca.Function(
-                f"{name}_ref_{sname}",
-                [tsym, theta],
-                [_convert(list(scen.reference.expressions), memo), _convert(list(scen.reference.derivative), memo)],
-                ["t", "theta"],
-                ["r", "rdot"],
-            )
-            out[fr.name()] = fr
-    return out
+        fr = ca.Function(
+            f"{name}_ref_{sname}",
+            [tsym, theta],
+            [_convert(list(scen.reference.expressions), memo), _convert(list(scen.reference.derivative), memo)],
+            ["t", "theta"],
+            ["r", "rdot"],
+        )
+        out[fr.name()] = fr
 
 
 def _parameter_table(design: Design) -> list[dict[str, Any]]:

@@ -138,25 +138,33 @@ class _Translator:
         if isinstance(node, ast.Name):
             return self.name(node)
         if isinstance(node, ast.UnaryOp):
-            if isinstance(node.op, ast.Not):
-                self.fail(node, _COND_HERE)
-            if isinstance(node.op, ast.Invert):
-                self.fail(node, _BAD_OPS[ast.Invert])
-            operand = self.expr(node.operand, depth + 1)
-            return -operand if isinstance(node.op, ast.USub) else operand
+            return self.unary(node, depth)
         if isinstance(node, ast.BinOp):
-            if type(node.op) not in _BINARY:
-                self.fail(node, _BAD_OPS.get(type(node.op), "operator is not allowed"))
-            if isinstance(node.op, ast.Pow):
-                left, right = self.expr(node.left, depth + 1), self.expr(node.right, depth + 1)
-                self.check_power(node, left, right)
-                return self.build(node, _BINARY[ast.Pow], left, right)
-            return self.chain(node, depth)
+            return self.binary(node, depth)
         if isinstance(node, ast.Call):
             return self.call(node, depth)
         if isinstance(node, (ast.Compare, ast.BoolOp)):
             self.fail(node, _COND_HERE)
         self.fail(node, _REFUSED.get(type(node), f"{type(node).__name__} is not allowed"))
+
+    def unary(self, node: ast.UnaryOp, depth: int) -> sympy.Expr:
+        """Translate ``-a`` or ``+a``; refuse ``not`` (a condition) and ``~``."""
+        if isinstance(node.op, ast.Not):
+            self.fail(node, _COND_HERE)
+        if isinstance(node.op, ast.Invert):
+            self.fail(node, _BAD_OPS[ast.Invert])
+        operand = self.expr(node.operand, depth + 1)
+        return -operand if isinstance(node.op, ast.USub) else operand
+
+    def binary(self, node: ast.BinOp, depth: int) -> sympy.Expr:
+        """Translate a power (its size checked first), or a run of ``+ -`` or ``* /`` (:meth:`chain`)."""
+        if type(node.op) not in _BINARY:
+            self.fail(node, _BAD_OPS.get(type(node.op), "operator is not allowed"))
+        if isinstance(node.op, ast.Pow):
+            left, right = self.expr(node.left, depth + 1), self.expr(node.right, depth + 1)
+            self.check_power(node, left, right)
+            return self.build(node, _BINARY[ast.Pow], left, right)
+        return self.chain(node, depth)
 
     def chain(self, node: ast.BinOp, depth: int) -> sympy.Expr:
         """Translate a left-nested run of ``+ -`` (or of ``* /``) iteratively, as one level.
@@ -225,8 +233,8 @@ class _Translator:
         known = ", ".join(sorted({*self.names, "pi"}))
         self.fail(node, f"unknown name {ident!r}; known names: {known}")
 
-    def call(self, node: ast.Call, depth: int) -> sympy.Expr:
-        """Translate a call of one of the allowed functions."""
+    def callee(self, node: ast.Call) -> str:
+        """The name of the allowed function ``node`` calls with positional arguments only; refuse the rest."""
         func = node.func
         allowed = ", ".join(sorted(FUNCTIONS))
         if not isinstance(func, ast.Name):
@@ -241,6 +249,11 @@ class _Translator:
         for arg in node.args:
             if isinstance(arg, ast.Starred):
                 self.fail(arg, "*args are not allowed")
+        return ident
+
+    def call(self, node: ast.Call, depth: int) -> sympy.Expr:
+        """Translate a call of one of the allowed functions."""
+        ident = self.callee(node)
         count = len(node.args)
         if ident == "ifelse":
             if count != 3:
@@ -313,6 +326,18 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
     ValueError
         If `names` contains ``pi`` or a function name (a bug of the caller).
     """
+    _check_text(text, names, where)
+    tree = _parse(text, where)
+    normalized = {unicodedata.normalize("NFKC", key): value for key, value in names.items()}
+    translator = _Translator(text, normalized, where)
+    result = translator.expr(tree.body, 1)
+    _check_result(translator, tree, result)
+    return result
+
+
+def _check_text(text: str, names: Mapping[str, sympy.Symbol], where: str) -> None:
+    """Refuse, before parsing, reserved names (a bug of the caller), a text that is not a string, is empty,
+    too long, or holds a look-alike character."""
     reserved = sorted(key for key in names if unicodedata.normalize("NFKC", key) in FUNCTIONS | {"pi"})
     if reserved:
         raise ValueError(f"names must not contain the reserved names {reserved}")
@@ -330,6 +355,10 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
         folded = unicodedata.normalize("NFKC", ch)
         _fail(where, 1, other + 1, ch, f"{ch!r} (U+{ord(ch):04X}) is a look-alike that Python reads as {folded!r}; "
               "write the name as declared")  # fmt: skip
+
+
+def _parse(text: str, where: str) -> ast.Expression:
+    """The syntax tree of ``text``; a syntax error refused with its place."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -345,9 +374,12 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
         _fail(where, 1, 1, text, f"invalid text ({exc})")
     except (RecursionError, MemoryError):
         _fail(where, 1, 1, text, "the expression is nested too deeply")
-    normalized = {unicodedata.normalize("NFKC", key): value for key, value in names.items()}
-    translator = _Translator(text, normalized, where)
-    result = translator.expr(tree.body, 1)
+    return tree
+
+
+def _check_result(translator: _Translator, tree: ast.Expression, result: sympy.Expr) -> None:
+    """Refuse a translation with a constant too large, a too large exponent on an expression, or more terms
+    multiplied out than :data:`MAX_TERMS`."""
     if any(max(abs(r.p), r.q).bit_length() > _MAX_CONSTANT_BITS for r in result.atoms(sympy.Rational)):
         translator.fail(tree.body, "a constant is too large (more than about 1000 digits)")
     for power in result.atoms(sympy.Pow):
@@ -362,7 +394,6 @@ def parse_expr(text: str, names: Mapping[str, sympy.Symbol], *, where: str) -> s
             f"expected at most {MAX_TERMS:,} terms multiplied out (the regular form expands the equations), "
             "found " + (f"about {terms:,}" if terms < 10**12 else "more than 10**12"),
         )
-    return result
 
 
 def expanded_terms(expr: sympy.Basic) -> int:

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import sympy as sp
@@ -118,7 +118,7 @@ def _zero(e: sp.Expr) -> bool:
             break
         if abs(v) > 1e-20:
             return False
-    return sp.simplify(e) == 0
+    return bool(sp.simplify(e) == 0)
 
 
 def _grad(e: sp.Expr, x: list[sp.Symbol]) -> sp.Matrix:
@@ -177,16 +177,19 @@ def _zero_dynamics(plant: Any, T: list[sp.Expr], drift: list[sp.Expr], A: sp.Mat
     return "(SymPy cannot solve T(x) = 0 for the states it fixes)"
 
 
-def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tuple[NormalForm, tuple[Any, ...]]:
-    """The normal form of ``plant`` for ``plant.output`` and the z-plant's fields (those of
-    :class:`smcgen.model.spec.Plant`, which builds it: this module does not import the spec's, no import circle).
+@dataclass(frozen=True)
+class _Affine:
+    """x' = f0(x) + G(x) u + D(x) w: the plant as written split into its drift and its input and disturbance
+    gains."""
 
-    ``x0s`` are the scenarios' initial states as far as they could be read: the branch of T^-1 is the
-    one that maps T(x0) back to x0 (checked for every scenario once they are validated, :func:`check_x0`).
-    """
-    outputs, text = parse_outputs(raw_output, plant)
-    n, m = plant.n, plant.m
-    x = list(plant.x)
+    f0: sp.Matrix
+    G: sp.Matrix
+    D: sp.Matrix
+
+
+def _affine(plant: Any) -> _Affine:
+    """The split of the plant's ODEs; refused where they are not affine in the inputs and the disturbances."""
+    n = plant.n
     u, w = list(plant.u), list(plant.w)
     rhs = sp.Matrix(list(plant.dynamics))
     zero_uw = {**dict.fromkeys(u, 0), **dict.fromkeys(w, 0)}
@@ -207,10 +210,27 @@ def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tu
             f"plant.dynamics[{i}]: with plant.output the plant must be affine in the inputs and the disturbances, "
             f"found {plant.dynamics_text[i]!r}"
         )
-    chains: list[list[sp.Expr]] = []
-    degrees: list[int] = []
-    rows, drift, erows = [], [], []
-    early: list[tuple[int, int, sp.Expr]] = []
+    return _Affine(f0, G, D)
+
+
+@dataclass
+class _Chains:
+    """Per output: its chain h, L_f h, ..., L_f^(r-1) h, its relative degree r, its row L_G L_f^(r-1) h of the
+    decoupling matrix, its drift L_f^r h and its row L_D L_f^(r-1) h; ``early`` the disturbances that enter
+    an earlier derivative (output, derivative, L_D L_f^(k-1) h)."""
+
+    chains: list[list[sp.Expr]] = field(default_factory=list)
+    degrees: list[int] = field(default_factory=list)
+    rows: list[sp.Matrix] = field(default_factory=list)
+    drift: list[sp.Expr] = field(default_factory=list)
+    erows: list[sp.Matrix] = field(default_factory=list)
+    early: list[tuple[int, int, sp.Expr]] = field(default_factory=list)
+
+
+def _lie_chains(plant: Any, outputs: tuple[sp.Expr, ...], text: tuple[str, ...], aff: _Affine) -> _Chains:
+    """The Lie derivatives of every output up to its relative degree; refused where it has none within n."""
+    n, x = plant.n, list(plant.x)
+    out = _Chains()
     for i, h in enumerate(outputs):
         phi, chain = h, []
         for k in range(n + 1):
@@ -226,24 +246,31 @@ def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tu
                     f"plant.output[{i}]: the derivative {k} of {text[i]!r} is not defined everywhere "
                     f"(found {_short(grad)}); write smooth dynamics and outputs"
                 )
-            lg = (grad * G).applyfunc(sp.expand)
-            ld = (grad * D).applyfunc(sp.expand)
-            lf = sp.expand((grad * f0)[0])
+            lg = (grad * aff.G).applyfunc(sp.expand)
+            ld = (grad * aff.D).applyfunc(sp.expand)
+            lf = sp.expand((grad * aff.f0)[0])
             if any(not _zero(e) for e in lg):
-                degrees.append(k + 1)
-                rows.append(lg)
-                drift.append(lf)
-                erows.append(ld)
+                out.degrees.append(k + 1)
+                out.rows.append(lg)
+                out.drift.append(lf)
+                out.erows.append(ld)
                 break
             if any(not _zero(e) for e in ld):
-                early.append((i, k + 1, ld))
+                out.early.append((i, k + 1, ld))
             phi = lf
-        chains.append(chain)
+        out.chains.append(chain)
+    return out
+
+
+def _check_degrees(plant: Any, text: tuple[str, ...], ch: _Chains, A: sp.Matrix) -> None:
+    """Refuse relative degrees that do not add up to n (the zero dynamics named) and a decoupling matrix A that
+    is singular for every x."""
+    n, m = plant.n, plant.m
+    degrees = ch.degrees
     r = sum(degrees)
-    T_flat = [e for c in chains for e in c]
-    A = sp.Matrix.vstack(*rows)
+    T_flat = [e for c in ch.chains for e in c]
     if r < n:
-        zd = _zero_dynamics(plant, T_flat, drift, A, degrees)
+        zd = _zero_dynamics(plant, T_flat, ch.drift, A, degrees)
         degs = ", ".join(f"{text[i]!r}: {degrees[i]}" for i in range(m))
         raise SpecError(
             f"plant.output: relative degree {r} ({degs}) is less than n = {n}: the design of (1)-(2) would control "
@@ -259,25 +286,49 @@ def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tu
             f"plant.output: the decoupling matrix [L_G L_f^(r_i-1) h_i] = {_short(A)} is singular for every x "
             "(det = 0): the outputs cannot be steered independently"
         )
-    names = _z_names(plant, text, tuple(degrees))
-    # regular-form order: x1 = every chain but its last coordinate, x2 = the last coordinates
-    order = [(i, j) for i in range(m) for j in range(degrees[i] - 1)] + [(i, degrees[i] - 1) for i in range(m)]
-    zn = [names[i][j] for i, j in order]
-    T = [chains[i][j] for i, j in order]
-    zeta = [sp.Dummy(f"zeta{k}", real=True) for k in range(n)]
-    inverse = _inverse(plant, T, zeta, x0s)
-    zs = [sp.Symbol(s, real=True) for s in zn]
-    back = dict(zip(zeta, zs, strict=True))
-    to_z = {x[j]: inverse[j].xreplace(back) for j in range(n)}
+
+
+def _z_dynamics(plant: Any, ch: _Chains, order: list[tuple[int, int]], zs: list[sp.Symbol],
+                to_z: dict[Any, sp.Expr]) -> list[sp.Expr]:  # fmt: skip
+    """The z-plant's ODEs: the chains' shifts (form (1)), and L_f^r_i h_i + A_i u + w_i at x = T^-1(z) (form (2))."""
+    u, w, m, degrees = list(plant.u), list(plant.w), plant.m, ch.degrees
     pos = {ij: k for k, ij in enumerate(order)}
     dyn: list[sp.Expr] = []
     for i, j in order:
         if j < degrees[i] - 1:
             dyn.append(zs[pos[(i, j + 1)]])
         else:
-            a = rows[i].xreplace(to_z).applyfunc(sp.expand)
-            e = sp.expand(drift[i].xreplace(to_z))
+            a = ch.rows[i].xreplace(to_z).applyfunc(sp.expand)
+            e = sp.expand(ch.drift[i].xreplace(to_z))
             dyn.append(sp.expand(e) + sum((a[q] * u[q] for q in range(m)), sp.S.Zero) + w[i])
+    return dyn
+
+
+def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tuple[NormalForm, tuple[Any, ...]]:
+    """The normal form of ``plant`` for ``plant.output`` and the z-plant's fields (those of
+    :class:`smcgen.model.spec.Plant`, which builds it: this module does not import the spec's, no import circle).
+
+    ``x0s`` are the scenarios' initial states as far as they could be read: the branch of T^-1 is the
+    one that maps T(x0) back to x0 (checked for every scenario once they are validated, :func:`check_x0`).
+    """
+    outputs, text = parse_outputs(raw_output, plant)
+    n, m = plant.n, plant.m
+    x = list(plant.x)
+    ch = _lie_chains(plant, outputs, text, _affine(plant))
+    degrees = ch.degrees
+    A = sp.Matrix.vstack(*ch.rows)
+    _check_degrees(plant, text, ch, A)
+    names = _z_names(plant, text, tuple(degrees))
+    # regular-form order: x1 = every chain but its last coordinate, x2 = the last coordinates
+    order = [(i, j) for i in range(m) for j in range(degrees[i] - 1)] + [(i, degrees[i] - 1) for i in range(m)]
+    zn = [names[i][j] for i, j in order]
+    T = [ch.chains[i][j] for i, j in order]
+    zeta = [sp.Dummy(f"zeta{k}", real=True) for k in range(n)]
+    inverse = _inverse(plant, T, zeta, x0s)
+    zs = [sp.Symbol(s, real=True) for s in zn]
+    back = dict(zip(zeta, zs, strict=True))
+    to_z = {x[j]: inverse[j].xreplace(back) for j in range(n)}
+    dyn = _z_dynamics(plant, ch, order, zs, to_z)
     zplant = (
         tuple(zn),
         tuple(plant.inputs),
@@ -295,9 +346,9 @@ def normal_form(plant: Any, raw_output: Any, x0s: list[tuple[float, ...]]) -> tu
         T=tuple(T),
         inverse=tuple(inverse[j].xreplace(back) for j in range(n)),
         decoupling=A,
-        drift=tuple(drift),
-        disturbance_gain=sp.Matrix.vstack(*erows),
-        early=tuple(early),
+        drift=tuple(ch.drift),
+        disturbance_gain=sp.Matrix.vstack(*ch.erows),
+        early=tuple(ch.early),
     )
     return nf, zplant
 
@@ -319,10 +370,9 @@ def _inverse(plant: Any, T: list[sp.Expr], zeta: list[sp.Dummy], x0s: list[tuple
             f"plant.output: SymPy finds no inverse of the map z = T(x) = {_short(T)}; write the plant so that the "
             "states follow from the outputs and their derivatives"
         )
-    vals = plant.parameter_values
     for sol in sols:
         inv = [sp.sympify(sol[v]) for v in x]
-        if not x0s or all(_roundtrip(plant, T, zeta, inv, x0, vals) < 1e-9 for x0 in x0s):
+        if not x0s or all(_roundtrip(plant, T, zeta, inv, x0) < 1e-9 for x0 in x0s):
             return inv
     raise SpecError(
         f"plant.output: no branch of the inverse of z = T(x) = {_short(T)} maps T(x0) back to the scenarios' x0 "
@@ -330,9 +380,9 @@ def _inverse(plant: Any, T: list[sp.Expr], zeta: list[sp.Dummy], x0s: list[tuple
     )
 
 
-def _roundtrip(
-    plant: Any, T: list[sp.Expr], zeta: list[sp.Dummy], inv: list[sp.Expr], x0: tuple[float, ...], vals: Any
-) -> float:
+def _roundtrip(plant: Any, T: list[sp.Expr], zeta: list[sp.Dummy], inv: list[sp.Expr], x0: tuple[float, ...]) -> float:
+    """|T^-1(T(x0)) - x0| relative, with the plant's parameter values (inf where it cannot be evaluated)."""
+    vals = plant.parameter_values
     x = list(plant.x)
     at = {**vals, **{x[j]: sp.Float(x0[j], 17) for j in range(len(x))}}
     try:
@@ -358,9 +408,8 @@ def design_x0(spec: Any, x0: Any) -> tuple[float, ...]:
 def check_x0(spec_plant: Any, nf: NormalForm, scenarios: dict[str, Any]) -> None:
     """Every scenario's x0 maps back onto itself through T^-1(T(x0)) (the branch of the inverse)."""
     zeta = list(nf.z)
-    vals = nf.physical.parameter_values
     for name, sc in scenarios.items():
-        err = _roundtrip(nf.physical, list(nf.T), zeta, list(nf.inverse), sc.x0, vals)
+        err = _roundtrip(nf.physical, list(nf.T), zeta, list(nf.inverse), sc.x0)
         if not err < 1e-9:
             raise SpecError(
                 f"scenario.{name}.x0: the inverse x = T^-1(z) of plant.output's coordinates does not map "

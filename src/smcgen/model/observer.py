@@ -36,7 +36,7 @@ import sympy as sp
 
 from ..core.errors import SpecError
 
-__all__ = ["LAMBDA", "Observer", "gains", "parse_observer", "update"]
+__all__ = ["LAMBDA", "Differentiator", "Observer", "gains", "parse_observer", "update"]
 
 #: Levant's (2003) gains of the recursive form, lambda_0 .. lambda_5
 LAMBDA = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
@@ -68,7 +68,6 @@ class Observer:
 def parse_observer(raw: Any, plant: Any, nf: Any) -> Observer:
     """Validate ``[observer]`` against the plant and its normal form."""
     from ..core.rules import check_keys, show
-    from .expr import parse_expr
 
     if not isinstance(raw, dict):
         raise SpecError(f"observer: expected a table, found {show(raw)}")
@@ -81,8 +80,17 @@ def parse_observer(raw: Any, plant: Any, nf: Any) -> Observer:
     kind = raw.get("kind", "levant")
     if kind not in KINDS:
         raise SpecError(f"observer.kind: expected one of {list(KINDS)}, found {show(kind)}")
+    exprs, meas = _measured(raw["measured"], plant, nf)
+    Ls = _bounds(raw["L"], len(nf.outputs))
+    return Observer(tuple(exprs), tuple(meas), kind, tuple(float(v) for v in Ls), _orders(nf))
+
+
+def _measured(meas: Any, plant: Any, nf: Any) -> tuple[list[sp.Expr], list[str]]:
+    """``observer.measured``: one expression per output, each equal to its output of ``plant.output``."""
+    from ..core.rules import show
+    from .expr import parse_expr
+
     m = len(nf.outputs)
-    meas = raw["measured"]
     if not isinstance(meas, list) or not all(isinstance(v, str) for v in meas) or len(meas) != m:
         raise SpecError(
             f"observer.measured: expected a list of {m} expression string{'s' if m != 1 else ''} (the outputs "
@@ -98,7 +106,13 @@ def parse_observer(raw: Any, plant: Any, nf: Any) -> Observer:
                 f"the differentiator of its derivatives reads), found {show(text)}"
             )
         exprs.append(e)
-    Lraw = raw["L"]
+    return exprs, meas
+
+
+def _bounds(Lraw: Any, m: int) -> list[Any]:
+    """``observer.L``: one positive bound on |h^(r)| per output (a number: the same for every output)."""
+    from ..core.rules import show
+
     Ls = Lraw if isinstance(Lraw, list) else [Lraw] * m
     if len(Ls) != m or not all(
         isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in Ls
@@ -107,6 +121,11 @@ def parse_observer(raw: Any, plant: Any, nf: Any) -> Observer:
             f"observer.L: expected a positive number or {m} positive numbers (a bound on |h^(r)| of each output), "
             f"found {show(Lraw)}"
         )
+    return Ls
+
+
+def _orders(nf: Any) -> tuple[int, ...]:
+    """The differentiator's order k = r - 1 per output: 1 to the order its gains are known for."""
     orders = tuple(r - 1 for r in nf.degrees)
     for i, k in enumerate(orders):
         if k < 1:
@@ -119,7 +138,7 @@ def parse_observer(raw: Any, plant: Any, nf: Any) -> Observer:
                 f"observer: output {nf.output_text[i]!r} has relative degree {k + 1}: the differentiator's gains are "
                 f"known up to order {len(LAMBDA) - 1} (relative degree {len(LAMBDA)})"
             )
-    return Observer(tuple(exprs), tuple(meas), kind, tuple(float(v) for v in Ls), orders)
+    return orders
 
 
 def chain_positions(degrees: Sequence[int]) -> list[list[int]]:
@@ -130,12 +149,23 @@ def chain_positions(degrees: Sequence[int]) -> list[list[int]]:
     return [[pos[(i, j)] for j in range(degrees[i])] for i in range(m)]
 
 
-def update(z: Sequence[Any], f: Any, L: float, dt: Any, ops: Any, known: Any = None) -> list[Any]:
-    """One step of the discrete differentiator of order k = len(z) - 1 (Livne and Levant 2014).
+@dataclass(frozen=True)
+class Differentiator:
+    """One output's discrete differentiator: its bound ``L`` on |f^(k+1)|, the sample time ``dt`` (may be
+    symbolic) and ``ops``, which gives ``fabs``, ``sign`` and ``pow`` (CasADi's, or NumPy's for the tests), so
+    that the generated code and a plain evaluation use one formula (:func:`update`)."""
 
-    ``ops`` gives ``fabs``, ``sign`` and ``pow`` (CasADi's, or NumPy's for the tests), so that the generated
-    code and a plain evaluation use one formula; ``dt`` may be symbolic.  ``known`` (kind ``levant_input``):
-    the model's part of f^(k+1) at the estimate, entering as the Taylor term of order k + 1 - j of z_j."""
+    L: float
+    dt: Any
+    ops: Any
+
+
+def update(z: Sequence[Any], f: Any, diff: Differentiator, known: Any = None) -> list[Any]:
+    """One step of the discrete differentiator ``diff`` of order k = len(z) - 1 (Livne and Levant 2014).
+
+    ``known`` (kind ``levant_input``): the model's part of f^(k+1) at the estimate, entering as the Taylor
+    term of order k + 1 - j of z_j."""
+    L, dt, ops = diff.L, diff.dt, diff.ops
     k = len(z) - 1
     lt = gains(k)
     e = z[0] - f
@@ -191,8 +221,12 @@ class _NumpyOps:
 _COEF = (0.5, 0.3, -0.2, 0.1, -0.05, 0.02, -0.01)
 
 
+#: the seed of the accuracy runs' noise
+_SEED = 1
+
+
 def accuracy(
-    k: int, L: float, dt: float, cases: Sequence[tuple[float, int]], t_final: float = 10.0, seed: int = 1
+    k: int, L: float, dt: float, cases: Sequence[tuple[float, int]], t_final: float = 10.0
 ) -> list[list[float]]:
     """max |z_j - f^(j)| over the second half of [0, t_final] (after convergence), j = 0..k, per case
     ``(noise, degree)``: f sampled at dt, uniform noise in [-noise, noise] added, f the polynomial
@@ -201,7 +235,7 @@ def accuracy(
     cases run side by side (NumPy)."""
     import numpy as np
 
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(_SEED)
     samples = round(t_final / dt)
     t = np.arange(samples) * dt
     polys, F = [], []
@@ -220,5 +254,5 @@ def accuracy(
         if i >= samples // 2:
             for j in range(k + 1):
                 err[j] = np.maximum(err[j], np.abs(z[j] - truth[j][i]))
-        z = update(z, Fm[i], L, dt, _NumpyOps)
+        z = update(z, Fm[i], Differentiator(L, dt, _NumpyOps))
     return [[float(err[j, c]) for j in range(k + 1)] for c in range(len(cases))]

@@ -120,18 +120,14 @@ def _note_nonsmooth(res: sp.Matrix, states: set[sp.Symbol], plant: PlantLike, r:
                 warnings.warn(msg, SmcgenWarning, stacklevel=2)
 
 
-def regular_form(plant: PlantLike) -> RegularForm:
-    """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
-    n, m = plant.n, plant.m
-    r = n - m
+def _x1_blocks(plant: PlantLike) -> tuple[sp.Matrix, sp.Matrix]:
+    """A11, A12 of (1); :class:`SpecError` where an x1 equation has an input or a disturbance, or is not linear
+    in the states with constant coefficients."""
+    r = plant.n - plant.m
     x = sp.Matrix(plant.x)
-    u = sp.Matrix(plant.u)
-    w = sp.Matrix(plant.w)
     x1, x2 = x[:r, :], x[r:, :]
-    rhs = sp.Matrix(plant.dynamics)
-    top, bot = rhs[:r, :], rhs[r:, :]
+    top = sp.Matrix(plant.dynamics)[:r, :]
     states, uw = set(plant.x), set(plant.u) | set(plant.w)
-    allv = states | uw
     for i in range(r):
         bad = sorted(str(s) for s in top[i].free_symbols & uw)
         if bad:
@@ -154,7 +150,15 @@ def regular_form(plant: PlantLike) -> RegularForm:
             f"plant.dynamics[{i}]: expected an x1 equation linear in the states with constant "
             f"coefficients (form (1)), found {plant.dynamics_text[i]!r}"
         )
-    B = bot.jacobian(u)
+    return A11, A12
+
+
+def _x2_gains(plant: PlantLike, bot: sp.Matrix) -> sp.Matrix:
+    """B = d(x2')/du of (2); :class:`SpecError` where it depends on u or w, is singular (everywhere, for a B(x)),
+    or where a disturbance does not enter its own x2 equation with unit gain."""
+    m, r = plant.m, plant.n - plant.m
+    states, uw = set(plant.x), set(plant.u) | set(plant.w)
+    B = bot.jacobian(sp.Matrix(plant.u))
     if not _constant(B, uw):  # B may depend on the states and parameters (CONTRACT.md 5.4), not on u or w
         i = next(k for k in range(m) if not _constant(B[k, :], uw))
         raise SpecError(
@@ -173,13 +177,29 @@ def regular_form(plant: PlantLike) -> RegularForm:
             f"plant.dynamics: expected an input matrix B(x) that is nonsingular somewhere, found det B(x) = 0 "
             f"for every x, B = {_short(Bnum.tolist())}"
         )
-    Bw = bot.jacobian(w)
+    Bw = bot.jacobian(sp.Matrix(plant.w))
     if Bw != sp.eye(m):
         i = next(k for k in range(m) if Bw[k, :] != sp.eye(m)[k, :])
         raise SpecError(
             f"plant.dynamics[{r + i}]: expected disturbance {plant.disturbances[i]!r} to enter "
             f"its own x2 equation with unit gain (d(x2')/dw = I), found d/dw = {list(Bw[i, :])}"
         )
+    return B
+
+
+def regular_form(plant: PlantLike) -> RegularForm:
+    """Extract the blocks of (1)-(2) from ``plant``; :class:`SpecError` if it is not of that form."""
+    n, m = plant.n, plant.m
+    r = n - m
+    x = sp.Matrix(plant.x)
+    u = sp.Matrix(plant.u)
+    w = sp.Matrix(plant.w)
+    x1, x2 = x[:r, :], x[r:, :]
+    bot = sp.Matrix(plant.dynamics)[r:, :]
+    states, uw = set(plant.x), set(plant.u) | set(plant.w)
+    allv = states | uw
+    A11, A12 = _x1_blocks(plant)
+    B = _x2_gains(plant, bot)
     res = (bot - B * u - w).applyfunc(sp.expand)
     if res.free_symbols & uw:
         i = next(k for k in range(m) if res[k].free_symbols & uw)

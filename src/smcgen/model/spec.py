@@ -249,6 +249,35 @@ def _plant(raw: Any) -> Plant:
         {"states", "inputs", "disturbances", "parameters", "dynamics", "scales", "units", "output"},
         {"states", "inputs", "disturbances", "dynamics"},
     )
+    states, inputs = _states_and_inputs(raw)
+    n, m = len(states), len(inputs)
+    dist = _names(raw["disturbances"], "plant.disturbances", m)
+    rules.plant_scales(raw, n)  # CONTRACT.md 5.9: validated here, read where a run's verdict is computed
+    params_raw = raw.get("parameters", {})
+    if not isinstance(params_raw, dict):
+        raise SpecError(f"plant.parameters: expected a table of numbers, found {_kind(params_raw)} {_show(params_raw)}")
+    params = {_name(k, "plant.parameters"): _number(v, f"plant.parameters.{k}") for k, v in params_raw.items()}
+    seen: dict[str, str] = {}
+    for where, group in (
+        ("plant.states", states),
+        ("plant.inputs", inputs),
+        ("plant.disturbances", dist),
+        ("plant.parameters", tuple(params)),
+    ):
+        for v in group:
+            if v in seen:
+                raise SpecError(
+                    f"{where}: expected names used once in the plant, found {v!r}, already used in {seen[v]}"
+                )
+            seen[v] = where
+    rules.plant_units(raw, tuple(seen))  # validated here; read from the manifest's spec where results are written
+    dyn = raw["dynamics"]
+    return Plant(states, inputs, dist, params, _dynamics(dyn, n, tuple(seen), params), tuple(dyn))
+
+
+def _states_and_inputs(raw: dict[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``plant.states`` and ``plant.inputs``: at most :data:`MAX_STATES` states, fewer inputs, and no state named
+    like another column of trajectory.csv."""
     states = _names(raw["states"], "plant.states")
     n = len(states)
     if n > MAX_STATES:
@@ -272,32 +301,16 @@ def _plant(raw: Any) -> Plant:
             f"plant.states: expected state names that differ from the columns of trajectory.csv with actuator "
             f"limits and a reference (ucmd1..ucmd{m}, ref_<state>), found {clash[0]!r}"
         )
-    dist = _names(raw["disturbances"], "plant.disturbances", m)
-    rules.plant_scales(raw, n)  # CONTRACT.md 5.9: validated here, read where a run's verdict is computed
-    params_raw = raw.get("parameters", {})
-    if not isinstance(params_raw, dict):
-        raise SpecError(f"plant.parameters: expected a table of numbers, found {_kind(params_raw)} {_show(params_raw)}")
-    params = {_name(k, "plant.parameters"): _number(v, f"plant.parameters.{k}") for k, v in params_raw.items()}
-    seen: dict[str, str] = {}
-    for where, group in (
-        ("plant.states", states),
-        ("plant.inputs", inputs),
-        ("plant.disturbances", dist),
-        ("plant.parameters", tuple(params)),
-    ):
-        for v in group:
-            if v in seen:
-                raise SpecError(
-                    f"{where}: expected names used once in the plant, found {v!r}, already used in {seen[v]}"
-                )
-            seen[v] = where
-    rules.plant_units(raw, tuple(seen))  # validated here; read from the manifest's spec where results are written
-    dyn = raw["dynamics"]
+    return states, inputs
+
+
+def _dynamics(dyn: Any, n: int, names: tuple[str, ...], params: dict[str, Any]) -> tuple[sp.Expr, ...]:
+    """``plant.dynamics``: n autonomous expressions in the plant's ``names``, finite at the parameters' values."""
     if not isinstance(dyn, list) or not all(isinstance(d, str) for d in dyn):
         raise SpecError(f"plant.dynamics: expected a list of {n} expression strings, found {_show(dyn)}")
     if len(dyn) != n:
         raise SpecError(f"plant.dynamics: expected {_count(n, 'expression')} (one per state), found {len(dyn)}")
-    symbols = {name: sp.Symbol(name, real=True) for name in seen}
+    symbols = {name: sp.Symbol(name, real=True) for name in names}
     exprs = []
     for i, d in enumerate(dyn):
         where = f"plant.dynamics[{i}]"
@@ -311,7 +324,7 @@ def _plant(raw: Any) -> Plant:
         )
         _check_values(e, params, where, d)
         exprs.append(e)
-    return Plant(states, inputs, dist, params, tuple(exprs), tuple(dyn))
+    return tuple(exprs)
 
 
 def _names_used(text: str) -> set[str]:
@@ -432,7 +445,7 @@ def _scenario(name: str, raw: Any, plant: Plant, x1_ref_given: bool, rf: Any = N
         raise SpecError(f"{w}.disturbance: expected {_count(plant.m, 'expression')} (one per input), found {len(dist)}")
     exprs = _signals_of_t(dist, f"{w}.disturbance", plant, "w(t) is an open-loop signal")
     if ref_exprs is not None:
-        tracking = _tracking(w, ref_exprs, tuple(raw["reference"]), plant, rf, nums.t_final, nums.dt)
+        tracking = _tracking(w, (ref_exprs, tuple(raw["reference"])), plant, rf, nums)
     nz = nums.noise
     noise = None if nz is None else Noise(nz.power, nz.sample_time, nz.seed)
     return Scenario(
@@ -515,11 +528,15 @@ def reference_at_zero(exprs: tuple[sp.Expr, ...], plant: Plant, where: str) -> t
 
 
 def _tracking(
-    w: str, exprs: tuple[sp.Expr, ...], text: tuple[str, ...], plant: Plant, rf: Any, t_final: float, dt: float
+    w: str, reference: tuple[tuple[sp.Expr, ...], tuple[str, ...]], plant: Plant, rf: Any, nums: Any
 ) -> Tracking:
-    """Differentiate x_r, refuse impulses and jumps, and check it against the x1 equations (CONTRACT.md 5.2)."""
+    """Differentiate x_r (``reference``: its expressions and their text), refuse impulses and jumps, and check it
+    against the x1 equations (CONTRACT.md 5.2), symbolically, else at every sample time of the scenario's
+    ``nums`` (t_final, dt)."""
     import numpy as np
 
+    exprs, text = reference
+    t_final, dt = nums.t_final, nums.dt
     where = f"{w}.reference"
     t = sp.Symbol("t", real=True)
     r = plant.n - plant.m

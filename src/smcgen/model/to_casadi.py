@@ -47,15 +47,19 @@ def _pow(e: sp.Basic, memo: Memo) -> Any:
     if ex == -1:
         return 1 / b
     if ex.is_Integer:
-        k = int(ex)
-        if k == 2:
-            return b * b
-        if k > 0:
-            return ca.constpow(b, k)
-        return 1 / ca.constpow(b, -k)
+        return _integer_pow(b, int(ex))
     if ex.is_number:
         return ca.constpow(b, float(ex))
     return ca.power(b, to_casadi(ex, memo))
+
+
+def _integer_pow(b: Any, k: int) -> Any:
+    """b**k for an integer k other than -1: a product for the square, else CasADi's constpow."""
+    if k == 2:
+        return b * b
+    if k > 0:
+        return ca.constpow(b, k)
+    return 1 / ca.constpow(b, -k)
 
 
 def _piecewise(e: sp.Basic, memo: Memo) -> Any:
