@@ -20,7 +20,7 @@ import numpy as np
 import sympy as sp
 
 from ..core.lyapunov import LyapunovSolution, implied_Q, solve_P
-from ..laws import REGISTRY, LawExpressions
+from ..laws import REGISTRY, Law, LawExpressions
 from ..laws.context import DesignContext
 from ..laws.symbolic import spow, switching_function
 from ..model.regform import RegularForm, regular_form
@@ -262,6 +262,49 @@ class _Table:
             self.values[s_] = _exact(v_)
 
 
+#: the fields of :class:`Design` the proposed laws' core gives (None without a proposed law)
+_NTSM_FIELDS = ("I", "va", "mode", "vhat", "spow", "sigma", "norm_sigma", "sw", "u_vhat", "v_psb")
+
+
+def _parameter_table(spec: Spec, sym: dict[str, sp.Basic], lyap: LyapunovSolution) -> _Table:
+    """The parameter vector's table: the plant's parameters, the surface (4)-(6), the proposed laws' numbers and
+    every other law's gains, in the order of p."""
+    plant, c = spec.plant, spec.controller
+    m, r = plant.m, plant.n - plant.m
+    table = _Table()
+    for name, s_ in zip(plant.parameters, plant.theta, strict=True):
+        table.add(f"plant.{name}", s_, plant.parameters[name], ())
+    # the surface (4)-(6), shared by every law
+    table.add("F", sym["F"], c.F.tolist(), (m, r))
+    table.add("P", sym["P"], lyap.P.tolist(), (r, r), symmetric=True)
+    table.add("gamma", sym["gamma"], list(c.gamma), (m,))
+    table.add("x1_ref", sym["x1_ref"], list(c.x1_ref) if c.x1_ref is not None else [None] * r, (r,))
+    table.add("switching", sym["switching"], SWITCHING_CODES[c.switching], ())
+    table.add("boundary_layer", sym["boundary_layer"], c.boundary_layer if c.boundary_layer is not None else 1, ())
+    if c.proposed:
+        for name in ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction"):
+            table.add(name, sym[name], getattr(c, name), ())
+        table.add("v_max", sym["v_max"], c.v_max if c.v_max is not None else 0, ())
+        table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())
+    for law in REGISTRY.values():  # each law's gains, namespaced by its table: super_twisting.k1, reference.G
+        if law.table is not None and law.table in c.tables:
+            _add_gains(table, law, c.tables[law.table], sym, (m, r))
+    return table
+
+
+def _add_gains(table: _Table, law: Law, given: Any, sym: dict[str, sp.Basic], m_r: tuple[int, int]) -> None:
+    """A law's gains (role "gain") from its table ``given``, namespaced: super_twisting.k1, reference.G."""
+    m, r = m_r
+    for q in law.params:
+        if q.role == "gain":
+            value = given[q.key]
+            value = value.tolist() if isinstance(value, sp.MatrixBase) else value
+            if q.kind == "positives" and not isinstance(value, (list, tuple)):
+                value = [value] * m
+            table.add(law.key(q.key), sym[law.key(q.key)], list(value) if isinstance(value, tuple) else value,
+                      q.shape(m, r))  # fmt: skip
+
+
 def derive(spec: Spec) -> Design:
     """Derive the symbolic controller of the paper for ``spec`` (any n, m), every available law."""
     plant, c = spec.plant, spec.controller
@@ -288,32 +331,7 @@ def derive(spec: Spec) -> Design:
         "saturate": _sym("guard_saturate"),
         **_law_symbols(m, r),
     }
-    table = _Table()
-    for name, s_ in zip(plant.parameters, plant.theta, strict=True):
-        table.add(f"plant.{name}", s_, plant.parameters[name], ())
-    # the surface (4)-(6), shared by every law
-    table.add("F", sym["F"], c.F.tolist(), (m, r))
-    table.add("P", sym["P"], lyap.P.tolist(), (r, r), symmetric=True)
-    table.add("gamma", sym["gamma"], list(c.gamma), (m,))
-    table.add("x1_ref", sym["x1_ref"], list(c.x1_ref) if c.x1_ref is not None else [None] * r, (r,))
-    table.add("switching", sym["switching"], SWITCHING_CODES[c.switching], ())
-    table.add("boundary_layer", sym["boundary_layer"], c.boundary_layer if c.boundary_layer is not None else 1, ())
-    if c.proposed:
-        for name in ("omega", "mu", "v", "epsilon", "Gamma", "switch_fraction"):
-            table.add(name, sym[name], getattr(c, name), ())
-        table.add("v_max", sym["v_max"], c.v_max if c.v_max is not None else 0, ())
-        table.add("guard", sym["saturate"], GUARD_CODES[c.guard], ())
-    for law in REGISTRY.values():  # each law's gains, namespaced by its table: super_twisting.k1, reference.G
-        if law.table is not None and law.table in c.tables:
-            given = c.tables[law.table]
-            for q in law.params:
-                if q.role == "gain":
-                    value = given[q.key]
-                    value = value.tolist() if isinstance(value, sp.MatrixBase) else value
-                    if q.kind == "positives" and not isinstance(value, (list, tuple)):
-                        value = [value] * m
-                    table.add(law.key(q.key), sym[law.key(q.key)], list(value) if isinstance(value, tuple) else value,
-                              q.shape(m, r))  # fmt: skip
+    table = _parameter_table(spec, sym, lyap)
 
     x1, x2 = rf.x1, rf.x2
     F, P, gamma, x1_ref = sym["F"], sym["P"], sym["gamma"], sym["x1_ref"]
@@ -345,10 +363,6 @@ def derive(spec: Spec) -> Design:
         params=tuple(table.params),
         values=table.values,
         x=sp.Matrix(plant.x),
-        I=None if ntsm is None else ntsm.I,
-        va=None if ntsm is None else ntsm.va,
-        mode=None if ntsm is None else ntsm.mode,
-        vhat=None if ntsm is None else ntsm.vhat,
         dt=dt,
         t=t,
         sym=sym,
@@ -357,13 +371,8 @@ def derive(spec: Spec) -> Design:
         s=s,
         x1dot=x1dot,
         phidot=phidot,
-        spow=None if ntsm is None else ntsm.spow,
-        sigma=None if ntsm is None else ntsm.sigma,
-        norm_sigma=None if ntsm is None else ntsm.norm_sigma,
-        sw=None if ntsm is None else ntsm.sw,
-        u_vhat=None if ntsm is None else ntsm.u_vhat,
-        v_psb=None if ntsm is None else ntsm.v_psb,
         laws=laws,
         tracking=tracking,
         B_inv=B_inv,
+        **{k: None if ntsm is None else getattr(ntsm, k) for k in _NTSM_FIELDS},
     )
