@@ -193,23 +193,18 @@ def mismatch_step_function(rhs: ca.Function, delay: int, actuator: bool) -> ca.F
                        ["z_next"])  # fmt: skip
 
 
-def _plant_system(
-    art: Artifacts,
-    dt: float | None,
-    scenario: str | None,
-    p: np.ndarray,
-    name: str,
-    ct: Any,
-    rv: Resolved | None = None,
-) -> Any:
-    """The plant as a python-control system with the parameter vector ``p`` (see :func:`plant_iosys`).
+def _plant_system(art: Artifacts, dt: float | None, scenario: str | None, rv: Resolved, name: str) -> Any:
+    """The plant as a python-control system with the parameter vector ``rv.p`` (see :func:`plant_iosys`).
 
-    With ``rv`` (discrete time, a scenario) the plant of CONTRACT.md 5.8: its own parameters ``rv.p_true``,
-    the delay line and the actuator state as further states of the system (its outputs stay the plant's x).
+    In discrete time with a scenario, the plant of CONTRACT.md 5.8 where ``rv`` has one: its own parameters
+    ``rv.p_true``, the delay line and the actuator state as further states of the system (its outputs stay
+    the plant's x).
     """
-    if rv is not None and dt is not None and scenario is not None and (
+    ct = _control()
+    if dt is not None and scenario is not None and (
             rv.p_true is not None or rv.scenario.delay or rv.scenario.actuator_tau is not None):  # fmt: skip
-        return _mismatch_system(art, dt, scenario, rv, name, ct)
+        return _mismatch_system(art, dt, scenario, rv, name)
+    p = rv.p
     states = list(art.manifest.states)
     inputs = list(art.manifest["inputs"])
     disturbances = list(art.manifest["disturbances"])
@@ -256,8 +251,9 @@ def _plant_system(
     return ct.NonlinearIOSystem(updfcn_d, None, inputs=inputs, outputs=states, states=states, dt=h, name=name)
 
 
-def _mismatch_system(art: Artifacts, dt: float, scenario: str, rv: Resolved, name: str, ct: Any) -> Any:
+def _mismatch_system(art: Artifacts, dt: float, scenario: str, rv: Resolved, name: str) -> Any:
     """The discretized plant of CONTRACT.md 5.8 (:func:`mismatch_step_function`) with the scenario's disturbance."""
+    ct = _control()
     sc = rv.scenario
     m, n = art.m, art.n
     inputs = list(art.manifest["inputs"])
@@ -320,15 +316,16 @@ def plant_iosys(
     control.NonlinearIOSystem
         Outputs and states are the plant states, named as in the spec.
     """
-    ct = _control()
+    _control()  # python-control first: without it nothing else runs
     h = None if dt is None else _positive_dt(dt)
     rv = art.resolve(None, scenario, overrides)
     if h is not None and scenario is not None:
         _one_plant_step(rv, "plant_iosys")
-    return _plant_system(art, h, scenario, rv.p, name or f"{art.name}_plant", ct, rv)
+    return _plant_system(art, h, scenario, rv, name or f"{art.name}_plant")
 
 
-def _controller_system(art: Artifacts, rv: Resolved, name: str, ct: Any) -> Any:
+def _controller_system(art: Artifacts, rv: Resolved, name: str) -> Any:
+    ct = _control()
     entry = art.law_entry(rv.law)
     dt = float(rv.scenario.dt)
     f = _Evaluate(art.controller_for(rv.law), {2: np.array(rv.p, float), 3: np.array([dt])})
@@ -350,7 +347,7 @@ def _controller_system(art: Artifacts, rv: Resolved, name: str, ct: Any) -> Any:
     )
 
 
-def controller_iosys(
+def controller_iosys(  # noqa: PLR0913, RUF100  the public signature of docs/interop.md: art, law, scenario, overrides as closed_loop_iosys takes them, force and name keyword-only
     art: Artifacts,
     law: str | None = None,
     scenario: str | None = None,
@@ -381,9 +378,9 @@ def controller_iosys(
         names); states: the law's controller state.  Its initial state is
         ``art.initial_controller_state(law, overrides, scenario=scenario)`` (``barrier``: mode 1).
     """
-    ct = _control()
+    _control()  # python-control first: without it nothing else runs
     rv = art.resolve(law, scenario, overrides, force=force)
-    return _controller_system(art, rv, name or f"{art.name}_controller_{rv.law}", ct)
+    return _controller_system(art, rv, name or f"{art.name}_controller_{rv.law}")
 
 
 def closed_loop_iosys(
@@ -422,8 +419,8 @@ def closed_loop_iosys(
             stacklevel=2,
         )
     dt = float(sc.dt)
-    plant = _plant_system(art, dt, sc.name, rv.p, "plant", ct, rv)
-    ctrl = _controller_system(art, rv, "controller", ct)
+    plant = _plant_system(art, dt, sc.name, rv, "plant")
+    ctrl = _controller_system(art, rv, "controller")
     states = list(art.manifest.states)
     sys = ct.interconnect(
         [plant, ctrl],
