@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 if TYPE_CHECKING:
     import sympy as sp
@@ -68,11 +68,11 @@ class DesignContext:
 
     @property
     def n(self) -> int:
-        return self.spec.plant.n
+        return cast(int, self.spec.plant.n)
 
     @property
     def m(self) -> int:
-        return self.spec.plant.m
+        return cast(int, self.spec.plant.m)
 
     def switching(self, z: sp.Expr) -> sp.Expr:
         """The switching function of the spec (a runtime parameter: sign, sat or tanh; implicit: :meth:`implicit`)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 from ..core.rules import PROPOSED_KEYS
 from .base import Law
@@ -49,7 +49,7 @@ def core(ctx: DesignContext) -> NtsmCore:
     """The terminal manifold (12) and the law (13)/(21) with a free gain, built once per design."""
     cached = ctx.cache.get("ntsm")
     if cached is not None:
-        return cached
+        return cast(NtsmCore, cached)
     import sympy as sp
 
     from .symbolic import implicit_ball, spow

@@ -10,7 +10,7 @@ from __future__ import annotations
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, TypeVar, overload
+from typing import Any, TypeVar, cast, overload
 
 import numpy as np
 import sympy as sp
@@ -202,15 +202,15 @@ def _fmt(M: sp.MatrixBase | np.ndarray | sp.Expr | float) -> str:
     return f"{float(M):.6g}"
 
 
-class _Printer(StrPrinter):
+class _Printer(StrPrinter):  # type: ignore[misc, unused-ignore]  # SymPy's printer has no types (mypy --strict)
     """sstr, with the design's Dummy symbols printed by their names."""
 
     def _print_Dummy(self, expr: sp.Dummy) -> str:
-        return expr.name
+        return cast(str, expr.name)
 
 
 def _short(expr: sp.Basic, limit: int = 240) -> str:
-    text = _Printer().doprint(expr)
+    text: str = _Printer().doprint(expr)
     return text if len(text) <= limit else text[:limit] + " ..."
 
 
@@ -486,14 +486,14 @@ def _sw_np(z: np.ndarray, name: str, delta: float, gain: Any = None) -> np.ndarr
     the law's gain K (a number or one per row); lam = z / max(|z|, dt K) row by row ((I3), docs/laws.md).
     """
     if name == "sign":
-        return np.sign(z)
+        return cast(np.ndarray, np.sign(z))
     if name == "sat":
         return np.clip(z / delta, -1.0, 1.0)
     if name == "tanh":
         return np.tanh(z / delta)
     if name == "implicit":
         layer = delta * np.broadcast_to(np.asarray(gain, float), (z.shape[0],))
-        return z / np.maximum(np.linalg.norm(z, axis=1), layer)[:, None]
+        return cast(np.ndarray, z / np.maximum(np.linalg.norm(z, axis=1), layer)[:, None])
     raise ValueError(f"switching: expected sign, sat, tanh or implicit, found {name!r}")
 
 
@@ -599,7 +599,9 @@ def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cs
         else:
             body = rename(sp.sympify(expr), rep, memo)
     common: Any = _cse_as_built if cse else False
-    return sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False)
+    return cast(
+        Callable[..., Any], sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False)
+    )
 
 
 def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
@@ -609,7 +611,7 @@ def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
     sub-tree as a tree (about a quarter of the CSE of a 15-state plant's laws); the expressions are the
     same either way, only the evaluation order of a sum's terms can differ (rounding-level).
     """
-    return sp.cse(exprs, list=False, order="none")
+    return cast(tuple[Any, Any], sp.cse(exprs, list=False, order="none"))
 
 
 def _sigma0(d: Design, scenario: str) -> np.ndarray:

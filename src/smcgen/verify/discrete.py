@@ -7,7 +7,7 @@ exact solution of s' = -omega s^(a/b) on sigma = 0 (:func:`s_on_manifold`).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import sympy as sp
@@ -148,7 +148,7 @@ def s_on_manifold(s0: float, omega: float, e: float, t: np.ndarray | float) -> n
     s(t) = sign(s0) (|s0|^(1-e) + omega (e-1) t)^(-1/(e-1)); it never reaches 0.
     """
     t = np.asarray(t, float)
-    return np.sign(s0) * (abs(s0) ** (1 - e) + omega * (e - 1) * t) ** (-1 / (e - 1))
+    return cast(np.ndarray, np.sign(s0) * (abs(s0) ** (1 - e) + omega * (e - 1) * t) ** (-1 / (e - 1)))
 
 
 @check(kind="paper")

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import sympy as sp
@@ -43,7 +43,7 @@ N_POINTS = 40
 
 
 def _spow(z: np.ndarray, e: float) -> np.ndarray:
-    return np.sign(z) * np.abs(z) ** e
+    return cast(np.ndarray, np.sign(z) * np.abs(z) ** e)
 
 
 def _inclusion(lam: np.ndarray, nxt: np.ndarray, scale: float, ball: bool) -> tuple[float, bool]:

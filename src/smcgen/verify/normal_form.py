@@ -27,7 +27,7 @@ ROUNDTRIP_TOL = 1e-9
 
 def _identically_zero(e: sp.Expr) -> bool:
     e = sp.cancel(sp.expand(e))
-    return e == 0 or sp.simplify(e) == 0
+    return bool(e == 0 or sp.simplify(e) == 0)
 
 
 @check
