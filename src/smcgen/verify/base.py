@@ -10,7 +10,7 @@ from __future__ import annotations
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, TypeVar, overload
+from typing import Any, TypeVar, cast, overload
 
 import numpy as np
 import sympy as sp
@@ -202,15 +202,15 @@ def _fmt(M: sp.MatrixBase | np.ndarray | sp.Expr | float) -> str:
     return f"{float(M):.6g}"
 
 
-class _Printer(StrPrinter):
+class _Printer(StrPrinter):  # type: ignore[misc, unused-ignore]  # SymPy's printer has no types (mypy --strict)
     """sstr, with the design's Dummy symbols printed by their names."""
 
     def _print_Dummy(self, expr: sp.Dummy) -> str:
-        return expr.name
+        return cast(str, expr.name)
 
 
 def _short(expr: sp.Basic, limit: int = 240) -> str:
-    text = _Printer().doprint(expr)
+    text: str = _Printer().doprint(expr)
     return text if len(text) <= limit else text[:limit] + " ..."
 
 
@@ -360,42 +360,46 @@ class _FieldEval:
         return pow(v, self.p - 2, self.p)
 
     def value(self, e: sp.Basic) -> int:
-        memo = self.memo
-        hit = memo.get(e)
+        hit = self.memo.get(e)
         if hit is not None:
             return hit
+        v = self._evaluate(e)
+        self.memo[e] = v
+        return v
+
+    def _evaluate(self, e: sp.Basic) -> int:
         p = self.p
-        if e.is_Rational:
+        if e.is_Rational or e.is_Float:  # a binary float is the rational it is
             q = sp.Rational(e)
-            v = q.p % p * self._inv(q.q % p) % p
-        elif e.is_Float:
-            q = sp.Rational(e)  # a binary float is the rational it is
-            v = q.p % p * self._inv(q.q % p) % p
-        elif e.is_Symbol:
+            return int(q.p % p * self._inv(q.q % p) % p)
+        if e.is_Symbol:
             bound = self.env.get(e)
-            v = self.value(bound) if bound is not None else self._rand()
-        elif e.is_Add:
+            return self.value(bound) if bound is not None else self._rand()
+        if e.is_Add or e.is_Mul or (e.is_Pow and e.exp.is_Integer):
+            return self._field(e)
+        if e in _NOT_FINITE:
+            raise _Undefined
+        if self.env and not e.free_symbols.isdisjoint(self.env):
+            # an atom of bound symbols is the atom of their expressions (sw(sigma) of the switching parameter's
+            # value is sgn(sigma)): substituted, so that it is the same atom as one written with them
+            return self.value(_bind(e, self.env))
+        return self._rand()  # an atom
+
+    def _field(self, e: sp.Basic) -> int:
+        """A sum, a product or an integer power: the field's operation on its arguments' residues."""
+        p = self.p
+        if e.is_Add:
             v = 0
             for a in e.args:
                 v += self.value(a)
-            v %= p
-        elif e.is_Mul:
+            return v % p
+        if e.is_Mul:
             v = 1
             for a in e.args:
                 v = v * self.value(a) % p
-        elif e.is_Pow and e.exp.is_Integer:
-            b, k = self.value(e.base), int(e.exp)
-            v = pow(b, k, p) if k >= 0 else pow(self._inv(b), -k, p)
-        elif e in _NOT_FINITE:
-            raise _Undefined
-        elif self.env and not e.free_symbols.isdisjoint(self.env):
-            # an atom of bound symbols is the atom of their expressions (sw(sigma) of the switching parameter's
-            # value is sgn(sigma)): substituted, so that it is the same atom as one written with them
-            v = self.value(_bind(e, self.env))
-        else:  # an atom
-            v = self._rand()
-        memo[e] = v
-        return v
+            return v
+        b, k = self.value(e.base), int(e.exp)
+        return pow(b, k, p) if k >= 0 else pow(self._inv(b), -k, p)
 
 
 def _vanishes_at_points(M: sp.Matrix, env: dict[sp.Basic, sp.Basic] | None = None) -> list[bool]:
@@ -482,14 +486,14 @@ def _sw_np(z: np.ndarray, name: str, delta: float, gain: Any = None) -> np.ndarr
     the law's gain K (a number or one per row); lam = z / max(|z|, dt K) row by row ((I3), docs/laws.md).
     """
     if name == "sign":
-        return np.sign(z)
+        return cast(np.ndarray, np.sign(z))
     if name == "sat":
         return np.clip(z / delta, -1.0, 1.0)
     if name == "tanh":
         return np.tanh(z / delta)
     if name == "implicit":
         layer = delta * np.broadcast_to(np.asarray(gain, float), (z.shape[0],))
-        return z / np.maximum(np.linalg.norm(z, axis=1), layer)[:, None]
+        return cast(np.ndarray, z / np.maximum(np.linalg.norm(z, axis=1), layer)[:, None])
     raise ValueError(f"switching: expected sign, sat, tanh or implicit, found {name!r}")
 
 
@@ -595,7 +599,9 @@ def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cs
         else:
             body = rename(sp.sympify(expr), rep, memo)
     common: Any = _cse_as_built if cse else False
-    return sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False)
+    return cast(
+        Callable[..., Any], sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False)
+    )
 
 
 def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
@@ -605,7 +611,7 @@ def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
     sub-tree as a tree (about a quarter of the CSE of a 15-state plant's laws); the expressions are the
     same either way, only the evaluation order of a sum's terms can differ (rounding-level).
     """
-    return sp.cse(exprs, list=False, order="none")
+    return cast(tuple[Any, Any], sp.cse(exprs, list=False, order="none"))
 
 
 def _sigma0(d: Design, scenario: str) -> np.ndarray:
