@@ -171,8 +171,7 @@ def test_tracking_identity_sees_a_flipped_feed_forward(variant_design, monkeypat
     tracking_error_coordinates_5_2 compares them with the regulation law of e and fails."""
     import dataclasses
 
-    from smcgen.derive import design
-
+    from smcgen.derivation import design
     from smcgen.model.spec import load_spec
     from smcgen.verify.tracking import tracking_error_coordinates_5_2
 

@@ -678,7 +678,7 @@ def _usage(msg: str) -> _Usage:
     return _Usage(msg)
 
 
-def _show_warning(  # noqa: PLR0913, RUF100  the signature of warnings.showwarning, which it replaces
+def _show_warning(  # noqa: PLR0913  the signature of warnings.showwarning, which it replaces
     message: Warning | str, category: type[Warning], filename: str, lineno: int, file: Any = None, line: Any = None
 ) -> None:
     """Warnings as one line ``smcgen: warning: ...`` on stderr (no source line)."""
@@ -770,7 +770,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-def _dispatch(args: argparse.Namespace) -> int:  # noqa: PLR0911, RUF100  one except clause and exit code per failure
+def _dispatch(args: argparse.Namespace) -> int:  # noqa: PLR0911  one except clause and exit code per failure
     try:
         return {
             "generate": _cmd_generate,

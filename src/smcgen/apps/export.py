@@ -441,7 +441,7 @@ def _choice(option: str, value: str, allowed: tuple[str, ...]) -> None:
         raise SpecError(f"{option}: expected one of {list(allowed)}, found {value!r}")
 
 
-def export_controller(  # noqa: PLR0913, RUF100  public API: art, out_dir, law, scenario, overrides, options
+def export_controller(  # noqa: PLR0913  public API: art, out_dir, law, scenario, overrides, options
     art: Artifacts,
     out_dir: str | Path,
     law: str | None = None,

@@ -97,7 +97,7 @@ def _real(v: float) -> str:
     return repr(float(v))
 
 
-def _model_description(  # noqa: PLR0913, RUF100  each argument one field of modelDescription.xml (both FMUs call it)
+def _model_description(  # noqa: PLR0913  each argument one field of modelDescription.xml (both FMUs call it)
     ident: str,
     description: str,
     guid: str,
@@ -159,7 +159,7 @@ def _model_description(  # noqa: PLR0913, RUF100  each argument one field of mod
 _COMMON = "\n" + template("fmu_common.c").decode("utf-8").split("\n", 1)[1]
 
 
-def _controller_model(  # noqa: PLR0913, RUF100  each argument a placeholder of the controller FMU's C (called once)
+def _controller_model(  # noqa: PLR0913  each argument a placeholder of the controller FMU's C (called once)
     P: str, n: int, m: int, nlog: int, npar: int, nlim: int, track: bool, x0: np.ndarray, dt: float
 ) -> str:
     """The model part of the controller FMU on the exported API (P.h)."""
@@ -242,7 +242,7 @@ static int model_set(smcgen_model *s, fmi2ValueReference vr, double v) {{
 """
 
 
-def _loop_model(  # noqa: PLR0913, RUF100  each argument a name or size (CasADi sz_*) in the loop FMU's C
+def _loop_model(  # noqa: PLR0913  each argument a name or size (CasADi sz_*) in the loop FMU's C
     step: str,
     wfun: str,
     n: int,

@@ -331,7 +331,7 @@ def static_stack(ci_files: list[Path], root: str) -> tuple[int, list[str], list[
     return total, path, sorted(external)
 
 
-def cortex_m4(  # noqa: PLR0913, RUF100  called once: the C files, prefix, precision, replayed y, u, t, two folders
+def cortex_m4(  # noqa: PLR0913  called once: the C files, prefix, precision, replayed y, u, t, two folders
     files: dict[str, bytes],
     P: str,
     precision: str,
@@ -442,7 +442,7 @@ def cortex_m4(  # noqa: PLR0913, RUF100  called once: the C files, prefix, preci
 # ---------------------------------------------------------------------------------------------- host
 
 
-def _closed_loop_main(  # noqa: PLR0913, RUF100  each argument a name or size in the closed loop's C main
+def _closed_loop_main(  # noqa: PLR0913  each argument a name or size in the closed loop's C main
     P: str,
     plant: str,
     n: int,
@@ -589,7 +589,7 @@ def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
     return ca.Function(f"{man.name}_plant_K{K}", [x, u, w, p, dt], [xk], ["x", "u", "w", "p", "dt"], ["x_next"])
 
 
-def host_closed_loop(  # noqa: PLR0913, RUF100  the C files and every input of a closed loop, as the tests call it too
+def host_closed_loop(  # noqa: PLR0913  the C files and every input of a closed loop, as the tests call it too
     files: dict[str, bytes],
     P: str,
     man: Any,
@@ -661,7 +661,7 @@ def settled(E: np.ndarray) -> bool:
     return bool(np.all(tail <= 0.05 * peak + 1e-300))
 
 
-def check_single(  # noqa: PLR0913, RUF100  the double and the single run's X and u side by side, the reference, dt
+def check_single(  # noqa: PLR0913  the double and the single run's X and u side by side, the reference, dt
     X1: np.ndarray, X2: np.ndarray, U1: np.ndarray, U2: np.ndarray, XR: np.ndarray | None, dt: float
 ) -> dict[str, Any]:
     """Closed loop of the single-precision controller (X2, U2) against simulate's double one (X1, U1)."""

@@ -305,7 +305,7 @@ def _terminate(executor: cf.ProcessPoolExecutor) -> None:
         proc.join(timeout=5)
 
 
-def sweep(  # noqa: PLR0913, RUF100  public API (docs/engines.md): the artifacts, the runs, a keyword per option
+def sweep(  # noqa: PLR0913  public API (docs/engines.md): the artifacts, the runs, a keyword per option
     art_or_folder: Artifacts | str | os.PathLike[str],
     runs: Iterable[dict[str, Any]],
     *,
@@ -374,7 +374,7 @@ def sweep(  # noqa: PLR0913, RUF100  public API (docs/engines.md): the artifacts
     )
 
 
-def iter_sweep(  # noqa: PLR0913, RUF100  public API: sweep()'s keywords, and total for the progress bar
+def iter_sweep(  # noqa: PLR0913  public API: sweep()'s keywords, and total for the progress bar
     art_or_folder: Artifacts | str | os.PathLike[str],
     runs: Iterable[dict[str, Any]],
     *,
@@ -486,7 +486,7 @@ def _interval(value: Any, what: str) -> tuple[float, float]:
     return lo, hi
 
 
-def monte_carlo_runs(  # noqa: PLR0913, RUF100  public API: the artifacts, the run count, a keyword per quantity drawn
+def monte_carlo_runs(  # noqa: PLR0913  public API: the artifacts, the run count, a keyword per quantity drawn
     art: Artifacts,
     samples: int,
     *,
@@ -520,7 +520,7 @@ def monte_carlo_runs(  # noqa: PLR0913, RUF100  public API: the artifacts, the r
     )
 
 
-def iter_monte_carlo_runs(  # noqa: PLR0913, RUF100  public API: monte_carlo_runs()'s keywords, drawn lazily
+def iter_monte_carlo_runs(  # noqa: PLR0913  public API: monte_carlo_runs()'s keywords, drawn lazily
     art: Artifacts,
     samples: int,
     *,
@@ -808,7 +808,7 @@ def _columns(
     return list(cols)
 
 
-def write_sweep(  # noqa: PLR0913, RUF100  public API: folder, runs, rows, states, and SweepWriter's optional tables
+def write_sweep(  # noqa: PLR0913  public API: folder, runs, rows, states, and SweepWriter's optional tables
     out: str | Path,
     runs: Sequence[dict[str, Any]],
     results: Sequence[dict[str, Any]],

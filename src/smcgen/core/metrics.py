@@ -104,7 +104,7 @@ def settling_time(t: np.ndarray, norm: np.ndarray, band: float) -> float | None:
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
-def verdict(  # noqa: PLR0913, RUF100  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
+def verdict(  # noqa: PLR0913  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
     t: np.ndarray,
     error: np.ndarray,
     final_error: np.ndarray,

@@ -497,7 +497,7 @@ class ScenarioValues:
         return self.u_max is not None or self.du_max is not None
 
 
-def scenario_values(  # noqa: PLR0913, RUF100  the table and what its rules need of the plant
+def scenario_values(  # noqa: PLR0913  the table and what its rules need of the plant
     name: str,
     raw: Any,
     n: int,

@@ -208,7 +208,7 @@ class FusedHorizon:
         self.functions = functions
         self._bufs = _PerThread(functions)
 
-    def run(  # noqa: PLR0913, RUF100  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
+    def run(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         self,
         x0: np.ndarray,
         xc0: np.ndarray,
@@ -276,7 +276,7 @@ class FusedHorizon:
             start = stop
         return X, LOG, None
 
-    def _run_vm(  # noqa: PLR0913, RUF100  run()'s arrays, contiguous, for the VM's chunks
+    def _run_vm(  # noqa: PLR0913  run()'s arrays, contiguous, for the VM's chunks
         self,
         X: np.ndarray,
         LOG: np.ndarray,
@@ -382,7 +382,7 @@ class DisturbanceGrid:
             out[j : j + M] = np.asarray(fn(tt[j : j + M].reshape(1, -1), a, f, th)).T
         return out[: len(t)]
 
-    def grid(  # noqa: PLR0913, RUF100  the fields of the grid's memo key
+    def grid(  # noqa: PLR0913  the fields of the grid's memo key
         self,
         function: str,
         N: int,

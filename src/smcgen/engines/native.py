@@ -66,7 +66,7 @@ def _smc_w(fw: ca.Function) -> str:
 _DRIVER = _template("horizon.c")
 
 
-def sample_function(  # noqa: PLR0913, RUF100  the two functions fused and their sizes n, m, K, extras
+def sample_function(  # noqa: PLR0913  the two functions fused and their sizes n, m, K, extras
     step: ca.Function, fw: ca.Function, n: int, m: int, K: int, extra: list[tuple[str, int]]
 ) -> ca.Function:
     """One sample of the fused engine: the disturbance at the sample's stage times, then the step, as one function::
@@ -283,7 +283,7 @@ class NativeHorizon:
             self._buffers = {N: fresh}  # one length kept: a sweep over dt does not pile up buffers
             return fresh
 
-    def run(  # noqa: PLR0913, RUF100  one per argument of horizon.c's C loop (ctypes)
+    def run(  # noqa: PLR0913  one per argument of horizon.c's C loop (ctypes)
         self,
         x0: np.ndarray,
         xc0: np.ndarray,

@@ -203,7 +203,7 @@ def _first(mask: np.ndarray) -> int | None:
     return k if mask.size and mask[k] else None
 
 
-def band_limited_noise(  # noqa: PLR0913, RUF100  the grid N, n, dt and Simulink's block parameters
+def band_limited_noise(  # noqa: PLR0913  the grid N, n, dt and Simulink's block parameters
     N: int, n: int, dt: float, power: Any, sample_time: float, seed: int
 ) -> np.ndarray:
     """Simulink's band-limited white noise, sampled at the controller rate (CONTRACT.md section 3).
@@ -217,7 +217,7 @@ def band_limited_noise(  # noqa: PLR0913, RUF100  the grid N, n, dt and Simulink
     return draws[np.arange(N) // r]
 
 
-def _disturbance_grid(  # noqa: PLR0913, RUF100  DisturbanceGrid.grid's inputs; tests, benchmarks call it so
+def _disturbance_grid(  # noqa: PLR0913  DisturbanceGrid.grid's inputs; tests, benchmarks call it so
     art: Artifacts,
     scen: dict[str, Any],
     N: int,
@@ -254,7 +254,7 @@ class PingPong:
     (e.g. actuator limits), ``(index, vector)``; ``each`` the per-sample ones, ``(index, size)``.
     """
 
-    def __init__(  # noqa: PLR0913, RUF100  benchmarks/run.py's loop variants build it so
+    def __init__(  # noqa: PLR0913  benchmarks/run.py's loop variants build it so
         self,
         step: Any,
         x0: np.ndarray,
@@ -316,7 +316,7 @@ class Ring:
     ``collections.deque(map(evaluate, selves), 0)`` runs the block without a Python-level call.
     """
 
-    def __init__(  # noqa: PLR0913, RUF100  the layout _take_ring keys rings by
+    def __init__(  # noqa: PLR0913  the layout _take_ring keys rings by
         self,
         step: Any,
         n: int,
@@ -417,7 +417,7 @@ def _loop_inputs(W3: np.ndarray, NZ: np.ndarray, extras: Sequence[np.ndarray]) -
     return IN
 
 
-def _loop(  # noqa: PLR0913, RUF100  hot: run() and the prebuilt rows in one frame
+def _loop(  # noqa: PLR0913  hot: run() and the prebuilt rows in one frame
     step: Any,
     x0: np.ndarray,
     xc0: np.ndarray,
@@ -498,7 +498,7 @@ class _LoopRun:
         self.step = step
         self._inputs: tuple[tuple[Any, ...], np.ndarray] | None = None
 
-    def __call__(  # noqa: PLR0913, RUF100  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
+    def __call__(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray, dt: float,
         bound: float, extras: Sequence[np.ndarray] = (),
     ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
@@ -509,7 +509,7 @@ class _LoopRun:
         return _loop(self.step, x0, xc0, p, W3, NZ, dt, bound, extras, held[1])
 
 
-def simulate(  # noqa: PLR0913, RUF100  keyword-only: the options of `smcgen simulate`
+def simulate(  # noqa: PLR0913  keyword-only: the options of `smcgen simulate`
     art: Artifacts,
     scenario: str | None = None,
     law: str | None = None,
@@ -784,7 +784,7 @@ def _native(
     freq = np.array(scaling(frequency, art.m, "disturbance frequency"), float)
     th = np.asarray(theta if theta is not None else (), float).reshape(-1)
 
-    def run(  # noqa: PLR0913, RUF100  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
+    def run(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: Any, NZ: np.ndarray, dt: float, bound: float,
         extras: Sequence[np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip

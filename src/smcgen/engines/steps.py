@@ -113,7 +113,7 @@ class Structure:
                 + [("pt", npar, False)] * self.true_plant + [("tau", m, False)] * self.actuator)  # fmt: skip
 
 
-def structure_of(  # noqa: PLR0913, RUF100  keyword-only, one per field of Structure
+def structure_of(  # noqa: PLR0913  keyword-only, one per field of Structure
     art: Artifacts,
     law: str,
     substeps: int = 1,
@@ -216,7 +216,7 @@ def _rk4_substep(rhs: ca.Function, n: int, m: int, npar: int) -> ca.Function:
     return ca.Function("rk4_substep", [x, u, w0, wh, w1, p, h], [x_next])
 
 
-def _rk4(  # noqa: PLR0913, RUF100  CONTRACT.md 3's symbols; export_targets, interop call it
+def _rk4(  # noqa: PLR0913  CONTRACT.md 3's symbols; export_targets, interop call it
     rhs: ca.Function, x: Any, u: Any, w0: Any, wh: Any, w1: Any, p: Any, h: Any
 ) -> Any:
     """The RK4 step of CONTRACT.md section 3, step 4, written as the artifacts' step writes it."""
@@ -297,7 +297,7 @@ def build_step(man: Manifest, st: Structure) -> ca.Function:
     )
 
 
-def _rk4_actuated(  # noqa: PLR0913, RUF100  CONTRACT.md 5.8's symbols; export_targets, interop call it
+def _rk4_actuated(  # noqa: PLR0913  CONTRACT.md 5.8's symbols; export_targets, interop call it
     rhs: ca.Function, xa: Any, v: Any, w0: Any, wh: Any, w1: Any, p: Any, h: Any, tau: Any, n: int
 ) -> Any:
     """One classic RK4 step of the plant driven by a first-order actuator (CONTRACT.md 5.8)::

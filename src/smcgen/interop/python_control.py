@@ -347,7 +347,7 @@ def _controller_system(art: Artifacts, rv: Resolved, name: str) -> Any:
     )
 
 
-def controller_iosys(  # noqa: PLR0913, RUF100  the public signature of docs/interop.md: art, law, scenario, overrides as closed_loop_iosys takes them, force and name keyword-only
+def controller_iosys(  # noqa: PLR0913  the public signature of docs/interop.md: art, law, scenario, overrides as closed_loop_iosys takes them, force and name keyword-only
     art: Artifacts,
     law: str | None = None,
     scenario: str | None = None,

@@ -217,7 +217,7 @@ class Artifacts:
         t = ca.MX.sym("t")
         return ca.Function(f"{fw.name()}_at_theta", [t], [fw(t, th)], ["t"], ["w"])
 
-    def resolve(  # noqa: PLR0913, RUF100  smcgen.runtime.gate.resolve's arguments, one to one
+    def resolve(  # noqa: PLR0913  smcgen.runtime.gate.resolve's arguments, one to one
         self,
         law: str | None = None,
         scenario: str | None = None,
@@ -425,7 +425,7 @@ class NumpyController:
     :meth:`reset`.
     """
 
-    def __init__(  # noqa: PLR0913, RUF100  keyword-only, one per field; controller_numpy's
+    def __init__(  # noqa: PLR0913  keyword-only, one per field; controller_numpy's
         self,
         *,
         law: str,

@@ -227,7 +227,7 @@ def _first_escape(norms: np.ndarray, radius: float, dt: float) -> float | None:
     return float((int(np.argmax(bad)) + 1) * dt) if bad.any() else None
 
 
-def _reference_escape(  # noqa: PLR0913, RUF100  the system, its start and horizon, the reference run's radius, rtol
+def _reference_escape(  # noqa: PLR0913  the system, its start and horizon, the reference run's radius, rtol
     rhs: sp.Matrix, xs: tuple[sp.Symbol, ...], x0: np.ndarray, t_final: float, *, radius: float, rtol: float
 ) -> float | None:
     from scipy.integrate import solve_ivp
@@ -244,7 +244,7 @@ def _reference_escape(  # noqa: PLR0913, RUF100  the system, its start and horiz
     return float(hits[0]) if hits.size else None
 
 
-def lyapunov_spectrum(  # noqa: PLR0913, RUF100  public API: the system, its start, Benettin's options as keywords
+def lyapunov_spectrum(  # noqa: PLR0913  public API: the system, its start, Benettin's options as keywords
     rhs: sp.Matrix,
     xs: Sequence[sp.Symbol],
     x0: Sequence[float],

@@ -93,7 +93,7 @@ def _after_reach(res: SimulationResult, mu: float) -> tuple[float | None, float 
     return float(res.t[k]), float(tail.max()) if tail.size else None
 
 
-def _row(  # noqa: PLR0913, RUF100  the run, the four columns of its row the result does not hold, and mu
+def _row(  # noqa: PLR0913  the run, the four columns of its row the result does not hold, and mu
     res: SimulationResult, scenario: str, dt: float, switching: str, layer: float | None, mu: float
 ) -> dict[str, Any]:
     m = run_metrics(res)

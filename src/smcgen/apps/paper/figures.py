@@ -193,7 +193,7 @@ def _disturbance(ax: Any, res: Any, w: np.ndarray) -> None:
     ax.set_ylabel("$w(t)$", fontsize=8)
 
 
-def _surface(  # noqa: PLR0913, RUF100  the three panels, the two runs, the data, the kind of surface and its shading
+def _surface(  # noqa: PLR0913  the three panels, the two runs, the data, the kind of surface and its shading
     axes: Sequence[Any], prop: Any, ref: Any, data: FigureData, *, kind: str, shade: bool = False
 ) -> None:
     """Three panels of s (or sigma): the full horizon, the reaching phase, the band with the y-axis scaled to it."""
@@ -352,7 +352,7 @@ def fig06_control(data: FigureData) -> Any:
     return fig
 
 
-def _two_scenarios(  # noqa: PLR0913, RUF100  rows, height, panel drawer, data, the plt.subplots options
+def _two_scenarios(  # noqa: PLR0913  rows, height, panel drawer, data, the plt.subplots options
     rows: int,
     height: float,
     draw: Callable[[Sequence[Any], tuple[Any, Any], np.ndarray, bool], None],

@@ -321,7 +321,7 @@ def _round(v: float, digits: int = 4) -> float:
     return float(f"{v:.{digits}g}")
 
 
-def match_effort(  # noqa: PLR0913, RUF100  public API: the measure, the gains, the target, bisection keywords
+def match_effort(  # noqa: PLR0913  public API: the measure, the gains, the target, bisection keywords
     measure_of: Callable[[dict[str, Any]], float],
     gains: Callable[[float], dict[str, Any]],
     target: float,

@@ -73,7 +73,7 @@ def parse_vary(items: Sequence[str] | str) -> dict[str, tuple[float, float] | No
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
-    return np.log(p / (1 - p))
+    return np.asarray(np.log(p / (1 - p)), float)
 
 
 def _coefficients(A11: np.ndarray, A12: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -168,9 +168,9 @@ class Variable:
         """The value's entries (row-major) at ``theta``."""
         theta = np.asarray(theta, float)
         if self.kind == "log":
-            return np.exp(theta)
+            return np.asarray(np.exp(theta), float)
         if self.kind == "logit":
-            return 1 / (1 + np.exp(-theta))
+            return np.asarray(1 / (1 + np.exp(-theta)), float)
         if self.kind == "hurwitz":
             assert self.c0 is not None and self.M is not None
             return np.asarray(np.linalg.solve(self.M, np.exp(theta) - self.c0), float)

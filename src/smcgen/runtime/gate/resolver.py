@@ -74,7 +74,7 @@ _LOCK = threading.Lock()
 _CACHE_SIZE = 256
 
 
-def resolve(  # noqa: PLR0913, RUF100  public: keyword-only x0, noise_seed, force as simulate's
+def resolve(  # noqa: PLR0913  public: keyword-only x0, noise_seed, force as simulate's
     man: Manifest,
     law: str | None = None,
     scenario: str | None = None,
@@ -218,7 +218,7 @@ def _law(man: Manifest, law: str | None) -> str:
     return name
 
 
-def _resolve(  # noqa: PLR0913, RUF100  resolve()'s arguments, after its memo lookup
+def _resolve(  # noqa: PLR0913  resolve()'s arguments, after its memo lookup
     man: Manifest, law: str | None, scenario: str | None, ov: dict[str, Any], noise_seed: int | None, force: bool
 ) -> Resolved:
     law_name = _law(man, law)
