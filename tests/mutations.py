@@ -102,10 +102,9 @@ CATALOGUE: tuple[Mutation, ...] = (
     Mutation("mu-dropped", "laws/ntsm.py", "(vhat + mu) * sw", "vhat * sw", "the gain mu dropped from (13)/(21)"),
     Mutation("f-dropped", "derivation/design.py", "(C1 * rf.A12 + rf.A22) * x2 + rf.f", "(C1 * rf.A12 + rf.A22) * x2",
              "f(x) left out of the equivalent control"),
-    Mutation("gate-P-scaled", "runtime/gate/checks.py", "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
-             "def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n    return 1.0000001 * _solve3(Acl, Q)"
-             "\n\n\ndef _solve3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:\n",
-             "the runtime's P of (3) scaled by 1 + 1e-7", loop=False),
+    Mutation("gate-P-scaled", "runtime/gate/resolver.py", "P = P_design if P_design is not None else solve_3(Acl, Q)",
+             "P = P_design if P_design is not None else 1.0000001 * solve_3(Acl, Q)",
+             "the runtime's P of (3), where an override moves it, scaled by 1 + 1e-7", loop=False),
     # ---- more kinds
     Mutation("super-twisting-z-sign", "laws/super_twisting.py", "z_next = z - ctx.dt * k2",
              "z_next = z + ctx.dt * k2", "super-twisting's integral term with the wrong sign"),

@@ -17,7 +17,7 @@ RUNTIME = ("smcgen.runtime.loader", "smcgen.runtime.gate", "smcgen.engines.simul
            "smcgen.core.metrics", "smcgen.artifacts.manifest", "smcgen.artifacts.cache", "smcgen.core.rules")  # fmt: skip
 #: the derivation and the build layer above it (SymPy, python-control, the checks, regeneration)
 DERIVATION = ("smcgen.model.spec", "smcgen.derivation.design", "smcgen.model.regform", "smcgen.emit.codegen", "smcgen.verify",
-              "smcgen.model.to_casadi", "smcgen.model.expr", "smcgen.core.lyapunov", "smcgen.build.provenance", "smcgen.build.pipeline")  # fmt: skip
+              "smcgen.model.to_casadi", "smcgen.model.expr", "smcgen.build.provenance", "smcgen.build.pipeline")  # fmt: skip
 
 
 def _module_name(path: Path) -> str:

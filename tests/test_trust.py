@@ -301,7 +301,7 @@ def test_a_non_symmetric_P_override_is_refused(tmp_path, monkeypatch) -> None:
 
 #: the derivation's modules (SymPy, python-control): the runtime imports none of them, not even lazily (issue 21)
 DERIVATION = ("sympy", "control", "mpmath", "smcgen.model.spec", "smcgen.derivation.design", "smcgen.model.regform", "smcgen.emit.codegen",
-              "smcgen.verify", "smcgen.model.to_casadi", "smcgen.model.expr", "smcgen.core.lyapunov", "smcgen.build.provenance")  # fmt: skip
+              "smcgen.verify", "smcgen.model.to_casadi", "smcgen.model.expr", "smcgen.build.provenance")  # fmt: skip
 
 
 def test_the_runtime_refuses_an_untrusted_folder_without_importing_the_derivation(clone, tmp_path) -> None:

@@ -530,7 +530,8 @@ def export_controller(  # noqa: PLR0913  public API: art, out_dir, law, scenario
             record["build"] += " (single precision: add -Wdouble-promotion; it compiles with it and -Werror)"
     extra: dict[str, bytes] = {}
     if api.single or target != "host" or fmu:
-        from .export_outputs import Exported, derived_outputs
+        from .export_outputs import derived_outputs
+        from .export_targets import Exported
 
         exported = Exported(art, rv, st, P, produced, p, lim, latch, api.meta)
         extra, more = derived_outputs(exported, precision=precision, target=target, fmu=fmu, out_dir=Path(out_dir))

@@ -60,7 +60,7 @@ from smcgen.core.errors import SpecError
 from .export_targets import checked, compiler_argv, run_bounded, template
 
 if TYPE_CHECKING:
-    from .export_outputs import Exported
+    from .export_targets import Exported
 
 __all__ = ["build_fmus", "parameter_variables"]
 

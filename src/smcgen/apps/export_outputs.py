@@ -7,13 +7,14 @@ from __future__ import annotations
 import shutil
 import tempfile
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from smcgen.core.errors import SmcgenIOError, SmcgenWarning
+
+from .export_targets import Exported
 
 __all__ = ["derived_outputs", "replay"]
 
@@ -34,23 +35,6 @@ def replay(art: Any, rv: Any, latch: tuple[int, int] | None) -> Any:
             ov["x1_ref"] = e1.tolist()
             sim = simulate(art, rv.scenario.name, rv.law, overrides=ov, force=bool(rv.forced))
     return sim
-
-
-@dataclass(frozen=True)
-class Exported:
-    """What ``export_controller`` built, as its derived outputs need it: the artifacts, the resolved values, the
-    controller's structure, the prefix P, the exported C files (name -> bytes), the parameter vector, the actuator
-    limits (None without), the latched x1_ref's (offset, size) in p (None without) and export.json's meta."""
-
-    art: Any
-    rv: Any
-    st: Any
-    P: str
-    files: dict[str, bytes]
-    p: np.ndarray[Any, Any]
-    lim: np.ndarray[Any, Any] | None
-    latch: tuple[int, int] | None
-    meta: dict[str, Any]
 
 
 def derived_outputs(

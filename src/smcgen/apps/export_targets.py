@@ -46,6 +46,7 @@ import shlex
 import shutil
 import signal
 import subprocess
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,7 @@ __all__ = [
     "MISRA_EXCEPTIONS",
     "SELFTEST_SAMPLES",
     "SINGLE_U_TOLERANCE",
+    "Exported",
     "check_single",
     "checked",
     "compiler_argv",
@@ -718,3 +720,20 @@ def misra_findings(folder: Path, P: str, source: str | None = None) -> list[tupl
     if res.returncode != 0 and not out:
         raise SmcgenIOError(f"cppcheck failed (exit {res.returncode}): {res.stderr.strip()[-300:]}")
     return out
+
+
+@dataclass(frozen=True)
+class Exported:
+    """What ``export_controller`` built, as its derived outputs need it: the artifacts, the resolved values, the
+    controller's structure, the prefix P, the exported C files (name -> bytes), the parameter vector, the actuator
+    limits (None without), the latched x1_ref's (offset, size) in p (None without) and export.json's meta."""
+
+    art: Any
+    rv: Any
+    st: Any
+    P: str
+    files: dict[str, bytes]
+    p: np.ndarray[Any, Any]
+    lim: np.ndarray[Any, Any] | None
+    latch: tuple[int, int] | None
+    meta: dict[str, Any]

@@ -656,7 +656,7 @@ def _item_eq32_m(a: Audit) -> AuditItem:
 
 
 def _item_assumption1(a: Audit) -> AuditItem:
-    from scipy.linalg import solve_continuous_lyapunov
+    from smcgen.core.lyapunov import solve_3
 
     d = a.design
     pv = d.spec.plant.parameter_values
@@ -671,12 +671,12 @@ def _item_assumption1(a: Audit) -> AuditItem:
     eig_bad = np.linalg.eigvals(A11 - A12 @ Fbad)
     Acl = A11 - A12 @ Fbad
     Q = np.eye(r)
-    try:
-        Pbad = solve_continuous_lyapunov(Acl.T, -Q)
-        pe = np.linalg.eigvalsh((Pbad + Pbad.T) / 2)
+    Pbad = solve_3(Acl, Q)  # the one solver of (3): NaN where (3) has no unique solution
+    if np.all(np.isfinite(Pbad)):
+        pe = np.linalg.eigvalsh(Pbad)
         bad = f"P has eigenvalues {', '.join(_fmt(float(v)) for v in pe)} (not positive definite)"
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        bad = f"(3) has no solution ({exc})"
+    else:
+        bad = "(3) has no unique solution (two eigenvalues of A11 - A12 F sum to zero)"
     return AuditItem(
         "assumption1",
         "Assumption 1 needs A11 - A12 F Hurwitz, not only (A11, A12) controllable",

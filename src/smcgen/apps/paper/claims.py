@@ -372,11 +372,9 @@ def _rho(c: Context, Q: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     if Q is None:
         Q, P = c.Q, c.P
     else:
-        from scipy.linalg import solve_continuous_lyapunov
+        from smcgen.core.lyapunov import solve_3
 
-        Acl = c.A11 - c.A12 @ c.F
-        P = solve_continuous_lyapunov(Acl.T, -Q)
-        P = (P + P.T) / 2
+        P = solve_3(c.A11 - c.A12 @ c.F, Q)  # the one solver of (3), as the design and the gate
     return float(np.min(np.linalg.eigvalsh(Q)) / np.max(np.linalg.eigvalsh(P))), P
 
 

@@ -12,9 +12,10 @@ records the spec's TOML content), a law, a scenario and overrides (``--set``), i
 2. validates the result with the spec's own rules (:mod:`smcgen.core.rules`: the same
    :class:`~smcgen.core.errors.SpecError` messages, exit 2);
 3. re-runs the design with the new numbers: A11, A12 and B from the generated
-   ``<name>_blocks`` function, P re-solved from (3) by SciPy's Bartels-Stewart solver (the
-   solver the spec path runs through ``control.lyap(..., method="scipy")``, so a spec and an
-   override with the same numbers give the same bits), and the design checks numerically:
+   ``<name>_blocks`` function, P from (3) by :func:`smcgen.core.lyapunov.solve_3` (``control.lyap``, the
+   design's solver: a spec and an override with the same numbers give the same bits) where an override
+   moves A11, A12, F or Q, else the design's own P from the manifest (what solving again gives, bit for
+   bit; no python-control imported), and the design checks numerically:
    Assumption 1, A11 - A12 F Hurwitz, Q symmetric positive definite, P positive definite and
    solving (3).  A failed check is a :class:`~smcgen.core.errors.VerificationError` (exit 1) unless
    ``force``; a forced run records the failed checks (``Resolved.forced``, summary.json);
@@ -22,16 +23,16 @@ records the spec's TOML content), a law, a scenario and overrides (``--set``), i
 
 P is always derived here (from Q, or given by the spec): it cannot be overridden where the
 spec gives Q, and F cannot be overridden where the spec gives P (the pair would no longer
-satisfy (3)).  NumPy and SciPy only: the runtime never imports SymPy or python-control.  The
-rules that need the symbolic plant (an expression that is not finite with new parameter
-values) run only on the spec path (``smcgen simulate --set`` re-parses the spec with them);
-see docs/gate.md.
+satisfy (3)).  NumPy only, and python-control where P must be solved anew; never SymPy. The rule of the
+spec that needs the symbolic plant (an expression real and finite with new parameter values) is checked
+numerically at x0 here; the command line checks only the keys of ``--set`` before a generation, the numbers
+once, here (docs/gate.md).
 """
 
 from __future__ import annotations
 
 from ...core.numeric import RCOND_MIN, rcond_1, reference_residual, singular_input_gain
-from .checks import DesignCheck, design_checks, reference_grid, solve_lyapunov_3
+from .checks import DesignCheck, design_checks, reference_grid
 from .overrides import SCENARIO_OVERRIDES, STRUCTURAL, apply_overrides, parse_set
 from .packing import GUARD_CODES, SWITCHING_CODES
 from .resolver import Resolved, resolve
@@ -52,5 +53,4 @@ __all__ = [
     "reference_residual",
     "resolve",
     "singular_input_gain",
-    "solve_lyapunov_3",
 ]

@@ -32,21 +32,6 @@ class DesignCheck:
 # --------------------------------------------------------------------------- the design with new numbers
 
 
-def solve_lyapunov_3(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """P of (3), Acl^T P + P Acl = -Q, symmetrised (SciPy's Bartels-Stewart; the spec path's solver)."""
-    import scipy.linalg
-
-    P = np.asarray(scipy.linalg.solve_continuous_lyapunov(Acl.T, -Q), float)
-    symmetric: np.ndarray = 0.5 * (P + P.T)
-    return symmetric
-
-
-def _singular_3(Acl: np.ndarray, rtol: float = 1e-10) -> bool:
-    lam = np.linalg.eigvals(Acl)
-    scale = max(1.0, float(np.abs(lam).max())) if lam.size else 1.0
-    return bool(np.abs(lam[:, None] + lam[None, :]).min() <= rtol * scale)
-
-
 def _fmt(a: np.ndarray) -> str:
     return np.array2string(np.asarray(a), precision=4, separator=", ", suppress_small=False).replace("\n", "")
 

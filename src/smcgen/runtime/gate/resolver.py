@@ -16,15 +16,14 @@ import numpy as np
 from ...artifacts.manifest import Manifest
 from ...core import rules
 from ...core.errors import SpecError, VerificationError
+from ...core.lyapunov import solve_3
 from ...core.numeric import RCOND_MIN, rcond_1, singular_input_gain
 from ...laws import LAW_NAMES, REGISTRY, Law, get_law
 from .checks import (
     DesignCheck,
     _check_plant_finite,
     _check_reference,
-    _singular_3,
     design_checks,
-    solve_lyapunov_3,
 )
 from .overrides import _plain, apply_overrides
 from .packing import GUARD_CODES, SWITCHING_CODES, _pack, _pack_entry
@@ -174,10 +173,19 @@ def _blocks(man: Manifest, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, n
     return out
 
 
-def _design(
-    A11: np.ndarray, A12: np.ndarray, F: np.ndarray, Q: np.ndarray | None, P_given: np.ndarray | None
+def _design(  # noqa: PLR0913  the numbers of (3): A11, A12, F, Q or the spec's P, and the design's P
+    A11: np.ndarray,
+    A12: np.ndarray,
+    F: np.ndarray,
+    Q: np.ndarray | None,
+    P_given: np.ndarray | None,
+    P_design: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[DesignCheck]]:
     """P (solved from (3), or the spec's with the Q it implies), Q and the design checks, for these numbers.
+
+    ``P_design``: the design's P (the manifest's), given where no override moved A11, A12, F or Q: it is what
+    :func:`~smcgen.core.lyapunov.solve_3` returns for them, bit for bit (the design solved it so), without
+    importing python-control.
 
     A pure function of its inputs, memoised on their bytes (a sweep over gains that leave A11, A12, F and Q
     alone solves (3) once): the same inputs give the same bits either way.
@@ -188,10 +196,9 @@ def _design(
         if hit is not None:
             _DESIGNS.move_to_end(key)
             return hit
-    r = A11.shape[0]
     Acl = A11 - A12 @ F
     if Q is not None:
-        P = np.full((r, r), np.nan) if _singular_3(Acl) else solve_lyapunov_3(Acl, Q)
+        P = P_design if P_design is not None else solve_3(Acl, Q)
     else:
         assert P_given is not None
         P = P_given
@@ -205,6 +212,22 @@ def _design(
         while len(_DESIGNS) > _CACHE_SIZE:
             _DESIGNS.popitem(last=False)
     return out
+
+
+#: the keys of an override that move the numbers of (3): F and Q (P is the gate's, never an override's input)
+_KEYS_OF_3 = frozenset({"F", "Q", "P", "controller.F", "controller.Q", "controller.P"})
+
+
+def _design_P(man: Manifest, ov: dict[str, Any], plant_values: dict[str, float]) -> np.ndarray | None:
+    """The design's P of the manifest where no override moves (3) (no plant parameter, F, Q or P), else None
+    (solve again). A11 and A12 are the constant linear part of (1) (CONTRACT.md section 2): x0 leaves them."""
+    if any(k in _KEYS_OF_3 or k.startswith("plant.") or k in plant_values for k in ov):
+        return None
+    lyap = man["lyapunov"]
+    if lyap.get("source") != "control.lyap":
+        return None
+    P = np.array(lyap["P"], float)
+    return P if np.all(np.isfinite(P)) else None
 
 
 def _law(man: Manifest, law: str | None) -> str:
@@ -249,7 +272,7 @@ def _resolve(  # noqa: PLR0913  resolve()'s arguments, after its memo lookup
         _check_plant_finite(man, changed, np.array(sc.x0, float), p, (A11, A12, B))
     F = np.array(c.F, float)
     P, Q, checks = _design(A11, A12, F, None if c.Q is None else np.array(c.Q, float), None if c.P is None else
-                           np.array(c.P, float))  # fmt: skip
+                           np.array(c.P, float), _design_P(man, ov, plant_values))  # fmt: skip
     values["P"] = P
     _pack_entry(man, p, "P", P)  # the rest of p is packed already
     _check_input_gain(man, scen_name, B, cond_B)
