@@ -28,6 +28,7 @@ from ..core.errors import SmcgenIOError, SpecError
 from ..laws import LogLayout
 from ..runtime.loader import Artifacts
 from .fused import first_bad
+from .interface import EngineRun
 from .steps import Structure, initial_state, limit_vector, log_fields, step_function, structure_of
 
 __all__ = [
@@ -650,7 +651,7 @@ class _Plan:
     XR: np.ndarray | None
     extras: list[np.ndarray]
     limits: dict[str, Any] | None
-    run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
+    run: EngineRun
 
     def failure_message(self, art: Artifacts, X: np.ndarray, LOG: np.ndarray, k: int, bound: float) -> str:
         """Why sample k of this plan's run failed: the first non-finite log entry, else the state that left the bound.
@@ -723,7 +724,7 @@ def _plan(art: Artifacts, rv: Any, engine: str, amplitude: Any, frequency: Any) 
     W3: Any = None if native else _disturbance_grid(art, scen, N, dt, amplitude, frequency, K, rv.theta)
     NZ = _noise(art, sc, N, dt)
     XR, extras, limits = _step_extras(art, rv, structure)
-    run: Callable[..., tuple[np.ndarray, np.ndarray, int | None]]
+    run: EngineRun
     if native:
         run = _native(art, structure, rv, (scen["function"], amplitude, frequency))
     elif engine == "fused":
@@ -766,9 +767,7 @@ def _step_extras(
     return XR, extras, limits
 
 
-def _native(
-    art: Artifacts, st: Structure, rv: Any, disturbance: tuple[str, Any, Any]
-) -> Callable[..., tuple[np.ndarray, np.ndarray, int | None]]:
+def _native(art: Artifacts, st: Structure, rv: Any, disturbance: tuple[str, Any, Any]) -> EngineRun:
     """The fused engine's run with the C loop of :mod:`smcgen.engines.native` (the same signature as the others).
 
     The C loop is the one compiled for the codes (switching function, guard policy) of the run's ``p``;
@@ -786,7 +785,7 @@ def _native(
 
     def run(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
         x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: Any, NZ: np.ndarray, dt: float, bound: float,
-        extras: Sequence[np.ndarray],
+        extras: Sequence[np.ndarray] = (),
     ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
         N = len(NZ)
         X, LOG = nh.buffers(N)  # reused when the last run's result is gone
