@@ -202,7 +202,7 @@ def test_override_path_sees_a_gate_that_keeps_the_specs_p(paper_design, monkeypa
     assert gate_override_3(paper_design).status == "pass"
     design = gate._design
     F0 = np.array(paper_design.spec.controller.F.tolist(), float)
-    monkeypatch.setattr(gate, "_design", lambda A11, A12, F, Q, P: design(A11, A12, F0, Q, P))
+    monkeypatch.setattr(gate, "_design", lambda A11, A12, F, Q, P, P_design=None: design(A11, A12, F0, Q, P, P_design))
     monkeypatch.setattr(gate, "_CACHE", OrderedDict())
     monkeypatch.setattr(gate, "_DESIGNS", OrderedDict())
     c = gate_override_3(paper_design)

@@ -44,7 +44,7 @@ __all__ = [
     "memory_artifacts",
 ]
 
-#: |generated - reference| <= CODE_TOL * (1 + max |reference|) per output vector (rounding only:
+#: |generated - independent| <= CODE_TOL * (1 + max |independent|) per output vector (rounding only:
 #: both evaluate the same expression in double precision, in different orders)
 CODE_TOL = 1e-9
 #: the runtime's parameter vector against the design's numbers: the same numbers, so bits up to the last
@@ -72,10 +72,10 @@ def memory_artifacts(design: Design) -> Any:
     return Artifacts(folder=Path(f"<memory:{design.spec.name}>"), manifest=man, backend="vm", library=None, build=None)
 
 
-# --------------------------------------------------------------------------- the reference evaluation
+# --------------------------------------------------------------------------- the independent evaluation
 
 
-class _Reference:
+class _Independent:
     """The design and the spec evaluated by SymPy's ``lambdify`` (NumPy), independently of the code generator."""
 
     def __init__(self, d: Design) -> None:
@@ -205,12 +205,12 @@ class _Reference:
         return call
 
 
-def reference(d: Design) -> _Reference:
+def independent(d: Design) -> _Independent:
     """The independent evaluation of ``d``, one per design: its lambdified functions are shared by the checks."""
-    return memo(d, "reference", lambda: _Reference(d))
+    return memo(d, "independent", lambda: _Independent(d))
 
 
-class _PhysicalReference(_Reference):
+class _PhysicalIndependent(_Independent):
     """The generated functions' view of a design with ``plant.output`` (CONTRACT.md 5.10): the controller and
     the blocks take the physical state x and the design is evaluated at z = T(x), T lambdified by SymPy from
     the normal form's expressions; the plant is the physical ODE as written."""
@@ -309,12 +309,12 @@ class _PhysicalReference(_Reference):
         return lambda X, p: inner(self.to_design(X, p), p)
 
 
-def code_reference(d: Design) -> _Reference:
-    """The independent evaluation of the generated functions' inputs and outputs: :func:`reference`, or with
+def code_independent(d: Design) -> _Independent:
+    """The independent evaluation of the generated functions' inputs and outputs: :func:`independent`, or with
     ``plant.output`` its composition with z = T(x) (the functions take the physical state)."""
     if d.spec.normal is None:
-        return reference(d)
-    return memo(d, "code_reference", lambda: _PhysicalReference(d))
+        return independent(d)
+    return memo(d, "code_independent", lambda: _PhysicalIndependent(d))
 
 
 # --------------------------------------------------------------------------- comparisons
@@ -424,7 +424,7 @@ def code_checks(
             subjects = [(art, f"{art.folder}'s {art.backend} functions", art.backend == "vm")]
             if art.backend != "vm":
                 subjects.append((art, f"{art.folder}'s manifest functions (VM)", True))
-    ref = code_reference(d)
+    ref = code_independent(d)
     tallies = {k: _Tally(PARAM_TOL if k == "parameters" else CODE_TOL) for _, _, k, _ in _CODES}
     rng = np.random.default_rng(SEED)
     errors: list[str] = []
@@ -467,7 +467,7 @@ class _Run:
     tallies the comparisons feed and the random stream their points are drawn from."""
 
     d: Design
-    ref: _Reference
+    ref: _Independent
     sub: _Subject
     tallies: dict[str, _Tally]
     rng: Any
@@ -766,7 +766,7 @@ def frozen_states(names: Iterable[str], m: int) -> set[int]:
     return {i for i, nm in enumerate(names) if nm in held}
 
 
-def _singular_guard(d: Design, ref: _Reference, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
+def _singular_guard(d: Design, ref: _Independent, m: int) -> Callable[[np.ndarray, Any, Any], np.ndarray]:
     """CONTRACT.md 5.4 on the reference's outputs: u is NaN where rcond_1(B(y)) < 1e-12 (B depending on x only)."""
     from ..core.numeric import RCOND_MIN
     from .base import rcond_many

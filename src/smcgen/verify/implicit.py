@@ -90,7 +90,7 @@ class _Setup:
 @dataclass(frozen=True)
 class _Law:
     """One law with an implicit multiplier: its registry entry, the inclusion it declares (laws.base.IMPLICIT:
-    never its name), its table, its reference evaluation and its state's names."""
+    never its name), its table, its independent evaluation and its state's names."""
 
     name: str
     owner: Any
@@ -122,11 +122,11 @@ _Outcome = tuple[float, bool, np.ndarray, np.ndarray]  # the violation, sigma+ =
 
 
 def _setup(d: Design) -> _Setup:
-    from .artifacts import reference
+    from .artifacts import independent
 
     pl = d.spec.plant
     r = pl.n - pl.m
-    ref = reference(d)
+    ref = independent(d)
     vals = numeric_values(d)
     p = np.array([float(vals[s]) if vals.get(s) is not None else 0.0 for s in ref.params])
     p[ref.params.index(d.sym["switching"])] = 3.0  # the implicit branch, whatever the spec's switching
@@ -227,9 +227,9 @@ _INCLUSIONS: dict[str, Callable[[_Setup, _Law, _Point], _Outcome]] = {"ball": _b
 
 def _laws(d: Design) -> list[_Law]:
     """The design's laws with an implicit multiplier, in the design's order."""
-    from .artifacts import reference
+    from .artifacts import independent
 
-    c, ref = d.spec.controller, reference(d)
+    c, ref = d.spec.controller, independent(d)
     out = []
     for law, ex in d.laws.items():
         owner = REGISTRY[law]

@@ -19,9 +19,9 @@ from .base import Check, check, rcond_many
 def input_gain_rcond_5_4(d: Design) -> Check:
     """5.4: rcond_1(B(x)) >= 1e-12 at x0 of every scenario and along its simulated trajectory."""
     from ..core.numeric import RCOND_MIN, rcond_1
-    from .artifacts import code_reference, memory_artifacts
+    from .artifacts import code_independent, memory_artifacts
 
-    ref = code_reference(d)  # B at the physical states of the runs (z = T(x) with plant.output: 5.10)
+    ref = code_independent(d)  # B at the physical states of the runs (z = T(x) with plant.output: 5.10)
     gain = ref.input_gain()
     spec = d.spec
     p = np.array([float(d.values.get(s, 0.0) or 0.0) for s in ref.params])  # only the plant's entries matter

@@ -83,13 +83,13 @@ def normal_form_region_5_10(d: Design) -> Check:
     """5.10: rcond_1(dT/dx) >= 1e-12 and T^-1(T(x)) = x at x0 and along every scenario's simulated trajectory."""
     from ..core.numeric import RCOND_MIN
     from ..engines.simulator import simulate
-    from .artifacts import memory_artifacts, reference
+    from .artifacts import independent, memory_artifacts
     from .base import rcond_many
 
     nf = d.spec.normal
     assert nf is not None
     phys = nf.physical
-    ref = reference(d)
+    ref = independent(d)
     x = sp.Matrix(list(phys.x))
     J = sp.Matrix(list(nf.T)).jacobian(x)
     args = [*phys.x, *ref.params]

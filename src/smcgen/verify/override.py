@@ -26,7 +26,7 @@ NAME, EQ = "gate_override_3", "(3), CONTRACT 5.6"
 @check
 def gate_override_3(d: Design) -> Check:
     """(3) with an overridden F: the gate re-solves P (CONTRACT.md 5.6 overrides)."""
-    from .artifacts import reference
+    from .artifacts import independent
 
     name, eq = NAME, EQ
     spec = d.spec
@@ -35,7 +35,7 @@ def gate_override_3(d: Design) -> Check:
                      method="-")  # fmt: skip
     F = np.array(spec.controller.F.tolist(), float) * SCALE
     Q = np.array(spec.controller.Q.tolist(), float)
-    ref = reference(d)
+    ref = independent(d)
     p0 = np.array([float(d.values.get(s, 0.0) or 0.0) for s in ref.params])  # only the plant's entries matter
     A11, A12, _ = ref.blocks()(np.zeros(spec.plant.n), p0)
     F0 = np.array(spec.controller.F.tolist(), float)

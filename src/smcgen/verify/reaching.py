@@ -362,12 +362,12 @@ def _adaptive_outputs(
     """``(code, mode, x, I) -> [vhat, guard, switched, va_next, mode_next]`` of the adaptive law at v_a = ``va``
     and step ``dt``, as SymPy's lambdify evaluates its expressions (the evaluation of the code checks:
     smcgen.verify.artifacts), with the guard parameter set to ``code``."""
-    from .artifacts import reference
+    from .artifacts import independent
 
     law = d.laws["adaptive"]
     sat_sym = d.sym["saturate"]
     I = list(_given(d.I, "the integrator state I of (12)"))
-    ref = reference(d)
+    ref = independent(d)
     law_fn = ref.law("adaptive", False)
     state = list(law["state"])
     slot = {sym: k for k, sym in enumerate(state)}

@@ -59,12 +59,12 @@ class _Numbers:
 
 
 def _numbers(d: Design) -> _Numbers:
-    from .artifacts import reference
+    from .artifacts import independent
 
     spec, c = d.spec, d.spec.controller
     pl = spec.plant
     r = pl.n - pl.m
-    ref = reference(d)
+    ref = independent(d)
     vals: dict[sp.Symbol, Any] = {s: d.values.get(s) for s in ref.params}
     sc = spec.scenario()
     x0 = np.asarray(design_x0(spec, sc.x0), float)
@@ -106,12 +106,12 @@ class _Worst:
 @check
 def state_updates(d: Design) -> Check:
     """Every law's controller-state update and its s, sigma against the contract's definitions (samples)."""
-    from .artifacts import reference, state_point
+    from .artifacts import independent, state_point
 
     c = d.spec.controller
     n, m = d.spec.plant.n, d.spec.plant.m
     r = n - m
-    ref = reference(d)
+    ref = independent(d)
     nb = _numbers(d)
     rng = np.random.default_rng(SEED + 7)
     scale = max(float(np.abs(nb.x0).max(initial=0.0)), 0.1)
