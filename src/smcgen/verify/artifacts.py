@@ -32,6 +32,7 @@ import sympy as sp
 
 from ..derivation.design import Design
 from ..laws import REGISTRY, LogLayout
+from ..laws.symbolic import replace
 from .base import SEED, Check, lambdify, memo
 
 __all__ = [
@@ -117,7 +118,9 @@ class _Independent:
             sub.update({tr.e[i]: yv[i] - rv[i] for i in range(n)})
             sub.update({tr.xr[i]: rv[i] for i in range(n)})
             sub.update({tr.x2r_dot[i]: rv[n + i] for i in range(m)})
-            outs = [sp.sympify(o).xreplace(sub) for o in outs]
+            # the laws' own substitution (smcgen.laws.symbolic.replace): the same tree, without SymPy re-evaluating
+            # the unevaluated Min/Max of sat and (I3) (xreplace did: 6 of the 37 s of verify on plasma_ast.toml)
+            outs = [replace(sp.sympify(o), sub) for o in outs]
             args = [*yv, *state, *self.params, d.dt, *rv]
         else:
             args = [*plant.x, *state, *self.params, d.dt]
