@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
+import io
 import os
 import pickle
 import shutil
+import subprocess
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
@@ -56,6 +60,46 @@ def paper_artifacts(tmp_path_factory, paper_spec):
 
     # generated (derived, verified, compiled) once per session; each worker loads it
     return load_artifacts(run_once(tmp_path_factory, "paper_artifacts", build))
+
+
+# ------------------------------------------------------------------ the smcgen command, in this process
+
+
+def smcgen_cli(*args: object, cwd: Path | str | None = None, env: dict[str, str] | None = None, **_: object):
+    """``smcgen ARGS`` run by :func:`smcgen.cli.main` in this process, as ``subprocess.run([python, -m, smcgen, ...],
+    capture_output=True, text=True, cwd=cwd, env=os.environ | env)`` would: its exit status, stdout and stderr.
+
+    A fresh interpreter costs its imports (some 4 s for a command that derives: SymPy, CasADi, python-control);
+    the tests that prove what only a process shows (an exit code of a real process, a signal, a fresh import)
+    keep ``subprocess``.  ``env`` is set for the call and restored; warnings are shown once each, as a fresh
+    interpreter shows them.
+    """
+    from smcgen.cli import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    saved = {k: os.environ.get(k) for k in (env or {})}
+    try:
+        os.environ.update(env or {})
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+            warnings.simplefilter("default")
+            try:
+                code = main(argv)
+            except SystemExit as exc:  # argparse's usage errors and --help
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+                if not isinstance(exc.code, int | None):
+                    print(exc.code, file=err)
+    finally:
+        os.chdir(here)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return subprocess.CompletedProcess(["smcgen", *argv], code, out.getvalue(), err.getvalue())
 
 
 # ------------------------------------------------------------------ results shared by the xdist workers

@@ -9,13 +9,18 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc
+from conftest import PAPER_SPEC, needs_cc, smcgen_cli
 from smcgen.engines.simulator import band_limited_noise, simulate
 
 pytestmark = needs_cc
 
 
 def _cli(*args, cwd=None):
+    """``smcgen ARGS`` in this process (the exit status, stdout and stderr a process would give)."""
+    return smcgen_cli(*args, cwd=cwd)
+
+
+def _process(*args, cwd=None):
     return subprocess.run(
         [sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True, cwd=cwd, check=False
     )
@@ -143,7 +148,7 @@ def test_invalid_spec_exit_2_and_nothing_written(tmp_path, edit, needle):
 def test_not_toml_and_missing_file(tmp_path):
     bad = tmp_path / "x.toml"
     bad.write_text("name = [")
-    res = _cli("generate", bad, "-o", tmp_path / "g")
+    res = _process("generate", bad, "-o", tmp_path / "g")  # a real process's exit status
     assert res.returncode == 2 and "not valid TOML" in res.stderr
-    res = _cli("generate", tmp_path / "nope.toml")
+    res = _process("generate", tmp_path / "nope.toml")
     assert res.returncode == 2 and "no such spec file" in res.stderr
