@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
-from conftest import ROOT, needs_cc
+from conftest import ROOT, needs_cc, smcgen_cli
 
 pytestmark = needs_cc
 
@@ -15,7 +14,8 @@ SPEC = ROOT / "tests" / "specs" / "pendulum.toml"
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "smcgen", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+    """``smcgen ARGS`` in this process (the exit status, stdout and stderr a process would give)."""
+    return smcgen_cli(*args, cwd=cwd)
 
 
 def test_same_name_other_file_is_refused_with_the_fix(tmp_path):
