@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 import badinputs as bi
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, smcgen_cli
 from smcgen.artifacts import cache
 from smcgen.artifacts.cache import compiled_library, folder_lock, record_trust
 from smcgen.artifacts.manifest import read_manifest
@@ -42,7 +42,13 @@ from smcgen.runtime.loader import load_artifacts, stale_reason
 COMMITTED = ROOT / "generated" / "plasma_torch"
 
 
-def _cli(*args, cwd=None, env=None, timeout=300):
+def _cli(*args, cwd=None, env=None):
+    """``smcgen ARGS`` in this process, ``env`` set for the call (the exit status, stdout and stderr a process gives)."""
+    return smcgen_cli(*args, cwd=cwd, env=env)
+
+
+def _process(*args, cwd=None, env=None, timeout=300):
+    """``smcgen ARGS`` as a process of its own: its exit status is the process's."""
     full_env = dict(os.environ, **(env or {}))
     return subprocess.run(
         [sys.executable, "-m", "smcgen", *map(str, args)],
@@ -399,7 +405,7 @@ def test_blow_up_exits_3_and_writes_what_was_computed(tmp_path) -> None:
     spec = tmp_path / "pt.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("dt = 0.001", "dt = 0.4", 1))
     out = tmp_path / "out"
-    res = _cli(
+    res = _process(  # the exit status 3 of a real process
         "simulate", spec, "--artifacts", tmp_path / "art", "-o", out, env={"SMCGEN_CACHE": str(tmp_path / "cache")}
     )
     assert res.returncode == 3, res.stderr
