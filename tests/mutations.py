@@ -192,7 +192,12 @@ for law in d.law_names:
     except Exception as exc:
         traj[law] = repr(exc)
 import contextlib, io
+import smcgen.derivation.design as design_module
 from smcgen.cli import main
+# `smcgen verify SPEC` derives SPEC again: the same (mutated) code on the same content, so it is given the
+# design derived above instead of a second derivation of it
+derive_anew = design_module.derive
+design_module.derive = lambda s: d if s.hash == d.spec.hash else derive_anew(s)
 buf = io.StringIO()
 with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
     rc = main(["verify", spec, "--json"])
