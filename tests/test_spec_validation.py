@@ -26,7 +26,7 @@ import pytest
 import sympy as sp
 
 import badinputs as bi
-from conftest import ROOT, needs_cc, run_once, run_split
+from conftest import ROOT, needs_cc, run_split
 from smcgen.core.errors import SpecError
 from smcgen.engines.simulator import simulate
 from smcgen.model.expr import MAX_DEPTH, MAX_LENGTH, parse_expr
@@ -60,12 +60,26 @@ def spec_results(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def design_results(tmp_path_factory):
-    return run_once(tmp_path_factory, "bad_designs", bi.design_outcomes)
+    # one part per design (each derives, verifies and generates its own spec in fresh folders): the workers
+    # share them out instead of one deriving all eleven while the other waits
+    parts = [functools.partial(bi.design_outcomes, cases=[c]) for c in bi.DESIGN_CASES]
+    results: dict = {}
+    for part in run_split(tmp_path_factory, "bad_designs", parts):
+        results.update(part)  # in catalogue order
+    return results
+
+
+#: the faults in slices the workers share out, each slice on a template folder of its own
+FAULT_SLICES = 2
 
 
 @pytest.fixture(scope="session")
 def fault_results(tmp_path_factory):
-    return run_once(tmp_path_factory, "faults", bi.fault_outcomes)
+    parts = [functools.partial(bi.fault_outcomes, faults=s) for s in _slices(bi.FAULTS, FAULT_SLICES)]
+    results: dict = {}
+    for part in run_split(tmp_path_factory, "faults", parts):
+        results.update(part)  # in catalogue order
+    return results
 
 
 def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
@@ -112,20 +126,37 @@ SUBPROCESS = set(SPEC_IDS[::5]) | {
 SUBPROCESS_DESIGN = {"not-hurwitz", "uncontrollable"}
 
 
+#: the real processes in halves the workers share out
+SUBPROCESS_SLICES = 2
+
+
 @pytest.fixture(scope="session")
 def subprocess_results(tmp_path_factory):
-    return run_once(tmp_path_factory, "bad_subprocess", _subprocess_outcomes)
+    parts = [functools.partial(_subprocess_outcomes, part=i) for i in range(SUBPROCESS_SLICES)]
+    results: dict = {}
+    for part in run_split(tmp_path_factory, "bad_subprocess", parts):
+        results.update(part)
+    return results
 
 
-def _subprocess_outcomes(root: Path) -> dict[str, tuple[str, bi.Outcome]]:
-    """The cases of SUBPROCESS as real ``python -m smcgen`` processes, several at a time."""
-    jobs = {}
+def _subprocess_jobs() -> list[tuple[str, bi.Case, list[str], str]]:
+    """``(id, case, [command], folder name)`` of each real process: the commands rotating over SUBPROCESS."""
+    jobs = []
     for i, case in enumerate(c for c in bi.SPEC_CASES if c.id in SUBPROCESS):
         command = case.commands[i % len(case.commands)]
-        jobs[case.id] = (case, [command], root / f"{case.id}-{command}")
+        jobs.append((case.id, case, [command], f"{case.id}-{command}"))
     for case in bi.DESIGN_CASES:
         if case.id in SUBPROCESS_DESIGN:
-            jobs[case.id] = (case, ["generate"], root / f"design-{case.id}")
+            jobs.append((case.id, case, ["generate"], f"design-{case.id}"))
+    return jobs
+
+
+def _subprocess_outcomes(root: Path, part: int = 0) -> dict[str, tuple[str, bi.Outcome]]:
+    """The ``part``-th of SUBPROCESS_SLICES interleaved slices of the cases of SUBPROCESS as real
+    ``python -m smcgen`` processes, several at a time."""
+    jobs = {
+        cid: (case, command, root / name) for cid, case, command, name in _subprocess_jobs()[part::SUBPROCESS_SLICES]
+    }
     for _, _, folder in jobs.values():
         folder.mkdir()
     with cf.ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2) + 1) as pool:
