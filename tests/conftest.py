@@ -102,6 +102,21 @@ def smcgen_cli(*args: object, cwd: Path | str | None = None, env: dict[str, str]
     return subprocess.CompletedProcess(["smcgen", *argv], code, out.getvalue(), err.getvalue())
 
 
+def smcgen_run(argv: Sequence[object], *, cwd=None, check: bool = False, text: bool = False, **_: object):
+    """``subprocess.run([sys.executable, "-m", "smcgen", *ARGS], capture_output=True, ...)`` in this process
+    (:func:`smcgen_cli`): the same call with ``subprocess.run`` replaced, ``check`` and ``text`` as there."""
+    import sys
+
+    head = [str(a) for a in argv[:3]]
+    assert head == [sys.executable, "-m", "smcgen"], head
+    res = smcgen_cli(*argv[3:], cwd=cwd)
+    if not text:
+        res = subprocess.CompletedProcess(res.args, res.returncode, res.stdout.encode(), res.stderr.encode())
+    if check:
+        res.check_returncode()
+    return res
+
+
 # ------------------------------------------------------------------ results shared by the xdist workers
 #
 # A session fixture runs once per pytest-xdist worker; these helpers make a costly computation run
