@@ -2,8 +2,8 @@
 implementation (tests/independent.py), sample by sample.
 
 Each (spec, scenario, law) is simulated once by each side (module-scoped
-fixture; the toolchain runs in parallel subprocesses, one artifacts folder
-per spec). Compared:
+fixture; the toolchain's command runs in process through smcgen.cli.main, as
+`python -m smcgen simulate` runs it, one artifacts folder per spec). Compared:
   * the first 200 samples of trajectory.csv to 1e-9 relative;
   * the whole run loosely (1e-6 relative), up to the first sample at which a
     discrete decision of the controller (a sign of sigma, a threshold of the
@@ -20,13 +20,11 @@ they are (a few seconds each).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import csv
+import functools
 import importlib.util
 import json
-import os
 import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -49,7 +47,7 @@ pytestmark = pytest.mark.skipif(
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import run_once  # noqa: E402
+from conftest import run_split, smcgen_run  # noqa: E402
 from independent import simulate, summarize  # noqa: E402
 from plants import CASES  # noqa: E402
 
@@ -90,15 +88,6 @@ def _shortened_spec_text(text: str, t_finals: dict[str, float]) -> str:
     return "".join(out)
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    spec = importlib.util.find_spec("smcgen")
-    if spec is not None and spec.submodule_search_locations:
-        parent = str(Path(list(spec.submodule_search_locations)[0]).parent)
-        env["PYTHONPATH"] = parent + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return env
-
-
 def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Path) -> dict:
     cmd = [
         sys.executable,
@@ -116,7 +105,9 @@ def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Pa
         str(artifacts),
     ]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=ROOT, timeout=600)
+    proc = smcgen_run(
+        cmd, capture_output=True, text=True, cwd=ROOT
+    )  # in process: a fresh interpreter costs its imports
     res = {
         "cmd": cmd,
         "rc": proc.returncode,
@@ -136,45 +127,34 @@ def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Pa
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    # both sides once per session: an xdist worker that runs tests of this file reads the other's results
-    return run_once(tmp_path_factory, "against_independent", _results)
+    # both sides once per session, one part per spec: the xdist workers share the specs out, and a worker
+    # that runs tests of this file reads the parts the other computed
+    names = list(dict.fromkeys(r[0] for r in RUNS))
+    out: dict = {}
+    for part in run_split(tmp_path_factory, "against_independent", [functools.partial(_results, n) for n in names]):
+        out.update(part)
+    return {key: out[key] for key in RUNS}
 
 
-def _results(base: Path) -> dict:
-    # one spec copy and one artifacts folder per spec
-    specs, arts = {}, {}
-    for name in dict.fromkeys(r[0] for r in RUNS):
-        case = CASES[name]
-        text = case.spec.read_text()
-        if name == "plasma_torch":
-            text = _shortened_spec_text(text, PAPER_T_FINAL)
-        specs[name] = base / f"{name}.toml"
-        specs[name].write_text(text)
-        arts[name] = base / f"artifacts_{name}"
-
-    def job(i, key):
-        name, sc, law = key
-        return _toolchain_run(specs[name], sc, law, base / f"out_{i}", arts[name])
-
-    theirs: dict = {}
-    first = {}
-    for i, key in enumerate(RUNS):
-        first.setdefault(key[0], (i, key))
-    with cf.ThreadPoolExecutor(max_workers=max(2, min(8, os.cpu_count() or 2))) as pool:
-        # first run of each spec alone (it may generate the artifacts), then the rest
-        futs = {pool.submit(job, i, key): key for i, key in first.values()}
-        mine = {}
-        for key in RUNS:  # the independent side meanwhile, in this thread
-            name, sc, law = key
-            case = CASES[name]
-            scen = dict(case.scenarios[sc], t_final=_t_final(name, sc))
-            mine[key] = simulate(case.plant, case.ctrl, scen, law)
-        for f in cf.as_completed(futs):
-            theirs[futs[f]] = f.result()
-        rest = {pool.submit(job, i, key): key for i, key in enumerate(RUNS) if key not in theirs}
-        for f in cf.as_completed(rest):
-            theirs[rest[f]] = f.result()
-    return {key: (theirs[key], mine[key]) for key in RUNS}
+def _results(name: str, base: Path) -> dict:
+    """Both sides of the runs of spec ``name``: one spec copy and one artifacts folder."""
+    case = CASES[name]
+    text = case.spec.read_text()
+    if name == "plasma_torch":
+        text = _shortened_spec_text(text, PAPER_T_FINAL)
+    spec = base / f"{name}.toml"
+    spec.write_text(text)
+    runs = [(i, key) for i, key in enumerate(RUNS) if key[0] == name]
+    mine = {}
+    for _, key in runs:  # the independent side
+        _, sc, law = key
+        scen = dict(case.scenarios[sc], t_final=_t_final(name, sc))
+        mine[key] = simulate(case.plant, case.ctrl, scen, law)
+    # the toolchain's side, one command after the other (the first generates the artifacts)
+    theirs = {
+        key: _toolchain_run(spec, key[1], key[2], base / f"out_{i}", base / f"artifacts_{name}") for i, key in runs
+    }
+    return {key: (theirs[key], mine[key]) for _, key in runs}
 
 
 def _get(results, key):
