@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc
+from conftest import PAPER_SPEC, needs_cc, smcgen_run
 from smcgen.core.errors import SpecError
 from smcgen.engines.fused import CHUNKS, FusedHorizon, chunk_plan, disturbance_grid, fused_horizon
 from smcgen.engines.simulator import band_limited_noise, simulate
@@ -181,11 +181,10 @@ def test_noise_seed_override(paper_artifacts):
 
 def test_cli_engine_fused(tmp_path, paper_artifacts):
     import json
-    import subprocess
     import sys
 
     out = tmp_path / "out"
-    res = subprocess.run(
+    res = smcgen_run(
         [
             sys.executable,
             "-m",

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import pytest
 
 import independent as ind
 import smcgen
+from conftest import smcgen_run
 from smcgen.core._toml import read_toml
 from smcgen.core.errors import SpecError
 from smcgen.model.spec import parse_spec
@@ -194,7 +194,7 @@ def test_cartpole_refused_with_relative_degree_and_zero_dynamics(output: str) ->
 
 
 def test_cartpole_cli_exit_2() -> None:
-    p = subprocess.run([sys.executable, "-m", "smcgen", "verify", str(CARTPOLE)], capture_output=True, text=True)
+    p = smcgen_run([sys.executable, "-m", "smcgen", "verify", str(CARTPOLE)], capture_output=True, text=True)
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and "relative degree 2" in p.stderr and "Traceback" not in p.stderr
 

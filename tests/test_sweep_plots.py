@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from conftest import ROOT
+from conftest import ROOT, smcgen_run
 from smcgen.apps import plot as P
 
 #: the verdict colours of the scatter (CONTRACT.md 5.9)
@@ -89,7 +88,7 @@ def test_units_of_columns():
 def test_sweep_cli_plot_writes_the_scatter(paper_artifacts, tmp_path):
     spec = tmp_path / "plasma_torch.toml"
     spec.write_text((ROOT / "derivation" / "plasma_torch.toml").read_text().replace("t_final = 20.0", "t_final = 1.0"))
-    out = subprocess.run([sys.executable, "-m", "smcgen", "sweep", str(spec), "--artifacts",
+    out = smcgen_run([sys.executable, "-m", "smcgen", "sweep", str(spec), "--artifacts",
                           str(paper_artifacts.folder), "--samples", "6", "--vary", "true_plant.c=0:3", "--vary", "mu=100:200",
                           "--workers", "1", "--no-progress", "--plot", "-o", str(tmp_path / "sw")],
                          capture_output=True, text=True, cwd=tmp_path)  # fmt: skip

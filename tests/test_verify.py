@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from conftest import PAPER_SPEC, ROOT
+from conftest import PAPER_SPEC, ROOT, smcgen_run
 from smcgen import verify
 from smcgen.cli import main
 from smcgen.core.errors import VerificationError
@@ -411,12 +411,11 @@ def test_each_design_assumption_can_fail(edit, failing):
 def test_verify_json_is_strict_json_for_a_singular_design(tmp_path):
     """(3) singular: P is undefined; --json still is strict JSON (null, not NaN) and exit 1."""
     import json as _json
-    import subprocess as _sp
     import sys as _sys
 
     spec = tmp_path / "singular.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("F = [[5, 5]]", "F = [[0, 0]]"))
-    out = _sp.run(
+    out = smcgen_run(
         [_sys.executable, "-m", "smcgen", "verify", str(spec), "--json"], capture_output=True, text=True, check=False
     )
     assert out.returncode == 1, out.stderr
