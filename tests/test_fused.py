@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc, smcgen_run
+from conftest import PAPER_SPEC, needs_cc, shared_artifacts, smcgen_run
 from smcgen.core.errors import SpecError
 from smcgen.engines.fused import CHUNKS, FusedHorizon, chunk_plan, disturbance_grid, fused_horizon
 from smcgen.engines.simulator import band_limited_noise, simulate
@@ -29,14 +31,8 @@ def _same(a, b):
 @pytest.fixture(scope="module")
 def odd_artifacts(tmp_path_factory):
     """The paper spec with N = 1023 samples: odd, and not a multiple of any chunk or check span."""
-    from smcgen.build.pipeline import generate
-    from smcgen.runtime.loader import load_artifacts
-
-    tmp = tmp_path_factory.mktemp("odd")
-    spec = tmp / "odd.toml"
-    spec.write_text(PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 1.023"))
-    generate(spec, tmp / "art", quiet=True)
-    return load_artifacts(tmp / "art")
+    text = PAPER_SPEC.read_text().replace("t_final = 20.0", "t_final = 1.023")
+    return shared_artifacts(tmp_path_factory, Path("odd.toml"), text)  # once per session (conftest)
 
 
 @pytest.mark.parametrize("law", ["adaptive", "fixed", "reference", "barrier"])
