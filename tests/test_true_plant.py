@@ -10,6 +10,7 @@ flipping, as tests/test_against_independent.py does).  Both engines give the sam
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import subprocess
@@ -21,7 +22,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import ROOT, needs_cc, run_once
+from conftest import ROOT, needs_cc, run_split, smcgen_cli
 from independent import simulate_true_plant, verdict
 from plants import CASES
 
@@ -95,26 +96,26 @@ RUNS = {
 }  # fmt: skip
 
 
-def _artifacts(base: Path) -> dict[str, str]:
+def _artifacts(name: str, spec: Path, base: Path) -> str:
     from smcgen.build.pipeline import generate
 
-    out = {}
-    for name, spec in {r[0]: r[1] for r in RUNS.values()}.items():
-        text = spec.read_text().replace("t_final = 20.0", "t_final = 2.0").replace("t_final = 4.0", "t_final = 2.0")
-        text = text.replace("t_final = 5.0", "t_final = 2.0")
-        path = base / f"{name}.toml"
-        path.write_text(text)
-        generate(path, base / name, quiet=True)
-        out[name] = str(base / name)
-    return out
+    text = spec.read_text().replace("t_final = 20.0", "t_final = 2.0").replace("t_final = 4.0", "t_final = 2.0")
+    text = text.replace("t_final = 5.0", "t_final = 2.0")
+    path = base / f"{name}.toml"
+    path.write_text(text)
+    generate(path, base / name, quiet=True)
+    return str(base / name)
 
 
 @pytest.fixture(scope="module")
 def arts(tmp_path_factory):
     from smcgen.runtime.loader import load_artifacts
 
-    folders = run_once(tmp_path_factory, "true_plant_artifacts", _artifacts)
-    return {k: load_artifacts(v) for k, v in folders.items()}
+    # one part per spec: the xdist workers share the four generations out instead of one making them all
+    specs = {r[0]: r[1] for r in RUNS.values()}
+    parts = [functools.partial(_artifacts, name, spec) for name, spec in specs.items()]
+    folders = run_split(tmp_path_factory, "true_plant_artifacts", parts)
+    return {name: load_artifacts(folder) for name, folder in zip(specs, folders, strict=True)}
 
 
 def _mine(key: str) -> dict:
@@ -257,7 +258,8 @@ def test_verdict_cases():
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "smcgen", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+    """``smcgen ARGS`` in this process (the exit status, stdout and stderr a process would give)."""
+    return smcgen_cli(*args, cwd=cwd)
 
 
 def test_motor_verdicts_via_cli(tmp_path):
