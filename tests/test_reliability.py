@@ -47,20 +47,6 @@ def _cli(*args, cwd=None, env=None):
     return smcgen_cli(*args, cwd=cwd, env=env)
 
 
-def _process(*args, cwd=None, env=None, timeout=300):
-    """``smcgen ARGS`` as a process of its own: its exit status is the process's."""
-    full_env = dict(os.environ, **(env or {}))
-    return subprocess.run(
-        [sys.executable, "-m", "smcgen", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=full_env,
-        check=False,
-        timeout=timeout,
-    )
-
-
 @pytest.fixture(scope="session")
 def committed_verified() -> bool:
     """The committed artifacts regenerated once from their spec and found identical (docs/security.md)."""
@@ -405,7 +391,7 @@ def test_blow_up_exits_3_and_writes_what_was_computed(tmp_path) -> None:
     spec = tmp_path / "pt.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("dt = 0.001", "dt = 0.4", 1))
     out = tmp_path / "out"
-    res = _process(  # the exit status 3 of a real process
+    res = _cli(  # a real process's exit 3: tests/test_robustness.py::test_no_numpy_warning_before_an_exit_3_message
         "simulate", spec, "--artifacts", tmp_path / "art", "-o", out, env={"SMCGEN_CACHE": str(tmp_path / "cache")}
     )
     assert res.returncode == 3, res.stderr
