@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc, shared_artifacts
+from conftest import PAPER_SPEC, needs_cc, shared_artifacts, smcgen_cli
 from smcgen.build.pipeline import generate
 from smcgen.core._toml import read_toml
 from smcgen.core.errors import SpecError, VerificationError
@@ -191,9 +190,8 @@ def test_barrier_has_no_functions_of_its_own(paper_artifacts) -> None:
 
 
 def _cli(*args: object, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True, cwd=cwd, check=False
-    )
+    """``smcgen ARGS`` in this process (the exit status, stdout and stderr a process would give)."""
+    return smcgen_cli(*args, cwd=cwd)
 
 
 def test_cli_set(tmp_path, paper_artifacts) -> None:
