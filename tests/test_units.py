@@ -5,12 +5,11 @@ code."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import pytest
 
-from conftest import ROOT, needs_cc
+from conftest import ROOT, needs_cc, smcgen_run
 from smcgen.core.errors import SpecError
 from smcgen.core.rules import plant_units
 from smcgen.model.spec import parse_spec
@@ -56,7 +55,7 @@ def test_bad_units_are_one_message(units, message):
 def test_bad_units_exit_2_from_the_cli(tmp_path):
     spec = tmp_path / "motor.toml"
     spec.write_text(_motor('units = { theta = ["rad"] }'))
-    out = subprocess.run([sys.executable, "-m", "smcgen", "verify", str(spec)], capture_output=True, text=True)
+    out = smcgen_run([sys.executable, "-m", "smcgen", "verify", str(spec)], capture_output=True, text=True)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "plant.units.theta" in out.stderr
     assert "Traceback" not in out.stderr
 
@@ -68,7 +67,7 @@ def test_units_reach_summary_printout_plots_and_analyze(tmp_path):
     spec = tmp_path / "motor.toml"
     spec.write_text(_motor())
     run = [sys.executable, "-m", "smcgen"]
-    out = subprocess.run([*run, "simulate", str(spec), "-o", str(tmp_path / "r")], capture_output=True, text=True,
+    out = smcgen_run([*run, "simulate", str(spec), "-o", str(tmp_path / "r")], capture_output=True, text=True,
                          cwd=tmp_path)  # fmt: skip
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
@@ -81,7 +80,7 @@ def test_units_reach_summary_printout_plots_and_analyze(tmp_path):
     assert [ax.get_ylabel() for ax in states_figure(data).axes] == ["theta [rad]", "omega [rad/s]", "alpha [rad/s^2]"]
     assert inputs_figure(data).axes[0].get_ylabel() == "V [V]"
     # analyze: the units in the report, the Bode plot's legend and the DC gains
-    a = subprocess.run([*run, "analyze", str(spec), "-o", str(tmp_path / "a")], capture_output=True, text=True,
+    a = smcgen_run([*run, "analyze", str(spec), "-o", str(tmp_path / "a")], capture_output=True, text=True,
                        cwd=tmp_path)  # fmt: skip
     assert a.returncode == 0, a.stderr
     rep = json.loads((tmp_path / "a" / "analyze.json").read_text())
