@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, needs_cc
+from conftest import PAPER_SPEC, needs_cc, smcgen_cli
 from smcgen.apps.sweep import DEFAULT_METRICS, monte_carlo_runs, sweep
 from smcgen.core.errors import SpecError
 from smcgen.engines.simulator import simulate
@@ -171,9 +169,8 @@ def test_monte_carlo_runs_are_reproducible_and_in_range(paper_artifacts):
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "smcgen", *map(str, args)], capture_output=True, text=True, cwd=cwd, check=False
-    )
+    """``smcgen ARGS`` in this process (the exit status, stdout and stderr a process would give)."""
+    return smcgen_cli(*args, cwd=cwd)
 
 
 def test_cli_sweep_writes_table_and_summary(tmp_path, paper_artifacts):
