@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import needs_cc, shared_artifacts
+from conftest import needs_cc, shared_artifacts, smcgen_cli
 from smcgen.apps.export import STRICT_FLAGS, SUPPRESSIONS, export_controller
 from smcgen.apps.sweep import DEFAULT_METRICS, sweep
 from smcgen.core.errors import SpecError
@@ -166,9 +166,8 @@ def test_export_matches_the_simulation(art, tmp_path) -> None:
 
 
 def _cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "smcgen", *args], cwd=cwd, capture_output=True, text=True, check=False, timeout=600
-    )
+    """``smcgen ARGS`` in this process (the exit status, stdout and stderr a process would give)."""
+    return smcgen_cli(*args, cwd=cwd)
 
 
 def test_cli_simulate_with_the_law(art, tmp_path) -> None:
