@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
+from conftest import PAPER_SPEC, ROOT, needs_cc, run_once, shared_artifacts, smcgen_run
 from smcgen.apps.export import export_controller
 from smcgen.apps.export_targets import (
     FMU_MISRA_EXCEPTIONS,
@@ -57,10 +57,14 @@ def fmus(paper_artifacts, tmp_path_factory):
     (every part of the closed-loop FMU), and one of the nominal scenario as the spec writes it."""
     if not HAS_FMPY:
         pytest.skip("fmpy is not installed")
-    base = tmp_path_factory.mktemp("fmu")
-    nominal = export_controller(paper_artifacts, base / "nominal", "adaptive", fmu=True)
     ov = {"scenario.u_max": [20.0], "scenario.plant_substeps": 2, "scenario.t_final": 4.0}
-    limited = export_controller(paper_artifacts, base / "limited", "adaptive", "noise", ov, fmu=True)
+
+    def build(base: Path) -> tuple[Path, Path]:
+        nominal = export_controller(paper_artifacts, base / "nominal", "adaptive", fmu=True)
+        return nominal, export_controller(paper_artifacts, base / "limited", "adaptive", "noise", ov, fmu=True)
+
+    # once per session: the xdist workers that run tests of this module share the two exports (conftest)
+    nominal, limited = run_once(tmp_path_factory, "export_targets_fmus", build)
     return nominal, limited, ov
 
 
@@ -194,7 +198,7 @@ def test_closed_loop_fmu_matches_the_cli(fmus, paper_artifacts, tmp_path):
 
     nominal, _, _ = fmus
     out = tmp_path / "sim"
-    subprocess.run([sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--artifacts",
+    smcgen_run([sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--artifacts",
                     str(paper_artifacts.folder), "--set", "scenario.t_final=2.0", "-o", str(out)],
                    check=True, capture_output=True)  # fmt: skip
     csv = np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)
@@ -219,8 +223,10 @@ def test_single_precision_rewrite():
 @pytest.fixture(scope="module")
 def single_host(paper_artifacts, tmp_path_factory):
     fmu = HAS_FMPY
-    return export_controller(
-        paper_artifacts, tmp_path_factory.mktemp("single") / "e", "adaptive", precision="single", fmu=fmu
+    return run_once(  # once per session (conftest)
+        tmp_path_factory,
+        "export_targets_single",
+        lambda base: export_controller(paper_artifacts, base / "e", "adaptive", precision="single", fmu=fmu),
     )
 
 
@@ -293,9 +299,12 @@ def test_host_closed_loop_harness_in_double_is_simulate(paper_artifacts, tmp_pat
 def m4(request, paper_artifacts, tmp_path_factory):
     if not HAS_ARM:
         pytest.skip("arm-none-eabi-gcc or qemu-system-arm missing")
-    out = tmp_path_factory.mktemp("m4") / request.param
-    return request.param, export_controller(paper_artifacts, out, "adaptive", precision=request.param,
-                                            target="cortex-m4")  # fmt: skip
+
+    def build(base: Path) -> Path:
+        return export_controller(paper_artifacts, base / request.param, "adaptive", precision=request.param,
+                                 target="cortex-m4")  # fmt: skip
+
+    return request.param, run_once(tmp_path_factory, f"export_targets_m4_{request.param}", build)  # once per session
 
 
 @needs_arm
@@ -373,7 +382,7 @@ def test_x1_ref_latch_refused_where_the_spec_gives_it(paper_artifacts, tmp_path)
 
 
 def test_cli_bad_precision_is_usage_error(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "smcgen", "export", str(PAPER_SPEC), "--precision", "half", "-o",
+    r = smcgen_run([sys.executable, "-m", "smcgen", "export", str(PAPER_SPEC), "--precision", "half", "-o",
                         str(tmp_path / "x")], capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 2 and "--precision" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
@@ -433,7 +442,7 @@ def test_cli_all_targets_on_a_four_state_tracking_plant(tmp_path, tmp_path_facto
     spec = ROOT / "tests" / "specs" / "coupled4_track.toml"
     art = shared_artifacts(tmp_path_factory, spec)  # generated once per session (test_tracking.py uses them too)
     out = tmp_path / "c4"
-    res = subprocess.run([sys.executable, "-m", "smcgen", "export", str(spec), "--artifacts", str(art.folder),
+    res = smcgen_run([sys.executable, "-m", "smcgen", "export", str(spec), "--artifacts", str(art.folder),
                           "--scenario", "track", "--precision", "single", "--target", "cortex-m4", "--fmu",
                           "--x1-ref", "latch", "-o", str(out)], capture_output=True, text=True)  # fmt: skip
     assert res.returncode == 0, res.stderr
