@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 import badinputs as bi
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, smcgen_cli
 from smcgen.artifacts.cache import trust_record
 from smcgen.artifacts.manifest import read_manifest
 from smcgen.build.pipeline import generate
@@ -43,16 +43,9 @@ CONSTRUCTOR = (
 )
 
 
-def _cli(*args, cwd=None, env=None, timeout=600):
-    return subprocess.run(
-        [sys.executable, "-m", "smcgen", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=dict(os.environ, **(env or {})),
-        check=False,
-        timeout=timeout,
-    )
+def _cli(*args, cwd=None, env=None):
+    """``smcgen ARGS`` in this process, ``env`` set for the call (the exit status, stdout and stderr a process gives)."""
+    return smcgen_cli(*args, cwd=cwd, env=env)
 
 
 # recompute every hash of the manifest after an edit (what anyone can do: the digest is public)
