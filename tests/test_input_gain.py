@@ -10,6 +10,7 @@ are verify's tests), so the module stays fast.
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, needs_cc
+from conftest import ROOT, needs_cc, run_split, smcgen_run
 from feature_helpers import compare, independent, same_bits
 from plants import ARM, INPUT_GAIN_CASES, SPECS
 from smcgen.core.errors import SpecError
@@ -26,19 +27,28 @@ from smcgen.engines.simulator import simulate
 pytestmark = needs_cc
 
 
-def _artifacts(spec_path, folder):
+def _written(spec_path, folder):
     from smcgen.derivation.design import derive
     from smcgen.emit.codegen import write_artifacts
     from smcgen.model.spec import load_spec
+
+    return write_artifacts(derive(load_spec(spec_path)), folder)
+
+
+def _artifacts(spec_path, folder):
     from smcgen.runtime.loader import load_artifacts
 
-    return load_artifacts(write_artifacts(derive(load_spec(spec_path)), folder))
+    return load_artifacts(_written(spec_path, folder))
 
 
 @pytest.fixture(scope="module")
 def arts(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("bx")
-    return {name: _artifacts(c.spec, tmp / name) for name, c in INPUT_GAIN_CASES.items()}
+    from smcgen.runtime.loader import load_artifacts
+
+    # once per session, one part per spec: the xdist workers share the three derivations out (conftest)
+    parts = [functools.partial(_written, c.spec) for c in INPUT_GAIN_CASES.values()]
+    folders = run_split(tmp_path_factory, "input_gain_artifacts", [lambda base, f=f: f(base / "art") for f in parts])
+    return {name: load_artifacts(folder) for name, folder in zip(INPUT_GAIN_CASES, folders, strict=True)}
 
 
 @pytest.mark.parametrize("name", list(INPUT_GAIN_CASES))
@@ -156,7 +166,7 @@ def test_a_singular_gain_fails_the_run_at_its_sample(tmp_path):
     assert rc[0] > 1e-12 and np.all(np.diff(rc[:80]) < 0)
     B = np.array([[1.0, 1.0], [1.0, 1.0 + 1e-13]])
     assert rcond_1(B) == pytest.approx(1.0 / np.linalg.cond(B, 1), rel=1e-6) and rcond_1(np.ones((2, 2))) == 0.0
-    r = subprocess.run(
+    r = smcgen_run(
         [sys.executable, "-m", "smcgen", "simulate", str(SPECS / "singular_bx.toml"), "--artifacts",
          str(tmp_path / "art"), "-o", str(tmp_path / "o")],
         capture_output=True, text=True, cwd=ROOT, check=False,
@@ -244,7 +254,7 @@ def test_singular_at_an_overridden_x0_gets_the_same_message(arts):
 
 def test_the_arm_spec_simulates_through_the_command_line(arts, tmp_path):
     """`smcgen simulate derivation/two_link_arm.toml` (1 s), columns of a reference and of limits."""
-    r = subprocess.run(
+    r = smcgen_run(
         [sys.executable, "-m", "smcgen", "simulate", str(ARM.spec), "--set", "scenario.t_final=1.0",
          "--artifacts", str(arts["two_link_arm"].folder), "-o", str(tmp_path / "o")],
         capture_output=True, text=True, cwd=ROOT, check=False,
