@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, smcgen_run
 from smcgen.apps.export import STRICT_FLAGS, SUPPRESSIONS, export_controller
 from smcgen.engines.simulator import band_limited_noise, simulate
 
@@ -132,7 +132,7 @@ def test_two_input_plant(tmp_path):
 
 
 def test_cli_export(tmp_path, paper_artifacts):
-    res = subprocess.run(
+    res = smcgen_run(
         [
             sys.executable,
             "-m",
@@ -159,7 +159,7 @@ def test_cli_export(tmp_path, paper_artifacts):
         "plasma_torch_adaptive_casadi.c",
         "plasma_torch_adaptive_casadi.h",
     ]
-    bad = subprocess.run(
+    bad = smcgen_run(
         [
             sys.executable,
             "-m",

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts, smcgen_run
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER
 from smcgen.core.errors import SpecError
@@ -159,7 +158,7 @@ def test_non_finite_command_fails_the_run_at_that_sample(paper_artifacts, tmp_pa
     assert res.failed_at == 0 and not res.ok
     assert res.status.startswith("failed: ucmd1 (the commanded input, before the actuator limits) is ")
     assert not np.isfinite(res.u[0, 0])  # a non-finite command is not clipped into a finite one
-    r = subprocess.run(
+    r = smcgen_run(
         [sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--scenario", "noise", "--set",
          "scenario.noise.power=1e300", "--set", "scenario.u_max=[50.0]", "--set", "scenario.t_final=0.1",
          "--artifacts", str(paper_artifacts.folder), "-o", str(tmp_path / "o")],
@@ -244,7 +243,7 @@ def test_bad_limits(paper_artifacts, key, value, message):
 
 
 def test_bad_limit_on_the_command_line(tmp_path):
-    r = subprocess.run(
+    r = smcgen_run(
         [sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--set", "scenario.u_max=[0]",
          "--artifacts", str(tmp_path / "a"), "-o", str(tmp_path / "o")],
         capture_output=True, text=True, cwd=ROOT, check=False,

@@ -7,13 +7,12 @@ implementation on the paper plant and on coupled4 (n = 4, m = 2); export, sweeps
 
 from __future__ import annotations
 
-import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts, smcgen_run
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER
 from smcgen.core.errors import SpecError
@@ -155,7 +154,7 @@ def test_bad_plant_substeps(paper_artifacts, value, message):
 
 
 def test_bad_plant_substeps_on_the_command_line(tmp_path):
-    r = subprocess.run(
+    r = smcgen_run(
         [sys.executable, "-m", "smcgen", "simulate", str(PAPER_SPEC), "--set", "scenario.plant_substeps=0",
          "--artifacts", str(tmp_path / "a"), "-o", str(tmp_path / "o")],
         capture_output=True, text=True, cwd=ROOT, check=False,

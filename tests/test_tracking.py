@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts
+from conftest import PAPER_SPEC, ROOT, needs_cc, shared_artifacts, smcgen_run
 from feature_helpers import compare, independent, same_bits
 from plants import COUPLED4, PAPER, SPECS
 from smcgen.core.errors import SpecError
@@ -240,7 +240,7 @@ def test_bad_references(ref, message, tmp_path):
 def test_bad_reference_on_the_command_line(tmp_path):
     spec = tmp_path / "bad.toml"
     spec.write_text(PAPER_SPEC.read_text() + PAPER_TRACK.replace('"0.2*cos(t)", "-0.2*sin(t)"', '"1", "0"'))
-    r = subprocess.run(
+    r = smcgen_run(
         [sys.executable, "-m", "smcgen", "simulate", str(spec), "--scenario", "track", "-o", str(tmp_path / "o"),
          "--artifacts", str(tmp_path / "a")],
         capture_output=True, text=True, cwd=ROOT, check=False,
