@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 import badinputs as bi
-from conftest import PAPER_SPEC, ROOT, needs_cc
+from conftest import PAPER_SPEC, ROOT, needs_cc, smcgen_cli
 from smcgen.artifacts import cache
 from smcgen.artifacts.cache import compiled_library, folder_lock, record_trust
 from smcgen.artifacts.manifest import read_manifest
@@ -42,17 +42,9 @@ from smcgen.runtime.loader import load_artifacts, stale_reason
 COMMITTED = ROOT / "generated" / "plasma_torch"
 
 
-def _cli(*args, cwd=None, env=None, timeout=300):
-    full_env = dict(os.environ, **(env or {}))
-    return subprocess.run(
-        [sys.executable, "-m", "smcgen", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=full_env,
-        check=False,
-        timeout=timeout,
-    )
+def _cli(*args, cwd=None, env=None):
+    """``smcgen ARGS`` in this process, ``env`` set for the call (the exit status, stdout and stderr a process gives)."""
+    return smcgen_cli(*args, cwd=cwd, env=env)
 
 
 @pytest.fixture(scope="session")
@@ -399,7 +391,7 @@ def test_blow_up_exits_3_and_writes_what_was_computed(tmp_path) -> None:
     spec = tmp_path / "pt.toml"
     spec.write_text(PAPER_SPEC.read_text().replace("dt = 0.001", "dt = 0.4", 1))
     out = tmp_path / "out"
-    res = _cli(
+    res = _cli(  # a real process's exit 3: tests/test_robustness.py::test_no_numpy_warning_before_an_exit_3_message
         "simulate", spec, "--artifacts", tmp_path / "art", "-o", out, env={"SMCGEN_CACHE": str(tmp_path / "cache")}
     )
     assert res.returncode == 3, res.stderr
