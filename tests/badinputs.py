@@ -35,6 +35,7 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import smcgen
 
@@ -1266,18 +1267,61 @@ def spec_outcomes(root: Path, cases: Sequence[Case] = SPEC_CASES) -> dict[str, d
 
 
 def design_outcomes(root: Path, cases: Sequence[Case] = DESIGN_CASES) -> dict[str, dict[str, Outcome]]:
-    """Each failing design through ``generate``, ``verify`` and ``generate --force``."""
+    """Each failing design through ``generate``, ``verify`` and ``generate --force``.
+
+    The three commands of a case run whole (parse, derive, render, exit status, files), but the design's
+    checks (:func:`smcgen.verify.run_checks` and :func:`smcgen.verify.artifacts.code_checks`) are computed
+    once per spec content and handed to the next command with the warnings they gave (:func:`_checks_once`):
+    the same checks of the same design, not three derivations of them (a third of the catalogue's time).
+    """
     results: dict[str, dict[str, Outcome]] = {}
-    for case in cases:
-        results[case.id] = {}
-        for label, argv in (
-            ("generate", ["generate"]),
-            ("verify", ["verify"]),
-            ("generate --force", ["generate", "--force"]),
-        ):
-            folder = _workdir(root, f"{case.id}-{label.replace(' ', '')}")
-            results[case.id][label] = run_cli([*argv, prepare(case, folder)], folder)
+    with _checks_once():
+        for case in cases:
+            results[case.id] = {}
+            for label, argv in (
+                ("generate", ["generate"]),
+                ("verify", ["verify"]),
+                ("generate --force", ["generate", "--force"]),
+            ):
+                folder = _workdir(root, f"{case.id}-{label.replace(' ', '')}")
+                results[case.id][label] = run_cli([*argv, prepare(case, folder)], folder)
     return results
+
+
+@contextlib.contextmanager
+def _checks_once() -> Iterator[None]:
+    """``run_checks(d)`` and ``code_checks(d)`` memoised by ``d.spec.hash`` while the block runs; each call
+    returns a new list and gives again the warnings the first computation gave (a command's stderr is its own)."""
+    import smcgen.verify.artifacts as verify_artifacts
+    import smcgen.verify.base as verify_base
+    from smcgen import verify
+
+    memo: dict[tuple[str, str], tuple[list[Any], list[warnings.WarningMessage]]] = {}
+
+    def once(name: str, real: Callable[..., list[Any]]) -> Callable[..., list[Any]]:
+        def shared(d: Any, *args: Any, **kwargs: Any) -> list[Any]:
+            if args or kwargs:  # another subject (the emitted C), or the assumptions only: computed as asked
+                return real(d, *args, **kwargs)
+            key = (name, d.spec.hash)
+            if key not in memo:
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    memo[key] = (real(d), list(caught))
+            checks, caught = memo[key]
+            for w in caught:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+            return list(checks)
+
+        return shared
+
+    real_run, real_code = verify_base.run_checks, verify_artifacts.code_checks
+    verify.run_checks = verify_base.run_checks = once("run", real_run)  # type: ignore[assignment]
+    verify_artifacts.code_checks = once("code", real_code)  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        verify.run_checks = verify_base.run_checks = real_run  # type: ignore[assignment]
+        verify_artifacts.code_checks = real_code  # type: ignore[assignment]
 
 
 # --------------------------------------------------------------------------- faults

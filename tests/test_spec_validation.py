@@ -100,10 +100,11 @@ def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
     return bi.Outcome(res.returncode, lines, res.stdout, written)
 
 
-#: the cases also run as real ``python -m smcgen`` processes (0.6 s each): every fifth case,
-#: the commands rotating, and those where a fresh interpreter could differ from main() in
-#: process (warnings on stderr, the parser's recursion limits, file reading, the payload)
-SUBPROCESS = set(SPEC_IDS[::5]) | {
+#: the cases also run as real ``python -m smcgen`` processes (about 1 s each, the imports): a handful
+#: spread over the catalogue (every 25th case, the commands rotating), and those where a fresh
+#: interpreter could differ from main() in process (warnings on stderr, the parser's recursion limits,
+#: file reading, the payload); every case runs in process through main(argv) (issue 28)
+SUBPROCESS = set(SPEC_IDS[::25]) | {
     "not-utf8",
     "toml-deep-arrays",
     "toml-date",
@@ -123,7 +124,8 @@ SUBPROCESS = set(SPEC_IDS[::5]) | {
     "exponent-huge",
     "set-reference",
 }
-SUBPROCESS_DESIGN = {"not-hurwitz", "uncontrollable"}
+#: one refused design as a real process (a whole derivation in a fresh interpreter: exit 1, nothing written)
+SUBPROCESS_DESIGN = {"not-hurwitz"}
 
 
 #: the real processes in halves the workers share out
