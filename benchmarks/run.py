@@ -899,6 +899,50 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
     return res
 
 
+def bench_tune(evaluations: int) -> dict[str, Any]:
+    """``smcgen tune`` (derivative-free: CMA-ES) of mu and Gamma over 8 Monte Carlo draws, in this process: the
+    rate of the simulations inside the search (:meth:`Problem.run_many`: each CMA-ES generation one sweep call
+    on the tune's pool, refused candidates included, nothing simulated for them) beside the whole command's
+    (the baselines, the accepted candidate's design checks, the held-out draws)."""
+    from smcgen.apps.tune import problem
+    from smcgen.cli import main as cli
+
+    spent = {"s": 0.0, "runs": 0, "batches": 0}
+    real = problem.Problem.run_many
+
+    def timed(self: Any, candidates: Any, draws: Any) -> Any:
+        t = time.perf_counter()
+        out = real(self, candidates, draws)
+        spent["s"] += time.perf_counter() - t
+        spent["runs"] += len(candidates) * len(draws)
+        spent["batches"] += 1
+        return out
+
+    tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-tune-"))
+    problem.Problem.run_many = timed  # type: ignore[method-assign]
+    try:
+        t = time.perf_counter()
+        rc = cli(["tune", str(SPEC), "--vary", "mu=100:200", "--vary", "Gamma", "--samples", "8", "--x0-spread",
+                  "0.1", "--method", "derivative-free", "--max-evaluations", str(evaluations), "--no-progress",
+                  "-o", str(tmp / "out")])  # fmt: skip
+        wall = time.perf_counter() - t
+        tj = json.loads((tmp / "out" / "tune.json").read_text())
+    finally:
+        problem.Problem.run_many = real  # type: ignore[method-assign]
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {
+        "exit": rc,
+        "evaluations": tj["evaluations"],
+        "simulations": tj["simulations"],
+        "tune_wall_s": tj["wall_s"],
+        "command_wall_s": wall,
+        "search_s": spent["s"],
+        "search_runs": spent["runs"],
+        "batches": spent["batches"],
+        "runs_per_s": spent["runs"] / spent["s"] if spent["s"] else None,
+    }
+
+
 def bench_noop_generate(reps: int) -> dict[str, Any]:
     """``smcgen generate SPEC -o DIR`` as a process when DIR is current (imports included)."""
     tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-noop-"))
@@ -1236,6 +1280,20 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         ),
         "",
     ]
+    tu = R.get("tune")
+    if tu is not None:
+        L += [
+            "## Tune",
+            "",
+            f"`smcgen tune derivation/plasma_torch.toml --vary mu=100:200 --vary Gamma --samples 8 --x0-spread 0.1 "
+            f"--method derivative-free` (CMA-ES): {tu['evaluations']} evaluations, {tu['simulations']} simulations. "
+            f"Inside the search ({tu['batches']} batches, each CMA-ES generation one sweep call on the tune's pool): "
+            f"{tu['search_runs']} runs in {tu['search_s']:.2f} s, {tu['runs_per_s']:.0f} runs/s, "
+            f"{tu['runs_per_s'] / (sw['runs'] / sw['wall_s']):.0%} of the sweep's rate above; the whole command "
+            f"{tu['command_wall_s']:.1f} s (the baselines, the accepted candidate's design checks with its numbers, "
+            "the held-out draws and the report included).",
+            "",
+        ]
     noop = R.get("noop_generate")
     if noop is not None:
         L += [
@@ -1370,6 +1428,17 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
                 "met": noop["median"] < 0.5,
             }
         )
+    tu, sw = R.get("tune"), R.get("sweep")
+    if tu is not None and sw is not None and tu.get("runs_per_s"):
+        share = tu["runs_per_s"] / (sw["runs"] / sw["wall_s"])
+        out.append(
+            {
+                "target": "a derivative-free tune simulates at sweep speed (≥ 90 % of the local sweep's runs/s)",
+                "measured": f"{tu['runs_per_s']:.0f} runs/s in the search = {share:.0%} of "
+                f"{sw['runs'] / sw['wall_s']:.0f}",
+                "met": share >= 0.9,
+            }
+        )
     st = R.get("startup")
     if st is not None:
         out.append(
@@ -1465,6 +1534,8 @@ def main() -> None:
     print("sweep ...", file=sys.stderr)
     R["run_costs"] = bench_run_costs(art, 50 if q else 300)
     R["sweep"] = bench_sweep(art, 1000 if q else 10000)
+    print("tune ...", file=sys.stderr)
+    R["tune"] = bench_tune(60 if q else 200)
     print("growth ...", file=sys.stderr)
     sizes = [(n, m) for n in (3, 6, 10) + (() if q else (15,)) for m in (1, 2, 3) if m < n]
     R["growth"] = bench_growth(sizes)
