@@ -1329,7 +1329,8 @@ def write_report(R: dict[str, Any], path: Path) -> None:
             L += [f"| {s} | `{name}` |" for s, name in part["slowest"]]
             L.append("")
         if S.get("where"):
-            L += [*S["where"], ""]
+            for paragraph in S["where"]:
+                L += [paragraph, ""]
     L += notes(R)
     path.write_text("\n".join(L) + "\n")
 
