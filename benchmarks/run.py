@@ -873,12 +873,16 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
     import dask
 
     # Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ):
-    # glibc then hands every freed block above 64 KiB back to the system, and each run's result arrays and
-    # summary temporaries (about 2 MB) are page-faulted in again. Timed as configured, and with it unset.
+    # glibc then hands every freed block above 64 KiB back to the system and each run's arrays are faulted in
+    # again, which a sweep's batch now undoes while it runs (smcgen.apps.sweep._heap_for_runs). Timed with the
+    # variable unset (first: the nanny writes it into this process's environment, where a later cluster would
+    # inherit it whatever the setting) and as Dask configures it; the workers' CPU and page faults per run.
     for key, cfg in (
-        ("dask", {}),
         ("dask_no_trim", {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}),
+        ("dask", {}),
     ):
+        if key == "dask_no_trim":
+            os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
         with (
             dask.config.set(cfg),
             LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1, processes=True) as cluster,
@@ -886,17 +890,31 @@ def bench_sweep(art: Artifacts, runs: int) -> dict[str, Any]:
         ):
             sweep(art, todo[:64], executor=client, progress=False)
             before = whole_call()
+            u0 = client.run(_usage)
             t0 = time.perf_counter()
             out = sweep(art, todo, executor=client, progress=False)
             dwall = time.perf_counter() - t0
+            u1 = client.run(_usage)
+            trim = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
             after = whole_call()
         res[key] = {
             "wall_s": dwall,
             "runs_per_s": runs / dwall,
             "ok": sum(r["status"] == "ok" for r in out),
+            "workers_cpu_ms_per_run": sum(u1[w][0] - u0[w][0] for w in u1) / runs * 1e3,
+            "workers_faults_per_run": sum(u1[w][1] - u0[w][1] for w in u1) / runs,
+            "workers_trim_threshold": sorted({str(v) for v in trim.values()}),
             **around(before, after),
         }
     return res
+
+
+def _usage() -> tuple[float, int]:
+    """A process's CPU seconds and minor page faults so far (run in each Dask worker)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime, ru.ru_minflt
 
 
 def bench_tune(evaluations: int) -> dict[str, Any]:
@@ -1264,14 +1282,15 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         f"processes), {sw['varied']}: {sw['wall_s']:.1f} s ({sw['runs'] / sw['wall_s']:.0f} runs/s), "
         f"{sw['ok']} ok."
         + (
-            f" On a Dask LocalCluster ({sw['workers']} worker processes, 1 thread each): {sw['dask']['wall_s']:.1f} s "
-            f"({sw['dask']['runs_per_s']:.0f} runs/s)"
+            f" On a Dask LocalCluster ({sw['workers']} worker processes, 1 thread each, as Dask configures it: "
+            f"`MALLOC_TRIM_THRESHOLD_` {', '.join(sw['dask'].get('workers_trim_threshold', ['?']))} in the workers, "
+            f"which a sweep's batch undoes while it runs): {sw['dask']['wall_s']:.1f} s "
+            f"({sw['dask']['runs_per_s']:.0f} runs/s, {sw['dask']['runs_per_s'] / (sw['runs'] / sw['wall_s']):.0%} of "
+            f"the local pool's){_dask_usage(sw['dask'])}"
             + (
-                f"; with `MALLOC_TRIM_THRESHOLD_` not set in the workers (Dask sets it to 65536, and glibc then "
-                f"returns each run's freed arrays to the system, to be page-faulted in again by the next run): "
-                f"{sw['dask_no_trim']['wall_s']:.1f} s ({sw['dask_no_trim']['runs_per_s']:.0f} runs/s). "
-                'To run a sweep on a cluster of your own: `dask.config.set({"distributed.nanny.pre-spawn-environ.'
-                'MALLOC_TRIM_THRESHOLD_": None})` before the cluster starts.'
+                f"; with the variable unset (before the first cluster of the process, and out of its environment): "
+                f"{sw['dask_no_trim']['wall_s']:.1f} s ({sw['dask_no_trim']['runs_per_s']:.0f} runs/s)"
+                f"{_dask_usage(sw['dask_no_trim'])}."
                 if "dask_no_trim" in sw
                 else "."
             )
@@ -1407,6 +1426,18 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
                 "met": rate >= 0.9 * lim,
             }
         )
+    local = sw.get("local", {}).get("runs_per_s")
+    for label, key in (("as Dask configures it", "dask"), ("MALLOC_TRIM_THRESHOLD_ unset", "dask_no_trim")):
+        rate = sw.get(key, {}).get("runs_per_s")
+        if rate is None or not local:
+            continue
+        out.append(
+            {
+                "target": f"Dask LocalCluster sweep ≥ 85 % of the local pool's runs/s ({label})",
+                "measured": f"{rate:.0f} runs/s = {rate / local:.0%} of {local:.0f}{_dask_usage(sw[key])}",
+                "met": rate >= 0.85 * local,
+            }
+        )
     g = {(r["n"], r["m"]): r["total"] for r in R["growth"]}
     if (3, 1) in g and (15, 3) in g:
         ratio = g[(15, 3)] / g[(3, 1)]
@@ -1453,6 +1484,14 @@ def targets(R: dict[str, Any]) -> list[dict[str, Any]]:
             }
         )
     return out
+
+
+def _dask_usage(d: dict[str, Any]) -> str:
+    """The workers' CPU and page faults per run of a Dask sweep, where measured."""
+    if "workers_cpu_ms_per_run" not in d:
+        return ""
+    cpu, faults = d["workers_cpu_ms_per_run"], d["workers_faults_per_run"]
+    return f", the workers' CPU {cpu:.2f} ms and {faults:.0f} page faults a run"
 
 
 def _commit() -> str | None:
@@ -1644,8 +1683,9 @@ def notes(R: dict[str, Any]) -> list[str]:
             )
             + ": what is not the whole call is the gate and the summary above, the pool's pickling of runs and "
             "rows, and the workers' start (importing NumPy and CasADi, loading the artifacts). "
-            "On Dask the workers run the same code; the distance is Dask's own (scheduler, nannies and client "
-            "on the same two cores) and, as configured, its `MALLOC_TRIM_THRESHOLD_` (above)."
+            "On Dask the workers run the same code; the distance is Dask's own (scheduler, nannies, client and "
+            "the workers' event loops on the same two cores), with the workers' CPU and page faults per run above "
+            "beside the local pool's."
         )
     g = {(r["n"], r["m"]): r for r in R["growth"]}
     if (3, 1) in g and (15, 3) in g:

@@ -251,3 +251,39 @@ def test_cli_sweep_never_writes_into_the_repository(tmp_path):
     assert res.returncode == 0, res.stderr
     assert not (tmp_path / "generated").exists()
     assert (tmp_path / "out" / "runs.csv").is_file()
+
+
+_FAULTS = r"""
+import contextlib, json, resource, sys
+from smcgen.apps import sweep as S
+from smcgen.runtime.loader import load_artifacts
+art = load_artifacts(sys.argv[1])
+runs = S.monte_carlo_runs(art, 60, seed=1, x0_spread=0.1, vary={"mu": (100.0, 200.0)})
+S.sweep(art, runs[:10], workers=1, progress=False)
+def faults():
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    rows = S.sweep(art, runs, workers=1, progress=False)
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / len(runs), rows
+held, rows = faults()
+S._heap_for_runs = contextlib.nullcontext
+trimmed, rows_trimmed = faults()
+print(json.dumps({"held": held, "trimmed": trimmed, "same": rows == rows_trimmed}))
+"""
+
+
+@needs_cc
+def test_a_dask_workers_trim_threshold_does_not_fault_every_run_in_again(paper_artifacts):
+    """With ``MALLOC_TRIM_THRESHOLD_=65536`` (what a Dask nanny gives its workers) glibc hands each run's freed
+    arrays back to the system; a batch holds them (``_heap_for_runs``): a few page faults a run, not hundreds,
+    and the same rows."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
+    out = subprocess.run([sys.executable, "-c", _FAULTS, str(paper_artifacts.folder)], env=env,
+                         capture_output=True, text=True, check=True, timeout=300)  # fmt: skip
+    got = json.loads(out.stdout)
+    assert got["same"]
+    assert got["trimmed"] > 100, got  # the cost the batch avoids is there without it
+    assert got["held"] < 20, got

@@ -197,7 +197,67 @@ def _one(art: Artifacts, i: int, run: dict[str, Any], task: _Task) -> dict[str, 
 def _batch(task: _Task, batch: list[tuple[int, dict[str, Any]]]) -> list[dict[str, Any]]:
     """One task: a few runs in one worker (module level, so that it pickles)."""
     art = _artifacts(task.folder)
-    return [_one(art, i, run, task) for i, run in batch]
+    with _heap_for_runs():
+        return [_one(art, i, run, task) for i, run in batch]
+
+
+#: glibc's ``mallopt`` parameters (malloc.h) and the values a batch runs with: freed blocks up to the
+#: largest mmap threshold glibc accepts (32 MiB on 64 bits) stay in the heap
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_RUN_MMAP_THRESHOLD = 32 << 20
+_GLIBC_MMAP_THRESHOLD = 128 << 10  # glibc's default, fixed once MALLOC_TRIM_THRESHOLD_ is set
+
+
+@contextlib.contextmanager
+def _heap_for_runs() -> Iterator[None]:
+    """While a batch runs: glibc keeps each run's freed arrays instead of handing them back to the system.
+
+    Only where the environment set ``MALLOC_TRIM_THRESHOLD_`` (a Dask nanny starts its workers with 65536,
+    ``distributed.nanny.pre-spawn-environ``): glibc then returns every freed block above 64 KiB, and a
+    block above 128 KiB is a new mapping each time (the variable also stops glibc raising that threshold),
+    so every run's result and summary arrays are page-faulted in again: about 590 faults and 2 ms a paper
+    run, 5.4 against 3.4 ms (docs/engines.md).  The thresholds are raised for the batch and set back after
+    it, the memory trimmed then as the variable asks; nothing changes where the variable is not set or
+    the C library is not glibc.
+    """
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    libc = _glibc() if trim is not None else None
+    try:
+        back = int(trim or ""), int(os.environ.get("MALLOC_MMAP_THRESHOLD_", _GLIBC_MMAP_THRESHOLD))
+    except ValueError:  # a value glibc would not read either: left as it is
+        libc = None
+    if libc is None:
+        yield
+        return
+    libc.mallopt(_M_MMAP_THRESHOLD, _RUN_MMAP_THRESHOLD)
+    libc.mallopt(_M_TRIM_THRESHOLD, 2 * _RUN_MMAP_THRESHOLD)
+    try:
+        yield
+    finally:
+        libc.mallopt(_M_TRIM_THRESHOLD, back[0])
+        libc.mallopt(_M_MMAP_THRESHOLD, back[1])
+        libc.malloc_trim(0)
+
+
+_GLIBC: list[Any] = []  # found once per process: [libc or None]
+
+
+def _glibc() -> Any:
+    """This process's C library where it is glibc (``mallopt`` and ``malloc_trim``), else None."""
+    if not _GLIBC:
+        import ctypes
+        import platform
+
+        libc = None
+        if platform.libc_ver()[0] == "glibc":
+            try:
+                libc = ctypes.CDLL(None)
+                libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+                libc.malloc_trim.argtypes = [ctypes.c_size_t]
+            except (OSError, AttributeError):
+                libc = None
+        _GLIBC.append(libc)
+    return _GLIBC[0]
 
 
 class _KeyCheck:
