@@ -27,11 +27,26 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
+def _face() -> dict[str, str]:
+    """The public face's ``_LAZY`` (read from the source): public name -> the module that defines it."""
+    tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    lazy = next(n.value for n in tree.body if isinstance(n, ast.Assign) and ast.unparse(n.targets[0]) == "_LAZY")
+    return {k: v.partition(":")[0] for k, v in ast.literal_eval(lazy).items()}
+
+
 def _graph(annotations: bool = False) -> dict[str, set[str]]:
-    """Module -> the modules it imports; ``annotations``: imports under ``if TYPE_CHECKING`` too."""
+    """Module -> the modules it imports; ``annotations``: imports under ``if TYPE_CHECKING`` too.
+
+    The public face (``smcgen``) is a door, not a room: ``from smcgen import simulate`` is an arrow to the
+    module that defines ``simulate`` (its ``_LAZY`` entry; the lookup runs when the name is used), and the
+    face's own type-only re-exports are no arrows (they say ``_LAZY`` again, for mypy).
+    """
     modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    face = _face()
     graph: dict[str, set[str]] = {m: set() for m in modules}
     for name, path in modules.items():
+        if name == "smcgen":
+            continue
         package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
         tree = ast.parse(path.read_text(), str(path))
         typing_only = {
@@ -56,6 +71,8 @@ def _graph(annotations: bool = False) -> dict[str, set[str]]:
                 else:
                     stem = node.module or ""
                 targets = [stem] + [f"{stem}.{a.name}" for a in node.names]
+                if stem == "smcgen":  # through the face: to the defining module (__version__: the face itself)
+                    targets = [face.get(a.name, stem) for a in node.names]
             for t in targets:
                 while t and t not in modules:  # smcgen.verify.run_checks -> smcgen.verify
                     t = t.rpartition(".")[0]

@@ -29,9 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.artifacts.files import atomic_write, json_safe
-from smcgen.core.errors import SmcgenWarning
-from smcgen.runtime.loader import Artifacts
+from smcgen import Artifacts, SmcgenWarning, atomic_write, json_safe
 
 __all__ = ["MARGINAL", "analyze"]
 
@@ -66,7 +64,7 @@ def analyze(
     """The analysis of the module docstring, written into ``out_dir``; the report as a dict."""
     import control as ct
 
-    from smcgen.core.rules import plant_units
+    from smcgen import plant_units
 
     rv = art.resolve(law, scenario, overrides)
     sc = rv.scenario
@@ -105,7 +103,7 @@ def analyze(
 
 def _linearised_loop(art: Artifacts, rv: Any, overrides: dict[str, Any] | None) -> dict[str, Any]:
     """Item 2 of the module docstring: the modes of the sampled closed loop linearised at its operating point."""
-    from smcgen.interop.python_control import closed_loop_iosys
+    from smcgen import closed_loop_iosys
 
     sc, n = rv.scenario, art.n
     ov = dict(overrides or {})

@@ -41,10 +41,18 @@ import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
-from smcgen.artifacts.files import atomic_write, file_sha256
-from smcgen.core.errors import CodegenError, SpecError
-from smcgen.engines.steps import controller_function, initial_state, limit_vector, log_fields, structure_of
-from smcgen.runtime.loader import Artifacts
+from smcgen import (
+    Artifacts,
+    CodegenError,
+    SpecError,
+    atomic_write,
+    controller_function,
+    file_sha256,
+    initial_state,
+    limit_vector,
+    log_fields,
+    structure_of,
+)
 
 __all__ = ["STRICT_FLAGS", "SUPPRESSIONS", "export_controller"]
 
@@ -632,8 +640,7 @@ def _write_export(out_dir: Path, produced: dict[str, bytes], record: dict[str, A
 
 def run_cli(a: Any) -> int:
     """``smcgen export SPEC [--precision] [--target] [--fmu] [--x1-ref] -o DIR``."""
-    from smcgen.build.pipeline import resolve_artifacts
-    from smcgen.runtime.gate import parse_set
+    from smcgen import parse_set, resolve_artifacts
 
     overrides = parse_set(getattr(a, "set", None) or [])
     art = resolve_artifacts(a.spec, a.artifacts)

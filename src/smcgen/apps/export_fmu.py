@@ -55,7 +55,7 @@ from xml.sax.saxutils import quoteattr
 import casadi as ca
 import numpy as np
 
-from smcgen.core.errors import SpecError
+from smcgen import SpecError
 
 from .export_targets import checked, compiler_argv, run_bounded, template
 
@@ -447,7 +447,7 @@ def _build_so(ident: str, sources: dict[str, bytes], work: Path) -> bytes:
 
 def build_fmus(ex: Exported, work: Path) -> tuple[dict[str, bytes], dict[str, Any]]:
     """The controller FMU and, without a reference, the closed-loop FMU; (files, record)."""
-    from smcgen.engines.steps import log_fields
+    from smcgen import log_fields
 
     art, rv, st, P, p, lim = ex.art, ex.rv, ex.st, ex.P, ex.p, ex.lim
     man = art.manifest
@@ -545,8 +545,7 @@ class _Fmus:
 
 def _controller_fmu(b: _Fmus, files: dict[str, bytes]) -> tuple[bytes, dict[str, Any]]:
     """The controller FMU on the exported API (P.h) and its entry of export.json."""
-    from smcgen import __version__
-    from smcgen.engines.steps import log_fields
+    from smcgen import __version__, log_fields
 
     art, P, dt = b.art, b.P, b.dt
     n, m = art.n, art.m
@@ -588,7 +587,7 @@ def _controller_fmu(b: _Fmus, files: dict[str, bytes]) -> tuple[bytes, dict[str,
 
 def _noise_code(sc: Any, n: int, dt: float) -> str:
     """C for the scenario's measurement noise n_k: its draws as a table (a function of 0 without noise)."""
-    from smcgen.engines.simulator import band_limited_noise
+    from smcgen import band_limited_noise
 
     if sc.noise is None:
         return "static double smcgen_noise(long k, int i) { (void)k; (void)i; return 0.0; }\n"
@@ -603,9 +602,8 @@ def _noise_code(sc: Any, n: int, dt: float) -> str:
 
 def _loop_fmu(b: _Fmus, ident: str) -> tuple[bytes, dict[str, Any]]:
     """The closed-loop FMU on the simulator's step function and its entry of export.json."""
-    from smcgen import __version__
-    from smcgen.engines.steps import build_step
-    from smcgen.laws import log_fields as base_log
+    from smcgen import __version__, build_step
+    from smcgen import law_log_fields as base_log
 
     art, rv, P, p, lim, dt = b.art, b.rv, b.P, b.p, b.lim, b.dt
     man, sc = art.manifest, rv.scenario
@@ -729,6 +727,6 @@ def _plant_variables(
 
 def files_xc0(rv: Any, st: Any, m: int) -> np.ndarray:
     """The step's initial controller state (with limits: ubar_{-1} = 0 after the law's)."""
-    from smcgen.engines.steps import initial_state
+    from smcgen import initial_state
 
     return initial_state(st, rv.xc0, m)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.core.errors import SmcgenIOError, SmcgenWarning
+from smcgen import SmcgenIOError, SmcgenWarning
 
 from .export_targets import Exported
 
@@ -21,7 +21,7 @@ __all__ = ["derived_outputs", "replay"]
 
 def replay(art: Any, rv: Any, latch: tuple[int, int] | None) -> Any:
     """``simulate``'s run of the exported numbers (with a latched x1_ref: the value the controller latches)."""
-    from smcgen.engines.simulator import simulate
+    from smcgen import simulate
 
     from .export_targets import measurement_noise
 
@@ -41,7 +41,7 @@ def derived_outputs(
     ex: Exported, *, precision: str, target: str, fmu: bool, out_dir: Path | None = None
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     """(files to add to the export, entries to add to export.json)."""
-    from smcgen.engines.fused import disturbance_grid
+    from smcgen import disturbance_grid
 
     from .export_targets import (
         SELFTEST_SAMPLES,

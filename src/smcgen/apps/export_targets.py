@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.core.errors import SmcgenIOError
+from smcgen import SmcgenIOError
 
 __all__ = [
     "ARM_FLAGS",
@@ -129,7 +129,7 @@ def run_bounded(cmd: list[str], cwd: Path, what: str, timeout: float = TIMEOUT) 
 
 def compiler_argv() -> list[str]:
     """The host C compiler as an argument list (``$CC`` or ``cc``, split as a shell would)."""
-    from smcgen.artifacts.cache import compiler_command
+    from smcgen import compiler_command
 
     try:
         return shlex.split(compiler_command()) or ["cc"]
@@ -139,7 +139,7 @@ def compiler_argv() -> list[str]:
 
 def measurement_noise(n: int, sc: Any) -> np.ndarray:
     """n_k, k < N, of a resolved scenario (CONTRACT.md section 3); zeros without a noise table."""
-    from smcgen.engines.simulator import band_limited_noise
+    from smcgen import band_limited_noise
 
     N, dt = int(sc.steps), float(sc.dt)
     if sc.noise is None:
@@ -564,7 +564,7 @@ def plant_function(man: Any, K: int, actuator: bool = False) -> Any:
     """
     import casadi as ca
 
-    from smcgen.engines.steps import rk4, rk4_actuated
+    from smcgen import rk4, rk4_actuated
 
     n, m = man.n, man.m
     rhs = man.deserialize(f"{man.name}_rhs")

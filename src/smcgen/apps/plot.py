@@ -57,8 +57,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from smcgen.artifacts.files import atomic_write
-from smcgen.core.errors import SmcgenIOError, SpecError
+from smcgen import SmcgenIOError, SpecError, atomic_write
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -194,7 +193,7 @@ def _float(text: str) -> float:
 
 
 def _read_text(path: Path) -> str:
-    from smcgen.artifacts.files import MAX_INPUT_BYTES, InputRefused, read_bytes
+    from smcgen import MAX_INPUT_BYTES, InputRefused, read_bytes
 
     try:
         return read_bytes(path, MAX_INPUT_BYTES).decode("utf-8")
@@ -208,7 +207,7 @@ def _read_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
         log.debug("%s: no such file; figures without its times and status", path)
         return {}
-    from smcgen.artifacts.files import parse_json
+    from smcgen import parse_json
 
     data = parse_json(_read_text(path), f"{path} (expected the summary.json of a result)", SpecError)
     if not isinstance(data, dict):

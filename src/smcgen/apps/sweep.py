@@ -53,11 +53,22 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from smcgen import open_artifacts
-from smcgen.artifacts.files import NEW_FILE_MODE, atomic_write, check_output_dir, json_safe
-from smcgen.core.errors import SmcgenError, SmcgenIOError, SmcgenWarning, SpecError, VerificationError
-from smcgen.engines.simulator import ENGINES, SimulationResult, simulate
-from smcgen.runtime.loader import Artifacts
+from smcgen import (
+    ENGINES,
+    NEW_FILE_MODE,
+    Artifacts,
+    SimulationResult,
+    SmcgenError,
+    SmcgenIOError,
+    SmcgenWarning,
+    SpecError,
+    VerificationError,
+    atomic_write,
+    check_output_dir,
+    json_safe,
+    open_artifacts,
+    simulate,
+)
 
 __all__ = [
     "DEFAULT_METRICS",
@@ -212,7 +223,7 @@ class _KeyCheck:
         self.seen: set[tuple[Any, ...]] = set()
 
     def __call__(self, i: int, run: dict[str, Any]) -> dict[str, Any]:
-        from smcgen.runtime.gate import apply_overrides
+        from smcgen import apply_overrides
 
         _check_run(i, run)
         keys = (run.get("scenario", self.scenario), run.get("law", self.law), tuple(sorted(run.get("overrides") or {})))
@@ -854,7 +865,7 @@ def parse_interval(text: str | None, what: str) -> tuple[float, float] | None:
 
 
 def _read_runs(path: str) -> list[dict[str, Any]]:
-    from smcgen.artifacts.files import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
+    from smcgen import MAX_INPUT_BYTES, InputRefused, parse_json, read_bytes
 
     try:
         data = parse_json(read_bytes(path, MAX_INPUT_BYTES), f"--runs: {path}", SpecError)
@@ -980,7 +991,7 @@ def run_cli(a: Any) -> int:
     if a.out:
         check_output_dir(a.out)
     runs_in = _read_runs(a.runs) if a.runs else None  # read before any work is done
-    from smcgen.build.pipeline import resolve_artifacts
+    from smcgen import resolve_artifacts
 
     art = resolve_artifacts(a.spec, a.artifacts)
     scen = art.scenario(a.scenario)
@@ -992,7 +1003,7 @@ def run_cli(a: Any) -> int:
     runs, first, total = _cli_runs(art, a.samples, scen["name"], draw, runs_in)
     columns = _columns(first, DEFAULT_METRICS, states, names)
     law = a.law or art.manifest["law"]
-    from smcgen.core.rules import plant_units
+    from smcgen import plant_units
 
     units = plant_units(art.manifest["spec"]["plant"])
     out = Path(a.out) if a.out else Path("results") / art.name / f"sweep_{scen['name']}"

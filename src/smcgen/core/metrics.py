@@ -1,4 +1,4 @@
-"""Metrics of one closed-loop run, and the tables of ``smcgen paper`` (Markdown and CSV).
+"""Metrics of one closed-loop run (the tables of ``smcgen paper`` are :mod:`smcgen.apps.paper.tables`).
 
 :meth:`smcgen.engines.simulator.SimulationResult.summary` gives the metrics of CONTRACT.md
 section 4; this module adds what a comparison of control laws needs beyond
@@ -24,23 +24,16 @@ Imports NumPy only.
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
 __all__ = [
     "DEFINITIONS",
-    "METRIC_COLUMNS",
     "RESIDUAL_WINDOW",
     "SETTLING_FRACTION",
-    "Column",
-    "csv_table",
-    "markdown_table",
     "run_metrics",
     "settling_time",
     "sign_changes",
@@ -272,73 +265,3 @@ def run_metrics(res: _Run, window: tuple[float, float] | None = None) -> dict[st
         s["x1_peak_in_window"] = float(x1[sel].max()) if sel.any() else None
         s["vhat_peak_in_window"] = float(res.vhat[sel].max()) if sel.any() else None
     return s
-
-
-@dataclass(frozen=True)
-class Column:
-    """One column of a table: the key in a row dict, its heading and its format."""
-
-    key: str
-    heading: str
-    fmt: str = ".4g"
-
-    def text(self, value: Any) -> str:
-        if value is None:
-            return "—"
-        if isinstance(value, bool):
-            return "yes" if value else "no"
-        if isinstance(value, (int, np.integer)) and self.fmt == "d":
-            return str(int(value))
-        if isinstance(value, (float, int, np.floating, np.integer)):
-            v = float(value)
-            if not math.isfinite(v):
-                return str(v)
-            return format(v, self.fmt)
-        return str(value).replace("|", "\\|")
-
-
-METRIC_COLUMNS = (
-    Column("reach_time", "reach [s]"),
-    Column("switch_time", "t̄ [s]"),
-    Column("settling_time", "settle x1 [s]"),
-    Column("iae", "IAE"),
-    Column("ise", "ISE"),
-    Column("control_energy", "∫u² dt"),
-    Column("peak_abs_u", "peak abs u"),
-    Column("control_total_variation", "TV(u)"),
-    Column("u_sign_change_fraction", "sign changes of u", ".3f"),
-    Column("max_abs_sigma_after_switch", "max abs σ after t̄"),
-    Column("max_abs_sigma_after_reach", "max abs σ after reach"),
-    Column("residual_x1", "residual abs x1"),
-    Column("residual_x2", "residual abs x2"),
-    Column("guard_events", "guard samples", "d"),
-    Column("guard_episodes", "guard episodes", "d"),
-    Column("status", "status", "s"),
-)
-
-
-def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[Column]) -> str:
-    """A GitHub-flavoured Markdown table of ``rows`` (``None`` shows as —)."""
-    head = "| " + " | ".join(c.heading for c in columns) + " |"
-    rule = "| " + " | ".join("---" for _ in columns) + " |"
-    body = ["| " + " | ".join(c.text(r.get(c.key)) for c in columns) + " |" for r in rows]
-    return "\n".join([head, rule, *body]) + "\n"
-
-
-def csv_table(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
-    """CSV with a header of ``keys``; floats with 17 significant digits, ``None`` empty."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(keys)
-    for r in rows:
-        out = []
-        for k in keys:
-            v = r.get(k)
-            if v is None:
-                out.append("")
-            elif isinstance(v, (float, np.floating)):
-                out.append(format(float(v), ".17g"))
-            else:
-                out.append(str(v))
-        w.writerow(out)
-    return buf.getvalue()

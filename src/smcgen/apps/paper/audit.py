@@ -33,12 +33,19 @@ import numpy as np
 import sympy as sp
 
 import smcgen
-from smcgen.artifacts.files import atomic_write
-from smcgen.core.errors import SmcgenError, SpecError
-from smcgen.core.lyapunov import solve_P_exact
-from smcgen.derivation.design import Design
-from smcgen.model.spec import parse_spec
-from smcgen.verify import Check, acl_exact, disturbance_bound, exact_P, numeric_values
+from smcgen import (
+    Check,
+    Design,
+    SmcgenError,
+    SpecError,
+    acl_exact,
+    atomic_write,
+    disturbance_bound,
+    exact_P,
+    numeric_values,
+    parse_spec,
+    solve_P_exact,
+)
 
 from .chaos import OpenLoopResult, open_loop
 from .data import PAPER_P, PAPER_SPEC, packaged_spec
@@ -656,7 +663,7 @@ def _item_eq32_m(a: Audit) -> AuditItem:
 
 
 def _item_assumption1(a: Audit) -> AuditItem:
-    from smcgen.core.lyapunov import solve_3
+    from smcgen import solve_3
 
     d = a.design
     pv = d.spec.plant.parameter_values

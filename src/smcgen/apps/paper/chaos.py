@@ -29,8 +29,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from smcgen.model.spec import Spec
-from smcgen.model.to_casadi import to_casadi
+from smcgen import Spec, to_casadi
 
 __all__ = ["OpenLoopResult", "lyapunov_spectrum", "open_loop", "open_loop_rhs"]
 

@@ -32,10 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.artifacts.files import atomic_write, json_safe
-from smcgen.core.metrics import run_metrics
-from smcgen.engines.simulator import SimulationResult, simulate
-from smcgen.runtime.loader import Artifacts
+from smcgen import Artifacts, SimulationResult, atomic_write, json_safe, run_metrics, simulate
 
 from .data import TRUE_BOUND
 from .study import Run, make_run, run_many

@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.core.metrics import DEFINITIONS, RESIDUAL_WINDOW, SETTLING_FRACTION
+from smcgen import METRIC_DEFINITIONS as DEFINITIONS
+from smcgen import RESIDUAL_WINDOW, SETTLING_FRACTION
 
 from .study import Match, Run, freeze, make_run, thaw
 
@@ -372,7 +373,7 @@ def _rho(c: Context, Q: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     if Q is None:
         Q, P = c.Q, c.P
     else:
-        from smcgen.core.lyapunov import solve_3
+        from smcgen import solve_3
 
         P = solve_3(c.A11 - c.A12 @ c.F, Q)  # the one solver of (3), as the design and the gate
     return float(np.min(np.linalg.eigvalsh(Q)) / np.max(np.linalg.eigvalsh(P))), P

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 
-from smcgen.core.errors import SpecError
+from smcgen import SpecError
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_P", "PAPER_SPEC", "SCENARIOS", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec"]
 

@@ -27,8 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.artifacts.files import atomic_write, json_safe
-from smcgen.runtime.loader import Artifacts
+from smcgen import Artifacts, atomic_write, json_safe
 
 __all__ = ["GRID", "Grid", "robustness_figure", "settling_margin", "study", "write_robustness"]
 
@@ -81,7 +80,7 @@ def settling_margin(res: Any, summary: dict[str, Any]) -> float:
 
 
 def _cell(art: Artifacts, grid: Grid, overrides: dict[str, Any]) -> tuple[float, str, str]:
-    from smcgen.engines.simulator import simulate
+    from smcgen import simulate
 
     res = simulate(art, grid.scenario, grid.law, overrides=overrides, engine="fused")
     s = res.summary()

@@ -53,18 +53,29 @@ import numpy as np
 from tqdm import tqdm
 
 import smcgen
-from smcgen.artifacts.files import atomic_write, json_safe, read_toml, spec_hash
-from smcgen.build.pipeline import resolve_artifacts
-from smcgen.core.errors import SimulationError, SmcgenError, SmcgenWarning, SpecError
-from smcgen.core.metrics import DEFINITIONS, METRIC_COLUMNS, Column, csv_table, markdown_table
-from smcgen.engines.simulator import SimulationResult, simulate
-from smcgen.runtime.loader import Artifacts, stale_reason
+from smcgen import METRIC_DEFINITIONS as DEFINITIONS
+from smcgen import (
+    Artifacts,
+    SimulationError,
+    SimulationResult,
+    SmcgenError,
+    SmcgenWarning,
+    SpecError,
+    atomic_write,
+    json_safe,
+    read_toml,
+    resolve_artifacts,
+    simulate,
+    spec_hash,
+    stale_reason,
+)
 
 from .chattering import run_chattering
 from .claims import OMEGA_OFF, Context, Study, claim_runs, conditions, evaluate, results_markdown
 from .compare import baselines, fair_comparison, fair_runs, figure_notes, side_by_side
 from .data import ABRUPT_WINDOW, PAPER_SPEC, SCENARIOS, SPEC_RESOURCE, TRUE_BOUND, packaged_spec
 from .study import EFFORT_MEASURES, Match, PaperMetrics, Run, make_run, match_effort, run_many
+from .tables import METRIC_COLUMNS, Column, csv_table, markdown_table
 
 __all__ = ["ABRUPT_WINDOW", "PAPER_SPEC", "SPEC_RESOURCE", "TRUE_BOUND", "packaged_spec", "run_paper"]
 

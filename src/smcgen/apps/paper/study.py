@@ -23,10 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from smcgen import Artifacts, SimulationResult, run_metrics, simulate
 from smcgen.apps.sweep import sweep
-from smcgen.core.metrics import run_metrics
-from smcgen.engines.simulator import SimulationResult, simulate
-from smcgen.runtime.loader import Artifacts
 
 from .data import ABRUPT_WINDOW
 
@@ -231,7 +229,7 @@ class PaperMetrics:
     def __call__(self, res: SimulationResult) -> dict[str, Any]:
         art = _LOADED.get(self.folder)
         if art is None:
-            from smcgen.runtime.loader import load_artifacts
+            from smcgen import load_artifacts
 
             art = _LOADED[self.folder] = load_artifacts(self.folder)
         return paper_metrics(res, disturbance_on_grid(art, res.scenario), np.asarray(self.P, float))

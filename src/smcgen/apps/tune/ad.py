@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from smcgen.core.errors import VerificationError
+from smcgen import VerificationError
 
 from .objective import METRICS, SMOOTH_METRICS
 from .variables import INITIAL_STATE_KEYS
@@ -137,8 +137,8 @@ class AdObjective:
     def _draws(self) -> None:
         """Per draw: p (from the gate, with the draw's x0 and noise seed), xc0, disturbance grid, noise;
         the draws grouped by (N, dt) (``groups``)."""
-        from smcgen.engines.fused import disturbance_grid, scaling
-        from smcgen.engines.simulator import band_limited_noise
+        from smcgen import band_limited_noise, disturbance_grid
+        from smcgen import disturbance_scaling as scaling
 
         pb = self.problem
         art = pb.art

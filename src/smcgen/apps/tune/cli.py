@@ -9,8 +9,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from smcgen import SmcgenIOError, SpecError
 from smcgen.apps.sweep import split_interval
-from smcgen.core.errors import SmcgenIOError, SpecError
 
 from .core import TuneResult, tune
 from .objective import parse_objective
@@ -55,7 +55,7 @@ def _true_plant_arg(items: Sequence[str] | None) -> dict[str, tuple[float, float
 
 def run_cli(a: Any) -> int:
     """``smcgen tune SPEC --vary ... -o OUT`` (see ``smcgen tune --help`` and docs/tune.md)."""
-    from smcgen.build.pipeline import resolve_artifacts
+    from smcgen import resolve_artifacts
 
     out = Path(a.out)
     if out.exists() and not out.is_dir():

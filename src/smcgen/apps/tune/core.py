@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from smcgen.core.errors import SpecError
+from smcgen import SpecError
 
 from .ad import AdObjective
 from .heldout import heldout, sign_report
@@ -255,10 +255,7 @@ def _accept(pb: Problem, ranked: list[np.ndarray], verify: bool) -> tuple[np.nda
 
 def verify_overrides(pb: Problem, overrides: dict[str, Any]) -> dict[str, Any]:
     """Every check of ``smcgen verify`` on the spec with ``overrides`` (as tuned.toml has them)."""
-    from smcgen.derivation.design import derive
-    from smcgen.model.spec import parse_spec
-    from smcgen.runtime.gate import apply_overrides
-    from smcgen.verify import run_checks
+    from smcgen import apply_overrides, derive, parse_spec, run_checks
 
     raw = pb.art.manifest.spec
     for s in pb.scenarios:

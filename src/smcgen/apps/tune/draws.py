@@ -6,9 +6,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from smcgen import Artifacts, SpecError
 from smcgen.apps.sweep import monte_carlo_runs
-from smcgen.core.errors import SpecError
-from smcgen.runtime.loader import Artifacts
 
 
 def checked_true_plant(

@@ -10,8 +10,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from smcgen.core.errors import SpecError
-from smcgen.engines.simulator import SimulationResult
+from smcgen import SimulationResult, SpecError
 
 #: the metrics an objective may use, in the order of the objective function's inputs
 METRICS = (
@@ -79,8 +78,7 @@ def parse_objective(text: str | None) -> Objective:
     """
     import sympy
 
-    from smcgen.model.expr import parse_expr
-    from smcgen.model.to_casadi import to_casadi
+    from smcgen import parse_expr, to_casadi
 
     text = DEFAULT_OBJECTIVE if text is None else text
     names: dict[str, Any] = {}

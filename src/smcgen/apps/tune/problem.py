@@ -11,10 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from smcgen import Artifacts, SimulationError, SpecError, VerificationError, get_law
 from smcgen.apps.sweep import local_executor, max_workers, sweep
-from smcgen.core.errors import SimulationError, SpecError, VerificationError
-from smcgen.laws import get_law
-from smcgen.runtime.loader import Artifacts
 
 from .draws import checked_true_plant, make_draws
 from .objective import (
@@ -274,7 +272,7 @@ class Problem:
         baseline's nominal run of the first scenario (1 for a state that stays at 0)."""
         if rv.scales is not None:
             return tuple(float(v) for v in rv.scales)
-        from smcgen.engines.simulator import simulate
+        from smcgen import simulate
 
         res = simulate(self.art, self.scenarios[0], self.law, overrides={**self.fixed, **self.baseline_overrides})
         E = np.vstack([res.error, res.final_error])
@@ -313,7 +311,7 @@ class Problem:
 
     def _why_not(self, name: str, law: str) -> str:
         """Why ``name`` cannot be tuned: the gate's message for a key the spec lacks, or the reason."""
-        from smcgen.runtime.gate import apply_overrides
+        from smcgen import apply_overrides
 
         if name in DOMAINS:
             return "switching 'sign' does not use it" if name == "boundary_layer" else f"law {law!r} does not use it"
@@ -371,7 +369,7 @@ class Problem:
 
         max |w| as ``smcgen verify`` takes it: over t_k and the half steps, the Euclidean norm over channels.
         """
-        from smcgen.engines.fused import disturbance_grid
+        from smcgen import disturbance_grid
 
         if get_law(self.law).quasi_sliding not in ("switch", "barrier_phase"):  # no barrier phase: no band to hold
             return []

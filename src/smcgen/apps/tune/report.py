@@ -10,8 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smcgen.artifacts.files import atomic_write, json_safe
-from smcgen.core.errors import SmcgenIOError
+from smcgen import SmcgenIOError, atomic_write, json_safe
 
 from .core import TuneResult
 from .spec_text import tuned_spec_text

@@ -244,7 +244,7 @@ def _dump_toml(data: dict[str, Any], head: str) -> str:
 
 def tuned_name(name: str) -> str:
     """The name of a tuned spec: ``<name>_tuned`` (shortened to the name limit where needed)."""
-    from smcgen.core.rules import MAX_NAME
+    from smcgen import MAX_NAME
 
     return name[: MAX_NAME - len("_tuned")].rstrip("_") + "_tuned"
 
@@ -254,7 +254,7 @@ def tuned_spec_text(spec_text: str, overrides: dict[str, Any], scenarios: Sequen
 
     ``scenario.<key>`` overrides are written into every scenario of ``scenarios``.
     """
-    from smcgen.runtime.gate import apply_overrides
+    from smcgen import apply_overrides
 
     raw = tomllib.loads(spec_text)
     expected = copy.deepcopy(raw)

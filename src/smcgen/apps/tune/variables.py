@@ -10,9 +10,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from smcgen import LAW_REGISTRY as REGISTRY
+from smcgen import SpecError
 from smcgen.apps.sweep import split_interval
-from smcgen.core.errors import SpecError
-from smcgen.laws import REGISTRY
 
 #: default bounds of a positive variable: its baseline divided and multiplied by this factor
 BOUND_FACTOR = 100.0
