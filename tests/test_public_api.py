@@ -32,7 +32,7 @@ def _allowed(module: str) -> bool:
 
 def violations(source: str, module: str, is_package: bool = False, where: str = "<source>") -> list[str]:
     """``where:line: import`` for each import in ``source`` (the module ``module``) of a smcgen module other
-    than the face or the apps; a relative import is resolved first (``from ...core.errors import x`` in
+    than the face or the apps, and each ``smcgen.X`` outside the face's names; a relative import is resolved first (``from ...core.errors import x`` in
     ``smcgen.apps.paper.runner`` is ``smcgen.core.errors``), and from the face only its public names count
     (``from smcgen import engines`` is the stage package, not the face)."""
     package = module.split(".") if is_package else module.split(".")[:-1]
@@ -50,6 +50,9 @@ def violations(source: str, module: str, is_package: bool = False, where: str = 
             bad = not _allowed(target) or (target == "smcgen" and not set(names) <= set(smcgen.__all__))
             if bad:
                 out.append(f"{where}:{node.lineno}: from {target} import {', '.join(names)}")
+        elif isinstance(node, ast.Attribute) and ast.unparse(node.value) == "smcgen":
+            if node.attr not in smcgen.__all__ and node.attr != "apps":  # smcgen.engines.simulator.simulate
+                out.append(f"{where}:{node.lineno}: smcgen.{node.attr}")
     return out
 
 
@@ -82,6 +85,8 @@ def test_a_planted_internal_import_is_found() -> None:
         "    import smcgen.runtime.loader\n"
         "    from .. import sweep\n"
         "    from ... import engines, simulate\n"
+        "    import smcgen\n"
+        "    return smcgen.simulate, smcgen.core.errors.SpecError, smcgen.apps\n"
     )
     found = violations(src, "smcgen.apps.paper.runner", where="runner.py")
     assert found == [
@@ -89,6 +94,7 @@ def test_a_planted_internal_import_is_found() -> None:
         "runner.py:5: from smcgen.core.errors import SpecError",
         "runner.py:6: import smcgen.runtime.loader",
         "runner.py:8: from smcgen import engines, simulate",
+        "runner.py:10: smcgen.core",
     ]
 
 
