@@ -645,12 +645,60 @@ def _disturbances(art: Artifacts, scenarios: Iterable[str]) -> dict[str, np.ndar
     return out
 
 
+def _draw_all(stage: Path, data: Any) -> None:
+    """Every figure of :data:`FIGURES` into ``stage`` (module level: a worker process runs it)."""
+    from .figures import FIGURES, write_figure
+
+    for stem in FIGURES:
+        write_figure(stem, stage, data)
+
+
+def _draw_aside(stage: Path, data: Any) -> list[tuple[Any, Any]]:
+    """The figures drawn in a worker process (``smcgen.apps.sweep.local_executor``: it dies with this one) while
+    this process verifies, audits and writes the tables: ``[(pool, future)]``; none where there is one usable
+    core (:func:`_figures` draws them here then)."""
+    from ..sweep import local_executor, max_workers
+
+    if max_workers() < 2:
+        return []
+    pool = local_executor(1)
+    return [(pool, pool.submit(_draw_all, stage, data))]
+
+
+def _figures(aside: list[tuple[Any, Any]], stage: Path, data: Any, bar: tqdm[Any]) -> None:
+    """The figures: those drawn aside waited for (a failure there is raised here), else drawn here."""
+    from .figures import FIGURES, write_figure
+
+    if not aside:
+        for stem in FIGURES:
+            bar.set_postfix_str(stem, refresh=False)
+            write_figure(stem, stage, data)
+            bar.update(1)
+        return
+    bar.set_postfix_str("figures", refresh=False)
+    pool, future = aside.pop()
+    try:
+        future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    bar.update(len(FIGURES))
+
+
+def _stop_aside(aside: list[tuple[Any, Any]]) -> None:
+    """A drawing still running when the paper run fails: its worker stopped before the staging folder goes."""
+    from ..sweep import _terminate
+
+    for pool, _ in aside:
+        _terminate(pool)
+
+
 def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> dict[str, Any]:
     """Everything of :func:`run_paper` but the final messages; returns the run's metadata."""
-    from .figures import FIGURES, FigureData, write_figure
+    from .figures import FIGURES, FigureData
     from .robustness import write_robustness
 
     stage = _staging(out)
+    aside: list[tuple[Any, Any]] = []  # the figures' worker while it draws (_draw_aside)
     try:
         art, source = _artifacts(spec_path)
         _check_bounds(art)
@@ -671,6 +719,13 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
             matches = _matches(store, ctx, bar)
             conds = conditions(ctx, matches)
             store.sweep(claim_runs(store.lookup, ctx, conds) + fair_runs(ctx, matches), bar)
+            data = FigureData(
+                pairs={s: (store.results[a.key], store.results[b.key]) for s, (a, b) in FIGURE_RUNS.items()},
+                disturbance=_disturbances(art, FIGURE_RUNS),
+                window=ABRUPT_WINDOW,
+                epsilon=ctx.epsilon,
+            )
+            aside += _draw_aside(stage, data)  # the figures beside what follows, on the second core
             study = evaluate(store.lookup, ctx, conds, matches)
             bar.set_postfix_str("verification", refresh=False)
             n_pass, n_fail, checks = _verification(stage, spec_path, design)
@@ -683,19 +738,10 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
             _write_claims(stage, store, ctx, study)
             run_chattering(stage, art)  # chattering.md/json, figures/chattering.png (issue 24)
             bar.update(2)
-            data = FigureData(
-                pairs={s: (store.results[a.key], store.results[b.key]) for s, (a, b) in FIGURE_RUNS.items()},
-                disturbance=_disturbances(art, FIGURE_RUNS),
-                window=ABRUPT_WINDOW,
-                epsilon=ctx.epsilon,
-            )
-            for stem in FIGURES:
-                bar.set_postfix_str(stem, refresh=False)
-                write_figure(stem, stage, data)
-                bar.update(1)
             bar.set_postfix_str("robustness", refresh=False)
             write_robustness(stage, art)  # CONTRACT.md 5.8/5.9: where the design stops settling (docs/robustness.md)
             bar.update(1)
+            _figures(aside, stage, data, bar)
         # the plan's runs must run; a condition's run that fails is a finding, reported in results.md
         failed = {r.key: store.metrics[r.key]["status"] for r in runs if store.metrics[r.key]["status"] != "ok"}
         meta: dict[str, Any] = {
@@ -728,6 +774,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
         atomic_write(stage / "README.md", _index(meta, audit_line, (n_pass, n_fail)))
         _publish(stage, out)
     finally:
+        _stop_aside(aside)
         shutil.rmtree(stage, ignore_errors=True)
     return meta | {"checks_failed": n_fail}
 
