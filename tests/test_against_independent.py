@@ -24,7 +24,6 @@ import csv
 import functools
 import importlib.util
 import json
-import re
 import sys
 import time
 from pathlib import Path
@@ -73,22 +72,7 @@ def _t_final(name: str, scenario: str) -> float:
     return float(CASES[name].scenarios[scenario]["t_final"])
 
 
-def _shortened_spec_text(text: str, t_finals: dict[str, float]) -> str:
-    """Set t_final of each [scenario.NAME] table (by editing the TOML text)."""
-    out, current = [], None
-    for line in text.splitlines(keepends=True):
-        m = re.match(r"\s*\[scenario\.([A-Za-z0-9_\-]+)\]", line)
-        if m:
-            current = m.group(1)
-        elif re.match(r"\s*\[", line):
-            current = None
-        if current in t_finals and re.match(r"\s*t_final\s*=", line):
-            line = re.sub(r"(t_final\s*=\s*)[0-9.eE+\-]+", rf"\g<1>{t_finals[current]!r}", line)
-        out.append(line)
-    return "".join(out)
-
-
-def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Path) -> dict:
+def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Path, t_final: float | None) -> dict:
     cmd = [
         sys.executable,
         "-m",
@@ -103,6 +87,7 @@ def _toolchain_run(spec: Path, scenario: str, law: str, out: Path, artifacts: Pa
         str(out),
         "--artifacts",
         str(artifacts),
+        *(["--set", f"scenario.t_final={t_final!r}"] if t_final is not None else []),
     ]
     t0 = time.perf_counter()
     proc = smcgen_run(
@@ -139,11 +124,11 @@ def results(tmp_path_factory):
 def _results(name: str, base: Path) -> dict:
     """Both sides of the runs of spec ``name``: one spec copy and one artifacts folder."""
     case = CASES[name]
-    text = case.spec.read_text()
-    if name == "plasma_torch":
-        text = _shortened_spec_text(text, PAPER_T_FINAL)
     spec = base / f"{name}.toml"
-    spec.write_text(text)
+    # the paper's spec as written (its artifacts are the ones the other tests generate: the generation cache's),
+    # its runs shortened by the gate's scenario.t_final
+    spec.write_text(case.spec.read_text())
+    shorten = PAPER_T_FINAL if name == "plasma_torch" else {}
     runs = [(i, key) for i, key in enumerate(RUNS) if key[0] == name]
     mine = {}
     for _, key in runs:  # the independent side
@@ -152,7 +137,8 @@ def _results(name: str, base: Path) -> dict:
         mine[key] = simulate(case.plant, case.ctrl, scen, law)
     # the toolchain's side, one command after the other (the first generates the artifacts)
     theirs = {
-        key: _toolchain_run(spec, key[1], key[2], base / f"out_{i}", base / f"artifacts_{name}") for i, key in runs
+        key: _toolchain_run(spec, key[1], key[2], base / f"out_{i}", base / f"artifacts_{name}", shorten.get(key[1]))
+        for i, key in runs
     }
     return {key: (theirs[key], mine[key]) for _, key in runs}
 
