@@ -229,7 +229,7 @@ class NativeHorizon:
             def source() -> ca.Function:
                 return ca.Function.deserialize(serialized)
         else:
-            step_name = f"{man.name}_step_{st.function}{st.suffix}"
+            step_name = st.step_name(man.name)
             parts = [step_name, repr(st), *sources(man, st)]
 
             def source() -> ca.Function:

@@ -93,6 +93,19 @@ class Structure:
     def suffix(self) -> str:
         return self.controller_suffix + self.plant_suffix + (f"_K{self.substeps}" if self.substeps != 1 else "")
 
+    def step_name(self, prefix: str) -> str:
+        """This structure's step, ``<prefix>_step_<law><suffix>``: the artifacts' own where :attr:`base`, else the
+        composed one (the one place the name is spelled for the engines)."""
+        return f"{prefix}_step_{self.function}{self.suffix}"
+
+    def controller_name(self, prefix: str) -> str:
+        """This structure's controller, ``<prefix>_controller_<law><controller suffix>``."""
+        return f"{prefix}_controller_{self.function}{self.controller_suffix}"
+
+    def generated_controller(self, prefix: str) -> str:
+        """The generated controller the structure builds on: the law's, or its tracking one (CONTRACT.md 5.2)."""
+        return f"{prefix}_controller_{self.function}" + ("_track" if self.track else "")
+
     def plant_state(self, m: int) -> int:
         """Numbers of the step's controller state after the controller's own: the delay line and the actuator."""
         return self.delay * m + (m if self.actuator else 0)
@@ -127,13 +140,13 @@ def structure_of(  # noqa: PLR0913  keyword-only, one per field of Structure
 ) -> Structure:
     """The structure of a run of ``law`` (its generated functions), K plant sub-steps, actuator limits, tracking,
     and the plant that is not the model (CONTRACT.md 5.8)."""
-    fn = art.law_entry(law)["function"]
-    if track and f"{art.name}_controller_{fn}_track" not in art.manifest["functions"]:
-        raise SpecError(f"--law {law}: the artifacts have no tracking functions (no scenario with a reference)")
-    return Structure(
-        fn, int(substeps), bool(limits), bool(limits and freeze), bool(track), bool(true_plant), int(delay),
-        bool(actuator),
+    st = Structure(
+        art.law_entry(law)["function"], int(substeps), bool(limits), bool(limits and freeze), bool(track),
+        bool(true_plant), int(delay), bool(actuator),
     )  # fmt: skip
+    if track and st.generated_controller(art.name) not in art.manifest["functions"]:
+        raise SpecError(f"--law {law}: the artifacts have no tracking functions (no scenario with a reference)")
+    return st
 
 
 def log_fields(m: int, st: Structure) -> list[str]:
@@ -170,7 +183,7 @@ def controller_function(man: Manifest, st: Structure) -> ca.Function:
     (:meth:`smcgen.laws.Law.integrators`).  ``log`` is section 3's with u the applied input, then ucmd.
     """
     name, n, m = man.name, man.n, man.m
-    base = man.deserialize(_controller_name(man, st))
+    base = man.deserialize(st.generated_controller(man.name))
     if not st.limits:
         return base
     from ..laws import REGISTRY
@@ -195,17 +208,12 @@ def controller_function(man: Manifest, st: Structure) -> ca.Function:
         held = set(REGISTRY[st.function].integrators(m))
         xc_next = ca.vertcat(*[ca.if_else(limited, xc[i], xc_next[i]) if i in held else xc_next[i] for i in range(nc)])
     return ca.Function(
-        f"{name}_controller_{st.function}{st.controller_suffix}",
+        st.controller_name(name),
         [y, xce, p, dt, *ref, lim],
         [ub, ca.vertcat(xc_next, ub), ca.vertcat(ub, log[m:], u)],
         ["y", "xc", "p", "dt", *(["ref"] if st.track else []), "lim"],
         ["u", "xc_next", "log"],
     )
-
-
-def _controller_name(man: Manifest, st: Structure) -> str:
-    """The generated controller a structure builds on: the law's, or its tracking one (CONTRACT.md 5.2)."""
-    return f"{man.name}_controller_{st.function}" + ("_track" if st.track else "")
 
 
 def _rk4_substep(rhs: ca.Function, n: int, m: int, npar: int) -> ca.Function:
@@ -289,7 +297,7 @@ def build_step(man: Manifest, st: Structure) -> ca.Function:
                 ca.repmat(pp, 1, K), ca.repmat(h, 1, K))  # fmt: skip
         x_next = X[:, K - 1]
     return ca.Function(
-        f"{name}_step_{st.function}{st.suffix}",
+        st.step_name(name),
         [x, xc, p, w, nz, dt, *extra],
         [x_next, xc_next, log],
         ["x", "xc", "p", "w", "nz", "dt", *names],
@@ -323,7 +331,7 @@ rk4_actuated = _rk4_actuated
 
 def sources(man: Manifest, st: Structure) -> list[str]:
     """The serialized functions a structure's step is built from (part of its compile-cache key)."""
-    return [man.function_text(_controller_name(man, st)), man.function_text(f"{man.name}_rhs")]
+    return [man.function_text(st.generated_controller(man.name)), man.function_text(f"{man.name}_rhs")]
 
 
 _CACHE: dict[tuple[Any, ...], ca.Function] = {}
@@ -343,7 +351,7 @@ def step_function(art: Artifacts, st: Structure) -> ca.Function:
     if art.backend == "compiled":
         from ..artifacts.cache import function_library
 
-        fname = f"{man.name}_step_{st.function}{st.suffix}"
+        fname = st.step_name(man.name)
         lib = function_library(["step", str(UNROLL), repr(st), *sources(man, st)], fname, lambda: [build_step(man, st)])
         fn = ca.external(fname, str(lib))
     else:  # CasADi's VM: the same function, evaluated without compiling

@@ -812,7 +812,7 @@ def _structure_controller(art: Any, man: Any, st: Any) -> ca.Function:
     from ..engines.steps import controller_function
 
     if not st.limits:
-        return cast(ca.Function, art.function(f"{man.name}_controller_{st.function}" + ("_track" if st.track else "")))
+        return cast(ca.Function, art.function(st.generated_controller(man.name)))
     return controller_function(man, st)
 
 
