@@ -139,26 +139,35 @@ def verdict(  # noqa: PLR0913  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
     n = len(states)
     X = np.asarray(error, float).reshape(N, n)
     F = np.asarray(final_error, float).reshape(n)
-    # column by column (a reduction along axis 0 of an (N, n) array is ten times slower; a sweep computes
-    # this for every run)
-    A, aN = np.abs(X), np.abs(F)
-    cols = [A[:, i] for i in range(n)]
-    peak = _peaks(cols, aN, N)
+    # the states as rows (one copy): each state's reductions and comparisons then run over contiguous memory,
+    # one NumPy call for all states (a column of an (N, n) array is strided, a reduction along its axis 0
+    # ten times slower; a sweep computes this for every run).  Extremes and comparisons are exact: the same
+    # values as column by column, bit for bit
+    XT = X.T.copy()
+    AT, aN = np.abs(XT), np.abs(F)
+    lo, hi = (XT.min(axis=1).tolist(), XT.max(axis=1).tolist()) if N else ([], [])
+    # the peak |e_i,k| is |the least| or |the largest| e_i,k (NaN where a row holds one: both extremes are NaN)
+    peak = _peaks(AT, [max(abs(a), abs(z)) for a, z in zip(lo, hi, strict=True)], aN, N)
     sc = peak if scales is None else np.asarray(scales, float)
     b = (VERDICT_BAND if fraction is None else fraction) * sc if band is None else np.asarray(band, float)
     w = VERDICT_WINDOW * N * dt if window is None else float(window)
     start = min(N, max(0, N - round(w / dt)))
     out_N = ~(aN <= b)
-    outside = []
+    outside = np.less_equal(AT, b.reshape(n, 1))  # NaN counts as outside
+    np.logical_not(outside, out=outside)
+    # per state the last sample k < N outside its band (-1: none), found from the end in the bytes of the rows
+    # (True is the byte 1): whether it settles, when, and whether it is outside in the window
+    flags = outside.tobytes()
+    last = [flags.rfind(b"\x01", i * N, (i + 1) * N) - i * N if N else -1 for i in range(n)]
+    last = [k if k >= 0 else -1 for k in last]
     per: dict[str, Any] = {}
+    e0s, finals = (X[0] if N else F).tolist(), F.tolist()
     for i, name in enumerate(states):
-        col = ~(cols[i] <= b[i])  # NaN counts as outside
-        outside.append(col)
-        over = _overshoot(X[0, i] if N else F[i], X[:, i], float(F[i]), float(peak[i]), N)
+        over = _overshoot(e0s[i], lo[i] if N else 0.0, hi[i] if N else 0.0, finals[i], float(peak[i]), N)
         per[name] = {
-            "settling_time": None if out_N[i] else _settles_at(col, t, dt),
+            "settling_time": None if out_N[i] else _settles_at(last[i], t, dt),
             "overshoot": max(0.0, over) if math.isfinite(over) else None,
-            "final_error": float(F[i]) if math.isfinite(F[i]) else None,
+            "final_error": finals[i] if math.isfinite(finals[i]) else None,
             "scale": float(sc[i]),
             "band": float(b[i]),
         }
@@ -176,13 +185,13 @@ def verdict(  # noqa: PLR0913  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
         what = "|final error|" if scales is None else "|final error / scales|"
         kind, reason = "diverged", f"{what} = {nN:.4g} > {DIVERGED:g} x its initial value {n0:.4g}"
     else:
-        bad = [i for i in range(n) if bool(out_N[i]) or bool(outside[i][start:].any())]
+        bad = [i for i in range(n) if bool(out_N[i]) or last[i] >= start]
         if not bad:
             kind = "settled"
             reason = f"every state within its band over the last {(N - start) * dt:.4g} s"
         else:
             i = bad[0]
-            tail = np.append(A[start:, i], aN[i])
+            tail = np.append(AT[i, start:], aN[i])
             k = start + int(np.argmax(np.where(np.isfinite(tail), tail, np.inf)))
             tk = float(t[k]) if k < N else N * dt
             kind = "not settled"
@@ -191,36 +200,38 @@ def verdict(  # noqa: PLR0913  a run, [plant] scales, [settle] (CONTRACT.md 5.9)
     return {"verdict": kind, "verdict_reason": reason, "settle_window": (N - start) * dt, "per_state": per}
 
 
-def _peaks(cols: list[np.ndarray], aN: np.ndarray, N: int) -> np.ndarray:
-    """Per state its peak |e_i| over k = 0..N (NaN ignored; 0 where nothing is finite): the default scale."""
-    peak = np.zeros(len(cols))
-    with np.errstate(invalid="ignore"):
-        for i, col in enumerate(cols):
-            v = max(float(col.max()), float(aN[i])) if N else float(aN[i])
-            if not math.isfinite(v):  # a failed run: NaN ignored
-                v = float(np.fmax(np.fmax.reduce(col), aN[i])) if N else float(aN[i])
-            peak[i] = v if math.isfinite(v) else 0.0
+def _peaks(rows: np.ndarray, top: list[float], aN: np.ndarray, N: int) -> np.ndarray:
+    """Per state its peak |e_i| over k = 0..N (NaN ignored; 0 where nothing is finite): the default scale.
+
+    ``rows``: |e_i,k| per state (a row each), ``top``: their maxima (NaN where a row holds a NaN).
+    """
+    peak = np.zeros(len(aN))
+    for i in range(len(aN)):
+        v = max(top[i], float(aN[i])) if N else float(aN[i])
+        if not math.isfinite(v):  # a failed run: NaN ignored
+            with np.errstate(invalid="ignore"):
+                v = float(np.fmax(np.fmax.reduce(rows[i]), aN[i])) if N else float(aN[i])
+        peak[i] = v if math.isfinite(v) else 0.0
     return peak
 
 
-def _settles_at(outside: np.ndarray, t: np.ndarray, dt: float) -> float:
-    """The first t_k from which a state stays within its band (``outside``: the samples k < N it is not;
-    it is within at t_N)."""
-    N = len(outside)
-    if not outside.any():
+def _settles_at(last: int, t: np.ndarray, dt: float) -> float:
+    """The first t_k from which a state stays within its band (``last``: the last sample k < N it is not,
+    -1 for none; it is within at t_N)."""
+    N = len(t)
+    if last < 0:
         return float(t[0]) if N else 0.0
-    last = N - 1 - int(np.argmax(outside[::-1]))
     return float(t[last + 1]) if last + 1 < N else N * dt
 
 
-def _overshoot(e0: float, xi: np.ndarray, final: float, peak: float, N: int) -> float:
-    """The largest excursion of e_i past zero against the sign of e_i,0 (for e_i,0 = 0 the peak |e_i|)."""
-    with np.errstate(invalid="ignore"):
-        if e0 > 0:
-            return -min(float(xi.min()), final) if N else -final
-        if e0 < 0:
-            return max(float(xi.max()), final) if N else final
-        return peak
+def _overshoot(e0: float, lo: float, hi: float, final: float, peak: float, N: int) -> float:  # noqa: PLR0913  e_i,0, the extremes of e_i, e_N,i, the peak
+    """The largest excursion of e_i past zero against the sign of e_i,0 (for e_i,0 = 0 the peak |e_i|);
+    ``lo``, ``hi``: the least and the largest e_i,k, k < N."""
+    if e0 > 0:
+        return -min(lo, final) if N else -final
+    if e0 < 0:
+        return max(hi, final) if N else final
+    return peak
 
 
 def sign_changes(u: np.ndarray) -> int:

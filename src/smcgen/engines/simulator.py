@@ -133,8 +133,11 @@ class SimulationResult:
         episodes = int(np.count_nonzero(g[1:] & ~g[:-1]) + (1 if g.size and g[0] else 0)) if events else 0
         after = float(ns[sw:].max()) if sw is not None else None
         u = np.ascontiguousarray(self.u)
-        du = np.abs(np.diff(u, axis=0)).sum() if len(u) > 1 else 0.0
-        err = self.error
+        du = 0.0
+        if len(u) > 1:  # np.abs(np.diff(u, axis=0)).sum() with one temporary: the same differences, the same sum
+            d = np.subtract(u[1:], u[:-1])
+            du = np.abs(d, out=d).sum()
+        err, err_N = self.error, self.final_error  # x - x_r with a reference: computed once for the verdict too
         return {
             "law": self.law,
             "engine": self.engine,
@@ -153,7 +156,7 @@ class SimulationResult:
             "max_abs_sigma_after_switch": after,
             "guard_events": events,
             "guard_episodes": episodes,
-            "final_error": [finite_or_none(v) for v in self.final_error],
+            "final_error": [finite_or_none(v) for v in err_N],
             "iae": float(dt * np.abs(err).sum()),
             "ise": float(dt * (err**2).sum()),
             "control_energy": float(dt * (u**2).sum()),
@@ -164,17 +167,20 @@ class SimulationResult:
             "overrides": self.overrides,
             "forced": self.forced,
             "plant": self.plant,
-            **self.verdict(),
+            **self._verdict(err, err_N),
         }
 
     def verdict(self) -> dict[str, Any]:
         """CONTRACT.md 5.9: ``verdict``, its reason, the window and per state the settling time, overshoot,
         final error, scale and band (:func:`smcgen.core.metrics.verdict`)."""
+        return self._verdict(self.error, self.final_error)
+
+    def _verdict(self, err: np.ndarray, err_N: np.ndarray) -> dict[str, Any]:
         from ..core.metrics import verdict
 
         st = self.settle
         return verdict(
-            self.t, self.error, self.final_error, self.status, self.dt, self.states or
+            self.t, err, err_N, self.status, self.dt, self.states or
             [f"x{i + 1}" for i in range(self.x.shape[1])], self.scales,
             None if st is None else st.band, None if st is None else st.fraction,
             None if st is None else st.window, self.state_bound,
