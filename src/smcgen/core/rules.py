@@ -22,7 +22,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -256,6 +256,20 @@ def nonneg(value: Any, where: str) -> Number:
     return x
 
 
+#: the ``[controller]`` numbers whose rule reads that key's value alone: no other rule of
+#: :func:`controller_values` reads their values (only whether they are given), so where an override changes only
+#: these keys the gate re-runs just their rules on the spec's validated table (in this order: the order in which
+#: :func:`controller_values` checks them, so the first message is the same); a law table's default may read them
+#: (the gate then validates the whole table)
+SCALAR_RULES: dict[str, Callable[[Any, str], Number]] = {
+    "omega": positive,
+    "mu": positive,
+    "epsilon": positive,
+    "Gamma": nonneg,
+    "va0": nonneg,
+}
+
+
 def vector(value: Any, where: str, length: int) -> list[Number]:
     if not isinstance(value, list):
         raise SpecError(f"{where}: expected a list of {length} numbers, found {kind(value)} {show(value)}")
@@ -400,12 +414,12 @@ def controller_values(raw: Any, n: int, m: int, laws: Mapping[str, LawRules]) ->
         return rule(raw[key], f"controller.{key}") if key in raw else None
 
     ctrl: dict[str, Any] = {
-        "omega": opt("omega", positive),
+        "omega": opt("omega", SCALAR_RULES["omega"]),
         "exponent": opt("exponent", exponent),
-        "mu": opt("mu", positive),
-        "epsilon": opt("epsilon", positive),
-        "Gamma": opt("Gamma", nonneg),
-        "va0": opt("va0", nonneg),
+        "mu": opt("mu", SCALAR_RULES["mu"]),
+        "epsilon": opt("epsilon", SCALAR_RULES["epsilon"]),
+        "Gamma": opt("Gamma", SCALAR_RULES["Gamma"]),
+        "va0": opt("va0", SCALAR_RULES["va0"]),
     }
     gamma = nonneg_vector(raw["gamma"], "controller.gamma", m)
     return ControllerValues(

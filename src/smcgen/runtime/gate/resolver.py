@@ -3,6 +3,7 @@ controller state, memoised per artifacts and overrides (the steps in :mod:`smcge
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -19,6 +20,7 @@ from ...core.errors import SpecError, VerificationError
 from ...core.lyapunov import solve_3
 from ...core.numeric import RCOND_MIN, rcond_1, singular_input_gain
 from ...laws import LAW_NAMES, REGISTRY, Law, get_law
+from ...laws.base import FromKey
 from .checks import (
     DesignCheck,
     _check_plant_finite,
@@ -251,7 +253,7 @@ def _resolve(  # noqa: PLR0913  resolve()'s arguments, after its memo lookup
     plant_values = {
         k: float(rules.number(v, f"plant.parameters.{k}")) for k, v in raw["plant"].get("parameters", {}).items()
     }
-    c = rules.controller_values(raw["controller"], n, m, REGISTRY)
+    c = _controller_values(man, raw["controller"])
     # CONTRACT.md 5.2: a reference (its expressions are compiled: the generated <name>_ref_<scenario>)
     ref_entry = man["scenarios"][scen_name].get("reference")
     theta = np.array([plant_values[e.name[len("plant.") :]] for e in man.parameters if e.name.startswith("plant.")])
@@ -302,6 +304,53 @@ def _resolve(  # noqa: PLR0913  resolve()'s arguments, after its memo lookup
         p_true=p_true,
         scales=rules.plant_scales(raw["plant"], n),
     )
+
+
+_SPEC_CONTROLLERS: dict[str, rules.ControllerValues | None] = {}
+
+
+def _controller_values(man: Manifest, raw: dict[str, Any]) -> rules.ControllerValues:
+    """:func:`smcgen.core.rules.controller_values` of the overridden ``[controller]`` table ``raw``.
+
+    Where the overrides changed only numbers of :data:`~smcgen.core.rules.SCALAR_RULES` (``mu``, ``epsilon``, ...;
+    every other entry the spec's own object, as :func:`apply_overrides` leaves it) and no law table's default
+    reads them: the spec's validated table (validated once per manifest) with just their rules run on the new
+    numbers, in the order of ``controller_values``: the same values and the same message as validating the whole
+    table (a sweep over gains validated the laws' tables for every run).
+    """
+    spec = man["spec"]["controller"]
+    changed = _changed_numbers(spec, raw)
+    if changed:
+        with _LOCK:
+            hit = _SPEC_CONTROLLERS.get(man.digest, False)
+        if hit is False:
+            try:
+                hit = rules.controller_values(spec, man.n, man.m, REGISTRY)
+            except SpecError:  # the spec's own table refused (a hand-made manifest): always the whole rules
+                hit = None
+            with _LOCK:
+                _SPEC_CONTROLLERS[man.digest] = hit
+        if isinstance(hit, rules.ControllerValues):
+            numbers: dict[str, Any] = {k: rules.SCALAR_RULES[k](raw[k], f"controller.{k}") for k in changed}
+            return dataclasses.replace(hit, **numbers)
+    return rules.controller_values(raw, man.n, man.m, REGISTRY)
+
+
+def _changed_numbers(spec: dict[str, Any], raw: dict[str, Any]) -> list[str]:
+    """The keys of :data:`~smcgen.core.rules.SCALAR_RULES` (in its order) whose value in ``raw`` is not the spec's,
+    where nothing else differs and no law table's default reads them; else ``[]`` (validate the whole table)."""
+    if raw.keys() != spec.keys():
+        return []
+    changed = [k for k in rules.SCALAR_RULES if k in raw and raw[k] is not spec[k]]
+    if not changed or any(raw[k] is not spec[k] for k in raw if k not in rules.SCALAR_RULES):
+        return []
+    for owner in REGISTRY.values():  # a default FromKey("mu") of a key the table does not give reads the new mu
+        table = raw.get(owner.table) if owner.table is not None else None
+        if isinstance(table, dict) and any(
+            isinstance(q.default, FromKey) and q.default.key in changed and q.key not in table for q in owner.params
+        ):
+            return []
+    return changed
 
 
 def _overridden_spec(
