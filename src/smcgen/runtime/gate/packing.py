@@ -29,12 +29,20 @@ def _layout(man: Manifest) -> list[tuple[str, int, int, Any]]:
     return hit
 
 
+_ENTRIES: dict[str, dict[str, list[tuple[str, int, int, Any]]]] = {}
+
+
 def _pack_entry(man: Manifest, p: np.ndarray, name: str, value: Any) -> None:
     """Write one parameter's value into its slots of ``p`` (a symmetric matrix: its upper triangle)."""
-    for e_name, offset, size, triu in _layout(man):
-        if e_name == name:
-            arr = np.asarray(value, float)
-            p[offset : offset + size] = (arr if triu is None else arr[triu]).ravel()
+    by_name = _ENTRIES.get(man.digest)
+    if by_name is None:  # the layout's entries by name, once per manifest
+        by_name = {}
+        for entry in _layout(man):
+            by_name.setdefault(entry[0], []).append(entry)
+        _ENTRIES[man.digest] = by_name
+    for _, offset, size, triu in by_name.get(name, ()):
+        arr = np.asarray(value, float)
+        p[offset : offset + size] = (arr if triu is None else arr[triu]).ravel()
 
 
 def _pack(man: Manifest, values: Mapping[str, Any]) -> np.ndarray:

@@ -225,11 +225,21 @@ def _design_P(man: Manifest, ov: dict[str, Any], plant_values: dict[str, float])
     (solve again). A11 and A12 are the constant linear part of (1) (CONTRACT.md section 2): x0 leaves them."""
     if any(k in _KEYS_OF_3 or k.startswith("plant.") or k in plant_values for k in ov):
         return None
+    with _LOCK:
+        if man.digest in _DESIGN_PS:  # read once per manifest (read-only: the runs share it)
+            return _DESIGN_PS[man.digest]
     lyap = man["lyapunov"]
-    if lyap.get("source") != "control.lyap":
-        return None
-    P = np.array(lyap["P"], float)
-    return P if np.all(np.isfinite(P)) else None
+    P = np.array(lyap["P"], float) if lyap.get("source") == "control.lyap" else None
+    if P is not None and not np.all(np.isfinite(P)):
+        P = None
+    if P is not None:
+        P.flags.writeable = False
+    with _LOCK:
+        _DESIGN_PS[man.digest] = P
+    return P
+
+
+_DESIGN_PS: dict[str, np.ndarray | None] = {}
 
 
 def _law(man: Manifest, law: str | None) -> str:
@@ -435,10 +445,12 @@ def _failed_checks(man: Manifest, checks: list[DesignCheck], changed: bool, forc
     ``changed``: the run has overrides or a noise seed (then the numbers are no longer the spec's own).
     """
     failed = [ch for ch in checks if not ch.passed]
+    if not failed:
+        return failed
     recorded = {ch.get("name") for ch in man.get("checks", []) if not ch.get("passed", True)}
     # the spec's own numbers, emitted with --force: the manifest says so and loading warns
     spec_forced = bool(man.get("forced")) and not changed
-    if failed and not (force or (spec_forced and {f.name for f in failed} <= recorded)):
+    if not (force or (spec_forced and {f.name for f in failed} <= recorded)):
         lines = "; ".join(f"{ch.name} {ch.equation}: {ch.detail}" for ch in failed)
         raise VerificationError(
             f"the design fails {len(failed)} check(s) with these numbers, nothing run: {lines} "
