@@ -286,4 +286,6 @@ def test_a_dask_workers_trim_threshold_does_not_fault_every_run_in_again(paper_a
     got = json.loads(out.stdout)
     assert got["same"]
     assert got["trimmed"] > 100, got  # the cost the batch avoids is there without it
-    assert got["held"] < 20, got
+    # held: the batch's first runs fault their arrays in once (the heap is trimmed after each batch), about
+    # 400 pages over the batch's 60 runs; trimmed: every run faults them in, 550 a run
+    assert got["held"] < got["trimmed"] / 10, got

@@ -82,6 +82,7 @@ __all__ = [
     "parse_interval",
     "split_interval",
     "sweep",
+    "terminate_executor",
     "write_sweep",
 ]
 
@@ -360,12 +361,12 @@ def local_executor(workers: int | None = None) -> cf.ProcessPoolExecutor:
     """A ``ProcessPoolExecutor`` of at most :func:`max_workers` processes that die with this one.
 
     Each worker sets ``PR_SET_PDEATHSIG`` (Linux) and watches its parent's pid, so a sweep
-    killed with SIGKILL leaves no worker behind; end it with :func:`_terminate` (or ``shutdown``).
+    killed with SIGKILL leaves no worker behind; end it with :func:`terminate_executor` (or ``shutdown``).
     """
     return cf.ProcessPoolExecutor(max_workers=_capped(workers), initializer=_worker_init, initargs=(os.getpid(),))
 
 
-def _terminate(executor: cf.ProcessPoolExecutor) -> None:
+def terminate_executor(executor: cf.ProcessPoolExecutor) -> None:
     """Stop a local pool now: cancel what is queued, kill the workers, reap them."""
     procs = list((getattr(executor, "_processes", None) or {}).values())  # private, but stable since 3.3
     executor.shutdown(wait=False, cancel_futures=True)
@@ -502,7 +503,7 @@ def iter_sweep(  # noqa: PLR0913  public API: sweep()'s keywords, and total for 
             if clean:
                 pool.shutdown(wait=True)
             else:
-                _terminate(pool)
+                terminate_executor(pool)
 
 
 def _checked_options(engine: str, metrics: Metrics, workers: int | None) -> Metrics:

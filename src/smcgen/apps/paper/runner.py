@@ -686,10 +686,10 @@ def _figures(aside: list[tuple[Any, Any]], stage: Path, data: Any, bar: tqdm[Any
 
 def _stop_aside(aside: list[tuple[Any, Any]]) -> None:
     """A drawing still running when the paper run fails: its worker stopped before the staging folder goes."""
-    from ..sweep import _terminate
+    from ..sweep import terminate_executor
 
     for pool, _ in aside:
-        _terminate(pool)
+        terminate_executor(pool)
 
 
 def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> dict[str, Any]:
