@@ -519,11 +519,18 @@ def _checked_options(engine: str, metrics: Metrics, workers: int | None) -> Metr
     return metrics
 
 
+_BUILT: set[tuple[str, str, str | None, str | None]] = set()  # what _build_once built in this process
+
+
 def _build_once(art: Artifacts, scenario: str | None, law: str | None, engine: str) -> None:
-    """Compile the helpers once here, so that workers find them in the cache instead of racing to build them."""
-    if art.backend == "compiled" and engine == "fused":  # one run builds the native horizon (smcgen.engines.native)
-        with contextlib.suppress(SmcgenError), np.errstate(all="ignore"):
-            simulate(art, scenario, law, engine="fused", force=True)
+    """Compile the helpers once here, so that workers find them in the cache instead of racing to build them;
+    once per process and artifacts, scenario and law (a tune calls sweep once per generation of its search)."""
+    key = (str(art.folder), art.manifest.digest, scenario, law)
+    if art.backend != "compiled" or engine != "fused" or key in _BUILT:
+        return
+    with contextlib.suppress(SmcgenError), np.errstate(all="ignore"):  # one run builds the native horizon
+        simulate(art, scenario, law, engine="fused", force=True)
+    _BUILT.add(key)
 
 
 def _ordered(
