@@ -49,6 +49,7 @@ import smcgen.verify  # noqa: E402, F401
 from smcgen.artifacts.cache import CODEGEN_OPTIONS, COMPILE_FLAGS, compiler_command  # noqa: E402
 from smcgen.build.pipeline import ensure_artifacts, generate  # noqa: E402
 from smcgen.engines import fused  # noqa: E402
+from smcgen.engines.interface import RunInputs  # noqa: E402
 from smcgen.engines.simulator import RING, PingPong, _disturbance_grid, simulate  # noqa: E402
 from smcgen.runtime.loader import Artifacts, load_artifacts  # noqa: E402
 
@@ -394,9 +395,9 @@ def bench_fused_alternatives(art: Artifacts, reps: int, ref) -> dict[str, Any]:
         t0 = time.perf_counter()
         fh = fused.FusedHorizon(art, "adaptive", chunks)
         load = time.perf_counter() - t0
-        X, L, _ = fh.run(x0, xc0, p, W3, NZ, dt, 1e8)
+        X, L, _ = fh.run(RunInputs(x0, xc0, p, W3, NZ, dt, 1e8))
         out[f"chunks {','.join(map(str, chunks))}"] = {
-            "time": timeit(lambda fh=fh: fh.run(x0, xc0, p, W3, NZ, dt, 1e8), reps),
+            "time": timeit(lambda fh=fh: fh.run(RunInputs(x0, xc0, p, W3, NZ, dt, 1e8)), reps),
             "first_load_s": load,
             "bitwise": bool(np.array_equal(X, ref[0]) and np.array_equal(L, ref[1])),
         }

@@ -10,6 +10,7 @@ import pytest
 from conftest import PAPER_SPEC, needs_cc, shared_artifacts, smcgen_run
 from smcgen.core.errors import SpecError
 from smcgen.engines.fused import CHUNKS, FusedHorizon, chunk_plan, disturbance_grid, fused_horizon
+from smcgen.engines.interface import RunInputs
 from smcgen.engines.simulator import band_limited_noise, simulate
 from smcgen.runtime.loader import Artifacts
 
@@ -62,13 +63,15 @@ def test_small_chunks_cover_any_horizon(odd_artifacts):
     x0 = np.array(scen["x0"])
     W3 = _disturbance_grid(odd_artifacts, scen, 1023, 1e-3)
     X, LOG, failed = fh.run(
-        x0,
-        odd_artifacts.initial_controller_state("adaptive"),
-        odd_artifacts.parameter_vector({}, x0=x0),
-        W3,
-        np.zeros((1023, 3)),
-        1e-3,
-        1e8,
+        RunInputs(
+            x0,
+            odd_artifacts.initial_controller_state("adaptive"),
+            odd_artifacts.parameter_vector({}, x0=x0),
+            W3,
+            np.zeros((1023, 3)),
+            1e-3,
+            1e8,
+        )
     )
     assert failed is None
     assert np.array_equal(X[:-1], ref.x) and np.array_equal(X[-1], ref.x_final)

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from smcgen.engines import simulator as sim
+from smcgen.engines.interface import RunInputs
 
 N1, N2 = 1024, 3072
 
@@ -75,7 +76,7 @@ def _runner(art: Any, overrides: dict[str, Any] | None, N: int) -> Any:
     extras = [e[:N] if e.ndim == 2 else e for e in plan.extras]
 
     def run() -> Any:
-        return plan.run(plan.x0, plan.xc0, rv.p, W3, NZ, rv.scenario.dt, 1e8, extras)
+        return plan.run(RunInputs(plan.x0, plan.xc0, rv.p, W3, NZ, rv.scenario.dt, 1e8, extras))
 
     run()  # the ring and the step are built before counting
     return run
@@ -157,7 +158,7 @@ def test_concurrent_loop_runs_each_take_their_own_ring(paper_artifacts):
     starts = [plan.x0 * (1 + 0.1 * i) for i in range(6)]
 
     def run(x0: np.ndarray) -> Any:
-        return plan.run(x0, plan.xc0, rv.p, W3, NZ, rv.scenario.dt, 1e8, plan.extras)
+        return plan.run(RunInputs(x0, plan.xc0, rv.p, W3, NZ, rv.scenario.dt, 1e8, plan.extras))
 
     serial = [run(x0) for x0 in starts]
     with cf.ThreadPoolExecutor(3) as ex:

@@ -61,6 +61,7 @@ import numpy as np
 from ..artifacts.cache import function_library
 from ..core.errors import SpecError
 from ..runtime.loader import Artifacts
+from .interface import RunInputs, RunOutput
 
 if TYPE_CHECKING:
     from .steps import Structure
@@ -208,17 +209,7 @@ class FusedHorizon:
         self.functions = functions
         self._bufs = _PerThread(functions)
 
-    def run(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
-        self,
-        x0: np.ndarray,
-        xc0: np.ndarray,
-        p: np.ndarray,
-        W3: np.ndarray,
-        NZ: np.ndarray,
-        dt: float,
-        bound: float,
-        extras: Sequence[np.ndarray] = (),
-    ) -> tuple[np.ndarray, np.ndarray, int | None]:
+    def run(self, inputs: RunInputs) -> RunOutput:
         """Run N = len(NZ) samples; the same ``(X, LOG, failed)`` as the loop engine.
 
         ``X`` is ``(N + 1, n)`` with ``X[0] = x0``, ``LOG`` is ``(N, nlog)``.  ``extras`` are the
@@ -226,6 +217,8 @@ class FusedHorizon:
         sample, else one vector.  The NaN/Inf and state-bound check runs every :data:`CHECK_SPAN`
         samples (the run stops there); ``failed`` is the first bad sample, as in the loop.
         """
+        x0, xc0, p, W3, NZ, dt = inputs.x0, inputs.xc0, inputs.p, inputs.W3, inputs.NZ, inputs.dt
+        bound, extras = inputs.bound, inputs.extras
         N, n = NZ.shape
         nlog = self.step.size1_out(2)
         nc = len(xc0)

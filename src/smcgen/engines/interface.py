@@ -9,11 +9,12 @@ The loop engine (:class:`smcgen.engines.simulator._LoopRun`), the fused engine's
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["EngineRun", "RunOutput"]
+__all__ = ["EngineRun", "RunInputs", "RunOutput"]
 
 #: ``X`` (N + 1, n) with ``X[0] = x0``; ``LOG`` (N, nlog) in the manifest's log layout
 #: (:func:`smcgen.engines.steps.log_fields`); ``failed``: the first sample whose log is not finite or whose next
@@ -21,8 +22,9 @@ __all__ = ["EngineRun", "RunOutput"]
 RunOutput = tuple[np.ndarray, np.ndarray, int | None]
 
 
-class EngineRun(Protocol):
-    """One horizon of N = len(NZ) samples of a resolved run.
+@dataclass(frozen=True, eq=False)
+class RunInputs:
+    """One horizon of N = len(NZ) samples of a resolved run, as every engine takes it.
 
     ``x0``, ``xc0``, ``p``: the plant's and the controller's initial states and the parameter vector the gate
     packed; ``W3``: the disturbance at t_k, t_k + dt/2, t_k + dt, (N, 3 m) (None where the engine computes w
@@ -31,14 +33,22 @@ class EngineRun(Protocol):
     :meth:`smcgen.engines.steps.Structure.extra_inputs` ((N, size) per sample, or (size,) constant).
     """
 
-    def __call__(  # noqa: PLR0913  the run's inputs, as the generated step takes them (CONTRACT.md section 3)
-        self,
-        x0: np.ndarray,
-        xc0: np.ndarray,
-        p: np.ndarray,
-        W3: Any,
-        NZ: np.ndarray,
-        dt: float,
-        bound: float,
-        extras: Sequence[np.ndarray] = (),
-    ) -> RunOutput: ...
+    x0: np.ndarray
+    xc0: np.ndarray
+    p: np.ndarray
+    W3: Any
+    NZ: np.ndarray
+    dt: float
+    bound: float
+    extras: Sequence[np.ndarray] = ()
+
+    @property
+    def N(self) -> int:
+        """The number of samples."""
+        return len(self.NZ)
+
+
+class EngineRun(Protocol):
+    """An engine's run of one plan: :class:`RunInputs` in, :data:`RunOutput` out."""
+
+    def __call__(self, inputs: RunInputs) -> RunOutput: ...

@@ -28,7 +28,7 @@ from ..core.errors import SmcgenIOError, SpecError
 from ..laws import LogLayout
 from ..runtime.loader import Artifacts
 from .fused import first_bad
-from .interface import EngineRun
+from .interface import EngineRun, RunInputs, RunOutput
 from .steps import Structure, initial_state, limit_vector, log_fields, step_function, structure_of
 
 __all__ = [
@@ -505,10 +505,9 @@ class _LoopRun:
         self.step = step
         self._inputs: tuple[tuple[Any, ...], np.ndarray] | None = None
 
-    def __call__(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
-        self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: np.ndarray, NZ: np.ndarray, dt: float,
-        bound: float, extras: Sequence[np.ndarray] = (),
-    ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
+    def __call__(self, inputs: RunInputs) -> RunOutput:
+        x0, xc0, p, W3, NZ, dt = inputs.x0, inputs.xc0, inputs.p, inputs.W3, inputs.NZ, inputs.dt
+        bound, extras = inputs.bound, inputs.extras
         held = self._inputs
         arrays = (W3, NZ, *extras)
         if held is None or len(held[0]) != len(arrays) or any(a is not b for a, b in zip(held[0], arrays)):
@@ -574,9 +573,10 @@ def simulate(  # noqa: PLR0913  keyword-only: the options of `smcgen simulate`
     x0, p, xc0 = plan.x0, rv.p, plan.xc0
     check_memory(N, plan.floats_per_sample)  # the memory available now
     run, W3, NZ, XR, extras = plan.run, plan.W3, plan.NZ, plan.XR, plan.extras
+    inputs = RunInputs(x0, xc0, p, W3, NZ, dt, state_bound, extras)
     t0 = time.perf_counter()
     for _ in range(max(1, repeat)):
-        X, LOG, failed = run(x0, xc0, p, W3, NZ, dt, state_bound, extras)
+        X, LOG, failed = run(inputs)
     wall = (time.perf_counter() - t0) / max(1, repeat)
     status = "ok"
     rows = N
@@ -789,19 +789,16 @@ def _native(art: Artifacts, st: Structure, rv: Any, disturbance: tuple[str, Any,
     freq = np.array(scaling(frequency, art.m, "disturbance frequency"), float)
     th = np.asarray(theta if theta is not None else (), float).reshape(-1)
 
-    def run(  # noqa: PLR0913  the engines' common run(x0, xc0, p, W3, NZ, dt, bound, extras)
-        x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W3: Any, NZ: np.ndarray, dt: float, bound: float,
-        extras: Sequence[np.ndarray] = (),
-    ) -> tuple[np.ndarray, np.ndarray, int | None]:  # fmt: skip
-        N = len(NZ)
+    def run(inputs: RunInputs) -> RunOutput:
+        NZ, extras, N = inputs.NZ, inputs.extras, inputs.N
         X, LOG = nh.buffers(N)  # reused when the last run's result is gone
         ref = next((np.ascontiguousarray(e, float) for e in extras if e.ndim == 2), None)
         # the constant inputs (limits, true plant, actuator) in one vector: the C loop's LIM (smcgen.engines.native)
         constants = [e for e in extras if e.ndim == 1]
         lim = None if not constants else np.ascontiguousarray(np.concatenate(constants), float)
         nz = np.ascontiguousarray(NZ, float) if noisy else None
-        pv = np.ascontiguousarray(p, float)
-        failed = nh.run(x0, xc0, pv, th, amp, freq, nz, ref, lim, dt, N, bound, X, LOG)
+        pv = np.ascontiguousarray(inputs.p, float)
+        failed = nh.run(inputs.x0, inputs.xc0, pv, th, amp, freq, nz, ref, lim, inputs.dt, N, inputs.bound, X, LOG)
         return X, LOG, failed
 
     return run
