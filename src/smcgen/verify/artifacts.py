@@ -58,6 +58,56 @@ N_EMITTED_STEPS = 500  # steps of each trajectory in generate's check of the emi
 _NUMPY: list[Any] = [{"sign": np.sign, "Heaviside": lambda x, h=0.5: np.heaviside(x, h)}, "numpy"]
 
 
+def _power(base: Any, exp: Any) -> Any:
+    """``base ** exp`` as C's ``pow`` computes it, element by element, for arrays as for scalars.
+
+    NumPy takes shortcuts for a scalar exponent (2: ``x*x``, -1: ``1/x``, 0.5: ``sqrt``) on an array, and on
+    a 0-d array, which differ from ``pow`` in the last bit about once in a thousand; a NumPy scalar's ``**``
+    (what the point-by-point evaluation computes) calls ``pow``, as the ufunc does with the exponent an array
+    of its own (a copy: a broadcast view's zero stride is the scalar case again).
+    """
+    b, e = np.asarray(base, float), np.asarray(exp, float)
+    if b.ndim == 0 and e.ndim == 0:
+        return np.float64(b) ** np.float64(e)
+    b, e = np.broadcast_arrays(b, e)
+    return np.power(b, np.array(e))
+
+
+def _vector_printer() -> Any:
+    """A lambdify printer for :data:`_NUMPY_MANY`: NumPy's, with the powers through :func:`_power` and And/Or
+    written with the binary ufuncs (NumPy's ``logical_and.reduce((a, b))`` cannot mix an array and a scalar)."""
+    from sympy.printing.numpy import NumPyPrinter
+
+    class _VectorPrinter(NumPyPrinter):  # type: ignore[misc]  # SymPy's printers are untyped
+        def _print_Pow(self, expr: Any, rational: bool = False) -> str:
+            exp = expr.exp
+            if not rational and (exp == sp.S.Half or (expr.is_commutative and -exp is sp.S.Half)):
+                return cast(str, super()._print_Pow(expr, rational=rational))  # numpy.sqrt, 1/numpy.sqrt: as is
+            if exp.is_integer and exp.is_negative:  # NumPyPrinter's float exponent (a negative integer power)
+                exp = exp.evalf()
+            return f"_smcgen_power({self._print(expr.base)}, {self._print(exp)})"
+
+        def _binary(self, ufunc: str, args: Any) -> str:
+            out = str(self._print(args[0]))
+            for a in args[1:]:
+                out = f"{self._module_format(self._module + '.' + ufunc)}({out}, {self._print(a)})"
+            return out
+
+        def _print_And(self, expr: Any) -> str:
+            return self._binary("logical_and", expr.args)
+
+        def _print_Or(self, expr: Any) -> str:
+            return self._binary("logical_or", expr.args)
+
+    # the settings lambdify gives its own printer (its names imported into the function's namespace)
+    return _VectorPrinter({"fully_qualified_modules": False, "inline": True, "allow_unknown_functions": True,
+                           "user_functions": {k: k for k in _NUMPY_MANY[0]}})  # fmt: skip
+
+
+#: lambdify's modules for functions evaluated at many points at once (rows equal to :data:`_NUMPY`'s point by point)
+_NUMPY_MANY: list[Any] = [{**_NUMPY[0], "_smcgen_power": _power}, "numpy"]
+
+
 def memory_artifacts(design: Design) -> Any:
     """The design's generated functions as an in-memory :class:`~smcgen.runtime.loader.Artifacts` (CasADi's VM).
 
@@ -76,6 +126,28 @@ def memory_artifacts(design: Design) -> Any:
 # --------------------------------------------------------------------------- the independent evaluation
 
 
+def _columns(A: np.ndarray) -> list[np.ndarray]:
+    """The columns of the rows-of-points array ``A`` (S, k), each contiguous: one argument of a lambdified function."""
+    return list(np.ascontiguousarray(np.asarray(A, float).T))
+
+
+def _stack_rows(vals: Any, S: int) -> np.ndarray:
+    """A lambdified function's outputs at S points as rows (S, outputs); a constant output is repeated."""
+    return np.stack([np.broadcast_to(np.asarray(v, float), (S,)) for v in vals], axis=1)
+
+
+def _columns_call(fn: Callable[..., Any]) -> Callable[..., np.ndarray]:
+    """``(X, U, W, p) -> F`` for a lambdified ``f(*x, *u, *w, *p)`` at S points: X, U, W and F one column a point."""
+
+    def call(X: np.ndarray, U: np.ndarray, W: np.ndarray, p: Any) -> np.ndarray:
+        S = X.shape[1]
+        with np.errstate(all="ignore"):
+            vals = fn(*np.ascontiguousarray(X), *np.ascontiguousarray(U), *np.ascontiguousarray(W), *p)
+            return _stack_rows(vals, S).T
+
+    return call
+
+
 class _Independent:
     """The design and the spec evaluated by SymPy's ``lambdify`` (NumPy), independently of the code generator."""
 
@@ -87,18 +159,24 @@ class _Independent:
         self.t = sp.Symbol("t", real=True)
         self._cache: dict[tuple[Any, ...], Callable[..., Any]] = {}
 
-    def _lam(self, key: tuple[Any, ...], args: list[Any], exprs: list[sp.Expr]) -> Callable[..., Any]:
-        fn = self._cache.get(key)
+    def _lam(
+        self, key: tuple[Any, ...], args: list[Any], exprs: list[sp.Expr], *, arrays: bool = False
+    ) -> Callable[..., Any]:
+        """The lambdified ``exprs``, cached by ``key``: one function for a point (NumPy scalars) and for many at
+        once (a column of points an argument), the rows of the second equal to the first's results bit for bit
+        (:data:`_NUMPY_MANY`'s printer).  ``arrays``: NumPy's own printing, for a function that has always been
+        called with arrays (``**`` with NumPy's array shortcuts; ``input_gain``)."""
+        fn = self._cache.get((*key, arrays))
         if fn is None:
-            fn = lambdify(args, exprs, modules=_NUMPY, cse=True)
-            self._cache[key] = fn
+            if arrays:
+                fn = lambdify(args, exprs, modules=_NUMPY, cse=True)
+            else:
+                fn = lambdify(args, exprs, modules=_NUMPY_MANY, cse=True, printer=_vector_printer())
+            self._cache[(*key, arrays)] = fn
         return fn
 
-    def theta(self, p: np.ndarray) -> dict[sp.Symbol, float]:
-        return dict(zip(self.params, (float(v) for v in p), strict=True))
-
-    def law(self, law: str, track: bool) -> Callable[..., np.ndarray]:
-        """``(y, xc, p, dt[, ref]) -> [u, s, sigma, vhat, mode, guard, switched, xc_next]`` of the design's law."""
+    def _law_function(self, law: str, track: bool) -> Callable[..., Any]:
+        """The lambdified law: its arguments y (or, tracking, y and the reference's row), xc, p, dt."""
         d, plant = self.d, self.plant
         if track:
             tr = d.tracking
@@ -124,7 +202,11 @@ class _Independent:
             args = [*yv, *state, *self.params, d.dt, *rv]
         else:
             args = [*plant.x, *state, *self.params, d.dt]
-        fn = self._lam(("law", law, track), args, [sp.sympify(o) for o in outs])
+        return self._lam(("law", law, track), args, [sp.sympify(o) for o in outs])
+
+    def law(self, law: str, track: bool) -> Callable[..., np.ndarray]:
+        """``(y, xc, p, dt[, ref]) -> [u, s, sigma, v_hat, mode, guard, switched, xc_next]`` of the design's law."""
+        fn = self._law_function(law, track)
 
         def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
             with np.errstate(all="ignore"):  # a NaN or Inf is a finding of the comparison, not a warning
@@ -132,6 +214,23 @@ class _Independent:
                     *np.asarray(y, float), *np.asarray(xc, float), *np.asarray(p, float), dt, *np.asarray(ref, float)
                 )
                 return np.array([float(v) for v in vals])
+
+        return call
+
+    def law_many(self, law: str, track: bool) -> Callable[..., np.ndarray]:
+        """:meth:`law` at S points at once: ``(Y, XC, p, dt[, REF]) -> (S, outputs)``, rows of Y, XC and REF.
+
+        The same lambdified function, called once with every point's column (NumPy evaluates each element
+        as it evaluates a scalar: the rows equal :meth:`law`'s results bit for bit, tests/test_code_checks.py).
+        """
+        fn = self._law_function(law, track)
+
+        def call(Y: np.ndarray, XC: np.ndarray, p: Any, dt: float, REF: np.ndarray | None = None) -> np.ndarray:
+            S = Y.shape[0]
+            ref_cols = () if REF is None else _columns(REF)
+            with np.errstate(all="ignore"):
+                vals = fn(*_columns(Y), *_columns(XC), *np.asarray(p, float), dt, *ref_cols)
+                return _stack_rows(vals, S)
 
         return call
 
@@ -143,6 +242,23 @@ class _Independent:
         def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
             with np.errstate(all="ignore"):  # a NaN or Inf is a finding of the comparison, not a warning
                 return np.array([float(v) for v in fn(*x, *u, *w, *p)])
+
+        return call
+
+    def rhs_many(self) -> Callable[..., np.ndarray]:
+        """:meth:`rhs` at S points: ``(X, U, W, p) -> dX/dt``, all of shape (n or m, S), one column a point."""
+        pl = self.plant
+        fn = self._lam(("rhs",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+        return _columns_call(fn)
+
+    def disturbance_many(self, scenario: str) -> Callable[[np.ndarray, Any], np.ndarray]:
+        """:meth:`disturbance` at S times: ``(t, p) -> W`` of shape (m, S)."""
+        exprs = list(self.d.spec.scenarios[scenario].disturbance)
+        fn = self._lam(("w", scenario), [self.t, *self.params], exprs)
+
+        def call(t: np.ndarray, p: Any) -> np.ndarray:
+            with np.errstate(all="ignore"):
+                return np.stack([np.broadcast_to(np.asarray(v, float), t.shape) for v in fn(t, *p)])
 
         return call
 
@@ -198,7 +314,7 @@ class _Independent:
         r, m = pl.n - pl.m, pl.m
         dyn = sp.Matrix(list(pl.dynamics))
         B = dyn[r:, :].jacobian(sp.Matrix(pl.u)).xreplace(dict.fromkeys(pl.u, 0)).xreplace(dict.fromkeys(pl.w, 0))
-        fn = self._lam(("B",), [*pl.x, *self.params], list(B))
+        fn = self._lam(("B",), [*pl.x, *self.params], list(B), arrays=True)
 
         def call(X: np.ndarray, p: Any) -> np.ndarray:
             X = np.atleast_2d(np.asarray(X, float))
@@ -239,6 +355,22 @@ class _PhysicalIndependent(_Independent):
 
         def call(y: Any, xc: Any, p: Any, dt: float, ref: Any = ()) -> np.ndarray:
             return inner(self.to_design(y, p)[0], xc, p, dt, ref)
+
+        return call
+
+    def law_many(self, law: str, track: bool) -> Callable[..., np.ndarray]:
+        if self.d.spec.observer is not None:  # the differentiator's update, point by point (as written in _observed)
+            one = self.law(law, track)
+
+            def each(Y: np.ndarray, XC: np.ndarray, p: Any, dt: float, REF: np.ndarray | None = None) -> np.ndarray:
+                rows = [one(Y[i], XC[i], p, dt, () if REF is None else REF[i]) for i in range(Y.shape[0])]
+                return np.stack(rows) if rows else np.zeros((0, 0))
+
+            return each
+        inner = super().law_many(law, track)
+
+        def call(Y: np.ndarray, XC: np.ndarray, p: Any, dt: float, REF: np.ndarray | None = None) -> np.ndarray:
+            return inner(self.to_design(Y, p), XC, p, dt, REF)
 
         return call
 
@@ -302,6 +434,11 @@ class _PhysicalIndependent(_Independent):
                 return np.array([float(v) for v in fn(*x, *u, *w, *p)])
 
         return call
+
+    def rhs_many(self) -> Callable[..., np.ndarray]:
+        pl = self.physical
+        fn = self._lam(("rhs_physical",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+        return _columns_call(fn)
 
     def blocks(self) -> Callable[[Any, Any], tuple[np.ndarray, np.ndarray, np.ndarray]]:
         inner = super().blocks()
@@ -510,12 +647,30 @@ class _Inputs:
 
 @dataclass(frozen=True)
 class _SpecRK4:
-    """The plant's step written again from the spec's text: ``rhs`` its ODEs, ``w`` the scenario's disturbance."""
+    """The plant's step written again from the spec's text: ``rhs`` its ODEs, ``w`` the scenario's disturbance
+    (``rhs_many``, ``w_many``: the same at many points, for :meth:`many`)."""
 
     rhs: Callable[..., np.ndarray]
     w: Callable[[float, Any], np.ndarray]
     dt: float
     K: int
+    rhs_many: Callable[..., np.ndarray]
+    w_many: Callable[[np.ndarray, Any], np.ndarray]
+
+    def many(self, X: np.ndarray, U: np.ndarray, p: np.ndarray, ks: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` from the samples ``ks`` at once: X (n, S), U (m, S), one column a sample; the same
+        operations in the same order on every column (the columns equal the point-by-point results)."""
+        rhs, w = self.rhs_many, self.w_many
+        h = self.dt / self.K
+        for j in range(self.K):
+            i = ks * self.K + j
+            w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
+            k1 = rhs(X, U, w0, p)
+            k2 = rhs(X + h / 2 * k1, U, wh, p)
+            k3 = rhs(X + h / 2 * k2, U, wh, p)
+            k4 = rhs(X + h * k3, U, w1, p)
+            X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return X
 
     def __call__(self, x: np.ndarray, u: np.ndarray, p: np.ndarray, k: int) -> np.ndarray:
         """K classic RK4 steps of h = dt / K from sample k with u held (CONTRACT.md section 3 step 4 and 5.5)."""
@@ -645,7 +800,7 @@ def _check_trajectory(
     run: _Run, law: str, sname: str, entry: dict[str, Any], singular: Callable[[np.ndarray, Any, Any], np.ndarray]
 ) -> None:
     """``law`` along scenario ``sname`` with the scenario's structure: the trajectory of the subject's step,
-    and at samples of it the controller and the step against the reference (:func:`_check_sample`)."""
+    and at samples of it the controller and the step against the reference (:func:`_check_samples`)."""
     from ..engines.simulator import _disturbance_grid, reference_values
     from ..engines.steps import initial_state, limit_vector, structure_of
 
@@ -673,11 +828,14 @@ def _check_trajectory(
     inputs = _Inputs(p=rv.p, W=W, dt=dt, REF=REF, lim=lim)
     X, XC = _trajectory(step, np.asarray(rsc.x0, float), initial_state(st, rv.xc0, m), inputs)
     lay = LogLayout(m, estimates=0 if run.d.spec.observer is None else n)  # [observer]: the log ends with them
-    tr = _Traj(law=law, scenario=sname, ctrl=ctrl, step=step, lref=run.ref.law(art.law_entry(law)["function"], tracks),
-               singular=singular, inputs=inputs, rk4=_SpecRK4(run.ref.rhs(), run.ref.disturbance(sname), dt, K),
+    ref = run.ref
+    rk4 = _SpecRK4(ref.rhs(), ref.disturbance(sname), dt, K, ref.rhs_many(), ref.disturbance_many(sname))
+    lref = ref.law_many(art.law_entry(law)["function"], tracks)
+    tr = _Traj(law=law, scenario=sname, ctrl=ctrl, step=step, lref=lref, singular=singular, inputs=inputs, rk4=rk4,
                nc=len(rv.xc0), freeze=st.freeze, lay=lay)  # fmt: skip
-    for k in _samples(N, len(X) - 1):
-        _check_sample(run, tr, k, X[k], XC[k])
+    ks = _samples(N, len(X) - 1)
+    if ks:
+        _check_samples(run, tr, np.array(ks), X[ks], XC[ks])
 
 
 def _structure_functions(sub: _Subject, st: Any) -> tuple[ca.Function, ca.Function]:
@@ -694,32 +852,57 @@ def _structure_functions(sub: _Subject, st: Any) -> tuple[ca.Function, ca.Functi
     return ctrl, step
 
 
-def _check_sample(run: _Run, tr: _Traj, k: int, y: np.ndarray, xc: np.ndarray) -> None:
-    """At sample k of the trajectory: the controller's outputs, and the step's (x_next from an RK4 of the
-    spec's text), against the reference's, with the clip and the freeze of CONTRACT.md 5.3 applied to them."""
-    inp, m, nc = tr.inputs, run.sub.man.m, tr.nc
-    extras_k = inp.extras(k)
-    got_u, got_xcn, got_log = _call(tr.ctrl, y, xc, inp.p, inp.dt, *extras_k)
-    want = tr.singular(tr.lref(y, xc[:nc], inp.p, inp.dt, inp.REF[k] if inp.REF is not None else ()), y, inp.p)
-    ucmd = want[:m]
-    ubar, xcn_want = ucmd, want[tr.lay.size :]
-    if inp.lim is not None:
-        ubar = _clip(ucmd, xc[nc:], inp.lim, m)
-        if tr.freeze and np.any(ubar != ucmd):
-            held = frozen_states(run.sub.art.law_entry(tr.law)["controller_state"], m)
-            xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
-        xcn_want = np.concatenate([xcn_want, ubar])
-        want_log = np.concatenate([ubar, want[m : tr.lay.base], ucmd])
-    else:
-        want_log = want[: tr.lay.size]
-    where = f"{run.sub.label} law {tr.law}, scenario {tr.scenario}, sample {k}"
-    run.tallies["controller"].compare(np.concatenate([got_u, got_xcn, got_log]),
-                                      np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
+def _call_many(fn: ca.Function, S: int, *args: Any) -> list[np.ndarray]:
+    """``fn`` at S points in one call of ``fn.map(S)``: an argument of S columns is one column a point, one of
+    the input's own size the same for every point; each output as rows, one a point (S, size)."""
+    outs = fn.map(S).call([np.asarray(a, float) for a in args])
+    return [np.asarray(o, float).reshape(-1, S).T for o in outs]
+
+
+def _check_samples(run: _Run, tr: _Traj, ks: np.ndarray, Y: np.ndarray, XC: np.ndarray) -> None:
+    """At the samples ``ks`` of the trajectory (rows of Y, XC): the controller's outputs, and the step's (x_next
+    from an RK4 of the spec's text), against the reference's, with the clip and the freeze of CONTRACT.md 5.3
+    applied to them.  Each function is evaluated at every sample in one call (CasADi's ``map``, NumPy
+    arrays: the same operations on every point as point by point), then compared sample by sample."""
+    inp, m, n, nc, S = tr.inputs, run.sub.man.m, run.sub.man.n, tr.nc, len(ks)
+    extras = ([inp.REF[ks].T] if inp.REF is not None else []) + ([inp.lim] if inp.lim is not None else [])
+    got_u, got_xcn, got_log = _call_many(tr.ctrl, S, Y.T, XC.T, inp.p, inp.dt, *extras)
+    want_all = tr.lref(Y, XC[:, :nc], inp.p, inp.dt, inp.REF[ks] if inp.REF is not None else None)
+    want_all = _singular_many(tr.singular, want_all, Y, inp.p)
+    ubars, wants = [], []
+    for j, k in enumerate(ks):
+        want = want_all[j]
+        ucmd = want[:m]
+        ubar, xcn_want = ucmd, want[tr.lay.size :]
+        if inp.lim is not None:
+            xc = XC[j]
+            ubar = _clip(ucmd, xc[nc:], inp.lim, m)
+            if tr.freeze and np.any(ubar != ucmd):
+                held = frozen_states(run.sub.art.law_entry(tr.law)["controller_state"], m)
+                xcn_want = np.array([xc[i] if i in held else xcn_want[i] for i in range(nc)])
+            xcn_want = np.concatenate([xcn_want, ubar])
+            want_log = np.concatenate([ubar, want[m : tr.lay.base], ucmd])
+        else:
+            want_log = want[: tr.lay.size]
+        where = f"{run.sub.label} law {tr.law}, scenario {tr.scenario}, sample {k}"
+        run.tallies["controller"].compare(np.concatenate([got_u[j], got_xcn[j], got_log[j]]),
+                                          np.concatenate([ubar, xcn_want, want_log]), where)  # fmt: skip
+        ubars.append(ubar)
+        wants.append((xcn_want, want_log, where))
     # the step: the same controller outputs, and x_next from an RK4 of the spec's text
-    sx, sxc, slog = _call(tr.step, y, xc, inp.p, inp.W[k], np.zeros(run.sub.man.n), inp.dt, *extras_k)
-    x_next = tr.rk4(y, ubar, inp.p, k)
-    run.tallies["step"].compare(np.concatenate([sx, sxc, slog]), np.concatenate([x_next, xcn_want, want_log]),
-                                where)  # fmt: skip
+    sx, sxc, slog = _call_many(tr.step, S, Y.T, XC.T, inp.p, inp.W[ks].T, np.zeros(n), inp.dt, *extras)
+    x_next = tr.rk4.many(np.ascontiguousarray(Y.T), np.array(ubars, float).reshape(S, m).T, inp.p, ks)
+    for j, (xcn_want, want_log, where) in enumerate(wants):
+        run.tallies["step"].compare(np.concatenate([sx[j], sxc[j], slog[j]]),
+                                    np.concatenate([x_next[:, j], xcn_want, want_log]), where)  # fmt: skip
+
+
+def _singular_many(singular: Any, out: np.ndarray, Y: np.ndarray, p: Any) -> np.ndarray:
+    """:func:`_singular_guard`'s guard at every row of ``out`` (its ``many`` where it has one)."""
+    many = getattr(singular, "many", None)
+    if many is not None:
+        return cast(np.ndarray, many(out, Y, p))
+    return np.stack([singular(out[j], Y[j], p) for j in range(len(out))]) if len(out) else out
 
 
 #: the switching codes every law is evaluated with (CONTRACT.md 5.1, laws/symbolic.py): 0 sgn, 1 sat,
@@ -784,6 +967,15 @@ def _singular_guard(d: Design, ref: _Independent, m: int) -> Callable[[np.ndarra
             out[:m] = np.nan
         return out
 
+    def many(out: np.ndarray, Y: np.ndarray, p: Any) -> np.ndarray:
+        """The guard at every row: out's rows, Y's the points."""
+        bad = rcond_many(gain(np.asarray(Y, float), p)) < RCOND_MIN
+        if np.any(bad):
+            out = out.copy()
+            out[bad, :m] = np.nan
+        return out
+
+    apply.many = many  # type: ignore[attr-defined]  # the trajectories' samples, at once (_singular_many)
     return apply
 
 

@@ -577,7 +577,9 @@ def rename(e: sp.Basic, rep: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, sp.B
     return memo[e]
 
 
-def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cse: bool = False) -> Callable[..., Any]:
+def lambdify(
+    args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cse: bool = False, printer: Any = None
+) -> Callable[..., Any]:
     """``sympy.lambdify(args, expr, modules, cse=cse)``, the arguments renamed to plain names first.
 
     ``sympy.lambdify`` renames every argument itself when one is a Dummy (the design's symbols are), one
@@ -589,6 +591,7 @@ def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cs
     the printing).  ``use_imps=False``: no ``implemented_function`` is ever in a design, and looking for one
     walks the expression as a tree, not a DAG (0.5-0.7 s of the verification of a 15-state plant).
     The common sub-expressions are found in the order the expressions are stored (:func:`_cse_as_built`).
+    ``printer``: SymPy's ``lambdify`` printer (default its own for ``modules``).
     """
     names = [sp.Symbol(f"_smcgen_arg{k}", **a.assumptions0) for k, a in enumerate(args)]
     rep: dict[sp.Basic, sp.Basic] = dict(zip(args, names, strict=True))
@@ -600,7 +603,8 @@ def lambdify(args: Sequence[sp.Symbol], expr: Any, modules: Any = "numpy", *, cs
             body = rename(sp.sympify(expr), rep, memo)
     common: Any = _cse_as_built if cse else False
     return cast(
-        Callable[..., Any], sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False)
+        Callable[..., Any],
+        sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False, printer=printer),
     )
 
 
