@@ -110,3 +110,22 @@ def test_the_rk4_of_the_spec_at_many_samples_equals_it_sample_by_sample(paper_de
             want = np.stack([rk4(X[j], U[j], p, int(k)) for j, k in enumerate(ks)])
             got = rk4.many(np.ascontiguousarray(X.T), np.ascontiguousarray(U.T), p, ks).T
             assert _same_bits(got, want), (scen, K)
+
+
+def test_lambdified_functions_are_shared_by_what_they_are_made_of():
+    """``lambdify`` of equal expressions in fresh Dummies (two derivations of one plant structure) is one
+    function; a Float printed at another precision, other modules or no CSE make another."""
+    from smcgen.verify import base
+
+    def make(prec: int = 15, modules=None, cse: bool = True):
+        x, y = sp.Dummy("x", real=True), sp.Dummy("y", real=True)  # a design's symbols: fresh every derivation
+        e = [sp.sin(x) * y**2 + sp.Float(0.30000000000000004, prec) * x, sp.exp(-(x**2))]
+        return lambdify([x, y], e, modules=_NUMPY if modules is None else modules, cse=cse)
+
+    first = make()
+    assert make() is first  # other Dummies, the same renamed expressions
+    assert make(prec=17) is not first  # 0.300000000000000 and 0.30000000000000004 are printed apart
+    assert make(prec=17)(1.0, 0.0)[0] == 0.30000000000000004 and first(1.0, 0.0)[0] == 0.3
+    assert make(modules="numpy") is not first
+    assert make(cse=False) is not first
+    assert len(base._LAMBDIFIED) <= base._LAMBDIFIED_MAX

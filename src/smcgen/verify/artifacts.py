@@ -20,6 +20,7 @@ compiled library and the manifest's functions of DIR.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -74,7 +75,14 @@ def _power(base: Any, exp: Any) -> Any:
 
 
 def _vector_printer() -> Any:
-    """A lambdify printer for :data:`_NUMPY_MANY`: NumPy's, with the powers through :func:`_power` and And/Or
+    """A lambdify printer for :data:`_NUMPY_MANY`: see :func:`_vector_printer_class`."""
+    return _vector_printer_class()({"fully_qualified_modules": False, "inline": True, "allow_unknown_functions": True,
+                                    "user_functions": {k: k for k in _NUMPY_MANY[0]}})  # fmt: skip
+
+
+@functools.cache
+def _vector_printer_class() -> Any:
+    """The lambdify printer of :data:`_NUMPY_MANY`: NumPy's, with the powers through :func:`_power` and And/Or
     written with the binary ufuncs (NumPy's ``logical_and.reduce((a, b))`` cannot mix an array and a scalar)."""
     from sympy.printing.numpy import NumPyPrinter
 
@@ -99,9 +107,7 @@ def _vector_printer() -> Any:
         def _print_Or(self, expr: Any) -> str:
             return self._binary("logical_or", expr.args)
 
-    # the settings lambdify gives its own printer (its names imported into the function's namespace)
-    return _VectorPrinter({"fully_qualified_modules": False, "inline": True, "allow_unknown_functions": True,
-                           "user_functions": {k: k for k in _NUMPY_MANY[0]}})  # fmt: skip
+    return _VectorPrinter  # one class (the lambdified functions' memo knows a printer by its class and settings)
 
 
 #: lambdify's modules for functions evaluated at many points at once (rows equal to :data:`_NUMPY`'s point by point)

@@ -7,7 +7,9 @@ A topic module registers its checks with :func:`check` when it is imported;
 
 from __future__ import annotations
 
+import threading
 import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, TypeVar, cast, overload
@@ -601,11 +603,53 @@ def lambdify(
             body: Any = [rename(sp.sympify(e), rep, memo) for e in expr]
         else:
             body = rename(sp.sympify(expr), rep, memo)
+    key = _lambdified_key(names, body, memo, (modules, bool(cse), printer))
+    if key is not None:
+        with _LAMBDIFIED_LOCK:
+            hit = _LAMBDIFIED.get(key)
+            if hit is not None:
+                _LAMBDIFIED.move_to_end(key)
+                return hit[0]
     common: Any = _cse_as_built if cse else False
-    return cast(
+    fn = cast(
         Callable[..., Any],
         sp.lambdify(names, body, modules=modules, cse=common, dummify=False, use_imps=False, printer=printer),
     )
+    if key is not None:
+        with _LAMBDIFIED_LOCK:
+            _LAMBDIFIED[key] = (fn, modules)  # the modules held: their id in the key is never another object's
+            while len(_LAMBDIFIED) > _LAMBDIFIED_MAX:
+                _LAMBDIFIED.popitem(last=False)
+    return fn
+
+
+#: :func:`lambdify`'s functions by what they are made of (issue 28): the renamed expressions (the design's
+#: symbols are fresh Dummies, the renamed ones are not, so two designs of one plant structure, which differ in
+#: their numbers only, give equal expressions), every Float with its precision (what the printer prints),
+#: the modules object, ``cse`` and the printer's class and settings.  The functions are pure: a generation of a
+#: spec whose structure this process has verified before (the suite's variants, a notebook's edits, a
+#: ``generate`` after ``verify``) reuses them instead of SymPy's CSE and printing (0.4 s of a paper variant's
+#: 3.6 s).  At most :data:`_LAMBDIFIED_MAX` of them, least recently used first out.
+_LAMBDIFIED: OrderedDict[tuple[Any, ...], tuple[Callable[..., Any], Any]] = OrderedDict()
+_LAMBDIFIED_MAX = 512
+_LAMBDIFIED_LOCK = threading.Lock()
+
+
+def _lambdified_key(
+    names: list[sp.Symbol], body: Any, seen: dict[sp.Basic, sp.Basic], how: tuple[Any, bool, Any]
+) -> tuple[Any, ...] | None:
+    """The key of :data:`_LAMBDIFIED` (None: not memoised, an unhashable expression such as a Matrix); ``seen``:
+    every node of the expressions (:func:`rename`'s memo), ``how``: lambdify's modules, cse and printer."""
+    modules, cse, printer = how
+    floats = tuple(sorted({(f._mpf_, f._prec) for f in seen if isinstance(f, sp.Float)}))
+    style = None if printer is None else (id(type(printer)), repr(sorted(printer._settings.items())))
+    where = modules if isinstance(modules, str) else id(modules)
+    key = (tuple(names), tuple(body) if isinstance(body, list) else body, floats, where, cse, style)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
 
 
 def _cse_as_built(exprs: Any) -> tuple[Any, Any]:
