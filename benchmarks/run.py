@@ -661,12 +661,18 @@ def bench_ivp(art: Artifacts, limit: float, method: str = "RK45") -> dict[str, A
 
 
 def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
+    from sympy.core.cache import clear_cache
+
+    from smcgen.verify.base import clear_lambdified
+
     old = os.environ.get("SMCGEN_CACHE")
-    colds, stages = [], []
+    colds, stages, edits = [], [], []
     try:
         for _ in range(reps_cold):
             tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-regen-"))
             os.environ["SMCGEN_CACHE"] = str(tmp / "cache")
+            clear_cache()  # SymPy's, and verify's lambdified functions: each run derives and verifies cold
+            clear_lambdified()
             t0 = time.perf_counter()
             generate(SPEC, tmp / "art", quiet=True)
             t1 = time.perf_counter()
@@ -674,6 +680,16 @@ def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
             t2 = time.perf_counter()
             colds.append(t2 - t0)
             stages.append({"derive_verify_generate": t1 - t0, "compile_load": t2 - t1})
+            # a number of the spec edited (mu), generated again in the same process: the user's edit-and-run
+            # loop (the same C, found in the compile cache; verify's lambdified functions reused)
+            edited = tmp / "edited.toml"
+            text = SPEC.read_text()
+            assert "\nmu = 150" in text
+            edited.write_text(text.replace("\nmu = 150", "\nmu = 140"))
+            t3 = time.perf_counter()
+            generate(edited, tmp / "edited", quiet=True)
+            load_artifacts(tmp / "edited")
+            edits.append(time.perf_counter() - t3)
             shutil.rmtree(tmp, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(prefix="smcgen-bench-regen-"))
         os.environ["SMCGEN_CACHE"] = str(tmp / "cache")
@@ -693,6 +709,7 @@ def bench_regenerate(reps_cold: int, reps_cached: int) -> dict[str, Any]:
             "reps": reps_cold,
             "stages": stages,
         },
+        "edited": {"median": statistics.median(edits), "min": min(edits), "max": max(edits), "reps": reps_cold},
         "cached": {k: v for k, v in cached.items() if k != "last"},
     }
 
@@ -1241,10 +1258,13 @@ def write_report(R: dict[str, Any], path: Path) -> None:
         "",
         "## Regeneration (derive + verify + generate + compile), paper plant",
         "",
-        f"- cold (empty compile cache, new folder, in-process after imports): {ms(rg['cold'])} ms over "
+        f"- cold (empty compile cache, new folder, in-process after imports, SymPy's cache and verify's lambdified "
+        f"functions cleared): {ms(rg['cold'])} ms over "
         f"{rg['cold']['reps']} runs; stages of the last: derive + verify + generate "
         f"{rg['cold']['stages'][-1]['derive_verify_generate'] * 1e3:.0f} ms, compile + load "
         f"{rg['cold']['stages'][-1]['compile_load'] * 1e3:.0f} ms",
+        f"- a number edited (mu 150 -> 140 in the spec file), generated and loaded again in the same process (the "
+        f"same C, found in the compile cache): {ms(rg['edited'])} ms over {rg['edited']['reps']} runs",
         f"- nothing changed (`ensure_artifacts`: stale check + load): {ms(rg['cached'])} ms over "
         f"{rg['cached']['reps']} runs",
         "",

@@ -12,7 +12,7 @@ import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from ..artifacts.manifest import generation_id, inspect_artifacts, key_order
 from ..core._hashing import spec_hash
@@ -91,44 +91,107 @@ class _Derived:
 
 def _derive(spec: Any, force: bool) -> _Derived:
     """Derive the design, run its checks, render the artifacts and check the C; raises where a check that gates
-    generation fails and ``force`` is false (nothing written)."""
+    generation fails and ``force`` is false (nothing written).
+
+    The C is rendered and compiled (into the compile cache) on a thread of its own as soon as the design is
+    derived, while the checks run: the compiler works on another core, and the emitted C's checks find its
+    library ready (:class:`_CompileAside`).
+    """
     from ..core.progress import task
     from ..derivation.design import derive
     from ..emit.codegen import render_artifacts
     from ..verify import run_checks
     from ..verify.artifacts import code_checks, emitted_checks, gates_generation
 
+    aside: _CompileAside | None = None
     with task(f"generating {spec.name}", 4) as step:  # on stderr, where asked (smcgen.core.progress)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")  # every warning of the derivation seen here, then given on
-            step("deriving")
-            design = derive(spec)
-            # the design's checks, then its generated functions against an independent evaluation (issue 10)
-            step("design checks")
-            checks = run_checks(design)
-            step("the generated functions against an independent evaluation")
-            checks += code_checks(design)
-        for w in caught:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
-        failed = [c for c in checks if not c.passed and gates_generation(c)]
-        if failed and not force:
-            lines = "; ".join(f"{c.name} {c.equation}: {c.detail}" for c in failed)
-            raise VerificationError(
-                f"{spec.name}: the design fails {len(failed)} check(s) that gate generation (design assumptions, "
-                f"identities of the derivation, the generated code), nothing written: {lines} "
-                "(use --force to emit anyway; the manifest will say so)"
-            )
-        step("rendering, compiling and checking the C")
-        produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
-        # the C about to be written, compiled and checked like `verify --artifacts` (issue 26): not only the
-        # functions in memory; its outcome gates the write but is not in the manifest (sealed with the C's hash)
-        emitted = [c for c in emitted_checks(design, produced, manifest) if not c.passed]
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")  # every warning of the derivation seen here, then given on
+                step("deriving")
+                design = derive(spec)
+                aside = _CompileAside(design)
+                # the design's checks, then its generated functions against an independent evaluation (issue 10)
+                step("design checks")
+                checks = run_checks(design)
+                step("the generated functions against an independent evaluation")
+                checks += code_checks(design)
+            for w in caught:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+            failed = [c for c in checks if not c.passed and gates_generation(c)]
+            if failed and not force:
+                lines = "; ".join(f"{c.name} {c.equation}: {c.detail}" for c in failed)
+                raise VerificationError(
+                    f"{spec.name}: the design fails {len(failed)} check(s) that gate generation (design "
+                    f"assumptions, identities of the derivation, the generated code), nothing written: {lines} "
+                    "(use --force to emit anyway; the manifest will say so)"
+                )
+            step("rendering, compiling and checking the C")
+            produced, manifest = render_artifacts(design, checks=[c.as_dict() for c in checks], forced=bool(failed))
+            # the C about to be written, compiled and checked like `verify --artifacts` (issue 26): not only the
+            # functions in memory; its outcome gates the write but is not in the manifest (sealed with the C's hash)
+            emitted = [c for c in emitted_checks(design, produced, manifest, compiled=aside.result) if not c.passed]
+        finally:
+            if aside is not None:
+                aside.join()  # the compile's temporary files removed, whatever stopped this generation
         if emitted and not force:
             lines = "; ".join(f"{c.name}: {c.detail}" for c in emitted)
             raise VerificationError(
                 f"{spec.name}: the emitted C fails {len(emitted)} code check(s), nothing written: {lines}"
             )
     return _Derived(checks, caught, failed, produced, manifest, emitted)
+
+
+class _CompileAside:
+    """The design's C compiled through the compile cache on a thread while the checks run.
+
+    The C does not depend on the checks (they go into the manifest only), so it is rendered once the design is
+    derived (here, in the calling thread: CasADi is not used from two threads); the thread only waits for the
+    compiler, a process of its own on another core.  :meth:`result` hands the library to
+    :func:`smcgen.verify.artifacts.emitted_checks` where the C it is given is this C (its SHA-256), re-raising
+    the compile's error there, where it is reported as before.
+    """
+
+    def __init__(self, design: Any) -> None:
+        import hashlib
+        import threading
+
+        from ..emit.codegen import render_artifacts
+
+        produced, _ = render_artifacts(design)
+        name = f"{design.spec.name}.c"
+        self._sha = hashlib.sha256(produced[name]).hexdigest()
+        self._outcome: tuple[Any, BaseException | None] = (None, None)
+        self._thread = threading.Thread(
+            target=self._compile, args=(name, produced[name]), name="smcgen-compile", daemon=True
+        )
+        self._thread.start()
+
+    def _compile(self, name: str, text: bytes) -> None:
+        import tempfile
+
+        from ..artifacts.cache import compiled_library
+
+        try:
+            with tempfile.TemporaryDirectory(prefix="smcgen-early-") as tmp:
+                c_file = Path(tmp) / name
+                c_file.write_bytes(text)
+                self._outcome = (compiled_library(c_file, self._sha), None)
+        except Exception as exc:  # handed to emitted_checks, which reports a compiler's failure as it always has
+            self._outcome = (None, exc)
+
+    def result(self, c_sha256: str) -> tuple[Path, dict[str, Any]] | None:
+        """The compiled library of the C with this hash, None where the early compile was of other C."""
+        self._thread.join()
+        if c_sha256 != self._sha:
+            return None
+        lib, exc = self._outcome
+        if exc is not None:
+            raise exc
+        return cast(tuple[Path, dict[str, Any]], lib)
+
+    def join(self) -> None:
+        self._thread.join()
 
 
 def _warn_and_store(name: str, gen_id: str, made: _Derived) -> None:

@@ -1127,7 +1127,13 @@ def artifact_checks(folder: str | Path, d: Design, prov: Check) -> list[Check]:
 # --------------------------------------------------------------------------- the C that generate writes
 
 
-def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list[Check]:
+def emitted_checks(
+    d: Design,
+    produced: dict[str, bytes],
+    manifest: Any,
+    *,
+    compiled: Callable[[str], tuple[Path, dict[str, Any]] | None] | None = None,
+) -> list[Check]:
     """``generate``'s check of the C it is about to write (issue 26): the ``emitted.*`` checks.
 
     The rendered C file (``produced``, the bytes :func:`smcgen.artifacts.writer.write_rendered` writes) is
@@ -1138,6 +1144,10 @@ def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list
     Without a C compiler the check is skipped (the artifacts then run on CasADi's VM, whose functions
     are the manifest's: the ``code.*`` checks' subject); so it is where the compiler fails (a broken
     toolchain, a timeout, an unwritable cache: the load of the folder reports it, as before).
+
+    ``compiled``: the library of a compile started earlier (``generate`` compiles the C while the checks run),
+    given the C's SHA-256: ``(library, build record)``, None where that compile was of other C (then this C is
+    compiled here), or the compile's exception raised.
     """
     import tempfile
 
@@ -1148,11 +1158,13 @@ def emitted_checks(d: Design, produced: dict[str, bytes], manifest: Any) -> list
     c_files = sorted(f for f in produced if f.endswith(".c"))
     if not c_files:
         return [Check("emitted.code", "CONTRACT 5.6", True, "not applicable: no C file", status="skipped", method="-")]
+    c_sha = str(manifest["files"][c_files[0]])
     with tempfile.TemporaryDirectory(prefix="smcgen-emitted-") as tmp:
         c_file = Path(tmp) / c_files[0]
         c_file.write_bytes(produced[c_files[0]])
         try:
-            lib, build = compiled_library(c_file, str(manifest["files"][c_files[0]]))
+            early = compiled(c_sha) if compiled is not None else None
+            lib, build = early if early is not None else compiled_library(c_file, c_sha)
         except (CompilerNotFound, SmcgenError) as exc:
             # no compiler, or one that fails (a broken toolchain, a timeout, an unwritable cache): the
             # environment's, reported where the folder is loaded as before; CasADi's C does compile

@@ -635,6 +635,12 @@ _LAMBDIFIED_MAX = 512
 _LAMBDIFIED_LOCK = threading.Lock()
 
 
+def clear_lambdified() -> None:
+    """Forget :func:`lambdify`'s functions (a cold measurement: benchmarks/run.py)."""
+    with _LAMBDIFIED_LOCK:
+        _LAMBDIFIED.clear()
+
+
 def _lambdified_key(
     names: list[sp.Symbol], body: Any, seen: dict[sp.Basic, sp.Basic], how: tuple[Any, bool, Any]
 ) -> tuple[Any, ...] | None:

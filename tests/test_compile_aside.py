@@ -1,0 +1,69 @@
+"""generate compiles its C while the checks run (smcgen.build.pipeline._CompileAside).
+
+The emitted C's checks must find the library that compile made (one compile per generation, on the
+compile thread), a compiler that fails must be reported where it always was (the emitted checks skipped,
+saying why, the artifacts written), and the compile's temporary files must be gone when generate returns.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+
+from smcgen.build.pipeline import generate
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "tests" / "specs" / "double_integrator.toml"
+
+
+@pytest.fixture
+def fresh_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SMCGEN_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+def test_one_compile_on_the_compile_thread(tmp_path, fresh_cache, monkeypatch) -> None:
+    from smcgen.artifacts import cache
+
+    calls: list[str] = []
+    real = cache._build
+
+    def spy(c_file, *args, **kwargs):
+        calls.append((c_file.name, threading.current_thread().name))
+        return real(c_file, *args, **kwargs)
+
+    monkeypatch.setattr(cache, "_build", spy)
+    out = generate(SPEC, tmp_path / "art", quiet=True, force=True)
+    # the artifacts' C compiled once, aside; the emitted checks used that library (the disturbance grids' own
+    # C, which the compiled library's checks evaluate w with, is compiled where it is first needed)
+    assert [c for c in calls if c[0] == "double_integrator.c"] == [("double_integrator.c", "smcgen-compile")]
+    man = json.loads((out / "manifest.json").read_text())
+    assert not man["forced"]
+    assert [t.name for t in threading.enumerate() if t.name == "smcgen-compile"] == []  # joined
+    leftovers = [p for p in fresh_cache.rglob("*") if p.name.startswith(".build-")]
+    assert leftovers == []
+
+
+def test_a_failing_compiler_is_reported_by_the_emitted_checks(tmp_path, fresh_cache, monkeypatch, caplog) -> None:
+    """CC=false: the early compile fails; generate still writes the artifacts, the emitted C's check skipped
+    with the compiler's failure (as before the compile moved aside)."""
+    from smcgen.verify import artifacts as A
+
+    seen: list[list] = []
+    real = A.emitted_checks
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        seen.append(out)
+        return out
+
+    monkeypatch.setattr(A, "emitted_checks", spy)
+    monkeypatch.setenv("CC", "false")
+    out = generate(SPEC, tmp_path / "art", quiet=True, force=True)
+    assert (out / "manifest.json").is_file()
+    (checks,) = seen
+    assert [c.status for c in checks] == ["skipped"]
+    assert "was not compiled" in checks[0].detail and "failed" in checks[0].detail
