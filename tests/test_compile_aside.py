@@ -37,9 +37,11 @@ def test_one_compile_on_the_compile_thread(tmp_path, fresh_cache, monkeypatch) -
 
     monkeypatch.setattr(cache, "_build", spy)
     out = generate(SPEC, tmp_path / "art", quiet=True, force=True)
-    # the artifacts' C compiled once, aside; the emitted checks used that library (the disturbance grids' own
-    # C, which the compiled library's checks evaluate w with, is compiled where it is first needed)
-    assert [c for c in calls if c[0] == "double_integrator.c"] == [("double_integrator.c", "smcgen-compile")]
+    # the artifacts' C compiled once, aside, and the disturbance grids' C the compiled library's checks evaluate
+    # w with: the emitted checks used those libraries (nothing compiled in the calling thread)
+    assert calls[0] == ("double_integrator.c", "smcgen-compile")
+    assert {thread for _, thread in calls} == {"smcgen-compile"}
+    assert sorted(name for name, _ in calls[1:]) == ["double_integrator_native_grid.c"]
     man = json.loads((out / "manifest.json").read_text())
     assert not man["forced"]
     assert [t.name for t in threading.enumerate() if t.name == "smcgen-compile"] == []  # joined

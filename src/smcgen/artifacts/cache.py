@@ -406,7 +406,16 @@ def record_trust(manifest: Any, how: str) -> Path | None:
 
 
 def function_library(parts: list[str], stem: str, build: Callable[[], list[ca.Function]], *, suffix: str = "") -> Path:
-    """The compiled library of the CasADi functions ``build()`` gives, keyed by ``parts`` (cached).
+    """The compiled library of the CasADi functions ``build()`` gives, keyed by ``parts`` (cached):
+    :func:`function_source`'s C through :func:`compiled_library`."""
+    lib, _ = compiled_library(*function_source(parts, stem, build, suffix=suffix))
+    return lib
+
+
+def function_source(
+    parts: list[str], stem: str, build: Callable[[], list[ca.Function]], *, suffix: str = ""
+) -> tuple[Path, str]:
+    """The C file of the CasADi functions ``build()`` gives, keyed by ``parts``, and its SHA-256 (cached).
 
     The engines' own libraries (the fused chunks, the native loops, the structures' steps): their C
     is written into ``$SMCGEN_CACHE/fused/<key>/`` by CasADi's code generator and compiled by
@@ -441,8 +450,7 @@ def function_library(parts: list[str], stem: str, build: Callable[[], list[ca.Fu
         atomic_write(c_file, cg.dump() + suffix)
         digest = file_sha256(c_file)
         atomic_write(meta, json.dumps({"sha256": digest, "parts": [p[:80] for p in parts]}))
-    lib, _ = compiled_library(c_file, digest)
-    return lib
+    return c_file, digest
 
 
 # --------------------------------------------------------------------------- generations

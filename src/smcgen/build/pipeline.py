@@ -158,16 +158,17 @@ class _CompileAside:
 
         from ..emit.codegen import render_artifacts
 
-        produced, _ = render_artifacts(design)
+        produced, manifest = render_artifacts(design)
         name = f"{design.spec.name}.c"
         self._sha = hashlib.sha256(produced[name]).hexdigest()
         self._outcome: tuple[Any, BaseException | None] = (None, None)
         self._thread = threading.Thread(
-            target=self._compile, args=(name, produced[name]), name="smcgen-compile", daemon=True
-        )
+            target=self._compile, args=(name, produced[name], _grid_sources(manifest)), name="smcgen-compile",
+            daemon=True,
+        )  # fmt: skip
         self._thread.start()
 
-    def _compile(self, name: str, text: bytes) -> None:
+    def _compile(self, name: str, text: bytes, grids: list[tuple[Path, str]]) -> None:
         import tempfile
 
         from ..artifacts.cache import compiled_library
@@ -179,6 +180,12 @@ class _CompileAside:
                 self._outcome = (compiled_library(c_file, self._sha), None)
         except Exception as exc:  # handed to emitted_checks, which reports a compiler's failure as it always has
             self._outcome = (None, exc)
+            return
+        for c_file, digest in grids:  # the disturbance grids the compiled library's checks evaluate w with
+            try:
+                compiled_library(c_file, digest)
+            except Exception:  # where they are needed, the same compile reports its failure
+                continue
 
     def result(self, c_sha256: str) -> tuple[Path, dict[str, Any]] | None:
         """The compiled library of the C with this hash, None where the early compile was of other C."""
@@ -192,6 +199,18 @@ class _CompileAside:
 
     def join(self) -> None:
         self._thread.join()
+
+
+def _grid_sources(manifest: Any) -> list[tuple[Path, str]]:
+    """The C files of the native disturbance grids of the manifest's scenarios (:func:`smcgen.engines.native.
+    grid_source`), written into the compile cache here, in the calling thread (CasADi writes them)."""
+    from ..engines.native import grid_source
+
+    names = sorted({str(s["function"]) for s in manifest["scenarios"].values()})
+    try:
+        return [grid_source(manifest, w) for w in names]
+    except Exception:  # an unwritable cache: the emitted checks meet it and report it
+        return []
 
 
 def _warn_and_store(name: str, gen_id: str, made: _Derived) -> None:

@@ -25,6 +25,7 @@ import itertools
 import sys
 import threading
 from importlib import resources
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -134,16 +135,10 @@ class NativeGrid:
     """
 
     def __init__(self, art: Artifacts, w_function: str) -> None:
-        from ..artifacts.cache import function_library
+        from ..artifacts.cache import compiled_library
 
-        man = art.manifest
-        fw = man.deserialize(w_function)
-        self.m = man.m
-        driver = _GRID.format(m=self.m, smc_w=_smc_w(fw), wname=fw.name())
-        serialized = man["functions"][w_function]
-        key = ["native-grid", NATIVE_VERSION, w_function, serialized]
-        build = lambda: [ca.Function.deserialize(serialized)]  # noqa: E731
-        lib = function_library(key, f"{man.name}_native_grid", build, suffix=driver)
+        self.m = art.manifest.m
+        lib, _ = compiled_library(*grid_source(art.manifest, w_function))
         self._dll = ctypes.CDLL(str(lib))
         fn = self._dll.smcgen_grid
         vp = ctypes.c_void_p
@@ -163,6 +158,19 @@ class NativeGrid:
         if rc == -3:
             raise RuntimeError("smcgen_grid: the generated disturbance function reported an error")
         return out
+
+
+def grid_source(man: Any, w_function: str) -> tuple[Path, str]:
+    """The C of :class:`NativeGrid` for the manifest's disturbance function (written into the compile cache) and
+    its SHA-256: what generate compiles aside for the emitted C's checks (smcgen.build.pipeline)."""
+    from ..artifacts.cache import function_source
+
+    fw = man.deserialize(w_function)
+    driver = _GRID.format(m=man.m, smc_w=_smc_w(fw), wname=fw.name())
+    serialized = man["functions"][w_function]
+    key = ["native-grid", NATIVE_VERSION, w_function, serialized]
+    build = lambda: [ca.Function.deserialize(serialized)]  # noqa: E731
+    return function_source(key, f"{man.name}_native_grid", build, suffix=driver)
 
 
 _GRIDS: dict[tuple[Any, ...], NativeGrid] = {}
