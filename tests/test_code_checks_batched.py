@@ -129,3 +129,59 @@ def test_lambdified_functions_are_shared_by_what_they_are_made_of():
     assert make(modules="numpy") is not first
     assert make(cse=False) is not first
     assert len(base._LAMBDIFIED) <= base._LAMBDIFIED_MAX
+
+
+def _paper_roll_inputs(art, law: str, scenario: str):
+    from smcgen.engines.simulator import _disturbance_grid
+    from smcgen.engines.steps import initial_state, structure_of
+    from smcgen.verify.artifacts import _Inputs
+
+    st = structure_of(art, law, 1, limits=False, freeze=False, track=False)
+    rv = art.resolve(law, scenario, force=True)
+    N, dt = rv.scenario.steps, rv.scenario.dt
+    W = np.asarray(_disturbance_grid(art, art.scenario(scenario), N, dt, 1.0, 1.0, 1))
+    x0, xc0 = np.asarray(rv.scenario.x0, float), initial_state(st, rv.xc0, 1)
+    return st, (x0, xc0), _Inputs(p=rv.p, W=W, dt=dt, REF=None, lim=None)
+
+
+def test_the_c_roll_of_a_step_is_casadis_roll_bit_for_bit(paper_artifacts):
+    """verify's trajectories rolled by the compiled step in a C loop (engines.native.StepRoller) equal CasADi's
+    mapaccum of the VM step over the whole paper horizon, every law of the spec."""
+    from smcgen.engines.native import StepRoller
+    from smcgen.verify.artifacts import _trajectory
+
+    art = paper_artifacts
+    man = art.manifest
+    for law in man["laws"]:
+        st, (x0, xc0), inp = _paper_roll_inputs(art, law, "abrupt")
+        name = man["laws"][st.function]["step"]
+        vm = man.deserialize(name)
+        assert StepRoller.fits(vm)
+        X, XC = StepRoller(art.library, name, vm).roll(x0, xc0, inp.p, inp.W, inp.dt)
+        Xv, XCv = _trajectory(vm, x0, xc0, inp)
+        assert len(Xv) == inp.W.shape[0] + 1
+        assert _same_bits(X, Xv) and _same_bits(XC, XCv), law
+
+
+def test_a_c_roll_that_is_not_the_subjects_trajectory_is_rolled_again(paper_artifacts, paper_design, monkeypatch):
+    """The subject's step is evaluated at the C roll's samples; the row after one of them off by one bit and
+    the C roll is not used (CasADi rolls the trajectory)."""
+    from smcgen.engines import native
+    from smcgen.verify import artifacts as A
+
+    art = paper_artifacts
+    st, start, inp = _paper_roll_inputs(art, "adaptive", "nominal")
+    step = art.manifest.deserialize(art.manifest["laws"][st.function]["step"])
+    sub = A._Subject(A.memory_artifacts(paper_design), "vm", True)
+    run = A._Run(paper_design, A.independent(paper_design), sub, {}, None, roll_with=art.library)
+    assert A._rolled(run, st, step, start, inp) is not None
+    k = A._samples(inp.W.shape[0], inp.W.shape[0])[20]
+    real = native.StepRoller.roll
+
+    def off(self, *args):
+        X, XC = real(self, *args)
+        X[k + 1, 0] = np.nextafter(X[k + 1, 0], np.inf)
+        return X, XC
+
+    monkeypatch.setattr(native.StepRoller, "roll", off)
+    assert A._rolled(run, st, step, start, inp) is None

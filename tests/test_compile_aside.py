@@ -37,11 +37,11 @@ def test_one_compile_on_the_compile_thread(tmp_path, fresh_cache, monkeypatch) -
 
     monkeypatch.setattr(cache, "_build", spy)
     out = generate(SPEC, tmp_path / "art", quiet=True, force=True)
-    # the artifacts' C compiled once, aside, and the disturbance grids' C the compiled library's checks evaluate
-    # w with: the emitted checks used those libraries (nothing compiled in the calling thread)
+    # the artifacts' C compiled once, aside, the C loop the checks roll its steps with, and the disturbance
+    # grids' C the compiled library's checks evaluate w with: nothing compiled in the calling thread
     assert calls[0] == ("double_integrator.c", "smcgen-compile")
     assert {thread for _, thread in calls} == {"smcgen-compile"}
-    assert sorted(name for name, _ in calls[1:]) == ["double_integrator_native_grid.c"]
+    assert sorted(name for name, _ in calls[1:]) == ["double_integrator_native_grid.c", "smcgen_roll.c"]
     man = json.loads((out / "manifest.json").read_text())
     assert not man["forced"]
     assert [t.name for t in threading.enumerate() if t.name == "smcgen-compile"] == []  # joined
@@ -69,3 +69,24 @@ def test_a_failing_compiler_is_reported_by_the_emitted_checks(tmp_path, fresh_ca
     (checks,) = seen
     assert [c.status for c in checks] == ["skipped"]
     assert "was not compiled" in checks[0].detail and "failed" in checks[0].detail
+
+
+def test_the_code_checks_roll_with_the_library_compiled_aside(tmp_path, fresh_cache, monkeypatch) -> None:
+    """generate's code checks (the design's VM functions) roll their trajectories with the library compiled
+    aside (in C), and the emitted checks with the library itself: CasADi's VM rolls none of the base ones."""
+    from smcgen.verify import artifacts as A
+
+    used: list[bool] = []
+    real = A._rolled
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        used.append(out is not None)
+        return out
+
+    vm_rolls: list[int] = []
+    real_vm = A._trajectory
+    monkeypatch.setattr(A, "_rolled", spy)
+    monkeypatch.setattr(A, "_trajectory", lambda *a, **k: vm_rolls.append(1) or real_vm(*a, **k))
+    generate(SPEC, tmp_path / "art", quiet=True, force=True)
+    assert used and all(used) and not vm_rolls  # double_integrator: every trajectory of the base structure

@@ -115,7 +115,7 @@ def _derive(spec: Any, force: bool) -> _Derived:
                 step("design checks")
                 checks = run_checks(design)
                 step("the generated functions against an independent evaluation")
-                checks += code_checks(design)
+                checks += code_checks(design, roll_with=aside.library())
             for w in caught:
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
             failed = [c for c in checks if not c.passed and gates_generation(c)]
@@ -162,6 +162,7 @@ class _CompileAside:
         name = f"{design.spec.name}.c"
         self._sha = hashlib.sha256(produced[name]).hexdigest()
         self._outcome: tuple[Any, BaseException | None] = (None, None)
+        self._ready = threading.Event()  # set once the artifacts' C is compiled (or failed to)
         self._thread = threading.Thread(
             target=self._compile, args=(name, produced[name], _grid_sources(manifest)), name="smcgen-compile",
             daemon=True,
@@ -178,9 +179,15 @@ class _CompileAside:
                 c_file = Path(tmp) / name
                 c_file.write_bytes(text)
                 self._outcome = (compiled_library(c_file, self._sha), None)
+            from ..engines.native import roller
+
+            roller()  # the C loop the code checks roll the library's steps with (compiled once per machine)
         except Exception as exc:  # handed to emitted_checks, which reports a compiler's failure as it always has
-            self._outcome = (None, exc)
+            if self._outcome[0] is None:
+                self._outcome = (None, exc)
             return
+        finally:
+            self._ready.set()
         for c_file, digest in grids:  # the disturbance grids the compiled library's checks evaluate w with
             try:
                 compiled_library(c_file, digest)
@@ -196,6 +203,13 @@ class _CompileAside:
         if exc is not None:
             raise exc
         return cast(tuple[Path, dict[str, Any]], lib)
+
+    def library(self) -> Path | None:
+        """The compiled library of the design's C once it is built (None where it could not be): the code checks
+        roll their trajectories with its steps in C."""
+        self._ready.wait()
+        lib, exc = self._outcome
+        return None if exc is not None or lib is None else cast(Path, lib[0])
 
     def join(self) -> None:
         self._thread.join()

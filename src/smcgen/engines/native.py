@@ -35,7 +35,16 @@ if TYPE_CHECKING:
     from ..runtime.loader import Artifacts
     from .steps import Structure
 
-__all__ = ["CODED", "NATIVE_VERSION", "NativeGrid", "NativeHorizon", "coded_values", "native_grid", "native_horizon"]
+__all__ = [
+    "CODED",
+    "NATIVE_VERSION",
+    "NativeGrid",
+    "NativeHorizon",
+    "StepRoller",
+    "coded_values",
+    "native_grid",
+    "native_horizon",
+]
 
 NATIVE_VERSION = "5"
 
@@ -184,6 +193,80 @@ def native_grid(art: Artifacts, w_function: str) -> NativeGrid:
         if hit is None:
             hit = _GRIDS[key] = NativeGrid(art, w_function)
         return hit
+
+
+_ROLL = _template("roll.c")
+_ROLLER: list[Any] = []  # the compiled roller, loaded once per process
+
+
+def roller() -> Any:
+    """``smcgen_roll`` of ``templates/roll.c``: compiled once per machine (the compile cache), loaded once here."""
+    import hashlib
+    import tempfile
+
+    from ..artifacts.cache import compiled_library
+
+    with _LOCK:
+        if not _ROLLER:
+            text = _ROLL.encode()
+            with tempfile.TemporaryDirectory(prefix="smcgen-roll-") as tmp:
+                c_file = Path(tmp) / "smcgen_roll.c"
+                c_file.write_bytes(text)
+                lib, _ = compiled_library(c_file, hashlib.sha256(text).hexdigest())
+            fn = ctypes.CDLL(str(lib)).smcgen_roll
+            vp, lg = ctypes.c_void_p, ctypes.c_long
+            fn.argtypes = [vp, vp, vp, vp, lg, lg, lg, lg, lg, vp, vp, ctypes.c_double, vp, vp]
+            fn.restype = lg
+            _ROLLER.append(fn)
+        return _ROLLER[0]
+
+
+class StepRoller:
+    """A compiled library's generated step ``x+, xc+, log = step(x, xc, p, w, nz, dt)`` rolled over a horizon in a
+    C loop, through the step's CasADi C API (``templates/roll.c``; nz = 0): what verify's trajectories need, about
+    0.1 us a sample where CasADi's ``mapaccum`` takes 2.5-3 us (compiled or VM).
+
+    ``shape``: the step as a CasADi Function (the manifest's): its inputs and outputs must be dense vectors of
+    sizes n, nc, len(p), mw, n, 1 and n, nc, nlog (:meth:`fits`).
+    """
+
+    def __init__(self, library: Path, name: str, shape: ca.Function) -> None:
+        self._dll = ctypes.CDLL(str(library))
+        self._keep = [getattr(self._dll, name), getattr(self._dll, f"{name}_work")]
+        self._f = ctypes.cast(self._keep[0], ctypes.c_void_p)
+        self._work = ctypes.cast(self._keep[1], ctypes.c_void_p)
+        hooks = [getattr(self._dll, f"{name}_{h}", None) for h in ("checkout", "release")]
+        self._hooks = [None if h is None else ctypes.cast(h, ctypes.c_void_p) for h in hooks]
+        self.n, self.nc, self.mw = shape.size1_in(0), shape.size1_in(1), shape.size1_in(3)
+        self.nlog = shape.nnz_out(2)
+
+    @staticmethod
+    def fits(shape: ca.Function) -> bool:
+        """Whether the step has the six dense vector inputs and three outputs the roller passes."""
+        if shape.n_in() != 6 or shape.n_out() != 3:
+            return False
+        dense = all(shape.sparsity_in(i).is_dense() and shape.size2_in(i) == 1 for i in range(6))
+        n = shape.size1_in(0)
+        return bool(dense and shape.size1_in(4) == n and shape.size1_in(5) == 1
+                    and all(shape.sparsity_out(i).is_dense() for i in range(2))
+                    and (shape.size1_out(0), shape.size1_out(1)) == (n, shape.size1_in(1)))  # fmt: skip
+
+    def roll(
+        self, x0: np.ndarray, xc0: np.ndarray, p: np.ndarray, W: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(X, XC): rows 0..N, from x0, xc0 with the disturbance rows W (N, mw); None where the step reports an
+        error (CasADi's own call of it raises, saying which)."""
+        N = W.shape[0]
+        X = np.empty((N + 1, self.n))
+        XC = np.empty((N + 1, self.nc))
+        X[0], XC[0] = x0, xc0
+        pp = np.ascontiguousarray(p, float)
+        WW = np.ascontiguousarray(W, float).reshape(N, self.mw)
+        rc = roller()(self._f, self._work, self._hooks[0], self._hooks[1], N, self.n, self.nc, self.mw, self.nlog,
+                       pp.ctypes.data, WW.ctypes.data, float(dt), X.ctypes.data, XC.ctypes.data)  # fmt: skip
+        if rc == -1:
+            raise MemoryError("smcgen_roll: no memory for the work arrays")
+        return None if rc == -2 else (X, XC)
 
 
 def coded_values(art: Artifacts, p: np.ndarray) -> tuple[tuple[int, float], ...]:

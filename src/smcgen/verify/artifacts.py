@@ -552,7 +552,12 @@ class _Subject:
 
 
 def code_checks(
-    d: Design, art: Any = None, *, subjects: list[tuple[Any, str, bool]] | None = None, library_only: bool = False
+    d: Design,
+    art: Any = None,
+    *,
+    subjects: list[tuple[Any, str, bool]] | None = None,
+    library_only: bool = False,
+    roll_with: Path | None = None,
 ) -> list[Check]:
     """The ``code.*`` checks of the generated functions against the independent evaluation.
 
@@ -561,6 +566,8 @@ def code_checks(
     ``library_only``: the trajectories only of the structures whose step is the library's own function
     (a composed step, limits or tracking, is built from the manifest's functions: the ``code.*``
     checks' subject), each over its first :data:`N_EMITTED_STEPS` steps, for :func:`emitted_checks`.
+    ``roll_with``: a compiled library of these functions (``generate``'s, compiled while the checks run) whose
+    steps roll the trajectories in C (:func:`_rolled`); a compiled subject rolls with its own library.
     """
     if subjects is None:
         if art is None:
@@ -576,7 +583,8 @@ def code_checks(
     errors: list[str] = []
     for art_, label, vm in subjects:
         try:
-            _check_subject(_Run(d, ref, _Subject(art_, label, vm), tallies, rng, library_only))
+            own = None if vm or art_.backend != "compiled" else art_.library
+            _check_subject(_Run(d, ref, _Subject(art_, label, vm), tallies, rng, library_only, roll_with or own))
         except Exception as exc:  # a function missing or of the wrong shape: the code does not match the design
             errors.append(f"{label}: {type(exc).__name__}: {exc}")
     what = "; ".join(label for _, label, _ in subjects)
@@ -618,6 +626,7 @@ class _Run:
     tallies: dict[str, _Tally]
     rng: Any
     library_only: bool = False  # code_checks' library_only: the trajectories of the library's own steps only
+    roll_with: Path | None = None  # a compiled library of these functions: its steps roll the trajectories in C
 
 
 @dataclass(frozen=True)
@@ -832,7 +841,9 @@ def _check_trajectory(
             REF = np.hstack([XR[:N], XRD[:N, n - m :]])
     lim = limit_vector(rsc.u_max, rsc.du_max, m) if st.limits else None
     inputs = _Inputs(p=rv.p, W=W, dt=dt, REF=REF, lim=lim)
-    X, XC = _trajectory(step, np.asarray(rsc.x0, float), initial_state(st, rv.xc0, m), inputs)
+    x0, xc0 = np.asarray(rsc.x0, float), initial_state(st, rv.xc0, m)
+    rolled = _rolled(run, st, step, (x0, xc0), inputs) if st.base and run.roll_with is not None else None
+    X, XC = rolled if rolled is not None else _trajectory(step, x0, xc0, inputs)
     lay = LogLayout(m, estimates=0 if run.d.spec.observer is None else n)  # [observer]: the log ends with them
     ref = run.ref
     rk4 = _SpecRK4(ref.rhs(), ref.disturbance(sname), dt, K, ref.rhs_many(), ref.disturbance_many(sname))
@@ -842,6 +853,47 @@ def _check_trajectory(
     ks = _samples(N, len(X) - 1)
     if ks:
         _check_samples(run, tr, np.array(ks), X[ks], XC[ks])
+
+
+def _rolled(
+    run: _Run, st: Any, step: ca.Function, start: tuple[np.ndarray, np.ndarray], inputs: _Inputs
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The trajectory of :func:`_trajectory`, rolled by ``run.roll_with``'s compiled step in a C loop
+    (:class:`smcgen.engines.native.StepRoller`, 0.1 us a sample for CasADi's 3 us), or None (then CasADi rolls it).
+
+    The trajectory only places the samples the checks evaluate the subject at. So that they are the subject's own
+    trajectory, the subject's step (``step``) is evaluated at every sample k of the C roll and must give its
+    sample k + 1 to the last bit; where it does not (a compiler that rounds otherwise), CasADi rolls it again.
+    """
+    from ..engines.native import StepRoller
+
+    name = run.sub.man["laws"][st.function]["step"]
+    if not StepRoller.fits(step) or inputs.REF is not None or inputs.lim is not None:
+        return None
+    try:
+        out = StepRoller(cast(Path, run.roll_with), name, step).roll(*start, inputs.p, inputs.W, inputs.dt)
+    except (OSError, AttributeError):  # the library cannot be loaded, or lacks the step: CasADi's roll
+        return None
+    if out is None:
+        return None
+    X, XC = _truncated(*out)
+    ks = np.array([k for k in _samples(inputs.W.shape[0], len(X) - 1) if k + 1 < len(X)], dtype=int)
+    if ks.size:
+        n = run.sub.man.n
+        sx, sxc, _ = _call_many(step, ks.size, X[ks].T, XC[ks].T, inputs.p, inputs.W[ks].T, np.zeros(n), inputs.dt)
+        same = np.array_equal(sx.view(np.int64), X[ks + 1].view(np.int64)) and np.array_equal(
+            sxc.view(np.int64), XC[ks + 1].view(np.int64)
+        )
+        if not same:
+            return None
+    return X, XC
+
+
+def _truncated(X: np.ndarray, XC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows before the first one that is not finite or beyond 1e8 (where :func:`_trajectory` stops)."""
+    good = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(XC), axis=1) & (np.abs(X).max(axis=1) < 1e8)
+    stop = int(np.argmin(good)) if not good.all() else len(X)
+    return X[:stop], XC[:stop]
 
 
 def _structure_functions(sub: _Subject, st: Any) -> tuple[ca.Function, ca.Function]:
@@ -1050,11 +1102,7 @@ def _trajectory(step: ca.Function, x0: np.ndarray, xc0: np.ndarray, inputs: _Inp
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xc)) and np.abs(x).max(initial=0.0) < 1e8):
                 break
     Xn, XCn = np.vstack(xs).T, np.vstack(xcs).T
-    X = np.vstack([x0, Xn.T])
-    XC = np.vstack([xc0, XCn.T])
-    good = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(XC), axis=1) & (np.abs(X).max(axis=1) < 1e8)
-    stop = int(np.argmin(good)) if not good.all() else len(X)
-    return X[:stop], XC[:stop]
+    return _truncated(np.vstack([x0, Xn.T]), np.vstack([xc0, XCn.T]))
 
 
 def _clip(u: np.ndarray, prev: np.ndarray, lim: np.ndarray, m: int) -> np.ndarray:
