@@ -35,7 +35,10 @@ def test_one_compile_on_the_compile_thread(tmp_path, fresh_cache, monkeypatch) -
         calls.append((c_file.name, threading.current_thread().name))
         return real(c_file, *args, **kwargs)
 
+    from smcgen.engines import native
+
     monkeypatch.setattr(cache, "_build", spy)
+    monkeypatch.setattr(native, "_ROLLER", [])  # as in a fresh process (this one may have loaded it)
     out = generate(SPEC, tmp_path / "art", quiet=True, force=True)
     # the artifacts' C compiled once, aside, the C loop the checks roll its steps with, and the disturbance
     # grids' C the compiled library's checks evaluate w with: nothing compiled in the calling thread
