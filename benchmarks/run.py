@@ -742,6 +742,7 @@ def _growth_round(sizes: list[tuple[int, int]], verbose: bool) -> list[dict[str,
     from smcgen.emit.codegen import write_artifacts
     from smcgen.model.spec import load_spec
     from smcgen.verify import code_checks, run_checks
+    from smcgen.verify.base import clear_lambdified
 
     rows = []
     old = os.environ.get("SMCGEN_CACHE")
@@ -752,13 +753,16 @@ def _growth_round(sizes: list[tuple[int, int]], verbose: bool) -> list[dict[str,
             spec_path = tmp / "spec.toml"
             spec_path.write_text(chain_spec(n, m))
             row: dict[str, Any] = {"n": n, "m": m}
-            clear_cache()  # SymPy's: every run derives cold, not from the previous round's sub-expressions
+            clear_cache()  # SymPy's and verify's functions: every run derives cold, not from the previous round's
+            clear_lambdified()
             t = [time.perf_counter()]
             spec = load_spec(spec_path)
             t.append(time.perf_counter())
             design = derive(spec)
             t.append(time.perf_counter())
-            checks = run_checks(design) + code_checks(design)  # what generate runs
+            # the checks generate runs, in series and on CasADi's VM (generate compiles the C beside them and rolls
+            # the trajectories with it): the derivation's growth, comparable from stop to stop
+            checks = run_checks(design) + code_checks(design)
             t.append(time.perf_counter())
             failed = [ch.name for ch in checks if not ch.passed and ch.assumption]
             write_artifacts(design, tmp / "art", checks=[ch.as_dict() for ch in checks], forced=bool(failed))

@@ -872,7 +872,7 @@ def _rolled(
         return None
     try:
         out = StepRoller(cast(Path, run.roll_with), name, step).roll(*start, inputs.p, inputs.W, inputs.dt)
-    except (OSError, AttributeError):  # the library cannot be loaded, or lacks the step: CasADi's roll
+    except Exception:  # the roller or the library cannot be built or loaded: CasADi's roll (which reports its own)
         return None
     if out is None:
         return None
