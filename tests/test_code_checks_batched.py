@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from smcgen.verify.artifacts import _NUMPY, _NUMPY_MANY, _Independent, _power, _SpecRK4, _vector_printer, independent
+from smcgen.verify.artifacts import _SpecRK4
 from smcgen.verify.base import lambdify
+from smcgen.verify.independent import _NUMPY, _NUMPY_MANY, _Independent, _power, _vector_printer, independent
 
 
 class _PointByPoint(_Independent):
@@ -173,7 +174,7 @@ def test_a_c_roll_that_is_not_the_subjects_trajectory_is_rolled_again(paper_arti
     st, start, inp = _paper_roll_inputs(art, "adaptive", "nominal")
     step = art.manifest.deserialize(art.manifest["laws"][st.function]["step"])
     sub = A._Subject(A.memory_artifacts(paper_design), "vm", True)
-    run = A._Run(paper_design, A.independent(paper_design), sub, {}, None, roll_with=art.library)
+    run = A._Run(paper_design, independent(paper_design), sub, {}, None, roll_with=art.library)
     assert A._rolled(run, st, step, start, inp) is not None
     k = A._samples(inp.W.shape[0], inp.W.shape[0])[20]
     real = native.StepRoller.roll

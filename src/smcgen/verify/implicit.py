@@ -122,7 +122,7 @@ _Outcome = tuple[float, bool, np.ndarray, np.ndarray]  # the violation, sigma+ =
 
 
 def _setup(d: Design) -> _Setup:
-    from .artifacts import independent
+    from .independent import independent
 
     pl = d.spec.plant
     r = pl.n - pl.m
@@ -227,7 +227,7 @@ _INCLUSIONS: dict[str, Callable[[_Setup, _Law, _Point], _Outcome]] = {"ball": _b
 
 def _laws(d: Design) -> list[_Law]:
     """The design's laws with an implicit multiplier, in the design's order."""
-    from .artifacts import independent
+    from .independent import independent
 
     c, ref = d.spec.controller, independent(d)
     out = []

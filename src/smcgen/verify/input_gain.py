@@ -19,7 +19,8 @@ from .base import Check, check, rcond_many
 def input_gain_rcond_5_4(d: Design) -> Check:
     """5.4: rcond_1(B(x)) >= 1e-12 at x0 of every scenario and along its simulated trajectory."""
     from ..core.numeric import RCOND_MIN, rcond_1
-    from .artifacts import code_independent, memory_artifacts
+    from .artifacts import memory_artifacts
+    from .independent import code_independent
 
     ref = code_independent(d)  # B at the physical states of the runs (z = T(x) with plant.output: 5.10)
     gain = ref.input_gain()

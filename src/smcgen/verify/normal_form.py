@@ -83,8 +83,9 @@ def normal_form_region_5_10(d: Design) -> Check:
     """5.10: rcond_1(dT/dx) >= 1e-12 and T^-1(T(x)) = x at x0 and along every scenario's simulated trajectory."""
     from ..core.numeric import RCOND_MIN
     from ..engines.simulator import simulate
-    from .artifacts import independent, memory_artifacts
+    from .artifacts import memory_artifacts
     from .base import rcond_many
+    from .independent import independent
 
     nf = d.spec.normal
     assert nf is not None

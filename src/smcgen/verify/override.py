@@ -26,7 +26,7 @@ NAME, EQ = "gate_override_3", "(3), CONTRACT 5.6"
 @check
 def gate_override_3(d: Design) -> Check:
     """(3) with an overridden F: the gate re-solves P (CONTRACT.md 5.6 overrides)."""
-    from .artifacts import independent
+    from .independent import independent
 
     name, eq = NAME, EQ
     spec = d.spec

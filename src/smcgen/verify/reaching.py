@@ -362,7 +362,7 @@ def _adaptive_outputs(
     """``(code, mode, x, I) -> [vhat, guard, switched, va_next, mode_next]`` of the adaptive law at v_a = ``va``
     and step ``dt``, as SymPy's lambdify evaluates its expressions (the evaluation of the code checks:
     smcgen.verify.artifacts), with the guard parameter set to ``code``."""
-    from .artifacts import independent
+    from .independent import independent
 
     law = d.laws["adaptive"]
     sat_sym = d.sym["saturate"]

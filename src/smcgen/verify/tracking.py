@@ -25,8 +25,8 @@ import numpy as np
 import sympy as sp
 
 from ..derivation.design import Design
-from .artifacts import _NUMPY
 from .base import SEED, Check, check, lambdify
+from .independent import _NUMPY
 
 N_POINTS = 16
 TOL = 1e-9

@@ -59,7 +59,7 @@ class _Numbers:
 
 
 def _numbers(d: Design) -> _Numbers:
-    from .artifacts import independent
+    from .independent import independent
 
     spec, c = d.spec, d.spec.controller
     pl = spec.plant
@@ -106,7 +106,8 @@ class _Worst:
 @check
 def state_updates(d: Design) -> Check:
     """Every law's controller-state update and its s, sigma against the contract's definitions (samples)."""
-    from .artifacts import independent, state_point
+    from .artifacts import state_point
+    from .independent import independent
 
     c = d.spec.controller
     n, m = d.spec.plant.n, d.spec.plant.m

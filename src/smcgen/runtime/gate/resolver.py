@@ -192,7 +192,11 @@ def _design(  # noqa: PLR0913  the numbers of (3): A11, A12, F, Q or the spec's 
     A pure function of its inputs, memoised on their bytes (a sweep over gains that leave A11, A12, F and Q
     alone solves (3) once): the same inputs give the same bits either way.
     """
-    key = b"|".join(a.tobytes() + str(a.shape).encode() if a is not None else b"-" for a in (A11, A12, F, Q, P_given))
+    # P_design in the key too: two manifests with the same A11, A12, F and Q may carry different P (one edited
+    # and trusted, forced, or solved elsewhere), and each run must read its own manifest's
+    key = b"|".join(
+        a.tobytes() + str(a.shape).encode() if a is not None else b"-" for a in (A11, A12, F, Q, P_given, P_design)
+    )
     with _LOCK:
         hit = _DESIGNS.get(key)
         if hit is not None:
