@@ -49,6 +49,20 @@ def paper_design(paper_spec):
     return derive(paper_spec)
 
 
+def with_P_scaled(d, factor: float):
+    """A copy of design ``d`` whose P (its values and its Lyapunov solution) is ``factor`` times its own."""
+    import dataclasses
+
+    import sympy as sp
+
+    wrong = d.lyap.P * factor
+    values = dict(d.values)
+    for i in range(wrong.shape[0]):
+        for j in range(i, wrong.shape[1]):
+            values[d.sym["P"][i, j]] = sp.Float(wrong[i, j], 17)
+    return dataclasses.replace(d, values=values, lyap=dataclasses.replace(d.lyap, P=wrong))
+
+
 @pytest.fixture(scope="session")
 def paper_artifacts(tmp_path_factory, paper_spec):
     from smcgen.build.pipeline import generate

@@ -226,18 +226,11 @@ def test_each_manifest_runs_its_own_P_whatever_was_resolved_before(paper_design)
     """The gate's memo of (3) keyed the design's P too: two manifests with the same A11, A12, F and Q but another
     P (a forced or edited one, here the paper's P times 1.01) each run their own, in either order (the memo
     once handed the first one's P to the second: tests passed or failed by the order they ran in)."""
-    import dataclasses
-
-    import sympy as sp
-
+    from conftest import with_P_scaled
     from smcgen.verify.artifacts import memory_artifacts
 
     d = paper_design
-    wrong = d.lyap.P * 1.01
-    values = dict(d.values)
-    for i, j in ((0, 0), (0, 1), (1, 1)):
-        values[d.sym["P"][i, j]] = sp.Float(wrong[i, j], 17)
-    bad = dataclasses.replace(d, values=values, lyap=dataclasses.replace(d.lyap, P=wrong))
+    bad = with_P_scaled(d, 1.01)
     for first, second in ((bad, d), (d, bad)):
         for design in (first, second):
             P = np.asarray(memory_artifacts(design).resolve(None, None, {}, force=True).values["P"], float)

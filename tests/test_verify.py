@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from conftest import PAPER_SPEC, ROOT, smcgen_run
+from conftest import PAPER_SPEC, ROOT, smcgen_run, with_P_scaled
 from smcgen import verify
 from smcgen.cli import main
 from smcgen.core.errors import VerificationError
@@ -188,12 +188,7 @@ def test_generate_refuses_failed_assumption_and_force_marks_manifest(tmp_path):
 
 
 def test_wrong_P_fails_3_and_10(paper_design):
-    d = paper_design
-    wrong = d.lyap.P * 1.01
-    values = dict(d.values)
-    for i, j in ((0, 0), (0, 1), (1, 1)):
-        values[d.sym["P"][i, j]] = sp.Float(wrong[i, j], 17)
-    bad = dataclasses.replace(d, values=values, lyap=dataclasses.replace(d.lyap, P=wrong))
+    bad = with_P_scaled(paper_design, 1.01)
     c = by_name(bad)
     assert not c["p_solves_3"].passed and "residual of (3)" in c["p_solves_3"].detail
     assert c["p_solves_3"].residual > 1e-3

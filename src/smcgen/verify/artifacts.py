@@ -283,31 +283,28 @@ class _SpecRK4:
     def many(self, X: np.ndarray, U: np.ndarray, p: np.ndarray, ks: np.ndarray) -> np.ndarray:
         """:meth:`__call__` from the samples ``ks`` at once: X (n, S), U (m, S), one column a sample; the same
         operations in the same order on every column (the columns equal the point-by-point results)."""
-        rhs, w = self.rhs_many, self.w_many
-        h = self.dt / self.K
-        for j in range(self.K):
-            i = ks * self.K + j
-            w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
-            k1 = rhs(X, U, w0, p)
-            k2 = rhs(X + h / 2 * k1, U, wh, p)
-            k3 = rhs(X + h / 2 * k2, U, wh, p)
-            k4 = rhs(X + h * k3, U, w1, p)
-            X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return X
+        return cast(np.ndarray, _rk4_steps(self.rhs_many, self.w_many, X, U, p, ks, self.dt, self.K))
 
     def __call__(self, x: np.ndarray, u: np.ndarray, p: np.ndarray, k: int) -> np.ndarray:
         """K classic RK4 steps of h = dt / K from sample k with u held (CONTRACT.md section 3 step 4 and 5.5)."""
-        rhs, w = self.rhs, self.w
-        h = self.dt / self.K
-        for j in range(self.K):
-            i = k * self.K + j
-            w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
-            k1 = rhs(x, u, w0, p)
-            k2 = rhs(x + h / 2 * k1, u, wh, p)
-            k3 = rhs(x + h / 2 * k2, u, wh, p)
-            k4 = rhs(x + h * k3, u, w1, p)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
+        return cast(np.ndarray, _rk4_steps(self.rhs, self.w, x, u, p, k, self.dt, self.K))
+
+
+def _rk4_steps(  # noqa: PLR0913  the spec's ODE and w, the start, the numbers, the sample(s), dt and K
+    rhs: Callable[..., np.ndarray], w: Callable[..., np.ndarray], x: Any, u: Any, p: Any, k: Any, dt: float, K: int
+) -> Any:
+    """K classic RK4 steps of dt / K from sample(s) ``k`` with ``u`` held, w at the stage times of 5.5: for a
+    point (``k`` an int, x a vector) or for many (``k`` an array, x one column a sample) alike."""
+    h = dt / K
+    for j in range(K):
+        i = k * K + j
+        w0, wh, w1 = w(i * h, p), w((i + 0.5) * h, p), w((i + 1) * h, p)
+        k1 = rhs(x, u, w0, p)
+        k2 = rhs(x + h / 2 * k1, u, wh, p)
+        k3 = rhs(x + h / 2 * k2, u, wh, p)
+        k4 = rhs(x + h * k3, u, w1, p)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
 
 
 @dataclass(frozen=True)
