@@ -40,8 +40,9 @@ def test_one_compile_on_the_compile_thread(tmp_path, fresh_cache, monkeypatch) -
     monkeypatch.setattr(cache, "_build", spy)
     monkeypatch.setattr(native, "_ROLLER", [])  # as in a fresh process (this one may have loaded it)
     out = generate(SPEC, tmp_path / "art", quiet=True, force=True)
-    # the artifacts' C compiled once, aside, the C loop the checks roll its steps with, and the disturbance
-    # grids' C the compiled library's checks evaluate w with: nothing compiled in the calling thread
+    # the artifacts' C compiled once (aside; the emitted checks compile nothing again), the C loop the checks
+    # roll its steps with, and the disturbance grids' C the compiled library's checks evaluate w with: nothing
+    # compiled in the calling thread
     assert calls[0] == ("double_integrator.c", "smcgen-compile")
     assert {thread for _, thread in calls} == {"smcgen-compile"}
     assert sorted(name for name, _ in calls[1:]) == ["double_integrator_native_grid.c", "smcgen_roll.c"]
