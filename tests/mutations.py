@@ -18,7 +18,7 @@ change it (a guard that never engages in this scenario, say) is reported and mus
 caught where a check can see it (``caught_anyway``); the catalogue says which.
 
 ``python tests/mutations.py`` runs the whole catalogue (about 8 s a mutation, two at a time; the drivers forked
-from an interpreter that has imported the libraries once, :data:`_ZYGOTE`)
+from an interpreter that has imported the libraries once, tests/forkserver.py)
 and prints the table, whose column "verify alone" says for each bug whether ``smcgen verify`` by itself
 exits 1 (each mutation records the expectation, ``verify_alone``, and where verify does not catch it,
 ``suite``, the tests that do); ``--tests`` adds the test-suite column; ``--only ID,ID``.
@@ -30,21 +30,18 @@ implicit switching.
 from __future__ import annotations
 
 import argparse
-import atexit
 import json
 import os
-import select
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import forkserver
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "derivation" / "plasma_torch.toml"
@@ -237,103 +234,14 @@ def _env(src: Path, cache: Path) -> dict[str, str]:
     return env
 
 
-#: the driver's interpreter, started once per thread: it imports the libraries every driver needs (not
-#: smcgen) and forks a child per run, which puts the mutated copy first on sys.path, takes the run's
-#: environment and working folder and runs the driver (the same code as ``python -c _DRIVER spec`` in a
-#: fresh interpreter, without its 2-3 s of imports: a fifth of the mutation suite).  One line of JSON per
-#: run in, the child's pid and then its exit status out; the zygote itself runs nothing of smcgen.
-_ZYGOTE = r"""
-import json, os, sys, traceback
-import numpy, scipy.linalg, scipy.signal, sympy, casadi, control
-for line in sys.stdin:
-    job = json.loads(line)
-    sys.stdout.flush()
-    pid = os.fork()
-    if pid == 0:
-        code = 1
-        try:
-            os.chdir(job["cwd"])
-            os.environ.update(job["env"])
-            sys.path.insert(0, job["src"])
-            sys.dont_write_bytecode = True
-            for fd, path in ((1, job["stdout"]), (2, job["stderr"])):
-                os.dup2(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), fd)
-            sys.stdin = open(os.devnull)
-            sys.argv = ["-c", *job["argv"]]
-            try:
-                exec(compile(job["code"], "<string>", "exec"), {"__name__": "__main__", "__builtins__": __builtins__})
-                code = 0
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-            except BaseException:
-                traceback.print_exc()
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
-    print(json.dumps({"pid": pid}), flush=True)
-    _, status = os.waitpid(pid, 0)
-    print(json.dumps({"exit": os.waitstatus_to_exitcode(status)}), flush=True)
-"""
-
-_ZYGOTES = threading.local()
-
-
-def _zygote() -> subprocess.Popen[str] | None:
-    """This thread's driver interpreter (:data:`_ZYGOTE`), started on first use; None where there is no fork."""
-    if not hasattr(os, "fork"):
-        return None
-    proc = getattr(_ZYGOTES, "proc", None)
-    if proc is None or proc.poll() is not None:
-        proc = subprocess.Popen(
-            [sys.executable, "-c", _ZYGOTE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
-        )
-        _ZYGOTES.proc = proc
-        atexit.register(_stop, proc)
-    return proc
-
-
-def _stop(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        assert proc.stdin is not None
-        proc.stdin.close()
-        proc.wait(timeout=10)
-
-
-def _reply(proc: subprocess.Popen[str], deadline: float) -> dict[str, Any]:
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
-    line = proc.stdout.readline() if ready else ""
-    if not line:
-        raise TimeoutError("the mutation driver did not answer")
-    reply: dict[str, Any] = json.loads(line)
-    return reply
-
-
 def _run_driver(src: Path, cache: Path, spec: Path, timeout: float = 600) -> tuple[int, str, str]:
     """``python -c _DRIVER spec`` with the mutated copy ``src`` first on the path, in ``cache``: the exit
-    status, stdout and stderr (forked from :func:`_zygote`, else a fresh interpreter)."""
+    status, stdout and stderr (forked from an interpreter that has imported the libraries once,
+    tests/forkserver.py: the same code as in a fresh interpreter, without its 2-3 s of imports)."""
     env = {k: v for k, v in _env(src, cache).items() if os.environ.get(k) != v}
-    proc = _zygote()
-    if proc is None:
-        out = subprocess.run([sys.executable, "-c", _DRIVER, str(spec)], env=_env(src, cache), capture_output=True,
-                             text=True, timeout=timeout, cwd=str(cache))  # fmt: skip
-        return out.returncode, out.stdout, out.stderr
     files = cache.parent / "driver.stdout", cache.parent / "driver.stderr"
-    job = {"cwd": str(cache), "env": env, "src": str(src), "argv": [str(spec)], "code": _DRIVER,
-           "stdout": str(files[0]), "stderr": str(files[1])}  # fmt: skip
-    assert proc.stdin is not None
-    proc.stdin.write(json.dumps(job) + "\n")
-    proc.stdin.flush()
-    deadline = time.monotonic() + timeout
-    pid = _reply(proc, deadline)["pid"]
-    try:
-        code = int(_reply(proc, deadline)["exit"])
-    except TimeoutError:
-        os.kill(pid, signal.SIGKILL)
-        proc.kill()
-        raise
-    return code, files[0].read_text(), files[1].read_text()
+    res = forkserver.run(_DRIVER, [str(spec)], cwd=cache, out=files, env=env, path=str(src), timeout=timeout)
+    return res.returncode, res.stdout, res.stderr
 
 
 def _drive(src: Path, cache: Path, spec: Path = SPEC) -> dict[str, Any]:

@@ -14,9 +14,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -236,14 +238,36 @@ class PaperMetrics:
 
 
 def disturbance_on_grid(art: Artifacts, scenario: str) -> Callable[[np.ndarray], np.ndarray]:
-    """t (N,) -> w(t) (N, m) of ``scenario`` (the spec's own plant parameters)."""
+    """t (N,) -> w(t) (N, m) of ``scenario`` (the spec's own plant parameters), read-only.
+
+    w depends on the scenario and the times only (no override enters it), and the paper's runs of one
+    scenario share their grid: each grid is evaluated once per process (:data:`_W_GRIDS`), not once per run
+    (CasADi's ``map`` on its VM took 16 ms of a run's 36 ms of metrics in the claims' sweep).
+    """
     fw = art.disturbance(scenario)
+    where = (str(art.folder), scenario)
 
     def w_of(tt: np.ndarray) -> np.ndarray:
-        tt = np.asarray(tt, float).reshape(1, -1)
-        return np.asarray(fw.map(tt.shape[1])(tt), float).T
+        tt = np.ascontiguousarray(tt, float).reshape(1, -1)
+        key = (*where, tt.shape[1], hashlib.blake2b(tt.data, digest_size=16).digest())
+        w = _W_GRIDS.get(key)
+        if w is None:
+            w = np.asarray(fw.map(tt.shape[1])(tt), float).T
+            w.setflags(write=False)
+            _W_GRIDS[key] = w
+            while len(_W_GRIDS) > _W_GRIDS_MAX:
+                _W_GRIDS.popitem(last=False)
+        else:
+            _W_GRIDS.move_to_end(key)
+        return w
 
     return w_of
+
+
+#: :func:`disturbance_on_grid`'s grids by artifacts folder, scenario and the times' bytes, least recently
+#: used first out
+_W_GRIDS: OrderedDict[tuple[str, str, int, bytes], np.ndarray] = OrderedDict()
+_W_GRIDS_MAX = 32
 
 
 # -- many runs -----------------------------------------------------------------------------------------
