@@ -69,22 +69,29 @@ def _blocks(d: Design) -> _Blocks | None:
 
 def _difference(d: Design, law: str, bl: _Blocks) -> tuple[Callable[..., Any], int]:
     """``(y, e, x_r, d/dt x2r, xc, p, dt) -> [differences, the regulation law's values]`` of ``law`` (B u + f~
-    and the tracking law's other outputs against the regulation law's at x = e) and the differences' count."""
+    and the tracking law's other outputs against the regulation law's at x = e) and the differences' count.
+
+    The regulation law is evaluated at x = e as it is written, in x (its own function, called with e), not
+    substituted symbolically: substituting e for x in u re-evaluates every Max and Min of the laws, which
+    took 5 s of a four-state plant's verification (issue 28); the difference is taken of the two values."""
     pl, tr = d.spec.plant, d.tracking
     assert tr is not None
     params = [s for par in d.params for s in par.symbols]
-    y, e = sp.Matrix(pl.x), tr.e
-    sub_e = dict(zip(pl.x, e, strict=True))
     ex, reg = tr.laws[law], d.laws[law]
     state = list(ex["state"])
-    u_t = sp.Matrix(list(ex["u"]))
-    sub = {**sub_e, **dict(zip(reg["state"], state, strict=True))}  # x -> e, the laws' state symbols
-    u_r = sp.Matrix(list(reg["u"])).xreplace(sub)
-    lhs = [*(bl.B * u_t + bl.ft), *_outs(ex, None)]
-    rhs_ = [*(bl.B * u_r + bl.f.xreplace(sub_e)), *_outs(reg, sub)]
-    diff = [sp.sympify(a - b) for a, b in zip(lhs, rhs_, strict=True)]
-    args = [*y, *e, *tr.xr, *tr.x2r_dot, *state, *params, d.dt]
-    return lambdify(args, diff + [sp.sympify(b) for b in rhs_], modules=_NUMPY, cse=True), len(diff)
+    lhs = [*(bl.B * sp.Matrix(list(ex["u"])) + bl.ft), *_outs(ex, None)]
+    rhs_ = [*(bl.B * sp.Matrix(list(reg["u"])) + bl.f), *_outs(reg, None)]
+    tracking = lambdify([*pl.x, *tr.e, *tr.xr, *tr.x2r_dot, *state, *params, d.dt], lhs, modules=_NUMPY, cse=True)
+    regulation = lambdify([*pl.x, *reg["state"], *params, d.dt], rhs_, modules=_NUMPY, cse=True)
+    n, k = pl.n, len(lhs)
+
+    def fn(*v: float) -> list[float]:
+        e, rest = v[n : 2 * n], v[3 * n + pl.m :]  # (y, e, x_r, d/dt x2r | xc, p, dt)
+        a = [float(z) for z in tracking(*v)]
+        b = [float(z) for z in regulation(*e, *rest)]
+        return [x - y for x, y in zip(a, b, strict=True)] + b
+
+    return fn, k
 
 
 @check
