@@ -9,6 +9,7 @@ any work where it can be), with the path named.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
@@ -756,8 +757,18 @@ def _handle_sigterm() -> Any:
     return signal.signal(signal.SIGTERM, _on_sigterm)
 
 
+@functools.cache
+def _cached_parser() -> argparse.ArgumentParser:
+    """:func:`_parser`, built once per process: building it costs 8 ms (argparse and gettext), which a caller of
+    :func:`main` in one process pays per call (the test suite's bad-input catalogue: some 700 calls)."""
+    return _parser()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = _cached_parser().parse_args(argv)
+    for key, value in vars(args).items():  # the parser's list defaults (--set's []) are never shared by two runs
+        if isinstance(value, list):
+            setattr(args, key, list(value))
     _setup_output()
     _configure_progress(args)
     previous = _handle_sigterm()
