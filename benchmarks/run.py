@@ -819,10 +819,21 @@ def bench_run_costs(art: Artifacts, reps: int) -> dict[str, Any]:
         r = simulate(art, "nominal", "adaptive", engine="fused", overrides={"mu": float(rng.uniform(100, 200))})
         return r.summary()
 
+    fresh: list[Any] = []
+
+    def new_result() -> None:  # untimed: the run whose summary is timed next, as a sweep's worker has it
+        mu = float(rng.uniform(100, 200))
+        fresh[:] = [simulate(art, "nominal", "adaptive", engine="fused", overrides={"mu": mu})]
+
+    def fresh_summary() -> Any:
+        return fresh[0].summary()
+
     return {
         "whole_call": timeit(lambda: simulate(art, "nominal", "adaptive", engine="fused"), reps),
         "resolve_new_override": timeit(new_override, reps),
         "summary": timeit(res.summary, reps),
+        # the same summary of a result just computed (its arrays are not in the cache as a repeated summary's are)
+        "summary_fresh": timeit(fresh_summary, reps, setup=new_result),
         "run_with_new_override_and_summary": timeit(full_run, reps),
     }
 
@@ -1697,7 +1708,14 @@ def notes(R: dict[str, Any]) -> list[str]:
             f"- **Where a sweep run's time goes** (one process, medians): the whole call with the gate's numbers "
             f"cached {ms1(rc['whole_call'])}, the gate with a new override (the spec's rules, the blocks, P of (3) "
             f"and the checks memoised, p packed) {ms1(rc['resolve_new_override'])}, the summary "
-            f"{ms1(rc['summary'])}; a run with a new override and its summary "
+            f"{ms1(rc['summary'])} repeated on one result"
+            + (
+                f" and {ms1(rc['summary_fresh'])} on a result just computed (as in a sweep: its 2 MB of arrays "
+                "are read from memory, not the cache)"
+                if "summary_fresh" in rc
+                else ""
+            )
+            + f"; a run with a new override and its summary "
             f"{ms1(rc['run_with_new_override_and_summary'])}. "
             f"In the sweep a run took {per_core * 1e3:.2f} ms of a core"
             + (
