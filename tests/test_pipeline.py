@@ -162,3 +162,35 @@ def test_a_term_not_differentiable_at_0_gets_a_note():
         spec = parse_spec(raw)
     rf = regular_form(spec.plant)
     assert rf.A21[0, 0] == -2  # abs contributes nothing to the linear part
+
+
+def test_generated_design_hands_on_the_generations_design_and_checks(tmp_path, monkeypatch):
+    """``smcgen.generated_design``: after a generation in this process, the design it derived and its design
+    checks (those ``run_checks(derive(spec))`` gives anew); None for a spec this process has not derived (another
+    key order is another generation)."""
+    import smcgen
+    from conftest import ROOT
+    from smcgen.artifacts import cache
+    from smcgen.model.spec import load_spec
+
+    text = (ROOT / "tests" / "specs" / "double_integrator.toml").read_text()
+    path = tmp_path / "double_integrator.toml"
+    path.write_text(text + "\n# generated_design\n")  # content of its own: not in the generation cache
+    spec = load_spec(path)
+    assert smcgen.generated_design(spec) is None
+    monkeypatch.setattr(cache, "cached_generation", lambda gen_id: None)  # derived here, whatever the cache holds
+    smcgen.generate(spec, tmp_path / "art", quiet=True)
+    design, checks = smcgen.generated_design(spec)
+    again = smcgen.run_checks(smcgen.derive(spec))
+    assert [c.as_dict() for c in checks] == [c.as_dict() for c in again]
+    assert design.spec.hash == spec.hash and design.laws.keys() == smcgen.derive(spec).laws.keys()
+    # the same content with the plant's keys in another order: the same hash, another generation
+    swapped = (text + "\n# generated_design\n").replace(
+        'states = ["x", "v"]\ninputs = ["u"]', 'inputs = ["u"]\nstates = ["x", "v"]'
+    )
+    assert swapped != path.read_text()
+    reordered = tmp_path / "reordered" / "double_integrator.toml"
+    reordered.parent.mkdir()
+    reordered.write_text(swapped)
+    other = load_spec(reordered)
+    assert other.hash == spec.hash and smcgen.generated_design(other) is None

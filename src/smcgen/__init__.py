@@ -64,6 +64,7 @@ _LAZY = {
     "generate": "smcgen.build.pipeline",
     "ensure_artifacts": "smcgen.build.pipeline",
     "resolve_artifacts": "smcgen.build.pipeline",
+    "generated_design": "smcgen.build.pipeline",
     "open_artifacts": "smcgen.build.provenance",
     "load_artifacts": "smcgen.runtime.loader",
     "Artifacts": "smcgen.runtime.loader",
@@ -130,7 +131,7 @@ if TYPE_CHECKING:  # the same names for mypy (never run: importing smcgen stays 
         read_toml,
         spec_hash,
     )
-    from smcgen.build.pipeline import ensure_artifacts, generate, resolve_artifacts
+    from smcgen.build.pipeline import ensure_artifacts, generate, generated_design, resolve_artifacts
     from smcgen.build.provenance import open_artifacts
     from smcgen.core.errors import (
         CodegenError,
@@ -213,6 +214,7 @@ __all__ = [
     "exact_P",
     "file_sha256",
     "generate",
+    "generated_design",
     "get_law",
     "initial_state",
     "json_safe",

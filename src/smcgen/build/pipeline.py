@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -22,8 +23,8 @@ from ..core.errors import SmcgenError, SmcgenWarning, VerificationError
 if TYPE_CHECKING:  # the runtime (CasADi, NumPy) is imported where artifacts are loaded, not by a no-op generate
     from ..runtime.loader import Artifacts
 
-__all__ = ["SOURCE_FILE", "default_artifact_dir", "ensure_artifacts", "generate", "recorded_source",
-           "resolve_artifacts"]  # fmt: skip
+__all__ = ["SOURCE_FILE", "default_artifact_dir", "ensure_artifacts", "generate", "generated_design",
+           "recorded_source", "resolve_artifacts"]  # fmt: skip
 
 #: the file in an artifact folder that says which spec file it was made from (issue 22: a folder belongs to
 #: its spec); beside the artifacts, not one of them (the manifest and its digest do not change)
@@ -114,6 +115,7 @@ def _derive(spec: Any, force: bool) -> _Derived:
                 # the design's checks, then its generated functions against an independent evaluation (issue 10)
                 step("design checks")
                 checks = run_checks(design)
+                _remember(spec, design, checks)
                 step("the generated functions against an independent evaluation")
                 checks += code_checks(design, roll_with=aside.library())
             for w in caught:
@@ -140,6 +142,31 @@ def _derive(spec: Any, force: bool) -> _Derived:
                 f"{spec.name}: the emitted C fails {len(emitted)} code check(s), nothing written: {lines}"
             )
     return _Derived(checks, caught, failed, produced, manifest, emitted)
+
+
+#: the designs this process derived in a generation and their design checks, by generation (spec content and
+#: key order), the last few: :func:`generated_design` hands them on
+_GENERATED: OrderedDict[str, tuple[Any, tuple[Any, ...]]] = OrderedDict()
+_GENERATED_MAX = 4
+
+
+def _remember(spec: Any, design: Any, checks: list[Any]) -> None:
+    _GENERATED[generation_id(spec.hash, key_order(spec.raw))] = (design, tuple(checks))
+    _GENERATED.move_to_end(generation_id(spec.hash, key_order(spec.raw)))
+    while len(_GENERATED) > _GENERATED_MAX:
+        _GENERATED.popitem(last=False)
+
+
+def generated_design(spec: Any) -> tuple[Any, list[Any]] | None:
+    """``(derive(spec), run_checks(design))`` as a generation of ``spec`` (a Spec) in this process computed them:
+    the same content with the same key order, derived and checked by the same code, so the same objects; None
+    where this process has not derived ``spec`` (its artifacts were current or came from the generation cache).
+
+    ``smcgen paper`` generates its spec and then verifies and audits its design: with this, it derives and
+    checks it once.  The design is immutable; the list is a new one.
+    """
+    hit = _GENERATED.get(generation_id(spec.hash, key_order(spec.raw)))
+    return None if hit is None else (hit[0], list(hit[1]))
 
 
 class _CompileAside:

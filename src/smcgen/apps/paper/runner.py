@@ -189,6 +189,14 @@ def _artifacts(spec_path: Path, folder: str | Path | None = None) -> tuple[Artif
     return art, f"generated into the cache `{art.folder}` (the committed ones were not current: {reason})"
 
 
+def _design(spec_path: Path) -> tuple[smcgen.Design, list[Any] | None]:
+    """The paper spec's design, and its design checks where :func:`_artifacts` generated it in this process
+    (derived and checked once: :func:`smcgen.generated_design`), else None (the checks are run later)."""
+    spec = smcgen.load_spec(spec_path)
+    generation = smcgen.generated_design(spec)
+    return (smcgen.derive(spec), None) if generation is None else generation
+
+
 def _check_bounds(art: Artifacts) -> dict[str, float]:
     """max |w| over the simulation grid of each scenario: must match the bound section 4 states."""
     out = {}
@@ -407,8 +415,11 @@ def _write_tables(stage: Path, store: Store, plan: dict[str, list[Row]]) -> None
 # -- verification and audit ----------------------------------------------------------------------------
 
 
-def _verification(stage: Path, spec_path: Path, design: smcgen.Design) -> tuple[int, int, list[Any] | None]:
-    """Write ``verification.md``; return the numbers of checks passed and failed, and the checks.
+def _verification(
+    stage: Path, spec_path: Path, design: smcgen.Design, given: list[Any] | None = None
+) -> tuple[int, int, list[Any] | None]:
+    """Write ``verification.md``; return the numbers of checks passed and failed, and the checks: ``given``
+    (``run_checks(design)`` as this process's generation of the spec computed it) or computed here.
 
     A check that raises instead of returning is a bug of the check: it is
     reported in the file and counted as failed, and the rest of the paper is
@@ -416,7 +427,7 @@ def _verification(stage: Path, spec_path: Path, design: smcgen.Design) -> tuple[
     """
     head = f"# Verification of the paper spec `{spec_path.name}`\n\n"
     try:
-        checks = smcgen.run_checks(design)
+        checks = smcgen.run_checks(design) if given is None else given
     except Exception as exc:  # recorded in the report and warned about, never hidden
         msg = f"{type(exc).__name__}: {exc}"
         warnings.warn(f"run_checks raised {msg}; the verification report says so", SmcgenWarning, stacklevel=2)
@@ -702,7 +713,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
     try:
         art, source = _artifacts(spec_path)
         _check_bounds(art)
-        design = smcgen.derive(smcgen.load_spec(spec_path))
+        design, given = _design(spec_path)
         plan = {"metrics": _metrics_rows(), "ablation": _ablation_rows(art.m), "switching": _switching_rows()}
         runs = _unique(
             [r.run for rows in plan.values() for r in rows] + [r for pair in FIGURE_RUNS.values() for r in pair]
@@ -728,7 +739,7 @@ def _produce(out: Path, spec_path: Path, t_start: float, *, progress: bool) -> d
             aside += _draw_aside(stage, data)  # the figures beside what follows, on the second core
             study = evaluate(store.lookup, ctx, conds, matches)
             bar.set_postfix_str("verification", refresh=False)
-            n_pass, n_fail, checks = _verification(stage, spec_path, design)
+            n_pass, n_fail, checks = _verification(stage, spec_path, design, given)
             bar.update(1)
             bar.set_postfix_str("audit", refresh=False)
             audit_line = _audit(stage, spec_path, design, checks)
