@@ -10,8 +10,10 @@ What the child shares with its zygote, and a fresh interpreter would not: the li
 (a warning one of them printed at import is printed once, by the zygote, not by each command) and the
 interpreter's start-up options (the environment the zygote was started with: ``PYTHONWARNINGS`` sets the
 warning filters at start-up, so a zygote is kept per such start environment).  The tests that need a truly
-fresh interpreter (an import-time warning on stderr, the first import of the libraries) keep ``subprocess``;
-tests/test_spec_validation.py keeps a handful of the bad-input catalogue's cases that way.
+fresh interpreter (an import-time warning on stderr, the first import of the libraries) keep ``subprocess``,
+and so do the bad-input catalogue's real processes (tests/test_spec_validation.py): forked, its 28 ran no
+faster (4.0 + 6.8 s against 4.2 + 6.9 s for its two halves, three at a time on two cores: a zygote per thread
+costs the imports it saves when each thread runs four or five commands).
 
 One zygote per thread and start environment, started on first use and stopped at exit; where there is no
 ``os.fork`` (not POSIX), :func:`run` starts a fresh interpreter instead.

@@ -2,9 +2,8 @@
 
 The cases live in ``tests/badinputs.py`` (which also writes docs/bad_inputs.md).
 Each runs in process through ``generate``, ``verify`` and ``simulate`` (default output
-folders, an empty working folder); every 25th of them, and the risky ones, also as
-``python -m smcgen`` processes (one command each, rotating, in parallel; a handful in a fresh
-interpreter, the others forked from a warm one, tests/forkserver.py). Asserted:
+folders, an empty working folder); a fifth of them, and the risky ones, also as
+``python -m smcgen`` subprocesses (one command each, rotating, in parallel). Asserted:
 exit 2, exactly one line ``smcgen: error: ...`` naming the key, no traceback, the same
 message from every command, nothing left in the folder. Designs that fail an
 assumption exit 1 and write nothing unless ``--force``. The document must be current.
@@ -27,7 +26,6 @@ import pytest
 import sympy as sp
 
 import badinputs as bi
-import forkserver
 from conftest import ROOT, needs_cc, run_split
 from smcgen.core.errors import SpecError
 from smcgen.engines.simulator import simulate
@@ -85,28 +83,18 @@ def fault_results(tmp_path_factory):
 
 
 def _subprocess(case: bi.Case, command: list[str], folder: Path) -> bi.Outcome:
-    """``python -m smcgen COMMAND SPEC ARGS`` in ``folder``: a fresh interpreter for the cases of :data:`FRESH`,
-    else forked from a warm one (tests/forkserver.py; the child imports smcgen afresh), with the warning filters
-    of ``PYTHONWARNINGS=default`` either way."""
     spec = bi.prepare(case, folder)
     before = {p for p in folder.rglob("*")}
-    argv = [*command, spec, *case.args]
-    if case.id in FRESH:
-        env = dict(os.environ, PYTHONWARNINGS="default")
-        res = subprocess.run(
-            [sys.executable, "-m", "smcgen", *argv],
-            capture_output=True,
-            text=True,
-            cwd=folder,
-            env=env,
-            check=False,
-            timeout=300,
-        )
-    else:
-        files = folder.parent / f"{folder.name}.stdout", folder.parent / f"{folder.name}.stderr"
-        res = forkserver.run(
-            forkserver.SMCGEN_MAIN, argv, cwd=folder, out=files, start_env={"PYTHONWARNINGS": "default"}, timeout=300
-        )
+    env = dict(os.environ, PYTHONWARNINGS="default")
+    res = subprocess.run(
+        [sys.executable, "-m", "smcgen", *command, spec, *case.args],
+        capture_output=True,
+        text=True,
+        cwd=folder,
+        env=env,
+        check=False,
+        timeout=300,
+    )
     written = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p not in before and p.is_file())
     lines = [ln for ln in bi._portable(res.stderr).splitlines() if ln.strip()]
     return bi.Outcome(res.returncode, lines, res.stdout, written)
@@ -138,12 +126,6 @@ SUBPROCESS = set(SPEC_IDS[::25]) | {
 }
 #: one refused design as a real process (a whole derivation in a fresh interpreter: exit 1, nothing written)
 SUBPROCESS_DESIGN = {"not-hurwitz"}
-#: the handful of those run in a fresh interpreter (what only a first import shows: a library's import-time
-#: warning on stderr, the whole derivation's imports; the file reading, the TOML and expression parsers'
-#: limits, a payload); the others are forked from a warm interpreter (tests/forkserver.py), real processes
-#: with their own exit status, stdout and stderr that import smcgen afresh, without the 1-2 s of NumPy, SymPy
-#: and CasADi imports each (issue 28)
-FRESH = {"missing-file", "not-utf8", "toml-deep-arrays", "dynamics-payload", "param-huge-int", "not-hurwitz"}
 
 
 #: the real processes in halves the workers share out
