@@ -759,7 +759,7 @@ def _handle_sigterm() -> Any:
 
 @functools.cache
 def _cached_parser() -> argparse.ArgumentParser:
-    """:func:`_parser`, built once per process: building it costs 8 ms (argparse and gettext), which a caller of
+    """:func:`_parser`, built once per process: building it costs 3 ms (argparse and gettext), which a caller of
     :func:`main` in one process pays per call (the test suite's bad-input catalogue: some 700 calls)."""
     return _parser()
 
