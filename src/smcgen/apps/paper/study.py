@@ -242,7 +242,7 @@ def disturbance_on_grid(art: Artifacts, scenario: str) -> Callable[[np.ndarray],
 
     w depends on the scenario and the times only (no override enters it), and the paper's runs of one
     scenario share their grid: each grid is evaluated once per process (:data:`_W_GRIDS`), not once per run
-    (CasADi's ``map`` on its VM took 16 ms of a run's 36 ms of metrics in the claims' sweep).
+    (CasADi's ``map`` on its VM: a paper run's metrics took 12.6 ms with it, 3.3 ms without).
     """
     fw = art.disturbance(scenario)
     where = (str(art.folder), scenario)
