@@ -1584,7 +1584,7 @@ def main() -> None:
     }
     cpu0 = _cpu_ticks()
     print("regeneration ...", file=sys.stderr)
-    R["regenerate"] = bench_regenerate(3 if not q else 1, 21)
+    R["regenerate"] = bench_regenerate(5 if not q else 1, 21)  # 5: the first run of a process pays its lazy imports
     art = ensure_artifacts(SPEC, tmp / "art", quiet=True)
     fused.fused_horizon(art, "adaptive")  # compile the helpers before timing
     fused.disturbance_grid(art)
