@@ -73,7 +73,8 @@ def _difference(d: Design, law: str, bl: _Blocks) -> tuple[Callable[..., Any], i
 
     The regulation law is evaluated at x = e as it is written, in x (its own function, called with e), not
     substituted symbolically: substituting e for x in u re-evaluates every Max and Min of the laws, which
-    took 3.2 s of a four-state tracking plant's verification (1.1 s now; issue 28); the difference is taken of the two values."""
+    took 3.2 s of a four-state tracking plant's verification (1.1 s now; issue 28); the difference is taken of
+    the two values."""
     pl, tr = d.spec.plant, d.tracking
     assert tr is not None
     params = [s for par in d.params for s in par.symbols]
