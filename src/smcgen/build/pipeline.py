@@ -151,8 +151,9 @@ _GENERATED_MAX = 4
 
 
 def _remember(spec: Any, design: Any, checks: list[Any]) -> None:
-    _GENERATED[generation_id(spec.hash, key_order(spec.raw))] = (design, tuple(checks))
-    _GENERATED.move_to_end(generation_id(spec.hash, key_order(spec.raw)))
+    key = generation_id(spec.hash, key_order(spec.raw))
+    _GENERATED[key] = (design, tuple(checks))
+    _GENERATED.move_to_end(key)
     while len(_GENERATED) > _GENERATED_MAX:
         _GENERATED.popitem(last=False)
 
