@@ -555,3 +555,38 @@ def test_paper_writes_the_robustness_study(paper_out):
     assert {"settled", "not settled"} <= verdicts  # the grid crosses the boundary
     model = next(c for c in data["panels"][1]["cells"] if c["delay"] == 0 and c["actuator_tau"] == 0)
     assert model["verdict"] == "settled"
+
+
+def test_disturbance_grid_memo_is_keyed_by_the_manifest_not_the_folder():
+    """``disturbance_on_grid`` evaluates a grid once per artifacts content, scenario and times: the same folder
+    generated again with another w (another manifest digest) gets its own w, and other times their own."""
+    from types import SimpleNamespace
+
+    import casadi as ca
+
+    from smcgen.apps.paper.study import disturbance_on_grid
+
+    t = ca.SX.sym("t")
+    calls = []
+
+    def fake(digest: str, amplitude: float) -> SimpleNamespace:
+        fw = ca.Function("w", [t], [amplitude * ca.sin(t)])
+
+        def disturbance(scenario: str) -> ca.Function:
+            calls.append((digest, scenario))
+            return fw
+
+        return SimpleNamespace(
+            folder="generated/same", manifest=SimpleNamespace(digest=digest), disturbance=disturbance
+        )
+
+    tt = np.linspace(0.0, 1.0, 11)
+    first = disturbance_on_grid(fake("digest-a", 1.0), "nominal")(tt)
+    again = disturbance_on_grid(fake("digest-a", 1.0), "nominal")(tt)
+    other = disturbance_on_grid(fake("digest-b", 2.0), "nominal")(tt)
+    np.testing.assert_array_equal(first.ravel(), np.sin(tt))
+    assert again is first  # the memo's array, read-only
+    assert not first.flags.writeable
+    np.testing.assert_array_equal(other.ravel(), 2.0 * np.sin(tt))
+    finer = disturbance_on_grid(fake("digest-a", 1.0), "nominal")(np.linspace(0.0, 1.0, 21))
+    np.testing.assert_array_equal(finer.ravel(), np.sin(np.linspace(0.0, 1.0, 21)))

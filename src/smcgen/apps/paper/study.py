@@ -245,7 +245,7 @@ def disturbance_on_grid(art: Artifacts, scenario: str) -> Callable[[np.ndarray],
     (CasADi's ``map`` on its VM: a paper run's metrics took 12.6 ms with it, 3.3 ms without).
     """
     fw = art.disturbance(scenario)
-    where = (str(art.folder), scenario)
+    where = (art.manifest.digest, scenario)  # the manifest's content: a folder generated again is another key
 
     def w_of(tt: np.ndarray) -> np.ndarray:
         tt = np.ascontiguousarray(tt, float).reshape(1, -1)
@@ -264,8 +264,8 @@ def disturbance_on_grid(art: Artifacts, scenario: str) -> Callable[[np.ndarray],
     return w_of
 
 
-#: :func:`disturbance_on_grid`'s grids by artifacts folder, scenario and the times' bytes, least recently
-#: used first out
+#: :func:`disturbance_on_grid`'s grids by the artifacts' manifest digest, scenario and the times' bytes, least
+#: recently used first out
 _W_GRIDS: OrderedDict[tuple[str, str, int, bytes], np.ndarray] = OrderedDict()
 _W_GRIDS_MAX = 32
 
