@@ -1,5 +1,5 @@
-"""A warm interpreter that forks one child per command: ``python -c CODE`` or ``python -m smcgen ARGS`` without
-the 1-2 s a fresh interpreter pays to import NumPy, SciPy, SymPy, CasADi and python-control (issue 28).
+"""A warm interpreter that forks one child per command: ``python -c CODE`` without the 1-2 s a fresh
+interpreter pays to import NumPy, SciPy, SymPy, CasADi and python-control (issue 28).
 
 The zygote (:data:`_ZYGOTE`) imports those libraries, nothing of smcgen, and then reads one job a line (JSON)
 on stdin: it forks, and the child takes the job's working folder, environment, ``sys.path`` head, argv and
@@ -7,15 +7,13 @@ stdout/stderr files, runs the code (``smcgen`` is imported fresh in the child, f
 finds it) and exits with the code's exit status.  The zygote answers the child's pid, then its exit status.
 
 What the child shares with its zygote, and a fresh interpreter would not: the libraries' import-time state
-(a warning one of them printed at import is printed once, by the zygote, not by each command) and the
-interpreter's start-up options (the environment the zygote was started with: ``PYTHONWARNINGS`` sets the
-warning filters at start-up, so a zygote is kept per such start environment).  The tests that need a truly
-fresh interpreter (an import-time warning on stderr, the first import of the libraries) keep ``subprocess``,
-and so do the bad-input catalogue's real processes (tests/test_spec_validation.py): forked, its 28 ran no
-faster (4.0 + 6.8 s against 4.2 + 6.9 s for its two halves, three at a time on two cores: a zygote per thread
-costs the imports it saves when each thread runs four or five commands).
+(a warning one of them printed at import is printed once, by the zygote, not by each command).  The tests that
+need a truly fresh interpreter (an import-time warning on stderr, the first import of the libraries) keep
+``subprocess``, and so do the bad-input catalogue's real processes (tests/test_spec_validation.py): forked, its
+28 ran no faster (4.0 + 6.8 s against 4.2 + 6.9 s for its two halves, three at a time on two cores: a zygote
+per thread costs the imports it saves when each thread runs four or five commands).
 
-One zygote per thread and start environment, started on first use and stopped at exit; where there is no
+One zygote per thread, started on first use and stopped at exit; where there is no
 ``os.fork`` (not POSIX), :func:`run` starts a fresh interpreter instead.
 """
 
@@ -71,27 +69,19 @@ for line in sys.stdin:
     print(json.dumps({"exit": os.waitstatus_to_exitcode(status)}), flush=True)
 """
 
-#: ``python -m smcgen ARGS`` as the child's code: runpy sets sys.argv[0] to smcgen/__main__.py, as ``-m`` does
-SMCGEN_MAIN = "import runpy; runpy.run_module('smcgen', run_name='__main__', alter_sys=True)"
-
 _ZYGOTES = threading.local()
 
 
-def _zygote(start_env: Mapping[str, str] | None) -> subprocess.Popen[str] | None:
-    """This thread's zygote for ``start_env`` (None: this process's environment), started on first use."""
+def _zygote() -> subprocess.Popen[str] | None:
+    """This thread's zygote, started on first use; None where there is no ``os.fork``."""
     if not hasattr(os, "fork"):
         return None
-    key = json.dumps(sorted((start_env or {}).items()))
-    table: dict[str, subprocess.Popen[str]] = getattr(_ZYGOTES, "table", None) or {}
-    _ZYGOTES.table = table
-    proc = table.get(key)
+    proc: subprocess.Popen[str] | None = getattr(_ZYGOTES, "proc", None)
     if proc is None or proc.poll() is not None:
-        env = None if start_env is None else dict(os.environ, **start_env)
         proc = subprocess.Popen(
-            [sys.executable, "-c", _ZYGOTE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
-            env=env,
-        )  # fmt: skip
-        table[key] = proc
+            [sys.executable, "-c", _ZYGOTE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
+        )
+        _ZYGOTES.proc = proc
         atexit.register(_stop, proc)
     return proc
 
@@ -120,20 +110,18 @@ def run(
     cwd: Path,
     out: tuple[Path, Path],
     env: Mapping[str, str] | None = None,
-    start_env: Mapping[str, str] | None = None,
     path: str | None = None,
     timeout: float = 600,
 ) -> subprocess.CompletedProcess[str]:
     """``python -c CODE ARGV`` forked from a warm interpreter (:data:`_ZYGOTE`): exit status, stdout, stderr.
 
-    ``env``: set in the child (added to the zygote's environment); ``start_env``: set when the zygote starts
-    (what the interpreter reads at start-up, ``PYTHONWARNINGS``); ``path``: put first on the child's
+    ``env``: set in the child (added to the zygote's environment); ``path``: put first on the child's
     ``sys.path`` (and on ``PYTHONPATH`` where a fresh interpreter is started instead); ``out``: the files that
     receive the child's stdout and stderr.
     """
-    proc = _zygote(start_env)
+    proc = _zygote()
     if proc is None:
-        full = dict(os.environ, **(start_env or {}), **(env or {}))
+        full = dict(os.environ, **(env or {}))
         if path:
             full["PYTHONPATH"] = path + os.pathsep + full.get("PYTHONPATH", "")
         res = subprocess.run([sys.executable, "-c", code, *argv], env=full, capture_output=True, text=True,

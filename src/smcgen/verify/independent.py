@@ -191,10 +191,15 @@ class _Independent:
 
         return call
 
+    def _ode(self) -> Callable[..., Any]:
+        """The lambdified ODEs :meth:`rhs` evaluates: the spec's plant as written (a physical plant's
+        subclass: its physical ODEs)."""
+        pl = self.plant
+        return self._lam(("rhs",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+
     def rhs(self) -> Callable[..., np.ndarray]:
         """The spec's ODEs as written: ``(x, u, w, p) -> dx/dt``."""
-        pl = self.plant
-        fn = self._lam(("rhs",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
+        fn = self._ode()
 
         def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
             with np.errstate(all="ignore"):  # a NaN or Inf is a finding of the comparison, not a warning
@@ -204,9 +209,7 @@ class _Independent:
 
     def rhs_many(self) -> Callable[..., np.ndarray]:
         """:meth:`rhs` at S points: ``(X, U, W, p) -> dX/dt``, all of shape (n or m, S), one column a point."""
-        pl = self.plant
-        fn = self._lam(("rhs",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
-        return _columns_call(fn)
+        return _columns_call(self._ode())
 
     def disturbance_many(self, scenario: str) -> Callable[[np.ndarray, Any], np.ndarray]:
         """:meth:`disturbance` at S times: ``(t, p) -> W`` of shape (m, S)."""
@@ -382,20 +385,9 @@ class _PhysicalIndependent(_Independent):
 
         return call
 
-    def rhs(self) -> Callable[..., np.ndarray]:
+    def _ode(self) -> Callable[..., Any]:
         pl = self.physical
-        fn = self._lam(("rhs_physical",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
-
-        def call(x: Any, u: Any, w: Any, p: Any) -> np.ndarray:
-            with np.errstate(all="ignore"):
-                return np.array([float(v) for v in fn(*x, *u, *w, *p)])
-
-        return call
-
-    def rhs_many(self) -> Callable[..., np.ndarray]:
-        pl = self.physical
-        fn = self._lam(("rhs_physical",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
-        return _columns_call(fn)
+        return self._lam(("rhs_physical",), [*pl.x, *pl.u, *pl.w, *self.params], list(pl.dynamics))
 
     def blocks(self) -> Callable[[Any, Any], tuple[np.ndarray, np.ndarray, np.ndarray]]:
         inner = super().blocks()
