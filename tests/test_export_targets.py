@@ -68,12 +68,15 @@ def fmus(paper_artifacts, tmp_path_factory):
     return nominal, limited, ov
 
 
-def _slave(fmu: Path):
+def _slave(fmu: Path, where: Path):
+    """An instantiated, initialised FMU2 co-simulation slave of ``fmu``, unzipped into ``where`` (the test's own
+    folder: fmpy's ``extract`` without one makes a temporary folder nobody removes)."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
     md = read_model_description(str(fmu))
-    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)), modelIdentifier=md.coSimulation.modelIdentifier,
+    unzipped = extract(str(fmu), unzipdir=str(where / f"{fmu.stem}-unzipped"))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
                   instanceName="t")  # fmt: skip
     s.instantiate()
     s.setupExperiment(startTime=0.0)
@@ -110,13 +113,13 @@ def test_fmus_pass_fmpy_validation(fmus):
 
 
 @needs_fmpy
-def test_controller_fmu_replays_simulate(fmus, paper_artifacts):
+def test_controller_fmu_replays_simulate(fmus, paper_artifacts, tmp_path):
     """fmpy drives the controller FMU with simulate's measurements (noise included): simulate's u and log."""
     _, limited, ov = fmus
     sim = simulate(paper_artifacts, "noise", "adaptive", overrides=ov)
     N = len(sim.t)
     y = sim.x + band_limited_noise(N, 3, 1e-3, 1e-4, 0.01, seed=1)
-    md, vr, s = _slave(limited / f"{P}.fmu")
+    md, vr, s = _slave(limited / f"{P}.fmu", tmp_path)
     ins = [vr[n] for n in ("x", "y", "z")]
     outs = [vr[n] for n in ("u", "s1", "sigma1", "vhat", "mode", "ucmd1")]
     got = []
@@ -156,11 +159,11 @@ def test_controller_fmu_under_simulate_fmu_holds_u_over_the_step(fmus, paper_art
 
 
 @needs_fmpy
-def test_controller_fmu_parameter_is_tunable(fmus, paper_artifacts):
+def test_controller_fmu_parameter_is_tunable(fmus, paper_artifacts, tmp_path):
     from fmpy.fmi1 import FMICallException
 
     nominal, _, _ = fmus
-    md, vr, s = _slave(nominal / f"{P}.fmu")
+    md, vr, s = _slave(nominal / f"{P}.fmu", tmp_path)
     s.setReal([vr["mu"]], [100.0])
     sim = simulate(paper_artifacts, "nominal", "adaptive", overrides={"mu": 100.0})
     for k in range(50):
@@ -231,10 +234,10 @@ def single_host(paper_artifacts, tmp_path_factory):
 
 
 @needs_fmpy
-def test_single_precision_controller_fmu(single_host, paper_artifacts):
+def test_single_precision_controller_fmu(single_host, paper_artifacts, tmp_path):
     """The FMU of a single-precision export runs the float controller (its interface stays fmi2Real)."""
     sim = simulate(paper_artifacts, "nominal", "adaptive")
-    md, vr, s = _slave(single_host / f"{P}.fmu")
+    md, vr, s = _slave(single_host / f"{P}.fmu", tmp_path)
     got = []
     for k in range(300):
         s.setReal([vr[n] for n in ("x", "y", "z")], list(sim.x[k]))
@@ -459,7 +462,7 @@ def test_cli_all_targets_on_a_four_state_tracking_plant(tmp_path, tmp_path_facto
         assert validate_fmu(str(out / f)) == [], f
     sim = simulate(art, "track", "adaptive")
     states = ["q1", "q2", "p1", "p2"]
-    md, vr, s = _slave(out / f"{P4}.fmu")
+    md, vr, s = _slave(out / f"{P4}.fmu", tmp_path)
     assert [v.name for v in md.modelVariables if v.causality == "output"][:2] == ["u1", "u2"]
     got = []
     for k in range(len(sim.t)):
