@@ -24,14 +24,25 @@ T = TypeVar("T")
 
 # one BLAS thread per process, as the smcgen command runs (smcgen/cli.py); set before the xdist workers start
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+#: the session's compile cache where the environment names none: made here (before the xdist workers start, which
+#: inherit it) and removed when the session ends (pytest_unconfigure), so that a run leaves no folder behind
+_OWN_CACHE: str | None = None
 if "SMCGEN_CACHE" not in os.environ:
-    os.environ["SMCGEN_CACHE"] = tempfile.mkdtemp(prefix="smcgen-test-cache-")
+    _OWN_CACHE = os.environ["SMCGEN_CACHE"] = tempfile.mkdtemp(prefix="smcgen-test-cache-")
 # the generations of the session's spec contents, shared by the tests that make a compile cache of their own
 # (a fresh cache to compile into, a fault's): such a test derives a spec only where it is the first to
 if "SMCGEN_GENERATIONS" not in os.environ:
     os.environ["SMCGEN_GENERATIONS"] = os.path.join(os.environ["SMCGEN_CACHE"], "generations")
 
 HAS_CC = shutil.which(os.environ.get("CC", "cc")) is not None
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """The cache this module made, removed by the process that made it (the xdist controller, or the one process)."""
+    if _OWN_CACHE is not None and not hasattr(config, "workerinput"):
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
 needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler on this machine")
 
 
