@@ -89,7 +89,7 @@ def _states_of(design: Design, x: ca.SX, p: ca.SX) -> list[Any]:
 
 
 class _CasadiOps:
-    """The operations :func:`smcgen.model.observer.update` needs, CasADi's."""
+    """The operations :func:`smcgen.model.observer.differentiator_step` needs, CasADi's."""
 
     fabs = staticmethod(ca.fabs)
     sign = staticmethod(ca.sign)
@@ -123,7 +123,7 @@ def _observer_next(design: Design, y_p_dt: tuple[ca.SX, ca.SX, ca.SX], est: list
     """The differentiator's next state ``[zhat_next, 1]`` from the estimates and h(y_k) (:mod:`smcgen.model.observer`);
     kind ``levant_input`` adds the model's part of h^(r) at the estimate with the commanded u.  ``y_p_dt``: the
     controller's inputs y, p and dt."""
-    from ..model.observer import Differentiator, chain_positions, update
+    from ..model.observer import Differentiator, chain_positions, differentiator_step
 
     y, p, dt = y_p_dt
     spec = design.spec
@@ -140,7 +140,7 @@ def _observer_next(design: Design, y_p_dt: tuple[ca.SX, ca.SX, ca.SX], est: list
         f = to_casadi(ob.measured[i], mp)
         known = to_casadi(spec.plant.dynamics[chain[-1]], mk) if ob.kind == "levant_input" else None
         diff = Differentiator(ob.L[i], dt, _CasadiOps)
-        for k, v in zip(chain, update([est[k] for k in chain], f, diff, known), strict=True):
+        for k, v in zip(chain, differentiator_step([est[k] for k in chain], f, diff, known), strict=True):
             nxt[k] = v
     return ca.vertcat(*nxt, ca.SX(1.0))
 

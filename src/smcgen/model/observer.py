@@ -36,7 +36,7 @@ import sympy as sp
 
 from ..core.errors import SpecError
 
-__all__ = ["LAMBDA", "Differentiator", "Observer", "gains", "parse_observer", "update"]
+__all__ = ["LAMBDA", "Differentiator", "Observer", "differentiator_step", "gains", "parse_observer"]
 
 #: Levant's (2003) gains of the recursive form, lambda_0 .. lambda_5
 LAMBDA = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
@@ -153,14 +153,14 @@ def chain_positions(degrees: Sequence[int]) -> list[list[int]]:
 class Differentiator:
     """One output's discrete differentiator: its bound ``L`` on |f^(k+1)|, the sample time ``dt`` (may be
     symbolic) and ``ops``, which gives ``fabs``, ``sign`` and ``pow`` (CasADi's, or NumPy's for the tests), so
-    that the generated code and a plain evaluation use one formula (:func:`update`)."""
+    that the generated code and a plain evaluation use one formula (:func:`differentiator_step`)."""
 
     L: float
     dt: Any
     ops: Any
 
 
-def update(z: Sequence[Any], f: Any, diff: Differentiator, known: Any = None) -> list[Any]:
+def differentiator_step(z: Sequence[Any], f: Any, diff: Differentiator, known: Any = None) -> list[Any]:
     """One step of the discrete differentiator ``diff`` of order k = len(z) - 1 (Livne and Levant 2014).
 
     ``known`` (kind ``levant_input``): the model's part of f^(k+1) at the estimate, entering as the Taylor
@@ -196,7 +196,7 @@ def refuse_limits(raw: Any) -> None:
 
 
 class _NumpyOps:
-    """The operations of :func:`update` in NumPy (elementwise: many runs side by side)."""
+    """The operations of :func:`differentiator_step` in NumPy (elementwise: many runs side by side)."""
 
     @staticmethod
     def fabs(a: Any) -> Any:
@@ -254,5 +254,5 @@ def accuracy(
         if i >= samples // 2:
             for j in range(k + 1):
                 err[j] = np.maximum(err[j], np.abs(z[j] - truth[j][i]))
-        z = update(z, Fm[i], Differentiator(L, dt, _NumpyOps))
+        z = differentiator_step(z, Fm[i], Differentiator(L, dt, _NumpyOps))
     return [[float(err[j, c]) for j in range(k + 1)] for c in range(len(cases))]

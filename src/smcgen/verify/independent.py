@@ -336,7 +336,7 @@ class _PhysicalIndependent(_Independent):
 
     def _observed(self, law: str, inner: Callable[..., np.ndarray]) -> Callable[..., np.ndarray]:
         """With ``[observer]`` (CONTRACT.md 5.10): the law at the estimates, and the differentiator written here
-        again from Livne and Levant (2014)'s discretisation (not :func:`smcgen.model.observer.update`)::
+        again from Livne and Levant (2014)'s discretisation (not :func:`smcgen.model.observer.differentiator_step`)::
 
             zhat = (h(y), 0, ...) per output at started = 0, else the state's; e = zhat_0 - h(y)
             zhat_j+ = zhat_j + sum_l dt^l / l! zhat_(j+l) [+ dt^(k+1-j) / (k+1-j)! known]
