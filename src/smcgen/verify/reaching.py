@@ -227,9 +227,16 @@ def adaptive_identity(d: Design) -> tuple[list[int], sp.Matrix, str]:
     """The (21) residual with the adaptive law's gain vhat replaced by a free symbol (any gain; so (29) too)."""
 
     def make() -> tuple[list[int], sp.Matrix, str]:
+        from sympy.core.parameters import evaluate
+
         law = d.laws["adaptive"]
         gain = sp.Dummy("vhat_gain", real=True)
-        return sigma_dot_residual(d, law["u"].xreplace({law["vhat"]: gain}), gain)
+        # the law's tree with the gain's sub-tree cut out, not evaluated again: rebuilding its ancestors with
+        # evaluation on re-ran every Piecewise of the implicit switching and every Max around the gain (0.2 s of a
+        # two-input design); the residual below is decided exactly whatever the form of the tree
+        with evaluate(False):
+            u = law["u"].xreplace({law["vhat"]: gain})
+        return sigma_dot_residual(d, u, gain)
 
     return memo(d, "sigma_dot_21", make)
 
