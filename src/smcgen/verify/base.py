@@ -433,10 +433,11 @@ def _vanishes_at_points(M: sp.Matrix, env: dict[sp.Basic, sp.Basic] | None = Non
 
 def _bind(e: sp.Basic, env: dict[sp.Basic, sp.Basic]) -> sp.Basic:
     """``e`` with the symbols ``env`` binds replaced by their expressions (which may use bound symbols)."""
+    memo: dict[sp.Basic, Any] = {}  # one rule for every pass: a sub-tree's substitution is the same in each
     for _ in range(len(env) + 1):
         if not (e.free_symbols & env.keys()):
             return e
-        e = e.xreplace(env)
+        e = rename(e, env, memo)
     raise ValueError("env binds its symbols in a cycle")
 
 
@@ -548,14 +549,17 @@ def disturbance_bound(d: Design, scenario: str) -> float:
     return float(np.linalg.norm(W, axis=0).max())
 
 
-def rename(e: sp.Basic, rep: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, sp.Basic] | None = None) -> sp.Basic:
-    """``e.xreplace(rep)`` for a renaming of leaves, each shared sub-expression visited once.
+def rename(e: sp.Basic, rep: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, Any] | None = None) -> sp.Basic:
+    """``e.xreplace(rep)`` for a substitution of leaves (a renaming, numbers for symbols), each shared
+    sub-expression visited once: the same expression, built by the same ``func(*args)`` calls.
 
     ``Basic.xreplace`` walks an expression as a tree: a sub-tree that a law uses many times (s, sigma,
     phi in u) is walked every time it occurs, and the laws of a 15-state plant share a lot
-    (1 s of its verification).  Here every distinct sub-expression is rebuilt once (``memo``, by
-    SymPy's structural equality, may be shared between calls with the same ``rep``).  Call it with
-    evaluation off where the tree must stay as given.
+    (1 s of its verification).  Here every distinct sub-expression is visited once (``memo``, by
+    SymPy's structural equality, may be shared between calls with the same ``rep``).  As ``xreplace``, a
+    node is rebuilt only where something below it was replaced, from its own unchanged arguments: a copy of
+    a sub-tree equal to one met before is not rebuilt (with evaluation on, rebuilding a Max evaluates it
+    again).  Call it with evaluation off where the tree must stay as given.
     """
     memo = {} if memo is None else memo
     stack: list[tuple[sp.Basic, bool]] = [(e, False)]
@@ -568,15 +572,23 @@ def rename(e: sp.Basic, rep: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, sp.B
             continue
         args = node.args
         if not args:
-            memo[node] = node
+            memo[node] = _SAME
             continue
         if not done:
             stack.append((node, True))
             stack.extend((a, False) for a in args if a not in memo)
             continue
         new = [memo[a] for a in args]
-        memo[node] = node.func(*new) if any(n is not a for n, a in zip(new, args, strict=True)) else node
-    return memo[e]
+        if all(v is _SAME for v in new):
+            memo[node] = _SAME
+        else:
+            memo[node] = node.func(*[a if v is _SAME else v for a, v in zip(args, new, strict=True)])
+    out = memo[e]
+    return e if out is _SAME else cast(sp.Basic, out)
+
+
+#: :func:`rename`'s memo value of a sub-tree in which nothing was replaced
+_SAME: Any = object()
 
 
 def lambdify(
@@ -597,7 +609,7 @@ def lambdify(
     """
     names = [sp.Symbol(f"_smcgen_arg{k}", **a.assumptions0) for k, a in enumerate(args)]
     rep: dict[sp.Basic, sp.Basic] = dict(zip(args, names, strict=True))
-    memo: dict[sp.Basic, sp.Basic] = {}
+    memo: dict[sp.Basic, Any] = {}
     with evaluate(False):  # a renaming: the same tree, not evaluated again (Max's and Piecewise's eval are slow)
         if isinstance(expr, (list, tuple)):
             body: Any = [rename(sp.sympify(e), rep, memo) for e in expr]
@@ -642,7 +654,7 @@ def clear_lambdified() -> None:
 
 
 def _lambdified_key(
-    names: list[sp.Symbol], body: Any, seen: dict[sp.Basic, sp.Basic], how: tuple[Any, bool, Any]
+    names: list[sp.Symbol], body: Any, seen: dict[sp.Basic, Any], how: tuple[Any, bool, Any]
 ) -> tuple[Any, ...] | None:
     """The key of :data:`_LAMBDIFIED` (None: not memoised, an unhashable expression such as a Matrix); ``seen``:
     every node of the expressions (:func:`rename`'s memo), ``how``: lambdify's modules, cse and printer."""
@@ -843,8 +855,9 @@ def identity_residual(
                 pt[v] = sp.Rational(sgn * int(rng.integers(300, 1700)), 1000)
         prev = pt
         vals = {}
+        at: dict[sp.Basic, Any] = {}  # the entries at this point, their shared sub-trees substituted once
         for i in bad:
-            z = complex(M[i].xreplace(pt).evalf(IDENTITY_DIGITS))
+            z = complex(rename(M[i], pt, at).evalf(IDENTITY_DIGITS))
             if not np.isfinite(z):
                 break
             vals[i] = abs(z)
