@@ -150,8 +150,13 @@ _GENERATED: OrderedDict[str, tuple[Any, tuple[Any, ...]]] = OrderedDict()
 _GENERATED_MAX = 4
 
 
+def _generation_key(spec: Any) -> str:
+    """The key of :data:`_GENERATED`: the generation of ``spec``'s content with its key order."""
+    return generation_id(spec.hash, key_order(spec.raw))
+
+
 def _remember(spec: Any, design: Any, checks: list[Any]) -> None:
-    key = generation_id(spec.hash, key_order(spec.raw))
+    key = _generation_key(spec)
     _GENERATED[key] = (design, tuple(checks))
     _GENERATED.move_to_end(key)
     while len(_GENERATED) > _GENERATED_MAX:
@@ -166,7 +171,7 @@ def generated_design(spec: Any) -> tuple[Any, list[Any]] | None:
     ``smcgen paper`` generates its spec and then verifies and audits its design: with this, it derives and
     checks it once.  The design is immutable; the list is a new one.
     """
-    hit = _GENERATED.get(generation_id(spec.hash, key_order(spec.raw)))
+    hit = _GENERATED.get(_generation_key(spec))
     return None if hit is None else (hit[0], list(hit[1]))
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import sympy as sp
+from sympy.core.parameters import evaluate
 
 from ..derivation.design import Design
 from ..laws import LogLayout
@@ -227,8 +228,6 @@ def adaptive_identity(d: Design) -> tuple[list[int], sp.Matrix, str]:
     """The (21) residual with the adaptive law's gain vhat replaced by a free symbol (any gain; so (29) too)."""
 
     def make() -> tuple[list[int], sp.Matrix, str]:
-        from sympy.core.parameters import evaluate
-
         law = d.laws["adaptive"]
         gain = sp.Dummy("vhat_gain", real=True)
         # the law's tree with the gain's sub-tree cut out, not evaluated again: rebuilding its ancestors with
